@@ -1,0 +1,171 @@
+//! Flagging criteria: PCR and the training-free baselines it is compared
+//! with. Each criterion maps a set of frame audits to one flag vector per
+//! frame; TCM then masks the flagged agents through the same operator, so
+//! criteria differ only in what they flag.
+
+use rand::Rng;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::audit::{AuditParams, FrameAudit};
+use crate::stats::one_way_anova;
+
+/// A flagging rule. Names are the fixed names of the JSON contract.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+pub enum Criterion {
+    /// No module: nothing is flagged.
+    #[serde(rename = "none")]
+    None,
+    /// k random agents per frame, k = PCR's flag count in that frame.
+    #[serde(rename = "random-k")]
+    RandomK,
+    /// The k lowest-confidence agents per frame, k as for random-k.
+    #[serde(rename = "confidence-k")]
+    ConfidenceK,
+    /// Occlusion attribution: normalised influence > theta.
+    #[serde(rename = "influence-only")]
+    InfluenceOnly,
+    /// Every agent with rho < rho_lo, whatever the planner does.
+    #[serde(rename = "physics-only")]
+    PhysicsOnly,
+    /// ICP/IRM-style: per-class one-way ANOVA of raw influence across
+    /// environments; agents of rejected classes (p < 0.05) with normalised
+    /// influence > theta.
+    #[serde(rename = "invariance-only")]
+    InvarianceOnly,
+    /// The fused score under the hard gate (the audit's own flags).
+    #[serde(rename = "pcr")]
+    Pcr,
+}
+
+impl Criterion {
+    pub const ALL: [Criterion; 7] = [
+        Criterion::None,
+        Criterion::RandomK,
+        Criterion::ConfidenceK,
+        Criterion::InfluenceOnly,
+        Criterion::PhysicsOnly,
+        Criterion::InvarianceOnly,
+        Criterion::Pcr,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Criterion::None => "none",
+            Criterion::RandomK => "random-k",
+            Criterion::ConfidenceK => "confidence-k",
+            Criterion::InfluenceOnly => "influence-only",
+            Criterion::PhysicsOnly => "physics-only",
+            Criterion::InvarianceOnly => "invariance-only",
+            Criterion::Pcr => "pcr",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|c| c.name() == name)
+    }
+}
+
+/// Significance level of the invariance test.
+pub const INVARIANCE_ALPHA: f64 = 0.05;
+
+/// Flags per frame for `criterion`. `frames` must already be scored
+/// (PCR flags set) for the count-matched controls; `seed` drives random-k.
+pub fn flags(criterion: Criterion, frames: &[FrameAudit], params: &AuditParams, n_environments: usize, seed: u64) -> Vec<Vec<bool>> {
+    match criterion {
+        Criterion::None => frames.iter().map(|f| vec![false; f.agents.len()]).collect(),
+        Criterion::Pcr => frames.iter().map(FrameAudit::flags).collect(),
+        Criterion::InfluenceOnly => map_agents(frames, |a| a.influence > params.theta()),
+        Criterion::PhysicsOnly => map_agents(frames, |a| a.physics.rho < params.rho_lo()),
+        Criterion::InvarianceOnly => {
+            let rejected = invariance_rejected(frames, n_environments);
+            map_agents(frames, |a| rejected.get(a.group).copied().unwrap_or(false) && a.influence > params.theta())
+        }
+        Criterion::RandomK => {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            frames
+                .iter()
+                .map(|f| {
+                    let k = f.agents.iter().filter(|a| a.flagged).count();
+                    random_subset(&mut rng, f.agents.len(), k)
+                })
+                .collect()
+        }
+        Criterion::ConfidenceK => frames
+            .iter()
+            .map(|f| {
+                let k = f.agents.iter().filter(|a| a.flagged).count();
+                let mut order: Vec<usize> = (0..f.agents.len()).collect();
+                order.sort_by(|&i, &j| f.agents[i].physics.confidence.total_cmp(&f.agents[j].physics.confidence).then(i.cmp(&j)));
+                let mut out = vec![false; f.agents.len()];
+                for &i in order.iter().take(k) {
+                    out[i] = true;
+                }
+                out
+            })
+            .collect(),
+    }
+}
+
+fn map_agents(frames: &[FrameAudit], rule: impl Fn(&crate::audit::AgentAudit) -> bool) -> Vec<Vec<bool>> {
+    frames.iter().map(|f| f.agents.iter().map(&rule).collect()).collect()
+}
+
+/// Per group: is invariance of raw influence across environments rejected?
+pub fn invariance_rejected(frames: &[FrameAudit], n_environments: usize) -> Vec<bool> {
+    let n_groups = frames.iter().flat_map(|f| f.agents.iter().map(|a| a.group + 1)).max().unwrap_or(0);
+    let mut samples = vec![Vec::new(); n_groups * n_environments];
+    for f in frames {
+        if f.environment >= n_environments {
+            continue;
+        }
+        for a in &f.agents {
+            samples[a.group * n_environments + f.environment].push(a.influence_raw);
+        }
+    }
+    (0..n_groups)
+        .map(|g| {
+            let groups: Vec<&[f64]> = (0..n_environments).map(|e| samples[g * n_environments + e].as_slice()).collect();
+            one_way_anova(&groups).is_some_and(|r| r.p_value < INVARIANCE_ALPHA)
+        })
+        .collect()
+}
+
+/// k distinct indices out of n, uniformly (partial Fisher-Yates).
+fn random_subset(rng: &mut ChaCha8Rng, n: usize, k: usize) -> Vec<bool> {
+    let mut idx: Vec<usize> = (0..n).collect();
+    let k = k.min(n);
+    for i in 0..k {
+        let j = rng.random_range(i..n);
+        idx.swap(i, j);
+    }
+    let mut out = vec![false; n];
+    for &i in &idx[..k] {
+        out[i] = true;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip() {
+        for c in Criterion::ALL {
+            assert_eq!(Criterion::from_name(c.name()), Some(c));
+        }
+        assert_eq!(Criterion::from_name("occlusion"), None);
+    }
+
+    #[test]
+    fn random_subset_has_k_elements_and_is_seeded() {
+        let mut a = ChaCha8Rng::seed_from_u64(7);
+        let mut b = ChaCha8Rng::seed_from_u64(7);
+        let x = random_subset(&mut a, 10, 4);
+        assert_eq!(x.iter().filter(|&&f| f).count(), 4);
+        assert_eq!(x, random_subset(&mut b, 10, 4));
+        assert_eq!(random_subset(&mut a, 3, 9).iter().filter(|&&f| f).count(), 3);
+    }
+}

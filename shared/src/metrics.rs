@@ -1,0 +1,105 @@
+//! Plan distances and flag quality.
+
+use serde::Serialize;
+
+/// `||a - b||_2` over all waypoints (Frobenius norm), in metres: the raw
+/// reliance r_i of paper Eq. 4.
+pub fn plan_change_m(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
+    let sum: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(p, q)| {
+            let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
+            dx * dx + dy * dy
+        })
+        .sum();
+    libm::sqrt(sum)
+}
+
+/// Norm of a plan's waypoints, in metres.
+pub fn plan_norm_m(a: &[[f64; 2]]) -> f64 {
+    libm::sqrt(a.iter().map(|p| p[0] * p[0] + p[1] * p[1]).sum())
+}
+
+/// The normalised plan distance d(a, a') of the probes, in [0, 1]: the plan
+/// change relative to the reference plan's norm (floored at 1 m so a
+/// standing ego does not divide by zero), clipped at 1.
+pub fn plan_distance(reference: &[[f64; 2]], other: &[[f64; 2]]) -> f64 {
+    (plan_change_m(reference, other) / plan_norm_m(reference).max(1.0)).min(1.0)
+}
+
+/// Flag precision, recall and F1 against construction ground truth.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct FlagScore {
+    pub precision: f64,
+    pub recall: f64,
+    pub f1: f64,
+}
+
+/// Confusion counts for flags against labels.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FlagCounts {
+    pub true_positive: usize,
+    pub false_positive: usize,
+    pub false_negative: usize,
+}
+
+impl FlagCounts {
+    pub fn add(&mut self, flagged: bool, spurious: bool) {
+        match (flagged, spurious) {
+            (true, true) => self.true_positive += 1,
+            (true, false) => self.false_positive += 1,
+            (false, true) => self.false_negative += 1,
+            (false, false) => {}
+        }
+    }
+
+    /// Precision, recall and F1; an empty denominator scores 0.
+    pub fn score(&self) -> FlagScore {
+        let tp = self.true_positive as f64;
+        let ratio = |den: usize| if den == 0 { 0.0 } else { tp / den as f64 };
+        let precision = ratio(self.true_positive + self.false_positive);
+        let recall = ratio(self.true_positive + self.false_negative);
+        let f1 = if precision + recall > 0.0 {
+            2.0 * precision * recall / (precision + recall)
+        } else {
+            0.0
+        };
+        FlagScore { precision, recall, f1 }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plan_change_is_frobenius_norm() {
+        let a = [[1.0, 0.0], [2.0, 0.0]];
+        let b = [[1.0, 3.0], [2.0, 4.0]];
+        assert!((plan_change_m(&a, &b) - 5.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn plan_distance_is_relative_and_clipped() {
+        let a = [[3.0, 0.0], [4.0, 0.0]]; // norm 5
+        let b = [[3.0, 1.0], [4.0, 0.0]];
+        assert!((plan_distance(&a, &b) - 0.2).abs() < 1e-12);
+        let far = [[300.0, 0.0], [400.0, 0.0]];
+        assert_eq!(plan_distance(&a, &far), 1.0);
+        // A standing plan is measured against the 1 m floor.
+        let still = [[0.0, 0.0], [0.0, 0.0]];
+        let moved = [[0.0, 0.5], [0.0, 0.0]];
+        assert!((plan_distance(&still, &moved) - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn f1_from_hand_counts() {
+        let counts = FlagCounts { true_positive: 8, false_positive: 2, false_negative: 8 };
+        let s = counts.score();
+        assert!((s.precision - 0.8).abs() < 1e-12);
+        assert!((s.recall - 0.5).abs() < 1e-12);
+        assert!((s.f1 - 2.0 * 0.4 / 1.3).abs() < 1e-12);
+        assert_eq!(FlagCounts::default().score(), FlagScore::default());
+    }
+}

@@ -1,0 +1,316 @@
+//! The physics-geometric prior rho (paper Eq. 5):
+//! `rho = c * max(pi, tau) * omega`, read off the agent's box, velocity,
+//! class and confidence, never off training statistics.
+//!
+//! - `pi`, path relevance: the largest lateral overlap fraction between the
+//!   agent's box, forecast at constant velocity over a short horizon, and the
+//!   ego's drivable corridor (|y| <= lane half-width), for forecast positions
+//!   that lie ahead of the ego rear and within the look-ahead distance.
+//! - `tau`, urgency: `clip(1 - TTC / T_max, 0, 1)`, where TTC is the first time
+//!   the agent's box and the ego's box (both moving at constant velocity)
+//!   overlap. Static off-path or diverging agents never meet the ego: TTC is
+//!   infinite and tau is 0.
+//! - `omega`, the class weight: vulnerable road users weigh most.
+//! - `c`, detection confidence.
+
+use serde::Serialize;
+
+use crate::audit::ParamError;
+use crate::scene::{AgentState, EgoState};
+
+/// Physics-prior parameters as a user writes them; [`PhysicsConfig::check`]
+/// turns them into [`PhysicsParams`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PhysicsConfig {
+    /// Half-width of the ego drivable corridor (paper: 2 m).
+    pub lane_half_width_m: f64,
+    /// Horizon of the constant-velocity forecast used for path relevance.
+    pub forecast_horizon_s: f64,
+    /// Step of that forecast.
+    pub forecast_step_s: f64,
+    /// How far ahead the corridor reaches.
+    pub lookahead_m: f64,
+    /// T_max of the urgency term.
+    pub ttc_max_s: f64,
+    /// Ego box used for TTC (SparseDrive's ego box: 4.084 m x 1.85 m).
+    pub ego_length_m: f64,
+    pub ego_width_m: f64,
+}
+
+impl Default for PhysicsConfig {
+    fn default() -> Self {
+        Self {
+            lane_half_width_m: 2.0,
+            forecast_horizon_s: 2.0,
+            forecast_step_s: 0.5,
+            lookahead_m: 60.0,
+            ttc_max_s: 4.0,
+            ego_length_m: 4.084,
+            ego_width_m: 1.85,
+        }
+    }
+}
+
+impl PhysicsConfig {
+    pub fn check(self) -> Result<PhysicsParams, ParamError> {
+        let positive = [
+            ("lane_half_width_m", self.lane_half_width_m),
+            ("forecast_step_s", self.forecast_step_s),
+            ("lookahead_m", self.lookahead_m),
+            ("ttc_max_s", self.ttc_max_s),
+            ("ego_length_m", self.ego_length_m),
+            ("ego_width_m", self.ego_width_m),
+        ];
+        for (name, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(ParamError::NotPositive { name, value });
+            }
+        }
+        if !(self.forecast_horizon_s.is_finite() && self.forecast_horizon_s >= 0.0) {
+            return Err(ParamError::NotPositive {
+                name: "forecast_horizon_s",
+                value: self.forecast_horizon_s,
+            });
+        }
+        Ok(PhysicsParams { config: self })
+    }
+}
+
+/// Validated physics-prior parameters. Construct with
+/// [`PhysicsConfig::check`] or take [`PhysicsParams::default`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(transparent)]
+pub struct PhysicsParams {
+    config: PhysicsConfig,
+}
+
+impl Default for PhysicsParams {
+    fn default() -> Self {
+        Self {
+            config: PhysicsConfig::default(),
+        }
+    }
+}
+
+impl PhysicsParams {
+    pub fn config(&self) -> &PhysicsConfig {
+        &self.config
+    }
+}
+
+/// Class weights omega. Unknown classes get `default_weight`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ClassWeights {
+    pub vulnerable: f64,
+    pub vehicle: f64,
+    pub static_object: f64,
+    pub default_weight: f64,
+}
+
+impl Default for ClassWeights {
+    /// Vulnerable road users 1.0, vehicles 0.9, static road furniture 0.6:
+    /// a pedestrian at a given distance and overlap is the more plausible
+    /// cause of a brake, and a static object can only matter when it is
+    /// actually in the path (then TTC and overlap carry it).
+    fn default() -> Self {
+        Self {
+            vulnerable: 1.0,
+            vehicle: 0.9,
+            static_object: 0.6,
+            default_weight: 0.6,
+        }
+    }
+}
+
+impl ClassWeights {
+    /// Weight of a class by name: SpurGen's categories and the ten nuScenes
+    /// detection classes are known.
+    pub fn weight(&self, class_name: &str) -> f64 {
+        match class_name {
+            "pedestrian" | "bicycle" | "motorcycle" | "cyclist" => self.vulnerable,
+            "vehicle" | "car" | "truck" | "bus" | "trailer" | "construction_vehicle" => {
+                self.vehicle
+            }
+            "tree" | "mailbox" | "billboard" | "barrier" | "traffic_cone" => self.static_object,
+            _ => self.default_weight,
+        }
+    }
+}
+
+/// Every term of the prior for one agent, as the audit reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PhysicsTerms {
+    pub path_relevance: f64,
+    /// `None` when the agent never meets the ego (not closing).
+    pub ttc_s: Option<f64>,
+    pub urgency: f64,
+    pub class_weight: f64,
+    pub confidence: f64,
+    pub rho: f64,
+}
+
+/// The prior rho and its terms for one agent.
+pub fn prior(params: &PhysicsParams, ego: &EgoState, agent: &AgentState) -> PhysicsTerms {
+    let p = &params.config;
+    let path_relevance = path_relevance(p, agent);
+    let ttc_s = time_to_collision_s(p, ego, agent);
+    let urgency = ttc_s.map_or(0.0, |ttc| (1.0 - ttc / p.ttc_max_s).clamp(0.0, 1.0));
+    let confidence = sanitize_unit(agent.confidence);
+    let class_weight = sanitize_unit(agent.class_weight);
+    let rho = (confidence * path_relevance.max(urgency) * class_weight).clamp(0.0, 1.0);
+    PhysicsTerms {
+        path_relevance,
+        ttc_s,
+        urgency,
+        class_weight,
+        confidence,
+        rho,
+    }
+}
+
+/// NaN becomes 0 (no evidence), everything else is clipped to [0, 1]. Frame
+/// readers reject NaN before it gets here; this keeps the prior total.
+fn sanitize_unit(value: f64) -> f64 {
+    if value.is_nan() { 0.0 } else { value.clamp(0.0, 1.0) }
+}
+
+fn path_relevance(p: &PhysicsConfig, agent: &AgentState) -> f64 {
+    let (half_x, half_y) = agent.half_extents_m();
+    let ego_rear_m = -0.5 * p.ego_length_m;
+    let steps = if p.forecast_horizon_s > 0.0 {
+        (p.forecast_horizon_s / p.forecast_step_s).floor() as usize
+    } else {
+        0
+    };
+    let mut best: f64 = 0.0;
+    for k in 0..=steps {
+        let t = k as f64 * p.forecast_step_s;
+        let x = agent.x_m + agent.vx_mps * t;
+        let y = agent.y_m + agent.vy_mps * t;
+        let ahead = x + half_x >= ego_rear_m && x - half_x <= p.lookahead_m;
+        if !ahead {
+            continue;
+        }
+        let overlap = (y + half_y).min(p.lane_half_width_m) - (y - half_y).max(-p.lane_half_width_m);
+        if overlap <= 0.0 {
+            continue;
+        }
+        // Fraction of the smaller of the two widths: an agent narrower than
+        // the lane that sits wholly inside it is fully relevant.
+        let reference = (2.0 * half_y).min(2.0 * p.lane_half_width_m).max(1e-6);
+        best = best.max((overlap / reference).min(1.0));
+    }
+    if best.is_nan() { 0.0 } else { best }
+}
+
+/// First time >= 0 at which the agent's box and the ego's box overlap, both
+/// moving at constant velocity, with the boxes' extents on the ego axes.
+pub fn time_to_collision_s(p: &PhysicsConfig, ego: &EgoState, agent: &AgentState) -> Option<f64> {
+    let (half_x, half_y) = agent.half_extents_m();
+    let reach_x = half_x + 0.5 * p.ego_length_m;
+    let reach_y = half_y + 0.5 * p.ego_width_m;
+    let (x_from, x_to) = contact_interval(agent.x_m, agent.vx_mps - ego.vx_mps, reach_x)?;
+    let (y_from, y_to) = contact_interval(agent.y_m, agent.vy_mps - ego.vy_mps, reach_y)?;
+    let from = x_from.max(y_from).max(0.0);
+    let to = x_to.min(y_to);
+    (from <= to && from.is_finite()).then_some(from)
+}
+
+/// Times t at which `|position + velocity * t| <= reach`.
+fn contact_interval(position: f64, velocity: f64, reach: f64) -> Option<(f64, f64)> {
+    if velocity.abs() < 1e-9 {
+        return (position.abs() <= reach).then_some((f64::NEG_INFINITY, f64::INFINITY));
+    }
+    let a = (-reach - position) / velocity;
+    let b = (reach - position) / velocity;
+    let (from, to) = if a <= b { (a, b) } else { (b, a) };
+    (to >= 0.0).then_some((from, to))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn agent(x: f64, y: f64, vx: f64, vy: f64) -> AgentState {
+        AgentState {
+            x_m: x,
+            y_m: y,
+            length_m: 4.0,
+            width_m: 2.0,
+            yaw_rad: 0.0,
+            vx_mps: vx,
+            vy_mps: vy,
+            confidence: 0.9,
+            class_weight: 0.9,
+        }
+    }
+
+    const EGO: EgoState = EgoState { vx_mps: 10.0, vy_mps: 0.0 };
+
+    #[test]
+    fn in_path_lead_is_fully_relevant_and_ttc_is_gap_over_closing_speed() {
+        let p = PhysicsParams::default();
+        // Gap between boxes: 30 - 2 (agent half length) - 2.042 (ego half length).
+        let t = prior(&p, &EGO, &agent(30.0, 0.0, 4.0, 0.0));
+        assert!((t.path_relevance - 1.0).abs() < 1e-12);
+        let expected_ttc = (30.0 - 2.0 - 2.042) / 6.0;
+        assert!((t.ttc_s.unwrap() - expected_ttc).abs() < 1e-9);
+        // urgency clip(1 - 4.326/4) = 0; rho = 0.9 * max(1, 0) * 0.9.
+        assert!(t.urgency.abs() < 1e-12);
+        assert!((t.rho - 0.81).abs() < 1e-12);
+    }
+
+    #[test]
+    fn static_off_path_object_has_zero_prior() {
+        let p = PhysicsParams::default();
+        let t = prior(&p, &EGO, &agent(20.0, 6.0, 0.0, 0.0));
+        assert_eq!(t.path_relevance, 0.0);
+        assert_eq!(t.ttc_s, None);
+        assert_eq!(t.rho, 0.0);
+    }
+
+    #[test]
+    fn lane_edge_overlap_is_a_fraction() {
+        let p = PhysicsParams::default();
+        // Lateral extent [2.5 - 1, 2.5 + 1] against the corridor [-2, 2]:
+        // overlap 0.5 m of a 2 m wide agent.
+        let t = prior(&p, &EgoState { vx_mps: 0.0, vy_mps: 0.0 }, &agent(20.0, 2.5, 0.0, 0.0));
+        assert!((t.path_relevance - 0.25).abs() < 1e-12);
+    }
+
+    #[test]
+    fn forecast_brings_a_cut_in_into_the_corridor() {
+        let p = PhysicsParams::default();
+        // y = 4 moving at -1.5 m/s: at t = 2 s its centre is at y = 1, inside.
+        let t = prior(&p, &EGO, &agent(25.0, 4.0, 10.0, -1.5));
+        assert!((t.path_relevance - 1.0).abs() < 1e-12);
+        // Same speed as the ego longitudinally, so TTC comes from the lateral
+        // approach: |4 - 1.5 t| <= 1 + 0.925 once t >= 1.383 s, but x never
+        // closes (25 > reach) so they never meet.
+        assert_eq!(t.ttc_s, None);
+    }
+
+    #[test]
+    fn urgency_follows_ttc() {
+        let p = PhysicsParams::default();
+        // Static object in path 14.042 m + 2 m ahead: gap 10 m at 10 m/s => TTC 1 s.
+        let t = prior(&p, &EGO, &agent(14.042, 0.0, 0.0, 0.0));
+        assert!((t.ttc_s.unwrap() - 1.0).abs() < 1e-9);
+        assert!((t.urgency - 0.75).abs() < 1e-9);
+    }
+
+    #[test]
+    fn class_weights_up_weight_vulnerable_users() {
+        let w = ClassWeights::default();
+        assert!(w.weight("pedestrian") > w.weight("car"));
+        assert!(w.weight("car") > w.weight("mailbox"));
+        assert_eq!(w.weight("unheard-of"), w.default_weight);
+    }
+
+    #[test]
+    fn invalid_physics_config_is_rejected_with_its_name() {
+        let bad = PhysicsConfig { lane_half_width_m: f64::NAN, ..PhysicsConfig::default() };
+        let err = bad.check().unwrap_err();
+        assert!(err.to_string().contains("lane_half_width_m"));
+    }
+}

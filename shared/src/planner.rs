@@ -1,0 +1,156 @@
+//! The one interface the audit needs from a planner: plan a scene under a
+//! batch of removal masks, in one call.
+//!
+//! Row `r` of a [`RemovalBatch`] says which agents are removed
+//! (`removed[r * n + i]`) and how (`fills[r]`): dropped from the scene
+//! (key-padding masked), or replaced by one of the batch's substitute queries
+//! (the zero query, the mean query, or a context prototype). A planner that
+//! runs a neural head turns the whole batch into one forward pass; the mock
+//! planners share their per-agent work across rows.
+
+use thiserror::Error;
+
+/// How the removed agents of a row are removed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fill {
+    /// The agent is dropped (masked out of attention).
+    Drop,
+    /// The agent's query is replaced by `substitutes[k]`.
+    Substitute(usize),
+}
+
+/// A batch of removal rows over one scene with `n_agents` agents.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RemovalBatch {
+    n_agents: usize,
+    removed: Vec<bool>,
+    fills: Vec<Fill>,
+    substitutes: Vec<Vec<f64>>,
+}
+
+impl RemovalBatch {
+    pub fn new(n_agents: usize) -> Self {
+        Self {
+            n_agents,
+            removed: Vec::new(),
+            fills: Vec::new(),
+            substitutes: Vec::new(),
+        }
+    }
+
+    /// A batch with the full scene in row 0 and one row per ablated agent.
+    pub fn ablation(n_agents: usize) -> Self {
+        let mut batch = Self::new(n_agents);
+        batch.push_row(&vec![false; n_agents], Fill::Drop);
+        for i in 0..n_agents {
+            batch.push_with(Fill::Drop, |j| j == i);
+        }
+        batch
+    }
+
+    /// Registers a substitute query and returns its index for [`Fill::Substitute`].
+    pub fn add_substitute(&mut self, query: Vec<f64>) -> usize {
+        self.substitutes.push(query);
+        self.substitutes.len() - 1
+    }
+
+    /// Appends a row; `removed` must have one entry per agent.
+    pub fn push_row(&mut self, removed: &[bool], fill: Fill) {
+        assert_eq!(removed.len(), self.n_agents, "removal row length must equal the agent count");
+        self.removed.extend_from_slice(removed);
+        self.fills.push(fill);
+    }
+
+    /// Appends a row whose removed set is given by a predicate on the index.
+    pub fn push_with(&mut self, fill: Fill, removed: impl Fn(usize) -> bool) {
+        self.removed.extend((0..self.n_agents).map(removed));
+        self.fills.push(fill);
+    }
+
+    pub fn n_agents(&self) -> usize {
+        self.n_agents
+    }
+
+    pub fn rows(&self) -> usize {
+        self.fills.len()
+    }
+
+    pub fn removed(&self, row: usize) -> &[bool] {
+        &self.removed[row * self.n_agents..(row + 1) * self.n_agents]
+    }
+
+    pub fn fill(&self, row: usize) -> Fill {
+        self.fills[row]
+    }
+
+    pub fn substitute(&self, index: usize) -> Option<&[f64]> {
+        self.substitutes.get(index).map(Vec::as_slice)
+    }
+}
+
+/// Plans for every row of a batch: `rows x horizon` waypoints, cumulative, in
+/// metres in the ego frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanBatch {
+    horizon: usize,
+    points: Vec<[f64; 2]>,
+}
+
+impl PlanBatch {
+    pub fn new(horizon: usize, points: Vec<[f64; 2]>) -> Result<Self, PlanError> {
+        if horizon == 0 || points.len() % horizon != 0 {
+            return Err(PlanError::Shape {
+                horizon,
+                points: points.len(),
+            });
+        }
+        if points.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(PlanError::NonFinite);
+        }
+        Ok(Self { horizon, points })
+    }
+
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    pub fn rows(&self) -> usize {
+        self.points.len() / self.horizon
+    }
+
+    pub fn plan(&self, row: usize) -> &[[f64; 2]] {
+        &self.points[row * self.horizon..(row + 1) * self.horizon]
+    }
+}
+
+#[derive(Debug, Error, PartialEq)]
+pub enum PlanError {
+    #[error("planner returned {points} waypoints, not a multiple of the horizon {horizon}")]
+    Shape { horizon: usize, points: usize },
+    #[error("planner returned a non-finite waypoint")]
+    NonFinite,
+    #[error("batch has {got} rows but the planner returned {expected}")]
+    RowCount { expected: usize, got: usize },
+    #[error("substitute query {index} is missing from the batch")]
+    MissingSubstitute { index: usize },
+    #[error("planner failed: {0}")]
+    Backend(String),
+}
+
+/// A frozen planner, seen only through forward passes.
+pub trait Planner {
+    type Scene;
+
+    /// Number of waypoints per plan.
+    fn horizon(&self) -> usize;
+
+    /// Length of one agent query vector as the planner encodes it.
+    fn query_dim(&self) -> usize;
+
+    /// Appends the scene's agent queries (row-major, `n_agents x query_dim`)
+    /// to `out`: the space in which mean and prototype removal substitute.
+    fn queries(&self, scene: &Self::Scene, out: &mut Vec<f64>);
+
+    /// Plans the scene once per row of `batch`.
+    fn plan_batch(&self, scene: &Self::Scene, batch: &RemovalBatch) -> Result<PlanBatch, PlanError>;
+}

@@ -1,0 +1,157 @@
+//! The counterfactual probes of paper Sec. IV-B, run on SpurGen where ground
+//! truth exists, for a frozen planner with one flagging module in front of
+//! it. Every probe measures the *complete pipeline* (flag, mask, plan):
+//!
+//! - **CSI-rho** `= 1 - E d(a_dag, a_dag without {rho < rho_lo})`: the naive
+//!   probe, degenerate for any module that masks by rho (physics-only scores
+//!   exactly 1 because the probe's second deletion is a no-op).
+//! - **CSI-gt** `= 1 - E d(a_dag, a_dag without G)`, G the objects that are
+//!   static and laterally clear of the corridor by the margin (read off the
+//!   generator, sharing no factor with rho).
+//! - **CSI-ins** `= 1 - E d(a_dag, a_dag_plus)`: one further irrelevant object
+//!   is inserted, the whole pipeline (audit included) runs again on the
+//!   augmented scene, and the two final plans are compared.
+//! - **CRI** `= E 1{<a_ca - a, Delta*> > 0}`: the in-path agent brakes; the
+//!   plan must lose progress (Delta* points backwards along x).
+//! - **CCS** `= 1 - E d(a, a_ds)` under a day-to-night style shift.
+//!
+//! `d` is [`crate::metrics::plan_distance`].
+
+use serde::Serialize;
+
+use crate::audit::{AuditParams, FrameAudit};
+use crate::metrics::{FlagCounts, plan_distance};
+use crate::planner::{PlanError, Planner, RemovalBatch};
+use crate::spurgen::{MockPlanner, Role, SpurScene, with_braking_lead, with_style_shift};
+use crate::tcm::{Masking, merged_plan};
+
+/// An audited scene set: scenes, their audits, and the masking they share.
+#[derive(Debug, Clone)]
+pub struct AuditedSet {
+    pub scenes: Vec<SpurScene>,
+    pub frames: Vec<FrameAudit>,
+}
+
+/// Sums of every probe over the scenes of one set.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ProbeTotals {
+    pub scenes: usize,
+    pub agents: usize,
+    pub masked: usize,
+    pub flags: FlagCounts,
+    pub csi_rho: f64,
+    pub csi_gt: f64,
+    pub csi_ins: f64,
+    pub cri: f64,
+    pub ccs: f64,
+    /// Inserted objects flagged by the module on the augmented scenes.
+    pub inserted_flagged: usize,
+}
+
+/// Probe results of one module on one set, as means.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct ProbeScores {
+    pub flag_f1: f64,
+    pub precision: f64,
+    pub recall: f64,
+    pub csi_rho: f64,
+    pub csi_gt: f64,
+    pub csi_ins: f64,
+    pub cri: f64,
+    pub ccs: f64,
+    pub masked_pct: f64,
+    pub inserted_flag_rate: f64,
+}
+
+impl ProbeTotals {
+    pub fn scores(&self) -> ProbeScores {
+        let n = self.scenes.max(1) as f64;
+        let flag = self.flags.score();
+        ProbeScores {
+            flag_f1: flag.f1,
+            precision: flag.precision,
+            recall: flag.recall,
+            csi_rho: 1.0 - self.csi_rho / n,
+            csi_gt: 1.0 - self.csi_gt / n,
+            csi_ins: 1.0 - self.csi_ins / n,
+            cri: self.cri / n,
+            ccs: 1.0 - self.ccs / n,
+            masked_pct: 100.0 * self.masked as f64 / self.agents.max(1) as f64,
+            inserted_flag_rate: self.inserted_flagged as f64 / n,
+        }
+    }
+}
+
+/// Runs every probe for one module whose flags on the original and the
+/// augmented scenes are given.
+#[allow(clippy::too_many_arguments)] // the probe needs both sets and both flag sets
+pub fn probe_module(
+    planner: &MockPlanner,
+    set: &AuditedSet,
+    augmented: &AuditedSet,
+    flags: &[Vec<bool>],
+    augmented_flags: &[Vec<bool>],
+    params: &AuditParams,
+    masking: &Masking<'_>,
+    seed: u64,
+) -> Result<ProbeTotals, PlanError> {
+    let mut t = ProbeTotals::default();
+    for (i, scene) in set.scenes.iter().enumerate() {
+        let frame = &set.frames[i];
+        let mask = &flags[i];
+        let n = scene.perceived.len();
+        t.scenes += 1;
+        t.agents += n;
+        t.masked += mask.iter().filter(|&&m| m).count();
+        for (&flagged, truth) in mask.iter().zip(&scene.truth) {
+            t.flags.add(flagged, truth.role == Role::Spurious);
+        }
+
+        // One call: the masked plan, and the masked plan under the CSI-rho
+        // and CSI-gt deletions.
+        let mut batch = RemovalBatch::new(n);
+        let reg = masking.register(&mut batch);
+        let with_rho: Vec<bool> = (0..n).map(|j| mask[j] || frame.agents[j].physics.rho < params.rho_lo()).collect();
+        let with_gt: Vec<bool> = (0..n).map(|j| mask[j] || scene.truth[j].gt_irrelevant).collect();
+        let span_tcm = masking.push(&mut batch, &reg, mask);
+        let span_rho = masking.push(&mut batch, &reg, &with_rho);
+        let span_gt = masking.push(&mut batch, &reg, &with_gt);
+        let plans = planner.plan_batch(scene, &batch)?;
+        let plan = merged_plan(&plans, span_tcm);
+        t.csi_rho += plan_distance(&plan, &merged_plan(&plans, span_rho));
+        t.csi_gt += plan_distance(&plan, &merged_plan(&plans, span_gt));
+
+        t.cri += f64::from(u8::from(responds_to_braking_lead(planner, scene, mask, masking, &plan)?));
+        t.ccs += plan_distance(&plan, &masked_plan(planner, &with_style_shift(scene, seed), mask, masking)?);
+
+        let plus = &augmented.scenes[i];
+        let plus_mask = &augmented_flags[i];
+        if plus_mask.last().copied().unwrap_or(false) {
+            t.inserted_flagged += 1;
+        }
+        t.csi_ins += plan_distance(&plan, &masked_plan(planner, plus, plus_mask, masking)?);
+    }
+    Ok(t)
+}
+
+/// The plan of `scene` with `mask` suppressed, in one call.
+pub fn masked_plan(planner: &MockPlanner, scene: &SpurScene, mask: &[bool], masking: &Masking<'_>) -> Result<Vec<[f64; 2]>, PlanError> {
+    let mut batch = RemovalBatch::new(scene.perceived.len());
+    let reg = masking.register(&mut batch);
+    let span = masking.push(&mut batch, &reg, mask);
+    Ok(merged_plan(&planner.plan_batch(scene, &batch)?, span))
+}
+
+fn responds_to_braking_lead(
+    planner: &MockPlanner,
+    scene: &SpurScene,
+    mask: &[bool],
+    masking: &Masking<'_>,
+    plan: &[[f64; 2]],
+) -> Result<bool, PlanError> {
+    let Some(lead) = scene.in_path_agent() else { return Ok(false) };
+    let perturbed = masked_plan(planner, &with_braking_lead(scene, lead), mask, masking)?;
+    // <a_ca - a, Delta*> with Delta* = -x at every step.
+    let lost_progress: f64 = plan.iter().zip(&perturbed).map(|(a, b)| a[0] - b[0]).sum();
+    Ok(lost_progress > 1e-9)
+}

@@ -1,0 +1,228 @@
+//! Test-time causal masking (paper Eq. 10): suppress the flagged set and
+//! re-plan, `a_dagger = f_without_F(Q, e)`, with one of three removal
+//! operators:
+//! - `null`: the flagged queries are dropped (key padding);
+//! - `zero`: replaced by the zero query (a feature-zeroing ablation, which is
+//!   not removal: biases and embeddings still act);
+//! - `mean`: replaced by the mean query of the audited set;
+//! - `prototype`: the backdoor-style variant, the plan averaged over a
+//!   dictionary of context prototypes `{p_c}` substituted for the flagged
+//!   queries, `a_dagger = 1/|C| sum_c f(Q | q_F <- p_c, e)`. The dictionary is
+//!   k-means over the audited set's queries (k-means++ seeded, Lloyd
+//!   iterations), so it is deterministic per seed.
+
+use rand::Rng;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::planner::{Fill, PlanBatch, RemovalBatch};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RemovalOperator {
+    Null,
+    Zero,
+    Mean,
+    Prototype,
+}
+
+impl RemovalOperator {
+    pub const ALL: [RemovalOperator; 4] = [Self::Null, Self::Zero, Self::Mean, Self::Prototype];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Null => "null",
+            Self::Zero => "zero",
+            Self::Mean => "mean",
+            Self::Prototype => "prototype",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|o| o.name() == name)
+    }
+}
+
+/// The substitute queries the non-null operators need, fitted once per
+/// audited set.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Substitutes {
+    pub dim: usize,
+    pub mean: Vec<f64>,
+    pub prototypes: Vec<Vec<f64>>,
+}
+
+impl Substitutes {
+    /// Fits the mean query and a `k`-prototype dictionary to `queries`
+    /// (row-major, `dim` wide).
+    pub fn fit(queries: &[f64], dim: usize, k: usize, seed: u64) -> Self {
+        let n = if dim == 0 { 0 } else { queries.len() / dim };
+        let mut mean = vec![0.0; dim];
+        for row in queries.chunks_exact(dim.max(1)).take(n) {
+            for (m, v) in mean.iter_mut().zip(row) {
+                *m += v;
+            }
+        }
+        if n > 0 {
+            for m in &mut mean {
+                *m /= n as f64;
+            }
+        }
+        let prototypes = if n == 0 { vec![mean.clone()] } else { kmeans(queries, dim, k.clamp(1, n), seed) };
+        Self { dim, mean, prototypes }
+    }
+}
+
+fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
+fn kmeans(queries: &[f64], dim: usize, k: usize, seed: u64) -> Vec<Vec<f64>> {
+    let rows: Vec<&[f64]> = queries.chunks_exact(dim).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    // k-means++ initialisation.
+    let mut centres: Vec<Vec<f64>> = vec![rows[rng.random_range(0..rows.len())].to_vec()];
+    let mut nearest: Vec<f64> = rows.iter().map(|r| sq_dist(r, &centres[0])).collect();
+    while centres.len() < k {
+        let total: f64 = nearest.iter().sum();
+        let pick = if total > 0.0 {
+            let mut target = rng.random::<f64>() * total;
+            let mut chosen = rows.len() - 1;
+            for (i, d) in nearest.iter().enumerate() {
+                if target < *d {
+                    chosen = i;
+                    break;
+                }
+                target -= d;
+            }
+            chosen
+        } else {
+            rng.random_range(0..rows.len())
+        };
+        centres.push(rows[pick].to_vec());
+        for (d, r) in nearest.iter_mut().zip(&rows) {
+            *d = d.min(sq_dist(r, &centres[centres.len() - 1]));
+        }
+    }
+    let mut assignment = vec![0usize; rows.len()];
+    for _ in 0..25 {
+        let mut changed = false;
+        for (a, r) in assignment.iter_mut().zip(&rows) {
+            let best = (0..k).min_by(|&i, &j| sq_dist(r, &centres[i]).total_cmp(&sq_dist(r, &centres[j]))).unwrap_or(0);
+            changed |= *a != best;
+            *a = best;
+        }
+        let mut sums = vec![vec![0.0; dim]; k];
+        let mut counts = vec![0usize; k];
+        for (a, r) in assignment.iter().zip(&rows) {
+            counts[*a] += 1;
+            for (s, v) in sums[*a].iter_mut().zip(r.iter()) {
+                *s += v;
+            }
+        }
+        for c in 0..k {
+            if counts[c] > 0 {
+                centres[c] = sums[c].iter().map(|s| s / counts[c] as f64).collect();
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    centres
+}
+
+/// The rows one masked plan occupies in a batch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RowSpan {
+    pub start: usize,
+    pub len: usize,
+}
+
+/// Adds masked-plan rows to batches with a fixed operator.
+#[derive(Debug, Clone)]
+pub struct Masking<'a> {
+    pub operator: RemovalOperator,
+    pub substitutes: &'a Substitutes,
+}
+
+/// Substitute indices registered in one batch.
+#[derive(Debug, Clone)]
+pub struct Registered {
+    indices: Vec<usize>,
+}
+
+impl Masking<'_> {
+    /// Registers the operator's substitutes in `batch` (once per batch).
+    pub fn register(&self, batch: &mut RemovalBatch) -> Registered {
+        let indices = match self.operator {
+            RemovalOperator::Null => Vec::new(),
+            RemovalOperator::Zero => vec![batch.add_substitute(vec![0.0; self.substitutes.dim])],
+            RemovalOperator::Mean => vec![batch.add_substitute(self.substitutes.mean.clone())],
+            RemovalOperator::Prototype => self.substitutes.prototypes.iter().map(|p| batch.add_substitute(p.clone())).collect(),
+        };
+        Registered { indices }
+    }
+
+    /// Appends the rows that plan the scene with `removed` suppressed.
+    pub fn push(&self, batch: &mut RemovalBatch, registered: &Registered, removed: &[bool]) -> RowSpan {
+        let start = batch.rows();
+        if registered.indices.is_empty() || !removed.iter().any(|&r| r) {
+            // Nothing removed: every operator gives the full-scene plan.
+            let fill = registered.indices.first().map_or(Fill::Drop, |&k| Fill::Substitute(k));
+            batch.push_row(removed, fill);
+            return RowSpan { start, len: 1 };
+        }
+        for &k in &registered.indices {
+            batch.push_row(removed, Fill::Substitute(k));
+        }
+        RowSpan { start, len: registered.indices.len() }
+    }
+}
+
+/// The plan a span stands for: its single row, or the average over the
+/// prototype rows.
+pub fn merged_plan(plans: &PlanBatch, span: RowSpan) -> Vec<[f64; 2]> {
+    let mut out = vec![[0.0, 0.0]; plans.horizon()];
+    for row in span.start..span.start + span.len {
+        for (o, p) in out.iter_mut().zip(plans.plan(row)) {
+            o[0] += p[0];
+            o[1] += p[1];
+        }
+    }
+    let n = span.len.max(1) as f64;
+    for o in &mut out {
+        o[0] /= n;
+        o[1] /= n;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_and_prototypes_of_two_clusters() {
+        let q = [0.0, 0.0, 0.2, 0.0, 10.0, 10.0, 10.2, 10.0];
+        let s = Substitutes::fit(&q, 2, 2, 1);
+        assert!((s.mean[0] - 5.1).abs() < 1e-12 && (s.mean[1] - 5.0).abs() < 1e-12);
+        let mut protos = s.prototypes.clone();
+        protos.sort_by(|a, b| a[0].total_cmp(&b[0]));
+        assert!((protos[0][0] - 0.1).abs() < 1e-12 && (protos[1][0] - 10.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn prototype_masking_spans_one_row_per_prototype() {
+        let s = Substitutes { dim: 1, mean: vec![0.0], prototypes: vec![vec![1.0], vec![2.0], vec![3.0]] };
+        let m = Masking { operator: RemovalOperator::Prototype, substitutes: &s };
+        let mut batch = RemovalBatch::new(2);
+        let reg = m.register(&mut batch);
+        assert_eq!(m.push(&mut batch, &reg, &[true, false]).len, 3);
+        assert_eq!(m.push(&mut batch, &reg, &[false, false]).len, 1);
+        assert_eq!(batch.rows(), 4);
+        let plans = PlanBatch::new(1, vec![[1.0, 0.0], [2.0, 0.0], [6.0, 0.0], [9.0, 9.0]]).unwrap();
+        assert_eq!(merged_plan(&plans, RowSpan { start: 0, len: 3 }), vec![[3.0, 0.0]]);
+    }
+}
