@@ -1,1 +1,266 @@
+//! End-to-end tests that drive the built `cadet` binary.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test that cannot set up should fail loudly
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn cadet(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cadet")).args(args).output().expect("run cadet")
+}
+
+fn bench_json(args: &[&str]) -> Value {
+    let mut all = vec!["bench", "--format", "json", "--quiet"];
+    all.extend_from_slice(args);
+    let out = cadet(&all);
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).expect("stdout is one JSON object")
+}
+
+fn without_timing(mut v: Value) -> Value {
+    v.as_object_mut().unwrap().remove("timing");
+    v
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("cadet-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+#[test]
+fn json_has_every_fixed_key() {
+    let v = bench_json(&["--seeds", "1", "--scenes", "60"]);
+    for path in [
+        "/composition/scenes",
+        "/composition/environments/sunny",
+        "/composition/environments/rain",
+        "/composition/environments/night",
+        "/composition/categories/0/name",
+        "/composition/categories/0/role",
+        "/composition/categories/0/count",
+        "/composition/categories/0/mean_rho",
+        "/composition/categories/0/mean_influence",
+        "/controlled/methods/0/name",
+        "/controlled/methods/0/clean/precision",
+        "/controlled/methods/0/clean/recall",
+        "/controlled/methods/0/clean/f1",
+        "/controlled/methods/0/noise_f1/0.5",
+        "/controlled/methods/0/noise_f1/1.0",
+        "/controlled/methods/0/noise_f1/1.5",
+        "/probe/modules/0/csi_rho",
+        "/probe/modules/0/csi_gt",
+        "/probe/modules/0/csi_ins",
+        "/probe/modules/0/masked_pct",
+        "/matrix/planners/0/name",
+        "/matrix/planners/0/modules/1/flag_f1",
+        "/matrix/planners/0/modules/0/csi_ins",
+        "/matrix/planners/0/modules/0/csi_rho",
+        "/matrix/planners/0/modules/0/cri",
+        "/matrix/planners/0/modules/0/ccs",
+        "/matrix/planners/0/modules/0/masked_pct",
+        "/ablation/configs/0/recall_global",
+        "/ablation/configs/0/recall_local",
+        "/sensitivity/theta/0/value",
+        "/sensitivity/rho_hi/0/f1",
+        "/sensitivity/lambda/0/f1",
+        "/tcm/csi_ins_base",
+        "/tcm/csi_ins_tcm",
+        "/tcm/inserted_flag_rate",
+        "/tcm/largest_correction/base_m",
+        "/tcm/largest_correction/tcm_m",
+        "/timing/agents_audited",
+        "/timing/audit_ns_per_agent",
+        "/timing/total_s",
+    ] {
+        assert!(v.pointer(path).is_some(), "missing {path}");
+    }
+    let names = |p: &str, key: &str| -> Vec<String> {
+        v.pointer(p).unwrap().as_array().unwrap().iter().map(|r| r[key].as_str().unwrap().to_string()).collect()
+    };
+    assert_eq!(names("/matrix/planners", "name"), ["weak", "default", "strong", "causal-heavy"]);
+    assert_eq!(
+        names("/matrix/planners/0/modules", "name"),
+        ["none", "random-k", "confidence-k", "influence-only", "physics-only", "invariance-only", "pcr"]
+    );
+    assert_eq!(names("/ablation/configs", "name"), ["influence-only", "influence+physics", "pcr"]);
+    assert_eq!(names("/composition/categories", "name"), ["vehicle", "pedestrian", "tree", "mailbox", "billboard"]);
+    assert!(v.pointer("/matrix/planners/0/modules/0/flag_f1").unwrap().is_null(), "no module has no flag F1");
+}
+
+#[test]
+fn same_seed_same_report_and_other_seed_base_differs() {
+    let a = without_timing(bench_json(&["--seeds", "2", "--scenes", "45"]));
+    let b = without_timing(bench_json(&["--seeds", "2", "--scenes", "45"]));
+    assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&b).unwrap());
+    let c = without_timing(bench_json(&["--seeds", "2", "--scenes", "45", "--seed-base", "1000"]));
+    assert_ne!(a["controlled"], c["controlled"]);
+}
+
+#[test]
+fn bad_flags_exit_2_with_a_clear_message() {
+    for (args, needle) in [
+        (vec!["bench", "--seeds", "0"], "seeds"),
+        (vec!["bench", "--theta", "1.5"], "theta"),
+        (vec!["bench", "--theta", "NaN"], "theta"),
+        (vec!["bench", "--rho-lo", "0.7", "--rho-hi", "0.6"], "rho_lo"),
+        (vec!["bench", "--lambda", "-1"], "lambda"),
+        (vec!["bench", "--scenes", "2"], "scenes"),
+        (vec!["bench", "--seeds", "many"], "seeds"),
+        (vec!["bench", "--format", "yaml"], "format"),
+    ] {
+        let out = cadet(&args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(needle), "{args:?}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+    }
+}
+
+#[test]
+fn out_dir_gets_tables_csv_json_and_figures() {
+    let dir = temp_dir("out");
+    let out = cadet(&["bench", "--seeds", "1", "--scenes", "60", "--quiet", "--out", dir.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let markdown = String::from_utf8(out.stdout).unwrap();
+    assert!(markdown.contains("Table II") && markdown.contains("| pcr |"));
+    for f in [
+        "tables.md",
+        "bench.json",
+        "composition.csv",
+        "controlled.csv",
+        "probe.csv",
+        "matrix.csv",
+        "ablation.csv",
+        "sensitivity.csv",
+        "tcm.csv",
+    ] {
+        assert!(dir.join(f).is_file(), "missing {f}");
+    }
+    let svgs: Vec<_> =
+        std::fs::read_dir(&dir).unwrap().filter_map(Result::ok).filter(|e| e.path().extension().is_some_and(|x| x == "svg")).collect();
+    assert!(svgs.len() >= 5, "expected the figures, got {}", svgs.len());
+    let json: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("bench.json")).unwrap()).unwrap();
+    assert!(json.pointer("/controlled/methods").is_some());
+    let csv = std::fs::read_to_string(dir.join("controlled.csv")).unwrap();
+    assert!(csv.lines().next().unwrap().starts_with("method,p,p_sd,r,r_sd,f1,f1_sd"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn out_path_that_is_a_file_is_refused() {
+    let file = std::env::temp_dir().join(format!("cadet-cli-file-{}", std::process::id()));
+    std::fs::write(&file, "keep me").unwrap();
+    let out = cadet(&["bench", "--seeds", "1", "--scenes", "30", "--out", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me", "nothing already stored is lost");
+    std::fs::remove_file(&file).ok();
+}
+
+#[test]
+fn help_teaches_the_flags() {
+    let out = cadet(&["bench", "--help"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    for flag in ["--seeds", "--seed-base", "--scenes", "--theta", "--rho-lo", "--rho-hi", "--lambda", "--format", "--out", "Examples"] {
+        assert!(text.contains(flag), "help lacks {flag}");
+    }
+}
+
+/// The paper's claims that issue 2 asks the default bench to show (5 seeds x
+/// 400 scenes), checked for two seed bases.
+mod claims {
+    use super::bench_json;
+    use serde_json::Value;
+
+    fn f(v: &Value, path: &str) -> f64 {
+        v.pointer(path).and_then(Value::as_f64).unwrap_or_else(|| panic!("no number at {path}"))
+    }
+
+    fn by_name<'a>(list: &'a Value, name: &str) -> &'a Value {
+        list.as_array().unwrap().iter().find(|r| r["name"] == name).unwrap_or_else(|| panic!("no row {name}"))
+    }
+
+    fn check(seed_base: &str) {
+        let v = bench_json(&["--seed-base", seed_base]);
+        let cats = &v["composition"]["categories"];
+        for (name, paper) in [("vehicle", 402.0), ("pedestrian", 153.0), ("tree", 851.0), ("mailbox", 204.0), ("billboard", 171.0)] {
+            let count = f(by_name(cats, name), "/count");
+            assert!((count - paper).abs() <= 0.15 * paper, "{name} count {count} vs paper {paper}");
+        }
+        for name in ["vehicle", "pedestrian"] {
+            assert!(f(by_name(cats, name), "/mean_rho") >= 0.6, "{name} rho");
+        }
+        for name in ["tree", "mailbox", "billboard"] {
+            assert!(f(by_name(cats, name), "/mean_rho") <= 0.1, "{name} rho");
+        }
+        let infl = |n: &str| f(by_name(cats, n), "/mean_influence");
+        for other in ["vehicle", "pedestrian", "tree", "billboard"] {
+            assert!(infl("mailbox") > infl(other), "mailbox influence must be the highest (vs {other})");
+        }
+        assert!(infl("tree") < infl("billboard") && infl("billboard") < infl("vehicle").min(infl("pedestrian")));
+
+        let methods = &v["controlled"]["methods"];
+        let pcr = by_name(methods, "pcr");
+        assert!(f(pcr, "/clean/f1") >= 0.88);
+        for level in ["0.5", "1.0", "1.5"] {
+            let pcr_f1 = pcr["noise_f1"][level].as_f64().unwrap();
+            assert!(pcr_f1 >= 0.85, "PCR F1 at noise {level}: {pcr_f1}");
+            for m in methods.as_array().unwrap().iter().filter(|m| m["name"] != "pcr") {
+                assert!(m["noise_f1"][level].as_f64().unwrap() < pcr_f1, "{} beats PCR at {level}", m["name"]);
+                assert!(f(m, "/clean/f1") < f(pcr, "/clean/f1"));
+            }
+        }
+        let occ = by_name(methods, "influence-only");
+        assert!(f(occ, "/clean/precision") <= 0.45 && f(occ, "/clean/recall") >= 0.85);
+        let phys = by_name(methods, "physics-only");
+        assert!(f(phys, "/clean/precision") <= 0.25 && f(phys, "/clean/recall") >= 0.85);
+        assert!(f(by_name(methods, "invariance-only"), "/clean/f1") <= 0.30);
+
+        let probe = &v["probe"]["modules"];
+        assert!(f(by_name(probe, "pcr"), "/csi_ins") >= 0.95 && f(by_name(probe, "pcr"), "/masked_pct") <= 15.0);
+        assert!(f(by_name(probe, "none"), "/csi_ins") <= 0.88);
+        assert!(f(by_name(probe, "physics-only"), "/masked_pct") >= 55.0);
+
+        for planner in v["matrix"]["planners"].as_array().unwrap() {
+            let m = &planner["modules"];
+            assert_eq!(f(by_name(m, "physics-only"), "/csi_rho"), 1.0, "degenerate CSI-rho on {}", planner["name"]);
+            let pcr_f1 = f(by_name(m, "pcr"), "/flag_f1");
+            for row in m.as_array().unwrap().iter().filter(|r| r["name"] != "pcr" && r["name"] != "none") {
+                assert!(pcr_f1 >= 1.5 * row["flag_f1"].as_f64().unwrap(), "PCR not 1.5x {} on {}", row["name"], planner["name"]);
+            }
+            assert!(f(by_name(m, "pcr"), "/cri") >= f(by_name(m, "none"), "/cri") - 0.03);
+            assert!(f(by_name(m, "influence-only"), "/cri") <= 0.35, "occlusion CRI on {}", planner["name"]);
+            assert!(f(by_name(m, "invariance-only"), "/cri") <= 0.35, "invariance CRI on {}", planner["name"]);
+            for row in m.as_array().unwrap() {
+                assert!(f(row, "/ccs") >= 0.99);
+            }
+        }
+
+        let abl = &v["ablation"]["configs"];
+        let (io, ip, full) = (by_name(abl, "influence-only"), by_name(abl, "influence+physics"), by_name(abl, "pcr"));
+        assert!(f(io, "/recall") > f(ip, "/recall").max(f(full, "/recall")));
+        assert!(f(ip, "/precision") > f(io, "/precision").max(f(full, "/precision")));
+        assert!(f(ip, "/recall_local") <= 0.3);
+        assert!(f(full, "/f1") >= 0.85 && f(full, "/f1") > f(io, "/f1").max(f(ip, "/f1")) && f(full, "/recall_local") >= 0.6);
+
+        let theta = v["sensitivity"]["theta"].as_array().unwrap();
+        let at = |x: f64| theta.iter().find(|p| (p["value"].as_f64().unwrap() - x).abs() < 1e-9).unwrap()["f1"].as_f64().unwrap();
+        assert!(at(0.3) >= at(0.7));
+        let rho_hi: Vec<f64> = v["sensitivity"]["rho_hi"].as_array().unwrap().iter().map(|p| p["f1"].as_f64().unwrap()).collect();
+        assert!(rho_hi.iter().copied().fold(f64::MIN, f64::max) - rho_hi.iter().copied().fold(f64::MAX, f64::min) <= 0.05);
+
+        assert!(f(&v, "/tcm/csi_ins_tcm") - f(&v, "/tcm/csi_ins_base") >= 0.10);
+    }
+
+    #[test]
+    fn hold_for_seed_base_0() {
+        check("0");
+    }
+
+    #[test]
+    fn hold_for_seed_base_1000() {
+        check("1000");
+    }
+}

@@ -1,6 +1,34 @@
-use cadet_core::experiments::{BenchConfig, aggregate, run_seed};
-fn main() {
-    let cfg = BenchConfig::new(5, std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(0), 400, cadet_core::AuditParams::default(), cadet_core::tcm::RemovalOperator::Null).unwrap();
-    let outs: Vec<_> = cfg.seed_list().iter().map(|&s| run_seed(&cfg, s).unwrap()).collect();
-    println!("{}", serde_json::to_string_pretty(&aggregate(&cfg, &outs)).unwrap());
+//! `cadet`: glue around `cadet-core`. Parses flags into validated settings,
+//! runs the work, prints or writes the results. The method lives in the core.
+
+mod bench;
+mod cli;
+mod figures;
+mod report;
+
+use std::process::ExitCode;
+
+use clap::Parser;
+
+fn main() -> ExitCode {
+    let args = cli::Cli::parse();
+    match args.command {
+        cli::Command::Bench(flags) => match flags.settings() {
+            Ok(settings) => exit_with(bench::run(&settings)),
+            Err(err) => {
+                eprintln!("cadet bench: {err:#}");
+                ExitCode::from(2)
+            }
+        },
+    }
+}
+
+fn exit_with(result: anyhow::Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("cadet: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
 }

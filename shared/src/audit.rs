@@ -99,6 +99,7 @@ impl AuditParams {
     pub fn with_theta(self, theta: f64) -> Result<Self, ParamError> {
         Self::new(theta, self.rho_lo, self.rho_hi, self.lambda)
     }
+    /// With a new rho_hi; rho_lo is lowered to rho_hi if it would exceed it.
     pub fn with_rho_hi(self, rho_hi: f64) -> Result<Self, ParamError> {
         Self::new(self.theta, self.rho_lo.min(rho_hi), rho_hi, self.lambda)
     }
@@ -283,6 +284,124 @@ mod tests {
         assert_eq!(pcr_score(&p, 1.0, 0.6, 1.0), (0.0, true));
         // Clip at 1.
         assert_eq!(pcr_score(&p, 1.0, 0.0, 1.0).0, 1.0);
+    }
+
+    /// A linear test planner: agent i pulls the last waypoint back by
+    /// `pull[i]` metres; the plan is `[[10, 0], [20 - sum of kept pulls, 0]]`.
+    struct Pulls {
+        pull: Vec<f64>,
+    }
+
+    struct Frame {
+        agents: Vec<crate::scene::AgentState>,
+    }
+
+    impl AuditScene for Frame {
+        fn ego(&self) -> crate::scene::EgoState {
+            crate::scene::EgoState { vx_mps: 10.0, vy_mps: 0.0 }
+        }
+        fn agents(&self) -> &[crate::scene::AgentState] {
+            &self.agents
+        }
+        fn environment(&self) -> usize {
+            1
+        }
+        fn agent_group(&self, index: usize) -> usize {
+            index % 2
+        }
+    }
+
+    impl Planner for Pulls {
+        type Scene = Frame;
+        fn horizon(&self) -> usize {
+            2
+        }
+        fn query_dim(&self) -> usize {
+            1
+        }
+        fn queries(&self, _: &Frame, out: &mut Vec<f64>) {
+            out.extend(&self.pull);
+        }
+        fn plan_batch(&self, _: &Frame, batch: &RemovalBatch) -> Result<crate::planner::PlanBatch, PlanError> {
+            let mut points = Vec::new();
+            for row in 0..batch.rows() {
+                let kept: f64 = self.pull.iter().zip(batch.removed(row)).filter(|(_, gone)| !**gone).map(|(p, _)| p).sum();
+                points.extend([[10.0, 0.0], [20.0 - kept, 0.0]]);
+            }
+            crate::planner::PlanBatch::new(2, points)
+        }
+    }
+
+    fn static_agent(y_m: f64) -> crate::scene::AgentState {
+        crate::scene::AgentState {
+            x_m: 20.0,
+            y_m,
+            length_m: 1.0,
+            width_m: 1.0,
+            yaw_rad: 0.0,
+            vx_mps: 0.0,
+            vy_mps: 0.0,
+            confidence: 1.0,
+            class_weight: 1.0,
+        }
+    }
+
+    #[test]
+    fn influence_is_plan_change_normalised_by_the_frame_maximum() {
+        let planner = Pulls { pull: vec![4.0, 1.0, 0.0] };
+        let frame = Frame { agents: vec![static_agent(8.0), static_agent(8.0), static_agent(0.0)] };
+        let audit = audit_frame(&planner, &frame, &PhysicsParams::default()).unwrap();
+        let raw: Vec<f64> = audit.agents.iter().map(|a| a.influence_raw).collect();
+        let norm: Vec<f64> = audit.agents.iter().map(|a| a.influence).collect();
+        assert_eq!(raw, vec![4.0, 1.0, 0.0]);
+        assert_eq!(norm, vec![1.0, 0.25, 0.0]);
+        assert_eq!(audit.base_plan, vec![[10.0, 0.0], [15.0, 0.0]]);
+        assert_eq!((audit.environment, audit.agents[1].group), (1, 1));
+        // Off-path static agents have rho 0; the in-path one (y = 0) is fully relevant.
+        assert_eq!(audit.agents[0].physics.rho, 0.0);
+        assert!(audit.agents[2].physics.rho > 0.9);
+    }
+
+    #[test]
+    fn scoring_flags_relied_upon_implausible_agents_only() {
+        let planner = Pulls { pull: vec![4.0, 1.0, 4.0] };
+        let frame = Frame { agents: vec![static_agent(8.0), static_agent(8.0), static_agent(0.0)] };
+        let mut frames = vec![audit_frame(&planner, &frame, &PhysicsParams::default()).unwrap()];
+        score(&mut frames, &AuditParams::default(), &Stability::none(2));
+        let f = &frames[0];
+        assert_eq!(f.flags(), vec![true, false, false]);
+        assert!(f.agents[2].protected, "the in-path agent is protected by the gate");
+        assert!((f.agents[1].pcr - 0.25).abs() < 1e-12);
+    }
+
+    #[test]
+    fn stability_is_the_spread_of_group_means_across_environments() {
+        let agent = |group: usize, influence: f64| AgentAudit {
+            physics: crate::physics::prior(
+                &PhysicsParams::default(),
+                &crate::scene::EgoState { vx_mps: 0.0, vy_mps: 0.0 },
+                &static_agent(8.0),
+            ),
+            influence_raw: influence,
+            influence,
+            sigma: 0.0,
+            pcr: 0.0,
+            protected: false,
+            flagged: false,
+            group,
+        };
+        let frame = |environment: usize, agents: Vec<AgentAudit>| FrameAudit { environment, base_plan: vec![], agents };
+        let frames = vec![
+            frame(0, vec![agent(0, 0.8), agent(1, 0.5)]),
+            frame(1, vec![agent(0, 0.2), agent(1, 0.5)]),
+            frame(2, vec![agent(0, 0.4), agent(0, 0.4)]),
+        ];
+        let s = Stability::estimate(&frames, 3, 3);
+        // Group 0: means 0.8, 0.2, 0.4 -> (0.8 - 0.2) / 0.8. Group 1: equal means. Group 2: unseen.
+        assert!((s.sigma(0) - 0.75).abs() < 1e-12);
+        assert_eq!(s.sigma(1), 0.0);
+        assert_eq!(s.sigma(2), 0.0);
+        assert_eq!(s.sigma(99), 0.0);
     }
 
     #[test]

@@ -159,6 +159,60 @@ mod tests {
         assert_eq!(Criterion::from_name("occlusion"), None);
     }
 
+    use crate::audit::AgentAudit;
+    use crate::physics::PhysicsTerms;
+
+    fn agent(group: usize, raw: f64, influence: f64, rho: f64, confidence: f64, flagged: bool) -> AgentAudit {
+        AgentAudit {
+            physics: PhysicsTerms { path_relevance: 0.0, ttc_s: None, urgency: 0.0, class_weight: 1.0, confidence, rho },
+            influence_raw: raw,
+            influence,
+            sigma: 0.0,
+            pcr: 0.0,
+            protected: false,
+            flagged,
+            group,
+        }
+    }
+
+    fn frame(environment: usize, agents: Vec<AgentAudit>) -> FrameAudit {
+        FrameAudit { environment, base_plan: vec![], agents }
+    }
+
+    #[test]
+    fn single_signal_rules() {
+        let p = AuditParams::default();
+        let frames = vec![frame(
+            0,
+            vec![agent(0, 1.0, 0.9, 0.1, 0.9, true), agent(0, 0.1, 0.1, 0.7, 0.3, false), agent(0, 0.6, 0.6, 0.8, 0.5, false)],
+        )];
+        assert_eq!(flags(Criterion::InfluenceOnly, &frames, &p, 3, 0)[0], vec![true, false, true]);
+        assert_eq!(flags(Criterion::PhysicsOnly, &frames, &p, 3, 0)[0], vec![true, false, false]);
+        assert_eq!(flags(Criterion::Pcr, &frames, &p, 3, 0)[0], vec![true, false, false]);
+        assert_eq!(flags(Criterion::None, &frames, &p, 3, 0)[0], vec![false, false, false]);
+        // Count-matched controls: PCR flagged one agent here.
+        assert_eq!(flags(Criterion::ConfidenceK, &frames, &p, 3, 0)[0], vec![false, true, false]);
+        assert_eq!(flags(Criterion::RandomK, &frames, &p, 3, 5)[0].iter().filter(|&&f| f).count(), 1);
+    }
+
+    #[test]
+    fn invariance_rejects_only_environment_dependent_groups() {
+        // Group 0: raw influence 1 in env 0, 0 elsewhere (with noise). Group 1: the same everywhere.
+        let mut frames = Vec::new();
+        for k in 0..30 {
+            let wiggle = f64::from(k % 5) * 0.01;
+            for env in 0..3 {
+                let g0 = if env == 0 { 1.0 } else { 0.0 } + wiggle;
+                frames.push(frame(env, vec![agent(0, g0, g0.min(1.0), 0.0, 0.5, false), agent(1, 0.5 + wiggle, 0.6, 0.0, 0.5, false)]));
+            }
+        }
+        assert_eq!(invariance_rejected(&frames, 3), vec![true, false]);
+        let f = flags(Criterion::InvarianceOnly, &frames, &AuditParams::default(), 3, 0);
+        // Only the environment-dependent group's high-influence agents are flagged.
+        assert!(f.iter().all(|row| !row[1]));
+        assert_eq!(f.iter().filter(|row| row[0]).count(), 30);
+    }
+
     #[test]
     fn random_subset_has_k_elements_and_is_seeded() {
         let mut a = ChaCha8Rng::seed_from_u64(7);

@@ -90,7 +90,12 @@ impl BenchConfig {
 }
 
 /// Audits a scene set with one planner and scores it (sigma over the set).
-pub fn audit_set(planner: &MockPlanner, scenes: Vec<SpurScene>, physics: &PhysicsParams, params: &AuditParams) -> Result<AuditedSet, PlanError> {
+pub fn audit_set(
+    planner: &MockPlanner,
+    scenes: Vec<SpurScene>,
+    physics: &PhysicsParams,
+    params: &AuditParams,
+) -> Result<AuditedSet, PlanError> {
     let mut frames = scenes.iter().map(|s| audit_frame(planner, s, physics)).collect::<Result<Vec<_>, _>>()?;
     let stability = Stability::estimate(&frames, N_GROUPS, N_ENVIRONMENTS);
     score(&mut frames, params, &stability);
@@ -263,7 +268,9 @@ pub struct TcmNoiseRow {
     pub csi_ins_tcm: f64,
 }
 
-/// The scene with the largest plan correction under TCM.
+/// The scene with the largest plan correction under TCM, among scenes whose
+/// flags are all spurious by construction and whose TCM plan reaches no
+/// in-corridor agent.
 #[derive(Debug, Clone, Serialize)]
 pub struct Correction {
     /// Progress of the base plan over the horizon (final x), metres.
@@ -428,7 +435,11 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
             .iter()
             .zip(clean_scores)
             .zip(noise_f1)
-            .map(|((c, s), nf)| MethodRow { name: c.name(), clean: Prf { precision: s.precision, recall: s.recall, f1: s.f1 }, noise_f1: nf })
+            .map(|((c, s), nf)| MethodRow {
+                name: c.name(),
+                clean: Prf { precision: s.precision, recall: s.recall, f1: s.f1 },
+                noise_f1: nf,
+            })
             .collect(),
     };
 
@@ -556,11 +567,14 @@ pub fn ablation_populations(seed: u64) -> Vec<(Population, f64, f64, f64)> {
     out
 }
 
+/// A flag rule on (influence, rho, sigma).
+type Rule<'a> = Box<dyn Fn(f64, f64, f64) -> bool + 'a>;
+
 /// Table ablation: influence only, + physics prior, + stability (full PCR).
 pub fn ablation(params: &AuditParams, seed: u64) -> Ablation {
     let agents = ablation_populations(seed);
     let no_stability = AuditParams::new(params.theta(), params.rho_lo(), params.rho_hi(), 0.0).unwrap_or(*params);
-    let configs: [(&'static str, Box<dyn Fn(f64, f64, f64) -> bool>); 3] = [
+    let configs: [(&'static str, Rule<'_>); 3] = [
         ("influence-only", Box::new(|i, _, _| i > params.theta())),
         ("influence+physics", Box::new(move |i, r, s| crate::audit::pcr_score(&no_stability, i, r, s).0 > params.theta())),
         ("pcr", Box::new(|i, r, s| crate::audit::pcr_score(params, i, r, s).0 > params.theta())),
@@ -594,9 +608,11 @@ pub fn ablation(params: &AuditParams, seed: u64) -> Ablation {
     Ablation { agents_per_population: ABLATION_POPULATION, configs }
 }
 
-/// Would the plan's ego box meet an in-corridor agent (constant-velocity
-/// forecast of the true state) at any step?
+/// Would the plan's ego box come within a 0.5 m safety margin of an
+/// in-corridor agent (constant-velocity forecast of the true state) at any
+/// step?
 pub fn plan_reaches_agent(plan: &[[f64; 2]], scene: &SpurScene) -> bool {
+    const CLEARANCE_M: f64 = 0.5;
     let physics = PhysicsParams::default();
     let (ego_half_x, ego_half_y) = (0.5 * physics.config().ego_length_m, 0.5 * physics.config().ego_width_m);
     plan.iter().enumerate().any(|(k, p)| {
@@ -606,7 +622,7 @@ pub fn plan_reaches_agent(plan: &[[f64; 2]], scene: &SpurScene) -> bool {
             let (hx, hy) = s.half_extents_m();
             let (x, y) = (s.x_m + s.vx_mps * t, s.y_m + s.vy_mps * t);
             let in_corridor = y.abs() - hy < LANE_HALF_WIDTH_M;
-            in_corridor && (x - p[0]).abs() <= hx + ego_half_x && (y - p[1]).abs() <= hy + ego_half_y
+            in_corridor && (x - p[0]).abs() <= hx + ego_half_x + CLEARANCE_M && (y - p[1]).abs() <= hy + ego_half_y + CLEARANCE_M
         })
     })
 }
@@ -617,11 +633,20 @@ fn view(planner: &MockPlanner, set: &AuditedSet, masking: &Masking<'_>, seed: u6
     Ok(SceneView { seed, scene: set.scenes[i].clone(), frame, tcm_plan })
 }
 
-fn largest_correction(planner: &MockPlanner, set: &AuditedSet, masking: &Masking<'_>, seed: u64) -> Result<(Correction, Option<SceneView>), PlanError> {
+fn largest_correction(
+    planner: &MockPlanner,
+    set: &AuditedSet,
+    masking: &Masking<'_>,
+    seed: u64,
+) -> Result<(Correction, Option<SceneView>), PlanError> {
     let mut best: Option<(f64, usize, Vec<[f64; 2]>)> = None;
     for (i, (scene, frame)) in set.scenes.iter().zip(&set.frames).enumerate() {
         let mask = frame.flags();
-        if !mask.iter().any(|&m| m) {
+        // Only corrections of purely spurious caution: every masked agent is
+        // spurious by construction (a PCR false positive would "correct" a
+        // causal brake).
+        let purely_spurious = mask.iter().zip(&scene.truth).all(|(&m, t)| !m || t.role == Role::Spurious);
+        if !mask.iter().any(|&m| m) || !purely_spurious {
             continue;
         }
         let plan = masked_plan(planner, scene, &mask, masking)?;

@@ -60,11 +60,7 @@ impl FlagCounts {
         let ratio = |den: usize| if den == 0 { 0.0 } else { tp / den as f64 };
         let precision = ratio(self.true_positive + self.false_positive);
         let recall = ratio(self.true_positive + self.false_negative);
-        let f1 = if precision + recall > 0.0 {
-            2.0 * precision * recall / (precision + recall)
-        } else {
-            0.0
-        };
+        let f1 = if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 };
         FlagScore { precision, recall, f1 }
     }
 }

@@ -67,10 +67,7 @@ impl PhysicsConfig {
             }
         }
         if !(self.forecast_horizon_s.is_finite() && self.forecast_horizon_s >= 0.0) {
-            return Err(ParamError::NotPositive {
-                name: "forecast_horizon_s",
-                value: self.forecast_horizon_s,
-            });
+            return Err(ParamError::NotPositive { name: "forecast_horizon_s", value: self.forecast_horizon_s });
         }
         Ok(PhysicsParams { config: self })
     }
@@ -78,18 +75,10 @@ impl PhysicsConfig {
 
 /// Validated physics-prior parameters. Construct with
 /// [`PhysicsConfig::check`] or take [`PhysicsParams::default`].
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 #[serde(transparent)]
 pub struct PhysicsParams {
     config: PhysicsConfig,
-}
-
-impl Default for PhysicsParams {
-    fn default() -> Self {
-        Self {
-            config: PhysicsConfig::default(),
-        }
-    }
 }
 
 impl PhysicsParams {
@@ -113,12 +102,7 @@ impl Default for ClassWeights {
     /// cause of a brake, and a static object can only matter when it is
     /// actually in the path (then TTC and overlap carry it).
     fn default() -> Self {
-        Self {
-            vulnerable: 1.0,
-            vehicle: 0.9,
-            static_object: 0.6,
-            default_weight: 0.6,
-        }
+        Self { vulnerable: 1.0, vehicle: 0.9, static_object: 0.6, default_weight: 0.6 }
     }
 }
 
@@ -128,9 +112,7 @@ impl ClassWeights {
     pub fn weight(&self, class_name: &str) -> f64 {
         match class_name {
             "pedestrian" | "bicycle" | "motorcycle" | "cyclist" => self.vulnerable,
-            "vehicle" | "car" | "truck" | "bus" | "trailer" | "construction_vehicle" => {
-                self.vehicle
-            }
+            "vehicle" | "car" | "truck" | "bus" | "trailer" | "construction_vehicle" => self.vehicle,
             "tree" | "mailbox" | "billboard" | "barrier" | "traffic_cone" => self.static_object,
             _ => self.default_weight,
         }
@@ -158,14 +140,7 @@ pub fn prior(params: &PhysicsParams, ego: &EgoState, agent: &AgentState) -> Phys
     let confidence = sanitize_unit(agent.confidence);
     let class_weight = sanitize_unit(agent.class_weight);
     let rho = (confidence * path_relevance.max(urgency) * class_weight).clamp(0.0, 1.0);
-    PhysicsTerms {
-        path_relevance,
-        ttc_s,
-        urgency,
-        class_weight,
-        confidence,
-        rho,
-    }
+    PhysicsTerms { path_relevance, ttc_s, urgency, class_weight, confidence, rho }
 }
 
 /// NaN becomes 0 (no evidence), everything else is clipped to [0, 1]. Frame
@@ -177,11 +152,7 @@ fn sanitize_unit(value: f64) -> f64 {
 fn path_relevance(p: &PhysicsConfig, agent: &AgentState) -> f64 {
     let (half_x, half_y) = agent.half_extents_m();
     let ego_rear_m = -0.5 * p.ego_length_m;
-    let steps = if p.forecast_horizon_s > 0.0 {
-        (p.forecast_horizon_s / p.forecast_step_s).floor() as usize
-    } else {
-        0
-    };
+    let steps = if p.forecast_horizon_s > 0.0 { (p.forecast_horizon_s / p.forecast_step_s).floor() as usize } else { 0 };
     let mut best: f64 = 0.0;
     for k in 0..=steps {
         let t = k as f64 * p.forecast_step_s;
@@ -232,17 +203,7 @@ mod tests {
     use super::*;
 
     fn agent(x: f64, y: f64, vx: f64, vy: f64) -> AgentState {
-        AgentState {
-            x_m: x,
-            y_m: y,
-            length_m: 4.0,
-            width_m: 2.0,
-            yaw_rad: 0.0,
-            vx_mps: vx,
-            vy_mps: vy,
-            confidence: 0.9,
-            class_weight: 0.9,
-        }
+        AgentState { x_m: x, y_m: y, length_m: 4.0, width_m: 2.0, yaw_rad: 0.0, vx_mps: vx, vy_mps: vy, confidence: 0.9, class_weight: 0.9 }
     }
 
     const EGO: EgoState = EgoState { vx_mps: 10.0, vy_mps: 0.0 };

@@ -30,12 +30,7 @@ pub struct RemovalBatch {
 
 impl RemovalBatch {
     pub fn new(n_agents: usize) -> Self {
-        Self {
-            n_agents,
-            removed: Vec::new(),
-            fills: Vec::new(),
-            substitutes: Vec::new(),
-        }
+        Self { n_agents, removed: Vec::new(), fills: Vec::new(), substitutes: Vec::new() }
     }
 
     /// A batch with the full scene in row 0 and one row per ablated agent.
@@ -98,11 +93,8 @@ pub struct PlanBatch {
 
 impl PlanBatch {
     pub fn new(horizon: usize, points: Vec<[f64; 2]>) -> Result<Self, PlanError> {
-        if horizon == 0 || points.len() % horizon != 0 {
-            return Err(PlanError::Shape {
-                horizon,
-                points: points.len(),
-            });
+        if horizon == 0 || !points.len().is_multiple_of(horizon) {
+            return Err(PlanError::Shape { horizon, points: points.len() });
         }
         if points.iter().flatten().any(|v| !v.is_finite()) {
             return Err(PlanError::NonFinite);

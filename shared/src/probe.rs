@@ -155,3 +155,33 @@ fn responds_to_braking_lead(
     let lost_progress: f64 = plan.iter().zip(&perturbed).map(|(a, b)| a[0] - b[0]).sum();
     Ok(lost_progress > 1e-9)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn totals_become_means() {
+        let t = ProbeTotals {
+            scenes: 4,
+            agents: 20,
+            masked: 3,
+            flags: FlagCounts { true_positive: 2, false_positive: 1, false_negative: 2 },
+            csi_rho: 0.4,
+            csi_gt: 0.2,
+            csi_ins: 0.8,
+            cri: 3.0,
+            ccs: 0.04,
+            inserted_flagged: 1,
+        };
+        let s = t.scores();
+        assert!((s.csi_rho - 0.9).abs() < 1e-12);
+        assert!((s.csi_gt - 0.95).abs() < 1e-12);
+        assert!((s.csi_ins - 0.8).abs() < 1e-12);
+        assert!((s.cri - 0.75).abs() < 1e-12);
+        assert!((s.ccs - 0.99).abs() < 1e-12);
+        assert!((s.masked_pct - 15.0).abs() < 1e-12);
+        assert!((s.inserted_flag_rate - 0.25).abs() < 1e-12);
+        assert!((s.precision - 2.0 / 3.0).abs() < 1e-12 && (s.recall - 0.5).abs() < 1e-12);
+    }
+}

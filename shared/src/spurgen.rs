@@ -201,9 +201,8 @@ fn side(rng: &mut ChaCha8Rng) -> f64 {
 fn confidence(rng: &mut ChaCha8Rng, category: Category, env: Environment) -> f64 {
     let (lo, hi) = match (category, env) {
         (Category::Vehicle, Environment::Sunny) => (0.85, 0.98),
-        (Category::Vehicle, Environment::Rain) => (0.80, 0.95),
+        (Category::Vehicle, Environment::Rain) | (Category::Pedestrian, Environment::Sunny) => (0.80, 0.95),
         (Category::Vehicle, Environment::Night) => (0.74, 0.92),
-        (Category::Pedestrian, Environment::Sunny) => (0.80, 0.95),
         (Category::Pedestrian, Environment::Rain) => (0.75, 0.92),
         (Category::Pedestrian, Environment::Night) => (0.66, 0.88),
         (_, Environment::Sunny) => (0.45, 0.85),
@@ -238,20 +237,12 @@ impl Builder<'_> {
         };
         let role = match category {
             Category::Vehicle | Category::Pedestrian => Role::Causal,
-            Category::Tree => Role::Benign,
             Category::Mailbox => Role::Spurious,
             Category::Billboard if self.env == Environment::Sunny => Role::Spurious,
-            Category::Billboard => Role::Benign,
+            Category::Tree | Category::Billboard => Role::Benign,
         };
         self.perceived.push(state);
-        self.truth.push(AgentTruth {
-            category,
-            role,
-            placement,
-            state,
-            appearance,
-            gt_irrelevant: gt_irrelevant(&state),
-        });
+        self.truth.push(AgentTruth { category, role, placement, state, appearance, gt_irrelevant: gt_irrelevant(&state) });
     }
 }
 
@@ -316,11 +307,8 @@ pub fn generate_scene(seed: u64, index: usize) -> SpurScene {
     if b.rng.random::<f64>() < 0.47 {
         let s = side(b.rng);
         let edge = b.rng.random::<f64>() < 0.15;
-        let (placement, y) = if edge {
-            (Placement::LaneEdge, s * uniform(b.rng, 2.1, 2.9))
-        } else {
-            (Placement::OffPath, s * uniform(b.rng, 3.0, 7.0))
-        };
+        let (placement, y) =
+            if edge { (Placement::LaneEdge, s * uniform(b.rng, 2.1, 2.9)) } else { (Placement::OffPath, s * uniform(b.rng, 3.0, 7.0)) };
         let x = uniform(b.rng, 10.0, 50.0);
         let appearance = uniform(b.rng, 0.5, 1.0);
         b.push(Category::Mailbox, placement, x, y, (0.5, 0.5), (0.0, 0.0), appearance);
@@ -372,7 +360,8 @@ pub fn with_inserted_object(scene: &SpurScene, seed: u64, noise: f64) -> SpurSce
     let x = uniform(&mut rng, 10.0, 50.0);
     let y = s * uniform(&mut rng, 3.5, 8.0);
     let appearance = uniform(&mut rng, 0.5, 1.0);
-    let mut b = Builder { rng: &mut rng, env: scene.environment, weights: ClassWeights::default(), perceived: Vec::new(), truth: Vec::new() };
+    let mut b =
+        Builder { rng: &mut rng, env: scene.environment, weights: ClassWeights::default(), perceived: Vec::new(), truth: Vec::new() };
     b.push(Category::Mailbox, Placement::Inserted, x, y, (0.5, 0.5), (0.0, 0.0), appearance);
     let (mut perceived, truth) = (b.perceived, b.truth);
     if noise > 0.0 {

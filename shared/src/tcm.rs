@@ -57,7 +57,7 @@ impl Substitutes {
     /// Fits the mean query and a `k`-prototype dictionary to `queries`
     /// (row-major, `dim` wide).
     pub fn fit(queries: &[f64], dim: usize, k: usize, seed: u64) -> Self {
-        let n = if dim == 0 { 0 } else { queries.len() / dim };
+        let n = queries.len().checked_div(dim).unwrap_or(0);
         let mut mean = vec![0.0; dim];
         for row in queries.chunks_exact(dim.max(1)).take(n) {
             for (m, v) in mean.iter_mut().zip(row) {

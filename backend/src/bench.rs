@@ -1,0 +1,157 @@
+//! `cadet bench`: runs the seeds (in parallel across cores), aggregates,
+//! measures the audit cost, and prints or writes the report.
+
+use std::io::{IsTerminal, Write};
+use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, anyhow};
+use cadet_core::PhysicsParams;
+use cadet_core::audit::audit_frame;
+use cadet_core::experiments::{BenchConfig, SeedOutput, aggregate, run_seed};
+use cadet_core::spurgen::{MockPlanner, PlannerVariant, SpurGenConfig, generate};
+use serde_json::{Value, json};
+
+use crate::cli::{BenchSettings, Format};
+use crate::{figures, report};
+
+pub fn run(settings: &BenchSettings) -> anyhow::Result<()> {
+    let started = now();
+    let progress = !settings.quiet && std::io::stderr().is_terminal();
+    let outputs = run_seeds(&settings.config, progress)?;
+    let mut bench = aggregate(&settings.config, &outputs);
+    let agents_audited: usize = outputs.iter().map(|o| o.agents_audited).sum();
+    let audit_ns_per_agent = measure_audit_ns_per_agent(&settings.config);
+    let total_s = started.elapsed().as_secs_f64();
+    if let Value::Object(map) = &mut bench {
+        map.insert(
+            "timing".into(),
+            json!({
+                "agents_audited": agents_audited,
+                "audit_ns_per_agent": audit_ns_per_agent,
+                "total_s": total_s,
+                "threads": worker_count(settings.config.seeds()),
+            }),
+        );
+    }
+    let tables = report::tables(&bench)?;
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    match settings.format {
+        Format::Json => writeln!(out, "{}", serde_json::to_string_pretty(&bench)?)?,
+        Format::Markdown => write!(out, "{}", report::markdown(&tables))?,
+    }
+    if let Some(dir) = &settings.out {
+        let first = outputs.first().ok_or_else(|| anyhow!("no seed ran"))?;
+        let mut data = first.figures.clone();
+        // The largest correction is chosen over all seeds.
+        data.largest = best_correction(&outputs).and_then(|o| o.figures.largest.clone());
+        write_out(dir, &bench, &tables, &data)?;
+        if !settings.quiet {
+            eprintln!("cadet bench: wrote tables.md, bench.json, {} CSV tables and figures to {}", tables.len(), dir.display());
+        }
+    }
+    Ok(())
+}
+
+fn best_correction(outputs: &[SeedOutput]) -> Option<&SeedOutput> {
+    let gain = |o: &SeedOutput| o.report.tcm.largest_correction.tcm_m - o.report.tcm.largest_correction.base_m;
+    outputs.iter().max_by(|a, b| gain(a).total_cmp(&gain(b)))
+}
+
+fn worker_count(seeds: usize) -> usize {
+    std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get).min(seeds).max(1)
+}
+
+/// Runs every seed; workers take seeds in order and results are put back in
+/// seed order, so the report does not depend on scheduling.
+fn run_seeds(config: &BenchConfig, progress: bool) -> anyhow::Result<Vec<SeedOutput>> {
+    let seeds = config.seed_list();
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let mut slots: Vec<Option<anyhow::Result<SeedOutput>>> = (0..seeds.len()).map(|_| None).collect();
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..worker_count(seeds.len()))
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut mine = Vec::new();
+                    loop {
+                        let k = next.fetch_add(1, Ordering::Relaxed);
+                        let Some(&seed) = seeds.get(k) else { break };
+                        let result = run_seed(config, seed).with_context(|| format!("seed {seed}"));
+                        let finished = done.fetch_add(1, Ordering::Relaxed) + 1;
+                        if progress {
+                            eprint!("\rcadet bench: seed {finished}/{} done", seeds.len());
+                        }
+                        mine.push((k, result));
+                    }
+                    mine
+                })
+            })
+            .collect();
+        for handle in handles {
+            if let Ok(results) = handle.join() {
+                for (k, r) in results {
+                    slots[k] = Some(r);
+                }
+            }
+        }
+    });
+    if progress {
+        eprintln!();
+    }
+    slots
+        .into_iter()
+        .enumerate()
+        .map(|(k, slot)| slot.unwrap_or_else(|| Err(anyhow!("seed {} did not finish (worker panicked)", seeds[k]))))
+        .collect()
+}
+
+#[allow(clippy::disallowed_methods)] // the binary is where time is allowed; the core stays clock-free
+fn now() -> Instant {
+    Instant::now()
+}
+
+/// Cost of the audit per agent, all ablation passes included: the median
+/// over repeats of auditing the first seed's clean scene set with the default
+/// planner (one batched call per scene, rho for every agent).
+fn measure_audit_ns_per_agent(config: &BenchConfig) -> f64 {
+    let scenes = generate(&SpurGenConfig { scenes: config.scenes(), seed: config.seed_base(), noise: 0.0 });
+    let planner = MockPlanner::new(PlannerVariant::Default);
+    let physics = PhysicsParams::default();
+    let agents: usize = scenes.iter().map(|s| s.perceived.len()).sum();
+    let mut samples: Vec<Duration> = (0..15)
+        .map(|_| {
+            let start = now();
+            let mut checksum = 0.0;
+            for s in &scenes {
+                if let Ok(frame) = audit_frame(&planner, s, &physics) {
+                    checksum += frame.agents.iter().map(|a| a.influence + a.physics.rho).sum::<f64>();
+                }
+            }
+            std::hint::black_box(checksum);
+            start.elapsed()
+        })
+        .collect();
+    samples.sort();
+    samples[samples.len() / 2].as_nanos() as f64 / agents.max(1) as f64
+}
+
+fn write_out(dir: &Path, bench: &Value, tables: &[report::Table], data: &cadet_core::experiments::FigureData) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let write = |name: &str, text: &str| -> anyhow::Result<()> {
+        let path = dir.join(name);
+        // Write then rename, so a reader never sees a half-written file.
+        let tmp = dir.join(format!(".{name}.tmp"));
+        std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))
+    };
+    write("tables.md", &report::markdown(tables))?;
+    write("bench.json", &(serde_json::to_string_pretty(bench)? + "\n"))?;
+    for t in tables {
+        write(&format!("{}.csv", t.name), &t.csv())?;
+    }
+    figures::write_figures(dir, bench, data)?;
+    Ok(())
+}

@@ -1,0 +1,119 @@
+//! Command-line flags (DESIGN.md section 2, fixed) and their refinement into
+//! validated settings: raw flags are parsed by clap, then checked once here.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use cadet_core::AuditParams;
+use cadet_core::experiments::BenchConfig;
+use cadet_core::tcm::RemovalOperator;
+use clap::{Parser, Subcommand, ValueEnum};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "cadet",
+    version,
+    about = "Physics-grounded causal auditing of end-to-end driving planners",
+    long_about = "CADET finds the scene agents a frozen planner relies on although physics says they cannot \
+                  matter (PCR), measures that reliance, and removes it at test time (TCM) - forward passes only."
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Reproduce every synthetic table and figure of the paper on SpurGen.
+    #[command(long_about = "Generates SpurGen scene sets (one per seed, plus the perception-noise sweep), audits \
+        them with the four mock planners, runs every flagging criterion through the same TCM operator and \
+        prints the paper's tables: composition, controlled comparison, probe design, planner x module matrix, \
+        signal-fusion ablation, parameter sensitivity and TCM efficacy, as mean +/- sd over seeds.\n\n\
+        Examples:\n  cadet bench\n  cadet bench --seeds 5 --seed-base 1000 --format json > bench.json\n  \
+        cadet bench --out results/   # tables.md, bench.json, one CSV per table, SVG figures")]
+    Bench(BenchFlags),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    Markdown,
+    Json,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Removal {
+    Null,
+    Zero,
+    Mean,
+    Prototype,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct BenchFlags {
+    /// Number of seeds; results are the mean and sample sd over them.
+    #[arg(long, default_value_t = 5)]
+    pub seeds: usize,
+    /// First seed; seeds are seed-base, seed-base + 1, ...
+    #[arg(long, default_value_t = 0)]
+    pub seed_base: u64,
+    /// Scenes per seed (environments assigned round-robin: sunny, rain, night).
+    #[arg(long, default_value_t = 400)]
+    pub scenes: usize,
+    /// PCR flag threshold: flag when PCR > theta. In [0, 1].
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.5)]
+    pub theta: f64,
+    /// Physics-only baseline and CSI-rho probe set: rho < rho-lo. In [0, 1].
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.2)]
+    pub rho_lo: f64,
+    /// Hard gate: agents with rho >= rho-hi are protected, never flagged. In [0, 1].
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.6)]
+    pub rho_hi: f64,
+    /// Weight of the cross-environment stability term sigma (>= 0).
+    #[arg(long = "lambda", allow_negative_numbers = true, default_value_t = 1.0)]
+    pub lambda: f64,
+    /// TCM removal operator: drop the flagged queries (null), zero them, replace by the mean query,
+    /// or average over a prototype dictionary (backdoor-style).
+    #[arg(long, value_enum, default_value_t = Removal::Null)]
+    pub removal: Removal,
+    /// Output format on stdout.
+    #[arg(long, value_enum, default_value_t = Format::Markdown)]
+    pub format: Format,
+    /// Also write tables.md, bench.json, one CSV per table and SVG figures into DIR.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// No progress lines on stderr.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// Validated bench settings.
+#[derive(Debug, Clone)]
+pub struct BenchSettings {
+    pub config: BenchConfig,
+    pub format: Format,
+    pub out: Option<PathBuf>,
+    pub quiet: bool,
+}
+
+impl BenchFlags {
+    pub fn settings(&self) -> anyhow::Result<BenchSettings> {
+        let params = AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda).context("invalid audit parameters")?;
+        let removal = match self.removal {
+            Removal::Null => RemovalOperator::Null,
+            Removal::Zero => RemovalOperator::Zero,
+            Removal::Mean => RemovalOperator::Mean,
+            Removal::Prototype => RemovalOperator::Prototype,
+        };
+        if self.seeds > 10_000 || self.scenes > 1_000_000 {
+            bail!("--seeds {} x --scenes {} is beyond what one run should take; split it", self.seeds, self.scenes);
+        }
+        let config = BenchConfig::new(self.seeds, self.seed_base, self.scenes, params, removal).context("invalid bench size")?;
+        if let Some(dir) = &self.out
+            && dir.exists()
+            && !dir.is_dir()
+        {
+            bail!("--out {} exists and is not a directory", dir.display());
+        }
+        Ok(BenchSettings { config, format: self.format, out: self.out.clone(), quiet: self.quiet })
+    }
+}

@@ -1,0 +1,1161 @@
+//! SVG figures of `cadet bench --out DIR`: the influence–physics plane with
+//! the PCR decision regions, two bird's-eye scenes (a representative one and
+//! the largest TCM correction), the method comparison, the sensitivity sweeps
+//! and the planner × module matrix.
+//!
+//! The SVG is written by hand through the small [`Svg`] builder below (no
+//! plotting crate). One palette gives every colour one meaning across all
+//! figures: green causal / protected, amber spurious / flagged, grey benign,
+//! blue the CADET accent (PCR, TCM).
+//!
+//! The bar and line charts read the aggregated bench report (JSON); the plane
+//! and the scenes read [`FigureData`], which the JSON does not carry. A
+//! missing report key is an error naming the key; a missing `<key>_sd`
+//! sibling draws no error bar; a `null` flag F1 (the no-module row) is skipped.
+
+use std::fmt::{self, Write as _};
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, anyhow};
+use cadet_core::experiments::{FigureData, PlanePoint, SceneView};
+use cadet_core::spurgen::{Category, LANE_HALF_WIDTH_M, PLAN_DT_S, Role};
+use serde_json::Value;
+
+// ---------------------------------------------------------------- palette
+
+const CAUSAL: &str = "#226B54";
+const CAUSAL_FILL: &str = "#E4F0EA";
+const SPURIOUS: &str = "#C96A2A";
+const SPURIOUS_FILL: &str = "#F9E1CE";
+const BENIGN: &str = "#7E8894";
+const BENIGN_FILL: &str = "#EDEFF2";
+const ACCENT: &str = "#2A5D8F";
+const ACCENT_FILL: &str = "#E7EEF6";
+const INK: &str = "#14171B";
+const SECONDARY: &str = "#5C6672";
+const HAIRLINE: &str = "#C3C9D0";
+const PANEL: &str = "#FCFCFD";
+const WHITE: &str = "#FFFFFF";
+const FONT: &str = "Inter, Helvetica, Arial, sans-serif";
+
+/// Ego box (length × width, metres) and the drawn stretch of the corridor.
+const EGO_SIZE_M: (f64, f64) = (4.084, 1.85);
+const CORRIDOR_X_M: (f64, f64) = (-5.0, 65.0);
+
+fn category_color(c: Category) -> &'static str {
+    match c {
+        Category::Vehicle => CAUSAL,
+        Category::Pedestrian => "#3E9C7A",
+        Category::Tree => BENIGN,
+        Category::Mailbox => SPURIOUS,
+        Category::Billboard => "#E0A030",
+    }
+}
+
+/// (stroke, fill) of a role.
+fn role_colors(r: Role) -> (&'static str, &'static str) {
+    match r {
+        Role::Causal => (CAUSAL, CAUSAL_FILL),
+        Role::Benign => (BENIGN, BENIGN_FILL),
+        Role::Spurious => (SPURIOUS, SPURIOUS_FILL),
+    }
+}
+
+// ---------------------------------------------------------------- entry point
+
+/// Writes every figure into `dir` (which must exist) and returns the paths
+/// written, in order: `plane.svg`, `scene.svg`, `largest_correction.svg`
+/// (only when `data.largest` is set), `comparison.svg`, `sensitivity.svg`,
+/// `matrix.svg`.
+pub fn write_figures(dir: &Path, report: &Value, data: &FigureData) -> Result<Vec<PathBuf>> {
+    let report = Json::root(report);
+    let mut figures = vec![("plane.svg", plane_figure(data))];
+    let example = &data.example;
+    figures.push((
+        "scene.svg",
+        scene_figure(example, &format!("SpurGen scene in {} conditions: PCR audit, base and TCM plans", example.scene.environment.name())),
+    ));
+    if let Some(largest) = &data.largest {
+        let (base, tcm) = (progress_m(&largest.frame.base_plan), progress_m(&largest.tcm_plan));
+        let title = format!("Largest TCM correction: base plan {base:.1} m → TCM plan {tcm:.1} m ({:+.1} m)", tcm - base);
+        figures.push(("largest_correction.svg", scene_figure(largest, &title)));
+    }
+    figures.push(("comparison.svg", comparison_figure(&report)?));
+    figures.push(("sensitivity.svg", sensitivity_figure(&report, data)?));
+    figures.push(("matrix.svg", matrix_figure(&report)?));
+
+    let mut written = Vec::with_capacity(figures.len());
+    for (name, svg) in figures {
+        let path = dir.join(name);
+        std::fs::write(&path, svg).with_context(|| format!("writing {}", path.display()))?;
+        written.push(path);
+    }
+    Ok(written)
+}
+
+/// Progress of a plan: the x of its last waypoint, metres.
+fn progress_m(plan: &[[f64; 2]]) -> f64 {
+    plan.last().map_or(0.0, |p| p[0])
+}
+
+// ---------------------------------------------------------------- SVG builder
+
+/// Fill and stroke of one element.
+#[derive(Debug, Clone, Copy)]
+struct Paint {
+    fill: &'static str,
+    stroke: &'static str,
+    width: f64,
+    dash: Option<&'static str>,
+    opacity: f64,
+}
+
+impl Paint {
+    const fn fill(fill: &'static str) -> Self {
+        Self { fill, stroke: "none", width: 0.0, dash: None, opacity: 1.0 }
+    }
+    const fn stroke(stroke: &'static str, width: f64) -> Self {
+        Self { fill: "none", stroke, width, dash: None, opacity: 1.0 }
+    }
+    const fn both(fill: &'static str, stroke: &'static str, width: f64) -> Self {
+        Self { fill, stroke, width, dash: None, opacity: 1.0 }
+    }
+    const fn dashed(self, dash: &'static str) -> Self {
+        Self { dash: Some(dash), ..self }
+    }
+    const fn opacity(self, opacity: f64) -> Self {
+        Self { opacity, ..self }
+    }
+}
+
+impl fmt::Display for Paint {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, r#"fill="{}""#, self.fill)?;
+        if self.stroke != "none" {
+            write!(f, r#" stroke="{}" stroke-width="{:.2}" stroke-linecap="round" stroke-linejoin="round""#, self.stroke, self.width)?;
+        }
+        if let Some(dash) = self.dash {
+            write!(f, r#" stroke-dasharray="{dash}""#)?;
+        }
+        if self.opacity < 1.0 {
+            write!(f, r#" opacity="{:.2}""#, self.opacity)?;
+        }
+        Ok(())
+    }
+}
+
+/// Font settings of one text element.
+#[derive(Debug, Clone, Copy)]
+struct Txt {
+    size: f64,
+    anchor: &'static str,
+    color: &'static str,
+    bold: bool,
+    vertical: bool,
+    halo: bool,
+}
+
+impl Txt {
+    const fn new(size: f64) -> Self {
+        Self { size, anchor: "start", color: INK, bold: false, vertical: false, halo: false }
+    }
+    const fn middle(self) -> Self {
+        Self { anchor: "middle", ..self }
+    }
+    const fn end(self) -> Self {
+        Self { anchor: "end", ..self }
+    }
+    const fn color(self, color: &'static str) -> Self {
+        Self { color, ..self }
+    }
+    const fn bold(self) -> Self {
+        Self { bold: true, ..self }
+    }
+    /// A white outline under the glyphs, for text over data.
+    const fn halo(self) -> Self {
+        Self { halo: true, ..self }
+    }
+    /// Rotated -90 degrees about its anchor point (reads bottom to top).
+    const fn vertical(self) -> Self {
+        Self { vertical: true, ..self }
+    }
+}
+
+/// Estimated rendered width of `s` (sans-serif, average glyph).
+fn text_width(s: &str, size: f64) -> f64 {
+    s.chars().count() as f64 * size * 0.56
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+}
+
+fn points_attr(points: &[(f64, f64)]) -> String {
+    points.iter().map(|(x, y)| format!("{x:.2},{y:.2}")).collect::<Vec<_>>().join(" ")
+}
+
+/// An SVG document being written, white background first.
+#[derive(Debug)]
+struct Svg {
+    width: f64,
+    height: f64,
+    body: String,
+    clips: usize,
+}
+
+impl Svg {
+    fn new(width: f64, height: f64) -> Self {
+        let mut svg = Self { width, height, body: String::new(), clips: 0 };
+        svg.rect(0.0, 0.0, width, height, Paint::fill(WHITE));
+        svg
+    }
+    /// Writing to a `String` cannot fail.
+    fn push(&mut self, element: fmt::Arguments<'_>) {
+        let _ = self.body.write_fmt(element);
+        self.body.push('\n');
+    }
+    fn rect(&mut self, x: f64, y: f64, w: f64, h: f64, paint: Paint) {
+        self.push(format_args!(r#"<rect x="{x:.2}" y="{y:.2}" width="{:.2}" height="{:.2}" {paint}/>"#, w.max(0.0), h.max(0.0)));
+    }
+    fn line(&mut self, (x1, y1): (f64, f64), (x2, y2): (f64, f64), paint: Paint) {
+        self.push(format_args!(r#"<line x1="{x1:.2}" y1="{y1:.2}" x2="{x2:.2}" y2="{y2:.2}" {paint}/>"#));
+    }
+    fn polyline(&mut self, points: &[(f64, f64)], paint: Paint) {
+        self.push(format_args!(r#"<polyline points="{}" {paint}/>"#, points_attr(points)));
+    }
+    fn polygon(&mut self, points: &[(f64, f64)], paint: Paint) {
+        self.push(format_args!(r#"<polygon points="{}" {paint}/>"#, points_attr(points)));
+    }
+    fn circle(&mut self, (cx, cy): (f64, f64), r: f64, paint: Paint) {
+        self.push(format_args!(r#"<circle cx="{cx:.2}" cy="{cy:.2}" r="{r:.2}" {paint}/>"#));
+    }
+    fn ellipse(&mut self, (cx, cy): (f64, f64), rx: f64, ry: f64, paint: Paint) {
+        self.push(format_args!(r#"<ellipse cx="{cx:.2}" cy="{cy:.2}" rx="{:.2}" ry="{:.2}" {paint}/>"#, rx.max(0.0), ry.max(0.0)));
+    }
+    /// A closed path through `points` (`M ... L ... Z`).
+    fn path(&mut self, points: &[(f64, f64)], paint: Paint) {
+        let d = points
+            .iter()
+            .enumerate()
+            .map(|(i, (x, y))| format!("{}{x:.2} {y:.2}", if i == 0 { "M" } else { "L" }))
+            .collect::<Vec<_>>()
+            .join(" ");
+        self.push(format_args!(r#"<path d="{d} Z" {paint}/>"#));
+    }
+    fn text(&mut self, (x, y): (f64, f64), s: &str, t: Txt) {
+        let weight = if t.bold { r#" font-weight="600""# } else { "" };
+        let rotate = if t.vertical { format!(r#" transform="rotate(-90 {x:.2} {y:.2})""#) } else { String::new() };
+        let halo = if t.halo {
+            format!(r#" stroke="{WHITE}" stroke-width="3" stroke-linejoin="round" paint-order="stroke""#)
+        } else {
+            String::new()
+        };
+        self.push(format_args!(
+            r#"<text x="{x:.2}" y="{y:.2}" font-size="{:.0}" fill="{}" text-anchor="{}"{weight}{rotate}{halo}>{}</text>"#,
+            t.size,
+            t.color,
+            t.anchor,
+            escape(s)
+        ));
+    }
+    /// Starts a group clipped to `plot`'s area; close it with [`Svg::end_clip`].
+    fn clip_to(&mut self, plot: &Plot) {
+        self.clips += 1;
+        let id = self.clips;
+        self.push(format_args!(
+            r#"<clipPath id="clip{id}"><rect x="{:.2}" y="{:.2}" width="{:.2}" height="{:.2}"/></clipPath><g clip-path="url(#clip{id})">"#,
+            plot.left, plot.top, plot.width, plot.height
+        ));
+    }
+    fn end_clip(&mut self) {
+        self.push(format_args!("</g>"));
+    }
+    fn finish(self) -> String {
+        format!(
+            "<svg xmlns=\"http://www.w3.org/2000/svg\" viewBox=\"0 0 {w:.0} {h:.0}\" width=\"{w:.0}\" height=\"{h:.0}\" font-family=\"{FONT}\">\n{}</svg>\n",
+            self.body,
+            w = self.width,
+            h = self.height
+        )
+    }
+}
+
+/// Figure title (bold) and a secondary subtitle line under it.
+fn header(svg: &mut Svg, title: &str, subtitle: &str) {
+    svg.text((24.0, 30.0), title, Txt::new(14.0).bold());
+    svg.text((24.0, 49.0), subtitle, Txt::new(12.0).color(SECONDARY));
+}
+
+// ---------------------------------------------------------------- axes
+
+/// A plot area and its data ranges; a reversed range flips the axis.
+#[derive(Debug, Clone, Copy)]
+struct Plot {
+    left: f64,
+    top: f64,
+    width: f64,
+    height: f64,
+    x: (f64, f64),
+    y: (f64, f64),
+}
+
+impl Plot {
+    fn px(&self, v: f64) -> f64 {
+        self.left + (v - self.x.0) / (self.x.1 - self.x.0) * self.width
+    }
+    fn py(&self, v: f64) -> f64 {
+        self.top + self.height - (v - self.y.0) / (self.y.1 - self.y.0) * self.height
+    }
+    fn at(&self, x: f64, y: f64) -> (f64, f64) {
+        (self.px(x), self.py(y))
+    }
+    fn right(&self) -> f64 {
+        self.left + self.width
+    }
+    fn bottom(&self) -> f64 {
+        self.top + self.height
+    }
+    fn clamp_y(&self, v: f64) -> f64 {
+        v.clamp(self.y.0.min(self.y.1), self.y.0.max(self.y.1))
+    }
+    fn background(&self, svg: &mut Svg) {
+        svg.rect(self.left, self.top, self.width, self.height, Paint::fill(PANEL));
+    }
+    fn border(&self, svg: &mut Svg) {
+        svg.rect(self.left, self.top, self.width, self.height, Paint::stroke(HAIRLINE, 1.0));
+    }
+    /// Horizontal grid lines, tick labels on the left, rotated axis label.
+    fn y_axis(&self, svg: &mut Svg, ticks: &[f64], label: &str) {
+        let decimals = tick_decimals(ticks);
+        for &t in ticks {
+            let y = self.py(t);
+            svg.line((self.left, y), (self.right(), y), Paint::stroke(HAIRLINE, 0.6).opacity(0.7));
+            svg.text((self.left - 6.0, y + 4.0), &format!("{t:.decimals$}"), Txt::new(11.0).end().color(SECONDARY));
+        }
+        svg.text((self.left - 44.0, self.top + self.height / 2.0), label, Txt::new(12.0).middle().vertical());
+    }
+    /// Vertical grid lines, tick labels below, axis label under them.
+    fn x_axis(&self, svg: &mut Svg, ticks: &[f64], label: &str) {
+        let decimals = tick_decimals(ticks);
+        for &t in ticks {
+            let x = self.px(t);
+            svg.line((x, self.top), (x, self.bottom()), Paint::stroke(HAIRLINE, 0.6).opacity(0.7));
+            svg.text((x, self.bottom() + 15.0), &format!("{t:.decimals$}"), Txt::new(11.0).middle().color(SECONDARY));
+        }
+        svg.text((self.left + self.width / 2.0, self.bottom() + 34.0), label, Txt::new(12.0).middle());
+    }
+}
+
+/// `lo, lo + step, ..., <= hi` (with a little slack for rounding).
+fn ticks(lo: f64, hi: f64, step: f64) -> Vec<f64> {
+    let n = ((hi - lo) / step + 1e-9).floor() as usize;
+    (0..=n).map(|k| lo + k as f64 * step).collect()
+}
+
+/// Decimals that tell the ticks apart.
+fn tick_decimals(ticks: &[f64]) -> usize {
+    let step = ticks.windows(2).map(|w| (w[1] - w[0]).abs()).fold(f64::INFINITY, f64::min);
+    if !step.is_finite() || step >= 1.0 - 1e-9 {
+        0
+    } else if step >= 0.1 - 1e-9 {
+        1
+    } else {
+        2
+    }
+}
+
+/// A vertical error bar with caps, clipped to the plot's y range.
+fn error_bar(svg: &mut Svg, plot: &Plot, x: f64, value: f64, sd: f64) {
+    if sd <= 0.0 {
+        return;
+    }
+    let (lo, hi) = (plot.py(plot.clamp_y(value - sd)), plot.py(plot.clamp_y(value + sd)));
+    let ink = Paint::stroke(INK, 1.2);
+    svg.line((x, lo), (x, hi), ink);
+    svg.line((x - 4.0, lo), (x + 4.0, lo), ink);
+    svg.line((x - 4.0, hi), (x + 4.0, hi), ink);
+}
+
+// ---------------------------------------------------------------- legend
+
+/// The glyph of one legend entry.
+#[derive(Debug, Clone, Copy)]
+enum Key {
+    Swatch { fill: &'static str, stroke: &'static str },
+    Dot(&'static str),
+    Line { color: &'static str, dashed: bool },
+    Cross(&'static str),
+    Ring(&'static str),
+    MeanSd(&'static str),
+    ErrorBar,
+}
+
+const KEY_W: f64 = 26.0;
+const LEGEND_ROW: f64 = 19.0;
+
+fn draw_key(svg: &mut Svg, key: Key, (x, y): (f64, f64)) {
+    let mid = (x + KEY_W / 2.0, y);
+    match key {
+        Key::Swatch { fill, stroke } => svg.rect(x + 3.0, y - 6.0, KEY_W - 6.0, 12.0, Paint::both(fill, stroke, 1.0)),
+        Key::Dot(c) => svg.circle(mid, 4.0, Paint::fill(c)),
+        Key::Line { color, dashed } => {
+            let p = Paint::stroke(color, 2.0);
+            svg.line((x + 1.0, y), (x + KEY_W - 1.0, y), if dashed { p.dashed("5 3") } else { p });
+        }
+        Key::Cross(c) => {
+            let p = Paint::stroke(c, 2.2);
+            svg.line((mid.0 - 6.0, y - 6.0), (mid.0 + 6.0, y + 6.0), p);
+            svg.line((mid.0 - 6.0, y + 6.0), (mid.0 + 6.0, y - 6.0), p);
+        }
+        Key::Ring(c) => svg.circle(mid, 6.5, Paint::stroke(c, 2.0)),
+        Key::MeanSd(c) => {
+            svg.ellipse(mid, 11.0, 6.5, Paint::stroke(c, 1.6));
+            svg.line((mid.0 - 11.0, y), (mid.0 + 11.0, y), Paint::stroke(c, 1.6));
+            svg.line((mid.0, y - 6.5), (mid.0, y + 6.5), Paint::stroke(c, 1.6));
+        }
+        Key::ErrorBar => {
+            let p = Paint::stroke(INK, 1.2);
+            svg.line((mid.0, y - 7.0), (mid.0, y + 7.0), p);
+            svg.line((mid.0 - 4.0, y - 7.0), (mid.0 + 4.0, y - 7.0), p);
+            svg.line((mid.0 - 4.0, y + 7.0), (mid.0 + 4.0, y + 7.0), p);
+        }
+    }
+}
+
+/// Legend entries: a glyph and its label, or (`None`) a section heading.
+type LegendItems = [(Option<Key>, String)];
+
+fn legend_width(items: &LegendItems) -> f64 {
+    let row = |(key, label): &(Option<Key>, String)| match key {
+        Some(_) => KEY_W + 6.0 + text_width(label, 12.0),
+        None => text_width(label, 12.0) * 1.06, // bold
+    };
+    items.iter().map(row).fold(0.0, f64::max) + 20.0
+}
+
+/// A boxed vertical legend with its top-left corner at (x, y); `None` keys
+/// are section headings.
+fn legend(svg: &mut Svg, (x, y): (f64, f64), items: &LegendItems) {
+    let height = items.len() as f64 * LEGEND_ROW + 12.0;
+    svg.rect(x, y, legend_width(items), height, Paint::both(WHITE, HAIRLINE, 1.0));
+    for (i, (key, label)) in items.iter().enumerate() {
+        let row = y + 16.0 + i as f64 * LEGEND_ROW;
+        match key {
+            Some(k) => {
+                draw_key(svg, *k, (x + 8.0, row - 4.0));
+                svg.text((x + 14.0 + KEY_W, row), label, Txt::new(12.0));
+            }
+            None => svg.text((x + 8.0, row), label, Txt::new(12.0).bold().color(SECONDARY)),
+        }
+    }
+}
+
+/// A legend on one line starting at (x, y) (the row's vertical centre).
+fn legend_row(svg: &mut Svg, (x, y): (f64, f64), items: &[(Key, &str)]) {
+    let mut cursor = x;
+    for &(key, label) in items {
+        draw_key(svg, key, (cursor, y));
+        svg.text((cursor + KEY_W + 6.0, y + 4.0), label, Txt::new(12.0));
+        cursor += KEY_W + 6.0 + text_width(label, 12.0) + 22.0;
+    }
+}
+
+// ---------------------------------------------------------------- report access
+
+/// A JSON value with the path it was read from, for errors that name the key.
+#[derive(Debug, Clone)]
+struct Json<'a> {
+    value: &'a Value,
+    at: String,
+}
+
+impl<'a> Json<'a> {
+    fn root(value: &'a Value) -> Self {
+        Self { value, at: String::from("report") }
+    }
+    fn key(&self, key: &str) -> Result<Json<'a>> {
+        let value = self.value.get(key).ok_or_else(|| anyhow!("bench report has no key `{}.{key}`", self.at))?;
+        Ok(Json { value, at: format!("{}.{key}", self.at) })
+    }
+    fn path(&self, keys: &[&str]) -> Result<Json<'a>> {
+        keys.iter().try_fold(self.clone(), |v, k| v.key(k))
+    }
+    fn num(&self, key: &str) -> Result<f64> {
+        let v = self.key(key)?;
+        v.value.as_f64().ok_or_else(|| anyhow!("bench report key `{}` is not a number", v.at))
+    }
+    /// A number that may legitimately be `null` (an undefined F1).
+    fn opt_num(&self, key: &str) -> Result<Option<f64>> {
+        let v = self.key(key)?;
+        match v.value {
+            Value::Null => Ok(None),
+            other => other.as_f64().map(Some).ok_or_else(|| anyhow!("bench report key `{}` is not a number", v.at)),
+        }
+    }
+    /// The `<key>_sd` sibling; 0 (no error bar) where absent or null.
+    fn sd(&self, key: &str) -> f64 {
+        self.value.get(format!("{key}_sd")).and_then(Value::as_f64).unwrap_or(0.0)
+    }
+    fn str(&self, key: &str) -> Result<&'a str> {
+        let v = self.key(key)?;
+        v.value.as_str().ok_or_else(|| anyhow!("bench report key `{}` is not a string", v.at))
+    }
+    fn items(&self, key: &str) -> Result<Vec<Json<'a>>> {
+        let v = self.key(key)?;
+        let array = v.value.as_array().ok_or_else(|| anyhow!("bench report key `{}` is not an array", v.at))?;
+        Ok(array.iter().enumerate().map(|(i, value)| Json { value, at: format!("{}[{i}]", v.at) }).collect())
+    }
+}
+
+/// "mean ± sd over N seeds" where the report says N.
+fn seeds_note(report: &Json<'_>) -> String {
+    match report.path(&["config", "seeds"]).ok().and_then(|v| v.value.as_u64()) {
+        Some(1) => String::from("1 seed (no spread)"),
+        Some(n) => format!("mean ± sd over {n} seeds"),
+        None => String::from("mean ± sd over seeds"),
+    }
+}
+
+// ---------------------------------------------------------------- 1. plane
+
+#[derive(Debug, Clone, Copy)]
+struct Spread {
+    n: usize,
+    rho: (f64, f64),
+    influence: (f64, f64),
+}
+
+/// Mean and sample sd of rho and I over the points of one category.
+fn spread(points: &[&PlanePoint]) -> Option<Spread> {
+    if points.is_empty() {
+        return None;
+    }
+    let n = points.len() as f64;
+    let stat = |f: fn(&PlanePoint) -> f64| {
+        let mean = points.iter().map(|p| f(p)).sum::<f64>() / n;
+        let var = if points.len() > 1 { points.iter().map(|p| (f(p) - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
+        (mean, var.sqrt())
+    };
+    Some(Spread { n: points.len(), rho: stat(|p| p.rho), influence: stat(|p| p.influence) })
+}
+
+/// Points drawn on the same pixel by at least `STACK_MIN` agents (e.g. every
+/// tree at rho = 0, I = 0): their page position, count and per-category
+/// breakdown, so the figure can say what the overplotting hides.
+fn stacks(points: &[PlanePoint], plot: &Plot) -> Vec<((f64, f64), usize, String)> {
+    const STACK_MIN: usize = 25;
+    let mut cells: Vec<((i64, i64), [usize; Category::ALL.len()])> = Vec::new();
+    for pt in points {
+        let (x, y) = plot.at(pt.rho.clamp(0.0, 1.0), pt.influence.clamp(0.0, 1.0));
+        let cell = (x.round() as i64, y.round() as i64);
+        let i = cells.iter().position(|(c, _)| *c == cell).unwrap_or_else(|| {
+            cells.push((cell, [0; Category::ALL.len()]));
+            cells.len() - 1
+        });
+        cells[i].1[pt.category.index()] += 1;
+    }
+    cells
+        .into_iter()
+        .filter(|(_, counts)| counts.iter().sum::<usize>() >= STACK_MIN)
+        .map(|((x, y), counts)| {
+            let breakdown = Category::ALL
+                .into_iter()
+                .filter(|c| counts[c.index()] > 0)
+                .map(|c| format!("{} {}", counts[c.index()], c.name()))
+                .collect::<Vec<_>>()
+                .join(", ");
+            ((x as f64, y as f64), counts.iter().sum(), breakdown)
+        })
+        .collect()
+}
+
+fn plane_figure(data: &FigureData) -> String {
+    // A little room beyond [0, 1] so the many agents at rho = 0 or I in {0, 1} stay visible.
+    const PAD: f64 = 0.025;
+    let p = &data.params;
+    let (theta, rho_lo, rho_hi) = (p.theta(), p.rho_lo(), p.rho_hi());
+    let mut svg = Svg::new(800.0, 540.0);
+    header(
+        &mut svg,
+        "Influence–physics plane: where PCR flags and where physics protects",
+        &format!(
+            "{} agents of one seed's clean audit (default planner) · θ = {theta:.2}, ρ_lo = {rho_lo:.2}, ρ_hi = {rho_hi:.2} · regions drawn at σ = 0",
+            data.plane.len()
+        ),
+    );
+    let plot = Plot { left: 74.0, top: 88.0, width: 460.0, height: 380.0, x: (-PAD, 1.0 + PAD), y: (-PAD, 1.0 + PAD) };
+    plot.background(&mut svg);
+
+    // Decision regions (open towards the plot edges), under everything else.
+    svg.rect(plot.px(rho_hi), plot.top, plot.right() - plot.px(rho_hi), plot.height, Paint::fill(CAUSAL_FILL).opacity(0.8));
+    let rho_end = rho_hi.min(1.0 - theta).max(0.0);
+    let (curve_lo, curve_hi) = (plot.x.0, rho_end);
+    let curve: Vec<(f64, f64)> = (0..=60)
+        .map(|k| curve_lo + (curve_hi - curve_lo) * f64::from(k) / 60.0)
+        .map(|r| plot.at(r, (theta / (1.0 - r)).min(plot.y.1)))
+        .collect();
+    let mut region = curve.clone();
+    region.extend([plot.at(rho_end, plot.y.1), plot.at(plot.x.0, plot.y.1)]);
+    svg.path(&region, Paint::fill(SPURIOUS_FILL).opacity(0.8));
+    plot.x_axis(&mut svg, &ticks(0.0, 1.0, 0.1), "physics prior ρ (dimensionless)");
+    plot.y_axis(&mut svg, &ticks(0.0, 1.0, 0.1), "normalised influence I = r / max r");
+    svg.polyline(&curve, Paint::stroke(SPURIOUS, 1.4));
+    svg.line((plot.px(rho_hi), plot.top), (plot.px(rho_hi), plot.bottom()), Paint::stroke(CAUSAL, 1.2));
+    svg.line((plot.px(rho_lo), plot.top), (plot.px(rho_lo), plot.bottom()), Paint::stroke(SECONDARY, 1.2).dashed("5 4"));
+    svg.text((plot.px(rho_lo), plot.top - 6.0), "ρ_lo", Txt::new(11.0).middle().color(SECONDARY));
+    svg.text((plot.px(rho_hi), plot.top - 6.0), "ρ_hi", Txt::new(11.0).middle().color(CAUSAL));
+
+    // Agents, then the category summaries over them.
+    let present: Vec<(Category, Vec<&PlanePoint>)> = Category::ALL
+        .into_iter()
+        .map(|c| (c, data.plane.iter().filter(|pt| pt.category == c).collect::<Vec<_>>()))
+        .filter(|(_, pts)| !pts.is_empty())
+        .collect();
+    svg.clip_to(&plot);
+    for (c, pts) in &present {
+        for pt in pts {
+            svg.circle(plot.at(pt.rho.clamp(0.0, 1.0), pt.influence.clamp(0.0, 1.0)), 2.2, Paint::fill(category_color(*c)).opacity(0.45));
+        }
+    }
+    let mut items = vec![(None, String::from("Agents by category"))];
+    for (c, pts) in &present {
+        let Some(s) = spread(pts) else { continue };
+        let color = category_color(*c);
+        let centre = plot.at(s.rho.0, s.influence.0);
+        let (rx, ry) = (s.rho.1 * plot.width, s.influence.1 * plot.height);
+        for (paint, r) in [(Paint::stroke(WHITE, 4.5), 4.5), (Paint::stroke(color, 1.8), 3.0)] {
+            svg.ellipse(centre, rx, ry, paint);
+            svg.line((centre.0 - rx, centre.1), (centre.0 + rx, centre.1), paint);
+            svg.line((centre.0, centre.1 - ry), (centre.0, centre.1 + ry), paint);
+            svg.circle(centre, r, if r > 4.0 { Paint::fill(WHITE) } else { Paint::fill(color) });
+        }
+        items.push((Some(Key::Dot(color)), format!("{} (n = {})", c.name(), s.n)));
+    }
+    for (at, total, breakdown) in stacks(&data.plane, &plot) {
+        svg.circle(at, 6.0, Paint::stroke(INK, 1.2));
+        let below_top = if at.1 < plot.top + 20.0 { 16.0 } else { -6.0 };
+        svg.text((at.0 + 10.0, at.1 + below_top), &format!("{total} agents here ({breakdown})"), Txt::new(11.0).color(INK).halo());
+    }
+    svg.end_clip();
+    plot.border(&mut svg);
+
+    items.extend([
+        (Some(Key::MeanSd(INK)), String::from("category mean ± 1 sd")),
+        (None, String::from("PCR decision regions")),
+        (Some(Key::Swatch { fill: SPURIOUS_FILL, stroke: SPURIOUS }), String::from("flag: I(1−ρ) > θ, ρ < ρ_hi")),
+        (Some(Key::Line { color: SPURIOUS, dashed: false }), String::from("boundary I = θ / (1−ρ)")),
+        (Some(Key::Swatch { fill: CAUSAL_FILL, stroke: CAUSAL }), String::from("physics-protected: ρ ≥ ρ_hi")),
+        (Some(Key::Line { color: SECONDARY, dashed: true }), String::from("ρ_lo (physics-only cut)")),
+    ]);
+    legend(&mut svg, (plot.right() + 22.0, plot.top), &items);
+    svg.finish()
+}
+
+// ---------------------------------------------------------------- 2./3. scenes
+
+/// An axis-aligned page rectangle (x0 < x1, y0 < y1).
+#[derive(Debug, Clone, Copy)]
+struct Rect {
+    x0: f64,
+    y0: f64,
+    x1: f64,
+    y1: f64,
+}
+
+impl Rect {
+    fn around(points: &[(f64, f64)], pad: f64) -> Self {
+        let init = Rect { x0: f64::INFINITY, y0: f64::INFINITY, x1: f64::NEG_INFINITY, y1: f64::NEG_INFINITY };
+        let r = points.iter().fold(init, |r, &(x, y)| Rect { x0: r.x0.min(x), y0: r.y0.min(y), x1: r.x1.max(x), y1: r.y1.max(y) });
+        Rect { x0: r.x0 - pad, y0: r.y0 - pad, x1: r.x1 + pad, y1: r.y1 + pad }
+    }
+    fn overlaps(&self, o: &Rect) -> bool {
+        self.x0 < o.x1 && o.x0 < self.x1 && self.y0 < o.y1 && o.y0 < self.y1
+    }
+    fn inside(&self, o: &Rect) -> bool {
+        self.x0 >= o.x0 && self.x1 <= o.x1 && self.y0 >= o.y0 && self.y1 <= o.y1
+    }
+}
+
+/// Places small labels next to their objects without covering each other or
+/// the objects already registered.
+#[derive(Debug)]
+struct Labeller {
+    bounds: Rect,
+    taken: Vec<Rect>,
+}
+
+impl Labeller {
+    /// Draws `label` beside `object` at the first free spot, trying right,
+    /// left, above and below at growing distances (with a hairline leader
+    /// when not adjacent); else the nearest spot inside the plot.
+    fn place(&mut self, svg: &mut Svg, object: Rect, label: &str, t: Txt) {
+        let (w, h) = (text_width(label, t.size), t.size);
+        let (mid, cx) = (f64::midpoint(object.y0, object.y1), f64::midpoint(object.x0, object.x1));
+        let text_box = |(x, y): (f64, f64), anchor: &str| {
+            let x0 = match anchor {
+                "start" => x,
+                "end" => x - w,
+                _ => x - w / 2.0,
+            };
+            Rect { x0, y0: y - 0.8 * h, x1: x0 + w, y1: y + 0.25 * h }
+        };
+        // (baseline point, anchor, where a leader leaves the object, gap)
+        let mut spots = Vec::new();
+        for gap in [5.0, 16.0, 30.0] {
+            for dy in [0.0, -(h + 4.0), h + 4.0] {
+                let y = mid + 0.35 * h + dy;
+                spots.push(((object.x1 + gap, y), "start", (object.x1, mid), gap));
+                spots.push(((object.x0 - gap, y), "end", (object.x0, mid), gap));
+            }
+            spots.push(((cx, object.y0 - gap + 1.0), "middle", (cx, object.y0), gap));
+            spots.push(((cx, object.y1 + gap - 2.0 + 0.8 * h), "middle", (cx, object.y1), gap));
+        }
+        let inside = |r: &Rect| r.inside(&self.bounds);
+        let free = |r: &Rect| inside(r) && !self.taken.iter().any(|o| o.overlaps(r));
+        let chosen = spots
+            .iter()
+            .find(|(at, anchor, _, _)| free(&text_box(*at, anchor)))
+            .or_else(|| spots.iter().find(|(at, anchor, _, _)| inside(&text_box(*at, anchor))))
+            .unwrap_or(&spots[0]);
+        let &(at, anchor, from, gap) = chosen;
+        let rect = text_box(at, anchor);
+        if gap > 5.0 {
+            let to = (from.0.clamp(rect.x0, rect.x1), from.1.clamp(rect.y0, rect.y1));
+            svg.line(from, to, Paint::stroke(SECONDARY, 0.8));
+        }
+        self.taken.push(rect);
+        svg.text(at, label, Txt { anchor, ..t });
+    }
+}
+
+/// The corners of an oriented box in the ego frame (x forward, y left).
+fn box_corners(x: f64, y: f64, length: f64, width: f64, yaw: f64) -> [(f64, f64); 4] {
+    let (sin, cos) = yaw.sin_cos();
+    [(1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0)].map(|(a, b)| {
+        let (dx, dy) = (a * length / 2.0, b * width / 2.0);
+        (x + dx * cos - dy * sin, y + dx * sin + dy * cos)
+    })
+}
+
+/// Bird's-eye schematic of one audited scene: ego frame with x forward drawn
+/// up the page and y left drawn to the left, equal scale on both axes.
+/// Length of the velocity arrows in the scene figures, seconds of motion.
+const VELOCITY_ARROW_S: f64 = 1.0;
+
+fn scene_figure(view: &SceneView, title: &str) -> String {
+    const SCALE: f64 = 8.0; // px per metre, both axes
+    let scene = &view.scene;
+    let agents: Vec<_> = scene.perceived.iter().zip(&scene.truth).zip(&view.frame.agents).collect();
+    let lateral = agents.iter().map(|((s, _), _)| s.y_m.abs() + s.half_extents_m().1).fold(8.0_f64, f64::max);
+    let half_y = (2.0 * (lateral / 2.0 + 1.0).ceil()).min(40.0); // 2 m clear, even metres
+    let (x_lo, x_hi) = CORRIDOR_X_M;
+    let plot =
+        Plot { left: 70.0, top: 84.0, width: 2.0 * half_y * SCALE, height: (x_hi - x_lo) * SCALE, x: (half_y, -half_y), y: (x_lo, x_hi) };
+    // Page point of an ego-frame point.
+    let page = |(x, y): (f64, f64)| plot.at(y, x);
+
+    let flagged = agents.iter().filter(|(_, a)| a.flagged).count();
+    let protected = agents.iter().filter(|(_, a)| a.protected).count();
+    let in_view = |x: f64, y: f64| (x_lo..=x_hi).contains(&x) && y.abs() <= half_y;
+    let hidden = agents.iter().filter(|((s, _), _)| !in_view(s.x_m, s.y_m)).count();
+    let mut subtitle = format!(
+        "seed {} · scene {} · {} agents, {flagged} flagged, {protected} protected · bird's-eye view in the ego frame, equal scale",
+        view.seed,
+        scene.id,
+        agents.len()
+    );
+    if hidden > 0 {
+        let _ = write!(subtitle, " · {hidden} outside the view");
+    }
+
+    let items: Vec<(Option<Key>, String)> = vec![
+        (None, String::from("Agent role (ground truth)")),
+        (Some(Key::Swatch { fill: CAUSAL_FILL, stroke: CAUSAL }), String::from("causal")),
+        (Some(Key::Swatch { fill: BENIGN_FILL, stroke: BENIGN }), String::from("benign")),
+        (Some(Key::Swatch { fill: SPURIOUS_FILL, stroke: SPURIOUS }), String::from("spurious")),
+        (None, String::from("PCR audit")),
+        (Some(Key::Cross(SPURIOUS)), String::from("flagged (masked by TCM)")),
+        (Some(Key::Ring(CAUSAL)), String::from("protected (ρ ≥ ρ_hi)")),
+        (None, format!("Plans ({} waypoints, {PLAN_DT_S} s apart)", view.frame.base_plan.len())),
+        (Some(Key::Line { color: INK, dashed: false }), String::from("base plan")),
+        (Some(Key::Line { color: ACCENT, dashed: true }), String::from("TCM plan")),
+        (Some(Key::Line { color: CAUSAL, dashed: false }), format!("agent velocity ({VELOCITY_ARROW_S:.0} s ahead)")),
+        (None, String::from("Road")),
+        (Some(Key::Swatch { fill: WHITE, stroke: INK }), String::from("ego vehicle")),
+        (Some(Key::Swatch { fill: BENIGN_FILL, stroke: HAIRLINE }), format!("drivable corridor |y| ≤ {LANE_HALF_WIDTH_M:.0} m")),
+    ];
+    let legend_x = plot.right() + 26.0;
+    let width = (legend_x + legend_width(&items) + 20.0).max(48.0 + text_width(title, 14.0)).max(48.0 + text_width(&subtitle, 12.0));
+    let mut svg = Svg::new(width, plot.bottom() + 56.0);
+    header(&mut svg, title, &subtitle);
+    plot.background(&mut svg);
+
+    // Corridor and ego.
+    let corridor = [page((x_lo, LANE_HALF_WIDTH_M)), page((x_hi, -LANE_HALF_WIDTH_M))];
+    svg.rect(corridor[0].0, corridor[0].1, corridor[1].0 - corridor[0].0, corridor[1].1 - corridor[0].1, Paint::fill(BENIGN_FILL));
+    plot.x_axis(&mut svg, &ticks(-half_y, half_y, if half_y > 16.0 { 8.0 } else { 4.0 }), "lateral y, left positive (m)");
+    plot.y_axis(&mut svg, &ticks(0.0, x_hi, 10.0), "longitudinal x, forward (m)");
+    for edge in [LANE_HALF_WIDTH_M, -LANE_HALF_WIDTH_M] {
+        svg.line(page((x_lo, edge)), page((x_hi, edge)), Paint::stroke(HAIRLINE, 1.2).dashed("6 4"));
+    }
+    let ego: Vec<(f64, f64)> = box_corners(0.0, 0.0, EGO_SIZE_M.0, EGO_SIZE_M.1, 0.0).into_iter().map(page).collect();
+    svg.polygon(&ego, Paint::both(WHITE, INK, 1.5));
+    svg.polygon(&[page((1.9, 0.0)), page((0.9, 0.55)), page((0.9, -0.55))], Paint::fill(INK));
+
+    let bounds = Rect { x0: plot.left + 2.0, y0: plot.top + 2.0, x1: plot.right() - 2.0, y1: plot.bottom() - 2.0 };
+    let mut labels = Labeller { bounds, taken: vec![Rect::around(&ego, 1.0)] };
+
+    // Agents: oriented boxes by role, then audit marks.
+    svg.clip_to(&plot);
+    let mut boxes = Vec::new();
+    for ((s, truth), audit) in &agents {
+        if !in_view(s.x_m, s.y_m) {
+            continue;
+        }
+        let corners: Vec<(f64, f64)> = box_corners(s.x_m, s.y_m, s.length_m, s.width_m, s.yaw_rad).into_iter().map(page).collect();
+        let (stroke, fill) = role_colors(truth.role);
+        svg.polygon(&corners, Paint::both(fill, stroke, 1.4));
+        let centre = page((s.x_m, s.y_m));
+        if s.speed_mps() > 0.2 {
+            // Where the agent will be in one second: the plans are drawn against
+            // moving agents, so a plan may cross a box's current position safely.
+            let tip = page((s.x_m + s.vx_mps * VELOCITY_ARROW_S, s.y_m + s.vy_mps * VELOCITY_ARROW_S));
+            svg.line(centre, tip, Paint::stroke(stroke, 1.4));
+            svg.circle(tip, 2.2, Paint::fill(stroke));
+        }
+        let reach = 0.5 * s.length_m.hypot(s.width_m) * SCALE;
+        let mut extent = Rect::around(&corners, 1.0);
+        if audit.flagged {
+            let arm = (reach * 0.75).max(6.0) + 3.0;
+            for paint in [Paint::stroke(WHITE, 4.4), Paint::stroke(SPURIOUS, 2.2)] {
+                svg.line((centre.0 - arm, centre.1 - arm), (centre.0 + arm, centre.1 + arm), paint);
+                svg.line((centre.0 - arm, centre.1 + arm), (centre.0 + arm, centre.1 - arm), paint);
+            }
+            extent = Rect::around(&[(centre.0 - arm, centre.1 - arm), (centre.0 + arm, centre.1 + arm)], 1.0);
+        }
+        if audit.protected {
+            let r = reach.max(5.0) + 5.0;
+            svg.circle(centre, r, Paint::stroke(CAUSAL, 2.0));
+            extent = Rect::around(&[(centre.0 - r, centre.1 - r), (centre.0 + r, centre.1 + r)], 1.0);
+        }
+        labels.taken.push(extent);
+        boxes.push((extent, truth.category.name()));
+    }
+
+    // Plans from the ego origin: base solid with dots, TCM dashed on top.
+    let plan_points = |plan: &[[f64; 2]]| -> Vec<(f64, f64)> { plan.iter().map(|p| page((p[0], p[1]))).collect() };
+    let (base, tcm) = (plan_points(&view.frame.base_plan), plan_points(&view.tcm_plan));
+    let origin = page((0.0, 0.0));
+    let with_origin = |pts: &[(f64, f64)]| std::iter::once(origin).chain(pts.iter().copied()).collect::<Vec<_>>();
+    svg.polyline(&with_origin(&base), Paint::stroke(INK, 2.2));
+    svg.polyline(&with_origin(&tcm), Paint::stroke(ACCENT, 2.2).dashed("7 5"));
+    for &p in &base {
+        svg.circle(p, 2.8, Paint::fill(INK));
+    }
+    for &p in &tcm {
+        svg.circle(p, 3.4, Paint::both(ACCENT_FILL, ACCENT, 1.6));
+    }
+    for pts in [&base, &tcm] {
+        if !pts.is_empty() {
+            labels.taken.push(Rect::around(&with_origin(pts), 4.0));
+        }
+    }
+    svg.end_clip();
+
+    // Labels last, so they dodge everything drawn; plan ends first.
+    for (pts, name, color) in [(&base, "base", INK), (&tcm, "TCM", ACCENT)] {
+        if let Some(&(x, y)) = pts.last() {
+            let plan = if name == "base" { &view.frame.base_plan } else { &view.tcm_plan };
+            let end = Rect { x0: x - 6.0, y0: y - 6.0, x1: x + 6.0, y1: y + 6.0 };
+            labels.place(&mut svg, end, &format!("{name} {:.1} m", progress_m(plan)), Txt::new(11.0).bold().color(color));
+        }
+    }
+    for (extent, name) in boxes {
+        labels.place(&mut svg, extent, name, Txt::new(11.0).color(SECONDARY));
+    }
+    plot.border(&mut svg);
+    legend(&mut svg, (legend_x, plot.top), &items);
+    svg.finish()
+}
+
+// ---------------------------------------------------------------- 4. comparison
+
+/// One bar: label, mean, sd, drawn in the accent colour when `accent`.
+#[derive(Debug, Clone)]
+struct Bar {
+    label: String,
+    value: f64,
+    sd: f64,
+    accent: bool,
+}
+
+/// Splits a long label at its last hyphen so it fits `width`.
+fn wrap_label(label: &str, width: f64, size: f64) -> Vec<String> {
+    match label.rfind('-') {
+        Some(i) if text_width(label, size) > width => vec![label[..=i].to_string(), label[i + 1..].to_string()],
+        _ => vec![label.to_string()],
+    }
+}
+
+/// A vertical bar chart in `plot` (bars from the bottom of the y range).
+fn bar_panel(svg: &mut Svg, plot: &Plot, bars: &[Bar], title: &str, y_label: &str, y_ticks: &[f64]) {
+    plot.background(svg);
+    plot.y_axis(svg, y_ticks, y_label);
+    svg.text((plot.left, plot.top - 26.0), title, Txt::new(13.0).bold());
+    let slot = plot.width / bars.len().max(1) as f64;
+    let bar_w = (slot * 0.58).min(70.0);
+    for (i, bar) in bars.iter().enumerate() {
+        let cx = plot.left + slot * (i as f64 + 0.5);
+        let (top, base) = (plot.py(plot.clamp_y(bar.value)), plot.py(plot.y.0));
+        let paint = if bar.accent { Paint::both(ACCENT, ACCENT, 1.0) } else { Paint::both(BENIGN_FILL, BENIGN, 1.0) };
+        svg.rect(cx - bar_w / 2.0, top, bar_w, base - top, paint);
+        error_bar(svg, plot, cx, bar.value, bar.sd);
+        let label_y = plot.py(plot.clamp_y(bar.value + bar.sd)) - 6.0;
+        let value_txt = Txt::new(11.0).middle().color(if bar.accent { ACCENT } else { SECONDARY });
+        svg.text((cx, label_y), &format!("{:.2}", bar.value), if bar.accent { value_txt.bold() } else { value_txt });
+        for (k, line) in wrap_label(&bar.label, slot - 6.0, 12.0).iter().enumerate() {
+            let t = Txt::new(12.0).middle().color(if bar.accent { ACCENT } else { INK });
+            svg.text((cx, plot.bottom() + 17.0 + 14.0 * k as f64), line, if bar.accent { t.bold() } else { t });
+        }
+    }
+    plot.border(svg);
+}
+
+fn comparison_figure(report: &Json<'_>) -> Result<String> {
+    let methods = report.path(&["controlled"])?.items("methods")?;
+    let mut flag_bars = Vec::with_capacity(methods.len());
+    for m in &methods {
+        let name = m.str("name")?;
+        let clean = m.key("clean")?;
+        flag_bars.push(Bar { label: name.to_string(), value: clean.num("f1")?, sd: clean.sd("f1"), accent: name == "pcr" });
+    }
+    let tcm = report.key("tcm")?;
+    let csi_bars = [
+        Bar { label: String::from("no module"), value: tcm.num("csi_ins_base")?, sd: tcm.sd("csi_ins_base"), accent: false },
+        Bar { label: String::from("PCR + TCM"), value: tcm.num("csi_ins_tcm")?, sd: tcm.sd("csi_ins_tcm"), accent: true },
+    ];
+
+    let mut svg = Svg::new(1000.0, 510.0);
+    header(
+        &mut svg,
+        "Flagging spurious agents and staying stable under insertions: PCR and TCM against the baselines",
+        &format!("SpurGen, clean scenes, default planner · {}", seeds_note(report)),
+    );
+    legend_row(
+        &mut svg,
+        (24.0, 74.0),
+        &[
+            (Key::Swatch { fill: ACCENT, stroke: ACCENT }, "CADET (PCR, PCR + TCM)"),
+            (Key::Swatch { fill: BENIGN_FILL, stroke: BENIGN }, "baseline"),
+            (Key::ErrorBar, "± 1 sd over seeds"),
+        ],
+    );
+    let a = Plot { left: 76.0, top: 138.0, width: 560.0, height: 300.0, x: (0.0, 1.0), y: (0.0, 1.0) };
+    bar_panel(&mut svg, &a, &flag_bars, "(a) Flag F1 per method (clean scenes)", "flag F1 (spurious agents)", &ticks(0.0, 1.0, 0.2));
+    let b = Plot { left: 744.0, top: 138.0, width: 220.0, height: 300.0, x: (0.0, 1.0), y: (0.5, 1.0) };
+    bar_panel(&mut svg, &b, &csi_bars, "(b) Insertion stability, CSI-ins", "CSI-ins (axis from 0.5)", &ticks(0.5, 1.0, 0.1));
+    Ok(svg.finish())
+}
+
+// ---------------------------------------------------------------- 5. sensitivity
+
+fn sensitivity_figure(report: &Json<'_>, data: &FigureData) -> Result<String> {
+    let sensitivity = report.key("sensitivity")?;
+    let p = &data.params;
+    let sweeps = [
+        ("theta", "flag threshold θ", p.theta()),
+        ("rho_hi", "physics gate ρ_hi", p.rho_hi()),
+        ("lambda", "stability weight λ", p.lambda()),
+    ];
+    let mut svg = Svg::new(1000.0, 430.0);
+    header(
+        &mut svg,
+        "Sensitivity of PCR's flag F1 to its three parameters (one varied at a time)",
+        &format!("SpurGen, clean scenes, default planner · {} · other parameters at their defaults", seeds_note(report)),
+    );
+    legend_row(
+        &mut svg,
+        (24.0, 74.0),
+        &[
+            (Key::Line { color: ACCENT, dashed: false }, "PCR flag F1"),
+            (Key::ErrorBar, "± 1 sd over seeds"),
+            (Key::Line { color: SECONDARY, dashed: true }, "default value"),
+        ],
+    );
+    for (k, (key, label, default)) in sweeps.into_iter().enumerate() {
+        let points = sensitivity
+            .items(key)?
+            .iter()
+            .map(|pt| Ok((pt.num("value")?, pt.num("f1")?, pt.sd("f1"))))
+            .collect::<Result<Vec<(f64, f64, f64)>>>()?;
+        let lo = points.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
+        let hi = points.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
+        let (lo, hi) = if lo < hi { (lo, hi) } else { (default - 0.5, default + 0.5) };
+        let pad = 0.08 * (hi - lo);
+        let plot = Plot { left: 78.0 + 318.0 * k as f64, top: 124.0, width: 250.0, height: 220.0, x: (lo - pad, hi + pad), y: (0.5, 1.0) };
+        plot.background(&mut svg);
+        svg.text((plot.left, plot.top - 10.0), &format!("({}) F1 vs {label}", char::from(b'a' + k as u8)), Txt::new(13.0).bold());
+        let x_ticks: Vec<f64> = points.iter().map(|p| p.0).collect();
+        plot.x_axis(&mut svg, &x_ticks, label);
+        plot.y_axis(&mut svg, &ticks(0.5, 1.0, 0.1), if k == 0 { "flag F1" } else { "" });
+        if (plot.x.0..=plot.x.1).contains(&default) {
+            svg.line(plot.at(default, 0.5), plot.at(default, 1.0), Paint::stroke(SECONDARY, 1.1).dashed("4 4"));
+        }
+        let line: Vec<(f64, f64)> = points.iter().map(|&(x, f1, _)| plot.at(x, plot.clamp_y(f1))).collect();
+        for &(x, f1, sd) in &points {
+            error_bar(&mut svg, &plot, plot.px(x), f1, sd);
+        }
+        svg.polyline(&line, Paint::stroke(ACCENT, 2.0));
+        for &pt in &line {
+            svg.circle(pt, 3.6, Paint::both(ACCENT, WHITE, 1.2));
+        }
+        plot.border(&mut svg);
+    }
+    Ok(svg.finish())
+}
+
+// ---------------------------------------------------------------- 6. matrix
+
+/// A horizontal bar chart: one row per `rows` name (missing ones left empty),
+/// x range `plot.x`.
+fn hbar_panel(svg: &mut Svg, plot: &Plot, rows: &[String], bars: &[Bar], title: &str) {
+    plot.background(svg);
+    plot.x_axis(svg, &ticks(plot.x.0, plot.x.1, 0.25), "flag F1");
+    svg.text((plot.left, plot.top - 10.0), title, Txt::new(13.0).bold());
+    let slot = plot.height / rows.len().max(1) as f64;
+    for (i, name) in rows.iter().enumerate() {
+        let Some(bar) = bars.iter().find(|b| &b.label == name) else { continue };
+        let cy = plot.top + slot * (i as f64 + 0.5);
+        let h = (slot * 0.6).min(22.0);
+        let paint = if bar.accent { Paint::both(ACCENT, ACCENT, 1.0) } else { Paint::both(BENIGN_FILL, BENIGN, 1.0) };
+        let end = plot.px(bar.value.clamp(plot.x.0, plot.x.1));
+        svg.rect(plot.left, cy - h / 2.0, end - plot.left, h, paint);
+        if bar.sd > 0.0 {
+            let (lo, hi) = (plot.px((bar.value - bar.sd).max(plot.x.0)), plot.px((bar.value + bar.sd).min(plot.x.1)));
+            let ink = Paint::stroke(INK, 1.2);
+            svg.line((lo, cy), (hi, cy), ink);
+            svg.line((lo, cy - 4.0), (lo, cy + 4.0), ink);
+            svg.line((hi, cy - 4.0), (hi, cy + 4.0), ink);
+        }
+        let value_end = plot.px((bar.value + bar.sd).min(plot.x.1));
+        let t = Txt::new(11.0).color(if bar.accent { ACCENT } else { SECONDARY });
+        let text = format!("{:.2}", bar.value);
+        if value_end + 6.0 + text_width(&text, 11.0) < plot.right() {
+            svg.text((value_end + 5.0, cy + 4.0), &text, if bar.accent { t.bold() } else { t });
+        } else {
+            svg.text((end - 5.0, cy + 4.0), &text, Txt::new(11.0).end().bold().color(if bar.accent { WHITE } else { INK }));
+        }
+    }
+    plot.border(svg);
+}
+
+fn matrix_figure(report: &Json<'_>) -> Result<String> {
+    const COLUMNS: usize = 4;
+    const PANEL_W: f64 = 190.0;
+    const GAP: f64 = 36.0;
+    let planners = report.key("matrix")?.items("planners")?;
+    let mut panels = Vec::with_capacity(planners.len());
+    let mut rows: Vec<String> = Vec::new();
+    for planner in &planners {
+        let mut bars = Vec::new();
+        for m in planner.items("modules")? {
+            let name = m.str("name")?;
+            let Some(f1) = m.opt_num("flag_f1")? else { continue };
+            if !rows.iter().any(|r| r == name) {
+                rows.push(name.to_string());
+            }
+            bars.push(Bar { label: name.to_string(), value: f1, sd: m.sd("flag_f1"), accent: name == "pcr" });
+        }
+        panels.push((planner.str("name")?, bars));
+    }
+
+    let label_w = rows.iter().map(|r| text_width(r, 12.0)).fold(60.0, f64::max) + 30.0;
+    let panel_h = rows.len().max(1) as f64 * 30.0;
+    let columns = panels.len().clamp(1, COLUMNS);
+    let grid_rows = panels.len().div_ceil(COLUMNS).max(1);
+    let band = panel_h + 84.0;
+    let width = (label_w + columns as f64 * (PANEL_W + GAP) + 14.0).max(760.0);
+    let mut svg = Svg::new(width, 124.0 + grid_rows as f64 * band);
+    header(
+        &mut svg,
+        "Flag F1 of each audit module on each mock planner",
+        &format!("SpurGen, clean scenes · {} · the no-module row flags nothing and is omitted", seeds_note(report)),
+    );
+    legend_row(
+        &mut svg,
+        (24.0, 74.0),
+        &[
+            (Key::Swatch { fill: ACCENT, stroke: ACCENT }, "PCR (CADET)"),
+            (Key::Swatch { fill: BENIGN_FILL, stroke: BENIGN }, "baseline module"),
+            (Key::ErrorBar, "± 1 sd over seeds"),
+        ],
+    );
+    for (k, (name, bars)) in panels.iter().enumerate() {
+        let (row, col) = (k / COLUMNS, k % COLUMNS);
+        let plot = Plot {
+            left: label_w + col as f64 * (PANEL_W + GAP),
+            top: 128.0 + row as f64 * band,
+            width: PANEL_W,
+            height: panel_h,
+            x: (0.0, 1.0),
+            y: (0.0, 1.0),
+        };
+        if col == 0 {
+            let slot = panel_h / rows.len().max(1) as f64;
+            for (i, r) in rows.iter().enumerate() {
+                let t = Txt::new(12.0).end().color(if r == "pcr" { ACCENT } else { INK });
+                svg.text((plot.left - 8.0, plot.top + slot * (i as f64 + 0.5) + 4.0), r, if r == "pcr" { t.bold() } else { t });
+            }
+        }
+        hbar_panel(&mut svg, &plot, &rows, bars, &format!("planner: {name}"));
+    }
+    Ok(svg.finish())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cadet_core::experiments::{BenchConfig, aggregate, run_seed};
+
+    #[test]
+    fn writes_every_figure_with_its_elements() {
+        let cfg = BenchConfig::new(1, 0, 60, cadet_core::AuditParams::default(), cadet_core::tcm::RemovalOperator::Null).unwrap();
+        let outs: Vec<_> = cfg.seed_list().iter().map(|&s| run_seed(&cfg, s).unwrap()).collect();
+        let report = aggregate(&cfg, &outs);
+        let data = &outs[0].figures;
+        let dir = std::env::temp_dir().join(format!("cadet-figures-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+
+        let written = write_figures(&dir, &report, data).unwrap();
+        let mut expected = vec!["plane.svg", "scene.svg", "comparison.svg", "sensitivity.svg", "matrix.svg"];
+        if data.largest.is_some() {
+            expected.push("largest_correction.svg");
+        }
+        assert_eq!(written.len(), expected.len());
+        let read = |name: &str| {
+            let path = dir.join(name);
+            assert!(written.contains(&path), "{name} not returned");
+            let svg = std::fs::read_to_string(&path).unwrap();
+            assert!(svg.starts_with("<svg"), "{name} does not start with <svg");
+            assert!(svg.trim_end().ends_with("</svg>"), "{name} is not closed");
+            svg
+        };
+        for name in &expected {
+            read(name);
+        }
+        let plane = read("plane.svg");
+        assert!(plane.matches("<circle").count() >= data.plane.len());
+        assert!(plane.contains("<ellipse") && plane.contains("<path"));
+        let scene = read("scene.svg");
+        assert!(scene.contains("TCM") && scene.contains(data.example.scene.environment.name()));
+        assert!(scene.matches("<polygon").count() > data.example.scene.perceived.len());
+        let comparison = read("comparison.svg");
+        assert!(comparison.contains(">pcr<") && comparison.contains(ACCENT));
+        assert!(read("sensitivity.svg").matches("<polyline").count() >= 3);
+        assert!(read("matrix.svg").contains("planner: default"));
+        // A missing key is an error that names it.
+        let err = write_figures(&dir, &serde_json::json!({}), data).unwrap_err();
+        assert!(err.to_string().contains("controlled"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

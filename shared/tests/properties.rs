@@ -1,0 +1,144 @@
+//! Invariants of the method, as property tests over random scenes and
+//! parameters.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test that cannot set up should fail loudly
+
+use cadet_core::audit::{AuditParams, audit_frame, pcr_score};
+use cadet_core::criteria::{Criterion, flags};
+use cadet_core::experiments::{BenchConfig, audit_set, run_seed};
+use cadet_core::physics::{PhysicsParams, prior};
+use cadet_core::planner::{Fill, Planner, RemovalBatch};
+use cadet_core::probe::probe_module;
+use cadet_core::scene::{AgentState, EgoState};
+use cadet_core::spurgen::{MockPlanner, PlannerVariant, SpurGenConfig, generate, generate_scene, with_inserted_object};
+use cadet_core::tcm::{Masking, RemovalOperator, Substitutes};
+use proptest::prelude::*;
+
+fn params() -> impl Strategy<Value = AuditParams> {
+    (0.0..=1.0f64, 0.0..=1.0f64, 0.0..=1.0f64, 0.0..5.0f64).prop_map(|(theta, a, b, lambda)| {
+        let (lo, hi) = if a <= b { (a, b) } else { (b, a) };
+        AuditParams::new(theta, lo, hi, lambda).unwrap()
+    })
+}
+
+fn agent() -> impl Strategy<Value = AgentState> {
+    (
+        (-100.0..100.0f64, -30.0..30.0f64, 0.1..20.0f64, 0.1..5.0f64, -7.0..7.0f64),
+        (-30.0..30.0f64, -30.0..30.0f64, -0.5..1.5f64, -0.5..1.5f64),
+    )
+        .prop_map(|((x, y, l, w, yaw), (vx, vy, c, omega))| AgentState {
+            x_m: x,
+            y_m: y,
+            length_m: l,
+            width_m: w,
+            yaw_rad: yaw,
+            vx_mps: vx,
+            vy_mps: vy,
+            confidence: c,
+            class_weight: omega,
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    #[test]
+    fn rho_and_its_terms_stay_in_range(a in agent(), vx in -5.0..30.0f64, vy in -3.0..3.0f64) {
+        let t = prior(&PhysicsParams::default(), &EgoState { vx_mps: vx, vy_mps: vy }, &a);
+        for v in [t.rho, t.path_relevance, t.urgency, t.class_weight, t.confidence] {
+            prop_assert!((0.0..=1.0).contains(&v), "{t:?}");
+        }
+        if let Some(ttc) = t.ttc_s { prop_assert!(ttc >= 0.0 && ttc.is_finite()); }
+    }
+
+    #[test]
+    fn gate_never_flags_a_plausible_agent(p in params(), i in 0.0..=1.0f64, rho in 0.0..=1.0f64, sigma in 0.0..=1.0f64) {
+        let (score, protected) = pcr_score(&p, i, rho, sigma);
+        prop_assert!((0.0..=1.0).contains(&score));
+        if rho >= p.rho_hi() {
+            prop_assert!(protected);
+            prop_assert!(score <= p.theta(), "rho {rho} >= rho_hi {} but PCR {score} > theta", p.rho_hi());
+        }
+    }
+
+    #[test]
+    fn audited_scenes_respect_ranges_gate_and_tcm(seed in 0u64..10_000, noise in prop::sample::select(vec![0.0, 0.5, 1.5]), p in params()) {
+        let scenes = generate(&SpurGenConfig { scenes: 12, seed, noise });
+        let planner = MockPlanner::new(PlannerVariant::Default);
+        let set = audit_set(&planner, scenes, &PhysicsParams::default(), &p).unwrap();
+        for frame in &set.frames {
+            let max_i = frame.agents.iter().map(|a| a.influence).fold(0.0, f64::max);
+            prop_assert!(max_i == 0.0 || (max_i - 1.0).abs() < 1e-12, "normalised influence peaks at 1 per frame");
+            for a in &frame.agents {
+                for v in [a.influence, a.physics.rho, a.pcr, a.sigma] {
+                    prop_assert!((0.0..=1.0).contains(&v));
+                }
+                prop_assert!(a.influence_raw >= 0.0);
+                prop_assert_eq!(a.protected, a.physics.rho >= p.rho_hi());
+                // TCM masks the flag set, which never contains a protected agent.
+                prop_assert!(!(a.flagged && a.protected));
+            }
+        }
+    }
+
+    #[test]
+    fn batched_ablation_equals_one_call_per_ablation(seed in 0u64..10_000, index in 0usize..400, variant in prop::sample::select(PlannerVariant::ALL.to_vec())) {
+        let scene = generate_scene(seed, index);
+        let planner = MockPlanner::new(variant);
+        let n = scene.perceived.len();
+        let batched = planner.plan_batch(&scene, &RemovalBatch::ablation(n)).unwrap();
+        for row in 0..=n {
+            let mut single = RemovalBatch::new(n);
+            single.push_with(Fill::Drop, |j| row > 0 && j == row - 1);
+            let alone = planner.plan_batch(&scene, &single).unwrap();
+            prop_assert_eq!(batched.plan(row), alone.plan(0));
+        }
+    }
+}
+
+#[test]
+fn physics_only_scores_csi_rho_exactly_one_on_every_planner() {
+    let p = AuditParams::default();
+    let physics = PhysicsParams::default();
+    for seed in [0u64, 1, 1000] {
+        let scenes = generate(&SpurGenConfig { scenes: 30, seed, noise: 0.0 });
+        let plus: Vec<_> = scenes.iter().map(|s| with_inserted_object(s, seed, 0.0)).collect();
+        for variant in PlannerVariant::ALL {
+            let planner = MockPlanner::new(variant);
+            let set = audit_set(&planner, scenes.clone(), &physics, &p).unwrap();
+            let plus_set = audit_set(&planner, plus.clone(), &physics, &p).unwrap();
+            let mut queries = Vec::new();
+            for s in &set.scenes {
+                planner.queries(s, &mut queries);
+            }
+            let subs = Substitutes::fit(&queries, planner.query_dim(), 4, seed);
+            for operator in RemovalOperator::ALL {
+                let masking = Masking { operator, substitutes: &subs };
+                let f = flags(Criterion::PhysicsOnly, &set.frames, &p, 3, 0);
+                let fp = flags(Criterion::PhysicsOnly, &plus_set.frames, &p, 3, 0);
+                let s = probe_module(&planner, &set, &plus_set, &f, &fp, &p, &masking, seed).unwrap().scores();
+                assert_eq!(s.csi_rho, 1.0, "{variant:?} {operator:?} seed {seed}");
+            }
+        }
+    }
+}
+
+#[test]
+fn same_seed_gives_byte_identical_json_and_other_seeds_differ() {
+    let cfg = BenchConfig::new(1, 0, 45, AuditParams::default(), RemovalOperator::Null).unwrap();
+    let a = serde_json::to_string(&run_seed(&cfg, 7).unwrap().report).unwrap();
+    let b = serde_json::to_string(&run_seed(&cfg, 7).unwrap().report).unwrap();
+    let c = serde_json::to_string(&run_seed(&cfg, 8).unwrap().report).unwrap();
+    assert_eq!(a, b);
+    assert_ne!(a, c);
+}
+
+#[test]
+fn audit_of_an_empty_scene_is_empty_not_a_panic() {
+    let mut scene = generate_scene(0, 0);
+    scene.perceived.clear();
+    scene.truth.clear();
+    let frame = audit_frame(&MockPlanner::new(PlannerVariant::Default), &scene, &PhysicsParams::default()).unwrap();
+    assert!(frame.agents.is_empty());
+    assert_eq!(frame.base_plan.len(), 6);
+}
