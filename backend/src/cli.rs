@@ -32,6 +32,128 @@ pub enum Command {
         Examples:\n  cadet bench\n  cadet bench --seeds 5 --seed-base 1000 --format json > bench.json\n  \
         cadet bench --out results/   # tables.md, bench.json, one CSV per table, SVG figures")]
     Bench(BenchFlags),
+    /// Audit an ONNX planning head over frame files: PCR flags, TCM plans, open-loop metrics.
+    #[command(
+        long_about = "Audits a planning head (ONNX, see DESIGN.md section 3) over cached per-frame features         (frame files, section 4). Each frame is planned under all its ablation masks in one batched call, then         under its TCM and probe masks in a second one. Writes audit.jsonl (one record per frame), summary.json,         summary.md (the paper's real-planner tables) and SVG figures into --out.\n\n        Examples:\n  cadet frames synth --out frames/ && cadet audit --model fixtures/planted_head.onnx --frames frames/ --out audit/\n          cadet audit --model head.onnx --frames a.safetensors b.safetensors --removal mean --workers 2"
+    )]
+    Audit(AuditFlags),
+    /// Inspect, validate or synthesise frame files (one frame per .safetensors file).
+    #[command(subcommand)]
+    Frames(FramesCommand),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum AuditRemoval {
+    /// Key-padding mask: the agent is removed from attention (the removal operator).
+    Mask,
+    /// Replace the agent's inputs by zeros (an ablation, not removal; one call per row).
+    Zero,
+    /// Replace the agent's inputs by the set's mean agent (one call per row).
+    Mean,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct AuditFlags {
+    /// The planning head (.onnx).
+    #[arg(long, value_name = "HEAD.onnx")]
+    pub model: PathBuf,
+    /// Frame files, or directories of *.safetensors frame files.
+    #[arg(long, required = true, num_args = 1.., value_name = "DIR|FILE")]
+    pub frames: Vec<PathBuf>,
+    /// Write audit.jsonl, summary.json, summary.md and figures here.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.5)]
+    pub theta: f64,
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.2)]
+    pub rho_lo: f64,
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.6)]
+    pub rho_hi: f64,
+    #[arg(long = "lambda", allow_negative_numbers = true, default_value_t = 1.0)]
+    pub lambda: f64,
+    /// How flagged and ablated agents are removed.
+    #[arg(long, value_enum, default_value_t = AuditRemoval::Mask)]
+    pub removal: AuditRemoval,
+    /// Execution device; cuda never falls back to the CPU silently.
+    #[arg(long, value_enum, default_value_t = crate::engine::Device::Cpu)]
+    pub device: crate::engine::Device,
+    /// ONNX Runtime intra-op threads per session (1 was fastest on 2-core machines).
+    #[arg(long, default_value_t = 1)]
+    pub intra_threads: usize,
+    /// Frames audited in parallel (one session each); default: one per core.
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Path of libonnxruntime.so (default: $ORT_DYLIB_PATH, then .cache/onnxruntime/).
+    #[arg(long, value_name = "PATH")]
+    pub ort_lib: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+impl AuditFlags {
+    pub fn settings(&self) -> anyhow::Result<crate::audit_cmd::AuditSettings> {
+        let params = AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda).context("invalid audit parameters")?;
+        if self.intra_threads == 0 || self.workers == Some(0) {
+            bail!("--intra-threads and --workers must be at least 1");
+        }
+        if let Some(dir) = &self.out
+            && dir.exists()
+            && !dir.is_dir()
+        {
+            bail!("--out {} exists and is not a directory", dir.display());
+        }
+        let removal = match self.removal {
+            AuditRemoval::Mask => RemovalOperator::Null,
+            AuditRemoval::Zero => RemovalOperator::Zero,
+            AuditRemoval::Mean => RemovalOperator::Mean,
+        };
+        let workers = self.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get));
+        Ok(crate::audit_cmd::AuditSettings {
+            model: self.model.clone(),
+            frames: self.frames.clone(),
+            out: self.out.clone(),
+            params,
+            removal,
+            engine: crate::engine::EngineSettings {
+                ort_library: self.ort_lib.clone(),
+                intra_threads: self.intra_threads,
+                device: self.device,
+            },
+            workers,
+            quiet: self.quiet,
+        })
+    }
+}
+
+#[derive(Debug, Subcommand)]
+pub enum FramesCommand {
+    /// Print a readable summary of frame files.
+    Inspect {
+        #[arg(required = true, value_name = "FILE")]
+        files: Vec<PathBuf>,
+    },
+    /// Check frame files against the format; exit code 1 if any is invalid, listing every problem.
+    Validate {
+        /// Files or directories (directories: their *.safetensors files).
+        #[arg(required = true, value_name = "FILE|DIR")]
+        paths: Vec<PathBuf>,
+    },
+    /// Export SpurGen scenes as frame files (agent features encode the physical attributes;
+    /// ground-truth plan and future boxes included), to exercise the real-data path end to end.
+    Synth {
+        /// Output directory.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Number of scenes.
+        #[arg(long, default_value_t = 60)]
+        scenes: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Perception noise sigma (0 = clean).
+        #[arg(long, default_value_t = 0.0)]
+        noise: f64,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

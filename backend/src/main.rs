@@ -1,10 +1,7 @@
-//! `cadet`: glue around `cadet-core`. Parses flags into validated settings,
-//! runs the work, prints or writes the results. The method lives in the core.
+//! `cadet`: parses flags into validated settings, runs the command, prints
+//! or writes the results, and turns errors into exit codes (2: bad flags).
 
-mod bench;
-mod cli;
-mod figures;
-mod report;
+use cadet_server::{audit_cmd, audit_report, bench, cli, frames_cmd};
 
 use std::process::ExitCode;
 
@@ -20,6 +17,82 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
+        cli::Command::Audit(flags) => match flags.settings() {
+            Ok(settings) => audit(&settings),
+            Err(err) => {
+                eprintln!("cadet audit: {err:#}");
+                ExitCode::from(2)
+            }
+        },
+        cli::Command::Frames(command) => frames(&command),
+    }
+}
+
+fn audit(settings: &audit_cmd::AuditSettings) -> ExitCode {
+    match audit_cmd::run(settings) {
+        Ok(outcome) => {
+            print!("{}", audit_report::markdown(&outcome.summary, &settings.params, &outcome.rejected));
+            if let Some(dir) = &settings.out
+                && !settings.quiet
+            {
+                eprintln!(
+                    "cadet audit: {} frames audited; wrote audit.jsonl, summary.json, summary.md and figures to {}",
+                    outcome.summary.frames,
+                    dir.display()
+                );
+            }
+            if outcome.rejected.is_empty() {
+                ExitCode::SUCCESS
+            } else {
+                eprintln!(
+                    "cadet audit: {} frame(s) could not be audited:\n{}",
+                    outcome.rejected.len(),
+                    audit_cmd::describe_rejected(&outcome.rejected)
+                );
+                ExitCode::FAILURE
+            }
+        }
+        Err(err) => {
+            eprintln!("cadet audit: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn frames(command: &cli::FramesCommand) -> ExitCode {
+    match command {
+        cli::FramesCommand::Inspect { files } => {
+            let mut failed = false;
+            for file in files {
+                match frames_cmd::inspect(file) {
+                    Ok(text) => print!("{text}"),
+                    Err(err) => {
+                        eprintln!("cadet frames inspect: {err:#}");
+                        failed = true;
+                    }
+                }
+            }
+            if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS }
+        }
+        cli::FramesCommand::Validate { paths } => match frames_cmd::validate(paths) {
+            Ok((report, invalid)) => {
+                print!("{report}");
+                if invalid > 0 { ExitCode::FAILURE } else { ExitCode::SUCCESS }
+            }
+            Err(err) => {
+                eprintln!("cadet frames validate: {err:#}");
+                ExitCode::FAILURE
+            }
+        },
+        cli::FramesCommand::Synth { out, scenes, seed, noise } => {
+            if !(noise.is_finite() && *noise >= 0.0) || *scenes == 0 {
+                eprintln!("cadet frames synth: --scenes must be >= 1 and --noise a finite number >= 0");
+                return ExitCode::from(2);
+            }
+            exit_with(frames_cmd::synth(out, *scenes, *seed, *noise).map(|written| {
+                eprintln!("cadet frames synth: wrote {} frames to {}", written.len(), out.display());
+            }))
+        }
     }
 }
 

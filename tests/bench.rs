@@ -1,15 +1,9 @@
-//! End-to-end tests that drive the built `cadet` binary.
-
-#![allow(clippy::unwrap_used, clippy::expect_used)] // a test that cannot set up should fail loudly
-
-use std::path::PathBuf;
-use std::process::{Command, Output};
+//! `cadet bench`: the fixed JSON contract, determinism, flags, outputs, and
+//! the paper's claims.
 
 use serde_json::Value;
 
-fn cadet(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_cadet")).args(args).output().expect("run cadet")
-}
+use crate::{cadet, temp_dir};
 
 fn bench_json(args: &[&str]) -> Value {
     let mut all = vec!["bench", "--format", "json", "--quiet"];
@@ -22,12 +16,6 @@ fn bench_json(args: &[&str]) -> Value {
 fn without_timing(mut v: Value) -> Value {
     v.as_object_mut().unwrap().remove("timing");
     v
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("cadet-cli-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
 }
 
 #[test]

@@ -1,0 +1,1253 @@
+//! SVG figures of `cadet audit --out DIR`: the functional-sensitivity heatmap
+//! before and after TCM of the frames TCM changed most, the agents flagged by
+//! the influence-only criterion and by PCR on the frames where they disagree
+//! most, and the internal effect of TCM (paper Sec. VI-F).
+//!
+//! Same look as the bench figures (`figures.rs`): the same palette (green
+//! causal / protected, amber spurious / flagged, grey benign, blue the CADET
+//! accent), fonts, title/subtitle header, legend and bird's-eye drawing. The
+//! SVG is written by hand through the small [`Svg`] builder below; the
+//! builder, palette, legend and labelling helpers duplicate the private ones
+//! of `figures.rs` (see the section markers) until both move into a shared
+//! module.
+
+use std::fmt::{self, Write as _};
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use cadet_core::AuditParams;
+use cadet_core::record::{AgentRecord, FrameRecord, Internal, Summary};
+use cadet_core::spurgen::LANE_HALF_WIDTH_M;
+
+// ---------------------------------------------------------------- palette (as figures.rs)
+
+const CAUSAL: &str = "#226B54";
+const CAUSAL_FILL: &str = "#E4F0EA";
+const SPURIOUS: &str = "#C96A2A";
+const SPURIOUS_FILL: &str = "#F9E1CE";
+const BENIGN: &str = "#7E8894";
+const BENIGN_FILL: &str = "#EDEFF2";
+const ACCENT: &str = "#2A5D8F";
+const ACCENT_FILL: &str = "#E7EEF6";
+const INK: &str = "#14171B";
+const SECONDARY: &str = "#5C6672";
+const HAIRLINE: &str = "#C3C9D0";
+const PANEL: &str = "#FCFCFD";
+const WHITE: &str = "#FFFFFF";
+const FONT: &str = "Inter, Helvetica, Arial, sans-serif";
+
+/// Ego box (length × width, metres), as in the bench scenes.
+const EGO_SIZE_M: (f64, f64) = (4.084, 1.85);
+
+// ---------------------------------------------------------------- entry point
+
+/// Writes the audit figures into `dir` (which must exist) and returns the
+/// paths written, in order: `sensitivity_{k}.svg` per record of `affected`,
+/// `flags_{k}.svg` per record of `disagreeing`, then `internal.svg`.
+pub fn write_audit_figures(
+    dir: &Path,
+    affected: &[FrameRecord],
+    disagreeing: &[FrameRecord],
+    summary: &Summary,
+    params: &AuditParams,
+) -> Result<Vec<PathBuf>> {
+    let mut figures = Vec::with_capacity(affected.len() + disagreeing.len() + 1);
+    for (k, record) in affected.iter().enumerate() {
+        figures.push((format!("sensitivity_{k}.svg"), sensitivity_figure(record, params)));
+    }
+    for (k, record) in disagreeing.iter().enumerate() {
+        figures.push((format!("flags_{k}.svg"), flags_figure(record, params)));
+    }
+    figures.push((String::from("internal.svg"), internal_figure(summary, params)));
+
+    let mut written = Vec::with_capacity(figures.len());
+    for (name, svg) in figures {
+        let path = dir.join(name);
+        std::fs::write(&path, svg).with_context(|| format!("writing {}", path.display()))?;
+        written.push(path);
+    }
+    Ok(written)
+}
+
+/// Distance between the final waypoints of two plans, metres (0 when either is empty).
+fn final_distance_m(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
+    match (a.last(), b.last()) {
+        (Some(p), Some(q)) => (p[0] - q[0]).hypot(p[1] - q[1]),
+        _ => 0.0,
+    }
+}
+
+// ---------------------------------------------------------------- SVG builder (subset of figures.rs)
+
+/// Fill and stroke of one element.
+#[derive(Debug, Clone, Copy)]
+struct Paint {
+    fill: &'static str,
+    stroke: &'static str,
+    width: f64,
+    dash: Option<&'static str>,
+    opacity: f64,
+    fill_opacity: f64,
+}
+
+impl Paint {
+    const fn fill(fill: &'static str) -> Self {
+        Self { fill, stroke: "none", width: 0.0, dash: None, opacity: 1.0, fill_opacity: 1.0 }
+    }
+    const fn stroke(stroke: &'static str, width: f64) -> Self {
+        Self { fill: "none", stroke, width, dash: None, opacity: 1.0, fill_opacity: 1.0 }
+    }
+    const fn both(fill: &'static str, stroke: &'static str, width: f64) -> Self {
+        Self { fill, stroke, width, dash: None, opacity: 1.0, fill_opacity: 1.0 }
+    }
+    const fn dashed(self, dash: &'static str) -> Self {
+        Self { dash: Some(dash), ..self }
+    }
+    const fn opacity(self, opacity: f64) -> Self {
+        Self { opacity, ..self }
+    }
+    /// Opacity of the fill only (the stroke stays opaque).
+    const fn fill_opacity(self, fill_opacity: f64) -> Self {
+        Self { fill_opacity, ..self }
+    }
+}
+
+impl fmt::Display for Paint {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, r#"fill="{}""#, self.fill)?;
+        if self.fill_opacity < 1.0 {
+            write!(f, r#" fill-opacity="{:.2}""#, self.fill_opacity)?;
+        }
+        if self.stroke != "none" {
+            write!(f, r#" stroke="{}" stroke-width="{:.2}" stroke-linecap="round" stroke-linejoin="round""#, self.stroke, self.width)?;
+        }
+        if let Some(dash) = self.dash {
+            write!(f, r#" stroke-dasharray="{dash}""#)?;
+        }
+        if self.opacity < 1.0 {
+            write!(f, r#" opacity="{:.2}""#, self.opacity)?;
+        }
+        Ok(())
+    }
+}
+
+/// Font settings of one text element.
+#[derive(Debug, Clone, Copy)]
+struct Txt {
+    size: f64,
+    anchor: &'static str,
+    color: &'static str,
+    bold: bool,
+    vertical: bool,
+    halo: bool,
+}
+
+impl Txt {
+    const fn new(size: f64) -> Self {
+        Self { size, anchor: "start", color: INK, bold: false, vertical: false, halo: false }
+    }
+    const fn middle(self) -> Self {
+        Self { anchor: "middle", ..self }
+    }
+    const fn end(self) -> Self {
+        Self { anchor: "end", ..self }
+    }
+    const fn color(self, color: &'static str) -> Self {
+        Self { color, ..self }
+    }
+    const fn bold(self) -> Self {
+        Self { bold: true, ..self }
+    }
+    /// A white outline under the glyphs, for text over data.
+    const fn halo(self) -> Self {
+        Self { halo: true, ..self }
+    }
+    /// Rotated -90 degrees about its anchor point (reads bottom to top).
+    const fn vertical(self) -> Self {
+        Self { vertical: true, ..self }
+    }
+}
+
+/// Estimated rendered width of `s` (sans-serif, average glyph).
+fn text_width(s: &str, size: f64) -> f64 {
+    s.chars().count() as f64 * size * 0.56
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+}
+
+fn points_attr(points: &[(f64, f64)]) -> String {
+    points.iter().map(|(x, y)| format!("{x:.2},{y:.2}")).collect::<Vec<_>>().join(" ")
+}
+
+/// An SVG document being written, white background first.
+#[derive(Debug)]
+struct Svg {
+    width: f64,
+    height: f64,
+    body: String,
+    clips: usize,
+}
+
+impl Svg {
+    fn new(width: f64, height: f64) -> Self {
+        let mut svg = Self { width, height, body: String::new(), clips: 0 };
+        svg.rect(0.0, 0.0, width, height, Paint::fill(WHITE));
+        svg
+    }
+    /// Writing to a `String` cannot fail.
+    fn push(&mut self, element: fmt::Arguments<'_>) {
+        let _ = self.body.write_fmt(element);
+        self.body.push('\n');
+    }
+    fn rect(&mut self, x: f64, y: f64, w: f64, h: f64, paint: Paint) {
+        self.push(format_args!(r#"<rect x="{x:.2}" y="{y:.2}" width="{:.2}" height="{:.2}" {paint}/>"#, w.max(0.0), h.max(0.0)));
+    }
+    fn line(&mut self, (x1, y1): (f64, f64), (x2, y2): (f64, f64), paint: Paint) {
+        self.push(format_args!(r#"<line x1="{x1:.2}" y1="{y1:.2}" x2="{x2:.2}" y2="{y2:.2}" {paint}/>"#));
+    }
+    fn polyline(&mut self, points: &[(f64, f64)], paint: Paint) {
+        self.push(format_args!(r#"<polyline points="{}" {paint}/>"#, points_attr(points)));
+    }
+    fn polygon(&mut self, points: &[(f64, f64)], paint: Paint) {
+        self.push(format_args!(r#"<polygon points="{}" {paint}/>"#, points_attr(points)));
+    }
+    fn circle(&mut self, (cx, cy): (f64, f64), r: f64, paint: Paint) {
+        self.push(format_args!(r#"<circle cx="{cx:.2}" cy="{cy:.2}" r="{r:.2}" {paint}/>"#));
+    }
+    /// A path from raw path data, drawn with crisp edges (the heatmap cells).
+    fn crisp_path(&mut self, d: &str, fill: &str) {
+        self.push(format_args!(r#"<path d="{d}" fill="{fill}" shape-rendering="crispEdges"/>"#));
+    }
+    fn text(&mut self, (x, y): (f64, f64), s: &str, t: Txt) {
+        let weight = if t.bold { r#" font-weight="600""# } else { "" };
+        let rotate = if t.vertical { format!(r#" transform="rotate(-90 {x:.2} {y:.2})""#) } else { String::new() };
+        let halo = if t.halo {
+            format!(r#" stroke="{WHITE}" stroke-width="3" stroke-linejoin="round" paint-order="stroke""#)
+        } else {
+            String::new()
+        };
+        self.push(format_args!(
+            r#"<text x="{x:.2}" y="{y:.2}" font-size="{:.0}" fill="{}" text-anchor="{}"{weight}{rotate}{halo}>{}</text>"#,
+            t.size,
+            t.color,
+            t.anchor,
+            escape(s)
+        ));
+    }
+    /// Starts a group clipped to a page rectangle; close it with [`Svg::end_clip`].
+    fn clip_to(&mut self, (x, y, w, h): (f64, f64, f64, f64)) {
+        self.clips += 1;
+        let id = self.clips;
+        self.push(format_args!(
+            r#"<clipPath id="clip{id}"><rect x="{x:.2}" y="{y:.2}" width="{w:.2}" height="{h:.2}"/></clipPath><g clip-path="url(#clip{id})">"#
+        ));
+    }
+    fn end_clip(&mut self) {
+        self.push(format_args!("</g>"));
+    }
+    fn finish(self) -> String {
+        format!(
+            "<svg xmlns=\"http://www.w3.org/2000/svg\" viewBox=\"0 0 {w:.0} {h:.0}\" width=\"{w:.0}\" height=\"{h:.0}\" font-family=\"{FONT}\">\n{}</svg>\n",
+            self.body,
+            w = self.width,
+            h = self.height
+        )
+    }
+}
+
+/// Figure title (bold) and a secondary subtitle line under it.
+fn header(svg: &mut Svg, title: &str, subtitle: &str) {
+    svg.text((24.0, 30.0), title, Txt::new(14.0).bold());
+    svg.text((24.0, 49.0), subtitle, Txt::new(12.0).color(SECONDARY));
+}
+
+/// Width a figure needs for its header (generous: ids are digit-heavy, the title bold).
+fn header_width(title: &str, subtitle: &str) -> f64 {
+    (48.0 + 1.12 * text_width(title, 14.0)).max(48.0 + 1.06 * text_width(subtitle, 12.0))
+}
+
+// ---------------------------------------------------------------- ticks
+
+/// `lo, lo + step, ..., <= hi` (with a little slack for rounding).
+fn ticks(lo: f64, hi: f64, step: f64) -> Vec<f64> {
+    let n = ((hi - lo) / step + 1e-9).floor() as usize;
+    (0..=n).map(|k| lo + k as f64 * step).collect()
+}
+
+/// Decimals that tell ticks `step` apart.
+fn step_decimals(step: f64) -> usize {
+    if step >= 1.0 - 1e-9 {
+        0
+    } else if step >= 0.1 - 1e-9 {
+        1
+    } else if step >= 0.01 - 1e-9 {
+        2
+    } else {
+        3
+    }
+}
+
+/// The smallest "nice" value (mantissa in `mantissas`, times a power of ten) >= `v` (> 0).
+fn nice_ceil(v: f64, mantissas: &[f64]) -> f64 {
+    let magnitude = 10_f64.powf(v.log10().floor());
+    mantissas.iter().map(|m| m * magnitude).find(|&c| c >= v * (1.0 - 1e-9)).unwrap_or(10.0 * magnitude)
+}
+
+/// Axis maximum >= `v` and the smallest nice tick step that divides it into at most five.
+fn nice_axis(v: f64) -> (f64, f64) {
+    let hi = nice_ceil(v.max(1e-6), &[1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0]);
+    let magnitude = 10_f64.powf((hi / 5.0).log10().floor());
+    let divides = |step: f64| {
+        let n = hi / step;
+        n <= 5.0 + 1e-9 && (n - n.round()).abs() < 1e-6
+    };
+    let step = [1.0, 2.0, 2.5, 5.0, 10.0, 20.0].iter().map(|m| m * magnitude).find(|&s| divides(s)).unwrap_or(hi);
+    (hi, step)
+}
+
+/// A relative plan change with the decimals its size needs.
+fn fmt_value(v: f64) -> String {
+    if v < 0.0995 { format!("{v:.3}") } else { format!("{v:.2}") }
+}
+
+// ---------------------------------------------------------------- legend (as figures.rs)
+
+/// The glyph of one legend entry.
+#[derive(Debug, Clone, Copy)]
+enum Key {
+    Swatch { fill: &'static str, stroke: &'static str },
+    Line { color: &'static str, dashed: bool },
+    Cross(&'static str),
+    Ring(&'static str),
+}
+
+const KEY_W: f64 = 26.0;
+const LEGEND_ROW: f64 = 19.0;
+
+fn draw_key(svg: &mut Svg, key: Key, (x, y): (f64, f64)) {
+    let mid = (x + KEY_W / 2.0, y);
+    match key {
+        Key::Swatch { fill, stroke } => svg.rect(x + 3.0, y - 6.0, KEY_W - 6.0, 12.0, Paint::both(fill, stroke, 1.0)),
+        Key::Line { color, dashed } => {
+            let p = Paint::stroke(color, 2.0);
+            svg.line((x + 1.0, y), (x + KEY_W - 1.0, y), if dashed { p.dashed("5 3") } else { p });
+        }
+        Key::Cross(c) => {
+            let p = Paint::stroke(c, 2.2);
+            svg.line((mid.0 - 6.0, y - 6.0), (mid.0 + 6.0, y + 6.0), p);
+            svg.line((mid.0 - 6.0, y + 6.0), (mid.0 + 6.0, y - 6.0), p);
+        }
+        Key::Ring(c) => svg.circle(mid, 6.5, Paint::stroke(c, 2.0)),
+    }
+}
+
+/// Legend entries: a glyph and its label, or (`None`) a section heading.
+type LegendItems = [(Option<Key>, String)];
+
+fn legend_width(items: &LegendItems) -> f64 {
+    let row = |(key, label): &(Option<Key>, String)| match key {
+        Some(_) => KEY_W + 6.0 + text_width(label, 12.0),
+        None => text_width(label, 12.0) * 1.06, // bold
+    };
+    items.iter().map(row).fold(0.0, f64::max) + 20.0
+}
+
+fn legend_height(items: &LegendItems) -> f64 {
+    items.len() as f64 * LEGEND_ROW + 12.0
+}
+
+/// A boxed vertical legend with its top-left corner at (x, y); `None` keys
+/// are section headings.
+fn legend(svg: &mut Svg, (x, y): (f64, f64), items: &LegendItems) {
+    svg.rect(x, y, legend_width(items), legend_height(items), Paint::both(WHITE, HAIRLINE, 1.0));
+    for (i, (key, label)) in items.iter().enumerate() {
+        let row = y + 16.0 + i as f64 * LEGEND_ROW;
+        match key {
+            Some(k) => {
+                draw_key(svg, *k, (x + 8.0, row - 4.0));
+                svg.text((x + 14.0 + KEY_W, row), label, Txt::new(12.0));
+            }
+            None => svg.text((x + 8.0, row), label, Txt::new(12.0).bold().color(SECONDARY)),
+        }
+    }
+}
+
+/// A legend on one line starting at (x, y) (the row's vertical centre).
+fn legend_row(svg: &mut Svg, (x, y): (f64, f64), items: &[(Key, &str)]) {
+    let mut cursor = x;
+    for &(key, label) in items {
+        draw_key(svg, key, (cursor, y));
+        svg.text((cursor + KEY_W + 6.0, y + 4.0), label, Txt::new(12.0));
+        cursor += KEY_W + 6.0 + text_width(label, 12.0) + 22.0;
+    }
+}
+
+// ---------------------------------------------------------------- label placement (as figures.rs)
+
+/// An axis-aligned page rectangle (x0 < x1, y0 < y1).
+#[derive(Debug, Clone, Copy)]
+struct Rect {
+    x0: f64,
+    y0: f64,
+    x1: f64,
+    y1: f64,
+}
+
+impl Rect {
+    fn around(points: &[(f64, f64)], pad: f64) -> Self {
+        let init = Rect { x0: f64::INFINITY, y0: f64::INFINITY, x1: f64::NEG_INFINITY, y1: f64::NEG_INFINITY };
+        let r = points.iter().fold(init, |r, &(x, y)| Rect { x0: r.x0.min(x), y0: r.y0.min(y), x1: r.x1.max(x), y1: r.y1.max(y) });
+        Rect { x0: r.x0 - pad, y0: r.y0 - pad, x1: r.x1 + pad, y1: r.y1 + pad }
+    }
+    /// Area shared with `o` (0 when apart).
+    fn overlap_area(&self, o: &Rect) -> f64 {
+        (self.x1.min(o.x1) - self.x0.max(o.x0)).max(0.0) * (self.y1.min(o.y1) - self.y0.max(o.y0)).max(0.0)
+    }
+    fn inside(&self, o: &Rect) -> bool {
+        self.x0 >= o.x0 && self.x1 <= o.x1 && self.y0 >= o.y0 && self.y1 <= o.y1
+    }
+}
+
+/// Places small labels next to their objects without covering each other or
+/// the objects already registered.
+#[derive(Debug)]
+struct Labeller {
+    bounds: Rect,
+    /// Objects drawn (boxes, marks, plan segments).
+    taken: Vec<Rect>,
+    /// Labels placed; covering one costs more than covering an object.
+    texts: Vec<Rect>,
+}
+
+impl Labeller {
+    /// Draws `label` beside `object` at the first free spot, trying right,
+    /// left, above and below at growing distances (with a hairline leader
+    /// when not adjacent); else the spot inside the plot that covers least.
+    fn place(&mut self, svg: &mut Svg, object: Rect, label: &str, t: Txt) {
+        self.place_any(svg, object, &[label], t);
+    }
+
+    /// As [`Labeller::place`] with alternatives, longest first: the first
+    /// that finds a free spot is drawn, else the last at its least-covering spot.
+    fn place_any(&mut self, svg: &mut Svg, object: Rect, labels: &[&str], t: Txt) {
+        let mut fallback = None;
+        for &label in labels {
+            let (spot, free) = self.spot(object, label, t);
+            fallback = Some((label, spot));
+            if free {
+                break;
+            }
+        }
+        let Some((label, (at, anchor, from, gap, rect))) = fallback else { return };
+        if gap > 5.0 {
+            let to = (from.0.clamp(rect.x0, rect.x1), from.1.clamp(rect.y0, rect.y1));
+            svg.line(from, to, Paint::stroke(SECONDARY, 0.8));
+        }
+        self.texts.push(rect);
+        svg.text(at, label, Txt { anchor, ..t });
+    }
+
+    /// The best spot for `label` (baseline point, anchor, where a leader
+    /// leaves the object, gap, text box) and whether it covers nothing.
+    fn spot(&self, object: Rect, label: &str, t: Txt) -> (Spot, bool) {
+        let (w, h) = (text_width(label, t.size), t.size);
+        let (mid, cx) = (f64::midpoint(object.y0, object.y1), f64::midpoint(object.x0, object.x1));
+        let text_box = |(x, y): (f64, f64), anchor: &str| {
+            let x0 = match anchor {
+                "start" => x,
+                "end" => x - w,
+                _ => x - w / 2.0,
+            };
+            // A few pixels of margin: the halo and wider fallback fonts.
+            Rect { x0: x0 - 3.0, y0: y - 0.8 * h - 1.0, x1: x0 + w + 3.0, y1: y + 0.25 * h + 1.0 }
+        };
+        let mut spots: Vec<Spot> = Vec::new();
+        let mut push = |at, anchor, from, gap| spots.push((at, anchor, from, gap, text_box(at, anchor)));
+        for gap in [5.0, 16.0, 30.0, 48.0] {
+            for dy in [0.0, -(h + 4.0), h + 4.0] {
+                let y = mid + 0.35 * h + dy;
+                push((object.x1 + gap, y), "start", (object.x1, mid), gap);
+                push((object.x0 - gap, y), "end", (object.x0, mid), gap);
+            }
+            for (x, anchor) in [(cx, "middle"), (object.x1, "end"), (object.x0, "start")] {
+                push((x, object.y0 - gap + 1.0), anchor, (cx, object.y0), gap);
+                push((x, object.y1 + gap - 2.0 + 0.8 * h), anchor, (cx, object.y1), gap);
+            }
+        }
+        // The first spot inside the plot that covers nothing, else the one covering least.
+        let covered = |r: &Rect| {
+            self.taken.iter().map(|o| r.overlap_area(o)).sum::<f64>() + 8.0 * self.texts.iter().map(|o| r.overlap_area(o)).sum::<f64>()
+        };
+        spots
+            .iter()
+            .filter(|s| s.4.inside(&self.bounds))
+            .map(|s| (covered(&s.4), s))
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map_or((spots[0], false), |(c, s)| (*s, c == 0.0))
+    }
+}
+
+/// A label spot: baseline point, anchor, leader start, gap, text box.
+type Spot = ((f64, f64), &'static str, (f64, f64), f64, Rect);
+
+/// The corners of an oriented box in the ego frame (x forward, y left).
+fn box_corners(x: f64, y: f64, length: f64, width: f64, yaw: f64) -> [(f64, f64); 4] {
+    let (sin, cos) = yaw.sin_cos();
+    [(1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0)].map(|(a, b)| {
+        let (dx, dy) = (a * length / 2.0, b * width / 2.0);
+        (x + dx * cos - dy * sin, y + dx * sin + dy * cos)
+    })
+}
+
+// ---------------------------------------------------------------- bird's-eye view
+
+/// Pixels per metre, both axes (as the bench scenes).
+const SCALE: f64 = 8.0;
+/// Longitudinal extent of the view, metres.
+const VIEW_X_M: (f64, f64) = (-10.0, 60.0);
+/// Height of a bird's-eye panel, pixels.
+const PANEL_H: f64 = (VIEW_X_M.1 - VIEW_X_M.0) * SCALE;
+/// Lateral half-width of the view: fitted to the agents within these bounds, metres.
+const HALF_Y_M: (f64, f64) = (10.0, 25.0);
+
+/// One bird's-eye panel: ego frame with x forward drawn up the page and y
+/// left drawn to the left, equal scale on both axes.
+#[derive(Debug, Clone, Copy)]
+struct View {
+    left: f64,
+    top: f64,
+    half_y: f64,
+}
+
+impl View {
+    /// A panel at (left, top) just wide enough for the frame's agents and plans.
+    fn fitted(record: &FrameRecord, left: f64, top: f64) -> Self {
+        let in_x = |x: f64| (VIEW_X_M.0..=VIEW_X_M.1).contains(&x);
+        let agents = record.agents.iter().filter(|a| in_x(a.x_m)).map(|a| a.y_m.abs() + 0.5 * a.length_m.hypot(a.width_m));
+        let plans = [&record.plan_base, &record.plan_tcm, &record.plan_influence_tcm].into_iter().flatten().map(|p| p[1].abs());
+        let lateral = agents.chain(plans).fold(0.0_f64, f64::max);
+        let half_y = (2.0 * (lateral / 2.0 + 1.0).ceil()).clamp(HALF_Y_M.0, HALF_Y_M.1); // 2 m clear, even metres
+        Self { left, top, half_y }
+    }
+    fn width(&self) -> f64 {
+        2.0 * self.half_y * SCALE
+    }
+    fn right(&self) -> f64 {
+        self.left + self.width()
+    }
+    fn bottom(&self) -> f64 {
+        self.top + PANEL_H
+    }
+    /// The same view `dx` pixels to the right.
+    fn shifted(self, dx: f64) -> Self {
+        Self { left: self.left + dx, ..self }
+    }
+    /// Page point of an ego-frame point.
+    fn page(&self, (x, y): (f64, f64)) -> (f64, f64) {
+        (self.left + (self.half_y - y) * SCALE, self.top + (VIEW_X_M.1 - x) * SCALE)
+    }
+    fn contains(&self, a: &AgentRecord) -> bool {
+        (VIEW_X_M.0..=VIEW_X_M.1).contains(&a.x_m) && a.y_m.abs() <= self.half_y
+    }
+    fn area(&self) -> (f64, f64, f64, f64) {
+        (self.left, self.top, self.width(), PANEL_H)
+    }
+    fn labeller(&self, ego: Rect) -> Labeller {
+        Labeller {
+            bounds: Rect { x0: self.left + 2.0, y0: self.top + 2.0, x1: self.right() - 2.0, y1: self.bottom() - 2.0 },
+            taken: vec![ego],
+            texts: Vec::new(),
+        }
+    }
+}
+
+/// Panel background, grid, tick labels and (when `fill_corridor`) the
+/// corridor fill: everything under the data. Longitudinal labels only when
+/// `y_labels` (the left panel).
+fn road_under(svg: &mut Svg, view: &View, title: &str, fill_corridor: bool, y_labels: bool) {
+    svg.rect(view.left, view.top, view.width(), PANEL_H, Paint::fill(PANEL));
+    svg.text((view.left, view.top - 10.0), title, Txt::new(13.0).bold());
+    let grid = Paint::stroke(HAIRLINE, 0.6).opacity(0.7);
+    let step = if view.half_y > 12.0 { 10.0 } else { 5.0 };
+    let first = -(view.half_y / step).floor() * step;
+    for t in ticks(first, -first, step) {
+        let (x, _) = view.page((0.0, t));
+        svg.line((x, view.top), (x, view.bottom()), grid);
+        svg.text((x, view.bottom() + 15.0), &format!("{t:.0}"), Txt::new(11.0).middle().color(SECONDARY));
+    }
+    svg.text((view.left + view.width() / 2.0, view.bottom() + 34.0), "lateral y, left positive (m)", Txt::new(12.0).middle());
+    for t in ticks(VIEW_X_M.0, VIEW_X_M.1, 10.0) {
+        let (_, y) = view.page((t, 0.0));
+        svg.line((view.left, y), (view.right(), y), grid);
+        if y_labels {
+            svg.text((view.left - 6.0, y + 4.0), &format!("{t:.0}"), Txt::new(11.0).end().color(SECONDARY));
+        }
+    }
+    if y_labels {
+        svg.text((view.left - 36.0, view.top + PANEL_H / 2.0), "longitudinal x, forward (m)", Txt::new(12.0).middle().vertical());
+    }
+    if fill_corridor {
+        let (a, b) = (view.page((VIEW_X_M.1, LANE_HALF_WIDTH_M)), view.page((VIEW_X_M.0, -LANE_HALF_WIDTH_M)));
+        svg.rect(a.0, a.1, b.0 - a.0, b.1 - a.1, Paint::fill(BENIGN_FILL));
+    }
+}
+
+/// The corridor edges and the ego vehicle over the data; returns the ego's page extent.
+fn road_over(svg: &mut Svg, view: &View) -> Rect {
+    for edge in [LANE_HALF_WIDTH_M, -LANE_HALF_WIDTH_M] {
+        let (a, b) = (view.page((VIEW_X_M.0, edge)), view.page((VIEW_X_M.1, edge)));
+        svg.line(a, b, Paint::stroke(WHITE, 3.0).opacity(0.8));
+        svg.line(a, b, Paint::stroke(SECONDARY, 1.2).dashed("6 4"));
+    }
+    let ego: Vec<(f64, f64)> = box_corners(0.0, 0.0, EGO_SIZE_M.0, EGO_SIZE_M.1, 0.0).into_iter().map(|p| view.page(p)).collect();
+    svg.polygon(&ego, Paint::both(WHITE, INK, 1.5));
+    svg.polygon(&[view.page((1.9, 0.0)), view.page((0.9, 0.55)), view.page((0.9, -0.55))], Paint::fill(INK));
+    Rect::around(&ego, 1.0)
+}
+
+/// An agent's oriented box with its audit marks (amber cross when `crossed`,
+/// green ring when `ringed`); returns the page extent of what was drawn.
+fn draw_agent(svg: &mut Svg, view: &View, a: &AgentRecord, box_paint: Paint, crossed: bool, ringed: bool) -> Rect {
+    let corners: Vec<(f64, f64)> = box_corners(a.x_m, a.y_m, a.length_m, a.width_m, a.yaw_rad).into_iter().map(|p| view.page(p)).collect();
+    svg.polygon(&corners, Paint::stroke(WHITE, box_paint.width + 2.0).opacity(0.8));
+    svg.polygon(&corners, box_paint);
+    let centre = view.page((a.x_m, a.y_m));
+    let reach = 0.5 * a.length_m.hypot(a.width_m) * SCALE;
+    let mut extent = Rect::around(&corners, 1.0);
+    if crossed {
+        let arm = (reach * 0.75).max(6.0) + 3.0;
+        for paint in [Paint::stroke(WHITE, 4.4), Paint::stroke(SPURIOUS, 2.2)] {
+            svg.line((centre.0 - arm, centre.1 - arm), (centre.0 + arm, centre.1 + arm), paint);
+            svg.line((centre.0 - arm, centre.1 + arm), (centre.0 + arm, centre.1 - arm), paint);
+        }
+        extent = Rect::around(&[(centre.0 - arm, centre.1 - arm), (centre.0 + arm, centre.1 + arm)], 1.0);
+    }
+    if ringed {
+        let r = reach.max(5.0) + 5.0;
+        svg.circle(centre, r, Paint::stroke(WHITE, 4.0));
+        svg.circle(centre, r, Paint::stroke(CAUSAL, 2.0));
+        extent = Rect::around(&[(centre.0 - r, centre.1 - r), (centre.0 + r, centre.1 + r)], 1.0);
+    }
+    extent
+}
+
+/// A plan from the ego origin: solid ink with dots, or (`tcm`) dashed accent
+/// with hollow dots; a white casing keeps it legible over the heatmap.
+/// Registers its extent with `labels` and labels its end with `name`.
+fn draw_plan(svg: &mut Svg, view: &View, plan: &[[f64; 2]], tcm: bool, name: &str, labels: &mut Labeller) {
+    if plan.is_empty() {
+        return;
+    }
+    let points: Vec<(f64, f64)> = std::iter::once((0.0, 0.0)).chain(plan.iter().map(|p| (p[0], p[1]))).map(|p| view.page(p)).collect();
+    svg.polyline(&points, Paint::stroke(WHITE, 5.0).opacity(0.85));
+    let color = if tcm { ACCENT } else { INK };
+    let line = Paint::stroke(color, 2.2);
+    svg.polyline(&points, if tcm { line.dashed("7 5") } else { line });
+    for &p in &points[1..] {
+        if tcm {
+            svg.circle(p, 3.4, Paint::both(ACCENT_FILL, ACCENT, 1.6));
+        } else {
+            svg.circle(p, 2.8, Paint::fill(INK));
+        }
+    }
+    labels.taken.extend(points.windows(2).map(|w| Rect::around(w, 4.0)));
+    if let Some(&(x, y)) = points.last() {
+        let end = Rect { x0: x - 6.0, y0: y - 6.0, x1: x + 6.0, y1: y + 6.0 };
+        labels.place(svg, end, name, Txt::new(11.0).bold().color(color).halo());
+    }
+}
+
+/// "k outside the view" for a subtitle, or nothing.
+fn hidden_note(view: &View, record: &FrameRecord) -> String {
+    match record.agents.iter().filter(|a| !view.contains(a)).count() {
+        0 => String::new(),
+        n => format!(" · {n} outside the view"),
+    }
+}
+
+// ---------------------------------------------------------------- heatmap
+
+/// Side of one heatmap cell, metres (4 px at [`SCALE`]).
+const CELL_M: f64 = 0.5;
+/// Smallest splat sigma, metres (larger boxes spread wider).
+const SIGMA_MIN_M: f64 = 2.5;
+/// Colour levels of the heatmap; a cell below half a level is not drawn.
+const LEVELS: usize = 48;
+
+/// The sensitivity field of one panel on a grid of [`CELL_M`] cells, row 0 at the far end.
+#[derive(Debug)]
+struct Heat {
+    cols: usize,
+    values: Vec<f64>,
+}
+
+impl Heat {
+    /// Each agent an oriented Gaussian (sigma the larger of [`SIGMA_MIN_M`]
+    /// and half its box along each axis) of height `amplitude(agent)`, summed.
+    fn splat(view: &View, agents: &[AgentRecord], amplitude: impl Fn(&AgentRecord) -> f64) -> Self {
+        let rows = ((VIEW_X_M.1 - VIEW_X_M.0) / CELL_M).round() as usize;
+        let cols = (2.0 * view.half_y / CELL_M).round() as usize;
+        let blobs: Vec<_> = agents
+            .iter()
+            .map(|a| {
+                let (sin, cos) = a.yaw_rad.sin_cos();
+                let (sl, sw) = ((0.5 * a.length_m).max(SIGMA_MIN_M), (0.5 * a.width_m).max(SIGMA_MIN_M));
+                (a.x_m, a.y_m, sin, cos, sl, sw, amplitude(a).max(0.0))
+            })
+            .filter(|b| b.6 > 0.0)
+            .collect();
+        let mut values = vec![0.0; rows * cols];
+        for (i, row) in values.chunks_mut(cols).enumerate() {
+            let x = VIEW_X_M.1 - (i as f64 + 0.5) * CELL_M;
+            for (j, v) in row.iter_mut().enumerate() {
+                let y = view.half_y - (j as f64 + 0.5) * CELL_M;
+                *v = blobs
+                    .iter()
+                    .map(|&(bx, by, sin, cos, sl, sw, amp)| {
+                        let (dx, dy) = (x - bx, y - by);
+                        let (along, across) = (dx * cos + dy * sin, -dx * sin + dy * cos);
+                        amp * (-0.5 * ((along / sl).powi(2) + (across / sw).powi(2))).exp()
+                    })
+                    .sum();
+            }
+        }
+        Self { cols, values }
+    }
+    fn max(&self) -> f64 {
+        self.values.iter().copied().fold(0.0, f64::max)
+    }
+    /// The grid as one crisp path per colour level, merging runs of equal
+    /// level along each row (keeps the file small: whole pixels, as the
+    /// panels sit on whole pixels and a cell is 4 px).
+    fn draw(&self, svg: &mut Svg, view: &View, vmax: f64, colors: &[String]) {
+        let cell = CELL_M * SCALE;
+        let level = |v: f64| ((v / vmax).clamp(0.0, 1.0) * LEVELS as f64).round() as usize;
+        let mut paths = vec![String::new(); LEVELS + 1];
+        for (i, row) in self.values.chunks(self.cols).enumerate() {
+            let mut col = 0;
+            while col < row.len() {
+                let lvl = level(row[col]);
+                let run = row[col..].iter().take_while(|&&v| level(v) == lvl).count();
+                if lvl > 0 {
+                    let (px, py) = (view.left + col as f64 * cell, view.top + i as f64 * cell);
+                    let run_w = run as f64 * cell;
+                    let _ = write!(paths[lvl], "M{px:.0} {py:.0}h{run_w:.0}v{cell:.0}h-{run_w:.0}z");
+                }
+                col += run;
+            }
+        }
+        for (d, color) in paths.iter().zip(colors).skip(1) {
+            if !d.is_empty() {
+                svg.crisp_path(d, color);
+            }
+        }
+    }
+}
+
+/// sRGB of the ramp's stops: [`WHITE`], [`ACCENT`], [`INK`].
+const RAMP_STOPS: [[u8; 3]; 3] = [[0xFF, 0xFF, 0xFF], [0x2A, 0x5D, 0x8F], [0x14, 0x17, 0x1B]];
+
+/// `LEVELS + 1` colours from white through the accent blue to ink,
+/// interpolated in OKLab with the accent placed so lightness falls linearly:
+/// equal steps of the value read as equal steps of darkness.
+fn ramp_colors() -> Vec<String> {
+    let [white, accent, ink] = RAMP_STOPS.map(oklab_of);
+    let t_accent = (white[0] - accent[0]) / (white[0] - ink[0]);
+    let mix = |a: [f64; 3], b: [f64; 3], u: f64| [0, 1, 2].map(|c| a[c] + (b[c] - a[c]) * u);
+    (0..=LEVELS)
+        .map(|k| {
+            let t = k as f64 / LEVELS as f64;
+            let lab = if t <= t_accent { mix(white, accent, t / t_accent) } else { mix(accent, ink, (t - t_accent) / (1.0 - t_accent)) };
+            let [r, g, b] = srgb_of(lab);
+            format!("#{r:02X}{g:02X}{b:02X}")
+        })
+        .collect()
+}
+
+/// OKLab of an sRGB colour (Björn Ottosson's reference matrices).
+#[allow(clippy::unreadable_literal, clippy::many_single_char_names)]
+fn oklab_of(rgb: [u8; 3]) -> [f64; 3] {
+    let [r, g, b] = rgb.map(|c| {
+        let c = f64::from(c) / 255.0;
+        if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) }
+    });
+    let l = (0.4122214708 * r + 0.5363325363 * g + 0.0514459929 * b).cbrt();
+    let m = (0.2119034982 * r + 0.6806995451 * g + 0.1073969566 * b).cbrt();
+    let s = (0.0883024619 * r + 0.2817188376 * g + 0.6299787005 * b).cbrt();
+    [
+        0.2104542553 * l + 0.7936177850 * m - 0.0040720468 * s,
+        1.9779984951 * l - 2.4285922050 * m + 0.4505937099 * s,
+        0.0259040371 * l + 0.7827717662 * m - 0.8086757660 * s,
+    ]
+}
+
+/// sRGB of an OKLab colour, clipped to the gamut.
+#[allow(clippy::unreadable_literal, clippy::many_single_char_names)]
+fn srgb_of([l, a, b]: [f64; 3]) -> [u8; 3] {
+    let lc = (l + 0.3963377774 * a + 0.2158037573 * b).powi(3);
+    let mc = (l - 0.1055613458 * a - 0.0638541728 * b).powi(3);
+    let sc = (l - 0.0894841775 * a - 1.2914855480 * b).powi(3);
+    [
+        4.0767416621 * lc - 3.3077115913 * mc + 0.2309699292 * sc,
+        -1.2684380046 * lc + 2.6097574011 * mc - 0.3413193965 * sc,
+        -0.0041960863 * lc - 0.7034186147 * mc + 1.7076147010 * sc,
+    ]
+    .map(|c| {
+        let c = c.clamp(0.0, 1.0);
+        let v = if c <= 0.0031308 { 12.92 * c } else { 1.055 * c.powf(1.0 / 2.4) - 0.055 };
+        (v * 255.0).round() as u8
+    })
+}
+
+/// A horizontal colour bar of `width` with its label above and ticks below,
+/// top-left at (x, y); returns its bottom.
+fn color_bar(svg: &mut Svg, (x, y): (f64, f64), width: f64, vmax: f64, step: f64, colors: &[String]) -> f64 {
+    svg.text((x, y + 12.0), "relative plan change when ablated", Txt::new(12.0).bold().color(SECONDARY));
+    let (top, h) = (y + 20.0, 12.0);
+    let w = width / colors.len() as f64;
+    for (k, c) in colors.iter().enumerate() {
+        svg.push(format_args!(
+            r#"<rect x="{:.2}" y="{top:.2}" width="{:.2}" height="{h:.2}" fill="{c}" shape-rendering="crispEdges"/>"#,
+            x + k as f64 * w,
+            w + 0.3
+        ));
+    }
+    svg.rect(x, top, width, h, Paint::stroke(HAIRLINE, 1.0));
+    let decimals = step_decimals(step);
+    for t in ticks(0.0, vmax, step) {
+        let tx = x + t / vmax * width;
+        svg.line((tx, top + h), (tx, top + h + 4.0), Paint::stroke(SECONDARY, 1.0));
+        svg.text((tx, top + h + 16.0), &format!("{t:.decimals$}"), Txt::new(11.0).middle().color(SECONDARY));
+    }
+    let note = format!("Gaussian splat per agent (σ ≥ {SIGMA_MIN_M} m),");
+    svg.text((x, top + h + 36.0), &note, Txt::new(11.0).color(SECONDARY));
+    svg.text((x, top + h + 50.0), "summed; one scale for both panels", Txt::new(11.0).color(SECONDARY));
+    top + h + 50.0
+}
+
+// ---------------------------------------------------------------- 1. sensitivity
+
+/// Sensitivity of an agent before TCM.
+fn before_tcm(a: &AgentRecord) -> f64 {
+    a.influence_rel
+}
+
+/// Sensitivity of an agent after TCM: 0 for the masked (flagged) agents.
+fn after_tcm(a: &AgentRecord) -> f64 {
+    if a.flagged { 0.0 } else { a.influence_rel_tcm.unwrap_or(0.0) }
+}
+
+/// Agents worth a value label: the most sensitive in either panel (at most
+/// `MAX`, at least a tenth of the scale), in view.
+fn sensitivity_labelled(view: &View, agents: &[AgentRecord], vmax: f64) -> Vec<usize> {
+    const MAX: usize = 6;
+    let mut order: Vec<(usize, f64)> =
+        agents.iter().enumerate().filter(|(_, a)| view.contains(a)).map(|(i, a)| (i, before_tcm(a).max(after_tcm(a)))).collect();
+    order.sort_by(|a, b| b.1.total_cmp(&a.1));
+    order.into_iter().take(MAX).filter(|&(_, v)| v >= 0.1 * vmax).map(|(i, _)| i).collect()
+}
+
+fn sensitivity_figure(record: &FrameRecord, params: &AuditParams) -> String {
+    let agents = &record.agents;
+    let left = View::fitted(record, 78.0, 96.0);
+    let right = left.shifted(left.width() + 32.0);
+    let heat = [Heat::splat(&left, agents, before_tcm), Heat::splat(&right, agents, after_tcm)];
+    let peak = heat.iter().map(Heat::max).fold(0.0, f64::max);
+    let (vmax, step) = nice_axis(if peak > 0.0 { peak } else { 0.01 });
+    let colors = ramp_colors();
+    let labelled = sensitivity_labelled(&left, agents, vmax);
+
+    let flagged = agents.iter().filter(|a| a.flagged).count();
+    let protected = agents.iter().filter(|a| a.protected).count();
+    let change = final_distance_m(&record.plan_base, &record.plan_tcm);
+    let title = format!("Functional sensitivity before and after TCM — frame {} ({})", record.frame_id, record.environment);
+    let subtitle = format!(
+        "{} agents, {flagged} flagged, {protected} protected (ρ ≥ {:.2}) · plan change {change:.2} m (final waypoint, base vs TCM){}",
+        agents.len(),
+        params.rho_hi(),
+        hidden_note(&left, record)
+    );
+    let items: Vec<(Option<Key>, String)> = vec![
+        (None, String::from("PCR audit")),
+        (Some(Key::Cross(SPURIOUS)), String::from("flagged (masked by TCM)")),
+        (Some(Key::Ring(CAUSAL)), String::from("protected (ρ ≥ ρ_hi)")),
+        (None, String::from("Plans")),
+        (Some(Key::Line { color: INK, dashed: false }), String::from("base plan (left)")),
+        (Some(Key::Line { color: ACCENT, dashed: true }), String::from("TCM plan (right)")),
+        (None, String::from("Road")),
+        (Some(Key::Swatch { fill: WHITE, stroke: INK }), String::from("ego vehicle")),
+        (Some(Key::Line { color: SECONDARY, dashed: true }), format!("corridor |y| ≤ {LANE_HALF_WIDTH_M:.0} m")),
+    ];
+    let legend_x = right.right() + 26.0;
+    let legend_w = legend_width(&items).max(230.0);
+    let width = (legend_x + legend_w + 20.0).max(header_width(&title, &subtitle));
+    let mut svg = Svg::new(width, right.bottom() + 56.0);
+    header(&mut svg, &title, &subtitle);
+
+    let panels = [(left, "(a) Before TCM", false), (right, "(b) After TCM: flagged agents masked", true)];
+    for ((view, name, after), field) in panels.into_iter().zip(&heat) {
+        road_under(&mut svg, &view, name, false, !after);
+        field.draw(&mut svg, &view, vmax, &colors);
+        let mut labels = view.labeller(road_over(&mut svg, &view));
+        svg.clip_to(view.area());
+        let box_paint = Paint::both(WHITE, INK, 1.3).fill_opacity(0.35);
+        let mut extents = Vec::new();
+        for (i, a) in agents.iter().enumerate().filter(|(_, a)| view.contains(a)) {
+            let extent = draw_agent(&mut svg, &view, a, box_paint, a.flagged, a.protected);
+            labels.taken.push(extent);
+            extents.push((i, extent));
+        }
+        if after {
+            draw_plan(&mut svg, &view, &record.plan_tcm, true, "TCM", &mut labels);
+        } else {
+            draw_plan(&mut svg, &view, &record.plan_base, false, "base", &mut labels);
+        }
+        svg.end_clip();
+        for (i, extent) in extents.into_iter().filter(|(i, _)| labelled.contains(i)) {
+            let a = &agents[i];
+            let value =
+                if after && a.flagged { String::from("masked") } else { fmt_value(if after { after_tcm(a) } else { before_tcm(a) }) };
+            labels.place_any(&mut svg, extent, &[&format!("{} {value}", a.class), &value], Txt::new(11.0).halo());
+        }
+        svg.rect(view.left, view.top, view.width(), PANEL_H, Paint::stroke(HAIRLINE, 1.0));
+    }
+    legend(&mut svg, (legend_x, left.top), &items);
+    color_bar(&mut svg, (legend_x, left.top + legend_height(&items) + 22.0), legend_w, vmax, step, &colors);
+    svg.finish()
+}
+
+// ---------------------------------------------------------------- 2. flags
+
+/// (stroke, fill) of an agent's box by its physics prior.
+fn rho_colors(rho: f64, params: &AuditParams) -> (&'static str, &'static str) {
+    if rho >= params.rho_hi() {
+        (CAUSAL, CAUSAL_FILL)
+    } else if rho < params.rho_lo() {
+        (SPURIOUS, SPURIOUS_FILL)
+    } else {
+        (BENIGN, BENIGN_FILL)
+    }
+}
+
+fn flags_figure(record: &FrameRecord, params: &AuditParams) -> String {
+    const MAX_LABELS: usize = 10;
+    let agents = &record.agents;
+    let left = View::fitted(record, 78.0, 96.0);
+    let right = left.shifted(left.width() + 32.0);
+    let n_infl = agents.iter().filter(|a| a.flagged_influence_only).count();
+    let n_pcr = agents.iter().filter(|a| a.flagged).count();
+    let both = agents.iter().filter(|a| a.flagged && a.flagged_influence_only).count();
+    let (rho_lo, rho_hi) = (params.rho_lo(), params.rho_hi());
+
+    let title = format!("Agents flagged by each criterion — frame {}", record.frame_id);
+    let subtitle = format!(
+        "{} · {} agents · influence-only flags {n_infl}, PCR flags {n_pcr}, both {both} · θ = {:.2}, ρ_lo = {rho_lo:.2}, ρ_hi = {rho_hi:.2}{}",
+        record.environment,
+        agents.len(),
+        params.theta(),
+        hidden_note(&left, record)
+    );
+    let items: Vec<(Option<Key>, String)> = vec![
+        (None, String::from("Physics prior ρ of the agent")),
+        (Some(Key::Swatch { fill: CAUSAL_FILL, stroke: CAUSAL }), format!("ρ ≥ {rho_hi:.2}: physically plausible")),
+        (Some(Key::Swatch { fill: BENIGN_FILL, stroke: BENIGN }), format!("{rho_lo:.2} ≤ ρ < {rho_hi:.2}")),
+        (Some(Key::Swatch { fill: SPURIOUS_FILL, stroke: SPURIOUS }), format!("ρ < {rho_lo:.2}: physically implausible")),
+        (None, String::from("Audit")),
+        (Some(Key::Cross(SPURIOUS)), String::from("flagged by the panel's criterion")),
+        (None, String::from("Plans")),
+        (Some(Key::Line { color: INK, dashed: false }), String::from("base plan")),
+        (Some(Key::Line { color: ACCENT, dashed: true }), String::from("TCM plan, that criterion's flags masked")),
+        (None, String::from("Road")),
+        (Some(Key::Swatch { fill: WHITE, stroke: INK }), String::from("ego vehicle")),
+        (Some(Key::Swatch { fill: BENIGN_FILL, stroke: HAIRLINE }), format!("drivable corridor |y| ≤ {LANE_HALF_WIDTH_M:.0} m")),
+    ];
+    let legend_x = right.right() + 26.0;
+    let width = (legend_x + legend_width(&items) + 20.0).max(header_width(&title, &subtitle));
+    let mut svg = Svg::new(width, right.bottom() + 56.0);
+    header(&mut svg, &title, &subtitle);
+
+    // Label the agents either criterion flags, in both panels, so they compare.
+    let mut labelled: Vec<usize> =
+        (0..agents.len()).filter(|&i| (agents[i].flagged || agents[i].flagged_influence_only) && left.contains(&agents[i])).collect();
+    labelled.sort_by(|&i, &j| agents[j].influence_rel.total_cmp(&agents[i].influence_rel));
+    labelled.truncate(MAX_LABELS);
+
+    let panels: [(View, String, bool, &[[f64; 2]]); 2] = [
+        (left, format!("(a) Influence-only flags: {n_infl}"), false, &record.plan_influence_tcm),
+        (right, format!("(b) PCR flags: {n_pcr}"), true, &record.plan_tcm),
+    ];
+    for (view, name, pcr, tcm_plan) in panels {
+        road_under(&mut svg, &view, &name, true, !pcr);
+        let mut labels = view.labeller(road_over(&mut svg, &view));
+        svg.clip_to(view.area());
+        let mut extents = Vec::new();
+        for (i, a) in agents.iter().enumerate().filter(|(_, a)| view.contains(a)) {
+            let (stroke, fill) = rho_colors(a.rho, params);
+            let crossed = if pcr { a.flagged } else { a.flagged_influence_only };
+            let extent = draw_agent(&mut svg, &view, a, Paint::both(fill, stroke, 1.4), crossed, false);
+            labels.taken.push(extent);
+            extents.push((i, extent));
+        }
+        draw_plan(&mut svg, &view, &record.plan_base, false, "base", &mut labels);
+        let change = final_distance_m(&record.plan_base, tcm_plan);
+        draw_plan(&mut svg, &view, tcm_plan, true, &format!("TCM (Δ {change:.1} m)"), &mut labels);
+        svg.end_clip();
+        for (i, extent) in extents.into_iter().filter(|(i, _)| labelled.contains(i)) {
+            let a = &agents[i];
+            let (full, short) = (format!("{} ρ {:.2}", a.class, a.rho), format!("ρ {:.2}", a.rho));
+            labels.place_any(&mut svg, extent, &[&full, &short], Txt::new(11.0).color(SECONDARY).halo());
+        }
+        svg.rect(view.left, view.top, view.width(), PANEL_H, Paint::stroke(HAIRLINE, 1.0));
+    }
+    legend(&mut svg, (legend_x, left.top), &items);
+    svg.finish()
+}
+
+// ---------------------------------------------------------------- 3. internal effect
+
+/// One group of the internal-effect chart.
+#[derive(Debug)]
+struct Group {
+    name: &'static str,
+    detail: &'static str,
+    n: usize,
+    before: f64,
+    /// `None`: masked by TCM, no after value.
+    after: Option<f64>,
+}
+
+fn internal_groups(i: &Internal) -> [Group; 3] {
+    [
+        Group { name: "flagged", detail: "(PCR)", n: i.n_flagged, before: i.flagged_before, after: None },
+        Group { name: "causal", detail: "(ρ ≥ ρ_hi)", n: i.n_causal, before: i.causal_before, after: Some(i.causal_after) },
+        Group {
+            name: "spurious region",
+            detail: "(ρ < ρ_lo, unflagged)",
+            n: i.n_spurious_region,
+            before: i.spurious_region_before,
+            after: Some(i.spurious_region_after),
+        },
+    ]
+}
+
+fn internal_figure(summary: &Summary, params: &AuditParams) -> String {
+    const LEFT: f64 = 86.0;
+    const TOP: f64 = 112.0;
+    const PLOT_W: f64 = 600.0;
+    const PLOT_H: f64 = 260.0;
+    let groups = internal_groups(&summary.internal);
+    let peak = groups.iter().filter(|g| g.n > 0).flat_map(|g| [Some(g.before), g.after]).flatten().fold(0.0, f64::max);
+    let (y_hi, step) = nice_axis(if peak > 0.0 { peak * 1.12 } else { 0.1 });
+    let py = |v: f64| TOP + PLOT_H - v.clamp(0.0, y_hi) / y_hi * PLOT_H;
+
+    let title = "Internal effect of TCM: how much each group of agents moves the plan, before and after masking";
+    let subtitle = format!(
+        "{} frames, {} agents · groups by physics prior ρ_lo = {:.2}, ρ_hi = {:.2} · flagged agents are masked by TCM, so they have no after value",
+        summary.frames,
+        summary.agents,
+        params.rho_lo(),
+        params.rho_hi()
+    );
+    let width = (LEFT + PLOT_W + 40.0).max(header_width(title, &subtitle));
+    let mut svg = Svg::new(width, TOP + PLOT_H + 76.0);
+    header(&mut svg, title, &subtitle);
+    legend_row(
+        &mut svg,
+        (24.0, 76.0),
+        &[
+            (Key::Swatch { fill: BENIGN_FILL, stroke: BENIGN }, "before TCM"),
+            (Key::Swatch { fill: ACCENT, stroke: ACCENT }, "after TCM (PCR-flagged agents masked)"),
+        ],
+    );
+
+    svg.rect(LEFT, TOP, PLOT_W, PLOT_H, Paint::fill(PANEL));
+    let decimals = step_decimals(step);
+    for t in ticks(0.0, y_hi, step) {
+        let y = py(t);
+        svg.line((LEFT, y), (LEFT + PLOT_W, y), Paint::stroke(HAIRLINE, 0.6).opacity(0.7));
+        svg.text((LEFT - 6.0, y + 4.0), &format!("{t:.decimals$}"), Txt::new(11.0).end().color(SECONDARY));
+    }
+    svg.text((LEFT - 50.0, TOP + PLOT_H / 2.0), "mean relative plan change when ablated", Txt::new(12.0).middle().vertical());
+
+    let slot = PLOT_W / groups.len() as f64;
+    let bar_w = (slot * 0.3).min(64.0);
+    for (k, g) in groups.iter().enumerate() {
+        let cx = LEFT + slot * (k as f64 + 0.5);
+        let base = py(0.0);
+        if g.n == 0 {
+            svg.text((cx, base - 12.0), "no agents", Txt::new(11.0).middle().color(SECONDARY));
+        } else {
+            let bars = [(cx - bar_w / 2.0 - 3.0, Some(g.before), false), (cx + bar_w / 2.0 + 3.0, g.after, true)];
+            for (x, value, after) in bars {
+                let Some(v) = value else {
+                    // The masked group: say why its after bar is missing.
+                    svg.rect(
+                        x - bar_w / 2.0,
+                        py(g.before * 0.5),
+                        bar_w,
+                        base - py(g.before * 0.5),
+                        Paint::stroke(HAIRLINE, 1.0).dashed("4 3"),
+                    );
+                    svg.text((x, base - 22.0), "masked", Txt::new(11.0).middle().color(SECONDARY));
+                    svg.text((x, base - 8.0), "by TCM", Txt::new(11.0).middle().color(SECONDARY));
+                    continue;
+                };
+                let paint = if after { Paint::both(ACCENT, ACCENT, 1.0) } else { Paint::both(BENIGN_FILL, BENIGN, 1.0) };
+                svg.rect(x - bar_w / 2.0, py(v), bar_w, base - py(v), paint);
+                let t = Txt::new(11.0).middle().color(if after { ACCENT } else { SECONDARY });
+                svg.text((x, py(v) - 6.0), &fmt_value(v), if after { t.bold() } else { t });
+            }
+        }
+        svg.text((cx, TOP + PLOT_H + 18.0), g.name, Txt::new(12.0).middle());
+        svg.text((cx, TOP + PLOT_H + 33.0), g.detail, Txt::new(12.0).middle());
+        svg.text((cx, TOP + PLOT_H + 50.0), &format!("n = {}", g.n), Txt::new(11.0).middle().color(SECONDARY));
+    }
+    svg.rect(LEFT, TOP, PLOT_W, PLOT_H, Paint::stroke(HAIRLINE, 1.0));
+    svg.finish()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cadet_core::record::{CsiRho, FlagsPerFrame};
+
+    /// An agent at (x, y) of size (l, w) with its audit outcome.
+    fn agent(
+        index: usize,
+        class: &str,
+        (x, y, l, w): (f64, f64, f64, f64),
+        rho: f64,
+        rel: f64,
+        rel_tcm: f64,
+        flagged: bool,
+    ) -> AgentRecord {
+        let params = AuditParams::default();
+        AgentRecord {
+            index,
+            class: class.to_string(),
+            score: 0.9,
+            path_relevance: 0.5,
+            ttc_s: None,
+            urgency: 0.0,
+            class_weight: 1.0,
+            rho,
+            influence_raw: rel * 10.0,
+            influence: rel,
+            influence_rel: rel,
+            influence_rel_tcm: (!flagged).then_some(rel_tcm),
+            sigma: 0.0,
+            pcr: rel * (1.0 - rho),
+            flagged,
+            protected: rho >= params.rho_hi(),
+            flagged_influence_only: rel > 0.1,
+            x_m: x,
+            y_m: y,
+            length_m: l,
+            width_m: w,
+            yaw_rad: 0.1,
+        }
+    }
+
+    fn plan(lateral: f64) -> Vec<[f64; 2]> {
+        (1..=8).map(|k| [4.0 * f64::from(k), lateral * f64::from(k) / 8.0]).collect()
+    }
+
+    fn frame(id: &str, shift: f64) -> FrameRecord {
+        let agents = vec![
+            agent(0, "car", (18.0 + shift, 0.3, 4.5, 1.9), 0.85, 0.24, 0.27, false),
+            agent(1, "barrier", (25.0, -7.5 - shift, 2.0, 0.6), 0.05, 0.18, 0.0, true),
+            agent(2, "tree", (12.0, 9.0, 1.0, 1.0), 0.0, 0.008, 0.006, false),
+        ];
+        FrameRecord {
+            frame_id: id.to_string(),
+            environment: String::from("night"),
+            n_agents: agents.len(),
+            plan_base: plan(0.4),
+            plan_tcm: plan(-0.8),
+            plan_influence_tcm: plan(1.2),
+            agents,
+            csi_rho_distance: CsiRho::default(),
+            gt_plan: None,
+        }
+    }
+
+    fn summary() -> Summary {
+        Summary {
+            frames: 2,
+            agents: 6,
+            influence_causal: 0.2,
+            influence_spurious: 0.1,
+            influence_ratio: Some(2.0),
+            max_spurious_influence_per_frame: 0.18,
+            flags_per_frame: FlagsPerFrame { pcr: 1.0, influence_only: 2.0 },
+            csi_rho: CsiRho::default(),
+            open_loop: None,
+            internal: Internal {
+                flagged_before: 0.18,
+                causal_before: 0.24,
+                causal_after: 0.27,
+                spurious_region_before: 0.008,
+                spurious_region_after: 0.006,
+                n_flagged: 2,
+                n_causal: 2,
+                n_spurious_region: 2,
+            },
+            audit_ms_per_frame: None,
+            plan_ms_single: None,
+            n_causal: 2,
+            n_spurious: 4,
+        }
+    }
+
+    #[test]
+    fn writes_every_figure_with_its_frame() {
+        let dir = std::env::temp_dir().join(format!("cadet-audit-figures-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (a, b) = (frame("scene-0001_017", 0.0), frame("scene-0042_003", 6.0));
+        let written =
+            write_audit_figures(&dir, &[a.clone(), b.clone()], std::slice::from_ref(&b), &summary(), &AuditParams::default()).unwrap();
+        let names = ["sensitivity_0.svg", "sensitivity_1.svg", "flags_0.svg", "internal.svg"];
+        assert_eq!(written, names.map(|n| dir.join(n)).to_vec());
+        let read = |name: &str| {
+            let svg = std::fs::read_to_string(dir.join(name)).unwrap();
+            assert!(svg.starts_with("<svg"), "{name} does not start with <svg");
+            assert!(svg.trim_end().ends_with("</svg>"), "{name} is not closed");
+            assert!(svg.len() < 600_000, "{name} is {} bytes", svg.len());
+            svg
+        };
+        for (name, id) in [("sensitivity_0.svg", &a.frame_id), ("sensitivity_1.svg", &b.frame_id), ("flags_0.svg", &b.frame_id)] {
+            let svg = read(name);
+            assert!(svg.contains(id.as_str()), "{name} lacks the frame id {id}");
+            assert!(svg.contains(SPURIOUS) && svg.contains("<polyline"), "{name} lacks its flag marks or plans");
+        }
+        let sensitivity = read("sensitivity_0.svg");
+        assert!(sensitivity.contains("relative plan change when ablated") && sensitivity.contains("shape-rendering=\"crispEdges\""));
+        assert!(sensitivity.contains("car 0.240") || sensitivity.contains("car 0.24"), "the causal car carries its value");
+        let internal = read("internal.svg");
+        assert!(internal.contains("masked") && internal.contains("n = 2") && internal.contains("spurious region"));
+
+        // Empty selections write only the internal chart; an empty group says so.
+        let mut no_causal = summary();
+        no_causal.internal.n_causal = 0;
+        let only = write_audit_figures(&dir, &[], &[], &no_causal, &AuditParams::default()).unwrap();
+        assert_eq!(only, vec![dir.join("internal.svg")]);
+        assert!(read("internal.svg").contains("no agents"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn ramp_runs_from_white_to_ink_and_axes_are_nice() {
+        let colors = ramp_colors();
+        assert_eq!(colors.len(), LEVELS + 1);
+        assert_eq!(colors[0], WHITE);
+        assert_eq!(colors[LEVELS], INK);
+        let close = |(a, b): (f64, f64), (c, d): (f64, f64)| (a - c).abs() < 1e-12 && (b - d).abs() < 1e-12;
+        assert!(close(nice_axis(0.27), (0.3, 0.1)), "{:?}", nice_axis(0.27));
+        assert!(close(nice_axis(0.42), (0.5, 0.1)), "{:?}", nice_axis(0.42));
+        assert!(close(nice_axis(0.0123), (0.015, 0.005)), "{:?}", nice_axis(0.0123));
+        assert_eq!(final_distance_m(&[[3.0, 4.0]], &[[0.0, 0.0]]), 5.0);
+        assert_eq!(final_distance_m(&[], &[[0.0, 0.0]]), 0.0);
+    }
+}

@@ -1,0 +1,525 @@
+//! The ONNX engine: an `ort` planner that implements the core's `Planner`
+//! for any planning head that meets the contract of DESIGN.md section 3.
+//!
+//! One frame is planned under a whole batch of removal masks in **one call**:
+//! the agent inputs (`agent_*`, `[1, N, ...]`) and every other input
+//! (`[1, ...]`) are fed once at batch 1 and only `agent_padding_mask`
+//! (`[B, N]`, true = removed) varies, so the head projects the agents once
+//! per frame. Rows that *substitute* a query (zero / mean removal) change the
+//! agent inputs themselves, so each costs one batch-1 call.
+//!
+//! The model is checked against the contract when it loads, and every frame
+//! against the model before it is planned; each mismatch is named.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, OnceLock};
+
+use anyhow::{Context, anyhow, bail};
+use cadet_core::planner::{Fill, PlanBatch, PlanError, Planner, RemovalBatch};
+use ndarray::{ArrayViewD, IxDyn};
+use ort::environment::Environment;
+use ort::session::Session;
+use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
+use ort::value::{TensorElementType, TensorRef, ValueType};
+
+use crate::frames::{Frame, Tensor, Values};
+
+pub const MASK_INPUT: &str = "agent_padding_mask";
+/// The ONNX Runtime release this build's `ort` speaks to (api-31).
+pub const ORT_VERSION: &str = "1.31.1";
+pub const ORT_LIBRARY: &str = "libonnxruntime.so.1.31.1";
+
+/// Where to run the head.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Device {
+    Cpu,
+    Cuda,
+}
+
+/// Engine settings.
+#[derive(Debug, Clone)]
+pub struct EngineSettings {
+    pub ort_library: Option<PathBuf>,
+    pub intra_threads: usize,
+    pub device: Device,
+}
+
+static ENVIRONMENT: OnceLock<Result<Environment, String>> = OnceLock::new();
+
+/// Candidate locations of the ONNX Runtime library, in order.
+pub fn library_candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
+    if let Some(p) = explicit {
+        return vec![p.to_path_buf()];
+    }
+    let mut out = Vec::new();
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
+        out.push(PathBuf::from(p));
+    }
+    out.push(PathBuf::from(".cache/onnxruntime").join(ORT_LIBRARY));
+    if let Ok(exe) = std::env::current_exe() {
+        for dir in exe.ancestors().skip(1).take(4) {
+            out.push(dir.join(".cache/onnxruntime").join(ORT_LIBRARY));
+        }
+    }
+    out
+}
+
+/// The process-wide ONNX Runtime environment (ort allows one per process).
+pub fn environment(explicit: Option<&Path>) -> anyhow::Result<&'static Environment> {
+    let result = ENVIRONMENT.get_or_init(|| {
+        let candidates = library_candidates(explicit);
+        let Some(path) = candidates.iter().find(|p| p.is_file()) else {
+            return Err(format!(
+                "the ONNX Runtime library ({ORT_LIBRARY}) was not found; looked at {}. Run `scripts/setup.sh` (it unpacks it from \
+                 PyPI's onnxruntime=={ORT_VERSION} wheel into .cache/onnxruntime), or pass --ort-lib / set ORT_DYLIB_PATH",
+                candidates.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+            ));
+        };
+        let builder = ort::init_from(path).map_err(|e| format!("cannot load ONNX Runtime from {}: {e}", path.display()))?;
+        builder.with_name("cadet").with_telemetry(false).build().map_err(|e| format!("cannot start ONNX Runtime: {e}"))
+    });
+    result.as_ref().map_err(|e| anyhow!("{e}"))
+}
+
+/// A declared tensor of the model.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Port {
+    pub name: String,
+    pub dtype: &'static str,
+    /// -1 for dynamic dimensions.
+    pub shape: Vec<i64>,
+}
+
+/// How the head reports its plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanFormat {
+    /// `plan` [B, T, 2].
+    Plan,
+    /// `plan_modes` [B, C, K, T, 2] + `plan_scores` [B, C, K].
+    Modes,
+}
+
+/// What a head is, as checked against the contract.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Contract {
+    pub inputs: Vec<Port>,
+    pub outputs: Vec<Port>,
+    pub plan_format: PlanFormat,
+    pub plan_is_delta: bool,
+    /// Agent count the model fixes, if any.
+    pub fixed_agents: Option<usize>,
+}
+
+fn dtype_name(ty: TensorElementType) -> &'static str {
+    match ty {
+        TensorElementType::Float32 => "f32",
+        TensorElementType::Int64 => "i64",
+        TensorElementType::Bool => "bool",
+        TensorElementType::Uint8 => "u8",
+        TensorElementType::Float16 => "f16",
+        TensorElementType::Float64 => "f64",
+        TensorElementType::Int32 => "i32",
+        _ => "other",
+    }
+}
+
+fn ports(outlets: &[ort::value::Outlet]) -> anyhow::Result<Vec<Port>> {
+    outlets
+        .iter()
+        .map(|o| match o.dtype() {
+            ValueType::Tensor { ty, shape, .. } => {
+                Ok(Port { name: o.name().to_string(), dtype: dtype_name(*ty), shape: shape.iter().copied().collect() })
+            }
+            other => bail!("`{}` is {other}, not a tensor", o.name()),
+        })
+        .collect()
+}
+
+/// Checks a model's declared inputs and outputs against the contract,
+/// naming everything that does not fit.
+pub fn check_contract(inputs: Vec<Port>, outputs: Vec<Port>, plan_is_delta: bool) -> anyhow::Result<Contract> {
+    let mut problems = Vec::new();
+    let batch_ok = |d: i64| d == -1 || d == 1;
+    let mut fixed_agents = None;
+    match inputs.iter().find(|p| p.name == MASK_INPUT) {
+        None => problems.push(format!("no input `{MASK_INPUT}` (bool [B, N], true = agent removed): the head has no way to remove agents")),
+        Some(p) if p.dtype != "bool" || p.shape.len() != 2 => {
+            problems.push(format!("`{MASK_INPUT}` is {} {:?}, expected bool [B, N]", p.dtype, p.shape));
+        }
+        Some(p) => {
+            if p.shape[0] != -1 {
+                problems.push(format!("`{MASK_INPUT}` fixes the batch at {}: B must be dynamic (one row per removal)", p.shape[0]));
+            }
+            if p.shape[1] > 0 {
+                fixed_agents = Some(p.shape[1] as usize);
+            }
+        }
+    }
+    for p in inputs.iter().filter(|p| p.name != MASK_INPUT) {
+        if !matches!(p.dtype, "f32" | "i64" | "bool" | "u8") {
+            problems.push(format!("input `{}` has dtype {}; frames carry f32, i64, u8 or bool", p.name, p.dtype));
+        }
+        match p.shape.first() {
+            None => problems.push(format!("input `{}` is a scalar; inputs need a leading batch axis of 1", p.name)),
+            Some(&d) if !batch_ok(d) => problems.push(format!(
+                "input `{}` declares a fixed batch of {d}: inputs are fed once at batch 1 and broadcast against the mask's B rows, \
+                 so its batch dimension must be 1 or dynamic",
+                p.name
+            )),
+            Some(_) => {}
+        }
+        if p.name.starts_with("agent_") {
+            match p.shape.get(1) {
+                None => problems.push(format!("agent input `{}` has no agent axis (expected [1, N, ...])", p.name)),
+                Some(&n) if n > 0 => match fixed_agents {
+                    Some(m) if m != n as usize => problems.push(format!("`{}` fixes N = {n} but `{MASK_INPUT}` has N = {m}", p.name)),
+                    _ => fixed_agents = Some(n as usize),
+                },
+                Some(_) => {}
+            }
+        }
+    }
+    let find = |name: &str| outputs.iter().find(|p| p.name == name);
+    let plan_format = if let Some(plan) = find("plan") {
+        if plan.dtype != "f32" || plan.shape.len() != 3 || plan.shape[2] != 2 {
+            problems.push(format!("output `plan` is {} {:?}, expected f32 [B, T, 2]", plan.dtype, plan.shape));
+        }
+        PlanFormat::Plan
+    } else if let (Some(modes), Some(scores)) = (find("plan_modes"), find("plan_scores")) {
+        if modes.dtype != "f32" || modes.shape.len() != 5 || modes.shape[4] != 2 {
+            problems.push(format!("output `plan_modes` is {} {:?}, expected f32 [B, C, K, T, 2]", modes.dtype, modes.shape));
+        }
+        if scores.dtype != "f32" || scores.shape.len() != 3 {
+            problems.push(format!("output `plan_scores` is {} {:?}, expected f32 [B, C, K]", scores.dtype, scores.shape));
+        }
+        PlanFormat::Modes
+    } else {
+        problems.push(format!(
+            "no plan output: expected `plan` [B, T, 2], or `plan_modes` [B, C, K, T, 2] with `plan_scores` [B, C, K]; the model has {}",
+            outputs.iter().map(|p| format!("`{}`", p.name)).collect::<Vec<_>>().join(", ")
+        ));
+        PlanFormat::Plan
+    };
+    if !problems.is_empty() {
+        bail!("the model does not fit the CADET head contract:\n  - {}", problems.join("\n  - "));
+    }
+    Ok(Contract { inputs, outputs, plan_format, plan_is_delta, fixed_agents })
+}
+
+/// A loaded planning head.
+#[derive(Debug)]
+pub struct OnnxPlanner {
+    session: Mutex<Session>,
+    pub contract: Contract,
+    pub path: PathBuf,
+}
+
+fn session_builder(settings: &EngineSettings) -> anyhow::Result<SessionBuilder> {
+    let env = environment(settings.ort_library.as_deref())?;
+    let configure = || -> ort::Result<SessionBuilder> {
+        Ok(Session::builder(env)?
+            .with_intra_threads(settings.intra_threads.max(1))?
+            .with_inter_threads(1)?
+            .with_parallel_execution(false)?
+            .with_optimization_level(GraphOptimizationLevel::Level3)?)
+    };
+    let builder = configure().map_err(|e| anyhow!("configuring the ONNX Runtime session: {e}"))?;
+    match settings.device {
+        Device::Cpu => Ok(builder),
+        Device::Cuda => cuda(builder),
+    }
+}
+
+#[cfg(feature = "cuda")]
+fn cuda(builder: SessionBuilder) -> anyhow::Result<SessionBuilder> {
+    use ort::ep::{self, ExecutionProvider};
+    // error_on_failure: never fall back to the CPU silently.
+    builder
+        .with_execution_providers([ep::CUDA::default().with_device_id(0).build().error_on_failure()])
+        .map_err(|e| anyhow!("the CUDA execution provider is not available: {e}"))
+}
+
+#[cfg(not(feature = "cuda"))]
+fn cuda(_: SessionBuilder) -> anyhow::Result<SessionBuilder> {
+    bail!("this build has no CUDA support: rebuild with `--features cuda` and use the onnxruntime-gpu library (see README)")
+}
+
+impl OnnxPlanner {
+    pub fn load(path: &Path, settings: &EngineSettings) -> anyhow::Result<Self> {
+        if !path.is_file() {
+            bail!("model {} does not exist", path.display());
+        }
+        let mut builder = session_builder(settings)?;
+        let session = builder.commit_from_file(path).map_err(|e| anyhow!("cannot load the ONNX model {}: {e}", path.display()))?;
+        let inputs = ports(session.inputs()).with_context(|| format!("model {}", path.display()))?;
+        let outputs = ports(session.outputs()).with_context(|| format!("model {}", path.display()))?;
+        let plan_is_delta =
+            session.metadata().ok().and_then(|m| m.custom("cadet.plan_is_delta")).is_some_and(|v| v.trim().eq_ignore_ascii_case("true"));
+        let contract = check_contract(inputs, outputs, plan_is_delta).with_context(|| format!("model {}", path.display()))?;
+        Ok(Self { session: Mutex::new(session), contract, path: path.to_path_buf() })
+    }
+
+    /// Every way a frame disagrees with this model, named.
+    pub fn check_frame(&self, frame: &Frame) -> Result<(), String> {
+        let n = frame.agents.len();
+        let mut problems = Vec::new();
+        if let Some(m) = self.contract.fixed_agents
+            && m != n
+        {
+            problems.push(format!("the model takes exactly {m} agents, the frame has {n}"));
+        }
+        for port in self.contract.inputs.iter().filter(|p| p.name != MASK_INPUT) {
+            let Some(t) = frame.inputs.get(&port.name) else {
+                problems.push(format!(
+                    "the model needs input `{}` ({} {:?} without the batch axis); the frame has no such tensor",
+                    port.name,
+                    port.dtype,
+                    &port.shape[1..]
+                ));
+                continue;
+            };
+            if t.values.dtype_name() != port.dtype {
+                problems.push(format!("tensor `{}` is {}, the model wants {}", port.name, t.values.dtype_name(), port.dtype));
+            }
+            let declared = &port.shape[1..];
+            let fits = declared.len() == t.shape.len() && declared.iter().zip(&t.shape).all(|(&d, &s)| d < 0 || d as usize == s);
+            if !fits {
+                problems.push(format!(
+                    "tensor `{}` has shape {:?}, the model declares {:?} (without the batch axis)",
+                    port.name, t.shape, declared
+                ));
+            }
+            if port.name.starts_with("agent_") && t.shape.first() != Some(&n) {
+                problems.push(format!(
+                    "agent tensor `{}` has {} rows but the frame has N = {n} agents",
+                    port.name,
+                    t.shape.first().copied().unwrap_or(0)
+                ));
+            }
+        }
+        if problems.is_empty() { Ok(()) } else { Err(problems.join("; ")) }
+    }
+
+    fn is_delta(&self, frame: &Frame) -> bool {
+        self.contract.plan_is_delta || frame.plan_is_delta == Some(true)
+    }
+
+    /// One forward pass: `masks` is `rows x N`, `agent_override` optionally
+    /// replaces agent inputs (for substitution rows).
+    fn run(
+        &self,
+        frame: &Frame,
+        rows: usize,
+        masks: Vec<bool>,
+        agent_override: Option<&[(String, Tensor)]>,
+    ) -> Result<Vec<[f64; 2]>, PlanError> {
+        let n = frame.agents.len();
+        let backend = |e: ort::Error| PlanError::Backend(e.to_string());
+        let mask = ndarray::Array2::from_shape_vec((rows, n), masks).map_err(|e| PlanError::Backend(e.to_string()))?;
+        let mut inputs: Vec<(String, ort::session::SessionInputValue<'_>)> = Vec::with_capacity(self.contract.inputs.len());
+        inputs.push((MASK_INPUT.to_string(), TensorRef::from_array_view(mask.view()).map_err(backend)?.into()));
+        for port in self.contract.inputs.iter().filter(|p| p.name != MASK_INPUT) {
+            let tensor = agent_override
+                .and_then(|o| o.iter().find(|(name, _)| *name == port.name).map(|(_, t)| t))
+                .or_else(|| frame.inputs.get(&port.name))
+                .ok_or_else(|| PlanError::Backend(format!("frame has no input `{}`", port.name)))?;
+            let mut shape = vec![1];
+            shape.extend(&tensor.shape);
+            let value: ort::session::SessionInputValue<'_> = match &tensor.values {
+                Values::F32(v) => TensorRef::from_array_view(view(&shape, v)?).map_err(backend)?.into(),
+                Values::I64(v) => TensorRef::from_array_view(view(&shape, v)?).map_err(backend)?.into(),
+                Values::U8(v) => TensorRef::from_array_view(view(&shape, v)?).map_err(backend)?.into(),
+                Values::Bool(v) => TensorRef::from_array_view(view(&shape, v)?).map_err(backend)?.into(),
+            };
+            inputs.push((port.name.clone(), value));
+        }
+        let mut session = self.session.lock().map_err(|_| PlanError::Backend("the session lock is poisoned".into()))?;
+        let outputs = session.run(inputs).map_err(|e| {
+            let text = e.to_string();
+            if text.contains("broadcast") {
+                PlanError::Backend(format!(
+                    "the model's batch dimension does not broadcast (agent inputs are fed at batch 1, the mask at batch {rows}): {text}"
+                ))
+            } else {
+                PlanError::Backend(text)
+            }
+        })?;
+        let extract = |name: &str| -> Result<(Vec<usize>, Vec<f32>), PlanError> {
+            let value = outputs.get(name).ok_or_else(|| PlanError::Backend(format!("the model produced no `{name}`")))?;
+            let array = value.try_extract_array::<f32>().map_err(backend)?;
+            Ok((array.shape().to_vec(), array.iter().copied().collect()))
+        };
+        let delta = self.is_delta(frame);
+        let mut points = Vec::new();
+        match self.contract.plan_format {
+            PlanFormat::Plan => {
+                let (shape, data) = extract("plan")?;
+                if shape.len() != 3 || shape[0] != rows || shape[2] != 2 {
+                    return Err(PlanError::Backend(format!("`plan` came back as {shape:?}, expected [{rows}, T, 2]")));
+                }
+                for r in 0..rows {
+                    let t = shape[1];
+                    push_plan(&mut points, &data[r * t * 2..(r + 1) * t * 2], delta);
+                }
+            }
+            PlanFormat::Modes => {
+                let (ms, modes) = extract("plan_modes")?;
+                let (ss, scores) = extract("plan_scores")?;
+                if ms.len() != 5 || ms[0] != rows || ss.len() != 3 || ss[0] != rows || ss[1] != ms[1] || ss[2] != ms[2] {
+                    return Err(PlanError::Backend(format!(
+                        "`plan_modes` {ms:?} and `plan_scores` {ss:?} disagree (expected [{rows}, C, K, T, 2] and [{rows}, C, K])"
+                    )));
+                }
+                let (c_count, k_count, t) = (ms[1], ms[2], ms[3]);
+                let command = command_index(frame, c_count);
+                for r in 0..rows {
+                    let row_scores = &scores[(r * c_count + command) * k_count..(r * c_count + command + 1) * k_count];
+                    let best = (0..k_count).max_by(|&a, &b| row_scores[a].total_cmp(&row_scores[b])).unwrap_or(0);
+                    let start = (((r * c_count + command) * k_count) + best) * t * 2;
+                    push_plan(&mut points, &modes[start..start + t * 2], delta);
+                }
+            }
+        }
+        Ok(points)
+    }
+}
+
+fn view<'a, T>(shape: &[usize], data: &'a [T]) -> Result<ArrayViewD<'a, T>, PlanError> {
+    ArrayViewD::from_shape(IxDyn(shape), data)
+        .map_err(|e| PlanError::Backend(format!("tensor of {} values does not have shape {shape:?}: {e}", data.len())))
+}
+
+fn push_plan(points: &mut Vec<[f64; 2]>, flat: &[f32], delta: bool) {
+    let (mut x, mut y) = (0.0, 0.0);
+    for step in flat.chunks_exact(2) {
+        if delta {
+            x += f64::from(step[0]);
+            y += f64::from(step[1]);
+            points.push([x, y]);
+        } else {
+            points.push([f64::from(step[0]), f64::from(step[1])]);
+        }
+    }
+}
+
+/// The frame's command (one-hot `command`, order Right, Left, Straight);
+/// Straight (the last group) when the frame carries none.
+fn command_index(frame: &Frame, groups: usize) -> usize {
+    let fallback = groups.saturating_sub(1);
+    match frame.inputs.get("command").map(|t| &t.values) {
+        Some(Values::F32(v)) if v.len() == groups => (0..groups).max_by(|&a, &b| v[a].total_cmp(&v[b])).unwrap_or(fallback),
+        Some(Values::I64(v)) if v.len() == groups => (0..groups).max_by_key(|&a| v[a]).unwrap_or(fallback),
+        _ => fallback,
+    }
+}
+
+impl Planner for OnnxPlanner {
+    type Scene = Frame;
+
+    fn horizon(&self) -> usize {
+        self.contract
+            .outputs
+            .iter()
+            .find(|p| p.name == "plan" || p.name == "plan_modes")
+            .and_then(|p| p.shape.get(p.shape.len() - 2).copied())
+            .filter(|&t| t > 0)
+            .map_or(6, |t| t as usize)
+    }
+
+    fn query_dim(&self) -> usize {
+        self.contract
+            .inputs
+            .iter()
+            .filter(|p| p.name.starts_with("agent_") && p.name != MASK_INPUT)
+            .map(|p| p.shape.iter().skip(2).map(|&d| d.max(0) as usize).product::<usize>())
+            .sum()
+    }
+
+    /// The concatenation of every agent input's row, per agent, in the
+    /// model's input order.
+    fn queries(&self, frame: &Frame, out: &mut Vec<f64>) {
+        let agent_inputs: Vec<&Tensor> = self.agent_ports().filter_map(|p| frame.inputs.get(&p.name)).collect();
+        for i in 0..frame.agents.len() {
+            for t in &agent_inputs {
+                let width = t.shape.iter().skip(1).product::<usize>();
+                match &t.values {
+                    Values::F32(v) => out.extend(v[i * width..(i + 1) * width].iter().map(|&x| f64::from(x))),
+                    Values::I64(v) => out.extend(v[i * width..(i + 1) * width].iter().map(|&x| x as f64)),
+                    Values::U8(v) => out.extend(v[i * width..(i + 1) * width].iter().map(|&x| f64::from(x))),
+                    Values::Bool(v) => out.extend(v[i * width..(i + 1) * width].iter().map(|&x| f64::from(u8::from(x)))),
+                }
+            }
+        }
+    }
+
+    fn plan_batch(&self, frame: &Frame, batch: &RemovalBatch) -> Result<PlanBatch, PlanError> {
+        let n = frame.agents.len();
+        if batch.n_agents() != n {
+            return Err(PlanError::Backend(format!("batch is for {} agents, the frame has {n}", batch.n_agents())));
+        }
+        if batch.rows() == 0 {
+            return PlanBatch::new(self.horizon(), Vec::new());
+        }
+        let mut rows: Vec<Option<Vec<[f64; 2]>>> = vec![None; batch.rows()];
+        // All dropping rows in one call.
+        let drop_rows: Vec<usize> = (0..batch.rows()).filter(|&r| batch.fill(r) == Fill::Drop).collect();
+        if !drop_rows.is_empty() {
+            let masks: Vec<bool> = drop_rows.iter().flat_map(|&r| batch.removed(r).iter().copied()).collect();
+            let points = self.run(frame, drop_rows.len(), masks, None)?;
+            let t = points.len() / drop_rows.len();
+            for (k, &r) in drop_rows.iter().enumerate() {
+                rows[r] = Some(points[k * t..(k + 1) * t].to_vec());
+            }
+        }
+        // Substitution rows: the agent inputs change, one call each.
+        for r in (0..batch.rows()).filter(|&r| batch.fill(r) != Fill::Drop) {
+            let Fill::Substitute(k) = batch.fill(r) else { continue };
+            let query = batch.substitute(k).ok_or(PlanError::MissingSubstitute { index: k })?;
+            let overrides = self.substituted(frame, batch.removed(r), query)?;
+            rows[r] = Some(self.run(frame, 1, vec![false; n], Some(&overrides))?);
+        }
+        let points: Vec<[f64; 2]> = rows.into_iter().flatten().flatten().collect();
+        PlanBatch::new(points.len() / batch.rows().max(1), points)
+    }
+}
+
+impl OnnxPlanner {
+    fn agent_ports(&self) -> impl Iterator<Item = &Port> {
+        self.contract.inputs.iter().filter(|p| p.name.starts_with("agent_") && p.name != MASK_INPUT)
+    }
+
+    /// The agent inputs with the removed agents' rows replaced by `query`
+    /// (laid out as [`Planner::queries`] lays it out).
+    fn substituted(&self, frame: &Frame, removed: &[bool], query: &[f64]) -> Result<Vec<(String, Tensor)>, PlanError> {
+        let mut offset = 0;
+        let mut out = Vec::new();
+        for port in self.agent_ports() {
+            let t = frame.inputs.get(&port.name).ok_or_else(|| PlanError::Backend(format!("frame has no input `{}`", port.name)))?;
+            let width = t.shape.iter().skip(1).product::<usize>();
+            let part = query
+                .get(offset..offset + width)
+                .ok_or_else(|| PlanError::Backend(format!("substitute query has {} values, too few for `{}`", query.len(), port.name)))?;
+            offset += width;
+            let mut t = t.clone();
+            for (i, _) in removed.iter().enumerate().filter(|(_, gone)| **gone) {
+                let rows = i * width..(i + 1) * width;
+                match &mut t.values {
+                    Values::F32(v) => fill(&mut v[rows], part, |s| s as f32),
+                    Values::I64(v) => fill(&mut v[rows], part, |s| s.round() as i64),
+                    Values::U8(v) => fill(&mut v[rows], part, |s| s.round().clamp(0.0, 255.0) as u8),
+                    Values::Bool(v) => fill(&mut v[rows], part, |s| s >= 0.5),
+                }
+            }
+            out.push((port.name.clone(), t));
+        }
+        Ok(out)
+    }
+}
+
+/// Overwrites `dest` with `source` converted element by element.
+fn fill<T>(dest: &mut [T], source: &[f64], convert: impl Fn(f64) -> T) {
+    for (d, &s) in dest.iter_mut().zip(source) {
+        *d = convert(s);
+    }
+}

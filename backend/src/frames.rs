@@ -1,0 +1,470 @@
+//! Frame files (DESIGN.md section 4): one frame per `.safetensors` file with
+//! the agents' boxes, velocities, classes and scores, the ego velocity, the
+//! model's inputs, optional open-loop ground truth, and string metadata.
+//!
+//! Reading validates everything and reports *every* problem it finds, each
+//! naming the tensor or key and what is wrong, so `cadet frames validate`
+//! can list them all and `cadet audit` can refuse a frame with a clear error.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use cadet_core::openloop::{GroundBox, OpenLoopTruth};
+use cadet_core::physics::ClassWeights;
+use cadet_core::pipeline::FrameInfo;
+use cadet_core::scene::{AgentState, AuditScene, EgoState};
+use safetensors::{Dtype, SafeTensors};
+
+/// The tensors every frame must carry, and the optional ground truth.
+pub const AGENT_BOXES: &str = "agent_boxes";
+pub const AGENT_VELOCITY: &str = "agent_velocity";
+pub const AGENT_CLASS: &str = "agent_class";
+pub const AGENT_SCORE: &str = "agent_score";
+pub const EGO_VELOCITY: &str = "ego_velocity";
+pub const GT_PLAN: &str = "gt_plan";
+pub const GT_PLAN_MASK: &str = "gt_plan_mask";
+pub const GT_FUTURE_BOXES: &str = "gt_future_boxes";
+pub const GT_FUTURE_MASK: &str = "gt_future_mask";
+const DESCRIPTIVE: [&str; 9] =
+    [AGENT_BOXES, AGENT_VELOCITY, AGENT_CLASS, AGENT_SCORE, EGO_VELOCITY, GT_PLAN, GT_PLAN_MASK, GT_FUTURE_BOXES, GT_FUTURE_MASK];
+
+/// Size limits a frame must respect (the server tightens them).
+#[derive(Debug, Clone, Copy)]
+pub struct FrameLimits {
+    pub max_agents: usize,
+    pub max_file_bytes: u64,
+}
+
+impl Default for FrameLimits {
+    fn default() -> Self {
+        Self { max_agents: 4096, max_file_bytes: 512 << 20 }
+    }
+}
+
+/// One problem with a frame file.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Problem {
+    Unreadable(String),
+    TooLarge { bytes: u64, limit: u64 },
+    Malformed(String),
+    Missing(&'static str),
+    Dtype { tensor: String, expected: &'static str, got: String },
+    Shape { tensor: String, expected: String, got: Vec<usize> },
+    NonFinite { tensor: String, element: usize },
+    NoAgents,
+    TooManyAgents { n: usize, limit: usize },
+    ClassIndex { agent: usize, value: i64, classes: usize },
+    ScoreRange { agent: usize, value: f32 },
+    Metadata { key: &'static str, problem: String },
+}
+
+impl fmt::Display for Problem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Unreadable(e) => write!(f, "cannot read the file: {e}"),
+            Self::TooLarge { bytes, limit } => write!(f, "file is {bytes} bytes, over the {limit}-byte limit"),
+            Self::Malformed(e) => write!(f, "not a valid safetensors file: {e}"),
+            Self::Missing(name) => write!(f, "tensor `{name}` is missing"),
+            Self::Dtype { tensor, expected, got } => write!(f, "tensor `{tensor}` has dtype {got}, expected {expected}"),
+            Self::Shape { tensor, expected, got } => write!(f, "tensor `{tensor}` has shape {got:?}, expected {expected}"),
+            Self::NonFinite { tensor, element } => write!(f, "tensor `{tensor}` has a NaN or infinite value at element {element}"),
+            Self::NoAgents => write!(f, "the frame has no agents (N = 0)"),
+            Self::TooManyAgents { n, limit } => write!(f, "the frame has {n} agents, over the limit of {limit}"),
+            Self::ClassIndex { agent, value, classes } => {
+                write!(f, "agent {agent} has class index {value}, outside the {classes} class_names (0..={})", classes.saturating_sub(1))
+            }
+            Self::ScoreRange { agent, value } => write!(f, "agent {agent} has score {value}, outside [0, 1]"),
+            Self::Metadata { key, problem } => write!(f, "metadata `{key}`: {problem}"),
+        }
+    }
+}
+
+/// Every problem of one file.
+#[derive(Debug, Clone)]
+pub struct FrameError {
+    pub path: PathBuf,
+    pub problems: Vec<Problem>,
+}
+
+impl fmt::Display for FrameError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: ", self.path.display())?;
+        for (k, p) in self.problems.iter().enumerate() {
+            if k > 0 {
+                write!(f, "; ")?;
+            }
+            write!(f, "{p}")?;
+        }
+        Ok(())
+    }
+}
+
+impl std::error::Error for FrameError {}
+
+/// A tensor's values, typed.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Values {
+    F32(Vec<f32>),
+    I64(Vec<i64>),
+    U8(Vec<u8>),
+    Bool(Vec<bool>),
+}
+
+impl Values {
+    pub fn dtype_name(&self) -> &'static str {
+        match self {
+            Self::F32(_) => "f32",
+            Self::I64(_) => "i64",
+            Self::U8(_) => "u8",
+            Self::Bool(_) => "bool",
+        }
+    }
+}
+
+/// A named tensor of a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tensor {
+    pub shape: Vec<usize>,
+    pub values: Values,
+}
+
+/// A validated frame.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    pub path: PathBuf,
+    pub frame_id: String,
+    pub environment: String,
+    pub class_names: Vec<String>,
+    pub timestep_s: f64,
+    /// From metadata `plan_is_delta`, when present.
+    pub plan_is_delta: Option<bool>,
+    pub ego: EgoState,
+    pub agents: Vec<AgentState>,
+    pub class_index: Vec<usize>,
+    /// Model inputs: every tensor that is not one of the descriptive ones.
+    pub inputs: BTreeMap<String, Tensor>,
+    pub truth: Option<OpenLoopTruth>,
+    pub metadata: HashMap<String, String>,
+    /// Set by the audit: the environment's index in the run and the agents'
+    /// class indices in the run's class list (for sigma).
+    pub environment_index: usize,
+    pub group: Vec<usize>,
+}
+
+impl AuditScene for Frame {
+    fn ego(&self) -> EgoState {
+        self.ego
+    }
+    fn agents(&self) -> &[AgentState] {
+        &self.agents
+    }
+    fn environment(&self) -> usize {
+        self.environment_index
+    }
+    fn agent_group(&self, index: usize) -> usize {
+        self.group.get(index).copied().unwrap_or(0)
+    }
+}
+
+impl FrameInfo for Frame {
+    fn frame_id(&self) -> &str {
+        &self.frame_id
+    }
+    fn environment_name(&self) -> &str {
+        &self.environment
+    }
+    fn class_name(&self, index: usize) -> &str {
+        self.class_index.get(index).and_then(|&c| self.class_names.get(c)).map_or("unknown", String::as_str)
+    }
+    fn open_loop_truth(&self) -> Option<&OpenLoopTruth> {
+        self.truth.as_ref()
+    }
+}
+
+/// Reads and validates a frame file.
+pub fn read_frame(path: &Path, limits: &FrameLimits) -> Result<Frame, FrameError> {
+    let fail = |problems: Vec<Problem>| FrameError { path: path.to_path_buf(), problems };
+    let size = std::fs::metadata(path).map_err(|e| fail(vec![Problem::Unreadable(e.to_string())]))?.len();
+    if size > limits.max_file_bytes {
+        return Err(fail(vec![Problem::TooLarge { bytes: size, limit: limits.max_file_bytes }]));
+    }
+    let bytes = std::fs::read(path).map_err(|e| fail(vec![Problem::Unreadable(e.to_string())]))?;
+    parse_frame(&bytes, path, limits).map_err(fail)
+}
+
+/// Validates frame bytes (the server's uploads go through here too).
+pub fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Result<Frame, Vec<Problem>> {
+    let st = SafeTensors::deserialize(bytes).map_err(|e| vec![Problem::Malformed(e.to_string())])?;
+    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| vec![Problem::Malformed(e.to_string())])?;
+    let metadata: HashMap<String, String> = header.metadata().clone().unwrap_or_default();
+    let mut problems = Vec::new();
+
+    let mut tensors: BTreeMap<String, Tensor> = BTreeMap::new();
+    for (name, view) in st.tensors() {
+        match decode(&view) {
+            Ok(values) => {
+                if let Values::F32(v) = &values
+                    && let Some(element) = v.iter().position(|x| !x.is_finite())
+                {
+                    problems.push(Problem::NonFinite { tensor: name.clone(), element });
+                }
+                tensors.insert(name, Tensor { shape: view.shape().to_vec(), values });
+            }
+            Err(got) => problems.push(Problem::Dtype { tensor: name, expected: "f32, i64, u8 or bool", got }),
+        }
+    }
+
+    // N from the boxes; every agent tensor must agree.
+    let boxes = f32_tensor(&tensors, AGENT_BOXES, &mut problems, |s| s.len() == 2 && s[1] == 7, "[N, 7]");
+    // N from the boxes' first axis, even when their second axis is wrong, so
+    // the other agent tensors are checked against the right N.
+    let n = tensors.get(AGENT_BOXES).and_then(|t| t.shape.first().copied()).unwrap_or(0);
+    if boxes.is_some() && n == 0 {
+        problems.push(Problem::NoAgents);
+    }
+    if n > limits.max_agents {
+        problems.push(Problem::TooManyAgents { n, limit: limits.max_agents });
+    }
+    let velocity = f32_tensor(&tensors, AGENT_VELOCITY, &mut problems, |s| s.len() == 2 && s[0] == n && s[1] == 2, &format!("[{n}, 2]"));
+    let score = f32_tensor(&tensors, AGENT_SCORE, &mut problems, |s| s == [n], &format!("[{n}]"));
+    let ego = f32_tensor(&tensors, EGO_VELOCITY, &mut problems, |s| s == [2], "[2]");
+    let class = match tensors.get(AGENT_CLASS) {
+        None => {
+            problems.push(Problem::Missing(AGENT_CLASS));
+            None
+        }
+        Some(Tensor { shape, values: Values::I64(v) }) if shape.as_slice() == [n] => Some(v.clone()),
+        Some(Tensor { shape, values: Values::I64(_) }) => {
+            problems.push(Problem::Shape { tensor: AGENT_CLASS.into(), expected: format!("[{n}]"), got: shape.clone() });
+            None
+        }
+        Some(t) => {
+            problems.push(Problem::Dtype { tensor: AGENT_CLASS.into(), expected: "i64", got: t.values.dtype_name().into() });
+            None
+        }
+    };
+
+    let class_names: Vec<String> = match metadata.get("class_names") {
+        None => {
+            problems.push(Problem::Metadata { key: "class_names", problem: "missing (a JSON list of class names)".into() });
+            Vec::new()
+        }
+        Some(text) => match serde_json::from_str::<Vec<String>>(text) {
+            Ok(names) if !names.is_empty() => names,
+            Ok(_) => {
+                problems.push(Problem::Metadata { key: "class_names", problem: "is an empty list".into() });
+                Vec::new()
+            }
+            Err(e) => {
+                problems.push(Problem::Metadata { key: "class_names", problem: format!("not a JSON list of strings ({e})") });
+                Vec::new()
+            }
+        },
+    };
+    let timestep_s = match metadata.get("timestep_s").map(|t| t.trim().parse::<f64>()) {
+        None => 0.5,
+        Some(Ok(t)) if t.is_finite() && t > 0.0 => t,
+        Some(_) => {
+            problems.push(Problem::Metadata { key: "timestep_s", problem: "must be a positive number of seconds".into() });
+            0.5
+        }
+    };
+    let plan_is_delta = match metadata.get("plan_is_delta").map(String::as_str) {
+        None => None,
+        Some("true") => Some(true),
+        Some("false") => Some(false),
+        Some(other) => {
+            problems.push(Problem::Metadata { key: "plan_is_delta", problem: format!("must be true or false, got {other:?}") });
+            None
+        }
+    };
+    let frame_id = metadata
+        .get("frame_id")
+        .cloned()
+        .unwrap_or_else(|| path.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned()));
+    let environment = metadata.get("environment").cloned().unwrap_or_else(|| "unknown".into());
+
+    let mut class_index = Vec::new();
+    if let Some(classes) = &class {
+        for (agent, &value) in classes.iter().enumerate() {
+            if value < 0 || (value as usize) >= class_names.len() {
+                if !class_names.is_empty() {
+                    problems.push(Problem::ClassIndex { agent, value, classes: class_names.len() });
+                }
+                class_index.push(0);
+            } else {
+                class_index.push(value as usize);
+            }
+        }
+    }
+    if let Some((_, s)) = score {
+        for (agent, &value) in s.iter().enumerate() {
+            if !(0.0..=1.0).contains(&value) {
+                problems.push(Problem::ScoreRange { agent, value });
+            }
+        }
+    }
+    let truth = open_loop_truth(&tensors, timestep_s, &mut problems);
+    if !problems.is_empty() {
+        return Err(problems);
+    }
+    let (Some((_, boxes)), Some((_, velocity)), Some((_, score)), Some((_, ego))) = (boxes, velocity, score, ego) else {
+        return Err(vec![Problem::Malformed("required tensors missing".into())]);
+    };
+    let weights = ClassWeights::default();
+    let agents = (0..n)
+        .map(|i| {
+            let b = &boxes[i * 7..i * 7 + 7];
+            AgentState {
+                x_m: f64::from(b[0]),
+                y_m: f64::from(b[1]),
+                length_m: f64::from(b[3]),
+                width_m: f64::from(b[4]),
+                yaw_rad: f64::from(b[6]),
+                vx_mps: f64::from(velocity[2 * i]),
+                vy_mps: f64::from(velocity[2 * i + 1]),
+                confidence: f64::from(score[i]),
+                class_weight: weights.weight(&class_names[class_index[i]]),
+            }
+        })
+        .collect();
+    let ego = EgoState { vx_mps: f64::from(ego[0]), vy_mps: f64::from(ego[1]) };
+    let inputs = tensors.into_iter().filter(|(name, _)| !DESCRIPTIVE.contains(&name.as_str())).collect();
+    Ok(Frame {
+        path: path.to_path_buf(),
+        frame_id,
+        environment,
+        class_names,
+        timestep_s,
+        plan_is_delta,
+        ego,
+        agents,
+        class_index,
+        inputs,
+        truth,
+        metadata,
+        environment_index: 0,
+        group: vec![0; n],
+    })
+}
+
+fn decode(view: &safetensors::tensor::TensorView<'_>) -> Result<Values, String> {
+    let data = view.data();
+    Ok(match view.dtype() {
+        Dtype::F32 => Values::F32(data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()),
+        Dtype::I64 => {
+            Values::I64(data.chunks_exact(8).map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])).collect())
+        }
+        Dtype::U8 => Values::U8(data.to_vec()),
+        Dtype::BOOL => Values::Bool(data.iter().map(|&b| b != 0).collect()),
+        other => return Err(format!("{other:?}")),
+    })
+}
+
+fn f32_tensor<'a>(
+    tensors: &'a BTreeMap<String, Tensor>,
+    name: &'static str,
+    problems: &mut Vec<Problem>,
+    shape_ok: impl Fn(&[usize]) -> bool,
+    expected: &str,
+) -> Option<(&'a [usize], &'a [f32])> {
+    match tensors.get(name) {
+        None => {
+            problems.push(Problem::Missing(name));
+            None
+        }
+        Some(Tensor { shape, values: Values::F32(v) }) => {
+            if shape_ok(shape) {
+                Some((shape.as_slice(), v.as_slice()))
+            } else {
+                problems.push(Problem::Shape { tensor: name.into(), expected: expected.into(), got: shape.clone() });
+                None
+            }
+        }
+        Some(t) => {
+            problems.push(Problem::Dtype { tensor: name.into(), expected: "f32", got: t.values.dtype_name().into() });
+            None
+        }
+    }
+}
+
+fn open_loop_truth(tensors: &BTreeMap<String, Tensor>, timestep_s: f64, problems: &mut Vec<Problem>) -> Option<OpenLoopTruth> {
+    let plan = tensors.get(GT_PLAN)?;
+    let Values::F32(points) = &plan.values else {
+        problems.push(Problem::Dtype { tensor: GT_PLAN.into(), expected: "f32", got: plan.values.dtype_name().into() });
+        return None;
+    };
+    if plan.shape.len() != 2 || plan.shape[1] != 2 {
+        problems.push(Problem::Shape { tensor: GT_PLAN.into(), expected: "[T, 2]".into(), got: plan.shape.clone() });
+        return None;
+    }
+    let t = plan.shape[0];
+    let gt_plan: Vec<[f64; 2]> = points.chunks_exact(2).map(|c| [f64::from(c[0]), f64::from(c[1])]).collect();
+    let u8_mask = |name: &'static str, expected: &[usize], problems: &mut Vec<Problem>| -> Option<Vec<bool>> {
+        let tensor = tensors.get(name)?;
+        match &tensor.values {
+            Values::U8(v) if tensor.shape == expected => Some(v.iter().map(|&b| b != 0).collect()),
+            Values::Bool(v) if tensor.shape == expected => Some(v.clone()),
+            Values::U8(_) | Values::Bool(_) => {
+                problems.push(Problem::Shape { tensor: name.into(), expected: format!("{expected:?}"), got: tensor.shape.clone() });
+                None
+            }
+            other => {
+                problems.push(Problem::Dtype { tensor: name.into(), expected: "u8", got: other.dtype_name().into() });
+                None
+            }
+        }
+    };
+    let gt_valid = u8_mask(GT_PLAN_MASK, &[t], problems).unwrap_or_else(|| vec![true; t]);
+    let mut future_boxes = vec![Vec::new(); t];
+    if let Some(fb) = tensors.get(GT_FUTURE_BOXES) {
+        match &fb.values {
+            Values::F32(v) if fb.shape.len() == 3 && fb.shape[0] == t && fb.shape[2] == 7 => {
+                let k = fb.shape[1];
+                let mask = u8_mask(GT_FUTURE_MASK, &[t, k], problems).unwrap_or_else(|| vec![true; t * k]);
+                for (step, boxes) in future_boxes.iter_mut().enumerate() {
+                    for j in 0..k {
+                        if mask[step * k + j] {
+                            let b = &v[(step * k + j) * 7..(step * k + j) * 7 + 7];
+                            boxes.push(GroundBox {
+                                x_m: f64::from(b[0]),
+                                y_m: f64::from(b[1]),
+                                length_m: f64::from(b[3]),
+                                width_m: f64::from(b[4]),
+                                yaw_rad: f64::from(b[6]),
+                            });
+                        }
+                    }
+                }
+            }
+            Values::F32(_) => {
+                problems.push(Problem::Shape { tensor: GT_FUTURE_BOXES.into(), expected: format!("[{t}, K, 7]"), got: fb.shape.clone() });
+            }
+            other => {
+                problems.push(Problem::Dtype { tensor: GT_FUTURE_BOXES.into(), expected: "f32", got: other.dtype_name().into() });
+            }
+        }
+    }
+    Some(OpenLoopTruth { gt_plan, gt_valid, future_boxes, timestep_s })
+}
+
+/// Lists the frame files of the given paths: files as given, directories
+/// expanded to their `*.safetensors` files in name order (not recursive).
+pub fn list_frames(paths: &[PathBuf]) -> std::io::Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in paths {
+        if p.is_dir() {
+            let mut files: Vec<PathBuf> = std::fs::read_dir(p)?
+                .filter_map(Result::ok)
+                .map(|e| e.path())
+                .filter(|f| f.is_file() && f.extension().is_some_and(|x| x == "safetensors"))
+                .collect();
+            files.sort();
+            out.extend(files);
+        } else {
+            out.push(p.clone());
+        }
+    }
+    Ok(out)
+}

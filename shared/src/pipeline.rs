@@ -1,0 +1,320 @@
+//! The audit of real frames in two stages, as `cadet audit` and the server
+//! run it over a stream of frames:
+//!
+//! 1. [`stage_one`]: one batched call per frame (full scene, one row per
+//!    ablated agent, and the base CSI-rho deletion) gives raw, normalised and
+//!    relative influence and rho.
+//! 2. Over the whole set, [`crate::audit::Stability::estimate`] gives sigma and
+//!    [`crate::audit::score`] the PCR flags (sigma needs every frame, so the
+//!    flags exist only after stage 1 has seen the set).
+//! 3. [`stage_two`]: one more batched call per frame plans the TCM and probe
+//!    rows: PCR-TCM, influence-TCM, their CSI-rho deletions, and one row per
+//!    unmasked agent ablated on top of the PCR mask (the internal effect).
+//!
+//! [`SummaryAccumulator`] folds the frame records into summary.json.
+
+use crate::audit::{AuditParams, FrameAudit, assemble};
+use crate::metrics::{plan_change_m, plan_distance, plan_norm_m};
+use crate::openloop::{OpenLoopAccumulator, OpenLoopTruth, step_errors};
+use crate::physics::{PhysicsParams, prior};
+use crate::planner::{PlanError, Planner, RemovalBatch};
+use crate::record::{AgentRecord, CsiRho, FlagsPerFrame, FrameRecord, Internal, OpenLoopVariants, Summary};
+use crate::scene::AuditScene;
+use crate::tcm::{Masking, merged_plan};
+
+/// What a real frame tells the pipeline beyond [`AuditScene`].
+pub trait FrameInfo: AuditScene {
+    fn frame_id(&self) -> &str;
+    fn environment_name(&self) -> &str;
+    fn class_name(&self, index: usize) -> &str;
+    /// The logged trajectory and future boxes, when the frame has them.
+    fn open_loop_truth(&self) -> Option<&OpenLoopTruth>;
+}
+
+/// What stage 1 learns of a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StageOne {
+    pub audit: FrameAudit,
+    /// `d(a, a without {rho < rho_lo})` for the base planner. The deletion
+    /// needs only rho, known before any call, so it rides in the first batch
+    /// when the removal operator is known then (`None`: stage 2 plans it).
+    pub csi_rho_base: Option<f64>,
+}
+
+/// Stage 1 of one frame: one batched call with the full scene, one row per
+/// ablated agent, and the base CSI-rho deletion.
+pub fn stage_one<P>(
+    planner: &P,
+    scene: &P::Scene,
+    physics: &PhysicsParams,
+    params: &AuditParams,
+    masking: Option<&Masking<'_>>,
+) -> Result<StageOne, PlanError>
+where
+    P: Planner,
+    P::Scene: AuditScene,
+{
+    let ego = scene.ego();
+    let n = scene.agents().len();
+    let implausible: Vec<bool> = scene.agents().iter().map(|a| prior(physics, &ego, a).rho < params.rho_lo()).collect();
+    let mut batch = RemovalBatch::ablation(n);
+    let span_rho = masking.map(|m| {
+        let reg = m.register(&mut batch);
+        m.push(&mut batch, &reg, &implausible)
+    });
+    let plans = planner.plan_batch(scene, &batch)?;
+    if plans.rows() != batch.rows() {
+        return Err(PlanError::RowCount { expected: batch.rows(), got: plans.rows() });
+    }
+    let base = plans.plan(0);
+    let raw: Vec<f64> = (0..n).map(|i| plan_change_m(base, plans.plan(i + 1))).collect();
+    let csi_rho_base = span_rho.map(|span| plan_distance(base, &merged_plan(&plans, span)));
+    Ok(StageOne { audit: assemble(scene, physics, base.to_vec(), &raw), csi_rho_base })
+}
+
+/// Relative plan change `min(1, r / max(|a|, 1 m))`, the same as
+/// [`plan_distance`] of the base and the ablated plan.
+pub fn relative_influence(frame: &FrameAudit, raw_m: f64) -> f64 {
+    (raw_m / plan_norm_m(&frame.base_plan).max(1.0)).min(1.0)
+}
+
+/// Stage 2 of one frame whose audit has been scored: one batched call with
+/// PCR-TCM, influence-TCM, their CSI-rho deletions, and (when PCR flagged
+/// something) one row per unmasked agent ablated on top of the PCR mask.
+/// With nothing flagged those rows would repeat stage 1's, so stage 1's
+/// influences are reused exactly.
+pub fn stage_two<P>(
+    planner: &P,
+    scene: &P::Scene,
+    first: &StageOne,
+    params: &AuditParams,
+    masking: &Masking<'_>,
+) -> Result<FrameRecord, PlanError>
+where
+    P: Planner,
+    P::Scene: FrameInfo,
+{
+    let audit = &first.audit;
+    let n = audit.agents.len();
+    let pcr: Vec<bool> = audit.flags();
+    let influence_only: Vec<bool> = audit.agents.iter().map(|a| a.influence > params.theta()).collect();
+    let implausible: Vec<bool> = audit.agents.iter().map(|a| a.physics.rho < params.rho_lo()).collect();
+    let union = |a: &[bool], b: &[bool]| -> Vec<bool> { a.iter().zip(b).map(|(x, y)| *x || *y).collect() };
+
+    let mut batch = RemovalBatch::new(n);
+    let reg = masking.register(&mut batch);
+    let span_pcr = masking.push(&mut batch, &reg, &pcr);
+    let span_infl = masking.push(&mut batch, &reg, &influence_only);
+    let span_pcr_rho = masking.push(&mut batch, &reg, &union(&pcr, &implausible));
+    let span_infl_rho = masking.push(&mut batch, &reg, &union(&influence_only, &implausible));
+    let span_base_rho = first.csi_rho_base.is_none().then(|| masking.push(&mut batch, &reg, &implausible));
+    let any_flag = pcr.iter().any(|&f| f);
+    let mut after_spans = vec![None; n];
+    if any_flag {
+        for j in 0..n {
+            if !pcr[j] {
+                let mut mask = pcr.clone();
+                mask[j] = true;
+                after_spans[j] = Some(masking.push(&mut batch, &reg, &mask));
+            }
+        }
+    }
+    let plans = planner.plan_batch(scene, &batch)?;
+    if plans.rows() != batch.rows() {
+        return Err(PlanError::RowCount { expected: batch.rows(), got: plans.rows() });
+    }
+    let plan_tcm = merged_plan(&plans, span_pcr);
+    let plan_infl = merged_plan(&plans, span_infl);
+    let base = &audit.base_plan;
+    let csi = CsiRho {
+        base: match (first.csi_rho_base, span_base_rho) {
+            (Some(d), _) => d,
+            (None, Some(span)) => plan_distance(base, &merged_plan(&plans, span)),
+            (None, None) => 0.0,
+        },
+        influence_tcm: plan_distance(&plan_infl, &merged_plan(&plans, span_infl_rho)),
+        pcr_tcm: plan_distance(&plan_tcm, &merged_plan(&plans, span_pcr_rho)),
+    };
+    let agents = audit
+        .agents
+        .iter()
+        .enumerate()
+        .map(|(i, a)| {
+            let state = &scene.agents()[i];
+            AgentRecord {
+                index: i,
+                class: scene.class_name(i).to_string(),
+                score: a.physics.confidence,
+                path_relevance: a.physics.path_relevance,
+                ttc_s: a.physics.ttc_s,
+                urgency: a.physics.urgency,
+                class_weight: a.physics.class_weight,
+                rho: a.physics.rho,
+                influence_raw: a.influence_raw,
+                influence: a.influence,
+                influence_rel: relative_influence(audit, a.influence_raw),
+                influence_rel_tcm: if any_flag {
+                    after_spans[i].map(|span| plan_distance(&plan_tcm, &merged_plan(&plans, span)))
+                } else {
+                    Some(relative_influence(audit, a.influence_raw))
+                },
+                sigma: a.sigma,
+                pcr: a.pcr,
+                flagged: a.flagged,
+                protected: a.protected,
+                flagged_influence_only: influence_only[i],
+                x_m: state.x_m,
+                y_m: state.y_m,
+                length_m: state.length_m,
+                width_m: state.width_m,
+                yaw_rad: state.yaw_rad,
+            }
+        })
+        .collect();
+    Ok(FrameRecord {
+        frame_id: scene.frame_id().to_string(),
+        environment: scene.environment_name().to_string(),
+        n_agents: n,
+        plan_base: base.clone(),
+        plan_tcm,
+        plan_influence_tcm: plan_infl,
+        agents,
+        csi_rho_distance: csi,
+        gt_plan: scene.open_loop_truth().map(|t| t.gt_plan.clone()),
+    })
+}
+
+/// Folds frame records into the summary.
+#[derive(Debug, Clone)]
+pub struct SummaryAccumulator {
+    params: AuditParams,
+    frames: usize,
+    agents: usize,
+    causal: (f64, usize),
+    spurious: (f64, usize),
+    max_spurious: (f64, usize),
+    flags_pcr: usize,
+    flags_infl: usize,
+    csi: CsiRho,
+    open_loop: [OpenLoopAccumulator; 3],
+    open_loop_frames: usize,
+    flagged_before: (f64, usize),
+    causal_before: (f64, usize),
+    causal_after: (f64, usize),
+    region_before: (f64, usize),
+    region_after: (f64, usize),
+}
+
+fn push(cell: &mut (f64, usize), v: f64) {
+    cell.0 += v;
+    cell.1 += 1;
+}
+
+fn mean(cell: (f64, usize)) -> f64 {
+    if cell.1 == 0 { 0.0 } else { cell.0 / cell.1 as f64 }
+}
+
+impl SummaryAccumulator {
+    pub fn new(params: AuditParams) -> Self {
+        Self {
+            params,
+            frames: 0,
+            agents: 0,
+            causal: (0.0, 0),
+            spurious: (0.0, 0),
+            max_spurious: (0.0, 0),
+            flags_pcr: 0,
+            flags_infl: 0,
+            csi: CsiRho::default(),
+            open_loop: Default::default(),
+            open_loop_frames: 0,
+            flagged_before: (0.0, 0),
+            causal_before: (0.0, 0),
+            causal_after: (0.0, 0),
+            region_before: (0.0, 0),
+            region_after: (0.0, 0),
+        }
+    }
+
+    pub fn add(&mut self, record: &FrameRecord, truth: Option<&OpenLoopTruth>) {
+        self.frames += 1;
+        self.agents += record.agents.len();
+        let mut max_spurious: Option<f64> = None;
+        for a in &record.agents {
+            if a.flagged {
+                self.flags_pcr += 1;
+                push(&mut self.flagged_before, a.influence_rel);
+            }
+            if a.flagged_influence_only {
+                self.flags_infl += 1;
+            }
+            if a.rho >= self.params.rho_hi() {
+                push(&mut self.causal, a.influence_rel);
+                push(&mut self.causal_before, a.influence_rel);
+                if let Some(after) = a.influence_rel_tcm {
+                    push(&mut self.causal_after, after);
+                }
+            }
+            if a.rho < self.params.rho_lo() {
+                push(&mut self.spurious, a.influence_rel);
+                max_spurious = Some(max_spurious.map_or(a.influence_rel, |m: f64| m.max(a.influence_rel)));
+                if !a.flagged {
+                    push(&mut self.region_before, a.influence_rel);
+                    if let Some(after) = a.influence_rel_tcm {
+                        push(&mut self.region_after, after);
+                    }
+                }
+            }
+        }
+        if let Some(m) = max_spurious {
+            push(&mut self.max_spurious, m);
+        }
+        self.csi.base += record.csi_rho_distance.base;
+        self.csi.influence_tcm += record.csi_rho_distance.influence_tcm;
+        self.csi.pcr_tcm += record.csi_rho_distance.pcr_tcm;
+        if let Some(t) = truth {
+            self.open_loop_frames += 1;
+            for (acc, plan) in self.open_loop.iter_mut().zip([&record.plan_base, &record.plan_influence_tcm, &record.plan_tcm]) {
+                acc.add(&step_errors(plan, t), t.timestep_s);
+            }
+        }
+    }
+
+    pub fn finish(&self) -> Summary {
+        let n = self.frames.max(1) as f64;
+        let (causal, spurious) = (mean(self.causal), mean(self.spurious));
+        Summary {
+            frames: self.frames,
+            agents: self.agents,
+            influence_causal: causal,
+            influence_spurious: spurious,
+            influence_ratio: (self.spurious.1 > 0 && spurious > 0.0 && self.causal.1 > 0).then(|| causal / spurious),
+            max_spurious_influence_per_frame: mean(self.max_spurious),
+            flags_per_frame: FlagsPerFrame { pcr: self.flags_pcr as f64 / n, influence_only: self.flags_infl as f64 / n },
+            csi_rho: CsiRho {
+                base: 1.0 - self.csi.base / n,
+                influence_tcm: 1.0 - self.csi.influence_tcm / n,
+                pcr_tcm: 1.0 - self.csi.pcr_tcm / n,
+            },
+            open_loop: (self.open_loop_frames > 0).then(|| OpenLoopVariants {
+                base: self.open_loop[0].metrics(),
+                influence_tcm: self.open_loop[1].metrics(),
+                pcr_tcm: self.open_loop[2].metrics(),
+            }),
+            internal: Internal {
+                flagged_before: mean(self.flagged_before),
+                causal_before: mean(self.causal_before),
+                causal_after: mean(self.causal_after),
+                spurious_region_before: mean(self.region_before),
+                spurious_region_after: mean(self.region_after),
+                n_flagged: self.flagged_before.1,
+                n_causal: self.causal_before.1,
+                n_spurious_region: self.region_before.1,
+            },
+            audit_ms_per_frame: None,
+            plan_ms_single: None,
+            n_causal: self.causal.1,
+            n_spurious: self.spurious.1,
+        }
+    }
+}

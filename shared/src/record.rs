@@ -1,0 +1,123 @@
+//! The wire records of an audit run, shared by `cadet audit` (audit.jsonl,
+//! summary.json), the server's event stream and the browser: one schema.
+//! Keys are the fixed contract of DESIGN.md section 2; extra keys are
+//! additions the contract allows.
+
+use serde::{Deserialize, Serialize};
+
+use crate::openloop::OpenLoopMetrics;
+
+/// One agent of one audited frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentRecord {
+    /// Position in the frame file's agent tensors.
+    pub index: usize,
+    pub class: String,
+    /// Detection confidence.
+    pub score: f64,
+    pub path_relevance: f64,
+    /// `null` when the agent is not closing.
+    pub ttc_s: Option<f64>,
+    pub urgency: f64,
+    pub class_weight: f64,
+    pub rho: f64,
+    /// Plan change under ablation, metres.
+    pub influence_raw: f64,
+    /// Normalised per frame (`influence_raw / max`).
+    pub influence: f64,
+    /// Relative plan change `d(a, a_without_i)` (the paper's per-agent influence).
+    pub influence_rel: f64,
+    /// Relative plan change of ablating this agent on top of the PCR-TCM mask
+    /// (`null` for the masked agents themselves).
+    pub influence_rel_tcm: Option<f64>,
+    pub sigma: f64,
+    pub pcr: f64,
+    pub flagged: bool,
+    pub protected: bool,
+    pub flagged_influence_only: bool,
+    /// Ego-frame box for drawing: x, y, length, width, yaw.
+    pub x_m: f64,
+    pub y_m: f64,
+    pub length_m: f64,
+    pub width_m: f64,
+    pub yaw_rad: f64,
+}
+
+/// One audited frame: a line of audit.jsonl and one `frame` event.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameRecord {
+    pub frame_id: String,
+    pub environment: String,
+    pub n_agents: usize,
+    /// Metres, ego frame.
+    pub plan_base: Vec<[f64; 2]>,
+    pub plan_tcm: Vec<[f64; 2]>,
+    pub plan_influence_tcm: Vec<[f64; 2]>,
+    pub agents: Vec<AgentRecord>,
+    /// CSI-rho distances of this frame for base / influence-TCM / PCR-TCM.
+    pub csi_rho_distance: CsiRho,
+    /// The logged trajectory, when the frame has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gt_plan: Option<Vec<[f64; 2]>>,
+}
+
+/// CSI-rho per variant (or, per frame, the distance `d` it averages).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct CsiRho {
+    pub base: f64,
+    pub influence_tcm: f64,
+    pub pcr_tcm: f64,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct FlagsPerFrame {
+    pub pcr: f64,
+    pub influence_only: f64,
+}
+
+/// Open-loop metrics of the three variants.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct OpenLoopVariants {
+    pub base: OpenLoopMetrics,
+    pub influence_tcm: OpenLoopMetrics,
+    pub pcr_tcm: OpenLoopMetrics,
+}
+
+/// The internal effect of TCM (paper Sec. VI-F): mean relative influence of
+/// flagged, causal and spurious-region agents before and after masking.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Internal {
+    pub flagged_before: f64,
+    pub causal_before: f64,
+    pub causal_after: f64,
+    pub spurious_region_before: f64,
+    pub spurious_region_after: f64,
+    pub n_flagged: usize,
+    pub n_causal: usize,
+    pub n_spurious_region: usize,
+}
+
+/// summary.json and the `summary` event.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub frames: usize,
+    pub agents: usize,
+    /// Mean relative influence of agents with rho >= rho_hi.
+    pub influence_causal: f64,
+    /// Mean relative influence of agents with rho < rho_lo.
+    pub influence_spurious: f64,
+    pub influence_ratio: Option<f64>,
+    /// Mean over frames of the largest relative influence of a spurious agent.
+    pub max_spurious_influence_per_frame: f64,
+    pub flags_per_frame: FlagsPerFrame,
+    pub csi_rho: CsiRho,
+    /// `null` when no frame carries a logged trajectory.
+    pub open_loop: Option<OpenLoopVariants>,
+    pub internal: Internal,
+    pub audit_ms_per_frame: Option<f64>,
+    pub plan_ms_single: Option<f64>,
+    #[serde(default)]
+    pub n_causal: usize,
+    #[serde(default)]
+    pub n_spurious: usize,
+}

@@ -1,0 +1,269 @@
+//! `cadet audit` with the fixture heads: the planted answer, the
+//! SparseDrive-shaped path, frames from Python, batched vs naive planning,
+//! and every kind of bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use cadet_core::planner::{Fill, Planner, RemovalBatch};
+use cadet_core::record::FrameRecord;
+use cadet_server::engine::{Device, EngineSettings, OnnxPlanner};
+use cadet_server::frames::{FrameLimits, read_frame};
+use serde_json::Value;
+
+use crate::{cadet, repo, stderr, temp_dir};
+
+fn records(dir: &Path) -> Vec<FrameRecord> {
+    std::fs::read_to_string(dir.join("audit.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+fn audit(model: &str, frames: &[&Path], out: &Path, extra: &[&str]) -> std::process::Output {
+    let model = repo(model);
+    let mut args = vec!["audit", "--quiet", "--model", model.to_str().unwrap(), "--out", out.to_str().unwrap(), "--frames"];
+    args.extend(frames.iter().map(|p| p.to_str().unwrap()));
+    args.extend_from_slice(extra);
+    cadet(&args)
+}
+
+/// The Python with the tools' requirements (`CADET_PYTHON`, else python3).
+fn python() -> Command {
+    Command::new(std::env::var("CADET_PYTHON").unwrap_or_else(|_| "python3".into()))
+}
+
+fn python_ok(out: &std::process::Output) {
+    assert!(
+        out.status.success(),
+        "python failed (install tools/requirements.txt, as scripts/test.sh does, or set CADET_PYTHON): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn in_corridor_closing(a: &cadet_core::record::AgentRecord) -> bool {
+    (a.class == "vehicle" || a.class == "pedestrian") && a.y_m.abs() - 0.5 * a.width_m < 2.0 && a.x_m > 0.0
+}
+
+#[test]
+fn planted_reliance_is_found_on_synthetic_frames() {
+    let frames = temp_dir("planted-frames");
+    let out_dir = temp_dir("planted-audit");
+    assert!(cadet(&["frames", "synth", "--out", frames.to_str().unwrap(), "--scenes", "150", "--seed", "11"]).status.success());
+    let out = audit("fixtures/planted_head.onnx", &[&frames], &out_dir, &[]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let recs = records(&out_dir);
+    assert_eq!(recs.len(), 150);
+    let (mut tp, mut fp, mut fn_) = (0, 0, 0);
+    let mut causal_flagged_by_influence = 0;
+    for r in &recs {
+        for a in &r.agents {
+            let planted = a.class == "mailbox";
+            match (a.flagged, planted) {
+                (true, true) => tp += 1,
+                (true, false) => fp += 1,
+                (false, true) => fn_ += 1,
+                _ => {}
+            }
+            if in_corridor_closing(a) {
+                assert!(!a.flagged, "PCR flagged an in-corridor causal agent in {}", r.frame_id);
+                causal_flagged_by_influence += usize::from(a.flagged_influence_only);
+            }
+        }
+    }
+    let precision = f64::from(tp) / f64::from(tp + fp);
+    let recall = f64::from(tp) / f64::from(tp + fn_);
+    assert!(precision >= 0.9 && recall >= 0.9, "precision {precision}, recall {recall}");
+    assert!(causal_flagged_by_influence > 20, "influence-only should flag causal agents too, flagged {causal_flagged_by_influence}");
+    // The summary's fixed keys, and the figures.
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(out_dir.join("summary.json")).unwrap()).unwrap();
+    for key in [
+        "/frames",
+        "/agents",
+        "/influence_causal",
+        "/influence_spurious",
+        "/influence_ratio",
+        "/max_spurious_influence_per_frame",
+        "/flags_per_frame/pcr",
+        "/flags_per_frame/influence_only",
+        "/csi_rho/base",
+        "/csi_rho/influence_tcm",
+        "/csi_rho/pcr_tcm",
+        "/open_loop/base/stp3/l2_1s",
+        "/open_loop/pcr_tcm/uniad/col_avg",
+        "/open_loop/influence_tcm/stp3/l2_avg",
+        "/internal/flagged_before",
+        "/internal/causal_before",
+        "/internal/causal_after",
+        "/internal/spurious_region_before",
+        "/internal/spurious_region_after",
+        "/audit_ms_per_frame",
+        "/plan_ms_single",
+    ] {
+        assert!(summary.pointer(key).is_some(), "summary.json lacks {key}");
+    }
+    assert!(summary["flags_per_frame"]["pcr"].as_f64().unwrap() < summary["flags_per_frame"]["influence_only"].as_f64().unwrap());
+    let md = std::fs::read_to_string(out_dir.join("summary.md")).unwrap();
+    assert!(md.contains("Causal-to-spurious ratio") && md.contains("UniAD convention"));
+    for f in ["internal.svg", "sensitivity_0.svg", "flags_0.svg"] {
+        assert!(out_dir.join(f).is_file(), "missing figure {f}");
+    }
+    std::fs::remove_dir_all(&frames).ok();
+    std::fs::remove_dir_all(&out_dir).ok();
+}
+
+#[test]
+fn sparsedrive_head_plans_are_the_decoded_best_modes() {
+    let frames = repo("fixtures/frames/sparsedrive");
+    let out_dir = temp_dir("sparsedrive");
+    let out = audit("fixtures/sparsedrive_head.onnx", &[&frames], &out_dir, &[]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let recs = records(&out_dir);
+    assert_eq!(recs.len(), 6);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&frames).unwrap().map(|e| e.unwrap().path()).collect();
+    files.sort();
+    let mut cmd = python();
+    cmd.arg(repo("tools/python/reference_plan.py")).arg(repo("fixtures/sparsedrive_head.onnx")).args(&files);
+    let reference = cmd.output().unwrap();
+    python_ok(&reference);
+    let reference: Vec<Value> = serde_json::from_slice(&reference.stdout).unwrap();
+    for (r, expected) in recs.iter().zip(&reference) {
+        let plan = expected["plan"].as_array().unwrap();
+        assert_eq!(plan.len(), r.plan_base.len());
+        for (got, want) in r.plan_base.iter().zip(plan) {
+            for k in 0..2 {
+                let w = want[k].as_f64().unwrap();
+                assert!((got[k] - w).abs() < 1e-4, "{}: {got:?} vs {want}", r.frame_id);
+            }
+        }
+        // Deltas are cumulated: the plan moves forward monotonically.
+        assert!(r.plan_base.windows(2).all(|w| w[1][0] > w[0][0]), "{:?}", r.plan_base);
+    }
+    std::fs::remove_dir_all(&out_dir).ok();
+}
+
+#[test]
+fn frames_written_from_python_are_audited() {
+    let frames = temp_dir("python-frames");
+    let out_dir = temp_dir("python-audit");
+    let mut cmd = python();
+    cmd.arg(repo("tools/python/cadet_frames.py"))
+        .args(["random", "--layout", "planted", "--frames", "6", "--seed", "5", "--out"])
+        .arg(&frames);
+    python_ok(&cmd.output().unwrap());
+    let out = audit("fixtures/planted_head.onnx", &[&frames], &out_dir, &[]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let recs = records(&out_dir);
+    assert_eq!(recs.len(), 6);
+    let flagged: usize = recs.iter().map(|r| r.agents.iter().filter(|a| a.flagged).count()).sum();
+    assert!(recs.iter().flat_map(|r| &r.agents).filter(|a| a.flagged).all(|a| a.class == "mailbox"));
+    assert!(flagged > 0, "the planted mailboxes should be flagged");
+    std::fs::remove_dir_all(&frames).ok();
+    std::fs::remove_dir_all(&out_dir).ok();
+}
+
+#[test]
+fn batched_and_one_call_per_ablation_agree() {
+    let settings = EngineSettings { ort_library: None, intra_threads: 1, device: Device::Cpu };
+    for (head, dir) in
+        [("fixtures/sparsedrive_head.onnx", "fixtures/frames/sparsedrive"), ("fixtures/planted_head.onnx", "fixtures/frames/planted")]
+    {
+        let planner = OnnxPlanner::load(&repo(head), &settings).unwrap();
+        for entry in std::fs::read_dir(repo(dir)).unwrap() {
+            let frame = read_frame(&entry.unwrap().path(), &FrameLimits::default()).unwrap();
+            let n = frame.agents.len();
+            let batch = RemovalBatch::ablation(n);
+            let batched = planner.plan_batch(&frame, &batch).unwrap();
+            for row in 0..batch.rows() {
+                let mut one = RemovalBatch::new(n);
+                one.push_row(batch.removed(row), Fill::Drop);
+                let alone = planner.plan_batch(&frame, &one).unwrap();
+                for (a, b) in batched.plan(row).iter().zip(alone.plan(0)) {
+                    assert!((a[0] - b[0]).abs() <= 1e-5 && (a[1] - b[1]).abs() <= 1e-5, "{head} row {row}: {a:?} vs {b:?}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn same_frames_same_records_with_one_or_two_workers() {
+    let frames = repo("fixtures/frames/planted");
+    let (a, b) = (temp_dir("det-a"), temp_dir("det-b"));
+    assert!(audit("fixtures/planted_head.onnx", &[&frames], &a, &["--workers", "1"]).status.success());
+    assert!(audit("fixtures/planted_head.onnx", &[&frames], &b, &["--workers", "2"]).status.success());
+    assert_eq!(std::fs::read(a.join("audit.jsonl")).unwrap(), std::fs::read(b.join("audit.jsonl")).unwrap());
+    for removal in ["zero", "mean"] {
+        let out = audit("fixtures/planted_head.onnx", &[&frames], &b, &["--removal", removal]);
+        assert!(out.status.success(), "{removal}: {}", stderr(&out));
+        assert_eq!(records(&b).len(), 8);
+    }
+    std::fs::remove_dir_all(&a).ok();
+    std::fs::remove_dir_all(&b).ok();
+}
+
+#[test]
+fn models_that_break_the_contract_are_rejected_with_the_reason() {
+    let frames = repo("fixtures/frames/planted");
+    let out_dir = temp_dir("bad-models");
+    let garbage = out_dir.with_extension("onnx");
+    std::fs::write(&garbage, b"definitely not an onnx model").unwrap();
+    for (model, needle) in [
+        (repo("fixtures/bad_batch_head.onnx"), "declares a fixed batch of 2"),
+        (repo("fixtures/no_mask_head.onnx"), "no input `agent_padding_mask`"),
+        (garbage.clone(), "cannot load the ONNX model"),
+        (PathBuf::from("/nonexistent/head.onnx"), "does not exist"),
+    ] {
+        let out = cadet(&[
+            "audit",
+            "--quiet",
+            "--model",
+            model.to_str().unwrap(),
+            "--frames",
+            frames.to_str().unwrap(),
+            "--out",
+            out_dir.to_str().unwrap(),
+        ]);
+        assert_eq!(out.status.code(), Some(1), "{}", model.display());
+        let err = stderr(&out);
+        assert!(err.contains(needle), "{}: {err}", model.display());
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    // Frames that do not fit the model: each frame's reason names the tensor.
+    let sd = repo("fixtures/frames/sparsedrive");
+    let out = audit("fixtures/planted_head.onnx", &[&sd], &out_dir, &[]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = stderr(&out);
+    assert!(err.contains("tensor `agent_features` has shape [50, 256], the model declares [-1, 16]"), "{err}");
+    std::fs::remove_file(&garbage).ok();
+    std::fs::remove_dir_all(&out_dir).ok();
+}
+
+#[test]
+fn malformed_frames_are_skipped_named_and_fail_the_run() {
+    let good = repo("fixtures/frames/planted");
+    let bad = repo("fixtures/malformed");
+    let out_dir = temp_dir("mixed");
+    let out = audit("fixtures/planted_head.onnx", &[&good, &bad], &out_dir, &[]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = stderr(&out);
+    assert!(err.contains("9 frame(s) could not be audited") && err.contains("nan_box.safetensors") && err.contains("NaN"), "{err}");
+    assert_eq!(records(&out_dir).len(), 8, "the valid frames are still audited and written");
+    std::fs::remove_dir_all(&out_dir).ok();
+}
+
+#[test]
+fn bad_flags_and_a_missing_runtime_library_get_clear_errors() {
+    let frames = repo("fixtures/frames/planted");
+    let model = repo("fixtures/planted_head.onnx");
+    let base = ["audit", "--model", model.to_str().unwrap(), "--frames", frames.to_str().unwrap()];
+    for (extra, code, needle) in [
+        (vec!["--theta", "2"], 2, "theta"),
+        (vec!["--workers", "0"], 2, "--workers"),
+        (vec!["--removal", "prototype"], 2, "prototype"),
+        (vec!["--ort-lib", "/nonexistent/libonnxruntime.so"], 1, "ONNX Runtime library"),
+    ] {
+        let mut args: Vec<&str> = base.to_vec();
+        args.extend(extra.iter());
+        let out = cadet(&args);
+        assert_eq!(out.status.code(), Some(code), "{extra:?}: {}", stderr(&out));
+        assert!(stderr(&out).contains(needle), "{extra:?}: {}", stderr(&out));
+    }
+}

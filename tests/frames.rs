@@ -1,0 +1,75 @@
+//! `cadet frames inspect | validate | synth`.
+
+use crate::{cadet, repo, stderr, stdout, temp_dir};
+
+#[test]
+fn every_malformed_fixture_is_rejected_with_its_reason() {
+    for (file, needle) in [
+        ("truncated.safetensors", "not a valid safetensors file"),
+        ("lying_header.safetensors", "not a valid safetensors file"),
+        ("nan_box.safetensors", "tensor `agent_boxes` has a NaN or infinite value"),
+        ("wrong_shape.safetensors", "tensor `agent_boxes` has shape [6, 6], expected [N, 7]"),
+        ("n_zero.safetensors", "no agents (N = 0)"),
+        ("bad_class.safetensors", "class index 5, outside the 5 class_names"),
+        ("bad_metadata.safetensors", "metadata `class_names`"),
+        ("mismatched_n.safetensors", "tensor `agent_score` has shape [5], expected [6]"),
+        ("wrong_dtype.safetensors", "tensor `agent_class` has dtype f32, expected i64"),
+    ] {
+        let path = repo(&format!("fixtures/malformed/{file}"));
+        let out = cadet(&["frames", "validate", path.to_str().unwrap()]);
+        assert_eq!(out.status.code(), Some(1), "{file}");
+        let text = stdout(&out);
+        assert!(text.contains("INVALID") && text.contains(needle), "{file}: {text}");
+        assert!(!stderr(&out).contains("panicked"), "{file}");
+        // The wrong-shape file must not also report a bogus N for the other tensors.
+        if file == "wrong_shape.safetensors" {
+            assert!(!text.contains("expected [0, 2]"), "{text}");
+        }
+    }
+}
+
+#[test]
+fn validate_lists_every_file_and_fails_if_any_is_invalid() {
+    let good = repo("fixtures/frames/planted");
+    let out = cadet(&["frames", "validate", good.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stdout(&out));
+    assert!(stdout(&out).contains("8 of 8 files valid"));
+    let bad = repo("fixtures/malformed");
+    let out = cadet(&["frames", "validate", good.to_str().unwrap(), bad.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stdout(&out).contains("8 of 17 files valid"), "{}", stdout(&out));
+    let missing = cadet(&["frames", "validate", "/nonexistent/frame.safetensors"]);
+    assert_eq!(missing.status.code(), Some(1));
+    assert!(stdout(&missing).contains("cannot read the file"));
+}
+
+#[test]
+fn inspect_summarises_a_frame() {
+    let path = repo("fixtures/frames/sparsedrive/frame_000.safetensors");
+    let out = cadet(&["frames", "inspect", path.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    for needle in ["agents       50", "agent_features", "f32 [50, 256]", "ego_features", "gt_plan 6 steps", "environment"] {
+        assert!(text.contains(needle), "missing {needle:?} in\n{text}");
+    }
+    let bad = repo("fixtures/malformed/nan_box.safetensors");
+    let out = cadet(&["frames", "inspect", bad.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("NaN"));
+}
+
+#[test]
+fn synth_writes_valid_frames_with_ground_truth() {
+    let dir = temp_dir("synth");
+    let out = cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--scenes", "12", "--seed", "3"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let files: Vec<_> = std::fs::read_dir(&dir).unwrap().filter_map(Result::ok).collect();
+    assert_eq!(files.len(), 12);
+    let out = cadet(&["frames", "validate", dir.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stdout(&out));
+    let one = dir.join("seed3-scene0000.safetensors");
+    let text = stdout(&cadet(&["frames", "inspect", one.to_str().unwrap()]));
+    assert!(text.contains("agent_features") && text.contains("f32 [") && text.contains("gt_plan 6 steps"), "{text}");
+    assert_eq!(cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--noise", "-1"]).status.code(), Some(2));
+    std::fs::remove_dir_all(&dir).ok();
+}
