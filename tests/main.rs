@@ -6,6 +6,7 @@
 mod audit;
 mod bench;
 mod frames;
+mod serve;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -3,15 +3,13 @@
 //! the influence-only criterion and by PCR on the frames where they disagree
 //! most, and the internal effect of TCM (paper Sec. VI-F).
 //!
-//! Same look as the bench figures (`figures.rs`): the same palette (green
-//! causal / protected, amber spurious / flagged, grey benign, blue the CADET
-//! accent), fonts, title/subtitle header, legend and bird's-eye drawing. The
-//! SVG is written by hand through the small [`Svg`] builder below; the
-//! builder, palette, legend and labelling helpers duplicate the private ones
-//! of `figures.rs` (see the section markers) until both move into a shared
-//! module.
+//! Same look as the bench figures (`figures.rs`): both draw through
+//! [`crate::svg`], so they share the palette (green causal / protected, amber
+//! spurious / flagged, grey benign, blue the CADET accent), fonts, the
+//! [`Svg`] builder, title/subtitle header, legend, label placement and the
+//! bird's-eye pieces (corridor, ego, agent boxes with their audit marks).
 
-use std::fmt::{self, Write as _};
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
@@ -19,25 +17,11 @@ use cadet_core::AuditParams;
 use cadet_core::record::{AgentRecord, FrameRecord, Internal, Summary};
 use cadet_core::spurgen::LANE_HALF_WIDTH_M;
 
-// ---------------------------------------------------------------- palette (as figures.rs)
-
-const CAUSAL: &str = "#226B54";
-const CAUSAL_FILL: &str = "#E4F0EA";
-const SPURIOUS: &str = "#C96A2A";
-const SPURIOUS_FILL: &str = "#F9E1CE";
-const BENIGN: &str = "#7E8894";
-const BENIGN_FILL: &str = "#EDEFF2";
-const ACCENT: &str = "#2A5D8F";
-const ACCENT_FILL: &str = "#E7EEF6";
-const INK: &str = "#14171B";
-const SECONDARY: &str = "#5C6672";
-const HAIRLINE: &str = "#C3C9D0";
-const PANEL: &str = "#FCFCFD";
-const WHITE: &str = "#FFFFFF";
-const FONT: &str = "Inter, Helvetica, Arial, sans-serif";
-
-/// Ego box (length × width, metres), as in the bench scenes.
-const EGO_SIZE_M: (f64, f64) = (4.084, 1.85);
+use crate::svg::{
+    ACCENT, ACCENT_FILL, BENIGN, BENIGN_FILL, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, Key, Labeller, PANEL, Paint, Rect, SECONDARY, SPURIOUS,
+    SPURIOUS_FILL, Svg, Txt, WHITE, agent_box, agent_marks, box_corners, corridor_edges, corridor_fill, ego, header, legend, legend_height,
+    legend_row, legend_width, text_width, ticks,
+};
 
 // ---------------------------------------------------------------- entry point
 
@@ -77,203 +61,11 @@ fn final_distance_m(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
     }
 }
 
-// ---------------------------------------------------------------- SVG builder (subset of figures.rs)
-
-/// Fill and stroke of one element.
-#[derive(Debug, Clone, Copy)]
-struct Paint {
-    fill: &'static str,
-    stroke: &'static str,
-    width: f64,
-    dash: Option<&'static str>,
-    opacity: f64,
-    fill_opacity: f64,
-}
-
-impl Paint {
-    const fn fill(fill: &'static str) -> Self {
-        Self { fill, stroke: "none", width: 0.0, dash: None, opacity: 1.0, fill_opacity: 1.0 }
-    }
-    const fn stroke(stroke: &'static str, width: f64) -> Self {
-        Self { fill: "none", stroke, width, dash: None, opacity: 1.0, fill_opacity: 1.0 }
-    }
-    const fn both(fill: &'static str, stroke: &'static str, width: f64) -> Self {
-        Self { fill, stroke, width, dash: None, opacity: 1.0, fill_opacity: 1.0 }
-    }
-    const fn dashed(self, dash: &'static str) -> Self {
-        Self { dash: Some(dash), ..self }
-    }
-    const fn opacity(self, opacity: f64) -> Self {
-        Self { opacity, ..self }
-    }
-    /// Opacity of the fill only (the stroke stays opaque).
-    const fn fill_opacity(self, fill_opacity: f64) -> Self {
-        Self { fill_opacity, ..self }
-    }
-}
-
-impl fmt::Display for Paint {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, r#"fill="{}""#, self.fill)?;
-        if self.fill_opacity < 1.0 {
-            write!(f, r#" fill-opacity="{:.2}""#, self.fill_opacity)?;
-        }
-        if self.stroke != "none" {
-            write!(f, r#" stroke="{}" stroke-width="{:.2}" stroke-linecap="round" stroke-linejoin="round""#, self.stroke, self.width)?;
-        }
-        if let Some(dash) = self.dash {
-            write!(f, r#" stroke-dasharray="{dash}""#)?;
-        }
-        if self.opacity < 1.0 {
-            write!(f, r#" opacity="{:.2}""#, self.opacity)?;
-        }
-        Ok(())
-    }
-}
-
-/// Font settings of one text element.
-#[derive(Debug, Clone, Copy)]
-struct Txt {
-    size: f64,
-    anchor: &'static str,
-    color: &'static str,
-    bold: bool,
-    vertical: bool,
-    halo: bool,
-}
-
-impl Txt {
-    const fn new(size: f64) -> Self {
-        Self { size, anchor: "start", color: INK, bold: false, vertical: false, halo: false }
-    }
-    const fn middle(self) -> Self {
-        Self { anchor: "middle", ..self }
-    }
-    const fn end(self) -> Self {
-        Self { anchor: "end", ..self }
-    }
-    const fn color(self, color: &'static str) -> Self {
-        Self { color, ..self }
-    }
-    const fn bold(self) -> Self {
-        Self { bold: true, ..self }
-    }
-    /// A white outline under the glyphs, for text over data.
-    const fn halo(self) -> Self {
-        Self { halo: true, ..self }
-    }
-    /// Rotated -90 degrees about its anchor point (reads bottom to top).
-    const fn vertical(self) -> Self {
-        Self { vertical: true, ..self }
-    }
-}
-
-/// Estimated rendered width of `s` (sans-serif, average glyph).
-fn text_width(s: &str, size: f64) -> f64 {
-    s.chars().count() as f64 * size * 0.56
-}
-
-fn escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
-}
-
-fn points_attr(points: &[(f64, f64)]) -> String {
-    points.iter().map(|(x, y)| format!("{x:.2},{y:.2}")).collect::<Vec<_>>().join(" ")
-}
-
-/// An SVG document being written, white background first.
-#[derive(Debug)]
-struct Svg {
-    width: f64,
-    height: f64,
-    body: String,
-    clips: usize,
-}
-
-impl Svg {
-    fn new(width: f64, height: f64) -> Self {
-        let mut svg = Self { width, height, body: String::new(), clips: 0 };
-        svg.rect(0.0, 0.0, width, height, Paint::fill(WHITE));
-        svg
-    }
-    /// Writing to a `String` cannot fail.
-    fn push(&mut self, element: fmt::Arguments<'_>) {
-        let _ = self.body.write_fmt(element);
-        self.body.push('\n');
-    }
-    fn rect(&mut self, x: f64, y: f64, w: f64, h: f64, paint: Paint) {
-        self.push(format_args!(r#"<rect x="{x:.2}" y="{y:.2}" width="{:.2}" height="{:.2}" {paint}/>"#, w.max(0.0), h.max(0.0)));
-    }
-    fn line(&mut self, (x1, y1): (f64, f64), (x2, y2): (f64, f64), paint: Paint) {
-        self.push(format_args!(r#"<line x1="{x1:.2}" y1="{y1:.2}" x2="{x2:.2}" y2="{y2:.2}" {paint}/>"#));
-    }
-    fn polyline(&mut self, points: &[(f64, f64)], paint: Paint) {
-        self.push(format_args!(r#"<polyline points="{}" {paint}/>"#, points_attr(points)));
-    }
-    fn polygon(&mut self, points: &[(f64, f64)], paint: Paint) {
-        self.push(format_args!(r#"<polygon points="{}" {paint}/>"#, points_attr(points)));
-    }
-    fn circle(&mut self, (cx, cy): (f64, f64), r: f64, paint: Paint) {
-        self.push(format_args!(r#"<circle cx="{cx:.2}" cy="{cy:.2}" r="{r:.2}" {paint}/>"#));
-    }
-    /// A path from raw path data, drawn with crisp edges (the heatmap cells).
-    fn crisp_path(&mut self, d: &str, fill: &str) {
-        self.push(format_args!(r#"<path d="{d}" fill="{fill}" shape-rendering="crispEdges"/>"#));
-    }
-    fn text(&mut self, (x, y): (f64, f64), s: &str, t: Txt) {
-        let weight = if t.bold { r#" font-weight="600""# } else { "" };
-        let rotate = if t.vertical { format!(r#" transform="rotate(-90 {x:.2} {y:.2})""#) } else { String::new() };
-        let halo = if t.halo {
-            format!(r#" stroke="{WHITE}" stroke-width="3" stroke-linejoin="round" paint-order="stroke""#)
-        } else {
-            String::new()
-        };
-        self.push(format_args!(
-            r#"<text x="{x:.2}" y="{y:.2}" font-size="{:.0}" fill="{}" text-anchor="{}"{weight}{rotate}{halo}>{}</text>"#,
-            t.size,
-            t.color,
-            t.anchor,
-            escape(s)
-        ));
-    }
-    /// Starts a group clipped to a page rectangle; close it with [`Svg::end_clip`].
-    fn clip_to(&mut self, (x, y, w, h): (f64, f64, f64, f64)) {
-        self.clips += 1;
-        let id = self.clips;
-        self.push(format_args!(
-            r#"<clipPath id="clip{id}"><rect x="{x:.2}" y="{y:.2}" width="{w:.2}" height="{h:.2}"/></clipPath><g clip-path="url(#clip{id})">"#
-        ));
-    }
-    fn end_clip(&mut self) {
-        self.push(format_args!("</g>"));
-    }
-    fn finish(self) -> String {
-        format!(
-            "<svg xmlns=\"http://www.w3.org/2000/svg\" viewBox=\"0 0 {w:.0} {h:.0}\" width=\"{w:.0}\" height=\"{h:.0}\" font-family=\"{FONT}\">\n{}</svg>\n",
-            self.body,
-            w = self.width,
-            h = self.height
-        )
-    }
-}
-
-/// Figure title (bold) and a secondary subtitle line under it.
-fn header(svg: &mut Svg, title: &str, subtitle: &str) {
-    svg.text((24.0, 30.0), title, Txt::new(14.0).bold());
-    svg.text((24.0, 49.0), subtitle, Txt::new(12.0).color(SECONDARY));
-}
+// ---------------------------------------------------------------- header and axes
 
 /// Width a figure needs for its header (generous: ids are digit-heavy, the title bold).
 fn header_width(title: &str, subtitle: &str) -> f64 {
     (48.0 + 1.12 * text_width(title, 14.0)).max(48.0 + 1.06 * text_width(subtitle, 12.0))
-}
-
-// ---------------------------------------------------------------- ticks
-
-/// `lo, lo + step, ..., <= hi` (with a little slack for rounding).
-fn ticks(lo: f64, hi: f64, step: f64) -> Vec<f64> {
-    let n = ((hi - lo) / step + 1e-9).floor() as usize;
-    (0..=n).map(|k| lo + k as f64 * step).collect()
 }
 
 /// Decimals that tell ticks `step` apart.
@@ -310,195 +102,6 @@ fn nice_axis(v: f64) -> (f64, f64) {
 /// A relative plan change with the decimals its size needs.
 fn fmt_value(v: f64) -> String {
     if v < 0.0995 { format!("{v:.3}") } else { format!("{v:.2}") }
-}
-
-// ---------------------------------------------------------------- legend (as figures.rs)
-
-/// The glyph of one legend entry.
-#[derive(Debug, Clone, Copy)]
-enum Key {
-    Swatch { fill: &'static str, stroke: &'static str },
-    Line { color: &'static str, dashed: bool },
-    Cross(&'static str),
-    Ring(&'static str),
-}
-
-const KEY_W: f64 = 26.0;
-const LEGEND_ROW: f64 = 19.0;
-
-fn draw_key(svg: &mut Svg, key: Key, (x, y): (f64, f64)) {
-    let mid = (x + KEY_W / 2.0, y);
-    match key {
-        Key::Swatch { fill, stroke } => svg.rect(x + 3.0, y - 6.0, KEY_W - 6.0, 12.0, Paint::both(fill, stroke, 1.0)),
-        Key::Line { color, dashed } => {
-            let p = Paint::stroke(color, 2.0);
-            svg.line((x + 1.0, y), (x + KEY_W - 1.0, y), if dashed { p.dashed("5 3") } else { p });
-        }
-        Key::Cross(c) => {
-            let p = Paint::stroke(c, 2.2);
-            svg.line((mid.0 - 6.0, y - 6.0), (mid.0 + 6.0, y + 6.0), p);
-            svg.line((mid.0 - 6.0, y + 6.0), (mid.0 + 6.0, y - 6.0), p);
-        }
-        Key::Ring(c) => svg.circle(mid, 6.5, Paint::stroke(c, 2.0)),
-    }
-}
-
-/// Legend entries: a glyph and its label, or (`None`) a section heading.
-type LegendItems = [(Option<Key>, String)];
-
-fn legend_width(items: &LegendItems) -> f64 {
-    let row = |(key, label): &(Option<Key>, String)| match key {
-        Some(_) => KEY_W + 6.0 + text_width(label, 12.0),
-        None => text_width(label, 12.0) * 1.06, // bold
-    };
-    items.iter().map(row).fold(0.0, f64::max) + 20.0
-}
-
-fn legend_height(items: &LegendItems) -> f64 {
-    items.len() as f64 * LEGEND_ROW + 12.0
-}
-
-/// A boxed vertical legend with its top-left corner at (x, y); `None` keys
-/// are section headings.
-fn legend(svg: &mut Svg, (x, y): (f64, f64), items: &LegendItems) {
-    svg.rect(x, y, legend_width(items), legend_height(items), Paint::both(WHITE, HAIRLINE, 1.0));
-    for (i, (key, label)) in items.iter().enumerate() {
-        let row = y + 16.0 + i as f64 * LEGEND_ROW;
-        match key {
-            Some(k) => {
-                draw_key(svg, *k, (x + 8.0, row - 4.0));
-                svg.text((x + 14.0 + KEY_W, row), label, Txt::new(12.0));
-            }
-            None => svg.text((x + 8.0, row), label, Txt::new(12.0).bold().color(SECONDARY)),
-        }
-    }
-}
-
-/// A legend on one line starting at (x, y) (the row's vertical centre).
-fn legend_row(svg: &mut Svg, (x, y): (f64, f64), items: &[(Key, &str)]) {
-    let mut cursor = x;
-    for &(key, label) in items {
-        draw_key(svg, key, (cursor, y));
-        svg.text((cursor + KEY_W + 6.0, y + 4.0), label, Txt::new(12.0));
-        cursor += KEY_W + 6.0 + text_width(label, 12.0) + 22.0;
-    }
-}
-
-// ---------------------------------------------------------------- label placement (as figures.rs)
-
-/// An axis-aligned page rectangle (x0 < x1, y0 < y1).
-#[derive(Debug, Clone, Copy)]
-struct Rect {
-    x0: f64,
-    y0: f64,
-    x1: f64,
-    y1: f64,
-}
-
-impl Rect {
-    fn around(points: &[(f64, f64)], pad: f64) -> Self {
-        let init = Rect { x0: f64::INFINITY, y0: f64::INFINITY, x1: f64::NEG_INFINITY, y1: f64::NEG_INFINITY };
-        let r = points.iter().fold(init, |r, &(x, y)| Rect { x0: r.x0.min(x), y0: r.y0.min(y), x1: r.x1.max(x), y1: r.y1.max(y) });
-        Rect { x0: r.x0 - pad, y0: r.y0 - pad, x1: r.x1 + pad, y1: r.y1 + pad }
-    }
-    /// Area shared with `o` (0 when apart).
-    fn overlap_area(&self, o: &Rect) -> f64 {
-        (self.x1.min(o.x1) - self.x0.max(o.x0)).max(0.0) * (self.y1.min(o.y1) - self.y0.max(o.y0)).max(0.0)
-    }
-    fn inside(&self, o: &Rect) -> bool {
-        self.x0 >= o.x0 && self.x1 <= o.x1 && self.y0 >= o.y0 && self.y1 <= o.y1
-    }
-}
-
-/// Places small labels next to their objects without covering each other or
-/// the objects already registered.
-#[derive(Debug)]
-struct Labeller {
-    bounds: Rect,
-    /// Objects drawn (boxes, marks, plan segments).
-    taken: Vec<Rect>,
-    /// Labels placed; covering one costs more than covering an object.
-    texts: Vec<Rect>,
-}
-
-impl Labeller {
-    /// Draws `label` beside `object` at the first free spot, trying right,
-    /// left, above and below at growing distances (with a hairline leader
-    /// when not adjacent); else the spot inside the plot that covers least.
-    fn place(&mut self, svg: &mut Svg, object: Rect, label: &str, t: Txt) {
-        self.place_any(svg, object, &[label], t);
-    }
-
-    /// As [`Labeller::place`] with alternatives, longest first: the first
-    /// that finds a free spot is drawn, else the last at its least-covering spot.
-    fn place_any(&mut self, svg: &mut Svg, object: Rect, labels: &[&str], t: Txt) {
-        let mut fallback = None;
-        for &label in labels {
-            let (spot, free) = self.spot(object, label, t);
-            fallback = Some((label, spot));
-            if free {
-                break;
-            }
-        }
-        let Some((label, (at, anchor, from, gap, rect))) = fallback else { return };
-        if gap > 5.0 {
-            let to = (from.0.clamp(rect.x0, rect.x1), from.1.clamp(rect.y0, rect.y1));
-            svg.line(from, to, Paint::stroke(SECONDARY, 0.8));
-        }
-        self.texts.push(rect);
-        svg.text(at, label, Txt { anchor, ..t });
-    }
-
-    /// The best spot for `label` (baseline point, anchor, where a leader
-    /// leaves the object, gap, text box) and whether it covers nothing.
-    fn spot(&self, object: Rect, label: &str, t: Txt) -> (Spot, bool) {
-        let (w, h) = (text_width(label, t.size), t.size);
-        let (mid, cx) = (f64::midpoint(object.y0, object.y1), f64::midpoint(object.x0, object.x1));
-        let text_box = |(x, y): (f64, f64), anchor: &str| {
-            let x0 = match anchor {
-                "start" => x,
-                "end" => x - w,
-                _ => x - w / 2.0,
-            };
-            // A few pixels of margin: the halo and wider fallback fonts.
-            Rect { x0: x0 - 3.0, y0: y - 0.8 * h - 1.0, x1: x0 + w + 3.0, y1: y + 0.25 * h + 1.0 }
-        };
-        let mut spots: Vec<Spot> = Vec::new();
-        let mut push = |at, anchor, from, gap| spots.push((at, anchor, from, gap, text_box(at, anchor)));
-        for gap in [5.0, 16.0, 30.0, 48.0] {
-            for dy in [0.0, -(h + 4.0), h + 4.0] {
-                let y = mid + 0.35 * h + dy;
-                push((object.x1 + gap, y), "start", (object.x1, mid), gap);
-                push((object.x0 - gap, y), "end", (object.x0, mid), gap);
-            }
-            for (x, anchor) in [(cx, "middle"), (object.x1, "end"), (object.x0, "start")] {
-                push((x, object.y0 - gap + 1.0), anchor, (cx, object.y0), gap);
-                push((x, object.y1 + gap - 2.0 + 0.8 * h), anchor, (cx, object.y1), gap);
-            }
-        }
-        // The first spot inside the plot that covers nothing, else the one covering least.
-        let covered = |r: &Rect| {
-            self.taken.iter().map(|o| r.overlap_area(o)).sum::<f64>() + 8.0 * self.texts.iter().map(|o| r.overlap_area(o)).sum::<f64>()
-        };
-        spots
-            .iter()
-            .filter(|s| s.4.inside(&self.bounds))
-            .map(|s| (covered(&s.4), s))
-            .min_by(|a, b| a.0.total_cmp(&b.0))
-            .map_or((spots[0], false), |(c, s)| (*s, c == 0.0))
-    }
-}
-
-/// A label spot: baseline point, anchor, leader start, gap, text box.
-type Spot = ((f64, f64), &'static str, (f64, f64), f64, Rect);
-
-/// The corners of an oriented box in the ego frame (x forward, y left).
-fn box_corners(x: f64, y: f64, length: f64, width: f64, yaw: f64) -> [(f64, f64); 4] {
-    let (sin, cos) = yaw.sin_cos();
-    [(1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0)].map(|(a, b)| {
-        let (dx, dy) = (a * length / 2.0, b * width / 2.0);
-        (x + dx * cos - dy * sin, y + dx * sin + dy * cos)
-    })
 }
 
 // ---------------------------------------------------------------- bird's-eye view
@@ -555,11 +158,7 @@ impl View {
         (self.left, self.top, self.width(), PANEL_H)
     }
     fn labeller(&self, ego: Rect) -> Labeller {
-        Labeller {
-            bounds: Rect { x0: self.left + 2.0, y0: self.top + 2.0, x1: self.right() - 2.0, y1: self.bottom() - 2.0 },
-            taken: vec![ego],
-            texts: Vec::new(),
-        }
+        Labeller::new(Rect { x0: self.left + 2.0, y0: self.top + 2.0, x1: self.right() - 2.0, y1: self.bottom() - 2.0 }, vec![ego])
     }
 }
 
@@ -589,48 +188,26 @@ fn road_under(svg: &mut Svg, view: &View, title: &str, fill_corridor: bool, y_la
         svg.text((view.left - 36.0, view.top + PANEL_H / 2.0), "longitudinal x, forward (m)", Txt::new(12.0).middle().vertical());
     }
     if fill_corridor {
-        let (a, b) = (view.page((VIEW_X_M.1, LANE_HALF_WIDTH_M)), view.page((VIEW_X_M.0, -LANE_HALF_WIDTH_M)));
-        svg.rect(a.0, a.1, b.0 - a.0, b.1 - a.1, Paint::fill(BENIGN_FILL));
+        corridor_fill(svg, |p| view.page(p), (VIEW_X_M.1, VIEW_X_M.0));
     }
 }
 
-/// The corridor edges and the ego vehicle over the data; returns the ego's page extent.
+/// The corridor edges and the ego vehicle over the data (cased, for the
+/// heatmap); returns the ego's page extent.
 fn road_over(svg: &mut Svg, view: &View) -> Rect {
-    for edge in [LANE_HALF_WIDTH_M, -LANE_HALF_WIDTH_M] {
-        let (a, b) = (view.page((VIEW_X_M.0, edge)), view.page((VIEW_X_M.1, edge)));
-        svg.line(a, b, Paint::stroke(WHITE, 3.0).opacity(0.8));
-        svg.line(a, b, Paint::stroke(SECONDARY, 1.2).dashed("6 4"));
-    }
-    let ego: Vec<(f64, f64)> = box_corners(0.0, 0.0, EGO_SIZE_M.0, EGO_SIZE_M.1, 0.0).into_iter().map(|p| view.page(p)).collect();
-    svg.polygon(&ego, Paint::both(WHITE, INK, 1.5));
-    svg.polygon(&[view.page((1.9, 0.0)), view.page((0.9, 0.55)), view.page((0.9, -0.55))], Paint::fill(INK));
-    Rect::around(&ego, 1.0)
+    corridor_edges(svg, |p| view.page(p), VIEW_X_M, SECONDARY, true);
+    ego(svg, |p| view.page(p))
 }
 
 /// An agent's oriented box with its audit marks (amber cross when `crossed`,
-/// green ring when `ringed`); returns the page extent of what was drawn.
+/// green ring when `ringed`), cased for the heatmap; returns the page extent
+/// of what was drawn.
 fn draw_agent(svg: &mut Svg, view: &View, a: &AgentRecord, box_paint: Paint, crossed: bool, ringed: bool) -> Rect {
     let corners: Vec<(f64, f64)> = box_corners(a.x_m, a.y_m, a.length_m, a.width_m, a.yaw_rad).into_iter().map(|p| view.page(p)).collect();
-    svg.polygon(&corners, Paint::stroke(WHITE, box_paint.width + 2.0).opacity(0.8));
-    svg.polygon(&corners, box_paint);
+    agent_box(svg, &corners, box_paint, true);
     let centre = view.page((a.x_m, a.y_m));
     let reach = 0.5 * a.length_m.hypot(a.width_m) * SCALE;
-    let mut extent = Rect::around(&corners, 1.0);
-    if crossed {
-        let arm = (reach * 0.75).max(6.0) + 3.0;
-        for paint in [Paint::stroke(WHITE, 4.4), Paint::stroke(SPURIOUS, 2.2)] {
-            svg.line((centre.0 - arm, centre.1 - arm), (centre.0 + arm, centre.1 + arm), paint);
-            svg.line((centre.0 - arm, centre.1 + arm), (centre.0 + arm, centre.1 - arm), paint);
-        }
-        extent = Rect::around(&[(centre.0 - arm, centre.1 - arm), (centre.0 + arm, centre.1 + arm)], 1.0);
-    }
-    if ringed {
-        let r = reach.max(5.0) + 5.0;
-        svg.circle(centre, r, Paint::stroke(WHITE, 4.0));
-        svg.circle(centre, r, Paint::stroke(CAUSAL, 2.0));
-        extent = Rect::around(&[(centre.0 - r, centre.1 - r), (centre.0 + r, centre.1 + r)], 1.0);
-    }
-    extent
+    agent_marks(svg, &corners, centre, reach, crossed, ringed, true)
 }
 
 /// A plan from the ego origin: solid ink with dots, or (`tcm`) dashed accent
@@ -652,7 +229,7 @@ fn draw_plan(svg: &mut Svg, view: &View, plan: &[[f64; 2]], tcm: bool, name: &st
             svg.circle(p, 2.8, Paint::fill(INK));
         }
     }
-    labels.taken.extend(points.windows(2).map(|w| Rect::around(w, 4.0)));
+    labels.avoid_path(&points, 4.0);
     if let Some(&(x, y)) = points.last() {
         let end = Rect { x0: x - 6.0, y0: y - 6.0, x1: x + 6.0, y1: y + 6.0 };
         labels.place(svg, end, name, Txt::new(11.0).bold().color(color).halo());
@@ -896,7 +473,7 @@ fn sensitivity_figure(record: &FrameRecord, params: &AuditParams) -> String {
         let mut extents = Vec::new();
         for (i, a) in agents.iter().enumerate().filter(|(_, a)| view.contains(a)) {
             let extent = draw_agent(&mut svg, &view, a, box_paint, a.flagged, a.protected);
-            labels.taken.push(extent);
+            labels.avoid(extent);
             extents.push((i, extent));
         }
         if after {
@@ -987,7 +564,7 @@ fn flags_figure(record: &FrameRecord, params: &AuditParams) -> String {
             let (stroke, fill) = rho_colors(a.rho, params);
             let crossed = if pcr { a.flagged } else { a.flagged_influence_only };
             let extent = draw_agent(&mut svg, &view, a, Paint::both(fill, stroke, 1.4), crossed, false);
-            labels.taken.push(extent);
+            labels.avoid(extent);
             extents.push((i, extent));
         }
         draw_plan(&mut svg, &view, &record.plan_base, false, "base", &mut labels);

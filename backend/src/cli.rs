@@ -40,6 +40,21 @@ pub enum Command {
     /// Inspect, validate or synthesise frame files (one frame per .safetensors file).
     #[command(subcommand)]
     Frames(FramesCommand),
+    /// Serve the workbench (the browser app in static/dist) at http://ADDR/.
+    Serve(ServeFlags),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ServeFlags {
+    /// Address to bind; anything but loopback needs --token.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub addr: std::net::SocketAddr,
+    /// The built workbench (default: static/dist).
+    #[arg(long, value_name = "DIR")]
+    pub static_dir: Option<PathBuf>,
+    /// Bearer token clients must send when the server binds beyond loopback.
+    #[arg(long, env = "CADET_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

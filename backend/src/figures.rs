@@ -3,17 +3,17 @@
 //! the largest TCM correction), the method comparison, the sensitivity sweeps
 //! and the planner × module matrix.
 //!
-//! The SVG is written by hand through the small [`Svg`] builder below (no
-//! plotting crate). One palette gives every colour one meaning across all
-//! figures: green causal / protected, amber spurious / flagged, grey benign,
-//! blue the CADET accent (PCR, TCM).
+//! The SVG is written by hand through the [`Svg`] builder of [`crate::svg`]
+//! (no plotting crate), which the audit figures share: one palette gives
+//! every colour one meaning across all figures: green causal / protected,
+//! amber spurious / flagged, grey benign, blue the CADET accent (PCR, TCM).
 //!
 //! The bar and line charts read the aggregated bench report (JSON); the plane
 //! and the scenes read [`FigureData`], which the JSON does not carry. A
 //! missing report key is an error naming the key; a missing `<key>_sd`
 //! sibling draws no error bar; a `null` flag F1 (the no-module row) is skipped.
 
-use std::fmt::{self, Write as _};
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow};
@@ -21,25 +21,13 @@ use cadet_core::experiments::{FigureData, PlanePoint, SceneView};
 use cadet_core::spurgen::{Category, LANE_HALF_WIDTH_M, PLAN_DT_S, Role};
 use serde_json::Value;
 
-// ---------------------------------------------------------------- palette
+use crate::svg::{
+    ACCENT, ACCENT_FILL, BENIGN, BENIGN_FILL, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, Key, Labeller, PANEL, Paint, Rect, SECONDARY, SPURIOUS,
+    SPURIOUS_FILL, Svg, Txt, WHITE, agent_box, agent_marks, box_corners, corridor_edges, corridor_fill, ego, header, legend, legend_row,
+    legend_width, text_width, ticks,
+};
 
-const CAUSAL: &str = "#226B54";
-const CAUSAL_FILL: &str = "#E4F0EA";
-const SPURIOUS: &str = "#C96A2A";
-const SPURIOUS_FILL: &str = "#F9E1CE";
-const BENIGN: &str = "#7E8894";
-const BENIGN_FILL: &str = "#EDEFF2";
-const ACCENT: &str = "#2A5D8F";
-const ACCENT_FILL: &str = "#E7EEF6";
-const INK: &str = "#14171B";
-const SECONDARY: &str = "#5C6672";
-const HAIRLINE: &str = "#C3C9D0";
-const PANEL: &str = "#FCFCFD";
-const WHITE: &str = "#FFFFFF";
-const FONT: &str = "Inter, Helvetica, Arial, sans-serif";
-
-/// Ego box (length × width, metres) and the drawn stretch of the corridor.
-const EGO_SIZE_M: (f64, f64) = (4.084, 1.85);
+/// The drawn stretch of the corridor in the scenes, metres.
 const CORRIDOR_X_M: (f64, f64) = (-5.0, 65.0);
 
 fn category_color(c: Category) -> &'static str {
@@ -98,194 +86,6 @@ fn progress_m(plan: &[[f64; 2]]) -> f64 {
     plan.last().map_or(0.0, |p| p[0])
 }
 
-// ---------------------------------------------------------------- SVG builder
-
-/// Fill and stroke of one element.
-#[derive(Debug, Clone, Copy)]
-struct Paint {
-    fill: &'static str,
-    stroke: &'static str,
-    width: f64,
-    dash: Option<&'static str>,
-    opacity: f64,
-}
-
-impl Paint {
-    const fn fill(fill: &'static str) -> Self {
-        Self { fill, stroke: "none", width: 0.0, dash: None, opacity: 1.0 }
-    }
-    const fn stroke(stroke: &'static str, width: f64) -> Self {
-        Self { fill: "none", stroke, width, dash: None, opacity: 1.0 }
-    }
-    const fn both(fill: &'static str, stroke: &'static str, width: f64) -> Self {
-        Self { fill, stroke, width, dash: None, opacity: 1.0 }
-    }
-    const fn dashed(self, dash: &'static str) -> Self {
-        Self { dash: Some(dash), ..self }
-    }
-    const fn opacity(self, opacity: f64) -> Self {
-        Self { opacity, ..self }
-    }
-}
-
-impl fmt::Display for Paint {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, r#"fill="{}""#, self.fill)?;
-        if self.stroke != "none" {
-            write!(f, r#" stroke="{}" stroke-width="{:.2}" stroke-linecap="round" stroke-linejoin="round""#, self.stroke, self.width)?;
-        }
-        if let Some(dash) = self.dash {
-            write!(f, r#" stroke-dasharray="{dash}""#)?;
-        }
-        if self.opacity < 1.0 {
-            write!(f, r#" opacity="{:.2}""#, self.opacity)?;
-        }
-        Ok(())
-    }
-}
-
-/// Font settings of one text element.
-#[derive(Debug, Clone, Copy)]
-struct Txt {
-    size: f64,
-    anchor: &'static str,
-    color: &'static str,
-    bold: bool,
-    vertical: bool,
-    halo: bool,
-}
-
-impl Txt {
-    const fn new(size: f64) -> Self {
-        Self { size, anchor: "start", color: INK, bold: false, vertical: false, halo: false }
-    }
-    const fn middle(self) -> Self {
-        Self { anchor: "middle", ..self }
-    }
-    const fn end(self) -> Self {
-        Self { anchor: "end", ..self }
-    }
-    const fn color(self, color: &'static str) -> Self {
-        Self { color, ..self }
-    }
-    const fn bold(self) -> Self {
-        Self { bold: true, ..self }
-    }
-    /// A white outline under the glyphs, for text over data.
-    const fn halo(self) -> Self {
-        Self { halo: true, ..self }
-    }
-    /// Rotated -90 degrees about its anchor point (reads bottom to top).
-    const fn vertical(self) -> Self {
-        Self { vertical: true, ..self }
-    }
-}
-
-/// Estimated rendered width of `s` (sans-serif, average glyph).
-fn text_width(s: &str, size: f64) -> f64 {
-    s.chars().count() as f64 * size * 0.56
-}
-
-fn escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
-}
-
-fn points_attr(points: &[(f64, f64)]) -> String {
-    points.iter().map(|(x, y)| format!("{x:.2},{y:.2}")).collect::<Vec<_>>().join(" ")
-}
-
-/// An SVG document being written, white background first.
-#[derive(Debug)]
-struct Svg {
-    width: f64,
-    height: f64,
-    body: String,
-    clips: usize,
-}
-
-impl Svg {
-    fn new(width: f64, height: f64) -> Self {
-        let mut svg = Self { width, height, body: String::new(), clips: 0 };
-        svg.rect(0.0, 0.0, width, height, Paint::fill(WHITE));
-        svg
-    }
-    /// Writing to a `String` cannot fail.
-    fn push(&mut self, element: fmt::Arguments<'_>) {
-        let _ = self.body.write_fmt(element);
-        self.body.push('\n');
-    }
-    fn rect(&mut self, x: f64, y: f64, w: f64, h: f64, paint: Paint) {
-        self.push(format_args!(r#"<rect x="{x:.2}" y="{y:.2}" width="{:.2}" height="{:.2}" {paint}/>"#, w.max(0.0), h.max(0.0)));
-    }
-    fn line(&mut self, (x1, y1): (f64, f64), (x2, y2): (f64, f64), paint: Paint) {
-        self.push(format_args!(r#"<line x1="{x1:.2}" y1="{y1:.2}" x2="{x2:.2}" y2="{y2:.2}" {paint}/>"#));
-    }
-    fn polyline(&mut self, points: &[(f64, f64)], paint: Paint) {
-        self.push(format_args!(r#"<polyline points="{}" {paint}/>"#, points_attr(points)));
-    }
-    fn polygon(&mut self, points: &[(f64, f64)], paint: Paint) {
-        self.push(format_args!(r#"<polygon points="{}" {paint}/>"#, points_attr(points)));
-    }
-    fn circle(&mut self, (cx, cy): (f64, f64), r: f64, paint: Paint) {
-        self.push(format_args!(r#"<circle cx="{cx:.2}" cy="{cy:.2}" r="{r:.2}" {paint}/>"#));
-    }
-    fn ellipse(&mut self, (cx, cy): (f64, f64), rx: f64, ry: f64, paint: Paint) {
-        self.push(format_args!(r#"<ellipse cx="{cx:.2}" cy="{cy:.2}" rx="{:.2}" ry="{:.2}" {paint}/>"#, rx.max(0.0), ry.max(0.0)));
-    }
-    /// A closed path through `points` (`M ... L ... Z`).
-    fn path(&mut self, points: &[(f64, f64)], paint: Paint) {
-        let d = points
-            .iter()
-            .enumerate()
-            .map(|(i, (x, y))| format!("{}{x:.2} {y:.2}", if i == 0 { "M" } else { "L" }))
-            .collect::<Vec<_>>()
-            .join(" ");
-        self.push(format_args!(r#"<path d="{d} Z" {paint}/>"#));
-    }
-    fn text(&mut self, (x, y): (f64, f64), s: &str, t: Txt) {
-        let weight = if t.bold { r#" font-weight="600""# } else { "" };
-        let rotate = if t.vertical { format!(r#" transform="rotate(-90 {x:.2} {y:.2})""#) } else { String::new() };
-        let halo = if t.halo {
-            format!(r#" stroke="{WHITE}" stroke-width="3" stroke-linejoin="round" paint-order="stroke""#)
-        } else {
-            String::new()
-        };
-        self.push(format_args!(
-            r#"<text x="{x:.2}" y="{y:.2}" font-size="{:.0}" fill="{}" text-anchor="{}"{weight}{rotate}{halo}>{}</text>"#,
-            t.size,
-            t.color,
-            t.anchor,
-            escape(s)
-        ));
-    }
-    /// Starts a group clipped to `plot`'s area; close it with [`Svg::end_clip`].
-    fn clip_to(&mut self, plot: &Plot) {
-        self.clips += 1;
-        let id = self.clips;
-        self.push(format_args!(
-            r#"<clipPath id="clip{id}"><rect x="{:.2}" y="{:.2}" width="{:.2}" height="{:.2}"/></clipPath><g clip-path="url(#clip{id})">"#,
-            plot.left, plot.top, plot.width, plot.height
-        ));
-    }
-    fn end_clip(&mut self) {
-        self.push(format_args!("</g>"));
-    }
-    fn finish(self) -> String {
-        format!(
-            "<svg xmlns=\"http://www.w3.org/2000/svg\" viewBox=\"0 0 {w:.0} {h:.0}\" width=\"{w:.0}\" height=\"{h:.0}\" font-family=\"{FONT}\">\n{}</svg>\n",
-            self.body,
-            w = self.width,
-            h = self.height
-        )
-    }
-}
-
-/// Figure title (bold) and a secondary subtitle line under it.
-fn header(svg: &mut Svg, title: &str, subtitle: &str) {
-    svg.text((24.0, 30.0), title, Txt::new(14.0).bold());
-    svg.text((24.0, 49.0), subtitle, Txt::new(12.0).color(SECONDARY));
-}
-
 // ---------------------------------------------------------------- axes
 
 /// A plot area and its data ranges; a reversed range flips the axis.
@@ -314,6 +114,10 @@ impl Plot {
     }
     fn bottom(&self) -> f64 {
         self.top + self.height
+    }
+    /// The plot area as a page rectangle (x, y, width, height).
+    fn area(&self) -> (f64, f64, f64, f64) {
+        (self.left, self.top, self.width, self.height)
     }
     fn clamp_y(&self, v: f64) -> f64 {
         v.clamp(self.y.0.min(self.y.1), self.y.0.max(self.y.1))
@@ -346,12 +150,6 @@ impl Plot {
     }
 }
 
-/// `lo, lo + step, ..., <= hi` (with a little slack for rounding).
-fn ticks(lo: f64, hi: f64, step: f64) -> Vec<f64> {
-    let n = ((hi - lo) / step + 1e-9).floor() as usize;
-    (0..=n).map(|k| lo + k as f64 * step).collect()
-}
-
 /// Decimals that tell the ticks apart.
 fn tick_decimals(ticks: &[f64]) -> usize {
     let step = ticks.windows(2).map(|w| (w[1] - w[0]).abs()).fold(f64::INFINITY, f64::min);
@@ -374,90 +172,6 @@ fn error_bar(svg: &mut Svg, plot: &Plot, x: f64, value: f64, sd: f64) {
     svg.line((x, lo), (x, hi), ink);
     svg.line((x - 4.0, lo), (x + 4.0, lo), ink);
     svg.line((x - 4.0, hi), (x + 4.0, hi), ink);
-}
-
-// ---------------------------------------------------------------- legend
-
-/// The glyph of one legend entry.
-#[derive(Debug, Clone, Copy)]
-enum Key {
-    Swatch { fill: &'static str, stroke: &'static str },
-    Dot(&'static str),
-    Line { color: &'static str, dashed: bool },
-    Cross(&'static str),
-    Ring(&'static str),
-    MeanSd(&'static str),
-    ErrorBar,
-}
-
-const KEY_W: f64 = 26.0;
-const LEGEND_ROW: f64 = 19.0;
-
-fn draw_key(svg: &mut Svg, key: Key, (x, y): (f64, f64)) {
-    let mid = (x + KEY_W / 2.0, y);
-    match key {
-        Key::Swatch { fill, stroke } => svg.rect(x + 3.0, y - 6.0, KEY_W - 6.0, 12.0, Paint::both(fill, stroke, 1.0)),
-        Key::Dot(c) => svg.circle(mid, 4.0, Paint::fill(c)),
-        Key::Line { color, dashed } => {
-            let p = Paint::stroke(color, 2.0);
-            svg.line((x + 1.0, y), (x + KEY_W - 1.0, y), if dashed { p.dashed("5 3") } else { p });
-        }
-        Key::Cross(c) => {
-            let p = Paint::stroke(c, 2.2);
-            svg.line((mid.0 - 6.0, y - 6.0), (mid.0 + 6.0, y + 6.0), p);
-            svg.line((mid.0 - 6.0, y + 6.0), (mid.0 + 6.0, y - 6.0), p);
-        }
-        Key::Ring(c) => svg.circle(mid, 6.5, Paint::stroke(c, 2.0)),
-        Key::MeanSd(c) => {
-            svg.ellipse(mid, 11.0, 6.5, Paint::stroke(c, 1.6));
-            svg.line((mid.0 - 11.0, y), (mid.0 + 11.0, y), Paint::stroke(c, 1.6));
-            svg.line((mid.0, y - 6.5), (mid.0, y + 6.5), Paint::stroke(c, 1.6));
-        }
-        Key::ErrorBar => {
-            let p = Paint::stroke(INK, 1.2);
-            svg.line((mid.0, y - 7.0), (mid.0, y + 7.0), p);
-            svg.line((mid.0 - 4.0, y - 7.0), (mid.0 + 4.0, y - 7.0), p);
-            svg.line((mid.0 - 4.0, y + 7.0), (mid.0 + 4.0, y + 7.0), p);
-        }
-    }
-}
-
-/// Legend entries: a glyph and its label, or (`None`) a section heading.
-type LegendItems = [(Option<Key>, String)];
-
-fn legend_width(items: &LegendItems) -> f64 {
-    let row = |(key, label): &(Option<Key>, String)| match key {
-        Some(_) => KEY_W + 6.0 + text_width(label, 12.0),
-        None => text_width(label, 12.0) * 1.06, // bold
-    };
-    items.iter().map(row).fold(0.0, f64::max) + 20.0
-}
-
-/// A boxed vertical legend with its top-left corner at (x, y); `None` keys
-/// are section headings.
-fn legend(svg: &mut Svg, (x, y): (f64, f64), items: &LegendItems) {
-    let height = items.len() as f64 * LEGEND_ROW + 12.0;
-    svg.rect(x, y, legend_width(items), height, Paint::both(WHITE, HAIRLINE, 1.0));
-    for (i, (key, label)) in items.iter().enumerate() {
-        let row = y + 16.0 + i as f64 * LEGEND_ROW;
-        match key {
-            Some(k) => {
-                draw_key(svg, *k, (x + 8.0, row - 4.0));
-                svg.text((x + 14.0 + KEY_W, row), label, Txt::new(12.0));
-            }
-            None => svg.text((x + 8.0, row), label, Txt::new(12.0).bold().color(SECONDARY)),
-        }
-    }
-}
-
-/// A legend on one line starting at (x, y) (the row's vertical centre).
-fn legend_row(svg: &mut Svg, (x, y): (f64, f64), items: &[(Key, &str)]) {
-    let mut cursor = x;
-    for &(key, label) in items {
-        draw_key(svg, key, (cursor, y));
-        svg.text((cursor + KEY_W + 6.0, y + 4.0), label, Txt::new(12.0));
-        cursor += KEY_W + 6.0 + text_width(label, 12.0) + 22.0;
-    }
 }
 
 // ---------------------------------------------------------------- report access
@@ -611,7 +325,7 @@ fn plane_figure(data: &FigureData) -> String {
         .map(|c| (c, data.plane.iter().filter(|pt| pt.category == c).collect::<Vec<_>>()))
         .filter(|(_, pts)| !pts.is_empty())
         .collect();
-    svg.clip_to(&plot);
+    svg.clip_to(plot.area());
     for (c, pts) in &present {
         for pt in pts {
             svg.circle(plot.at(pt.rho.clamp(0.0, 1.0), pt.influence.clamp(0.0, 1.0)), 2.2, Paint::fill(category_color(*c)).opacity(0.45));
@@ -653,95 +367,11 @@ fn plane_figure(data: &FigureData) -> String {
 
 // ---------------------------------------------------------------- 2./3. scenes
 
-/// An axis-aligned page rectangle (x0 < x1, y0 < y1).
-#[derive(Debug, Clone, Copy)]
-struct Rect {
-    x0: f64,
-    y0: f64,
-    x1: f64,
-    y1: f64,
-}
-
-impl Rect {
-    fn around(points: &[(f64, f64)], pad: f64) -> Self {
-        let init = Rect { x0: f64::INFINITY, y0: f64::INFINITY, x1: f64::NEG_INFINITY, y1: f64::NEG_INFINITY };
-        let r = points.iter().fold(init, |r, &(x, y)| Rect { x0: r.x0.min(x), y0: r.y0.min(y), x1: r.x1.max(x), y1: r.y1.max(y) });
-        Rect { x0: r.x0 - pad, y0: r.y0 - pad, x1: r.x1 + pad, y1: r.y1 + pad }
-    }
-    fn overlaps(&self, o: &Rect) -> bool {
-        self.x0 < o.x1 && o.x0 < self.x1 && self.y0 < o.y1 && o.y0 < self.y1
-    }
-    fn inside(&self, o: &Rect) -> bool {
-        self.x0 >= o.x0 && self.x1 <= o.x1 && self.y0 >= o.y0 && self.y1 <= o.y1
-    }
-}
-
-/// Places small labels next to their objects without covering each other or
-/// the objects already registered.
-#[derive(Debug)]
-struct Labeller {
-    bounds: Rect,
-    taken: Vec<Rect>,
-}
-
-impl Labeller {
-    /// Draws `label` beside `object` at the first free spot, trying right,
-    /// left, above and below at growing distances (with a hairline leader
-    /// when not adjacent); else the nearest spot inside the plot.
-    fn place(&mut self, svg: &mut Svg, object: Rect, label: &str, t: Txt) {
-        let (w, h) = (text_width(label, t.size), t.size);
-        let (mid, cx) = (f64::midpoint(object.y0, object.y1), f64::midpoint(object.x0, object.x1));
-        let text_box = |(x, y): (f64, f64), anchor: &str| {
-            let x0 = match anchor {
-                "start" => x,
-                "end" => x - w,
-                _ => x - w / 2.0,
-            };
-            Rect { x0, y0: y - 0.8 * h, x1: x0 + w, y1: y + 0.25 * h }
-        };
-        // (baseline point, anchor, where a leader leaves the object, gap)
-        let mut spots = Vec::new();
-        for gap in [5.0, 16.0, 30.0] {
-            for dy in [0.0, -(h + 4.0), h + 4.0] {
-                let y = mid + 0.35 * h + dy;
-                spots.push(((object.x1 + gap, y), "start", (object.x1, mid), gap));
-                spots.push(((object.x0 - gap, y), "end", (object.x0, mid), gap));
-            }
-            spots.push(((cx, object.y0 - gap + 1.0), "middle", (cx, object.y0), gap));
-            spots.push(((cx, object.y1 + gap - 2.0 + 0.8 * h), "middle", (cx, object.y1), gap));
-        }
-        let inside = |r: &Rect| r.inside(&self.bounds);
-        let free = |r: &Rect| inside(r) && !self.taken.iter().any(|o| o.overlaps(r));
-        let chosen = spots
-            .iter()
-            .find(|(at, anchor, _, _)| free(&text_box(*at, anchor)))
-            .or_else(|| spots.iter().find(|(at, anchor, _, _)| inside(&text_box(*at, anchor))))
-            .unwrap_or(&spots[0]);
-        let &(at, anchor, from, gap) = chosen;
-        let rect = text_box(at, anchor);
-        if gap > 5.0 {
-            let to = (from.0.clamp(rect.x0, rect.x1), from.1.clamp(rect.y0, rect.y1));
-            svg.line(from, to, Paint::stroke(SECONDARY, 0.8));
-        }
-        self.taken.push(rect);
-        svg.text(at, label, Txt { anchor, ..t });
-    }
-}
-
-/// The corners of an oriented box in the ego frame (x forward, y left).
-fn box_corners(x: f64, y: f64, length: f64, width: f64, yaw: f64) -> [(f64, f64); 4] {
-    let (sin, cos) = yaw.sin_cos();
-    [(1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0)].map(|(a, b)| {
-        let (dx, dy) = (a * length / 2.0, b * width / 2.0);
-        (x + dx * cos - dy * sin, y + dx * sin + dy * cos)
-    })
-}
-
-/// Bird's-eye schematic of one audited scene: ego frame with x forward drawn
-/// up the page and y left drawn to the left, equal scale on both axes.
 /// Length of the velocity arrows in the scene figures, seconds of motion.
 const VELOCITY_ARROW_S: f64 = 1.0;
 
+/// Bird's-eye schematic of one audited scene: ego frame with x forward drawn
+/// up the page and y left drawn to the left, equal scale on both axes.
 fn scene_figure(view: &SceneView, title: &str) -> String {
     const SCALE: f64 = 8.0; // px per metre, both axes
     let scene = &view.scene;
@@ -791,22 +421,17 @@ fn scene_figure(view: &SceneView, title: &str) -> String {
     plot.background(&mut svg);
 
     // Corridor and ego.
-    let corridor = [page((x_lo, LANE_HALF_WIDTH_M)), page((x_hi, -LANE_HALF_WIDTH_M))];
-    svg.rect(corridor[0].0, corridor[0].1, corridor[1].0 - corridor[0].0, corridor[1].1 - corridor[0].1, Paint::fill(BENIGN_FILL));
+    corridor_fill(&mut svg, page, (x_lo, x_hi));
     plot.x_axis(&mut svg, &ticks(-half_y, half_y, if half_y > 16.0 { 8.0 } else { 4.0 }), "lateral y, left positive (m)");
     plot.y_axis(&mut svg, &ticks(0.0, x_hi, 10.0), "longitudinal x, forward (m)");
-    for edge in [LANE_HALF_WIDTH_M, -LANE_HALF_WIDTH_M] {
-        svg.line(page((x_lo, edge)), page((x_hi, edge)), Paint::stroke(HAIRLINE, 1.2).dashed("6 4"));
-    }
-    let ego: Vec<(f64, f64)> = box_corners(0.0, 0.0, EGO_SIZE_M.0, EGO_SIZE_M.1, 0.0).into_iter().map(page).collect();
-    svg.polygon(&ego, Paint::both(WHITE, INK, 1.5));
-    svg.polygon(&[page((1.9, 0.0)), page((0.9, 0.55)), page((0.9, -0.55))], Paint::fill(INK));
+    corridor_edges(&mut svg, page, (x_lo, x_hi), HAIRLINE, false);
+    let ego_extent = ego(&mut svg, page);
 
     let bounds = Rect { x0: plot.left + 2.0, y0: plot.top + 2.0, x1: plot.right() - 2.0, y1: plot.bottom() - 2.0 };
-    let mut labels = Labeller { bounds, taken: vec![Rect::around(&ego, 1.0)] };
+    let mut labels = Labeller::new(bounds, vec![ego_extent]);
 
     // Agents: oriented boxes by role, then audit marks.
-    svg.clip_to(&plot);
+    svg.clip_to(plot.area());
     let mut boxes = Vec::new();
     for ((s, truth), audit) in &agents {
         if !in_view(s.x_m, s.y_m) {
@@ -814,7 +439,7 @@ fn scene_figure(view: &SceneView, title: &str) -> String {
         }
         let corners: Vec<(f64, f64)> = box_corners(s.x_m, s.y_m, s.length_m, s.width_m, s.yaw_rad).into_iter().map(page).collect();
         let (stroke, fill) = role_colors(truth.role);
-        svg.polygon(&corners, Paint::both(fill, stroke, 1.4));
+        agent_box(&mut svg, &corners, Paint::both(fill, stroke, 1.4), false);
         let centre = page((s.x_m, s.y_m));
         if s.speed_mps() > 0.2 {
             // Where the agent will be in one second: the plans are drawn against
@@ -822,23 +447,11 @@ fn scene_figure(view: &SceneView, title: &str) -> String {
             let tip = page((s.x_m + s.vx_mps * VELOCITY_ARROW_S, s.y_m + s.vy_mps * VELOCITY_ARROW_S));
             svg.line(centre, tip, Paint::stroke(stroke, 1.4));
             svg.circle(tip, 2.2, Paint::fill(stroke));
+            labels.avoid_path(&[centre, tip], 3.0);
         }
         let reach = 0.5 * s.length_m.hypot(s.width_m) * SCALE;
-        let mut extent = Rect::around(&corners, 1.0);
-        if audit.flagged {
-            let arm = (reach * 0.75).max(6.0) + 3.0;
-            for paint in [Paint::stroke(WHITE, 4.4), Paint::stroke(SPURIOUS, 2.2)] {
-                svg.line((centre.0 - arm, centre.1 - arm), (centre.0 + arm, centre.1 + arm), paint);
-                svg.line((centre.0 - arm, centre.1 + arm), (centre.0 + arm, centre.1 - arm), paint);
-            }
-            extent = Rect::around(&[(centre.0 - arm, centre.1 - arm), (centre.0 + arm, centre.1 + arm)], 1.0);
-        }
-        if audit.protected {
-            let r = reach.max(5.0) + 5.0;
-            svg.circle(centre, r, Paint::stroke(CAUSAL, 2.0));
-            extent = Rect::around(&[(centre.0 - r, centre.1 - r), (centre.0 + r, centre.1 + r)], 1.0);
-        }
-        labels.taken.push(extent);
+        let extent = agent_marks(&mut svg, &corners, centre, reach, audit.flagged, audit.protected, false);
+        labels.avoid(extent);
         boxes.push((extent, truth.category.name()));
     }
 
@@ -857,7 +470,7 @@ fn scene_figure(view: &SceneView, title: &str) -> String {
     }
     for pts in [&base, &tcm] {
         if !pts.is_empty() {
-            labels.taken.push(Rect::around(&with_origin(pts), 4.0));
+            labels.avoid_path(&with_origin(pts), 4.0);
         }
     }
     svg.end_clip();

@@ -12,3 +12,5 @@ pub mod figures;
 pub mod frames;
 pub mod frames_cmd;
 pub mod report;
+pub mod serve;
+pub mod svg;

@@ -1,7 +1,7 @@
 //! `cadet`: parses flags into validated settings, runs the command, prints
 //! or writes the results, and turns errors into exit codes (2: bad flags).
 
-use cadet_server::{audit_cmd, audit_report, bench, cli, frames_cmd};
+use cadet_server::{audit_cmd, audit_report, bench, cli, frames_cmd, serve};
 
 use std::process::ExitCode;
 
@@ -25,6 +25,13 @@ fn main() -> ExitCode {
             }
         },
         cli::Command::Frames(command) => frames(&command),
+        cli::Command::Serve(flags) => match serve::ServeSettings::new(flags.addr, flags.static_dir.clone(), flags.token.clone()) {
+            Ok(settings) => exit_with(serve::run(&settings)),
+            Err(err) => {
+                eprintln!("cadet serve: {err:#}");
+                ExitCode::from(2)
+            }
+        },
     }
 }
 
