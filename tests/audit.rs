@@ -95,6 +95,7 @@ fn planted_reliance_is_found_on_synthetic_frames() {
         "/internal/spurious_region_before",
         "/internal/spurious_region_after",
         "/audit_ms_per_frame",
+        "/internal_ms_per_frame",
         "/plan_ms_single",
     ] {
         assert!(summary.pointer(key).is_some(), "summary.json lacks {key}");
@@ -102,6 +103,14 @@ fn planted_reliance_is_found_on_synthetic_frames() {
     assert!(summary["flags_per_frame"]["pcr"].as_f64().unwrap() < summary["flags_per_frame"]["influence_only"].as_f64().unwrap());
     let md = std::fs::read_to_string(out_dir.join("summary.md")).unwrap();
     assert!(md.contains("Causal-to-spurious ratio") && md.contains("UniAD convention"));
+    assert!(summary["internal"]["causal_after"].is_number(), "the internal effect is measured by default");
+    let skipped = temp_dir("planted-no-internal");
+    let out = audit("fixtures/planted_head.onnx", &[&frames], &skipped, &["--no-internal"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let lean: Value = serde_json::from_str(&std::fs::read_to_string(skipped.join("summary.json")).unwrap()).unwrap();
+    assert!(lean["internal"]["causal_after"].is_null() && lean["internal_ms_per_frame"].is_null());
+    assert_eq!(lean["flags_per_frame"], summary["flags_per_frame"], "skipping the diagnostic changes no flag");
+    std::fs::remove_dir_all(&skipped).ok();
     for f in ["internal.svg", "sensitivity_0.svg", "flags_0.svg"] {
         assert!(out_dir.join(f).is_file(), "missing figure {f}");
     }

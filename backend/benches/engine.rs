@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use cadet_core::AuditParams;
 use cadet_core::audit::{Stability, score};
 use cadet_core::physics::PhysicsParams;
-use cadet_core::pipeline::{stage_one, stage_two};
+use cadet_core::pipeline::{internal_effect, stage_one, stage_two};
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::scene::{AgentState, EgoState};
 use cadet_core::tcm::{Masking, RemovalOperator, Substitutes};
@@ -104,6 +104,14 @@ fn engine(c: &mut Criterion) {
                 first.audit = audits.remove(0);
                 stage_two(&planner, &frame, &first, &params, &masking).expect("stage two")
             });
+        });
+        group.bench_with_input(BenchmarkId::new("internal-effect", n), &n, |b, _| {
+            let mut first = stage_one(&planner, &frame, &physics, &params, Some(&masking)).expect("stage one");
+            let mut audits = vec![first.audit];
+            score(&mut audits, &params, &Stability::none(1));
+            first.audit = audits.remove(0);
+            let mut record = stage_two(&planner, &frame, &first, &params, &masking).expect("stage two");
+            b.iter(|| internal_effect(&planner, &frame, &first, &mut record, &masking).expect("internal"));
         });
         if n <= 200 {
             // The same rows, one forward pass each.

@@ -19,7 +19,7 @@ use cadet_core::AuditParams;
 use cadet_core::audit::{FrameAudit, Stability, score};
 use cadet_core::openloop::OpenLoopTruth;
 use cadet_core::physics::PhysicsParams;
-use cadet_core::pipeline::{StageOne, SummaryAccumulator, stage_one, stage_two};
+use cadet_core::pipeline::{StageOne, SummaryAccumulator, internal_effect, stage_one, stage_two};
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::record::{FrameRecord, Summary};
 use cadet_core::tcm::{Masking, RemovalOperator, Substitutes};
@@ -38,6 +38,8 @@ pub struct AuditSettings {
     pub engine: EngineSettings,
     pub workers: usize,
     pub quiet: bool,
+    /// Run the internal-effect diagnostic (one more call per flagged frame).
+    pub internal: bool,
 }
 
 /// How a run ended.
@@ -52,6 +54,10 @@ pub struct AuditOutcome {
 fn now() -> Instant {
     Instant::now()
 }
+
+/// What stage 2 returns of a frame: its record, its open-loop truth, and the
+/// time of the TCM call and of the internal-effect call.
+type Masked = (FrameRecord, Option<OpenLoopTruth>, (Duration, Duration));
 
 /// What stage 1 keeps of a frame.
 struct StageResult {
@@ -168,6 +174,7 @@ pub fn run(settings: &AuditSettings) -> anyhow::Result<AuditOutcome> {
     let mut summary = SummaryAccumulator::new(settings.params);
     let mut picks = Picks::default();
     let mut stage_two_time = Duration::ZERO;
+    let mut internal_time = Duration::ZERO;
     let mut write_error: Option<anyhow::Error> = None;
     // (file, its audit) for every frame that passed stage 1.
     let valid: Vec<(PathBuf, usize)> = files.iter().zip(&index_of).filter_map(|(p, i)| i.map(|i| (p.clone(), i))).collect();
@@ -176,16 +183,23 @@ pub fn run(settings: &AuditSettings) -> anyhow::Result<AuditOutcome> {
         &planners,
         |planner, (path, audit)| {
             let frame = read_checked(planner, path, &limits)?;
+            let first = &firsts[*audit];
             let started = now();
-            let record = stage_two(planner, &frame, &firsts[*audit], &settings.params, &masking).map_err(|e| e.to_string())?;
+            let mut record = stage_two(planner, &frame, first, &settings.params, &masking).map_err(|e| e.to_string())?;
             let elapsed = started.elapsed();
-            Ok((record, frame.truth, elapsed))
+            let started = now();
+            if settings.internal {
+                internal_effect(planner, &frame, first, &mut record, &masking).map_err(|e| e.to_string())?;
+            }
+            let internal = started.elapsed();
+            Ok((record, frame.truth, (elapsed, internal)))
         },
-        |k, result: Result<(FrameRecord, Option<OpenLoopTruth>, Duration), String>| {
+        |k, result: Result<Masked, String>| {
             progress.tick();
             match result {
-                Ok((record, truth, elapsed)) => {
+                Ok((record, truth, (elapsed, internal))) => {
                     stage_two_time += elapsed;
+                    internal_time += internal;
                     summary.add(&record, truth.as_ref());
                     if let Some(w) = writer.as_mut()
                         && let Err(e) = w.write(&record)
@@ -207,6 +221,7 @@ pub fn run(settings: &AuditSettings) -> anyhow::Result<AuditOutcome> {
     let stage_one_time: Duration = stage.iter().flatten().map(|s| s.elapsed).sum();
     if summary.frames > 0 {
         summary.audit_ms_per_frame = Some((stage_one_time + stage_two_time).as_secs_f64() * 1e3 / summary.frames as f64);
+        summary.internal_ms_per_frame = settings.internal.then(|| internal_time.as_secs_f64() * 1e3 / summary.frames as f64);
     }
     if let (Some(planner), Some((path, _))) = (planners.first(), valid.first()) {
         summary.plan_ms_single = single_plan_ms(planner, path, &limits);

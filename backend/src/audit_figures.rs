@@ -598,13 +598,13 @@ struct Group {
 fn internal_groups(i: &Internal) -> [Group; 3] {
     [
         Group { name: "flagged", detail: "(PCR)", n: i.n_flagged, before: i.flagged_before, after: None },
-        Group { name: "causal", detail: "(ρ ≥ ρ_hi)", n: i.n_causal, before: i.causal_before, after: Some(i.causal_after) },
+        Group { name: "causal", detail: "(ρ ≥ ρ_hi)", n: i.n_causal, before: i.causal_before, after: i.causal_after },
         Group {
             name: "spurious region",
             detail: "(ρ < ρ_lo, unflagged)",
             n: i.n_spurious_region,
             before: i.spurious_region_before,
-            after: Some(i.spurious_region_after),
+            after: i.spurious_region_after,
         },
     ]
 }
@@ -764,15 +764,16 @@ mod tests {
             internal: Internal {
                 flagged_before: 0.18,
                 causal_before: 0.24,
-                causal_after: 0.27,
+                causal_after: Some(0.27),
                 spurious_region_before: 0.008,
-                spurious_region_after: 0.006,
+                spurious_region_after: Some(0.006),
                 n_flagged: 2,
                 n_causal: 2,
                 n_spurious_region: 2,
             },
             audit_ms_per_frame: None,
             plan_ms_single: None,
+            internal_ms_per_frame: None,
             n_causal: 2,
             n_spurious: 4,
         }

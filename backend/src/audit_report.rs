@@ -57,22 +57,26 @@ pub fn markdown(s: &Summary, params: &AuditParams, rejected: &[(PathBuf, String)
     let i = &s.internal;
     md += "## What TCM changes inside the planner (functional sensitivity)\n\n| Group | n | Before TCM | After TCM |\n| --- | --- | --- | --- |\n";
     let _ = writeln!(md, "| Flagged (PCR) | {} | {:.4} | masked |", i.n_flagged, i.flagged_before);
-    let _ = writeln!(md, "| Causal (rho >= rho_hi) | {} | {:.4} | {:.4} |", i.n_causal, i.causal_before, i.causal_after);
+    let after = |v: Option<f64>| v.map_or_else(|| "not measured (--no-internal)".to_string(), |v| format!("{v:.4}"));
+    let _ = writeln!(md, "| Causal (rho >= rho_hi) | {} | {:.4} | {} |", i.n_causal, i.causal_before, after(i.causal_after));
     let _ = writeln!(
         md,
-        "| Spurious region (rho < rho_lo, unflagged) | {} | {:.4} | {:.4} |\n",
-        i.n_spurious_region, i.spurious_region_before, i.spurious_region_after
+        "| Spurious region (rho < rho_lo, unflagged) | {} | {:.4} | {} |\n",
+        i.n_spurious_region,
+        i.spurious_region_before,
+        after(i.spurious_region_after)
     );
 
     md += "## Cost\n\n| Quantity | Value |\n| --- | --- |\n";
     let ms = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.3} ms"));
-    let _ = writeln!(md, "| Whole audit per frame (both batched calls) | {} |", ms(s.audit_ms_per_frame));
+    let _ = writeln!(md, "| Audit per frame: ablation, TCM and probes (two batched calls) | {} |", ms(s.audit_ms_per_frame));
     let _ = writeln!(md, "| One plan call (batch 1) | {} |", ms(s.plan_ms_single));
     if let (Some(a), Some(p)) = (s.audit_ms_per_frame, s.plan_ms_single)
         && p > 0.0
     {
-        let _ = writeln!(md, "| Ratio | {:.2}x |", a / p);
+        let _ = writeln!(md, "| Audit / one plan call | {:.2}x |", a / p);
     }
+    let _ = writeln!(md, "| Internal-effect diagnostic per frame (one more call where PCR flagged) | {} |", ms(s.internal_ms_per_frame));
     if !rejected.is_empty() {
         let _ = writeln!(md, "\n## Frames not audited ({})\n", rejected.len());
         for (path, why) in rejected {

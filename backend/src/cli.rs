@@ -104,6 +104,10 @@ pub struct AuditFlags {
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Skip the internal-effect diagnostic (each flagged frame's agents ablated
+    /// again on top of the TCM mask; one more call per flagged frame).
+    #[arg(long)]
+    pub no_internal: bool,
 }
 
 impl AuditFlags {
@@ -137,6 +141,7 @@ impl AuditFlags {
             },
             workers,
             quiet: self.quiet,
+            internal: !self.no_internal,
         })
     }
 }

@@ -347,8 +347,9 @@ impl OnnxPlanner {
         })?;
         let extract = |name: &str| -> Result<(Vec<usize>, Vec<f32>), PlanError> {
             let value = outputs.get(name).ok_or_else(|| PlanError::Backend(format!("the model produced no `{name}`")))?;
-            let array = value.try_extract_array::<f32>().map_err(backend)?;
-            Ok((array.shape().to_vec(), array.iter().copied().collect()))
+            let (shape, data) = value.try_extract_tensor::<f32>().map_err(backend)?;
+            let shape = shape.iter().map(|&d| usize::try_from(d).unwrap_or(0)).collect();
+            Ok((shape, data.to_vec()))
         };
         let delta = self.is_delta(frame);
         let mut points = Vec::new();

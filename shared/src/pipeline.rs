@@ -8,8 +8,9 @@
 //!    [`crate::audit::score`] the PCR flags (sigma needs every frame, so the
 //!    flags exist only after stage 1 has seen the set).
 //! 3. [`stage_two`]: one more batched call per frame plans the TCM and probe
-//!    rows: PCR-TCM, influence-TCM, their CSI-rho deletions, and one row per
-//!    unmasked agent ablated on top of the PCR mask (the internal effect).
+//!    rows: PCR-TCM, influence-TCM and their CSI-rho deletions.
+//! 4. [`internal_effect`] (optional diagnostic): one call with every unmasked
+//!    agent ablated on top of the PCR mask, for frames where PCR flagged.
 //!
 //! [`SummaryAccumulator`] folds the frame records into summary.json.
 
@@ -79,10 +80,9 @@ pub fn relative_influence(frame: &FrameAudit, raw_m: f64) -> f64 {
 }
 
 /// Stage 2 of one frame whose audit has been scored: one batched call with
-/// PCR-TCM, influence-TCM, their CSI-rho deletions, and (when PCR flagged
-/// something) one row per unmasked agent ablated on top of the PCR mask.
-/// With nothing flagged those rows would repeat stage 1's, so stage 1's
-/// influences are reused exactly.
+/// PCR-TCM, influence-TCM and their CSI-rho deletions (the TCM pass of the
+/// paper's Algorithm 1). `influence_rel_tcm` is left empty; [`internal_effect`]
+/// fills it.
 pub fn stage_two<P>(
     planner: &P,
     scene: &P::Scene,
@@ -108,17 +108,6 @@ where
     let span_pcr_rho = masking.push(&mut batch, &reg, &union(&pcr, &implausible));
     let span_infl_rho = masking.push(&mut batch, &reg, &union(&influence_only, &implausible));
     let span_base_rho = first.csi_rho_base.is_none().then(|| masking.push(&mut batch, &reg, &implausible));
-    let any_flag = pcr.iter().any(|&f| f);
-    let mut after_spans = vec![None; n];
-    if any_flag {
-        for j in 0..n {
-            if !pcr[j] {
-                let mut mask = pcr.clone();
-                mask[j] = true;
-                after_spans[j] = Some(masking.push(&mut batch, &reg, &mask));
-            }
-        }
-    }
     let plans = planner.plan_batch(scene, &batch)?;
     if plans.rows() != batch.rows() {
         return Err(PlanError::RowCount { expected: batch.rows(), got: plans.rows() });
@@ -153,11 +142,7 @@ where
                 influence_raw: a.influence_raw,
                 influence: a.influence,
                 influence_rel: relative_influence(audit, a.influence_raw),
-                influence_rel_tcm: if any_flag {
-                    after_spans[i].map(|span| plan_distance(&plan_tcm, &merged_plan(&plans, span)))
-                } else {
-                    Some(relative_influence(audit, a.influence_raw))
-                },
+                influence_rel_tcm: None,
                 sigma: a.sigma,
                 pcr: a.pcr,
                 flagged: a.flagged,
@@ -182,6 +167,55 @@ where
         csi_rho_distance: csi,
         gt_plan: scene.open_loop_truth().map(|t| t.gt_plan.clone()),
     })
+}
+
+/// The internal effect of TCM (paper Sec. VI-F), a diagnostic beyond the
+/// audit: every unmasked agent ablated on top of the PCR mask, in one
+/// batched call, filling each record agent's `influence_rel_tcm`. With
+/// nothing flagged those rows would repeat stage 1's, so stage 1's
+/// influences are copied instead and no call is made. Returns whether the
+/// planner was called.
+pub fn internal_effect<P>(
+    planner: &P,
+    scene: &P::Scene,
+    first: &StageOne,
+    record: &mut FrameRecord,
+    masking: &Masking<'_>,
+) -> Result<bool, PlanError>
+where
+    P: Planner,
+    P::Scene: FrameInfo,
+{
+    let audit = &first.audit;
+    let pcr = audit.flags();
+    if !pcr.iter().any(|&f| f) {
+        for (r, a) in record.agents.iter_mut().zip(&audit.agents) {
+            r.influence_rel_tcm = Some(relative_influence(audit, a.influence_raw));
+        }
+        return Ok(false);
+    }
+    let n = pcr.len();
+    let mut batch = RemovalBatch::new(n);
+    let reg = masking.register(&mut batch);
+    let span_tcm = masking.push(&mut batch, &reg, &pcr);
+    let spans: Vec<Option<crate::tcm::RowSpan>> = (0..n)
+        .map(|j| {
+            (!pcr[j]).then(|| {
+                let mut mask = pcr.clone();
+                mask[j] = true;
+                masking.push(&mut batch, &reg, &mask)
+            })
+        })
+        .collect();
+    let plans = planner.plan_batch(scene, &batch)?;
+    if plans.rows() != batch.rows() {
+        return Err(PlanError::RowCount { expected: batch.rows(), got: plans.rows() });
+    }
+    let tcm = merged_plan(&plans, span_tcm);
+    for (r, span) in record.agents.iter_mut().zip(spans) {
+        r.influence_rel_tcm = span.map(|s| plan_distance(&tcm, &merged_plan(&plans, s)));
+    }
+    Ok(true)
 }
 
 /// Folds frame records into the summary.
@@ -304,15 +338,16 @@ impl SummaryAccumulator {
             internal: Internal {
                 flagged_before: mean(self.flagged_before),
                 causal_before: mean(self.causal_before),
-                causal_after: mean(self.causal_after),
+                causal_after: (self.causal_after.1 > 0).then(|| mean(self.causal_after)),
                 spurious_region_before: mean(self.region_before),
-                spurious_region_after: mean(self.region_after),
+                spurious_region_after: (self.region_after.1 > 0).then(|| mean(self.region_after)),
                 n_flagged: self.flagged_before.1,
                 n_causal: self.causal_before.1,
                 n_spurious_region: self.region_before.1,
             },
             audit_ms_per_frame: None,
             plan_ms_single: None,
+            internal_ms_per_frame: None,
             n_causal: self.causal.1,
             n_spurious: self.spurious.1,
         }

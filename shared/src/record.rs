@@ -89,9 +89,10 @@ pub struct OpenLoopVariants {
 pub struct Internal {
     pub flagged_before: f64,
     pub causal_before: f64,
-    pub causal_after: f64,
+    /// `null` when the internal-effect diagnostic was skipped.
+    pub causal_after: Option<f64>,
     pub spurious_region_before: f64,
-    pub spurious_region_after: f64,
+    pub spurious_region_after: Option<f64>,
     pub n_flagged: usize,
     pub n_causal: usize,
     pub n_spurious_region: usize,
@@ -114,8 +115,12 @@ pub struct Summary {
     /// `null` when no frame carries a logged trajectory.
     pub open_loop: Option<OpenLoopVariants>,
     pub internal: Internal,
+    /// Stages 1 and 2 (ablation, TCM, probes) per frame, milliseconds.
     pub audit_ms_per_frame: Option<f64>,
     pub plan_ms_single: Option<f64>,
+    /// The internal-effect diagnostic per frame (`null` when skipped).
+    #[serde(default)]
+    pub internal_ms_per_frame: Option<f64>,
     #[serde(default)]
     pub n_causal: usize,
     #[serde(default)]
