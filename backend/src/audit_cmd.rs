@@ -223,8 +223,9 @@ pub fn run(settings: &AuditSettings) -> anyhow::Result<AuditOutcome> {
         summary.audit_ms_per_frame = Some((stage_one_time + stage_two_time).as_secs_f64() * 1e3 / summary.frames as f64);
         summary.internal_ms_per_frame = settings.internal.then(|| internal_time.as_secs_f64() * 1e3 / summary.frames as f64);
     }
-    if let (Some(planner), Some((path, _))) = (planners.first(), valid.first()) {
-        summary.plan_ms_single = single_plan_ms(planner, path, &limits);
+    if let Some(planner) = planners.first() {
+        let paths: Vec<PathBuf> = valid.iter().map(|(p, _)| p.clone()).collect();
+        summary.plan_ms_single = single_plan_ms(planner, &paths, &limits);
     }
     if let Some(dir) = &settings.out {
         if let Some(w) = writer {
@@ -313,13 +314,17 @@ where
     });
 }
 
-/// Median of 15 full-scene, batch-1 calls on one frame.
-fn single_plan_ms(planner: &OnnxPlanner, path: &Path, limits: &FrameLimits) -> Option<f64> {
-    let frame = read_frame(path, limits).ok()?;
-    let mut batch = RemovalBatch::new(frame.agents.len());
-    batch.push_with(Fill::Drop, |_| false);
-    let mut samples: Vec<f64> = (0..15)
-        .filter_map(|_| {
+/// One full-scene, batch-1 call on each of up to 15 frames (each read fresh,
+/// as the audit's own calls meet them), median in milliseconds: the cost the
+/// per-frame audit is compared with.
+fn single_plan_ms(planner: &OnnxPlanner, paths: &[PathBuf], limits: &FrameLimits) -> Option<f64> {
+    let mut samples: Vec<f64> = paths
+        .iter()
+        .take(15)
+        .filter_map(|path| {
+            let frame = read_frame(path, limits).ok()?;
+            let mut batch = RemovalBatch::new(frame.agents.len());
+            batch.push_with(Fill::Drop, |_| false);
             let t = now();
             planner.plan_batch(&frame, &batch).ok()?;
             Some(t.elapsed().as_secs_f64() * 1e3)

@@ -233,7 +233,7 @@ fn session_builder(settings: &EngineSettings) -> anyhow::Result<SessionBuilder> 
 
 #[cfg(feature = "cuda")]
 fn cuda(builder: SessionBuilder) -> anyhow::Result<SessionBuilder> {
-    use ort::ep::{self, ExecutionProvider};
+    use ort::ep;
     // error_on_failure: never fall back to the CPU silently.
     builder
         .with_execution_providers([ep::CUDA::default().with_device_id(0).build().error_on_failure()])
