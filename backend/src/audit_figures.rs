@@ -12,7 +12,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use cadet_core::AuditParams;
 use cadet_core::record::{AgentRecord, FrameRecord, Internal, Summary};
 use cadet_core::spurgen::LANE_HALF_WIDTH_M;
@@ -20,7 +20,7 @@ use cadet_core::spurgen::LANE_HALF_WIDTH_M;
 use crate::svg::{
     ACCENT, ACCENT_FILL, BENIGN, BENIGN_FILL, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, Key, Labeller, PANEL, Paint, Rect, SECONDARY, SPURIOUS,
     SPURIOUS_FILL, Svg, Txt, WHITE, agent_box, agent_marks, box_corners, corridor_edges, corridor_fill, ego, header, legend, legend_height,
-    legend_row, legend_width, text_width, ticks,
+    legend_row, legend_width, text_width, ticks, write_all,
 };
 
 // ---------------------------------------------------------------- entry point
@@ -44,13 +44,7 @@ pub fn write_audit_figures(
     }
     figures.push((String::from("internal.svg"), internal_figure(summary, params)));
 
-    let mut written = Vec::with_capacity(figures.len());
-    for (name, svg) in figures {
-        let path = dir.join(name);
-        std::fs::write(&path, svg).with_context(|| format!("writing {}", path.display()))?;
-        written.push(path);
-    }
-    Ok(written)
+    write_all(dir, figures)
 }
 
 /// Distance between the final waypoints of two plans, metres (0 when either is empty).

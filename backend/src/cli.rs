@@ -57,6 +57,29 @@ pub struct ServeFlags {
     pub token: Option<String>,
 }
 
+/// The PCR parameters, shared by every command that flags.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct ParamFlags {
+    /// PCR flag threshold: flag when PCR > theta. In [0, 1].
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.5)]
+    pub theta: f64,
+    /// Physics-only baseline and CSI-rho probe set: rho < rho-lo. In [0, 1].
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.2)]
+    pub rho_lo: f64,
+    /// Hard gate: agents with rho >= rho-hi are protected, never flagged. In [0, 1].
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.6)]
+    pub rho_hi: f64,
+    /// Weight of the cross-environment stability term sigma (>= 0).
+    #[arg(long = "lambda", allow_negative_numbers = true, default_value_t = 1.0)]
+    pub lambda: f64,
+}
+
+impl ParamFlags {
+    pub fn check(&self) -> anyhow::Result<AuditParams> {
+        AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda).context("invalid audit parameters")
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum AuditRemoval {
     /// Key-padding mask: the agent is removed from attention (the removal operator).
@@ -78,14 +101,8 @@ pub struct AuditFlags {
     /// Write audit.jsonl, summary.json, summary.md and figures here.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
-    #[arg(long, allow_negative_numbers = true, default_value_t = 0.5)]
-    pub theta: f64,
-    #[arg(long, allow_negative_numbers = true, default_value_t = 0.2)]
-    pub rho_lo: f64,
-    #[arg(long, allow_negative_numbers = true, default_value_t = 0.6)]
-    pub rho_hi: f64,
-    #[arg(long = "lambda", allow_negative_numbers = true, default_value_t = 1.0)]
-    pub lambda: f64,
+    #[command(flatten)]
+    pub params: ParamFlags,
     /// How flagged and ablated agents are removed.
     #[arg(long, value_enum, default_value_t = AuditRemoval::Mask)]
     pub removal: AuditRemoval,
@@ -112,7 +129,7 @@ pub struct AuditFlags {
 
 impl AuditFlags {
     pub fn settings(&self) -> anyhow::Result<crate::audit_cmd::AuditSettings> {
-        let params = AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda).context("invalid audit parameters")?;
+        let params = self.params.check()?;
         if self.intra_threads == 0 || self.workers == Some(0) {
             bail!("--intra-threads and --workers must be at least 1");
         }
@@ -201,18 +218,8 @@ pub struct BenchFlags {
     /// Scenes per seed (environments assigned round-robin: sunny, rain, night).
     #[arg(long, default_value_t = 400)]
     pub scenes: usize,
-    /// PCR flag threshold: flag when PCR > theta. In [0, 1].
-    #[arg(long, allow_negative_numbers = true, default_value_t = 0.5)]
-    pub theta: f64,
-    /// Physics-only baseline and CSI-rho probe set: rho < rho-lo. In [0, 1].
-    #[arg(long, allow_negative_numbers = true, default_value_t = 0.2)]
-    pub rho_lo: f64,
-    /// Hard gate: agents with rho >= rho-hi are protected, never flagged. In [0, 1].
-    #[arg(long, allow_negative_numbers = true, default_value_t = 0.6)]
-    pub rho_hi: f64,
-    /// Weight of the cross-environment stability term sigma (>= 0).
-    #[arg(long = "lambda", allow_negative_numbers = true, default_value_t = 1.0)]
-    pub lambda: f64,
+    #[command(flatten)]
+    pub params: ParamFlags,
     /// TCM removal operator: drop the flagged queries (null), zero them, replace by the mean query,
     /// or average over a prototype dictionary (backdoor-style).
     #[arg(long, value_enum, default_value_t = Removal::Null)]
@@ -239,7 +246,7 @@ pub struct BenchSettings {
 
 impl BenchFlags {
     pub fn settings(&self) -> anyhow::Result<BenchSettings> {
-        let params = AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda).context("invalid audit parameters")?;
+        let params = self.params.check()?;
         let removal = match self.removal {
             Removal::Null => RemovalOperator::Null,
             Removal::Zero => RemovalOperator::Zero,

@@ -16,7 +16,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Result, anyhow};
 use cadet_core::experiments::{FigureData, PlanePoint, SceneView};
 use cadet_core::spurgen::{Category, LANE_HALF_WIDTH_M, PLAN_DT_S, Role};
 use serde_json::Value;
@@ -24,7 +24,7 @@ use serde_json::Value;
 use crate::svg::{
     ACCENT, ACCENT_FILL, BENIGN, BENIGN_FILL, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, Key, Labeller, PANEL, Paint, Rect, SECONDARY, SPURIOUS,
     SPURIOUS_FILL, Svg, Txt, WHITE, agent_box, agent_marks, box_corners, corridor_edges, corridor_fill, ego, header, legend, legend_row,
-    legend_width, text_width, ticks,
+    legend_width, text_width, ticks, write_all,
 };
 
 /// The drawn stretch of the corridor in the scenes, metres.
@@ -72,13 +72,7 @@ pub fn write_figures(dir: &Path, report: &Value, data: &FigureData) -> Result<Ve
     figures.push(("sensitivity.svg", sensitivity_figure(&report, data)?));
     figures.push(("matrix.svg", matrix_figure(&report)?));
 
-    let mut written = Vec::with_capacity(figures.len());
-    for (name, svg) in figures {
-        let path = dir.join(name);
-        std::fs::write(&path, svg).with_context(|| format!("writing {}", path.display()))?;
-        written.push(path);
-    }
-    Ok(written)
+    write_all(dir, figures)
 }
 
 /// Progress of a plan: the x of its last waypoint, metres.

@@ -534,3 +534,20 @@ pub(crate) fn agent_marks(
     }
     extent
 }
+
+/// Writes named SVG documents into `dir`; returns their paths. Every figure
+/// is rendered before the first write, so a report missing a key leaves no
+/// half set of files behind.
+pub(crate) fn write_all<N: AsRef<std::path::Path>>(
+    dir: &std::path::Path,
+    figures: Vec<(N, String)>,
+) -> anyhow::Result<Vec<std::path::PathBuf>> {
+    use anyhow::Context as _;
+    let mut written = Vec::with_capacity(figures.len());
+    for (name, svg) in figures {
+        let path = dir.join(name);
+        std::fs::write(&path, svg).with_context(|| format!("writing {}", path.display()))?;
+        written.push(path);
+    }
+    Ok(written)
+}
