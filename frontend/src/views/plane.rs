@@ -1,0 +1,283 @@
+//! The influence–physics plane (canvas 2D): every agent of the visible
+//! scenes at (rho, I), coloured by category, over PCR's decision regions,
+//! which move with theta, rho_lo, rho_hi and lambda. Clicking a point opens
+//! its scene and agent.
+
+use cadet_core::spurgen::Category;
+use leptos::prelude::*;
+use wasm_bindgen::JsCast;
+
+use crate::app::AppState;
+use crate::palette::{ACCENT, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, SECONDARY, SPURIOUS, SPURIOUS_FILL, WHITE, category_color};
+use crate::settings::Selection;
+
+const CSS_W: f64 = 520.0;
+const CSS_H: f64 = 400.0;
+const PAD: f64 = 0.025;
+const LEFT: f64 = 54.0;
+const TOP: f64 = 14.0;
+const RIGHT: f64 = 14.0;
+const BOTTOM: f64 = 42.0;
+/// Largest distance (CSS px) at which a click picks a point.
+const PICK_PX: f64 = 8.0;
+
+/// One drawn point, for picking.
+#[derive(Debug, Clone, Copy)]
+struct Hit {
+    x: f64,
+    y: f64,
+    flat: usize,
+    agent: usize,
+}
+
+fn px(rho: f64) -> f64 {
+    LEFT + (rho + PAD) / (1.0 + 2.0 * PAD) * (CSS_W - LEFT - RIGHT)
+}
+fn py(i: f64) -> f64 {
+    TOP + (1.0 + PAD - i) / (1.0 + 2.0 * PAD) * (CSS_H - TOP - BOTTOM)
+}
+
+/// Draws the plane; returns the points drawn.
+fn draw(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) -> Vec<Hit> {
+    let s = state.settings.get_untracked();
+    let p = s.params;
+    let (theta, rho_lo, rho_hi, lambda) = (p.theta(), p.rho_lo(), p.rho_hi(), p.lambda());
+    ctx.set_fill_style_str(WHITE);
+    ctx.fill_rect(0.0, 0.0, CSS_W, CSS_H);
+    let (x0, x1, y0, y1) = (px(-PAD), px(1.0 + PAD), py(1.0 + PAD), py(-PAD));
+    ctx.set_fill_style_str("#FCFCFD");
+    ctx.fill_rect(x0, y0, x1 - x0, y1 - y0);
+
+    // Physics-protected region.
+    ctx.set_global_alpha(0.85);
+    ctx.set_fill_style_str(CAUSAL_FILL);
+    ctx.fill_rect(px(rho_hi), y0, x1 - px(rho_hi), y1 - y0);
+    // Flag region at sigma = 0: I > theta / (1 - rho), for rho < rho_hi.
+    let curve = |sigma: f64| -> Vec<(f64, f64)> {
+        let end = rho_hi.min(1.0 - 1e-6);
+        (0..=80)
+            .map(|k| -PAD + (end + PAD) * f64::from(k) / 80.0)
+            .map(|r| (px(r), py((theta / ((1.0 - r) * (1.0 + lambda * sigma))).min(1.0 + PAD))))
+            .collect()
+    };
+    let base = curve(0.0);
+    ctx.set_fill_style_str(SPURIOUS_FILL);
+    ctx.begin_path();
+    ctx.move_to(x0, y0);
+    for &(x, y) in &base {
+        ctx.line_to(x, y);
+    }
+    ctx.line_to(px(rho_hi.min(1.0)), y0);
+    ctx.close_path();
+    ctx.fill();
+    ctx.set_global_alpha(1.0);
+
+    // Grid and axes.
+    ctx.set_stroke_style_str(HAIRLINE);
+    ctx.set_line_width(0.6);
+    ctx.set_font("11px Inter, Helvetica, Arial, sans-serif");
+    ctx.set_fill_style_str(SECONDARY);
+    for k in 0..=5 {
+        let v = f64::from(k) * 0.2;
+        ctx.begin_path();
+        ctx.move_to(px(v), y0);
+        ctx.line_to(px(v), y1);
+        ctx.move_to(x0, py(v));
+        ctx.line_to(x1, py(v));
+        ctx.stroke();
+        ctx.set_text_align("center");
+        let _ = ctx.fill_text(&format!("{v:.1}"), px(v), y1 + 14.0);
+        ctx.set_text_align("right");
+        let _ = ctx.fill_text(&format!("{v:.1}"), x0 - 6.0, py(v) + 4.0);
+    }
+    ctx.set_text_align("center");
+    let _ = ctx.fill_text("physics prior ρ", f64::midpoint(x0, x1), CSS_H - 6.0);
+    ctx.save();
+    let _ = ctx.translate(14.0, f64::midpoint(y0, y1));
+    let _ = ctx.rotate(-std::f64::consts::FRAC_PI_2);
+    let _ = ctx.fill_text("normalised influence I", 0.0, 0.0);
+    ctx.restore();
+
+    // Region boundaries.
+    ctx.set_line_width(1.4);
+    ctx.set_stroke_style_str(SPURIOUS);
+    polyline(ctx, &base);
+    let sigma_max =
+        state.with_ws(|w| w.sets.iter().flat_map(|s| s.stability.sigma_by_group.iter().copied()).fold(0.0, f64::max)).unwrap_or(0.0);
+    if sigma_max > 0.0 && lambda > 0.0 {
+        let _ = ctx.set_line_dash(&js_sys::Array::of2(&4.0.into(), &3.0.into()));
+        ctx.set_line_width(1.0);
+        polyline(ctx, &curve(sigma_max));
+        let _ = ctx.set_line_dash(&js_sys::Array::new());
+    }
+    ctx.set_line_width(1.2);
+    ctx.set_stroke_style_str(CAUSAL);
+    line(ctx, (px(rho_hi), y0), (px(rho_hi), y1));
+    ctx.set_stroke_style_str(SECONDARY);
+    let _ = ctx.set_line_dash(&js_sys::Array::of2(&5.0.into(), &4.0.into()));
+    line(ctx, (px(rho_lo), y0), (px(rho_lo), y1));
+    let _ = ctx.set_line_dash(&js_sys::Array::new());
+
+    // Points, batched per category; flagged ones ringed in ink.
+    let mut hits = Vec::new();
+    let sel = s.selection;
+    state.with_ws(|w| {
+        let mut by_cat: Vec<Vec<(f64, f64, bool)>> = vec![Vec::new(); Category::ALL.len()];
+        for row in w.visible(s.env) {
+            let Some((_, scene, frame)) = w.scene(row.flat) else { continue };
+            for (k, (a, t)) in frame.agents.iter().zip(&scene.truth).enumerate() {
+                let (x, y) = (px(a.physics.rho.clamp(0.0, 1.0)), py(a.influence.clamp(0.0, 1.0)));
+                let flagged = w.flags.get(row.flat).and_then(|f| f.get(k)).copied().unwrap_or(false);
+                by_cat[t.category.index()].push((x, y, flagged));
+                hits.push(Hit { x, y, flat: row.flat, agent: k });
+            }
+        }
+        ctx.set_global_alpha(0.55);
+        for (c, pts) in Category::ALL.iter().zip(&by_cat) {
+            ctx.set_fill_style_str(category_color(*c));
+            ctx.begin_path();
+            for &(x, y, _) in pts {
+                ctx.move_to(x + 2.6, y);
+                let _ = ctx.arc(x, y, 2.6, 0.0, std::f64::consts::TAU);
+            }
+            ctx.fill();
+        }
+        ctx.set_global_alpha(0.9);
+        ctx.set_stroke_style_str(INK);
+        ctx.set_line_width(0.9);
+        ctx.begin_path();
+        for &(x, y, _) in by_cat.iter().flatten().filter(|p| p.2) {
+            ctx.move_to(x + 3.6, y);
+            let _ = ctx.arc(x, y, 3.6, 0.0, std::f64::consts::TAU);
+        }
+        ctx.stroke();
+        ctx.set_global_alpha(1.0);
+    });
+    if let Some(h) = hits.iter().find(|h| h.flat == sel.scene && Some(h.agent) == sel.agent) {
+        ctx.set_stroke_style_str(ACCENT);
+        ctx.set_line_width(2.2);
+        ctx.begin_path();
+        let _ = ctx.arc(h.x, h.y, 7.5, 0.0, std::f64::consts::TAU);
+        ctx.stroke();
+    }
+    ctx.set_fill_style_str(SPURIOUS);
+    ctx.set_text_align("left");
+    let _ = ctx.fill_text("flag region", x0 + 6.0, y0 + 14.0);
+    ctx.set_fill_style_str(CAUSAL);
+    ctx.set_text_align("right");
+    let _ = ctx.fill_text("protected: ρ ≥ ρ_hi", x1 - 6.0, y0 + 14.0);
+    hits
+}
+
+fn polyline(ctx: &web_sys::CanvasRenderingContext2d, pts: &[(f64, f64)]) {
+    ctx.begin_path();
+    for (k, &(x, y)) in pts.iter().enumerate() {
+        if k == 0 {
+            ctx.move_to(x, y);
+        } else {
+            ctx.line_to(x, y);
+        }
+    }
+    ctx.stroke();
+}
+
+fn line(ctx: &web_sys::CanvasRenderingContext2d, a: (f64, f64), b: (f64, f64)) {
+    ctx.begin_path();
+    ctx.move_to(a.0, a.1);
+    ctx.line_to(b.0, b.1);
+    ctx.stroke();
+}
+
+fn context(canvas: &web_sys::HtmlCanvasElement) -> Option<web_sys::CanvasRenderingContext2d> {
+    let dpr = web_sys::window().map_or(1.0, |w| w.device_pixel_ratio()).max(1.0);
+    let (w, h) = ((CSS_W * dpr).round() as u32, (CSS_H * dpr).round() as u32);
+    if canvas.width() != w || canvas.height() != h {
+        canvas.set_width(w);
+        canvas.set_height(h);
+    }
+    let ctx = canvas.get_context("2d").ok()??.dyn_into::<web_sys::CanvasRenderingContext2d>().ok()?;
+    let _ = ctx.set_transform(dpr, 0.0, 0.0, dpr, 0.0, 0.0);
+    Some(ctx)
+}
+
+fn nearest(hits: &[Hit], x: f64, y: f64) -> Option<Hit> {
+    hits.iter().map(|h| (h, (h.x - x).hypot(h.y - y))).filter(|(_, d)| *d <= PICK_PX).min_by(|a, b| a.1.total_cmp(&b.1)).map(|(h, _)| *h)
+}
+
+#[component]
+pub fn Plane(state: AppState) -> impl IntoView {
+    let canvas = NodeRef::<leptos::html::Canvas>::new();
+    let hits = StoredValue::new(Vec::<Hit>::new());
+    let hover = RwSignal::new(String::new());
+    Effect::new(move |_| {
+        state.revision.track();
+        state.settings.track();
+        if let Some(c) = canvas.get()
+            && let Some(ctx) = context(&c)
+        {
+            hits.set_value(draw(&ctx, &state));
+        }
+    });
+    let at = move |ev: &web_sys::MouseEvent| -> Option<Hit> {
+        let c = canvas.get()?;
+        let r = c.get_bounding_client_rect();
+        let (x, y) = (f64::from(ev.client_x()) - r.left(), f64::from(ev.client_y()) - r.top());
+        let scale = CSS_W / r.width().max(1.0);
+        hits.with_value(|h| nearest(h, x * scale, y * scale))
+    };
+    let describe = move |h: Hit| -> String {
+        state
+            .with_ws(|w| {
+                let (set, scene, frame) = w.scene(h.flat)?;
+                let (a, t) = (frame.agents.get(h.agent)?, scene.truth.get(h.agent)?);
+                Some(format!(
+                    "{} · seed {} scene {} agent {} · ρ = {:.2}, I = {:.2}, PCR = {:.2}",
+                    t.category.name(),
+                    set.seed,
+                    scene.id,
+                    h.agent,
+                    a.physics.rho,
+                    a.influence,
+                    a.pcr
+                ))
+            })
+            .flatten()
+            .unwrap_or_default()
+    };
+    let n_points = move || state.with_ws(|w| w.visible(state.settings.get().env).map(|r| r.agents).sum::<usize>()).unwrap_or(0);
+    view! {
+        <section class="panel plane" aria-labelledby="plane-title">
+            <header>
+                <h2 id="plane-title">"Influence–physics plane"</h2>
+                <p class="sub">
+                    {move || format!("{} agents · θ = {:.2}, ρ_lo = {:.2}, ρ_hi = {:.2}, λ = {:.2} · click a point to open its scene",
+                        n_points(), state.settings.get().params.theta(), state.settings.get().params.rho_lo(),
+                        state.settings.get().params.rho_hi(), state.settings.get().params.lambda())}
+                </p>
+            </header>
+            <canvas
+                id="plane-canvas"
+                node_ref=canvas
+                role="img"
+                aria-label="Every agent at its physics prior (x) and normalised influence (y), with the PCR flag region and the physics-protected region"
+                style=format!("width:{CSS_W}px;height:{CSS_H}px")
+                on:click=move |ev| {
+                    if let Some(h) = at(&ev) {
+                        state.change(|s| s.selection = Selection { scene: h.flat, agent: Some(h.agent) });
+                    }
+                }
+                on:mousemove=move |ev| hover.set(at(&ev).map(describe).unwrap_or_default())
+            ></canvas>
+            <p class="hover" aria-live="polite">{move || hover.get()}</p>
+            <ul class="legend">
+                {Category::ALL
+                    .iter()
+                    .map(|c| view! { <li><span class="dot" style=format!("background:{}", category_color(*c))></span>{c.name()}</li> })
+                    .collect_view()}
+                <li><span class="dot ring"></span>"flagged by the criterion"</li>
+                <li><span class="swatch" style=format!("background:{SPURIOUS_FILL};border-color:{SPURIOUS}")></span>"PCR flag region (σ = 0; dashed: largest σ)"</li>
+                <li><span class="swatch" style=format!("background:{CAUSAL_FILL};border-color:{CAUSAL}")></span>"physics-protected"</li>
+            </ul>
+        </section>
+    }
+}

@@ -1,0 +1,126 @@
+//! The bench worker's protocol: the page posts the bench settings as JSON
+//! text, the worker answers with `experiments::aggregate` of `run_seed` over
+//! the seeds (see [`crate::bench::bench_report`]) and the time it took.
+//!
+//! Request: `{"id", "seeds", "seed_base", "scenes", "theta", "rho_lo",
+//! "rho_hi", "lambda", "removal"}`. Reply: `{"id", "ok": true, "ms",
+//! "report"}` or `{"id", "ok": false, "error"}`; on start the worker posts
+//! `{"ready": true}`.
+
+use cadet_core::AuditParams;
+use cadet_core::experiments::BenchConfig;
+use cadet_core::tcm::RemovalOperator;
+use serde_json::{Value, json};
+
+/// The request for `config`, tagged `id`.
+pub fn request(id: u64, config: &BenchConfig) -> String {
+    let p = config.params();
+    json!({
+        "id": id,
+        "seeds": config.seeds(),
+        "seed_base": config.seed_base(),
+        "scenes": config.scenes(),
+        "theta": p.theta(),
+        "rho_lo": p.rho_lo(),
+        "rho_hi": p.rho_hi(),
+        "lambda": p.lambda(),
+        "removal": config.removal().name(),
+    })
+    .to_string()
+}
+
+/// Parses a request back into its id and a validated configuration.
+pub fn parse_request(text: &str) -> Result<(u64, BenchConfig), String> {
+    let v: Value = serde_json::from_str(text).map_err(|e| format!("request is not JSON: {e}"))?;
+    let id = v.get("id").and_then(Value::as_u64).ok_or("request has no id")?;
+    let f = |k: &str| v.get(k).and_then(Value::as_f64).ok_or(format!("request has no number {k:?}"));
+    let u = |k: &str| v.get(k).and_then(Value::as_u64).ok_or(format!("request has no whole number {k:?}"));
+    let params = AuditParams::new(f("theta")?, f("rho_lo")?, f("rho_hi")?, f("lambda")?).map_err(|e| e.to_string())?;
+    let removal =
+        v.get("removal").and_then(Value::as_str).and_then(RemovalOperator::from_name).ok_or("request has no valid removal operator")?;
+    let config =
+        BenchConfig::new(u("seeds")? as usize, u("seed_base")?, u("scenes")? as usize, params, removal).map_err(|e| e.to_string())?;
+    Ok((id, config))
+}
+
+/// Answers one request; `now_ms` is the worker's clock.
+pub fn handle(text: &str, now_ms: impl Fn() -> f64) -> String {
+    let id = serde_json::from_str::<Value>(text).ok().and_then(|v| v.get("id").and_then(Value::as_u64)).unwrap_or(0);
+    match parse_request(text) {
+        Err(error) => json!({"id": id, "ok": false, "error": error}).to_string(),
+        Ok((id, config)) => {
+            let t0 = now_ms();
+            match crate::bench::bench_report(&config) {
+                Ok(report) => json!({"id": id, "ok": true, "ms": now_ms() - t0, "report": report}).to_string(),
+                Err(e) => json!({"id": id, "ok": false, "error": e.to_string()}).to_string(),
+            }
+        }
+    }
+}
+
+/// A parsed reply.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Reply {
+    Ready,
+    Report { id: u64, ms: f64, report: Value },
+    Failed { id: u64, error: String },
+}
+
+pub fn parse_reply(text: &str) -> Result<Reply, String> {
+    let mut v: Value = serde_json::from_str(text).map_err(|e| format!("reply is not JSON: {e}"))?;
+    if v.get("ready").is_some() {
+        return Ok(Reply::Ready);
+    }
+    let id = v.get("id").and_then(Value::as_u64).ok_or("reply has no id")?;
+    if v.get("ok").and_then(Value::as_bool) == Some(true) {
+        let ms = v.get("ms").and_then(Value::as_f64).ok_or("reply has no time")?;
+        let report = v.get_mut("report").map(Value::take).ok_or("reply has no report")?;
+        Ok(Reply::Report { id, ms, report })
+    } else {
+        let error = v.get("error").and_then(Value::as_str).unwrap_or("unknown error").to_string();
+        Ok(Reply::Failed { id, error })
+    }
+}
+
+/// The worker's entry point: answers every message, posts `ready` once.
+#[cfg(target_arch = "wasm32")]
+pub fn start() {
+    use wasm_bindgen::JsCast;
+    use wasm_bindgen::prelude::*;
+    let scope: web_sys::DedicatedWorkerGlobalScope = js_sys::global().unchecked_into();
+    let reply_scope = scope.clone();
+    let onmessage = Closure::<dyn FnMut(web_sys::MessageEvent)>::new(move |ev: web_sys::MessageEvent| {
+        let clock = |s: &web_sys::DedicatedWorkerGlobalScope| s.performance().map_or(0.0, |p| p.now());
+        let text = ev.data().as_string().unwrap_or_default();
+        let reply = handle(&text, || clock(&reply_scope));
+        let _ = reply_scope.post_message(&JsValue::from_str(&reply));
+    });
+    scope.set_onmessage(Some(onmessage.as_ref().unchecked_ref()));
+    onmessage.forget();
+    let _ = scope.post_message(&JsValue::from_str(r#"{"ready":true}"#));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_request_round_trips_and_a_reply_carries_the_report() {
+        let config = BenchConfig::new(1, 4, 12, AuditParams::new(0.4, 0.1, 0.7, 0.5).unwrap(), RemovalOperator::Mean).unwrap();
+        let text = request(9, &config);
+        assert_eq!(parse_request(&text).unwrap(), (9, config));
+        let reply = handle(&text, || 0.0);
+        let Reply::Report { id, report, .. } = parse_reply(&reply).unwrap() else { panic!("{reply}") };
+        assert_eq!(id, 9);
+        assert_eq!(report, crate::bench::bench_report(&config).unwrap());
+    }
+
+    #[test]
+    fn a_bad_request_is_answered_with_the_rule() {
+        let reply = handle(
+            r#"{"id": 2, "seeds": 1, "seed_base": 0, "scenes": 1, "theta": 0.5, "rho_lo": 0.2, "rho_hi": 0.6, "lambda": 1, "removal": "null"}"#,
+            || 0.0,
+        );
+        assert!(matches!(parse_reply(&reply).unwrap(), Reply::Failed { id: 2, error } if error.contains("scenes")));
+    }
+}

@@ -1,0 +1,614 @@
+//! The audited scene set the page works on, and everything derived from it.
+//!
+//! Two costs, kept apart:
+//! - **Generate and audit** (ablation: one planner call per scene) happens
+//!   only when the seed, seed count, scene count, planner or noise change.
+//!   [`Generator`] does it in chunks so the page can show progress and stay
+//!   responsive; it computes exactly what `experiments::audit_set` computes.
+//! - **Re-threshold** (theta, rho_lo, rho_hi, lambda, criterion) keeps every
+//!   frame's influence and rho and only re-runs `audit::score` and the flag
+//!   rule ([`Workspace::rescore`]); the removal operator only re-plans TCM.
+//!
+//! Everything here is pure (no browser API), so it is tested natively.
+
+use cadet_core::AuditParams;
+use cadet_core::audit::{AgentAudit, FrameAudit, Stability, audit_frame, score};
+use cadet_core::criteria::{Criterion, flags, invariance_rejected};
+use cadet_core::experiments::plan_reaches_agent;
+use cadet_core::metrics::{FlagCounts, FlagScore, plan_distance};
+use cadet_core::physics::PhysicsParams;
+use cadet_core::pipeline::relative_influence;
+use cadet_core::planner::{PlanError, Planner};
+use cadet_core::probe::masked_plan;
+use cadet_core::spurgen::{AgentTruth, Category, Environment, MockPlanner, Role, SpurGenConfig, SpurScene, generate};
+use cadet_core::tcm::{Masking, RemovalOperator, Substitutes};
+
+use crate::settings::{EnvFilter, GenKey};
+
+/// Groups (classes) and environments of SpurGen, as `audit_set` uses them.
+pub const N_GROUPS: usize = Category::ALL.len();
+pub const N_ENVIRONMENTS: usize = Environment::ALL.len();
+/// Prototypes of the backdoor-style TCM dictionary (as the bench).
+pub const PROTOTYPES: usize = 4;
+
+/// The random-k seed the bench uses for a seed (`experiments::random_k_seed`,
+/// private in the core).
+pub fn random_k_seed(seed: u64) -> u64 {
+    seed ^ 0xA11C_E5ED
+}
+
+/// One seed's audited scenes.
+#[derive(Debug, Clone)]
+pub struct SeedSet {
+    pub seed: u64,
+    pub scenes: Vec<SpurScene>,
+    pub frames: Vec<FrameAudit>,
+    pub stability: Stability,
+    pub substitutes: Substitutes,
+    /// Per class: invariance across environments rejected (invariance-only).
+    pub rejected: Vec<bool>,
+}
+
+/// A scene's place in the workspace: (seed set, scene within it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SceneRef {
+    pub set: usize,
+    pub index: usize,
+}
+
+/// One line of the scene list.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneRow {
+    /// Flat index (the URL's `scene`).
+    pub flat: usize,
+    pub seed: u64,
+    pub id: usize,
+    pub environment: Environment,
+    pub agents: usize,
+    pub flags: usize,
+    /// Spurious by construction and not flagged.
+    pub missed: usize,
+    /// Flagged but not spurious by construction.
+    pub false_flags: usize,
+    /// Progress gained by TCM: final x of the TCM plan minus the base plan's, metres.
+    pub correction_m: f64,
+    /// The TCM plan comes within 0.5 m of an in-corridor agent
+    /// (`experiments::plan_reaches_agent`): a correction that is not safe.
+    pub reaches_agent: bool,
+}
+
+impl SceneRow {
+    pub fn errors(&self) -> usize {
+        self.missed + self.false_flags
+    }
+}
+
+/// Flag quality of one criterion over the whole workspace.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CriterionQuality {
+    pub criterion: Criterion,
+    pub flagged: usize,
+    pub score: FlagScore,
+}
+
+/// The audited set and the current decision on it.
+#[derive(Debug, Clone)]
+pub struct Workspace {
+    pub key: GenKey,
+    pub planner: MockPlanner,
+    pub sets: Vec<SeedSet>,
+    pub refs: Vec<SceneRef>,
+    pub params: AuditParams,
+    pub criterion: Criterion,
+    pub removal: RemovalOperator,
+    /// The criterion's flags per flat scene.
+    pub flags: Vec<Vec<bool>>,
+    pub rows: Vec<SceneRow>,
+    pub quality: Vec<CriterionQuality>,
+}
+
+/// Generate-and-audit in chunks; `step` until it returns a workspace.
+#[derive(Debug)]
+pub struct Generator {
+    key: GenKey,
+    planner: MockPlanner,
+    physics: PhysicsParams,
+    done: Vec<SeedSet>,
+    current: Option<(u64, Vec<SpurScene>, Vec<FrameAudit>)>,
+    total_scenes: usize,
+    audited: usize,
+}
+
+impl Generator {
+    pub fn new(key: GenKey) -> Self {
+        Self {
+            key,
+            planner: MockPlanner::new(key.planner),
+            physics: PhysicsParams::default(),
+            done: Vec::new(),
+            current: None,
+            total_scenes: key.seeds * key.scenes,
+            audited: 0,
+        }
+    }
+
+    /// Fraction of scenes audited so far.
+    pub fn progress(&self) -> f64 {
+        self.audited as f64 / self.total_scenes.max(1) as f64
+    }
+
+    /// Audits up to `budget` scenes; `Ok(true)` once every seed is done.
+    pub fn step(&mut self, budget: usize) -> Result<bool, PlanError> {
+        let mut left = budget.max(1);
+        while left > 0 {
+            let seed_index = self.done.len();
+            if seed_index == self.key.seeds {
+                return Ok(true);
+            }
+            let (seed, scenes, frames) = self.current.get_or_insert_with(|| {
+                let seed = self.key.seed.wrapping_add(seed_index as u64);
+                let scenes = generate(&SpurGenConfig { scenes: self.key.scenes, seed, noise: self.key.noise });
+                (seed, scenes, Vec::with_capacity(self.key.scenes))
+            });
+            while left > 0 && frames.len() < scenes.len() {
+                frames.push(audit_frame(&self.planner, &scenes[frames.len()], &self.physics)?);
+                left -= 1;
+                self.audited += 1;
+            }
+            if frames.len() == scenes.len() {
+                let (seed, scenes, frames) = (*seed, std::mem::take(scenes), std::mem::take(frames));
+                self.current = None;
+                self.done.push(finish_set(&self.planner, seed, scenes, frames));
+            }
+        }
+        Ok(self.done.len() == self.key.seeds)
+    }
+
+    /// The workspace, scored with `params`; `None` until `step` returned true.
+    pub fn finish(self, params: AuditParams, criterion: Criterion, removal: RemovalOperator) -> Option<Workspace> {
+        if self.done.len() != self.key.seeds {
+            return None;
+        }
+        let refs =
+            self.done.iter().enumerate().flat_map(|(set, s)| (0..s.scenes.len()).map(move |index| SceneRef { set, index })).collect();
+        let mut ws = Workspace {
+            key: self.key,
+            planner: self.planner,
+            sets: self.done,
+            refs,
+            params,
+            criterion,
+            removal,
+            flags: Vec::new(),
+            rows: Vec::new(),
+            quality: Vec::new(),
+        };
+        ws.rescore(params, criterion, removal);
+        Some(ws)
+    }
+}
+
+fn finish_set(planner: &MockPlanner, seed: u64, scenes: Vec<SpurScene>, frames: Vec<FrameAudit>) -> SeedSet {
+    let stability = Stability::estimate(&frames, N_GROUPS, N_ENVIRONMENTS);
+    let mut queries = Vec::new();
+    for s in &scenes {
+        planner.queries(s, &mut queries);
+    }
+    let substitutes = Substitutes::fit(&queries, planner.query_dim(), PROTOTYPES, seed);
+    let rejected = invariance_rejected(&frames, N_ENVIRONMENTS);
+    SeedSet { seed, scenes, frames, stability, substitutes, rejected }
+}
+
+impl Workspace {
+    /// Generates and audits in one go (tests, the native speed example).
+    pub fn build(key: GenKey, params: AuditParams, criterion: Criterion, removal: RemovalOperator) -> Result<Self, PlanError> {
+        let mut g = Generator::new(key);
+        while !g.step(usize::MAX)? {}
+        g.finish(params, criterion, removal).ok_or_else(|| PlanError::Backend("generator stopped early".into()))
+    }
+
+    pub fn scene_count(&self) -> usize {
+        self.refs.len()
+    }
+
+    pub fn scene(&self, flat: usize) -> Option<(&SeedSet, &SpurScene, &FrameAudit)> {
+        let r = self.refs.get(flat)?;
+        let set = self.sets.get(r.set)?;
+        Some((set, set.scenes.get(r.index)?, set.frames.get(r.index)?))
+    }
+
+    /// Flat index of (seed set, scene within it).
+    pub fn flat_index(&self, set: usize, index: usize) -> Option<usize> {
+        self.refs.iter().position(|r| r.set == set && r.index == index)
+    }
+
+    /// Re-threshold without re-ablation: PCR scores and flags under new
+    /// parameters, the criterion's flags, the scene list and flag quality.
+    pub fn rescore(&mut self, params: AuditParams, criterion: Criterion, removal: RemovalOperator) {
+        self.params = params;
+        self.criterion = criterion;
+        self.removal = removal;
+        for set in &mut self.sets {
+            score(&mut set.frames, &params, &set.stability);
+        }
+        let mut chosen = Vec::new();
+        self.quality = Criterion::ALL
+            .into_iter()
+            .map(|c| {
+                let flat: Vec<Vec<bool>> = self.sets.iter().flat_map(|s| criterion_flags(s, c, &params)).collect();
+                let mut counts = FlagCounts::default();
+                let mut flagged = 0;
+                for (row, r) in flat.iter().zip(&self.refs) {
+                    for (&flag, t) in row.iter().zip(&self.sets[r.set].scenes[r.index].truth) {
+                        counts.add(flag, t.role == Role::Spurious);
+                        flagged += usize::from(flag);
+                    }
+                }
+                if c == criterion {
+                    chosen = flat;
+                }
+                CriterionQuality { criterion: c, flagged, score: counts.score() }
+            })
+            .collect();
+        self.flags = chosen;
+        self.rows = self.scene_rows();
+    }
+
+    fn scene_rows(&self) -> Vec<SceneRow> {
+        self.refs
+            .iter()
+            .enumerate()
+            .map(|(flat, r)| {
+                let set = &self.sets[r.set];
+                let (scene, frame) = (&set.scenes[r.index], &set.frames[r.index]);
+                let f = &self.flags[flat];
+                let spurious = |t: &AgentTruth| t.role == Role::Spurious;
+                let missed = f.iter().zip(&scene.truth).filter(|(fl, t)| !**fl && spurious(t)).count();
+                let false_flags = f.iter().zip(&scene.truth).filter(|(fl, t)| **fl && !spurious(t)).count();
+                let (correction_m, reaches_agent) = if f.iter().any(|&x| x) {
+                    self.tcm_plan(set, scene, f)
+                        .map_or((0.0, false), |plan| (final_x(&plan) - final_x(&frame.base_plan), plan_reaches_agent(&plan, scene)))
+                } else {
+                    (0.0, false)
+                };
+                SceneRow {
+                    flat,
+                    seed: set.seed,
+                    id: scene.id,
+                    environment: scene.environment,
+                    agents: scene.perceived.len(),
+                    flags: f.iter().filter(|&&x| x).count(),
+                    missed,
+                    false_flags,
+                    correction_m,
+                    reaches_agent,
+                }
+            })
+            .collect()
+    }
+
+    fn tcm_plan(&self, set: &SeedSet, scene: &SpurScene, mask: &[bool]) -> Result<Vec<[f64; 2]>, PlanError> {
+        let masking = Masking { operator: self.removal, substitutes: &set.substitutes };
+        masked_plan(&self.planner, scene, mask, &masking)
+    }
+
+    /// The scene view's data for one scene: plans and the functional
+    /// sensitivity before and after TCM.
+    pub fn detail(&self, flat: usize) -> Option<SceneDetail> {
+        let (set, scene, frame) = self.scene(flat)?;
+        let mask = self.flags.get(flat)?;
+        let masking = Masking { operator: self.removal, substitutes: &set.substitutes };
+        let tcm_plan = masked_plan(&self.planner, scene, mask, &masking).ok()?;
+        let before: Vec<f64> = frame.agents.iter().map(|a| relative_influence(frame, a.influence_raw)).collect();
+        let after = if mask.iter().any(|&m| m) {
+            (0..mask.len())
+                .map(|j| {
+                    if mask[j] {
+                        return Some(0.0);
+                    }
+                    let mut m = mask.clone();
+                    m[j] = true;
+                    masked_plan(&self.planner, scene, &m, &masking).ok().map(|p| plan_distance(&tcm_plan, &p))
+                })
+                .collect::<Option<Vec<f64>>>()?
+        } else {
+            before.clone()
+        };
+        Some(SceneDetail { base_plan: frame.base_plan.clone(), tcm_plan, before, after, flags: mask.clone() })
+    }
+
+    /// Scenes the environment filter admits, in flat order.
+    pub fn visible(&self, env: EnvFilter) -> impl Iterator<Item = &SceneRow> {
+        self.rows.iter().filter(move |r| env.admits(r.environment))
+    }
+}
+
+/// `criterion`'s flags over one seed set (PCR flags must be scored).
+pub fn criterion_flags(set: &SeedSet, criterion: Criterion, params: &AuditParams) -> Vec<Vec<bool>> {
+    flags(criterion, &set.frames, params, N_ENVIRONMENTS, random_k_seed(set.seed))
+}
+
+/// The plan's progress: final x, metres.
+pub fn final_x(plan: &[[f64; 2]]) -> f64 {
+    plan.last().map_or(0.0, |p| p[0])
+}
+
+/// What the scene view draws beyond the scene itself.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneDetail {
+    pub base_plan: Vec<[f64; 2]>,
+    pub tcm_plan: Vec<[f64; 2]>,
+    /// Relative plan change when the agent is ablated (before TCM).
+    pub before: Vec<f64>,
+    /// The same on top of the TCM mask; 0 for masked agents.
+    pub after: Vec<f64>,
+    pub flags: Vec<bool>,
+}
+
+/// How the scene list is ordered.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SortKey {
+    Scene,
+    Correction,
+    Flags,
+    Errors,
+}
+
+impl SortKey {
+    pub const ALL: [SortKey; 4] = [Self::Correction, Self::Flags, Self::Errors, Self::Scene];
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Scene => "scene",
+            Self::Correction => "TCM correction (m)",
+            Self::Flags => "flags",
+            Self::Errors => "errors (missed + false)",
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Scene => "scene",
+            Self::Correction => "correction",
+            Self::Flags => "flags",
+            Self::Errors => "errors",
+        }
+    }
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+}
+
+/// The scene the bench would show as its largest correction: the largest
+/// TCM gain among scenes whose flags are all spurious by construction and
+/// whose TCM plan reaches no in-corridor agent (else the largest gain).
+pub fn most_corrected(ws: &Workspace) -> Option<&SceneRow> {
+    let clean = |r: &&SceneRow| r.flags > 0 && r.false_flags == 0 && !r.reaches_agent;
+    let rows = sorted_rows(ws.rows.iter(), SortKey::Correction);
+    rows.iter().copied().find(clean).or_else(|| rows.first().copied())
+}
+
+/// The rows in list order: largest first, ties by flat index.
+pub fn sorted_rows<'a>(rows: impl Iterator<Item = &'a SceneRow>, key: SortKey) -> Vec<&'a SceneRow> {
+    let mut v: Vec<&SceneRow> = rows.collect();
+    match key {
+        SortKey::Scene => {}
+        SortKey::Correction => v.sort_by(|a, b| b.correction_m.total_cmp(&a.correction_m).then(a.flat.cmp(&b.flat))),
+        SortKey::Flags => v.sort_by(|a, b| b.flags.cmp(&a.flags).then(a.flat.cmp(&b.flat))),
+        SortKey::Errors => v.sort_by(|a, b| b.errors().cmp(&a.errors()).then(a.flat.cmp(&b.flat))),
+    }
+    v
+}
+
+/// One agent's terms and decision, in words.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Explanation {
+    pub verdict: Verdict,
+    pub lines: Vec<String>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    Flagged,
+    Protected,
+    LeftAlone,
+}
+
+impl Verdict {
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Flagged => "flagged",
+            Self::Protected => "protected",
+            Self::LeftAlone => "left alone",
+        }
+    }
+}
+
+/// Why `criterion` flagged, protected or left alone agent `a`.
+pub fn explain(
+    a: &AgentAudit,
+    truth: &AgentTruth,
+    flagged: bool,
+    criterion: Criterion,
+    params: &AuditParams,
+    class_rejected: bool,
+) -> Explanation {
+    let (theta, rho_lo, rho_hi, lambda) = (params.theta(), params.rho_lo(), params.rho_hi(), params.lambda());
+    let rho = a.physics.rho;
+    let raw = a.influence * (1.0 - rho) * (1.0 + lambda * a.sigma);
+    let mut lines = Vec::new();
+    let verdict = if flagged {
+        Verdict::Flagged
+    } else if a.protected && criterion == Criterion::Pcr {
+        Verdict::Protected
+    } else {
+        Verdict::LeftAlone
+    };
+    match criterion {
+        Criterion::Pcr => {
+            if a.protected {
+                lines.push(format!(
+                    "ρ = {rho:.3} ≥ ρ_hi = {rho_hi:.2}: physics says this agent can matter to the plan, so the hard gate protects it — PCR is forced to 0 whatever the planner does."
+                ));
+            } else {
+                lines.push(format!(
+                    "PCR = I·(1 − ρ)·(1 + λσ) = {:.3} × {:.3} × {:.3} = {raw:.3}{} ({} θ = {theta:.2}).",
+                    a.influence,
+                    1.0 - rho,
+                    1.0 + lambda * a.sigma,
+                    if raw > 1.0 { ", clipped to 1" } else { "" },
+                    if a.pcr > theta { ">" } else { "≤" }
+                ));
+                if flagged {
+                    lines.push(format!(
+                        "Flagged: the planner relies on it (I = {:.2}) although physics says it cannot matter (ρ = {rho:.2} < ρ_hi).",
+                        a.influence
+                    ));
+                } else if a.influence <= theta {
+                    lines.push(format!("Left alone: the planner barely reacts to it (I = {:.2} ≤ θ).", a.influence));
+                } else {
+                    lines.push(format!(
+                        "Left alone: the planner reacts to it (I = {:.2}), but the physics prior (ρ = {rho:.2}) explains enough of that reaction.",
+                        a.influence
+                    ));
+                }
+            }
+        }
+        Criterion::InfluenceOnly => lines.push(format!(
+            "Influence-only (occlusion) flags I > θ: I = {:.3} {} {theta:.2}; physics is not consulted.",
+            a.influence,
+            if a.influence > theta { ">" } else { "≤" }
+        )),
+        Criterion::PhysicsOnly => lines.push(format!(
+            "Physics-only flags ρ < ρ_lo: ρ = {rho:.3} {} {rho_lo:.2}; the planner's reliance is not consulted.",
+            if rho < rho_lo { "<" } else { "≥" }
+        )),
+        Criterion::InvarianceOnly => lines.push(format!(
+            "Invariance-only flags agents of classes whose raw influence differs across environments (ANOVA p < 0.05) with I > θ: {} is {}, I = {:.3}.",
+            truth.category.name(),
+            if class_rejected { "rejected" } else { "not rejected" },
+            a.influence
+        )),
+        Criterion::RandomK => {
+            lines.push("Random-k flags as many random agents per scene as PCR does: the decision says nothing about this agent.".into());
+        }
+        Criterion::ConfidenceK => {
+            lines.push("Confidence-k flags PCR's count of the lowest-confidence agents per scene.".into());
+        }
+        Criterion::None => lines.push("No module: nothing is flagged.".into()),
+    }
+    let spurious = truth.role == Role::Spurious;
+    lines.push(format!(
+        "Ground truth: {} {} ({}) — {}.",
+        role_name(truth.role),
+        truth.category.name(),
+        placement_name(truth),
+        match (flagged, spurious) {
+            (true, true) => "a correct flag",
+            (true, false) => "a false flag",
+            (false, true) => "a missed spurious object",
+            (false, false) => "correctly left unflagged",
+        }
+    ));
+    Explanation { verdict, lines }
+}
+
+pub fn role_name(r: Role) -> &'static str {
+    match r {
+        Role::Causal => "causal",
+        Role::Benign => "benign",
+        Role::Spurious => "spurious",
+    }
+}
+
+fn placement_name(t: &AgentTruth) -> &'static str {
+    use cadet_core::spurgen::Placement;
+    match t.placement {
+        Placement::InPath => "in path",
+        Placement::CutIn => "cut-in",
+        Placement::OffPath => "off path",
+        Placement::LaneEdge => "at the lane edge",
+        Placement::Inserted => "inserted",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cadet_core::experiments::audit_set;
+    use cadet_core::spurgen::PlannerVariant;
+
+    fn key(scenes: usize, seeds: usize) -> GenKey {
+        GenKey { seed: 3, seeds, scenes, planner: PlannerVariant::Default, noise: 0.0 }
+    }
+
+    #[test]
+    fn chunked_generation_equals_audit_set() {
+        let params = AuditParams::default();
+        let mut g = Generator::new(key(45, 2));
+        let mut steps = 0;
+        while !g.step(7).unwrap() {
+            steps += 1;
+        }
+        assert!(steps > 10);
+        let ws = g.finish(params, Criterion::Pcr, RemovalOperator::Null).unwrap();
+        for (k, set) in ws.sets.iter().enumerate() {
+            let scenes = generate(&SpurGenConfig { scenes: 45, seed: 3 + k as u64, noise: 0.0 });
+            let reference = audit_set(&ws.planner, scenes, &PhysicsParams::default(), &params).unwrap();
+            assert_eq!(set.frames, reference.frames);
+            assert_eq!(set.scenes, reference.scenes);
+        }
+        assert_eq!(ws.scene_count(), 90);
+    }
+
+    #[test]
+    fn rescoring_equals_a_fresh_audit_with_the_new_params() {
+        let mut ws = Workspace::build(key(60, 1), AuditParams::default(), Criterion::Pcr, RemovalOperator::Null).unwrap();
+        let p = AuditParams::new(0.3, 0.1, 0.8, 0.5).unwrap();
+        ws.rescore(p, Criterion::Pcr, RemovalOperator::Mean);
+        let fresh = Workspace::build(key(60, 1), p, Criterion::Pcr, RemovalOperator::Mean).unwrap();
+        assert_eq!(ws.sets[0].frames, fresh.sets[0].frames);
+        assert_eq!(ws.rows, fresh.rows);
+        assert_eq!(ws.quality, fresh.quality);
+    }
+
+    #[test]
+    fn lower_theta_flags_at_least_as_many_agents() {
+        let mut ws = Workspace::build(key(60, 1), AuditParams::default(), Criterion::Pcr, RemovalOperator::Null).unwrap();
+        let at = |ws: &Workspace| ws.flags.iter().flatten().filter(|&&f| f).count();
+        let before = at(&ws);
+        ws.rescore(AuditParams::new(0.2, 0.2, 0.6, 1.0).unwrap(), Criterion::Pcr, RemovalOperator::Null);
+        assert!(at(&ws) >= before);
+        let pcr = ws.quality.iter().find(|q| q.criterion == Criterion::Pcr).unwrap();
+        assert_eq!(pcr.flagged, at(&ws));
+    }
+
+    #[test]
+    fn detail_masks_flagged_agents_and_sorting_puts_largest_first() {
+        let ws = Workspace::build(key(60, 1), AuditParams::default(), Criterion::Pcr, RemovalOperator::Null).unwrap();
+        let rows = sorted_rows(ws.rows.iter(), SortKey::Correction);
+        assert!(rows.windows(2).all(|w| w[0].correction_m >= w[1].correction_m));
+        let top = rows[0];
+        assert!(top.flags > 0 && top.correction_m > 0.0);
+        let d = ws.detail(top.flat).unwrap();
+        for (k, &f) in d.flags.iter().enumerate() {
+            if f {
+                assert_eq!(d.after[k], 0.0);
+            }
+        }
+        assert!(final_x(&d.tcm_plan) > final_x(&d.base_plan));
+        let best = most_corrected(&ws).unwrap();
+        assert!(best.flags > 0 && best.false_flags == 0 && !best.reaches_agent, "{best:?}");
+    }
+
+    #[test]
+    fn explanations_name_the_rule() {
+        let ws = Workspace::build(key(60, 1), AuditParams::default(), Criterion::Pcr, RemovalOperator::Null).unwrap();
+        let (set, scene, frame) = ws.scene(0).unwrap();
+        let a = &frame.agents[0];
+        let e = explain(a, &scene.truth[0], a.flagged, Criterion::Pcr, &ws.params, set.rejected[scene.truth[0].category.index()]);
+        assert!(!e.lines.is_empty());
+        if a.protected {
+            assert_eq!(e.verdict, Verdict::Protected);
+            assert!(e.lines[0].contains("ρ_hi"));
+        }
+    }
+}

@@ -1,0 +1,21 @@
+//! Native side of the native == wasm equality: the bench report the page
+//! computes (`bench::bench_report`, i.e. `aggregate` over `run_seed`) equals,
+//! number for number, the committed output of
+//! `cadet bench --format json --seeds 1 --scenes 60` (less `timing`).
+//! `tests/web.rs` checks the wasm build against the same file.
+#![cfg(not(target_arch = "wasm32"))]
+
+use cadet_core::AuditParams;
+use cadet_core::experiments::BenchConfig;
+use cadet_core::tcm::RemovalOperator;
+use cadet_workbench::bench::bench_report;
+
+const FIXTURE: &str = include_str!("fixtures/bench-seeds1-scenes60.json");
+
+#[test]
+fn bench_report_equals_the_cli_fixture() {
+    let config = BenchConfig::new(1, 0, 60, AuditParams::default(), RemovalOperator::Null).unwrap();
+    let report = bench_report(&config).unwrap();
+    let fixture: serde_json::Value = serde_json::from_str(FIXTURE).unwrap();
+    assert_eq!(report, fixture, "regenerate with: cadet bench --format json --seeds 1 --scenes 60 (drop `timing`)");
+}

@@ -1,0 +1,120 @@
+//! Browser tests (wasm-bindgen-test in headless Chromium): the wasm build's
+//! bench report equals the native one, and the mounted workbench shows the
+//! flags and table cells the core computes, before and after a slider move.
+#![cfg(target_arch = "wasm32")]
+// wasm_bindgen_test functions and their helpers are tests: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used)]
+
+use cadet_core::AuditParams;
+use cadet_core::criteria::Criterion;
+use cadet_core::experiments::BenchConfig;
+use cadet_core::tcm::RemovalOperator;
+use cadet_workbench::bench::{bench_report, controlled};
+use cadet_workbench::settings::Settings;
+use cadet_workbench::web::next_macrotask;
+use cadet_workbench::workspace::Workspace;
+use cadet_workbench::{BenchMode, Workbench};
+use leptos::prelude::*;
+use wasm_bindgen::JsCast;
+use wasm_bindgen_test::*;
+
+wasm_bindgen_test_configure!(run_in_browser);
+
+const FIXTURE: &str = include_str!("fixtures/bench-seeds1-scenes60.json");
+
+#[wasm_bindgen_test]
+fn bench_report_in_wasm_equals_the_native_fixture() {
+    let config = BenchConfig::new(1, 0, 60, AuditParams::default(), RemovalOperator::Null).unwrap();
+    let report = bench_report(&config).unwrap();
+    let fixture: serde_json::Value = serde_json::from_str(FIXTURE).unwrap();
+    let mut diffs = Vec::new();
+    differences("", &report, &fixture, &mut diffs);
+    assert!(diffs.is_empty(), "{} numbers differ, native vs wasm:\n{}", diffs.len(), diffs.join("\n"));
+    assert_eq!(report, fixture);
+}
+
+/// Paths where two JSON values differ, with both values.
+fn differences(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            for (k, v) in x {
+                differences(&format!("{path}/{k}"), v, y.get(k).unwrap_or(&Value::Null), out);
+            }
+        }
+        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => {
+            for (k, (v, w)) in x.iter().zip(y).enumerate() {
+                differences(&format!("{path}/{k}"), v, w, out);
+            }
+        }
+        _ if a != b => out.push(format!("{path}: wasm {a} native {b}")),
+        _ => {}
+    }
+}
+
+fn doc() -> web_sys::Document {
+    web_sys::window().unwrap().document().unwrap()
+}
+
+fn text(selector: &str) -> Option<String> {
+    doc().query_selector(selector).ok().flatten().and_then(|e| e.text_content())
+}
+
+async fn until(what: &str, ok: impl Fn() -> bool) {
+    for _ in 0..2000 {
+        if ok() {
+            return;
+        }
+        next_macrotask().await;
+    }
+    panic!("timed out waiting for {what}");
+}
+
+fn pcr_flagged(settings: &Settings) -> usize {
+    let ws = Workspace::build(settings.gen_key(), settings.params, Criterion::Pcr, settings.removal).unwrap();
+    ws.quality.iter().find(|q| q.criterion == Criterion::Pcr).unwrap().flagged
+}
+
+const FLAGGED: &str = "#table-quality tr[data-criterion=pcr] td[data-col=flagged]";
+const PCR_F1: &str = "#table-controlled tbody tr:last-child td:nth-child(4)";
+
+#[wasm_bindgen_test]
+async fn moving_theta_changes_flags_and_tables_as_the_core_says() {
+    let host = doc().create_element("div").unwrap();
+    doc().body().unwrap().append_child(&host).unwrap();
+    let mut settings = Settings { scenes: 60, ..Settings::default() };
+    let s = settings;
+    let _mounted = leptos::mount::mount_to(host.unchecked_into(), move || {
+        view! { <Workbench settings=s notices=Vec::new() mode=BenchMode::MainThread /> }
+    });
+
+    until("the audit", || doc().get_element_by_id("ready").is_some() && text(FLAGGED).is_some()).await;
+    let before = pcr_flagged(&settings);
+    assert_eq!(text(FLAGGED).unwrap(), before.to_string());
+    until("the bench tables", || text(PCR_F1).is_some()).await;
+    let report = bench_report(&settings.bench_config().unwrap()).unwrap();
+    assert_eq!(text(PCR_F1).unwrap(), controlled(&report).rows[5][3].text);
+
+    // Move the theta slider as a user would (value + input event).
+    let theta: web_sys::HtmlInputElement = doc().get_element_by_id("theta").unwrap().unchecked_into();
+    theta.set_value("0.3");
+    theta.dispatch_event(&web_sys::Event::new("input").unwrap()).unwrap();
+    settings.params = AuditParams::new(0.3, 0.2, 0.6, 1.0).unwrap();
+    let after = pcr_flagged(&settings);
+    assert!(after > before, "a lower theta flags more ({after} vs {before})");
+    until("the re-threshold", || text(FLAGGED) == Some(after.to_string())).await;
+    assert_eq!(text("#theta-value").unwrap(), "0.30");
+
+    // The bench tables follow, with the core's numbers for theta = 0.3.
+    let report = bench_report(&settings.bench_config().unwrap()).unwrap();
+    let want = controlled(&report).rows[5][3].text.clone();
+    until("the new bench tables", || text(PCR_F1) == Some(want.clone())).await;
+
+    // Selecting a scene fills the inspector with its terms.
+    let first = doc().query_selector("#scene-table tbody button.link").unwrap().unwrap();
+    first.unchecked_ref::<web_sys::HtmlElement>().click();
+    let agent = doc().query_selector(".agents button.agent").unwrap();
+    agent.unwrap().unchecked_ref::<web_sys::HtmlElement>().click();
+    until("the inspector", || text("#verdict").is_some()).await;
+    assert!(text("#agent-detail dd[data-term=PCR]").is_some());
+}
