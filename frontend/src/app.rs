@@ -54,6 +54,8 @@ pub struct AppState {
     pub ws: StoredValue<Option<Workspace>>,
     /// Bumped whenever the workspace's content changes.
     pub revision: RwSignal<u64>,
+    /// Bumped when a new audit replaces the workspace (new points, new sigma).
+    pub generation: RwSignal<u64>,
     /// `Some(fraction)` while a generate-and-audit runs.
     pub progress: RwSignal<Option<f64>>,
     pub timings: RwSignal<Timings>,
@@ -78,6 +80,7 @@ impl AppState {
             notices: RwSignal::new(notices),
             ws: StoredValue::new(None),
             revision: RwSignal::new(0),
+            generation: RwSignal::new(0),
             progress: RwSignal::new(Some(0.0)),
             timings: RwSignal::new(Timings::default()),
             bench: RwSignal::new(BenchState::Waiting),
@@ -123,6 +126,11 @@ impl AppState {
             },
             std::time::Duration::from_millis(200),
         );
+    }
+
+    /// Reads the workspace without subscribing to `revision`.
+    pub fn with_ws_untracked<U>(&self, f: impl FnOnce(&Workspace) -> U) -> Option<U> {
+        self.ws.with_value(|w| w.as_ref().map(f))
     }
 
     fn bump(&self) {
@@ -210,6 +218,7 @@ impl AppState {
                 state.auto_select.set_value(false);
                 state.select_most_corrected();
             }
+            state.generation.update(|g| *g += 1);
             state.bump();
             // Settings may have moved on while the last chunk ran.
             state.apply(&state.settings.get_untracked());

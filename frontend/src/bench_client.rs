@@ -19,6 +19,9 @@ use leptos::prelude::*;
 struct Inner {
     state: AppState,
     worker: Option<web_sys::Worker>,
+    /// The worker has said `ready` (messages sent before it has set its
+    /// handler would be dropped).
+    worker_ready: bool,
     next_id: u64,
     in_flight: Option<(u64, String)>,
     pending: Option<(BenchConfig, String)>,
@@ -31,7 +34,15 @@ pub struct BenchClient(Rc<RefCell<Inner>>);
 
 impl BenchClient {
     pub fn new(state: AppState, mode: &BenchMode) -> Self {
-        let client = Self(Rc::new(RefCell::new(Inner { state, worker: None, next_id: 1, in_flight: None, pending: None, last: None })));
+        let client = Self(Rc::new(RefCell::new(Inner {
+            state,
+            worker: None,
+            worker_ready: false,
+            next_id: 1,
+            in_flight: None,
+            pending: None,
+            last: None,
+        })));
         if let BenchMode::Worker(url) = mode {
             client.start_worker(url);
         }
@@ -66,10 +77,11 @@ impl BenchClient {
             let mut inner = self.0.borrow_mut();
             inner.worker = None;
             inner.in_flight = None;
-            inner.last.take()
+            let command = inner.pending.take().map(|p| p.1).unwrap_or_default();
+            inner.last.take().map(|config| (config, command))
         };
-        if let Some(config) = redo {
-            self.request(config, String::new());
+        if let Some((config, command)) = redo {
+            self.request(config, command);
         }
     }
 
@@ -80,8 +92,9 @@ impl BenchClient {
             return;
         }
         inner.last = Some(config);
-        if inner.in_flight.is_some() {
+        if inner.in_flight.is_some() || (inner.worker.is_some() && !inner.worker_ready) {
             inner.pending = Some((config, command));
+            inner.state.bench.set(BenchState::Running { command: inner.pending.as_ref().map(|p| p.1.clone()).unwrap_or_default() });
             return;
         }
         drop(inner);
@@ -116,10 +129,19 @@ impl BenchClient {
         let mut inner = self.0.borrow_mut();
         let state = inner.state;
         let in_worker = inner.worker.is_some();
+        if matches!(reply, Ok(Reply::Ready)) {
+            inner.worker_ready = true;
+            let next = if inner.in_flight.is_none() { inner.pending.take() } else { None };
+            drop(inner);
+            if let Some((config, command)) = next {
+                self.send(config, &command);
+            }
+            return;
+        }
         let command = match (&reply, &inner.in_flight) {
             (Ok(Reply::Report { id, .. } | Reply::Failed { id, .. }), Some((want, command))) if id == want => command.clone(),
             (Err(_), Some((_, command))) => command.clone(),
-            _ => return, // `ready`, or a reply to a request that was replaced
+            _ => return, // a reply to a request that was replaced
         };
         inner.in_flight = None;
         let next = inner.pending.take();
@@ -127,7 +149,7 @@ impl BenchClient {
         match reply {
             Ok(Reply::Report { ms, report, .. }) => state.bench.set(BenchState::Done { report: Arc::new(report), ms, command, in_worker }),
             Ok(Reply::Failed { error, .. }) | Err(error) => state.bench.set(BenchState::Failed(error)),
-            Ok(Reply::Ready) => {}
+            Ok(Reply::Ready) => {} // handled above
         }
         if let Some((config, command)) = next {
             self.send(config, &command);

@@ -84,7 +84,7 @@ for (const mode of ['WebGPU', 'WebGL2']) {
       const flaggedBefore = await page.textContent(FLAGGED);
       const f1Before = await page.textContent(PCR_F1);
       const times = [];
-      for (const v of [0.45, 0.4, 0.35, 0.3, 0.32, 0.34, 0.36, 0.38, 0.31, 0.3]) times.push(await slide(page, 'theta', v));
+      for (const v of [0.45, 0.4, 0.35, 0.3, 0.32, 0.34, 0.36, 0.38, 0.31, 0.33, 0.35, 0.37, 0.39, 0.41, 0.34, 0.3]) times.push(await slide(page, 'theta', v));
       measured[`${tag}_rethreshold_updated_ms_median`] = median(times.map((t) => t.updated));
       measured[`${tag}_rethreshold_updated_ms_max`] = Math.max(...times.map((t) => t.updated));
       measured[`${tag}_rethreshold_painted_ms_median`] = median(times.map((t) => t.painted));
@@ -109,6 +109,19 @@ for (const mode of ['WebGPU', 'WebGL2']) {
       assert.ok((await page.textContent('#why')).includes('Ground truth'));
       if (mode === 'WebGL2') assert.ok((await page.evaluate(() => window.cadetScenePainted())).canvas > 1000, 'the selected scene drew');
 
+      // Clicking that agent's point on the plane opens it again from another scene.
+      const term = async (name) => Number((await page.textContent(`#agent-detail dd[data-term="${name}"] .v`)).trim());
+      const [rho, infl] = [await term('ρ'), await term('normalised influence I')];
+      await page.click('#scene-table tbody tr:nth-child(4) button.link'); // another scene, no agent selected
+      await page.waitForSelector('#verdict', { state: 'detached' });
+      const box = await page.locator('#plane-canvas').boundingBox();
+      // The plane's mapping (views/plane.rs): 520 × 400 px, margins 54/14/14/42, axes padded by 0.025.
+      const x = 54 + ((rho + 0.025) / 1.05) * (520 - 54 - 14);
+      const y = 14 + ((1.025 - infl) / 1.05) * (400 - 14 - 42);
+      await page.mouse.click(box.x + x, box.y + y);
+      await page.waitForSelector('#verdict');
+      assert.ok(Math.abs((await term('ρ')) - rho) < 0.02 && Math.abs((await term('normalised influence I')) - infl) < 0.03, 'the click picked the point under it');
+
       // Exports: the tables as CSV and JSON, the scene view as PNG.
       const download = async (selector) => {
         const [file] = await Promise.all([page.waitForEvent('download'), page.click(selector)]);
@@ -130,7 +143,7 @@ for (const mode of ['WebGPU', 'WebGL2']) {
         // Headless SwiftShader WebGPU has lost its device by now: the page says so instead.
         await page.click('#export-png');
         await page.waitForSelector('#notices');
-        assert.match(await page.textContent('#notices'), /no scene PNG|/);
+        assert.match(await page.textContent('#notices'), /no scene PNG/);
       }
 
       // A full regenerate-and-audit (new seed) of 400 scenes.

@@ -37,8 +37,9 @@ fn py(i: f64) -> f64 {
     TOP + (1.0 + PAD - i) / (1.0 + 2.0 * PAD) * (CSS_H - TOP - BOTTOM)
 }
 
-/// Draws the plane; returns the points drawn.
-fn draw(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) -> Vec<Hit> {
+/// The bottom layer: background, decision regions, grid, axes. Redrawn when
+/// a parameter moves.
+fn draw_regions(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) {
     let s = state.settings.get_untracked();
     let p = s.params;
     let (theta, rho_lo, rho_hi, lambda) = (p.theta(), p.rho_lo(), p.rho_hi(), p.lambda());
@@ -118,17 +119,27 @@ fn draw(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) -> Vec<Hit> {
     line(ctx, (px(rho_lo), y0), (px(rho_lo), y1));
     let _ = ctx.set_line_dash(&js_sys::Array::new());
 
-    // Points, batched per category; flagged ones ringed in ink.
+    ctx.set_fill_style_str(SPURIOUS);
+    ctx.set_text_align("left");
+    let _ = ctx.fill_text("flag region", x0 + 6.0, y0 + 14.0);
+    ctx.set_fill_style_str(CAUSAL);
+    ctx.set_text_align("right");
+    let _ = ctx.fill_text("protected: ρ ≥ ρ_hi", x1 - 6.0, y0 + 14.0);
+}
+
+/// The middle layer: every visible agent, batched per category (transparent
+/// elsewhere). Redrawn only for a new audit or environment filter.
+fn draw_points(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) -> Vec<Hit> {
+    let env = state.settings.get_untracked().env;
+    ctx.clear_rect(0.0, 0.0, CSS_W, CSS_H);
     let mut hits = Vec::new();
-    let sel = s.selection;
-    state.with_ws(|w| {
-        let mut by_cat: Vec<Vec<(f64, f64, bool)>> = vec![Vec::new(); Category::ALL.len()];
-        for row in w.visible(s.env) {
+    state.with_ws_untracked(|w| {
+        let mut by_cat: Vec<Vec<(f64, f64)>> = vec![Vec::new(); Category::ALL.len()];
+        for row in w.visible(env) {
             let Some((_, scene, frame)) = w.scene(row.flat) else { continue };
             for (k, (a, t)) in frame.agents.iter().zip(&scene.truth).enumerate() {
                 let (x, y) = (px(a.physics.rho.clamp(0.0, 1.0)), py(a.influence.clamp(0.0, 1.0)));
-                let flagged = w.flags.get(row.flat).and_then(|f| f.get(k)).copied().unwrap_or(false);
-                by_cat[t.category.index()].push((x, y, flagged));
+                by_cat[t.category.index()].push((x, y));
                 hits.push(Hit { x, y, flat: row.flat, agent: k });
             }
         }
@@ -136,19 +147,30 @@ fn draw(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) -> Vec<Hit> {
         for (c, pts) in Category::ALL.iter().zip(&by_cat) {
             ctx.set_fill_style_str(category_color(*c));
             ctx.begin_path();
-            for &(x, y, _) in pts {
+            for &(x, y) in pts {
                 ctx.move_to(x + 2.6, y);
                 let _ = ctx.arc(x, y, 2.6, 0.0, std::f64::consts::TAU);
             }
             ctx.fill();
         }
+        ctx.set_global_alpha(1.0);
+    });
+    hits
+}
+
+/// The top layer: rings on the agents the criterion flags, and the selection.
+/// Redrawn on every re-threshold.
+fn draw_marks(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState, hits: &[Hit]) {
+    let sel = state.settings.get_untracked().selection;
+    ctx.clear_rect(0.0, 0.0, CSS_W, CSS_H);
+    state.with_ws(|w| {
         ctx.set_global_alpha(0.9);
         ctx.set_stroke_style_str(INK);
         ctx.set_line_width(0.9);
         ctx.begin_path();
-        for &(x, y, _) in by_cat.iter().flatten().filter(|p| p.2) {
-            ctx.move_to(x + 3.6, y);
-            let _ = ctx.arc(x, y, 3.6, 0.0, std::f64::consts::TAU);
+        for h in hits.iter().filter(|h| w.flags.get(h.flat).and_then(|f| f.get(h.agent)).copied().unwrap_or(false)) {
+            ctx.move_to(h.x + 3.6, h.y);
+            let _ = ctx.arc(h.x, h.y, 3.6, 0.0, std::f64::consts::TAU);
         }
         ctx.stroke();
         ctx.set_global_alpha(1.0);
@@ -160,13 +182,6 @@ fn draw(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) -> Vec<Hit> {
         let _ = ctx.arc(h.x, h.y, 7.5, 0.0, std::f64::consts::TAU);
         ctx.stroke();
     }
-    ctx.set_fill_style_str(SPURIOUS);
-    ctx.set_text_align("left");
-    let _ = ctx.fill_text("flag region", x0 + 6.0, y0 + 14.0);
-    ctx.set_fill_style_str(CAUSAL);
-    ctx.set_text_align("right");
-    let _ = ctx.fill_text("protected: ρ ≥ ρ_hi", x1 - 6.0, y0 + 14.0);
-    hits
 }
 
 fn polyline(ctx: &web_sys::CanvasRenderingContext2d, pts: &[(f64, f64)]) {
@@ -206,20 +221,45 @@ fn nearest(hits: &[Hit], x: f64, y: f64) -> Option<Hit> {
 
 #[component]
 pub fn Plane(state: AppState) -> impl IntoView {
-    let canvas = NodeRef::<leptos::html::Canvas>::new();
+    let (regions, points, marks) =
+        (NodeRef::<leptos::html::Canvas>::new(), NodeRef::<leptos::html::Canvas>::new(), NodeRef::<leptos::html::Canvas>::new());
     let hits = StoredValue::new(Vec::<Hit>::new());
+    let drawn_points = RwSignal::new(0_u64);
     let hover = RwSignal::new(String::new());
+    let params = Memo::new(move |_| state.settings.get().params);
+    let env = Memo::new(move |_| state.settings.get().env);
+    let selection = Memo::new(move |_| state.settings.get().selection);
     Effect::new(move |_| {
-        state.revision.track();
-        state.settings.track();
-        if let Some(c) = canvas.get()
+        params.track();
+        state.generation.track();
+        if let Some(c) = regions.get()
             && let Some(ctx) = context(&c)
         {
-            hits.set_value(draw(&ctx, &state));
+            draw_regions(&ctx, &state);
+        }
+    });
+    Effect::new(move |_| {
+        env.track();
+        state.generation.track();
+        if let Some(c) = points.get()
+            && let Some(ctx) = context(&c)
+        {
+            hits.set_value(draw_points(&ctx, &state));
+            drawn_points.update(|n| *n += 1);
+        }
+    });
+    Effect::new(move |_| {
+        state.revision.track();
+        drawn_points.track();
+        selection.track();
+        if let Some(c) = marks.get()
+            && let Some(ctx) = context(&c)
+        {
+            hits.with_value(|h| draw_marks(&ctx, &state, h));
         }
     });
     let at = move |ev: &web_sys::MouseEvent| -> Option<Hit> {
-        let c = canvas.get()?;
+        let c = marks.get()?;
         let r = c.get_bounding_client_rect();
         let (x, y) = (f64::from(ev.client_x()) - r.left(), f64::from(ev.client_y()) - r.top());
         let scale = CSS_W / r.width().max(1.0);
@@ -255,9 +295,9 @@ pub fn Plane(state: AppState) -> impl IntoView {
                         state.settings.get().params.rho_hi(), state.settings.get().params.lambda())}
                 </p>
             </header>
-            <canvas
+            <div
+                class="layers"
                 id="plane-canvas"
-                node_ref=canvas
                 role="img"
                 aria-label="Every agent at its physics prior (x) and normalised influence (y), with the PCR flag region and the physics-protected region"
                 style=format!("width:{CSS_W}px;height:{CSS_H}px")
@@ -267,7 +307,11 @@ pub fn Plane(state: AppState) -> impl IntoView {
                     }
                 }
                 on:mousemove=move |ev| hover.set(at(&ev).map(describe).unwrap_or_default())
-            ></canvas>
+            >
+                <canvas node_ref=regions style=format!("width:{CSS_W}px;height:{CSS_H}px")></canvas>
+                <canvas node_ref=points style=format!("width:{CSS_W}px;height:{CSS_H}px")></canvas>
+                <canvas node_ref=marks style=format!("width:{CSS_W}px;height:{CSS_H}px")></canvas>
+            </div>
             <p class="hover" aria-live="polite">{move || hover.get()}</p>
             <ul class="legend">
                 {Category::ALL

@@ -53,12 +53,20 @@ pub fn SceneList(state: AppState) -> impl IntoView {
                             <th class="n">"missed"</th><th class="n">"false"</th><th class="n">"TCM Δx (m)"</th></tr>
                     </thead>
                     <tbody>
-                        {move || {
-                            let sel = state.settings.get().selection.scene;
-                            rows().0.into_iter().map(|r| {
+                        // Keyed by everything a row shows: after a slider step only
+                        // the rows whose numbers changed are rebuilt.
+                        <For
+                            each=move || {
+                                let sel = state.settings.get().selection.scene;
+                                rows().0.into_iter().map(move |r| (r.flat == sel, r)).collect::<Vec<_>>()
+                            }
+                            key=|(selected, r)| {
+                                (r.flat, *selected, r.flags, r.missed, r.false_flags, r.reaches_agent, r.correction_m.to_bits())
+                            }
+                            children=move |(selected, r)| {
                                 let flat = r.flat;
                                 view! {
-                                    <tr class:selected={sel == flat} data-flat=flat.to_string()>
+                                    <tr class:selected=selected data-flat=flat.to_string()>
                                         <td>{r.seed.to_string()}</td>
                                         <td>
                                             <button type="button" class="link"
@@ -77,8 +85,8 @@ pub fn SceneList(state: AppState) -> impl IntoView {
                                         </td>
                                     </tr>
                                 }
-                            }).collect_view()
-                        }}
+                            }
+                        />
                     </tbody>
                 </table>
             </div>

@@ -41,7 +41,12 @@ fn ms(v: Option<f64>) -> String {
 #[component]
 pub fn Footer(state: AppState) -> impl IntoView {
     let sizes = RwSignal::new(String::new());
+    // Read once the first audit is done (the wasm has loaded by then); the
+    // effect stops tracking once it has the sizes.
     Effect::new(move |_| {
+        if !sizes.get_untracked().is_empty() {
+            return;
+        }
         state.revision.track();
         let s: Vec<String> = web::wasm_bytes().into_iter().map(|(f, b)| format!("{f} {:.2} MB", b / 1e6)).collect();
         if !s.is_empty() {

@@ -67,10 +67,13 @@ fn QualityTable(state: AppState) -> impl IntoView {
 
 #[component]
 pub fn Tables(state: AppState, on_png: Callback<()>) -> impl IntoView {
-    let report = move || match state.bench.get() {
+    // The last report stays on the page (dimmed) while the next one computes,
+    // so the tables are rebuilt once per report, not on every slider step.
+    let last = Memo::new(move |prev: Option<&Option<std::sync::Arc<serde_json::Value>>>| match state.bench.get() {
         BenchState::Done { report, .. } => Some(report),
-        _ => None,
-    };
+        _ => prev.cloned().flatten(),
+    });
+    let report = move || last.get();
     let status = move || match state.bench.get() {
         BenchState::Waiting => String::from("waiting for the first audit"),
         BenchState::Running { command } => format!("computing in the background: {command}"),
