@@ -20,22 +20,12 @@ use cadet_core::physics::PhysicsParams;
 use cadet_core::pipeline::relative_influence;
 use cadet_core::planner::{PlanError, Planner};
 use cadet_core::probe::masked_plan;
-use cadet_core::spurgen::{AgentTruth, Category, Environment, MockPlanner, Role, SpurGenConfig, SpurScene, generate};
+use cadet_core::spurgen::{AgentTruth, Environment, MockPlanner, Role, SpurGenConfig, SpurScene, generate};
 use cadet_core::tcm::{Masking, RemovalOperator, Substitutes};
 
 use crate::settings::{EnvFilter, GenKey};
 
-/// Groups (classes) and environments of SpurGen, as `audit_set` uses them.
-pub const N_GROUPS: usize = Category::ALL.len();
-pub const N_ENVIRONMENTS: usize = Environment::ALL.len();
-/// Prototypes of the backdoor-style TCM dictionary (as the bench).
-pub const PROTOTYPES: usize = 4;
-
-/// The random-k seed the bench uses for a seed (`experiments::random_k_seed`,
-/// private in the core).
-pub fn random_k_seed(seed: u64) -> u64 {
-    seed ^ 0xA11C_E5ED
-}
+pub use cadet_core::experiments::{N_ENVIRONMENTS, N_GROUPS, PROTOTYPES, random_k_seed};
 
 /// One seed's audited scenes.
 #[derive(Debug, Clone)]

@@ -35,8 +35,9 @@ pub const LAMBDA_SWEEP: [f64; 5] = [0.0, 0.5, 1.0, 1.5, 2.0];
 pub const ABLATION_POPULATION: usize = 500;
 /// Size of the prototype dictionary of the backdoor-style TCM.
 pub const PROTOTYPES: usize = 4;
-const N_GROUPS: usize = 5;
-const N_ENVIRONMENTS: usize = 3;
+/// Groups (classes) and environments of SpurGen, as sigma and the invariance test pool them.
+pub const N_GROUPS: usize = Category::ALL.len();
+pub const N_ENVIRONMENTS: usize = Environment::ALL.len();
 
 #[derive(Debug, Error)]
 pub enum BenchError {
@@ -125,7 +126,8 @@ fn flag_counts(set: &AuditedSet, flags: &[Vec<bool>]) -> FlagCounts {
     c
 }
 
-fn random_k_seed(seed: u64) -> u64 {
+/// The random-k control's seed for a bench seed.
+pub fn random_k_seed(seed: u64) -> u64 {
     seed ^ 0xA11C_E5ED
 }
 
