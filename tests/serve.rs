@@ -37,7 +37,8 @@ impl Drop for Server {
 
 fn start(port: u16, static_dir: &std::path::Path) -> Server {
     let child = Command::new(env!("CARGO_BIN_EXE_cadet"))
-        .args(["serve", "--addr", &format!("127.0.0.1:{port}"), "--static-dir", static_dir.to_str().unwrap()])
+        .args(["serve", "--addr", &format!("127.0.0.1:{port}"), "--static-dir", static_dir.to_str().unwrap(), "--data"])
+        .arg(static_dir.join("data"))
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()

@@ -52,9 +52,104 @@ pub struct ServeFlags {
     /// The built workbench (default: static/dist).
     #[arg(long, value_name = "DIR")]
     pub static_dir: Option<PathBuf>,
-    /// Bearer token clients must send when the server binds beyond loopback.
+    /// Bearer token the API requires (`Authorization: Bearer <token>`); needed to bind beyond loopback.
     #[arg(long, env = "CADET_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// Planning heads offered by the API: the *.onnx files here, by file stem.
+    #[arg(long, value_name = "DIR")]
+    pub models: Option<PathBuf>,
+    /// Where runs are kept (SQLite database, uploads, reports) [default: $XDG_DATA_HOME/cadet or ~/.local/share/cadet].
+    #[arg(long, value_name = "DIR")]
+    pub data: Option<PathBuf>,
+    /// ONNX sessions (threads) per run; default: one per core.
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Runs audited at once.
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// Runs that may wait beyond those; more get 503 with Retry-After.
+    #[arg(long, default_value_t = 8)]
+    pub queue: usize,
+    /// Largest upload (one POST /api/audits body), MiB.
+    #[arg(long, default_value_t = 1024)]
+    pub max_upload_mb: u64,
+    /// Largest frame file, MiB.
+    #[arg(long, default_value_t = 64)]
+    pub max_frame_mb: u64,
+    /// Most frame files in one run.
+    #[arg(long, default_value_t = 10_000)]
+    pub max_frames: usize,
+    /// Most agents (N) in one frame.
+    #[arg(long, default_value_t = 1024)]
+    pub max_agents: usize,
+    /// Time limit of an ordinary API request, seconds (event streams have none).
+    #[arg(long, default_value_t = 30)]
+    pub request_timeout_s: u64,
+    /// Time limit of an upload (POST /api/audits, body included), seconds.
+    #[arg(long, default_value_t = 600)]
+    pub upload_timeout_s: u64,
+    /// On ctrl-c/SIGTERM, seconds running audits may take to finish before
+    /// they are stopped at the next frame and marked interrupted (resumable).
+    #[arg(long, default_value_t = 20)]
+    pub shutdown_grace_s: u64,
+    /// Allow cross-origin requests from this origin (repeatable; default: CORS off).
+    #[arg(long = "cors-origin", value_name = "ORIGIN")]
+    pub cors_origins: Vec<String>,
+    /// ONNX Runtime intra-op threads per session.
+    #[arg(long, default_value_t = 1)]
+    pub intra_threads: usize,
+    /// Path of libonnxruntime.so (default: $ORT_DYLIB_PATH, then .cache/onnxruntime/).
+    #[arg(long, value_name = "PATH")]
+    pub ort_lib: Option<PathBuf>,
+}
+
+impl ServeFlags {
+    pub fn settings(&self) -> anyhow::Result<crate::serve::ServeSettings> {
+        const MIB: u64 = 1 << 20;
+        if self.max_upload_mb == 0 || self.max_frame_mb == 0 || self.max_frames == 0 || self.max_agents == 0 {
+            bail!("--max-upload-mb, --max-frame-mb, --max-frames and --max-agents must be at least 1");
+        }
+        if self.request_timeout_s == 0 || self.upload_timeout_s == 0 || self.intra_threads == 0 || self.workers == Some(0) {
+            bail!("--request-timeout-s, --upload-timeout-s, --intra-threads and --workers must be at least 1");
+        }
+        let cors_origins = self
+            .cors_origins
+            .iter()
+            .map(|o| {
+                let ok = (o.starts_with("http://") || o.starts_with("https://")) && !o.ends_with('/');
+                if !ok {
+                    bail!("--cors-origin {o:?} must be an origin like https://example.org (scheme and host, no path)");
+                }
+                axum::http::HeaderValue::from_str(o).map_err(|_| anyhow::anyhow!("--cors-origin {o:?} is not a valid header value"))
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        crate::serve::ServeSettings {
+            addr: self.addr,
+            static_dir: self.static_dir.clone().unwrap_or_else(crate::serve::default_static_dir),
+            token: self.token.clone().filter(|t| !t.is_empty()),
+            models: self.models.clone(),
+            data: self.data.clone().unwrap_or_else(crate::serve::default_data_dir),
+            engine: crate::engine::EngineSettings {
+                ort_library: self.ort_lib.clone(),
+                intra_threads: self.intra_threads,
+                device: crate::engine::Device::Cpu,
+            },
+            workers: self.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)),
+            jobs: self.jobs,
+            queue: self.queue,
+            limits: crate::serve::Limits {
+                max_upload_bytes: usize::try_from(self.max_upload_mb.saturating_mul(MIB)).unwrap_or(usize::MAX),
+                max_frame_bytes: self.max_frame_mb.saturating_mul(MIB),
+                max_frames: self.max_frames,
+                max_agents: self.max_agents,
+                request_timeout: std::time::Duration::from_secs(self.request_timeout_s),
+                upload_timeout: std::time::Duration::from_secs(self.upload_timeout_s),
+            },
+            cors_origins,
+            shutdown_grace: std::time::Duration::from_secs(self.shutdown_grace_s),
+        }
+        .check()
+    }
 }
 
 /// The PCR parameters, shared by every command that flags.

@@ -5,6 +5,7 @@
 pub mod audit_cmd;
 pub mod audit_figures;
 pub mod audit_report;
+pub mod auditor;
 pub mod bench;
 pub mod cli;
 pub mod engine;

@@ -25,7 +25,7 @@ fn main() -> ExitCode {
             }
         },
         cli::Command::Frames(command) => frames(&command),
-        cli::Command::Serve(flags) => match serve::ServeSettings::new(flags.addr, flags.static_dir.clone(), flags.token.clone()) {
+        cli::Command::Serve(flags) => match flags.settings() {
             Ok(settings) => exit_with(serve::run(&settings)),
             Err(err) => {
                 eprintln!("cadet serve: {err:#}");

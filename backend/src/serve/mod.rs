@@ -1,0 +1,211 @@
+//! `cadet serve`: the workbench (the Leptos app built into `static/dist`)
+//! at `/`, and the audit API under `/api` (DESIGN.md section 2): planning
+//! heads from `--models DIR`, runs uploaded as frame files, audited in a
+//! bounded queue, every result kept in `--data DIR` and streamed as
+//! Server-Sent Events or NDJSON.
+//!
+//! | module | role |
+//! |---|---|
+//! | `api` | routes, handlers, auth and timeouts |
+//! | `error` | the one JSON error shape |
+//! | `models` | the models directory, contract-checked heads, session reuse |
+//! | `runs` | queue, executors, the events a run commits |
+//! | `store` | SQLite database and files under the data directory |
+
+pub mod api;
+pub mod error;
+pub mod models;
+pub mod runs;
+pub mod store;
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use axum::Router;
+use axum::http::{HeaderName, HeaderValue, Method, header};
+use tower_http::cors::CorsLayer;
+use tower_http::services::ServeDir;
+
+pub use api::Limits;
+pub use error::ApiError;
+
+use crate::engine::EngineSettings;
+
+/// Validated `cadet serve` settings.
+#[derive(Debug, Clone)]
+pub struct ServeSettings {
+    pub addr: SocketAddr,
+    pub static_dir: PathBuf,
+    pub token: Option<String>,
+    pub models: Option<PathBuf>,
+    pub data: PathBuf,
+    pub engine: EngineSettings,
+    /// ONNX sessions per run.
+    pub workers: usize,
+    /// Runs at once.
+    pub jobs: usize,
+    /// Runs waiting beyond those.
+    pub queue: usize,
+    pub limits: Limits,
+    /// Origins allowed cross-origin requests (none: CORS off).
+    pub cors_origins: Vec<HeaderValue>,
+    /// On ctrl-c/SIGTERM, how long running audits may take to finish before
+    /// they are stopped and marked interrupted.
+    pub shutdown_grace: Duration,
+}
+
+impl ServeSettings {
+    /// Binding anything but loopback exposes the server: require a token.
+    pub fn check(self) -> anyhow::Result<Self> {
+        if !self.addr.ip().is_loopback() && self.token.as_deref().is_none_or(str::is_empty) {
+            bail!(
+                "binding {} exposes the server beyond this machine: pass --token <secret> (clients send `Authorization: Bearer <secret>`), or bind 127.0.0.1",
+                self.addr
+            );
+        }
+        if let Some(dir) = &self.models
+            && !dir.is_dir()
+        {
+            bail!("--models {} is not a directory", dir.display());
+        }
+        if self.workers == 0 || self.jobs == 0 {
+            bail!("--workers and --jobs must be at least 1");
+        }
+        Ok(self)
+    }
+}
+
+/// `$XDG_DATA_HOME/cadet`, else `~/.local/share/cadet`, else `./cadet-data`.
+pub fn default_data_dir() -> PathBuf {
+    std::env::var_os("XDG_DATA_HOME")
+        .filter(|v| !v.is_empty())
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").filter(|v| !v.is_empty()).map(|h| PathBuf::from(h).join(".local/share")))
+        .map_or_else(|| PathBuf::from("cadet-data"), |d| d.join("cadet"))
+}
+
+/// `static/dist` in the working directory, else next to the repository the
+/// binary was built in.
+pub fn default_static_dir() -> PathBuf {
+    let local = PathBuf::from("static/dist");
+    if local.is_dir() {
+        return local;
+    }
+    std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.ancestors().skip(1).take(4).map(|d| d.join("static/dist")).find(|d| d.is_dir()))
+        .unwrap_or(local)
+}
+
+async fn not_built() -> ApiError {
+    ApiError::not_found("no such page; if this is the workbench, it is not built yet: run `scripts/setup-web.sh` then `trunk build`")
+}
+
+/// The router, separate from binding so tests can drive it in-process:
+/// the API (when given) and the static workbench for everything else.
+pub fn app(static_dir: &Path, api: Option<Arc<api::ApiState>>, cors_origins: &[HeaderValue]) -> Router {
+    let files = ServeDir::new(static_dir)
+        .append_index_html_on_directories(true)
+        .fallback(axum::handler::HandlerWithoutStateExt::into_service(not_built));
+    let router = match api {
+        Some(state) => api::routes(state),
+        None => Router::new().route("/healthz", axum::routing::get(|| async { "ok" })),
+    };
+    let router = router.fallback_service(files);
+    if cors_origins.is_empty() {
+        return router;
+    }
+    router.layer(
+        CorsLayer::new().allow_origin(cors_origins.to_vec()).allow_methods([Method::GET, Method::POST, Method::DELETE]).allow_headers([
+            header::AUTHORIZATION,
+            header::CONTENT_TYPE,
+            header::ACCEPT,
+            HeaderName::from_static("last-event-id"),
+        ]),
+    )
+}
+
+/// Opens the store (marking runs a previous process left unfinished as
+/// interrupted) and builds the API state.
+pub fn open_api(settings: &ServeSettings, shutdown: tokio::sync::watch::Receiver<bool>) -> anyhow::Result<Arc<api::ApiState>> {
+    let store =
+        Arc::new(store::Store::open(&settings.data).with_context(|| format!("opening the data directory {}", settings.data.display()))?);
+    let interrupted = store.recover(runs::now_ms()).context("recovering runs")?;
+    if !interrupted.is_empty() {
+        eprintln!(
+            "cadet serve: {} run(s) were unfinished when the server last stopped and are marked interrupted (POST /api/audits/ID/resume): {}",
+            interrupted.len(),
+            interrupted.join(", ")
+        );
+    }
+    let catalog = Arc::new(models::Catalog::new(settings.models.clone(), settings.engine.clone()));
+    let runner = runs::Runner::new(Arc::clone(&store), settings.engine.clone(), settings.workers, settings.jobs, settings.queue);
+    Ok(Arc::new(api::ApiState { store, catalog, runner, limits: settings.limits, token: settings.token.clone(), shutdown }))
+}
+
+/// Serves until ctrl-c or SIGTERM; then refuses new runs, lets running ones
+/// finish for the grace period (or stops and marks them interrupted), ends
+/// the open streams and drains connections.
+pub fn run(settings: &ServeSettings) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the async runtime")?;
+    runtime.block_on(async {
+        let (stop_streams, shutdown) = tokio::sync::watch::channel(false);
+        let state = open_api(settings, shutdown)?;
+        let listener = tokio::net::TcpListener::bind(settings.addr).await.with_context(|| format!("binding {}", settings.addr))?;
+        let addr = listener.local_addr()?;
+        if !settings.static_dir.join("index.html").is_file() {
+            eprintln!("cadet serve: warning: {} has no index.html (build the workbench with `trunk build`)", settings.static_dir.display());
+        }
+        match &settings.models {
+            Some(dir) => {
+                let catalog = Arc::clone(&state.catalog);
+                let offered = tokio::task::spawn_blocking(move || catalog.scan()).await.unwrap_or_default();
+                let names: Vec<&str> = offered.iter().map(|m| m.name.as_str()).collect();
+                eprintln!(
+                    "cadet serve: models from {}: {}",
+                    dir.display(),
+                    if names.is_empty() { "none".to_string() } else { names.join(", ") }
+                );
+            }
+            None => eprintln!("cadet serve: no --models DIR: the audit API offers no planning heads"),
+        }
+        eprintln!("cadet serve: data in {}", settings.data.display());
+        eprintln!("cadet serve: workbench at http://{addr}/ (ctrl-c to stop)");
+        let runner = Arc::clone(&state.runner);
+        let grace = settings.shutdown_grace;
+        let stop = async move {
+            shutdown_signal().await;
+            runner.shutdown(grace).await;
+            let _ = stop_streams.send(true);
+        };
+        let router = app(&settings.static_dir, Some(state), &settings.cors_origins);
+        axum::serve(listener, router).with_graceful_shutdown(stop).await.context("serving")
+    })?;
+    runtime.shutdown_timeout(Duration::from_secs(10));
+    Ok(())
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => {},
+        () = terminate => {},
+    }
+    eprintln!("cadet serve: shutting down");
+}

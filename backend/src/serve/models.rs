@@ -1,0 +1,192 @@
+//! The planning heads a server offers: the `*.onnx` files of `--models DIR`,
+//! each checked against the head contract when first seen (and again when
+//! the file changes). Clients choose a head by name only; a name is looked
+//! up in this list, never joined onto a path, so no request can reach a
+//! file outside the directory.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::SystemTime;
+
+use serde::Serialize;
+
+use crate::engine::{EngineSettings, OnnxPlanner, Port};
+
+/// What `GET /api/models` lists of a head.
+#[derive(Debug, Clone, Serialize)]
+pub struct ModelInfo {
+    pub name: String,
+    pub inputs: Vec<Port>,
+    pub outputs: Vec<Port>,
+    /// `plan` or `modes`.
+    pub plan_format: crate::engine::PlanFormat,
+    pub plan_is_delta: bool,
+    /// N, when the head fixes the agent count (else any N).
+    pub agents: Option<usize>,
+    /// D, the width of an agent query.
+    pub query_dim: usize,
+    pub bytes: u64,
+}
+
+/// A head that loaded and fits the contract, with its idle sessions.
+#[derive(Debug)]
+pub struct Model {
+    pub info: ModelInfo,
+    pub path: PathBuf,
+    /// The session that checks uploads against the contract.
+    pub checker: OnnxPlanner,
+    idle: Mutex<Vec<OnnxPlanner>>,
+    stamp: Stamp,
+}
+
+/// A model file's modification time and size: a change means reload.
+type Stamp = (SystemTime, u64);
+
+impl Model {
+    /// `count` sessions for a run: idle ones first, new ones for the rest.
+    pub fn checkout(&self, count: usize, engine: &EngineSettings) -> anyhow::Result<Vec<OnnxPlanner>> {
+        let mut out: Vec<OnnxPlanner> = {
+            let mut idle = self.idle.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            let keep = idle.len().saturating_sub(count);
+            idle.split_off(keep)
+        };
+        while out.len() < count.max(1) {
+            out.push(OnnxPlanner::load(&self.path, engine)?);
+        }
+        Ok(out)
+    }
+
+    /// Sessions back after a run, for the next one.
+    pub fn checkin(&self, planners: Vec<OnnxPlanner>) {
+        self.idle.lock().unwrap_or_else(std::sync::PoisonError::into_inner).extend(planners);
+    }
+}
+
+/// Why a name gives no model.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Lookup {
+    /// Not a name a model file can have (path separators, `..`, odd characters).
+    Invalid,
+    /// A fine name that is not in the directory; with the names that are.
+    Unknown(Vec<String>),
+    /// The file exists but does not load or fit the contract.
+    Rejected(String),
+}
+
+/// Whether a client-supplied name could be a model name at all: letters,
+/// digits, `.`, `_`, `-`, not starting with a dot, at most 128 bytes.
+pub fn valid_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= 128
+        && !name.starts_with('.')
+        && name.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
+}
+
+/// The models directory, scanned on demand.
+#[derive(Debug)]
+pub struct Catalog {
+    dir: Option<PathBuf>,
+    engine: EngineSettings,
+    loaded: Mutex<BTreeMap<String, Arc<Model>>>,
+    /// Heads that failed to load, with why, until their file changes.
+    rejected: Mutex<BTreeMap<String, (Stamp, String)>>,
+}
+
+impl Catalog {
+    pub fn new(dir: Option<PathBuf>, engine: EngineSettings) -> Self {
+        Self { dir, engine, loaded: Mutex::default(), rejected: Mutex::default() }
+    }
+
+    pub fn dir(&self) -> Option<&Path> {
+        self.dir.as_deref()
+    }
+
+    pub fn engine(&self) -> &EngineSettings {
+        &self.engine
+    }
+
+    /// Rescans the directory (loading new or changed heads; this blocks) and
+    /// returns the heads that fit, by name.
+    pub fn scan(&self) -> Vec<ModelInfo> {
+        let Some(dir) = &self.dir else { return Vec::new() };
+        let mut found: BTreeMap<String, (PathBuf, (SystemTime, u64))> = BTreeMap::new();
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for entry in entries.flatten() {
+                let path = entry.path();
+                if path.extension().is_none_or(|e| e != "onnx") {
+                    continue;
+                }
+                let Some(name) = path.file_stem().and_then(|s| s.to_str()).filter(|n| valid_name(n)).map(str::to_string) else {
+                    continue;
+                };
+                if let Some(meta) = entry.metadata().ok().filter(std::fs::Metadata::is_file) {
+                    found.insert(name, (path, (meta.modified().unwrap_or(SystemTime::UNIX_EPOCH), meta.len())));
+                }
+            }
+        }
+        let mut loaded = self.loaded.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut rejected = self.rejected.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        loaded.retain(|name, m| found.get(name).is_some_and(|(_, stamp)| *stamp == m.stamp));
+        rejected.retain(|name, (stamp, _)| found.get(name).is_some_and(|(_, s)| s == stamp));
+        for (name, (path, stamp)) in found {
+            if loaded.contains_key(&name) || rejected.contains_key(&name) {
+                continue;
+            }
+            match OnnxPlanner::load(&path, &self.engine) {
+                Ok(checker) => {
+                    let info = ModelInfo {
+                        name: name.clone(),
+                        inputs: checker.contract.inputs.clone(),
+                        outputs: checker.contract.outputs.clone(),
+                        plan_format: checker.contract.plan_format,
+                        plan_is_delta: checker.contract.plan_is_delta,
+                        agents: checker.contract.fixed_agents,
+                        query_dim: cadet_core::planner::Planner::query_dim(&checker),
+                        bytes: stamp.1,
+                    };
+                    loaded.insert(name, Arc::new(Model { info, path, checker, idle: Mutex::default(), stamp }));
+                }
+                Err(e) => {
+                    eprintln!("cadet serve: model `{name}` ({}) is not offered: {e:#}", path.display());
+                    rejected.insert(name, (stamp, format!("{e:#}")));
+                }
+            }
+        }
+        loaded.values().map(|m| m.info.clone()).collect()
+    }
+
+    /// The model called `name`, rescanning when it is not known yet.
+    pub fn get(&self, name: &str) -> Result<Arc<Model>, Lookup> {
+        if !valid_name(name) {
+            return Err(Lookup::Invalid);
+        }
+        let cached = self.loaded.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get(name).cloned();
+        if let Some(m) = cached {
+            return Ok(m);
+        }
+        let names: Vec<String> = self.scan().into_iter().map(|m| m.name).collect();
+        if let Some(m) = self.loaded.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get(name).cloned() {
+            return Ok(m);
+        }
+        if let Some((_, why)) = self.rejected.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get(name) {
+            return Err(Lookup::Rejected(why.clone()));
+        }
+        Err(Lookup::Unknown(names))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::valid_name;
+
+    #[test]
+    fn names_that_could_reach_outside_the_directory_are_invalid() {
+        for bad in ["", "..", "../etc/passwd", "a/b", "a\\b", ".hidden", "x\0y", "héad", "a b", &"x".repeat(129)] {
+            assert!(!valid_name(bad), "{bad:?} should be invalid");
+        }
+        for good in ["planted_head", "sparsedrive-v2.1", "A0"] {
+            assert!(valid_name(good), "{good:?} should be valid");
+        }
+    }
+}

@@ -1,0 +1,301 @@
+//! The server's audit runs: a bounded queue in front of a fixed number of
+//! concurrent runs, each audited by [`crate::auditor`] on blocking threads,
+//! every event committed to the [`Store`] before it is announced.
+//!
+//! Capacity is counted in slots: a slot is taken before an upload is read
+//! (so a full server refuses before receiving megabytes) and given back when
+//! the run ends. `jobs` runs execute at once; the rest wait in the queue.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use cadet_core::record::FrameRecord;
+use serde_json::json;
+use tokio::sync::{Semaphore, watch};
+
+use super::models::Model;
+use super::store::{Finish, Status, Store};
+use crate::auditor::{AuditJob, Cancelled, FrameSource, Observer, Phase, audit_frames};
+use crate::engine::EngineSettings;
+
+#[allow(clippy::disallowed_methods)] // the server stamps runs with wall time; the core never reads a clock
+pub fn now_ms() -> i64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as i64)
+}
+
+/// A run in flight: its newest event number, and its stop flag.
+#[derive(Debug)]
+pub struct Live {
+    pub events: watch::Sender<u64>,
+    pub cancel: AtomicBool,
+}
+
+/// Everything a run needs, ready to execute.
+#[derive(Debug)]
+pub struct RunSpec {
+    pub id: String,
+    pub model: Arc<Model>,
+    pub sources: Vec<FrameSource>,
+    pub job: AuditJob,
+}
+
+/// A reserved place in the queue; given back when dropped.
+#[derive(Debug)]
+pub struct Slot {
+    runner: Arc<Runner>,
+}
+
+impl Drop for Slot {
+    fn drop(&mut self) {
+        self.runner.pending.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+/// Queue and executors.
+#[derive(Debug)]
+pub struct Runner {
+    store: Arc<Store>,
+    engine: EngineSettings,
+    /// ONNX sessions (threads) per run.
+    workers: usize,
+    /// Runs at once + runs waiting.
+    capacity: usize,
+    pending: AtomicUsize,
+    jobs: Arc<Semaphore>,
+    live: Mutex<HashMap<String, Arc<Live>>>,
+    stopping: AtomicBool,
+}
+
+impl Runner {
+    pub fn new(store: Arc<Store>, engine: EngineSettings, workers: usize, jobs: usize, queue: usize) -> Arc<Self> {
+        Arc::new(Self {
+            store,
+            engine,
+            workers: workers.max(1),
+            capacity: jobs.max(1) + queue,
+            pending: AtomicUsize::new(0),
+            jobs: Arc::new(Semaphore::new(jobs.max(1))),
+            live: Mutex::default(),
+            stopping: AtomicBool::new(false),
+        })
+    }
+
+    fn live_map(&self) -> std::sync::MutexGuard<'_, HashMap<String, Arc<Live>>> {
+        self.live.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// A place in the queue, or None when the queue is full or the server is stopping.
+    pub fn try_reserve(self: &Arc<Self>) -> Option<Slot> {
+        if self.stopping.load(Ordering::Acquire) {
+            return None;
+        }
+        let taken = self.pending.fetch_add(1, Ordering::AcqRel);
+        let slot = Slot { runner: Arc::clone(self) };
+        (taken < self.capacity).then_some(slot)
+    }
+
+    pub fn stopping(&self) -> bool {
+        self.stopping.load(Ordering::Acquire)
+    }
+
+    /// The in-flight state of run `id`, if it is queued or running here.
+    pub fn live(&self, id: &str) -> Option<Arc<Live>> {
+        self.live_map().get(id).cloned()
+    }
+
+    /// Queues a stored run.
+    pub fn start(self: &Arc<Self>, slot: Slot, spec: RunSpec) {
+        let live = Arc::new(Live { events: watch::channel(0).0, cancel: AtomicBool::new(false) });
+        self.live_map().insert(spec.id.clone(), Arc::clone(&live));
+        let runner = Arc::clone(self);
+        tokio::spawn(async move {
+            let permit = Arc::clone(&runner.jobs).acquire_owned().await;
+            let id = spec.id.clone();
+            if permit.is_err() || runner.stopping() || live.cancel.load(Ordering::Acquire) {
+                runner.interrupt(&id);
+            } else {
+                let (r, l) = (Arc::clone(&runner), Arc::clone(&live));
+                if tokio::task::spawn_blocking(move || r.execute(&spec, &l)).await.is_err() {
+                    eprintln!("cadet serve: run {id}: the audit thread panicked");
+                    runner.interrupt(&id);
+                }
+            }
+            runner.live_map().remove(&id);
+            // Wake streams waiting on this run so they see its final status.
+            live.events.send_modify(|_| {});
+            drop(permit);
+            drop(slot);
+        });
+    }
+
+    fn interrupt(&self, id: &str) {
+        if let Err(e) = self.store.set_status(id, Status::Interrupted, now_ms()) {
+            eprintln!("cadet serve: run {id}: cannot mark it interrupted: {e}");
+        }
+    }
+
+    /// Audits one run on this (blocking) thread.
+    fn execute(&self, spec: &RunSpec, live: &Live) {
+        let id = spec.id.as_str();
+        let store = &self.store;
+        match store.set_status(id, Status::Running, now_ms()) {
+            Ok(true) => {}
+            Ok(false) => return, // deleted while queued
+            Err(e) => {
+                eprintln!("cadet serve: run {id}: {e}");
+                return;
+            }
+        }
+        let mut observer = StoreObserver { store, id, live, seq: 0, gone: false };
+        let count = self.workers.min(spec.sources.len()).max(1);
+        let planners = match spec.model.checkout(count, &self.engine) {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("cadet serve: run {id}: loading the model: {e:#}");
+                observer.fail("model_unavailable", "the model could not be loaded for this run; see the server log");
+                return;
+            }
+        };
+        let result = audit_frames(&spec.sources, &planners, &spec.job, &live.cancel, &mut observer);
+        spec.model.checkin(planners);
+        match result {
+            Ok(audited) => {
+                let dir = store.report_dir(id);
+                let report = std::fs::create_dir_all(&dir).map_err(anyhow::Error::from).and_then(|()| {
+                    let names: Vec<std::path::PathBuf> = spec.sources.iter().map(|s| s.name.clone()).collect();
+                    let rejected: Vec<_> = audited.rejected.iter().map(|(i, e)| (names[*i].clone(), e.clone())).collect();
+                    crate::audit_cmd::write_atomic(
+                        &dir.join("summary.md"),
+                        &crate::audit_report::markdown(&audited.summary, &spec.job.params, &rejected),
+                    )?;
+                    crate::audit_figures::write_audit_figures(
+                        &dir,
+                        &audited.picks.affected(),
+                        &audited.picks.disagreeing(),
+                        &audited.summary,
+                        &spec.job.params,
+                    )
+                });
+                if let Err(e) = report {
+                    // The stream and the summary are the result; the figures are a view of it.
+                    eprintln!("cadet serve: run {id}: writing the report files: {e:#}");
+                }
+                let summary = match serde_json::to_string(&audited.summary) {
+                    Ok(s) => s,
+                    Err(e) => {
+                        eprintln!("cadet serve: run {id}: {e}");
+                        observer.fail("internal", "internal error while finishing the run; see the server log");
+                        return;
+                    }
+                };
+                observer.seq += 1;
+                if let Err(e) = store.finish(id, observer.seq, &Finish::Done { summary: &summary }, now_ms()) {
+                    eprintln!("cadet serve: run {id}: storing the summary: {e}");
+                }
+                observer.announce();
+            }
+            Err(_) if observer.gone => {} // deleted mid-run: nothing to keep
+            Err(e) if e.is::<Cancelled>() => self.interrupt(id),
+            Err(e) => observer.fail("audit_failed", &format!("{e:#}")),
+        }
+    }
+
+    /// Marks the run to stop at its next frame (delete, shutdown).
+    pub fn cancel(&self, id: &str) {
+        if let Some(l) = self.live(id) {
+            l.cancel.store(true, Ordering::Release);
+        }
+    }
+
+    /// Shutdown: no new runs; running ones get `grace` to finish, then stop
+    /// at their next frame and are marked interrupted (their events so far
+    /// are kept, and `POST /api/audits/{id}/resume` continues them).
+    pub async fn shutdown(&self, grace: Duration) {
+        self.stopping.store(true, Ordering::Release);
+        self.jobs.close();
+        let busy = |r: &Runner| !r.live_map().is_empty();
+        let deadline = tokio::time::Instant::now() + grace;
+        if busy(self) {
+            eprintln!("cadet serve: waiting up to {} s for running audits", grace.as_secs());
+        }
+        while busy(self) && tokio::time::Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        let left: Vec<Arc<Live>> = self.live_map().values().cloned().collect();
+        for l in &left {
+            l.cancel.store(true, Ordering::Release);
+        }
+        // A frame in flight finishes first; a frame is well under a second here.
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+        while busy(self) && tokio::time::Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        if !left.is_empty() {
+            eprintln!("cadet serve: {} audit(s) interrupted; resume them after the restart", left.len());
+        }
+    }
+}
+
+/// Commits each event, then announces it to the run's streams.
+struct StoreObserver<'a> {
+    store: &'a Store,
+    id: &'a str,
+    live: &'a Live,
+    seq: u64,
+    /// The run was deleted while it ran.
+    gone: bool,
+}
+
+/// The run was deleted while it ran: stop auditing.
+#[derive(Debug, thiserror::Error)]
+#[error("the run was deleted")]
+struct Gone;
+
+impl StoreObserver<'_> {
+    fn emit(&mut self, kind: &str, data: &str) -> anyhow::Result<()> {
+        self.seq += 1;
+        match self.store.append_event(self.id, self.seq, kind, data) {
+            Ok(true) => {
+                self.announce();
+                Ok(())
+            }
+            Ok(false) => {
+                self.gone = true;
+                self.live.cancel.store(true, Ordering::Release);
+                Err(Gone.into())
+            }
+            Err(e) => Err(anyhow::anyhow!("storing an event: {e}")),
+        }
+    }
+
+    fn announce(&self) {
+        self.live.events.send_replace(self.seq);
+    }
+
+    fn fail(&mut self, code: &str, message: &str) {
+        self.seq += 1;
+        let event = json!({ "code": code, "message": message, "fatal": true }).to_string();
+        if let Err(e) = self.store.finish(self.id, self.seq, &Finish::Failed { event: &event, message }, now_ms()) {
+            eprintln!("cadet serve: run {}: storing its failure: {e}", self.id);
+        }
+        self.announce();
+    }
+}
+
+impl Observer for StoreObserver<'_> {
+    fn progress(&mut self, phase: Phase, done: usize, total: usize) {
+        let data = json!({ "phase": phase.name(), "done": done, "total": total }).to_string();
+        if self.emit("progress", &data).is_err() && !self.gone {
+            eprintln!("cadet serve: run {}: a progress event could not be stored", self.id);
+        }
+    }
+    fn record(&mut self, _index: usize, record: &FrameRecord) -> anyhow::Result<()> {
+        self.emit("frame", &serde_json::to_string(record)?)
+    }
+    fn rejected(&mut self, index: usize, reason: &str) {
+        let data = json!({ "code": "frame_failed", "frame": index, "message": reason, "fatal": false }).to_string();
+        let _ = self.emit("error", &data);
+    }
+}

@@ -1,0 +1,459 @@
+//! Where runs are kept: one SQLite database (`cadet.sqlite3`) plus the
+//! uploaded frame files and each run's figures under the data directory.
+//!
+//! Every streamed event is committed as it happens, so a client that comes
+//! late, or a server that restarts, reads the same stream. SQLite's
+//! transactions (WAL journal) make each write all-or-nothing: a kill -9
+//! loses at most the event being written, never a half of one.
+//!
+//! Layout of `--data DIR`:
+//! - `cadet.sqlite3` — runs, their frame files and their events;
+//! - `uploads/<run id>/<index>.safetensors` — frames under generated names;
+//! - `runs/<run id>/` — summary.md and the SVG figures of a finished run.
+
+// SQLite stores integers as i64; indices, sizes and event numbers here stay far below 2^63.
+#![allow(clippy::cast_possible_wrap)]
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use rusqlite::{Connection, OptionalExtension, params};
+use serde::Serialize;
+use serde_json::Value;
+
+/// A failure of the store; the server logs it and answers 500.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("database: {0}")]
+    Sql(#[from] rusqlite::Error),
+    #[error("{what}: {source}")]
+    Io { what: String, source: std::io::Error },
+    #[error("stored JSON is unreadable: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+type Result<T> = std::result::Result<T, StoreError>;
+
+/// Where a run is in its life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Status {
+    Queued,
+    Running,
+    Done,
+    Failed,
+    /// The server stopped while the run was queued or running; resumable.
+    Interrupted,
+}
+
+impl Status {
+    pub fn name(self) -> &'static str {
+        match self {
+            Status::Queued => "queued",
+            Status::Running => "running",
+            Status::Done => "done",
+            Status::Failed => "failed",
+            Status::Interrupted => "interrupted",
+        }
+    }
+    fn parse(text: &str) -> Self {
+        match text {
+            "queued" => Status::Queued,
+            "running" => Status::Running,
+            "done" => Status::Done,
+            "failed" => Status::Failed,
+            _ => Status::Interrupted,
+        }
+    }
+    /// No more events will come (until a resume).
+    pub fn is_final(self) -> bool {
+        matches!(self, Status::Done | Status::Failed | Status::Interrupted)
+    }
+}
+
+/// An uploaded frame file of a run.
+#[derive(Debug, Clone, Serialize)]
+pub struct StoredFrame {
+    pub index: usize,
+    /// The client's file name (for display and the frame id); never a path.
+    pub name: String,
+    pub bytes: u64,
+}
+
+/// A run as `GET /api/audits/{id}` shows it.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunInfo {
+    pub id: String,
+    pub status: Status,
+    pub model: String,
+    pub params: Value,
+    /// Number of frame files.
+    pub frames: usize,
+    pub created_ms: i64,
+    pub updated_ms: i64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub summary: Option<Value>,
+    /// Events stored so far.
+    pub events: u64,
+}
+
+/// One stored event of a run's stream.
+#[derive(Debug, Clone)]
+pub struct StoredEvent {
+    /// 1, 2, 3, ... within the run: the SSE `id:`.
+    pub seq: u64,
+    pub kind: String,
+    /// JSON text.
+    pub data: String,
+}
+
+/// A new run and its frames, committed together.
+#[derive(Debug)]
+pub struct NewRun<'a> {
+    pub id: &'a str,
+    pub model: &'a str,
+    pub params: &'a Value,
+    pub frames: &'a [StoredFrame],
+    pub created_ms: i64,
+}
+
+const SCHEMA_VERSION: i64 = 1;
+
+/// The database and the data directory.
+#[derive(Debug)]
+pub struct Store {
+    dir: PathBuf,
+    conn: Mutex<Connection>,
+}
+
+fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> StoreError {
+    let what = what.into();
+    move |source| StoreError::Io { what, source }
+}
+
+impl Store {
+    /// Opens (creating when new) the store in `dir`.
+    pub fn open(dir: &Path) -> Result<Self> {
+        for sub in ["", "uploads", "runs"] {
+            let d = dir.join(sub);
+            std::fs::create_dir_all(&d).map_err(io(format!("creating {}", d.display())))?;
+        }
+        let conn = Connection::open(dir.join("cadet.sqlite3"))?;
+        // WAL: readers never block the writer; NORMAL sync is durable across
+        // a process kill (the OS has every committed page), which is the
+        // failure the server must survive.
+        conn.pragma_update(None, "journal_mode", "WAL")?;
+        conn.pragma_update(None, "synchronous", "NORMAL")?;
+        conn.pragma_update(None, "foreign_keys", "ON")?;
+        conn.busy_timeout(std::time::Duration::from_secs(5))?;
+        let version: i64 = conn.pragma_query_value(None, "user_version", |r| r.get(0))?;
+        if version == 0 {
+            conn.execute_batch(
+                "BEGIN;
+                 CREATE TABLE runs (
+                   seq        INTEGER PRIMARY KEY AUTOINCREMENT,
+                   id         TEXT NOT NULL UNIQUE,
+                   model      TEXT NOT NULL,
+                   params     TEXT NOT NULL,
+                   status     TEXT NOT NULL,
+                   error      TEXT,
+                   summary    TEXT,
+                   created_ms INTEGER NOT NULL,
+                   updated_ms INTEGER NOT NULL
+                 );
+                 CREATE TABLE frames (
+                   run_id TEXT NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+                   idx    INTEGER NOT NULL,
+                   name   TEXT NOT NULL,
+                   bytes  INTEGER NOT NULL,
+                   PRIMARY KEY (run_id, idx)
+                 );
+                 CREATE TABLE events (
+                   run_id TEXT NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+                   seq    INTEGER NOT NULL,
+                   kind   TEXT NOT NULL,
+                   data   TEXT NOT NULL,
+                   PRIMARY KEY (run_id, seq)
+                 );
+                 PRAGMA user_version = 1;
+                 COMMIT;",
+            )?;
+        } else if version != SCHEMA_VERSION {
+            return Err(StoreError::Io {
+                what: format!("{} has schema version {version}; this cadet knows {SCHEMA_VERSION}", dir.join("cadet.sqlite3").display()),
+                source: std::io::Error::other("unknown schema"),
+            });
+        }
+        Ok(Self { dir: dir.to_path_buf(), conn: Mutex::new(conn) })
+    }
+
+    fn conn(&self) -> std::sync::MutexGuard<'_, Connection> {
+        // A panic while holding the lock cannot leave SQLite half-written
+        // (its transactions roll back), so a poisoned lock is still usable.
+        self.conn.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Where a run's uploaded frames live.
+    pub fn upload_dir(&self, id: &str) -> PathBuf {
+        self.dir.join("uploads").join(id)
+    }
+
+    /// The stored file of frame `index` of run `id`.
+    pub fn frame_path(&self, id: &str, index: usize) -> PathBuf {
+        self.upload_dir(id).join(format!("{index:06}.safetensors"))
+    }
+
+    /// Where a run's report files (summary.md, figures) live.
+    pub fn report_dir(&self, id: &str) -> PathBuf {
+        self.dir.join("runs").join(id)
+    }
+
+    /// After a restart: every run that was queued or running is interrupted,
+    /// and upload folders no run owns (a crash during an upload) are removed.
+    pub fn recover(&self, now_ms: i64) -> Result<Vec<String>> {
+        let conn = self.conn();
+        let mut stmt = conn.prepare("SELECT id FROM runs WHERE status IN ('queued', 'running')")?;
+        let interrupted: Vec<String> = stmt.query_map([], |r| r.get(0))?.collect::<rusqlite::Result<_>>()?;
+        drop(stmt);
+        conn.execute("UPDATE runs SET status = 'interrupted', updated_ms = ?1 WHERE status IN ('queued', 'running')", params![now_ms])?;
+        let known: std::collections::HashSet<String> =
+            conn.prepare("SELECT id FROM runs")?.query_map([], |r| r.get(0))?.collect::<rusqlite::Result<_>>()?;
+        drop(conn);
+        for sub in ["uploads", "runs"] {
+            let d = self.dir.join(sub);
+            let entries = std::fs::read_dir(&d).map_err(io(format!("reading {}", d.display())))?;
+            for entry in entries.flatten() {
+                let name = entry.file_name().to_string_lossy().into_owned();
+                if !known.contains(&name) {
+                    let _ = std::fs::remove_dir_all(entry.path());
+                }
+            }
+        }
+        Ok(interrupted)
+    }
+
+    /// Commits a new queued run whose frame files are already in place.
+    pub fn insert_run(&self, run: &NewRun<'_>) -> Result<()> {
+        let mut conn = self.conn();
+        let tx = conn.transaction()?;
+        tx.execute(
+            "INSERT INTO runs (id, model, params, status, created_ms, updated_ms) VALUES (?1, ?2, ?3, 'queued', ?4, ?4)",
+            params![run.id, run.model, serde_json::to_string(run.params)?, run.created_ms],
+        )?;
+        for f in run.frames {
+            tx.execute(
+                "INSERT INTO frames (run_id, idx, name, bytes) VALUES (?1, ?2, ?3, ?4)",
+                params![run.id, f.index as i64, f.name, f.bytes as i64],
+            )?;
+        }
+        tx.commit()?;
+        Ok(())
+    }
+
+    pub fn set_status(&self, id: &str, status: Status, now_ms: i64) -> Result<bool> {
+        let n = self.conn().execute("UPDATE runs SET status = ?2, updated_ms = ?3 WHERE id = ?1", params![id, status.name(), now_ms])?;
+        Ok(n == 1)
+    }
+
+    /// Appends an event. On a resumed run the first events are recomputed:
+    /// a `seq` already stored is kept as it was (the stream a client saw).
+    /// Returns false when the run no longer exists (deleted).
+    pub fn append_event(&self, id: &str, seq: u64, kind: &str, data: &str) -> Result<bool> {
+        let conn = self.conn();
+        match conn
+            .execute("INSERT OR IGNORE INTO events (run_id, seq, kind, data) VALUES (?1, ?2, ?3, ?4)", params![id, seq as i64, kind, data])
+        {
+            Ok(_) => Ok(true),
+            Err(rusqlite::Error::SqliteFailure(e, _)) if e.code == rusqlite::ErrorCode::ConstraintViolation => Ok(false),
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    /// The final event and the final status in one transaction, so a run is
+    /// never `done` without its summary, nor has a summary and is `running`.
+    pub fn finish(&self, id: &str, seq: u64, outcome: &Finish<'_>, now_ms: i64) -> Result<()> {
+        let mut conn = self.conn();
+        let tx = conn.transaction()?;
+        match outcome {
+            Finish::Done { summary } => {
+                tx.execute(
+                    "INSERT OR REPLACE INTO events (run_id, seq, kind, data) VALUES (?1, ?2, 'summary', ?3)",
+                    params![id, seq as i64, summary],
+                )?;
+                tx.execute(
+                    "UPDATE runs SET status = 'done', summary = ?2, error = NULL, updated_ms = ?3 WHERE id = ?1",
+                    params![id, summary, now_ms],
+                )?;
+            }
+            Finish::Failed { event, message } => {
+                tx.execute(
+                    "INSERT OR REPLACE INTO events (run_id, seq, kind, data) VALUES (?1, ?2, 'error', ?3)",
+                    params![id, seq as i64, event],
+                )?;
+                tx.execute("UPDATE runs SET status = 'failed', error = ?2, updated_ms = ?3 WHERE id = ?1", params![id, message, now_ms])?;
+            }
+        }
+        tx.commit()?;
+        Ok(())
+    }
+
+    pub fn run(&self, id: &str) -> Result<Option<RunInfo>> {
+        let conn = self.conn();
+        let info = conn
+            .query_row(
+                "SELECT id, model, params, status, error, summary, created_ms, updated_ms,
+                        (SELECT COUNT(*) FROM frames WHERE run_id = runs.id),
+                        (SELECT COUNT(*) FROM events WHERE run_id = runs.id)
+                 FROM runs WHERE id = ?1",
+                params![id],
+                row_to_info,
+            )
+            .optional()?;
+        info.map(finish_info).transpose()
+    }
+
+    /// Every run, newest first.
+    pub fn runs(&self) -> Result<Vec<RunInfo>> {
+        let conn = self.conn();
+        let mut stmt = conn.prepare(
+            "SELECT id, model, params, status, error, NULL, created_ms, updated_ms,
+                    (SELECT COUNT(*) FROM frames WHERE run_id = runs.id),
+                    (SELECT COUNT(*) FROM events WHERE run_id = runs.id)
+             FROM runs ORDER BY seq DESC",
+        )?;
+        let rows = stmt.query_map([], row_to_info)?.collect::<rusqlite::Result<Vec<_>>>()?;
+        rows.into_iter().map(finish_info).collect()
+    }
+
+    pub fn frames(&self, id: &str) -> Result<Vec<StoredFrame>> {
+        let conn = self.conn();
+        let mut stmt = conn.prepare("SELECT idx, name, bytes FROM frames WHERE run_id = ?1 ORDER BY idx")?;
+        let rows = stmt.query_map(params![id], |r| {
+            Ok(StoredFrame { index: r.get::<_, i64>(0)? as usize, name: r.get(1)?, bytes: r.get::<_, i64>(2)? as u64 })
+        })?;
+        Ok(rows.collect::<rusqlite::Result<_>>()?)
+    }
+
+    /// Up to `limit` events after `after` (0: from the start).
+    pub fn events_after(&self, id: &str, after: u64, limit: usize) -> Result<Vec<StoredEvent>> {
+        let conn = self.conn();
+        let mut stmt = conn.prepare_cached("SELECT seq, kind, data FROM events WHERE run_id = ?1 AND seq > ?2 ORDER BY seq LIMIT ?3")?;
+        let rows = stmt.query_map(params![id, after as i64, limit as i64], |r| {
+            Ok(StoredEvent { seq: r.get::<_, i64>(0)? as u64, kind: r.get(1)?, data: r.get(2)? })
+        })?;
+        Ok(rows.collect::<rusqlite::Result<_>>()?)
+    }
+
+    pub fn status(&self, id: &str) -> Result<Option<Status>> {
+        let conn = self.conn();
+        let s: Option<String> = conn.query_row("SELECT status FROM runs WHERE id = ?1", params![id], |r| r.get(0)).optional()?;
+        Ok(s.as_deref().map(Status::parse))
+    }
+
+    /// Deletes a run's rows, then its files. Returns false when unknown.
+    pub fn delete(&self, id: &str) -> Result<bool> {
+        let n = self.conn().execute("DELETE FROM runs WHERE id = ?1", params![id])?;
+        for d in [self.upload_dir(id), self.report_dir(id)] {
+            if d.exists() {
+                std::fs::remove_dir_all(&d).map_err(io(format!("removing {}", d.display())))?;
+            }
+        }
+        Ok(n == 1)
+    }
+}
+
+/// How a run ended, for [`Store::finish`].
+#[derive(Debug)]
+pub enum Finish<'a> {
+    /// `summary` is the summary.json text.
+    Done { summary: &'a str },
+    /// `event` is the `error` event's JSON; `message` what the run shows.
+    Failed { event: &'a str, message: &'a str },
+}
+
+type InfoRow = (String, String, String, String, Option<String>, Option<String>, i64, i64, i64, i64);
+
+fn row_to_info(r: &rusqlite::Row<'_>) -> rusqlite::Result<InfoRow> {
+    Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?, r.get(5)?, r.get(6)?, r.get(7)?, r.get(8)?, r.get(9)?))
+}
+
+fn finish_info(row: InfoRow) -> Result<RunInfo> {
+    let (id, model, params, status, error, summary, created_ms, updated_ms, frames, events) = row;
+    Ok(RunInfo {
+        id,
+        status: Status::parse(&status),
+        model,
+        params: serde_json::from_str(&params)?,
+        frames: frames as usize,
+        created_ms,
+        updated_ms,
+        error,
+        summary: summary.as_deref().map(serde_json::from_str).transpose()?,
+        events: events as u64,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn temp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("cadet-store-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    #[test]
+    fn events_replay_in_order_and_resumed_events_keep_the_first_copy() {
+        let dir = temp("events");
+        let store = Store::open(&dir).unwrap();
+        let frames = [StoredFrame { index: 0, name: "a.safetensors".into(), bytes: 10 }];
+        store.insert_run(&NewRun { id: "r1", model: "m", params: &serde_json::json!({}), frames: &frames, created_ms: 1 }).unwrap();
+        assert!(store.append_event("r1", 1, "progress", "{\"done\":0}").unwrap());
+        assert!(store.append_event("r1", 2, "frame", "{\"a\":1}").unwrap());
+        assert!(store.append_event("r1", 2, "frame", "{\"a\":2}").unwrap());
+        let events = store.events_after("r1", 0, 10).unwrap();
+        assert_eq!(events.iter().map(|e| e.seq).collect::<Vec<_>>(), [1, 2]);
+        assert_eq!(events[1].data, "{\"a\":1}");
+        assert_eq!(store.events_after("r1", 1, 10).unwrap().len(), 1);
+        // An unknown run: the foreign key refuses the event.
+        assert!(!store.append_event("nope", 1, "progress", "{}").unwrap());
+        store.finish("r1", 3, &Finish::Done { summary: "{\"frames\":1}" }, 5).unwrap();
+        let info = store.run("r1").unwrap().unwrap();
+        assert_eq!(info.status, Status::Done);
+        assert_eq!(info.summary, Some(serde_json::json!({"frames": 1})));
+        assert_eq!((info.frames, info.events), (1, 3));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_restart_interrupts_unfinished_runs_and_removes_orphan_uploads() {
+        let dir = temp("recover");
+        {
+            let store = Store::open(&dir).unwrap();
+            for (id, status) in [("done1", Status::Done), ("run1", Status::Running), ("q1", Status::Queued)] {
+                store.insert_run(&NewRun { id, model: "m", params: &serde_json::json!({}), frames: &[], created_ms: 1 }).unwrap();
+                store.set_status(id, status, 2).unwrap();
+            }
+            std::fs::create_dir_all(store.upload_dir("orphan")).unwrap();
+        }
+        let store = Store::open(&dir).unwrap();
+        let mut interrupted = store.recover(3).unwrap();
+        interrupted.sort();
+        assert_eq!(interrupted, ["q1", "run1"]);
+        assert_eq!(store.status("done1").unwrap(), Some(Status::Done));
+        assert_eq!(store.status("run1").unwrap(), Some(Status::Interrupted));
+        assert!(!store.upload_dir("orphan").exists());
+        assert_eq!(store.runs().unwrap().iter().map(|r| r.id.as_str()).collect::<Vec<_>>(), ["q1", "run1", "done1"]);
+        assert!(store.delete("q1").unwrap());
+        assert!(!store.delete("q1").unwrap());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
