@@ -1,0 +1,365 @@
+//! The audit API in-process (`tower::ServiceExt::oneshot` on the router):
+//! every route, every error, the stored stream and its equality with
+//! `cadet audit`.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::Router;
+use axum::body::Body;
+use axum::http::{Request, StatusCode, header};
+use cadet_server::serve::api::ApiState;
+use cadet_server::serve::{Limits, ServeSettings, app, open_api};
+use http_body_util::BodyExt;
+use serde_json::Value;
+use tower::ServiceExt;
+
+use crate::{Multipart, cadet, planted_frames, repo, temp_dir};
+
+fn settings(data: &Path) -> ServeSettings {
+    ServeSettings {
+        addr: "127.0.0.1:0".parse().unwrap(),
+        static_dir: data.join("static"),
+        token: None,
+        models: Some(repo("fixtures")),
+        data: data.to_path_buf(),
+        engine: cadet_server::engine::EngineSettings { ort_library: None, intra_threads: 1, device: cadet_server::engine::Device::Cpu },
+        workers: 2,
+        jobs: 1,
+        queue: 2,
+        limits: Limits {
+            max_upload_bytes: 8 << 20,
+            max_frame_bytes: 1 << 20,
+            max_frames: 20,
+            max_agents: 1024,
+            request_timeout: Duration::from_secs(30),
+            upload_timeout: Duration::from_secs(60),
+        },
+        cors_origins: Vec::new(),
+        shutdown_grace: Duration::from_secs(1),
+    }
+}
+
+struct Harness {
+    router: Router,
+    state: Arc<ApiState>,
+    data: PathBuf,
+    _stop: tokio::sync::watch::Sender<bool>,
+}
+
+fn harness(name: &str, tweak: impl FnOnce(&mut ServeSettings)) -> Harness {
+    let data = temp_dir(name);
+    let mut s = settings(&data);
+    tweak(&mut s);
+    let (stop, shutdown) = tokio::sync::watch::channel(false);
+    let state = open_api(&s, shutdown).unwrap();
+    let router = app(&s.static_dir, Some(Arc::clone(&state)), &s.cors_origins);
+    Harness { router, state, data, _stop: stop }
+}
+
+struct Reply {
+    status: StatusCode,
+    headers: header::HeaderMap,
+    body: Vec<u8>,
+}
+
+impl Reply {
+    fn json(&self) -> Value {
+        serde_json::from_slice(&self.body).unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&self.body)))
+    }
+    fn text(&self) -> String {
+        String::from_utf8_lossy(&self.body).into_owned()
+    }
+    /// Asserts the one error shape and returns its code.
+    fn error_code(&self) -> String {
+        let v = self.json();
+        assert!(v["error"]["message"].as_str().is_some_and(|m| !m.is_empty()), "no message: {v}");
+        v["error"]["code"].as_str().unwrap().to_string()
+    }
+}
+
+impl Harness {
+    async fn send(&self, request: Request<Body>) -> Reply {
+        let response = self.router.clone().oneshot(request).await.unwrap();
+        let status = response.status();
+        let headers = response.headers().clone();
+        let body = tokio::time::timeout(Duration::from_secs(60), response.into_body().collect()).await.expect("body within 60 s");
+        Reply { status, headers, body: body.unwrap().to_bytes().to_vec() }
+    }
+    async fn get(&self, uri: &str) -> Reply {
+        self.send(Request::get(uri).body(Body::empty()).unwrap()).await
+    }
+    async fn post(&self, form: Multipart) -> Reply {
+        let request =
+            Request::post("/api/audits").header(header::CONTENT_TYPE, form.content_type()).body(Body::from(form.finish())).unwrap();
+        self.send(request).await
+    }
+    /// The whole NDJSON stream of a run (it ends with the run).
+    async fn stream(&self, id: &str, after: Option<u64>) -> Vec<Value> {
+        let uri = match after {
+            Some(a) => format!("/api/audits/{id}/events?after={a}"),
+            None => format!("/api/audits/{id}/events"),
+        };
+        let reply = self.send(Request::get(uri).header(header::ACCEPT, "application/x-ndjson").body(Body::empty()).unwrap()).await;
+        assert_eq!(reply.status, StatusCode::OK, "{}", reply.text());
+        reply.text().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+    }
+    fn uploads_left(&self) -> usize {
+        std::fs::read_dir(self.data.join("uploads")).unwrap().count()
+    }
+}
+
+fn frames_form(model: &str, files: &[PathBuf]) -> Multipart {
+    let mut form = Multipart::new().text("model", model);
+    for f in files {
+        form = form.file("frames", f.file_name().unwrap().to_str().unwrap(), &std::fs::read(f).unwrap());
+    }
+    form
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_run_streams_the_same_records_as_cadet_audit_and_is_kept() {
+    let h = harness("api-run", |_| {});
+    assert_eq!(h.get("/healthz").await.status, StatusCode::OK);
+
+    let models = h.get("/api/models").await;
+    assert_eq!(models.status, StatusCode::OK);
+    let names: Vec<String> = models.json().as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap().to_string()).collect();
+    assert_eq!(names, ["planted_head", "sparsedrive_head"], "the two fixture heads that break the contract are not offered");
+    let planted = &models.json()[0];
+    assert_eq!(planted["plan_format"], "plan");
+    assert_eq!(planted["query_dim"], 16);
+    assert!(planted["inputs"].as_array().unwrap().iter().any(|p| p["name"] == "agent_padding_mask" && p["dtype"] == "bool"));
+
+    let files = planted_frames();
+    let reply = h.post(frames_form("planted_head", &files).text("params", r#"{"theta": 0.5, "removal": "mask"}"#)).await;
+    assert_eq!(reply.status, StatusCode::ACCEPTED, "{}", reply.text());
+    let id = reply.json()["id"].as_str().unwrap().to_string();
+    assert_eq!(reply.headers[header::LOCATION], format!("/api/audits/{id}").as_str());
+
+    let events = h.stream(&id, None).await;
+    let ids: Vec<u64> = events.iter().map(|e| e["id"].as_u64().unwrap()).collect();
+    assert_eq!(ids, (1..=ids.len() as u64).collect::<Vec<_>>(), "ids count up from 1");
+    let kinds: Vec<&str> = events.iter().map(|e| e["type"].as_str().unwrap()).collect();
+    assert_eq!(kinds.iter().filter(|k| **k == "frame").count(), files.len());
+    assert_eq!(kinds.last(), Some(&"summary"));
+    assert_eq!(events[0]["data"], serde_json::json!({"phase": "ablation", "done": 0, "total": files.len()}));
+
+    // The frame events are exactly cadet audit's audit.jsonl lines.
+    let out = temp_dir("api-run-cli");
+    let cli = cadet(&[
+        "audit",
+        "--quiet",
+        "--model",
+        repo("fixtures/planted_head.onnx").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--frames",
+        repo("fixtures/frames/planted").to_str().unwrap(),
+    ]);
+    assert!(cli.status.success());
+    let expected: Vec<Value> =
+        std::fs::read_to_string(out.join("audit.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let streamed: Vec<Value> = events.iter().filter(|e| e["type"] == "frame").map(|e| e["data"].clone()).collect();
+    assert_eq!(streamed, expected);
+    let jsonl = h.get(&format!("/api/audits/{id}/audit.jsonl")).await;
+    assert_eq!(jsonl.text(), std::fs::read_to_string(out.join("audit.jsonl")).unwrap());
+    // The summary has summary.json's keys and counts (timings differ run to run).
+    let cli_summary: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary = &events.last().unwrap()["data"];
+    let keys = |v: &Value| v.as_object().unwrap().keys().cloned().collect::<Vec<_>>();
+    assert_eq!(keys(summary), keys(&cli_summary));
+    for k in ["frames", "agents", "influence_ratio", "flags_per_frame", "csi_rho", "open_loop", "internal"] {
+        assert_eq!(summary[k], cli_summary[k], "summary key {k}");
+    }
+
+    // Resuming mid-stream: after id k, the rest and nothing else.
+    let tail = h.stream(&id, Some(5)).await;
+    assert_eq!(tail.len(), events.len() - 5);
+    assert_eq!(tail[0], events[5]);
+    let sse = h.send(Request::get(format!("/api/audits/{id}/events")).header("last-event-id", "7").body(Body::empty()).unwrap()).await;
+    assert_eq!(sse.headers[header::CONTENT_TYPE], "text/event-stream");
+    let sse_text = sse.text();
+    assert!(sse_text.starts_with("event: ") && sse_text.contains("id: 8\n") && !sse_text.contains("id: 7\n"), "{sse_text}");
+    assert!(sse_text.contains("event: summary"));
+    let bad = h.send(Request::get(format!("/api/audits/{id}/events")).header("last-event-id", "seven").body(Body::empty()).unwrap()).await;
+    assert_eq!((bad.status, bad.error_code().as_str()), (StatusCode::BAD_REQUEST, "invalid_last_event_id"));
+
+    // Status, history, report files.
+    let run = h.get(&format!("/api/audits/{id}")).await.json();
+    assert_eq!(run["status"], "done");
+    assert_eq!(run["model"], "planted_head");
+    assert_eq!(run["params"]["theta"], 0.5);
+    assert_eq!(run["frames"], files.len());
+    assert_eq!(run["summary"]["frames"], files.len());
+    assert_eq!(run["files"][0]["name"], "frame_000.safetensors");
+    let reports: Vec<&str> = run["reports"].as_array().unwrap().iter().map(|r| r.as_str().unwrap()).collect();
+    assert!(reports.contains(&"summary.md") && reports.iter().any(|r| Path::new(r).extension().is_some_and(|e| e == "svg")), "{reports:?}");
+    let md = h.get(&format!("/api/audits/{id}/files/summary.md")).await;
+    assert!(md.status == StatusCode::OK && md.text().starts_with("# CADET audit"));
+    for bad_name in ["..%2Fcadet.sqlite3", "cadet.sqlite3", "nope.svg"] {
+        assert_eq!(h.get(&format!("/api/audits/{id}/files/{bad_name}")).await.status, StatusCode::NOT_FOUND, "{bad_name}");
+    }
+    let second = h.post(frames_form("planted_head", &files[..2])).await;
+    let second_id = second.json()["id"].as_str().unwrap().to_string();
+    h.stream(&second_id, None).await;
+    let list = h.get("/api/audits").await.json();
+    let listed: Vec<&str> = list.as_array().unwrap().iter().map(|r| r["id"].as_str().unwrap()).collect();
+    assert_eq!(listed, [second_id.as_str(), id.as_str()], "newest first");
+
+    // Delete: gone from the list, the stream, the disk.
+    let del = h.send(Request::delete(format!("/api/audits/{id}")).body(Body::empty()).unwrap()).await;
+    assert_eq!(del.status, StatusCode::NO_CONTENT);
+    assert_eq!(h.get(&format!("/api/audits/{id}")).await.status, StatusCode::NOT_FOUND);
+    assert_eq!(h.get(&format!("/api/audits/{id}/events")).await.status, StatusCode::NOT_FOUND);
+    assert_eq!(h.send(Request::delete(format!("/api/audits/{id}")).body(Body::empty()).unwrap()).await.status, StatusCode::NOT_FOUND);
+    assert!(!h.data.join("uploads").join(&id).exists() && !h.data.join("runs").join(&id).exists());
+    // A finished run does not resume.
+    let resume = h.send(Request::post(format!("/api/audits/{second_id}/resume")).body(Body::empty()).unwrap()).await;
+    assert_eq!((resume.status, resume.error_code().as_str()), (StatusCode::CONFLICT, "not_interrupted"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing() {
+    let h = harness("api-bad", |_| {});
+    let frame = planted_frames()[0].clone();
+    let bytes = std::fs::read(&frame).unwrap();
+    let one = |model: &str| Multipart::new().text("model", model).file("frames", "f.safetensors", &bytes);
+    let cases: Vec<(&str, Multipart, StatusCode, &str)> = vec![
+        ("unknown model", one("nope"), StatusCode::BAD_REQUEST, "unknown_model"),
+        ("contract breaker", one("no_mask_head"), StatusCode::BAD_REQUEST, "unknown_model"),
+        ("traversal", one("../fixtures/planted_head"), StatusCode::BAD_REQUEST, "invalid_model_name"),
+        ("absolute path", one("/etc/passwd"), StatusCode::BAD_REQUEST, "invalid_model_name"),
+        ("backslashes", one("..\\planted_head"), StatusCode::BAD_REQUEST, "invalid_model_name"),
+        ("hidden", one(".planted_head"), StatusCode::BAD_REQUEST, "invalid_model_name"),
+        ("no model", Multipart::new().file("frames", "f.safetensors", &bytes), StatusCode::BAD_REQUEST, "missing_model"),
+        ("no frames", Multipart::new().text("model", "planted_head"), StatusCode::BAD_REQUEST, "no_frames"),
+        ("unknown field", one("planted_head").text("colour", "red"), StatusCode::BAD_REQUEST, "unknown_field"),
+        ("theta out of range", one("planted_head").text("params", r#"{"theta": 2}"#), StatusCode::BAD_REQUEST, "invalid_params"),
+        ("params not JSON", one("planted_head").text("params", "theta=0.5"), StatusCode::BAD_REQUEST, "invalid_params"),
+        ("unknown param", one("planted_head").text("params", r#"{"tehta": 0.5}"#), StatusCode::BAD_REQUEST, "invalid_params"),
+        ("prototype removal", one("planted_head").text("params", r#"{"removal": "prototype"}"#), StatusCode::BAD_REQUEST, "invalid_params"),
+        ("frame for another head", one("sparsedrive_head"), StatusCode::UNPROCESSABLE_ENTITY, "frame_does_not_fit_model"),
+        (
+            "frame before the model, for another head",
+            Multipart::new().file("frames", "f.safetensors", &bytes).text("model", "sparsedrive_head"),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "frame_does_not_fit_model",
+        ),
+        (
+            "frame over the frame limit",
+            Multipart::new().text("model", "planted_head").file("frames", "big.safetensors", &vec![0u8; (1 << 20) + 1]),
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "payload_too_large",
+        ),
+    ];
+    let mut cases = cases;
+    for entry in std::fs::read_dir(repo("fixtures/malformed")).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_str().unwrap().to_string();
+        let form = Multipart::new().text("model", "planted_head").file("frames", &name, &std::fs::read(&path).unwrap());
+        cases.push((Box::leak(name.into_boxed_str()), form, StatusCode::BAD_REQUEST, "invalid_frame"));
+    }
+    for (what, form, status, code) in cases {
+        let reply = h.post(form).await;
+        assert_eq!(reply.status, status, "{what}: {}", reply.text());
+        assert_eq!(reply.error_code(), code, "{what}");
+        if code == "invalid_frame" {
+            assert!(reply.json()["error"]["message"].as_str().unwrap().contains(what), "{what}: the message names the file");
+        }
+    }
+    // Too many frames, and a body over the limit (declared and streamed).
+    let mut many = Multipart::new().text("model", "planted_head");
+    for i in 0..21 {
+        many = many.file("frames", &format!("f{i}.safetensors"), &bytes);
+    }
+    assert_eq!(h.post(many).await.status, StatusCode::PAYLOAD_TOO_LARGE);
+    let huge = Multipart::new().text("model", "planted_head").file("frames", "huge.safetensors", &vec![1u8; 9 << 20]);
+    let reply = h.post(huge).await;
+    assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large"));
+    let form = Multipart::new().text("model", "planted_head").file("frames", "huge.safetensors", &vec![1u8; 9 << 20]);
+    let chunked = Request::post("/api/audits")
+        .header(header::CONTENT_TYPE, form.content_type())
+        .body(Body::from_stream(futures_util::stream::iter(
+            form.finish().chunks(65536).map(|c| Ok::<_, std::io::Error>(c.to_vec())).collect::<Vec<_>>(),
+        )))
+        .unwrap();
+    let reply = h.send(chunked).await;
+    assert_eq!(
+        (reply.status, reply.error_code().as_str()),
+        (StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large"),
+        "streamed body without a length"
+    );
+    // Not multipart at all.
+    let json = h.send(Request::post("/api/audits").header(header::CONTENT_TYPE, "application/json").body(Body::from("{}")).unwrap()).await;
+    assert!(json.status.is_client_error());
+    assert_eq!(json.error_code(), "invalid_multipart");
+    let cut = Multipart::new().text("model", "planted_head").file("frames", "f.safetensors", &bytes);
+    let ct = cut.content_type();
+    let mut body = cut.finish();
+    body.truncate(body.len() / 2);
+    let reply = h.send(Request::post("/api/audits").header(header::CONTENT_TYPE, ct).body(Body::from(body)).unwrap()).await;
+    assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::BAD_REQUEST, "invalid_multipart"), "a body cut short");
+
+    // Nothing was stored, and the server still audits.
+    assert_eq!(h.uploads_left(), 0);
+    assert_eq!(h.get("/api/audits").await.json(), serde_json::json!([]));
+    let ok = h.post(one("planted_head")).await;
+    assert_eq!(ok.status, StatusCode::ACCEPTED);
+    let id = ok.json()["id"].as_str().unwrap().to_string();
+    assert_eq!(h.stream(&id, None).await.last().unwrap()["type"], "summary");
+
+    // Unknown routes, ids, methods: the same JSON shape.
+    assert_eq!(h.get("/api/nothing").await.error_code(), "not_found");
+    assert_eq!(h.get("/api/audits/not-an-id").await.error_code(), "not_found");
+    assert_eq!(h.get("/api/audits/0123456789abcdef").await.error_code(), "not_found");
+    let put = h.send(Request::put("/api/models").body(Body::empty()).unwrap()).await;
+    assert_eq!((put.status, put.error_code().as_str()), (StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_queue_answers_503_with_retry_after() {
+    let h = harness("api-queue", |s| {
+        s.jobs = 1;
+        s.queue = 1;
+    });
+    // Hold both places (one running, one waiting), as two long runs would.
+    let held: Vec<_> = (0..2).map(|_| h.state.runner.try_reserve().unwrap()).collect();
+    let bytes = std::fs::read(&planted_frames()[0]).unwrap();
+    let form = || Multipart::new().text("model", "planted_head").file("frames", "f.safetensors", &bytes);
+    let reply = h.post(form()).await;
+    assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::SERVICE_UNAVAILABLE, "busy"));
+    assert_eq!(reply.headers[header::RETRY_AFTER], "10");
+    assert_eq!(h.uploads_left(), 0, "a refused upload stores nothing");
+    drop(held);
+    assert_eq!(h.post(form()).await.status, StatusCode::ACCEPTED, "a place is free again");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_token_guards_the_api_but_not_the_page() {
+    let h = harness("api-token", |s| s.token = Some("s3cret".into()));
+    let reply = h.get("/api/models").await;
+    assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::UNAUTHORIZED, "unauthorized"));
+    assert_eq!(reply.headers[header::WWW_AUTHENTICATE], "Bearer");
+    let wrong = h.send(Request::get("/api/audits").header(header::AUTHORIZATION, "Bearer s3cre").body(Body::empty()).unwrap()).await;
+    assert_eq!(wrong.status, StatusCode::UNAUTHORIZED);
+    let right = h.send(Request::get("/api/audits").header(header::AUTHORIZATION, "Bearer s3cret").body(Body::empty()).unwrap()).await;
+    assert_eq!(right.status, StatusCode::OK);
+    assert_eq!(h.get("/healthz").await.status, StatusCode::OK);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cors_is_off_unless_an_origin_is_configured() {
+    let preflight = || {
+        Request::options("/api/models")
+            .header(header::ORIGIN, "https://lab.example")
+            .header(header::ACCESS_CONTROL_REQUEST_METHOD, "GET")
+            .body(Body::empty())
+            .unwrap()
+    };
+    let off = harness("api-cors-off", |_| {});
+    assert!(!off.send(preflight()).await.headers.contains_key(header::ACCESS_CONTROL_ALLOW_ORIGIN));
+    let on = harness("api-cors-on", |s| s.cors_origins = vec!["https://lab.example".parse().unwrap()]);
+    assert_eq!(on.send(preflight()).await.headers[header::ACCESS_CONTROL_ALLOW_ORIGIN], "https://lab.example");
+}
