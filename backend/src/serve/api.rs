@@ -301,11 +301,22 @@ async fn create_audit(
         )));
     }
     let Some(slot) = state.runner.try_reserve() else {
-        return Err(if state.runner.stopping() {
+        let refusal = if state.runner.stopping() {
             ApiError::busy("the server is shutting down; retry when it is back", 30)
         } else {
             ApiError::busy("the audit queue is full; retry later", 10)
-        });
+        };
+        // A client that sent `Expect: 100-continue` is refused before it
+        // sends the body. Others (browsers) are mid-upload: read and drop
+        // the body first, or the connection closes under them and they see
+        // a network error instead of the 503 and its Retry-After.
+        let expects_continue = headers.get(header::EXPECT).is_some_and(|v| v.as_bytes().eq_ignore_ascii_case(b"100-continue"));
+        if !expects_continue && let Ok(mut m) = multipart {
+            while let Ok(Some(mut field)) = m.next_field().await {
+                while let Ok(Some(_)) = field.chunk().await {}
+            }
+        }
+        return Err(refusal);
     };
     let mut multipart = multipart.map_err(|e| {
         ApiError::new(
@@ -416,10 +427,10 @@ fn check_and_store(bytes: &[u8], name: &str, model: Option<&Model>, limits: &Fra
             )
         })?;
     }
+    // Written in place: until the run's row is committed no one reads this
+    // folder, and a crash mid-upload leaves an orphan the next start removes.
     if !path.exists() {
-        let tmp = path.with_extension("part");
-        std::fs::write(&tmp, bytes).map_err(ApiError::internal)?;
-        std::fs::rename(&tmp, path).map_err(ApiError::internal)?;
+        std::fs::write(path, bytes).map_err(ApiError::internal)?;
     }
     Ok(())
 }

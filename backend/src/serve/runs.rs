@@ -8,7 +8,7 @@
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::Duration;
 
 use cadet_core::record::FrameRecord;
@@ -16,7 +16,7 @@ use serde_json::json;
 use tokio::sync::{Semaphore, watch};
 
 use super::models::Model;
-use super::store::{Finish, Status, Store};
+use super::store::{Finish, Status, Store, StoredEvent};
 use crate::auditor::{AuditJob, Cancelled, FrameSource, Observer, Phase, audit_frames};
 use crate::engine::EngineSettings;
 
@@ -137,7 +137,7 @@ impl Runner {
     }
 
     /// Audits one run on this (blocking) thread.
-    fn execute(&self, spec: &RunSpec, live: &Live) {
+    fn execute(&self, spec: &RunSpec, live: &Arc<Live>) {
         let id = spec.id.as_str();
         let store = &self.store;
         match store.set_status(id, Status::Running, now_ms()) {
@@ -148,7 +148,8 @@ impl Runner {
                 return;
             }
         }
-        let mut observer = StoreObserver { store, id, live, seq: 0, gone: false };
+        let writer = EventWriter::spawn(Arc::clone(store), id.to_string(), Arc::clone(live));
+        let mut observer = StoreObserver { store, id, live, writer: Some(writer), seq: 0 };
         let count = self.workers.min(spec.sources.len()).max(1);
         let planners = match spec.model.checkout(count, &self.engine) {
             Ok(p) => p,
@@ -160,6 +161,14 @@ impl Runner {
         };
         let result = audit_frames(&spec.sources, &planners, &spec.job, &live.cancel, &mut observer);
         spec.model.checkin(planners);
+        // Every event is committed before the run's final state is.
+        let writer = observer.writer.take().map(EventWriter::close);
+        let gone = writer.as_ref().is_some_and(|w| w.gone);
+        if let Some(problem) = writer.and_then(|w| w.failure) {
+            eprintln!("cadet serve: run {id}: storing events: {problem}");
+            observer.fail("internal", "internal error while storing the run's events; see the server log");
+            return;
+        }
         match result {
             Ok(audited) => {
                 let dir = store.report_dir(id);
@@ -196,7 +205,7 @@ impl Runner {
                 }
                 observer.announce();
             }
-            Err(_) if observer.gone => {} // deleted mid-run: nothing to keep
+            Err(_) if gone => {} // deleted mid-run: nothing to keep
             Err(e) if e.is::<Cancelled>() => self.interrupt(id),
             Err(e) => observer.fail("audit_failed", &format!("{e:#}")),
         }
@@ -238,35 +247,126 @@ impl Runner {
     }
 }
 
-/// Commits each event, then announces it to the run's streams.
+#[allow(clippy::disallowed_methods)] // batching events by elapsed time; the core never reads a clock
+fn monotonic() -> std::time::Instant {
+    std::time::Instant::now()
+}
+
+/// How an event writer ended.
+#[derive(Debug)]
+struct Written {
+    /// The run was deleted while it ran.
+    gone: bool,
+    /// A store error, logged by the run.
+    failure: Option<String>,
+}
+
+/// Commits a run's events on its own thread, in groups: whatever arrived
+/// within 20 ms (at most 64 events) goes into one transaction, then the
+/// streams are told. A fast head (thousands of frames a second) would
+/// otherwise spend more time committing than auditing; a slow one still
+/// sees each event within 20 ms. Nothing is announced before it is stored.
+#[derive(Debug)]
+struct EventWriter {
+    tx: mpsc::SyncSender<StoredEvent>,
+    thread: std::thread::JoinHandle<Written>,
+    stop: Arc<AtomicBool>,
+}
+
+const GROUP_EVENTS: usize = 64;
+const GROUP_LINGER: Duration = Duration::from_millis(20);
+
+impl EventWriter {
+    fn spawn(store: Arc<Store>, id: String, live: Arc<Live>) -> Self {
+        let (tx, rx) = mpsc::sync_channel::<StoredEvent>(GROUP_EVENTS * 4);
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&stop);
+        let thread = std::thread::spawn(move || {
+            let mut written = Written { gone: false, failure: None };
+            let mut group: Vec<StoredEvent> = Vec::new();
+            let mut first_at = monotonic();
+            let flush = |group: &mut Vec<StoredEvent>, written: &mut Written| {
+                let Some(last) = group.last().map(|e| e.seq) else { return };
+                if written.gone || written.failure.is_some() {
+                    group.clear();
+                    return;
+                }
+                match store.append_events(&id, group) {
+                    Ok(true) => {
+                        live.events.send_replace(last);
+                    }
+                    Ok(false) => written.gone = true,
+                    Err(e) => written.failure = Some(e.to_string()),
+                }
+                if written.gone || written.failure.is_some() {
+                    flag.store(true, Ordering::Release);
+                    live.cancel.store(true, Ordering::Release);
+                }
+                group.clear();
+            };
+            loop {
+                let next = if group.is_empty() {
+                    rx.recv().map_err(|_| mpsc::RecvTimeoutError::Disconnected)
+                } else {
+                    rx.recv_timeout(GROUP_LINGER.saturating_sub(first_at.elapsed()))
+                };
+                match next {
+                    Ok(event) => {
+                        if group.is_empty() {
+                            first_at = monotonic();
+                        }
+                        group.push(event);
+                        if group.len() >= GROUP_EVENTS {
+                            flush(&mut group, &mut written);
+                        }
+                    }
+                    Err(mpsc::RecvTimeoutError::Timeout) => flush(&mut group, &mut written),
+                    Err(mpsc::RecvTimeoutError::Disconnected) => {
+                        flush(&mut group, &mut written);
+                        break;
+                    }
+                }
+            }
+            written
+        });
+        Self { tx, thread, stop }
+    }
+
+    /// Queues an event; false once the writer has stopped (deleted run, store error).
+    fn send(&self, event: StoredEvent) -> bool {
+        !self.stop.load(Ordering::Acquire) && self.tx.send(event).is_ok()
+    }
+
+    /// Commits what is left and ends the thread.
+    fn close(self) -> Written {
+        drop(self.tx);
+        self.thread.join().unwrap_or(Written { gone: false, failure: Some("the event writer panicked".into()) })
+    }
+}
+
+/// Numbers the events (the same sequence on every run of the same input,
+/// which is what lets a resumed run continue a stream) and hands them to
+/// the writer.
 struct StoreObserver<'a> {
     store: &'a Store,
     id: &'a str,
     live: &'a Live,
+    writer: Option<EventWriter>,
     seq: u64,
-    /// The run was deleted while it ran.
-    gone: bool,
 }
 
-/// The run was deleted while it ran: stop auditing.
+/// The run was deleted, or its events cannot be stored: stop auditing.
 #[derive(Debug, thiserror::Error)]
-#[error("the run was deleted")]
-struct Gone;
+#[error("the run's events can no longer be stored")]
+struct Stopped;
 
 impl StoreObserver<'_> {
-    fn emit(&mut self, kind: &str, data: &str) -> anyhow::Result<()> {
+    fn emit(&mut self, kind: &str, data: String) -> anyhow::Result<()> {
         self.seq += 1;
-        match self.store.append_event(self.id, self.seq, kind, data) {
-            Ok(true) => {
-                self.announce();
-                Ok(())
-            }
-            Ok(false) => {
-                self.gone = true;
-                self.live.cancel.store(true, Ordering::Release);
-                Err(Gone.into())
-            }
-            Err(e) => Err(anyhow::anyhow!("storing an event: {e}")),
+        let event = StoredEvent { seq: self.seq, kind: kind.to_string(), data };
+        match &self.writer {
+            Some(w) if w.send(event) => Ok(()),
+            _ => Err(Stopped.into()),
         }
     }
 
@@ -275,6 +375,9 @@ impl StoreObserver<'_> {
     }
 
     fn fail(&mut self, code: &str, message: &str) {
+        if let Some(w) = self.writer.take() {
+            w.close();
+        }
         self.seq += 1;
         let event = json!({ "code": code, "message": message, "fatal": true }).to_string();
         if let Err(e) = self.store.finish(self.id, self.seq, &Finish::Failed { event: &event, message }, now_ms()) {
@@ -284,18 +387,40 @@ impl StoreObserver<'_> {
     }
 }
 
+/// Progress events per phase: the first, the last, and one per 1 % between
+/// (by count, so a repeated run numbers its events the same way).
+fn progress_due(done: usize, total: usize) -> bool {
+    let step = (total / 100).max(1);
+    done == 0 || done == total || done.is_multiple_of(step)
+}
+
 impl Observer for StoreObserver<'_> {
     fn progress(&mut self, phase: Phase, done: usize, total: usize) {
-        let data = json!({ "phase": phase.name(), "done": done, "total": total }).to_string();
-        if self.emit("progress", &data).is_err() && !self.gone {
-            eprintln!("cadet serve: run {}: a progress event could not be stored", self.id);
+        if progress_due(done, total) {
+            let data = json!({ "phase": phase.name(), "done": done, "total": total }).to_string();
+            // A stopped writer also stops the audit at the next record.
+            let _ = self.emit("progress", data);
         }
     }
     fn record(&mut self, _index: usize, record: &FrameRecord) -> anyhow::Result<()> {
-        self.emit("frame", &serde_json::to_string(record)?)
+        self.emit("frame", serde_json::to_string(record)?)
     }
     fn rejected(&mut self, index: usize, reason: &str) {
         let data = json!({ "code": "frame_failed", "frame": index, "message": reason, "fatal": false }).to_string();
-        let _ = self.emit("error", &data);
+        let _ = self.emit("error", data);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::progress_due;
+
+    #[test]
+    fn progress_is_reported_about_every_percent_and_always_at_both_ends() {
+        let due = |total| (0..=total).filter(|&d| progress_due(d, total)).count();
+        assert_eq!(due(8), 9, "small runs report every frame");
+        assert_eq!(due(100), 101);
+        assert_eq!(due(3000), 101);
+        assert_eq!(due(3050), 103, "0, 30, ..., 3030 and the last frame, off the step");
     }
 }

@@ -261,18 +261,29 @@ impl Store {
         Ok(n == 1)
     }
 
-    /// Appends an event. On a resumed run the first events are recomputed:
-    /// a `seq` already stored is kept as it was (the stream a client saw).
-    /// Returns false when the run no longer exists (deleted).
-    pub fn append_event(&self, id: &str, seq: u64, kind: &str, data: &str) -> Result<bool> {
-        let conn = self.conn();
-        match conn
-            .execute("INSERT OR IGNORE INTO events (run_id, seq, kind, data) VALUES (?1, ?2, ?3, ?4)", params![id, seq as i64, kind, data])
+    /// Appends events in one transaction. On a resumed run the first events
+    /// are recomputed: a `seq` already stored is kept as it was (the stream
+    /// a client saw). Returns false when the run no longer exists (deleted).
+    pub fn append_events(&self, id: &str, events: &[StoredEvent]) -> Result<bool> {
+        let mut conn = self.conn();
+        let tx = conn.transaction()?;
         {
-            Ok(_) => Ok(true),
-            Err(rusqlite::Error::SqliteFailure(e, _)) if e.code == rusqlite::ErrorCode::ConstraintViolation => Ok(false),
-            Err(e) => Err(e.into()),
+            let mut insert = tx.prepare_cached("INSERT OR IGNORE INTO events (run_id, seq, kind, data) VALUES (?1, ?2, ?3, ?4)")?;
+            for e in events {
+                match insert.execute(params![id, e.seq as i64, e.kind, e.data]) {
+                    Ok(_) => {}
+                    Err(rusqlite::Error::SqliteFailure(f, _)) if f.code == rusqlite::ErrorCode::ConstraintViolation => return Ok(false),
+                    Err(e) => return Err(e.into()),
+                }
+            }
         }
+        tx.commit()?;
+        Ok(true)
+    }
+
+    /// [`Store::append_events`] for one event.
+    pub fn append_event(&self, id: &str, seq: u64, kind: &str, data: &str) -> Result<bool> {
+        self.append_events(id, &[StoredEvent { seq, kind: kind.to_string(), data: data.to_string() }])
     }
 
     /// The final event and the final status in one transaction, so a run is
