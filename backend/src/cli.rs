@@ -40,7 +40,13 @@ pub enum Command {
     /// Inspect, validate or synthesise frame files (one frame per .safetensors file).
     #[command(subcommand)]
     Frames(FramesCommand),
-    /// Serve the workbench (the browser app in static/dist) at http://ADDR/.
+    /// Serve the workbench (static/dist) at http://ADDR/ and the audit API under /api: upload frames, stream results, keep every run.
+    #[command(long_about = "Serves the workbench (static/dist) at http://ADDR/ and the audit API under /api (DESIGN.md section 2): \
+        GET /api/models lists the heads in --models DIR; POST /api/audits (multipart: model, params, frames...) queues a run; \
+        GET /api/audits/ID/events streams it (SSE, or NDJSON with Accept: application/x-ndjson; resume with Last-Event-ID); \
+        every upload and result is kept in --data DIR, and a run interrupted by a restart resumes with POST /api/audits/ID/resume.\n\n\
+        Examples:\n  cadet serve --models fixtures --data runs/\n  \
+        CADET_TOKEN=secret cadet serve --addr 0.0.0.0:8080 --models heads/ --jobs 2 --queue 16")]
     Serve(ServeFlags),
 }
 
