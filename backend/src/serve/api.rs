@@ -267,6 +267,9 @@ fn multipart_error(e: &axum::extract::multipart::MultipartError) -> ApiError {
     }
 }
 
+/// Frames up to this size are validated on the request's own task.
+const INLINE_CHECK_BYTES: usize = 64 << 10;
+
 /// Removes a half-received upload unless disarmed.
 struct UploadGuard(Option<PathBuf>);
 
@@ -365,7 +368,14 @@ async fn create_audit(
                 let frame_limits = limits.frame_limits();
                 let shown = name.clone();
                 let size = bytes.len() as u64;
-                blocking(move || check_and_store(&bytes, &shown, checker.as_deref(), &frame_limits, &path)).await??;
+                // Small frames are checked in place: a hop to the blocking pool
+                // costs more than parsing a few kilobytes. Large ones would
+                // stall the runtime's threads, so they go to the pool.
+                if bytes.len() <= INLINE_CHECK_BYTES {
+                    check_and_store(&bytes, &shown, checker.as_deref(), &frame_limits, &path)?;
+                } else {
+                    blocking(move || check_and_store(&bytes, &shown, checker.as_deref(), &frame_limits, &path)).await??;
+                }
                 if model.is_none() {
                     unchecked.push(index);
                 }
