@@ -1,14 +1,17 @@
 #!/usr/bin/env bash
 # The browser suites: builds the workbench (static/dist), checks the wasm
-# size, runs the wasm-bindgen-test suite in headless Chromium, then starts
-# `cadet serve` on a free loopback port and runs the Playwright e2e suite
-# against it (WebGPU and WebGL2 paths). Screenshots and timings:
+# size, runs the wasm-bindgen-test suite in headless Chromium, times the
+# native audit (the wasm timings' reference), then starts `cadet serve` on a
+# free loopback port and runs the Playwright e2e suite against it (WebGPU
+# and WebGL2 paths). Screenshots, downloads and timings (measured.json):
 # target/e2e-artifacts/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 step() { printf '\n==> %s\n' "$*"; }
 eval "$(scripts/setup-web.sh)"
+# The ONNX Runtime library: the audit page's suite runs the fixture heads.
+scripts/setup.sh
 
 step "build the workbench"
 scripts/build-web.sh
@@ -28,21 +31,28 @@ CHROMEDRIVER=/usr/bin/chromedriver \
 WASM_BINDGEN_TEST_TIMEOUT=300 \
   cargo test -p cadet-workbench --target wasm32-unknown-unknown --target-dir target_wasm --test web --locked
 
+ARTIFACTS="$PWD/target/e2e-artifacts"
+rm -rf "$ARTIFACTS"
+mkdir -p "$ARTIFACTS"
+
+step "native audit timing (the reference for the page's wasm timings)"
+cargo run --release -p cadet-workbench --example audit_speed --locked -- 400 --json > "$ARTIFACTS/native-audit-speed.json"
+cat "$ARTIFACTS/native-audit-speed.json"
+
 step "end-to-end (Playwright) against cadet serve"
 cargo build --release -p cadet-server --locked
 port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1]); s.close()')
-if target/release/cadet serve --help >/dev/null 2>&1; then
-  target/release/cadet serve --addr "127.0.0.1:$port" &
-else
-  echo "test-web: this cadet has no serve command; serving static/dist with python3 -m http.server" >&2
-  python3 -m http.server "$port" --bind 127.0.0.1 --directory static/dist &
-fi
+# A throwaway data dir: the suite leaves no audit runs in the user's.
+data=$(mktemp -d)
+# --models fixtures: the audit page's suite audits the fixture heads.
+target/release/cadet serve --addr "127.0.0.1:$port" --models fixtures --data "$data" &
 server=$!
-trap 'kill "$server" 2>/dev/null || true' EXIT
+trap 'kill "$server" 2>/dev/null || true; rm -rf "$data"' EXIT
 for _ in $(seq 1 100); do
-  if python3 -c "import urllib.request,sys; urllib.request.urlopen('http://127.0.0.1:$port/'); " 2>/dev/null; then break; fi
+  if python3 -c "import urllib.request; urllib.request.urlopen('http://127.0.0.1:$port/healthz')" 2>/dev/null; then break; fi
   sleep 0.1
 done
 export CADET_URL="http://127.0.0.1:$port/"
-export CADET_ARTIFACTS="$PWD/target/e2e-artifacts"
-(cd tests/e2e && node --test --test-concurrency=1 workbench.test.mjs)
+export CADET_ARTIFACTS="$ARTIFACTS"
+export CADET_NATIVE="$ARTIFACTS/native-audit-speed.json"
+(cd tests/e2e && node --test --test-concurrency=1 workbench.test.mjs audit.test.mjs)

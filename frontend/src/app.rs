@@ -14,6 +14,9 @@ use crate::workspace::{Generator, SortKey, Workspace};
 /// Scenes audited per chunk before the page yields to the event loop.
 pub const CHUNK_SCENES: usize = 200;
 
+/// Quiet time before the settings go to the URL.
+const URL_QUIET_MS: u64 = 250;
+
 /// The live tables' state.
 #[derive(Debug, Clone, PartialEq)]
 pub enum BenchState {
@@ -28,6 +31,8 @@ pub enum BenchState {
 pub struct Timings {
     /// Input event to the updated page (plane, flags, list, quality table).
     pub rethreshold_ms: Option<f64>,
+    /// The core's share of that: `Workspace::rescore` alone.
+    pub rescore_ms: Option<f64>,
     /// Generate and audit of the whole set, chunks and yields included.
     pub generate_ms: Option<f64>,
     /// The same, audit work only (no yields).
@@ -67,8 +72,11 @@ pub struct AppState {
     pub auto_select: StoredValue<bool>,
     /// `performance.now()` of the input event being handled.
     pub input_at: StoredValue<Option<f64>>,
+    /// Decoded sizes of the bench worker's wasm, as the worker reports them.
+    pub worker_wasm: RwSignal<Vec<(String, f64)>>,
     gen_token: StoredValue<u64>,
-    url_pending: StoredValue<bool>,
+    /// Bumped by every settings change; the URL is written once it stops moving.
+    url_token: StoredValue<u64>,
     /// The key of the generation in flight.
     gen_key: StoredValue<Option<GenKey>>,
 }
@@ -88,8 +96,9 @@ impl AppState {
             backend: RwSignal::new(String::from("starting")),
             auto_select: StoredValue::new(false),
             input_at: StoredValue::new(None),
+            worker_wasm: RwSignal::new(Vec::new()),
             gen_token: StoredValue::new(0),
-            url_pending: StoredValue::new(false),
+            url_token: StoredValue::new(0),
             gen_key: StoredValue::new(None),
         }
     }
@@ -106,25 +115,25 @@ impl AppState {
         self.ws.with_value(|w| w.as_ref().map(f))
     }
 
-    /// Writes the settings to the URL at most every 200 ms (browsers throttle
-    /// `history.replaceState` during a slider drag).
+    /// Writes the settings to the URL once they have not changed for
+    /// `URL_QUIET_MS`: `history.replaceState` costs milliseconds (browsers
+    /// throttle it), so a slider drag writes the URL once, after the drag,
+    /// instead of stealing time from the updates during it.
     fn write_url_soon(&self) {
-        if self.url_pending.get_value() {
-            return;
-        }
-        self.url_pending.set_value(true);
+        let token = self.url_token.get_value() + 1;
+        self.url_token.set_value(token);
         let state = *self;
         leptos::prelude::set_timeout(
             move || {
-                // The page may have been unmounted meanwhile (tests).
-                if state.url_pending.try_update_value(|p| *p = false).is_none() {
+                // A later change has its own timer; the page may have been unmounted meanwhile (tests).
+                if state.url_token.try_get_value() != Some(token) {
                     return;
                 }
                 if let Some(s) = state.settings.try_get_untracked() {
                     web::replace_query(&s.to_query());
                 }
             },
-            std::time::Duration::from_millis(200),
+            std::time::Duration::from_millis(URL_QUIET_MS),
         );
     }
 
@@ -147,22 +156,26 @@ impl AppState {
             self.generate(*s);
             return;
         }
-        let changed = self
+        let rescore_ms = self
             .ws
             .try_update_value(|w| match w {
                 Some(w) if (w.params, w.criterion, w.removal) != (s.params, s.criterion, s.removal) => {
+                    let t0 = web::now_ms();
                     w.rescore(s.params, s.criterion, s.removal);
-                    true
+                    Some(web::now_ms() - t0)
                 }
-                _ => false,
+                _ => None,
             })
-            .unwrap_or(false);
-        if changed {
+            .flatten();
+        if let Some(rescore_ms) = rescore_ms {
             self.bump();
             let (state, at) = (*self, self.input_at.get_value());
             web::after_updates(move || {
                 if let Some(t0) = at {
-                    state.timings.update(|t| t.rethreshold_ms = Some(web::now_ms() - t0));
+                    state.timings.update(|t| {
+                        t.rethreshold_ms = Some(web::now_ms() - t0);
+                        t.rescore_ms = Some(rescore_ms);
+                    });
                 }
             });
         }

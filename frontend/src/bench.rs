@@ -149,6 +149,25 @@ pub fn tables(report: &Value) -> Vec<Table> {
     vec![controlled(report), probe(report), matrix(report)]
 }
 
+/// The file name (without extension) of an export of `report`: the
+/// settings it was computed for, so exports of different settings do not
+/// overwrite each other and a file says what it holds.
+pub fn export_stem(report: &Value) -> String {
+    let c = report.get("config").unwrap_or(&Value::Null);
+    let n = |k: &str| c.get(k).and_then(Value::as_f64).map_or_else(|| String::from("na"), |v| v.to_string());
+    let removal = c.get("removal").and_then(Value::as_str).unwrap_or("na");
+    format!(
+        "cadet-bench_seed{}_seeds{}_scenes{}_theta{}_rho{}-{}_lambda{}_{removal}",
+        n("seed_base"),
+        n("seeds"),
+        n("scenes"),
+        n("theta"),
+        n("rho_lo"),
+        n("rho_hi"),
+        n("lambda")
+    )
+}
+
 fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
 }
@@ -202,5 +221,6 @@ mod tests {
         let csv = to_csv(&tables(&report));
         assert!(csv.starts_with("table,method,precision,precision sd"));
         assert!(csv.contains(&f1.to_string()));
+        assert_eq!(export_stem(&report), "cadet-bench_seed0_seeds1_scenes30_theta0.5_rho0.2-0.6_lambda1_null");
     }
 }

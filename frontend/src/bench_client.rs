@@ -129,7 +129,8 @@ impl BenchClient {
         let mut inner = self.0.borrow_mut();
         let state = inner.state;
         let in_worker = inner.worker.is_some();
-        if matches!(reply, Ok(Reply::Ready)) {
+        if let Ok(Reply::Ready { wasm }) = &reply {
+            state.worker_wasm.set(wasm.clone());
             inner.worker_ready = true;
             let next = if inner.in_flight.is_none() { inner.pending.take() } else { None };
             drop(inner);
@@ -149,7 +150,7 @@ impl BenchClient {
         match reply {
             Ok(Reply::Report { ms, report, .. }) => state.bench.set(BenchState::Done { report: Arc::new(report), ms, command, in_worker }),
             Ok(Reply::Failed { error, .. }) | Err(error) => state.bench.set(BenchState::Failed(error)),
-            Ok(Reply::Ready) => {} // handled above
+            Ok(Reply::Ready { .. }) => {} // handled above
         }
         if let Some((config, command)) = next {
             self.send(config, &command);

@@ -10,7 +10,13 @@
 //! `experiments::aggregate`), [`palette`] (the CLI figures' colours), and
 //! the views under `views/` (wasm32 only), with the wgpu scene renderer in
 //! `views/gpu.rs`.
+//!
+//! A second page, "Audit a planner" (`?page=audit`), audits a real
+//! planning head on the server: [`api`] (the server's API, the only fetch
+//! code), [`audit`] (the page's pure state) and `views/audit_*.rs`.
 
+pub mod api;
+pub mod audit;
 pub mod bench;
 pub mod palette;
 pub mod settings;
@@ -27,8 +33,10 @@ use leptos::prelude::*;
 
 pub use app::{AppState, BenchMode};
 use settings::Settings;
+use views::audit_page::AuditPage;
 use views::controls::Controls;
 use views::inspector::Inspector;
+use views::nav::{Page, PageNav};
 use views::plane::Plane;
 use views::scene_view::{SceneView, export_png};
 use views::scenes::SceneList;
@@ -42,9 +50,12 @@ pub const WORKER_URL: &str = "./bench-worker_loader.js";
 #[component]
 pub fn App() -> impl IntoView {
     let query = web::query();
+    if Page::from_query(&query) == Page::Audit {
+        return view! { <AuditPage /> }.into_any();
+    }
     let (settings, notices) = Settings::from_query(&query);
     let auto_select = !query.contains("scene=");
-    view! { <Workbench settings notices mode=BenchMode::Worker(WORKER_URL.into()) auto_select /> }
+    view! { <Workbench settings notices mode=BenchMode::Worker(WORKER_URL.into()) auto_select /> }.into_any()
 }
 
 /// The page for given settings (the tests mount this directly).
@@ -79,6 +90,7 @@ pub fn Workbench(
                     <h1>"CADET workbench"</h1>
                     <p class="sub">"Physics-grounded causal auditing of a frozen planner on SpurGen scenes — generated, audited and re-thresholded in your browser."</p>
                 </div>
+                <PageNav current=Page::Workbench />
                 <Progress state />
             </header>
             <Notices state />

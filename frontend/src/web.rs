@@ -70,10 +70,11 @@ pub fn download_url(name: &str, url: &str) {
     a.click();
 }
 
-/// Decoded size in bytes of the page's `.wasm` resources (the footer's size
-/// line), from the Resource Timing entries.
+/// Decoded size in bytes of the `.wasm` files this global (the page, or a
+/// worker) has loaded, from its Resource Timing entries.
 pub fn wasm_bytes() -> Vec<(String, f64)> {
-    let Some(perf) = web_sys::window().and_then(|w| w.performance()) else { return Vec::new() };
+    let Ok(perf) = js_sys::Reflect::get(&js_sys::global(), &JsValue::from_str("performance")) else { return Vec::new() };
+    let Ok(perf) = perf.dyn_into::<web_sys::Performance>() else { return Vec::new() };
     perf.get_entries_by_type("resource")
         .iter()
         .filter_map(|e| {

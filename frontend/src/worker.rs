@@ -5,7 +5,8 @@
 //! Request: `{"id", "seeds", "seed_base", "scenes", "theta", "rho_lo",
 //! "rho_hi", "lambda", "removal"}`. Reply: `{"id", "ok": true, "ms",
 //! "report"}` or `{"id", "ok": false, "error"}`; on start the worker posts
-//! `{"ready": true}`.
+//! `{"ready": true, "wasm": [[file, bytes], ...]}` (its own wasm, for the
+//! page's size line: the page cannot see what a worker loaded).
 
 use cadet_core::AuditParams;
 use cadet_core::experiments::BenchConfig;
@@ -58,18 +59,34 @@ pub fn handle(text: &str, now_ms: impl Fn() -> f64) -> String {
     }
 }
 
+/// The worker's first message.
+pub fn ready(wasm: &[(String, f64)]) -> String {
+    json!({"ready": true, "wasm": wasm}).to_string()
+}
+
 /// A parsed reply.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Reply {
-    Ready,
-    Report { id: u64, ms: f64, report: Value },
-    Failed { id: u64, error: String },
+    /// The worker listens; the sizes of the wasm it loaded.
+    Ready {
+        wasm: Vec<(String, f64)>,
+    },
+    Report {
+        id: u64,
+        ms: f64,
+        report: Value,
+    },
+    Failed {
+        id: u64,
+        error: String,
+    },
 }
 
 pub fn parse_reply(text: &str) -> Result<Reply, String> {
     let mut v: Value = serde_json::from_str(text).map_err(|e| format!("reply is not JSON: {e}"))?;
     if v.get("ready").is_some() {
-        return Ok(Reply::Ready);
+        let wasm: Vec<(String, f64)> = v.get_mut("wasm").map(Value::take).and_then(|w| serde_json::from_value(w).ok()).unwrap_or_default();
+        return Ok(Reply::Ready { wasm });
     }
     let id = v.get("id").and_then(Value::as_u64).ok_or("reply has no id")?;
     if v.get("ok").and_then(Value::as_bool) == Some(true) {
@@ -97,7 +114,7 @@ pub fn start() {
     });
     scope.set_onmessage(Some(onmessage.as_ref().unchecked_ref()));
     onmessage.forget();
-    let _ = scope.post_message(&JsValue::from_str(r#"{"ready":true}"#));
+    let _ = scope.post_message(&JsValue::from_str(&ready(&crate::web::wasm_bytes())));
 }
 
 #[cfg(test)]
@@ -113,6 +130,12 @@ mod tests {
         let Reply::Report { id, report, .. } = parse_reply(&reply).unwrap() else { panic!("{reply}") };
         assert_eq!(id, 9);
         assert_eq!(report, crate::bench::bench_report(&config).unwrap());
+    }
+
+    #[test]
+    fn the_ready_message_carries_the_wasm_sizes() {
+        let wasm = vec![(String::from("bench-worker_bg.wasm"), 224_370.0)];
+        assert_eq!(parse_reply(&ready(&wasm)).unwrap(), Reply::Ready { wasm });
     }
 
     #[test]

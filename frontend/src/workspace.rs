@@ -95,6 +95,17 @@ pub struct Workspace {
     pub flags: Vec<Vec<bool>>,
     pub rows: Vec<SceneRow>,
     pub quality: Vec<CriterionQuality>,
+    /// Per flat scene, the TCM outcome of its last mask under `removal`: a
+    /// slider step changes few scenes' flags, so the rest are not re-planned.
+    tcm: Vec<Option<TcmOutcome>>,
+}
+
+/// One scene's TCM plan measured against its base plan, for one mask.
+#[derive(Debug, Clone, PartialEq)]
+struct TcmOutcome {
+    mask: Vec<bool>,
+    correction_m: f64,
+    reaches_agent: bool,
 }
 
 /// Generate-and-audit in chunks; `step` until it returns a workspace.
@@ -172,6 +183,7 @@ impl Generator {
             flags: Vec::new(),
             rows: Vec::new(),
             quality: Vec::new(),
+            tcm: Vec::new(),
         };
         ws.rescore(params, criterion, removal);
         Some(ws)
@@ -215,6 +227,9 @@ impl Workspace {
     /// Re-threshold without re-ablation: PCR scores and flags under new
     /// parameters, the criterion's flags, the scene list and flag quality.
     pub fn rescore(&mut self, params: AuditParams, criterion: Criterion, removal: RemovalOperator) {
+        if removal != self.removal {
+            self.tcm.clear();
+        }
         self.params = params;
         self.criterion = criterion;
         self.removal = removal;
@@ -244,11 +259,16 @@ impl Workspace {
         self.rows = self.scene_rows();
     }
 
-    fn scene_rows(&self) -> Vec<SceneRow> {
-        self.refs
+    /// The scene list; re-plans TCM only where a scene's mask changed.
+    fn scene_rows(&mut self) -> Vec<SceneRow> {
+        let mut cache = std::mem::take(&mut self.tcm);
+        cache.resize(self.refs.len(), None);
+        let rows = self
+            .refs
             .iter()
+            .zip(&mut cache)
             .enumerate()
-            .map(|(flat, r)| {
+            .map(|(flat, (r, cached))| {
                 let set = &self.sets[r.set];
                 let (scene, frame) = (&set.scenes[r.index], &set.frames[r.index]);
                 let f = &self.flags[flat];
@@ -256,8 +276,13 @@ impl Workspace {
                 let missed = f.iter().zip(&scene.truth).filter(|(fl, t)| !**fl && spurious(t)).count();
                 let false_flags = f.iter().zip(&scene.truth).filter(|(fl, t)| **fl && !spurious(t)).count();
                 let (correction_m, reaches_agent) = if f.iter().any(|&x| x) {
-                    self.tcm_plan(set, scene, f)
-                        .map_or((0.0, false), |plan| (final_x(&plan) - final_x(&frame.base_plan), plan_reaches_agent(&plan, scene)))
+                    if cached.as_ref().is_none_or(|c| c.mask != *f) {
+                        let (correction_m, reaches_agent) = self
+                            .tcm_plan(set, scene, f)
+                            .map_or((0.0, false), |plan| (final_x(&plan) - final_x(&frame.base_plan), plan_reaches_agent(&plan, scene)));
+                        *cached = Some(TcmOutcome { mask: f.clone(), correction_m, reaches_agent });
+                    }
+                    cached.as_ref().map_or((0.0, false), |c| (c.correction_m, c.reaches_agent))
                 } else {
                     (0.0, false)
                 };
@@ -274,7 +299,9 @@ impl Workspace {
                     reaches_agent,
                 }
             })
-            .collect()
+            .collect();
+        self.tcm = cache;
+        rows
     }
 
     fn tcm_plan(&self, set: &SeedSet, scene: &SpurScene, mask: &[bool]) -> Result<Vec<[f64; 2]>, PlanError> {
@@ -558,6 +585,19 @@ mod tests {
         assert_eq!(ws.sets[0].frames, fresh.sets[0].frames);
         assert_eq!(ws.rows, fresh.rows);
         assert_eq!(ws.quality, fresh.quality);
+    }
+
+    #[test]
+    fn kept_tcm_plans_equal_fresh_ones_across_steps_and_a_removal_change() {
+        let mut ws = Workspace::build(key(60, 1), AuditParams::default(), Criterion::Pcr, RemovalOperator::Null).unwrap();
+        for (theta, removal) in
+            [(0.3, RemovalOperator::Null), (0.45, RemovalOperator::Null), (0.3, RemovalOperator::Mean), (0.5, RemovalOperator::Mean)]
+        {
+            let p = AuditParams::new(theta, 0.2, 0.6, 1.0).unwrap();
+            ws.rescore(p, Criterion::Pcr, removal);
+            let fresh = Workspace::build(key(60, 1), p, Criterion::Pcr, removal).unwrap();
+            assert_eq!(ws.rows, fresh.rows, "theta {theta}, {removal:?}");
+        }
     }
 
     #[test]

@@ -12,7 +12,7 @@ use cadet_core::tcm::RemovalOperator;
 use cadet_workbench::bench::{bench_report, controlled};
 use cadet_workbench::settings::Settings;
 use cadet_workbench::web::next_macrotask;
-use cadet_workbench::workspace::Workspace;
+use cadet_workbench::workspace::{SortKey, Workspace, sorted_rows};
 use cadet_workbench::{BenchMode, Workbench};
 use leptos::prelude::*;
 use wasm_bindgen::JsCast;
@@ -104,6 +104,21 @@ async fn moving_theta_changes_flags_and_tables_as_the_core_says() {
     assert!(after > before, "a lower theta flags more ({after} vs {before})");
     until("the re-threshold", || text(FLAGGED) == Some(after.to_string())).await;
     assert_eq!(text("#theta-value").unwrap(), "0.30");
+
+    // The scene list shows the core's rows for theta = 0.3, in order (its
+    // cells are rewritten in place on every step).
+    let ws = Workspace::build(settings.gen_key(), settings.params, Criterion::Pcr, settings.removal).unwrap();
+    let want: Vec<String> =
+        sorted_rows(ws.rows.iter(), SortKey::Correction).iter().take(10).map(|r| format!("#{} {:+.2}", r.id, r.correction_m)).collect();
+    let shown = || -> Vec<String> {
+        (1..=10)
+            .map(|k| {
+                let cell = |c: usize| text(&format!("#scene-table tbody tr:nth-child({k}) td:nth-child({c})")).unwrap_or_default();
+                format!("{} {}", cell(2), cell(8).trim_start_matches("⚠ "))
+            })
+            .collect()
+    };
+    until("the scene list", || shown() == want).await;
 
     // The bench tables follow, with the core's numbers for theta = 0.3.
     let report = bench_report(&settings.bench_config().unwrap()).unwrap();

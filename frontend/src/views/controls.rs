@@ -1,6 +1,8 @@
 //! The controls: every setting of the page, each a labelled native input
-//! (keyboard-operable as is). Number fields apply on change (Enter or
-//! leaving the field); sliders apply while they move.
+//! (keyboard-operable as is: Tab to it, arrows or typing to change it).
+//! Number fields apply on change (Enter or leaving the field); sliders apply
+//! while they move. Each control reads its own value through a memo, so a
+//! slider step writes one input's value, not every control's.
 
 use cadet_core::AuditParams;
 use cadet_core::criteria::Criterion;
@@ -35,6 +37,7 @@ fn IntField(
     get: fn(&Settings) -> u64,
     set: fn(&mut Settings, u64),
 ) -> impl IntoView {
+    let value = Memo::new(move |_| get(&state.settings.get()));
     view! {
         <div class="field">
             <label for=id>{label}</label>
@@ -44,14 +47,15 @@ fn IntField(
                 min=min
                 max=max
                 step="1"
-                prop:value=move || get(&state.settings.get()).to_string()
+                prop:value=move || value.get().to_string()
                 on:change=move |ev| {
                     let raw = event_target_value(&ev);
                     match raw.trim().parse::<u64>() {
                         Ok(v) if (min..=max).contains(&v) => state.change(|s| set(s, v)),
                         _ => {
                             state.notices.update(|n| n.push(Notice(format!("{label}: {raw:?} is not a whole number from {min} to {max}; kept the previous value"))));
-                            state.settings.update(|_| {});
+                            // Show the kept value again (the memo would not notify: it did not change).
+                            event_target::<web_sys::HtmlInputElement>(&ev).set_value(&value.get_untracked().to_string());
                         }
                     }
                 }
@@ -73,21 +77,24 @@ fn Slider(
     get: fn(&Settings) -> f64,
     set: fn(&mut Settings, f64),
 ) -> impl IntoView {
-    let value = move || get(&state.settings.get());
+    let value = Memo::new(move |_| get(&state.settings.get()));
     view! {
         <div class="field slider">
             <label for=id>
-                <span class="name">{label}</span>
-                <output for=id id=format!("{id}-value")>{move || format!("{:.2}", value())}</output>
+                <span class="name" id=format!("{id}-name")>{label}</span>
+                <output for=id id=format!("{id}-value")>{move || format!("{:.2}", value.get())}</output>
             </label>
+            // Named by the label's text alone (not the value shown beside it: a
+            // screen reader reads the slider's value itself).
             <input
                 id=id
                 type="range"
                 min=min
                 max=max
                 step=step
+                aria-labelledby=format!("{id}-name")
                 aria-describedby=format!("{id}-hint")
-                prop:value=move || value().to_string()
+                prop:value=move || value.get().to_string()
                 on:input=move |ev| {
                     if let Ok(v) = event_target_value(&ev).parse::<f64>() {
                         state.change(|s| set(s, v));
@@ -109,12 +116,13 @@ fn Choice(
     get: fn(&Settings) -> &'static str,
     set: fn(&mut Settings, &str),
 ) -> impl IntoView {
+    let current = Memo::new(move |_| get(&state.settings.get()));
     view! {
         <div class="field">
             <label for=id>{label}</label>
             <select
                 id=id
-                prop:value=move || get(&state.settings.get())
+                prop:value=move || current.get()
                 on:change=move |ev| {
                     let v = event_target_value(&ev);
                     state.change(|s| set(s, &v));
@@ -124,7 +132,7 @@ fn Choice(
                     .into_iter()
                     .map(|(value, text)| {
                         view! {
-                            <option value=value selected=move || get(&state.settings.get()) == value>
+                            <option value=value selected=move || current.get() == value>
                                 {text}
                             </option>
                         }

@@ -8,6 +8,7 @@
 //! each pixel and maps it through the white → accent → ink ramp — once per
 //! panel, then agents, marks and plans (triangles) over it.
 
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::palette::{PANEL, rgb};
@@ -91,15 +92,6 @@ fn fs_heat(v: HeatOut) -> @location(0) vec4<f32> {
 }
 ";
 
-/// Set once the device is lost (headless Chromium's SwiftShader WebGPU loses
-/// it after the first presented canvas frame): no GPU call is made after that.
-static DEVICE_LOST: AtomicBool = AtomicBool::new(false);
-
-/// Whether the scene view's GPU device is gone.
-pub fn device_lost() -> bool {
-    DEVICE_LOST.load(Ordering::Relaxed)
-}
-
 /// Bytes of one panel's heat uniform: 3 vec4 + 64 vec4.
 const HEAT_BYTES: usize = (3 + 2 * MAX_BLOBS) * 16;
 
@@ -121,6 +113,9 @@ pub struct Renderer {
     /// buffer mapped at creation may be refused past a few KB).
     vertices: wgpu::Buffer,
     srgb: bool,
+    /// Set once the device is lost (headless Chromium's SwiftShader WebGPU
+    /// loses it at the first canvas frame): no GPU call is made after that.
+    lost: Arc<AtomicBool>,
     /// "WebGPU" or "WebGL2".
     pub backend: &'static str,
 }
@@ -174,11 +169,15 @@ fn drawing_size() -> (u32, u32) {
 }
 
 impl Renderer {
-    pub async fn new(canvas: web_sys::HtmlCanvasElement) -> Result<Self, String> {
+    /// A renderer on `canvas`: WebGPU when `allow_webgpu` and the browser
+    /// offers an adapter, else WebGL2. `on_lost` runs once if the device is
+    /// lost later (the caller then starts another renderer on a fresh canvas).
+    pub async fn new(canvas: web_sys::HtmlCanvasElement, allow_webgpu: bool, on_lost: impl Fn() + Send + 'static) -> Result<Self, String> {
         let (w, h) = drawing_size();
         canvas.set_width(w);
         canvas.set_height(h);
-        let (instance, surface, adapter) = if let Some((instance, adapter)) = webgpu_adapter().await {
+        let webgpu = if allow_webgpu { webgpu_adapter().await } else { None };
+        let (instance, surface, adapter) = if let Some((instance, adapter)) = webgpu {
             let surface = instance.create_surface(wgpu::SurfaceTarget::Canvas(canvas.clone())).map_err(|e| format!("no surface: {e}"))?;
             (instance, surface, adapter)
         } else {
@@ -206,11 +205,14 @@ impl Renderer {
             })
             .await
             .map_err(|e| format!("no device: {e}"))?;
-        device.on_uncaptured_error(std::sync::Arc::new(|e| log::error!("scene view GPU error: {e}")));
-        DEVICE_LOST.store(false, Ordering::Relaxed);
-        device.set_device_lost_callback(|reason, message| {
-            log::warn!("scene view: GPU device lost ({reason:?}): {message}");
-            DEVICE_LOST.store(true, Ordering::Relaxed);
+        device.on_uncaptured_error(Arc::new(|e| log::error!("scene view GPU error: {e}")));
+        let lost = Arc::new(AtomicBool::new(false));
+        let flag = lost.clone();
+        device.set_device_lost_callback(move |reason, message| {
+            log::warn!("scene view: {backend} device lost ({reason:?}): {message}");
+            if !flag.swap(true, Ordering::Relaxed) {
+                on_lost();
+            }
         });
         let caps = surface.get_capabilities(&adapter);
         let format =
@@ -312,8 +314,14 @@ impl Renderer {
             heat_groups,
             vertices,
             srgb,
+            lost,
             backend,
         })
+    }
+
+    /// Whether this renderer's device is gone.
+    pub fn is_lost(&self) -> bool {
+        self.lost.load(Ordering::Relaxed)
     }
 
     /// Uploads the frame's uniforms and vertices; returns (road vertices, all vertices).
@@ -372,7 +380,7 @@ impl Renderer {
 
     /// Draws one frame; the canvas holds it until the next.
     pub fn render(&mut self, frame: &SceneFrame) -> Result<(), String> {
-        if device_lost() {
+        if self.is_lost() {
             return Err(String::from("the GPU device is lost"));
         }
         let (w, h) = drawing_size();

@@ -1,6 +1,8 @@
 //! The agent inspector: the selected scene's agents as a keyboard-operable
 //! list, and for the selected agent every term of rho and PCR with the
-//! decision in words.
+//! decision in words. Each part is a memo: a slider step rebuilds only the
+//! parts whose words changed (the terms of rho and PCR do not move with
+//! theta; the decision may).
 
 use leptos::prelude::*;
 
@@ -15,8 +17,10 @@ fn fmt(v: f64) -> String {
 
 #[component]
 pub fn Inspector(state: AppState) -> impl IntoView {
+    let selection = Memo::new(move |_| state.settings.get().selection);
+    let criterion = Memo::new(move |_| state.settings.get().criterion);
     let header = move || {
-        let sel = state.settings.get().selection;
+        let sel = selection.get();
         state
             .with_ws(|w| {
                 let (set, scene, _) = w.scene(sel.scene)?;
@@ -37,8 +41,8 @@ pub fn Inspector(state: AppState) -> impl IntoView {
             .flatten()
             .unwrap_or_else(|| String::from("no scene yet"))
     };
-    let agents = move || {
-        let sel = state.settings.get().selection;
+    let agents = Memo::new(move |_| {
+        let sel = selection.get();
         state
             .with_ws(|w| {
                 let Some((_, scene, frame)) = w.scene(sel.scene) else { return Vec::new() };
@@ -49,12 +53,12 @@ pub fn Inspector(state: AppState) -> impl IntoView {
                     .zip(&scene.truth)
                     .enumerate()
                     .map(|(k, (a, t))| (k, t.category, t.role, flags.get(k).copied().unwrap_or(false), a.protected))
-                    .collect()
+                    .collect::<Vec<_>>()
             })
             .unwrap_or_default()
-    };
-    let detail = move || {
-        let sel = state.settings.get().selection;
+    });
+    let explanation = Memo::new(move |_| {
+        let sel = selection.get();
         let agent = sel.agent?;
         state
             .with_ws(|w| {
@@ -62,7 +66,19 @@ pub fn Inspector(state: AppState) -> impl IntoView {
                 let (a, t) = (frame.agents.get(agent)?, scene.truth.get(agent)?);
                 let flagged = w.flags.get(sel.scene)?.get(agent).copied()?;
                 let rejected = set.rejected.get(t.category.index()).copied().unwrap_or(false);
-                let e = explain(a, t, flagged, w.criterion, &w.params, rejected);
+                Some(explain(a, t, flagged, w.criterion, &w.params, rejected))
+            })
+            .flatten()
+    });
+    // The detail's frame is rebuilt only when the agent or its verdict changes.
+    let verdict = Memo::new(move |_| explanation.with(|e| e.as_ref().map(|e| e.verdict)));
+    let terms = Memo::new(move |_| {
+        let sel = selection.get();
+        let agent = sel.agent?;
+        state
+            .with_ws(|w| {
+                let (_, scene, frame) = w.scene(sel.scene)?;
+                let (a, t) = (frame.agents.get(agent)?, scene.truth.get(agent)?);
                 let ph = &a.physics;
                 let terms: Vec<(&'static str, String, &'static str)> = vec![
                     ("class", format!("{} ({})", t.category.name(), role_name(t.role)), "construction ground truth"),
@@ -81,10 +97,10 @@ pub fn Inspector(state: AppState) -> impl IntoView {
                     ("σ", fmt(a.sigma), "class spread across environments"),
                     ("PCR", fmt(a.pcr), "I (1 − ρ)(1 + λσ), gated at ρ_hi"),
                 ];
-                Some((agent, e, terms))
+                Some(terms)
             })
             .flatten()
-    };
+    });
     view! {
         <section class="panel inspector" aria-labelledby="inspector-title">
             <header>
@@ -93,8 +109,9 @@ pub fn Inspector(state: AppState) -> impl IntoView {
             </header>
             <ul class="agents" aria-label="Agents of the scene">
                 {move || {
-                    let sel = state.settings.get().selection;
-                    agents()
+                    let sel = selection.get();
+                    agents
+                        .get()
                         .into_iter()
                         .map(|(k, cat, role, flagged, protected)| {
                             let (stroke, fill) = role_colors(role);
@@ -120,10 +137,9 @@ pub fn Inspector(state: AppState) -> impl IntoView {
                         .collect_view()
                 }}
             </ul>
-            {move || match detail() {
-                None => view! { <p class="empty">"Select an agent: here, in the scene list, or by clicking a point of the plane."</p> }.into_any(),
-                Some((agent, e, terms)) => {
-                    let verdict_class = match e.verdict {
+            {move || match (selection.get().agent, verdict.get()) {
+                (Some(agent), Some(verdict)) => {
+                    let verdict_class = match verdict {
                         Verdict::Flagged => "verdict flagged",
                         Verdict::Protected => "verdict protected",
                         Verdict::LeftAlone => "verdict alone",
@@ -131,18 +147,21 @@ pub fn Inspector(state: AppState) -> impl IntoView {
                     view! {
                         <div class="agent-detail" id="agent-detail">
                             <p class=verdict_class id="verdict">
-                                {format!("Agent {agent}: {} by {}", e.verdict.label(), criterion_label(state.settings.get_untracked().criterion))}
+                                {move || format!("Agent {agent}: {} by {}", verdict.label(), criterion_label(criterion.get()))}
                             </p>
                             <dl class="terms">
-                                {terms.into_iter().map(|(name, value, note)| view! {
+                                {move || terms.get().unwrap_or_default().into_iter().map(|(name, value, note)| view! {
                                     <dt>{name}</dt>
                                     <dd data-term=name><span class="v">{value}</span><span class="note">{note}</span></dd>
                                 }).collect_view()}
                             </dl>
-                            <ul class="why" id="why">{e.lines.into_iter().map(|l| view! { <li>{l}</li> }).collect_view()}</ul>
+                            <ul class="why" id="why">
+                                {move || explanation.get().map(|e| e.lines).unwrap_or_default().into_iter().map(|l| view! { <li>{l}</li> }).collect_view()}
+                            </ul>
                         </div>
                     }.into_any()
                 }
+                _ => view! { <p class="empty">"Select an agent: here, in the scene list, or by clicking a point of the plane."</p> }.into_any(),
             }}
         </section>
     }

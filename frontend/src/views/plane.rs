@@ -1,7 +1,9 @@
 //! The influence–physics plane (canvas 2D): every agent of the visible
 //! scenes at (rho, I), coloured by category, over PCR's decision regions,
 //! which move with theta, rho_lo, rho_hi and lambda. Clicking a point opens
-//! its scene and agent.
+//! its scene and agent. Four stacked canvases, each redrawn only when what
+//! it shows changes: regions (parameters), axes (never), points (a new
+//! audit or filter), marks (every re-threshold).
 
 use cadet_core::spurgen::Category;
 use leptos::prelude::*;
@@ -15,9 +17,12 @@ const CSS_W: f64 = 520.0;
 const CSS_H: f64 = 400.0;
 const PAD: f64 = 0.025;
 const LEFT: f64 = 54.0;
-const TOP: f64 = 14.0;
+/// Room above the plot for the regions' names.
+const TOP: f64 = 26.0;
 const RIGHT: f64 = 14.0;
 const BOTTOM: f64 = 42.0;
+/// The axes' and labels' font.
+const AXIS_FONT: &str = "11px Inter, Helvetica, Arial, sans-serif";
 /// Largest distance (CSS px) at which a click picks a point.
 const PICK_PX: f64 = 8.0;
 
@@ -37,8 +42,8 @@ fn py(i: f64) -> f64 {
     TOP + (1.0 + PAD - i) / (1.0 + 2.0 * PAD) * (CSS_H - TOP - BOTTOM)
 }
 
-/// The bottom layer: background, decision regions, grid, axes. Redrawn when
-/// a parameter moves.
+/// The bottom layer: background and decision regions. Redrawn when a
+/// parameter moves.
 fn draw_regions(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) {
     let s = state.settings.get_untracked();
     let p = s.params;
@@ -73,10 +78,37 @@ fn draw_regions(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) {
     ctx.fill();
     ctx.set_global_alpha(1.0);
 
+    // Region boundaries.
+    ctx.set_line_width(1.4);
+    ctx.set_stroke_style_str(SPURIOUS);
+    polyline(ctx, &base);
+    let sigma_max =
+        state.with_ws(|w| w.sets.iter().flat_map(|s| s.stability.sigma_by_group.iter().copied()).fold(0.0, f64::max)).unwrap_or(0.0);
+    if sigma_max > 0.0 && lambda > 0.0 {
+        let _ = ctx.set_line_dash(&js_sys::Array::of2(&4.0.into(), &3.0.into()));
+        ctx.set_line_width(1.0);
+        polyline(ctx, &curve(sigma_max));
+        let _ = ctx.set_line_dash(&js_sys::Array::new());
+    }
+    ctx.set_line_width(1.2);
+    ctx.set_stroke_style_str(CAUSAL);
+    line(ctx, (px(rho_hi), y0), (px(rho_hi), y1));
+    ctx.set_stroke_style_str(SECONDARY);
+    let _ = ctx.set_line_dash(&js_sys::Array::of2(&5.0.into(), &4.0.into()));
+    line(ctx, (px(rho_lo), y0), (px(rho_lo), y1));
+    let _ = ctx.set_line_dash(&js_sys::Array::new());
+}
+
+/// The layer over the regions: grid, ticks, axis titles and the regions'
+/// names, which never move. Drawn once (text is the costly part of a
+/// redraw), and again only when the browser restores a lost canvas.
+fn draw_axes(ctx: &web_sys::CanvasRenderingContext2d) {
+    let (x0, x1, y0, y1) = (px(-PAD), px(1.0 + PAD), py(1.0 + PAD), py(-PAD));
+    ctx.clear_rect(0.0, 0.0, CSS_W, CSS_H);
     // Grid and axes.
     ctx.set_stroke_style_str(HAIRLINE);
     ctx.set_line_width(0.6);
-    ctx.set_font("11px Inter, Helvetica, Arial, sans-serif");
+    ctx.set_font(AXIS_FONT);
     ctx.set_fill_style_str(SECONDARY);
     for k in 0..=5 {
         let v = f64::from(k) * 0.2;
@@ -99,32 +131,15 @@ fn draw_regions(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) {
     let _ = ctx.fill_text("normalised influence I", 0.0, 0.0);
     ctx.restore();
 
-    // Region boundaries.
-    ctx.set_line_width(1.4);
-    ctx.set_stroke_style_str(SPURIOUS);
-    polyline(ctx, &base);
-    let sigma_max =
-        state.with_ws(|w| w.sets.iter().flat_map(|s| s.stability.sigma_by_group.iter().copied()).fold(0.0, f64::max)).unwrap_or(0.0);
-    if sigma_max > 0.0 && lambda > 0.0 {
-        let _ = ctx.set_line_dash(&js_sys::Array::of2(&4.0.into(), &3.0.into()));
-        ctx.set_line_width(1.0);
-        polyline(ctx, &curve(sigma_max));
-        let _ = ctx.set_line_dash(&js_sys::Array::new());
-    }
-    ctx.set_line_width(1.2);
-    ctx.set_stroke_style_str(CAUSAL);
-    line(ctx, (px(rho_hi), y0), (px(rho_hi), y1));
-    ctx.set_stroke_style_str(SECONDARY);
-    let _ = ctx.set_line_dash(&js_sys::Array::of2(&5.0.into(), &4.0.into()));
-    line(ctx, (px(rho_lo), y0), (px(rho_lo), y1));
-    let _ = ctx.set_line_dash(&js_sys::Array::new());
-
+    // The regions' names in the top margin, over their own parts of the
+    // rho axis: inside the plot, the agents at I = 1 covered them.
+    let label_y = TOP - 7.0;
     ctx.set_fill_style_str(SPURIOUS);
     ctx.set_text_align("left");
-    let _ = ctx.fill_text("flag region", x0 + 6.0, y0 + 14.0);
+    let _ = ctx.fill_text("flag region ↓", x0, label_y);
     ctx.set_fill_style_str(CAUSAL);
     ctx.set_text_align("right");
-    let _ = ctx.fill_text("protected: ρ ≥ ρ_hi", x1 - 6.0, y0 + 14.0);
+    let _ = ctx.fill_text("↓ protected: ρ ≥ ρ_hi", x1, label_y);
 }
 
 /// The middle layer: every visible agent, batched per category (transparent
@@ -221,16 +236,39 @@ fn nearest(hits: &[Hit], x: f64, y: f64) -> Option<Hit> {
 
 #[component]
 pub fn Plane(state: AppState) -> impl IntoView {
-    let (regions, points, marks) =
-        (NodeRef::<leptos::html::Canvas>::new(), NodeRef::<leptos::html::Canvas>::new(), NodeRef::<leptos::html::Canvas>::new());
+    let (regions, axes, points, marks) = (
+        NodeRef::<leptos::html::Canvas>::new(),
+        NodeRef::<leptos::html::Canvas>::new(),
+        NodeRef::<leptos::html::Canvas>::new(),
+        NodeRef::<leptos::html::Canvas>::new(),
+    );
     let hits = StoredValue::new(Vec::<Hit>::new());
     let drawn_points = RwSignal::new(0_u64);
+    // Bumped when the browser gives back a canvas it had lost (a GPU process
+    // restart clears 2D canvases too): every layer is drawn again.
+    let restored = RwSignal::new(0_u64);
+    #[cfg(target_arch = "wasm32")]
+    Effect::new(move |listening: Option<bool>| {
+        if listening == Some(true) {
+            return true;
+        }
+        let (Some(a), Some(b), Some(c), Some(d)) = (regions.get(), axes.get(), points.get(), marks.get()) else { return false };
+        let redraw = wasm_bindgen::closure::Closure::<dyn Fn()>::new(move || {
+            let _ = restored.try_update(|n| *n += 1);
+        });
+        for canvas in [a, b, c, d] {
+            let _ = canvas.add_event_listener_with_callback("contextrestored", redraw.as_ref().unchecked_ref());
+        }
+        redraw.forget(); // lives as long as the canvases
+        true
+    });
     let hover = RwSignal::new(String::new());
     let params = Memo::new(move |_| state.settings.get().params);
     let env = Memo::new(move |_| state.settings.get().env);
     let selection = Memo::new(move |_| state.settings.get().selection);
     Effect::new(move |_| {
         params.track();
+        restored.track();
         state.generation.track();
         if let Some(c) = regions.get()
             && let Some(ctx) = context(&c)
@@ -239,7 +277,16 @@ pub fn Plane(state: AppState) -> impl IntoView {
         }
     });
     Effect::new(move |_| {
+        restored.track();
+        if let Some(c) = axes.get()
+            && let Some(ctx) = context(&c)
+        {
+            draw_axes(&ctx);
+        }
+    });
+    Effect::new(move |_| {
         env.track();
+        restored.track();
         state.generation.track();
         if let Some(c) = points.get()
             && let Some(ctx) = context(&c)
@@ -284,15 +331,17 @@ pub fn Plane(state: AppState) -> impl IntoView {
             .flatten()
             .unwrap_or_default()
     };
-    let n_points = move || state.with_ws(|w| w.visible(state.settings.get().env).map(|r| r.agents).sum::<usize>()).unwrap_or(0);
+    let n_points = Memo::new(move |_| state.with_ws(|w| w.visible(env.get()).map(|r| r.agents).sum::<usize>()).unwrap_or(0));
     view! {
         <section class="panel plane" aria-labelledby="plane-title">
             <header>
                 <h2 id="plane-title">"Influence–physics plane"</h2>
                 <p class="sub">
-                    {move || format!("{} agents · θ = {:.2}, ρ_lo = {:.2}, ρ_hi = {:.2}, λ = {:.2} · click a point to open its scene",
-                        n_points(), state.settings.get().params.theta(), state.settings.get().params.rho_lo(),
-                        state.settings.get().params.rho_hi(), state.settings.get().params.lambda())}
+                    {move || {
+                        let p = params.get();
+                        format!("{} agents · θ = {:.2}, ρ_lo = {:.2}, ρ_hi = {:.2}, λ = {:.2} · click a point to open its scene",
+                            n_points.get(), p.theta(), p.rho_lo(), p.rho_hi(), p.lambda())
+                    }}
                 </p>
             </header>
             <div
@@ -309,6 +358,7 @@ pub fn Plane(state: AppState) -> impl IntoView {
                 on:mousemove=move |ev| hover.set(at(&ev).map(describe).unwrap_or_default())
             >
                 <canvas node_ref=regions style=format!("width:{CSS_W}px;height:{CSS_H}px")></canvas>
+                <canvas node_ref=axes style=format!("width:{CSS_W}px;height:{CSS_H}px")></canvas>
                 <canvas node_ref=points style=format!("width:{CSS_W}px;height:{CSS_H}px")></canvas>
                 <canvas node_ref=marks style=format!("width:{CSS_W}px;height:{CSS_H}px")></canvas>
             </div>

@@ -192,7 +192,8 @@ pub fn build(scene: &SpurScene, frame: &FrameAudit, detail: &SceneDetail, select
         let grid = rgba(HAIRLINE, 0.55);
         let mut x = 0.0;
         while x <= x_hi {
-            pen.segment((x, half_y), (x, -half_y), 0.6, grid);
+            // 1 px: thinner lines fall between pixel centres and vanish (no MSAA).
+            pen.segment((x, half_y), (x, -half_y), 1.0, grid);
             x += 10.0;
         }
         for edge in [LANE_HALF_WIDTH_M, -LANE_HALF_WIDTH_M] {

@@ -5,16 +5,112 @@ use leptos::prelude::*;
 
 use crate::app::AppState;
 use crate::settings::Selection;
-use crate::workspace::{SortKey, sorted_rows};
+use crate::workspace::{SceneRow, SortKey, sorted_rows};
 
 /// Rows shown at once (the rest are one sort away).
 const SHOWN: usize = 60;
 
+/// One cell of a row: its text and whether it is marked bad.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct CellText {
+    text: String,
+    bad: bool,
+}
+
+/// The eight cells of a row, as the table shows them.
+fn cells(r: &SceneRow) -> [CellText; 8] {
+    let c = |text: String, bad: bool| CellText { text, bad };
+    [
+        c(r.seed.to_string(), false),
+        c(format!("#{}", r.id), false),
+        c(r.environment.name().to_string(), false),
+        c(r.agents.to_string(), false),
+        c(r.flags.to_string(), false),
+        c(r.missed.to_string(), r.missed > 0),
+        c(r.false_flags.to_string(), r.false_flags > 0),
+        c(format!("{}{:+.2}", if r.reaches_agent { "⚠ " } else { "" }, r.correction_m), r.reaches_agent),
+    ]
+}
+
+/// Column classes: numbers right-aligned.
+const NUMERIC: [bool; 8] = [false, false, false, true, true, true, true, true];
+const REACHES: &str = "the TCM plan comes within 0.5 m of an in-corridor agent";
+
+/// Writes `rows` into the table body's fixed rows, touching only the cells
+/// (and row attributes) that differ from what `shown` says is there.
+fn write_rows(body: &web_sys::Element, shown: &mut Vec<(Option<SceneRow>, bool)>, rows: &[SceneRow], selected: usize) {
+    shown.resize(SHOWN, (None, false));
+    let mut tr = body.first_element_child();
+    for (place, was) in shown.iter_mut().enumerate() {
+        let Some(row_el) = tr else { return };
+        tr = row_el.next_element_sibling();
+        let now = rows.get(place);
+        let is_selected = now.is_some_and(|r| r.flat == selected);
+        if (was.0.as_ref(), was.1) == (now, is_selected) {
+            continue;
+        }
+        if was.0.is_none() != now.is_none() {
+            let _ = row_el.toggle_attribute_with_force("hidden", now.is_none());
+        }
+        if was.1 != is_selected {
+            row_el.set_class_name(if is_selected { "selected" } else { "" });
+        }
+        if was.0.as_ref().map(|r| r.flat) != now.map(|r| r.flat) {
+            match now {
+                Some(r) => {
+                    let _ = row_el.set_attribute("data-flat", &r.flat.to_string());
+                }
+                None => {
+                    let _ = row_el.remove_attribute("data-flat");
+                }
+            }
+        }
+        let old = was.0.as_ref().map(cells);
+        let new = now.map(cells);
+        let mut td = row_el.first_element_child();
+        for k in 0..8 {
+            let Some(cell) = td else { break };
+            td = cell.next_element_sibling();
+            let blank = CellText { text: String::new(), bad: false };
+            let before = old.as_ref().map_or(&blank, |c| &c[k]);
+            let after = new.as_ref().map_or(&blank, |c| &c[k]);
+            if before.text != after.text {
+                // The scene cell's text is its button's; a text node, once
+                // there, is rewritten in place.
+                let holder = if k == 1 { cell.first_element_child().unwrap_or_else(|| cell.clone()) } else { cell.clone() };
+                match holder.first_child().filter(|n| n.node_type() == web_sys::Node::TEXT_NODE) {
+                    Some(text) => text.set_node_value(Some(&after.text)),
+                    // The first time (an empty cell, or the renderer's placeholder comment).
+                    None => holder.set_text_content(Some(&after.text)),
+                }
+            }
+            if before.bad != after.bad {
+                cell.set_class_name(match (NUMERIC[k], after.bad) {
+                    (true, true) => "n bad",
+                    (true, false) => "n",
+                    (false, _) => "",
+                });
+                if k == 7 {
+                    if after.bad {
+                        let _ = cell.set_attribute("title", REACHES);
+                    } else {
+                        let _ = cell.remove_attribute("title");
+                    }
+                }
+            }
+        }
+        *was = (now.cloned(), is_selected);
+    }
+}
+
 #[component]
 pub fn SceneList(state: AppState) -> impl IntoView {
-    let rows = move || {
+    // One sort per change, shared by the rows and the count below them.
+    let env = Memo::new(move |_| state.settings.get().env);
+    let selected = Memo::new(move |_| state.settings.get().selection.scene);
+    let rows = Memo::new(move |_| {
         let key = state.sort.get();
-        let env = state.settings.get().env;
+        let env = env.get();
         state
             .with_ws(|w| {
                 let all = sorted_rows(w.visible(env), key);
@@ -22,7 +118,20 @@ pub fn SceneList(state: AppState) -> impl IntoView {
                 (all.into_iter().take(SHOWN).cloned().collect::<Vec<_>>(), total)
             })
             .unwrap_or_default()
+    });
+    let body = NodeRef::<leptos::html::Tbody>::new();
+    // What each place of the table shows now: (row, selected).
+    let shown = StoredValue::new(Vec::<(Option<SceneRow>, bool)>::new());
+    let open = move |place: usize| {
+        if let Some(flat) = shown.with_value(|s| s.get(place).and_then(|(r, _)| r.as_ref().map(|r| r.flat))) {
+            state.change(|s| s.selection = Selection { scene: flat, agent: None });
+        }
     };
+    Effect::new(move |_| {
+        let sel = selected.get();
+        let Some(body) = body.get() else { return };
+        rows.with(|(list, _)| shown.update_value(|shown| write_rows(&body, shown, list, sel)));
+    });
     let sort_button = move |key: SortKey| {
         view! {
             <button
@@ -52,45 +161,57 @@ pub fn SceneList(state: AppState) -> impl IntoView {
                         <tr><th>"seed"</th><th>"scene"</th><th>"env"</th><th class="n">"agents"</th><th class="n">"flags"</th>
                             <th class="n">"missed"</th><th class="n">"false"</th><th class="n">"TCM Δx (m)"</th></tr>
                     </thead>
-                    <tbody>
-                        // Keyed by everything a row shows: after a slider step only
-                        // the rows whose numbers changed are rebuilt.
-                        <For
-                            each=move || {
-                                let sel = state.settings.get().selection.scene;
-                                rows().0.into_iter().map(move |r| (r.flat == sel, r)).collect::<Vec<_>>()
-                            }
-                            key=|(selected, r)| {
-                                (r.flat, *selected, r.flags, r.missed, r.false_flags, r.reaches_agent, r.correction_m.to_bits())
-                            }
-                            children=move |(selected, r)| {
-                                let flat = r.flat;
+                    // Rows built once, one per place in the list: a slider step
+                    // re-sorts and rewrites only the cells whose text changed
+                    // (no row is built, moved or dropped, and no reactive node
+                    // per cell: this table changes on every step).
+                    <tbody node_ref=body>
+                        {(0..SHOWN)
+                            .map(|place| {
                                 view! {
-                                    <tr class:selected=selected data-flat=flat.to_string()>
-                                        <td>{r.seed.to_string()}</td>
-                                        <td>
-                                            <button type="button" class="link"
-                                                on:click=move |_| state.change(|s| s.selection = Selection { scene: flat, agent: None })>
-                                                {format!("#{}", r.id)}
-                                            </button>
-                                        </td>
-                                        <td>{r.environment.name()}</td>
-                                        <td class="n">{r.agents.to_string()}</td>
-                                        <td class="n">{r.flags.to_string()}</td>
-                                        <td class="n" class:bad={r.missed > 0}>{r.missed.to_string()}</td>
-                                        <td class="n" class:bad={r.false_flags > 0}>{r.false_flags.to_string()}</td>
-                                        <td class="n" class:bad=r.reaches_agent
-                                            title=r.reaches_agent.then_some("the TCM plan comes within 0.5 m of an in-corridor agent")>
-                                            {format!("{}{:+.2}", if r.reaches_agent { "⚠ " } else { "" }, r.correction_m)}
-                                        </td>
+                                    <tr hidden>
+                                        <td></td>
+                                        <td><button type="button" class="link" on:click=move |_| open(place)></button></td>
+                                        <td></td>
+                                        <td class="n"></td>
+                                        <td class="n"></td>
+                                        <td class="n"></td>
+                                        <td class="n"></td>
+                                        <td class="n"></td>
                                     </tr>
                                 }
-                            }
-                        />
+                            })
+                            .collect_view()}
                     </tbody>
                 </table>
             </div>
-            <p class="sub">{move || { let (shown, total) = rows(); format!("{} of {total} scenes shown", shown.len()) }}</p>
+            <p class="sub">{move || rows.with(|(shown, total)| format!("{} of {total} scenes shown", shown.len()))}</p>
         </section>
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cadet_core::spurgen::Environment;
+
+    #[test]
+    fn cells_say_what_a_row_holds_and_mark_the_bad_ones() {
+        let r = SceneRow {
+            flat: 7,
+            seed: 2,
+            id: 31,
+            environment: Environment::Rain,
+            agents: 5,
+            flags: 2,
+            missed: 0,
+            false_flags: 1,
+            correction_m: 12.345,
+            reaches_agent: true,
+        };
+        let c = cells(&r);
+        let texts: Vec<&str> = c.iter().map(|c| c.text.as_str()).collect();
+        assert_eq!(texts, ["2", "#31", "rain", "5", "2", "0", "1", "⚠ +12.35"]);
+        assert_eq!(c.iter().map(|c| c.bad).collect::<Vec<_>>(), [false, false, false, false, false, false, true, true]);
     }
 }

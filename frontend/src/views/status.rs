@@ -38,30 +38,54 @@ fn ms(v: Option<f64>) -> String {
     v.map_or_else(|| String::from("—"), |v| format!("{v:.1} ms"))
 }
 
+/// The wasm files and their decoded sizes, for the footer.
+fn sizes_line(files: &[(String, f64)]) -> String {
+    if files.is_empty() {
+        return String::new();
+    }
+    let total: f64 = files.iter().map(|f| f.1).sum();
+    let each: Vec<String> = files.iter().map(|(f, b)| format!("{f} {:.2} MB", b / 1e6)).collect();
+    format!("wasm: {} ({:.2} MB in all)", each.join(" + "), total / 1e6)
+}
+
 #[component]
 pub fn Footer(state: AppState) -> impl IntoView {
-    let sizes = RwSignal::new(String::new());
+    let page_wasm = RwSignal::new(Vec::<(String, f64)>::new());
     // Read once the first audit is done (the wasm has loaded by then); the
     // effect stops tracking once it has the sizes.
     Effect::new(move |_| {
-        if !sizes.get_untracked().is_empty() {
+        if !page_wasm.with_untracked(Vec::is_empty) {
             return;
         }
         state.revision.track();
-        let s: Vec<String> = web::wasm_bytes().into_iter().map(|(f, b)| format!("{f} {:.2} MB", b / 1e6)).collect();
+        let s = web::wasm_bytes();
         if !s.is_empty() {
-            sizes.set(s.join(", "));
+            page_wasm.set(s);
         }
     });
+    let files = Memo::new(move |_| {
+        let mut f = page_wasm.get();
+        f.extend(state.worker_wasm.get());
+        f
+    });
+    let bytes = move || {
+        files.with(|f| serde_json::Value::Object(f.iter().map(|(n, b)| (n.clone(), serde_json::Value::from(*b))).collect()).to_string())
+    };
+    let t = state.timings;
+    let data = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
     view! {
         <footer class="timing" id="timing">
-            <span id="t-rethreshold">"re-threshold → updated page: "{move || ms(state.timings.get().rethreshold_ms)}</span>
-            <span id="t-generate">{move || {
-                let t = state.timings.get();
+            <span id="t-rethreshold" data-ms=move || data(t.get().rethreshold_ms) data-core-ms=move || data(t.get().rescore_ms)>
+                "re-threshold → updated page: "{move || ms(t.get().rethreshold_ms)}
+                {move || t.get().rescore_ms.map(|c| format!(" ({c:.1} ms of it in the core's rescore)"))}
+            </span>
+            <span id="t-generate" data-ms=move || data(t.get().generate_ms) data-compute-ms=move || data(t.get().audit_ms)
+                data-scenes=move || t.get().generate_scenes.to_string()>{move || {
+                let t = t.get();
                 format!("generate + audit {} scenes ({} agents): {} ({} of compute)", t.generate_scenes, t.agents, ms(t.generate_ms), ms(t.audit_ms))
             }}</span>
-            <span id="t-render">"scene render: "{move || ms(state.timings.get().render_ms)}" · "{move || state.backend.get()}</span>
-            <span id="t-wasm">{move || sizes.get()}</span>
+            <span id="t-render">"scene render: "{move || ms(t.get().render_ms)}" · "{move || state.backend.get()}</span>
+            <span id="t-wasm" data-bytes=bytes>{move || files.with(|f| sizes_line(f))}</span>
             <span>"all computed in this browser by cadet-core (wasm)"</span>
         </footer>
     }

@@ -4,24 +4,30 @@
 
 use leptos::prelude::*;
 
+use cadet_core::criteria::Criterion;
+
 use crate::app::{AppState, BenchState};
-use crate::bench::{Table, tables, to_csv};
+use crate::bench::{Table, export_stem, tables, to_csv};
 use crate::views::controls::criterion_label;
 use crate::web;
+use crate::workspace::CriterionQuality;
 
 #[component]
 fn TableView(table: Table) -> impl IntoView {
     let id = format!("table-{}", table.id);
+    // A column of numbers is right-aligned, its header and its "—" cells too.
+    let numeric: Vec<bool> =
+        (0..table.columns.len()).map(|k| table.rows.iter().any(|r| r.get(k).is_some_and(|c| c.value.is_some()))).collect();
+    let header = table.columns.into_iter().zip(numeric.clone()).map(|(c, n)| view! { <th class:n=n>{c}</th> }).collect_view();
     view! {
         <figure class="table" id=id.clone()>
             <figcaption><strong>{table.title}</strong>" — "{table.caption}</figcaption>
             <table>
-                <thead><tr>{table.columns.into_iter().map(|c| view! { <th>{c}</th> }).collect_view()}</tr></thead>
+                <thead><tr>{header}</tr></thead>
                 <tbody>
                     {table.rows.into_iter().map(|row| view! {
-                        <tr>{row.into_iter().map(|c| {
-                            let numeric = c.value.is_some();
-                            view! { <td class:n=numeric data-value=c.value.map(|v| v.to_string())>{c.text}</td> }
+                        <tr>{row.into_iter().zip(numeric.clone()).map(|(c, n)| {
+                            view! { <td class:n=n data-value=c.value.map(|v| v.to_string())>{c.text}</td> }
                         }).collect_view()}</tr>
                     }).collect_view()}
                 </tbody>
@@ -31,34 +37,39 @@ fn TableView(table: Table) -> impl IntoView {
 }
 
 /// Flag quality of every criterion on the audited set, re-thresholded live.
+/// The rows are built once per audit; a slider step only rewrites the
+/// numbers that changed.
 #[component]
 fn QualityTable(state: AppState) -> impl IntoView {
-    let rows = move || state.with_ws(|w| w.quality.clone()).unwrap_or_default();
+    let quality = Memo::new(move |_| state.with_ws(|w| w.quality.clone()).unwrap_or_default());
+    let criteria = Memo::new(move |_| quality.with(|q| q.iter().map(|q| q.criterion).collect::<Vec<_>>()));
+    let current = Memo::new(move |_| state.settings.get().criterion);
+    let key = Memo::new(move |_| state.settings.get().gen_key());
+    let cell = move |c: Criterion, f: fn(&CriterionQuality) -> String| {
+        move || quality.with(|q| q.iter().find(|q| q.criterion == c).map(f).unwrap_or_default())
+    };
     view! {
         <figure class="table" id="table-quality">
             <figcaption>
                 <strong>"Flag quality on this set"</strong>
                 {move || {
-                    let s = state.settings.get();
+                    let k = key.get();
                     format!(" — {} planner, noise σ = {:.1} m, {} seed(s) × {} scenes; re-thresholded without re-ablation on every slider move.",
-                        s.planner.name(), s.noise, s.seeds, s.scenes)
+                        k.planner.name(), k.noise, k.seeds, k.scenes)
                 }}
             </figcaption>
             <table>
                 <thead><tr><th>"criterion"</th><th class="n">"flagged"</th><th class="n">"precision"</th><th class="n">"recall"</th><th class="n">"F1"</th></tr></thead>
                 <tbody>
-                    {move || {
-                        let current = state.settings.get().criterion;
-                        rows().into_iter().map(|q| view! {
-                            <tr class:selected={q.criterion == current} data-criterion=q.criterion.name()>
-                                <td>{criterion_label(q.criterion)}</td>
-                                <td class="n" data-col="flagged">{q.flagged.to_string()}</td>
-                                <td class="n" data-col="precision">{format!("{:.3}", q.score.precision)}</td>
-                                <td class="n" data-col="recall">{format!("{:.3}", q.score.recall)}</td>
-                                <td class="n" data-col="f1">{format!("{:.3}", q.score.f1)}</td>
-                            </tr>
-                        }).collect_view()
-                    }}
+                    <For each=move || criteria.get() key=|c| *c let:c>
+                        <tr class:selected=move || current.get() == c data-criterion=c.name()>
+                            <td>{criterion_label(c)}</td>
+                            <td class="n" data-col="flagged">{cell(c, |q| q.flagged.to_string())}</td>
+                            <td class="n" data-col="precision">{cell(c, |q| format!("{:.3}", q.score.precision))}</td>
+                            <td class="n" data-col="recall">{cell(c, |q| format!("{:.3}", q.score.recall))}</td>
+                            <td class="n" data-col="f1">{cell(c, |q| format!("{:.3}", q.score.f1))}</td>
+                        </tr>
+                    </For>
                 </tbody>
             </table>
         </figure>
@@ -83,14 +94,17 @@ pub fn Tables(state: AppState, on_png: Callback<()>) -> impl IntoView {
         BenchState::Failed(e) => format!("failed: {e}"),
     };
     let busy = move || matches!(state.bench.get(), BenchState::Running { .. });
+    // Both files hold the report on the page (named after its settings),
+    // which may be the previous one while the next computes.
     let export_csv = move |_| {
         if let Some(r) = report() {
-            web::download_text("cadet-tables.csv", "text/csv", &to_csv(&tables(&r)));
+            web::download_text(&format!("{}.csv", export_stem(&r)), "text/csv", &to_csv(&tables(&r)));
         }
     };
     let export_json = move |_| {
         if let Some(r) = report() {
-            web::download_text("cadet-bench.json", "application/json", &serde_json::to_string_pretty(&*r).unwrap_or_default());
+            // `Value`'s Display is its JSON text; it cannot fail as a `Serializer` could.
+            web::download_text(&format!("{}.json", export_stem(&r)), "application/json", &format!("{:#}", *r));
         }
     };
     view! {
@@ -98,9 +112,12 @@ pub fn Tables(state: AppState, on_png: Callback<()>) -> impl IntoView {
             <header>
                 <h2 id="tables-title">"Tables"</h2>
                 <div class="exports" role="group" aria-label="Export">
-                    <button type="button" id="export-csv" on:click=export_csv disabled=move || report().is_none()>"CSV"</button>
-                    <button type="button" id="export-json" on:click=export_json disabled=move || report().is_none()>"JSON"</button>
-                    <button type="button" id="export-png" on:click=move |_| on_png.run(())>"scene PNG"</button>
+                    <button type="button" id="export-csv" on:click=export_csv disabled=move || report().is_none()
+                        aria-label="Download the bench tables as CSV">"CSV"</button>
+                    <button type="button" id="export-json" on:click=export_json disabled=move || report().is_none()
+                        aria-label="Download the bench report as JSON">"JSON"</button>
+                    <button type="button" id="export-png" on:click=move |_| on_png.run(())
+                        aria-label="Download the scene PNG (the scene view as drawn)">"scene PNG"</button>
                 </div>
             </header>
             <QualityTable state />

@@ -1,0 +1,507 @@
+//! The audit server's API (DESIGN.md section 2, "Server API"), the only
+//! place the page talks to a server: the wire types, the NDJSON event
+//! stream cut into lines, and the fetch calls, each sending the bearer
+//! token kept in `sessionStorage`.
+//!
+//! The event stream is read with `fetch` and a `ReadableStream` reader
+//! rather than `EventSource`, because `EventSource` cannot send an
+//! `Authorization` header. Lines are cut on bytes (a `\n` never occurs
+//! inside a UTF-8 sequence), so a character split across two chunks is
+//! decoded whole.
+
+use cadet_core::record::{FrameRecord, Summary};
+use serde::Deserialize;
+use wasm_bindgen::JsCast;
+use wasm_bindgen::prelude::*;
+use wasm_bindgen_futures::JsFuture;
+
+/// The API's root, relative to the page, so a server mounted under a
+/// prefix works unchanged.
+const API: &str = "api";
+
+/// Where the token lives: the tab's session only, never the disk.
+const TOKEN_KEY: &str = "cadet-token";
+
+/// One input or output of a model.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct Port {
+    pub name: String,
+    pub dtype: String,
+    /// `-1` for a dynamic axis.
+    pub shape: Vec<i64>,
+}
+
+/// One entry of `GET /api/models`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct ModelInfo {
+    pub name: String,
+    #[serde(default)]
+    pub inputs: Vec<Port>,
+    #[serde(default)]
+    pub outputs: Vec<Port>,
+    #[serde(default)]
+    pub plan_format: String,
+    #[serde(default)]
+    pub plan_is_delta: bool,
+    /// A fixed agent count N, or `None` when N is dynamic.
+    #[serde(default)]
+    pub agents: Option<usize>,
+    #[serde(default)]
+    pub query_dim: usize,
+    #[serde(default)]
+    pub bytes: u64,
+}
+
+/// A run's state on the server.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunStatus {
+    Queued,
+    Running,
+    Done,
+    Failed,
+    Interrupted,
+    /// A state this page does not know (a newer server).
+    #[serde(other)]
+    Unknown,
+}
+
+impl RunStatus {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Queued => "queued",
+            Self::Running => "running",
+            Self::Done => "done",
+            Self::Failed => "failed",
+            Self::Interrupted => "interrupted",
+            Self::Unknown => "unknown",
+        }
+    }
+
+    /// Nothing more will happen without a request (resume, a new run).
+    pub fn is_final(self) -> bool {
+        matches!(self, Self::Done | Self::Failed | Self::Interrupted)
+    }
+}
+
+/// The canonical parameters a run was started with.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct RunParams {
+    pub theta: f64,
+    pub rho_lo: f64,
+    pub rho_hi: f64,
+    pub lambda: f64,
+    pub removal: String,
+    #[serde(default)]
+    pub internal: bool,
+}
+
+/// One entry of `GET /api/audits`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct RunInfo {
+    pub id: String,
+    pub status: RunStatus,
+    pub model: String,
+    pub params: Option<RunParams>,
+    /// Number of frame files.
+    pub frames: usize,
+    pub created_ms: f64,
+    #[serde(default)]
+    pub updated_ms: f64,
+    #[serde(default)]
+    pub error: Option<String>,
+}
+
+/// `GET /api/audits/{id}`: the run and its report files.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunDetail {
+    pub info: RunInfo,
+    /// File names such as `flags_0.svg`, `internal.svg`, `summary.md`.
+    pub reports: Vec<String>,
+}
+
+/// `202` of `POST /api/audits`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct Started {
+    pub id: String,
+}
+
+/// A failed request, in words for the page.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ApiError {
+    /// HTTP status; 0 when no answer came (network) or it was unreadable.
+    pub status: u16,
+    pub code: String,
+    pub message: String,
+    /// From `Retry-After` (503 busy).
+    pub retry_after_s: Option<u32>,
+}
+
+impl ApiError {
+    fn network(what: &str, e: &JsValue) -> Self {
+        let detail = e
+            .dyn_ref::<js_sys::Error>()
+            .map(|e| String::from(e.message()))
+            .or_else(|| e.as_string())
+            .unwrap_or_else(|| String::from("no answer"));
+        let code = if e.dyn_ref::<js_sys::Error>().is_some_and(|e| e.name() == "AbortError") { "aborted" } else { "network" };
+        Self { status: 0, code: code.into(), message: format!("{what}: {detail}"), retry_after_s: None }
+    }
+
+    /// The server's JSON error body, or the status and the start of the
+    /// body when it is not one (a proxy's page, an old server).
+    pub fn from_body(status: u16, body: &str, retry_after_s: Option<u32>) -> Self {
+        #[derive(Deserialize)]
+        struct Body {
+            error: Inner,
+        }
+        #[derive(Deserialize)]
+        struct Inner {
+            code: String,
+            message: String,
+        }
+        if let Ok(b) = serde_json::from_str::<Body>(body) {
+            return Self { status, code: b.error.code, message: b.error.message, retry_after_s };
+        }
+        let start: String = body.trim().chars().take(200).collect();
+        let message = if start.is_empty() {
+            format!("the server answered HTTP {status} without a message")
+        } else {
+            format!("the server answered HTTP {status}: {start}")
+        };
+        Self { status, code: String::from("http"), message, retry_after_s }
+    }
+
+    pub fn unauthorized(&self) -> bool {
+        self.status == 401
+    }
+
+    pub fn aborted(&self) -> bool {
+        self.code == "aborted"
+    }
+}
+
+impl std::fmt::Display for ApiError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.message)?;
+        if let Some(s) = self.retry_after_s {
+            write!(f, " (the server asks to retry in {s} s)")?;
+        }
+        Ok(())
+    }
+}
+
+impl std::error::Error for ApiError {}
+
+// ---------------------------------------------------------------- events
+
+/// The two phases of a run: ablation of every frame (influence, rho,
+/// sigma), then masking (TCM plans and probes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    Ablation,
+    Masking,
+}
+
+/// A `progress` event; each phase starts at `done` 0.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub struct Progress {
+    pub phase: Phase,
+    pub done: usize,
+    pub total: usize,
+}
+
+/// An `error` event: one frame failed (`fatal: false`), or the run ended.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct StreamError {
+    pub code: String,
+    pub message: String,
+    #[serde(default)]
+    pub fatal: bool,
+    /// The frame's position in the upload, for `frame_failed`.
+    #[serde(default)]
+    pub frame: Option<usize>,
+}
+
+/// One event of a run's stream.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    Progress(Progress),
+    Frame(Box<FrameRecord>),
+    Error(StreamError),
+    Summary(Box<Summary>),
+    /// A type this page does not know; skipped.
+    Other(String),
+}
+
+/// An event with its id (`None` for notices such as `interrupted`, which
+/// are not part of the stored stream and do not move resumption).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EventLine {
+    pub id: Option<u64>,
+    pub event: Event,
+}
+
+/// Reads one NDJSON line `{"type", "id", "data"}`.
+///
+/// The line is read twice, for its type and then as that type's record,
+/// straight from the text: going through `serde_json::Value` would compile
+/// every record's deserializer a second time into the wasm.
+pub fn parse_event(line: &str) -> Result<EventLine, String> {
+    #[derive(Deserialize)]
+    struct Kind {
+        #[serde(rename = "type")]
+        kind: String,
+        #[serde(default)]
+        id: Option<u64>,
+    }
+    #[derive(Deserialize)]
+    struct Data<T> {
+        data: T,
+    }
+    fn data<T: serde::de::DeserializeOwned>(line: &str, what: &str) -> Result<T, String> {
+        serde_json::from_str::<Data<T>>(line).map(|d| d.data).map_err(|e| format!("an unreadable `{what}` event ({e})"))
+    }
+    let head: Kind = serde_json::from_str(line).map_err(|e| format!("an unreadable event ({e})"))?;
+    let event = match head.kind.as_str() {
+        "progress" => Event::Progress(data(line, "progress")?),
+        "frame" => Event::Frame(Box::new(data(line, "frame")?)),
+        "error" => Event::Error(data(line, "error")?),
+        "summary" => Event::Summary(Box::new(data(line, "summary")?)),
+        _ => Event::Other(head.kind),
+    };
+    Ok(EventLine { id: head.id, event })
+}
+
+/// Cuts a byte stream into lines, whatever the chunk boundaries.
+#[derive(Debug, Default, Clone)]
+pub struct LineSplitter {
+    pending: Vec<u8>,
+}
+
+impl LineSplitter {
+    /// The complete, non-blank lines `chunk` finishes (without `\n` or `\r`).
+    pub fn push(&mut self, chunk: &[u8]) -> Vec<String> {
+        let mut lines = Vec::new();
+        let mut rest = chunk;
+        while let Some(k) = rest.iter().position(|&b| b == b'\n') {
+            self.pending.extend_from_slice(&rest[..k]);
+            rest = &rest[k + 1..];
+            let line = std::mem::take(&mut self.pending);
+            if let Some(text) = decode(&line) {
+                lines.push(text);
+            }
+        }
+        self.pending.extend_from_slice(rest);
+        lines
+    }
+
+    /// The last line when the stream ended without a newline.
+    pub fn finish(&mut self) -> Option<String> {
+        let line = std::mem::take(&mut self.pending);
+        decode(&line)
+    }
+}
+
+fn decode(line: &[u8]) -> Option<String> {
+    let text = String::from_utf8_lossy(line);
+    let text = text.trim_end_matches('\r');
+    (!text.trim().is_empty()).then(|| text.to_string())
+}
+
+// ---------------------------------------------------------------- token
+
+fn session() -> Option<web_sys::Storage> {
+    web_sys::window()?.session_storage().ok()?
+}
+
+/// The bearer token of this tab, if one was entered.
+pub fn token() -> Option<String> {
+    session()?.get_item(TOKEN_KEY).ok()?.filter(|t| !t.is_empty())
+}
+
+/// Keeps (or, with `None`, forgets) the token for this tab.
+pub fn set_token(token: Option<&str>) {
+    let Some(s) = session() else { return };
+    let _ = match token.map(str::trim).filter(|t| !t.is_empty()) {
+        Some(t) => s.set_item(TOKEN_KEY, t),
+        None => s.remove_item(TOKEN_KEY),
+    };
+}
+
+// ---------------------------------------------------------------- requests
+
+/// Sends one request; a non-2xx answer becomes an [`ApiError`] read from its body.
+async fn send(
+    method: &str,
+    path: &str,
+    body: Option<&JsValue>,
+    accept: &str,
+    signal: Option<&web_sys::AbortSignal>,
+) -> Result<web_sys::Response, ApiError> {
+    let what = format!("{method} {API}/{path}");
+    let fail = |e: JsValue| ApiError::network(&format!("could not reach the server ({what})"), &e);
+    let init = web_sys::RequestInit::new();
+    init.set_method(method);
+    let headers = web_sys::Headers::new().map_err(fail)?;
+    headers.set("Accept", accept).map_err(fail)?;
+    if let Some(t) = token() {
+        headers.set("Authorization", &format!("Bearer {t}")).map_err(fail)?;
+    }
+    init.set_headers(&headers);
+    if let Some(b) = body {
+        init.set_body(b);
+    }
+    init.set_signal(signal);
+    let window = web_sys::window().ok_or_else(|| fail(JsValue::from_str("no window")))?;
+    let answer = JsFuture::from(window.fetch_with_str_and_init(&format!("{API}/{path}"), &init)).await.map_err(fail)?;
+    let response: web_sys::Response = answer.dyn_into().map_err(fail)?;
+    if response.ok() {
+        return Ok(response);
+    }
+    let retry = response.headers().get("Retry-After").ok().flatten().and_then(|v| v.trim().parse().ok());
+    let text = read_text(&response).await.unwrap_or_default();
+    Err(ApiError::from_body(response.status(), &text, retry))
+}
+
+async fn read_text(response: &web_sys::Response) -> Result<String, ApiError> {
+    let fail = |e: JsValue| ApiError::network("reading the answer", &e);
+    let promise = response.text().map_err(fail)?;
+    JsFuture::from(promise).await.map_err(fail)?.as_string().ok_or_else(|| fail(JsValue::from_str("not text")))
+}
+
+async fn get_text(path: &str) -> Result<String, ApiError> {
+    let response = send("GET", path, None, "application/json", None).await?;
+    read_text(&response).await
+}
+
+fn from_json<T: serde::de::DeserializeOwned>(path: &str, text: &str) -> Result<T, ApiError> {
+    serde_json::from_str(text).map_err(|e| ApiError {
+        status: 200,
+        code: String::from("unreadable"),
+        message: format!("the answer of GET {API}/{path} is not what this page expects ({e})"),
+        retry_after_s: None,
+    })
+}
+
+async fn get_json<T: serde::de::DeserializeOwned>(path: &str) -> Result<T, ApiError> {
+    from_json(path, &get_text(path).await?)
+}
+
+/// `GET /api/models`.
+pub async fn models() -> Result<Vec<ModelInfo>, ApiError> {
+    get_json("models").await
+}
+
+/// `GET /api/audits`, newest first.
+pub async fn runs() -> Result<Vec<RunInfo>, ApiError> {
+    get_json("audits").await
+}
+
+/// `GET /api/audits/{id}`.
+pub async fn run(id: &str) -> Result<RunDetail, ApiError> {
+    #[derive(Deserialize)]
+    struct Reports {
+        #[serde(default)]
+        reports: Vec<String>,
+    }
+    let path = format!("audits/{}", encode(id));
+    let text = get_text(&path).await?;
+    // The run as in the list, and its report names, from the same object.
+    let info: RunInfo = from_json(&path, &text)?;
+    let reports: Reports = from_json(&path, &text)?;
+    Ok(RunDetail { info, reports: reports.reports })
+}
+
+/// `POST /api/audits`: the model, the parameters (JSON text) and one
+/// `frames` part per file, named as the user's file.
+pub async fn start(model: &str, params_json: &str, files: &[(String, web_sys::File)]) -> Result<Started, ApiError> {
+    let fail = |e: JsValue| ApiError::network("preparing the upload", &e);
+    let form = web_sys::FormData::new().map_err(fail)?;
+    // The model first: the server then checks each frame against it as it arrives.
+    form.append_with_str("model", model).map_err(fail)?;
+    form.append_with_str("params", params_json).map_err(fail)?;
+    for (name, file) in files {
+        form.append_with_blob_and_filename("frames", file, name).map_err(fail)?;
+    }
+    let response = send("POST", "audits", Some(form.as_ref()), "application/json", None).await?;
+    let text = read_text(&response).await?;
+    serde_json::from_str(&text).map_err(|e| ApiError {
+        status: response.status(),
+        code: String::from("unreadable"),
+        message: format!("the server accepted the audit but its answer is unreadable ({e})"),
+        retry_after_s: None,
+    })
+}
+
+/// `DELETE /api/audits/{id}`.
+pub async fn delete(id: &str) -> Result<(), ApiError> {
+    send("DELETE", &format!("audits/{}", encode(id)), None, "application/json", None).await.map(drop)
+}
+
+/// `POST /api/audits/{id}/resume` (interrupted runs).
+pub async fn resume(id: &str) -> Result<(), ApiError> {
+    send("POST", &format!("audits/{}/resume", encode(id)), None, "application/json", None).await.map(drop)
+}
+
+/// A report file's text (`flags_0.svg`, `summary.md`), or the run's audit.jsonl.
+pub async fn run_file(id: &str, name: &str) -> Result<String, ApiError> {
+    let path = if name == "audit.jsonl" {
+        format!("audits/{}/audit.jsonl", encode(id))
+    } else {
+        format!("audits/{}/files/{}", encode(id), encode(name))
+    };
+    let response = send("GET", &path, None, "*/*", None).await?;
+    read_text(&response).await
+}
+
+fn encode(s: &str) -> String {
+    String::from(js_sys::encode_uri_component(s))
+}
+
+/// An open NDJSON event stream of one run.
+#[derive(Debug)]
+pub struct EventStream {
+    reader: web_sys::ReadableStreamDefaultReader,
+    lines: LineSplitter,
+    done: bool,
+}
+
+impl EventStream {
+    /// `GET /api/audits/{id}/events?after=…` as NDJSON; `signal` aborts it.
+    pub async fn open(id: &str, after: u64, signal: &web_sys::AbortSignal) -> Result<Self, ApiError> {
+        let path = format!("audits/{}/events?after={after}", encode(id));
+        let response = send("GET", &path, None, "application/x-ndjson", Some(signal)).await?;
+        let fail = |e: JsValue| ApiError::network("opening the event stream", &e);
+        let body = response.body().ok_or_else(|| fail(JsValue::from_str("the answer has no body")))?;
+        let reader = body.get_reader().dyn_into::<web_sys::ReadableStreamDefaultReader>().map_err(|e| fail(e.into()))?;
+        Ok(Self { reader, lines: LineSplitter::default(), done: false })
+    }
+
+    /// The lines of the next chunk (possibly none), or `None` once the
+    /// server has closed the stream.
+    pub async fn next_lines(&mut self) -> Result<Option<Vec<String>>, ApiError> {
+        if self.done {
+            return Ok(None);
+        }
+        let fail = |e: JsValue| ApiError::network("the event stream broke", &e);
+        let result = JsFuture::from(self.reader.read()).await.map_err(fail)?;
+        let result: web_sys::ReadableStreamReadResult = result.unchecked_into();
+        if result.get_done().unwrap_or(false) {
+            self.done = true;
+            return Ok(Some(self.lines.finish().into_iter().collect()));
+        }
+        let bytes = js_sys::Uint8Array::new(&result.get_value()).to_vec();
+        Ok(Some(self.lines.push(&bytes)))
+    }
+}
+
+impl Drop for EventStream {
+    fn drop(&mut self) {
+        if !self.done {
+            // Tell the server this client left, so it stops forwarding.
+            let _ = self.reader.cancel();
+        }
+    }
+}

@@ -1,0 +1,419 @@
+//! The "Audit a planner" page's state, apart from the browser: the
+//! parameter form and its validation, a run as its event stream builds it
+//! (progress of both phases, frame records, per-frame rows, errors, the
+//! summary), and the summary read into tables. Pure, so it is tested
+//! natively (`tests/audit_native.rs`); the server computes every number,
+//! this module only arranges them.
+
+use cadet_core::AuditParams;
+use cadet_core::openloop::{HorizonMetrics, OpenLoopMetrics};
+use cadet_core::record::{FrameRecord, OpenLoopVariants, Summary};
+
+use crate::api::{Event, EventLine, Phase, Progress, RunInfo, RunParams, RunStatus, StreamError};
+
+/// The TCM removal operators the server's streaming audit offers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Removal {
+    Mask,
+    Zero,
+    Mean,
+}
+
+impl Removal {
+    pub const ALL: [Self; 3] = [Self::Mask, Self::Zero, Self::Mean];
+
+    /// The name the API takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Mask => "mask",
+            Self::Zero => "zero",
+            Self::Mean => "mean",
+        }
+    }
+
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Mask => "mask (remove the agent's keys)",
+            Self::Zero => "zero (zeroed features)",
+            Self::Mean => "mean (mean features)",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|r| r.name() == name)
+    }
+}
+
+/// The parameters of a new audit as the form holds them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AuditForm {
+    pub theta: f64,
+    pub rho_lo: f64,
+    pub rho_hi: f64,
+    pub lambda: f64,
+    pub removal: Removal,
+    /// The internal-effect diagnostic (one more planner call where PCR flags).
+    pub internal: bool,
+}
+
+impl Default for AuditForm {
+    fn default() -> Self {
+        let p = AuditParams::default();
+        Self { theta: p.theta(), rho_lo: p.rho_lo(), rho_hi: p.rho_hi(), lambda: p.lambda(), removal: Removal::Mask, internal: true }
+    }
+}
+
+impl AuditForm {
+    /// The `params` field of `POST /api/audits`, or why the values are
+    /// refused (the core's own rule, in its words).
+    pub fn params_json(&self) -> Result<String, String> {
+        let p = AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda).map_err(|e| e.to_string())?;
+        Ok(serde_json::json!({
+            "theta": p.theta(), "rho_lo": p.rho_lo(), "rho_hi": p.rho_hi(), "lambda": p.lambda(),
+            "removal": self.removal.name(), "internal": self.internal,
+        })
+        .to_string())
+    }
+}
+
+/// Files a folder or a drop may hold that are frames.
+pub fn is_frame_file(name: &str) -> bool {
+    std::path::Path::new(name).extension().is_some_and(|e| e.eq_ignore_ascii_case("safetensors"))
+}
+
+/// Largest distance between the base plan and the TCM plan at the same
+/// step, metres (the plan correction); steps only one plan has are skipped.
+pub fn plan_correction_m(base: &[[f64; 2]], tcm: &[[f64; 2]]) -> f64 {
+    base.iter().zip(tcm).map(|(a, b)| (a[0] - b[0]).hypot(a[1] - b[1])).fold(0.0, f64::max)
+}
+
+/// One row of the per-frame table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameRow {
+    /// Position in the stream (the order the server audited the frames in).
+    pub index: usize,
+    pub frame_id: String,
+    pub environment: String,
+    pub agents: usize,
+    pub pcr_flags: usize,
+    pub influence_flags: usize,
+    pub protected: usize,
+    pub correction_m: f64,
+}
+
+impl FrameRow {
+    pub fn of(index: usize, r: &FrameRecord) -> Self {
+        Self {
+            index,
+            frame_id: r.frame_id.clone(),
+            environment: r.environment.clone(),
+            agents: r.n_agents,
+            pcr_flags: r.agents.iter().filter(|a| a.flagged).count(),
+            influence_flags: r.agents.iter().filter(|a| a.flagged_influence_only).count(),
+            protected: r.agents.iter().filter(|a| a.protected).count(),
+            correction_m: plan_correction_m(&r.plan_base, &r.plan_tcm),
+        }
+    }
+}
+
+/// A run on the page: what its stream has delivered so far.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunView {
+    pub id: String,
+    pub model: String,
+    pub params: Option<RunParams>,
+    /// Number of uploaded frame files, when known.
+    pub files: Option<usize>,
+    pub status: RunStatus,
+    /// `(done, total)` of each phase, once it has started.
+    pub ablation: Option<(usize, usize)>,
+    pub masking: Option<(usize, usize)>,
+    pub frames: Vec<FrameRecord>,
+    pub rows: Vec<FrameRow>,
+    /// Frame failures and the fatal error, in arrival order.
+    pub errors: Vec<StreamError>,
+    pub summary: Option<Summary>,
+    /// Events that could not be read (the stream goes on without them).
+    pub unreadable: Vec<String>,
+    /// The last stored event's id: a reconnect resumes after it.
+    pub last_id: u64,
+    /// The stream has said all it will (summary, or a fatal error).
+    pub ended: bool,
+}
+
+impl RunView {
+    /// A run known only by its id (just started, or opened from the URL).
+    pub fn new(id: &str) -> Self {
+        Self {
+            id: id.to_string(),
+            model: String::new(),
+            params: None,
+            files: None,
+            status: RunStatus::Queued,
+            ablation: None,
+            masking: None,
+            frames: Vec::new(),
+            rows: Vec::new(),
+            errors: Vec::new(),
+            summary: None,
+            unreadable: Vec::new(),
+            last_id: 0,
+            ended: false,
+        }
+    }
+
+    /// A run from the history, before its stream is read.
+    pub fn from_info(info: &RunInfo) -> Self {
+        let mut v = Self::new(&info.id);
+        v.describe(info);
+        v
+    }
+
+    /// Takes the server's description (model, parameters, status).
+    pub fn describe(&mut self, info: &RunInfo) {
+        self.model.clone_from(&info.model);
+        self.params.clone_from(&info.params);
+        self.files = Some(info.frames);
+        // The stream knows better once it has ended (a notice such as
+        // `interrupted` is not in the stored run yet when it is sent).
+        if !self.ended || info.status.is_final() {
+            self.status = info.status;
+        }
+    }
+
+    /// Applies one event. Stored events at or before `last_id` (sent again
+    /// after a reconnect) are skipped.
+    pub fn apply(&mut self, line: EventLine) {
+        if let Some(id) = line.id {
+            if id <= self.last_id {
+                return;
+            }
+            self.last_id = id;
+        }
+        match line.event {
+            Event::Progress(Progress { phase, done, total }) => {
+                if self.status == RunStatus::Queued {
+                    self.status = RunStatus::Running;
+                }
+                match phase {
+                    Phase::Ablation => self.ablation = Some((done, total)),
+                    Phase::Masking => self.masking = Some((done, total)),
+                }
+            }
+            Event::Frame(record) => {
+                self.rows.push(FrameRow::of(self.frames.len(), &record));
+                self.frames.push(*record);
+            }
+            Event::Error(e) => {
+                if e.fatal {
+                    self.ended = true;
+                    self.status = match e.code.as_str() {
+                        "interrupted" => RunStatus::Interrupted,
+                        "deleted" => RunStatus::Unknown,
+                        _ => RunStatus::Failed,
+                    };
+                }
+                self.errors.push(e);
+            }
+            Event::Summary(s) => {
+                self.summary = Some(*s);
+                self.status = RunStatus::Done;
+                self.ended = true;
+            }
+            Event::Other(_) => {}
+        }
+    }
+
+    /// Fraction of both phases done, in [0, 1].
+    pub fn fraction(&self) -> f64 {
+        let part = |p: Option<(usize, usize)>| p.map_or(0.0, |(d, t)| if t == 0 { 1.0 } else { (d as f64 / t as f64).min(1.0) });
+        if self.status == RunStatus::Done {
+            return 1.0;
+        }
+        0.5 * (part(self.ablation) + part(self.masking))
+    }
+}
+
+// ---------------------------------------------------------------- summary tables
+
+/// One table cell: the text shown, and the number behind it (tests read it).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Cell {
+    pub text: String,
+    pub value: Option<f64>,
+}
+
+impl Cell {
+    fn label(s: impl Into<String>) -> Self {
+        Self { text: s.into(), value: None }
+    }
+    fn num(v: f64, decimals: usize) -> Self {
+        Self { text: format!("{v:.decimals$}"), value: Some(v) }
+    }
+    fn opt(v: Option<f64>, decimals: usize) -> Self {
+        v.map_or_else(|| Self::label("—"), |v| Self::num(v, decimals))
+    }
+    fn count(n: usize) -> Self {
+        Self { text: n.to_string(), value: Some(n as f64) }
+    }
+}
+
+/// A summary table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SummaryTable {
+    /// Stable id (`summary-{id}` on the page).
+    pub id: &'static str,
+    pub title: &'static str,
+    pub caption: String,
+    pub columns: Vec<&'static str>,
+    pub rows: Vec<Vec<Cell>>,
+}
+
+const VARIANTS: [&str; 3] = ["base", "+ influence-TCM", "+ PCR-TCM"];
+
+/// The summary's tables, in the order of summary.md: influence, test-time
+/// masking, open loop in both conventions, internal effect, cost.
+pub fn summary_tables(s: &Summary, params: Option<&RunParams>) -> Vec<SummaryTable> {
+    let (lo, hi) =
+        params.map_or_else(|| (String::from("ρ_lo"), String::from("ρ_hi")), |p| (format!("{:.2}", p.rho_lo), format!("{:.2}", p.rho_hi)));
+    let mut tables = vec![
+        SummaryTable {
+            id: "influence",
+            title: "Influence",
+            caption: String::from("mean relative plan change when one agent is ablated"),
+            columns: vec!["agents", "n", "mean"],
+            rows: vec![
+                vec![Cell::label(format!("causal (ρ ≥ {hi})")), Cell::count(s.n_causal), Cell::num(s.influence_causal, 4)],
+                vec![Cell::label(format!("spurious (ρ < {lo})")), Cell::count(s.n_spurious), Cell::num(s.influence_spurious, 4)],
+                vec![Cell::label("causal / spurious ratio"), Cell::label(""), Cell::opt(s.influence_ratio, 2)],
+                vec![
+                    Cell::label("most influential spurious agent, per frame"),
+                    Cell::label(""),
+                    Cell::num(s.max_spurious_influence_per_frame, 4),
+                ],
+            ],
+        },
+        SummaryTable {
+            id: "masking",
+            title: "Test-time masking",
+            caption: format!(
+                "flags per frame each variant masks, and CSI-ρ: deleting the agents with ρ < {lo} on top of the mask (1 = the plan ignores them)"
+            ),
+            columns: vec!["variant", "flags / frame", "CSI-ρ"],
+            rows: vec![
+                vec![Cell::label(VARIANTS[0]), Cell::num(0.0, 2), Cell::num(s.csi_rho.base, 4)],
+                vec![Cell::label(VARIANTS[1]), Cell::num(s.flags_per_frame.influence_only, 2), Cell::num(s.csi_rho.influence_tcm, 4)],
+                vec![Cell::label(VARIANTS[2]), Cell::num(s.flags_per_frame.pcr, 2), Cell::num(s.csi_rho.pcr_tcm, 4)],
+            ],
+        },
+    ];
+    if let Some(ol) = &s.open_loop {
+        tables.push(open_loop_table(
+            "stp3",
+            "Open loop, ST-P3 convention",
+            "L2 (m) and collision (%) averaged over the horizon up to t",
+            ol,
+            |m| m.stp3,
+        ));
+        tables.push(open_loop_table("uniad", "Open loop, UniAD convention", "L2 (m) and collision (%) at time t", ol, |m| m.uniad));
+    }
+    let i = &s.internal;
+    let after = |v: Option<f64>| if v.is_some() { Cell::opt(v, 4) } else { Cell::label("skipped") };
+    tables.push(SummaryTable {
+        id: "internal",
+        title: "Inside the planner",
+        caption: String::from("mean relative plan change when an agent is ablated, before and after PCR-TCM masks the flagged agents"),
+        columns: vec!["group", "n", "before TCM", "after TCM"],
+        rows: vec![
+            vec![Cell::label("flagged (PCR)"), Cell::count(i.n_flagged), Cell::num(i.flagged_before, 4), Cell::label("masked")],
+            vec![Cell::label(format!("causal (ρ ≥ {hi})")), Cell::count(i.n_causal), Cell::num(i.causal_before, 4), after(i.causal_after)],
+            vec![
+                Cell::label(format!("spurious region (ρ < {lo}), unflagged")),
+                Cell::count(i.n_spurious_region),
+                Cell::num(i.spurious_region_before, 4),
+                after(i.spurious_region_after),
+            ],
+        ],
+    });
+    let ratio = match (s.audit_ms_per_frame, s.plan_ms_single) {
+        (Some(a), Some(p)) if p > 0.0 => Some(a / p),
+        _ => None,
+    };
+    tables.push(SummaryTable {
+        id: "cost",
+        title: "Cost",
+        caption: String::from("measured on the server"),
+        columns: vec!["quantity", "value"],
+        rows: vec![
+            vec![Cell::label("audit per frame: ablation, TCM and probes (ms)"), Cell::opt(s.audit_ms_per_frame, 3)],
+            vec![Cell::label("one plan call, batch 1 (ms)"), Cell::opt(s.plan_ms_single, 3)],
+            vec![Cell::label("audit / one plan call (×)"), Cell::opt(ratio, 2)],
+            vec![Cell::label("internal-effect diagnostic per frame (ms)"), Cell::opt(s.internal_ms_per_frame, 3)],
+        ],
+    });
+    tables
+}
+
+/// One convention's open-loop table: a row per variant.
+fn open_loop_table(
+    id: &'static str,
+    title: &'static str,
+    caption: &str,
+    ol: &OpenLoopVariants,
+    pick: fn(&OpenLoopMetrics) -> HorizonMetrics,
+) -> SummaryTable {
+    let row = |name: &str, m: HorizonMetrics| {
+        let mut r = vec![Cell::label(name)];
+        r.extend([m.l2_1s, m.l2_2s, m.l2_3s, m.l2_avg].map(|v| Cell::num(v, 3)));
+        r.extend([m.col_1s, m.col_2s, m.col_3s, m.col_avg].map(|v| Cell::num(100.0 * v, 2)));
+        r
+    };
+    SummaryTable {
+        id,
+        title,
+        caption: caption.to_string(),
+        columns: vec!["variant", "L2 1 s", "L2 2 s", "L2 3 s", "L2 avg", "col. 1 s", "col. 2 s", "col. 3 s", "col. avg"],
+        rows: vec![row(VARIANTS[0], pick(&ol.base)), row(VARIANTS[1], pick(&ol.influence_tcm)), row(VARIANTS[2], pick(&ol.pcr_tcm))],
+    }
+}
+
+/// A byte count for people.
+pub fn human_bytes(bytes: f64) -> String {
+    if bytes >= 1e6 {
+        format!("{:.1} MB", bytes / 1e6)
+    } else if bytes >= 1e3 {
+        format!("{:.1} kB", bytes / 1e3)
+    } else {
+        format!("{bytes:.0} B")
+    }
+}
+
+/// A tensor shape as `[1, N, 16]` (dynamic axes by their role: B for the
+/// first, N otherwise).
+pub fn shape_text(shape: &[i64]) -> String {
+    let dims: Vec<String> = shape
+        .iter()
+        .enumerate()
+        .map(|(k, &d)| {
+            if d >= 0 {
+                d.to_string()
+            } else if k == 0 {
+                String::from("B")
+            } else {
+                String::from("N")
+            }
+        })
+        .collect();
+    format!("[{}]", dims.join(", "))
+}
+
+/// The text of an SVG document's first `<text>` element (the server's
+/// figures open with their title), unescaped; the figure's alt text.
+pub fn svg_title(svg: &str) -> Option<String> {
+    let start = svg.find("<text")?;
+    let open_end = start + svg[start..].find('>')? + 1;
+    let close = open_end + svg[open_end..].find("</text>")?;
+    let raw = svg[open_end..close].trim();
+    let text = raw.replace("&lt;", "<").replace("&gt;", ">").replace("&quot;", "\"").replace("&#39;", "'").replace("&amp;", "&");
+    (!text.is_empty()).then_some(text)
+}

@@ -1,0 +1,74 @@
+//! The run's summary tables (`audit::summary_tables`, the numbers of the
+//! `summary` event) and the server's report figures.
+
+use leptos::prelude::*;
+
+use crate::audit::{SummaryTable, summary_tables};
+use crate::views::audit_page::AuditState;
+
+fn table_view(t: SummaryTable) -> impl IntoView {
+    view! {
+        <figure class="table" id=format!("summary-{}", t.id)>
+            <figcaption><strong>{t.title}</strong>" — "{t.caption}</figcaption>
+            <table>
+                <thead><tr>{t.columns.iter().enumerate().map(|(k, c)| view! { <th class:n={k > 0}>{*c}</th> }).collect_view()}</tr></thead>
+                <tbody>
+                    {t.rows.into_iter().map(|row| view! {
+                        <tr>{row.into_iter().enumerate().map(|(k, c)| {
+                            view! { <td class:n={k > 0} data-value=c.value.map(|v| v.to_string())>{c.text}</td> }
+                        }).collect_view()}</tr>
+                    }).collect_view()}
+                </tbody>
+            </table>
+        </figure>
+    }
+}
+
+#[component]
+pub fn SummaryTables(state: AuditState) -> impl IntoView {
+    let summary = Memo::new(move |_| state.run.with(|r| r.as_ref().and_then(|r| r.summary.clone().map(|s| (s, r.params.clone())))));
+    move || {
+        summary.get().map(|(s, params)| {
+            let open_loop = s.open_loop.is_some();
+            view! {
+                <section class="panel summary" id="summary" aria-labelledby="summary-title">
+                    <header>
+                        <h2 id="summary-title">"Summary"</h2>
+                        <p class="sub">{format!("{} frames, {} agents", s.frames, s.agents)}
+                            {(!open_loop).then_some(" · no open-loop metrics: no frame carries a logged trajectory (gt_plan)")}</p>
+                    </header>
+                    <div class="bench-tables summary-tables">
+                        {summary_tables(&s, params.as_ref()).into_iter().map(table_view).collect_view()}
+                    </div>
+                </section>
+            }
+        })
+    }
+}
+
+#[component]
+pub fn Figures(state: AuditState) -> impl IntoView {
+    view! {
+        <Show when=move || state.figures.with(|f| !f.is_empty())>
+            <section class="panel figures" id="figures" aria-labelledby="figures-title">
+                <header>
+                    <h2 id="figures-title">"Report figures"</h2>
+                    <p class="sub">"drawn by the server (cadet serve), the same SVGs as cadet audit --report"</p>
+                </header>
+                <div class="figure-grid">
+                    <For each=move || state.figures.get() key=|f| f.name.clone() let:f>
+                        {
+                            let caption = f.name.clone();
+                            view! {
+                                <figure class="report-figure" data-name=f.name>
+                                    <img src=f.data_url alt=f.title />
+                                    <figcaption>{caption}</figcaption>
+                                </figure>
+                            }
+                        }
+                    </For>
+                </div>
+            </section>
+        </Show>
+    }
+}

@@ -1,0 +1,211 @@
+//! Native tests of the audit page's pure parts: the NDJSON stream cut into
+//! lines whatever the chunking, events read into a run, plan correction,
+//! the summary tables, the parameter form, error words and the bird's-eye
+//! view's drawing.
+//!
+//! `fixtures/audit-planted.ndjson` is the event stream of a real run:
+//! `cadet serve --models fixtures`, POST the 8 frames of
+//! `fixtures/frames/planted/` to model `planted_head` with default
+//! parameters, then `curl -H 'Accept: application/x-ndjson' …/events`.
+#![cfg(not(target_arch = "wasm32"))]
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test that cannot set up should fail loudly
+
+use cadet_workbench::api::{ApiError, Event, LineSplitter, Phase, RunStatus, parse_event};
+use cadet_workbench::audit::{AuditForm, RunView, plan_correction_m, summary_tables, svg_title};
+use cadet_workbench::views::audit_bev::bev_svg;
+use cadet_workbench::views::nav::Page;
+
+const STREAM: &str = include_str!("fixtures/audit-planted.ndjson");
+
+/// The fixture's lines, read through the splitter in chunks of `size` bytes.
+fn chunked(size: usize) -> Vec<String> {
+    let mut splitter = LineSplitter::default();
+    let mut lines: Vec<String> = STREAM.as_bytes().chunks(size).flat_map(|c| splitter.push(c)).collect();
+    lines.extend(splitter.finish());
+    lines
+}
+
+fn run_of(lines: &[String]) -> RunView {
+    let mut run = RunView::new("f3e4eb7ad1b61c51");
+    for line in lines {
+        run.apply(parse_event(line).unwrap());
+    }
+    run
+}
+
+#[test]
+fn lines_are_the_same_whatever_the_chunks() {
+    let whole: Vec<String> = STREAM.lines().map(str::to_string).collect();
+    assert_eq!(whole.len(), 27);
+    for size in [1, 2, 3, 7, 64, 1000, 4096, STREAM.len()] {
+        assert_eq!(chunked(size), whole, "chunks of {size} bytes");
+    }
+}
+
+#[test]
+fn a_character_split_across_chunks_is_decoded_whole() {
+    let text = "{\"a\":\"ρ ≥ ρ_hi\"}\r\n\n{\"b\":1}";
+    let bytes = text.as_bytes();
+    for cut in 1..bytes.len() {
+        let mut s = LineSplitter::default();
+        let mut lines = s.push(&bytes[..cut]);
+        lines.extend(s.push(&bytes[cut..]));
+        lines.extend(s.finish());
+        assert_eq!(lines, ["{\"a\":\"ρ ≥ ρ_hi\"}", "{\"b\":1}"], "cut at byte {cut}");
+    }
+}
+
+#[test]
+fn the_stream_builds_the_run() {
+    let run = run_of(&chunked(333));
+    assert_eq!(run.status, RunStatus::Done);
+    assert!(run.ended);
+    assert_eq!(run.last_id, 27);
+    assert_eq!(run.ablation, Some((8, 8)));
+    assert_eq!(run.masking, Some((8, 8)));
+    assert_eq!(run.frames.len(), 8);
+    assert!(run.errors.is_empty() && run.unreadable.is_empty());
+    let first = &run.rows[0];
+    assert_eq!((first.frame_id.as_str(), first.environment.as_str(), first.agents), ("planted-000", "sunny", 6));
+    assert_eq!((first.pcr_flags, first.influence_flags, first.protected), (1, 2, 1));
+    assert!((first.correction_m - 10.6264).abs() < 1e-3, "{}", first.correction_m);
+    assert_eq!(run.rows.iter().map(|r| r.pcr_flags).sum::<usize>(), 6);
+    assert_eq!(run.rows[1].correction_m, 0.0, "no flag, no correction");
+    assert!((run.fraction() - 1.0).abs() < 1e-12);
+    let summary = run.summary.as_ref().unwrap();
+    assert_eq!((summary.frames, summary.agents), (8, 48));
+}
+
+#[test]
+fn events_sent_again_after_a_reconnect_are_skipped() {
+    let lines = chunked(4096);
+    let mut run = run_of(&lines[..12]);
+    let frames = run.frames.len();
+    assert_eq!(run.last_id, 12);
+    assert_eq!(run.status, RunStatus::Running);
+    assert!(run.fraction() > 0.5 && run.fraction() < 1.0, "{}", run.fraction());
+    // The server resumes after `last_id`; an overlap must not double a frame.
+    for line in &lines[8..] {
+        run.apply(parse_event(line).unwrap());
+    }
+    assert_eq!(frames, 1);
+    assert_eq!(run.frames.len(), 8);
+    assert_eq!(run, run_of(&lines));
+}
+
+#[test]
+fn notices_and_frame_errors() {
+    let mut run = RunView::new("r");
+    run.apply(parse_event(r#"{"type":"progress","id":1,"data":{"phase":"ablation","done":0,"total":3}}"#).unwrap());
+    run.apply(parse_event(r#"{"type":"error","id":2,"data":{"code":"frame_failed","frame":1,"message":"bad","fatal":false}}"#).unwrap());
+    assert!(!run.ended);
+    assert_eq!(run.errors[0].frame, Some(1));
+    let notice = parse_event(r#"{"type":"error","data":{"code":"interrupted","message":"the server stopped","fatal":true}}"#).unwrap();
+    assert_eq!(notice.id, None);
+    run.apply(notice);
+    assert!(run.ended);
+    assert_eq!(run.status, RunStatus::Interrupted);
+    assert_eq!(run.last_id, 2, "a notice does not move resumption");
+    assert_eq!(parse_event(r#"{"type":"keepalive","data":null}"#).unwrap().event, Event::Other(String::from("keepalive")));
+    assert!(parse_event("{not json").unwrap_err().contains("unreadable event"));
+    assert!(parse_event(r#"{"type":"progress","id":3,"data":{"phase":"ablation"}}"#).unwrap_err().contains("`progress`"));
+    let Event::Progress(p) = parse_event(r#"{"type":"progress","id":4,"data":{"phase":"masking","done":2,"total":3}}"#).unwrap().event
+    else {
+        panic!("a progress event")
+    };
+    assert_eq!((p.phase, p.done, p.total), (Phase::Masking, 2, 3));
+}
+
+#[test]
+fn plan_correction_is_the_largest_step_distance() {
+    let base = [[1.0, 0.0], [2.0, 0.0], [3.0, 0.0]];
+    let tcm = [[1.0, 0.0], [2.0, 3.0], [7.0, 0.0], [9.0, 9.0]];
+    assert_eq!(plan_correction_m(&base, &tcm), 4.0);
+    assert_eq!(plan_correction_m(&base, &base), 0.0);
+    assert_eq!(plan_correction_m(&[], &tcm), 0.0);
+}
+
+#[test]
+fn summary_tables_carry_the_summary_numbers() {
+    let run = run_of(&chunked(4096));
+    let s = run.summary.as_ref().unwrap();
+    let tables = summary_tables(s, None);
+    let ids: Vec<&str> = tables.iter().map(|t| t.id).collect();
+    assert_eq!(ids, ["influence", "masking", "stp3", "uniad", "internal", "cost"]);
+    let cell = |id: &str, row: usize, col: usize| tables.iter().find(|t| t.id == id).unwrap().rows[row][col].clone();
+    assert_eq!(cell("influence", 0, 1).value, Some(8.0));
+    assert_eq!(cell("influence", 0, 2).value, Some(s.influence_causal));
+    assert_eq!(cell("influence", 2, 2).text, "3.48");
+    assert_eq!(cell("masking", 2, 1).value, Some(s.flags_per_frame.pcr));
+    assert_eq!(cell("masking", 0, 2).value, Some(s.csi_rho.base));
+    let ol = s.open_loop.unwrap();
+    assert_eq!(cell("stp3", 0, 1).value, Some(ol.base.stp3.l2_1s));
+    assert_eq!(cell("uniad", 2, 4).value, Some(ol.pcr_tcm.uniad.l2_avg));
+    assert_eq!(cell("uniad", 1, 8).value, Some(100.0 * ol.influence_tcm.uniad.col_avg), "collision in %");
+    assert_eq!(cell("cost", 0, 1).value, s.audit_ms_per_frame);
+    for t in &tables {
+        assert!(t.rows.iter().all(|r| r.len() == t.columns.len()), "{}: every row fills every column", t.id);
+    }
+    let mut no_gt = s.clone();
+    no_gt.open_loop = None;
+    no_gt.influence_ratio = None;
+    let tables = summary_tables(&no_gt, None);
+    assert!(!tables.iter().any(|t| t.id == "stp3" || t.id == "uniad"));
+    assert_eq!(tables[0].rows[2][2].text, "—");
+}
+
+#[test]
+fn the_form_checks_the_parameters_as_the_core_does() {
+    let json: serde_json::Value = serde_json::from_str(&AuditForm::default().params_json().unwrap()).unwrap();
+    assert_eq!(json, serde_json::json!({"theta": 0.5, "rho_lo": 0.2, "rho_hi": 0.6, "lambda": 1.0, "removal": "mask", "internal": true}));
+    let bad = AuditForm { rho_lo: 0.7, ..AuditForm::default() };
+    assert!(bad.params_json().unwrap_err().contains("rho_lo"));
+    let bad = AuditForm { theta: 1.5, ..AuditForm::default() };
+    assert!(bad.params_json().unwrap_err().contains("theta"));
+}
+
+#[test]
+fn errors_are_read_from_the_body() {
+    let body = r#"{"error":{"code":"invalid_frame","message":"frame file `x.safetensors`: truncated"}}"#;
+    let e = ApiError::from_body(400, body, None);
+    assert_eq!((e.code.as_str(), e.to_string().as_str()), ("invalid_frame", "frame file `x.safetensors`: truncated"));
+    let busy = ApiError::from_body(503, r#"{"error":{"code":"busy","message":"the audit queue is full; retry later"}}"#, Some(10));
+    assert_eq!(busy.to_string(), "the audit queue is full; retry later (the server asks to retry in 10 s)");
+    let proxy = ApiError::from_body(502, "<html>Bad gateway</html>", None);
+    assert_eq!(proxy.to_string(), "the server answered HTTP 502: <html>Bad gateway</html>");
+    assert!(ApiError::from_body(401, "", None).unauthorized());
+}
+
+#[test]
+fn figure_titles_come_from_the_svg() {
+    let svg = r#"<svg><rect/><text x="1" font-weight="600">Agents flagged &amp; masked — frame planted-000</text><text>b</text></svg>"#;
+    assert_eq!(svg_title(svg).as_deref(), Some("Agents flagged & masked — frame planted-000"));
+    assert_eq!(svg_title("<svg/>"), None);
+}
+
+#[test]
+fn the_birds_eye_view_draws_each_agent_in_view() {
+    let run = run_of(&chunked(4096));
+    let record = &run.frames[0];
+    let drawing = bev_svg(record, None, Some(2));
+    let count = |needle: &str| drawing.svg.matches(needle).count();
+    assert_eq!(count(r#"class="agent""#) + drawing.hidden, record.agents.len());
+    assert_eq!(drawing.hidden, 1, "the vehicle 12.6 m behind the ego is outside the view (x from -10 m)");
+    assert_eq!(count(r#"class="mark-flag""#), 1);
+    assert_eq!(count(r#"class="mark-protected""#), 1);
+    assert_eq!(count(r#"class="mark-selected""#), 1);
+    assert_eq!(count(r#"class="plan-base""#), 1);
+    assert_eq!(count(r#"class="plan-tcm""#), 1);
+    assert_eq!(count(r#"class="plan-gt""#), 1, "the planted frames carry a logged trajectory");
+    assert!(drawing.svg.starts_with("<svg") && drawing.svg.ends_with("</svg>"));
+    // 70 m along x (drawn up the page), at most 50 m across.
+    assert!(drawing.height > drawing.width);
+}
+
+#[test]
+fn the_page_comes_from_the_query() {
+    assert_eq!(Page::from_query("?page=audit"), Page::Audit);
+    assert_eq!(Page::from_query("?run=abc&page=audit"), Page::Audit);
+    assert_eq!(Page::from_query("?theta=0.3"), Page::Workbench);
+    assert_eq!(Page::from_query(""), Page::Workbench);
+}
