@@ -15,7 +15,7 @@ use http_body_util::BodyExt;
 use serde_json::Value;
 use tower::ServiceExt;
 
-use crate::{Multipart, cadet, planted_frames, repo, temp_dir};
+use crate::{Multipart, audit_planted, planted_frames, repo, temp_dir};
 
 fn settings(data: &Path) -> ServeSettings {
     ServeSettings {
@@ -148,17 +148,7 @@ async fn a_run_streams_the_same_records_as_cadet_audit_and_is_kept() {
 
     // The frame events are exactly cadet audit's audit.jsonl lines.
     let out = temp_dir("api-run-cli");
-    let cli = cadet(&[
-        "audit",
-        "--quiet",
-        "--model",
-        repo("fixtures/planted_head.onnx").to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--frames",
-        repo("fixtures/frames/planted").to_str().unwrap(),
-    ]);
-    assert!(cli.status.success());
+    audit_planted(&repo("fixtures/frames/planted"), &out);
     let expected: Vec<Value> =
         std::fs::read_to_string(out.join("audit.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     let streamed: Vec<Value> = events.iter().filter(|e| e["type"] == "frame").map(|e| e["data"].clone()).collect();

@@ -37,6 +37,22 @@ pub fn stdout(out: &Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// `cadet audit --out OUT` of the planted head on `frames` (a file or a
+/// folder): the records and summary every server stream must match.
+pub fn audit_planted(frames: &Path, out: &Path) {
+    let run = cadet(&[
+        "audit",
+        "--quiet",
+        "--model",
+        repo("fixtures/planted_head.onnx").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--frames",
+        frames.to_str().unwrap(),
+    ]);
+    assert!(run.status.success(), "cadet audit failed: {}", stderr(&run));
+}
+
 /// The planted head's fixture frames, in order.
 pub fn planted_frames() -> Vec<PathBuf> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(repo("fixtures/frames/planted")).unwrap().map(|e| e.unwrap().path()).collect();

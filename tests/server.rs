@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::{Multipart, cadet, planted_frames, repo, temp_dir};
+use crate::{Multipart, audit_planted, cadet, planted_frames, repo, temp_dir};
 
 struct Server {
     child: Child,
@@ -100,17 +100,7 @@ fn frame_records(events: &[Value]) -> Vec<Value> {
 /// `cadet audit` on the same frames: the records every stream must carry.
 fn reference(frames: &Path, name: &str) -> Vec<Value> {
     let out = temp_dir(name);
-    let run = cadet(&[
-        "audit",
-        "--quiet",
-        "--model",
-        repo("fixtures/planted_head.onnx").to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--frames",
-        frames.to_str().unwrap(),
-    ]);
-    assert!(run.status.success(), "{}", crate::stderr(&run));
+    audit_planted(frames, &out);
     let text = std::fs::read_to_string(out.join("audit.jsonl")).unwrap();
     std::fs::remove_dir_all(&out).ok();
     text.lines().map(|l| serde_json::from_str(l).unwrap()).collect()

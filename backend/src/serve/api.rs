@@ -221,8 +221,7 @@ fn lookup(catalog: &Catalog, name: &str) -> Result<Arc<Model>, ApiError> {
             "invalid_model_name",
             format!("`{}` is not a model name (letters, digits, `.`, `_`, `-`; see GET /api/models)", truncate(name, 60)),
         ),
-        Lookup::Unknown(names) if catalog.dir().is_none() => {
-            let _ = names;
+        Lookup::Unknown(_) if catalog.dir().is_none() => {
             ApiError::bad_request("unknown_model", "this server offers no models: start it with --models DIR")
         }
         Lookup::Unknown(names) => ApiError::bad_request(
