@@ -10,6 +10,7 @@ use cadet_core::openloop::{HorizonMetrics, OpenLoopMetrics};
 use cadet_core::record::{FrameRecord, OpenLoopVariants, Summary};
 
 use crate::api::{Event, EventLine, Phase, Progress, RunInfo, RunParams, RunStatus, StreamError};
+use crate::bench::{Cell, Table};
 
 /// The TCM removal operators the server's streaming audit offers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -236,52 +237,24 @@ impl RunView {
 
 // ---------------------------------------------------------------- summary tables
 
-/// One table cell: the text shown, and the number behind it (tests read it).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Cell {
-    pub text: String,
-    pub value: Option<f64>,
-}
-
-impl Cell {
-    fn label(s: impl Into<String>) -> Self {
-        Self { text: s.into(), value: None }
-    }
-    fn num(v: f64, decimals: usize) -> Self {
-        Self { text: format!("{v:.decimals$}"), value: Some(v) }
-    }
-    fn opt(v: Option<f64>, decimals: usize) -> Self {
-        v.map_or_else(|| Self::label("—"), |v| Self::num(v, decimals))
-    }
-    fn count(n: usize) -> Self {
-        Self { text: n.to_string(), value: Some(n as f64) }
-    }
-}
-
-/// A summary table.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SummaryTable {
-    /// Stable id (`summary-{id}` on the page).
-    pub id: &'static str,
-    pub title: &'static str,
-    pub caption: String,
-    pub columns: Vec<&'static str>,
-    pub rows: Vec<Vec<Cell>>,
+/// Column headers as the table holds them.
+fn columns(names: &[&str]) -> Vec<String> {
+    names.iter().map(|n| (*n).to_string()).collect()
 }
 
 const VARIANTS: [&str; 3] = ["base", "+ influence-TCM", "+ PCR-TCM"];
 
 /// The summary's tables, in the order of summary.md: influence, test-time
 /// masking, open loop in both conventions, internal effect, cost.
-pub fn summary_tables(s: &Summary, params: Option<&RunParams>) -> Vec<SummaryTable> {
+pub fn summary_tables(s: &Summary, params: Option<&RunParams>) -> Vec<Table> {
     let (lo, hi) =
         params.map_or_else(|| (String::from("ρ_lo"), String::from("ρ_hi")), |p| (format!("{:.2}", p.rho_lo), format!("{:.2}", p.rho_hi)));
     let mut tables = vec![
-        SummaryTable {
+        Table {
             id: "influence",
-            title: "Influence",
+            title: "Influence".into(),
             caption: String::from("mean relative plan change when one agent is ablated"),
-            columns: vec!["agents", "n", "mean"],
+            columns: columns(&["agents", "n", "mean"]),
             rows: vec![
                 vec![Cell::label(format!("causal (ρ ≥ {hi})")), Cell::count(s.n_causal), Cell::num(s.influence_causal, 4)],
                 vec![Cell::label(format!("spurious (ρ < {lo})")), Cell::count(s.n_spurious), Cell::num(s.influence_spurious, 4)],
@@ -293,13 +266,13 @@ pub fn summary_tables(s: &Summary, params: Option<&RunParams>) -> Vec<SummaryTab
                 ],
             ],
         },
-        SummaryTable {
+        Table {
             id: "masking",
-            title: "Test-time masking",
+            title: "Test-time masking".into(),
             caption: format!(
                 "flags per frame each variant masks, and CSI-ρ: deleting the agents with ρ < {lo} on top of the mask (1 = the plan ignores them)"
             ),
-            columns: vec!["variant", "flags / frame", "CSI-ρ"],
+            columns: columns(&["variant", "flags / frame", "CSI-ρ"]),
             rows: vec![
                 vec![Cell::label(VARIANTS[0]), Cell::num(0.0, 2), Cell::num(s.csi_rho.base, 4)],
                 vec![Cell::label(VARIANTS[1]), Cell::num(s.flags_per_frame.influence_only, 2), Cell::num(s.csi_rho.influence_tcm, 4)],
@@ -319,11 +292,11 @@ pub fn summary_tables(s: &Summary, params: Option<&RunParams>) -> Vec<SummaryTab
     }
     let i = &s.internal;
     let after = |v: Option<f64>| if v.is_some() { Cell::opt(v, 4) } else { Cell::label("skipped") };
-    tables.push(SummaryTable {
+    tables.push(Table {
         id: "internal",
-        title: "Inside the planner",
+        title: "Inside the planner".into(),
         caption: String::from("mean relative plan change when an agent is ablated, before and after PCR-TCM masks the flagged agents"),
-        columns: vec!["group", "n", "before TCM", "after TCM"],
+        columns: columns(&["group", "n", "before TCM", "after TCM"]),
         rows: vec![
             vec![Cell::label("flagged (PCR)"), Cell::count(i.n_flagged), Cell::num(i.flagged_before, 4), Cell::label("masked")],
             vec![Cell::label(format!("causal (ρ ≥ {hi})")), Cell::count(i.n_causal), Cell::num(i.causal_before, 4), after(i.causal_after)],
@@ -339,11 +312,11 @@ pub fn summary_tables(s: &Summary, params: Option<&RunParams>) -> Vec<SummaryTab
         (Some(a), Some(p)) if p > 0.0 => Some(a / p),
         _ => None,
     };
-    tables.push(SummaryTable {
+    tables.push(Table {
         id: "cost",
-        title: "Cost",
+        title: "Cost".into(),
         caption: String::from("measured on the server"),
-        columns: vec!["quantity", "value"],
+        columns: columns(&["quantity", "value"]),
         rows: vec![
             vec![Cell::label("audit per frame: ablation, TCM and probes (ms)"), Cell::opt(s.audit_ms_per_frame, 3)],
             vec![Cell::label("one plan call, batch 1 (ms)"), Cell::opt(s.plan_ms_single, 3)],
@@ -361,18 +334,18 @@ fn open_loop_table(
     caption: &str,
     ol: &OpenLoopVariants,
     pick: fn(&OpenLoopMetrics) -> HorizonMetrics,
-) -> SummaryTable {
+) -> Table {
     let row = |name: &str, m: HorizonMetrics| {
         let mut r = vec![Cell::label(name)];
         r.extend([m.l2_1s, m.l2_2s, m.l2_3s, m.l2_avg].map(|v| Cell::num(v, 3)));
         r.extend([m.col_1s, m.col_2s, m.col_3s, m.col_avg].map(|v| Cell::num(100.0 * v, 2)));
         r
     };
-    SummaryTable {
+    Table {
         id,
-        title,
+        title: title.to_string(),
         caption: caption.to_string(),
-        columns: vec!["variant", "L2 1 s", "L2 2 s", "L2 3 s", "L2 avg", "col. 1 s", "col. 2 s", "col. 3 s", "col. avg"],
+        columns: columns(&["variant", "L2 1 s", "L2 2 s", "L2 3 s", "L2 avg", "col. 1 s", "col. 2 s", "col. 3 s", "col. avg"]),
         rows: vec![row(VARIANTS[0], pick(&ol.base)), row(VARIANTS[1], pick(&ol.influence_tcm)), row(VARIANTS[2], pick(&ol.pcr_tcm))],
     }
 }

@@ -27,15 +27,27 @@ pub struct Cell {
 }
 
 impl Cell {
-    fn label(s: &str) -> Self {
-        Self { text: s.to_string(), value: None, sd: None }
+    pub(crate) fn label(s: impl Into<String>) -> Self {
+        Self { text: s.into(), value: None, sd: None }
+    }
+    /// A number shown with `decimals` decimals.
+    pub(crate) fn num(v: f64, decimals: usize) -> Self {
+        Self { text: format!("{v:.decimals$}"), value: Some(v), sd: None }
+    }
+    /// A number, or "—" when there is none.
+    pub(crate) fn opt(v: Option<f64>, decimals: usize) -> Self {
+        v.map_or_else(|| Self::label("—"), |v| Self::num(v, decimals))
+    }
+    pub(crate) fn count(n: usize) -> Self {
+        Self { text: n.to_string(), value: Some(n as f64), sd: None }
     }
 }
 
 /// A table read off the report.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Table {
-    /// Stable id: `controlled`, `probe`, `matrix` (element ids, CSV file names).
+    /// Stable id: `controlled`, `probe`, `matrix` (element ids, CSV file names);
+    /// the audit page's summary tables use theirs the same way.
     pub id: &'static str,
     pub title: String,
     pub caption: String,
@@ -79,7 +91,7 @@ pub fn controlled(report: &Value) -> Table {
         .map(|m| {
             let clean = m.get("clean").unwrap_or(&Value::Null);
             let nf = m.get("noise_f1").unwrap_or(&Value::Null);
-            let mut row = vec![Cell::label(&name(m)), num(clean, "precision", 3, sd), num(clean, "recall", 3, sd), num(clean, "f1", 3, sd)];
+            let mut row = vec![Cell::label(name(m)), num(clean, "precision", 3, sd), num(clean, "recall", 3, sd), num(clean, "f1", 3, sd)];
             row.extend(noise.iter().map(|n| num(nf, n, 3, sd)));
             row
         })
@@ -100,7 +112,7 @@ pub fn probe(report: &Value) -> Table {
         .iter()
         .map(|m| {
             vec![
-                Cell::label(&name(m)),
+                Cell::label(name(m)),
                 num(m, "csi_rho", 3, sd),
                 num(m, "csi_gt", 3, sd),
                 num(m, "csi_ins", 3, sd),
@@ -124,8 +136,8 @@ pub fn matrix(report: &Value) -> Table {
     for p in array(report, "/matrix/planners") {
         for m in p.get("modules").and_then(Value::as_array).map_or(&[][..], Vec::as_slice) {
             rows.push(vec![
-                Cell::label(&name(p)),
-                Cell::label(&name(m)),
+                Cell::label(name(p)),
+                Cell::label(name(m)),
                 num(m, "flag_f1", 3, sd),
                 num(m, "csi_ins", 3, sd),
                 num(m, "csi_rho", 3, sd),

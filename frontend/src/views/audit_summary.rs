@@ -3,26 +3,9 @@
 
 use leptos::prelude::*;
 
-use crate::audit::{SummaryTable, summary_tables};
+use crate::audit::summary_tables;
 use crate::views::audit_page::AuditState;
-
-fn table_view(t: SummaryTable) -> impl IntoView {
-    view! {
-        <figure class="table" id=format!("summary-{}", t.id)>
-            <figcaption><strong>{t.title}</strong>" — "{t.caption}</figcaption>
-            <table>
-                <thead><tr>{t.columns.iter().enumerate().map(|(k, c)| view! { <th class:n={k > 0}>{*c}</th> }).collect_view()}</tr></thead>
-                <tbody>
-                    {t.rows.into_iter().map(|row| view! {
-                        <tr>{row.into_iter().enumerate().map(|(k, c)| {
-                            view! { <td class:n={k > 0} data-value=c.value.map(|v| v.to_string())>{c.text}</td> }
-                        }).collect_view()}</tr>
-                    }).collect_view()}
-                </tbody>
-            </table>
-        </figure>
-    }
-}
+use crate::views::tables::table_figure;
 
 #[component]
 pub fn SummaryTables(state: AuditState) -> impl IntoView {
@@ -38,7 +21,7 @@ pub fn SummaryTables(state: AuditState) -> impl IntoView {
                             {(!open_loop).then_some(" · no open-loop metrics: no frame carries a logged trajectory (gt_plan)")}</p>
                     </header>
                     <div class="bench-tables summary-tables">
-                        {summary_tables(&s, params.as_ref()).into_iter().map(table_view).collect_view()}
+                        {summary_tables(&s, params.as_ref()).into_iter().map(|t| { let id = format!("summary-{}", t.id); table_figure(t, id) }).collect_view()}
                     </div>
                 </section>
             }

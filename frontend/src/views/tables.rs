@@ -15,12 +15,18 @@ use crate::workspace::CriterionQuality;
 #[component]
 fn TableView(table: Table) -> impl IntoView {
     let id = format!("table-{}", table.id);
+    table_figure(table, id)
+}
+
+/// A table as a captioned figure with element id `id` (the bench tables
+/// here, the audit page's summary tables too).
+pub(crate) fn table_figure(table: Table, id: String) -> impl IntoView {
     // A column of numbers is right-aligned, its header and its "—" cells too.
     let numeric: Vec<bool> =
         (0..table.columns.len()).map(|k| table.rows.iter().any(|r| r.get(k).is_some_and(|c| c.value.is_some()))).collect();
     let header = table.columns.into_iter().zip(numeric.clone()).map(|(c, n)| view! { <th class:n=n>{c}</th> }).collect_view();
     view! {
-        <figure class="table" id=id.clone()>
+        <figure class="table" id=id>
             <figcaption><strong>{table.title}</strong>" — "{table.caption}</figcaption>
             <table>
                 <thead><tr>{header}</tr></thead>
