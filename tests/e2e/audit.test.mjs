@@ -7,20 +7,16 @@
 // 401 brings up the token field. Screenshots go to CADET_ARTIFACTS.
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { mkdirSync, readdirSync } from 'node:fs';
+import { readdirSync } from 'node:fs';
 import { dirname, join, resolve } from 'node:path';
 import { fileURLToPath } from 'node:url';
 import { chromium } from 'playwright-core';
+import { ARTIFACTS, BASE_ARGS, URL, unnamedControls } from './common.mjs';
 
-const URL = process.env.CADET_URL ?? 'http://127.0.0.1:8080/';
-const ARTIFACTS = process.env.CADET_ARTIFACTS ?? 'artifacts';
-mkdirSync(ARTIFACTS, { recursive: true });
-const ARGS = ['--no-sandbox', '--headless', '--disable-background-networking', '--disable-component-update', '--disable-sync', '--no-first-run'];
 const ROOT = resolve(dirname(fileURLToPath(import.meta.url)), '..', '..');
 const PLANTED = join(ROOT, 'fixtures', 'frames', 'planted');
 const FRAMES = readdirSync(PLANTED).filter((f) => f.endsWith('.safetensors')).sort().map((f) => join(PLANTED, f));
 const TRUNCATED = join(ROOT, 'fixtures', 'malformed', 'truncated.safetensors');
-const CONTROL_ROLES = new Set(['button', 'spinbutton', 'combobox', 'textbox', 'checkbox', 'link', 'listbox']);
 
 async function open(browser, query = '?page=audit') {
   const page = await browser.newPage({ viewport: { width: 1440, height: 1400 } });
@@ -31,20 +27,11 @@ async function open(browser, query = '?page=audit') {
   return { page, errors };
 }
 
-/** Controls in the accessibility tree without an accessible name. */
-async function unnamedControls(page) {
-  const cdp = await page.context().newCDPSession(page);
-  const { nodes } = await cdp.send('Accessibility.getFullAXTree');
-  await cdp.detach();
-  const controls = nodes.filter((n) => !n.ignored && CONTROL_ROLES.has(n.role?.value));
-  return { count: controls.length, unnamed: controls.filter((n) => !(n.name?.value ?? '').trim()).map((n) => `${n.role.value} #${n.backendDOMNodeId}`) };
-}
-
 const rows = (page) => page.$$eval('#frame-table tbody tr', (r) => r.length);
 
 test('audit a planner: upload, stream, summary, bird’s-eye view, errors, history', async () => {
   assert.equal(FRAMES.length, 8, 'the planted fixture frames');
-  const browser = await chromium.launch({ executablePath: '/usr/bin/chromium', args: ARGS });
+  const browser = await chromium.launch({ executablePath: '/usr/bin/chromium', args: BASE_ARGS });
   try {
     const { page, errors } = await open(browser);
     // The page switch, and the server's models in the select.
@@ -141,7 +128,7 @@ test('audit a planner: upload, stream, summary, bird’s-eye view, errors, histo
 });
 
 test('audit a planner: a 401 shows the token field, and the token is sent', async () => {
-  const browser = await chromium.launch({ executablePath: '/usr/bin/chromium', args: ARGS });
+  const browser = await chromium.launch({ executablePath: '/usr/bin/chromium', args: BASE_ARGS });
   try {
     const page = await browser.newPage({ viewport: { width: 1440, height: 900 } });
     const sent = [];

@@ -8,14 +8,11 @@
 // to set the wasm numbers against.
 import { test, after } from 'node:test';
 import assert from 'node:assert/strict';
-import { existsSync, mkdirSync, readFileSync, writeFileSync } from 'node:fs';
+import { existsSync, readFileSync, writeFileSync } from 'node:fs';
 import { join } from 'node:path';
 import { chromium } from 'playwright-core';
+import { ARTIFACTS, BASE_ARGS, URL, unnamedControls } from './common.mjs';
 
-const URL = process.env.CADET_URL ?? 'http://127.0.0.1:8080/';
-const ARTIFACTS = process.env.CADET_ARTIFACTS ?? 'artifacts';
-mkdirSync(ARTIFACTS, { recursive: true });
-const BASE_ARGS = ['--no-sandbox', '--headless', '--disable-background-networking', '--disable-component-update', '--disable-sync', '--no-first-run'];
 const measured = {};
 
 const PCR_F1 = '#table-controlled tbody tr:last-child td:nth-child(4)';
@@ -27,8 +24,6 @@ const LABELS = {
   env: 'show environment', theta: 'θ flag threshold', rho_lo: 'ρ_lo implausible below', rho_hi: 'ρ_hi protected from',
   lambda: 'λ stability weight', criterion: 'flagging criterion', removal: 'TCM removal operator',
 };
-// Roles of the accessibility tree a user operates.
-const CONTROL_ROLES = new Set(['button', 'slider', 'spinbutton', 'combobox', 'textbox', 'checkbox', 'radio', 'link', 'listbox', 'switch', 'menuitem', 'tab']);
 
 async function open(browser, query = '') {
   const page = await browser.newPage({ viewport: { width: 1400, height: 1800 }, acceptDownloads: true });
@@ -93,15 +88,6 @@ async function download(page, tag, act) {
   const path = join(ARTIFACTS, `${tag}-${name}`);
   await file.saveAs(path);
   return { name, bytes: readFileSync(path) };
-}
-
-/** The user-operable nodes of the accessibility tree that have no name. */
-async function unnamedControls(page) {
-  const cdp = await page.context().newCDPSession(page);
-  const { nodes } = await cdp.send('Accessibility.getFullAXTree');
-  await cdp.detach();
-  const controls = nodes.filter((n) => !n.ignored && CONTROL_ROLES.has(n.role?.value));
-  return { count: controls.length, unnamed: controls.filter((n) => !(n.name?.value ?? '').trim()).map((n) => `${n.role.value} #${n.backendDOMNodeId}`) };
 }
 
 for (const mode of ['WebGPU', 'WebGL2']) {
