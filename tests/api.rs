@@ -353,3 +353,58 @@ async fn cors_is_off_unless_an_origin_is_configured() {
     let on = harness("api-cors-on", |s| s.cors_origins = vec!["https://lab.example".parse().unwrap()]);
     assert_eq!(on.send(preflight()).await.headers[header::ACCESS_CONTROL_ALLOW_ORIGIN], "https://lab.example");
 }
+
+/// `body` in pieces of `piece` bytes with `pause` before each, as a slow link delivers it.
+fn paced(body: &[u8], piece: usize, pause: Duration) -> Body {
+    let pieces: Vec<axum::body::Bytes> = body.chunks(piece).map(axum::body::Bytes::copy_from_slice).collect();
+    Body::from_stream(futures_util::StreamExt::then(futures_util::stream::iter(pieces), move |p| async move {
+        tokio::time::sleep(pause).await;
+        Ok::<_, std::io::Error>(p)
+    }))
+}
+
+/// The frame records of `cadet audit` with `extra` flags on `frames`.
+fn cli_records(frames: &Path, out: &Path, extra: &[&str]) -> Vec<Value> {
+    let model = repo("fixtures/planted_head.onnx");
+    let mut args = vec!["audit", "--quiet", "--model", model.to_str().unwrap()];
+    args.extend(["--out", out.to_str().unwrap(), "--frames", frames.to_str().unwrap()]);
+    args.extend(extra);
+    let run = crate::cadet(&args);
+    assert!(run.status.success(), "{}", crate::stderr(&run));
+    std::fs::read_to_string(out.join("audit.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_slow_upload_is_audited_while_it_arrives_and_streams_the_same_records() {
+    // A link slow enough that the intake waits between frames: the early
+    // ablation stage takes the free job and works while the body arrives.
+    let h = harness("api-slow", |s| s.limits.max_frames = 64);
+    let (dir, files) = crate::synth_frames("api-slow-frames", 40);
+    let pause = Duration::from_millis(3);
+    for (params, flags) in [(None, vec![]), (Some(r#"{"rho_lo": 0.35, "removal": "zero"}"#), vec!["--rho-lo", "0.35", "--removal", "zero"])]
+    {
+        // Params after the frames: the stage started with the defaults is void then.
+        let mut form = frames_form("planted_head", &files);
+        if let Some(p) = params {
+            form = form.text("params", p);
+        }
+        let request = Request::post("/api/audits")
+            .header(header::CONTENT_TYPE, form.content_type())
+            .body(paced(&form.finish(), 4096, pause))
+            .unwrap();
+        let reply = h.send(request).await;
+        assert_eq!(reply.status, StatusCode::ACCEPTED, "{}", reply.text());
+        let id = reply.json()["id"].as_str().unwrap().to_string();
+        let events = h.stream(&id, None).await;
+        let streamed: Vec<Value> = events.iter().filter(|e| e["type"] == "frame").map(|e| e["data"].clone()).collect();
+        let expected = cli_records(&dir, &temp_dir("api-slow-cli"), &flags);
+        assert_eq!(streamed.len(), files.len());
+        assert_eq!(streamed, expected, "params {params:?}");
+        assert_eq!(events.last().unwrap()["type"], "summary");
+    }
+    // The job and the sessions came back: a fast upload still runs.
+    let reply = h.post(frames_form("planted_head", &files[..3])).await;
+    assert_eq!(reply.status, StatusCode::ACCEPTED, "{}", reply.text());
+    let id = reply.json()["id"].as_str().unwrap().to_string();
+    assert_eq!(h.stream(&id, None).await.last().unwrap()["type"], "summary");
+}

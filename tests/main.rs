@@ -5,6 +5,7 @@
 
 mod api;
 mod audit;
+mod auditor;
 mod bench;
 mod frames;
 mod serve;
@@ -51,6 +52,17 @@ pub fn audit_planted(frames: &Path, out: &Path) {
         frames.to_str().unwrap(),
     ]);
     assert!(run.status.success(), "cadet audit failed: {}", stderr(&run));
+}
+
+/// `scenes` synthetic SpurGen frames (for the planted head) in a fresh
+/// directory, and their files in order.
+pub fn synth_frames(name: &str, scenes: usize) -> (PathBuf, Vec<PathBuf>) {
+    let dir = temp_dir(name);
+    let out = cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--scenes", &scenes.to_string()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    files.sort();
+    (dir, files)
 }
 
 /// The planted head's fixture frames, in order.

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::{Multipart, audit_planted, cadet, planted_frames, repo, temp_dir};
+use crate::{Multipart, audit_planted, planted_frames, repo, synth_frames, temp_dir};
 
 struct Server {
     child: Child,
@@ -219,16 +219,6 @@ fn malformed_uploads_get_4xx_and_the_server_keeps_serving() {
     assert_eq!(events.last().unwrap()["type"], "summary");
     drop(server);
     std::fs::remove_dir_all(&data).ok();
-}
-
-/// Many synthetic frames, so a run lasts long enough to be interrupted.
-fn synth_frames(name: &str, scenes: usize) -> (PathBuf, Vec<PathBuf>) {
-    let dir = temp_dir(name);
-    let out = cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--scenes", &scenes.to_string()]);
-    assert!(out.status.success(), "{}", crate::stderr(&out));
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
-    files.sort();
-    (dir, files)
 }
 
 /// Reads the stream until the first frame event, then kills the server.

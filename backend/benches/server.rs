@@ -90,10 +90,45 @@ struct ServerRun {
     frames: usize,
 }
 
-fn server_run(port: u16, content_type: &str, body: &[u8]) -> ServerRun {
+/// The body at a fixed rate, as a link slower than the CPU delivers it.
+struct Paced<'a> {
+    body: &'a [u8],
+    sent: usize,
+    started: Instant,
+    bytes_per_s: f64,
+}
+
+impl std::io::Read for Paced<'_> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        if self.sent >= self.body.len() {
+            return Ok(0);
+        }
+        let due = loop {
+            let due = (self.started.elapsed().as_secs_f64() * self.bytes_per_s) as usize;
+            if due > self.sent {
+                break due.min(self.body.len());
+            }
+            std::thread::sleep(Duration::from_micros(500));
+        };
+        let n = (due - self.sent).min(buf.len()).min(64 << 10);
+        buf[..n].copy_from_slice(&self.body[self.sent..self.sent + n]);
+        self.sent += n;
+        Ok(n)
+    }
+}
+
+fn server_run(port: u16, content_type: &str, body: &[u8], bytes_per_s: Option<f64>) -> ServerRun {
     let agent = agent();
     let t0 = Instant::now();
-    let mut r = agent.post(format!("http://127.0.0.1:{port}/api/audits")).header("Content-Type", content_type).send(body).unwrap();
+    let request = agent.post(format!("http://127.0.0.1:{port}/api/audits")).header("Content-Type", content_type);
+    let mut r = match bytes_per_s {
+        None => request.send(body),
+        Some(rate) => {
+            let mut paced = Paced { body, sent: 0, started: Instant::now(), bytes_per_s: rate };
+            request.send(ureq::SendBody::from_reader(&mut paced))
+        }
+    }
+    .unwrap();
     assert_eq!(r.status().as_u16(), 202, "{}", r.body_mut().read_to_string().unwrap_or_default());
     let accepted_s = t0.elapsed().as_secs_f64();
     let reply: serde_json::Value = serde_json::from_str(&r.body_mut().read_to_string().unwrap()).unwrap();
@@ -160,6 +195,7 @@ fn main() {
     let workers = arg(&args, "--workers", std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get));
     let work = std::env::temp_dir().join(format!("cadet-bench-server-{}", std::process::id()));
     let mut rows = Vec::new();
+    let mut paced = Vec::new();
     println!(
         "| model | frames | direct frames/s | server frames/s (upload included) | server / direct | server frames/s after 202 | 202 after | first event after |"
     );
@@ -173,12 +209,12 @@ fn main() {
         let model_path = repo(&format!("fixtures/{model}.onnx"));
         // One warm-up of each (page cache, session pool), then alternate so drift hits both.
         direct_run(&model_path, &frames_dir, workers, &work.join("direct-out"));
-        server_run(server.1, &content_type, &body);
+        server_run(server.1, &content_type, &body, None);
         let (mut direct, mut served, mut after_accept, mut accepted, mut first) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for _ in 0..repeats {
             direct.push(files.len() as f64 / direct_run(&model_path, &frames_dir, workers, &work.join("direct-out")));
-            let run = server_run(server.1, &content_type, &body);
+            let run = server_run(server.1, &content_type, &body, None);
             assert_eq!(run.frames, files.len());
             served.push(files.len() as f64 / run.total_s);
             after_accept.push(files.len() as f64 / (run.total_s - run.accepted_s));
@@ -192,13 +228,41 @@ fn main() {
             "| {model} | {} | {direct:.0} | {served:.0} | {ratio:.2} | {after_accept:.0} | {accepted_ms:.0} ms | {first_ms:.0} ms |",
             files.len()
         );
+        // A link slower than the CPU: the body paced so that sending it takes
+        // as long as `cadet audit` takes. The server then has idle CPU while it
+        // waits for parts, and ablates the frames that have arrived.
+        let direct_s = files.len() as f64 / direct;
+        let rate = body.len() as f64 / direct_s;
+        let (mut paced_total, mut paced_upload) = (Vec::new(), Vec::new());
+        for _ in 0..repeats {
+            let run = server_run(server.1, &content_type, &body, Some(rate));
+            assert_eq!(run.frames, files.len());
+            paced_total.push(run.total_s * 1e3);
+            paced_upload.push(run.accepted_s * 1e3);
+        }
+        let (paced_total_ms, paced_upload_ms) = (median(paced_total), median(paced_upload));
+        paced.push(format!(
+            "| {model} | {} | {:.1} MB/s | {paced_upload_ms:.0} ms | {:.0} ms | {:.0} ms | {:.0} ms |",
+            files.len(),
+            rate / 1e6,
+            paced_total_ms - paced_upload_ms,
+            files.len() as f64 / after_accept * 1e3,
+            direct_s * 1e3,
+        ));
         rows.push(serde_json::json!({
             "model": model, "frames": files.len(), "workers": workers, "repeats": repeats,
             "direct_frames_per_s": direct, "server_frames_per_s": served, "ratio": ratio,
             "server_frames_per_s_after_accept": after_accept, "accepted_ms": accepted_ms, "first_event_ms": first_ms,
             "upload_bytes": body.len(),
+            "paced": { "bytes_per_s": rate, "upload_ms": paced_upload_ms, "after_upload_ms": paced_total_ms - paced_upload_ms },
         }));
         drop(server);
+    }
+    println!("\nupload paced to take as long as `cadet audit` (a link slower than the CPU):\n");
+    println!("| model | frames | paced at | upload | audit left after the upload | after a full-speed upload | `cadet audit` |");
+    println!("|---|---:|---:|---:|---:|---:|---:|");
+    for line in &paced {
+        println!("{line}");
     }
 
     // At the queue limit: one run at a time, one waiting; eight clients at once.

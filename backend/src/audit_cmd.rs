@@ -55,7 +55,7 @@ pub fn run(settings: &AuditSettings) -> anyhow::Result<AuditOutcome> {
         progress: Progress::new(!settings.quiet && std::io::stderr().is_terminal(), files.len()),
         writer: settings.out.as_ref().map(|dir| RecordWriter::create(dir)).transpose()?,
     };
-    let audited = audit_frames(&sources, &planners, &job, &AtomicBool::new(false), &mut observer)?;
+    let audited = audit_frames(&sources, &planners, &job, None, &AtomicBool::new(false), &mut observer)?;
     observer.progress.finish();
     let rejected: Vec<(PathBuf, String)> = audited.rejected.iter().map(|(i, e)| (files[*i].clone(), e.clone())).collect();
     if let Some(dir) = &settings.out {

@@ -11,10 +11,10 @@
 //! input order, whatever the worker timing: a run repeated on the same files
 //! emits the same sequence, which is what lets the server resume a stream.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::mpsc;
+use std::sync::{Arc, Mutex, PoisonError, mpsc};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
@@ -110,6 +110,8 @@ pub struct Audited {
     pub rejected: Vec<(usize, String)>,
     /// The few records the figures draw.
     pub picks: Picks,
+    /// Frames whose stage 1 came from the `ahead` results.
+    pub ablated_ahead: usize,
 }
 
 #[allow(clippy::disallowed_methods)] // the binary times things; the core never does
@@ -131,14 +133,16 @@ struct StageResult {
     elapsed: Duration,
 }
 
-/// Audits `sources` with one worker per planner. Frames that fail are
-/// reported to the observer and skipped; the audit fails only when no frame
+/// Audits `sources` with one worker per planner, taking the stage-1 results
+/// in `ahead` (computed by an [`EarlyAblation`] for the same job) instead of
+/// recomputing them. Frames that fail are reported to the observer and skipped; the audit fails only when no frame
 /// can be audited, the observer fails, or `cancel` is set (then with
 /// [`Cancelled`]).
 pub fn audit_frames(
     sources: &[FrameSource],
     planners: &[OnnxPlanner],
     job: &AuditJob,
+    ahead: Option<Ablated>,
     cancel: &AtomicBool,
     observer: &mut dyn Observer,
 ) -> anyhow::Result<Audited> {
@@ -147,40 +151,31 @@ pub fn audit_frames(
     if sources.is_empty() {
         bail!("no frame files to audit");
     }
-    let physics = PhysicsParams::default();
     let total = sources.len();
-
-    // The mean query exists only after stage 1; the other operators are
-    // known now, so stage 1 can carry the base CSI-rho deletion.
-    let early = Substitutes { dim: probe.query_dim(), mean: Vec::new(), prototypes: Vec::new() };
-    let early_masking = (job.removal != RemovalOperator::Mean).then_some(Masking { operator: job.removal, substitutes: &early });
+    // Results computed ahead (while an upload arrived) count only if they
+    // were computed for this job; each is taken once.
+    let ahead: Vec<Mutex<Option<Result<StageResult, String>>>> = {
+        let mut known = ahead.filter(|a| a.fits(job)).map(|a| a.results).unwrap_or_default();
+        (0..total).map(|i| Mutex::new(known.remove(&i))).collect()
+    };
 
     // Stage 1: ablation rows of every frame.
     observer.progress(Phase::Ablation, 0, total);
     let mut stage: Vec<Option<StageResult>> = (0..total).map(|_| None).collect();
     let mut rejected: Vec<(usize, String)> = Vec::new();
     let mut done = 0;
+    let indices: Vec<usize> = (0..total).collect();
+    let reused = AtomicUsize::new(0);
     ordered_pool(
-        sources,
+        &indices,
         planners,
         cancel,
-        |planner, source| {
-            let frame = read_checked(planner, source, &job.limits)?;
-            // The cost measured is the audit's (planner calls and scoring), not file IO.
-            let started = now();
-            let first = stage_one(planner, &frame, &physics, &job.params, early_masking.as_ref()).map_err(|e| format!("{e}"))?;
-            let elapsed = started.elapsed();
-            let mut queries = Vec::new();
-            planner.queries(&frame, &mut queries);
-            let dim = planner.query_dim().max(1);
-            let mut query_sum = vec![0.0; dim];
-            for row in queries.chunks_exact(dim) {
-                for (s, v) in query_sum.iter_mut().zip(row) {
-                    *s += v;
-                }
+        |planner, &index| {
+            if let Some(result) = ahead[index].lock().unwrap_or_else(PoisonError::into_inner).take() {
+                reused.fetch_add(1, Ordering::Relaxed);
+                return result;
             }
-            let classes = (0..frame.agents.len()).map(|i| frame.class_name(i).to_string()).collect();
-            Ok(StageResult { first, environment: frame.environment.clone(), classes, query_sum, agents: frame.agents.len(), elapsed })
+            ablate(planner, &read_checked(planner, &sources[index], &job.limits)?, job)
         },
         |index, result| {
             done += 1;
@@ -295,7 +290,142 @@ pub fn audit_frames(
     let audited: Vec<&FrameSource> = valid.iter().map(|(i, _)| &sources[*i]).collect();
     summary.plan_ms_single = single_plan_ms(probe, &audited, &job.limits);
     rejected.sort_by_key(|(i, _)| *i);
-    Ok(Audited { summary, rejected, picks })
+    Ok(Audited { summary, rejected, picks, ablated_ahead: reused.into_inner() })
+}
+
+/// Stage 1 of one frame: its ablation rows, scored, and what sigma and the
+/// mean query need of it.
+fn ablate(planner: &OnnxPlanner, frame: &Frame, job: &AuditJob) -> Result<StageResult, String> {
+    // The mean query exists only after stage 1; the other operators are
+    // known now, so stage 1 can carry the base CSI-rho deletion.
+    let no_substitutes = Substitutes { dim: planner.query_dim(), mean: Vec::new(), prototypes: Vec::new() };
+    let masking = (job.removal != RemovalOperator::Mean).then_some(Masking { operator: job.removal, substitutes: &no_substitutes });
+    // The cost measured is the audit's (planner calls and scoring), not file IO.
+    let started = now();
+    let first = stage_one(planner, frame, &PhysicsParams::default(), &job.params, masking.as_ref()).map_err(|e| format!("{e}"))?;
+    let elapsed = started.elapsed();
+    let mut queries = Vec::new();
+    planner.queries(frame, &mut queries);
+    let dim = planner.query_dim().max(1);
+    let mut query_sum = vec![0.0; dim];
+    for row in queries.chunks_exact(dim) {
+        for (s, v) in query_sum.iter_mut().zip(row) {
+            *s += v;
+        }
+    }
+    let classes = (0..frame.agents.len()).map(|i| frame.class_name(i).to_string()).collect();
+    Ok(StageResult { first, environment: frame.environment.clone(), classes, query_sum, agents: frame.agents.len(), elapsed })
+}
+
+/// Stage-1 results computed ahead of a run, by index into its sources, and
+/// the parameters they were computed with.
+#[derive(Default)]
+pub struct Ablated {
+    computed_for: Option<(AuditParams, RemovalOperator)>,
+    results: HashMap<usize, Result<StageResult, String>>,
+}
+
+impl std::fmt::Debug for Ablated {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Ablated").field("computed_for", &self.computed_for).field("frames", &self.results.len()).finish()
+    }
+}
+
+impl Ablated {
+    /// How many frames are done.
+    pub fn len(&self) -> usize {
+        self.results.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.results.is_empty()
+    }
+
+    /// Stage 1 depends on rho_lo and the removal operator only, but any
+    /// change of parameters voids the results: a narrower test would have
+    /// to follow every change of `stage_one`.
+    fn fits(&self, job: &AuditJob) -> bool {
+        self.computed_for == Some((job.params, job.removal))
+    }
+}
+
+/// What an early worker hands back: its planner and `(index, result)` per frame.
+type EarlyWorker = (OnnxPlanner, Vec<(usize, Result<StageResult, String>)>);
+
+/// Stage 1 run on frames as they arrive, before the run that needs it
+/// exists: the server feeds it each checked frame of an upload, so the
+/// ablation passes overlap the upload. It is best effort: a frame offered
+/// while its queue is full is declined and left to the run's own stage 1,
+/// so the upload never waits for it and memory stays bounded.
+#[derive(Debug)]
+pub struct EarlyAblation {
+    job: AuditJob,
+    tx: mpsc::Sender<(usize, Frame, usize)>,
+    /// Bytes of the frames offered and not yet ablated.
+    queued: Arc<AtomicUsize>,
+    queue_bytes: usize,
+    workers: Vec<std::thread::JoinHandle<EarlyWorker>>,
+}
+
+impl EarlyAblation {
+    /// One thread per planner, for `job`; at most `queue_bytes` of frames
+    /// wait (counted by their file size; one larger frame may wait alone).
+    pub fn start(planners: Vec<OnnxPlanner>, job: AuditJob, queue_bytes: usize) -> Self {
+        let (tx, rx) = mpsc::channel::<(usize, Frame, usize)>();
+        let rx = Arc::new(Mutex::new(rx));
+        let queued = Arc::new(AtomicUsize::new(0));
+        let workers = planners
+            .into_iter()
+            .map(|planner| {
+                let (rx, queued) = (Arc::clone(&rx), Arc::clone(&queued));
+                std::thread::spawn(move || {
+                    let mut done = Vec::new();
+                    loop {
+                        let next = rx.lock().unwrap_or_else(PoisonError::into_inner).recv();
+                        let Ok((index, frame, bytes)) = next else { break };
+                        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| ablate(&planner, &frame, &job)))
+                            .unwrap_or_else(|_| Err("internal error while auditing this frame".to_string()));
+                        queued.fetch_sub(bytes, Ordering::AcqRel);
+                        done.push((index, result));
+                    }
+                    (planner, done)
+                })
+            })
+            .collect();
+        Self { job, tx, queued, queue_bytes, workers }
+    }
+
+    /// Offers `sources[index]` (already checked against the planner, `bytes`
+    /// long as a file); false when it is declined because the queue is full.
+    pub fn offer(&self, index: usize, frame: Frame, bytes: usize) -> bool {
+        let waiting = self.queued.load(Ordering::Acquire);
+        if waiting > 0 && waiting + bytes > self.queue_bytes {
+            return false;
+        }
+        self.queued.fetch_add(bytes, Ordering::AcqRel);
+        self.tx.send((index, frame, bytes)).is_ok()
+    }
+
+    /// Waits for the frames taken so far, adds their results to `into` and
+    /// gives the planners back. Results for another job than `into`'s
+    /// replace them (an empty `into` takes this job).
+    pub fn finish(self, into: &mut Ablated) -> Vec<OnnxPlanner> {
+        drop(self.tx);
+        let key = (self.job.params, self.job.removal);
+        if into.computed_for != Some(key) {
+            *into = Ablated { computed_for: Some(key), results: HashMap::new() };
+        }
+        let mut planners = Vec::new();
+        for worker in self.workers {
+            // A worker's panics are caught per frame; one that still died
+            // loses its planner and its results, which the run recomputes.
+            if let Ok((planner, done)) = worker.join() {
+                planners.push(planner);
+                into.results.extend(done);
+            }
+        }
+        planners
+    }
 }
 
 /// Reads a frame file and validates it against the limits and the planner.

@@ -195,21 +195,27 @@ pub fn read_frame(path: &Path, limits: &FrameLimits) -> Result<Frame, FrameError
 
 /// Validates frame bytes (the server's uploads go through here too).
 pub fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Result<Frame, Vec<Problem>> {
-    let st = SafeTensors::deserialize(bytes).map_err(|e| vec![Problem::Malformed(e.to_string())])?;
-    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| vec![Problem::Malformed(e.to_string())])?;
+    // One parse of the JSON header (it is most of the cost of a small frame);
+    // it also checks that every tensor's offsets lie inside the file.
+    let (header_len, header) = SafeTensors::read_metadata(bytes).map_err(|e| vec![Problem::Malformed(e.to_string())])?;
+    let data = bytes.get(HEADER_LEN_BYTES + header_len..).unwrap_or_default();
     let metadata: HashMap<String, String> = header.metadata().clone().unwrap_or_default();
     let mut problems = Vec::new();
 
     let mut tensors: BTreeMap<String, Tensor> = BTreeMap::new();
-    for (name, view) in st.tensors() {
-        match decode(&view) {
+    for (name, info) in header.tensors() {
+        let Some(raw) = data.get(info.data_offsets.0..info.data_offsets.1) else {
+            problems.push(Problem::Malformed(format!("tensor `{name}` lies outside the file")));
+            continue;
+        };
+        match decode(info.dtype, raw) {
             Ok(values) => {
                 if let Values::F32(v) = &values
                     && let Some(element) = v.iter().position(|x| !x.is_finite())
                 {
                     problems.push(Problem::NonFinite { tensor: name.clone(), element });
                 }
-                tensors.insert(name, Tensor { shape: view.shape().to_vec(), values });
+                tensors.insert(name, Tensor { shape: info.shape.clone(), values });
             }
             Err(got) => problems.push(Problem::Dtype { tensor: name, expected: "f32, i64, u8 or bool", got }),
         }
@@ -349,9 +355,11 @@ pub fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Result<Fr
     })
 }
 
-fn decode(view: &safetensors::tensor::TensorView<'_>) -> Result<Values, String> {
-    let data = view.data();
-    Ok(match view.dtype() {
+/// The little-endian `u64` header length that opens a safetensors file.
+const HEADER_LEN_BYTES: usize = 8;
+
+fn decode(dtype: Dtype, data: &[u8]) -> Result<Values, String> {
+    Ok(match dtype {
         Dtype::F32 => Values::F32(data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()),
         Dtype::I64 => {
             Values::I64(data.chunks_exact(8).map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])).collect())

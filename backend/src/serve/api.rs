@@ -21,11 +21,13 @@ use serde_json::{Value, json};
 use tokio::sync::{mpsc, watch};
 
 use super::error::ApiError;
+use super::intake::{Intake, Received};
 use super::models::{Catalog, Lookup, Model};
+use super::runs::HeadStart;
 use super::runs::{RunSpec, Runner, now_ms};
-use super::store::{NewRun, Status, Store, StoredEvent, StoredFrame};
+use super::store::{NewRun, Status, Store, StoredEvent};
 use crate::auditor::{AuditJob, FrameSource};
-use crate::frames::{FrameLimits, parse_frame};
+use crate::frames::FrameLimits;
 use cadet_core::AuditParams;
 use cadet_core::tcm::RemovalOperator;
 
@@ -47,7 +49,7 @@ pub struct Limits {
 }
 
 impl Limits {
-    fn frame_limits(&self) -> FrameLimits {
+    pub(super) fn frame_limits(&self) -> FrameLimits {
         FrameLimits { max_agents: self.max_agents, max_file_bytes: self.max_frame_bytes }
     }
 }
@@ -171,7 +173,7 @@ struct ParamsRequest {
 }
 
 /// Validated parameters and their canonical JSON (what the run shows).
-fn check_params(text: Option<&str>, limits: &Limits) -> Result<(AuditJob, Value), ApiError> {
+pub(super) fn check_params(text: Option<&str>, limits: &Limits) -> Result<(AuditJob, Value), ApiError> {
     let request: ParamsRequest = match text.map(str::trim).filter(|t| !t.is_empty()) {
         Some(t) => serde_json::from_str(t).map_err(|e| {
             ApiError::bad_request(
@@ -266,28 +268,11 @@ fn multipart_error(e: &axum::extract::multipart::MultipartError) -> ApiError {
     }
 }
 
-/// Frames up to this size are validated on the request's own task.
-const INLINE_CHECK_BYTES: usize = 64 << 10;
-
-/// Removes a half-received upload unless disarmed.
-struct UploadGuard(Option<PathBuf>);
-
-impl Drop for UploadGuard {
-    fn drop(&mut self) {
-        if let Some(dir) = self.0.take() {
-            let _ = std::fs::remove_dir_all(dir);
-        }
-    }
-}
-
-fn frame_problem(name: &str, problems: &[String]) -> ApiError {
-    ApiError::bad_request("invalid_frame", format!("frame file `{name}`: {}", problems.join("; ")))
-}
-
 /// `POST /api/audits`: multipart `model`, optional `params`, one `frames`
 /// part per frame file → 202 `{id}`. Every frame is validated (file format,
-/// limits, the model's contract) before anything is queued; a rejected
-/// upload leaves nothing stored.
+/// limits, the model's contract) before the run exists; a rejected upload
+/// leaves nothing stored. The checks, and the run's first stage when a job
+/// is free, go on while the body arrives ([`Intake`]).
 async fn create_audit(
     State(state): Api,
     headers: HeaderMap,
@@ -328,29 +313,50 @@ async fn create_audit(
         )
     })?;
     let id = new_run_id();
-    let upload_dir = state.store.upload_dir(&id);
-    let mut guard = UploadGuard(Some(upload_dir.clone()));
-    tokio::fs::create_dir_all(&upload_dir).await.map_err(ApiError::internal)?;
+    let intake = Intake::start(Arc::clone(&state.store), Arc::clone(&state.runner), limits, id.clone());
+    let mut received = match receive(&state, &mut multipart, &intake).await {
+        Ok(()) => intake.finish().await?,
+        Err(e) => return Err(intake.abandon(e).await),
+    };
+    let created_ms = now_ms();
+    let model_name = received.model.info.name.clone();
+    state.store.insert_run(&NewRun { id: &id, model: &model_name, params: &received.params, frames: &received.frames, created_ms })?;
+    received.keep();
+    let Received { model, frames, job, head_start, .. } = received;
+    let count = frames.len();
+    let sources = frames.iter().map(|f| FrameSource { path: state.store.frame_path(&id, f.index), name: PathBuf::from(&f.name) }).collect();
+    state.runner.start(slot, RunSpec { id: id.clone(), model, sources, job, head_start });
+    let location = format!("/api/audits/{id}");
+    let mut response =
+        (StatusCode::ACCEPTED, Json(json!({ "id": id, "status": "queued", "frames": count, "events": format!("{location}/events") })))
+            .into_response();
+    if let Ok(v) = HeaderValue::from_str(&location) {
+        response.headers_mut().insert(header::LOCATION, v);
+    }
+    Ok(response)
+}
 
-    let mut model: Option<Arc<Model>> = None;
-    let mut model_name = String::new();
-    let mut params_text: Option<String> = None;
-    let mut frames: Vec<StoredFrame> = Vec::new();
-    let mut unchecked: Vec<usize> = Vec::new(); // frames received before the model field
+/// Reads the body's parts and hands them to the intake in order. An error
+/// here may stand for an earlier one the intake found ([`Intake::abandon`]).
+async fn receive(state: &ApiState, multipart: &mut Multipart, intake: &Intake) -> Result<(), ApiError> {
+    let limits = state.limits;
+    let stopped = |_| ApiError::internal("the upload intake stopped without saying why");
+    let mut count = 0;
     while let Some(mut field) = multipart.next_field().await.map_err(|e| multipart_error(&e))? {
         match field.name().unwrap_or_default() {
             "model" => {
-                model_name = text_field(&mut field, "model", 256).await?.trim().to_string();
+                let name = text_field(&mut field, "model", 256).await?.trim().to_string();
                 let catalog = Arc::clone(&state.catalog);
-                let name = model_name.clone();
-                model = Some(blocking(move || lookup(&catalog, &name)).await??);
+                let model = blocking(move || lookup(&catalog, &name)).await??;
+                intake.model(model).await.map_err(stopped)?;
             }
-            "params" => params_text = Some(text_field(&mut field, "params", 4096).await?),
+            "params" => intake.params(text_field(&mut field, "params", 4096).await?).await.map_err(stopped)?,
             "frames" => {
-                let index = frames.len();
+                let index = count;
                 if index >= limits.max_frames {
                     return Err(ApiError::too_large(format!("more than {} frame files in one run (--max-frames)", limits.max_frames)));
                 }
+                count += 1;
                 let name = display_name(&field, index);
                 let mut bytes = Vec::new();
                 while let Some(chunk) = field.chunk().await.map_err(|e| multipart_error(&e))? {
@@ -362,23 +368,7 @@ async fn create_audit(
                     }
                     bytes.extend_from_slice(&chunk);
                 }
-                let path = state.store.frame_path(&id, index);
-                let checker = model.clone();
-                let frame_limits = limits.frame_limits();
-                let shown = name.clone();
-                let size = bytes.len() as u64;
-                // Small frames are checked in place: a hop to the blocking pool
-                // costs more than parsing a few kilobytes. Large ones would
-                // stall the runtime's threads, so they go to the pool.
-                if bytes.len() <= INLINE_CHECK_BYTES {
-                    check_and_store(&bytes, &shown, checker.as_deref(), &frame_limits, &path)?;
-                } else {
-                    blocking(move || check_and_store(&bytes, &shown, checker.as_deref(), &frame_limits, &path)).await??;
-                }
-                if model.is_none() {
-                    unchecked.push(index);
-                }
-                frames.push(StoredFrame { index, name, bytes: size });
+                intake.frame(index, name, bytes).await.map_err(stopped)?;
             }
             other => {
                 return Err(ApiError::bad_request(
@@ -387,59 +377,6 @@ async fn create_audit(
                 ));
             }
         }
-    }
-    let Some(model) = model else {
-        return Err(ApiError::bad_request("missing_model", "the `model` field is missing (a name from GET /api/models)"));
-    };
-    if frames.is_empty() {
-        return Err(ApiError::bad_request("no_frames", "no `frames` file parts: attach one or more .safetensors frame files"));
-    }
-    let (job, params) = check_params(params_text.as_deref(), &limits)?;
-    // Frames that came before the model field are checked against it now.
-    for index in unchecked {
-        let path = state.store.frame_path(&id, index);
-        let (name, m, frame_limits) = (frames[index].name.clone(), Arc::clone(&model), limits.frame_limits());
-        blocking(move || {
-            let bytes = std::fs::read(&path).map_err(ApiError::internal)?;
-            check_and_store(&bytes, &name, Some(&m), &frame_limits, &path)
-        })
-        .await??;
-    }
-    let created_ms = now_ms();
-    state.store.insert_run(&NewRun { id: &id, model: &model_name, params: &params, frames: &frames, created_ms })?;
-    guard.0 = None; // the run owns the uploads now
-    let sources = frames.iter().map(|f| FrameSource { path: state.store.frame_path(&id, f.index), name: PathBuf::from(&f.name) }).collect();
-    state.runner.start(slot, RunSpec { id: id.clone(), model, sources, job });
-    let location = format!("/api/audits/{id}");
-    let mut response = (
-        StatusCode::ACCEPTED,
-        Json(json!({ "id": id, "status": "queued", "frames": frames.len(), "events": format!("{location}/events") })),
-    )
-        .into_response();
-    if let Ok(v) = HeaderValue::from_str(&location) {
-        response.headers_mut().insert(header::LOCATION, v);
-    }
-    Ok(response)
-}
-
-/// Validates one frame file (and, when the model is known, against it),
-/// then writes it under its generated name.
-fn check_and_store(bytes: &[u8], name: &str, model: Option<&Model>, limits: &FrameLimits, path: &std::path::Path) -> Result<(), ApiError> {
-    let frame = parse_frame(bytes, std::path::Path::new(name), limits)
-        .map_err(|problems| frame_problem(name, &problems.iter().map(ToString::to_string).collect::<Vec<_>>()))?;
-    if let Some(m) = model {
-        m.checker.check_frame(&frame).map_err(|why| {
-            ApiError::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "frame_does_not_fit_model",
-                format!("frame file `{name}` does not fit model `{}`: {why}", m.info.name),
-            )
-        })?;
-    }
-    // Written in place: until the run's row is committed no one reads this
-    // folder, and a crash mid-upload leaves an orphan the next start removes.
-    if !path.exists() {
-        std::fs::write(path, bytes).map_err(ApiError::internal)?;
     }
     Ok(())
 }
@@ -534,7 +471,7 @@ async fn resume_audit(State(state): Api, Path(id): Path<String>) -> Result<Respo
     }
     state.store.set_status(&id, Status::Queued, now_ms())?;
     let sources = frames.iter().map(|f| FrameSource { path: state.store.frame_path(&id, f.index), name: PathBuf::from(&f.name) }).collect();
-    state.runner.start(slot, RunSpec { id: id.clone(), model, sources, job });
+    state.runner.start(slot, RunSpec { id: id.clone(), model, sources, job, head_start: HeadStart::default() });
     Ok((StatusCode::ACCEPTED, Json(json!({ "id": id, "status": "queued" }))).into_response())
 }
 

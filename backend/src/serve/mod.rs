@@ -8,12 +8,14 @@
 //! |---|---|
 //! | `api` | routes, handlers, auth and timeouts |
 //! | `error` | the one JSON error shape |
+//! | `intake` | receiving an upload: checks, storage and the early ablation stage while it arrives |
 //! | `models` | the models directory, contract-checked heads, session reuse |
 //! | `runs` | queue, executors, the events a run commits |
 //! | `store` | SQLite database and files under the data directory |
 
 pub mod api;
 pub mod error;
+pub mod intake;
 pub mod models;
 pub mod runs;
 pub mod store;

@@ -13,12 +13,12 @@ use std::time::Duration;
 
 use cadet_core::record::FrameRecord;
 use serde_json::json;
-use tokio::sync::{Semaphore, watch};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore, watch};
 
 use super::models::Model;
 use super::store::{Finish, Status, Store, StoredEvent};
-use crate::auditor::{AuditJob, Cancelled, FrameSource, Observer, Phase, audit_frames};
-use crate::engine::EngineSettings;
+use crate::auditor::{Ablated, AuditJob, Cancelled, EarlyAblation, FrameSource, Observer, Phase, audit_frames};
+use crate::engine::{EngineSettings, OnnxPlanner};
 
 #[allow(clippy::disallowed_methods)] // the server stamps runs with wall time; the core never reads a clock
 pub fn now_ms() -> i64 {
@@ -39,6 +39,20 @@ pub struct RunSpec {
     pub model: Arc<Model>,
     pub sources: Vec<FrameSource>,
     pub job: AuditJob,
+    /// Stage-1 work done while the upload arrived.
+    pub head_start: HeadStart,
+}
+
+/// One of the `jobs` places to execute, taken before its run exists.
+#[derive(Debug)]
+pub struct JobPermit(OwnedSemaphorePermit);
+
+/// What an upload did of its run's stage 1 while it arrived: the results,
+/// and the early stage still at work on the job it claimed, if any.
+#[derive(Debug, Default)]
+pub struct HeadStart {
+    pub ahead: Ablated,
+    pub running: Option<(EarlyAblation, JobPermit)>,
 }
 
 /// A reserved place in the queue; given back when dropped.
@@ -100,24 +114,50 @@ impl Runner {
         self.stopping.load(Ordering::Acquire)
     }
 
+    /// A free job and one session per worker, for an upload whose frames
+    /// start their ablation stage as they arrive. None when every job is
+    /// taken (or queued for), the server is stopping, or the head does not load.
+    pub fn claim(&self, model: &Model) -> Option<(JobPermit, Vec<OnnxPlanner>)> {
+        if self.stopping() {
+            return None;
+        }
+        let permit = Arc::clone(&self.jobs).try_acquire_owned().ok()?;
+        match model.checkout(self.workers, &self.engine) {
+            Ok(planners) => Some((JobPermit(permit), planners)),
+            Err(e) => {
+                eprintln!("cadet serve: loading model `{}` for an upload: {e:#}", model.info.name);
+                None
+            }
+        }
+    }
+
     /// The in-flight state of run `id`, if it is queued or running here.
     pub fn live(&self, id: &str) -> Option<Arc<Live>> {
         self.live_map().get(id).cloned()
     }
 
-    /// Queues a stored run.
-    pub fn start(self: &Arc<Self>, slot: Slot, spec: RunSpec) {
+    /// Queues a stored run; one whose upload claimed a job starts at once.
+    pub fn start(self: &Arc<Self>, slot: Slot, mut spec: RunSpec) {
         let live = Arc::new(Live { events: watch::channel(0).0, cancel: AtomicBool::new(false) });
         self.live_map().insert(spec.id.clone(), Arc::clone(&live));
         let runner = Arc::clone(self);
+        let (early, claimed) = spec.head_start.running.take().unzip();
         tokio::spawn(async move {
-            let permit = Arc::clone(&runner.jobs).acquire_owned().await;
+            let permit = match claimed {
+                Some(JobPermit(permit)) => Ok(permit),
+                None => Arc::clone(&runner.jobs).acquire_owned().await,
+            };
             let id = spec.id.clone();
             if permit.is_err() || runner.stopping() || live.cancel.load(Ordering::Acquire) {
                 runner.interrupt(&id);
+                if let Some(early) = early {
+                    // Its sessions go back to the pool; its results are void without the run.
+                    let model = Arc::clone(&spec.model);
+                    let _ = tokio::task::spawn_blocking(move || model.checkin(early.finish(&mut Ablated::default()))).await;
+                }
             } else {
                 let (r, l) = (Arc::clone(&runner), Arc::clone(&live));
-                if tokio::task::spawn_blocking(move || r.execute(&spec, &l)).await.is_err() {
+                if tokio::task::spawn_blocking(move || r.execute(spec, early, &l)).await.is_err() {
                     eprintln!("cadet serve: run {id}: the audit thread panicked");
                     runner.interrupt(&id);
                 }
@@ -137,21 +177,26 @@ impl Runner {
     }
 
     /// Audits one run on this (blocking) thread.
-    fn execute(&self, spec: &RunSpec, live: &Arc<Live>) {
-        let id = spec.id.as_str();
+    fn execute(&self, spec: RunSpec, early: Option<EarlyAblation>, live: &Arc<Live>) {
+        let RunSpec { id, model, sources, job, head_start } = spec;
+        let mut ahead = head_start.ahead;
+        // The early stage's sessions become the run's once its last frames are done.
+        let early_planners = early.map(|e| e.finish(&mut ahead)).unwrap_or_default();
+        let id = id.as_str();
         let store = &self.store;
-        match store.set_status(id, Status::Running, now_ms()) {
-            Ok(true) => {}
-            Ok(false) => return, // deleted while queued
-            Err(e) => {
+        let started = store.set_status(id, Status::Running, now_ms());
+        if !matches!(started, Ok(true)) {
+            if let Err(e) = started {
                 eprintln!("cadet serve: run {id}: {e}");
-                return;
-            }
+            } // else deleted while queued
+            model.checkin(early_planners);
+            return;
         }
         let writer = EventWriter::spawn(Arc::clone(store), id.to_string(), Arc::clone(live));
         let mut observer = StoreObserver { store, id, live, writer: Some(writer), seq: 0 };
-        let count = self.workers.min(spec.sources.len()).max(1);
-        let planners = match spec.model.checkout(count, &self.engine) {
+        let count = self.workers.min(sources.len()).max(1);
+        let planners = if early_planners.is_empty() { model.checkout(count, &self.engine) } else { Ok(early_planners) };
+        let planners = match planners {
             Ok(p) => p,
             Err(e) => {
                 eprintln!("cadet serve: run {id}: loading the model: {e:#}");
@@ -159,8 +204,8 @@ impl Runner {
                 return;
             }
         };
-        let result = audit_frames(&spec.sources, &planners, &spec.job, &live.cancel, &mut observer);
-        spec.model.checkin(planners);
+        let result = audit_frames(&sources, &planners, &job, Some(ahead), &live.cancel, &mut observer);
+        model.checkin(planners);
         // Every event is committed before the run's final state is.
         let writer = observer.writer.take().map(EventWriter::close);
         let gone = writer.as_ref().is_some_and(|w| w.gone);
@@ -171,20 +216,27 @@ impl Runner {
         }
         match result {
             Ok(audited) => {
+                if audited.ablated_ahead > 0 {
+                    eprintln!(
+                        "cadet serve: run {id}: {} of {} frames were ablated while the upload arrived",
+                        audited.ablated_ahead,
+                        sources.len()
+                    );
+                }
                 let dir = store.report_dir(id);
                 let report = std::fs::create_dir_all(&dir).map_err(anyhow::Error::from).and_then(|()| {
-                    let names: Vec<std::path::PathBuf> = spec.sources.iter().map(|s| s.name.clone()).collect();
+                    let names: Vec<std::path::PathBuf> = sources.iter().map(|s| s.name.clone()).collect();
                     let rejected: Vec<_> = audited.rejected.iter().map(|(i, e)| (names[*i].clone(), e.clone())).collect();
                     crate::audit_cmd::write_atomic(
                         &dir.join("summary.md"),
-                        &crate::audit_report::markdown(&audited.summary, &spec.job.params, &rejected),
+                        &crate::audit_report::markdown(&audited.summary, &job.params, &rejected),
                     )?;
                     crate::audit_figures::write_audit_figures(
                         &dir,
                         &audited.picks.affected(),
                         &audited.picks.disagreeing(),
                         &audited.summary,
-                        &spec.job.params,
+                        &job.params,
                     )
                 });
                 if let Err(e) = report {

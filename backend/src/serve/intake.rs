@@ -1,0 +1,364 @@
+//! Receiving an upload. The request task reads the multipart body and hands
+//! each part to an intake thread, which checks every frame (file format,
+//! limits, the chosen head's contract) and writes it under its generated
+//! name while the next part arrives. When a job is free, the intake also
+//! claims it and starts the run's ablation stage on the frames as they come
+//! ([`EarlyAblation`]), so the upload and the audit overlap; the run takes
+//! over those results and the claimed job when the upload is complete.
+//!
+//! The early stage only takes CPU the upload leaves idle: frames are offered
+//! to it while the intake has spent more time waiting for parts than
+//! working on them (the upload is bound by the network, not the CPU). When
+//! client and server share a machine the upload is CPU-bound, and the early
+//! stage would only slow it down.
+//!
+//! The first problem in the order of the body wins: a request that fails
+//! asks the intake first whether an earlier part already failed. Whatever
+//! way an upload ends short of a run (a rejected part, a dropped
+//! connection, a timeout), the intake removes what it wrote and gives back
+//! the job and the sessions.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use axum::http::StatusCode;
+use serde_json::Value;
+use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc};
+
+use super::api::{Limits, check_params};
+use super::error::ApiError;
+use super::models::Model;
+use super::runs::{HeadStart, JobPermit, Runner};
+use super::store::{Store, StoredFrame};
+use crate::auditor::{Ablated, AuditJob, EarlyAblation};
+use crate::frames::{FrameLimits, parse_frame};
+
+/// Frame bytes received but not yet checked, at most (one larger frame
+/// passes alone): the request reads ahead of the checks by this much.
+const READ_AHEAD_BYTES: usize = 32 << 20;
+
+/// Parts waiting for the intake, at most.
+const READ_AHEAD_PARTS: usize = 64;
+
+/// An early stage that gets no frame for this long gives its job back, so a
+/// slow client does not hold a job others are queued for. Its results stay.
+const EARLY_IDLE: Duration = Duration::from_secs(1);
+
+#[allow(clippy::disallowed_methods)] // the server measures its own waiting; the core never reads a clock
+fn now() -> Instant {
+    Instant::now()
+}
+
+/// Frames waiting for the early stage, at most (bytes of their files): a
+/// link delivers frames in bursts, and a frame declined is one the run
+/// ablates after the upload.
+const EARLY_QUEUE_BYTES: usize = 32 << 20;
+
+/// Frames measured before the early stage may start.
+const MEASURED_FRAMES: usize = 8;
+
+/// One part of the body, in the order received.
+enum Part {
+    /// The `model` field, already looked up.
+    Model(Arc<Model>),
+    /// The `params` field, as sent (validated when the upload is complete).
+    Params(String),
+    Frame {
+        index: usize,
+        name: String,
+        bytes: Vec<u8>,
+        _read_ahead: OwnedSemaphorePermit,
+    },
+    /// The body is complete.
+    End,
+}
+
+/// A complete, checked upload.
+#[derive(Debug)]
+pub struct Received {
+    pub model: Arc<Model>,
+    pub frames: Vec<StoredFrame>,
+    pub job: AuditJob,
+    /// The canonical parameters (what the run shows).
+    pub params: Value,
+    pub head_start: HeadStart,
+    /// Removes the uploads unless the run takes them ([`Received::keep`]).
+    cleanup: UploadGuard,
+}
+
+impl Received {
+    /// The run's row is committed: the uploads are the run's now.
+    pub fn keep(&mut self) {
+        self.cleanup.0 = None;
+    }
+}
+
+/// The intake thread of one upload.
+#[derive(Debug)]
+pub struct Intake {
+    tx: mpsc::Sender<Part>,
+    read_ahead: Arc<Semaphore>,
+    /// `Err(None)`: the body ended without [`Intake::finish`] (dropped, failed
+    /// in the request task); `Err(Some(e))`: a part was rejected.
+    thread: tokio::task::JoinHandle<Result<Received, Option<ApiError>>>,
+}
+
+impl Intake {
+    /// Starts the intake of run `id` (its uploads go to the store's folder for it).
+    pub fn start(store: Arc<Store>, runner: Arc<Runner>, limits: Limits, id: String) -> Self {
+        let (tx, rx) = mpsc::channel(READ_AHEAD_PARTS);
+        let thread = tokio::task::spawn_blocking(move || {
+            let cleanup = UploadGuard(Some(store.upload_dir(&id)));
+            let mut state = IntakeState {
+                store,
+                runner,
+                limits,
+                id,
+                model: None,
+                params_text: None,
+                frames: Vec::new(),
+                unchecked: Vec::new(),
+                early: None,
+                ahead: Ablated::default(),
+                may_claim: true,
+                waiting: Duration::ZERO,
+                working: Duration::ZERO,
+                measured: 0,
+            };
+            match state.run(rx) {
+                Ok(()) => state.complete(cleanup),
+                Err(e) => {
+                    state.end_early();
+                    drop(cleanup);
+                    Err(e)
+                }
+            }
+        });
+        Self { tx, read_ahead: Arc::new(Semaphore::new(READ_AHEAD_BYTES)), thread }
+    }
+
+    /// Hands over the looked-up model.
+    pub async fn model(&self, model: Arc<Model>) -> Result<(), Stopped> {
+        self.tx.send(Part::Model(model)).await.map_err(|_| Stopped)
+    }
+
+    pub async fn params(&self, text: String) -> Result<(), Stopped> {
+        self.tx.send(Part::Params(text)).await.map_err(|_| Stopped)
+    }
+
+    /// Hands over a received frame file; waits while the intake is more than
+    /// [`READ_AHEAD_BYTES`] behind.
+    pub async fn frame(&self, index: usize, name: String, bytes: Vec<u8>) -> Result<(), Stopped> {
+        // The budget is a u32 count of permits; a frame over it takes it all.
+        let cost = u32::try_from(bytes.len().clamp(1, READ_AHEAD_BYTES)).unwrap_or(u32::MAX);
+        let permit = Arc::clone(&self.read_ahead).acquire_many_owned(cost).await.map_err(|_| Stopped)?;
+        self.tx.send(Part::Frame { index, name, bytes, _read_ahead: permit }).await.map_err(|_| Stopped)
+    }
+
+    /// The body is complete: waits for the last checks.
+    pub async fn finish(self) -> Result<Received, ApiError> {
+        // A send that fails means the intake already stopped with an error.
+        let _ = self.tx.send(Part::End).await;
+        drop(self.tx);
+        match self.thread.await {
+            Ok(Ok(received)) => Ok(received),
+            Ok(Err(Some(e))) => Err(e),
+            Ok(Err(None)) => Err(ApiError::internal("the upload intake ended before the body did")),
+            Err(e) => Err(ApiError::internal(e)),
+        }
+    }
+
+    /// The request failed with `error`: the intake stops and cleans up, and
+    /// a problem it found in an earlier part is returned instead.
+    pub async fn abandon(self, error: ApiError) -> ApiError {
+        drop(self.tx);
+        match self.thread.await {
+            Ok(Err(Some(earlier))) => earlier,
+            Ok(_) => error,
+            Err(e) => ApiError::internal(e),
+        }
+    }
+}
+
+enum Flow {
+    Next,
+    End,
+}
+
+/// The intake has stopped (a part was rejected); [`Intake::abandon`] says why.
+#[derive(Debug)]
+pub struct Stopped;
+
+struct IntakeState {
+    store: Arc<Store>,
+    runner: Arc<Runner>,
+    limits: Limits,
+    id: String,
+    model: Option<Arc<Model>>,
+    params_text: Option<String>,
+    frames: Vec<StoredFrame>,
+    /// Frames received before the model field, checked when it comes.
+    unchecked: Vec<usize>,
+    early: Option<(EarlyAblation, JobPermit)>,
+    ahead: Ablated,
+    /// False once claiming failed for a reason that will not pass.
+    may_claim: bool,
+    /// Time spent waiting for the next part, and working on parts.
+    waiting: Duration,
+    working: Duration,
+    /// Frames whose wait and work are counted.
+    measured: usize,
+}
+
+impl IntakeState {
+    fn run(&mut self, mut rx: mpsc::Receiver<Part>) -> Result<(), Option<ApiError>> {
+        std::fs::create_dir_all(self.store.upload_dir(&self.id)).map_err(|e| Some(ApiError::internal(e)))?;
+        let runtime = tokio::runtime::Handle::current();
+        loop {
+            let asked = now();
+            let part = if self.early.is_some() {
+                let Ok(part) = runtime.block_on(tokio::time::timeout(EARLY_IDLE, rx.recv())) else {
+                    self.end_early();
+                    continue;
+                };
+                part
+            } else {
+                rx.blocking_recv()
+            };
+            let received = now();
+            // Only the gaps between frames tell the link from the CPU: the
+            // wait for the first one includes the request's own start.
+            let between_frames = matches!(part, Some(Part::Frame { index, .. }) if index > 0);
+            let outcome = self.take(part);
+            if between_frames {
+                self.waiting += received - asked;
+                self.working += received.elapsed();
+                self.measured += 1;
+            }
+            match outcome? {
+                Flow::Next => {}
+                Flow::End => return Ok(()),
+            }
+        }
+    }
+
+    fn take(&mut self, part: Option<Part>) -> Result<Flow, Option<ApiError>> {
+        match part {
+            None => return Err(None),
+            Some(Part::End) => return Ok(Flow::End),
+            Some(Part::Model(model)) => {
+                self.model = Some(Arc::clone(&model));
+                for index in std::mem::take(&mut self.unchecked) {
+                    let frame = &self.frames[index];
+                    let path = self.store.frame_path(&self.id, index);
+                    let bytes = std::fs::read(&path).map_err(|e| Some(ApiError::internal(e)))?;
+                    check_frame(&bytes, &frame.name, Some(&model), &self.limits.frame_limits()).map_err(Some)?;
+                }
+            }
+            Some(Part::Params(text)) => {
+                // Results computed with other parameters would be void.
+                self.end_early();
+                self.params_text = Some(text);
+            }
+            Some(Part::Frame { index, name, bytes, _read_ahead }) => self.frame(index, name, &bytes).map_err(Some)?,
+        }
+        Ok(Flow::Next)
+    }
+
+    fn frame(&mut self, index: usize, name: String, bytes: &[u8]) -> Result<(), ApiError> {
+        let model = self.model.clone();
+        let frame = check_frame(bytes, &name, model.as_deref(), &self.limits.frame_limits())?;
+        match &model {
+            Some(model) => {
+                let spare_cpu = self.measured >= MEASURED_FRAMES && self.waiting > self.working;
+                if spare_cpu && self.early.is_none() && self.may_claim {
+                    self.claim(model);
+                }
+                if let (true, Some((early, _))) = (spare_cpu, &self.early) {
+                    early.offer(index, frame, bytes.len());
+                }
+            }
+            None => self.unchecked.push(index),
+        }
+        // Written in place: until the run's row is committed no one reads
+        // this folder, and a crash mid-upload leaves an orphan the next
+        // start removes.
+        std::fs::write(self.store.frame_path(&self.id, index), bytes).map_err(ApiError::internal)?;
+        self.frames.push(StoredFrame { index, name, bytes: bytes.len() as u64 });
+        Ok(())
+    }
+
+    /// Starts the early stage when a job is free and the parameters so far are valid.
+    fn claim(&mut self, model: &Arc<Model>) {
+        let Ok((job, _)) = check_params(self.params_text.as_deref(), &self.limits) else {
+            self.may_claim = false; // the upload will be refused at its end
+            return;
+        };
+        if let Some((permit, planners)) = self.runner.claim(model) {
+            self.early = Some((EarlyAblation::start(planners, job, EARLY_QUEUE_BYTES), permit));
+        }
+    }
+
+    /// Stops the early stage (its results stay) and gives back its job and sessions.
+    fn end_early(&mut self) {
+        if let (Some((early, _permit)), Some(model)) = (self.early.take(), &self.model) {
+            model.checkin(early.finish(&mut self.ahead));
+        }
+    }
+
+    /// The body is complete: the checks that need all of it.
+    fn complete(mut self, cleanup: UploadGuard) -> Result<Received, Option<ApiError>> {
+        match self.final_checks() {
+            Ok((model, job, params)) => {
+                let head_start = HeadStart { ahead: self.ahead, running: self.early };
+                Ok(Received { model, frames: self.frames, job, params, head_start, cleanup })
+            }
+            Err(e) => {
+                self.end_early();
+                Err(Some(e))
+            }
+        }
+    }
+
+    fn final_checks(&self) -> Result<(Arc<Model>, AuditJob, Value), ApiError> {
+        let Some(model) = self.model.clone() else {
+            return Err(ApiError::bad_request("missing_model", "the `model` field is missing (a name from GET /api/models)"));
+        };
+        if self.frames.is_empty() {
+            return Err(ApiError::bad_request("no_frames", "no `frames` file parts: attach one or more .safetensors frame files"));
+        }
+        let (job, params) = check_params(self.params_text.as_deref(), &self.limits)?;
+        Ok((model, job, params))
+    }
+}
+
+/// Removes a half-received upload unless disarmed.
+#[derive(Debug)]
+struct UploadGuard(Option<PathBuf>);
+
+impl Drop for UploadGuard {
+    fn drop(&mut self) {
+        if let Some(dir) = self.0.take() {
+            let _ = std::fs::remove_dir_all(dir);
+        }
+    }
+}
+
+/// Validates one frame file and, when the model is known, against it.
+fn check_frame(bytes: &[u8], name: &str, model: Option<&Model>, limits: &FrameLimits) -> Result<crate::frames::Frame, ApiError> {
+    let frame = parse_frame(bytes, Path::new(name), limits).map_err(|problems| {
+        let problems: Vec<String> = problems.iter().map(ToString::to_string).collect();
+        ApiError::bad_request("invalid_frame", format!("frame file `{name}`: {}", problems.join("; ")))
+    })?;
+    if let Some(m) = model {
+        m.checker.check_frame(&frame).map_err(|why| {
+            ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "frame_does_not_fit_model",
+                format!("frame file `{name}` does not fit model `{}`: {why}", m.info.name),
+            )
+        })?;
+    }
+    Ok(frame)
+}
