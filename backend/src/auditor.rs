@@ -30,19 +30,22 @@ use cadet_core::tcm::{Masking, RemovalOperator, Substitutes};
 use crate::engine::OnnxPlanner;
 use crate::frames::{Frame, FrameLimits, Problem, parse_frame};
 
-/// A frame file to audit: read from `path`, named `name` (its stem is the
-/// frame id when the file's metadata has none). The CLI passes the same path
-/// twice; the server stores uploads under generated names and keeps the
-/// client's file name here, so both give the same records.
+/// A frame file to audit: read from `path` (or the byte `range` of it),
+/// named `name` (its stem is the frame id when the file's metadata has
+/// none). The CLI passes the same path twice; the server keeps a run's
+/// uploads in one file under a generated name and the client's file name
+/// here, so both give the same records.
 #[derive(Debug, Clone)]
 pub struct FrameSource {
     pub path: PathBuf,
     pub name: PathBuf,
+    /// `(offset, length)` in bytes, when `path` holds more than this frame.
+    pub range: Option<(u64, u64)>,
 }
 
 impl FrameSource {
     pub fn at(path: PathBuf) -> Self {
-        Self { name: path.clone(), path }
+        Self { name: path.clone(), path, range: None }
     }
 }
 
@@ -436,11 +439,28 @@ pub fn read_checked(planner: &OnnxPlanner, source: &FrameSource, limits: &FrameL
 }
 
 fn read_source(source: &FrameSource, limits: &FrameLimits) -> Result<Frame, Vec<Problem>> {
-    let size = std::fs::metadata(&source.path).map_err(|e| vec![Problem::Unreadable(e.to_string())])?.len();
-    if size > limits.max_file_bytes {
-        return Err(vec![Problem::TooLarge { bytes: size, limit: limits.max_file_bytes }]);
-    }
-    let bytes = std::fs::read(&source.path).map_err(|e| vec![Problem::Unreadable(e.to_string())])?;
+    let unreadable = |e: std::io::Error| vec![Problem::Unreadable(e.to_string())];
+    let too_large = |bytes| vec![Problem::TooLarge { bytes, limit: limits.max_file_bytes }];
+    let bytes = match source.range {
+        None => {
+            let size = std::fs::metadata(&source.path).map_err(unreadable)?.len();
+            if size > limits.max_file_bytes {
+                return Err(too_large(size));
+            }
+            std::fs::read(&source.path).map_err(unreadable)?
+        }
+        Some((offset, length)) => {
+            use std::io::{Read, Seek, SeekFrom};
+            if length > limits.max_file_bytes {
+                return Err(too_large(length));
+            }
+            let mut file = std::fs::File::open(&source.path).map_err(unreadable)?;
+            file.seek(SeekFrom::Start(offset)).map_err(unreadable)?;
+            let mut bytes = vec![0; usize::try_from(length).map_err(|_| too_large(length))?];
+            file.read_exact(&mut bytes).map_err(unreadable)?;
+            bytes
+        }
+    };
     parse_frame(&bytes, &source.name, limits)
 }
 

@@ -360,9 +360,21 @@ const HEADER_LEN_BYTES: usize = 8;
 
 fn decode(dtype: Dtype, data: &[u8]) -> Result<Values, String> {
     Ok(match dtype {
-        Dtype::F32 => Values::F32(data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()),
+        // Filled in place rather than collected: the loop compiles to a plain
+        // copy, where `collect` over chunks pushes one element at a time.
+        Dtype::F32 => {
+            let mut values = vec![0f32; data.len() / 4];
+            for (v, c) in values.iter_mut().zip(data.chunks_exact(4)) {
+                *v = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+            }
+            Values::F32(values)
+        }
         Dtype::I64 => {
-            Values::I64(data.chunks_exact(8).map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])).collect())
+            let mut values = vec![0i64; data.len() / 8];
+            for (v, c) in values.iter_mut().zip(data.chunks_exact(8)) {
+                *v = i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]);
+            }
+            Values::I64(values)
         }
         Dtype::U8 => Values::U8(data.to_vec()),
         Dtype::BOOL => Values::Bool(data.iter().map(|&b| b != 0).collect()),

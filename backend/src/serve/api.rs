@@ -25,7 +25,7 @@ use super::intake::{Intake, Received};
 use super::models::{Catalog, Lookup, Model};
 use super::runs::HeadStart;
 use super::runs::{RunSpec, Runner, now_ms};
-use super::store::{NewRun, Status, Store, StoredEvent};
+use super::store::{NewRun, Status, Store, StoredEvent, StoredFrame};
 use crate::auditor::{AuditJob, FrameSource};
 use crate::frames::FrameLimits;
 use cadet_core::AuditParams;
@@ -324,7 +324,7 @@ async fn create_audit(
     received.keep();
     let Received { model, frames, job, head_start, .. } = received;
     let count = frames.len();
-    let sources = frames.iter().map(|f| FrameSource { path: state.store.frame_path(&id, f.index), name: PathBuf::from(&f.name) }).collect();
+    let sources = frames.iter().map(|f| frame_source(&state.store, &id, f)).collect();
     state.runner.start(slot, RunSpec { id: id.clone(), model, sources, job, head_start });
     let location = format!("/api/audits/{id}");
     let mut response =
@@ -336,12 +336,19 @@ async fn create_audit(
     Ok(response)
 }
 
+/// Where the auditor reads a stored frame.
+fn frame_source(store: &Store, id: &str, frame: &StoredFrame) -> FrameSource {
+    let location = store.frame_location(id, frame);
+    FrameSource { path: location.path, name: PathBuf::from(&frame.name), range: location.range }
+}
+
 /// Reads the body's parts and hands them to the intake in order. An error
 /// here may stand for an earlier one the intake found ([`Intake::abandon`]).
 async fn receive(state: &ApiState, multipart: &mut Multipart, intake: &Intake) -> Result<(), ApiError> {
     let limits = state.limits;
     let stopped = |_| ApiError::internal("the upload intake stopped without saying why");
     let mut count = 0;
+    let mut last_frame_bytes = 0;
     while let Some(mut field) = multipart.next_field().await.map_err(|e| multipart_error(&e))? {
         match field.name().unwrap_or_default() {
             "model" => {
@@ -358,7 +365,9 @@ async fn receive(state: &ApiState, multipart: &mut Multipart, intake: &Intake) -
                 }
                 count += 1;
                 let name = display_name(&field, index);
-                let mut bytes = Vec::new();
+                // The frames of a run are mostly one size: reserving the last
+                // one's saves the copies of growing the buffer.
+                let mut bytes = Vec::with_capacity(last_frame_bytes);
                 while let Some(chunk) = field.chunk().await.map_err(|e| multipart_error(&e))? {
                     if (bytes.len() + chunk.len()) as u64 > limits.max_frame_bytes {
                         return Err(ApiError::too_large(format!(
@@ -368,6 +377,7 @@ async fn receive(state: &ApiState, multipart: &mut Multipart, intake: &Intake) -
                     }
                     bytes.extend_from_slice(&chunk);
                 }
+                last_frame_bytes = bytes.len();
                 intake.frame(index, name, bytes).await.map_err(stopped)?;
             }
             other => {
@@ -470,7 +480,7 @@ async fn resume_audit(State(state): Api, Path(id): Path<String>) -> Result<Respo
         return Err(ApiError::new(StatusCode::CONFLICT, "not_interrupted", format!("run `{id}` is already queued")));
     }
     state.store.set_status(&id, Status::Queued, now_ms())?;
-    let sources = frames.iter().map(|f| FrameSource { path: state.store.frame_path(&id, f.index), name: PathBuf::from(&f.name) }).collect();
+    let sources = frames.iter().map(|f| frame_source(&state.store, &id, f)).collect();
     state.runner.start(slot, RunSpec { id: id.clone(), model, sources, job, head_start: HeadStart::default() });
     Ok((StatusCode::ACCEPTED, Json(json!({ "id": id, "status": "queued" }))).into_response())
 }

@@ -18,6 +18,7 @@
 //! connection, a timeout), the intake removes what it wrote and gives back
 //! the job and the sessions.
 
+use std::io::{BufWriter, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -54,6 +55,10 @@ fn now() -> Instant {
 /// link delivers frames in bursts, and a frame declined is one the run
 /// ablates after the upload.
 const EARLY_QUEUE_BYTES: usize = 32 << 20;
+
+/// Write buffer of the pack file: small frames go to disk in larger
+/// writes; a frame this size or larger is written straight through.
+const PACK_BUFFER_BYTES: usize = 64 << 10;
 
 /// Frames measured before the early stage may start.
 const MEASURED_FRAMES: usize = 8;
@@ -119,6 +124,8 @@ impl Intake {
                 params_text: None,
                 frames: Vec::new(),
                 unchecked: Vec::new(),
+                pack: None,
+                packed_bytes: 0,
                 early: None,
                 ahead: Ablated::default(),
                 may_claim: true,
@@ -200,6 +207,9 @@ struct IntakeState {
     frames: Vec<StoredFrame>,
     /// Frames received before the model field, checked when it comes.
     unchecked: Vec<usize>,
+    /// The run's frames.pack, written as frames arrive, and its length so far.
+    pack: Option<BufWriter<std::fs::File>>,
+    packed_bytes: u64,
     early: Option<(EarlyAblation, JobPermit)>,
     ahead: Ablated,
     /// False once claiming failed for a reason that will not pass.
@@ -214,6 +224,10 @@ struct IntakeState {
 impl IntakeState {
     fn run(&mut self, mut rx: mpsc::Receiver<Part>) -> Result<(), Option<ApiError>> {
         std::fs::create_dir_all(self.store.upload_dir(&self.id)).map_err(|e| Some(ApiError::internal(e)))?;
+        // One file for all frames: a file per frame costs a create (and on
+        // delete an unlink) each, more than checking a small frame does.
+        let pack = std::fs::File::create(self.store.pack_path(&self.id)).map_err(|e| Some(ApiError::internal(e)))?;
+        self.pack = Some(BufWriter::with_capacity(PACK_BUFFER_BYTES, pack));
         let runtime = tokio::runtime::Handle::current();
         loop {
             let asked = now();
@@ -246,14 +260,18 @@ impl IntakeState {
     fn take(&mut self, part: Option<Part>) -> Result<Flow, Option<ApiError>> {
         match part {
             None => return Err(None),
-            Some(Part::End) => return Ok(Flow::End),
+            Some(Part::End) => {
+                self.flush_pack().map_err(Some)?;
+                return Ok(Flow::End);
+            }
             Some(Part::Model(model)) => {
                 self.model = Some(Arc::clone(&model));
+                if !self.unchecked.is_empty() {
+                    self.flush_pack().map_err(Some)?;
+                }
                 for index in std::mem::take(&mut self.unchecked) {
-                    let frame = &self.frames[index];
-                    let path = self.store.frame_path(&self.id, index);
-                    let bytes = std::fs::read(&path).map_err(|e| Some(ApiError::internal(e)))?;
-                    check_frame(&bytes, &frame.name, Some(&model), &self.limits.frame_limits()).map_err(Some)?;
+                    let bytes = self.read_packed(&self.frames[index]).map_err(|e| Some(ApiError::internal(e)))?;
+                    check_frame(&bytes, &self.frames[index].name, Some(&model), &self.limits.frame_limits()).map_err(Some)?;
                 }
             }
             Some(Part::Params(text)) => {
@@ -284,9 +302,24 @@ impl IntakeState {
         // Written in place: until the run's row is committed no one reads
         // this folder, and a crash mid-upload leaves an orphan the next
         // start removes.
-        std::fs::write(self.store.frame_path(&self.id, index), bytes).map_err(ApiError::internal)?;
-        self.frames.push(StoredFrame { index, name, bytes: bytes.len() as u64 });
+        let pack = self.pack.as_mut().ok_or_else(|| ApiError::internal("the upload's pack file is not open"))?;
+        pack.write_all(bytes).map_err(ApiError::internal)?;
+        self.frames.push(StoredFrame { index, name, bytes: bytes.len() as u64, offset: Some(self.packed_bytes) });
+        self.packed_bytes += bytes.len() as u64;
         Ok(())
+    }
+
+    fn flush_pack(&mut self) -> Result<(), ApiError> {
+        self.pack.as_mut().map_or(Ok(()), Write::flush).map_err(ApiError::internal)
+    }
+
+    /// A frame already written (and flushed) to the pack.
+    fn read_packed(&self, frame: &StoredFrame) -> std::io::Result<Vec<u8>> {
+        let mut file = std::fs::File::open(self.store.pack_path(&self.id))?;
+        file.seek(SeekFrom::Start(frame.offset.unwrap_or(0)))?;
+        let mut bytes = vec![0; usize::try_from(frame.bytes).map_err(std::io::Error::other)?];
+        file.read_exact(&mut bytes)?;
+        Ok(bytes)
     }
 
     /// Starts the early stage when a job is free and the parameters so far are valid.

@@ -8,7 +8,9 @@
 //!
 //! Layout of `--data DIR`:
 //! - `cadet.sqlite3` — runs, their frame files and their events;
-//! - `uploads/<run id>/<index>.safetensors` — frames under generated names;
+//! - `uploads/<run id>/frames.pack` — a run's frame files one after another,
+//!   each found by its offset and length in the `frames` table (runs stored
+//!   by schema version 1 have `uploads/<run id>/<index>.safetensors` instead);
 //! - `runs/<run id>/` — summary.md and the SVG figures of a finished run.
 
 // SQLite stores integers as i64; indices, sizes and event numbers here stay far below 2^63.
@@ -78,6 +80,18 @@ pub struct StoredFrame {
     /// The client's file name (for display and the frame id); never a path.
     pub name: String,
     pub bytes: u64,
+    /// Where the file starts in the run's `frames.pack`; None for a run
+    /// stored before packs (its frames are files of their own).
+    #[serde(skip)]
+    pub offset: Option<u64>,
+}
+
+/// Where a stored frame's bytes are: a whole file, or a range of one.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FrameLocation {
+    pub path: PathBuf,
+    /// `(offset, length)` in bytes, when the file holds more than this frame.
+    pub range: Option<(u64, u64)>,
 }
 
 /// A run as `GET /api/audits/{id}` shows it.
@@ -119,7 +133,7 @@ pub struct NewRun<'a> {
     pub created_ms: i64,
 }
 
-const SCHEMA_VERSION: i64 = 1;
+const SCHEMA_VERSION: i64 = 2;
 
 /// The database and the data directory.
 #[derive(Debug)]
@@ -168,6 +182,7 @@ impl Store {
                    idx    INTEGER NOT NULL,
                    name   TEXT NOT NULL,
                    bytes  INTEGER NOT NULL,
+                   offset INTEGER,
                    PRIMARY KEY (run_id, idx)
                  );
                  CREATE TABLE events (
@@ -177,9 +192,13 @@ impl Store {
                    data   TEXT NOT NULL,
                    PRIMARY KEY (run_id, seq)
                  );
-                 PRAGMA user_version = 1;
+                 PRAGMA user_version = 2;
                  COMMIT;",
             )?;
+        } else if version == 1 {
+            // Version 2 packs a run's frames into one file; version-1 runs
+            // keep their per-frame files (offset NULL) and read as before.
+            conn.execute_batch("BEGIN; ALTER TABLE frames ADD COLUMN offset INTEGER; PRAGMA user_version = 2; COMMIT;")?;
         } else if version != SCHEMA_VERSION {
             return Err(StoreError::Io {
                 what: format!("{} has schema version {version}; this cadet knows {SCHEMA_VERSION}", dir.join("cadet.sqlite3").display()),
@@ -204,9 +223,17 @@ impl Store {
         self.dir.join("uploads").join(id)
     }
 
-    /// The stored file of frame `index` of run `id`.
-    pub fn frame_path(&self, id: &str, index: usize) -> PathBuf {
-        self.upload_dir(id).join(format!("{index:06}.safetensors"))
+    /// The file that holds a run's uploaded frames, one after another.
+    pub fn pack_path(&self, id: &str) -> PathBuf {
+        self.upload_dir(id).join("frames.pack")
+    }
+
+    /// Where the bytes of `frame` of run `id` are.
+    pub fn frame_location(&self, id: &str, frame: &StoredFrame) -> FrameLocation {
+        match frame.offset {
+            Some(offset) => FrameLocation { path: self.pack_path(id), range: Some((offset, frame.bytes)) },
+            None => FrameLocation { path: self.upload_dir(id).join(format!("{:06}.safetensors", frame.index)), range: None },
+        }
     }
 
     /// Where a run's report files (summary.md, figures) live.
@@ -246,11 +273,11 @@ impl Store {
             "INSERT INTO runs (id, model, params, status, created_ms, updated_ms) VALUES (?1, ?2, ?3, 'queued', ?4, ?4)",
             params![run.id, run.model, serde_json::to_string(run.params)?, run.created_ms],
         )?;
-        for f in run.frames {
-            tx.execute(
-                "INSERT INTO frames (run_id, idx, name, bytes) VALUES (?1, ?2, ?3, ?4)",
-                params![run.id, f.index as i64, f.name, f.bytes as i64],
-            )?;
+        {
+            let mut insert = tx.prepare("INSERT INTO frames (run_id, idx, name, bytes, offset) VALUES (?1, ?2, ?3, ?4, ?5)")?;
+            for f in run.frames {
+                insert.execute(params![run.id, f.index as i64, f.name, f.bytes as i64, f.offset.map(|o| o as i64)])?;
+            }
         }
         tx.commit()?;
         Ok(())
@@ -344,9 +371,14 @@ impl Store {
 
     pub fn frames(&self, id: &str) -> Result<Vec<StoredFrame>> {
         let conn = self.conn();
-        let mut stmt = conn.prepare("SELECT idx, name, bytes FROM frames WHERE run_id = ?1 ORDER BY idx")?;
+        let mut stmt = conn.prepare("SELECT idx, name, bytes, offset FROM frames WHERE run_id = ?1 ORDER BY idx")?;
         let rows = stmt.query_map(params![id], |r| {
-            Ok(StoredFrame { index: r.get::<_, i64>(0)? as usize, name: r.get(1)?, bytes: r.get::<_, i64>(2)? as u64 })
+            Ok(StoredFrame {
+                index: r.get::<_, i64>(0)? as usize,
+                name: r.get(1)?,
+                bytes: r.get::<_, i64>(2)? as u64,
+                offset: r.get::<_, Option<i64>>(3)?.map(|o| o as u64),
+            })
         })?;
         Ok(rows.collect::<rusqlite::Result<_>>()?)
     }
@@ -425,7 +457,7 @@ mod tests {
     fn events_replay_in_order_and_resumed_events_keep_the_first_copy() {
         let dir = temp("events");
         let store = Store::open(&dir).unwrap();
-        let frames = [StoredFrame { index: 0, name: "a.safetensors".into(), bytes: 10 }];
+        let frames = [StoredFrame { index: 0, name: "a.safetensors".into(), bytes: 10, offset: Some(0) }];
         store.insert_run(&NewRun { id: "r1", model: "m", params: &serde_json::json!({}), frames: &frames, created_ms: 1 }).unwrap();
         assert!(store.append_event("r1", 1, "progress", "{\"done\":0}").unwrap());
         assert!(store.append_event("r1", 2, "frame", "{\"a\":1}").unwrap());
@@ -441,6 +473,45 @@ mod tests {
         assert_eq!(info.status, Status::Done);
         assert_eq!(info.summary, Some(serde_json::json!({"frames": 1})));
         assert_eq!((info.frames, info.events), (1, 3));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_version_1_store_is_migrated_and_its_runs_read_their_own_frame_files() {
+        let dir = temp("migrate");
+        std::fs::create_dir_all(&dir).unwrap();
+        {
+            // The schema as version 1 created it, with one run of two frames.
+            let conn = Connection::open(dir.join("cadet.sqlite3")).unwrap();
+            conn.execute_batch(
+                "CREATE TABLE runs (seq INTEGER PRIMARY KEY AUTOINCREMENT, id TEXT NOT NULL UNIQUE, model TEXT NOT NULL,
+                   params TEXT NOT NULL, status TEXT NOT NULL, error TEXT, summary TEXT, created_ms INTEGER NOT NULL, updated_ms INTEGER NOT NULL);
+                 CREATE TABLE frames (run_id TEXT NOT NULL REFERENCES runs(id) ON DELETE CASCADE, idx INTEGER NOT NULL,
+                   name TEXT NOT NULL, bytes INTEGER NOT NULL, PRIMARY KEY (run_id, idx));
+                 CREATE TABLE events (run_id TEXT NOT NULL REFERENCES runs(id) ON DELETE CASCADE, seq INTEGER NOT NULL,
+                   kind TEXT NOT NULL, data TEXT NOT NULL, PRIMARY KEY (run_id, seq));
+                 INSERT INTO runs (id, model, params, status, created_ms, updated_ms) VALUES ('old', 'm', '{}', 'done', 1, 1);
+                 INSERT INTO frames VALUES ('old', 0, 'a.safetensors', 10), ('old', 1, 'b.safetensors', 12);
+                 PRAGMA user_version = 1;",
+            )
+            .unwrap();
+        }
+        let store = Store::open(&dir).unwrap();
+        let frames = store.frames("old").unwrap();
+        assert_eq!(frames.iter().map(|f| (f.index, f.offset)).collect::<Vec<_>>(), [(0, None), (1, None)]);
+        let old = store.frame_location("old", &frames[1]);
+        assert_eq!(old, FrameLocation { path: store.upload_dir("old").join("000001.safetensors"), range: None });
+        // New runs are packed.
+        let packed = [
+            StoredFrame { index: 0, name: "a.safetensors".into(), bytes: 10, offset: Some(0) },
+            StoredFrame { index: 1, name: "b.safetensors".into(), bytes: 12, offset: Some(10) },
+        ];
+        store.insert_run(&NewRun { id: "new", model: "m", params: &serde_json::json!({}), frames: &packed, created_ms: 2 }).unwrap();
+        let frames = store.frames("new").unwrap();
+        assert_eq!(store.frame_location("new", &frames[1]), FrameLocation { path: store.pack_path("new"), range: Some((10, 12)) });
+        drop(store);
+        // Opening again leaves version 2 as it is.
+        assert_eq!(Store::open(&dir).unwrap().frames("old").unwrap().len(), 2);
         let _ = std::fs::remove_dir_all(&dir);
     }
 
