@@ -486,7 +486,10 @@ impl EventStream {
             return Ok(None);
         }
         let fail = |e: JsValue| ApiError::network("the event stream broke", &e);
-        let result = JsFuture::from(self.reader.read()).await.map_err(fail)?;
+        let result = JsFuture::from(self.reader.read()).await;
+        // A broken stream is errored for good: there is nothing to cancel.
+        self.done = result.is_err();
+        let result = result.map_err(fail)?;
         let result: web_sys::ReadableStreamReadResult = result.unchecked_into();
         if result.get_done().unwrap_or(false) {
             self.done = true;
@@ -500,8 +503,12 @@ impl EventStream {
 impl Drop for EventStream {
     fn drop(&mut self) {
         if !self.done {
-            // Tell the server this client left, so it stops forwarding.
-            let _ = self.reader.cancel();
+            // Tell the server this client left, so it stops forwarding. The
+            // promise is awaited so a refusal is not an unhandled rejection.
+            let cancelled = JsFuture::from(self.reader.cancel());
+            wasm_bindgen_futures::spawn_local(async move {
+                let _ = cancelled.await;
+            });
         }
     }
 }

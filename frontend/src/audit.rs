@@ -170,11 +170,17 @@ impl RunView {
         v
     }
 
-    /// Takes the server's description (model, parameters, status).
-    pub fn describe(&mut self, info: &RunInfo) {
+    /// What the run is (model, parameters, files), from its stored
+    /// description; its status stays what the stream says.
+    pub fn learn(&mut self, info: &RunInfo) {
         self.model.clone_from(&info.model);
         self.params.clone_from(&info.params);
         self.files = Some(info.frames);
+    }
+
+    /// Takes the server's description (model, parameters, status).
+    pub fn describe(&mut self, info: &RunInfo) {
+        self.learn(info);
         // The stream knows better once it has ended (a notice such as
         // `interrupted` is not in the stored run yet when it is sent).
         if !self.ended || info.status.is_final() {

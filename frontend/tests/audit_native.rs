@@ -209,3 +209,19 @@ fn the_page_comes_from_the_query() {
     assert_eq!(Page::from_query("?theta=0.3"), Page::Workbench);
     assert_eq!(Page::from_query(""), Page::Workbench);
 }
+
+#[test]
+fn a_run_learns_what_it_is_without_its_status_moving() {
+    let lines = chunked(4096);
+    let mut run = run_of(&lines[..12]);
+    assert!(run.model.is_empty(), "a just-started run knows only its id");
+    let info: cadet_workbench::api::RunInfo = serde_json::from_str(
+        r#"{"id":"r","status":"done","model":"planted_head","params":{"theta":0.45,"rho_lo":0.2,"rho_hi":0.6,"lambda":1.0,"removal":"mask","internal":true},"frames":8,"created_ms":1}"#,
+    )
+    .unwrap();
+    run.learn(&info);
+    assert_eq!((run.model.as_str(), run.files), ("planted_head", Some(8)));
+    assert_eq!(run.status, RunStatus::Running, "the stream, not the description, says where a watched run is");
+    run.describe(&info);
+    assert_eq!(run.status, RunStatus::Done);
+}

@@ -4,11 +4,15 @@
 // Chromium. A real audit of the 8 planted-head fixture frames streams in
 // (progress, frame rows, bird's-eye view, summary, figures), a malformed
 // frame is refused in words, a past run reopens from the history, and a
-// 401 brings up the token field. Screenshots go to CADET_ARTIFACTS.
+// 401 brings up the token field. Frames also come from a folder and by drag
+// and drop, and a run is watched while it streams over a throttled link,
+// through a dropped connection. Screenshots go to CADET_ARTIFACTS.
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { readdirSync } from 'node:fs';
-import { dirname, join, resolve } from 'node:path';
+import { copyFileSync, mkdirSync, mkdtempSync, readFileSync, readdirSync, rmSync, writeFileSync } from 'node:fs';
+import http from 'node:http';
+import { tmpdir } from 'node:os';
+import { basename, dirname, join, resolve } from 'node:path';
 import { fileURLToPath } from 'node:url';
 import { chromium } from 'playwright-core';
 import { ARTIFACTS, BASE_ARGS, URL, unnamedControls } from './common.mjs';
@@ -28,6 +32,56 @@ async function open(browser, query = '?page=audit') {
 }
 
 const rows = (page) => page.$$eval('#frame-table tbody tr', (r) => r.length);
+
+/**
+ * A proxy to `target` for one page: the first event stream of a run comes
+ * through slowly (one NDJSON line every 150 ms) and breaks after 14
+ * lines (two frames in), as a flaky link would; everything else passes straight through.
+ * `streams` lists each stream's `after`, `lastIdSent` the last event id
+ * the broken stream delivered.
+ */
+async function slowLink(target) {
+  const streams = [];
+  const link = { streams, lastIdSent: 0, url: '', close: () => {} };
+  const server = http.createServer((req, res) => {
+    const events = req.url.match(/^\/api\/audits\/[0-9a-f]+\/events(?:\?after=(\d+))?$/);
+    const upstream = http.request({ host: target.hostname, port: target.port, path: req.url, method: req.method, headers: req.headers }, (up) => {
+      res.writeHead(up.statusCode, up.headers);
+      if (!events || streams.length > 1) {
+        up.pipe(res);
+        return;
+      }
+      let pending = '';
+      let lines = 0;
+      up.setEncoding('utf8');
+      up.on('data', (text) => { pending += text; });
+      const timer = setInterval(() => {
+        const cut = pending.indexOf('\n');
+        if (cut < 0) return;
+        const line = pending.slice(0, cut + 1);
+        pending = pending.slice(cut + 1);
+        lines += 1;
+        const last = lines === 14;
+        if (last) clearInterval(timer);
+        res.write(line, () => {
+          link.lastIdSent = JSON.parse(line).id ?? link.lastIdSent;
+          if (last) {
+            up.destroy();
+            res.socket.destroy(); // the link breaks mid-response, after this line went out
+          }
+        });
+      }, 150);
+      res.on('close', () => clearInterval(timer));
+    });
+    if (events) streams.push(Number(events[1] ?? 0));
+    upstream.on('error', () => res.destroy());
+    req.pipe(upstream);
+  });
+  await new Promise((ok) => server.listen(0, '127.0.0.1', ok));
+  link.url = `http://127.0.0.1:${server.address().port}/`;
+  link.close = () => { server.closeAllConnections(); server.close(); };
+  return link;
+}
 
 test('audit a planner: upload, stream, summary, bird’s-eye view, errors, history', async () => {
   assert.equal(FRAMES.length, 8, 'the planted fixture frames');
@@ -154,6 +208,89 @@ test('audit a planner: a 401 shows the token field, and the token is sent', asyn
     assert.equal(await page.evaluate(() => sessionStorage.getItem('cadet-token')), 's3cret', 'kept for this tab');
     await page.screenshot({ path: join(ARTIFACTS, 'audit-token.png') });
   } finally {
+    await browser.close();
+  }
+});
+
+test('audit a planner: frames from a folder and by drag and drop; a run watched over a slow link that breaks', async () => {
+  const browser = await chromium.launch({ executablePath: '/usr/bin/chromium', args: BASE_ARGS });
+  const dir = mkdtempSync(join(tmpdir(), 'cadet-e2e-folder-'));
+  try {
+    const { page, errors } = await open(browser);
+    await page.waitForSelector('#audit-model option[value=planted_head]', { state: 'attached', timeout: 30000 });
+    await page.selectOption('#audit-model', 'planted_head');
+    const summary = () => page.textContent('#file-summary');
+
+    // A folder: its frames, named with the folder; anything else is named as skipped.
+    const folder = join(dir, 'planted');
+    mkdirSync(folder);
+    for (const f of FRAMES) copyFileSync(f, join(folder, basename(f)));
+    writeFileSync(join(folder, 'notes.txt'), 'not a frame');
+    await page.setInputFiles('#frame-folder', folder);
+    await page.waitForFunction(() => document.querySelector('#file-summary')?.textContent.startsWith('8 frame file(s)'));
+    assert.match(await page.textContent('#file-note'), /skipped 1 that is not \.safetensors: planted\/notes\.txt/);
+    assert.match(await page.textContent('#file-list li:first-child'), /planted\/frame_000\.safetensors/);
+
+    // Dropped files (what a drag from the file manager delivers), onto the drop zone.
+    await page.click('#clear-files');
+    const dropped = FRAMES.slice(0, 3).map((f) => ({ name: basename(f), bytes: [...readFileSync(f)] }));
+    await page.evaluate((files) => {
+      const transfer = new DataTransfer();
+      for (const f of files) transfer.items.add(new File([new Uint8Array(f.bytes)], f.name));
+      transfer.items.add(new File(['# notes'], 'readme.md'));
+      const zone = document.querySelector('#dropzone');
+      for (const type of ['dragenter', 'dragover', 'drop']) {
+        zone.dispatchEvent(new DragEvent(type, { dataTransfer: transfer, bubbles: true, cancelable: true }));
+      }
+    }, dropped);
+    await page.waitForFunction(() => document.querySelector('#file-summary')?.textContent.startsWith('3 frame file(s)'), null, { timeout: 10000 });
+    assert.match(await page.textContent('#file-note'), /skipped 1 that is not \.safetensors: readme\.md/);
+    // Dropping more adds to the list; a file of the same name replaces its copy.
+    await page.setInputFiles('#frame-files', FRAMES);
+    await page.waitForFunction(() => document.querySelector('#file-summary')?.textContent.startsWith('8 frame file(s)'));
+    assert.match(await summary(), /^8 frame file\(s\)/);
+
+    // A slow link that breaks: the page is served through a proxy that
+    // delivers the run's first event stream slowly and cuts it partway; the
+    // page shows the run as it goes, reconnects after the last event it saw,
+    // and ends with every frame once.
+    const link = await slowLink(new globalThis.URL(URL));
+    try {
+      const viaProxy = await browser.newPage({ viewport: { width: 1440, height: 1400 } });
+      viaProxy.on('pageerror', (e) => errors.push(e.message));
+      await viaProxy.goto(`${link.url}?page=audit`);
+      await viaProxy.waitForSelector('#audit-model option[value=planted_head]', { state: 'attached', timeout: 30000 });
+      await viaProxy.selectOption('#audit-model', 'planted_head');
+      await viaProxy.setInputFiles('#frame-files', FRAMES);
+      await viaProxy.waitForFunction(() => document.querySelector('#file-summary')?.textContent.startsWith('8 frame file(s)'));
+      await viaProxy.click('#start-audit');
+      await viaProxy.waitForFunction(() => {
+        const n = document.querySelectorAll('#frame-table tbody tr').length;
+        return n >= 1 && n < 8;
+      }, null, { timeout: 60000, polling: 50 });
+      const partway = await rows(viaProxy);
+      const masking = Number(await viaProxy.getAttribute('#progress-masking', 'value'));
+      // Each frame's event comes just before its progress event.
+      assert.ok(masking >= partway - 1 && masking <= partway && masking < 8, `the masking bar (${masking}) follows the rows (${partway}) while the run streams`);
+      assert.ok(!(await viaProxy.$('#summary')), 'no summary before the stream has given it');
+      await viaProxy.waitForFunction(() => /^planted_head · 8 frame file\(s\)/.test(document.querySelector('#run .sub')?.textContent ?? ''));
+      await viaProxy.screenshot({ path: join(ARTIFACTS, 'audit-streaming.png'), fullPage: true });
+
+      await viaProxy.waitForSelector('#summary', { timeout: 60000 });
+      const ids = await viaProxy.$$eval('#frame-table tbody tr td:nth-child(2)', (t) => t.map((c) => c.textContent.trim()));
+      assert.deepEqual(ids, FRAMES.map((_, i) => `planted-00${i}`), 'every frame once, in order, after the reconnect');
+      assert.equal(await viaProxy.getAttribute('#progress-masking', 'value'), '8');
+      assert.ok(link.streams.length >= 2, `the page reconnected (${link.streams.join(', ')})`);
+      assert.equal(link.streams[0], 0, 'the first stream starts at the beginning');
+      assert.equal(link.streams[1], link.lastIdSent, `the reconnect asks for the events after the last one it got (${link.lastIdSent})`);
+      await viaProxy.waitForFunction(() => !(document.querySelector('#stream-note')?.textContent ?? '').trim());
+      await viaProxy.close();
+    } finally {
+      link.close();
+    }
+    assert.deepEqual(errors, [], 'no page errors');
+  } finally {
+    rmSync(dir, { recursive: true, force: true });
     await browser.close();
   }
 });

@@ -218,6 +218,22 @@ impl AuditState {
         };
         let signal = controller.signal();
         self.abort.set_value(Some(controller));
+        if known.is_none() {
+            // A run not in the history yet (just started): what it is comes
+            // from its description, while its events stream in.
+            let id = id.clone();
+            spawn_local(async move {
+                if let Ok(detail) = api::run(&id).await
+                    && self.is_current(generation)
+                {
+                    self.run.update(|r| {
+                        if let Some(r) = r {
+                            r.learn(&detail.info);
+                        }
+                    });
+                }
+            });
+        }
         spawn_local(self.follow(generation, id, signal));
     }
 
@@ -244,6 +260,8 @@ impl AuditState {
             if !self.is_current(generation) {
                 return;
             }
+            // The connection closed cleanly and brought nothing new.
+            let said_all = matches!(outcome, Ok(false));
             match outcome {
                 Ok(true) => quiet_reconnects = 0,
                 Ok(false) => quiet_reconnects += 1,
@@ -262,6 +280,7 @@ impl AuditState {
             }
             // The stream closed before its last word: the run may have ended
             // without one (its state says), or the connection dropped.
+            let mut run_is_final = false;
             if let Ok(detail) = api::run(&id).await {
                 if !self.is_current(generation) {
                     return;
@@ -271,7 +290,11 @@ impl AuditState {
                         r.describe(&detail.info);
                     }
                 });
-                if detail.info.status.is_final() {
+                run_is_final = detail.info.status.is_final();
+                // A final run's events are all stored: once a clean replay
+                // brings nothing new, that was everything. After a dropped
+                // connection the rest is still to be read.
+                if run_is_final && said_all {
                     break;
                 }
             }
@@ -283,7 +306,10 @@ impl AuditState {
             if quiet_reconnects > 0 {
                 self.stream_note.set(Some(format!("The event stream was interrupted; reconnecting (attempt {quiet_reconnects})…")));
             }
-            sleep_ms(250 * 2_i32.pow(quiet_reconnects.min(4))).await;
+            // A final run's rest is stored: read it at once; a live one may need time.
+            if !run_is_final {
+                sleep_ms(250 * 2_i32.pow(quiet_reconnects.min(4))).await;
+            }
             if !self.is_current(generation) {
                 return;
             }
