@@ -46,11 +46,6 @@ const READ_AHEAD_PARTS: usize = 64;
 /// slow client does not hold a job others are queued for. Its results stay.
 const EARLY_IDLE: Duration = Duration::from_secs(1);
 
-#[allow(clippy::disallowed_methods)] // the server measures its own waiting; the core never reads a clock
-fn now() -> Instant {
-    Instant::now()
-}
-
 /// Frames waiting for the early stage, at most (bytes of their files): a
 /// link delivers frames in bursts, and a frame declined is one the run
 /// ablates after the upload.
@@ -62,6 +57,11 @@ const PACK_BUFFER_BYTES: usize = 64 << 10;
 
 /// Frames measured before the early stage may start.
 const MEASURED_FRAMES: usize = 8;
+
+#[allow(clippy::disallowed_methods)] // the server measures its own waiting; the core never reads a clock
+fn now() -> Instant {
+    Instant::now()
+}
 
 /// One part of the body, in the order received.
 enum Part {
