@@ -354,12 +354,18 @@ async fn cors_is_off_unless_an_origin_is_configured() {
     assert_eq!(on.send(preflight()).await.headers[header::ACCESS_CONTROL_ALLOW_ORIGIN], "https://lab.example");
 }
 
-/// `body` in pieces of `piece` bytes with `pause` before each, as a slow link delivers it.
-fn paced(body: &[u8], piece: usize, pause: Duration) -> Body {
+/// `body` in pieces of `piece` bytes with `pause` before each, as a slow
+/// link delivers it; with `break_after`, the link breaks after that many pieces.
+fn paced(body: &[u8], piece: usize, pause: Duration, break_after: Option<usize>) -> Body {
     let pieces: Vec<axum::body::Bytes> = body.chunks(piece).map(axum::body::Bytes::copy_from_slice).collect();
-    Body::from_stream(futures_util::StreamExt::then(futures_util::stream::iter(pieces), move |p| async move {
+    let count = break_after.unwrap_or(pieces.len()).min(pieces.len());
+    let mut items: Vec<Result<axum::body::Bytes, std::io::Error>> = pieces.into_iter().take(count).map(Ok).collect();
+    if break_after.is_some() {
+        items.push(Err(std::io::Error::new(std::io::ErrorKind::ConnectionReset, "the link broke")));
+    }
+    Body::from_stream(futures_util::StreamExt::then(futures_util::stream::iter(items), move |p| async move {
         tokio::time::sleep(pause).await;
-        Ok::<_, std::io::Error>(p)
+        p
     }))
 }
 
@@ -390,7 +396,7 @@ async fn a_slow_upload_is_audited_while_it_arrives_and_streams_the_same_records(
         }
         let request = Request::post("/api/audits")
             .header(header::CONTENT_TYPE, form.content_type())
-            .body(paced(&form.finish(), 4096, pause))
+            .body(paced(&form.finish(), 4096, pause, None))
             .unwrap();
         let reply = h.send(request).await;
         assert_eq!(reply.status, StatusCode::ACCEPTED, "{}", reply.text());
@@ -402,7 +408,25 @@ async fn a_slow_upload_is_audited_while_it_arrives_and_streams_the_same_records(
         assert_eq!(streamed, expected, "params {params:?}");
         assert_eq!(events.last().unwrap()["type"], "summary");
     }
-    // The job and the sessions came back: a fast upload still runs.
+    // Uploads that fail after the early stage took the job: refused, nothing
+    // kept, the job and the sessions given back.
+    let kept = h.uploads_left();
+    let bad_params = frames_form("planted_head", &files).text("params", r#"{"theta": 2}"#);
+    let request = Request::post("/api/audits")
+        .header(header::CONTENT_TYPE, bad_params.content_type())
+        .body(paced(&bad_params.finish(), 4096, pause, None))
+        .unwrap();
+    let reply = h.send(request).await;
+    assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::BAD_REQUEST, "invalid_params"), "{}", reply.text());
+    let form = frames_form("planted_head", &files);
+    let request = Request::post("/api/audits")
+        .header(header::CONTENT_TYPE, form.content_type())
+        .body(paced(&form.finish(), 4096, pause, Some(10)))
+        .unwrap();
+    let reply = h.send(request).await;
+    assert!(reply.status.is_client_error(), "a broken body is refused: {} {}", reply.status, reply.text());
+    assert_eq!(h.uploads_left(), kept, "nothing kept of either");
+    // The job and the sessions came back (one job here): a fast upload still runs.
     let reply = h.post(frames_form("planted_head", &files[..3])).await;
     assert_eq!(reply.status, StatusCode::ACCEPTED, "{}", reply.text());
     let id = reply.json()["id"].as_str().unwrap().to_string();
