@@ -138,9 +138,9 @@ struct StageResult {
 
 /// Audits `sources` with one worker per planner, taking the stage-1 results
 /// in `ahead` (computed by an [`EarlyAblation`] for the same job) instead of
-/// recomputing them. Frames that fail are reported to the observer and skipped; the audit fails only when no frame
-/// can be audited, the observer fails, or `cancel` is set (then with
-/// [`Cancelled`]).
+/// recomputing them. Frames that fail are reported to the observer and
+/// skipped; the audit fails only when no frame can be audited, the observer
+/// fails, or `cancel` is set (then with [`Cancelled`]).
 pub fn audit_frames(
     sources: &[FrameSource],
     planners: &[OnnxPlanner],

@@ -377,6 +377,11 @@ async fn receive(state: &ApiState, multipart: &mut Multipart, intake: &Intake) -
                     }
                     bytes.extend_from_slice(&chunk);
                 }
+                // A small frame after a large one gives the spare room back:
+                // the read-ahead counts bytes received, not bytes reserved.
+                if bytes.capacity() > 2 * bytes.len() {
+                    bytes.shrink_to_fit();
+                }
                 last_frame_bytes = bytes.len();
                 intake.frame(index, name, bytes).await.map_err(stopped)?;
             }
