@@ -211,7 +211,7 @@ pub fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Result<Fr
         match decode(info.dtype, raw) {
             Ok(values) => {
                 if let Values::F32(v) = &values
-                    && let Some(element) = v.iter().position(|x| !x.is_finite())
+                    && let Some(element) = first_non_finite(v)
                 {
                     problems.push(Problem::NonFinite { tensor: name.clone(), element });
                 }
@@ -355,25 +355,30 @@ pub fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Result<Fr
     })
 }
 
+/// The index of the first NaN or infinity. Blocks are checked without an
+/// early exit, which vectorises; only a block with a bad value is searched.
+fn first_non_finite(values: &[f32]) -> Option<usize> {
+    const BLOCK: usize = 64;
+    let (k, block) = values.chunks(BLOCK).enumerate().find(|(_, b)| b.iter().fold(false, |bad, x| bad | !x.is_finite()))?;
+    block.iter().position(|x| !x.is_finite()).map(|i| k * BLOCK + i)
+}
+
 /// The little-endian `u64` header length that opens a safetensors file.
 const HEADER_LEN_BYTES: usize = 8;
 
 fn decode(dtype: Dtype, data: &[u8]) -> Result<Values, String> {
     Ok(match dtype {
-        // Filled in place rather than collected: the loop compiles to a plain
-        // copy, where `collect` over chunks pushes one element at a time.
+        // Extended rather than collected: `extend` over chunks of known count
+        // compiles to a plain copy loop (no zero fill first), where `collect`
+        // pushes one element at a time.
         Dtype::F32 => {
-            let mut values = vec![0f32; data.len() / 4];
-            for (v, c) in values.iter_mut().zip(data.chunks_exact(4)) {
-                *v = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-            }
+            let mut values = Vec::with_capacity(data.len() / 4);
+            values.extend(data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])));
             Values::F32(values)
         }
         Dtype::I64 => {
-            let mut values = vec![0i64; data.len() / 8];
-            for (v, c) in values.iter_mut().zip(data.chunks_exact(8)) {
-                *v = i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]);
-            }
+            let mut values = Vec::with_capacity(data.len() / 8);
+            values.extend(data.chunks_exact(8).map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])));
             Values::I64(values)
         }
         Dtype::U8 => Values::U8(data.to_vec()),
@@ -487,4 +492,27 @@ pub fn list_frames(paths: &[PathBuf]) -> std::io::Result<Vec<PathBuf>> {
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::first_non_finite;
+
+    #[test]
+    fn the_first_bad_value_is_found_wherever_it_is() {
+        assert_eq!(first_non_finite(&[]), None);
+        assert_eq!(first_non_finite(&[1.0; 200]), None);
+        for len in [1, 63, 64, 65, 130, 1000] {
+            for at in [0, len / 2, len - 1] {
+                for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+                    let mut v = vec![0.5_f32; len];
+                    v[at] = bad;
+                    if at + 1 < len {
+                        v[len - 1] = f32::NAN; // a later bad value does not hide the first
+                    }
+                    assert_eq!(first_non_finite(&v), Some(at), "len {len}, at {at}, {bad}");
+                }
+            }
+        }
+    }
 }
