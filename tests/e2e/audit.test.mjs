@@ -35,10 +35,10 @@ const rows = (page) => page.$$eval('#frame-table tbody tr', (r) => r.length);
 
 /**
  * A proxy to `target` for one page: the first event stream of a run comes
- * through slowly (one NDJSON line every 150 ms) and breaks after 14
- * lines (two frames in), as a flaky link would; everything else passes straight through.
- * `streams` lists each stream's `after`, `lastIdSent` the last event id
- * the broken stream delivered.
+ * through slowly (one NDJSON line every 150 ms) and breaks after 14 lines
+ * (two frames in), as a flaky link would; everything else passes straight
+ * through. `streams` lists each stream's `after`, `lastIdSent` the last
+ * event id the broken stream delivered.
  */
 async function slowLink(target) {
   const streams = [];
