@@ -371,12 +371,7 @@ fn paced(body: &[u8], piece: usize, pause: Duration, break_after: Option<usize>)
 
 /// The frame records of `cadet audit` with `extra` flags on `frames`.
 fn cli_records(frames: &Path, out: &Path, extra: &[&str]) -> Vec<Value> {
-    let model = repo("fixtures/planted_head.onnx");
-    let mut args = vec!["audit", "--quiet", "--model", model.to_str().unwrap()];
-    args.extend(["--out", out.to_str().unwrap(), "--frames", frames.to_str().unwrap()]);
-    args.extend(extra);
-    let run = crate::cadet(&args);
-    assert!(run.status.success(), "{}", crate::stderr(&run));
+    crate::audit_planted_with(frames, out, extra);
     std::fs::read_to_string(out.join("audit.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
 }
 

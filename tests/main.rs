@@ -41,16 +41,16 @@ pub fn stdout(out: &Output) -> String {
 /// `cadet audit --out OUT` of the planted head on `frames` (a file or a
 /// folder): the records and summary every server stream must match.
 pub fn audit_planted(frames: &Path, out: &Path) {
-    let run = cadet(&[
-        "audit",
-        "--quiet",
-        "--model",
-        repo("fixtures/planted_head.onnx").to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--frames",
-        frames.to_str().unwrap(),
-    ]);
+    audit_planted_with(frames, out, &[]);
+}
+
+/// `cadet audit` of the planted head on `frames` into `out`, with `extra` flags.
+pub fn audit_planted_with(frames: &Path, out: &Path, extra: &[&str]) {
+    let model = repo("fixtures/planted_head.onnx");
+    let mut args = vec!["audit", "--quiet", "--model", model.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    args.extend(["--frames", frames.to_str().unwrap()]);
+    args.extend(extra);
+    let run = cadet(&args);
     assert!(run.status.success(), "cadet audit failed: {}", stderr(&run));
 }
 

@@ -439,6 +439,11 @@ pub fn read_checked(planner: &OnnxPlanner, source: &FrameSource, limits: &FrameL
 }
 
 fn read_source(source: &FrameSource, limits: &FrameLimits) -> Result<Frame, Vec<Problem>> {
+    parse_frame(&read_bytes(source, limits)?, &source.name, limits)
+}
+
+/// The bytes of a frame file (or of its range), at most the limits' file size.
+pub fn read_bytes(source: &FrameSource, limits: &FrameLimits) -> Result<Vec<u8>, Vec<Problem>> {
     let unreadable = |e: std::io::Error| vec![Problem::Unreadable(e.to_string())];
     let too_large = |bytes| vec![Problem::TooLarge { bytes, limit: limits.max_file_bytes }];
     let bytes = match source.range {
@@ -461,7 +466,7 @@ fn read_source(source: &FrameSource, limits: &FrameLimits) -> Result<Frame, Vec<
             bytes
         }
     };
-    parse_frame(&bytes, &source.name, limits)
+    Ok(bytes)
 }
 
 /// Loads `count` sessions of one head (at least one).

@@ -337,7 +337,7 @@ async fn create_audit(
 }
 
 /// Where the auditor reads a stored frame.
-fn frame_source(store: &Store, id: &str, frame: &StoredFrame) -> FrameSource {
+pub(super) fn frame_source(store: &Store, id: &str, frame: &StoredFrame) -> FrameSource {
     let location = store.frame_location(id, frame);
     FrameSource { path: location.path, name: PathBuf::from(&frame.name), range: location.range }
 }

@@ -18,7 +18,7 @@
 //! connection, a timeout), the intake removes what it wrote and gives back
 //! the job and the sessions.
 
-use std::io::{BufWriter, Read, Seek, SeekFrom, Write};
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -27,12 +27,12 @@ use axum::http::StatusCode;
 use serde_json::Value;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc};
 
-use super::api::{Limits, check_params};
+use super::api::{Limits, check_params, frame_source};
 use super::error::ApiError;
 use super::models::Model;
 use super::runs::{HeadStart, JobPermit, Runner};
 use super::store::{Store, StoredFrame};
-use crate::auditor::{Ablated, AuditJob, EarlyAblation};
+use crate::auditor::{Ablated, AuditJob, EarlyAblation, read_bytes};
 use crate::frames::{FrameLimits, parse_frame};
 
 /// Frame bytes received but not yet checked, at most (one larger frame
@@ -270,7 +270,10 @@ impl IntakeState {
                     self.flush_pack().map_err(Some)?;
                 }
                 for index in std::mem::take(&mut self.unchecked) {
-                    let bytes = self.read_packed(&self.frames[index]).map_err(|e| Some(ApiError::internal(e)))?;
+                    let source = frame_source(&self.store, &self.id, &self.frames[index]);
+                    let bytes = read_bytes(&source, &self.limits.frame_limits()).map_err(|problems| {
+                        Some(ApiError::internal(problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")))
+                    })?;
                     check_frame(&bytes, &self.frames[index].name, Some(&model), &self.limits.frame_limits()).map_err(Some)?;
                 }
             }
@@ -311,15 +314,6 @@ impl IntakeState {
 
     fn flush_pack(&mut self) -> Result<(), ApiError> {
         self.pack.as_mut().map_or(Ok(()), Write::flush).map_err(ApiError::internal)
-    }
-
-    /// A frame already written (and flushed) to the pack.
-    fn read_packed(&self, frame: &StoredFrame) -> std::io::Result<Vec<u8>> {
-        let mut file = std::fs::File::open(self.store.pack_path(&self.id))?;
-        file.seek(SeekFrom::Start(frame.offset.unwrap_or(0)))?;
-        let mut bytes = vec![0; usize::try_from(frame.bytes).map_err(std::io::Error::other)?];
-        file.read_exact(&mut bytes)?;
-        Ok(bytes)
     }
 
     /// Starts the early stage when a job is free and the parameters so far are valid.

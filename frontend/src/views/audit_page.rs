@@ -226,11 +226,7 @@ impl AuditState {
                 if let Ok(detail) = api::run(&id).await
                     && self.is_current(generation)
                 {
-                    self.run.update(|r| {
-                        if let Some(r) = r {
-                            r.learn(&detail.info);
-                        }
-                    });
+                    self.update_run(|r| r.learn(&detail.info));
                 }
             });
         }
@@ -247,6 +243,15 @@ impl AuditState {
 
     fn is_current(self, generation: u64) -> bool {
         self.stream_generation.get_value() == generation
+    }
+
+    /// Changes the open run, if one is open.
+    fn update_run(self, change: impl FnOnce(&mut RunView)) {
+        self.run.update(|r| {
+            if let Some(r) = r {
+                change(r);
+            }
+        });
     }
 
     /// Reads the run's stream until it has said all it will, reconnecting
@@ -285,11 +290,7 @@ impl AuditState {
                 if !self.is_current(generation) {
                     return;
                 }
-                self.run.update(|r| {
-                    if let Some(r) = r {
-                        r.describe(&detail.info);
-                    }
-                });
+                self.update_run(|r| r.describe(&detail.info));
                 run_is_final = detail.info.status.is_final();
                 // A final run's events are all stored: once a clean replay
                 // brings nothing new, that was everything. After a dropped
@@ -332,13 +333,11 @@ impl AuditState {
             }
             any = true;
             // One update per chunk: a burst of events redraws once.
-            self.run.update(|r| {
-                if let Some(r) = r {
-                    for line in &lines {
-                        match api::parse_event(line) {
-                            Ok(event) => r.apply(event),
-                            Err(e) => r.unreadable.push(e),
-                        }
+            self.update_run(|r| {
+                for line in &lines {
+                    match api::parse_event(line) {
+                        Ok(event) => r.apply(event),
+                        Err(e) => r.unreadable.push(e),
                     }
                 }
             });
@@ -364,11 +363,7 @@ impl AuditState {
         if !self.is_current(generation) {
             return;
         }
-        self.run.update(|r| {
-            if let Some(r) = r {
-                r.describe(&detail.info);
-            }
-        });
+        self.update_run(|r| r.describe(&detail.info));
         self.reports.set(detail.reports.clone());
         // Fetched (not linked), so the bearer token goes with each request.
         for name in detail.reports.iter().filter(|n| has_extension(n, "svg")) {
