@@ -6,8 +6,8 @@ use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
 use cadet_core::AuditParams;
+use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::record::FrameRecord;
-use cadet_core::tcm::RemovalOperator;
 use cadet_server::auditor::{
     Ablated, AuditJob, Audited, EarlyAblation, FrameSource, Observer, Phase, audit_frames, load_planners, read_checked,
 };

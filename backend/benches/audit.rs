@@ -4,11 +4,12 @@
 #![allow(clippy::expect_used)] // a benchmark that cannot set up should fail loudly
 
 use cadet_core::AuditParams;
-use cadet_core::audit::audit_frame;
-use cadet_core::experiments::{BenchConfig, aggregate, run_seed};
-use cadet_core::physics::PhysicsParams;
-use cadet_core::spurgen::{MockPlanner, PlannerVariant, SpurGenConfig, generate};
-use cadet_core::tcm::RemovalOperator;
+use cadet_core::bench::experiments::{BenchConfig, aggregate, run_seed};
+use cadet_core::bench::mock_planner::{MockPlanner, PlannerVariant};
+use cadet_core::bench::spurgen::{SpurGenConfig, generate};
+use cadet_core::method::influence::audit_frame;
+use cadet_core::method::physics::PhysicsParams;
+use cadet_core::method::tcm::RemovalOperator;
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 
 fn audit_per_agent(c: &mut Criterion) {

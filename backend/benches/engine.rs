@@ -10,12 +10,13 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use cadet_core::AuditParams;
-use cadet_core::audit::{Stability, score};
-use cadet_core::physics::PhysicsParams;
-use cadet_core::pipeline::{internal_effect, stage_one, stage_two};
+use cadet_core::method::pcr::score;
+use cadet_core::method::physics::PhysicsParams;
+use cadet_core::method::pipeline::{internal_effect, stage_one, stage_two};
+use cadet_core::method::stability::Stability;
+use cadet_core::method::tcm::{Masking, RemovalOperator, Substitutes};
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::scene::{AgentState, EgoState};
-use cadet_core::tcm::{Masking, RemovalOperator, Substitutes};
 use cadet_server::engine::{Device, EngineSettings, OnnxPlanner};
 use cadet_server::frames::{Frame, Tensor, Values};
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};

@@ -8,8 +8,8 @@ use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, bail};
 use cadet_core::AuditParams;
+use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::record::{FrameRecord, Summary};
-use cadet_core::tcm::RemovalOperator;
 
 use crate::auditor::{AuditJob, FrameSource, Observer, Phase, audit_frames, load_planners};
 use crate::engine::EngineSettings;

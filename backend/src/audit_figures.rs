@@ -14,8 +14,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use cadet_core::AuditParams;
+use cadet_core::method::physics::LANE_HALF_WIDTH_M;
 use cadet_core::record::{AgentRecord, FrameRecord, Internal, Summary};
-use cadet_core::spurgen::LANE_HALF_WIDTH_M;
 
 use crate::svg::{
     ACCENT, ACCENT_FILL, BENIGN, BENIGN_FILL, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, Key, Labeller, PANEL, Paint, Rect, SECONDARY, SPURIOUS,

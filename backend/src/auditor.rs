@@ -19,13 +19,15 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use cadet_core::AuditParams;
-use cadet_core::audit::{FrameAudit, Stability, score};
+use cadet_core::method::influence::FrameAudit;
+use cadet_core::method::pcr::score;
+use cadet_core::method::physics::PhysicsParams;
+use cadet_core::method::pipeline::{FrameInfo, StageOne, SummaryAccumulator, internal_effect, stage_one, stage_two};
+use cadet_core::method::stability::Stability;
+use cadet_core::method::tcm::{Masking, RemovalOperator, Substitutes};
 use cadet_core::openloop::OpenLoopTruth;
-use cadet_core::physics::PhysicsParams;
-use cadet_core::pipeline::{FrameInfo, StageOne, SummaryAccumulator, internal_effect, stage_one, stage_two};
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::record::{FrameRecord, Summary};
-use cadet_core::tcm::{Masking, RemovalOperator, Substitutes};
 
 use crate::engine::OnnxPlanner;
 use crate::frames::{Frame, FrameLimits, Problem, parse_frame};

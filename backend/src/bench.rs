@@ -8,10 +8,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow};
 use cadet_core::PhysicsParams;
-use cadet_core::audit::audit_frame;
-use cadet_core::experiments::{BenchConfig, SeedOutput, aggregate, run_seed};
-use cadet_core::spurgen::{MockPlanner, PlannerVariant, SpurGenConfig, generate};
-use serde_json::{Value, json};
+use cadet_core::bench::experiments::{BenchConfig, SeedOutput, aggregate, best_correction, run_seed};
+use cadet_core::bench::mock_planner::{MockPlanner, PlannerVariant};
+use cadet_core::bench::report::Timing;
+use cadet_core::bench::spurgen::{SpurGenConfig, generate};
+use cadet_core::method::influence::audit_frame;
+use serde_json::Value;
 
 use crate::cli::{BenchSettings, Format};
 use crate::{figures, report};
@@ -20,21 +22,12 @@ pub fn run(settings: &BenchSettings) -> anyhow::Result<()> {
     let started = now();
     let progress = !settings.quiet && std::io::stderr().is_terminal();
     let outputs = run_seeds(&settings.config, progress)?;
-    let mut bench = aggregate(&settings.config, &outputs);
+    let mut report = aggregate(&settings.config, &outputs);
     let agents_audited: usize = outputs.iter().map(|o| o.agents_audited).sum();
     let audit_ns_per_agent = measure_audit_ns_per_agent(&settings.config);
     let total_s = started.elapsed().as_secs_f64();
-    if let Value::Object(map) = &mut bench {
-        map.insert(
-            "timing".into(),
-            json!({
-                "agents_audited": agents_audited,
-                "audit_ns_per_agent": audit_ns_per_agent,
-                "total_s": total_s,
-                "threads": worker_count(settings.config.seeds()),
-            }),
-        );
-    }
+    report.timing = Some(Timing { agents_audited, audit_ns_per_agent, total_s, threads: worker_count(settings.config.seeds()) });
+    let bench = serde_json::to_value(&report)?;
     let tables = report::tables(&bench)?;
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
@@ -53,11 +46,6 @@ pub fn run(settings: &BenchSettings) -> anyhow::Result<()> {
         }
     }
     Ok(())
-}
-
-fn best_correction(outputs: &[SeedOutput]) -> Option<&SeedOutput> {
-    let gain = |o: &SeedOutput| o.report.tcm.largest_correction.tcm_m - o.report.tcm.largest_correction.base_m;
-    outputs.iter().max_by(|a, b| gain(a).total_cmp(&gain(b)))
 }
 
 fn worker_count(seeds: usize) -> usize {
@@ -138,7 +126,7 @@ fn measure_audit_ns_per_agent(config: &BenchConfig) -> f64 {
     samples[samples.len() / 2].as_nanos() as f64 / agents.max(1) as f64
 }
 
-fn write_out(dir: &Path, bench: &Value, tables: &[report::Table], data: &cadet_core::experiments::FigureData) -> anyhow::Result<()> {
+fn write_out(dir: &Path, bench: &Value, tables: &[report::Table], data: &cadet_core::bench::experiments::FigureData) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let write = |name: &str, text: &str| -> anyhow::Result<()> {
         let path = dir.join(name);

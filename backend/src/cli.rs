@@ -5,8 +5,8 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use cadet_core::AuditParams;
-use cadet_core::experiments::BenchConfig;
-use cadet_core::tcm::RemovalOperator;
+use cadet_core::bench::experiments::BenchConfig;
+use cadet_core::method::tcm::RemovalOperator;
 use clap::{Parser, Subcommand, ValueEnum};
 
 #[derive(Debug, Parser)]

@@ -17,8 +17,9 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Result, anyhow};
-use cadet_core::experiments::{FigureData, PlanePoint, SceneView};
-use cadet_core::spurgen::{Category, LANE_HALF_WIDTH_M, PLAN_DT_S, Role};
+use cadet_core::bench::experiments::{FigureData, PlanePoint, SceneView};
+use cadet_core::bench::spurgen::{Category, PLAN_DT_S, Role};
+use cadet_core::method::physics::LANE_HALF_WIDTH_M;
 use serde_json::Value;
 
 use crate::svg::{
@@ -722,13 +723,13 @@ fn matrix_figure(report: &Json<'_>) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cadet_core::experiments::{BenchConfig, aggregate, run_seed};
+    use cadet_core::bench::experiments::{BenchConfig, aggregate, run_seed};
 
     #[test]
     fn writes_every_figure_with_its_elements() {
-        let cfg = BenchConfig::new(1, 0, 60, cadet_core::AuditParams::default(), cadet_core::tcm::RemovalOperator::Null).unwrap();
+        let cfg = BenchConfig::new(1, 0, 60, cadet_core::AuditParams::default(), cadet_core::method::tcm::RemovalOperator::Null).unwrap();
         let outs: Vec<_> = cfg.seed_list().iter().map(|&s| run_seed(&cfg, s).unwrap()).collect();
-        let report = aggregate(&cfg, &outs);
+        let report = serde_json::to_value(aggregate(&cfg, &outs)).unwrap();
         let data = &outs[0].figures;
         let dir = std::env::temp_dir().join(format!("cadet-figures-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();

@@ -10,9 +10,10 @@ use std::collections::{BTreeMap, HashMap};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use cadet_core::openloop::{GroundBox, OpenLoopTruth};
-use cadet_core::physics::ClassWeights;
-use cadet_core::pipeline::FrameInfo;
+use cadet_core::geometry::GroundBox;
+use cadet_core::method::physics::ClassWeights;
+use cadet_core::method::pipeline::FrameInfo;
+use cadet_core::openloop::OpenLoopTruth;
 use cadet_core::scene::{AgentState, AuditScene, EgoState};
 use safetensors::{Dtype, SafeTensors};
 

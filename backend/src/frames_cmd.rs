@@ -5,8 +5,9 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
+use cadet_core::bench::mock_planner::{MockPlanner, PlannerVariant};
+use cadet_core::bench::spurgen::{Category, PLAN_DT_S, PLAN_STEPS, SpurGenConfig, SpurScene, generate};
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
-use cadet_core::spurgen::{Category, MockPlanner, PLAN_DT_S, PLAN_STEPS, PlannerVariant, SpurGenConfig, SpurScene, generate};
 use safetensors::Dtype;
 use safetensors::tensor::TensorView;
 
@@ -207,9 +208,9 @@ fn write_synth_frame(path: &Path, scene: &SpurScene, seed: u64, expert: &MockPla
         .truth
         .iter()
         .map(|t| match t.role {
-            cadet_core::spurgen::Role::Causal => "causal",
-            cadet_core::spurgen::Role::Benign => "benign",
-            cadet_core::spurgen::Role::Spurious => "spurious",
+            cadet_core::bench::spurgen::Role::Causal => "causal",
+            cadet_core::bench::spurgen::Role::Benign => "benign",
+            cadet_core::bench::spurgen::Role::Spurious => "spurious",
         })
         .collect();
     let metadata: HashMap<String, String> = [

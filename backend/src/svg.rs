@@ -10,7 +10,9 @@
 
 use std::fmt::{self, Write as _};
 
-use cadet_core::spurgen::LANE_HALF_WIDTH_M;
+pub(crate) use cadet_core::geometry::box_corners;
+use cadet_core::method::physics::LANE_HALF_WIDTH_M;
+use cadet_core::scene::EGO_BOX;
 
 // ---------------------------------------------------------------- palette
 
@@ -28,9 +30,6 @@ pub(crate) const HAIRLINE: &str = "#C3C9D0";
 pub(crate) const PANEL: &str = "#FCFCFD";
 pub(crate) const WHITE: &str = "#FFFFFF";
 pub(crate) const FONT: &str = "Inter, Helvetica, Arial, sans-serif";
-
-/// Ego box (length × width, metres).
-pub(crate) const EGO_SIZE_M: (f64, f64) = (4.084, 1.85);
 
 // ---------------------------------------------------------------- SVG builder
 
@@ -455,15 +454,6 @@ impl Labeller {
 // ego-frame point (metres) to the page. `cased` draws a white casing under
 // outlines and lines so they stay legible over data (the audit heatmaps).
 
-/// The corners of an oriented box in the ego frame (x forward, y left).
-pub(crate) fn box_corners(x: f64, y: f64, length: f64, width: f64, yaw: f64) -> [(f64, f64); 4] {
-    let (sin, cos) = yaw.sin_cos();
-    [(1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0)].map(|(a, b)| {
-        let (dx, dy) = (a * length / 2.0, b * width / 2.0);
-        (x + dx * cos - dy * sin, y + dx * sin + dy * cos)
-    })
-}
-
 /// The drivable corridor's fill: the page rectangle from the corner at
 /// (`x.0`, left edge) to the corner at (`x.1`, right edge). `x.0` is the far
 /// end (top of the page); given the near end first, the height comes out
@@ -488,7 +478,7 @@ pub(crate) fn corridor_edges(svg: &mut Svg, page: impl Fn((f64, f64)) -> (f64, f
 
 /// The ego vehicle at the origin with a heading wedge; returns its page extent.
 pub(crate) fn ego(svg: &mut Svg, page: impl Fn((f64, f64)) -> (f64, f64)) -> Rect {
-    let ego: Vec<(f64, f64)> = box_corners(0.0, 0.0, EGO_SIZE_M.0, EGO_SIZE_M.1, 0.0).into_iter().map(&page).collect();
+    let ego: Vec<(f64, f64)> = box_corners(0.0, 0.0, EGO_BOX.length_m, EGO_BOX.width_m, 0.0).into_iter().map(&page).collect();
     svg.polygon(&ego, Paint::both(WHITE, INK, 1.5));
     svg.polygon(&[page((1.9, 0.0)), page((0.9, 0.55)), page((0.9, -0.55))], Paint::fill(INK));
     Rect::around(&ego, 1.0)

@@ -8,9 +8,9 @@
 #![allow(clippy::print_stdout, clippy::disallowed_methods)] // a timing tool: it prints, and times with Instant
 
 use cadet_core::AuditParams;
-use cadet_core::criteria::Criterion;
-use cadet_core::spurgen::PlannerVariant;
-use cadet_core::tcm::RemovalOperator;
+use cadet_core::bench::mock_planner::PlannerVariant;
+use cadet_core::method::criteria::Criterion;
+use cadet_core::method::tcm::RemovalOperator;
 use cadet_workbench::settings::GenKey;
 use cadet_workbench::workspace::Workspace;
 

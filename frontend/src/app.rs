@@ -215,8 +215,7 @@ impl AppState {
             let w0 = web::now_ms();
             let ws = g.finish(now.params, now.criterion, now.removal);
             work_ms += web::now_ms() - w0;
-            let (scenes, agents) =
-                ws.as_ref().map_or((0, 0), |w| (w.scene_count(), w.sets.iter().flat_map(|s| &s.frames).map(|f| f.agents.len()).sum()));
+            let (scenes, agents) = ws.as_ref().map_or((0, 0), |w| (w.scene_count(), w.sets.iter().map(|s| s.audited.agent_count()).sum()));
             state.ws.set_value(ws);
             state.timings.update(|t| {
                 t.generate_ms = Some(web::now_ms() - t0);

@@ -9,13 +9,13 @@
 //! audit. The tables are only ever read off the report, so they carry the
 //! core's numbers unchanged.
 
-use cadet_core::experiments::{BenchConfig, BenchError, aggregate, run_seed};
+use cadet_core::bench::experiments::{BenchConfig, BenchError};
 use serde_json::Value;
 
 /// `aggregate` over `run_seed` of every seed of `config`.
 pub fn bench_report(config: &BenchConfig) -> Result<Value, BenchError> {
-    let outputs = config.seed_list().into_iter().map(|seed| run_seed(config, seed)).collect::<Result<Vec<_>, _>>()?;
-    Ok(aggregate(config, &outputs))
+    // A typed report always serialises; the tables below read the JSON.
+    Ok(serde_json::to_value(cadet_core::bench::experiments::bench_report(config)?).unwrap_or(Value::Null))
 }
 
 /// One table cell: the text shown, and the number behind it (for tests and CSV).
@@ -218,7 +218,7 @@ pub fn to_csv(tables: &[Table]) -> String {
 mod tests {
     use super::*;
     use cadet_core::AuditParams;
-    use cadet_core::tcm::RemovalOperator;
+    use cadet_core::method::tcm::RemovalOperator;
 
     #[test]
     fn tables_carry_the_report_numbers() {

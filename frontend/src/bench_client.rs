@@ -6,7 +6,7 @@ use std::cell::RefCell;
 use std::rc::Rc;
 use std::sync::Arc;
 
-use cadet_core::experiments::BenchConfig;
+use cadet_core::bench::experiments::BenchConfig;
 use wasm_bindgen::JsCast;
 use wasm_bindgen::prelude::*;
 

@@ -1,7 +1,7 @@
 //! The colours of the CLI figures (`backend/src/figures.rs`), so a role or a
 //! category reads the same on the page, in the SVGs and in the paper.
 
-use cadet_core::spurgen::{Category, Role};
+use cadet_core::bench::spurgen::{Category, Role};
 
 pub const CAUSAL: &str = "#226B54";
 pub const CAUSAL_FILL: &str = "#E4F0EA";

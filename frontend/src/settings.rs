@@ -7,10 +7,11 @@
 //! rho_hi), falls back to the default and yields a [`Notice`] the page shows.
 
 use cadet_core::AuditParams;
-use cadet_core::criteria::Criterion;
-use cadet_core::experiments::BenchConfig;
-use cadet_core::spurgen::{Environment, PlannerVariant};
-use cadet_core::tcm::RemovalOperator;
+use cadet_core::bench::experiments::BenchConfig;
+use cadet_core::bench::mock_planner::PlannerVariant;
+use cadet_core::bench::spurgen::Environment;
+use cadet_core::method::criteria::Criterion;
+use cadet_core::method::tcm::RemovalOperator;
 
 /// Largest scene count the page accepts (the audit is linear in it).
 pub const MAX_SCENES: usize = 2000;

@@ -9,8 +9,8 @@
 //! page's size line: the page cannot see what a worker loaded).
 
 use cadet_core::AuditParams;
-use cadet_core::experiments::BenchConfig;
-use cadet_core::tcm::RemovalOperator;
+use cadet_core::bench::experiments::BenchConfig;
+use cadet_core::method::tcm::RemovalOperator;
 use serde_json::{Value, json};
 
 /// The request for `config`, tagged `id`.

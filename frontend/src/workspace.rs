@@ -3,37 +3,37 @@
 //! Two costs, kept apart:
 //! - **Generate and audit** (ablation: one planner call per scene) happens
 //!   only when the seed, seed count, scene count, planner or noise change.
-//!   [`Generator`] does it in chunks so the page can show progress and stay
-//!   responsive; it computes exactly what `experiments::audit_set` computes.
+//!   [`Generator`] steps the core's set audit (`bench::session::SetAudit`)
+//!   of each seed in chunks, so the page can show progress and stay
+//!   responsive, and gets exactly the bench's sets.
 //! - **Re-threshold** (theta, rho_lo, rho_hi, lambda, criterion) keeps every
-//!   frame's influence and rho and only re-runs `audit::score` and the flag
-//!   rule ([`Workspace::rescore`]); the removal operator only re-plans TCM.
+//!   frame's influence and rho and only re-scores PCR and the flag rule
+//!   ([`Workspace::rescore`]); the removal operator only re-plans TCM.
 //!
 //! Everything here is pure (no browser API), so it is tested natively.
 
 use cadet_core::AuditParams;
-use cadet_core::audit::{AgentAudit, FrameAudit, Stability, audit_frame, score};
-use cadet_core::criteria::{Criterion, flags, invariance_rejected};
-use cadet_core::experiments::plan_reaches_agent;
+use cadet_core::bench::experiments::{plan_reaches_agent, random_k_seed};
+use cadet_core::bench::mock_planner::MockPlanner;
+use cadet_core::bench::probe::masked_plan;
+use cadet_core::bench::session::{AuditedSet, SetAudit};
+use cadet_core::bench::spurgen::{AgentTruth, Environment, N_ENVIRONMENTS, Placement, Role, SpurGenConfig, SpurScene, generate};
+use cadet_core::method::correction::{CorrectionCandidate, PlanCorrection, largest_correction};
+use cadet_core::method::criteria::{Criterion, flags, invariance_rejected};
+use cadet_core::method::influence::{AgentAudit, FrameAudit, relative_influence};
+use cadet_core::method::pcr::pcr_terms;
+use cadet_core::method::physics::PhysicsParams;
+use cadet_core::method::tcm::{Masking, RemovalOperator, Substitutes};
 use cadet_core::metrics::{FlagCounts, FlagScore, plan_distance};
-use cadet_core::physics::PhysicsParams;
-use cadet_core::pipeline::relative_influence;
-use cadet_core::planner::{PlanError, Planner};
-use cadet_core::probe::masked_plan;
-use cadet_core::spurgen::{AgentTruth, Environment, MockPlanner, Role, SpurGenConfig, SpurScene, generate};
-use cadet_core::tcm::{Masking, RemovalOperator, Substitutes};
+use cadet_core::planner::PlanError;
 
 use crate::settings::{EnvFilter, GenKey};
-
-pub use cadet_core::experiments::{N_ENVIRONMENTS, N_GROUPS, PROTOTYPES, random_k_seed};
 
 /// One seed's audited scenes.
 #[derive(Debug, Clone)]
 pub struct SeedSet {
     pub seed: u64,
-    pub scenes: Vec<SpurScene>,
-    pub frames: Vec<FrameAudit>,
-    pub stability: Stability,
+    pub audited: AuditedSet,
     pub substitutes: Substitutes,
     /// Per class: invariance across environments rejected (invariance-only).
     pub rejected: Vec<bool>,
@@ -60,7 +60,7 @@ pub struct SceneRow {
     pub missed: usize,
     /// Flagged but not spurious by construction.
     pub false_flags: usize,
-    /// Progress gained by TCM: final x of the TCM plan minus the base plan's, metres.
+    /// Progress gained by TCM (`PlanCorrection::progress_gain_m`), metres.
     pub correction_m: f64,
     /// The TCM plan comes within 0.5 m of an in-corridor agent
     /// (`experiments::plan_reaches_agent`): a correction that is not safe.
@@ -113,53 +113,38 @@ struct TcmOutcome {
 pub struct Generator {
     key: GenKey,
     planner: MockPlanner,
-    physics: PhysicsParams,
-    done: Vec<SeedSet>,
-    current: Option<(u64, Vec<SpurScene>, Vec<FrameAudit>)>,
-    total_scenes: usize,
-    audited: usize,
+    done: Vec<(u64, SetAudit)>,
+    current: Option<(u64, SetAudit)>,
 }
 
 impl Generator {
     pub fn new(key: GenKey) -> Self {
-        Self {
-            key,
-            planner: MockPlanner::new(key.planner),
-            physics: PhysicsParams::default(),
-            done: Vec::new(),
-            current: None,
-            total_scenes: key.seeds * key.scenes,
-            audited: 0,
-        }
+        Self { key, planner: MockPlanner::new(key.planner), done: Vec::new(), current: None }
     }
 
     /// Fraction of scenes audited so far.
     pub fn progress(&self) -> f64 {
-        self.audited as f64 / self.total_scenes.max(1) as f64
+        let audited = self.done.iter().chain(&self.current).map(|(_, s)| s.progress().0).sum::<usize>();
+        audited as f64 / (self.key.seeds * self.key.scenes).max(1) as f64
     }
 
     /// Audits up to `budget` scenes; `Ok(true)` once every seed is done.
     pub fn step(&mut self, budget: usize) -> Result<bool, PlanError> {
         let mut left = budget.max(1);
-        while left > 0 {
-            let seed_index = self.done.len();
-            if seed_index == self.key.seeds {
-                return Ok(true);
-            }
-            let (seed, scenes, frames) = self.current.get_or_insert_with(|| {
-                let seed = self.key.seed.wrapping_add(seed_index as u64);
+        while left > 0 && self.done.len() < self.key.seeds {
+            let (seed, session) = self.current.get_or_insert_with(|| {
+                let seed = self.key.seed.wrapping_add(self.done.len() as u64);
                 let scenes = generate(&SpurGenConfig { scenes: self.key.scenes, seed, noise: self.key.noise });
-                (seed, scenes, Vec::with_capacity(self.key.scenes))
+                (seed, SetAudit::new(self.planner, scenes, PhysicsParams::default()))
             });
-            while left > 0 && frames.len() < scenes.len() {
-                frames.push(audit_frame(&self.planner, &scenes[frames.len()], &self.physics)?);
-                left -= 1;
-                self.audited += 1;
-            }
-            if frames.len() == scenes.len() {
-                let (seed, scenes, frames) = (*seed, std::mem::take(scenes), std::mem::take(frames));
-                self.current = None;
-                self.done.push(finish_set(&self.planner, seed, scenes, frames));
+            let before = session.progress().0;
+            let finished = session.step(left)?;
+            left -= (session.progress().0 - before).min(left);
+            if finished {
+                let seed = *seed;
+                if let Some((_, session)) = self.current.take() {
+                    self.done.push((seed, session));
+                }
             }
         }
         Ok(self.done.len() == self.key.seeds)
@@ -170,12 +155,23 @@ impl Generator {
         if self.done.len() != self.key.seeds {
             return None;
         }
+        let planner = self.planner;
+        let sets: Vec<SeedSet> = self
+            .done
+            .into_iter()
+            .map(|(seed, session)| {
+                let audited = session.finish(&params)?;
+                let substitutes = audited.substitutes(&planner, seed);
+                let rejected = invariance_rejected(&audited.frames, N_ENVIRONMENTS);
+                Some(SeedSet { seed, audited, substitutes, rejected })
+            })
+            .collect::<Option<_>>()?;
         let refs =
-            self.done.iter().enumerate().flat_map(|(set, s)| (0..s.scenes.len()).map(move |index| SceneRef { set, index })).collect();
+            sets.iter().enumerate().flat_map(|(set, s)| (0..s.audited.scenes.len()).map(move |index| SceneRef { set, index })).collect();
         let mut ws = Workspace {
             key: self.key,
-            planner: self.planner,
-            sets: self.done,
+            planner,
+            sets,
             refs,
             params,
             criterion,
@@ -188,17 +184,6 @@ impl Generator {
         ws.rescore(params, criterion, removal);
         Some(ws)
     }
-}
-
-fn finish_set(planner: &MockPlanner, seed: u64, scenes: Vec<SpurScene>, frames: Vec<FrameAudit>) -> SeedSet {
-    let stability = Stability::estimate(&frames, N_GROUPS, N_ENVIRONMENTS);
-    let mut queries = Vec::new();
-    for s in &scenes {
-        planner.queries(s, &mut queries);
-    }
-    let substitutes = Substitutes::fit(&queries, planner.query_dim(), PROTOTYPES, seed);
-    let rejected = invariance_rejected(&frames, N_ENVIRONMENTS);
-    SeedSet { seed, scenes, frames, stability, substitutes, rejected }
 }
 
 impl Workspace {
@@ -216,7 +201,7 @@ impl Workspace {
     pub fn scene(&self, flat: usize) -> Option<(&SeedSet, &SpurScene, &FrameAudit)> {
         let r = self.refs.get(flat)?;
         let set = self.sets.get(r.set)?;
-        Some((set, set.scenes.get(r.index)?, set.frames.get(r.index)?))
+        Some((set, set.audited.scenes.get(r.index)?, set.audited.frames.get(r.index)?))
     }
 
     /// Flat index of (seed set, scene within it).
@@ -234,7 +219,7 @@ impl Workspace {
         self.criterion = criterion;
         self.removal = removal;
         for set in &mut self.sets {
-            score(&mut set.frames, &params, &set.stability);
+            set.audited.rescore(&params);
         }
         let mut chosen = Vec::new();
         self.quality = Criterion::ALL
@@ -244,7 +229,7 @@ impl Workspace {
                 let mut counts = FlagCounts::default();
                 let mut flagged = 0;
                 for (row, r) in flat.iter().zip(&self.refs) {
-                    for (&flag, t) in row.iter().zip(&self.sets[r.set].scenes[r.index].truth) {
+                    for (&flag, t) in row.iter().zip(&self.sets[r.set].audited.scenes[r.index].truth) {
                         counts.add(flag, t.role == Role::Spurious);
                         flagged += usize::from(flag);
                     }
@@ -270,16 +255,16 @@ impl Workspace {
             .enumerate()
             .map(|(flat, (r, cached))| {
                 let set = &self.sets[r.set];
-                let (scene, frame) = (&set.scenes[r.index], &set.frames[r.index]);
+                let (scene, frame) = (&set.audited.scenes[r.index], &set.audited.frames[r.index]);
                 let f = &self.flags[flat];
                 let spurious = |t: &AgentTruth| t.role == Role::Spurious;
                 let missed = f.iter().zip(&scene.truth).filter(|(fl, t)| !**fl && spurious(t)).count();
                 let false_flags = f.iter().zip(&scene.truth).filter(|(fl, t)| **fl && !spurious(t)).count();
                 let (correction_m, reaches_agent) = if f.iter().any(|&x| x) {
                     if cached.as_ref().is_none_or(|c| c.mask != *f) {
-                        let (correction_m, reaches_agent) = self
-                            .tcm_plan(set, scene, f)
-                            .map_or((0.0, false), |plan| (final_x(&plan) - final_x(&frame.base_plan), plan_reaches_agent(&plan, scene)));
+                        let (correction_m, reaches_agent) = self.tcm_plan(set, scene, f).map_or((0.0, false), |plan| {
+                            (PlanCorrection::between(&frame.base_plan, &plan).progress_gain_m(), plan_reaches_agent(&plan, scene))
+                        });
                         *cached = Some(TcmOutcome { mask: f.clone(), correction_m, reaches_agent });
                     }
                     cached.as_ref().map_or((0.0, false), |c| (c.correction_m, c.reaches_agent))
@@ -342,12 +327,7 @@ impl Workspace {
 
 /// `criterion`'s flags over one seed set (PCR flags must be scored).
 pub fn criterion_flags(set: &SeedSet, criterion: Criterion, params: &AuditParams) -> Vec<Vec<bool>> {
-    flags(criterion, &set.frames, params, N_ENVIRONMENTS, random_k_seed(set.seed))
-}
-
-/// The plan's progress: final x, metres.
-pub fn final_x(plan: &[[f64; 2]]) -> f64 {
-    plan.last().map_or(0.0, |p| p[0])
+    flags(criterion, &set.audited.frames, params, N_ENVIRONMENTS, random_k_seed(set.seed))
 }
 
 /// What the scene view draws beyond the scene itself.
@@ -394,13 +374,16 @@ impl SortKey {
     }
 }
 
-/// The scene the bench would show as its largest correction: the largest
-/// TCM gain among scenes whose flags are all spurious by construction and
-/// whose TCM plan reaches no in-corridor agent (else the largest gain).
+/// The scene the bench would show as its largest correction
+/// (`method::correction::largest_correction`: the largest TCM gain among
+/// scenes whose flags are all spurious by construction and whose TCM plan
+/// reaches no in-corridor agent); when no scene qualifies, the page still
+/// opens the largest gain.
 pub fn most_corrected(ws: &Workspace) -> Option<&SceneRow> {
-    let clean = |r: &&SceneRow| r.flags > 0 && r.false_flags == 0 && !r.reaches_agent;
-    let rows = sorted_rows(ws.rows.iter(), SortKey::Correction);
-    rows.iter().copied().find(clean).or_else(|| rows.first().copied())
+    let candidate = |r: &SceneRow, clean: bool| CorrectionCandidate { index: r.flat, progress_gain_m: r.correction_m, clean };
+    let clean = largest_correction(ws.rows.iter().map(|r| candidate(r, r.flags > 0 && r.false_flags == 0 && !r.reaches_agent)));
+    let pick = clean.or_else(|| largest_correction(ws.rows.iter().map(|r| candidate(r, true))))?;
+    ws.rows.get(pick.index)
 }
 
 /// The rows in list order: largest first, ties by flat index.
@@ -448,9 +431,10 @@ pub fn explain(
     params: &AuditParams,
     class_rejected: bool,
 ) -> Explanation {
-    let (theta, rho_lo, rho_hi, lambda) = (params.theta(), params.rho_lo(), params.rho_hi(), params.lambda());
+    let (theta, rho_lo, rho_hi) = (params.theta(), params.rho_lo(), params.rho_hi());
     let rho = a.physics.rho;
-    let raw = a.influence * (1.0 - rho) * (1.0 + lambda * a.sigma);
+    let terms = pcr_terms(params, a.influence, rho, a.sigma);
+    let raw = terms.product;
     let mut lines = Vec::new();
     let verdict = if flagged {
         Verdict::Flagged
@@ -468,9 +452,9 @@ pub fn explain(
             } else {
                 lines.push(format!(
                     "PCR = I·(1 − ρ)·(1 + λσ) = {:.3} × {:.3} × {:.3} = {raw:.3}{} ({} θ = {theta:.2}).",
-                    a.influence,
-                    1.0 - rho,
-                    1.0 + lambda * a.sigma,
+                    terms.influence,
+                    terms.implausibility,
+                    terms.stability_boost,
                     if raw > 1.0 { ", clipped to 1" } else { "" },
                     if a.pcr > theta { ">" } else { "≤" }
                 ));
@@ -496,7 +480,7 @@ pub fn explain(
         )),
         Criterion::PhysicsOnly => lines.push(format!(
             "Physics-only flags ρ < ρ_lo: ρ = {rho:.3} {} {rho_lo:.2}; the planner's reliance is not consulted.",
-            if rho < rho_lo { "<" } else { "≥" }
+            if params.implausible(rho) { "<" } else { "≥" }
         )),
         Criterion::InvarianceOnly => lines.push(format!(
             "Invariance-only flags agents of classes whose raw influence differs across environments (ANOVA p < 0.05) with I > θ: {} is {}, I = {:.3}.",
@@ -537,7 +521,6 @@ pub fn role_name(r: Role) -> &'static str {
 }
 
 fn placement_name(t: &AgentTruth) -> &'static str {
-    use cadet_core::spurgen::Placement;
     match t.placement {
         Placement::InPath => "in path",
         Placement::CutIn => "cut-in",
@@ -550,8 +533,9 @@ fn placement_name(t: &AgentTruth) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cadet_core::experiments::audit_set;
-    use cadet_core::spurgen::PlannerVariant;
+    use cadet_core::bench::mock_planner::PlannerVariant;
+    use cadet_core::bench::session::audit_set;
+    use cadet_core::method::correction::progress_m;
 
     fn key(scenes: usize, seeds: usize) -> GenKey {
         GenKey { seed: 3, seeds, scenes, planner: PlannerVariant::Default, noise: 0.0 }
@@ -570,8 +554,8 @@ mod tests {
         for (k, set) in ws.sets.iter().enumerate() {
             let scenes = generate(&SpurGenConfig { scenes: 45, seed: 3 + k as u64, noise: 0.0 });
             let reference = audit_set(&ws.planner, scenes, &PhysicsParams::default(), &params).unwrap();
-            assert_eq!(set.frames, reference.frames);
-            assert_eq!(set.scenes, reference.scenes);
+            assert_eq!(set.audited.frames, reference.frames);
+            assert_eq!(set.audited.scenes, reference.scenes);
         }
         assert_eq!(ws.scene_count(), 90);
     }
@@ -582,7 +566,7 @@ mod tests {
         let p = AuditParams::new(0.3, 0.1, 0.8, 0.5).unwrap();
         ws.rescore(p, Criterion::Pcr, RemovalOperator::Mean);
         let fresh = Workspace::build(key(60, 1), p, Criterion::Pcr, RemovalOperator::Mean).unwrap();
-        assert_eq!(ws.sets[0].frames, fresh.sets[0].frames);
+        assert_eq!(ws.sets[0].audited.frames, fresh.sets[0].audited.frames);
         assert_eq!(ws.rows, fresh.rows);
         assert_eq!(ws.quality, fresh.quality);
     }
@@ -624,7 +608,7 @@ mod tests {
                 assert_eq!(d.after[k], 0.0);
             }
         }
-        assert!(final_x(&d.tcm_plan) > final_x(&d.base_plan));
+        assert!(progress_m(&d.tcm_plan) > progress_m(&d.base_plan));
         let best = most_corrected(&ws).unwrap();
         assert!(best.flags > 0 && best.false_flags == 0 && !best.reaches_agent, "{best:?}");
     }

@@ -6,8 +6,8 @@
 #![cfg(not(target_arch = "wasm32"))]
 
 use cadet_core::AuditParams;
-use cadet_core::experiments::BenchConfig;
-use cadet_core::tcm::RemovalOperator;
+use cadet_core::bench::experiments::BenchConfig;
+use cadet_core::method::tcm::RemovalOperator;
 use cadet_workbench::bench::bench_report;
 
 const FIXTURE: &str = include_str!("fixtures/bench-seeds1-scenes60.json");

@@ -6,9 +6,9 @@
 #![allow(clippy::unwrap_used)]
 
 use cadet_core::AuditParams;
-use cadet_core::criteria::Criterion;
-use cadet_core::experiments::BenchConfig;
-use cadet_core::tcm::RemovalOperator;
+use cadet_core::bench::experiments::BenchConfig;
+use cadet_core::method::criteria::Criterion;
+use cadet_core::method::tcm::RemovalOperator;
 use cadet_workbench::bench::{bench_report, controlled};
 use cadet_workbench::settings::Settings;
 use cadet_workbench::web::next_macrotask;

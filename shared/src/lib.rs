@@ -16,23 +16,27 @@
 //!   under many removal masks at once (full scene, one row per ablated agent,
 //!   then TCM/probe rows). A real ONNX head batches these rows in one forward
 //!   pass; the mock planners share the per-agent work across rows.
-//! - **Parameters are validated at construction** ([`audit::AuditParams`],
-//!   [`physics::PhysicsParams`]): a value that exists is a valid value.
+//! - **Parameters are validated at construction** ([`params::AuditParams`],
+//!   [`method::physics::PhysicsParams`]): a value that exists is a valid value.
+//!
+//! Layout: [`method`] is the paper's method (Sec. IV) for any planner;
+//! [`bench`] is the controlled benchmark (SpurGen, the mock planners, the
+//! probes, the experiments); around them the vocabulary both share: frames
+//! ([`scene`], [`geometry`]), the planner interface ([`planner`]), the
+//! parameters ([`params`]), plan distances and flag quality ([`metrics`]),
+//! the open-loop metrics of real frames ([`openloop`]), the records an audit
+//! run writes ([`record`]) and the statistics ([`stats`]).
 
-pub mod audit;
-pub mod criteria;
-pub mod experiments;
+pub mod bench;
+pub mod geometry;
+pub mod method;
 pub mod metrics;
 pub mod openloop;
-pub mod physics;
-pub mod pipeline;
+pub mod params;
 pub mod planner;
-pub mod probe;
 pub mod record;
 pub mod scene;
-pub mod spurgen;
 pub mod stats;
-pub mod tcm;
 
-pub use audit::{AuditParams, ParamError};
-pub use physics::PhysicsParams;
+pub use method::physics::PhysicsParams;
+pub use params::{AuditParams, ParamError};

@@ -13,47 +13,13 @@
 
 use serde::{Deserialize, Serialize};
 
-pub const EGO_LENGTH_M: f64 = 4.084;
-pub const EGO_WIDTH_M: f64 = 1.85;
+use crate::geometry::GroundBox;
+use crate::scene::EGO_BOX;
+
 /// The ego box centre sits this far ahead of the plan point (the lidar).
 pub const EGO_BOX_FORWARD_M: f64 = 0.5;
 /// Below this displacement the heading is kept straight.
 pub const MIN_HEADING_MOTION_M: f64 = 0.5;
-
-/// An oriented box on the ground plane: centre, length along yaw, width.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct GroundBox {
-    pub x_m: f64,
-    pub y_m: f64,
-    pub length_m: f64,
-    pub width_m: f64,
-    pub yaw_rad: f64,
-}
-
-impl GroundBox {
-    pub fn corners(&self) -> [[f64; 2]; 4] {
-        let (s, c) = (libm::sin(self.yaw_rad), libm::cos(self.yaw_rad));
-        let (hl, hw) = (0.5 * self.length_m, 0.5 * self.width_m);
-        [(hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw)].map(|(a, b)| [self.x_m + a * c - b * s, self.y_m + a * s + b * c])
-    }
-
-    /// Exact intersection of two oriented rectangles (separating axis
-    /// theorem; touching counts as intersecting).
-    pub fn intersects(&self, other: &GroundBox) -> bool {
-        let (a, b) = (self.corners(), other.corners());
-        let axes = [self.yaw_rad, self.yaw_rad + core::f64::consts::FRAC_PI_2, other.yaw_rad, other.yaw_rad + core::f64::consts::FRAC_PI_2];
-        axes.iter().all(|&angle| {
-            let axis = [libm::cos(angle), libm::sin(angle)];
-            let project = |pts: &[[f64; 2]; 4]| {
-                pts.iter()
-                    .map(|p| p[0] * axis[0] + p[1] * axis[1])
-                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)))
-            };
-            let ((a_lo, a_hi), (b_lo, b_hi)) = (project(&a), project(&b));
-            a_hi >= b_lo && b_hi >= a_lo
-        })
-    }
-}
 
 /// Headings of a plan's waypoints from central differences (the ego's
 /// current position, the origin, precedes the first waypoint; the last
@@ -77,8 +43,8 @@ pub fn ego_boxes(plan: &[[f64; 2]]) -> Vec<GroundBox> {
         .map(|(p, yaw)| GroundBox {
             x_m: p[0] + EGO_BOX_FORWARD_M * libm::cos(yaw),
             y_m: p[1] + EGO_BOX_FORWARD_M * libm::sin(yaw),
-            length_m: EGO_LENGTH_M,
-            width_m: EGO_WIDTH_M,
+            length_m: EGO_BOX.length_m,
+            width_m: EGO_BOX.width_m,
             yaw_rad: yaw,
         })
         .collect()
@@ -267,14 +233,6 @@ mod tests {
         assert!(boxes[0].intersects(&hit));
         let unshifted = GroundBox { x_m: 10.0, ..boxes[0] };
         assert!(!unshifted.intersects(&hit));
-    }
-
-    #[test]
-    fn rotated_boxes_intersect_exactly() {
-        let a = GroundBox { x_m: 0.0, y_m: 0.0, length_m: 2.0, width_m: 2.0, yaw_rad: core::f64::consts::FRAC_PI_4 };
-        // The rotated square reaches sqrt(2) along x; a box starting at 1.3 overlaps, at 1.5 it does not.
-        assert!(a.intersects(&GroundBox { x_m: 1.3 + 0.5, y_m: 0.0, length_m: 1.0, width_m: 1.0, yaw_rad: 0.0 }));
-        assert!(!a.intersects(&GroundBox { x_m: 1.5 + 0.5, y_m: 0.0, length_m: 1.0, width_m: 1.0, yaw_rad: 0.0 }));
     }
 
     #[test]

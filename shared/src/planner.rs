@@ -129,6 +129,15 @@ pub enum PlanError {
     Backend(String),
 }
 
+/// Plans `batch` and checks that the planner answered one plan per row.
+pub fn plan_rows<P: Planner>(planner: &P, scene: &P::Scene, batch: &RemovalBatch) -> Result<PlanBatch, PlanError> {
+    let plans = planner.plan_batch(scene, batch)?;
+    if plans.rows() != batch.rows() {
+        return Err(PlanError::RowCount { expected: batch.rows(), got: plans.rows() });
+    }
+    Ok(plans)
+}
+
 /// A frozen planner, seen only through forward passes.
 pub trait Planner {
     type Scene;

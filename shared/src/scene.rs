@@ -5,6 +5,18 @@
 
 use serde::{Deserialize, Serialize};
 
+/// The ego vehicle's footprint: SparseDrive's ego box, which the open-loop
+/// collision metric (DESIGN.md section 5), the prior's time-to-collision and
+/// every drawing of the ego use.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EgoBox {
+    pub length_m: f64,
+    pub width_m: f64,
+}
+
+/// SparseDrive's ego box: 4.084 m x 1.85 m.
+pub const EGO_BOX: EgoBox = EgoBox { length_m: 4.084, width_m: 1.85 };
+
 /// The ego vehicle's velocity in its own frame (m/s).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EgoState {

@@ -3,15 +3,19 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a test that cannot set up should fail loudly
 
-use cadet_core::audit::{AuditParams, audit_frame, pcr_score};
-use cadet_core::criteria::{Criterion, flags};
-use cadet_core::experiments::{BenchConfig, audit_set, run_seed};
-use cadet_core::physics::{PhysicsParams, prior};
+use cadet_core::AuditParams;
+use cadet_core::bench::experiments::{BenchConfig, run_seed};
+use cadet_core::bench::mock_planner::{MockPlanner, PlannerVariant};
+use cadet_core::bench::probe::probe_module;
+use cadet_core::bench::session::audit_set;
+use cadet_core::bench::spurgen::{SpurGenConfig, generate, generate_scene, with_inserted_object};
+use cadet_core::method::criteria::{Criterion, flags};
+use cadet_core::method::influence::audit_frame;
+use cadet_core::method::pcr::pcr_score;
+use cadet_core::method::physics::{PhysicsParams, prior};
+use cadet_core::method::tcm::{Masking, RemovalOperator, Substitutes};
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
-use cadet_core::probe::probe_module;
 use cadet_core::scene::{AgentState, EgoState};
-use cadet_core::spurgen::{MockPlanner, PlannerVariant, SpurGenConfig, generate, generate_scene, with_inserted_object};
-use cadet_core::tcm::{Masking, RemovalOperator, Substitutes};
 use proptest::prelude::*;
 
 fn params() -> impl Strategy<Value = AuditParams> {

@@ -29,7 +29,7 @@ use super::store::{NewRun, Status, Store, StoredEvent, StoredFrame};
 use crate::auditor::{AuditJob, FrameSource};
 use crate::frames::FrameLimits;
 use cadet_core::AuditParams;
-use cadet_core::tcm::RemovalOperator;
+use cadet_core::method::tcm::RemovalOperator;
 
 /// What one request may carry.
 #[derive(Debug, Clone, Copy)]

@@ -9,7 +9,10 @@
 
 use std::fmt::Write as _;
 
+use cadet_core::geometry::box_corners;
+use cadet_core::method::physics::LANE_HALF_WIDTH_M;
 use cadet_core::record::{AgentRecord, FrameRecord};
+use cadet_core::scene::EGO_BOX;
 use leptos::prelude::*;
 
 use crate::api::RunParams;
@@ -17,7 +20,6 @@ use crate::palette::{
     ACCENT, ACCENT_FILL, BENIGN, BENIGN_FILL, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, PANEL, SECONDARY, SPURIOUS, SPURIOUS_FILL, WHITE,
 };
 use crate::views::audit_page::AuditState;
-use crate::views::scene_geom::box_corners;
 
 /// Pixels per metre, both axes.
 const PX_PER_M: f64 = 7.0;
@@ -25,10 +27,6 @@ const PX_PER_M: f64 = 7.0;
 const VIEW_X_M: (f64, f64) = (-10.0, 60.0);
 /// Lateral half-width: fitted to what is in view, within these bounds (m).
 const HALF_Y_M: (f64, f64) = (12.0, 25.0);
-/// The corridor's half-width (m), as the physics prior's.
-const LANE_HALF_WIDTH_M: f64 = cadet_core::spurgen::LANE_HALF_WIDTH_M;
-/// The ego box (m), as the collision metric's.
-const EGO_SIZE_M: (f64, f64) = (4.084, 1.85);
 const LEFT: f64 = 34.0;
 const TOP: f64 = 8.0;
 const RIGHT: f64 = 8.0;
@@ -276,7 +274,7 @@ pub fn bev_svg(record: &FrameRecord, params: Option<&RunParams>, selected: Optio
         plan_label(&mut s, p, "base", INK, taken);
     }
     // The ego on top, with a heading wedge.
-    let ego: Vec<(f64, f64)> = box_corners(0.0, 0.0, EGO_SIZE_M.0, EGO_SIZE_M.1, 0.0).into_iter().map(|p| view.page(p)).collect();
+    let ego: Vec<(f64, f64)> = box_corners(0.0, 0.0, EGO_BOX.length_m, EGO_BOX.width_m, 0.0).into_iter().map(|p| view.page(p)).collect();
     let wedge: Vec<(f64, f64)> = [(1.9, 0.0), (0.9, 0.55), (0.9, -0.55)].into_iter().map(|p| view.page(p)).collect();
     let _ = write!(
         s,

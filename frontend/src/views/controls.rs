@@ -5,9 +5,9 @@
 //! slider step writes one input's value, not every control's.
 
 use cadet_core::AuditParams;
-use cadet_core::criteria::Criterion;
-use cadet_core::spurgen::PlannerVariant;
-use cadet_core::tcm::RemovalOperator;
+use cadet_core::bench::mock_planner::PlannerVariant;
+use cadet_core::method::criteria::Criterion;
+use cadet_core::method::tcm::RemovalOperator;
 use leptos::prelude::*;
 
 use crate::app::AppState;

@@ -5,7 +5,8 @@
 //! it shows changes: regions (parameters), axes (never), points (a new
 //! audit or filter), marks (every re-threshold).
 
-use cadet_core::spurgen::Category;
+use cadet_core::bench::spurgen::Category;
+use cadet_core::method::pcr::flag_boundary;
 use leptos::prelude::*;
 use wasm_bindgen::JsCast;
 
@@ -47,7 +48,7 @@ fn py(i: f64) -> f64 {
 fn draw_regions(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) {
     let s = state.settings.get_untracked();
     let p = s.params;
-    let (theta, rho_lo, rho_hi, lambda) = (p.theta(), p.rho_lo(), p.rho_hi(), p.lambda());
+    let (rho_lo, rho_hi, lambda) = (p.rho_lo(), p.rho_hi(), p.lambda());
     ctx.set_fill_style_str(WHITE);
     ctx.fill_rect(0.0, 0.0, CSS_W, CSS_H);
     let (x0, x1, y0, y1) = (px(-PAD), px(1.0 + PAD), py(1.0 + PAD), py(-PAD));
@@ -58,12 +59,12 @@ fn draw_regions(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) {
     ctx.set_global_alpha(0.85);
     ctx.set_fill_style_str(CAUSAL_FILL);
     ctx.fill_rect(px(rho_hi), y0, x1 - px(rho_hi), y1 - y0);
-    // Flag region at sigma = 0: I > theta / (1 - rho), for rho < rho_hi.
+    // Flag region at sigma = 0: above the core's flag boundary, for rho < rho_hi.
     let curve = |sigma: f64| -> Vec<(f64, f64)> {
         let end = rho_hi.min(1.0 - 1e-6);
         (0..=80)
             .map(|k| -PAD + (end + PAD) * f64::from(k) / 80.0)
-            .map(|r| (px(r), py((theta / ((1.0 - r) * (1.0 + lambda * sigma))).min(1.0 + PAD))))
+            .map(|r| (px(r), py(flag_boundary(&p, r, sigma).min(1.0 + PAD))))
             .collect()
     };
     let base = curve(0.0);
@@ -82,8 +83,9 @@ fn draw_regions(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) {
     ctx.set_line_width(1.4);
     ctx.set_stroke_style_str(SPURIOUS);
     polyline(ctx, &base);
-    let sigma_max =
-        state.with_ws(|w| w.sets.iter().flat_map(|s| s.stability.sigma_by_group.iter().copied()).fold(0.0, f64::max)).unwrap_or(0.0);
+    let sigma_max = state
+        .with_ws(|w| w.sets.iter().flat_map(|s| s.audited.stability.sigma_by_group.iter().copied()).fold(0.0, f64::max))
+        .unwrap_or(0.0);
     if sigma_max > 0.0 && lambda > 0.0 {
         let _ = ctx.set_line_dash(&js_sys::Array::of2(&4.0.into(), &3.0.into()));
         ctx.set_line_width(1.0);

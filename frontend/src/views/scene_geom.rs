@@ -5,8 +5,11 @@
 //! ablation influence splatted as oriented Gaussians, as in
 //! `backend/src/audit_figures.rs`). Pure: built and tested natively.
 
-use cadet_core::audit::FrameAudit;
-use cadet_core::spurgen::{LANE_HALF_WIDTH_M, SpurScene};
+use cadet_core::bench::spurgen::SpurScene;
+use cadet_core::geometry::box_corners;
+use cadet_core::method::influence::FrameAudit;
+use cadet_core::method::physics::LANE_HALF_WIDTH_M;
+use cadet_core::scene::EGO_BOX;
 
 use crate::palette::{ACCENT, BENIGN_FILL, CAUSAL, HAIRLINE, INK, SECONDARY, SPURIOUS, WHITE, rgb, role_colors};
 use crate::workspace::SceneDetail;
@@ -23,7 +26,6 @@ pub const X_BOTTOM_M: f64 = -6.0;
 pub const SIGMA_MIN_M: f64 = 2.5;
 /// Agents the heat shader takes per panel.
 pub const MAX_BLOBS: usize = 32;
-const EGO_SIZE_M: (f64, f64) = (4.084, 1.85);
 
 /// One vertex: clip-space position and straight-alpha sRGB colour.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -150,15 +152,6 @@ fn rgba(hex: &str, alpha: f32) -> [f32; 4] {
     [r, g, b, alpha]
 }
 
-/// Corners of an oriented box in the ego frame.
-pub fn box_corners(x: f64, y: f64, length: f64, width: f64, yaw: f64) -> [(f64, f64); 4] {
-    let (sin, cos) = yaw.sin_cos();
-    [(1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0)].map(|(a, b)| {
-        let (dx, dy) = (a * length / 2.0, b * width / 2.0);
-        (x + dx * cos - dy * sin, y + dx * sin + dy * cos)
-    })
-}
-
 fn field_at(blobs: &[[f32; 8]], x: f64, y: f64) -> f64 {
     blobs
         .iter()
@@ -224,7 +217,7 @@ pub fn build(scene: &SpurScene, frame: &FrameAudit, detail: &SceneDetail, select
             }
         }
         // Ego and plans.
-        pen.oriented_box(box_corners(0.0, 0.0, EGO_SIZE_M.0, EGO_SIZE_M.1, 0.0), rgba(WHITE, 1.0), rgba(INK, 1.0), 1.6);
+        pen.oriented_box(box_corners(0.0, 0.0, EGO_BOX.length_m, EGO_BOX.width_m, 0.0), rgba(WHITE, 1.0), rgba(INK, 1.0), 1.6);
         let path =
             |plan: &[[f64; 2]]| -> Vec<(f64, f64)> { std::iter::once((0.0, 0.0)).chain(plan.iter().map(|p| (p[0], p[1]))).collect() };
         if after {
@@ -280,9 +273,9 @@ mod tests {
     use crate::settings::GenKey;
     use crate::workspace::Workspace;
     use cadet_core::AuditParams;
-    use cadet_core::criteria::Criterion;
-    use cadet_core::spurgen::PlannerVariant;
-    use cadet_core::tcm::RemovalOperator;
+    use cadet_core::bench::mock_planner::PlannerVariant;
+    use cadet_core::method::criteria::Criterion;
+    use cadet_core::method::tcm::RemovalOperator;
 
     #[test]
     fn a_flagged_scene_has_heat_in_both_panels_and_triangles_in_clip_space() {

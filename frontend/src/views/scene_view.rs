@@ -310,9 +310,9 @@ pub fn SceneView(state: AppState) -> impl IntoView {
             .unwrap_or_default()
     };
     let swatch = |stroke: &str, fill: &str| format!("background:{fill};border-color:{stroke}");
-    let (cs, cf) = role_colors(cadet_core::spurgen::Role::Causal);
-    let (bs, bf) = role_colors(cadet_core::spurgen::Role::Benign);
-    let (ss, sf) = role_colors(cadet_core::spurgen::Role::Spurious);
+    let (cs, cf) = role_colors(cadet_core::bench::spurgen::Role::Causal);
+    let (bs, bf) = role_colors(cadet_core::bench::spurgen::Role::Benign);
+    let (ss, sf) = role_colors(cadet_core::bench::spurgen::Role::Spurious);
     view! {
         <section class="panel scene-view" aria-labelledby="scene-title">
             <header>

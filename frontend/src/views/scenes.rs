@@ -193,7 +193,7 @@ pub fn SceneList(state: AppState) -> impl IntoView {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cadet_core::spurgen::Environment;
+    use cadet_core::bench::spurgen::Environment;
 
     #[test]
     fn cells_say_what_a_row_holds_and_mark_the_bad_ones() {

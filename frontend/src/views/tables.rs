@@ -4,7 +4,7 @@
 
 use leptos::prelude::*;
 
-use cadet_core::criteria::Criterion;
+use cadet_core::method::criteria::Criterion;
 
 use crate::app::{AppState, BenchState};
 use crate::bench::{Table, export_stem, tables, to_csv};

@@ -8,7 +8,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::audit::{AuditParams, FrameAudit};
+use crate::method::influence::{AgentAudit, FrameAudit};
+use crate::params::AuditParams;
 use crate::stats::one_way_anova;
 
 /// A flagging rule. Names are the fixed names of the JSON contract.
@@ -77,7 +78,7 @@ pub fn flags(criterion: Criterion, frames: &[FrameAudit], params: &AuditParams, 
         Criterion::None => frames.iter().map(|f| vec![false; f.agents.len()]).collect(),
         Criterion::Pcr => frames.iter().map(FrameAudit::flags).collect(),
         Criterion::InfluenceOnly => map_agents(frames, |a| a.influence > params.theta()),
-        Criterion::PhysicsOnly => map_agents(frames, |a| a.physics.rho < params.rho_lo()),
+        Criterion::PhysicsOnly => map_agents(frames, |a| params.implausible(a.physics.rho)),
         Criterion::InvarianceOnly => {
             let rejected = invariance_rejected(frames, n_environments);
             map_agents(frames, |a| rejected.get(a.group).copied().unwrap_or(false) && a.influence > params.theta())
@@ -108,7 +109,7 @@ pub fn flags(criterion: Criterion, frames: &[FrameAudit], params: &AuditParams, 
     }
 }
 
-fn map_agents(frames: &[FrameAudit], rule: impl Fn(&crate::audit::AgentAudit) -> bool) -> Vec<Vec<bool>> {
+fn map_agents(frames: &[FrameAudit], rule: impl Fn(&AgentAudit) -> bool) -> Vec<Vec<bool>> {
     frames.iter().map(|f| f.agents.iter().map(&rule).collect()).collect()
 }
 
@@ -159,8 +160,7 @@ mod tests {
         assert_eq!(Criterion::from_name("occlusion"), None);
     }
 
-    use crate::audit::AgentAudit;
-    use crate::physics::PhysicsTerms;
+    use crate::method::physics::PhysicsTerms;
 
     fn agent(group: usize, raw: f64, influence: f64, rho: f64, confidence: f64, flagged: bool) -> AgentAudit {
         AgentAudit {

@@ -1,43 +1,43 @@
 //! One function per synthetic table and figure of the paper (Sec. VI), each
-//! per seed, and [`aggregate`] for the mean and standard deviation over
-//! seeds.
-//!
-//! A seed's report is a typed, serialisable [`SeedReport`]; the bench report
-//! is the key-by-key mean of the seed reports as JSON, where every number
-//! `k` gains a sibling `k_sd` (sample standard deviation over seeds). The
-//! keys are the fixed contract of DESIGN.md section 2.
+//! per seed ([`run_seed`]), and [`aggregate`] for the mean and standard
+//! deviation over seeds (the typed [`BenchReport`] of
+//! [`crate::bench::report`], keyed as DESIGN.md section 2).
 
 use std::collections::BTreeMap;
 
 use rand::Rng;
 use serde::Serialize;
-use serde_json::{Map, Value};
 use thiserror::Error;
 
-use crate::audit::{AuditParams, FrameAudit, ParamError, Stability, audit_frame, score};
-use crate::criteria::{Criterion, flags};
-use crate::metrics::FlagCounts;
-use crate::physics::PhysicsParams;
-use crate::planner::{PlanError, Planner};
-use crate::probe::{AuditedSet, ProbeScores, masked_plan, probe_module};
-use crate::spurgen::{
-    Category, Environment, LANE_HALF_WIDTH_M, MockPlanner, PlannerVariant, Role, SpurGenConfig, SpurScene, generate, stream_rng,
-    with_inserted_object,
+use crate::bench::mock_planner::{MockPlanner, PlannerVariant};
+use crate::bench::probe::{ProbeScores, masked_plan, probe_module};
+use crate::bench::report::{
+    Ablation, AblationRow, BenchReport, CategoryRow, Composition, Controlled, Correction, Matrix, MatrixPlanner, MatrixRow, MethodRow,
+    OverSeeds, Prf, ProbeRow, ProbeTable, RemovalRow, RemovalTable, ReportConfig, SeedReport, Sensitivity, SweepPoint, TcmNoiseRow,
+    TcmReport,
 };
-use crate::tcm::{Masking, RemovalOperator, Substitutes};
+use crate::bench::session::{AuditedSet, audit_set};
+use crate::bench::spurgen::{
+    Category, Environment, N_ENVIRONMENTS, PLAN_DT_S, Placement, Role, SpurGenConfig, SpurScene, generate, stream_rng, with_inserted_object,
+};
+use crate::method::correction::{CorrectionCandidate, PlanCorrection, largest_correction as largest_clean};
+use crate::method::criteria::{Criterion, flags};
+use crate::method::influence::FrameAudit;
+use crate::method::pcr::pcr_score;
+use crate::method::physics::{LANE_HALF_WIDTH_M, PhysicsParams};
+use crate::method::tcm::{Masking, RemovalOperator};
+use crate::metrics::FlagCounts;
+use crate::params::{AuditParams, ParamError};
+use crate::planner::PlanError;
+use crate::scene::EGO_BOX;
 
 /// Noise levels of the sweep (sigma).
 pub const NOISE_LEVELS: [f64; 3] = [0.5, 1.0, 1.5];
 pub const THETA_SWEEP: [f64; 5] = [0.3, 0.4, 0.5, 0.6, 0.7];
 pub const RHO_HI_SWEEP: [f64; 5] = [0.4, 0.5, 0.6, 0.7, 0.8];
 pub const LAMBDA_SWEEP: [f64; 5] = [0.0, 0.5, 1.0, 1.5, 2.0];
-/// Agents per population of the signal-fusion ablation.
+/// Agents per population of the signal-fusion ablation (paper Table V: 500 each).
 pub const ABLATION_POPULATION: usize = 500;
-/// Size of the prototype dictionary of the backdoor-style TCM.
-pub const PROTOTYPES: usize = 4;
-/// Groups (classes) and environments of SpurGen, as sigma and the invariance test pool them.
-pub const N_GROUPS: usize = Category::ALL.len();
-pub const N_ENVIRONMENTS: usize = Environment::ALL.len();
 
 #[derive(Debug, Error)]
 pub enum BenchError {
@@ -90,32 +90,6 @@ impl BenchConfig {
     }
 }
 
-/// Audits a scene set with one planner and scores it (sigma over the set).
-pub fn audit_set(
-    planner: &MockPlanner,
-    scenes: Vec<SpurScene>,
-    physics: &PhysicsParams,
-    params: &AuditParams,
-) -> Result<AuditedSet, PlanError> {
-    let mut frames = scenes.iter().map(|s| audit_frame(planner, s, physics)).collect::<Result<Vec<_>, _>>()?;
-    let stability = Stability::estimate(&frames, N_GROUPS, N_ENVIRONMENTS);
-    score(&mut frames, params, &stability);
-    Ok(AuditedSet { scenes, frames })
-}
-
-/// Number of audited agents in a set.
-pub fn agent_count(set: &AuditedSet) -> usize {
-    set.frames.iter().map(|f| f.agents.len()).sum()
-}
-
-fn substitutes_for(planner: &MockPlanner, scenes: &[SpurScene], seed: u64) -> Substitutes {
-    let mut queries = Vec::new();
-    for s in scenes {
-        planner.queries(s, &mut queries);
-    }
-    Substitutes::fit(&queries, planner.query_dim(), PROTOTYPES, seed)
-}
-
 fn flag_counts(set: &AuditedSet, flags: &[Vec<bool>]) -> FlagCounts {
     let mut c = FlagCounts::default();
     for (scene, f) in set.scenes.iter().zip(flags) {
@@ -126,178 +100,13 @@ fn flag_counts(set: &AuditedSet, flags: &[Vec<bool>]) -> FlagCounts {
     c
 }
 
-/// The random-k control's seed for a bench seed.
+/// The random-k control's seed for a bench seed (fixed, so the control is
+/// reproducible; any constant works).
 pub fn random_k_seed(seed: u64) -> u64 {
     seed ^ 0xA11C_E5ED
 }
 
-// ---------------------------------------------------------------- reports
-
-#[derive(Debug, Clone, Serialize)]
-pub struct SeedReport {
-    pub composition: Composition,
-    pub controlled: Controlled,
-    pub probe: ProbeTable,
-    pub matrix: Matrix,
-    pub ablation: Ablation,
-    pub sensitivity: Sensitivity,
-    pub tcm: TcmReport,
-    pub removal: RemovalTable,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct Composition {
-    pub scenes: usize,
-    pub agents: usize,
-    pub spurious: usize,
-    pub environments: BTreeMap<&'static str, usize>,
-    pub categories: Vec<CategoryRow>,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct CategoryRow {
-    pub name: &'static str,
-    pub role: &'static str,
-    pub count: usize,
-    pub mean_rho: f64,
-    pub mean_influence: f64,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct Controlled {
-    pub methods: Vec<MethodRow>,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct Prf {
-    pub precision: f64,
-    pub recall: f64,
-    pub f1: f64,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct MethodRow {
-    pub name: &'static str,
-    pub clean: Prf,
-    pub noise_f1: BTreeMap<String, f64>,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct ProbeTable {
-    pub planner: &'static str,
-    pub modules: Vec<ProbeRow>,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct ProbeRow {
-    pub name: &'static str,
-    pub csi_rho: f64,
-    pub csi_gt: f64,
-    pub csi_ins: f64,
-    pub masked_pct: f64,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct Matrix {
-    pub planners: Vec<MatrixPlanner>,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct MatrixPlanner {
-    pub name: &'static str,
-    pub modules: Vec<MatrixRow>,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct MatrixRow {
-    pub name: &'static str,
-    /// `None` for the no-module row: it flags nothing, so F1 is undefined.
-    pub flag_f1: Option<f64>,
-    pub precision: Option<f64>,
-    pub recall: Option<f64>,
-    pub csi_ins: f64,
-    pub csi_rho: f64,
-    pub csi_gt: f64,
-    pub cri: f64,
-    pub ccs: f64,
-    pub masked_pct: f64,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct Ablation {
-    pub agents_per_population: usize,
-    pub configs: Vec<AblationRow>,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct AblationRow {
-    pub name: &'static str,
-    pub precision: f64,
-    pub recall: f64,
-    pub f1: f64,
-    pub recall_global: f64,
-    pub recall_local: f64,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct Sensitivity {
-    pub theta: Vec<SweepPoint>,
-    pub rho_hi: Vec<SweepPoint>,
-    pub lambda: Vec<SweepPoint>,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct SweepPoint {
-    pub value: f64,
-    pub f1: f64,
-    pub precision: f64,
-    pub recall: f64,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct TcmReport {
-    pub csi_ins_base: f64,
-    pub csi_ins_tcm: f64,
-    pub inserted_flag_rate: f64,
-    pub largest_correction: Correction,
-    pub noise: Vec<TcmNoiseRow>,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct TcmNoiseRow {
-    pub noise: f64,
-    pub csi_ins_base: f64,
-    pub csi_ins_tcm: f64,
-}
-
-/// The scene with the largest plan correction under TCM, among scenes whose
-/// flags are all spurious by construction and whose TCM plan reaches no
-/// in-corridor agent.
-#[derive(Debug, Clone, Serialize)]
-pub struct Correction {
-    /// Progress of the base plan over the horizon (final x), metres.
-    pub base_m: f64,
-    /// Progress of the TCM plan, metres.
-    pub tcm_m: f64,
-    pub seed: u64,
-    pub scene: usize,
-    pub flagged: usize,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct RemovalTable {
-    pub planner: &'static str,
-    pub operators: Vec<RemovalRow>,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct RemovalRow {
-    pub name: &'static str,
-    pub csi_ins: f64,
-    pub csi_gt: f64,
-    pub cri: f64,
-    pub ccs: f64,
-}
+// ---------------------------------------------------------------- figure data
 
 /// What the figures draw beyond the tables (not part of the JSON).
 #[derive(Debug, Clone)]
@@ -358,8 +167,8 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
         let set = audit_set(&planner, clean.clone(), &physics, &params)?;
         let plus_scenes: Vec<SpurScene> = clean.iter().map(|s| with_inserted_object(s, seed, 0.0)).collect();
         let plus = audit_set(&planner, plus_scenes, &physics, &params)?;
-        agents_audited += agent_count(&set) + agent_count(&plus);
-        let substitutes = substitutes_for(&planner, &set.scenes, seed);
+        agents_audited += set.agent_count() + plus.agent_count();
+        let substitutes = set.substitutes(&planner, seed);
         let masking = Masking { operator: config.removal(), substitutes: &substitutes };
         let mut rows = Vec::new();
         for criterion in Criterion::ALL {
@@ -419,7 +228,7 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
         let plus_scenes: Vec<SpurScene> = noisy.iter().map(|s| with_inserted_object(s, seed, noise)).collect();
         let set = audit_set(&default_planner, noisy, &physics, &params)?;
         let plus = audit_set(&default_planner, plus_scenes, &physics, &params)?;
-        agents_audited += agent_count(&set) + agent_count(&plus);
+        agents_audited += set.agent_count() + plus.agent_count();
         for (k, &c) in method_list.iter().enumerate() {
             let f = flags(c, &set.frames, &params, N_ENVIRONMENTS, random_k_seed(seed));
             noise_f1[k].insert(format!("{noise:.1}"), flag_counts(&set, &f).score().f1);
@@ -522,7 +331,7 @@ fn composition(set: &AuditedSet) -> Composition {
         .collect();
     Composition {
         scenes: set.scenes.len(),
-        agents: agent_count(set),
+        agents: set.agent_count(),
         spurious: set.scenes.iter().flat_map(|s| &s.truth).filter(|t| t.role == Role::Spurious).count(),
         environments,
         categories,
@@ -531,11 +340,10 @@ fn composition(set: &AuditedSet) -> Composition {
 
 /// PCR F1 as theta, rho_hi and lambda move (re-threshold without re-ablation).
 fn sensitivity(set: &AuditedSet, params: &AuditParams) -> Result<Sensitivity, ParamError> {
-    let stability = Stability::estimate(&set.frames, N_GROUPS, N_ENVIRONMENTS);
     let point = |p: AuditParams, value: f64| {
-        let mut frames = set.frames.clone();
-        score(&mut frames, &p, &stability);
-        let f: Vec<Vec<bool>> = frames.iter().map(FrameAudit::flags).collect();
+        let mut rescored = set.clone();
+        rescored.rescore(&p);
+        let f: Vec<Vec<bool>> = rescored.frames.iter().map(FrameAudit::flags).collect();
         let s = flag_counts(set, &f).score();
         SweepPoint { value, f1: s.f1, precision: s.precision, recall: s.recall }
     };
@@ -578,8 +386,8 @@ pub fn ablation(params: &AuditParams, seed: u64) -> Ablation {
     let no_stability = AuditParams::new(params.theta(), params.rho_lo(), params.rho_hi(), 0.0).unwrap_or(*params);
     let configs: [(&'static str, Rule<'_>); 3] = [
         ("influence-only", Box::new(|i, _, _| i > params.theta())),
-        ("influence+physics", Box::new(move |i, r, s| crate::audit::pcr_score(&no_stability, i, r, s).0 > params.theta())),
-        ("pcr", Box::new(|i, r, s| crate::audit::pcr_score(params, i, r, s).0 > params.theta())),
+        ("influence+physics", Box::new(move |i, r, s| pcr_score(&no_stability, i, r, s).0 > params.theta())),
+        ("pcr", Box::new(|i, r, s| pcr_score(params, i, r, s).0 > params.theta())),
     ];
     let configs = configs
         .iter()
@@ -615,10 +423,9 @@ pub fn ablation(params: &AuditParams, seed: u64) -> Ablation {
 /// step?
 pub fn plan_reaches_agent(plan: &[[f64; 2]], scene: &SpurScene) -> bool {
     const CLEARANCE_M: f64 = 0.5;
-    let physics = PhysicsParams::default();
-    let (ego_half_x, ego_half_y) = (0.5 * physics.config().ego_length_m, 0.5 * physics.config().ego_width_m);
+    let (ego_half_x, ego_half_y) = (0.5 * EGO_BOX.length_m, 0.5 * EGO_BOX.width_m);
     plan.iter().enumerate().any(|(k, p)| {
-        let t = (k + 1) as f64 * crate::spurgen::PLAN_DT_S;
+        let t = (k + 1) as f64 * PLAN_DT_S;
         scene.truth.iter().any(|truth| {
             let s = &truth.state;
             let (hx, hy) = s.half_extents_m();
@@ -635,38 +442,43 @@ fn view(planner: &MockPlanner, set: &AuditedSet, masking: &Masking<'_>, seed: u6
     Ok(SceneView { seed, scene: set.scenes[i].clone(), frame, tcm_plan })
 }
 
+/// The scene whose PCR flags, masked, gain the most progress without
+/// reaching an in-corridor agent (paper Fig. 5), by
+/// [`crate::method::correction::largest_correction`].
 fn largest_correction(
     planner: &MockPlanner,
     set: &AuditedSet,
     masking: &Masking<'_>,
     seed: u64,
 ) -> Result<(Correction, Option<SceneView>), PlanError> {
-    let mut best: Option<(f64, usize, Vec<[f64; 2]>)> = None;
+    let mut plans = BTreeMap::new();
+    let mut candidates = Vec::new();
     for (i, (scene, frame)) in set.scenes.iter().zip(&set.frames).enumerate() {
         let mask = frame.flags();
         // Only corrections of purely spurious caution: every masked agent is
         // spurious by construction (a PCR false positive would "correct" a
-        // causal brake).
+        // causal brake). Other scenes are not planned at all.
         let purely_spurious = mask.iter().zip(&scene.truth).all(|(&m, t)| !m || t.role == Role::Spurious);
         if !mask.iter().any(|&m| m) || !purely_spurious {
             continue;
         }
         let plan = masked_plan(planner, scene, &mask, masking)?;
-        if plan_reaches_agent(&plan, scene) {
-            continue;
-        }
-        let gain = plan.last().map_or(0.0, |p| p[0]) - frame.base_plan.last().map_or(0.0, |p| p[0]);
-        if best.as_ref().is_none_or(|(g, _, _)| gain > *g) {
-            best = Some((gain, i, plan));
-        }
+        let clean = !plan_reaches_agent(&plan, scene);
+        candidates.push(CorrectionCandidate {
+            index: i,
+            progress_gain_m: PlanCorrection::between(&frame.base_plan, &plan).progress_gain_m(),
+            clean,
+        });
+        plans.insert(i, plan);
     }
-    let Some((_, i, tcm_plan)) = best else {
+    let Some((i, tcm_plan)) = largest_clean(candidates).and_then(|c| plans.remove(&c.index).map(|p| (c.index, p))) else {
         return Ok((Correction { base_m: 0.0, tcm_m: 0.0, seed, scene: 0, flagged: 0 }, None));
     };
     let frame = set.frames[i].clone();
+    let correction = PlanCorrection::between(&frame.base_plan, &tcm_plan);
     let correction = Correction {
-        base_m: frame.base_plan.last().map_or(0.0, |p| p[0]),
-        tcm_m: tcm_plan.last().map_or(0.0, |p| p[0]),
+        base_m: correction.base_progress_m,
+        tcm_m: correction.tcm_progress_m,
         seed,
         scene: i,
         flagged: frame.flags().iter().filter(|&&f| f).count(),
@@ -685,7 +497,7 @@ fn example_view(planner: &MockPlanner, set: &AuditedSet, masking: &Masking<'_>, 
             s.environment == Environment::Sunny
                 && has(s, Category::Mailbox)
                 && has(s, Category::Billboard)
-                && s.truth.iter().any(|t| t.placement == crate::spurgen::Placement::CutIn)
+                && s.truth.iter().any(|t| t.placement == Placement::CutIn)
         })
         .unwrap_or(0);
     view(planner, set, masking, seed, i)
@@ -710,73 +522,36 @@ fn plane_points(set: &AuditedSet) -> Vec<PlanePoint> {
 
 // ---------------------------------------------------------------- over seeds
 
-/// The bench report: per-key means over seeds with `_sd` siblings, plus the
-/// settings, and the largest correction over all seeds (not averaged).
-pub fn aggregate(config: &BenchConfig, outputs: &[SeedOutput]) -> Value {
-    let values: Vec<Value> = outputs.iter().map(|o| serde_json::to_value(&o.report).unwrap_or(Value::Null)).collect();
-    let mut report = mean_of(&values);
-    if let Some(best) = outputs
-        .iter()
-        .max_by(|a, b| {
-            let gain = |o: &SeedOutput| o.report.tcm.largest_correction.tcm_m - o.report.tcm.largest_correction.base_m;
-            gain(a).total_cmp(&gain(b))
-        })
-        .and_then(|o| serde_json::to_value(&o.report.tcm.largest_correction).ok())
-        && let Some(tcm) = report.get_mut("tcm").and_then(Value::as_object_mut)
-    {
-        tcm.insert("largest_correction".into(), best);
-        tcm.remove("largest_correction_sd");
+/// The bench report: every table as mean and sd over seeds, with the
+/// settings it was computed with (no timing: that is the caller's).
+pub fn aggregate(config: &BenchConfig, outputs: &[SeedOutput]) -> BenchReport {
+    let p = config.params();
+    let reports: Vec<&SeedReport> = outputs.iter().map(|o| &o.report).collect();
+    BenchReport {
+        config: ReportConfig {
+            seeds: config.seeds(),
+            seed_base: config.seed_base(),
+            scenes: config.scenes(),
+            theta: p.theta(),
+            rho_lo: p.rho_lo(),
+            rho_hi: p.rho_hi(),
+            lambda: p.lambda(),
+            removal: config.removal().name(),
+            noise_levels: NOISE_LEVELS,
+        },
+        results: SeedReport::over_seeds(&reports),
+        timing: None,
     }
-    let mut root = Map::new();
-    root.insert(
-        "config".into(),
-        serde_json::json!({
-            "seeds": config.seeds(),
-            "seed_base": config.seed_base(),
-            "scenes": config.scenes(),
-            "theta": config.params().theta(),
-            "rho_lo": config.params().rho_lo(),
-            "rho_hi": config.params().rho_hi(),
-            "lambda": config.params().lambda(),
-            "removal": config.removal().name(),
-            "noise_levels": NOISE_LEVELS,
-        }),
-    );
-    if let Value::Object(map) = report {
-        root.extend(map);
-    }
-    Value::Object(root)
 }
 
-/// Key-by-key mean of structurally identical JSON values; numbers gain a
-/// `<key>_sd` sibling with the sample standard deviation.
-fn mean_of(values: &[Value]) -> Value {
-    let Some(first) = values.first() else { return Value::Null };
-    match first {
-        Value::Object(map) => {
-            let mut out = Map::new();
-            for (key, v) in map {
-                let column: Vec<Value> = values.iter().map(|x| x.get(key).cloned().unwrap_or(Value::Null)).collect();
-                if v.is_number() {
-                    let nums: Vec<f64> = column.iter().filter_map(Value::as_f64).collect();
-                    let s = crate::stats::MeanSd::of(&nums);
-                    out.insert(key.clone(), serde_json::json!(s.mean));
-                    out.insert(format!("{key}_sd"), serde_json::json!(s.sd));
-                } else {
-                    out.insert(key.clone(), mean_of(&column));
-                }
-            }
-            Value::Object(out)
-        }
-        Value::Array(items) => Value::Array(
-            (0..items.len())
-                .map(|i| mean_of(&values.iter().map(|x| x.get(i).cloned().unwrap_or(Value::Null)).collect::<Vec<_>>()))
-                .collect(),
-        ),
-        Value::Number(_) => {
-            let nums: Vec<f64> = values.iter().filter_map(Value::as_f64).collect();
-            serde_json::json!(crate::stats::mean(&nums))
-        }
-        other => other.clone(),
-    }
+/// Every seed of `config`, one after another, aggregated (the browser's
+/// bench; the CLI runs the seeds on several threads).
+pub fn bench_report(config: &BenchConfig) -> Result<BenchReport, BenchError> {
+    let outputs = config.seed_list().into_iter().map(|seed| run_seed(config, seed)).collect::<Result<Vec<_>, _>>()?;
+    Ok(aggregate(config, &outputs))
+}
+
+/// The seed whose largest correction gained most (the figures draw it).
+pub fn best_correction(outputs: &[SeedOutput]) -> Option<&SeedOutput> {
+    Correction::best_by(outputs, |o| &o.report.tcm.largest_correction)
 }

@@ -4,8 +4,8 @@
 //! 1. [`stage_one`]: one batched call per frame (full scene, one row per
 //!    ablated agent, and the base CSI-rho deletion) gives raw, normalised and
 //!    relative influence and rho.
-//! 2. Over the whole set, [`crate::audit::Stability::estimate`] gives sigma and
-//!    [`crate::audit::score`] the PCR flags (sigma needs every frame, so the
+//! 2. Over the whole set, [`crate::method::stability::Stability::estimate`] gives sigma and
+//!    [`crate::method::pcr::score`] the PCR flags (sigma needs every frame, so the
 //!    flags exist only after stage 1 has seen the set).
 //! 3. [`stage_two`]: one more batched call per frame plans the TCM and probe
 //!    rows: PCR-TCM, influence-TCM and their CSI-rho deletions.
@@ -14,14 +14,15 @@
 //!
 //! [`SummaryAccumulator`] folds the frame records into summary.json.
 
-use crate::audit::{AuditParams, FrameAudit, assemble};
-use crate::metrics::{plan_change_m, plan_distance, plan_norm_m};
+use crate::method::influence::{FrameAudit, ablation_pass, relative_influence};
+use crate::method::physics::{PhysicsParams, prior};
+use crate::method::tcm::{Masking, RowSpan, merged_plan};
+use crate::metrics::plan_distance;
 use crate::openloop::{OpenLoopAccumulator, OpenLoopTruth, step_errors};
-use crate::physics::{PhysicsParams, prior};
-use crate::planner::{PlanError, Planner, RemovalBatch};
+use crate::params::AuditParams;
+use crate::planner::{PlanError, Planner, RemovalBatch, plan_rows};
 use crate::record::{AgentRecord, CsiRho, FlagsPerFrame, FrameRecord, Internal, OpenLoopVariants, Summary};
 use crate::scene::AuditScene;
-use crate::tcm::{Masking, merged_plan};
 
 /// What a real frame tells the pipeline beyond [`AuditScene`].
 pub trait FrameInfo: AuditScene {
@@ -56,27 +57,15 @@ where
     P::Scene: AuditScene,
 {
     let ego = scene.ego();
-    let n = scene.agents().len();
-    let implausible: Vec<bool> = scene.agents().iter().map(|a| prior(physics, &ego, a).rho < params.rho_lo()).collect();
-    let mut batch = RemovalBatch::ablation(n);
-    let span_rho = masking.map(|m| {
-        let reg = m.register(&mut batch);
-        m.push(&mut batch, &reg, &implausible)
-    });
-    let plans = planner.plan_batch(scene, &batch)?;
-    if plans.rows() != batch.rows() {
-        return Err(PlanError::RowCount { expected: batch.rows(), got: plans.rows() });
-    }
-    let base = plans.plan(0);
-    let raw: Vec<f64> = (0..n).map(|i| plan_change_m(base, plans.plan(i + 1))).collect();
-    let csi_rho_base = span_rho.map(|span| plan_distance(base, &merged_plan(&plans, span)));
-    Ok(StageOne { audit: assemble(scene, physics, base.to_vec(), &raw), csi_rho_base })
-}
-
-/// Relative plan change `min(1, r / max(|a|, 1 m))`, the same as
-/// [`plan_distance`] of the base and the ablated plan.
-pub fn relative_influence(frame: &FrameAudit, raw_m: f64) -> f64 {
-    (raw_m / plan_norm_m(&frame.base_plan).max(1.0)).min(1.0)
+    let implausible: Vec<bool> = scene.agents().iter().map(|a| params.implausible(prior(physics, &ego, a).rho)).collect();
+    let (audit, plans, span_rho) = ablation_pass(planner, scene, physics, |batch| {
+        masking.map(|m| {
+            let reg = m.register(batch);
+            m.push(batch, &reg, &implausible)
+        })
+    })?;
+    let csi_rho_base = span_rho.map(|span| plan_distance(plans.plan(0), &merged_plan(&plans, span)));
+    Ok(StageOne { audit, csi_rho_base })
 }
 
 /// Stage 2 of one frame whose audit has been scored: one batched call with
@@ -98,7 +87,7 @@ where
     let n = audit.agents.len();
     let pcr: Vec<bool> = audit.flags();
     let influence_only: Vec<bool> = audit.agents.iter().map(|a| a.influence > params.theta()).collect();
-    let implausible: Vec<bool> = audit.agents.iter().map(|a| a.physics.rho < params.rho_lo()).collect();
+    let implausible: Vec<bool> = audit.agents.iter().map(|a| params.implausible(a.physics.rho)).collect();
     let union = |a: &[bool], b: &[bool]| -> Vec<bool> { a.iter().zip(b).map(|(x, y)| *x || *y).collect() };
 
     let mut batch = RemovalBatch::new(n);
@@ -108,10 +97,7 @@ where
     let span_pcr_rho = masking.push(&mut batch, &reg, &union(&pcr, &implausible));
     let span_infl_rho = masking.push(&mut batch, &reg, &union(&influence_only, &implausible));
     let span_base_rho = first.csi_rho_base.is_none().then(|| masking.push(&mut batch, &reg, &implausible));
-    let plans = planner.plan_batch(scene, &batch)?;
-    if plans.rows() != batch.rows() {
-        return Err(PlanError::RowCount { expected: batch.rows(), got: plans.rows() });
-    }
+    let plans = plan_rows(planner, scene, &batch)?;
     let plan_tcm = merged_plan(&plans, span_pcr);
     let plan_infl = merged_plan(&plans, span_infl);
     let base = &audit.base_plan;
@@ -198,7 +184,7 @@ where
     let mut batch = RemovalBatch::new(n);
     let reg = masking.register(&mut batch);
     let span_tcm = masking.push(&mut batch, &reg, &pcr);
-    let spans: Vec<Option<crate::tcm::RowSpan>> = (0..n)
+    let spans: Vec<Option<RowSpan>> = (0..n)
         .map(|j| {
             (!pcr[j]).then(|| {
                 let mut mask = pcr.clone();
@@ -207,10 +193,7 @@ where
             })
         })
         .collect();
-    let plans = planner.plan_batch(scene, &batch)?;
-    if plans.rows() != batch.rows() {
-        return Err(PlanError::RowCount { expected: batch.rows(), got: plans.rows() });
-    }
+    let plans = plan_rows(planner, scene, &batch)?;
     let tcm = merged_plan(&plans, span_tcm);
     for (r, span) in record.agents.iter_mut().zip(spans) {
         r.influence_rel_tcm = span.map(|s| plan_distance(&tcm, &merged_plan(&plans, s)));
@@ -282,14 +265,14 @@ impl SummaryAccumulator {
             if a.flagged_influence_only {
                 self.flags_infl += 1;
             }
-            if a.rho >= self.params.rho_hi() {
+            if self.params.protects(a.rho) {
                 push(&mut self.causal, a.influence_rel);
                 push(&mut self.causal_before, a.influence_rel);
                 if let Some(after) = a.influence_rel_tcm {
                     push(&mut self.causal_after, after);
                 }
             }
-            if a.rho < self.params.rho_lo() {
+            if self.params.implausible(a.rho) {
                 push(&mut self.spurious, a.influence_rel);
                 max_spurious = Some(max_spurious.map_or(a.influence_rel, |m: f64| m.max(a.influence_rel)));
                 if !a.flagged {

@@ -1,4 +1,4 @@
-//! The physics-geometric prior rho (paper Eq. 5):
+//! The physics-geometric prior rho (paper Eq. 6):
 //! `rho = c * max(pi, tau) * omega`, read off the agent's box, velocity,
 //! class and confidence, never off training statistics.
 //!
@@ -15,8 +15,12 @@
 
 use serde::Serialize;
 
-use crate::audit::ParamError;
-use crate::scene::{AgentState, EgoState};
+use crate::params::ParamError;
+use crate::scene::{AgentState, EGO_BOX, EgoState};
+
+/// The drivable corridor's half-width (paper Sec. V-B: "a lane half-width of
+/// 2 m"); SpurGen builds its road with the same lane.
+pub const LANE_HALF_WIDTH_M: f64 = 2.0;
 
 /// Physics-prior parameters as a user writes them; [`PhysicsConfig::check`]
 /// turns them into [`PhysicsParams`].
@@ -32,7 +36,7 @@ pub struct PhysicsConfig {
     pub lookahead_m: f64,
     /// T_max of the urgency term.
     pub ttc_max_s: f64,
-    /// Ego box used for TTC (SparseDrive's ego box: 4.084 m x 1.85 m).
+    /// Ego box used for TTC (default [`EGO_BOX`], SparseDrive's).
     pub ego_length_m: f64,
     pub ego_width_m: f64,
 }
@@ -40,13 +44,13 @@ pub struct PhysicsConfig {
 impl Default for PhysicsConfig {
     fn default() -> Self {
         Self {
-            lane_half_width_m: 2.0,
+            lane_half_width_m: LANE_HALF_WIDTH_M,
             forecast_horizon_s: 2.0,
             forecast_step_s: 0.5,
             lookahead_m: 60.0,
             ttc_max_s: 4.0,
-            ego_length_m: 4.084,
-            ego_width_m: 1.85,
+            ego_length_m: EGO_BOX.length_m,
+            ego_width_m: EGO_BOX.width_m,
         }
     }
 }

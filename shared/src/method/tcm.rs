@@ -1,4 +1,4 @@
-//! Test-time causal masking (paper Eq. 10): suppress the flagged set and
+//! Test-time causal masking (paper Eq. 13): suppress the flagged set and
 //! re-plan, `a_dagger = f_without_F(Q, e)`, with one of three removal
 //! operators:
 //! - `null`: the flagged queries are dropped (key padding);
@@ -18,6 +18,11 @@ use serde::Serialize;
 
 use crate::planner::{Fill, PlanBatch, RemovalBatch};
 
+/// How flagged (and ablated) agents are removed: the one list of removal
+/// operators. Its names are two fixed contracts (DESIGN.md section 2): the
+/// bench says `null` for dropping a query ([`RemovalOperator::name`]);
+/// `cadet audit`, the server's `params` and its runs say `mask`, the key
+/// padding that realises it on a real head ([`RemovalOperator::audit_name`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum RemovalOperator {
@@ -27,9 +32,21 @@ pub enum RemovalOperator {
     Prototype,
 }
 
+/// An operator the streaming audit of real frames cannot offer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "removal `prototype` needs a dictionary over every query of the set, which the streaming audit does not keep; use mask, zero or mean"
+)]
+pub struct NotStreaming;
+
 impl RemovalOperator {
     pub const ALL: [RemovalOperator; 4] = [Self::Null, Self::Zero, Self::Mean, Self::Prototype];
 
+    /// The operators of the streaming audit of real frames: the prototype
+    /// dictionary needs every query of the set at once, which it never holds.
+    pub const STREAMING: [RemovalOperator; 3] = [Self::Null, Self::Zero, Self::Mean];
+
+    /// The bench's name (`cadet bench --removal`, `config.removal`).
     pub fn name(self) -> &'static str {
         match self {
             Self::Null => "null",
@@ -39,8 +56,38 @@ impl RemovalOperator {
         }
     }
 
+    /// The real-frame audit's name (`cadet audit --removal`, the server's
+    /// `params.removal`): dropping a query is the head's key-padding mask.
+    pub fn audit_name(self) -> &'static str {
+        match self {
+            Self::Null => "mask",
+            other => other.name(),
+        }
+    }
+
+    /// What the operator does, in a line (the CLI's help, the page's choices).
+    pub fn description(self) -> &'static str {
+        match self {
+            Self::Null => "drop the agent: key-padding mask, it leaves attention (the removal operator)",
+            Self::Zero => "replace the agent's query by zeros (an ablation, not removal: biases and embeddings still act)",
+            Self::Mean => "replace the agent's query by the set's mean query",
+            Self::Prototype => "average the plans over a k-means dictionary of context prototypes (backdoor-style)",
+        }
+    }
+
+    /// By its bench name.
     pub fn from_name(name: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|o| o.name() == name)
+    }
+
+    /// By either of its names (`mask` and `null` are the same operator).
+    pub fn from_any_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|o| o.name() == name || o.audit_name() == name)
+    }
+
+    /// Whether the streaming audit of real frames can remove this way.
+    pub fn check_streaming(self) -> Result<Self, NotStreaming> {
+        if Self::STREAMING.contains(&self) { Ok(self) } else { Err(NotStreaming) }
     }
 }
 
@@ -202,6 +249,18 @@ pub fn merged_plan(plans: &PlanBatch, span: RowSpan) -> Vec<[f64; 2]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn operators_by_both_names() {
+        for op in RemovalOperator::ALL {
+            assert_eq!(RemovalOperator::from_name(op.name()), Some(op));
+            assert_eq!(RemovalOperator::from_any_name(op.audit_name()), Some(op));
+        }
+        assert_eq!(RemovalOperator::from_any_name("mask"), Some(RemovalOperator::Null));
+        assert_eq!(RemovalOperator::from_name("mask"), None, "the bench's contract says null");
+        assert!(RemovalOperator::Prototype.check_streaming().is_err());
+        assert_eq!(RemovalOperator::Mean.check_streaming(), Ok(RemovalOperator::Mean));
+    }
 
     #[test]
     fn mean_and_prototypes_of_two_clusters() {

@@ -19,18 +19,13 @@
 
 use serde::Serialize;
 
-use crate::audit::{AuditParams, FrameAudit};
+use crate::bench::mock_planner::MockPlanner;
+use crate::bench::session::AuditedSet;
+use crate::bench::spurgen::{Role, SpurScene, with_braking_lead, with_style_shift};
+use crate::method::tcm::{Masking, merged_plan};
 use crate::metrics::{FlagCounts, plan_distance};
+use crate::params::AuditParams;
 use crate::planner::{PlanError, Planner, RemovalBatch};
-use crate::spurgen::{MockPlanner, Role, SpurScene, with_braking_lead, with_style_shift};
-use crate::tcm::{Masking, merged_plan};
-
-/// An audited scene set: scenes, their audits, and the masking they share.
-#[derive(Debug, Clone)]
-pub struct AuditedSet {
-    pub scenes: Vec<SpurScene>,
-    pub frames: Vec<FrameAudit>,
-}
 
 /// Sums of every probe over the scenes of one set.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -111,7 +106,7 @@ pub fn probe_module(
         // and CSI-gt deletions.
         let mut batch = RemovalBatch::new(n);
         let reg = masking.register(&mut batch);
-        let with_rho: Vec<bool> = (0..n).map(|j| mask[j] || frame.agents[j].physics.rho < params.rho_lo()).collect();
+        let with_rho: Vec<bool> = (0..n).map(|j| mask[j] || params.implausible(frame.agents[j].physics.rho)).collect();
         let with_gt: Vec<bool> = (0..n).map(|j| mask[j] || scene.truth[j].gt_irrelevant).collect();
         let span_tcm = masking.push(&mut batch, &reg, mask);
         let span_rho = masking.push(&mut batch, &reg, &with_rho);

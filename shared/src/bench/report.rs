@@ -1,0 +1,487 @@
+//! The bench report as types: one seed's results ([`SeedReport`], as
+//! [`crate::bench::experiments::run_seed`] fills it) and their twin over
+//! seeds ([`BenchReport`]), in which every number is a [`Stat`], the mean
+//! and the sample standard deviation over seeds.
+//!
+//! The JSON is the fixed contract of DESIGN.md section 2: a number `k` is
+//! written as `k` (the mean) and `k_sd` (the sd) side by side, an undefined
+//! number (`None`, NaN) as `k: null` alone, names and labels as the first
+//! seed has them. Each report struct is declared once, with [`over_seeds!`],
+//! which also declares its over-seeds twin, how it is computed, and how it
+//! is written; the one exception is the largest correction, which is not
+//! averaged but chosen: the best scene of all seeds ([`Correction::best`]).
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+use serde::ser::{SerializeMap, Serializer};
+
+use crate::stats::MeanSd;
+
+/// A number over seeds: its mean and sample standard deviation. An
+/// undefined number (the first seed's is not finite) has a NaN mean and is
+/// written as `null`.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Stat {
+    pub mean: f64,
+    pub sd: f64,
+}
+
+impl Stat {
+    fn undefined() -> Self {
+        Self { mean: f64::NAN, sd: f64::NAN }
+    }
+
+    /// Mean and sd of the finite values; undefined when the first is not finite.
+    fn of(values: impl IntoIterator<Item = f64>) -> Self {
+        let values: Vec<f64> = values.into_iter().collect();
+        if !values.first().is_some_and(|v| v.is_finite()) {
+            return Self::undefined();
+        }
+        let finite: Vec<f64> = values.into_iter().filter(|v| v.is_finite()).collect();
+        let s = MeanSd::of(&finite);
+        Self { mean: s.mean, sd: s.sd }
+    }
+}
+
+/// How a per-seed value becomes its value over seeds.
+pub trait OverSeeds {
+    type Output;
+    fn over_seeds(seeds: &[&Self]) -> Self::Output;
+}
+
+/// How a value over seeds is written into its parent's JSON object: one
+/// entry `key`, or, for a number, `key` and `key_sd`.
+pub trait Entries {
+    fn entries<M: SerializeMap>(&self, key: &str, map: &mut M) -> Result<(), M::Error>;
+}
+
+impl OverSeeds for f64 {
+    type Output = Stat;
+    fn over_seeds(seeds: &[&Self]) -> Stat {
+        Stat::of(seeds.iter().map(|v| **v))
+    }
+}
+
+impl OverSeeds for usize {
+    type Output = Stat;
+    fn over_seeds(seeds: &[&Self]) -> Stat {
+        Stat::of(seeds.iter().map(|v| **v as f64))
+    }
+}
+
+impl OverSeeds for Option<f64> {
+    type Output = Option<Stat>;
+    fn over_seeds(seeds: &[&Self]) -> Option<Stat> {
+        seeds.first().and_then(|first| first.filter(|v| v.is_finite()))?;
+        Some(Stat::of(seeds.iter().filter_map(|v| **v)))
+    }
+}
+
+impl OverSeeds for &'static str {
+    type Output = &'static str;
+    fn over_seeds(seeds: &[&Self]) -> &'static str {
+        seeds.first().map_or("", |s| **s)
+    }
+}
+
+impl<T: OverSeeds> OverSeeds for Vec<T> {
+    type Output = Vec<T::Output>;
+    fn over_seeds(seeds: &[&Self]) -> Vec<T::Output> {
+        let len = seeds.first().map_or(0, |v| v.len());
+        (0..len).map(|i| T::over_seeds(&seeds.iter().filter_map(|v| v.get(i)).collect::<Vec<_>>())).collect()
+    }
+}
+
+impl<K: Ord + Clone + AsRef<str>, V: OverSeeds> OverSeeds for BTreeMap<K, V> {
+    type Output = SeedMap<K, V::Output>;
+    fn over_seeds(seeds: &[&Self]) -> SeedMap<K, V::Output> {
+        let keys = seeds.first().map(|m| m.keys().cloned().collect::<Vec<_>>()).unwrap_or_default();
+        SeedMap(keys.into_iter().map(|k| (k.clone(), V::over_seeds(&seeds.iter().filter_map(|m| m.get(&k)).collect::<Vec<_>>()))).collect())
+    }
+}
+
+/// A map over seeds whose values are written as entries (`k`, `k_sd`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeedMap<K, V>(pub BTreeMap<K, V>);
+
+impl<K: AsRef<str>, V: Entries> Serialize for SeedMap<K, V> {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        let mut map = serializer.serialize_map(None)?;
+        for (k, v) in &self.0 {
+            v.entries(k.as_ref(), &mut map)?;
+        }
+        map.end()
+    }
+}
+
+impl Entries for Stat {
+    fn entries<M: SerializeMap>(&self, key: &str, map: &mut M) -> Result<(), M::Error> {
+        if self.mean.is_nan() {
+            return map.serialize_entry(key, &None::<f64>);
+        }
+        map.serialize_entry(key, &self.mean)?;
+        map.serialize_entry(&format!("{key}_sd"), &self.sd)
+    }
+}
+
+impl Entries for Option<Stat> {
+    fn entries<M: SerializeMap>(&self, key: &str, map: &mut M) -> Result<(), M::Error> {
+        self.unwrap_or_else(Stat::undefined).entries(key, map)
+    }
+}
+
+/// Values written as one entry as they are.
+macro_rules! single_entry {
+    ($($t:ty),*) => {$(
+        impl Entries for $t {
+            fn entries<M: SerializeMap>(&self, key: &str, map: &mut M) -> Result<(), M::Error> {
+                map.serialize_entry(key, self)
+            }
+        }
+    )*};
+}
+single_entry!(&'static str, Correction);
+
+impl<T: Serialize> Entries for Vec<T> {
+    fn entries<M: SerializeMap>(&self, key: &str, map: &mut M) -> Result<(), M::Error> {
+        map.serialize_entry(key, self)
+    }
+}
+
+impl<K: AsRef<str>, V: Entries> Entries for SeedMap<K, V> {
+    fn entries<M: SerializeMap>(&self, key: &str, map: &mut M) -> Result<(), M::Error> {
+        map.serialize_entry(key, self)
+    }
+}
+
+/// Declares a per-seed report struct and its twin over seeds (`=> Twin`):
+/// every field `f: T` becomes `f: <T as OverSeeds>::Output`, written as its
+/// [`Entries`] in field order.
+macro_rules! over_seeds {
+    ($(
+        $(#[$meta:meta])*
+        pub struct $name:ident => $over:ident {
+            $( $(#[$field_meta:meta])* pub $field:ident : $ty:ty ),* $(,)?
+        }
+    )*) => {$(
+        $(#[$meta])*
+        #[derive(Debug, Clone, Serialize)]
+        pub struct $name {
+            $( $(#[$field_meta])* pub $field: $ty ),*
+        }
+
+        #[doc = concat!("[`", stringify!($name), "`] over seeds: every number as its mean and sample sd.")]
+        #[derive(Debug, Clone)]
+        pub struct $over {
+            $( $(#[$field_meta])* pub $field: <$ty as OverSeeds>::Output ),*
+        }
+
+        impl OverSeeds for $name {
+            type Output = $over;
+            fn over_seeds(seeds: &[&Self]) -> $over {
+                $over { $( $field: OverSeeds::over_seeds(&seeds.iter().map(|s| &s.$field).collect::<Vec<_>>()) ),* }
+            }
+        }
+
+        impl $over {
+            /// Writes every field as entries of `map`.
+            fn write_fields<M: SerializeMap>(&self, map: &mut M) -> Result<(), M::Error> {
+                $( Entries::entries(&self.$field, stringify!($field), map)?; )*
+                Ok(())
+            }
+        }
+
+        impl Serialize for $over {
+            fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+                let mut map = serializer.serialize_map(None)?;
+                self.write_fields(&mut map)?;
+                map.end()
+            }
+        }
+
+        impl Entries for $over {
+            fn entries<M: SerializeMap>(&self, key: &str, map: &mut M) -> Result<(), M::Error> {
+                map.serialize_entry(key, self)
+            }
+        }
+    )*};
+}
+
+over_seeds! {
+    /// Every table of one seed, keyed as DESIGN.md section 2.
+    pub struct SeedReport => SeedReportStats {
+        pub composition: Composition,
+        pub controlled: Controlled,
+        pub probe: ProbeTable,
+        pub matrix: Matrix,
+        pub ablation: Ablation,
+        pub sensitivity: Sensitivity,
+        pub tcm: TcmReport,
+        pub removal: RemovalTable,
+    }
+
+    /// Table I: the scene set's make-up (default planner, clean).
+    pub struct Composition => CompositionStats {
+        pub scenes: usize,
+        pub agents: usize,
+        pub spurious: usize,
+        pub environments: BTreeMap<&'static str, usize>,
+        pub categories: Vec<CategoryRow>,
+    }
+
+    pub struct CategoryRow => CategoryRowStats {
+        pub name: &'static str,
+        pub role: &'static str,
+        pub count: usize,
+        pub mean_rho: f64,
+        pub mean_influence: f64,
+    }
+
+    /// Table II: flag quality per method, clean and under noise.
+    pub struct Controlled => ControlledStats {
+        pub methods: Vec<MethodRow>,
+    }
+
+    pub struct Prf => PrfStats {
+        pub precision: f64,
+        pub recall: f64,
+        pub f1: f64,
+    }
+
+    pub struct MethodRow => MethodRowStats {
+        pub name: &'static str,
+        pub clean: Prf,
+        /// F1 by noise level (`"0.5"`, ...).
+        pub noise_f1: BTreeMap<String, f64>,
+    }
+
+    /// Table III: the three probes of the default planner.
+    pub struct ProbeTable => ProbeTableStats {
+        pub planner: &'static str,
+        pub modules: Vec<ProbeRow>,
+    }
+
+    pub struct ProbeRow => ProbeRowStats {
+        pub name: &'static str,
+        pub csi_rho: f64,
+        pub csi_gt: f64,
+        pub csi_ins: f64,
+        pub masked_pct: f64,
+    }
+
+    /// Table IV: every module in front of every planner.
+    pub struct Matrix => MatrixStats {
+        pub planners: Vec<MatrixPlanner>,
+    }
+
+    pub struct MatrixPlanner => MatrixPlannerStats {
+        pub name: &'static str,
+        pub modules: Vec<MatrixRow>,
+    }
+
+    pub struct MatrixRow => MatrixRowStats {
+        pub name: &'static str,
+        /// `None` for the no-module row: it flags nothing, so F1 is undefined.
+        pub flag_f1: Option<f64>,
+        pub precision: Option<f64>,
+        pub recall: Option<f64>,
+        pub csi_ins: f64,
+        pub csi_rho: f64,
+        pub csi_gt: f64,
+        pub cri: f64,
+        pub ccs: f64,
+        pub masked_pct: f64,
+    }
+
+    /// Table V: the signal-fusion ablation.
+    pub struct Ablation => AblationStats {
+        pub agents_per_population: usize,
+        pub configs: Vec<AblationRow>,
+    }
+
+    pub struct AblationRow => AblationRowStats {
+        pub name: &'static str,
+        pub precision: f64,
+        pub recall: f64,
+        pub f1: f64,
+        pub recall_global: f64,
+        pub recall_local: f64,
+    }
+
+    /// Fig. 7: PCR's flag quality as one parameter moves.
+    pub struct Sensitivity => SensitivityStats {
+        pub theta: Vec<SweepPoint>,
+        pub rho_hi: Vec<SweepPoint>,
+        pub lambda: Vec<SweepPoint>,
+    }
+
+    pub struct SweepPoint => SweepPointStats {
+        pub value: f64,
+        pub f1: f64,
+        pub precision: f64,
+        pub recall: f64,
+    }
+
+    /// TCM's efficacy (Fig. 4 (b) and Fig. 5).
+    pub struct TcmReport => TcmReportStats {
+        pub csi_ins_base: f64,
+        pub csi_ins_tcm: f64,
+        pub inserted_flag_rate: f64,
+        pub largest_correction: Correction,
+        pub noise: Vec<TcmNoiseRow>,
+    }
+
+    pub struct TcmNoiseRow => TcmNoiseRowStats {
+        pub noise: f64,
+        pub csi_ins_base: f64,
+        pub csi_ins_tcm: f64,
+    }
+
+    /// The same PCR flags under each removal operator.
+    pub struct RemovalTable => RemovalTableStats {
+        pub planner: &'static str,
+        pub operators: Vec<RemovalRow>,
+    }
+
+    pub struct RemovalRow => RemovalRowStats {
+        pub name: &'static str,
+        pub csi_ins: f64,
+        pub csi_gt: f64,
+        pub cri: f64,
+        pub ccs: f64,
+    }
+}
+
+/// The scene with the largest plan correction under TCM, among scenes whose
+/// flags are all spurious by construction and whose TCM plan reaches no
+/// in-corridor agent ([`crate::method::correction::largest_correction`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Correction {
+    /// Progress of the base plan over the horizon (final x), metres.
+    pub base_m: f64,
+    /// Progress of the TCM plan, metres.
+    pub tcm_m: f64,
+    pub seed: u64,
+    pub scene: usize,
+    pub flagged: usize,
+}
+
+impl Correction {
+    /// Progress gained, metres.
+    pub fn gain_m(&self) -> f64 {
+        self.tcm_m - self.base_m
+    }
+
+    /// Of several seeds' results, the one whose correction gained most (the
+    /// last of equal gains).
+    pub fn best_by<T>(items: &[T], correction: impl Fn(&T) -> &Correction) -> Option<&T> {
+        items.iter().max_by(|a, b| correction(a).gain_m().total_cmp(&correction(b).gain_m()))
+    }
+}
+
+/// Over seeds the largest correction is not averaged but chosen.
+impl OverSeeds for Correction {
+    type Output = Correction;
+    fn over_seeds(seeds: &[&Self]) -> Correction {
+        Correction::best_by(seeds, |c| c).map_or(Correction { base_m: 0.0, tcm_m: 0.0, seed: 0, scene: 0, flagged: 0 }, |c| **c)
+    }
+}
+
+/// The settings a report was computed with (its `config` key).
+#[derive(Debug, Clone, Serialize)]
+pub struct ReportConfig {
+    pub seeds: usize,
+    pub seed_base: u64,
+    pub scenes: usize,
+    pub theta: f64,
+    pub rho_lo: f64,
+    pub rho_hi: f64,
+    pub lambda: f64,
+    pub removal: &'static str,
+    pub noise_levels: [f64; 3],
+}
+
+/// The cost of a run on the machine that ran it (its `timing` key): the
+/// one part of a report that differs run to run.
+#[derive(Debug, Clone, Serialize)]
+pub struct Timing {
+    pub agents_audited: usize,
+    pub audit_ns_per_agent: f64,
+    pub total_s: f64,
+    pub threads: usize,
+}
+
+/// `cadet bench --format json`: the settings, every table as mean and sd
+/// over seeds, and (from the CLI only) the timing.
+#[derive(Debug, Clone)]
+pub struct BenchReport {
+    pub config: ReportConfig,
+    pub results: SeedReportStats,
+    pub timing: Option<Timing>,
+}
+
+impl Serialize for BenchReport {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        let mut map = serializer.serialize_map(None)?;
+        map.serialize_entry("config", &self.config)?;
+        self.results.write_fields(&mut map)?;
+        if let Some(timing) = &self.timing {
+            map.serialize_entry("timing", timing)?;
+        }
+        map.end()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    over_seeds! {
+        pub struct Row => RowStats {
+            pub name: &'static str,
+            pub x: f64,
+            pub n: usize,
+            pub maybe: Option<f64>,
+            pub by_level: BTreeMap<String, f64>,
+        }
+    }
+
+    fn row(x: f64, n: usize, maybe: Option<f64>) -> Row {
+        Row { name: "a", x, n, maybe, by_level: [("0.5".to_string(), x), ("1.0".to_string(), 2.0 * x)].into() }
+    }
+
+    #[test]
+    fn numbers_become_mean_and_sd_side_by_side() {
+        let (a, b) = (row(1.0, 3, None), row(3.0, 5, None));
+        let stats = Row::over_seeds(&[&a, &b]);
+        assert_eq!(stats.x, Stat { mean: 2.0, sd: libm::sqrt(2.0) });
+        let json = serde_json::to_string(&stats).unwrap();
+        let sd = libm::sqrt(2.0);
+        assert_eq!(
+            json,
+            format!(
+                r#"{{"name":"a","x":2.0,"x_sd":{sd},"n":4.0,"n_sd":{sd},"maybe":null,"by_level":{{"0.5":2.0,"0.5_sd":{sd},"1.0":4.0,"1.0_sd":{}}}}}"#,
+                2.0 * sd
+            )
+        );
+    }
+
+    #[test]
+    fn one_seed_has_no_spread_and_undefined_numbers_stay_undefined() {
+        let a = row(f64::NAN, 2, Some(0.5));
+        let stats = Row::over_seeds(&[&a]);
+        assert!(stats.x.mean.is_nan());
+        assert_eq!(stats.maybe, Some(Stat { mean: 0.5, sd: 0.0 }));
+        let json = serde_json::to_string(&stats).unwrap();
+        assert!(json.contains(r#""x":null,"n":2.0,"n_sd":0.0,"maybe":0.5,"maybe_sd":0.0"#), "{json}");
+    }
+
+    #[test]
+    fn the_best_correction_is_chosen_not_averaged() {
+        let c = |tcm_m, seed| Correction { base_m: 10.0, tcm_m, seed, scene: 1, flagged: 2 };
+        let (a, b, d) = (c(12.0, 0), c(15.0, 1), c(15.0, 2));
+        assert_eq!(Correction::over_seeds(&[&a, &b, &d]).seed, 2, "the last of equal gains, as max_by");
+        assert_eq!(Correction::over_seeds(&[&a]), a);
+    }
+}

@@ -1,0 +1,232 @@
+//! Model influence by ablation (paper Eqs. 3-5) and the audit of one frame
+//! that it starts.
+//!
+//! [`ablation_pass`] plans the frame once under the ablation batch (full
+//! scene in row 0, one row per removed agent, and whatever rows the caller
+//! adds), giving each agent's raw influence `r_i = ||f(Q, e) - f_without_i(Q, e)||`
+//! (metres) and its per-frame normalised influence `I_i = r_i / max_j r_j`;
+//! the prior rho of every agent completes the [`FrameAudit`]. Sigma, PCR and
+//! the flags need the whole set and are filled in later
+//! ([`crate::method::stability`], [`crate::method::pcr`]).
+
+use serde::Serialize;
+
+use crate::method::physics::{PhysicsParams, PhysicsTerms, prior};
+use crate::metrics::{plan_change_m, plan_norm_m};
+use crate::planner::{PlanBatch, PlanError, Planner, RemovalBatch, plan_rows};
+use crate::scene::AuditScene;
+
+/// Every number the audit computes for one agent.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct AgentAudit {
+    pub physics: PhysicsTerms,
+    /// Plan change under ablation, metres.
+    pub influence_raw: f64,
+    /// `influence_raw / max_j influence_raw` in this frame, in [0, 1].
+    pub influence: f64,
+    pub sigma: f64,
+    pub pcr: f64,
+    pub protected: bool,
+    pub flagged: bool,
+    /// Grouping key (class) for sigma and the invariance test.
+    pub group: usize,
+}
+
+/// The audit of one frame.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FrameAudit {
+    pub environment: usize,
+    pub base_plan: Vec<[f64; 2]>,
+    pub agents: Vec<AgentAudit>,
+}
+
+impl FrameAudit {
+    pub fn flags(&self) -> Vec<bool> {
+        self.agents.iter().map(|a| a.flagged).collect()
+    }
+}
+
+/// The ablation pass of one frame, in one batched planner call: the full
+/// scene in row 0, one row per ablated agent, then the rows `extra` adds
+/// (it gets the batch and returns what it needs to find them again).
+/// Returns the frame's audit, every plan of the batch, and `extra`'s answer.
+pub fn ablation_pass<P, R>(
+    planner: &P,
+    scene: &P::Scene,
+    physics: &PhysicsParams,
+    extra: impl FnOnce(&mut RemovalBatch) -> R,
+) -> Result<(FrameAudit, PlanBatch, R), PlanError>
+where
+    P: Planner,
+    P::Scene: AuditScene,
+{
+    let n = scene.agents().len();
+    let mut batch = RemovalBatch::ablation(n);
+    let extra = extra(&mut batch);
+    let plans = plan_rows(planner, scene, &batch)?;
+    let base = plans.plan(0);
+    let raw: Vec<f64> = (0..n).map(|i| plan_change_m(base, plans.plan(i + 1))).collect();
+    let audit = assemble(scene, physics, base.to_vec(), &raw);
+    Ok((audit, plans, extra))
+}
+
+/// Stage 1 of one frame: the ablation pass alone.
+pub fn audit_frame<P>(planner: &P, scene: &P::Scene, physics: &PhysicsParams) -> Result<FrameAudit, PlanError>
+where
+    P: Planner,
+    P::Scene: AuditScene,
+{
+    ablation_pass(planner, scene, physics, |_| ()).map(|(audit, _, ())| audit)
+}
+
+/// Builds the frame audit from raw influences (rho from the prior;
+/// sigma, PCR and the flags left for the set's scoring).
+pub fn assemble<S: AuditScene>(scene: &S, physics: &PhysicsParams, base_plan: Vec<[f64; 2]>, raw: &[f64]) -> FrameAudit {
+    let ego = scene.ego();
+    let max_raw = raw.iter().copied().fold(0.0_f64, f64::max);
+    let agents = scene
+        .agents()
+        .iter()
+        .zip(raw)
+        .enumerate()
+        .map(|(i, (agent, &r))| AgentAudit {
+            physics: prior(physics, &ego, agent),
+            influence_raw: r,
+            influence: if max_raw > 0.0 { (r / max_raw).clamp(0.0, 1.0) } else { 0.0 },
+            sigma: 0.0,
+            pcr: 0.0,
+            protected: false,
+            flagged: false,
+            group: scene.agent_group(i),
+        })
+        .collect();
+    FrameAudit { environment: scene.environment(), base_plan, agents }
+}
+
+/// Relative plan change `min(1, r / max(|a|, 1 m))`: the paper's per-agent
+/// influence on real frames, equal to [`crate::metrics::plan_distance`] of
+/// the base and the ablated plan.
+pub fn relative_influence(frame: &FrameAudit, raw_m: f64) -> f64 {
+    (raw_m / plan_norm_m(&frame.base_plan).max(1.0)).min(1.0)
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::planner::PlanBatch;
+    use crate::scene::{AgentState, EgoState};
+
+    /// A linear test planner: agent i pulls the last waypoint back by
+    /// `pull[i]` metres; the plan is `[[10, 0], [20 - sum of kept pulls, 0]]`.
+    pub(crate) struct Pulls {
+        pub(crate) pull: Vec<f64>,
+    }
+
+    pub(crate) struct Frame {
+        pub(crate) agents: Vec<AgentState>,
+    }
+
+    impl AuditScene for Frame {
+        fn ego(&self) -> EgoState {
+            EgoState { vx_mps: 10.0, vy_mps: 0.0 }
+        }
+        fn agents(&self) -> &[AgentState] {
+            &self.agents
+        }
+        fn environment(&self) -> usize {
+            1
+        }
+        fn agent_group(&self, index: usize) -> usize {
+            index % 2
+        }
+    }
+
+    impl Planner for Pulls {
+        type Scene = Frame;
+        fn horizon(&self) -> usize {
+            2
+        }
+        fn query_dim(&self) -> usize {
+            1
+        }
+        fn queries(&self, _: &Frame, out: &mut Vec<f64>) {
+            out.extend(&self.pull);
+        }
+        fn plan_batch(&self, _: &Frame, batch: &RemovalBatch) -> Result<PlanBatch, PlanError> {
+            let mut points = Vec::new();
+            for row in 0..batch.rows() {
+                let kept: f64 = self.pull.iter().zip(batch.removed(row)).filter(|(_, gone)| !**gone).map(|(p, _)| p).sum();
+                points.extend([[10.0, 0.0], [20.0 - kept, 0.0]]);
+            }
+            PlanBatch::new(2, points)
+        }
+    }
+
+    pub(crate) fn static_agent(y_m: f64) -> AgentState {
+        AgentState {
+            x_m: 20.0,
+            y_m,
+            length_m: 1.0,
+            width_m: 1.0,
+            yaw_rad: 0.0,
+            vx_mps: 0.0,
+            vy_mps: 0.0,
+            confidence: 1.0,
+            class_weight: 1.0,
+        }
+    }
+
+    #[test]
+    fn influence_is_plan_change_normalised_by_the_frame_maximum() {
+        let planner = Pulls { pull: vec![4.0, 1.0, 0.0] };
+        let frame = Frame { agents: vec![static_agent(8.0), static_agent(8.0), static_agent(0.0)] };
+        let audit = audit_frame(&planner, &frame, &PhysicsParams::default()).unwrap();
+        let raw: Vec<f64> = audit.agents.iter().map(|a| a.influence_raw).collect();
+        let norm: Vec<f64> = audit.agents.iter().map(|a| a.influence).collect();
+        assert_eq!(raw, vec![4.0, 1.0, 0.0]);
+        assert_eq!(norm, vec![1.0, 0.25, 0.0]);
+        assert_eq!(audit.base_plan, vec![[10.0, 0.0], [15.0, 0.0]]);
+        assert_eq!((audit.environment, audit.agents[1].group), (1, 1));
+        // Off-path static agents have rho 0; the in-path one (y = 0) is fully relevant.
+        assert_eq!(audit.agents[0].physics.rho, 0.0);
+        assert!(audit.agents[2].physics.rho > 0.9);
+    }
+
+    #[test]
+    fn extra_rows_ride_in_the_same_call_after_the_ablation_rows() {
+        let planner = Pulls { pull: vec![4.0, 1.0] };
+        let frame = Frame { agents: vec![static_agent(8.0), static_agent(8.0)] };
+        let (audit, plans, row) = ablation_pass(&planner, &frame, &PhysicsParams::default(), |batch| {
+            batch.push_with(crate::planner::Fill::Drop, |_| true);
+            batch.rows() - 1
+        })
+        .unwrap();
+        assert_eq!((plans.rows(), row), (4, 3));
+        assert_eq!(plans.plan(row), &[[10.0, 0.0], [20.0, 0.0]]);
+        assert_eq!(audit.agents.len(), 2);
+        // Relative influence: 4 m against a base plan of norm sqrt(10^2 + 15^2).
+        let expected = 4.0 / libm::sqrt(325.0);
+        assert!((relative_influence(&audit, 4.0) - expected).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_planner_that_drops_rows_is_an_error() {
+        struct Short;
+        impl Planner for Short {
+            type Scene = Frame;
+            fn horizon(&self) -> usize {
+                1
+            }
+            fn query_dim(&self) -> usize {
+                0
+            }
+            fn queries(&self, _: &Frame, _: &mut Vec<f64>) {}
+            fn plan_batch(&self, _: &Frame, _: &RemovalBatch) -> Result<PlanBatch, PlanError> {
+                PlanBatch::new(1, vec![[1.0, 0.0]])
+            }
+        }
+        let frame = Frame { agents: vec![static_agent(0.0)] };
+        let err = audit_frame(&Short, &frame, &PhysicsParams::default()).unwrap_err();
+        assert_eq!(err, PlanError::RowCount { expected: 2, got: 1 });
+    }
+}

@@ -1,0 +1,113 @@
+//! The method's parameters, validated at construction (a value that exists
+//! is a valid value), and the one error type every rule breaks with.
+
+use serde::Serialize;
+use thiserror::Error;
+
+/// A parameter that failed validation, naming the rule it broke.
+#[derive(Debug, Clone, Error, PartialEq)]
+pub enum ParamError {
+    #[error("{name} must be a finite number in [0, 1], got {value}")]
+    NotUnit { name: &'static str, value: f64 },
+    #[error("{name} must be a finite number > 0, got {value}")]
+    NotPositive { name: &'static str, value: f64 },
+    #[error("{name} must be a finite number >= 0, got {value}")]
+    Negative { name: &'static str, value: f64 },
+    #[error("rho_lo ({rho_lo}) must not exceed rho_hi ({rho_hi})")]
+    GateOrder { rho_lo: f64, rho_hi: f64 },
+    #[error("{name} must be at least {min}, got {value}")]
+    TooSmall { name: &'static str, value: usize, min: usize },
+}
+
+/// Validated PCR parameters (paper Eqs. 7-8 and the flag set F of Eq. 13):
+/// theta, rho_lo, rho_hi in [0, 1] with rho_lo <= rho_hi, lambda finite and >= 0.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct AuditParams {
+    theta: f64,
+    rho_lo: f64,
+    rho_hi: f64,
+    lambda: f64,
+}
+
+impl Default for AuditParams {
+    /// The paper's defaults: theta 0.5, rho_lo 0.2, rho_hi 0.6, lambda 1.0.
+    fn default() -> Self {
+        Self { theta: 0.5, rho_lo: 0.2, rho_hi: 0.6, lambda: 1.0 }
+    }
+}
+
+impl AuditParams {
+    pub fn new(theta: f64, rho_lo: f64, rho_hi: f64, lambda: f64) -> Result<Self, ParamError> {
+        for (name, value) in [("theta", theta), ("rho_lo", rho_lo), ("rho_hi", rho_hi)] {
+            if !(value.is_finite() && (0.0..=1.0).contains(&value)) {
+                return Err(ParamError::NotUnit { name, value });
+            }
+        }
+        if !(lambda.is_finite() && lambda >= 0.0) {
+            return Err(ParamError::Negative { name: "lambda", value: lambda });
+        }
+        if rho_lo > rho_hi {
+            return Err(ParamError::GateOrder { rho_lo, rho_hi });
+        }
+        Ok(Self { theta, rho_lo, rho_hi, lambda })
+    }
+
+    pub fn theta(&self) -> f64 {
+        self.theta
+    }
+    pub fn rho_lo(&self) -> f64 {
+        self.rho_lo
+    }
+    pub fn rho_hi(&self) -> f64 {
+        self.rho_hi
+    }
+    pub fn lambda(&self) -> f64 {
+        self.lambda
+    }
+
+    /// The hard gate of Eq. 8: an agent this plausible is protected, never flagged.
+    pub fn protects(&self, rho: f64) -> bool {
+        rho >= self.rho_hi
+    }
+
+    /// Physically implausible by the prior: the physics-only baseline flags
+    /// these agents and the CSI-rho probe deletes them.
+    pub fn implausible(&self, rho: f64) -> bool {
+        rho < self.rho_lo
+    }
+
+    /// The same parameters with one value replaced (re-validated).
+    pub fn with_theta(self, theta: f64) -> Result<Self, ParamError> {
+        Self::new(theta, self.rho_lo, self.rho_hi, self.lambda)
+    }
+    /// With a new rho_hi; rho_lo is lowered to rho_hi if it would exceed it.
+    pub fn with_rho_hi(self, rho_hi: f64) -> Result<Self, ParamError> {
+        Self::new(self.theta, self.rho_lo.min(rho_hi), rho_hi, self.lambda)
+    }
+    pub fn with_lambda(self, lambda: f64) -> Result<Self, ParamError> {
+        Self::new(self.theta, self.rho_lo, self.rho_hi, lambda)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn params_are_validated_with_the_rule_named() {
+        assert!(AuditParams::new(0.5, 0.2, 0.6, 1.0).is_ok());
+        let e = AuditParams::new(1.5, 0.2, 0.6, 1.0).unwrap_err();
+        assert!(e.to_string().contains("theta"));
+        assert!(matches!(AuditParams::new(0.5, 0.7, 0.6, 1.0), Err(ParamError::GateOrder { .. })));
+        assert!(matches!(AuditParams::new(0.5, 0.2, 0.6, -1.0), Err(ParamError::Negative { .. })));
+        assert!(AuditParams::new(f64::NAN, 0.2, 0.6, 1.0).is_err());
+        assert!(AuditParams::new(0.5, 0.2, 0.6, f64::INFINITY).is_err());
+    }
+
+    #[test]
+    fn the_gate_and_the_implausible_set_are_half_open() {
+        let p = AuditParams::default();
+        assert!(p.protects(0.6) && !p.protects(0.599_999));
+        assert!(p.implausible(0.199_999) && !p.implausible(0.2));
+    }
+}
