@@ -10,10 +10,12 @@ use anyhow::{Context, bail};
 use cadet_core::AuditParams;
 use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::record::{FrameRecord, Summary};
+use cadet_report::audit_tables::Rejected;
 
 use crate::auditor::{AuditJob, FrameSource, Observer, Phase, audit_frames, load_planners};
 use crate::engine::EngineSettings;
 use crate::frames::{FrameLimits, list_frames};
+use crate::output::{write_atomic, write_audit_report};
 
 /// Validated `cadet audit` settings.
 #[derive(Debug, Clone)]
@@ -63,14 +65,7 @@ pub fn run(settings: &AuditSettings) -> anyhow::Result<AuditOutcome> {
             w.finish()?;
         }
         write_atomic(&dir.join("summary.json"), &(serde_json::to_string_pretty(&audited.summary)? + "\n"))?;
-        write_atomic(&dir.join("summary.md"), &crate::audit_report::markdown(&audited.summary, &settings.params, &rejected))?;
-        crate::audit_figures::write_audit_figures(
-            dir,
-            &audited.picks.affected(),
-            &audited.picks.disagreeing(),
-            &audited.summary,
-            &settings.params,
-        )?;
+        write_audit_report(dir, &audited.summary, &settings.params, &rejected_names(&rejected), &audited.picks)?;
     }
     Ok(AuditOutcome { summary: audited.summary, rejected })
 }
@@ -121,12 +116,6 @@ impl RecordWriter {
     }
 }
 
-pub fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
-}
-
 /// A progress bar on a terminal, silent otherwise.
 struct Progress {
     bar: Option<indicatif::ProgressBar>,
@@ -164,4 +153,9 @@ impl Progress {
 /// Errors as the user should read them.
 pub fn describe_rejected(rejected: &[(PathBuf, String)]) -> String {
     rejected.iter().map(|(p, e)| format!("  {}: {e}", p.display())).collect::<Vec<_>>().join("\n")
+}
+
+/// The rejected frames as the report lists them.
+pub fn rejected_names(rejected: &[(PathBuf, String)]) -> Vec<Rejected> {
+    rejected.iter().map(|(p, e)| Rejected { name: p.display().to_string(), reason: e.clone() }).collect()
 }

@@ -8,15 +8,17 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow};
 use cadet_core::PhysicsParams;
-use cadet_core::bench::experiments::{BenchConfig, SeedOutput, aggregate, best_correction, run_seed};
+use cadet_core::bench::experiments::{BenchConfig, FigureData, SeedOutput, aggregate, best_correction, run_seed};
 use cadet_core::bench::mock_planner::{MockPlanner, PlannerVariant};
-use cadet_core::bench::report::Timing;
+use cadet_core::bench::report::{BenchReport, Timing};
 use cadet_core::bench::spurgen::{SpurGenConfig, generate};
 use cadet_core::method::influence::audit_frame;
-use serde_json::Value;
+use cadet_report::bench_figures::bench_figures;
+use cadet_report::bench_tables::{bench_markdown, bench_tables};
+use cadet_report::table::Table;
 
 use crate::cli::{BenchSettings, Format};
-use crate::{figures, report};
+use crate::output::{write_atomic, write_figures};
 
 pub fn run(settings: &BenchSettings) -> anyhow::Result<()> {
     let started = now();
@@ -27,20 +29,19 @@ pub fn run(settings: &BenchSettings) -> anyhow::Result<()> {
     let audit_ns_per_agent = measure_audit_ns_per_agent(&settings.config);
     let total_s = started.elapsed().as_secs_f64();
     report.timing = Some(Timing { agents_audited, audit_ns_per_agent, total_s, threads: worker_count(settings.config.seeds()) });
-    let bench = serde_json::to_value(&report)?;
-    let tables = report::tables(&bench)?;
+    let tables = bench_tables(&report);
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     match settings.format {
-        Format::Json => writeln!(out, "{}", serde_json::to_string_pretty(&bench)?)?,
-        Format::Markdown => write!(out, "{}", report::markdown(&tables))?,
+        Format::Json => writeln!(out, "{}", serde_json::to_string_pretty(&report)?)?,
+        Format::Markdown => write!(out, "{}", bench_markdown(&tables))?,
     }
     if let Some(dir) = &settings.out {
         let first = outputs.first().ok_or_else(|| anyhow!("no seed ran"))?;
         let mut data = first.figures.clone();
         // The largest correction is chosen over all seeds.
         data.largest = best_correction(&outputs).and_then(|o| o.figures.largest.clone());
-        write_out(dir, &bench, &tables, &data)?;
+        write_out(dir, &report, &tables, &data)?;
         if !settings.quiet {
             eprintln!("cadet bench: wrote tables.md, bench.json, {} CSV tables and figures to {}", tables.len(), dir.display());
         }
@@ -126,20 +127,13 @@ fn measure_audit_ns_per_agent(config: &BenchConfig) -> f64 {
     samples[samples.len() / 2].as_nanos() as f64 / agents.max(1) as f64
 }
 
-fn write_out(dir: &Path, bench: &Value, tables: &[report::Table], data: &cadet_core::bench::experiments::FigureData) -> anyhow::Result<()> {
+fn write_out(dir: &Path, report: &BenchReport, tables: &[Table], data: &FigureData) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let write = |name: &str, text: &str| -> anyhow::Result<()> {
-        let path = dir.join(name);
-        // Write then rename, so a reader never sees a half-written file.
-        let tmp = dir.join(format!(".{name}.tmp"));
-        std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))
-    };
-    write("tables.md", &report::markdown(tables))?;
-    write("bench.json", &(serde_json::to_string_pretty(bench)? + "\n"))?;
+    write_atomic(&dir.join("tables.md"), &bench_markdown(tables))?;
+    write_atomic(&dir.join("bench.json"), &(serde_json::to_string_pretty(report)? + "\n"))?;
     for t in tables {
-        write(&format!("{}.csv", t.name), &t.csv())?;
+        write_atomic(&dir.join(format!("{}.csv", t.name)), &t.csv())?;
     }
-    figures::write_figures(dir, bench, data)?;
+    write_figures(dir, &bench_figures(report, data))?;
     Ok(())
 }

@@ -3,15 +3,11 @@
 //! ONNX Runtime, and writes reports, tables and figures.
 
 pub mod audit_cmd;
-pub mod audit_figures;
-pub mod audit_report;
 pub mod auditor;
 pub mod bench;
 pub mod cli;
 pub mod engine;
-pub mod figures;
 pub mod frames;
 pub mod frames_cmd;
-pub mod report;
+pub mod output;
 pub mod serve;
-pub mod svg;

@@ -1,7 +1,8 @@
 //! `cadet`: parses flags into validated settings, runs the command, prints
 //! or writes the results, and turns errors into exit codes (2: bad flags).
 
-use cadet_server::{audit_cmd, audit_report, bench, cli, frames_cmd, serve};
+use cadet_report::audit_tables::summary_document;
+use cadet_server::{audit_cmd, bench, cli, frames_cmd, serve};
 
 use std::process::ExitCode;
 
@@ -38,7 +39,8 @@ fn main() -> ExitCode {
 fn audit(settings: &audit_cmd::AuditSettings) -> ExitCode {
     match audit_cmd::run(settings) {
         Ok(outcome) => {
-            print!("{}", audit_report::markdown(&outcome.summary, &settings.params, &outcome.rejected));
+            let rejected = audit_cmd::rejected_names(&outcome.rejected);
+            print!("{}", summary_document(&outcome.summary, &settings.params, &rejected).markdown());
             if let Some(dir) = &settings.out
                 && !settings.quiet
             {

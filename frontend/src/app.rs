@@ -5,8 +5,8 @@
 use std::sync::Arc;
 
 use leptos::prelude::*;
-use serde_json::Value;
 
+use crate::bench::BenchView;
 use crate::settings::{GenKey, Notice, Settings};
 use crate::web;
 use crate::workspace::{Generator, SortKey, Workspace};
@@ -22,7 +22,7 @@ const URL_QUIET_MS: u64 = 250;
 pub enum BenchState {
     Waiting,
     Running { command: String },
-    Done { report: Arc<Value>, ms: f64, command: String, in_worker: bool },
+    Done { view: Arc<BenchView>, ms: f64, command: String, in_worker: bool },
     Failed(String),
 }
 

@@ -1,16 +1,15 @@
 //! The "Audit a planner" page's state, apart from the browser: the
 //! parameter form and its validation, a run as its event stream builds it
 //! (progress of both phases, frame records, per-frame rows, errors, the
-//! summary), and the summary read into tables. Pure, so it is tested
-//! natively (`tests/audit_native.rs`); the server computes every number,
-//! this module only arranges them.
+//! summary). Pure, so it is tested natively (`tests/audit_native.rs`); the
+//! server computes every number, the report crate lays out the tables, this
+//! module only keeps the run.
 
 use cadet_core::AuditParams;
-use cadet_core::openloop::{HorizonMetrics, OpenLoopMetrics};
-use cadet_core::record::{FrameRecord, OpenLoopVariants, Summary};
+use cadet_core::method::correction::PlanCorrection;
+use cadet_core::record::{FrameRecord, Summary};
 
 use crate::api::{Event, EventLine, Phase, Progress, RunInfo, RunParams, RunStatus, StreamError};
-use crate::bench::{Cell, Table};
 
 /// The TCM removal operators the server's streaming audit offers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -82,12 +81,6 @@ pub fn is_frame_file(name: &str) -> bool {
     std::path::Path::new(name).extension().is_some_and(|e| e.eq_ignore_ascii_case("safetensors"))
 }
 
-/// Largest distance between the base plan and the TCM plan at the same
-/// step, metres (the plan correction); steps only one plan has are skipped.
-pub fn plan_correction_m(base: &[[f64; 2]], tcm: &[[f64; 2]]) -> f64 {
-    base.iter().zip(tcm).map(|(a, b)| (a[0] - b[0]).hypot(a[1] - b[1])).fold(0.0, f64::max)
-}
-
 /// One row of the per-frame table.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameRow {
@@ -112,7 +105,7 @@ impl FrameRow {
             pcr_flags: r.agents.iter().filter(|a| a.flagged).count(),
             influence_flags: r.agents.iter().filter(|a| a.flagged_influence_only).count(),
             protected: r.agents.iter().filter(|a| a.protected).count(),
-            correction_m: plan_correction_m(&r.plan_base, &r.plan_tcm),
+            correction_m: PlanCorrection::between(&r.plan_base, &r.plan_tcm).final_displacement_m,
         }
     }
 }
@@ -241,119 +234,10 @@ impl RunView {
     }
 }
 
-// ---------------------------------------------------------------- summary tables
-
-/// Column headers as the table holds them.
-fn columns(names: &[&str]) -> Vec<String> {
-    names.iter().map(|n| (*n).to_string()).collect()
-}
-
-const VARIANTS: [&str; 3] = ["base", "+ influence-TCM", "+ PCR-TCM"];
-
-/// The summary's tables, in the order of summary.md: influence, test-time
-/// masking, open loop in both conventions, internal effect, cost.
-pub fn summary_tables(s: &Summary, params: Option<&RunParams>) -> Vec<Table> {
-    let (lo, hi) =
-        params.map_or_else(|| (String::from("ρ_lo"), String::from("ρ_hi")), |p| (format!("{:.2}", p.rho_lo), format!("{:.2}", p.rho_hi)));
-    let mut tables = vec![
-        Table {
-            id: "influence",
-            title: "Influence".into(),
-            caption: String::from("mean relative plan change when one agent is ablated"),
-            columns: columns(&["agents", "n", "mean"]),
-            rows: vec![
-                vec![Cell::label(format!("causal (ρ ≥ {hi})")), Cell::count(s.n_causal), Cell::num(s.influence_causal, 4)],
-                vec![Cell::label(format!("spurious (ρ < {lo})")), Cell::count(s.n_spurious), Cell::num(s.influence_spurious, 4)],
-                vec![Cell::label("causal / spurious ratio"), Cell::label(""), Cell::opt(s.influence_ratio, 2)],
-                vec![
-                    Cell::label("most influential spurious agent, per frame"),
-                    Cell::label(""),
-                    Cell::num(s.max_spurious_influence_per_frame, 4),
-                ],
-            ],
-        },
-        Table {
-            id: "masking",
-            title: "Test-time masking".into(),
-            caption: format!(
-                "flags per frame each variant masks, and CSI-ρ: deleting the agents with ρ < {lo} on top of the mask (1 = the plan ignores them)"
-            ),
-            columns: columns(&["variant", "flags / frame", "CSI-ρ"]),
-            rows: vec![
-                vec![Cell::label(VARIANTS[0]), Cell::num(0.0, 2), Cell::num(s.csi_rho.base, 4)],
-                vec![Cell::label(VARIANTS[1]), Cell::num(s.flags_per_frame.influence_only, 2), Cell::num(s.csi_rho.influence_tcm, 4)],
-                vec![Cell::label(VARIANTS[2]), Cell::num(s.flags_per_frame.pcr, 2), Cell::num(s.csi_rho.pcr_tcm, 4)],
-            ],
-        },
-    ];
-    if let Some(ol) = &s.open_loop {
-        tables.push(open_loop_table(
-            "stp3",
-            "Open loop, ST-P3 convention",
-            "L2 (m) and collision (%) averaged over the horizon up to t",
-            ol,
-            |m| m.stp3,
-        ));
-        tables.push(open_loop_table("uniad", "Open loop, UniAD convention", "L2 (m) and collision (%) at time t", ol, |m| m.uniad));
-    }
-    let i = &s.internal;
-    let after = |v: Option<f64>| if v.is_some() { Cell::opt(v, 4) } else { Cell::label("skipped") };
-    tables.push(Table {
-        id: "internal",
-        title: "Inside the planner".into(),
-        caption: String::from("mean relative plan change when an agent is ablated, before and after PCR-TCM masks the flagged agents"),
-        columns: columns(&["group", "n", "before TCM", "after TCM"]),
-        rows: vec![
-            vec![Cell::label("flagged (PCR)"), Cell::count(i.n_flagged), Cell::num(i.flagged_before, 4), Cell::label("masked")],
-            vec![Cell::label(format!("causal (ρ ≥ {hi})")), Cell::count(i.n_causal), Cell::num(i.causal_before, 4), after(i.causal_after)],
-            vec![
-                Cell::label(format!("spurious region (ρ < {lo}), unflagged")),
-                Cell::count(i.n_spurious_region),
-                Cell::num(i.spurious_region_before, 4),
-                after(i.spurious_region_after),
-            ],
-        ],
-    });
-    let ratio = match (s.audit_ms_per_frame, s.plan_ms_single) {
-        (Some(a), Some(p)) if p > 0.0 => Some(a / p),
-        _ => None,
-    };
-    tables.push(Table {
-        id: "cost",
-        title: "Cost".into(),
-        caption: String::from("measured on the server"),
-        columns: columns(&["quantity", "value"]),
-        rows: vec![
-            vec![Cell::label("audit per frame: ablation, TCM and probes (ms)"), Cell::opt(s.audit_ms_per_frame, 3)],
-            vec![Cell::label("one plan call, batch 1 (ms)"), Cell::opt(s.plan_ms_single, 3)],
-            vec![Cell::label("audit / one plan call (×)"), Cell::opt(ratio, 2)],
-            vec![Cell::label("internal-effect diagnostic per frame (ms)"), Cell::opt(s.internal_ms_per_frame, 3)],
-        ],
-    });
-    tables
-}
-
-/// One convention's open-loop table: a row per variant.
-fn open_loop_table(
-    id: &'static str,
-    title: &'static str,
-    caption: &str,
-    ol: &OpenLoopVariants,
-    pick: fn(&OpenLoopMetrics) -> HorizonMetrics,
-) -> Table {
-    let row = |name: &str, m: HorizonMetrics| {
-        let mut r = vec![Cell::label(name)];
-        r.extend([m.l2_1s, m.l2_2s, m.l2_3s, m.l2_avg].map(|v| Cell::num(v, 3)));
-        r.extend([m.col_1s, m.col_2s, m.col_3s, m.col_avg].map(|v| Cell::num(100.0 * v, 2)));
-        r
-    };
-    Table {
-        id,
-        title: title.to_string(),
-        caption: caption.to_string(),
-        columns: columns(&["variant", "L2 1 s", "L2 2 s", "L2 3 s", "L2 avg", "col. 1 s", "col. 2 s", "col. 3 s", "col. avg"]),
-        rows: vec![row(VARIANTS[0], pick(&ol.base)), row(VARIANTS[1], pick(&ol.influence_tcm)), row(VARIANTS[2], pick(&ol.pcr_tcm))],
-    }
+/// The run's parameters as the core's (the summary's tables name the
+/// gate's thresholds); the defaults when the run has none (yet).
+pub fn run_params(params: Option<&RunParams>) -> AuditParams {
+    params.and_then(|p| AuditParams::new(p.theta, p.rho_lo, p.rho_hi, p.lambda).ok()).unwrap_or_default()
 }
 
 /// A byte count for people.

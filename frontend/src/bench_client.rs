@@ -117,8 +117,8 @@ impl BenchClient {
         leptos::task::spawn_local(async move {
             web::next_macrotask().await;
             let t0 = web::now_ms();
-            let reply = match crate::bench::bench_report(&config) {
-                Ok(report) => Ok(Reply::Report { id, ms: web::now_ms() - t0, report }),
+            let reply = match crate::bench::bench_view(&config) {
+                Ok(view) => Ok(Reply::Report { id, ms: web::now_ms() - t0, view }),
                 Err(e) => Ok(Reply::Failed { id, error: e.to_string() }),
             };
             me.on_reply(reply);
@@ -148,7 +148,7 @@ impl BenchClient {
         let next = inner.pending.take();
         drop(inner);
         match reply {
-            Ok(Reply::Report { ms, report, .. }) => state.bench.set(BenchState::Done { report: Arc::new(report), ms, command, in_worker }),
+            Ok(Reply::Report { ms, view, .. }) => state.bench.set(BenchState::Done { view: Arc::new(view), ms, command, in_worker }),
             Ok(Reply::Failed { error, .. }) | Err(error) => state.bench.set(BenchState::Failed(error)),
             Ok(Reply::Ready { .. }) => {} // handled above
         }

@@ -6,8 +6,8 @@
 //!
 //! Layout: [`settings`] (the controls and their URL form), [`workspace`]
 //! (the audited set, chunked generation, re-thresholding, the scene list and
-//! the inspector's words), [`bench`] (the live tables, from
-//! `experiments::aggregate`), [`palette`] (the CLI figures' colours), and
+//! the inspector's words), [`bench`] (the live tables, the report crate's
+//! tables of the core's bench report), and
 //! the views under `views/` (wasm32 only), with the wgpu scene renderer in
 //! `views/gpu.rs`.
 //!
@@ -18,7 +18,6 @@
 pub mod api;
 pub mod audit;
 pub mod bench;
-pub mod palette;
 pub mod settings;
 pub mod workspace;
 

@@ -1,10 +1,10 @@
 //! The bench worker's protocol: the page posts the bench settings as JSON
-//! text, the worker answers with `experiments::aggregate` of `run_seed` over
-//! the seeds (see [`crate::bench::bench_report`]) and the time it took.
+//! text, the worker answers with the bench report's view (its tables and
+//! JSON, [`crate::bench::BenchView`]) and the time it took.
 //!
 //! Request: `{"id", "seeds", "seed_base", "scenes", "theta", "rho_lo",
 //! "rho_hi", "lambda", "removal"}`. Reply: `{"id", "ok": true, "ms",
-//! "report"}` or `{"id", "ok": false, "error"}`; on start the worker posts
+//! "view"}` or `{"id", "ok": false, "error"}`; on start the worker posts
 //! `{"ready": true, "wasm": [[file, bytes], ...]}` (its own wasm, for the
 //! page's size line: the page cannot see what a worker loaded).
 
@@ -12,6 +12,8 @@ use cadet_core::AuditParams;
 use cadet_core::bench::experiments::BenchConfig;
 use cadet_core::method::tcm::RemovalOperator;
 use serde_json::{Value, json};
+
+use crate::bench::BenchView;
 
 /// The request for `config`, tagged `id`.
 pub fn request(id: u64, config: &BenchConfig) -> String {
@@ -51,8 +53,8 @@ pub fn handle(text: &str, now_ms: impl Fn() -> f64) -> String {
         Err(error) => json!({"id": id, "ok": false, "error": error}).to_string(),
         Ok((id, config)) => {
             let t0 = now_ms();
-            match crate::bench::bench_report(&config) {
-                Ok(report) => json!({"id": id, "ok": true, "ms": now_ms() - t0, "report": report}).to_string(),
+            match crate::bench::bench_view(&config) {
+                Ok(view) => json!({"id": id, "ok": true, "ms": now_ms() - t0, "view": view}).to_string(),
                 Err(e) => json!({"id": id, "ok": false, "error": e.to_string()}).to_string(),
             }
         }
@@ -74,7 +76,7 @@ pub enum Reply {
     Report {
         id: u64,
         ms: f64,
-        report: Value,
+        view: BenchView,
     },
     Failed {
         id: u64,
@@ -91,8 +93,9 @@ pub fn parse_reply(text: &str) -> Result<Reply, String> {
     let id = v.get("id").and_then(Value::as_u64).ok_or("reply has no id")?;
     if v.get("ok").and_then(Value::as_bool) == Some(true) {
         let ms = v.get("ms").and_then(Value::as_f64).ok_or("reply has no time")?;
-        let report = v.get_mut("report").map(Value::take).ok_or("reply has no report")?;
-        Ok(Reply::Report { id, ms, report })
+        let view = v.get_mut("view").map(Value::take).ok_or("reply has no report")?;
+        let view = serde_json::from_value(view).map_err(|e| format!("the report is unreadable: {e}"))?;
+        Ok(Reply::Report { id, ms, view })
     } else {
         let error = v.get("error").and_then(Value::as_str).unwrap_or("unknown error").to_string();
         Ok(Reply::Failed { id, error })
@@ -127,9 +130,9 @@ mod tests {
         let text = request(9, &config);
         assert_eq!(parse_request(&text).unwrap(), (9, config));
         let reply = handle(&text, || 0.0);
-        let Reply::Report { id, report, .. } = parse_reply(&reply).unwrap() else { panic!("{reply}") };
+        let Reply::Report { id, view, .. } = parse_reply(&reply).unwrap() else { panic!("{reply}") };
         assert_eq!(id, 9);
-        assert_eq!(report, crate::bench::bench_report(&config).unwrap());
+        assert_eq!(view, crate::bench::bench_view(&config).unwrap());
     }
 
     #[test]

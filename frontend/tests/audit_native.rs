@@ -10,8 +10,10 @@
 #![cfg(not(target_arch = "wasm32"))]
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a test that cannot set up should fail loudly
 
+use cadet_report::audit_tables::summary_tables;
+use cadet_report::table::Cell;
 use cadet_workbench::api::{ApiError, Event, LineSplitter, Phase, RunStatus, parse_event};
-use cadet_workbench::audit::{AuditForm, RunView, plan_correction_m, summary_tables, svg_title};
+use cadet_workbench::audit::{AuditForm, RunView, run_params, svg_title};
 use cadet_workbench::views::audit_bev::bev_svg;
 use cadet_workbench::views::nav::Page;
 
@@ -117,41 +119,34 @@ fn notices_and_frame_errors() {
 }
 
 #[test]
-fn plan_correction_is_the_largest_step_distance() {
-    let base = [[1.0, 0.0], [2.0, 0.0], [3.0, 0.0]];
-    let tcm = [[1.0, 0.0], [2.0, 3.0], [7.0, 0.0], [9.0, 9.0]];
-    assert_eq!(plan_correction_m(&base, &tcm), 4.0);
-    assert_eq!(plan_correction_m(&base, &base), 0.0);
-    assert_eq!(plan_correction_m(&[], &tcm), 0.0);
-}
-
-#[test]
 fn summary_tables_carry_the_summary_numbers() {
     let run = run_of(&chunked(4096));
     let s = run.summary.as_ref().unwrap();
-    let tables = summary_tables(s, None);
-    let ids: Vec<&str> = tables.iter().map(|t| t.id).collect();
-    assert_eq!(ids, ["influence", "masking", "stp3", "uniad", "internal", "cost"]);
-    let cell = |id: &str, row: usize, col: usize| tables.iter().find(|t| t.id == id).unwrap().rows[row][col].clone();
-    assert_eq!(cell("influence", 0, 1).value, Some(8.0));
-    assert_eq!(cell("influence", 0, 2).value, Some(s.influence_causal));
-    assert_eq!(cell("influence", 2, 2).text, "3.48");
-    assert_eq!(cell("masking", 2, 1).value, Some(s.flags_per_frame.pcr));
-    assert_eq!(cell("masking", 0, 2).value, Some(s.csi_rho.base));
+    let params = run_params(run.params.as_ref());
+    let tables = summary_tables(s, &params);
+    let names: Vec<&str> = tables.iter().map(|t| t.name.as_str()).collect();
+    assert_eq!(names, ["influence", "stp3", "uniad", "internal", "cost"]);
+    let cell = |name: &str, row: usize, col: usize| tables.iter().find(|t| t.name == name).unwrap().rows[row][col].clone();
+    assert_eq!(cell("influence", 0, 0), Cell::text(format!("Causal agents (rho >= 0.6), n = {}", s.n_causal)));
+    assert_eq!(cell("influence", 0, 1).value(), Some(s.influence_causal));
+    assert_eq!(cell("influence", 2, 1).shown(), "3.48");
+    assert!(cell("influence", 2, 1).is_strong(), "the ratio is the headline");
     let ol = s.open_loop.unwrap();
-    assert_eq!(cell("stp3", 0, 1).value, Some(ol.base.stp3.l2_1s));
-    assert_eq!(cell("uniad", 2, 4).value, Some(ol.pcr_tcm.uniad.l2_avg));
-    assert_eq!(cell("uniad", 1, 8).value, Some(100.0 * ol.influence_tcm.uniad.col_avg), "collision in %");
-    assert_eq!(cell("cost", 0, 1).value, s.audit_ms_per_frame);
+    assert_eq!(cell("stp3", 0, 1).value(), Some(ol.base.stp3.l2_1s));
+    assert_eq!(cell("stp3", 2, 7).value(), Some(s.flags_per_frame.pcr));
+    assert_eq!(cell("stp3", 0, 6).value(), Some(s.csi_rho.base));
+    assert_eq!(cell("uniad", 2, 4).value(), Some(ol.pcr_tcm.uniad.l2_avg));
+    assert_eq!(cell("uniad", 1, 5).value(), Some(100.0 * ol.influence_tcm.uniad.col_avg), "collision in %");
+    assert_eq!(cell("cost", 0, 1).value(), s.audit_ms_per_frame);
     for t in &tables {
-        assert!(t.rows.iter().all(|r| r.len() == t.columns.len()), "{}: every row fills every column", t.id);
+        assert!(t.rows.iter().all(|r| r.len() == t.headers.len()), "{}: every row fills every column", t.name);
     }
     let mut no_gt = s.clone();
     no_gt.open_loop = None;
     no_gt.influence_ratio = None;
-    let tables = summary_tables(&no_gt, None);
-    assert!(!tables.iter().any(|t| t.id == "stp3" || t.id == "uniad"));
-    assert_eq!(tables[0].rows[2][2].text, "—");
+    let tables = summary_tables(&no_gt, &params);
+    assert_eq!(tables[1].rows[0][1], Cell::Missing, "no logged trajectory, no L2");
+    assert_eq!(tables[0].rows[2][1].shown(), "—");
 }
 
 #[test]

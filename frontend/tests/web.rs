@@ -7,9 +7,10 @@
 
 use cadet_core::AuditParams;
 use cadet_core::bench::experiments::BenchConfig;
+use cadet_core::bench::experiments::bench_report;
 use cadet_core::method::criteria::Criterion;
 use cadet_core::method::tcm::RemovalOperator;
-use cadet_workbench::bench::{bench_report, controlled};
+use cadet_workbench::bench::bench_view;
 use cadet_workbench::settings::Settings;
 use cadet_workbench::web::next_macrotask;
 use cadet_workbench::workspace::{SortKey, Workspace, sorted_rows};
@@ -25,7 +26,7 @@ const FIXTURE: &str = include_str!("fixtures/bench-seeds1-scenes60.json");
 #[wasm_bindgen_test]
 fn bench_report_in_wasm_equals_the_native_fixture() {
     let config = BenchConfig::new(1, 0, 60, AuditParams::default(), RemovalOperator::Null).unwrap();
-    let report = bench_report(&config).unwrap();
+    let report = serde_json::to_value(bench_report(&config).unwrap()).unwrap();
     let fixture: serde_json::Value = serde_json::from_str(FIXTURE).unwrap();
     let mut diffs = Vec::new();
     differences("", &report, &fixture, &mut diffs);
@@ -78,6 +79,12 @@ fn pcr_flagged(settings: &Settings) -> usize {
 const FLAGGED: &str = "#table-quality tr[data-criterion=pcr] td[data-col=flagged]";
 const PCR_F1: &str = "#table-controlled tbody tr:last-child td:nth-child(4)";
 
+/// PCR's clean F1 as the controlled table shows it (its last row, fourth column).
+fn pcr_f1(view: &cadet_workbench::bench::BenchView) -> String {
+    let table = view.tables.iter().find(|t| t.name == "controlled").unwrap();
+    table.rows.last().unwrap()[3].shown()
+}
+
 #[wasm_bindgen_test]
 async fn moving_theta_changes_flags_and_tables_as_the_core_says() {
     let host = doc().create_element("div").unwrap();
@@ -92,8 +99,8 @@ async fn moving_theta_changes_flags_and_tables_as_the_core_says() {
     let before = pcr_flagged(&settings);
     assert_eq!(text(FLAGGED).unwrap(), before.to_string());
     until("the bench tables", || text(PCR_F1).is_some()).await;
-    let report = bench_report(&settings.bench_config().unwrap()).unwrap();
-    assert_eq!(text(PCR_F1).unwrap(), controlled(&report).rows[5][3].text);
+    let view = bench_view(&settings.bench_config().unwrap()).unwrap();
+    assert_eq!(text(PCR_F1).unwrap(), pcr_f1(&view));
 
     // Move the theta slider as a user would (value + input event).
     let theta: web_sys::HtmlInputElement = doc().get_element_by_id("theta").unwrap().unchecked_into();
@@ -121,8 +128,8 @@ async fn moving_theta_changes_flags_and_tables_as_the_core_says() {
     until("the scene list", || shown() == want).await;
 
     // The bench tables follow, with the core's numbers for theta = 0.3.
-    let report = bench_report(&settings.bench_config().unwrap()).unwrap();
-    let want = controlled(&report).rows[5][3].text.clone();
+    let view = bench_view(&settings.bench_config().unwrap()).unwrap();
+    let want = pcr_f1(&view);
     until("the new bench tables", || text(PCR_F1) == Some(want.clone())).await;
 
     // Selecting a scene fills the inspector with its terms.

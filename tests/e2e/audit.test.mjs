@@ -113,7 +113,7 @@ test('audit a planner: upload, stream, summary, bird’s-eye view, errors, histo
     assert.match(await page.textContent('#run .sub'), /planted_head · 8 frame file\(s\) · θ 0\.45/);
     assert.deepEqual(await page.$$eval('#frame-table tbody tr:first-child td', (t) => t.map((c) => c.textContent.trim())).then((c) => c.slice(0, 4)),
       ['1', 'planted-000', 'sunny', '6']);
-    // Plan correction: the largest base-to-TCM distance, in metres.
+    // Plan correction: the distance between the base and the TCM plan's final waypoints, in metres.
     const corrections = await page.$$eval('#frame-table tbody td[data-value]', (t) => t.map((c) => Number(c.dataset.value)));
     assert.equal(corrections.length, 8);
     assert.ok(corrections.some((c) => c > 1) && corrections.every((c) => c >= 0), `plan corrections ${corrections}`);
@@ -124,7 +124,7 @@ test('audit a planner: upload, stream, summary, bird’s-eye view, errors, histo
     assert.ok(Number(ratio) > 1, 'causal agents move the plan more than spurious ones');
     const l2 = Number(await page.getAttribute('#summary-stp3 tbody tr:first-child td:nth-child(2)', 'data-value'));
     assert.ok(l2 > 0, `base L2 at 1 s (${l2})`);
-    for (const id of ['masking', 'uniad', 'internal', 'cost']) assert.ok(await page.$(`#summary-${id} tbody tr`), `summary table ${id}`);
+    for (const id of ['uniad', 'internal', 'cost']) assert.ok(await page.$(`#summary-${id} tbody tr`), `summary table ${id}`);
     // The server's figures, fetched and shown.
     await page.waitForFunction(() => [...document.querySelectorAll('#figures img')].filter((i) => i.complete && i.naturalWidth > 0).length >= 3, null, { timeout: 30000 });
     assert.ok((await page.getAttribute('#figures img', 'alt')).length > 10, 'figures have alt text');

@@ -222,8 +222,10 @@ for (const mode of ['WebGPU', 'WebGL2']) {
       const csv = await download(page, tag, () => page.keyboard.press('Enter'));
       assert.equal(csv.name, `${stem}.csv`);
       const lines = csv.bytes.toString().split('\n');
-      assert.equal(lines[0].split(',').slice(0, 4).join(','), 'table,method,precision,precision sd');
-      assert.ok(lines.includes('table,module,CSI-ρ,CSI-ρ sd,CSI-gt,CSI-gt sd,CSI-ins,CSI-ins sd,masked %,masked % sd'), 'the probe table has its header');
+      // Each table's CSV as `cadet bench --out` writes it, its name in a first column.
+      assert.equal(lines[0], 'table,category,role,count,count_sd,mean_rho,mean_rho_sd,mean_i,mean_i_sd');
+      assert.ok(lines.includes('table,method,p,p_sd,r,r_sd,f1,f1_sd,f1___0.5,f1___0.5_sd,f1___1.0,f1___1.0_sd,f1___1.5,f1___1.5_sd'), 'the controlled table has its header');
+      assert.ok(lines.includes('table,module,csi_rho,csi_rho_sd,csi_gt,csi_gt_sd,csi_ins,csi_ins_sd,masked,masked_sd'), 'the probe table has its header');
       assert.ok(lines.some((l) => l.startsWith('matrix,causal-heavy,pcr,')));
       const pcrRow = lines.find((l) => l.startsWith('controlled,pcr,'))?.split(',');
       assert.equal(Number(pcrRow?.[6]).toFixed(3), f1Keys, 'the CSV holds the F1 the table shows');

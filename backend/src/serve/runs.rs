@@ -12,6 +12,7 @@ use std::sync::{Arc, Mutex, mpsc};
 use std::time::Duration;
 
 use cadet_core::record::FrameRecord;
+use cadet_report::audit_tables::Rejected;
 use serde_json::json;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, watch};
 
@@ -19,6 +20,7 @@ use super::models::Model;
 use super::store::{Finish, Status, Store, StoredEvent};
 use crate::auditor::{Ablated, AuditJob, Cancelled, EarlyAblation, FrameSource, Observer, Phase, audit_frames};
 use crate::engine::{EngineSettings, OnnxPlanner};
+use crate::output::write_audit_report;
 
 #[allow(clippy::disallowed_methods)] // the server stamps runs with wall time; the core never reads a clock
 pub fn now_ms() -> i64 {
@@ -223,22 +225,12 @@ impl Runner {
                         sources.len()
                     );
                 }
-                let dir = store.report_dir(id);
-                let report = std::fs::create_dir_all(&dir).map_err(anyhow::Error::from).and_then(|()| {
-                    let names: Vec<std::path::PathBuf> = sources.iter().map(|s| s.name.clone()).collect();
-                    let rejected: Vec<_> = audited.rejected.iter().map(|(i, e)| (names[*i].clone(), e.clone())).collect();
-                    crate::audit_cmd::write_atomic(
-                        &dir.join("summary.md"),
-                        &crate::audit_report::markdown(&audited.summary, &job.params, &rejected),
-                    )?;
-                    crate::audit_figures::write_audit_figures(
-                        &dir,
-                        &audited.picks.affected(),
-                        &audited.picks.disagreeing(),
-                        &audited.summary,
-                        &job.params,
-                    )
-                });
+                let rejected: Vec<Rejected> = audited
+                    .rejected
+                    .iter()
+                    .map(|(i, e)| Rejected { name: sources[*i].name.display().to_string(), reason: e.clone() })
+                    .collect();
+                let report = write_audit_report(&store.report_dir(id), &audited.summary, &job.params, &rejected, &audited.picks);
                 if let Err(e) = report {
                     // The stream and the summary are the result; the figures are a view of it.
                     eprintln!("cadet serve: run {id}: writing the report files: {e:#}");

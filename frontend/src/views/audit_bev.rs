@@ -16,10 +16,10 @@ use cadet_core::scene::EGO_BOX;
 use leptos::prelude::*;
 
 use crate::api::RunParams;
-use crate::palette::{
+use crate::views::audit_page::AuditState;
+use cadet_report::palette::{
     ACCENT, ACCENT_FILL, BENIGN, BENIGN_FILL, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, PANEL, SECONDARY, SPURIOUS, SPURIOUS_FILL, WHITE,
 };
-use crate::views::audit_page::AuditState;
 
 /// Pixels per metre, both axes.
 const PX_PER_M: f64 = 7.0;

@@ -969,7 +969,7 @@ fn FrameTable(state: AuditState) -> impl IntoView {
                 <p class="sub">{move || {
                     let n = rows.with(Vec::len);
                     match expected.get() {
-                        Some(total) => format!("{n} of {total} audited · plan correction: largest distance between the base and the PCR-TCM plan at the same step"),
+                        Some(total) => format!("{n} of {total} audited · plan correction: distance between the final waypoints of the base and the PCR-TCM plan"),
                         None => format!("{n} audited"),
                     }
                 }}</p>
@@ -982,7 +982,7 @@ fn FrameTable(state: AuditState) -> impl IntoView {
                             <th class="n" title="flagged by PCR (masked by PCR-TCM)">"PCR flags"</th>
                             <th class="n" title="flagged by influence alone (occlusion baseline)">"influence-only"</th>
                             <th class="n" title="ρ ≥ ρ_hi: never flagged">"protected"</th>
-                            <th class="n" title="largest distance between the base and the PCR-TCM plan at the same step">"correction (m)"</th>
+                            <th class="n" title="distance between the final waypoints of the base and the PCR-TCM plan">"correction (m)"</th>
                         </tr>
                     </thead>
                     <tbody>

@@ -3,7 +3,9 @@
 
 use leptos::prelude::*;
 
-use crate::audit::summary_tables;
+use cadet_report::audit_tables::summary_tables;
+
+use crate::audit::run_params;
 use crate::views::audit_page::AuditState;
 use crate::views::tables::table_figure;
 
@@ -21,7 +23,7 @@ pub fn SummaryTables(state: AuditState) -> impl IntoView {
                             {(!open_loop).then_some(" · no open-loop metrics: no frame carries a logged trajectory (gt_plan)")}</p>
                     </header>
                     <div class="bench-tables summary-tables">
-                        {summary_tables(&s, params.as_ref()).into_iter().map(|t| { let id = format!("summary-{}", t.id); table_figure(t, id) }).collect_view()}
+                        {summary_tables(&s, &run_params(params.as_ref())).into_iter().map(|t| { let id = format!("summary-{}", t.name); table_figure(t, id) }).collect_view()}
                     </div>
                 </section>
             }

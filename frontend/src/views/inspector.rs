@@ -7,9 +7,9 @@
 use leptos::prelude::*;
 
 use crate::app::AppState;
-use crate::palette::{category_color, role_colors};
 use crate::views::controls::criterion_label;
 use crate::workspace::{Verdict, explain, role_name};
+use cadet_report::palette::{category_color, role_colors};
 
 fn fmt(v: f64) -> String {
     format!("{v:.3}")

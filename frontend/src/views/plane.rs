@@ -11,8 +11,8 @@ use leptos::prelude::*;
 use wasm_bindgen::JsCast;
 
 use crate::app::AppState;
-use crate::palette::{ACCENT, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, SECONDARY, SPURIOUS, SPURIOUS_FILL, WHITE, category_color};
 use crate::settings::Selection;
+use cadet_report::palette::{ACCENT, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, SECONDARY, SPURIOUS, SPURIOUS_FILL, WHITE, category_color};
 
 const CSS_W: f64 = 520.0;
 const CSS_H: f64 = 400.0;

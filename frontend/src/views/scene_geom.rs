@@ -11,8 +11,8 @@ use cadet_core::method::influence::FrameAudit;
 use cadet_core::method::physics::LANE_HALF_WIDTH_M;
 use cadet_core::scene::EGO_BOX;
 
-use crate::palette::{ACCENT, BENIGN_FILL, CAUSAL, HAIRLINE, INK, SECONDARY, SPURIOUS, WHITE, rgb, role_colors};
 use crate::workspace::SceneDetail;
+use cadet_report::palette::{ACCENT, BENIGN_FILL, CAUSAL, HAIRLINE, INK, SECONDARY, SPURIOUS, WHITE, rgb, role_colors};
 
 /// Canvas size in CSS pixels.
 pub const CSS_W: f64 = 560.0;

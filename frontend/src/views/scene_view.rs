@@ -10,8 +10,8 @@
 use leptos::prelude::*;
 
 use crate::app::AppState;
-use crate::palette::{ACCENT, BENIGN_FILL, CAUSAL, HAIRLINE, INK, SPURIOUS, role_colors};
 use crate::views::scene_geom::{CSS_H, CSS_W, SceneFrame, build};
+use cadet_report::palette::{ACCENT, BENIGN_FILL, CAUSAL, HAIRLINE, INK, SPURIOUS, role_colors};
 
 /// The frame for the current selection, if there is a workspace.
 pub fn current_frame(state: &AppState) -> Option<SceneFrame> {

@@ -7,14 +7,15 @@ use leptos::prelude::*;
 use cadet_core::method::criteria::Criterion;
 
 use crate::app::{AppState, BenchState};
-use crate::bench::{Table, export_stem, tables, to_csv};
+use crate::bench::BenchView;
 use crate::views::controls::criterion_label;
 use crate::web;
 use crate::workspace::CriterionQuality;
+use cadet_report::table::{Table, tables_csv};
 
 #[component]
 fn TableView(table: Table) -> impl IntoView {
-    let id = format!("table-{}", table.id);
+    let id = format!("table-{}", table.name);
     table_figure(table, id)
 }
 
@@ -22,9 +23,8 @@ fn TableView(table: Table) -> impl IntoView {
 /// here, the audit page's summary tables too).
 pub(crate) fn table_figure(table: Table, id: String) -> impl IntoView {
     // A column of numbers is right-aligned, its header and its "—" cells too.
-    let numeric: Vec<bool> =
-        (0..table.columns.len()).map(|k| table.rows.iter().any(|r| r.get(k).is_some_and(|c| c.value.is_some()))).collect();
-    let header = table.columns.into_iter().zip(numeric.clone()).map(|(c, n)| view! { <th class:n=n>{c}</th> }).collect_view();
+    let numeric: Vec<bool> = (0..table.headers.len()).map(|k| table.numeric(k)).collect();
+    let header = table.headers.clone().into_iter().zip(numeric.clone()).map(|(c, n)| view! { <th class:n=n>{c}</th> }).collect_view();
     view! {
         <figure class="table" id=id>
             <figcaption><strong>{table.title}</strong>" — "{table.caption}</figcaption>
@@ -33,7 +33,8 @@ pub(crate) fn table_figure(table: Table, id: String) -> impl IntoView {
                 <tbody>
                     {table.rows.into_iter().map(|row| view! {
                         <tr>{row.into_iter().zip(numeric.clone()).map(|(c, n)| {
-                            view! { <td class:n=n data-value=c.value.map(|v| v.to_string())>{c.text}</td> }
+                            let strong = c.is_strong();
+                            view! { <td class:n=n class:strong=strong data-value=c.value().map(|v| v.to_string())>{c.shown()}</td> }
                         }).collect_view()}</tr>
                     }).collect_view()}
                 </tbody>
@@ -86,8 +87,8 @@ fn QualityTable(state: AppState) -> impl IntoView {
 pub fn Tables(state: AppState, on_png: Callback<()>) -> impl IntoView {
     // The last report stays on the page (dimmed) while the next one computes,
     // so the tables are rebuilt once per report, not on every slider step.
-    let last = Memo::new(move |prev: Option<&Option<std::sync::Arc<serde_json::Value>>>| match state.bench.get() {
-        BenchState::Done { report, .. } => Some(report),
+    let last = Memo::new(move |prev: Option<&Option<std::sync::Arc<BenchView>>>| match state.bench.get() {
+        BenchState::Done { view, .. } => Some(view),
         _ => prev.cloned().flatten(),
     });
     let report = move || last.get();
@@ -104,13 +105,12 @@ pub fn Tables(state: AppState, on_png: Callback<()>) -> impl IntoView {
     // which may be the previous one while the next computes.
     let export_csv = move |_| {
         if let Some(r) = report() {
-            web::download_text(&format!("{}.csv", export_stem(&r)), "text/csv", &to_csv(&tables(&r)));
+            web::download_text(&format!("{}.csv", r.stem), "text/csv", &tables_csv(&r.tables));
         }
     };
     let export_json = move |_| {
         if let Some(r) = report() {
-            // `Value`'s Display is its JSON text; it cannot fail as a `Serializer` could.
-            web::download_text(&format!("{}.json", export_stem(&r)), "application/json", &format!("{:#}", *r));
+            web::download_text(&format!("{}.json", r.stem), "application/json", &r.json);
         }
     };
     view! {
@@ -129,7 +129,7 @@ pub fn Tables(state: AppState, on_png: Callback<()>) -> impl IntoView {
             <QualityTable state />
             <p class="bench-status" id="bench-status" class:busy=busy aria-live="polite">{status}</p>
             <div class="bench-tables" class:stale=busy>
-                {move || report().map(|r| tables(&r).into_iter().map(|t| view! { <TableView table=t /> }).collect_view())}
+                {move || report().map(|r| r.tables.iter().cloned().map(|t| view! { <TableView table=t /> }).collect_view())}
             </div>
         </section>
     }

@@ -112,6 +112,8 @@ pub fn random_k_seed(seed: u64) -> u64 {
 #[derive(Debug, Clone)]
 pub struct FigureData {
     pub params: AuditParams,
+    /// The prior the audit used (the scenes draw its corridor).
+    pub physics: PhysicsParams,
     /// Every agent of the first seed's clean default-planner audit.
     pub plane: Vec<PlanePoint>,
     /// A representative scene of the first seed.
@@ -280,6 +282,7 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
     };
     let figures = FigureData {
         params,
+        physics,
         plane: plane_points(&default_set),
         example: example_view(&default_planner, &default_set, &masking, seed)?,
         largest: largest_view,

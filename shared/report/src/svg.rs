@@ -1,34 +1,17 @@
-//! The SVG primitives shared by the bench figures (`figures.rs`) and the
-//! audit figures (`audit_figures.rs`): one palette, font, document builder,
+//! The SVG primitives shared by the bench figures ([`crate::bench_figures`])
+//! and the audit figures ([`crate::audit_figures`]): document builder, font,
 //! title/subtitle header, legend, label placement and bird's-eye scene
 //! pieces (corridor, ego, agent boxes with their audit marks), so both
-//! figure sets look alike.
-//!
-//! The SVG is written by hand (no plotting crate). One palette gives every
-//! colour one meaning across all figures: green causal / protected, amber
-//! spurious / flagged, grey benign, blue the CADET accent (PCR, TCM).
+//! figure sets look alike. The SVG is written by hand (no plotting crate);
+//! the colours are [`crate::palette`]'s.
 
 use std::fmt::{self, Write as _};
 
-pub(crate) use cadet_core::geometry::box_corners;
-use cadet_core::method::physics::LANE_HALF_WIDTH_M;
+use cadet_core::geometry::box_corners;
 use cadet_core::scene::EGO_BOX;
 
-// ---------------------------------------------------------------- palette
+use crate::palette::{BENIGN_FILL, CAUSAL, HAIRLINE, INK, SECONDARY, SPURIOUS, WHITE};
 
-pub(crate) const CAUSAL: &str = "#226B54";
-pub(crate) const CAUSAL_FILL: &str = "#E4F0EA";
-pub(crate) const SPURIOUS: &str = "#C96A2A";
-pub(crate) const SPURIOUS_FILL: &str = "#F9E1CE";
-pub(crate) const BENIGN: &str = "#7E8894";
-pub(crate) const BENIGN_FILL: &str = "#EDEFF2";
-pub(crate) const ACCENT: &str = "#2A5D8F";
-pub(crate) const ACCENT_FILL: &str = "#E7EEF6";
-pub(crate) const INK: &str = "#14171B";
-pub(crate) const SECONDARY: &str = "#5C6672";
-pub(crate) const HAIRLINE: &str = "#C3C9D0";
-pub(crate) const PANEL: &str = "#FCFCFD";
-pub(crate) const WHITE: &str = "#FFFFFF";
 pub(crate) const FONT: &str = "Inter, Helvetica, Arial, sans-serif";
 
 // ---------------------------------------------------------------- SVG builder
@@ -87,7 +70,7 @@ impl fmt::Display for Paint {
 
 /// Font settings of one text element.
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct Txt {
+pub(crate) struct TextStyle {
     pub(crate) size: f64,
     pub(crate) anchor: &'static str,
     pub(crate) color: &'static str,
@@ -96,7 +79,7 @@ pub(crate) struct Txt {
     pub(crate) halo: bool,
 }
 
-impl Txt {
+impl TextStyle {
     pub(crate) const fn new(size: f64) -> Self {
         Self { size, anchor: "start", color: INK, bold: false, vertical: false, halo: false }
     }
@@ -187,7 +170,7 @@ impl Svg {
     pub(crate) fn crisp_path(&mut self, d: &str, fill: &str) {
         self.push(format_args!(r#"<path d="{d}" fill="{fill}" shape-rendering="crispEdges"/>"#));
     }
-    pub(crate) fn text(&mut self, (x, y): (f64, f64), s: &str, t: Txt) {
+    pub(crate) fn text(&mut self, (x, y): (f64, f64), s: &str, t: TextStyle) {
         let weight = if t.bold { r#" font-weight="600""# } else { "" };
         let rotate = if t.vertical { format!(r#" transform="rotate(-90 {x:.2} {y:.2})""#) } else { String::new() };
         let halo = if t.halo {
@@ -227,8 +210,8 @@ impl Svg {
 
 /// Figure title (bold) and a secondary subtitle line under it.
 pub(crate) fn header(svg: &mut Svg, title: &str, subtitle: &str) {
-    svg.text((24.0, 30.0), title, Txt::new(14.0).bold());
-    svg.text((24.0, 49.0), subtitle, Txt::new(12.0).color(SECONDARY));
+    svg.text((24.0, 30.0), title, TextStyle::new(14.0).bold());
+    svg.text((24.0, 49.0), subtitle, TextStyle::new(12.0).color(SECONDARY));
 }
 
 /// `lo, lo + step, ..., <= hi` (with a little slack for rounding).
@@ -307,9 +290,9 @@ pub(crate) fn legend(svg: &mut Svg, (x, y): (f64, f64), items: &LegendItems) {
         match key {
             Some(k) => {
                 draw_key(svg, *k, (x + 8.0, row - 4.0));
-                svg.text((x + 14.0 + KEY_W, row), label, Txt::new(12.0));
+                svg.text((x + 14.0 + KEY_W, row), label, TextStyle::new(12.0));
             }
-            None => svg.text((x + 8.0, row), label, Txt::new(12.0).bold().color(SECONDARY)),
+            None => svg.text((x + 8.0, row), label, TextStyle::new(12.0).bold().color(SECONDARY)),
         }
     }
 }
@@ -319,7 +302,7 @@ pub(crate) fn legend_row(svg: &mut Svg, (x, y): (f64, f64), items: &[(Key, &str)
     let mut cursor = x;
     for &(key, label) in items {
         draw_key(svg, key, (cursor, y));
-        svg.text((cursor + KEY_W + 6.0, y + 4.0), label, Txt::new(12.0));
+        svg.text((cursor + KEY_W + 6.0, y + 4.0), label, TextStyle::new(12.0));
         cursor += KEY_W + 6.0 + text_width(label, 12.0) + 22.0;
     }
 }
@@ -384,13 +367,13 @@ impl Labeller {
     /// Draws `label` beside `object` at the first free spot, trying right,
     /// left, above and below at growing distances (with a hairline leader
     /// when not adjacent); else the spot inside the plot that covers least.
-    pub(crate) fn place(&mut self, svg: &mut Svg, object: Rect, label: &str, t: Txt) {
+    pub(crate) fn place(&mut self, svg: &mut Svg, object: Rect, label: &str, t: TextStyle) {
         self.place_any(svg, object, &[label], t);
     }
 
     /// As [`Labeller::place`] with alternatives, longest first: the first
     /// that finds a free spot is drawn, else the last at its least-covering spot.
-    pub(crate) fn place_any(&mut self, svg: &mut Svg, object: Rect, labels: &[&str], t: Txt) {
+    pub(crate) fn place_any(&mut self, svg: &mut Svg, object: Rect, labels: &[&str], t: TextStyle) {
         let mut fallback = None;
         for &label in labels {
             let (spot, free) = self.spot(object, label, t);
@@ -405,12 +388,12 @@ impl Labeller {
             svg.line(from, to, Paint::stroke(SECONDARY, 0.8));
         }
         self.texts.push(rect);
-        svg.text(at, label, Txt { anchor, ..t });
+        svg.text(at, label, TextStyle { anchor, ..t });
     }
 
     /// The best spot for `label` (baseline point, anchor, where a leader
     /// leaves the object, gap, text box) and whether it covers nothing.
-    fn spot(&self, object: Rect, label: &str, t: Txt) -> (Spot, bool) {
+    fn spot(&self, object: Rect, label: &str, t: TextStyle) -> (Spot, bool) {
         let (w, h) = (text_width(label, t.size), t.size);
         let (mid, cx) = (f64::midpoint(object.y0, object.y1), f64::midpoint(object.x0, object.x1));
         let text_box = |(x, y): (f64, f64), anchor: &str| {
@@ -454,20 +437,27 @@ impl Labeller {
 // ego-frame point (metres) to the page. `cased` draws a white casing under
 // outlines and lines so they stay legible over data (the audit heatmaps).
 
+/// The drivable corridor `|y| <= half_width_m` between `x.0` and `x.1`
+/// (metres), as the physics prior of the audit drawn saw it.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Corridor {
+    pub(crate) half_width_m: f64,
+    pub(crate) x: (f64, f64),
+}
+
 /// The drivable corridor's fill: the page rectangle from the corner at
-/// (`x.0`, left edge) to the corner at (`x.1`, right edge). `x.0` is the far
-/// end (top of the page); given the near end first, the height comes out
-/// negative and the rectangle is drawn empty.
-pub(crate) fn corridor_fill(svg: &mut Svg, page: impl Fn((f64, f64)) -> (f64, f64), x: (f64, f64)) {
+/// (`x.0`, left edge) to the corner at (`x.1`, right edge).
+pub(crate) fn corridor_fill(svg: &mut Svg, page: impl Fn((f64, f64)) -> (f64, f64), corridor: Corridor) {
+    let (x, half) = (corridor.x, corridor.half_width_m);
     // Page axes may be flipped: take the corners' extent, whichever way round.
-    let (a, b) = (page((x.0, LANE_HALF_WIDTH_M)), page((x.1, -LANE_HALF_WIDTH_M)));
+    let (a, b) = (page((x.0, half)), page((x.1, -half)));
     svg.rect(a.0.min(b.0), a.1.min(b.1), (b.0 - a.0).abs(), (b.1 - a.1).abs(), Paint::fill(BENIGN_FILL));
 }
 
-/// The corridor's edges |y| = [`LANE_HALF_WIDTH_M`] from `x.0` to `x.1`,
-/// dashed in `color`.
-pub(crate) fn corridor_edges(svg: &mut Svg, page: impl Fn((f64, f64)) -> (f64, f64), x: (f64, f64), color: &'static str, cased: bool) {
-    for edge in [LANE_HALF_WIDTH_M, -LANE_HALF_WIDTH_M] {
+/// The corridor's edges `|y| = half_width_m` from `x.0` to `x.1`, dashed in `color`.
+pub(crate) fn corridor_edges(svg: &mut Svg, page: impl Fn((f64, f64)) -> (f64, f64), corridor: Corridor, color: &'static str, cased: bool) {
+    let x = corridor.x;
+    for edge in [corridor.half_width_m, -corridor.half_width_m] {
         let (a, b) = (page((x.0, edge)), page((x.1, edge)));
         if cased {
             svg.line(a, b, Paint::stroke(WHITE, 3.0).opacity(0.8));
@@ -523,21 +513,4 @@ pub(crate) fn agent_marks(
         extent = Rect::around(&[(centre.0 - r, centre.1 - r), (centre.0 + r, centre.1 + r)], 1.0);
     }
     extent
-}
-
-/// Writes named SVG documents into `dir`; returns their paths. Every figure
-/// is rendered before the first write, so a report missing a key leaves no
-/// half set of files behind.
-pub(crate) fn write_all<N: AsRef<std::path::Path>>(
-    dir: &std::path::Path,
-    figures: Vec<(N, String)>,
-) -> anyhow::Result<Vec<std::path::PathBuf>> {
-    use anyhow::Context as _;
-    let mut written = Vec::with_capacity(figures.len());
-    for (name, svg) in figures {
-        let path = dir.join(name);
-        std::fs::write(&path, svg).with_context(|| format!("writing {}", path.display()))?;
-        written.push(path);
-    }
-    Ok(written)
 }

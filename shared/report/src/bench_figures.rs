@@ -1,84 +1,55 @@
 //! SVG figures of `cadet bench --out DIR`: the influence–physics plane with
-//! the PCR decision regions, two bird's-eye scenes (a representative one and
-//! the largest TCM correction), the method comparison, the sensitivity sweeps
-//! and the planner × module matrix.
+//! the PCR decision regions (paper Fig. 3 (b)), two bird's-eye scenes (a
+//! representative one, Fig. 3 (a), and the largest TCM correction, Fig. 5),
+//! the method comparison (Fig. 4), the sensitivity sweeps (Fig. 7) and the
+//! planner × module matrix (Table IV's flag F1).
 //!
-//! The SVG is written by hand through the [`Svg`] builder of [`crate::svg`]
-//! (no plotting crate), which the audit figures share: one palette gives
-//! every colour one meaning across all figures: green causal / protected,
-//! amber spurious / flagged, grey benign, blue the CADET accent (PCR, TCM).
-//!
-//! The bar and line charts read the aggregated bench report (JSON); the plane
-//! and the scenes read [`FigureData`], which the JSON does not carry. A
-//! missing report key is an error naming the key; a missing `<key>_sd`
-//! sibling draws no error bar; a `null` flag F1 (the no-module row) is skipped.
+//! The bar and line charts read the bench report over seeds (an error bar
+//! is its sd; an undefined flag F1, the no-module row, is skipped); the plane
+//! and the scenes read [`FigureData`], which the report does not carry.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
 
-use anyhow::{Result, anyhow};
 use cadet_core::bench::experiments::{FigureData, PlanePoint, SceneView};
-use cadet_core::bench::spurgen::{Category, PLAN_DT_S, Role};
-use cadet_core::method::physics::LANE_HALF_WIDTH_M;
-use serde_json::Value;
+use cadet_core::bench::report::{BenchReport, Stat};
+use cadet_core::bench::spurgen::{Category, PLAN_DT_S};
+use cadet_core::geometry::box_corners;
+use cadet_core::method::correction::progress_m;
+use cadet_core::method::pcr::flag_boundary;
 
+use crate::Figure;
+use crate::palette::{
+    ACCENT, ACCENT_FILL, BENIGN, BENIGN_FILL, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, PANEL, SECONDARY, SPURIOUS, SPURIOUS_FILL, WHITE,
+    category_color, role_colors,
+};
 use crate::svg::{
-    ACCENT, ACCENT_FILL, BENIGN, BENIGN_FILL, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, Key, Labeller, PANEL, Paint, Rect, SECONDARY, SPURIOUS,
-    SPURIOUS_FILL, Svg, Txt, WHITE, agent_box, agent_marks, box_corners, corridor_edges, corridor_fill, ego, header, legend, legend_row,
-    legend_width, text_width, ticks, write_all,
+    Corridor, Key, Labeller, Paint, Rect, Svg, TextStyle, agent_box, agent_marks, corridor_edges, corridor_fill, ego, header, legend,
+    legend_row, legend_width, text_width, ticks,
 };
 
 /// The drawn stretch of the corridor in the scenes, metres.
 const CORRIDOR_X_M: (f64, f64) = (-5.0, 65.0);
 
-fn category_color(c: Category) -> &'static str {
-    match c {
-        Category::Vehicle => CAUSAL,
-        Category::Pedestrian => "#3E9C7A",
-        Category::Tree => BENIGN,
-        Category::Mailbox => SPURIOUS,
-        Category::Billboard => "#E0A030",
-    }
-}
-
-/// (stroke, fill) of a role.
-fn role_colors(r: Role) -> (&'static str, &'static str) {
-    match r {
-        Role::Causal => (CAUSAL, CAUSAL_FILL),
-        Role::Benign => (BENIGN, BENIGN_FILL),
-        Role::Spurious => (SPURIOUS, SPURIOUS_FILL),
-    }
-}
-
 // ---------------------------------------------------------------- entry point
 
-/// Writes every figure into `dir` (which must exist) and returns the paths
-/// written, in order: `plane.svg`, `scene.svg`, `largest_correction.svg`
+/// Every figure, in order: `plane.svg`, `scene.svg`, `largest_correction.svg`
 /// (only when `data.largest` is set), `comparison.svg`, `sensitivity.svg`,
 /// `matrix.svg`.
-pub fn write_figures(dir: &Path, report: &Value, data: &FigureData) -> Result<Vec<PathBuf>> {
-    let report = Json::root(report);
-    let mut figures = vec![("plane.svg", plane_figure(data))];
+pub fn bench_figures(report: &BenchReport, data: &FigureData) -> Vec<Figure> {
+    let corridor = Corridor { half_width_m: data.physics.config().lane_half_width_m, x: CORRIDOR_X_M };
+    let mut figures = vec![Figure::new("plane.svg", plane_figure(data))];
     let example = &data.example;
-    figures.push((
-        "scene.svg",
-        scene_figure(example, &format!("SpurGen scene in {} conditions: PCR audit, base and TCM plans", example.scene.environment.name())),
-    ));
+    let title = format!("SpurGen scene in {} conditions: PCR audit, base and TCM plans", example.scene.environment.name());
+    figures.push(Figure::new("scene.svg", scene_figure(example, &title, corridor)));
     if let Some(largest) = &data.largest {
         let (base, tcm) = (progress_m(&largest.frame.base_plan), progress_m(&largest.tcm_plan));
         let title = format!("Largest TCM correction: base plan {base:.1} m → TCM plan {tcm:.1} m ({:+.1} m)", tcm - base);
-        figures.push(("largest_correction.svg", scene_figure(largest, &title)));
+        figures.push(Figure::new("largest_correction.svg", scene_figure(largest, &title, corridor)));
     }
-    figures.push(("comparison.svg", comparison_figure(&report)?));
-    figures.push(("sensitivity.svg", sensitivity_figure(&report, data)?));
-    figures.push(("matrix.svg", matrix_figure(&report)?));
-
-    write_all(dir, figures)
-}
-
-/// Progress of a plan: the x of its last waypoint, metres.
-fn progress_m(plan: &[[f64; 2]]) -> f64 {
-    plan.last().map_or(0.0, |p| p[0])
+    figures.push(Figure::new("comparison.svg", comparison_figure(report)));
+    figures.push(Figure::new("sensitivity.svg", sensitivity_figure(report, data)));
+    figures.push(Figure::new("matrix.svg", matrix_figure(report)));
+    figures
 }
 
 // ---------------------------------------------------------------- axes
@@ -129,9 +100,9 @@ impl Plot {
         for &t in ticks {
             let y = self.py(t);
             svg.line((self.left, y), (self.right(), y), Paint::stroke(HAIRLINE, 0.6).opacity(0.7));
-            svg.text((self.left - 6.0, y + 4.0), &format!("{t:.decimals$}"), Txt::new(11.0).end().color(SECONDARY));
+            svg.text((self.left - 6.0, y + 4.0), &format!("{t:.decimals$}"), TextStyle::new(11.0).end().color(SECONDARY));
         }
-        svg.text((self.left - 44.0, self.top + self.height / 2.0), label, Txt::new(12.0).middle().vertical());
+        svg.text((self.left - 44.0, self.top + self.height / 2.0), label, TextStyle::new(12.0).middle().vertical());
     }
     /// Vertical grid lines, tick labels below, axis label under them.
     fn x_axis(&self, svg: &mut Svg, ticks: &[f64], label: &str) {
@@ -139,9 +110,9 @@ impl Plot {
         for &t in ticks {
             let x = self.px(t);
             svg.line((x, self.top), (x, self.bottom()), Paint::stroke(HAIRLINE, 0.6).opacity(0.7));
-            svg.text((x, self.bottom() + 15.0), &format!("{t:.decimals$}"), Txt::new(11.0).middle().color(SECONDARY));
+            svg.text((x, self.bottom() + 15.0), &format!("{t:.decimals$}"), TextStyle::new(11.0).middle().color(SECONDARY));
         }
-        svg.text((self.left + self.width / 2.0, self.bottom() + 34.0), label, Txt::new(12.0).middle());
+        svg.text((self.left + self.width / 2.0, self.bottom() + 34.0), label, TextStyle::new(12.0).middle());
     }
 }
 
@@ -171,58 +142,17 @@ fn error_bar(svg: &mut Svg, plot: &Plot, x: f64, value: f64, sd: f64) {
 
 // ---------------------------------------------------------------- report access
 
-/// A JSON value with the path it was read from, for errors that name the key.
-#[derive(Debug, Clone)]
-struct Json<'a> {
-    value: &'a Value,
-    at: String,
-}
-
-impl<'a> Json<'a> {
-    fn root(value: &'a Value) -> Self {
-        Self { value, at: String::from("report") }
-    }
-    fn key(&self, key: &str) -> Result<Json<'a>> {
-        let value = self.value.get(key).ok_or_else(|| anyhow!("bench report has no key `{}.{key}`", self.at))?;
-        Ok(Json { value, at: format!("{}.{key}", self.at) })
-    }
-    fn path(&self, keys: &[&str]) -> Result<Json<'a>> {
-        keys.iter().try_fold(self.clone(), |v, k| v.key(k))
-    }
-    fn num(&self, key: &str) -> Result<f64> {
-        let v = self.key(key)?;
-        v.value.as_f64().ok_or_else(|| anyhow!("bench report key `{}` is not a number", v.at))
-    }
-    /// A number that may legitimately be `null` (an undefined F1).
-    fn opt_num(&self, key: &str) -> Result<Option<f64>> {
-        let v = self.key(key)?;
-        match v.value {
-            Value::Null => Ok(None),
-            other => other.as_f64().map(Some).ok_or_else(|| anyhow!("bench report key `{}` is not a number", v.at)),
-        }
-    }
-    /// The `<key>_sd` sibling; 0 (no error bar) where absent or null.
-    fn sd(&self, key: &str) -> f64 {
-        self.value.get(format!("{key}_sd")).and_then(Value::as_f64).unwrap_or(0.0)
-    }
-    fn str(&self, key: &str) -> Result<&'a str> {
-        let v = self.key(key)?;
-        v.value.as_str().ok_or_else(|| anyhow!("bench report key `{}` is not a string", v.at))
-    }
-    fn items(&self, key: &str) -> Result<Vec<Json<'a>>> {
-        let v = self.key(key)?;
-        let array = v.value.as_array().ok_or_else(|| anyhow!("bench report key `{}` is not an array", v.at))?;
-        Ok(array.iter().enumerate().map(|(i, value)| Json { value, at: format!("{}[{i}]", v.at) }).collect())
+/// "mean ± sd over N seeds".
+fn seeds_note(report: &BenchReport) -> String {
+    match report.config.seeds {
+        1 => String::from("1 seed (no spread)"),
+        n => format!("mean ± sd over {n} seeds"),
     }
 }
 
-/// "mean ± sd over N seeds" where the report says N.
-fn seeds_note(report: &Json<'_>) -> String {
-    match report.path(&["config", "seeds"]).ok().and_then(|v| v.value.as_u64()) {
-        Some(1) => String::from("1 seed (no spread)"),
-        Some(n) => format!("mean ± sd over {n} seeds"),
-        None => String::from("mean ± sd over seeds"),
-    }
+/// A bar of a number over seeds.
+fn bar(label: &str, s: Stat, accent: bool) -> Bar {
+    Bar { label: label.to_string(), value: s.mean, sd: s.sd, accent }
 }
 
 // ---------------------------------------------------------------- 1. plane
@@ -301,7 +231,7 @@ fn plane_figure(data: &FigureData) -> String {
     let (curve_lo, curve_hi) = (plot.x.0, rho_end);
     let curve: Vec<(f64, f64)> = (0..=60)
         .map(|k| curve_lo + (curve_hi - curve_lo) * f64::from(k) / 60.0)
-        .map(|r| plot.at(r, (theta / (1.0 - r)).min(plot.y.1)))
+        .map(|r| plot.at(r, flag_boundary(p, r, 0.0).min(plot.y.1)))
         .collect();
     let mut region = curve.clone();
     region.extend([plot.at(rho_end, plot.y.1), plot.at(plot.x.0, plot.y.1)]);
@@ -311,8 +241,8 @@ fn plane_figure(data: &FigureData) -> String {
     svg.polyline(&curve, Paint::stroke(SPURIOUS, 1.4));
     svg.line((plot.px(rho_hi), plot.top), (plot.px(rho_hi), plot.bottom()), Paint::stroke(CAUSAL, 1.2));
     svg.line((plot.px(rho_lo), plot.top), (plot.px(rho_lo), plot.bottom()), Paint::stroke(SECONDARY, 1.2).dashed("5 4"));
-    svg.text((plot.px(rho_lo), plot.top - 6.0), "ρ_lo", Txt::new(11.0).middle().color(SECONDARY));
-    svg.text((plot.px(rho_hi), plot.top - 6.0), "ρ_hi", Txt::new(11.0).middle().color(CAUSAL));
+    svg.text((plot.px(rho_lo), plot.top - 6.0), "ρ_lo", TextStyle::new(11.0).middle().color(SECONDARY));
+    svg.text((plot.px(rho_hi), plot.top - 6.0), "ρ_hi", TextStyle::new(11.0).middle().color(CAUSAL));
 
     // Agents, then the category summaries over them.
     let present: Vec<(Category, Vec<&PlanePoint>)> = Category::ALL
@@ -343,7 +273,7 @@ fn plane_figure(data: &FigureData) -> String {
     for (at, total, breakdown) in stacks(&data.plane, &plot) {
         svg.circle(at, 6.0, Paint::stroke(INK, 1.2));
         let below_top = if at.1 < plot.top + 20.0 { 16.0 } else { -6.0 };
-        svg.text((at.0 + 10.0, at.1 + below_top), &format!("{total} agents here ({breakdown})"), Txt::new(11.0).color(INK).halo());
+        svg.text((at.0 + 10.0, at.1 + below_top), &format!("{total} agents here ({breakdown})"), TextStyle::new(11.0).color(INK).halo());
     }
     svg.end_clip();
     plot.border(&mut svg);
@@ -367,13 +297,13 @@ const VELOCITY_ARROW_S: f64 = 1.0;
 
 /// Bird's-eye schematic of one audited scene: ego frame with x forward drawn
 /// up the page and y left drawn to the left, equal scale on both axes.
-fn scene_figure(view: &SceneView, title: &str) -> String {
+fn scene_figure(view: &SceneView, title: &str, corridor: Corridor) -> String {
     const SCALE: f64 = 8.0; // px per metre, both axes
     let scene = &view.scene;
     let agents: Vec<_> = scene.perceived.iter().zip(&scene.truth).zip(&view.frame.agents).collect();
     let lateral = agents.iter().map(|((s, _), _)| s.y_m.abs() + s.half_extents_m().1).fold(8.0_f64, f64::max);
     let half_y = (2.0 * (lateral / 2.0 + 1.0).ceil()).min(40.0); // 2 m clear, even metres
-    let (x_lo, x_hi) = CORRIDOR_X_M;
+    let (x_lo, x_hi) = corridor.x;
     let plot =
         Plot { left: 70.0, top: 84.0, width: 2.0 * half_y * SCALE, height: (x_hi - x_lo) * SCALE, x: (half_y, -half_y), y: (x_lo, x_hi) };
     // Page point of an ego-frame point.
@@ -407,7 +337,7 @@ fn scene_figure(view: &SceneView, title: &str) -> String {
         (Some(Key::Line { color: CAUSAL, dashed: false }), format!("agent velocity ({VELOCITY_ARROW_S:.0} s ahead)")),
         (None, String::from("Road")),
         (Some(Key::Swatch { fill: WHITE, stroke: INK }), String::from("ego vehicle")),
-        (Some(Key::Swatch { fill: BENIGN_FILL, stroke: HAIRLINE }), format!("drivable corridor |y| ≤ {LANE_HALF_WIDTH_M:.0} m")),
+        (Some(Key::Swatch { fill: BENIGN_FILL, stroke: HAIRLINE }), format!("drivable corridor |y| ≤ {:.0} m", corridor.half_width_m)),
     ];
     let legend_x = plot.right() + 26.0;
     let width = (legend_x + legend_width(&items) + 20.0).max(48.0 + text_width(title, 14.0)).max(48.0 + text_width(&subtitle, 12.0));
@@ -416,10 +346,10 @@ fn scene_figure(view: &SceneView, title: &str) -> String {
     plot.background(&mut svg);
 
     // Corridor and ego.
-    corridor_fill(&mut svg, page, (x_lo, x_hi));
+    corridor_fill(&mut svg, page, corridor);
     plot.x_axis(&mut svg, &ticks(-half_y, half_y, if half_y > 16.0 { 8.0 } else { 4.0 }), "lateral y, left positive (m)");
     plot.y_axis(&mut svg, &ticks(0.0, x_hi, 10.0), "longitudinal x, forward (m)");
-    corridor_edges(&mut svg, page, (x_lo, x_hi), HAIRLINE, false);
+    corridor_edges(&mut svg, page, corridor, HAIRLINE, false);
     let ego_extent = ego(&mut svg, page);
 
     let bounds = Rect { x0: plot.left + 2.0, y0: plot.top + 2.0, x1: plot.right() - 2.0, y1: plot.bottom() - 2.0 };
@@ -475,11 +405,11 @@ fn scene_figure(view: &SceneView, title: &str) -> String {
         if let Some(&(x, y)) = pts.last() {
             let plan = if name == "base" { &view.frame.base_plan } else { &view.tcm_plan };
             let end = Rect { x0: x - 6.0, y0: y - 6.0, x1: x + 6.0, y1: y + 6.0 };
-            labels.place(&mut svg, end, &format!("{name} {:.1} m", progress_m(plan)), Txt::new(11.0).bold().color(color));
+            labels.place(&mut svg, end, &format!("{name} {:.1} m", progress_m(plan)), TextStyle::new(11.0).bold().color(color));
         }
     }
     for (extent, name) in boxes {
-        labels.place(&mut svg, extent, name, Txt::new(11.0).color(SECONDARY));
+        labels.place(&mut svg, extent, name, TextStyle::new(11.0).color(SECONDARY));
     }
     plot.border(&mut svg);
     legend(&mut svg, (legend_x, plot.top), &items);
@@ -509,7 +439,7 @@ fn wrap_label(label: &str, width: f64, size: f64) -> Vec<String> {
 fn bar_panel(svg: &mut Svg, plot: &Plot, bars: &[Bar], title: &str, y_label: &str, y_ticks: &[f64]) {
     plot.background(svg);
     plot.y_axis(svg, y_ticks, y_label);
-    svg.text((plot.left, plot.top - 26.0), title, Txt::new(13.0).bold());
+    svg.text((plot.left, plot.top - 26.0), title, TextStyle::new(13.0).bold());
     let slot = plot.width / bars.len().max(1) as f64;
     let bar_w = (slot * 0.58).min(70.0);
     for (i, bar) in bars.iter().enumerate() {
@@ -519,29 +449,21 @@ fn bar_panel(svg: &mut Svg, plot: &Plot, bars: &[Bar], title: &str, y_label: &st
         svg.rect(cx - bar_w / 2.0, top, bar_w, base - top, paint);
         error_bar(svg, plot, cx, bar.value, bar.sd);
         let label_y = plot.py(plot.clamp_y(bar.value + bar.sd)) - 6.0;
-        let value_txt = Txt::new(11.0).middle().color(if bar.accent { ACCENT } else { SECONDARY });
+        let value_txt = TextStyle::new(11.0).middle().color(if bar.accent { ACCENT } else { SECONDARY });
         svg.text((cx, label_y), &format!("{:.2}", bar.value), if bar.accent { value_txt.bold() } else { value_txt });
         for (k, line) in wrap_label(&bar.label, slot - 6.0, 12.0).iter().enumerate() {
-            let t = Txt::new(12.0).middle().color(if bar.accent { ACCENT } else { INK });
+            let t = TextStyle::new(12.0).middle().color(if bar.accent { ACCENT } else { INK });
             svg.text((cx, plot.bottom() + 17.0 + 14.0 * k as f64), line, if bar.accent { t.bold() } else { t });
         }
     }
     plot.border(svg);
 }
 
-fn comparison_figure(report: &Json<'_>) -> Result<String> {
-    let methods = report.path(&["controlled"])?.items("methods")?;
-    let mut flag_bars = Vec::with_capacity(methods.len());
-    for m in &methods {
-        let name = m.str("name")?;
-        let clean = m.key("clean")?;
-        flag_bars.push(Bar { label: name.to_string(), value: clean.num("f1")?, sd: clean.sd("f1"), accent: name == "pcr" });
-    }
-    let tcm = report.key("tcm")?;
-    let csi_bars = [
-        Bar { label: String::from("no module"), value: tcm.num("csi_ins_base")?, sd: tcm.sd("csi_ins_base"), accent: false },
-        Bar { label: String::from("PCR + TCM"), value: tcm.num("csi_ins_tcm")?, sd: tcm.sd("csi_ins_tcm"), accent: true },
-    ];
+fn comparison_figure(report: &BenchReport) -> String {
+    let methods = &report.results.controlled.methods;
+    let flag_bars: Vec<Bar> = methods.iter().map(|m| bar(m.name, m.clean.f1, m.name == "pcr")).collect();
+    let tcm = &report.results.tcm;
+    let csi_bars = [bar("no module", tcm.csi_ins_base, false), bar("PCR + TCM", tcm.csi_ins_tcm, true)];
 
     let mut svg = Svg::new(1000.0, 510.0);
     header(
@@ -562,18 +484,18 @@ fn comparison_figure(report: &Json<'_>) -> Result<String> {
     bar_panel(&mut svg, &a, &flag_bars, "(a) Flag F1 per method (clean scenes)", "flag F1 (spurious agents)", &ticks(0.0, 1.0, 0.2));
     let b = Plot { left: 744.0, top: 138.0, width: 220.0, height: 300.0, x: (0.0, 1.0), y: (0.5, 1.0) };
     bar_panel(&mut svg, &b, &csi_bars, "(b) Insertion stability, CSI-ins", "CSI-ins (axis from 0.5)", &ticks(0.5, 1.0, 0.1));
-    Ok(svg.finish())
+    svg.finish()
 }
 
 // ---------------------------------------------------------------- 5. sensitivity
 
-fn sensitivity_figure(report: &Json<'_>, data: &FigureData) -> Result<String> {
-    let sensitivity = report.key("sensitivity")?;
+fn sensitivity_figure(report: &BenchReport, data: &FigureData) -> String {
+    let sensitivity = &report.results.sensitivity;
     let p = &data.params;
     let sweeps = [
-        ("theta", "flag threshold θ", p.theta()),
-        ("rho_hi", "physics gate ρ_hi", p.rho_hi()),
-        ("lambda", "stability weight λ", p.lambda()),
+        (&sensitivity.theta, "flag threshold θ", p.theta()),
+        (&sensitivity.rho_hi, "physics gate ρ_hi", p.rho_hi()),
+        (&sensitivity.lambda, "stability weight λ", p.lambda()),
     ];
     let mut svg = Svg::new(1000.0, 430.0);
     header(
@@ -590,19 +512,15 @@ fn sensitivity_figure(report: &Json<'_>, data: &FigureData) -> Result<String> {
             (Key::Line { color: SECONDARY, dashed: true }, "default value"),
         ],
     );
-    for (k, (key, label, default)) in sweeps.into_iter().enumerate() {
-        let points = sensitivity
-            .items(key)?
-            .iter()
-            .map(|pt| Ok((pt.num("value")?, pt.num("f1")?, pt.sd("f1"))))
-            .collect::<Result<Vec<(f64, f64, f64)>>>()?;
+    for (k, (sweep, label, default)) in sweeps.into_iter().enumerate() {
+        let points: Vec<(f64, f64, f64)> = sweep.iter().map(|pt| (pt.value.mean, pt.f1.mean, pt.f1.sd)).collect();
         let lo = points.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
         let hi = points.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
         let (lo, hi) = if lo < hi { (lo, hi) } else { (default - 0.5, default + 0.5) };
         let pad = 0.08 * (hi - lo);
         let plot = Plot { left: 78.0 + 318.0 * k as f64, top: 124.0, width: 250.0, height: 220.0, x: (lo - pad, hi + pad), y: (0.5, 1.0) };
         plot.background(&mut svg);
-        svg.text((plot.left, plot.top - 10.0), &format!("({}) F1 vs {label}", char::from(b'a' + k as u8)), Txt::new(13.0).bold());
+        svg.text((plot.left, plot.top - 10.0), &format!("({}) F1 vs {label}", char::from(b'a' + k as u8)), TextStyle::new(13.0).bold());
         let x_ticks: Vec<f64> = points.iter().map(|p| p.0).collect();
         plot.x_axis(&mut svg, &x_ticks, label);
         plot.y_axis(&mut svg, &ticks(0.5, 1.0, 0.1), if k == 0 { "flag F1" } else { "" });
@@ -619,7 +537,7 @@ fn sensitivity_figure(report: &Json<'_>, data: &FigureData) -> Result<String> {
         }
         plot.border(&mut svg);
     }
-    Ok(svg.finish())
+    svg.finish()
 }
 
 // ---------------------------------------------------------------- 6. matrix
@@ -629,7 +547,7 @@ fn sensitivity_figure(report: &Json<'_>, data: &FigureData) -> Result<String> {
 fn hbar_panel(svg: &mut Svg, plot: &Plot, rows: &[String], bars: &[Bar], title: &str) {
     plot.background(svg);
     plot.x_axis(svg, &ticks(plot.x.0, plot.x.1, 0.25), "flag F1");
-    svg.text((plot.left, plot.top - 10.0), title, Txt::new(13.0).bold());
+    svg.text((plot.left, plot.top - 10.0), title, TextStyle::new(13.0).bold());
     let slot = plot.height / rows.len().max(1) as f64;
     for (i, name) in rows.iter().enumerate() {
         let Some(bar) = bars.iter().find(|b| &b.label == name) else { continue };
@@ -646,35 +564,34 @@ fn hbar_panel(svg: &mut Svg, plot: &Plot, rows: &[String], bars: &[Bar], title: 
             svg.line((hi, cy - 4.0), (hi, cy + 4.0), ink);
         }
         let value_end = plot.px((bar.value + bar.sd).min(plot.x.1));
-        let t = Txt::new(11.0).color(if bar.accent { ACCENT } else { SECONDARY });
+        let t = TextStyle::new(11.0).color(if bar.accent { ACCENT } else { SECONDARY });
         let text = format!("{:.2}", bar.value);
         if value_end + 6.0 + text_width(&text, 11.0) < plot.right() {
             svg.text((value_end + 5.0, cy + 4.0), &text, if bar.accent { t.bold() } else { t });
         } else {
-            svg.text((end - 5.0, cy + 4.0), &text, Txt::new(11.0).end().bold().color(if bar.accent { WHITE } else { INK }));
+            svg.text((end - 5.0, cy + 4.0), &text, TextStyle::new(11.0).end().bold().color(if bar.accent { WHITE } else { INK }));
         }
     }
     plot.border(svg);
 }
 
-fn matrix_figure(report: &Json<'_>) -> Result<String> {
+fn matrix_figure(report: &BenchReport) -> String {
     const COLUMNS: usize = 4;
     const PANEL_W: f64 = 190.0;
     const GAP: f64 = 36.0;
-    let planners = report.key("matrix")?.items("planners")?;
+    let planners = &report.results.matrix.planners;
     let mut panels = Vec::with_capacity(planners.len());
     let mut rows: Vec<String> = Vec::new();
-    for planner in &planners {
+    for planner in planners {
         let mut bars = Vec::new();
-        for m in planner.items("modules")? {
-            let name = m.str("name")?;
-            let Some(f1) = m.opt_num("flag_f1")? else { continue };
-            if !rows.iter().any(|r| r == name) {
-                rows.push(name.to_string());
+        for m in &planner.modules {
+            let Some(f1) = m.flag_f1.filter(|f| !f.mean.is_nan()) else { continue };
+            if !rows.iter().any(|r| r == m.name) {
+                rows.push(m.name.to_string());
             }
-            bars.push(Bar { label: name.to_string(), value: f1, sd: m.sd("flag_f1"), accent: name == "pcr" });
+            bars.push(bar(m.name, f1, m.name == "pcr"));
         }
-        panels.push((planner.str("name")?, bars));
+        panels.push((planner.name, bars));
     }
 
     let label_w = rows.iter().map(|r| text_width(r, 12.0)).fold(60.0, f64::max) + 30.0;
@@ -711,46 +628,40 @@ fn matrix_figure(report: &Json<'_>) -> Result<String> {
         if col == 0 {
             let slot = panel_h / rows.len().max(1) as f64;
             for (i, r) in rows.iter().enumerate() {
-                let t = Txt::new(12.0).end().color(if r == "pcr" { ACCENT } else { INK });
+                let t = TextStyle::new(12.0).end().color(if r == "pcr" { ACCENT } else { INK });
                 svg.text((plot.left - 8.0, plot.top + slot * (i as f64 + 0.5) + 4.0), r, if r == "pcr" { t.bold() } else { t });
             }
         }
         hbar_panel(&mut svg, &plot, &rows, bars, &format!("planner: {name}"));
     }
-    Ok(svg.finish())
+    svg.finish()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use cadet_core::AuditParams;
     use cadet_core::bench::experiments::{BenchConfig, aggregate, run_seed};
+    use cadet_core::method::tcm::RemovalOperator;
 
     #[test]
     fn writes_every_figure_with_its_elements() {
-        let cfg = BenchConfig::new(1, 0, 60, cadet_core::AuditParams::default(), cadet_core::method::tcm::RemovalOperator::Null).unwrap();
+        let cfg = BenchConfig::new(1, 0, 60, AuditParams::default(), RemovalOperator::Null).unwrap();
         let outs: Vec<_> = cfg.seed_list().iter().map(|&s| run_seed(&cfg, s).unwrap()).collect();
-        let report = serde_json::to_value(aggregate(&cfg, &outs)).unwrap();
+        let report = aggregate(&cfg, &outs);
         let data = &outs[0].figures;
-        let dir = std::env::temp_dir().join(format!("cadet-figures-test-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-
-        let written = write_figures(&dir, &report, data).unwrap();
+        let figures = bench_figures(&report, data);
         let mut expected = vec!["plane.svg", "scene.svg", "comparison.svg", "sensitivity.svg", "matrix.svg"];
         if data.largest.is_some() {
-            expected.push("largest_correction.svg");
+            expected.insert(2, "largest_correction.svg");
         }
-        assert_eq!(written.len(), expected.len());
+        assert_eq!(figures.iter().map(|f| f.name.as_str()).collect::<Vec<_>>(), expected);
         let read = |name: &str| {
-            let path = dir.join(name);
-            assert!(written.contains(&path), "{name} not returned");
-            let svg = std::fs::read_to_string(&path).unwrap();
+            let svg = &figures.iter().find(|f| f.name == name).unwrap().svg;
             assert!(svg.starts_with("<svg"), "{name} does not start with <svg");
             assert!(svg.trim_end().ends_with("</svg>"), "{name} is not closed");
-            svg
+            svg.clone()
         };
-        for name in &expected {
-            read(name);
-        }
         let plane = read("plane.svg");
         assert!(plane.matches("<circle").count() >= data.plane.len());
         assert!(plane.contains("<ellipse") && plane.contains("<path"));
@@ -761,9 +672,5 @@ mod tests {
         assert!(comparison.contains(">pcr<") && comparison.contains(ACCENT));
         assert!(read("sensitivity.svg").matches("<polyline").count() >= 3);
         assert!(read("matrix.svg").contains("planner: default"));
-        // A missing key is an error that names it.
-        let err = write_figures(&dir, &serde_json::json!({}), data).unwrap_err();
-        assert!(err.to_string().contains("controlled"), "{err}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -1,58 +1,57 @@
-//! SVG figures of `cadet audit --out DIR`: the functional-sensitivity heatmap
-//! before and after TCM of the frames TCM changed most, the agents flagged by
-//! the influence-only criterion and by PCR on the frames where they disagree
-//! most, and the internal effect of TCM (paper Sec. VI-F).
+//! SVG figures of `cadet audit --out DIR` and of the server's runs: the
+//! functional-sensitivity heatmap before and after TCM of the frames TCM
+//! moved most (paper Fig. 9 (a, b)), the agents flagged by the
+//! influence-only criterion and by PCR on the frames where they disagree
+//! most (Fig. 8), and the internal effect of TCM (Fig. 9 (c), Sec. VI-F).
 //!
-//! Same look as the bench figures (`figures.rs`): both draw through
-//! [`crate::svg`], so they share the palette (green causal / protected, amber
-//! spurious / flagged, grey benign, blue the CADET accent), fonts, the
-//! [`Svg`] builder, title/subtitle header, legend, label placement and the
-//! bird's-eye pieces (corridor, ego, agent boxes with their audit marks).
+//! Same look as the bench figures: both draw through [`crate::svg`] in the
+//! colours of [`crate::palette`]. The corridor drawn is the one the audit's
+//! physics prior used.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
 
-use anyhow::Result;
 use cadet_core::AuditParams;
-use cadet_core::method::physics::LANE_HALF_WIDTH_M;
+use cadet_core::geometry::box_corners;
+use cadet_core::method::correction::PlanCorrection;
+use cadet_core::method::physics::PhysicsParams;
 use cadet_core::record::{AgentRecord, FrameRecord, Internal, Summary};
 
+use crate::Figure;
+use crate::palette::{
+    ACCENT, ACCENT_FILL, BENIGN, BENIGN_FILL, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, PANEL, SECONDARY, SPURIOUS, SPURIOUS_FILL, WHITE,
+    rho_colors,
+};
 use crate::svg::{
-    ACCENT, ACCENT_FILL, BENIGN, BENIGN_FILL, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, Key, Labeller, PANEL, Paint, Rect, SECONDARY, SPURIOUS,
-    SPURIOUS_FILL, Svg, Txt, WHITE, agent_box, agent_marks, box_corners, corridor_edges, corridor_fill, ego, header, legend, legend_height,
-    legend_row, legend_width, text_width, ticks, write_all,
+    Corridor, Key, Labeller, Paint, Rect, Svg, TextStyle, agent_box, agent_marks, corridor_edges, corridor_fill, ego, header, legend,
+    legend_height, legend_row, legend_width, text_width, ticks,
 };
 
 // ---------------------------------------------------------------- entry point
 
-/// Writes the audit figures into `dir` (which must exist) and returns the
-/// paths written, in order: `sensitivity_{k}.svg` per record of `affected`,
-/// `flags_{k}.svg` per record of `disagreeing`, then `internal.svg`.
-pub fn write_audit_figures(
-    dir: &Path,
+/// The audit figures, in order: `sensitivity_{k}.svg` per record of
+/// `affected`, `flags_{k}.svg` per record of `disagreeing`, then `internal.svg`.
+pub fn audit_figures(
     affected: &[FrameRecord],
     disagreeing: &[FrameRecord],
     summary: &Summary,
     params: &AuditParams,
-) -> Result<Vec<PathBuf>> {
+    physics: &PhysicsParams,
+) -> Vec<Figure> {
+    let lane = physics.config().lane_half_width_m;
     let mut figures = Vec::with_capacity(affected.len() + disagreeing.len() + 1);
     for (k, record) in affected.iter().enumerate() {
-        figures.push((format!("sensitivity_{k}.svg"), sensitivity_figure(record, params)));
+        figures.push(Figure::new(format!("sensitivity_{k}.svg"), sensitivity_figure(record, params, lane)));
     }
     for (k, record) in disagreeing.iter().enumerate() {
-        figures.push((format!("flags_{k}.svg"), flags_figure(record, params)));
+        figures.push(Figure::new(format!("flags_{k}.svg"), flags_figure(record, params, lane)));
     }
-    figures.push((String::from("internal.svg"), internal_figure(summary, params)));
-
-    write_all(dir, figures)
+    figures.push(Figure::new("internal.svg", internal_figure(summary, params)));
+    figures
 }
 
-/// Distance between the final waypoints of two plans, metres (0 when either is empty).
-fn final_distance_m(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
-    match (a.last(), b.last()) {
-        (Some(p), Some(q)) => (p[0] - q[0]).hypot(p[1] - q[1]),
-        _ => 0.0,
-    }
+/// How far TCM moved the plan's final waypoint, metres.
+fn final_displacement_m(base: &[[f64; 2]], tcm: &[[f64; 2]]) -> f64 {
+    PlanCorrection::between(base, tcm).final_displacement_m
 }
 
 // ---------------------------------------------------------------- header and axes
@@ -110,23 +109,25 @@ const PANEL_H: f64 = (VIEW_X_M.1 - VIEW_X_M.0) * SCALE;
 const HALF_Y_M: (f64, f64) = (10.0, 25.0);
 
 /// One bird's-eye panel: ego frame with x forward drawn up the page and y
-/// left drawn to the left, equal scale on both axes.
+/// left drawn to the left, equal scale on both axes; the corridor drawn is
+/// `|y| <= lane_half_width_m`.
 #[derive(Debug, Clone, Copy)]
 struct View {
     left: f64,
     top: f64,
     half_y: f64,
+    lane_half_width_m: f64,
 }
 
 impl View {
     /// A panel at (left, top) just wide enough for the frame's agents and plans.
-    fn fitted(record: &FrameRecord, left: f64, top: f64) -> Self {
+    fn fitted(record: &FrameRecord, left: f64, top: f64, lane_half_width_m: f64) -> Self {
         let in_x = |x: f64| (VIEW_X_M.0..=VIEW_X_M.1).contains(&x);
         let agents = record.agents.iter().filter(|a| in_x(a.x_m)).map(|a| a.y_m.abs() + 0.5 * a.length_m.hypot(a.width_m));
         let plans = [&record.plan_base, &record.plan_tcm, &record.plan_influence_tcm].into_iter().flatten().map(|p| p[1].abs());
         let lateral = agents.chain(plans).fold(0.0_f64, f64::max);
         let half_y = (2.0 * (lateral / 2.0 + 1.0).ceil()).clamp(HALF_Y_M.0, HALF_Y_M.1); // 2 m clear, even metres
-        Self { left, top, half_y }
+        Self { left, top, half_y, lane_half_width_m }
     }
     fn width(&self) -> f64 {
         2.0 * self.half_y * SCALE
@@ -151,6 +152,9 @@ impl View {
     fn area(&self) -> (f64, f64, f64, f64) {
         (self.left, self.top, self.width(), PANEL_H)
     }
+    fn corridor(&self) -> Corridor {
+        Corridor { half_width_m: self.lane_half_width_m, x: VIEW_X_M }
+    }
     fn labeller(&self, ego: Rect) -> Labeller {
         Labeller::new(Rect { x0: self.left + 2.0, y0: self.top + 2.0, x1: self.right() - 2.0, y1: self.bottom() - 2.0 }, vec![ego])
     }
@@ -161,35 +165,35 @@ impl View {
 /// `y_labels` (the left panel).
 fn road_under(svg: &mut Svg, view: &View, title: &str, fill_corridor: bool, y_labels: bool) {
     svg.rect(view.left, view.top, view.width(), PANEL_H, Paint::fill(PANEL));
-    svg.text((view.left, view.top - 10.0), title, Txt::new(13.0).bold());
+    svg.text((view.left, view.top - 10.0), title, TextStyle::new(13.0).bold());
     let grid = Paint::stroke(HAIRLINE, 0.6).opacity(0.7);
     let step = if view.half_y > 12.0 { 10.0 } else { 5.0 };
     let first = -(view.half_y / step).floor() * step;
     for t in ticks(first, -first, step) {
         let (x, _) = view.page((0.0, t));
         svg.line((x, view.top), (x, view.bottom()), grid);
-        svg.text((x, view.bottom() + 15.0), &format!("{t:.0}"), Txt::new(11.0).middle().color(SECONDARY));
+        svg.text((x, view.bottom() + 15.0), &format!("{t:.0}"), TextStyle::new(11.0).middle().color(SECONDARY));
     }
-    svg.text((view.left + view.width() / 2.0, view.bottom() + 34.0), "lateral y, left positive (m)", Txt::new(12.0).middle());
+    svg.text((view.left + view.width() / 2.0, view.bottom() + 34.0), "lateral y, left positive (m)", TextStyle::new(12.0).middle());
     for t in ticks(VIEW_X_M.0, VIEW_X_M.1, 10.0) {
         let (_, y) = view.page((t, 0.0));
         svg.line((view.left, y), (view.right(), y), grid);
         if y_labels {
-            svg.text((view.left - 6.0, y + 4.0), &format!("{t:.0}"), Txt::new(11.0).end().color(SECONDARY));
+            svg.text((view.left - 6.0, y + 4.0), &format!("{t:.0}"), TextStyle::new(11.0).end().color(SECONDARY));
         }
     }
     if y_labels {
-        svg.text((view.left - 36.0, view.top + PANEL_H / 2.0), "longitudinal x, forward (m)", Txt::new(12.0).middle().vertical());
+        svg.text((view.left - 36.0, view.top + PANEL_H / 2.0), "longitudinal x, forward (m)", TextStyle::new(12.0).middle().vertical());
     }
     if fill_corridor {
-        corridor_fill(svg, |p| view.page(p), (VIEW_X_M.1, VIEW_X_M.0));
+        corridor_fill(svg, |p| view.page(p), view.corridor());
     }
 }
 
 /// The corridor edges and the ego vehicle over the data (cased, for the
 /// heatmap); returns the ego's page extent.
 fn road_over(svg: &mut Svg, view: &View) -> Rect {
-    corridor_edges(svg, |p| view.page(p), VIEW_X_M, SECONDARY, true);
+    corridor_edges(svg, |p| view.page(p), view.corridor(), SECONDARY, true);
     ego(svg, |p| view.page(p))
 }
 
@@ -226,7 +230,7 @@ fn draw_plan(svg: &mut Svg, view: &View, plan: &[[f64; 2]], tcm: bool, name: &st
     labels.avoid_path(&points, 4.0);
     if let Some(&(x, y)) = points.last() {
         let end = Rect { x0: x - 6.0, y0: y - 6.0, x1: x + 6.0, y1: y + 6.0 };
-        labels.place(svg, end, name, Txt::new(11.0).bold().color(color).halo());
+        labels.place(svg, end, name, TextStyle::new(11.0).bold().color(color).halo());
     }
 }
 
@@ -249,12 +253,12 @@ const LEVELS: usize = 48;
 
 /// The sensitivity field of one panel on a grid of [`CELL_M`] cells, row 0 at the far end.
 #[derive(Debug)]
-struct Heat {
+struct HeatGrid {
     cols: usize,
     values: Vec<f64>,
 }
 
-impl Heat {
+impl HeatGrid {
     /// Each agent an oriented Gaussian (sigma the larger of [`SIGMA_MIN_M`]
     /// and half its box along each axis) of height `amplitude(agent)`, summed.
     fn splat(view: &View, agents: &[AgentRecord], amplitude: impl Fn(&AgentRecord) -> f64) -> Self {
@@ -375,7 +379,7 @@ fn srgb_of([l, a, b]: [f64; 3]) -> [u8; 3] {
 /// A horizontal colour bar of `width` with its label above and ticks below,
 /// top-left at (x, y); returns its bottom.
 fn color_bar(svg: &mut Svg, (x, y): (f64, f64), width: f64, vmax: f64, step: f64, colors: &[String]) -> f64 {
-    svg.text((x, y + 12.0), "relative plan change when ablated", Txt::new(12.0).bold().color(SECONDARY));
+    svg.text((x, y + 12.0), "relative plan change when ablated", TextStyle::new(12.0).bold().color(SECONDARY));
     let (top, h) = (y + 20.0, 12.0);
     let w = width / colors.len() as f64;
     for (k, c) in colors.iter().enumerate() {
@@ -390,11 +394,11 @@ fn color_bar(svg: &mut Svg, (x, y): (f64, f64), width: f64, vmax: f64, step: f64
     for t in ticks(0.0, vmax, step) {
         let tx = x + t / vmax * width;
         svg.line((tx, top + h), (tx, top + h + 4.0), Paint::stroke(SECONDARY, 1.0));
-        svg.text((tx, top + h + 16.0), &format!("{t:.decimals$}"), Txt::new(11.0).middle().color(SECONDARY));
+        svg.text((tx, top + h + 16.0), &format!("{t:.decimals$}"), TextStyle::new(11.0).middle().color(SECONDARY));
     }
     let note = format!("Gaussian splat per agent (σ ≥ {SIGMA_MIN_M} m),");
-    svg.text((x, top + h + 36.0), &note, Txt::new(11.0).color(SECONDARY));
-    svg.text((x, top + h + 50.0), "summed; one scale for both panels", Txt::new(11.0).color(SECONDARY));
+    svg.text((x, top + h + 36.0), &note, TextStyle::new(11.0).color(SECONDARY));
+    svg.text((x, top + h + 50.0), "summed; one scale for both panels", TextStyle::new(11.0).color(SECONDARY));
     top + h + 50.0
 }
 
@@ -420,19 +424,19 @@ fn sensitivity_labelled(view: &View, agents: &[AgentRecord], vmax: f64) -> Vec<u
     order.into_iter().take(MAX).filter(|&(_, v)| v >= 0.1 * vmax).map(|(i, _)| i).collect()
 }
 
-fn sensitivity_figure(record: &FrameRecord, params: &AuditParams) -> String {
+fn sensitivity_figure(record: &FrameRecord, params: &AuditParams, lane_half_width_m: f64) -> String {
     let agents = &record.agents;
-    let left = View::fitted(record, 78.0, 96.0);
+    let left = View::fitted(record, 78.0, 96.0, lane_half_width_m);
     let right = left.shifted(left.width() + 32.0);
-    let heat = [Heat::splat(&left, agents, before_tcm), Heat::splat(&right, agents, after_tcm)];
-    let peak = heat.iter().map(Heat::max).fold(0.0, f64::max);
+    let heat = [HeatGrid::splat(&left, agents, before_tcm), HeatGrid::splat(&right, agents, after_tcm)];
+    let peak = heat.iter().map(HeatGrid::max).fold(0.0, f64::max);
     let (vmax, step) = nice_axis(if peak > 0.0 { peak } else { 0.01 });
     let colors = ramp_colors();
     let labelled = sensitivity_labelled(&left, agents, vmax);
 
     let flagged = agents.iter().filter(|a| a.flagged).count();
     let protected = agents.iter().filter(|a| a.protected).count();
-    let change = final_distance_m(&record.plan_base, &record.plan_tcm);
+    let change = final_displacement_m(&record.plan_base, &record.plan_tcm);
     let title = format!("Functional sensitivity before and after TCM — frame {} ({})", record.frame_id, record.environment);
     let subtitle = format!(
         "{} agents, {flagged} flagged, {protected} protected (ρ ≥ {:.2}) · plan change {change:.2} m (final waypoint, base vs TCM){}",
@@ -449,7 +453,7 @@ fn sensitivity_figure(record: &FrameRecord, params: &AuditParams) -> String {
         (Some(Key::Line { color: ACCENT, dashed: true }), String::from("TCM plan (right)")),
         (None, String::from("Road")),
         (Some(Key::Swatch { fill: WHITE, stroke: INK }), String::from("ego vehicle")),
-        (Some(Key::Line { color: SECONDARY, dashed: true }), format!("corridor |y| ≤ {LANE_HALF_WIDTH_M:.0} m")),
+        (Some(Key::Line { color: SECONDARY, dashed: true }), format!("corridor |y| ≤ {lane_half_width_m:.0} m")),
     ];
     let legend_x = right.right() + 26.0;
     let legend_w = legend_width(&items).max(230.0);
@@ -480,7 +484,7 @@ fn sensitivity_figure(record: &FrameRecord, params: &AuditParams) -> String {
             let a = &agents[i];
             let value =
                 if after && a.flagged { String::from("masked") } else { fmt_value(if after { after_tcm(a) } else { before_tcm(a) }) };
-            labels.place_any(&mut svg, extent, &[&format!("{} {value}", a.class), &value], Txt::new(11.0).halo());
+            labels.place_any(&mut svg, extent, &[&format!("{} {value}", a.class), &value], TextStyle::new(11.0).halo());
         }
         svg.rect(view.left, view.top, view.width(), PANEL_H, Paint::stroke(HAIRLINE, 1.0));
     }
@@ -491,21 +495,10 @@ fn sensitivity_figure(record: &FrameRecord, params: &AuditParams) -> String {
 
 // ---------------------------------------------------------------- 2. flags
 
-/// (stroke, fill) of an agent's box by its physics prior.
-fn rho_colors(rho: f64, params: &AuditParams) -> (&'static str, &'static str) {
-    if rho >= params.rho_hi() {
-        (CAUSAL, CAUSAL_FILL)
-    } else if rho < params.rho_lo() {
-        (SPURIOUS, SPURIOUS_FILL)
-    } else {
-        (BENIGN, BENIGN_FILL)
-    }
-}
-
-fn flags_figure(record: &FrameRecord, params: &AuditParams) -> String {
+fn flags_figure(record: &FrameRecord, params: &AuditParams, lane_half_width_m: f64) -> String {
     const MAX_LABELS: usize = 10;
     let agents = &record.agents;
-    let left = View::fitted(record, 78.0, 96.0);
+    let left = View::fitted(record, 78.0, 96.0, lane_half_width_m);
     let right = left.shifted(left.width() + 32.0);
     let n_infl = agents.iter().filter(|a| a.flagged_influence_only).count();
     let n_pcr = agents.iter().filter(|a| a.flagged).count();
@@ -532,7 +525,7 @@ fn flags_figure(record: &FrameRecord, params: &AuditParams) -> String {
         (Some(Key::Line { color: ACCENT, dashed: true }), String::from("TCM plan, that criterion's flags masked")),
         (None, String::from("Road")),
         (Some(Key::Swatch { fill: WHITE, stroke: INK }), String::from("ego vehicle")),
-        (Some(Key::Swatch { fill: BENIGN_FILL, stroke: HAIRLINE }), format!("drivable corridor |y| ≤ {LANE_HALF_WIDTH_M:.0} m")),
+        (Some(Key::Swatch { fill: BENIGN_FILL, stroke: HAIRLINE }), format!("drivable corridor |y| ≤ {lane_half_width_m:.0} m")),
     ];
     let legend_x = right.right() + 26.0;
     let width = (legend_x + legend_width(&items) + 20.0).max(header_width(&title, &subtitle));
@@ -562,13 +555,13 @@ fn flags_figure(record: &FrameRecord, params: &AuditParams) -> String {
             extents.push((i, extent));
         }
         draw_plan(&mut svg, &view, &record.plan_base, false, "base", &mut labels);
-        let change = final_distance_m(&record.plan_base, tcm_plan);
+        let change = final_displacement_m(&record.plan_base, tcm_plan);
         draw_plan(&mut svg, &view, tcm_plan, true, &format!("TCM (Δ {change:.1} m)"), &mut labels);
         svg.end_clip();
         for (i, extent) in extents.into_iter().filter(|(i, _)| labelled.contains(i)) {
             let a = &agents[i];
             let (full, short) = (format!("{} ρ {:.2}", a.class, a.rho), format!("ρ {:.2}", a.rho));
-            labels.place_any(&mut svg, extent, &[&full, &short], Txt::new(11.0).color(SECONDARY).halo());
+            labels.place_any(&mut svg, extent, &[&full, &short], TextStyle::new(11.0).color(SECONDARY).halo());
         }
         svg.rect(view.left, view.top, view.width(), PANEL_H, Paint::stroke(HAIRLINE, 1.0));
     }
@@ -638,9 +631,9 @@ fn internal_figure(summary: &Summary, params: &AuditParams) -> String {
     for t in ticks(0.0, y_hi, step) {
         let y = py(t);
         svg.line((LEFT, y), (LEFT + PLOT_W, y), Paint::stroke(HAIRLINE, 0.6).opacity(0.7));
-        svg.text((LEFT - 6.0, y + 4.0), &format!("{t:.decimals$}"), Txt::new(11.0).end().color(SECONDARY));
+        svg.text((LEFT - 6.0, y + 4.0), &format!("{t:.decimals$}"), TextStyle::new(11.0).end().color(SECONDARY));
     }
-    svg.text((LEFT - 50.0, TOP + PLOT_H / 2.0), "mean relative plan change when ablated", Txt::new(12.0).middle().vertical());
+    svg.text((LEFT - 50.0, TOP + PLOT_H / 2.0), "mean relative plan change when ablated", TextStyle::new(12.0).middle().vertical());
 
     let slot = PLOT_W / groups.len() as f64;
     let bar_w = (slot * 0.3).min(64.0);
@@ -648,7 +641,7 @@ fn internal_figure(summary: &Summary, params: &AuditParams) -> String {
         let cx = LEFT + slot * (k as f64 + 0.5);
         let base = py(0.0);
         if g.n == 0 {
-            svg.text((cx, base - 12.0), "no agents", Txt::new(11.0).middle().color(SECONDARY));
+            svg.text((cx, base - 12.0), "no agents", TextStyle::new(11.0).middle().color(SECONDARY));
         } else {
             let bars = [(cx - bar_w / 2.0 - 3.0, Some(g.before), false), (cx + bar_w / 2.0 + 3.0, g.after, true)];
             for (x, value, after) in bars {
@@ -661,19 +654,19 @@ fn internal_figure(summary: &Summary, params: &AuditParams) -> String {
                         base - py(g.before * 0.5),
                         Paint::stroke(HAIRLINE, 1.0).dashed("4 3"),
                     );
-                    svg.text((x, base - 22.0), "masked", Txt::new(11.0).middle().color(SECONDARY));
-                    svg.text((x, base - 8.0), "by TCM", Txt::new(11.0).middle().color(SECONDARY));
+                    svg.text((x, base - 22.0), "masked", TextStyle::new(11.0).middle().color(SECONDARY));
+                    svg.text((x, base - 8.0), "by TCM", TextStyle::new(11.0).middle().color(SECONDARY));
                     continue;
                 };
                 let paint = if after { Paint::both(ACCENT, ACCENT, 1.0) } else { Paint::both(BENIGN_FILL, BENIGN, 1.0) };
                 svg.rect(x - bar_w / 2.0, py(v), bar_w, base - py(v), paint);
-                let t = Txt::new(11.0).middle().color(if after { ACCENT } else { SECONDARY });
+                let t = TextStyle::new(11.0).middle().color(if after { ACCENT } else { SECONDARY });
                 svg.text((x, py(v) - 6.0), &fmt_value(v), if after { t.bold() } else { t });
             }
         }
-        svg.text((cx, TOP + PLOT_H + 18.0), g.name, Txt::new(12.0).middle());
-        svg.text((cx, TOP + PLOT_H + 33.0), g.detail, Txt::new(12.0).middle());
-        svg.text((cx, TOP + PLOT_H + 50.0), &format!("n = {}", g.n), Txt::new(11.0).middle().color(SECONDARY));
+        svg.text((cx, TOP + PLOT_H + 18.0), g.name, TextStyle::new(12.0).middle());
+        svg.text((cx, TOP + PLOT_H + 33.0), g.detail, TextStyle::new(12.0).middle());
+        svg.text((cx, TOP + PLOT_H + 50.0), &format!("n = {}", g.n), TextStyle::new(11.0).middle().color(SECONDARY));
     }
     svg.rect(LEFT, TOP, PLOT_W, PLOT_H, Paint::stroke(HAIRLINE, 1.0));
     svg.finish()
@@ -775,15 +768,13 @@ mod tests {
 
     #[test]
     fn writes_every_figure_with_its_frame() {
-        let dir = std::env::temp_dir().join(format!("cadet-audit-figures-test-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
         let (a, b) = (frame("scene-0001_017", 0.0), frame("scene-0042_003", 6.0));
-        let written =
-            write_audit_figures(&dir, &[a.clone(), b.clone()], std::slice::from_ref(&b), &summary(), &AuditParams::default()).unwrap();
+        let physics = PhysicsParams::default();
+        let figures = audit_figures(&[a.clone(), b.clone()], std::slice::from_ref(&b), &summary(), &AuditParams::default(), &physics);
         let names = ["sensitivity_0.svg", "sensitivity_1.svg", "flags_0.svg", "internal.svg"];
-        assert_eq!(written, names.map(|n| dir.join(n)).to_vec());
+        assert_eq!(figures.iter().map(|f| f.name.as_str()).collect::<Vec<_>>(), names);
         let read = |name: &str| {
-            let svg = std::fs::read_to_string(dir.join(name)).unwrap();
+            let svg = figures.iter().find(|f| f.name == name).unwrap().svg.clone();
             assert!(svg.starts_with("<svg"), "{name} does not start with <svg");
             assert!(svg.trim_end().ends_with("</svg>"), "{name} is not closed");
             assert!(svg.len() < 600_000, "{name} is {} bytes", svg.len());
@@ -800,13 +791,12 @@ mod tests {
         let internal = read("internal.svg");
         assert!(internal.contains("masked") && internal.contains("n = 2") && internal.contains("spurious region"));
 
-        // Empty selections write only the internal chart; an empty group says so.
+        // Empty selections give only the internal chart; an empty group says so.
         let mut no_causal = summary();
         no_causal.internal.n_causal = 0;
-        let only = write_audit_figures(&dir, &[], &[], &no_causal, &AuditParams::default()).unwrap();
-        assert_eq!(only, vec![dir.join("internal.svg")]);
-        assert!(read("internal.svg").contains("no agents"));
-        std::fs::remove_dir_all(&dir).unwrap();
+        let only = audit_figures(&[], &[], &no_causal, &AuditParams::default(), &physics);
+        assert_eq!(only.len(), 1);
+        assert!(only[0].name == "internal.svg" && only[0].svg.contains("no agents"));
     }
 
     #[test]
@@ -819,7 +809,7 @@ mod tests {
         assert!(close(nice_axis(0.27), (0.3, 0.1)), "{:?}", nice_axis(0.27));
         assert!(close(nice_axis(0.42), (0.5, 0.1)), "{:?}", nice_axis(0.42));
         assert!(close(nice_axis(0.0123), (0.015, 0.005)), "{:?}", nice_axis(0.0123));
-        assert_eq!(final_distance_m(&[[3.0, 4.0]], &[[0.0, 0.0]]), 5.0);
-        assert_eq!(final_distance_m(&[], &[[0.0, 0.0]]), 0.0);
+        assert_eq!(final_displacement_m(&[[3.0, 4.0]], &[[0.0, 0.0]]), 5.0);
+        assert_eq!(final_displacement_m(&[], &[[0.0, 0.0]]), 0.0);
     }
 }

@@ -1,0 +1,44 @@
+//! Writing results to files: atomically (a reader never sees a half-written
+//! file), and the report files of an audit, which `cadet audit --out` and the
+//! server's run folders share.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use cadet_core::AuditParams;
+use cadet_core::method::physics::PhysicsParams;
+use cadet_core::record::Summary;
+use cadet_report::Figure;
+use cadet_report::audit_figures::audit_figures;
+use cadet_report::audit_tables::{Rejected, summary_document};
+
+use crate::auditor::Picks;
+
+/// Writes `text` to `path` through a hidden temporary file beside it, then
+/// renames it into place.
+pub fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
+    let name = path.file_name().map_or_else(|| String::from("output"), |n| n.to_string_lossy().into_owned());
+    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Writes each figure into `dir` (which must exist); returns the paths.
+pub fn write_figures(dir: &Path, figures: &[Figure]) -> anyhow::Result<Vec<PathBuf>> {
+    figures
+        .iter()
+        .map(|f| {
+            let path = dir.join(&f.name);
+            std::fs::write(&path, &f.svg).with_context(|| format!("writing {}", path.display()))?;
+            Ok(path)
+        })
+        .collect()
+}
+
+/// summary.md and the audit's figures in `dir` (created when missing).
+pub fn write_audit_report(dir: &Path, summary: &Summary, params: &AuditParams, rejected: &[Rejected], picks: &Picks) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    write_atomic(&dir.join("summary.md"), &summary_document(summary, params, rejected).markdown())?;
+    let figures = audit_figures(&picks.affected(), &picks.disagreeing(), summary, params, &PhysicsParams::default());
+    write_figures(dir, &figures).map(drop)
+}

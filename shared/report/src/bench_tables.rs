@@ -1,0 +1,268 @@
+//! The paper's synthetic tables from the typed bench report, in the paper's
+//! order: the tables of `cadet bench` (Markdown on stdout and in tables.md,
+//! one CSV each) and of the browser's bench panel.
+
+use cadet_core::bench::report::{BenchReport, Stat};
+
+use crate::table::{Block, Cell, Document, Table};
+
+/// A number over seeds: mean ± sd, or "—" when undefined.
+fn stat(s: Stat, digits: usize) -> Cell {
+    if s.mean.is_nan() { Cell::Missing } else { Cell::stat(s.mean, s.sd, digits) }
+}
+
+/// Every table of the report, in the paper's order (the timing table last,
+/// when the report has timing).
+pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
+    let c = &report.config;
+    let r = &report.results;
+    let over = format!("Mean ± sd over {} seeds (seed-base {}), {} scenes per seed.", c.seeds, c.seed_base, c.scenes);
+    let mut out = Vec::new();
+
+    let comp = &r.composition;
+    let env = |k: &str| comp.environments.0.get(k).map_or(0.0, |s| s.mean);
+    out.push(
+        Table::new(
+            "composition",
+            "Table I — SpurGen composition",
+            format!(
+                "{:.0} scenes ({:.0}/{:.0}/{:.0} sunny/rain/night), {:.0} agents of which {:.0} spurious by construction. Default planner, clean. {over}",
+                comp.scenes.mean,
+                env("sunny"),
+                env("rain"),
+                env("night"),
+                comp.agents.mean,
+                comp.spurious.mean,
+            ),
+            &["Category", "Role", "Count", "Mean rho", "Mean I~"],
+        )
+        .rows(
+            comp.categories
+                .iter()
+                .map(|row| {
+                    vec![Cell::text(row.name), Cell::text(row.role), stat(row.count, 1), stat(row.mean_rho, 3), stat(row.mean_influence, 3)]
+                })
+                .collect(),
+        ),
+    );
+
+    let noise = |m: &cadet_core::bench::report::MethodRowStats, level: &str| m.noise_f1.0.get(level).map_or(Cell::Missing, |s| stat(*s, 3));
+    out.push(
+        Table::new(
+            "controlled",
+            "Table II — Method comparison on SpurGen",
+            format!(
+                "Flag precision / recall / F1 against construction ground truth (default planner), and F1 under perception noise sigma. {over}"
+            ),
+            &["Method", "P", "R", "F1", "F1 σ=0.5", "F1 σ=1.0", "F1 σ=1.5"],
+        )
+        .rows(
+            r.controlled
+                .methods
+                .iter()
+                .map(|m| {
+                    vec![
+                        Cell::text(m.name),
+                        stat(m.clean.precision, 3),
+                        stat(m.clean.recall, 3),
+                        stat(m.clean.f1, 3),
+                        noise(m, "0.5"),
+                        noise(m, "1.0"),
+                        noise(m, "1.5"),
+                    ]
+                })
+                .collect(),
+        ),
+    );
+
+    out.push(
+        Table::new(
+            "probe",
+            "Table III — Probe design (default planner)",
+            format!("CSI-rho selects its targets with rho, so the physics-only mask scores exactly 1 by construction; CSI-gt and CSI-ins are decoupled. Masked % is the share of queries suppressed. {over}"),
+            &["Module", "CSI-rho", "CSI-gt", "CSI-ins", "Masked %"],
+        )
+        .rows(
+            r.probe
+                .modules
+                .iter()
+                .map(|m| vec![Cell::text(m.name), stat(m.csi_rho, 3), stat(m.csi_gt, 3), stat(m.csi_ins, 3), stat(m.masked_pct, 1)])
+                .collect(),
+        ),
+    );
+
+    let matrix_rows = r
+        .matrix
+        .planners
+        .iter()
+        .flat_map(|p| {
+            p.modules.iter().map(|m| {
+                vec![
+                    Cell::text(p.name),
+                    Cell::text(m.name),
+                    m.flag_f1.map_or(Cell::Missing, |s| stat(s, 3)),
+                    stat(m.csi_ins, 3),
+                    stat(m.csi_rho, 3),
+                    stat(m.cri, 3),
+                    stat(m.ccs, 4),
+                    stat(m.masked_pct, 1),
+                ]
+            })
+        })
+        .collect();
+    out.push(
+        Table::new(
+            "matrix",
+            "Table IV — Planner × module matrix",
+            format!(
+                "Every module masks through the same TCM operator on the same frozen planner; they differ only in what they flag. {over}"
+            ),
+            &["Planner", "Module", "Flag F1", "CSI-ins", "CSI-rho", "CRI", "CCS", "Masked %"],
+        )
+        .rows(matrix_rows),
+    );
+
+    out.push(
+        Table::new(
+            "ablation",
+            "Table V — Signal-fusion ablation",
+            format!(
+                "{} labelled agents per population (causal, global-spurious, local-spurious, benign) with controlled signal profiles. {over}",
+                r.ablation.agents_per_population.mean
+            ),
+            &["Configuration", "Prec.", "Rec.", "F1", "Rec. glob.", "Rec. loc."],
+        )
+        .rows(
+            r.ablation
+                .configs
+                .iter()
+                .map(|a| {
+                    vec![
+                        Cell::text(a.name),
+                        stat(a.precision, 3),
+                        stat(a.recall, 3),
+                        stat(a.f1, 3),
+                        stat(a.recall_global, 3),
+                        stat(a.recall_local, 3),
+                    ]
+                })
+                .collect(),
+        ),
+    );
+
+    let s = &r.sensitivity;
+    let sweep_rows = [("theta", &s.theta), ("rho_hi", &s.rho_hi), ("lambda", &s.lambda)]
+        .into_iter()
+        .flat_map(|(param, points)| {
+            points.iter().map(move |p| vec![Cell::text(param), stat(p.value, 2), stat(p.precision, 3), stat(p.recall, 3), stat(p.f1, 3)])
+        })
+        .collect();
+    out.push(
+        Table::new(
+            "sensitivity",
+            "Figure 5 data — Parameter sensitivity of PCR",
+            format!("PCR flag quality as one parameter moves around the defaults (re-threshold, no re-ablation). {over}"),
+            &["Parameter", "Value", "P", "R", "F1"],
+        )
+        .rows(sweep_rows),
+    );
+
+    let tcm = &r.tcm;
+    let mut tcm_rows = vec![
+        vec![Cell::text("CSI-ins, no module (clean)"), stat(tcm.csi_ins_base, 3)],
+        vec![Cell::text("CSI-ins, PCR + TCM (clean)"), stat(tcm.csi_ins_tcm, 3)],
+        vec![Cell::text("inserted objects flagged"), stat(tcm.inserted_flag_rate, 3)],
+    ];
+    for row in &tcm.noise {
+        let sigma = row.noise.mean;
+        tcm_rows.push(vec![Cell::text(format!("CSI-ins, no module (σ={sigma:.1})")), stat(row.csi_ins_base, 3)]);
+        tcm_rows.push(vec![Cell::text(format!("CSI-ins, PCR + TCM (σ={sigma:.1})")), stat(row.csi_ins_tcm, 3)]);
+    }
+    let largest = &tcm.largest_correction;
+    tcm_rows.push(vec![Cell::text("largest correction: base progress (m)"), Cell::num(largest.base_m, 1)]);
+    tcm_rows.push(vec![Cell::text("largest correction: TCM progress (m)"), Cell::num(largest.tcm_m, 1)]);
+    out.push(
+        Table::new(
+            "tcm",
+            "TCM efficacy (default planner)",
+            format!(
+                "The largest correction is the scene (seed {}, scene {}) where masking PCR's flags, all spurious by construction, moves the plan furthest without reaching an in-corridor agent. {over}",
+                largest.seed, largest.scene
+            ),
+            &["Quantity", "Value"],
+        )
+        .rows(tcm_rows),
+    );
+
+    out.push(
+        Table::new(
+            "removal",
+            "Removal operators (PCR flags, default planner)",
+            format!("The same PCR flags masked by each operator. A substitute that still looks like something the planner responds to (the mean query, a prototype) is not removal; the mock planners ignore the all-zero query, so there zero equals null. {over}"),
+            &["Operator", "CSI-ins", "CSI-gt", "CRI", "CCS"],
+        )
+        .rows(
+            r.removal
+                .operators
+                .iter()
+                .map(|o| vec![Cell::text(o.name), stat(o.csi_ins, 3), stat(o.csi_gt, 3), stat(o.cri, 3), stat(o.ccs, 4)])
+                .collect(),
+        ),
+    );
+
+    if let Some(t) = &report.timing {
+        out.push(
+            Table::new(
+                "timing",
+                "Timing",
+                "Wall-clock figures of this run on this machine (they vary run to run).",
+                &["Quantity", "Value"],
+            )
+            .rows(vec![
+                vec![Cell::text("agents audited"), Cell::num(t.agents_audited as f64, 0)],
+                vec![Cell::text("audit cost per agent, all ablation passes (ns, median)"), Cell::num(t.audit_ns_per_agent, 1)],
+                vec![Cell::text("whole run (s)"), Cell::num(t.total_s, 2)],
+            ]),
+        );
+    }
+    out
+}
+
+/// tables.md (and `cadet bench`'s stdout): a title and every table.
+pub fn bench_markdown(tables: &[Table]) -> String {
+    let mut doc = Document::default();
+    doc.push(Block::Heading { level: 1, text: String::from("CADET bench: SpurGen results") });
+    for table in tables {
+        doc.push(Block::Table { level: 2, table: table.clone() });
+    }
+    // tables.md has always ended with a blank line after its last table.
+    doc.markdown() + "\n"
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cadet_core::AuditParams;
+    use cadet_core::bench::experiments::{BenchConfig, bench_report};
+    use cadet_core::method::tcm::RemovalOperator;
+
+    #[test]
+    fn every_table_carries_the_report_numbers() {
+        let config = BenchConfig::new(2, 0, 30, AuditParams::default(), RemovalOperator::Null).unwrap();
+        let report = bench_report(&config).unwrap();
+        let tables = bench_tables(&report);
+        let names: Vec<&str> = tables.iter().map(|t| t.name.as_str()).collect();
+        assert_eq!(names, ["composition", "controlled", "probe", "matrix", "ablation", "sensitivity", "tcm", "removal"]);
+        let controlled = &tables[1];
+        let pcr = controlled.rows.iter().find(|r| r[0] == Cell::text("pcr")).unwrap();
+        let f1 = report.results.controlled.methods.iter().find(|m| m.name == "pcr").unwrap().clean.f1;
+        assert_eq!((pcr[3].value(), pcr[3].sd()), (Some(f1.mean), Some(f1.sd)));
+        let matrix = &tables[3];
+        assert_eq!(matrix.rows.len(), 4 * 7);
+        assert_eq!(matrix.rows[0][2], Cell::Missing, "no module, no flag F1");
+        assert!(controlled.caption.contains("over 2 seeds (seed-base 0), 30 scenes per seed"));
+        let md = bench_markdown(&tables);
+        assert!(md.starts_with("# CADET bench: SpurGen results\n\n## Table I — SpurGen composition\n\n"));
+        assert!(md.ends_with("|\n\n"));
+    }
+}
