@@ -9,8 +9,8 @@ use std::time::Duration;
 use axum::Router;
 use axum::body::Body;
 use axum::http::{Request, StatusCode, header};
-use cadet_server::serve::api::ApiState;
-use cadet_server::serve::{Limits, ServeSettings, app, open_api};
+use cadet_server::server::{ApiState, app, open_api};
+use cadet_server::settings::{Device, EngineSettings, Limits, ServeSettings};
 use http_body_util::BodyExt;
 use serde_json::Value;
 use tower::ServiceExt;
@@ -24,7 +24,7 @@ fn settings(data: &Path) -> ServeSettings {
         token: None,
         models: Some(repo("fixtures")),
         data: data.to_path_buf(),
-        engine: cadet_server::engine::EngineSettings { ort_library: None, intra_threads: 1, device: cadet_server::engine::Device::Cpu },
+        engine: EngineSettings { ort_library: None, intra_threads: 1, device: Device::Cpu },
         workers: 2,
         jobs: 1,
         queue: 2,

@@ -7,8 +7,9 @@ use std::process::Command;
 
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::record::FrameRecord;
-use cadet_server::engine::{Device, EngineSettings, OnnxPlanner};
+use cadet_server::engine::OnnxPlanner;
 use cadet_server::frames::{FrameLimits, read_frame};
+use cadet_server::settings::{Device, EngineSettings};
 use serde_json::Value;
 
 use crate::{cadet, repo, stderr, temp_dir};

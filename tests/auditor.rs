@@ -5,14 +5,15 @@
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
+use cadet_api::{Phase, RunParams};
 use cadet_core::AuditParams;
 use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::record::FrameRecord;
-use cadet_server::auditor::{
-    Ablated, AuditJob, Audited, EarlyAblation, FrameSource, Observer, Phase, audit_frames, load_planners, read_checked,
-};
-use cadet_server::engine::{Device, EngineSettings, OnnxPlanner};
+use cadet_server::engine::OnnxPlanner;
 use cadet_server::frames::FrameLimits;
+use cadet_server::frames::source::FrameSource;
+use cadet_server::runner::{Ablated, AuditJob, Audited, EarlyAblation, Observer, audit_frames, load_planners, read_checked};
+use cadet_server::settings::{Device, EngineSettings};
 
 use crate::{planted_frames, repo};
 
@@ -42,7 +43,7 @@ fn planners() -> Vec<OnnxPlanner> {
 }
 
 fn job(params: AuditParams) -> AuditJob {
-    AuditJob { params, removal: RemovalOperator::Null, internal: true, limits: FrameLimits::default() }
+    AuditJob { run: RunParams::new(params, RemovalOperator::Null, true).unwrap(), limits: FrameLimits::default() }
 }
 
 fn run(sources: &[FrameSource], planners: &[OnnxPlanner], job: &AuditJob, ahead: Option<Ablated>) -> (Audited, Vec<String>) {

@@ -17,8 +17,9 @@ use cadet_core::method::stability::Stability;
 use cadet_core::method::tcm::{Masking, RemovalOperator, Substitutes};
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::scene::{AgentState, EgoState};
-use cadet_server::engine::{Device, EngineSettings, OnnxPlanner};
+use cadet_server::engine::OnnxPlanner;
 use cadet_server::frames::{Frame, Tensor, Values};
+use cadet_server::settings::{Device, EngineSettings};
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 
 fn head() -> OnnxPlanner {

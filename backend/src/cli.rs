@@ -1,13 +1,20 @@
 //! Command-line flags (DESIGN.md section 2, fixed) and their refinement into
-//! validated settings: raw flags are parsed by clap, then checked once here.
+//! the validated settings of [`crate::settings`]: raw flags are parsed by
+//! clap, then checked once here.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, bail};
+use cadet_api::RunParams;
 use cadet_core::AuditParams;
 use cadet_core::bench::experiments::BenchConfig;
 use cadet_core::method::tcm::RemovalOperator;
+use clap::builder::PossibleValue;
 use clap::{Parser, Subcommand, ValueEnum};
+
+use crate::settings::{
+    AuditSettings, BenchSettings, Device, EngineSettings, Format, Limits, ServeSettings, default_data_dir, default_static_dir,
+};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -33,9 +40,12 @@ pub enum Command {
         cadet bench --out results/   # tables.md, bench.json, one CSV per table, SVG figures")]
     Bench(BenchFlags),
     /// Audit an ONNX planning head over frame files: PCR flags, TCM plans, open-loop metrics.
-    #[command(
-        long_about = "Audits a planning head (ONNX, see DESIGN.md section 3) over cached per-frame features         (frame files, section 4). Each frame is planned under all its ablation masks in one batched call, then         under its TCM and probe masks in a second one. Writes audit.jsonl (one record per frame), summary.json,         summary.md (the paper's real-planner tables) and SVG figures into --out.\n\n        Examples:\n  cadet frames synth --out frames/ && cadet audit --model fixtures/planted_head.onnx --frames frames/ --out audit/\n          cadet audit --model head.onnx --frames a.safetensors b.safetensors --removal mean --workers 2"
-    )]
+    #[command(long_about = "Audits a planning head (ONNX, see DESIGN.md section 3) over cached per-frame features \
+        (frame files, section 4). Each frame is planned under all its ablation masks in one batched call, then \
+        under its TCM and probe masks in a second one. Writes audit.jsonl (one record per frame), summary.json, \
+        summary.md (the paper's real-planner tables) and SVG figures into --out.\n\n\
+        Examples:\n  cadet frames synth --out frames/ && cadet audit --model fixtures/planted_head.onnx --frames frames/ --out audit/\n  \
+        cadet audit --model head.onnx --frames a.safetensors b.safetensors --removal mean --workers 2")]
     Audit(AuditFlags),
     /// Inspect, validate or synthesise frame files (one frame per .safetensors file).
     #[command(subcommand)]
@@ -110,7 +120,7 @@ pub struct ServeFlags {
 }
 
 impl ServeFlags {
-    pub fn settings(&self) -> anyhow::Result<crate::serve::ServeSettings> {
+    pub fn settings(&self) -> anyhow::Result<ServeSettings> {
         const MIB: u64 = 1 << 20;
         if self.max_upload_mb == 0 || self.max_frame_mb == 0 || self.max_frames == 0 || self.max_agents == 0 {
             bail!("--max-upload-mb, --max-frame-mb, --max-frames and --max-agents must be at least 1");
@@ -129,21 +139,17 @@ impl ServeFlags {
                 axum::http::HeaderValue::from_str(o).map_err(|_| anyhow::anyhow!("--cors-origin {o:?} is not a valid header value"))
             })
             .collect::<anyhow::Result<Vec<_>>>()?;
-        crate::serve::ServeSettings {
+        ServeSettings {
             addr: self.addr,
-            static_dir: self.static_dir.clone().unwrap_or_else(crate::serve::default_static_dir),
+            static_dir: self.static_dir.clone().unwrap_or_else(default_static_dir),
             token: self.token.clone().filter(|t| !t.is_empty()),
             models: self.models.clone(),
-            data: self.data.clone().unwrap_or_else(crate::serve::default_data_dir),
-            engine: crate::engine::EngineSettings {
-                ort_library: self.ort_lib.clone(),
-                intra_threads: self.intra_threads,
-                device: crate::engine::Device::Cpu,
-            },
+            data: self.data.clone().unwrap_or_else(default_data_dir),
+            engine: EngineSettings { ort_library: self.ort_lib.clone(), intra_threads: self.intra_threads, device: Device::Cpu },
             workers: self.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)),
             jobs: self.jobs,
             queue: self.queue,
-            limits: crate::serve::Limits {
+            limits: Limits {
                 max_upload_bytes: usize::try_from(self.max_upload_mb.saturating_mul(MIB)).unwrap_or(usize::MAX),
                 max_frame_bytes: self.max_frame_mb.saturating_mul(MIB),
                 max_frames: self.max_frames,
@@ -181,14 +187,31 @@ impl ParamFlags {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum AuditRemoval {
-    /// Key-padding mask: the agent is removed from attention (the removal operator).
-    Mask,
-    /// Replace the agent's inputs by zeros (an ablation, not removal; one call per row).
-    Zero,
-    /// Replace the agent's inputs by the set's mean agent (one call per row).
-    Mean,
+/// `cadet audit --removal`: the streaming operators, by their audit names
+/// (`mask`, `zero`, `mean`; DESIGN.md section 2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AuditRemoval(pub RemovalOperator);
+
+impl ValueEnum for AuditRemoval {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[Self(RemovalOperator::Null), Self(RemovalOperator::Zero), Self(RemovalOperator::Mean)]
+    }
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(PossibleValue::new(self.0.audit_name()).help(self.0.description()))
+    }
+}
+
+/// `cadet bench --removal`: every operator, by its bench names (`null`, ...).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BenchRemoval(pub RemovalOperator);
+
+impl ValueEnum for BenchRemoval {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[Self(RemovalOperator::Null), Self(RemovalOperator::Zero), Self(RemovalOperator::Mean), Self(RemovalOperator::Prototype)]
+    }
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(PossibleValue::new(self.0.name()).help(self.0.description()))
+    }
 }
 
 #[derive(Debug, clap::Args)]
@@ -205,11 +228,11 @@ pub struct AuditFlags {
     #[command(flatten)]
     pub params: ParamFlags,
     /// How flagged and ablated agents are removed.
-    #[arg(long, value_enum, default_value_t = AuditRemoval::Mask)]
+    #[arg(long, value_enum, default_value = "mask")]
     pub removal: AuditRemoval,
     /// Execution device; cuda never falls back to the CPU silently.
-    #[arg(long, value_enum, default_value_t = crate::engine::Device::Cpu)]
-    pub device: crate::engine::Device,
+    #[arg(long, value_enum, default_value_t = Device::Cpu)]
+    pub device: Device,
     /// ONNX Runtime intra-op threads per session (1 was fastest on 2-core machines).
     #[arg(long, default_value_t = 1)]
     pub intra_threads: usize,
@@ -229,7 +252,7 @@ pub struct AuditFlags {
 }
 
 impl AuditFlags {
-    pub fn settings(&self) -> anyhow::Result<crate::audit_cmd::AuditSettings> {
+    pub fn settings(&self) -> anyhow::Result<AuditSettings> {
         let params = self.params.check()?;
         if self.intra_threads == 0 || self.workers == Some(0) {
             bail!("--intra-threads and --workers must be at least 1");
@@ -240,26 +263,15 @@ impl AuditFlags {
         {
             bail!("--out {} exists and is not a directory", dir.display());
         }
-        let removal = match self.removal {
-            AuditRemoval::Mask => RemovalOperator::Null,
-            AuditRemoval::Zero => RemovalOperator::Zero,
-            AuditRemoval::Mean => RemovalOperator::Mean,
-        };
         let workers = self.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get));
-        Ok(crate::audit_cmd::AuditSettings {
+        Ok(AuditSettings {
             model: self.model.clone(),
             frames: self.frames.clone(),
             out: self.out.clone(),
-            params,
-            removal,
-            engine: crate::engine::EngineSettings {
-                ort_library: self.ort_lib.clone(),
-                intra_threads: self.intra_threads,
-                device: self.device,
-            },
+            run: RunParams::new(params, self.removal.0, !self.no_internal)?,
+            engine: EngineSettings { ort_library: self.ort_lib.clone(), intra_threads: self.intra_threads, device: self.device },
             workers,
             quiet: self.quiet,
-            internal: !self.no_internal,
         })
     }
 }
@@ -294,20 +306,6 @@ pub enum FramesCommand {
     },
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Format {
-    Markdown,
-    Json,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Removal {
-    Null,
-    Zero,
-    Mean,
-    Prototype,
-}
-
 #[derive(Debug, clap::Args)]
 pub struct BenchFlags {
     /// Number of seeds; results are the mean and sample sd over them.
@@ -321,10 +319,9 @@ pub struct BenchFlags {
     pub scenes: usize,
     #[command(flatten)]
     pub params: ParamFlags,
-    /// TCM removal operator: drop the flagged queries (null), zero them, replace by the mean query,
-    /// or average over a prototype dictionary (backdoor-style).
-    #[arg(long, value_enum, default_value_t = Removal::Null)]
-    pub removal: Removal,
+    /// TCM removal operator.
+    #[arg(long, value_enum, default_value = "null")]
+    pub removal: BenchRemoval,
     /// Output format on stdout.
     #[arg(long, value_enum, default_value_t = Format::Markdown)]
     pub format: Format,
@@ -336,24 +333,10 @@ pub struct BenchFlags {
     pub quiet: bool,
 }
 
-/// Validated bench settings.
-#[derive(Debug, Clone)]
-pub struct BenchSettings {
-    pub config: BenchConfig,
-    pub format: Format,
-    pub out: Option<PathBuf>,
-    pub quiet: bool,
-}
-
 impl BenchFlags {
     pub fn settings(&self) -> anyhow::Result<BenchSettings> {
         let params = self.params.check()?;
-        let removal = match self.removal {
-            Removal::Null => RemovalOperator::Null,
-            Removal::Zero => RemovalOperator::Zero,
-            Removal::Mean => RemovalOperator::Mean,
-            Removal::Prototype => RemovalOperator::Prototype,
-        };
+        let removal = self.removal.0;
         if self.seeds > 10_000 || self.scenes > 1_000_000 {
             bail!("--seeds {} x --scenes {} is beyond what one run should take; split it", self.seeds, self.scenes);
         }

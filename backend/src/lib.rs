@@ -1,13 +1,17 @@
-//! `cadet-server` is glue: the `cadet` command's modules around `cadet-core`
-//! (the method). It reads frame files, runs ONNX planning heads through
-//! ONNX Runtime, and writes reports, tables and figures.
+//! `cadet-server` is glue: the `cadet` command around `cadet-core` (the
+//! method), `cadet-report` (tables and figures) and `cadet-api` (the
+//! server's wire types). It reads frame files, runs ONNX planning heads
+//! through ONNX Runtime, audits sets of frames, serves the audit API and
+//! writes reports.
+//!
+//! `main.rs` only dispatches; the modules are public for the integration
+//! tests and the benches.
 
-pub mod audit_cmd;
-pub mod auditor;
-pub mod bench;
 pub mod cli;
+pub mod commands;
 pub mod engine;
 pub mod frames;
-pub mod frames_cmd;
-pub mod output;
-pub mod serve;
+mod output;
+pub mod runner;
+pub mod server;
+pub mod settings;

@@ -2,7 +2,9 @@
 //! or writes the results, and turns errors into exit codes (2: bad flags).
 
 use cadet_report::audit_tables::summary_document;
-use cadet_server::{audit_cmd, bench, cli, frames_cmd, serve};
+use cadet_server::commands::{audit as audit_cmd, bench, frames as frames_cmd};
+use cadet_server::settings::AuditSettings;
+use cadet_server::{cli, frames, server};
 
 use std::process::ExitCode;
 
@@ -27,7 +29,7 @@ fn main() -> ExitCode {
         },
         cli::Command::Frames(command) => frames(&command),
         cli::Command::Serve(flags) => match flags.settings() {
-            Ok(settings) => exit_with(serve::run(&settings)),
+            Ok(settings) => exit_with(server::run(&settings)),
             Err(err) => {
                 eprintln!("cadet serve: {err:#}");
                 ExitCode::from(2)
@@ -36,11 +38,11 @@ fn main() -> ExitCode {
     }
 }
 
-fn audit(settings: &audit_cmd::AuditSettings) -> ExitCode {
+fn audit(settings: &AuditSettings) -> ExitCode {
     match audit_cmd::run(settings) {
         Ok(outcome) => {
             let rejected = audit_cmd::rejected_names(&outcome.rejected);
-            print!("{}", summary_document(&outcome.summary, &settings.params, &rejected).markdown());
+            print!("{}", summary_document(&outcome.summary, &settings.run.params, &rejected).markdown());
             if let Some(dir) = &settings.out
                 && !settings.quiet
             {
@@ -98,7 +100,7 @@ fn frames(command: &cli::FramesCommand) -> ExitCode {
                 eprintln!("cadet frames synth: --scenes must be >= 1 and --noise a finite number >= 0");
                 return ExitCode::from(2);
             }
-            exit_with(frames_cmd::synth(out, *scenes, *seed, *noise).map(|written| {
+            exit_with(frames::synth::synth(out, *scenes, *seed, *noise).map(|written| {
                 eprintln!("cadet frames synth: wrote {} frames to {}", written.len(), out.display());
             }))
         }

@@ -12,7 +12,7 @@ use cadet_report::Figure;
 use cadet_report::audit_figures::audit_figures;
 use cadet_report::audit_tables::{Rejected, summary_document};
 
-use crate::auditor::Picks;
+use crate::runner::FigureFrames;
 
 /// Writes `text` to `path` through a hidden temporary file beside it, then
 /// renames it into place.
@@ -36,9 +36,15 @@ pub fn write_figures(dir: &Path, figures: &[Figure]) -> anyhow::Result<Vec<PathB
 }
 
 /// summary.md and the audit's figures in `dir` (created when missing).
-pub fn write_audit_report(dir: &Path, summary: &Summary, params: &AuditParams, rejected: &[Rejected], picks: &Picks) -> anyhow::Result<()> {
+pub fn write_audit_report(
+    dir: &Path,
+    summary: &Summary,
+    params: &AuditParams,
+    rejected: &[Rejected],
+    frames: &FigureFrames,
+) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     write_atomic(&dir.join("summary.md"), &summary_document(summary, params, rejected).markdown())?;
-    let figures = audit_figures(&picks.affected(), &picks.disagreeing(), summary, params, &PhysicsParams::default());
+    let figures = audit_figures(&frames.affected(), &frames.disagreeing(), summary, params, &PhysicsParams::default());
     write_figures(dir, &figures).map(drop)
 }

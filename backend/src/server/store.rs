@@ -19,116 +19,61 @@
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
+use cadet_api::{EventKind, FileInfo, RunInfo, RunParams, RunStatus};
 use rusqlite::{Connection, OptionalExtension, params};
-use serde::Serialize;
-use serde_json::Value;
+
+use crate::frames::source::FrameSource;
 
 /// A failure of the store; the server logs it and answers 500.
 #[derive(Debug, thiserror::Error)]
-pub enum StoreError {
+pub(crate) enum StoreError {
     #[error("database: {0}")]
     Sql(#[from] rusqlite::Error),
     #[error("{what}: {source}")]
     Io { what: String, source: std::io::Error },
     #[error("stored JSON is unreadable: {0}")]
     Json(#[from] serde_json::Error),
+    #[error("the store is corrupt: {0}")]
+    Corrupt(String),
 }
 
 type Result<T> = std::result::Result<T, StoreError>;
 
-/// Where a run is in its life.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Status {
-    Queued,
-    Running,
-    Done,
-    Failed,
-    /// The server stopped while the run was queued or running; resumable.
-    Interrupted,
-}
-
-impl Status {
-    pub fn name(self) -> &'static str {
-        match self {
-            Status::Queued => "queued",
-            Status::Running => "running",
-            Status::Done => "done",
-            Status::Failed => "failed",
-            Status::Interrupted => "interrupted",
-        }
-    }
-    fn parse(text: &str) -> Self {
-        match text {
-            "queued" => Status::Queued,
-            "running" => Status::Running,
-            "done" => Status::Done,
-            "failed" => Status::Failed,
-            _ => Status::Interrupted,
-        }
-    }
-    /// No more events will come (until a resume).
-    pub fn is_final(self) -> bool {
-        matches!(self, Status::Done | Status::Failed | Status::Interrupted)
-    }
-}
-
 /// An uploaded frame file of a run.
-#[derive(Debug, Clone, Serialize)]
-pub struct StoredFrame {
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct StoredFrame {
     pub index: usize,
     /// The client's file name (for display and the frame id); never a path.
     pub name: String,
     pub bytes: u64,
     /// Where the file starts in the run's `frames.pack`; None for a run
     /// stored before packs (its frames are files of their own).
-    #[serde(skip)]
     pub offset: Option<u64>,
 }
 
-/// Where a stored frame's bytes are: a whole file, or a range of one.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct FrameLocation {
-    pub path: PathBuf,
-    /// `(offset, length)` in bytes, when the file holds more than this frame.
-    pub range: Option<(u64, u64)>,
-}
-
-/// A run as `GET /api/audits/{id}` shows it.
-#[derive(Debug, Clone, Serialize)]
-pub struct RunInfo {
-    pub id: String,
-    pub status: Status,
-    pub model: String,
-    pub params: Value,
-    /// Number of frame files.
-    pub frames: usize,
-    pub created_ms: i64,
-    pub updated_ms: i64,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub error: Option<String>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub summary: Option<Value>,
-    /// Events stored so far.
-    pub events: u64,
+impl StoredFrame {
+    /// What the API shows of it.
+    pub(crate) fn info(&self) -> FileInfo {
+        FileInfo { index: self.index, name: self.name.clone(), bytes: self.bytes }
+    }
 }
 
 /// One stored event of a run's stream.
 #[derive(Debug, Clone)]
-pub struct StoredEvent {
+pub(crate) struct StoredEvent {
     /// 1, 2, 3, ... within the run: the SSE `id:`.
     pub seq: u64,
-    pub kind: String,
+    pub kind: EventKind,
     /// JSON text.
     pub data: String,
 }
 
 /// A new run and its frames, committed together.
 #[derive(Debug)]
-pub struct NewRun<'a> {
+pub(crate) struct NewRun<'a> {
     pub id: &'a str,
     pub model: &'a str,
-    pub params: &'a Value,
+    pub params: &'a RunParams,
     pub frames: &'a [StoredFrame],
     pub created_ms: i64,
 }
@@ -149,7 +94,7 @@ fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> StoreError {
 
 impl Store {
     /// Opens (creating when new) the store in `dir`.
-    pub fn open(dir: &Path) -> Result<Self> {
+    pub(crate) fn open(dir: &Path) -> Result<Self> {
         for sub in ["", "uploads", "runs"] {
             let d = dir.join(sub);
             std::fs::create_dir_all(&d).map_err(io(format!("creating {}", d.display())))?;
@@ -214,36 +159,35 @@ impl Store {
         self.conn.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
-    pub fn dir(&self) -> &Path {
-        &self.dir
-    }
-
     /// Where a run's uploaded frames live.
-    pub fn upload_dir(&self, id: &str) -> PathBuf {
+    pub(crate) fn upload_dir(&self, id: &str) -> PathBuf {
         self.dir.join("uploads").join(id)
     }
 
     /// The file that holds a run's uploaded frames, one after another.
-    pub fn pack_path(&self, id: &str) -> PathBuf {
+    pub(crate) fn pack_path(&self, id: &str) -> PathBuf {
         self.upload_dir(id).join("frames.pack")
     }
 
-    /// Where the bytes of `frame` of run `id` are.
-    pub fn frame_location(&self, id: &str, frame: &StoredFrame) -> FrameLocation {
+    /// Where the auditor reads `frame` of run `id`: its range of the run's
+    /// pack file (or its own file, for a version-1 run), named as the
+    /// client named it.
+    pub(crate) fn frame_source(&self, id: &str, frame: &StoredFrame) -> FrameSource {
+        let name = PathBuf::from(&frame.name);
         match frame.offset {
-            Some(offset) => FrameLocation { path: self.pack_path(id), range: Some((offset, frame.bytes)) },
-            None => FrameLocation { path: self.upload_dir(id).join(format!("{:06}.safetensors", frame.index)), range: None },
+            Some(offset) => FrameSource { path: self.pack_path(id), name, range: Some((offset, frame.bytes)) },
+            None => FrameSource { path: self.upload_dir(id).join(format!("{:06}.safetensors", frame.index)), name, range: None },
         }
     }
 
     /// Where a run's report files (summary.md, figures) live.
-    pub fn report_dir(&self, id: &str) -> PathBuf {
+    pub(crate) fn report_dir(&self, id: &str) -> PathBuf {
         self.dir.join("runs").join(id)
     }
 
     /// After a restart: every run that was queued or running is interrupted,
     /// and upload folders no run owns (a crash during an upload) are removed.
-    pub fn recover(&self, now_ms: i64) -> Result<Vec<String>> {
+    pub(crate) fn recover(&self, now_ms: i64) -> Result<Vec<String>> {
         let conn = self.conn();
         let mut stmt = conn.prepare("SELECT id FROM runs WHERE status IN ('queued', 'running')")?;
         let interrupted: Vec<String> = stmt.query_map([], |r| r.get(0))?.collect::<rusqlite::Result<_>>()?;
@@ -266,7 +210,7 @@ impl Store {
     }
 
     /// Commits a new queued run whose frame files are already in place.
-    pub fn insert_run(&self, run: &NewRun<'_>) -> Result<()> {
+    pub(crate) fn insert_run(&self, run: &NewRun<'_>) -> Result<()> {
         let mut conn = self.conn();
         let tx = conn.transaction()?;
         tx.execute(
@@ -283,7 +227,7 @@ impl Store {
         Ok(())
     }
 
-    pub fn set_status(&self, id: &str, status: Status, now_ms: i64) -> Result<bool> {
+    pub(crate) fn set_status(&self, id: &str, status: RunStatus, now_ms: i64) -> Result<bool> {
         let n = self.conn().execute("UPDATE runs SET status = ?2, updated_ms = ?3 WHERE id = ?1", params![id, status.name(), now_ms])?;
         Ok(n == 1)
     }
@@ -291,13 +235,13 @@ impl Store {
     /// Appends events in one transaction. On a resumed run the first events
     /// are recomputed: a `seq` already stored is kept as it was (the stream
     /// a client saw). Returns false when the run no longer exists (deleted).
-    pub fn append_events(&self, id: &str, events: &[StoredEvent]) -> Result<bool> {
+    pub(crate) fn append_events(&self, id: &str, events: &[StoredEvent]) -> Result<bool> {
         let mut conn = self.conn();
         let tx = conn.transaction()?;
         {
             let mut insert = tx.prepare_cached("INSERT OR IGNORE INTO events (run_id, seq, kind, data) VALUES (?1, ?2, ?3, ?4)")?;
             for e in events {
-                match insert.execute(params![id, e.seq as i64, e.kind, e.data]) {
+                match insert.execute(params![id, e.seq as i64, e.kind.name(), e.data]) {
                     Ok(_) => {}
                     Err(rusqlite::Error::SqliteFailure(f, _)) if f.code == rusqlite::ErrorCode::ConstraintViolation => return Ok(false),
                     Err(e) => return Err(e.into()),
@@ -309,13 +253,14 @@ impl Store {
     }
 
     /// [`Store::append_events`] for one event.
-    pub fn append_event(&self, id: &str, seq: u64, kind: &str, data: &str) -> Result<bool> {
-        self.append_events(id, &[StoredEvent { seq, kind: kind.to_string(), data: data.to_string() }])
+    #[cfg(test)]
+    pub(crate) fn append_event(&self, id: &str, seq: u64, kind: EventKind, data: &str) -> Result<bool> {
+        self.append_events(id, &[StoredEvent { seq, kind, data: data.to_string() }])
     }
 
     /// The final event and the final status in one transaction, so a run is
     /// never `done` without its summary, nor has a summary and is `running`.
-    pub fn finish(&self, id: &str, seq: u64, outcome: &Finish<'_>, now_ms: i64) -> Result<()> {
+    pub(crate) fn finish(&self, id: &str, seq: u64, outcome: &Finish<'_>, now_ms: i64) -> Result<()> {
         let mut conn = self.conn();
         let tx = conn.transaction()?;
         match outcome {
@@ -341,7 +286,7 @@ impl Store {
         Ok(())
     }
 
-    pub fn run(&self, id: &str) -> Result<Option<RunInfo>> {
+    pub(crate) fn run(&self, id: &str) -> Result<Option<RunInfo>> {
         let conn = self.conn();
         let info = conn
             .query_row(
@@ -357,7 +302,7 @@ impl Store {
     }
 
     /// Every run, newest first.
-    pub fn runs(&self) -> Result<Vec<RunInfo>> {
+    pub(crate) fn runs(&self) -> Result<Vec<RunInfo>> {
         let conn = self.conn();
         let mut stmt = conn.prepare(
             "SELECT id, model, params, status, error, NULL, created_ms, updated_ms,
@@ -369,7 +314,7 @@ impl Store {
         rows.into_iter().map(finish_info).collect()
     }
 
-    pub fn frames(&self, id: &str) -> Result<Vec<StoredFrame>> {
+    pub(crate) fn frames(&self, id: &str) -> Result<Vec<StoredFrame>> {
         let conn = self.conn();
         let mut stmt = conn.prepare("SELECT idx, name, bytes, offset FROM frames WHERE run_id = ?1 ORDER BY idx")?;
         let rows = stmt.query_map(params![id], |r| {
@@ -384,23 +329,29 @@ impl Store {
     }
 
     /// Up to `limit` events after `after` (0: from the start).
-    pub fn events_after(&self, id: &str, after: u64, limit: usize) -> Result<Vec<StoredEvent>> {
+    pub(crate) fn events_after(&self, id: &str, after: u64, limit: usize) -> Result<Vec<StoredEvent>> {
         let conn = self.conn();
         let mut stmt = conn.prepare_cached("SELECT seq, kind, data FROM events WHERE run_id = ?1 AND seq > ?2 ORDER BY seq LIMIT ?3")?;
         let rows = stmt.query_map(params![id, after as i64, limit as i64], |r| {
-            Ok(StoredEvent { seq: r.get::<_, i64>(0)? as u64, kind: r.get(1)?, data: r.get(2)? })
+            Ok((r.get::<_, i64>(0)? as u64, r.get::<_, String>(1)?, r.get::<_, String>(2)?))
         })?;
-        Ok(rows.collect::<rusqlite::Result<_>>()?)
+        rows.map(|row| {
+            let (seq, kind, data) = row?;
+            let kind =
+                EventKind::from_name(&kind).ok_or_else(|| StoreError::Corrupt(format!("event {seq} of run {id} has kind {kind:?}")))?;
+            Ok(StoredEvent { seq, kind, data })
+        })
+        .collect()
     }
 
-    pub fn status(&self, id: &str) -> Result<Option<Status>> {
+    pub(crate) fn status(&self, id: &str) -> Result<Option<RunStatus>> {
         let conn = self.conn();
         let s: Option<String> = conn.query_row("SELECT status FROM runs WHERE id = ?1", params![id], |r| r.get(0)).optional()?;
-        Ok(s.as_deref().map(Status::parse))
+        Ok(s.as_deref().map(parse_status))
     }
 
     /// Deletes a run's rows, then its files. Returns false when unknown.
-    pub fn delete(&self, id: &str) -> Result<bool> {
+    pub(crate) fn delete(&self, id: &str) -> Result<bool> {
         let n = self.conn().execute("DELETE FROM runs WHERE id = ?1", params![id])?;
         for d in [self.upload_dir(id), self.report_dir(id)] {
             if d.exists() {
@@ -413,11 +364,17 @@ impl Store {
 
 /// How a run ended, for [`Store::finish`].
 #[derive(Debug)]
-pub enum Finish<'a> {
+pub(crate) enum Finish<'a> {
     /// `summary` is the summary.json text.
     Done { summary: &'a str },
     /// `event` is the `error` event's JSON; `message` what the run shows.
     Failed { event: &'a str, message: &'a str },
+}
+
+/// A stored status; one this server does not know reads as interrupted
+/// (resumable), as a run left by a crash does.
+fn parse_status(text: &str) -> RunStatus {
+    RunStatus::from_name(text).unwrap_or(RunStatus::Interrupted)
 }
 
 type InfoRow = (String, String, String, String, Option<String>, Option<String>, i64, i64, i64, i64);
@@ -430,7 +387,7 @@ fn finish_info(row: InfoRow) -> Result<RunInfo> {
     let (id, model, params, status, error, summary, created_ms, updated_ms, frames, events) = row;
     Ok(RunInfo {
         id,
-        status: Status::parse(&status),
+        status: parse_status(&status),
         model,
         params: serde_json::from_str(&params)?,
         frames: frames as usize,
@@ -446,6 +403,8 @@ fn finish_info(row: InfoRow) -> Result<RunInfo> {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+    use cadet_core::AuditParams;
+    use cadet_core::method::pipeline::SummaryAccumulator;
 
     fn temp(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("cadet-store-{name}-{}", std::process::id()));
@@ -458,20 +417,21 @@ mod tests {
         let dir = temp("events");
         let store = Store::open(&dir).unwrap();
         let frames = [StoredFrame { index: 0, name: "a.safetensors".into(), bytes: 10, offset: Some(0) }];
-        store.insert_run(&NewRun { id: "r1", model: "m", params: &serde_json::json!({}), frames: &frames, created_ms: 1 }).unwrap();
-        assert!(store.append_event("r1", 1, "progress", "{\"done\":0}").unwrap());
-        assert!(store.append_event("r1", 2, "frame", "{\"a\":1}").unwrap());
-        assert!(store.append_event("r1", 2, "frame", "{\"a\":2}").unwrap());
+        store.insert_run(&NewRun { id: "r1", model: "m", params: &RunParams::default(), frames: &frames, created_ms: 1 }).unwrap();
+        assert!(store.append_event("r1", 1, EventKind::Progress, "{\"done\":0}").unwrap());
+        assert!(store.append_event("r1", 2, EventKind::Frame, "{\"a\":1}").unwrap());
+        assert!(store.append_event("r1", 2, EventKind::Frame, "{\"a\":2}").unwrap());
         let events = store.events_after("r1", 0, 10).unwrap();
         assert_eq!(events.iter().map(|e| e.seq).collect::<Vec<_>>(), [1, 2]);
         assert_eq!(events[1].data, "{\"a\":1}");
         assert_eq!(store.events_after("r1", 1, 10).unwrap().len(), 1);
         // An unknown run: the foreign key refuses the event.
-        assert!(!store.append_event("nope", 1, "progress", "{}").unwrap());
-        store.finish("r1", 3, &Finish::Done { summary: "{\"frames\":1}" }, 5).unwrap();
+        assert!(!store.append_event("nope", 1, EventKind::Progress, "{}").unwrap());
+        let summary = SummaryAccumulator::new(AuditParams::default()).finish();
+        store.finish("r1", 3, &Finish::Done { summary: &serde_json::to_string(&summary).unwrap() }, 5).unwrap();
         let info = store.run("r1").unwrap().unwrap();
-        assert_eq!(info.status, Status::Done);
-        assert_eq!(info.summary, Some(serde_json::json!({"frames": 1})));
+        assert_eq!(info.status, RunStatus::Done);
+        assert_eq!(info.summary, Some(summary));
         assert_eq!((info.frames, info.events), (1, 3));
         let _ = std::fs::remove_dir_all(&dir);
     }
@@ -499,16 +459,17 @@ mod tests {
         let store = Store::open(&dir).unwrap();
         let frames = store.frames("old").unwrap();
         assert_eq!(frames.iter().map(|f| (f.index, f.offset)).collect::<Vec<_>>(), [(0, None), (1, None)]);
-        let old = store.frame_location("old", &frames[1]);
-        assert_eq!(old, FrameLocation { path: store.upload_dir("old").join("000001.safetensors"), range: None });
+        let old = store.frame_source("old", &frames[1]);
+        assert_eq!((old.path, old.range), (store.upload_dir("old").join("000001.safetensors"), None));
         // New runs are packed.
         let packed = [
             StoredFrame { index: 0, name: "a.safetensors".into(), bytes: 10, offset: Some(0) },
             StoredFrame { index: 1, name: "b.safetensors".into(), bytes: 12, offset: Some(10) },
         ];
-        store.insert_run(&NewRun { id: "new", model: "m", params: &serde_json::json!({}), frames: &packed, created_ms: 2 }).unwrap();
+        store.insert_run(&NewRun { id: "new", model: "m", params: &RunParams::default(), frames: &packed, created_ms: 2 }).unwrap();
         let frames = store.frames("new").unwrap();
-        assert_eq!(store.frame_location("new", &frames[1]), FrameLocation { path: store.pack_path("new"), range: Some((10, 12)) });
+        let new = store.frame_source("new", &frames[1]);
+        assert_eq!((new.path, new.range, new.name), (store.pack_path("new"), Some((10, 12)), PathBuf::from("b.safetensors")));
         drop(store);
         // Opening again leaves version 2 as it is.
         assert_eq!(Store::open(&dir).unwrap().frames("old").unwrap().len(), 2);
@@ -520,8 +481,8 @@ mod tests {
         let dir = temp("recover");
         {
             let store = Store::open(&dir).unwrap();
-            for (id, status) in [("done1", Status::Done), ("run1", Status::Running), ("q1", Status::Queued)] {
-                store.insert_run(&NewRun { id, model: "m", params: &serde_json::json!({}), frames: &[], created_ms: 1 }).unwrap();
+            for (id, status) in [("done1", RunStatus::Done), ("run1", RunStatus::Running), ("q1", RunStatus::Queued)] {
+                store.insert_run(&NewRun { id, model: "m", params: &RunParams::default(), frames: &[], created_ms: 1 }).unwrap();
                 store.set_status(id, status, 2).unwrap();
             }
             std::fs::create_dir_all(store.upload_dir("orphan")).unwrap();
@@ -530,8 +491,8 @@ mod tests {
         let mut interrupted = store.recover(3).unwrap();
         interrupted.sort();
         assert_eq!(interrupted, ["q1", "run1"]);
-        assert_eq!(store.status("done1").unwrap(), Some(Status::Done));
-        assert_eq!(store.status("run1").unwrap(), Some(Status::Interrupted));
+        assert_eq!(store.status("done1").unwrap(), Some(RunStatus::Done));
+        assert_eq!(store.status("run1").unwrap(), Some(RunStatus::Interrupted));
         assert!(!store.upload_dir("orphan").exists());
         assert_eq!(store.runs().unwrap().iter().map(|r| r.id.as_str()).collect::<Vec<_>>(), ["q1", "run1", "done1"]);
         assert!(store.delete("q1").unwrap());

@@ -9,25 +9,11 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::SystemTime;
 
-use serde::Serialize;
+use cadet_api::ModelInfo;
 
-use crate::engine::{EngineSettings, OnnxPlanner, Port};
-
-/// What `GET /api/models` lists of a head.
-#[derive(Debug, Clone, Serialize)]
-pub struct ModelInfo {
-    pub name: String,
-    pub inputs: Vec<Port>,
-    pub outputs: Vec<Port>,
-    /// `plan` or `modes`.
-    pub plan_format: crate::engine::PlanFormat,
-    pub plan_is_delta: bool,
-    /// N, when the head fixes the agent count (else any N).
-    pub agents: Option<usize>,
-    /// D, the width of an agent query.
-    pub query_dim: usize,
-    pub bytes: u64,
-}
+use super::error::{ApiError, clip};
+use crate::engine::OnnxPlanner;
+use crate::settings::EngineSettings;
 
 /// A head that loaded and fits the contract, with its idle sessions.
 #[derive(Debug)]
@@ -65,7 +51,7 @@ impl Model {
 
 /// Why a name gives no model.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Lookup {
+enum Lookup {
     /// Not a name a model file can have (path separators, `..`, odd characters).
     Invalid,
     /// A fine name that is not in the directory; with the names that are.
@@ -156,8 +142,29 @@ impl Catalog {
         loaded.values().map(|m| m.info.clone()).collect()
     }
 
+    /// The model called `name`, or the API's error saying why there is none.
+    pub fn find(&self, name: &str) -> Result<Arc<Model>, ApiError> {
+        self.get(name).map_err(|why| match why {
+            Lookup::Invalid => ApiError::InvalidModelName(format!(
+                "`{}` is not a model name (letters, digits, `.`, `_`, `-`; see GET /api/models)",
+                clip(name, 60)
+            )),
+            Lookup::Unknown(_) if self.dir().is_none() => {
+                ApiError::UnknownModel("this server offers no models: start it with --models DIR".into())
+            }
+            Lookup::Unknown(names) => ApiError::UnknownModel(format!(
+                "no model `{name}`; this server offers: {}",
+                if names.is_empty() { "none".into() } else { names.join(", ") }
+            )),
+            Lookup::Rejected(why) => {
+                eprintln!("cadet serve: model `{name}` was requested but is not offered: {why}");
+                ApiError::UnknownModel(format!("model `{name}` does not fit the head contract and is not offered; the server log says why"))
+            }
+        })
+    }
+
     /// The model called `name`, rescanning when it is not known yet.
-    pub fn get(&self, name: &str) -> Result<Arc<Model>, Lookup> {
+    fn get(&self, name: &str) -> Result<Arc<Model>, Lookup> {
         if !valid_name(name) {
             return Err(Lookup::Invalid);
         }

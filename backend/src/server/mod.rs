@@ -6,115 +6,60 @@
 //!
 //! | module | role |
 //! |---|---|
-//! | `api` | routes, handlers, auth and timeouts |
-//! | `error` | the one JSON error shape |
+//! | `routes` | the `/api` router: routes, per-route body and time limits, auth |
+//! | `handlers` | one function per route |
+//! | `upload` | reading a multipart upload, part by part |
 //! | `intake` | receiving an upload: checks, storage and the early ablation stage while it arrives |
+//! | `state` | what the handlers share |
+//! | `error` | the error of every failure, one variant per code, as JSON |
 //! | `models` | the models directory, contract-checked heads, session reuse |
 //! | `runs` | queue, executors, the events a run commits |
 //! | `store` | SQLite database and files under the data directory |
 
-pub mod api;
-pub mod error;
-pub mod intake;
-pub mod models;
+mod error;
+mod handlers;
+mod intake;
+mod models;
+mod routes;
 pub mod runs;
+mod state;
 pub mod store;
+mod upload;
 
-use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use axum::Router;
 use axum::http::{HeaderName, HeaderValue, Method, header};
 use tower_http::cors::CorsLayer;
 use tower_http::services::ServeDir;
 
-pub use api::Limits;
 pub use error::ApiError;
+pub use state::ApiState;
 
-use crate::engine::EngineSettings;
+use crate::settings::ServeSettings;
 
-/// Validated `cadet serve` settings.
-#[derive(Debug, Clone)]
-pub struct ServeSettings {
-    pub addr: SocketAddr,
-    pub static_dir: PathBuf,
-    pub token: Option<String>,
-    pub models: Option<PathBuf>,
-    pub data: PathBuf,
-    pub engine: EngineSettings,
-    /// ONNX sessions per run.
-    pub workers: usize,
-    /// Runs at once.
-    pub jobs: usize,
-    /// Runs waiting beyond those.
-    pub queue: usize,
-    pub limits: Limits,
-    /// Origins allowed cross-origin requests (none: CORS off).
-    pub cors_origins: Vec<HeaderValue>,
-    /// On ctrl-c/SIGTERM, how long running audits may take to finish before
-    /// they are stopped and marked interrupted.
-    pub shutdown_grace: Duration,
-}
-
-impl ServeSettings {
-    /// Binding anything but loopback exposes the server: require a token.
-    pub fn check(self) -> anyhow::Result<Self> {
-        if !self.addr.ip().is_loopback() && self.token.as_deref().is_none_or(str::is_empty) {
-            bail!(
-                "binding {} exposes the server beyond this machine: pass --token <secret> (clients send `Authorization: Bearer <secret>`), or bind 127.0.0.1",
-                self.addr
-            );
-        }
-        if let Some(dir) = &self.models
-            && !dir.is_dir()
-        {
-            bail!("--models {} is not a directory", dir.display());
-        }
-        if self.workers == 0 || self.jobs == 0 {
-            bail!("--workers and --jobs must be at least 1");
-        }
-        Ok(self)
-    }
-}
-
-/// `$XDG_DATA_HOME/cadet`, else `~/.local/share/cadet`, else `./cadet-data`.
-pub fn default_data_dir() -> PathBuf {
-    std::env::var_os("XDG_DATA_HOME")
-        .filter(|v| !v.is_empty())
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").filter(|v| !v.is_empty()).map(|h| PathBuf::from(h).join(".local/share")))
-        .map_or_else(|| PathBuf::from("cadet-data"), |d| d.join("cadet"))
-}
-
-/// `static/dist` in the working directory, else next to the repository the
-/// binary was built in.
-pub fn default_static_dir() -> PathBuf {
-    let local = PathBuf::from("static/dist");
-    if local.is_dir() {
-        return local;
-    }
-    std::env::current_exe()
-        .ok()
-        .and_then(|exe| exe.ancestors().skip(1).take(4).map(|d| d.join("static/dist")).find(|d| d.is_dir()))
-        .unwrap_or(local)
+/// Runs blocking work (SQLite, model loading, file reads) off the async runtime.
+async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(f).await.map_err(ApiError::internal)
 }
 
 async fn not_built() -> ApiError {
-    ApiError::not_found("no such page; if this is the workbench, it is not built yet: run `scripts/setup-web.sh` then `trunk build`")
+    ApiError::NotFound("no such page; if this is the workbench, it is not built yet: run `scripts/setup-web.sh` then `trunk build`".into())
 }
 
 /// The router, separate from binding so tests can drive it in-process:
 /// the API (when given) and the static workbench for everything else.
-pub fn app(static_dir: &Path, api: Option<Arc<api::ApiState>>, cors_origins: &[HeaderValue]) -> Router {
+pub fn app(static_dir: &Path, api: Option<Arc<ApiState>>, cors_origins: &[HeaderValue]) -> Router {
     let files = ServeDir::new(static_dir)
         .append_index_html_on_directories(true)
         .fallback(axum::handler::HandlerWithoutStateExt::into_service(not_built));
+    let router = Router::new().route("/healthz", axum::routing::get(|| async { "ok" }));
     let router = match api {
-        Some(state) => api::routes(state),
-        None => Router::new().route("/healthz", axum::routing::get(|| async { "ok" })),
+        Some(state) => router.merge(routes::api_routes(state)),
+        None => router,
     };
     let router = router.fallback_service(files);
     if cors_origins.is_empty() {
@@ -132,7 +77,7 @@ pub fn app(static_dir: &Path, api: Option<Arc<api::ApiState>>, cors_origins: &[H
 
 /// Opens the store (marking runs a previous process left unfinished as
 /// interrupted) and builds the API state.
-pub fn open_api(settings: &ServeSettings, shutdown: tokio::sync::watch::Receiver<bool>) -> anyhow::Result<Arc<api::ApiState>> {
+pub fn open_api(settings: &ServeSettings, shutdown: tokio::sync::watch::Receiver<bool>) -> anyhow::Result<Arc<ApiState>> {
     let store =
         Arc::new(store::Store::open(&settings.data).with_context(|| format!("opening the data directory {}", settings.data.display()))?);
     let interrupted = store.recover(runs::now_ms()).context("recovering runs")?;
@@ -145,7 +90,7 @@ pub fn open_api(settings: &ServeSettings, shutdown: tokio::sync::watch::Receiver
     }
     let catalog = Arc::new(models::Catalog::new(settings.models.clone(), settings.engine.clone()));
     let runner = runs::Runner::new(Arc::clone(&store), settings.engine.clone(), settings.workers, settings.jobs, settings.queue);
-    Ok(Arc::new(api::ApiState { store, catalog, runner, limits: settings.limits, token: settings.token.clone(), shutdown }))
+    Ok(Arc::new(ApiState { store, catalog, runner, limits: settings.limits, token: settings.token.clone(), shutdown }))
 }
 
 /// Serves until ctrl-c or SIGTERM; then refuses new runs, lets running ones

@@ -8,204 +8,27 @@
 //! per frame. Rows that *substitute* a query (zero / mean removal) change the
 //! agent inputs themselves, so each costs one batch-1 call.
 //!
-//! The model is checked against the contract when it loads, and every frame
-//! against the model before it is planned; each mismatch is named.
+//! The model is checked against the contract when it loads ([`contract`]),
+//! and every frame against the model before it is planned; each mismatch is
+//! named. [`runtime`] finds and starts ONNX Runtime.
+
+pub(crate) mod contract;
+pub(crate) mod runtime;
 
 use std::path::{Path, PathBuf};
-use std::sync::{Mutex, OnceLock};
+use std::sync::Mutex;
 
 use anyhow::{Context, anyhow, bail};
+use cadet_api::{PlanFormat, Port};
 use cadet_core::planner::{Fill, PlanBatch, PlanError, Planner, RemovalBatch};
 use ndarray::{ArrayViewD, IxDyn};
-use ort::environment::Environment;
 use ort::session::Session;
-use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
-use ort::value::{TensorElementType, TensorRef, ValueType};
+use ort::value::TensorRef;
 
+use crate::engine::contract::{Contract, MASK_INPUT, check_contract, ports};
+use crate::engine::runtime::session_builder;
 use crate::frames::{Frame, Tensor, Values};
-
-pub const MASK_INPUT: &str = "agent_padding_mask";
-/// The ONNX Runtime release this build's `ort` speaks to (api-31).
-pub const ORT_VERSION: &str = "1.31.1";
-pub const ORT_LIBRARY: &str = "libonnxruntime.so.1.31.1";
-
-/// Where to run the head.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Device {
-    Cpu,
-    Cuda,
-}
-
-/// Engine settings.
-#[derive(Debug, Clone)]
-pub struct EngineSettings {
-    pub ort_library: Option<PathBuf>,
-    pub intra_threads: usize,
-    pub device: Device,
-}
-
-static ENVIRONMENT: OnceLock<Result<Environment, String>> = OnceLock::new();
-
-/// Candidate locations of the ONNX Runtime library, in order.
-pub fn library_candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
-    if let Some(p) = explicit {
-        return vec![p.to_path_buf()];
-    }
-    let mut out = Vec::new();
-    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
-        out.push(PathBuf::from(p));
-    }
-    out.push(PathBuf::from(".cache/onnxruntime").join(ORT_LIBRARY));
-    if let Ok(exe) = std::env::current_exe() {
-        for dir in exe.ancestors().skip(1).take(4) {
-            out.push(dir.join(".cache/onnxruntime").join(ORT_LIBRARY));
-        }
-    }
-    out
-}
-
-/// The process-wide ONNX Runtime environment (ort allows one per process).
-pub fn environment(explicit: Option<&Path>) -> anyhow::Result<&'static Environment> {
-    let result = ENVIRONMENT.get_or_init(|| {
-        let candidates = library_candidates(explicit);
-        let Some(path) = candidates.iter().find(|p| p.is_file()) else {
-            return Err(format!(
-                "the ONNX Runtime library ({ORT_LIBRARY}) was not found; looked at {}. Run `scripts/setup.sh` (it unpacks it from \
-                 PyPI's onnxruntime=={ORT_VERSION} wheel into .cache/onnxruntime), or pass --ort-lib / set ORT_DYLIB_PATH",
-                candidates.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
-            ));
-        };
-        let builder = ort::init_from(path).map_err(|e| format!("cannot load ONNX Runtime from {}: {e}", path.display()))?;
-        builder.with_name("cadet").with_telemetry(false).build().map_err(|e| format!("cannot start ONNX Runtime: {e}"))
-    });
-    result.as_ref().map_err(|e| anyhow!("{e}"))
-}
-
-/// A declared tensor of the model.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct Port {
-    pub name: String,
-    pub dtype: &'static str,
-    /// -1 for dynamic dimensions.
-    pub shape: Vec<i64>,
-}
-
-/// How the head reports its plan.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PlanFormat {
-    /// `plan` [B, T, 2].
-    Plan,
-    /// `plan_modes` [B, C, K, T, 2] + `plan_scores` [B, C, K].
-    Modes,
-}
-
-/// What a head is, as checked against the contract.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct Contract {
-    pub inputs: Vec<Port>,
-    pub outputs: Vec<Port>,
-    pub plan_format: PlanFormat,
-    pub plan_is_delta: bool,
-    /// Agent count the model fixes, if any.
-    pub fixed_agents: Option<usize>,
-}
-
-fn dtype_name(ty: TensorElementType) -> &'static str {
-    match ty {
-        TensorElementType::Float32 => "f32",
-        TensorElementType::Int64 => "i64",
-        TensorElementType::Bool => "bool",
-        TensorElementType::Uint8 => "u8",
-        TensorElementType::Float16 => "f16",
-        TensorElementType::Float64 => "f64",
-        TensorElementType::Int32 => "i32",
-        _ => "other",
-    }
-}
-
-fn ports(outlets: &[ort::value::Outlet]) -> anyhow::Result<Vec<Port>> {
-    outlets
-        .iter()
-        .map(|o| match o.dtype() {
-            ValueType::Tensor { ty, shape, .. } => {
-                Ok(Port { name: o.name().to_string(), dtype: dtype_name(*ty), shape: shape.iter().copied().collect() })
-            }
-            other => bail!("`{}` is {other}, not a tensor", o.name()),
-        })
-        .collect()
-}
-
-/// Checks a model's declared inputs and outputs against the contract,
-/// naming everything that does not fit.
-pub fn check_contract(inputs: Vec<Port>, outputs: Vec<Port>, plan_is_delta: bool) -> anyhow::Result<Contract> {
-    let mut problems = Vec::new();
-    let batch_ok = |d: i64| d == -1 || d == 1;
-    let mut fixed_agents = None;
-    match inputs.iter().find(|p| p.name == MASK_INPUT) {
-        None => problems.push(format!("no input `{MASK_INPUT}` (bool [B, N], true = agent removed): the head has no way to remove agents")),
-        Some(p) if p.dtype != "bool" || p.shape.len() != 2 => {
-            problems.push(format!("`{MASK_INPUT}` is {} {:?}, expected bool [B, N]", p.dtype, p.shape));
-        }
-        Some(p) => {
-            if p.shape[0] != -1 {
-                problems.push(format!("`{MASK_INPUT}` fixes the batch at {}: B must be dynamic (one row per removal)", p.shape[0]));
-            }
-            if p.shape[1] > 0 {
-                fixed_agents = Some(p.shape[1] as usize);
-            }
-        }
-    }
-    for p in inputs.iter().filter(|p| p.name != MASK_INPUT) {
-        if !matches!(p.dtype, "f32" | "i64" | "bool" | "u8") {
-            problems.push(format!("input `{}` has dtype {}; frames carry f32, i64, u8 or bool", p.name, p.dtype));
-        }
-        match p.shape.first() {
-            None => problems.push(format!("input `{}` is a scalar; inputs need a leading batch axis of 1", p.name)),
-            Some(&d) if !batch_ok(d) => problems.push(format!(
-                "input `{}` declares a fixed batch of {d}: inputs are fed once at batch 1 and broadcast against the mask's B rows, \
-                 so its batch dimension must be 1 or dynamic",
-                p.name
-            )),
-            Some(_) => {}
-        }
-        if p.name.starts_with("agent_") {
-            match p.shape.get(1) {
-                None => problems.push(format!("agent input `{}` has no agent axis (expected [1, N, ...])", p.name)),
-                Some(&n) if n > 0 => match fixed_agents {
-                    Some(m) if m != n as usize => problems.push(format!("`{}` fixes N = {n} but `{MASK_INPUT}` has N = {m}", p.name)),
-                    _ => fixed_agents = Some(n as usize),
-                },
-                Some(_) => {}
-            }
-        }
-    }
-    let find = |name: &str| outputs.iter().find(|p| p.name == name);
-    let plan_format = if let Some(plan) = find("plan") {
-        if plan.dtype != "f32" || plan.shape.len() != 3 || plan.shape[2] != 2 {
-            problems.push(format!("output `plan` is {} {:?}, expected f32 [B, T, 2]", plan.dtype, plan.shape));
-        }
-        PlanFormat::Plan
-    } else if let (Some(modes), Some(scores)) = (find("plan_modes"), find("plan_scores")) {
-        if modes.dtype != "f32" || modes.shape.len() != 5 || modes.shape[4] != 2 {
-            problems.push(format!("output `plan_modes` is {} {:?}, expected f32 [B, C, K, T, 2]", modes.dtype, modes.shape));
-        }
-        if scores.dtype != "f32" || scores.shape.len() != 3 {
-            problems.push(format!("output `plan_scores` is {} {:?}, expected f32 [B, C, K]", scores.dtype, scores.shape));
-        }
-        PlanFormat::Modes
-    } else {
-        problems.push(format!(
-            "no plan output: expected `plan` [B, T, 2], or `plan_modes` [B, C, K, T, 2] with `plan_scores` [B, C, K]; the model has {}",
-            outputs.iter().map(|p| format!("`{}`", p.name)).collect::<Vec<_>>().join(", ")
-        ));
-        PlanFormat::Plan
-    };
-    if !problems.is_empty() {
-        bail!("the model does not fit the CADET head contract:\n  - {}", problems.join("\n  - "));
-    }
-    Ok(Contract { inputs, outputs, plan_format, plan_is_delta, fixed_agents })
-}
+use crate::settings::EngineSettings;
 
 /// A loaded planning head.
 #[derive(Debug)]
@@ -213,36 +36,6 @@ pub struct OnnxPlanner {
     session: Mutex<Session>,
     pub contract: Contract,
     pub path: PathBuf,
-}
-
-fn session_builder(settings: &EngineSettings) -> anyhow::Result<SessionBuilder> {
-    let env = environment(settings.ort_library.as_deref())?;
-    let configure = || -> ort::Result<SessionBuilder> {
-        Ok(Session::builder(env)?
-            .with_intra_threads(settings.intra_threads.max(1))?
-            .with_inter_threads(1)?
-            .with_parallel_execution(false)?
-            .with_optimization_level(GraphOptimizationLevel::Level3)?)
-    };
-    let builder = configure().map_err(|e| anyhow!("configuring the ONNX Runtime session: {e}"))?;
-    match settings.device {
-        Device::Cpu => Ok(builder),
-        Device::Cuda => cuda(builder),
-    }
-}
-
-#[cfg(feature = "cuda")]
-fn cuda(builder: SessionBuilder) -> anyhow::Result<SessionBuilder> {
-    use ort::ep;
-    // error_on_failure: never fall back to the CPU silently.
-    builder
-        .with_execution_providers([ep::CUDA::default().with_device_id(0).build().error_on_failure()])
-        .map_err(|e| anyhow!("the CUDA execution provider is not available: {e}"))
-}
-
-#[cfg(not(feature = "cuda"))]
-fn cuda(_: SessionBuilder) -> anyhow::Result<SessionBuilder> {
-    bail!("this build has no CUDA support: rebuild with `--features cuda` and use the onnxruntime-gpu library (see README)")
 }
 
 impl OnnxPlanner {
@@ -261,7 +54,7 @@ impl OnnxPlanner {
     }
 
     /// Every way a frame disagrees with this model, named.
-    pub fn check_frame(&self, frame: &Frame) -> Result<(), String> {
+    pub(crate) fn check_frame(&self, frame: &Frame) -> Result<(), String> {
         let n = frame.agents.len();
         let mut problems = Vec::new();
         if let Some(m) = self.contract.fixed_agents

@@ -23,17 +23,17 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use axum::http::StatusCode;
-use serde_json::Value;
+use cadet_api::RunParams;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc};
 
-use super::api::{Limits, check_params, frame_source};
 use super::error::ApiError;
 use super::models::Model;
-use super::runs::{HeadStart, JobPermit, Runner};
+use super::runs::{EarlyStart, JobPermit, Runner};
 use super::store::{Store, StoredFrame};
-use crate::auditor::{Ablated, AuditJob, EarlyAblation, read_bytes};
-use crate::frames::{FrameLimits, parse_frame};
+use crate::frames::source::read_bytes;
+use crate::frames::{Frame, FrameLimits, parse_frame};
+use crate::runner::{Ablated, AuditJob, EarlyAblation};
+use crate::settings::Limits;
 
 /// Frame bytes received but not yet checked, at most (one larger frame
 /// passes alone): the request reads ahead of the checks by this much.
@@ -58,13 +58,8 @@ const PACK_BUFFER_BYTES: usize = 64 << 10;
 /// Frames measured before the early stage may start.
 const MEASURED_FRAMES: usize = 8;
 
-#[allow(clippy::disallowed_methods)] // the server measures its own waiting; the core never reads a clock
-fn now() -> Instant {
-    Instant::now()
-}
-
 /// One part of the body, in the order received.
-enum Part {
+enum UploadPart {
     /// The `model` field, already looked up.
     Model(Arc<Model>),
     /// The `params` field, as sent (validated when the upload is complete).
@@ -84,10 +79,9 @@ enum Part {
 pub struct Received {
     pub model: Arc<Model>,
     pub frames: Vec<StoredFrame>,
+    /// The run's parameters (canonical: what the run shows) and limits.
     pub job: AuditJob,
-    /// The canonical parameters (what the run shows).
-    pub params: Value,
-    pub head_start: HeadStart,
+    pub early: EarlyStart,
     /// Removes the uploads unless the run takes them ([`Received::keep`]).
     cleanup: UploadGuard,
 }
@@ -102,7 +96,7 @@ impl Received {
 /// The intake thread of one upload.
 #[derive(Debug)]
 pub struct Intake {
-    tx: mpsc::Sender<Part>,
+    tx: mpsc::Sender<UploadPart>,
     read_ahead: Arc<Semaphore>,
     /// `Err(None)`: the body ended without [`Intake::finish`] (dropped, failed
     /// in the request task); `Err(Some(e))`: a part was rejected.
@@ -146,27 +140,27 @@ impl Intake {
     }
 
     /// Hands over the looked-up model.
-    pub async fn model(&self, model: Arc<Model>) -> Result<(), Stopped> {
-        self.tx.send(Part::Model(model)).await.map_err(|_| Stopped)
+    pub async fn model(&self, model: Arc<Model>) -> Result<(), IntakeStopped> {
+        self.tx.send(UploadPart::Model(model)).await.map_err(|_| IntakeStopped)
     }
 
-    pub async fn params(&self, text: String) -> Result<(), Stopped> {
-        self.tx.send(Part::Params(text)).await.map_err(|_| Stopped)
+    pub async fn params(&self, text: String) -> Result<(), IntakeStopped> {
+        self.tx.send(UploadPart::Params(text)).await.map_err(|_| IntakeStopped)
     }
 
     /// Hands over a received frame file; waits while the intake is more than
     /// [`READ_AHEAD_BYTES`] behind.
-    pub async fn frame(&self, index: usize, name: String, bytes: Vec<u8>) -> Result<(), Stopped> {
+    pub async fn frame(&self, index: usize, name: String, bytes: Vec<u8>) -> Result<(), IntakeStopped> {
         // The budget is a u32 count of permits; a frame over it takes it all.
         let cost = u32::try_from(bytes.len().clamp(1, READ_AHEAD_BYTES)).unwrap_or(u32::MAX);
-        let permit = Arc::clone(&self.read_ahead).acquire_many_owned(cost).await.map_err(|_| Stopped)?;
-        self.tx.send(Part::Frame { index, name, bytes, _read_ahead: permit }).await.map_err(|_| Stopped)
+        let permit = Arc::clone(&self.read_ahead).acquire_many_owned(cost).await.map_err(|_| IntakeStopped)?;
+        self.tx.send(UploadPart::Frame { index, name, bytes, _read_ahead: permit }).await.map_err(|_| IntakeStopped)
     }
 
     /// The body is complete: waits for the last checks.
     pub async fn finish(self) -> Result<Received, ApiError> {
         // A send that fails means the intake already stopped with an error.
-        let _ = self.tx.send(Part::End).await;
+        let _ = self.tx.send(UploadPart::End).await;
         drop(self.tx);
         match self.thread.await {
             Ok(Ok(received)) => Ok(received),
@@ -188,14 +182,14 @@ impl Intake {
     }
 }
 
-enum Flow {
+enum IntakeStep {
     Next,
     End,
 }
 
 /// The intake has stopped (a part was rejected); [`Intake::abandon`] says why.
 #[derive(Debug)]
-pub struct Stopped;
+pub struct IntakeStopped;
 
 struct IntakeState {
     store: Arc<Store>,
@@ -222,7 +216,7 @@ struct IntakeState {
 }
 
 impl IntakeState {
-    fn run(&mut self, mut rx: mpsc::Receiver<Part>) -> Result<(), Option<ApiError>> {
+    fn run(&mut self, mut rx: mpsc::Receiver<UploadPart>) -> Result<(), Option<ApiError>> {
         std::fs::create_dir_all(self.store.upload_dir(&self.id)).map_err(|e| Some(ApiError::internal(e)))?;
         // One file for all frames: a file per frame costs a create (and on
         // delete an unlink) each, more than checking a small frame does.
@@ -230,7 +224,7 @@ impl IntakeState {
         self.pack = Some(BufWriter::with_capacity(PACK_BUFFER_BYTES, pack));
         let runtime = tokio::runtime::Handle::current();
         loop {
-            let asked = now();
+            let asked = Instant::now();
             let part = if self.early.is_some() {
                 let Ok(part) = runtime.block_on(tokio::time::timeout(EARLY_IDLE, rx.recv())) else {
                     self.end_early();
@@ -240,10 +234,10 @@ impl IntakeState {
             } else {
                 rx.blocking_recv()
             };
-            let received = now();
+            let received = Instant::now();
             // Only the gaps between frames tell the link from the CPU: the
             // wait for the first one includes the request's own start.
-            let between_frames = matches!(part, Some(Part::Frame { index, .. }) if index > 0);
+            let between_frames = matches!(part, Some(UploadPart::Frame { index, .. }) if index > 0);
             let outcome = self.take(part);
             if between_frames {
                 self.waiting += received - asked;
@@ -251,40 +245,40 @@ impl IntakeState {
                 self.measured += 1;
             }
             match outcome? {
-                Flow::Next => {}
-                Flow::End => return Ok(()),
+                IntakeStep::Next => {}
+                IntakeStep::End => return Ok(()),
             }
         }
     }
 
-    fn take(&mut self, part: Option<Part>) -> Result<Flow, Option<ApiError>> {
+    fn take(&mut self, part: Option<UploadPart>) -> Result<IntakeStep, Option<ApiError>> {
         match part {
             None => return Err(None),
-            Some(Part::End) => {
+            Some(UploadPart::End) => {
                 self.flush_pack().map_err(Some)?;
-                return Ok(Flow::End);
+                return Ok(IntakeStep::End);
             }
-            Some(Part::Model(model)) => {
+            Some(UploadPart::Model(model)) => {
                 self.model = Some(Arc::clone(&model));
                 if !self.unchecked.is_empty() {
                     self.flush_pack().map_err(Some)?;
                 }
                 for index in std::mem::take(&mut self.unchecked) {
-                    let source = frame_source(&self.store, &self.id, &self.frames[index]);
+                    let source = self.store.frame_source(&self.id, &self.frames[index]);
                     let bytes = read_bytes(&source, &self.limits.frame_limits()).map_err(|problems| {
                         Some(ApiError::internal(problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")))
                     })?;
                     check_frame(&bytes, &self.frames[index].name, Some(&model), &self.limits.frame_limits()).map_err(Some)?;
                 }
             }
-            Some(Part::Params(text)) => {
+            Some(UploadPart::Params(text)) => {
                 // Results computed with other parameters would be void.
                 self.end_early();
                 self.params_text = Some(text);
             }
-            Some(Part::Frame { index, name, bytes, _read_ahead }) => self.frame(index, name, &bytes).map_err(Some)?,
+            Some(UploadPart::Frame { index, name, bytes, _read_ahead }) => self.frame(index, name, &bytes).map_err(Some)?,
         }
-        Ok(Flow::Next)
+        Ok(IntakeStep::Next)
     }
 
     fn frame(&mut self, index: usize, name: String, bytes: &[u8]) -> Result<(), ApiError> {
@@ -318,7 +312,7 @@ impl IntakeState {
 
     /// Starts the early stage when a job is free and the parameters so far are valid.
     fn claim(&mut self, model: &Arc<Model>) {
-        let Ok((job, _)) = check_params(self.params_text.as_deref(), &self.limits) else {
+        let Ok(job) = job_of(self.params_text.as_deref(), &self.limits) else {
             self.may_claim = false; // the upload will be refused at its end
             return;
         };
@@ -337,9 +331,9 @@ impl IntakeState {
     /// The body is complete: the checks that need all of it.
     fn complete(mut self, cleanup: UploadGuard) -> Result<Received, Option<ApiError>> {
         match self.final_checks() {
-            Ok((model, job, params)) => {
-                let head_start = HeadStart { ahead: self.ahead, running: self.early };
-                Ok(Received { model, frames: self.frames, job, params, head_start, cleanup })
+            Ok((model, job)) => {
+                let early = EarlyStart { ahead: self.ahead, running: self.early };
+                Ok(Received { model, frames: self.frames, job, early, cleanup })
             }
             Err(e) => {
                 self.end_early();
@@ -348,15 +342,12 @@ impl IntakeState {
         }
     }
 
-    fn final_checks(&self) -> Result<(Arc<Model>, AuditJob, Value), ApiError> {
-        let Some(model) = self.model.clone() else {
-            return Err(ApiError::bad_request("missing_model", "the `model` field is missing (a name from GET /api/models)"));
-        };
+    fn final_checks(&self) -> Result<(Arc<Model>, AuditJob), ApiError> {
+        let Some(model) = self.model.clone() else { return Err(ApiError::MissingModel) };
         if self.frames.is_empty() {
-            return Err(ApiError::bad_request("no_frames", "no `frames` file parts: attach one or more .safetensors frame files"));
+            return Err(ApiError::NoFrames);
         }
-        let (job, params) = check_params(self.params_text.as_deref(), &self.limits)?;
-        Ok((model, job, params))
+        Ok((model, job_of(self.params_text.as_deref(), &self.limits)?))
     }
 }
 
@@ -372,20 +363,22 @@ impl Drop for UploadGuard {
     }
 }
 
+/// The job an upload's `params` field asks for (absent: the defaults).
+fn job_of(params_text: Option<&str>, limits: &Limits) -> Result<AuditJob, ApiError> {
+    let run = RunParams::from_request(params_text).map_err(|e| ApiError::InvalidParams(format!("params: {e}")))?;
+    Ok(AuditJob { run, limits: limits.frame_limits() })
+}
+
 /// Validates one frame file and, when the model is known, against it.
-fn check_frame(bytes: &[u8], name: &str, model: Option<&Model>, limits: &FrameLimits) -> Result<crate::frames::Frame, ApiError> {
+fn check_frame(bytes: &[u8], name: &str, model: Option<&Model>, limits: &FrameLimits) -> Result<Frame, ApiError> {
     let frame = parse_frame(bytes, Path::new(name), limits).map_err(|problems| {
         let problems: Vec<String> = problems.iter().map(ToString::to_string).collect();
-        ApiError::bad_request("invalid_frame", format!("frame file `{name}`: {}", problems.join("; ")))
+        ApiError::InvalidFrame(format!("frame file `{name}`: {}", problems.join("; ")))
     })?;
     if let Some(m) = model {
-        m.checker.check_frame(&frame).map_err(|why| {
-            ApiError::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "frame_does_not_fit_model",
-                format!("frame file `{name}` does not fit model `{}`: {why}", m.info.name),
-            )
-        })?;
+        m.checker
+            .check_frame(&frame)
+            .map_err(|why| ApiError::FrameDoesNotFitModel(format!("frame file `{name}` does not fit model `{}`: {why}", m.info.name)))?;
     }
     Ok(frame)
 }

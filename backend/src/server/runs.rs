@@ -1,5 +1,5 @@
 //! The server's audit runs: a bounded queue in front of a fixed number of
-//! concurrent runs, each audited by [`crate::auditor`] on blocking threads,
+//! concurrent runs, each audited by [`crate::runner`] on blocking threads,
 //! every event committed to the [`Store`] before it is announced.
 //!
 //! Capacity is counted in slots: a slot is taken before an upload is read
@@ -11,59 +11,61 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 use std::time::Duration;
 
+use cadet_api::{ErrorCode, EventKind, Phase, Progress, RunStatus, StreamError};
 use cadet_core::record::FrameRecord;
 use cadet_report::audit_tables::Rejected;
-use serde_json::json;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, watch};
 
 use super::models::Model;
-use super::store::{Finish, Status, Store, StoredEvent};
-use crate::auditor::{Ablated, AuditJob, Cancelled, EarlyAblation, FrameSource, Observer, Phase, audit_frames};
-use crate::engine::{EngineSettings, OnnxPlanner};
+use super::store::{Finish, Store, StoredEvent};
+use crate::engine::OnnxPlanner;
+use crate::frames::source::FrameSource;
 use crate::output::write_audit_report;
+use crate::runner::{Ablated, AuditJob, Cancelled, EarlyAblation, Observer, audit_frames};
+use crate::settings::EngineSettings;
 
-#[allow(clippy::disallowed_methods)] // the server stamps runs with wall time; the core never reads a clock
-pub fn now_ms() -> i64 {
+/// Wall time in milliseconds since the epoch: what runs are stamped with.
+pub(crate) fn now_ms() -> i64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as i64)
 }
 
 /// A run in flight: its newest event number, and its stop flag.
 #[derive(Debug)]
-pub struct Live {
+pub(crate) struct LiveRun {
     pub events: watch::Sender<u64>,
     pub cancel: AtomicBool,
 }
 
 /// Everything a run needs, ready to execute.
 #[derive(Debug)]
-pub struct RunSpec {
+pub(crate) struct RunSpec {
     pub id: String,
     pub model: Arc<Model>,
     pub sources: Vec<FrameSource>,
     pub job: AuditJob,
     /// Stage-1 work done while the upload arrived.
-    pub head_start: HeadStart,
+    pub early: EarlyStart,
 }
 
 /// One of the `jobs` places to execute, taken before its run exists.
 #[derive(Debug)]
-pub struct JobPermit(OwnedSemaphorePermit);
+pub(crate) struct JobPermit(OwnedSemaphorePermit);
 
 /// What an upload did of its run's stage 1 while it arrived: the results,
 /// and the early stage still at work on the job it claimed, if any.
 #[derive(Debug, Default)]
-pub struct HeadStart {
+pub(crate) struct EarlyStart {
     pub ahead: Ablated,
     pub running: Option<(EarlyAblation, JobPermit)>,
 }
 
 /// A reserved place in the queue; given back when dropped.
 #[derive(Debug)]
-pub struct Slot {
+pub struct QueuePlace {
     runner: Arc<Runner>,
 }
 
-impl Drop for Slot {
+impl Drop for QueuePlace {
     fn drop(&mut self) {
         self.runner.pending.fetch_sub(1, Ordering::AcqRel);
     }
@@ -80,12 +82,12 @@ pub struct Runner {
     capacity: usize,
     pending: AtomicUsize,
     jobs: Arc<Semaphore>,
-    live: Mutex<HashMap<String, Arc<Live>>>,
+    live: Mutex<HashMap<String, Arc<LiveRun>>>,
     stopping: AtomicBool,
 }
 
 impl Runner {
-    pub fn new(store: Arc<Store>, engine: EngineSettings, workers: usize, jobs: usize, queue: usize) -> Arc<Self> {
+    pub(crate) fn new(store: Arc<Store>, engine: EngineSettings, workers: usize, jobs: usize, queue: usize) -> Arc<Self> {
         Arc::new(Self {
             store,
             engine,
@@ -98,28 +100,28 @@ impl Runner {
         })
     }
 
-    fn live_map(&self) -> std::sync::MutexGuard<'_, HashMap<String, Arc<Live>>> {
+    fn live_map(&self) -> std::sync::MutexGuard<'_, HashMap<String, Arc<LiveRun>>> {
         self.live.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
     /// A place in the queue, or None when the queue is full or the server is stopping.
-    pub fn try_reserve(self: &Arc<Self>) -> Option<Slot> {
+    pub fn try_reserve(self: &Arc<Self>) -> Option<QueuePlace> {
         if self.stopping.load(Ordering::Acquire) {
             return None;
         }
         let taken = self.pending.fetch_add(1, Ordering::AcqRel);
-        let slot = Slot { runner: Arc::clone(self) };
-        (taken < self.capacity).then_some(slot)
+        let place = QueuePlace { runner: Arc::clone(self) };
+        (taken < self.capacity).then_some(place)
     }
 
-    pub fn stopping(&self) -> bool {
+    pub(crate) fn stopping(&self) -> bool {
         self.stopping.load(Ordering::Acquire)
     }
 
     /// A free job and one session per worker, for an upload whose frames
     /// start their ablation stage as they arrive. None when every job is
     /// taken (or queued for), the server is stopping, or the head does not load.
-    pub fn claim(&self, model: &Model) -> Option<(JobPermit, Vec<OnnxPlanner>)> {
+    pub(crate) fn claim(&self, model: &Model) -> Option<(JobPermit, Vec<OnnxPlanner>)> {
         if self.stopping() {
             return None;
         }
@@ -134,16 +136,16 @@ impl Runner {
     }
 
     /// The in-flight state of run `id`, if it is queued or running here.
-    pub fn live(&self, id: &str) -> Option<Arc<Live>> {
+    pub(crate) fn live(&self, id: &str) -> Option<Arc<LiveRun>> {
         self.live_map().get(id).cloned()
     }
 
     /// Queues a stored run; one whose upload claimed a job starts at once.
-    pub fn start(self: &Arc<Self>, slot: Slot, mut spec: RunSpec) {
-        let live = Arc::new(Live { events: watch::channel(0).0, cancel: AtomicBool::new(false) });
+    pub(crate) fn start(self: &Arc<Self>, place: QueuePlace, mut spec: RunSpec) {
+        let live = Arc::new(LiveRun { events: watch::channel(0).0, cancel: AtomicBool::new(false) });
         self.live_map().insert(spec.id.clone(), Arc::clone(&live));
         let runner = Arc::clone(self);
-        let (early, claimed) = spec.head_start.running.take().unzip();
+        let (early, claimed) = spec.early.running.take().unzip();
         tokio::spawn(async move {
             let permit = match claimed {
                 Some(JobPermit(permit)) => Ok(permit),
@@ -168,25 +170,25 @@ impl Runner {
             // Wake streams waiting on this run so they see its final status.
             live.events.send_modify(|_| {});
             drop(permit);
-            drop(slot);
+            drop(place);
         });
     }
 
     fn interrupt(&self, id: &str) {
-        if let Err(e) = self.store.set_status(id, Status::Interrupted, now_ms()) {
+        if let Err(e) = self.store.set_status(id, RunStatus::Interrupted, now_ms()) {
             eprintln!("cadet serve: run {id}: cannot mark it interrupted: {e}");
         }
     }
 
     /// Audits one run on this (blocking) thread.
-    fn execute(&self, spec: RunSpec, early: Option<EarlyAblation>, live: &Arc<Live>) {
-        let RunSpec { id, model, sources, job, head_start } = spec;
-        let mut ahead = head_start.ahead;
+    fn execute(&self, spec: RunSpec, early: Option<EarlyAblation>, live: &Arc<LiveRun>) {
+        let RunSpec { id, model, sources, job, early: started_early } = spec;
+        let mut ahead = started_early.ahead;
         // The early stage's sessions become the run's once its last frames are done.
         let early_planners = early.map(|e| e.finish(&mut ahead)).unwrap_or_default();
         let id = id.as_str();
         let store = &self.store;
-        let started = store.set_status(id, Status::Running, now_ms());
+        let started = store.set_status(id, RunStatus::Running, now_ms());
         if !matches!(started, Ok(true)) {
             if let Err(e) = started {
                 eprintln!("cadet serve: run {id}: {e}");
@@ -202,7 +204,7 @@ impl Runner {
             Ok(p) => p,
             Err(e) => {
                 eprintln!("cadet serve: run {id}: loading the model: {e:#}");
-                observer.fail("model_unavailable", "the model could not be loaded for this run; see the server log");
+                observer.fail(ErrorCode::ModelUnavailable, "the model could not be loaded for this run; see the server log");
                 return;
             }
         };
@@ -213,7 +215,7 @@ impl Runner {
         let gone = writer.as_ref().is_some_and(|w| w.gone);
         if let Some(problem) = writer.and_then(|w| w.failure) {
             eprintln!("cadet serve: run {id}: storing events: {problem}");
-            observer.fail("internal", "internal error while storing the run's events; see the server log");
+            observer.fail(ErrorCode::Internal, "internal error while storing the run's events; see the server log");
             return;
         }
         match result {
@@ -230,7 +232,8 @@ impl Runner {
                     .iter()
                     .map(|(i, e)| Rejected { name: sources[*i].name.display().to_string(), reason: e.clone() })
                     .collect();
-                let report = write_audit_report(&store.report_dir(id), &audited.summary, &job.params, &rejected, &audited.picks);
+                let report =
+                    write_audit_report(&store.report_dir(id), &audited.summary, &job.run.params, &rejected, &audited.figure_frames);
                 if let Err(e) = report {
                     // The stream and the summary are the result; the figures are a view of it.
                     eprintln!("cadet serve: run {id}: writing the report files: {e:#}");
@@ -239,7 +242,7 @@ impl Runner {
                     Ok(s) => s,
                     Err(e) => {
                         eprintln!("cadet serve: run {id}: {e}");
-                        observer.fail("internal", "internal error while finishing the run; see the server log");
+                        observer.fail(ErrorCode::Internal, "internal error while finishing the run; see the server log");
                         return;
                     }
                 };
@@ -251,12 +254,12 @@ impl Runner {
             }
             Err(_) if gone => {} // deleted mid-run: nothing to keep
             Err(e) if e.is::<Cancelled>() => self.interrupt(id),
-            Err(e) => observer.fail("audit_failed", &format!("{e:#}")),
+            Err(e) => observer.fail(ErrorCode::AuditFailed, &format!("{e:#}")),
         }
     }
 
     /// Marks the run to stop at its next frame (delete, shutdown).
-    pub fn cancel(&self, id: &str) {
+    pub(crate) fn cancel(&self, id: &str) {
         if let Some(l) = self.live(id) {
             l.cancel.store(true, Ordering::Release);
         }
@@ -265,7 +268,7 @@ impl Runner {
     /// Shutdown: no new runs; running ones get `grace` to finish, then stop
     /// at their next frame and are marked interrupted (their events so far
     /// are kept, and `POST /api/audits/{id}/resume` continues them).
-    pub async fn shutdown(&self, grace: Duration) {
+    pub(crate) async fn shutdown(&self, grace: Duration) {
         self.stopping.store(true, Ordering::Release);
         self.jobs.close();
         let busy = |r: &Runner| !r.live_map().is_empty();
@@ -276,7 +279,7 @@ impl Runner {
         while busy(self) && tokio::time::Instant::now() < deadline {
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
-        let left: Vec<Arc<Live>> = self.live_map().values().cloned().collect();
+        let left: Vec<Arc<LiveRun>> = self.live_map().values().cloned().collect();
         for l in &left {
             l.cancel.store(true, Ordering::Release);
         }
@@ -289,11 +292,6 @@ impl Runner {
             eprintln!("cadet serve: {} audit(s) interrupted; resume them after the restart", left.len());
         }
     }
-}
-
-#[allow(clippy::disallowed_methods)] // batching events by elapsed time; the core never reads a clock
-fn monotonic() -> std::time::Instant {
-    std::time::Instant::now()
 }
 
 /// How an event writer ended.
@@ -321,14 +319,14 @@ const GROUP_EVENTS: usize = 64;
 const GROUP_LINGER: Duration = Duration::from_millis(20);
 
 impl EventWriter {
-    fn spawn(store: Arc<Store>, id: String, live: Arc<Live>) -> Self {
+    fn spawn(store: Arc<Store>, id: String, live: Arc<LiveRun>) -> Self {
         let (tx, rx) = mpsc::sync_channel::<StoredEvent>(GROUP_EVENTS * 4);
         let stop = Arc::new(AtomicBool::new(false));
         let flag = Arc::clone(&stop);
         let thread = std::thread::spawn(move || {
             let mut written = Written { gone: false, failure: None };
             let mut group: Vec<StoredEvent> = Vec::new();
-            let mut first_at = monotonic();
+            let mut first_at = std::time::Instant::now();
             let flush = |group: &mut Vec<StoredEvent>, written: &mut Written| {
                 let Some(last) = group.last().map(|e| e.seq) else { return };
                 if written.gone || written.failure.is_some() {
@@ -357,7 +355,7 @@ impl EventWriter {
                 match next {
                     Ok(event) => {
                         if group.is_empty() {
-                            first_at = monotonic();
+                            first_at = std::time::Instant::now();
                         }
                         group.push(event);
                         if group.len() >= GROUP_EVENTS {
@@ -394,7 +392,7 @@ impl EventWriter {
 struct StoreObserver<'a> {
     store: &'a Store,
     id: &'a str,
-    live: &'a Live,
+    live: &'a LiveRun,
     writer: Option<EventWriter>,
     seq: u64,
 }
@@ -402,15 +400,15 @@ struct StoreObserver<'a> {
 /// The run was deleted, or its events cannot be stored: stop auditing.
 #[derive(Debug, thiserror::Error)]
 #[error("the run's events can no longer be stored")]
-struct Stopped;
+struct EventsUnstorable;
 
 impl StoreObserver<'_> {
-    fn emit(&mut self, kind: &str, data: String) -> anyhow::Result<()> {
+    fn emit(&mut self, kind: EventKind, data: String) -> anyhow::Result<()> {
         self.seq += 1;
-        let event = StoredEvent { seq: self.seq, kind: kind.to_string(), data };
+        let event = StoredEvent { seq: self.seq, kind, data };
         match &self.writer {
             Some(w) if w.send(event) => Ok(()),
-            _ => Err(Stopped.into()),
+            _ => Err(EventsUnstorable.into()),
         }
     }
 
@@ -418,17 +416,22 @@ impl StoreObserver<'_> {
         self.live.events.send_replace(self.seq);
     }
 
-    fn fail(&mut self, code: &str, message: &str) {
+    fn fail(&mut self, code: ErrorCode, message: &str) {
         if let Some(w) = self.writer.take() {
             w.close();
         }
         self.seq += 1;
-        let event = json!({ "code": code, "message": message, "fatal": true }).to_string();
+        let event = stream_error_json(&StreamError { code, frame: None, message: message.to_string(), fatal: true });
         if let Err(e) = self.store.finish(self.id, self.seq, &Finish::Failed { event: &event, message }, now_ms()) {
             eprintln!("cadet serve: run {}: storing its failure: {e}", self.id);
         }
         self.announce();
     }
+}
+
+/// An `error` event's data (strings, a number, a bool: it always serialises).
+fn stream_error_json(error: &StreamError) -> String {
+    serde_json::to_string(error).unwrap_or_default()
 }
 
 /// Progress events per phase: the first, the last, and one per 1 % between
@@ -441,17 +444,18 @@ fn progress_due(done: usize, total: usize) -> bool {
 impl Observer for StoreObserver<'_> {
     fn progress(&mut self, phase: Phase, done: usize, total: usize) {
         if progress_due(done, total) {
-            let data = json!({ "phase": phase.name(), "done": done, "total": total }).to_string();
+            let data = serde_json::to_string(&Progress { phase, done, total }).unwrap_or_default();
             // A stopped writer also stops the audit at the next record.
-            let _ = self.emit("progress", data);
+            let _ = self.emit(EventKind::Progress, data);
         }
     }
     fn record(&mut self, _index: usize, record: &FrameRecord) -> anyhow::Result<()> {
-        self.emit("frame", serde_json::to_string(record)?)
+        self.emit(EventKind::Frame, serde_json::to_string(record)?)
     }
     fn rejected(&mut self, index: usize, reason: &str) {
-        let data = json!({ "code": "frame_failed", "frame": index, "message": reason, "fatal": false }).to_string();
-        let _ = self.emit("error", data);
+        let data =
+            stream_error_json(&StreamError { code: ErrorCode::FrameFailed, frame: Some(index), message: reason.to_string(), fatal: false });
+        let _ = self.emit(EventKind::Error, data);
     }
 }
 

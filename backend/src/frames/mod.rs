@@ -6,6 +6,9 @@
 //! naming the tensor or key and what is wrong, so `cadet frames validate`
 //! can list them all and `cadet audit` can refuse a frame with a clear error.
 
+pub mod source;
+pub mod synth;
+
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -18,15 +21,15 @@ use cadet_core::scene::{AgentState, AuditScene, EgoState};
 use safetensors::{Dtype, SafeTensors};
 
 /// The tensors every frame must carry, and the optional ground truth.
-pub const AGENT_BOXES: &str = "agent_boxes";
-pub const AGENT_VELOCITY: &str = "agent_velocity";
-pub const AGENT_CLASS: &str = "agent_class";
-pub const AGENT_SCORE: &str = "agent_score";
-pub const EGO_VELOCITY: &str = "ego_velocity";
-pub const GT_PLAN: &str = "gt_plan";
-pub const GT_PLAN_MASK: &str = "gt_plan_mask";
-pub const GT_FUTURE_BOXES: &str = "gt_future_boxes";
-pub const GT_FUTURE_MASK: &str = "gt_future_mask";
+const AGENT_BOXES: &str = "agent_boxes";
+const AGENT_VELOCITY: &str = "agent_velocity";
+const AGENT_CLASS: &str = "agent_class";
+const AGENT_SCORE: &str = "agent_score";
+const EGO_VELOCITY: &str = "ego_velocity";
+const GT_PLAN: &str = "gt_plan";
+const GT_PLAN_MASK: &str = "gt_plan_mask";
+const GT_FUTURE_BOXES: &str = "gt_future_boxes";
+const GT_FUTURE_MASK: &str = "gt_future_mask";
 const DESCRIPTIVE: [&str; 9] =
     [AGENT_BOXES, AGENT_VELOCITY, AGENT_CLASS, AGENT_SCORE, EGO_VELOCITY, GT_PLAN, GT_PLAN_MASK, GT_FUTURE_BOXES, GT_FUTURE_MASK];
 
@@ -113,7 +116,7 @@ pub enum Values {
 }
 
 impl Values {
-    pub fn dtype_name(&self) -> &'static str {
+    pub(crate) fn dtype_name(&self) -> &'static str {
         match self {
             Self::F32(_) => "f32",
             Self::I64(_) => "i64",
@@ -185,17 +188,12 @@ impl FrameInfo for Frame {
 
 /// Reads and validates a frame file.
 pub fn read_frame(path: &Path, limits: &FrameLimits) -> Result<Frame, FrameError> {
-    let fail = |problems: Vec<Problem>| FrameError { path: path.to_path_buf(), problems };
-    let size = std::fs::metadata(path).map_err(|e| fail(vec![Problem::Unreadable(e.to_string())]))?.len();
-    if size > limits.max_file_bytes {
-        return Err(fail(vec![Problem::TooLarge { bytes: size, limit: limits.max_file_bytes }]));
-    }
-    let bytes = std::fs::read(path).map_err(|e| fail(vec![Problem::Unreadable(e.to_string())]))?;
-    parse_frame(&bytes, path, limits).map_err(fail)
+    source::read_frame_source(&source::FrameSource::at(path.to_path_buf()), limits)
+        .map_err(|problems| FrameError { path: path.to_path_buf(), problems })
 }
 
 /// Validates frame bytes (the server's uploads go through here too).
-pub fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Result<Frame, Vec<Problem>> {
+pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Result<Frame, Vec<Problem>> {
     // One parse of the JSON header (it is most of the cost of a small frame);
     // it also checks that every tensor's offsets lie inside the file.
     let (header_len, header) = SafeTensors::read_metadata(bytes).map_err(|e| vec![Problem::Malformed(e.to_string())])?;
@@ -477,7 +475,7 @@ fn open_loop_truth(tensors: &BTreeMap<String, Tensor>, timestep_s: f64, problems
 
 /// Lists the frame files of the given paths: files as given, directories
 /// expanded to their `*.safetensors` files in name order (not recursive).
-pub fn list_frames(paths: &[PathBuf]) -> std::io::Result<Vec<PathBuf>> {
+pub(crate) fn list_frames(paths: &[PathBuf]) -> std::io::Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for p in paths {
         if p.is_dir() {

@@ -1,5 +1,5 @@
 //! `cadet audit`: audits an ONNX planning head over a directory of frame
-//! files (through [`crate::auditor`]) and writes audit.jsonl, summary.json,
+//! files (through [`crate::runner`]) and writes audit.jsonl, summary.json,
 //! summary.md and figures.
 
 use std::io::{BufWriter, IsTerminal, Write};
@@ -7,30 +7,15 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, bail};
-use cadet_core::AuditParams;
-use cadet_core::method::tcm::RemovalOperator;
+use cadet_api::Phase;
 use cadet_core::record::{FrameRecord, Summary};
 use cadet_report::audit_tables::Rejected;
 
-use crate::auditor::{AuditJob, FrameSource, Observer, Phase, audit_frames, load_planners};
-use crate::engine::EngineSettings;
+use crate::frames::source::FrameSource;
 use crate::frames::{FrameLimits, list_frames};
 use crate::output::{write_atomic, write_audit_report};
-
-/// Validated `cadet audit` settings.
-#[derive(Debug, Clone)]
-pub struct AuditSettings {
-    pub model: PathBuf,
-    pub frames: Vec<PathBuf>,
-    pub out: Option<PathBuf>,
-    pub params: AuditParams,
-    pub removal: RemovalOperator,
-    pub engine: EngineSettings,
-    pub workers: usize,
-    pub quiet: bool,
-    /// Run the internal-effect diagnostic (one more call per flagged frame).
-    pub internal: bool,
-}
+use crate::runner::{AuditJob, Observer, audit_frames, load_planners};
+use crate::settings::AuditSettings;
 
 /// How a run ended.
 #[derive(Debug)]
@@ -48,8 +33,7 @@ pub fn run(settings: &AuditSettings) -> anyhow::Result<AuditOutcome> {
             settings.frames.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
         );
     }
-    let job = AuditJob { params: settings.params, removal: settings.removal, internal: settings.internal, limits: FrameLimits::default() };
-    job.check()?;
+    let job = AuditJob { run: settings.run, limits: FrameLimits::default() };
     // Load the sessions up front so a model that does not fit fails before any work.
     let planners = load_planners(&settings.model, &settings.engine, settings.workers.clamp(1, files.len()))?;
     let sources: Vec<FrameSource> = files.iter().cloned().map(FrameSource::at).collect();
@@ -65,7 +49,7 @@ pub fn run(settings: &AuditSettings) -> anyhow::Result<AuditOutcome> {
             w.finish()?;
         }
         write_atomic(&dir.join("summary.json"), &(serde_json::to_string_pretty(&audited.summary)? + "\n"))?;
-        write_audit_report(dir, &audited.summary, &settings.params, &rejected_names(&rejected), &audited.picks)?;
+        write_audit_report(dir, &audited.summary, &settings.run.params, &rejected_names(&rejected), &audited.figure_frames)?;
     }
     Ok(AuditOutcome { summary: audited.summary, rejected })
 }

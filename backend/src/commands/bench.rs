@@ -17,11 +17,11 @@ use cadet_report::bench_figures::bench_figures;
 use cadet_report::bench_tables::{bench_markdown, bench_tables};
 use cadet_report::table::Table;
 
-use crate::cli::{BenchSettings, Format};
 use crate::output::{write_atomic, write_figures};
+use crate::settings::{BenchSettings, Format};
 
 pub fn run(settings: &BenchSettings) -> anyhow::Result<()> {
-    let started = now();
+    let started = Instant::now();
     let progress = !settings.quiet && std::io::stderr().is_terminal();
     let outputs = run_seeds(&settings.config, progress)?;
     let mut report = aggregate(&settings.config, &outputs);
@@ -97,11 +97,6 @@ fn run_seeds(config: &BenchConfig, progress: bool) -> anyhow::Result<Vec<SeedOut
         .collect()
 }
 
-#[allow(clippy::disallowed_methods)] // the binary is where time is allowed; the core stays clock-free
-fn now() -> Instant {
-    Instant::now()
-}
-
 /// Cost of the audit per agent, all ablation passes included: the median
 /// over repeats of auditing the first seed's clean scene set with the default
 /// planner (one batched call per scene, rho for every agent).
@@ -112,7 +107,7 @@ fn measure_audit_ns_per_agent(config: &BenchConfig) -> f64 {
     let agents: usize = scenes.iter().map(|s| s.perceived.len()).sum();
     let mut samples: Vec<Duration> = (0..15)
         .map(|_| {
-            let start = now();
+            let start = Instant::now();
             let mut checksum = 0.0;
             for s in &scenes {
                 if let Ok(frame) = audit_frame(&planner, s, &physics) {

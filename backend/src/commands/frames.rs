@@ -1,0 +1,77 @@
+//! `cadet frames inspect | validate` (and `synth`, which
+//! [`crate::frames::synth`] writes).
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use cadet_core::PhysicsParams;
+
+use crate::frames::{Frame, FrameLimits, list_frames, read_frame};
+
+/// A readable summary of one frame file.
+pub fn inspect(path: &Path) -> anyhow::Result<String> {
+    let frame = read_frame(path, &FrameLimits::default())?;
+    Ok(describe(&frame))
+}
+
+fn describe(f: &Frame) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "{}", f.path.display());
+    let _ = writeln!(s, "  frame_id     {}", f.frame_id);
+    let _ = writeln!(s, "  environment  {}", f.environment);
+    let _ = writeln!(s, "  agents       {}", f.agents.len());
+    let _ = writeln!(s, "  ego velocity ({:.2}, {:.2}) m/s", f.ego.vx_mps, f.ego.vy_mps);
+    let _ = writeln!(s, "  timestep     {} s{}", f.timestep_s, f.plan_is_delta.map_or(String::new(), |d| format!(", plan_is_delta={d}")));
+    let mut counts: Vec<(String, usize)> = f.class_names.iter().map(|c| (c.clone(), 0)).collect();
+    for &c in &f.class_index {
+        counts[c].1 += 1;
+    }
+    let classes: Vec<String> = counts.iter().filter(|(_, n)| *n > 0).map(|(c, n)| format!("{c} {n}")).collect();
+    let _ = writeln!(s, "  classes      {}", classes.join(", "));
+    let lane = PhysicsParams::default().config().lane_half_width_m;
+    let in_corridor = f.agents.iter().filter(|a| a.y_m.abs() - 0.5 * a.width_m < lane && a.x_m > 0.0).count();
+    let _ = writeln!(s, "  in corridor  {in_corridor} agents ahead within |y| <= {lane:.0} m");
+    let (lo, hi) = f.agents.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), a| (lo.min(a.confidence), hi.max(a.confidence)));
+    let _ = writeln!(s, "  scores       {lo:.2} .. {hi:.2}");
+    let _ = writeln!(s, "  model inputs");
+    for (name, t) in &f.inputs {
+        let _ = writeln!(s, "    {name:<22} {} {:?}", t.values.dtype_name(), t.shape);
+    }
+    match &f.truth {
+        Some(t) => {
+            let boxes: usize = t.future_boxes.iter().map(Vec::len).sum();
+            let _ = writeln!(s, "  ground truth gt_plan {} steps, {} future boxes", t.gt_plan.len(), boxes);
+        }
+        None => {
+            let _ = writeln!(s, "  ground truth none (no open-loop metrics)");
+        }
+    }
+    s
+}
+
+/// Validates every file; returns (report text, number of invalid files).
+pub fn validate(paths: &[PathBuf]) -> anyhow::Result<(String, usize)> {
+    let files = list_frames(paths).context("listing frame files")?;
+    if files.is_empty() {
+        bail!("no frame files found in {}", paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
+    }
+    let mut report = String::new();
+    let mut invalid = 0;
+    for file in &files {
+        match read_frame(file, &FrameLimits::default()) {
+            Ok(frame) => {
+                let _ = writeln!(report, "ok       {} ({} agents)", file.display(), frame.agents.len());
+            }
+            Err(e) => {
+                invalid += 1;
+                let _ = writeln!(report, "INVALID  {}", file.display());
+                for p in &e.problems {
+                    let _ = writeln!(report, "         - {p}");
+                }
+            }
+        }
+    }
+    let _ = writeln!(report, "{} of {} files valid", files.len() - invalid, files.len());
+    Ok((report, invalid))
+}

@@ -1,0 +1,116 @@
+//! The head contract of DESIGN.md section 3, checked when a model loads:
+//! the removal mask, batch-1 inputs that broadcast against it, agent inputs
+//! that agree on N, and a plan output; every mismatch is named.
+
+use anyhow::bail;
+use cadet_api::{PlanFormat, Port};
+use ort::value::{TensorElementType, ValueType};
+
+pub const MASK_INPUT: &str = "agent_padding_mask";
+
+/// What a head is, as checked against the contract.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Contract {
+    pub inputs: Vec<Port>,
+    pub outputs: Vec<Port>,
+    pub plan_format: PlanFormat,
+    pub plan_is_delta: bool,
+    /// Agent count the model fixes, if any.
+    pub fixed_agents: Option<usize>,
+}
+
+fn dtype_name(ty: TensorElementType) -> &'static str {
+    match ty {
+        TensorElementType::Float32 => "f32",
+        TensorElementType::Int64 => "i64",
+        TensorElementType::Bool => "bool",
+        TensorElementType::Uint8 => "u8",
+        TensorElementType::Float16 => "f16",
+        TensorElementType::Float64 => "f64",
+        TensorElementType::Int32 => "i32",
+        _ => "other",
+    }
+}
+
+pub(super) fn ports(outlets: &[ort::value::Outlet]) -> anyhow::Result<Vec<Port>> {
+    outlets
+        .iter()
+        .map(|o| match o.dtype() {
+            ValueType::Tensor { ty, shape, .. } => {
+                Ok(Port { name: o.name().to_string(), dtype: dtype_name(*ty).to_string(), shape: shape.iter().copied().collect() })
+            }
+            other => bail!("`{}` is {other}, not a tensor", o.name()),
+        })
+        .collect()
+}
+
+/// Checks a model's declared inputs and outputs against the contract,
+/// naming everything that does not fit.
+pub fn check_contract(inputs: Vec<Port>, outputs: Vec<Port>, plan_is_delta: bool) -> anyhow::Result<Contract> {
+    let mut problems = Vec::new();
+    let batch_ok = |d: i64| d == -1 || d == 1;
+    let mut fixed_agents = None;
+    match inputs.iter().find(|p| p.name == MASK_INPUT) {
+        None => problems.push(format!("no input `{MASK_INPUT}` (bool [B, N], true = agent removed): the head has no way to remove agents")),
+        Some(p) if p.dtype != "bool" || p.shape.len() != 2 => {
+            problems.push(format!("`{MASK_INPUT}` is {} {:?}, expected bool [B, N]", p.dtype, p.shape));
+        }
+        Some(p) => {
+            if p.shape[0] != -1 {
+                problems.push(format!("`{MASK_INPUT}` fixes the batch at {}: B must be dynamic (one row per removal)", p.shape[0]));
+            }
+            if p.shape[1] > 0 {
+                fixed_agents = Some(p.shape[1] as usize);
+            }
+        }
+    }
+    for p in inputs.iter().filter(|p| p.name != MASK_INPUT) {
+        if !matches!(p.dtype.as_str(), "f32" | "i64" | "bool" | "u8") {
+            problems.push(format!("input `{}` has dtype {}; frames carry f32, i64, u8 or bool", p.name, p.dtype));
+        }
+        match p.shape.first() {
+            None => problems.push(format!("input `{}` is a scalar; inputs need a leading batch axis of 1", p.name)),
+            Some(&d) if !batch_ok(d) => problems.push(format!(
+                "input `{}` declares a fixed batch of {d}: inputs are fed once at batch 1 and broadcast against the mask's B rows, \
+                 so its batch dimension must be 1 or dynamic",
+                p.name
+            )),
+            Some(_) => {}
+        }
+        if p.name.starts_with("agent_") {
+            match p.shape.get(1) {
+                None => problems.push(format!("agent input `{}` has no agent axis (expected [1, N, ...])", p.name)),
+                Some(&n) if n > 0 => match fixed_agents {
+                    Some(m) if m != n as usize => problems.push(format!("`{}` fixes N = {n} but `{MASK_INPUT}` has N = {m}", p.name)),
+                    _ => fixed_agents = Some(n as usize),
+                },
+                Some(_) => {}
+            }
+        }
+    }
+    let find = |name: &str| outputs.iter().find(|p| p.name == name);
+    let plan_format = if let Some(plan) = find("plan") {
+        if plan.dtype != "f32" || plan.shape.len() != 3 || plan.shape[2] != 2 {
+            problems.push(format!("output `plan` is {} {:?}, expected f32 [B, T, 2]", plan.dtype, plan.shape));
+        }
+        PlanFormat::Plan
+    } else if let (Some(modes), Some(scores)) = (find("plan_modes"), find("plan_scores")) {
+        if modes.dtype != "f32" || modes.shape.len() != 5 || modes.shape[4] != 2 {
+            problems.push(format!("output `plan_modes` is {} {:?}, expected f32 [B, C, K, T, 2]", modes.dtype, modes.shape));
+        }
+        if scores.dtype != "f32" || scores.shape.len() != 3 {
+            problems.push(format!("output `plan_scores` is {} {:?}, expected f32 [B, C, K]", scores.dtype, scores.shape));
+        }
+        PlanFormat::Modes
+    } else {
+        problems.push(format!(
+            "no plan output: expected `plan` [B, T, 2], or `plan_modes` [B, C, K, T, 2] with `plan_scores` [B, C, K]; the model has {}",
+            outputs.iter().map(|p| format!("`{}`", p.name)).collect::<Vec<_>>().join(", ")
+        ));
+        PlanFormat::Plan
+    };
+    if !problems.is_empty() {
+        bail!("the model does not fit the CADET head contract:\n  - {}", problems.join("\n  - "));
+    }
+    Ok(Contract { inputs, outputs, plan_format, plan_is_delta, fixed_agents })
+}

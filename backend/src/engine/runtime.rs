@@ -1,0 +1,85 @@
+//! ONNX Runtime itself: where its library is found (it is loaded at run
+//! time, `ort`'s load-dynamic), the one environment a process may have, and
+//! the session settings (threads, optimisation level, the execution
+//! provider; CUDA never falls back to the CPU silently).
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use anyhow::{anyhow, bail};
+use ort::environment::Environment;
+use ort::session::Session;
+use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
+
+use crate::settings::{Device, EngineSettings};
+
+/// The ONNX Runtime release this build's `ort` speaks to (api-31).
+const ORT_VERSION: &str = "1.31.1";
+const ORT_LIBRARY: &str = "libonnxruntime.so.1.31.1";
+
+static ENVIRONMENT: OnceLock<Result<Environment, String>> = OnceLock::new();
+
+/// Candidate locations of the ONNX Runtime library, in order.
+fn library_candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
+    if let Some(p) = explicit {
+        return vec![p.to_path_buf()];
+    }
+    let mut out = Vec::new();
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
+        out.push(PathBuf::from(p));
+    }
+    out.push(PathBuf::from(".cache/onnxruntime").join(ORT_LIBRARY));
+    if let Ok(exe) = std::env::current_exe() {
+        for dir in exe.ancestors().skip(1).take(4) {
+            out.push(dir.join(".cache/onnxruntime").join(ORT_LIBRARY));
+        }
+    }
+    out
+}
+
+/// The process-wide ONNX Runtime environment (ort allows one per process).
+pub fn environment(explicit: Option<&Path>) -> anyhow::Result<&'static Environment> {
+    let result = ENVIRONMENT.get_or_init(|| {
+        let candidates = library_candidates(explicit);
+        let Some(path) = candidates.iter().find(|p| p.is_file()) else {
+            return Err(format!(
+                "the ONNX Runtime library ({ORT_LIBRARY}) was not found; looked at {}. Run `scripts/setup.sh` (it unpacks it from \
+                 PyPI's onnxruntime=={ORT_VERSION} wheel into .cache/onnxruntime), or pass --ort-lib / set ORT_DYLIB_PATH",
+                candidates.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+            ));
+        };
+        let builder = ort::init_from(path).map_err(|e| format!("cannot load ONNX Runtime from {}: {e}", path.display()))?;
+        builder.with_name("cadet").with_telemetry(false).build().map_err(|e| format!("cannot start ONNX Runtime: {e}"))
+    });
+    result.as_ref().map_err(|e| anyhow!("{e}"))
+}
+
+pub(super) fn session_builder(settings: &EngineSettings) -> anyhow::Result<SessionBuilder> {
+    let env = environment(settings.ort_library.as_deref())?;
+    let configure = || -> ort::Result<SessionBuilder> {
+        Ok(Session::builder(env)?
+            .with_intra_threads(settings.intra_threads.max(1))?
+            .with_inter_threads(1)?
+            .with_parallel_execution(false)?
+            .with_optimization_level(GraphOptimizationLevel::Level3)?)
+    };
+    let builder = configure().map_err(|e| anyhow!("configuring the ONNX Runtime session: {e}"))?;
+    match settings.device {
+        Device::Cpu => Ok(builder),
+        Device::Cuda => cuda(builder),
+    }
+}
+
+#[cfg(feature = "cuda")]
+fn cuda(builder: SessionBuilder) -> anyhow::Result<SessionBuilder> {
+    use ort::ep;
+    // error_on_failure: never fall back to the CPU silently.
+    builder
+        .with_execution_providers([ep::CUDA::default().with_device_id(0).build().error_on_failure()])
+        .map_err(|e| anyhow!("the CUDA execution provider is not available: {e}"))
+}
+
+#[cfg(not(feature = "cuda"))]
+fn cuda(_: SessionBuilder) -> anyhow::Result<SessionBuilder> {
+    bail!("this build has no CUDA support: rebuild with `--features cuda` and use the onnxruntime-gpu library (see README)")
+}

@@ -1,0 +1,57 @@
+//! Where a frame file's bytes are, and reading them: a file, or a range of
+//! a file (the server keeps a run's uploads in one pack file).
+
+use std::path::PathBuf;
+
+use super::{Frame, FrameLimits, Problem, parse_frame};
+
+/// A frame file to audit: read from `path` (or the byte `range` of it),
+/// named `name` (its stem is the frame id when the file's metadata has
+/// none). The CLI passes the same path twice; the server keeps a run's
+/// uploads in one file under a generated name and the client's file name
+/// here, so both give the same records.
+#[derive(Debug, Clone)]
+pub struct FrameSource {
+    pub path: PathBuf,
+    pub name: PathBuf,
+    /// `(offset, length)` in bytes, when `path` holds more than this frame.
+    pub range: Option<(u64, u64)>,
+}
+
+impl FrameSource {
+    pub fn at(path: PathBuf) -> Self {
+        Self { name: path.clone(), path, range: None }
+    }
+}
+
+/// Reads and validates the frame `source` points to.
+pub(crate) fn read_frame_source(source: &FrameSource, limits: &FrameLimits) -> Result<Frame, Vec<Problem>> {
+    parse_frame(&read_bytes(source, limits)?, &source.name, limits)
+}
+
+/// The bytes of a frame file (or of its range), at most the limits' file size.
+pub(crate) fn read_bytes(source: &FrameSource, limits: &FrameLimits) -> Result<Vec<u8>, Vec<Problem>> {
+    let unreadable = |e: std::io::Error| vec![Problem::Unreadable(e.to_string())];
+    let too_large = |bytes| vec![Problem::TooLarge { bytes, limit: limits.max_file_bytes }];
+    let bytes = match source.range {
+        None => {
+            let size = std::fs::metadata(&source.path).map_err(unreadable)?.len();
+            if size > limits.max_file_bytes {
+                return Err(too_large(size));
+            }
+            std::fs::read(&source.path).map_err(unreadable)?
+        }
+        Some((offset, length)) => {
+            use std::io::{Read, Seek, SeekFrom};
+            if length > limits.max_file_bytes {
+                return Err(too_large(length));
+            }
+            let mut file = std::fs::File::open(&source.path).map_err(unreadable)?;
+            file.seek(SeekFrom::Start(offset)).map_err(unreadable)?;
+            let mut bytes = vec![0; usize::try_from(length).map_err(|_| too_large(length))?];
+            file.read_exact(&mut bytes).map_err(unreadable)?;
+            bytes
+        }
+    };
+    Ok(bytes)
+}

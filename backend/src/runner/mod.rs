@@ -1,0 +1,327 @@
+//! The streaming two-stage audit of a set of frame files, shared by
+//! `cadet audit` and the server's runs, so both produce the same records.
+//!
+//! Frames stream through a pool of workers (one ONNX session each) and are
+//! never all held at once: stage 1 keeps only each frame's compact audit
+//! (influences and rho, a few numbers per agent) because sigma needs the
+//! whole set; stage 2 re-reads each frame, plans its TCM and probe rows, and
+//! hands the records to the caller in input order as they complete.
+//!
+//! Everything the caller sees (progress, records, rejections) arrives in
+//! input order, whatever the worker timing: a run repeated on the same files
+//! emits the same sequence, which is what lets the server resume a stream.
+
+mod early;
+mod figure_frames;
+mod pool;
+
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Mutex, PoisonError};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use cadet_api::{Phase, RunParams};
+use cadet_core::method::influence::FrameAudit;
+use cadet_core::method::pcr::score;
+use cadet_core::method::physics::PhysicsParams;
+use cadet_core::method::pipeline::{FrameInfo, StageOne, SummaryAccumulator, internal_effect, stage_one, stage_two};
+use cadet_core::method::stability::Stability;
+use cadet_core::method::tcm::{Masking, RemovalOperator, Substitutes};
+use cadet_core::openloop::OpenLoopTruth;
+use cadet_core::planner::{Fill, Planner, RemovalBatch};
+use cadet_core::record::{FrameRecord, Summary};
+
+pub use early::{Ablated, EarlyAblation};
+pub use figure_frames::FigureFrames;
+use pool::ordered_pool;
+
+use crate::engine::OnnxPlanner;
+use crate::frames::source::{FrameSource, read_frame_source};
+use crate::frames::{Frame, FrameLimits};
+use crate::settings::EngineSettings;
+
+/// What to compute: the run's parameters (checked; the streaming audit
+/// keeps no per-query dictionary, so they never name the prototype
+/// operator) and the frames' size limits.
+#[derive(Debug, Clone, Copy)]
+pub struct AuditJob {
+    pub run: RunParams,
+    pub limits: FrameLimits,
+}
+
+/// What the caller hears while the audit runs, always in input order.
+pub trait Observer {
+    /// `done` of `total` frames finished `phase` (called with 0 at each phase start).
+    fn progress(&mut self, phase: Phase, done: usize, total: usize);
+    /// The record of `sources[index]`; an error stops the audit.
+    fn record(&mut self, index: usize, record: &FrameRecord) -> anyhow::Result<()>;
+    /// `sources[index]` could not be audited.
+    fn rejected(&mut self, index: usize, reason: &str);
+}
+
+/// The audit was stopped through its cancel flag (shutdown).
+#[derive(Debug, thiserror::Error)]
+#[error("the audit was stopped before it finished")]
+pub(crate) struct Cancelled;
+
+/// How an audit ended.
+#[derive(Debug)]
+pub struct Audited {
+    pub summary: Summary,
+    /// `(index into sources, reason)` of frames that could not be audited.
+    pub rejected: Vec<(usize, String)>,
+    /// The few records the figures draw.
+    pub figure_frames: FigureFrames,
+    /// Frames whose stage 1 came from the `ahead` results.
+    pub ablated_ahead: usize,
+}
+
+/// What stage 2 returns of a frame: its record, its open-loop truth, and the
+/// time of the TCM call and of the internal-effect call.
+type Masked = (FrameRecord, Option<OpenLoopTruth>, (Duration, Duration));
+
+/// What stage 1 keeps of a frame.
+pub(crate) struct StageResult {
+    first: StageOne,
+    environment: String,
+    classes: Vec<String>,
+    query_sum: Vec<f64>,
+    agents: usize,
+    elapsed: Duration,
+}
+
+/// Audits `sources` with one worker per planner, taking the stage-1 results
+/// in `ahead` (computed by an [`EarlyAblation`] for the same job) instead of
+/// recomputing them. Frames that fail are reported to the observer and
+/// skipped; the audit fails only when no frame can be audited, the observer
+/// fails, or `cancel` is set (then with [`Cancelled`]).
+pub fn audit_frames(
+    sources: &[FrameSource],
+    planners: &[OnnxPlanner],
+    job: &AuditJob,
+    ahead: Option<Ablated>,
+    cancel: &AtomicBool,
+    observer: &mut dyn Observer,
+) -> anyhow::Result<Audited> {
+    let Some(probe) = planners.first() else { bail!("no planner to audit with") };
+    if sources.is_empty() {
+        bail!("no frame files to audit");
+    }
+    let total = sources.len();
+    // Results computed ahead (while an upload arrived) count only if they
+    // were computed for this job; each is taken once.
+    let ahead: Vec<Mutex<Option<Result<StageResult, String>>>> = {
+        let mut known = ahead.filter(|a| a.fits(job)).map(|a| a.results).unwrap_or_default();
+        (0..total).map(|i| Mutex::new(known.remove(&i))).collect()
+    };
+
+    // Stage 1: ablation rows of every frame.
+    observer.progress(Phase::Ablation, 0, total);
+    let mut stage: Vec<Option<StageResult>> = (0..total).map(|_| None).collect();
+    let mut rejected: Vec<(usize, String)> = Vec::new();
+    let mut done = 0;
+    let indices: Vec<usize> = (0..total).collect();
+    let reused = AtomicUsize::new(0);
+    ordered_pool(
+        &indices,
+        planners,
+        cancel,
+        |planner, &index| {
+            if let Some(result) = ahead[index].lock().unwrap_or_else(PoisonError::into_inner).take() {
+                reused.fetch_add(1, Ordering::Relaxed);
+                return result;
+            }
+            ablate(planner, &read_checked(planner, &sources[index], &job.limits)?, job)
+        },
+        |index, result| {
+            done += 1;
+            match result {
+                Ok(s) => stage[index] = Some(s),
+                Err(e) => {
+                    observer.rejected(index, &e);
+                    rejected.push((index, e));
+                }
+            }
+            observer.progress(Phase::Ablation, done, total);
+            Ok(())
+        },
+    )?;
+    if cancel.load(Ordering::Relaxed) {
+        return Err(Cancelled.into());
+    }
+
+    // Sigma across environments, then PCR flags.
+    let mut environments: Vec<String> = Vec::new();
+    let mut classes: Vec<String> = Vec::new();
+    let intern = |list: &mut Vec<String>, name: &str| {
+        list.iter().position(|n| n == name).unwrap_or_else(|| {
+            list.push(name.to_string());
+            list.len() - 1
+        })
+    };
+    for s in stage.iter_mut().flatten() {
+        s.first.audit.environment = intern(&mut environments, &s.environment);
+        for (a, class) in s.first.audit.agents.iter_mut().zip(&s.classes) {
+            a.group = intern(&mut classes, class);
+        }
+    }
+    let mut firsts: Vec<StageOne> = Vec::new();
+    let mut valid: Vec<(usize, usize)> = Vec::new(); // (index into sources, index into firsts)
+    for (i, s) in stage.iter().enumerate() {
+        if let Some(s) = s {
+            valid.push((i, firsts.len()));
+            firsts.push(s.first.clone());
+        }
+    }
+    if firsts.is_empty() {
+        bail!(
+            "no frame could be audited:\n  {}",
+            rejected.iter().map(|(i, e)| format!("{}: {e}", sources[*i].name.display())).collect::<Vec<_>>().join("\n  ")
+        );
+    }
+    let mut audits: Vec<FrameAudit> = firsts.iter().map(|f| f.audit.clone()).collect();
+    let stability = Stability::estimate(&audits, classes.len(), environments.len());
+    score(&mut audits, &job.run.params, &stability);
+    for (f, a) in firsts.iter_mut().zip(audits) {
+        f.audit = a;
+    }
+    let substitutes = mean_query(&stage);
+    let masking = Masking { operator: job.run.removal, substitutes: &substitutes };
+
+    // Stage 2: TCM and probe rows, records handed over in input order.
+    observer.progress(Phase::Masking, 0, valid.len());
+    let mut summary = SummaryAccumulator::new(job.run.params);
+    let mut figure_frames = FigureFrames::default();
+    let mut stage_two_time = Duration::ZERO;
+    let mut internal_time = Duration::ZERO;
+    let mut done = 0;
+    let valid_total = valid.len();
+    ordered_pool(
+        &valid,
+        planners,
+        cancel,
+        |planner, &(source, audit)| {
+            let frame = read_checked(planner, &sources[source], &job.limits)?;
+            let first = &firsts[audit];
+            let started = Instant::now();
+            let mut record = stage_two(planner, &frame, first, &job.run.params, &masking).map_err(|e| e.to_string())?;
+            let elapsed = started.elapsed();
+            let started = Instant::now();
+            if job.run.internal {
+                internal_effect(planner, &frame, first, &mut record, &masking).map_err(|e| e.to_string())?;
+            }
+            let internal = started.elapsed();
+            Ok((record, frame.truth, (elapsed, internal)))
+        },
+        |k, result: Result<Masked, String>| {
+            done += 1;
+            let source = valid[k].0;
+            match result {
+                Ok((record, truth, (elapsed, internal))) => {
+                    stage_two_time += elapsed;
+                    internal_time += internal;
+                    summary.add(&record, truth.as_ref());
+                    figure_frames.offer(&record);
+                    observer.record(source, &record)?;
+                }
+                Err(e) => {
+                    observer.rejected(source, &e);
+                    rejected.push((source, e));
+                }
+            }
+            observer.progress(Phase::Masking, done, valid_total);
+            Ok(())
+        },
+    )?;
+    if cancel.load(Ordering::Relaxed) {
+        return Err(Cancelled.into());
+    }
+
+    let mut summary = summary.finish();
+    let stage_one_time: Duration = stage.iter().flatten().map(|s| s.elapsed).sum();
+    if summary.frames > 0 {
+        summary.audit_ms_per_frame = Some((stage_one_time + stage_two_time).as_secs_f64() * 1e3 / summary.frames as f64);
+        summary.internal_ms_per_frame = job.run.internal.then(|| internal_time.as_secs_f64() * 1e3 / summary.frames as f64);
+    }
+    let audited: Vec<&FrameSource> = valid.iter().map(|(i, _)| &sources[*i]).collect();
+    summary.plan_ms_single = single_plan_ms(probe, &audited, &job.limits);
+    rejected.sort_by_key(|(i, _)| *i);
+    Ok(Audited { summary, rejected, figure_frames, ablated_ahead: reused.into_inner() })
+}
+
+/// Stage 1 of one frame: its ablation rows, scored, and what sigma and the
+/// mean query need of it.
+pub(crate) fn ablate(planner: &OnnxPlanner, frame: &Frame, job: &AuditJob) -> Result<StageResult, String> {
+    // The mean query exists only after stage 1; the other operators are
+    // known now, so stage 1 can carry the base CSI-rho deletion.
+    let no_substitutes = Substitutes { dim: planner.query_dim(), mean: Vec::new(), prototypes: Vec::new() };
+    let masking = (job.run.removal != RemovalOperator::Mean).then_some(Masking { operator: job.run.removal, substitutes: &no_substitutes });
+    // The cost measured is the audit's (planner calls and scoring), not file IO.
+    let started = Instant::now();
+    let first = stage_one(planner, frame, &PhysicsParams::default(), &job.run.params, masking.as_ref()).map_err(|e| format!("{e}"))?;
+    let elapsed = started.elapsed();
+    let mut queries = Vec::new();
+    planner.queries(frame, &mut queries);
+    let dim = planner.query_dim().max(1);
+    let mut query_sum = vec![0.0; dim];
+    for row in queries.chunks_exact(dim) {
+        for (s, v) in query_sum.iter_mut().zip(row) {
+            *s += v;
+        }
+    }
+    let classes = (0..frame.agents.len()).map(|i| frame.class_name(i).to_string()).collect();
+    Ok(StageResult { first, environment: frame.environment.clone(), classes, query_sum, agents: frame.agents.len(), elapsed })
+}
+
+/// Reads a frame file and validates it against the limits and the planner.
+pub fn read_checked(planner: &OnnxPlanner, source: &FrameSource, limits: &FrameLimits) -> Result<Frame, String> {
+    let frame =
+        read_frame_source(source, limits).map_err(|problems| problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))?;
+    planner.check_frame(&frame)?;
+    Ok(frame)
+}
+
+/// Loads `count` sessions of one head (at least one).
+pub fn load_planners(model: &Path, engine: &EngineSettings, count: usize) -> anyhow::Result<Vec<OnnxPlanner>> {
+    (0..count.max(1)).map(|_| OnnxPlanner::load(model, engine).with_context(|| format!("loading {}", model.display()))).collect()
+}
+
+/// The mean agent query over the set (for `--removal mean`).
+fn mean_query(stage: &[Option<StageResult>]) -> Substitutes {
+    let dim = stage.iter().flatten().map(|s| s.query_sum.len()).max().unwrap_or(0);
+    let mut mean = vec![0.0; dim];
+    let mut count = 0usize;
+    for s in stage.iter().flatten() {
+        for (m, v) in mean.iter_mut().zip(&s.query_sum) {
+            *m += v;
+        }
+        count += s.agents;
+    }
+    if count > 0 {
+        for m in &mut mean {
+            *m /= count as f64;
+        }
+    }
+    Substitutes { dim, mean: mean.clone(), prototypes: vec![mean] }
+}
+
+/// One full-scene, batch-1 call on each of up to 15 frames (each read fresh,
+/// as the audit's own calls meet them), median in milliseconds: the cost the
+/// per-frame audit is compared with.
+fn single_plan_ms(planner: &OnnxPlanner, sources: &[&FrameSource], limits: &FrameLimits) -> Option<f64> {
+    let mut samples: Vec<f64> = sources
+        .iter()
+        .take(15)
+        .filter_map(|source| {
+            let frame = read_frame_source(source, limits).ok()?;
+            let mut batch = RemovalBatch::new(frame.agents.len());
+            batch.push_with(Fill::Drop, |_| false);
+            let t = Instant::now();
+            planner.plan_batch(&frame, &batch).ok()?;
+            Some(t.elapsed().as_secs_f64() * 1e3)
+        })
+        .collect();
+    samples.sort_by(f64::total_cmp);
+    samples.get(samples.len() / 2).copied()
+}

@@ -1,0 +1,157 @@
+//! Every validated setting of the `cadet` binary, in one place: what the
+//! flags ([`crate::cli`]) are refined into, checked once, and what the
+//! commands, the engine and the server take.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::bail;
+use axum::http::HeaderValue;
+use cadet_api::RunParams;
+use cadet_core::bench::experiments::BenchConfig;
+use clap::ValueEnum;
+
+use crate::frames::FrameLimits;
+
+// ---------------------------------------------------------------- bench
+
+/// Validated `cadet bench` settings.
+#[derive(Debug, Clone)]
+pub struct BenchSettings {
+    pub config: BenchConfig,
+    pub format: Format,
+    pub out: Option<PathBuf>,
+    pub quiet: bool,
+}
+
+/// What `cadet bench` prints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    Markdown,
+    Json,
+}
+
+// ---------------------------------------------------------------- audit
+
+/// Validated `cadet audit` settings.
+#[derive(Debug, Clone)]
+pub struct AuditSettings {
+    pub model: PathBuf,
+    pub frames: Vec<PathBuf>,
+    pub out: Option<PathBuf>,
+    /// PCR's parameters, the removal operator, the internal-effect diagnostic:
+    /// the same parameters as a server run's.
+    pub run: RunParams,
+    pub engine: EngineSettings,
+    pub workers: usize,
+    pub quiet: bool,
+}
+
+// ---------------------------------------------------------------- engine
+
+/// Where to run the head.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Device {
+    Cpu,
+    Cuda,
+}
+
+/// Engine settings.
+#[derive(Debug, Clone)]
+pub struct EngineSettings {
+    pub ort_library: Option<PathBuf>,
+    pub intra_threads: usize,
+    pub device: Device,
+}
+
+// ---------------------------------------------------------------- serve
+
+/// Validated `cadet serve` settings.
+#[derive(Debug, Clone)]
+pub struct ServeSettings {
+    pub addr: SocketAddr,
+    pub static_dir: PathBuf,
+    pub token: Option<String>,
+    pub models: Option<PathBuf>,
+    pub data: PathBuf,
+    pub engine: EngineSettings,
+    /// ONNX sessions per run.
+    pub workers: usize,
+    /// Runs at once.
+    pub jobs: usize,
+    /// Runs waiting beyond those.
+    pub queue: usize,
+    pub limits: Limits,
+    /// Origins allowed cross-origin requests (none: CORS off).
+    pub cors_origins: Vec<HeaderValue>,
+    /// On ctrl-c/SIGTERM, how long running audits may take to finish before
+    /// they are stopped and marked interrupted.
+    pub shutdown_grace: Duration,
+}
+
+impl ServeSettings {
+    /// Binding anything but loopback exposes the server: require a token.
+    pub fn check(self) -> anyhow::Result<Self> {
+        if !self.addr.ip().is_loopback() && self.token.as_deref().is_none_or(str::is_empty) {
+            bail!(
+                "binding {} exposes the server beyond this machine: pass --token <secret> (clients send `Authorization: Bearer <secret>`), or bind 127.0.0.1",
+                self.addr
+            );
+        }
+        if let Some(dir) = &self.models
+            && !dir.is_dir()
+        {
+            bail!("--models {} is not a directory", dir.display());
+        }
+        if self.workers == 0 || self.jobs == 0 {
+            bail!("--workers and --jobs must be at least 1");
+        }
+        Ok(self)
+    }
+}
+
+/// `$XDG_DATA_HOME/cadet`, else `~/.local/share/cadet`, else `./cadet-data`.
+pub fn default_data_dir() -> PathBuf {
+    std::env::var_os("XDG_DATA_HOME")
+        .filter(|v| !v.is_empty())
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").filter(|v| !v.is_empty()).map(|h| PathBuf::from(h).join(".local/share")))
+        .map_or_else(|| PathBuf::from("cadet-data"), |d| d.join("cadet"))
+}
+
+/// `static/dist` in the working directory, else next to the repository the
+/// binary was built in.
+pub fn default_static_dir() -> PathBuf {
+    let local = PathBuf::from("static/dist");
+    if local.is_dir() {
+        return local;
+    }
+    std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.ancestors().skip(1).take(4).map(|d| d.join("static/dist")).find(|d| d.is_dir()))
+        .unwrap_or(local)
+}
+
+/// What one request may carry.
+#[derive(Debug, Clone, Copy)]
+pub struct Limits {
+    /// Whole `POST /api/audits` body.
+    pub max_upload_bytes: usize,
+    /// One frame file.
+    pub max_frame_bytes: u64,
+    /// Frame files per run.
+    pub max_frames: usize,
+    /// Agents per frame (N).
+    pub max_agents: usize,
+    /// Every request but uploads and event streams.
+    pub request_timeout: Duration,
+    /// `POST /api/audits`, body included.
+    pub upload_timeout: Duration,
+}
+
+impl Limits {
+    pub fn frame_limits(&self) -> FrameLimits {
+        FrameLimits { max_agents: self.max_agents, max_file_bytes: self.max_frame_bytes }
+    }
+}

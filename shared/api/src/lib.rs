@@ -1,0 +1,498 @@
+//! `cadet-api` is the audit server's HTTP contract (DESIGN.md section 2,
+//! "Server API") as types: what `cadet serve` writes and the browser reads,
+//! serialised and deserialised by the same definitions on both sides.
+//!
+//! | item | what |
+//! |---|---|
+//! | [`RunParams`] | a run's parameters: the `params` field of an upload, checked once |
+//! | [`RunStatus`], [`RunInfo`], [`RunDetail`], [`FileInfo`], [`Accepted`] | runs as the API lists and shows them |
+//! | [`ModelInfo`], [`Port`], [`PlanFormat`] | the heads `GET /api/models` offers, with their contract |
+//! | [`Phase`], [`Progress`], [`StreamError`], [`EventKind`], [`EventLine`] | the event stream (SSE and NDJSON) |
+//! | [`ErrorCode`], [`ErrorBody`] | every error a response or a stream can carry |
+//!
+//! A frame event's data is `cadet_core::record::FrameRecord` and a summary
+//! event's `cadet_core::record::Summary`: the records of `cadet audit`.
+
+use cadet_core::AuditParams;
+use cadet_core::method::tcm::{NotStreaming, RemovalOperator};
+use cadet_core::params::ParamError;
+use cadet_core::record::{FrameRecord, Summary};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+// ---------------------------------------------------------------- parameters
+
+/// The parameters of a run, checked: PCR's (validated by the core), the
+/// removal operator (one the streaming audit offers) and whether the
+/// internal-effect diagnostic runs. Written as
+/// `{theta, rho_lo, rho_hi, lambda, removal, internal}`, the removal by its
+/// audit name (`mask`, `zero`, `mean`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RunParams {
+    #[serde(flatten)]
+    pub params: AuditParams,
+    #[serde(serialize_with = "audit_name")]
+    pub removal: RemovalOperator,
+    pub internal: bool,
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's `serialize_with` passes a reference
+fn audit_name<S: Serializer>(removal: &RemovalOperator, serializer: S) -> Result<S::Ok, S::Error> {
+    serializer.serialize_str(removal.audit_name())
+}
+
+/// Why a `params` field was refused, in the words the client sees.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParamsError {
+    #[error("{0} (expected JSON like {{\"theta\": 0.5, \"rho_lo\": 0.2, \"rho_hi\": 0.6, \"lambda\": 1.0, \"removal\": \"mask\"}})")]
+    Json(String),
+    #[error(transparent)]
+    Param(#[from] ParamError),
+    #[error(transparent)]
+    NotStreaming(#[from] NotStreaming),
+    #[error("removal `{0}` is not one of mask, zero, mean")]
+    UnknownRemoval(String),
+}
+
+/// `params` as a client sends it: every key optional.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ParamsRequest {
+    theta: Option<f64>,
+    rho_lo: Option<f64>,
+    rho_hi: Option<f64>,
+    lambda: Option<f64>,
+    removal: Option<String>,
+    internal: Option<bool>,
+}
+
+impl Default for RunParams {
+    /// `cadet audit`'s defaults: the paper's PCR parameters, mask removal,
+    /// the internal-effect diagnostic on.
+    fn default() -> Self {
+        Self { params: AuditParams::default(), removal: RemovalOperator::Null, internal: true }
+    }
+}
+
+impl RunParams {
+    /// Validated parameters (the core's rules, the streaming operators).
+    pub fn new(params: AuditParams, removal: RemovalOperator, internal: bool) -> Result<Self, NotStreaming> {
+        Ok(Self { params, removal: removal.check_streaming()?, internal })
+    }
+
+    /// Parses and checks the `params` field of an upload (absent or blank:
+    /// the defaults).
+    pub fn from_request(text: Option<&str>) -> Result<Self, ParamsError> {
+        let request: ParamsRequest = match text.map(str::trim).filter(|t| !t.is_empty()) {
+            Some(t) => serde_json::from_str(t).map_err(|e| ParamsError::Json(e.to_string()))?,
+            None => ParamsRequest::default(),
+        };
+        Self::check(&request)
+    }
+
+    /// The defaults for what `request` leaves out, then every rule.
+    fn check(request: &ParamsRequest) -> Result<Self, ParamsError> {
+        let d = AuditParams::default();
+        let params = AuditParams::new(
+            request.theta.unwrap_or(d.theta()),
+            request.rho_lo.unwrap_or(d.rho_lo()),
+            request.rho_hi.unwrap_or(d.rho_hi()),
+            request.lambda.unwrap_or(d.lambda()),
+        )?;
+        let name = request.removal.as_deref().unwrap_or("mask");
+        let removal = RemovalOperator::from_any_name(name).ok_or_else(|| ParamsError::UnknownRemoval(name.chars().take(40).collect()))?;
+        Ok(Self::new(params, removal, request.internal.unwrap_or(true))?)
+    }
+}
+
+impl<'de> Deserialize<'de> for RunParams {
+    /// A stored or served run's parameters, checked again on the way in.
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        Self::check(&ParamsRequest::deserialize(deserializer)?).map_err(serde::de::Error::custom)
+    }
+}
+
+// ---------------------------------------------------------------- runs
+
+/// Where a run is in its life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunStatus {
+    Queued,
+    Running,
+    Done,
+    Failed,
+    /// The server stopped while the run was queued or running; resumable.
+    Interrupted,
+    /// A status this side does not know (a newer server); never sent.
+    #[serde(other)]
+    Unknown,
+}
+
+impl RunStatus {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Queued => "queued",
+            Self::Running => "running",
+            Self::Done => "done",
+            Self::Failed => "failed",
+            Self::Interrupted => "interrupted",
+            Self::Unknown => "unknown",
+        }
+    }
+
+    /// By name; `None` for a name this side does not know.
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Self::Queued, Self::Running, Self::Done, Self::Failed, Self::Interrupted].into_iter().find(|s| s.name() == name)
+    }
+
+    /// No more events will come (until a resume).
+    pub fn is_final(self) -> bool {
+        matches!(self, Self::Done | Self::Failed | Self::Interrupted)
+    }
+}
+
+/// A run as `GET /api/audits` lists it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunInfo {
+    pub id: String,
+    pub status: RunStatus,
+    pub model: String,
+    pub params: RunParams,
+    /// Number of frame files.
+    pub frames: usize,
+    pub created_ms: i64,
+    pub updated_ms: i64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub summary: Option<Summary>,
+    /// Events stored so far.
+    pub events: u64,
+}
+
+/// An uploaded frame file of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FileInfo {
+    pub index: usize,
+    /// The client's file name (for display and the frame id); never a path.
+    pub name: String,
+    pub bytes: u64,
+}
+
+/// `GET /api/audits/{id}`: the run, its frame files and its report files
+/// (`summary.md`, the SVG figures).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunDetail {
+    #[serde(flatten)]
+    pub run: RunInfo,
+    pub files: Vec<FileInfo>,
+    pub reports: Vec<String>,
+}
+
+/// `202` of `POST /api/audits`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Accepted {
+    pub id: String,
+    pub status: RunStatus,
+    pub frames: usize,
+    /// Where the run's events stream.
+    pub events: String,
+}
+
+// ---------------------------------------------------------------- models
+
+/// A declared tensor of a head.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Port {
+    pub name: String,
+    /// `f32`, `i64`, `bool`, `u8`, ...
+    pub dtype: String,
+    /// -1 for a dynamic dimension.
+    pub shape: Vec<i64>,
+}
+
+/// How a head reports its plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanFormat {
+    /// `plan` [B, T, 2].
+    Plan,
+    /// `plan_modes` [B, C, K, T, 2] + `plan_scores` [B, C, K].
+    Modes,
+}
+
+/// One entry of `GET /api/models`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelInfo {
+    pub name: String,
+    pub inputs: Vec<Port>,
+    pub outputs: Vec<Port>,
+    pub plan_format: PlanFormat,
+    pub plan_is_delta: bool,
+    /// N, when the head fixes the agent count (else any N).
+    pub agents: Option<usize>,
+    /// D, the width of an agent query.
+    pub query_dim: usize,
+    pub bytes: u64,
+}
+
+// ---------------------------------------------------------------- events
+
+/// The two passes of a run over its frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// Every frame under all its single-agent ablation masks (influence, rho, sigma).
+    Ablation,
+    /// Every frame under its TCM and probe masks; records come out here.
+    Masking,
+}
+
+impl Phase {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Ablation => "ablation",
+            Self::Masking => "masking",
+        }
+    }
+}
+
+/// A `progress` event; each phase starts at `done` 0.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Progress {
+    pub phase: Phase,
+    pub done: usize,
+    pub total: usize,
+}
+
+/// An `error` event: one frame failed (`fatal: false`), or the run ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StreamError {
+    pub code: ErrorCode,
+    /// The frame's position in the upload, for `frame_failed`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame: Option<usize>,
+    pub message: String,
+    #[serde(default)]
+    pub fatal: bool,
+}
+
+/// The kinds of event a stream carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EventKind {
+    Progress,
+    Frame,
+    Summary,
+    Error,
+}
+
+impl EventKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Progress => "progress",
+            Self::Frame => "frame",
+            Self::Summary => "summary",
+            Self::Error => "error",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Self::Progress, Self::Frame, Self::Summary, Self::Error].into_iter().find(|k| k.name() == name)
+    }
+}
+
+/// One event of a run's stream.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    Progress(Progress),
+    Frame(Box<FrameRecord>),
+    Error(StreamError),
+    Summary(Box<Summary>),
+    /// A kind this side does not know; skipped.
+    Other(String),
+}
+
+/// An event with its id (`None` for notices such as `interrupted`, which
+/// are not part of the stored stream and do not move resumption).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EventLine {
+    pub id: Option<u64>,
+    pub event: Event,
+}
+
+/// One NDJSON line of a stream: `{"type", "id", "data"}` (no `id` for a
+/// notice), `data` being the event's JSON text as stored.
+pub fn ndjson_line(kind: EventKind, id: Option<u64>, data_json: &str) -> String {
+    match id {
+        Some(id) => format!("{{\"type\":\"{}\",\"id\":{id},\"data\":{data_json}}}\n", kind.name()),
+        None => format!("{{\"type\":\"{}\",\"data\":{data_json}}}\n", kind.name()),
+    }
+}
+
+/// Reads one NDJSON line `{"type", "id", "data"}`.
+///
+/// The line is read twice, for its type and then as that type's record,
+/// straight from the text: going through `serde_json::Value` would compile
+/// every record's deserializer a second time into the browser's wasm.
+pub fn parse_event(line: &str) -> Result<EventLine, String> {
+    #[derive(Deserialize)]
+    struct Kind {
+        #[serde(rename = "type")]
+        kind: String,
+        #[serde(default)]
+        id: Option<u64>,
+    }
+    #[derive(Deserialize)]
+    struct Data<T> {
+        data: T,
+    }
+    fn data<T: serde::de::DeserializeOwned>(line: &str, what: &str) -> Result<T, String> {
+        serde_json::from_str::<Data<T>>(line).map(|d| d.data).map_err(|e| format!("an unreadable `{what}` event ({e})"))
+    }
+    let head: Kind = serde_json::from_str(line).map_err(|e| format!("an unreadable event ({e})"))?;
+    let event = match EventKind::from_name(&head.kind) {
+        Some(EventKind::Progress) => Event::Progress(data(line, "progress")?),
+        Some(EventKind::Frame) => Event::Frame(Box::new(data(line, "frame")?)),
+        Some(EventKind::Error) => Event::Error(data(line, "error")?),
+        Some(EventKind::Summary) => Event::Summary(Box::new(data(line, "summary")?)),
+        None => Event::Other(head.kind),
+    };
+    Ok(EventLine { id: head.id, event })
+}
+
+// ---------------------------------------------------------------- errors
+
+/// Every error code a response (`{"error": {"code", "message"}}`) or a
+/// stream's `error` event can carry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorCode {
+    // Responses.
+    NotFound,
+    PayloadTooLarge,
+    Busy,
+    Internal,
+    InvalidParams,
+    InvalidModelName,
+    UnknownModel,
+    InvalidField,
+    InvalidMultipart,
+    UnknownField,
+    MissingModel,
+    NoFrames,
+    InvalidFrame,
+    FrameDoesNotFitModel,
+    InvalidLastEventId,
+    Timeout,
+    Unauthorized,
+    MethodNotAllowed,
+    NotInterrupted,
+    // Streams (and `internal`).
+    FrameFailed,
+    Interrupted,
+    Deleted,
+    ModelUnavailable,
+    AuditFailed,
+    /// A code this side does not know (a newer server); never sent.
+    #[serde(other)]
+    Unknown,
+}
+
+impl ErrorCode {
+    /// The code as it is written.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::NotFound => "not_found",
+            Self::PayloadTooLarge => "payload_too_large",
+            Self::Busy => "busy",
+            Self::Internal => "internal",
+            Self::InvalidParams => "invalid_params",
+            Self::InvalidModelName => "invalid_model_name",
+            Self::UnknownModel => "unknown_model",
+            Self::InvalidField => "invalid_field",
+            Self::InvalidMultipart => "invalid_multipart",
+            Self::UnknownField => "unknown_field",
+            Self::MissingModel => "missing_model",
+            Self::NoFrames => "no_frames",
+            Self::InvalidFrame => "invalid_frame",
+            Self::FrameDoesNotFitModel => "frame_does_not_fit_model",
+            Self::InvalidLastEventId => "invalid_last_event_id",
+            Self::Timeout => "timeout",
+            Self::Unauthorized => "unauthorized",
+            Self::MethodNotAllowed => "method_not_allowed",
+            Self::NotInterrupted => "not_interrupted",
+            Self::FrameFailed => "frame_failed",
+            Self::Interrupted => "interrupted",
+            Self::Deleted => "deleted",
+            Self::ModelUnavailable => "model_unavailable",
+            Self::AuditFailed => "audit_failed",
+            Self::Unknown => "unknown",
+        }
+    }
+}
+
+/// The body of every error response.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ErrorBody {
+    pub error: ErrorDetail,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ErrorDetail {
+    pub code: ErrorCode,
+    pub message: String,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn params_are_checked_and_written_canonically() {
+        let p = RunParams::from_request(Some(r#"{"theta": 0.45, "removal": "null"}"#)).unwrap();
+        assert_eq!(
+            serde_json::to_string(&p).unwrap(),
+            r#"{"theta":0.45,"rho_lo":0.2,"rho_hi":0.6,"lambda":1.0,"removal":"mask","internal":true}"#
+        );
+        let back: RunParams = serde_json::from_str(&serde_json::to_string(&p).unwrap()).unwrap();
+        assert_eq!(back, p);
+        assert_eq!(RunParams::from_request(None).unwrap(), RunParams::default());
+        assert_eq!(RunParams::from_request(Some("  ")).unwrap(), RunParams::default());
+    }
+
+    #[test]
+    fn bad_params_say_what_is_wrong() {
+        let err = |t: &str| RunParams::from_request(Some(t)).unwrap_err().to_string();
+        assert!(err(r#"{"theta": 2}"#).contains("theta must be a finite number in [0, 1]"));
+        assert!(err(r#"{"removal": "prototype"}"#).contains("needs a dictionary"));
+        assert_eq!(err(r#"{"removal": "blur"}"#), "removal `blur` is not one of mask, zero, mean");
+        assert!(err(r#"{"colour": 1}"#).contains("unknown field `colour`") && err("{").contains("expected JSON like"));
+        assert!(serde_json::from_str::<RunParams>(r#"{"theta": 5}"#).is_err(), "stored params are checked too");
+    }
+
+    #[test]
+    fn codes_are_written_as_their_names() {
+        for code in [ErrorCode::FrameDoesNotFitModel, ErrorCode::InvalidLastEventId, ErrorCode::Interrupted] {
+            assert_eq!(serde_json::to_string(&code).unwrap(), format!("\"{}\"", code.as_str()));
+        }
+        assert_eq!(serde_json::from_str::<ErrorCode>("\"from_the_future\"").unwrap(), ErrorCode::Unknown);
+        assert_eq!(serde_json::from_str::<RunStatus>("\"paused\"").unwrap(), RunStatus::Unknown);
+        assert_eq!(RunStatus::from_name("interrupted"), Some(RunStatus::Interrupted));
+    }
+
+    #[test]
+    fn a_frame_failure_lists_its_frame_before_the_message() {
+        let e = StreamError { code: ErrorCode::FrameFailed, frame: Some(3), message: "bad".into(), fatal: false };
+        assert_eq!(serde_json::to_string(&e).unwrap(), r#"{"code":"frame_failed","frame":3,"message":"bad","fatal":false}"#);
+        let notice = StreamError { code: ErrorCode::Deleted, frame: None, message: "gone".into(), fatal: true };
+        let line = ndjson_line(EventKind::Error, None, &serde_json::to_string(&notice).unwrap());
+        assert_eq!(line, "{\"type\":\"error\",\"data\":{\"code\":\"deleted\",\"message\":\"gone\",\"fatal\":true}}\n");
+        let back = parse_event(line.trim()).unwrap();
+        assert_eq!(back, EventLine { id: None, event: Event::Error(notice) });
+        let progress = ndjson_line(EventKind::Progress, Some(4), r#"{"phase":"masking","done":2,"total":3}"#);
+        assert_eq!(
+            parse_event(progress.trim()).unwrap(),
+            EventLine { id: Some(4), event: Event::Progress(Progress { phase: Phase::Masking, done: 2, total: 3 }) }
+        );
+    }
+}
