@@ -11,8 +11,8 @@ use cadet_core::AuditParams;
 use cadet_core::bench::mock_planner::PlannerVariant;
 use cadet_core::method::criteria::Criterion;
 use cadet_core::method::tcm::RemovalOperator;
-use cadet_workbench::settings::GenKey;
-use cadet_workbench::workspace::Workspace;
+use cadet_workbench::state::settings::GenKey;
+use cadet_workbench::state::workspace::Workspace;
 
 const RUNS: usize = 21;
 

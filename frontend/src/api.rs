@@ -1,7 +1,7 @@
 //! The audit server's API (DESIGN.md section 2, "Server API"), the only
-//! place the page talks to a server: the wire types, the NDJSON event
-//! stream cut into lines, and the fetch calls, each sending the bearer
-//! token kept in `sessionStorage`.
+//! place the page talks to a server: the fetch calls, each sending the
+//! bearer token kept in `sessionStorage`, and the NDJSON event stream cut
+//! into lines. The wire types are `cadet-api`'s, the server's own.
 //!
 //! The event stream is read with `fetch` and a `ReadableStream` reader
 //! rather than `EventSource`, because `EventSource` cannot send an
@@ -9,8 +9,7 @@
 //! inside a UTF-8 sequence), so a character split across two chunks is
 //! decoded whole.
 
-use cadet_core::record::{FrameRecord, Summary};
-use serde::Deserialize;
+use cadet_api::{Accepted, ErrorBody, ModelInfo, RunDetail, RunInfo};
 use wasm_bindgen::JsCast;
 use wasm_bindgen::prelude::*;
 use wasm_bindgen_futures::JsFuture;
@@ -21,110 +20,6 @@ const API: &str = "api";
 
 /// Where the token lives: the tab's session only, never the disk.
 const TOKEN_KEY: &str = "cadet-token";
-
-/// One input or output of a model.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-pub struct Port {
-    pub name: String,
-    pub dtype: String,
-    /// `-1` for a dynamic axis.
-    pub shape: Vec<i64>,
-}
-
-/// One entry of `GET /api/models`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-pub struct ModelInfo {
-    pub name: String,
-    #[serde(default)]
-    pub inputs: Vec<Port>,
-    #[serde(default)]
-    pub outputs: Vec<Port>,
-    #[serde(default)]
-    pub plan_format: String,
-    #[serde(default)]
-    pub plan_is_delta: bool,
-    /// A fixed agent count N, or `None` when N is dynamic.
-    #[serde(default)]
-    pub agents: Option<usize>,
-    #[serde(default)]
-    pub query_dim: usize,
-    #[serde(default)]
-    pub bytes: u64,
-}
-
-/// A run's state on the server.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum RunStatus {
-    Queued,
-    Running,
-    Done,
-    Failed,
-    Interrupted,
-    /// A state this page does not know (a newer server).
-    #[serde(other)]
-    Unknown,
-}
-
-impl RunStatus {
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Queued => "queued",
-            Self::Running => "running",
-            Self::Done => "done",
-            Self::Failed => "failed",
-            Self::Interrupted => "interrupted",
-            Self::Unknown => "unknown",
-        }
-    }
-
-    /// Nothing more will happen without a request (resume, a new run).
-    pub fn is_final(self) -> bool {
-        matches!(self, Self::Done | Self::Failed | Self::Interrupted)
-    }
-}
-
-/// The canonical parameters a run was started with.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-pub struct RunParams {
-    pub theta: f64,
-    pub rho_lo: f64,
-    pub rho_hi: f64,
-    pub lambda: f64,
-    pub removal: String,
-    #[serde(default)]
-    pub internal: bool,
-}
-
-/// One entry of `GET /api/audits`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-pub struct RunInfo {
-    pub id: String,
-    pub status: RunStatus,
-    pub model: String,
-    pub params: Option<RunParams>,
-    /// Number of frame files.
-    pub frames: usize,
-    pub created_ms: f64,
-    #[serde(default)]
-    pub updated_ms: f64,
-    #[serde(default)]
-    pub error: Option<String>,
-}
-
-/// `GET /api/audits/{id}`: the run and its report files.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RunDetail {
-    pub info: RunInfo,
-    /// File names such as `flags_0.svg`, `internal.svg`, `summary.md`.
-    pub reports: Vec<String>,
-}
-
-/// `202` of `POST /api/audits`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-pub struct Started {
-    pub id: String,
-}
 
 /// A failed request, in words for the page.
 #[derive(Debug, Clone, PartialEq)]
@@ -151,17 +46,8 @@ impl ApiError {
     /// The server's JSON error body, or the status and the start of the
     /// body when it is not one (a proxy's page, an old server).
     pub fn from_body(status: u16, body: &str, retry_after_s: Option<u32>) -> Self {
-        #[derive(Deserialize)]
-        struct Body {
-            error: Inner,
-        }
-        #[derive(Deserialize)]
-        struct Inner {
-            code: String,
-            message: String,
-        }
-        if let Ok(b) = serde_json::from_str::<Body>(body) {
-            return Self { status, code: b.error.code, message: b.error.message, retry_after_s };
+        if let Ok(b) = serde_json::from_str::<ErrorBody>(body) {
+            return Self { status, code: String::from(b.error.code.as_str()), message: b.error.message, retry_after_s };
         }
         let start: String = body.trim().chars().take(200).collect();
         let message = if start.is_empty() {
@@ -193,86 +79,7 @@ impl std::fmt::Display for ApiError {
 
 impl std::error::Error for ApiError {}
 
-// ---------------------------------------------------------------- events
-
-/// The two phases of a run: ablation of every frame (influence, rho,
-/// sigma), then masking (TCM plans and probes).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Phase {
-    Ablation,
-    Masking,
-}
-
-/// A `progress` event; each phase starts at `done` 0.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-pub struct Progress {
-    pub phase: Phase,
-    pub done: usize,
-    pub total: usize,
-}
-
-/// An `error` event: one frame failed (`fatal: false`), or the run ended.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-pub struct StreamError {
-    pub code: String,
-    pub message: String,
-    #[serde(default)]
-    pub fatal: bool,
-    /// The frame's position in the upload, for `frame_failed`.
-    #[serde(default)]
-    pub frame: Option<usize>,
-}
-
-/// One event of a run's stream.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Event {
-    Progress(Progress),
-    Frame(Box<FrameRecord>),
-    Error(StreamError),
-    Summary(Box<Summary>),
-    /// A type this page does not know; skipped.
-    Other(String),
-}
-
-/// An event with its id (`None` for notices such as `interrupted`, which
-/// are not part of the stored stream and do not move resumption).
-#[derive(Debug, Clone, PartialEq)]
-pub struct EventLine {
-    pub id: Option<u64>,
-    pub event: Event,
-}
-
-/// Reads one NDJSON line `{"type", "id", "data"}`.
-///
-/// The line is read twice, for its type and then as that type's record,
-/// straight from the text: going through `serde_json::Value` would compile
-/// every record's deserializer a second time into the wasm.
-pub fn parse_event(line: &str) -> Result<EventLine, String> {
-    #[derive(Deserialize)]
-    struct Kind {
-        #[serde(rename = "type")]
-        kind: String,
-        #[serde(default)]
-        id: Option<u64>,
-    }
-    #[derive(Deserialize)]
-    struct Data<T> {
-        data: T,
-    }
-    fn data<T: serde::de::DeserializeOwned>(line: &str, what: &str) -> Result<T, String> {
-        serde_json::from_str::<Data<T>>(line).map(|d| d.data).map_err(|e| format!("an unreadable `{what}` event ({e})"))
-    }
-    let head: Kind = serde_json::from_str(line).map_err(|e| format!("an unreadable event ({e})"))?;
-    let event = match head.kind.as_str() {
-        "progress" => Event::Progress(data(line, "progress")?),
-        "frame" => Event::Frame(Box::new(data(line, "frame")?)),
-        "error" => Event::Error(data(line, "error")?),
-        "summary" => Event::Summary(Box::new(data(line, "summary")?)),
-        _ => Event::Other(head.kind),
-    };
-    Ok(EventLine { id: head.id, event })
-}
+// ---------------------------------------------------------------- lines
 
 /// Cuts a byte stream into lines, whatever the chunk boundaries.
 #[derive(Debug, Default, Clone)]
@@ -399,24 +206,14 @@ pub async fn runs() -> Result<Vec<RunInfo>, ApiError> {
     get_json("audits").await
 }
 
-/// `GET /api/audits/{id}`.
+/// `GET /api/audits/{id}`: the run, its frame files and its report files.
 pub async fn run(id: &str) -> Result<RunDetail, ApiError> {
-    #[derive(Deserialize)]
-    struct Reports {
-        #[serde(default)]
-        reports: Vec<String>,
-    }
-    let path = format!("audits/{}", encode(id));
-    let text = get_text(&path).await?;
-    // The run as in the list, and its report names, from the same object.
-    let info: RunInfo = from_json(&path, &text)?;
-    let reports: Reports = from_json(&path, &text)?;
-    Ok(RunDetail { info, reports: reports.reports })
+    get_json(&format!("audits/{}", encode(id))).await
 }
 
 /// `POST /api/audits`: the model, the parameters (JSON text) and one
 /// `frames` part per file, named as the user's file.
-pub async fn start(model: &str, params_json: &str, files: &[(String, web_sys::File)]) -> Result<Started, ApiError> {
+pub async fn start(model: &str, params_json: &str, files: &[(String, web_sys::File)]) -> Result<Accepted, ApiError> {
     let fail = |e: JsValue| ApiError::network("preparing the upload", &e);
     let form = web_sys::FormData::new().map_err(fail)?;
     // The model first: the server then checks each frame against it as it arrives.

@@ -1,46 +1,38 @@
-//! The CADET workbench: a Leptos (client-side rendered) app in which
-//! `cadet-core` generates SpurGen scenes, audits them with a mock planner,
-//! re-thresholds PCR as the sliders move, and computes the paper's tables —
-//! all in the browser, with no server round trip. `cadet serve` only serves
-//! the files Trunk builds into `static/dist`.
+//! The CADET workbench: a Leptos (client-side rendered) app with two pages.
+//! On the first, `cadet-core` generates SpurGen scenes, audits them with a
+//! mock planner, re-thresholds PCR as the sliders move, and computes the
+//! paper's tables — all in the browser, with no server round trip; on the
+//! second ("Audit a planner", `?page=audit`) the server audits a real
+//! planning head on the user's frames and the page follows the run.
 //!
-//! Layout: [`settings`] (the controls and their URL form), [`workspace`]
-//! (the audited set, chunked generation, re-thresholding, the scene list and
-//! the inspector's words), [`bench`] (the live tables, the report crate's
-//! tables of the core's bench report), and
-//! the views under `views/` (wasm32 only), with the wgpu scene renderer in
-//! `views/gpu.rs`.
+//! | module | one idea |
+//! |---|---|
+//! | [`state`] | the pure state: settings and their URL form, the audited set, the bench view, a run as its stream builds it; the workbench page's signals |
+//! | [`pages`] | one folder per page: its components (and, for the audit page, its controller) |
+//! | [`components`] | what both pages show: the table view, the page switch |
+//! | [`gfx`] | the scene view's geometry and its wgpu renderer (WebGPU, else WebGL2) |
+//! | [`worker`] | the bench in a Web Worker: the message protocol and the page's client |
+//! | [`api`] | the only fetch code: the server's API, its event stream, the bearer token |
+//! | [`web`] | small browser helpers (URL, clock, downloads, yields) |
 //!
-//! A second page, "Audit a planner" (`?page=audit`), audits a real
-//! planning head on the server: [`api`] (the server's API, the only fetch
-//! code), [`audit`] (the page's pure state) and `views/audit_*.rs`.
+//! Tables, figures and colours come from `cadet-report`, the server's wire
+//! types from `cadet-api`: the same definitions the CLI and the server use.
 
 pub mod api;
-pub mod audit;
-pub mod bench;
-pub mod settings;
-pub mod workspace;
-
-pub mod app;
-#[cfg(target_arch = "wasm32")]
-mod bench_client;
-pub mod views;
+pub mod components;
+pub mod gfx;
+pub mod pages;
+pub mod state;
 pub mod web;
 pub mod worker;
 
 use leptos::prelude::*;
 
-pub use app::{AppState, BenchMode};
-use settings::Settings;
-use views::audit_page::AuditPage;
-use views::controls::Controls;
-use views::inspector::Inspector;
-use views::nav::{Page, PageNav};
-use views::plane::Plane;
-use views::scene_view::{SceneView, export_png};
-use views::scenes::SceneList;
-use views::status::{Footer, Notices, Progress};
-use views::tables::Tables;
+use components::nav::Page;
+use pages::audit::AuditPage;
+use pages::workbench::Workbench;
+use state::settings::Settings;
+pub use state::workbench::{AppState, BenchMode};
 
 /// The worker script Trunk writes for the `bench-worker` binary.
 pub const WORKER_URL: &str = "./bench-worker_loader.js";
@@ -55,59 +47,4 @@ pub fn App() -> impl IntoView {
     let (settings, notices) = Settings::from_query(&query);
     let auto_select = !query.contains("scene=");
     view! { <Workbench settings notices mode=BenchMode::Worker(WORKER_URL.into()) auto_select /> }.into_any()
-}
-
-/// The page for given settings (the tests mount this directly).
-#[allow(clippy::needless_pass_by_value)] // Leptos props are owned
-#[component]
-pub fn Workbench(
-    settings: Settings,
-    notices: Vec<settings::Notice>,
-    mode: BenchMode,
-    #[prop(optional)] auto_select: bool,
-) -> impl IntoView {
-    let state = AppState::new(settings, notices);
-    state.auto_select.set_value(auto_select);
-    #[cfg(target_arch = "wasm32")]
-    {
-        let client = bench_client::BenchClient::new(state, &mode);
-        Effect::new(move |_| {
-            let s = state.settings.get();
-            state.apply(&s);
-            if let Ok(config) = s.bench_config() {
-                client.request(config, s.bench_command());
-            }
-        });
-    }
-    #[cfg(not(target_arch = "wasm32"))]
-    let _ = mode;
-    let on_png = Callback::new(move |()| export_png(&state));
-    view! {
-        <div class="app">
-            <header class="top">
-                <div>
-                    <h1>"CADET workbench"</h1>
-                    <p class="sub">"Physics-grounded causal auditing of a frozen planner on SpurGen scenes — generated, audited and re-thresholded in your browser."</p>
-                </div>
-                <PageNav current=Page::Workbench />
-                <Progress state />
-            </header>
-            <Notices state />
-            <div class="layout">
-                <aside class="side"><Controls state /></aside>
-                <main class="main">
-                    <div class="row">
-                        <SceneView state />
-                        <Inspector state />
-                    </div>
-                    <div class="row">
-                        <Plane state />
-                        <SceneList state />
-                    </div>
-                    <Tables state on_png />
-                </main>
-            </div>
-            <Footer state />
-        </div>
-    }
 }

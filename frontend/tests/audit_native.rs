@@ -10,12 +10,14 @@
 #![cfg(not(target_arch = "wasm32"))]
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a test that cannot set up should fail loudly
 
+use cadet_api::{Event, Phase, RunInfo, RunStatus, parse_event};
+use cadet_core::method::physics::PhysicsParams;
+use cadet_report::audit_figures::frame_view;
 use cadet_report::audit_tables::summary_tables;
 use cadet_report::table::Cell;
-use cadet_workbench::api::{ApiError, Event, LineSplitter, Phase, RunStatus, parse_event};
-use cadet_workbench::audit::{AuditForm, RunView, run_params, svg_title};
-use cadet_workbench::views::audit_bev::bev_svg;
-use cadet_workbench::views::nav::Page;
+use cadet_workbench::api::{ApiError, LineSplitter};
+use cadet_workbench::components::nav::Page;
+use cadet_workbench::state::audit::{AuditForm, RunView, run_params, svg_title};
 
 const STREAM: &str = include_str!("fixtures/audit-planted.ndjson");
 
@@ -182,7 +184,7 @@ fn figure_titles_come_from_the_svg() {
 fn the_birds_eye_view_draws_each_agent_in_view() {
     let run = run_of(&chunked(4096));
     let record = &run.frames[0];
-    let drawing = bev_svg(record, None, Some(2));
+    let drawing = frame_view(record, &run_params(run.params.as_ref()), &PhysicsParams::default(), Some(2));
     let count = |needle: &str| drawing.svg.matches(needle).count();
     assert_eq!(count(r#"class="agent""#) + drawing.hidden, record.agents.len());
     assert_eq!(drawing.hidden, 1, "the vehicle 12.6 m behind the ego is outside the view (x from -10 m)");
@@ -192,7 +194,7 @@ fn the_birds_eye_view_draws_each_agent_in_view() {
     assert_eq!(count(r#"class="plan-base""#), 1);
     assert_eq!(count(r#"class="plan-tcm""#), 1);
     assert_eq!(count(r#"class="plan-gt""#), 1, "the planted frames carry a logged trajectory");
-    assert!(drawing.svg.starts_with("<svg") && drawing.svg.ends_with("</svg>"));
+    assert!(drawing.svg.starts_with("<svg") && drawing.svg.trim_end().ends_with("</svg>"));
     // 70 m along x (drawn up the page), at most 50 m across.
     assert!(drawing.height > drawing.width);
 }
@@ -210,8 +212,8 @@ fn a_run_learns_what_it_is_without_its_status_moving() {
     let lines = chunked(4096);
     let mut run = run_of(&lines[..12]);
     assert!(run.model.is_empty(), "a just-started run knows only its id");
-    let info: cadet_workbench::api::RunInfo = serde_json::from_str(
-        r#"{"id":"r","status":"done","model":"planted_head","params":{"theta":0.45,"rho_lo":0.2,"rho_hi":0.6,"lambda":1.0,"removal":"mask","internal":true},"frames":8,"created_ms":1}"#,
+    let info: RunInfo = serde_json::from_str(
+        r#"{"id":"r","status":"done","model":"planted_head","params":{"theta":0.45,"rho_lo":0.2,"rho_hi":0.6,"lambda":1.0,"removal":"mask","internal":true},"frames":8,"created_ms":1,"updated_ms":2,"events":30}"#,
     )
     .unwrap();
     run.learn(&info);

@@ -10,11 +10,12 @@ use cadet_core::bench::experiments::BenchConfig;
 use cadet_core::bench::experiments::bench_report;
 use cadet_core::method::criteria::Criterion;
 use cadet_core::method::tcm::RemovalOperator;
-use cadet_workbench::bench::bench_view;
-use cadet_workbench::settings::Settings;
+use cadet_workbench::BenchMode;
+use cadet_workbench::pages::workbench::Workbench;
+use cadet_workbench::state::bench::bench_view;
+use cadet_workbench::state::settings::Settings;
+use cadet_workbench::state::workspace::{SortKey, Workspace, sorted_rows};
 use cadet_workbench::web::next_macrotask;
-use cadet_workbench::workspace::{SortKey, Workspace, sorted_rows};
-use cadet_workbench::{BenchMode, Workbench};
 use leptos::prelude::*;
 use wasm_bindgen::JsCast;
 use wasm_bindgen_test::*;
@@ -80,7 +81,7 @@ const FLAGGED: &str = "#table-quality tr[data-criterion=pcr] td[data-col=flagged
 const PCR_F1: &str = "#table-controlled tbody tr:last-child td:nth-child(4)";
 
 /// PCR's clean F1 as the controlled table shows it (its last row, fourth column).
-fn pcr_f1(view: &cadet_workbench::bench::BenchView) -> String {
+fn pcr_f1(view: &cadet_workbench::state::bench::BenchView) -> String {
     let table = view.tables.iter().find(|t| t.name == "controlled").unwrap();
     table.rows.last().unwrap()[3].shown()
 }

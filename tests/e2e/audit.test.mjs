@@ -134,8 +134,8 @@ test('audit a planner: upload, stream, summary, bird’s-eye view, errors, histo
     await page.waitForFunction(() => document.querySelector('#bev-frame')?.textContent.startsWith('planted-002'));
     const drawn = await page.$$eval('#bev svg .agent', (a) => a.length);
     assert.ok(drawn >= 3, `agents drawn (${drawn})`);
-    assert.ok(await page.$('#bev svg .plan-base polyline.plan-line'), 'the base plan');
-    assert.ok(await page.$('#bev svg .plan-tcm polyline.plan-line'), 'the TCM plan');
+    assert.ok(await page.$('#bev svg .plan-base polyline'), 'the base plan');
+    assert.ok(await page.$('#bev svg .plan-tcm polyline'), 'the TCM plan');
     assert.equal(await page.$$eval('#bev svg .mark-flag', (m) => m.length), await page.textContent('#frame-table tbody tr:nth-child(3) td:nth-child(5)').then(Number));
     assert.equal(await page.$$eval('#agent-table tbody tr', (r) => r.length), 5);
     await page.focus('#bev-next'); // keyboard: the next frame by its button

@@ -207,7 +207,7 @@ for (const mode of ['WebGPU', 'WebGL2']) {
       await page.click('#scene-table tbody tr:nth-child(4) button.link'); // another scene, no agent selected
       await page.waitForSelector('#verdict', { state: 'detached' });
       const box = await page.locator('#plane-canvas').boundingBox();
-      // The plane's mapping (views/plane.rs): 520 × 400 px, margins 54/26/14/42 (left/top/right/bottom), axes padded by 0.025.
+      // The plane's mapping (pages/workbench/plane.rs): 520 × 400 px, margins 54/26/14/42 (left/top/right/bottom), axes padded by 0.025.
       const x = 54 + ((rho + 0.025) / 1.05) * (520 - 54 - 14);
       const y = 26 + ((1.025 - infl) / 1.05) * (400 - 26 - 42);
       await page.mouse.click(box.x + x, box.y + y);

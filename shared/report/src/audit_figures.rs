@@ -165,7 +165,9 @@ impl View {
 /// `y_labels` (the left panel).
 fn road_under(svg: &mut Svg, view: &View, title: &str, fill_corridor: bool, y_labels: bool) {
     svg.rect(view.left, view.top, view.width(), PANEL_H, Paint::fill(PANEL));
-    svg.text((view.left, view.top - 10.0), title, TextStyle::new(13.0).bold());
+    if !title.is_empty() {
+        svg.text((view.left, view.top - 10.0), title, TextStyle::new(13.0).bold());
+    }
     let grid = Paint::stroke(HAIRLINE, 0.6).opacity(0.7);
     let step = if view.half_y > 12.0 { 10.0 } else { 5.0 };
     let first = -(view.half_y / step).floor() * step;
@@ -215,7 +217,7 @@ fn draw_plan(svg: &mut Svg, view: &View, plan: &[[f64; 2]], tcm: bool, name: &st
     if plan.is_empty() {
         return;
     }
-    let points: Vec<(f64, f64)> = std::iter::once((0.0, 0.0)).chain(plan.iter().map(|p| (p[0], p[1]))).map(|p| view.page(p)).collect();
+    let points = plan_points(view, plan);
     svg.polyline(&points, Paint::stroke(WHITE, 5.0).opacity(0.85));
     let color = if tcm { ACCENT } else { INK };
     let line = Paint::stroke(color, 2.2);
@@ -232,6 +234,11 @@ fn draw_plan(svg: &mut Svg, view: &View, plan: &[[f64; 2]], tcm: bool, name: &st
         let end = Rect { x0: x - 6.0, y0: y - 6.0, x1: x + 6.0, y1: y + 6.0 };
         labels.place(svg, end, name, TextStyle::new(11.0).bold().color(color).halo());
     }
+}
+
+/// A plan's page points, from the ego origin.
+fn plan_points(view: &View, plan: &[[f64; 2]]) -> Vec<(f64, f64)> {
+    std::iter::once((0.0, 0.0)).chain(plan.iter().map(|p| (p[0], p[1]))).map(|p| view.page(p)).collect()
 }
 
 /// "k outside the view" for a subtitle, or nothing.
@@ -569,7 +576,93 @@ fn flags_figure(record: &FrameRecord, params: &AuditParams, lane_half_width_m: f
     svg.finish()
 }
 
-// ---------------------------------------------------------------- 3. internal effect
+// ---------------------------------------------------------------- 3. one frame, for a page
+
+/// A frame's bird's-eye view for a page: the flags figure's PCR panel with
+/// handles a page can find (`.agent[data-index]` with a tooltip,
+/// `.mark-flag`, `.mark-protected`, `.mark-selected`, `.plan-base`,
+/// `.plan-tcm`, `.plan-gt`, `.ego`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameView {
+    pub svg: String,
+    pub width: f64,
+    pub height: f64,
+    /// Agents outside the view.
+    pub hidden: usize,
+    pub px_per_m: f64,
+}
+
+/// An agent's audit in words: the frame view's tooltip and a table's verdict.
+pub fn agent_verdict(a: &AgentRecord) -> &'static str {
+    match (a.flagged, a.protected, a.flagged_influence_only) {
+        (true, _, _) => "PCR flag",
+        (false, true, _) => "protected",
+        (false, false, true) => "influence-only flag",
+        (false, false, false) => "—",
+    }
+}
+
+/// The bird's-eye view of `record` as the audit with `params` and
+/// `physics` saw it: agents coloured by ρ, PCR flags crossed, protected
+/// agents ringed, `selected` ringed in the accent colour, the logged
+/// trajectory, the base plan and the PCR-TCM plan.
+pub fn frame_view(record: &FrameRecord, params: &AuditParams, physics: &PhysicsParams, selected: Option<usize>) -> FrameView {
+    let view = View::fitted(record, 48.0, 12.0, physics.config().lane_half_width_m);
+    let (width, height) = (view.right() + 10.0, view.bottom() + 44.0);
+    let mut svg = Svg::new(width, height);
+    road_under(&mut svg, &view, "", true, true);
+    corridor_edges(&mut svg, |p| view.page(p), view.corridor(), SECONDARY, true);
+    svg.group("ego", None, Some("ego vehicle"));
+    let mut labels = view.labeller(ego(&mut svg, |p| view.page(p)));
+    svg.end_group();
+    svg.clip_to(view.area());
+    if let Some(gt) = record.gt_plan.as_deref() {
+        svg.group("plan-gt", None, Some("logged trajectory"));
+        svg.polyline(&plan_points(&view, gt), Paint::stroke(SECONDARY, 1.4).dashed("2 3"));
+        svg.end_group();
+    }
+    let mut hidden = 0;
+    for a in &record.agents {
+        if !view.contains(a) {
+            hidden += 1;
+            continue;
+        }
+        let tip =
+            format!("agent {} · {} · ρ {:.2} · I {:.2} · PCR {:.2} · {}", a.index, a.class, a.rho, a.influence, a.pcr, agent_verdict(a));
+        svg.group("agent", Some(a.index), Some(&tip));
+        let (stroke, fill) = rho_colors(a.rho, params);
+        let corners: Vec<(f64, f64)> =
+            box_corners(a.x_m, a.y_m, a.length_m, a.width_m, a.yaw_rad).into_iter().map(|p| view.page(p)).collect();
+        agent_box(&mut svg, &corners, Paint::both(fill, stroke, 1.4), true);
+        let centre = view.page((a.x_m, a.y_m));
+        let reach = 0.5 * a.length_m.hypot(a.width_m) * SCALE;
+        for (class, crossed, ringed) in [("mark-flag", a.flagged, false), ("mark-protected", false, a.protected)] {
+            if crossed || ringed {
+                svg.group(class, None, None);
+                labels.avoid(agent_marks(&mut svg, &corners, centre, reach, crossed, ringed, true));
+                svg.end_group();
+            }
+        }
+        labels.avoid(Rect::around(&corners, 1.0));
+        if selected == Some(a.index) {
+            svg.group("mark-selected", None, None);
+            svg.circle(centre, reach.max(5.0) + 10.0, Paint::stroke(ACCENT, 2.4).dashed("4 3"));
+            svg.end_group();
+        }
+        svg.end_group();
+    }
+    for (class, plan, tcm) in [("plan-tcm", &record.plan_tcm, true), ("plan-base", &record.plan_base, false)] {
+        let name = if tcm { format!("TCM (Δ {:.1} m)", final_displacement_m(&record.plan_base, plan)) } else { String::from("base") };
+        svg.group(class, None, None);
+        draw_plan(&mut svg, &view, plan, tcm, &name, &mut labels);
+        svg.end_group();
+    }
+    svg.end_clip();
+    svg.rect(view.left, view.top, view.width(), PANEL_H, Paint::stroke(HAIRLINE, 1.0));
+    FrameView { svg: svg.finish(), width, height, hidden, px_per_m: SCALE }
+}
+
+// ---------------------------------------------------------------- 4. internal effect
 
 /// One group of the internal-effect chart.
 #[derive(Debug)]
@@ -797,6 +890,110 @@ mod tests {
         let only = audit_figures(&[], &[], &no_causal, &AuditParams::default(), &physics);
         assert_eq!(only.len(), 1);
         assert!(only[0].name == "internal.svg" && only[0].svg.contains("no agents"));
+    }
+
+    /// The text of the group whose opening tag contains `tag`, nested groups included.
+    fn group<'a>(svg: &'a str, tag: &str) -> &'a str {
+        let start = svg.find(&format!("<g {tag}")).unwrap_or_else(|| panic!("no group {tag}"));
+        let mut depth = 0;
+        let mut at = start;
+        loop {
+            let open = svg[at..].find("<g ").map(|k| at + k);
+            let close = svg[at..].find("</g>").map(|k| at + k).expect("an unclosed group");
+            match open {
+                Some(o) if o < close => {
+                    depth += 1;
+                    at = o + 3;
+                }
+                _ => {
+                    depth -= 1;
+                    at = close + 4;
+                    if depth == 0 {
+                        return &svg[start..at];
+                    }
+                }
+            }
+        }
+    }
+
+    /// The centre of the first polygon in `svg`, from its `points`.
+    fn polygon_centre(svg: &str) -> (f64, f64) {
+        const OPEN: &str = "<polygon points=\"";
+        let start = svg.find(OPEN).unwrap() + OPEN.len();
+        let end = start + svg[start..].find('"').unwrap();
+        let points: Vec<(f64, f64)> = svg[start..end]
+            .split(' ')
+            .map(|p| {
+                let (x, y) = p.split_once(',').unwrap();
+                (x.parse().unwrap(), y.parse().unwrap())
+            })
+            .collect();
+        let n = points.len() as f64;
+        (points.iter().map(|p| p.0).sum::<f64>() / n, points.iter().map(|p| p.1).sum::<f64>() / n)
+    }
+
+    #[test]
+    fn the_frame_view_draws_each_agent_where_it_is_with_its_audit() {
+        let record = frame("scene-0001_017", 0.0);
+        let view = frame_view(&record, &AuditParams::default(), &PhysicsParams::default(), Some(2));
+        let svg = &view.svg;
+        assert_eq!((view.hidden, view.px_per_m), (0, SCALE));
+        assert_eq!(svg.matches(r#"<g class="agent""#).count(), 3);
+        let ego = polygon_centre(group(svg, r#"class="ego""#));
+        let car = group(svg, r#"class="agent" data-index="0""#);
+        let barrier = group(svg, r#"class="agent" data-index="1""#);
+        let tree = group(svg, r#"class="agent" data-index="2""#);
+        // x forward is up the page, y left is to the left, SCALE pixels per metre.
+        let (c, b, t) = (polygon_centre(car), polygon_centre(barrier), polygon_centre(tree));
+        assert!((ego.1 - c.1 - 18.0 * SCALE).abs() < 0.5, "the car 18 m ahead: {ego:?} {c:?}");
+        assert!((c.0 - ego.0 + 0.3 * SCALE).abs() < 0.5, "the car 0.3 m left");
+        assert!((b.0 - ego.0 - 7.5 * SCALE).abs() < 0.5 && b.1 < ego.1, "the barrier 7.5 m right, ahead");
+        assert!((t.0 - ego.0 + 9.0 * SCALE).abs() < 0.5, "the tree 9 m left");
+        // Colours by rho against the run's thresholds, marks by the audit.
+        assert!(car.contains(&format!(r#"fill="{CAUSAL_FILL}""#)) && car.contains(r#"class="mark-protected""#));
+        assert!(barrier.contains(&format!(r#"fill="{SPURIOUS_FILL}""#)) && barrier.contains(r#"class="mark-flag""#));
+        assert!(!tree.contains("mark-flag") && tree.contains(r#"class="mark-selected""#));
+        assert_eq!(svg.matches("mark-flag").count(), 1);
+        assert!(barrier.contains("<title>agent 1 · barrier · ρ 0.05 · I 0.18 · PCR 0.17 · PCR flag</title>"), "{barrier}");
+        // A stricter rho_lo paints the car amber-free but the barrier stays implausible.
+        let strict = frame_view(&record, &AuditParams::new(0.5, 0.01, 0.9, 1.0).unwrap(), &PhysicsParams::default(), None);
+        assert!(group(&strict.svg, r#"class="agent" data-index="0""#).contains(&format!(r#"fill="{BENIGN_FILL}""#)));
+        assert!(!strict.svg.contains("mark-selected"));
+        // Both plans, the TCM one labelled with how far it moved the last waypoint.
+        let moved = final_displacement_m(&record.plan_base, &record.plan_tcm);
+        assert!(group(svg, r#"class="plan-tcm""#).contains(&format!("TCM (Δ {moved:.1} m)")));
+        assert!(group(svg, r#"class="plan-base""#).contains(">base</text>"));
+        assert!(!svg.contains("plan-gt"), "no logged trajectory, none drawn");
+    }
+
+    #[test]
+    fn the_frame_view_counts_what_it_cannot_show() {
+        let mut record = frame("scene-0001_017", 0.0);
+        record.agents[2].x_m = -30.0; // behind the view
+        record.gt_plan = Some(plan(0.0));
+        let view = frame_view(&record, &AuditParams::default(), &PhysicsParams::default(), None);
+        assert_eq!(view.hidden, 1);
+        assert_eq!(view.svg.matches(r#"<g class="agent""#).count(), 2);
+        assert!(view.svg.contains(r#"<g class="plan-gt">"#));
+        assert!(view.height > view.width, "70 m along x, at most 50 m across");
+    }
+
+    #[test]
+    fn the_flags_figure_says_what_each_criterion_flagged() {
+        let record = frame("scene-0042_003", 0.0);
+        let svg = flags_figure(&record, &AuditParams::default(), 2.0);
+        // Influence-only flags agents 0 and 1 (I > 0.1); PCR only the barrier.
+        assert!(svg.contains("(a) Influence-only flags: 2") && svg.contains("(b) PCR flags: 1"));
+        assert!(svg.contains("influence-only flags 2, PCR flags 1, both 1"));
+        assert!(svg.contains("θ = 0.50, ρ_lo = 0.20, ρ_hi = 0.60"));
+        assert!(svg.contains("ρ ≥ 0.60: physically plausible") && svg.contains("drivable corridor |y| ≤ 2 m"));
+        // Two crosses on the left panel, one on the right: each drawn as two cased strokes.
+        let crosses = svg.matches(&format!(r#"stroke="{SPURIOUS}" stroke-width="2.20""#)).count();
+        assert_eq!(crosses, 2 * (2 + 1) + 2, "two strokes per cross, and the legend's cross");
+        // The agents either criterion flags are labelled in both panels (the
+        // barrier, near the panel's edge, by its short label); the tree is not.
+        assert_eq!((svg.matches(">car ρ 0.85</text>").count(), svg.matches(">ρ 0.05</text>").count()), (2, 2));
+        assert!(!svg.contains("tree"));
     }
 
     #[test]

@@ -644,6 +644,43 @@ mod tests {
     use cadet_core::bench::experiments::{BenchConfig, aggregate, run_seed};
     use cadet_core::method::tcm::RemovalOperator;
 
+    /// `(height, fill)` of every `<rect>` of `svg` filled with one of `fills`, in order.
+    fn rects(svg: &str, fills: &[&str]) -> Vec<(f64, String)> {
+        svg.lines()
+            .filter(|l| l.starts_with("<rect "))
+            .filter_map(|l| {
+                let attr = |name: &str| {
+                    let start = l.find(&format!(" {name}=\"")).unwrap() + name.len() + 3;
+                    l[start..start + l[start..].find('"').unwrap()].to_string()
+                };
+                let fill = attr("fill");
+                fills.contains(&fill.as_str()).then(|| (attr("height").parse().unwrap(), fill))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn comparison_bars_are_as_tall_as_the_report_says() {
+        let cfg = BenchConfig::new(1, 0, 60, AuditParams::default(), RemovalOperator::Null).unwrap();
+        let report = aggregate(&cfg, &[run_seed(&cfg, 0).unwrap()]);
+        let svg = comparison_figure(&report);
+        let methods = &report.results.controlled.methods;
+        // The legend's two swatches come first, then one bar per method (panel a, 300 px for F1 1).
+        let bars = rects(&svg, &[ACCENT, BENIGN_FILL]);
+        assert_eq!(bars.len(), 2 + methods.len() + 2);
+        for (m, (height, fill)) in methods.iter().zip(&bars[2..]) {
+            assert!((height - 300.0 * m.clean.f1.mean).abs() < 0.01, "{}: {height} px for F1 {}", m.name, m.clean.f1.mean);
+            assert_eq!(fill == ACCENT, m.name == "pcr", "only PCR is drawn in the accent colour");
+            assert!(svg.contains(&format!(">{:.2}</text>", m.clean.f1.mean)));
+        }
+        // Panel b's axis starts at 0.5: CSI-ins 0.75 would be half its 300 px.
+        let tcm = &report.results.tcm;
+        for ((height, _), value) in bars[2 + methods.len()..].iter().zip([tcm.csi_ins_base.mean, tcm.csi_ins_tcm.mean]) {
+            assert!((height - 600.0 * (value.clamp(0.5, 1.0) - 0.5)).abs() < 0.01, "{height} px for CSI-ins {value}");
+        }
+        assert!(svg.contains("1 seed (no spread)"));
+    }
+
     #[test]
     fn writes_every_figure_with_its_elements() {
         let cfg = BenchConfig::new(1, 0, 60, AuditParams::default(), RemovalOperator::Null).unwrap();

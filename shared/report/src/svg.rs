@@ -198,6 +198,17 @@ impl Svg {
     pub(crate) fn end_clip(&mut self) {
         self.push(format_args!("</g>"));
     }
+    /// Starts a group of class `class` that a page can find (and style):
+    /// with `index`, a `data-index`; with `title`, a tooltip. Close it with
+    /// [`Svg::end_group`].
+    pub(crate) fn group(&mut self, class: &str, index: Option<usize>, title: Option<&str>) {
+        let index = index.map(|k| format!(r#" data-index="{k}""#)).unwrap_or_default();
+        let title = title.map(|t| format!("<title>{}</title>", escape(t))).unwrap_or_default();
+        self.push(format_args!(r#"<g class="{class}"{index}>{title}"#));
+    }
+    pub(crate) fn end_group(&mut self) {
+        self.push(format_args!("</g>"));
+    }
     pub(crate) fn finish(self) -> String {
         format!(
             "<svg xmlns=\"http://www.w3.org/2000/svg\" viewBox=\"0 0 {w:.0} {h:.0}\" width=\"{w:.0}\" height=\"{h:.0}\" font-family=\"{FONT}\">\n{}</svg>\n",

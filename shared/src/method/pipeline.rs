@@ -336,3 +336,179 @@ impl SummaryAccumulator {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::cell::Cell;
+
+    use super::*;
+    use crate::method::influence::tests::{Frame, Pulls, static_agent};
+    use crate::method::pcr::score;
+    use crate::method::stability::Stability;
+    use crate::method::tcm::{RemovalOperator, Substitutes};
+    use crate::planner::PlanBatch;
+
+    impl FrameInfo for Frame {
+        fn frame_id(&self) -> &'static str {
+            "frame-0"
+        }
+        fn environment_name(&self) -> &'static str {
+            "env-1"
+        }
+        fn class_name(&self, index: usize) -> &str {
+            if index == 1 { "pedestrian" } else { "car" }
+        }
+        fn open_loop_truth(&self) -> Option<&OpenLoopTruth> {
+            None
+        }
+    }
+
+    /// [`Pulls`], counting its batched calls.
+    struct Counted {
+        inner: Pulls,
+        calls: Cell<usize>,
+    }
+
+    impl Planner for Counted {
+        type Scene = Frame;
+        fn horizon(&self) -> usize {
+            self.inner.horizon()
+        }
+        fn query_dim(&self) -> usize {
+            self.inner.query_dim()
+        }
+        fn queries(&self, scene: &Frame, out: &mut Vec<f64>) {
+            self.inner.queries(scene, out);
+        }
+        fn plan_batch(&self, scene: &Frame, batch: &RemovalBatch) -> Result<PlanBatch, PlanError> {
+            self.calls.set(self.calls.get() + 1);
+            self.inner.plan_batch(scene, batch)
+        }
+    }
+
+    /// Agent 0 off the path and relied upon (pull 4 m), agent 1 in the path
+    /// (pull 2 m), agent 2 off the path and ignored. The base plan's last
+    /// waypoint is 20 - 6 = 14 m ahead.
+    fn planted(pull: Vec<f64>) -> (Counted, Frame) {
+        let frame = Frame { agents: vec![static_agent(8.0), static_agent(0.0), static_agent(8.0)] };
+        (Counted { inner: Pulls { pull }, calls: Cell::new(0) }, frame)
+    }
+
+    /// Stage 1 under null removal, then the set's scoring (one frame, sigma
+    /// 0), as the runner does; `check` gets the planner, frame, stage-1
+    /// result and masking.
+    fn audited<R>(pull: Vec<f64>, check: impl FnOnce(&Counted, &Frame, &StageOne, &Masking<'_>) -> R) -> R {
+        let (planner, frame) = planted(pull);
+        let substitutes = Substitutes { dim: 1, mean: vec![0.0], prototypes: Vec::new() };
+        let masking = Masking { operator: RemovalOperator::Null, substitutes: &substitutes };
+        let first = scored(&planner, &frame, Some(&masking));
+        check(&planner, &frame, &first, &masking)
+    }
+
+    fn scored(planner: &Counted, frame: &Frame, masking: Option<&Masking<'_>>) -> StageOne {
+        let params = AuditParams::default();
+        let mut first = stage_one(planner, frame, &PhysicsParams::default(), &params, masking).unwrap();
+        let mut audits = vec![first.audit.clone()];
+        score(&mut audits, &params, &Stability::none(2));
+        first.audit = audits.remove(0);
+        first
+    }
+
+    const BASE_NORM_M: f64 = 17.204_650_534_085_253; // sqrt(10^2 + 14^2)
+
+    #[test]
+    fn stage_one_is_one_call_and_carries_the_base_deletion() {
+        audited(vec![4.0, 2.0, 0.0], |planner, _, first, _| {
+            assert_eq!(planner.calls.get(), 1, "full scene, three ablations and the deletion in one batch");
+            let influence: Vec<f64> = first.audit.agents.iter().map(|a| a.influence).collect();
+            assert_eq!(influence, vec![1.0, 0.5, 0.0]);
+            // Deleting the two implausible agents (rho 0 off the path) moves the last waypoint 14 -> 18 m.
+            assert_eq!(first.csi_rho_base, Some(4.0 / BASE_NORM_M));
+            assert_eq!(first.audit.flags(), vec![true, false, false], "PCR = 1 * (1 - 0) * 1 > 0.5 for agent 0 only");
+            assert!(first.audit.agents[1].protected && first.audit.agents[1].pcr == 0.0);
+        });
+    }
+
+    #[test]
+    fn stage_two_masks_the_flags_and_records_every_number() {
+        let record = audited(vec![4.0, 2.0, 0.0], |planner, frame, first, masking| {
+            let record = stage_two(planner, frame, first, &AuditParams::default(), masking).unwrap();
+            assert_eq!(planner.calls.get(), 2);
+            record
+        });
+        assert_eq!((record.frame_id.as_str(), record.environment.as_str(), record.n_agents), ("frame-0", "env-1", 3));
+        assert_eq!(record.plan_base, vec![[10.0, 0.0], [14.0, 0.0]]);
+        assert_eq!(record.plan_tcm, vec![[10.0, 0.0], [18.0, 0.0]], "agent 0 masked");
+        // I = 0.5 for agent 1 is not above theta: influence-only flags agent 0 too.
+        assert_eq!(record.plan_influence_tcm, record.plan_tcm);
+        let flags: Vec<(bool, bool, bool)> = record.agents.iter().map(|a| (a.flagged, a.protected, a.flagged_influence_only)).collect();
+        assert_eq!(flags, vec![(true, false, true), (false, true, false), (false, false, false)]);
+        assert_eq!(record.agents[1].class, "pedestrian");
+        assert_eq!(record.agents[0].influence_rel, 4.0 / BASE_NORM_M);
+        assert_eq!(record.agents[1].influence_rel, 2.0 / BASE_NORM_M);
+        assert_eq!(record.csi_rho_distance, CsiRho { base: 4.0 / BASE_NORM_M, influence_tcm: 0.0, pcr_tcm: 0.0 });
+        assert!(record.agents.iter().all(|a| a.influence_rel_tcm.is_none()));
+        assert_eq!(record.gt_plan, None);
+    }
+
+    #[test]
+    fn without_a_stage_one_deletion_stage_two_plans_it() {
+        let (planner, frame) = planted(vec![4.0, 2.0, 0.0]);
+        let substitutes = Substitutes { dim: 1, mean: vec![0.0], prototypes: Vec::new() };
+        let mean = Masking { operator: RemovalOperator::Mean, substitutes: &substitutes };
+        let first = scored(&planner, &frame, None);
+        assert_eq!(first.csi_rho_base, None);
+        let record = stage_two(&planner, &frame, &first, &AuditParams::default(), &mean).unwrap();
+        // The test planner ignores what replaces an agent: the same deletion as stage 1 would give.
+        assert_eq!(record.csi_rho_distance.base, 4.0 / BASE_NORM_M);
+    }
+
+    /// Stages 1 and 2 and the internal effect; the record and the planner calls made.
+    fn with_internal_effect(pull: Vec<f64>) -> (FrameRecord, bool, usize) {
+        audited(pull, |planner, frame, first, masking| {
+            let mut record = stage_two(planner, frame, first, &AuditParams::default(), masking).unwrap();
+            let called = internal_effect(planner, frame, first, &mut record, masking).unwrap();
+            (record, called, planner.calls.get())
+        })
+    }
+
+    #[test]
+    fn internal_effect_ablates_the_unmasked_agents_under_the_mask() {
+        let (record, called, calls) = with_internal_effect(vec![4.0, 2.0, 0.0]);
+        assert!(called && calls == 3);
+        let tcm_norm = libm::sqrt(10.0 * 10.0 + 18.0 * 18.0);
+        let after: Vec<Option<f64>> = record.agents.iter().map(|a| a.influence_rel_tcm).collect();
+        // Under the mask agent 1 still moves the plan 2 m (18 -> 20), agent 2 not at all.
+        assert_eq!(after, vec![None, Some(2.0 / tcm_norm), Some(0.0)]);
+    }
+
+    #[test]
+    fn with_nothing_flagged_the_internal_effect_makes_no_call() {
+        // Only the in-path agent pulls: it is protected, nothing is flagged.
+        let (record, called, calls) = with_internal_effect(vec![0.0, 2.0, 0.0]);
+        assert!(!called && calls == 2, "stages 1 and 2 only");
+        assert!(record.agents.iter().all(|a| !a.flagged));
+        let copied: Vec<Option<f64>> = record.agents.iter().map(|a| a.influence_rel_tcm).collect();
+        assert_eq!(copied, record.agents.iter().map(|a| Some(a.influence_rel)).collect::<Vec<_>>());
+        assert_eq!(record.plan_tcm, record.plan_base);
+    }
+
+    #[test]
+    fn the_summary_folds_the_records() {
+        let (record, _, _) = with_internal_effect(vec![4.0, 2.0, 0.0]);
+        let mut acc = SummaryAccumulator::new(AuditParams::default());
+        acc.add(&record, None);
+        acc.add(&record, None);
+        let s = acc.finish();
+        assert_eq!((s.frames, s.agents, s.n_causal, s.n_spurious), (2, 6, 2, 4));
+        assert_eq!(s.influence_causal, 2.0 / BASE_NORM_M);
+        assert_eq!(s.influence_spurious, 2.0 / BASE_NORM_M, "mean of 4/|a| and 0 over the implausible agents");
+        assert_eq!(s.influence_ratio, Some(1.0));
+        assert_eq!(s.max_spurious_influence_per_frame, 4.0 / BASE_NORM_M);
+        assert_eq!((s.flags_per_frame.pcr, s.flags_per_frame.influence_only), (1.0, 1.0));
+        assert_eq!(s.csi_rho, CsiRho { base: 1.0 - 4.0 / BASE_NORM_M, influence_tcm: 1.0, pcr_tcm: 1.0 });
+        assert_eq!((s.internal.n_flagged, s.internal.n_causal, s.internal.n_spurious_region), (2, 2, 2));
+        assert_eq!(s.internal.spurious_region_after, Some(0.0), "agent 2, unflagged and implausible, stays without influence");
+        assert_eq!(s.open_loop, None, "no frame had a logged trajectory");
+    }
+}

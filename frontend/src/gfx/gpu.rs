@@ -11,7 +11,7 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use crate::views::scene_geom::{CSS_H, CSS_W, MAX_BLOBS, PanelHeat, SceneFrame, Vertex};
+use crate::gfx::scene_geom::{CSS_H, CSS_W, MAX_BLOBS, PanelHeat, SceneFrame, Vertex};
 use cadet_report::palette::{PANEL, rgb};
 
 const SHADER: &str = r"

@@ -10,8 +10,8 @@ use cadet_core::method::pcr::flag_boundary;
 use leptos::prelude::*;
 use wasm_bindgen::JsCast;
 
-use crate::app::AppState;
-use crate::settings::Selection;
+use crate::state::settings::Selection;
+use crate::state::workbench::AppState;
 use cadet_report::palette::{ACCENT, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, SECONDARY, SPURIOUS, SPURIOUS_FILL, WHITE, category_color};
 
 const CSS_W: f64 = 520.0;

@@ -9,8 +9,8 @@
 
 use leptos::prelude::*;
 
-use crate::app::AppState;
-use crate::views::scene_geom::{CSS_H, CSS_W, SceneFrame, build};
+use crate::gfx::scene_geom::{CSS_H, CSS_W, SceneFrame, build};
+use crate::state::workbench::AppState;
 use cadet_report::palette::{ACCENT, BENIGN_FILL, CAUSAL, HAIRLINE, INK, SPURIOUS, role_colors};
 
 /// The frame for the current selection, if there is a workspace.
@@ -35,7 +35,7 @@ mod renderer {
     use std::cell::RefCell;
 
     use super::{AppState, SceneFrame};
-    use crate::views::gpu::Renderer;
+    use crate::gfx::gpu::Renderer;
     use crate::web;
     use leptos::prelude::*;
 
@@ -181,7 +181,7 @@ pub fn export_png(state: &AppState) {
     match current_frame_untracked(state).and_then(|frame| renderer::png(&frame)) {
         Some(url) => crate::web::download_url(&format!("{}.png", png_stem(state)), &url),
         None => state.notices.update(|n| {
-            n.push(crate::settings::Notice(format!("no scene PNG: the scene view cannot draw ({})", state.backend.get_untracked())));
+            n.push(crate::state::settings::Notice(format!("no scene PNG: the scene view cannot draw ({})", state.backend.get_untracked())));
         }),
     }
     #[cfg(not(target_arch = "wasm32"))]

@@ -1,6 +1,6 @@
 //! The bench worker's protocol: the page posts the bench settings as JSON
 //! text, the worker answers with the bench report's view (its tables and
-//! JSON, [`crate::bench::BenchView`]) and the time it took.
+//! JSON, [`crate::state::bench::BenchView`]) and the time it took.
 //!
 //! Request: `{"id", "seeds", "seed_base", "scenes", "theta", "rho_lo",
 //! "rho_hi", "lambda", "removal"}`. Reply: `{"id", "ok": true, "ms",
@@ -8,12 +8,15 @@
 //! `{"ready": true, "wasm": [[file, bytes], ...]}` (its own wasm, for the
 //! page's size line: the page cannot see what a worker loaded).
 
+#[cfg(target_arch = "wasm32")]
+pub mod client;
+
 use cadet_core::AuditParams;
 use cadet_core::bench::experiments::BenchConfig;
 use cadet_core::method::tcm::RemovalOperator;
 use serde_json::{Value, json};
 
-use crate::bench::BenchView;
+use crate::state::bench::BenchView;
 
 /// The request for `config`, tagged `id`.
 pub fn request(id: u64, config: &BenchConfig) -> String {
@@ -53,7 +56,7 @@ pub fn handle(text: &str, now_ms: impl Fn() -> f64) -> String {
         Err(error) => json!({"id": id, "ok": false, "error": error}).to_string(),
         Ok((id, config)) => {
             let t0 = now_ms();
-            match crate::bench::bench_view(&config) {
+            match crate::state::bench::bench_view(&config) {
                 Ok(view) => json!({"id": id, "ok": true, "ms": now_ms() - t0, "view": view}).to_string(),
                 Err(e) => json!({"id": id, "ok": false, "error": e.to_string()}).to_string(),
             }
@@ -132,7 +135,7 @@ mod tests {
         let reply = handle(&text, || 0.0);
         let Reply::Report { id, view, .. } = parse_reply(&reply).unwrap() else { panic!("{reply}") };
         assert_eq!(id, 9);
-        assert_eq!(view, crate::bench::bench_view(&config).unwrap());
+        assert_eq!(view, crate::state::bench::bench_view(&config).unwrap());
     }
 
     #[test]

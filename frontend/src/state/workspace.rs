@@ -27,7 +27,7 @@ use cadet_core::method::tcm::{Masking, RemovalOperator, Substitutes};
 use cadet_core::metrics::{FlagCounts, FlagScore, plan_distance};
 use cadet_core::planner::PlanError;
 
-use crate::settings::{EnvFilter, GenKey};
+use crate::state::settings::{EnvFilter, GenKey};
 
 /// One seed's audited scenes.
 #[derive(Debug, Clone)]

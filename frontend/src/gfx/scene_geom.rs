@@ -11,7 +11,7 @@ use cadet_core::method::influence::FrameAudit;
 use cadet_core::method::physics::LANE_HALF_WIDTH_M;
 use cadet_core::scene::EGO_BOX;
 
-use crate::workspace::SceneDetail;
+use crate::state::workspace::SceneDetail;
 use cadet_report::palette::{ACCENT, BENIGN_FILL, CAUSAL, HAIRLINE, INK, SECONDARY, SPURIOUS, WHITE, rgb, role_colors};
 
 /// Canvas size in CSS pixels.
@@ -270,8 +270,8 @@ pub fn build(scene: &SpurScene, frame: &FrameAudit, detail: &SceneDetail, select
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::settings::GenKey;
-    use crate::workspace::Workspace;
+    use crate::state::settings::GenKey;
+    use crate::state::workspace::Workspace;
     use cadet_core::AuditParams;
     use cadet_core::bench::mock_planner::PlannerVariant;
     use cadet_core::method::criteria::Criterion;

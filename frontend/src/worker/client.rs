@@ -10,7 +10,7 @@ use cadet_core::bench::experiments::BenchConfig;
 use wasm_bindgen::JsCast;
 use wasm_bindgen::prelude::*;
 
-use crate::app::{AppState, BenchMode, BenchState};
+use crate::state::workbench::{AppState, BenchMode, BenchState};
 use crate::web;
 use crate::worker::{Reply, parse_reply, request};
 use leptos::prelude::*;
@@ -117,7 +117,7 @@ impl BenchClient {
         leptos::task::spawn_local(async move {
             web::next_macrotask().await;
             let t0 = web::now_ms();
-            let reply = match crate::bench::bench_view(&config) {
+            let reply = match crate::state::bench::bench_view(&config) {
                 Ok(view) => Ok(Reply::Report { id, ms: web::now_ms() - t0, view }),
                 Err(e) => Ok(Reply::Failed { id, error: e.to_string() }),
             };

@@ -1,14 +1,15 @@
 //! Past runs (`GET /api/audits`, newest first): open one (its stream
 //! again from the start), delete it, resume an interrupted one.
 
+use cadet_api::{RunInfo, RunStatus};
 use leptos::prelude::*;
 
-use crate::api::{RunInfo, RunStatus};
-use crate::views::audit_page::{AuditState, Load};
+use super::state::{AuditState, Load};
 
 /// `created_ms` as local `YYYY-MM-DD HH:MM`.
-fn when(ms: f64) -> String {
-    let d = js_sys::Date::new(&ms.into());
+#[allow(clippy::cast_precision_loss)] // milliseconds since 1970 stay below 2^53
+fn when(ms: i64) -> String {
+    let d = js_sys::Date::new(&(ms as f64).into());
     format!("{:04}-{:02}-{:02} {:02}:{:02}", d.get_full_year(), d.get_month() + 1, d.get_date(), d.get_hours(), d.get_minutes())
 }
 
@@ -20,8 +21,9 @@ fn entry(state: &AuditState, run: RunInfo) -> impl IntoView {
         move || state.run.with(|r| r.as_ref().is_some_and(|r| r.id == id))
     };
     let (open_id, delete_id, resume_id) = (id.clone(), id.clone(), id.clone());
+    let p = run.params.params;
     let params =
-        run.params.as_ref().map(|p| format!("θ {:.2} · ρ {:.2}–{:.2} · λ {:.2} · {}", p.theta, p.rho_lo, p.rho_hi, p.lambda, p.removal));
+        format!("θ {:.2} · ρ {:.2}–{:.2} · λ {:.2} · {}", p.theta(), p.rho_lo(), p.rho_hi(), p.lambda(), run.params.removal.audit_name());
     let interrupted = run.status == RunStatus::Interrupted;
     view! {
         <li class="run-entry" class:current=current data-id=id.clone() data-status=run.status.name()>
@@ -29,7 +31,7 @@ fn entry(state: &AuditState, run: RunInfo) -> impl IntoView {
                 on:click=move |_| state.open(open_id.clone())>
                 <span class="run-model">{run.model.clone()}</span>
                 <span class="run-meta">{format!("{} frame(s) · {} · {}", run.frames, when(run.created_ms), id.get(..8).unwrap_or(&id))}</span>
-                {params.map(|p| view! { <span class="run-meta">{p}</span> })}
+                <span class="run-meta">{params}</span>
             </button>
             <span class="badge" data-status=run.status.name()>{run.status.name()}</span>
             <div class="run-actions">

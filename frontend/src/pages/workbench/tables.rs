@@ -6,41 +6,19 @@ use leptos::prelude::*;
 
 use cadet_core::method::criteria::Criterion;
 
-use crate::app::{AppState, BenchState};
-use crate::bench::BenchView;
-use crate::views::controls::criterion_label;
+use crate::pages::workbench::controls::criterion_label;
+use crate::state::bench::BenchView;
+use crate::state::workbench::{AppState, BenchState};
+use crate::state::workspace::CriterionQuality;
 use crate::web;
-use crate::workspace::CriterionQuality;
 use cadet_report::table::{Table, tables_csv};
+
+use crate::components::table::table_figure;
 
 #[component]
 fn TableView(table: Table) -> impl IntoView {
     let id = format!("table-{}", table.name);
     table_figure(table, id)
-}
-
-/// A table as a captioned figure with element id `id` (the bench tables
-/// here, the audit page's summary tables too).
-pub(crate) fn table_figure(table: Table, id: String) -> impl IntoView {
-    // A column of numbers is right-aligned, its header and its "—" cells too.
-    let numeric: Vec<bool> = (0..table.headers.len()).map(|k| table.numeric(k)).collect();
-    let header = table.headers.clone().into_iter().zip(numeric.clone()).map(|(c, n)| view! { <th class:n=n>{c}</th> }).collect_view();
-    view! {
-        <figure class="table" id=id>
-            <figcaption><strong>{table.title}</strong>" — "{table.caption}</figcaption>
-            <table>
-                <thead><tr>{header}</tr></thead>
-                <tbody>
-                    {table.rows.into_iter().map(|row| view! {
-                        <tr>{row.into_iter().zip(numeric.clone()).map(|(c, n)| {
-                            let strong = c.is_strong();
-                            view! { <td class:n=n class:strong=strong data-value=c.value().map(|v| v.to_string())>{c.shown()}</td> }
-                        }).collect_view()}</tr>
-                    }).collect_view()}
-                </tbody>
-            </table>
-        </figure>
-    }
 }
 
 /// Flag quality of every criterion on the audited set, re-thresholded live.

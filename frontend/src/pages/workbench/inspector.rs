@@ -6,9 +6,9 @@
 
 use leptos::prelude::*;
 
-use crate::app::AppState;
-use crate::views::controls::criterion_label;
-use crate::workspace::{Verdict, explain, role_name};
+use crate::pages::workbench::controls::criterion_label;
+use crate::state::workbench::AppState;
+use crate::state::workspace::{Verdict, explain, role_name};
 use cadet_report::palette::{category_color, role_colors};
 
 fn fmt(v: f64) -> String {

@@ -5,13 +5,13 @@ use leptos::prelude::*;
 
 use cadet_report::audit_tables::summary_tables;
 
-use crate::audit::run_params;
-use crate::views::audit_page::AuditState;
-use crate::views::tables::table_figure;
+use super::state::AuditState;
+use crate::components::table::table_figure;
+use crate::state::audit::run_params;
 
 #[component]
 pub fn SummaryTables(state: AuditState) -> impl IntoView {
-    let summary = Memo::new(move |_| state.run.with(|r| r.as_ref().and_then(|r| r.summary.clone().map(|s| (s, r.params.clone())))));
+    let summary = Memo::new(move |_| state.run.with(|r| r.as_ref().and_then(|r| r.summary.clone().map(|s| (s, r.params)))));
     move || {
         summary.get().map(|(s, params)| {
             let open_loop = s.open_loop.is_some();

@@ -3,9 +3,9 @@
 
 use leptos::prelude::*;
 
-use crate::app::AppState;
-use crate::settings::Selection;
-use crate::workspace::{SceneRow, SortKey, sorted_rows};
+use crate::state::settings::Selection;
+use crate::state::workbench::AppState;
+use crate::state::workspace::{SceneRow, SortKey, sorted_rows};
 
 /// Rows shown at once (the rest are one sort away).
 const SHOWN: usize = 60;

@@ -5,44 +5,11 @@
 //! server computes every number, the report crate lays out the tables, this
 //! module only keeps the run.
 
+use cadet_api::{ErrorCode, Event, EventLine, Phase, Progress, RunInfo, RunParams, RunStatus, StreamError};
 use cadet_core::AuditParams;
 use cadet_core::method::correction::PlanCorrection;
+use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::record::{FrameRecord, Summary};
-
-use crate::api::{Event, EventLine, Phase, Progress, RunInfo, RunParams, RunStatus, StreamError};
-
-/// The TCM removal operators the server's streaming audit offers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Removal {
-    Mask,
-    Zero,
-    Mean,
-}
-
-impl Removal {
-    pub const ALL: [Self; 3] = [Self::Mask, Self::Zero, Self::Mean];
-
-    /// The name the API takes.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Mask => "mask",
-            Self::Zero => "zero",
-            Self::Mean => "mean",
-        }
-    }
-
-    pub fn label(self) -> &'static str {
-        match self {
-            Self::Mask => "mask (remove the agent's keys)",
-            Self::Zero => "zero (zeroed features)",
-            Self::Mean => "mean (mean features)",
-        }
-    }
-
-    pub fn from_name(name: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|r| r.name() == name)
-    }
-}
 
 /// The parameters of a new audit as the form holds them.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -51,15 +18,16 @@ pub struct AuditForm {
     pub rho_lo: f64,
     pub rho_hi: f64,
     pub lambda: f64,
-    pub removal: Removal,
+    /// One of [`RemovalOperator::STREAMING`].
+    pub removal: RemovalOperator,
     /// The internal-effect diagnostic (one more planner call where PCR flags).
     pub internal: bool,
 }
 
 impl Default for AuditForm {
     fn default() -> Self {
-        let p = AuditParams::default();
-        Self { theta: p.theta(), rho_lo: p.rho_lo(), rho_hi: p.rho_hi(), lambda: p.lambda(), removal: Removal::Mask, internal: true }
+        let RunParams { params: p, removal, internal } = RunParams::default();
+        Self { theta: p.theta(), rho_lo: p.rho_lo(), rho_hi: p.rho_hi(), lambda: p.lambda(), removal, internal }
     }
 }
 
@@ -67,12 +35,9 @@ impl AuditForm {
     /// The `params` field of `POST /api/audits`, or why the values are
     /// refused (the core's own rule, in its words).
     pub fn params_json(&self) -> Result<String, String> {
-        let p = AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda).map_err(|e| e.to_string())?;
-        Ok(serde_json::json!({
-            "theta": p.theta(), "rho_lo": p.rho_lo(), "rho_hi": p.rho_hi(), "lambda": p.lambda(),
-            "removal": self.removal.name(), "internal": self.internal,
-        })
-        .to_string())
+        let params = AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda).map_err(|e| e.to_string())?;
+        let run = RunParams::new(params, self.removal, self.internal).map_err(|e| e.to_string())?;
+        serde_json::to_string(&run).map_err(|e| e.to_string())
     }
 }
 
@@ -167,7 +132,7 @@ impl RunView {
     /// description; its status stays what the stream says.
     pub fn learn(&mut self, info: &RunInfo) {
         self.model.clone_from(&info.model);
-        self.params.clone_from(&info.params);
+        self.params = Some(info.params);
         self.files = Some(info.frames);
     }
 
@@ -207,9 +172,9 @@ impl RunView {
             Event::Error(e) => {
                 if e.fatal {
                     self.ended = true;
-                    self.status = match e.code.as_str() {
-                        "interrupted" => RunStatus::Interrupted,
-                        "deleted" => RunStatus::Unknown,
+                    self.status = match e.code {
+                        ErrorCode::Interrupted => RunStatus::Interrupted,
+                        ErrorCode::Deleted => RunStatus::Unknown,
                         _ => RunStatus::Failed,
                     };
                 }
@@ -237,7 +202,7 @@ impl RunView {
 /// The run's parameters as the core's (the summary's tables name the
 /// gate's thresholds); the defaults when the run has none (yet).
 pub fn run_params(params: Option<&RunParams>) -> AuditParams {
-    params.and_then(|p| AuditParams::new(p.theta, p.rho_lo, p.rho_hi, p.lambda).ok()).unwrap_or_default()
+    params.map(|p| p.params).unwrap_or_default()
 }
 
 /// A byte count for people.

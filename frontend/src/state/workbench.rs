@@ -6,10 +6,10 @@ use std::sync::Arc;
 
 use leptos::prelude::*;
 
-use crate::bench::BenchView;
-use crate::settings::{GenKey, Notice, Settings};
+use crate::state::bench::BenchView;
+use crate::state::settings::{GenKey, Notice, Settings};
+use crate::state::workspace::{Generator, SortKey, Workspace};
 use crate::web;
-use crate::workspace::{Generator, SortKey, Workspace};
 
 /// Scenes audited per chunk before the page yields to the event loop.
 pub const CHUNK_SCENES: usize = 200;
@@ -241,9 +241,9 @@ impl AppState {
     fn select_most_corrected(&self) {
         let pick = self.ws.with_value(|w| {
             let w = w.as_ref()?;
-            let row = crate::workspace::most_corrected(w)?;
+            let row = crate::state::workspace::most_corrected(w)?;
             let agent = w.flags.get(row.flat).and_then(|f| f.iter().position(|&x| x));
-            Some(crate::settings::Selection { scene: row.flat, agent })
+            Some(crate::state::settings::Selection { scene: row.flat, agent })
         });
         if let Some(sel) = pick {
             self.settings.update(|s| s.selection = sel);
@@ -263,7 +263,7 @@ impl AppState {
         let sel = self.settings.get_untracked().selection;
         if sel.scene >= count {
             self.notices.update(|n| n.push(Notice(format!("scene={} is past the last scene ({}); showing scene 0", sel.scene, count - 1))));
-            self.settings.update(|s| s.selection = crate::settings::Selection { scene: 0, agent: None });
+            self.settings.update(|s| s.selection = crate::state::settings::Selection { scene: 0, agent: None });
         } else if let (Some(a), Some(n)) = (sel.agent, agents)
             && a >= n
         {

@@ -3,7 +3,7 @@
 
 use leptos::prelude::*;
 
-use crate::app::AppState;
+use crate::state::workbench::AppState;
 use crate::web;
 
 #[component]

@@ -10,8 +10,8 @@ use cadet_core::method::criteria::Criterion;
 use cadet_core::method::tcm::RemovalOperator;
 use leptos::prelude::*;
 
-use crate::app::AppState;
-use crate::settings::{EnvFilter, MAX_NOISE, MAX_SCENES, MAX_SEEDS, Notice, Settings};
+use crate::state::settings::{EnvFilter, MAX_NOISE, MAX_SCENES, MAX_SEEDS, Notice, Settings};
+use crate::state::workbench::AppState;
 
 /// Human label of a criterion.
 pub fn criterion_label(c: Criterion) -> &'static str {

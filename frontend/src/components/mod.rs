@@ -1,0 +1,4 @@
+//! What both pages show.
+
+pub mod nav;
+pub mod table;

@@ -1,0 +1,30 @@
+//! The table view: a report crate `Table` as a captioned HTML table, the
+//! same cells the CLI's Markdown and CSV carry (numbers right-aligned, with
+//! their value in `data-value`, the headline bold).
+
+use cadet_report::table::Table;
+use leptos::prelude::*;
+
+/// A table as a captioned figure with element id `id` (the bench tables
+/// here, the audit page's summary tables too).
+pub fn table_figure(table: Table, id: String) -> impl IntoView {
+    // A column of numbers is right-aligned, its header and its "—" cells too.
+    let numeric: Vec<bool> = (0..table.headers.len()).map(|k| table.numeric(k)).collect();
+    let header = table.headers.clone().into_iter().zip(numeric.clone()).map(|(c, n)| view! { <th class:n=n>{c}</th> }).collect_view();
+    view! {
+        <figure class="table" id=id>
+            <figcaption><strong>{table.title}</strong>" — "{table.caption}</figcaption>
+            <table>
+                <thead><tr>{header}</tr></thead>
+                <tbody>
+                    {table.rows.into_iter().map(|row| view! {
+                        <tr>{row.into_iter().zip(numeric.clone()).map(|(c, n)| {
+                            let strong = c.is_strong();
+                            view! { <td class:n=n class:strong=strong data-value=c.value().map(|v| v.to_string())>{c.shown()}</td> }
+                        }).collect_view()}</tr>
+                    }).collect_view()}
+                </tbody>
+            </table>
+        </figure>
+    }
+}

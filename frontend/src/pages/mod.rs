@@ -1,0 +1,4 @@
+//! One folder per page.
+
+pub mod audit;
+pub mod workbench;
