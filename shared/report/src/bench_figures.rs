@@ -1,7 +1,7 @@
 //! SVG figures of `cadet bench --out DIR`: the influence–physics plane with
-//! the PCR decision regions (paper Fig. 3 (b)), two bird's-eye scenes (a
-//! representative one, Fig. 3 (a), and the largest TCM correction, Fig. 5),
-//! the method comparison (Fig. 4), the sensitivity sweeps (Fig. 7) and the
+//! the PCR decision regions (paper Fig. 4 (b)), two bird's-eye scenes (a
+//! representative one, Fig. 4 (a), and the largest TCM correction, Fig. 7),
+//! the method comparison (Fig. 6), the sensitivity sweeps (Fig. 10) and the
 //! planner × module matrix (Table IV's flag F1).
 //!
 //! The bar and line charts read the bench report over seeds (an error bar

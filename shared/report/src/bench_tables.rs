@@ -125,7 +125,7 @@ pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
     out.push(
         Table::new(
             "ablation",
-            "Table V — Signal-fusion ablation",
+            "Table VII — Signal-fusion ablation",
             format!(
                 "{} labelled agents per population (causal, global-spurious, local-spurious, benign) with controlled signal profiles. {over}",
                 r.ablation.agents_per_population.mean
@@ -160,7 +160,7 @@ pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
     out.push(
         Table::new(
             "sensitivity",
-            "Figure 5 data — Parameter sensitivity of PCR",
+            "Figure 10 data — Parameter sensitivity of PCR",
             format!("PCR flag quality as one parameter moves around the defaults (re-threshold, no re-ablation). {over}"),
             &["Parameter", "Value", "P", "R", "F1"],
         )

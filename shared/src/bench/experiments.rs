@@ -36,7 +36,7 @@ pub const NOISE_LEVELS: [f64; 3] = [0.5, 1.0, 1.5];
 pub const THETA_SWEEP: [f64; 5] = [0.3, 0.4, 0.5, 0.6, 0.7];
 pub const RHO_HI_SWEEP: [f64; 5] = [0.4, 0.5, 0.6, 0.7, 0.8];
 pub const LAMBDA_SWEEP: [f64; 5] = [0.0, 0.5, 1.0, 1.5, 2.0];
-/// Agents per population of the signal-fusion ablation (paper Table V: 500 each).
+/// Agents per population of the signal-fusion ablation (paper Table VII: 500 each).
 pub const ABLATION_POPULATION: usize = 500;
 
 #[derive(Debug, Error)]
@@ -446,7 +446,7 @@ fn view(planner: &MockPlanner, set: &AuditedSet, masking: &Masking<'_>, seed: u6
 }
 
 /// The scene whose PCR flags, masked, gain the most progress without
-/// reaching an in-corridor agent (paper Fig. 5), by
+/// reaching an in-corridor agent (paper Fig. 7), by
 /// [`crate::method::correction::largest_correction`].
 fn largest_correction(
     planner: &MockPlanner,

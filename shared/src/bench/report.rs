@@ -294,7 +294,7 @@ over_seeds! {
         pub masked_pct: f64,
     }
 
-    /// Table V: the signal-fusion ablation.
+    /// Table VII: the signal-fusion ablation.
     pub struct Ablation => AblationStats {
         pub agents_per_population: usize,
         pub configs: Vec<AblationRow>,
@@ -309,7 +309,7 @@ over_seeds! {
         pub recall_local: f64,
     }
 
-    /// Fig. 7: PCR's flag quality as one parameter moves.
+    /// Fig. 10: PCR's flag quality as one parameter moves.
     pub struct Sensitivity => SensitivityStats {
         pub theta: Vec<SweepPoint>,
         pub rho_hi: Vec<SweepPoint>,
@@ -323,7 +323,7 @@ over_seeds! {
         pub recall: f64,
     }
 
-    /// TCM's efficacy (Fig. 4 (b) and Fig. 5).
+    /// TCM's efficacy (Fig. 6 (b) and Fig. 7).
     pub struct TcmReport => TcmReportStats {
         pub csi_ins_base: f64,
         pub csi_ins_tcm: f64,
