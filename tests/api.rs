@@ -35,20 +35,22 @@ fn settings(data: &Path) -> ServeSettings {
             max_agents: 1024,
             request_timeout: Duration::from_secs(30),
             upload_timeout: Duration::from_secs(60),
+            header_timeout: Duration::from_secs(10),
+            min_upload_bytes_per_s: 64 << 10,
         },
         cors_origins: Vec::new(),
         shutdown_grace: Duration::from_secs(1),
     }
 }
 
-struct Harness {
+pub(crate) struct Harness {
     router: Router,
     state: Arc<ApiState>,
-    data: PathBuf,
+    pub(crate) data: PathBuf,
     _stop: tokio::sync::watch::Sender<bool>,
 }
 
-fn harness(name: &str, tweak: impl FnOnce(&mut ServeSettings)) -> Harness {
+pub(crate) fn harness(name: &str, tweak: impl FnOnce(&mut ServeSettings)) -> Harness {
     let data = temp_dir(name);
     let mut s = settings(&data);
     tweak(&mut s);
@@ -58,21 +60,21 @@ fn harness(name: &str, tweak: impl FnOnce(&mut ServeSettings)) -> Harness {
     Harness { router, state, data, _stop: stop }
 }
 
-struct Reply {
-    status: StatusCode,
-    headers: header::HeaderMap,
-    body: Vec<u8>,
+pub(crate) struct Reply {
+    pub(crate) status: StatusCode,
+    pub(crate) headers: header::HeaderMap,
+    pub(crate) body: Vec<u8>,
 }
 
 impl Reply {
-    fn json(&self) -> Value {
+    pub(crate) fn json(&self) -> Value {
         serde_json::from_slice(&self.body).unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&self.body)))
     }
-    fn text(&self) -> String {
+    pub(crate) fn text(&self) -> String {
         String::from_utf8_lossy(&self.body).into_owned()
     }
     /// Asserts the one error shape and returns its code.
-    fn error_code(&self) -> String {
+    pub(crate) fn error_code(&self) -> String {
         let v = self.json();
         assert!(v["error"]["message"].as_str().is_some_and(|m| !m.is_empty()), "no message: {v}");
         v["error"]["code"].as_str().unwrap().to_string()
@@ -87,16 +89,16 @@ impl Harness {
         let body = tokio::time::timeout(Duration::from_secs(60), response.into_body().collect()).await.expect("body within 60 s");
         Reply { status, headers, body: body.unwrap().to_bytes().to_vec() }
     }
-    async fn get(&self, uri: &str) -> Reply {
+    pub(crate) async fn get(&self, uri: &str) -> Reply {
         self.send(Request::get(uri).body(Body::empty()).unwrap()).await
     }
-    async fn post(&self, form: Multipart) -> Reply {
+    pub(crate) async fn post(&self, form: Multipart) -> Reply {
         let request =
             Request::post("/api/audits").header(header::CONTENT_TYPE, form.content_type()).body(Body::from(form.finish())).unwrap();
         self.send(request).await
     }
     /// The whole NDJSON stream of a run (it ends with the run).
-    async fn stream(&self, id: &str, after: Option<u64>) -> Vec<Value> {
+    pub(crate) async fn stream(&self, id: &str, after: Option<u64>) -> Vec<Value> {
         let uri = match after {
             Some(a) => format!("/api/audits/{id}/events?after={a}"),
             None => format!("/api/audits/{id}/events"),
@@ -126,8 +128,9 @@ async fn a_run_streams_the_same_records_as_cadet_audit_and_is_kept() {
     let models = h.get("/api/models").await;
     assert_eq!(models.status, StatusCode::OK);
     let names: Vec<String> = models.json().as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap().to_string()).collect();
-    assert_eq!(names, ["planted_head", "sparsedrive_head"], "the two fixture heads that break the contract are not offered");
-    let planted = &models.json()[0];
+    assert_eq!(names, ["boxes_head", "planted_head", "sparsedrive_head"], "the two fixture heads that break the contract are not offered");
+    let listed = models.json();
+    let planted = listed.as_array().unwrap().iter().find(|m| m["name"] == "planted_head").unwrap();
     assert_eq!(planted["plan_format"], "plan");
     assert_eq!(planted["query_dim"], 16);
     assert!(planted["inputs"].as_array().unwrap().iter().any(|p| p["name"] == "agent_padding_mask" && p["dtype"] == "bool"));

@@ -149,6 +149,52 @@ fn sparsedrive_head_plans_are_the_decoded_best_modes() {
     std::fs::remove_dir_all(&out_dir).ok();
 }
 
+/// The boxes head's plan (fixtures/README.md): brake for every agent in the
+/// corridor ahead as if it stood still, `a = clip(sum d_i, 0, 8)`.
+fn boxes_head_plan(boxes: &[(f64, f64, f64)], ego_vx: f64) -> Vec<[f64; 2]> {
+    let v = ego_vx.max(0.0);
+    let demand: f64 = boxes
+        .iter()
+        .filter(|(x, y, width)| y.abs() - width / 2.0 < 2.0 && *x > 0.0)
+        .map(|(x, _, _)| 3.0 * (3.0 * v / x.max(1.0)).min(1.0))
+        .sum();
+    let a = demand.clamp(0.0, 8.0);
+    (1..=6)
+        .map(|k| {
+            let te = (0.5 * f64::from(k)).min(v / a.max(1e-3));
+            [v * te - 0.5 * a * te * te, 0.0]
+        })
+        .collect()
+}
+
+#[test]
+fn a_head_that_reads_the_boxes_and_the_ego_velocity_is_audited() {
+    let frames = repo("fixtures/frames/planted");
+    let out_dir = temp_dir("boxes-head");
+    let out = audit("fixtures/boxes_head.onnx", &[&frames], &out_dir, &[]);
+    assert!(out.status.success(), "a head may take the frame's descriptive tensors: {}", stderr(&out));
+    let recs = records(&out_dir);
+    assert_eq!(recs.len(), 8);
+    let mut relied_upon = 0;
+    for (r, path) in recs.iter().zip(crate::planted_frames()) {
+        let frame = read_frame(&path, &FrameLimits::default()).unwrap();
+        let boxes: Vec<(f64, f64, f64)> = frame.agents.iter().map(|a| (a.x_m, a.y_m, a.width_m)).collect();
+        let expected = boxes_head_plan(&boxes, frame.ego.vx_mps);
+        for (got, want) in r.plan_base.iter().zip(&expected) {
+            assert!((got[0] - want[0]).abs() < 1e-4 && got[1] == 0.0, "{}: {:?} vs {expected:?}", r.frame_id, r.plan_base);
+        }
+        for a in &r.agents {
+            let in_corridor_ahead = a.y_m.abs() - 0.5 * a.width_m < 2.0 && a.x_m > 0.0;
+            if !in_corridor_ahead {
+                assert_eq!(a.influence_raw, 0.0, "{}: agent {} off the corridor moved the plan", r.frame_id, a.index);
+            }
+            relied_upon += usize::from(in_corridor_ahead && a.influence_raw > 0.0);
+        }
+    }
+    assert!(relied_upon > 0, "the head brakes for the agents in its corridor");
+    std::fs::remove_dir_all(&out_dir).ok();
+}
+
 #[test]
 fn frames_written_from_python_are_audited() {
     let frames = temp_dir("python-frames");

@@ -8,6 +8,8 @@ mod audit;
 mod auditor;
 mod bench;
 mod frames;
+mod fuzz;
+mod hardening;
 mod serve;
 mod server;
 

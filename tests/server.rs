@@ -15,9 +15,9 @@ use serde_json::Value;
 
 use crate::{Multipart, audit_planted, planted_frames, repo, synth_frames, temp_dir};
 
-struct Server {
+pub(crate) struct Server {
     child: Child,
-    port: u16,
+    pub(crate) port: u16,
 }
 
 impl Drop for Server {
@@ -27,8 +27,14 @@ impl Drop for Server {
     }
 }
 
-fn start(data: &Path, extra: &[&str]) -> Server {
+pub(crate) fn start(data: &Path, extra: &[&str]) -> Server {
+    start_logged(data, extra, None)
+}
+
+/// As [`start`], the server's log written to `log` when given.
+pub(crate) fn start_logged(data: &Path, extra: &[&str], log: Option<&Path>) -> Server {
     let port = TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let stderr = log.map_or_else(Stdio::null, |path| Stdio::from(std::fs::File::create(path).unwrap()));
     let child = Command::new(env!("CARGO_BIN_EXE_cadet"))
         .args(["serve", "--addr", &format!("127.0.0.1:{port}"), "--models"])
         .arg(repo("fixtures"))
@@ -36,7 +42,7 @@ fn start(data: &Path, extra: &[&str]) -> Server {
         .arg(data)
         .args(extra)
         .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stderr(stderr)
         .spawn()
         .unwrap();
     let server = Server { child, port };
@@ -48,33 +54,33 @@ fn start(data: &Path, extra: &[&str]) -> Server {
     server
 }
 
-fn agent() -> ureq::Agent {
+pub(crate) fn agent() -> ureq::Agent {
     ureq::Agent::config_builder().http_status_as_error(false).timeout_global(Some(Duration::from_secs(120))).build().into()
 }
 
 impl Server {
-    fn url(&self, path: &str) -> String {
+    pub(crate) fn url(&self, path: &str) -> String {
         format!("http://127.0.0.1:{}{path}", self.port)
     }
-    fn get(&self, path: &str) -> (u16, String) {
+    pub(crate) fn get(&self, path: &str) -> (u16, String) {
         match agent().get(self.url(path)).call() {
             Ok(mut r) => (r.status().as_u16(), r.body_mut().read_to_string().unwrap_or_default()),
             Err(_) => (0, String::new()),
         }
     }
-    fn json(&self, path: &str) -> Value {
+    pub(crate) fn json(&self, path: &str) -> Value {
         let (status, body) = self.get(path);
         assert_eq!(status, 200, "{path}: {body}");
         serde_json::from_str(&body).unwrap()
     }
-    fn post(&self, form: Multipart) -> (u16, Value) {
+    pub(crate) fn post(&self, form: Multipart) -> (u16, Value) {
         let ct = form.content_type();
         let mut r = agent().post(self.url("/api/audits")).header("Content-Type", ct).send(&form.finish()[..]).unwrap();
         let body = r.body_mut().read_to_string().unwrap();
         (r.status().as_u16(), serde_json::from_str(&body).unwrap_or(Value::Null))
     }
     /// The NDJSON stream after event `after`, read to its end.
-    fn stream(&self, id: &str, after: u64) -> Vec<Value> {
+    pub(crate) fn stream(&self, id: &str, after: u64) -> Vec<Value> {
         let r = agent()
             .get(self.url(&format!("/api/audits/{id}/events?after={after}")))
             .header("Accept", "application/x-ndjson")
@@ -85,7 +91,7 @@ impl Server {
     }
 }
 
-fn form(model: &str, files: &[PathBuf]) -> Multipart {
+pub(crate) fn form(model: &str, files: &[PathBuf]) -> Multipart {
     let mut form = Multipart::new().text("model", model);
     for f in files {
         form = form.file("frames", f.file_name().unwrap().to_str().unwrap(), &std::fs::read(f).unwrap());

@@ -103,6 +103,19 @@ as strong as an imminent hazard); else 0. Masked agents give 0. a = clip(sum, 0,
 plan x(t) = v*te - a*te^2/2, te = min(t, v/max(a,1e-3)), t = 0.5..3.0 s; y = 0."""
 
 
+def braking_plan(g: Graph, demand: str, ego_vx: str) -> None:
+    """Writes output `plan` [B, 6, 2]: brake at a = clip(sum of demand [B, N], 0, MAX_DECEL)."""
+    total = g.op("ReduceSum", demand, g.const([1], "axis1", np.int64), keepdims=1)  # [B, 1]
+    a = g.op("Min", g.op("Max", total, g.const(0.0)), g.const(MAX_DECEL))
+    v = g.op("Max", ego_vx, g.const(0.0))  # [1, 1]
+    t = g.const(cf.DEFAULT_TIMESTEP_S * np.arange(1, cf.PLAN_STEPS + 1), "t")  # [6]
+    te = g.op("Min", t, g.op("Div", v, g.op("Max", a, g.const(1e-3))))  # [B, 6]
+    px = g.op("Sub", g.op("Mul", v, te), g.op("Mul", g.op("Mul", a, g.const(0.5)), g.op("Mul", te, te)))
+    px3 = g.op("Unsqueeze", px, g.const([2], "ax2", np.int64))  # [B, 6, 1]
+    py3 = g.op("Mul", px3, g.const(0.0))
+    g.op("Concat", px3, py3, axis=2, out="plan")
+
+
 def planted_head(mask: str = "with", agent_batch: int | str = 1) -> onnx.ModelProto:
     """mask: 'with' (contract) or 'none' (no agent_padding_mask input)."""
     g = Graph()
@@ -137,15 +150,7 @@ def planted_head(mask: str = "with", agent_batch: int | str = 1) -> onnx.ModelPr
     demand = g.op("Add", g.op("Mul", is_causal, d_causal), g.op("Mul", is_spur, d_spur))  # [1, N]
     if mask == "with":
         demand = g.op("Where", m_in, g.const(0.0), demand)  # [B, N]
-    total = g.op("ReduceSum", demand, g.const([1], "axis1", np.int64), keepdims=1)  # [B, 1]
-    a = g.op("Min", g.op("Max", total, g.const(0.0)), g.const(MAX_DECEL))
-    v = g.op("Max", ego_vx, g.const(0.0))  # [1, 1]
-    t = g.const(cf.DEFAULT_TIMESTEP_S * np.arange(1, cf.PLAN_STEPS + 1), "t")  # [6]
-    te = g.op("Min", t, g.op("Div", v, g.op("Max", a, g.const(1e-3))))  # [B, 6]
-    px = g.op("Sub", g.op("Mul", v, te), g.op("Mul", g.op("Mul", a, g.const(0.5)), g.op("Mul", te, te)))
-    px3 = g.op("Unsqueeze", px, g.const([2], "ax2", np.int64))  # [B, 6, 1]
-    py3 = g.op("Mul", px3, g.const(0.0))
-    g.op("Concat", px3, py3, axis=2, out="plan")
+    braking_plan(g, demand, ego_vx)
     g.output("plan", F32, ["B" if mask == "with" else 1, cf.PLAN_STEPS, 2])
     name = {"with": "planted_head", "none": "no_mask_head"}[mask]
     if agent_batch != 1:
@@ -163,6 +168,52 @@ def planted_reference(feats: np.ndarray, ego: np.ndarray, mask: np.ndarray) -> n
     d += np.where((f[:, 13] > 0.5) & (x > 0) & (x < 60), MAILBOX_GAIN * app, 0.0)
     a = np.clip(np.where(mask, 0.0, d[None]).sum(1, keepdims=True), 0, MAX_DECEL)
     v = max(float(ego[0]), 0.0)
+    t = 0.5 * np.arange(1, 7)
+    te = np.minimum(t[None], v / np.maximum(a, 1e-3))
+    px = v * te - 0.5 * a * te**2
+    return np.stack([px, np.zeros_like(px)], axis=2)
+
+
+BOXES_DOC = """Box-reading head (CADET fixture): a head whose inputs are the frame's own descriptive
+tensors, agent_boxes [1,N,7] (x, y, z, length, width, height, yaw) and ego_velocity [1,2].
+Brake demand per agent: |y|-width/2 < 2 and x > 0: 3*min(1, 3*max(ego_vx,0)/max(x,1)) (every
+agent in the corridor ahead is treated as standing still); else 0. Masked agents give 0.
+a = clip(sum, 0, 8); v = max(ego_vx, 0); plan x(t) = v*te - a*te^2/2, te = min(t, v/max(a,1e-3)),
+t = 0.5..3.0 s; y = 0."""
+
+
+def boxes_head() -> onnx.ModelProto:
+    g = Graph()
+    m_in = g.input("agent_padding_mask", BOOL, ["B", "N"])
+    b_in = g.input("agent_boxes", F32, [1, "N", 7])
+    e_in = g.input("ego_velocity", F32, [1, 2])
+
+    def col(j: int) -> str:  # [1, N] column j of agent_boxes
+        return g.op("Gather", b_in, g.const(j, f"idx{j}", np.int64), axis=2)
+
+    def flag(op: str, a: str, b: str) -> str:
+        return g.op("Cast", g.op(op, a, b), to=F32)
+
+    x, y, width = col(0), col(1), col(4)
+    ego_vx = g.op("Gather", e_in, g.const([0], "ego_idx", np.int64), axis=1)  # [1, 1]
+    corridor = flag("Less", g.op("Sub", g.op("Abs", y), g.op("Mul", width, g.const(0.5))), g.const(2.0))
+    ahead = flag("Greater", x, g.const(0.0))
+    speed = g.op("Max", ego_vx, g.const(0.0))
+    inv_ttc3 = g.op("Div", g.op("Mul", speed, g.const(3.0)), g.op("Max", x, g.const(1.0)))
+    demand = g.op("Mul", g.op("Mul", corridor, ahead), g.op("Mul", g.op("Min", inv_ttc3, g.const(1.0)), g.const(3.0)))
+    demand = g.op("Where", m_in, g.const(0.0), demand)  # [B, N]
+    braking_plan(g, demand, ego_vx)
+    g.output("plan", F32, ["B", cf.PLAN_STEPS, 2])
+    return g.model("boxes_head", BOXES_DOC, {"cadet.plan_is_delta": "false", "cadet.fixture": "boxes_head"})
+
+
+def boxes_reference(boxes: np.ndarray, ego: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """numpy reference of the boxes head: boxes [N,7], ego [2], mask [B,N] -> plan [B,6,2]."""
+    b = boxes.astype(np.float64)
+    x, y, w = b[:, 0], b[:, 1], b[:, 4]
+    v = max(float(ego[0]), 0.0)
+    d = np.where((np.abs(y) - w / 2 < 2) & (x > 0), 3 * np.minimum(1, 3 * v / np.maximum(x, 1)), 0.0)
+    a = np.clip(np.where(mask, 0.0, d[None]).sum(1, keepdims=True), 0, MAX_DECEL)
     t = 0.5 * np.arange(1, 7)
     te = np.minimum(t[None], v / np.maximum(a, 1e-3))
     px = v * te - 0.5 * a * te**2
@@ -412,6 +463,21 @@ def verify(out: str) -> list[str]:
         check(bool(np.all(np.diff(plan[..., 0], axis=1) >= -1e-6)), f"planted {fn}: plan never goes backwards")
     check(worst < 1e-4, f"planted: ORT matches the numpy reference (max |diff| {worst:.2e} m)")
 
+    # ---- boxes head: the frame's descriptive tensors as inputs
+    sess = _session(os.path.join(out, "boxes_head.onnx"))
+    check([i.name for i in sess.get_inputs()] == ["agent_padding_mask", "agent_boxes", "ego_velocity"],
+          "boxes_head: inputs agent_padding_mask, agent_boxes, ego_velocity")
+    worst = 0.0
+    for fn in sorted(os.listdir(pl_dir)):
+        t, _ = cf.read_frame(os.path.join(pl_dir, fn))
+        n = t["agent_boxes"].shape[0]
+        mask = np.zeros((n + 1, n), bool)
+        mask[np.arange(1, n + 1), np.arange(n)] = True
+        feeds = {"agent_padding_mask": mask, "agent_boxes": t["agent_boxes"][None], "ego_velocity": t["ego_velocity"][None]}
+        plan = sess.run(["plan"], feeds)[0]
+        worst = max(worst, float(np.abs(plan - boxes_reference(t["agent_boxes"], t["ego_velocity"], mask)).max()))
+    check(worst < 1e-4, f"boxes_head: ORT matches the numpy reference (max |diff| {worst:.2e} m)")
+
     # ---- contract-breaking heads
     bad = onnx.load(os.path.join(out, "bad_batch_head.onnx"))
     dims = [d.dim_value or d.dim_param for d in bad.graph.input[1].type.tensor_type.shape.dim]
@@ -504,6 +570,7 @@ def main() -> int:
     save_model(planted_head(agent_batch=2), os.path.join(out, "bad_batch_head.onnx"))
     save_model(planted_head(mask="none"), os.path.join(out, "no_mask_head.onnx"))
     save_model(sparsedrive_head(), os.path.join(out, "sparsedrive_head.onnx"))
+    save_model(boxes_head(), os.path.join(out, "boxes_head.onnx"))
     planted = write_frames(out)
     write_malformed(out, planted[0])
 

@@ -104,6 +104,15 @@ pub struct ServeFlags {
     /// Time limit of an upload (POST /api/audits, body included), seconds.
     #[arg(long, default_value_t = 600)]
     pub upload_timeout_s: u64,
+    /// Time a client has to send a request's headers, seconds; a connection
+    /// that has not sent them by then is closed.
+    #[arg(long, default_value_t = 10)]
+    pub header_timeout_s: u64,
+    /// Slowest average rate an upload may arrive at, KiB/s, after its first
+    /// 10 s; a slower one is refused (408) and its queue place given back, so
+    /// slow clients cannot hold every place. 0: no minimum.
+    #[arg(long, default_value_t = 64)]
+    pub min_upload_kib_per_s: u64,
     /// On ctrl-c/SIGTERM, seconds running audits may take to finish before
     /// they are stopped at the next frame and marked interrupted (resumable).
     #[arg(long, default_value_t = 20)]
@@ -125,8 +134,13 @@ impl ServeFlags {
         if self.max_upload_mb == 0 || self.max_frame_mb == 0 || self.max_frames == 0 || self.max_agents == 0 {
             bail!("--max-upload-mb, --max-frame-mb, --max-frames and --max-agents must be at least 1");
         }
-        if self.request_timeout_s == 0 || self.upload_timeout_s == 0 || self.intra_threads == 0 || self.workers == Some(0) {
-            bail!("--request-timeout-s, --upload-timeout-s, --intra-threads and --workers must be at least 1");
+        if self.request_timeout_s == 0
+            || self.upload_timeout_s == 0
+            || self.header_timeout_s == 0
+            || self.intra_threads == 0
+            || self.workers == Some(0)
+        {
+            bail!("--request-timeout-s, --upload-timeout-s, --header-timeout-s, --intra-threads and --workers must be at least 1");
         }
         let cors_origins = self
             .cors_origins
@@ -156,6 +170,8 @@ impl ServeFlags {
                 max_agents: self.max_agents,
                 request_timeout: std::time::Duration::from_secs(self.request_timeout_s),
                 upload_timeout: std::time::Duration::from_secs(self.upload_timeout_s),
+                header_timeout: std::time::Duration::from_secs(self.header_timeout_s),
+                min_upload_bytes_per_s: self.min_upload_kib_per_s.saturating_mul(1024),
             },
             cors_origins,
             shutdown_grace: std::time::Duration::from_secs(self.shutdown_grace_s),

@@ -148,7 +148,16 @@ pub struct Limits {
     pub request_timeout: Duration,
     /// `POST /api/audits`, body included.
     pub upload_timeout: Duration,
+    /// Reading a request's headers.
+    pub header_timeout: Duration,
+    /// Slowest average upload rate after [`UPLOAD_GRACE`]; 0: none.
+    pub min_upload_bytes_per_s: u64,
 }
+
+/// How long an upload may take before its rate is held to
+/// [`Limits::min_upload_bytes_per_s`] (a connection's slow start, the first
+/// parts' headers).
+pub const UPLOAD_GRACE: Duration = Duration::from_secs(10);
 
 impl Limits {
     pub fn frame_limits(&self) -> FrameLimits {

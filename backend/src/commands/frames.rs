@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use cadet_core::PhysicsParams;
 
-use crate::frames::{Frame, FrameLimits, list_frames, read_frame};
+use crate::frames::{Frame, FrameLimits, is_descriptive, list_frames, read_frame};
 
 /// A readable summary of one frame file.
 pub fn inspect(path: &Path) -> anyhow::Result<String> {
@@ -34,8 +34,9 @@ fn describe(f: &Frame) -> String {
     let _ = writeln!(s, "  in corridor  {in_corridor} agents ahead within |y| <= {lane:.0} m");
     let (lo, hi) = f.agents.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), a| (lo.min(a.confidence), hi.max(a.confidence)));
     let _ = writeln!(s, "  scores       {lo:.2} .. {hi:.2}");
+    // The tensors that exist for the head alone (a head may take the descriptive ones too).
     let _ = writeln!(s, "  model inputs");
-    for (name, t) in &f.inputs {
+    for (name, t) in f.inputs.iter().filter(|(name, _)| !is_descriptive(name)) {
         let _ = writeln!(s, "    {name:<22} {} {:?}", t.values.dtype_name(), t.shape);
     }
     match &f.truth {

@@ -33,6 +33,13 @@ const GT_FUTURE_MASK: &str = "gt_future_mask";
 const DESCRIPTIVE: [&str; 9] =
     [AGENT_BOXES, AGENT_VELOCITY, AGENT_CLASS, AGENT_SCORE, EGO_VELOCITY, GT_PLAN, GT_PLAN_MASK, GT_FUTURE_BOXES, GT_FUTURE_MASK];
 
+/// Whether `name` is one of the tensors the audit itself reads (boxes,
+/// velocities, classes, scores, the ego velocity, the ground truth). A head
+/// may take these as inputs too; the others exist only for the head.
+pub fn is_descriptive(name: &str) -> bool {
+    DESCRIPTIVE.contains(&name)
+}
+
 /// Size limits a frame must respect (the server tightens them).
 #[derive(Debug, Clone, Copy)]
 pub struct FrameLimits {
@@ -146,7 +153,8 @@ pub struct Frame {
     pub ego: EgoState,
     pub agents: Vec<AgentState>,
     pub class_index: Vec<usize>,
-    /// Model inputs: every tensor that is not one of the descriptive ones.
+    /// Every tensor of the file, by name: a head takes the ones it declares,
+    /// descriptive ones included (a head may read `agent_boxes`).
     pub inputs: BTreeMap<String, Tensor>,
     pub truth: Option<OpenLoopTruth>,
     pub metadata: HashMap<String, String>,
@@ -335,7 +343,6 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
         })
         .collect();
     let ego = EgoState { vx_mps: f64::from(ego[0]), vy_mps: f64::from(ego[1]) };
-    let inputs = tensors.into_iter().filter(|(name, _)| !DESCRIPTIVE.contains(&name.as_str())).collect();
     Ok(Frame {
         path: path.to_path_buf(),
         frame_id,
@@ -346,7 +353,7 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
         ego,
         agents,
         class_index,
-        inputs,
+        inputs: tensors,
         truth,
         metadata,
         environment_index: 0,

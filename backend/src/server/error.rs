@@ -34,11 +34,17 @@ pub enum ApiError {
     NoFrames,
     InvalidFrame(String),
     FrameDoesNotFitModel(String),
-    InvalidLastEventId,
+    InvalidLastEventId(String),
     Timeout(String),
     Unauthorized,
     MethodNotAllowed,
     NotInterrupted(String),
+    /// A request the framework refused before a handler ran (a path or query
+    /// that does not parse), with the status it chose.
+    Rejected {
+        status: StatusCode,
+        message: String,
+    },
 }
 
 impl ApiError {
@@ -54,7 +60,7 @@ impl ApiError {
             Self::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             Self::Busy { .. } => StatusCode::SERVICE_UNAVAILABLE,
             Self::Internal => StatusCode::INTERNAL_SERVER_ERROR,
-            Self::InvalidMultipart { status, .. } => *status,
+            Self::InvalidMultipart { status, .. } | Self::Rejected { status, .. } => *status,
             Self::FrameDoesNotFitModel(_) => StatusCode::UNPROCESSABLE_ENTITY,
             Self::Timeout(_) => StatusCode::REQUEST_TIMEOUT,
             Self::Unauthorized => StatusCode::UNAUTHORIZED,
@@ -68,7 +74,7 @@ impl ApiError {
             | Self::MissingModel
             | Self::NoFrames
             | Self::InvalidFrame(_)
-            | Self::InvalidLastEventId => StatusCode::BAD_REQUEST,
+            | Self::InvalidLastEventId(_) => StatusCode::BAD_REQUEST,
         }
     }
 
@@ -88,11 +94,21 @@ impl ApiError {
             Self::NoFrames => ErrorCode::NoFrames,
             Self::InvalidFrame(_) => ErrorCode::InvalidFrame,
             Self::FrameDoesNotFitModel(_) => ErrorCode::FrameDoesNotFitModel,
-            Self::InvalidLastEventId => ErrorCode::InvalidLastEventId,
+            Self::InvalidLastEventId(_) => ErrorCode::InvalidLastEventId,
             Self::Timeout(_) => ErrorCode::Timeout,
             Self::Unauthorized => ErrorCode::Unauthorized,
             Self::MethodNotAllowed => ErrorCode::MethodNotAllowed,
             Self::NotInterrupted(_) => ErrorCode::NotInterrupted,
+            Self::Rejected { status, .. } => match *status {
+                StatusCode::NOT_FOUND => ErrorCode::NotFound,
+                StatusCode::METHOD_NOT_ALLOWED => ErrorCode::MethodNotAllowed,
+                StatusCode::REQUEST_TIMEOUT => ErrorCode::Timeout,
+                StatusCode::PAYLOAD_TOO_LARGE => ErrorCode::PayloadTooLarge,
+                StatusCode::URI_TOO_LONG => ErrorCode::UriTooLong,
+                StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE => ErrorCode::HeadersTooLarge,
+                s if s.is_server_error() => ErrorCode::Internal,
+                _ => ErrorCode::BadRequest,
+            },
         }
     }
 
@@ -107,15 +123,16 @@ impl ApiError {
             | Self::UnknownModel(m)
             | Self::InvalidField(m)
             | Self::InvalidMultipart { message: m, .. }
+            | Self::Rejected { message: m, .. }
             | Self::UnknownField(m)
             | Self::InvalidFrame(m)
             | Self::FrameDoesNotFitModel(m)
+            | Self::InvalidLastEventId(m)
             | Self::Timeout(m)
             | Self::NotInterrupted(m) => m,
             Self::Internal => "internal server error; the server log has the details",
             Self::MissingModel => "the `model` field is missing (a name from GET /api/models)",
             Self::NoFrames => "no `frames` file parts: attach one or more .safetensors frame files",
-            Self::InvalidLastEventId => "Last-Event-ID must be an event id (a whole number)",
             Self::Unauthorized => "send `Authorization: Bearer <token>` (the server's --token)",
             Self::MethodNotAllowed => "this route does not take that method",
         }

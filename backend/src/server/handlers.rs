@@ -7,13 +7,12 @@ use std::time::Duration;
 
 use axum::body::{Body, Bytes};
 use axum::extract::multipart::MultipartRejection;
-use axum::extract::{Multipart, Path, Query, State};
+use axum::extract::{Multipart, Path, RawQuery, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Json, Response};
 use cadet_api::{Accepted, ErrorCode, EventKind, ModelInfo, RunDetail, RunInfo, RunStatus, StreamError, ndjson_line};
 use futures_util::StreamExt;
-use serde::Deserialize;
 use tokio::sync::mpsc;
 
 use super::blocking;
@@ -97,7 +96,17 @@ pub(super) async fn create_audit(
     let intake = Intake::start(Arc::clone(&state.store), Arc::clone(&state.runner), limits, id.clone());
     let mut received = match receive(&state, &mut multipart, &intake).await {
         Ok(()) => intake.finish().await?,
-        Err(e) => return Err(intake.abandon(e).await),
+        Err(e) => {
+            let refusal = intake.abandon(e).await;
+            // The place is free for others at once; the rest of the body is
+            // read and dropped (for a while) so the client, still sending,
+            // reads the refusal instead of a reset connection.
+            drop(place);
+            if !matches!(refusal, ApiError::Timeout(_)) {
+                drain(&mut multipart).await;
+            }
+            return Err(refusal);
+        }
     };
     let created_ms = now_ms();
     let model_name = received.model.info.name.clone();
@@ -114,6 +123,19 @@ pub(super) async fn create_audit(
         response.headers_mut().insert(header::LOCATION, v);
     }
     Ok(response)
+}
+
+/// The longest a refused upload's remaining body is read for.
+const DRAIN_FOR: Duration = Duration::from_secs(30);
+
+/// Reads and drops what is left of a multipart body, for at most [`DRAIN_FOR`].
+async fn drain(multipart: &mut Multipart) {
+    let skip = async {
+        while let Ok(Some(mut field)) = multipart.next_field().await {
+            while let Ok(Some(_)) = field.chunk().await {}
+        }
+    };
+    let _ = tokio::time::timeout(DRAIN_FOR, skip).await;
 }
 
 /// The queue's refusal.
@@ -172,7 +194,9 @@ pub(super) async fn report_file(State(state): Api, Path((id, name)): Path<(Strin
 
 pub(super) async fn delete_audit(State(state): Api, Path(id): Path<String>) -> Result<StatusCode, ApiError> {
     check_id(&id)?;
-    state.runner.cancel(&id);
+    // A running run is stopped and waited for first: deleting under it would
+    // leave its report files behind and its last writes failing.
+    state.runner.stop_for_delete(&id).await;
     let store = Arc::clone(&state.store);
     let deleted = blocking(move || store.delete(&id)).await??;
     if deleted { Ok(StatusCode::NO_CONTENT) } else { Err(ApiError::NotFound("no such audit run".into())) }
@@ -240,10 +264,26 @@ pub(super) async fn audit_jsonl(State(state): Api, Path(id): Path<String>) -> Re
     Ok(([(header::CONTENT_TYPE, "application/x-ndjson")], text).into_response())
 }
 
-#[derive(Debug, Deserialize)]
-pub(super) struct EventsQuery {
-    /// Resume after this event id (as `Last-Event-ID`; for NDJSON clients).
-    after: Option<u64>,
+/// An event id as a client sends it (`Last-Event-ID`, `?after=`): a whole
+/// number the store can hold (ids are SQLite integers, below 2^63).
+fn event_id(text: &str, what: &str) -> Result<u64, ApiError> {
+    let text = text.trim();
+    match text.parse::<u64>() {
+        Ok(id) if i64::try_from(id).is_ok() => Ok(id),
+        Ok(_) => Err(ApiError::InvalidLastEventId(format!("{what} `{}` is out of range: event ids are 0 to {}", clip(text, 40), i64::MAX))),
+        Err(_) => Err(ApiError::InvalidLastEventId(format!("{what} must be an event id (a whole number), not `{}`", clip(text, 40)))),
+    }
+}
+
+/// Where a stream resumes: after `Last-Event-ID` (SSE clients), else after
+/// `?after=` (NDJSON clients), else from the start. Other query keys are ignored.
+fn resume_after(headers: &HeaderMap, query: Option<&str>) -> Result<u64, ApiError> {
+    if let Some(v) = headers.get("last-event-id") {
+        let text = v.to_str().map_err(|_| ApiError::InvalidLastEventId("Last-Event-ID must be an event id (a whole number)".into()))?;
+        return event_id(text, "Last-Event-ID");
+    }
+    let after = query.into_iter().flat_map(|q| q.split('&')).find_map(|pair| pair.strip_prefix("after="));
+    after.map_or(Ok(0), |text| event_id(text, "`after`"))
 }
 
 /// What a stream sends: a stored event, or a notice that is not part of
@@ -263,14 +303,11 @@ fn notice(code: ErrorCode, message: impl Into<String>) -> Item {
 pub(super) async fn events(
     State(state): Api,
     Path(id): Path<String>,
-    Query(query): Query<EventsQuery>,
+    RawQuery(query): RawQuery,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
     check_id(&id)?;
-    let after = match headers.get("last-event-id") {
-        Some(v) => v.to_str().ok().and_then(|s| s.trim().parse::<u64>().ok()).ok_or(ApiError::InvalidLastEventId)?,
-        None => query.after.unwrap_or(0),
-    };
+    let after = resume_after(&headers, query.as_deref())?;
     if state.store.status(&id)?.is_none() {
         return Err(ApiError::NotFound(format!("no audit run `{id}`")));
     }

@@ -172,12 +172,13 @@ impl Intake {
 
     /// The request failed with `error`: the intake stops and cleans up, and
     /// a problem it found in an earlier part is returned instead.
-    pub async fn abandon(self, error: ApiError) -> ApiError {
+    pub async fn abandon(self, error: UploadError) -> ApiError {
         drop(self.tx);
-        match self.thread.await {
-            Ok(Err(Some(earlier))) => earlier,
-            Ok(_) => error,
-            Err(e) => ApiError::internal(e),
+        match (self.thread.await, error) {
+            (Ok(Err(Some(earlier))), _) => earlier,
+            (Ok(_), UploadError::Refused(e)) => e,
+            (Ok(_), UploadError::IntakeStopped) => ApiError::internal("the upload intake stopped without saying why"),
+            (Err(e), _) => ApiError::internal(e),
         }
     }
 }
@@ -190,6 +191,28 @@ enum IntakeStep {
 /// The intake has stopped (a part was rejected); [`Intake::abandon`] says why.
 #[derive(Debug)]
 pub struct IntakeStopped;
+
+/// Why reading an upload stopped.
+#[derive(Debug)]
+pub enum UploadError {
+    /// The request itself is refused.
+    Refused(ApiError),
+    /// The intake stopped taking parts: it found a problem in an earlier one,
+    /// which [`Intake::abandon`] returns.
+    IntakeStopped,
+}
+
+impl From<ApiError> for UploadError {
+    fn from(e: ApiError) -> Self {
+        Self::Refused(e)
+    }
+}
+
+impl From<IntakeStopped> for UploadError {
+    fn from(_: IntakeStopped) -> Self {
+        Self::IntakeStopped
+    }
+}
 
 struct IntakeState {
     store: Arc<Store>,

@@ -10,6 +10,7 @@
 //! | `handlers` | one function per route |
 //! | `upload` | reading a multipart upload, part by part |
 //! | `intake` | receiving an upload: checks, storage and the early ablation stage while it arrives |
+//! | `listen` | the accept loop: a deadline for request heads, graceful shutdown |
 //! | `state` | what the handlers share |
 //! | `error` | the error of every failure, one variant per code, as JSON |
 //! | `models` | the models directory, contract-checked heads, session reuse |
@@ -19,6 +20,7 @@
 mod error;
 mod handlers;
 mod intake;
+mod listen;
 mod models;
 mod routes;
 pub mod runs;
@@ -129,7 +131,8 @@ pub fn run(settings: &ServeSettings) -> anyhow::Result<()> {
             let _ = stop_streams.send(true);
         };
         let router = app(&settings.static_dir, Some(state), &settings.cors_origins);
-        axum::serve(listener, router).with_graceful_shutdown(stop).await.context("serving")
+        listen::serve(listener, router, settings.limits.header_timeout, stop).await;
+        anyhow::Ok(())
     })?;
     runtime.shutdown_timeout(Duration::from_secs(10));
     Ok(())

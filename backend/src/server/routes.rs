@@ -1,7 +1,9 @@
 //! The `/api` router: every route with its own body limit and time limit
 //! as layers (uploads get the upload limits, event streams run as long as
 //! their run, the rest the request limits), the bearer-token check in front
-//! of all of them, and JSON errors for routes and methods that do not exist.
+//! of all of them, and JSON errors for everything that fails: routes and
+//! methods that do not exist, and the framework's own rejections (a path,
+//! query or header that does not parse) turned into the API's shape.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -19,6 +21,13 @@ use super::state::ApiState;
 
 /// The largest body a request other than an upload may carry (none takes one).
 const SMALL_BODY_BYTES: usize = 16 << 10;
+
+/// The largest request head (request line and headers) the API reads.
+///
+/// hyper's own read-buffer limit (set to twice this in `listen`) bounds
+/// memory but is soft: a head that arrives in one large read can pass it.
+/// This check makes the answer the same every time: 431.
+pub(super) const MAX_HEAD_BYTES: usize = 64 << 10;
 
 /// The `/api` routes, with auth, body limits and timeouts.
 pub fn api_routes(state: Arc<ApiState>) -> Router {
@@ -40,7 +49,50 @@ pub fn api_routes(state: Arc<ApiState>) -> Router {
         .fallback(|| async { ApiError::NotFound("no such API route; the routes are listed in DESIGN.md section 2".into()) })
         .method_not_allowed_fallback(|| async { ApiError::MethodNotAllowed })
         .layer(from_fn_with_state(Arc::clone(&state), authorize))
+        .layer(axum::middleware::from_fn(head_limit))
+        .layer(axum::middleware::from_fn(json_errors))
         .with_state(state)
+}
+
+/// Refuses a request whose head is larger than [`MAX_HEAD_BYTES`].
+async fn head_limit(request: Request, next: Next) -> Response {
+    // Each header line is `name: value\r\n`.
+    let head_bytes = request.uri().to_string().len()
+        + request.headers().iter().map(|(name, value)| name.as_str().len() + value.len() + 4).sum::<usize>();
+    if head_bytes > MAX_HEAD_BYTES {
+        let message = format!("the request's head is {head_bytes} bytes; the server reads at most {MAX_HEAD_BYTES}");
+        return ApiError::Rejected { status: axum::http::StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE, message }.into_response();
+    }
+    next.run(request).await
+}
+
+/// Longest text of a rejection kept in its JSON message.
+const REJECTION_TEXT_BYTES: usize = 2048;
+
+/// Every error response of the API in DESIGN.md's shape: the API's own
+/// errors already are; a rejection of axum's (plain text: a percent-encoding
+/// that does not decode, a malformed query) is rewritten with its status,
+/// a code for that status and its text.
+async fn json_errors(request: Request, next: Next) -> Response {
+    let response = next.run(request).await;
+    let status = response.status();
+    let is_json = response.headers().get(header::CONTENT_TYPE).is_some_and(|v| v.as_bytes().starts_with(b"application/json"));
+    if !(status.is_client_error() || status.is_server_error()) || is_json {
+        return response;
+    }
+    let (mut parts, body) = response.into_parts();
+    let text =
+        axum::body::to_bytes(body, REJECTION_TEXT_BYTES).await.map(|b| String::from_utf8_lossy(&b).trim().to_string()).unwrap_or_default();
+    let rewritten = ApiError::Rejected { status, message: rejection_message(status, &text) }.into_response();
+    parts.headers.remove(header::CONTENT_LENGTH);
+    parts.headers.extend(rewritten.headers().clone());
+    Response::from_parts(parts, rewritten.into_body())
+}
+
+/// The words of a rejection: its text, or the status's reason when it has none.
+fn rejection_message(status: axum::http::StatusCode, text: &str) -> String {
+    let reason = status.canonical_reason().unwrap_or("error");
+    if text.is_empty() { format!("the request was refused: {reason}") } else { format!("the request was refused ({reason}): {text}") }
 }
 
 /// Bearer-token check (only when the server has a token).

@@ -34,6 +34,29 @@ pub(crate) fn now_ms() -> i64 {
 pub(crate) struct LiveRun {
     pub events: watch::Sender<u64>,
     pub cancel: AtomicBool,
+    /// Wakes the run while it waits in the queue, so a cancelled run leaves
+    /// at once instead of when a job frees up.
+    cancelled: tokio::sync::Notify,
+    /// Stopped to be deleted: it ends without a status of its own (not
+    /// interrupted: there is nothing to resume).
+    deleting: AtomicBool,
+}
+
+impl LiveRun {
+    fn new() -> Self {
+        Self {
+            events: watch::channel(0).0,
+            cancel: AtomicBool::new(false),
+            cancelled: tokio::sync::Notify::new(),
+            deleting: AtomicBool::new(false),
+        }
+    }
+
+    /// Stops the run at its next frame, or (queued) before it starts.
+    fn stop(&self) {
+        self.cancel.store(true, Ordering::Release);
+        self.cancelled.notify_one();
+    }
 }
 
 /// Everything a run needs, ready to execute.
@@ -142,18 +165,24 @@ impl Runner {
 
     /// Queues a stored run; one whose upload claimed a job starts at once.
     pub(crate) fn start(self: &Arc<Self>, place: QueuePlace, mut spec: RunSpec) {
-        let live = Arc::new(LiveRun { events: watch::channel(0).0, cancel: AtomicBool::new(false) });
+        let live = Arc::new(LiveRun::new());
         self.live_map().insert(spec.id.clone(), Arc::clone(&live));
         let runner = Arc::clone(self);
         let (early, claimed) = spec.early.running.take().unzip();
         tokio::spawn(async move {
-            let permit = match claimed {
-                Some(JobPermit(permit)) => Ok(permit),
-                None => Arc::clone(&runner.jobs).acquire_owned().await,
+            let permit = if let Some(JobPermit(permit)) = claimed {
+                Some(permit)
+            } else {
+                tokio::select! {
+                    permit = Arc::clone(&runner.jobs).acquire_owned() => permit.ok(),
+                    () = live.cancelled.notified() => None,
+                }
             };
             let id = spec.id.clone();
-            if permit.is_err() || runner.stopping() || live.cancel.load(Ordering::Acquire) {
-                runner.interrupt(&id);
+            if permit.is_none() || runner.stopping() || live.cancel.load(Ordering::Acquire) {
+                if !live.deleting.load(Ordering::Acquire) {
+                    runner.interrupt(&id);
+                }
                 if let Some(early) = early {
                     // Its sessions go back to the pool; its results are void without the run.
                     let model = Arc::clone(&spec.model);
@@ -253,15 +282,28 @@ impl Runner {
                 observer.announce();
             }
             Err(_) if gone => {} // deleted mid-run: nothing to keep
-            Err(e) if e.is::<Cancelled>() => self.interrupt(id),
+            Err(e) if e.is::<Cancelled>() => {
+                if !live.deleting.load(Ordering::Acquire) {
+                    self.interrupt(id);
+                }
+            }
             Err(e) => observer.fail(ErrorCode::AuditFailed, &format!("{e:#}")),
         }
     }
 
-    /// Marks the run to stop at its next frame (delete, shutdown).
-    pub(crate) fn cancel(&self, id: &str) {
-        if let Some(l) = self.live(id) {
-            l.cancel.store(true, Ordering::Release);
+    /// Stops run `id` for its deletion (queued: before it starts; running:
+    /// at its next frame) and waits until nothing of it runs any more: no
+    /// event, status, summary or report file of it is written after this
+    /// returns.
+    pub(crate) async fn stop_for_delete(&self, id: &str) {
+        let Some(live) = self.live(id) else { return };
+        let mut changes = live.events.subscribe();
+        live.deleting.store(true, Ordering::Release);
+        live.stop();
+        drop(live);
+        // The run leaves the live map when its task is done, then signals.
+        while self.live(id).is_some() {
+            let _ = tokio::time::timeout(Duration::from_millis(50), changes.changed()).await;
         }
     }
 
@@ -281,7 +323,7 @@ impl Runner {
         }
         let left: Vec<Arc<LiveRun>> = self.live_map().values().cloned().collect();
         for l in &left {
-            l.cancel.store(true, Ordering::Release);
+            l.stop();
         }
         // A frame in flight finishes first; a frame is well under a second here.
         let deadline = tokio::time::Instant::now() + Duration::from_secs(30);

@@ -332,7 +332,8 @@ impl Store {
     pub(crate) fn events_after(&self, id: &str, after: u64, limit: usize) -> Result<Vec<StoredEvent>> {
         let conn = self.conn();
         let mut stmt = conn.prepare_cached("SELECT seq, kind, data FROM events WHERE run_id = ?1 AND seq > ?2 ORDER BY seq LIMIT ?3")?;
-        let rows = stmt.query_map(params![id, after as i64, limit as i64], |r| {
+        // Ids past i64::MAX cannot exist: after one, nothing follows.
+        let rows = stmt.query_map(params![id, i64::try_from(after).unwrap_or(i64::MAX), limit as i64], |r| {
             Ok((r.get::<_, i64>(0)? as u64, r.get::<_, String>(1)?, r.get::<_, String>(2)?))
         })?;
         rows.map(|row| {

@@ -1,8 +1,11 @@
 //! Reading an upload's multipart body: the `model`, `params` and `frames`
 //! parts in the order they come, each bounded, handed to the intake
-//! ([`super::intake`]) as they arrive.
+//! ([`super::intake`]) as they arrive. `model` and `params` come at most
+//! once: a second one would change what the frames were checked against.
 
+use std::future::Future;
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use axum::extract::Multipart;
 use axum::extract::multipart::{Field, MultipartError};
@@ -10,44 +13,96 @@ use axum::http::StatusCode;
 
 use super::blocking;
 use super::error::{ApiError, clip};
-use super::intake::Intake;
+use super::intake::{Intake, UploadError};
 use super::state::ApiState;
+use crate::settings::UPLOAD_GRACE;
 
-/// Reads the body's parts and hands them to the intake in order. An error
-/// here may stand for an earlier one the intake found ([`Intake::abandon`]).
-pub(super) async fn receive(state: &ApiState, multipart: &mut Multipart, intake: &Intake) -> Result<(), ApiError> {
+/// Holds an upload to the slowest rate the server accepts: after
+/// [`UPLOAD_GRACE`], the body's average rate must stay at or above
+/// `min_bytes_per_s`, or the upload is refused and its queue place freed.
+#[derive(Debug)]
+struct Pace {
+    started: Instant,
+    bytes: u64,
+    min_bytes_per_s: u64,
+}
+
+impl Pace {
+    fn new(min_bytes_per_s: u64) -> Self {
+        Self { started: Instant::now(), bytes: 0, min_bytes_per_s }
+    }
+
+    /// When the next bytes must have arrived for the average to hold.
+    fn deadline(&self) -> Option<Instant> {
+        (self.min_bytes_per_s > 0).then(|| {
+            #[allow(clippy::cast_precision_loss)] // byte counts far below 2^52
+            let earned = Duration::from_secs_f64(self.bytes as f64 / self.min_bytes_per_s as f64);
+            self.started + earned.max(UPLOAD_GRACE)
+        })
+    }
+
+    /// Awaits the next piece of the body within the deadline.
+    async fn within<T>(&self, next: impl Future<Output = T>) -> Result<T, ApiError> {
+        let Some(deadline) = self.deadline() else { return Ok(next.await) };
+        tokio::time::timeout_at(deadline.into(), next).await.map_err(|_| {
+            ApiError::Timeout(format!(
+                "the upload arrived slower than the server's minimum of {} KiB/s (--min-upload-kib-per-s); nothing was stored and its queue place was given back",
+                self.min_bytes_per_s / 1024
+            ))
+        })
+    }
+}
+
+/// Reads the body's parts and hands them to the intake in order.
+pub(super) async fn receive(state: &ApiState, multipart: &mut Multipart, intake: &Intake) -> Result<(), UploadError> {
     let limits = state.limits;
-    let stopped = |_| ApiError::internal("the upload intake stopped without saying why");
+    let mut pace = Pace::new(limits.min_upload_bytes_per_s);
     let mut count = 0;
     let mut last_frame_bytes = 0;
-    while let Some(mut field) = multipart.next_field().await.map_err(|e| multipart_error(&e))? {
-        match field.name().unwrap_or_default() {
+    let (mut seen_model, mut seen_params) = (false, false);
+    while let Some(mut field) = pace.within(multipart.next_field()).await?.map_err(|e| multipart_error(&e))? {
+        let name = field.name().unwrap_or_default().to_string();
+        for (singleton, seen) in [("model", &mut seen_model), ("params", &mut seen_params)] {
+            if name == singleton {
+                if *seen {
+                    return Err(ApiError::InvalidField(format!(
+                        "field `{singleton}` appears more than once; send it once (only `frames` repeats)"
+                    ))
+                    .into());
+                }
+                *seen = true;
+            }
+        }
+        match name.as_str() {
             "model" => {
-                let name = text_field(&mut field, "model", 256).await?.trim().to_string();
+                let name = text_field(&mut field, "model", 256, &mut pace).await?.trim().to_string();
                 let catalog = Arc::clone(&state.catalog);
                 let model = blocking(move || catalog.find(&name)).await??;
-                intake.model(model).await.map_err(stopped)?;
+                intake.model(model).await?;
             }
-            "params" => intake.params(text_field(&mut field, "params", 4096).await?).await.map_err(stopped)?,
+            "params" => intake.params(text_field(&mut field, "params", 4096, &mut pace).await?).await?,
             "frames" => {
                 let index = count;
                 if index >= limits.max_frames {
                     return Err(ApiError::PayloadTooLarge(format!(
                         "more than {} frame files in one run (--max-frames)",
                         limits.max_frames
-                    )));
+                    ))
+                    .into());
                 }
                 count += 1;
                 let name = display_name(&field, index);
                 // The frames of a run are mostly one size: reserving the last
                 // one's saves the copies of growing the buffer.
                 let mut bytes = Vec::with_capacity(last_frame_bytes);
-                while let Some(chunk) = field.chunk().await.map_err(|e| multipart_error(&e))? {
+                while let Some(chunk) = pace.within(field.chunk()).await?.map_err(|e| multipart_error(&e))? {
+                    pace.bytes += chunk.len() as u64;
                     if (bytes.len() + chunk.len()) as u64 > limits.max_frame_bytes {
                         return Err(ApiError::PayloadTooLarge(format!(
                             "frame file `{name}` is over the {} byte frame limit (--max-frame-mb)",
                             limits.max_frame_bytes
-                        )));
+                        ))
+                        .into());
                     }
                     bytes.extend_from_slice(&chunk);
                 }
@@ -57,13 +112,14 @@ pub(super) async fn receive(state: &ApiState, multipart: &mut Multipart, intake:
                     bytes.shrink_to_fit();
                 }
                 last_frame_bytes = bytes.len();
-                intake.frame(index, name, bytes).await.map_err(stopped)?;
+                intake.frame(index, name, bytes).await?;
             }
             other => {
                 return Err(ApiError::UnknownField(format!(
                     "unknown field `{}`; the fields are `model`, `params` and `frames`",
                     clip(other, 40)
-                )));
+                ))
+                .into());
             }
         }
     }
@@ -79,9 +135,10 @@ fn display_name(field: &Field<'_>, index: usize) -> String {
 }
 
 /// Reads a text field of at most `max` bytes.
-async fn text_field(field: &mut Field<'_>, what: &str, max: usize) -> Result<String, ApiError> {
+async fn text_field(field: &mut Field<'_>, what: &str, max: usize, pace: &mut Pace) -> Result<String, ApiError> {
     let mut bytes = Vec::new();
-    while let Some(chunk) = field.chunk().await.map_err(|e| multipart_error(&e))? {
+    while let Some(chunk) = pace.within(field.chunk()).await?.map_err(|e| multipart_error(&e))? {
+        pace.bytes += chunk.len() as u64;
         bytes.extend_from_slice(&chunk);
         if bytes.len() > max {
             return Err(ApiError::InvalidField(format!("field `{what}` is over {max} bytes")));

@@ -387,6 +387,10 @@ pub enum ErrorCode {
     Unauthorized,
     MethodNotAllowed,
     NotInterrupted,
+    /// A request that does not parse (a path, query or header), refused before it reached a route.
+    BadRequest,
+    UriTooLong,
+    HeadersTooLarge,
     // Streams (and `internal`).
     FrameFailed,
     Interrupted,
@@ -421,6 +425,9 @@ impl ErrorCode {
             Self::Unauthorized => "unauthorized",
             Self::MethodNotAllowed => "method_not_allowed",
             Self::NotInterrupted => "not_interrupted",
+            Self::BadRequest => "bad_request",
+            Self::UriTooLong => "uri_too_long",
+            Self::HeadersTooLarge => "headers_too_large",
             Self::FrameFailed => "frame_failed",
             Self::Interrupted => "interrupted",
             Self::Deleted => "deleted",
