@@ -184,6 +184,7 @@ async fn a_run_streams_the_same_records_as_cadet_audit_and_is_kept() {
     assert_eq!(run["status"], "done");
     assert_eq!(run["model"], "planted_head");
     assert_eq!(run["params"]["theta"], 0.5);
+    assert_eq!(run["params"]["min_score"], 0.25, "the real-frame default when the client leaves it out");
     assert_eq!(run["frames"], files.len());
     assert_eq!(run["summary"]["frames"], files.len());
     assert_eq!(run["files"][0]["name"], "frame_000.safetensors");
@@ -231,6 +232,7 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
         ("unknown field", one("planted_head").text("colour", "red"), StatusCode::BAD_REQUEST, "unknown_field"),
         ("theta out of range", one("planted_head").text("params", r#"{"theta": 2}"#), StatusCode::BAD_REQUEST, "invalid_params"),
         ("params not JSON", one("planted_head").text("params", "theta=0.5"), StatusCode::BAD_REQUEST, "invalid_params"),
+        ("min_score out of range", one("planted_head").text("params", r#"{"min_score": 1.5}"#), StatusCode::BAD_REQUEST, "invalid_params"),
         ("unknown param", one("planted_head").text("params", r#"{"tehta": 0.5}"#), StatusCode::BAD_REQUEST, "invalid_params"),
         ("prototype removal", one("planted_head").text("params", r#"{"removal": "prototype"}"#), StatusCode::BAD_REQUEST, "invalid_params"),
         ("frame for another head", one("sparsedrive_head"), StatusCode::UNPROCESSABLE_ENTITY, "frame_does_not_fit_model"),

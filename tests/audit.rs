@@ -196,6 +196,51 @@ fn a_head_that_reads_the_boxes_and_the_ego_velocity_is_audited() {
 }
 
 #[test]
+fn agents_below_the_minimum_score_are_kept_in_the_scene_but_not_audited() {
+    let frames = temp_dir("min-score-frames");
+    assert!(cadet(&["frames", "synth", "--out", frames.to_str().unwrap(), "--scenes", "40", "--seed", "5"]).status.success());
+    let (all_dir, some_dir) = (temp_dir("min-score-all"), temp_dir("min-score-some"));
+    assert!(audit("fixtures/planted_head.onnx", &[&frames], &all_dir, &["--min-score", "0"]).status.success());
+    let out = audit("fixtures/planted_head.onnx", &[&frames], &some_dir, &["--min-score", "0.8"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let summary = |dir: &Path| -> Value { serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap() };
+    let (all, some) = (records(&all_dir), records(&some_dir));
+    let mut skipped = 0;
+    for (a, s) in all.iter().zip(&some) {
+        assert_eq!(a.n_skipped, 0);
+        assert_eq!(a.plan_base, s.plan_base, "{}: skipped agents stay in the scene the head plans", a.frame_id);
+        let below: Vec<&cadet_core::record::AgentRecord> = s.agents.iter().filter(|x| x.score < 0.8).collect();
+        assert_eq!(s.n_skipped, below.len(), "{}", s.frame_id);
+        skipped += below.len();
+        for x in below {
+            assert!(!x.audited && !x.flagged && !x.flagged_influence_only && !x.protected, "{}: {x:?}", s.frame_id);
+            assert_eq!((x.influence_raw, x.influence, x.influence_rel, x.pcr, x.influence_rel_tcm), (0.0, 0.0, 0.0, 0.0, None));
+        }
+        assert!(s.agents.iter().filter(|x| x.score >= 0.8).all(|x| x.audited));
+        assert!(a.agents.iter().all(|x| x.audited));
+    }
+    assert!(skipped > 0, "synthetic frames have weak detections below 0.8");
+    assert_eq!(
+        (summary(&some_dir)["agents_skipped"].as_u64(), summary(&some_dir)["min_score"].as_f64()),
+        (Some(skipped as u64), Some(0.8))
+    );
+    assert_eq!(summary(&all_dir)["agents_skipped"], 0);
+    assert!(
+        std::fs::read_to_string(some_dir.join("summary.md"))
+            .unwrap()
+            .contains(&format!("({skipped} below the minimum detection score 0.8"))
+    );
+    for bad in ["1.5", "-0.1", "NaN"] {
+        let out = audit("fixtures/planted_head.onnx", &[&frames], &temp_dir("min-score-bad"), &["--min-score", bad]);
+        assert_eq!(out.status.code(), Some(2), "{bad}");
+        assert!(stderr(&out).contains("min_score must be a finite number in [0, 1]"), "{bad}: {}", stderr(&out));
+    }
+    for dir in [frames, all_dir, some_dir] {
+        std::fs::remove_dir_all(dir).ok();
+    }
+}
+
+#[test]
 fn frames_written_from_python_are_audited() {
     let frames = temp_dir("python-frames");
     let out_dir = temp_dir("python-audit");

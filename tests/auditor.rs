@@ -6,9 +6,9 @@ use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
 use cadet_api::{Phase, RunParams};
-use cadet_core::AuditParams;
 use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::record::FrameRecord;
+use cadet_core::{AuditParams, MinScore};
 use cadet_server::engine::OnnxPlanner;
 use cadet_server::frames::FrameLimits;
 use cadet_server::frames::source::FrameSource;
@@ -43,7 +43,7 @@ fn planners() -> Vec<OnnxPlanner> {
 }
 
 fn job(params: AuditParams) -> AuditJob {
-    AuditJob { run: RunParams::new(params, RemovalOperator::Null, true).unwrap(), limits: FrameLimits::default() }
+    AuditJob { run: RunParams::new(params, MinScore::REAL_FRAMES, RemovalOperator::Null, true).unwrap(), limits: FrameLimits::default() }
 }
 
 fn run(sources: &[FrameSource], planners: &[OnnxPlanner], job: &AuditJob, ahead: Option<Ablated>) -> (Audited, Vec<String>) {

@@ -9,7 +9,6 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
-use cadet_core::AuditParams;
 use cadet_core::method::pcr::score;
 use cadet_core::method::physics::PhysicsParams;
 use cadet_core::method::pipeline::{internal_effect, stage_one, stage_two};
@@ -17,6 +16,7 @@ use cadet_core::method::stability::Stability;
 use cadet_core::method::tcm::{Masking, RemovalOperator, Substitutes};
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::scene::{AgentState, EgoState};
+use cadet_core::{AuditParams, MinScore};
 use cadet_server::engine::OnnxPlanner;
 use cadet_server::frames::{Frame, Tensor, Values};
 use cadet_server::settings::{Device, EngineSettings};
@@ -100,7 +100,7 @@ fn engine(c: &mut Criterion) {
             .bench_with_input(BenchmarkId::new("plan-single", n), &n, |b, _| b.iter(|| planner.plan_batch(&frame, &single).expect("plan")));
         group.bench_with_input(BenchmarkId::new("audit-batched", n), &n, |b, _| {
             b.iter(|| {
-                let mut first = stage_one(&planner, &frame, &physics, &params, Some(&masking)).expect("stage one");
+                let mut first = stage_one(&planner, &frame, &physics, &params, MinScore::ALL, Some(&masking)).expect("stage one");
                 let mut audits = vec![first.audit];
                 score(&mut audits, &params, &Stability::none(1));
                 first.audit = audits.remove(0);
@@ -108,7 +108,7 @@ fn engine(c: &mut Criterion) {
             });
         });
         group.bench_with_input(BenchmarkId::new("internal-effect", n), &n, |b, _| {
-            let mut first = stage_one(&planner, &frame, &physics, &params, Some(&masking)).expect("stage one");
+            let mut first = stage_one(&planner, &frame, &physics, &params, MinScore::ALL, Some(&masking)).expect("stage one");
             let mut audits = vec![first.audit];
             score(&mut audits, &params, &Stability::none(1));
             first.audit = audits.remove(0);

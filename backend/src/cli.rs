@@ -6,9 +6,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use cadet_api::RunParams;
-use cadet_core::AuditParams;
 use cadet_core::bench::experiments::BenchConfig;
 use cadet_core::method::tcm::RemovalOperator;
+use cadet_core::{AuditParams, MinScore};
 use clap::builder::PossibleValue;
 use clap::{Parser, Subcommand, ValueEnum};
 
@@ -243,6 +243,12 @@ pub struct AuditFlags {
     pub out: Option<PathBuf>,
     #[command(flatten)]
     pub params: ParamFlags,
+    /// Audit only agents whose detection score (agent_score) is at least
+    /// this, as the paper does on nuScenes; the others stay in the scene the
+    /// head sees but are neither ablated nor scored (records: `audited`,
+    /// `n_skipped`; summary: `agents_skipped`). 0 audits every agent. In [0, 1].
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.25)]
+    pub min_score: f64,
     /// How flagged and ablated agents are removed.
     #[arg(long, value_enum, default_value = "mask")]
     pub removal: AuditRemoval,
@@ -284,7 +290,7 @@ impl AuditFlags {
             model: self.model.clone(),
             frames: self.frames.clone(),
             out: self.out.clone(),
-            run: RunParams::new(params, self.removal.0, !self.no_internal)?,
+            run: RunParams::new(params, MinScore::new(self.min_score).context("invalid --min-score")?, self.removal.0, !self.no_internal)?,
             engine: EngineSettings { ort_library: self.ort_lib.clone(), intra_threads: self.intra_threads, device: self.device },
             workers,
             quiet: self.quiet,

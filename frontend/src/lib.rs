@@ -26,6 +26,10 @@ pub mod state;
 pub mod web;
 pub mod worker;
 
+// `wasm-pack test --headless --chrome frontend`: the unit tests run in the browser.
+#[cfg(all(test, target_arch = "wasm32"))]
+wasm_bindgen_test::wasm_bindgen_test_configure!(run_in_browser);
+
 use leptos::prelude::*;
 
 use components::nav::Page;

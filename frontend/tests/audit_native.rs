@@ -7,8 +7,14 @@
 //! `cadet serve --models fixtures`, POST the 8 frames of
 //! `fixtures/frames/planted/` to model `planted_head` with default
 //! parameters, then `curl -H 'Accept: application/x-ndjson' …/events`.
-#![cfg(not(target_arch = "wasm32"))]
+//! They run natively (`cargo test`) and in Chromium (`wasm-pack test
+//! --headless --chrome frontend`).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a test that cannot set up should fail loudly
+
+#[cfg(target_arch = "wasm32")]
+use wasm_bindgen_test::wasm_bindgen_test as test;
+#[cfg(target_arch = "wasm32")]
+wasm_bindgen_test::wasm_bindgen_test_configure!(run_in_browser);
 
 use cadet_api::{Event, Phase, RunInfo, RunStatus, parse_event};
 use cadet_core::method::physics::PhysicsParams;
@@ -154,11 +160,16 @@ fn summary_tables_carry_the_summary_numbers() {
 #[test]
 fn the_form_checks_the_parameters_as_the_core_does() {
     let json: serde_json::Value = serde_json::from_str(&AuditForm::default().params_json().unwrap()).unwrap();
-    assert_eq!(json, serde_json::json!({"theta": 0.5, "rho_lo": 0.2, "rho_hi": 0.6, "lambda": 1.0, "removal": "mask", "internal": true}));
+    assert_eq!(
+        json,
+        serde_json::json!({"theta": 0.5, "rho_lo": 0.2, "rho_hi": 0.6, "lambda": 1.0, "min_score": 0.25, "removal": "mask", "internal": true})
+    );
     let bad = AuditForm { rho_lo: 0.7, ..AuditForm::default() };
     assert!(bad.params_json().unwrap_err().contains("rho_lo"));
     let bad = AuditForm { theta: 1.5, ..AuditForm::default() };
     assert!(bad.params_json().unwrap_err().contains("theta"));
+    let bad = AuditForm { min_score: -0.1, ..AuditForm::default() };
+    assert!(bad.params_json().unwrap_err().contains("min_score"));
 }
 
 #[test]

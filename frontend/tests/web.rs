@@ -22,7 +22,7 @@ use wasm_bindgen_test::*;
 
 wasm_bindgen_test_configure!(run_in_browser);
 
-const FIXTURE: &str = include_str!("fixtures/bench-seeds1-scenes60.json");
+const FIXTURE: &str = include_str!("../../shared/tests/data/bench-seeds1-scenes60.json");
 
 #[wasm_bindgen_test]
 fn bench_report_in_wasm_equals_the_native_fixture() {

@@ -50,7 +50,10 @@ impl GroundBox {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     #[test]
     fn corners_of_an_axis_aligned_and_a_quarter_turned_box() {

@@ -39,4 +39,8 @@ pub mod scene;
 pub mod stats;
 
 pub use method::physics::PhysicsParams;
-pub use params::{AuditParams, ParamError};
+pub use params::{AuditParams, MinScore, ParamError};
+
+// `wasm-pack test --headless --chrome`: the unit tests run in the browser.
+#[cfg(all(test, target_arch = "wasm32"))]
+wasm_bindgen_test::wasm_bindgen_test_configure!(run_in_browser);

@@ -181,7 +181,10 @@ fn add_to(cell: &mut (f64, usize), value: f64) {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     fn straight(step_m: f64) -> Vec<[f64; 2]> {
         (1..=6).map(|k| [step_m * f64::from(k), 0.0]).collect()

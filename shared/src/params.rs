@@ -89,9 +89,64 @@ impl AuditParams {
     }
 }
 
+/// Which agents of a real frame the audit covers: those whose detection
+/// score is at least `min_score` (in [0, 1]). The others stay in the scene
+/// the planner sees but are neither ablated nor scored, as in the paper's
+/// real-frame protocol ("those above a confidence of 0.25"). SpurGen audits
+/// every agent ([`MinScore::ALL`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(transparent)]
+pub struct MinScore(f64);
+
+impl MinScore {
+    /// Every agent is audited.
+    pub const ALL: Self = Self(0.0);
+    /// The paper's threshold for detected agents on real frames.
+    pub const REAL_FRAMES: Self = Self(0.25);
+
+    pub fn new(min_score: f64) -> Result<Self, ParamError> {
+        if min_score.is_finite() && (0.0..=1.0).contains(&min_score) {
+            Ok(Self(min_score))
+        } else {
+            Err(ParamError::NotUnit { name: "min_score", value: min_score })
+        }
+    }
+
+    pub fn value(self) -> f64 {
+        self.0
+    }
+
+    /// Whether an agent with this detection score is audited (at the
+    /// threshold: yes).
+    pub fn audits(self, score: f64) -> bool {
+        score >= self.0
+    }
+}
+
+impl Default for MinScore {
+    /// The real-frame default, 0.25.
+    fn default() -> Self {
+        Self::REAL_FRAMES
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
+
+    #[test]
+    fn min_score_is_a_unit_interval_threshold_that_includes_its_value() {
+        let m = MinScore::new(0.25).unwrap();
+        assert!(m.audits(0.25) && m.audits(0.9) && !m.audits(0.249_999));
+        assert!(MinScore::ALL.audits(0.0));
+        for bad in [-0.1, 1.5, f64::NAN, f64::INFINITY] {
+            assert!(MinScore::new(bad).unwrap_err().to_string().contains("min_score"), "{bad}");
+        }
+        assert_eq!(serde_json::to_string(&m).unwrap(), "0.25");
+    }
 
     #[test]
     fn params_are_validated_with_the_rule_named() {

@@ -35,9 +35,16 @@ impl RemovalBatch {
 
     /// A batch with the full scene in row 0 and one row per ablated agent.
     pub fn ablation(n_agents: usize) -> Self {
+        Self::ablation_of(&vec![true; n_agents])
+    }
+
+    /// As [`RemovalBatch::ablation`], with rows only for the agents marked
+    /// `ablated` (in index order).
+    pub fn ablation_of(ablated: &[bool]) -> Self {
+        let n_agents = ablated.len();
         let mut batch = Self::new(n_agents);
         batch.push_row(&vec![false; n_agents], Fill::Drop);
-        for i in 0..n_agents {
+        for i in (0..n_agents).filter(|&i| ablated[i]) {
             batch.push_with(Fill::Drop, |j| j == i);
         }
         batch

@@ -7,8 +7,13 @@ use serde::{Deserialize, Serialize};
 
 use crate::openloop::OpenLoopMetrics;
 
+fn yes() -> bool {
+    true
+}
+
 /// One agent of one audited frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[allow(clippy::struct_excessive_bools, reason = "the audit.jsonl record of DESIGN.md section 5: each decision is its own key")]
 pub struct AgentRecord {
     /// Position in the frame file's agent tensors.
     pub index: usize,
@@ -35,6 +40,10 @@ pub struct AgentRecord {
     pub flagged: bool,
     pub protected: bool,
     pub flagged_influence_only: bool,
+    /// Ablated and scored (detection score at least the run's `min_score`);
+    /// `false`: kept in the scene, influence, PCR and flags all zero.
+    #[serde(default = "yes")]
+    pub audited: bool,
     /// Ego-frame box for drawing: x, y, length, width, yaw.
     pub x_m: f64,
     pub y_m: f64,
@@ -49,6 +58,9 @@ pub struct FrameRecord {
     pub frame_id: String,
     pub environment: String,
     pub n_agents: usize,
+    /// Agents below the run's minimum detection score: in the scene, not audited.
+    #[serde(default)]
+    pub n_skipped: usize,
     /// Metres, ego frame.
     pub plan_base: Vec<[f64; 2]>,
     pub plan_tcm: Vec<[f64; 2]>,
@@ -103,6 +115,12 @@ pub struct Internal {
 pub struct Summary {
     pub frames: usize,
     pub agents: usize,
+    /// The minimum detection score of an audited agent.
+    #[serde(default)]
+    pub min_score: f64,
+    /// Of `agents`, those below `min_score` (in the scene, not audited).
+    #[serde(default)]
+    pub agents_skipped: usize,
     /// Mean relative influence of agents with rho >= rho_hi.
     pub influence_causal: f64,
     /// Mean relative influence of agents with rho < rho_lo.

@@ -17,6 +17,11 @@ use cadet_core::method::tcm::{Masking, RemovalOperator, Substitutes};
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::scene::{AgentState, EgoState};
 use proptest::prelude::*;
+// In the browser (wasm-pack test), `#[test]` (proptest's too) is wasm-bindgen-test's.
+#[cfg(target_arch = "wasm32")]
+use wasm_bindgen_test::wasm_bindgen_test as test;
+#[cfg(target_arch = "wasm32")]
+wasm_bindgen_test::wasm_bindgen_test_configure!(run_in_browser);
 
 fn params() -> impl Strategy<Value = AuditParams> {
     (0.0..=1.0f64, 0.0..=1.0f64, 0.0..=1.0f64, 0.0..5.0f64).prop_map(|(theta, a, b, lambda)| {

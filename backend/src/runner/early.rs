@@ -6,8 +6,7 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, PoisonError, mpsc};
 
-use cadet_core::AuditParams;
-use cadet_core::method::tcm::RemovalOperator;
+use cadet_api::RunParams;
 
 use super::{AuditJob, StageResult, ablate};
 use crate::engine::OnnxPlanner;
@@ -17,7 +16,7 @@ use crate::frames::Frame;
 /// the parameters they were computed with.
 #[derive(Default)]
 pub struct Ablated {
-    computed_for: Option<(AuditParams, RemovalOperator)>,
+    computed_for: Option<RunParams>,
     pub(super) results: HashMap<usize, Result<StageResult, String>>,
 }
 
@@ -37,11 +36,11 @@ impl Ablated {
         self.results.is_empty()
     }
 
-    /// Stage 1 depends on rho_lo and the removal operator only, but any
-    /// change of parameters voids the results: a narrower test would have
-    /// to follow every change of `stage_one`.
+    /// Stage 1 depends on rho_lo, the minimum score and the removal
+    /// operator only, but any change of parameters voids the results: a
+    /// narrower test would have to follow every change of `stage_one`.
     pub(super) fn fits(&self, job: &AuditJob) -> bool {
-        self.computed_for == Some((job.run.params, job.run.removal))
+        self.computed_for == Some(job.run)
     }
 }
 
@@ -107,7 +106,7 @@ impl EarlyAblation {
     /// replace them (an empty `into` takes this job).
     pub fn finish(self, into: &mut Ablated) -> Vec<OnnxPlanner> {
         drop(self.tx);
-        let key = (self.job.run.params, self.job.run.removal);
+        let key = self.job.run;
         if into.computed_for != Some(key) {
             *into = Ablated { computed_for: Some(key), results: HashMap::new() };
         }

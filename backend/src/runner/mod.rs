@@ -191,7 +191,7 @@ pub fn audit_frames(
 
     // Stage 2: TCM and probe rows, records handed over in input order.
     observer.progress(Phase::Masking, 0, valid.len());
-    let mut summary = SummaryAccumulator::new(job.run.params);
+    let mut summary = SummaryAccumulator::new(job.run.params, job.run.min_score);
     let mut figure_frames = FigureFrames::default();
     let mut stage_two_time = Duration::ZERO;
     let mut internal_time = Duration::ZERO;
@@ -259,7 +259,8 @@ pub(crate) fn ablate(planner: &OnnxPlanner, frame: &Frame, job: &AuditJob) -> Re
     let masking = (job.run.removal != RemovalOperator::Mean).then_some(Masking { operator: job.run.removal, substitutes: &no_substitutes });
     // The cost measured is the audit's (planner calls and scoring), not file IO.
     let started = Instant::now();
-    let first = stage_one(planner, frame, &PhysicsParams::default(), &job.run.params, masking.as_ref()).map_err(|e| format!("{e}"))?;
+    let first = stage_one(planner, frame, &PhysicsParams::default(), &job.run.params, job.run.min_score, masking.as_ref())
+        .map_err(|e| format!("{e}"))?;
     let elapsed = started.elapsed();
     let mut queries = Vec::new();
     planner.queries(frame, &mut queries);

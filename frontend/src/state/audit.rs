@@ -6,10 +6,10 @@
 //! module only keeps the run.
 
 use cadet_api::{ErrorCode, Event, EventLine, Phase, Progress, RunInfo, RunParams, RunStatus, StreamError};
-use cadet_core::AuditParams;
 use cadet_core::method::correction::PlanCorrection;
 use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::record::{FrameRecord, Summary};
+use cadet_core::{AuditParams, MinScore};
 
 /// The parameters of a new audit as the form holds them.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -18,6 +18,8 @@ pub struct AuditForm {
     pub rho_lo: f64,
     pub rho_hi: f64,
     pub lambda: f64,
+    /// Agents with a lower detection score are not audited.
+    pub min_score: f64,
     /// One of [`RemovalOperator::STREAMING`].
     pub removal: RemovalOperator,
     /// The internal-effect diagnostic (one more planner call where PCR flags).
@@ -26,8 +28,16 @@ pub struct AuditForm {
 
 impl Default for AuditForm {
     fn default() -> Self {
-        let RunParams { params: p, removal, internal } = RunParams::default();
-        Self { theta: p.theta(), rho_lo: p.rho_lo(), rho_hi: p.rho_hi(), lambda: p.lambda(), removal, internal }
+        let RunParams { params: p, min_score, removal, internal } = RunParams::default();
+        Self {
+            theta: p.theta(),
+            rho_lo: p.rho_lo(),
+            rho_hi: p.rho_hi(),
+            lambda: p.lambda(),
+            min_score: min_score.value(),
+            removal,
+            internal,
+        }
     }
 }
 
@@ -36,7 +46,8 @@ impl AuditForm {
     /// refused (the core's own rule, in its words).
     pub fn params_json(&self) -> Result<String, String> {
         let params = AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda).map_err(|e| e.to_string())?;
-        let run = RunParams::new(params, self.removal, self.internal).map_err(|e| e.to_string())?;
+        let min_score = MinScore::new(self.min_score).map_err(|e| e.to_string())?;
+        let run = RunParams::new(params, min_score, self.removal, self.internal).map_err(|e| e.to_string())?;
         serde_json::to_string(&run).map_err(|e| e.to_string())
     }
 }

@@ -13,23 +13,24 @@
 //! A frame event's data is `cadet_core::record::FrameRecord` and a summary
 //! event's `cadet_core::record::Summary`: the records of `cadet audit`.
 
-use cadet_core::AuditParams;
 use cadet_core::method::tcm::{NotStreaming, RemovalOperator};
 use cadet_core::params::ParamError;
 use cadet_core::record::{FrameRecord, Summary};
+use cadet_core::{AuditParams, MinScore};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 // ---------------------------------------------------------------- parameters
 
 /// The parameters of a run, checked: PCR's (validated by the core), the
-/// removal operator (one the streaming audit offers) and whether the
-/// internal-effect diagnostic runs. Written as
-/// `{theta, rho_lo, rho_hi, lambda, removal, internal}`, the removal by its
-/// audit name (`mask`, `zero`, `mean`).
+/// minimum detection score of an audited agent, the removal operator (one
+/// the streaming audit offers) and whether the internal-effect diagnostic
+/// runs. Written as `{theta, rho_lo, rho_hi, lambda, min_score, removal,
+/// internal}`, the removal by its audit name (`mask`, `zero`, `mean`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct RunParams {
     #[serde(flatten)]
     pub params: AuditParams,
+    pub min_score: MinScore,
     #[serde(serialize_with = "audit_name")]
     pub removal: RemovalOperator,
     pub internal: bool,
@@ -43,7 +44,9 @@ fn audit_name<S: Serializer>(removal: &RemovalOperator, serializer: S) -> Result
 /// Why a `params` field was refused, in the words the client sees.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ParamsError {
-    #[error("{0} (expected JSON like {{\"theta\": 0.5, \"rho_lo\": 0.2, \"rho_hi\": 0.6, \"lambda\": 1.0, \"removal\": \"mask\"}})")]
+    #[error(
+        "{0} (expected JSON like {{\"theta\": 0.5, \"rho_lo\": 0.2, \"rho_hi\": 0.6, \"lambda\": 1.0, \"min_score\": 0.25, \"removal\": \"mask\"}})"
+    )]
     Json(String),
     #[error(transparent)]
     Param(#[from] ParamError),
@@ -61,22 +64,23 @@ struct ParamsRequest {
     rho_lo: Option<f64>,
     rho_hi: Option<f64>,
     lambda: Option<f64>,
+    min_score: Option<f64>,
     removal: Option<String>,
     internal: Option<bool>,
 }
 
 impl Default for RunParams {
-    /// `cadet audit`'s defaults: the paper's PCR parameters, mask removal,
-    /// the internal-effect diagnostic on.
+    /// `cadet audit`'s defaults: the paper's PCR parameters and real-frame
+    /// minimum score (0.25), mask removal, the internal-effect diagnostic on.
     fn default() -> Self {
-        Self { params: AuditParams::default(), removal: RemovalOperator::Null, internal: true }
+        Self { params: AuditParams::default(), min_score: MinScore::REAL_FRAMES, removal: RemovalOperator::Null, internal: true }
     }
 }
 
 impl RunParams {
     /// Validated parameters (the core's rules, the streaming operators).
-    pub fn new(params: AuditParams, removal: RemovalOperator, internal: bool) -> Result<Self, NotStreaming> {
-        Ok(Self { params, removal: removal.check_streaming()?, internal })
+    pub fn new(params: AuditParams, min_score: MinScore, removal: RemovalOperator, internal: bool) -> Result<Self, NotStreaming> {
+        Ok(Self { params, min_score, removal: removal.check_streaming()?, internal })
     }
 
     /// Parses and checks the `params` field of an upload (absent or blank:
@@ -86,11 +90,12 @@ impl RunParams {
             Some(t) => serde_json::from_str(t).map_err(|e| ParamsError::Json(e.to_string()))?,
             None => ParamsRequest::default(),
         };
-        Self::check(&request)
+        Self::check(&request, MinScore::REAL_FRAMES)
     }
 
-    /// The defaults for what `request` leaves out, then every rule.
-    fn check(request: &ParamsRequest) -> Result<Self, ParamsError> {
+    /// The defaults for what `request` leaves out (`min_score`: the one
+    /// given), then every rule.
+    fn check(request: &ParamsRequest, default_min_score: MinScore) -> Result<Self, ParamsError> {
         let d = AuditParams::default();
         let params = AuditParams::new(
             request.theta.unwrap_or(d.theta()),
@@ -100,14 +105,17 @@ impl RunParams {
         )?;
         let name = request.removal.as_deref().unwrap_or("mask");
         let removal = RemovalOperator::from_any_name(name).ok_or_else(|| ParamsError::UnknownRemoval(name.chars().take(40).collect()))?;
-        Ok(Self::new(params, removal, request.internal.unwrap_or(true))?)
+        let min_score = request.min_score.map_or(Ok(default_min_score), MinScore::new)?;
+        Ok(Self::new(params, min_score, removal, request.internal.unwrap_or(true))?)
     }
 }
 
 impl<'de> Deserialize<'de> for RunParams {
     /// A stored or served run's parameters, checked again on the way in.
+    /// Without `min_score` they are a run's from before the field existed,
+    /// which audited every agent: resuming it must give the same numbers.
     fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        Self::check(&ParamsRequest::deserialize(deserializer)?).map_err(serde::de::Error::custom)
+        Self::check(&ParamsRequest::deserialize(deserializer)?, MinScore::ALL).map_err(serde::de::Error::custom)
     }
 }
 
@@ -459,7 +467,7 @@ mod tests {
         let p = RunParams::from_request(Some(r#"{"theta": 0.45, "removal": "null"}"#)).unwrap();
         assert_eq!(
             serde_json::to_string(&p).unwrap(),
-            r#"{"theta":0.45,"rho_lo":0.2,"rho_hi":0.6,"lambda":1.0,"removal":"mask","internal":true}"#
+            r#"{"theta":0.45,"rho_lo":0.2,"rho_hi":0.6,"lambda":1.0,"min_score":0.25,"removal":"mask","internal":true}"#
         );
         let back: RunParams = serde_json::from_str(&serde_json::to_string(&p).unwrap()).unwrap();
         assert_eq!(back, p);
@@ -475,6 +483,16 @@ mod tests {
         assert_eq!(err(r#"{"removal": "blur"}"#), "removal `blur` is not one of mask, zero, mean");
         assert!(err(r#"{"colour": 1}"#).contains("unknown field `colour`") && err("{").contains("expected JSON like"));
         assert!(serde_json::from_str::<RunParams>(r#"{"theta": 5}"#).is_err(), "stored params are checked too");
+        assert!(err(r#"{"min_score": 1.5}"#).contains("min_score must be a finite number in [0, 1]"));
+        assert!(serde_json::from_str::<RunParams>(r#"{"min_score": -1}"#).is_err());
+    }
+
+    #[test]
+    fn min_score_defaults_to_the_papers_for_a_request_and_to_every_agent_for_an_older_stored_run() {
+        assert_eq!(RunParams::from_request(None).unwrap().min_score, MinScore::REAL_FRAMES);
+        assert_eq!(RunParams::from_request(Some(r#"{"min_score": 0}"#)).unwrap().min_score, MinScore::ALL);
+        let stored: RunParams = serde_json::from_str(r#"{"theta":0.5,"removal":"mask","internal":true}"#).unwrap();
+        assert_eq!(stored.min_score, MinScore::ALL, "a run stored before min_score existed audited every agent");
     }
 
     #[test]

@@ -594,6 +594,9 @@ pub struct FrameView {
 
 /// An agent's audit in words: the frame view's tooltip and a table's verdict.
 pub fn agent_verdict(a: &AgentRecord) -> &'static str {
+    if !a.audited {
+        return "not audited (score below the minimum)";
+    }
     match (a.flagged, a.protected, a.flagged_influence_only) {
         (true, _, _) => "PCR flag",
         (false, true, _) => "protected",
@@ -627,13 +630,22 @@ pub fn frame_view(record: &FrameRecord, params: &AuditParams, physics: &PhysicsP
             hidden += 1;
             continue;
         }
-        let tip =
-            format!("agent {} · {} · ρ {:.2} · I {:.2} · PCR {:.2} · {}", a.index, a.class, a.rho, a.influence, a.pcr, agent_verdict(a));
-        svg.group("agent", Some(a.index), Some(&tip));
-        let (stroke, fill) = rho_colors(a.rho, params);
+        let tip = if a.audited {
+            format!("agent {} · {} · ρ {:.2} · I {:.2} · PCR {:.2} · {}", a.index, a.class, a.rho, a.influence, a.pcr, agent_verdict(a))
+        } else {
+            format!("agent {} · {} · score {:.2} · {}", a.index, a.class, a.score, agent_verdict(a))
+        };
+        svg.group(if a.audited { "agent" } else { "agent not-audited" }, Some(a.index), Some(&tip));
         let corners: Vec<(f64, f64)> =
             box_corners(a.x_m, a.y_m, a.length_m, a.width_m, a.yaw_rad).into_iter().map(|p| view.page(p)).collect();
-        agent_box(&mut svg, &corners, Paint::both(fill, stroke, 1.4), true);
+        // Not audited: a dashed grey outline, so it reads as "in the scene, no verdict".
+        let paint = if a.audited {
+            let (stroke, fill) = rho_colors(a.rho, params);
+            Paint::both(fill, stroke, 1.4)
+        } else {
+            Paint::stroke(SECONDARY, 1.2).dashed("2 2")
+        };
+        agent_box(&mut svg, &corners, paint, true);
         let centre = view.page((a.x_m, a.y_m));
         let reach = 0.5 * a.length_m.hypot(a.width_m) * SCALE;
         for (class, crossed, ringed) in [("mark-flag", a.flagged, false), ("mark-protected", false, a.protected)] {
@@ -767,8 +779,11 @@ fn internal_figure(summary: &Summary, params: &AuditParams) -> String {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
     use cadet_core::record::{CsiRho, FlagsPerFrame};
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     /// An agent at (x, y) of size (l, w) with its audit outcome.
     fn agent(
@@ -799,6 +814,7 @@ mod tests {
             flagged,
             protected: rho >= params.rho_hi(),
             flagged_influence_only: rel > 0.1,
+            audited: true,
             x_m: x,
             y_m: y,
             length_m: l,
@@ -821,6 +837,7 @@ mod tests {
             frame_id: id.to_string(),
             environment: String::from("night"),
             n_agents: agents.len(),
+            n_skipped: 0,
             plan_base: plan(0.4),
             plan_tcm: plan(-0.8),
             plan_influence_tcm: plan(1.2),
@@ -834,6 +851,8 @@ mod tests {
         Summary {
             frames: 2,
             agents: 6,
+            min_score: 0.25,
+            agents_skipped: 0,
             influence_causal: 0.2,
             influence_spurious: 0.1,
             influence_ratio: Some(2.0),

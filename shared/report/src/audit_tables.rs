@@ -20,8 +20,13 @@ pub struct Rejected {
 pub fn summary_document(s: &Summary, params: &AuditParams, rejected: &[Rejected]) -> Document {
     let mut doc = Document::default();
     doc.push(Block::Heading { level: 1, text: String::from("CADET audit") });
+    let skipped = if s.agents_skipped > 0 {
+        format!(" ({} below the minimum detection score {}: in the scene, not audited)", s.agents_skipped, s.min_score)
+    } else {
+        String::new()
+    };
     doc.push(Block::Paragraph(format!(
-        "{} frames, {} agents; theta {}, rho_lo {}, rho_hi {}, lambda {}.",
+        "{} frames, {} agents{skipped}; theta {}, rho_lo {}, rho_hi {}, lambda {}.",
         s.frames,
         s.agents,
         params.theta(),
@@ -135,13 +140,18 @@ fn cost_table(s: &Summary) -> Table {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
     use cadet_core::record::{CsiRho, FlagsPerFrame, Internal};
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     fn summary() -> Summary {
         Summary {
             frames: 2,
             agents: 6,
+            min_score: 0.25,
+            agents_skipped: 0,
             influence_causal: 0.2,
             influence_spurious: 0.05,
             influence_ratio: Some(4.0),
@@ -173,6 +183,10 @@ mod tests {
             .markdown();
         assert!(md.starts_with("# CADET audit\n\n2 frames, 6 agents; theta 0.5, rho_lo 0.2, rho_hi 0.6, lambda 1.\n\n"));
         assert!(md.contains("| Causal agents (rho >= 0.6), n = 2 | 0.2000 |\n"));
+        let skipped = Summary { agents_skipped: 2, ..summary() };
+        assert!(summary_document(&skipped, &AuditParams::default(), &[]).markdown().starts_with(
+            "# CADET audit\n\n2 frames, 6 agents (2 below the minimum detection score 0.25: in the scene, not audited); theta 0.5"
+        ));
         assert!(md.contains("| Causal-to-spurious ratio | **4.00** |\n"));
         assert!(md.contains("| + PCR-TCM | — | — | — | — | — | 0.9900 | 1.00 |\n"));
         assert!(md.contains("No frame carries `gt_plan`, so there are no open-loop metrics.\n\n## What TCM changes"));

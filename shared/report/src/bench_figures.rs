@@ -639,10 +639,13 @@ fn matrix_figure(report: &BenchReport) -> String {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
     use cadet_core::AuditParams;
     use cadet_core::bench::experiments::{BenchConfig, aggregate, run_seed};
     use cadet_core::method::tcm::RemovalOperator;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     /// `(height, fill)` of every `<rect>` of `svg` filled with one of `fills`, in order.
     fn rects(svg: &str, fills: &[&str]) -> Vec<(f64, String)> {

@@ -241,10 +241,13 @@ pub fn bench_markdown(tables: &[Table]) -> String {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
     use cadet_core::AuditParams;
     use cadet_core::bench::experiments::{BenchConfig, bench_report};
     use cadet_core::method::tcm::RemovalOperator;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     #[test]
     fn every_table_carries_the_report_numbers() {

@@ -37,3 +37,7 @@ impl Figure {
         Self { name: name.into(), svg }
     }
 }
+
+// `wasm-pack test --headless --chrome`: the unit tests run in the browser.
+#[cfg(all(test, target_arch = "wasm32"))]
+wasm_bindgen_test::wasm_bindgen_test_configure!(run_in_browser);

@@ -276,7 +276,10 @@ impl Document {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     fn table() -> Table {
         Table::new("t", "A title", "A caption.", &["Name", "F1 σ=0.5", "Note"]).rows(vec![

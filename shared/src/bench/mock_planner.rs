@@ -244,8 +244,11 @@ impl Planner for MockPlanner {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
     use crate::bench::spurgen::{Category, generate_scene};
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     #[test]
     fn removing_nothing_reproduces_the_full_plan_and_shortcuts_brake() {

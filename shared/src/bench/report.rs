@@ -435,7 +435,10 @@ impl Serialize for BenchReport {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     over_seeds! {
         pub struct Row => RowStats {

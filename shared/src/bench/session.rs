@@ -111,9 +111,12 @@ pub fn audit_set(
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
     use crate::bench::mock_planner::PlannerVariant;
     use crate::bench::spurgen::{SpurGenConfig, generate};
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     #[test]
     fn stepping_in_chunks_gives_the_set_of_one_go() {

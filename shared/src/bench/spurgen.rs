@@ -408,7 +408,10 @@ pub fn with_style_shift(scene: &SpurScene, seed: u64) -> SpurScene {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     #[test]
     fn environments_split_round_robin() {

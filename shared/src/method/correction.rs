@@ -64,7 +64,10 @@ pub fn largest_correction(candidates: impl IntoIterator<Item = CorrectionCandida
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     #[test]
     fn correction_measures() {

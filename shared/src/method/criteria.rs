@@ -150,7 +150,10 @@ fn random_subset(rng: &mut ChaCha8Rng, n: usize, k: usize) -> Vec<bool> {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     #[test]
     fn names_round_trip() {
@@ -172,6 +175,7 @@ mod tests {
             protected: false,
             flagged,
             group,
+            audited: true,
         }
     }
 

@@ -30,6 +30,10 @@ pub struct AgentAudit {
     pub flagged: bool,
     /// Grouping key (class) for sigma and the invariance test.
     pub group: usize,
+    /// Ablated and scored: detection score at least the audit's minimum
+    /// ([`crate::params::MinScore`]). An agent that is not is kept in the
+    /// scene but has no influence, PCR or flag, and no part in sigma.
+    pub audited: bool,
 }
 
 /// The audit of one frame.
@@ -47,26 +51,37 @@ impl FrameAudit {
 }
 
 /// The ablation pass of one frame, in one batched planner call: the full
-/// scene in row 0, one row per ablated agent, then the rows `extra` adds
-/// (it gets the batch and returns what it needs to find them again).
-/// Returns the frame's audit, every plan of the batch, and `extra`'s answer.
+/// scene in row 0, one row per audited agent (`audited`, one entry per
+/// agent), then the rows `extra` adds (it gets the batch and returns what it
+/// needs to find them again). Returns the frame's audit, every plan of the
+/// batch, and `extra`'s answer.
 pub fn ablation_pass<P, R>(
     planner: &P,
     scene: &P::Scene,
     physics: &PhysicsParams,
+    audited: &[bool],
     extra: impl FnOnce(&mut RemovalBatch) -> R,
 ) -> Result<(FrameAudit, PlanBatch, R), PlanError>
 where
     P: Planner,
     P::Scene: AuditScene,
 {
-    let n = scene.agents().len();
-    let mut batch = RemovalBatch::ablation(n);
+    let mut batch = RemovalBatch::ablation_of(audited);
     let extra = extra(&mut batch);
     let plans = plan_rows(planner, scene, &batch)?;
     let base = plans.plan(0);
-    let raw: Vec<f64> = (0..n).map(|i| plan_change_m(base, plans.plan(i + 1))).collect();
-    let audit = assemble(scene, physics, base.to_vec(), &raw);
+    let mut row = 0;
+    let raw: Vec<f64> = audited
+        .iter()
+        .map(|&a| {
+            if !a {
+                return 0.0;
+            }
+            row += 1;
+            plan_change_m(base, plans.plan(row))
+        })
+        .collect();
+    let audit = assemble(scene, physics, base.to_vec(), &raw, audited);
     Ok((audit, plans, extra))
 }
 
@@ -76,28 +91,31 @@ where
     P: Planner,
     P::Scene: AuditScene,
 {
-    ablation_pass(planner, scene, physics, |_| ()).map(|(audit, _, ())| audit)
+    let every_agent = vec![true; scene.agents().len()];
+    ablation_pass(planner, scene, physics, &every_agent, |_| ()).map(|(audit, _, ())| audit)
 }
 
 /// Builds the frame audit from raw influences (rho from the prior;
-/// sigma, PCR and the flags left for the set's scoring).
-pub fn assemble<S: AuditScene>(scene: &S, physics: &PhysicsParams, base_plan: Vec<[f64; 2]>, raw: &[f64]) -> FrameAudit {
+/// sigma, PCR and the flags left for the set's scoring). Influence is
+/// normalised over the audited agents; the others get none.
+pub fn assemble<S: AuditScene>(scene: &S, physics: &PhysicsParams, base_plan: Vec<[f64; 2]>, raw: &[f64], audited: &[bool]) -> FrameAudit {
     let ego = scene.ego();
-    let max_raw = raw.iter().copied().fold(0.0_f64, f64::max);
+    let max_raw = raw.iter().zip(audited).filter(|(_, a)| **a).map(|(r, _)| *r).fold(0.0_f64, f64::max);
     let agents = scene
         .agents()
         .iter()
-        .zip(raw)
+        .zip(raw.iter().zip(audited))
         .enumerate()
-        .map(|(i, (agent, &r))| AgentAudit {
+        .map(|(i, (agent, (&r, &audited)))| AgentAudit {
             physics: prior(physics, &ego, agent),
-            influence_raw: r,
-            influence: if max_raw > 0.0 { (r / max_raw).clamp(0.0, 1.0) } else { 0.0 },
+            influence_raw: if audited { r } else { 0.0 },
+            influence: if audited && max_raw > 0.0 { (r / max_raw).clamp(0.0, 1.0) } else { 0.0 },
             sigma: 0.0,
             pcr: 0.0,
             protected: false,
             flagged: false,
             group: scene.agent_group(i),
+            audited,
         })
         .collect();
     FrameAudit { environment: scene.environment(), base_plan, agents }
@@ -112,9 +130,12 @@ pub fn relative_influence(frame: &FrameAudit, raw_m: f64) -> f64 {
 
 #[cfg(test)]
 pub(crate) mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
     use crate::planner::PlanBatch;
     use crate::scene::{AgentState, EgoState};
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     /// A linear test planner: agent i pulls the last waypoint back by
     /// `pull[i]` metres; the plan is `[[10, 0], [20 - sum of kept pulls, 0]]`.
@@ -196,7 +217,7 @@ pub(crate) mod tests {
     fn extra_rows_ride_in_the_same_call_after_the_ablation_rows() {
         let planner = Pulls { pull: vec![4.0, 1.0] };
         let frame = Frame { agents: vec![static_agent(8.0), static_agent(8.0)] };
-        let (audit, plans, row) = ablation_pass(&planner, &frame, &PhysicsParams::default(), |batch| {
+        let (audit, plans, row) = ablation_pass(&planner, &frame, &PhysicsParams::default(), &[true, true], |batch| {
             batch.push_with(crate::planner::Fill::Drop, |_| true);
             batch.rows() - 1
         })
@@ -207,6 +228,21 @@ pub(crate) mod tests {
         // Relative influence: 4 m against a base plan of norm sqrt(10^2 + 15^2).
         let expected = 4.0 / libm::sqrt(325.0);
         assert!((relative_influence(&audit, 4.0) - expected).abs() < 1e-12);
+    }
+
+    #[test]
+    fn agents_that_are_not_audited_get_no_row_and_no_influence_but_stay_in_the_scene() {
+        // Agent 1 (pull 8 m) is not audited: no ablation row, influence 0,
+        // and it does not set the normalisation; it still pulls every plan.
+        let planner = Pulls { pull: vec![4.0, 8.0, 2.0] };
+        let frame = Frame { agents: vec![static_agent(8.0), static_agent(8.0), static_agent(8.0)] };
+        let (audit, plans, ()) = ablation_pass(&planner, &frame, &PhysicsParams::default(), &[true, false, true], |_| ()).unwrap();
+        assert_eq!(plans.rows(), 3, "the full scene and two ablation rows");
+        assert_eq!(audit.base_plan, vec![[10.0, 0.0], [6.0, 0.0]], "the skipped agent is in the scene");
+        let raw: Vec<f64> = audit.agents.iter().map(|a| a.influence_raw).collect();
+        let norm: Vec<f64> = audit.agents.iter().map(|a| a.influence).collect();
+        let audited: Vec<bool> = audit.agents.iter().map(|a| a.audited).collect();
+        assert_eq!((raw, norm, audited), (vec![4.0, 0.0, 2.0], vec![1.0, 0.0, 0.5], vec![true, false, true]));
     }
 
     #[test]

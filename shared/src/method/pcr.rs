@@ -69,6 +69,11 @@ pub fn score(frames: &mut [FrameAudit], params: &AuditParams, stability: &Stabil
 
 pub fn score_frame(frame: &mut FrameAudit, params: &AuditParams, stability: &Stability) {
     for a in &mut frame.agents {
+        if !a.audited {
+            // Not audited (below the minimum detection score): no score, never flagged.
+            (a.sigma, a.pcr, a.protected, a.flagged) = (0.0, 0.0, false, false);
+            continue;
+        }
         a.sigma = stability.sigma(a.group);
         let (pcr, protected) = pcr_score(params, a.influence, a.physics.rho, a.sigma);
         a.pcr = pcr;
@@ -79,10 +84,13 @@ pub fn score_frame(frame: &mut FrameAudit, params: &AuditParams, stability: &Sta
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
     use crate::method::influence::audit_frame;
     use crate::method::influence::tests::{Frame, Pulls, static_agent};
     use crate::method::physics::PhysicsParams;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     #[test]
     fn pcr_hand_cases() {
@@ -122,6 +130,18 @@ mod tests {
             }
         }
         assert_eq!(flag_boundary(&p, 0.0, 0.0), 0.4);
+    }
+
+    #[test]
+    fn an_agent_that_is_not_audited_is_never_scored_or_flagged() {
+        let planner = Pulls { pull: vec![4.0, 1.0] };
+        let frame = Frame { agents: vec![static_agent(8.0), static_agent(8.0)] };
+        let mut frames = vec![audit_frame(&planner, &frame, &PhysicsParams::default()).unwrap()];
+        // Even with the influence of the most relied-upon agent, as if it had been ablated.
+        frames[0].agents[0].audited = false;
+        score(&mut frames, &AuditParams::default(), &Stability::none(2));
+        let a = &frames[0].agents[0];
+        assert_eq!((a.pcr, a.flagged, a.protected), (0.0, false, false));
     }
 
     #[test]

@@ -204,7 +204,10 @@ fn contact_interval(position: f64, velocity: f64, reach: f64) -> Option<(f64, f6
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     fn agent(x: f64, y: f64, vx: f64, vy: f64) -> AgentState {
         AgentState { x_m: x, y_m: y, length_m: 4.0, width_m: 2.0, yaw_rad: 0.0, vx_mps: vx, vy_mps: vy, confidence: 0.9, class_weight: 0.9 }

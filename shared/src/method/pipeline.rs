@@ -19,7 +19,7 @@ use crate::method::physics::{PhysicsParams, prior};
 use crate::method::tcm::{Masking, RowSpan, merged_plan};
 use crate::metrics::plan_distance;
 use crate::openloop::{OpenLoopAccumulator, OpenLoopTruth, step_errors};
-use crate::params::AuditParams;
+use crate::params::{AuditParams, MinScore};
 use crate::planner::{PlanError, Planner, RemovalBatch, plan_rows};
 use crate::record::{AgentRecord, CsiRho, FlagsPerFrame, FrameRecord, Internal, OpenLoopVariants, Summary};
 use crate::scene::AuditScene;
@@ -44,12 +44,14 @@ pub struct StageOne {
 }
 
 /// Stage 1 of one frame: one batched call with the full scene, one row per
-/// ablated agent, and the base CSI-rho deletion.
+/// audited agent (detection score at least `min_score`), and the base
+/// CSI-rho deletion (of the audited agents with rho < rho_lo).
 pub fn stage_one<P>(
     planner: &P,
     scene: &P::Scene,
     physics: &PhysicsParams,
     params: &AuditParams,
+    min_score: MinScore,
     masking: Option<&Masking<'_>>,
 ) -> Result<StageOne, PlanError>
 where
@@ -57,8 +59,10 @@ where
     P::Scene: AuditScene,
 {
     let ego = scene.ego();
-    let implausible: Vec<bool> = scene.agents().iter().map(|a| params.implausible(prior(physics, &ego, a).rho)).collect();
-    let (audit, plans, span_rho) = ablation_pass(planner, scene, physics, |batch| {
+    let audited: Vec<bool> = scene.agents().iter().map(|a| min_score.audits(a.confidence)).collect();
+    let implausible: Vec<bool> =
+        scene.agents().iter().zip(&audited).map(|(a, &audited)| audited && params.implausible(prior(physics, &ego, a).rho)).collect();
+    let (audit, plans, span_rho) = ablation_pass(planner, scene, physics, &audited, |batch| {
         masking.map(|m| {
             let reg = m.register(batch);
             m.push(batch, &reg, &implausible)
@@ -86,8 +90,8 @@ where
     let audit = &first.audit;
     let n = audit.agents.len();
     let pcr: Vec<bool> = audit.flags();
-    let influence_only: Vec<bool> = audit.agents.iter().map(|a| a.influence > params.theta()).collect();
-    let implausible: Vec<bool> = audit.agents.iter().map(|a| params.implausible(a.physics.rho)).collect();
+    let influence_only: Vec<bool> = audit.agents.iter().map(|a| a.audited && a.influence > params.theta()).collect();
+    let implausible: Vec<bool> = audit.agents.iter().map(|a| a.audited && params.implausible(a.physics.rho)).collect();
     let union = |a: &[bool], b: &[bool]| -> Vec<bool> { a.iter().zip(b).map(|(x, y)| *x || *y).collect() };
 
     let mut batch = RemovalBatch::new(n);
@@ -127,13 +131,14 @@ where
                 rho: a.physics.rho,
                 influence_raw: a.influence_raw,
                 influence: a.influence,
-                influence_rel: relative_influence(audit, a.influence_raw),
+                influence_rel: if a.audited { relative_influence(audit, a.influence_raw) } else { 0.0 },
                 influence_rel_tcm: None,
                 sigma: a.sigma,
                 pcr: a.pcr,
                 flagged: a.flagged,
                 protected: a.protected,
                 flagged_influence_only: influence_only[i],
+                audited: a.audited,
                 x_m: state.x_m,
                 y_m: state.y_m,
                 length_m: state.length_m,
@@ -146,6 +151,7 @@ where
         frame_id: scene.frame_id().to_string(),
         environment: scene.environment_name().to_string(),
         n_agents: n,
+        n_skipped: audit.agents.iter().filter(|a| !a.audited).count(),
         plan_base: base.clone(),
         plan_tcm,
         plan_influence_tcm: plan_infl,
@@ -176,7 +182,7 @@ where
     let pcr = audit.flags();
     if !pcr.iter().any(|&f| f) {
         for (r, a) in record.agents.iter_mut().zip(&audit.agents) {
-            r.influence_rel_tcm = Some(relative_influence(audit, a.influence_raw));
+            r.influence_rel_tcm = a.audited.then(|| relative_influence(audit, a.influence_raw));
         }
         return Ok(false);
     }
@@ -186,7 +192,7 @@ where
     let span_tcm = masking.push(&mut batch, &reg, &pcr);
     let spans: Vec<Option<RowSpan>> = (0..n)
         .map(|j| {
-            (!pcr[j]).then(|| {
+            (!pcr[j] && audit.agents[j].audited).then(|| {
                 let mut mask = pcr.clone();
                 mask[j] = true;
                 masking.push(&mut batch, &reg, &mask)
@@ -205,8 +211,10 @@ where
 #[derive(Debug, Clone)]
 pub struct SummaryAccumulator {
     params: AuditParams,
+    min_score: MinScore,
     frames: usize,
     agents: usize,
+    agents_skipped: usize,
     causal: (f64, usize),
     spurious: (f64, usize),
     max_spurious: (f64, usize),
@@ -232,11 +240,13 @@ fn mean(cell: (f64, usize)) -> f64 {
 }
 
 impl SummaryAccumulator {
-    pub fn new(params: AuditParams) -> Self {
+    pub fn new(params: AuditParams, min_score: MinScore) -> Self {
         Self {
             params,
+            min_score,
             frames: 0,
             agents: 0,
+            agents_skipped: 0,
             causal: (0.0, 0),
             spurious: (0.0, 0),
             max_spurious: (0.0, 0),
@@ -257,7 +267,9 @@ impl SummaryAccumulator {
         self.frames += 1;
         self.agents += record.agents.len();
         let mut max_spurious: Option<f64> = None;
-        for a in &record.agents {
+        self.agents_skipped += record.agents.iter().filter(|a| !a.audited).count();
+        // Agents below the minimum score are in no statistic.
+        for a in record.agents.iter().filter(|a| a.audited) {
             if a.flagged {
                 self.flags_pcr += 1;
                 push(&mut self.flagged_before, a.influence_rel);
@@ -303,6 +315,8 @@ impl SummaryAccumulator {
         Summary {
             frames: self.frames,
             agents: self.agents,
+            min_score: self.min_score.value(),
+            agents_skipped: self.agents_skipped,
             influence_causal: causal,
             influence_spurious: spurious,
             influence_ratio: (self.spurious.1 > 0 && spurious > 0.0 && self.causal.1 > 0).then(|| causal / spurious),
@@ -339,7 +353,10 @@ impl SummaryAccumulator {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use std::cell::Cell;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     use super::*;
     use crate::method::influence::tests::{Frame, Pulls, static_agent};
@@ -407,7 +424,7 @@ mod tests {
 
     fn scored(planner: &Counted, frame: &Frame, masking: Option<&Masking<'_>>) -> StageOne {
         let params = AuditParams::default();
-        let mut first = stage_one(planner, frame, &PhysicsParams::default(), &params, masking).unwrap();
+        let mut first = stage_one(planner, frame, &PhysicsParams::default(), &params, MinScore::ALL, masking).unwrap();
         let mut audits = vec![first.audit.clone()];
         score(&mut audits, &params, &Stability::none(2));
         first.audit = audits.remove(0);
@@ -494,9 +511,41 @@ mod tests {
     }
 
     #[test]
+    fn agents_below_the_minimum_score_stay_in_the_scene_but_are_not_audited() {
+        // The relied-upon off-path agent 0 is a weak detection (0.2 < 0.25).
+        let (planner, mut frame) = planted(vec![4.0, 2.0, 0.0]);
+        frame.agents[0].confidence = 0.2;
+        let substitutes = Substitutes { dim: 1, mean: vec![0.0], prototypes: Vec::new() };
+        let masking = Masking { operator: RemovalOperator::Null, substitutes: &substitutes };
+        let params = AuditParams::default();
+        let mut first = stage_one(&planner, &frame, &PhysicsParams::default(), &params, MinScore::REAL_FRAMES, Some(&masking)).unwrap();
+        let mut audits = vec![first.audit.clone()];
+        score(&mut audits, &params, &Stability::none(2));
+        first.audit = audits.remove(0);
+        // Normalised over the audited agents: agent 1's 2 m is the largest.
+        let influence: Vec<f64> = first.audit.agents.iter().map(|a| a.influence).collect();
+        assert_eq!(influence, vec![0.0, 1.0, 0.0]);
+        assert_eq!(first.csi_rho_base, Some(0.0), "only agent 2 (no pull) is deleted by the probe");
+        let mut record = stage_two(&planner, &frame, &first, &params, &masking).unwrap();
+        assert!(!internal_effect(&planner, &frame, &first, &mut record, &masking).unwrap(), "nothing flagged");
+        assert_eq!((record.n_agents, record.n_skipped), (3, 1));
+        assert_eq!(record.plan_base, vec![[10.0, 0.0], [14.0, 0.0]], "agent 0 still pulls the plan");
+        let a = &record.agents[0];
+        assert_eq!((a.audited, a.influence_raw, a.influence_rel, a.flagged, a.flagged_influence_only), (false, 0.0, 0.0, false, false));
+        assert_eq!(a.influence_rel_tcm, None);
+        let flags: Vec<bool> = record.agents.iter().map(|a| a.flagged_influence_only).collect();
+        assert_eq!(flags, vec![false, true, false]);
+        let mut acc = SummaryAccumulator::new(params, MinScore::REAL_FRAMES);
+        acc.add(&record, None);
+        let s = acc.finish();
+        assert_eq!((s.min_score, s.agents, s.agents_skipped, s.n_causal, s.n_spurious), (0.25, 3, 1, 1, 1));
+        assert_eq!(s.influence_spurious, 0.0, "the skipped agent's pull is in no statistic");
+    }
+
+    #[test]
     fn the_summary_folds_the_records() {
         let (record, _, _) = with_internal_effect(vec![4.0, 2.0, 0.0]);
-        let mut acc = SummaryAccumulator::new(AuditParams::default());
+        let mut acc = SummaryAccumulator::new(AuditParams::default(), MinScore::ALL);
         acc.add(&record, None);
         acc.add(&record, None);
         let s = acc.finish();

@@ -25,7 +25,7 @@ impl Stability {
         let mut sum = vec![0.0; n_groups * n_environments];
         let mut count = vec![0usize; n_groups * n_environments];
         for frame in frames {
-            for a in &frame.agents {
+            for a in frame.agents.iter().filter(|a| a.audited) {
                 if a.group < n_groups && frame.environment < n_environments {
                     sum[a.group * n_environments + frame.environment] += a.influence;
                     count[a.group * n_environments + frame.environment] += 1;
@@ -66,11 +66,14 @@ pub fn dispersion(means: &[f64]) -> f64 {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
     use crate::method::influence::AgentAudit;
     use crate::method::influence::tests::static_agent;
     use crate::method::physics::{PhysicsParams, prior};
     use crate::scene::EgoState;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     #[test]
     fn stability_is_the_spread_of_group_means_across_environments() {
@@ -83,10 +86,13 @@ mod tests {
             protected: false,
             flagged: false,
             group,
+            audited: true,
         };
         let frame = |environment: usize, agents: Vec<AgentAudit>| FrameAudit { environment, base_plan: vec![], agents };
+        let skipped = AgentAudit { audited: false, ..agent(1, 1.0) };
         let frames = vec![
-            frame(0, vec![agent(0, 0.8), agent(1, 0.5)]),
+            // The agent that is not audited takes no part: group 1 stays equal.
+            frame(0, vec![agent(0, 0.8), agent(1, 0.5), skipped]),
             frame(1, vec![agent(0, 0.2), agent(1, 0.5)]),
             frame(2, vec![agent(0, 0.4), agent(0, 0.4)]),
         ];

@@ -248,7 +248,10 @@ pub fn merged_plan(plans: &PlanBatch, span: RowSpan) -> Vec<[f64; 2]> {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     #[test]
     fn operators_by_both_names() {

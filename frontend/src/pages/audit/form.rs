@@ -184,6 +184,8 @@ pub(super) fn NewAudit(state: AuditState) -> impl IntoView {
                         get=|f| f.rho_lo set=|f, v| f.rho_lo = v />
                     <ParamField state id="audit-rho-hi" label="ρ_hi protected" hint="ρ ≥ ρ_hi: never flagged" min=0.0 max=Some(1.0) step=0.01
                         get=|f| f.rho_hi set=|f, v| f.rho_hi = v />
+                    <ParamField state id="audit-min-score" label="minimum score" hint="weaker detections stay in the scene, not audited" min=0.0 max=Some(1.0) step=0.05
+                        get=|f| f.min_score set=|f, v| f.min_score = v />
                 </div>
                 <div class="field">
                     <label for="audit-removal">"removal operator"</label>
