@@ -6,7 +6,7 @@
 # (opt-level 3 with debug info, for the native binary) stays as it is.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-eval "$(scripts/setup-web.sh)"
+eval "$(scripts/setup-web.sh --serve)"
 cargo fetch --locked >/dev/null
 export CARGO_PROFILE_RELEASE_LTO=true
 export CARGO_PROFILE_RELEASE_CODEGEN_UNITS=1

@@ -12,8 +12,26 @@ ADDR=${1:-127.0.0.1:8080}
 shift || true
 command -v cargo >/dev/null || { echo "cargo not found: install Rust with rustup (https://rustup.rs)" >&2; exit 1; }
 rustup target list --installed | grep -qx wasm32-unknown-unknown || rustup target add wasm32-unknown-unknown
+STARTED=$SECONDS
 scripts/setup.sh
+# The server builds while the web tools install (their builds have target
+# directories of their own): on 2 cores this fills the tools' serial
+# phases (build scripts, final crates, links). The wasm build then waits
+# for the shared target directory's lock.
+mkdir -p target
+server_log=target/serve-web-cadet-build.log
+echo "serve-web: building cadet in the background (log: $server_log)"
+cargo build --release -p cadet-server --locked >"$server_log" 2>&1 &
+server_build=$!
+trap 'kill "$server_build" 2>/dev/null || true' EXIT
 scripts/build-web.sh
-cargo build --release -p cadet-server --locked
+echo "serve-web: waiting for the cadet build"
+if ! wait "$server_build"; then
+  tail -n 40 "$server_log" >&2
+  echo "serve-web: building cadet failed (whole log: $server_log)" >&2
+  exit 1
+fi
+trap - EXIT
+echo "serve-web: ready after $(( (SECONDS - STARTED) / 60 )) min $(( (SECONDS - STARTED) % 60 )) s"
 echo "CADET workbench: http://$ADDR/  (audit a planner: http://$ADDR/?page=audit)"
 exec target/release/cadet serve --addr "$ADDR" --models fixtures "$@"

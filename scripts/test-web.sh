@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The browser suites: builds the workbench (static/dist), checks the wasm
-# size, runs the wasm-bindgen-test suite in headless Chromium, times the
+# size, runs `wasm-pack test --headless --chrome` on the core, the report
+# crate and the workbench, times the
 # native audit (the wasm timings' reference), then starts `cadet serve` on a
 # free loopback port and runs the Playwright e2e suite against it (WebGPU
 # and WebGL2 paths). Screenshots, downloads and timings (measured.json):
@@ -25,11 +26,17 @@ for wasm in static/dist/*.wasm; do
   fi
 done
 
-step "wasm-bindgen-test in headless Chromium"
-CARGO_TARGET_WASM32_UNKNOWN_UNKNOWN_RUNNER=wasm-bindgen-test-runner \
-CHROMEDRIVER=/usr/bin/chromedriver \
-WASM_BINDGEN_TEST_TIMEOUT=300 \
-  cargo test -p cadet-workbench --target wasm32-unknown-unknown --target-dir target_wasm --test web --locked
+# The user's workflow: wasm-pack test --headless --chrome CRATE. The core's
+# unit and property tests, the report crate's, and the workbench's (its unit
+# tests, the audit page's state, the mounted page) run in Chromium; each
+# crate's webdriver.json gives Chromium its flags. --mode no-install: use the
+# pinned wasm-bindgen-test-runner on PATH, never download one.
+export WASM_BINDGEN_TEST_TIMEOUT=600 CARGO_TARGET_DIR="$PWD/target_wasm"
+for crate in shared shared/report frontend; do
+  step "wasm-pack test --headless --chrome $crate"
+  wasm-pack --log-level warn test --headless --chrome --chromedriver /usr/bin/chromedriver --mode no-install "$crate"
+done
+unset CARGO_TARGET_DIR
 
 ARTIFACTS="$PWD/target/e2e-artifacts"
 rm -rf "$ARTIFACTS"

@@ -269,6 +269,7 @@ pub fn build(scene: &SpurScene, frame: &FrameAudit, detail: &SceneDetail, select
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
     use crate::state::settings::GenKey;
     use crate::state::workspace::Workspace;
@@ -276,6 +277,8 @@ mod tests {
     use cadet_core::bench::mock_planner::PlannerVariant;
     use cadet_core::method::criteria::Criterion;
     use cadet_core::method::tcm::RemovalOperator;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     #[test]
     fn a_flagged_scene_has_heat_in_both_panels_and_triangles_in_clip_space() {

@@ -49,9 +49,12 @@ pub fn export_stem(c: &ReportConfig) -> String {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
     use cadet_core::AuditParams;
     use cadet_core::method::tcm::RemovalOperator;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     #[test]
     fn the_view_holds_the_cli_tables_and_json() {

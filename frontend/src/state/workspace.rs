@@ -532,10 +532,13 @@ fn placement_name(t: &AgentTruth) -> &'static str {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
     use cadet_core::bench::mock_planner::PlannerVariant;
     use cadet_core::bench::session::audit_set;
     use cadet_core::method::correction::progress_m;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     fn key(scenes: usize, seeds: usize) -> GenKey {
         GenKey { seed: 3, seeds, scenes, planner: PlannerVariant::Default, noise: 0.0 }

@@ -192,8 +192,11 @@ pub fn SceneList(state: AppState) -> impl IntoView {
 
 #[cfg(test)]
 mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
     use cadet_core::bench::spurgen::Environment;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
 
     #[test]
     fn cells_say_what_a_row_holds_and_mark_the_bad_ones() {
