@@ -81,6 +81,12 @@ impl RemovalBatch {
         &self.removed[row * self.n_agents..(row + 1) * self.n_agents]
     }
 
+    /// Every row's removed set, row after row (`rows x n_agents`): the mask
+    /// of a batched call, as it is.
+    pub fn removed_rows(&self) -> &[bool] {
+        &self.removed
+    }
+
     pub fn fill(&self, row: usize) -> Fill {
         self.fills[row]
     }

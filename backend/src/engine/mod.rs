@@ -104,14 +104,17 @@ impl OnnxPlanner {
         &self,
         frame: &Frame,
         rows: usize,
-        masks: Vec<bool>,
+        masks: &[bool],
         agent_override: Option<&[(String, Tensor)]>,
     ) -> Result<Vec<[f64; 2]>, PlanError> {
         let n = frame.agents.len();
         let backend = |e: ort::Error| PlanError::Backend(e.to_string());
-        let mask = ndarray::Array2::from_shape_vec((rows, n), masks).map_err(|e| PlanError::Backend(e.to_string()))?;
-        let mut inputs: Vec<(String, ort::session::SessionInputValue<'_>)> = Vec::with_capacity(self.contract.inputs.len());
-        inputs.push((MASK_INPUT.to_string(), TensorRef::from_array_view(mask.view()).map_err(backend)?.into()));
+        let mask = ndarray::ArrayView2::from_shape((rows, n), masks).map_err(|e| PlanError::Backend(e.to_string()))?;
+        // Names borrowed, tensors viewed in place: a call allocates nothing
+        // of its own per input (profiled: the names and an output copy were
+        // most of the engine's time outside ONNX Runtime).
+        let mut inputs: Vec<(&str, ort::session::SessionInputValue<'_>)> = Vec::with_capacity(self.contract.inputs.len());
+        inputs.push((MASK_INPUT, TensorRef::from_array_view(mask).map_err(backend)?.into()));
         for port in self.contract.inputs.iter().filter(|p| p.name != MASK_INPUT) {
             let tensor = agent_override
                 .and_then(|o| o.iter().find(|(name, _)| *name == port.name).map(|(_, t)| t))
@@ -125,7 +128,7 @@ impl OnnxPlanner {
                 Values::U8(v) => TensorRef::from_array_view(view(&shape, v)?).map_err(backend)?.into(),
                 Values::Bool(v) => TensorRef::from_array_view(view(&shape, v)?).map_err(backend)?.into(),
             };
-            inputs.push((port.name.clone(), value));
+            inputs.push((port.name.as_str(), value));
         }
         let mut session = self.session.lock().map_err(|_| PlanError::Backend("the session lock is poisoned".into()))?;
         let outputs = session.run(inputs).map_err(|e| {
@@ -138,14 +141,15 @@ impl OnnxPlanner {
                 PlanError::Backend(text)
             }
         })?;
-        let extract = |name: &str| -> Result<(Vec<usize>, Vec<f32>), PlanError> {
+        // Outputs are read where ONNX Runtime left them, not copied.
+        let extract = |name: &str| -> Result<(Vec<usize>, &[f32]), PlanError> {
             let value = outputs.get(name).ok_or_else(|| PlanError::Backend(format!("the model produced no `{name}`")))?;
             let (shape, data) = value.try_extract_tensor::<f32>().map_err(backend)?;
             let shape = shape.iter().map(|&d| usize::try_from(d).unwrap_or(0)).collect();
-            Ok((shape, data.to_vec()))
+            Ok((shape, data))
         };
         let delta = self.is_delta(frame);
-        let mut points = Vec::new();
+        let mut points = Vec::with_capacity(rows * self.horizon());
         match self.contract.plan_format {
             PlanFormat::Plan => {
                 let (shape, data) = extract("plan")?;
@@ -255,12 +259,18 @@ impl Planner for OnnxPlanner {
         if batch.rows() == 0 {
             return PlanBatch::new(self.horizon(), Vec::new());
         }
-        let mut rows: Vec<Option<Vec<[f64; 2]>>> = vec![None; batch.rows()];
         // All dropping rows in one call.
         let drop_rows: Vec<usize> = (0..batch.rows()).filter(|&r| batch.fill(r) == Fill::Drop).collect();
+        if drop_rows.len() == batch.rows() {
+            // Every row drops (the mask operator, the usual case): the batch's
+            // rows are the call's mask as they are, and its plans the batch's.
+            let points = self.run(frame, batch.rows(), batch.removed_rows(), None)?;
+            return PlanBatch::new(points.len() / batch.rows(), points);
+        }
+        let mut rows: Vec<Option<Vec<[f64; 2]>>> = vec![None; batch.rows()];
         if !drop_rows.is_empty() {
             let masks: Vec<bool> = drop_rows.iter().flat_map(|&r| batch.removed(r).iter().copied()).collect();
-            let points = self.run(frame, drop_rows.len(), masks, None)?;
+            let points = self.run(frame, drop_rows.len(), &masks, None)?;
             let t = points.len() / drop_rows.len();
             for (k, &r) in drop_rows.iter().enumerate() {
                 rows[r] = Some(points[k * t..(k + 1) * t].to_vec());
@@ -271,7 +281,7 @@ impl Planner for OnnxPlanner {
             let Fill::Substitute(k) = batch.fill(r) else { continue };
             let query = batch.substitute(k).ok_or(PlanError::MissingSubstitute { index: k })?;
             let overrides = self.substituted(frame, batch.removed(r), query)?;
-            rows[r] = Some(self.run(frame, 1, vec![false; n], Some(&overrides))?);
+            rows[r] = Some(self.run(frame, 1, &vec![false; n], Some(&overrides))?);
         }
         let points: Vec<[f64; 2]> = rows.into_iter().flatten().flatten().collect();
         PlanBatch::new(points.len() / batch.rows().max(1), points)

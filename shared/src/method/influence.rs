@@ -52,22 +52,24 @@ impl FrameAudit {
 
 /// The ablation pass of one frame, in one batched planner call: the full
 /// scene in row 0, one row per audited agent (`audited`, one entry per
-/// agent), then the rows `extra` adds (it gets the batch and returns what it
-/// needs to find them again). Returns the frame's audit, every plan of the
-/// batch, and `extra`'s answer.
+/// agent), then the rows `extra` adds (it gets the batch and every agent's
+/// prior, and returns what it needs to find its rows again). Returns the
+/// frame's audit, every plan of the batch, and `extra`'s answer.
 pub fn ablation_pass<P, R>(
     planner: &P,
     scene: &P::Scene,
     physics: &PhysicsParams,
     audited: &[bool],
-    extra: impl FnOnce(&mut RemovalBatch) -> R,
+    extra: impl FnOnce(&mut RemovalBatch, &[PhysicsTerms]) -> R,
 ) -> Result<(FrameAudit, PlanBatch, R), PlanError>
 where
     P: Planner,
     P::Scene: AuditScene,
 {
+    let ego = scene.ego();
+    let priors: Vec<PhysicsTerms> = scene.agents().iter().map(|a| prior(physics, &ego, a)).collect();
     let mut batch = RemovalBatch::ablation_of(audited);
-    let extra = extra(&mut batch);
+    let extra = extra(&mut batch, &priors);
     let plans = plan_rows(planner, scene, &batch)?;
     let base = plans.plan(0);
     let mut row = 0;
@@ -81,7 +83,7 @@ where
             plan_change_m(base, plans.plan(row))
         })
         .collect();
-    let audit = assemble(scene, physics, base.to_vec(), &raw, audited);
+    let audit = assemble(scene, &priors, base.to_vec(), &raw, audited);
     Ok((audit, plans, extra))
 }
 
@@ -92,22 +94,20 @@ where
     P::Scene: AuditScene,
 {
     let every_agent = vec![true; scene.agents().len()];
-    ablation_pass(planner, scene, physics, &every_agent, |_| ()).map(|(audit, _, ())| audit)
+    ablation_pass(planner, scene, physics, &every_agent, |_, _| ()).map(|(audit, _, ())| audit)
 }
 
-/// Builds the frame audit from raw influences (rho from the prior;
-/// sigma, PCR and the flags left for the set's scoring). Influence is
+/// Builds the frame audit from raw influences and the agents' priors
+/// (sigma, PCR and the flags left for the set's scoring). Influence is
 /// normalised over the audited agents; the others get none.
-pub fn assemble<S: AuditScene>(scene: &S, physics: &PhysicsParams, base_plan: Vec<[f64; 2]>, raw: &[f64], audited: &[bool]) -> FrameAudit {
-    let ego = scene.ego();
+pub fn assemble<S: AuditScene>(scene: &S, priors: &[PhysicsTerms], base_plan: Vec<[f64; 2]>, raw: &[f64], audited: &[bool]) -> FrameAudit {
     let max_raw = raw.iter().zip(audited).filter(|(_, a)| **a).map(|(r, _)| *r).fold(0.0_f64, f64::max);
-    let agents = scene
-        .agents()
+    let agents = priors
         .iter()
         .zip(raw.iter().zip(audited))
         .enumerate()
-        .map(|(i, (agent, (&r, &audited)))| AgentAudit {
-            physics: prior(physics, &ego, agent),
+        .map(|(i, (&physics, (&r, &audited)))| AgentAudit {
+            physics,
             influence_raw: if audited { r } else { 0.0 },
             influence: if audited && max_raw > 0.0 { (r / max_raw).clamp(0.0, 1.0) } else { 0.0 },
             sigma: 0.0,
@@ -217,7 +217,7 @@ pub(crate) mod tests {
     fn extra_rows_ride_in_the_same_call_after_the_ablation_rows() {
         let planner = Pulls { pull: vec![4.0, 1.0] };
         let frame = Frame { agents: vec![static_agent(8.0), static_agent(8.0)] };
-        let (audit, plans, row) = ablation_pass(&planner, &frame, &PhysicsParams::default(), &[true, true], |batch| {
+        let (audit, plans, row) = ablation_pass(&planner, &frame, &PhysicsParams::default(), &[true, true], |batch, _| {
             batch.push_with(crate::planner::Fill::Drop, |_| true);
             batch.rows() - 1
         })
@@ -236,7 +236,7 @@ pub(crate) mod tests {
         // and it does not set the normalisation; it still pulls every plan.
         let planner = Pulls { pull: vec![4.0, 8.0, 2.0] };
         let frame = Frame { agents: vec![static_agent(8.0), static_agent(8.0), static_agent(8.0)] };
-        let (audit, plans, ()) = ablation_pass(&planner, &frame, &PhysicsParams::default(), &[true, false, true], |_| ()).unwrap();
+        let (audit, plans, ()) = ablation_pass(&planner, &frame, &PhysicsParams::default(), &[true, false, true], |_, _| ()).unwrap();
         assert_eq!(plans.rows(), 3, "the full scene and two ablation rows");
         assert_eq!(audit.base_plan, vec![[10.0, 0.0], [6.0, 0.0]], "the skipped agent is in the scene");
         let raw: Vec<f64> = audit.agents.iter().map(|a| a.influence_raw).collect();

@@ -138,8 +138,10 @@ pub struct PhysicsTerms {
 /// The prior rho and its terms for one agent.
 pub fn prior(params: &PhysicsParams, ego: &EgoState, agent: &AgentState) -> PhysicsTerms {
     let p = &params.config;
-    let path_relevance = path_relevance(p, agent);
-    let ttc_s = time_to_collision_s(p, ego, agent);
+    // One sin/cos pair per agent: both terms need the box's extents.
+    let half = agent.half_extents_m();
+    let path_relevance = path_relevance(p, agent, half);
+    let ttc_s = time_to_collision_with(p, ego, agent, half);
     let urgency = ttc_s.map_or(0.0, |ttc| (1.0 - ttc / p.ttc_max_s).clamp(0.0, 1.0));
     let confidence = sanitize_unit(agent.confidence);
     let class_weight = sanitize_unit(agent.class_weight);
@@ -153,8 +155,7 @@ fn sanitize_unit(value: f64) -> f64 {
     if value.is_nan() { 0.0 } else { value.clamp(0.0, 1.0) }
 }
 
-fn path_relevance(p: &PhysicsConfig, agent: &AgentState) -> f64 {
-    let (half_x, half_y) = agent.half_extents_m();
+fn path_relevance(p: &PhysicsConfig, agent: &AgentState, (half_x, half_y): (f64, f64)) -> f64 {
     let ego_rear_m = -0.5 * p.ego_length_m;
     let steps = if p.forecast_horizon_s > 0.0 { (p.forecast_horizon_s / p.forecast_step_s).floor() as usize } else { 0 };
     let mut best: f64 = 0.0;
@@ -181,7 +182,10 @@ fn path_relevance(p: &PhysicsConfig, agent: &AgentState) -> f64 {
 /// First time >= 0 at which the agent's box and the ego's box overlap, both
 /// moving at constant velocity, with the boxes' extents on the ego axes.
 pub fn time_to_collision_s(p: &PhysicsConfig, ego: &EgoState, agent: &AgentState) -> Option<f64> {
-    let (half_x, half_y) = agent.half_extents_m();
+    time_to_collision_with(p, ego, agent, agent.half_extents_m())
+}
+
+fn time_to_collision_with(p: &PhysicsConfig, ego: &EgoState, agent: &AgentState, (half_x, half_y): (f64, f64)) -> Option<f64> {
     let reach_x = half_x + 0.5 * p.ego_length_m;
     let reach_y = half_y + 0.5 * p.ego_width_m;
     let (x_from, x_to) = contact_interval(agent.x_m, agent.vx_mps - ego.vx_mps, reach_x)?;

@@ -15,7 +15,7 @@
 //! [`SummaryAccumulator`] folds the frame records into summary.json.
 
 use crate::method::influence::{FrameAudit, ablation_pass, relative_influence};
-use crate::method::physics::{PhysicsParams, prior};
+use crate::method::physics::PhysicsParams;
 use crate::method::tcm::{Masking, RowSpan, merged_plan};
 use crate::metrics::plan_distance;
 use crate::openloop::{OpenLoopAccumulator, OpenLoopTruth, step_errors};
@@ -58,12 +58,10 @@ where
     P: Planner,
     P::Scene: AuditScene,
 {
-    let ego = scene.ego();
     let audited: Vec<bool> = scene.agents().iter().map(|a| min_score.audits(a.confidence)).collect();
-    let implausible: Vec<bool> =
-        scene.agents().iter().zip(&audited).map(|(a, &audited)| audited && params.implausible(prior(physics, &ego, a).rho)).collect();
-    let (audit, plans, span_rho) = ablation_pass(planner, scene, physics, &audited, |batch| {
+    let (audit, plans, span_rho) = ablation_pass(planner, scene, physics, &audited, |batch, priors| {
         masking.map(|m| {
+            let implausible: Vec<bool> = priors.iter().zip(&audited).map(|(t, &audited)| audited && params.implausible(t.rho)).collect();
             let reg = m.register(batch);
             m.push(batch, &reg, &implausible)
         })
