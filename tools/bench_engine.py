@@ -7,14 +7,18 @@ influence-TCM and their CSI-rho deletions, 4 rows; `--no-internal`). This
 script runs `cadet audit` single-threaded (one worker, one intra-op thread)
 and a Python loop that makes exactly the same calls with `onnxruntime` on the
 same frames: the same inputs at batch 1, the same masks (read back from the
-audit's own records), the same session options. The ratio of the two per-frame
-times is the audit's overhead: the Rust side's timing (`audit_ms_per_frame` of
+audit's own records), the same session options — once on preloaded
+frames, the calls back to back (their bare cost), and once in cadet's order
+(all stage-1 calls, then all stage-2 calls) with each frame read from its
+file just before its call, untimed (the calls then meet the caches as cadet's
+own reading leaves them). The ratio of the per-frame times is the audit's
+overhead: the Rust side's timing (`audit_ms_per_frame` of
 summary.json) covers both stages, the ONNX calls and everything the audit does
 around them (priors, scoring, records), so 1.00 means the audit costs what
 ONNX Runtime's calls cost.
 
 It does so for the fixture SparseDrive-shaped head (N = 50) and for the same
-architecture at width 224 (about 610k parameters), at several set sizes, to
+architecture at width 224 (584k parameters), at several set sizes, to
 show the per-frame cost is flat in the number of frames; it also reports
 wall time per frame of the whole `cadet audit` process (reading, writing,
 figures included).
@@ -23,8 +27,9 @@ figures included).
         [--repeats 5] [--cadet target/release/cadet] [--json OUT.json]
 
 Run `cargo build --release -p cadet-server` first. Timings on shared
-machines are noisy: the medians of `--repeats` runs are reported, and the
-two sides alternate within each repeat so drift hits both.
+machines are noisy: times are the medians of `--repeats` runs, the two
+sides alternate within each repeat, and a ratio is the median of the
+ratios paired within a repeat, so drift of the machine cancels.
 """
 
 from __future__ import annotations
@@ -106,31 +111,53 @@ def masks_of(record: dict) -> tuple[np.ndarray, np.ndarray]:
     return stage1, stage2
 
 
-def python_loop(model: str, frame_paths: list[str], records: list[dict]) -> float:
-    """ms per frame of the same two calls per frame, in onnxruntime."""
+def session_for(model: str) -> ort.InferenceSession:
+    """A session with `cadet audit --intra-threads 1`'s options."""
     so = ort.SessionOptions()
     so.intra_op_num_threads = 1
     so.inter_op_num_threads = 1
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     so.log_severity_level = 3
-    session = ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])
+    return ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])
+
+
+def python_loop(model: str, frame_paths: list[str], records: list[dict], read_each: bool) -> float:
+    """ms per frame of the same two calls per frame, in onnxruntime.
+
+    `read_each=False`: every frame preloaded, the two calls back to back (the
+    bare cost of the calls). `read_each=True`: as `cadet audit` orders its
+    work, two passes over the set (all stage-1 calls, then all stage-2
+    calls), each frame read from its file just before its call, untimed, so
+    the calls meet the caches in the state cadet's own reading leaves them.
+    """
+    session = session_for(model)
     names = [i.name for i in session.get_inputs() if i.name != "agent_padding_mask"]
     # cadet audits a directory's files in name order, and so are the records.
     assert len(records) == len(frame_paths), "every frame audited"
-    prepared = []
-    for path, record in zip(frame_paths, records):
+
+    def inputs_of(path: str, record: dict) -> dict:
         tensors = load_file(path)
         assert tensors["agent_score"].shape[0] == record["n_agents"], path
-        inputs = {name: tensors[name][None] for name in names}
-        prepared.append((inputs, *masks_of(record)))
+        return {name: tensors[name][None] for name in names}
+
+    masks = [masks_of(r) for r in records]
     total = 0.0
-    for inputs, stage1, stage2 in prepared:
-        started = time.perf_counter()
-        session.run(None, {"agent_padding_mask": stage1, **inputs})
-        session.run(None, {"agent_padding_mask": stage2, **inputs})
-        total += time.perf_counter() - started
-    return total * 1e3 / len(prepared)
+    if read_each:
+        for stage in (0, 1):
+            for path, record, pair in zip(frame_paths, records, masks):
+                inputs = inputs_of(path, record)
+                started = time.perf_counter()
+                session.run(None, {"agent_padding_mask": pair[stage], **inputs})
+                total += time.perf_counter() - started
+    else:
+        prepared = [(inputs_of(p, r), *m) for p, r, m in zip(frame_paths, records, masks)]
+        for inputs, stage1, stage2 in prepared:
+            started = time.perf_counter()
+            session.run(None, {"agent_padding_mask": stage1, **inputs})
+            session.run(None, {"agent_padding_mask": stage2, **inputs})
+            total += time.perf_counter() - started
+    return total * 1e3 / len(frame_paths)
 
 
 def main() -> int:
@@ -155,30 +182,38 @@ def main() -> int:
                 if not os.path.isdir(frames_dir):
                     frame_set(frames_dir, count)
                 paths = sorted(os.path.join(frames_dir, f) for f in os.listdir(frames_dir))
-                rust, wall, python = [], [], []
+                rust, wall, bare, read = [], [], [], []
                 for _ in range(args.repeats):
                     audit_ms, wall_ms, records = run_cadet(args.cadet, model, frames_dir, os.path.join(tmp, "out"))
                     rust.append(audit_ms)
                     wall.append(wall_ms)
-                    python.append(python_loop(model, paths, records))
+                    bare.append(python_loop(model, paths, records, read_each=False))
+                    read.append(python_loop(model, paths, records, read_each=True))
                 row = {
                     "head": label,
                     "frames": count,
                     "agents": len(records[0]["agents"]),
                     "cadet_audit_ms_per_frame": statistics.median(rust),
-                    "onnxruntime_python_ms_per_frame": statistics.median(python),
+                    "onnxruntime_python_ms_per_frame": statistics.median(bare),
+                    "onnxruntime_python_read_each_ms_per_frame": statistics.median(read),
                     "cadet_wall_ms_per_frame": statistics.median(wall),
                 }
-                row["ratio"] = row["cadet_audit_ms_per_frame"] / row["onnxruntime_python_ms_per_frame"]
+                # Ratios paired within a repeat (the two sides ran seconds
+                # apart), then the median: drift of the machine cancels.
+                row["ratio"] = statistics.median(r / b for r, b in zip(rust, bare))
+                row["ratio_read_each"] = statistics.median(r / b for r, b in zip(rust, read))
                 results.append(row)
                 print(f"{label}, {count} frames: cadet {row['cadet_audit_ms_per_frame']:.3f} ms/frame, "
-                      f"onnxruntime {row['onnxruntime_python_ms_per_frame']:.3f}, ratio {row['ratio']:.3f} "
-                      f"(whole process {row['cadet_wall_ms_per_frame']:.3f} ms/frame)", file=sys.stderr)
-    print("| head | frames | N | cadet audit, ms/frame | onnxruntime (Python), ms/frame | ratio | whole `cadet audit`, ms/frame |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+                      f"onnxruntime {row['onnxruntime_python_ms_per_frame']:.3f} (ratio {row['ratio']:.3f}), "
+                      f"frames read as cadet does {row['onnxruntime_python_read_each_ms_per_frame']:.3f} "
+                      f"(ratio {row['ratio_read_each']:.3f}); whole process {row['cadet_wall_ms_per_frame']:.3f} ms/frame",
+                      file=sys.stderr)
+    print("| head | frames | N | cadet audit, ms/frame | onnxruntime, preloaded | ratio | onnxruntime, frames read as cadet does | ratio | whole `cadet audit`, ms/frame |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in results:
         print(f"| {r['head']} | {r['frames']} | {r['agents']} | {r['cadet_audit_ms_per_frame']:.3f} | "
-              f"{r['onnxruntime_python_ms_per_frame']:.3f} | {r['ratio']:.3f} | {r['cadet_wall_ms_per_frame']:.3f} |")
+              f"{r['onnxruntime_python_ms_per_frame']:.3f} | {r['ratio']:.3f} | "
+              f"{r['onnxruntime_python_read_each_ms_per_frame']:.3f} | {r['ratio_read_each']:.3f} | {r['cadet_wall_ms_per_frame']:.3f} |")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)
