@@ -71,5 +71,14 @@ fn synth_writes_valid_frames_with_ground_truth() {
     let text = stdout(&cadet(&["frames", "inspect", one.to_str().unwrap()]));
     assert!(text.contains("agent_features") && text.contains("f32 [") && text.contains("gt_plan 6 steps"), "{text}");
     assert_eq!(cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--noise", "-1"]).status.code(), Some(2));
+    // The same seed gives the same bytes, whatever the process (the metadata
+    // map used to be written in hash order).
+    let again = temp_dir("synth-again");
+    assert!(cadet(&["frames", "synth", "--out", again.to_str().unwrap(), "--scenes", "12", "--seed", "3"]).status.success());
+    for file in std::fs::read_dir(&dir).unwrap().filter_map(Result::ok) {
+        let twin = again.join(file.file_name());
+        assert_eq!(std::fs::read(file.path()).unwrap(), std::fs::read(&twin).unwrap(), "{} differs between two runs", twin.display());
+    }
     std::fs::remove_dir_all(&dir).ok();
+    std::fs::remove_dir_all(&again).ok();
 }

@@ -161,8 +161,33 @@ fn write_synth_frame(path: &Path, scene: &SpurScene, seed: u64, expert: &MockPla
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
     .collect();
+    let bytes = safetensors::serialize(views, Some(metadata)).context("serialising the frame")?;
+    let bytes = with_sorted_metadata(&bytes)?;
     let tmp = path.with_extension("safetensors.tmp");
-    safetensors::serialize_to_file(views, Some(metadata), &tmp).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
     Ok(())
+}
+
+/// The same file with the header's `__metadata__` keys in sorted order.
+///
+/// safetensors takes the metadata as a `HashMap` and writes it in that map's
+/// order, which is seeded per process: the same scene gave different bytes
+/// on every run. Tensor offsets count from the end of the header, so only
+/// the header is rewritten (padded to 8 bytes, as safetensors pads it).
+fn with_sorted_metadata(file: &[u8]) -> anyhow::Result<Vec<u8>> {
+    let header_len = file.get(..8).and_then(|b| <[u8; 8]>::try_from(b).ok()).map(u64::from_le_bytes).context("a header length")?;
+    let header_end =
+        usize::try_from(header_len).ok().and_then(|n| n.checked_add(8)).filter(|&end| end <= file.len()).context("a header")?;
+    let mut header: serde_json::Map<String, serde_json::Value> = serde_json::from_slice(&file[8..header_end]).context("the header")?;
+    if let Some(serde_json::Value::Object(metadata)) = header.get_mut("__metadata__") {
+        metadata.sort_keys();
+    }
+    let mut text = serde_json::to_vec(&header)?;
+    text.resize(text.len().next_multiple_of(8), b' ');
+    let mut out = Vec::with_capacity(8 + text.len() + file.len() - header_end);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&file[header_end..]);
+    Ok(out)
 }
