@@ -423,6 +423,13 @@ def _batch_inputs(tensors: dict, names: list[str], mask: np.ndarray) -> dict:
     return feeds
 
 
+def _ablation_mask(n: int) -> np.ndarray:
+    """The audit's stage-1 mask: the full scene, then one row per removed agent."""
+    mask = np.zeros((n + 1, n), bool)
+    mask[np.arange(1, n + 1), np.arange(n)] = True
+    return mask
+
+
 def _cumulate(modes: np.ndarray) -> np.ndarray:
     return np.cumsum(modes, axis=-2)
 
@@ -447,8 +454,7 @@ def verify(out: str) -> list[str]:
     for fn in sorted(os.listdir(pl_dir)):
         t, md = cf.read_frame(os.path.join(pl_dir, fn))
         n = t["agent_boxes"].shape[0]
-        mask = np.zeros((n + 1, n), bool)
-        mask[np.arange(1, n + 1), np.arange(n)] = True
+        mask = _ablation_mask(n)
         plan = sess.run(["plan"], _batch_inputs(t, names, mask))[0]
         ref = planted_reference(t["agent_features"], t["ego_velocity"], mask)
         worst = max(worst, float(np.abs(plan - ref).max()))
@@ -465,16 +471,14 @@ def verify(out: str) -> list[str]:
 
     # ---- boxes head: the frame's descriptive tensors as inputs
     sess = _session(os.path.join(out, "boxes_head.onnx"))
-    check([i.name for i in sess.get_inputs()] == ["agent_padding_mask", "agent_boxes", "ego_velocity"],
+    names = [i.name for i in sess.get_inputs()]
+    check(names == ["agent_padding_mask", "agent_boxes", "ego_velocity"],
           "boxes_head: inputs agent_padding_mask, agent_boxes, ego_velocity")
     worst = 0.0
     for fn in sorted(os.listdir(pl_dir)):
         t, _ = cf.read_frame(os.path.join(pl_dir, fn))
-        n = t["agent_boxes"].shape[0]
-        mask = np.zeros((n + 1, n), bool)
-        mask[np.arange(1, n + 1), np.arange(n)] = True
-        feeds = {"agent_padding_mask": mask, "agent_boxes": t["agent_boxes"][None], "ego_velocity": t["ego_velocity"][None]}
-        plan = sess.run(["plan"], feeds)[0]
+        mask = _ablation_mask(t["agent_boxes"].shape[0])
+        plan = sess.run(["plan"], _batch_inputs(t, names, mask))[0]
         worst = max(worst, float(np.abs(plan - boxes_reference(t["agent_boxes"], t["ego_velocity"], mask)).max()))
     check(worst < 1e-4, f"boxes_head: ORT matches the numpy reference (max |diff| {worst:.2e} m)")
 

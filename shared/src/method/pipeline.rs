@@ -129,7 +129,8 @@ where
                 rho: a.physics.rho,
                 influence_raw: a.influence_raw,
                 influence: a.influence,
-                influence_rel: if a.audited { relative_influence(audit, a.influence_raw) } else { 0.0 },
+                // An agent that is not audited has no raw influence, so none here.
+                influence_rel: relative_influence(audit, a.influence_raw),
                 influence_rel_tcm: None,
                 sigma: a.sigma,
                 pcr: a.pcr,
