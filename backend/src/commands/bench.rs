@@ -24,7 +24,7 @@ pub fn run(settings: &BenchSettings) -> anyhow::Result<()> {
     let started = Instant::now();
     let progress = !settings.quiet && std::io::stderr().is_terminal();
     let outputs = run_seeds(&settings.config, progress)?;
-    let mut report = aggregate(&settings.config, &outputs);
+    let mut report = aggregate(&settings.config, &outputs)?;
     let agents_audited: usize = outputs.iter().map(|o| o.agents_audited).sum();
     let audit_ns_per_agent = measure_audit_ns_per_agent(&settings.config);
     let total_s = started.elapsed().as_secs_f64();

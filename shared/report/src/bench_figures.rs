@@ -665,7 +665,7 @@ mod tests {
     #[test]
     fn comparison_bars_are_as_tall_as_the_report_says() {
         let cfg = BenchConfig::new(1, 0, 60, AuditParams::default(), RemovalOperator::Null).unwrap();
-        let report = aggregate(&cfg, &[run_seed(&cfg, 0).unwrap()]);
+        let report = aggregate(&cfg, &[run_seed(&cfg, 0).unwrap()]).unwrap();
         let svg = comparison_figure(&report);
         let methods = &report.results.controlled.methods;
         // The legend's two swatches come first, then one bar per method (panel a, 300 px for F1 1).
@@ -688,7 +688,7 @@ mod tests {
     fn writes_every_figure_with_its_elements() {
         let cfg = BenchConfig::new(1, 0, 60, AuditParams::default(), RemovalOperator::Null).unwrap();
         let outs: Vec<_> = cfg.seed_list().iter().map(|&s| run_seed(&cfg, s).unwrap()).collect();
-        let report = aggregate(&cfg, &outs);
+        let report = aggregate(&cfg, &outs).unwrap();
         let data = &outs[0].figures;
         let figures = bench_figures(&report, data);
         let mut expected = vec!["plane.svg", "scene.svg", "comparison.svg", "sensitivity.svg", "matrix.svg"];

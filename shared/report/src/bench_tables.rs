@@ -2,6 +2,7 @@
 //! order: the tables of `cadet bench` (Markdown on stdout and in tables.md,
 //! one CSV each) and of the browser's bench panel.
 
+use cadet_core::bench::paper::{PaperComparison, Relation, Unit};
 use cadet_core::bench::report::{BenchReport, Stat};
 
 use crate::table::{Block, Cell, Document, Table};
@@ -210,6 +211,10 @@ pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
         ),
     );
 
+    if let Some(paper) = &report.paper {
+        out.push(paper_table(paper));
+    }
+
     if let Some(t) = &report.timing {
         out.push(
             Table::new(
@@ -226,6 +231,53 @@ pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
         );
     }
     out
+}
+
+/// Every number the paper reports for its synthetic tables beside ours.
+fn paper_table(paper: &PaperComparison) -> Table {
+    let digits = |unit: Unit| match unit {
+        Unit::Score => 3,
+        Unit::Percent | Unit::Count | Unit::Metres => 1,
+    };
+    let compared = paper.rows.len() - paper.missing;
+    Table::new(
+        "paper",
+        "Paper vs ours",
+        format!(
+            "Every number the paper reports for its synthetic tables and sweep figures ({}), ours as mean ± sd over seeds, and ours minus the paper's. {} of {compared} differences are beyond 2 sd + 0.05 (percent: 5 points; counts and metres: 5 % of the paper's value) and marked; a bound (≥) is marked only when ours is below it.{}",
+            paper.source,
+            paper.marked,
+            if paper.missing > 0 { format!(" {} values have no number of ours.", paper.missing) } else { String::new() },
+        ),
+        &["Source", "Row", "Column", "Paper", "Ours", "Ours − paper", "Beyond"],
+    )
+    .rows(
+        paper
+            .rows
+            .iter()
+            .map(|r| {
+                let d = digits(r.unit);
+                let paper_value = match r.relation {
+                    Relation::About => Cell::num(r.paper, d),
+                    Relation::AtLeast => Cell::text(format!("≥ {:.d$}", r.paper)),
+                };
+                let ours = match (r.ours, r.ours_sd) {
+                    (Some(m), Some(sd)) => Cell::stat(m, sd, d),
+                    (Some(m), None) => Cell::num(m, d),
+                    _ => Cell::Missing,
+                };
+                vec![
+                    Cell::text(r.table.as_str()),
+                    Cell::text(r.row.as_str()),
+                    Cell::text(r.column.as_str()),
+                    paper_value,
+                    ours,
+                    Cell::opt(r.difference, d),
+                    Cell::text(if r.marked { "yes" } else { "" }),
+                ]
+            })
+            .collect(),
+    )
 }
 
 /// tables.md (and `cadet bench`'s stdout): a title and every table.
@@ -255,7 +307,7 @@ mod tests {
         let report = bench_report(&config).unwrap();
         let tables = bench_tables(&report);
         let names: Vec<&str> = tables.iter().map(|t| t.name.as_str()).collect();
-        assert_eq!(names, ["composition", "controlled", "probe", "matrix", "ablation", "sensitivity", "tcm", "removal"]);
+        assert_eq!(names, ["composition", "controlled", "probe", "matrix", "ablation", "sensitivity", "tcm", "removal", "paper"]);
         let controlled = &tables[1];
         let pcr = controlled.rows.iter().find(|r| r[0] == Cell::text("pcr")).unwrap();
         let f1 = report.results.controlled.methods.iter().find(|m| m.name == "pcr").unwrap().clean.f1;
@@ -264,6 +316,11 @@ mod tests {
         assert_eq!(matrix.rows.len(), 4 * 7);
         assert_eq!(matrix.rows[0][2], Cell::Missing, "no module, no flag F1");
         assert!(controlled.caption.contains("over 2 seeds (seed-base 0), 30 scenes per seed"));
+        // Paper vs ours: Table II's PCR F1 is the paper's 0.92 beside ours.
+        let paper = tables.last().unwrap();
+        let row = paper.rows.iter().find(|r| r[0] == Cell::text("Table II") && r[1] == Cell::text("PCR (ours)") && r[2] == Cell::text("F1")).unwrap();
+        assert_eq!((row[3].value(), row[4].value(), row[4].sd()), (Some(0.92), Some(f1.mean), Some(f1.sd)));
+        assert_eq!(row[5].value(), Some(f1.mean - 0.92));
         let md = bench_markdown(&tables);
         assert!(md.starts_with("# CADET bench: SpurGen results\n\n## Table I — SpurGen composition\n\n"));
         assert!(md.ends_with("|\n\n"));

@@ -45,6 +45,8 @@ pub enum BenchError {
     Param(#[from] ParamError),
     #[error("planner failed: {0}")]
     Plan(#[from] PlanError),
+    #[error("the paper's values (shared/data/paper-values.json) do not parse: {0}")]
+    Paper(String),
 }
 
 /// Validated bench settings.
@@ -526,11 +528,12 @@ fn plane_points(set: &AuditedSet) -> Vec<PlanePoint> {
 // ---------------------------------------------------------------- over seeds
 
 /// The bench report: every table as mean and sd over seeds, with the
-/// settings it was computed with (no timing: that is the caller's).
-pub fn aggregate(config: &BenchConfig, outputs: &[SeedOutput]) -> BenchReport {
+/// settings it was computed with and the paper's numbers beside ours (no
+/// timing: that is the caller's).
+pub fn aggregate(config: &BenchConfig, outputs: &[SeedOutput]) -> Result<BenchReport, BenchError> {
     let p = config.params();
     let reports: Vec<&SeedReport> = outputs.iter().map(|o| &o.report).collect();
-    BenchReport {
+    let report = BenchReport {
         config: ReportConfig {
             seeds: config.seeds(),
             seed_base: config.seed_base(),
@@ -543,15 +546,17 @@ pub fn aggregate(config: &BenchConfig, outputs: &[SeedOutput]) -> BenchReport {
             noise_levels: NOISE_LEVELS,
         },
         results: SeedReport::over_seeds(&reports),
+        paper: None,
         timing: None,
-    }
+    };
+    report.with_paper().map_err(|e| BenchError::Paper(e.to_string()))
 }
 
 /// Every seed of `config`, one after another, aggregated (the browser's
 /// bench; the CLI runs the seeds on several threads).
 pub fn bench_report(config: &BenchConfig) -> Result<BenchReport, BenchError> {
     let outputs = config.seed_list().into_iter().map(|seed| run_seed(config, seed)).collect::<Result<Vec<_>, _>>()?;
-    Ok(aggregate(config, &outputs))
+    aggregate(config, &outputs)
 }
 
 /// The seed whose largest correction gained most (the figures draw it).

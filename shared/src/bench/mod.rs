@@ -11,9 +11,11 @@
 //! | [`probe`] | CSI-rho, CSI-gt, CSI-ins, CRI and CCS of one module |
 //! | [`experiments`] | every table and figure of one seed, and the report over seeds |
 //! | [`report`] | the report's types: per seed, and over seeds as the JSON contract |
+//! | [`paper`] | the paper's synthetic numbers (one data file) beside ours, differences marked |
 
 pub mod experiments;
 pub mod mock_planner;
+pub mod paper;
 pub mod probe;
 pub mod report;
 pub mod session;

@@ -16,6 +16,7 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 use serde::ser::{SerializeMap, Serializer};
 
+use crate::bench::paper::{PaperComparison, compare, paper_values};
 use crate::stats::MeanSd;
 
 /// A number over seeds: its mean and sample standard deviation. An
@@ -418,7 +419,20 @@ pub struct Timing {
 pub struct BenchReport {
     pub config: ReportConfig,
     pub results: SeedReportStats,
+    /// The paper's numbers beside ours; `None` until [`BenchReport::with_paper`].
+    pub paper: Option<PaperComparison>,
     pub timing: Option<Timing>,
+}
+
+impl BenchReport {
+    /// The report with its `paper` block: every value of
+    /// `shared/data/paper-values.json` looked up in this report's JSON.
+    pub fn with_paper(mut self) -> Result<Self, serde_json::Error> {
+        self.paper = None;
+        let json = serde_json::to_value(&self)?;
+        self.paper = Some(compare(&paper_values()?, &json));
+        Ok(self)
+    }
 }
 
 impl Serialize for BenchReport {
@@ -426,6 +440,9 @@ impl Serialize for BenchReport {
         let mut map = serializer.serialize_map(None)?;
         map.serialize_entry("config", &self.config)?;
         self.results.write_fields(&mut map)?;
+        if let Some(paper) = &self.paper {
+            map.serialize_entry("paper", paper)?;
+        }
         if let Some(timing) = &self.timing {
             map.serialize_entry("timing", timing)?;
         }
