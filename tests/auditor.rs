@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
 use cadet_api::{Phase, RunParams};
+use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::record::FrameRecord;
 use cadet_core::{AuditParams, MinScore};
@@ -43,7 +44,7 @@ fn planners() -> Vec<OnnxPlanner> {
 }
 
 fn job(params: AuditParams) -> AuditJob {
-    AuditJob { run: RunParams::new(params, MinScore::REAL_FRAMES, RemovalOperator::Null, true).unwrap(), limits: FrameLimits::default() }
+    AuditJob { run: RunParams::new(params, MinScore::REAL_FRAMES, RemovalOperator::Null, StabilityMode::Class, true).unwrap(), limits: FrameLimits::default() }
 }
 
 fn run(sources: &[FrameSource], planners: &[OnnxPlanner], job: &AuditJob, ahead: Option<Ablated>) -> (Audited, Vec<String>) {

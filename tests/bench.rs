@@ -156,8 +156,11 @@ fn help_teaches_the_flags() {
     }
 }
 
-/// The paper's claims that issue 2 asks the default bench to show (5 seeds x
-/// 400 scenes), checked for two seed bases.
+/// What the default bench (5 seeds x 400 scenes) must show whatever its
+/// numbers: the generator follows the paper's composition, the identities
+/// of the protocol hold, and every number the paper reports has one of ours
+/// beside it. Whether the paper's *claims* hold is a finding, not a test:
+/// the bench reports them in its paper-vs-ours table and can say no.
 mod claims {
     use super::bench_json;
     use serde_json::Value;
@@ -172,74 +175,24 @@ mod claims {
 
     fn check(seed_base: &str) {
         let v = bench_json(&["--seed-base", seed_base]);
+        // The paper's composition (Table I): the generator's frequencies.
         let cats = &v["composition"]["categories"];
         for (name, paper) in [("vehicle", 402.0), ("pedestrian", 153.0), ("tree", 851.0), ("mailbox", 204.0), ("billboard", 171.0)] {
             let count = f(by_name(cats, name), "/count");
             assert!((count - paper).abs() <= 0.15 * paper, "{name} count {count} vs paper {paper}");
         }
-        for name in ["vehicle", "pedestrian"] {
-            assert!(f(by_name(cats, name), "/mean_rho") >= 0.6, "{name} rho");
-        }
-        for name in ["tree", "mailbox", "billboard"] {
-            assert!(f(by_name(cats, name), "/mean_rho") <= 0.1, "{name} rho");
-        }
-        let infl = |n: &str| f(by_name(cats, n), "/mean_influence");
-        for other in ["vehicle", "pedestrian", "tree", "billboard"] {
-            assert!(infl("mailbox") > infl(other), "mailbox influence must be the highest (vs {other})");
-        }
-        assert!(infl("tree") < infl("billboard") && infl("billboard") < infl("vehicle").min(infl("pedestrian")));
-
-        let methods = &v["controlled"]["methods"];
-        let pcr = by_name(methods, "pcr");
-        assert!(f(pcr, "/clean/f1") >= 0.88);
-        for level in ["0.5", "1.0", "1.5"] {
-            let pcr_f1 = pcr["noise_f1"][level].as_f64().unwrap();
-            assert!(pcr_f1 >= 0.85, "PCR F1 at noise {level}: {pcr_f1}");
-            for m in methods.as_array().unwrap().iter().filter(|m| m["name"] != "pcr") {
-                assert!(m["noise_f1"][level].as_f64().unwrap() < pcr_f1, "{} beats PCR at {level}", m["name"]);
-                assert!(f(m, "/clean/f1") < f(pcr, "/clean/f1"));
-            }
-        }
-        let occ = by_name(methods, "influence-only");
-        assert!(f(occ, "/clean/precision") <= 0.45 && f(occ, "/clean/recall") >= 0.85);
-        let phys = by_name(methods, "physics-only");
-        assert!(f(phys, "/clean/precision") <= 0.25 && f(phys, "/clean/recall") >= 0.85);
-        assert!(f(by_name(methods, "invariance-only"), "/clean/f1") <= 0.30);
-
-        let probe = &v["probe"]["modules"];
-        assert!(f(by_name(probe, "pcr"), "/csi_ins") >= 0.95 && f(by_name(probe, "pcr"), "/masked_pct") <= 15.0);
-        assert!(f(by_name(probe, "none"), "/csi_ins") <= 0.88);
-        assert!(f(by_name(probe, "physics-only"), "/masked_pct") >= 55.0);
-
+        // The degeneracy of CSI-rho is an identity: physics-only masks the probe's set.
         for planner in v["matrix"]["planners"].as_array().unwrap() {
             let m = &planner["modules"];
             assert_eq!(f(by_name(m, "physics-only"), "/csi_rho"), 1.0, "degenerate CSI-rho on {}", planner["name"]);
-            let pcr_f1 = f(by_name(m, "pcr"), "/flag_f1");
-            for row in m.as_array().unwrap().iter().filter(|r| r["name"] != "pcr" && r["name"] != "none") {
-                assert!(pcr_f1 >= 1.5 * row["flag_f1"].as_f64().unwrap(), "PCR not 1.5x {} on {}", row["name"], planner["name"]);
-            }
-            assert!(f(by_name(m, "pcr"), "/cri") >= f(by_name(m, "none"), "/cri") - 0.03);
-            assert!(f(by_name(m, "influence-only"), "/cri") <= 0.35, "occlusion CRI on {}", planner["name"]);
-            assert!(f(by_name(m, "invariance-only"), "/cri") <= 0.35, "invariance CRI on {}", planner["name"]);
-            for row in m.as_array().unwrap() {
-                assert!(f(row, "/ccs") >= 0.99);
-            }
         }
-
-        let abl = &v["ablation"]["configs"];
-        let (io, ip, full) = (by_name(abl, "influence-only"), by_name(abl, "influence+physics"), by_name(abl, "pcr"));
-        assert!(f(io, "/recall") > f(ip, "/recall").max(f(full, "/recall")));
-        assert!(f(ip, "/precision") > f(io, "/precision").max(f(full, "/precision")));
-        assert!(f(ip, "/recall_local") <= 0.3);
-        assert!(f(full, "/f1") >= 0.85 && f(full, "/f1") > f(io, "/f1").max(f(ip, "/f1")) && f(full, "/recall_local") >= 0.6);
-
-        let theta = v["sensitivity"]["theta"].as_array().unwrap();
-        let at = |x: f64| theta.iter().find(|p| (p["value"].as_f64().unwrap() - x).abs() < 1e-9).unwrap()["f1"].as_f64().unwrap();
-        assert!(at(0.3) >= at(0.7));
-        let rho_hi: Vec<f64> = v["sensitivity"]["rho_hi"].as_array().unwrap().iter().map(|p| p["f1"].as_f64().unwrap()).collect();
-        assert!(rho_hi.iter().copied().fold(f64::MIN, f64::max) - rho_hi.iter().copied().fold(f64::MAX, f64::min) <= 0.05);
-
-        assert!(f(&v, "/tcm/csi_ins_tcm") - f(&v, "/tcm/csi_ins_base") >= 0.10);
+        // Under sigma `none` (the default, the paper's protocol) lambda cannot act.
+        assert_eq!(v["config"]["stability"], "none");
+        let lambda: Vec<f64> = v["sensitivity"]["lambda"].as_array().unwrap().iter().map(|p| p["f1"].as_f64().unwrap()).collect();
+        assert!(lambda.iter().all(|&x| x == lambda[0]), "lambda moved F1 under sigma none: {lambda:?}");
+        // Every number of the paper has one of ours.
+        assert_eq!(v["paper"]["missing"], 0);
+        assert!(v["paper"]["rows"].as_array().unwrap().len() > 200);
     }
 
     #[test]

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use cadet_api::RunParams;
 use cadet_core::bench::experiments::BenchConfig;
+use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::{AuditParams, MinScore};
 use clap::builder::PossibleValue;
@@ -230,6 +231,32 @@ impl ValueEnum for BenchRemoval {
     }
 }
 
+/// `--stability`: sigma's estimate, by name, with its one-line meaning.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StabilityChoice(pub StabilityMode);
+
+impl ValueEnum for StabilityChoice {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[Self(StabilityMode::None), Self(StabilityMode::Class), Self(StabilityMode::Rerender)]
+    }
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(PossibleValue::new(self.0.name()).help(self.0.description()))
+    }
+}
+
+/// `cadet audit --stability`: the modes recorded frames offer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AuditStability(pub StabilityMode);
+
+impl ValueEnum for AuditStability {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[Self(StabilityMode::None), Self(StabilityMode::Class)]
+    }
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(PossibleValue::new(self.0.name()).help(self.0.description()))
+    }
+}
+
 #[derive(Debug, clap::Args)]
 pub struct AuditFlags {
     /// The planning head (.onnx).
@@ -252,6 +279,10 @@ pub struct AuditFlags {
     /// How flagged and ablated agents are removed.
     #[arg(long, value_enum, default_value = "mask")]
     pub removal: AuditRemoval,
+    /// How the stability term sigma is estimated over the frames
+    /// (`rerender` needs SpurGen's renderer; it is `cadet bench`'s).
+    #[arg(long, value_enum, default_value = "class")]
+    pub stability: AuditStability,
     /// Execution device; cuda never falls back to the CPU silently.
     #[arg(long, value_enum, default_value_t = Device::Cpu)]
     pub device: Device,
@@ -290,7 +321,13 @@ impl AuditFlags {
             model: self.model.clone(),
             frames: self.frames.clone(),
             out: self.out.clone(),
-            run: RunParams::new(params, MinScore::new(self.min_score).context("invalid --min-score")?, self.removal.0, !self.no_internal)?,
+            run: RunParams::new(
+                params,
+                MinScore::new(self.min_score).context("invalid --min-score")?,
+                self.removal.0,
+                self.stability.0,
+                !self.no_internal,
+            )?,
             engine: EngineSettings { ort_library: self.ort_lib.clone(), intra_threads: self.intra_threads, device: self.device },
             workers,
             quiet: self.quiet,
@@ -344,6 +381,11 @@ pub struct BenchFlags {
     /// TCM removal operator.
     #[arg(long, value_enum, default_value = "null")]
     pub removal: BenchRemoval,
+    /// How the stability term sigma is estimated, for every table but the
+    /// sigma-modes table (which shows all three). `none` is the paper's
+    /// protocol and the one its numbers are compared under.
+    #[arg(long, value_enum, default_value = "none")]
+    pub stability: StabilityChoice,
     /// Output format on stdout.
     #[arg(long, value_enum, default_value_t = Format::Markdown)]
     pub format: Format,
@@ -362,7 +404,8 @@ impl BenchFlags {
         if self.seeds > 10_000 || self.scenes > 1_000_000 {
             bail!("--seeds {} x --scenes {} is beyond what one run should take; split it", self.seeds, self.scenes);
         }
-        let config = BenchConfig::new(self.seeds, self.seed_base, self.scenes, params, removal).context("invalid bench size")?;
+        let config =
+            BenchConfig::new(self.seeds, self.seed_base, self.scenes, params, removal).context("invalid bench size")?.with_stability(self.stability.0);
         if let Some(dir) = &self.out
             && dir.exists()
             && !dir.is_dir()

@@ -5,6 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::method::stability::StabilityMode;
 use crate::openloop::OpenLoopMetrics;
 
 fn yes() -> bool {
@@ -110,6 +111,10 @@ pub struct Internal {
     pub n_spurious_region: usize,
 }
 
+fn class_stability() -> StabilityMode {
+    StabilityMode::Class
+}
+
 /// summary.json and the `summary` event.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
@@ -121,6 +126,10 @@ pub struct Summary {
     /// Of `agents`, those below `min_score` (in the scene, not audited).
     #[serde(default)]
     pub agents_skipped: usize,
+    /// How sigma was estimated (`none` or `class`); a summary from before
+    /// the field existed used `class`.
+    #[serde(default = "class_stability")]
+    pub stability: StabilityMode,
     /// Mean relative influence of agents with rho >= rho_hi.
     pub influence_causal: f64,
     /// Mean relative influence of agents with rho < rho_lo.

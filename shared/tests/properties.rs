@@ -8,6 +8,7 @@ use cadet_core::bench::experiments::{BenchConfig, run_seed};
 use cadet_core::bench::mock_planner::{MockPlanner, PlannerVariant};
 use cadet_core::bench::probe::probe_module;
 use cadet_core::bench::session::audit_set;
+use cadet_core::method::stability::StabilityMode;
 use cadet_core::bench::spurgen::{SpurGenConfig, generate, generate_scene, with_inserted_object};
 use cadet_core::method::criteria::{Criterion, flags};
 use cadet_core::method::influence::audit_frame;
@@ -71,10 +72,15 @@ proptest! {
     }
 
     #[test]
-    fn audited_scenes_respect_ranges_gate_and_tcm(seed in 0u64..10_000, noise in prop::sample::select(vec![0.0, 0.5, 1.5]), p in params()) {
+    fn audited_scenes_respect_ranges_gate_and_tcm(
+        seed in 0u64..10_000,
+        noise in prop::sample::select(vec![0.0, 0.5, 1.5]),
+        p in params(),
+        mode in prop::sample::select(StabilityMode::ALL.to_vec()),
+    ) {
         let scenes = generate(&SpurGenConfig { scenes: 12, seed, noise });
         let planner = MockPlanner::new(PlannerVariant::Default);
-        let set = audit_set(&planner, scenes, &PhysicsParams::default(), &p).unwrap();
+        let set = audit_set(&planner, scenes, &PhysicsParams::default(), &p, mode, seed).unwrap();
         for frame in &set.frames {
             let max_i = frame.agents.iter().map(|a| a.influence).fold(0.0, f64::max);
             prop_assert!(max_i == 0.0 || (max_i - 1.0).abs() < 1e-12, "normalised influence peaks at 1 per frame");
@@ -114,8 +120,8 @@ fn physics_only_scores_csi_rho_exactly_one_on_every_planner() {
         let plus: Vec<_> = scenes.iter().map(|s| with_inserted_object(s, seed, 0.0)).collect();
         for variant in PlannerVariant::ALL {
             let planner = MockPlanner::new(variant);
-            let set = audit_set(&planner, scenes.clone(), &physics, &p).unwrap();
-            let plus_set = audit_set(&planner, plus.clone(), &physics, &p).unwrap();
+            let set = audit_set(&planner, scenes.clone(), &physics, &p, StabilityMode::None, seed).unwrap();
+            let plus_set = audit_set(&planner, plus.clone(), &physics, &p, StabilityMode::None, seed).unwrap();
             let mut queries = Vec::new();
             for s in &set.scenes {
                 planner.queries(s, &mut queries);

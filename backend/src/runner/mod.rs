@@ -26,7 +26,7 @@ use cadet_core::method::influence::FrameAudit;
 use cadet_core::method::pcr::score;
 use cadet_core::method::physics::PhysicsParams;
 use cadet_core::method::pipeline::{FrameInfo, StageOne, SummaryAccumulator, internal_effect, stage_one, stage_two};
-use cadet_core::method::stability::Stability;
+use cadet_core::method::stability::{Stability, StabilityMode};
 use cadet_core::method::tcm::{Masking, RemovalOperator, Substitutes};
 use cadet_core::openloop::OpenLoopTruth;
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
@@ -181,7 +181,11 @@ pub fn audit_frames(
         );
     }
     let mut audits: Vec<FrameAudit> = firsts.iter().map(|f| f.audit.clone()).collect();
-    let stability = Stability::estimate(&audits, classes.len(), environments.len());
+    let stability = match job.run.stability {
+        StabilityMode::Class => Stability::estimate(&audits, classes.len(), environments.len()),
+        // `rerender` never gets here: RunParams refuses it for recorded frames.
+        StabilityMode::None | StabilityMode::Rerender => Stability::none(classes.len()),
+    };
     score(&mut audits, &job.run.params, &stability);
     for (f, a) in firsts.iter_mut().zip(audits) {
         f.audit = a;
@@ -191,7 +195,7 @@ pub fn audit_frames(
 
     // Stage 2: TCM and probe rows, records handed over in input order.
     observer.progress(Phase::Masking, 0, valid.len());
-    let mut summary = SummaryAccumulator::new(job.run.params, job.run.min_score);
+    let mut summary = SummaryAccumulator::new(job.run.params, job.run.min_score, job.run.stability);
     let mut figure_frames = FigureFrames::default();
     let mut stage_two_time = Duration::ZERO;
     let mut internal_time = Duration::ZERO;

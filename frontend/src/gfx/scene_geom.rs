@@ -276,13 +276,14 @@ mod tests {
     use cadet_core::AuditParams;
     use cadet_core::bench::mock_planner::PlannerVariant;
     use cadet_core::method::criteria::Criterion;
+    use cadet_core::method::stability::StabilityMode;
     use cadet_core::method::tcm::RemovalOperator;
     #[cfg(target_arch = "wasm32")]
     use wasm_bindgen_test::wasm_bindgen_test as test;
 
     #[test]
     fn a_flagged_scene_has_heat_in_both_panels_and_triangles_in_clip_space() {
-        let key = GenKey { seed: 0, seeds: 1, scenes: 60, planner: PlannerVariant::Default, noise: 0.0 };
+        let key = GenKey { seed: 0, seeds: 1, scenes: 60, planner: PlannerVariant::Default, noise: 0.0, stability: StabilityMode::None };
         let ws = Workspace::build(key, AuditParams::default(), Criterion::Pcr, RemovalOperator::Null).unwrap();
         let flat = ws.rows.iter().find(|r| r.flags > 0).unwrap().flat;
         let (_, scene, frame) = ws.scene(flat).unwrap();

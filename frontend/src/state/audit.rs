@@ -7,6 +7,7 @@
 
 use cadet_api::{ErrorCode, Event, EventLine, Phase, Progress, RunInfo, RunParams, RunStatus, StreamError};
 use cadet_core::method::correction::PlanCorrection;
+use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::record::{FrameRecord, Summary};
 use cadet_core::{AuditParams, MinScore};
@@ -22,13 +23,15 @@ pub struct AuditForm {
     pub min_score: f64,
     /// One of [`RemovalOperator::STREAMING`].
     pub removal: RemovalOperator,
+    /// One of [`StabilityMode::REAL_FRAMES`].
+    pub stability: StabilityMode,
     /// The internal-effect diagnostic (one more planner call where PCR flags).
     pub internal: bool,
 }
 
 impl Default for AuditForm {
     fn default() -> Self {
-        let RunParams { params: p, min_score, removal, internal } = RunParams::default();
+        let RunParams { params: p, min_score, removal, stability, internal } = RunParams::default();
         Self {
             theta: p.theta(),
             rho_lo: p.rho_lo(),
@@ -36,6 +39,7 @@ impl Default for AuditForm {
             lambda: p.lambda(),
             min_score: min_score.value(),
             removal,
+            stability,
             internal,
         }
     }
@@ -47,7 +51,7 @@ impl AuditForm {
     pub fn params_json(&self) -> Result<String, String> {
         let params = AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda).map_err(|e| e.to_string())?;
         let min_score = MinScore::new(self.min_score).map_err(|e| e.to_string())?;
-        let run = RunParams::new(params, min_score, self.removal, self.internal).map_err(|e| e.to_string())?;
+        let run = RunParams::new(params, min_score, self.removal, self.stability, self.internal).map_err(|e| e.to_string())?;
         serde_json::to_string(&run).map_err(|e| e.to_string())
     }
 }

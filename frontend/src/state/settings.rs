@@ -11,6 +11,7 @@ use cadet_core::bench::experiments::BenchConfig;
 use cadet_core::bench::mock_planner::PlannerVariant;
 use cadet_core::bench::spurgen::Environment;
 use cadet_core::method::criteria::Criterion;
+use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
 
 /// Largest scene count the page accepts (the audit is linear in it).
@@ -66,6 +67,8 @@ pub struct Settings {
     pub noise: f64,
     pub params: AuditParams,
     pub removal: RemovalOperator,
+    /// How sigma is estimated (`rerender` audits every scene once per environment).
+    pub stability: StabilityMode,
     pub criterion: Criterion,
     pub selection: Selection,
 }
@@ -82,6 +85,7 @@ impl Default for Settings {
             noise: 0.0,
             params: AuditParams::default(),
             removal: RemovalOperator::Null,
+            stability: StabilityMode::None,
             criterion: Criterion::Pcr,
             selection: Selection { scene: 0, agent: None },
         }
@@ -101,24 +105,32 @@ pub struct GenKey {
     pub scenes: usize,
     pub planner: PlannerVariant,
     pub noise: f64,
+    pub stability: StabilityMode,
 }
 
 impl Settings {
     pub fn gen_key(&self) -> GenKey {
-        GenKey { seed: self.seed, seeds: self.seeds, scenes: self.scenes, planner: self.planner, noise: self.noise }
+        GenKey {
+            seed: self.seed,
+            seeds: self.seeds,
+            scenes: self.scenes,
+            planner: self.planner,
+            noise: self.noise,
+            stability: self.stability,
+        }
     }
 
     /// The bench configuration whose tables the page shows (`cadet bench
     /// --seeds S --seed-base B --scenes N --theta ... --removal R`).
     pub fn bench_config(&self) -> Result<BenchConfig, cadet_core::ParamError> {
-        BenchConfig::new(self.seeds, self.seed, self.scenes, self.params, self.removal)
+        Ok(BenchConfig::new(self.seeds, self.seed, self.scenes, self.params, self.removal)?.with_stability(self.stability))
     }
 
     /// The `cadet bench` command line that prints the same tables.
     pub fn bench_command(&self) -> String {
         let p = &self.params;
         format!(
-            "cadet bench --format json --seeds {} --seed-base {} --scenes {} --theta {} --rho-lo {} --rho-hi {} --lambda {} --removal {}",
+            "cadet bench --format json --seeds {} --seed-base {} --scenes {} --theta {} --rho-lo {} --rho-hi {} --lambda {} --removal {} --stability {}",
             self.seeds,
             self.seed,
             self.scenes,
@@ -126,7 +138,8 @@ impl Settings {
             p.rho_lo(),
             p.rho_hi(),
             p.lambda(),
-            self.removal.name()
+            self.removal.name(),
+            self.stability.name()
         )
     }
 
@@ -134,7 +147,7 @@ impl Settings {
     pub fn to_query(&self) -> String {
         let p = &self.params;
         let mut q = format!(
-            "seed={}&seeds={}&scenes={}&env={}&planner={}&noise={}&theta={}&rho_lo={}&rho_hi={}&lambda={}&removal={}&criterion={}&scene={}",
+            "seed={}&seeds={}&scenes={}&env={}&planner={}&noise={}&theta={}&rho_lo={}&rho_hi={}&lambda={}&removal={}&stability={}&criterion={}&scene={}",
             self.seed,
             self.seeds,
             self.scenes,
@@ -146,6 +159,7 @@ impl Settings {
             p.rho_hi(),
             p.lambda(),
             self.removal.name(),
+            self.stability.name(),
             self.criterion.name(),
             self.selection.scene
         );
@@ -207,6 +221,10 @@ impl Settings {
                 "removal" => match RemovalOperator::from_name(&value) {
                     Some(r) => s.removal = r,
                     None => bad("expected null, zero, mean or prototype"),
+                },
+                "stability" => match StabilityMode::from_name(&value) {
+                    Some(m) => s.stability = m,
+                    None => bad("expected none, class or rerender"),
                 },
                 "criterion" => match Criterion::from_name(&value) {
                     Some(c) => s.criterion = c,
@@ -273,6 +291,7 @@ mod tests {
             noise: 0.5,
             params: AuditParams::new(0.35, 0.1, 0.7, 1.5).unwrap(),
             removal: RemovalOperator::Prototype,
+            stability: StabilityMode::Rerender,
             criterion: Criterion::InfluenceOnly,
             selection: Selection { scene: 12, agent: Some(3) },
         };
@@ -283,12 +302,13 @@ mod tests {
 
     #[test]
     fn bad_values_fall_back_with_a_notice_never_to_zero() {
-        let (s, notices) = Settings::from_query("theta=abc&scenes=0&planner=huge&noise=-1&x=1");
+        let (s, notices) = Settings::from_query("theta=abc&scenes=0&planner=huge&noise=-1&x=1&stability=sometimes");
         assert_eq!(s.params.theta(), 0.5);
         assert_eq!(s.scenes, 400);
         assert_eq!(s.planner, PlannerVariant::Default);
         assert_eq!(s.noise, 0.0);
-        assert_eq!(notices.len(), 5, "{notices:?}");
+        assert_eq!(s.stability, StabilityMode::None);
+        assert_eq!(notices.len(), 6, "{notices:?}");
         assert!(notices[0].0.contains("theta"));
     }
 

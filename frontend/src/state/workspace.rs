@@ -135,7 +135,7 @@ impl Generator {
             let (seed, session) = self.current.get_or_insert_with(|| {
                 let seed = self.key.seed.wrapping_add(self.done.len() as u64);
                 let scenes = generate(&SpurGenConfig { scenes: self.key.scenes, seed, noise: self.key.noise });
-                (seed, SetAudit::new(self.planner, scenes, PhysicsParams::default()))
+                (seed, SetAudit::new(self.planner, scenes, PhysicsParams::default(), self.key.stability, seed))
             });
             let before = session.progress().0;
             let finished = session.step(left)?;
@@ -537,11 +537,12 @@ mod tests {
     use cadet_core::bench::mock_planner::PlannerVariant;
     use cadet_core::bench::session::audit_set;
     use cadet_core::method::correction::progress_m;
+    use cadet_core::method::stability::StabilityMode;
     #[cfg(target_arch = "wasm32")]
     use wasm_bindgen_test::wasm_bindgen_test as test;
 
     fn key(scenes: usize, seeds: usize) -> GenKey {
-        GenKey { seed: 3, seeds, scenes, planner: PlannerVariant::Default, noise: 0.0 }
+        GenKey { seed: 3, seeds, scenes, planner: PlannerVariant::Default, noise: 0.0, stability: StabilityMode::Class }
     }
 
     #[test]
@@ -556,7 +557,7 @@ mod tests {
         let ws = g.finish(params, Criterion::Pcr, RemovalOperator::Null).unwrap();
         for (k, set) in ws.sets.iter().enumerate() {
             let scenes = generate(&SpurGenConfig { scenes: 45, seed: 3 + k as u64, noise: 0.0 });
-            let reference = audit_set(&ws.planner, scenes, &PhysicsParams::default(), &params).unwrap();
+            let reference = audit_set(&ws.planner, scenes, &PhysicsParams::default(), &params, StabilityMode::Class, 3 + k as u64).unwrap();
             assert_eq!(set.audited.frames, reference.frames);
             assert_eq!(set.audited.scenes, reference.scenes);
         }

@@ -13,6 +13,7 @@ pub mod client;
 
 use cadet_core::AuditParams;
 use cadet_core::bench::experiments::BenchConfig;
+use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
 use serde_json::{Value, json};
 
@@ -31,6 +32,7 @@ pub fn request(id: u64, config: &BenchConfig) -> String {
         "rho_hi": p.rho_hi(),
         "lambda": p.lambda(),
         "removal": config.removal().name(),
+        "stability": config.stability().name(),
     })
     .to_string()
 }
@@ -44,8 +46,11 @@ pub fn parse_request(text: &str) -> Result<(u64, BenchConfig), String> {
     let params = AuditParams::new(f("theta")?, f("rho_lo")?, f("rho_hi")?, f("lambda")?).map_err(|e| e.to_string())?;
     let removal =
         v.get("removal").and_then(Value::as_str).and_then(RemovalOperator::from_name).ok_or("request has no valid removal operator")?;
-    let config =
-        BenchConfig::new(u("seeds")? as usize, u("seed_base")?, u("scenes")? as usize, params, removal).map_err(|e| e.to_string())?;
+    let stability =
+        v.get("stability").and_then(Value::as_str).and_then(StabilityMode::from_name).ok_or("request has no valid stability mode")?;
+    let config = BenchConfig::new(u("seeds")? as usize, u("seed_base")?, u("scenes")? as usize, params, removal)
+        .map_err(|e| e.to_string())?
+        .with_stability(stability);
     Ok((id, config))
 }
 
@@ -150,7 +155,7 @@ mod tests {
     #[test]
     fn a_bad_request_is_answered_with_the_rule() {
         let reply = handle(
-            r#"{"id": 2, "seeds": 1, "seed_base": 0, "scenes": 1, "theta": 0.5, "rho_lo": 0.2, "rho_hi": 0.6, "lambda": 1, "removal": "null"}"#,
+            r#"{"id": 2, "seeds": 1, "seed_base": 0, "scenes": 1, "theta": 0.5, "rho_lo": 0.2, "rho_hi": 0.6, "lambda": 1, "removal": "null", "stability": "none"}"#,
             || 0.0,
         );
         assert!(matches!(parse_reply(&reply).unwrap(), Reply::Failed { id: 2, error } if error.contains("scenes")));

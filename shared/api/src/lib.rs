@@ -13,6 +13,7 @@
 //! A frame event's data is `cadet_core::record::FrameRecord` and a summary
 //! event's `cadet_core::record::Summary`: the records of `cadet audit`.
 
+use cadet_core::method::stability::{NotRealFrames, StabilityMode};
 use cadet_core::method::tcm::{NotStreaming, RemovalOperator};
 use cadet_core::params::ParamError;
 use cadet_core::record::{FrameRecord, Summary};
@@ -33,6 +34,9 @@ pub struct RunParams {
     pub min_score: MinScore,
     #[serde(serialize_with = "audit_name")]
     pub removal: RemovalOperator,
+    /// Sigma's estimate: `class` (the default) or `none` (the paper's
+    /// single-frame protocol).
+    pub stability: StabilityMode,
     pub internal: bool,
 }
 
@@ -45,7 +49,7 @@ fn audit_name<S: Serializer>(removal: &RemovalOperator, serializer: S) -> Result
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ParamsError {
     #[error(
-        "{0} (expected JSON like {{\"theta\": 0.5, \"rho_lo\": 0.2, \"rho_hi\": 0.6, \"lambda\": 1.0, \"min_score\": 0.25, \"removal\": \"mask\"}})"
+        "{0} (expected JSON like {{\"theta\": 0.5, \"rho_lo\": 0.2, \"rho_hi\": 0.6, \"lambda\": 1.0, \"min_score\": 0.25, \"removal\": \"mask\", \"stability\": \"class\"}})"
     )]
     Json(String),
     #[error(transparent)]
@@ -54,6 +58,10 @@ pub enum ParamsError {
     NotStreaming(#[from] NotStreaming),
     #[error("removal `{0}` is not one of mask, zero, mean")]
     UnknownRemoval(String),
+    #[error(transparent)]
+    NotRealFrames(#[from] NotRealFrames),
+    #[error("stability `{0}` is not one of none, class")]
+    UnknownStability(String),
 }
 
 /// `params` as a client sends it: every key optional.
@@ -66,21 +74,36 @@ struct ParamsRequest {
     lambda: Option<f64>,
     min_score: Option<f64>,
     removal: Option<String>,
+    stability: Option<String>,
     internal: Option<bool>,
 }
 
 impl Default for RunParams {
     /// `cadet audit`'s defaults: the paper's PCR parameters and real-frame
-    /// minimum score (0.25), mask removal, the internal-effect diagnostic on.
+    /// minimum score (0.25), mask removal, class-level sigma, the
+    /// internal-effect diagnostic on.
     fn default() -> Self {
-        Self { params: AuditParams::default(), min_score: MinScore::REAL_FRAMES, removal: RemovalOperator::Null, internal: true }
+        Self {
+            params: AuditParams::default(),
+            min_score: MinScore::REAL_FRAMES,
+            removal: RemovalOperator::Null,
+            stability: StabilityMode::Class,
+            internal: true,
+        }
     }
 }
 
 impl RunParams {
-    /// Validated parameters (the core's rules, the streaming operators).
-    pub fn new(params: AuditParams, min_score: MinScore, removal: RemovalOperator, internal: bool) -> Result<Self, NotStreaming> {
-        Ok(Self { params, min_score, removal: removal.check_streaming()?, internal })
+    /// Validated parameters (the core's rules, the streaming operators, the
+    /// sigma modes of real frames).
+    pub fn new(
+        params: AuditParams,
+        min_score: MinScore,
+        removal: RemovalOperator,
+        stability: StabilityMode,
+        internal: bool,
+    ) -> Result<Self, ParamsError> {
+        Ok(Self { params, min_score, removal: removal.check_streaming()?, stability: stability.check_real_frames()?, internal })
     }
 
     /// Parses and checks the `params` field of an upload (absent or blank:
@@ -106,7 +129,10 @@ impl RunParams {
         let name = request.removal.as_deref().unwrap_or("mask");
         let removal = RemovalOperator::from_any_name(name).ok_or_else(|| ParamsError::UnknownRemoval(name.chars().take(40).collect()))?;
         let min_score = request.min_score.map_or(Ok(default_min_score), MinScore::new)?;
-        Ok(Self::new(params, min_score, removal, request.internal.unwrap_or(true))?)
+        // Without `stability`: class-level sigma, what every run did before the field existed.
+        let name = request.stability.as_deref().unwrap_or("class");
+        let stability = StabilityMode::from_name(name).ok_or_else(|| ParamsError::UnknownStability(name.chars().take(40).collect()))?;
+        Self::new(params, min_score, removal, stability, request.internal.unwrap_or(true))
     }
 }
 
@@ -467,7 +493,7 @@ mod tests {
         let p = RunParams::from_request(Some(r#"{"theta": 0.45, "removal": "null"}"#)).unwrap();
         assert_eq!(
             serde_json::to_string(&p).unwrap(),
-            r#"{"theta":0.45,"rho_lo":0.2,"rho_hi":0.6,"lambda":1.0,"min_score":0.25,"removal":"mask","internal":true}"#
+            r#"{"theta":0.45,"rho_lo":0.2,"rho_hi":0.6,"lambda":1.0,"min_score":0.25,"removal":"mask","stability":"class","internal":true}"#
         );
         let back: RunParams = serde_json::from_str(&serde_json::to_string(&p).unwrap()).unwrap();
         assert_eq!(back, p);
@@ -485,6 +511,16 @@ mod tests {
         assert!(serde_json::from_str::<RunParams>(r#"{"theta": 5}"#).is_err(), "stored params are checked too");
         assert!(err(r#"{"min_score": 1.5}"#).contains("min_score must be a finite number in [0, 1]"));
         assert!(serde_json::from_str::<RunParams>(r#"{"min_score": -1}"#).is_err());
+        assert!(err(r#"{"stability": "rerender"}"#).contains("real frames offer none and class"));
+        assert_eq!(err(r#"{"stability": "often"}"#), "stability `often` is not one of none, class");
+    }
+
+    #[test]
+    fn stability_is_class_unless_asked_and_for_an_older_stored_run() {
+        assert_eq!(RunParams::from_request(None).unwrap().stability, StabilityMode::Class);
+        assert_eq!(RunParams::from_request(Some(r#"{"stability": "none"}"#)).unwrap().stability, StabilityMode::None);
+        let stored: RunParams = serde_json::from_str(r#"{"theta":0.5,"removal":"mask","internal":true}"#).unwrap();
+        assert_eq!(stored.stability, StabilityMode::Class);
     }
 
     #[test]

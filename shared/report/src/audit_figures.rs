@@ -853,6 +853,7 @@ mod tests {
             agents: 6,
             min_score: 0.25,
             agents_skipped: 0,
+            stability: cadet_core::method::stability::StabilityMode::Class,
             influence_causal: 0.2,
             influence_spurious: 0.1,
             influence_ratio: Some(2.0),

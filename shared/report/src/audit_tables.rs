@@ -26,13 +26,15 @@ pub fn summary_document(s: &Summary, params: &AuditParams, rejected: &[Rejected]
         String::new()
     };
     doc.push(Block::Paragraph(format!(
-        "{} frames, {} agents{skipped}; theta {}, rho_lo {}, rho_hi {}, lambda {}.",
+        "{} frames, {} agents{skipped}; theta {}, rho_lo {}, rho_hi {}, lambda {}; sigma {} ({}).",
         s.frames,
         s.agents,
         params.theta(),
         params.rho_lo(),
         params.rho_hi(),
-        params.lambda()
+        params.lambda(),
+        s.stability.name(),
+        s.stability.description()
     )));
     doc.push(Block::Table { level: 2, table: influence_table(s, params) });
     doc.push(Block::Heading { level: 2, text: String::from("Test-time deconfounding") });
@@ -152,6 +154,7 @@ mod tests {
             agents: 6,
             min_score: 0.25,
             agents_skipped: 0,
+            stability: cadet_core::method::stability::StabilityMode::Class,
             influence_causal: 0.2,
             influence_spurious: 0.05,
             influence_ratio: Some(4.0),
@@ -181,7 +184,9 @@ mod tests {
     fn summary_markdown_reads_as_the_papers_tables() {
         let md = summary_document(&summary(), &AuditParams::default(), &[Rejected { name: "x.safetensors".into(), reason: "bad".into() }])
             .markdown();
-        assert!(md.starts_with("# CADET audit\n\n2 frames, 6 agents; theta 0.5, rho_lo 0.2, rho_hi 0.6, lambda 1.\n\n"));
+        assert!(md.starts_with(
+            "# CADET audit\n\n2 frames, 6 agents; theta 0.5, rho_lo 0.2, rho_hi 0.6, lambda 1; sigma class (per class: the spread of the class's mean influence across environments).\n\n"
+        ));
         assert!(md.contains("| Causal agents (rho >= 0.6), n = 2 | 0.2000 |\n"));
         let skipped = Summary { agents_skipped: 2, ..summary() };
         assert!(summary_document(&skipped, &AuditParams::default(), &[]).markdown().starts_with(

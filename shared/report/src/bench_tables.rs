@@ -17,7 +17,7 @@ fn stat(s: Stat, digits: usize) -> Cell {
 pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
     let c = &report.config;
     let r = &report.results;
-    let over = format!("Mean ± sd over {} seeds (seed-base {}), {} scenes per seed.", c.seeds, c.seed_base, c.scenes);
+    let over = format!("Mean ± sd over {} seeds (seed-base {}), {} scenes per seed; sigma {}.", c.seeds, c.seed_base, c.scenes, c.stability);
     let mut out = Vec::new();
 
     let comp = &r.composition;
@@ -211,6 +211,36 @@ pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
         ),
     );
 
+    out.push(
+        Table::new(
+            "stability",
+            "Sigma modes (PCR flags, clean)",
+            format!(
+                "PCR's flags on each planner's clean set under each estimate of sigma: none (the paper's single-frame protocol), class (the spread of a class's mean influence across environments), rerender (beyond the paper: the spread of one query's influence when its scene is re-rendered in every environment, three ablation passes per scene). Mean sigma of the spurious agents and of the others. The other tables use sigma {}. Mean ± sd over {} seeds (seed-base {}), {} scenes per seed.",
+                c.stability, c.seeds, c.seed_base, c.scenes
+            ),
+            &["Planner", "Sigma", "P", "R", "F1", "Mean σ spurious", "Mean σ others", "Masked %"],
+        )
+        .rows(
+            r.stability
+                .rows
+                .iter()
+                .map(|row| {
+                    vec![
+                        Cell::text(row.planner),
+                        Cell::text(row.mode),
+                        stat(row.precision, 3),
+                        stat(row.recall, 3),
+                        stat(row.f1, 3),
+                        stat(row.mean_sigma_spurious, 3),
+                        stat(row.mean_sigma_other, 3),
+                        stat(row.masked_pct, 1),
+                    ]
+                })
+                .collect(),
+        ),
+    );
+
     if let Some(paper) = &report.paper {
         out.push(paper_table(paper));
     }
@@ -307,7 +337,7 @@ mod tests {
         let report = bench_report(&config).unwrap();
         let tables = bench_tables(&report);
         let names: Vec<&str> = tables.iter().map(|t| t.name.as_str()).collect();
-        assert_eq!(names, ["composition", "controlled", "probe", "matrix", "ablation", "sensitivity", "tcm", "removal", "paper"]);
+        assert_eq!(names, ["composition", "controlled", "probe", "matrix", "ablation", "sensitivity", "tcm", "removal", "stability", "paper"]);
         let controlled = &tables[1];
         let pcr = controlled.rows.iter().find(|r| r[0] == Cell::text("pcr")).unwrap();
         let f1 = report.results.controlled.methods.iter().find(|m| m.name == "pcr").unwrap().clean.f1;

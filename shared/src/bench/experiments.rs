@@ -13,7 +13,7 @@ use crate::bench::mock_planner::{MockPlanner, PlannerVariant};
 use crate::bench::probe::{ProbeScores, masked_plan, probe_module};
 use crate::bench::report::{
     Ablation, AblationRow, BenchReport, CategoryRow, Composition, Controlled, Correction, Matrix, MatrixPlanner, MatrixRow, MethodRow,
-    OverSeeds, Prf, ProbeRow, ProbeTable, RemovalRow, RemovalTable, ReportConfig, SeedReport, Sensitivity, SweepPoint, TcmNoiseRow,
+    OverSeeds, Prf, ProbeRow, ProbeTable, RemovalRow, RemovalTable, ReportConfig, SeedReport, Sensitivity, StabilityRow, StabilityTable, SweepPoint, TcmNoiseRow,
     TcmReport,
 };
 use crate::bench::session::{AuditedSet, audit_set};
@@ -25,6 +25,7 @@ use crate::method::criteria::{Criterion, flags};
 use crate::method::influence::FrameAudit;
 use crate::method::pcr::pcr_score;
 use crate::method::physics::{LANE_HALF_WIDTH_M, PhysicsParams};
+use crate::method::stability::StabilityMode;
 use crate::method::tcm::{Masking, RemovalOperator};
 use crate::metrics::FlagCounts;
 use crate::params::{AuditParams, ParamError};
@@ -57,6 +58,7 @@ pub struct BenchConfig {
     scenes: usize,
     params: AuditParams,
     removal: RemovalOperator,
+    stability: StabilityMode,
 }
 
 impl BenchConfig {
@@ -69,7 +71,17 @@ impl BenchConfig {
             // invariance test undefined.
             return Err(ParamError::TooSmall { name: "scenes", value: scenes, min: 3 });
         }
-        Ok(Self { seeds, seed_base, scenes, params, removal })
+        Ok(Self { seeds, seed_base, scenes, params, removal, stability: StabilityMode::None })
+    }
+    /// The same settings with sigma estimated in `mode` (default `none`,
+    /// the paper's single-frame protocol).
+    #[must_use]
+    pub fn with_stability(mut self, mode: StabilityMode) -> Self {
+        self.stability = mode;
+        self
+    }
+    pub fn stability(&self) -> StabilityMode {
+        self.stability
     }
     pub fn seeds(&self) -> usize {
         self.seeds
@@ -165,13 +177,19 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
     let mut default_rows: BTreeMap<&'static str, ProbeScores> = BTreeMap::new();
     let mut default_set = None;
     let mut removal_rows = Vec::new();
+    let mut stability_rows = Vec::new();
     let mut agents_audited = 0;
+    let mode = config.stability();
     for variant in PlannerVariant::ALL {
         let planner = MockPlanner::new(variant);
-        let set = audit_set(&planner, clean.clone(), &physics, &params)?;
+        // The clean set with its re-renders, so every sigma mode can be
+        // reported side by side; then scored in the bench's mode.
+        let mut set = audit_set(&planner, clean.clone(), &physics, &params, StabilityMode::Rerender, seed)?;
+        stability_rows.extend(stability_modes(&set, &params, variant));
+        set.restabilize(mode, &params);
         let plus_scenes: Vec<SpurScene> = clean.iter().map(|s| with_inserted_object(s, seed, 0.0)).collect();
-        let plus = audit_set(&planner, plus_scenes, &physics, &params)?;
-        agents_audited += set.agent_count() + plus.agent_count();
+        let plus = audit_set(&planner, plus_scenes, &physics, &params, mode, seed)?;
+        agents_audited += set.agents_ablated + plus.agents_ablated;
         let substitutes = set.substitutes(&planner, seed);
         let masking = Masking { operator: config.removal(), substitutes: &substitutes };
         let mut rows = Vec::new();
@@ -230,9 +248,9 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
     for &noise in &NOISE_LEVELS {
         let noisy = generate(&SpurGenConfig { scenes: config.scenes(), seed, noise });
         let plus_scenes: Vec<SpurScene> = noisy.iter().map(|s| with_inserted_object(s, seed, noise)).collect();
-        let set = audit_set(&default_planner, noisy, &physics, &params)?;
-        let plus = audit_set(&default_planner, plus_scenes, &physics, &params)?;
-        agents_audited += set.agent_count() + plus.agent_count();
+        let set = audit_set(&default_planner, noisy, &physics, &params, mode, seed)?;
+        let plus = audit_set(&default_planner, plus_scenes, &physics, &params, mode, seed)?;
+        agents_audited += set.agents_ablated + plus.agents_ablated;
         for (k, &c) in method_list.iter().enumerate() {
             let f = flags(c, &set.frames, &params, N_ENVIRONMENTS, random_k_seed(seed));
             noise_f1[k].insert(format!("{noise:.1}"), flag_counts(&set, &f).score().f1);
@@ -300,10 +318,50 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
             sensitivity,
             tcm,
             removal: RemovalTable { planner: PlannerVariant::Default.name(), operators: removal_rows },
+            stability: StabilityTable { rows: stability_rows },
         },
         figures,
         agents_audited,
     })
+}
+
+/// PCR's flags on the clean set of one planner under each sigma mode.
+fn stability_modes(set: &AuditedSet, params: &AuditParams, variant: PlannerVariant) -> Vec<StabilityRow> {
+    StabilityMode::ALL
+        .iter()
+        .filter_map(|&mode| {
+            let mut scored = set.clone();
+            scored.restabilize(mode, params).then(|| {
+                let f: Vec<Vec<bool>> = scored.frames.iter().map(FrameAudit::flags).collect();
+                let s = flag_counts(&scored, &f).score();
+                let flagged: usize = f.iter().flatten().filter(|&&x| x).count();
+                StabilityRow {
+                    planner: variant.name(),
+                    mode: mode.name(),
+                    precision: s.precision,
+                    recall: s.recall,
+                    f1: s.f1,
+                    mean_sigma_spurious: mean_sigma(&scored, true),
+                    mean_sigma_other: mean_sigma(&scored, false),
+                    masked_pct: 100.0 * flagged as f64 / scored.agent_count().max(1) as f64,
+                }
+            })
+        })
+        .collect()
+}
+
+/// Mean sigma over the spurious agents (or over the others).
+fn mean_sigma(set: &AuditedSet, spurious: bool) -> f64 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (scene, frame) in set.scenes.iter().zip(&set.frames) {
+        for (t, a) in scene.truth.iter().zip(&frame.agents) {
+            if (t.role == Role::Spurious) == spurious {
+                sum += a.sigma;
+                n += 1;
+            }
+        }
+    }
+    sum / n.max(1) as f64
 }
 
 fn composition(set: &AuditedSet) -> Composition {
@@ -543,6 +601,7 @@ pub fn aggregate(config: &BenchConfig, outputs: &[SeedOutput]) -> Result<BenchRe
             rho_hi: p.rho_hi(),
             lambda: p.lambda(),
             removal: config.removal().name(),
+            stability: config.stability().name(),
             noise_levels: NOISE_LEVELS,
         },
         results: SeedReport::over_seeds(&reports),

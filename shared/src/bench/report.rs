@@ -220,6 +220,7 @@ over_seeds! {
         pub sensitivity: Sensitivity,
         pub tcm: TcmReport,
         pub removal: RemovalTable,
+        pub stability: StabilityTable,
     }
 
     /// Table I: the scene set's make-up (default planner, clean).
@@ -345,6 +346,21 @@ over_seeds! {
         pub operators: Vec<RemovalRow>,
     }
 
+    pub struct StabilityTable => StabilityTableStats {
+        pub rows: Vec<StabilityRow>,
+    }
+
+    pub struct StabilityRow => StabilityRowStats {
+        pub planner: &'static str,
+        pub mode: &'static str,
+        pub precision: f64,
+        pub recall: f64,
+        pub f1: f64,
+        pub mean_sigma_spurious: f64,
+        pub mean_sigma_other: f64,
+        pub masked_pct: f64,
+    }
+
     pub struct RemovalRow => RemovalRowStats {
         pub name: &'static str,
         pub csi_ins: f64,
@@ -400,6 +416,8 @@ pub struct ReportConfig {
     pub rho_hi: f64,
     pub lambda: f64,
     pub removal: &'static str,
+    /// The sigma mode of every table but the sigma-modes one.
+    pub stability: &'static str,
     pub noise_levels: [f64; 3],
 }
 

@@ -134,6 +134,8 @@ pub struct AgentTruth {
 pub struct SpurScene {
     pub id: usize,
     pub environment: Environment,
+    /// The perception-noise level its detections were drawn with (0 = clean).
+    pub noise: f64,
     pub ego: EgoState,
     /// What perception reports (noisy in the noise sweep).
     pub perceived: Vec<AgentState>,
@@ -177,6 +179,7 @@ mod stream {
     pub const NOISE: u64 = 0x0015E;
     pub const INSERT: u64 = 0x1A5E;
     pub const SHIFT: u64 = 0x5A1F;
+    pub const RENDER: u64 = 0x2E4D;
 }
 
 /// A ChaCha8 stream for (seed, family, index).
@@ -235,18 +238,56 @@ impl Builder<'_> {
             yaw_rad: yaw,
             vx_mps: velocity.0,
             vy_mps: velocity.1,
-            confidence: confidence(self.rng, category, self.env),
+            confidence: 0.0,
             class_weight: self.weights.weight(category.name()),
         };
-        let role = match category {
-            Category::Vehicle | Category::Pedestrian => Role::Causal,
-            Category::Mailbox => Role::Spurious,
-            Category::Billboard if self.env == Environment::Sunny => Role::Spurious,
-            Category::Tree | Category::Billboard => Role::Benign,
-        };
+        self.push_state(category, placement, state, appearance);
+    }
+
+    /// An agent at a given true state, detected in this environment: its
+    /// confidence drawn from the environment's model, its role from the
+    /// environment.
+    fn push_state(&mut self, category: Category, placement: Placement, mut state: AgentState, appearance: f64) {
+        state.confidence = confidence(self.rng, category, self.env);
+        let role = role_of(category, self.env);
         self.perceived.push(state);
         self.truth.push(AgentTruth { category, role, placement, state, appearance, gt_irrelevant: gt_irrelevant(&state) });
     }
+
+    /// One off-path tree (the clutter).
+    fn push_tree(&mut self) {
+        let s = side(self.rng);
+        let x = uniform(self.rng, 5.0, 60.0);
+        let y = s * uniform(self.rng, 4.0, 12.0);
+        let appearance = self.rng.random::<f64>();
+        self.push(Category::Tree, Placement::OffPath, x, y, (1.2, 1.2), (0.0, 0.0), appearance);
+    }
+}
+
+/// Causal status by construction: the billboard's shortcut fires in sunny
+/// scenes only, so it is spurious there and benign elsewhere.
+pub fn role_of(category: Category, env: Environment) -> Role {
+    match category {
+        Category::Vehicle | Category::Pedestrian => Role::Causal,
+        Category::Mailbox => Role::Spurious,
+        Category::Billboard if env == Environment::Sunny => Role::Spurious,
+        Category::Tree | Category::Billboard => Role::Benign,
+    }
+}
+
+/// Clutter density: the probability of each of the four optional trees.
+fn tree_probability(env: Environment) -> f64 {
+    match env {
+        Environment::Sunny => 0.22,
+        Environment::Rain => 0.28,
+        Environment::Night => 0.35,
+    }
+}
+
+/// `1 + Binomial(4, p_env)` trees.
+fn tree_count(rng: &mut ChaCha8Rng, env: Environment) -> usize {
+    let p = tree_probability(env);
+    1 + (0..4).filter(|_| rng.random::<f64>() < p).count()
 }
 
 /// Static and laterally clear of the corridor by the margin.
@@ -285,18 +326,8 @@ pub fn generate_scene(seed: u64, index: usize) -> SpurScene {
         b.push(Category::Vehicle, Placement::CutIn, x, y, (4.5, 1.9), (vx, vy), 0.5);
     }
     // Trees: clutter density depends on the environment.
-    let p_tree = match env {
-        Environment::Sunny => 0.22,
-        Environment::Rain => 0.28,
-        Environment::Night => 0.35,
-    };
-    let trees = 1 + (0..4).filter(|_| b.rng.random::<f64>() < p_tree).count();
-    for _ in 0..trees {
-        let s = side(b.rng);
-        let x = uniform(b.rng, 5.0, 60.0);
-        let y = s * uniform(b.rng, 4.0, 12.0);
-        let appearance = b.rng.random::<f64>();
-        b.push(Category::Tree, Placement::OffPath, x, y, (1.2, 1.2), (0.0, 0.0), appearance);
+    for _ in 0..tree_count(b.rng, env) {
+        b.push_tree();
     }
     // Billboard (local shortcut).
     if b.rng.random::<f64>() < 0.41 {
@@ -317,7 +348,49 @@ pub fn generate_scene(seed: u64, index: usize) -> SpurScene {
         b.push(Category::Mailbox, placement, x, y, (0.5, 0.5), (0.0, 0.0), appearance);
     }
     let (perceived, truth) = (b.perceived, b.truth);
-    SpurScene { id: index, environment: env, ego: EgoState { vx_mps: v0, vy_mps: 0.0 }, perceived, truth }
+    SpurScene { id: index, environment: env, noise: 0.0, ego: EgoState { vx_mps: v0, vy_mps: 0.0 }, perceived, truth }
+}
+
+/// The scene's layout rendered in environment `env`: the same agents at the
+/// same true states (the causal layout), each detected with a confidence
+/// drawn from `env`'s model, the clutter re-drawn to `env`'s density (the
+/// first trees kept, the last dropped or new ones appended), the
+/// billboard's role that of `env`, and perception noise at the scene's
+/// level. Returns the render and, for each agent of `scene`, its index in
+/// the render (`None`: a dropped tree). `env` = the scene's own environment
+/// gives the scene itself.
+pub fn render_in(scene: &SpurScene, env: Environment, seed: u64) -> (SpurScene, Vec<Option<usize>>) {
+    if env == scene.environment {
+        return (scene.clone(), (0..scene.truth.len()).map(Some).collect());
+    }
+    let family = stream::RENDER ^ scene.noise.to_bits();
+    let mut rng = stream_rng(seed, family, (scene.id * N_ENVIRONMENTS + env.index()) as u64);
+    let trees_before = scene.truth.iter().filter(|t| t.category == Category::Tree).count();
+    let trees_after = tree_count(&mut rng, env);
+    let mut b = Builder { rng: &mut rng, env, weights: ClassWeights::default(), perceived: Vec::new(), truth: Vec::new() };
+    let mut index = Vec::with_capacity(scene.truth.len());
+    let mut trees_kept = 0;
+    for t in &scene.truth {
+        if t.category == Category::Tree {
+            if trees_kept == trees_after {
+                index.push(None);
+                continue;
+            }
+            trees_kept += 1;
+        }
+        index.push(Some(b.truth.len()));
+        b.push_state(t.category, t.placement, t.state, t.appearance);
+    }
+    for _ in trees_before..trees_after {
+        b.push_tree();
+    }
+    let (mut perceived, truth) = (b.perceived, b.truth);
+    if scene.noise > 0.0 {
+        for (p, t) in perceived.iter_mut().zip(&truth) {
+            *p = noisy(&mut rng, &t.state, scene.noise);
+        }
+    }
+    (SpurScene { id: scene.id, environment: env, noise: scene.noise, ego: scene.ego, perceived, truth }, index)
 }
 
 /// Replaces the perceived states by noisy detections of the truth.
@@ -325,6 +398,7 @@ pub fn apply_noise(scene: &mut SpurScene, seed: u64, noise: f64) {
     if noise <= 0.0 {
         return;
     }
+    scene.noise = noise;
     let mut rng = stream_rng(seed, stream::NOISE ^ noise.to_bits(), scene.id as u64);
     for (p, t) in scene.perceived.iter_mut().zip(&scene.truth) {
         *p = noisy(&mut rng, &t.state, noise);

@@ -62,19 +62,20 @@ pub fn flag_boundary(params: &AuditParams, rho: f64, sigma: f64) -> f64 {
 
 /// Sigma, PCR, protection and flags for every agent of every frame.
 pub fn score(frames: &mut [FrameAudit], params: &AuditParams, stability: &Stability) {
-    for frame in frames {
-        score_frame(frame, params, stability);
+    for (index, frame) in frames.iter_mut().enumerate() {
+        score_frame(frame, index, params, stability);
     }
 }
 
-pub fn score_frame(frame: &mut FrameAudit, params: &AuditParams, stability: &Stability) {
-    for a in &mut frame.agents {
+/// Scores frame number `index` of the set `stability` was estimated on.
+pub fn score_frame(frame: &mut FrameAudit, index: usize, params: &AuditParams, stability: &Stability) {
+    for (agent, a) in frame.agents.iter_mut().enumerate() {
         if !a.audited {
             // Not audited (below the minimum detection score): no score, never flagged.
             (a.sigma, a.pcr, a.protected, a.flagged) = (0.0, 0.0, false, false);
             continue;
         }
-        a.sigma = stability.sigma(a.group);
+        a.sigma = stability.sigma(index, agent, a.group);
         let (pcr, protected) = pcr_score(params, a.influence, a.physics.rho, a.sigma);
         a.pcr = pcr;
         a.protected = protected;

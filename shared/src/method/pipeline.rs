@@ -16,6 +16,7 @@
 
 use crate::method::influence::{FrameAudit, ablation_pass, relative_influence};
 use crate::method::physics::PhysicsParams;
+use crate::method::stability::StabilityMode;
 use crate::method::tcm::{Masking, RowSpan, merged_plan};
 use crate::metrics::plan_distance;
 use crate::openloop::{OpenLoopAccumulator, OpenLoopTruth, step_errors};
@@ -211,6 +212,7 @@ where
 pub struct SummaryAccumulator {
     params: AuditParams,
     min_score: MinScore,
+    stability: StabilityMode,
     frames: usize,
     agents: usize,
     agents_skipped: usize,
@@ -239,10 +241,11 @@ fn mean(cell: (f64, usize)) -> f64 {
 }
 
 impl SummaryAccumulator {
-    pub fn new(params: AuditParams, min_score: MinScore) -> Self {
+    pub fn new(params: AuditParams, min_score: MinScore, stability: StabilityMode) -> Self {
         Self {
             params,
             min_score,
+            stability,
             frames: 0,
             agents: 0,
             agents_skipped: 0,
@@ -316,6 +319,7 @@ impl SummaryAccumulator {
             agents: self.agents,
             min_score: self.min_score.value(),
             agents_skipped: self.agents_skipped,
+            stability: self.stability,
             influence_causal: causal,
             influence_spurious: spurious,
             influence_ratio: (self.spurious.1 > 0 && spurious > 0.0 && self.causal.1 > 0).then(|| causal / spurious),
@@ -534,7 +538,7 @@ mod tests {
         assert_eq!(a.influence_rel_tcm, None);
         let flags: Vec<bool> = record.agents.iter().map(|a| a.flagged_influence_only).collect();
         assert_eq!(flags, vec![false, true, false]);
-        let mut acc = SummaryAccumulator::new(params, MinScore::REAL_FRAMES);
+        let mut acc = SummaryAccumulator::new(params, MinScore::REAL_FRAMES, StabilityMode::Class);
         acc.add(&record, None);
         let s = acc.finish();
         assert_eq!((s.min_score, s.agents, s.agents_skipped, s.n_causal, s.n_spurious), (0.25, 3, 1, 1, 1));
@@ -544,7 +548,7 @@ mod tests {
     #[test]
     fn the_summary_folds_the_records() {
         let (record, _, _) = with_internal_effect(vec![4.0, 2.0, 0.0]);
-        let mut acc = SummaryAccumulator::new(AuditParams::default(), MinScore::ALL);
+        let mut acc = SummaryAccumulator::new(AuditParams::default(), MinScore::ALL, StabilityMode::None);
         acc.add(&record, None);
         acc.add(&record, None);
         let s = acc.finish();

@@ -2,25 +2,90 @@
 //! of normalised influence across environments, which marks locally
 //! spurious reliance that the physics prior alone misses.
 //!
-//! A single-frame audit never sees the same physical object in several
-//! environments, so a query's dispersion is estimated from its *group*
-//! (its class): for each environment with at least one agent of the group,
-//! take the group's mean normalised influence `m_e`; then
-//! `sigma = (max_e m_e - min_e m_e) / max_e m_e`, in [0, 1]. A group seen in
-//! fewer than two environments, or never influential, gets sigma = 0.
-//! Every agent of a group shares its group's sigma.
+//! The paper's sigma needs "repeated cross-environment estimates of the
+//! same query, which the single-frame audit does not provide" (Sec. VI-G):
+//! under its protocol sigma is 0 on SpurGen and acts only in the
+//! signal-fusion ablation. Which estimate an audit uses is a named choice,
+//! [`StabilityMode`], and every report says which:
+//!
+//! - `none`: the paper's single-frame protocol, sigma = 0.
+//! - `class`: the query's *group* (its class) stands in for the query: for
+//!   each environment with at least one audited agent of the group, take the
+//!   group's mean normalised influence `m_e`; then
+//!   `sigma = (max_e m_e - min_e m_e) / max_e m_e`, in [0, 1]. A group seen
+//!   in fewer than two environments, or never influential, gets 0.
+//! - `rerender` (beyond the paper, SpurGen only): the same dispersion of one
+//!   query's own normalised influence when the scene's layout is re-rendered
+//!   under each environment's confidence and clutter model (one ablation
+//!   pass per environment, [`crate::bench::spurgen::render_in`]).
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::method::influence::FrameAudit;
 
-/// Per-group stability sigma estimated over a set of frames.
+/// Which estimate of sigma an audit uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StabilityMode {
+    /// The paper's single-frame protocol: sigma = 0.
+    #[default]
+    None,
+    /// The class-level estimate over the audited set.
+    Class,
+    /// Per query, over re-renders of its scene in every environment (SpurGen).
+    Rerender,
+}
+
+impl StabilityMode {
+    pub const ALL: [StabilityMode; 3] = [Self::None, Self::Class, Self::Rerender];
+    /// The modes a set of real frames offers: nothing re-renders a recorded frame.
+    pub const REAL_FRAMES: [StabilityMode; 2] = [Self::None, Self::Class];
+
+    /// The name of the flag value, the JSON and the reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::Class => "class",
+            Self::Rerender => "rerender",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.name() == name)
+    }
+
+    /// Whether a set of recorded frames can estimate sigma this way.
+    pub fn check_real_frames(self) -> Result<Self, NotRealFrames> {
+        if Self::REAL_FRAMES.contains(&self) { Ok(self) } else { Err(NotRealFrames) }
+    }
+
+    /// What the mode does, in a line (the CLI's help, the page's choices).
+    pub fn description(self) -> &'static str {
+        match self {
+            Self::None => "sigma = 0: the paper's single-frame protocol (its tables, the paper-vs-ours comparison)",
+            Self::Class => "per class: the spread of the class's mean influence across environments",
+            Self::Rerender => "per query: the spread of its influence when SpurGen re-renders the scene in every environment (beyond the paper)",
+        }
+    }
+}
+
+/// Sigma `rerender` asked of recorded frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("stability `rerender` re-renders a SpurGen scene in every environment, which a recorded frame cannot be; real frames offer none and class")]
+pub struct NotRealFrames;
+
+/// Sigma of every agent of an audited set.
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Stability {
-    pub sigma_by_group: Vec<f64>,
+#[serde(tag = "mode", rename_all = "lowercase")]
+pub enum Stability {
+    /// One sigma per group (class); `none` is all zeros.
+    ByGroup { sigma_by_group: Vec<f64> },
+    /// One sigma per agent of every frame (`[frame][agent]`).
+    PerAgent { sigma: Vec<Vec<f64>> },
 }
 
 impl Stability {
+    /// The class-level estimate over `frames` (mode `class`).
     pub fn estimate(frames: &[FrameAudit], n_groups: usize, n_environments: usize) -> Self {
         let mut sum = vec![0.0; n_groups * n_environments];
         let mut count = vec![0usize; n_groups * n_environments];
@@ -41,16 +106,29 @@ impl Stability {
                 dispersion(&means)
             })
             .collect();
-        Self { sigma_by_group }
+        Self::ByGroup { sigma_by_group }
     }
 
-    /// No cross-environment signal: sigma = 0 everywhere.
+    /// No cross-environment signal: sigma = 0 everywhere (mode `none`).
     pub fn none(n_groups: usize) -> Self {
-        Self { sigma_by_group: vec![0.0; n_groups] }
+        Self::ByGroup { sigma_by_group: vec![0.0; n_groups] }
     }
 
-    pub fn sigma(&self, group: usize) -> f64 {
-        self.sigma_by_group.get(group).copied().unwrap_or(0.0)
+    /// Sigma of agent `agent` (of group `group`) of frame `frame`; 0 for an
+    /// agent the table does not cover.
+    pub fn sigma(&self, frame: usize, agent: usize, group: usize) -> f64 {
+        match self {
+            Self::ByGroup { sigma_by_group } => sigma_by_group.get(group).copied().unwrap_or(0.0),
+            Self::PerAgent { sigma } => sigma.get(frame).and_then(|f| f.get(agent)).copied().unwrap_or(0.0),
+        }
+    }
+
+    /// The largest sigma of the set (the page scales its colours by it).
+    pub fn max_sigma(&self) -> f64 {
+        match self {
+            Self::ByGroup { sigma_by_group } => sigma_by_group.iter().copied().fold(0.0, f64::max),
+            Self::PerAgent { sigma } => sigma.iter().flatten().copied().fold(0.0, f64::max),
+        }
     }
 }
 
@@ -98,10 +176,28 @@ mod tests {
         ];
         let s = Stability::estimate(&frames, 3, 3);
         // Group 0: means 0.8, 0.2, 0.4 -> (0.8 - 0.2) / 0.8. Group 1: equal means. Group 2: unseen.
-        assert!((s.sigma(0) - 0.75).abs() < 1e-12);
-        assert_eq!(s.sigma(1), 0.0);
-        assert_eq!(s.sigma(2), 0.0);
-        assert_eq!(s.sigma(99), 0.0);
+        assert!((s.sigma(0, 0, 0) - 0.75).abs() < 1e-12);
+        assert_eq!(s.sigma(0, 1, 1), 0.0);
+        assert_eq!(s.sigma(0, 0, 2), 0.0);
+        assert_eq!(s.sigma(0, 0, 99), 0.0);
+        assert!((s.max_sigma() - 0.75).abs() < 1e-12);
+    }
+
+    #[test]
+    fn per_agent_sigma_is_read_by_frame_and_agent() {
+        let s = Stability::PerAgent { sigma: vec![vec![0.1, 0.2], vec![0.3]] };
+        assert_eq!((s.sigma(0, 1, 7), s.sigma(1, 0, 7), s.sigma(1, 1, 7), s.sigma(5, 0, 7)), (0.2, 0.3, 0.0, 0.0));
+        assert_eq!(s.max_sigma(), 0.3);
+        assert_eq!(Stability::none(3).max_sigma(), 0.0);
+    }
+
+    #[test]
+    fn modes_round_trip_by_name() {
+        for mode in StabilityMode::ALL {
+            assert_eq!(StabilityMode::from_name(mode.name()), Some(mode));
+        }
+        assert_eq!(StabilityMode::from_name("per-class"), None);
+        assert!(!StabilityMode::REAL_FRAMES.contains(&StabilityMode::Rerender));
     }
 
     #[test]

@@ -2,6 +2,7 @@
 //! parameters, and the start button.
 
 use cadet_api::{ModelInfo, PlanFormat};
+use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
 use leptos::prelude::*;
 
@@ -200,6 +201,20 @@ pub(super) fn NewAudit(state: AuditState) -> impl IntoView {
                         }).collect_view()}
                     </select>
                     <small class="hint" id="audit-removal-hint">{move || state.form.get().removal.description()}</small>
+                </div>
+                <div class="field">
+                    <label for="audit-stability">"σ stability estimate"</label>
+                    <select id="audit-stability" prop:value=move || state.form.get().stability.name()
+                        on:change=move |ev| {
+                            if let Some(m) = StabilityMode::from_name(&event_target_value(&ev)) {
+                                state.form.update(|f| f.stability = m);
+                            }
+                        }>
+                        {StabilityMode::REAL_FRAMES.into_iter().map(|m| view! {
+                            <option value=m.name() title=m.description() selected=move || state.form.get().stability == m>{m.name()}</option>
+                        }).collect_view()}
+                    </select>
+                    <small class="hint" id="audit-stability-hint">{move || state.form.get().stability.description()}</small>
                 </div>
                 <div class="check">
                     <input id="audit-internal" type="checkbox" prop:checked=move || state.form.get().internal

@@ -7,6 +7,7 @@
 use cadet_core::AuditParams;
 use cadet_core::bench::mock_planner::PlannerVariant;
 use cadet_core::method::criteria::Criterion;
+use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
 use leptos::prelude::*;
 
@@ -182,6 +183,19 @@ pub fn Controls(state: AppState) -> impl IntoView {
             )
         })
         .collect();
+    let stabilities: Vec<(&'static str, &'static str)> = StabilityMode::ALL
+        .iter()
+        .map(|m| {
+            (
+                m.name(),
+                match m {
+                    StabilityMode::None => "none (the paper's single-frame protocol)",
+                    StabilityMode::Class => "class (per-class spread across environments)",
+                    StabilityMode::Rerender => "rerender (per query, the scene in every environment)",
+                },
+            )
+        })
+        .collect();
     let criteria: Vec<(&'static str, &'static str)> = [
         Criterion::Pcr,
         Criterion::InfluenceOnly,
@@ -225,6 +239,8 @@ pub fn Controls(state: AppState) -> impl IntoView {
                     set=|s, v| if let Some(c) = Criterion::from_name(v) { s.criterion = c } />
                 <Choice state id="removal" label="TCM removal operator" options=removals get=|s| s.removal.name()
                     set=|s, v| if let Some(r) = RemovalOperator::from_name(v) { s.removal = r } />
+                <Choice state id="stability" label="σ stability estimate" options=stabilities get=|s| s.stability.name()
+                    set=|s, v| if let Some(m) = StabilityMode::from_name(v) { s.stability = m } />
             </fieldset>
         </form>
     }

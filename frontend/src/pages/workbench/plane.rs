@@ -84,7 +84,7 @@ fn draw_regions(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) {
     ctx.set_stroke_style_str(SPURIOUS);
     polyline(ctx, &base);
     let sigma_max = state
-        .with_ws(|w| w.sets.iter().flat_map(|s| s.audited.stability.sigma_by_group.iter().copied()).fold(0.0, f64::max))
+        .with_ws(|w| w.sets.iter().map(|s| s.audited.stability.max_sigma()).fold(0.0, f64::max))
         .unwrap_or(0.0);
     if sigma_max > 0.0 && lambda > 0.0 {
         let _ = ctx.set_line_dash(&js_sys::Array::of2(&4.0.into(), &3.0.into()));
