@@ -2,10 +2,16 @@
 //! `rho = c * max(pi, tau) * omega`, read off the agent's box, velocity,
 //! class and confidence, never off training statistics.
 //!
-//! - `pi`, path relevance: the largest lateral overlap fraction between the
-//!   agent's box, forecast at constant velocity over a short horizon, and the
-//!   ego's drivable corridor (|y| <= lane half-width), for forecast positions
-//!   that lie ahead of the ego rear and within the look-ahead distance.
+//! - `pi`, path relevance: the overlap of the agent's true lateral extent,
+//!   now and along its constant-velocity forecast over a short horizon, with
+//!   the ego's drivable corridor, for forecast positions that lie ahead of
+//!   the ego rear and within the look-ahead distance (the largest over the
+//!   forecast). The corridor is graded, not a yes/no test: its weight is 1
+//!   within the lane half-width `W` and falls linearly to 0 over a soft
+//!   margin `m` beyond it, so an object just outside the lane edge is a
+//!   little relevant and one `m` beyond it not at all. `pi` is the
+//!   weighted overlap over the smaller of the agent's and the lane's widths,
+//!   clipped to 1; `m = 0` gives the hard corridor.
 //! - `tau`, urgency: `clip(1 - TTC / T_max, 0, 1)`, where TTC is the first time
 //!   the agent's box and the ego's box (both moving at constant velocity)
 //!   overlap. Static off-path or diverging agents never meet the ego: TTC is
@@ -22,12 +28,21 @@ use crate::scene::{AgentState, EGO_BOX, EgoState};
 /// 2 m"); SpurGen builds its road with the same lane.
 pub const LANE_HALF_WIDTH_M: f64 = 2.0;
 
+/// The corridor's soft margin beyond the lane edge, over which path
+/// relevance falls from 1 to 0. 1.5 m: the paper states that "objects beyond
+/// 3.5 m of lateral offset carry rho = 0" (Sec. VI-C) with its 2 m lane
+/// half-width, and that the edge-of-lane mailbox has an intermediate rho.
+pub const CORRIDOR_SOFT_MARGIN_M: f64 = 1.5;
+
 /// Physics-prior parameters as a user writes them; [`PhysicsConfig::check`]
 /// turns them into [`PhysicsParams`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PhysicsConfig {
     /// Half-width of the ego drivable corridor (paper: 2 m).
     pub lane_half_width_m: f64,
+    /// Beyond the lane edge, path relevance falls linearly to 0 over this
+    /// distance ([`CORRIDOR_SOFT_MARGIN_M`]; 0: the hard corridor).
+    pub soft_margin_m: f64,
     /// Horizon of the constant-velocity forecast used for path relevance.
     pub forecast_horizon_s: f64,
     /// Step of that forecast.
@@ -45,6 +60,7 @@ impl Default for PhysicsConfig {
     fn default() -> Self {
         Self {
             lane_half_width_m: LANE_HALF_WIDTH_M,
+            soft_margin_m: CORRIDOR_SOFT_MARGIN_M,
             forecast_horizon_s: 2.0,
             forecast_step_s: 0.5,
             lookahead_m: 60.0,
@@ -70,8 +86,10 @@ impl PhysicsConfig {
                 return Err(ParamError::NotPositive { name, value });
             }
         }
-        if !(self.forecast_horizon_s.is_finite() && self.forecast_horizon_s >= 0.0) {
-            return Err(ParamError::NotPositive { name: "forecast_horizon_s", value: self.forecast_horizon_s });
+        for (name, value) in [("forecast_horizon_s", self.forecast_horizon_s), ("soft_margin_m", self.soft_margin_m)] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(ParamError::NotPositive { name, value });
+            }
         }
         Ok(PhysicsParams { config: self })
     }
@@ -167,7 +185,7 @@ fn path_relevance(p: &PhysicsConfig, agent: &AgentState, (half_x, half_y): (f64,
         if !ahead {
             continue;
         }
-        let overlap = (y + half_y).min(p.lane_half_width_m) - (y - half_y).max(-p.lane_half_width_m);
+        let overlap = corridor_weight_integral(p, y + half_y) - corridor_weight_integral(p, y - half_y);
         if overlap <= 0.0 {
             continue;
         }
@@ -177,6 +195,22 @@ fn path_relevance(p: &PhysicsConfig, agent: &AgentState, (half_x, half_y): (f64,
         best = best.max((overlap / reference).min(1.0));
     }
     if best.is_nan() { 0.0 } else { best }
+}
+
+/// `integral from 0 to y of w(s) ds` for the corridor weight `w`: 1 for
+/// `|s| <= W`, `1 - (|s| - W) / m` up to `W + m`, 0 beyond (odd in `y`).
+fn corridor_weight_integral(p: &PhysicsConfig, y: f64) -> f64 {
+    let (w, m) = (p.lane_half_width_m, p.soft_margin_m);
+    let d = y.abs();
+    let value = if d <= w {
+        d
+    } else if d < w + m {
+        let beyond = d - w;
+        w + beyond - beyond * beyond / (2.0 * m)
+    } else {
+        w + 0.5 * m
+    };
+    value.copysign(y)
 }
 
 /// First time >= 0 at which the agent's box and the ego's box overlap, both
@@ -235,19 +269,50 @@ mod tests {
     #[test]
     fn static_off_path_object_has_zero_prior() {
         let p = PhysicsParams::default();
+        // Lateral extent [5, 7]: beyond the lane edge and its soft margin.
         let t = prior(&p, &EGO, &agent(20.0, 6.0, 0.0, 0.0));
         assert_eq!(t.path_relevance, 0.0);
         assert_eq!(t.ttc_s, None);
         assert_eq!(t.rho, 0.0);
     }
 
+    fn hard_corridor() -> PhysicsParams {
+        PhysicsConfig { soft_margin_m: 0.0, ..PhysicsConfig::default() }.check().unwrap()
+    }
+
     #[test]
     fn lane_edge_overlap_is_a_fraction() {
-        let p = PhysicsParams::default();
-        // Lateral extent [2.5 - 1, 2.5 + 1] against the corridor [-2, 2]:
+        // Hard corridor: lateral extent [2.5 - 1, 2.5 + 1] against [-2, 2]:
         // overlap 0.5 m of a 2 m wide agent.
-        let t = prior(&p, &EgoState { vx_mps: 0.0, vy_mps: 0.0 }, &agent(20.0, 2.5, 0.0, 0.0));
+        let still = EgoState { vx_mps: 0.0, vy_mps: 0.0 };
+        let t = prior(&hard_corridor(), &still, &agent(20.0, 2.5, 0.0, 0.0));
         assert!((t.path_relevance - 0.25).abs() < 1e-12);
+        // Soft margin 1.5 m: the part in [2, 3.5] weighs 1 - (s - 2) / 1.5.
+        // Inside: 0.5 m. Margin: integral over [2, 3.5] of the weight = 0.75.
+        // (0.5 + 0.75) / 2 m = 0.625.
+        let t = prior(&PhysicsParams::default(), &still, &agent(20.0, 2.5, 0.0, 0.0));
+        assert!((t.path_relevance - 0.625).abs() < 1e-12);
+    }
+
+    #[test]
+    fn near_edge_objects_get_small_relevance_and_beyond_the_margin_none() {
+        let p = PhysicsParams::default();
+        let still = EgoState { vx_mps: 0.0, vy_mps: 0.0 };
+        let post = |y: f64| AgentState { width_m: 0.5, length_m: 0.5, ..agent(20.0, y, 0.0, 0.0) };
+        // A 0.5 m post with its inner edge 0.25 m outside the lane: extent
+        // [2.25, 2.75], weight 1 - (s - 2) / 1.5 averaged = 1 - 0.5 / 1.5.
+        let t = prior(&p, &still, &post(2.5));
+        assert!((t.path_relevance - (1.0 - 0.5 / 1.5)).abs() < 1e-12);
+        // Its inner edge at 3.5 m: no weight left.
+        assert_eq!(prior(&p, &still, &post(3.75)).path_relevance, 0.0);
+        assert_eq!(prior(&hard_corridor(), &still, &post(2.5)).path_relevance, 0.0);
+        // Relevance never grows as the post moves out.
+        let mut last = 1.0;
+        for k in 0..40 {
+            let r = prior(&p, &still, &post(1.5 + 0.06 * f64::from(k))).path_relevance;
+            assert!(r <= last + 1e-12 && (0.0..=1.0).contains(&r));
+            last = r;
+        }
     }
 
     #[test]
