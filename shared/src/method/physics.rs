@@ -199,18 +199,18 @@ fn path_relevance(p: &PhysicsConfig, agent: &AgentState, (half_x, half_y): (f64,
 
 /// `integral from 0 to y of w(s) ds` for the corridor weight `w`: 1 for
 /// `|s| <= W`, `1 - (|s| - W) / m` up to `W + m`, 0 beyond (odd in `y`).
-fn corridor_weight_integral(p: &PhysicsConfig, y: f64) -> f64 {
-    let (w, m) = (p.lane_half_width_m, p.soft_margin_m);
-    let d = y.abs();
-    let value = if d <= w {
-        d
-    } else if d < w + m {
-        let beyond = d - w;
-        w + beyond - beyond * beyond / (2.0 * m)
+fn corridor_weight_integral(p: &PhysicsConfig, lateral_m: f64) -> f64 {
+    let (half_width, margin) = (p.lane_half_width_m, p.soft_margin_m);
+    let offset = lateral_m.abs();
+    let value = if offset <= half_width {
+        offset
+    } else if offset < half_width + margin {
+        let beyond = offset - half_width;
+        half_width + beyond - beyond * beyond / (2.0 * margin)
     } else {
-        w + 0.5 * m
+        half_width + 0.5 * margin
     };
-    value.copysign(y)
+    value.copysign(lateral_m)
 }
 
 /// First time >= 0 at which the agent's box and the ego's box overlap, both
