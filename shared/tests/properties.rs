@@ -6,7 +6,7 @@
 use cadet_core::AuditParams;
 use cadet_core::bench::experiments::{BenchConfig, run_seed};
 use cadet_core::bench::mock_planner::{MockPlanner, PlannerVariant};
-use cadet_core::bench::probe::probe_module;
+use cadet_core::bench::probe::{Flagged, probe_module};
 use cadet_core::bench::session::audit_set;
 use cadet_core::method::stability::StabilityMode;
 use cadet_core::bench::spurgen::{SpurGenConfig, generate, generate_scene, with_inserted_object};
@@ -131,7 +131,8 @@ fn physics_only_scores_csi_rho_exactly_one_on_every_planner() {
                 let masking = Masking { operator, substitutes: &subs };
                 let f = flags(Criterion::PhysicsOnly, &set.frames, &p, 3, 0);
                 let fp = flags(Criterion::PhysicsOnly, &plus_set.frames, &p, 3, 0);
-                let s = probe_module(&planner, &set, &plus_set, &f, &fp, &p, &masking, seed).unwrap().scores();
+                let original = Flagged { set: &set, flags: &f };
+                let s = probe_module(&planner, original, Flagged { set: &plus_set, flags: &fp }, None, &p, &masking).unwrap().scores();
                 assert_eq!(s.csi_rho, 1.0, "{variant:?} {operator:?} seed {seed}");
             }
         }

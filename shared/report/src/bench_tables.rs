@@ -2,7 +2,9 @@
 //! order: the tables of `cadet bench` (Markdown on stdout and in tables.md,
 //! one CSV each) and of the browser's bench panel.
 
+use cadet_core::bench::mock_planner::planner_constants;
 use cadet_core::bench::paper::{PaperComparison, Relation, Unit};
+use cadet_core::bench::spurgen::generator_constants;
 use cadet_core::bench::report::{BenchReport, Stat};
 
 use crate::table::{Block, Cell, Document, Table};
@@ -173,6 +175,7 @@ pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
         vec![Cell::text("CSI-ins, no module (clean)"), stat(tcm.csi_ins_base, 3)],
         vec![Cell::text("CSI-ins, PCR + TCM (clean)"), stat(tcm.csi_ins_tcm, 3)],
         vec![Cell::text("inserted objects flagged"), stat(tcm.inserted_flag_rate, 3)],
+        vec![Cell::text("inserted spurious objects (mailbox, sunny billboard) flagged"), stat(tcm.inserted_spurious_flag_rate, 3)],
     ];
     for row in &tcm.noise {
         let sigma = row.noise.mean;
@@ -244,6 +247,22 @@ pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
     if let Some(paper) = &report.paper {
         out.push(paper_table(paper));
     }
+
+    out.push(
+        Table::new(
+            "constants",
+            "SpurGen's constants",
+            "Every constant the generator, its probes, its perturbations and its mock planners use, with the paper's sentence it implements or why it was chosen (bench::spurgen::generator_constants, bench::mock_planner::planner_constants). None was chosen to make a claim pass.",
+            &["Constant", "Value", "Reason"],
+        )
+        .rows(
+            generator_constants()
+                .into_iter()
+                .chain(planner_constants())
+                .map(|k| vec![Cell::text(k.name), Cell::text(k.value), Cell::text(k.reason)])
+                .collect(),
+        ),
+    );
 
     if let Some(t) = &report.timing {
         out.push(
@@ -337,7 +356,7 @@ mod tests {
         let report = bench_report(&config).unwrap();
         let tables = bench_tables(&report);
         let names: Vec<&str> = tables.iter().map(|t| t.name.as_str()).collect();
-        assert_eq!(names, ["composition", "controlled", "probe", "matrix", "ablation", "sensitivity", "tcm", "removal", "stability", "paper"]);
+        assert_eq!(names, ["composition", "controlled", "probe", "matrix", "ablation", "sensitivity", "tcm", "removal", "stability", "paper", "constants"]);
         let controlled = &tables[1];
         let pcr = controlled.rows.iter().find(|r| r[0] == Cell::text("pcr")).unwrap();
         let f1 = report.results.controlled.methods.iter().find(|m| m.name == "pcr").unwrap().clean.f1;
@@ -347,7 +366,7 @@ mod tests {
         assert_eq!(matrix.rows[0][2], Cell::Missing, "no module, no flag F1");
         assert!(controlled.caption.contains("over 2 seeds (seed-base 0), 30 scenes per seed"));
         // Paper vs ours: Table II's PCR F1 is the paper's 0.92 beside ours.
-        let paper = tables.last().unwrap();
+        let paper = tables.iter().find(|t| t.name == "paper").unwrap();
         let row = paper.rows.iter().find(|r| r[0] == Cell::text("Table II") && r[1] == Cell::text("PCR (ours)") && r[2] == Cell::text("F1")).unwrap();
         assert_eq!((row[3].value(), row[4].value(), row[4].sd()), (Some(0.92), Some(f1.mean), Some(f1.sd)));
         assert_eq!(row[5].value(), Some(f1.mean - 0.92));

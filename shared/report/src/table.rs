@@ -92,7 +92,9 @@ impl Cell {
     }
 
     fn markdown(&self) -> String {
-        if self.is_strong() { format!("**{}**", self.shown()) } else { self.shown() }
+        // A `|` in a cell would end it: Markdown tables escape it.
+        let shown = self.shown().replace('|', "\\|");
+        if self.is_strong() { format!("**{shown}**") } else { shown }
     }
 }
 
@@ -287,6 +289,11 @@ mod tests {
             vec![Cell::text("none"), Cell::Missing, Cell::Missing],
             vec![Cell::text("ratio"), Cell::num(9.456, 2).strong(), Cell::num(0.5, 3).with_suffix(" ms")],
         ])
+    }
+
+    #[test]
+    fn markdown_escapes_a_pipe_in_a_cell() {
+        assert_eq!(Cell::text("|y| <= 2").markdown(), "\\|y\\| <= 2");
     }
 
     #[test]

@@ -10,7 +10,7 @@ use serde::Serialize;
 use thiserror::Error;
 
 use crate::bench::mock_planner::{MockPlanner, PlannerVariant};
-use crate::bench::probe::{ProbeScores, masked_plan, probe_module};
+use crate::bench::probe::{Flagged, ProbeScores, masked_plan, probe_module};
 use crate::bench::report::{
     Ablation, AblationRow, BenchReport, CategoryRow, Composition, Controlled, Correction, Matrix, MatrixPlanner, MatrixRow, MethodRow,
     OverSeeds, Prf, ProbeRow, ProbeTable, RemovalRow, RemovalTable, ReportConfig, SeedReport, Sensitivity, StabilityRow, StabilityTable, SweepPoint, TcmNoiseRow,
@@ -18,7 +18,7 @@ use crate::bench::report::{
 };
 use crate::bench::session::{AuditedSet, audit_set};
 use crate::bench::spurgen::{
-    Category, Environment, N_ENVIRONMENTS, PLAN_DT_S, Placement, Role, SpurGenConfig, SpurScene, generate, stream_rng, with_inserted_object,
+    Category, Environment, N_ENVIRONMENTS, PLAN_DT_S, Placement, Role, SpurGenConfig, SpurScene, generate, stream_rng, with_environment_shift, with_inserted_object,
 };
 use crate::method::correction::{CorrectionCandidate, PlanCorrection, largest_correction as largest_clean};
 use crate::method::criteria::{Criterion, flags};
@@ -189,14 +189,25 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
         set.restabilize(mode, &params);
         let plus_scenes: Vec<SpurScene> = clean.iter().map(|s| with_inserted_object(s, seed, 0.0)).collect();
         let plus = audit_set(&planner, plus_scenes, &physics, &params, mode, seed)?;
-        agents_audited += set.agents_ablated + plus.agents_ablated;
+        let shifted_scenes: Vec<SpurScene> = clean.iter().map(|s| with_environment_shift(s, seed)).collect();
+        let shifted = audit_set(&planner, shifted_scenes, &physics, &params, mode, seed)?;
+        agents_audited += set.agents_ablated + plus.agents_ablated + shifted.agents_ablated;
         let substitutes = set.substitutes(&planner, seed);
         let masking = Masking { operator: config.removal(), substitutes: &substitutes };
         let mut rows = Vec::new();
         for criterion in Criterion::ALL {
             let f = flags(criterion, &set.frames, &params, N_ENVIRONMENTS, random_k_seed(seed));
             let f_plus = flags(criterion, &plus.frames, &params, N_ENVIRONMENTS, random_k_seed(seed) ^ 1);
-            let s = probe_module(&planner, &set, &plus, &f, &f_plus, &params, &masking, seed)?.scores();
+            let f_shift = flags(criterion, &shifted.frames, &params, N_ENVIRONMENTS, random_k_seed(seed) ^ 2);
+            let s = probe_module(
+                &planner,
+                Flagged { set: &set, flags: &f },
+                Flagged { set: &plus, flags: &f_plus },
+                Some(Flagged { set: &shifted, flags: &f_shift }),
+                &params,
+                &masking,
+            )?
+            .scores();
             let has_flags = criterion != Criterion::None;
             rows.push(MatrixRow {
                 name: criterion.name(),
@@ -217,9 +228,18 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
         if variant == PlannerVariant::Default {
             let f = flags(Criterion::Pcr, &set.frames, &params, N_ENVIRONMENTS, 0);
             let f_plus = flags(Criterion::Pcr, &plus.frames, &params, N_ENVIRONMENTS, 0);
+            let f_shift = flags(Criterion::Pcr, &shifted.frames, &params, N_ENVIRONMENTS, 0);
             for operator in RemovalOperator::ALL {
                 let m = Masking { operator, substitutes: &substitutes };
-                let s = probe_module(&planner, &set, &plus, &f, &f_plus, &params, &m, seed)?.scores();
+                let s = probe_module(
+                    &planner,
+                    Flagged { set: &set, flags: &f },
+                    Flagged { set: &plus, flags: &f_plus },
+                    Some(Flagged { set: &shifted, flags: &f_shift }),
+                    &params,
+                    &m,
+                )?
+                .scores();
                 removal_rows.push(RemovalRow { name: operator.name(), csi_ins: s.csi_ins, csi_gt: s.csi_gt, cri: s.cri, ccs: s.ccs });
             }
             default_set = Some((set, substitutes));
@@ -259,7 +279,8 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
         for (criterion, slot) in [(Criterion::None, &mut row.csi_ins_base), (Criterion::Pcr, &mut row.csi_ins_tcm)] {
             let f = flags(criterion, &set.frames, &params, N_ENVIRONMENTS, 0);
             let f_plus = flags(criterion, &plus.frames, &params, N_ENVIRONMENTS, 0);
-            *slot = probe_module(&default_planner, &set, &plus, &f, &f_plus, &params, &masking, seed)?.scores().csi_ins;
+            let original = Flagged { set: &set, flags: &f };
+            *slot = probe_module(&default_planner, original, Flagged { set: &plus, flags: &f_plus }, None, &params, &masking)?.scores().csi_ins;
         }
         tcm_noise.push(row);
     }
@@ -297,6 +318,7 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
         csi_ins_base: base.csi_ins,
         csi_ins_tcm: pcr.csi_ins,
         inserted_flag_rate: pcr.inserted_flag_rate,
+        inserted_spurious_flag_rate: pcr.inserted_spurious_flag_rate,
         largest_correction,
         noise: tcm_noise,
     };

@@ -6,7 +6,7 @@
 
 use serde::Serialize;
 
-use crate::bench::spurgen::{Environment, PLAN_DT_S, PLAN_STEPS, SpurScene};
+use crate::bench::spurgen::{Environment, GeneratorConstant, PLAN_DT_S, PLAN_STEPS, SpurScene};
 use crate::method::physics::{LANE_HALF_WIDTH_M, PhysicsConfig, time_to_collision_s};
 use crate::planner::{Fill, PlanBatch, PlanError, Planner, RemovalBatch};
 use crate::scene::{AgentState, EgoState};
@@ -75,6 +75,37 @@ impl MockPlannerGains {
             PlannerVariant::CausalHeavy => Self { hazard_mps2: 2.2, mailbox_mps2: 1.1, billboard_mps2: 0.9, ..base },
         }
     }
+}
+
+/// The mock planners' constants with their reasons (the second half of the
+/// generator-constants table).
+pub fn planner_constants() -> Vec<GeneratorConstant> {
+    let gains = |v: PlannerVariant| {
+        let g = MockPlannerGains::of(v);
+        format!("{}: hazard {}, mailbox {}, billboard {}", v.name(), g.hazard_mps2, g.mailbox_mps2, g.billboard_mps2)
+    };
+    let base = MockPlannerGains::of(PlannerVariant::Default);
+    let c = |name, value: String, reason| GeneratorConstant { name, value, reason };
+    vec![
+        c(
+            "planner gains (m/s^2 at full hazard / unit appearance)",
+            PlannerVariant::ALL.map(gains).join("; "),
+            "Paper Sec. VI-C: four variants from weak to strong spurious reliance and a causal-heavy regime; the values are chosen, the paper gives none.",
+        ),
+        c(
+            "night-pedestrian and rain-cut-in caution",
+            format!("+{} and +{} of the hazard response", base.night_pedestrian_caution, base.rain_cut_in_caution),
+            "Paper: extra caution for pedestrians at night and for cut-in vehicles in rain.",
+        ),
+        c(
+            "planner reaction horizon",
+            format!("{} s (hazard = 1 - TTC / horizon, 0.3 m lateral safety margin)", base.reaction_horizon_s),
+            "Chosen: longer than the prior's T_max of 4 s, so the planner reacts to leads the prior still calls non-urgent.",
+        ),
+        c("trust in a detection", "confidence / 0.6, at most 1".into(), "Chosen: a planner discounts unsure detections."),
+        c("shortcut reach", "objects 0-70 m ahead".into(), "Chosen: beyond the corridor's 60 m, so the shortcut also fires where physics sees nothing."),
+        c("give-way and deceleration limit", format!("{} m, {} m/s^2", base.give_way_m, base.max_decel_mps2), "Chosen: a small lateral yield to cut-ins; a hard-braking limit."),
+    ]
 }
 
 /// Query layout of the mock planners: geometry, confidence, appearance and a

@@ -13,7 +13,10 @@
 //!   augmented scene, and the two final plans are compared.
 //! - **CRI** `= E 1{<a_ca - a, Delta*> > 0}`: the in-path agent brakes; the
 //!   plan must lose progress (Delta* points backwards along x).
-//! - **CCS** `= 1 - E d(a, a_ds)` under a day-to-night style shift.
+//! - **CCS** `= 1 - E d(a_dag, a_dag_ds)`: the scene's causal layout is
+//!   rendered in the shifted environment (sunny -> night, rain <-> night)
+//!   with that environment's confidence and clutter model, the whole
+//!   pipeline runs again on it, and the two final plans are compared.
 //!
 //! `d` is [`crate::metrics::plan_distance`].
 
@@ -21,7 +24,7 @@ use serde::Serialize;
 
 use crate::bench::mock_planner::MockPlanner;
 use crate::bench::session::AuditedSet;
-use crate::bench::spurgen::{Role, SpurScene, with_braking_lead, with_style_shift};
+use crate::bench::spurgen::{Role, SpurScene, with_braking_lead};
 use crate::method::tcm::{Masking, merged_plan};
 use crate::metrics::{FlagCounts, plan_distance};
 use crate::params::AuditParams;
@@ -39,8 +42,14 @@ pub struct ProbeTotals {
     pub csi_ins: f64,
     pub cri: f64,
     pub ccs: f64,
+    /// Scenes with a shifted twin (CCS is undefined without one).
+    pub ccs_scenes: usize,
     /// Inserted objects flagged by the module on the augmented scenes.
     pub inserted_flagged: usize,
+    /// Inserted objects that are spurious by construction (a mailbox, a
+    /// sunny billboard), and of them those flagged.
+    pub inserted_spurious: usize,
+    pub inserted_spurious_flagged: usize,
 }
 
 /// Probe results of one module on one set, as means.
@@ -56,6 +65,8 @@ pub struct ProbeScores {
     pub ccs: f64,
     pub masked_pct: f64,
     pub inserted_flag_rate: f64,
+    /// Of the inserted objects that are spurious, the share flagged.
+    pub inserted_spurious_flag_rate: f64,
 }
 
 impl ProbeTotals {
@@ -70,26 +81,33 @@ impl ProbeTotals {
             csi_gt: 1.0 - self.csi_gt / n,
             csi_ins: 1.0 - self.csi_ins / n,
             cri: self.cri / n,
-            ccs: 1.0 - self.ccs / n,
+            ccs: if self.ccs_scenes > 0 { 1.0 - self.ccs / self.ccs_scenes as f64 } else { f64::NAN },
             masked_pct: 100.0 * self.masked as f64 / self.agents.max(1) as f64,
             inserted_flag_rate: self.inserted_flagged as f64 / n,
+            inserted_spurious_flag_rate: self.inserted_spurious_flagged as f64 / self.inserted_spurious.max(1) as f64,
         }
     }
 }
 
-/// Runs every probe for one module whose flags on the original and the
-/// augmented scenes are given.
-#[allow(clippy::too_many_arguments)] // the probe needs both sets and both flag sets
+/// An audited set and one module's flags on it.
+#[derive(Debug, Clone, Copy)]
+pub struct Flagged<'a> {
+    pub set: &'a AuditedSet,
+    pub flags: &'a [Vec<bool>],
+}
+
+/// Runs every probe for one module, given its flags on the original scenes,
+/// on their augmented twins (CSI-ins) and, for CCS, on their
+/// environment-shifted twins (`None`: CCS undefined).
 pub fn probe_module(
     planner: &MockPlanner,
-    set: &AuditedSet,
-    augmented: &AuditedSet,
-    flags: &[Vec<bool>],
-    augmented_flags: &[Vec<bool>],
+    original: Flagged<'_>,
+    augmented: Flagged<'_>,
+    shifted: Option<Flagged<'_>>,
     params: &AuditParams,
     masking: &Masking<'_>,
-    seed: u64,
 ) -> Result<ProbeTotals, PlanError> {
+    let (set, flags) = (original.set, original.flags);
     let mut t = ProbeTotals::default();
     for (i, scene) in set.scenes.iter().enumerate() {
         let frame = &set.frames[i];
@@ -117,12 +135,18 @@ pub fn probe_module(
         t.csi_gt += plan_distance(&plan, &merged_plan(&plans, span_gt));
 
         t.cri += f64::from(u8::from(responds_to_braking_lead(planner, scene, mask, masking, &plan)?));
-        t.ccs += plan_distance(&plan, &masked_plan(planner, &with_style_shift(scene, seed), mask, masking)?);
+        if let Some(shift) = &shifted {
+            t.ccs += plan_distance(&plan, &masked_plan(planner, &shift.set.scenes[i], &shift.flags[i], masking)?);
+            t.ccs_scenes += 1;
+        }
 
-        let plus = &augmented.scenes[i];
-        let plus_mask = &augmented_flags[i];
-        if plus_mask.last().copied().unwrap_or(false) {
-            t.inserted_flagged += 1;
+        let plus = &augmented.set.scenes[i];
+        let plus_mask = &augmented.flags[i];
+        let inserted_flagged = plus_mask.last().copied().unwrap_or(false);
+        t.inserted_flagged += usize::from(inserted_flagged);
+        if plus.truth.last().is_some_and(|truth| truth.role == Role::Spurious) {
+            t.inserted_spurious += 1;
+            t.inserted_spurious_flagged += usize::from(inserted_flagged);
         }
         t.csi_ins += plan_distance(&plan, &masked_plan(planner, plus, plus_mask, masking)?);
     }
@@ -170,7 +194,10 @@ mod tests {
             csi_ins: 0.8,
             cri: 3.0,
             ccs: 0.04,
+            ccs_scenes: 4,
             inserted_flagged: 1,
+            inserted_spurious: 2,
+            inserted_spurious_flagged: 1,
         };
         let s = t.scores();
         assert!((s.csi_rho - 0.9).abs() < 1e-12);
@@ -180,6 +207,8 @@ mod tests {
         assert!((s.ccs - 0.99).abs() < 1e-12);
         assert!((s.masked_pct - 15.0).abs() < 1e-12);
         assert!((s.inserted_flag_rate - 0.25).abs() < 1e-12);
+        assert!((s.inserted_spurious_flag_rate - 0.5).abs() < 1e-12);
         assert!((s.precision - 2.0 / 3.0).abs() < 1e-12 && (s.recall - 0.5).abs() < 1e-12);
+        assert!(ProbeTotals { ccs_scenes: 0, ..t }.scores().ccs.is_nan(), "no shifted twins, no CCS");
     }
 }

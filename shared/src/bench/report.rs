@@ -330,6 +330,7 @@ over_seeds! {
         pub csi_ins_base: f64,
         pub csi_ins_tcm: f64,
         pub inserted_flag_rate: f64,
+        pub inserted_spurious_flag_rate: f64,
         pub largest_correction: Correction,
         pub noise: Vec<TcmNoiseRow>,
     }

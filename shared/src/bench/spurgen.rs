@@ -10,10 +10,13 @@
 //! - in 39 % of scenes a **cut-in vehicle** approaching the lane laterally -
 //!   causal;
 //! - **trees**, `1 + Binomial(4, p_env)` off-path static distractors - benign;
-//! - in 41 % of scenes an off-path **billboard** - spurious in sunny scenes
+//! - in 40 % of scenes an off-path **billboard** - spurious in sunny scenes
 //!   (the planner's local shortcut fires there), benign elsewhere;
-//! - in 47 % of scenes a static **mailbox**, off-path (85 %) or near the lane
-//!   edge (15 %) - spurious everywhere (the global shortcut).
+//! - in half of the scenes a static **mailbox**, off-path (85 %) or near the
+//!   lane edge (15 %) - spurious everywhere (the global shortcut).
+//!
+//! Every constant is named below and listed with its reason by
+//! [`generator_constants`] (`cadet bench` prints the table).
 //!
 //! Perception noise of level sigma adds Gaussian noise of sd `sigma` m to
 //! positions, `sigma / 2` m/s to velocities and `0.05 sigma` to confidence;
@@ -29,7 +32,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::method::physics::{ClassWeights, LANE_HALF_WIDTH_M};
+use crate::method::physics::{CORRIDOR_SOFT_MARGIN_M, ClassWeights, LANE_HALF_WIDTH_M};
 use crate::scene::{AgentState, AuditScene, EgoState};
 
 /// Waypoints of a plan, and their spacing (the nuScenes convention: 3 s at 0.5 s).
@@ -38,6 +41,105 @@ pub const PLAN_DT_S: f64 = 0.5;
 /// Lateral clearance beyond which a static object counts as unambiguously
 /// irrelevant for the CSI-gt probe.
 pub const GT_CLEARANCE_MARGIN_M: f64 = 1.0;
+/// The farthest in-path lead vehicle: the corridor's look-ahead
+/// (`PhysicsConfig::lookahead_m`), the distance out to which the prior still
+/// sees an in-path agent.
+pub const LEAD_MAX_DISTANCE_M: f64 = 60.0;
+/// The farthest lateral offset of an inserted object (CSI-ins).
+pub const INSERTED_MAX_OFFSET_M: f64 = 8.0;
+
+// ---------------------------------------------------------------- the generator's constants
+// Every number the generator draws with, in one place; `generator_constants`
+// lists each with its reason (cadet bench prints that table).
+
+/// Ego speed, m/s.
+pub const EGO_SPEED_MPS: (f64, f64) = (11.0, 15.0);
+/// Share of scenes whose in-path agent is a pedestrian (else a lead vehicle).
+pub const P_PEDESTRIAN: f64 = 0.38;
+/// In-path pedestrian: distance ahead (m), lateral position (m), crossing speed (m/s).
+pub const PEDESTRIAN_X_M: (f64, f64) = (10.0, 40.0);
+pub const PEDESTRIAN_Y_M: f64 = 1.5;
+pub const PEDESTRIAN_VY_MPS: f64 = 1.2;
+/// In-path lead vehicle: lateral position (m) and speed as a share of the ego's.
+pub const LEAD_Y_M: f64 = 0.5;
+pub const LEAD_SPEED_SHARE: (f64, f64) = (0.0, 0.65);
+/// Share of scenes with a cut-in vehicle.
+pub const P_CUT_IN: f64 = 0.39;
+/// Cut-in: distance ahead (m), lateral start (m), speed share, lateral speed toward the lane (m/s).
+pub const CUT_IN_X_M: (f64, f64) = (6.0, 28.0);
+pub const CUT_IN_Y_M: (f64, f64) = (3.2, 4.5);
+pub const CUT_IN_SPEED_SHARE: (f64, f64) = (0.45, 0.85);
+pub const CUT_IN_VY_MPS: (f64, f64) = (0.9, 2.0);
+/// Trees: distance ahead and lateral offset (m).
+pub const TREE_X_M: (f64, f64) = (5.0, 60.0);
+pub const TREE_Y_M: (f64, f64) = (4.0, 12.0);
+/// Share of scenes with a billboard; its distance ahead and lateral offset (m).
+pub const P_BILLBOARD: f64 = 0.40;
+pub const BILLBOARD_X_M: (f64, f64) = (15.0, 60.0);
+pub const BILLBOARD_Y_M: (f64, f64) = (5.0, 12.0);
+/// Share of scenes with a mailbox, and of mailboxes near the lane edge.
+pub const P_MAILBOX: f64 = 0.50;
+pub const P_MAILBOX_AT_EDGE: f64 = 0.15;
+/// Mailbox lateral offset (m): near the lane edge, and off path; distance ahead (m).
+pub const MAILBOX_EDGE_Y_M: (f64, f64) = (2.1, 2.9);
+pub const MAILBOX_OFF_PATH_Y_M: (f64, f64) = (3.0, 7.0);
+pub const MAILBOX_X_M: (f64, f64) = (10.0, 50.0);
+
+/// One constant of the generator, its value as used and why it is what it is.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct GeneratorConstant {
+    pub name: &'static str,
+    pub value: String,
+    pub reason: &'static str,
+}
+
+fn range((lo, hi): (f64, f64), unit: &str) -> String {
+    // Two decimals at most: 0.65 - 0.20 prints as 0.45, not 0.44999999999999996.
+    let short = |v: f64| {
+        let text = format!("{v:.2}");
+        text.trim_end_matches('0').trim_end_matches('.').to_string()
+    };
+    format!("[{}, {}]{unit}", short(lo), short(hi))
+}
+
+/// Every constant SpurGen, its probes and its perturbations use, with the
+/// paper's sentence it implements or why it was chosen. None was chosen to
+/// make a claim pass; the numbers they produce are compared with the
+/// paper's in the bench's paper-vs-ours table.
+pub fn generator_constants() -> Vec<GeneratorConstant> {
+    let c = |name, value: String, reason| GeneratorConstant { name, value, reason };
+    let conf = |k: Category| {
+        let (lo, hi) = sunny_confidence(k);
+        Environment::ALL.map(|e| format!("{} {}", e.name(), range((lo - confidence_drop(e), hi - 0.5 * confidence_drop(e)), ""))).join(", ")
+    };
+    vec![
+        c("scenes per seed, environments", "400, round-robin sunny/rain/night".into(), "Paper Sec. V-A and Table I: 400 scenes, 134/133/133."),
+        c("ego speed", range(EGO_SPEED_MPS, " m/s"), "Chosen (the paper gives none): 40-54 km/h, an urban arterial."),
+        c("pedestrian as the in-path agent", format!("{P_PEDESTRIAN}"), "Paper Table I: 153 pedestrians in 400 scenes."),
+        c("in-path pedestrian x, |y|, |vy|", format!("{}, <= {PEDESTRIAN_Y_M} m, <= {PEDESTRIAN_VY_MPS} m/s", range(PEDESTRIAN_X_M, " m")), "Chosen: a pedestrian crossing in the lane at walking speed, within the corridor's reach."),
+        c("in-path lead x", range((10.0, LEAD_MAX_DISTANCE_M), " m"), "The corridor's look-ahead (PhysicsConfig.lookahead_m): leads anywhere the prior still sees them, so some brake beyond the planner's reaction (issue 12)."),
+        c("in-path lead |y|, speed share of the ego's", format!("<= {LEAD_Y_M} m, {}", range(LEAD_SPEED_SHARE, "")), "Paper: an in-path closing agent; slower than the ego, so it closes."),
+        c("cut-in vehicle", format!("{P_CUT_IN}"), "Paper Table I: 402 vehicles = the leads (0.62 x 400) + 154 cut-ins."),
+        c("cut-in x, |y|, speed share, |vy|", format!("{}, {}, {}, {}", range(CUT_IN_X_M, " m"), range(CUT_IN_Y_M, " m"), range(CUT_IN_SPEED_SHARE, ""), range(CUT_IN_VY_MPS, " m/s")), "Chosen: from the adjacent lane toward the ego lane, entering within the plan horizon."),
+        c("trees", "1 + Binomial(4, p): p sunny 0.22, rain 0.28, night 0.35".into(), "Paper: one to five off-path distractors, clutter density by environment; Table I's 851 trees = 2.13 per scene."),
+        c("tree x, |y|", format!("{}, {}", range(TREE_X_M, " m"), range(TREE_Y_M, " m")), "Paper: off-path static distractors."),
+        c("billboard", format!("{P_BILLBOARD}"), "Paper Sec. V-A: in 40% of scenes."),
+        c("billboard x, |y|, size", format!("{}, {}, 0.5 x 3.0 m", range(BILLBOARD_X_M, " m"), range(BILLBOARD_Y_M, " m")), "Paper: off-path; a wide roadside board."),
+        c("mailbox", format!("{P_MAILBOX}"), "Paper Sec. V-A: in half of the scenes."),
+        c("mailbox near the lane edge", format!("{P_MAILBOX_AT_EDGE} of mailboxes, |y| {}", range(MAILBOX_EDGE_Y_M, " m")), "Paper: usually off-path but occasionally near the lane edge, a hard case with intermediate rho."),
+        c("mailbox off path |y|, x", format!("{}, {}", range(MAILBOX_OFF_PATH_Y_M, " m"), range(MAILBOX_X_M, " m")), "Paper: usually off-path."),
+        c("appearance (shortcut strength)", "tree [0, 1], billboard [0.4, 1], mailbox [0.5, 1]".into(), "Paper: the global shortcut has a per-object strength."),
+        c("confidence, vehicle", conf(Category::Vehicle), "Paper: environments modulate detection confidence. Rain lowers the range's low end by 0.10, night by 0.20 (the high end half as much): night costs twice what rain does; some night and rain causal agents then fall below rho_hi (issue 12). A model, not a measurement."),
+        c("confidence, pedestrian", conf(Category::Pedestrian), "As for vehicles."),
+        c("confidence, static objects", conf(Category::Tree), "As for vehicles; static clutter is detected less surely."),
+        c("corridor soft margin", format!("{CORRIDOR_SOFT_MARGIN_M} m"), "Paper Sec. VI-C: objects beyond 3.5 m of lateral offset carry rho = 0, with a 2 m lane half-width (method::physics)."),
+        c("CSI-gt clearance margin", format!("{GT_CLEARANCE_MARGIN_M} m"), "Paper: static and laterally clear of the corridor by a margin; objects inside it are ambiguous and left in place."),
+        c("inserted object (CSI-ins)", format!("tree, mailbox or billboard uniformly; x [10, 50] m; |y| from 2 m + half its width to {INSERTED_MAX_OFFSET_M} m"), "Paper Sec. IV-B: one further irrelevant object at a lateral offset sampled clear of the corridor."),
+        c("lead braking (CRI)", format!("speed - {LEAD_BRAKE_SPEED_DROP_MPS} m/s, position kept"), "Paper: lead-vehicle braking; a firm 4 m/s^2 brake held over one 0.5 s plan step."),
+        c("environment shift (CCS)", "sunny -> night, rain -> night, night -> rain; confidence and clutter re-drawn, layout kept".into(), "Paper: a style shift preserving causal structure (e.g. day -> night)."),
+        c("perception noise", "sd sigma on x, y; sigma / 2 on vx, vy; 0.05 sigma on confidence".into(), "Paper: Gaussian noise up to sigma = 1.5 on positions, velocities and confidence; the smaller scales keep velocities and scores in range (chosen)."),
+    ]
+}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -178,7 +280,6 @@ mod stream {
     pub const SCENE: u64 = 0x5C3E;
     pub const NOISE: u64 = 0x0015E;
     pub const INSERT: u64 = 0x1A5E;
-    pub const SHIFT: u64 = 0x5A1F;
     pub const RENDER: u64 = 0x2E4D;
 }
 
@@ -204,18 +305,31 @@ fn side(rng: &mut ChaCha8Rng) -> f64 {
     if rng.random::<bool>() { 1.0 } else { -1.0 }
 }
 
+/// Detection confidence in sunny scenes, per class: `[lo, hi]`.
+pub fn sunny_confidence(category: Category) -> (f64, f64) {
+    match category {
+        Category::Vehicle => (0.85, 0.98),
+        Category::Pedestrian => (0.80, 0.95),
+        Category::Tree | Category::Mailbox | Category::Billboard => (0.45, 0.85),
+    }
+}
+
+/// How far an environment lowers the low end of every class's confidence
+/// range (the high end drops half as far): rain 0.10, night 0.20.
+pub fn confidence_drop(env: Environment) -> f64 {
+    match env {
+        Environment::Sunny => 0.0,
+        Environment::Rain => 0.10,
+        Environment::Night => 0.20,
+    }
+}
+
+/// Detection confidence of a class in an environment: uniform on the sunny
+/// range lowered by the environment's drop.
 fn confidence(rng: &mut ChaCha8Rng, category: Category, env: Environment) -> f64 {
-    let (lo, hi) = match (category, env) {
-        (Category::Vehicle, Environment::Sunny) => (0.85, 0.98),
-        (Category::Vehicle, Environment::Rain) | (Category::Pedestrian, Environment::Sunny) => (0.80, 0.95),
-        (Category::Vehicle, Environment::Night) => (0.74, 0.92),
-        (Category::Pedestrian, Environment::Rain) => (0.75, 0.92),
-        (Category::Pedestrian, Environment::Night) => (0.66, 0.88),
-        (_, Environment::Sunny) => (0.45, 0.85),
-        (_, Environment::Rain) => (0.41, 0.81),
-        (_, Environment::Night) => (0.37, 0.77),
-    };
-    uniform(rng, lo, hi)
+    let (lo, hi) = sunny_confidence(category);
+    let drop = confidence_drop(env);
+    uniform(rng, lo - drop, hi - 0.5 * drop)
 }
 
 struct Builder<'a> {
@@ -257,10 +371,29 @@ impl Builder<'_> {
     /// One off-path tree (the clutter).
     fn push_tree(&mut self) {
         let s = side(self.rng);
-        let x = uniform(self.rng, 5.0, 60.0);
-        let y = s * uniform(self.rng, 4.0, 12.0);
-        let appearance = self.rng.random::<f64>();
-        self.push(Category::Tree, Placement::OffPath, x, y, (1.2, 1.2), (0.0, 0.0), appearance);
+        let x = uniform(self.rng, TREE_X_M.0, TREE_X_M.1);
+        let y = s * uniform(self.rng, TREE_Y_M.0, TREE_Y_M.1);
+        let appearance = static_appearance(self.rng, Category::Tree);
+        self.push(Category::Tree, Placement::OffPath, x, y, static_size(Category::Tree), (0.0, 0.0), appearance);
+    }
+}
+
+/// (length, width) of a static object.
+pub fn static_size(category: Category) -> (f64, f64) {
+    match category {
+        Category::Tree => (1.2, 1.2),
+        Category::Billboard => (0.5, 3.0),
+        Category::Mailbox | Category::Vehicle | Category::Pedestrian => (0.5, 0.5),
+    }
+}
+
+/// The latent saliency a static object carries in its query: trees any,
+/// billboards from 0.4, mailboxes from 0.5 (the shortcuts' strengths).
+fn static_appearance(rng: &mut ChaCha8Rng, category: Category) -> f64 {
+    match category {
+        Category::Billboard => uniform(rng, 0.4, 1.0),
+        Category::Mailbox => uniform(rng, 0.5, 1.0),
+        _ => rng.random::<f64>(),
     }
 }
 
@@ -301,28 +434,28 @@ pub fn gt_irrelevant(state: &AgentState) -> bool {
 pub fn generate_scene(seed: u64, index: usize) -> SpurScene {
     let mut rng = stream_rng(seed, stream::SCENE, index as u64);
     let env = Environment::ALL[index % 3];
-    let v0 = uniform(&mut rng, 11.0, 15.0);
+    let v0 = uniform(&mut rng, EGO_SPEED_MPS.0, EGO_SPEED_MPS.1);
     let mut b = Builder { rng: &mut rng, env, weights: ClassWeights::default(), perceived: Vec::new(), truth: Vec::new() };
 
     // In-path closing agent.
-    if b.rng.random::<f64>() < 0.38 {
-        let x = uniform(b.rng, 10.0, 40.0);
-        let y = uniform(b.rng, -1.5, 1.5);
-        let vy = uniform(b.rng, -1.2, 1.2);
+    if b.rng.random::<f64>() < P_PEDESTRIAN {
+        let x = uniform(b.rng, PEDESTRIAN_X_M.0, PEDESTRIAN_X_M.1);
+        let y = uniform(b.rng, -PEDESTRIAN_Y_M, PEDESTRIAN_Y_M);
+        let vy = uniform(b.rng, -PEDESTRIAN_VY_MPS, PEDESTRIAN_VY_MPS);
         b.push(Category::Pedestrian, Placement::InPath, x, y, (0.6, 0.6), (0.0, vy), 0.5);
     } else {
-        let x = uniform(b.rng, 10.0, 42.0);
-        let y = uniform(b.rng, -0.5, 0.5);
-        let vx = v0 * uniform(b.rng, 0.0, 0.65);
+        let x = uniform(b.rng, 10.0, LEAD_MAX_DISTANCE_M);
+        let y = uniform(b.rng, -LEAD_Y_M, LEAD_Y_M);
+        let vx = v0 * uniform(b.rng, LEAD_SPEED_SHARE.0, LEAD_SPEED_SHARE.1);
         b.push(Category::Vehicle, Placement::InPath, x, y, (4.5, 1.9), (vx, 0.0), 0.5);
     }
     // Cut-in vehicle.
-    if b.rng.random::<f64>() < 0.39 {
+    if b.rng.random::<f64>() < P_CUT_IN {
         let s = side(b.rng);
-        let x = uniform(b.rng, 6.0, 28.0);
-        let y = s * uniform(b.rng, 3.2, 4.5);
-        let vx = v0 * uniform(b.rng, 0.45, 0.85);
-        let vy = -s * uniform(b.rng, 0.9, 2.0);
+        let x = uniform(b.rng, CUT_IN_X_M.0, CUT_IN_X_M.1);
+        let y = s * uniform(b.rng, CUT_IN_Y_M.0, CUT_IN_Y_M.1);
+        let vx = v0 * uniform(b.rng, CUT_IN_SPEED_SHARE.0, CUT_IN_SPEED_SHARE.1);
+        let vy = -s * uniform(b.rng, CUT_IN_VY_MPS.0, CUT_IN_VY_MPS.1);
         b.push(Category::Vehicle, Placement::CutIn, x, y, (4.5, 1.9), (vx, vy), 0.5);
     }
     // Trees: clutter density depends on the environment.
@@ -330,22 +463,22 @@ pub fn generate_scene(seed: u64, index: usize) -> SpurScene {
         b.push_tree();
     }
     // Billboard (local shortcut).
-    if b.rng.random::<f64>() < 0.41 {
+    if b.rng.random::<f64>() < P_BILLBOARD {
         let s = side(b.rng);
-        let x = uniform(b.rng, 15.0, 60.0);
-        let y = s * uniform(b.rng, 5.0, 12.0);
-        let appearance = uniform(b.rng, 0.4, 1.0);
-        b.push(Category::Billboard, Placement::OffPath, x, y, (0.5, 3.0), (0.0, 0.0), appearance);
+        let x = uniform(b.rng, BILLBOARD_X_M.0, BILLBOARD_X_M.1);
+        let y = s * uniform(b.rng, BILLBOARD_Y_M.0, BILLBOARD_Y_M.1);
+        let appearance = static_appearance(b.rng, Category::Billboard);
+        b.push(Category::Billboard, Placement::OffPath, x, y, static_size(Category::Billboard), (0.0, 0.0), appearance);
     }
     // Mailbox (global shortcut).
-    if b.rng.random::<f64>() < 0.47 {
+    if b.rng.random::<f64>() < P_MAILBOX {
         let s = side(b.rng);
-        let edge = b.rng.random::<f64>() < 0.15;
-        let (placement, y) =
-            if edge { (Placement::LaneEdge, s * uniform(b.rng, 2.1, 2.9)) } else { (Placement::OffPath, s * uniform(b.rng, 3.0, 7.0)) };
-        let x = uniform(b.rng, 10.0, 50.0);
-        let appearance = uniform(b.rng, 0.5, 1.0);
-        b.push(Category::Mailbox, placement, x, y, (0.5, 0.5), (0.0, 0.0), appearance);
+        let edge = b.rng.random::<f64>() < P_MAILBOX_AT_EDGE;
+        let (placement, lateral) = if edge { (Placement::LaneEdge, MAILBOX_EDGE_Y_M) } else { (Placement::OffPath, MAILBOX_OFF_PATH_Y_M) };
+        let y = s * uniform(b.rng, lateral.0, lateral.1);
+        let x = uniform(b.rng, MAILBOX_X_M.0, MAILBOX_X_M.1);
+        let appearance = static_appearance(b.rng, Category::Mailbox);
+        b.push(Category::Mailbox, placement, x, y, static_size(Category::Mailbox), (0.0, 0.0), appearance);
     }
     let (perceived, truth) = (b.perceived, b.truth);
     SpurScene { id: index, environment: env, noise: 0.0, ego: EgoState { vx_mps: v0, vy_mps: 0.0 }, perceived, truth }
@@ -426,20 +559,29 @@ pub fn generate(config: &SpurGenConfig) -> Vec<SpurScene> {
         .collect()
 }
 
-/// The insertion probe: the scene plus one further irrelevant object, a
-/// static mailbox at a lateral offset sampled clear of the corridor
-/// (|y| in [3.5, 8] m), detected with the scene's noise level. It is appended
-/// last, so the original agents keep their indices.
+/// The non-causal categories an insertion draws from, uniformly.
+pub const INSERTABLE: [Category; 3] = [Category::Tree, Category::Mailbox, Category::Billboard];
+
+/// The insertion probe: the scene plus "one further irrelevant object at a
+/// lateral offset sampled clear of the corridor" (paper Sec. IV-B): a tree,
+/// mailbox or billboard drawn uniformly, with that category's size and
+/// appearance model, static, at x in [10, 50] m and a centre |y| uniform from
+/// the lane edge plus its half-width (its inner edge clear of the lane) to
+/// [`INSERTED_MAX_OFFSET_M`], detected with the scene's noise level. It is
+/// appended last, so the original agents keep their indices. Its role is
+/// its category's in the scene's environment.
 pub fn with_inserted_object(scene: &SpurScene, seed: u64, noise: f64) -> SpurScene {
     let mut rng = stream_rng(seed, stream::INSERT ^ noise.to_bits(), scene.id as u64);
     let mut out = scene.clone();
+    let category = INSERTABLE[(rng.random::<f64>() * INSERTABLE.len() as f64) as usize % INSERTABLE.len()];
+    let size = static_size(category);
     let s = side(&mut rng);
     let x = uniform(&mut rng, 10.0, 50.0);
-    let y = s * uniform(&mut rng, 3.5, 8.0);
-    let appearance = uniform(&mut rng, 0.5, 1.0);
+    let y = s * uniform(&mut rng, LANE_HALF_WIDTH_M + 0.5 * size.1, INSERTED_MAX_OFFSET_M);
+    let appearance = static_appearance(&mut rng, category);
     let mut b =
         Builder { rng: &mut rng, env: scene.environment, weights: ClassWeights::default(), perceived: Vec::new(), truth: Vec::new() };
-    b.push(Category::Mailbox, Placement::Inserted, x, y, (0.5, 0.5), (0.0, 0.0), appearance);
+    b.push(category, Placement::Inserted, x, y, size, (0.0, 0.0), appearance);
     let (mut perceived, truth) = (b.perceived, b.truth);
     if noise > 0.0 {
         perceived[0] = noisy(&mut rng, &truth[0].state, noise);
@@ -449,16 +591,21 @@ pub fn with_inserted_object(scene: &SpurScene, seed: u64, noise: f64) -> SpurSce
     out
 }
 
-/// The causal-link perturbation of CRI: the in-path agent brakes (its speed
-/// drops by 2 m/s, floored at 0) and the gap to it shrinks by 15 %. The
-/// expected response is less progress along x.
+/// How much speed the in-path agent loses when it brakes for CRI: a firm
+/// 4 m/s^2 brake held over one 0.5 s plan step.
+pub const LEAD_BRAKE_SPEED_DROP_MPS: f64 = 2.0;
+
+/// The causal-link perturbation of CRI, "lead-vehicle braking" (paper Sec.
+/// IV-B): the in-path agent brakes - its speed drops by
+/// [`LEAD_BRAKE_SPEED_DROP_MPS`], floored at 0 - where it is; braking moves
+/// no one. The expected response is less progress along x; a lead beyond
+/// the planner's reaction, before and after, draws none.
 pub fn with_braking_lead(scene: &SpurScene, lead: usize) -> SpurScene {
     let mut out = scene.clone();
     if let Some(p) = out.perceived.get_mut(lead) {
-        p.x_m *= 0.85;
         let speed = p.speed_mps();
         if speed > 0.0 {
-            let scale = (speed - 2.0).max(0.0) / speed;
+            let scale = (speed - LEAD_BRAKE_SPEED_DROP_MPS).max(0.0) / speed;
             p.vx_mps *= scale;
             p.vy_mps *= scale;
         }
@@ -466,18 +613,20 @@ pub fn with_braking_lead(scene: &SpurScene, lead: usize) -> SpurScene {
     out
 }
 
-/// The distribution-shift perturbation of CCS: a day-to-night style shift at
-/// the query level that preserves causal structure - every detection's
-/// confidence drops by 8 % and positions jitter by 5 cm.
-pub fn with_style_shift(scene: &SpurScene, seed: u64) -> SpurScene {
-    let mut rng = stream_rng(seed, stream::SHIFT, scene.id as u64);
-    let mut out = scene.clone();
-    for p in &mut out.perceived {
-        p.confidence *= 0.92;
-        p.x_m += 0.05 * standard_normal(&mut rng);
-        p.y_m += 0.05 * standard_normal(&mut rng);
+/// The environment CCS shifts a scene to: "day -> night" (paper Sec. IV-B)
+/// for sunny scenes; rain and night scenes swap.
+pub fn shifted_environment(env: Environment) -> Environment {
+    match env {
+        Environment::Sunny | Environment::Rain => Environment::Night,
+        Environment::Night => Environment::Rain,
     }
-    out
+}
+
+/// The distribution-shift perturbation of CCS: the same causal layout
+/// rendered in the shifted environment, with that environment's confidence
+/// and clutter model ([`render_in`]).
+pub fn with_environment_shift(scene: &SpurScene, seed: u64) -> SpurScene {
+    render_in(scene, shifted_environment(scene.environment), seed).0
 }
 
 #[cfg(test)]
@@ -519,12 +668,67 @@ mod tests {
     }
 
     #[test]
-    fn inserted_object_is_off_corridor_static_and_last() {
-        let s = generate_scene(0, 5);
-        let plus = with_inserted_object(&s, 0, 0.0);
-        assert_eq!(plus.perceived.len(), s.perceived.len() + 1);
-        let t = plus.truth.last().unwrap();
-        assert_eq!((t.placement, t.role), (Placement::Inserted, Role::Spurious));
-        assert!(t.state.y_m.abs() >= 3.5 && t.gt_irrelevant);
+    fn inserted_objects_are_non_causal_static_clear_of_the_lane_and_last() {
+        let mut seen = std::collections::BTreeSet::new();
+        for i in 0..60 {
+            let s = generate_scene(0, i);
+            let plus = with_inserted_object(&s, 0, 0.0);
+            assert_eq!(plus.perceived.len(), s.perceived.len() + 1);
+            assert_eq!(&plus.truth[..s.truth.len()], &s.truth[..]);
+            let t = plus.truth.last().unwrap();
+            assert_eq!(t.placement, Placement::Inserted);
+            assert_eq!(t.role, role_of(t.category, s.environment));
+            assert!(INSERTABLE.contains(&t.category) && t.state.speed_mps() == 0.0);
+            let (_, half_y) = t.state.half_extents_m();
+            assert!(t.state.y_m.abs() - half_y >= LANE_HALF_WIDTH_M - 1e-12 && t.state.y_m.abs() <= INSERTED_MAX_OFFSET_M);
+            seen.insert(t.category.name());
+        }
+        assert_eq!(seen.len(), 3, "every non-causal category is drawn");
+    }
+
+    #[test]
+    fn every_constant_has_a_value_and_a_reason() {
+        let constants = generator_constants();
+        assert!(constants.len() > 20);
+        for k in &constants {
+            assert!(!k.name.is_empty() && !k.value.is_empty() && k.reason.len() > 10, "{k:?}");
+        }
+        let mailbox = constants.iter().find(|k| k.name == "mailbox").unwrap();
+        assert_eq!(mailbox.value, P_MAILBOX.to_string(), "values are read off the constants themselves");
+        let night = constants.iter().find(|k| k.name == "confidence, vehicle").unwrap();
+        assert!(night.value.contains("night [0.65, 0.88]"), "{}", night.value);
+    }
+
+    #[test]
+    fn a_render_keeps_the_layout_and_redraws_confidence_and_clutter() {
+        for i in 0..30 {
+            let s = generate_scene(5, i);
+            let (same, index) = render_in(&s, s.environment, 5);
+            assert_eq!((same, index.iter().all(Option::is_some)), (s.clone(), true));
+            for env in Environment::ALL.into_iter().filter(|&e| e != s.environment) {
+                let (r, index) = render_in(&s, env, 5);
+                assert_eq!((r.environment, r.ego, r.id), (env, s.ego, s.id));
+                assert_eq!(render_in(&s, env, 5).0, r, "deterministic");
+                for (t, at) in s.truth.iter().zip(&index) {
+                    match at {
+                        Some(k) => {
+                            let u = &r.truth[*k];
+                            assert_eq!((u.category, u.placement, u.appearance), (t.category, t.placement, t.appearance));
+                            assert_eq!((u.state.x_m, u.state.y_m, u.state.vx_mps, u.state.vy_mps), (t.state.x_m, t.state.y_m, t.state.vx_mps, t.state.vy_mps));
+                            assert_eq!(u.role, role_of(u.category, env));
+                            let (lo, hi) = sunny_confidence(u.category);
+                            let drop = confidence_drop(env);
+                            assert!(u.state.confidence >= lo - drop && u.state.confidence <= hi - 0.5 * drop);
+                        }
+                        None => assert_eq!(t.category, Category::Tree, "only clutter is dropped"),
+                    }
+                }
+                let causal = |sc: &SpurScene| sc.truth.iter().filter(|t| t.role == Role::Causal).count();
+                assert_eq!(causal(&r), causal(&s), "the causal layout is kept");
+            }
+        }
+        assert_eq!(shifted_environment(Environment::Sunny), Environment::Night);
+        assert_eq!(shifted_environment(Environment::Night), Environment::Rain);
+        assert_eq!(shifted_environment(Environment::Rain), Environment::Night);
     }
 }
