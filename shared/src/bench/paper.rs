@@ -19,10 +19,11 @@ use serde_json::Value;
 pub const PAPER_VALUES_JSON: &str = include_str!("../../data/paper-values.json");
 
 /// How a paper value is read.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Unit {
-    /// A number in [0, 1].
+    /// A number in [0, 1] (the data file's default).
+    #[default]
     Score,
     Percent,
     Count,
@@ -30,10 +31,11 @@ pub enum Unit {
     Metres,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Relation {
-    /// The paper reports this value.
+    /// The paper reports this value (the data file's default).
+    #[default]
     About,
     /// The paper reports a lower bound.
     AtLeast,
@@ -46,7 +48,9 @@ pub struct PaperValue {
     pub row: String,
     pub column: String,
     pub value: f64,
+    #[serde(default)]
     pub unit: Unit,
+    #[serde(default)]
     pub relation: Relation,
     /// Path of our value in the bench JSON.
     pub ours: String,
