@@ -8,6 +8,7 @@
 
 pub mod source;
 pub mod synth;
+pub mod write;
 
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;

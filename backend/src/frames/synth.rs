@@ -4,15 +4,16 @@
 //! agents' future boxes, so the real-data path can be checked end to end
 //! against construction ground truth.
 
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use cadet_core::bench::mock_planner::{MockPlanner, PlannerVariant};
 use cadet_core::bench::spurgen::{Category, PLAN_DT_S, PLAN_STEPS, Role, SpurGenConfig, SpurScene, generate};
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
-use safetensors::Dtype;
-use safetensors::tensor::TensorView;
+
+use super::write::write_frame;
+use super::{FrameLimits, Tensor, Values};
 
 /// Feature layout of synthetic frames' `agent_features` (the planted
 /// fixture head reads the same layout).
@@ -57,17 +58,13 @@ fn expert_planner() -> MockPlanner {
     p
 }
 
-fn f32_bytes(values: &[f32]) -> Vec<u8> {
-    values.iter().flat_map(|v| v.to_le_bytes()).collect()
-}
-
 fn write_synth_frame(path: &Path, scene: &SpurScene, seed: u64, expert: &MockPlanner) -> anyhow::Result<()> {
     let n = scene.perceived.len();
     let class_names: Vec<&str> = Category::ALL.iter().map(|c| c.name()).collect();
     let mut boxes = Vec::with_capacity(n * 7);
     let mut velocity = Vec::with_capacity(n * 2);
     let mut score = Vec::with_capacity(n);
-    let mut class = Vec::with_capacity(n * 8);
+    let mut class = Vec::with_capacity(n);
     let mut features = Vec::with_capacity(n * 16);
     for (p, t) in scene.perceived.iter().zip(&scene.truth) {
         let height = match t.category {
@@ -80,7 +77,7 @@ fn write_synth_frame(path: &Path, scene: &SpurScene, seed: u64, expert: &MockPla
         boxes.extend([p.x_m, p.y_m, 0.5 * height, p.length_m, p.width_m, height, p.yaw_rad].map(|v| v as f32));
         velocity.extend([p.vx_mps as f32, p.vy_mps as f32]);
         score.push(p.confidence as f32);
-        class.extend(i64::try_from(t.category.index()).unwrap_or(i64::MAX).to_le_bytes());
+        class.push(i64::try_from(t.category.index()).unwrap_or(i64::MAX));
         let mut onehot = [0.0; 5];
         onehot[t.category.index()] = 1.0;
         let row = [
@@ -119,25 +116,23 @@ fn write_synth_frame(path: &Path, scene: &SpurScene, seed: u64, expert: &MockPla
         }
     }
     let ego = [scene.ego.vx_mps as f32, scene.ego.vy_mps as f32];
-    let tensors: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
-        ("agent_boxes", Dtype::F32, vec![n, 7], f32_bytes(&boxes)),
-        ("agent_velocity", Dtype::F32, vec![n, 2], f32_bytes(&velocity)),
-        ("agent_class", Dtype::I64, vec![n], class),
-        ("agent_score", Dtype::F32, vec![n], f32_bytes(&score)),
-        ("ego_velocity", Dtype::F32, vec![2], f32_bytes(&ego)),
-        ("agent_features", Dtype::F32, vec![n, 16], f32_bytes(&features)),
-        ("ego_features", Dtype::F32, vec![2], f32_bytes(&ego)),
-        ("gt_plan", Dtype::F32, vec![PLAN_STEPS, 2], f32_bytes(&gt_plan)),
-        ("gt_plan_mask", Dtype::U8, vec![PLAN_STEPS], vec![1; PLAN_STEPS]),
-        ("gt_future_boxes", Dtype::F32, vec![PLAN_STEPS, n, 7], f32_bytes(&future)),
-        ("gt_future_mask", Dtype::U8, vec![PLAN_STEPS, n], vec![1; PLAN_STEPS * n]),
-    ];
-    let views = tensors
-        .iter()
-        .map(|(name, dtype, shape, data)| {
-            Ok((*name, TensorView::new(*dtype, shape.clone(), data).with_context(|| format!("tensor {name}"))?))
-        })
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let f32s = |shape: Vec<usize>, v: Vec<f32>| Tensor { shape, values: Values::F32(v) };
+    let tensors: BTreeMap<String, Tensor> = [
+        ("agent_boxes", f32s(vec![n, 7], boxes)),
+        ("agent_velocity", f32s(vec![n, 2], velocity)),
+        ("agent_class", Tensor { shape: vec![n], values: Values::I64(class) }),
+        ("agent_score", f32s(vec![n], score)),
+        ("ego_velocity", f32s(vec![2], ego.to_vec())),
+        ("agent_features", f32s(vec![n, 16], features)),
+        ("ego_features", f32s(vec![2], ego.to_vec())),
+        ("gt_plan", f32s(vec![PLAN_STEPS, 2], gt_plan)),
+        ("gt_plan_mask", Tensor { shape: vec![PLAN_STEPS], values: Values::U8(vec![1; PLAN_STEPS]) }),
+        ("gt_future_boxes", f32s(vec![PLAN_STEPS, n, 7], future)),
+        ("gt_future_mask", Tensor { shape: vec![PLAN_STEPS, n], values: Values::U8(vec![1; PLAN_STEPS * n]) }),
+    ]
+    .into_iter()
+    .map(|(k, t)| (k.to_string(), t))
+    .collect();
     let planted: Vec<usize> = scene.truth.iter().enumerate().filter(|(_, t)| t.category == Category::Mailbox).map(|(i, _)| i).collect();
     let roles: Vec<&str> = scene
         .truth
@@ -148,7 +143,7 @@ fn write_synth_frame(path: &Path, scene: &SpurScene, seed: u64, expert: &MockPla
             Role::Spurious => "spurious",
         })
         .collect();
-    let metadata: HashMap<String, String> = [
+    let metadata: BTreeMap<String, String> = [
         ("frame_id", format!("spurgen-seed{seed}-scene{:04}", scene.id)),
         ("environment", scene.environment.name().to_string()),
         ("class_names", serde_json::to_string(&class_names)?),
@@ -161,33 +156,7 @@ fn write_synth_frame(path: &Path, scene: &SpurScene, seed: u64, expert: &MockPla
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
     .collect();
-    let bytes = safetensors::serialize(views, Some(metadata)).context("serialising the frame")?;
-    let bytes = with_sorted_metadata(&bytes)?;
-    let tmp = path.with_extension("safetensors.tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    write_frame(path, &tensors, &metadata, &FrameLimits::default())?;
     Ok(())
 }
 
-/// The same file with the header's `__metadata__` keys in sorted order.
-///
-/// safetensors takes the metadata as a `HashMap` and writes it in that map's
-/// order, which is seeded per process: the same scene gave different bytes
-/// on every run. Tensor offsets count from the end of the header, so only
-/// the header is rewritten (padded to 8 bytes, as safetensors pads it).
-fn with_sorted_metadata(file: &[u8]) -> anyhow::Result<Vec<u8>> {
-    let header_len = file.get(..8).and_then(|b| <[u8; 8]>::try_from(b).ok()).map(u64::from_le_bytes).context("a header length")?;
-    let header_end =
-        usize::try_from(header_len).ok().and_then(|n| n.checked_add(8)).filter(|&end| end <= file.len()).context("a header")?;
-    let mut header: serde_json::Map<String, serde_json::Value> = serde_json::from_slice(&file[8..header_end]).context("the header")?;
-    if let Some(serde_json::Value::Object(metadata)) = header.get_mut("__metadata__") {
-        metadata.sort_keys();
-    }
-    let mut text = serde_json::to_vec(&header)?;
-    text.resize(text.len().next_multiple_of(8), b' ');
-    let mut out = Vec::with_capacity(8 + text.len() + file.len() - header_end);
-    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
-    out.extend_from_slice(&text);
-    out.extend_from_slice(&file[header_end..]);
-    Ok(out)
-}
