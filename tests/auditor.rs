@@ -44,7 +44,10 @@ fn planners() -> Vec<OnnxPlanner> {
 }
 
 fn job(params: AuditParams) -> AuditJob {
-    AuditJob { run: RunParams::new(params, MinScore::REAL_FRAMES, RemovalOperator::Null, StabilityMode::Class, true).unwrap(), limits: FrameLimits::default() }
+    AuditJob {
+        run: RunParams::new(params, MinScore::REAL_FRAMES, RemovalOperator::Null, StabilityMode::Class, true).unwrap(),
+        limits: FrameLimits::default(),
+    }
 }
 
 fn run(sources: &[FrameSource], planners: &[OnnxPlanner], job: &AuditJob, ahead: Option<Ablated>) -> (Audited, Vec<String>) {

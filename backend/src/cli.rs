@@ -404,8 +404,9 @@ impl BenchFlags {
         if self.seeds > 10_000 || self.scenes > 1_000_000 {
             bail!("--seeds {} x --scenes {} is beyond what one run should take; split it", self.seeds, self.scenes);
         }
-        let config =
-            BenchConfig::new(self.seeds, self.seed_base, self.scenes, params, removal).context("invalid bench size")?.with_stability(self.stability.0);
+        let config = BenchConfig::new(self.seeds, self.seed_base, self.scenes, params, removal)
+            .context("invalid bench size")?
+            .with_stability(self.stability.0);
         if let Some(dir) = &self.out
             && dir.exists()
             && !dir.is_dir()

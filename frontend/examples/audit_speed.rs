@@ -25,7 +25,14 @@ fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let json = args.iter().any(|a| a == "--json");
     let scenes = args.iter().find_map(|a| a.parse().ok()).unwrap_or(400);
-    let key = GenKey { seed: 0, seeds: 1, scenes, planner: PlannerVariant::Default, noise: 0.0, stability: cadet_core::method::stability::StabilityMode::None };
+    let key = GenKey {
+        seed: 0,
+        seeds: 1,
+        scenes,
+        planner: PlannerVariant::Default,
+        noise: 0.0,
+        stability: cadet_core::method::stability::StabilityMode::None,
+    };
     let build = (0..RUNS)
         .map(|_| {
             let t0 = std::time::Instant::now();

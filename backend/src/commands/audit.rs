@@ -8,13 +8,14 @@ use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, bail};
 use cadet_api::Phase;
+use cadet_core::AuditParams;
 use cadet_core::record::{FrameRecord, Summary};
 use cadet_report::audit_tables::Rejected;
 
 use crate::frames::source::FrameSource;
 use crate::frames::{FrameLimits, list_frames};
 use crate::output::{write_atomic, write_audit_report};
-use crate::runner::{AuditJob, Observer, audit_frames, load_planners};
+use crate::runner::{AuditJob, FigureFrames, Observer, audit_frames, load_planners};
 use crate::settings::AuditSettings;
 
 /// How a run ended.
@@ -23,9 +24,20 @@ pub struct AuditOutcome {
     pub summary: Summary,
     /// Frames that could not be audited, with the reason.
     pub rejected: Vec<(PathBuf, String)>,
+    /// The records, in input order, when the caller asked to keep them.
+    pub records: Vec<FrameRecord>,
+    /// The few frames the figures draw.
+    pub figure_frames: FigureFrames,
 }
 
+/// `cadet audit`: the records stream to `--out`'s audit.jsonl as they come.
 pub fn run(settings: &AuditSettings) -> anyhow::Result<AuditOutcome> {
+    run_keeping(settings, false)
+}
+
+/// The audit of `settings`, keeping every record in memory when `keep` (the
+/// Python package's `cadet.audit`), and writing `settings.out` when set.
+pub fn run_keeping(settings: &AuditSettings, keep: bool) -> anyhow::Result<AuditOutcome> {
     let files = list_frames(&settings.frames).context("listing frame files")?;
     if files.is_empty() {
         bail!(
@@ -40,6 +52,7 @@ pub fn run(settings: &AuditSettings) -> anyhow::Result<AuditOutcome> {
     let mut observer = CliObserver {
         progress: Progress::new(!settings.quiet && std::io::stderr().is_terminal(), files.len()),
         writer: settings.out.as_ref().map(|dir| RecordWriter::create(dir)).transpose()?,
+        kept: keep.then(Vec::new),
     };
     let audited = audit_frames(&sources, &planners, &job, None, &AtomicBool::new(false), &mut observer)?;
     observer.progress.finish();
@@ -48,16 +61,40 @@ pub fn run(settings: &AuditSettings) -> anyhow::Result<AuditOutcome> {
         if let Some(w) = observer.writer {
             w.finish()?;
         }
-        write_atomic(&dir.join("summary.json"), &(serde_json::to_string_pretty(&audited.summary)? + "\n"))?;
-        write_audit_report(dir, &audited.summary, &settings.run.params, &rejected_names(&rejected), &audited.figure_frames)?;
+        write_summary_and_report(dir, &audited.summary, &settings.run.params, &rejected, &audited.figure_frames)?;
     }
-    Ok(AuditOutcome { summary: audited.summary, rejected })
+    let records = observer.kept.unwrap_or_default();
+    Ok(AuditOutcome { summary: audited.summary, rejected, records, figure_frames: audited.figure_frames })
+}
+
+/// `cadet audit --out DIR`'s files from an outcome whose records were kept:
+/// audit.jsonl, summary.json, summary.md and the figures, the same bytes the
+/// command writes.
+pub fn write_out(dir: &Path, outcome: &AuditOutcome, params: &AuditParams) -> anyhow::Result<()> {
+    let mut writer = RecordWriter::create(dir)?;
+    for record in &outcome.records {
+        writer.write(record)?;
+    }
+    writer.finish()?;
+    write_summary_and_report(dir, &outcome.summary, params, &outcome.rejected, &outcome.figure_frames)
+}
+
+fn write_summary_and_report(
+    dir: &Path,
+    summary: &Summary,
+    params: &AuditParams,
+    rejected: &[(PathBuf, String)],
+    figure_frames: &FigureFrames,
+) -> anyhow::Result<()> {
+    write_atomic(&dir.join("summary.json"), &(serde_json::to_string_pretty(summary)? + "\n"))?;
+    write_audit_report(dir, summary, params, &rejected_names(rejected), figure_frames)
 }
 
 /// Records to audit.jsonl, phases and ticks to the progress bar.
 struct CliObserver {
     progress: Progress,
     writer: Option<RecordWriter>,
+    kept: Option<Vec<FrameRecord>>,
 }
 
 impl Observer for CliObserver {
@@ -69,6 +106,9 @@ impl Observer for CliObserver {
         }
     }
     fn record(&mut self, _index: usize, record: &FrameRecord) -> anyhow::Result<()> {
+        if let Some(kept) = &mut self.kept {
+            kept.push(record.clone());
+        }
         self.writer.as_mut().map_or(Ok(()), |w| w.write(record))
     }
     fn rejected(&mut self, _index: usize, _reason: &str) {}

@@ -54,7 +54,7 @@ impl OnnxPlanner {
     }
 
     /// Every way a frame disagrees with this model, named.
-    pub(crate) fn check_frame(&self, frame: &Frame) -> Result<(), String> {
+    pub fn check_frame(&self, frame: &Frame) -> Result<(), String> {
         let n = frame.agents.len();
         let mut problems = Vec::new();
         if let Some(m) = self.contract.fixed_agents

@@ -159,4 +159,3 @@ fn write_synth_frame(path: &Path, scene: &SpurScene, seed: u64, expert: &MockPla
     write_frame(path, &tensors, &metadata, &FrameLimits::default())?;
     Ok(())
 }
-

@@ -77,8 +77,7 @@ fn bytes(values: &Values) -> Vec<u8> {
 /// the header is rewritten (padded to 8 bytes, as safetensors pads it).
 fn with_sorted_metadata(file: &[u8]) -> Result<Vec<u8>, String> {
     let header_len = file.get(..8).and_then(|b| <[u8; 8]>::try_from(b).ok()).map(u64::from_le_bytes).ok_or("no header length")?;
-    let header_end =
-        usize::try_from(header_len).ok().and_then(|n| n.checked_add(8)).filter(|&end| end <= file.len()).ok_or("no header")?;
+    let header_end = usize::try_from(header_len).ok().and_then(|n| n.checked_add(8)).filter(|&end| end <= file.len()).ok_or("no header")?;
     let mut header: serde_json::Map<String, serde_json::Value> =
         serde_json::from_slice(&file[8..header_end]).map_err(|e| format!("the header: {e}"))?;
     if let Some(serde_json::Value::Object(metadata)) = header.get_mut("__metadata__") {

@@ -15,6 +15,7 @@ mod early;
 mod figure_frames;
 mod pool;
 
+use std::collections::HashMap;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Mutex, PoisonError};
@@ -23,7 +24,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use cadet_api::{Phase, RunParams};
 use cadet_core::method::influence::FrameAudit;
-use cadet_core::method::pcr::score;
+use cadet_core::method::pcr::{score, score_frame};
 use cadet_core::method::physics::PhysicsParams;
 use cadet_core::method::pipeline::{FrameInfo, StageOne, SummaryAccumulator, internal_effect, stage_one, stage_two};
 use cadet_core::method::stability::{Stability, StabilityMode};
@@ -277,6 +278,38 @@ pub(crate) fn ablate(planner: &OnnxPlanner, frame: &Frame, job: &AuditJob) -> Re
     }
     let classes = (0..frame.agents.len()).map(|i| frame.class_name(i).to_string()).collect();
     Ok(StageResult { first, environment: frame.environment.clone(), classes, query_sum, agents: frame.agents.len(), elapsed })
+}
+
+/// One frame audited on its own with sigma given per class: what a closed
+/// loop runs every tick. Stage 1, the scores, stage 2 and the internal
+/// effect are those [`audit_frames`] gives the frame when its set's sigma is
+/// the same (an unknown class gets sigma 0). Mean removal needs the set's
+/// mean query, which one frame does not have, so it is refused.
+pub fn audit_one<S: std::hash::BuildHasher>(
+    planner: &OnnxPlanner,
+    frame: &Frame,
+    run: &RunParams,
+    sigma_by_class: &HashMap<String, f64, S>,
+) -> Result<FrameRecord, String> {
+    if run.removal == RemovalOperator::Mean {
+        return Err("removal `mean` needs the mean query of a whole set; audit one frame with mask or zero".into());
+    }
+    planner.check_frame(frame)?;
+    let substitutes = Substitutes { dim: planner.query_dim(), mean: vec![0.0; planner.query_dim()], prototypes: Vec::new() };
+    let masking = Masking { operator: run.removal, substitutes: &substitutes };
+    let mut first =
+        stage_one(planner, frame, &PhysicsParams::default(), &run.params, run.min_score, Some(&masking)).map_err(|e| e.to_string())?;
+    let sigma: Vec<f64> = (0..frame.agents.len()).map(|i| sigma_by_class.get(frame.class_name(i)).copied().unwrap_or(0.0)).collect();
+    let stability = match run.stability {
+        StabilityMode::Class => Stability::PerAgent { sigma: vec![sigma] },
+        StabilityMode::None | StabilityMode::Rerender => Stability::none(0),
+    };
+    score_frame(&mut first.audit, 0, &run.params, &stability);
+    let mut record = stage_two(planner, frame, &first, &run.params, &masking).map_err(|e| e.to_string())?;
+    if run.internal {
+        internal_effect(planner, frame, &first, &mut record, &masking).map_err(|e| e.to_string())?;
+    }
+    Ok(record)
 }
 
 /// Reads a frame file and validates it against the limits and the planner.

@@ -428,7 +428,9 @@ mod tests {
         assert_eq!(store.events_after("r1", 1, 10).unwrap().len(), 1);
         // An unknown run: the foreign key refuses the event.
         assert!(!store.append_event("nope", 1, EventKind::Progress, "{}").unwrap());
-        let summary = SummaryAccumulator::new(AuditParams::default(), cadet_core::MinScore::ALL, cadet_core::method::stability::StabilityMode::Class).finish();
+        let summary =
+            SummaryAccumulator::new(AuditParams::default(), cadet_core::MinScore::ALL, cadet_core::method::stability::StabilityMode::Class)
+                .finish();
         store.finish("r1", 3, &Finish::Done { summary: &serde_json::to_string(&summary).unwrap() }, 5).unwrap();
         let info = store.run("r1").unwrap().unwrap();
         assert_eq!(info.status, RunStatus::Done);

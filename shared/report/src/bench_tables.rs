@@ -4,8 +4,8 @@
 
 use cadet_core::bench::mock_planner::planner_constants;
 use cadet_core::bench::paper::{PaperComparison, Relation, Unit};
-use cadet_core::bench::spurgen::generator_constants;
 use cadet_core::bench::report::{BenchReport, Stat};
+use cadet_core::bench::spurgen::generator_constants;
 
 use crate::table::{Block, Cell, Document, Table};
 
@@ -19,7 +19,8 @@ fn stat(s: Stat, digits: usize) -> Cell {
 pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
     let c = &report.config;
     let r = &report.results;
-    let over = format!("Mean ± sd over {} seeds (seed-base {}), {} scenes per seed; sigma {}.", c.seeds, c.seed_base, c.scenes, c.stability);
+    let over =
+        format!("Mean ± sd over {} seeds (seed-base {}), {} scenes per seed; sigma {}.", c.seeds, c.seed_base, c.scenes, c.stability);
     let mut out = Vec::new();
 
     let comp = &r.composition;
@@ -356,7 +357,22 @@ mod tests {
         let report = bench_report(&config).unwrap();
         let tables = bench_tables(&report);
         let names: Vec<&str> = tables.iter().map(|t| t.name.as_str()).collect();
-        assert_eq!(names, ["composition", "controlled", "probe", "matrix", "ablation", "sensitivity", "tcm", "removal", "stability", "paper", "constants"]);
+        assert_eq!(
+            names,
+            [
+                "composition",
+                "controlled",
+                "probe",
+                "matrix",
+                "ablation",
+                "sensitivity",
+                "tcm",
+                "removal",
+                "stability",
+                "paper",
+                "constants"
+            ]
+        );
         let controlled = &tables[1];
         let pcr = controlled.rows.iter().find(|r| r[0] == Cell::text("pcr")).unwrap();
         let f1 = report.results.controlled.methods.iter().find(|m| m.name == "pcr").unwrap().clean.f1;
@@ -367,7 +383,11 @@ mod tests {
         assert!(controlled.caption.contains("over 2 seeds (seed-base 0), 30 scenes per seed"));
         // Paper vs ours: Table II's PCR F1 is the paper's 0.92 beside ours.
         let paper = tables.iter().find(|t| t.name == "paper").unwrap();
-        let row = paper.rows.iter().find(|r| r[0] == Cell::text("Table II") && r[1] == Cell::text("PCR (ours)") && r[2] == Cell::text("F1")).unwrap();
+        let row = paper
+            .rows
+            .iter()
+            .find(|r| r[0] == Cell::text("Table II") && r[1] == Cell::text("PCR (ours)") && r[2] == Cell::text("F1"))
+            .unwrap();
         assert_eq!((row[3].value(), row[4].value(), row[4].sd()), (Some(0.92), Some(f1.mean), Some(f1.sd)));
         assert_eq!(row[5].value(), Some(f1.mean - 0.92));
         let md = bench_markdown(&tables);

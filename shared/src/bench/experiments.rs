@@ -13,12 +13,13 @@ use crate::bench::mock_planner::{MockPlanner, PlannerVariant};
 use crate::bench::probe::{Flagged, ProbeScores, masked_plan, probe_module};
 use crate::bench::report::{
     Ablation, AblationRow, BenchReport, CategoryRow, Composition, Controlled, Correction, Matrix, MatrixPlanner, MatrixRow, MethodRow,
-    OverSeeds, Prf, ProbeRow, ProbeTable, RemovalRow, RemovalTable, ReportConfig, SeedReport, Sensitivity, StabilityRow, StabilityTable, SweepPoint, TcmNoiseRow,
-    TcmReport,
+    OverSeeds, Prf, ProbeRow, ProbeTable, RemovalRow, RemovalTable, ReportConfig, SeedReport, Sensitivity, StabilityRow, StabilityTable,
+    SweepPoint, TcmNoiseRow, TcmReport,
 };
 use crate::bench::session::{AuditedSet, audit_set};
 use crate::bench::spurgen::{
-    Category, Environment, N_ENVIRONMENTS, PLAN_DT_S, Placement, Role, SpurGenConfig, SpurScene, generate, stream_rng, with_environment_shift, with_inserted_object,
+    Category, Environment, N_ENVIRONMENTS, PLAN_DT_S, Placement, Role, SpurGenConfig, SpurScene, generate, stream_rng,
+    with_environment_shift, with_inserted_object,
 };
 use crate::method::correction::{CorrectionCandidate, PlanCorrection, largest_correction as largest_clean};
 use crate::method::criteria::{Criterion, flags};
@@ -280,7 +281,8 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
             let f = flags(criterion, &set.frames, &params, N_ENVIRONMENTS, 0);
             let f_plus = flags(criterion, &plus.frames, &params, N_ENVIRONMENTS, 0);
             let original = Flagged { set: &set, flags: &f };
-            *slot = probe_module(&default_planner, original, Flagged { set: &plus, flags: &f_plus }, None, &params, &masking)?.scores().csi_ins;
+            *slot =
+                probe_module(&default_planner, original, Flagged { set: &plus, flags: &f_plus }, None, &params, &masking)?.scores().csi_ins;
         }
         tcm_noise.push(row);
     }

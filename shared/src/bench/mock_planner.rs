@@ -103,8 +103,16 @@ pub fn planner_constants() -> Vec<GeneratorConstant> {
             "Chosen: longer than the prior's T_max of 4 s, so the planner reacts to leads the prior still calls non-urgent.",
         ),
         c("trust in a detection", "confidence / 0.6, at most 1".into(), "Chosen: a planner discounts unsure detections."),
-        c("shortcut reach", "objects 0-70 m ahead".into(), "Chosen: beyond the corridor's 60 m, so the shortcut also fires where physics sees nothing."),
-        c("give-way and deceleration limit", format!("{} m, {} m/s^2", base.give_way_m, base.max_decel_mps2), "Chosen: a small lateral yield to cut-ins; a hard-braking limit."),
+        c(
+            "shortcut reach",
+            "objects 0-70 m ahead".into(),
+            "Chosen: beyond the corridor's 60 m, so the shortcut also fires where physics sees nothing.",
+        ),
+        c(
+            "give-way and deceleration limit",
+            format!("{} m, {} m/s^2", base.give_way_m, base.max_decel_mps2),
+            "Chosen: a small lateral yield to cut-ins; a hard-braking limit.",
+        ),
     ]
 }
 

@@ -193,7 +193,8 @@ mod tests {
         use crate::params::AuditParams;
         let config = BenchConfig::new(1, 0, 60, AuditParams::default(), RemovalOperator::Null).unwrap();
         let paper = bench_report(&config).unwrap().paper.unwrap();
-        let missing: Vec<_> = paper.rows.iter().filter(|r| r.ours.is_none()).map(|r| format!("{} / {} / {}", r.table, r.row, r.column)).collect();
+        let missing: Vec<_> =
+            paper.rows.iter().filter(|r| r.ours.is_none()).map(|r| format!("{} / {} / {}", r.table, r.row, r.column)).collect();
         assert!(missing.is_empty(), "no number of ours for {missing:?}");
         assert_eq!(paper.missing, 0);
     }

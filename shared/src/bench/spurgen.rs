@@ -113,31 +113,105 @@ pub fn generator_constants() -> Vec<GeneratorConstant> {
         Environment::ALL.map(|e| format!("{} {}", e.name(), range((lo - confidence_drop(e), hi - 0.5 * confidence_drop(e)), ""))).join(", ")
     };
     vec![
-        c("scenes per seed, environments", "400, round-robin sunny/rain/night".into(), "Paper Sec. V-A and Table I: 400 scenes, 134/133/133."),
+        c(
+            "scenes per seed, environments",
+            "400, round-robin sunny/rain/night".into(),
+            "Paper Sec. V-A and Table I: 400 scenes, 134/133/133.",
+        ),
         c("ego speed", range(EGO_SPEED_MPS, " m/s"), "Chosen (the paper gives none): 40-54 km/h, an urban arterial."),
         c("pedestrian as the in-path agent", format!("{P_PEDESTRIAN}"), "Paper Table I: 153 pedestrians in 400 scenes."),
-        c("in-path pedestrian x, |y|, |vy|", format!("{}, <= {PEDESTRIAN_Y_M} m, <= {PEDESTRIAN_VY_MPS} m/s", range(PEDESTRIAN_X_M, " m")), "Chosen: a pedestrian crossing in the lane at walking speed, within the corridor's reach."),
-        c("in-path lead x", range((10.0, LEAD_MAX_DISTANCE_M), " m"), "The corridor's look-ahead (PhysicsConfig.lookahead_m): leads anywhere the prior still sees them, so some brake beyond the planner's reaction (issue 12)."),
-        c("in-path lead |y|, speed share of the ego's", format!("<= {LEAD_Y_M} m, {}", range(LEAD_SPEED_SHARE, "")), "Paper: an in-path closing agent; slower than the ego, so it closes."),
+        c(
+            "in-path pedestrian x, |y|, |vy|",
+            format!("{}, <= {PEDESTRIAN_Y_M} m, <= {PEDESTRIAN_VY_MPS} m/s", range(PEDESTRIAN_X_M, " m")),
+            "Chosen: a pedestrian crossing in the lane at walking speed, within the corridor's reach.",
+        ),
+        c(
+            "in-path lead x",
+            range((10.0, LEAD_MAX_DISTANCE_M), " m"),
+            "The corridor's look-ahead (PhysicsConfig.lookahead_m): leads anywhere the prior still sees them, so some brake beyond the planner's reaction (issue 12).",
+        ),
+        c(
+            "in-path lead |y|, speed share of the ego's",
+            format!("<= {LEAD_Y_M} m, {}", range(LEAD_SPEED_SHARE, "")),
+            "Paper: an in-path closing agent; slower than the ego, so it closes.",
+        ),
         c("cut-in vehicle", format!("{P_CUT_IN}"), "Paper Table I: 402 vehicles = the leads (0.62 x 400) + 154 cut-ins."),
-        c("cut-in x, |y|, speed share, |vy|", format!("{}, {}, {}, {}", range(CUT_IN_X_M, " m"), range(CUT_IN_Y_M, " m"), range(CUT_IN_SPEED_SHARE, ""), range(CUT_IN_VY_MPS, " m/s")), "Chosen: from the adjacent lane toward the ego lane, entering within the plan horizon."),
-        c("trees", "1 + Binomial(4, p): p sunny 0.22, rain 0.28, night 0.35".into(), "Paper: one to five off-path distractors, clutter density by environment; Table I's 851 trees = 2.13 per scene."),
+        c(
+            "cut-in x, |y|, speed share, |vy|",
+            format!(
+                "{}, {}, {}, {}",
+                range(CUT_IN_X_M, " m"),
+                range(CUT_IN_Y_M, " m"),
+                range(CUT_IN_SPEED_SHARE, ""),
+                range(CUT_IN_VY_MPS, " m/s")
+            ),
+            "Chosen: from the adjacent lane toward the ego lane, entering within the plan horizon.",
+        ),
+        c(
+            "trees",
+            "1 + Binomial(4, p): p sunny 0.22, rain 0.28, night 0.35".into(),
+            "Paper: one to five off-path distractors, clutter density by environment; Table I's 851 trees = 2.13 per scene.",
+        ),
         c("tree x, |y|", format!("{}, {}", range(TREE_X_M, " m"), range(TREE_Y_M, " m")), "Paper: off-path static distractors."),
         c("billboard", format!("{P_BILLBOARD}"), "Paper Sec. V-A: in 40% of scenes."),
-        c("billboard x, |y|, size", format!("{}, {}, 0.5 x 3.0 m", range(BILLBOARD_X_M, " m"), range(BILLBOARD_Y_M, " m")), "Paper: off-path; a wide roadside board."),
+        c(
+            "billboard x, |y|, size",
+            format!("{}, {}, 0.5 x 3.0 m", range(BILLBOARD_X_M, " m"), range(BILLBOARD_Y_M, " m")),
+            "Paper: off-path; a wide roadside board.",
+        ),
         c("mailbox", format!("{P_MAILBOX}"), "Paper Sec. V-A: in half of the scenes."),
-        c("mailbox near the lane edge", format!("{P_MAILBOX_AT_EDGE} of mailboxes, |y| {}", range(MAILBOX_EDGE_Y_M, " m")), "Paper: usually off-path but occasionally near the lane edge, a hard case with intermediate rho."),
-        c("mailbox off path |y|, x", format!("{}, {}", range(MAILBOX_OFF_PATH_Y_M, " m"), range(MAILBOX_X_M, " m")), "Paper: usually off-path."),
-        c("appearance (shortcut strength)", "tree [0, 1], billboard [0.4, 1], mailbox [0.5, 1]".into(), "Paper: the global shortcut has a per-object strength."),
-        c("confidence, vehicle", conf(Category::Vehicle), "Paper: environments modulate detection confidence. Rain lowers the range's low end by 0.10, night by 0.20 (the high end half as much): night costs twice what rain does; some night and rain causal agents then fall below rho_hi (issue 12). A model, not a measurement."),
+        c(
+            "mailbox near the lane edge",
+            format!("{P_MAILBOX_AT_EDGE} of mailboxes, |y| {}", range(MAILBOX_EDGE_Y_M, " m")),
+            "Paper: usually off-path but occasionally near the lane edge, a hard case with intermediate rho.",
+        ),
+        c(
+            "mailbox off path |y|, x",
+            format!("{}, {}", range(MAILBOX_OFF_PATH_Y_M, " m"), range(MAILBOX_X_M, " m")),
+            "Paper: usually off-path.",
+        ),
+        c(
+            "appearance (shortcut strength)",
+            "tree [0, 1], billboard [0.4, 1], mailbox [0.5, 1]".into(),
+            "Paper: the global shortcut has a per-object strength.",
+        ),
+        c(
+            "confidence, vehicle",
+            conf(Category::Vehicle),
+            "Paper: environments modulate detection confidence. Rain lowers the range's low end by 0.10, night by 0.20 (the high end half as much): night costs twice what rain does; some night and rain causal agents then fall below rho_hi (issue 12). A model, not a measurement.",
+        ),
         c("confidence, pedestrian", conf(Category::Pedestrian), "As for vehicles."),
         c("confidence, static objects", conf(Category::Tree), "As for vehicles; static clutter is detected less surely."),
-        c("corridor soft margin", format!("{CORRIDOR_SOFT_MARGIN_M} m"), "Paper Sec. VI-C: objects beyond 3.5 m of lateral offset carry rho = 0, with a 2 m lane half-width (method::physics)."),
-        c("CSI-gt clearance margin", format!("{GT_CLEARANCE_MARGIN_M} m"), "Paper: static and laterally clear of the corridor by a margin; objects inside it are ambiguous and left in place."),
-        c("inserted object (CSI-ins)", format!("tree, mailbox or billboard uniformly; x [10, 50] m; |y| from 2 m + half its width to {INSERTED_MAX_OFFSET_M} m"), "Paper Sec. IV-B: one further irrelevant object at a lateral offset sampled clear of the corridor."),
-        c("lead braking (CRI)", format!("speed - {LEAD_BRAKE_SPEED_DROP_MPS} m/s, position kept"), "Paper: lead-vehicle braking; a firm 4 m/s^2 brake held over one 0.5 s plan step."),
-        c("environment shift (CCS)", "sunny -> night, rain -> night, night -> rain; confidence and clutter re-drawn, layout kept".into(), "Paper: a style shift preserving causal structure (e.g. day -> night)."),
-        c("perception noise", "sd sigma on x, y; sigma / 2 on vx, vy; 0.05 sigma on confidence".into(), "Paper: Gaussian noise up to sigma = 1.5 on positions, velocities and confidence; the smaller scales keep velocities and scores in range (chosen)."),
+        c(
+            "corridor soft margin",
+            format!("{CORRIDOR_SOFT_MARGIN_M} m"),
+            "Paper Sec. VI-C: objects beyond 3.5 m of lateral offset carry rho = 0, with a 2 m lane half-width (method::physics).",
+        ),
+        c(
+            "CSI-gt clearance margin",
+            format!("{GT_CLEARANCE_MARGIN_M} m"),
+            "Paper: static and laterally clear of the corridor by a margin; objects inside it are ambiguous and left in place.",
+        ),
+        c(
+            "inserted object (CSI-ins)",
+            format!("tree, mailbox or billboard uniformly; x [10, 50] m; |y| from 2 m + half its width to {INSERTED_MAX_OFFSET_M} m"),
+            "Paper Sec. IV-B: one further irrelevant object at a lateral offset sampled clear of the corridor.",
+        ),
+        c(
+            "lead braking (CRI)",
+            format!("speed - {LEAD_BRAKE_SPEED_DROP_MPS} m/s, position kept"),
+            "Paper: lead-vehicle braking; a firm 4 m/s^2 brake held over one 0.5 s plan step.",
+        ),
+        c(
+            "environment shift (CCS)",
+            "sunny -> night, rain -> night, night -> rain; confidence and clutter re-drawn, layout kept".into(),
+            "Paper: a style shift preserving causal structure (e.g. day -> night).",
+        ),
+        c(
+            "perception noise",
+            "sd sigma on x, y; sigma / 2 on vx, vy; 0.05 sigma on confidence".into(),
+            "Paper: Gaussian noise up to sigma = 1.5 on positions, velocities and confidence; the smaller scales keep velocities and scores in range (chosen).",
+        ),
     ]
 }
 
@@ -714,7 +788,10 @@ mod tests {
                         Some(k) => {
                             let u = &r.truth[*k];
                             assert_eq!((u.category, u.placement, u.appearance), (t.category, t.placement, t.appearance));
-                            assert_eq!((u.state.x_m, u.state.y_m, u.state.vx_mps, u.state.vy_mps), (t.state.x_m, t.state.y_m, t.state.vx_mps, t.state.vy_mps));
+                            assert_eq!(
+                                (u.state.x_m, u.state.y_m, u.state.vx_mps, u.state.vy_mps),
+                                (t.state.x_m, t.state.y_m, t.state.vx_mps, t.state.vy_mps)
+                            );
                             assert_eq!(u.role, role_of(u.category, env));
                             let (lo, hi) = sunny_confidence(u.category);
                             let drop = confidence_drop(env);

@@ -64,14 +64,18 @@ impl StabilityMode {
         match self {
             Self::None => "sigma = 0: the paper's single-frame protocol (its tables, the paper-vs-ours comparison)",
             Self::Class => "per class: the spread of the class's mean influence across environments",
-            Self::Rerender => "per query: the spread of its influence when SpurGen re-renders the scene in every environment (beyond the paper)",
+            Self::Rerender => {
+                "per query: the spread of its influence when SpurGen re-renders the scene in every environment (beyond the paper)"
+            }
         }
     }
 }
 
 /// Sigma `rerender` asked of recorded frames.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-#[error("stability `rerender` re-renders a SpurGen scene in every environment, which a recorded frame cannot be; real frames offer none and class")]
+#[error(
+    "stability `rerender` re-renders a SpurGen scene in every environment, which a recorded frame cannot be; real frames offer none and class"
+)]
 pub struct NotRealFrames;
 
 /// Sigma of every agent of an audited set.

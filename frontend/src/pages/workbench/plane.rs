@@ -83,9 +83,7 @@ fn draw_regions(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) {
     ctx.set_line_width(1.4);
     ctx.set_stroke_style_str(SPURIOUS);
     polyline(ctx, &base);
-    let sigma_max = state
-        .with_ws(|w| w.sets.iter().map(|s| s.audited.stability.max_sigma()).fold(0.0, f64::max))
-        .unwrap_or(0.0);
+    let sigma_max = state.with_ws(|w| w.sets.iter().map(|s| s.audited.stability.max_sigma()).fold(0.0, f64::max)).unwrap_or(0.0);
     if sigma_max > 0.0 && lambda > 0.0 {
         let _ = ctx.set_line_dash(&js_sys::Array::of2(&4.0.into(), &3.0.into()));
         ctx.set_line_width(1.0);

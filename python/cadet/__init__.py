@@ -1,0 +1,438 @@
+"""CADET from Python: audit a driving planner for causal confusion with the
+same Rust engine as the ``cadet`` command, in-process.
+
+The four things a planner team does::
+
+    import cadet
+
+    head = cadet.Head("fixtures/planted_head.onnx")          # checked against the head contract
+    result = cadet.audit(head, ["fixtures/frames/planted"])  # the two-stage audit of frame files
+    result.summary["flags_per_frame"]                        # summary.json, as a dict
+    result.write("out/")                                     # exactly `cadet audit --out out/`
+
+    auditor = cadet.Auditor(head, stability=cadet.Stability.fit(result.records))
+    plan = auditor.tcm_plan(cadet.read_frame("frame.safetensors"))   # every tick of a closed loop
+
+Frames are DESIGN.md section 4's safetensors files: :func:`read_frame` and
+:func:`write_frame` are the Rust reader and writer (every problem named, a
+bad frame never written). SpurGen and the bench are :mod:`cadet.spurgen` and
+:func:`bench`. A PyTorch head becomes a contract ONNX file with
+:func:`cadet.export.export_head` (needs ``torch``; importing ``cadet`` does
+not).
+
+Errors: :class:`FrameError` (a frame file), :class:`ContractError` (a head,
+or a frame that does not fit the head), :class:`ValueError` (parameters),
+each with the CLI's message. The GIL is released while the engine runs.
+
+ONNX Runtime is found without configuration: the ``onnxruntime`` wheel in
+this environment (its ``capi/libonnxruntime.so*``), else ``ORT_DYLIB_PATH``,
+else the project's ``.cache/onnxruntime``.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import pathlib
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Union
+
+import numpy as np
+
+from . import _cadet
+from ._cadet import ContractError, FrameError
+
+__all__ = [
+    "AuditResult",
+    "Auditor",
+    "ContractError",
+    "Frame",
+    "FrameError",
+    "Head",
+    "Stability",
+    "audit",
+    "bench",
+    "export_head",
+    "find_onnxruntime",
+    "read_frame",
+    "spurgen",
+    "write_frame",
+]
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+#: The ONNX Runtime release the engine speaks to.
+ONNXRUNTIME_VERSION = "1.31.1"
+
+# ---------------------------------------------------------------- ONNX Runtime
+
+
+def find_onnxruntime(explicit: Optional[PathLike] = None) -> Optional[str]:
+    """The ONNX Runtime library the engine will load, or ``None`` when the
+    engine should try ``ORT_DYLIB_PATH`` and the project's ``.cache`` itself.
+
+    In order: ``explicit``; the ``onnxruntime`` wheel installed beside this
+    package (found without importing it); ``ORT_DYLIB_PATH``.
+    """
+    if explicit is not None:
+        return os.fspath(explicit)
+    try:
+        spec = importlib.util.find_spec("onnxruntime")
+    except (ImportError, ValueError):
+        spec = None
+    if spec is not None and spec.origin:
+        capi = pathlib.Path(spec.origin).parent / "capi"
+        exact = capi / f"libonnxruntime.so.{ONNXRUNTIME_VERSION}"
+        if exact.is_file():
+            return str(exact)
+        found = sorted(p for p in capi.glob("libonnxruntime.so*") if "providers" not in p.name)
+        if found:
+            return str(found[-1])
+    env = os.environ.get("ORT_DYLIB_PATH")
+    if env:
+        return env
+    return None
+
+
+# ---------------------------------------------------------------- frames
+
+_FLOAT_TENSORS = ("agent_boxes", "agent_velocity", "agent_score", "ego_velocity", "gt_plan", "gt_future_boxes")
+_MASK_TENSORS = ("gt_plan_mask", "gt_future_mask")
+
+
+class Frame:
+    """A validated frame file (DESIGN.md section 4).
+
+    ``tensors`` holds every tensor as a numpy array (``agent_boxes`` [N, 7],
+    ``agent_velocity`` [N, 2], ``agent_class`` [N], ``agent_score`` [N],
+    ``ego_velocity`` [2], the head's own inputs, and the optional ``gt_*``
+    ground truth); the metadata keys are attributes.
+    """
+
+    __slots__ = ("_inner", "_tensors")
+
+    def __init__(self, inner: Any):
+        self._inner = inner
+        self._tensors: Optional[Dict[str, np.ndarray]] = None
+
+    path = property(lambda self: self._inner.path, doc="The file it was read from or written to.")
+    frame_id = property(lambda self: self._inner.frame_id)
+    environment = property(lambda self: self._inner.environment)
+    class_names = property(lambda self: self._inner.class_names)
+    timestep_s = property(lambda self: self._inner.timestep_s)
+    metadata = property(lambda self: self._inner.metadata, doc="Every metadata key, as strings.")
+    n_agents = property(lambda self: self._inner.n_agents)
+
+    @property
+    def tensors(self) -> Dict[str, np.ndarray]:
+        if self._tensors is None:
+            self._tensors = dict(self._inner.tensors)
+        return self._tensors
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        # agent_boxes, ego_velocity, gt_plan, ..., and the head's inputs.
+        if name.startswith("_"):
+            raise AttributeError(name)
+        try:
+            return self.tensors[name]
+        except KeyError:
+            if name in ("gt_plan", "gt_plan_mask", "gt_future_boxes", "gt_future_mask"):
+                return None  # type: ignore[return-value]
+            raise AttributeError(f"frame {self.frame_id!r} has no tensor or attribute {name!r}") from None
+
+    @property
+    def inputs(self) -> Dict[str, np.ndarray]:
+        """The tensors beyond the descriptive ones: what only the head reads."""
+        skip = {"agent_boxes", "agent_velocity", "agent_class", "agent_score", "ego_velocity", *_MASK_TENSORS, "gt_plan", "gt_future_boxes"}
+        return {k: v for k, v in self.tensors.items() if k not in skip}
+
+    def __repr__(self) -> str:
+        return self._inner.__repr__()
+
+
+def read_frame(path: PathLike) -> Frame:
+    """Reads and validates a frame file; :class:`FrameError` names the file
+    and every problem."""
+    return Frame(_cadet.read_frame(os.fspath(path)))
+
+
+def _as_tensor(name: str, value: Any) -> np.ndarray:
+    array = np.asarray(value)
+    if name == "agent_class":
+        if array.dtype.kind not in "iu":
+            raise FrameError(f"tensor `agent_class` must hold integers (class indices), not {array.dtype}")
+        array = array.astype(np.int64, copy=False)
+    elif name in _MASK_TENSORS:
+        array = array.astype(np.uint8, copy=False)
+    elif array.dtype == np.float64 or name in _FLOAT_TENSORS:
+        # numpy's default float is float64; frames hold float32.
+        if array.dtype.kind not in "fiub":
+            raise FrameError(f"tensor `{name}` must be numeric, not {array.dtype}")
+        array = array.astype(np.float32, copy=False)
+    # In place in the engine when contiguous.
+    return np.ascontiguousarray(array)
+
+
+def write_frame(
+    path: PathLike,
+    *,
+    agent_boxes: Any,
+    agent_velocity: Any,
+    agent_class: Any,
+    agent_score: Any,
+    ego_velocity: Any,
+    inputs: Optional[Mapping[str, Any]] = None,
+    gt_plan: Any = None,
+    gt_plan_mask: Any = None,
+    gt_future_boxes: Any = None,
+    gt_future_mask: Any = None,
+    metadata: Optional[Mapping[str, Any]] = None,
+) -> Frame:
+    """Writes a frame file with the Rust writer and returns it as read back.
+
+    ``metadata`` holds ``frame_id``, ``environment``, ``class_names`` (a list,
+    written as JSON), ``timestep_s`` and any key of your own; values that are
+    not strings are written as JSON. Float arrays are stored as float32,
+    ``agent_class`` as int64. The frame is checked as ``cadet audit`` checks
+    it before anything is written; :class:`FrameError` names every problem
+    and leaves an existing file untouched.
+    """
+    tensors: Dict[str, np.ndarray] = {}
+    for name, value in (
+        ("agent_boxes", agent_boxes),
+        ("agent_velocity", agent_velocity),
+        ("agent_class", agent_class),
+        ("agent_score", agent_score),
+        ("ego_velocity", ego_velocity),
+        ("gt_plan", gt_plan),
+        ("gt_plan_mask", gt_plan_mask),
+        ("gt_future_boxes", gt_future_boxes),
+        ("gt_future_mask", gt_future_mask),
+    ):
+        if value is not None:
+            tensors[name] = _as_tensor(name, value)
+    for name, value in (inputs or {}).items():
+        if name in tensors:
+            raise FrameError(f"input `{name}` is also a descriptive tensor of the frame; pass it once")
+        tensors[name] = _as_tensor(name, value)
+    meta = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in (metadata or {}).items()}
+    return Frame(_cadet.write_frame_tensors(os.fspath(path), tensors, meta))
+
+
+# ---------------------------------------------------------------- the head
+
+
+class Head:
+    """A planning head (ONNX, DESIGN.md section 3), checked against the
+    contract when it loads: :class:`ContractError` names every violation.
+
+    ``head.contract`` is the dict ``GET /api/models`` gives for it;
+    ``head.plan(frame, removed=[...])`` plans with those agents dropped.
+    """
+
+    def __init__(self, path: PathLike, device: str = "cpu", intra_threads: int = 1, ort_lib: Optional[PathLike] = None):
+        self._inner = _cadet.PyHead(os.fspath(path), device, int(intra_threads), find_onnxruntime(ort_lib))
+        self.contract: Dict[str, Any] = json.loads(self._inner.contract_json())
+
+    @property
+    def path(self) -> str:
+        return self._inner.path
+
+    def plan(self, frame: Frame, removed: Optional[Iterable[int]] = None) -> np.ndarray:
+        """The plan, ``[T, 2]`` metres in the ego frame (cumulative)."""
+        return self._inner.plan(frame._inner, None if removed is None else [int(i) for i in removed])
+
+    def __repr__(self) -> str:
+        return self._inner.__repr__()
+
+
+# ---------------------------------------------------------------- the audit
+
+
+def _params(theta: float, rho_lo: float, rho_hi: float, lambda_: float, min_score: float, removal: str, stability: str, internal: bool) -> str:
+    for name, value in (("theta", theta), ("rho_lo", rho_lo), ("rho_hi", rho_hi), ("lambda_", lambda_), ("min_score", min_score)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{name} must be a number, not {value!r}")
+    return json.dumps(
+        {
+            "theta": float(theta),
+            "rho_lo": float(rho_lo),
+            "rho_hi": float(rho_hi),
+            "lambda": float(lambda_),
+            "min_score": float(min_score),
+            "removal": str(removal),
+            "stability": str(stability),
+            "internal": bool(internal),
+        }
+    )
+
+
+class AuditResult:
+    """The audit of a set of frames: ``records`` (audit.jsonl's objects),
+    ``summary`` (summary.json), ``rejected`` (frames that could not be
+    audited, with why), ``to_pandas()`` and ``write(out_dir)``."""
+
+    def __init__(self, run: Any):
+        self._run = run
+        self.records: List[Dict[str, Any]] = [json.loads(line) for line in run.records_json()]
+        self.summary: Dict[str, Any] = json.loads(run.summary_json())
+        self.rejected: List[tuple] = list(run.rejected())
+
+    def write(self, out_dir: PathLike) -> None:
+        """Writes exactly ``cadet audit --out``'s files: audit.jsonl,
+        summary.json, summary.md and the SVG figures."""
+        self._run.write(os.fspath(out_dir))
+
+    def to_pandas(self):
+        """One row per agent of every frame (pandas must be installed)."""
+        try:
+            import pandas as pd
+        except ImportError as e:  # pragma: no cover - depends on the environment
+            raise ImportError("AuditResult.to_pandas needs pandas: pip install pandas") from e
+        rows = []
+        for r in self.records:
+            for a in r["agents"]:
+                rows.append({"frame_id": r["frame_id"], "environment": r["environment"], **a})
+        return pd.DataFrame(rows)
+
+    def __repr__(self) -> str:
+        return f"AuditResult(frames={len(self.records)}, rejected={len(self.rejected)}, flags_per_frame={self.summary.get('flags_per_frame')})"
+
+
+def _frame_paths(frames: Union[PathLike, Frame, Iterable[Union[PathLike, Frame]]]) -> List[str]:
+    if isinstance(frames, (str, os.PathLike, Frame)):
+        frames = [frames]
+    out = []
+    for f in frames:
+        out.append(f.path if isinstance(f, Frame) else os.fspath(f))
+    if not out:
+        raise ValueError("no frames to audit")
+    return out
+
+
+def audit(
+    head: Head,
+    frames: Union[PathLike, Frame, Iterable[Union[PathLike, Frame]]],
+    *,
+    theta: float = 0.5,
+    rho_lo: float = 0.2,
+    rho_hi: float = 0.6,
+    lambda_: float = 1.0,
+    min_score: float = 0.25,
+    removal: str = "mask",
+    stability: str = "class",
+    internal: bool = True,
+    workers: Optional[int] = None,
+    progress: bool = True,
+) -> AuditResult:
+    """The two-stage audit of ``cadet audit``: frame files, folders of them,
+    or :class:`Frame` objects (by their files). Same defaults and the same
+    records; frames that cannot be audited are in ``result.rejected``.
+    ``progress`` draws the CLI's progress bar on a terminal."""
+    params = _params(theta, rho_lo, rho_hi, lambda_, min_score, removal, stability, internal)
+    return AuditResult(_cadet.audit(head._inner, _frame_paths(frames), params, workers, bool(progress)))
+
+
+class Stability:
+    """Sigma per class, as a calibration set gives it: what the online
+    :class:`Auditor` scores with (the batch audit estimates it over its set)."""
+
+    def __init__(self, sigma_by_class: Optional[Mapping[str, float]] = None, mode: str = "class"):
+        if mode not in ("class", "none"):
+            raise ValueError(f"stability mode {mode!r} is not one of class, none")
+        self.mode = mode
+        self.sigma_by_class: Dict[str, float] = {str(k): float(v) for k, v in (sigma_by_class or {}).items()} if mode == "class" else {}
+        for k, v in self.sigma_by_class.items():
+            if not (0.0 <= v <= 1.0):
+                raise ValueError(f"sigma of class {k!r} is {v}; sigma lies in [0, 1]")
+
+    @classmethod
+    def fit(cls, records: Union[AuditResult, Iterable[Mapping[str, Any]]]) -> "Stability":
+        """The class-level sigma of a batch audit, read off its records (every
+        audited agent of a class carries its class's sigma)."""
+        if isinstance(records, AuditResult):
+            records = records.records
+        sigma: Dict[str, float] = {}
+        for r in records:
+            for a in r["agents"]:
+                if a.get("audited", True):
+                    sigma.setdefault(a["class"], float(a["sigma"]))
+        return cls(sigma, "class")
+
+    @classmethod
+    def from_audit_jsonl(cls, path: PathLike) -> "Stability":
+        """:meth:`fit` on a ``cadet audit --out`` folder's audit.jsonl (or the file)."""
+        p = pathlib.Path(path)
+        if p.is_dir():
+            p = p / "audit.jsonl"
+        with open(p, encoding="utf-8") as f:
+            return cls.fit(json.loads(line) for line in f if line.strip())
+
+    @classmethod
+    def none(cls) -> "Stability":
+        """sigma = 0: the paper's single-frame protocol."""
+        return cls(None, "none")
+
+    def __repr__(self) -> str:
+        return f"Stability(mode={self.mode!r}, sigma_by_class={self.sigma_by_class})"
+
+
+class Auditor:
+    """The online audit, one frame at a time, for a closed loop: the same
+    stage 1, scores, stage 2 and internal effect as :func:`audit` gives the
+    frame when its sigma is ``stability``'s. ``audit(frame)`` returns the
+    record; ``tcm_plan(frame)`` the PCR-TCM plan."""
+
+    def __init__(
+        self,
+        head: Head,
+        params: Optional[Mapping[str, Any]] = None,
+        stability: Optional[Stability] = None,
+    ):
+        p = {"theta": 0.5, "rho_lo": 0.2, "rho_hi": 0.6, "lambda_": 1.0, "min_score": 0.25, "removal": "mask", "internal": True}
+        unknown = set(params or {}) - set(p)
+        if unknown:
+            raise ValueError(f"unknown parameter(s) {sorted(unknown)}; the auditor takes {sorted(p)}")
+        p.update(params or {})
+        stability = stability or Stability.none()
+        self.stability = stability
+        params_json = _params(
+            p["theta"], p["rho_lo"], p["rho_hi"], p["lambda_"], p["min_score"], p["removal"], stability.mode, p["internal"]
+        )
+        self._inner = _cadet.PyAuditor(head._inner, params_json, stability.sigma_by_class)
+
+    def audit(self, frame: Frame) -> Dict[str, Any]:
+        return json.loads(self._inner.audit_json(frame._inner))
+
+    def tcm_plan(self, frame: Frame) -> np.ndarray:
+        return self._inner.tcm_plan(frame._inner)
+
+
+# ---------------------------------------------------------------- SpurGen and the bench
+
+
+def bench(
+    *,
+    seeds: int = 5,
+    seed_base: int = 0,
+    scenes: int = 400,
+    theta: float = 0.5,
+    rho_lo: float = 0.2,
+    rho_hi: float = 0.6,
+    lambda_: float = 1.0,
+    removal: str = "null",
+    stability: str = "none",
+) -> Dict[str, Any]:
+    """``cadet bench --format json`` (without ``timing``) as a dict."""
+    return json.loads(_cadet.bench_json(int(seeds), int(seed_base), int(scenes), float(theta), float(rho_lo), float(rho_hi), float(lambda_), removal, stability))
+
+
+def export_head(module: Any, example_inputs: Any, path: PathLike, **kwargs: Any) -> Head:
+    """Exports a PyTorch head to the ONNX head contract and loads it back
+    with :class:`Head` (see :func:`cadet.export.export_head`; needs torch)."""
+    from .export import export_head as _export
+
+    return _export(module, example_inputs, path, **kwargs)
+
+
+from . import spurgen  # noqa: E402  (a submodule that uses the names above)

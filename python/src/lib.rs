@@ -1,0 +1,416 @@
+//! `cadet._cadet`: CADET's Rust engine for the `cadet` Python package. It
+//! binds what already exists - the frame reader and writer
+//! (`cadet_server::frames`), the ONNX head (`cadet_server::engine`), the
+//! streaming two-stage audit and the one-frame audit (`cadet_server::runner`,
+//! `cadet_server::commands::audit`), SpurGen and the bench (`cadet_core`) -
+//! and re-implements nothing. Structured results cross as JSON text (the
+//! very bytes `cadet audit` writes), which `cadet/__init__.py` turns into
+//! dicts; tensors cross as numpy arrays. Every long call releases the GIL.
+
+#![allow(clippy::needless_pass_by_value, reason = "pyo3 hands a function its arguments as owned values")]
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::PathBuf;
+
+use cadet_api::{ModelInfo, RunParams};
+use cadet_core::AuditParams;
+use cadet_core::bench::experiments::{BenchConfig, bench_report};
+use cadet_core::bench::spurgen::{SpurGenConfig, generate};
+use cadet_core::method::stability::StabilityMode;
+use cadet_core::method::tcm::RemovalOperator;
+use cadet_core::planner::{Fill, Planner, RemovalBatch};
+use cadet_server::commands::audit::{AuditOutcome, run_keeping, write_out};
+use cadet_server::engine::OnnxPlanner;
+use cadet_server::frames::write::write_frame as write_frame_file;
+use cadet_server::frames::{Frame, FrameLimits, Tensor, Values, read_frame as read_frame_file};
+use cadet_server::runner::audit_one;
+use cadet_server::settings::{AuditSettings, Device, EngineSettings};
+use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::create_exception;
+use pyo3::exceptions::{PyException, PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+create_exception!(
+    _cadet,
+    FrameError,
+    PyException,
+    "A frame file is malformed or does not fit the frame contract (DESIGN.md section 4); the message names the file and every problem."
+);
+create_exception!(
+    _cadet,
+    ContractError,
+    PyException,
+    "A planning head does not fit the ONNX head contract (DESIGN.md section 3), or a frame does not fit the head; the message names every violation."
+);
+
+// ---------------------------------------------------------------- frames
+
+/// A validated frame file: its metadata, and every tensor as a numpy array.
+#[pyclass(module = "cadet._cadet", frozen)]
+struct PyFrame {
+    frame: Frame,
+}
+
+fn tensor_to_numpy<'py>(py: Python<'py>, t: &Tensor) -> PyResult<Bound<'py, PyAny>> {
+    let shape = t.shape.clone();
+    Ok(match &t.values {
+        Values::F32(v) => PyArray1::from_vec(py, v.clone()).reshape(shape)?.into_any(),
+        Values::I64(v) => PyArray1::from_vec(py, v.clone()).reshape(shape)?.into_any(),
+        Values::U8(v) => PyArray1::from_vec(py, v.clone()).reshape(shape)?.into_any(),
+        Values::Bool(v) => PyArray1::from_vec(py, v.clone()).reshape(shape)?.into_any(),
+    })
+}
+
+#[pymethods]
+impl PyFrame {
+    #[getter]
+    fn path(&self) -> String {
+        self.frame.path.display().to_string()
+    }
+    #[getter]
+    fn frame_id(&self) -> &str {
+        &self.frame.frame_id
+    }
+    #[getter]
+    fn environment(&self) -> &str {
+        &self.frame.environment
+    }
+    #[getter]
+    fn class_names(&self) -> Vec<String> {
+        self.frame.class_names.clone()
+    }
+    #[getter]
+    fn timestep_s(&self) -> f64 {
+        self.frame.timestep_s
+    }
+    #[getter]
+    fn n_agents(&self) -> usize {
+        self.frame.agents.len()
+    }
+    #[getter]
+    fn metadata(&self) -> BTreeMap<String, String> {
+        self.frame.metadata.iter().map(|(k, v)| (k.clone(), v.clone())).collect()
+    }
+    /// Every tensor of the file by name, as numpy arrays (copies).
+    #[getter]
+    fn tensors<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let out = PyDict::new(py);
+        for (name, t) in &self.frame.inputs {
+            out.set_item(name, tensor_to_numpy(py, t)?)?;
+        }
+        Ok(out)
+    }
+    /// One tensor by name, or `None`.
+    fn tensor<'py>(&self, py: Python<'py>, name: &str) -> PyResult<Option<Bound<'py, PyAny>>> {
+        self.frame.inputs.get(name).map(|t| tensor_to_numpy(py, t)).transpose()
+    }
+    fn __repr__(&self) -> String {
+        format!(
+            "Frame({:?}, frame_id={:?}, environment={:?}, agents={}, tensors={:?})",
+            self.frame.path.display().to_string(),
+            self.frame.frame_id,
+            self.frame.environment,
+            self.frame.agents.len(),
+            self.frame.inputs.keys().collect::<Vec<_>>()
+        )
+    }
+}
+
+#[pyfunction]
+fn read_frame(py: Python<'_>, path: PathBuf) -> PyResult<PyFrame> {
+    let frame = py.detach(|| read_frame_file(&path, &FrameLimits::default())).map_err(|e| FrameError::new_err(e.to_string()))?;
+    Ok(PyFrame { frame })
+}
+
+/// A numpy array as a frame tensor: f32, i64, u8 or bool, read in place
+/// when it is contiguous.
+fn numpy_to_tensor(name: &str, array: &Bound<'_, PyAny>) -> PyResult<Tensor> {
+    fn take<T: numpy::Element + Copy>(a: &PyReadonlyArrayDyn<'_, T>) -> Vec<T> {
+        match a.as_slice() {
+            Ok(slice) => slice.to_vec(),
+            Err(_) => a.as_array().iter().copied().collect(),
+        }
+    }
+    if let Ok(a) = array.extract::<PyReadonlyArrayDyn<'_, f32>>() {
+        return Ok(Tensor { shape: a.shape().to_vec(), values: Values::F32(take(&a)) });
+    }
+    if let Ok(a) = array.extract::<PyReadonlyArrayDyn<'_, i64>>() {
+        return Ok(Tensor { shape: a.shape().to_vec(), values: Values::I64(take(&a)) });
+    }
+    if let Ok(a) = array.extract::<PyReadonlyArrayDyn<'_, u8>>() {
+        return Ok(Tensor { shape: a.shape().to_vec(), values: Values::U8(take(&a)) });
+    }
+    if let Ok(a) = array.extract::<PyReadonlyArrayDyn<'_, bool>>() {
+        return Ok(Tensor { shape: a.shape().to_vec(), values: Values::Bool(take(&a)) });
+    }
+    let dtype = array.getattr("dtype").map_or_else(|_| array.get_type().to_string(), |d| d.to_string());
+    Err(FrameError::new_err(format!("tensor `{name}` is {dtype}; a frame holds float32, int64, uint8 or bool arrays")))
+}
+
+/// Writes a frame file from named arrays and string metadata, checked as the
+/// reader checks it before anything is written.
+#[pyfunction]
+fn write_frame_tensors(
+    py: Python<'_>,
+    path: PathBuf,
+    tensors: &Bound<'_, PyDict>,
+    metadata: BTreeMap<String, String>,
+) -> PyResult<PyFrame> {
+    let mut named = BTreeMap::new();
+    for (name, array) in tensors.iter() {
+        let name: String = name.extract()?;
+        let tensor = numpy_to_tensor(&name, &array)?;
+        named.insert(name, tensor);
+    }
+    let frame = py
+        .detach(|| write_frame_file(&path, &named, &metadata, &FrameLimits::default()))
+        .map_err(|e| FrameError::new_err(e.to_string()))?;
+    Ok(PyFrame { frame })
+}
+
+// ---------------------------------------------------------------- the head
+
+fn engine_settings(device: &str, intra_threads: usize, ort_lib: Option<PathBuf>) -> PyResult<EngineSettings> {
+    let device = match device {
+        "cpu" => Device::Cpu,
+        "cuda" => Device::Cuda,
+        other => return Err(PyValueError::new_err(format!("device `{other}` is not one of cpu, cuda"))),
+    };
+    if intra_threads == 0 {
+        return Err(PyValueError::new_err("intra_threads must be at least 1"));
+    }
+    Ok(EngineSettings { ort_library: ort_lib, intra_threads, device })
+}
+
+/// A planning head loaded through ONNX Runtime and checked against the
+/// contract.
+#[pyclass(module = "cadet._cadet", frozen)]
+struct PyHead {
+    planner: OnnxPlanner,
+    engine: EngineSettings,
+    bytes: u64,
+}
+
+fn load_head(path: &std::path::Path, engine: &EngineSettings) -> PyResult<OnnxPlanner> {
+    OnnxPlanner::load(path, engine).map_err(|e| {
+        let text = format!("{e:#}");
+        if text.contains("ONNX Runtime") && (text.contains("library") || text.contains("libonnxruntime")) {
+            PyRuntimeError::new_err(text)
+        } else {
+            ContractError::new_err(text)
+        }
+    })
+}
+
+#[pymethods]
+impl PyHead {
+    #[new]
+    #[pyo3(signature = (path, device = "cpu", intra_threads = 1, ort_lib = None))]
+    fn new(py: Python<'_>, path: PathBuf, device: &str, intra_threads: usize, ort_lib: Option<PathBuf>) -> PyResult<Self> {
+        let engine = engine_settings(device, intra_threads, ort_lib)?;
+        let bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
+        let planner = py.detach(|| load_head(&path, &engine))?;
+        Ok(Self { planner, engine, bytes })
+    }
+    #[getter]
+    fn path(&self) -> String {
+        self.planner.path.display().to_string()
+    }
+    /// The contract as `GET /api/models` describes a model, as JSON.
+    fn contract_json(&self) -> PyResult<String> {
+        let c = &self.planner.contract;
+        let name = self.planner.path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let info = ModelInfo {
+            name,
+            inputs: c.inputs.clone(),
+            outputs: c.outputs.clone(),
+            plan_format: c.plan_format,
+            plan_is_delta: c.plan_is_delta,
+            agents: c.fixed_agents,
+            query_dim: self.planner.query_dim(),
+            bytes: self.bytes,
+        };
+        serde_json::to_string(&info).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    }
+    /// The head's plan of `frame` with the agents in `removed` dropped
+    /// (key-padding mask), as `[T, 2]` metres.
+    #[pyo3(signature = (frame, removed = None))]
+    fn plan<'py>(&self, py: Python<'py>, frame: &PyFrame, removed: Option<Vec<usize>>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let n = frame.frame.agents.len();
+        let removed = removed.unwrap_or_default();
+        if let Some(bad) = removed.iter().find(|&&i| i >= n) {
+            return Err(PyValueError::new_err(format!("removed agent {bad} is out of range: the frame has {n} agents")));
+        }
+        self.planner.check_frame(&frame.frame).map_err(ContractError::new_err)?;
+        let mut batch = RemovalBatch::new(n);
+        batch.push_with(Fill::Drop, |j| removed.contains(&j));
+        let plans = py.detach(|| self.planner.plan_batch(&frame.frame, &batch)).map_err(|e| ContractError::new_err(e.to_string()))?;
+        let flat: Vec<f64> = plans.plan(0).iter().flat_map(|p| [p[0], p[1]]).collect();
+        let steps = flat.len() / 2;
+        PyArray1::from_vec(py, flat).reshape(vec![steps, 2])
+    }
+    fn __repr__(&self) -> String {
+        format!(
+            "Head({:?}, agents={:?}, query_dim={})",
+            self.planner.path.display().to_string(),
+            self.planner.contract.fixed_agents,
+            self.planner.query_dim()
+        )
+    }
+}
+
+// ---------------------------------------------------------------- the audit
+
+fn run_params(params_json: &str) -> PyResult<RunParams> {
+    RunParams::from_request(Some(params_json)).map_err(|e| PyValueError::new_err(e.to_string()))
+}
+
+/// An audit of a set of frame files, as `cadet audit` runs it.
+#[pyclass(module = "cadet._cadet", frozen)]
+struct PyAuditRun {
+    outcome: AuditOutcome,
+    params: AuditParams,
+}
+
+#[pymethods]
+impl PyAuditRun {
+    /// audit.jsonl's lines, in input order.
+    fn records_json(&self) -> PyResult<Vec<String>> {
+        self.outcome.records.iter().map(|r| serde_json::to_string(r).map_err(|e| PyRuntimeError::new_err(e.to_string()))).collect()
+    }
+    /// summary.json.
+    fn summary_json(&self) -> PyResult<String> {
+        serde_json::to_string_pretty(&self.outcome.summary).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    }
+    /// The frames that could not be audited: (path, reason).
+    fn rejected(&self) -> Vec<(String, String)> {
+        self.outcome.rejected.iter().map(|(p, e)| (p.display().to_string(), e.clone())).collect()
+    }
+    /// `cadet audit --out DIR`'s files.
+    fn write(&self, py: Python<'_>, out_dir: PathBuf) -> PyResult<()> {
+        py.detach(|| write_out(&out_dir, &self.outcome, &self.params)).map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))
+    }
+}
+
+/// The two-stage audit of frame files or folders of them.
+#[pyfunction]
+#[pyo3(signature = (head, frames, params_json, workers = None, progress = false))]
+fn audit(
+    py: Python<'_>,
+    head: &PyHead,
+    frames: Vec<PathBuf>,
+    params_json: &str,
+    workers: Option<usize>,
+    progress: bool,
+) -> PyResult<PyAuditRun> {
+    let run = run_params(params_json)?;
+    if workers == Some(0) {
+        return Err(PyValueError::new_err("workers must be at least 1"));
+    }
+    let workers = workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get));
+    let settings =
+        AuditSettings { model: head.planner.path.clone(), frames, out: None, run, engine: head.engine.clone(), workers, quiet: !progress };
+    let outcome = py.detach(|| run_keeping(&settings, true)).map_err(|e| {
+        let text = format!("{e:#}");
+        if text.contains("frame") && !text.contains("model") { FrameError::new_err(text) } else { PyRuntimeError::new_err(text) }
+    })?;
+    Ok(PyAuditRun { outcome, params: run.params })
+}
+
+/// The online audit of one frame at a time with a fixed sigma per class.
+#[pyclass(module = "cadet._cadet", frozen)]
+struct PyAuditor {
+    planner: OnnxPlanner,
+    run: RunParams,
+    sigma_by_class: HashMap<String, f64>,
+}
+
+#[pymethods]
+impl PyAuditor {
+    #[new]
+    fn new(py: Python<'_>, head: &PyHead, params_json: &str, sigma_by_class: HashMap<String, f64>) -> PyResult<Self> {
+        let run = run_params(params_json)?;
+        if run.removal == RemovalOperator::Mean {
+            return Err(PyValueError::new_err("removal `mean` needs the mean query of a whole set; the online auditor takes mask or zero"));
+        }
+        if let Some((class, sigma)) = sigma_by_class.iter().find(|(_, s)| !(s.is_finite() && (0.0..=1.0).contains(*s))) {
+            return Err(PyValueError::new_err(format!("sigma of class `{class}` is {sigma}; sigma lies in [0, 1]")));
+        }
+        let path = head.planner.path.clone();
+        let engine = head.engine.clone();
+        let planner = py.detach(|| load_head(&path, &engine))?;
+        Ok(Self { planner, run, sigma_by_class })
+    }
+    /// The frame's audit record (an audit.jsonl line) as JSON.
+    fn audit_json(&self, py: Python<'_>, frame: &PyFrame) -> PyResult<String> {
+        let record =
+            py.detach(|| audit_one(&self.planner, &frame.frame, &self.run, &self.sigma_by_class)).map_err(ContractError::new_err)?;
+        serde_json::to_string(&record).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    }
+    /// The PCR-TCM plan of the frame, `[T, 2]` metres.
+    fn tcm_plan<'py>(&self, py: Python<'py>, frame: &PyFrame) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let record =
+            py.detach(|| audit_one(&self.planner, &frame.frame, &self.run, &self.sigma_by_class)).map_err(ContractError::new_err)?;
+        let flat: Vec<f64> = record.plan_tcm.iter().flat_map(|p| [p[0], p[1]]).collect();
+        let steps = flat.len() / 2;
+        PyArray1::from_vec(py, flat).reshape(vec![steps, 2])
+    }
+}
+
+// ---------------------------------------------------------------- SpurGen and the bench
+
+/// SpurGen's scenes as JSON (what the generator holds: the ego, perceived
+/// agents, construction truth).
+#[pyfunction]
+fn spurgen_scenes_json(py: Python<'_>, seed: u64, count: usize, noise: f64) -> PyResult<String> {
+    if !(noise.is_finite() && noise >= 0.0) {
+        return Err(PyValueError::new_err(format!("noise must be a finite number >= 0, not {noise}")));
+    }
+    let scenes = py.detach(|| generate(&SpurGenConfig { scenes: count, seed, noise }));
+    serde_json::to_string(&scenes).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+}
+
+/// `cadet bench --format json` (less `timing`) for the given settings.
+#[pyfunction]
+#[allow(clippy::too_many_arguments, reason = "the flags of cadet bench, one argument each")]
+fn bench_json(
+    py: Python<'_>,
+    seeds: usize,
+    seed_base: u64,
+    scenes: usize,
+    theta: f64,
+    rho_lo: f64,
+    rho_hi: f64,
+    lambda_: f64,
+    removal: &str,
+    stability: &str,
+) -> PyResult<String> {
+    let params = AuditParams::new(theta, rho_lo, rho_hi, lambda_).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    let removal = RemovalOperator::from_name(removal)
+        .ok_or_else(|| PyValueError::new_err(format!("removal `{removal}` is not one of null, zero, mean, prototype")))?;
+    let stability = StabilityMode::from_name(stability)
+        .ok_or_else(|| PyValueError::new_err(format!("stability `{stability}` is not one of none, class, rerender")))?;
+    let config = BenchConfig::new(seeds, seed_base, scenes, params, removal)
+        .map_err(|e| PyValueError::new_err(e.to_string()))?
+        .with_stability(stability);
+    let report = py.detach(|| bench_report(&config)).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    serde_json::to_string(&report).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+}
+
+#[pymodule]
+fn _cadet(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add("FrameError", py.get_type::<FrameError>())?;
+    m.add("ContractError", py.get_type::<ContractError>())?;
+    m.add_class::<PyFrame>()?;
+    m.add_class::<PyHead>()?;
+    m.add_class::<PyAuditRun>()?;
+    m.add_class::<PyAuditor>()?;
+    m.add_function(wrap_pyfunction!(read_frame, m)?)?;
+    m.add_function(wrap_pyfunction!(write_frame_tensors, m)?)?;
+    m.add_function(wrap_pyfunction!(audit, m)?)?;
+    m.add_function(wrap_pyfunction!(spurgen_scenes_json, m)?)?;
+    m.add_function(wrap_pyfunction!(bench_json, m)?)?;
+    Ok(())
+}

@@ -1,0 +1,221 @@
+"""The `cadet` Python package against the `cadet` command: the same records,
+the same files, the same errors. Run from the repository root:
+
+    pip install ./python && pytest python/tests
+
+`CADET_BIN` names the `cadet` binary (default: target/release/cadet).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+
+import numpy as np
+import pytest
+
+import cadet
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+FIXTURES = REPO / "fixtures"
+CADET_BIN = os.environ.get("CADET_BIN", str(REPO / "target" / "release" / "cadet"))
+# Wall-clock fields: the one part of a summary two runs never share.
+TIMING = ("audit_ms_per_frame", "plan_ms_single", "internal_ms_per_frame")
+HEADS = [
+    ("planted_head.onnx", "frames/planted"),
+    ("sparsedrive_head.onnx", "frames/sparsedrive"),
+    ("boxes_head.onnx", "frames/planted"),
+]
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([CADET_BIN, *args], capture_output=True, text=True, check=False)
+
+
+def cli_audit(head: str, frames: str, out: pathlib.Path, *extra: str) -> list:
+    done = cli("audit", "--model", str(FIXTURES / head), "--frames", str(FIXTURES / frames), "--out", str(out), "--quiet", "--workers", "2", *extra)
+    assert done.returncode == 0, done.stderr
+    return [json.loads(line) for line in (out / "audit.jsonl").read_text().splitlines()]
+
+
+def without_timing(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if k not in TIMING}
+
+
+@pytest.mark.parametrize("head,frames", HEADS)
+def test_records_equal_the_clis_audit_jsonl(head, frames, tmp_path):
+    theirs = cli_audit(head, frames, tmp_path / "cli")
+    result = cadet.audit(cadet.Head(FIXTURES / head), FIXTURES / frames, workers=2, progress=False)
+    assert result.records == theirs
+    assert without_timing(result.summary) == without_timing(json.loads((tmp_path / "cli" / "summary.json").read_text()))
+    assert result.rejected == []
+
+
+def test_write_gives_the_clis_files(tmp_path):
+    cli_audit("planted_head.onnx", "frames/planted", tmp_path / "cli")
+    result = cadet.audit(cadet.Head(FIXTURES / "planted_head.onnx"), FIXTURES / "frames/planted", progress=False)
+    result.write(tmp_path / "py")
+    names = lambda d: sorted(p.name for p in d.iterdir())  # noqa: E731
+    assert names(tmp_path / "py") == names(tmp_path / "cli")
+    assert (tmp_path / "py" / "audit.jsonl").read_bytes() == (tmp_path / "cli" / "audit.jsonl").read_bytes()
+    for svg in (tmp_path / "cli").glob("*.svg"):
+        assert (tmp_path / "py" / svg.name).read_bytes() == svg.read_bytes(), svg.name
+
+
+@pytest.mark.parametrize("removal,stability", [("mask", "class"), ("zero", "class"), ("mask", "none")])
+def test_the_online_auditor_equals_the_batch_audit_frame_by_frame(removal, stability):
+    head = cadet.Head(FIXTURES / "planted_head.onnx")
+    batch = cadet.audit(head, FIXTURES / "frames/planted", removal=removal, stability=stability, progress=False)
+    sigma = cadet.Stability.fit(batch) if stability == "class" else cadet.Stability.none()
+    auditor = cadet.Auditor(head, {"removal": removal}, sigma)
+    for record, path in zip(batch.records, sorted((FIXTURES / "frames/planted").glob("*.safetensors"))):
+        frame = cadet.read_frame(path)
+        assert auditor.audit(frame) == record, path.name
+        np.testing.assert_array_equal(auditor.tcm_plan(frame), np.array(record["plan_tcm"]))
+
+
+def test_stability_reads_a_cli_run(tmp_path):
+    records = cli_audit("planted_head.onnx", "frames/planted", tmp_path)
+    fitted = cadet.Stability.from_audit_jsonl(tmp_path)
+    assert fitted.sigma_by_class == cadet.Stability.fit(records).sigma_by_class
+    assert set(fitted.sigma_by_class) == {a["class"] for r in records for a in r["agents"]}
+
+
+def sample_frame(**overrides):
+    rng = np.random.default_rng(7)
+    n = 4
+    args = dict(
+        agent_boxes=np.column_stack([rng.uniform(5, 40, n), rng.uniform(-6, 6, n), np.full(n, 0.8), np.full(n, 4.5), np.full(n, 1.9), np.full(n, 1.6), np.zeros(n)]),
+        agent_velocity=rng.normal(size=(n, 2)),
+        agent_class=np.array([0, 1, 2, 0]),
+        agent_score=np.array([0.9, 0.8, 0.5, 0.7]),
+        ego_velocity=np.array([10.0, 0.0]),
+        inputs={"agent_features": rng.normal(size=(n, 16)).astype(np.float32), "ego_features": np.array([10.0, 0.0], dtype=np.float32)},
+        gt_plan=np.cumsum(np.full((6, 2), [5.0, 0.0]), axis=0),
+        metadata={"frame_id": "py-0", "environment": "rain", "class_names": ["vehicle", "pedestrian", "tree"], "timestep_s": "0.5", "team": "planning"},
+    )
+    args.update(overrides)
+    return args
+
+
+def test_a_frame_written_from_python_reads_back_in_rust_and_in_safetensors(tmp_path):
+    from safetensors.numpy import load_file
+
+    args = sample_frame()
+    path = tmp_path / "f.safetensors"
+    written = cadet.write_frame(path, **args)
+    again = cadet.read_frame(path)
+    assert (again.frame_id, again.environment, again.class_names, again.metadata["team"]) == ("py-0", "rain", ["vehicle", "pedestrian", "tree"], "planning")
+    st = load_file(str(path))
+    for name in ("agent_boxes", "agent_velocity", "agent_score", "ego_velocity", "gt_plan"):
+        np.testing.assert_array_equal(st[name], np.asarray(args[name], dtype=np.float32))
+        np.testing.assert_array_equal(again.tensors[name], st[name])
+        assert again.tensors[name].dtype == np.float32
+    np.testing.assert_array_equal(st["agent_class"], args["agent_class"].astype(np.int64))
+    np.testing.assert_array_equal(st["agent_features"], args["inputs"]["agent_features"])
+    assert sorted(written.tensors) == sorted(st)
+    # The CLI reads it too.
+    done = cli("frames", "validate", str(path))
+    assert done.returncode == 0, done.stdout
+    # Same frame, same bytes.
+    cadet.write_frame(tmp_path / "g.safetensors", **args)
+    assert (tmp_path / "g.safetensors").read_bytes() == path.read_bytes()
+
+
+def test_a_bad_frame_is_refused_and_nothing_is_overwritten(tmp_path):
+    path = tmp_path / "f.safetensors"
+    path.write_bytes(b"kept")
+    with pytest.raises(cadet.FrameError, match=r"agent_score.*NaN|NaN.*agent_score"):
+        cadet.write_frame(path, **sample_frame(agent_score=np.array([0.9, np.nan, 0.5, 0.7])))
+    with pytest.raises(cadet.FrameError, match=r"agent_velocity"):
+        cadet.write_frame(path, **sample_frame(agent_velocity=np.zeros((3, 2))))
+    with pytest.raises(cadet.FrameError, match="agent_class"):
+        cadet.write_frame(path, **sample_frame(agent_class=np.array([0.0, 1.0, 2.0, 0.0])))
+    assert path.read_bytes() == b"kept"
+
+
+@pytest.mark.parametrize(
+    "file,needle",
+    [
+        ("truncated.safetensors", "not a valid safetensors file"),
+        ("lying_header.safetensors", "not a valid safetensors file"),
+        ("nan_box.safetensors", "tensor `agent_boxes` has a NaN or infinite value"),
+        ("wrong_shape.safetensors", "tensor `agent_boxes` has shape [6, 6], expected [N, 7]"),
+        ("n_zero.safetensors", "no agents (N = 0)"),
+        ("bad_class.safetensors", "class index 5, outside the 5 class_names"),
+        ("bad_metadata.safetensors", "metadata `class_names`"),
+        ("mismatched_n.safetensors", "tensor `agent_score` has shape [5], expected [6]"),
+        ("wrong_dtype.safetensors", "tensor `agent_class` has dtype f32, expected i64"),
+    ],
+)
+def test_every_malformed_fixture_raises_frame_error_naming_file_and_problem(file, needle):
+    path = FIXTURES / "malformed" / file
+    with pytest.raises(cadet.FrameError) as err:
+        cadet.read_frame(path)
+    assert str(path) in str(err.value) and needle in str(err.value)
+
+
+def test_a_head_outside_the_contract_raises_contract_error():
+    with pytest.raises(cadet.ContractError, match="agent_padding_mask"):
+        cadet.Head(FIXTURES / "no_mask_head.onnx")
+    with pytest.raises(cadet.ContractError, match="does not exist"):
+        cadet.Head(FIXTURES / "nope.onnx")
+    head = cadet.Head(FIXTURES / "planted_head.onnx")
+    assert head.contract["query_dim"] == 16 and head.contract["name"] == "planted_head"
+    # A frame without the head's inputs is named.
+    sparse = cadet.read_frame(sorted((FIXTURES / "frames/sparsedrive").glob("*.safetensors"))[0])
+    with pytest.raises(cadet.ContractError, match="agent_features|ego_features"):
+        head.plan(sparse)
+
+
+@pytest.mark.parametrize(
+    "kwargs,needle",
+    [
+        ({"theta": 2}, "theta"),
+        ({"rho_lo": 0.7, "rho_hi": 0.3}, "rho_lo"),
+        ({"lambda_": -1}, "lambda"),
+        ({"removal": "blur"}, "removal `blur`"),
+        ({"removal": "prototype"}, "needs a dictionary"),
+        ({"stability": "rerender"}, "real frames offer none and class"),
+        ({"min_score": 1.5}, "min_score"),
+        ({"workers": 0}, "workers"),
+        ({"theta": "high"}, "theta must be a number"),
+    ],
+)
+def test_bad_parameters_raise_value_error(kwargs, needle):
+    head = cadet.Head(FIXTURES / "planted_head.onnx")
+    with pytest.raises(ValueError, match=needle.replace("(", r"\(").replace("[", r"\[")):
+        cadet.audit(head, FIXTURES / "frames/planted", progress=False, **kwargs)
+
+
+def test_plans_follow_removal():
+    head = cadet.Head(FIXTURES / "planted_head.onnx")
+    frame = cadet.read_frame(FIXTURES / "frames/planted/frame_000.safetensors")
+    full = head.plan(frame)
+    assert full.shape == (6, 2)
+    planted = json.loads(frame.metadata["cadet.planted_spurious"])
+    assert not np.allclose(head.plan(frame, removed=planted), full), "removing the planted mailbox changes the plan"
+    with pytest.raises(ValueError, match="out of range"):
+        head.plan(frame, removed=[99])
+
+
+def test_spurgen_and_bench_are_the_clis():
+    scenes = cadet.spurgen.scenes(seed=3, count=12)
+    assert scenes == cadet.spurgen.scenes(seed=3, count=12)
+    assert [s["environment"] for s in scenes[:3]] == ["sunny", "rain", "night"]
+    assert scenes[0]["truth"][0]["placement"] == "in-path"
+    done = cli("bench", "--format", "json", "--seeds", "1", "--scenes", "30", "--quiet")
+    assert done.returncode == 0, done.stderr
+    theirs = json.loads(done.stdout)
+    theirs.pop("timing")
+    assert cadet.bench(seeds=1, scenes=30) == theirs
+    with pytest.raises(ValueError, match="stability"):
+        cadet.bench(seeds=1, scenes=30, stability="often")
+
+
+def test_onnxruntime_is_found_in_the_wheel():
+    found = cadet.find_onnxruntime()
+    assert found is not None and "libonnxruntime.so" in found
+    assert cadet.find_onnxruntime("/explicit/lib.so") == "/explicit/lib.so"
