@@ -274,7 +274,7 @@ class AuditResult:
 
     def __init__(self, run: Any):
         self._run = run
-        self.records: List[Dict[str, Any]] = [json.loads(line) for line in run.records_json()]
+        self.records: List[Dict[str, Any]] = json.loads(run.records_json())
         self.summary: Dict[str, Any] = json.loads(run.summary_json())
         self.rejected: List[tuple] = list(run.rejected())
 

@@ -275,9 +275,10 @@ struct PyAuditRun {
 
 #[pymethods]
 impl PyAuditRun {
-    /// audit.jsonl's lines, in input order.
-    fn records_json(&self) -> PyResult<Vec<String>> {
-        self.outcome.records.iter().map(|r| serde_json::to_string(r).map_err(|e| PyRuntimeError::new_err(e.to_string()))).collect()
+    /// The records as one JSON array, in input order (one parse on the
+    /// Python side, not one per record).
+    fn records_json(&self, py: Python<'_>) -> PyResult<String> {
+        py.detach(|| serde_json::to_string(&self.outcome.records)).map_err(|e| PyRuntimeError::new_err(e.to_string()))
     }
     /// summary.json.
     fn summary_json(&self) -> PyResult<String> {
