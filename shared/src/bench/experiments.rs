@@ -195,20 +195,19 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
         agents_audited += set.agents_ablated + plus.agents_ablated + shifted.agents_ablated;
         let substitutes = set.substitutes(&planner, seed);
         let masking = Masking { operator: config.removal(), substitutes: &substitutes };
+        // A criterion's flags on the clean, augmented and shifted sets, and
+        // every probe of the module that masks them.
+        let probe = |criterion: Criterion, random_seed: u64, masking: &Masking<'_>| -> Result<ProbeScores, PlanError> {
+            let f = flags(criterion, &set.frames, &params, N_ENVIRONMENTS, random_seed);
+            let f_plus = flags(criterion, &plus.frames, &params, N_ENVIRONMENTS, random_seed ^ 1);
+            let f_shift = flags(criterion, &shifted.frames, &params, N_ENVIRONMENTS, random_seed ^ 2);
+            let original = Flagged { set: &set, flags: &f };
+            let shift = Some(Flagged { set: &shifted, flags: &f_shift });
+            Ok(probe_module(&planner, original, Flagged { set: &plus, flags: &f_plus }, shift, &params, masking)?.scores())
+        };
         let mut rows = Vec::new();
         for criterion in Criterion::ALL {
-            let f = flags(criterion, &set.frames, &params, N_ENVIRONMENTS, random_k_seed(seed));
-            let f_plus = flags(criterion, &plus.frames, &params, N_ENVIRONMENTS, random_k_seed(seed) ^ 1);
-            let f_shift = flags(criterion, &shifted.frames, &params, N_ENVIRONMENTS, random_k_seed(seed) ^ 2);
-            let s = probe_module(
-                &planner,
-                Flagged { set: &set, flags: &f },
-                Flagged { set: &plus, flags: &f_plus },
-                Some(Flagged { set: &shifted, flags: &f_shift }),
-                &params,
-                &masking,
-            )?
-            .scores();
+            let s = probe(criterion, random_k_seed(seed), &masking)?;
             let has_flags = criterion != Criterion::None;
             rows.push(MatrixRow {
                 name: criterion.name(),
@@ -227,20 +226,8 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
             }
         }
         if variant == PlannerVariant::Default {
-            let f = flags(Criterion::Pcr, &set.frames, &params, N_ENVIRONMENTS, 0);
-            let f_plus = flags(Criterion::Pcr, &plus.frames, &params, N_ENVIRONMENTS, 0);
-            let f_shift = flags(Criterion::Pcr, &shifted.frames, &params, N_ENVIRONMENTS, 0);
             for operator in RemovalOperator::ALL {
-                let m = Masking { operator, substitutes: &substitutes };
-                let s = probe_module(
-                    &planner,
-                    Flagged { set: &set, flags: &f },
-                    Flagged { set: &plus, flags: &f_plus },
-                    Some(Flagged { set: &shifted, flags: &f_shift }),
-                    &params,
-                    &m,
-                )?
-                .scores();
+                let s = probe(Criterion::Pcr, 0, &Masking { operator, substitutes: &substitutes })?;
                 removal_rows.push(RemovalRow { name: operator.name(), csi_ins: s.csi_ins, csi_gt: s.csi_gt, cri: s.cri, ccs: s.ccs });
             }
             default_set = Some((set, substitutes));
