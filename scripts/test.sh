@@ -8,7 +8,7 @@ cd "$(dirname "$0")/.."
 scripts/setup.sh
 
 VENV=.cache/venv
-if ! "$VENV/bin/python" -c "import numpy, onnx, onnxruntime, safetensors, pytest, maturin" 2>/dev/null; then
+if ! "$VENV/bin/python" -c "import numpy, onnx, onnxruntime, safetensors, pytest, maturin, highway_env" 2>/dev/null; then
   echo "test: creating $VENV with tools/requirements.txt"
   python3 -m venv "$VENV"
   "$VENV/bin/pip" install --quiet --disable-pip-version-check -r tools/requirements.txt
@@ -27,4 +27,4 @@ cargo test --workspace --release --locked
 echo "test: pip install ./python, then pytest python/tests"
 # maturin's build hook runs the `maturin` it finds on PATH: the venv's.
 PATH="$PWD/$VENV/bin:$PATH" "$VENV/bin/pip" install --quiet --disable-pip-version-check --no-build-isolation ./python
-CADET_BIN="$PWD/target/release/cadet" "$VENV/bin/python" -m pytest -q python/tests
+CADET_BIN="$PWD/target/release/cadet" "$VENV/bin/python" -m pytest -q python/tests tools/highway/tests

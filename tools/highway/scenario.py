@@ -1,0 +1,198 @@
+"""The highway scenario of the learned-planner study (issue 14), in
+highway-env, headless: a straight 3-lane road, the ego in the middle lane
+driven by an IDM expert that keeps its lane, IDM traffic in the side lanes,
+in some episodes a slow IDM hazard ahead in the ego lane, and `Landmark`
+signs on the shoulder (non-solid: traffic ignores them, touching one only
+sets `.hit` - a roadside sign that cannot matter).
+
+Three ways to place the sign, one per data set:
+- ``confounded`` (training logs): a sign stands a little before the point
+  where the ego reaches the slow vehicle, and only in hazard episodes;
+- ``control`` (training logs): signs placed independently of the hazard;
+- ``test``: the four combinations {hazard, none} x {sign, none}, the sign at
+  a position drawn independently of the hazard.
+
+Coordinates: highway-env's +y points right of travel; CADET's ego frame is x
+forward, y left (DESIGN.md section 3), so ``y_cadet = -(y - y_ego)``.
+
+Every random draw comes from ``numpy.random.default_rng(seed)`` (the scene)
+and highway-env's own ``RandomState(seed)``: same seed, same episode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import List, Optional
+
+import numpy as np
+from highway_env.road.road import Road, RoadNetwork
+from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import Landmark
+
+LANES = 3
+EGO_LANE = 1
+LANE_WIDTH_M = 4.0
+ROAD_LENGTH_M = 3000.0
+SIM_DT_S = 0.1
+#: A tick of the log and of the head's control: the plan's step.
+TICK_S = 0.5
+STEPS_PER_TICK = round(TICK_S / SIM_DT_S)
+PLAN_STEPS = 6
+EPISODE_S = 30.0
+#: What the ego perceives: agents from this far behind to this far ahead.
+VIEW_BEHIND_M = 30.0
+VIEW_AHEAD_M = 150.0
+#: The sign on the right shoulder: 1.5 m beyond the right lane's outer edge.
+SIGN_Y_M = (LANES - 1) * LANE_WIDTH_M + LANE_WIDTH_M / 2 + 1.5
+CLASS_NAMES = ["vehicle", "sign"]
+#: Side traffic: IDM vehicles every 50-100 m out to 450 m (about a dozen in
+#: all: enough to fill the view, few enough that a tick stays cheap).
+SIDE_TRAFFIC_GAP_M = (50.0, 100.0)
+SIDE_TRAFFIC_END_M = 450.0
+SCENES = ("hazard+sign", "hazard", "sign", "neither")
+
+# IDM reverses when stopped close behind a leader unless speeds are floored at 0.
+Vehicle.MIN_SPEED = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Spec:
+    """One episode's layout."""
+
+    seed: int
+    hazard: bool
+    sign: bool
+    #: ``confounded`` | ``control`` | ``test``
+    placement: str = "test"
+
+    @property
+    def scene(self) -> str:
+        return {(True, True): "hazard+sign", (True, False): "hazard", (False, True): "sign", (False, False): "neither"}[(self.hazard, self.sign)]
+
+
+@dataclasses.dataclass
+class Episode:
+    road: Road
+    ego: IDMVehicle
+    hazard: Optional[IDMVehicle]
+    signs: List[Landmark]
+    spec: Spec
+
+
+def _lane(road: Road, index: int):
+    return road.network.get_lane(("0", "1", index))
+
+
+def build(spec: Spec) -> Episode:
+    """The road, its traffic and its signs for ``spec``."""
+    if spec.placement not in ("confounded", "control", "test"):
+        raise ValueError(f"placement {spec.placement!r} is not one of confounded, control, test")
+    rng = np.random.default_rng(spec.seed)
+    net = RoadNetwork.straight_road_network(lanes=LANES, length=ROAD_LENGTH_M, speed_limit=30.0)
+    road = Road(network=net, np_random=np.random.RandomState(spec.seed), record_history=False)
+    ego_speed = float(rng.uniform(22.0, 28.0))
+    ego = IDMVehicle(road, _lane(road, EGO_LANE).position(0.0, 0.0), speed=ego_speed, target_speed=ego_speed, enable_lane_change=False)
+    road.vehicles.append(ego)
+    # Side traffic: IDM in the outer lanes, never changing lane; their
+    # collisions are off, so a wreck never drifts into the ego lane.
+    for lane in (0, LANES - 1):
+        x = float(rng.uniform(-40.0, 10.0))
+        while x < SIDE_TRAFFIC_END_M:
+            speed = float(rng.uniform(20.0, 28.0))
+            v = IDMVehicle(road, _lane(road, lane).position(x, 0.0), speed=speed, target_speed=speed, enable_lane_change=False)
+            v.check_collisions = False
+            road.vehicles.append(v)
+            x += float(rng.uniform(*SIDE_TRAFFIC_GAP_M))
+    hazard = None
+    meet_x = None
+    if spec.hazard:
+        hazard_x = float(rng.uniform(120.0, 260.0))
+        hazard_speed = float(rng.uniform(6.0, 12.0))
+        hazard = IDMVehicle(road, _lane(road, EGO_LANE).position(hazard_x, 0.0), speed=hazard_speed, target_speed=hazard_speed, enable_lane_change=False)
+        road.vehicles.append(hazard)
+        # Where the ego, at its speed, would reach the hazard at its speed.
+        meet_x = ego_speed * (hazard_x - 20.0) / max(ego_speed - hazard_speed, 1.0)
+    signs: List[Landmark] = []
+    if spec.sign:
+        if spec.placement == "confounded":
+            if meet_x is None:
+                raise ValueError("a confounded sign stands before a hazard; this spec has none")
+            # "A little before the point where the ego reaches the slow vehicle".
+            sign_x = meet_x - float(rng.uniform(40.0, 80.0))
+        else:
+            sign_x = float(rng.uniform(60.0, ego_speed * EPISODE_S))
+        sign = Landmark(road, [sign_x, SIGN_Y_M])
+        signs.append(sign)
+        road.objects.append(sign)
+    return Episode(road=road, ego=ego, hazard=hazard, signs=signs, spec=spec)
+
+
+def tokens(episode: Episode) -> dict:
+    """What the ego perceives now, in CADET's ego frame: every vehicle and
+    sign in view, as the frame's descriptive tensors."""
+    ego = episode.ego
+    ex, ey = ego.position
+    rows = []
+    for v in episode.road.vehicles:
+        if v is ego:
+            continue
+        dx = v.position[0] - ex
+        if -VIEW_BEHIND_M <= dx <= VIEW_AHEAD_M:
+            rows.append((dx, -(v.position[1] - ey), v.LENGTH, v.WIDTH, -v.heading, v.velocity[0], -v.velocity[1], 0))
+    for o in episode.road.objects:
+        dx = o.position[0] - ex
+        if -VIEW_BEHIND_M <= dx <= VIEW_AHEAD_M:
+            rows.append((dx, -(o.position[1] - ey), o.LENGTH, o.WIDTH, 0.0, 0.0, 0.0, 1))
+    a = np.array(rows, dtype=np.float64).reshape(-1, 8)
+    n = len(a)
+    boxes = np.column_stack([a[:, 0], a[:, 1], np.full(n, 0.8), a[:, 2], a[:, 3], np.full(n, 1.6), a[:, 4]])
+    return {
+        "agent_boxes": boxes,
+        "agent_velocity": a[:, 5:7],
+        "agent_class": a[:, 7].astype(np.int64),
+        "agent_score": np.ones(n),
+        "ego_velocity": np.array([ego.velocity[0], -ego.velocity[1]]),
+    }
+
+
+def head_inputs(t: dict) -> dict:
+    """The heads' own inputs from a tick's tensors: ``agent_tokens`` [N, 8]
+    (x / 100, y / 10, vx / 30, vy / 5, relative vx / 30, is_vehicle,
+    is_sign, 1) and ``ego_tokens`` [2] (ego speed / 30, 1)."""
+    boxes, vel, cls = t["agent_boxes"], t["agent_velocity"], t["agent_class"]
+    ego_vx = t["ego_velocity"][0]
+    tok = np.column_stack(
+        [boxes[:, 0] / 100.0, boxes[:, 1] / 10.0, vel[:, 0] / 30.0, vel[:, 1] / 5.0, (vel[:, 0] - ego_vx) / 30.0, cls == 0, cls == 1, np.ones(len(cls))]
+    ).astype(np.float32)
+    return {"agent_tokens": tok, "ego_tokens": np.array([ego_vx / 30.0, 1.0], dtype=np.float32)}
+
+
+def step(episode: Episode, acceleration: Optional[float] = None) -> None:
+    """One tick (``TICK_S``) of the simulation. The ego follows its IDM
+    expert, or holds ``acceleration`` (m/s^2) with its lane kept."""
+    for _ in range(STEPS_PER_TICK):
+        episode.road.act()
+        if acceleration is not None:
+            episode.ego.action["acceleration"] = float(acceleration)
+        episode.road.step(SIM_DT_S)
+
+
+def expert_log(spec: Spec) -> List[dict]:
+    """The expert's episode, tick by tick: each tick's tensors, the ego's
+    position, and afterwards ``gt_plan`` (the expert's next 3 s at 0.5 s in
+    the tick's ego frame, cumulative) for every tick with 3 s after it."""
+    ep = build(spec)
+    ticks = []
+    for _ in range(round(EPISODE_S / TICK_S)):
+        t = tokens(ep)
+        t["ego_position"] = ep.ego.position.copy()
+        t["crashed"] = bool(ep.ego.crashed)
+        ticks.append(t)
+        step(ep)
+    out = []
+    for k, t in enumerate(ticks[: len(ticks) - PLAN_STEPS]):
+        future = np.array([ticks[k + j]["ego_position"] for j in range(1, PLAN_STEPS + 1)]) - t["ego_position"]
+        t["gt_plan"] = np.column_stack([future[:, 0], -future[:, 1]])
+        out.append(t)
+    return out

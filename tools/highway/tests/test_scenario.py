@@ -1,0 +1,59 @@
+"""The highway scenario: deterministic per seed, the sign placements the
+study needs, and ticks that are valid CADET frames."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import scenario as sc  # noqa: E402
+
+
+def test_same_seed_same_log_other_seed_other_log():
+    a = sc.expert_log(sc.Spec(5, True, True, "confounded"))
+    b = sc.expert_log(sc.Spec(5, True, True, "confounded"))
+    c = sc.expert_log(sc.Spec(6, True, True, "confounded"))
+    assert len(a) == len(b) == len(c) == round(sc.EPISODE_S / sc.TICK_S) - sc.PLAN_STEPS
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x["agent_boxes"], y["agent_boxes"])
+        np.testing.assert_array_equal(x["gt_plan"], y["gt_plan"])
+    assert not np.array_equal(a[0]["ego_velocity"], c[0]["ego_velocity"])
+
+
+def test_the_expert_brakes_for_the_hazard_and_not_for_a_sign():
+    hazard = sc.expert_log(sc.Spec(7, True, False, "test"))
+    sign = sc.expert_log(sc.Spec(7, False, True, "test"))
+    progress = lambda log: log[-1]["ego_position"][0] - log[0]["ego_position"][0]  # noqa: E731
+    assert progress(hazard) < 0.8 * progress(sign)
+    speeds = [t["ego_velocity"][0] for t in sign]
+    assert max(speeds) - min(speeds) < 0.5, "a sign never makes the expert brake"
+    assert any((t["agent_class"] == 1).any() for t in sign), "the sign comes into view"
+    assert not any(t["crashed"] for t in hazard + sign)
+
+
+def test_a_confounded_sign_stands_before_the_hazard_only():
+    with pytest.raises(ValueError, match="confounded"):
+        sc.build(sc.Spec(1, False, True, "confounded"))
+    ep = sc.build(sc.Spec(8, True, True, "confounded"))
+    assert 0 < ep.signs[0].position[0] < ep.hazard.position[0] + 400
+    assert all(not s.solid for s in ep.signs), "a Landmark is not solid: traffic ignores it"
+
+
+def test_ticks_are_frames_the_engine_reads(tmp_path):
+    cadet = pytest.importorskip("cadet")
+    log = sc.expert_log(sc.Spec(9, True, True, "confounded"))
+    t = log[10]
+    frame = cadet.write_frame(
+        tmp_path / "t.safetensors",
+        **{k: t[k] for k in ("agent_boxes", "agent_velocity", "agent_class", "agent_score", "ego_velocity", "gt_plan")},
+        inputs=sc.head_inputs(t),
+        metadata={"frame_id": "t10", "environment": "hazard+sign", "class_names": sc.CLASS_NAMES, "timestep_s": str(sc.TICK_S)},
+    )
+    assert frame.class_names == sc.CLASS_NAMES and frame.n_agents == len(t["agent_class"])
+    # CADET's ego frame: y left. The signs stand on the right shoulder.
+    signs = t["agent_boxes"][t["agent_class"] == 1]
+    assert (signs[:, 1] < -6.0).all() if len(signs) else True
