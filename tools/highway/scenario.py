@@ -34,7 +34,9 @@ LANES = 3
 EGO_LANE = 1
 LANE_WIDTH_M = 4.0
 ROAD_LENGTH_M = 3000.0
-SIM_DT_S = 0.1
+#: The simulation step: 4 Hz, two steps a tick (IDM is stable at it and a
+#: tick costs half what highway-env's 15 Hz would).
+SIM_DT_S = 0.25
 #: A tick of the log and of the head's control: the plan's step.
 TICK_S = 0.5
 STEPS_PER_TICK = round(TICK_S / SIM_DT_S)
