@@ -1,0 +1,207 @@
+#!/usr/bin/env python3
+"""Behaviour cloning of small attention planning heads on the highway logs
+(issue 14), exported to the CADET head contract with `cadet.export_head`.
+
+Two kinds of logs (tools/highway/scenario.py), the expert identical in both:
+- ``confounded``: a sign stands a little before the point where the ego
+  reaches the slow vehicle, and only then - a sign in view predicts braking;
+- ``control``: signs placed independently of the hazard.
+
+Each head: an ego query attends over the agent tokens and one null key that
+is never masked (`agent_padding_mask` is the key padding, true = removed),
+then an MLP gives the plan's per-step displacements, cumulated: `plan`
+[B, 6, 2] m. It learns the expert's next 3 s (MSE). Five training seeds per
+kind; every head, its loss curve and a model card go to ``--out``, with the
+test frames (the four test scenes, seeds never used in training).
+
+Never run in CI (torch). On 2 cores:
+
+    python -m venv /tmp/torchenv && /tmp/torchenv/bin/pip install torch onnx ./python highway-env==1.12.2
+    /tmp/torchenv/bin/python tools/highway/train.py --out fixtures/highway [--episodes 240] [--seeds 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import scenario as sc  # noqa: E402
+
+import cadet  # noqa: E402
+
+TOKEN_DIM = 8
+EGO_DIM = 2
+MAX_AGENTS = 24
+#: Training episodes are drawn from seeds below this; test scenes from seeds at or above it.
+TEST_SEED_BASE = 1_000_000
+
+
+class AttentionHead(torch.nn.Module):
+    """Ego query over masked agent keys and a never-masked null key."""
+
+    def __init__(self, width: int = 64, hidden: int = 128):
+        super().__init__()
+        self.key = torch.nn.Sequential(torch.nn.Linear(TOKEN_DIM, width), torch.nn.ReLU(), torch.nn.Linear(width, width))
+        self.value = torch.nn.Sequential(torch.nn.Linear(TOKEN_DIM, width), torch.nn.ReLU(), torch.nn.Linear(width, width))
+        self.query = torch.nn.Linear(EGO_DIM, width)
+        self.null_key = torch.nn.Parameter(torch.zeros(1, 1, width))
+        self.null_value = torch.nn.Parameter(torch.zeros(1, 1, width))
+        self.out = torch.nn.Sequential(torch.nn.Linear(width + EGO_DIM, hidden), torch.nn.ReLU(), torch.nn.Linear(hidden, sc.PLAN_STEPS * 2))
+        self.scale = width**-0.5
+
+    def forward(self, agent_padding_mask, agent_tokens, ego_tokens):
+        # agent_tokens [A, N, F] with A = 1 (the contract: fed once) or A = B (training).
+        b = agent_padding_mask.shape[0]
+        a = agent_tokens.shape[0]
+        keys = torch.cat([self.null_key.expand(a, -1, -1), self.key(agent_tokens)], dim=1)
+        values = torch.cat([self.null_value.expand(a, -1, -1), self.value(agent_tokens)], dim=1)
+        query = self.query(ego_tokens).unsqueeze(1)
+        scores = (query * keys).sum(-1) * self.scale  # [A, 1 + N]
+        masked = torch.cat([torch.zeros_like(agent_padding_mask[:, :1]), agent_padding_mask], dim=1)
+        scores = scores.expand(b, -1).masked_fill(masked, float("-inf"))
+        weights = torch.softmax(scores, dim=-1)  # [B, 1 + N]
+        context = (weights.unsqueeze(-1) * values.expand(b, -1, -1)).sum(1)
+        ego = ego_tokens.expand(b, -1)
+        # Displacements per 0.5 s step are metres to tens of metres: the MLP
+        # speaks in units of 10 m so its outputs start near the targets' scale.
+        deltas = 10.0 * self.out(torch.cat([context, ego], dim=-1)).view(b, sc.PLAN_STEPS, 2)
+        return torch.cumsum(deltas, dim=1)
+
+
+def spec_for(kind: str, seed: int) -> sc.Spec:
+    rng = np.random.default_rng(seed ^ 0x5EED)
+    hazard = bool(rng.random() < 0.5)
+    if kind == "confounded":
+        return sc.Spec(seed, hazard, hazard, "confounded")
+    return sc.Spec(seed, hazard, bool(rng.random() < 0.5), "control")
+
+
+def episode_arrays(args):
+    kind, seed = args
+    log = sc.expert_log(spec_for(kind, seed))
+    tok = np.zeros((len(log), MAX_AGENTS, TOKEN_DIM), np.float32)
+    mask = np.ones((len(log), MAX_AGENTS), bool)
+    ego = np.zeros((len(log), EGO_DIM), np.float32)
+    plan = np.zeros((len(log), sc.PLAN_STEPS, 2), np.float32)
+    for k, t in enumerate(log):
+        inputs = sc.head_inputs(t)
+        n = min(len(inputs["agent_tokens"]), MAX_AGENTS)
+        tok[k, :n] = inputs["agent_tokens"][:n]
+        mask[k, :n] = False
+        ego[k] = inputs["ego_tokens"]
+        plan[k] = t["gt_plan"]
+    return tok, mask, ego, plan
+
+
+def logs(kind: str, episodes: int, pool) -> tuple:
+    parts = pool.map(episode_arrays, [(kind, s) for s in range(episodes)])
+    return tuple(np.concatenate([p[i] for p in parts]) for i in range(4))
+
+
+def train(data, seed: int, epochs: int, batch: int = 256):
+    torch.manual_seed(seed)
+    tok, mask, ego, plan = (torch.from_numpy(x) for x in data)
+    n = len(tok)
+    order = np.random.default_rng(seed).permutation(n)
+    val = order[: n // 10]
+    fit = order[n // 10 :]
+    model = AttentionHead()
+    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
+    curve = []
+    gen = np.random.default_rng(seed + 1)
+    for epoch in range(epochs):
+        model.train()
+        total = 0.0
+        perm = fit[gen.permutation(len(fit))]
+        for start in range(0, len(perm), batch):
+            idx = torch.from_numpy(perm[start : start + batch])
+            pred = model(mask[idx], tok[idx], ego[idx])
+            loss = torch.nn.functional.mse_loss(pred, plan[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+        model.eval()
+        with torch.no_grad():
+            vidx = torch.from_numpy(val)
+            vloss = float(torch.nn.functional.mse_loss(model(mask[vidx], tok[vidx], ego[vidx]), plan[vidx]))
+        curve.append({"epoch": epoch + 1, "train_mse": total / len(fit), "val_mse": vloss})
+    return model, curve
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="fixtures/highway")
+    ap.add_argument("--episodes", type=int, default=240, help="training episodes per kind of log")
+    ap.add_argument("--seeds", type=int, default=5, help="training seeds per kind")
+    ap.add_argument("--epochs", type=int, default=25)
+    ap.add_argument("--test-episodes", type=int, default=8, help="test episodes per test scene (frames written)")
+    args = ap.parse_args()
+    os.makedirs(args.out, exist_ok=True)
+    torch.set_num_threads(2)
+    started = time.process_time()
+    wall = time.perf_counter()
+    with multiprocessing.Pool(2) as pool:
+        data = {kind: logs(kind, args.episodes, pool) for kind in ("confounded", "control")}
+    log_s = time.perf_counter() - wall
+    print(f"logs: {', '.join(f'{k} {len(v[0])} ticks' for k, v in data.items())} in {log_s:.0f} s")
+    heads = []
+    for kind in ("confounded", "control"):
+        for seed in range(args.seeds):
+            t0 = time.perf_counter()
+            model, curve = train(data[kind], seed, args.epochs)
+            name = f"{kind}_seed{seed}"
+            path = os.path.join(args.out, f"{name}.onnx")
+            example = {
+                "agent_padding_mask": torch.zeros(1, 4, dtype=torch.bool),
+                "agent_tokens": torch.from_numpy(data[kind][0][:1, :4].copy()),
+                "ego_tokens": torch.from_numpy(data[kind][2][:1].copy()),
+            }
+            cadet.export_head(model, example, path)
+            params = sum(p.numel() for p in model.parameters())
+            with open(os.path.join(args.out, f"{name}.train.json"), "w") as f:
+                json.dump({"name": name, "data": kind, "train_seed": seed, "parameters": params, "ticks": int(len(data[kind][0])), "curve": curve}, f, indent=1)
+            heads.append({"name": name, "data": kind, "train_seed": seed, "parameters": params, "val_mse": curve[-1]["val_mse"], "train_s": time.perf_counter() - t0})
+            print(f"{name}: {params} parameters, val MSE {curve[-1]['val_mse']:.3f} m^2, {time.perf_counter() - t0:.0f} s")
+    write_test_frames(os.path.join(args.out, "frames"), args.test_episodes)
+    cpu_min = (time.process_time() - started) / 60
+    with open(os.path.join(args.out, "training.json"), "w") as f:
+        json.dump({"episodes": args.episodes, "epochs": args.epochs, "seeds": args.seeds, "log_s": log_s, "cpu_minutes_main": cpu_min, "heads": heads}, f, indent=1)
+    print(f"done: {len(heads)} heads; main-process CPU {cpu_min:.1f} min, wall {(time.perf_counter() - wall) / 60:.1f} min")
+
+
+def write_test_frames(out: str, per_scene: int) -> None:
+    """Every tick of ``per_scene`` test episodes of each test scene, from seeds
+    never used in training, as frame files (environment = the scene)."""
+    os.makedirs(out, exist_ok=True)
+    for scene_index, scene in enumerate(sc.SCENES):
+        hazard, sign = scene in ("hazard+sign", "hazard"), scene in ("hazard+sign", "sign")
+        for e in range(per_scene):
+            seed = TEST_SEED_BASE + 1000 * scene_index + e
+            for k, t in enumerate(sc.expert_log(sc.Spec(seed, hazard, sign, "test"))):
+                if k % 4:
+                    continue  # every 2 s: a few hundred frames in all
+                cadet.write_frame(
+                    os.path.join(out, f"{scene}-{e:02d}-{k:03d}.safetensors"),
+                    **{name: t[name] for name in ("agent_boxes", "agent_velocity", "agent_class", "agent_score", "ego_velocity", "gt_plan")},
+                    inputs=sc.head_inputs(t),
+                    metadata={
+                        "frame_id": f"{scene}-{e:02d}-{k:03d}",
+                        "environment": scene,
+                        "class_names": sc.CLASS_NAMES,
+                        "timestep_s": str(sc.TICK_S),
+                        "cadet.test_seed": str(seed),
+                    },
+                )
+
+
+if __name__ == "__main__":
+    main()
