@@ -314,7 +314,10 @@ fn audit(
         AuditSettings { model: head.planner.path.clone(), frames, out: None, run, engine: head.engine.clone(), workers, quiet: !progress };
     let outcome = py.detach(|| run_keeping(&settings, true)).map_err(|e| {
         let text = format!("{e:#}");
-        if text.contains("frame") && !text.contains("model") { FrameError::new_err(text) } else { PyRuntimeError::new_err(text) }
+        // The audit's own words when the frames are the problem (no files,
+        // or none that could be audited, each with its reasons).
+        let frames = ["listing frame files", "no frame files", "no frame could be audited"];
+        if frames.iter().any(|p| text.starts_with(p)) { FrameError::new_err(text) } else { PyRuntimeError::new_err(text) }
     })?;
     Ok(PyAuditRun { outcome, params: run.params })
 }

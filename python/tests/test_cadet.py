@@ -190,6 +190,18 @@ def test_bad_parameters_raise_value_error(kwargs, needle):
         cadet.audit(head, FIXTURES / "frames/planted", progress=False, **kwargs)
 
 
+def test_frames_that_cannot_be_audited_are_named(tmp_path):
+    head = cadet.Head(FIXTURES / "planted_head.onnx")
+    with pytest.raises(cadet.FrameError, match="no frame could be audited") as err:
+        cadet.audit(head, FIXTURES / "malformed", progress=False)
+    assert "nan_box.safetensors" in str(err.value) and "truncated.safetensors" in str(err.value)
+    with pytest.raises(cadet.FrameError, match="no frame files"):
+        cadet.audit(head, tmp_path, progress=False)
+    mixed = cadet.audit(head, [FIXTURES / "frames/planted", FIXTURES / "malformed/nan_box.safetensors"], progress=False)
+    assert len(mixed.records) == 8 and len(mixed.rejected) == 1
+    assert mixed.rejected[0][0].endswith("nan_box.safetensors") and "NaN" in mixed.rejected[0][1]
+
+
 def test_plans_follow_removal():
     head = cadet.Head(FIXTURES / "planted_head.onnx")
     frame = cadet.read_frame(FIXTURES / "frames/planted/frame_000.safetensors")
