@@ -360,6 +360,22 @@ class Stability:
         return cls(sigma, "class")
 
     @classmethod
+    def from_summary(cls, summary: Union[PathLike, Mapping[str, Any]]) -> "Stability":
+        """The sigma a batch audit scored with, from its summary.json (a path,
+        a ``cadet audit --out`` folder, or the dict): its ``stability`` and
+        ``sigma_by_class``."""
+        if not isinstance(summary, Mapping):
+            p = pathlib.Path(summary)
+            if p.is_dir():
+                p = p / "summary.json"
+            with open(p, encoding="utf-8") as f:
+                summary = json.load(f)
+        mode = summary.get("stability", "class")
+        if "sigma_by_class" not in summary and mode == "class":
+            raise ValueError("this summary.json has no sigma_by_class (written before it existed); use Stability.from_audit_jsonl on its run")
+        return cls(summary.get("sigma_by_class", {}), mode)
+
+    @classmethod
     def from_audit_jsonl(cls, path: PathLike) -> "Stability":
         """:meth:`fit` on a ``cadet audit --out`` folder's audit.jsonl (or the file)."""
         p = pathlib.Path(path)

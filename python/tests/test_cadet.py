@@ -80,6 +80,10 @@ def test_stability_reads_a_cli_run(tmp_path):
     records = cli_audit("planted_head.onnx", "frames/planted", tmp_path)
     fitted = cadet.Stability.from_audit_jsonl(tmp_path)
     assert fitted.sigma_by_class == cadet.Stability.fit(records).sigma_by_class
+    assert cadet.Stability.from_summary(tmp_path).sigma_by_class == fitted.sigma_by_class
+    none = cli_audit("planted_head.onnx", "frames/planted", tmp_path / "none", "--stability", "none")
+    assert cadet.Stability.from_summary(tmp_path / "none" / "summary.json").mode == "none"
+    assert all(a["sigma"] == 0.0 for r in none for a in r["agents"])
     assert set(fitted.sigma_by_class) == {a["class"] for r in records for a in r["agents"]}
 
 
@@ -225,6 +229,14 @@ def test_spurgen_and_bench_are_the_clis():
     assert cadet.bench(seeds=1, scenes=30) == theirs
     with pytest.raises(ValueError, match="stability"):
         cadet.bench(seeds=1, scenes=30, stability="often")
+
+
+def test_to_pandas_has_a_row_per_agent():
+    pd = pytest.importorskip("pandas")
+    result = cadet.audit(cadet.Head(FIXTURES / "planted_head.onnx"), FIXTURES / "frames/planted", progress=False)
+    table = result.to_pandas()
+    assert isinstance(table, pd.DataFrame) and len(table) == sum(len(r["agents"]) for r in result.records)
+    assert {"frame_id", "environment", "rho", "pcr", "flagged"} <= set(table.columns)
 
 
 def test_onnxruntime_is_found_in_the_wheel():

@@ -3,6 +3,8 @@
 //! Keys are the fixed contract of DESIGN.md section 2; extra keys are
 //! additions the contract allows.
 
+use std::collections::BTreeMap;
+
 use serde::{Deserialize, Serialize};
 
 use crate::method::stability::StabilityMode;
@@ -130,6 +132,10 @@ pub struct Summary {
     /// the field existed used `class`.
     #[serde(default = "class_stability")]
     pub stability: StabilityMode,
+    /// Sigma of each class the run scored (every audited agent of a class
+    /// carries it): what an online audit of further frames scores with.
+    #[serde(default)]
+    pub sigma_by_class: BTreeMap<String, f64>,
     /// Mean relative influence of agents with rho >= rho_hi.
     pub influence_causal: f64,
     /// Mean relative influence of agents with rho < rho_lo.

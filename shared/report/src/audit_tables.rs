@@ -155,6 +155,7 @@ mod tests {
             min_score: 0.25,
             agents_skipped: 0,
             stability: cadet_core::method::stability::StabilityMode::Class,
+            sigma_by_class: std::collections::BTreeMap::new(),
             influence_causal: 0.2,
             influence_spurious: 0.05,
             influence_ratio: Some(4.0),

@@ -14,6 +14,8 @@
 //!
 //! [`SummaryAccumulator`] folds the frame records into summary.json.
 
+use std::collections::BTreeMap;
+
 use crate::method::influence::{FrameAudit, ablation_pass, relative_influence};
 use crate::method::physics::PhysicsParams;
 use crate::method::stability::StabilityMode;
@@ -213,6 +215,7 @@ pub struct SummaryAccumulator {
     params: AuditParams,
     min_score: MinScore,
     stability: StabilityMode,
+    sigma_by_class: BTreeMap<String, f64>,
     frames: usize,
     agents: usize,
     agents_skipped: usize,
@@ -246,6 +249,7 @@ impl SummaryAccumulator {
             params,
             min_score,
             stability,
+            sigma_by_class: BTreeMap::new(),
             frames: 0,
             agents: 0,
             agents_skipped: 0,
@@ -272,6 +276,7 @@ impl SummaryAccumulator {
         self.agents_skipped += record.agents.iter().filter(|a| !a.audited).count();
         // Agents below the minimum score are in no statistic.
         for a in record.agents.iter().filter(|a| a.audited) {
+            self.sigma_by_class.entry(a.class.clone()).or_insert(a.sigma);
             if a.flagged {
                 self.flags_pcr += 1;
                 push(&mut self.flagged_before, a.influence_rel);
@@ -320,6 +325,7 @@ impl SummaryAccumulator {
             min_score: self.min_score.value(),
             agents_skipped: self.agents_skipped,
             stability: self.stability,
+            sigma_by_class: self.sigma_by_class.clone(),
             influence_causal: causal,
             influence_spurious: spurious,
             influence_ratio: (self.spurious.1 > 0 && spurious > 0.0 && self.causal.1 > 0).then(|| causal / spurious),
