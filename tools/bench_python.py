@@ -4,9 +4,9 @@
 Both run the same audit (the same engine) on the same frame files: the
 `cadet` command as a process (`cadet audit --out DIR --quiet`, records
 written to audit.jsonl, the summary and figures too), and `cadet.audit(...)`
-in this process, with its records and summary turned into Python dicts
-(`AuditResult`) and written with `result.write(DIR)` - what a Python user's
-run does. Each side's time is wall-clock around the whole call; the two
+in this process, its summary turned into a dict and the run written with
+`result.write(DIR)` - the same work. Turning every record into a Python dict
+(`result.records`, done on first use) is timed apart and reported beside. Each side's time is wall-clock around the whole call; the two
 alternate within each repeat, the ratio of a repeat is paired, and the
 reported ratio is the median over repeats, so drift of the machine cancels.
 
@@ -54,7 +54,7 @@ def main() -> None:
         for count in [int(x) for x in args.frames.split(",")]:
             frames = os.path.join(tmp, f"frames{count}")
             subprocess.run([args.cadet, "frames", "synth", "--out", frames, "--scenes", str(count), "--seed", "0"], check=True, capture_output=True, env=env)
-            cli_ms, py_ms, ratios = [], [], []
+            cli_ms, py_ms, ratios, dicts = [], [], [], []
             for _ in range(args.repeats):
                 out = os.path.join(tmp, "cli")
                 shutil.rmtree(out, ignore_errors=True)
@@ -72,7 +72,10 @@ def main() -> None:
                 result = cadet.audit(head, frames, workers=args.workers, progress=False)
                 result.write(out)
                 py = (time.perf_counter() - t0) * 1e3 / count
+                # Turning every record into a dict, on top: what reading them costs.
+                t0 = time.perf_counter()
                 assert len(result.records) == count
+                dicts.append((time.perf_counter() - t0) * 1e3 / count)
                 cli_ms.append(cli)
                 py_ms.append(py)
                 ratios.append(py / cli)
@@ -81,13 +84,15 @@ def main() -> None:
                 "cli_ms_per_frame": statistics.median(cli_ms),
                 "python_ms_per_frame": statistics.median(py_ms),
                 "ratio_python_over_cli": statistics.median(ratios),
+                "records_to_dicts_ms_per_frame": statistics.median(dicts),
                 "ratios": ratios,
             }
             rows.append(row)
             print(
                 f"{count:5d} frames: cadet audit {row['cli_ms_per_frame']:.3f} ms/frame, "
                 f"cadet.audit {row['python_ms_per_frame']:.3f} ms/frame, ratio {row['ratio_python_over_cli']:.3f} "
-                f"(paired, median of {args.repeats}; range {min(ratios):.3f}-{max(ratios):.3f})"
+                f"(paired, median of {args.repeats}; range {min(ratios):.3f}-{max(ratios):.3f}); "
+                f"reading result.records as dicts adds {row['records_to_dicts_ms_per_frame']:.3f} ms/frame"
             )
     if args.json:
         with open(args.json, "w") as f:

@@ -274,9 +274,17 @@ class AuditResult:
 
     def __init__(self, run: Any):
         self._run = run
-        self.records: List[Dict[str, Any]] = json.loads(run.records_json())
+        self._records: Optional[List[Dict[str, Any]]] = None
         self.summary: Dict[str, Any] = json.loads(run.summary_json())
         self.rejected: List[tuple] = list(run.rejected())
+
+    @property
+    def records(self) -> List[Dict[str, Any]]:
+        """audit.jsonl's objects, in input order (turned into dicts on first
+        use: a run that is only written never pays for them)."""
+        if self._records is None:
+            self._records = json.loads(self._run.records_json())
+        return self._records
 
     def write(self, out_dir: PathLike) -> None:
         """Writes exactly ``cadet audit --out``'s files: audit.jsonl,
@@ -296,7 +304,7 @@ class AuditResult:
         return pd.DataFrame(rows)
 
     def __repr__(self) -> str:
-        return f"AuditResult(frames={len(self.records)}, rejected={len(self.rejected)}, flags_per_frame={self.summary.get('flags_per_frame')})"
+        return f"AuditResult(frames={self.summary.get('frames')}, rejected={len(self.rejected)}, flags_per_frame={self.summary.get('flags_per_frame')})"
 
 
 def _frame_paths(frames: Union[PathLike, Frame, Iterable[Union[PathLike, Frame]]]) -> List[str]:
