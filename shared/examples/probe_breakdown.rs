@@ -11,7 +11,9 @@ use cadet_core::AuditParams;
 use cadet_core::bench::mock_planner::{MockPlanner, PlannerVariant};
 use cadet_core::bench::probe::masked_plan;
 use cadet_core::bench::session::audit_set;
-use cadet_core::bench::spurgen::{Category, N_ENVIRONMENTS, Placement, SpurGenConfig, generate, with_braking_lead, with_environment_shift};
+use cadet_core::bench::spurgen::{
+    Category, N_ENVIRONMENTS, Placement, SpurGenConfig, generate, render_in, shifted_environment, with_braking_lead,
+};
 use cadet_core::method::criteria::{Criterion, flags};
 use cadet_core::method::physics::PhysicsParams;
 use cadet_core::method::stability::StabilityMode;
@@ -29,7 +31,9 @@ fn main() -> Result<(), PlanError> {
     let mut cri: BTreeMap<String, (usize, usize)> = BTreeMap::new();
     for seed in 0..5_u64 {
         let clean = generate(&SpurGenConfig { scenes: 400, seed, noise: 0.0 });
-        let shifted_scenes = clean.iter().map(|s| with_environment_shift(s, seed)).collect();
+        // The shift with its index map: which agent of the render is which.
+        let renders: Vec<_> = clean.iter().map(|s| render_in(s, shifted_environment(s.environment), seed)).collect();
+        let shifted_scenes = renders.iter().map(|(r, _)| r.clone()).collect();
         let set = audit_set(&planner, clean, &physics, &params, StabilityMode::None, seed)?;
         let shifted = audit_set(&planner, shifted_scenes, &physics, &params, StabilityMode::None, seed)?;
         for criterion in [Criterion::None, Criterion::Pcr] {
@@ -42,15 +46,25 @@ fn main() -> Result<(), PlanError> {
                 );
                 let has = |c: Category| scene.truth.iter().any(|t| t.category == c);
                 let cut_in = scene.truth.iter().any(|t| t.placement == Placement::CutIn);
-                let common = f[i].len().min(f_shift[i].len());
-                let flipped = f[i][..common] != f_shift[i][..common];
+                // The categories whose flag differs between the scene and its shifted render.
+                let mut flipped: Vec<&str> = renders[i]
+                    .1
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(j, at)| at.map(|k| (j, k)))
+                    .filter(|&(j, k)| f[i][j] != f_shift[i][k])
+                    .map(|(j, _)| scene.truth[j].category.name())
+                    .collect();
+                flipped.sort_unstable();
+                flipped.dedup();
                 let kind = format!(
-                    "{:<5} {:<6} pedestrian={:<5} cut-in={:<5} billboard={:<5} flags flipped={flipped}",
+                    "{:<5} {:<6} pedestrian={:<5} cut-in={:<5} billboard={:<5} flags flipped on [{}]",
                     criterion.name(),
                     scene.environment.name(),
                     has(Category::Pedestrian),
                     cut_in,
-                    has(Category::Billboard)
+                    has(Category::Billboard),
+                    flipped.join(", ")
                 );
                 let cell = ccs.entry(kind).or_default();
                 cell.0 += d;
