@@ -239,6 +239,39 @@ def test_to_pandas_has_a_row_per_agent():
     assert {"frame_id", "environment", "rho", "pcr", "flagged"} <= set(table.columns)
 
 
+def test_the_audit_releases_the_gil():
+    """While the engine audits on another thread, this one keeps running:
+    it spins at a good share of its own speed alone (a held GIL would stop
+    it for the whole call, between switch intervals)."""
+    import threading
+    import time
+
+    from cadet import _cadet
+
+    head = cadet.Head(FIXTURES / "sparsedrive_head.onnx")
+    frames = [str(p) for p in sorted((FIXTURES / "frames/sparsedrive").glob("*.safetensors"))] * 40
+    params = cadet._params(0.5, 0.2, 0.6, 1.0, 0.25, "mask", "class", False)
+    alone, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < 0.1:
+        alone += 1
+    rate = alone / 0.1
+    span = {}
+
+    def run():
+        start = time.perf_counter()
+        _cadet.audit(head._inner, frames, params, 1, False)  # the Rust call alone
+        span["s"] = time.perf_counter() - start
+
+    worker = threading.Thread(target=run)
+    worker.start()
+    spins = 0
+    while worker.is_alive():
+        spins += 1
+    worker.join()
+    assert span["s"] > 0.05, "the audit must take long enough to tell"
+    assert spins > 0.2 * rate * span["s"], f"{spins} spins in {span['s']:.2f} s against {rate:.0f}/s alone"
+
+
 def test_onnxruntime_is_found_in_the_wheel():
     found = cadet.find_onnxruntime()
     assert found is not None and "libonnxruntime.so" in found
