@@ -228,6 +228,9 @@ class Head:
 
     ``head.contract`` is the dict ``GET /api/models`` gives for it;
     ``head.plan(frame, removed=[...])`` plans with those agents dropped.
+    ONNX Runtime is loaded once per process, by the first head: a later
+    head's ``ort_lib`` does not load another. Without a library anywhere,
+    :class:`RuntimeError` lists every place that was looked at.
     """
 
     def __init__(self, path: PathLike, device: str = "cpu", intra_threads: int = 1, ort_lib: Optional[PathLike] = None):
