@@ -19,6 +19,7 @@ use cadet_core::bench::spurgen::{SpurGenConfig, generate};
 use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
+use cadet_core::record::FrameRecord;
 use cadet_server::commands::audit::{AuditOutcome, run_keeping, write_out};
 use cadet_server::engine::OnnxPlanner;
 use cadet_server::frames::write::write_frame as write_frame_file;
@@ -246,9 +247,7 @@ impl PyHead {
         let mut batch = RemovalBatch::new(n);
         batch.push_with(Fill::Drop, |j| removed.contains(&j));
         let plans = py.detach(|| self.planner.plan_batch(&frame.frame, &batch)).map_err(|e| ContractError::new_err(e.to_string()))?;
-        let flat: Vec<f64> = plans.plan(0).iter().flat_map(|p| [p[0], p[1]]).collect();
-        let steps = flat.len() / 2;
-        PyArray1::from_vec(py, flat).reshape(vec![steps, 2])
+        plan_to_numpy(py, plans.plan(0))
     }
     fn __repr__(&self) -> String {
         format!(
@@ -261,6 +260,12 @@ impl PyHead {
 }
 
 // ---------------------------------------------------------------- the audit
+
+/// A plan as a `[T, 2]` numpy array of metres.
+fn plan_to_numpy<'py>(py: Python<'py>, plan: &[[f64; 2]]) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    let flat: Vec<f64> = plan.iter().flat_map(|p| [p[0], p[1]]).collect();
+    PyArray1::from_vec(py, flat).reshape(vec![plan.len(), 2])
+}
 
 fn run_params(params_json: &str) -> PyResult<RunParams> {
     RunParams::from_request(Some(params_json)).map_err(|e| PyValueError::new_err(e.to_string()))
@@ -348,17 +353,18 @@ impl PyAuditor {
     }
     /// The frame's audit record (an audit.jsonl line) as JSON.
     fn audit_json(&self, py: Python<'_>, frame: &PyFrame) -> PyResult<String> {
-        let record =
-            py.detach(|| audit_one(&self.planner, &frame.frame, &self.run, &self.sigma_by_class)).map_err(ContractError::new_err)?;
-        serde_json::to_string(&record).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+        serde_json::to_string(&self.record(py, frame)?).map_err(|e| PyRuntimeError::new_err(e.to_string()))
     }
     /// The PCR-TCM plan of the frame, `[T, 2]` metres.
     fn tcm_plan<'py>(&self, py: Python<'py>, frame: &PyFrame) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let record =
-            py.detach(|| audit_one(&self.planner, &frame.frame, &self.run, &self.sigma_by_class)).map_err(ContractError::new_err)?;
-        let flat: Vec<f64> = record.plan_tcm.iter().flat_map(|p| [p[0], p[1]]).collect();
-        let steps = flat.len() / 2;
-        PyArray1::from_vec(py, flat).reshape(vec![steps, 2])
+        plan_to_numpy(py, &self.record(py, frame)?.plan_tcm)
+    }
+}
+
+impl PyAuditor {
+    /// The frame audited on its own, the GIL released.
+    fn record(&self, py: Python<'_>, frame: &PyFrame) -> PyResult<FrameRecord> {
+        py.detach(|| audit_one(&self.planner, &frame.frame, &self.run, &self.sigma_by_class)).map_err(ContractError::new_err)
     }
 }
 
