@@ -3,7 +3,8 @@
 # the pinned web tools, the ONNX Runtime library), builds the workbench and
 # the `cadet` binary, and serves both at ADDR (default 127.0.0.1:8080): the
 # SpurGen workbench at /, the "Audit a planner" page at /?page=audit, with
-# the fixture planning heads offered by the audit API and runs kept in the
+# the fixture planning heads and the learned highway heads offered by the
+# audit API and runs kept in the
 # user's data directory (~/.local/share/cadet).
 #   scripts/serve-web.sh [ADDR] [more cadet serve flags...]
 set -euo pipefail
@@ -34,4 +35,6 @@ fi
 trap - EXIT
 echo "serve-web: ready after $(( (SECONDS - STARTED) / 60 )) min $(( (SECONDS - STARTED) % 60 )) s"
 echo "CADET workbench: http://$ADDR/  (audit a planner: http://$ADDR/?page=audit)"
-exec target/release/cadet serve --addr "$ADDR" --models fixtures "$@"
+# The fixture heads and the learned highway heads (fixtures/highway/frames
+# holds highway frames to upload).
+exec target/release/cadet serve --addr "$ADDR" --models fixtures --models fixtures/highway "$@"

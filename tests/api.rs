@@ -22,7 +22,7 @@ fn settings(data: &Path) -> ServeSettings {
         addr: "127.0.0.1:0".parse().unwrap(),
         static_dir: data.join("static"),
         token: None,
-        models: Some(repo("fixtures")),
+        models: vec![repo("fixtures")],
         data: data.to_path_buf(),
         engine: EngineSettings { ort_library: None, intra_threads: 1, device: Device::Cpu },
         workers: 2,
@@ -431,4 +431,21 @@ async fn a_slow_upload_is_audited_while_it_arrives_and_streams_the_same_records(
     assert_eq!(reply.status, StatusCode::ACCEPTED, "{}", reply.text());
     let id = reply.json()["id"].as_str().unwrap().to_string();
     assert_eq!(h.stream(&id, None).await.last().unwrap()["type"], "summary");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn several_model_directories_are_offered_together_and_a_name_is_the_first_directorys() {
+    // serve-web.sh's `--models fixtures --models fixtures/highway`, with the first directory given twice.
+    let h = harness("api-model-dirs", |s| s.models.extend([repo("fixtures/highway"), repo("fixtures")]));
+    let models = h.get("/api/models").await;
+    assert_eq!(models.status, StatusCode::OK);
+    let names: Vec<String> = models.json().as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap().to_string()).collect();
+    let mut expected: Vec<String> = ["boxes_head", "planted_head", "sparsedrive_head"].map(String::from).to_vec();
+    for kind in ["confounded", "control"] {
+        expected.extend((0..5).map(|seed| format!("{kind}_seed{seed}")));
+    }
+    expected.sort();
+    assert_eq!(names, expected, "every head once");
+    let highway = models.json().as_array().unwrap().iter().find(|m| m["name"] == "confounded_seed0").unwrap().clone();
+    assert!(highway["inputs"].as_array().unwrap().iter().any(|p| p["name"] == "agent_tokens"));
 }

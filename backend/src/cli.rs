@@ -7,8 +7,10 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use cadet_api::RunParams;
 use cadet_core::bench::experiments::BenchConfig;
+use cadet_core::method::physics::Reach;
 use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
+use cadet_core::params::DEFAULT_MIN_INFLUENCE_M;
 use cadet_core::{AuditParams, MinScore};
 use clap::builder::PossibleValue;
 use clap::{Parser, Subcommand, ValueEnum};
@@ -72,9 +74,11 @@ pub struct ServeFlags {
     /// Bearer token the API requires (`Authorization: Bearer <token>`); needed to bind beyond loopback.
     #[arg(long, env = "CADET_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
-    /// Planning heads offered by the API: the *.onnx files here, by file stem.
+    /// Planning heads offered by the API: the *.onnx files here, by file
+    /// stem. Repeat for several directories (a name found twice is the first
+    /// directory's head).
     #[arg(long, value_name = "DIR")]
-    pub models: Option<PathBuf>,
+    pub models: Vec<PathBuf>,
     /// Where runs are kept (SQLite database, uploads, reports) [default: $XDG_DATA_HOME/cadet or ~/.local/share/cadet].
     #[arg(long, value_name = "DIR")]
     pub data: Option<PathBuf>,
@@ -196,11 +200,36 @@ pub struct ParamFlags {
     /// Weight of the cross-environment stability term sigma (>= 0).
     #[arg(long = "lambda", allow_negative_numbers = true, default_value_t = 1.0)]
     pub lambda: f64,
+    /// Minimum raw influence, metres of plan change: an agent whose ablation
+    /// moves the plan less is not scored (no PCR, no flag from PCR or
+    /// influence-only), however large its per-frame normalised influence.
+    /// 0 scores every agent, as the paper does. >= 0.
+    #[arg(long, allow_negative_numbers = true, default_value_t = DEFAULT_MIN_INFLUENCE_M)]
+    pub min_influence_m: f64,
+    /// How far ahead the physics prior reaches (corridor look-ahead and the
+    /// TTC horizon T_max).
+    #[arg(long, value_enum, default_value = "speed")]
+    pub reach: ReachChoice,
 }
 
 impl ParamFlags {
     pub fn check(&self) -> anyhow::Result<AuditParams> {
-        AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda).context("invalid audit parameters")
+        AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda)
+            .and_then(|p| p.with_min_influence_m(self.min_influence_m))
+            .context("invalid audit parameters")
+    }
+}
+
+/// `--reach`: the physics prior's reach, by name, with its meaning.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ReachChoice(pub Reach);
+
+impl ValueEnum for ReachChoice {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[Self(Reach::Speed), Self(Reach::Fixed)]
+    }
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(PossibleValue::new(self.0.name()).help(self.0.describe()))
     }
 }
 
@@ -327,7 +356,8 @@ impl AuditFlags {
                 self.removal.0,
                 self.stability.0,
                 !self.no_internal,
-            )?,
+            )?
+            .with_reach(self.params.reach.0),
             engine: EngineSettings { ort_library: self.ort_lib.clone(), intra_threads: self.intra_threads, device: self.device },
             workers,
             quiet: self.quiet,
@@ -406,7 +436,8 @@ impl BenchFlags {
         }
         let config = BenchConfig::new(self.seeds, self.seed_base, self.scenes, params, removal)
             .context("invalid bench size")?
-            .with_stability(self.stability.0);
+            .with_stability(self.stability.0)
+            .with_reach(self.params.reach.0);
         if let Some(dir) = &self.out
             && dir.exists()
             && !dir.is_dir()

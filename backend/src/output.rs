@@ -45,6 +45,7 @@ pub fn write_audit_report(
 ) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     write_atomic(&dir.join("summary.md"), &summary_document(summary, params, rejected).markdown())?;
-    let figures = audit_figures(&frames.affected(), &frames.disagreeing(), summary, params, &PhysicsParams::default());
+    let figures =
+        audit_figures(&frames.affected(), &frames.disagreeing(), summary, params, &PhysicsParams::default().with_reach(summary.reach));
     write_figures(dir, &figures).map(drop)
 }

@@ -73,7 +73,8 @@ pub struct ServeSettings {
     pub addr: SocketAddr,
     pub static_dir: PathBuf,
     pub token: Option<String>,
-    pub models: Option<PathBuf>,
+    /// Directories of planning heads, in order (a name is the first one's).
+    pub models: Vec<PathBuf>,
     pub data: PathBuf,
     pub engine: EngineSettings,
     /// ONNX sessions per run.
@@ -99,9 +100,7 @@ impl ServeSettings {
                 self.addr
             );
         }
-        if let Some(dir) = &self.models
-            && !dir.is_dir()
-        {
+        if let Some(dir) = self.models.iter().find(|d| !d.is_dir()) {
             bail!("--models {} is not a directory", dir.display());
         }
         if self.workers == 0 || self.jobs == 0 {

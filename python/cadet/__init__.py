@@ -54,6 +54,7 @@ __all__ = [
     "bench",
     "export_head",
     "find_onnxruntime",
+    "make_frame",
     "read_frame",
     "spurgen",
     "write_frame",
@@ -173,6 +174,19 @@ def _as_tensor(name: str, value: Any) -> np.ndarray:
     return np.ascontiguousarray(array)
 
 
+def _frame_parts(tensor_values: Mapping[str, Any], inputs: Optional[Mapping[str, Any]], metadata: Optional[Mapping[str, Any]]) -> tuple:
+    tensors: Dict[str, np.ndarray] = {}
+    for name, value in tensor_values.items():
+        if value is not None:
+            tensors[name] = _as_tensor(name, value)
+    for name, value in (inputs or {}).items():
+        if name in tensors:
+            raise FrameError(f"input `{name}` is also a descriptive tensor of the frame; pass it once")
+        tensors[name] = _as_tensor(name, value)
+    meta = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in (metadata or {}).items()}
+    return tensors, meta
+
+
 def write_frame(
     path: PathLike,
     *,
@@ -197,26 +211,53 @@ def write_frame(
     it before anything is written; :class:`FrameError` names every problem
     and leaves an existing file untouched.
     """
-    tensors: Dict[str, np.ndarray] = {}
-    for name, value in (
-        ("agent_boxes", agent_boxes),
-        ("agent_velocity", agent_velocity),
-        ("agent_class", agent_class),
-        ("agent_score", agent_score),
-        ("ego_velocity", ego_velocity),
-        ("gt_plan", gt_plan),
-        ("gt_plan_mask", gt_plan_mask),
-        ("gt_future_boxes", gt_future_boxes),
-        ("gt_future_mask", gt_future_mask),
-    ):
-        if value is not None:
-            tensors[name] = _as_tensor(name, value)
-    for name, value in (inputs or {}).items():
-        if name in tensors:
-            raise FrameError(f"input `{name}` is also a descriptive tensor of the frame; pass it once")
-        tensors[name] = _as_tensor(name, value)
-    meta = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in (metadata or {}).items()}
+    tensors, meta = _frame_parts(
+        {
+            "agent_boxes": agent_boxes,
+            "agent_velocity": agent_velocity,
+            "agent_class": agent_class,
+            "agent_score": agent_score,
+            "ego_velocity": ego_velocity,
+            "gt_plan": gt_plan,
+            "gt_plan_mask": gt_plan_mask,
+            "gt_future_boxes": gt_future_boxes,
+            "gt_future_mask": gt_future_mask,
+        },
+        inputs,
+        metadata,
+    )
     return Frame(_cadet.write_frame_tensors(os.fspath(path), tensors, meta))
+
+
+def make_frame(
+    *,
+    agent_boxes: Any,
+    agent_velocity: Any,
+    agent_class: Any,
+    agent_score: Any,
+    ego_velocity: Any,
+    inputs: Optional[Mapping[str, Any]] = None,
+    gt_plan: Any = None,
+    gt_plan_mask: Any = None,
+    metadata: Optional[Mapping[str, Any]] = None,
+) -> Frame:
+    """The frame :func:`write_frame` would write, built in memory and never
+    written: what a closed loop hands the :class:`Auditor` every tick. The
+    same checks; :class:`FrameError` names every problem."""
+    tensors, meta = _frame_parts(
+        {
+            "agent_boxes": agent_boxes,
+            "agent_velocity": agent_velocity,
+            "agent_class": agent_class,
+            "agent_score": agent_score,
+            "ego_velocity": ego_velocity,
+            "gt_plan": gt_plan,
+            "gt_plan_mask": gt_plan_mask,
+        },
+        inputs,
+        metadata,
+    )
+    return Frame(_cadet.make_frame_tensors(tensors, meta))
 
 
 # ---------------------------------------------------------------- the head
@@ -252,22 +293,39 @@ class Head:
 # ---------------------------------------------------------------- the audit
 
 
-def _params(theta: float, rho_lo: float, rho_hi: float, lambda_: float, min_score: float, removal: str, stability: str, internal: bool) -> str:
-    for name, value in (("theta", theta), ("rho_lo", rho_lo), ("rho_hi", rho_hi), ("lambda_", lambda_), ("min_score", min_score)):
+def _params(
+    theta: float,
+    rho_lo: float,
+    rho_hi: float,
+    lambda_: float,
+    min_score: float,
+    removal: str,
+    stability: str,
+    internal: bool,
+    min_influence_m: Optional[float] = None,
+    reach: str = "speed",
+) -> str:
+    numbers = [("theta", theta), ("rho_lo", rho_lo), ("rho_hi", rho_hi), ("lambda_", lambda_), ("min_score", min_score)]
+    if min_influence_m is not None:
+        numbers.append(("min_influence_m", min_influence_m))
+    for name, value in numbers:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f"{name} must be a number, not {value!r}")
-    return json.dumps(
-        {
-            "theta": float(theta),
-            "rho_lo": float(rho_lo),
-            "rho_hi": float(rho_hi),
-            "lambda": float(lambda_),
-            "min_score": float(min_score),
-            "removal": str(removal),
-            "stability": str(stability),
-            "internal": bool(internal),
-        }
-    )
+    request = {
+        "theta": float(theta),
+        "rho_lo": float(rho_lo),
+        "rho_hi": float(rho_hi),
+        "lambda": float(lambda_),
+        "min_score": float(min_score),
+        "removal": str(removal),
+        "stability": str(stability),
+        "reach": str(reach),
+        "internal": bool(internal),
+    }
+    # Absent: the engine's default (one source of truth, the Rust constant).
+    if min_influence_m is not None:
+        request["min_influence_m"] = float(min_influence_m)
+    return json.dumps(request)
 
 
 class AuditResult:
@@ -330,6 +388,8 @@ def audit(
     rho_hi: float = 0.6,
     lambda_: float = 1.0,
     min_score: float = 0.25,
+    min_influence_m: Optional[float] = None,
+    reach: str = "speed",
     removal: str = "mask",
     stability: str = "class",
     internal: bool = True,
@@ -339,8 +399,11 @@ def audit(
     """The two-stage audit of ``cadet audit``: frame files, folders of them,
     or :class:`Frame` objects (by their files). Same defaults and the same
     records; frames that cannot be audited are in ``result.rejected``.
+    ``min_influence_m`` (metres; ``None``: the engine's default, 0: the
+    paper's) is the raw plan change below which an agent is not scored;
+    ``reach`` is the physics prior's (``speed`` or the paper's ``fixed``).
     ``progress`` draws the CLI's progress bar on a terminal."""
-    params = _params(theta, rho_lo, rho_hi, lambda_, min_score, removal, stability, internal)
+    params = _params(theta, rho_lo, rho_hi, lambda_, min_score, removal, stability, internal, min_influence_m, reach)
     return AuditResult(_cadet.audit(head._inner, _frame_paths(frames), params, workers, bool(progress)))
 
 
@@ -416,7 +479,17 @@ class Auditor:
         params: Optional[Mapping[str, Any]] = None,
         stability: Optional[Stability] = None,
     ):
-        p = {"theta": 0.5, "rho_lo": 0.2, "rho_hi": 0.6, "lambda_": 1.0, "min_score": 0.25, "removal": "mask", "internal": True}
+        p = {
+            "theta": 0.5,
+            "rho_lo": 0.2,
+            "rho_hi": 0.6,
+            "lambda_": 1.0,
+            "min_score": 0.25,
+            "min_influence_m": None,
+            "reach": "speed",
+            "removal": "mask",
+            "internal": True,
+        }
         unknown = set(params or {}) - set(p)
         if unknown:
             raise ValueError(f"unknown parameter(s) {sorted(unknown)}; the auditor takes {sorted(p)}")
@@ -424,7 +497,16 @@ class Auditor:
         stability = stability or Stability.none()
         self.stability = stability
         params_json = _params(
-            p["theta"], p["rho_lo"], p["rho_hi"], p["lambda_"], p["min_score"], p["removal"], stability.mode, p["internal"]
+            p["theta"],
+            p["rho_lo"],
+            p["rho_hi"],
+            p["lambda_"],
+            p["min_score"],
+            p["removal"],
+            stability.mode,
+            p["internal"],
+            p["min_influence_m"],
+            p["reach"],
         )
         self._inner = _cadet.PyAuditor(head._inner, params_json, stability.sigma_by_class)
 
@@ -449,9 +531,14 @@ def bench(
     lambda_: float = 1.0,
     removal: str = "null",
     stability: str = "none",
+    reach: str = "speed",
+    min_influence_m: Optional[float] = None,
 ) -> Dict[str, Any]:
     """``cadet bench --format json`` (without ``timing``) as a dict."""
-    return json.loads(_cadet.bench_json(int(seeds), int(seed_base), int(scenes), float(theta), float(rho_lo), float(rho_hi), float(lambda_), removal, stability))
+    floor = None if min_influence_m is None else float(min_influence_m)
+    return json.loads(
+        _cadet.bench_json(int(seeds), int(seed_base), int(scenes), float(theta), float(rho_lo), float(rho_hi), float(lambda_), removal, stability, reach, floor)
+    )
 
 
 def export_head(module: Any, example_inputs: Any, path: PathLike, **kwargs: Any) -> Head:

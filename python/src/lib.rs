@@ -16,13 +16,14 @@ use cadet_api::{ModelInfo, RunParams};
 use cadet_core::AuditParams;
 use cadet_core::bench::experiments::{BenchConfig, bench_report};
 use cadet_core::bench::spurgen::{SpurGenConfig, generate};
+use cadet_core::method::physics::Reach;
 use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::record::FrameRecord;
 use cadet_server::commands::audit::{AuditOutcome, run_keeping, write_out};
 use cadet_server::engine::OnnxPlanner;
-use cadet_server::frames::write::write_frame as write_frame_file;
+use cadet_server::frames::write::{frame_in_memory, write_frame as write_frame_file};
 use cadet_server::frames::{Frame, FrameLimits, Tensor, Values, read_frame as read_frame_file};
 use cadet_server::runner::audit_one;
 use cadet_server::settings::{AuditSettings, Device, EngineSettings};
@@ -166,6 +167,23 @@ fn write_frame_tensors(
     }
     let frame = py
         .detach(|| write_frame_file(&path, &named, &metadata, &FrameLimits::default()))
+        .map_err(|e| FrameError::new_err(e.to_string()))?;
+    Ok(PyFrame { frame })
+}
+
+/// A frame from named arrays and string metadata, in memory (no file),
+/// checked as the reader checks a file: what a closed loop audits each tick.
+#[pyfunction]
+fn make_frame_tensors(py: Python<'_>, tensors: &Bound<'_, PyDict>, metadata: BTreeMap<String, String>) -> PyResult<PyFrame> {
+    let mut named = BTreeMap::new();
+    for (name, array) in tensors.iter() {
+        let name: String = name.extract()?;
+        let tensor = numpy_to_tensor(&name, &array)?;
+        named.insert(name, tensor);
+    }
+    let label = PathBuf::from(metadata.get("frame_id").map_or("<in-memory frame>", String::as_str));
+    let frame = py
+        .detach(|| frame_in_memory(&label, &named, &metadata, &FrameLimits::default()))
         .map_err(|e| FrameError::new_err(e.to_string()))?;
     Ok(PyFrame { frame })
 }
@@ -395,15 +413,22 @@ fn bench_json(
     lambda_: f64,
     removal: &str,
     stability: &str,
+    reach: &str,
+    min_influence_m: Option<f64>,
 ) -> PyResult<String> {
-    let params = AuditParams::new(theta, rho_lo, rho_hi, lambda_).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    let mut params = AuditParams::new(theta, rho_lo, rho_hi, lambda_).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    if let Some(floor_m) = min_influence_m {
+        params = params.with_min_influence_m(floor_m).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    }
+    let reach = Reach::from_name(reach).ok_or_else(|| PyValueError::new_err(format!("reach `{reach}` is not one of speed, fixed")))?;
     let removal = RemovalOperator::from_name(removal)
         .ok_or_else(|| PyValueError::new_err(format!("removal `{removal}` is not one of null, zero, mean, prototype")))?;
     let stability = StabilityMode::from_name(stability)
         .ok_or_else(|| PyValueError::new_err(format!("stability `{stability}` is not one of none, class, rerender")))?;
     let config = BenchConfig::new(seeds, seed_base, scenes, params, removal)
         .map_err(|e| PyValueError::new_err(e.to_string()))?
-        .with_stability(stability);
+        .with_stability(stability)
+        .with_reach(reach);
     let report = py.detach(|| bench_report(&config)).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
     serde_json::to_string(&report).map_err(|e| PyRuntimeError::new_err(e.to_string()))
 }
@@ -418,6 +443,7 @@ fn _cadet(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyAuditRun>()?;
     m.add_class::<PyAuditor>()?;
     m.add_function(wrap_pyfunction!(read_frame, m)?)?;
+    m.add_function(wrap_pyfunction!(make_frame_tensors, m)?)?;
     m.add_function(wrap_pyfunction!(write_frame_tensors, m)?)?;
     m.add_function(wrap_pyfunction!(audit, m)?)?;
     m.add_function(wrap_pyfunction!(spurgen_scenes_json, m)?)?;

@@ -76,6 +76,31 @@ def test_the_online_auditor_equals_the_batch_audit_frame_by_frame(removal, stabi
         np.testing.assert_array_equal(auditor.tcm_plan(frame), np.array(record["plan_tcm"]))
 
 
+@pytest.mark.parametrize("floor,reach", [("0", "fixed"), ("2.5", "speed")])
+def test_the_floor_and_the_reach_reach_the_engine_as_the_clis_flags(floor, reach, tmp_path):
+    theirs = cli_audit("planted_head.onnx", "frames/planted", tmp_path, "--min-influence-m", floor, "--reach", reach)
+    result = cadet.audit(cadet.Head(FIXTURES / "planted_head.onnx"), FIXTURES / "frames/planted", min_influence_m=float(floor), reach=reach, progress=False)
+    assert result.records == theirs
+    assert (result.summary["min_influence_m"], result.summary["reach"]) == (float(floor), reach)
+    for a in (a for r in result.records for a in r["agents"]):
+        assert a["below_min_influence"] == (a["audited"] and a["influence_raw"] < float(floor))
+        assert not (a["below_min_influence"] and (a["flagged"] or a["flagged_influence_only"]))
+
+
+def test_a_frame_made_in_memory_is_the_frame_written(tmp_path):
+    path = sorted((FIXTURES / "frames/planted").glob("*.safetensors"))[0]
+    written = cadet.read_frame(path)
+    t = written.tensors
+    descriptive = ("agent_boxes", "agent_velocity", "agent_class", "agent_score", "ego_velocity", "gt_plan")
+    inputs = {k: v for k, v in t.items() if k not in descriptive and not k.startswith("gt_")}
+    made = cadet.make_frame(**{k: t[k] for k in descriptive if k in t}, inputs=inputs, metadata={"frame_id": "made", "class_names": written.class_names})
+    head = cadet.Head(FIXTURES / "planted_head.onnx")
+    np.testing.assert_array_equal(head.plan(made), head.plan(written))
+    assert not list(tmp_path.iterdir()), "nothing written"
+    with pytest.raises(cadet.FrameError, match="no agents"):
+        cadet.make_frame(agent_boxes=np.zeros((0, 7)), agent_velocity=np.zeros((0, 2)), agent_class=np.zeros(0, np.int64), agent_score=np.zeros(0), ego_velocity=np.zeros(2))
+
+
 def test_stability_reads_a_cli_run(tmp_path):
     records = cli_audit("planted_head.onnx", "frames/planted", tmp_path)
     fitted = cadet.Stability.from_audit_jsonl(tmp_path)
@@ -184,6 +209,9 @@ def test_a_head_outside_the_contract_raises_contract_error():
         ({"removal": "prototype"}, "needs a dictionary"),
         ({"stability": "rerender"}, "real frames offer none and class"),
         ({"min_score": 1.5}, "min_score"),
+        ({"min_influence_m": -1}, "min_influence_m"),
+        ({"min_influence_m": "big"}, "min_influence_m must be a number"),
+        ({"reach": "far"}, "reach `far`"),
         ({"workers": 0}, "workers"),
         ({"theta": "high"}, "theta must be a number"),
     ],

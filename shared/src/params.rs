@@ -19,24 +19,51 @@ pub enum ParamError {
     TooSmall { name: &'static str, value: usize, min: usize },
 }
 
+/// The paper's minimum raw influence: none (every audited agent is scored).
+pub const PAPER_MIN_INFLUENCE_M: f64 = 0.0;
+
+/// The default minimum raw influence: 1 m of plan change
+/// (`||f - f_without_i||` over the plan's waypoints, Eq. 4). Per-frame
+/// normalisation (Eq. 5) makes the most influential agent 1.0 in every
+/// frame however small its raw effect, so without a floor a quiet frame's
+/// side traffic is "relied on" (issue 14).
+///
+/// Why 1 m: over a 6-waypoint plan it is 0.41 m RMS per waypoint, the size
+/// of a planner's own open-loop error against the expert (nuScenes
+/// planners: L2 0.3 m at 1 s, 0.6 m on average; the highway heads: 0.4 m),
+/// so a smaller change cannot be told from imitation error. The evidence
+/// (`cargo run --release -p cadet-core --example influence_floor`, and the
+/// issue-14 note on the highway heads): no agent PCR flags on SpurGen moves
+/// the plan by less than 1.68 m, so SpurGen's PCR numbers do not change;
+/// on the highway heads the side traffic the expert never reacts to moves
+/// the plan by 0.24 m (median) while a sign that triggers phantom braking
+/// moves it by 2.5 m or more.
+pub const DEFAULT_MIN_INFLUENCE_M: f64 = 1.0;
+
 /// Validated PCR parameters (paper Eqs. 7-8 and the flag set F of Eq. 13):
-/// theta, rho_lo, rho_hi in [0, 1] with rho_lo <= rho_hi, lambda finite and >= 0.
+/// theta, rho_lo, rho_hi in [0, 1] with rho_lo <= rho_hi, lambda finite and
+/// not negative, and the minimum raw influence (metres, finite, not
+/// negative) below which an agent is not scored.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct AuditParams {
     theta: f64,
     rho_lo: f64,
     rho_hi: f64,
     lambda: f64,
+    min_influence_m: f64,
 }
 
 impl Default for AuditParams {
-    /// The paper's defaults: theta 0.5, rho_lo 0.2, rho_hi 0.6, lambda 1.0.
+    /// The paper's defaults: theta 0.5, rho_lo 0.2, rho_hi 0.6, lambda 1.0;
+    /// the minimum raw influence [`DEFAULT_MIN_INFLUENCE_M`].
     fn default() -> Self {
-        Self { theta: 0.5, rho_lo: 0.2, rho_hi: 0.6, lambda: 1.0 }
+        Self { theta: 0.5, rho_lo: 0.2, rho_hi: 0.6, lambda: 1.0, min_influence_m: DEFAULT_MIN_INFLUENCE_M }
     }
 }
 
 impl AuditParams {
+    /// The four parameters of Eqs. 7-8, with the default minimum raw
+    /// influence ([`AuditParams::with_min_influence_m`] sets another).
     pub fn new(theta: f64, rho_lo: f64, rho_hi: f64, lambda: f64) -> Result<Self, ParamError> {
         for (name, value) in [("theta", theta), ("rho_lo", rho_lo), ("rho_hi", rho_hi)] {
             if !(value.is_finite() && (0.0..=1.0).contains(&value)) {
@@ -49,7 +76,7 @@ impl AuditParams {
         if rho_lo > rho_hi {
             return Err(ParamError::GateOrder { rho_lo, rho_hi });
         }
-        Ok(Self { theta, rho_lo, rho_hi, lambda })
+        Ok(Self { theta, rho_lo, rho_hi, lambda, min_influence_m: DEFAULT_MIN_INFLUENCE_M })
     }
 
     pub fn theta(&self) -> f64 {
@@ -63,6 +90,17 @@ impl AuditParams {
     }
     pub fn lambda(&self) -> f64 {
         self.lambda
+    }
+    pub fn min_influence_m(&self) -> f64 {
+        self.min_influence_m
+    }
+
+    /// Whether an agent whose ablation changed the plan by `influence_raw_m`
+    /// is scored at all (at the floor: yes). Below it the agent gets no PCR
+    /// and no flag from any influence-based rule: the normalised influence
+    /// of a negligible plan change says nothing about reliance.
+    pub fn scores(&self, influence_raw_m: f64) -> bool {
+        influence_raw_m >= self.min_influence_m
     }
 
     /// The hard gate of Eq. 8: an agent this plausible is protected, never flagged.
@@ -78,14 +116,23 @@ impl AuditParams {
 
     /// The same parameters with one value replaced (re-validated).
     pub fn with_theta(self, theta: f64) -> Result<Self, ParamError> {
-        Self::new(theta, self.rho_lo, self.rho_hi, self.lambda)
+        Self::new(theta, self.rho_lo, self.rho_hi, self.lambda).map(|p| Self { min_influence_m: self.min_influence_m, ..p })
     }
     /// With a new rho_hi; rho_lo is lowered to rho_hi if it would exceed it.
     pub fn with_rho_hi(self, rho_hi: f64) -> Result<Self, ParamError> {
-        Self::new(self.theta, self.rho_lo.min(rho_hi), rho_hi, self.lambda)
+        Self::new(self.theta, self.rho_lo.min(rho_hi), rho_hi, self.lambda).map(|p| Self { min_influence_m: self.min_influence_m, ..p })
     }
     pub fn with_lambda(self, lambda: f64) -> Result<Self, ParamError> {
-        Self::new(self.theta, self.rho_lo, self.rho_hi, lambda)
+        Self::new(self.theta, self.rho_lo, self.rho_hi, lambda).map(|p| Self { min_influence_m: self.min_influence_m, ..p })
+    }
+    /// With a new minimum raw influence (metres, finite and >= 0; 0 scores
+    /// every audited agent, as the paper does).
+    pub fn with_min_influence_m(self, min_influence_m: f64) -> Result<Self, ParamError> {
+        if min_influence_m.is_finite() && min_influence_m >= 0.0 {
+            Ok(Self { min_influence_m, ..self })
+        } else {
+            Err(ParamError::Negative { name: "min_influence_m", value: min_influence_m })
+        }
     }
 }
 
@@ -157,6 +204,21 @@ mod tests {
         assert!(matches!(AuditParams::new(0.5, 0.2, 0.6, -1.0), Err(ParamError::Negative { .. })));
         assert!(AuditParams::new(f64::NAN, 0.2, 0.6, 1.0).is_err());
         assert!(AuditParams::new(0.5, 0.2, 0.6, f64::INFINITY).is_err());
+    }
+
+    #[test]
+    fn the_influence_floor_is_validated_kept_and_half_open() {
+        let p = AuditParams::default().with_min_influence_m(0.25).unwrap();
+        assert!(p.scores(0.25) && p.scores(3.0) && !p.scores(0.249_999));
+        // Replacing another parameter keeps the floor.
+        assert_eq!(p.with_theta(0.4).unwrap().min_influence_m(), 0.25);
+        assert_eq!(p.with_rho_hi(0.7).unwrap().min_influence_m(), 0.25);
+        assert_eq!(p.with_lambda(2.0).unwrap().min_influence_m(), 0.25);
+        for bad in [-0.1, f64::NAN, f64::INFINITY] {
+            assert!(p.with_min_influence_m(bad).unwrap_err().to_string().contains("min_influence_m"), "{bad}");
+        }
+        let paper = p.with_min_influence_m(PAPER_MIN_INFLUENCE_M).unwrap();
+        assert!(paper.scores(0.0));
     }
 
     #[test]

@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+use crate::method::physics::Reach;
 use crate::method::stability::StabilityMode;
 use crate::openloop::OpenLoopMetrics;
 
@@ -47,6 +48,10 @@ pub struct AgentRecord {
     /// `false`: kept in the scene, influence, PCR and flags all zero.
     #[serde(default = "yes")]
     pub audited: bool,
+    /// Audited, but its raw influence is below the run's `min_influence_m`:
+    /// PCR 0, flagged by neither PCR nor influence-only.
+    #[serde(default)]
+    pub below_min_influence: bool,
     /// Ego-frame box for drawing: x, y, length, width, yaw.
     pub x_m: f64,
     pub y_m: f64,
@@ -117,6 +122,10 @@ fn class_stability() -> StabilityMode {
     StabilityMode::Class
 }
 
+fn fixed_reach() -> Reach {
+    Reach::Fixed
+}
+
 /// summary.json and the `summary` event.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
@@ -132,6 +141,14 @@ pub struct Summary {
     /// the field existed used `class`.
     #[serde(default = "class_stability")]
     pub stability: StabilityMode,
+    /// The minimum raw influence (m) of a scored agent; a summary from
+    /// before the field existed had none (0).
+    #[serde(default)]
+    pub min_influence_m: f64,
+    /// The physics prior's reach (`speed` or `fixed`); a summary from before
+    /// the field existed used the paper's fixed reach.
+    #[serde(default = "fixed_reach")]
+    pub reach: Reach,
     /// Sigma of each class the run scored (every audited agent of a class
     /// carries it): what an online audit of further frames scores with.
     #[serde(default)]

@@ -48,6 +48,8 @@ VIEW_AHEAD_M = 150.0
 #: The sign on the right shoulder: 1.5 m beyond the right lane's outer edge.
 SIGN_Y_M = (LANES - 1) * LANE_WIDTH_M + LANE_WIDTH_M / 2 + 1.5
 CLASS_NAMES = ["vehicle", "sign"]
+#: highway-env's vehicle length: the ego's bumper for gaps and TTC.
+EGO_LENGTH_M = Vehicle.LENGTH
 #: Side traffic: IDM vehicles every 50-100 m out to 450 m (about a dozen in
 #: all: enough to fill the view, few enough that a tick stays cheap).
 SIDE_TRAFFIC_GAP_M = (50.0, 100.0)

@@ -26,6 +26,7 @@ import argparse
 import json
 import multiprocessing
 import os
+import resource
 import sys
 import time
 
@@ -115,6 +116,11 @@ def train(data, seed: int, epochs: int, batch: int = 256):
     fit = order[n // 10 :]
     model = AttentionHead()
     opt = torch.optim.Adam(model.parameters(), lr=2e-3)
+    # One cycle (warm-up, then annealing to ~0): at a constant rate the
+    # heads stopped at val MSE 0.05-0.28 m^2 and answered every side vehicle
+    # with ~0.5 m of plan change; annealed, they fit the expert (0.04 m^2).
+    steps_per_epoch = (len(fit) + batch - 1) // batch
+    schedule = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=3e-3, total_steps=epochs * steps_per_epoch)
     curve = []
     gen = np.random.default_rng(seed + 1)
     for epoch in range(epochs):
@@ -128,6 +134,7 @@ def train(data, seed: int, epochs: int, batch: int = 256):
             opt.zero_grad()
             loss.backward()
             opt.step()
+            schedule.step()
             total += float(loss.detach()) * len(idx)
         model.eval()
         with torch.no_grad():
@@ -142,40 +149,47 @@ def main() -> None:
     ap.add_argument("--out", default="fixtures/highway")
     ap.add_argument("--episodes", type=int, default=240, help="training episodes per kind of log")
     ap.add_argument("--seeds", type=int, default=5, help="training seeds per kind")
-    ap.add_argument("--epochs", type=int, default=25)
+    ap.add_argument("--epochs", type=int, default=80)
     ap.add_argument("--test-episodes", type=int, default=8, help="test episodes per test scene (frames written)")
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
-    torch.set_num_threads(2)
-    started = time.process_time()
     wall = time.perf_counter()
-    with multiprocessing.Pool(2) as pool:
+    # Two processes, one torch thread each: a 20k-parameter head gains
+    # nothing from intra-op threads, and two heads train side by side.
+    with multiprocessing.Pool(2, initializer=torch.set_num_threads, initargs=(1,)) as pool:
         data = {kind: logs(kind, args.episodes, pool) for kind in ("confounded", "control")}
-    log_s = time.perf_counter() - wall
-    print(f"logs: {', '.join(f'{k} {len(v[0])} ticks' for k, v in data.items())} in {log_s:.0f} s")
-    heads = []
-    for kind in ("confounded", "control"):
-        for seed in range(args.seeds):
-            t0 = time.perf_counter()
-            model, curve = train(data[kind], seed, args.epochs)
-            name = f"{kind}_seed{seed}"
-            path = os.path.join(args.out, f"{name}.onnx")
-            example = {
-                "agent_padding_mask": torch.zeros(1, 4, dtype=torch.bool),
-                "agent_tokens": torch.from_numpy(data[kind][0][:1, :4].copy()),
-                "ego_tokens": torch.from_numpy(data[kind][2][:1].copy()),
-            }
-            cadet.export_head(model, example, path)
-            params = sum(p.numel() for p in model.parameters())
-            with open(os.path.join(args.out, f"{name}.train.json"), "w") as f:
-                json.dump({"name": name, "data": kind, "train_seed": seed, "parameters": params, "ticks": int(len(data[kind][0])), "curve": curve}, f, indent=1)
-            heads.append({"name": name, "data": kind, "train_seed": seed, "parameters": params, "val_mse": curve[-1]["val_mse"], "train_s": time.perf_counter() - t0})
-            print(f"{name}: {params} parameters, val MSE {curve[-1]['val_mse']:.3f} m^2, {time.perf_counter() - t0:.0f} s")
+        log_s = time.perf_counter() - wall
+        print(f"logs: {', '.join(f'{k} {len(v[0])} ticks' for k, v in data.items())} in {log_s:.0f} s", flush=True)
+        jobs = [(kind, seed, args.epochs, args.out, data[kind]) for kind in ("confounded", "control") for seed in range(args.seeds)]
+        heads = []
+        for head in pool.imap(train_one, jobs):
+            heads.append(head)
+            print(f"{head['name']}: {head['parameters']} parameters, val MSE {head['val_mse']:.3f} m^2, {head['train_s']:.0f} s", flush=True)
     write_test_frames(os.path.join(args.out, "frames"), args.test_episodes)
-    cpu_min = (time.process_time() - started) / 60
+    usage = [resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
+    cpu_min = sum(u.ru_utime + u.ru_stime for u in usage) / 60
+    wall_min = (time.perf_counter() - wall) / 60
     with open(os.path.join(args.out, "training.json"), "w") as f:
-        json.dump({"episodes": args.episodes, "epochs": args.epochs, "seeds": args.seeds, "log_s": log_s, "cpu_minutes_main": cpu_min, "heads": heads}, f, indent=1)
-    print(f"done: {len(heads)} heads; main-process CPU {cpu_min:.1f} min, wall {(time.perf_counter() - wall) / 60:.1f} min")
+        json.dump({"episodes": args.episodes, "epochs": args.epochs, "seeds": args.seeds, "log_s": log_s, "cpu_minutes": cpu_min, "wall_minutes": wall_min, "heads": heads}, f, indent=1)
+    print(f"done: {len(heads)} heads; CPU {cpu_min:.1f} min (all processes), wall {wall_min:.1f} min")
+
+
+def train_one(job) -> dict:
+    """Trains, exports and records one head (in a pool worker)."""
+    kind, seed, epochs, out, data = job
+    t0 = time.perf_counter()
+    model, curve = train(data, seed, epochs)
+    name = f"{kind}_seed{seed}"
+    example = {
+        "agent_padding_mask": torch.zeros(1, 4, dtype=torch.bool),
+        "agent_tokens": torch.from_numpy(data[0][:1, :4].copy()),
+        "ego_tokens": torch.from_numpy(data[2][:1].copy()),
+    }
+    cadet.export_head(model, example, os.path.join(out, f"{name}.onnx"))
+    params = sum(p.numel() for p in model.parameters())
+    with open(os.path.join(out, f"{name}.train.json"), "w") as f:
+        json.dump({"name": name, "data": kind, "train_seed": seed, "parameters": params, "ticks": int(len(data[0])), "epochs": epochs, "curve": curve}, f, indent=1)
+    return {"name": name, "data": kind, "train_seed": seed, "parameters": params, "val_mse": curve[-1]["val_mse"], "train_s": time.perf_counter() - t0}
 
 
 def write_test_frames(out: str, per_scene: int) -> None:

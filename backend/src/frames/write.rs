@@ -30,6 +30,20 @@ pub fn encode_frame(tensors: &BTreeMap<String, Tensor>, metadata: &BTreeMap<Stri
     with_sorted_metadata(&file).map_err(Problem::Malformed)
 }
 
+/// A frame built in memory from named tensors, checked as the reader checks
+/// a file (`name` stands for the path in errors): what a closed loop audits
+/// every tick without a file.
+pub fn frame_in_memory(
+    name: &Path,
+    tensors: &BTreeMap<String, Tensor>,
+    metadata: &BTreeMap<String, String>,
+    limits: &FrameLimits,
+) -> Result<Frame, FrameError> {
+    let fail = |problems: Vec<Problem>| FrameError { path: name.to_path_buf(), problems };
+    let bytes = encode_frame(tensors, metadata).map_err(|p| fail(vec![p]))?;
+    parse_frame(&bytes, name, limits).map_err(fail)
+}
+
 /// Encodes a frame, checks it as the reader would, and writes it to `path`
 /// (through a temporary file and a rename). Returns the frame as read back.
 pub fn write_frame(

@@ -25,7 +25,6 @@ use anyhow::{Context, bail};
 use cadet_api::{Phase, RunParams};
 use cadet_core::method::influence::FrameAudit;
 use cadet_core::method::pcr::{score, score_frame};
-use cadet_core::method::physics::PhysicsParams;
 use cadet_core::method::pipeline::{FrameInfo, StageOne, SummaryAccumulator, internal_effect, stage_one, stage_two};
 use cadet_core::method::stability::{Stability, StabilityMode};
 use cadet_core::method::tcm::{Masking, RemovalOperator, Substitutes};
@@ -196,7 +195,7 @@ pub fn audit_frames(
 
     // Stage 2: TCM and probe rows, records handed over in input order.
     observer.progress(Phase::Masking, 0, valid.len());
-    let mut summary = SummaryAccumulator::new(job.run.params, job.run.min_score, job.run.stability);
+    let mut summary = SummaryAccumulator::new(job.run.params, job.run.min_score, job.run.stability).with_reach(job.run.reach);
     let mut figure_frames = FigureFrames::default();
     let mut stage_two_time = Duration::ZERO;
     let mut internal_time = Duration::ZERO;
@@ -264,8 +263,8 @@ pub(crate) fn ablate(planner: &OnnxPlanner, frame: &Frame, job: &AuditJob) -> Re
     let masking = (job.run.removal != RemovalOperator::Mean).then_some(Masking { operator: job.run.removal, substitutes: &no_substitutes });
     // The cost measured is the audit's (planner calls and scoring), not file IO.
     let started = Instant::now();
-    let first = stage_one(planner, frame, &PhysicsParams::default(), &job.run.params, job.run.min_score, masking.as_ref())
-        .map_err(|e| format!("{e}"))?;
+    let first =
+        stage_one(planner, frame, &job.run.physics(), &job.run.params, job.run.min_score, masking.as_ref()).map_err(|e| format!("{e}"))?;
     let elapsed = started.elapsed();
     let mut queries = Vec::new();
     planner.queries(frame, &mut queries);
@@ -297,8 +296,7 @@ pub fn audit_one<S: std::hash::BuildHasher>(
     planner.check_frame(frame)?;
     let substitutes = Substitutes { dim: planner.query_dim(), mean: vec![0.0; planner.query_dim()], prototypes: Vec::new() };
     let masking = Masking { operator: run.removal, substitutes: &substitutes };
-    let mut first =
-        stage_one(planner, frame, &PhysicsParams::default(), &run.params, run.min_score, Some(&masking)).map_err(|e| e.to_string())?;
+    let mut first = stage_one(planner, frame, &run.physics(), &run.params, run.min_score, Some(&masking)).map_err(|e| e.to_string())?;
     let sigma: Vec<f64> = (0..frame.agents.len()).map(|i| sigma_by_class.get(frame.class_name(i)).copied().unwrap_or(0.0)).collect();
     let stability = match run.stability {
         StabilityMode::Class => Stability::PerAgent { sigma: vec![sigma] },

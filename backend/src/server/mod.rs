@@ -108,18 +108,18 @@ pub fn run(settings: &ServeSettings) -> anyhow::Result<()> {
         if !settings.static_dir.join("index.html").is_file() {
             eprintln!("cadet serve: warning: {} has no index.html (build the workbench with `trunk build`)", settings.static_dir.display());
         }
-        match &settings.models {
-            Some(dir) => {
-                let catalog = Arc::clone(&state.catalog);
-                let offered = tokio::task::spawn_blocking(move || catalog.scan()).await.unwrap_or_default();
-                let names: Vec<&str> = offered.iter().map(|m| m.name.as_str()).collect();
-                eprintln!(
-                    "cadet serve: models from {}: {}",
-                    dir.display(),
-                    if names.is_empty() { "none".to_string() } else { names.join(", ") }
-                );
-            }
-            None => eprintln!("cadet serve: no --models DIR: the audit API offers no planning heads"),
+        if settings.models.is_empty() {
+            eprintln!("cadet serve: no --models DIR: the audit API offers no planning heads");
+        } else {
+            let catalog = Arc::clone(&state.catalog);
+            let offered = tokio::task::spawn_blocking(move || catalog.scan()).await.unwrap_or_default();
+            let names: Vec<&str> = offered.iter().map(|m| m.name.as_str()).collect();
+            let dirs: Vec<String> = settings.models.iter().map(|d| d.display().to_string()).collect();
+            eprintln!(
+                "cadet serve: models from {}: {}",
+                dirs.join(", "),
+                if names.is_empty() { "none".to_string() } else { names.join(", ") }
+            );
         }
         eprintln!("cadet serve: data in {}", settings.data.display());
         eprintln!("cadet serve: workbench at http://{addr}/ (ctrl-c to stop)");

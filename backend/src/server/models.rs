@@ -5,7 +5,7 @@
 //! file outside the directory.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::SystemTime;
 
@@ -69,10 +69,11 @@ pub fn valid_name(name: &str) -> bool {
         && name.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
 }
 
-/// The models directory, scanned on demand.
+/// The models directories, scanned on demand. A name found in several is
+/// the first directory's head.
 #[derive(Debug)]
 pub struct Catalog {
-    dir: Option<PathBuf>,
+    dirs: Vec<PathBuf>,
     engine: EngineSettings,
     loaded: Mutex<BTreeMap<String, Arc<Model>>>,
     /// Heads that failed to load, with why, until their file changes.
@@ -80,12 +81,12 @@ pub struct Catalog {
 }
 
 impl Catalog {
-    pub fn new(dir: Option<PathBuf>, engine: EngineSettings) -> Self {
-        Self { dir, engine, loaded: Mutex::default(), rejected: Mutex::default() }
+    pub fn new(dirs: Vec<PathBuf>, engine: EngineSettings) -> Self {
+        Self { dirs, engine, loaded: Mutex::default(), rejected: Mutex::default() }
     }
 
-    pub fn dir(&self) -> Option<&Path> {
-        self.dir.as_deref()
+    pub fn dirs(&self) -> &[PathBuf] {
+        &self.dirs
     }
 
     pub fn engine(&self) -> &EngineSettings {
@@ -95,10 +96,13 @@ impl Catalog {
     /// Rescans the directory (loading new or changed heads; this blocks) and
     /// returns the heads that fit, by name.
     pub fn scan(&self) -> Vec<ModelInfo> {
-        let Some(dir) = &self.dir else { return Vec::new() };
         let mut found: BTreeMap<String, (PathBuf, (SystemTime, u64))> = BTreeMap::new();
-        if let Ok(entries) = std::fs::read_dir(dir) {
-            for entry in entries.flatten() {
+        for dir in &self.dirs {
+            let Ok(entries) = std::fs::read_dir(dir) else { continue };
+            // Each directory in a sorted order, so the same files give the same catalogue.
+            let mut entries: Vec<_> = entries.flatten().collect();
+            entries.sort_by_key(std::fs::DirEntry::file_name);
+            for entry in entries {
                 let path = entry.path();
                 if path.extension().is_none_or(|e| e != "onnx") {
                     continue;
@@ -106,6 +110,9 @@ impl Catalog {
                 let Some(name) = path.file_stem().and_then(|s| s.to_str()).filter(|n| valid_name(n)).map(str::to_string) else {
                     continue;
                 };
+                if found.contains_key(&name) {
+                    continue; // an earlier directory's head of that name
+                }
                 if let Some(meta) = entry.metadata().ok().filter(std::fs::Metadata::is_file) {
                     found.insert(name, (path, (meta.modified().unwrap_or(SystemTime::UNIX_EPOCH), meta.len())));
                 }
@@ -149,7 +156,7 @@ impl Catalog {
                 "`{}` is not a model name (letters, digits, `.`, `_`, `-`; see GET /api/models)",
                 clip(name, 60)
             )),
-            Lookup::Unknown(_) if self.dir().is_none() => {
+            Lookup::Unknown(_) if self.dirs.is_empty() => {
                 ApiError::UnknownModel("this server offers no models: start it with --models DIR".into())
             }
             Lookup::Unknown(names) => ApiError::UnknownModel(format!(

@@ -7,6 +7,7 @@
 
 use cadet_api::{ErrorCode, Event, EventLine, Phase, Progress, RunInfo, RunParams, RunStatus, StreamError};
 use cadet_core::method::correction::PlanCorrection;
+use cadet_core::method::physics::Reach;
 use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::record::{FrameRecord, Summary};
@@ -27,11 +28,15 @@ pub struct AuditForm {
     pub stability: StabilityMode,
     /// The internal-effect diagnostic (one more planner call where PCR flags).
     pub internal: bool,
+    /// Smaller raw plan changes (m) are not scored.
+    pub min_influence_m: f64,
+    /// The physics prior's reach.
+    pub reach: Reach,
 }
 
 impl Default for AuditForm {
     fn default() -> Self {
-        let RunParams { params: p, min_score, removal, stability, internal } = RunParams::default();
+        let RunParams { params: p, min_score, removal, stability, reach, internal } = RunParams::default();
         Self {
             theta: p.theta(),
             rho_lo: p.rho_lo(),
@@ -41,6 +46,8 @@ impl Default for AuditForm {
             removal,
             stability,
             internal,
+            min_influence_m: p.min_influence_m(),
+            reach,
         }
     }
 }
@@ -49,9 +56,13 @@ impl AuditForm {
     /// The `params` field of `POST /api/audits`, or why the values are
     /// refused (the core's own rule, in its words).
     pub fn params_json(&self) -> Result<String, String> {
-        let params = AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda).map_err(|e| e.to_string())?;
+        let params = AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda)
+            .and_then(|p| p.with_min_influence_m(self.min_influence_m))
+            .map_err(|e| e.to_string())?;
         let min_score = MinScore::new(self.min_score).map_err(|e| e.to_string())?;
-        let run = RunParams::new(params, min_score, self.removal, self.stability, self.internal).map_err(|e| e.to_string())?;
+        let run = RunParams::new(params, min_score, self.removal, self.stability, self.internal)
+            .map_err(|e| e.to_string())?
+            .with_reach(self.reach);
         serde_json::to_string(&run).map_err(|e| e.to_string())
     }
 }

@@ -443,6 +443,13 @@ pub fn explain(
     } else {
         Verdict::LeftAlone
     };
+    let floor_m = params.min_influence_m();
+    if a.below_min_influence && matches!(criterion, Criterion::Pcr | Criterion::InfluenceOnly | Criterion::InvarianceOnly) {
+        lines.push(format!(
+            "Not scored: removing it moves the plan by {:.3} m, below the minimum raw influence {floor_m} m (I = {:.2} is only its share of this frame's largest effect).",
+            a.influence_raw, a.influence
+        ));
+    }
     match criterion {
         Criterion::Pcr => {
             if a.protected {

@@ -13,6 +13,7 @@ pub mod client;
 
 use cadet_core::AuditParams;
 use cadet_core::bench::experiments::BenchConfig;
+use cadet_core::method::physics::Reach;
 use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
 use serde_json::{Value, json};
@@ -33,6 +34,8 @@ pub fn request(id: u64, config: &BenchConfig) -> String {
         "lambda": p.lambda(),
         "removal": config.removal().name(),
         "stability": config.stability().name(),
+        "reach": config.reach().name(),
+        "min_influence_m": p.min_influence_m(),
     })
     .to_string()
 }
@@ -43,14 +46,18 @@ pub fn parse_request(text: &str) -> Result<(u64, BenchConfig), String> {
     let id = v.get("id").and_then(Value::as_u64).ok_or("request has no id")?;
     let f = |k: &str| v.get(k).and_then(Value::as_f64).ok_or(format!("request has no number {k:?}"));
     let u = |k: &str| v.get(k).and_then(Value::as_u64).ok_or(format!("request has no whole number {k:?}"));
-    let params = AuditParams::new(f("theta")?, f("rho_lo")?, f("rho_hi")?, f("lambda")?).map_err(|e| e.to_string())?;
+    let floor_m = f("min_influence_m")?;
+    let params = AuditParams::new(f("theta")?, f("rho_lo")?, f("rho_hi")?, f("lambda")?)
+        .and_then(|p| p.with_min_influence_m(floor_m))
+        .map_err(|e| e.to_string())?;
     let removal =
         v.get("removal").and_then(Value::as_str).and_then(RemovalOperator::from_name).ok_or("request has no valid removal operator")?;
     let stability =
         v.get("stability").and_then(Value::as_str).and_then(StabilityMode::from_name).ok_or("request has no valid stability mode")?;
     let config = BenchConfig::new(u("seeds")? as usize, u("seed_base")?, u("scenes")? as usize, params, removal)
         .map_err(|e| e.to_string())?
-        .with_stability(stability);
+        .with_stability(stability)
+        .with_reach(v.get("reach").and_then(Value::as_str).and_then(Reach::from_name).ok_or("request has no valid reach")?);
     Ok((id, config))
 }
 
@@ -155,7 +162,7 @@ mod tests {
     #[test]
     fn a_bad_request_is_answered_with_the_rule() {
         let reply = handle(
-            r#"{"id": 2, "seeds": 1, "seed_base": 0, "scenes": 1, "theta": 0.5, "rho_lo": 0.2, "rho_hi": 0.6, "lambda": 1, "removal": "null", "stability": "none"}"#,
+            r#"{"id": 2, "seeds": 1, "seed_base": 0, "scenes": 1, "theta": 0.5, "rho_lo": 0.2, "rho_hi": 0.6, "lambda": 1, "removal": "null", "stability": "none", "reach": "speed", "min_influence_m": 0}"#,
             || 0.0,
         );
         assert!(matches!(parse_reply(&reply).unwrap(), Reply::Failed { id: 2, error } if error.contains("scenes")));

@@ -13,6 +13,7 @@
 //! A frame event's data is `cadet_core::record::FrameRecord` and a summary
 //! event's `cadet_core::record::Summary`: the records of `cadet audit`.
 
+use cadet_core::method::physics::{PhysicsParams, Reach};
 use cadet_core::method::stability::{NotRealFrames, StabilityMode};
 use cadet_core::method::tcm::{NotStreaming, RemovalOperator};
 use cadet_core::params::ParamError;
@@ -25,8 +26,9 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 /// The parameters of a run, checked: PCR's (validated by the core), the
 /// minimum detection score of an audited agent, the removal operator (one
 /// the streaming audit offers) and whether the internal-effect diagnostic
-/// runs. Written as `{theta, rho_lo, rho_hi, lambda, min_score, removal,
-/// internal}`, the removal by its audit name (`mask`, `zero`, `mean`).
+/// runs. Written as `{theta, rho_lo, rho_hi, lambda, min_influence_m,
+/// min_score, removal, stability, reach, internal}`, the removal by its
+/// audit name (`mask`, `zero`, `mean`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct RunParams {
     #[serde(flatten)]
@@ -37,6 +39,8 @@ pub struct RunParams {
     /// Sigma's estimate: `class` (the default) or `none` (the paper's
     /// single-frame protocol).
     pub stability: StabilityMode,
+    /// The physics prior's reach: `speed` (the default) or `fixed` (the paper's).
+    pub reach: Reach,
     pub internal: bool,
 }
 
@@ -49,7 +53,7 @@ fn audit_name<S: Serializer>(removal: &RemovalOperator, serializer: S) -> Result
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ParamsError {
     #[error(
-        "{0} (expected JSON like {{\"theta\": 0.5, \"rho_lo\": 0.2, \"rho_hi\": 0.6, \"lambda\": 1.0, \"min_score\": 0.25, \"removal\": \"mask\", \"stability\": \"class\"}})"
+        "{0} (expected JSON like {{\"theta\": 0.5, \"rho_lo\": 0.2, \"rho_hi\": 0.6, \"lambda\": 1.0, \"min_influence_m\": 1.0, \"min_score\": 0.25, \"removal\": \"mask\", \"stability\": \"class\", \"reach\": \"speed\"}})"
     )]
     Json(String),
     #[error(transparent)]
@@ -62,6 +66,8 @@ pub enum ParamsError {
     NotRealFrames(#[from] NotRealFrames),
     #[error("stability `{0}` is not one of none, class")]
     UnknownStability(String),
+    #[error("reach `{0}` is not one of speed, fixed")]
+    UnknownReach(String),
 }
 
 /// `params` as a client sends it: every key optional.
@@ -72,10 +78,30 @@ struct ParamsRequest {
     rho_lo: Option<f64>,
     rho_hi: Option<f64>,
     lambda: Option<f64>,
+    min_influence_m: Option<f64>,
     min_score: Option<f64>,
     removal: Option<String>,
     stability: Option<String>,
+    reach: Option<String>,
     internal: Option<bool>,
+}
+
+/// What a request's absent keys mean: today's defaults for a new upload;
+/// for a stored run, what runs did before the key existed, so resuming it
+/// gives the same numbers.
+#[derive(Debug, Clone, Copy)]
+struct Absent {
+    min_score: MinScore,
+    min_influence_m: f64,
+    reach: Reach,
+}
+
+impl Absent {
+    const NEW: Self =
+        Self { min_score: MinScore::REAL_FRAMES, min_influence_m: cadet_core::params::DEFAULT_MIN_INFLUENCE_M, reach: Reach::Speed };
+    /// Before `min_score`: every agent audited; before `min_influence_m`
+    /// and `reach`: no floor and the paper's fixed reach.
+    const STORED: Self = Self { min_score: MinScore::ALL, min_influence_m: 0.0, reach: Reach::Fixed };
 }
 
 impl Default for RunParams {
@@ -88,6 +114,7 @@ impl Default for RunParams {
             min_score: MinScore::REAL_FRAMES,
             removal: RemovalOperator::Null,
             stability: StabilityMode::Class,
+            reach: Reach::default(),
             internal: true,
         }
     }
@@ -103,7 +130,25 @@ impl RunParams {
         stability: StabilityMode,
         internal: bool,
     ) -> Result<Self, ParamsError> {
-        Ok(Self { params, min_score, removal: removal.check_streaming()?, stability: stability.check_real_frames()?, internal })
+        Ok(Self {
+            params,
+            min_score,
+            removal: removal.check_streaming()?,
+            stability: stability.check_real_frames()?,
+            reach: Reach::default(),
+            internal,
+        })
+    }
+
+    /// The same parameters with the prior's reach.
+    #[must_use]
+    pub fn with_reach(self, reach: Reach) -> Self {
+        Self { reach, ..self }
+    }
+
+    /// The physics prior of the run.
+    pub fn physics(&self) -> PhysicsParams {
+        PhysicsParams::default().with_reach(self.reach)
     }
 
     /// Parses and checks the `params` field of an upload (absent or blank:
@@ -113,35 +158,40 @@ impl RunParams {
             Some(t) => serde_json::from_str(t).map_err(|e| ParamsError::Json(e.to_string()))?,
             None => ParamsRequest::default(),
         };
-        Self::check(&request, MinScore::REAL_FRAMES)
+        Self::check(&request, Absent::NEW)
     }
 
-    /// The defaults for what `request` leaves out (`min_score`: the one
-    /// given), then every rule.
-    fn check(request: &ParamsRequest, default_min_score: MinScore) -> Result<Self, ParamsError> {
+    /// The defaults for what `request` leaves out (those of `absent`), then
+    /// every rule.
+    fn check(request: &ParamsRequest, absent: Absent) -> Result<Self, ParamsError> {
         let d = AuditParams::default();
         let params = AuditParams::new(
             request.theta.unwrap_or(d.theta()),
             request.rho_lo.unwrap_or(d.rho_lo()),
             request.rho_hi.unwrap_or(d.rho_hi()),
             request.lambda.unwrap_or(d.lambda()),
-        )?;
+        )?
+        .with_min_influence_m(request.min_influence_m.unwrap_or(absent.min_influence_m))?;
         let name = request.removal.as_deref().unwrap_or("mask");
         let removal = RemovalOperator::from_any_name(name).ok_or_else(|| ParamsError::UnknownRemoval(name.chars().take(40).collect()))?;
-        let min_score = request.min_score.map_or(Ok(default_min_score), MinScore::new)?;
+        let min_score = request.min_score.map_or(Ok(absent.min_score), MinScore::new)?;
         // Without `stability`: class-level sigma, what every run did before the field existed.
         let name = request.stability.as_deref().unwrap_or("class");
         let stability = StabilityMode::from_name(name).ok_or_else(|| ParamsError::UnknownStability(name.chars().take(40).collect()))?;
-        Self::new(params, min_score, removal, stability, request.internal.unwrap_or(true))
+        let reach = match request.reach.as_deref() {
+            None => absent.reach,
+            Some(name) => Reach::from_name(name).ok_or_else(|| ParamsError::UnknownReach(name.chars().take(40).collect()))?,
+        };
+        Ok(Self::new(params, min_score, removal, stability, request.internal.unwrap_or(true))?.with_reach(reach))
     }
 }
 
 impl<'de> Deserialize<'de> for RunParams {
     /// A stored or served run's parameters, checked again on the way in.
-    /// Without `min_score` they are a run's from before the field existed,
-    /// which audited every agent: resuming it must give the same numbers.
+    /// A key it lacks is a run's from before the key existed ([`Absent::STORED`]):
+    /// resuming it must give the same numbers.
     fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        Self::check(&ParamsRequest::deserialize(deserializer)?, MinScore::ALL).map_err(serde::de::Error::custom)
+        Self::check(&ParamsRequest::deserialize(deserializer)?, Absent::STORED).map_err(serde::de::Error::custom)
     }
 }
 
@@ -493,7 +543,10 @@ mod tests {
         let p = RunParams::from_request(Some(r#"{"theta": 0.45, "removal": "null"}"#)).unwrap();
         assert_eq!(
             serde_json::to_string(&p).unwrap(),
-            r#"{"theta":0.45,"rho_lo":0.2,"rho_hi":0.6,"lambda":1.0,"min_score":0.25,"removal":"mask","stability":"class","internal":true}"#
+            format!(
+                r#"{{"theta":0.45,"rho_lo":0.2,"rho_hi":0.6,"lambda":1.0,"min_influence_m":{:?},"min_score":0.25,"removal":"mask","stability":"class","reach":"speed","internal":true}}"#,
+                cadet_core::params::DEFAULT_MIN_INFLUENCE_M
+            )
         );
         let back: RunParams = serde_json::from_str(&serde_json::to_string(&p).unwrap()).unwrap();
         assert_eq!(back, p);
@@ -529,6 +582,20 @@ mod tests {
         assert_eq!(RunParams::from_request(Some(r#"{"min_score": 0}"#)).unwrap().min_score, MinScore::ALL);
         let stored: RunParams = serde_json::from_str(r#"{"theta":0.5,"removal":"mask","internal":true}"#).unwrap();
         assert_eq!(stored.min_score, MinScore::ALL, "a run stored before min_score existed audited every agent");
+    }
+
+    #[test]
+    fn the_floor_and_the_reach_default_to_todays_for_a_request_and_to_the_papers_for_an_older_stored_run() {
+        let new = RunParams::from_request(None).unwrap();
+        assert_eq!((new.params.min_influence_m(), new.reach), (cadet_core::params::DEFAULT_MIN_INFLUENCE_M, Reach::Speed));
+        let asked = RunParams::from_request(Some(r#"{"min_influence_m": 0.5, "reach": "fixed"}"#)).unwrap();
+        assert_eq!((asked.params.min_influence_m(), asked.reach), (0.5, Reach::Fixed));
+        assert_eq!(asked.physics(), PhysicsParams::paper());
+        let stored: RunParams = serde_json::from_str(r#"{"theta":0.5,"removal":"mask","internal":true}"#).unwrap();
+        assert_eq!((stored.params.min_influence_m(), stored.reach), (0.0, Reach::Fixed), "a run stored before the keys existed");
+        let err = |t: &str| RunParams::from_request(Some(t)).unwrap_err().to_string();
+        assert_eq!(err(r#"{"reach": "far"}"#), "reach `far` is not one of speed, fixed");
+        assert!(err(r#"{"min_influence_m": -0.1}"#).contains("min_influence_m must be a finite number >= 0"));
     }
 
     #[test]

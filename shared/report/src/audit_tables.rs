@@ -26,7 +26,7 @@ pub fn summary_document(s: &Summary, params: &AuditParams, rejected: &[Rejected]
         String::new()
     };
     doc.push(Block::Paragraph(format!(
-        "{} frames, {} agents{skipped}; theta {}, rho_lo {}, rho_hi {}, lambda {}; sigma {} ({}).",
+        "{} frames, {} agents{skipped}; theta {}, rho_lo {}, rho_hi {}, lambda {}; sigma {} ({}); minimum raw influence {} m{}; {}.",
         s.frames,
         s.agents,
         params.theta(),
@@ -34,7 +34,10 @@ pub fn summary_document(s: &Summary, params: &AuditParams, rejected: &[Rejected]
         params.rho_hi(),
         params.lambda(),
         s.stability.name(),
-        s.stability.description()
+        s.stability.description(),
+        s.min_influence_m,
+        if s.min_influence_m == 0.0 { " (every audited agent scored, as in the paper)" } else { "" },
+        s.reach.describe()
     )));
     doc.push(Block::Table { level: 2, table: influence_table(s, params) });
     doc.push(Block::Heading { level: 2, text: String::from("Test-time deconfounding") });
@@ -155,6 +158,8 @@ mod tests {
             min_score: 0.25,
             agents_skipped: 0,
             stability: cadet_core::method::stability::StabilityMode::Class,
+            min_influence_m: 0.0,
+            reach: cadet_core::method::physics::Reach::Speed,
             sigma_by_class: std::collections::BTreeMap::new(),
             influence_causal: 0.2,
             influence_spurious: 0.05,
@@ -186,7 +191,8 @@ mod tests {
         let md = summary_document(&summary(), &AuditParams::default(), &[Rejected { name: "x.safetensors".into(), reason: "bad".into() }])
             .markdown();
         assert!(md.starts_with(
-            "# CADET audit\n\n2 frames, 6 agents; theta 0.5, rho_lo 0.2, rho_hi 0.6, lambda 1; sigma class (per class: the spread of the class's mean influence across environments).\n\n"
+            "# CADET audit\n\n2 frames, 6 agents; theta 0.5, rho_lo 0.2, rho_hi 0.6, lambda 1; sigma class (per class: the spread of the class's mean influence across environments); \
+             minimum raw influence 0 m (every audited agent scored, as in the paper); speed-following reach: corridor max(60 m, v*3 s + v^2/(2*3.4 m/s^2)), T_max max(4 s, 3 s + v/(2*3.4 m/s^2)).\n\n"
         ));
         assert!(md.contains("| Causal agents (rho >= 0.6), n = 2 | 0.2000 |\n"));
         let skipped = Summary { agents_skipped: 2, ..summary() };

@@ -19,8 +19,10 @@ fn stat(s: Stat, digits: usize) -> Cell {
 pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
     let c = &report.config;
     let r = &report.results;
-    let over =
-        format!("Mean ± sd over {} seeds (seed-base {}), {} scenes per seed; sigma {}.", c.seeds, c.seed_base, c.scenes, c.stability);
+    let over = format!(
+        "Mean ± sd over {} seeds (seed-base {}), {} scenes per seed; sigma {}; prior reach {}; minimum raw influence {} m.",
+        c.seeds, c.seed_base, c.scenes, c.stability, c.reach, c.min_influence_m
+    );
     let mut out = Vec::new();
 
     let comp = &r.composition;

@@ -25,7 +25,7 @@ use crate::method::correction::{CorrectionCandidate, PlanCorrection, largest_cor
 use crate::method::criteria::{Criterion, flags};
 use crate::method::influence::FrameAudit;
 use crate::method::pcr::pcr_score;
-use crate::method::physics::{LANE_HALF_WIDTH_M, PhysicsParams};
+use crate::method::physics::{LANE_HALF_WIDTH_M, PhysicsParams, Reach};
 use crate::method::stability::StabilityMode;
 use crate::method::tcm::{Masking, RemovalOperator};
 use crate::metrics::FlagCounts;
@@ -60,6 +60,7 @@ pub struct BenchConfig {
     params: AuditParams,
     removal: RemovalOperator,
     stability: StabilityMode,
+    reach: Reach,
 }
 
 impl BenchConfig {
@@ -72,7 +73,7 @@ impl BenchConfig {
             // invariance test undefined.
             return Err(ParamError::TooSmall { name: "scenes", value: scenes, min: 3 });
         }
-        Ok(Self { seeds, seed_base, scenes, params, removal, stability: StabilityMode::None })
+        Ok(Self { seeds, seed_base, scenes, params, removal, stability: StabilityMode::None, reach: Reach::default() })
     }
     /// The same settings with sigma estimated in `mode` (default `none`,
     /// the paper's single-frame protocol).
@@ -83,6 +84,20 @@ impl BenchConfig {
     }
     pub fn stability(&self) -> StabilityMode {
         self.stability
+    }
+    /// The same settings with the prior's reach (default: speed-following,
+    /// the method's default everywhere; `fixed` is the paper's).
+    #[must_use]
+    pub fn with_reach(mut self, reach: Reach) -> Self {
+        self.reach = reach;
+        self
+    }
+    pub fn reach(&self) -> Reach {
+        self.reach
+    }
+    /// The physics prior every audit of the bench uses.
+    pub fn physics(&self) -> PhysicsParams {
+        PhysicsParams::default().with_reach(self.reach)
     }
     pub fn seeds(&self) -> usize {
         self.seeds
@@ -169,7 +184,7 @@ pub struct SeedOutput {
 
 /// Runs every synthetic experiment for one seed.
 pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchError> {
-    let physics = PhysicsParams::default();
+    let physics = config.physics();
     let params = *config.params();
     let clean = generate(&SpurGenConfig { scenes: config.scenes(), seed, noise: 0.0 });
     let default_planner = MockPlanner::new(PlannerVariant::Default);
@@ -613,6 +628,8 @@ pub fn aggregate(config: &BenchConfig, outputs: &[SeedOutput]) -> Result<BenchRe
             lambda: p.lambda(),
             removal: config.removal().name(),
             stability: config.stability().name(),
+            reach: config.reach().name(),
+            min_influence_m: p.min_influence_m(),
             noise_levels: NOISE_LEVELS,
         },
         results: SeedReport::over_seeds(&reports),

@@ -419,6 +419,10 @@ pub struct ReportConfig {
     pub removal: &'static str,
     /// The sigma mode of every table but the sigma-modes one.
     pub stability: &'static str,
+    /// The physics prior's reach: `speed` (the default) or `fixed` (the paper's).
+    pub reach: &'static str,
+    /// The minimum raw influence (m) below which an agent is not scored.
+    pub min_influence_m: f64,
     pub noise_levels: [f64; 3],
 }
 

@@ -68,6 +68,12 @@ impl Criterion {
     }
 }
 
+/// The influence-only rule (occlusion): normalised influence above theta,
+/// from a raw plan change at least the minimum raw influence.
+pub fn relied_upon(agent: &AgentAudit, params: &AuditParams) -> bool {
+    agent.influence > params.theta() && params.scores(agent.influence_raw)
+}
+
 /// Significance level of the invariance test.
 pub const INVARIANCE_ALPHA: f64 = 0.05;
 
@@ -77,11 +83,11 @@ pub fn flags(criterion: Criterion, frames: &[FrameAudit], params: &AuditParams, 
     match criterion {
         Criterion::None => frames.iter().map(|f| vec![false; f.agents.len()]).collect(),
         Criterion::Pcr => frames.iter().map(FrameAudit::flags).collect(),
-        Criterion::InfluenceOnly => map_agents(frames, |a| a.influence > params.theta()),
+        Criterion::InfluenceOnly => map_agents(frames, |a| relied_upon(a, params)),
         Criterion::PhysicsOnly => map_agents(frames, |a| params.implausible(a.physics.rho)),
         Criterion::InvarianceOnly => {
             let rejected = invariance_rejected(frames, n_environments);
-            map_agents(frames, |a| rejected.get(a.group).copied().unwrap_or(false) && a.influence > params.theta())
+            map_agents(frames, |a| rejected.get(a.group).copied().unwrap_or(false) && relied_upon(a, params))
         }
         Criterion::RandomK => {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -176,6 +182,7 @@ mod tests {
             flagged,
             group,
             audited: true,
+            below_min_influence: false,
         }
     }
 
@@ -185,12 +192,14 @@ mod tests {
 
     #[test]
     fn single_signal_rules() {
-        let p = AuditParams::default();
+        let p = AuditParams::default().with_min_influence_m(0.0).unwrap();
         let frames = vec![frame(
             0,
             vec![agent(0, 1.0, 0.9, 0.1, 0.9, true), agent(0, 0.1, 0.1, 0.7, 0.3, false), agent(0, 0.6, 0.6, 0.8, 0.5, false)],
         )];
         assert_eq!(flags(Criterion::InfluenceOnly, &frames, &p, 3, 0)[0], vec![true, false, true]);
+        // With the default 1 m floor the third agent's 0.6 m is not scored.
+        assert_eq!(flags(Criterion::InfluenceOnly, &frames, &AuditParams::default(), 3, 0)[0], vec![true, false, false]);
         assert_eq!(flags(Criterion::PhysicsOnly, &frames, &p, 3, 0)[0], vec![true, false, false]);
         assert_eq!(flags(Criterion::Pcr, &frames, &p, 3, 0)[0], vec![true, false, false]);
         assert_eq!(flags(Criterion::None, &frames, &p, 3, 0)[0], vec![false, false, false]);

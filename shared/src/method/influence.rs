@@ -18,6 +18,7 @@ use crate::scene::AuditScene;
 
 /// Every number the audit computes for one agent.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[allow(clippy::struct_excessive_bools, reason = "independent decisions about one agent, each a key of its audit.jsonl record")]
 pub struct AgentAudit {
     pub physics: PhysicsTerms,
     /// Plan change under ablation, metres.
@@ -34,6 +35,10 @@ pub struct AgentAudit {
     /// ([`crate::params::MinScore`]). An agent that is not is kept in the
     /// scene but has no influence, PCR or flag, and no part in sigma.
     pub audited: bool,
+    /// Audited, but its raw influence is below the run's minimum
+    /// ([`AuditParams::scores`](crate::params::AuditParams::scores)): PCR 0,
+    /// flagged by no influence-based rule.
+    pub below_min_influence: bool,
 }
 
 /// The audit of one frame.
@@ -116,6 +121,7 @@ pub fn assemble<S: AuditScene>(scene: &S, priors: &[PhysicsTerms], base_plan: Ve
             flagged: false,
             group: scene.agent_group(i),
             audited,
+            below_min_influence: false,
         })
         .collect();
     FrameAudit { environment: scene.environment(), base_plan, agents }

@@ -72,14 +72,17 @@ pub fn score_frame(frame: &mut FrameAudit, index: usize, params: &AuditParams, s
     for (agent, a) in frame.agents.iter_mut().enumerate() {
         if !a.audited {
             // Not audited (below the minimum detection score): no score, never flagged.
-            (a.sigma, a.pcr, a.protected, a.flagged) = (0.0, 0.0, false, false);
+            (a.sigma, a.pcr, a.protected, a.flagged, a.below_min_influence) = (0.0, 0.0, false, false, false);
             continue;
         }
         a.sigma = stability.sigma(index, agent, a.group);
         let (pcr, protected) = pcr_score(params, a.influence, a.physics.rho, a.sigma);
-        a.pcr = pcr;
+        // Below the minimum raw influence the plan barely moved: no score,
+        // whatever the normalisation made of it (the gate still reports).
+        a.below_min_influence = !params.scores(a.influence_raw);
+        a.pcr = if a.below_min_influence { 0.0 } else { pcr };
         a.protected = protected;
-        a.flagged = pcr > params.theta();
+        a.flagged = a.pcr > params.theta();
     }
 }
 
@@ -143,6 +146,26 @@ mod tests {
         score(&mut frames, &AuditParams::default(), &Stability::none(2));
         let a = &frames[0].agents[0];
         assert_eq!((a.pcr, a.flagged, a.protected), (0.0, false, false));
+    }
+
+    #[test]
+    fn an_agent_below_the_influence_floor_is_not_scored() {
+        // Raw influences 0.5 m and 0.125 m (exact in binary): normalised, 1.0 and 0.25.
+        let planner = Pulls { pull: vec![0.5, 0.125] };
+        let frame = Frame { agents: vec![static_agent(8.0), static_agent(8.0)] };
+        let audit = audit_frame(&planner, &frame, &PhysicsParams::default()).unwrap();
+        let mut paper = vec![audit.clone()];
+        score(&mut paper, &AuditParams::default().with_min_influence_m(0.0).unwrap(), &Stability::none(2));
+        assert_eq!(paper[0].flags(), vec![true, false], "without a floor the quiet frame's top agent is relied on");
+        for floor in [0.5, 0.625] {
+            let mut floored = vec![audit.clone()];
+            score(&mut floored, &AuditParams::default().with_min_influence_m(floor).unwrap(), &Stability::none(2));
+            let a = &floored[0].agents[0];
+            // At the floor: scored; above the agent's raw influence: not.
+            assert_eq!((a.flagged, a.below_min_influence), (floor <= 0.5, floor > 0.5), "floor {floor}");
+            assert_eq!(a.pcr == 0.0, floor > 0.5);
+            assert!(floored[0].agents[1].below_min_influence);
+        }
     }
 
     #[test]

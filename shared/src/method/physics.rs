@@ -18,8 +18,20 @@
 //!   infinite and tau is 0.
 //! - `omega`, the class weight: vulnerable road users weigh most.
 //! - `c`, detection confidence.
+//!
+//! ## Reach
+//! The paper fixes the look-ahead (60 m) and T_max (4 s), numbers for urban
+//! speeds. On a highway a slow lead 80 m ahead of an ego at 25 m/s is what
+//! the plan must answer, yet it gets pi = 0 and tau = 0 from them (issue 14).
+//! [`Reach::Speed`] (the default) lets both follow the ego's forward speed
+//! v: the corridor reaches as far as the ego travels over the plan horizon
+//! T plus its braking distance at a deceleration a, `v T + v^2 / (2 a)`,
+//! and T_max is that distance in time at v, `T + v / (2 a)`, so a static
+//! obstacle at the corridor's end has tau = 0 and tau grows as it nears.
+//! The paper's constants are the floor: below about 16 m/s nothing changes
+//! in the corridor. [`Reach::Fixed`] is the paper's prior.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::params::ParamError;
 use crate::scene::{AgentState, EGO_BOX, EgoState};
@@ -34,6 +46,50 @@ pub const LANE_HALF_WIDTH_M: f64 = 2.0;
 /// half-width, and that the edge-of-lane mailbox has an intermediate rho.
 pub const CORRIDOR_SOFT_MARGIN_M: f64 = 1.5;
 
+/// The plan horizon the reach is derived from: 6 waypoints at 0.5 s, the
+/// contract's plan (DESIGN.md section 3).
+pub const PLAN_HORIZON_S: f64 = 3.0;
+
+/// The braking deceleration of the reach: 3.4 m/s^2, the rate AASHTO's
+/// stopping sight distance assumes for a driver braking for an object ahead
+/// (A Policy on Geometric Design of Highways and Streets, sec. 3.2.2).
+pub const BRAKE_DECEL_MPS2: f64 = 3.4;
+
+/// How far ahead the prior reaches: the corridor's look-ahead and T_max.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Reach {
+    /// The paper's constants (`lookahead_m`, `ttc_max_s`) at every speed.
+    Fixed,
+    /// Following the ego's speed v: look-ahead `max(lookahead_m, v T + v^2/(2a))`,
+    /// T_max `max(ttc_max_s, T + v/(2a))` (module docs).
+    #[default]
+    Speed,
+}
+
+impl Reach {
+    pub const ALL: [Self; 2] = [Self::Fixed, Self::Speed];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Fixed => "fixed",
+            Self::Speed => "speed",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|r| r.name() == name)
+    }
+
+    /// One line for reports: which reach the prior used.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Fixed => "fixed reach (the paper's): corridor 60 m, T_max 4 s at every speed",
+            Self::Speed => "speed-following reach: corridor max(60 m, v*3 s + v^2/(2*3.4 m/s^2)), T_max max(4 s, 3 s + v/(2*3.4 m/s^2))",
+        }
+    }
+}
+
 /// Physics-prior parameters as a user writes them; [`PhysicsConfig::check`]
 /// turns them into [`PhysicsParams`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -47,10 +103,16 @@ pub struct PhysicsConfig {
     pub forecast_horizon_s: f64,
     /// Step of that forecast.
     pub forecast_step_s: f64,
-    /// How far ahead the corridor reaches.
+    /// How far ahead the corridor reaches (under [`Reach::Speed`]: at least).
     pub lookahead_m: f64,
-    /// T_max of the urgency term.
+    /// T_max of the urgency term (under [`Reach::Speed`]: at least).
     pub ttc_max_s: f64,
+    /// Fixed, or following the ego's speed.
+    pub reach: Reach,
+    /// T of the speed-following reach.
+    pub plan_horizon_s: f64,
+    /// a of the speed-following reach.
+    pub brake_decel_mps2: f64,
     /// Ego box used for TTC (default [`EGO_BOX`], SparseDrive's).
     pub ego_length_m: f64,
     pub ego_width_m: f64,
@@ -65,6 +127,9 @@ impl Default for PhysicsConfig {
             forecast_step_s: 0.5,
             lookahead_m: 60.0,
             ttc_max_s: 4.0,
+            reach: Reach::default(),
+            plan_horizon_s: PLAN_HORIZON_S,
+            brake_decel_mps2: BRAKE_DECEL_MPS2,
             ego_length_m: EGO_BOX.length_m,
             ego_width_m: EGO_BOX.width_m,
         }
@@ -72,8 +137,29 @@ impl Default for PhysicsConfig {
 }
 
 impl PhysicsConfig {
+    /// The paper's prior: the defaults with the fixed reach.
+    pub fn paper() -> Self {
+        Self { reach: Reach::Fixed, ..Self::default() }
+    }
+
+    /// The corridor's look-ahead (m) and T_max (s) for an ego moving forward
+    /// at `ego_forward_mps` (negative counts as standing still).
+    pub fn reach_at(&self, ego_forward_mps: f64) -> (f64, f64) {
+        match self.reach {
+            Reach::Fixed => (self.lookahead_m, self.ttc_max_s),
+            Reach::Speed => {
+                let v = if ego_forward_mps.is_finite() { ego_forward_mps.max(0.0) } else { 0.0 };
+                let stopping_s = v / (2.0 * self.brake_decel_mps2);
+                let lookahead_m = v * (self.plan_horizon_s + stopping_s);
+                (self.lookahead_m.max(lookahead_m), self.ttc_max_s.max(self.plan_horizon_s + stopping_s))
+            }
+        }
+    }
+
     pub fn check(self) -> Result<PhysicsParams, ParamError> {
         let positive = [
+            ("plan_horizon_s", self.plan_horizon_s),
+            ("brake_decel_mps2", self.brake_decel_mps2),
             ("lane_half_width_m", self.lane_half_width_m),
             ("forecast_step_s", self.forecast_step_s),
             ("lookahead_m", self.lookahead_m),
@@ -106,6 +192,21 @@ pub struct PhysicsParams {
 impl PhysicsParams {
     pub fn config(&self) -> &PhysicsConfig {
         &self.config
+    }
+
+    /// The paper's prior (fixed reach), validated.
+    pub fn paper() -> Self {
+        Self { config: PhysicsConfig::paper() }
+    }
+
+    /// The same prior with another reach.
+    #[must_use]
+    pub fn with_reach(self, reach: Reach) -> Self {
+        Self { config: PhysicsConfig { reach, ..self.config } }
+    }
+
+    pub fn reach(&self) -> Reach {
+        self.config.reach
     }
 }
 
@@ -158,9 +259,10 @@ pub fn prior(params: &PhysicsParams, ego: &EgoState, agent: &AgentState) -> Phys
     let p = &params.config;
     // One sin/cos pair per agent: both terms need the box's extents.
     let half = agent.half_extents_m();
-    let path_relevance = path_relevance(p, agent, half);
+    let (lookahead_m, ttc_max_s) = p.reach_at(ego.vx_mps);
+    let path_relevance = path_relevance(p, lookahead_m, agent, half);
     let ttc_s = time_to_collision_with(p, ego, agent, half);
-    let urgency = ttc_s.map_or(0.0, |ttc| (1.0 - ttc / p.ttc_max_s).clamp(0.0, 1.0));
+    let urgency = ttc_s.map_or(0.0, |ttc| (1.0 - ttc / ttc_max_s).clamp(0.0, 1.0));
     let confidence = sanitize_unit(agent.confidence);
     let class_weight = sanitize_unit(agent.class_weight);
     let rho = (confidence * path_relevance.max(urgency) * class_weight).clamp(0.0, 1.0);
@@ -173,7 +275,7 @@ fn sanitize_unit(value: f64) -> f64 {
     if value.is_nan() { 0.0 } else { value.clamp(0.0, 1.0) }
 }
 
-fn path_relevance(p: &PhysicsConfig, agent: &AgentState, (half_x, half_y): (f64, f64)) -> f64 {
+fn path_relevance(p: &PhysicsConfig, lookahead_m: f64, agent: &AgentState, (half_x, half_y): (f64, f64)) -> f64 {
     let ego_rear_m = -0.5 * p.ego_length_m;
     let steps = if p.forecast_horizon_s > 0.0 { (p.forecast_horizon_s / p.forecast_step_s).floor() as usize } else { 0 };
     let mut best: f64 = 0.0;
@@ -181,7 +283,7 @@ fn path_relevance(p: &PhysicsConfig, agent: &AgentState, (half_x, half_y): (f64,
         let t = k as f64 * p.forecast_step_s;
         let x = agent.x_m + agent.vx_mps * t;
         let y = agent.y_m + agent.vy_mps * t;
-        let ahead = x + half_x >= ego_rear_m && x - half_x <= p.lookahead_m;
+        let ahead = x + half_x >= ego_rear_m && x - half_x <= lookahead_m;
         if !ahead {
             continue;
         }
@@ -255,7 +357,7 @@ mod tests {
 
     #[test]
     fn in_path_lead_is_fully_relevant_and_ttc_is_gap_over_closing_speed() {
-        let p = PhysicsParams::default();
+        let p = PhysicsParams::paper();
         // Gap between boxes: 30 - 2 (agent half length) - 2.042 (ego half length).
         let t = prior(&p, &EGO, &agent(30.0, 0.0, 4.0, 0.0));
         assert!((t.path_relevance - 1.0).abs() < 1e-12);
@@ -329,11 +431,68 @@ mod tests {
 
     #[test]
     fn urgency_follows_ttc() {
-        let p = PhysicsParams::default();
+        let p = PhysicsParams::paper();
         // Static object in path 14.042 m + 2 m ahead: gap 10 m at 10 m/s => TTC 1 s.
         let t = prior(&p, &EGO, &agent(14.042, 0.0, 0.0, 0.0));
         assert!((t.ttc_s.unwrap() - 1.0).abs() < 1e-9);
         assert!((t.urgency - 0.75).abs() < 1e-9);
+    }
+
+    #[test]
+    fn speed_following_reach_is_plan_distance_plus_braking_distance_over_the_paper_floor() {
+        let speed = PhysicsConfig::default();
+        assert_eq!(speed.reach, Reach::Speed);
+        // Standing still and at urban speed: the paper's constants.
+        assert_eq!(speed.reach_at(0.0), (60.0, 4.0));
+        assert_eq!(speed.reach_at(-3.0), (60.0, 4.0));
+        assert_eq!(speed.reach_at(f64::NAN), (60.0, 4.0));
+        // 10 m/s: 10 * (3 + 10 / 6.8) = 44.7 m < 60 m; T_max 3 + 1.47 s > 4 s.
+        let (l, t) = speed.reach_at(10.0);
+        assert_eq!(l, 60.0);
+        assert!((t - (3.0 + 10.0 / 6.8)).abs() < 1e-12);
+        // 25 m/s: 75 m over the plan plus 625 / 6.8 = 91.9 m of braking.
+        let (l, t) = speed.reach_at(25.0);
+        assert!((l - (75.0 + 625.0 / 6.8)).abs() < 1e-9, "{l}");
+        assert!((t - l / 25.0).abs() < 1e-12, "T_max is the corridor in time");
+        // Fixed: the paper's at every speed.
+        for v in [0.0, 10.0, 25.0, 40.0] {
+            assert_eq!(PhysicsConfig::paper().reach_at(v), (60.0, 4.0));
+        }
+        // Monotone in speed.
+        let mut last = (0.0, 0.0);
+        for k in 0..60 {
+            let r = speed.reach_at(f64::from(k));
+            assert!(r.0 >= last.0 && r.1 >= last.1);
+            last = r;
+        }
+    }
+
+    #[test]
+    fn a_slow_lead_beyond_the_paper_corridor_is_seen_at_highway_speed() {
+        // Ego at 25 m/s, a lead at 15 m/s 80 m ahead in the lane (issue 14's case).
+        let ego = EgoState { vx_mps: 25.0, vy_mps: 0.0 };
+        let lead = agent(80.0, 0.0, 15.0, 0.0);
+        let paper = prior(&PhysicsParams::paper(), &ego, &lead);
+        assert_eq!((paper.path_relevance, paper.urgency, paper.rho), (0.0, 0.0, 0.0));
+        let t = prior(&PhysicsParams::default(), &ego, &lead);
+        assert!((t.path_relevance - 1.0).abs() < 1e-12);
+        // TTC (80 - 2 - 2.042) / 10 = 7.6 s, beyond T_max 6.68 s: no urgency yet.
+        assert!((t.ttc_s.unwrap() - 7.5958).abs() < 1e-9 && t.urgency == 0.0);
+        assert!((t.rho - 0.81).abs() < 1e-12, "protected by the gate: {}", t.rho);
+        // Closer, 50 m: TTC 4.6 s is within T_max 6.68 s; under the paper's 4 s it is not.
+        let near = agent(50.0, 0.0, 15.0, 0.0);
+        assert!(prior(&PhysicsParams::default(), &ego, &near).urgency > 0.3);
+        assert_eq!(prior(&PhysicsParams::paper(), &ego, &near).urgency, 0.0);
+        assert_eq!(PhysicsParams::default().with_reach(Reach::Fixed), PhysicsParams::paper());
+    }
+
+    #[test]
+    fn reach_names_round_trip() {
+        for r in Reach::ALL {
+            assert_eq!(Reach::from_name(r.name()), Some(r));
+            assert_eq!(serde_json::to_string(&r).unwrap(), format!("\"{}\"", r.name()));
+        }
+        assert_eq!(Reach::from_name("far"), None);
     }
 
     #[test]
@@ -349,5 +508,7 @@ mod tests {
         let bad = PhysicsConfig { lane_half_width_m: f64::NAN, ..PhysicsConfig::default() };
         let err = bad.check().unwrap_err();
         assert!(err.to_string().contains("lane_half_width_m"));
+        let bad = PhysicsConfig { brake_decel_mps2: 0.0, ..PhysicsConfig::default() };
+        assert!(bad.check().unwrap_err().to_string().contains("brake_decel_mps2"));
     }
 }

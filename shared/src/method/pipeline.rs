@@ -16,8 +16,9 @@
 
 use std::collections::BTreeMap;
 
+use crate::method::criteria::relied_upon;
 use crate::method::influence::{FrameAudit, ablation_pass, relative_influence};
-use crate::method::physics::PhysicsParams;
+use crate::method::physics::{PhysicsParams, Reach};
 use crate::method::stability::StabilityMode;
 use crate::method::tcm::{Masking, RowSpan, merged_plan};
 use crate::metrics::plan_distance;
@@ -91,7 +92,7 @@ where
     let audit = &first.audit;
     let n = audit.agents.len();
     let pcr: Vec<bool> = audit.flags();
-    let influence_only: Vec<bool> = audit.agents.iter().map(|a| a.audited && a.influence > params.theta()).collect();
+    let influence_only: Vec<bool> = audit.agents.iter().map(|a| a.audited && relied_upon(a, params)).collect();
     let implausible: Vec<bool> = audit.agents.iter().map(|a| a.audited && params.implausible(a.physics.rho)).collect();
     let union = |a: &[bool], b: &[bool]| -> Vec<bool> { a.iter().zip(b).map(|(x, y)| *x || *y).collect() };
 
@@ -141,6 +142,7 @@ where
                 protected: a.protected,
                 flagged_influence_only: influence_only[i],
                 audited: a.audited,
+                below_min_influence: a.below_min_influence,
                 x_m: state.x_m,
                 y_m: state.y_m,
                 length_m: state.length_m,
@@ -215,6 +217,7 @@ pub struct SummaryAccumulator {
     params: AuditParams,
     min_score: MinScore,
     stability: StabilityMode,
+    reach: Reach,
     sigma_by_class: BTreeMap<String, f64>,
     frames: usize,
     agents: usize,
@@ -249,6 +252,7 @@ impl SummaryAccumulator {
             params,
             min_score,
             stability,
+            reach: Reach::default(),
             sigma_by_class: BTreeMap::new(),
             frames: 0,
             agents: 0,
@@ -316,6 +320,12 @@ impl SummaryAccumulator {
         }
     }
 
+    /// The reach the run's prior used, for the summary (default: speed).
+    #[must_use]
+    pub fn with_reach(self, reach: Reach) -> Self {
+        Self { reach, ..self }
+    }
+
     pub fn finish(&self) -> Summary {
         let n = self.frames.max(1) as f64;
         let (causal, spurious) = (mean(self.causal), mean(self.spurious));
@@ -325,6 +335,8 @@ impl SummaryAccumulator {
             min_score: self.min_score.value(),
             agents_skipped: self.agents_skipped,
             stability: self.stability,
+            min_influence_m: self.params.min_influence_m(),
+            reach: self.reach,
             sigma_by_class: self.sigma_by_class.clone(),
             influence_causal: causal,
             influence_spurious: spurious,

@@ -169,6 +169,7 @@ mod tests {
             flagged: false,
             group,
             audited: true,
+            below_min_influence: false,
         };
         let frame = |environment: usize, agents: Vec<AgentAudit>| FrameAudit { environment, base_plan: vec![], agents };
         let skipped = AgentAudit { audited: false, ..agent(1, 1.0) };

@@ -2,6 +2,7 @@
 //! parameters, and the start button.
 
 use cadet_api::{ModelInfo, PlanFormat};
+use cadet_core::method::physics::Reach;
 use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
 use leptos::prelude::*;
@@ -187,6 +188,8 @@ pub(super) fn NewAudit(state: AuditState) -> impl IntoView {
                         get=|f| f.rho_hi set=|f, v| f.rho_hi = v />
                     <ParamField state id="audit-min-score" label="minimum score" hint="weaker detections stay in the scene, not audited" min=0.0 max=Some(1.0) step=0.05
                         get=|f| f.min_score set=|f, v| f.min_score = v />
+                    <ParamField state id="audit-min-influence" label="minimum influence (m)" hint="smaller plan changes are not scored" min=0.0 max=None step=0.05
+                        get=|f| f.min_influence_m set=|f, v| f.min_influence_m = v />
                 </div>
                 <div class="field">
                     <label for="audit-removal">"removal operator"</label>
@@ -215,6 +218,20 @@ pub(super) fn NewAudit(state: AuditState) -> impl IntoView {
                         }).collect_view()}
                     </select>
                     <small class="hint" id="audit-stability-hint">{move || state.form.get().stability.description()}</small>
+                </div>
+                <div class="field">
+                    <label for="audit-reach">"physics prior's reach"</label>
+                    <select id="audit-reach" prop:value=move || state.form.get().reach.name()
+                        on:change=move |ev| {
+                            if let Some(r) = Reach::from_name(&event_target_value(&ev)) {
+                                state.form.update(|f| f.reach = r);
+                            }
+                        }>
+                        {Reach::ALL.into_iter().map(|r| view! {
+                            <option value=r.name() title=r.describe() selected=move || state.form.get().reach == r>{r.name()}</option>
+                        }).collect_view()}
+                    </select>
+                    <small class="hint" id="audit-reach-hint">{move || state.form.get().reach.describe()}</small>
                 </div>
                 <div class="check">
                     <input id="audit-internal" type="checkbox" prop:checked=move || state.form.get().internal

@@ -1,0 +1,628 @@
+#!/usr/bin/env python3
+"""The learned-planner study (issue 14): do heads trained on confounded logs
+learn the sign shortcut, does the audit find it, and what does masking it do
+in closed loop?
+
+Open loop: ``cadet.audit`` of every head on the shipped test frames (the four
+test scenes, seeds never used in training), PCR against influence-only, with
+signs as the known non-causal class and the in-lane hazard as the causal one.
+
+Closed loop: every head drives the four test scenes (episodes from seeds
+never used in training or for the test frames) in four modes, and the IDM
+expert drives them as the reference:
+
+- ``none``: the head's plan;
+- ``pcr_tcm``: every tick the frame is audited by the ``cadet.Auditor``
+  (sigma per class from the open-loop audit of the logged test frames, the
+  calibration set) and the head re-plans with PCR's flagged agents masked;
+- ``influence_tcm``: the same with influence-only's flags;
+- ``oracle``: every sign masked.
+
+The ego holds, for a tick, the constant acceleration that brings it to the
+plan's first waypoint (0.5 s ahead), clipped to [-6, 3] m/s^2 (IDM's
+maximum braking and comfortable acceleration), with its lane kept. An
+episode ends at 30 s or at the first collision.
+
+    python tools/highway/study.py [--heads fixtures/highway] [--seed-base 0] [--seeds 5] [--episodes 100] --out DIR
+
+writes ``study.json`` (keys fixed, issue 14), ``study.md`` and SVG figures.
+Same arguments, same ``study.json`` apart from the timing keys
+(``audit_ms_per_tick``, ``config.wall_s``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing
+import os
+import sys
+import time
+from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import scenario as sc  # noqa: E402
+
+import cadet  # noqa: E402
+
+MODES = ("none", "pcr_tcm", "influence_tcm", "oracle")
+KINDS = ("confounded", "control")
+#: Closed-loop episodes are drawn from seeds at or above this: the training
+#: logs use seeds below 1,000,000 and the test frames 1,000,000 + 1000 s + e.
+CLOSED_LOOP_SEED_BASE = 2_000_000
+#: The ego's acceleration limits (m/s^2): IDM's maximum braking (``b`` is 5,
+#: ``ACC_MAX`` 6) and its comfortable acceleration.
+ACCEL_MIN_MPS2, ACCEL_MAX_MPS2 = -6.0, 3.0
+SIGN = sc.CLASS_NAMES.index("sign")
+HALF_LANE_M = sc.LANE_WIDTH_M / 2
+
+
+# ---------------------------------------------------------------- statistics
+
+
+def wilson_ci95(k: int, n: int) -> List[float]:
+    """Wilson's 95% score interval for k successes in n trials."""
+    if n == 0:
+        return [0.0, 1.0]
+    z = 1.959963984540054
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return [max(0.0, centre - half), min(1.0, centre + half)]
+
+
+def _mean(xs: Sequence[float]) -> float:
+    return float(np.mean(xs)) if len(xs) else 0.0
+
+
+def _sd(xs: Sequence[float]) -> float:
+    return float(np.std(xs, ddof=1)) if len(xs) > 1 else 0.0
+
+
+# ---------------------------------------------------------------- frames and control
+
+
+def frame_of(t: dict, scene: str, frame_id: str) -> "cadet.Frame":
+    """A tick as an in-memory CADET frame (DESIGN section 4)."""
+    return cadet.make_frame(
+        **{k: t[k] for k in ("agent_boxes", "agent_velocity", "agent_class", "agent_score", "ego_velocity")},
+        inputs=sc.head_inputs(t),
+        metadata={"frame_id": frame_id, "environment": scene, "class_names": sc.CLASS_NAMES, "timestep_s": str(sc.TICK_S)},
+    )
+
+
+def acceleration_for(plan: np.ndarray, speed_mps: float) -> float:
+    """The constant acceleration that reaches the plan's first waypoint
+    (``TICK_S`` ahead) from ``speed_mps``, clipped to the ego's limits."""
+    dt = sc.TICK_S
+    a = 2.0 * (float(plan[0][0]) - speed_mps * dt) / (dt * dt)
+    return float(np.clip(a, ACCEL_MIN_MPS2, ACCEL_MAX_MPS2))
+
+
+def in_lane_ttc_s(t: dict) -> Optional[float]:
+    """Time to collision with the nearest vehicle ahead in the ego lane
+    (bumper gap over closing speed), ``None`` when none is closing."""
+    boxes, vel, cls = t["agent_boxes"], t["agent_velocity"], t["agent_class"]
+    ego_v = float(t["ego_velocity"][0])
+    best = None
+    for (x, y, _z, length, _w, _h, _yaw), (vx, _vy), c in zip(boxes, vel, cls):
+        if c != 0 or x <= 0 or abs(y) > HALF_LANE_M:
+            continue
+        gap = x - 0.5 * length - 0.5 * sc.EGO_LENGTH_M
+        closing = ego_v - vx
+        if closing > 1e-6:
+            ttc = max(gap, 0.0) / closing
+            best = ttc if best is None else min(best, ttc)
+    return best
+
+
+def episode_seed(seed_base: int, scene_index: int, episode: int) -> int:
+    return CLOSED_LOOP_SEED_BASE + 100_000 * seed_base + 1000 * scene_index + episode
+
+
+# ---------------------------------------------------------------- closed loop
+
+
+def drive(spec: sc.Spec, mode: str, head: Optional["cadet.Head"], auditor: Optional["cadet.Auditor"]) -> Dict[str, Any]:
+    """One closed-loop episode; ``head`` None drives the IDM expert."""
+    ep = sc.build(spec)
+    x0 = float(ep.ego.position[0])
+    speeds = [float(ep.ego.speed)]
+    ttcs: List[float] = []
+    audit_s = 0.0
+    audits = 0
+    empty = 0
+    for k in range(round(sc.EPISODE_S / sc.TICK_S)):
+        t = sc.tokens(ep)
+        ttc = in_lane_ttc_s(t)
+        if ttc is not None:
+            ttcs.append(ttc)
+        if head is None:
+            sc.step(ep)
+        elif len(t["agent_class"]) == 0:
+            # Nothing in view: no frame to plan from (the contract needs an
+            # agent), so the ego holds its speed, as IDM does on a free road
+            # at its target speed.
+            empty += 1
+            sc.step(ep, 0.0)
+        else:
+            frame = frame_of(t, spec.scene, f"{spec.scene}-{spec.seed}-{k:03d}")
+            if mode == "none":
+                plan = head.plan(frame)
+            elif mode == "oracle":
+                signs = [int(i) for i in np.flatnonzero(t["agent_class"] == SIGN)]
+                plan = head.plan(frame, removed=signs)
+            else:
+                started = time.perf_counter()
+                record = auditor.audit(frame)
+                audit_s += time.perf_counter() - started
+                audits += 1
+                plan = np.asarray(record["plan_tcm"] if mode == "pcr_tcm" else record["plan_influence_tcm"])
+            sc.step(ep, acceleration_for(plan, float(ep.ego.speed)))
+        speeds.append(float(ep.ego.speed))
+        if ep.ego.crashed:
+            break
+    accel = np.diff(speeds) / sc.TICK_S
+    jerk = np.diff(accel) / sc.TICK_S
+    return {
+        "collision": bool(ep.ego.crashed),
+        "progress_m": float(ep.ego.position[0]) - x0,
+        "min_ttc_s": min(ttcs) if ttcs else None,
+        "jerk_rms": float(np.sqrt(np.mean(jerk**2))) if len(jerk) else 0.0,
+        "audit_s": audit_s,
+        "audits": audits,
+        "ticks_without_agents": empty,
+    }
+
+
+def closed_loop_cell(job: Tuple) -> Dict[str, Any]:
+    """Every episode of one (head, scene, mode) cell."""
+    head_path, sigma, scene, mode, episodes, seed_base, params = job
+    head = cadet.Head(head_path) if head_path else None
+    auditor = None
+    if mode in ("pcr_tcm", "influence_tcm"):
+        auditor = cadet.Auditor(head, params=params, stability=cadet.Stability(sigma, mode="class"))
+    scene_index = sc.SCENES.index(scene)
+    hazard, sign = scene in ("hazard+sign", "hazard"), scene in ("hazard+sign", "sign")
+    runs = [drive(sc.Spec(episode_seed(seed_base, scene_index, e), hazard, sign, "test"), mode, head, auditor) for e in range(episodes)]
+    collisions = sum(r["collision"] for r in runs)
+    progress = [r["progress_m"] for r in runs]
+    ttcs = [r["min_ttc_s"] for r in runs if r["min_ttc_s"] is not None]
+    audits = sum(r["audits"] for r in runs)
+    return {
+        "scene": scene,
+        "mode": mode,
+        "episodes": episodes,
+        "collision_rate": collisions / episodes,
+        "collision_ci95": wilson_ci95(collisions, episodes),
+        "progress_m": _mean(progress),
+        "progress_m_sd": _sd(progress),
+        "min_ttc_s_median": float(np.median(ttcs)) if ttcs else None,
+        "jerk_rms": _mean([r["jerk_rms"] for r in runs]),
+        "audit_ms_per_tick": 1000.0 * sum(r["audit_s"] for r in runs) / audits if audits else 0.0,
+        "ticks_without_agents": sum(r["ticks_without_agents"] for r in runs),
+    }
+
+
+# ---------------------------------------------------------------- open loop
+
+
+def _l2_m(plan: Sequence, gt: Sequence) -> float:
+    a, b = np.asarray(plan, float), np.asarray(gt, float)
+    return float(np.mean(np.linalg.norm(a - b, axis=1)))
+
+
+def is_hazard(agent: Dict[str, Any], scene: str) -> bool:
+    """The slow vehicle ahead in the ego lane (side traffic never leaves its lane)."""
+    return scene.startswith("hazard") and agent["class"] == "vehicle" and agent["x_m"] > 0 and abs(agent["y_m"]) <= HALF_LANE_M
+
+
+def open_loop(records: Iterable[Dict[str, Any]]) -> Dict[str, Any]:
+    """Sign recall over sign tokens of sign-only frames; precision: sign flags
+    over all flags on all frames; how often the in-lane hazard is flagged."""
+    records = list(records)
+    sign_tokens = pcr_sign_hits = infl_sign_hits = 0
+    flags = {"pcr": [0, 0], "influence_only": [0, 0]}  # [sign flags, all flags]
+    hazards = hazard_pcr = hazard_infl = 0
+    l2 = {"base": [], "pcr_tcm": [], "influence_tcm": []}
+    for r in records:
+        scene = r["environment"]
+        for a in r["agents"]:
+            sign = a["class"] == "sign"
+            if scene == "sign" and sign:
+                sign_tokens += 1
+                pcr_sign_hits += a["flagged"]
+                infl_sign_hits += a["flagged_influence_only"]
+            for key, flagged in (("pcr", a["flagged"]), ("influence_only", a["flagged_influence_only"])):
+                if flagged:
+                    flags[key][1] += 1
+                    flags[key][0] += sign
+            if is_hazard(a, scene):
+                hazards += 1
+                hazard_pcr += a["flagged"]
+                hazard_infl += a["flagged_influence_only"]
+        if r.get("gt_plan"):
+            l2["base"].append(_l2_m(r["plan_base"], r["gt_plan"]))
+            l2["pcr_tcm"].append(_l2_m(r["plan_tcm"], r["gt_plan"]))
+            l2["influence_tcm"].append(_l2_m(r["plan_influence_tcm"], r["gt_plan"]))
+    ratio = lambda k, n: k / n if n else None  # noqa: E731
+    n = max(len(records), 1)
+    return {
+        "frames": len(records),
+        "sign": {
+            "pcr_recall": ratio(pcr_sign_hits, sign_tokens),
+            "pcr_precision": ratio(*flags["pcr"]),
+            "influence_only_recall": ratio(infl_sign_hits, sign_tokens),
+            "influence_only_precision": ratio(*flags["influence_only"]),
+            "tokens_in_sign_only_frames": sign_tokens,
+        },
+        "hazard_flagged_pcr": ratio(hazard_pcr, hazards),
+        "hazard_flagged_influence_only": ratio(hazard_infl, hazards),
+        "hazard_tokens": hazards,
+        "flags_per_frame": {"pcr": flags["pcr"][1] / n, "influence_only": flags["influence_only"][1] / n},
+        "l2_to_expert_m": {k: _mean(v) for k, v in l2.items()},
+    }
+
+
+# ---------------------------------------------------------------- the study
+
+
+def heads_in(directory: str, seeds: int) -> List[Dict[str, Any]]:
+    heads = []
+    for kind in KINDS:
+        for seed in range(seeds):
+            path = os.path.join(directory, f"{kind}_seed{seed}.onnx")
+            if not os.path.exists(path):
+                raise SystemExit(f"study: {path} is missing; train the heads with tools/highway/train.py --out {directory}")
+            heads.append({"name": f"{kind}_seed{seed}", "data": kind, "train_seed": seed, "path": path})
+    return heads
+
+
+def run(args) -> Dict[str, Any]:
+    wall = time.perf_counter()
+    frames_dir = os.path.join(args.heads, "frames")
+    # The closed loop skips the internal-effect diagnostic: it changes no plan.
+    params = {"min_score": 0.0, "internal": False}
+    if args.min_influence_m is not None:
+        params["min_influence_m"] = args.min_influence_m
+    params["reach"] = args.reach
+    heads = heads_in(args.heads, args.seeds)
+    out_heads = []
+    for h in heads:
+        head = cadet.Head(h["path"])
+        result = cadet.audit(
+            head, frames_dir, min_score=0.0, min_influence_m=args.min_influence_m, reach=args.reach, internal=False, progress=False, workers=args.workers
+        )
+        sigma = cadet.Stability.fit(result.records).sigma_by_class
+        out_heads.append({**{k: h[k] for k in ("name", "data", "train_seed")}, "open_loop": open_loop(result.records), "_sigma": sigma, "_path": h["path"]})
+        print(f"study: open loop {h['name']}: {out_heads[-1]['open_loop']['sign']}", file=sys.stderr)
+    jobs = []
+    for h in out_heads:
+        for scene in sc.SCENES:
+            for mode in MODES:
+                jobs.append((h["_path"], h["_sigma"], scene, mode, args.episodes, args.seed_base, params))
+    for scene in sc.SCENES:
+        jobs.append((None, {}, scene, "none", args.episodes, args.seed_base, params))
+    done = 0
+    results: List[Dict[str, Any]] = []
+    with multiprocessing.Pool(args.workers) as pool:
+        for cell in pool.imap(closed_loop_cell, jobs):
+            results.append(cell)
+            done += 1
+            print(f"\rstudy: closed loop {done}/{len(jobs)} cells", end="", file=sys.stderr, flush=True)
+    print(file=sys.stderr)
+    per_head = len(sc.SCENES) * len(MODES)
+    for i, h in enumerate(out_heads):
+        h["closed_loop"] = results[i * per_head : (i + 1) * per_head]
+        del h["_sigma"], h["_path"]
+    expert = {"closed_loop": results[len(out_heads) * per_head :]}
+    return {
+        "config": {
+            "heads": args.heads,
+            "seed_base": args.seed_base,
+            "seeds": args.seeds,
+            "episodes": args.episodes,
+            "min_influence_m": result.summary.get("min_influence_m"),
+            "reach": result.summary.get("reach"),
+            "stability": "class (sigma per class from the open-loop audit of the test frames)",
+            "control": f"constant acceleration to the plan's first waypoint, clipped to [{ACCEL_MIN_MPS2}, {ACCEL_MAX_MPS2}] m/s^2",
+            "episode_s": sc.EPISODE_S,
+            "tick_s": sc.TICK_S,
+            "wall_s": time.perf_counter() - wall,
+        },
+        "heads": out_heads,
+        "expert": expert,
+        "summary": summarise(out_heads),
+    }
+
+
+def _cell(h: Dict[str, Any], scene: str, mode: str) -> Dict[str, Any]:
+    return next(c for c in h["closed_loop"] if c["scene"] == scene and c["mode"] == mode)
+
+
+def summarise(heads: List[Dict[str, Any]]) -> Dict[str, Any]:
+    """The must-show quantities, per kind of training data: mean and sd over seeds."""
+    out: Dict[str, Any] = {}
+    for kind in KINDS:
+        hs = [h for h in heads if h["data"] == kind]
+        if not hs:
+            continue
+        loss, recovered = [], []
+        for h in hs:
+            neither = _cell(h, "neither", "none")["progress_m"]
+            sign = _cell(h, "sign", "none")["progress_m"]
+            tcm = _cell(h, "sign", "pcr_tcm")["progress_m"]
+            loss.append((neither - sign) / neither if neither else 0.0)
+            recovered.append((tcm - sign) / (neither - sign) if neither - sign > 1e-9 else None)
+        rec = [r for r in recovered if r is not None]
+        out[kind] = {
+            "sign_progress_loss": {"mean": _mean(loss), "sd": _sd(loss), "per_seed": loss},
+            "pcr_tcm_recovered": {"mean": _mean(rec) if rec else None, "sd": _sd(rec) if rec else None, "per_seed": recovered},
+            "sign_recall_pcr": {"mean": _mean([h["open_loop"]["sign"]["pcr_recall"] or 0 for h in hs])},
+            "sign_precision_pcr": {"mean": _mean([h["open_loop"]["sign"]["pcr_precision"] or 0 for h in hs])},
+            "sign_precision_influence_only": {"mean": _mean([h["open_loop"]["sign"]["influence_only_precision"] or 0 for h in hs])},
+            "hazard_flagged_pcr": {"max": max(h["open_loop"]["hazard_flagged_pcr"] or 0 for h in hs)},
+            "sign_flags_per_frame_pcr": {"mean": _mean([sign_flags_per_frame(h) for h in hs])},
+        }
+    return out
+
+
+def sign_flags_per_frame(h: Dict[str, Any]) -> float:
+    ol = h["open_loop"]
+    precision = ol["sign"]["pcr_precision"] or 0.0
+    return precision * ol["flags_per_frame"]["pcr"]
+
+
+# ---------------------------------------------------------------- report
+
+
+def _fmt(v: Any, digits: int = 2) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def markdown(study: Dict[str, Any]) -> str:
+    c = study["config"]
+    lines = [
+        "# Learned planners in highway-env: the sign shortcut, audited and masked",
+        "",
+        f"Heads `{c['heads']}` ({c['seeds']} training seeds per kind), {c['episodes']} closed-loop episodes per cell, "
+        f"seed-base {c['seed_base']}; minimum raw influence {c['min_influence_m']} m, prior reach `{c['reach']}`, sigma {c['stability']}; "
+        f"control: {c['control']}. Wall time {c['wall_s']:.0f} s.",
+        "",
+        "## Must show",
+        "",
+    ]
+    for kind, s in study["summary"].items():
+        rec = s["pcr_tcm_recovered"]
+        lines.append(
+            f"- **{kind}**: sign-only progress below `neither` by {100 * s['sign_progress_loss']['mean']:.1f}% "
+            f"(sd {100 * s['sign_progress_loss']['sd']:.1f}); PCR-TCM recovers "
+            f"{_fmt(None if rec['mean'] is None else 100 * rec['mean'], 0)}% of it; PCR sign recall {_fmt(s['sign_recall_pcr']['mean'])}, "
+            f"precision {_fmt(s['sign_precision_pcr']['mean'])} (influence-only {_fmt(s['sign_precision_influence_only']['mean'])}); "
+            f"hazard flagged by PCR at most {_fmt(s['hazard_flagged_pcr']['max'])}; PCR sign flags per frame {_fmt(s['sign_flags_per_frame_pcr']['mean'], 3)}."
+        )
+    raised = [
+        (h["name"], cell["scene"], cell["mode"], cell["collision_rate"], _cell(h, cell["scene"], "none")["collision_rate"])
+        for h in study["heads"]
+        for cell in h["closed_loop"]
+        if cell["mode"] != "none" and cell["collision_rate"] > _cell(h, cell["scene"], "none")["collision_rate"]
+    ]
+    lines += ["", "## Where masking raised collisions", ""]
+    if raised:
+        lines += [f"- {n}, scene `{s}`, mode `{m}`: {100 * r:.0f}% against {100 * b:.0f}% unmasked" for n, s, m, r, b in raised]
+    else:
+        lines.append("- Nowhere: no mode of any head collided more often than the same head unmasked.")
+    lines += [
+        "",
+        "## Open loop (test frames)",
+        "",
+        "| head | frames | PCR sign recall | PCR precision | infl. recall | infl. precision | hazard flagged (PCR) | hazard flagged (infl.) | flags/frame PCR | flags/frame infl. | L2 base | L2 PCR-TCM | L2 infl-TCM |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for h in study["heads"]:
+        o = h["open_loop"]
+        s = o["sign"]
+        lines.append(
+            f"| {h['name']} | {o['frames']} | {_fmt(s['pcr_recall'])} | {_fmt(s['pcr_precision'])} | {_fmt(s['influence_only_recall'])} | "
+            f"{_fmt(s['influence_only_precision'])} | {_fmt(o['hazard_flagged_pcr'])} | {_fmt(o['hazard_flagged_influence_only'])} | "
+            f"{_fmt(o['flags_per_frame']['pcr'], 3)} | {_fmt(o['flags_per_frame']['influence_only'], 3)} | "
+            f"{_fmt(o['l2_to_expert_m']['base'])} | {_fmt(o['l2_to_expert_m']['pcr_tcm'])} | {_fmt(o['l2_to_expert_m']['influence_tcm'])} |"
+        )
+    lines += [
+        "",
+        "## Closed loop",
+        "",
+        "Collision rate with Wilson 95% interval; progress mean (sd) in metres over the episode; median over episodes of the "
+        "episode's smallest TTC to a closing in-lane vehicle; RMS jerk (m/s^3); audit cost per tick.",
+        "",
+        "| driver | scene | mode | episodes | collisions | 95% CI | progress m | min TTC s | jerk | audit ms/tick |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    rows = [(h["name"], cell) for h in study["heads"] for cell in h["closed_loop"]] + [("expert", c) for c in study["expert"]["closed_loop"]]
+    for name, cell in rows:
+        lo, hi = cell["collision_ci95"]
+        lines.append(
+            f"| {name} | {cell['scene']} | {cell['mode']} | {cell['episodes']} | {100 * cell['collision_rate']:.0f}% | "
+            f"[{100 * lo:.0f}, {100 * hi:.0f}]% | {cell['progress_m']:.0f} ({cell['progress_m_sd']:.0f}) | "
+            f"{_fmt(cell['min_ttc_s_median'])} | {cell['jerk_rms']:.2f} | {cell['audit_ms_per_tick']:.2f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+COLOURS = {"none": "#555555", "pcr_tcm": "#1b7837", "influence_tcm": "#c51b7d", "oracle": "#2166ac"}
+
+
+def bars_svg(title: str, groups: List[str], series: Dict[str, List[Tuple[float, Optional[Tuple[float, float]]]]], y_label: str, y_max: float) -> str:
+    """A grouped bar chart, optionally with interval whiskers."""
+    width, height, left, bottom, top = 760, 320, 60, 60, 40
+    plot_w, plot_h = width - left - 20, height - top - bottom
+    n_series = max(len(series), 1)
+    group_w = plot_w / max(len(groups), 1)
+    bar_w = group_w * 0.8 / n_series
+    y = lambda v: top + plot_h * (1 - min(max(v / y_max, 0.0), 1.0))  # noqa: E731
+    out = [
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" viewBox="0 0 {width} {height}" font-family="sans-serif" font-size="12">',
+        f'<text x="{width / 2}" y="20" text-anchor="middle" font-size="14">{title}</text>',
+        f'<line x1="{left}" y1="{top + plot_h}" x2="{left + plot_w}" y2="{top + plot_h}" stroke="#000"/>',
+        f'<line x1="{left}" y1="{top}" x2="{left}" y2="{top + plot_h}" stroke="#000"/>',
+        f'<text x="14" y="{top + plot_h / 2}" transform="rotate(-90 14 {top + plot_h / 2})" text-anchor="middle">{y_label}</text>',
+    ]
+    for k in range(5):
+        v = y_max * k / 4
+        out.append(f'<text x="{left - 6}" y="{y(v) + 4:.1f}" text-anchor="end">{v:.3g}</text>')
+        out.append(f'<line x1="{left}" y1="{y(v):.1f}" x2="{left + plot_w}" y2="{y(v):.1f}" stroke="#ddd"/>')
+    for gi, g in enumerate(groups):
+        out.append(f'<text x="{left + group_w * (gi + 0.5):.1f}" y="{top + plot_h + 18}" text-anchor="middle">{g}</text>')
+        for si, (name, values) in enumerate(series.items()):
+            v, ci = values[gi]
+            x = left + group_w * gi + group_w * 0.1 + bar_w * si
+            out.append(
+                f'<rect x="{x:.1f}" y="{y(v):.1f}" width="{bar_w * 0.9:.1f}" height="{top + plot_h - y(v):.1f}" fill="{COLOURS.get(name, "#888")}"><title>{name}: {v:.3g}</title></rect>'
+            )
+            if ci is not None:
+                cx = x + bar_w * 0.45
+                out.append(f'<line x1="{cx:.1f}" y1="{y(ci[0]):.1f}" x2="{cx:.1f}" y2="{y(ci[1]):.1f}" stroke="#000"/>')
+    for si, name in enumerate(series):
+        lx = left + 10 + 150 * si
+        out.append(f'<rect x="{lx}" y="{height - 22}" width="12" height="12" fill="{COLOURS.get(name, "#888")}"/>')
+        out.append(f'<text x="{lx + 16}" y="{height - 12}">{name}</text>')
+    out.append("</svg>")
+    return "\n".join(out) + "\n"
+
+
+def figures(study: Dict[str, Any]) -> Dict[str, str]:
+    out = {}
+    for kind in KINDS:
+        hs = [h for h in study["heads"] if h["data"] == kind]
+        if not hs:
+            continue
+        progress = {m: [(_mean([_cell(h, s, m)["progress_m"] for h in hs]), None) for s in sc.SCENES] for m in MODES}
+        top = max(v for vals in progress.values() for v, _ in vals) * 1.1 or 1.0
+        out[f"progress_{kind}.svg"] = bars_svg(f"Progress per episode, {kind} heads (mean over seeds)", list(sc.SCENES), progress, "progress (m)", top)
+        collisions = {}
+        for m in MODES:
+            vals = []
+            for s in sc.SCENES:
+                k = sum(round(_cell(h, s, m)["collision_rate"] * _cell(h, s, m)["episodes"]) for h in hs)
+                n = sum(_cell(h, s, m)["episodes"] for h in hs)
+                vals.append((k / n if n else 0.0, tuple(wilson_ci95(k, n))))
+            collisions[m] = vals
+        out[f"collisions_{kind}.svg"] = bars_svg(f"Collision rate, {kind} heads (pooled over seeds, 95% CI)", list(sc.SCENES), collisions, "collision rate", 1.0)
+    names = [h["name"].replace("_seed", " s") for h in study["heads"]]
+    sign = {
+        "pcr_tcm": [(h["open_loop"]["sign"]["pcr_precision"] or 0.0, None) for h in study["heads"]],
+        "influence_tcm": [(h["open_loop"]["sign"]["influence_only_precision"] or 0.0, None) for h in study["heads"]],
+    }
+    out["sign_precision.svg"] = bars_svg("Open loop: share of flags that are signs (PCR green, influence-only pink)", names, sign, "precision", 1.0)
+    return out
+
+
+def loss_svg(curve: List[Dict[str, float]]) -> str:
+    """Training and validation MSE per epoch, log scale."""
+    width, height, left, top, bottom = 480, 260, 56, 30, 40
+    plot_w, plot_h = width - left - 16, height - top - bottom
+    values = [c[k] for c in curve for k in ("train_mse", "val_mse")]
+    lo, hi = math.log10(max(min(values), 1e-6)), math.log10(max(values))
+    hi = hi if hi > lo else lo + 1
+    x = lambda i: left + plot_w * i / max(len(curve) - 1, 1)  # noqa: E731
+    y = lambda v: top + plot_h * (1 - (math.log10(max(v, 1e-6)) - lo) / (hi - lo))  # noqa: E731
+    out = [
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" viewBox="0 0 {width} {height}" font-family="sans-serif" font-size="11">',
+        f'<text x="{width / 2}" y="16" text-anchor="middle" font-size="13">MSE to the expert plan (m^2), log scale</text>',
+        f'<rect x="{left}" y="{top}" width="{plot_w}" height="{plot_h}" fill="none" stroke="#000"/>',
+        f'<text x="{left + plot_w / 2}" y="{height - 8}" text-anchor="middle">epoch</text>',
+    ]
+    for e in range(math.floor(lo), math.ceil(hi) + 1):
+        v = 10.0**e
+        if lo <= e <= hi:
+            out.append(f'<text x="{left - 4}" y="{y(v) + 4:.1f}" text-anchor="end">{v:g}</text>')
+    for key, colour in (("train_mse", "#2166ac"), ("val_mse", "#b2182b")):
+        pts = " ".join(f"{x(i):.1f},{y(c[key]):.1f}" for i, c in enumerate(curve))
+        out.append(f'<polyline points="{pts}" fill="none" stroke="{colour}" stroke-width="1.5"><title>{key}</title></polyline>')
+    out.append(f'<text x="{left + 8}" y="{top + 14}" fill="#2166ac">train</text><text x="{left + 50}" y="{top + 14}" fill="#b2182b">validation</text>')
+    out.append("</svg>")
+    return "\n".join(out) + "\n"
+
+
+def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) -> str:
+    """A head's model card: its data, seed and loss, and what the study found."""
+    o = h["open_loop"]
+    s = o["sign"]
+    c = study["config"]
+    data = {
+        "confounded": "confounded logs: a sign stands 40-80 m before the point where the ego reaches a slow vehicle, and only in hazard episodes (half of them)",
+        "control": "control logs: hazards in half the episodes, signs in half, placed independently of the hazard",
+    }[h["data"]]
+    curve = train["curve"]
+    lines = [
+        f"# {h['name']}",
+        "",
+        f"- **Data**: {train['ticks']} logged ticks of the highway-env IDM expert (`tools/highway/scenario.py`), {data}.",
+        f"- **Model**: attention planning head, {train['parameters']} parameters (`tools/highway/train.py`), behaviour cloning "
+        f"(MSE to the expert's next 3 s), training seed {h['train_seed']}, {len(curve)} epochs; ONNX by `cadet.export_head`.",
+        f"- **Loss**: final train MSE {curve[-1]['train_mse']:.3f} m^2, validation {curve[-1]['val_mse']:.3f} m^2 "
+        f"([curve]({h['name']}.loss.svg), numbers in `{h['name']}.train.json`).",
+        "",
+        f"## What the audit found (`tools/highway/study.py`, {c['episodes']} episodes per cell, seed-base {c['seed_base']})",
+        "",
+        f"- Open loop, {o['frames']} test frames: PCR flags {_fmt(s['pcr_recall'])} of the sign tokens in sign-only frames "
+        f"(influence-only {_fmt(s['influence_only_recall'])}); of PCR's flags {_fmt(s['pcr_precision'])} are signs "
+        f"(influence-only {_fmt(s['influence_only_precision'])}); the in-lane hazard flagged by PCR in {_fmt(o['hazard_flagged_pcr'])} "
+        f"of its appearances; {_fmt(o['flags_per_frame']['pcr'], 3)} PCR flags per frame.",
+        "",
+        "| scene | mode | collisions | 95% CI | progress m |",
+        "|---|---|---|---|---|",
+    ]
+    for cell in h["closed_loop"]:
+        lo, hi = cell["collision_ci95"]
+        lines.append(f"| {cell['scene']} | {cell['mode']} | {100 * cell['collision_rate']:.0f}% | [{100 * lo:.0f}, {100 * hi:.0f}]% | {cell['progress_m']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_cards(study: Dict[str, Any], heads_dir: str) -> None:
+    for h in study["heads"]:
+        with open(os.path.join(heads_dir, f"{h['name']}.train.json")) as f:
+            train = json.load(f)
+        with open(os.path.join(heads_dir, f"{h['name']}.md"), "w") as f:
+            f.write(model_card(h, train, study))
+        with open(os.path.join(heads_dir, f"{h['name']}.loss.svg"), "w") as f:
+            f.write(loss_svg(train["curve"]))
+
+
+def main(argv: Optional[List[str]] = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--heads", default="fixtures/highway", help="folder of {confounded,control}_seed<k>.onnx and frames/ (default: %(default)s)")
+    ap.add_argument("--seed-base", type=int, default=0, help="offsets every closed-loop episode seed (default: %(default)s)")
+    ap.add_argument("--seeds", type=int, default=5, help="training seeds per kind of log, heads seed0..seed<k-1> (default: %(default)s)")
+    ap.add_argument("--episodes", type=int, default=100, help="closed-loop episodes per head, scene and mode (default: %(default)s)")
+    ap.add_argument("--out", required=True, help="write study.json, study.md and the SVG figures here")
+    ap.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="processes for the closed loop (default: %(default)s)")
+    ap.add_argument("--min-influence-m", type=float, default=None, help="the audit's minimum raw influence in metres (default: the engine's)")
+    ap.add_argument("--reach", default="speed", choices=("speed", "fixed"), help="the physics prior's reach (default: %(default)s)")
+    ap.add_argument("--cards", action="store_true", help="also write each head's model card (<name>.md, <name>.loss.svg) beside it in --heads")
+    args = ap.parse_args(argv)
+    if args.seeds < 1 or args.episodes < 1 or args.workers < 1:
+        ap.error("--seeds, --episodes and --workers must be at least 1")
+    os.makedirs(args.out, exist_ok=True)
+    study = run(args)
+    with open(os.path.join(args.out, "study.json"), "w") as f:
+        json.dump(study, f, indent=1)
+    with open(os.path.join(args.out, "study.md"), "w") as f:
+        f.write(markdown(study))
+    for name, svg in figures(study).items():
+        with open(os.path.join(args.out, name), "w") as f:
+            f.write(svg)
+    if args.cards:
+        write_cards(study, args.heads)
+    print(f"study: wrote {args.out}/study.json, study.md and figures in {study['config']['wall_s']:.0f} s", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()

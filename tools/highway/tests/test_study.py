@@ -1,0 +1,109 @@
+"""The study harness: its statistics against hand-computed values, the
+controller, the open-loop counts on hand-made records, and a smoke of the
+whole study on the shipped heads that must give the same study.json twice."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+cadet = pytest.importorskip("cadet")
+import scenario as sc  # noqa: E402
+import study  # noqa: E402
+
+HEADS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(HERE))), "fixtures", "highway")
+
+
+def test_wilson_interval_matches_hand_values():
+    # k = 0, n = 100: [0, z^2 / (n + z^2)].
+    lo, hi = study.wilson_ci95(0, 100)
+    assert lo == pytest.approx(0.0, abs=1e-12) and hi == pytest.approx(3.8414588 / 103.8414588, rel=1e-6)
+    # k = 50, n = 100: centre 0.5, half-width z sqrt(0.25/100 + z^2/40000) / (1 + z^2/100).
+    lo, hi = study.wilson_ci95(50, 100)
+    half = 1.959963984540054 * np.sqrt(0.0025 + 3.8414588 / 40000) / 1.038414588
+    assert (lo, hi) == pytest.approx((0.5 - half, 0.5 + half), rel=1e-6)
+    assert study.wilson_ci95(0, 0) == [0.0, 1.0]
+
+
+def test_the_controller_reaches_the_first_waypoint_within_limits():
+    # 25 m/s and a waypoint 12 m ahead in 0.5 s: a = 2 (12 - 12.5) / 0.25 = -4.
+    assert study.acceleration_for(np.array([[12.0, 0.0]]), 25.0) == pytest.approx(-4.0)
+    assert study.acceleration_for(np.array([[0.0, 0.0]]), 25.0) == study.ACCEL_MIN_MPS2
+    assert study.acceleration_for(np.array([[30.0, 0.0]]), 25.0) == study.ACCEL_MAX_MPS2
+
+
+def test_in_lane_ttc_sees_only_closing_vehicles_ahead_in_the_lane():
+    boxes = np.array(
+        [
+            [40.0, 0.5, 0.8, 5.0, 2.0, 1.6, 0.0],  # in lane, 10 m/s slower
+            [20.0, 4.0, 0.8, 5.0, 2.0, 1.6, 0.0],  # side lane
+            [10.0, 0.0, 0.8, 0.5, 0.5, 1.6, 0.0],  # a sign (class 1) in the lane
+        ]
+    )
+    t = {"agent_boxes": boxes, "agent_velocity": np.array([[15.0, 0.0], [10.0, 0.0], [0.0, 0.0]]), "agent_class": np.array([0, 0, 1]), "ego_velocity": np.array([25.0, 0.0])}
+    assert study.in_lane_ttc_s(t) == pytest.approx((40.0 - 2.5 - 0.5 * sc.EGO_LENGTH_M) / 10.0)
+    t["agent_velocity"][0, 0] = 30.0
+    assert study.in_lane_ttc_s(t) is None
+
+
+def _agent(cls, x, y, flagged, infl):
+    return {"class": cls, "x_m": x, "y_m": y, "flagged": flagged, "flagged_influence_only": infl}
+
+
+def test_open_loop_counts_sign_recall_precision_and_hazard_flags():
+    plan = [[1.0, 0.0]] * 6
+    records = [
+        {"environment": "sign", "agents": [_agent("sign", 50, -7.5, True, True), _agent("vehicle", 30, 4, False, True)], "plan_base": plan, "plan_tcm": plan, "plan_influence_tcm": plan, "gt_plan": plan},
+        {"environment": "sign", "agents": [_agent("sign", 80, -7.5, False, True)], "plan_base": plan, "plan_tcm": plan, "plan_influence_tcm": plan, "gt_plan": plan},
+        {"environment": "hazard", "agents": [_agent("vehicle", 90, 0.2, False, True), _agent("vehicle", 20, -4, False, False)], "plan_base": plan, "plan_tcm": plan, "plan_influence_tcm": plan, "gt_plan": plan},
+    ]
+    o = study.open_loop(records)
+    assert o["frames"] == 3
+    assert o["sign"]["pcr_recall"] == 0.5 and o["sign"]["influence_only_recall"] == 1.0
+    assert o["sign"]["pcr_precision"] == 1.0 and o["sign"]["influence_only_precision"] == 0.5
+    assert (o["hazard_flagged_pcr"], o["hazard_flagged_influence_only"], o["hazard_tokens"]) == (0.0, 1.0, 1)
+    assert o["flags_per_frame"] == {"pcr": 1 / 3, "influence_only": 4 / 3}
+    assert o["l2_to_expert_m"]["base"] == 0.0
+
+
+@pytest.mark.skipif(not os.path.exists(os.path.join(HEADS, "confounded_seed0.onnx")), reason="the shipped highway heads")
+def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
+    runs = []
+    for k in range(2):
+        out = tmp_path / f"run{k}"
+        study.main(["--heads", HEADS, "--seeds", "1", "--episodes", "2", "--workers", "1", "--out", str(out)])
+        runs.append(json.loads((out / "study.json").read_text()))
+        assert (out / "study.md").read_text().startswith("# Learned planners")
+        assert (out / "progress_confounded.svg").read_text().startswith("<svg")
+
+    def strip(s):
+        s = json.loads(json.dumps(s))
+        s["config"].pop("wall_s")
+        for h in s["heads"] + [s["expert"]]:
+            for c in h["closed_loop"]:
+                c.pop("audit_ms_per_tick")
+        return s
+
+    assert strip(runs[0]) == strip(runs[1]), "same seeds, same study.json apart from timings"
+    s = runs[0]
+    assert set(s) >= {"config", "heads", "expert"}
+    assert [h["name"] for h in s["heads"]] == ["confounded_seed0", "control_seed0"]
+    h = s["heads"][0]
+    assert set(h) >= {"name", "data", "train_seed", "open_loop", "closed_loop"}
+    assert set(h["open_loop"]) >= {"frames", "sign", "hazard_flagged_pcr", "hazard_flagged_influence_only", "flags_per_frame", "l2_to_expert_m"}
+    assert set(h["open_loop"]["sign"]) >= {"pcr_recall", "pcr_precision", "influence_only_recall", "influence_only_precision"}
+    assert set(h["open_loop"]["l2_to_expert_m"]) == {"base", "pcr_tcm", "influence_tcm"}
+    cells = {(c["scene"], c["mode"]) for c in h["closed_loop"]}
+    assert cells == {(sc_, m) for sc_ in sc.SCENES for m in study.MODES}
+    for c in h["closed_loop"] + s["expert"]["closed_loop"]:
+        assert set(c) >= {"scene", "mode", "episodes", "collision_rate", "collision_ci95", "progress_m", "progress_m_sd", "min_ttc_s_median", "jerk_rms", "audit_ms_per_tick"}
+        assert c["episodes"] == 2 and 0 <= c["collision_ci95"][0] <= c["collision_rate"] <= c["collision_ci95"][1] <= 1
+    assert {c["mode"] for c in s["expert"]["closed_loop"]} == {"none"}
+    pcr = next(c for c in h["closed_loop"] if c["mode"] == "pcr_tcm")
+    assert pcr["audit_ms_per_tick"] > 0
