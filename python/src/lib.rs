@@ -150,6 +150,17 @@ fn numpy_to_tensor(name: &str, array: &Bound<'_, PyAny>) -> PyResult<Tensor> {
     Err(FrameError::new_err(format!("tensor `{name}` is {dtype}; a frame holds float32, int64, uint8 or bool arrays")))
 }
 
+/// A dict of numpy arrays as the frame writer's named tensors.
+fn named_tensors(tensors: &Bound<'_, PyDict>) -> PyResult<BTreeMap<String, Tensor>> {
+    let mut named = BTreeMap::new();
+    for (name, array) in tensors.iter() {
+        let name: String = name.extract()?;
+        let tensor = numpy_to_tensor(&name, &array)?;
+        named.insert(name, tensor);
+    }
+    Ok(named)
+}
+
 /// Writes a frame file from named arrays and string metadata, checked as the
 /// reader checks it before anything is written.
 #[pyfunction]
@@ -159,12 +170,7 @@ fn write_frame_tensors(
     tensors: &Bound<'_, PyDict>,
     metadata: BTreeMap<String, String>,
 ) -> PyResult<PyFrame> {
-    let mut named = BTreeMap::new();
-    for (name, array) in tensors.iter() {
-        let name: String = name.extract()?;
-        let tensor = numpy_to_tensor(&name, &array)?;
-        named.insert(name, tensor);
-    }
+    let named = named_tensors(tensors)?;
     let frame = py
         .detach(|| write_frame_file(&path, &named, &metadata, &FrameLimits::default()))
         .map_err(|e| FrameError::new_err(e.to_string()))?;
@@ -175,12 +181,7 @@ fn write_frame_tensors(
 /// checked as the reader checks a file: what a closed loop audits each tick.
 #[pyfunction]
 fn make_frame_tensors(py: Python<'_>, tensors: &Bound<'_, PyDict>, metadata: BTreeMap<String, String>) -> PyResult<PyFrame> {
-    let mut named = BTreeMap::new();
-    for (name, array) in tensors.iter() {
-        let name: String = name.extract()?;
-        let tensor = numpy_to_tensor(&name, &array)?;
-        named.insert(name, tensor);
-    }
+    let named = named_tensors(tensors)?;
     let label = PathBuf::from(metadata.get("frame_id").map_or("<in-memory frame>", String::as_str));
     let frame = py
         .detach(|| frame_in_memory(&label, &named, &metadata, &FrameLimits::default()))

@@ -39,9 +39,21 @@ pub fn frame_in_memory(
     metadata: &BTreeMap<String, String>,
     limits: &FrameLimits,
 ) -> Result<Frame, FrameError> {
-    let fail = |problems: Vec<Problem>| FrameError { path: name.to_path_buf(), problems };
+    checked_bytes(name, tensors, metadata, limits).map(|(_, frame)| frame)
+}
+
+/// The encoded frame and the frame the reader makes of it (`path` names it
+/// in errors).
+fn checked_bytes(
+    path: &Path,
+    tensors: &BTreeMap<String, Tensor>,
+    metadata: &BTreeMap<String, String>,
+    limits: &FrameLimits,
+) -> Result<(Vec<u8>, Frame), FrameError> {
+    let fail = |problems: Vec<Problem>| FrameError { path: path.to_path_buf(), problems };
     let bytes = encode_frame(tensors, metadata).map_err(|p| fail(vec![p]))?;
-    parse_frame(&bytes, name, limits).map_err(fail)
+    let frame = parse_frame(&bytes, path, limits).map_err(fail)?;
+    Ok((bytes, frame))
 }
 
 /// Encodes a frame, checks it as the reader would, and writes it to `path`
@@ -52,9 +64,8 @@ pub fn write_frame(
     metadata: &BTreeMap<String, String>,
     limits: &FrameLimits,
 ) -> Result<Frame, FrameError> {
+    let (bytes, frame) = checked_bytes(path, tensors, metadata, limits)?;
     let fail = |problems: Vec<Problem>| FrameError { path: path.to_path_buf(), problems };
-    let bytes = encode_frame(tensors, metadata).map_err(|p| fail(vec![p]))?;
-    let frame = parse_frame(&bytes, path, limits).map_err(fail)?;
     let unwritable = |e: std::io::Error| fail(vec![Problem::Unreadable(format!("cannot write: {e}"))]);
     let tmp = path.with_extension("safetensors.tmp");
     std::fs::write(&tmp, &bytes).map_err(unwritable)?;
