@@ -33,6 +33,7 @@ Same arguments, same ``study.json`` apart from the timing keys
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import multiprocessing
@@ -207,6 +208,57 @@ def closed_loop_cell(job: Tuple) -> Dict[str, Any]:
     }
 
 
+def cell_key(job: Tuple) -> str:
+    """What a cell's result depends on: the head's bytes, its sigma, the
+    scene, mode, episode count, seed base and audit parameters, and the
+    harness's own code (this file and the scenario), hashed."""
+    head_path, sigma, scene, mode, episodes, seed_base, params = job
+    h = hashlib.sha256()
+    if head_path:
+        with open(head_path, "rb") as f:
+            h.update(f.read())
+    for path in (os.path.abspath(__file__), sc.__file__):
+        with open(path, "rb") as f:
+            h.update(f.read())
+    h.update(json.dumps([sigma, scene, mode, episodes, seed_base, params], sort_keys=True).encode())
+    return h.hexdigest()[:24]
+
+
+def closed_loop(jobs: List[Tuple], workers: int, cache: Optional[str]) -> List[Dict[str, Any]]:
+    """Every cell of ``jobs`` in order, on ``workers`` processes, with a
+    progress line. With ``cache``, each finished cell is kept there as
+    ``<key>.json`` and a rerun with the same inputs reads it back instead of
+    driving again: a long study that is cut off resumes where it stopped."""
+    results: List[Optional[Dict[str, Any]]] = [None] * len(jobs)
+    todo = []
+    for i, job in enumerate(jobs):
+        path = os.path.join(cache, cell_key(job) + ".json") if cache else None
+        if path and os.path.exists(path):
+            with open(path) as f:
+                results[i] = json.load(f)
+        else:
+            todo.append((i, path))
+    if cache:
+        os.makedirs(cache, exist_ok=True)
+    started = time.perf_counter()
+    done = 0
+    print(f"study: closed loop: {len(jobs) - len(todo)} of {len(jobs)} cells from the cache", file=sys.stderr)
+    with multiprocessing.Pool(workers) as pool:
+        for (i, path), cell in zip(todo, pool.imap(closed_loop_cell, [jobs[i] for i, _ in todo])):
+            results[i] = cell
+            if path:
+                with open(path + ".part", "w") as f:
+                    json.dump(cell, f)
+                os.replace(path + ".part", path)
+            done += 1
+            elapsed = time.perf_counter() - started
+            left = elapsed / done * (len(todo) - done)
+            print(f"\rstudy: closed loop {done}/{len(todo)} cells, {elapsed / 60:.1f} min, about {left / 60:.0f} min left", end="", file=sys.stderr, flush=True)
+    if todo:
+        print(file=sys.stderr)
+    return results  # type: ignore[return-value]
+
+
 # ---------------------------------------------------------------- open loop
 
 
@@ -306,14 +358,7 @@ def run(args) -> Dict[str, Any]:
                 jobs.append((h["_path"], h["_sigma"], scene, mode, args.episodes, args.seed_base, params))
     for scene in sc.SCENES:
         jobs.append((None, {}, scene, "none", args.episodes, args.seed_base, params))
-    done = 0
-    results: List[Dict[str, Any]] = []
-    with multiprocessing.Pool(args.workers) as pool:
-        for cell in pool.imap(closed_loop_cell, jobs):
-            results.append(cell)
-            done += 1
-            print(f"\rstudy: closed loop {done}/{len(jobs)} cells", end="", file=sys.stderr, flush=True)
-    print(file=sys.stderr)
+    results = closed_loop(jobs, args.workers, args.cache)
     per_head = len(sc.SCENES) * len(MODES)
     for i, h in enumerate(out_heads):
         h["closed_loop"] = results[i * per_head : (i + 1) * per_head]
@@ -606,11 +651,13 @@ def main(argv: Optional[List[str]] = None) -> None:
     ap.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="processes for the closed loop (default: %(default)s)")
     ap.add_argument("--min-influence-m", type=float, default=None, help="the audit's minimum raw influence in metres (default: the engine's)")
     ap.add_argument("--reach", default="speed", choices=("speed", "fixed"), help="the physics prior's reach (default: %(default)s)")
+    ap.add_argument("--cache", default=None, help="keep each finished closed-loop cell here and reuse it on a rerun with the same inputs (default: <out>/cells; 'none' to drive everything again)")
     ap.add_argument("--cards", action="store_true", help="also write each head's model card (<name>.md, <name>.loss.svg) beside it in --heads")
     args = ap.parse_args(argv)
     if args.seeds < 1 or args.episodes < 1 or args.workers < 1:
         ap.error("--seeds, --episodes and --workers must be at least 1")
     os.makedirs(args.out, exist_ok=True)
+    args.cache = None if args.cache == "none" else (args.cache or os.path.join(args.out, "cells"))
     study = run(args)
     with open(os.path.join(args.out, "study.json"), "w") as f:
         json.dump(study, f, indent=1)

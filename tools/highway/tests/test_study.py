@@ -91,6 +91,13 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
         return s
 
     assert strip(runs[0]) == strip(runs[1]), "same seeds, same study.json apart from timings"
+    # A rerun into the same folder reads every cell back from its cache,
+    # timings included; the cache holds one file per cell.
+    cells_dir = tmp_path / "run0" / "cells"
+    assert len(list(cells_dir.glob("*.json"))) == 2 * len(sc.SCENES) * len(study.MODES) + len(sc.SCENES)
+    study.main(["--heads", HEADS, "--seeds", "1", "--episodes", "2", "--workers", "1", "--out", str(tmp_path / "run0")])
+    again = json.loads((tmp_path / "run0" / "study.json").read_text())
+    assert [h["closed_loop"] for h in again["heads"]] == [h["closed_loop"] for h in runs[0]["heads"]]
     s = runs[0]
     assert set(s) >= {"config", "heads", "expert"}
     assert [h["name"] for h in s["heads"]] == ["confounded_seed0", "control_seed0"]
