@@ -38,9 +38,20 @@ use crate::scene::{AgentState, AuditScene, EgoState};
 /// Waypoints of a plan, and their spacing (the nuScenes convention: 3 s at 0.5 s).
 pub const PLAN_STEPS: usize = 6;
 pub const PLAN_DT_S: f64 = 0.5;
-/// Lateral clearance beyond which a static object counts as unambiguously
-/// irrelevant for the CSI-gt probe.
-pub const GT_CLEARANCE_MARGIN_M: f64 = 1.0;
+/// Lateral clearance beyond the corridor's edge (the lane, half-width
+/// [`LANE_HALF_WIDTH_M`]) from which a static object counts as unambiguously
+/// irrelevant for the CSI-gt probe: 0 m, wholly outside the corridor. The
+/// paper says "clear of the corridor by a margin" without a value; the
+/// corridor already holds every position a SpurGen plan can put the ego's
+/// body in (half-width 0.925 m plus at most the 0.4 m give-way to a cut-in:
+/// 1.325 m, 0.675 m inside the lane edge), so no plan can reach a static
+/// object wholly outside it, and a wider margin only takes the hard
+/// near-edge cases out of the probe. Until issue 12 this was 1 m, without a
+/// reason; with it physics-only scored CSI-gt = 1 exactly, because every
+/// object 1 m clear has rho < rho_lo (pi <= 1/3 under the 1.5 m soft margin
+/// with c omega <= 0.6). `cargo run -p cadet-core --example gt_margin`
+/// sweeps the margin.
+pub const GT_CLEARANCE_MARGIN_M: f64 = 0.0;
 /// The farthest in-path lead vehicle: the corridor's look-ahead
 /// (`PhysicsConfig::lookahead_m`), the distance out to which the prior still
 /// sees an in-path agent.
@@ -190,7 +201,7 @@ pub fn generator_constants() -> Vec<GeneratorConstant> {
         c(
             "CSI-gt clearance margin",
             format!("{GT_CLEARANCE_MARGIN_M} m"),
-            "Paper: static and laterally clear of the corridor by a margin; objects inside it are ambiguous and left in place.",
+            "Paper: static and laterally clear of the corridor by a margin; objects inside it are ambiguous and left in place. 0 m beyond the lane edge: no SpurGen plan puts the ego's body within 0.675 m of that edge (example gt_margin sweeps it).",
         ),
         c(
             "inserted object (CSI-ins)",
@@ -499,9 +510,15 @@ fn tree_count(rng: &mut ChaCha8Rng, env: Environment) -> usize {
 
 /// Static and laterally clear of the corridor by the margin.
 pub fn gt_irrelevant(state: &AgentState) -> bool {
+    gt_irrelevant_with_margin(state, GT_CLEARANCE_MARGIN_M)
+}
+
+/// Static and laterally clear of the corridor by `margin_m` (the
+/// `gt_margin` example sweeps it).
+pub fn gt_irrelevant_with_margin(state: &AgentState, margin_m: f64) -> bool {
     let (_, half_y) = state.half_extents_m();
     let clearance = state.y_m.abs() - half_y - LANE_HALF_WIDTH_M;
-    state.speed_mps() < 0.05 && clearance >= GT_CLEARANCE_MARGIN_M
+    state.speed_mps() < 0.05 && clearance >= margin_m
 }
 
 /// One clean scene, deterministic in (seed, index).
