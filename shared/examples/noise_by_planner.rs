@@ -8,25 +8,17 @@
 //!     cargo run --release -p cadet-core --example noise_by_planner
 
 use cadet_core::AuditParams;
-use cadet_core::bench::experiments::{NOISE_LEVELS, random_k_seed};
+use cadet_core::bench::experiments::{COMPARED_CRITERIA, NOISE_LEVELS, flag_counts, random_k_seed};
 use cadet_core::bench::mock_planner::{MockPlanner, PlannerVariant};
 use cadet_core::bench::session::audit_set;
-use cadet_core::bench::spurgen::{N_ENVIRONMENTS, Role, SpurGenConfig, generate};
+use cadet_core::bench::spurgen::{N_ENVIRONMENTS, SpurGenConfig, generate};
 use cadet_core::method::criteria::{Criterion, flags};
 use cadet_core::method::physics::PhysicsParams;
 use cadet_core::method::stability::StabilityMode;
-use cadet_core::metrics::FlagCounts;
 use cadet_core::planner::PlanError;
 
 const SEEDS: u64 = 5;
-const CRITERIA: [Criterion; 6] = [
-    Criterion::InfluenceOnly,
-    Criterion::PhysicsOnly,
-    Criterion::InvarianceOnly,
-    Criterion::RandomK,
-    Criterion::ConfidenceK,
-    Criterion::Pcr,
-];
+const CRITERIA: [Criterion; 6] = COMPARED_CRITERIA;
 
 fn main() -> Result<(), PlanError> {
     let params = AuditParams::default();
@@ -47,13 +39,7 @@ fn main() -> Result<(), PlanError> {
                 let set = audit_set(&planner, scenes, &physics, &params, StabilityMode::None, seed)?;
                 for (c, &criterion) in CRITERIA.iter().enumerate() {
                     let f = flags(criterion, &set.frames, &params, N_ENVIRONMENTS, random_k_seed(seed));
-                    let mut counts = FlagCounts::default();
-                    for (scene, mask) in set.scenes.iter().zip(&f) {
-                        for (&flagged, truth) in mask.iter().zip(&scene.truth) {
-                            counts.add(flagged, truth.role == Role::Spurious);
-                        }
-                    }
-                    f1[c][l] += counts.score().f1 / SEEDS as f64;
+                    f1[c][l] += flag_counts(&set, &f).score().f1 / SEEDS as f64;
                 }
             }
         }

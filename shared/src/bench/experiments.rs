@@ -120,7 +120,18 @@ impl BenchConfig {
     }
 }
 
-fn flag_counts(set: &AuditedSet, flags: &[Vec<bool>]) -> FlagCounts {
+/// The criteria of the controlled comparison (Table II), in its order.
+pub const COMPARED_CRITERIA: [Criterion; 6] = [
+    Criterion::InfluenceOnly,
+    Criterion::PhysicsOnly,
+    Criterion::InvarianceOnly,
+    Criterion::RandomK,
+    Criterion::ConfidenceK,
+    Criterion::Pcr,
+];
+
+/// Flag counts of `flags` against the set's construction ground truth.
+pub fn flag_counts(set: &AuditedSet, flags: &[Vec<bool>]) -> FlagCounts {
     let mut c = FlagCounts::default();
     for (scene, f) in set.scenes.iter().zip(flags) {
         for (&flagged, t) in f.iter().zip(&scene.truth) {
@@ -253,14 +264,7 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
     let masking = Masking { operator: config.removal(), substitutes: &substitutes };
 
     // Controlled comparison with the noise sweep.
-    let method_list = [
-        Criterion::InfluenceOnly,
-        Criterion::PhysicsOnly,
-        Criterion::InvarianceOnly,
-        Criterion::RandomK,
-        Criterion::ConfidenceK,
-        Criterion::Pcr,
-    ];
+    let method_list = COMPARED_CRITERIA;
     let mut clean_scores = Vec::new();
     for &c in &method_list {
         let f = flags(c, &default_set.frames, &params, N_ENVIRONMENTS, random_k_seed(seed));
