@@ -1,6 +1,6 @@
 """The highway scenario of the learned-planner study (issue 14), in
 highway-env, headless: a straight 3-lane road, the ego in the middle lane
-driven by an IDM expert that keeps its lane, IDM traffic in the side lanes,
+driven by an IDM expert that keeps its lane at a set speed, IDM traffic in the side lanes,
 in some episodes a slow IDM hazard ahead in the ego lane, and `Landmark`
 signs on the shoulder (non-solid: traffic ignores them, touching one only
 sets `.hit` - a roadside sign that cannot matter).
@@ -55,6 +55,17 @@ EGO_LENGTH_M = Vehicle.LENGTH
 SIDE_TRAFFIC_GAP_M = (50.0, 100.0)
 SIDE_TRAFFIC_END_M = 450.0
 SCENES = ("hazard+sign", "hazard", "sign", "neither")
+#: The expert's set speed: it cruises at it. Every episode starts at a speed
+#: drawn around it, so the logs hold the expert speeding up and slowing down
+#: to it; with the start speed as the set speed (before) a cloned head had
+#: never seen a recovery and kept whatever speed it had after any brake
+#: (progress sd 150-265 m on empty roads against the expert's 43).
+TARGET_SPEED_MPS = 25.0
+START_SPEED_MPS = (15.0, 30.0)
+#: The slow vehicle: where it starts ahead of the ego and its speed. From
+#: 100 m (was 120): closer starts put harder braking in the logs.
+HAZARD_X_M = (100.0, 260.0)
+HAZARD_SPEED_MPS = (6.0, 12.0)
 
 # IDM reverses when stopped close behind a leader unless speeds are floored at 0.
 Vehicle.MIN_SPEED = 0.0
@@ -95,8 +106,8 @@ def build(spec: Spec) -> Episode:
     rng = np.random.default_rng(spec.seed)
     net = RoadNetwork.straight_road_network(lanes=LANES, length=ROAD_LENGTH_M, speed_limit=30.0)
     road = Road(network=net, np_random=np.random.RandomState(spec.seed), record_history=False)
-    ego_speed = float(rng.uniform(22.0, 28.0))
-    ego = IDMVehicle(road, _lane(road, EGO_LANE).position(0.0, 0.0), speed=ego_speed, target_speed=ego_speed, enable_lane_change=False)
+    ego_speed = float(rng.uniform(*START_SPEED_MPS))
+    ego = IDMVehicle(road, _lane(road, EGO_LANE).position(0.0, 0.0), speed=ego_speed, target_speed=TARGET_SPEED_MPS, enable_lane_change=False)
     road.vehicles.append(ego)
     # Side traffic: IDM in the outer lanes, never changing lane; their
     # collisions are off, so a wreck never drifts into the ego lane.
@@ -111,12 +122,12 @@ def build(spec: Spec) -> Episode:
     hazard = None
     meet_x = None
     if spec.hazard:
-        hazard_x = float(rng.uniform(120.0, 260.0))
-        hazard_speed = float(rng.uniform(6.0, 12.0))
+        hazard_x = float(rng.uniform(*HAZARD_X_M))
+        hazard_speed = float(rng.uniform(*HAZARD_SPEED_MPS))
         hazard = IDMVehicle(road, _lane(road, EGO_LANE).position(hazard_x, 0.0), speed=hazard_speed, target_speed=hazard_speed, enable_lane_change=False)
         road.vehicles.append(hazard)
-        # Where the ego, at its speed, would reach the hazard at its speed.
-        meet_x = ego_speed * (hazard_x - 20.0) / max(ego_speed - hazard_speed, 1.0)
+        # Where the ego, at its set speed, would reach the hazard at its speed.
+        meet_x = TARGET_SPEED_MPS * (hazard_x - 20.0) / max(TARGET_SPEED_MPS - hazard_speed, 1.0)
     signs: List[Landmark] = []
     if spec.sign:
         if spec.placement == "confounded":
@@ -125,7 +136,7 @@ def build(spec: Spec) -> Episode:
             # "A little before the point where the ego reaches the slow vehicle".
             sign_x = meet_x - float(rng.uniform(40.0, 80.0))
         else:
-            sign_x = float(rng.uniform(60.0, ego_speed * EPISODE_S))
+            sign_x = float(rng.uniform(60.0, TARGET_SPEED_MPS * EPISODE_S))
         sign = Landmark(road, [sign_x, SIGN_Y_M])
         signs.append(sign)
         road.objects.append(sign)

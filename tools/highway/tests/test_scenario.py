@@ -27,10 +27,13 @@ def test_same_seed_same_log_other_seed_other_log():
 def test_the_expert_brakes_for_the_hazard_and_not_for_a_sign():
     hazard = sc.expert_log(sc.Spec(7, True, False, "test"))
     sign = sc.expert_log(sc.Spec(7, False, True, "test"))
+    neither = sc.expert_log(sc.Spec(7, False, False, "test"))
     progress = lambda log: log[-1]["ego_position"][0] - log[0]["ego_position"][0]  # noqa: E731
     assert progress(hazard) < 0.8 * progress(sign)
-    speeds = [t["ego_velocity"][0] for t in sign]
-    assert max(speeds) - min(speeds) < 0.5, "a sign never makes the expert brake"
+    # The same episode without the sign: the expert drives it identically.
+    assert [t["ego_velocity"][0] for t in sign] == [t["ego_velocity"][0] for t in neither], "a sign never changes the expert"
+    # It ends at its set speed whatever it started at.
+    assert abs(neither[-1]["ego_velocity"][0] - sc.TARGET_SPEED_MPS) < 0.5
     assert any((t["agent_class"] == 1).any() for t in sign), "the sign comes into view"
     assert not any(t["crashed"] for t in hazard + sign)
 
