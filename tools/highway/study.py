@@ -33,6 +33,7 @@ Same arguments, same ``study.json`` apart from the timing keys
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import math
@@ -208,17 +209,25 @@ def closed_loop_cell(job: Tuple) -> Dict[str, Any]:
     }
 
 
+@functools.lru_cache(maxsize=None)
+def _code_digest() -> bytes:
+    """The code a cell's result depends on besides its inputs: this file,
+    the scenario and the compiled engine (the ``cadet`` extension module)."""
+    h = hashlib.sha256()
+    for path in (os.path.abspath(__file__), sc.__file__, cadet._cadet.__file__):
+        with open(path, "rb") as f:
+            h.update(f.read())
+    return h.digest()
+
+
 def cell_key(job: Tuple) -> str:
     """What a cell's result depends on: the head's bytes, its sigma, the
     scene, mode, episode count, seed base and audit parameters, and the
-    harness's own code (this file and the scenario), hashed."""
+    code (:func:`_code_digest`), hashed."""
     head_path, sigma, scene, mode, episodes, seed_base, params = job
-    h = hashlib.sha256()
+    h = hashlib.sha256(_code_digest())
     if head_path:
         with open(head_path, "rb") as f:
-            h.update(f.read())
-    for path in (os.path.abspath(__file__), sc.__file__):
-        with open(path, "rb") as f:
             h.update(f.read())
     h.update(json.dumps([sigma, scene, mode, episodes, seed_base, params], sort_keys=True).encode())
     return h.hexdigest()[:24]
@@ -243,6 +252,8 @@ def closed_loop(jobs: List[Tuple], workers: int, cache: Optional[str]) -> List[D
     started = time.perf_counter()
     done = 0
     print(f"study: closed loop: {len(jobs) - len(todo)} of {len(jobs)} cells from the cache", file=sys.stderr)
+    if not todo:
+        return results  # type: ignore[return-value]
     with multiprocessing.Pool(workers) as pool:
         for (i, path), cell in zip(todo, pool.imap(closed_loop_cell, [jobs[i] for i, _ in todo])):
             results[i] = cell
@@ -254,8 +265,7 @@ def closed_loop(jobs: List[Tuple], workers: int, cache: Optional[str]) -> List[D
             elapsed = time.perf_counter() - started
             left = elapsed / done * (len(todo) - done)
             print(f"\rstudy: closed loop {done}/{len(todo)} cells, {elapsed / 60:.1f} min, about {left / 60:.0f} min left", end="", file=sys.stderr, flush=True)
-    if todo:
-        print(file=sys.stderr)
+    print(file=sys.stderr)
     return results  # type: ignore[return-value]
 
 
