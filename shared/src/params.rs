@@ -35,9 +35,11 @@ pub const PAPER_MIN_INFLUENCE_M: f64 = 0.0;
 /// (`cargo run --release -p cadet-core --example influence_floor`, and the
 /// issue-14 note on the highway heads): no agent PCR flags on SpurGen moves
 /// the plan by less than 1.68 m, so SpurGen's PCR numbers do not change;
-/// on the highway heads the side traffic the expert never reacts to moves
-/// the plan by 0.24 m (median) while a sign that triggers phantom braking
-/// moves it by 2.5 m or more.
+/// on the highway heads in `fixtures/highway` (`cadet.audit` of their test
+/// frames with the floor at 0) the side traffic the expert never reacts to
+/// moves the plan by 0.04-0.23 m (median per head, 90th percentile
+/// 0.27-0.92 m) while a sign on a head that learned the shortcut moves it
+/// by 4.1 m or more.
 pub const DEFAULT_MIN_INFLUENCE_M: f64 = 1.0;
 
 /// Validated PCR parameters (paper Eqs. 7-8 and the flag set F of Eq. 13):
@@ -116,14 +118,18 @@ impl AuditParams {
 
     /// The same parameters with one value replaced (re-validated).
     pub fn with_theta(self, theta: f64) -> Result<Self, ParamError> {
-        Self::new(theta, self.rho_lo, self.rho_hi, self.lambda).map(|p| Self { min_influence_m: self.min_influence_m, ..p })
+        self.replaced(theta, self.rho_lo, self.rho_hi, self.lambda)
     }
     /// With a new rho_hi; rho_lo is lowered to rho_hi if it would exceed it.
     pub fn with_rho_hi(self, rho_hi: f64) -> Result<Self, ParamError> {
-        Self::new(self.theta, self.rho_lo.min(rho_hi), rho_hi, self.lambda).map(|p| Self { min_influence_m: self.min_influence_m, ..p })
+        self.replaced(self.theta, self.rho_lo.min(rho_hi), rho_hi, self.lambda)
     }
     pub fn with_lambda(self, lambda: f64) -> Result<Self, ParamError> {
-        Self::new(self.theta, self.rho_lo, self.rho_hi, lambda).map(|p| Self { min_influence_m: self.min_influence_m, ..p })
+        self.replaced(self.theta, self.rho_lo, self.rho_hi, lambda)
+    }
+    /// The four parameters re-validated, the minimum raw influence kept.
+    fn replaced(self, theta: f64, rho_lo: f64, rho_hi: f64, lambda: f64) -> Result<Self, ParamError> {
+        Self::new(theta, rho_lo, rho_hi, lambda).map(|p| Self { min_influence_m: self.min_influence_m, ..p })
     }
     /// With a new minimum raw influence (metres, finite and >= 0; 0 scores
     /// every audited agent, as the paper does).
