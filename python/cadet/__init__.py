@@ -164,12 +164,18 @@ def _as_tensor(name: str, value: Any) -> np.ndarray:
             raise FrameError(f"tensor `agent_class` must hold integers (class indices), not {array.dtype}")
         array = array.astype(np.int64, copy=False)
     elif name in _MASK_TENSORS:
+        # A float mask would be truncated on the cast: 0.5 is not "valid".
+        if array.dtype.kind not in "biu":
+            raise FrameError(f"tensor `{name}` must hold bool or integer 0/1, not {array.dtype}")
         array = array.astype(np.uint8, copy=False)
     elif array.dtype == np.float64 or name in _FLOAT_TENSORS:
         # numpy's default float is float64; frames hold float32.
         if array.dtype.kind not in "fiub":
             raise FrameError(f"tensor `{name}` must be numeric, not {array.dtype}")
-        array = array.astype(np.float32, copy=False)
+        # A float64 beyond float32's range becomes inf, which the reader
+        # then names; numpy's own overflow warning would only repeat it.
+        with np.errstate(over="ignore"):
+            array = array.astype(np.float32, copy=False)
     # In place in the engine when contiguous.
     return np.ascontiguousarray(array)
 

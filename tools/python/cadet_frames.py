@@ -1,26 +1,25 @@
 #!/usr/bin/env python3
-"""Write, read and validate CADET frame files (one frame per .safetensors).
+"""Write, read and validate CADET frame files: the fixtures' compatibility layer.
 
-The format is the fixed contract of ``shared/DESIGN.md`` section 4:
+The format is the fixed contract of ``DESIGN.md`` section 4 (one frame per
+``.safetensors`` file: ``agent_boxes`` f32 [N, 7], ``agent_velocity`` f32
+[N, 2], ``agent_class`` i64 [N], ``agent_score`` f32 [N], ``ego_velocity`` f32
+[2], the head's inputs, optional ``gt_*`` ground truth; metadata
+``frame_id``, ``environment``, ``class_names``, ``timestep_s``,
+``plan_is_delta``).
 
-    agent_boxes      f32 [N, 7]     x, y, z, length, width, height, yaw (ego frame)
-    agent_velocity   f32 [N, 2]     vx, vy (m/s, ego frame, absolute)
-    agent_class      i64 [N]        index into metadata class_names
-    agent_score      f32 [N]        detection confidence in [0, 1]
-    ego_velocity     f32 [2]        ego vx, vy (m/s)
-    <model inputs>   head inputs without the batch axis (agent_* ones are [N, ...])
-    gt_plan          f32 [T, 2]     optional, cumulative logged ego waypoints
-    gt_plan_mask     u8  [T]        optional, needs gt_plan
-    gt_future_boxes  f32 [T, K, 7]  optional, other agents' future boxes
-    gt_future_mask   u8  [T, K]     optional, needs gt_future_boxes
+Reading, writing and checking frames is the ``cadet`` package's job (``pip
+install ./python``): the Rust reader and writer that ``cadet audit`` uses, so
+a frame this module accepts is exactly a frame the audit accepts, with the
+same messages. What stays here is what the package has no reason to offer:
 
-    __metadata__: frame_id, environment, class_names (JSON list),
-                  timestep_s (default "0.5"), plan_is_delta ("true"/"false").
-
-Files are written with ``safetensors.numpy.save_file``; the header's metadata
-map is then re-emitted with sorted keys, because safetensors serialises it from
-a Rust HashMap whose order changes from process to process. Only the order of
-the header's keys changes, so the files stay byte-for-byte reproducible.
+* the keyword interface the fixture tools were written against
+  (``class_names=``, ``frame_id=``, ``extra_tensors=`` ...; ``read_frame``
+  returning ``(tensors, metadata)`` dicts), translated onto ``cadet``;
+* ``save_unchecked``, which writes a file with no contract check, for the
+  malformed fixtures that the readers must reject;
+* the random-but-plausible scene generators behind ``fixtures/frames`` and
+  the ``random`` / ``inspect`` CLI.
 
 CLI:
     cadet_frames.py random --out DIR --frames K [--agents N] --layout sparsedrive|planted --seed S
@@ -31,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import struct
 import sys
@@ -40,6 +38,14 @@ from typing import Any, Mapping
 import numpy as np
 from safetensors import SafetensorError
 from safetensors.numpy import load_file, save_file
+
+try:
+    import cadet
+except ImportError as e:  # the fixture tools run first in CI: say what is missing
+    raise SystemExit(
+        f"cadet_frames needs the cadet Python package ({e}): install it into this interpreter with "
+        f"`pip install ./python` (scripts/python-package.sh does, into .cache/venv)"
+    ) from None
 
 # --------------------------------------------------------------------------
 # Contract constants
@@ -50,9 +56,6 @@ GT_TENSORS = ("gt_plan", "gt_plan_mask", "gt_future_boxes", "gt_future_mask")
 RESERVED_TENSORS = frozenset(CORE_TENSORS + GT_TENSORS)
 RESERVED_METADATA = frozenset(("frame_id", "environment", "class_names", "timestep_s", "plan_is_delta"))
 DEFAULT_TIMESTEP_S = 0.5
-
-# dtypes an extra (model-input) tensor may have in a frame file.
-EXTRA_DTYPES = (np.float32, np.float16, np.int64, np.int32, np.uint8, np.bool_)
 
 NUSCENES_CLASSES = (
     "car", "truck", "construction_vehicle", "bus", "trailer",
@@ -77,204 +80,88 @@ SD_COMMANDS = ("right", "left", "straight")
 PLAN_STEPS = 6
 
 
-class FrameError(ValueError):
-    """A frame that breaks the contract (or a file that is not a frame)."""
 
-
-# --------------------------------------------------------------------------
-# Validation
-# --------------------------------------------------------------------------
+#: A frame that breaks the contract, or a file that is not a frame: the
+#: package's exception, so callers catch one class whichever layer raised it.
+FrameError = cadet.FrameError
 
 
 def _fail(msg: str) -> None:
     raise FrameError(msg)
 
 
-def _check_dtype(name: str, arr: np.ndarray, dtype: Any) -> None:
-    if arr.dtype != np.dtype(dtype):
-        _fail(f"{name}: dtype {arr.dtype}, expected {np.dtype(dtype)}")
+# --------------------------------------------------------------------------
+# The keyword interface, translated onto cadet
+# --------------------------------------------------------------------------
 
 
-def _check_shape(name: str, arr: np.ndarray, shape: tuple) -> None:
-    """shape entries: int (exact) or None (any)."""
-    ok = arr.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, arr.shape))
-    if not ok:
-        want = "[" + ", ".join("?" if s is None else str(s) for s in shape) + "]"
-        _fail(f"{name}: shape {list(arr.shape)}, expected {want}")
+def _metadata(class_names: Any, frame_id: Any, environment: Any, timestep_s: Any, plan_is_delta: Any,
+              extra_metadata: Mapping[str, str] | None) -> dict[str, str]:
+    """The metadata map these keywords stand for. Only the Python-side types
+    of the arguments are checked here; what the values must be is the Rust
+    reader's business."""
+    if not isinstance(class_names, (list, tuple)) or not all(isinstance(c, str) for c in class_names):
+        _fail("class_names: expected a list of strings")
+    for key, val in (("frame_id", frame_id), ("environment", environment)):
+        if not isinstance(val, str) or not val:
+            _fail(f"{key}: expected a non-empty string")
+    if isinstance(timestep_s, bool) or not isinstance(timestep_s, (int, float)):
+        _fail("timestep_s: expected a number")
+    if plan_is_delta is not None and not isinstance(plan_is_delta, bool):
+        _fail("plan_is_delta: expected a bool or None")
+    metadata = {
+        "frame_id": frame_id,
+        "environment": environment,
+        "class_names": json.dumps(list(class_names)),
+        # repr keeps every digit: the file then says exactly what was given.
+        "timestep_s": repr(float(timestep_s)),
+    }
+    if plan_is_delta is not None:
+        metadata["plan_is_delta"] = "true" if plan_is_delta else "false"
+    for key, val in (extra_metadata or {}).items():
+        if not isinstance(key, str) or not key or not isinstance(val, str):
+            _fail(f"extra_metadata {key!r}: keys and values must be non-empty/str")
+        if key in RESERVED_METADATA:
+            _fail(f"extra_metadata {key!r} shadows a contract key; pass it by keyword")
+        metadata[key] = val
+    return metadata
 
 
-def _check_finite(name: str, arr: np.ndarray) -> None:
-    if np.issubdtype(arr.dtype, np.floating) and arr.size and not np.all(np.isfinite(arr)):
-        bad = np.argwhere(~np.isfinite(arr))[0]
-        _fail(f"{name}: non-finite value {arr[tuple(bad)]} at index {bad.tolist()}")
-
-
-def _check_mask_values(name: str, arr: np.ndarray) -> None:
-    if arr.size and not np.all((arr == 0) | (arr == 1)):
-        _fail(f"{name}: mask values must be 0 or 1")
-
-
-def parse_class_names(raw: Any) -> list[str]:
-    if not isinstance(raw, str):
-        _fail("metadata class_names: missing")
-    try:
-        names = json.loads(raw)
-    except json.JSONDecodeError as e:
-        raise FrameError(f"metadata class_names: not JSON ({e.msg}): {raw[:60]!r}") from None
-    if not isinstance(names, list) or not names:
-        _fail(f"metadata class_names: expected a non-empty JSON list of strings, got {raw[:60]!r}")
-    if not all(isinstance(c, str) and c for c in names):
-        _fail("metadata class_names: every entry must be a non-empty string")
-    if len(set(names)) != len(names):
-        _fail("metadata class_names: duplicate names")
-    return names
+def _inputs(extra_tensors: Mapping[str, Any] | None) -> dict[str, Any]:
+    inputs = dict(extra_tensors or {})
+    for name in inputs:
+        if not isinstance(name, str) or not name or name == "__metadata__":
+            _fail(f"extra tensor name {name!r} is not allowed")
+        if name in RESERVED_TENSORS:
+            _fail(f"extra tensor {name!r} collides with a contract tensor; pass it by keyword")
+    return inputs
 
 
 def validate_frame(tensors: Mapping[str, np.ndarray], metadata: Mapping[str, str]) -> int:
-    """Check a frame against the contract; return N. Raises FrameError."""
-    # ---- metadata
+    """Check a frame (tensors and metadata as stored) with the Rust reader's
+    checks; return N. Raises FrameError naming the problem."""
     if not isinstance(metadata, Mapping):
         _fail("metadata: missing")
-    for k, v in metadata.items():
-        if not isinstance(k, str) or not isinstance(v, str):
-            _fail(f"metadata {k!r}: keys and values must be strings")
-    for key in ("frame_id", "environment"):
-        if not metadata.get(key):
-            _fail(f"metadata {key}: missing or empty")
-    class_names = parse_class_names(metadata.get("class_names"))
-    ts = metadata.get("timestep_s", str(DEFAULT_TIMESTEP_S))
-    try:
-        ts_v = float(ts)
-    except ValueError:
-        raise FrameError(f"metadata timestep_s: not a number: {ts!r}") from None
-    if not (math.isfinite(ts_v) and ts_v > 0):
-        _fail(f"metadata timestep_s: must be finite and > 0, got {ts!r}")
-    if "plan_is_delta" in metadata and metadata["plan_is_delta"] not in ("true", "false"):
-        _fail(f"metadata plan_is_delta: must be 'true' or 'false', got {metadata['plan_is_delta']!r}")
-
-    # ---- required tensors
-    for name in CORE_TENSORS:
-        if name not in tensors:
-            _fail(f"{name}: missing")
-    boxes = tensors["agent_boxes"]
-    _check_dtype("agent_boxes", boxes, np.float32)
-    _check_shape("agent_boxes", boxes, (None, 7))
-    n = boxes.shape[0]
-    if n == 0:
-        _fail("agent_boxes: N = 0 (a frame needs at least one agent)")
-    _check_dtype("agent_velocity", tensors["agent_velocity"], np.float32)
-    _check_shape("agent_velocity", tensors["agent_velocity"], (n, 2))
-    _check_dtype("agent_class", tensors["agent_class"], np.int64)
-    _check_shape("agent_class", tensors["agent_class"], (n,))
-    _check_dtype("agent_score", tensors["agent_score"], np.float32)
-    _check_shape("agent_score", tensors["agent_score"], (n,))
-    _check_dtype("ego_velocity", tensors["ego_velocity"], np.float32)
-    _check_shape("ego_velocity", tensors["ego_velocity"], (2,))
-
-    # ---- every tensor: dtype allowed, finite
+    for key, val in metadata.items():
+        if not isinstance(key, str) or not isinstance(val, str):
+            _fail(f"metadata {key!r}: keys and values must be strings")
     for name, arr in tensors.items():
         if not isinstance(arr, np.ndarray):
             _fail(f"{name}: not a numpy array")
-        if name not in RESERVED_TENSORS and arr.dtype not in [np.dtype(d) for d in EXTRA_DTYPES]:
-            _fail(f"{name}: dtype {arr.dtype} not allowed (one of f32, f16, i64, i32, u8, bool)")
-        _check_finite(name, arr)
-
-    dims = boxes[:, 3:6]
-    if np.any(dims <= 0):
-        i = int(np.argwhere(np.any(dims <= 0, axis=1))[0][0])
-        _fail(f"agent_boxes: agent {i} has a non-positive length/width/height {dims[i].tolist()}")
-    score = tensors["agent_score"]
-    if np.any((score < 0) | (score > 1)):
-        i = int(np.argwhere((score < 0) | (score > 1))[0][0])
-        _fail(f"agent_score: agent {i} has score {score[i]} outside [0, 1]")
-    cls = tensors["agent_class"]
-    if np.any((cls < 0) | (cls >= len(class_names))):
-        i = int(np.argwhere((cls < 0) | (cls >= len(class_names)))[0][0])
-        _fail(f"agent_class: agent {i} has class {cls[i]}, not in [0, {len(class_names)})")
-
-    # ---- optional ground truth
-    t_plan = t_future = None
-    if "gt_plan" in tensors:
-        _check_dtype("gt_plan", tensors["gt_plan"], np.float32)
-        _check_shape("gt_plan", tensors["gt_plan"], (None, 2))
-        t_plan = tensors["gt_plan"].shape[0]
-        if t_plan == 0:
-            _fail("gt_plan: T = 0")
-    if "gt_plan_mask" in tensors:
-        if t_plan is None:
-            _fail("gt_plan_mask: present without gt_plan")
-        _check_dtype("gt_plan_mask", tensors["gt_plan_mask"], np.uint8)
-        _check_shape("gt_plan_mask", tensors["gt_plan_mask"], (t_plan,))
-        _check_mask_values("gt_plan_mask", tensors["gt_plan_mask"])
-    if "gt_future_boxes" in tensors:
-        _check_dtype("gt_future_boxes", tensors["gt_future_boxes"], np.float32)
-        _check_shape("gt_future_boxes", tensors["gt_future_boxes"], (None, None, 7))
-        t_future, k = tensors["gt_future_boxes"].shape[:2]
-        if t_plan is not None and t_future != t_plan:
-            _fail(f"gt_future_boxes: T = {t_future} but gt_plan has T = {t_plan}")
-    if "gt_future_mask" in tensors:
-        if t_future is None:
-            _fail("gt_future_mask: present without gt_future_boxes")
-        _check_dtype("gt_future_mask", tensors["gt_future_mask"], np.uint8)
-        _check_shape("gt_future_mask", tensors["gt_future_mask"], tensors["gt_future_boxes"].shape[:2])
-        _check_mask_values("gt_future_mask", tensors["gt_future_mask"])
-
-    # ---- model inputs: per-agent ones carry N first
-    for name, arr in tensors.items():
-        if name in RESERVED_TENSORS:
-            continue
-        if name.startswith("agent_") and (arr.ndim == 0 or arr.shape[0] != n):
-            _fail(f"{name}: per-agent input must have shape [N={n}, ...], got {list(arr.shape)}")
-    return n
+    frame = cadet._cadet.make_frame_tensors({k: np.ascontiguousarray(v) for k, v in tensors.items()},
+                                            dict(metadata))
+    return frame.n_agents
 
 
-# --------------------------------------------------------------------------
-# Writing and reading
-# --------------------------------------------------------------------------
+def save_unchecked(path: str | os.PathLike, tensors: Mapping[str, np.ndarray], metadata: Mapping[str, str]) -> None:
+    """Write a file with no contract check: the malformed fixtures.
 
-
-def _as_float32(name: str, value: Any) -> np.ndarray:
-    arr = np.asarray(value)
-    if arr.dtype == np.bool_ or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
-        _fail(f"{name}: dtype {arr.dtype}, expected a real number type (stored as f32)")
-    _check_finite(name, arr)
-    with np.errstate(over="ignore"):
-        out = np.ascontiguousarray(arr, dtype=np.float32)
-    _check_finite(name, out)  # e.g. f64 overflow
-    return out
-
-
-def _as_int64(name: str, value: Any) -> np.ndarray:
-    arr = np.asarray(value)
-    if arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.integer):
-        _fail(f"{name}: dtype {arr.dtype}, expected an integer type (stored as i64)")
-    return np.ascontiguousarray(arr, dtype=np.int64)
-
-
-def _as_mask(name: str, value: Any) -> np.ndarray:
-    arr = np.asarray(value)
-    if not (arr.dtype == np.bool_ or np.issubdtype(arr.dtype, np.integer)):
-        _fail(f"{name}: dtype {arr.dtype}, expected bool or integer 0/1 (stored as u8)")
-    _check_mask_values(name, arr)
-    return np.ascontiguousarray(arr, dtype=np.uint8)
-
-
-def _as_extra(name: str, value: Any) -> np.ndarray:
-    if not isinstance(name, str) or not name or name == "__metadata__":
-        _fail(f"extra tensor name {name!r} is not allowed")
-    if name in RESERVED_TENSORS:
-        _fail(f"extra tensor {name!r} collides with a contract tensor; pass it by keyword")
-    arr = np.asarray(value)
-    if arr.dtype == np.float64:
-        return _as_float32(name, arr)
-    if arr.dtype not in [np.dtype(d) for d in EXTRA_DTYPES]:
-        _fail(f"{name}: dtype {arr.dtype} not allowed (one of f32, f16, f64->f32, i64, i32, u8, bool)")
-    _check_finite(name, arr)
-    return np.ascontiguousarray(arr)
-
-
-def _canonical_safetensors(path: str) -> None:
-    """Rewrite the header of a safetensors file with sorted metadata keys."""
+    ``safetensors.numpy.save_file``, then the header re-emitted with sorted
+    metadata keys, the layout the Rust writer uses: safetensors serialises
+    the metadata from a Rust HashMap whose order changes from process to
+    process, and the fixtures must come out byte for byte the same."""
+    path = os.fspath(path)
+    save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()}, path, metadata=dict(metadata))
     with open(path, "rb") as f:
         blob = f.read()
     (hlen,) = struct.unpack("<Q", blob[:8])
@@ -288,13 +175,6 @@ def _canonical_safetensors(path: str) -> None:
     text += b" " * (-len(text) % 8)
     with open(path, "wb") as f:
         f.write(struct.pack("<Q", len(text)) + text + blob[8 + hlen:])
-
-
-def save_unchecked(path: str | os.PathLike, tensors: Mapping[str, np.ndarray], metadata: Mapping[str, str]) -> None:
-    """save_file + deterministic header, no contract check (for malformed fixtures)."""
-    path = os.fspath(path)
-    save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()}, path, metadata=dict(metadata))
-    _canonical_safetensors(path)
 
 
 def write_frame(
@@ -317,88 +197,49 @@ def write_frame(
     plan_is_delta: bool | None = None,
     extra_metadata: Mapping[str, str] | None = None,
 ) -> int:
-    """Validate and write one frame; return N. Raises FrameError (nothing is written then).
+    """Validate and write one frame with ``cadet.write_frame``; return N.
+    Raises FrameError (nothing is written then).
 
-    Float fields accept any real dtype and are stored as f32, agent_class any
-    integer dtype (stored as i64), masks bool or 0/1 integers (stored as u8).
+    Float fields are stored as f32, agent_class as i64, masks as u8.
     extra_tensors are the head's inputs without the batch axis; they keep
     their dtype (f64 becomes f32). extra_metadata adds string entries (e.g.
     cadet.planted_spurious) that must not shadow the contract keys.
     """
-    if not isinstance(class_names, (list, tuple)) or not all(isinstance(c, str) for c in class_names):
-        _fail("class_names: expected a list of strings")
-    for key, val in (("frame_id", frame_id), ("environment", environment)):
-        if not isinstance(val, str) or not val:
-            _fail(f"{key}: expected a non-empty string")
-    if isinstance(timestep_s, bool) or not isinstance(timestep_s, (int, float)):
-        _fail("timestep_s: expected a number")
-    if plan_is_delta is not None and not isinstance(plan_is_delta, bool):
-        _fail("plan_is_delta: expected a bool or None")
-
-    tensors: dict[str, np.ndarray] = {
-        "agent_boxes": _as_float32("agent_boxes", agent_boxes),
-        "agent_velocity": _as_float32("agent_velocity", agent_velocity),
-        "agent_class": _as_int64("agent_class", agent_class),
-        "agent_score": _as_float32("agent_score", agent_score),
-        "ego_velocity": _as_float32("ego_velocity", ego_velocity),
-    }
-    if gt_plan is not None:
-        tensors["gt_plan"] = _as_float32("gt_plan", gt_plan)
-    if gt_plan_mask is not None:
-        tensors["gt_plan_mask"] = _as_mask("gt_plan_mask", gt_plan_mask)
-    if gt_future_boxes is not None:
-        tensors["gt_future_boxes"] = _as_float32("gt_future_boxes", gt_future_boxes)
-    if gt_future_mask is not None:
-        tensors["gt_future_mask"] = _as_mask("gt_future_mask", gt_future_mask)
-    for name, value in (extra_tensors or {}).items():
-        tensors[name] = _as_extra(name, value)
-
-    metadata = {
-        "frame_id": frame_id,
-        "environment": environment,
-        "class_names": json.dumps(list(class_names)),
-        "timestep_s": repr(float(timestep_s)),
-    }
-    if plan_is_delta is not None:
-        metadata["plan_is_delta"] = "true" if plan_is_delta else "false"
-    for key, val in (extra_metadata or {}).items():
-        if not isinstance(key, str) or not key or not isinstance(val, str):
-            _fail(f"extra_metadata {key!r}: keys and values must be non-empty/str")
-        if key in RESERVED_METADATA:
-            _fail(f"extra_metadata {key!r} shadows a contract key; pass it by keyword")
-        metadata[key] = val
-
-    n = validate_frame(tensors, metadata)
-    save_unchecked(path, tensors, metadata)
-    return n
+    metadata = _metadata(class_names, frame_id, environment, timestep_s, plan_is_delta, extra_metadata)
+    frame = cadet.write_frame(
+        path,
+        agent_boxes=agent_boxes,
+        agent_velocity=agent_velocity,
+        agent_class=agent_class,
+        agent_score=agent_score,
+        ego_velocity=ego_velocity,
+        inputs=_inputs(extra_tensors),
+        gt_plan=gt_plan,
+        gt_plan_mask=gt_plan_mask,
+        gt_future_boxes=gt_future_boxes,
+        gt_future_mask=gt_future_mask,
+        metadata=metadata,
+    )
+    return frame.n_agents
 
 
 def read_frame(path: str | os.PathLike, *, validate: bool = True) -> tuple[dict[str, np.ndarray], dict[str, str]]:
-    """Load a frame; return (tensors, metadata). Raises FrameError on a bad file or frame."""
-    path = os.fspath(path)
-    size = os.path.getsize(path)
-    if size < 8:
-        _fail(f"{path}: {size} bytes, too short for a safetensors header")
-    with open(path, "rb") as f:
-        (hlen,) = struct.unpack("<Q", f.read(8))
-        if hlen > size - 8:
-            _fail(f"{path}: header length {hlen} exceeds the file ({size} bytes)")
-        try:
-            header = json.loads(f.read(hlen).decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise FrameError(f"{path}: header is not JSON: {e}") from None
-    if not isinstance(header, dict):
-        _fail(f"{path}: header is not a JSON object")
-    metadata = header.get("__metadata__") or {}
-    try:
-        tensors = load_file(path)
-    except (SafetensorError, OSError, ValueError) as e:
-        raise FrameError(f"{path}: not a valid safetensors file: {e}") from None
+    """Load a frame; return (tensors, metadata). With ``validate`` (the
+    default) it is ``cadet.read_frame``: FrameError names the file and the
+    problem. Without, the file is only parsed as safetensors (``inspect``
+    shows what an invalid frame holds)."""
     if validate:
-        try:
-            validate_frame(tensors, metadata)
-        except FrameError as e:
-            raise FrameError(f"{path}: {e}") from None
+        frame = cadet.read_frame(path)
+        return dict(frame.tensors), dict(frame.metadata)
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as f:
+            (hlen,) = struct.unpack("<Q", f.read(8))
+            header = json.loads(f.read(hlen).decode("utf-8"))
+        tensors = load_file(path)
+    except (struct.error, UnicodeDecodeError, json.JSONDecodeError, SafetensorError, OSError, ValueError) as e:
+        raise FrameError(f"{path}: not a valid safetensors file: {e}") from None
+    metadata = header.get("__metadata__") or {} if isinstance(header, dict) else {}
     return tensors, dict(metadata)
 
 

@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Tests for cadet_frames: round trip, validation errors, fixtures, CLI.
+"""Tests for cadet_frames (the layer over the cadet package): round trip,
+the reader's errors through it, fixtures, CLI.
 
     python3 tools/python/test_cadet_frames.py
 
@@ -130,46 +131,48 @@ def test_validation_errors() -> None:
     nan[1, 2] = np.nan
     neg = boxes.copy()
     neg[0, 4] = 0.0
-    expect_error("agent_class: dtype float32", agent_class=np.zeros(n, np.float32))
-    expect_error("agent_class: dtype bool", agent_class=np.zeros(n, bool))
-    expect_error("agent_boxes: shape [3, 6], expected [?, 7]", agent_boxes=boxes[:, :6])
-    expect_error("agent_boxes: non-finite value nan at index [1, 2]", agent_boxes=nan)
-    expect_error("agent_velocity: non-finite", agent_velocity=np.full((n, 2), np.inf))
-    expect_error("ego_velocity: non-finite", ego_velocity=[1e300, 0.0])  # overflows f32
-    expect_error("non-positive length/width/height", agent_boxes=neg)
-    expect_error("agent_boxes: N = 0", agent_boxes=np.zeros((0, 7)), agent_velocity=np.zeros((0, 2)),
+    expect_error("`agent_class` must hold integers (class indices), not float32", agent_class=np.zeros(n, np.float32))
+    expect_error("`agent_class` must hold integers (class indices), not bool", agent_class=np.zeros(n, bool))
+    expect_error("tensor `agent_boxes` has shape [3, 6], expected [N, 7]", agent_boxes=boxes[:, :6])
+    expect_error("tensor `agent_boxes` has a NaN or infinite value at element 9", agent_boxes=nan)
+    expect_error("tensor `agent_velocity` has a NaN or infinite value at element 0", agent_velocity=np.full((n, 2), np.inf))
+    expect_error("tensor `ego_velocity` has a NaN or infinite value at element 0", ego_velocity=[1e300, 0.0])  # overflows f32
+    expect_error("agent 0 has a box of 4.5 x 0 x 1.6 m (length x width x height); each must be > 0", agent_boxes=neg)
+    expect_error("the frame has no agents (N = 0)", agent_boxes=np.zeros((0, 7)), agent_velocity=np.zeros((0, 2)),
                  agent_class=np.zeros(0, np.int64), agent_score=np.zeros(0))
-    expect_error("agent_score: shape [2], expected [3]", agent_score=[0.5, 0.5])
-    expect_error("agent_velocity: shape [3, 3]", agent_velocity=np.zeros((n, 3)))
-    expect_error("ego_velocity: shape [3]", ego_velocity=[1.0, 0.0, 0.0])
-    expect_error("agent_score: agent 2 has score 1.5", agent_score=[0.5, 0.5, 1.5])
-    expect_error("agent_score: agent 0 has score -0.1", agent_score=[-0.1, 0.5, 0.5])
-    expect_error("agent_class: agent 1 has class 5, not in [0, 5)", agent_class=[0, 5, 1])
-    expect_error("agent_class: agent 0 has class -1", agent_class=[-1, 0, 1])
-    expect_error("class_names: duplicate", class_names=["a", "a", "b"], agent_class=[0, 1, 2])
+    expect_error("tensor `agent_score` has shape [2], expected [3]", agent_score=[0.5, 0.5])
+    expect_error("tensor `agent_velocity` has shape [3, 3], expected [3, 2]", agent_velocity=np.zeros((n, 3)))
+    expect_error("tensor `ego_velocity` has shape [3], expected [2]", ego_velocity=[1.0, 0.0, 0.0])
+    expect_error("agent 2 has score 1.5, outside [0, 1]", agent_score=[0.5, 0.5, 1.5])
+    expect_error("agent 0 has score -0.1, outside [0, 1]", agent_score=[-0.1, 0.5, 0.5])
+    expect_error("agent 1 has class index 5, outside the 5 class_names (0..=4)", agent_class=[0, 5, 1])
+    expect_error("agent 0 has class index -1, outside", agent_class=[-1, 0, 1])
+    expect_error("metadata `class_names`: entry 1 repeats the name \"a\"", class_names=["a", "a", "b"], agent_class=[0, 1, 2])
     expect_error("class_names: expected a list", class_names="vehicle,tree")
-    expect_error("class_names: every entry", class_names=["a", "", "b"])
+    expect_error("metadata `class_names`: entry 1 is an empty name", class_names=["a", "", "b"])
     expect_error("frame_id: expected a non-empty string", frame_id="")
     expect_error("environment: expected a non-empty string", environment=None)
-    expect_error("timestep_s: must be finite and > 0", timestep_s=0.0)
+    expect_error("metadata `timestep_s`: must be a positive number of seconds", timestep_s=0.0)
     expect_error("timestep_s: expected a number", timestep_s="0.5")
     expect_error("plan_is_delta: expected a bool", plan_is_delta="true")
-    expect_error("gt_plan_mask: present without gt_plan", gt_plan_mask=np.ones(6, np.uint8))
-    expect_error("gt_plan_mask: dtype float64, expected bool or integer", gt_plan=np.zeros((6, 2)),
+    expect_error("tensor `gt_plan_mask` is present without `gt_plan`", gt_plan_mask=np.ones(6, np.uint8))
+    expect_error("tensor `gt_plan_mask` must hold bool or integer 0/1, not float64", gt_plan=np.zeros((6, 2)),
                  gt_plan_mask=np.ones(6))
-    expect_error("gt_plan: shape [6, 3]", gt_plan=np.zeros((6, 3)))
-    expect_error("gt_plan_mask: shape [5], expected [6]", gt_plan=np.zeros((6, 2)), gt_plan_mask=np.ones(5, np.uint8))
-    expect_error("gt_plan_mask: mask values must be 0 or 1", gt_plan=np.zeros((6, 2)), gt_plan_mask=[2] * 6)
-    expect_error("gt_future_boxes: T = 5 but gt_plan has T = 6", gt_plan=np.zeros((6, 2)),
+    expect_error("tensor `gt_plan` has shape [6, 3], expected [T, 2]", gt_plan=np.zeros((6, 3)))
+    expect_error("tensor `gt_plan_mask` has shape [5], expected [6]", gt_plan=np.zeros((6, 2)), gt_plan_mask=np.ones(5, np.uint8))
+    expect_error("tensor `gt_plan_mask` has value 2 at element 0; a mask holds 0 or 1", gt_plan=np.zeros((6, 2)), gt_plan_mask=[2] * 6)
+    expect_error("tensor `gt_future_boxes` has shape [5, 3, 7], expected [6, K, 7]", gt_plan=np.zeros((6, 2)),
                  gt_future_boxes=np.zeros((5, 3, 7)))
-    expect_error("gt_future_mask: shape [6, 2], expected [6, 3]", gt_future_boxes=np.zeros((6, 3, 7)),
+    expect_error("tensor `gt_future_boxes` is present without `gt_plan`", gt_future_boxes=np.zeros((6, 3, 7)))
+    expect_error("tensor `gt_future_mask` has shape [6, 2], expected [6, 3]", gt_plan=np.zeros((6, 2)),
+                 gt_future_boxes=np.zeros((6, 3, 7)),
                  gt_future_mask=np.ones((6, 2), np.uint8))
-    expect_error("gt_future_mask: present without", gt_future_mask=np.ones((6, 3), np.uint8))
-    expect_error("agent_features: per-agent input must have shape [N=3, ...]",
+    expect_error("tensor `gt_future_mask` is present without `gt_future_boxes`", gt_future_mask=np.ones((6, 3), np.uint8))
+    expect_error("tensor `agent_features` has shape [2, 16], expected [3, ...] (a per-agent input)",
                  extra_tensors={"agent_features": np.zeros((2, 16), np.float32)})
     expect_error("collides with a contract tensor", extra_tensors={"agent_boxes": np.zeros((3, 7))})
-    expect_error("ego_features: non-finite", extra_tensors={"ego_features": np.array([np.nan, 0.0], np.float32)})
-    expect_error("dtype complex128 not allowed", extra_tensors={"x": np.zeros(2, complex)})
+    expect_error("tensor `ego_features` has a NaN or infinite value at element 0", extra_tensors={"ego_features": np.array([np.nan, 0.0], np.float32)})
+    expect_error("tensor `x` is complex128; a frame holds float32, int64, uint8 or bool arrays", extra_tensors={"x": np.zeros(2, complex)})
     expect_error("shadows a contract key", extra_metadata={"frame_id": "x"})
 
 
@@ -178,14 +181,13 @@ def test_validate_metadata_strings() -> None:
     cf.write_frame(path, **base_frame())
     t, md = cf.read_frame(path)
     for key, value, msg in [
-        ("class_names", "vehicle, tree", "class_names: not JSON"),
-        ("class_names", '{"a": 1}', "expected a non-empty JSON list"),
-        ("class_names", "[]", "expected a non-empty JSON list"),
-        ("class_names", "[1, 2]", "every entry must be a non-empty string"),
-        ("timestep_s", "fast", "timestep_s: not a number"),
-        ("timestep_s", "nan", "must be finite and > 0"),
-        ("plan_is_delta", "yes", "plan_is_delta: must be 'true' or 'false'"),
-        ("environment", "", "environment: missing or empty"),
+        ("class_names", "vehicle, tree", "metadata `class_names`: not a JSON list of strings"),
+        ("class_names", '{"a": 1}', "metadata `class_names`: not a JSON list of strings"),
+        ("class_names", "[]", "metadata `class_names`: is an empty list"),
+        ("class_names", "[1, 2]", "metadata `class_names`: not a JSON list of strings"),
+        ("timestep_s", "fast", "metadata `timestep_s`: must be a positive number of seconds"),
+        ("timestep_s", "nan", "metadata `timestep_s`: must be a positive number of seconds"),
+        ("plan_is_delta", "yes", 'metadata `plan_is_delta`: must be true or false, got "yes"'),
     ]:
         bad = dict(md, **{key: value})
         try:
@@ -194,16 +196,19 @@ def test_validate_metadata_strings() -> None:
             assert msg in str(e), (key, value, str(e))
         else:
             raise AssertionError(f"metadata {key}={value!r} accepted")
-    bad = dict(md)
-    del bad["frame_id"]
     try:
-        cf.validate_frame(t, bad)
-        raise AssertionError("missing frame_id accepted")
+        cf.validate_frame(t, dict(md, frame_id=3))
+        raise AssertionError("a metadata value that is not a string accepted")
     except cf.FrameError as e:
-        assert "frame_id" in str(e)
-    md2 = dict(md)
-    del md2["timestep_s"]
-    assert cf.validate_frame(t, md2) == 3  # timestep_s defaults to 0.5
+        assert "keys and values must be strings" in str(e)
+    # The reader's defaults: timestep_s 0.5, frame_id from the file name,
+    # environment "unknown" (cadet audit groups such frames together).
+    bare = {k: v for k, v in md.items() if k not in ("timestep_s", "frame_id", "environment")}
+    assert cf.validate_frame(t, bare) == 3
+    path = os.path.join(TMP, "named_by_file.safetensors")
+    cf.save_unchecked(path, t, bare)
+    frame = cf.cadet.read_frame(path)
+    assert (frame.frame_id, frame.environment, frame.timestep_s) == ("named_by_file", "unknown", 0.5)
 
 
 def test_planted_features_layout() -> None:
@@ -256,16 +261,16 @@ def test_fixture_frames_valid() -> None:
 
 
 def test_malformed_fixtures_rejected() -> None:
-    expected = {
+    expected = {  # the reader's words, as cadet audit prints them
         "truncated": "not a valid safetensors file",
-        "lying_header": "exceeds the file",
-        "nan_box": "agent_boxes: non-finite value nan",
-        "wrong_shape": "agent_boxes: shape [",
-        "n_zero": "N = 0",
-        "bad_class": "agent_class: agent 0 has class 5",
-        "bad_metadata": "class_names: not JSON",
-        "mismatched_n": "agent_score: shape [",
-        "wrong_dtype": "agent_class: dtype float32",
+        "lying_header": "not a valid safetensors file: invalid header length",
+        "nan_box": "tensor `agent_boxes` has a NaN or infinite value at element 7",
+        "wrong_shape": "tensor `agent_boxes` has shape [6, 6], expected [N, 7]",
+        "n_zero": "the frame has no agents (N = 0)",
+        "bad_class": "agent 0 has class index 5, outside the 5 class_names",
+        "bad_metadata": "metadata `class_names`: not a JSON list of strings",
+        "mismatched_n": "tensor `agent_score` has shape [5], expected [6]",
+        "wrong_dtype": "tensor `agent_class` has dtype f32, expected i64",
     }
     d = os.path.join(FIXTURES, "malformed")
     assert sorted(f[:-len(".safetensors")] for f in os.listdir(d)) == sorted(expected)
@@ -273,7 +278,7 @@ def test_malformed_fixtures_rejected() -> None:
         try:
             cf.read_frame(os.path.join(d, name + ".safetensors"))
         except cf.FrameError as e:
-            assert msg in str(e), (name, str(e))
+            assert msg in str(e) and f"{name}.safetensors" in str(e), (name, str(e))
         else:
             raise AssertionError(f"malformed/{name} was accepted")
 

@@ -68,6 +68,13 @@ pub enum Problem {
     TooManyAgents { n: usize, limit: usize },
     ClassIndex { agent: usize, value: i64, classes: usize },
     ScoreRange { agent: usize, value: f32 },
+    // The corridor overlap and the collision check would read a box with no
+    // size as a point or worse.
+    BoxSize { agent: usize, length_m: f32, width_m: f32, height_m: f32 },
+    // Ground truth beside nothing it belongs to (a mask without what it
+    // masks) would be silently ignored.
+    Orphan { tensor: &'static str, needs: &'static str },
+    MaskValue { tensor: &'static str, element: usize, value: u8 },
     Metadata { key: &'static str, problem: String },
 }
 
@@ -87,6 +94,13 @@ impl fmt::Display for Problem {
                 write!(f, "agent {agent} has class index {value}, outside the {classes} class_names (0..={})", classes.saturating_sub(1))
             }
             Self::ScoreRange { agent, value } => write!(f, "agent {agent} has score {value}, outside [0, 1]"),
+            Self::BoxSize { agent, length_m, width_m, height_m } => {
+                write!(f, "agent {agent} has a box of {length_m} x {width_m} x {height_m} m (length x width x height); each must be > 0")
+            }
+            Self::Orphan { tensor, needs } => write!(f, "tensor `{tensor}` is present without `{needs}`, which it belongs to"),
+            Self::MaskValue { tensor, element, value } => {
+                write!(f, "tensor `{tensor}` has value {value} at element {element}; a mask holds 0 or 1")
+            }
             Self::Metadata { key, problem } => write!(f, "metadata `{key}`: {problem}"),
         }
     }
@@ -265,10 +279,20 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
             Vec::new()
         }
         Some(text) => match serde_json::from_str::<Vec<String>>(text) {
-            Ok(names) if !names.is_empty() => names,
-            Ok(_) => {
+            Ok(names) if names.is_empty() => {
                 problems.push(Problem::Metadata { key: "class_names", problem: "is an empty list".into() });
                 Vec::new()
+            }
+            // Classes are looked up by name (class weights, sigma per
+            // class): an empty or repeated name would merge two classes.
+            Ok(names) => {
+                if let Some(k) = names.iter().position(String::is_empty) {
+                    problems.push(Problem::Metadata { key: "class_names", problem: format!("entry {k} is an empty name") });
+                }
+                if let Some((k, name)) = names.iter().enumerate().find(|(k, name)| names[..*k].contains(name)) {
+                    problems.push(Problem::Metadata { key: "class_names", problem: format!("entry {k} repeats the name {name:?}") });
+                }
+                names
             }
             Err(e) => {
                 problems.push(Problem::Metadata { key: "class_names", problem: format!("not a JSON list of strings ({e})") });
@@ -317,6 +341,22 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
             if !(0.0..=1.0).contains(&value) {
                 problems.push(Problem::ScoreRange { agent, value });
             }
+        }
+    }
+    // DESIGN section 3: a head input named `agent_*` is per-agent, [N, ...]
+    // in the file; another N would only fail inside the engine.
+    for (name, tensor) in &tensors {
+        if name.starts_with("agent_") && !is_descriptive(name) && boxes.is_some() && tensor.shape.first() != Some(&n) {
+            problems.push(Problem::Shape {
+                tensor: name.clone(),
+                expected: format!("[{n}, ...] (a per-agent input)"),
+                got: tensor.shape.clone(),
+            });
+        }
+    }
+    if let Some((_, b)) = boxes {
+        for (agent, dims) in b.chunks_exact(7).map(|b| &b[3..6]).enumerate().filter(|(_, d)| d.iter().any(|&x| x <= 0.0)) {
+            problems.push(Problem::BoxSize { agent, length_m: dims[0], width_m: dims[1], height_m: dims[2] });
         }
     }
     let truth = open_loop_truth(&tensors, timestep_s, &mut problems);
@@ -422,6 +462,11 @@ fn f32_tensor<'a>(
 }
 
 fn open_loop_truth(tensors: &BTreeMap<String, Tensor>, timestep_s: f64, problems: &mut Vec<Problem>) -> Option<OpenLoopTruth> {
+    for (tensor, needs) in [(GT_PLAN_MASK, GT_PLAN), (GT_FUTURE_BOXES, GT_PLAN), (GT_FUTURE_MASK, GT_FUTURE_BOXES)] {
+        if tensors.contains_key(tensor) && !tensors.contains_key(needs) {
+            problems.push(Problem::Orphan { tensor, needs });
+        }
+    }
     let plan = tensors.get(GT_PLAN)?;
     let Values::F32(points) = &plan.values else {
         problems.push(Problem::Dtype { tensor: GT_PLAN.into(), expected: "f32", got: plan.values.dtype_name().into() });
@@ -436,7 +481,12 @@ fn open_loop_truth(tensors: &BTreeMap<String, Tensor>, timestep_s: f64, problems
     let u8_mask = |name: &'static str, expected: &[usize], problems: &mut Vec<Problem>| -> Option<Vec<bool>> {
         let tensor = tensors.get(name)?;
         match &tensor.values {
-            Values::U8(v) if tensor.shape == expected => Some(v.iter().map(|&b| b != 0).collect()),
+            Values::U8(v) if tensor.shape == expected => {
+                if let Some((element, &value)) = v.iter().enumerate().find(|(_, b)| **b > 1) {
+                    problems.push(Problem::MaskValue { tensor: name, element, value });
+                }
+                Some(v.iter().map(|&b| b != 0).collect())
+            }
             Values::Bool(v) if tensor.shape == expected => Some(v.clone()),
             Values::U8(_) | Values::Bool(_) => {
                 problems.push(Problem::Shape { tensor: name.into(), expected: format!("{expected:?}"), got: tensor.shape.clone() });

@@ -173,4 +173,73 @@ mod tests {
         assert!(err.contains("agent_boxes"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
+    #[test]
+    fn boxes_without_size_and_ambiguous_class_names_are_refused() {
+        let limits = FrameLimits::default();
+        for (dims, bad) in [([4.5, 1.9, 1.6], false), ([4.5, 0.0, 1.6], true), ([-1.0, 1.9, 1.6], true), ([4.5, 1.9, 0.0], true)] {
+            let (mut tensors, metadata) = minimal();
+            let mut boxes = vec![10.0, 0.0, 0.8, dims[0], dims[1], dims[2], 0.0];
+            boxes.extend([20.0, 3.0, 0.8, 4.5, 1.9, 1.6, 0.0]);
+            tensors.insert("agent_boxes".into(), f32s(&[2, 7], boxes));
+            tensors.insert("agent_velocity".into(), f32s(&[2, 2], vec![0.0; 4]));
+            tensors.insert("agent_class".into(), Tensor { shape: vec![2], values: Values::I64(vec![0, 0]) });
+            tensors.insert("agent_score".into(), f32s(&[2], vec![0.9, 0.8]));
+            match frame_in_memory(Path::new("t"), &tensors, &metadata, &limits) {
+                Ok(_) => assert!(!bad, "{dims:?} accepted"),
+                Err(e) => {
+                    let e = e.to_string();
+                    assert!(bad, "{dims:?} refused: {e}");
+                    assert!(e.contains("agent 0 has a box of") && e.contains("each must be > 0") && !e.contains("agent 1"), "{e}");
+                }
+            }
+        }
+        for (names, problem) in
+            [(r#"["car", ""]"#, "entry 1 is an empty name"), (r#"["car", "tree", "car"]"#, r#"entry 2 repeats the name "car""#)]
+        {
+            let (tensors, mut metadata) = minimal();
+            metadata.insert("class_names".into(), names.into());
+            let e = frame_in_memory(Path::new("t"), &tensors, &metadata, &limits).unwrap_err().to_string();
+            assert!(e.contains(problem), "{names}: {e}");
+        }
+    }
+
+    #[test]
+    fn ground_truth_without_what_it_belongs_to_and_masks_beyond_0_1_are_refused() {
+        let limits = FrameLimits::default();
+        let mask = |shape: &[usize], v: Vec<u8>| Tensor { shape: shape.to_vec(), values: Values::U8(v) };
+        let cases: [(Vec<(&str, Tensor)>, &str); 4] = [
+            (vec![("gt_plan_mask", mask(&[2], vec![1, 1]))], "tensor `gt_plan_mask` is present without `gt_plan`"),
+            (vec![("gt_future_boxes", f32s(&[2, 1, 7], vec![1.0; 14]))], "tensor `gt_future_boxes` is present without `gt_plan`"),
+            (
+                vec![("gt_plan", f32s(&[2, 2], vec![1.0; 4])), ("gt_future_mask", mask(&[2, 1], vec![1, 1]))],
+                "tensor `gt_future_mask` is present without `gt_future_boxes`",
+            ),
+            (
+                vec![("gt_plan", f32s(&[2, 2], vec![1.0; 4])), ("gt_plan_mask", mask(&[2], vec![1, 2]))],
+                "tensor `gt_plan_mask` has value 2 at element 1; a mask holds 0 or 1",
+            ),
+        ];
+        for (extra, problem) in cases {
+            let (mut tensors, metadata) = minimal();
+            tensors.extend(extra.into_iter().map(|(k, t)| (k.to_string(), t)));
+            let e = frame_in_memory(Path::new("t"), &tensors, &metadata, &limits).unwrap_err().to_string();
+            assert!(e.contains(problem), "{problem}: {e}");
+        }
+        let (mut tensors, metadata) = minimal();
+        tensors.insert("gt_plan".into(), f32s(&[2, 2], vec![1.0; 4]));
+        tensors.insert("gt_plan_mask".into(), mask(&[2], vec![1, 0]));
+        assert!(frame_in_memory(Path::new("t"), &tensors, &metadata, &limits).is_ok());
+    }
+
+    #[test]
+    fn a_per_agent_input_must_have_one_row_per_agent() {
+        let limits = FrameLimits::default();
+        let (mut tensors, metadata) = minimal();
+        tensors.insert("agent_features".into(), f32s(&[2, 4], vec![0.0; 8]));
+        let e = frame_in_memory(Path::new("t"), &tensors, &metadata, &limits).unwrap_err().to_string();
+        assert!(e.contains("tensor `agent_features` has shape [2, 4], expected [1, ...] (a per-agent input)"), "{e}");
+        tensors.insert("agent_features".into(), f32s(&[1, 4], vec![0.0; 4]));
+        tensors.insert("ego_features".into(), f32s(&[2, 4], vec![0.0; 8])); // not per-agent: any shape
+        assert!(frame_in_memory(Path::new("t"), &tensors, &metadata, &limits).is_ok());
+    }
 }
