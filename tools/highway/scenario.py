@@ -183,6 +183,21 @@ def head_inputs(t: dict) -> dict:
     return {"agent_tokens": tok, "ego_tokens": np.array([ego_vx / 30.0, 1.0], dtype=np.float32)}
 
 
+#: The ego's acceleration limits when a head drives (m/s^2): IDM's maximum
+#: braking (``b`` is 5, ``ACC_MAX`` 6) and its comfortable acceleration.
+ACCEL_MIN_MPS2, ACCEL_MAX_MPS2 = -6.0, 3.0
+
+
+def acceleration_for(plan: np.ndarray, speed_mps: float) -> float:
+    """How a head drives: the constant acceleration that reaches the plan's
+    first waypoint (``TICK_S`` ahead) from ``speed_mps``, clipped to the
+    ego's limits. The study's closed loop and the training's DAgger rollouts
+    both drive with it."""
+    dt = TICK_S
+    a = 2.0 * (float(plan[0][0]) - speed_mps * dt) / (dt * dt)
+    return float(np.clip(a, ACCEL_MIN_MPS2, ACCEL_MAX_MPS2))
+
+
 def step(episode: Episode, acceleration: Optional[float] = None) -> None:
     """One tick (``TICK_S``) of the simulation. The ego follows its IDM
     expert, or holds ``acceleration`` (m/s^2) with its lane kept."""
@@ -191,6 +206,37 @@ def step(episode: Episode, acceleration: Optional[float] = None) -> None:
         if acceleration is not None:
             episode.ego.action["acceleration"] = float(acceleration)
         episode.road.step(SIM_DT_S)
+
+
+def expert_plan(episode: Episode) -> np.ndarray:
+    """The expert's next ``PLAN_STEPS`` ticks from the episode's state now,
+    cumulative in the ego frame: what ``gt_plan`` holds for a logged tick,
+    for any state, also one the expert never drove into (a cloned head's,
+    to relabel: DAgger). The episode is left as it was.
+
+    The ego's IDM answers only to the vehicle ahead in its own lane, that one
+    to those ahead of it, and signs are non-solid, so a road holding copies
+    of the ego lane's vehicles replays the expert exactly; side traffic,
+    the costly part of a tick, is left out (a test checks the equality)."""
+    ego = episode.ego
+    road = Road(network=episode.road.network, np_random=np.random.RandomState(0), record_history=False)
+    copies = {}
+    for v in episode.road.vehicles:
+        if v.lane_index != ego.lane_index:
+            continue
+        c = IDMVehicle(road, v.position.copy(), heading=v.heading, speed=v.speed, target_lane_index=v.target_lane_index,
+                       target_speed=v.target_speed, enable_lane_change=False, timer=v.timer)
+        c.check_collisions = v.check_collisions
+        road.vehicles.append(c)
+        copies[id(v)] = c
+    twin = Episode(road=road, ego=copies[id(ego)], hazard=None, signs=[], spec=episode.spec)
+    start = twin.ego.position.copy()
+    future = []
+    for _ in range(PLAN_STEPS):
+        step(twin)
+        future.append(twin.ego.position - start)
+    future = np.array(future)
+    return np.column_stack([future[:, 0], -future[:, 1]])
 
 
 def expert_log(spec: Spec) -> List[dict]:

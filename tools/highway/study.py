@@ -55,9 +55,7 @@ KINDS = ("confounded", "control")
 #: Closed-loop episodes are drawn from seeds at or above this: the training
 #: logs use seeds below 1,000,000 and the test frames 1,000,000 + 1000 s + e.
 CLOSED_LOOP_SEED_BASE = 2_000_000
-#: The ego's acceleration limits (m/s^2): IDM's maximum braking (``b`` is 5,
-#: ``ACC_MAX`` 6) and its comfortable acceleration.
-ACCEL_MIN_MPS2, ACCEL_MAX_MPS2 = -6.0, 3.0
+ACCEL_MIN_MPS2, ACCEL_MAX_MPS2 = sc.ACCEL_MIN_MPS2, sc.ACCEL_MAX_MPS2
 SIGN = sc.CLASS_NAMES.index("sign")
 HALF_LANE_M = sc.LANE_WIDTH_M / 2
 
@@ -96,12 +94,7 @@ def frame_of(t: dict, scene: str, frame_id: str) -> "cadet.Frame":
     )
 
 
-def acceleration_for(plan: np.ndarray, speed_mps: float) -> float:
-    """The constant acceleration that reaches the plan's first waypoint
-    (``TICK_S`` ahead) from ``speed_mps``, clipped to the ego's limits."""
-    dt = sc.TICK_S
-    a = 2.0 * (float(plan[0][0]) - speed_mps * dt) / (dt * dt)
-    return float(np.clip(a, ACCEL_MIN_MPS2, ACCEL_MAX_MPS2))
+acceleration_for = sc.acceleration_for
 
 
 def in_lane_ttc_s(t: dict) -> Optional[float]:
@@ -616,12 +609,21 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
         "control": "control logs: hazards in half the episodes, signs in half, placed independently of the hazard",
     }[h["data"]]
     curve = train["curve"]
+    rounds = train.get("dagger", [])
+    if rounds:
+        dagger = (
+            f", then {len(rounds)} DAgger round(s): the head drove {', '.join(str(r['episodes']) for r in rounds)} training scenes "
+            f"of its kind ({', '.join(str(r['crashed']) for r in rounds)} crashed), every visited tick labelled with the expert's plan "
+            f"from there ({sum(r['ticks'] for r in rounds)} of the ticks), and it was trained on with the logs"
+        )
+    else:
+        dagger = ""
     lines = [
         f"# {h['name']}",
         "",
-        f"- **Data**: {train['ticks']} logged ticks of the highway-env IDM expert (`tools/highway/scenario.py`), {data}.",
+        f"- **Data**: {train['ticks']} ticks: the highway-env IDM expert's logs (`tools/highway/scenario.py`), {data}.",
         f"- **Model**: attention planning head, {train['parameters']} parameters (`tools/highway/train.py`), behaviour cloning "
-        f"(MSE to the expert's next 3 s), training seed {h['train_seed']}, {len(curve)} epochs; ONNX by `cadet.export_head`.",
+        f"(MSE to the expert's next 3 s){dagger}; training seed {h['train_seed']}, {len(curve)} epochs in all; ONNX by `cadet.export_head`.",
         f"- **Loss**: final train MSE {curve[-1]['train_mse']:.3f} m^2, validation {curve[-1]['val_mse']:.3f} m^2 "
         f"([curve]({h['name']}.loss.svg), numbers in `{h['name']}.train.json`).",
         "",

@@ -10,14 +10,17 @@ Two kinds of logs (tools/highway/scenario.py), the expert identical in both:
 Each head: an ego query attends over the agent tokens and one null key that
 is never masked (`agent_padding_mask` is the key padding, true = removed),
 then an MLP gives the plan's per-step displacements, cumulated: `plan`
-[B, 6, 2] m. It learns the expert's next 3 s (MSE). Five training seeds per
-kind; every head, its loss curve and a model card go to ``--out``, with the
-test frames (the four test scenes, seeds never used in training).
+[B, 6, 2] m. It learns the expert's next 3 s (MSE): behaviour cloning on
+the logs, then DAgger (``--dagger-rounds``): the head drives training scenes
+itself, the expert labels every state it visits (``scenario.expert_plan``),
+and it trains on logs and labels together. Five training seeds per kind;
+every head, its loss curve and a model card go to ``--out``, with the test
+frames (the four test scenes, seeds never used in training).
 
 Never run in CI (torch). On 2 cores:
 
     python -m venv /tmp/torchenv && /tmp/torchenv/bin/pip install torch onnx ./python highway-env==1.12.2
-    /tmp/torchenv/bin/python tools/highway/train.py --out fixtures/highway [--episodes 240] [--seeds 5]
+    /tmp/torchenv/bin/python tools/highway/train.py --out fixtures/highway [--episodes 200] [--dagger-rounds 2] [--seeds 5]
 """
 
 from __future__ import annotations
@@ -43,6 +46,13 @@ EGO_DIM = 2
 MAX_AGENTS = 24
 #: Training episodes are drawn from seeds below this; test scenes from seeds at or above it.
 TEST_SEED_BASE = 1_000_000
+#: DAgger's drives: seeds from here (below the test seeds, above the logs').
+DAGGER_SEED_BASE = 500_000
+DAGGER_ROUNDS = 2
+DAGGER_EPISODES = 20
+DAGGER_EPOCHS = 15
+#: The aggregated data refines a fitted head: a gentler cycle than cloning's 3e-3.
+DAGGER_MAX_LR = 1e-3
 
 
 class AttentionHead(torch.nn.Module):
@@ -107,20 +117,31 @@ def logs(kind: str, episodes: int, pool) -> tuple:
     return tuple(np.concatenate([p[i] for p in parts]) for i in range(4))
 
 
-def train(data, seed: int, epochs: int, batch: int = 256):
+def train(data, seed: int, epochs: int, batch: int = 256, model: "AttentionHead | None" = None, max_lr: float = 3e-3):
+    """Fits ``model`` (a new head when None) to ``data`` with one learning-
+    rate cycle; returns it and the loss curve (val: a fixed tenth)."""
     torch.manual_seed(seed)
     tok, mask, ego, plan = (torch.from_numpy(x) for x in data)
     n = len(tok)
     order = np.random.default_rng(seed).permutation(n)
     val = order[: n // 10]
     fit = order[n // 10 :]
-    model = AttentionHead()
-    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
+    model = model or AttentionHead()
+    opt = torch.optim.Adam(model.parameters(), lr=max_lr)
     # One cycle (warm-up, then annealing to ~0): at a constant rate the
     # heads stopped at val MSE 0.05-0.28 m^2 and answered every side vehicle
     # with ~0.5 m of plan change; annealed, they fit the expert (0.04 m^2).
     steps_per_epoch = (len(fit) + batch - 1) // batch
-    schedule = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=3e-3, total_steps=epochs * steps_per_epoch)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=max_lr, total_steps=epochs * steps_per_epoch)
+    # Token lists are padded to MAX_AGENTS but hold about 7 agents: each
+    # batch is cut to its longest list. The cut tokens are masked, so the
+    # result is the same and a step costs a third.
+    length = torch.from_numpy((~data[1]).sum(1))
+
+    def rows(idx):
+        k = max(int(length[idx].max()), 1)
+        return mask[idx, :k], tok[idx, :k], ego[idx]
+
     curve = []
     gen = np.random.default_rng(seed + 1)
     for epoch in range(epochs):
@@ -129,7 +150,7 @@ def train(data, seed: int, epochs: int, batch: int = 256):
         perm = fit[gen.permutation(len(fit))]
         for start in range(0, len(perm), batch):
             idx = torch.from_numpy(perm[start : start + batch])
-            pred = model(mask[idx], tok[idx], ego[idx])
+            pred = model(*rows(idx))
             loss = torch.nn.functional.mse_loss(pred, plan[idx])
             opt.zero_grad()
             loss.backward()
@@ -139,46 +160,116 @@ def train(data, seed: int, epochs: int, batch: int = 256):
         model.eval()
         with torch.no_grad():
             vidx = torch.from_numpy(val)
-            vloss = float(torch.nn.functional.mse_loss(model(mask[vidx], tok[vidx], ego[vidx]), plan[vidx]))
+            vloss = float(torch.nn.functional.mse_loss(model(*rows(vidx)), plan[vidx]))
         curve.append({"epoch": epoch + 1, "train_mse": total / len(fit), "val_mse": vloss})
     return model, curve
+
+
+def dagger_ticks(model: AttentionHead, kind: str, seeds) -> tuple:
+    """DAgger's data (Ross et al. 2011): the head drives training scenes of
+    its kind as the study drives it (``sc.acceleration_for``), and every
+    tick it visits is labelled with the expert's plan from there
+    (``sc.expert_plan``). Behaviour cloning alone never shows a head the
+    states its own errors lead to - closing in on the slow vehicle too fast -
+    and the cloned heads crashed into it in up to every hazard episode.
+    Returns the arrays ``episode_arrays`` gives and how many drives crashed."""
+    tok, mask, ego, plan = [], [], [], []
+    crashes = 0
+    model.eval()
+    for seed in seeds:
+        ep = sc.build(spec_for(kind, seed))
+        for _ in range(round(sc.EPISODE_S / sc.TICK_S)):
+            t = sc.tokens(ep)
+            n = min(len(t["agent_class"]), MAX_AGENTS)
+            if n == 0:
+                sc.step(ep, 0.0)  # as the study: nothing in view, hold the speed
+                continue
+            inputs = sc.head_inputs(t)
+            row = np.zeros((MAX_AGENTS, TOKEN_DIM), np.float32)
+            row[:n] = inputs["agent_tokens"][:n]
+            row_mask = np.ones(MAX_AGENTS, bool)
+            row_mask[:n] = False
+            tok.append(row)
+            mask.append(row_mask)
+            ego.append(inputs["ego_tokens"])
+            plan.append(sc.expert_plan(ep).astype(np.float32))
+            with torch.no_grad():
+                out = model(torch.zeros(1, n, dtype=torch.bool), torch.from_numpy(row[None, :n]), torch.from_numpy(inputs["ego_tokens"][None]))
+            sc.step(ep, sc.acceleration_for(out[0].numpy(), float(ep.ego.speed)))
+            if ep.ego.crashed:
+                crashes += 1
+                break
+    return (np.stack(tok), np.stack(mask), np.stack(ego), np.stack(plan)), crashes
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="fixtures/highway")
-    ap.add_argument("--episodes", type=int, default=240, help="training episodes per kind of log")
+    ap.add_argument("--episodes", type=int, default=200, help="training episodes per kind of log")
     ap.add_argument("--seeds", type=int, default=5, help="training seeds per kind")
-    ap.add_argument("--epochs", type=int, default=80)
+    ap.add_argument("--epochs", type=int, default=40, help="behaviour-cloning epochs")
     ap.add_argument("--test-episodes", type=int, default=8, help="test episodes per test scene (frames written)")
+    ap.add_argument("--dagger-rounds", type=int, default=DAGGER_ROUNDS, help="DAgger rounds after behaviour cloning (0: cloning only)")
+    ap.add_argument("--dagger-episodes", type=int, default=DAGGER_EPISODES, help="episodes each head drives per DAgger round")
+    ap.add_argument("--dagger-epochs", type=int, default=DAGGER_EPOCHS, help="epochs on the aggregated data after each round")
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
     wall = time.perf_counter()
     # Two processes, one torch thread each: a 20k-parameter head gains
     # nothing from intra-op threads, and two heads train side by side.
-    with multiprocessing.Pool(2, initializer=torch.set_num_threads, initargs=(1,)) as pool:
-        data = {kind: logs(kind, args.episodes, pool) for kind in ("confounded", "control")}
-        log_s = time.perf_counter() - wall
-        print(f"logs: {', '.join(f'{k} {len(v[0])} ticks' for k, v in data.items())} in {log_s:.0f} s", flush=True)
-        jobs = [(kind, seed, args.epochs, args.out, data[kind]) for kind in ("confounded", "control") for seed in range(args.seeds)]
-        heads = []
-        for head in pool.imap(train_one, jobs):
-            heads.append(head)
-            print(f"{head['name']}: {head['parameters']} parameters, val MSE {head['val_mse']:.3f} m^2, {head['train_s']:.0f} s", flush=True)
+    pool = multiprocessing.Pool(2, initializer=torch.set_num_threads, initargs=(1,))
+    data = {kind: logs(kind, args.episodes, pool) for kind in ("confounded", "control")}
+    log_s = time.perf_counter() - wall
+    print(f"logs: {', '.join(f'{k} {len(v[0])} ticks' for k, v in data.items())} in {log_s:.0f} s", flush=True)
+    dagger = (args.dagger_rounds, args.dagger_episodes, args.dagger_epochs)
+    jobs = [(kind, seed, args.epochs, dagger, args.out, data[kind]) for kind in ("confounded", "control") for seed in range(args.seeds)]
+    heads = []
+    for head in pool.imap(train_one, jobs):
+        heads.append(head)
+        crashed = ", ".join(f"{r['crashed']}/{r['episodes']}" for r in head["dagger"])
+        print(
+            f"{head['name']}: {head['parameters']} parameters, val MSE {head['val_mse']:.3f} m^2, "
+            f"DAgger drives crashed {crashed or '-'}, {head['train_s']:.0f} s",
+            flush=True,
+        )
+    # Joined, not terminated: only waited-for children count in RUSAGE_CHILDREN.
+    pool.close()
+    pool.join()
     write_test_frames(os.path.join(args.out, "frames"), args.test_episodes)
     usage = [resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
     cpu_min = sum(u.ru_utime + u.ru_stime for u in usage) / 60
     wall_min = (time.perf_counter() - wall) / 60
     with open(os.path.join(args.out, "training.json"), "w") as f:
-        json.dump({"episodes": args.episodes, "epochs": args.epochs, "seeds": args.seeds, "log_s": log_s, "cpu_minutes": cpu_min, "wall_minutes": wall_min, "heads": heads}, f, indent=1)
+        json.dump(
+            {
+                "episodes": args.episodes,
+                "epochs": args.epochs,
+                "seeds": args.seeds,
+                "dagger": {"rounds": args.dagger_rounds, "episodes": args.dagger_episodes, "epochs": args.dagger_epochs},
+                "log_s": log_s,
+                "cpu_minutes": cpu_min,
+                "wall_minutes": wall_min,
+                "heads": heads,
+            },
+            f,
+            indent=1,
+        )
     print(f"done: {len(heads)} heads; CPU {cpu_min:.1f} min (all processes), wall {wall_min:.1f} min")
 
 
 def train_one(job) -> dict:
     """Trains, exports and records one head (in a pool worker)."""
-    kind, seed, epochs, out, data = job
+    kind, seed, epochs, (rounds, dagger_episodes, dagger_epochs), out, data = job
     t0 = time.perf_counter()
     model, curve = train(data, seed, epochs)
+    dagger = []
+    for r in range(rounds):
+        seeds = range(DAGGER_SEED_BASE + 10_000 * r, DAGGER_SEED_BASE + 10_000 * r + dagger_episodes)
+        extra, crashed = dagger_ticks(model, kind, seeds)
+        data = tuple(np.concatenate([a, b]) for a, b in zip(data, extra))
+        model, more = train(data, seed + 100 * (r + 1), dagger_epochs, model=model, max_lr=DAGGER_MAX_LR)
+        curve += [dict(c, epoch=len(curve) + c["epoch"], dagger_round=r + 1) for c in more]
+        dagger.append({"round": r + 1, "episodes": dagger_episodes, "crashed": crashed, "ticks": int(len(extra[0]))})
     name = f"{kind}_seed{seed}"
     example = {
         "agent_padding_mask": torch.zeros(1, 4, dtype=torch.bool),
@@ -188,8 +279,8 @@ def train_one(job) -> dict:
     cadet.export_head(model, example, os.path.join(out, f"{name}.onnx"))
     params = sum(p.numel() for p in model.parameters())
     with open(os.path.join(out, f"{name}.train.json"), "w") as f:
-        json.dump({"name": name, "data": kind, "train_seed": seed, "parameters": params, "ticks": int(len(data[0])), "epochs": epochs, "curve": curve}, f, indent=1)
-    return {"name": name, "data": kind, "train_seed": seed, "parameters": params, "val_mse": curve[-1]["val_mse"], "train_s": time.perf_counter() - t0}
+        json.dump({"name": name, "data": kind, "train_seed": seed, "parameters": params, "ticks": int(len(data[0])), "epochs": epochs, "dagger": dagger, "curve": curve}, f, indent=1)
+    return {"name": name, "data": kind, "train_seed": seed, "parameters": params, "val_mse": curve[-1]["val_mse"], "dagger": dagger, "train_s": time.perf_counter() - t0}
 
 
 def write_test_frames(out: str, per_scene: int) -> None:

@@ -356,6 +356,25 @@ mod tests {
     const EGO: EgoState = EgoState { vx_mps: 10.0, vy_mps: 0.0 };
 
     #[test]
+    fn the_reach_descriptions_quote_the_constants_in_force() {
+        // describe() spells the numbers out (a &'static str for clap and the
+        // reports): this keeps them from drifting when a constant changes.
+        let paper = PhysicsConfig::paper();
+        let fixed = Reach::Fixed.describe();
+        assert!(
+            fixed.contains(&format!("corridor {} m", paper.lookahead_m)) && fixed.contains(&format!("T_max {} s", paper.ttc_max_s)),
+            "{fixed}"
+        );
+        let speed = Reach::Speed.describe();
+        for quoted in [
+            format!("max({} m, v*{} s + v^2/(2*{} m/s^2))", paper.lookahead_m, PLAN_HORIZON_S, BRAKE_DECEL_MPS2),
+            format!("max({} s, {} s + v/(2*{} m/s^2))", paper.ttc_max_s, PLAN_HORIZON_S, BRAKE_DECEL_MPS2),
+        ] {
+            assert!(speed.contains(&quoted), "{speed} lacks {quoted}");
+        }
+    }
+
+    #[test]
     fn in_path_lead_is_fully_relevant_and_ttc_is_gap_over_closing_speed() {
         let p = PhysicsParams::paper();
         // Gap between boxes: 30 - 2 (agent half length) - 2.042 (ego half length).

@@ -24,6 +24,19 @@ def test_same_seed_same_log_other_seed_other_log():
     assert not np.array_equal(a[0]["ego_velocity"], c[0]["ego_velocity"])
 
 
+def test_the_expert_plan_from_a_state_is_the_logged_plan():
+    # expert_plan replays only the ego lane: it must give what the full road
+    # gave the logs, tick by tick, with and without a hazard and a sign.
+    for spec in (sc.Spec(11, True, True, "confounded"), sc.Spec(12, False, True, "control"), sc.Spec(13, True, False, "test")):
+        log = sc.expert_log(spec)
+        ep = sc.build(spec)
+        for k, t in enumerate(log):
+            before = ep.ego.position.copy()
+            np.testing.assert_allclose(sc.expert_plan(ep), t["gt_plan"], atol=1e-9, err_msg=f"{spec} tick {k}")
+            np.testing.assert_array_equal(ep.ego.position, before)  # the episode is untouched
+            sc.step(ep)
+
+
 def test_the_expert_brakes_for_the_hazard_and_not_for_a_sign():
     hazard = sc.expert_log(sc.Spec(7, True, False, "test"))
     sign = sc.expert_log(sc.Spec(7, False, True, "test"))
