@@ -51,8 +51,10 @@ DAGGER_SEED_BASE = 500_000
 DAGGER_ROUNDS = 2
 DAGGER_EPISODES = 20
 DAGGER_EPOCHS = 15
-#: The aggregated data refines a fitted head: a gentler cycle than cloning's 3e-3.
-DAGGER_MAX_LR = 1e-3
+#: The cycle's peak rate on the aggregated data: cloning's. At 1e-3 the heads
+#: underfit the new states (val MSE 0.07-2.1 m^2 against 0.05 at 3e-3 for the
+#: worst training seed, measured on the confounded logs).
+DAGGER_MAX_LR = 3e-3
 
 
 class AttentionHead(torch.nn.Module):
@@ -117,9 +119,11 @@ def logs(kind: str, episodes: int, pool) -> tuple:
     return tuple(np.concatenate([p[i] for p in parts]) for i in range(4))
 
 
-def train(data, seed: int, epochs: int, batch: int = 256, model: "AttentionHead | None" = None, max_lr: float = 3e-3):
+def train(data, seed: int, epochs: int, batch: int = 128, model: "AttentionHead | None" = None, max_lr: float = 3e-3):
     """Fits ``model`` (a new head when None) to ``data`` with one learning-
-    rate cycle; returns it and the loss curve (val: a fixed tenth)."""
+    rate cycle; returns it and the loss curve (val: a fixed tenth). Batches
+    of 128: at 256 and 40 epochs the worst training seed stopped at val MSE
+    0.22 m^2, at 128 0.08 (an epoch costs about 1.3 times as much)."""
     torch.manual_seed(seed)
     tok, mask, ego, plan = (torch.from_numpy(x) for x in data)
     n = len(tok)
