@@ -7,15 +7,21 @@ episode visits once) and side traffic later, with their raw influence.
     python tools/highway/check_flags.py [HEADS_DIR]
 
 prints one line per head: flags by kind, and the median raw influence (m)
-of the side-traffic flags.
+of the side-traffic flags; then, by the in-lane slow vehicle's distance,
+how the expert's own logged plan (``gt_plan``) accelerates over its 3 s:
+whether the hazards the prior puts beyond its reach still move the expert.
 """
+import glob
 import os
 import statistics
 import sys
 
+import numpy as np
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 import cadet  # noqa: E402
+import scenario as sc  # noqa: E402
 import study  # noqa: E402
 
 
@@ -37,6 +43,36 @@ def kinds(records):
     return counts, side_influence
 
 
+def expert_by_hazard_distance(frames_dir: str) -> None:
+    horizon_s = sc.PLAN_STEPS * sc.TICK_S
+    rows = []
+    for path in sorted(glob.glob(os.path.join(frames_dir, "hazard*.safetensors"))):
+        f = cadet.read_frame(path)
+        ahead = [(b[0], v[0]) for b, v, c in zip(f.agent_boxes, f.agent_velocity, f.agent_class) if c == 0 and b[0] > 0 and abs(b[1]) <= study.HALF_LANE_M]
+        if not ahead:
+            continue
+        x_m, vx = min(ahead)
+        ego = float(f.ego_velocity[0])
+        # The constant acceleration that ends where the expert's plan ends.
+        accel = 2.0 * (float(f.gt_plan[-1][0]) - ego * horizon_s) / horizon_s**2
+        rows.append((x_m, ego, ego - vx, accel))
+    free = []
+    for path in sorted(glob.glob(os.path.join(frames_dir, "neither-*.safetensors"))):
+        f = cadet.read_frame(path)
+        ego = float(f.ego_velocity[0])
+        if 20.0 <= ego <= 24.0:
+            free.append(2.0 * (float(f.gt_plan[-1][0]) - ego * horizon_s) / horizon_s**2)
+    if free:
+        print(f"no hazard, ego at 20-24 m/s: {len(free)} frames; the expert's plan accelerates {np.mean(free):+.2f} m/s^2 on average")
+    for lo, hi in ((0, 60), (60, 100), (100, 125), (125, 150)):
+        sel = [r for r in rows if lo <= r[0] < hi]
+        if sel:
+            print(
+                f"hazard {lo}-{hi} m ahead: {len(sel)} frames, ego {np.mean([r[1] for r in sel]):.1f} m/s closing at {np.mean([r[2] for r in sel]):.1f} m/s; "
+                f"the expert's plan accelerates {np.mean([r[3] for r in sel]):+.2f} m/s^2 on average (least {min(r[3] for r in sel):+.2f})"
+            )
+
+
 def main() -> None:
     heads = sys.argv[1] if len(sys.argv) > 1 else "fixtures/highway"
     for h in study.heads_in(heads, 5):
@@ -44,6 +80,7 @@ def main() -> None:
         counts, side = kinds(result.records)
         median = f"{statistics.median(side):.2f} m" if side else "-"
         print(f"{h['name']}: " + ", ".join(f"{k} {v}" for k, v in counts.items()) + f"; side flags' raw influence median {median}")
+    expert_by_hazard_distance(os.path.join(heads, "frames"))
 
 
 if __name__ == "__main__":
