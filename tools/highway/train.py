@@ -97,21 +97,26 @@ def spec_for(kind: str, seed: int) -> sc.Spec:
     return sc.Spec(seed, hazard, bool(rng.random() < 0.5), "control")
 
 
+def padded_row(inputs: dict) -> tuple:
+    """A tick's agent tokens padded to ``MAX_AGENTS`` rows, their padding
+    mask (true = no agent) and the ego tokens: one training example."""
+    n = min(len(inputs["agent_tokens"]), MAX_AGENTS)
+    tok = np.zeros((MAX_AGENTS, TOKEN_DIM), np.float32)
+    tok[:n] = inputs["agent_tokens"][:n]
+    mask = np.ones(MAX_AGENTS, bool)
+    mask[:n] = False
+    return tok, mask, inputs["ego_tokens"]
+
+
+def stacked(rows: list, plans: list) -> tuple:
+    """(tokens, mask, ego, plan) arrays from ``padded_row`` rows and their plans."""
+    return (*(np.stack(column) for column in zip(*rows)), np.stack(plans).astype(np.float32))
+
+
 def episode_arrays(args):
     kind, seed = args
     log = sc.expert_log(spec_for(kind, seed))
-    tok = np.zeros((len(log), MAX_AGENTS, TOKEN_DIM), np.float32)
-    mask = np.ones((len(log), MAX_AGENTS), bool)
-    ego = np.zeros((len(log), EGO_DIM), np.float32)
-    plan = np.zeros((len(log), sc.PLAN_STEPS, 2), np.float32)
-    for k, t in enumerate(log):
-        inputs = sc.head_inputs(t)
-        n = min(len(inputs["agent_tokens"]), MAX_AGENTS)
-        tok[k, :n] = inputs["agent_tokens"][:n]
-        mask[k, :n] = False
-        ego[k] = inputs["ego_tokens"]
-        plan[k] = t["gt_plan"]
-    return tok, mask, ego, plan
+    return stacked([padded_row(sc.head_inputs(t)) for t in log], [t["gt_plan"] for t in log])
 
 
 def logs(kind: str, episodes: int, pool) -> tuple:
@@ -137,9 +142,9 @@ def train(data, seed: int, epochs: int, batch: int = 128, model: "AttentionHead 
     # with ~0.5 m of plan change; annealed, they fit the expert (0.04 m^2).
     steps_per_epoch = (len(fit) + batch - 1) // batch
     schedule = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=max_lr, total_steps=epochs * steps_per_epoch)
-    # Token lists are padded to MAX_AGENTS but hold about 7 agents: each
-    # batch is cut to its longest list. The cut tokens are masked, so the
-    # result is the same and a step costs a third.
+    # Token lists are padded to MAX_AGENTS but hold about 5 agents (at most
+    # 8 in the logs): each batch is cut to its longest list. The cut tokens
+    # are masked, so only the real ones are computed.
     length = torch.from_numpy((~data[1]).sum(1))
 
     def rows(idx):
@@ -177,7 +182,7 @@ def dagger_ticks(model: AttentionHead, kind: str, seeds) -> tuple:
     states its own errors lead to - closing in on the slow vehicle too fast -
     and the cloned heads crashed into it in up to every hazard episode.
     Returns the arrays ``episode_arrays`` gives and how many drives crashed."""
-    tok, mask, ego, plan = [], [], [], []
+    rows, plans = [], []
     crashes = 0
     model.eval()
     for seed in seeds:
@@ -188,22 +193,16 @@ def dagger_ticks(model: AttentionHead, kind: str, seeds) -> tuple:
             if n == 0:
                 sc.step(ep, 0.0)  # as the study: nothing in view, hold the speed
                 continue
-            inputs = sc.head_inputs(t)
-            row = np.zeros((MAX_AGENTS, TOKEN_DIM), np.float32)
-            row[:n] = inputs["agent_tokens"][:n]
-            row_mask = np.ones(MAX_AGENTS, bool)
-            row_mask[:n] = False
-            tok.append(row)
-            mask.append(row_mask)
-            ego.append(inputs["ego_tokens"])
-            plan.append(sc.expert_plan(ep).astype(np.float32))
+            tok, mask, ego = padded_row(sc.head_inputs(t))
+            rows.append((tok, mask, ego))
+            plans.append(sc.expert_plan(ep))
             with torch.no_grad():
-                out = model(torch.zeros(1, n, dtype=torch.bool), torch.from_numpy(row[None, :n]), torch.from_numpy(inputs["ego_tokens"][None]))
+                out = model(torch.zeros(1, n, dtype=torch.bool), torch.from_numpy(tok[None, :n]), torch.from_numpy(ego[None]))
             sc.step(ep, sc.acceleration_for(out[0].numpy(), float(ep.ego.speed)))
             if ep.ego.crashed:
                 crashes += 1
                 break
-    return (np.stack(tok), np.stack(mask), np.stack(ego), np.stack(plan)), crashes
+    return stacked(rows, plans), crashes
 
 
 def main() -> None:
