@@ -148,6 +148,9 @@ def validate_frame(tensors: Mapping[str, np.ndarray], metadata: Mapping[str, str
     for name, arr in tensors.items():
         if not isinstance(arr, np.ndarray):
             _fail(f"{name}: not a numpy array")
+    # The binding under cadet.make_frame: the tensors are checked as they
+    # would be stored, with no casting (make_frame turns an f64 array into
+    # f32, which would hide that a file holding f64 is not a frame).
     frame = cadet._cadet.make_frame_tensors({k: np.ascontiguousarray(v) for k, v in tensors.items()},
                                             dict(metadata))
     return frame.n_agents
