@@ -43,8 +43,14 @@ def kinds(records):
     return counts, side_influence
 
 
-def expert_by_hazard_distance(frames_dir: str) -> None:
+def expert_accel_mps2(frame) -> float:
+    """The constant acceleration that ends where the expert's logged plan ends."""
     horizon_s = sc.PLAN_STEPS * sc.TICK_S
+    ego = float(frame.ego_velocity[0])
+    return 2.0 * (float(frame.gt_plan[-1][0]) - ego * horizon_s) / horizon_s**2
+
+
+def expert_by_hazard_distance(frames_dir: str) -> None:
     rows = []
     for path in sorted(glob.glob(os.path.join(frames_dir, "hazard*.safetensors"))):
         f = cadet.read_frame(path)
@@ -53,15 +59,12 @@ def expert_by_hazard_distance(frames_dir: str) -> None:
             continue
         x_m, vx = min(ahead)
         ego = float(f.ego_velocity[0])
-        # The constant acceleration that ends where the expert's plan ends.
-        accel = 2.0 * (float(f.gt_plan[-1][0]) - ego * horizon_s) / horizon_s**2
-        rows.append((x_m, ego, ego - vx, accel))
+        rows.append((x_m, ego, ego - vx, expert_accel_mps2(f)))
     free = []
     for path in sorted(glob.glob(os.path.join(frames_dir, "neither-*.safetensors"))):
         f = cadet.read_frame(path)
-        ego = float(f.ego_velocity[0])
-        if 20.0 <= ego <= 24.0:
-            free.append(2.0 * (float(f.gt_plan[-1][0]) - ego * horizon_s) / horizon_s**2)
+        if 20.0 <= float(f.ego_velocity[0]) <= 24.0:
+            free.append(expert_accel_mps2(f))
     if free:
         print(f"no hazard, ego at 20-24 m/s: {len(free)} frames; the expert's plan accelerates {np.mean(free):+.2f} m/s^2 on average")
     for lo, hi in ((0, 60), (60, 100), (100, 125), (125, 150)):

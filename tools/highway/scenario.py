@@ -220,7 +220,7 @@ def expert_plan(episode: Episode) -> np.ndarray:
     the costly part of a tick, is left out (a test checks the equality)."""
     ego = episode.ego
     road = Road(network=episode.road.network, np_random=np.random.RandomState(0), record_history=False)
-    copies = {}
+    twin_ego = None
     for v in episode.road.vehicles:
         if v.lane_index != ego.lane_index:
             continue
@@ -228,8 +228,9 @@ def expert_plan(episode: Episode) -> np.ndarray:
                        target_speed=v.target_speed, enable_lane_change=False, timer=v.timer)
         c.check_collisions = v.check_collisions
         road.vehicles.append(c)
-        copies[id(v)] = c
-    twin = Episode(road=road, ego=copies[id(ego)], hazard=None, signs=[], spec=episode.spec)
+        if v is ego:
+            twin_ego = c
+    twin = Episode(road=road, ego=twin_ego, hazard=None, signs=[], spec=episode.spec)
     start = twin.ego.position.copy()
     future = []
     for _ in range(PLAN_STEPS):
