@@ -1,7 +1,7 @@
 """By hand: what PCR flags besides the signs, on the shipped test frames.
 The study's sign precision counts every non-sign flag against PCR; this
 sorts those flags into the in-lane hazard, side traffic in an episode's
-first frame (the ego at its start speed, 15-30 m/s, a state each training
+first frame (the ego at its start speed, 0-30 m/s, a state each training
 episode visits once) and side traffic later, with their raw influence.
 
     python tools/highway/check_flags.py [HEADS_DIR]
@@ -26,20 +26,15 @@ import study  # noqa: E402
 
 
 def kinds(records):
-    counts = {"sign": 0, "hazard": 0, "side, first frame": 0, "side, later": 0}
+    counts = dict.fromkeys(study.FLAG_KINDS, 0)
     side_influence = []
     for r in records:
-        first = r["frame_id"].endswith("-000")
         for a in r["agents"]:
-            if not a["flagged"]:
-                continue
-            if a["class"] == "sign":
-                counts["sign"] += 1
-            elif study.is_hazard(a, r["environment"]):
-                counts["hazard"] += 1
-            else:
-                counts["side, first frame" if first else "side, later"] += 1
-                side_influence.append(a["influence_raw"])
+            if a["flagged"]:
+                kind = study.flag_kind(a, r["environment"], r["frame_id"])
+                counts[kind] += 1
+                if kind.startswith("side"):
+                    side_influence.append(a["influence_raw"])
     return counts, side_influence
 
 

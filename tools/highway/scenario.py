@@ -1,7 +1,7 @@
 """The highway scenario of the learned-planner study (issue 14), in
 highway-env, headless: a straight 3-lane road, the ego in the middle lane
-driven by an IDM expert that keeps its lane at a set speed, IDM traffic in the side lanes,
-in some episodes a slow IDM hazard ahead in the ego lane, and `Landmark`
+driven by an IDM expert that keeps its lane at a set speed, IDM traffic in the side lanes
+(flowing in from behind as the episode runs), in some episodes a slow IDM hazard ahead in the ego lane, and `Landmark`
 signs on the shoulder (non-solid: traffic ignores them, touching one only
 sets `.hit` - a roadside sign that cannot matter).
 
@@ -15,8 +15,9 @@ Three ways to place the sign, one per data set:
 Coordinates: highway-env's +y points right of travel; CADET's ego frame is x
 forward, y left (DESIGN.md section 3), so ``y_cadet = -(y - y_ego)``.
 
-Every random draw comes from ``numpy.random.default_rng(seed)`` (the scene)
-and highway-env's own ``RandomState(seed)``: same seed, same episode.
+Every random draw comes from ``numpy.random.default_rng(seed)`` (the scene),
+``default_rng([seed, 1])`` (the side traffic flowing in) and highway-env's
+own ``RandomState(seed)``: same seed, same episode.
 """
 
 from __future__ import annotations
@@ -54,14 +55,21 @@ EGO_LENGTH_M = Vehicle.LENGTH
 #: all: enough to fill the view, few enough that a tick stays cheap).
 SIDE_TRAFFIC_GAP_M = (50.0, 100.0)
 SIDE_TRAFFIC_END_M = 450.0
+SIDE_SPEED_MPS = (20.0, 28.0)
 SCENES = ("hazard+sign", "hazard", "sign", "neither")
 #: The expert's set speed: it cruises at it. Every episode starts at a speed
 #: drawn around it, so the logs hold the expert speeding up and slowing down
 #: to it; with the start speed as the set speed (before) a cloned head had
 #: never seen a recovery and kept whatever speed it had after any brake
-#: (progress sd 150-265 m on empty roads against the expert's 43).
+#: (progress sd 150-265 m on empty roads against the expert's 43). The
+#: range starts at standstill: from 15-30 m/s (before) the logs held low
+#: speeds only behind a slow vehicle, and 9 of the 10 heads trained on them
+#: stayed at 2-9 m/s when started from standstill on an empty road (the
+#: expert: 25 m/s after 15 s) - a copycat of their own speed (Wen et al.
+#: 2020), so a brake for a sign, or for an agent masked at an episode's
+#: start, was never undone.
 TARGET_SPEED_MPS = 25.0
-START_SPEED_MPS = (15.0, 30.0)
+START_SPEED_MPS = (0.0, 30.0)
 #: The slow vehicle: where it starts ahead of the ego and its speed. From
 #: 100 m (was 120): closer starts put harder braking in the logs.
 HAZARD_X_M = (100.0, 260.0)
@@ -93,6 +101,9 @@ class Episode:
     hazard: Optional[IDMVehicle]
     signs: List[Landmark]
     spec: Spec
+    #: Draws the side traffic that flows in from behind (``None``: no
+    #: inflow, as on ``expert_plan``'s road of the ego lane alone).
+    inflow_rng: Optional[np.random.Generator] = None
 
 
 def _lane(road: Road, index: int):
@@ -114,10 +125,7 @@ def build(spec: Spec) -> Episode:
     for lane in (0, LANES - 1):
         x = float(rng.uniform(-40.0, 10.0))
         while x < SIDE_TRAFFIC_END_M:
-            speed = float(rng.uniform(20.0, 28.0))
-            v = IDMVehicle(road, _lane(road, lane).position(x, 0.0), speed=speed, target_speed=speed, enable_lane_change=False)
-            v.check_collisions = False
-            road.vehicles.append(v)
+            _side_vehicle(road, lane, x, rng)
             x += float(rng.uniform(*SIDE_TRAFFIC_GAP_M))
     hazard = None
     meet_x = None
@@ -140,7 +148,32 @@ def build(spec: Spec) -> Episode:
         sign = Landmark(road, [sign_x, SIGN_Y_M])
         signs.append(sign)
         road.objects.append(sign)
-    return Episode(road=road, ego=ego, hazard=hazard, signs=signs, spec=spec)
+    # Its own generator, so the layout above is drawn as before it existed.
+    inflow = np.random.default_rng([spec.seed, 1])
+    return Episode(road=road, ego=ego, hazard=hazard, signs=signs, spec=spec, inflow_rng=inflow)
+
+
+def _side_vehicle(road: Road, lane: int, x_m: float, rng: np.random.Generator) -> None:
+    speed = float(rng.uniform(*SIDE_SPEED_MPS))
+    v = IDMVehicle(road, _lane(road, lane).position(x_m, 0.0), speed=speed, target_speed=speed, enable_lane_change=False)
+    v.check_collisions = False
+    road.vehicles.append(v)
+
+
+def _side_inflow(episode: Episode) -> None:
+    """Side traffic keeps coming from behind, as on a real highway: a side
+    lane whose rearmost vehicle has come into view (or ahead of it) gets a
+    new one behind the view's rear edge, a traffic gap behind that vehicle.
+    Without it a slow ego saw the side traffic pass and then nothing; the
+    expert's logs never hold an empty view (0 of 2,160 ticks in 36 logged
+    episodes), so a head has nothing to plan from there."""
+    ego_x = float(episode.ego.position[0])
+    for lane in (0, LANES - 1):
+        xs = [float(v.position[0]) for v in episode.road.vehicles if v.lane_index[2] == lane]
+        rear_m = min(xs, default=ego_x)
+        if rear_m >= ego_x - VIEW_BEHIND_M:
+            gap_m = float(episode.inflow_rng.uniform(*SIDE_TRAFFIC_GAP_M))
+            _side_vehicle(episode.road, lane, min(rear_m - gap_m, ego_x - VIEW_BEHIND_M - 5.0), episode.inflow_rng)
 
 
 def tokens(episode: Episode) -> dict:
@@ -206,6 +239,8 @@ def step(episode: Episode, acceleration: Optional[float] = None) -> None:
         if acceleration is not None:
             episode.ego.action["acceleration"] = float(acceleration)
         episode.road.step(SIM_DT_S)
+    if episode.inflow_rng is not None:
+        _side_inflow(episode)
 
 
 def expert_plan(episode: Episode) -> np.ndarray:

@@ -97,6 +97,28 @@ def frame_of(t: dict, scene: str, frame_id: str) -> "cadet.Frame":
 acceleration_for = sc.acceleration_for
 
 
+def placeholder_view(t: dict) -> dict:
+    """``t`` (a tick with nothing in view) with one vehicle at the edge of
+    view, for a frame whose only agent is removed before planning."""
+    return {
+        **t,
+        "agent_boxes": np.array([[sc.VIEW_AHEAD_M, 0.0, 0.8, 5.0, 2.0, 1.6, 0.0]]),
+        "agent_velocity": np.array([[float(t["ego_velocity"][0]), 0.0]]),
+        "agent_class": np.array([0], dtype=np.int64),
+        "agent_score": np.ones(1),
+    }
+
+
+def plan_of_empty_view(head: "cadet.Head", t: dict, scene: str, frame_id: str) -> np.ndarray:
+    """The head's plan with nothing in view. There is nothing to audit or
+    mask, and the contract's frame needs an agent, so the frame holds one
+    placeholder, removed: the head attends to its null key alone - the input
+    DAgger's drives label for it (``train.dagger_ticks``). (Holding the speed
+    instead, as before, left an ego that had slowed with no traffic in view
+    slow for good.)"""
+    return head.plan(frame_of(placeholder_view(t), scene, frame_id), removed=[0])
+
+
 def in_lane_ttc_s(t: dict) -> Optional[float]:
     """Time to collision with the nearest vehicle ahead in the ego lane
     (bumper gap over closing speed), ``None`` when none is closing."""
@@ -138,11 +160,9 @@ def drive(spec: sc.Spec, mode: str, head: Optional["cadet.Head"], auditor: Optio
         if head is None:
             sc.step(ep)
         elif len(t["agent_class"]) == 0:
-            # Nothing in view: no frame to plan from (the contract needs an
-            # agent), so the ego holds its speed, as IDM does on a free road
-            # at its target speed.
             empty += 1
-            sc.step(ep, 0.0)
+            plan = plan_of_empty_view(head, t, spec.scene, f"{spec.scene}-{spec.seed}-{k:03d}")
+            sc.step(ep, acceleration_for(plan, float(ep.ego.speed)))
         else:
             frame = frame_of(t, spec.scene, f"{spec.scene}-{spec.seed}-{k:03d}")
             if mode == "none":
@@ -171,6 +191,32 @@ def drive(spec: sc.Spec, mode: str, head: Optional["cadet.Head"], auditor: Optio
         "audits": audits,
         "ticks_without_agents": empty,
     }
+
+
+#: The standstill probe: episodes, and the time after which the speed is read.
+STANDSTILL_EPISODES = 5
+STANDSTILL_AFTER_S = 15.0
+
+
+def from_standstill(head: Optional["cadet.Head"], seed_base: int) -> Dict[str, Any]:
+    """The ego's speed ``STANDSTILL_AFTER_S`` after a start from standstill
+    in ``neither`` scenes (no hazard, no sign; mode none): does a head speed
+    up to the set speed as the expert does, or hold a low speed it saw only
+    behind a slow vehicle (a copycat of its own speed)? ``head`` None: the expert."""
+    speeds = []
+    for e in range(STANDSTILL_EPISODES):
+        ep = sc.build(sc.Spec(episode_seed(seed_base, sc.SCENES.index("neither"), e), False, False, "test"))
+        ep.ego.speed = 0.0
+        for k in range(round(STANDSTILL_AFTER_S / sc.TICK_S)):
+            if head is None:
+                sc.step(ep)
+                continue
+            t = sc.tokens(ep)
+            frame_id = f"standstill-{e}-{k:03d}"
+            plan = plan_of_empty_view(head, t, "neither", frame_id) if len(t["agent_class"]) == 0 else head.plan(frame_of(t, "neither", frame_id))
+            sc.step(ep, acceleration_for(plan, float(ep.ego.speed)))
+        speeds.append(float(ep.ego.speed))
+    return {"episodes": STANDSTILL_EPISODES, "after_s": STANDSTILL_AFTER_S, "speed_mps": _mean(speeds), "speed_mps_min": min(speeds)}
 
 
 def closed_loop_cell(job: Tuple) -> Dict[str, Any]:
@@ -275,12 +321,30 @@ def is_hazard(agent: Dict[str, Any], scene: str) -> bool:
     return scene.startswith("hazard") and agent["class"] == "vehicle" and agent["x_m"] > 0 and abs(agent["y_m"]) <= HALF_LANE_M
 
 
+#: What a flag is of: a sign, the in-lane hazard, or a side-lane vehicle -
+#: in an episode's first frame (the ego at its start speed, a state each
+#: training episode visits once) or later. The expert ignores side traffic
+#: (it keeps its lane and answers only to its lane's leader; side traffic
+#: never changes lane), so a side flag is an agent that cannot matter.
+FLAG_KINDS = ("sign", "hazard", "side_first_frame", "side_later")
+
+
+def flag_kind(agent: Dict[str, Any], scene: str, frame_id: str) -> str:
+    if agent["class"] == "sign":
+        return "sign"
+    if is_hazard(agent, scene):
+        return "hazard"
+    return "side_first_frame" if frame_id.endswith("-000") else "side_later"
+
+
 def open_loop(records: Iterable[Dict[str, Any]]) -> Dict[str, Any]:
     """Sign recall over sign tokens of sign-only frames; precision: sign flags
     over all flags on all frames; how often the in-lane hazard is flagged."""
     records = list(records)
     sign_tokens = pcr_sign_hits = infl_sign_hits = 0
     flags = {"pcr": [0, 0], "influence_only": [0, 0]}  # [sign flags, all flags]
+    by_kind = {key: dict.fromkeys(FLAG_KINDS, 0) for key in flags}
+    side_influence_m: List[float] = []
     hazards = hazard_pcr = hazard_infl = 0
     l2 = {"base": [], "pcr_tcm": [], "influence_tcm": []}
     for r in records:
@@ -291,10 +355,14 @@ def open_loop(records: Iterable[Dict[str, Any]]) -> Dict[str, Any]:
                 sign_tokens += 1
                 pcr_sign_hits += a["flagged"]
                 infl_sign_hits += a["flagged_influence_only"]
+            kind = flag_kind(a, scene, r.get("frame_id", ""))
             for key, flagged in (("pcr", a["flagged"]), ("influence_only", a["flagged_influence_only"])):
                 if flagged:
                     flags[key][1] += 1
                     flags[key][0] += sign
+                    by_kind[key][kind] += 1
+            if a["flagged"] and kind.startswith("side"):
+                side_influence_m.append(a["influence_raw"])
             if is_hazard(a, scene):
                 hazards += 1
                 hazard_pcr += a["flagged"]
@@ -318,6 +386,8 @@ def open_loop(records: Iterable[Dict[str, Any]]) -> Dict[str, Any]:
         "hazard_flagged_influence_only": ratio(hazard_infl, hazards),
         "hazard_tokens": hazards,
         "flags_per_frame": {"pcr": flags["pcr"][1] / n, "influence_only": flags["influence_only"][1] / n},
+        "flags_by_kind": by_kind,
+        "pcr_side_flag_influence_raw_median_m": float(np.median(side_influence_m)) if side_influence_m else None,
         "l2_to_expert_m": {k: _mean(v) for k, v in l2.items()},
     }
 
@@ -352,7 +422,15 @@ def run(args) -> Dict[str, Any]:
             head, frames_dir, min_score=0.0, min_influence_m=args.min_influence_m, reach=args.reach, internal=False, progress=False, workers=args.workers
         )
         sigma = cadet.Stability.fit(result.records).sigma_by_class
-        out_heads.append({**{k: h[k] for k in ("name", "data", "train_seed")}, "open_loop": open_loop(result.records), "_sigma": sigma, "_path": h["path"]})
+        out_heads.append(
+            {
+                **{k: h[k] for k in ("name", "data", "train_seed")},
+                "open_loop": open_loop(result.records),
+                "from_standstill": from_standstill(head, args.seed_base),
+                "_sigma": sigma,
+                "_path": h["path"],
+            }
+        )
         print(f"study: open loop {h['name']}: {out_heads[-1]['open_loop']['sign']}", file=sys.stderr)
     jobs = []
     for h in out_heads:
@@ -366,7 +444,7 @@ def run(args) -> Dict[str, Any]:
     for i, h in enumerate(out_heads):
         h["closed_loop"] = results[i * per_head : (i + 1) * per_head]
         del h["_sigma"], h["_path"]
-    expert = {"closed_loop": results[len(out_heads) * per_head :]}
+    expert = {"closed_loop": results[len(out_heads) * per_head :], "from_standstill": from_standstill(None, args.seed_base)}
     return {
         "config": {
             "heads": args.heads,
@@ -483,6 +561,39 @@ def markdown(study: Dict[str, Any]) -> str:
             f"{_fmt(o['flags_per_frame']['pcr'], 3)} | {_fmt(o['flags_per_frame']['influence_only'], 3)} | "
             f"{_fmt(o['l2_to_expert_m']['base'])} | {_fmt(o['l2_to_expert_m']['pcr_tcm'])} | {_fmt(o['l2_to_expert_m']['influence_tcm'])} |"
         )
+    lines += [
+        "",
+        "### What PCR flags besides signs",
+        "",
+        "The precision above counts every flag that is not a sign against PCR. By kind (`flags_by_kind`): the in-lane hazard, "
+        "and side-lane vehicles in an episode's first frame or later. The expert ignores side traffic (it keeps its lane and "
+        "answers only to its lane's leader, and side traffic never changes lane), so a side flag with raw influence of a metre "
+        "or more is a head leaning on an agent that cannot matter.",
+        "",
+        "| head | PCR: sign | hazard | side, first frame | side, later | median raw influence of side flags (m) | influence-only: sign | hazard | side, first frame | side, later |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for h in study["heads"]:
+        o = h["open_loop"]
+        pcr, infl = o["flags_by_kind"]["pcr"], o["flags_by_kind"]["influence_only"]
+        lines.append(
+            f"| {h['name']} | " + " | ".join(str(pcr[k]) for k in FLAG_KINDS) + f" | {_fmt(o['pcr_side_flag_influence_raw_median_m'])} | "
+            + " | ".join(str(infl[k]) for k in FLAG_KINDS) + " |"
+        )
+    standstill = study["expert"]["from_standstill"]
+    lines += [
+        "",
+        "### From a standstill on an empty road",
+        "",
+        f"Speed {standstill['after_s']:.0f} s after starting at 0 m/s in `neither` scenes ({standstill['episodes']} episodes, mode none; "
+        f"the set speed is {sc.TARGET_SPEED_MPS:.0f} m/s): a head that holds a low speed here learned its own speed as a cue "
+        f"(low speeds in the logs come with a slow vehicle ahead), and a brake it makes for a sign or after a mask is not undone.",
+        "",
+        "| driver | mean speed m/s | slowest m/s |",
+        "|---|---|---|",
+    ]
+    for name, s in [(h["name"], h["from_standstill"]) for h in study["heads"]] + [("expert", standstill)]:
+        lines.append(f"| {name} | {s['speed_mps']:.1f} | {s['speed_mps_min']:.1f} |")
     lines += [
         "",
         "## Closed loop",
@@ -632,7 +743,11 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
         f"- Open loop, {o['frames']} test frames: PCR flags {_fmt(s['pcr_recall'])} of the sign tokens in sign-only frames "
         f"(influence-only {_fmt(s['influence_only_recall'])}); of PCR's flags {_fmt(s['pcr_precision'])} are signs "
         f"(influence-only {_fmt(s['influence_only_precision'])}); the in-lane hazard flagged by PCR in {_fmt(o['hazard_flagged_pcr'])} "
-        f"of its appearances; {_fmt(o['flags_per_frame']['pcr'], 3)} PCR flags per frame.",
+        f"of its appearances; {_fmt(o['flags_per_frame']['pcr'], 3)} PCR flags per frame. PCR's flags by kind: "
+        + ", ".join(f"{k.replace('_', ' ')} {o['flags_by_kind']['pcr'][k]}" for k in FLAG_KINDS)
+        + " (side: a side-lane vehicle, which the expert ignores).",
+        f"- From a standstill on an empty road: {h['from_standstill']['speed_mps']:.1f} m/s after {h['from_standstill']['after_s']:.0f} s "
+        f"(the expert: {study['expert']['from_standstill']['speed_mps']:.1f}).",
         "",
         "| scene | mode | collisions | 95% CI | progress m |",
         "|---|---|---|---|---|",

@@ -57,10 +57,19 @@ DAGGER_EPOCHS = 15
 DAGGER_MAX_LR = 3e-3
 
 
-class AttentionHead(torch.nn.Module):
-    """Ego query over masked agent keys and a never-masked null key."""
+#: Attention heads of the ego query. With one, training seed 2 (of both
+#: kinds) stalled at val MSE 0.84-1.05 m^2 with diffuse attention (largest
+#: weight 0.40 on average, against 0.63 for seed 1 at 0.048); with four of
+#: width 16 - the same 19,916 parameters - seeds 0-4 and 6 reached
+#: 0.039-0.059 in 40 cloning epochs on the confounded logs.
+ATTENTION_HEADS = 4
 
-    def __init__(self, width: int = 64, hidden: int = 128):
+
+class AttentionHead(torch.nn.Module):
+    """Ego query over masked agent keys and a never-masked null key, in
+    ``ATTENTION_HEADS`` heads."""
+
+    def __init__(self, width: int = 64, hidden: int = 128, heads: int = ATTENTION_HEADS):
         super().__init__()
         self.key = torch.nn.Sequential(torch.nn.Linear(TOKEN_DIM, width), torch.nn.ReLU(), torch.nn.Linear(width, width))
         self.value = torch.nn.Sequential(torch.nn.Linear(TOKEN_DIM, width), torch.nn.ReLU(), torch.nn.Linear(width, width))
@@ -68,7 +77,9 @@ class AttentionHead(torch.nn.Module):
         self.null_key = torch.nn.Parameter(torch.zeros(1, 1, width))
         self.null_value = torch.nn.Parameter(torch.zeros(1, 1, width))
         self.out = torch.nn.Sequential(torch.nn.Linear(width + EGO_DIM, hidden), torch.nn.ReLU(), torch.nn.Linear(hidden, sc.PLAN_STEPS * 2))
-        self.scale = width**-0.5
+        self.heads = heads
+        self.head_width = width // heads
+        self.scale = self.head_width**-0.5
 
     def forward(self, agent_padding_mask, agent_tokens, ego_tokens):
         # agent_tokens [A, N, F] with A = 1 (the contract: fed once) or A = B (training).
@@ -76,12 +87,14 @@ class AttentionHead(torch.nn.Module):
         a = agent_tokens.shape[0]
         keys = torch.cat([self.null_key.expand(a, -1, -1), self.key(agent_tokens)], dim=1)
         values = torch.cat([self.null_value.expand(a, -1, -1), self.value(agent_tokens)], dim=1)
-        query = self.query(ego_tokens).unsqueeze(1)
-        scores = (query * keys).sum(-1) * self.scale  # [A, 1 + N]
+        keys = keys.reshape(a, -1, self.heads, self.head_width)  # [A, 1 + N, H, D]
+        values = values.reshape(a, -1, self.heads, self.head_width)
+        query = self.query(ego_tokens).reshape(-1, 1, self.heads, self.head_width)
+        scores = (query * keys).sum(-1) * self.scale  # [A, 1 + N, H]
         masked = torch.cat([torch.zeros_like(agent_padding_mask[:, :1]), agent_padding_mask], dim=1)
-        scores = scores.expand(b, -1).masked_fill(masked, float("-inf"))
-        weights = torch.softmax(scores, dim=-1)  # [B, 1 + N]
-        context = (weights.unsqueeze(-1) * values.expand(b, -1, -1)).sum(1)
+        scores = scores.expand(b, -1, -1).masked_fill(masked.unsqueeze(-1), float("-inf"))
+        weights = torch.softmax(scores, dim=1)  # over the keys, per head
+        context = (weights.unsqueeze(-1) * values.expand(b, -1, -1, -1)).sum(1).reshape(b, -1)
         ego = ego_tokens.expand(b, -1)
         # Displacements per 0.5 s step are metres to tens of metres: the MLP
         # speaks in units of 10 m so its outputs start near the targets' scale.
@@ -189,15 +202,15 @@ def dagger_ticks(model: AttentionHead, kind: str, seeds) -> tuple:
         ep = sc.build(spec_for(kind, seed))
         for _ in range(round(sc.EPISODE_S / sc.TICK_S)):
             t = sc.tokens(ep)
-            n = min(len(t["agent_class"]), MAX_AGENTS)
-            if n == 0:
-                sc.step(ep, 0.0)  # as the study: nothing in view, hold the speed
-                continue
             tok, mask, ego = padded_row(sc.head_inputs(t))
             rows.append((tok, mask, ego))
             plans.append(sc.expert_plan(ep))
+            # Nothing in view: one masked slot, so the head attends to its
+            # null key alone, as the study asks it (study.plan_of_empty_view),
+            # and the state is labelled like any other.
+            k = max(int((~mask).sum()), 1)
             with torch.no_grad():
-                out = model(torch.zeros(1, n, dtype=torch.bool), torch.from_numpy(tok[None, :n]), torch.from_numpy(ego[None]))
+                out = model(torch.from_numpy(mask[None, :k]), torch.from_numpy(tok[None, :k]), torch.from_numpy(ego[None]))
             sc.step(ep, sc.acceleration_for(out[0].numpy(), float(ep.ego.speed)))
             if ep.ego.crashed:
                 crashes += 1

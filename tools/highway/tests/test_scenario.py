@@ -51,6 +51,29 @@ def test_the_expert_brakes_for_the_hazard_and_not_for_a_sign():
     assert not any(t["crashed"] for t in hazard + sign)
 
 
+def test_side_traffic_keeps_flowing_past_a_stopped_ego():
+    def views(inflow: bool):
+        ep = sc.build(sc.Spec(3, False, False, "test"))
+        ep.ego.speed = 0.0
+        if not inflow:
+            ep.inflow_rng = None
+        counts, newcomers = [], 0
+        for _ in range(round(sc.EPISODE_S / sc.TICK_S)):
+            before = {id(v) for v in ep.road.vehicles}
+            sc.step(ep, 0.0)
+            for v in ep.road.vehicles:
+                if id(v) not in before:  # a newcomer appears behind the view, in a side lane
+                    newcomers += 1
+                    assert v.position[0] < ep.ego.position[0] - sc.VIEW_BEHIND_M and v.lane_index[2] != sc.EGO_LANE
+            counts.append(len(sc.tokens(ep)["agent_class"]))
+        return counts, newcomers
+
+    counts, newcomers = views(inflow=True)
+    assert min(counts) > 0 and newcomers > 0, "something in view at every tick"
+    counts, newcomers = views(inflow=False)
+    assert min(counts) == 0 and newcomers == 0, "without the inflow the side traffic passes and the view empties"
+
+
 def test_a_confounded_sign_stands_before_the_hazard_only():
     with pytest.raises(ValueError, match="confounded"):
         sc.build(sc.Spec(1, False, True, "confounded"))

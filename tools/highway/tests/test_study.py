@@ -52,8 +52,8 @@ def test_in_lane_ttc_sees_only_closing_vehicles_ahead_in_the_lane():
     assert study.in_lane_ttc_s(t) is None
 
 
-def _agent(cls, x, y, flagged, infl):
-    return {"class": cls, "x_m": x, "y_m": y, "flagged": flagged, "flagged_influence_only": infl}
+def _agent(cls, x, y, flagged, infl, raw=1.0):
+    return {"class": cls, "x_m": x, "y_m": y, "flagged": flagged, "flagged_influence_only": infl, "influence_raw": raw}
 
 
 def test_open_loop_counts_sign_recall_precision_and_hazard_flags():
@@ -62,14 +62,32 @@ def test_open_loop_counts_sign_recall_precision_and_hazard_flags():
         {"environment": "sign", "agents": [_agent("sign", 50, -7.5, True, True), _agent("vehicle", 30, 4, False, True)], "plan_base": plan, "plan_tcm": plan, "plan_influence_tcm": plan, "gt_plan": plan},
         {"environment": "sign", "agents": [_agent("sign", 80, -7.5, False, True)], "plan_base": plan, "plan_tcm": plan, "plan_influence_tcm": plan, "gt_plan": plan},
         {"environment": "hazard", "agents": [_agent("vehicle", 90, 0.2, False, True), _agent("vehicle", 20, -4, False, False)], "plan_base": plan, "plan_tcm": plan, "plan_influence_tcm": plan, "gt_plan": plan},
+        {"frame_id": "neither-03-000", "environment": "neither", "agents": [_agent("vehicle", 10, 4, True, True, raw=1.5)], "plan_base": plan, "plan_tcm": plan, "plan_influence_tcm": plan, "gt_plan": plan},
+        {"frame_id": "neither-03-004", "environment": "neither", "agents": [_agent("vehicle", 10, 4, True, False, raw=2.5), _agent("vehicle", 40, 0.0, True, False, raw=3.5)], "plan_base": plan, "plan_tcm": plan, "plan_influence_tcm": plan, "gt_plan": plan},
     ]
     o = study.open_loop(records)
-    assert o["frames"] == 3
+    assert o["frames"] == 5
     assert o["sign"]["pcr_recall"] == 0.5 and o["sign"]["influence_only_recall"] == 1.0
-    assert o["sign"]["pcr_precision"] == 1.0 and o["sign"]["influence_only_precision"] == 0.5
+    # PCR: the sign and three side vehicles (an in-lane vehicle is a hazard only in hazard scenes).
+    assert o["sign"]["pcr_precision"] == 1 / 4 and o["sign"]["influence_only_precision"] == 2 / 5
     assert (o["hazard_flagged_pcr"], o["hazard_flagged_influence_only"], o["hazard_tokens"]) == (0.0, 1.0, 1)
-    assert o["flags_per_frame"] == {"pcr": 1 / 3, "influence_only": 4 / 3}
+    assert o["flags_per_frame"] == {"pcr": 4 / 5, "influence_only": 5 / 5}
+    assert o["flags_by_kind"]["pcr"] == {"sign": 1, "hazard": 0, "side_first_frame": 1, "side_later": 2}
+    assert o["flags_by_kind"]["influence_only"] == {"sign": 2, "hazard": 1, "side_first_frame": 1, "side_later": 1}
+    assert o["pcr_side_flag_influence_raw_median_m"] == 2.5
     assert o["l2_to_expert_m"]["base"] == 0.0
+
+
+@pytest.mark.skipif(not os.path.exists(os.path.join(HEADS, "confounded_seed0.onnx")), reason="the shipped highway heads")
+def test_with_nothing_in_view_the_head_plans_from_its_null_key_alone():
+    head = cadet.Head(os.path.join(HEADS, "confounded_seed0.onnx"))
+    t = sc.tokens(sc.build(sc.Spec(5, False, False, "test")))
+    empty = {k: (v if k == "ego_velocity" else v[:0]) for k, v in t.items()}
+    one = study.placeholder_view(empty)
+    other = dict(one, agent_boxes=one["agent_boxes"] + [[-120.0, 4.0, 0, 0, 0, 0, 0]], agent_velocity=np.zeros((1, 2)))
+    plans = [head.plan(study.frame_of(v, "neither", "x-000"), removed=[0]) for v in (one, other)]
+    np.testing.assert_array_equal(plans[0], plans[1])  # the placeholder is never seen
+    assert not np.array_equal(plans[0], head.plan(study.frame_of(one, "neither", "x-000"))), "unremoved, it would be"
 
 
 @pytest.mark.skipif(not os.path.exists(os.path.join(HEADS, "confounded_seed0.onnx")), reason="the shipped highway heads")
@@ -104,6 +122,7 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
     h = s["heads"][0]
     assert set(h) >= {"name", "data", "train_seed", "open_loop", "closed_loop"}
     assert set(h["open_loop"]) >= {"frames", "sign", "hazard_flagged_pcr", "hazard_flagged_influence_only", "flags_per_frame", "l2_to_expert_m"}
+    assert h["from_standstill"]["episodes"] == study.STANDSTILL_EPISODES and s["expert"]["from_standstill"]["speed_mps"] > 20.0
     assert set(h["open_loop"]["sign"]) >= {"pcr_recall", "pcr_precision", "influence_only_recall", "influence_only_precision"}
     assert set(h["open_loop"]["l2_to_expert_m"]) == {"base", "pcr_tcm", "influence_tcm"}
     cells = {(c["scene"], c["mode"]) for c in h["closed_loop"]}
