@@ -1,8 +1,9 @@
 """The highway scenario of the learned-planner study (issue 14), in
 highway-env, headless: a straight 3-lane road, the ego in the middle lane
-driven by an IDM expert that keeps its lane at a set speed, IDM traffic in the side lanes
-(flowing in from behind as the episode runs), in some episodes a slow IDM hazard ahead in the ego lane, and `Landmark`
-signs on the shoulder (non-solid: traffic ignores them, touching one only
+driven by an IDM expert that keeps its lane at a set speed, IDM traffic in
+the side lanes (flowing in from behind as the episode runs), in some
+episodes a slow IDM hazard ahead in the ego lane, and `Landmark` signs on
+the shoulder (non-solid: traffic ignores them, touching one only
 sets `.hit` - a roadside sign that cannot matter).
 
 Three ways to place the sign, one per data set:
@@ -56,6 +57,9 @@ EGO_LENGTH_M = Vehicle.LENGTH
 SIDE_TRAFFIC_GAP_M = (50.0, 100.0)
 SIDE_TRAFFIC_END_M = 450.0
 SIDE_SPEED_MPS = (20.0, 28.0)
+#: How far behind the view's rear edge a side vehicle flowing in appears, so
+#: that it never pops up inside the view.
+INFLOW_BEHIND_VIEW_M = 5.0
 SCENES = ("hazard+sign", "hazard", "sign", "neither")
 #: The expert's set speed: it cruises at it. Every episode starts at a speed
 #: drawn around it, so the logs hold the expert speeding up and slowing down
@@ -173,7 +177,7 @@ def _side_inflow(episode: Episode) -> None:
         rear_m = min(xs, default=ego_x)
         if rear_m >= ego_x - VIEW_BEHIND_M:
             gap_m = float(episode.inflow_rng.uniform(*SIDE_TRAFFIC_GAP_M))
-            _side_vehicle(episode.road, lane, min(rear_m - gap_m, ego_x - VIEW_BEHIND_M - 5.0), episode.inflow_rng)
+            _side_vehicle(episode.road, lane, min(rear_m - gap_m, ego_x - VIEW_BEHIND_M - INFLOW_BEHIND_VIEW_M), episode.inflow_rng)
 
 
 def tokens(episode: Episode) -> dict:
