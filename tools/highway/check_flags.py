@@ -13,7 +13,6 @@ whether the hazards the prior puts beyond its reach still move the expert.
 """
 import glob
 import os
-import statistics
 import sys
 
 import numpy as np
@@ -23,19 +22,6 @@ sys.path.insert(0, HERE)
 import cadet  # noqa: E402
 import scenario as sc  # noqa: E402
 import study  # noqa: E402
-
-
-def kinds(records):
-    counts = dict.fromkeys(study.FLAG_KINDS, 0)
-    side_influence = []
-    for r in records:
-        for a in r["agents"]:
-            if a["flagged"]:
-                kind = study.flag_kind(a, r["environment"], r["frame_id"])
-                counts[kind] += 1
-                if kind.startswith("side"):
-                    side_influence.append(a["influence_raw"])
-    return counts, side_influence
 
 
 def expert_accel_mps2(frame) -> float:
@@ -75,9 +61,12 @@ def main() -> None:
     heads = sys.argv[1] if len(sys.argv) > 1 else "fixtures/highway"
     for h in study.heads_in(heads, 5):
         result = cadet.audit(cadet.Head(h["path"]), os.path.join(heads, "frames"), min_score=0.0, internal=False, progress=False)
-        counts, side = kinds(result.records)
-        median = f"{statistics.median(side):.2f} m" if side else "-"
-        print(f"{h['name']}: " + ", ".join(f"{k} {v}" for k, v in counts.items()) + f"; side flags' raw influence median {median}")
+        o = study.open_loop(result.records)
+        median = o["pcr_side_flag_influence_raw_median_m"]
+        print(
+            f"{h['name']}: " + ", ".join(f"{k} {v}" for k, v in o["flags_by_kind"]["pcr"].items())
+            + f"; side flags' raw influence median {'-' if median is None else f'{median:.2f} m'}"
+        )
     expert_by_hazard_distance(os.path.join(heads, "frames"))
 
 
