@@ -27,6 +27,7 @@ import dataclasses
 from typing import List, Optional
 
 import numpy as np
+from highway_env.road.lane import StraightLane
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
@@ -83,6 +84,83 @@ HAZARD_SPEED_MPS = (6.0, 12.0)
 Vehicle.MIN_SPEED = 0.0
 
 
+class FastRoad(Road):
+    """highway-env's ``Road`` with its neighbour search done on arrays.
+
+    Every IDM vehicle asks ``neighbour_vehicles`` for its leader at every
+    step, and the stock search projects every other vehicle on the lane one
+    at a time: the largest single cost of a tick with ~17 vehicles, and
+    ticks are most of the training's CPU time (issue 14 budgets 15 CPU
+    minutes; with this road and the collision pre-check below the training
+    took 13.2 instead of 15.1, the ten heads identical byte for byte). During
+    ``act`` nothing moves, so the positions are gathered once and each query
+    is a few array operations. The answer is the stock one bit for bit: on
+    this road's straight lanes along x, ``local_coordinates`` multiplies by
+    exactly 1 and 0, so the vectorised projection rounds nowhere; ties break
+    as the stock loop's do (the last of equal leaders, the first of equal
+    followers). Any other lane, a query outside ``act`` or connected-lane
+    search falls back to the stock code. A test drives both and compares."""
+
+    _candidates: Optional[list] = None
+    _positions: Optional[np.ndarray] = None
+
+    def act(self) -> None:
+        self._candidates = [v for v in self.vehicles + self.objects if not isinstance(v, Landmark)]
+        self._positions = np.array([v.position for v in self._candidates], dtype=np.float64).reshape(-1, 2)
+        try:
+            super().act()
+        finally:
+            self._candidates = self._positions = None
+
+    def neighbour_vehicles(self, vehicle, lane_index=None):
+        lane_index = lane_index or vehicle.lane_index
+        if self._positions is None or not lane_index or self.neighbour_vehicles_connected_lanes:
+            return super().neighbour_vehicles(vehicle, lane_index)
+        lane = self.network.get_lane(lane_index)
+        if not isinstance(lane, StraightLane) or lane.direction[0] != 1.0 or lane.direction[1] != 0.0:
+            return super().neighbour_vehicles(vehicle, lane_index)
+        s = lane.local_coordinates(vehicle.position)[0]
+        delta = self._positions - lane.start
+        s_v, lat_v = delta[:, 0], delta[:, 1]
+        on = (np.abs(lat_v) <= lane.width / 2 + 1) & (-lane.VEHICLE_LENGTH <= s_v) & (s_v < lane.length + lane.VEHICLE_LENGTH)
+        on &= np.array([v is not vehicle for v in self._candidates], dtype=bool)
+        front = np.flatnonzero(on & (s <= s_v))
+        rear = np.flatnonzero(on & (s_v < s))
+        v_front = v_rear = None
+        if len(front):
+            best = s_v[front].min()
+            v_front = self._candidates[front[s_v[front] == best][-1]]
+        if len(rear):
+            best = s_v[rear].max()
+            v_rear = self._candidates[rear[s_v[rear] == best][0]]
+        return v_front, v_rear
+
+    #: Slack on the collision pre-check below, so that rounding in the
+    #: vectorised distance never skips a pair the stock check would test.
+    _PRECHECK_SLACK_M = 1e-6
+
+    def step(self, dt: float) -> None:
+        # The stock step tests every pair for a collision, most of them side
+        # vehicles that never collide (``check_collisions`` off) or are tens
+        # of metres apart. ``handle_collisions`` does nothing for a pair
+        # beyond its own spherical pre-check, so only the pairs within it
+        # (plus a slack) are handed over, in the stock order: the same
+        # outcome for a fraction of the calls.
+        for vehicle in self.vehicles:
+            vehicle.step(dt)
+        entities = self.vehicles + self.objects
+        n = len(self.vehicles)
+        positions = np.array([e.position for e in entities], dtype=np.float64).reshape(-1, 2)
+        half_diagonal = np.array([e.diagonal for e in entities]) / 2
+        checks = np.array([e.check_collisions for e in entities], dtype=bool)
+        distance = np.hypot(*(positions[None, :, :] - positions[:, None, :]).transpose(2, 0, 1))
+        for i, vehicle in enumerate(self.vehicles):
+            reach = half_diagonal[i] + half_diagonal[i + 1 :] + vehicle.speed * dt + self._PRECHECK_SLACK_M
+            near = (distance[i, i + 1 :] <= reach) & (checks[i] | checks[i + 1 :])
+            for j in np.flatnonzero(near):
+                vehicle.handle_collisions(entities[i + 1 + j], dt)
+
+
 @dataclasses.dataclass(frozen=True)
 class Spec:
     """One episode's layout."""
@@ -120,7 +198,7 @@ def build(spec: Spec) -> Episode:
         raise ValueError(f"placement {spec.placement!r} is not one of confounded, control, test")
     rng = np.random.default_rng(spec.seed)
     net = RoadNetwork.straight_road_network(lanes=LANES, length=ROAD_LENGTH_M, speed_limit=30.0)
-    road = Road(network=net, np_random=np.random.RandomState(spec.seed), record_history=False)
+    road = FastRoad(network=net, np_random=np.random.RandomState(spec.seed), record_history=False)
     ego_speed = float(rng.uniform(*START_SPEED_MPS))
     ego = IDMVehicle(road, _lane(road, EGO_LANE).position(0.0, 0.0), speed=ego_speed, target_speed=TARGET_SPEED_MPS, enable_lane_change=False)
     road.vehicles.append(ego)
@@ -258,7 +336,7 @@ def expert_plan(episode: Episode) -> np.ndarray:
     of the ego lane's vehicles replays the expert exactly; side traffic,
     the costly part of a tick, is left out (a test checks the equality)."""
     ego = episode.ego
-    road = Road(network=episode.road.network, np_random=np.random.RandomState(0), record_history=False)
+    road = FastRoad(network=episode.road.network, np_random=np.random.RandomState(0), record_history=False)
     twin_ego = None
     for v in episode.road.vehicles:
         if v.lane_index != ego.lane_index:

@@ -51,6 +51,39 @@ def test_the_expert_brakes_for_the_hazard_and_not_for_a_sign():
     assert not any(t["crashed"] for t in hazard + sign)
 
 
+def test_the_fast_road_moves_every_vehicle_as_highway_envs_road(monkeypatch):
+    # FastRoad replaces highway-env's neighbour search and collision loop
+    # for speed; every position, speed, crash and sign hit must stay the
+    # stock road's, bit for bit: the expert's drive, a head's drive (held
+    # accelerations) and one that rams the slow vehicle.
+    from highway_env.road.road import Road
+
+    fast = sc.FastRoad
+
+    def trace(road_class, spec, accelerations):
+        monkeypatch.setattr(sc, "FastRoad", road_class)
+        ep = sc.build(spec)
+        states = []
+        for a in accelerations:
+            sc.step(ep, a)
+            states.append([(*v.position, v.speed, v.heading, v.crashed) for v in ep.road.vehicles] + [s.hit for s in ep.signs])
+        return states
+
+    ticks = round(sc.EPISODE_S / sc.TICK_S)
+    rng = np.random.default_rng(0)
+    drives = [
+        (sc.Spec(21, True, True, "confounded"), [None] * ticks),
+        (sc.Spec(22, False, True, "test"), list(rng.uniform(sc.ACCEL_MIN_MPS2, sc.ACCEL_MAX_MPS2, ticks))),
+        (sc.Spec(23, True, False, "test"), [sc.ACCEL_MAX_MPS2] * ticks),
+    ]
+    crashed = False
+    for spec, accelerations in drives:
+        stock = trace(Road, spec, accelerations)
+        assert trace(fast, spec, accelerations) == stock, spec
+        crashed |= any(state[0][-1] for state in stock)
+    assert crashed, "the ramming drive exercises the collision check"
+
+
 def test_side_traffic_keeps_flowing_past_a_stopped_ego():
     def views(inflow: bool):
         ep = sc.build(sc.Spec(3, False, False, "test"))
