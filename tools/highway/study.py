@@ -41,7 +41,7 @@ import multiprocessing
 import os
 import sys
 import time
-from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -392,6 +392,54 @@ def open_loop(records: Iterable[Dict[str, Any]]) -> Dict[str, Any]:
     }
 
 
+#: The kinds ``flag_checks`` reports: a side-lane vehicle's flag, in the
+#: first frame or later, counts as one kind there.
+CHECK_KINDS = ("sign", "hazard", "side")
+
+
+def flag_checks(records: Iterable[Dict[str, Any]], plan_without: Callable[[Dict[str, Any], int], Sequence]) -> Dict[str, Any]:
+    """Is a flag right? The expert's plan (``gt_plan``) answers it: for every
+    flag, the head re-plans with that agent alone masked (``plan_without(record,
+    agent_index)``), and the flag counts as *toward the expert* when that
+    plan is closer to the expert's (mean waypoint L2) than the head's own.
+    Masking an agent the head leans on although the expert ignores it moves
+    the plan toward the expert; masking one the head answers as the expert
+    does moves it away. Per detector and kind: flags, how many moved toward
+    the expert, and the median L2 to the expert with and without the agent;
+    ``toward_expert_share``: over all the detector's flags."""
+    samples = {key: {kind: [] for kind in CHECK_KINDS} for key in ("pcr", "influence_only")}
+    for r in records:
+        gt = r.get("gt_plan")
+        if not gt:
+            continue
+        with_agent_m = _l2_m(r["plan_base"], gt)
+        without_m: Dict[int, float] = {}
+        for a in r["agents"]:
+            for key, flagged in (("pcr", a["flagged"]), ("influence_only", a["flagged_influence_only"])):
+                if not flagged:
+                    continue
+                if a["index"] not in without_m:
+                    without_m[a["index"]] = _l2_m(plan_without(r, a["index"]), gt)
+                kind = flag_kind(a, r["environment"], r.get("frame_id", ""))
+                samples[key]["side" if kind.startswith("side") else kind].append((with_agent_m, without_m[a["index"]]))
+    out: Dict[str, Any] = {}
+    for key, by_kind in samples.items():
+        out[key] = {}
+        for kind, pairs in by_kind.items():
+            pairs_m = np.array(pairs, dtype=float).reshape(-1, 2)
+            out[key][kind] = {
+                "flags": len(pairs_m),
+                "toward_expert": int((pairs_m[:, 1] < pairs_m[:, 0]).sum()),
+                "l2_to_expert_m_median": {
+                    "with_agent": float(np.median(pairs_m[:, 0])) if len(pairs_m) else None,
+                    "without_agent": float(np.median(pairs_m[:, 1])) if len(pairs_m) else None,
+                },
+            }
+        flags = sum(v["flags"] for v in out[key].values())
+        out[key]["toward_expert_share"] = sum(v["toward_expert"] for v in out[key].values()) / flags if flags else None
+    return out
+
+
 # ---------------------------------------------------------------- the study
 
 
@@ -416,16 +464,23 @@ def run(args) -> Dict[str, Any]:
     params["reach"] = args.reach
     heads = heads_in(args.heads, args.seeds)
     out_heads = []
+    frames: Dict[str, "cadet.Frame"] = {}  # the test frames, read once for flag_checks
     for h in heads:
         head = cadet.Head(h["path"])
         result = cadet.audit(
             head, frames_dir, min_score=0.0, min_influence_m=args.min_influence_m, reach=args.reach, internal=False, progress=False, workers=args.workers
         )
         sigma = cadet.Stability.fit(result.records).sigma_by_class
+
+        def plan_without(record: Dict[str, Any], index: int, head=head) -> np.ndarray:
+            if record["frame_id"] not in frames:
+                frames[record["frame_id"]] = cadet.read_frame(os.path.join(frames_dir, record["frame_id"] + ".safetensors"))
+            return head.plan(frames[record["frame_id"]], removed=[index])
+
         out_heads.append(
             {
                 **{k: h[k] for k in ("name", "data", "train_seed")},
-                "open_loop": open_loop(result.records),
+                "open_loop": {**open_loop(result.records), "flags_toward_expert": flag_checks(result.records, plan_without)},
                 "from_standstill": from_standstill(head, args.seed_base),
                 "_sigma": sigma,
                 "_path": h["path"],
@@ -492,6 +547,10 @@ def summarise(heads: List[Dict[str, Any]]) -> Dict[str, Any]:
             "sign_precision_influence_only": {"mean": _mean([h["open_loop"]["sign"]["influence_only_precision"] or 0 for h in hs])},
             "hazard_flagged_pcr": {"max": max(h["open_loop"]["hazard_flagged_pcr"] or 0 for h in hs)},
             "sign_flags_per_frame_pcr": {"mean": _mean([sign_flags_per_frame(h) for h in hs])},
+            "flags_toward_expert_share": {
+                key: {"mean": _mean([h["open_loop"]["flags_toward_expert"][key]["toward_expert_share"] or 0 for h in hs])}
+                for key in ("pcr", "influence_only")
+            },
         }
     return out
 
@@ -532,7 +591,9 @@ def markdown(study: Dict[str, Any]) -> str:
             f"(sd {100 * s['sign_progress_loss']['sd']:.1f}); PCR-TCM recovers "
             f"{_fmt(None if rec['mean'] is None else 100 * rec['mean'], 0)}% of it; PCR sign recall {_fmt(s['sign_recall_pcr']['mean'])}, "
             f"precision {_fmt(s['sign_precision_pcr']['mean'])} (influence-only {_fmt(s['sign_precision_influence_only']['mean'])}); "
-            f"hazard flagged by PCR at most {_fmt(s['hazard_flagged_pcr']['max'])}; PCR sign flags per frame {_fmt(s['sign_flags_per_frame_pcr']['mean'], 3)}."
+            f"hazard flagged by PCR at most {_fmt(s['hazard_flagged_pcr']['max'])}; PCR sign flags per frame {_fmt(s['sign_flags_per_frame_pcr']['mean'], 3)}; "
+            f"flags whose lone mask moves the plan toward the expert's: PCR {_fmt(s['flags_toward_expert_share']['pcr']['mean'])}, "
+            f"influence-only {_fmt(s['flags_toward_expert_share']['influence_only']['mean'])}."
         )
     raised = [
         (h["name"], cell["scene"], cell["mode"], cell["collision_rate"], _cell(h, cell["scene"], "none")["collision_rate"])
@@ -579,6 +640,35 @@ def markdown(study: Dict[str, Any]) -> str:
         lines.append(
             f"| {h['name']} | " + " | ".join(str(pcr[k]) for k in FLAG_KINDS) + f" | {_fmt(o['pcr_side_flag_influence_raw_median_m'])} | "
             + " | ".join(str(infl[k]) for k in FLAG_KINDS) + " |"
+        )
+    lines += [
+        "",
+        "### Is a flag right? The expert's answer",
+        "",
+        "For every flag the head re-plans with that agent alone masked (`flags_toward_expert`). The flag moved the plan *toward* "
+        "the expert when the masked plan is closer to the expert's (mean waypoint L2) than the head's own: the head leaned on "
+        "the agent and the expert does not. A flag that moves the plan *away* masks an agent the head answers as the expert does. "
+        "Cells: toward / flags, and the median L2 to the expert with → without the agent (m).",
+        "",
+        "| head | PCR: sign | hazard | side | all: toward | influence-only: sign | hazard | side | all: toward |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+
+    def check_cell(c: Dict[str, Any]) -> str:
+        if not c["flags"]:
+            return "0"
+        m = c["l2_to_expert_m_median"]
+        return f"{c['toward_expert']}/{c['flags']} ({m['with_agent']:.2f} → {m['without_agent']:.2f})"
+
+    for h in study["heads"]:
+        checks = h["open_loop"]["flags_toward_expert"]
+        lines.append(
+            f"| {h['name']} | "
+            + " | ".join(
+                " | ".join(check_cell(checks[key][k]) for k in CHECK_KINDS) + f" | {_fmt(checks[key]['toward_expert_share'])}"
+                for key in ("pcr", "influence_only")
+            )
+            + " |"
         )
     standstill = study["expert"]["from_standstill"]
     lines += [
@@ -745,7 +835,11 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
         f"(influence-only {_fmt(s['influence_only_precision'])}); the in-lane hazard flagged by PCR in {_fmt(o['hazard_flagged_pcr'])} "
         f"of its appearances; {_fmt(o['flags_per_frame']['pcr'], 3)} PCR flags per frame. PCR's flags by kind: "
         + ", ".join(f"{k.replace('_', ' ')} {o['flags_by_kind']['pcr'][k]}" for k in FLAG_KINDS)
-        + " (side: a side-lane vehicle, which the expert ignores).",
+        + " (side: a side-lane vehicle, which the expert ignores). Masking a flagged agent alone moved the plan toward the "
+        f"expert's for {_fmt(o['flags_toward_expert']['pcr']['toward_expert_share'])} of PCR's flags "
+        f"(influence-only {_fmt(o['flags_toward_expert']['influence_only']['toward_expert_share'])}); by kind, PCR: "
+        + ", ".join(f"{k} {o['flags_toward_expert']['pcr'][k]['toward_expert']}/{o['flags_toward_expert']['pcr'][k]['flags']}" for k in CHECK_KINDS)
+        + ".",
         f"- From a standstill on an empty road: {h['from_standstill']['speed_mps']:.1f} m/s after {h['from_standstill']['after_s']:.0f} s "
         f"(the expert: {study['expert']['from_standstill']['speed_mps']:.1f}).",
         "",

@@ -78,6 +78,39 @@ def test_open_loop_counts_sign_recall_precision_and_hazard_flags():
     assert o["l2_to_expert_m"]["base"] == 0.0
 
 
+def test_flag_checks_ask_the_expert_whether_masking_the_agent_helps():
+    gt = [[5.0 * k, 0.0] for k in range(1, 7)]
+    shifted = lambda m: [[x + m, y] for x, y in gt]  # noqa: E731 - a plan m metres off the expert's at every waypoint
+    base = shifted(1.0)
+
+    def agent(index, *args, **kw):
+        return dict(_agent(*args, **kw), index=index)
+
+    records = [
+        {"frame_id": "sign-00-004", "environment": "sign", "agents": [agent(0, "sign", 50, -7.5, True, True), agent(1, "vehicle", 30, 4, False, True)], "plan_base": base, "gt_plan": gt},
+        {"frame_id": "hazard-00-000", "environment": "hazard", "agents": [agent(0, "vehicle", 90, 0.2, True, True), agent(1, "vehicle", 20, -4, True, False)], "plan_base": base, "gt_plan": gt},
+        {"frame_id": "sign-01-000", "environment": "sign", "agents": [agent(0, "sign", 50, -7.5, True, True)], "plan_base": base, "gt_plan": None},
+    ]
+    without = {("sign-00-004", 0): gt, ("sign-00-004", 1): shifted(3.0), ("hazard-00-000", 0): shifted(4.0), ("hazard-00-000", 1): shifted(0.5)}
+    calls = []
+
+    def plan_without(record, index):
+        calls.append((record["frame_id"], index))
+        return without[(record["frame_id"], index)]
+
+    c = study.flag_checks(records, plan_without)
+    assert sorted(calls) == sorted(without), "each flagged agent re-planned once, frames without an expert plan skipped"
+    pcr, infl = c["pcr"], c["influence_only"]
+    assert pcr["sign"] == {"flags": 1, "toward_expert": 1, "l2_to_expert_m_median": {"with_agent": 1.0, "without_agent": 0.0}}
+    assert (pcr["hazard"]["flags"], pcr["hazard"]["toward_expert"], pcr["hazard"]["l2_to_expert_m_median"]["without_agent"]) == (1, 0, 4.0)
+    assert (pcr["side"]["flags"], pcr["side"]["toward_expert"]) == (1, 1)
+    assert pcr["toward_expert_share"] == pytest.approx(2 / 3)
+    assert (infl["side"]["flags"], infl["side"]["toward_expert"], infl["hazard"]["toward_expert"]) == (1, 0, 0)
+    assert infl["toward_expert_share"] == pytest.approx(1 / 3)
+    empty = study.flag_checks([], plan_without)
+    assert empty["pcr"]["toward_expert_share"] is None and empty["pcr"]["sign"]["l2_to_expert_m_median"]["with_agent"] is None
+
+
 @pytest.mark.skipif(not os.path.exists(os.path.join(HEADS, "confounded_seed0.onnx")), reason="the shipped highway heads")
 def test_with_nothing_in_view_the_head_plans_from_its_null_key_alone():
     head = cadet.Head(os.path.join(HEADS, "confounded_seed0.onnx"))
@@ -118,6 +151,7 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
     assert [h["closed_loop"] for h in again["heads"]] == [h["closed_loop"] for h in runs[0]["heads"]]
     s = runs[0]
     assert set(s) >= {"config", "heads", "expert"}
+    assert set(s["heads"][0]["open_loop"]["flags_toward_expert"]["pcr"]) == {*study.CHECK_KINDS, "toward_expert_share"}
     assert [h["name"] for h in s["heads"]] == ["confounded_seed0", "control_seed0"]
     h = s["heads"][0]
     assert set(h) >= {"name", "data", "train_seed", "open_loop", "closed_loop"}
