@@ -35,8 +35,7 @@ for k in ks:
     for name in heads:
         head = cadet.Head(os.path.join(HERE, '..', '..', 'fixtures', 'highway', f'{name}.onnx')) if name != 'expert' else None
         for scene in ('hazard', 'neither'):
-            si = sc.SCENES.index(scene)
-            runs = [study.drive(sc.Spec(study.episode_seed(9, si, e), scene == 'hazard', False, 'test'), 'none', head, None) for e in range(eps)]
+            runs = [study.drive(sc.Spec(study.episode_seed(9, e), scene == 'hazard', False, 'test'), 'none', head, None) for e in range(eps)]
             p = [r['progress_m'] for r in runs]
             c = sum(r['collision'] for r in runs)
             print(k, name, scene, c, f"{np.mean(p):.0f} ({np.std(p):.0f})", flush=True)

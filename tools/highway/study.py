@@ -8,8 +8,10 @@ test scenes, seeds never used in training), PCR against influence-only, with
 signs as the known non-causal class and the in-lane hazard as the causal one.
 
 Closed loop: every head drives the four test scenes (episodes from seeds
-never used in training or for the test frames) in four modes, and the IDM
-expert drives them as the reference:
+never used in training or for the test frames; episode e of every scene is
+one world, with or without the hazard and the sign, so scenes compare
+episode by episode) in four modes, and the IDM expert drives them as the
+reference:
 
 - ``none``: the head's plan;
 - ``pcr_tcm``: every tick the frame is audited by the ``cadet.Auditor``
@@ -63,11 +65,15 @@ HALF_LANE_M = sc.LANE_WIDTH_M / 2
 # ---------------------------------------------------------------- statistics
 
 
+#: The normal distribution's 97.5% quantile.
+Z95 = 1.959963984540054
+
+
 def wilson_ci95(k: int, n: int) -> List[float]:
     """Wilson's 95% score interval for k successes in n trials."""
     if n == 0:
         return [0.0, 1.0]
-    z = 1.959963984540054
+    z = Z95
     p = k / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
@@ -80,6 +86,23 @@ def _mean(xs: Sequence[float]) -> float:
 
 def _sd(xs: Sequence[float]) -> float:
     return float(np.std(xs, ddof=1)) if len(xs) > 1 else 0.0
+
+
+def paired_loss(reference_m: Sequence[float], treated_m: Sequence[float]) -> Dict[str, Any]:
+    """The relative progress loss ``1 - mean(treated) / mean(reference)``
+    of episodes paired one to one (the same world, ``episode_seed``), with a
+    95% interval from the spread of the paired differences (normal
+    approximation; the reference mean taken as known)."""
+    reference, treated = np.asarray(reference_m, float), np.asarray(treated_m, float)
+    if len(reference) != len(treated) or not len(reference):
+        raise ValueError(f"paired_loss needs episodes paired one to one, got {len(reference)} and {len(treated)}")
+    base = float(reference.mean())
+    if base <= 0:
+        return {"mean": None, "ci95": None}
+    diff = reference - treated
+    half = Z95 * _sd(diff) / math.sqrt(len(diff))
+    mean = float(diff.mean())
+    return {"mean": mean / base, "ci95": [(mean - half) / base, (mean + half) / base]}
 
 
 # ---------------------------------------------------------------- frames and control
@@ -136,8 +159,21 @@ def in_lane_ttc_s(t: dict) -> Optional[float]:
     return best
 
 
-def episode_seed(seed_base: int, scene_index: int, episode: int) -> int:
-    return CLOSED_LOOP_SEED_BASE + 100_000 * seed_base + 1000 * scene_index + episode
+#: Closed-loop episodes per seed base: seeds of one base never reach the next's.
+MAX_EPISODES = 100_000
+
+
+def episode_seed(seed_base: int, episode: int) -> int:
+    """The world of closed-loop episode ``episode``, the same in all four
+    scenes: its start speed and side traffic are drawn before the hazard and
+    the sign (``scenario.build``), so ``sign`` and ``neither`` episode e are
+    one road with and without the sign, and ``hazard+sign`` and ``hazard``
+    likewise. The sign-only loss is then a paired difference. With a seed
+    per scene (before) the two sets of traffic alone differed by 1-2% in
+    progress (the expert: 716 m in its ``sign`` episodes, 712 in
+    ``neither``; every control head's signs-masked ``sign`` cell 5-12 m ahead
+    of its ``neither`` cell), as much as the effect measured."""
+    return CLOSED_LOOP_SEED_BASE + MAX_EPISODES * seed_base + episode
 
 
 # ---------------------------------------------------------------- closed loop
@@ -205,7 +241,7 @@ def from_standstill(head: Optional["cadet.Head"], seed_base: int) -> Dict[str, A
     behind a slow vehicle (a copycat of its own speed)? ``head`` None: the expert."""
     speeds = []
     for e in range(STANDSTILL_EPISODES):
-        ep = sc.build(sc.Spec(episode_seed(seed_base, sc.SCENES.index("neither"), e), False, False, "test"))
+        ep = sc.build(sc.Spec(episode_seed(seed_base, e), False, False, "test"))
         ep.ego.speed = 0.0
         for k in range(round(STANDSTILL_AFTER_S / sc.TICK_S)):
             if head is None:
@@ -226,9 +262,8 @@ def closed_loop_cell(job: Tuple) -> Dict[str, Any]:
     auditor = None
     if mode in ("pcr_tcm", "influence_tcm"):
         auditor = cadet.Auditor(head, params=params, stability=cadet.Stability(sigma, mode="class"))
-    scene_index = sc.SCENES.index(scene)
     hazard, sign = scene in ("hazard+sign", "hazard"), scene in ("hazard+sign", "sign")
-    runs = [drive(sc.Spec(episode_seed(seed_base, scene_index, e), hazard, sign, "test"), mode, head, auditor) for e in range(episodes)]
+    runs = [drive(sc.Spec(episode_seed(seed_base, e), hazard, sign, "test"), mode, head, auditor) for e in range(episodes)]
     collisions = sum(r["collision"] for r in runs)
     progress = [r["progress_m"] for r in runs]
     ttcs = [r["min_ttc_s"] for r in runs if r["min_ttc_s"] is not None]
@@ -241,6 +276,8 @@ def closed_loop_cell(job: Tuple) -> Dict[str, Any]:
         "collision_ci95": wilson_ci95(collisions, episodes),
         "progress_m": _mean(progress),
         "progress_m_sd": _sd(progress),
+        # Episode by episode (cm), for the paired differences between scenes.
+        "progress_m_episodes": [round(p, 2) for p in progress],
         "min_ttc_s_median": float(np.median(ttcs)) if ttcs else None,
         "jerk_rms": _mean([r["jerk_rms"] for r in runs]),
         "audit_ms_per_tick": 1000.0 * sum(r["audit_s"] for r in runs) / audits if audits else 0.0,
@@ -531,17 +568,22 @@ def summarise(heads: List[Dict[str, Any]]) -> Dict[str, Any]:
         hs = [h for h in heads if h["data"] == kind]
         if not hs:
             continue
-        loss, recovered = [], []
+        loss, recovered, oracle, paired = [], [], [], []
         for h in hs:
             neither = _cell(h, "neither", "none")["progress_m"]
             sign = _cell(h, "sign", "none")["progress_m"]
             tcm = _cell(h, "sign", "pcr_tcm")["progress_m"]
             loss.append((neither - sign) / neither if neither else 0.0)
             recovered.append((tcm - sign) / (neither - sign) if neither - sign > 1e-9 else None)
+            oracle.append((_cell(h, "sign", "oracle")["progress_m"] - sign) / (neither - sign) if neither - sign > 1e-9 else None)
+            paired.append(paired_loss(_cell(h, "neither", "none")["progress_m_episodes"], _cell(h, "sign", "none")["progress_m_episodes"])["ci95"])
         rec = [r for r in recovered if r is not None]
+        orc = [r for r in oracle if r is not None]
         out[kind] = {
-            "sign_progress_loss": {"mean": _mean(loss), "sd": _sd(loss), "per_seed": loss},
+            "sign_progress_loss": {"mean": _mean(loss), "sd": _sd(loss), "per_seed": loss, "ci95_per_seed": paired},
             "pcr_tcm_recovered": {"mean": _mean(rec) if rec else None, "sd": _sd(rec) if rec else None, "per_seed": recovered},
+            # The reference for the recovery: every sign masked, nothing else.
+            "oracle_recovered": {"mean": _mean(orc) if orc else None, "per_seed": oracle},
             "sign_recall_pcr": {"mean": _mean([h["open_loop"]["sign"]["pcr_recall"] or 0 for h in hs])},
             "sign_precision_pcr": {"mean": _mean([h["open_loop"]["sign"]["pcr_precision"] or 0 for h in hs])},
             "sign_precision_influence_only": {"mean": _mean([h["open_loop"]["sign"]["influence_only_precision"] or 0 for h in hs])},
@@ -589,11 +631,37 @@ def markdown(study: Dict[str, Any]) -> str:
         lines.append(
             f"- **{kind}**: sign-only progress below `neither` by {100 * s['sign_progress_loss']['mean']:.1f}% "
             f"(sd {100 * s['sign_progress_loss']['sd']:.1f}); PCR-TCM recovers "
-            f"{_fmt(None if rec['mean'] is None else 100 * rec['mean'], 0)}% of it; PCR sign recall {_fmt(s['sign_recall_pcr']['mean'])}, "
+            f"{_fmt(None if rec['mean'] is None else 100 * rec['mean'], 0)}% of it (masking every sign and nothing else: "
+            f"{_fmt(None if s['oracle_recovered']['mean'] is None else 100 * s['oracle_recovered']['mean'], 0)}%); PCR sign recall {_fmt(s['sign_recall_pcr']['mean'])}, "
             f"precision {_fmt(s['sign_precision_pcr']['mean'])} (influence-only {_fmt(s['sign_precision_influence_only']['mean'])}); "
             f"hazard flagged by PCR at most {_fmt(s['hazard_flagged_pcr']['max'])}; PCR sign flags per frame {_fmt(s['sign_flags_per_frame_pcr']['mean'], 3)}; "
             f"flags whose lone mask moves the plan toward the expert's: PCR {_fmt(s['flags_toward_expert_share']['pcr']['mean'])}, "
             f"influence-only {_fmt(s['flags_toward_expert_share']['influence_only']['mean'])}."
+        )
+    lines += [
+        "",
+        "### The sign's cost, episode by episode",
+        "",
+        "The four scenes share their worlds: `sign` episode e is `neither` episode e with the sign (the same start speed and "
+        "side traffic), so the loss is a paired difference, its 95% interval from the spread of the episode differences. "
+        "Recovered: the part of the loss that masking wins back, PCR's flags (`pcr_tcm`) or every sign and nothing else (`oracle`; "
+        "masking is removal and the worlds are shared, so it gives back 100%: a check of both).",
+        "",
+        "| head | neither m | sign m | sign-only loss | 95% CI | PCR-TCM recovered | oracle recovered |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for h in study["heads"]:
+        neither, sign = _cell(h, "neither", "none"), _cell(h, "sign", "none")
+        loss = paired_loss(neither["progress_m_episodes"], sign["progress_m_episodes"])
+        lost_m = neither["progress_m"] - sign["progress_m"]
+        recovered = [
+            _fmt(100 * (_cell(h, "sign", mode)["progress_m"] - sign["progress_m"]) / lost_m, 0) + "%" if lost_m > 1e-9 else "– (no loss)"
+            for mode in ("pcr_tcm", "oracle")
+        ]
+        ci = "–" if loss["ci95"] is None else f"[{100 * loss['ci95'][0]:.1f}, {100 * loss['ci95'][1]:.1f}]%"
+        lines.append(
+            f"| {h['name']} | {neither['progress_m']:.0f} | {sign['progress_m']:.0f} | {_fmt(None if loss['mean'] is None else 100 * loss['mean'], 1)}% | "
+            f"{ci} | {recovered[0]} | {recovered[1]} |"
         )
     raised = [
         (h["name"], cell["scene"], cell["mode"], cell["collision_rate"], _cell(h, cell["scene"], "none")["collision_rate"])
@@ -877,6 +945,8 @@ def main(argv: Optional[List[str]] = None) -> None:
     args = ap.parse_args(argv)
     if args.seeds < 1 or args.episodes < 1 or args.workers < 1:
         ap.error("--seeds, --episodes and --workers must be at least 1")
+    if args.episodes > MAX_EPISODES:
+        ap.error(f"--episodes is at most {MAX_EPISODES}: the next seed base's episodes start there")
     os.makedirs(args.out, exist_ok=True)
     args.cache = None if args.cache == "none" else (args.cache or os.path.join(args.out, "cells"))
     study = run(args)

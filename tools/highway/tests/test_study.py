@@ -31,6 +31,29 @@ def test_wilson_interval_matches_hand_values():
     assert study.wilson_ci95(0, 0) == [0.0, 1.0]
 
 
+def test_the_paired_loss_and_its_interval_match_hand_values():
+    # Differences 10, 20, 30 m on a reference of mean 200 m: loss 0.1, sd 10,
+    # half-width z 10 / sqrt(3) m.
+    loss = study.paired_loss([190.0, 200.0, 210.0], [180.0, 180.0, 180.0])
+    half = study.Z95 * 10.0 / np.sqrt(3) / 200.0
+    assert loss["mean"] == pytest.approx(0.1) and loss["ci95"] == pytest.approx([0.1 - half, 0.1 + half])
+    with pytest.raises(ValueError, match="paired one to one"):
+        study.paired_loss([1.0, 2.0], [1.0])
+    assert study.paired_loss([0.0], [0.0]) == {"mean": None, "ci95": None}
+
+
+def test_the_four_scenes_share_their_worlds():
+    # Episode e of every scene: the same start speed and side traffic, the
+    # hazard and the sign added to it.
+    seed = study.episode_seed(0, 7)
+    eps = {scene: sc.build(sc.Spec(seed, scene.startswith("hazard"), "sign" in scene, "test")) for scene in sc.SCENES}
+    side = lambda ep: [tuple(v.position) + (v.speed,) for v in ep.road.vehicles if v is not ep.ego and v is not ep.hazard]  # noqa: E731
+    assert len({ep.ego.speed for ep in eps.values()}) == 1
+    assert all(side(ep) == side(eps["neither"]) for ep in eps.values())
+    assert tuple(eps["hazard"].hazard.position) == tuple(eps["hazard+sign"].hazard.position)
+    assert study.episode_seed(1, 0) == study.episode_seed(0, study.MAX_EPISODES)
+
+
 def test_the_controller_reaches_the_first_waypoint_within_limits():
     # 25 m/s and a waypoint 12 m ahead in 0.5 s: a = 2 (12 - 12.5) / 0.25 = -4.
     assert study.acceleration_for(np.array([[12.0, 0.0]]), 25.0) == pytest.approx(-4.0)
