@@ -38,8 +38,15 @@ const rows = (page) => page.$$eval('#frame-table tbody tr', (r) => r.length);
  * through slowly (one NDJSON line every 150 ms) and breaks after 14 lines
  * (two frames in), as a flaky link would; everything else passes straight
  * through. `streams` lists each stream's `after`, `lastIdSent` the last
- * event id the broken stream delivered.
+ * event id the broken stream wrote out. The break waits `BREAK_AFTER_MS`
+ * after that last line, so the page has normally read it; a line still in
+ * flight when a link breaks is lost with it (the browser errors the body
+ * stream and drops what it had not yet handed to the page), so the page may
+ * rightly resume from an earlier event than `lastIdSent` (CI saw 13 for 14
+ * once, when the break followed the write at once).
  */
+const BREAK_AFTER_MS = 300;
+
 async function slowLink(target) {
   const streams = [];
   const link = { streams, lastIdSent: 0, url: '', close: () => {} };
@@ -66,8 +73,11 @@ async function slowLink(target) {
         res.write(line, () => {
           link.lastIdSent = JSON.parse(line).id ?? link.lastIdSent;
           if (last) {
-            up.destroy();
-            res.socket.destroy(); // the link breaks mid-response, after this line went out
+            // The link breaks mid-response, a while after this line went out.
+            setTimeout(() => {
+              up.destroy();
+              res.socket.destroy();
+            }, BREAK_AFTER_MS);
           }
         });
       }, 150);
@@ -282,7 +292,12 @@ test('audit a planner: frames from a folder and by drag and drop; a run watched 
       assert.equal(await viaProxy.getAttribute('#progress-masking', 'value'), '8');
       assert.ok(link.streams.length >= 2, `the page reconnected (${link.streams.join(', ')})`);
       assert.equal(link.streams[0], 0, 'the first stream starts at the beginning');
-      assert.equal(link.streams[1], link.lastIdSent, `the reconnect asks for the events after the last one it got (${link.lastIdSent})`);
+      // It resumes, not restarts: after an event it got, at most the last one
+      // the link wrote out (see slowLink). Asking after one it never stored
+      // would lose events, which the every-frame-once check and the final
+      // progress above catch; asking after an earlier one only repeats
+      // events the page skips.
+      assert.ok(link.streams[1] > 0 && link.streams[1] <= link.lastIdSent, `the reconnect asks for the events after one it got (${link.streams[1]}; the link wrote out ${link.lastIdSent})`);
       await viaProxy.waitForFunction(() => !(document.querySelector('#stream-note')?.textContent ?? '').trim());
       await viaProxy.close();
     } finally {
