@@ -149,7 +149,6 @@ class FastRoad(Road):
         for vehicle in self.vehicles:
             vehicle.step(dt)
         entities = self.vehicles + self.objects
-        n = len(self.vehicles)
         positions = np.array([e.position for e in entities], dtype=np.float64).reshape(-1, 2)
         half_diagonal = np.array([e.diagonal for e in entities]) / 2
         checks = np.array([e.check_collisions for e in entities], dtype=bool)
