@@ -561,6 +561,23 @@ def _cell(h: Dict[str, Any], scene: str, mode: str) -> Dict[str, Any]:
     return next(c for c in h["closed_loop"] if c["scene"] == scene and c["mode"] == mode)
 
 
+def sign_cost(h: Dict[str, Any]) -> Dict[str, Any]:
+    """What the sign costs one head (mode none, ``sign`` against ``neither``):
+    the relative progress loss, its paired 95% interval, and the part of it
+    that masking wins back in ``sign`` scenes, PCR's flags (``pcr_tcm``) or
+    every sign and nothing else (``oracle``; ``None`` without a loss)."""
+    neither, sign = _cell(h, "neither", "none"), _cell(h, "sign", "none")
+    lost_m = neither["progress_m"] - sign["progress_m"]
+    recovered = {
+        mode: (_cell(h, "sign", mode)["progress_m"] - sign["progress_m"]) / lost_m if lost_m > 1e-9 else None for mode in ("pcr_tcm", "oracle")
+    }
+    return {
+        "loss": lost_m / neither["progress_m"] if neither["progress_m"] else 0.0,
+        "ci95": paired_loss(neither["progress_m_episodes"], sign["progress_m_episodes"])["ci95"],
+        "recovered": recovered,
+    }
+
+
 def summarise(heads: List[Dict[str, Any]]) -> Dict[str, Any]:
     """The must-show quantities, per kind of training data: mean and sd over seeds."""
     out: Dict[str, Any] = {}
@@ -568,15 +585,11 @@ def summarise(heads: List[Dict[str, Any]]) -> Dict[str, Any]:
         hs = [h for h in heads if h["data"] == kind]
         if not hs:
             continue
-        loss, recovered, oracle, paired = [], [], [], []
-        for h in hs:
-            neither = _cell(h, "neither", "none")["progress_m"]
-            sign = _cell(h, "sign", "none")["progress_m"]
-            tcm = _cell(h, "sign", "pcr_tcm")["progress_m"]
-            loss.append((neither - sign) / neither if neither else 0.0)
-            recovered.append((tcm - sign) / (neither - sign) if neither - sign > 1e-9 else None)
-            oracle.append((_cell(h, "sign", "oracle")["progress_m"] - sign) / (neither - sign) if neither - sign > 1e-9 else None)
-            paired.append(paired_loss(_cell(h, "neither", "none")["progress_m_episodes"], _cell(h, "sign", "none")["progress_m_episodes"])["ci95"])
+        costs = [sign_cost(h) for h in hs]
+        loss = [c["loss"] for c in costs]
+        paired = [c["ci95"] for c in costs]
+        recovered = [c["recovered"]["pcr_tcm"] for c in costs]
+        oracle = [c["recovered"]["oracle"] for c in costs]
         rec = [r for r in recovered if r is not None]
         orc = [r for r in oracle if r is not None]
         out[kind] = {
@@ -651,17 +664,12 @@ def markdown(study: Dict[str, Any]) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for h in study["heads"]:
-        neither, sign = _cell(h, "neither", "none"), _cell(h, "sign", "none")
-        loss = paired_loss(neither["progress_m_episodes"], sign["progress_m_episodes"])
-        lost_m = neither["progress_m"] - sign["progress_m"]
-        recovered = [
-            _fmt(100 * (_cell(h, "sign", mode)["progress_m"] - sign["progress_m"]) / lost_m, 0) + "%" if lost_m > 1e-9 else "– (no loss)"
-            for mode in ("pcr_tcm", "oracle")
-        ]
-        ci = "–" if loss["ci95"] is None else f"[{100 * loss['ci95'][0]:.1f}, {100 * loss['ci95'][1]:.1f}]%"
+        cost = sign_cost(h)
+        recovered = ["– (no loss)" if r is None else _fmt(100 * r, 0) + "%" for r in cost["recovered"].values()]
+        ci = "–" if cost["ci95"] is None else f"[{100 * cost['ci95'][0]:.1f}, {100 * cost['ci95'][1]:.1f}]%"
         lines.append(
-            f"| {h['name']} | {neither['progress_m']:.0f} | {sign['progress_m']:.0f} | {_fmt(None if loss['mean'] is None else 100 * loss['mean'], 1)}% | "
-            f"{ci} | {recovered[0]} | {recovered[1]} |"
+            f"| {h['name']} | {_cell(h, 'neither', 'none')['progress_m']:.0f} | {_cell(h, 'sign', 'none')['progress_m']:.0f} | "
+            f"{_fmt(100 * cost['loss'], 1)}% | {ci} | {recovered[0]} | {recovered[1]} |"
         )
     raised = [
         (h["name"], cell["scene"], cell["mode"], cell["collision_rate"], _cell(h, cell["scene"], "none")["collision_rate"])
