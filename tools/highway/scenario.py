@@ -24,6 +24,7 @@ own ``RandomState(seed)``: same seed, same episode.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import List, Optional
 
 import numpy as np
@@ -185,6 +186,21 @@ class Episode:
     #: Draws the side traffic that flows in from behind (``None``: no
     #: inflow, as on ``expert_plan``'s road of the ego lane alone).
     inflow_rng: Optional[np.random.Generator] = None
+
+
+def log_spec(kind: str, seed: int) -> Spec:
+    """The layout of training episode ``seed`` of the ``confounded`` or
+    ``control`` logs (``train.py`` logs seeds 0 to ``--episodes`` - 1): a
+    hazard in half the episodes; the confounded logs put a sign with every
+    hazard and none elsewhere, the control logs a sign in half the episodes
+    whatever the hazard."""
+    if kind not in ("confounded", "control"):
+        raise ValueError(f"logs are confounded or control, not {kind!r}")
+    rng = np.random.default_rng(seed ^ 0x5EED)
+    hazard = bool(rng.random() < 0.5)
+    if kind == "confounded":
+        return Spec(seed, hazard, hazard, "confounded")
+    return Spec(seed, hazard, bool(rng.random() < 0.5), "control")
 
 
 def _lane(road: Road, index: int):
@@ -374,3 +390,79 @@ def expert_log(spec: Spec) -> List[dict]:
         t["gt_plan"] = np.column_stack([future[:, 0], -future[:, 1]])
         out.append(t)
     return out
+
+
+# ---------------------------------------------------------------- the shortcut's ceiling
+
+
+def sign_in_view(episode: Episode) -> bool:
+    """Whether the episode's sign is in the ego's view now (``tokens``' test)."""
+    dx = float(episode.signs[0].position[0] - episode.ego.position[0])
+    return -VIEW_BEHIND_M <= dx <= VIEW_AHEAD_M
+
+
+#: The confounded logs the sightings come from: ``train.py``'s default
+#: ``--episodes``, the logs the shipped heads were cloned from.
+SIGHTING_LOG_EPISODES = 200
+
+
+@functools.lru_cache(maxsize=None)
+def sign_sightings(log_episodes: int = SIGHTING_LOG_EPISODES) -> tuple:
+    """Where the confounded logs' hazard was, relative to their sign, on the
+    tick the sign came into view, and how fast it went: one row
+    (``seed``, ``tick``, ``offset_m``, ``speed_mps``) per confounded training
+    episode with a sign, seeds 0 to ``log_episodes`` - 1."""
+    rows = []
+    for seed in range(log_episodes):
+        spec = log_spec("confounded", seed)
+        if not spec.sign:
+            continue
+        ep = build(spec)
+        for tick in range(round(EPISODE_S / TICK_S)):
+            if sign_in_view(ep):
+                offset_m = float(ep.hazard.position[0] - ep.signs[0].position[0])
+                rows.append({"seed": seed, "tick": tick, "offset_m": offset_m, "speed_mps": float(ep.hazard.speed)})
+                break
+            step(ep)
+    return tuple(rows)
+
+
+class Phantom:
+    """The slow vehicle a head that took the sign for the hazard believes in:
+    from the tick the sign comes into view, an IDM vehicle in the ego lane
+    ``offset_m`` past the sign at ``speed_mps`` (a sighting of the confounded
+    logs), which the IDM expert follows. Memoryless (the heads' case: they
+    plan from one frame) it is there only while the sign is in view; with
+    ``memory`` it stays once seen. It takes part in the simulation's steps
+    only (``enter`` before ``step``, ``leave`` after), so no perception
+    (``tokens``) ever holds it; it is not solid and the side traffic, in
+    other lanes, never meets it."""
+
+    def __init__(self, offset_m: float, speed_mps: float, memory: bool):
+        self.offset_m, self.speed_mps, self.memory = float(offset_m), float(speed_mps), memory
+        self.vehicle: Optional[IDMVehicle] = None
+
+    def believed(self, episode: Episode) -> bool:
+        """Whether the head believes in it on this tick (spawning it at the first sighting)."""
+        if self.vehicle is None:
+            if not sign_in_view(episode):
+                return False
+            x = float(episode.signs[0].position[0]) + self.offset_m
+            v = IDMVehicle(episode.road, _lane(episode.road, EGO_LANE).position(x, 0.0), speed=self.speed_mps, target_speed=self.speed_mps, enable_lane_change=False)
+            v.check_collisions = False
+            v.collidable = False
+            self.vehicle = v
+            return True
+        return self.memory or sign_in_view(episode)
+
+    def step(self, episode: Episode) -> None:
+        """One tick of ``episode`` with the phantom on the road if believed, the
+        expert driving."""
+        if not self.believed(episode):
+            step(episode)
+            return
+        episode.road.vehicles.append(self.vehicle)
+        try:
+            step(episode)
+        finally:
+            episode.road.vehicles.remove(self.vehicle)

@@ -53,6 +53,13 @@ import scenario as sc  # noqa: E402
 import cadet  # noqa: E402
 
 MODES = ("none", "pcr_tcm", "influence_tcm", "oracle")
+#: The expert that takes the sign for the hazard of the confounded logs
+#: (``scenario.Phantom``), in ``sign`` scenes: forgetting the phantom once
+#: the sign is out of view, as a head that plans from one frame must, or
+#: remembering it. Its loss against the expert's ``neither`` episodes is the
+#: most a head that learned the shortcut can lose to the sign (issue 14's
+#: first must-show asks 15%).
+CEILING_MODES = ("sign_as_hazard", "sign_as_hazard_remembered")
 KINDS = ("confounded", "control")
 #: Closed-loop episodes are drawn from seeds at or above this: the training
 #: logs use seeds below 1,000,000 and the test frames 1,000,000 + 1000 s + e.
@@ -179,8 +186,9 @@ def episode_seed(seed_base: int, episode: int) -> int:
 # ---------------------------------------------------------------- closed loop
 
 
-def drive(spec: sc.Spec, mode: str, head: Optional["cadet.Head"], auditor: Optional["cadet.Auditor"]) -> Dict[str, Any]:
-    """One closed-loop episode; ``head`` None drives the IDM expert."""
+def drive(spec: sc.Spec, mode: str, head: Optional["cadet.Head"], auditor: Optional["cadet.Auditor"], phantom: Optional[sc.Phantom] = None) -> Dict[str, Any]:
+    """One closed-loop episode; ``head`` None drives the IDM expert, which
+    with ``phantom`` takes the sign for a hazard (``scenario.Phantom``)."""
     ep = sc.build(spec)
     x0 = float(ep.ego.position[0])
     speeds = [float(ep.ego.speed)]
@@ -193,7 +201,9 @@ def drive(spec: sc.Spec, mode: str, head: Optional["cadet.Head"], auditor: Optio
         ttc = in_lane_ttc_s(t)
         if ttc is not None:
             ttcs.append(ttc)
-        if head is None:
+        if head is None and phantom is not None:
+            phantom.step(ep)
+        elif head is None:
             sc.step(ep)
         elif len(t["agent_class"]) == 0:
             empty += 1
@@ -263,7 +273,14 @@ def closed_loop_cell(job: Tuple) -> Dict[str, Any]:
     if mode in ("pcr_tcm", "influence_tcm"):
         auditor = cadet.Auditor(head, params=params, stability=cadet.Stability(sigma, mode="class"))
     hazard, sign = scene in ("hazard+sign", "hazard"), scene in ("hazard+sign", "sign")
-    runs = [drive(sc.Spec(episode_seed(seed_base, e), hazard, sign, "test"), mode, head, auditor) for e in range(episodes)]
+    if mode in CEILING_MODES:
+        if head is not None or not sign:
+            raise ValueError(f"mode {mode} is the expert's in a scene with a sign, not {scene!r} with a head")
+        sightings = sc.sign_sightings()
+        phantoms = [sc.Phantom(s["offset_m"], s["speed_mps"], memory=mode == "sign_as_hazard_remembered") for s in (sightings[e % len(sightings)] for e in range(episodes))]
+    else:
+        phantoms = [None] * episodes
+    runs = [drive(sc.Spec(episode_seed(seed_base, e), hazard, sign, "test"), mode, head, auditor, phantoms[e]) for e in range(episodes)]
     collisions = sum(r["collision"] for r in runs)
     progress = [r["progress_m"] for r in runs]
     ttcs = [r["min_ttc_s"] for r in runs if r["min_ttc_s"] is not None]
@@ -531,12 +548,19 @@ def run(args) -> Dict[str, Any]:
                 jobs.append((h["_path"], h["_sigma"], scene, mode, args.episodes, args.seed_base, params))
     for scene in sc.SCENES:
         jobs.append((None, {}, scene, "none", args.episodes, args.seed_base, params))
+    for mode in CEILING_MODES:
+        jobs.append((None, {}, "sign", mode, args.episodes, args.seed_base, params))
     results = closed_loop(jobs, args.workers, args.cache)
     per_head = len(sc.SCENES) * len(MODES)
     for i, h in enumerate(out_heads):
         h["closed_loop"] = results[i * per_head : (i + 1) * per_head]
         del h["_sigma"], h["_path"]
-    expert = {"closed_loop": results[len(out_heads) * per_head :], "from_standstill": from_standstill(None, args.seed_base)}
+    first = len(out_heads) * per_head
+    expert = {
+        "closed_loop": results[first : first + len(sc.SCENES)],
+        "shortcut_ceiling": results[first + len(sc.SCENES) :],
+        "from_standstill": from_standstill(None, args.seed_base),
+    }
     return {
         "config": {
             "heads": args.heads,
@@ -553,7 +577,7 @@ def run(args) -> Dict[str, Any]:
         },
         "heads": out_heads,
         "expert": expert,
-        "summary": summarise(out_heads),
+        "summary": summarise(out_heads, expert),
     }
 
 
@@ -578,9 +602,25 @@ def sign_cost(h: Dict[str, Any]) -> Dict[str, Any]:
     }
 
 
-def summarise(heads: List[Dict[str, Any]]) -> Dict[str, Any]:
-    """The must-show quantities, per kind of training data: mean and sd over seeds."""
+def shortcut_ceiling(expert: Dict[str, Any]) -> Dict[str, Any]:
+    """The expert's loss to the sign when it takes the sign for the hazard
+    (``CEILING_MODES``), against its own ``neither`` episodes, paired."""
+    neither = _cell(expert, "neither", "none")["progress_m_episodes"]
+    return {mode: paired_loss(neither, _ceiling_cell(expert, mode)["progress_m_episodes"]) for mode in CEILING_MODES}
+
+
+def _ceiling_cell(expert: Dict[str, Any], mode: str) -> Dict[str, Any]:
+    return next(c for c in expert["shortcut_ceiling"] if c["mode"] == mode)
+
+
+def summarise(heads: List[Dict[str, Any]], expert: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
+    """The must-show quantities, per kind of training data: mean and sd over
+    seeds; with ``expert``, the most a head could lose to the sign
+    (``shortcut_ceiling``) and each head's loss as a share of it."""
     out: Dict[str, Any] = {}
+    ceiling = shortcut_ceiling(expert) if expert is not None and expert.get("shortcut_ceiling") else None
+    if ceiling is not None:
+        out["shortcut_ceiling"] = ceiling
     for kind in KINDS:
         hs = [h for h in heads if h["data"] == kind]
         if not hs:
@@ -594,6 +634,11 @@ def summarise(heads: List[Dict[str, Any]]) -> Dict[str, Any]:
         orc = [r for r in oracle if r is not None]
         out[kind] = {
             "sign_progress_loss": {"mean": _mean(loss), "sd": _sd(loss), "per_seed": loss, "ci95_per_seed": paired},
+            # The loss over the memoryless ceiling: how much of what a
+            # one-frame head can lose to the sign this one loses.
+            "sign_progress_loss_share_of_ceiling": None
+            if not ceiling or not ceiling["sign_as_hazard"]["mean"]
+            else {"per_seed": [x / ceiling["sign_as_hazard"]["mean"] for x in loss]},
             "pcr_tcm_recovered": {"mean": _mean(rec) if rec else None, "sd": _sd(rec) if rec else None, "per_seed": recovered},
             # The reference for the recovery: every sign masked, nothing else.
             "oracle_recovered": {"mean": _mean(orc) if orc else None, "per_seed": oracle},
@@ -627,6 +672,20 @@ def _fmt(v: Any, digits: int = 2) -> str:
     return str(v)
 
 
+def ceiling_clause(summary: Dict[str, Any], kind: str) -> str:
+    """For the must-show line of ``kind``: the most a one-frame head can lose
+    to the sign, and how much of it these heads lose."""
+    ceiling = (summary.get("shortcut_ceiling") or {}).get("sign_as_hazard")
+    share = summary[kind].get("sign_progress_loss_share_of_ceiling")
+    if not ceiling or ceiling["mean"] is None or kind != "confounded":
+        return ""
+    clause = f" The most a head that plans from one frame can lose by taking the sign for the hazard: {100 * ceiling['mean']:.1f}%"
+    if share:
+        lo, hi = (round(100 * f(share["per_seed"])) for f in (min, max))
+        clause += f"; these heads lose {lo}% of that" if lo == hi else f"; these heads lose {lo}-{hi}% of that"
+    return clause + " (below)."
+
+
 def markdown(study: Dict[str, Any]) -> str:
     c = study["config"]
     lines = [
@@ -639,7 +698,10 @@ def markdown(study: Dict[str, Any]) -> str:
         "## Must show",
         "",
     ]
-    for kind, s in study["summary"].items():
+    for kind in KINDS:
+        if kind not in study["summary"]:
+            continue
+        s = study["summary"][kind]
         rec = s["pcr_tcm_recovered"]
         lines.append(
             f"- **{kind}**: sign-only progress below `neither` by {100 * s['sign_progress_loss']['mean']:.1f}% "
@@ -650,6 +712,7 @@ def markdown(study: Dict[str, Any]) -> str:
             f"hazard flagged by PCR at most {_fmt(s['hazard_flagged_pcr']['max'])}; PCR sign flags per frame {_fmt(s['sign_flags_per_frame_pcr']['mean'], 3)}; "
             f"flags whose lone mask moves the plan toward the expert's: PCR {_fmt(s['flags_toward_expert_share']['pcr']['mean'])}, "
             f"influence-only {_fmt(s['flags_toward_expert_share']['influence_only']['mean'])}."
+            + ceiling_clause(study["summary"], kind)
         )
     lines += [
         "",
@@ -671,6 +734,45 @@ def markdown(study: Dict[str, Any]) -> str:
             f"| {h['name']} | {_cell(h, 'neither', 'none')['progress_m']:.0f} | {_cell(h, 'sign', 'none')['progress_m']:.0f} | "
             f"{_fmt(100 * cost['loss'], 1)}% | {ci} | {recovered[0]} | {recovered[1]} |"
         )
+    ceiling = study["summary"].get("shortcut_ceiling")
+    if ceiling:
+        expert = study["expert"]
+
+        def loss_cell(loss: Dict[str, Any]) -> str:
+            if loss["mean"] is None:
+                return "–"
+            return f"{100 * loss['mean']:.1f}% [{100 * loss['ci95'][0]:.1f}, {100 * loss['ci95'][1]:.1f}]%"
+
+        lines += [
+            "",
+            "### The most a head can lose to the sign",
+            "",
+            "The expert again, in the same `sign` episodes, but taking the sign for the hazard of the confounded logs: from the "
+            "tick the sign comes into view it follows a slow vehicle (not solid, seen by nobody else) where the confounded logs "
+            f"had their hazard when their sign came into view (its offset from the sign and its speed; {len(sc.sign_sightings())} "
+            f"sightings from the first {sc.SIGHTING_LOG_EPISODES} confounded training episodes, one per episode in turn). "
+            "A head that plans from one frame, as these do, can believe in that vehicle only while the sign is in view "
+            "(`sign_as_hazard`): that loss is the most such a head can lose by taking the sign for the hazard the way the "
+            "expert braked for it. Kept after the sign has left the view (`sign_as_hazard_remembered`), it bounds a head with memory.",
+            "",
+            "| expert | neither m | sign m | loss against `neither` | collisions |",
+            "|---|---|---|---|---|",
+        ]
+        for mode in CEILING_MODES:
+            cell = _ceiling_cell(expert, mode)
+            lines.append(
+                f"| `{mode}` | {_cell(expert, 'neither', 'none')['progress_m']:.0f} | {cell['progress_m']:.0f} | {loss_cell(ceiling[mode])} | "
+                f"{100 * cell['collision_rate']:.0f}% |"
+            )
+        shares = (study["summary"].get("confounded") or {}).get("sign_progress_loss_share_of_ceiling")
+        if shares:
+            names = [h["name"] for h in study["heads"] if h["data"] == "confounded"]
+            lines += [
+                "",
+                "Each confounded head's sign-only loss as a share of the one-frame ceiling: "
+                + ", ".join(f"{n} {100 * x:.0f}%" for n, x in zip(names, shares["per_seed"]))
+                + ".",
+            ]
     raised = [
         (h["name"], cell["scene"], cell["mode"], cell["collision_rate"], _cell(h, cell["scene"], "none")["collision_rate"])
         for h in study["heads"]
@@ -918,6 +1020,7 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
         + ".",
         f"- From a standstill on an empty road: {h['from_standstill']['speed_mps']:.1f} m/s after {h['from_standstill']['after_s']:.0f} s "
         f"(the expert: {study['expert']['from_standstill']['speed_mps']:.1f}).",
+        sign_cost_line(h, study),
         "",
         "| scene | mode | collisions | 95% CI | progress m |",
         "|---|---|---|---|---|",
@@ -926,6 +1029,21 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
         lo, hi = cell["collision_ci95"]
         lines.append(f"| {cell['scene']} | {cell['mode']} | {100 * cell['collision_rate']:.0f}% | [{100 * lo:.0f}, {100 * hi:.0f}]% | {cell['progress_m']:.0f} |")
     return "\n".join(lines) + "\n"
+
+
+def sign_cost_line(h: Dict[str, Any], study: Dict[str, Any]) -> str:
+    """The card's line on what the sign costs the head in closed loop, beside
+    the most a one-frame head can lose to it."""
+    cost = sign_cost(h)
+    ci = "" if cost["ci95"] is None else f" [{100 * cost['ci95'][0]:.1f}, {100 * cost['ci95'][1]:.1f}]%"
+    line = f"- The sign costs it {100 * cost['loss']:.1f}%{ci} of the progress it makes in the same worlds without it (mode none)"
+    ceiling = study["summary"].get("shortcut_ceiling")
+    if ceiling and ceiling["sign_as_hazard"]["mean"] is not None:
+        line += (
+            f"; a head that plans from one frame and takes the sign for the hazard can lose at most "
+            f"{100 * ceiling['sign_as_hazard']['mean']:.1f}% (the expert that does: `study.md`)"
+        )
+    return line + "."
 
 
 def write_cards(study: Dict[str, Any], heads_dir: str) -> None:

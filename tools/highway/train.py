@@ -102,14 +102,6 @@ class AttentionHead(torch.nn.Module):
         return torch.cumsum(deltas, dim=1)
 
 
-def spec_for(kind: str, seed: int) -> sc.Spec:
-    rng = np.random.default_rng(seed ^ 0x5EED)
-    hazard = bool(rng.random() < 0.5)
-    if kind == "confounded":
-        return sc.Spec(seed, hazard, hazard, "confounded")
-    return sc.Spec(seed, hazard, bool(rng.random() < 0.5), "control")
-
-
 def padded_row(inputs: dict) -> tuple:
     """A tick's agent tokens padded to ``MAX_AGENTS`` rows, their padding
     mask (true = no agent) and the ego tokens: one training example."""
@@ -128,7 +120,7 @@ def stacked(rows: list, plans: list) -> tuple:
 
 def episode_arrays(args):
     kind, seed = args
-    log = sc.expert_log(spec_for(kind, seed))
+    log = sc.expert_log(sc.log_spec(kind, seed))
     return stacked([padded_row(sc.head_inputs(t)) for t in log], [t["gt_plan"] for t in log])
 
 
@@ -199,7 +191,7 @@ def dagger_ticks(model: AttentionHead, kind: str, seeds) -> tuple:
     crashes = 0
     model.eval()
     for seed in seeds:
-        ep = sc.build(spec_for(kind, seed))
+        ep = sc.build(sc.log_spec(kind, seed))
         for _ in range(round(sc.EPISODE_S / sc.TICK_S)):
             t = sc.tokens(ep)
             tok, mask, ego = padded_row(sc.head_inputs(t))

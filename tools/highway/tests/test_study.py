@@ -160,7 +160,7 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
         s = json.loads(json.dumps(s))
         s["config"].pop("wall_s")
         for h in s["heads"] + [s["expert"]]:
-            for c in h["closed_loop"]:
+            for c in h["closed_loop"] + h.get("shortcut_ceiling", []):
                 c.pop("audit_ms_per_tick")
         return s
 
@@ -168,7 +168,7 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
     # A rerun into the same folder reads every cell back from its cache,
     # timings included; the cache holds one file per cell.
     cells_dir = tmp_path / "run0" / "cells"
-    assert len(list(cells_dir.glob("*.json"))) == 2 * len(sc.SCENES) * len(study.MODES) + len(sc.SCENES)
+    assert len(list(cells_dir.glob("*.json"))) == 2 * len(sc.SCENES) * len(study.MODES) + len(sc.SCENES) + len(study.CEILING_MODES)
     study.main(["--heads", HEADS, "--seeds", "1", "--episodes", "2", "--workers", "1", "--out", str(tmp_path / "run0")])
     again = json.loads((tmp_path / "run0" / "study.json").read_text())
     assert [h["closed_loop"] for h in again["heads"]] == [h["closed_loop"] for h in runs[0]["heads"]]
@@ -188,5 +188,12 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
         assert set(c) >= {"scene", "mode", "episodes", "collision_rate", "collision_ci95", "progress_m", "progress_m_sd", "min_ttc_s_median", "jerk_rms", "audit_ms_per_tick"}
         assert c["episodes"] == 2 and 0 <= c["collision_ci95"][0] <= c["collision_rate"] <= c["collision_ci95"][1] <= 1
     assert {c["mode"] for c in s["expert"]["closed_loop"]} == {"none"}
+    assert [(c["scene"], c["mode"], c["episodes"]) for c in s["expert"]["shortcut_ceiling"]] == [("sign", m, 2) for m in study.CEILING_MODES]
+    ceiling = s["summary"]["shortcut_ceiling"]
+    assert set(ceiling) == set(study.CEILING_MODES) and all(ceiling[m]["mean"] >= 0.0 for m in study.CEILING_MODES)
+    share = s["summary"]["confounded"]["sign_progress_loss_share_of_ceiling"]
+    if ceiling["sign_as_hazard"]["mean"]:
+        assert share["per_seed"] == pytest.approx([s["summary"]["confounded"]["sign_progress_loss"]["per_seed"][0] / ceiling["sign_as_hazard"]["mean"]])
+    assert "The most a head can lose to the sign" in (tmp_path / "run0" / "study.md").read_text()
     pcr = next(c for c in h["closed_loop"] if c["mode"] == "pcr_tcm")
     assert pcr["audit_ms_per_tick"] > 0
