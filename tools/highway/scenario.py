@@ -273,6 +273,11 @@ def _side_inflow(episode: Episode) -> None:
             _side_vehicle(episode.road, lane, min(rear_m - gap_m, ego_x - VIEW_BEHIND_M - INFLOW_BEHIND_VIEW_M), episode.inflow_rng)
 
 
+def in_view(dx_m: float) -> bool:
+    """Whether something ``dx_m`` ahead of the ego (behind: negative) is in its view."""
+    return -VIEW_BEHIND_M <= dx_m <= VIEW_AHEAD_M
+
+
 def tokens(episode: Episode) -> dict:
     """What the ego perceives now, in CADET's ego frame: every vehicle and
     sign in view, as the frame's descriptive tensors."""
@@ -283,11 +288,11 @@ def tokens(episode: Episode) -> dict:
         if v is ego:
             continue
         dx = v.position[0] - ex
-        if -VIEW_BEHIND_M <= dx <= VIEW_AHEAD_M:
+        if in_view(dx):
             rows.append((dx, -(v.position[1] - ey), v.LENGTH, v.WIDTH, -v.heading, v.velocity[0], -v.velocity[1], 0))
     for o in episode.road.objects:
         dx = o.position[0] - ex
-        if -VIEW_BEHIND_M <= dx <= VIEW_AHEAD_M:
+        if in_view(dx):
             rows.append((dx, -(o.position[1] - ey), o.LENGTH, o.WIDTH, 0.0, 0.0, 0.0, 1))
     a = np.array(rows, dtype=np.float64).reshape(-1, 8)
     n = len(a)
@@ -396,9 +401,8 @@ def expert_log(spec: Spec) -> List[dict]:
 
 
 def sign_in_view(episode: Episode) -> bool:
-    """Whether the episode's sign is in the ego's view now (``tokens``' test)."""
-    dx = float(episode.signs[0].position[0] - episode.ego.position[0])
-    return -VIEW_BEHIND_M <= dx <= VIEW_AHEAD_M
+    """Whether the episode's sign is in the ego's view now."""
+    return in_view(float(episode.signs[0].position[0] - episode.ego.position[0]))
 
 
 #: The confounded logs the sightings come from: ``train.py``'s default

@@ -20,6 +20,12 @@ reference:
 - ``influence_tcm``: the same with influence-only's flags;
 - ``oracle``: every sign masked.
 
+And the shortcut's ceiling: the expert drives the ``sign`` scenes taking the
+sign for the hazard of the confounded logs (``scenario.Phantom``), forgetting
+it once the sign is out of view as a head that plans from one frame must
+(``sign_as_hazard``) or keeping it (``sign_as_hazard_remembered``): the
+most a head that learned the shortcut can lose to the sign.
+
 The ego holds, for a tick, the constant acceleration that brings it to the
 plan's first waypoint (0.5 s ahead), clipped to [-6, 3] m/s^2 (IDM's
 maximum braking and comfortable acceleration), with its lane kept. An
