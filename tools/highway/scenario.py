@@ -437,10 +437,10 @@ class Phantom:
     ``offset_m`` past the sign at ``speed_mps`` (a sighting of the confounded
     logs), which the IDM expert follows. Memoryless (the heads' case: they
     plan from one frame) it is there only while the sign is in view; with
-    ``memory`` it stays once seen. It takes part in the simulation's steps
-    only (``enter`` before ``step``, ``leave`` after), so no perception
-    (``tokens``) ever holds it; it is not solid and the side traffic, in
-    other lanes, never meets it."""
+    ``memory`` it stays once seen. It is on the road only inside its own
+    ``step`` (the tick's simulation), so no perception (``tokens``) ever
+    holds it; it is not solid and the side traffic, in other lanes, never
+    meets it."""
 
     def __init__(self, offset_m: float, speed_mps: float, memory: bool):
         self.offset_m, self.speed_mps, self.memory = float(offset_m), float(speed_mps), memory
