@@ -283,7 +283,11 @@ def closed_loop_cell(job: Tuple) -> Dict[str, Any]:
         if head is not None or not sign:
             raise ValueError(f"mode {mode} is the expert's in a scene with a sign, not {scene!r} with a head")
         sightings = sc.sign_sightings()
-        phantoms = [sc.Phantom(s["offset_m"], s["speed_mps"], memory=mode == "sign_as_hazard_remembered") for s in (sightings[e % len(sightings)] for e in range(episodes))]
+        remembered = mode == "sign_as_hazard_remembered"
+        phantoms = []
+        for e in range(episodes):
+            seen = sightings[e % len(sightings)]
+            phantoms.append(sc.Phantom(seen["offset_m"], seen["speed_mps"], memory=remembered))
     else:
         phantoms = [None] * episodes
     runs = [drive(sc.Spec(episode_seed(seed_base, e), hazard, sign, "test"), mode, head, auditor, phantoms[e]) for e in range(episodes)]
@@ -678,6 +682,11 @@ def _fmt(v: Any, digits: int = 2) -> str:
     return str(v)
 
 
+def _pct_ci(ci: Optional[Sequence[float]]) -> str:
+    """A 95% interval of fractions as ``[lo, hi]%`` (one decimal), ``–`` without one."""
+    return "–" if ci is None else f"[{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]%"
+
+
 def ceiling_clause(summary: Dict[str, Any], kind: str) -> str:
     """For the must-show line of ``kind``: the most a one-frame head can lose
     to the sign, and how much of it these heads lose."""
@@ -735,7 +744,7 @@ def markdown(study: Dict[str, Any]) -> str:
     for h in study["heads"]:
         cost = sign_cost(h)
         recovered = ["– (no loss)" if r is None else _fmt(100 * r, 0) + "%" for r in cost["recovered"].values()]
-        ci = "–" if cost["ci95"] is None else f"[{100 * cost['ci95'][0]:.1f}, {100 * cost['ci95'][1]:.1f}]%"
+        ci = _pct_ci(cost["ci95"])
         lines.append(
             f"| {h['name']} | {_cell(h, 'neither', 'none')['progress_m']:.0f} | {_cell(h, 'sign', 'none')['progress_m']:.0f} | "
             f"{_fmt(100 * cost['loss'], 1)}% | {ci} | {recovered[0]} | {recovered[1]} |"
@@ -747,7 +756,7 @@ def markdown(study: Dict[str, Any]) -> str:
         def loss_cell(loss: Dict[str, Any]) -> str:
             if loss["mean"] is None:
                 return "–"
-            return f"{100 * loss['mean']:.1f}% [{100 * loss['ci95'][0]:.1f}, {100 * loss['ci95'][1]:.1f}]%"
+            return f"{100 * loss['mean']:.1f}% {_pct_ci(loss['ci95'])}"
 
         lines += [
             "",
@@ -1041,7 +1050,7 @@ def sign_cost_line(h: Dict[str, Any], study: Dict[str, Any]) -> str:
     """The card's line on what the sign costs the head in closed loop, beside
     the most a one-frame head can lose to it."""
     cost = sign_cost(h)
-    ci = "" if cost["ci95"] is None else f" [{100 * cost['ci95'][0]:.1f}, {100 * cost['ci95'][1]:.1f}]%"
+    ci = "" if cost["ci95"] is None else " " + _pct_ci(cost["ci95"])
     line = f"- The sign costs it {100 * cost['loss']:.1f}%{ci} of the progress it makes in the same worlds without it (mode none)"
     ceiling = study["summary"].get("shortcut_ceiling")
     if ceiling and ceiling["sign_as_hazard"]["mean"] is not None:
