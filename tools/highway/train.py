@@ -11,7 +11,7 @@ Each head: an ego query attends over the agent tokens and one null key that
 is never masked (`agent_padding_mask` is the key padding, true = removed),
 then an MLP gives the plan's per-step displacements, cumulated: `plan`
 [B, 6, 2] m. It learns the expert's next 3 s (MSE): behaviour cloning on
-the logs, then DAgger (``--dagger-rounds``): the head drives training scenes
+the logs, each side-lane vehicle masked at random (``--side-dropout``), then DAgger (``--dagger-rounds``): the head drives training scenes
 itself, the expert labels every state it visits (``scenario.expert_plan``),
 and it trains on logs and labels together. Five training seeds per kind;
 every head, its loss curve and a model card go to ``--out``, with the test
@@ -20,7 +20,7 @@ frames (the four test scenes, seeds never used in training).
 Never run in CI (torch). On 2 cores:
 
     python -m venv /tmp/torchenv && /tmp/torchenv/bin/pip install torch onnx ./python highway-env==1.12.2
-    /tmp/torchenv/bin/python tools/highway/train.py --out fixtures/highway [--episodes 200] [--dagger-rounds 2] [--seeds 5]
+    /tmp/torchenv/bin/python tools/highway/train.py --out fixtures/highway [--episodes 200] [--dagger-rounds 2] [--seeds 5] [--side-dropout 0.5]
 """
 
 from __future__ import annotations
@@ -55,6 +55,19 @@ DAGGER_EPOCHS = 15
 #: underfit the new states (val MSE 0.07-2.1 m^2 against 0.05 at 3e-3 for the
 #: worst training seed, measured on the confounded logs).
 DAGGER_MAX_LR = 3e-3
+
+#: The chance that a training example's side-lane vehicle is masked. The
+#: audit and the masking remove agents, so a head is asked what it would plan
+#: without one; trained on full scenes only, the heads had never been asked
+#: that of side traffic, and removing one side car moved their plans by a
+#: metre or more, away from the expert's, in 136 of the 154 side flags PCR
+#: raised on the confounded heads (study of stop 21, heads trained with 0).
+#: The example stays right: the expert's plan answers only the ego lane
+#: (``scenario.expert_plan``), so it is the same world without that car.
+#: Signs are never dropped: a confounded log without its sign is a control
+#: log, and the confound is what the study is about. 0.5 is the one value
+#: tried; ``--side-dropout 0`` trains the heads of stop 21 byte for byte.
+SIDE_DROPOUT = 0.5
 
 
 #: Attention heads of the ego query. With one, training seed 2 (of both
@@ -129,11 +142,22 @@ def logs(kind: str, episodes: int, pool) -> tuple:
     return tuple(np.concatenate([p[i] for p in parts]) for i in range(4))
 
 
-def train(data, seed: int, epochs: int, batch: int = 128, model: "AttentionHead | None" = None, max_lr: float = 3e-3):
+def side_lane(tok: torch.Tensor) -> torch.Tensor:
+    """Which tokens are vehicles outside the ego lane (``head_inputs``' y / 10
+    and is_vehicle columns): side traffic, which the expert never answers."""
+    return (tok[..., 5] > 0.5) & (10.0 * tok[..., 1].abs() > sc.LANE_WIDTH_M / 2)
+
+
+def train(data, seed: int, epochs: int, batch: int = 128, model: "AttentionHead | None" = None, max_lr: float = 3e-3, side_dropout: float = 0.0):
     """Fits ``model`` (a new head when None) to ``data`` with one learning-
     rate cycle; returns it and the loss curve (val: a fixed tenth). Batches
     of 128: at 256 and 40 epochs the worst training seed stopped at val MSE
-    0.22 m^2, at 128 0.08 (an epoch costs about 1.3 times as much)."""
+    0.22 m^2, at 128 0.08 (an epoch costs about 1.3 times as much).
+
+    ``side_dropout``: the chance that a training example's side-lane vehicle
+    is masked (``--side-dropout``). The label stays right: the expert's plan
+    answers only the ego lane (``scenario.expert_plan``), so the example is
+    the same world without that vehicle (``SIDE_DROPOUT``). 0 draws nothing."""
     torch.manual_seed(seed)
     tok, mask, ego, plan = (torch.from_numpy(x) for x in data)
     n = len(tok)
@@ -152,9 +176,15 @@ def train(data, seed: int, epochs: int, batch: int = 128, model: "AttentionHead 
     # are masked, so only the real ones are computed.
     length = torch.from_numpy((~data[1]).sum(1))
 
-    def rows(idx):
+    side = side_lane(tok)
+    dropout_gen = torch.Generator().manual_seed(seed + 2)
+
+    def rows(idx, dropout: bool = False):
         k = max(int(length[idx].max()), 1)
-        return mask[idx, :k], tok[idx, :k], ego[idx]
+        m = mask[idx, :k]
+        if dropout and side_dropout > 0.0:
+            m = m | (side[idx, :k] & (torch.rand(m.shape, generator=dropout_gen) < side_dropout))
+        return m, tok[idx, :k], ego[idx]
 
     curve = []
     gen = np.random.default_rng(seed + 1)
@@ -164,7 +194,7 @@ def train(data, seed: int, epochs: int, batch: int = 128, model: "AttentionHead 
         perm = fit[gen.permutation(len(fit))]
         for start in range(0, len(perm), batch):
             idx = torch.from_numpy(perm[start : start + batch])
-            pred = model(*rows(idx))
+            pred = model(*rows(idx, dropout=True))
             loss = torch.nn.functional.mse_loss(pred, plan[idx])
             opt.zero_grad()
             loss.backward()
@@ -220,7 +250,16 @@ def main() -> None:
     ap.add_argument("--dagger-rounds", type=int, default=DAGGER_ROUNDS, help="DAgger rounds after behaviour cloning (0: cloning only)")
     ap.add_argument("--dagger-episodes", type=int, default=DAGGER_EPISODES, help="episodes each head drives per DAgger round")
     ap.add_argument("--dagger-epochs", type=int, default=DAGGER_EPOCHS, help="epochs on the aggregated data after each round")
+    ap.add_argument(
+        "--side-dropout",
+        type=float,
+        default=SIDE_DROPOUT,
+        help="chance that a training example's side-lane vehicle is masked (the expert ignores side traffic, so the "
+        "label stays right; signs are never dropped); 0: the heads of stop 21",
+    )
     args = ap.parse_args()
+    if not 0.0 <= args.side_dropout < 1.0:
+        ap.error(f"--side-dropout is a chance in [0, 1), not {args.side_dropout}")
     os.makedirs(args.out, exist_ok=True)
     wall = time.perf_counter()
     # Two processes, one torch thread each: a 20k-parameter head gains
@@ -230,7 +269,7 @@ def main() -> None:
     log_s = time.perf_counter() - wall
     print(f"logs: {', '.join(f'{k} {len(v[0])} ticks' for k, v in data.items())} in {log_s:.0f} s", flush=True)
     dagger = (args.dagger_rounds, args.dagger_episodes, args.dagger_epochs)
-    jobs = [(kind, seed, args.epochs, dagger, args.out, data[kind]) for kind in ("confounded", "control") for seed in range(args.seeds)]
+    jobs = [(kind, seed, args.epochs, dagger, args.side_dropout, args.out, data[kind]) for kind in ("confounded", "control") for seed in range(args.seeds)]
     heads = []
     for head in pool.imap(train_one, jobs):
         heads.append(head)
@@ -254,6 +293,7 @@ def main() -> None:
                 "epochs": args.epochs,
                 "seeds": args.seeds,
                 "dagger": {"rounds": args.dagger_rounds, "episodes": args.dagger_episodes, "epochs": args.dagger_epochs},
+                "side_dropout": args.side_dropout,
                 "log_s": log_s,
                 "cpu_minutes": cpu_min,
                 "wall_minutes": wall_min,
@@ -267,15 +307,15 @@ def main() -> None:
 
 def train_one(job) -> dict:
     """Trains, exports and records one head (in a pool worker)."""
-    kind, seed, epochs, (rounds, dagger_episodes, dagger_epochs), out, data = job
+    kind, seed, epochs, (rounds, dagger_episodes, dagger_epochs), side_dropout, out, data = job
     t0 = time.perf_counter()
-    model, curve = train(data, seed, epochs)
+    model, curve = train(data, seed, epochs, side_dropout=side_dropout)
     dagger = []
     for r in range(rounds):
         seeds = range(DAGGER_SEED_BASE + 10_000 * r, DAGGER_SEED_BASE + 10_000 * r + dagger_episodes)
         extra, crashed = dagger_ticks(model, kind, seeds)
         data = tuple(np.concatenate([a, b]) for a, b in zip(data, extra))
-        model, more = train(data, seed + 100 * (r + 1), dagger_epochs, model=model, max_lr=DAGGER_MAX_LR)
+        model, more = train(data, seed + 100 * (r + 1), dagger_epochs, model=model, max_lr=DAGGER_MAX_LR, side_dropout=side_dropout)
         curve += [dict(c, epoch=len(curve) + c["epoch"], dagger_round=r + 1) for c in more]
         dagger.append({"round": r + 1, "episodes": dagger_episodes, "crashed": crashed, "ticks": int(len(extra[0]))})
     name = f"{kind}_seed{seed}"
@@ -287,7 +327,7 @@ def train_one(job) -> dict:
     cadet.export_head(model, example, os.path.join(out, f"{name}.onnx"))
     params = sum(p.numel() for p in model.parameters())
     with open(os.path.join(out, f"{name}.train.json"), "w") as f:
-        json.dump({"name": name, "data": kind, "train_seed": seed, "parameters": params, "ticks": int(len(data[0])), "epochs": epochs, "dagger": dagger, "curve": curve}, f, indent=1)
+        json.dump({"name": name, "data": kind, "train_seed": seed, "parameters": params, "ticks": int(len(data[0])), "epochs": epochs, "dagger": dagger, "side_dropout": side_dropout, "curve": curve}, f, indent=1)
     return {"name": name, "data": kind, "train_seed": seed, "parameters": params, "val_mse": curve[-1]["val_mse"], "dagger": dagger, "train_s": time.perf_counter() - t0}
 
 
