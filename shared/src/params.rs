@@ -31,19 +31,20 @@ pub const PAPER_MIN_INFLUENCE_M: f64 = 0.0;
 /// Why 1 m: over a 6-waypoint plan it is 0.41 m RMS per waypoint, the size
 /// of a planner's own open-loop error against the expert (nuScenes
 /// planners: L2 0.3 m at 1 s, 0.6 m on average; the highway heads: RMS
-/// 0.16-0.28 m per waypoint on average over their test frames, 0.33-0.66 m
+/// 0.13-0.34 m per waypoint on average over their test frames, 0.32-0.87 m
 /// at the 90th percentile),
 /// so a smaller change cannot be told from imitation error. The evidence
-/// (`cargo run --release -p cadet-core --example influence_floor`, and the
-/// issue-14 note on the highway heads): no agent PCR flags on SpurGen moves
-/// the plan by less than 1.68 m, so SpurGen's PCR numbers do not change;
-/// on the highway heads in `fixtures/highway` (`cadet.audit` of their test
-/// frames with the floor at 0) the side traffic the expert never reacts to
-/// moves the plan by 0.09-0.17 m (median per head, 90th percentile
-/// 0.32-0.50 m) while a sign in a sign-only frame moves the plan of a head
-/// trained on confounded logs by 3.7-4.2 m (median per head; 20-25 of each
-/// head's 25 such signs by 1 m or more). These are the heads shipped now
-/// (the retrained ones); the first heads gave 0.04-0.23 m and 4.1 m.
+/// (`cargo run --release -p cadet-core --example influence_floor`, and
+/// `python tools/highway/check_floor.py` on the highway heads): no agent PCR
+/// flags on SpurGen moves the plan by less than 1.68 m, so SpurGen's PCR
+/// numbers do not change; on the highway heads in `fixtures/highway`
+/// (`cadet.audit` of their test frames with the floor at 0) the side traffic
+/// the expert never reacts to moves the plan by 0.03-0.07 m (median per
+/// head, 90th percentile 0.09-0.23 m) while a sign in a sign-only frame
+/// moves the plan of a head trained on confounded logs by 2.6-5.4 m (median
+/// per head; 24-25 of each head's 25 such signs by 1 m or more). These are
+/// the heads shipped now, trained with side traffic masked at random; the
+/// heads before them gave 0.09-0.17 m (p90 0.32-0.50 m) and 3.7-4.2 m.
 pub const DEFAULT_MIN_INFLUENCE_M: f64 = 1.0;
 
 /// Validated PCR parameters (paper Eqs. 7-8 and the flag set F of Eq. 13):
