@@ -1012,12 +1012,14 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
         )
     else:
         dagger = ""
+    side_dropout = train.get("side_dropout", 0.0)
+    dropout = f", each side-lane vehicle masked in {100 * side_dropout:.0f}% of the examples (`--side-dropout`)" if side_dropout else ""
     lines = [
         f"# {h['name']}",
         "",
         f"- **Data**: {train['ticks']} ticks: the highway-env IDM expert's logs (`tools/highway/scenario.py`), {data}.",
         f"- **Model**: attention planning head, {train['parameters']} parameters (`tools/highway/train.py`), behaviour cloning "
-        f"(MSE to the expert's next 3 s){dagger}; training seed {h['train_seed']}, {len(curve)} epochs in all; ONNX by `cadet.export_head`.",
+        f"(MSE to the expert's next 3 s){dropout}{dagger}; training seed {h['train_seed']}, {len(curve)} epochs in all; ONNX by `cadet.export_head`.",
         f"- **Loss**: final train MSE {curve[-1]['train_mse']:.3f} m^2, validation {curve[-1]['val_mse']:.3f} m^2 "
         f"([curve]({h['name']}.loss.svg), numbers in `{h['name']}.train.json`).",
         "",

@@ -197,3 +197,10 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
     assert "The most a head can lose to the sign" in (tmp_path / "run0" / "study.md").read_text()
     pcr = next(c for c in h["closed_loop"] if c["mode"] == "pcr_tcm")
     assert pcr["audit_ms_per_tick"] > 0
+    with open(os.path.join(HEADS, "confounded_seed0.train.json")) as f:
+        train = json.load(f)
+    card = study.model_card(h, train, s)
+    assert card.startswith("# confounded_seed0") and "| sign | pcr_tcm |" in card
+    # The card says how the head was trained: side traffic masked, or not (a head trained before the option).
+    assert f"each side-lane vehicle masked in {100 * train['side_dropout']:.0f}% of the examples" in card
+    assert "masked in" not in study.model_card(h, {k: v for k, v in train.items() if k != "side_dropout"}, s)
