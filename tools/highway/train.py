@@ -11,9 +11,10 @@ Each head: an ego query attends over the agent tokens and one null key that
 is never masked (`agent_padding_mask` is the key padding, true = removed),
 then an MLP gives the plan's per-step displacements, cumulated: `plan`
 [B, 6, 2] m. It learns the expert's next 3 s (MSE): behaviour cloning on
-the logs, each side-lane vehicle masked at random (``--side-dropout``), then DAgger (``--dagger-rounds``): the head drives training scenes
-itself, the expert labels every state it visits (``scenario.expert_plan``),
-and it trains on logs and labels together. Five training seeds per kind;
+the logs, side-lane vehicles masked at random (``--side-dropout``), then
+DAgger (``--dagger-rounds``): the head drives training scenes itself, the
+expert labels every state it visits (``scenario.expert_plan``), and it
+trains on logs and labels together. Five training seeds per kind;
 every head, its loss curve and a model card go to ``--out``, with the test
 frames (the four test scenes, seeds never used in training).
 
@@ -58,10 +59,11 @@ DAGGER_MAX_LR = 3e-3
 
 #: The chance that a training example's side-lane vehicle is masked. The
 #: audit and the masking remove agents, so a head is asked what it would plan
-#: without one; trained on full scenes only, the heads had never been asked
-#: that of side traffic, and removing one side car moved their plans by a
-#: metre or more, away from the expert's, in 136 of the 154 side flags PCR
-#: raised on the confounded heads (study of stop 21, heads trained with 0).
+#: without one. Trained on full scenes only (0), the heads had never been
+#: asked that of side traffic: PCR flagged 154 side cars on the confounded
+#: heads, each moving the plan by a metre or more, and masking one alone
+#: moved the plan away from the expert's for 136 of them (the study of stop
+#: 21; with 0.5, 0-4 side flags per head on the same frames).
 #: The example stays right: the expert's plan answers only the ego lane
 #: (``scenario.expert_plan``), so it is the same world without that car.
 #: Signs are never dropped: a confounded log without its sign is a control
@@ -157,7 +159,8 @@ def train(data, seed: int, epochs: int, batch: int = 128, model: "AttentionHead 
     ``side_dropout``: the chance that a training example's side-lane vehicle
     is masked (``--side-dropout``). The label stays right: the expert's plan
     answers only the ego lane (``scenario.expert_plan``), so the example is
-    the same world without that vehicle (``SIDE_DROPOUT``). 0 draws nothing."""
+    the same world without that vehicle; why: ``SIDE_DROPOUT``. 0 draws
+    nothing, so it trains as before the option."""
     torch.manual_seed(seed)
     tok, mask, ego, plan = (torch.from_numpy(x) for x in data)
     n = len(tok)
