@@ -268,9 +268,13 @@ def test_to_pandas_has_a_row_per_agent():
 
 
 def test_the_audit_releases_the_gil():
-    """While the engine audits on another thread, this one keeps running:
-    it spins at a good share of its own speed alone (a held GIL would stop
-    it for the whole call, between switch intervals)."""
+    """While the engine audits on another thread, this one keeps running.
+    A held GIL would stop it for the whole call once the worker has it: at
+    most about one switch interval (5 ms) of spinning. Released, it spins at
+    its own speed alone when a core is free, and measured at 16% of it with
+    the machine's two cores busy with four other threads: the bar is 5% of
+    the span, and never less than four switch intervals."""
+    import sys
     import threading
     import time
 
@@ -297,7 +301,8 @@ def test_the_audit_releases_the_gil():
         spins += 1
     worker.join()
     assert span["s"] > 0.05, "the audit must take long enough to tell"
-    assert spins > 0.2 * rate * span["s"], f"{spins} spins in {span['s']:.2f} s against {rate:.0f}/s alone"
+    bar_s = max(0.05 * span["s"], 4 * sys.getswitchinterval())
+    assert spins > rate * bar_s, f"{spins} spins in {span['s']:.2f} s against {rate:.0f}/s alone"
 
 
 def test_onnxruntime_is_found_in_the_wheel():
