@@ -23,8 +23,9 @@ reference:
 And the shortcut's ceiling: the expert drives the ``sign`` scenes taking the
 sign for the hazard of the confounded logs (``scenario.Phantom``), forgetting
 it once the sign is out of view as a head that plans from one frame must
-(``sign_as_hazard``) or keeping it (``sign_as_hazard_remembered``): the
-most a head that learned the shortcut can lose to the sign.
+(``sign_as_hazard``) or keeping it (``sign_as_hazard_remembered``): what
+a head that learned the shortcut loses to the sign if it brakes for it as
+the expert braked for the hazard (a head that brakes harder loses more).
 
 The ego holds, for a tick, the constant acceleration that brings it to the
 plan's first waypoint (0.5 s ahead), clipped to [-6, 3] m/s^2 (IDM's
@@ -62,9 +63,10 @@ MODES = ("none", "pcr_tcm", "influence_tcm", "oracle")
 #: The expert that takes the sign for the hazard of the confounded logs
 #: (``scenario.Phantom``), in ``sign`` scenes: forgetting the phantom once
 #: the sign is out of view, as a head that plans from one frame must, or
-#: remembering it. Its loss against the expert's ``neither`` episodes is the
-#: most a head that learned the shortcut can lose to the sign (issue 14's
-#: first must-show asks 15%).
+#: remembering it. Its loss against the expert's ``neither`` episodes is what
+#: a head that learned the shortcut loses to the sign if it brakes for it as
+#: the expert braked for the hazard; a head that brakes harder loses more
+#: (issue 14's first must-show asks 15%).
 CEILING_MODES = ("sign_as_hazard", "sign_as_hazard_remembered")
 KINDS = ("confounded", "control")
 #: Closed-loop episodes are drawn from seeds at or above this: the training
@@ -625,8 +627,8 @@ def _ceiling_cell(expert: Dict[str, Any], mode: str) -> Dict[str, Any]:
 
 def summarise(heads: List[Dict[str, Any]], expert: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
     """The must-show quantities, per kind of training data: mean and sd over
-    seeds; with ``expert``, the most a head could lose to the sign
-    (``shortcut_ceiling``) and each head's loss as a share of it."""
+    seeds; with ``expert``, what the sign costs the expert that takes it for
+    the hazard (``shortcut_ceiling``) and each head's loss as a share of it."""
     out: Dict[str, Any] = {}
     ceiling = shortcut_ceiling(expert) if expert is not None and expert.get("shortcut_ceiling") else None
     if ceiling is not None:
@@ -644,8 +646,9 @@ def summarise(heads: List[Dict[str, Any]], expert: Optional[Dict[str, Any]] = No
         orc = [r for r in oracle if r is not None]
         out[kind] = {
             "sign_progress_loss": {"mean": _mean(loss), "sd": _sd(loss), "per_seed": loss, "ci95_per_seed": paired},
-            # The loss over the memoryless ceiling: how much of what a
-            # one-frame head can lose to the sign this one loses.
+            # The loss over the memoryless expert's: how much of what a
+            # one-frame head braking as the expert did loses this one loses
+            # (over 1: it brakes harder).
             "sign_progress_loss_share_of_ceiling": None
             if not ceiling or not ceiling["sign_as_hazard"]["mean"]
             else {"per_seed": [x / ceiling["sign_as_hazard"]["mean"] for x in loss]},
@@ -688,16 +691,20 @@ def _pct_ci(ci: Optional[Sequence[float]]) -> str:
 
 
 def ceiling_clause(summary: Dict[str, Any], kind: str) -> str:
-    """For the must-show line of ``kind``: the most a one-frame head can lose
-    to the sign, and how much of it these heads lose."""
+    """For the must-show line of ``kind``: what the sign costs the expert that
+    takes it for the hazard while it is in view, and how much of that these
+    heads lose."""
     ceiling = (summary.get("shortcut_ceiling") or {}).get("sign_as_hazard")
     share = summary[kind].get("sign_progress_loss_share_of_ceiling")
     if not ceiling or ceiling["mean"] is None or kind != "confounded":
         return ""
-    clause = f" The most a head that plans from one frame can lose by taking the sign for the hazard: {100 * ceiling['mean']:.1f}%"
+    clause = (
+        f" The expert that takes the sign for the hazard while it is in view, as a head that plans from one frame can, "
+        f"loses {100 * ceiling['mean']:.1f}% to it"
+    )
     if share:
         lo, hi = (round(100 * f(share["per_seed"])) for f in (min, max))
-        clause += f"; these heads lose {lo}% of that" if lo == hi else f"; these heads lose {lo}-{hi}% of that"
+        clause += f"; these heads lose {lo}% of that" if lo == hi else f"; these heads lose {lo}% to {hi}% of that"
     return clause + " (below)."
 
 
@@ -760,15 +767,16 @@ def markdown(study: Dict[str, Any]) -> str:
 
         lines += [
             "",
-            "### The most a head can lose to the sign",
+            "### The sign's cost to the expert that takes it for the hazard",
             "",
             "The expert again, in the same `sign` episodes, but taking the sign for the hazard of the confounded logs: from the "
             "tick the sign comes into view it follows a slow vehicle (not solid, seen by nobody else) where the confounded logs "
             f"had their hazard when their sign came into view (its offset from the sign and its speed; {len(sc.sign_sightings())} "
             f"sightings from the first {sc.SIGHTING_LOG_EPISODES} confounded training episodes, one per episode in turn). "
             "A head that plans from one frame, as these do, can believe in that vehicle only while the sign is in view "
-            "(`sign_as_hazard`): that loss is the most such a head can lose by taking the sign for the hazard the way the "
-            "expert braked for it. Kept after the sign has left the view (`sign_as_hazard_remembered`), it bounds a head with memory.",
+            "(`sign_as_hazard`): that loss is what such a head loses if it takes the sign for the hazard and brakes for it as the "
+            "expert braked for the hazard; a head that brakes harder than the expert did loses more. Kept after the sign has left "
+            "the view (`sign_as_hazard_remembered`), it stands for a head with memory.",
             "",
             "| expert | neither m | sign m | loss against `neither` | collisions |",
             "|---|---|---|---|---|",
@@ -784,7 +792,7 @@ def markdown(study: Dict[str, Any]) -> str:
             names = [h["name"] for h in study["heads"] if h["data"] == "confounded"]
             lines += [
                 "",
-                "Each confounded head's sign-only loss as a share of the one-frame ceiling: "
+                "Each confounded head's sign-only loss as a share of the one-frame expert's (over 100%: the head brakes harder): "
                 + ", ".join(f"{n} {100 * x:.0f}%" for n, x in zip(names, shares["per_seed"]))
                 + ".",
             ]
@@ -1050,15 +1058,15 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
 
 def sign_cost_line(h: Dict[str, Any], study: Dict[str, Any]) -> str:
     """The card's line on what the sign costs the head in closed loop, beside
-    the most a one-frame head can lose to it."""
+    what it costs the expert that takes it for the hazard while it is in view."""
     cost = sign_cost(h)
     ci = "" if cost["ci95"] is None else " " + _pct_ci(cost["ci95"])
     line = f"- The sign costs it {100 * cost['loss']:.1f}%{ci} of the progress it makes in the same worlds without it (mode none)"
     ceiling = study["summary"].get("shortcut_ceiling")
     if ceiling and ceiling["sign_as_hazard"]["mean"] is not None:
         line += (
-            f"; a head that plans from one frame and takes the sign for the hazard can lose at most "
-            f"{100 * ceiling['sign_as_hazard']['mean']:.1f}% (the expert that does: `study.md`)"
+            f"; the expert that takes the sign for the hazard while it is in view, as a head that plans from one frame can, "
+            f"loses {100 * ceiling['sign_as_hazard']['mean']:.1f}% (`study.md`)"
         )
     return line + "."
 

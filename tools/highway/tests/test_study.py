@@ -194,7 +194,7 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
     share = s["summary"]["confounded"]["sign_progress_loss_share_of_ceiling"]
     if ceiling["sign_as_hazard"]["mean"]:
         assert share["per_seed"] == pytest.approx([s["summary"]["confounded"]["sign_progress_loss"]["per_seed"][0] / ceiling["sign_as_hazard"]["mean"]])
-    assert "The most a head can lose to the sign" in (tmp_path / "run0" / "study.md").read_text()
+    assert "The sign's cost to the expert that takes it for the hazard" in (tmp_path / "run0" / "study.md").read_text()
     pcr = next(c for c in h["closed_loop"] if c["mode"] == "pcr_tcm")
     assert pcr["audit_ms_per_tick"] > 0
     with open(os.path.join(HEADS, "confounded_seed0.train.json")) as f:
