@@ -6,8 +6,10 @@ episode visits once) and side traffic later, with their raw influence.
 
     python tools/highway/check_flags.py [HEADS_DIR]
 
-prints one line per head: flags by kind, and the median raw influence (m)
-of the side-traffic flags; then, by the in-lane slow vehicle's distance,
+prints one line per head: flags by kind, the median raw influence (m) of
+the side-traffic flags, and where PCR's hazard flags are (how far ahead, the
+ego's speed, how far the hazard's rear lies beyond the prior's speed-following
+reach, the largest rho); then, by the in-lane slow vehicle's distance,
 how the expert's own logged plan (``gt_plan``) accelerates over its 3 s:
 whether the hazards the prior puts beyond its reach still move the expert.
 """
@@ -57,6 +59,29 @@ def expert_by_hazard_distance(frames_dir: str) -> None:
             )
 
 
+def reach_m(ego_mps: float) -> float:
+    """The corridor's look-ahead under the default ``speed`` reach, as
+    ``PhysicsConfig::reach_at`` (shared/src/method/physics.rs) gives it:
+    max(60 m, v 3 s + v^2 / (2 3.4 m/s^2))."""
+    return max(60.0, ego_mps * 3.0 + ego_mps**2 / (2 * 3.4))
+
+
+def hazard_flags(records, frames_dir: str) -> str:
+    rows = []
+    for r in records:
+        ego = float(cadet.read_frame(os.path.join(frames_dir, r["frame_id"] + ".safetensors")).ego_velocity[0])
+        for a in r["agents"]:
+            if a["flagged"] and study.is_hazard(a, r["environment"]):
+                rows.append((a["x_m"], ego, a["x_m"] - a["length_m"] / 2 - reach_m(ego), a["rho"]))
+    if not rows:
+        return "no hazard flags"
+    x, v, beyond, rho = (np.array(c) for c in zip(*rows))
+    return (
+        f"{len(rows)} hazard flags {x.min():.0f}-{x.max():.0f} m ahead, ego {v.min():.1f}-{v.max():.1f} m/s, "
+        f"rear {beyond.min():.1f}-{beyond.max():.1f} m beyond the reach, rho at most {rho.max():.3f}"
+    )
+
+
 def main() -> None:
     heads = sys.argv[1] if len(sys.argv) > 1 else "fixtures/highway"
     for h in study.heads_in(heads, 5):
@@ -65,7 +90,8 @@ def main() -> None:
         median = o["pcr_side_flag_influence_raw_median_m"]
         print(
             f"{h['name']}: " + ", ".join(f"{k} {v}" for k, v in o["flags_by_kind"]["pcr"].items())
-            + f"; side flags' raw influence median {'-' if median is None else f'{median:.2f} m'}"
+            + f"; side flags' raw influence median {'-' if median is None else f'{median:.2f} m'}; "
+            + hazard_flags(result.records, os.path.join(heads, "frames"))
         )
     expert_by_hazard_distance(os.path.join(heads, "frames"))
 
