@@ -69,10 +69,11 @@ def reach_m(ego_mps: float) -> float:
 def hazard_flags(records, frames_dir: str) -> str:
     rows = []
     for r in records:
+        flagged = [a for a in r["agents"] if a["flagged"] and study.is_hazard(a, r["environment"])]
+        if not flagged:
+            continue  # the frame file is read only for the ego speed of a flag
         ego = float(cadet.read_frame(os.path.join(frames_dir, r["frame_id"] + ".safetensors")).ego_velocity[0])
-        for a in r["agents"]:
-            if a["flagged"] and study.is_hazard(a, r["environment"]):
-                rows.append((a["x_m"], ego, a["x_m"] - a["length_m"] / 2 - reach_m(ego), a["rho"]))
+        rows += [(a["x_m"], ego, a["x_m"] - a["length_m"] / 2 - reach_m(ego), a["rho"]) for a in flagged]
     if not rows:
         return "no hazard flags"
     x, v, beyond, rho = (np.array(c) for c in zip(*rows))
