@@ -226,7 +226,7 @@ pub struct ReachChoice(pub Reach);
 
 impl ValueEnum for ReachChoice {
     fn value_variants<'a>() -> &'a [Self] {
-        &[Self(Reach::Speed), Self(Reach::Fixed)]
+        &[Self(Reach::Speed), Self(Reach::Fixed), Self(Reach::Closing)]
     }
     fn to_possible_value(&self) -> Option<PossibleValue> {
         Some(PossibleValue::new(self.0.name()).help(self.0.describe()))

@@ -407,7 +407,8 @@ def audit(
     records; frames that cannot be audited are in ``result.rejected``.
     ``min_influence_m`` (metres; ``None``: the engine's default, 0: the
     paper's) is the raw plan change below which an agent is not scored;
-    ``reach`` is the physics prior's (``speed`` or the paper's ``fixed``).
+    ``reach`` is the physics prior's (``speed``, the paper's ``fixed``, or
+    ``closing``: ``speed`` and a lead the ego meets counts at any distance).
     ``progress`` draws the CLI's progress bar on a terminal."""
     params = _params(theta, rho_lo, rho_hi, lambda_, min_score, removal, stability, internal, min_influence_m, reach)
     return AuditResult(_cadet.audit(head._inner, _frame_paths(frames), params, workers, bool(progress)))

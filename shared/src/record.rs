@@ -145,7 +145,7 @@ pub struct Summary {
     /// before the field existed had none (0).
     #[serde(default)]
     pub min_influence_m: f64,
-    /// The physics prior's reach (`speed` or `fixed`); a summary from before
+    /// The physics prior's reach (`speed`, `fixed` or `closing`); a summary from before
     /// the field existed used the paper's fixed reach.
     #[serde(default = "fixed_reach")]
     pub reach: Reach,

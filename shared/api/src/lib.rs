@@ -39,7 +39,8 @@ pub struct RunParams {
     /// Sigma's estimate: `class` (the default) or `none` (the paper's
     /// single-frame protocol).
     pub stability: StabilityMode,
-    /// The physics prior's reach: `speed` (the default) or `fixed` (the paper's).
+    /// The physics prior's reach: `speed` (the default), `fixed` (the paper's)
+    /// or `closing`.
     pub reach: Reach,
     pub internal: bool,
 }
@@ -66,7 +67,7 @@ pub enum ParamsError {
     NotRealFrames(#[from] NotRealFrames),
     #[error("stability `{0}` is not one of none, class")]
     UnknownStability(String),
-    #[error("reach `{0}` is not one of speed, fixed")]
+    #[error("reach `{0}` is not one of speed, fixed, closing")]
     UnknownReach(String),
 }
 
@@ -594,7 +595,7 @@ mod tests {
         let stored: RunParams = serde_json::from_str(r#"{"theta":0.5,"removal":"mask","internal":true}"#).unwrap();
         assert_eq!((stored.params.min_influence_m(), stored.reach), (0.0, Reach::Fixed), "a run stored before the keys existed");
         let err = |t: &str| RunParams::from_request(Some(t)).unwrap_err().to_string();
-        assert_eq!(err(r#"{"reach": "far"}"#), "reach `far` is not one of speed, fixed");
+        assert_eq!(err(r#"{"reach": "far"}"#), "reach `far` is not one of speed, fixed, closing");
         assert!(err(r#"{"min_influence_m": -0.1}"#).contains("min_influence_m must be a finite number >= 0"));
     }
 

@@ -30,6 +30,16 @@
 //! obstacle at the corridor's end has tau = 0 and tau grows as it nears.
 //! The paper's constants are the floor: below about 16 m/s nothing changes
 //! in the corridor. [`Reach::Fixed`] is the paper's prior.
+//!
+//! [`Reach::Closing`] adds anticipation: an agent the ego would meet at
+//! constant velocity (a finite TTC: a slower lead in the lane, an oncoming
+//! car) is on the path however far ahead it is, so its path relevance is
+//! its corridor overlap with no look-ahead cap; everything else is as under
+//! [`Reach::Speed`]. A planner that eases off early for a slow lead it will
+//! reach, as the IDM drivers of highway-env do (their interaction term has
+//! no cut-off), answers a cause; collision physics over the plan horizon
+//! alone calls that lead irrelevant (issue 14: slow leads 101-144 m ahead,
+//! rho = 0 under `speed`, flagged).
 
 use serde::{Deserialize, Serialize};
 
@@ -65,15 +75,19 @@ pub enum Reach {
     /// T_max `max(ttc_max_s, T + v/(2a))` (module docs).
     #[default]
     Speed,
+    /// [`Reach::Speed`], and an agent the ego meets at constant velocity is
+    /// on the path at any distance (module docs).
+    Closing,
 }
 
 impl Reach {
-    pub const ALL: [Self; 2] = [Self::Fixed, Self::Speed];
+    pub const ALL: [Self; 3] = [Self::Fixed, Self::Speed, Self::Closing];
 
     pub fn name(self) -> &'static str {
         match self {
             Self::Fixed => "fixed",
             Self::Speed => "speed",
+            Self::Closing => "closing",
         }
     }
 
@@ -86,6 +100,7 @@ impl Reach {
         match self {
             Self::Fixed => "fixed reach (the paper's): corridor 60 m, T_max 4 s at every speed",
             Self::Speed => "speed-following reach: corridor max(60 m, v*3 s + v^2/(2*3.4 m/s^2)), T_max max(4 s, 3 s + v/(2*3.4 m/s^2))",
+            Self::Closing => "closing reach: the speed-following reach (corridor max(60 m, v*3 s + v^2/(2*3.4 m/s^2)), T_max max(4 s, 3 s + v/(2*3.4 m/s^2))), and an agent the ego meets at constant velocity is on the path however far ahead",
         }
     }
 }
@@ -147,7 +162,7 @@ impl PhysicsConfig {
     pub fn reach_at(&self, ego_forward_mps: f64) -> (f64, f64) {
         match self.reach {
             Reach::Fixed => (self.lookahead_m, self.ttc_max_s),
-            Reach::Speed => {
+            Reach::Speed | Reach::Closing => {
                 let v = if ego_forward_mps.is_finite() { ego_forward_mps.max(0.0) } else { 0.0 };
                 let stopping_s = v / (2.0 * self.brake_decel_mps2);
                 let lookahead_m = v * (self.plan_horizon_s + stopping_s);
@@ -260,8 +275,11 @@ pub fn prior(params: &PhysicsParams, ego: &EgoState, agent: &AgentState) -> Phys
     // One sin/cos pair per agent: both terms need the box's extents.
     let half = agent.half_extents_m();
     let (lookahead_m, ttc_max_s) = p.reach_at(ego.vx_mps);
-    let path_relevance = path_relevance(p, lookahead_m, agent, half);
     let ttc_s = time_to_collision_with(p, ego, agent, half);
+    // Under the closing reach a lead the ego will meet is on the path
+    // wherever it is; the look-ahead caps only the others.
+    let lookahead_m = if p.reach == Reach::Closing && ttc_s.is_some() { f64::INFINITY } else { lookahead_m };
+    let path_relevance = path_relevance(p, lookahead_m, agent, half);
     let urgency = ttc_s.map_or(0.0, |ttc| (1.0 - ttc / ttc_max_s).clamp(0.0, 1.0));
     let confidence = sanitize_unit(agent.confidence);
     let class_weight = sanitize_unit(agent.class_weight);
@@ -365,12 +383,13 @@ mod tests {
             fixed.contains(&format!("corridor {} m", paper.lookahead_m)) && fixed.contains(&format!("T_max {} s", paper.ttc_max_s)),
             "{fixed}"
         );
-        let speed = Reach::Speed.describe();
-        for quoted in [
-            format!("max({} m, v*{} s + v^2/(2*{} m/s^2))", paper.lookahead_m, PLAN_HORIZON_S, BRAKE_DECEL_MPS2),
-            format!("max({} s, {} s + v/(2*{} m/s^2))", paper.ttc_max_s, PLAN_HORIZON_S, BRAKE_DECEL_MPS2),
-        ] {
-            assert!(speed.contains(&quoted), "{speed} lacks {quoted}");
+        for following in [Reach::Speed.describe(), Reach::Closing.describe()] {
+            for quoted in [
+                format!("max({} m, v*{} s + v^2/(2*{} m/s^2))", paper.lookahead_m, PLAN_HORIZON_S, BRAKE_DECEL_MPS2),
+                format!("max({} s, {} s + v/(2*{} m/s^2))", paper.ttc_max_s, PLAN_HORIZON_S, BRAKE_DECEL_MPS2),
+            ] {
+                assert!(following.contains(&quoted), "{following} lacks {quoted}");
+            }
         }
     }
 
@@ -503,6 +522,37 @@ mod tests {
         assert!(prior(&PhysicsParams::default(), &ego, &near).urgency > 0.3);
         assert_eq!(prior(&PhysicsParams::paper(), &ego, &near).urgency, 0.0);
         assert_eq!(PhysicsParams::default().with_reach(Reach::Fixed), PhysicsParams::paper());
+    }
+
+    #[test]
+    fn the_closing_reach_puts_a_lead_the_ego_meets_on_the_path_at_any_distance() {
+        let closing = PhysicsParams::default().with_reach(Reach::Closing);
+        let speed = PhysicsParams::default();
+        assert_eq!(closing.config().reach_at(25.0), speed.config().reach_at(25.0), "the same corridor for the others");
+        let ego = EgoState { vx_mps: 22.0, vy_mps: 0.0 };
+        // A slow lead in the lane with its rear at 148 m, beyond the speed
+        // reach's corridor of 22 * (3 + 22 / 6.8) = 137.2 m.
+        let lead = agent(150.0, 0.0, 9.0, 0.0);
+        let s = prior(&speed, &ego, &lead);
+        assert_eq!((s.path_relevance, s.urgency, s.rho), (0.0, 0.0, 0.0));
+        let c = prior(&closing, &ego, &lead);
+        // TTC (150 - 2 - 2.042) / 13 = 11.2 s: far beyond T_max, no urgency,
+        // but the lane overlap counts: rho = 0.9 * 1 * 0.9, protected.
+        assert!((c.ttc_s.unwrap() - (150.0 - 2.0 - 2.042) / 13.0).abs() < 1e-9 && c.urgency == 0.0);
+        assert!((c.path_relevance - 1.0).abs() < 1e-12 && (c.rho - 0.81).abs() < 1e-12, "{c:?}");
+        // A lead as fast as the ego, or faster, is never met: no change.
+        for vx in [22.0, 30.0] {
+            let t = prior(&closing, &ego, &agent(150.0, 0.0, vx, 0.0));
+            assert_eq!((t.ttc_s, t.rho), (None, 0.0), "vx {vx}");
+        }
+        // A static sign on the shoulder far ahead is never met either.
+        let sign = agent(150.0, 6.0, 0.0, 0.0);
+        assert_eq!(prior(&closing, &ego, &sign), prior(&speed, &ego, &sign));
+        // Within the corridor the two reaches agree on every agent.
+        for (x, y, vx) in [(20.0, 0.0, 5.0), (40.0, 2.5, 0.0), (50.0, -3.0, 20.0), (-10.0, 0.0, 30.0)] {
+            let a = agent(x, y, vx, 0.0);
+            assert_eq!(prior(&closing, &ego, &a), prior(&speed, &ego, &a), "({x}, {y}, {vx})");
+        }
     }
 
     #[test]
