@@ -208,7 +208,7 @@ pub struct ParamFlags {
     pub min_influence_m: f64,
     /// How far ahead the physics prior reaches (corridor look-ahead and the
     /// TTC horizon T_max).
-    #[arg(long, value_enum, default_value = "speed")]
+    #[arg(long, value_enum, default_value = "closing")]
     pub reach: ReachChoice,
 }
 
@@ -226,7 +226,7 @@ pub struct ReachChoice(pub Reach);
 
 impl ValueEnum for ReachChoice {
     fn value_variants<'a>() -> &'a [Self] {
-        &[Self(Reach::Speed), Self(Reach::Fixed), Self(Reach::Closing)]
+        &[Self(Reach::Closing), Self(Reach::Speed), Self(Reach::Fixed)]
     }
     fn to_possible_value(&self) -> Option<PossibleValue> {
         Some(PossibleValue::new(self.0.name()).help(self.0.describe()))

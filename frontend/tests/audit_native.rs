@@ -162,7 +162,7 @@ fn the_form_checks_the_parameters_as_the_core_does() {
     let json: serde_json::Value = serde_json::from_str(&AuditForm::default().params_json().unwrap()).unwrap();
     assert_eq!(
         json,
-        serde_json::json!({"theta": 0.5, "rho_lo": 0.2, "rho_hi": 0.6, "lambda": 1.0, "min_influence_m": 1.0, "min_score": 0.25, "removal": "mask", "stability": "class", "reach": "speed", "internal": true})
+        serde_json::json!({"theta": 0.5, "rho_lo": 0.2, "rho_hi": 0.6, "lambda": 1.0, "min_influence_m": 1.0, "min_score": 0.25, "removal": "mask", "stability": "class", "reach": "closing", "internal": true})
     );
     let bad = AuditForm { min_influence_m: -0.5, ..AuditForm::default() };
     assert!(bad.params_json().unwrap_err().contains("min_influence_m"));

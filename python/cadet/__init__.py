@@ -309,7 +309,7 @@ def _params(
     stability: str,
     internal: bool,
     min_influence_m: Optional[float] = None,
-    reach: str = "speed",
+    reach: str = "closing",
 ) -> str:
     numbers = [("theta", theta), ("rho_lo", rho_lo), ("rho_hi", rho_hi), ("lambda_", lambda_), ("min_score", min_score)]
     if min_influence_m is not None:
@@ -395,7 +395,7 @@ def audit(
     lambda_: float = 1.0,
     min_score: float = 0.25,
     min_influence_m: Optional[float] = None,
-    reach: str = "speed",
+    reach: str = "closing",
     removal: str = "mask",
     stability: str = "class",
     internal: bool = True,
@@ -407,8 +407,8 @@ def audit(
     records; frames that cannot be audited are in ``result.rejected``.
     ``min_influence_m`` (metres; ``None``: the engine's default, 0: the
     paper's) is the raw plan change below which an agent is not scored;
-    ``reach`` is the physics prior's (``speed``, the paper's ``fixed``, or
-    ``closing``: ``speed`` and a lead the ego meets counts at any distance).
+    ``reach`` is the physics prior's (``closing``: a lead the ego meets counts at
+    any distance, else as ``speed``; ``speed``; the paper's ``fixed``).
     ``progress`` draws the CLI's progress bar on a terminal."""
     params = _params(theta, rho_lo, rho_hi, lambda_, min_score, removal, stability, internal, min_influence_m, reach)
     return AuditResult(_cadet.audit(head._inner, _frame_paths(frames), params, workers, bool(progress)))
@@ -493,7 +493,7 @@ class Auditor:
             "lambda_": 1.0,
             "min_score": 0.25,
             "min_influence_m": None,
-            "reach": "speed",
+            "reach": "closing",
             "removal": "mask",
             "internal": True,
         }
@@ -538,7 +538,7 @@ def bench(
     lambda_: float = 1.0,
     removal: str = "null",
     stability: str = "none",
-    reach: str = "speed",
+    reach: str = "closing",
     min_influence_m: Optional[float] = None,
 ) -> Dict[str, Any]:
     """``cadet bench --format json`` (without ``timing``) as a dict."""

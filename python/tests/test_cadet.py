@@ -76,7 +76,7 @@ def test_the_online_auditor_equals_the_batch_audit_frame_by_frame(removal, stabi
         np.testing.assert_array_equal(auditor.tcm_plan(frame), np.array(record["plan_tcm"]))
 
 
-@pytest.mark.parametrize("floor,reach", [("0", "fixed"), ("2.5", "speed")])
+@pytest.mark.parametrize("floor,reach", [("0", "fixed"), ("2.5", "speed"), ("1", "closing")])
 def test_the_floor_and_the_reach_reach_the_engine_as_the_clis_flags(floor, reach, tmp_path):
     theirs = cli_audit("planted_head.onnx", "frames/planted", tmp_path, "--min-influence-m", floor, "--reach", reach)
     result = cadet.audit(cadet.Head(FIXTURES / "planted_head.onnx"), FIXTURES / "frames/planted", min_influence_m=float(floor), reach=reach, progress=False)

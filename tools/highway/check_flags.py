@@ -4,15 +4,18 @@ sorts those flags into the in-lane hazard, side traffic in an episode's
 first frame (the ego at its start speed, 0-30 m/s, a state each training
 episode visits once) and side traffic later, with their raw influence.
 
-    python tools/highway/check_flags.py [HEADS_DIR]
+    python tools/highway/check_flags.py [HEADS_DIR] [--reach closing|speed|fixed]
 
 prints one line per head: flags by kind, the median raw influence (m) of
 the side-traffic flags, and where PCR's hazard flags are (how far ahead, the
-ego's speed, how far the hazard's rear lies beyond the prior's speed-following
-reach, the largest rho); then, by the in-lane slow vehicle's distance,
+ego's speed, how fast the ego closes on the hazard - at or below 0 it never
+meets it at constant velocity, so the closing reach does not protect it -,
+how far the hazard's rear lies beyond the speed-following reach's corridor,
+the largest rho); then, by the in-lane slow vehicle's distance,
 how the expert's own logged plan (``gt_plan``) accelerates over its 3 s:
 whether the hazards the prior puts beyond its reach still move the expert.
 """
+import argparse
 import glob
 import os
 import sys
@@ -60,7 +63,8 @@ def expert_by_hazard_distance(frames_dir: str) -> None:
 
 
 def reach_m(ego_mps: float) -> float:
-    """The corridor's look-ahead under the default ``speed`` reach, as
+    """The corridor's look-ahead under the ``speed`` reach (and ``closing``,
+    for an agent the ego does not meet), as
     ``PhysicsConfig::reach_at`` (shared/src/method/physics.rs) gives it:
     max(60 m, v 3 s + v^2 / (2 3.4 m/s^2))."""
     return max(60.0, ego_mps * 3.0 + ego_mps**2 / (2 * 3.4))
@@ -72,21 +76,31 @@ def hazard_flags(records, frames_dir: str) -> str:
         flagged = [a for a in r["agents"] if a["flagged"] and study.is_hazard(a, r["environment"])]
         if not flagged:
             continue  # the frame file is read only for the ego speed of a flag
-        ego = float(cadet.read_frame(os.path.join(frames_dir, r["frame_id"] + ".safetensors")).ego_velocity[0])
-        rows += [(a["x_m"], ego, a["x_m"] - a["length_m"] / 2 - reach_m(ego), a["rho"]) for a in flagged]
+        frame = cadet.read_frame(os.path.join(frames_dir, r["frame_id"] + ".safetensors"))
+        ego = float(frame.ego_velocity[0])
+        rows += [
+            (a["x_m"], ego, ego - float(frame.agent_velocity[a["index"]][0]), a["x_m"] - a["length_m"] / 2 - reach_m(ego), a["rho"])
+            for a in flagged
+        ]
     if not rows:
         return "no hazard flags"
-    x, v, beyond, rho = (np.array(c) for c in zip(*rows))
+    x, v, closing, beyond, rho = (np.array(c) for c in zip(*rows))
     return (
-        f"{len(rows)} hazard flags {x.min():.0f}-{x.max():.0f} m ahead, ego {v.min():.1f}-{v.max():.1f} m/s, "
-        f"rear {beyond.min():.1f}-{beyond.max():.1f} m beyond the reach, rho at most {rho.max():.3f}"
+        f"{len(rows)} hazard flags {x.min():.0f}-{x.max():.0f} m ahead, ego {v.min():.1f}-{v.max():.1f} m/s "
+        f"closing on it at {closing.min():+.1f} to {closing.max():+.1f} m/s, "
+        f"rear {beyond.min():.1f}-{beyond.max():.1f} m beyond the speed reach's corridor, rho at most {rho.max():.3f}"
     )
 
 
 def main() -> None:
-    heads = sys.argv[1] if len(sys.argv) > 1 else "fixtures/highway"
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("heads", nargs="?", default="fixtures/highway", help="folder of the heads and frames/ (default: %(default)s)")
+    ap.add_argument("--reach", default="closing", choices=("closing", "speed", "fixed"), help="the physics prior's reach (default: %(default)s)")
+    args = ap.parse_args()
+    heads = args.heads
+    print(f"prior reach {args.reach}")
     for h in study.heads_in(heads, 5):
-        result = cadet.audit(cadet.Head(h["path"]), os.path.join(heads, "frames"), min_score=0.0, internal=False, progress=False)
+        result = cadet.audit(cadet.Head(h["path"]), os.path.join(heads, "frames"), min_score=0.0, reach=args.reach, internal=False, progress=False)
         o = study.open_loop(result.records)
         median = o["pcr_side_flag_influence_raw_median_m"]
         print(

@@ -39,8 +39,8 @@ pub struct RunParams {
     /// Sigma's estimate: `class` (the default) or `none` (the paper's
     /// single-frame protocol).
     pub stability: StabilityMode,
-    /// The physics prior's reach: `speed` (the default), `fixed` (the paper's)
-    /// or `closing`.
+    /// The physics prior's reach: `closing` (the default), `speed` or `fixed`
+    /// (the paper's).
     pub reach: Reach,
     pub internal: bool,
 }
@@ -54,7 +54,7 @@ fn audit_name<S: Serializer>(removal: &RemovalOperator, serializer: S) -> Result
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ParamsError {
     #[error(
-        "{0} (expected JSON like {{\"theta\": 0.5, \"rho_lo\": 0.2, \"rho_hi\": 0.6, \"lambda\": 1.0, \"min_influence_m\": 1.0, \"min_score\": 0.25, \"removal\": \"mask\", \"stability\": \"class\", \"reach\": \"speed\"}})"
+        "{0} (expected JSON like {{\"theta\": 0.5, \"rho_lo\": 0.2, \"rho_hi\": 0.6, \"lambda\": 1.0, \"min_influence_m\": 1.0, \"min_score\": 0.25, \"removal\": \"mask\", \"stability\": \"class\", \"reach\": \"closing\"}})"
     )]
     Json(String),
     #[error(transparent)]
@@ -67,7 +67,7 @@ pub enum ParamsError {
     NotRealFrames(#[from] NotRealFrames),
     #[error("stability `{0}` is not one of none, class")]
     UnknownStability(String),
-    #[error("reach `{0}` is not one of speed, fixed, closing")]
+    #[error("reach `{0}` is not one of closing, speed, fixed")]
     UnknownReach(String),
 }
 
@@ -99,7 +99,7 @@ struct Absent {
 
 impl Absent {
     const NEW: Self =
-        Self { min_score: MinScore::REAL_FRAMES, min_influence_m: cadet_core::params::DEFAULT_MIN_INFLUENCE_M, reach: Reach::Speed };
+        Self { min_score: MinScore::REAL_FRAMES, min_influence_m: cadet_core::params::DEFAULT_MIN_INFLUENCE_M, reach: Reach::Closing };
     /// Before `min_score`: every agent audited; before `min_influence_m`
     /// and `reach`: no floor and the paper's fixed reach.
     const STORED: Self = Self { min_score: MinScore::ALL, min_influence_m: 0.0, reach: Reach::Fixed };
@@ -545,7 +545,7 @@ mod tests {
         assert_eq!(
             serde_json::to_string(&p).unwrap(),
             format!(
-                r#"{{"theta":0.45,"rho_lo":0.2,"rho_hi":0.6,"lambda":1.0,"min_influence_m":{:?},"min_score":0.25,"removal":"mask","stability":"class","reach":"speed","internal":true}}"#,
+                r#"{{"theta":0.45,"rho_lo":0.2,"rho_hi":0.6,"lambda":1.0,"min_influence_m":{:?},"min_score":0.25,"removal":"mask","stability":"class","reach":"closing","internal":true}}"#,
                 cadet_core::params::DEFAULT_MIN_INFLUENCE_M
             )
         );
@@ -588,14 +588,14 @@ mod tests {
     #[test]
     fn the_floor_and_the_reach_default_to_todays_for_a_request_and_to_the_papers_for_an_older_stored_run() {
         let new = RunParams::from_request(None).unwrap();
-        assert_eq!((new.params.min_influence_m(), new.reach), (cadet_core::params::DEFAULT_MIN_INFLUENCE_M, Reach::Speed));
+        assert_eq!((new.params.min_influence_m(), new.reach), (cadet_core::params::DEFAULT_MIN_INFLUENCE_M, Reach::Closing));
         let asked = RunParams::from_request(Some(r#"{"min_influence_m": 0.5, "reach": "fixed"}"#)).unwrap();
         assert_eq!((asked.params.min_influence_m(), asked.reach), (0.5, Reach::Fixed));
         assert_eq!(asked.physics(), PhysicsParams::paper());
         let stored: RunParams = serde_json::from_str(r#"{"theta":0.5,"removal":"mask","internal":true}"#).unwrap();
         assert_eq!((stored.params.min_influence_m(), stored.reach), (0.0, Reach::Fixed), "a run stored before the keys existed");
         let err = |t: &str| RunParams::from_request(Some(t)).unwrap_err().to_string();
-        assert_eq!(err(r#"{"reach": "far"}"#), "reach `far` is not one of speed, fixed, closing");
+        assert_eq!(err(r#"{"reach": "far"}"#), "reach `far` is not one of closing, speed, fixed");
         assert!(err(r#"{"min_influence_m": -0.1}"#).contains("min_influence_m must be a finite number >= 0"));
     }
 

@@ -85,7 +85,7 @@ impl BenchConfig {
     pub fn stability(&self) -> StabilityMode {
         self.stability
     }
-    /// The same settings with the prior's reach (default: speed-following,
+    /// The same settings with the prior's reach (default: closing,
     /// the method's default everywhere; `fixed` is the paper's).
     #[must_use]
     pub fn with_reach(mut self, reach: Reach) -> Self {

@@ -419,8 +419,8 @@ pub struct ReportConfig {
     pub removal: &'static str,
     /// The sigma mode of every table but the sigma-modes one.
     pub stability: &'static str,
-    /// The physics prior's reach: `speed` (the default), `fixed` (the paper's)
-    /// or `closing`.
+    /// The physics prior's reach: `closing` (the default), `speed` or `fixed`
+    /// (the paper's).
     pub reach: &'static str,
     /// The minimum raw influence (m) below which an agent is not scored.
     pub min_influence_m: f64,

@@ -23,7 +23,7 @@
 //! The paper fixes the look-ahead (60 m) and T_max (4 s), numbers for urban
 //! speeds. On a highway a slow lead 80 m ahead of an ego at 25 m/s is what
 //! the plan must answer, yet it gets pi = 0 and tau = 0 from them (issue 14).
-//! [`Reach::Speed`] (the default) lets both follow the ego's forward speed
+//! [`Reach::Speed`] lets both follow the ego's forward speed
 //! v: the corridor reaches as far as the ego travels over the plan horizon
 //! T plus its braking distance at a deceleration a, `v T + v^2 / (2 a)`,
 //! and T_max is that distance in time at v, `T + v / (2 a)`, so a static
@@ -39,7 +39,10 @@
 //! reach, as the IDM drivers of highway-env do (their interaction term has
 //! no cut-off), answers a cause; collision physics over the plan horizon
 //! alone calls that lead irrelevant (issue 14: slow leads 101-144 m ahead,
-//! rho = 0 under `speed`, flagged).
+//! rho = 0 under `speed`, flagged). It is the default: on SpurGen and the
+//! fixture frames it gives the speed reach's numbers exactly (no agent
+//! there is met beyond the corridor), on the highway heads it protects the
+//! leads they rightly answer.
 
 use serde::{Deserialize, Serialize};
 
@@ -73,10 +76,10 @@ pub enum Reach {
     Fixed,
     /// Following the ego's speed v: look-ahead `max(lookahead_m, v T + v^2/(2a))`,
     /// T_max `max(ttc_max_s, T + v/(2a))` (module docs).
-    #[default]
     Speed,
     /// [`Reach::Speed`], and an agent the ego meets at constant velocity is
-    /// on the path at any distance (module docs).
+    /// on the path at any distance (module docs; the default).
+    #[default]
     Closing,
 }
 
@@ -478,8 +481,7 @@ mod tests {
 
     #[test]
     fn speed_following_reach_is_plan_distance_plus_braking_distance_over_the_paper_floor() {
-        let speed = PhysicsConfig::default();
-        assert_eq!(speed.reach, Reach::Speed);
+        let speed = PhysicsConfig { reach: Reach::Speed, ..PhysicsConfig::default() };
         // Standing still and at urban speed: the paper's constants.
         assert_eq!(speed.reach_at(0.0), (60.0, 4.0));
         assert_eq!(speed.reach_at(-3.0), (60.0, 4.0));
@@ -526,8 +528,9 @@ mod tests {
 
     #[test]
     fn the_closing_reach_puts_a_lead_the_ego_meets_on_the_path_at_any_distance() {
-        let closing = PhysicsParams::default().with_reach(Reach::Closing);
-        let speed = PhysicsParams::default();
+        let closing = PhysicsParams::default();
+        assert_eq!(closing.reach(), Reach::Closing, "the default");
+        let speed = PhysicsParams::default().with_reach(Reach::Speed);
         assert_eq!(closing.config().reach_at(25.0), speed.config().reach_at(25.0), "the same corridor for the others");
         let ego = EgoState { vx_mps: 22.0, vy_mps: 0.0 };
         // A slow lead in the lane with its rear at 148 m, beyond the speed

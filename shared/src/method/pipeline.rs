@@ -320,7 +320,7 @@ impl SummaryAccumulator {
         }
     }
 
-    /// The reach the run's prior used, for the summary (default: speed).
+    /// The reach the run's prior used, for the summary (default: closing).
     #[must_use]
     pub fn with_reach(self, reach: Reach) -> Self {
         Self { reach, ..self }
