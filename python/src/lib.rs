@@ -421,7 +421,8 @@ fn bench_json(
     if let Some(floor_m) = min_influence_m {
         params = params.with_min_influence_m(floor_m).map_err(|e| PyValueError::new_err(e.to_string()))?;
     }
-    let reach = Reach::from_name(reach).ok_or_else(|| PyValueError::new_err(format!("reach `{reach}` is not one of closing, speed, fixed")))?;
+    let reach =
+        Reach::from_name(reach).ok_or_else(|| PyValueError::new_err(format!("reach `{reach}` is not one of closing, speed, fixed")))?;
     let removal = RemovalOperator::from_name(removal)
         .ok_or_else(|| PyValueError::new_err(format!("removal `{removal}` is not one of null, zero, mean, prototype")))?;
     let stability = StabilityMode::from_name(stability)

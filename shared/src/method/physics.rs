@@ -103,7 +103,9 @@ impl Reach {
         match self {
             Self::Fixed => "fixed reach (the paper's): corridor 60 m, T_max 4 s at every speed",
             Self::Speed => "speed-following reach: corridor max(60 m, v*3 s + v^2/(2*3.4 m/s^2)), T_max max(4 s, 3 s + v/(2*3.4 m/s^2))",
-            Self::Closing => "closing reach: the speed-following reach (corridor max(60 m, v*3 s + v^2/(2*3.4 m/s^2)), T_max max(4 s, 3 s + v/(2*3.4 m/s^2))), and an agent the ego meets at constant velocity is on the path however far ahead",
+            Self::Closing => {
+                "closing reach: the speed-following reach (corridor max(60 m, v*3 s + v^2/(2*3.4 m/s^2)), T_max max(4 s, 3 s + v/(2*3.4 m/s^2))), and an agent the ego meets at constant velocity is on the path however far ahead"
+            }
         }
     }
 }
