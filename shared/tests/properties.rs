@@ -12,7 +12,7 @@ use cadet_core::bench::spurgen::{SpurGenConfig, generate, generate_scene, with_i
 use cadet_core::method::criteria::{Criterion, flags};
 use cadet_core::method::influence::audit_frame;
 use cadet_core::method::pcr::pcr_score;
-use cadet_core::method::physics::{PhysicsParams, prior};
+use cadet_core::method::physics::{PhysicsParams, Reach, prior};
 use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::{Masking, RemovalOperator, Substitutes};
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
@@ -59,6 +59,20 @@ proptest! {
             prop_assert!((0.0..=1.0).contains(&v), "{t:?}");
         }
         if let Some(ttc) = t.ttc_s { prop_assert!(ttc >= 0.0 && ttc.is_finite()); }
+    }
+
+    #[test]
+    fn the_closing_reach_only_adds_the_agents_the_ego_meets(a in agent(), vx in -5.0..40.0f64, vy in -3.0..3.0f64) {
+        let ego = EgoState { vx_mps: vx, vy_mps: vy };
+        let speed = prior(&PhysicsParams::default().with_reach(Reach::Speed), &ego, &a);
+        let closing = prior(&PhysicsParams::default().with_reach(Reach::Closing), &ego, &a);
+        // Lifting the look-ahead cap can only widen the corridor, and only
+        // for an agent with a finite TTC; urgency is the same term.
+        prop_assert!(closing.rho >= speed.rho, "{closing:?} < {speed:?}");
+        prop_assert_eq!((closing.ttc_s, closing.urgency), (speed.ttc_s, speed.urgency));
+        if closing.ttc_s.is_none() {
+            prop_assert_eq!(closing, speed);
+        }
     }
 
     #[test]
