@@ -731,7 +731,7 @@ def markdown(study: Dict[str, Any]) -> str:
             f"{_fmt(None if rec['mean'] is None else 100 * rec['mean'], 0)}% of it (masking every sign and nothing else: "
             f"{_fmt(None if s['oracle_recovered']['mean'] is None else 100 * s['oracle_recovered']['mean'], 0)}%); PCR sign recall {_fmt(s['sign_recall_pcr']['mean'])}, "
             f"precision {_fmt(s['sign_precision_pcr']['mean'])} (influence-only {_fmt(s['sign_precision_influence_only']['mean'])}); "
-            f"hazard flagged by PCR at most {_fmt(s['hazard_flagged_pcr']['max'])}; PCR sign flags per frame {_fmt(s['sign_flags_per_frame_pcr']['mean'], 3)}; "
+            f"hazard flagged by PCR at most {_fmt(s['hazard_flagged_pcr']['max'], 3)}; PCR sign flags per frame {_fmt(s['sign_flags_per_frame_pcr']['mean'], 3)}; "
             f"flags whose lone mask moves the plan toward the expert's: PCR {_fmt(s['flags_toward_expert_share']['pcr']['mean'])}, "
             f"influence-only {_fmt(s['flags_toward_expert_share']['influence_only']['mean'])}."
             + ceiling_clause(study["summary"], kind)
@@ -819,7 +819,7 @@ def markdown(study: Dict[str, Any]) -> str:
         s = o["sign"]
         lines.append(
             f"| {h['name']} | {o['frames']} | {_fmt(s['pcr_recall'])} | {_fmt(s['pcr_precision'])} | {_fmt(s['influence_only_recall'])} | "
-            f"{_fmt(s['influence_only_precision'])} | {_fmt(o['hazard_flagged_pcr'])} | {_fmt(o['hazard_flagged_influence_only'])} | "
+            f"{_fmt(s['influence_only_precision'])} | {_fmt(o['hazard_flagged_pcr'], 3)} | {_fmt(o['hazard_flagged_influence_only'])} | "
             f"{_fmt(o['flags_per_frame']['pcr'], 3)} | {_fmt(o['flags_per_frame']['influence_only'], 3)} | "
             f"{_fmt(o['l2_to_expert_m']['base'])} | {_fmt(o['l2_to_expert_m']['pcr_tcm'])} | {_fmt(o['l2_to_expert_m']['influence_tcm'])} |"
         )
@@ -1020,6 +1020,7 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
         )
     else:
         dagger = ""
+    pcr_flags = sum(o["flags_by_kind"]["pcr"].values())
     side_dropout = train.get("side_dropout", 0.0)
     dropout = f", each side-lane vehicle masked in {100 * side_dropout:.0f}% of the examples (`--side-dropout`)" if side_dropout else ""
     lines = [
@@ -1031,17 +1032,27 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
         f"- **Loss**: final train MSE {curve[-1]['train_mse']:.3f} m^2, validation {curve[-1]['val_mse']:.3f} m^2 "
         f"([curve]({h['name']}.loss.svg), numbers in `{h['name']}.train.json`).",
         "",
-        f"## What the audit found (`tools/highway/study.py`, {c['episodes']} episodes per cell, seed-base {c['seed_base']})",
+        f"## What the audit found (`tools/highway/study.py`, {c['episodes']} episodes per cell, seed-base {c['seed_base']}, "
+        f"prior reach `{c.get('reach')}`)",
         "",
         f"- Open loop, {o['frames']} test frames: PCR flags {_fmt(s['pcr_recall'])} of the sign tokens in sign-only frames "
-        f"(influence-only {_fmt(s['influence_only_recall'])}); of PCR's flags {_fmt(s['pcr_precision'])} are signs "
-        f"(influence-only {_fmt(s['influence_only_precision'])}); the in-lane hazard flagged by PCR in {_fmt(o['hazard_flagged_pcr'])} "
+        f"(influence-only {_fmt(s['influence_only_recall'])}); "
+        + (
+            f"of PCR's flags {_fmt(s['pcr_precision'])} are signs (influence-only {_fmt(s['influence_only_precision'])})"
+            if pcr_flags
+            else f"PCR raises no flag on any test frame (of influence-only's flags {_fmt(s['influence_only_precision'])} are signs)"
+        )
+        + f"; the in-lane hazard flagged by PCR in {_fmt(o['hazard_flagged_pcr'], 3)} "
         f"of its appearances; {_fmt(o['flags_per_frame']['pcr'], 3)} PCR flags per frame. PCR's flags by kind: "
         + ", ".join(f"{k.replace('_', ' ')} {o['flags_by_kind']['pcr'][k]}" for k in FLAG_KINDS)
         + " (side: a side-lane vehicle, which the expert ignores). Masking a flagged agent alone moved the plan toward the "
-        f"expert's for {_fmt(o['flags_toward_expert']['pcr']['toward_expert_share'])} of PCR's flags "
-        f"(influence-only {_fmt(o['flags_toward_expert']['influence_only']['toward_expert_share'])}); by kind, PCR: "
-        + ", ".join(f"{k} {o['flags_toward_expert']['pcr'][k]['toward_expert']}/{o['flags_toward_expert']['pcr'][k]['flags']}" for k in CHECK_KINDS)
+        + (
+            f"expert's for {_fmt(o['flags_toward_expert']['pcr']['toward_expert_share'])} of PCR's flags "
+            f"(influence-only {_fmt(o['flags_toward_expert']['influence_only']['toward_expert_share'])}); by kind, PCR: "
+            + ", ".join(f"{k} {o['flags_toward_expert']['pcr'][k]['toward_expert']}/{o['flags_toward_expert']['pcr'][k]['flags']}" for k in CHECK_KINDS)
+            if pcr_flags
+            else f"expert's for {_fmt(o['flags_toward_expert']['influence_only']['toward_expert_share'])} of influence-only's flags"
+        )
         + ".",
         f"- From a standstill on an empty road: {h['from_standstill']['speed_mps']:.1f} m/s after {h['from_standstill']['after_s']:.0f} s "
         f"(the expert: {study['expert']['from_standstill']['speed_mps']:.1f}).",
