@@ -422,7 +422,7 @@ fn bench_json(
         params = params.with_min_influence_m(floor_m).map_err(|e| PyValueError::new_err(e.to_string()))?;
     }
     let reach =
-        Reach::from_name(reach).ok_or_else(|| PyValueError::new_err(format!("reach `{reach}` is not one of closing, speed, fixed")))?;
+        Reach::from_name(reach).ok_or_else(|| PyValueError::new_err(format!("reach `{reach}` is not one of {}", Reach::names())))?;
     let removal = RemovalOperator::from_name(removal)
         .ok_or_else(|| PyValueError::new_err(format!("removal `{removal}` is not one of null, zero, mean, prototype")))?;
     let stability = StabilityMode::from_name(stability)

@@ -95,7 +95,7 @@ def hazard_flags(records, frames_dir: str) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("heads", nargs="?", default="fixtures/highway", help="folder of the heads and frames/ (default: %(default)s)")
-    ap.add_argument("--reach", default="closing", choices=("closing", "speed", "fixed"), help="the physics prior's reach (default: %(default)s)")
+    ap.add_argument("--reach", default=study.REACHES[0], choices=study.REACHES, help="the physics prior's reach (default: %(default)s)")
     args = ap.parse_args()
     heads = args.heads
     print(f"prior reach {args.reach}")

@@ -177,6 +177,9 @@ def in_lane_ttc_s(t: dict) -> Optional[float]:
 #: Closed-loop episodes per seed base: seeds of one base never reach the next's.
 MAX_EPISODES = 100_000
 
+#: The physics prior's reaches by name, the engine's default first (``Reach::ALL``).
+REACHES = ("closing", "speed", "fixed")
+
 
 def episode_seed(seed_base: int, episode: int) -> int:
     """The world of closed-loop episode ``episode``, the same in all four
@@ -1101,7 +1104,7 @@ def main(argv: Optional[List[str]] = None) -> None:
     ap.add_argument("--out", required=True, help="write study.json, study.md and the SVG figures here")
     ap.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="processes for the closed loop (default: %(default)s)")
     ap.add_argument("--min-influence-m", type=float, default=None, help="the audit's minimum raw influence in metres (default: the engine's)")
-    ap.add_argument("--reach", default="closing", choices=("closing", "speed", "fixed"), help="the physics prior's reach (default: %(default)s)")
+    ap.add_argument("--reach", default=REACHES[0], choices=REACHES, help="the physics prior's reach (default: %(default)s)")
     ap.add_argument("--cache", default=None, help="keep each finished closed-loop cell here and reuse it on a rerun with the same inputs (default: <out>/cells; 'none' to drive everything again)")
     ap.add_argument("--cards", action="store_true", help="also write each head's model card (<name>.md, <name>.loss.svg) beside it in --heads")
     args = ap.parse_args(argv)

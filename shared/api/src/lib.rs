@@ -67,7 +67,7 @@ pub enum ParamsError {
     NotRealFrames(#[from] NotRealFrames),
     #[error("stability `{0}` is not one of none, class")]
     UnknownStability(String),
-    #[error("reach `{0}` is not one of closing, speed, fixed")]
+    #[error("reach `{0}` is not one of {names}", names = Reach::names())]
     UnknownReach(String),
 }
 

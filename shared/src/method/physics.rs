@@ -84,7 +84,8 @@ pub enum Reach {
 }
 
 impl Reach {
-    pub const ALL: [Self; 3] = [Self::Fixed, Self::Speed, Self::Closing];
+    /// Every reach, the default first.
+    pub const ALL: [Self; 3] = [Self::Closing, Self::Speed, Self::Fixed];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -92,6 +93,11 @@ impl Reach {
             Self::Speed => "speed",
             Self::Closing => "closing",
         }
+    }
+
+    /// The names in [`Reach::ALL`]'s order, for error messages.
+    pub fn names() -> String {
+        Self::ALL.map(Self::name).join(", ")
     }
 
     pub fn from_name(name: &str) -> Option<Self> {
@@ -123,9 +129,10 @@ pub struct PhysicsConfig {
     pub forecast_horizon_s: f64,
     /// Step of that forecast.
     pub forecast_step_s: f64,
-    /// How far ahead the corridor reaches (under [`Reach::Speed`]: at least).
+    /// How far ahead the corridor reaches (under the speed-following
+    /// reaches: at least).
     pub lookahead_m: f64,
-    /// T_max of the urgency term (under [`Reach::Speed`]: at least).
+    /// T_max of the urgency term (under the speed-following reaches: at least).
     pub ttc_max_s: f64,
     /// Fixed, or following the ego's speed.
     pub reach: Reach,
@@ -567,6 +574,8 @@ mod tests {
             assert_eq!(serde_json::to_string(&r).unwrap(), format!("\"{}\"", r.name()));
         }
         assert_eq!(Reach::from_name("far"), None);
+        assert_eq!(Reach::names(), "closing, speed, fixed");
+        assert_eq!(Reach::ALL[0], Reach::default());
     }
 
     #[test]
