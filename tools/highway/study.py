@@ -1023,7 +1023,18 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
         )
     else:
         dagger = ""
-    pcr_flags = sum(o["flags_by_kind"]["pcr"].values())
+    # A head PCR never flags has no precision and no flag to check: say so.
+    checks = o["flags_toward_expert"]
+    infl_precision, infl_toward = _fmt(s["influence_only_precision"]), _fmt(checks["influence_only"]["toward_expert_share"])
+    if sum(o["flags_by_kind"]["pcr"].values()):
+        precision = f"of PCR's flags {_fmt(s['pcr_precision'])} are signs (influence-only {infl_precision})"
+        toward = (
+            f"for {_fmt(checks['pcr']['toward_expert_share'])} of PCR's flags (influence-only {infl_toward}); by kind, PCR: "
+            + ", ".join(f"{k} {checks['pcr'][k]['toward_expert']}/{checks['pcr'][k]['flags']}" for k in CHECK_KINDS)
+        )
+    else:
+        precision = f"PCR raises no flag on any test frame (of influence-only's flags {infl_precision} are signs)"
+        toward = f"for {infl_toward} of influence-only's flags"
     side_dropout = train.get("side_dropout", 0.0)
     dropout = f", each side-lane vehicle masked in {100 * side_dropout:.0f}% of the examples (`--side-dropout`)" if side_dropout else ""
     lines = [
@@ -1039,24 +1050,10 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
         f"prior reach `{c.get('reach')}`)",
         "",
         f"- Open loop, {o['frames']} test frames: PCR flags {_fmt(s['pcr_recall'])} of the sign tokens in sign-only frames "
-        f"(influence-only {_fmt(s['influence_only_recall'])}); "
-        + (
-            f"of PCR's flags {_fmt(s['pcr_precision'])} are signs (influence-only {_fmt(s['influence_only_precision'])})"
-            if pcr_flags
-            else f"PCR raises no flag on any test frame (of influence-only's flags {_fmt(s['influence_only_precision'])} are signs)"
-        )
-        + f"; the in-lane hazard flagged by PCR in {_fmt(o['hazard_flagged_pcr'], 3)} "
+        f"(influence-only {_fmt(s['influence_only_recall'])}); {precision}; the in-lane hazard flagged by PCR in {_fmt(o['hazard_flagged_pcr'], 3)} "
         f"of its appearances; {_fmt(o['flags_per_frame']['pcr'], 3)} PCR flags per frame. PCR's flags by kind: "
         + ", ".join(f"{k.replace('_', ' ')} {o['flags_by_kind']['pcr'][k]}" for k in FLAG_KINDS)
-        + " (side: a side-lane vehicle, which the expert ignores). Masking a flagged agent alone moved the plan toward the "
-        + (
-            f"expert's for {_fmt(o['flags_toward_expert']['pcr']['toward_expert_share'])} of PCR's flags "
-            f"(influence-only {_fmt(o['flags_toward_expert']['influence_only']['toward_expert_share'])}); by kind, PCR: "
-            + ", ".join(f"{k} {o['flags_toward_expert']['pcr'][k]['toward_expert']}/{o['flags_toward_expert']['pcr'][k]['flags']}" for k in CHECK_KINDS)
-            if pcr_flags
-            else f"expert's for {_fmt(o['flags_toward_expert']['influence_only']['toward_expert_share'])} of influence-only's flags"
-        )
-        + ".",
+        + f" (side: a side-lane vehicle, which the expert ignores). Masking a flagged agent alone moved the plan toward the expert's {toward}.",
         f"- From a standstill on an empty road: {h['from_standstill']['speed_mps']:.1f} m/s after {h['from_standstill']['after_s']:.0f} s "
         f"(the expert: {study['expert']['from_standstill']['speed_mps']:.1f}).",
         sign_cost_line(h, study),
