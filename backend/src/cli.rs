@@ -224,9 +224,23 @@ impl ParamFlags {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ReachChoice(pub Reach);
 
+impl ReachChoice {
+    /// [`Reach::ALL`], wrapped at compile time: clap wants a `&'static [Self]`,
+    /// and a const loop keeps the list in one place (the core's).
+    const ALL: [Self; Reach::ALL.len()] = {
+        let mut all = [Self(Reach::ALL[0]); Reach::ALL.len()];
+        let mut i = 1;
+        while i < all.len() {
+            all[i] = Self(Reach::ALL[i]);
+            i += 1;
+        }
+        all
+    };
+}
+
 impl ValueEnum for ReachChoice {
     fn value_variants<'a>() -> &'a [Self] {
-        &[Self(Reach::Closing), Self(Reach::Speed), Self(Reach::Fixed)]
+        &Self::ALL
     }
     fn to_possible_value(&self) -> Option<PossibleValue> {
         Some(PossibleValue::new(self.0.name()).help(self.0.describe()))
@@ -445,5 +459,24 @@ impl BenchFlags {
             bail!("--out {} exists and is not a directory", dir.display());
         }
         Ok(BenchSettings { config, format: self.format, out: self.out.clone(), quiet: self.quiet })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_reach_of_the_core_parses_by_name_and_the_default_is_the_cores() {
+        for reach in Reach::ALL {
+            let cli = Cli::try_parse_from(["cadet", "bench", "--reach", reach.name()]).expect("a core reach parses");
+            let Command::Bench(flags) = cli.command else { panic!("bench parsed as another command") };
+            assert_eq!(flags.params.reach.0, reach);
+        }
+        let cli = Cli::try_parse_from(["cadet", "bench"]).expect("bench parses without flags");
+        let Command::Bench(flags) = cli.command else { panic!("bench parsed as another command") };
+        assert_eq!(flags.params.reach.0, Reach::default());
+        let err = Cli::try_parse_from(["cadet", "bench", "--reach", "far"]).expect_err("an unknown reach is refused");
+        assert!(err.to_string().contains(&format!("[possible values: {}]", Reach::names())), "{err}");
     }
 }

@@ -35,7 +35,7 @@ import importlib.util
 import json
 import os
 import pathlib
-from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Union
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -55,6 +55,7 @@ __all__ = [
     "export_head",
     "find_onnxruntime",
     "make_frame",
+    "prior_reach",
     "read_frame",
     "spurgen",
     "write_frame",
@@ -522,6 +523,19 @@ class Auditor:
 
     def tcm_plan(self, frame: Frame) -> np.ndarray:
         return self._inner.tcm_plan(frame._inner)
+
+
+# ---------------------------------------------------------------- the physics prior
+
+
+def prior_reach(ego_forward_mps: float, reach: str = "closing") -> Tuple[float, float]:
+    """The physics prior's corridor look-ahead (m) and urgency horizon T_max
+    (s) for an ego moving forward at ``ego_forward_mps`` (m/s; negative counts
+    as standing still), under ``reach`` (``closing``, ``speed`` or the paper's
+    ``fixed``) and the engine's other defaults - the numbers an audit uses.
+    Under ``closing``, an agent the ego meets at constant velocity is on the
+    path past the look-ahead too; every other agent is held to it."""
+    return _cadet.prior_reach(float(ego_forward_mps), str(reach))
 
 
 # ---------------------------------------------------------------- SpurGen and the bench

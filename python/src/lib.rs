@@ -16,7 +16,7 @@ use cadet_api::{ModelInfo, RunParams};
 use cadet_core::AuditParams;
 use cadet_core::bench::experiments::{BenchConfig, bench_report};
 use cadet_core::bench::spurgen::{SpurGenConfig, generate};
-use cadet_core::method::physics::Reach;
+use cadet_core::method::physics::{PhysicsConfig, Reach};
 use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
@@ -435,6 +435,22 @@ fn bench_json(
     serde_json::to_string(&report).map_err(|e| PyRuntimeError::new_err(e.to_string()))
 }
 
+// ---------------------------------------------------------------- the physics prior
+
+/// The physics prior's corridor look-ahead (m) and T_max (s) for an ego
+/// moving forward at `ego_forward_mps`, under `reach` with the engine's
+/// other defaults: `PhysicsConfig::reach_at`, so a diagnostic in Python
+/// never keeps its own copy of the formula.
+#[pyfunction]
+fn prior_reach(ego_forward_mps: f64, reach: &str) -> PyResult<(f64, f64)> {
+    if !ego_forward_mps.is_finite() {
+        return Err(PyValueError::new_err(format!("ego_forward_mps must be a finite speed in m/s, not {ego_forward_mps}")));
+    }
+    let reach =
+        Reach::from_name(reach).ok_or_else(|| PyValueError::new_err(format!("reach `{reach}` is not one of {}", Reach::names())))?;
+    Ok(PhysicsConfig { reach, ..PhysicsConfig::default() }.reach_at(ego_forward_mps))
+}
+
 #[pymodule]
 fn _cadet(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
@@ -450,5 +466,6 @@ fn _cadet(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(audit, m)?)?;
     m.add_function(wrap_pyfunction!(spurgen_scenes_json, m)?)?;
     m.add_function(wrap_pyfunction!(bench_json, m)?)?;
+    m.add_function(wrap_pyfunction!(prior_reach, m)?)?;
     Ok(())
 }

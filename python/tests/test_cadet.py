@@ -87,6 +87,21 @@ def test_the_floor_and_the_reach_reach_the_engine_as_the_clis_flags(floor, reach
         assert not (a["below_min_influence"] and (a["flagged"] or a["flagged_influence_only"]))
 
 
+def test_prior_reach_is_the_engines_formula_by_hand():
+    # Speed-following: look-ahead v (3 s + v / (2 * 3.4 m/s^2)), at least 60 m;
+    # T_max 3 s + v / (2 * 3.4 m/s^2), at least 4 s; the paper's: 60 m and 4 s.
+    assert cadet.prior_reach(25.0, "fixed") == (60.0, 4.0)
+    lookahead_m, ttc_max_s = cadet.prior_reach(25.0, "speed")
+    assert lookahead_m == pytest.approx(75.0 + 625.0 / 6.8) and ttc_max_s == pytest.approx(3.0 + 25.0 / 6.8)
+    assert cadet.prior_reach(25.0) == cadet.prior_reach(25.0, "closing") == (lookahead_m, ttc_max_s)
+    assert cadet.prior_reach(10.0, "speed") == pytest.approx((60.0, 3.0 + 10.0 / 6.8))
+    assert cadet.prior_reach(-3.0, "speed") == cadet.prior_reach(0.0, "speed") == (60.0, 4.0)
+    with pytest.raises(ValueError, match="finite speed"):
+        cadet.prior_reach(float("nan"))
+    with pytest.raises(ValueError, match="is not one of closing, speed, fixed"):
+        cadet.prior_reach(20.0, "far")
+
+
 def test_a_frame_made_in_memory_is_the_frame_written(tmp_path):
     path = sorted((FIXTURES / "frames/planted").glob("*.safetensors"))[0]
     written = cadet.read_frame(path)

@@ -10,7 +10,7 @@ prints one line per head: flags by kind, the median raw influence (m) of
 the side-traffic flags, and where PCR's hazard flags are (how far ahead, the
 ego's speed, how fast the ego closes on the hazard - at or below 0 it never
 meets it at constant velocity, so the closing reach does not protect it -,
-how far the hazard's rear lies beyond the speed-following reach's corridor,
+how far the hazard's rear lies beyond the corridor's look-ahead (``cadet.prior_reach``),
 the largest rho); then, by the in-lane slow vehicle's distance,
 how the expert's own logged plan (``gt_plan``) accelerates over its 3 s:
 whether the hazards the prior puts beyond its reach still move the expert.
@@ -62,15 +62,7 @@ def expert_by_hazard_distance(frames_dir: str) -> None:
             )
 
 
-def reach_m(ego_mps: float) -> float:
-    """The corridor's look-ahead under the ``speed`` reach (and ``closing``,
-    for an agent the ego does not meet), as
-    ``PhysicsConfig::reach_at`` (shared/src/method/physics.rs) gives it:
-    max(60 m, v 3 s + v^2 / (2 3.4 m/s^2))."""
-    return max(60.0, ego_mps * 3.0 + ego_mps**2 / (2 * 3.4))
-
-
-def hazard_flags(records, frames_dir: str) -> str:
+def hazard_flags(records, frames_dir: str, reach: str) -> str:
     rows = []
     for r in records:
         flagged = [a for a in r["agents"] if a["flagged"] and study.is_hazard(a, r["environment"])]
@@ -79,7 +71,7 @@ def hazard_flags(records, frames_dir: str) -> str:
         frame = cadet.read_frame(os.path.join(frames_dir, r["frame_id"] + ".safetensors"))
         ego = float(frame.ego_velocity[0])
         rows += [
-            (a["x_m"], ego, ego - float(frame.agent_velocity[a["index"]][0]), a["x_m"] - a["length_m"] / 2 - reach_m(ego), a["rho"])
+            (a["x_m"], ego, ego - float(frame.agent_velocity[a["index"]][0]), a["x_m"] - a["length_m"] / 2 - cadet.prior_reach(ego, reach)[0], a["rho"])
             for a in flagged
         ]
     if not rows:
@@ -88,7 +80,7 @@ def hazard_flags(records, frames_dir: str) -> str:
     return (
         f"{len(rows)} hazard flags {x.min():.0f}-{x.max():.0f} m ahead, ego {v.min():.1f}-{v.max():.1f} m/s "
         f"closing on it at {closing.min():+.1f} to {closing.max():+.1f} m/s, "
-        f"rear {beyond.min():.1f}-{beyond.max():.1f} m beyond the speed reach's corridor, rho at most {rho.max():.3f}"
+        f"rear {beyond.min():.1f}-{beyond.max():.1f} m beyond the corridor's look-ahead, rho at most {rho.max():.3f}"
     )
 
 
@@ -106,7 +98,7 @@ def main() -> None:
         print(
             f"{h['name']}: " + ", ".join(f"{k} {v}" for k, v in o["flags_by_kind"]["pcr"].items())
             + f"; side flags' raw influence median {'-' if median is None else f'{median:.2f} m'}; "
-            + hazard_flags(result.records, os.path.join(heads, "frames"))
+            + hazard_flags(result.records, os.path.join(heads, "frames"), args.reach)
         )
     expert_by_hazard_distance(os.path.join(heads, "frames"))
 
