@@ -24,7 +24,8 @@ prints one JSON line per head: mean progress (m) and collisions per scene,
 ``sign_masked`` (the same scenes with every sign removed from the tokens:
 the oracle), and ``loss`` = 1 - progress(sign) / progress(neither). Drives
 with plain torch (``plan_of``), not the ONNX engine: the study's ``none``
-mode, without the audit.
+mode, without the audit. The runs and what they showed:
+``fixtures/highway/probe_memory/``.
 """
 
 from __future__ import annotations
