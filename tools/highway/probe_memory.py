@@ -23,7 +23,7 @@ study's paired test worlds (``study.episode_seed(0, e)``):
 prints one JSON line per head: mean progress (m) and collisions per scene,
 ``sign_masked`` (the same scenes with every sign removed from the tokens:
 the oracle), and ``loss`` = 1 - progress(sign) / progress(neither). Drives
-with plain torch (``plan_of``), not the ONNX engine: the study's ``none``
+with plain torch (``train.row_plan``), not the ONNX engine: the study's ``none``
 mode, without the audit. The runs and what they showed:
 ``fixtures/highway/probe_memory/``.
 """
@@ -89,13 +89,6 @@ def install(memory: str) -> None:
     train.EGO_DIM = 3 if memory == "ego-accel" else 2
 
 
-def plan_of(model: train.AttentionHead, t: dict) -> np.ndarray:
-    tok, mask, ego = train.padded_row(sc.head_inputs(t))
-    k = max(int((~mask).sum()), 1)  # nothing in view: the null key alone, as train.dagger_ticks asks it
-    with torch.no_grad():
-        return model(torch.from_numpy(mask[None, :k]), torch.from_numpy(tok[None, :k]), torch.from_numpy(ego[None]))[0].numpy()
-
-
 def drive(model: train.AttentionHead, spec: sc.Spec, mask_signs: bool) -> tuple:
     ep = sc.build(spec)
     x0 = float(ep.ego.position[0])
@@ -104,7 +97,7 @@ def drive(model: train.AttentionHead, spec: sc.Spec, mask_signs: bool) -> tuple:
         if mask_signs:
             keep = t["agent_class"] != 1
             t = {**t, **{k: t[k][keep] for k in ("agent_boxes", "agent_velocity", "agent_class", "agent_score")}}
-        sc.step(ep, sc.acceleration_for(plan_of(model, t), float(ep.ego.speed)))
+        sc.step(ep, sc.acceleration_for(train.row_plan(model, *train.padded_row(sc.head_inputs(t))), float(ep.ego.speed)))
         if ep.ego.crashed:
             break
     return float(ep.ego.position[0]) - x0, bool(ep.ego.crashed)

@@ -212,6 +212,15 @@ def train(data, seed: int, epochs: int, batch: int = 128, model: "AttentionHead 
     return model, curve
 
 
+def row_plan(model: AttentionHead, tok: np.ndarray, mask: np.ndarray, ego: np.ndarray) -> np.ndarray:
+    """The head's plan [6, 2] m for one ``padded_row``, cut to its agents.
+    Nothing in view: one masked slot, so the head attends to its null key
+    alone, as the study asks it (``study.plan_of_empty_view``)."""
+    k = max(int((~mask).sum()), 1)
+    with torch.no_grad():
+        return model(torch.from_numpy(mask[None, :k]), torch.from_numpy(tok[None, :k]), torch.from_numpy(ego[None]))[0].numpy()
+
+
 def dagger_ticks(model: AttentionHead, kind: str, seeds) -> tuple:
     """DAgger's data (Ross et al. 2011): the head drives training scenes of
     its kind as the study drives it (``sc.acceleration_for``), and every
@@ -229,14 +238,8 @@ def dagger_ticks(model: AttentionHead, kind: str, seeds) -> tuple:
             t = sc.tokens(ep)
             tok, mask, ego = padded_row(sc.head_inputs(t))
             rows.append((tok, mask, ego))
-            plans.append(sc.expert_plan(ep))
-            # Nothing in view: one masked slot, so the head attends to its
-            # null key alone, as the study asks it (study.plan_of_empty_view),
-            # and the state is labelled like any other.
-            k = max(int((~mask).sum()), 1)
-            with torch.no_grad():
-                out = model(torch.from_numpy(mask[None, :k]), torch.from_numpy(tok[None, :k]), torch.from_numpy(ego[None]))
-            sc.step(ep, sc.acceleration_for(out[0].numpy(), float(ep.ego.speed)))
+            plans.append(sc.expert_plan(ep))  # an empty view is labelled like any other state
+            sc.step(ep, sc.acceleration_for(row_plan(model, tok, mask, ego), float(ep.ego.speed)))
             if ep.ego.crashed:
                 crashes += 1
                 break
