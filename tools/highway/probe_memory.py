@@ -63,19 +63,12 @@ def install(memory: str) -> None:
     if memory not in MEMORIES:
         raise ValueError(f"memory {memory!r} is not one of {', '.join(MEMORIES)}")
 
+    signs_behind_m = SIGN_TRACK_BEHIND_M if memory == "sign-track" else sc.VIEW_BEHIND_M
+
     def tokens(episode: sc.Episode) -> dict:
-        t = _tokens(episode)
+        t = _tokens(episode, signs_behind_m=signs_behind_m)
         action = episode.ego.action or {}
         t["ego_acceleration"] = float(action.get("acceleration", 0.0))
-        if memory == "sign-track":
-            ex, ey = episode.ego.position
-            kept = [o for o in episode.road.objects if -SIGN_TRACK_BEHIND_M <= o.position[0] - ex < -sc.VIEW_BEHIND_M]
-            if kept:
-                boxes = np.array([[o.position[0] - ex, -(o.position[1] - ey), 0.8, o.LENGTH, o.WIDTH, 1.6, 0.0] for o in kept])
-                t["agent_boxes"] = np.concatenate([t["agent_boxes"], boxes])
-                t["agent_velocity"] = np.concatenate([t["agent_velocity"], np.zeros((len(kept), 2))])
-                t["agent_class"] = np.concatenate([t["agent_class"], np.ones(len(kept), np.int64)])
-                t["agent_score"] = np.concatenate([t["agent_score"], np.ones(len(kept))])
         return t
 
     def head_inputs(t: dict) -> dict:
@@ -119,13 +112,9 @@ def job(args) -> dict:
     kind, seed, data, episodes, memory = args
     install(memory)  # a no-op under fork, needed under spawn
     t0 = time.perf_counter()
-    model, curve = train.train(data, seed, 40, side_dropout=train.SIDE_DROPOUT)
-    for r in range(train.DAGGER_ROUNDS):
-        seeds = range(train.DAGGER_SEED_BASE + 10_000 * r, train.DAGGER_SEED_BASE + 10_000 * r + train.DAGGER_EPISODES)
-        extra, _crashed = train.dagger_ticks(model, kind, seeds)
-        data = tuple(np.concatenate([a, b]) for a, b in zip(data, extra))
-        model, more = train.train(data, seed + 100 * (r + 1), train.DAGGER_EPOCHS, model=model, max_lr=train.DAGGER_MAX_LR, side_dropout=train.SIDE_DROPOUT)
-        curve += more
+    # train.py's defaults: 40 cloning epochs, its DAgger rounds and side dropout.
+    dagger_settings = (train.DAGGER_ROUNDS, train.DAGGER_EPISODES, train.DAGGER_EPOCHS)
+    model, curve, _dagger, _data = train.fit_head(data, kind, seed, 40, dagger_settings, train.SIDE_DROPOUT)
     return {"memory": memory, "head": f"{kind}_seed{seed}", "val_mse": round(curve[-1]["val_mse"], 4), **evaluate(model, episodes), "train_s": round(time.perf_counter() - t0)}
 
 

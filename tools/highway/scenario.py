@@ -278,9 +278,11 @@ def in_view(dx_m: float) -> bool:
     return -VIEW_BEHIND_M <= dx_m <= VIEW_AHEAD_M
 
 
-def tokens(episode: Episode) -> dict:
+def tokens(episode: Episode, signs_behind_m: float = VIEW_BEHIND_M) -> dict:
     """What the ego perceives now, in CADET's ego frame: every vehicle and
-    sign in view, as the frame's descriptive tensors."""
+    sign in view, as the frame's descriptive tensors. ``signs_behind_m``
+    keeps passed signs further back than the view (a tracker's memory;
+    ``probe_memory.py``); the study's perception is the view alone."""
     ego = episode.ego
     ex, ey = ego.position
     rows = []
@@ -292,7 +294,7 @@ def tokens(episode: Episode) -> dict:
             rows.append((dx, -(v.position[1] - ey), v.LENGTH, v.WIDTH, -v.heading, v.velocity[0], -v.velocity[1], 0))
     for o in episode.road.objects:
         dx = o.position[0] - ex
-        if in_view(dx):
+        if in_view(dx) or -signs_behind_m <= dx < 0.0:
             rows.append((dx, -(o.position[1] - ey), o.LENGTH, o.WIDTH, 0.0, 0.0, 0.0, 1))
     a = np.array(rows, dtype=np.float64).reshape(-1, 8)
     n = len(a)

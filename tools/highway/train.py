@@ -311,10 +311,11 @@ def main() -> None:
     print(f"done: {len(heads)} heads; CPU {cpu_min:.1f} min (all processes), wall {wall_min:.1f} min")
 
 
-def train_one(job) -> dict:
-    """Trains, exports and records one head (in a pool worker)."""
-    kind, seed, epochs, (rounds, dagger_episodes, dagger_epochs), side_dropout, out, data = job
-    t0 = time.perf_counter()
+def fit_head(data, kind: str, seed: int, epochs: int, dagger_settings: tuple, side_dropout: float) -> tuple:
+    """One head: behaviour cloning on ``data``, then the DAgger rounds of
+    ``dagger_settings`` (rounds, episodes, epochs). Returns the model, its
+    loss curve, a record per round, and the data with DAgger's ticks added."""
+    rounds, dagger_episodes, dagger_epochs = dagger_settings
     model, curve = train(data, seed, epochs, side_dropout=side_dropout)
     dagger = []
     for r in range(rounds):
@@ -324,6 +325,14 @@ def train_one(job) -> dict:
         model, more = train(data, seed + 100 * (r + 1), dagger_epochs, model=model, max_lr=DAGGER_MAX_LR, side_dropout=side_dropout)
         curve += [dict(c, epoch=len(curve) + c["epoch"], dagger_round=r + 1) for c in more]
         dagger.append({"round": r + 1, "episodes": dagger_episodes, "crashed": crashed, "ticks": int(len(extra[0]))})
+    return model, curve, dagger, data
+
+
+def train_one(job) -> dict:
+    """Trains, exports and records one head (in a pool worker)."""
+    kind, seed, epochs, dagger_settings, side_dropout, out, data = job
+    t0 = time.perf_counter()
+    model, curve, dagger, data = fit_head(data, kind, seed, epochs, dagger_settings, side_dropout)
     name = f"{kind}_seed{seed}"
     example = {
         "agent_padding_mask": torch.zeros(1, 4, dtype=torch.bool),
