@@ -16,7 +16,9 @@ study's paired test worlds (``study.episode_seed(0, e)``):
 - ``sign-track``: a tracker that keeps a passed sign: signs stay in the
   tokens until ``SIGN_TRACK_BEHIND_M`` behind the ego (the view keeps
   vehicles to 30 m behind). Still one token per agent, so masking removes
-  all of it and the removal operator stays exact.
+  all of it and the removal operator stays exact. ``train.py
+  --signs-behind-m 300`` trains and ships such heads, which ``study.py``
+  then audits and drives.
 
     python tools/highway/probe_memory.py --memory sign-track --kinds confounded,control --seeds 5 --episodes 100
 
@@ -56,16 +58,20 @@ ACCEL_SCALE_MPS2 = 5.0
 _tokens, _head_inputs = sc.tokens, sc.head_inputs
 
 
+def signs_behind_m(memory: str) -> float:
+    """The perception's reach behind the ego for signs (``scenario.tokens``)."""
+    return SIGN_TRACK_BEHIND_M if memory == "sign-track" else sc.VIEW_BEHIND_M
+
+
 def install(memory: str) -> None:
-    """Swaps the memory into ``scenario``'s perception and the heads' inputs,
-    so that ``train.py``'s logs, DAgger drives and this probe's drives all
-    see it (pool workers fork after this)."""
+    """Swaps the ego's acceleration into ``scenario``'s perception and the
+    heads' inputs, so that ``train.py``'s logs, DAgger drives and this
+    probe's drives all see it (pool workers fork after this); the sign
+    tracker is ``scenario.tokens``' own ``signs_behind_m``, passed along."""
     if memory not in MEMORIES:
         raise ValueError(f"memory {memory!r} is not one of {', '.join(MEMORIES)}")
 
-    signs_behind_m = SIGN_TRACK_BEHIND_M if memory == "sign-track" else sc.VIEW_BEHIND_M
-
-    def tokens(episode: sc.Episode) -> dict:
+    def tokens(episode: sc.Episode, signs_behind_m: float = sc.VIEW_BEHIND_M) -> dict:
         t = _tokens(episode, signs_behind_m=signs_behind_m)
         action = episode.ego.action or {}
         t["ego_acceleration"] = float(action.get("acceleration", 0.0))
@@ -82,11 +88,11 @@ def install(memory: str) -> None:
     train.EGO_DIM = 3 if memory == "ego-accel" else 2
 
 
-def drive(model: train.AttentionHead, spec: sc.Spec, mask_signs: bool) -> tuple:
+def drive(model: train.AttentionHead, spec: sc.Spec, mask_signs: bool, behind_m: float) -> tuple:
     ep = sc.build(spec)
     x0 = float(ep.ego.position[0])
     for _ in range(round(sc.EPISODE_S / sc.TICK_S)):
-        t = sc.tokens(ep)
+        t = sc.tokens(ep, signs_behind_m=behind_m)
         if mask_signs:
             keep = t["agent_class"] != 1
             t = {**t, **{k: t[k][keep] for k in ("agent_boxes", "agent_velocity", "agent_class", "agent_score")}}
@@ -96,12 +102,12 @@ def drive(model: train.AttentionHead, spec: sc.Spec, mask_signs: bool) -> tuple:
     return float(ep.ego.position[0]) - x0, bool(ep.ego.crashed)
 
 
-def evaluate(model: train.AttentionHead, episodes: int) -> dict:
+def evaluate(model: train.AttentionHead, episodes: int, behind_m: float) -> dict:
     out = {}
     for scene in sc.SCENES:
         hazard, sign = scene in ("hazard+sign", "hazard"), scene in ("hazard+sign", "sign")
         for mask_signs in (False, True) if sign else (False,):
-            runs = [drive(model, sc.Spec(study.episode_seed(0, e), hazard, sign, "test"), mask_signs) for e in range(episodes)]
+            runs = [drive(model, sc.Spec(study.episode_seed(0, e), hazard, sign, "test"), mask_signs, behind_m) for e in range(episodes)]
             key = scene + (" sign_masked" if mask_signs else "")
             out[key] = {"progress_m": round(float(np.mean([p for p, _ in runs])), 1), "collisions": int(sum(c for _, c in runs))}
     out["loss"] = round(1.0 - out["sign"]["progress_m"] / out["neither"]["progress_m"], 4)
@@ -114,8 +120,9 @@ def job(args) -> dict:
     t0 = time.perf_counter()
     # train.py's defaults: 40 cloning epochs, its DAgger rounds and side dropout.
     dagger_settings = (train.DAGGER_ROUNDS, train.DAGGER_EPISODES, train.DAGGER_EPOCHS)
-    model, curve, _dagger, _data = train.fit_head(data, kind, seed, 40, dagger_settings, train.SIDE_DROPOUT)
-    return {"memory": memory, "head": f"{kind}_seed{seed}", "val_mse": round(curve[-1]["val_mse"], 4), **evaluate(model, episodes), "train_s": round(time.perf_counter() - t0)}
+    behind_m = signs_behind_m(memory)
+    model, curve, _dagger, _data = train.fit_head(data, kind, seed, 40, dagger_settings, train.SIDE_DROPOUT, behind_m)
+    return {"memory": memory, "head": f"{kind}_seed{seed}", "val_mse": round(curve[-1]["val_mse"], 4), **evaluate(model, episodes, behind_m), "train_s": round(time.perf_counter() - t0)}
 
 
 def main() -> None:
@@ -131,7 +138,7 @@ def main() -> None:
             ap.error(f"kind {kind!r} is not one of confounded, control")
     install(args.memory)
     with multiprocessing.Pool(2, initializer=torch.set_num_threads, initargs=(1,)) as pool:
-        data = {kind: train.logs(kind, 200, pool) for kind in kinds}
+        data = {kind: train.logs(kind, 200, pool, signs_behind_m(args.memory)) for kind in kinds}
         for row in pool.imap(job, [(kind, seed, data[kind], args.episodes, args.memory) for kind in kinds for seed in range(args.seeds)]):
             print(json.dumps(row), flush=True)
 

@@ -281,8 +281,9 @@ def in_view(dx_m: float) -> bool:
 def tokens(episode: Episode, signs_behind_m: float = VIEW_BEHIND_M) -> dict:
     """What the ego perceives now, in CADET's ego frame: every vehicle and
     sign in view, as the frame's descriptive tensors. ``signs_behind_m``
-    keeps passed signs further back than the view (a tracker's memory;
-    ``probe_memory.py``); the study's perception is the view alone."""
+    keeps passed signs further back than the view (a tracker's memory:
+    ``train.py --signs-behind-m``); the shipped heads' perception is the
+    view alone."""
     ego = episode.ego
     ex, ey = ego.position
     rows = []
@@ -379,14 +380,15 @@ def expert_plan(episode: Episode) -> np.ndarray:
     return np.column_stack([future[:, 0], -future[:, 1]])
 
 
-def expert_log(spec: Spec) -> List[dict]:
-    """The expert's episode, tick by tick: each tick's tensors, the ego's
-    position, and afterwards ``gt_plan`` (the expert's next 3 s at 0.5 s in
-    the tick's ego frame, cumulative) for every tick with 3 s after it."""
+def expert_log(spec: Spec, signs_behind_m: float = VIEW_BEHIND_M) -> List[dict]:
+    """The expert's episode, tick by tick: each tick's tensors (perceived
+    with ``tokens``' ``signs_behind_m``), the ego's position, and afterwards
+    ``gt_plan`` (the expert's next 3 s at 0.5 s in the tick's ego frame,
+    cumulative) for every tick with 3 s after it."""
     ep = build(spec)
     ticks = []
     for _ in range(round(EPISODE_S / TICK_S)):
-        t = tokens(ep)
+        t = tokens(ep, signs_behind_m=signs_behind_m)
         t["ego_position"] = ep.ego.position.copy()
         t["crashed"] = bool(ep.ego.crashed)
         ticks.append(t)

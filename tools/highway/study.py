@@ -197,9 +197,18 @@ def episode_seed(seed_base: int, episode: int) -> int:
 # ---------------------------------------------------------------- closed loop
 
 
-def drive(spec: sc.Spec, mode: str, head: Optional["cadet.Head"], auditor: Optional["cadet.Auditor"], phantom: Optional[sc.Phantom] = None) -> Dict[str, Any]:
+def drive(
+    spec: sc.Spec,
+    mode: str,
+    head: Optional["cadet.Head"],
+    auditor: Optional["cadet.Auditor"],
+    phantom: Optional[sc.Phantom] = None,
+    signs_behind_m: float = sc.VIEW_BEHIND_M,
+) -> Dict[str, Any]:
     """One closed-loop episode; ``head`` None drives the IDM expert, which
-    with ``phantom`` takes the sign for a hazard (``scenario.Phantom``)."""
+    with ``phantom`` takes the sign for a hazard (``scenario.Phantom``).
+    The head perceives with ``scenario.tokens``' ``signs_behind_m``, as it
+    was trained (``perception_of``)."""
     ep = sc.build(spec)
     x0 = float(ep.ego.position[0])
     speeds = [float(ep.ego.speed)]
@@ -208,7 +217,7 @@ def drive(spec: sc.Spec, mode: str, head: Optional["cadet.Head"], auditor: Optio
     audits = 0
     empty = 0
     for k in range(round(sc.EPISODE_S / sc.TICK_S)):
-        t = sc.tokens(ep)
+        t = sc.tokens(ep, signs_behind_m=signs_behind_m)
         ttc = in_lane_ttc_s(t)
         if ttc is not None:
             ttcs.append(ttc)
@@ -255,7 +264,7 @@ STANDSTILL_EPISODES = 5
 STANDSTILL_AFTER_S = 15.0
 
 
-def from_standstill(head: Optional["cadet.Head"], seed_base: int) -> Dict[str, Any]:
+def from_standstill(head: Optional["cadet.Head"], seed_base: int, signs_behind_m: float = sc.VIEW_BEHIND_M) -> Dict[str, Any]:
     """The ego's speed ``STANDSTILL_AFTER_S`` after a start from standstill
     in ``neither`` scenes (no hazard, no sign; mode none): does a head speed
     up to the set speed as the expert does, or hold a low speed it saw only
@@ -268,7 +277,7 @@ def from_standstill(head: Optional["cadet.Head"], seed_base: int) -> Dict[str, A
             if head is None:
                 sc.step(ep)
                 continue
-            t = sc.tokens(ep)
+            t = sc.tokens(ep, signs_behind_m=signs_behind_m)
             frame_id = f"standstill-{e}-{k:03d}"
             plan = plan_of_empty_view(head, t, "neither", frame_id) if len(t["agent_class"]) == 0 else head.plan(frame_of(t, "neither", frame_id))
             sc.step(ep, acceleration_for(plan, float(ep.ego.speed)))
@@ -278,7 +287,7 @@ def from_standstill(head: Optional["cadet.Head"], seed_base: int) -> Dict[str, A
 
 def closed_loop_cell(job: Tuple) -> Dict[str, Any]:
     """Every episode of one (head, scene, mode) cell."""
-    head_path, sigma, scene, mode, episodes, seed_base, params = job
+    head_path, sigma, scene, mode, episodes, seed_base, params, signs_behind_m = job
     head = cadet.Head(head_path) if head_path else None
     auditor = None
     if mode in ("pcr_tcm", "influence_tcm"):
@@ -295,7 +304,7 @@ def closed_loop_cell(job: Tuple) -> Dict[str, Any]:
             phantoms.append(sc.Phantom(seen["offset_m"], seen["speed_mps"], memory=remembered))
     else:
         phantoms = [None] * episodes
-    runs = [drive(sc.Spec(episode_seed(seed_base, e), hazard, sign, "test"), mode, head, auditor, phantoms[e]) for e in range(episodes)]
+    runs = [drive(sc.Spec(episode_seed(seed_base, e), hazard, sign, "test"), mode, head, auditor, phantoms[e], signs_behind_m) for e in range(episodes)]
     collisions = sum(r["collision"] for r in runs)
     progress = [r["progress_m"] for r in runs]
     ttcs = [r["min_ttc_s"] for r in runs if r["min_ttc_s"] is not None]
@@ -330,14 +339,14 @@ def _code_digest() -> bytes:
 
 def cell_key(job: Tuple) -> str:
     """What a cell's result depends on: the head's bytes, its sigma, the
-    scene, mode, episode count, seed base and audit parameters, and the
-    code (:func:`_code_digest`), hashed."""
-    head_path, sigma, scene, mode, episodes, seed_base, params = job
+    scene, mode, episode count, seed base, audit parameters and perception,
+    and the code (:func:`_code_digest`), hashed."""
+    head_path, sigma, scene, mode, episodes, seed_base, params, signs_behind_m = job
     h = hashlib.sha256(_code_digest())
     if head_path:
         with open(head_path, "rb") as f:
             h.update(f.read())
-    h.update(json.dumps([sigma, scene, mode, episodes, seed_base, params], sort_keys=True).encode())
+    h.update(json.dumps([sigma, scene, mode, episodes, seed_base, params, signs_behind_m], sort_keys=True).encode())
     return h.hexdigest()[:24]
 
 
@@ -512,6 +521,24 @@ def flag_checks(records: Iterable[Dict[str, Any]], plan_without: Callable[[Dict[
 # ---------------------------------------------------------------- the study
 
 
+def perception_of(directory: str) -> float:
+    """How far behind the ego the heads in ``directory`` keep a passed sign
+    (``train.py --signs-behind-m``, in its ``training.json``): the study
+    drives them perceiving as they were trained. Without a training.json
+    (heads trained elsewhere): the view alone."""
+    path = os.path.join(directory, "training.json")
+    if not os.path.exists(path):
+        return sc.VIEW_BEHIND_M
+    try:
+        with open(path) as f:
+            value = json.load(f).get("signs_behind_m", sc.VIEW_BEHIND_M)
+    except (OSError, ValueError, AttributeError) as e:
+        raise SystemExit(f"study: {path} is not train.py's training.json: {e}") from e
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= sc.VIEW_BEHIND_M):
+        raise SystemExit(f"study: {path}: signs_behind_m is {value!r}, not metres at or beyond the view's {sc.VIEW_BEHIND_M} m")
+    return float(value)
+
+
 def heads_in(directory: str, seeds: int) -> List[Dict[str, Any]]:
     heads = []
     for kind in KINDS:
@@ -532,6 +559,7 @@ def run(args) -> Dict[str, Any]:
         params["min_influence_m"] = args.min_influence_m
     params["reach"] = args.reach
     heads = heads_in(args.heads, args.seeds)
+    signs_behind_m = perception_of(args.heads)
     out_heads = []
     frames: Dict[str, "cadet.Frame"] = {}  # the test frames, read once for flag_checks
     for h in heads:
@@ -550,7 +578,7 @@ def run(args) -> Dict[str, Any]:
             {
                 **{k: h[k] for k in ("name", "data", "train_seed")},
                 "open_loop": {**open_loop(result.records), "flags_toward_expert": flag_checks(result.records, plan_without)},
-                "from_standstill": from_standstill(head, args.seed_base),
+                "from_standstill": from_standstill(head, args.seed_base, signs_behind_m),
                 "_sigma": sigma,
                 "_path": h["path"],
             }
@@ -560,11 +588,12 @@ def run(args) -> Dict[str, Any]:
     for h in out_heads:
         for scene in sc.SCENES:
             for mode in MODES:
-                jobs.append((h["_path"], h["_sigma"], scene, mode, args.episodes, args.seed_base, params))
+                jobs.append((h["_path"], h["_sigma"], scene, mode, args.episodes, args.seed_base, params, signs_behind_m))
+    # The expert's drives perceive as the heads do; its IDM reads the road, not the tokens.
     for scene in sc.SCENES:
-        jobs.append((None, {}, scene, "none", args.episodes, args.seed_base, params))
+        jobs.append((None, {}, scene, "none", args.episodes, args.seed_base, params, signs_behind_m))
     for mode in CEILING_MODES:
-        jobs.append((None, {}, "sign", mode, args.episodes, args.seed_base, params))
+        jobs.append((None, {}, "sign", mode, args.episodes, args.seed_base, params, signs_behind_m))
     results = closed_loop(jobs, args.workers, args.cache)
     per_head = len(sc.SCENES) * len(MODES)
     for i, h in enumerate(out_heads):
@@ -585,6 +614,7 @@ def run(args) -> Dict[str, Any]:
             "min_influence_m": result.summary.get("min_influence_m"),
             "reach": result.summary.get("reach"),
             "stability": "class (sigma per class from the open-loop audit of the test frames)",
+            "signs_behind_m": signs_behind_m,
             "control": f"constant acceleration to the plan's first waypoint, clipped to [{ACCEL_MIN_MPS2}, {ACCEL_MAX_MPS2}] m/s^2",
             "episode_s": sc.EPISODE_S,
             "tick_s": sc.TICK_S,
@@ -592,7 +622,7 @@ def run(args) -> Dict[str, Any]:
         },
         "heads": out_heads,
         "expert": expert,
-        "summary": summarise(out_heads, expert),
+        "summary": summarise(out_heads, expert, ceiling_mode_for(signs_behind_m)),
     }
 
 
@@ -628,10 +658,19 @@ def _ceiling_cell(expert: Dict[str, Any], mode: str) -> Dict[str, Any]:
     return next(c for c in expert["shortcut_ceiling"] if c["mode"] == mode)
 
 
-def summarise(heads: List[Dict[str, Any]], expert: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
+def ceiling_mode_for(signs_behind_m: float) -> str:
+    """The ceiling a head's sign-only loss is measured against: the expert
+    that forgets the phantom once the sign leaves the view, for heads that
+    perceive the view alone; the one that remembers it, for heads that keep
+    passed signs (``train.py --signs-behind-m``)."""
+    return CEILING_MODES[1] if signs_behind_m > sc.VIEW_BEHIND_M else CEILING_MODES[0]
+
+
+def summarise(heads: List[Dict[str, Any]], expert: Optional[Dict[str, Any]] = None, ceiling_mode: str = CEILING_MODES[0]) -> Dict[str, Any]:
     """The must-show quantities, per kind of training data: mean and sd over
     seeds; with ``expert``, what the sign costs the expert that takes it for
-    the hazard (``shortcut_ceiling``) and each head's loss as a share of it."""
+    the hazard (``shortcut_ceiling``) and each head's loss as a share of
+    ``ceiling_mode``'s (``ceiling_mode_for``)."""
     out: Dict[str, Any] = {}
     ceiling = shortcut_ceiling(expert) if expert is not None and expert.get("shortcut_ceiling") else None
     if ceiling is not None:
@@ -649,12 +688,12 @@ def summarise(heads: List[Dict[str, Any]], expert: Optional[Dict[str, Any]] = No
         orc = [r for r in oracle if r is not None]
         out[kind] = {
             "sign_progress_loss": {"mean": _mean(loss), "sd": _sd(loss), "per_seed": loss, "ci95_per_seed": paired},
-            # The loss over the memoryless expert's: how much of what a
-            # one-frame head braking as the expert did loses this one loses
-            # (over 1: it brakes harder).
+            # The loss over the expert's of ``ceiling_mode``: how much of what
+            # a head perceiving as this one, braking as the expert did, loses
+            # this one loses (over 1: it brakes harder).
             "sign_progress_loss_share_of_ceiling": None
-            if not ceiling or not ceiling["sign_as_hazard"]["mean"]
-            else {"per_seed": [x / ceiling["sign_as_hazard"]["mean"] for x in loss]},
+            if not ceiling or not ceiling[ceiling_mode]["mean"]
+            else {"per_seed": [x / ceiling[ceiling_mode]["mean"] for x in loss], "ceiling": ceiling_mode},
             "pcr_tcm_recovered": {"mean": _mean(rec) if rec else None, "sd": _sd(rec) if rec else None, "per_seed": recovered},
             # The reference for the recovery: every sign masked, nothing else.
             "oracle_recovered": {"mean": _mean(orc) if orc else None, "per_seed": oracle},
@@ -697,18 +736,24 @@ def ceiling_clause(summary: Dict[str, Any], kind: str) -> str:
     """For the must-show line of ``kind``: what the sign costs the expert that
     takes it for the hazard while it is in view, and how much of that these
     heads lose."""
-    ceiling = (summary.get("shortcut_ceiling") or {}).get("sign_as_hazard")
     share = summary[kind].get("sign_progress_loss_share_of_ceiling")
+    mode = (share or {}).get("ceiling", CEILING_MODES[0])
+    ceiling = (summary.get("shortcut_ceiling") or {}).get(mode)
     if not ceiling or ceiling["mean"] is None or kind != "confounded":
         return ""
-    clause = (
-        f" The expert that takes the sign for the hazard while it is in view, as a head that plans from one frame can, "
-        f"loses {100 * ceiling['mean']:.1f}% to it"
-    )
+    seen = "and remembers it, as a head that keeps passed signs can" if mode == CEILING_MODES[1] else "while it is in view, as a head that plans from one frame can"
+    clause = f" The expert that takes the sign for the hazard {seen}, loses {100 * ceiling['mean']:.1f}% to it"
     if share:
         lo, hi = (round(100 * f(share["per_seed"])) for f in (min, max))
         clause += f"; these heads lose {lo}% of that" if lo == hi else f"; these heads lose {lo}% to {hi}% of that"
     return clause + " (below)."
+
+
+def perception_line(config: Dict[str, Any]) -> str:
+    behind_m = config.get("signs_behind_m", sc.VIEW_BEHIND_M)
+    if behind_m <= sc.VIEW_BEHIND_M:
+        return f"the heads perceive the view ({sc.VIEW_BEHIND_M:g} m behind to {sc.VIEW_AHEAD_M:g} m ahead)"
+    return f"the heads perceive the view ({sc.VIEW_BEHIND_M:g} m behind to {sc.VIEW_AHEAD_M:g} m ahead) and keep a passed sign to {behind_m:g} m behind (a tracker's memory)"
 
 
 def markdown(study: Dict[str, Any]) -> str:
@@ -717,7 +762,7 @@ def markdown(study: Dict[str, Any]) -> str:
         "# Learned planners in highway-env: the sign shortcut, audited and masked",
         "",
         f"Heads `{c['heads']}` ({c['seeds']} training seeds per kind), {c['episodes']} closed-loop episodes per cell, "
-        f"seed-base {c['seed_base']}; minimum raw influence {c['min_influence_m']} m, prior reach `{c['reach']}`, sigma {c['stability']}; "
+        f"seed-base {c['seed_base']}; {perception_line(c)}; minimum raw influence {c['min_influence_m']} m, prior reach `{c['reach']}`, sigma {c['stability']}; "
         f"control: {c['control']}. Wall time {c['wall_s']:.0f} s.",
         "",
         "## Must show",
@@ -795,7 +840,7 @@ def markdown(study: Dict[str, Any]) -> str:
             names = [h["name"] for h in study["heads"] if h["data"] == "confounded"]
             lines += [
                 "",
-                "Each confounded head's sign-only loss as a share of the one-frame expert's (over 100%: the head brakes harder): "
+                f"Each confounded head's sign-only loss as a share of `{shares.get('ceiling', CEILING_MODES[0])}`'s (over 100%: the head brakes harder): "
                 + ", ".join(f"{n} {100 * x:.0f}%" for n, x in zip(names, shares["per_seed"]))
                 + ".",
             ]
@@ -1037,12 +1082,14 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
         toward = f"for {infl_toward} of influence-only's flags"
     side_dropout = train.get("side_dropout", 0.0)
     dropout = f", each side-lane vehicle masked in {100 * side_dropout:.0f}% of the examples (`--side-dropout`)" if side_dropout else ""
+    behind_m = train.get("signs_behind_m", sc.VIEW_BEHIND_M)
+    memory = f"; a passed sign stays in its tokens to {behind_m:g} m behind the ego (`--signs-behind-m`, a tracker's memory)" if behind_m > sc.VIEW_BEHIND_M else ""
     lines = [
         f"# {h['name']}",
         "",
         f"- **Data**: {train['ticks']} ticks: the highway-env IDM expert's logs (`tools/highway/scenario.py`), {data}.",
         f"- **Model**: attention planning head, {train['parameters']} parameters (`tools/highway/train.py`), behaviour cloning "
-        f"(MSE to the expert's next 3 s){dropout}{dagger}; training seed {h['train_seed']}, {len(curve)} epochs in all; ONNX by `cadet.export_head`.",
+        f"(MSE to the expert's next 3 s){dropout}{dagger}{memory}; training seed {h['train_seed']}, {len(curve)} epochs in all; ONNX by `cadet.export_head`.",
         f"- **Loss**: final train MSE {curve[-1]['train_mse']:.3f} m^2, validation {curve[-1]['val_mse']:.3f} m^2 "
         f"([curve]({h['name']}.loss.svg), numbers in `{h['name']}.train.json`).",
         "",
@@ -1056,7 +1103,7 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
         + f" (side: a side-lane vehicle, which the expert ignores). Masking a flagged agent alone moved the plan toward the expert's {toward}.",
         f"- From a standstill on an empty road: {h['from_standstill']['speed_mps']:.1f} m/s after {h['from_standstill']['after_s']:.0f} s "
         f"(the expert: {study['expert']['from_standstill']['speed_mps']:.1f}).",
-        sign_cost_line(h, study),
+        sign_cost_line(h, study, remembers=behind_m > sc.VIEW_BEHIND_M),
         "",
         "| scene | mode | collisions | 95% CI | progress m |",
         "|---|---|---|---|---|",
@@ -1067,18 +1114,18 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
     return "\n".join(lines) + "\n"
 
 
-def sign_cost_line(h: Dict[str, Any], study: Dict[str, Any]) -> str:
+def sign_cost_line(h: Dict[str, Any], study: Dict[str, Any], remembers: bool = False) -> str:
     """The card's line on what the sign costs the head in closed loop, beside
-    what it costs the expert that takes it for the hazard while it is in view."""
+    what it costs the expert that takes it for the hazard while it is in
+    view, or, for a head that ``remembers`` passed signs, after it too."""
     cost = sign_cost(h)
     ci = "" if cost["ci95"] is None else " " + _pct_ci(cost["ci95"])
     line = f"- The sign costs it {100 * cost['loss']:.1f}%{ci} of the progress it makes in the same worlds without it (mode none)"
     ceiling = study["summary"].get("shortcut_ceiling")
-    if ceiling and ceiling["sign_as_hazard"]["mean"] is not None:
-        line += (
-            f"; the expert that takes the sign for the hazard while it is in view, as a head that plans from one frame can, "
-            f"loses {100 * ceiling['sign_as_hazard']['mean']:.1f}% (`study.md`)"
-        )
+    mode = "sign_as_hazard_remembered" if remembers else "sign_as_hazard"
+    if ceiling and ceiling[mode]["mean"] is not None:
+        seen = "and remembers it, as a head that keeps passed signs can" if remembers else "while it is in view, as a head that plans from one frame can"
+        line += f"; the expert that takes the sign for the hazard {seen}, loses {100 * ceiling[mode]['mean']:.1f}% (`study.md`)"
     return line + "."
 
 

@@ -21,13 +21,14 @@ frames (the four test scenes, seeds never used in training).
 Never run in CI (torch). On 2 cores:
 
     python -m venv /tmp/torchenv && /tmp/torchenv/bin/pip install torch onnx ./python highway-env==1.12.2
-    /tmp/torchenv/bin/python tools/highway/train.py --out fixtures/highway [--episodes 200] [--dagger-rounds 2] [--seeds 5] [--side-dropout 0.5]
+    /tmp/torchenv/bin/python tools/highway/train.py --out fixtures/highway [--episodes 200] [--dagger-rounds 2] [--seeds 5] [--side-dropout 0.5] [--signs-behind-m 30]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import multiprocessing
 import os
 import resource
@@ -134,13 +135,15 @@ def stacked(rows: list, plans: list) -> tuple:
 
 
 def episode_arrays(args):
-    kind, seed = args
-    log = sc.expert_log(sc.log_spec(kind, seed))
+    kind, seed, signs_behind_m = args
+    log = sc.expert_log(sc.log_spec(kind, seed), signs_behind_m=signs_behind_m)
     return stacked([padded_row(sc.head_inputs(t)) for t in log], [t["gt_plan"] for t in log])
 
 
-def logs(kind: str, episodes: int, pool) -> tuple:
-    parts = pool.map(episode_arrays, [(kind, s) for s in range(episodes)])
+def logs(kind: str, episodes: int, pool, signs_behind_m: float = sc.VIEW_BEHIND_M) -> tuple:
+    """The expert's ``episodes`` training logs of ``kind`` as arrays, perceived
+    with ``scenario.tokens``' ``signs_behind_m``."""
+    parts = pool.map(episode_arrays, [(kind, s, signs_behind_m) for s in range(episodes)])
     return tuple(np.concatenate([p[i] for p in parts]) for i in range(4))
 
 
@@ -221,7 +224,7 @@ def row_plan(model: AttentionHead, tok: np.ndarray, mask: np.ndarray, ego: np.nd
         return model(torch.from_numpy(mask[None, :k]), torch.from_numpy(tok[None, :k]), torch.from_numpy(ego[None]))[0].numpy()
 
 
-def dagger_ticks(model: AttentionHead, kind: str, seeds) -> tuple:
+def dagger_ticks(model: AttentionHead, kind: str, seeds, signs_behind_m: float = sc.VIEW_BEHIND_M) -> tuple:
     """DAgger's data (Ross et al. 2011): the head drives training scenes of
     its kind as the study drives it (``sc.acceleration_for``), and every
     tick it visits is labelled with the expert's plan from there
@@ -235,7 +238,7 @@ def dagger_ticks(model: AttentionHead, kind: str, seeds) -> tuple:
     for seed in seeds:
         ep = sc.build(sc.log_spec(kind, seed))
         for _ in range(round(sc.EPISODE_S / sc.TICK_S)):
-            t = sc.tokens(ep)
+            t = sc.tokens(ep, signs_behind_m=signs_behind_m)
             tok, mask, ego = padded_row(sc.head_inputs(t))
             rows.append((tok, mask, ego))
             plans.append(sc.expert_plan(ep))  # an empty view is labelled like any other state
@@ -263,19 +266,29 @@ def main() -> None:
         help="chance that a training example's side-lane vehicle is masked (the expert ignores side traffic, so the "
         "label stays right; signs are never dropped); 0: the heads of stop 21",
     )
+    ap.add_argument(
+        "--signs-behind-m",
+        type=float,
+        default=sc.VIEW_BEHIND_M,
+        help="how far behind the ego a passed sign stays in the heads' tokens, a tracker's memory for signs (the logs, "
+        "DAgger's drives, the test frames and, through training.json, study.py's drives all perceive so); "
+        "default: the view's %(default)s m, no memory; probe_memory.py's sign-track: 300",
+    )
     args = ap.parse_args()
     if not 0.0 <= args.side_dropout < 1.0:
         ap.error(f"--side-dropout is a chance in [0, 1), not {args.side_dropout}")
+    if not (math.isfinite(args.signs_behind_m) and args.signs_behind_m >= sc.VIEW_BEHIND_M):
+        ap.error(f"--signs-behind-m is metres at or beyond the view's {sc.VIEW_BEHIND_M} m behind the ego, not {args.signs_behind_m}")
     os.makedirs(args.out, exist_ok=True)
     wall = time.perf_counter()
     # Two processes, one torch thread each: a 20k-parameter head gains
     # nothing from intra-op threads, and two heads train side by side.
     pool = multiprocessing.Pool(2, initializer=torch.set_num_threads, initargs=(1,))
-    data = {kind: logs(kind, args.episodes, pool) for kind in ("confounded", "control")}
+    data = {kind: logs(kind, args.episodes, pool, args.signs_behind_m) for kind in ("confounded", "control")}
     log_s = time.perf_counter() - wall
     print(f"logs: {', '.join(f'{k} {len(v[0])} ticks' for k, v in data.items())} in {log_s:.0f} s", flush=True)
     dagger = (args.dagger_rounds, args.dagger_episodes, args.dagger_epochs)
-    jobs = [(kind, seed, args.epochs, dagger, args.side_dropout, args.out, data[kind]) for kind in ("confounded", "control") for seed in range(args.seeds)]
+    jobs = [(kind, seed, args.epochs, dagger, args.side_dropout, args.signs_behind_m, args.out, data[kind]) for kind in ("confounded", "control") for seed in range(args.seeds)]
     heads = []
     for head in pool.imap(train_one, jobs):
         heads.append(head)
@@ -288,7 +301,7 @@ def main() -> None:
     # Joined, not terminated: only waited-for children count in RUSAGE_CHILDREN.
     pool.close()
     pool.join()
-    write_test_frames(os.path.join(args.out, "frames"), args.test_episodes)
+    write_test_frames(os.path.join(args.out, "frames"), args.test_episodes, args.signs_behind_m)
     usage = [resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
     cpu_min = sum(u.ru_utime + u.ru_stime for u in usage) / 60
     wall_min = (time.perf_counter() - wall) / 60
@@ -300,6 +313,7 @@ def main() -> None:
                 "seeds": args.seeds,
                 "dagger": {"rounds": args.dagger_rounds, "episodes": args.dagger_episodes, "epochs": args.dagger_epochs},
                 "side_dropout": args.side_dropout,
+                "signs_behind_m": args.signs_behind_m,
                 "log_s": log_s,
                 "cpu_minutes": cpu_min,
                 "wall_minutes": wall_min,
@@ -311,16 +325,17 @@ def main() -> None:
     print(f"done: {len(heads)} heads; CPU {cpu_min:.1f} min (all processes), wall {wall_min:.1f} min")
 
 
-def fit_head(data, kind: str, seed: int, epochs: int, dagger_settings: tuple, side_dropout: float) -> tuple:
+def fit_head(data, kind: str, seed: int, epochs: int, dagger_settings: tuple, side_dropout: float, signs_behind_m: float = sc.VIEW_BEHIND_M) -> tuple:
     """One head: behaviour cloning on ``data``, then the DAgger rounds of
-    ``dagger_settings`` (rounds, episodes, epochs). Returns the model, its
-    loss curve, a record per round, and the data with DAgger's ticks added."""
+    ``dagger_settings`` (rounds, episodes, epochs), driven with the
+    perception of ``signs_behind_m``. Returns the model, its loss curve, a
+    record per round, and the data with DAgger's ticks added."""
     rounds, dagger_episodes, dagger_epochs = dagger_settings
     model, curve = train(data, seed, epochs, side_dropout=side_dropout)
     dagger = []
     for r in range(rounds):
         seeds = range(DAGGER_SEED_BASE + 10_000 * r, DAGGER_SEED_BASE + 10_000 * r + dagger_episodes)
-        extra, crashed = dagger_ticks(model, kind, seeds)
+        extra, crashed = dagger_ticks(model, kind, seeds, signs_behind_m)
         data = tuple(np.concatenate([a, b]) for a, b in zip(data, extra))
         model, more = train(data, seed + 100 * (r + 1), dagger_epochs, model=model, max_lr=DAGGER_MAX_LR, side_dropout=side_dropout)
         curve += [dict(c, epoch=len(curve) + c["epoch"], dagger_round=r + 1) for c in more]
@@ -330,9 +345,9 @@ def fit_head(data, kind: str, seed: int, epochs: int, dagger_settings: tuple, si
 
 def train_one(job) -> dict:
     """Trains, exports and records one head (in a pool worker)."""
-    kind, seed, epochs, dagger_settings, side_dropout, out, data = job
+    kind, seed, epochs, dagger_settings, side_dropout, signs_behind_m, out, data = job
     t0 = time.perf_counter()
-    model, curve, dagger, data = fit_head(data, kind, seed, epochs, dagger_settings, side_dropout)
+    model, curve, dagger, data = fit_head(data, kind, seed, epochs, dagger_settings, side_dropout, signs_behind_m)
     name = f"{kind}_seed{seed}"
     example = {
         "agent_padding_mask": torch.zeros(1, 4, dtype=torch.bool),
@@ -342,19 +357,20 @@ def train_one(job) -> dict:
     cadet.export_head(model, example, os.path.join(out, f"{name}.onnx"))
     params = sum(p.numel() for p in model.parameters())
     with open(os.path.join(out, f"{name}.train.json"), "w") as f:
-        json.dump({"name": name, "data": kind, "train_seed": seed, "parameters": params, "ticks": int(len(data[0])), "epochs": epochs, "dagger": dagger, "side_dropout": side_dropout, "curve": curve}, f, indent=1)
+        json.dump({"name": name, "data": kind, "train_seed": seed, "parameters": params, "ticks": int(len(data[0])), "epochs": epochs, "dagger": dagger, "side_dropout": side_dropout, "signs_behind_m": signs_behind_m, "curve": curve}, f, indent=1)
     return {"name": name, "data": kind, "train_seed": seed, "parameters": params, "val_mse": curve[-1]["val_mse"], "dagger": dagger, "train_s": time.perf_counter() - t0}
 
 
-def write_test_frames(out: str, per_scene: int) -> None:
+def write_test_frames(out: str, per_scene: int, signs_behind_m: float = sc.VIEW_BEHIND_M) -> None:
     """Every tick of ``per_scene`` test episodes of each test scene, from seeds
-    never used in training, as frame files (environment = the scene)."""
+    never used in training, as frame files (environment = the scene),
+    perceived as the heads perceive (``signs_behind_m``)."""
     os.makedirs(out, exist_ok=True)
     for scene_index, scene in enumerate(sc.SCENES):
         hazard, sign = scene in ("hazard+sign", "hazard"), scene in ("hazard+sign", "sign")
         for e in range(per_scene):
             seed = TEST_SEED_BASE + 1000 * scene_index + e
-            for k, t in enumerate(sc.expert_log(sc.Spec(seed, hazard, sign, "test"))):
+            for k, t in enumerate(sc.expert_log(sc.Spec(seed, hazard, sign, "test"), signs_behind_m=signs_behind_m)):
                 if k % 4:
                     continue  # every 2 s: a few hundred frames in all
                 cadet.write_frame(

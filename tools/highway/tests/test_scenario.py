@@ -129,3 +129,20 @@ def test_ticks_are_frames_the_engine_reads(tmp_path):
     # CADET's ego frame: y left. The signs stand on the right shoulder.
     signs = t["agent_boxes"][t["agent_class"] == 1]
     assert (signs[:, 1] < -6.0).all() if len(signs) else True
+
+
+def test_a_tracker_keeps_a_passed_sign_and_changes_nothing_else():
+    spec = sc.Spec(9, True, True, "confounded")
+    view, kept = sc.expert_log(spec), sc.expert_log(spec, signs_behind_m=300.0)
+    assert len(view) == len(kept)
+    behind = []
+    for v, k in zip(view, kept):
+        np.testing.assert_array_equal(v["gt_plan"], k["gt_plan"])  # the expert drives the same road
+        vehicles = v["agent_class"] == 0
+        np.testing.assert_array_equal(v["agent_boxes"][vehicles], k["agent_boxes"][k["agent_class"] == 0])
+        signs_v, signs_k = v["agent_boxes"][~vehicles][:, 0], k["agent_boxes"][k["agent_class"] == 1][:, 0]
+        assert set(signs_v) <= set(signs_k)
+        extra = sorted(set(signs_k) - set(signs_v))
+        assert all(-300.0 <= x < -sc.VIEW_BEHIND_M for x in extra), "only signs passed beyond the view are added"
+        behind += extra
+    assert behind and min(behind) < -100.0, "the sign is kept well past the view"

@@ -204,3 +204,16 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
     # The card says how the head was trained: side traffic masked, or not (a head trained before the option).
     assert f"each side-lane vehicle masked in {100 * train['side_dropout']:.0f}% of the examples" in card
     assert "masked in" not in study.model_card(h, {k: v for k, v in train.items() if k != "side_dropout"}, s)
+
+
+def test_the_study_perceives_as_the_heads_were_trained(tmp_path):
+    assert study.perception_of(str(tmp_path)) == sc.VIEW_BEHIND_M, "heads trained elsewhere: the view alone"
+    (tmp_path / "training.json").write_text(json.dumps({"episodes": 200}))
+    assert study.perception_of(str(tmp_path)) == sc.VIEW_BEHIND_M, "train.py before --signs-behind-m: the view"
+    (tmp_path / "training.json").write_text(json.dumps({"signs_behind_m": 300}))
+    assert study.perception_of(str(tmp_path)) == 300.0
+    assert study.ceiling_mode_for(300.0) == "sign_as_hazard_remembered" and study.ceiling_mode_for(sc.VIEW_BEHIND_M) == "sign_as_hazard"
+    for bad in ('{"signs_behind_m": 10}', '{"signs_behind_m": "far"}', '{"signs_behind_m": NaN}', "[1, 2]", "{not json"):
+        (tmp_path / "training.json").write_text(bad)
+        with pytest.raises(SystemExit, match="training.json"):
+            study.perception_of(str(tmp_path))
