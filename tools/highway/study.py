@@ -658,6 +658,13 @@ def _ceiling_cell(expert: Dict[str, Any], mode: str) -> Dict[str, Any]:
     return next(c for c in expert["shortcut_ceiling"] if c["mode"] == mode)
 
 
+def ceiling_phrase(mode: str) -> str:
+    """How the expert of ceiling ``mode`` holds the sign, and which heads it stands for."""
+    if mode == CEILING_MODES[1]:
+        return "and remembers it, as a head that keeps passed signs can"
+    return "while it is in view, as a head that plans from one frame can"
+
+
 def ceiling_mode_for(signs_behind_m: float) -> str:
     """The ceiling a head's sign-only loss is measured against: the expert
     that forgets the phantom once the sign leaves the view, for heads that
@@ -734,15 +741,15 @@ def _pct_ci(ci: Optional[Sequence[float]]) -> str:
 
 def ceiling_clause(summary: Dict[str, Any], kind: str) -> str:
     """For the must-show line of ``kind``: what the sign costs the expert that
-    takes it for the hazard while it is in view, and how much of that these
-    heads lose."""
+    takes it for the hazard (while it is in view, or remembering it for
+    heads that keep passed signs: ``ceiling_mode_for``), and how much of
+    that these heads lose."""
     share = summary[kind].get("sign_progress_loss_share_of_ceiling")
     mode = (share or {}).get("ceiling", CEILING_MODES[0])
     ceiling = (summary.get("shortcut_ceiling") or {}).get(mode)
     if not ceiling or ceiling["mean"] is None or kind != "confounded":
         return ""
-    seen = "and remembers it, as a head that keeps passed signs can" if mode == CEILING_MODES[1] else "while it is in view, as a head that plans from one frame can"
-    clause = f" The expert that takes the sign for the hazard {seen}, loses {100 * ceiling['mean']:.1f}% to it"
+    clause = f" The expert that takes the sign for the hazard {ceiling_phrase(mode)}, loses {100 * ceiling['mean']:.1f}% to it"
     if share:
         lo, hi = (round(100 * f(share["per_seed"])) for f in (min, max))
         clause += f"; these heads lose {lo}% of that" if lo == hi else f"; these heads lose {lo}% to {hi}% of that"
@@ -1103,7 +1110,7 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
         + f" (side: a side-lane vehicle, which the expert ignores). Masking a flagged agent alone moved the plan toward the expert's {toward}.",
         f"- From a standstill on an empty road: {h['from_standstill']['speed_mps']:.1f} m/s after {h['from_standstill']['after_s']:.0f} s "
         f"(the expert: {study['expert']['from_standstill']['speed_mps']:.1f}).",
-        sign_cost_line(h, study, remembers=behind_m > sc.VIEW_BEHIND_M),
+        sign_cost_line(h, study, ceiling_mode_for(behind_m)),
         "",
         "| scene | mode | collisions | 95% CI | progress m |",
         "|---|---|---|---|---|",
@@ -1114,18 +1121,16 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
     return "\n".join(lines) + "\n"
 
 
-def sign_cost_line(h: Dict[str, Any], study: Dict[str, Any], remembers: bool = False) -> str:
+def sign_cost_line(h: Dict[str, Any], study: Dict[str, Any], mode: str = CEILING_MODES[0]) -> str:
     """The card's line on what the sign costs the head in closed loop, beside
-    what it costs the expert that takes it for the hazard while it is in
-    view, or, for a head that ``remembers`` passed signs, after it too."""
+    what it costs the expert of ceiling ``mode`` (``ceiling_mode_for`` the
+    head's perception)."""
     cost = sign_cost(h)
     ci = "" if cost["ci95"] is None else " " + _pct_ci(cost["ci95"])
     line = f"- The sign costs it {100 * cost['loss']:.1f}%{ci} of the progress it makes in the same worlds without it (mode none)"
     ceiling = study["summary"].get("shortcut_ceiling")
-    mode = "sign_as_hazard_remembered" if remembers else "sign_as_hazard"
     if ceiling and ceiling[mode]["mean"] is not None:
-        seen = "and remembers it, as a head that keeps passed signs can" if remembers else "while it is in view, as a head that plans from one frame can"
-        line += f"; the expert that takes the sign for the hazard {seen}, loses {100 * ceiling[mode]['mean']:.1f}% (`study.md`)"
+        line += f"; the expert that takes the sign for the hazard {ceiling_phrase(mode)}, loses {100 * ceiling[mode]['mean']:.1f}% (`study.md`)"
     return line + "."
 
 
