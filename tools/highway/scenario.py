@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import List, Optional
 
 import numpy as np
@@ -276,6 +277,15 @@ def _side_inflow(episode: Episode) -> None:
 def in_view(dx_m: float) -> bool:
     """Whether something ``dx_m`` ahead of the ego (behind: negative) is in its view."""
     return -VIEW_BEHIND_M <= dx_m <= VIEW_AHEAD_M
+
+
+def check_signs_behind_m(value) -> float:
+    """``value`` as ``tokens``' ``signs_behind_m``: metres at or beyond the
+    view's own reach behind the ego (less would keep nothing more). Raises
+    ``ValueError`` naming the value otherwise."""
+    if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value >= VIEW_BEHIND_M):
+        raise ValueError(f"signs_behind_m is {value!r}, not metres at or beyond the view's {VIEW_BEHIND_M} m behind the ego")
+    return float(value)
 
 
 def tokens(episode: Episode, signs_behind_m: float = VIEW_BEHIND_M) -> dict:

@@ -534,9 +534,10 @@ def perception_of(directory: str) -> float:
             value = json.load(f).get("signs_behind_m", sc.VIEW_BEHIND_M)
     except (OSError, ValueError, AttributeError) as e:
         raise SystemExit(f"study: {path} is not train.py's training.json: {e}") from e
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= sc.VIEW_BEHIND_M):
-        raise SystemExit(f"study: {path}: signs_behind_m is {value!r}, not metres at or beyond the view's {sc.VIEW_BEHIND_M} m")
-    return float(value)
+    try:
+        return sc.check_signs_behind_m(value)
+    except ValueError as e:
+        raise SystemExit(f"study: {path}: {e}") from e
 
 
 def heads_in(directory: str, seeds: int) -> List[Dict[str, Any]]:
@@ -758,9 +759,8 @@ def ceiling_clause(summary: Dict[str, Any], kind: str) -> str:
 
 def perception_line(config: Dict[str, Any]) -> str:
     behind_m = config.get("signs_behind_m", sc.VIEW_BEHIND_M)
-    if behind_m <= sc.VIEW_BEHIND_M:
-        return f"the heads perceive the view ({sc.VIEW_BEHIND_M:g} m behind to {sc.VIEW_AHEAD_M:g} m ahead)"
-    return f"the heads perceive the view ({sc.VIEW_BEHIND_M:g} m behind to {sc.VIEW_AHEAD_M:g} m ahead) and keep a passed sign to {behind_m:g} m behind (a tracker's memory)"
+    view = f"the heads perceive the view ({sc.VIEW_BEHIND_M:g} m behind to {sc.VIEW_AHEAD_M:g} m ahead)"
+    return view if behind_m <= sc.VIEW_BEHIND_M else f"{view} and keep a passed sign to {behind_m:g} m behind (a tracker's memory)"
 
 
 def markdown(study: Dict[str, Any]) -> str:

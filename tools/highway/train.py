@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import multiprocessing
 import os
 import resource
@@ -277,8 +276,10 @@ def main() -> None:
     args = ap.parse_args()
     if not 0.0 <= args.side_dropout < 1.0:
         ap.error(f"--side-dropout is a chance in [0, 1), not {args.side_dropout}")
-    if not (math.isfinite(args.signs_behind_m) and args.signs_behind_m >= sc.VIEW_BEHIND_M):
-        ap.error(f"--signs-behind-m is metres at or beyond the view's {sc.VIEW_BEHIND_M} m behind the ego, not {args.signs_behind_m}")
+    try:
+        sc.check_signs_behind_m(args.signs_behind_m)
+    except ValueError as e:
+        ap.error(f"--signs-behind-m: {e}")
     os.makedirs(args.out, exist_ok=True)
     wall = time.perf_counter()
     # Two processes, one torch thread each: a 20k-parameter head gains

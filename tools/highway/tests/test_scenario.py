@@ -146,3 +146,10 @@ def test_a_tracker_keeps_a_passed_sign_and_changes_nothing_else():
         assert all(-300.0 <= x < -sc.VIEW_BEHIND_M for x in extra), "only signs passed beyond the view are added"
         behind += extra
     assert behind and min(behind) < -100.0, "the sign is kept well past the view"
+
+
+def test_a_tracker_reach_is_metres_at_or_beyond_the_view():
+    assert sc.check_signs_behind_m(300) == 300.0 and sc.check_signs_behind_m(sc.VIEW_BEHIND_M) == sc.VIEW_BEHIND_M
+    for bad in (10.0, float("nan"), float("inf"), "far", None, True):
+        with pytest.raises(ValueError, match="signs_behind_m"):
+            sc.check_signs_behind_m(bad)
