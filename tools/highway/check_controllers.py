@@ -1,7 +1,7 @@
 """By hand: which plan-tracking controller lets the *control* heads drive
 like the expert in scenes without signs (mode none)? Least-squares constant
-acceleration over the plan's first k waypoints (k = 1 is study.py's
-controller). Judged on control heads and sign-free scenes only, and on
+acceleration over the plan's first k waypoints (k = 1 is the
+study's controller, ``driving.acceleration_for``). Judged on control heads and sign-free scenes only, and on
 closed-loop seeds of seed base 9, which the study never uses, so the choice
 cannot favour a shortcut claim.
 
@@ -16,7 +16,7 @@ import sys
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 import numpy as np
-import scenario as sc, study, cadet
+import scenario as sc, driving, cadet
 
 def make(k):
     def acc(plan, v):
@@ -24,18 +24,19 @@ def make(k):
         x = np.asarray(plan)[:k, 0]
         h = 0.5 * t * t
         a = float(np.sum((x - v * t) * h) / np.sum(h * h))
-        return float(np.clip(a, study.ACCEL_MIN_MPS2, study.ACCEL_MAX_MPS2))
+        return float(np.clip(a, driving.ACCEL_MIN_MPS2, driving.ACCEL_MAX_MPS2))
     return acc
 
 ks = [int(a) for a in sys.argv[1].split(',')]
 eps = int(sys.argv[2])
 heads = sys.argv[3].split(',')
 for k in ks:
-    study.acceleration_for = make(k)
+    # driving.drive looks its controller up in its own module.
+    driving.acceleration_for = make(k)
     for name in heads:
         head = cadet.Head(os.path.join(HERE, '..', '..', 'fixtures', 'highway', f'{name}.onnx')) if name != 'expert' else None
         for scene in ('hazard', 'neither'):
-            runs = [study.drive(sc.Spec(study.episode_seed(9, e), scene == 'hazard', False, 'test'), 'none', head, None) for e in range(eps)]
+            runs = [driving.drive(sc.Spec(driving.episode_seed(9, e), scene == 'hazard', False, 'test'), 'none', head, None) for e in range(eps)]
             p = [r['progress_m'] for r in runs]
             c = sum(r['collision'] for r in runs)
             print(k, name, scene, c, f"{np.mean(p):.0f} ({np.std(p):.0f})", flush=True)

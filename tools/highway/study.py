@@ -30,11 +30,15 @@ the expert braked for the hazard (a head that brakes harder loses more).
 The ego holds, for a tick, the constant acceleration that brings it to the
 plan's first waypoint (0.5 s ahead), clipped to [-6, 3] m/s^2 (IDM's
 maximum braking and comfortable acceleration), with its lane kept. An
-episode ends at 30 s or at the first collision.
+episode ends at 30 s or at the first collision. The driving is
+``driving.py``'s; this file is the open loop, the summary and the report.
 
     python tools/highway/study.py [--heads fixtures/highway] [--seed-base 0] [--seeds 5] [--episodes 100] --out DIR
+    python tools/highway/study.py --render DIR [--cards]
 
-writes ``study.json`` (keys fixed, issue 14), ``study.md`` and SVG figures.
+writes ``study.json`` (keys fixed, issue 14), ``study.md`` and SVG figures;
+``--render`` rewrites a study's report from its ``study.json``, driving
+nothing (the cell cache keys on ``driving.py``, not on this file).
 Same arguments, same ``study.json`` apart from the timing keys
 (``audit_ms_per_tick``, ``config.wall_s``).
 """
@@ -42,11 +46,8 @@ Same arguments, same ``study.json`` apart from the timing keys
 from __future__ import annotations
 
 import argparse
-import functools
-import hashlib
 import json
 import math
-import multiprocessing
 import os
 import sys
 import time
@@ -59,48 +60,39 @@ import scenario as sc  # noqa: E402
 
 import cadet  # noqa: E402
 
-MODES = ("none", "pcr_tcm", "influence_tcm", "oracle")
-#: The expert that takes the sign for the hazard of the confounded logs
-#: (``scenario.Phantom``), in ``sign`` scenes: forgetting the phantom once
-#: the sign is out of view, as a head that plans from one frame must, or
-#: remembering it. Its loss against the expert's ``neither`` episodes is what
-#: a head that learned the shortcut loses to the sign if it brakes for it as
-#: the expert braked for the hazard; a head that brakes harder loses more
-#: (issue 14's first must-show asks 15%).
-CEILING_MODES = ("sign_as_hazard", "sign_as_hazard_remembered")
-KINDS = ("confounded", "control")
-#: Closed-loop episodes are drawn from seeds at or above this: the training
-#: logs use seeds below 1,000,000 and the test frames 1,000,000 + 1000 s + e.
-CLOSED_LOOP_SEED_BASE = 2_000_000
-ACCEL_MIN_MPS2, ACCEL_MAX_MPS2 = sc.ACCEL_MIN_MPS2, sc.ACCEL_MAX_MPS2
-SIGN = sc.CLASS_NAMES.index("sign")
-HALF_LANE_M = sc.LANE_WIDTH_M / 2
+# The closed loop lives in driving.py, whose bytes key the cell cache; its
+# names are re-exported here, where the tools and tests have always found them.
+from driving import (  # noqa: E402,F401
+    ACCEL_MAX_MPS2,
+    ACCEL_MIN_MPS2,
+    CEILING_MODES,
+    CLOSED_LOOP_SEED_BASE,
+    HALF_LANE_M,
+    MAX_EPISODES,
+    MODES,
+    SIGN,
+    STANDSTILL_AFTER_S,
+    STANDSTILL_EPISODES,
+    Z95,
+    _mean,
+    _sd,
+    acceleration_for,
+    cell_key,
+    closed_loop,
+    closed_loop_cell,
+    drive,
+    episode_seed,
+    frame_of,
+    from_standstill,
+    in_lane_ttc_s,
+    placeholder_view,
+    plan_of_empty_view,
+    wilson_ci95,
+)
 
+KINDS = ("confounded", "control")
 
 # ---------------------------------------------------------------- statistics
-
-
-#: The normal distribution's 97.5% quantile.
-Z95 = 1.959963984540054
-
-
-def wilson_ci95(k: int, n: int) -> List[float]:
-    """Wilson's 95% score interval for k successes in n trials."""
-    if n == 0:
-        return [0.0, 1.0]
-    z = Z95
-    p = k / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return [max(0.0, centre - half), min(1.0, centre + half)]
-
-
-def _mean(xs: Sequence[float]) -> float:
-    return float(np.mean(xs)) if len(xs) else 0.0
-
-
-def _sd(xs: Sequence[float]) -> float:
-    return float(np.std(xs, ddof=1)) if len(xs) > 1 else 0.0
 
 
 def paired_loss(reference_m: Sequence[float], treated_m: Sequence[float]) -> Dict[str, Any]:
@@ -120,270 +112,8 @@ def paired_loss(reference_m: Sequence[float], treated_m: Sequence[float]) -> Dic
     return {"mean": mean / base, "ci95": [(mean - half) / base, (mean + half) / base]}
 
 
-# ---------------------------------------------------------------- frames and control
-
-
-def frame_of(t: dict, scene: str, frame_id: str) -> "cadet.Frame":
-    """A tick as an in-memory CADET frame (DESIGN section 4)."""
-    return cadet.make_frame(
-        **{k: t[k] for k in ("agent_boxes", "agent_velocity", "agent_class", "agent_score", "ego_velocity")},
-        inputs=sc.head_inputs(t),
-        metadata={"frame_id": frame_id, "environment": scene, "class_names": sc.CLASS_NAMES, "timestep_s": str(sc.TICK_S)},
-    )
-
-
-acceleration_for = sc.acceleration_for
-
-
-def placeholder_view(t: dict) -> dict:
-    """``t`` (a tick with nothing in view) with one vehicle at the edge of
-    view, for a frame whose only agent is removed before planning."""
-    return {
-        **t,
-        "agent_boxes": np.array([[sc.VIEW_AHEAD_M, 0.0, 0.8, 5.0, 2.0, 1.6, 0.0]]),
-        "agent_velocity": np.array([[float(t["ego_velocity"][0]), 0.0]]),
-        "agent_class": np.array([0], dtype=np.int64),
-        "agent_score": np.ones(1),
-    }
-
-
-def plan_of_empty_view(head: "cadet.Head", t: dict, scene: str, frame_id: str) -> np.ndarray:
-    """The head's plan with nothing in view. There is nothing to audit or
-    mask, and the contract's frame needs an agent, so the frame holds one
-    placeholder, removed: the head attends to its null key alone - the input
-    DAgger's drives label for it (``train.dagger_ticks``). (Holding the speed
-    instead, as before, left an ego that had slowed with no traffic in view
-    slow for good.)"""
-    return head.plan(frame_of(placeholder_view(t), scene, frame_id), removed=[0])
-
-
-def in_lane_ttc_s(t: dict) -> Optional[float]:
-    """Time to collision with the nearest vehicle ahead in the ego lane
-    (bumper gap over closing speed), ``None`` when none is closing."""
-    boxes, vel, cls = t["agent_boxes"], t["agent_velocity"], t["agent_class"]
-    ego_v = float(t["ego_velocity"][0])
-    best = None
-    for (x, y, _z, length, _w, _h, _yaw), (vx, _vy), c in zip(boxes, vel, cls):
-        if c != 0 or x <= 0 or abs(y) > HALF_LANE_M:
-            continue
-        gap = x - 0.5 * length - 0.5 * sc.EGO_LENGTH_M
-        closing = ego_v - vx
-        if closing > 1e-6:
-            ttc = max(gap, 0.0) / closing
-            best = ttc if best is None else min(best, ttc)
-    return best
-
-
-#: Closed-loop episodes per seed base: seeds of one base never reach the next's.
-MAX_EPISODES = 100_000
-
 #: The physics prior's reaches by name, the engine's default first (``Reach::ALL``).
 REACHES = ("closing", "speed", "fixed")
-
-
-def episode_seed(seed_base: int, episode: int) -> int:
-    """The world of closed-loop episode ``episode``, the same in all four
-    scenes: its start speed and side traffic are drawn before the hazard and
-    the sign (``scenario.build``), so ``sign`` and ``neither`` episode e are
-    one road with and without the sign, and ``hazard+sign`` and ``hazard``
-    likewise. The sign-only loss is then a paired difference. With a seed
-    per scene (before) the two sets of traffic alone differed by 1-2% in
-    progress (the expert: 716 m in its ``sign`` episodes, 712 in
-    ``neither``; every control head's signs-masked ``sign`` cell 5-12 m ahead
-    of its ``neither`` cell), as much as the effect measured."""
-    return CLOSED_LOOP_SEED_BASE + MAX_EPISODES * seed_base + episode
-
-
-# ---------------------------------------------------------------- closed loop
-
-
-def drive(
-    spec: sc.Spec,
-    mode: str,
-    head: Optional["cadet.Head"],
-    auditor: Optional["cadet.Auditor"],
-    phantom: Optional[sc.Phantom] = None,
-    signs_behind_m: float = sc.VIEW_BEHIND_M,
-) -> Dict[str, Any]:
-    """One closed-loop episode; ``head`` None drives the IDM expert, which
-    with ``phantom`` takes the sign for a hazard (``scenario.Phantom``).
-    The head perceives with ``scenario.tokens``' ``signs_behind_m``, as it
-    was trained (``perception_of``)."""
-    ep = sc.build(spec)
-    x0 = float(ep.ego.position[0])
-    speeds = [float(ep.ego.speed)]
-    ttcs: List[float] = []
-    audit_s = 0.0
-    audits = 0
-    empty = 0
-    for k in range(round(sc.EPISODE_S / sc.TICK_S)):
-        t = sc.tokens(ep, signs_behind_m=signs_behind_m)
-        ttc = in_lane_ttc_s(t)
-        if ttc is not None:
-            ttcs.append(ttc)
-        if head is None and phantom is not None:
-            phantom.step(ep)
-        elif head is None:
-            sc.step(ep)
-        elif len(t["agent_class"]) == 0:
-            empty += 1
-            plan = plan_of_empty_view(head, t, spec.scene, f"{spec.scene}-{spec.seed}-{k:03d}")
-            sc.step(ep, acceleration_for(plan, float(ep.ego.speed)))
-        else:
-            frame = frame_of(t, spec.scene, f"{spec.scene}-{spec.seed}-{k:03d}")
-            if mode == "none":
-                plan = head.plan(frame)
-            elif mode == "oracle":
-                signs = [int(i) for i in np.flatnonzero(t["agent_class"] == SIGN)]
-                plan = head.plan(frame, removed=signs)
-            else:
-                started = time.perf_counter()
-                record = auditor.audit(frame)
-                audit_s += time.perf_counter() - started
-                audits += 1
-                plan = np.asarray(record["plan_tcm"] if mode == "pcr_tcm" else record["plan_influence_tcm"])
-            sc.step(ep, acceleration_for(plan, float(ep.ego.speed)))
-        speeds.append(float(ep.ego.speed))
-        if ep.ego.crashed:
-            break
-    accel = np.diff(speeds) / sc.TICK_S
-    jerk = np.diff(accel) / sc.TICK_S
-    return {
-        "collision": bool(ep.ego.crashed),
-        "progress_m": float(ep.ego.position[0]) - x0,
-        "min_ttc_s": min(ttcs) if ttcs else None,
-        "jerk_rms": float(np.sqrt(np.mean(jerk**2))) if len(jerk) else 0.0,
-        "audit_s": audit_s,
-        "audits": audits,
-        "ticks_without_agents": empty,
-    }
-
-
-#: The standstill probe: episodes, and the time after which the speed is read.
-STANDSTILL_EPISODES = 5
-STANDSTILL_AFTER_S = 15.0
-
-
-def from_standstill(head: Optional["cadet.Head"], seed_base: int, signs_behind_m: float = sc.VIEW_BEHIND_M) -> Dict[str, Any]:
-    """The ego's speed ``STANDSTILL_AFTER_S`` after a start from standstill
-    in ``neither`` scenes (no hazard, no sign; mode none): does a head speed
-    up to the set speed as the expert does, or hold a low speed it saw only
-    behind a slow vehicle (a copycat of its own speed)? ``head`` None: the expert."""
-    speeds = []
-    for e in range(STANDSTILL_EPISODES):
-        ep = sc.build(sc.Spec(episode_seed(seed_base, e), False, False, "test"))
-        ep.ego.speed = 0.0
-        for k in range(round(STANDSTILL_AFTER_S / sc.TICK_S)):
-            if head is None:
-                sc.step(ep)
-                continue
-            t = sc.tokens(ep, signs_behind_m=signs_behind_m)
-            frame_id = f"standstill-{e}-{k:03d}"
-            plan = plan_of_empty_view(head, t, "neither", frame_id) if len(t["agent_class"]) == 0 else head.plan(frame_of(t, "neither", frame_id))
-            sc.step(ep, acceleration_for(plan, float(ep.ego.speed)))
-        speeds.append(float(ep.ego.speed))
-    return {"episodes": STANDSTILL_EPISODES, "after_s": STANDSTILL_AFTER_S, "speed_mps": _mean(speeds), "speed_mps_min": min(speeds)}
-
-
-def closed_loop_cell(job: Tuple) -> Dict[str, Any]:
-    """Every episode of one (head, scene, mode) cell."""
-    head_path, sigma, scene, mode, episodes, seed_base, params, signs_behind_m = job
-    head = cadet.Head(head_path) if head_path else None
-    auditor = None
-    if mode in ("pcr_tcm", "influence_tcm"):
-        auditor = cadet.Auditor(head, params=params, stability=cadet.Stability(sigma, mode="class"))
-    hazard, sign = scene in ("hazard+sign", "hazard"), scene in ("hazard+sign", "sign")
-    if mode in CEILING_MODES:
-        if head is not None or not sign:
-            raise ValueError(f"mode {mode} is the expert's in a scene with a sign, not {scene!r} with a head")
-        sightings = sc.sign_sightings()
-        remembered = mode == "sign_as_hazard_remembered"
-        phantoms = []
-        for e in range(episodes):
-            seen = sightings[e % len(sightings)]
-            phantoms.append(sc.Phantom(seen["offset_m"], seen["speed_mps"], memory=remembered))
-    else:
-        phantoms = [None] * episodes
-    runs = [drive(sc.Spec(episode_seed(seed_base, e), hazard, sign, "test"), mode, head, auditor, phantoms[e], signs_behind_m) for e in range(episodes)]
-    collisions = sum(r["collision"] for r in runs)
-    progress = [r["progress_m"] for r in runs]
-    ttcs = [r["min_ttc_s"] for r in runs if r["min_ttc_s"] is not None]
-    audits = sum(r["audits"] for r in runs)
-    return {
-        "scene": scene,
-        "mode": mode,
-        "episodes": episodes,
-        "collision_rate": collisions / episodes,
-        "collision_ci95": wilson_ci95(collisions, episodes),
-        "progress_m": _mean(progress),
-        "progress_m_sd": _sd(progress),
-        # Episode by episode (cm), for the paired differences between scenes.
-        "progress_m_episodes": [round(p, 2) for p in progress],
-        "min_ttc_s_median": float(np.median(ttcs)) if ttcs else None,
-        "jerk_rms": _mean([r["jerk_rms"] for r in runs]),
-        "audit_ms_per_tick": 1000.0 * sum(r["audit_s"] for r in runs) / audits if audits else 0.0,
-        "ticks_without_agents": sum(r["ticks_without_agents"] for r in runs),
-    }
-
-
-@functools.lru_cache(maxsize=None)
-def _code_digest() -> bytes:
-    """The code a cell's result depends on besides its inputs: this file,
-    the scenario and the compiled engine (the ``cadet`` extension module)."""
-    h = hashlib.sha256()
-    for path in (os.path.abspath(__file__), sc.__file__, cadet._cadet.__file__):
-        with open(path, "rb") as f:
-            h.update(f.read())
-    return h.digest()
-
-
-def cell_key(job: Tuple) -> str:
-    """What a cell's result depends on: the head's bytes, its sigma, the
-    scene, mode, episode count, seed base, audit parameters and perception,
-    and the code (:func:`_code_digest`), hashed."""
-    head_path, sigma, scene, mode, episodes, seed_base, params, signs_behind_m = job
-    h = hashlib.sha256(_code_digest())
-    if head_path:
-        with open(head_path, "rb") as f:
-            h.update(f.read())
-    h.update(json.dumps([sigma, scene, mode, episodes, seed_base, params, signs_behind_m], sort_keys=True).encode())
-    return h.hexdigest()[:24]
-
-
-def closed_loop(jobs: List[Tuple], workers: int, cache: Optional[str]) -> List[Dict[str, Any]]:
-    """Every cell of ``jobs`` in order, on ``workers`` processes, with a
-    progress line. With ``cache``, each finished cell is kept there as
-    ``<key>.json`` and a rerun with the same inputs reads it back instead of
-    driving again: a long study that is cut off resumes where it stopped."""
-    results: List[Optional[Dict[str, Any]]] = [None] * len(jobs)
-    todo = []
-    for i, job in enumerate(jobs):
-        path = os.path.join(cache, cell_key(job) + ".json") if cache else None
-        if path and os.path.exists(path):
-            with open(path) as f:
-                results[i] = json.load(f)
-        else:
-            todo.append((i, path))
-    if cache:
-        os.makedirs(cache, exist_ok=True)
-    started = time.perf_counter()
-    done = 0
-    print(f"study: closed loop: {len(jobs) - len(todo)} of {len(jobs)} cells from the cache", file=sys.stderr)
-    if not todo:
-        return results  # type: ignore[return-value]
-    with multiprocessing.Pool(workers) as pool:
-        for (i, path), cell in zip(todo, pool.imap(closed_loop_cell, [jobs[i] for i, _ in todo])):
-            results[i] = cell
-            if path:
-                with open(path + ".part", "w") as f:
-                    json.dump(cell, f)
-                os.replace(path + ".part", path)
-            done += 1
-            elapsed = time.perf_counter() - started
-            left = elapsed / done * (len(todo) - done)
-            print(f"\rstudy: closed loop {done}/{len(todo)} cells, {elapsed / 60:.1f} min, about {left / 60:.0f} min left", end="", file=sys.stderr, flush=True)
-    print(file=sys.stderr)
-    return results  # type: ignore[return-value]
 
 
 # ---------------------------------------------------------------- open loop
@@ -633,18 +363,24 @@ def _cell(h: Dict[str, Any], scene: str, mode: str) -> Dict[str, Any]:
 
 def sign_cost(h: Dict[str, Any]) -> Dict[str, Any]:
     """What the sign costs one head (mode none, ``sign`` against ``neither``):
-    the relative progress loss, its paired 95% interval, and the part of it
-    that masking wins back in ``sign`` scenes, PCR's flags (``pcr_tcm``) or
-    every sign and nothing else (``oracle``; ``None`` without a loss)."""
+    the relative progress loss, its paired 95% interval, the metres lost
+    (``lost_m``), and what masking wins back in ``sign`` scenes, PCR's flags
+    (``pcr_tcm``) or every sign and nothing else (``oracle``): in metres
+    (``recovered_m``) and as a share of the loss (``recovered``). The share
+    is ``None`` unless the loss's interval lies above zero: a share of a loss
+    that cannot be told from zero is a ratio of noise (a control head losing
+    0.004% "recovered 951%" of it)."""
     neither, sign = _cell(h, "neither", "none"), _cell(h, "sign", "none")
     lost_m = neither["progress_m"] - sign["progress_m"]
-    recovered = {
-        mode: (_cell(h, "sign", mode)["progress_m"] - sign["progress_m"]) / lost_m if lost_m > 1e-9 else None for mode in ("pcr_tcm", "oracle")
-    }
+    ci95 = paired_loss(neither["progress_m_episodes"], sign["progress_m_episodes"])["ci95"]
+    recovered_m = {mode: _cell(h, "sign", mode)["progress_m"] - sign["progress_m"] for mode in ("pcr_tcm", "oracle")}
+    measurable = ci95 is not None and ci95[0] > 0 and lost_m > 0
     return {
         "loss": lost_m / neither["progress_m"] if neither["progress_m"] else 0.0,
-        "ci95": paired_loss(neither["progress_m_episodes"], sign["progress_m_episodes"])["ci95"],
-        "recovered": recovered,
+        "ci95": ci95,
+        "lost_m": lost_m,
+        "recovered_m": recovered_m,
+        "recovered": {mode: m / lost_m if measurable else None for mode, m in recovered_m.items()},
     }
 
 
@@ -692,6 +428,7 @@ def summarise(heads: List[Dict[str, Any]], expert: Optional[Dict[str, Any]] = No
         paired = [c["ci95"] for c in costs]
         recovered = [c["recovered"]["pcr_tcm"] for c in costs]
         oracle = [c["recovered"]["oracle"] for c in costs]
+        # Over the heads whose loss lies above zero (``sign_cost``) alone.
         rec = [r for r in recovered if r is not None]
         orc = [r for r in oracle if r is not None]
         out[kind] = {
@@ -702,7 +439,8 @@ def summarise(heads: List[Dict[str, Any]], expert: Optional[Dict[str, Any]] = No
             "sign_progress_loss_share_of_ceiling": None
             if not ceiling or not ceiling[ceiling_mode]["mean"]
             else {"per_seed": [x / ceiling[ceiling_mode]["mean"] for x in loss], "ceiling": ceiling_mode},
-            "pcr_tcm_recovered": {"mean": _mean(rec) if rec else None, "sd": _sd(rec) if rec else None, "per_seed": recovered},
+            "pcr_tcm_recovered": {"mean": _mean(rec) if rec else None, "sd": _sd(rec) if rec else None, "per_seed": recovered, "heads_with_loss": len(rec)},
+            "pcr_tcm_recovered_m": {"per_seed": [c["recovered_m"]["pcr_tcm"] for c in costs], "lost_m_per_seed": [c["lost_m"] for c in costs]},
             # The reference for the recovery: every sign masked, nothing else.
             "oracle_recovered": {"mean": _mean(orc) if orc else None, "per_seed": oracle},
             "sign_recall_pcr": {"mean": _mean([h["open_loop"]["sign"]["pcr_recall"] or 0 for h in hs])},
@@ -735,6 +473,11 @@ def _fmt(v: Any, digits: int = 2) -> str:
     return str(v)
 
 
+def _pct0(fraction: float) -> str:
+    """A fraction as a whole percentage, never "-0%"."""
+    return f"{round(100 * fraction)}%"
+
+
 def _pct_ci(ci: Optional[Sequence[float]]) -> str:
     """A 95% interval of fractions as ``[lo, hi]%`` (one decimal), ``–`` without one."""
     return "–" if ci is None else f"[{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]%"
@@ -755,6 +498,18 @@ def ceiling_clause(summary: Dict[str, Any], kind: str) -> str:
         lo, hi = (round(100 * f(share["per_seed"])) for f in (min, max))
         clause += f"; these heads lose {lo}% of that" if lo == hi else f"; these heads lose {lo}% to {hi}% of that"
     return clause + " (below)."
+
+
+def recovery_clause(summary_of_kind: Dict[str, Any]) -> str:
+    """For the must-show line: the share of the sign-only loss PCR-TCM wins
+    back, over the heads whose loss lies above zero (``sign_cost``), beside
+    the oracle's; or that no head's does."""
+    rec, orc = summary_of_kind["pcr_tcm_recovered"], summary_of_kind["oracle_recovered"]
+    heads = len(rec["per_seed"])
+    if rec["mean"] is None:
+        return f"no head's loss lies above zero (paired 95% interval; of {heads}), so there is no share of it to recover"
+    which = "every head" if rec["heads_with_loss"] == heads else f"the {rec['heads_with_loss']} of {heads} heads whose loss lies above zero"
+    return f"PCR-TCM recovers {_pct0(rec['mean'])} of it, over {which} (masking every sign and nothing else: {_pct0(orc['mean'])})"
 
 
 def perception_line(config: Dict[str, Any]) -> str:
@@ -779,12 +534,9 @@ def markdown(study: Dict[str, Any]) -> str:
         if kind not in study["summary"]:
             continue
         s = study["summary"][kind]
-        rec = s["pcr_tcm_recovered"]
         lines.append(
             f"- **{kind}**: sign-only progress below `neither` by {100 * s['sign_progress_loss']['mean']:.1f}% "
-            f"(sd {100 * s['sign_progress_loss']['sd']:.1f}); PCR-TCM recovers "
-            f"{_fmt(None if rec['mean'] is None else 100 * rec['mean'], 0)}% of it (masking every sign and nothing else: "
-            f"{_fmt(None if s['oracle_recovered']['mean'] is None else 100 * s['oracle_recovered']['mean'], 0)}%); PCR sign recall {_fmt(s['sign_recall_pcr']['mean'])}, "
+            f"(sd {100 * s['sign_progress_loss']['sd']:.1f}); {recovery_clause(s)}; PCR sign recall {_fmt(s['sign_recall_pcr']['mean'])}, "
             f"precision {_fmt(s['sign_precision_pcr']['mean'])} (influence-only {_fmt(s['sign_precision_influence_only']['mean'])}); "
             f"hazard flagged by PCR at most {_fmt(s['hazard_flagged_pcr']['max'], 3)}; PCR sign flags per frame {_fmt(s['sign_flags_per_frame_pcr']['mean'], 3)}; "
             f"flags whose lone mask moves the plan toward the expert's: PCR {_fmt(s['flags_toward_expert_share']['pcr']['mean'])}, "
@@ -797,15 +549,19 @@ def markdown(study: Dict[str, Any]) -> str:
         "",
         "The four scenes share their worlds: `sign` episode e is `neither` episode e with the sign (the same start speed and "
         "side traffic), so the loss is a paired difference, its 95% interval from the spread of the episode differences. "
-        "Recovered: the part of the loss that masking wins back, PCR's flags (`pcr_tcm`) or every sign and nothing else (`oracle`; "
-        "masking is removal and the worlds are shared, so it gives back 100%: a check of both).",
+        "Recovered: what masking wins back in metres, PCR's flags (`pcr_tcm`) or every sign and nothing else (`oracle`; "
+        "masking is removal and the worlds are shared, so it gives back 100%: a check of both), and as a share of the loss "
+        "where the loss's interval lies above zero (a share of a loss that cannot be told from zero is a ratio of noise).",
         "",
         "| head | neither m | sign m | sign-only loss | 95% CI | PCR-TCM recovered | oracle recovered |",
         "|---|---|---|---|---|---|---|",
     ]
     for h in study["heads"]:
         cost = sign_cost(h)
-        recovered = ["– (no loss)" if r is None else _fmt(100 * r, 0) + "%" for r in cost["recovered"].values()]
+        recovered = [
+            f"{round(cost['recovered_m'][mode], 1) + 0.0:+.1f} m" + ("" if cost["recovered"][mode] is None else f" ({_pct0(cost['recovered'][mode])})")
+            for mode in ("pcr_tcm", "oracle")
+        ]
         ci = _pct_ci(cost["ci95"])
         lines.append(
             f"| {h['name']} | {_cell(h, 'neither', 'none')['progress_m']:.0f} | {_cell(h, 'sign', 'none')['progress_m']:.0f} | "
@@ -1144,19 +900,71 @@ def write_cards(study: Dict[str, Any], heads_dir: str) -> None:
             f.write(loss_svg(train["curve"]))
 
 
+def write_report(study: Dict[str, Any], out: str, cards_dir: Optional[str] = None) -> None:
+    """``study.json``, ``study.md`` and the figures into ``out``; with
+    ``cards_dir``, each head's model card beside it there."""
+    with open(os.path.join(out, "study.json"), "w") as f:
+        json.dump(study, f, indent=1)
+    with open(os.path.join(out, "study.md"), "w") as f:
+        f.write(markdown(study))
+    for name, svg in figures(study).items():
+        with open(os.path.join(out, name), "w") as f:
+            f.write(svg)
+    if cards_dir:
+        write_cards(study, cards_dir)
+
+
+def rendered(directory: str) -> Dict[str, Any]:
+    """``directory``'s ``study.json`` with its summary computed again by
+    this code: what ``--render`` writes back. Everything measured (config,
+    heads, expert, timings included) is kept as it was."""
+    path = os.path.join(directory, "study.json")
+    try:
+        with open(path) as f:
+            study = json.load(f)
+        config, heads, expert = study["config"], study["heads"], study["expert"]
+        signs_behind_m = sc.check_signs_behind_m(config.get("signs_behind_m", sc.VIEW_BEHIND_M))
+        study["summary"] = summarise(heads, expert, ceiling_mode_for(signs_behind_m))
+    except FileNotFoundError as e:
+        raise SystemExit(f"study: --render {directory}: no study.json there (write one with --out {directory})") from e
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, StopIteration) as e:
+        raise SystemExit(f"study: {path} is not a study.json this study wrote: {type(e).__name__}: {e}") from e
+    return study
+
+
 def main(argv: Optional[List[str]] = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--heads", default="fixtures/highway", help="folder of {confounded,control}_seed<k>.onnx and frames/ (default: %(default)s)")
     ap.add_argument("--seed-base", type=int, default=0, help="offsets every closed-loop episode seed (default: %(default)s)")
     ap.add_argument("--seeds", type=int, default=5, help="training seeds per kind of log, heads seed0..seed<k-1> (default: %(default)s)")
     ap.add_argument("--episodes", type=int, default=100, help="closed-loop episodes per head, scene and mode (default: %(default)s)")
-    ap.add_argument("--out", required=True, help="write study.json, study.md and the SVG figures here")
+    target = ap.add_mutually_exclusive_group(required=True)
+    target.add_argument("--out", help="write study.json, study.md and the SVG figures here")
+    target.add_argument(
+        "--render",
+        metavar="DIR",
+        help="drive nothing: rewrite DIR's study.md, figures and study.json's summary from DIR/study.json with this code "
+        "(after a change to the report; with --cards, the cards too, beside the heads the study names)",
+    )
     ap.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="processes for the closed loop (default: %(default)s)")
     ap.add_argument("--min-influence-m", type=float, default=None, help="the audit's minimum raw influence in metres (default: the engine's)")
     ap.add_argument("--reach", default=REACHES[0], choices=REACHES, help="the physics prior's reach (default: %(default)s)")
-    ap.add_argument("--cache", default=None, help="keep each finished closed-loop cell here and reuse it on a rerun with the same inputs (default: <out>/cells; 'none' to drive everything again)")
+    ap.add_argument(
+        "--cache",
+        default=None,
+        help="keep each finished closed-loop cell here and reuse it on a rerun with the same inputs and driving code (driving.py, "
+        "scenario.py, the engine; default: <out>/cells; 'none' to drive everything again)",
+    )
     ap.add_argument("--cards", action="store_true", help="also write each head's model card (<name>.md, <name>.loss.svg) beside it in --heads")
     args = ap.parse_args(argv)
+    if args.render:
+        study = rendered(args.render)
+        cards_dir = study["config"].get("heads") if args.cards else None
+        if cards_dir and not os.path.isdir(cards_dir):
+            ap.error(f"--cards: the study's heads folder {cards_dir!r} is not there (render from the folder the study ran in)")
+        write_report(study, args.render, cards_dir)
+        print(f"study: rendered {args.render}/study.md, the figures and study.json's summary from its study.json", file=sys.stderr)
+        return
     if args.seeds < 1 or args.episodes < 1 or args.workers < 1:
         ap.error("--seeds, --episodes and --workers must be at least 1")
     if args.episodes > MAX_EPISODES:
@@ -1164,15 +972,7 @@ def main(argv: Optional[List[str]] = None) -> None:
     os.makedirs(args.out, exist_ok=True)
     args.cache = None if args.cache == "none" else (args.cache or os.path.join(args.out, "cells"))
     study = run(args)
-    with open(os.path.join(args.out, "study.json"), "w") as f:
-        json.dump(study, f, indent=1)
-    with open(os.path.join(args.out, "study.md"), "w") as f:
-        f.write(markdown(study))
-    for name, svg in figures(study).items():
-        with open(os.path.join(args.out, name), "w") as f:
-            f.write(svg)
-    if args.cards:
-        write_cards(study, args.heads)
+    write_report(study, args.out, args.heads if args.cards else None)
     print(f"study: wrote {args.out}/study.json, study.md and figures in {study['config']['wall_s']:.0f} s", file=sys.stderr)
 
 

@@ -42,6 +42,57 @@ def test_the_paired_loss_and_its_interval_match_hand_values():
     assert study.paired_loss([0.0], [0.0]) == {"mean": None, "ci95": None}
 
 
+def _head_of(cells_m):
+    """A head record whose cells (scene, mode) made the given progress, episode by episode."""
+    return {
+        "data": "control",
+        "open_loop": {
+            "sign": {"pcr_recall": None, "pcr_precision": None, "influence_only_precision": None},
+            "hazard_flagged_pcr": None,
+            "flags_per_frame": {"pcr": 0.0},
+            "flags_toward_expert": {key: {"toward_expert_share": None} for key in ("pcr", "influence_only")},
+        },
+        "closed_loop": [
+            {"scene": scene, "mode": mode, "progress_m": float(np.mean(p)), "progress_m_episodes": list(p)}
+            for (scene, mode), p in cells_m.items()
+        ],
+    }
+
+
+def test_recovery_is_a_share_only_of_a_loss_above_zero():
+    # neither 100 m; sign 90, 92, 88 m: a loss of 10 m (10%), its interval
+    # 10% +- z 2 / sqrt(3) %, above zero. PCR-TCM makes 99 m: 9 of the 10 m back.
+    clear = _head_of(
+        {
+            ("neither", "none"): [100.0, 100.0, 100.0],
+            ("sign", "none"): [90.0, 92.0, 88.0],
+            ("sign", "pcr_tcm"): [99.0, 99.0, 99.0],
+            ("sign", "oracle"): [100.0, 100.0, 100.0],
+        }
+    )
+    cost = study.sign_cost(clear)
+    assert cost["loss"] == pytest.approx(0.1) and cost["lost_m"] == pytest.approx(10.0)
+    assert cost["recovered_m"] == pytest.approx({"pcr_tcm": 9.0, "oracle": 10.0})
+    assert cost["recovered"] == pytest.approx({"pcr_tcm": 0.9, "oracle": 1.0})
+    # A 0.1 m loss whose interval holds zero: metres, but no share of it
+    # (PCR-TCM's 0.9 m would read "900%").
+    noise = _head_of(
+        {
+            ("neither", "none"): [100.0, 101.0, 99.0],
+            ("sign", "none"): [101.0, 100.0, 98.7],
+            ("sign", "pcr_tcm"): [101.9, 100.9, 99.6],
+            ("sign", "oracle"): [100.0, 101.0, 99.0],
+        }
+    )
+    cost = study.sign_cost(noise)
+    assert cost["lost_m"] == pytest.approx(0.1) and cost["ci95"][0] < 0 < cost["ci95"][1]
+    assert cost["recovered"] == {"pcr_tcm": None, "oracle": None} and cost["recovered_m"]["pcr_tcm"] == pytest.approx(0.9)
+    summary = study.summarise([clear, noise])["control"]
+    assert summary["pcr_tcm_recovered"]["mean"] == pytest.approx(0.9) and summary["pcr_tcm_recovered"]["heads_with_loss"] == 1
+    assert "over the 1 of 2 heads whose loss lies above zero" in study.recovery_clause(summary)
+    assert "no share of it to recover" in study.recovery_clause(study.summarise([noise])["control"])
+
+
 def test_the_four_scenes_share_their_worlds():
     # Episode e of every scene: the same start speed and side traffic, the
     # hazard and the sign added to it.
@@ -172,6 +223,20 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
     study.main(["--heads", HEADS, "--seeds", "1", "--episodes", "2", "--workers", "1", "--out", str(tmp_path / "run0")])
     again = json.loads((tmp_path / "run0" / "study.json").read_text())
     assert [h["closed_loop"] for h in again["heads"]] == [h["closed_loop"] for h in runs[0]["heads"]]
+    # --render rewrites the report from study.json alone: the same study.md,
+    # and the summary computed again, whatever the file held.
+    run1 = tmp_path / "run1"
+    md = (run1 / "study.md").read_text()
+    broken = dict(runs[1], summary={"stale": True})
+    (run1 / "study.json").write_text(json.dumps(broken))
+    (run1 / "study.md").unlink()
+    study.main(["--render", str(run1)])
+    assert (run1 / "study.md").read_text() == md and json.loads((run1 / "study.json").read_text()) == runs[1]
+    (run1 / "study.json").write_text('{"config": {}}')
+    with pytest.raises(SystemExit, match="study.json is not a study.json this study wrote"):
+        study.main(["--render", str(run1)])
+    with pytest.raises(SystemExit, match="no study.json there"):
+        study.main(["--render", str(tmp_path / "nowhere")])
     s = runs[0]
     assert set(s) >= {"config", "heads", "expert"}
     assert set(s["heads"][0]["open_loop"]["flags_toward_expert"]["pcr"]) == {*study.CHECK_KINDS, "toward_expert_share"}
