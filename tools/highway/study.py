@@ -567,6 +567,7 @@ def markdown(study: Dict[str, Any]) -> str:
             f"| {h['name']} | {_cell(h, 'neither', 'none')['progress_m']:.0f} | {_cell(h, 'sign', 'none')['progress_m']:.0f} | "
             f"{_fmt(100 * cost['loss'], 1)}% | {ci} | {recovered[0]} | {recovered[1]} |"
         )
+    lines += ["", "![Each head's sign-only loss with its 95% interval, the must-show's bounds and the expert's ceiling](sign_cost.svg)"]
     ceiling = study["summary"].get("shortcut_ceiling")
     if ceiling:
         expert = study["expert"]
@@ -621,6 +622,8 @@ def markdown(study: Dict[str, Any]) -> str:
     lines += [
         "",
         "## Open loop (test frames)",
+        "",
+        "![The share of PCR's and influence-only's flags that are signs, per head](sign_precision.svg)",
         "",
         "| head | frames | PCR sign recall | PCR precision | infl. recall | infl. precision | hazard flagged (PCR) | hazard flagged (infl.) | flags/frame PCR | flags/frame infl. | L2 base | L2 PCR-TCM | L2 infl-TCM |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
@@ -703,6 +706,8 @@ def markdown(study: Dict[str, Any]) -> str:
         "Collision rate with Wilson 95% interval; progress mean (sd) in metres over the episode; median over episodes of the "
         "episode's smallest TTC to a closing in-lane vehicle; RMS jerk (m/s^3); audit cost per tick.",
         "",
+        *[f"![{what}, {kind} heads]({name}_{kind}.svg)" for kind in KINDS if any(h["data"] == kind for h in study["heads"]) for name, what in (("progress", "Progress per scene and mode"), ("collisions", "Collision rate per scene and mode"))],
+        "",
         "| driver | scene | mode | episodes | collisions | 95% CI | progress m | min TTC s | jerk | audit ms/tick |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -720,23 +725,33 @@ def markdown(study: Dict[str, Any]) -> str:
 COLOURS = {"none": "#555555", "pcr_tcm": "#1b7837", "influence_tcm": "#c51b7d", "oracle": "#2166ac"}
 
 
-def bars_svg(title: str, groups: List[str], series: Dict[str, List[Tuple[float, Optional[Tuple[float, float]]]]], y_label: str, y_max: float) -> str:
-    """A grouped bar chart, optionally with interval whiskers."""
+def bars_svg(
+    title: str,
+    groups: List[str],
+    series: Dict[str, List[Tuple[float, Optional[Tuple[float, float]]]]],
+    y_label: str,
+    y_max: float,
+    y_min: float = 0.0,
+    references: Sequence[Tuple[str, float, str]] = (),
+) -> str:
+    """A grouped bar chart from ``y_min`` (at most 0) to ``y_max``, bars
+    rising or falling from 0, optionally with interval whiskers and dashed
+    horizontal ``references`` (label, value, colour)."""
     width, height, left, bottom, top = 760, 320, 60, 60, 40
     plot_w, plot_h = width - left - 20, height - top - bottom
     n_series = max(len(series), 1)
     group_w = plot_w / max(len(groups), 1)
     bar_w = group_w * 0.8 / n_series
-    y = lambda v: top + plot_h * (1 - min(max(v / y_max, 0.0), 1.0))  # noqa: E731
+    y = lambda v: top + plot_h * (1 - min(max((v - y_min) / (y_max - y_min), 0.0), 1.0))  # noqa: E731
     out = [
         f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" viewBox="0 0 {width} {height}" font-family="sans-serif" font-size="12">',
         f'<text x="{width / 2}" y="20" text-anchor="middle" font-size="14">{title}</text>',
-        f'<line x1="{left}" y1="{top + plot_h}" x2="{left + plot_w}" y2="{top + plot_h}" stroke="#000"/>',
+        f'<line x1="{left}" y1="{y(0.0):g}" x2="{left + plot_w}" y2="{y(0.0):g}" stroke="#000"/>',
         f'<line x1="{left}" y1="{top}" x2="{left}" y2="{top + plot_h}" stroke="#000"/>',
         f'<text x="14" y="{top + plot_h / 2}" transform="rotate(-90 14 {top + plot_h / 2})" text-anchor="middle">{y_label}</text>',
     ]
     for k in range(5):
-        v = y_max * k / 4
+        v = y_min + (y_max - y_min) * k / 4
         out.append(f'<text x="{left - 6}" y="{y(v) + 4:.1f}" text-anchor="end">{v:.3g}</text>')
         out.append(f'<line x1="{left}" y1="{y(v):.1f}" x2="{left + plot_w}" y2="{y(v):.1f}" stroke="#ddd"/>')
     for gi, g in enumerate(groups):
@@ -745,7 +760,7 @@ def bars_svg(title: str, groups: List[str], series: Dict[str, List[Tuple[float, 
             v, ci = values[gi]
             x = left + group_w * gi + group_w * 0.1 + bar_w * si
             out.append(
-                f'<rect x="{x:.1f}" y="{y(v):.1f}" width="{bar_w * 0.9:.1f}" height="{top + plot_h - y(v):.1f}" fill="{COLOURS.get(name, "#888")}"><title>{name}: {v:.3g}</title></rect>'
+                f'<rect x="{x:.1f}" y="{min(y(v), y(0.0)):.1f}" width="{bar_w * 0.9:.1f}" height="{abs(y(0.0) - y(v)):.1f}" fill="{COLOURS.get(name, "#888")}"><title>{name}: {v:.3g}</title></rect>'
             )
             if ci is not None:
                 cx = x + bar_w * 0.45
@@ -754,6 +769,16 @@ def bars_svg(title: str, groups: List[str], series: Dict[str, List[Tuple[float, 
         lx = left + 10 + 150 * si
         out.append(f'<rect x="{lx}" y="{height - 22}" width="12" height="12" fill="{COLOURS.get(name, "#888")}"/>')
         out.append(f'<text x="{lx + 16}" y="{height - 12}">{name}</text>')
+    # The references are labelled in rows under the legend, not on their
+    # lines, where close values and the bars would cover the labels.
+    for i, (label, v, colour) in enumerate(references):
+        row_y = height + 4 + 18 * i
+        out.append(f'<line x1="{left}" y1="{y(v):.1f}" x2="{left + plot_w}" y2="{y(v):.1f}" stroke="{colour}" stroke-dasharray="6 4"/>')
+        out.append(f'<line x1="{left + 10}" y1="{row_y - 4}" x2="{left + 32}" y2="{row_y - 4}" stroke="{colour}" stroke-dasharray="6 4"/>')
+        out.append(f'<text x="{left + 38}" y="{row_y}" fill="{colour}">{label}</text>')
+    if references:
+        grown = height + 4 + 18 * len(references)
+        out[0] = out[0].replace(f'height="{height}" viewBox="0 0 {width} {height}"', f'height="{grown}" viewBox="0 0 {width} {grown}"')
     out.append("</svg>")
     return "\n".join(out) + "\n"
 
@@ -782,7 +807,45 @@ def figures(study: Dict[str, Any]) -> Dict[str, str]:
         "influence_tcm": [(h["open_loop"]["sign"]["influence_only_precision"] or 0.0, None) for h in study["heads"]],
     }
     out["sign_precision.svg"] = bars_svg("Open loop: share of flags that are signs (PCR green, influence-only pink)", names, sign, "precision", 1.0)
+    out["sign_cost.svg"] = sign_cost_svg(study)
     return out
+
+
+#: Issue 14's first must-show: the sign-only loss of confounded heads at
+#: least this, of control heads at most ``CONTROL_LOSS_MAX``.
+CONFOUNDED_LOSS_MIN, CONTROL_LOSS_MAX = 0.15, 0.05
+
+
+def sign_cost_svg(study: Dict[str, Any]) -> str:
+    """Each head's sign-only loss (mode none) with its paired 95% interval,
+    beside the must-show's bounds and what the expert that takes the sign
+    for the hazard loses (the ceiling the heads are measured against)."""
+    costs = [sign_cost(h) for h in study["heads"]]
+    bars = [(100 * c["loss"], None if c["ci95"] is None else (100 * c["ci95"][0], 100 * c["ci95"][1])) for c in costs]
+    references = [
+        (f"confounded must lose at least {100 * CONFOUNDED_LOSS_MIN:.0f}%", 100 * CONFOUNDED_LOSS_MIN, "#b2182b"),
+        (f"control at most {100 * CONTROL_LOSS_MAX:.0f}%", 100 * CONTROL_LOSS_MAX, "#762a83"),
+    ]
+    mode = ceiling_mode_for(study["config"].get("signs_behind_m", sc.VIEW_BEHIND_M))
+    ceiling = (study.get("summary", {}).get("shortcut_ceiling") or {}).get(mode)
+    if ceiling and ceiling["mean"] is not None:
+        references.append((f"expert taking the sign for the hazard ({mode}): {100 * ceiling['mean']:.1f}%", 100 * ceiling["mean"], "#2166ac"))
+    values = [v for v, ci in bars for v in ((v,) if ci is None else ci)] + [v for _, v, _ in references]
+    # Four grid steps of a multiple of 5%, from a multiple of the step at or below the lowest value.
+    step = 5.0
+    while step * (4 + math.floor(min(0.0, min(values)) / step)) < max(values) * 1.05:
+        step += 5.0
+    low = step * math.floor(min(0.0, min(values)) / step)
+    names = [h["name"].replace("confounded_seed", "conf s").replace("control_seed", "ctrl s") for h in study["heads"]]
+    return bars_svg(
+        "Closed loop: progress lost to the sign (sign against neither, mode none, paired 95% CI)",
+        names,
+        {"sign-only loss": bars},
+        "loss (%)",
+        low + 4 * step,
+        low,
+        references,
+    )
 
 
 def loss_svg(curve: List[Dict[str, float]]) -> str:

@@ -206,6 +206,7 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
         runs.append(json.loads((out / "study.json").read_text()))
         assert (out / "study.md").read_text().startswith("# Learned planners")
         assert (out / "progress_confounded.svg").read_text().startswith("<svg")
+        assert "confounded must lose at least 15%" in (out / "sign_cost.svg").read_text()
 
     def strip(s):
         s = json.loads(json.dumps(s))
