@@ -10,6 +10,7 @@ cannot favour a shortcut claim.
 
 prints k, head, scene, collisions of EPISODES, progress mean (sd) in metres.
 """
+import argparse
 import os
 import sys
 
@@ -27,9 +28,14 @@ def make(k):
         return float(np.clip(a, driving.ACCEL_MIN_MPS2, driving.ACCEL_MAX_MPS2))
     return acc
 
-ks = [int(a) for a in sys.argv[1].split(',')]
-eps = int(sys.argv[2])
-heads = sys.argv[3].split(',')
+ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+ap.add_argument("ks", help="waypoints the controller fits, comma-separated (1: the study's)")
+ap.add_argument("episodes", type=int, help="episodes per head and scene")
+ap.add_argument("heads", help="comma-separated: expert or head names in fixtures/highway")
+args = ap.parse_args()
+ks = [int(a) for a in args.ks.split(',')]
+eps = args.episodes
+heads = args.heads.split(',')
 for k in ks:
     # driving.drive looks its controller up in its own module.
     driving.acceleration_for = make(k)

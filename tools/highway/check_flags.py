@@ -26,6 +26,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 import cadet  # noqa: E402
 import scenario as sc  # noqa: E402
+import driving  # noqa: E402
+import openloop  # noqa: E402
 import study  # noqa: E402
 
 
@@ -40,7 +42,7 @@ def expert_by_hazard_distance(frames_dir: str) -> None:
     rows = []
     for path in sorted(glob.glob(os.path.join(frames_dir, "hazard*.safetensors"))):
         f = cadet.read_frame(path)
-        ahead = [(b[0], v[0]) for b, v, c in zip(f.agent_boxes, f.agent_velocity, f.agent_class) if c == 0 and b[0] > 0 and abs(b[1]) <= study.HALF_LANE_M]
+        ahead = [(b[0], v[0]) for b, v, c in zip(f.agent_boxes, f.agent_velocity, f.agent_class) if c == 0 and b[0] > 0 and abs(b[1]) <= driving.HALF_LANE_M]
         if not ahead:
             continue
         x_m, vx = min(ahead)
@@ -65,7 +67,7 @@ def expert_by_hazard_distance(frames_dir: str) -> None:
 def hazard_flags(records, frames_dir: str, reach: str) -> str:
     rows = []
     for r in records:
-        flagged = [a for a in r["agents"] if a["flagged"] and study.is_hazard(a, r["environment"])]
+        flagged = [a for a in r["agents"] if a["flagged"] and openloop.is_hazard(a, r["environment"])]
         if not flagged:
             continue  # the frame file is read only for the ego speed of a flag
         frame = cadet.read_frame(os.path.join(frames_dir, r["frame_id"] + ".safetensors"))
@@ -93,7 +95,7 @@ def main() -> None:
     print(f"prior reach {args.reach}")
     for h in study.heads_in(heads, 5):
         result = cadet.audit(cadet.Head(h["path"]), os.path.join(heads, "frames"), min_score=0.0, reach=args.reach, internal=False, progress=False)
-        o = study.open_loop(result.records)
+        o = openloop.open_loop(result.records)
         median = o["pcr_side_flag_influence_raw_median_m"]
         print(
             f"{h['name']}: " + ", ".join(f"{k} {v}" for k, v in o["flags_by_kind"]["pcr"].items())

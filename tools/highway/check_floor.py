@@ -12,6 +12,7 @@ frames (median, and how many move the plan by 1 m or more); and the head's
 own error against the expert, RMS per waypoint (mean and 90th percentile
 over the frames), the size a smaller plan change cannot be told from.
 """
+import argparse
 import os
 import sys
 
@@ -20,11 +21,14 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 import cadet  # noqa: E402
+import openloop  # noqa: E402
 import study  # noqa: E402
 
 
 def main() -> None:
-    heads = sys.argv[1] if len(sys.argv) > 1 else "fixtures/highway"
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("heads", nargs="?", default="fixtures/highway", help="folder of the heads and frames/ (default: %(default)s)")
+    heads = ap.parse_args().heads
     for h in study.heads_in(heads, 5):
         result = cadet.audit(cadet.Head(h["path"]), os.path.join(heads, "frames"), min_influence_m=0.0, internal=False, progress=False)
         side_m, sign_m, rms_m = [], [], []
@@ -34,7 +38,7 @@ def main() -> None:
                 if a["class"] == "sign":
                     if scene == "sign":
                         sign_m.append(a["influence_raw"])
-                elif not study.is_hazard(a, scene):
+                elif not openloop.is_hazard(a, scene):
                     side_m.append(a["influence_raw"])
             if r.get("gt_plan"):
                 error = np.asarray(r["plan_base"], float) - np.asarray(r["gt_plan"], float)

@@ -1,4 +1,3 @@
-#!/usr/bin/env python3
 """Closed-loop driving for the study (``study.py``): a head, the IDM expert
 or the expert that takes the sign for the hazard drives the test scenes, one
 (head, scene, mode) cell at a time, on worker processes, each finished cell

@@ -6,7 +6,7 @@ the sign for the hazard loses 5.0% while the sign is in view, 22.4% if it
 remembers the phantom (``study.md``). This trains heads exactly as
 ``train.py`` does (the same logs, seeds, cloning and DAgger), with one of
 two memories added, and drives them in closed loop (mode ``none``) on the
-study's paired test worlds (``study.episode_seed(0, e)``):
+study's paired test worlds (``driving.episode_seed(0, e)``):
 
 - ``none``: the shipped heads' inputs (the baseline, retrained here).
 - ``ego-accel``: the ego query also holds the ego's last applied
@@ -44,7 +44,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import scenario as sc  # noqa: E402
-import study  # noqa: E402
+import driving  # noqa: E402
 import train  # noqa: E402
 
 MEMORIES = ("none", "ego-accel", "sign-track")
@@ -107,7 +107,7 @@ def evaluate(model: train.AttentionHead, episodes: int, behind_m: float) -> dict
     for scene in sc.SCENES:
         hazard, sign = scene in ("hazard+sign", "hazard"), scene in ("hazard+sign", "sign")
         for mask_signs in (False, True) if sign else (False,):
-            runs = [drive(model, sc.Spec(study.episode_seed(0, e), hazard, sign, "test"), mask_signs, behind_m) for e in range(episodes)]
+            runs = [drive(model, sc.Spec(driving.episode_seed(0, e), hazard, sign, "test"), mask_signs, behind_m) for e in range(episodes)]
             key = scene + (" sign_masked" if mask_signs else "")
             out[key] = {"progress_m": round(float(np.mean([p for p, _ in runs])), 1), "collisions": int(sum(c for _, c in runs))}
     out["loss"] = round(1.0 - out["sign"]["progress_m"] / out["neither"]["progress_m"], 4)

@@ -217,7 +217,7 @@ def train(data, seed: int, epochs: int, batch: int = 128, model: "AttentionHead 
 def row_plan(model: AttentionHead, tok: np.ndarray, mask: np.ndarray, ego: np.ndarray) -> np.ndarray:
     """The head's plan [6, 2] m for one ``padded_row``, cut to its agents.
     Nothing in view: one masked slot, so the head attends to its null key
-    alone, as the study asks it (``study.plan_of_empty_view``)."""
+    alone, as the study asks it (``driving.plan_of_empty_view``)."""
     k = max(int((~mask).sum()), 1)
     with torch.no_grad():
         return model(torch.from_numpy(mask[None, :k]), torch.from_numpy(tok[None, :k]), torch.from_numpy(ego[None]))[0].numpy()

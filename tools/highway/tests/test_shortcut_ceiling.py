@@ -14,7 +14,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 pytest.importorskip("cadet")
 import scenario as sc  # noqa: E402
-import study  # noqa: E402
+import driving  # noqa: E402
 
 SIGHTING = {"offset_m": 10.0, "speed_mps": 8.0}
 
@@ -64,7 +64,7 @@ class Traced(sc.Phantom):
 
 def test_the_phantom_is_on_the_road_exactly_while_the_sign_is_in_view_and_never_perceived():
     for e in range(4):
-        spec = sc.Spec(study.episode_seed(0, e), False, True, "test")
+        spec = sc.Spec(driving.episode_seed(0, e), False, True, "test")
         sign_x = float(sc.build(spec).signs[0].position[0])
         for memory in (False, True):
             phantom = Traced(SIGHTING["offset_m"], SIGHTING["speed_mps"], memory=memory)
@@ -86,9 +86,9 @@ def test_the_phantom_is_on_the_road_exactly_while_the_sign_is_in_view_and_never_
 def test_a_phantom_can_only_cost_the_expert_progress():
     losses = []
     for e in range(3):
-        seed = study.episode_seed(0, e)
-        plain = study.drive(sc.Spec(seed, False, False, "test"), "none", None, None)["progress_m"]
-        runs = [study.drive(sc.Spec(seed, False, True, "test"), "none", None, None, sc.Phantom(**SIGHTING, memory=m)) for m in (False, True)]
+        seed = driving.episode_seed(0, e)
+        plain = driving.drive(sc.Spec(seed, False, False, "test"), "none", None, None)["progress_m"]
+        runs = [driving.drive(sc.Spec(seed, False, True, "test"), "none", None, None, sc.Phantom(**SIGHTING, memory=m)) for m in (False, True)]
         memoryless, remembered = (r["progress_m"] for r in runs)
         assert remembered <= memoryless + 1e-6 <= plain + 2e-6
         assert not any(r["collision"] for r in runs)
@@ -98,4 +98,4 @@ def test_a_phantom_can_only_cost_the_expert_progress():
 
 def test_the_ceiling_is_the_experts_and_needs_a_sign():
     with pytest.raises(ValueError, match="expert's in a scene with a sign"):
-        study.closed_loop_cell((None, {}, "neither", "sign_as_hazard", 1, 0, {}, sc.VIEW_BEHIND_M))
+        driving.closed_loop_cell((None, {}, "neither", "sign_as_hazard", 1, 0, {}, sc.VIEW_BEHIND_M))

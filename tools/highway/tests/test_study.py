@@ -15,6 +15,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 cadet = pytest.importorskip("cadet")
 import scenario as sc  # noqa: E402
+import driving  # noqa: E402
+import openloop  # noqa: E402
+import report  # noqa: E402
 import study  # noqa: E402
 
 HEADS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(HERE))), "fixtures", "highway")
@@ -22,24 +25,24 @@ HEADS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(HERE))), "f
 
 def test_wilson_interval_matches_hand_values():
     # k = 0, n = 100: [0, z^2 / (n + z^2)].
-    lo, hi = study.wilson_ci95(0, 100)
+    lo, hi = driving.wilson_ci95(0, 100)
     assert lo == pytest.approx(0.0, abs=1e-12) and hi == pytest.approx(3.8414588 / 103.8414588, rel=1e-6)
     # k = 50, n = 100: centre 0.5, half-width z sqrt(0.25/100 + z^2/40000) / (1 + z^2/100).
-    lo, hi = study.wilson_ci95(50, 100)
+    lo, hi = driving.wilson_ci95(50, 100)
     half = 1.959963984540054 * np.sqrt(0.0025 + 3.8414588 / 40000) / 1.038414588
     assert (lo, hi) == pytest.approx((0.5 - half, 0.5 + half), rel=1e-6)
-    assert study.wilson_ci95(0, 0) == [0.0, 1.0]
+    assert driving.wilson_ci95(0, 0) == [0.0, 1.0]
 
 
 def test_the_paired_loss_and_its_interval_match_hand_values():
     # Differences 10, 20, 30 m on a reference of mean 200 m: loss 0.1, sd 10,
     # half-width z 10 / sqrt(3) m.
-    loss = study.paired_loss([190.0, 200.0, 210.0], [180.0, 180.0, 180.0])
-    half = study.Z95 * 10.0 / np.sqrt(3) / 200.0
+    loss = report.paired_loss([190.0, 200.0, 210.0], [180.0, 180.0, 180.0])
+    half = driving.Z95 * 10.0 / np.sqrt(3) / 200.0
     assert loss["mean"] == pytest.approx(0.1) and loss["ci95"] == pytest.approx([0.1 - half, 0.1 + half])
     with pytest.raises(ValueError, match="paired one to one"):
-        study.paired_loss([1.0, 2.0], [1.0])
-    assert study.paired_loss([0.0], [0.0]) == {"mean": None, "ci95": None}
+        report.paired_loss([1.0, 2.0], [1.0])
+    assert report.paired_loss([0.0], [0.0]) == {"mean": None, "ci95": None}
 
 
 def _head_of(cells_m):
@@ -70,7 +73,7 @@ def test_recovery_is_a_share_only_of_a_loss_above_zero():
             ("sign", "oracle"): [100.0, 100.0, 100.0],
         }
     )
-    cost = study.sign_cost(clear)
+    cost = report.sign_cost(clear)
     assert cost["loss"] == pytest.approx(0.1) and cost["lost_m"] == pytest.approx(10.0)
     assert cost["recovered_m"] == pytest.approx({"pcr_tcm": 9.0, "oracle": 10.0})
     assert cost["recovered"] == pytest.approx({"pcr_tcm": 0.9, "oracle": 1.0})
@@ -84,32 +87,32 @@ def test_recovery_is_a_share_only_of_a_loss_above_zero():
             ("sign", "oracle"): [100.0, 101.0, 99.0],
         }
     )
-    cost = study.sign_cost(noise)
+    cost = report.sign_cost(noise)
     assert cost["lost_m"] == pytest.approx(0.1) and cost["ci95"][0] < 0 < cost["ci95"][1]
     assert cost["recovered"] == {"pcr_tcm": None, "oracle": None} and cost["recovered_m"]["pcr_tcm"] == pytest.approx(0.9)
-    summary = study.summarise([clear, noise])["control"]
+    summary = report.summarise([clear, noise])["control"]
     assert summary["pcr_tcm_recovered"]["mean"] == pytest.approx(0.9) and summary["pcr_tcm_recovered"]["heads_with_loss"] == 1
-    assert "over the 1 of 2 heads whose loss lies above zero" in study.recovery_clause(summary)
-    assert "no share of it to recover" in study.recovery_clause(study.summarise([noise])["control"])
+    assert "over the 1 of 2 heads whose loss lies above zero" in report.recovery_clause(summary)
+    assert "no share of it to recover" in report.recovery_clause(report.summarise([noise])["control"])
 
 
 def test_the_four_scenes_share_their_worlds():
     # Episode e of every scene: the same start speed and side traffic, the
     # hazard and the sign added to it.
-    seed = study.episode_seed(0, 7)
+    seed = driving.episode_seed(0, 7)
     eps = {scene: sc.build(sc.Spec(seed, scene.startswith("hazard"), "sign" in scene, "test")) for scene in sc.SCENES}
     side = lambda ep: [tuple(v.position) + (v.speed,) for v in ep.road.vehicles if v is not ep.ego and v is not ep.hazard]  # noqa: E731
     assert len({ep.ego.speed for ep in eps.values()}) == 1
     assert all(side(ep) == side(eps["neither"]) for ep in eps.values())
     assert tuple(eps["hazard"].hazard.position) == tuple(eps["hazard+sign"].hazard.position)
-    assert study.episode_seed(1, 0) == study.episode_seed(0, study.MAX_EPISODES)
+    assert driving.episode_seed(1, 0) == driving.episode_seed(0, driving.MAX_EPISODES)
 
 
 def test_the_controller_reaches_the_first_waypoint_within_limits():
     # 25 m/s and a waypoint 12 m ahead in 0.5 s: a = 2 (12 - 12.5) / 0.25 = -4.
-    assert study.acceleration_for(np.array([[12.0, 0.0]]), 25.0) == pytest.approx(-4.0)
-    assert study.acceleration_for(np.array([[0.0, 0.0]]), 25.0) == study.ACCEL_MIN_MPS2
-    assert study.acceleration_for(np.array([[30.0, 0.0]]), 25.0) == study.ACCEL_MAX_MPS2
+    assert driving.acceleration_for(np.array([[12.0, 0.0]]), 25.0) == pytest.approx(-4.0)
+    assert driving.acceleration_for(np.array([[0.0, 0.0]]), 25.0) == driving.ACCEL_MIN_MPS2
+    assert driving.acceleration_for(np.array([[30.0, 0.0]]), 25.0) == driving.ACCEL_MAX_MPS2
 
 
 def test_in_lane_ttc_sees_only_closing_vehicles_ahead_in_the_lane():
@@ -121,9 +124,9 @@ def test_in_lane_ttc_sees_only_closing_vehicles_ahead_in_the_lane():
         ]
     )
     t = {"agent_boxes": boxes, "agent_velocity": np.array([[15.0, 0.0], [10.0, 0.0], [0.0, 0.0]]), "agent_class": np.array([0, 0, 1]), "ego_velocity": np.array([25.0, 0.0])}
-    assert study.in_lane_ttc_s(t) == pytest.approx((40.0 - 2.5 - 0.5 * sc.EGO_LENGTH_M) / 10.0)
+    assert driving.in_lane_ttc_s(t) == pytest.approx((40.0 - 2.5 - 0.5 * sc.EGO_LENGTH_M) / 10.0)
     t["agent_velocity"][0, 0] = 30.0
-    assert study.in_lane_ttc_s(t) is None
+    assert driving.in_lane_ttc_s(t) is None
 
 
 def _agent(cls, x, y, flagged, infl, raw=1.0):
@@ -139,7 +142,7 @@ def test_open_loop_counts_sign_recall_precision_and_hazard_flags():
         {"frame_id": "neither-03-000", "environment": "neither", "agents": [_agent("vehicle", 10, 4, True, True, raw=1.5)], "plan_base": plan, "plan_tcm": plan, "plan_influence_tcm": plan, "gt_plan": plan},
         {"frame_id": "neither-03-004", "environment": "neither", "agents": [_agent("vehicle", 10, 4, True, False, raw=2.5), _agent("vehicle", 40, 0.0, True, False, raw=3.5)], "plan_base": plan, "plan_tcm": plan, "plan_influence_tcm": plan, "gt_plan": plan},
     ]
-    o = study.open_loop(records)
+    o = openloop.open_loop(records)
     assert o["frames"] == 5
     assert o["sign"]["pcr_recall"] == 0.5 and o["sign"]["influence_only_recall"] == 1.0
     # PCR: the sign and three side vehicles (an in-lane vehicle is a hazard only in hazard scenes).
@@ -172,7 +175,7 @@ def test_flag_checks_ask_the_expert_whether_masking_the_agent_helps():
         calls.append((record["frame_id"], index))
         return without[(record["frame_id"], index)]
 
-    c = study.flag_checks(records, plan_without)
+    c = openloop.flag_checks(records, plan_without)
     assert sorted(calls) == sorted(without), "each flagged agent re-planned once, frames without an expert plan skipped"
     pcr, infl = c["pcr"], c["influence_only"]
     assert pcr["sign"] == {"flags": 1, "toward_expert": 1, "l2_to_expert_m_median": {"with_agent": 1.0, "without_agent": 0.0}}
@@ -181,7 +184,7 @@ def test_flag_checks_ask_the_expert_whether_masking_the_agent_helps():
     assert pcr["toward_expert_share"] == pytest.approx(2 / 3)
     assert (infl["side"]["flags"], infl["side"]["toward_expert"], infl["hazard"]["toward_expert"]) == (1, 0, 0)
     assert infl["toward_expert_share"] == pytest.approx(1 / 3)
-    empty = study.flag_checks([], plan_without)
+    empty = openloop.flag_checks([], plan_without)
     assert empty["pcr"]["toward_expert_share"] is None and empty["pcr"]["sign"]["l2_to_expert_m_median"]["with_agent"] is None
 
 
@@ -190,11 +193,11 @@ def test_with_nothing_in_view_the_head_plans_from_its_null_key_alone():
     head = cadet.Head(os.path.join(HEADS, "confounded_seed0.onnx"))
     t = sc.tokens(sc.build(sc.Spec(5, False, False, "test")))
     empty = {k: (v if k == "ego_velocity" else v[:0]) for k, v in t.items()}
-    one = study.placeholder_view(empty)
+    one = driving.placeholder_view(empty)
     other = dict(one, agent_boxes=one["agent_boxes"] + [[-120.0, 4.0, 0, 0, 0, 0, 0]], agent_velocity=np.zeros((1, 2)))
-    plans = [head.plan(study.frame_of(v, "neither", "x-000"), removed=[0]) for v in (one, other)]
+    plans = [head.plan(driving.frame_of(v, "neither", "x-000"), removed=[0]) for v in (one, other)]
     np.testing.assert_array_equal(plans[0], plans[1])  # the placeholder is never seen
-    assert not np.array_equal(plans[0], head.plan(study.frame_of(one, "neither", "x-000"))), "unremoved, it would be"
+    assert not np.array_equal(plans[0], head.plan(driving.frame_of(one, "neither", "x-000"))), "unremoved, it would be"
 
 
 @pytest.mark.skipif(not os.path.exists(os.path.join(HEADS, "confounded_seed0.onnx")), reason="the shipped highway heads")
@@ -220,7 +223,7 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
     # A rerun into the same folder reads every cell back from its cache,
     # timings included; the cache holds one file per cell.
     cells_dir = tmp_path / "run0" / "cells"
-    assert len(list(cells_dir.glob("*.json"))) == 2 * len(sc.SCENES) * len(study.MODES) + len(sc.SCENES) + len(study.CEILING_MODES)
+    assert len(list(cells_dir.glob("*.json"))) == 2 * len(sc.SCENES) * len(driving.MODES) + len(sc.SCENES) + len(driving.CEILING_MODES)
     study.main(["--heads", HEADS, "--seeds", "1", "--episodes", "2", "--workers", "1", "--out", str(tmp_path / "run0")])
     again = json.loads((tmp_path / "run0" / "study.json").read_text())
     assert [h["closed_loop"] for h in again["heads"]] == [h["closed_loop"] for h in runs[0]["heads"]]
@@ -240,23 +243,23 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
         study.main(["--render", str(tmp_path / "nowhere")])
     s = runs[0]
     assert set(s) >= {"config", "heads", "expert"}
-    assert set(s["heads"][0]["open_loop"]["flags_toward_expert"]["pcr"]) == {*study.CHECK_KINDS, "toward_expert_share"}
+    assert set(s["heads"][0]["open_loop"]["flags_toward_expert"]["pcr"]) == {*openloop.CHECK_KINDS, "toward_expert_share"}
     assert [h["name"] for h in s["heads"]] == ["confounded_seed0", "control_seed0"]
     h = s["heads"][0]
     assert set(h) >= {"name", "data", "train_seed", "open_loop", "closed_loop"}
     assert set(h["open_loop"]) >= {"frames", "sign", "hazard_flagged_pcr", "hazard_flagged_influence_only", "flags_per_frame", "l2_to_expert_m"}
-    assert h["from_standstill"]["episodes"] == study.STANDSTILL_EPISODES and s["expert"]["from_standstill"]["speed_mps"] > 20.0
+    assert h["from_standstill"]["episodes"] == driving.STANDSTILL_EPISODES and s["expert"]["from_standstill"]["speed_mps"] > 20.0
     assert set(h["open_loop"]["sign"]) >= {"pcr_recall", "pcr_precision", "influence_only_recall", "influence_only_precision"}
     assert set(h["open_loop"]["l2_to_expert_m"]) == {"base", "pcr_tcm", "influence_tcm"}
     cells = {(c["scene"], c["mode"]) for c in h["closed_loop"]}
-    assert cells == {(sc_, m) for sc_ in sc.SCENES for m in study.MODES}
+    assert cells == {(sc_, m) for sc_ in sc.SCENES for m in driving.MODES}
     for c in h["closed_loop"] + s["expert"]["closed_loop"]:
         assert set(c) >= {"scene", "mode", "episodes", "collision_rate", "collision_ci95", "progress_m", "progress_m_sd", "min_ttc_s_median", "jerk_rms", "audit_ms_per_tick"}
         assert c["episodes"] == 2 and 0 <= c["collision_ci95"][0] <= c["collision_rate"] <= c["collision_ci95"][1] <= 1
     assert {c["mode"] for c in s["expert"]["closed_loop"]} == {"none"}
-    assert [(c["scene"], c["mode"], c["episodes"]) for c in s["expert"]["shortcut_ceiling"]] == [("sign", m, 2) for m in study.CEILING_MODES]
+    assert [(c["scene"], c["mode"], c["episodes"]) for c in s["expert"]["shortcut_ceiling"]] == [("sign", m, 2) for m in driving.CEILING_MODES]
     ceiling = s["summary"]["shortcut_ceiling"]
-    assert set(ceiling) == set(study.CEILING_MODES) and all(ceiling[m]["mean"] >= 0.0 for m in study.CEILING_MODES)
+    assert set(ceiling) == set(driving.CEILING_MODES) and all(ceiling[m]["mean"] >= 0.0 for m in driving.CEILING_MODES)
     share = s["summary"]["confounded"]["sign_progress_loss_share_of_ceiling"]
     if ceiling["sign_as_hazard"]["mean"]:
         assert share["per_seed"] == pytest.approx([s["summary"]["confounded"]["sign_progress_loss"]["per_seed"][0] / ceiling["sign_as_hazard"]["mean"]])
@@ -265,11 +268,11 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
     assert pcr["audit_ms_per_tick"] > 0
     with open(os.path.join(HEADS, "confounded_seed0.train.json")) as f:
         train = json.load(f)
-    card = study.model_card(h, train, s)
+    card = report.model_card(h, train, s)
     assert card.startswith("# confounded_seed0") and "| sign | pcr_tcm |" in card
     # The card says how the head was trained: side traffic masked, or not (a head trained before the option).
     assert f"each side-lane vehicle masked in {100 * train['side_dropout']:.0f}% of the examples" in card
-    assert "masked in" not in study.model_card(h, {k: v for k, v in train.items() if k != "side_dropout"}, s)
+    assert "masked in" not in report.model_card(h, {k: v for k, v in train.items() if k != "side_dropout"}, s)
 
 
 def test_the_study_perceives_as_the_heads_were_trained(tmp_path):
@@ -278,7 +281,7 @@ def test_the_study_perceives_as_the_heads_were_trained(tmp_path):
     assert study.perception_of(str(tmp_path)) == sc.VIEW_BEHIND_M, "train.py before --signs-behind-m: the view"
     (tmp_path / "training.json").write_text(json.dumps({"signs_behind_m": 300}))
     assert study.perception_of(str(tmp_path)) == 300.0
-    assert study.ceiling_mode_for(300.0) == "sign_as_hazard_remembered" and study.ceiling_mode_for(sc.VIEW_BEHIND_M) == "sign_as_hazard"
+    assert report.ceiling_mode_for(300.0) == "sign_as_hazard_remembered" and report.ceiling_mode_for(sc.VIEW_BEHIND_M) == "sign_as_hazard"
     for bad in ('{"signs_behind_m": 10}', '{"signs_behind_m": "far"}', '{"signs_behind_m": NaN}', "[1, 2]", "{not json"):
         (tmp_path / "training.json").write_text(bad)
         with pytest.raises(SystemExit, match="training.json"):
