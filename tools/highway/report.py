@@ -644,34 +644,40 @@ def sign_cost_line(h: Dict[str, Any], study: Dict[str, Any], mode: str = CEILING
     return line + "."
 
 
-def write_cards(study: Dict[str, Any], heads_dir: str) -> None:
-    for h in study["heads"]:
-        with open(os.path.join(heads_dir, f"{h['name']}.train.json")) as f:
+def report_files(study: Dict[str, Any], out: str, cards_dir: Optional[str] = None) -> Dict[str, str]:
+    """Every file of the report, path to text: ``study.json``, ``study.md``
+    and the figures in ``out``; with ``cards_dir``, each head's model card
+    and loss curve there (from its ``<name>.train.json``)."""
+    files = {os.path.join(out, "study.json"): json.dumps(study, indent=1), os.path.join(out, "study.md"): markdown(study)}
+    files.update({os.path.join(out, name): svg for name, svg in figures(study).items()})
+    for h in study["heads"] if cards_dir else []:
+        with open(os.path.join(cards_dir, f"{h['name']}.train.json")) as f:
             train = json.load(f)
-        with open(os.path.join(heads_dir, f"{h['name']}.md"), "w") as f:
-            f.write(model_card(h, train, study))
-        with open(os.path.join(heads_dir, f"{h['name']}.loss.svg"), "w") as f:
-            f.write(loss_svg(train["curve"]))
+        files[os.path.join(cards_dir, f"{h['name']}.md")] = model_card(h, train, study)
+        files[os.path.join(cards_dir, f"{h['name']}.loss.svg")] = loss_svg(train["curve"])
+    return files
+
+
+def write_files(files: Dict[str, str]) -> None:
+    """Each file written whole or not at all (a ``.part`` beside it, renamed).
+    Callers make every text before the first write, so a study that cannot
+    be reported leaves the old files as they were."""
+    for path, text in files.items():
+        with open(path + ".part", "w") as f:
+            f.write(text)
+        os.replace(path + ".part", path)
 
 
 def write_report(study: Dict[str, Any], out: str, cards_dir: Optional[str] = None) -> None:
-    """``study.json``, ``study.md`` and the figures into ``out``; with
-    ``cards_dir``, each head's model card beside it there."""
-    with open(os.path.join(out, "study.json"), "w") as f:
-        json.dump(study, f, indent=1)
-    with open(os.path.join(out, "study.md"), "w") as f:
-        f.write(markdown(study))
-    for name, svg in figures(study).items():
-        with open(os.path.join(out, name), "w") as f:
-            f.write(svg)
-    if cards_dir:
-        write_cards(study, cards_dir)
+    write_files(report_files(study, out, cards_dir))
 
 
-def rendered(directory: str) -> Dict[str, Any]:
-    """``directory``'s ``study.json`` with its summary computed again by
-    this code: what ``--render`` writes back. Everything measured (config,
-    heads, expert, timings included) is kept as it was."""
+def render(directory: str, cards: bool = False) -> None:
+    """``study.py --render``: ``directory``'s report written again from its
+    ``study.json`` by this code, the summary computed again; everything
+    measured (config, heads, expert, timings included) is kept as it was.
+    With ``cards``, the model cards too, beside the heads the study names.
+    A file this study did not write is refused, and nothing is written."""
     path = os.path.join(directory, "study.json")
     try:
         with open(path) as f:
@@ -679,8 +685,12 @@ def rendered(directory: str) -> Dict[str, Any]:
         config, heads, expert = study["config"], study["heads"], study["expert"]
         signs_behind_m = sc.check_signs_behind_m(config.get("signs_behind_m", sc.VIEW_BEHIND_M))
         study["summary"] = summarise(heads, expert, ceiling_mode_for(signs_behind_m))
+        cards_dir = config.get("heads") if cards else None
+        if cards_dir and not os.path.isdir(cards_dir):
+            raise SystemExit(f"study: --cards: the study's heads folder {cards_dir!r} is not there (render from the folder the study ran in)")
+        files = report_files(study, directory, cards_dir)
     except FileNotFoundError as e:
-        raise SystemExit(f"study: --render {directory}: no study.json there (write one with --out {directory})") from e
-    except (OSError, ValueError, KeyError, TypeError, AttributeError, StopIteration) as e:
+        raise SystemExit(f"study: --render {directory}: {e.filename} is not there") from e
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, IndexError, StopIteration) as e:
         raise SystemExit(f"study: {path} is not a study.json this study wrote: {type(e).__name__}: {e}") from e
-    return study
+    write_files(files)

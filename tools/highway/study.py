@@ -65,7 +65,7 @@ import cadet  # noqa: E402
 # runs them.
 from driving import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, CEILING_MODES, MAX_EPISODES, MODES, closed_loop, from_standstill  # noqa: E402
 from openloop import flag_checks, open_loop  # noqa: E402
-from report import KINDS, ceiling_mode_for, rendered, summarise, write_report  # noqa: E402
+from report import KINDS, ceiling_mode_for, render, summarise, write_report  # noqa: E402
 
 
 #: The physics prior's reaches by name, the engine's default first (``Reach::ALL``).
@@ -208,11 +208,7 @@ def main(argv: Optional[List[str]] = None) -> None:
     ap.add_argument("--cards", action="store_true", help="also write each head's model card (<name>.md, <name>.loss.svg) beside it in --heads")
     args = ap.parse_args(argv)
     if args.render:
-        study = rendered(args.render)
-        cards_dir = study["config"].get("heads") if args.cards else None
-        if cards_dir and not os.path.isdir(cards_dir):
-            ap.error(f"--cards: the study's heads folder {cards_dir!r} is not there (render from the folder the study ran in)")
-        write_report(study, args.render, cards_dir)
+        render(args.render, args.cards)
         print(f"study: rendered {args.render}/study.md, the figures and study.json's summary from its study.json", file=sys.stderr)
         return
     if args.seeds < 1 or args.episodes < 1 or args.workers < 1:

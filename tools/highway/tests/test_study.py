@@ -236,10 +236,12 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
     (run1 / "study.md").unlink()
     study.main(["--render", str(run1)])
     assert (run1 / "study.md").read_text() == md and json.loads((run1 / "study.json").read_text()) == runs[1]
-    (run1 / "study.json").write_text('{"config": {}}')
-    with pytest.raises(SystemExit, match="study.json is not a study.json this study wrote"):
-        study.main(["--render", str(run1)])
-    with pytest.raises(SystemExit, match="no study.json there"):
+    for bad in ('{"config": {}}', json.dumps(dict(runs[1], heads=[{"name": "x"}]))):
+        (run1 / "study.json").write_text(bad)
+        with pytest.raises(SystemExit, match="study.json is not a study.json this study wrote"):
+            study.main(["--render", str(run1)])
+        assert (run1 / "study.md").read_text() == md and (run1 / "study.json").read_text() == bad, "a refused render writes nothing"
+    with pytest.raises(SystemExit, match="study.json is not there"):
         study.main(["--render", str(tmp_path / "nowhere")])
     s = runs[0]
     assert set(s) >= {"config", "heads", "expert"}
