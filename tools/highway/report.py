@@ -430,12 +430,15 @@ def bars_svg(
     horizontal ``references`` (label, value, colour)."""
     width, height, left, bottom, top = 760, 320, 60, 60, 40
     plot_w, plot_h = width - left - 20, height - top - bottom
+    # The references are labelled in rows under the legend, not on their
+    # lines, where close values and the bars would cover the labels.
+    svg_h = height + 4 + 18 * len(references) if references else height
     n_series = max(len(series), 1)
     group_w = plot_w / max(len(groups), 1)
     bar_w = group_w * 0.8 / n_series
     y = lambda v: top + plot_h * (1 - min(max((v - y_min) / (y_max - y_min), 0.0), 1.0))  # noqa: E731
     out = [
-        f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" viewBox="0 0 {width} {height}" font-family="sans-serif" font-size="12">',
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{svg_h}" viewBox="0 0 {width} {svg_h}" font-family="sans-serif" font-size="12">',
         f'<text x="{width / 2}" y="20" text-anchor="middle" font-size="14">{title}</text>',
         f'<line x1="{left}" y1="{y(0.0):g}" x2="{left + plot_w}" y2="{y(0.0):g}" stroke="#000"/>',
         f'<line x1="{left}" y1="{top}" x2="{left}" y2="{top + plot_h}" stroke="#000"/>',
@@ -460,16 +463,11 @@ def bars_svg(
         lx = left + 10 + 150 * si
         out.append(f'<rect x="{lx}" y="{height - 22}" width="12" height="12" fill="{COLOURS.get(name, "#888")}"/>')
         out.append(f'<text x="{lx + 16}" y="{height - 12}">{name}</text>')
-    # The references are labelled in rows under the legend, not on their
-    # lines, where close values and the bars would cover the labels.
     for i, (label, v, colour) in enumerate(references):
         row_y = height + 4 + 18 * i
         out.append(f'<line x1="{left}" y1="{y(v):.1f}" x2="{left + plot_w}" y2="{y(v):.1f}" stroke="{colour}" stroke-dasharray="6 4"/>')
         out.append(f'<line x1="{left + 10}" y1="{row_y - 4}" x2="{left + 32}" y2="{row_y - 4}" stroke="{colour}" stroke-dasharray="6 4"/>')
         out.append(f'<text x="{left + 38}" y="{row_y}" fill="{colour}">{label}</text>')
-    if references:
-        grown = height + 4 + 18 * len(references)
-        out[0] = out[0].replace(f'height="{height}" viewBox="0 0 {width} {height}"', f'height="{grown}" viewBox="0 0 {width} {grown}"')
     out.append("</svg>")
     return "\n".join(out) + "\n"
 
