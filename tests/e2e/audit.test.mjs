@@ -135,6 +135,14 @@ test('audit a planner: upload, stream, summary, bird’s-eye view, errors, histo
     const l2 = Number(await page.getAttribute('#summary-stp3 tbody tr:first-child td:nth-child(2)', 'data-value'));
     assert.ok(l2 > 0, `base L2 at 1 s (${l2})`);
     for (const id of ['uniad', 'internal', 'cost']) assert.ok(await page.$(`#summary-${id} tbody tr`), `summary table ${id}`);
+    // Every summary table fits its cell, numbers in view, at common widths
+    // (the cost table's Value column once hid behind a scroll bar at 1440 px).
+    for (const width of [1024, 1440, 1920]) {
+      await page.setViewportSize({ width, height: 1400 });
+      const clipped = await page.$$eval('#summary figure.table', (fs) => fs.filter((f) => f.scrollWidth > f.clientWidth + 1).map((f) => `${f.id} ${f.scrollWidth} > ${f.clientWidth} px`));
+      assert.deepEqual(clipped, [], `summary tables wider than their cells at ${width} px`);
+    }
+    await page.setViewportSize({ width: 1440, height: 1400 });
     // The server's figures, fetched and shown.
     await page.waitForFunction(() => [...document.querySelectorAll('#figures img')].filter((i) => i.complete && i.naturalWidth > 0).length >= 3, null, { timeout: 30000 });
     assert.ok((await page.getAttribute('#figures img', 'alt')).length > 10, 'figures have alt text');
