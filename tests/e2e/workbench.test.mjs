@@ -161,6 +161,13 @@ for (const mode of ['WebGPU', 'WebGL2']) {
       const flaggedAfter = Number(await page.textContent(FLAGGED));
       assert.ok(flaggedAfter > flaggedBefore, `lower theta flags more (${flaggedBefore} → ${flaggedAfter})`);
       await benchDone(page, 0.3);
+      // The page fits its window across the widths it is laid out for (its
+      // minimum is 1180 px): no table widens it (the constants table once made it 3,669 px wide).
+      for (const width of [1280, 1920, 1400]) {
+        await page.setViewportSize({ width, height: 1800 });
+        const pageWidth = await page.evaluate(() => document.documentElement.scrollWidth);
+        assert.ok(pageWidth <= width, `the page is ${pageWidth} px wide in a ${width} px window`);
+      }
       assert.notEqual(await page.textContent(PCR_F1), f1Before, 'the bench tables follow theta');
       await page.waitForFunction(() => /[?&]theta=0\.3(&|$)/.test(location.search), null, { timeout: 5000 }); // the setting is in the URL
 
