@@ -15,7 +15,7 @@ import { tmpdir } from 'node:os';
 import { basename, dirname, join, resolve } from 'node:path';
 import { fileURLToPath } from 'node:url';
 import { chromium } from 'playwright-core';
-import { ARTIFACTS, BASE_ARGS, URL, unnamedControls } from './common.mjs';
+import { ARTIFACTS, BASE_ARGS, URL, controlsOutsideSidebar, unnamedControls } from './common.mjs';
 
 const ROOT = resolve(dirname(fileURLToPath(import.meta.url)), '..', '..');
 const PLANTED = join(ROOT, 'fixtures', 'frames', 'planted');
@@ -170,6 +170,7 @@ test('audit a planner: upload, stream, summary, bird’s-eye view, errors, histo
     const a11y = await unnamedControls(page);
     assert.ok(a11y.count > 20, `controls in the accessibility tree (${a11y.count})`);
     assert.deepEqual(a11y.unnamed, [], 'every control has an accessible name');
+    assert.deepEqual(await controlsOutsideSidebar(page), [], 'every control lies inside the sidebar');
 
     // A malformed frame: refused, in words.
     await page.click('#clear-files');

@@ -18,3 +18,15 @@ export async function unnamedControls(page) {
   const controls = nodes.filter((n) => !n.ignored && CONTROL_ROLES.has(n.role?.value));
   return { count: controls.length, unnamed: controls.filter((n) => !(n.name?.value ?? '').trim()).map((n) => `${n.role.value} #${n.backendDOMNodeId}`) };
 }
+
+/** The controls of the page's sidebars that stick out of them (a select as
+ * wide as its longest option once ran out of the 250 px sidebar). */
+export async function controlsOutsideSidebar(page) {
+  return page.evaluate(() => [...document.querySelectorAll('.side')].flatMap((side) => {
+    const right = side.getBoundingClientRect().right;
+    return [...side.querySelectorAll('input, select, button, textarea')]
+      .map((el) => [el, el.getBoundingClientRect()])
+      .filter(([, r]) => r.width > 0 && r.right > right + 0.5)
+      .map(([el, r]) => `${el.tagName.toLowerCase()}#${el.id} ends at ${Math.round(r.right)} px, the sidebar at ${Math.round(right)}`);
+  }));
+}

@@ -11,7 +11,7 @@ import assert from 'node:assert/strict';
 import { existsSync, readFileSync, writeFileSync } from 'node:fs';
 import { join } from 'node:path';
 import { chromium } from 'playwright-core';
-import { ARTIFACTS, BASE_ARGS, URL, unnamedControls } from './common.mjs';
+import { ARTIFACTS, BASE_ARGS, URL, controlsOutsideSidebar, unnamedControls } from './common.mjs';
 
 const measured = {};
 
@@ -142,6 +142,7 @@ for (const mode of ['WebGPU', 'WebGL2']) {
       m.accessible_controls = a11y.count;
       assert.ok(a11y.count >= Object.keys(LABELS).length + 7, `controls in the accessibility tree (${a11y.count})`);
       assert.deepEqual(a11y.unnamed, [], 'every control has an accessible name');
+      assert.deepEqual(await controlsOutsideSidebar(page), [], 'every control lies inside the sidebar');
 
       // Theta by mouse: flags re-threshold at once, the bench tables follow.
       const flaggedBefore = Number(await page.textContent(FLAGGED));
