@@ -51,8 +51,9 @@ cargo build --release -p cadet-server --locked
 port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1]); s.close()')
 # A throwaway data dir: the suite leaves no audit runs in the user's.
 data=$(mktemp -d)
-# --models fixtures: the audit page's suite audits the fixture heads.
-target/release/cadet serve --addr "127.0.0.1:$port" --models fixtures --data "$data" &
+# The fixture heads and the learned highway heads, as scripts/serve-web.sh
+# offers them: the audit page's suite audits both.
+target/release/cadet serve --addr "127.0.0.1:$port" --models fixtures --models fixtures/highway --data "$data" &
 server=$!
 trap 'kill "$server" 2>/dev/null || true; rm -rf "$data"' EXIT
 for _ in $(seq 1 100); do

@@ -19,6 +19,7 @@ import { ARTIFACTS, BASE_ARGS, URL, controlsOutsideSidebar, unnamedControls } fr
 
 const ROOT = resolve(dirname(fileURLToPath(import.meta.url)), '..', '..');
 const PLANTED = join(ROOT, 'fixtures', 'frames', 'planted');
+const HIGHWAY = join(ROOT, 'fixtures', 'highway', 'frames');
 const FRAMES = readdirSync(PLANTED).filter((f) => f.endsWith('.safetensors')).sort().map((f) => join(PLANTED, f));
 const TRUNCATED = join(ROOT, 'fixtures', 'malformed', 'truncated.safetensors');
 
@@ -194,6 +195,39 @@ test('audit a planner: upload, stream, summary, bird’s-eye view, errors, histo
     await page.waitForSelector('#summary');
     assert.equal(await page.textContent('#summary-influence tbody tr:nth-child(3) td:last-child'), ratio, 'the same run, the same numbers');
     await page.waitForFunction((id) => new URLSearchParams(location.search).get('run') === id, id);
+    assert.deepEqual(errors, [], 'no page errors');
+  } finally {
+    await browser.close();
+  }
+});
+
+test('audit a planner: highway frames with a learned head, the far sign flagged and in view', async () => {
+  // Issue 14: a user uploads highway frames and sees the sign flagged. The
+  // frames of sign-only scene 0 from 20 s on: a roadside sign 90-125 m ahead,
+  // beyond the view's least extent (60 m), which grows to take it in.
+  const frames = readdirSync(HIGHWAY).filter((f) => /^sign-00-0(4|5)\d\.safetensors$/.test(f)).sort().map((f) => join(HIGHWAY, f));
+  assert.ok(frames.length >= 3, `highway frames (${frames.length})`);
+  const browser = await chromium.launch({ executablePath: '/usr/bin/chromium', args: BASE_ARGS });
+  try {
+    const { page, errors } = await open(browser);
+    await page.waitForSelector('#audit-model option[value=confounded_seed0]', { state: 'attached', timeout: 30000 });
+    await page.selectOption('#audit-model', 'confounded_seed0');
+    await page.setInputFiles('#frame-files', frames);
+    await page.waitForFunction((n) => document.querySelector('#file-summary')?.textContent.startsWith(`${n} frame file(s)`), frames.length);
+    await page.click('#start-audit');
+    await page.waitForFunction((n) => document.querySelectorAll('#frame-table tbody tr').length === n, frames.length, { timeout: 60000 });
+    await page.waitForSelector('#summary', { timeout: 60000 });
+    const flags = await page.$$eval('#frame-table tbody tr td:nth-child(5)', (t) => t.map((c) => Number(c.textContent)));
+    const row = flags.findIndex((n) => n > 0);
+    assert.ok(row >= 0, `PCR flags a frame (${flags})`);
+    await page.click(`#frame-table tbody tr:nth-child(${row + 1}) button.link`);
+    await page.waitForFunction((k) => document.querySelector('#bev-frame')?.textContent.startsWith(`sign-00-0`) && document.querySelector('.bev .at')?.textContent.startsWith(`${k} /`), row + 1);
+    // The flagged agent is the sign, drawn with its cross; nothing is left outside the view.
+    const flagged = await page.$$eval('#agent-table tbody tr', (rs) => rs.filter((r) => r.textContent.includes('PCR flag')).map((r) => r.textContent));
+    assert.ok(flagged.length > 0 && flagged.every((t) => t.includes('sign')), `the flags are signs: ${flagged}`);
+    assert.equal(await page.$$eval('#bev svg .mark-flag', (m) => m.length), flagged.length);
+    assert.doesNotMatch(await page.textContent('.bev'), /outside the view/);
+    await page.locator('.bev').screenshot({ path: join(ARTIFACTS, 'audit-highway-bev.png') });
     assert.deepEqual(errors, [], 'no page errors');
   } finally {
     await browser.close();

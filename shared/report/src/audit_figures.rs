@@ -99,14 +99,24 @@ fn fmt_value(v: f64) -> String {
 
 // ---------------------------------------------------------------- bird's-eye view
 
-/// Pixels per metre, both axes (as the bench scenes).
+/// Pixels per metre, both axes, of a view of the least extent (as the bench scenes).
 const SCALE: f64 = 8.0;
-/// Longitudinal extent of the view, metres.
+/// The least longitudinal extent of a view, metres: SpurGen's and a
+/// nuScenes-style frame's agents and plans fit it.
 const VIEW_X_M: (f64, f64) = (-10.0, 60.0);
-/// Height of a bird's-eye panel, pixels.
-const PANEL_H: f64 = (VIEW_X_M.1 - VIEW_X_M.0) * SCALE;
+/// The most a view grows along x to take in a frame's agents and plans,
+/// metres: a highway frame's perception (150 m ahead, 30 m behind) and a 3 s
+/// plan at motorway speed fit it; agents beyond stay out ("k outside the view").
+const VIEW_X_LIMIT_M: (f64, f64) = (-50.0, 200.0);
+/// The scales a longer view steps down through, pixels per metre, and the
+/// panel height it keeps within: a 200 m highway view is 4 px/m, 800 px.
+const SCALES: [f64; 5] = [8.0, 6.0, 5.0, 4.0, 3.0];
+const PANEL_H_MAX: f64 = 800.0;
 /// Lateral half-width of the view: fitted to the agents within these bounds, metres.
 const HALF_Y_M: (f64, f64) = (10.0, 25.0);
+/// The least panel width, pixels (the width of the least view at [`SCALE`]):
+/// room for the plans' labels when a long view has a small scale.
+const PANEL_W_MIN: f64 = 2.0 * HALF_Y_M.0 * SCALE;
 
 /// One bird's-eye panel: ego frame with x forward drawn up the page and y
 /// left drawn to the left, equal scale on both axes; the corridor drawn is
@@ -116,27 +126,51 @@ struct View {
     left: f64,
     top: f64,
     half_y: f64,
+    /// Longitudinal extent, metres (behind, ahead).
+    x_m: (f64, f64),
+    /// Pixels per metre, both axes.
+    scale: f64,
     lane_half_width_m: f64,
 }
 
 impl View {
-    /// A panel at (left, top) just wide enough for the frame's agents and plans.
+    /// A panel at (left, top) just large enough for the frame's agents and
+    /// plans: along x, [`VIEW_X_M`] grown in 10 m steps up to
+    /// [`VIEW_X_LIMIT_M`], at the largest of [`SCALES`] that keeps it within
+    /// [`PANEL_H_MAX`]; across, as wide as the agents in that extent need.
     fn fitted(record: &FrameRecord, left: f64, top: f64, lane_half_width_m: f64) -> Self {
-        let in_x = |x: f64| (VIEW_X_M.0..=VIEW_X_M.1).contains(&x);
-        let agents = record.agents.iter().filter(|a| in_x(a.x_m)).map(|a| a.y_m.abs() + 0.5 * a.length_m.hypot(a.width_m));
-        let plans = [&record.plan_base, &record.plan_tcm, &record.plan_influence_tcm].into_iter().flatten().map(|p| p[1].abs());
-        let lateral = agents.chain(plans).fold(0.0_f64, f64::max);
-        let half_y = (2.0 * (lateral / 2.0 + 1.0).ceil()).clamp(HALF_Y_M.0, HALF_Y_M.1); // 2 m clear, even metres
-        Self { left, top, half_y, lane_half_width_m }
+        let reach = |a: &AgentRecord| 0.5 * a.length_m.hypot(a.width_m);
+        let plans = || [&record.plan_base, &record.plan_tcm, &record.plan_influence_tcm].into_iter().chain(&record.gt_plan).flatten();
+        let limit = |x: f64| (VIEW_X_LIMIT_M.0..=VIEW_X_LIMIT_M.1).contains(&x);
+        let along = record
+            .agents
+            .iter()
+            .filter(|a| limit(a.x_m))
+            .flat_map(|a| [a.x_m - reach(a), a.x_m + reach(a)])
+            .chain(plans().map(|p| p[0]))
+            .filter(|x| x.is_finite());
+        let (lo, hi) = along.fold(VIEW_X_M, |(lo, hi), x| (lo.min(x), hi.max(x)));
+        let x_m = (((lo / 10.0).floor() * 10.0).max(VIEW_X_LIMIT_M.0), ((hi / 10.0).ceil() * 10.0).min(VIEW_X_LIMIT_M.1));
+        let span_m = x_m.1 - x_m.0;
+        let scale = SCALES.into_iter().find(|s| s * span_m <= PANEL_H_MAX).unwrap_or(SCALES[SCALES.len() - 1]);
+        let in_x = |x: f64| (x_m.0..=x_m.1).contains(&x);
+        let agents = record.agents.iter().filter(|a| in_x(a.x_m)).map(|a| a.y_m.abs() + reach(a));
+        let lateral = agents.chain(plans().map(|p| p[1].abs())).fold(0.0_f64, f64::max);
+        let even_m = |m: f64| 2.0 * (m / 2.0).ceil();
+        let half_y = even_m(lateral + 2.0).clamp(HALF_Y_M.0, HALF_Y_M.1).max(even_m(0.5 * PANEL_W_MIN / scale)); // 2 m clear
+        Self { left, top, half_y, x_m, scale, lane_half_width_m }
     }
     fn width(&self) -> f64 {
-        2.0 * self.half_y * SCALE
+        2.0 * self.half_y * self.scale
+    }
+    fn height(&self) -> f64 {
+        (self.x_m.1 - self.x_m.0) * self.scale
     }
     fn right(&self) -> f64 {
         self.left + self.width()
     }
     fn bottom(&self) -> f64 {
-        self.top + PANEL_H
+        self.top + self.height()
     }
     /// The same view `dx` pixels to the right.
     fn shifted(self, dx: f64) -> Self {
@@ -144,16 +178,16 @@ impl View {
     }
     /// Page point of an ego-frame point.
     fn page(&self, (x, y): (f64, f64)) -> (f64, f64) {
-        (self.left + (self.half_y - y) * SCALE, self.top + (VIEW_X_M.1 - x) * SCALE)
+        (self.left + (self.half_y - y) * self.scale, self.top + (self.x_m.1 - x) * self.scale)
     }
     fn contains(&self, a: &AgentRecord) -> bool {
-        (VIEW_X_M.0..=VIEW_X_M.1).contains(&a.x_m) && a.y_m.abs() <= self.half_y
+        (self.x_m.0..=self.x_m.1).contains(&a.x_m) && a.y_m.abs() <= self.half_y
     }
     fn area(&self) -> (f64, f64, f64, f64) {
-        (self.left, self.top, self.width(), PANEL_H)
+        (self.left, self.top, self.width(), self.height())
     }
     fn corridor(&self) -> Corridor {
-        Corridor { half_width_m: self.lane_half_width_m, x: VIEW_X_M }
+        Corridor { half_width_m: self.lane_half_width_m, x: self.x_m }
     }
     fn labeller(&self, ego: Rect) -> Labeller {
         Labeller::new(Rect { x0: self.left + 2.0, y0: self.top + 2.0, x1: self.right() - 2.0, y1: self.bottom() - 2.0 }, vec![ego])
@@ -164,7 +198,7 @@ impl View {
 /// corridor fill: everything under the data. Longitudinal labels only when
 /// `y_labels` (the left panel).
 fn road_under(svg: &mut Svg, view: &View, title: &str, fill_corridor: bool, y_labels: bool) {
-    svg.rect(view.left, view.top, view.width(), PANEL_H, Paint::fill(PANEL));
+    svg.rect(view.left, view.top, view.width(), view.height(), Paint::fill(PANEL));
     if !title.is_empty() {
         svg.text((view.left, view.top - 10.0), title, TextStyle::new(13.0).bold());
     }
@@ -177,7 +211,9 @@ fn road_under(svg: &mut Svg, view: &View, title: &str, fill_corridor: bool, y_la
         svg.text((x, view.bottom() + 15.0), &format!("{t:.0}"), TextStyle::new(11.0).middle().color(SECONDARY));
     }
     svg.text((view.left + view.width() / 2.0, view.bottom() + 34.0), "lateral y, left positive (m)", TextStyle::new(12.0).middle());
-    for t in ticks(VIEW_X_M.0, VIEW_X_M.1, 10.0) {
+    // Grid lines at least 40 px apart.
+    let step_x = if view.scale * 10.0 >= 40.0 { 10.0 } else { 20.0 };
+    for t in ticks(view.x_m.0, view.x_m.1, step_x) {
         let (_, y) = view.page((t, 0.0));
         svg.line((view.left, y), (view.right(), y), grid);
         if y_labels {
@@ -185,7 +221,11 @@ fn road_under(svg: &mut Svg, view: &View, title: &str, fill_corridor: bool, y_la
         }
     }
     if y_labels {
-        svg.text((view.left - 36.0, view.top + PANEL_H / 2.0), "longitudinal x, forward (m)", TextStyle::new(12.0).middle().vertical());
+        svg.text(
+            (view.left - 36.0, view.top + view.height() / 2.0),
+            "longitudinal x, forward (m)",
+            TextStyle::new(12.0).middle().vertical(),
+        );
     }
     if fill_corridor {
         corridor_fill(svg, |p| view.page(p), view.corridor());
@@ -206,7 +246,7 @@ fn draw_agent(svg: &mut Svg, view: &View, a: &AgentRecord, box_paint: Paint, cro
     let corners: Vec<(f64, f64)> = box_corners(a.x_m, a.y_m, a.length_m, a.width_m, a.yaw_rad).into_iter().map(|p| view.page(p)).collect();
     agent_box(svg, &corners, box_paint, true);
     let centre = view.page((a.x_m, a.y_m));
-    let reach = 0.5 * a.length_m.hypot(a.width_m) * SCALE;
+    let reach = 0.5 * a.length_m.hypot(a.width_m) * view.scale;
     agent_marks(svg, &corners, centre, reach, crossed, ringed, true)
 }
 
@@ -241,6 +281,13 @@ fn plan_points(view: &View, plan: &[[f64; 2]]) -> Vec<(f64, f64)> {
     std::iter::once((0.0, 0.0)).chain(plan.iter().map(|p| (p[0], p[1]))).map(|p| view.page(p)).collect()
 }
 
+/// The gap between a figure's two panels, pixels: 32, or as much more as
+/// the left panel's title (13 px bold) needs to end before the right one's
+/// begins (a narrow view, as a highway frame's at a small scale).
+fn panel_gap(left: &View, left_title: &str) -> f64 {
+    (1.12 * text_width(left_title, 13.0) + 12.0 - left.width()).max(32.0)
+}
+
 /// "k outside the view" for a subtitle, or nothing.
 fn hidden_note(view: &View, record: &FrameRecord) -> String {
     match record.agents.iter().filter(|a| !view.contains(a)).count() {
@@ -251,14 +298,14 @@ fn hidden_note(view: &View, record: &FrameRecord) -> String {
 
 // ---------------------------------------------------------------- heatmap
 
-/// Side of one heatmap cell, metres (4 px at [`SCALE`]).
-const CELL_M: f64 = 0.5;
+/// Side of one heatmap cell, pixels (0.5 m at [`SCALE`]).
+const CELL_PX: f64 = 4.0;
 /// Smallest splat sigma, metres (larger boxes spread wider).
 const SIGMA_MIN_M: f64 = 2.5;
 /// Colour levels of the heatmap; a cell below half a level is not drawn.
 const LEVELS: usize = 48;
 
-/// The sensitivity field of one panel on a grid of [`CELL_M`] cells, row 0 at the far end.
+/// The sensitivity field of one panel on a grid of [`CELL_PX`] cells, row 0 at the far end.
 #[derive(Debug)]
 struct HeatGrid {
     cols: usize,
@@ -269,8 +316,9 @@ impl HeatGrid {
     /// Each agent an oriented Gaussian (sigma the larger of [`SIGMA_MIN_M`]
     /// and half its box along each axis) of height `amplitude(agent)`, summed.
     fn splat(view: &View, agents: &[AgentRecord], amplitude: impl Fn(&AgentRecord) -> f64) -> Self {
-        let rows = ((VIEW_X_M.1 - VIEW_X_M.0) / CELL_M).round() as usize;
-        let cols = (2.0 * view.half_y / CELL_M).round() as usize;
+        let cell_m = CELL_PX / view.scale;
+        let rows = (view.height() / CELL_PX).round() as usize;
+        let cols = (view.width() / CELL_PX).round() as usize;
         let blobs: Vec<_> = agents
             .iter()
             .map(|a| {
@@ -282,9 +330,9 @@ impl HeatGrid {
             .collect();
         let mut values = vec![0.0; rows * cols];
         for (i, row) in values.chunks_mut(cols).enumerate() {
-            let x = VIEW_X_M.1 - (i as f64 + 0.5) * CELL_M;
+            let x = view.x_m.1 - (i as f64 + 0.5) * cell_m;
             for (j, v) in row.iter_mut().enumerate() {
-                let y = view.half_y - (j as f64 + 0.5) * CELL_M;
+                let y = view.half_y - (j as f64 + 0.5) * cell_m;
                 *v = blobs
                     .iter()
                     .map(|&(bx, by, sin, cos, sl, sw, amp)| {
@@ -304,7 +352,7 @@ impl HeatGrid {
     /// level along each row (keeps the file small: whole pixels, as the
     /// panels sit on whole pixels and a cell is 4 px).
     fn draw(&self, svg: &mut Svg, view: &View, vmax: f64, colors: &[String]) {
-        let cell = CELL_M * SCALE;
+        let cell = CELL_PX;
         let level = |v: f64| ((v / vmax).clamp(0.0, 1.0) * LEVELS as f64).round() as usize;
         let mut paths = vec![String::new(); LEVELS + 1];
         for (i, row) in self.values.chunks(self.cols).enumerate() {
@@ -434,7 +482,8 @@ fn sensitivity_labelled(view: &View, agents: &[AgentRecord], vmax: f64) -> Vec<u
 fn sensitivity_figure(record: &FrameRecord, params: &AuditParams, lane_half_width_m: f64) -> String {
     let agents = &record.agents;
     let left = View::fitted(record, 78.0, 96.0, lane_half_width_m);
-    let right = left.shifted(left.width() + 32.0);
+    let names = ["(a) Before TCM", "(b) After TCM: flagged agents masked"];
+    let right = left.shifted(left.width() + panel_gap(&left, names[0]));
     let heat = [HeatGrid::splat(&left, agents, before_tcm), HeatGrid::splat(&right, agents, after_tcm)];
     let peak = heat.iter().map(HeatGrid::max).fold(0.0, f64::max);
     let (vmax, step) = nice_axis(if peak > 0.0 { peak } else { 0.01 });
@@ -468,7 +517,7 @@ fn sensitivity_figure(record: &FrameRecord, params: &AuditParams, lane_half_widt
     let mut svg = Svg::new(width, right.bottom() + 56.0);
     header(&mut svg, &title, &subtitle);
 
-    let panels = [(left, "(a) Before TCM", false), (right, "(b) After TCM: flagged agents masked", true)];
+    let panels = [(left, names[0], false), (right, names[1], true)];
     for ((view, name, after), field) in panels.into_iter().zip(&heat) {
         road_under(&mut svg, &view, name, false, !after);
         field.draw(&mut svg, &view, vmax, &colors);
@@ -493,7 +542,7 @@ fn sensitivity_figure(record: &FrameRecord, params: &AuditParams, lane_half_widt
                 if after && a.flagged { String::from("masked") } else { fmt_value(if after { after_tcm(a) } else { before_tcm(a) }) };
             labels.place_any(&mut svg, extent, &[&format!("{} {value}", a.class), &value], TextStyle::new(11.0).halo());
         }
-        svg.rect(view.left, view.top, view.width(), PANEL_H, Paint::stroke(HAIRLINE, 1.0));
+        svg.rect(view.left, view.top, view.width(), view.height(), Paint::stroke(HAIRLINE, 1.0));
     }
     legend(&mut svg, (legend_x, left.top), &items);
     color_bar(&mut svg, (legend_x, left.top + legend_height(&items) + 22.0), legend_w, vmax, step, &colors);
@@ -505,10 +554,11 @@ fn sensitivity_figure(record: &FrameRecord, params: &AuditParams, lane_half_widt
 fn flags_figure(record: &FrameRecord, params: &AuditParams, lane_half_width_m: f64) -> String {
     const MAX_LABELS: usize = 10;
     let agents = &record.agents;
-    let left = View::fitted(record, 78.0, 96.0, lane_half_width_m);
-    let right = left.shifted(left.width() + 32.0);
     let n_infl = agents.iter().filter(|a| a.flagged_influence_only).count();
     let n_pcr = agents.iter().filter(|a| a.flagged).count();
+    let left = View::fitted(record, 78.0, 96.0, lane_half_width_m);
+    let names = [format!("(a) Influence-only flags: {n_infl}"), format!("(b) PCR flags: {n_pcr}")];
+    let right = left.shifted(left.width() + panel_gap(&left, &names[0]));
     let both = agents.iter().filter(|a| a.flagged && a.flagged_influence_only).count();
     let (rho_lo, rho_hi) = (params.rho_lo(), params.rho_hi());
 
@@ -545,10 +595,9 @@ fn flags_figure(record: &FrameRecord, params: &AuditParams, lane_half_width_m: f
     labelled.sort_by(|&i, &j| agents[j].influence_rel.total_cmp(&agents[i].influence_rel));
     labelled.truncate(MAX_LABELS);
 
-    let panels: [(View, String, bool, &[[f64; 2]]); 2] = [
-        (left, format!("(a) Influence-only flags: {n_infl}"), false, &record.plan_influence_tcm),
-        (right, format!("(b) PCR flags: {n_pcr}"), true, &record.plan_tcm),
-    ];
+    let [name_a, name_b] = names;
+    let panels: [(View, String, bool, &[[f64; 2]]); 2] =
+        [(left, name_a, false, &record.plan_influence_tcm), (right, name_b, true, &record.plan_tcm)];
     for (view, name, pcr, tcm_plan) in panels {
         road_under(&mut svg, &view, &name, true, !pcr);
         let mut labels = view.labeller(road_over(&mut svg, &view));
@@ -570,7 +619,7 @@ fn flags_figure(record: &FrameRecord, params: &AuditParams, lane_half_width_m: f
             let (full, short) = (format!("{} ρ {:.2}", a.class, a.rho), format!("ρ {:.2}", a.rho));
             labels.place_any(&mut svg, extent, &[&full, &short], TextStyle::new(11.0).color(SECONDARY).halo());
         }
-        svg.rect(view.left, view.top, view.width(), PANEL_H, Paint::stroke(HAIRLINE, 1.0));
+        svg.rect(view.left, view.top, view.width(), view.height(), Paint::stroke(HAIRLINE, 1.0));
     }
     legend(&mut svg, (legend_x, left.top), &items);
     svg.finish()
@@ -647,7 +696,7 @@ pub fn frame_view(record: &FrameRecord, params: &AuditParams, physics: &PhysicsP
         };
         agent_box(&mut svg, &corners, paint, true);
         let centre = view.page((a.x_m, a.y_m));
-        let reach = 0.5 * a.length_m.hypot(a.width_m) * SCALE;
+        let reach = 0.5 * a.length_m.hypot(a.width_m) * view.scale;
         for (class, crossed, ringed) in [("mark-flag", a.flagged, false), ("mark-protected", false, a.protected)] {
             if crossed || ringed {
                 svg.group(class, None, None);
@@ -670,8 +719,8 @@ pub fn frame_view(record: &FrameRecord, params: &AuditParams, physics: &PhysicsP
         svg.end_group();
     }
     svg.end_clip();
-    svg.rect(view.left, view.top, view.width(), PANEL_H, Paint::stroke(HAIRLINE, 1.0));
-    FrameView { svg: svg.finish(), width, height, hidden, px_per_m: SCALE }
+    svg.rect(view.left, view.top, view.width(), view.height(), Paint::stroke(HAIRLINE, 1.0));
+    FrameView { svg: svg.finish(), width, height, hidden, px_per_m: view.scale }
 }
 
 // ---------------------------------------------------------------- 4. internal effect
@@ -993,13 +1042,53 @@ mod tests {
     #[test]
     fn the_frame_view_counts_what_it_cannot_show() {
         let mut record = frame("scene-0001_017", 0.0);
-        record.agents[2].x_m = -30.0; // behind the view
+        record.agents[2].x_m = -80.0; // beyond the farthest a view grows behind (50 m)
         record.gt_plan = Some(plan(0.0));
         let view = frame_view(&record, &AuditParams::default(), &PhysicsParams::default(), None);
         assert_eq!(view.hidden, 1);
         assert_eq!(view.svg.matches(r#"<g class="agent""#).count(), 2);
         assert!(view.svg.contains(r#"<g class="plan-gt">"#));
+        assert_eq!(view.px_per_m, SCALE, "the rest fits the least view");
         assert!(view.height > view.width, "70 m along x, at most 50 m across");
+    }
+
+    #[test]
+    fn the_view_grows_to_take_in_a_highway_frame() {
+        // A highway frame: a sign 123 m ahead on the shoulder, a car 25 m
+        // behind, and a 3 s plan at 25 m/s (75 m).
+        let mut record = frame("sign-00-040", 0.0);
+        record.agents[1].x_m = 122.9;
+        record.agents[2].x_m = -25.0;
+        record.plan_base = (1..=6).map(|k| [12.5 * f64::from(k), 0.0]).collect();
+        record.plan_tcm = record.plan_base.clone();
+        let view = View::fitted(&record, 0.0, 0.0, 2.0);
+        assert_eq!(view.x_m, (-30.0, 130.0), "10 m steps around the agents' boxes");
+        assert_eq!(view.scale, 5.0, "the largest scale that keeps 160 m within 800 px");
+        assert!(view.width() >= PANEL_W_MIN && view.height() <= PANEL_H_MAX);
+        let drawn = frame_view(&record, &AuditParams::default(), &PhysicsParams::default(), None);
+        assert_eq!((drawn.hidden, drawn.px_per_m), (0, 5.0));
+        assert_eq!(drawn.svg.matches(r#"<g class="agent""#).count(), 3);
+        // The sign where it is: 122.9 m up from the ego at 5 px per metre.
+        let ego = polygon_centre(group(&drawn.svg, r#"class="ego""#));
+        let sign = polygon_centre(group(&drawn.svg, r#"class="agent" data-index="1""#));
+        assert!((ego.1 - sign.1 - 122.9 * 5.0).abs() < 0.5, "{ego:?} {sign:?}");
+        // The plan's last waypoint lies inside the panel.
+        let last = view.page((75.0, 0.0));
+        assert!(last.1 > view.top && last.1 < view.bottom());
+        // Its narrow panels sit far enough apart for the left one's title.
+        let flags = flags_figure(&record, &AuditParams::default(), 2.0);
+        let title_x = |title: &str| {
+            let at = flags.find(&format!(">{title}</text>")).unwrap_or_else(|| panic!("no title {title}"));
+            let x = flags[..at].rfind("x=\"").unwrap() + 3;
+            flags[x..x + flags[x..].find('"').unwrap()].parse::<f64>().unwrap()
+        };
+        let (a, b) = (title_x("(a) Influence-only flags: 2"), title_x("(b) PCR flags: 1"));
+        assert!(b - a >= 1.12 * text_width("(a) Influence-only flags: 2", 13.0), "titles at {a} and {b}");
+        // Farther than the view may grow: kept out, and counted.
+        record.agents[1].x_m = 260.0;
+        let capped = frame_view(&record, &AuditParams::default(), &PhysicsParams::default(), None);
+        assert_eq!(capped.hidden, 1);
+        assert_eq!(View::fitted(&record, 0.0, 0.0, 2.0).x_m, (-30.0, 80.0), "the plan still fits");
     }
 
     #[test]
