@@ -205,7 +205,9 @@ fn the_birds_eye_view_draws_each_agent_in_view() {
     let drawing = frame_view(record, &run_params(run.params.as_ref()), &PhysicsParams::default(), Some(2));
     let count = |needle: &str| drawing.svg.matches(needle).count();
     assert_eq!(count(r#"class="agent""#) + drawing.hidden, record.agents.len());
-    assert_eq!(drawing.hidden, 1, "the vehicle 12.6 m behind the ego is outside the view (x from -10 m)");
+    // The view grows from -10 m to take in the vehicle 12.6 m behind the ego:
+    // every agent is drawn, at the scale of the least view.
+    assert_eq!((drawing.hidden, drawing.px_per_m), (0, 8.0));
     assert_eq!(count(r#"class="mark-flag""#), 1);
     assert_eq!(count(r#"class="mark-protected""#), 1);
     assert_eq!(count(r#"class="mark-selected""#), 1);
@@ -213,7 +215,7 @@ fn the_birds_eye_view_draws_each_agent_in_view() {
     assert_eq!(count(r#"class="plan-tcm""#), 1);
     assert_eq!(count(r#"class="plan-gt""#), 1, "the planted frames carry a logged trajectory");
     assert!(drawing.svg.starts_with("<svg") && drawing.svg.trim_end().ends_with("</svg>"));
-    // 70 m along x (drawn up the page), at most 50 m across.
+    // 80 m along x (drawn up the page), at most 50 m across.
     assert!(drawing.height > drawing.width);
 }
 
