@@ -221,7 +221,7 @@ test('audit a planner: highway frames with a learned head, the far sign flagged 
     const row = flags.findIndex((n) => n > 0);
     assert.ok(row >= 0, `PCR flags a frame (${flags})`);
     await page.click(`#frame-table tbody tr:nth-child(${row + 1}) button.link`);
-    await page.waitForFunction((k) => document.querySelector('#bev-frame')?.textContent.startsWith(`sign-00-0`) && document.querySelector('.bev .at')?.textContent.startsWith(`${k} /`), row + 1);
+    await page.waitForFunction((k) => document.querySelector('#bev-frame')?.textContent.startsWith('sign-00-0') && document.querySelector('.bev .at')?.textContent.startsWith(`${k} /`), row + 1);
     // The flagged agent is the sign, drawn with its cross; nothing is left outside the view.
     const flagged = await page.$$eval('#agent-table tbody tr', (rs) => rs.filter((r) => r.textContent.includes('PCR flag')).map((r) => r.textContent));
     assert.ok(flagged.length > 0 && flagged.every((t) => t.includes('sign')), `the flags are signs: ${flagged}`);

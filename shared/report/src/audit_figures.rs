@@ -58,7 +58,12 @@ fn final_displacement_m(base: &[[f64; 2]], tcm: &[[f64; 2]]) -> f64 {
 
 /// Width a figure needs for its header (generous: ids are digit-heavy, the title bold).
 fn header_width(title: &str, subtitle: &str) -> f64 {
-    (48.0 + 1.12 * text_width(title, 14.0)).max(48.0 + 1.06 * text_width(subtitle, 12.0))
+    (48.0 + bold_width(title, 14.0)).max(48.0 + 1.06 * text_width(subtitle, 12.0))
+}
+
+/// Width of a bold title of `size` px: wider than [`text_width`]'s regular estimate.
+fn bold_width(s: &str, size: f64) -> f64 {
+    1.12 * text_width(s, size)
 }
 
 /// Decimals that tell ticks `step` apart.
@@ -285,7 +290,7 @@ fn plan_points(view: &View, plan: &[[f64; 2]]) -> Vec<(f64, f64)> {
 /// the left panel's title (13 px bold) needs to end before the right one's
 /// begins (a narrow view, as a highway frame's at a small scale).
 fn panel_gap(left: &View, left_title: &str) -> f64 {
-    (1.12 * text_width(left_title, 13.0) + 12.0 - left.width()).max(32.0)
+    (bold_width(left_title, 13.0) + 12.0 - left.width()).max(32.0)
 }
 
 /// "k outside the view" for a subtitle, or nothing.
@@ -1083,7 +1088,7 @@ mod tests {
             flags[x..x + flags[x..].find('"').unwrap()].parse::<f64>().unwrap()
         };
         let (a, b) = (title_x("(a) Influence-only flags: 2"), title_x("(b) PCR flags: 1"));
-        assert!(b - a >= 1.12 * text_width("(a) Influence-only flags: 2", 13.0), "titles at {a} and {b}");
+        assert!(b - a >= bold_width("(a) Influence-only flags: 2", 13.0), "titles at {a} and {b}");
         // Farther than the view may grow: kept out, and counted.
         record.agents[1].x_m = 260.0;
         let capped = frame_view(&record, &AuditParams::default(), &PhysicsParams::default(), None);
