@@ -134,17 +134,32 @@ def summarise(heads: List[Dict[str, Any]], expert: Optional[Dict[str, Any]] = No
             "pcr_tcm_recovered_m": {"per_seed": [c["recovered_m"]["pcr_tcm"] for c in costs], "lost_m_per_seed": [c["lost_m"] for c in costs]},
             # The reference for the recovery: every sign masked, nothing else.
             "oracle_recovered": {"mean": _mean(orc) if orc else None, "per_seed": oracle},
-            "sign_recall_pcr": {"mean": _mean([h["open_loop"]["sign"]["pcr_recall"] or 0 for h in hs])},
-            "sign_precision_pcr": {"mean": _mean([h["open_loop"]["sign"]["pcr_precision"] or 0 for h in hs])},
-            "sign_precision_influence_only": {"mean": _mean([h["open_loop"]["sign"]["influence_only_precision"] or 0 for h in hs])},
+            "sign_recall_pcr": _mean_of_defined([h["open_loop"]["sign"]["pcr_recall"] for h in hs]),
+            "sign_precision_pcr": _mean_of_defined([h["open_loop"]["sign"]["pcr_precision"] for h in hs]),
+            "sign_precision_influence_only": _mean_of_defined([h["open_loop"]["sign"]["influence_only_precision"] for h in hs]),
             "hazard_flagged_pcr": {"max": max(h["open_loop"]["hazard_flagged_pcr"] or 0 for h in hs)},
             "sign_flags_per_frame_pcr": {"mean": _mean([sign_flags_per_frame(h) for h in hs])},
             "flags_toward_expert_share": {
-                key: {"mean": _mean([h["open_loop"]["flags_toward_expert"][key]["toward_expert_share"] or 0 for h in hs])}
+                key: _mean_of_defined([h["open_loop"]["flags_toward_expert"][key]["toward_expert_share"] for h in hs])
                 for key in ("pcr", "influence_only")
             },
         }
     return out
+
+
+def _mean_of_defined(values: Sequence[Optional[float]]) -> Dict[str, Any]:
+    """The mean over the heads where a share is defined, and how many those
+    are: a head without a flag has no precision, which is not a precision of
+    0 (``None`` where no head has one)."""
+    defined = [v for v in values if v is not None]
+    return {"mean": _mean(defined) if defined else None, "heads": len(defined)}
+
+
+def _over_heads(stat: Dict[str, Any], heads: int) -> str:
+    """A mean share for the must-show line, saying over how many heads it is
+    where some had none."""
+    text = _fmt(stat["mean"])
+    return text if stat["heads"] == heads else f"{text} over the {stat['heads']} of {heads} heads with flags"
 
 
 def sign_flags_per_frame(h: Dict[str, Any]) -> float:
@@ -225,13 +240,14 @@ def markdown(study: Dict[str, Any]) -> str:
         if kind not in study["summary"]:
             continue
         s = study["summary"][kind]
+        n_heads = len(s["sign_progress_loss"]["per_seed"])
         lines.append(
             f"- **{kind}**: sign-only progress below `neither` by {100 * s['sign_progress_loss']['mean']:.1f}% "
             f"(sd {100 * s['sign_progress_loss']['sd']:.1f}); {recovery_clause(s)}; PCR sign recall {_fmt(s['sign_recall_pcr']['mean'])}, "
-            f"precision {_fmt(s['sign_precision_pcr']['mean'])} (influence-only {_fmt(s['sign_precision_influence_only']['mean'])}); "
+            f"precision {_over_heads(s['sign_precision_pcr'], n_heads)} (influence-only {_over_heads(s['sign_precision_influence_only'], n_heads)}); "
             f"hazard flagged by PCR at most {_fmt(s['hazard_flagged_pcr']['max'], 3)}; PCR sign flags per frame {_fmt(s['sign_flags_per_frame_pcr']['mean'], 3)}; "
-            f"flags whose lone mask moves the plan toward the expert's: PCR {_fmt(s['flags_toward_expert_share']['pcr']['mean'])}, "
-            f"influence-only {_fmt(s['flags_toward_expert_share']['influence_only']['mean'])}."
+            f"flags whose lone mask moves the plan toward the expert's: PCR {_over_heads(s['flags_toward_expert_share']['pcr'], n_heads)}, "
+            f"influence-only {_over_heads(s['flags_toward_expert_share']['influence_only'], n_heads)}."
             + ceiling_clause(study["summary"], kind)
         )
     lines += [
@@ -419,7 +435,7 @@ COLOURS = {"none": "#555555", "pcr_tcm": "#1b7837", "influence_tcm": "#c51b7d", 
 def bars_svg(
     title: str,
     groups: List[str],
-    series: Dict[str, List[Tuple[float, Optional[Tuple[float, float]]]]],
+    series: Dict[str, List[Tuple[Optional[float], Optional[Tuple[float, float]]]]],
     y_label: str,
     y_max: float,
     y_min: float = 0.0,
@@ -427,7 +443,9 @@ def bars_svg(
 ) -> str:
     """A grouped bar chart from ``y_min`` (at most 0) to ``y_max``, bars
     rising or falling from 0, optionally with interval whiskers and dashed
-    horizontal ``references`` (label, value, colour)."""
+    horizontal ``references`` (label, value, colour). A value of ``None`` (a
+    share with nothing to share: a head without flags has no precision) is
+    drawn as a dash on the axis, not as a bar of 0."""
     width, height, left, bottom, top = 760, 320, 60, 60, 40
     plot_w, plot_h = width - left - 20, height - top - bottom
     # The references are labelled in rows under the legend, not on their
@@ -453,6 +471,11 @@ def bars_svg(
         for si, (name, values) in enumerate(series.items()):
             v, ci = values[gi]
             x = left + group_w * gi + group_w * 0.1 + bar_w * si
+            if v is None:
+                out.append(
+                    f'<text x="{x + bar_w * 0.45:.1f}" y="{y(0.0) - 4:.1f}" text-anchor="middle" fill="{COLOURS.get(name, "#888")}"><title>{name}: none</title>–</text>'
+                )
+                continue
             out.append(
                 f'<rect x="{x:.1f}" y="{min(y(v), y(0.0)):.1f}" width="{bar_w * 0.9:.1f}" height="{abs(y(0.0) - y(v)):.1f}" fill="{COLOURS.get(name, "#888")}"><title>{name}: {v:.3g}</title></rect>'
             )
@@ -492,10 +515,10 @@ def figures(study: Dict[str, Any]) -> Dict[str, str]:
         out[f"collisions_{kind}.svg"] = bars_svg(f"Collision rate, {kind} heads (pooled over seeds, 95% CI)", list(sc.SCENES), collisions, "collision rate", 1.0)
     names = [h["name"].replace("_seed", " s") for h in study["heads"]]
     sign = {
-        "pcr_tcm": [(h["open_loop"]["sign"]["pcr_precision"] or 0.0, None) for h in study["heads"]],
-        "influence_tcm": [(h["open_loop"]["sign"]["influence_only_precision"] or 0.0, None) for h in study["heads"]],
+        "pcr_tcm": [(h["open_loop"]["sign"]["pcr_precision"], None) for h in study["heads"]],
+        "influence_tcm": [(h["open_loop"]["sign"]["influence_only_precision"], None) for h in study["heads"]],
     }
-    out["sign_precision.svg"] = bars_svg("Open loop: share of flags that are signs (PCR green, influence-only pink)", names, sign, "precision", 1.0)
+    out["sign_precision.svg"] = bars_svg("Open loop: share of flags that are signs (PCR green, influence-only pink; – no flags)", names, sign, "precision", 1.0)
     out["sign_cost.svg"] = sign_cost_svg(study)
     return out
 

@@ -96,6 +96,23 @@ def test_recovery_is_a_share_only_of_a_loss_above_zero():
     assert "no share of it to recover" in report.recovery_clause(report.summarise([noise])["control"])
 
 
+def test_a_head_without_flags_has_no_precision_rather_than_zero():
+    # Two control heads flagged one side vehicle each (precision 0; one
+    # mask moved the plan toward the expert's, one did not); three flagged
+    # nothing, so they have no precision and no share, which is not 0.
+    cells = {(scene, mode): [100.0] for scene, mode in [("neither", "none"), ("sign", "none"), ("sign", "pcr_tcm"), ("sign", "oracle")]}
+    heads = [_head_of(cells) for _ in range(5)]
+    for head, toward in zip(heads, (1.0, 0.0)):
+        head["open_loop"]["sign"]["pcr_precision"] = 0.0
+        head["open_loop"]["flags_toward_expert"]["pcr"]["toward_expert_share"] = toward
+    summary = report.summarise(heads)["control"]
+    assert summary["sign_precision_pcr"] == {"mean": 0.0, "heads": 2}
+    assert summary["flags_toward_expert_share"]["pcr"] == {"mean": 0.5, "heads": 2}
+    assert summary["flags_toward_expert_share"]["influence_only"] == {"mean": None, "heads": 0}
+    assert report._over_heads(summary["flags_toward_expert_share"]["pcr"], 5) == "0.50 over the 2 of 5 heads with flags"
+    assert report._over_heads({"mean": 0.96, "heads": 5}, 5) == "0.96"
+
+
 def test_the_four_scenes_share_their_worlds():
     # Episode e of every scene: the same start speed and side traffic, the
     # hazard and the sign added to it.
