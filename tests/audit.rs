@@ -311,6 +311,7 @@ fn models_that_break_the_contract_are_rejected_with_the_reason() {
         (repo("fixtures/no_mask_head.onnx"), "no input `agent_padding_mask`"),
         (garbage.clone(), "cannot load the ONNX model"),
         (PathBuf::from("/nonexistent/head.onnx"), "does not exist"),
+        (repo("fixtures/frames"), "is a directory, not an ONNX file"),
     ] {
         let out = cadet(&[
             "audit",

@@ -22,7 +22,9 @@ not).
 
 Errors: :class:`FrameError` (a frame file), :class:`ContractError` (a head,
 or a frame that does not fit the head), :class:`ValueError` (parameters),
-each with the CLI's message. The GIL is released while the engine runs.
+:class:`TypeError` (an object where a :class:`Head` or :class:`Frame`
+belongs), :class:`OSError` (a head file that is missing, a folder that cannot
+be written), each with the CLI's message. The GIL is released while the engine runs.
 
 ONNX Runtime is found without configuration: the ``onnxruntime`` wheel in
 this environment (its ``capi/libonnxruntime.so*``), else ``ORT_DYLIB_PATH``,
@@ -33,6 +35,8 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
+import numbers
 import os
 import pathlib
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
@@ -65,6 +69,35 @@ PathLike = Union[str, "os.PathLike[str]"]
 
 #: The ONNX Runtime release the engine speaks to.
 ONNXRUNTIME_VERSION = "1.31.1"
+
+
+def _number(name: str, value: Any) -> float:
+    """A parameter as a finite float: Python and numpy numbers alike, never
+    a bool; NaN and infinity named here (JSON, which carries the parameters
+    to the engine, cannot hold them). Like every parameter error, a
+    ValueError."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a number, not {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise ValueError(f"{name} must be a finite number, got {number}")
+    return number
+
+
+def _whole(name: str, value: Any, minimum: int) -> int:
+    """A count or an index as an int of at least ``minimum`` (Python and
+    numpy integers alike); a ValueError names a bad one."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name} must be a whole number, not {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be at least {minimum}, got {value}")
+    return int(value)
+
+
+def _expect(name: str, value: Any, kind: type) -> Any:
+    if not isinstance(value, kind):
+        raise TypeError(f"{name} must be a cadet.{kind.__name__}, not {type(value).__name__} {value!r}")
+    return value
 
 # ---------------------------------------------------------------- ONNX Runtime
 
@@ -108,7 +141,10 @@ class Frame:
     ``tensors`` holds every tensor as a numpy array (``agent_boxes`` [N, 7],
     ``agent_velocity`` [N, 2], ``agent_class`` [N], ``agent_score`` [N],
     ``ego_velocity`` [2], the head's own inputs, and the optional ``gt_*``
-    ground truth); the metadata keys are attributes.
+    ground truth), each also an attribute (``frame.agent_boxes``); the
+    contract's metadata are attributes too (``frame_id``, ``environment``,
+    ``class_names``, ``timestep_s``), every key of it, yours included, is in
+    ``metadata``.
     """
 
     __slots__ = ("_inner", "_tensors")
@@ -117,16 +153,17 @@ class Frame:
         self._inner = inner
         self._tensors: Optional[Dict[str, np.ndarray]] = None
 
-    path = property(lambda self: self._inner.path, doc="The file it was read from or written to.")
-    frame_id = property(lambda self: self._inner.frame_id)
-    environment = property(lambda self: self._inner.environment)
-    class_names = property(lambda self: self._inner.class_names)
-    timestep_s = property(lambda self: self._inner.timestep_s)
+    path = property(lambda self: self._inner.path, doc="The file it was read from or written to; None for a frame built by make_frame.")
+    frame_id = property(lambda self: self._inner.frame_id, doc="The frame's id (metadata frame_id, else the file's stem).")
+    environment = property(lambda self: self._inner.environment, doc="The environment the stability term groups by (metadata environment).")
+    class_names = property(lambda self: self._inner.class_names, doc="The names agent_class indexes (metadata class_names).")
+    timestep_s = property(lambda self: self._inner.timestep_s, doc="Seconds between plan waypoints (metadata timestep_s).")
     metadata = property(lambda self: self._inner.metadata, doc="Every metadata key, as strings.")
-    n_agents = property(lambda self: self._inner.n_agents)
+    n_agents = property(lambda self: self._inner.n_agents, doc="N, the number of agents.")
 
     @property
     def tensors(self) -> Dict[str, np.ndarray]:
+        """Every tensor by name, as numpy arrays (copies, made once)."""
         if self._tensors is None:
             self._tensors = dict(self._inner.tensors)
         return self._tensors
@@ -282,7 +319,7 @@ class Head:
     """
 
     def __init__(self, path: PathLike, device: str = "cpu", intra_threads: int = 1, ort_lib: Optional[PathLike] = None):
-        self._inner = _cadet.PyHead(os.fspath(path), device, int(intra_threads), find_onnxruntime(ort_lib))
+        self._inner = _cadet.PyHead(os.fspath(path), device, _whole("intra_threads", intra_threads, 1), find_onnxruntime(ort_lib))
         self.contract: Dict[str, Any] = json.loads(self._inner.contract_json())
 
     @property
@@ -290,8 +327,10 @@ class Head:
         return self._inner.path
 
     def plan(self, frame: Frame, removed: Optional[Iterable[int]] = None) -> np.ndarray:
-        """The plan, ``[T, 2]`` metres in the ego frame (cumulative)."""
-        return self._inner.plan(frame._inner, None if removed is None else [int(i) for i in removed])
+        """The plan, ``[T, 2]`` metres in the ego frame (cumulative), with the
+        agents of ``removed`` (indices) dropped by the key-padding mask."""
+        _expect("frame", frame, Frame)
+        return self._inner.plan(frame._inner, None if removed is None else [_whole("a removed agent index", i, 0) for i in removed])
 
     def __repr__(self) -> str:
         return self._inner.__repr__()
@@ -312,18 +351,12 @@ def _params(
     min_influence_m: Optional[float] = None,
     reach: str = "closing",
 ) -> str:
-    numbers = [("theta", theta), ("rho_lo", rho_lo), ("rho_hi", rho_hi), ("lambda_", lambda_), ("min_score", min_score)]
-    if min_influence_m is not None:
-        numbers.append(("min_influence_m", min_influence_m))
-    for name, value in numbers:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{name} must be a number, not {value!r}")
     request = {
-        "theta": float(theta),
-        "rho_lo": float(rho_lo),
-        "rho_hi": float(rho_hi),
-        "lambda": float(lambda_),
-        "min_score": float(min_score),
+        "theta": _number("theta", theta),
+        "rho_lo": _number("rho_lo", rho_lo),
+        "rho_hi": _number("rho_hi", rho_hi),
+        "lambda": _number("lambda_", lambda_),
+        "min_score": _number("min_score", min_score),
         "removal": str(removal),
         "stability": str(stability),
         "reach": str(reach),
@@ -331,7 +364,7 @@ def _params(
     }
     # Absent: the engine's default (one source of truth, the Rust constant).
     if min_influence_m is not None:
-        request["min_influence_m"] = float(min_influence_m)
+        request["min_influence_m"] = _number("min_influence_m", min_influence_m)
     return json.dumps(request)
 
 
@@ -380,7 +413,19 @@ def _frame_paths(frames: Union[PathLike, Frame, Iterable[Union[PathLike, Frame]]
         frames = [frames]
     out = []
     for f in frames:
-        out.append(f.path if isinstance(f, Frame) else os.fspath(f))
+        if isinstance(f, Frame):
+            if f.path is None:
+                # Its frame id is no file: reading one of that name would
+                # audit another frame.
+                raise TypeError(
+                    f"frame {f.frame_id!r} was built in memory (make_frame) and audit reads frame files: "
+                    "write it with write_frame, or audit it alone with an Auditor"
+                )
+            out.append(f.path)
+        elif isinstance(f, (str, os.PathLike)):
+            out.append(os.fspath(f))
+        else:
+            raise TypeError(f"frames are paths, folders or cadet.Frame objects, not {type(f).__name__} {f!r}")
     if not out:
         raise ValueError("no frames to audit")
     return out
@@ -404,14 +449,17 @@ def audit(
     progress: bool = True,
 ) -> AuditResult:
     """The two-stage audit of ``cadet audit``: frame files, folders of them,
-    or :class:`Frame` objects (by their files). Same defaults and the same
+    or :class:`Frame` objects read or written as files (a frame built by
+    :func:`make_frame` has none: audit it with an :class:`Auditor`). Same defaults and the same
     records; frames that cannot be audited are in ``result.rejected``.
     ``min_influence_m`` (metres; ``None``: the engine's default, 0: the
     paper's) is the raw plan change below which an agent is not scored;
     ``reach`` is the physics prior's (``closing``: a lead the ego meets counts at
     any distance, else as ``speed``; ``speed``; the paper's ``fixed``).
     ``progress`` draws the CLI's progress bar on a terminal."""
+    _expect("head", head, Head)
     params = _params(theta, rho_lo, rho_hi, lambda_, min_score, removal, stability, internal, min_influence_m, reach)
+    workers = None if workers is None else _whole("workers", workers, 1)
     return AuditResult(_cadet.audit(head._inner, _frame_paths(frames), params, workers, bool(progress)))
 
 
@@ -479,7 +527,14 @@ class Auditor:
     """The online audit, one frame at a time, for a closed loop: the same
     stage 1, scores, stage 2 and internal effect as :func:`audit` gives the
     frame when its sigma is ``stability``'s. ``audit(frame)`` returns the
-    record; ``tcm_plan(frame)`` the PCR-TCM plan."""
+    record; ``tcm_plan(frame)`` the PCR-TCM plan.
+
+    ``params`` takes :func:`audit`'s keywords, with the same defaults:
+    ``theta``, ``rho_lo``, ``rho_hi``, ``lambda_``, ``min_score``,
+    ``min_influence_m``, ``reach``, ``removal`` (``mask`` or ``zero``: the
+    mean query needs a whole set) and ``internal``; sigma comes from
+    ``stability`` (default :meth:`Stability.none`, sigma = 0), a class it
+    does not name scoring with sigma 0."""
 
     def __init__(
         self,
@@ -502,7 +557,8 @@ class Auditor:
         if unknown:
             raise ValueError(f"unknown parameter(s) {sorted(unknown)}; the auditor takes {sorted(p)}")
         p.update(params or {})
-        stability = stability or Stability.none()
+        _expect("head", head, Head)
+        stability = _expect("stability", stability or Stability.none(), Stability)
         self.stability = stability
         params_json = _params(
             p["theta"],
@@ -519,10 +575,17 @@ class Auditor:
         self._inner = _cadet.PyAuditor(head._inner, params_json, stability.sigma_by_class)
 
     def audit(self, frame: Frame) -> Dict[str, Any]:
-        return json.loads(self._inner.audit_json(frame._inner))
+        """The frame's record, an audit.jsonl line as a dict: per agent its
+        influence, rho and its terms, sigma, PCR score and flag; the base
+        and PCR-TCM plans. :class:`ContractError` when the frame does not
+        fit the head."""
+        return json.loads(self._inner.audit_json(_expect("frame", frame, Frame)._inner))
 
     def tcm_plan(self, frame: Frame) -> np.ndarray:
-        return self._inner.tcm_plan(frame._inner)
+        """The PCR-TCM plan of the frame, ``[T, 2]`` metres: the head's plan
+        with the agents the audit flags removed (the record's
+        ``plan_tcm``)."""
+        return self._inner.tcm_plan(_expect("frame", frame, Frame)._inner)
 
 
 # ---------------------------------------------------------------- the physics prior
@@ -556,9 +619,21 @@ def bench(
     min_influence_m: Optional[float] = None,
 ) -> Dict[str, Any]:
     """``cadet bench --format json`` (without ``timing``) as a dict."""
-    floor = None if min_influence_m is None else float(min_influence_m)
+    floor = None if min_influence_m is None else _number("min_influence_m", min_influence_m)
     return json.loads(
-        _cadet.bench_json(int(seeds), int(seed_base), int(scenes), float(theta), float(rho_lo), float(rho_hi), float(lambda_), removal, stability, reach, floor)
+        _cadet.bench_json(
+            _whole("seeds", seeds, 0),
+            _whole("seed_base", seed_base, 0),
+            _whole("scenes", scenes, 0),
+            _number("theta", theta),
+            _number("rho_lo", rho_lo),
+            _number("rho_hi", rho_hi),
+            _number("lambda_", lambda_),
+            removal,
+            stability,
+            reach,
+            floor,
+        )
     )
 
 

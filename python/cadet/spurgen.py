@@ -20,6 +20,6 @@ def scenes(seed: int = 0, count: int = 400, noise: float = 0.0) -> List[Dict[str
     causal, benign or spurious by construction - ``placement``, true
     ``state``, ``appearance`` and ``gt_irrelevant``).
     """
-    if count < 0:
-        raise ValueError(f"count must be >= 0, not {count}")
-    return json.loads(_cadet.spurgen_scenes_json(int(seed), int(count), float(noise)))
+    from . import _number, _whole
+
+    return json.loads(_cadet.spurgen_scenes_json(_whole("seed", seed, 0), _whole("count", count, 0), _number("noise", noise)))

@@ -29,7 +29,7 @@ use cadet_server::runner::audit_one;
 use cadet_server::settings::{AuditSettings, Device, EngineSettings};
 use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::create_exception;
-use pyo3::exceptions::{PyException, PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyException, PyFileNotFoundError, PyIsADirectoryError, PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -52,6 +52,9 @@ create_exception!(
 #[pyclass(module = "cadet._cadet", frozen)]
 struct PyFrame {
     frame: Frame,
+    /// Built by `make_frame`: `frame.path` is only a label (its frame id),
+    /// no file to audit.
+    in_memory: bool,
 }
 
 fn tensor_to_numpy<'py>(py: Python<'py>, t: &Tensor) -> PyResult<Bound<'py, PyAny>> {
@@ -66,9 +69,11 @@ fn tensor_to_numpy<'py>(py: Python<'py>, t: &Tensor) -> PyResult<Bound<'py, PyAn
 
 #[pymethods]
 impl PyFrame {
+    /// The file the frame was read from or written to; `None` for a frame
+    /// built in memory.
     #[getter]
-    fn path(&self) -> String {
-        self.frame.path.display().to_string()
+    fn path(&self) -> Option<String> {
+        (!self.in_memory).then(|| self.frame.path.display().to_string())
     }
     #[getter]
     fn frame_id(&self) -> &str {
@@ -109,8 +114,8 @@ impl PyFrame {
     }
     fn __repr__(&self) -> String {
         format!(
-            "Frame({:?}, frame_id={:?}, environment={:?}, agents={}, tensors={:?})",
-            self.frame.path.display().to_string(),
+            "Frame({}, frame_id={:?}, environment={:?}, agents={}, tensors={:?})",
+            if self.in_memory { "in memory".to_owned() } else { format!("{:?}", self.frame.path.display().to_string()) },
             self.frame.frame_id,
             self.frame.environment,
             self.frame.agents.len(),
@@ -122,7 +127,7 @@ impl PyFrame {
 #[pyfunction]
 fn read_frame(py: Python<'_>, path: PathBuf) -> PyResult<PyFrame> {
     let frame = py.detach(|| read_frame_file(&path, &FrameLimits::default())).map_err(|e| FrameError::new_err(e.to_string()))?;
-    Ok(PyFrame { frame })
+    Ok(PyFrame { frame, in_memory: false })
 }
 
 /// A numpy array as a frame tensor: f32, i64, u8 or bool, read in place
@@ -174,7 +179,7 @@ fn write_frame_tensors(
     let frame = py
         .detach(|| write_frame_file(&path, &named, &metadata, &FrameLimits::default()))
         .map_err(|e| FrameError::new_err(e.to_string()))?;
-    Ok(PyFrame { frame })
+    Ok(PyFrame { frame, in_memory: false })
 }
 
 /// A frame from named arrays and string metadata, in memory (no file),
@@ -186,7 +191,7 @@ fn make_frame_tensors(py: Python<'_>, tensors: &Bound<'_, PyDict>, metadata: BTr
     let frame = py
         .detach(|| frame_in_memory(&label, &named, &metadata, &FrameLimits::default()))
         .map_err(|e| FrameError::new_err(e.to_string()))?;
-    Ok(PyFrame { frame })
+    Ok(PyFrame { frame, in_memory: true })
 }
 
 // ---------------------------------------------------------------- the head
@@ -229,6 +234,14 @@ impl PyHead {
     #[pyo3(signature = (path, device = "cpu", intra_threads = 1, ort_lib = None))]
     fn new(py: Python<'_>, path: PathBuf, device: &str, intra_threads: usize, ort_lib: Option<PathBuf>) -> PyResult<Self> {
         let engine = engine_settings(device, intra_threads, ort_lib)?;
+        // Python's own errors for a path that is no file (the engine's
+        // words otherwise, as a ContractError).
+        if path.is_dir() {
+            return Err(PyIsADirectoryError::new_err(format!("head {} is a directory, not an ONNX file", path.display())));
+        }
+        if !path.exists() {
+            return Err(PyFileNotFoundError::new_err(format!("head {} does not exist", path.display())));
+        }
         let bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
         let planner = py.detach(|| load_head(&path, &engine))?;
         Ok(Self { planner, engine, bytes })
@@ -314,7 +327,7 @@ impl PyAuditRun {
     }
     /// `cadet audit --out DIR`'s files.
     fn write(&self, py: Python<'_>, out_dir: PathBuf) -> PyResult<()> {
-        py.detach(|| write_out(&out_dir, &self.outcome, &self.params)).map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))
+        py.detach(|| write_out(&out_dir, &self.outcome, &self.params)).map_err(|e| PyOSError::new_err(format!("{e:#}")))
     }
 }
 

@@ -53,6 +53,18 @@ def test_records_equal_the_clis_audit_jsonl(head, frames, tmp_path):
     assert result.rejected == []
 
 
+def test_writing_where_a_file_stands_is_an_os_error(tmp_path):
+    result = cadet.audit(cadet.Head(FIXTURES / "planted_head.onnx"), FIXTURES / "frames/planted", progress=False)
+    (tmp_path / "taken").write_text("mine")
+    with pytest.raises(OSError, match="taken"):
+        result.write(tmp_path / "taken")
+    assert (tmp_path / "taken").read_text() == "mine"
+    frame = cadet.read_frame(FIXTURES / "frames/planted/frame_000.safetensors")
+    descriptive = {k: v for k, v in frame.tensors.items() if k in ("agent_boxes", "agent_velocity", "agent_class", "agent_score", "ego_velocity")}
+    with pytest.raises(cadet.FrameError, match="cannot write the file: No such file"):
+        cadet.write_frame(tmp_path / "no/such/folder/f.safetensors", **descriptive, metadata={"class_names": frame.class_names})
+
+
 def test_write_gives_the_clis_files(tmp_path):
     cli_audit("planted_head.onnx", "frames/planted", tmp_path / "cli")
     result = cadet.audit(cadet.Head(FIXTURES / "planted_head.onnx"), FIXTURES / "frames/planted", progress=False)
@@ -114,6 +126,86 @@ def test_a_frame_made_in_memory_is_the_frame_written(tmp_path):
     assert not list(tmp_path.iterdir()), "nothing written"
     with pytest.raises(cadet.FrameError, match="no agents"):
         cadet.make_frame(agent_boxes=np.zeros((0, 7)), agent_velocity=np.zeros((0, 2)), agent_class=np.zeros(0, np.int64), agent_score=np.zeros(0), ego_velocity=np.zeros(2))
+
+
+def test_a_frame_made_in_memory_has_no_file_for_the_batch_audit(tmp_path, monkeypatch):
+    # Its frame id is no path: a file of that name in the working folder
+    # must not be audited in its place.
+    written = cadet.read_frame(sorted((FIXTURES / "frames/planted").glob("*.safetensors"))[1])
+    t = written.tensors
+    made = cadet.make_frame(
+        **{k: t[k] for k in ("agent_boxes", "agent_velocity", "agent_class", "agent_score", "ego_velocity")},
+        inputs={k: v for k, v in written.inputs.items() if not k.startswith("gt_")},
+        metadata={"frame_id": "planted-000", "class_names": written.class_names},
+    )
+    assert made.path is None and "in memory" in repr(made)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "planted-000").write_bytes((FIXTURES / "frames/planted/frame_000.safetensors").read_bytes())
+    head = cadet.Head(FIXTURES / "planted_head.onnx")
+    with pytest.raises(TypeError, match="'planted-000' was built in memory"):
+        cadet.audit(head, [made], progress=False)
+    # The online auditor takes it.
+    assert cadet.Auditor(head).audit(made)["frame_id"] == "planted-000"
+
+
+def test_an_object_where_a_head_or_frame_belongs_is_a_type_error():
+    head = cadet.Head(FIXTURES / "planted_head.onnx")
+    frame_file = str(FIXTURES / "frames/planted/frame_000.safetensors")
+    for call in (
+        lambda: cadet.audit(str(FIXTURES / "planted_head.onnx"), frame_file),
+        lambda: head.plan(frame_file),
+        lambda: cadet.Auditor(head).audit(frame_file),
+        lambda: cadet.Auditor(head).tcm_plan(frame_file),
+        lambda: cadet.Auditor(head, stability={"vehicle": 0.5}),
+        lambda: cadet.audit(head, [frame_file, 3]),
+    ):
+        with pytest.raises(TypeError, match="must be a cadet|frames are paths"):
+            call()
+
+
+def test_numpy_numbers_are_parameters_and_nan_is_named():
+    head = cadet.Head(FIXTURES / "planted_head.onnx")
+    frames = FIXTURES / "frames/planted"
+    plain = cadet.audit(head, frames, theta=0.5, workers=1, progress=False)
+    as_numpy = cadet.audit(head, frames, theta=np.float32(0.5), min_score=np.float64(0.25), workers=np.int64(1), progress=False)
+    assert as_numpy.records == plain.records
+    for kwargs, needle in [
+        ({"theta": float("nan")}, "theta must be a finite number, got nan"),
+        ({"lambda_": float("inf")}, "lambda_ must be a finite number, got inf"),
+        ({"min_influence_m": np.float64("nan")}, "min_influence_m must be a finite number"),
+        ({"workers": -1}, "workers must be at least 1, got -1"),
+        ({"workers": 1.5}, "workers must be a whole number"),
+    ]:
+        with pytest.raises(ValueError, match=needle):
+            cadet.audit(head, frames, progress=False, **kwargs)
+    with pytest.raises(ValueError, match="intra_threads must be at least 1, got -1"):
+        cadet.Head(FIXTURES / "planted_head.onnx", intra_threads=-1)
+    frame = cadet.read_frame(FIXTURES / "frames/planted/frame_000.safetensors")
+    with pytest.raises(ValueError, match="a removed agent index must be at least 0, got -1"):
+        head.plan(frame, removed=[-1])
+    with pytest.raises(ValueError, match="seed must be at least 0, got -1"):
+        cadet.spurgen.scenes(seed=-1, count=3)
+    with pytest.raises(ValueError, match="theta must be a finite number"):
+        cadet.Auditor(head, {"theta": float("nan")})
+
+
+def test_a_bad_onnxruntime_path_does_not_stop_the_next_head():
+    # A fresh process: the first head asks for a library that is not one.
+    script = (
+        "import cadet, sys\n"
+        "try:\n"
+        "    cadet.Head(sys.argv[1], ort_lib=sys.argv[2])\n"
+        "    sys.exit('the bad library loaded')\n"
+        "except (RuntimeError, cadet.ContractError) as e:\n"
+        "    assert 'cannot load ONNX Runtime' in str(e), e\n"
+        "print(cadet.Head(sys.argv[1]).contract['name'])\n"
+    )
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(FIXTURES / "planted_head.onnx"), str(REPO / "README.md")], capture_output=True, text=True, check=False
+    )
+    assert done.returncode == 0 and done.stdout.strip() == "planted_head", done.stderr
 
 
 def test_stability_reads_a_cli_run(tmp_path):
@@ -204,8 +296,10 @@ def test_every_malformed_fixture_raises_frame_error_naming_file_and_problem(file
 def test_a_head_outside_the_contract_raises_contract_error():
     with pytest.raises(cadet.ContractError, match="agent_padding_mask"):
         cadet.Head(FIXTURES / "no_mask_head.onnx")
-    with pytest.raises(cadet.ContractError, match="does not exist"):
+    with pytest.raises(FileNotFoundError, match="nope.onnx does not exist"):
         cadet.Head(FIXTURES / "nope.onnx")
+    with pytest.raises(IsADirectoryError, match="is a directory"):
+        cadet.Head(FIXTURES / "frames")
     head = cadet.Head(FIXTURES / "planted_head.onnx")
     assert head.contract["query_dim"] == 16 and head.contract["name"] == "planted_head"
     # A frame without the head's inputs is named.

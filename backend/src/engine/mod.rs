@@ -40,6 +40,9 @@ pub struct OnnxPlanner {
 
 impl OnnxPlanner {
     pub fn load(path: &Path, settings: &EngineSettings) -> anyhow::Result<Self> {
+        if path.is_dir() {
+            bail!("model {} is a directory, not an ONNX file (a head is one .onnx file)", path.display());
+        }
         if !path.is_file() {
             bail!("model {} does not exist", path.display());
         }

@@ -4,7 +4,7 @@
 //! provider; CUDA never falls back to the CPU silently).
 
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+use std::sync::{Mutex, OnceLock, PoisonError};
 
 use anyhow::{anyhow, bail};
 use ort::environment::Environment;
@@ -17,7 +17,13 @@ use crate::settings::{Device, EngineSettings};
 const ORT_VERSION: &str = "1.31.1";
 const ORT_LIBRARY: &str = "libonnxruntime.so.1.31.1";
 
-static ENVIRONMENT: OnceLock<Result<Environment, String>> = OnceLock::new();
+/// The environment, once one has started. Only a success is kept: a library
+/// that was missing or would not load may be put right (or another path
+/// given, as the Python package's `ort_lib` does) and the next head tries
+/// again; ort itself keeps nothing of a failed load.
+static ENVIRONMENT: OnceLock<Environment> = OnceLock::new();
+/// Held while a load is tried, so two first heads load the library once.
+static LOADING: Mutex<()> = Mutex::new(());
 
 /// Candidate locations of the ONNX Runtime library, in order.
 fn library_candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
@@ -39,19 +45,24 @@ fn library_candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
 
 /// The process-wide ONNX Runtime environment (ort allows one per process).
 pub fn environment(explicit: Option<&Path>) -> anyhow::Result<&'static Environment> {
-    let result = ENVIRONMENT.get_or_init(|| {
-        let candidates = library_candidates(explicit);
-        let Some(path) = candidates.iter().find(|p| p.is_file()) else {
-            return Err(format!(
-                "the ONNX Runtime library ({ORT_LIBRARY}) was not found; looked at {}. Run `scripts/setup.sh` (it unpacks it from \
-                 PyPI's onnxruntime=={ORT_VERSION} wheel into .cache/onnxruntime), or pass --ort-lib / set ORT_DYLIB_PATH",
-                candidates.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
-            ));
-        };
-        let builder = ort::init_from(path).map_err(|e| format!("cannot load ONNX Runtime from {}: {e}", path.display()))?;
-        builder.with_name("cadet").with_telemetry(false).build().map_err(|e| format!("cannot start ONNX Runtime: {e}"))
-    });
-    result.as_ref().map_err(|e| anyhow!("{e}"))
+    if let Some(env) = ENVIRONMENT.get() {
+        return Ok(env);
+    }
+    let _loading = LOADING.lock().unwrap_or_else(PoisonError::into_inner);
+    if let Some(env) = ENVIRONMENT.get() {
+        return Ok(env);
+    }
+    let candidates = library_candidates(explicit);
+    let Some(path) = candidates.iter().find(|p| p.is_file()) else {
+        bail!(
+            "the ONNX Runtime library ({ORT_LIBRARY}) was not found; looked at {}. Run `scripts/setup.sh` (it unpacks it from \
+             PyPI's onnxruntime=={ORT_VERSION} wheel into .cache/onnxruntime), or pass --ort-lib (Python: ort_lib=) / set ORT_DYLIB_PATH",
+            candidates.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+        );
+    };
+    let builder = ort::init_from(path).map_err(|e| anyhow!("cannot load ONNX Runtime from {}: {e}", path.display()))?;
+    let env = builder.with_name("cadet").with_telemetry(false).build().map_err(|e| anyhow!("cannot start ONNX Runtime: {e}"))?;
+    Ok(ENVIRONMENT.get_or_init(|| env))
 }
 
 pub(super) fn session_builder(settings: &EngineSettings) -> anyhow::Result<SessionBuilder> {

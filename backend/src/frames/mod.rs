@@ -58,6 +58,9 @@ impl Default for FrameLimits {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Problem {
     Unreadable(String),
+    // The writer could not put the file in place (a missing folder, no
+    // permission, a full disk).
+    Unwritable(String),
     TooLarge { bytes: u64, limit: u64 },
     Malformed(String),
     Missing(&'static str),
@@ -82,6 +85,7 @@ impl fmt::Display for Problem {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Self::Unreadable(e) => write!(f, "cannot read the file: {e}"),
+            Self::Unwritable(e) => write!(f, "cannot write the file: {e}"),
             Self::TooLarge { bytes, limit } => write!(f, "file is {bytes} bytes, over the {limit}-byte limit"),
             Self::Malformed(e) => write!(f, "not a valid safetensors file: {e}"),
             Self::Missing(name) => write!(f, "tensor `{name}` is missing"),

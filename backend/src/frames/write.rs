@@ -66,7 +66,7 @@ pub fn write_frame(
 ) -> Result<Frame, FrameError> {
     let (bytes, frame) = checked_bytes(path, tensors, metadata, limits)?;
     let fail = |problems: Vec<Problem>| FrameError { path: path.to_path_buf(), problems };
-    let unwritable = |e: std::io::Error| fail(vec![Problem::Unreadable(format!("cannot write: {e}"))]);
+    let unwritable = |e: std::io::Error| fail(vec![Problem::Unwritable(e.to_string())]);
     let tmp = path.with_extension("safetensors.tmp");
     std::fs::write(&tmp, &bytes).map_err(unwritable)?;
     std::fs::rename(&tmp, path).map_err(|e| {
