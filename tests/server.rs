@@ -271,9 +271,16 @@ fn a_server_killed_mid_run_keeps_finished_runs_and_resumes_the_interrupted_one()
     assert_eq!((notice["type"].as_str(), notice["data"]["code"].as_str()), (Some("error"), Some("interrupted")));
     assert!(notice.get("id").is_none(), "the notice is not part of the stored stream");
 
-    // Resume, and continue the stream from the last event seen before the kill.
-    let resume = agent().post(server.url(&format!("/api/audits/{big_id}/resume"))).send_empty().unwrap();
-    assert_eq!(resume.status().as_u16(), 202);
+    // Resume, eight clients at once: one starts the run, the others are
+    // told it is no longer interrupted (two copies of one run used to race).
+    let resume_url = server.url(&format!("/api/audits/{big_id}/resume"));
+    let statuses: Vec<u16> = std::thread::scope(|scope| {
+        let clients: Vec<_> = (0..8).map(|_| scope.spawn(|| agent().post(&resume_url).send_empty().unwrap().status().as_u16())).collect();
+        clients.into_iter().map(|c| c.join().unwrap()).collect()
+    });
+    assert_eq!(statuses.iter().filter(|&&s| s == 202).count(), 1, "{statuses:?}");
+    assert!(statuses.iter().all(|&s| s == 202 || s == 409), "{statuses:?}");
+    // And continue the stream from the last event seen before the kill.
     let last_seen = before.last().unwrap()["id"].as_u64().unwrap();
     let rest = server.stream(&big_id, last_seen);
     assert_eq!(rest.first().unwrap()["id"].as_u64(), Some(last_seen + 1), "continues where the client left");
@@ -286,6 +293,42 @@ fn a_server_killed_mid_run_keeps_finished_runs_and_resumes_the_interrupted_one()
     drop(server);
     std::fs::remove_dir_all(&data).ok();
     std::fs::remove_dir_all(&frames_dir).ok();
+}
+
+#[test]
+fn a_resume_after_the_head_file_changed_is_refused_and_keeps_the_run() {
+    let data = temp_dir("server-swap");
+    let models = temp_dir("server-swap-models");
+    std::fs::create_dir_all(&models).unwrap();
+    let head = models.join("swap_head.onnx");
+    std::fs::copy(repo("fixtures/planted_head.onnx"), &head).unwrap();
+    let (frames_dir, files) = synth_frames("server-swap-frames", 3000);
+    let models_arg = models.to_str().unwrap();
+    let mut server = start(&data, &["--workers", "1", "--models", models_arg]);
+    let (status, run) = server.post(form("swap_head", &files));
+    assert_eq!(status, 202, "{run}");
+    let id = run["id"].as_str().unwrap().to_string();
+    kill_at_first_frame(&mut server, &id);
+
+    // Another head under the same name: its plans would finish the run
+    // under the first one's records.
+    std::fs::copy(repo("fixtures/boxes_head.onnx"), &head).unwrap();
+    let server = start(&data, &["--models", models_arg]);
+    let mut refused = agent().post(server.url(&format!("/api/audits/{id}/resume"))).send_empty().unwrap();
+    let body: Value = serde_json::from_str(&refused.body_mut().read_to_string().unwrap()).unwrap();
+    assert_eq!((refused.status().as_u16(), body["error"]["code"].as_str()), (409, Some("model_changed")), "{body}");
+    assert!(body["error"]["message"].as_str().unwrap().contains("has changed since run"), "{body}");
+    assert_eq!(server.json(&format!("/api/audits/{id}"))["status"], "interrupted", "the run is kept as it was");
+
+    // The head it began with again: it resumes and finishes.
+    std::fs::copy(repo("fixtures/planted_head.onnx"), &head).unwrap();
+    let resumed = agent().post(server.url(&format!("/api/audits/{id}/resume"))).send_empty().unwrap();
+    assert_eq!(resumed.status().as_u16(), 202);
+    assert_eq!(server.stream(&id, 0).last().unwrap()["type"], "summary");
+    drop(server);
+    for d in [&data, &models, &frames_dir] {
+        std::fs::remove_dir_all(d).ok();
+    }
 }
 
 #[test]

@@ -39,6 +39,8 @@ pub enum ApiError {
     Unauthorized,
     MethodNotAllowed,
     NotInterrupted(String),
+    /// A resume whose head file is no longer the one the run began with.
+    ModelChanged(String),
     /// A request the framework refused before a handler ran (a path or query
     /// that does not parse), with the status it chose.
     Rejected {
@@ -65,7 +67,7 @@ impl ApiError {
             Self::Timeout(_) => StatusCode::REQUEST_TIMEOUT,
             Self::Unauthorized => StatusCode::UNAUTHORIZED,
             Self::MethodNotAllowed => StatusCode::METHOD_NOT_ALLOWED,
-            Self::NotInterrupted(_) => StatusCode::CONFLICT,
+            Self::NotInterrupted(_) | Self::ModelChanged(_) => StatusCode::CONFLICT,
             Self::InvalidParams(_)
             | Self::InvalidModelName(_)
             | Self::UnknownModel(_)
@@ -99,6 +101,7 @@ impl ApiError {
             Self::Unauthorized => ErrorCode::Unauthorized,
             Self::MethodNotAllowed => ErrorCode::MethodNotAllowed,
             Self::NotInterrupted(_) => ErrorCode::NotInterrupted,
+            Self::ModelChanged(_) => ErrorCode::ModelChanged,
             Self::Rejected { status, .. } => match *status {
                 StatusCode::NOT_FOUND => ErrorCode::NotFound,
                 StatusCode::METHOD_NOT_ALLOWED => ErrorCode::MethodNotAllowed,
@@ -129,7 +132,8 @@ impl ApiError {
             | Self::FrameDoesNotFitModel(m)
             | Self::InvalidLastEventId(m)
             | Self::Timeout(m)
-            | Self::NotInterrupted(m) => m,
+            | Self::NotInterrupted(m)
+            | Self::ModelChanged(m) => m,
             Self::Internal => "internal server error; the server log has the details",
             Self::MissingModel => "the `model` field is missing (a name from GET /api/models)",
             Self::NoFrames => "no `frames` file parts: attach one or more .safetensors frame files",

@@ -110,7 +110,14 @@ pub(super) async fn create_audit(
     };
     let created_ms = now_ms();
     let model_name = received.model.info.name.clone();
-    state.store.insert_run(&NewRun { id: &id, model: &model_name, params: &received.job.run, frames: &received.frames, created_ms })?;
+    state.store.insert_run(&NewRun {
+        id: &id,
+        model: &model_name,
+        model_sha256: &received.model.sha256,
+        params: &received.job.run,
+        frames: &received.frames,
+        created_ms,
+    })?;
     received.keep();
     let Received { model, frames, job, early, .. } = received;
     let count = frames.len();
@@ -216,9 +223,9 @@ pub(super) async fn resume_audit(State(state): Api, Path(id): Path<String>) -> R
     check_id(&id)?;
     let store = Arc::clone(&state.store);
     let rid = id.clone();
-    let (run, frames) = blocking(move || -> Result<_, ApiError> {
+    let (run, frames, audited_with) = blocking(move || -> Result<_, ApiError> {
         let Some(run) = store.run(&rid)? else { return Err(ApiError::NotFound(format!("no audit run `{rid}`"))) };
-        Ok((run, store.frames(&rid)?))
+        Ok((run, store.frames(&rid)?, store.model_sha256(&rid)?))
     })
     .await??;
     if run.status != RunStatus::Interrupted {
@@ -226,15 +233,27 @@ pub(super) async fn resume_audit(State(state): Api, Path(id): Path<String>) -> R
     }
     let catalog = Arc::clone(&state.catalog);
     let model_name = run.model.clone();
-    let model = blocking(move || catalog.find(&model_name)).await??;
+    let model = blocking(move || catalog.find_current(&model_name)).await??;
+    // The records stored so far are the head's of then: another head would
+    // finish the run with a second one's plans under the first one's name.
+    if let Some(then) = audited_with.filter(|then| *then != model.sha256) {
+        return Err(ApiError::ModelChanged(format!(
+            "model `{}` has changed since run `{id}` was audited with it (SHA-256 {} then, {} now): resuming would mix two heads' \
+             records; upload the frames again as a new run",
+            run.model,
+            &then[..12.min(then.len())],
+            &model.sha256[..12]
+        )));
+    }
     let job = AuditJob { run: run.params, limits: state.limits.frame_limits() };
     let Some(place) = state.runner.try_reserve() else { return Err(queue_full()) };
-    if state.runner.live(&id).is_some() {
-        return Err(ApiError::NotInterrupted(format!("run `{id}` is already queued")));
-    }
-    state.store.set_status(&id, RunStatus::Queued, now_ms())?;
     let sources = frames.iter().map(|f| state.store.frame_source(&id, f)).collect();
-    state.runner.start(place, RunSpec { id: id.clone(), model, sources, job, early: EarlyStart::default() });
+    let spec = RunSpec { id: id.clone(), model, sources, job, early: EarlyStart::default() };
+    // The status read above may be stale: another resume may have started
+    // the run since, or finished it, or a delete removed it.
+    if !state.runner.resume(place, spec)? {
+        return Err(ApiError::NotInterrupted(format!("run `{id}` was resumed or deleted meanwhile; only interrupted runs resume")));
+    }
     Ok((StatusCode::ACCEPTED, Json(Resumed { id, status: RunStatus::Queued })).into_response())
 }
 

@@ -20,6 +20,10 @@ use crate::settings::EngineSettings;
 pub struct Model {
     pub info: ModelInfo,
     pub path: PathBuf,
+    /// The file's SHA-256 (hex) when it was loaded: what a run records, so
+    /// a resume after the file changed is refused rather than audited with
+    /// two heads.
+    pub sha256: String,
     /// The session that checks uploads against the contract.
     pub checker: OnnxPlanner,
     idle: Mutex<Vec<OnnxPlanner>>,
@@ -47,6 +51,27 @@ impl Model {
     pub fn checkin(&self, planners: Vec<OnnxPlanner>) {
         self.idle.lock().unwrap_or_else(std::sync::PoisonError::into_inner).extend(planners);
     }
+}
+
+/// A file's SHA-256 as lowercase hex, read in blocks.
+fn file_sha256(path: &std::path::Path) -> anyhow::Result<String> {
+    use sha2::{Digest, Sha256};
+    use std::io::Read;
+    let mut file = std::fs::File::open(path).map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
+    let mut hasher = Sha256::new();
+    let mut block = vec![0; 1 << 16];
+    loop {
+        let n = file.read(&mut block).map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&block[..n]);
+    }
+    Ok(hasher.finalize().iter().fold(String::with_capacity(64), |mut hex, b| {
+        use std::fmt::Write;
+        let _ = write!(hex, "{b:02x}");
+        hex
+    }))
 }
 
 /// Why a name gives no model.
@@ -126,8 +151,8 @@ impl Catalog {
             if loaded.contains_key(&name) || rejected.contains_key(&name) {
                 continue;
             }
-            match OnnxPlanner::load(&path, &self.engine) {
-                Ok(checker) => {
+            match OnnxPlanner::load(&path, &self.engine).and_then(|checker| Ok((checker, file_sha256(&path)?))) {
+                Ok((checker, sha256)) => {
                     let info = ModelInfo {
                         name: name.clone(),
                         inputs: checker.contract.inputs.clone(),
@@ -138,7 +163,7 @@ impl Catalog {
                         query_dim: cadet_core::planner::Planner::query_dim(&checker),
                         bytes: stamp.1,
                     };
-                    loaded.insert(name, Arc::new(Model { info, path, checker, idle: Mutex::default(), stamp }));
+                    loaded.insert(name, Arc::new(Model { info, path, sha256, checker, idle: Mutex::default(), stamp }));
                 }
                 Err(e) => {
                     eprintln!("cadet serve: model `{name}` ({}) is not offered: {e:#}", path.display());
@@ -147,6 +172,13 @@ impl Catalog {
             }
         }
         loaded.values().map(|m| m.info.clone()).collect()
+    }
+
+    /// The model called `name` as its file is now (rescanned first, so a
+    /// file changed since it was loaded is loaded again), or the API's error.
+    pub fn find_current(&self, name: &str) -> Result<Arc<Model>, ApiError> {
+        self.scan();
+        self.find(name)
     }
 
     /// The model called `name`, or the API's error saying why there is none.

@@ -17,7 +17,7 @@ use cadet_report::audit_tables::Rejected;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, watch};
 
 use super::models::Model;
-use super::store::{Finish, Store, StoredEvent};
+use super::store::{Finish, Store, StoreError, StoredEvent};
 use crate::engine::OnnxPlanner;
 use crate::frames::source::FrameSource;
 use crate::output::write_audit_report;
@@ -164,9 +164,31 @@ impl Runner {
     }
 
     /// Queues a stored run; one whose upload claimed a job starts at once.
-    pub(crate) fn start(self: &Arc<Self>, place: QueuePlace, mut spec: RunSpec) {
+    pub(crate) fn start(self: &Arc<Self>, place: QueuePlace, spec: RunSpec) {
         let live = Arc::new(LiveRun::new());
         self.live_map().insert(spec.id.clone(), Arc::clone(&live));
+        self.spawn(place, spec, live);
+    }
+
+    /// Queues an interrupted run again if it still is one, and says whether
+    /// it did. The status moves from interrupted to queued and the run
+    /// enters the live map under the map's lock: of two resumes at once one
+    /// starts it (the other, or one after the run has finished, finds it
+    /// live or no longer interrupted), and a delete either finds it live and
+    /// stops it, or has removed it before the status can move.
+    pub(crate) fn resume(self: &Arc<Self>, place: QueuePlace, spec: RunSpec) -> Result<bool, StoreError> {
+        let mut live_map = self.live_map();
+        if live_map.contains_key(&spec.id) || !self.store.requeue_interrupted(&spec.id, now_ms())? {
+            return Ok(false);
+        }
+        let live = Arc::new(LiveRun::new());
+        live_map.insert(spec.id.clone(), Arc::clone(&live));
+        drop(live_map);
+        self.spawn(place, spec, live);
+        Ok(true)
+    }
+
+    fn spawn(self: &Arc<Self>, place: QueuePlace, mut spec: RunSpec, live: Arc<LiveRun>) {
         let runner = Arc::clone(self);
         let (early, claimed) = spec.early.running.take().unzip();
         tokio::spawn(async move {

@@ -73,12 +73,14 @@ pub(crate) struct StoredEvent {
 pub(crate) struct NewRun<'a> {
     pub id: &'a str,
     pub model: &'a str,
+    /// The head file's SHA-256 (hex), so a resume can tell it is the same.
+    pub model_sha256: &'a str,
     pub params: &'a RunParams,
     pub frames: &'a [StoredFrame],
     pub created_ms: i64,
 }
 
-const SCHEMA_VERSION: i64 = 2;
+const SCHEMA_VERSION: i64 = 3;
 
 /// The database and the data directory.
 #[derive(Debug)]
@@ -115,6 +117,7 @@ impl Store {
                    seq        INTEGER PRIMARY KEY AUTOINCREMENT,
                    id         TEXT NOT NULL UNIQUE,
                    model      TEXT NOT NULL,
+                   model_sha256 TEXT,
                    params     TEXT NOT NULL,
                    status     TEXT NOT NULL,
                    error      TEXT,
@@ -137,13 +140,16 @@ impl Store {
                    data   TEXT NOT NULL,
                    PRIMARY KEY (run_id, seq)
                  );
-                 PRAGMA user_version = 2;
+                 PRAGMA user_version = 3;
                  COMMIT;",
             )?;
-        } else if version == 1 {
+        } else if version == 1 || version == 2 {
             // Version 2 packs a run's frames into one file; version-1 runs
             // keep their per-frame files (offset NULL) and read as before.
-            conn.execute_batch("BEGIN; ALTER TABLE frames ADD COLUMN offset INTEGER; PRAGMA user_version = 2; COMMIT;")?;
+            // Version 3 keeps the head's SHA-256; older runs have none (NULL)
+            // and resume as before.
+            let packs = if version == 1 { "ALTER TABLE frames ADD COLUMN offset INTEGER;" } else { "" };
+            conn.execute_batch(&format!("BEGIN; {packs} ALTER TABLE runs ADD COLUMN model_sha256 TEXT; PRAGMA user_version = 3; COMMIT;"))?;
         } else if version != SCHEMA_VERSION {
             return Err(StoreError::Io {
                 what: format!("{} has schema version {version}; this cadet knows {SCHEMA_VERSION}", dir.join("cadet.sqlite3").display()),
@@ -214,8 +220,8 @@ impl Store {
         let mut conn = self.conn();
         let tx = conn.transaction()?;
         tx.execute(
-            "INSERT INTO runs (id, model, params, status, created_ms, updated_ms) VALUES (?1, ?2, ?3, 'queued', ?4, ?4)",
-            params![run.id, run.model, serde_json::to_string(run.params)?, run.created_ms],
+            "INSERT INTO runs (id, model, model_sha256, params, status, created_ms, updated_ms) VALUES (?1, ?2, ?3, ?4, 'queued', ?5, ?5)",
+            params![run.id, run.model, run.model_sha256, serde_json::to_string(run.params)?, run.created_ms],
         )?;
         {
             let mut insert = tx.prepare("INSERT INTO frames (run_id, idx, name, bytes, offset) VALUES (?1, ?2, ?3, ?4, ?5)")?;
@@ -225,6 +231,16 @@ impl Store {
         }
         tx.commit()?;
         Ok(())
+    }
+
+    /// Moves run `id` from interrupted to queued, and says whether it did
+    /// (false: unknown, or no longer interrupted). One statement, so two
+    /// callers at once cannot both succeed.
+    pub(crate) fn requeue_interrupted(&self, id: &str, now_ms: i64) -> Result<bool> {
+        let n = self
+            .conn()
+            .execute("UPDATE runs SET status = 'queued', updated_ms = ?2 WHERE id = ?1 AND status = 'interrupted'", params![id, now_ms])?;
+        Ok(n == 1)
     }
 
     pub(crate) fn set_status(&self, id: &str, status: RunStatus, now_ms: i64) -> Result<bool> {
@@ -345,6 +361,15 @@ impl Store {
         .collect()
     }
 
+    /// The SHA-256 of the head run `id` was audited with (None: unknown
+    /// run, or one stored before version 3 kept it).
+    pub(crate) fn model_sha256(&self, id: &str) -> Result<Option<String>> {
+        let conn = self.conn();
+        let sha: Option<Option<String>> =
+            conn.query_row("SELECT model_sha256 FROM runs WHERE id = ?1", params![id], |r| r.get(0)).optional()?;
+        Ok(sha.flatten())
+    }
+
     pub(crate) fn status(&self, id: &str) -> Result<Option<RunStatus>> {
         let conn = self.conn();
         let s: Option<String> = conn.query_row("SELECT status FROM runs WHERE id = ?1", params![id], |r| r.get(0)).optional()?;
@@ -418,7 +443,9 @@ mod tests {
         let dir = temp("events");
         let store = Store::open(&dir).unwrap();
         let frames = [StoredFrame { index: 0, name: "a.safetensors".into(), bytes: 10, offset: Some(0) }];
-        store.insert_run(&NewRun { id: "r1", model: "m", params: &RunParams::default(), frames: &frames, created_ms: 1 }).unwrap();
+        store
+            .insert_run(&NewRun { id: "r1", model: "m", model_sha256: "00", params: &RunParams::default(), frames: &frames, created_ms: 1 })
+            .unwrap();
         assert!(store.append_event("r1", 1, EventKind::Progress, "{\"done\":0}").unwrap());
         assert!(store.append_event("r1", 2, EventKind::Frame, "{\"a\":1}").unwrap());
         assert!(store.append_event("r1", 2, EventKind::Frame, "{\"a\":2}").unwrap());
@@ -469,12 +496,23 @@ mod tests {
             StoredFrame { index: 0, name: "a.safetensors".into(), bytes: 10, offset: Some(0) },
             StoredFrame { index: 1, name: "b.safetensors".into(), bytes: 12, offset: Some(10) },
         ];
-        store.insert_run(&NewRun { id: "new", model: "m", params: &RunParams::default(), frames: &packed, created_ms: 2 }).unwrap();
+        store
+            .insert_run(&NewRun {
+                id: "new",
+                model: "m",
+                model_sha256: "00",
+                params: &RunParams::default(),
+                frames: &packed,
+                created_ms: 2,
+            })
+            .unwrap();
         let frames = store.frames("new").unwrap();
         let new = store.frame_source("new", &frames[1]);
         assert_eq!((new.path, new.range, new.name), (store.pack_path("new"), Some((10, 12)), PathBuf::from("b.safetensors")));
+        // The old run has no head digest, the new one keeps its own.
+        assert_eq!((store.model_sha256("old").unwrap(), store.model_sha256("new").unwrap()), (None, Some("00".to_string())));
         drop(store);
-        // Opening again leaves version 2 as it is.
+        // Opening again leaves version 3 as it is.
         assert_eq!(Store::open(&dir).unwrap().frames("old").unwrap().len(), 2);
         let _ = std::fs::remove_dir_all(&dir);
     }
@@ -485,7 +523,9 @@ mod tests {
         {
             let store = Store::open(&dir).unwrap();
             for (id, status) in [("done1", RunStatus::Done), ("run1", RunStatus::Running), ("q1", RunStatus::Queued)] {
-                store.insert_run(&NewRun { id, model: "m", params: &RunParams::default(), frames: &[], created_ms: 1 }).unwrap();
+                store
+                    .insert_run(&NewRun { id, model: "m", model_sha256: "00", params: &RunParams::default(), frames: &[], created_ms: 1 })
+                    .unwrap();
                 store.set_status(id, status, 2).unwrap();
             }
             std::fs::create_dir_all(store.upload_dir("orphan")).unwrap();

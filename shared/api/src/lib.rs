@@ -472,6 +472,8 @@ pub enum ErrorCode {
     Unauthorized,
     MethodNotAllowed,
     NotInterrupted,
+    /// A resume whose head file changed since the run began (409).
+    ModelChanged,
     /// A request that does not parse (a path, query or header), refused before it reached a route.
     BadRequest,
     UriTooLong,
@@ -510,6 +512,7 @@ impl ErrorCode {
             Self::Unauthorized => "unauthorized",
             Self::MethodNotAllowed => "method_not_allowed",
             Self::NotInterrupted => "not_interrupted",
+            Self::ModelChanged => "model_changed",
             Self::BadRequest => "bad_request",
             Self::UriTooLong => "uri_too_long",
             Self::HeadersTooLarge => "headers_too_large",
