@@ -369,3 +369,66 @@ fn bad_flags_and_a_missing_runtime_library_get_clear_errors() {
         assert!(stderr(&out).contains(needle), "{extra:?}: {}", stderr(&out));
     }
 }
+
+/// The files of a folder, by name, with their bytes.
+fn folder_files(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap()))
+        .collect()
+}
+
+#[test]
+fn an_audit_into_a_used_folder_leaves_only_its_own_files_and_a_failed_one_leaves_it_as_it_was() {
+    let (synth, _) = crate::synth_frames("reuse-out-frames", 60);
+    let one = repo("fixtures/frames/planted/frame_000.safetensors");
+    let used = temp_dir("reuse-out");
+    let fresh = temp_dir("reuse-out-fresh");
+    assert!(audit("fixtures/planted_head.onnx", &[&synth], &used, &[]).status.success());
+    let first = folder_files(&used);
+    assert!(first.keys().any(|n| n.starts_with("flags_1") || n.starts_with("sensitivity_1")), "{:?}", first.keys());
+    // A second audit of one frame: exactly the files it writes into an
+    // empty folder, no figure of the first run's frames beside them.
+    assert!(audit("fixtures/planted_head.onnx", &[&one], &used, &[]).status.success());
+    assert!(audit("fixtures/planted_head.onnx", &[&one], &fresh, &[]).status.success());
+    let (second, alone) = (folder_files(&used), folder_files(&fresh));
+    assert_eq!(second.keys().collect::<Vec<_>>(), alone.keys().collect::<Vec<_>>());
+    assert_eq!(second["audit.jsonl"], alone["audit.jsonl"]);
+    // An audit that fails changes nothing there, and leaves no folder where
+    // there was none.
+    let malformed = repo("fixtures/malformed");
+    assert_eq!(audit("fixtures/planted_head.onnx", &[&malformed], &used, &[]).status.code(), Some(1));
+    assert_eq!(folder_files(&used), second, "nothing stored is lost, no temporary file is left");
+    let never = temp_dir("reuse-out-never");
+    assert_eq!(audit("fixtures/planted_head.onnx", &[&malformed], &never, &[]).status.code(), Some(1));
+    assert!(!never.exists());
+    for d in [&synth, &used, &fresh] {
+        std::fs::remove_dir_all(d).ok();
+    }
+}
+
+#[test]
+fn the_summary_says_which_removal_tcm_used_and_the_influence_is_the_same_for_each() {
+    let frames = repo("fixtures/frames/planted");
+    let mut influence = Vec::new();
+    for removal in ["mask", "zero", "mean"] {
+        let out_dir = temp_dir(&format!("removal-{removal}"));
+        assert!(audit("fixtures/planted_head.onnx", &[&frames], &out_dir, &["--removal", removal]).status.success());
+        let summary: Value = serde_json::from_str(&std::fs::read_to_string(out_dir.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(summary["removal"], removal);
+        let md = std::fs::read_to_string(out_dir.join("summary.md")).unwrap();
+        assert!(md.contains(&format!("TCM removal {removal} — ")), "{md}");
+        let records = std::fs::read_to_string(out_dir.join("audit.jsonl")).unwrap();
+        influence.push(
+            records
+                .lines()
+                .flat_map(|l| serde_json::from_str::<Value>(l).unwrap()["agents"].as_array().unwrap().clone())
+                .map(|a| a["influence_raw"].as_f64().unwrap())
+                .collect::<Vec<_>>(),
+        );
+        std::fs::remove_dir_all(&out_dir).ok();
+    }
+    // The ablation drops each agent whatever the removal: its influence is the same.
+    assert!(influence.windows(2).all(|w| w[0] == w[1]));
+}

@@ -319,7 +319,10 @@ pub struct AuditFlags {
     /// `n_skipped`; summary: `agents_skipped`). 0 audits every agent. In [0, 1].
     #[arg(long, allow_negative_numbers = true, default_value_t = 0.25)]
     pub min_score: f64,
-    /// How flagged and ablated agents are removed.
+    /// How TCM removes the flagged agents (and CSI-rho its deleted set).
+    /// Each agent's influence is measured by dropping it (`mask`, the
+    /// paper's removal operator) whatever this is: `zero` and `mean` are
+    /// alternatives for the masking, not for the ablation.
     #[arg(long, value_enum, default_value = "mask")]
     pub removal: AuditRemoval,
     /// How the stability term sigma is estimated over the frames

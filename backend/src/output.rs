@@ -47,5 +47,28 @@ pub fn write_audit_report(
     write_atomic(&dir.join("summary.md"), &summary_document(summary, params, rejected).markdown())?;
     let figures =
         audit_figures(&frames.affected(), &frames.disagreeing(), summary, params, &PhysicsParams::default().with_reach(summary.reach));
-    write_figures(dir, &figures).map(drop)
+    write_figures(dir, &figures)?;
+    remove_stale_frame_figures(dir, &figures)
+}
+
+/// Removes the per-frame figures (`sensitivity_k.svg`, `flags_k.svg`) of an
+/// earlier audit into the same folder that this one did not write: they
+/// would show another run's frames beside this run's audit.jsonl.
+fn remove_stale_frame_figures(dir: &Path, written: &[Figure]) -> anyhow::Result<()> {
+    let per_frame = |name: &str| {
+        ["sensitivity_", "flags_"].iter().any(|prefix| {
+            name.strip_prefix(prefix)
+                .and_then(|rest| rest.strip_suffix(".svg"))
+                .is_some_and(|k| !k.is_empty() && k.bytes().all(|b| b.is_ascii_digit()))
+        })
+    };
+    let entries = std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))?;
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if per_frame(&name) && !written.iter().any(|f| f.name == name) {
+            let path = entry.path();
+            std::fs::remove_file(&path).with_context(|| format!("removing the earlier run's {}", path.display()))?;
+        }
+    }
+    Ok(())
 }

@@ -116,19 +116,24 @@ impl Observer for CliObserver {
 
 /// audit.jsonl, written to a temporary file and renamed when complete, so a
 /// reader never sees a half-written run.
+/// An audit that fails leaves the folder as it was: the temporary file
+/// goes, and so does the folder when this run created it.
 struct RecordWriter {
     tmp: PathBuf,
     path: PathBuf,
     out: BufWriter<std::fs::File>,
+    created_dir: Option<PathBuf>,
+    finished: bool,
 }
 
 impl RecordWriter {
     fn create(dir: &Path) -> anyhow::Result<Self> {
+        let created_dir = (!dir.exists()).then(|| dir.to_path_buf());
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let path = dir.join("audit.jsonl");
         let tmp = dir.join(".audit.jsonl.tmp");
         let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        Ok(Self { tmp, path, out: BufWriter::new(file) })
+        Ok(Self { tmp, path, out: BufWriter::new(file), created_dir, finished: false })
     }
     fn write(&mut self, record: &FrameRecord) -> anyhow::Result<()> {
         serde_json::to_writer(&mut self.out, record)?;
@@ -136,7 +141,21 @@ impl RecordWriter {
     }
     fn finish(mut self) -> anyhow::Result<()> {
         self.out.flush().with_context(|| format!("writing {}", self.tmp.display()))?;
-        std::fs::rename(&self.tmp, &self.path).with_context(|| format!("writing {}", self.path.display()))
+        std::fs::rename(&self.tmp, &self.path).with_context(|| format!("writing {}", self.path.display()))?;
+        self.finished = true;
+        Ok(())
+    }
+}
+
+impl Drop for RecordWriter {
+    fn drop(&mut self) {
+        if !self.finished {
+            let _ = std::fs::remove_file(&self.tmp);
+            if let Some(dir) = &self.created_dir {
+                // Only when empty: nothing else of anyone's is removed.
+                let _ = std::fs::remove_dir(dir);
+            }
+        }
     }
 }
 

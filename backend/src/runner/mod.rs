@@ -195,7 +195,9 @@ pub fn audit_frames(
 
     // Stage 2: TCM and probe rows, records handed over in input order.
     observer.progress(Phase::Masking, 0, valid.len());
-    let mut summary = SummaryAccumulator::new(job.run.params, job.run.min_score, job.run.stability).with_reach(job.run.reach);
+    let mut summary = SummaryAccumulator::new(job.run.params, job.run.min_score, job.run.stability)
+        .with_reach(job.run.reach)
+        .with_removal(job.run.removal);
     let mut figure_frames = FigureFrames::default();
     let mut stage_two_time = Duration::ZERO;
     let mut internal_time = Duration::ZERO;

@@ -911,6 +911,7 @@ mod tests {
             stability: cadet_core::method::stability::StabilityMode::Class,
             min_influence_m: 0.0,
             reach: cadet_core::method::physics::Reach::Speed,
+            removal: cadet_core::method::tcm::RemovalOperator::Null,
             sigma_by_class: std::collections::BTreeMap::new(),
             influence_causal: 0.2,
             influence_spurious: 0.1,

@@ -26,7 +26,7 @@ pub fn summary_document(s: &Summary, params: &AuditParams, rejected: &[Rejected]
         String::new()
     };
     doc.push(Block::Paragraph(format!(
-        "{} frames, {} agents{skipped}; theta {}, rho_lo {}, rho_hi {}, lambda {}; sigma {} ({}); minimum raw influence {} m{}; {}.",
+        "{} frames, {} agents{skipped}; theta {}, rho_lo {}, rho_hi {}, lambda {}; sigma {} ({}); minimum raw influence {} m{}; {}; TCM removal {} — {}.",
         s.frames,
         s.agents,
         params.theta(),
@@ -37,7 +37,9 @@ pub fn summary_document(s: &Summary, params: &AuditParams, rejected: &[Rejected]
         s.stability.description(),
         s.min_influence_m,
         if s.min_influence_m == 0.0 { " (every audited agent scored, as in the paper)" } else { "" },
-        s.reach.describe()
+        s.reach.describe(),
+        s.removal.audit_name(),
+        s.removal.description()
     )));
     doc.push(Block::Table { level: 2, table: influence_table(s, params) });
     doc.push(Block::Heading { level: 2, text: String::from("Test-time deconfounding") });
@@ -160,6 +162,7 @@ mod tests {
             stability: cadet_core::method::stability::StabilityMode::Class,
             min_influence_m: 0.0,
             reach: cadet_core::method::physics::Reach::Speed,
+            removal: cadet_core::method::tcm::RemovalOperator::Null,
             sigma_by_class: std::collections::BTreeMap::new(),
             influence_causal: 0.2,
             influence_spurious: 0.05,
@@ -192,7 +195,8 @@ mod tests {
             .markdown();
         assert!(md.starts_with(
             "# CADET audit\n\n2 frames, 6 agents; theta 0.5, rho_lo 0.2, rho_hi 0.6, lambda 1; sigma class (per class: the spread of the class's mean influence across environments); \
-             minimum raw influence 0 m (every audited agent scored, as in the paper); speed-following reach: corridor max(60 m, v*3 s + v^2/(2*3.4 m/s^2)), T_max max(4 s, 3 s + v/(2*3.4 m/s^2)).\n\n"
+             minimum raw influence 0 m (every audited agent scored, as in the paper); speed-following reach: corridor max(60 m, v*3 s + v^2/(2*3.4 m/s^2)), T_max max(4 s, 3 s + v/(2*3.4 m/s^2)); \
+             TCM removal mask — drop the agent: key-padding mask, it leaves attention (the removal operator).\n\n"
         ));
         assert!(md.contains("| Causal agents (rho >= 0.6), n = 2 | 0.2000 |\n"));
         let skipped = Summary { agents_skipped: 2, ..summary() };

@@ -20,7 +20,7 @@ use crate::method::criteria::relied_upon;
 use crate::method::influence::{FrameAudit, ablation_pass, relative_influence};
 use crate::method::physics::{PhysicsParams, Reach};
 use crate::method::stability::StabilityMode;
-use crate::method::tcm::{Masking, RowSpan, merged_plan};
+use crate::method::tcm::{Masking, RemovalOperator, RowSpan, merged_plan};
 use crate::metrics::plan_distance;
 use crate::openloop::{OpenLoopAccumulator, OpenLoopTruth, step_errors};
 use crate::params::{AuditParams, MinScore};
@@ -218,6 +218,7 @@ pub struct SummaryAccumulator {
     min_score: MinScore,
     stability: StabilityMode,
     reach: Reach,
+    removal: RemovalOperator,
     sigma_by_class: BTreeMap<String, f64>,
     frames: usize,
     agents: usize,
@@ -253,6 +254,7 @@ impl SummaryAccumulator {
             min_score,
             stability,
             reach: Reach::default(),
+            removal: RemovalOperator::Null,
             sigma_by_class: BTreeMap::new(),
             frames: 0,
             agents: 0,
@@ -326,6 +328,12 @@ impl SummaryAccumulator {
         Self { reach, ..self }
     }
 
+    /// The removal operator of the run's TCM, for the summary (default: mask).
+    #[must_use]
+    pub fn with_removal(self, removal: RemovalOperator) -> Self {
+        Self { removal, ..self }
+    }
+
     pub fn finish(&self) -> Summary {
         let n = self.frames.max(1) as f64;
         let (causal, spurious) = (mean(self.causal), mean(self.spurious));
@@ -337,6 +345,7 @@ impl SummaryAccumulator {
             stability: self.stability,
             min_influence_m: self.params.min_influence_m(),
             reach: self.reach,
+            removal: self.removal,
             sigma_by_class: self.sigma_by_class.clone(),
             influence_causal: causal,
             influence_spurious: spurious,
