@@ -737,20 +737,38 @@ struct Group {
     detail: &'static str,
     n: usize,
     before: f64,
-    /// `None`: masked by TCM, no after value.
+    /// `None`: no after value, for `missing`'s reason.
     after: Option<f64>,
+    missing: Missing,
+}
+
+/// Why a group has no after value.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Missing {
+    /// The flagged agents: TCM masks them.
+    Masked,
+    /// The internal-effect diagnostic was skipped (`--no-internal`).
+    NotMeasured,
 }
 
 fn internal_groups(i: &Internal) -> [Group; 3] {
     [
-        Group { name: "flagged", detail: "(PCR)", n: i.n_flagged, before: i.flagged_before, after: None },
-        Group { name: "causal", detail: "(ρ ≥ ρ_hi)", n: i.n_causal, before: i.causal_before, after: i.causal_after },
+        Group { name: "flagged", detail: "(PCR)", n: i.n_flagged, before: i.flagged_before, after: None, missing: Missing::Masked },
+        Group {
+            name: "causal",
+            detail: "(ρ ≥ ρ_hi)",
+            n: i.n_causal,
+            before: i.causal_before,
+            after: i.causal_after,
+            missing: Missing::NotMeasured,
+        },
         Group {
             name: "spurious region",
             detail: "(ρ < ρ_lo, unflagged)",
             n: i.n_spurious_region,
             before: i.spurious_region_before,
             after: i.spurious_region_after,
+            missing: Missing::NotMeasured,
         },
     ]
 }
@@ -766,12 +784,14 @@ fn internal_figure(summary: &Summary, params: &AuditParams) -> String {
     let py = |v: f64| TOP + PLOT_H - v.clamp(0.0, y_hi) / y_hi * PLOT_H;
 
     let title = "Internal effect of TCM: how much each group of agents moves the plan, before and after masking";
+    let measured = groups.iter().all(|g| g.missing == Missing::Masked || g.after.is_some() || g.n == 0);
     let subtitle = format!(
-        "{} frames, {} agents · groups by physics prior ρ_lo = {:.2}, ρ_hi = {:.2} · flagged agents are masked by TCM, so they have no after value",
+        "{} frames, {} agents · groups by physics prior ρ_lo = {:.2}, ρ_hi = {:.2} · flagged agents are masked by TCM, so they have no after value{}",
         summary.frames,
         summary.agents,
         params.rho_lo(),
-        params.rho_hi()
+        params.rho_hi(),
+        if measured { "" } else { " · after TCM not measured (--no-internal)" }
     );
     let width = (LEFT + PLOT_W + 40.0).max(header_width(title, &subtitle));
     let mut svg = Svg::new(width, TOP + PLOT_H + 76.0);
@@ -805,6 +825,12 @@ fn internal_figure(summary: &Summary, params: &AuditParams) -> String {
             let bars = [(cx - bar_w / 2.0 - 3.0, Some(g.before), false), (cx + bar_w / 2.0 + 3.0, g.after, true)];
             for (x, value, after) in bars {
                 let Some(v) = value else {
+                    if g.missing == Missing::NotMeasured {
+                        // No bar at all: an outline would suggest a value.
+                        svg.text((x, base - 22.0), "not", TextStyle::new(11.0).middle().color(SECONDARY));
+                        svg.text((x, base - 8.0), "measured", TextStyle::new(11.0).middle().color(SECONDARY));
+                        continue;
+                    }
                     // The masked group: say why its after bar is missing.
                     svg.rect(
                         x - bar_w / 2.0,
@@ -969,6 +995,21 @@ mod tests {
         let only = audit_figures(&[], &[], &no_causal, &AuditParams::default(), &physics);
         assert_eq!(only.len(), 1);
         assert!(only[0].name == "internal.svg" && only[0].svg.contains("no agents"));
+    }
+
+    #[test]
+    fn without_the_internal_diagnostic_the_after_bars_say_not_measured_not_masked() {
+        let mut skipped = summary();
+        (skipped.internal.causal_after, skipped.internal.spurious_region_after) = (None, None);
+        let figures = audit_figures(&[], &[], &skipped, &AuditParams::default(), &PhysicsParams::default());
+        let svg = &figures[0].svg;
+        // One "masked by TCM" (the flagged group), two "not measured", and
+        // one dashed placeholder, the flagged group's.
+        assert_eq!((svg.matches(">masked<").count(), svg.matches(">measured<").count()), (1, 2), "{svg}");
+        assert_eq!(svg.matches("stroke-dasharray").count(), 1);
+        assert!(svg.contains("after TCM not measured (--no-internal)"));
+        let measured = &audit_figures(&[], &[], &summary(), &AuditParams::default(), &PhysicsParams::default())[0].svg;
+        assert!(!measured.contains("measured<") && !measured.contains("--no-internal"));
     }
 
     /// The text of the group whose opening tag contains `tag`, nested groups included.
