@@ -341,7 +341,35 @@ async fn the_token_guards_the_api_but_not_the_page() {
     assert_eq!(wrong.status, StatusCode::UNAUTHORIZED);
     let right = h.send(Request::get("/api/audits").header(header::AUTHORIZATION, "Bearer s3cret").body(Body::empty()).unwrap()).await;
     assert_eq!(right.status, StatusCode::OK);
+    // The scheme's name is case-insensitive; the token is not.
+    for (sent, status) in
+        [("bearer s3cret", StatusCode::OK), ("BEARER s3cret", StatusCode::OK), ("bearer S3CRET", StatusCode::UNAUTHORIZED)]
+    {
+        let reply = h.send(Request::get("/api/audits").header(header::AUTHORIZATION, sent).body(Body::empty()).unwrap()).await;
+        assert_eq!(reply.status, status, "{sent}");
+    }
     assert_eq!(h.get("/healthz").await.status, StatusCode::OK);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unknown_api_routes_wrong_methods_and_non_multipart_uploads_get_json_errors() {
+    let h = harness("api-shapes", |_| {});
+    for uri in ["/api/nope", "/api/audits/x/y/z", "/api"] {
+        let reply = h.send(Request::delete(uri).body(Body::empty()).unwrap()).await;
+        assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::NOT_FOUND, "not_found"), "{uri}");
+    }
+    let reply = h.send(Request::post("/healthz").body(Body::empty()).unwrap()).await;
+    assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed"));
+    for content_type in [None, Some("application/json")] {
+        let mut request = Request::post("/api/audits");
+        if let Some(ct) = content_type {
+            request = request.header(header::CONTENT_TYPE, ct);
+        }
+        let reply = h.send(request.body(Body::from("{}")).unwrap()).await;
+        assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::UNSUPPORTED_MEDIA_TYPE, "invalid_multipart"));
+        assert!(reply.json()["error"]["message"].as_str().unwrap().contains("send multipart/form-data"));
+    }
+    assert_eq!(h.uploads_left(), 0);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

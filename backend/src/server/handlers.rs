@@ -88,6 +88,15 @@ pub(super) async fn create_audit(
         }
         return Err(refusal);
     };
+    let content_type = headers.get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("");
+    if !content_type.to_ascii_lowercase().starts_with("multipart/form-data") {
+        let sent =
+            if content_type.is_empty() { String::from("no Content-Type") } else { format!("Content-Type `{}`", clip(content_type, 60)) };
+        return Err(ApiError::InvalidMultipart {
+            status: StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            message: format!("the upload has {sent}: send multipart/form-data with fields `model`, `params` and `frames`"),
+        });
+    }
     let mut multipart = multipart.map_err(|e| ApiError::InvalidMultipart {
         status: e.status(),
         message: format!("{}: send multipart/form-data with fields `model`, `params` and `frames`", e.body_text()),

@@ -58,7 +58,9 @@ pub fn app(static_dir: &Path, api: Option<Arc<ApiState>>, cors_origins: &[Header
     let files = ServeDir::new(static_dir)
         .append_index_html_on_directories(true)
         .fallback(axum::handler::HandlerWithoutStateExt::into_service(not_built));
-    let router = Router::new().route("/healthz", axum::routing::get(|| async { "ok" }));
+    let router = Router::new()
+        .route("/healthz", axum::routing::get(|| async { "ok" }))
+        .method_not_allowed_fallback(|| async { error::ApiError::MethodNotAllowed });
     let router = match api {
         Some(state) => router.merge(routes::api_routes(state)),
         None => router,

@@ -13,7 +13,7 @@ use axum::extract::{DefaultBodyLimit, Request, State};
 use axum::http::header;
 use axum::middleware::{Next, from_fn_with_state};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post};
+use axum::routing::{any, get, post};
 
 use super::error::ApiError;
 use super::handlers::{audit_jsonl, create_audit, delete_audit, events, list_audits, list_models, report_file, resume_audit, show_audit};
@@ -45,13 +45,21 @@ pub fn api_routes(state: Arc<ApiState>) -> Router {
         .route("/api/audits/{id}/resume", post(resume_audit).layer(request()))
         .route("/api/audits/{id}/audit.jsonl", get(audit_jsonl).layer(request()))
         .route("/api/audits/{id}/files/{name}", get(report_file).layer(request()))
+        // Every other path under /api, by any method: the API's 404, here
+        // because the server's own fallback is the workbench's files.
+        .route("/api/{*rest}", any(no_such_route))
+        .route("/api", any(no_such_route))
         .layer(DefaultBodyLimit::max(SMALL_BODY_BYTES))
-        .fallback(|| async { ApiError::NotFound("no such API route; the routes are listed in DESIGN.md section 2".into()) })
+        .fallback(no_such_route)
         .method_not_allowed_fallback(|| async { ApiError::MethodNotAllowed })
         .layer(from_fn_with_state(Arc::clone(&state), authorize))
         .layer(axum::middleware::from_fn(head_limit))
         .layer(axum::middleware::from_fn(json_errors))
         .with_state(state)
+}
+
+async fn no_such_route() -> ApiError {
+    ApiError::NotFound("no such API route; the routes are listed in DESIGN.md section 2".into())
 }
 
 /// Refuses a request whose head is larger than [`MAX_HEAD_BYTES`].
@@ -98,7 +106,14 @@ fn rejection_message(status: axum::http::StatusCode, text: &str) -> String {
 /// Bearer-token check (only when the server has a token).
 async fn authorize(State(state): State<Arc<ApiState>>, request: Request, next: Next) -> Response {
     if let Some(token) = &state.token {
-        let sent = request.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok()).and_then(|v| v.strip_prefix("Bearer "));
+        // The scheme's name is case-insensitive (RFC 9110, 11.1); the token is not.
+        let sent = request
+            .headers()
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.split_once(' '))
+            .filter(|(scheme, _)| scheme.eq_ignore_ascii_case("bearer"))
+            .map(|(_, token)| token.trim_start());
         if !sent.is_some_and(|s| constant_time_eq(s.as_bytes(), token.as_bytes())) {
             return ApiError::Unauthorized.into_response();
         }
