@@ -398,10 +398,10 @@ pub enum FramesCommand {
     /// Export SpurGen scenes as frame files (agent features encode the physical attributes;
     /// ground-truth plan and future boxes included), to exercise the real-data path end to end.
     Synth {
-        /// Output directory.
+        /// Output directory; files are named seed<SEED>-scene<k>.safetensors and never overwritten.
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
-        /// Number of scenes.
+        /// Number of scenes (at most 100000).
         #[arg(long, default_value_t = 60)]
         scenes: usize,
         #[arg(long, default_value_t = 0)]

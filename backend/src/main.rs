@@ -100,6 +100,13 @@ fn frames(command: &cli::FramesCommand) -> ExitCode {
                 eprintln!("cadet frames synth: --scenes must be >= 1 and --noise a finite number >= 0");
                 return ExitCode::from(2);
             }
+            if *scenes > frames::synth::MAX_SYNTH_SCENES {
+                eprintln!(
+                    "cadet frames synth: --scenes {scenes} is beyond what one run should write (at most {} frame files); split it over seeds",
+                    frames::synth::MAX_SYNTH_SCENES
+                );
+                return ExitCode::from(2);
+            }
             exit_with(frames::synth::synth(out, *scenes, *seed, *noise).map(|written| {
                 eprintln!("cadet frames synth: wrote {} frames to {}", written.len(), out.display());
             }))

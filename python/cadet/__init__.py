@@ -39,6 +39,7 @@ import math
 import numbers
 import os
 import pathlib
+import warnings
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -534,7 +535,7 @@ class Auditor:
     ``min_influence_m``, ``reach``, ``removal`` (``mask`` or ``zero``: the
     mean query needs a whole set) and ``internal``; sigma comes from
     ``stability`` (default :meth:`Stability.none`, sigma = 0), a class it
-    does not name scoring with sigma 0."""
+    does not name scoring with sigma 0 (with a warning, once per class)."""
 
     def __init__(
         self,
@@ -573,19 +574,39 @@ class Auditor:
             p["reach"],
         )
         self._inner = _cadet.PyAuditor(head._inner, params_json, stability.sigma_by_class)
+        self._without_sigma: set = set()
+
+    def _check_classes(self, frame: Frame) -> None:
+        """Warns once per class that a frame has and the stability does not
+        name: its agents score with sigma 0, which a misspelt or missing
+        class would otherwise do silently."""
+        if self.stability.mode != "class":
+            return
+        names = frame.class_names
+        for index in set(frame._inner.tensor("agent_class").tolist()):
+            name = names[index] if 0 <= index < len(names) else str(index)
+            if name not in self.stability.sigma_by_class and name not in self._without_sigma:
+                self._without_sigma.add(name)
+                warnings.warn(
+                    f"class {name!r} has no sigma in this Auditor's Stability (it names {sorted(self.stability.sigma_by_class)}); "
+                    "its agents are scored with sigma 0",
+                    stacklevel=3,
+                )
 
     def audit(self, frame: Frame) -> Dict[str, Any]:
         """The frame's record, an audit.jsonl line as a dict: per agent its
         influence, rho and its terms, sigma, PCR score and flag; the base
         and PCR-TCM plans. :class:`ContractError` when the frame does not
         fit the head."""
-        return json.loads(self._inner.audit_json(_expect("frame", frame, Frame)._inner))
+        self._check_classes(_expect("frame", frame, Frame))
+        return json.loads(self._inner.audit_json(frame._inner))
 
     def tcm_plan(self, frame: Frame) -> np.ndarray:
         """The PCR-TCM plan of the frame, ``[T, 2]`` metres: the head's plan
         with the agents the audit flags removed (the record's
         ``plan_tcm``)."""
-        return self._inner.tcm_plan(_expect("frame", frame, Frame)._inner)
+        self._check_classes(_expect("frame", frame, Frame))
+        return self._inner.tcm_plan(frame._inner)
 
 
 # ---------------------------------------------------------------- the physics prior

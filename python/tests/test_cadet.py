@@ -189,6 +189,25 @@ def test_numpy_numbers_are_parameters_and_nan_is_named():
         cadet.Auditor(head, {"theta": float("nan")})
 
 
+def test_a_class_the_stability_does_not_name_is_warned_about_once():
+    head = cadet.Head(FIXTURES / "planted_head.onnx")
+    frame = cadet.read_frame(FIXTURES / "frames/planted/frame_000.safetensors")
+    named = cadet.Stability.fit(cadet.audit(head, FIXTURES / "frames/planted", progress=False))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        cadet.Auditor(head, stability=named).audit(frame)  # every class named: no warning
+        cadet.Auditor(head, stability=cadet.Stability.none()).audit(frame)  # sigma 0 by choice
+    misspelt = cadet.Stability({k.upper(): v for k, v in named.sigma_by_class.items()})
+    auditor = cadet.Auditor(head, stability=misspelt)
+    with pytest.warns(UserWarning, match="has no sigma in this Auditor's Stability") as caught:
+        auditor.audit(frame)
+        auditor.tcm_plan(frame)
+    classes = {frame.class_names[i] for i in frame.agent_class}
+    assert len(caught) == len(classes), "once per class, not per call"
+
+
 def test_a_bad_onnxruntime_path_does_not_stop_the_next_head():
     # A fresh process: the first head asks for a library that is not one.
     script = (

@@ -40,7 +40,14 @@ import sys
 import time
 
 import numpy as np
-import torch
+
+try:
+    import torch
+except ModuleNotFoundError:
+    # By hand only, with torch: say so (and how), rather than a traceback,
+    # to anyone who asks this file for --help without it.
+    print(__doc__, file=sys.stderr)
+    sys.exit(f"{os.path.basename(__file__)} needs PyTorch, which this Python lacks; set up the environment the docstring above gives")
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import scenario as sc  # noqa: E402

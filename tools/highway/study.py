@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -215,6 +216,11 @@ def main(argv: Optional[List[str]] = None) -> None:
         ap.error("--seeds, --episodes and --workers must be at least 1")
     if args.episodes > MAX_EPISODES:
         ap.error(f"--episodes is at most {MAX_EPISODES}: the next seed base's episodes start there")
+    if args.seed_base < 0:
+        # Below 0 the episode seeds run back into the training and test-frame seeds.
+        ap.error(f"--seed-base must be at least 0, got {args.seed_base}: lower seeds are the logs' and the test frames'")
+    if args.min_influence_m is not None and not (math.isfinite(args.min_influence_m) and args.min_influence_m >= 0):
+        ap.error(f"--min-influence-m must be a finite number of metres >= 0, got {args.min_influence_m}")
     os.makedirs(args.out, exist_ok=True)
     args.cache = None if args.cache == "none" else (args.cache or os.path.join(args.out, "cells"))
     study = run(args)

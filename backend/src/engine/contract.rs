@@ -46,7 +46,8 @@ pub(super) fn ports(outlets: &[ort::value::Outlet]) -> anyhow::Result<Vec<Port>>
 
 /// Checks a model's declared inputs and outputs against the contract,
 /// naming everything that does not fit.
-pub fn check_contract(inputs: Vec<Port>, outputs: Vec<Port>, plan_is_delta: bool) -> anyhow::Result<Contract> {
+/// `plan_is_delta` is the head's `cadet.plan_is_delta` metadata, when it has one.
+pub fn check_contract(inputs: Vec<Port>, outputs: Vec<Port>, plan_is_delta: Option<&str>) -> anyhow::Result<Contract> {
     let mut problems = Vec::new();
     let batch_ok = |d: i64| d == -1 || d == 1;
     let mut fixed_agents = None;
@@ -88,11 +89,33 @@ pub fn check_contract(inputs: Vec<Port>, outputs: Vec<Port>, plan_is_delta: bool
             }
         }
     }
+    // A head that says nothing plans cumulative waypoints; one that says
+    // something else than true or false would be guessed at.
+    let plan_is_delta = match plan_is_delta.map(str::trim) {
+        None => false,
+        Some(v) if v.eq_ignore_ascii_case("true") => true,
+        Some(v) if v.eq_ignore_ascii_case("false") => false,
+        Some(v) => {
+            problems.push(format!("metadata `cadet.plan_is_delta` must be true or false, got {v:?}"));
+            false
+        }
+    };
+    // One plan per mask row: an output that fixes B, or has no waypoints,
+    // fails on every frame instead of here.
+    let check_rows = |problems: &mut Vec<String>, p: &Port, t_axis: usize| {
+        if let Some(&b) = p.shape.first().filter(|&&b| b > 0) {
+            problems.push(format!("output `{}` fixes the batch at {b}: B must be dynamic (one plan per mask row)", p.name));
+        }
+        if p.shape.get(t_axis) == Some(&0) {
+            problems.push(format!("output `{}` has T = 0 waypoints", p.name));
+        }
+    };
     let find = |name: &str| outputs.iter().find(|p| p.name == name);
     let plan_format = if let Some(plan) = find("plan") {
         if plan.dtype != "f32" || plan.shape.len() != 3 || plan.shape[2] != 2 {
             problems.push(format!("output `plan` is {} {:?}, expected f32 [B, T, 2]", plan.dtype, plan.shape));
         }
+        check_rows(&mut problems, plan, 1);
         PlanFormat::Plan
     } else if let (Some(modes), Some(scores)) = (find("plan_modes"), find("plan_scores")) {
         if modes.dtype != "f32" || modes.shape.len() != 5 || modes.shape[4] != 2 {
@@ -101,6 +124,8 @@ pub fn check_contract(inputs: Vec<Port>, outputs: Vec<Port>, plan_is_delta: bool
         if scores.dtype != "f32" || scores.shape.len() != 3 {
             problems.push(format!("output `plan_scores` is {} {:?}, expected f32 [B, C, K]", scores.dtype, scores.shape));
         }
+        check_rows(&mut problems, modes, 3);
+        check_rows(&mut problems, scores, usize::MAX);
         PlanFormat::Modes
     } else {
         problems.push(format!(
@@ -113,4 +138,34 @@ pub fn check_contract(inputs: Vec<Port>, outputs: Vec<Port>, plan_is_delta: bool
         bail!("the model does not fit the CADET head contract:\n  - {}", problems.join("\n  - "));
     }
     Ok(Contract { inputs, outputs, plan_format, plan_is_delta, fixed_agents })
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn port(name: &str, dtype: &str, shape: &[i64]) -> Port {
+        Port { name: name.into(), dtype: dtype.into(), shape: shape.to_vec() }
+    }
+
+    fn check(plan: &[i64], delta: Option<&str>) -> Result<Contract, String> {
+        let inputs = vec![port(MASK_INPUT, "bool", &[-1, -1]), port("agent_features", "f32", &[1, -1, 16])];
+        check_contract(inputs, vec![port("plan", "f32", plan)], delta).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn a_plan_output_that_fixes_its_batch_or_has_no_waypoints_is_refused_at_load() {
+        assert!(check(&[-1, 6, 2], None).is_ok());
+        assert!(check(&[1, 6, 2], None).unwrap_err().contains("output `plan` fixes the batch at 1: B must be dynamic"));
+        assert!(check(&[-1, 0, 2], None).unwrap_err().contains("output `plan` has T = 0 waypoints"));
+    }
+
+    #[test]
+    fn plan_is_delta_metadata_is_true_or_false_and_nothing_else() {
+        assert!(!check(&[-1, 6, 2], None).unwrap().plan_is_delta);
+        assert!(check(&[-1, 6, 2], Some(" TRUE ")).unwrap().plan_is_delta);
+        assert!(!check(&[-1, 6, 2], Some("false")).unwrap().plan_is_delta);
+        assert!(check(&[-1, 6, 2], Some("maybe")).unwrap_err().contains("`cadet.plan_is_delta` must be true or false, got \"maybe\""));
+    }
 }

@@ -50,9 +50,8 @@ impl OnnxPlanner {
         let session = builder.commit_from_file(path).map_err(|e| anyhow!("cannot load the ONNX model {}: {e}", path.display()))?;
         let inputs = ports(session.inputs()).with_context(|| format!("model {}", path.display()))?;
         let outputs = ports(session.outputs()).with_context(|| format!("model {}", path.display()))?;
-        let plan_is_delta =
-            session.metadata().ok().and_then(|m| m.custom("cadet.plan_is_delta")).is_some_and(|v| v.trim().eq_ignore_ascii_case("true"));
-        let contract = check_contract(inputs, outputs, plan_is_delta).with_context(|| format!("model {}", path.display()))?;
+        let plan_is_delta = session.metadata().ok().and_then(|m| m.custom("cadet.plan_is_delta"));
+        let contract = check_contract(inputs, outputs, plan_is_delta.as_deref()).with_context(|| format!("model {}", path.display()))?;
         Ok(Self { session: Mutex::new(session), contract, path: path.to_path_buf() })
     }
 

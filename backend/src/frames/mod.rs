@@ -229,6 +229,9 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
     let mut problems = Vec::new();
 
     let mut tensors: BTreeMap<String, Tensor> = BTreeMap::new();
+    // Tensors of a dtype no frame holds: named once, as such, not again as
+    // missing where a check looks for them.
+    let mut undecodable: std::collections::HashSet<String> = std::collections::HashSet::new();
     for (name, info) in header.tensors() {
         let Some(raw) = data.get(info.data_offsets.0..info.data_offsets.1) else {
             problems.push(Problem::Malformed(format!("tensor `{name}` lies outside the file")));
@@ -243,27 +246,36 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
                 }
                 tensors.insert(name, Tensor { shape: info.shape.clone(), values });
             }
-            Err(got) => problems.push(Problem::Dtype { tensor: name, expected: "f32, i64, u8 or bool", got }),
+            Err(got) => {
+                problems.push(Problem::Dtype { expected: expected_dtype(&name), tensor: name.clone(), got });
+                undecodable.insert(name);
+            }
         }
     }
 
     // N from the boxes; every agent tensor must agree.
-    let boxes = f32_tensor(&tensors, AGENT_BOXES, &mut problems, |s| s.len() == 2 && s[1] == 7, "[N, 7]");
-    // N from the boxes' first axis, even when their second axis is wrong, so
-    // the other agent tensors are checked against the right N.
-    let n = tensors.get(AGENT_BOXES).and_then(|t| t.shape.first().copied()).unwrap_or(0);
+    let batched = tensors.get(AGENT_BOXES).is_some_and(|t| t.shape.len() == 3 && t.shape[0] == 1 && t.shape[2] == 7);
+    let boxes_shape = if batched { "[N, 7] (a frame's agent tensors have no batch axis: drop the leading 1)" } else { "[N, 7]" };
+    let boxes = f32_tensor(&tensors, &undecodable, AGENT_BOXES, &mut problems, |s| s.len() == 2 && s[1] == 7, boxes_shape);
+    // N from the boxes' first axis, even when their second axis is wrong (of
+    // [1, N, 7], the second), so the other agent tensors are checked
+    // against the right N.
+    let n = tensors.get(AGENT_BOXES).and_then(|t| t.shape.get(usize::from(batched)).copied()).unwrap_or(0);
     if boxes.is_some() && n == 0 {
         problems.push(Problem::NoAgents);
     }
     if n > limits.max_agents {
         problems.push(Problem::TooManyAgents { n, limit: limits.max_agents });
     }
-    let velocity = f32_tensor(&tensors, AGENT_VELOCITY, &mut problems, |s| s.len() == 2 && s[0] == n && s[1] == 2, &format!("[{n}, 2]"));
-    let score = f32_tensor(&tensors, AGENT_SCORE, &mut problems, |s| s == [n], &format!("[{n}]"));
-    let ego = f32_tensor(&tensors, EGO_VELOCITY, &mut problems, |s| s == [2], "[2]");
+    let velocity =
+        f32_tensor(&tensors, &undecodable, AGENT_VELOCITY, &mut problems, |s| s.len() == 2 && s[0] == n && s[1] == 2, &format!("[{n}, 2]"));
+    let score = f32_tensor(&tensors, &undecodable, AGENT_SCORE, &mut problems, |s| s == [n], &format!("[{n}]"));
+    let ego = f32_tensor(&tensors, &undecodable, EGO_VELOCITY, &mut problems, |s| s == [2], "[2]");
     let class = match tensors.get(AGENT_CLASS) {
         None => {
-            problems.push(Problem::Missing(AGENT_CLASS));
+            if !undecodable.contains(AGENT_CLASS) {
+                problems.push(Problem::Missing(AGENT_CLASS));
+            }
             None
         }
         Some(Tensor { shape, values: Values::I64(v) }) if shape.as_slice() == [n] => Some(v.clone()),
@@ -434,12 +446,25 @@ fn decode(dtype: Dtype, data: &[u8]) -> Result<Values, String> {
         }
         Dtype::U8 => Values::U8(data.to_vec()),
         Dtype::BOOL => Values::Bool(data.iter().map(|&b| b != 0).collect()),
-        other => return Err(format!("{other:?}")),
+        // safetensors' names (I32, F64) as the rest of the messages write them.
+        other => return Err(format!("{other:?}").to_lowercase()),
     })
+}
+
+/// The dtype a tensor of this name must have (any the frame reader
+/// decodes, for the head's own inputs).
+fn expected_dtype(name: &str) -> &'static str {
+    match name {
+        AGENT_BOXES | AGENT_VELOCITY | AGENT_SCORE | EGO_VELOCITY | GT_PLAN | GT_FUTURE_BOXES => "f32",
+        AGENT_CLASS => "i64",
+        GT_PLAN_MASK | GT_FUTURE_MASK => "u8 or bool",
+        _ => "f32, i64, u8 or bool",
+    }
 }
 
 fn f32_tensor<'a>(
     tensors: &'a BTreeMap<String, Tensor>,
+    undecodable: &std::collections::HashSet<String>,
     name: &'static str,
     problems: &mut Vec<Problem>,
     shape_ok: impl Fn(&[usize]) -> bool,
@@ -447,7 +472,9 @@ fn f32_tensor<'a>(
 ) -> Option<(&'a [usize], &'a [f32])> {
     match tensors.get(name) {
         None => {
-            problems.push(Problem::Missing(name));
+            if !undecodable.contains(name) {
+                problems.push(Problem::Missing(name));
+            }
             None
         }
         Some(Tensor { shape, values: Values::F32(v) }) => {
@@ -557,7 +584,61 @@ pub(crate) fn list_frames(paths: &[PathBuf]) -> std::io::Result<Vec<PathBuf>> {
 
 #[cfg(test)]
 mod tests {
-    use super::first_non_finite;
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use safetensors::tensor::TensorView;
+
+    /// A frame file of `f32`/`i32` tensors (name, dtype, shape) with the
+    /// contract's metadata, for the reader to judge.
+    fn file_of(tensors: &[(&str, Dtype, Vec<usize>)]) -> Vec<u8> {
+        // f32 elements of bytes 0x3f are 0.747: a valid box size and score;
+        // other dtypes are zeros (class index 0).
+        let data: Vec<Vec<u8>> = tensors
+            .iter()
+            .map(|(_, dtype, shape)| {
+                vec![if *dtype == Dtype::F32 { 0x3f } else { 0 }; shape.iter().product::<usize>() * dtype.bitsize() / 8]
+            })
+            .collect();
+        let views: Vec<(&str, TensorView<'_>)> = tensors
+            .iter()
+            .zip(&data)
+            .map(|((name, dtype, shape), d)| (*name, TensorView::new(*dtype, shape.clone(), d).unwrap()))
+            .collect();
+        let metadata = HashMap::from([("class_names".to_string(), "[\"car\"]".to_string())]);
+        safetensors::serialize(views, Some(metadata)).unwrap()
+    }
+
+    fn problems_of(bytes: &[u8]) -> Vec<String> {
+        parse_frame(bytes, Path::new("f.safetensors"), &FrameLimits::default()).unwrap_err().iter().map(ToString::to_string).collect()
+    }
+
+    #[test]
+    fn a_tensor_of_a_foreign_dtype_is_named_once_with_the_dtype_it_needs() {
+        let mut problems = problems_of(&file_of(&[
+            (AGENT_BOXES, Dtype::F32, vec![3, 7]),
+            (AGENT_VELOCITY, Dtype::F32, vec![3, 2]),
+            (AGENT_SCORE, Dtype::F64, vec![3]),
+            (AGENT_CLASS, Dtype::I32, vec![3]),
+            (EGO_VELOCITY, Dtype::F32, vec![2]),
+        ]));
+        problems.sort();
+        assert_eq!(problems, ["tensor `agent_class` has dtype i32, expected i64", "tensor `agent_score` has dtype f64, expected f32"]);
+    }
+
+    #[test]
+    fn boxes_with_a_batch_axis_say_so_and_the_other_tensors_are_checked_against_their_n() {
+        let problems = problems_of(&file_of(&[
+            (AGENT_BOXES, Dtype::F32, vec![1, 3, 7]),
+            (AGENT_VELOCITY, Dtype::F32, vec![3, 2]),
+            (AGENT_SCORE, Dtype::F32, vec![3]),
+            (AGENT_CLASS, Dtype::I64, vec![3]),
+            (EGO_VELOCITY, Dtype::F32, vec![2]),
+        ]));
+        assert_eq!(
+            problems,
+            ["tensor `agent_boxes` has shape [1, 3, 7], expected [N, 7] (a frame's agent tensors have no batch axis: drop the leading 1)"]
+        );
+    }
 
     #[test]
     fn the_first_bad_value_is_found_wherever_it_is() {

@@ -36,13 +36,38 @@ const SYNTH_FEATURES: [&str; 16] = [
     "bias",
 ];
 
-/// Writes SpurGen scenes as frame files; returns the paths written.
+/// The most frames one `cadet frames synth` writes: a set ten times the
+/// server's default upload limit (10 000 frames), a few hundred MB of files;
+/// SpurGen's scenes are generated in memory before they are written.
+pub const MAX_SYNTH_SCENES: usize = 100_000;
+
+/// The file of scene `id` of seed `seed`.
+fn synth_path(out: &Path, seed: u64, id: usize) -> PathBuf {
+    out.join(format!("seed{seed}-scene{id:04}.safetensors"))
+}
+
+/// Writes SpurGen scenes as frame files; returns the paths written. Never
+/// over a file already there: its name says nothing of the noise level
+/// it was written with.
 pub fn synth(out: &Path, scenes: usize, seed: u64, noise: f64) -> anyhow::Result<Vec<PathBuf>> {
+    if out.exists() && !out.is_dir() {
+        anyhow::bail!("--out {} exists and is not a directory", out.display());
+    }
+    let taken: Vec<PathBuf> = (0..scenes).map(|id| synth_path(out, seed, id)).filter(|p| p.exists()).collect();
+    if let Some(first) = taken.first() {
+        anyhow::bail!(
+            "{} already holds {} of the {scenes} frame files this would write ({}{}); synth never overwrites: choose an empty folder or remove them",
+            out.display(),
+            taken.len(),
+            first.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
+            if taken.len() > 1 { ", ..." } else { "" }
+        );
+    }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let expert = expert_planner();
     let mut written = Vec::new();
     for scene in generate(&SpurGenConfig { scenes, seed, noise }) {
-        let path = out.join(format!("seed{seed}-scene{:04}.safetensors", scene.id));
+        let path = synth_path(out, seed, scene.id);
         write_synth_frame(&path, &scene, seed, &expert)?;
         written.push(path);
     }
