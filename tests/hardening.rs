@@ -191,7 +191,7 @@ fn deleting_runs_as_they_end_leaves_nothing_behind() {
 }
 
 /// Opens an upload that declares `length` bytes and sends one byte a second.
-fn trickle(port: u16, length: usize) -> std::thread::JoinHandle<(u16, String)> {
+pub(crate) fn trickle(port: u16, length: usize) -> std::thread::JoinHandle<(u16, String)> {
     std::thread::spawn(move || {
         let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
         s.set_read_timeout(Some(Duration::from_millis(900))).unwrap();

@@ -332,6 +332,31 @@ fn a_resume_after_the_head_file_changed_is_refused_and_keeps_the_run() {
 }
 
 #[test]
+fn sigterm_during_an_upload_refuses_it_and_stops_at_once() {
+    let data = temp_dir("server-sigterm-upload");
+    // No minimum rate: only the shutdown can end this upload early.
+    let mut server = start(&data, &["--min-upload-kib-per-s", "0", "--shutdown-grace-s", "20"]);
+    let upload = crate::hardening::trickle(server.port, 1 << 20);
+    std::thread::sleep(Duration::from_millis(1500));
+    let asked = Instant::now();
+    assert!(Command::new("kill").args(["-TERM", &server.child.id().to_string()]).status().unwrap().success());
+    let (status, body) = upload.join().unwrap();
+    let code: Value = serde_json::from_str(&body).unwrap_or(Value::Null);
+    assert_eq!((status, code["error"]["code"].as_str()), (503, Some("busy")), "{body}");
+    assert!(body.contains("shutting down"), "{body}");
+    let deadline = Instant::now() + Duration::from_secs(15);
+    while server.child.try_wait().unwrap().is_none() {
+        assert!(Instant::now() < deadline, "the upload held the shutdown");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    eprintln!("stopped {:.1} s after SIGTERM with an upload arriving", asked.elapsed().as_secs_f64());
+    let server = start(&data, &[]);
+    assert_eq!(server.json("/api/audits"), serde_json::json!([]), "nothing of the upload was stored");
+    drop(server);
+    std::fs::remove_dir_all(&data).ok();
+}
+
+#[test]
 fn sigterm_mid_run_stops_cleanly_and_marks_the_run_interrupted() {
     let data = temp_dir("server-sigterm");
     let (frames_dir, files) = synth_frames("server-sigterm-frames", 3000);

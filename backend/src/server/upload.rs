@@ -14,22 +14,30 @@ use axum::http::StatusCode;
 use super::blocking;
 use super::error::{ApiError, clip};
 use super::intake::{Intake, UploadError};
+use super::runs::Runner;
 use super::state::ApiState;
 use crate::settings::UPLOAD_GRACE;
 
 /// Holds an upload to the slowest rate the server accepts: after
 /// [`UPLOAD_GRACE`], the body's average rate must stay at or above
 /// `min_bytes_per_s`, or the upload is refused and its queue place freed.
+/// An upload still arriving when the server begins to stop is refused too:
+/// it would hold the shutdown for as long as it takes, then be a run that
+/// never starts.
 #[derive(Debug)]
-struct Pace {
+struct Pace<'a> {
     started: Instant,
     bytes: u64,
     min_bytes_per_s: u64,
+    runner: &'a Runner,
 }
 
-impl Pace {
-    fn new(min_bytes_per_s: u64) -> Self {
-        Self { started: Instant::now(), bytes: 0, min_bytes_per_s }
+/// How often a waiting upload looks whether the server is stopping.
+const STOP_POLL: Duration = Duration::from_millis(200);
+
+impl<'a> Pace<'a> {
+    fn new(min_bytes_per_s: u64, runner: &'a Runner) -> Self {
+        Self { started: Instant::now(), bytes: 0, min_bytes_per_s, runner }
     }
 
     /// When the next bytes must have arrived for the average to hold.
@@ -41,22 +49,40 @@ impl Pace {
         })
     }
 
-    /// Awaits the next piece of the body within the deadline.
+    /// Awaits the next piece of the body within the deadline, while the
+    /// server is not stopping.
     async fn within<T>(&self, next: impl Future<Output = T>) -> Result<T, ApiError> {
-        let Some(deadline) = self.deadline() else { return Ok(next.await) };
-        tokio::time::timeout_at(deadline.into(), next).await.map_err(|_| {
-            ApiError::Timeout(format!(
-                "the upload arrived slower than the server's minimum of {} KiB/s (--min-upload-kib-per-s); nothing was stored and its queue place was given back",
-                self.min_bytes_per_s / 1024
-            ))
-        })
+        let deadline = self.deadline();
+        let mut next = std::pin::pin!(next);
+        loop {
+            if self.runner.stopping() {
+                return Err(ApiError::Busy {
+                    message: "the server is shutting down: nothing of this upload was stored; send it again when the server is back".into(),
+                    retry_after_s: 30,
+                });
+            }
+            let too_slow = async {
+                match deadline {
+                    Some(d) => tokio::time::sleep_until(d.into()).await,
+                    None => std::future::pending().await,
+                }
+            };
+            tokio::select! {
+                out = &mut next => return Ok(out),
+                () = too_slow => return Err(ApiError::Timeout(format!(
+                    "the upload arrived slower than the server's minimum of {} KiB/s (--min-upload-kib-per-s); nothing was stored and its queue place was given back",
+                    self.min_bytes_per_s / 1024
+                ))),
+                () = tokio::time::sleep(STOP_POLL) => {}
+            }
+        }
     }
 }
 
 /// Reads the body's parts and hands them to the intake in order.
 pub(super) async fn receive(state: &ApiState, multipart: &mut Multipart, intake: &Intake) -> Result<(), UploadError> {
     let limits = state.limits;
-    let mut pace = Pace::new(limits.min_upload_bytes_per_s);
+    let mut pace = Pace::new(limits.min_upload_bytes_per_s, &state.runner);
     let mut count = 0;
     let mut last_frame_bytes = 0;
     let (mut seen_model, mut seen_params) = (false, false);
@@ -135,7 +161,7 @@ fn display_name(field: &Field<'_>, index: usize) -> String {
 }
 
 /// Reads a text field of at most `max` bytes.
-async fn text_field(field: &mut Field<'_>, what: &str, max: usize, pace: &mut Pace) -> Result<String, ApiError> {
+async fn text_field(field: &mut Field<'_>, what: &str, max: usize, pace: &mut Pace<'_>) -> Result<String, ApiError> {
     let mut bytes = Vec::new();
     while let Some(chunk) = pace.within(field.chunk()).await?.map_err(|e| multipart_error(&e))? {
         pace.bytes += chunk.len() as u64;

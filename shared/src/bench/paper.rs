@@ -149,9 +149,13 @@ fn row(v: &PaperValue, report: &Value) -> PaperRow {
     };
     let tolerance = ours_sd.map(|sd| 2.0 * sd + slack);
     let difference = ours.map(|m| m - v.value);
+    // Beyond the tolerance by more than the rounding of decimal inputs: 0.95
+    // against 1.0 differs by 0.050000000000000044 in binary, which is 0.05,
+    // the slack itself, and within it.
+    let beyond = |excess: f64, t: f64| excess > t + 1e-9 * t.abs().max(1.0);
     let marked = match (difference, tolerance, v.relation) {
-        (Some(d), Some(t), Relation::About) => d.abs() > t,
-        (Some(d), Some(t), Relation::AtLeast) => -d > t,
+        (Some(d), Some(t), Relation::About) => beyond(d.abs(), t),
+        (Some(d), Some(t), Relation::AtLeast) => beyond(-d, t),
         _ => false,
     };
     PaperRow {
@@ -224,7 +228,7 @@ mod tests {
             relation,
             ours: ours.into(),
         };
-        let report = serde_json::json!({"x": 0.80, "x_sd": 0.01, "pct": 60.0, "n": 100.0});
+        let report = serde_json::json!({"x": 0.80, "x_sd": 0.01, "pct": 60.0, "n": 100.0, "p": 0.95});
         let values = [
             value("x", 0.86, Unit::Score, Relation::About),      // |-0.06| <= 0.07: not marked
             value("x", 0.88, Unit::Score, Relation::About),      // |-0.08| > 0.07: marked
@@ -233,11 +237,13 @@ mod tests {
             value("pct", 67.0, Unit::Percent, Relation::About),  // 7 points > 5: marked
             value("n", 104.0, Unit::Count, Relation::About),     // 4 <= 5.2: not marked
             value("missing", 1.0, Unit::Score, Relation::About), // no number of ours
+            value("p", 1.0, Unit::Score, Relation::About),       // 0.05 (0.050000000000000044 in binary) <= 0.05: not marked
+            value("p", 1.0001, Unit::Score, Relation::About),    // 0.0501 > 0.05: marked
         ];
         let c = compare(&values, &report);
         let marks: Vec<bool> = c.rows.iter().map(|r| r.marked).collect();
-        assert_eq!(marks, [false, true, true, false, true, false, false]);
-        assert_eq!((c.marked, c.missing), (3, 1));
+        assert_eq!(marks, [false, true, true, false, true, false, false, false, true]);
+        assert_eq!((c.marked, c.missing), (4, 1));
         assert!((c.rows[1].difference.unwrap() + 0.08).abs() < 1e-12);
     }
 }
