@@ -198,9 +198,15 @@ def read_frame(path: PathLike) -> Frame:
 
 def _as_tensor(name: str, value: Any) -> np.ndarray:
     array = np.asarray(value)
+    if array.dtype.byteorder not in "=|":
+        # Big-endian (or explicitly little-endian) arrays: the engine reads
+        # native order, so the same values in it.
+        array = array.astype(array.dtype.newbyteorder("="))
     if name == "agent_class":
         if array.dtype.kind not in "iu":
             raise FrameError(f"tensor `agent_class` must hold integers (class indices), not {array.dtype}")
+        if array.dtype.kind == "u" and array.size and int(array.max()) > np.iinfo(np.int64).max:
+            raise FrameError(f"tensor `agent_class` holds {int(array.max())}, beyond int64: class indices index class_names")
         array = array.astype(np.int64, copy=False)
     elif name in _MASK_TENSORS:
         # A float mask would be truncated on the cast: 0.5 is not "valid".

@@ -189,6 +189,21 @@ def test_numpy_numbers_are_parameters_and_nan_is_named():
         cadet.Auditor(head, {"theta": float("nan")})
 
 
+def test_byte_order_is_the_engines_and_a_class_index_beyond_int64_is_named():
+    frame = cadet.read_frame(FIXTURES / "frames/planted/frame_000.safetensors")
+    t = frame.tensors
+    parts = {k: t[k] for k in ("agent_boxes", "agent_velocity", "agent_class", "agent_score", "ego_velocity")}
+    inputs = {k: v for k, v in frame.inputs.items() if not k.startswith("gt_")}
+    meta = {"class_names": frame.class_names}
+    swapped = {k: v.astype(v.dtype.newbyteorder(">")) for k, v in inputs.items()}
+    big_endian = cadet.make_frame(**{**parts, "agent_boxes": parts["agent_boxes"].astype(">f4")}, inputs=swapped, metadata=meta)
+    head = cadet.Head(FIXTURES / "planted_head.onnx")
+    np.testing.assert_array_equal(head.plan(big_endian), head.plan(frame))
+    huge = np.full(len(parts["agent_class"]), 2**63, dtype=np.uint64)
+    with pytest.raises(cadet.FrameError, match="holds 9223372036854775808, beyond int64"):
+        cadet.make_frame(**{**parts, "agent_class": huge}, inputs=inputs, metadata=meta)
+
+
 def test_a_class_the_stability_does_not_name_is_warned_about_once():
     head = cadet.Head(FIXTURES / "planted_head.onnx")
     frame = cadet.read_frame(FIXTURES / "frames/planted/frame_000.safetensors")

@@ -156,6 +156,14 @@ impl RunParams {
     /// the defaults).
     pub fn from_request(text: Option<&str>) -> Result<Self, ParamsError> {
         let request: ParamsRequest = match text.map(str::trim).filter(|t| !t.is_empty()) {
+            // An object only: serde would also take an array of the values
+            // in field order, and name its struct when one is wrong.
+            Some(t) if !t.starts_with('{') => {
+                return Err(ParamsError::Json(format!(
+                    "params are an object of named values, not `{}`",
+                    t.chars().take(40).collect::<String>()
+                )));
+            }
             Some(t) => serde_json::from_str(t).map_err(|e| ParamsError::Json(e.to_string()))?,
             None => ParamsRequest::default(),
         };
@@ -570,6 +578,11 @@ mod tests {
         assert!(serde_json::from_str::<RunParams>(r#"{"min_score": -1}"#).is_err());
         assert!(err(r#"{"stability": "rerender"}"#).contains("real frames offer none and class"));
         assert_eq!(err(r#"{"stability": "often"}"#), "stability `often` is not one of none, class");
+        // Only an object: serde alone took the values as an array in field order.
+        for array in [r#"[0.9, 0.2, 0.6, 1, 1, 0.25, "mask", "class", "closing", true]"#, "[]", "0.5"] {
+            let e = err(array);
+            assert!(e.starts_with("params are an object of named values, not `") && !e.contains("ParamsRequest"), "{e}");
+        }
     }
 
     #[test]
