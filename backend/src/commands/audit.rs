@@ -115,9 +115,9 @@ impl Observer for CliObserver {
 }
 
 /// audit.jsonl, written to a temporary file and renamed when complete, so a
-/// reader never sees a half-written run.
-/// An audit that fails leaves the folder as it was: the temporary file
-/// goes, and so does the folder when this run created it.
+/// reader never sees a half-written run. An audit that fails leaves the
+/// folder as it was: the temporary file goes, and so does the folder when
+/// this run created it.
 struct RecordWriter {
     tmp: PathBuf,
     path: PathBuf,
