@@ -432,3 +432,20 @@ fn the_summary_says_which_removal_tcm_used_and_the_influence_is_the_same_for_eac
     // The ablation drops each agent whatever the removal: its influence is the same.
     assert!(influence.windows(2).all(|w| w[0] == w[1]));
 }
+
+#[test]
+fn a_frame_named_twice_is_audited_once() {
+    let dir = repo("fixtures/frames/planted");
+    let one = dir.join("frame_003.safetensors");
+    let out_dir = temp_dir("named-twice");
+    assert!(audit("fixtures/planted_head.onnx", &[&one, &dir, &one], &out_dir, &[]).status.success());
+    let ids: Vec<String> = std::fs::read_to_string(out_dir.join("audit.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap()["frame_id"].as_str().unwrap().to_string())
+        .collect();
+    let files = std::fs::read_dir(&dir).unwrap().count();
+    assert_eq!(ids.len(), files, "{ids:?}");
+    assert_eq!(ids.iter().collect::<std::collections::HashSet<_>>().len(), files, "each once: {ids:?}");
+    std::fs::remove_dir_all(&out_dir).ok();
+}

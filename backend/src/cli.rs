@@ -305,7 +305,8 @@ pub struct AuditFlags {
     /// The planning head (.onnx).
     #[arg(long, value_name = "HEAD.onnx")]
     pub model: PathBuf,
-    /// Frame files, or directories of *.safetensors frame files.
+    /// Frame files, or directories of *.safetensors frame files (a file named twice, or named
+    /// and inside a named directory, is audited once).
     #[arg(long, required = true, num_args = 1.., value_name = "DIR|FILE")]
     pub frames: Vec<PathBuf>,
     /// Write audit.jsonl, summary.json, summary.md and figures here.

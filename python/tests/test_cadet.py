@@ -410,7 +410,7 @@ def test_to_pandas_has_a_row_per_agent():
     assert {"frame_id", "environment", "rho", "pcr", "flagged"} <= set(table.columns)
 
 
-def test_the_audit_releases_the_gil():
+def test_the_audit_releases_the_gil(tmp_path):
     """While the engine audits on another thread, this one keeps running.
     A held GIL would stop it for the whole call once the worker has it: at
     most about one switch interval (5 ms) of spinning. Released, it spins at
@@ -424,7 +424,14 @@ def test_the_audit_releases_the_gil():
     from cadet import _cadet
 
     head = cadet.Head(FIXTURES / "sparsedrive_head.onnx")
-    frames = [str(p) for p in sorted((FIXTURES / "frames/sparsedrive").glob("*.safetensors"))] * 40
+    # Forty copies of each frame, each its own file (a file named twice is
+    # audited once).
+    frames = []
+    for k in range(40):
+        for p in sorted((FIXTURES / "frames/sparsedrive").glob("*.safetensors")):
+            copy = tmp_path / f"{k:02d}-{p.name}"
+            copy.write_bytes(p.read_bytes())
+            frames.append(str(copy))
     params = cadet._params(0.5, 0.2, 0.6, 1.0, 0.25, "mask", "class", False)
     alone, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < 0.1:

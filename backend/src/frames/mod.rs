@@ -564,8 +564,17 @@ fn open_loop_truth(tensors: &BTreeMap<String, Tensor>, timestep_s: f64, problems
 
 /// Lists the frame files of the given paths: files as given, directories
 /// expanded to their `*.safetensors` files in name order (not recursive).
+/// A file named twice (or named and inside a named folder) is listed once,
+/// where it first comes: audited twice it would count twice in the summary.
 pub(crate) fn list_frames(paths: &[PathBuf]) -> std::io::Result<Vec<PathBuf>> {
     let mut out = Vec::new();
+    let mut seen = std::collections::HashSet::new();
+    let mut push = |out: &mut Vec<PathBuf>, f: PathBuf| {
+        // A file that cannot be resolved is kept as given: the reader names its problem.
+        if seen.insert(std::fs::canonicalize(&f).unwrap_or_else(|_| f.clone())) {
+            out.push(f);
+        }
+    };
     for p in paths {
         if p.is_dir() {
             let mut files: Vec<PathBuf> = std::fs::read_dir(p)?
@@ -574,9 +583,11 @@ pub(crate) fn list_frames(paths: &[PathBuf]) -> std::io::Result<Vec<PathBuf>> {
                 .filter(|f| f.is_file() && f.extension().is_some_and(|x| x == "safetensors"))
                 .collect();
             files.sort();
-            out.extend(files);
+            for f in files {
+                push(&mut out, f);
+            }
         } else {
-            out.push(p.clone());
+            push(&mut out, p.clone());
         }
     }
     Ok(out)
