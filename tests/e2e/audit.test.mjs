@@ -352,3 +352,39 @@ test('audit a planner: frames from a folder and by drag and drop; a run watched 
     await browser.close();
   }
 });
+
+test('a link to a run that does not exist says so; a refusal goes when the parameters change; the summary says what the run used', async () => {
+  const browser = await chromium.launch({ executablePath: '/usr/bin/chromium', args: BASE_ARGS });
+  try {
+    // No run shell that reads "queued" for a run the server does not have.
+    const { page, errors } = await open(browser, '?page=audit&run=zzzz');
+    await page.waitForFunction(() => (document.querySelector('#audit-error')?.textContent ?? '').includes('Run zzzz was not found'), null, { timeout: 30000 });
+    assert.equal(await page.$('#run-title'), null, 'no run is shown');
+    assert.equal(new globalThis.URL(page.url()).searchParams.get('run'), null, 'the link is dropped from the address');
+
+    // A refusal of the parameters is of those parameters: it goes when they change.
+    await page.waitForSelector('#audit-model option[value=planted_head]', { state: 'attached', timeout: 30000 });
+    await page.selectOption('#audit-model', 'planted_head');
+    await page.setInputFiles('#frame-files', FRAMES);
+    await page.waitForFunction(() => document.querySelector('#file-summary')?.textContent.startsWith('8 frame file(s)'));
+    await page.$eval('#audit-lambda', (e) => { e.value = ''; e.dispatchEvent(new Event('change', { bubbles: true })); });
+    await page.waitForFunction(() => (document.querySelector('#audit-error')?.textContent ?? '').includes('is not a number'));
+    await page.fill('#audit-theta', '0.4');
+    await page.press('#audit-theta', 'Tab');
+    await page.waitForFunction(() => (document.querySelector('#audit-error')?.textContent ?? '') === '');
+
+    // The run's summary: its parameters and caveats beside the tables, as in
+    // summary.md, and no caption that ends in a dash leading nowhere.
+    await page.click('#start-audit');
+    await page.waitForSelector('#summary', { timeout: 60000 });
+    const notes = await page.textContent('#summary .summary-notes');
+    assert.match(notes, /theta 0\.4, rho_lo 0\.2, rho_hi 0\.6.*TCM removal mask/);
+    assert.match(notes, /CSI-rho deletes the agents with rho < rho_lo/);
+    const captions = await page.$$eval('#summary figcaption', (c) => c.map((x) => x.textContent.trim()));
+    assert.ok(captions.length > 3 && captions.every((c) => !c.endsWith('—')), captions.join(' | '));
+    await page.screenshot({ path: join(ARTIFACTS, 'audit-summary-notes.png'), fullPage: true });
+    assert.deepEqual(errors, []);
+  } finally {
+    await browser.close();
+  }
+});

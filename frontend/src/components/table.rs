@@ -13,7 +13,8 @@ pub fn table_figure(table: Table, id: String) -> impl IntoView {
     let header = table.headers.clone().into_iter().zip(numeric.clone()).map(|(c, n)| view! { <th class:n=n>{c}</th> }).collect_view();
     view! {
         <figure class="table" id=id>
-            <figcaption><strong>{table.title}</strong>" — "{table.caption}</figcaption>
+            // A table without a caption has none: no dash that leads nowhere.
+            <figcaption><strong>{table.title}</strong>{(!table.caption.is_empty()).then(|| format!(" — {}", table.caption))}</figcaption>
             <table>
                 <thead><tr>{header}</tr></thead>
                 <tbody>

@@ -67,6 +67,15 @@ fn model_text(m: &ModelInfo) -> String {
 #[component]
 pub(super) fn NewAudit(state: AuditState) -> impl IntoView {
     let dragging = RwSignal::new(false);
+    // A refusal is of the parameters it was given: once they change it is
+    // stale (a fixed rho pair's error stayed beside a new lambda's). Not on
+    // the first run, which would clear what opening the page said.
+    Effect::new(move |seen: Option<()>| {
+        state.form.track();
+        if seen.is_some() {
+            state.error.set(None);
+        }
+    });
     // `webkitdirectory` (pick a folder) is not an attribute the view macro knows.
     let folder = NodeRef::<leptos::html::Input>::new();
     Effect::new(move |_| {

@@ -259,7 +259,17 @@ impl AuditState {
                 Ok(true) => quiet_reconnects = 0,
                 Ok(false) => quiet_reconnects += 1,
                 Err(e) if e.aborted() => return,
-                Err(e) if e.unauthorized() || e.status == 404 => {
+                Err(e) if e.status == 404 => {
+                    // No such run (deleted, or a mistyped link): no run shell
+                    // that says "queued" for it.
+                    self.stop_stream();
+                    self.run.set(None);
+                    web::replace_query("page=audit");
+                    self.error
+                        .set(Some(format!("Run {id} was not found (deleted, or a link to another server's run): {}", self.words(&e))));
+                    return;
+                }
+                Err(e) if e.unauthorized() => {
                     self.stream_note.set(Some(format!("Cannot stream this run: {}", self.words(&e))));
                     return;
                 }

@@ -3,7 +3,8 @@
 
 use leptos::prelude::*;
 
-use cadet_report::audit_tables::summary_tables;
+use cadet_report::audit_tables::{summary_document, summary_tables};
+use cadet_report::table::Block;
 
 use super::state::AuditState;
 use crate::components::table::table_figure;
@@ -15,6 +16,13 @@ pub fn SummaryTables(state: AuditState) -> impl IntoView {
     move || {
         summary.get().map(|(s, params)| {
             let open_loop = s.open_loop.is_some();
+            // summary.md's words beside its tables: the parameters the run
+            // used and the caveats (CSI-rho's deletion is an upper bound).
+            let notes: Vec<String> = summary_document(&s, &run_params(params.as_ref()), &[])
+                .blocks
+                .into_iter()
+                .filter_map(|b| if let Block::Paragraph(text) = b { Some(text) } else { None })
+                .collect();
             view! {
                 <section class="panel summary" id="summary" aria-labelledby="summary-title">
                     <header>
@@ -22,6 +30,7 @@ pub fn SummaryTables(state: AuditState) -> impl IntoView {
                         <p class="sub">{format!("{} frames, {} agents", s.frames, s.agents)}
                             {(!open_loop).then_some(" · no open-loop metrics: no frame carries a logged trajectory (gt_plan)")}</p>
                     </header>
+                    <div class="summary-notes">{notes.into_iter().map(|text| view! { <p class="note">{text}</p> }).collect_view()}</div>
                     <div class="bench-tables summary-tables">
                         {summary_tables(&s, &run_params(params.as_ref())).into_iter().map(|t| { let id = format!("summary-{}", t.name); table_figure(t, id) }).collect_view()}
                     </div>
