@@ -182,9 +182,10 @@ impl Settings {
             let value = decode(raw);
             let mut bad = |rule: &str| notices.push(Notice(format!("{key}={value:?} ignored: {rule}; using the default")));
             match key {
+                // The seed field's range: a page number holds u32 exactly.
                 "seed" => match value.parse::<u64>() {
-                    Ok(v) => s.seed = v,
-                    Err(_) => bad("expected a whole number >= 0"),
+                    Ok(v) if u32::try_from(v).is_ok() => s.seed = v,
+                    _ => bad(&format!("expected a whole number from 0 to {}", u32::MAX)),
                 },
                 "seeds" => match value.parse::<usize>() {
                     Ok(v) if (1..=MAX_SEEDS).contains(&v) => s.seeds = v,
@@ -238,6 +239,7 @@ impl Settings {
                     Ok(v) => s.selection.agent = Some(v),
                     Err(_) => bad("expected an agent number"),
                 },
+                "page" => notices.push(Notice(format!("page={value:?} ignored: the pages are the workbench (no page=) and page=audit"))),
                 _ => notices.push(Notice(format!("unknown setting {key:?} ignored"))),
             }
         }
@@ -310,6 +312,12 @@ mod tests {
         assert_eq!(s.stability, StabilityMode::None);
         assert_eq!(notices.len(), 6, "{notices:?}");
         assert!(notices[0].0.contains("theta"));
+        // The seed field's range holds for a link too; a bad page is named as one.
+        let (s, notices) = Settings::from_query("seed=99999999999&page=bogus");
+        assert_eq!(s.seed, Settings::default().seed);
+        assert!(notices[0].0.contains("expected a whole number from 0 to 4294967295"), "{notices:?}");
+        assert!(notices[1].0.contains("the pages are the workbench (no page=) and page=audit"), "{notices:?}");
+        assert_eq!(Settings::from_query("seed=4294967295").0.seed, 4_294_967_295);
     }
 
     #[test]

@@ -471,7 +471,7 @@ pub fn explain(
                         a.influence
                     ));
                 } else if a.influence <= theta {
-                    lines.push(format!("Left alone: the planner barely reacts to it (I = {:.2} ≤ θ).", a.influence));
+                    lines.push(format!("Left alone: its influence is at most θ (I = {:.2} ≤ θ = {theta:.2}).", a.influence));
                 } else {
                     lines.push(format!(
                         "Left alone: the planner reacts to it (I = {:.2}), but the physics prior (ρ = {rho:.2}) explains enough of that reaction.",

@@ -19,9 +19,10 @@ fn stat(s: Stat, digits: usize) -> Cell {
 pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
     let c = &report.config;
     let r = &report.results;
+    let seeds = if c.seeds == 1 { String::from("One seed (no spread)") } else { format!("Mean ± sd over {} seeds", c.seeds) };
     let over = format!(
-        "Mean ± sd over {} seeds (seed-base {}), {} scenes per seed; sigma {}; prior reach {}; minimum raw influence {} m.",
-        c.seeds, c.seed_base, c.scenes, c.stability, c.reach, c.min_influence_m
+        "{seeds} (seed-base {}), {} scenes per seed; sigma {}; prior reach {}; minimum raw influence {} m.",
+        c.seed_base, c.scenes, c.stability, c.reach, c.min_influence_m
     );
     let mut out = Vec::new();
 
@@ -222,8 +223,8 @@ pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
             "stability",
             "Sigma modes (PCR flags, clean)",
             format!(
-                "PCR's flags on each planner's clean set under each estimate of sigma: none (the paper's single-frame protocol), class (the spread of a class's mean influence across environments), rerender (beyond the paper: the spread of one query's influence when its scene is re-rendered in every environment, three ablation passes per scene). Mean sigma of the spurious agents and of the others. The other tables use sigma {}. Mean ± sd over {} seeds (seed-base {}), {} scenes per seed.",
-                c.stability, c.seeds, c.seed_base, c.scenes
+                "PCR's flags on each planner's clean set under each estimate of sigma: none (the paper's single-frame protocol), class (the spread of a class's mean influence across environments), rerender (beyond the paper: the spread of one query's influence when its scene is re-rendered in every environment, three ablation passes per scene). Mean sigma of the spurious agents and of the others. The other tables use sigma {}. {seeds} (seed-base {}), {} scenes per seed.",
+                c.stability, c.seed_base, c.scenes
             ),
             &["Planner", "Sigma", "P", "R", "F1", "Mean σ spurious", "Mean σ others", "Masked %"],
         )

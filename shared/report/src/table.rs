@@ -66,8 +66,10 @@ impl Cell {
     pub fn shown(&self) -> String {
         match self {
             Self::Text(t) => t.clone(),
-            Self::Num { value, sd: Some(sd), digits, suffix, .. } if *sd > 0.0 => format!("{value:.digits$} ± {sd:.digits$}{suffix}"),
-            Self::Num { value, digits, suffix, .. } => format!("{value:.digits$}{suffix}"),
+            Self::Num { value, sd: Some(sd), digits, suffix, .. } if *sd > 0.0 => {
+                format!("{} ± {sd:.digits$}{suffix}", unsigned_zero(format!("{value:.digits$}")))
+            }
+            Self::Num { value, digits, suffix, .. } => format!("{}{suffix}", unsigned_zero(format!("{value:.digits$}"))),
             Self::Missing => String::from("—"),
         }
     }
@@ -238,6 +240,15 @@ pub enum Block {
     List(Vec<String>),
 }
 
+/// A number rounded to zero shows as zero: "-0.0" (a difference of -0.001)
+/// reads as a sign that means something.
+fn unsigned_zero(shown: String) -> String {
+    match shown.strip_prefix('-') {
+        Some(rest) if rest.bytes().all(|b| b == b'0' || b == b'.') => rest.to_string(),
+        _ => shown,
+    }
+}
+
 /// A report document: blocks separated by blank lines.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Document {
@@ -305,6 +316,9 @@ mod tests {
              | pcr | 0.912 ± 0.012 | a, b |\n| none | — | — |\n| ratio | **9.46** | 0.500 ms |\n"
         );
         assert_eq!(Cell::stat(0.5, 0.0, 2).shown(), "0.50", "no spread, no ±");
+        assert_eq!(Cell::num(-0.001, 1).shown(), "0.0", "rounded to zero, unsigned");
+        assert_eq!(Cell::stat(-0.0004, 0.1, 3).shown(), "0.000 ± 0.100");
+        assert_eq!((Cell::num(-0.05, 1).shown(), Cell::num(-1.0, 0).shown()), ("-0.1".to_string(), "-1".to_string()));
     }
 
     #[test]
