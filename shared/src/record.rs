@@ -131,25 +131,6 @@ fn mask_removal() -> RemovalOperator {
     RemovalOperator::Null
 }
 
-/// A removal operator by its audit name (`mask`, `zero`, `mean`), as
-/// `cadet audit --removal` and the server's `params.removal` say it.
-mod audit_removal {
-    use serde::{Deserialize, Deserializer, Serializer};
-
-    use crate::method::tcm::RemovalOperator;
-
-    #[allow(clippy::trivially_copy_pass_by_ref, reason = "serde's `with` hands the field by reference")]
-    pub fn serialize<S: Serializer>(removal: &RemovalOperator, s: S) -> Result<S::Ok, S::Error> {
-        s.serialize_str(removal.audit_name())
-    }
-
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<RemovalOperator, D::Error> {
-        let name = String::deserialize(d)?;
-        RemovalOperator::from_any_name(&name)
-            .ok_or_else(|| serde::de::Error::custom(format!("removal `{name}` is not one of mask, zero, mean")))
-    }
-}
-
 /// summary.json and the `summary` event.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
@@ -177,7 +158,7 @@ pub struct Summary {
     /// `mask`, `zero` or `mean`; the influence is measured by dropping each
     /// agent whatever this is. A summary from before the field existed
     /// used `mask`.
-    #[serde(default = "mask_removal", with = "audit_removal")]
+    #[serde(default = "mask_removal", with = "crate::method::tcm::by_audit_name")]
     pub removal: RemovalOperator,
     /// Sigma of each class the run scored (every audited agent of a class
     /// carries it): what an online audit of further frames scores with.

@@ -19,7 +19,7 @@ use cadet_core::method::tcm::{NotStreaming, RemovalOperator};
 use cadet_core::params::ParamError;
 use cadet_core::record::{FrameRecord, Summary};
 use cadet_core::{AuditParams, MinScore};
-use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use serde::{Deserialize, Deserializer, Serialize};
 
 // ---------------------------------------------------------------- parameters
 
@@ -34,7 +34,7 @@ pub struct RunParams {
     #[serde(flatten)]
     pub params: AuditParams,
     pub min_score: MinScore,
-    #[serde(serialize_with = "audit_name")]
+    #[serde(serialize_with = "cadet_core::method::tcm::by_audit_name::serialize")]
     pub removal: RemovalOperator,
     /// Sigma's estimate: `class` (the default) or `none` (the paper's
     /// single-frame protocol).
@@ -43,11 +43,6 @@ pub struct RunParams {
     /// (the paper's).
     pub reach: Reach,
     pub internal: bool,
-}
-
-#[allow(clippy::trivially_copy_pass_by_ref)] // serde's `serialize_with` passes a reference
-fn audit_name<S: Serializer>(removal: &RemovalOperator, serializer: S) -> Result<S::Ok, S::Error> {
-    serializer.serialize_str(removal.audit_name())
 }
 
 /// Why a `params` field was refused, in the words the client sees.

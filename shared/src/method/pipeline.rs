@@ -589,5 +589,13 @@ mod tests {
         assert_eq!((s.internal.n_flagged, s.internal.n_causal, s.internal.n_spurious_region), (2, 2, 2));
         assert_eq!(s.internal.spurious_region_after, Some(0.0), "agent 2, unflagged and implausible, stays without influence");
         assert_eq!(s.open_loop, None, "no frame had a logged trajectory");
+        // The removal is written by its audit name, and a summary from before
+        // the field existed read as mask.
+        let zero = SummaryAccumulator::new(AuditParams::default(), MinScore::ALL, StabilityMode::None).with_removal(RemovalOperator::Zero);
+        let mut json = serde_json::to_value(zero.finish()).unwrap();
+        assert_eq!(json["removal"], "zero");
+        assert_eq!(serde_json::from_value::<Summary>(json.clone()).unwrap().removal, RemovalOperator::Zero);
+        json.as_object_mut().unwrap().remove("removal");
+        assert_eq!(serde_json::from_value::<Summary>(json).unwrap().removal, RemovalOperator::Null);
     }
 }

@@ -32,6 +32,26 @@ pub enum RemovalOperator {
     Prototype,
 }
 
+/// A removal operator written and read by its audit name (`mask`, `zero`,
+/// `mean`: `cadet audit --removal`, the server's `params.removal`,
+/// summary.json's `removal`), for serde's `with`; either name reads.
+pub mod by_audit_name {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    use super::RemovalOperator;
+
+    #[allow(clippy::trivially_copy_pass_by_ref, reason = "serde's `with` hands the field by reference")]
+    pub fn serialize<S: Serializer>(removal: &RemovalOperator, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(removal.audit_name())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<RemovalOperator, D::Error> {
+        let name = String::deserialize(d)?;
+        RemovalOperator::from_any_name(&name)
+            .ok_or_else(|| serde::de::Error::custom(format!("removal `{name}` is not one of mask, zero, mean")))
+    }
+}
+
 /// An operator the streaming audit of real frames cannot offer.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 #[error(
