@@ -1,5 +1,6 @@
 //! Small browser helpers: the clock (for the timing footer only), yielding
-//! to the event loop between chunks, the URL query, and downloads.
+//! to the event loop between chunks, moving the focus, the URL query, and
+//! downloads.
 
 use wasm_bindgen::JsCast;
 use wasm_bindgen::prelude::*;
@@ -34,6 +35,15 @@ pub fn after_updates(f: impl FnOnce() + 'static) {
         }
         f();
     });
+}
+
+/// Moves the keyboard focus to the first element `selector` matches, if
+/// any (scrolling it into view, as focus does).
+pub fn focus(selector: &str) {
+    let Some(doc) = web_sys::window().and_then(|w| w.document()) else { return };
+    if let Some(el) = doc.query_selector(selector).ok().flatten().and_then(|e| e.dyn_into::<web_sys::HtmlElement>().ok()) {
+        let _ = el.focus();
+    }
 }
 
 /// The page's query string (with the leading `?`, or empty).

@@ -23,7 +23,7 @@ use cadet_report::audit_tables::summary_tables;
 use cadet_report::table::Cell;
 use cadet_workbench::api::{ApiError, LineSplitter};
 use cadet_workbench::components::nav::Page;
-use cadet_workbench::state::audit::{AuditForm, RunView, run_params, svg_title};
+use cadet_workbench::state::audit::{AuditForm, PAGE_ROWS, RunView, list_key_target, run_params, svg_title};
 
 const STREAM: &str = include_str!("fixtures/audit-planted.ndjson");
 
@@ -241,4 +241,23 @@ fn a_run_learns_what_it_is_without_its_status_moving() {
     assert_eq!(run.status, RunStatus::Running, "the stream, not the description, says where a watched run is");
     run.describe(&info);
     assert_eq!(run.status, RunStatus::Done);
+}
+
+#[test]
+fn the_frame_table_keys_walk_the_rows_and_stop_at_the_ends() {
+    assert_eq!(list_key_target("ArrowDown", 0, 8), Some(1));
+    assert_eq!(list_key_target("ArrowDown", 7, 8), Some(7), "the last row stays");
+    assert_eq!(list_key_target("ArrowUp", 0, 8), Some(0), "the first row stays");
+    assert_eq!(list_key_target("ArrowUp", 5, 8), Some(4));
+    assert_eq!(list_key_target("PageDown", 0, 40), Some(PAGE_ROWS));
+    assert_eq!(list_key_target("PageDown", 35, 40), Some(39));
+    assert_eq!(list_key_target("PageUp", 3, 40), Some(0));
+    assert_eq!(list_key_target("Home", 6, 8), Some(0));
+    assert_eq!(list_key_target("End", 2, 8), Some(7));
+    // A row beyond the list (the run was replaced) counts as its last.
+    assert_eq!(list_key_target("ArrowUp", 20, 8), Some(6));
+    // Other keys keep their meaning; an empty list has no row to go to.
+    assert_eq!(list_key_target("Tab", 2, 8), None);
+    assert_eq!(list_key_target("Enter", 2, 8), None);
+    assert_eq!(list_key_target("ArrowDown", 0, 0), None);
 }

@@ -160,6 +160,22 @@ test('audit a planner: upload, stream, summary, bird’s-eye view, errors, histo
     await page.focus('#bev-next'); // keyboard: the next frame by its button
     await page.keyboard.press('Enter');
     await page.waitForFunction(() => document.querySelector('#bev-frame')?.textContent.startsWith('planted-003'));
+    // The frame table is one tab stop, the open frame's; the arrow keys,
+    // Home and End walk the rows with the selection and the focus.
+    assert.deepEqual(await page.$$eval('#frame-table tbody button', (b) => b.filter((x) => x.tabIndex >= 0).map((x) => x.closest('tr').dataset.index)), ['3']);
+    await page.focus('#frame-table tbody tr[data-index="3"] button');
+    await page.keyboard.press('ArrowDown');
+    await page.waitForFunction(() => document.querySelector('#bev-frame')?.textContent.startsWith('planted-004'));
+    assert.equal(await page.evaluate(() => document.activeElement?.closest('tr')?.dataset.index), '4', 'the focus follows the selection');
+    await page.keyboard.press('End');
+    await page.waitForFunction(() => document.querySelector('#bev-frame')?.textContent.startsWith('planted-007'));
+    await page.keyboard.press('Home');
+    await page.waitForFunction(() => document.querySelector('#bev-frame')?.textContent.startsWith('planted-000'));
+    await page.keyboard.press('ArrowUp');
+    assert.equal(await page.evaluate(() => document.activeElement?.closest('tr')?.dataset.index), '0', 'the first row stays');
+    await page.keyboard.press('Tab');
+    assert.notEqual(await page.evaluate(() => document.activeElement?.closest('#frame-table') !== null), true, 'one Tab leaves the table');
+    await page.click('#frame-table tbody tr:nth-child(4) button.link');
     await page.click('#agent-table tbody tr:first-child button.link');
     await page.waitForSelector('#bev svg .mark-selected');
     await page.screenshot({ path: join(ARTIFACTS, 'audit-page.png'), fullPage: true });

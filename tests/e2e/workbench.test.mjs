@@ -209,6 +209,22 @@ for (const mode of ['WebGPU', 'WebGL2']) {
       assert.ok((await page.textContent('#why')).includes('Ground truth'));
       if (m.backend.startsWith('WebGL2')) assert.ok((await page.evaluate(() => window.cadetScenePainted())).canvas > 1000, 'the selected scene drew');
 
+      // The list pages through the whole set, 60 scenes a page; the open
+      // scene is one button away, and another sort starts at page 1.
+      assert.equal(await page.textContent('#scene-count'), 'scenes 1–60 of 400');
+      const firstOfPage1 = await page.textContent('#scene-table tbody tr:first-child');
+      await page.focus('#scenes-next');
+      await page.keyboard.press('Enter');
+      await hasText(page, '#scene-count', 'scenes 61–120 of 400');
+      assert.notEqual(await page.textContent('#scene-table tbody tr:first-child'), firstOfPage1, 'page 2 shows other scenes');
+      assert.equal(await page.$$eval('#scene-table tbody tr:not([hidden])', (r) => r.length), 60);
+      assert.equal(await page.$('#scene-table tbody tr.selected'), null, 'the open scene is on page 1');
+      await page.click('#scenes-open');
+      await page.waitForSelector('#scene-table tbody tr.selected');
+      await page.click('#scenes-next');
+      await page.click('.sorts button.sort:not(.active)');
+      await hasText(page, '#scene-count', 'scenes 1–60 of 400');
+      await page.click('.sorts button.sort[data-sort=correction]');
       // Clicking that agent's point on the plane opens it again from another scene.
       const term = async (name) => Number((await page.textContent(`#agent-detail dd[data-term="${name}"] .v`)).trim());
       const [rho, infl] = [await term('ρ'), await term('normalised influence I')];

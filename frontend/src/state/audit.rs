@@ -231,6 +231,29 @@ pub fn run_params(params: Option<&RunParams>) -> AuditParams {
     params.map(|p| p.params).unwrap_or_default()
 }
 
+/// Rows a Page Up or Page Down moves in a keyboard-driven list.
+pub const PAGE_ROWS: usize = 10;
+
+/// Where a key moves the current row of a list of `len` rows that the
+/// keyboard walks as one tab stop (the frame table): arrows one row, Page
+/// Up / Page Down [`PAGE_ROWS`], Home / End the ends, clamped to the list.
+/// `None` for any other key, or an empty list, so the key does what it
+/// always does.
+pub fn list_key_target(key: &str, at: usize, len: usize) -> Option<usize> {
+    let last = len.checked_sub(1)?;
+    let at = at.min(last);
+    let to = match key {
+        "ArrowDown" => at.saturating_add(1),
+        "ArrowUp" => at.saturating_sub(1),
+        "PageDown" => at.saturating_add(PAGE_ROWS),
+        "PageUp" => at.saturating_sub(PAGE_ROWS),
+        "Home" => 0,
+        "End" => last,
+        _ => return None,
+    };
+    Some(to.min(last))
+}
+
 /// A byte count for people.
 pub fn human_bytes(bytes: f64) -> String {
     if bytes >= 1e6 {

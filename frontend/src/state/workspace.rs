@@ -398,6 +398,34 @@ pub fn sorted_rows<'a>(rows: impl Iterator<Item = &'a SceneRow>, key: SortKey) -
     v
 }
 
+/// One page of a list: which page it is, how many there are, and the
+/// range of rows it holds.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ListPage {
+    /// 0-based, clamped to the last page.
+    pub page: usize,
+    /// At least 1 (an empty list has one empty page).
+    pub pages: usize,
+    pub rows: std::ops::Range<usize>,
+}
+
+impl ListPage {
+    /// The `page`-th page of `per_page` rows over a list of `total` rows; a
+    /// page beyond the end (the list shrank) is the last one.
+    pub fn of(total: usize, page: usize, per_page: usize) -> Self {
+        let per_page = per_page.max(1);
+        let pages = total.div_ceil(per_page).max(1);
+        let page = page.min(pages - 1);
+        let start = page * per_page;
+        Self { page, pages, rows: start..(start + per_page).min(total) }
+    }
+
+    /// The page that holds row `position`.
+    pub fn holding(position: usize, per_page: usize) -> usize {
+        position / per_page.max(1)
+    }
+}
+
 /// One agent's terms and decision, in words.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Explanation {
@@ -550,6 +578,26 @@ mod tests {
 
     fn key(scenes: usize, seeds: usize) -> GenKey {
         GenKey { seed: 3, seeds, scenes, planner: PlannerVariant::Default, noise: 0.0, stability: StabilityMode::Class }
+    }
+
+    #[test]
+    fn pages_cover_the_list_once_and_clamp_at_the_end() {
+        assert_eq!(ListPage::of(0, 0, 60), ListPage { page: 0, pages: 1, rows: 0..0 });
+        assert_eq!(ListPage::of(60, 0, 60), ListPage { page: 0, pages: 1, rows: 0..60 });
+        assert_eq!(ListPage::of(61, 1, 60), ListPage { page: 1, pages: 2, rows: 60..61 });
+        assert_eq!(ListPage::of(400, 3, 60), ListPage { page: 3, pages: 7, rows: 180..240 });
+        // A page beyond the end (the set shrank) is the last one.
+        assert_eq!(ListPage::of(130, 9, 60), ListPage { page: 2, pages: 3, rows: 120..130 });
+        // Every row is on exactly one page, the one `holding` names.
+        let total = 257;
+        let mut seen = vec![0; total];
+        for page in 0..ListPage::of(total, 0, 60).pages {
+            for row in ListPage::of(total, page, 60).rows {
+                seen[row] += 1;
+                assert_eq!(ListPage::holding(row, 60), page);
+            }
+        }
+        assert!(seen.iter().all(|&n| n == 1));
     }
 
     #[test]

@@ -6,7 +6,7 @@ use leptos::prelude::*;
 use cadet_api::{ErrorCode, RunStatus};
 
 use super::state::AuditState;
-use crate::state::audit::RunView;
+use crate::state::audit::{RunView, list_key_target};
 
 /// One phase's bar.
 fn phase_bar(id: &'static str, step: &'static str, name: &'static str, progress: Option<(usize, usize)>) -> impl IntoView {
@@ -126,6 +126,16 @@ pub(super) fn FrameTable(state: AuditState) -> impl IntoView {
         state.selected.set(Some(k));
         state.selected_agent.set(None);
     };
+    // The table is one tab stop (a run holds up to 10,000 frames): the
+    // selected frame's button, or the first; the arrow keys, Page Up/Down,
+    // Home and End move the selection and the focus along the rows.
+    let current = move || state.selected.get().unwrap_or(0);
+    let on_key = move |ev: web_sys::KeyboardEvent, k: usize| {
+        let Some(to) = list_key_target(&ev.key(), k, rows.with_untracked(Vec::len)) else { return };
+        ev.prevent_default();
+        select(to);
+        crate::web::after_updates(move || crate::web::focus(&format!("#frame-table tr[data-index=\"{to}\"] button")));
+    };
     view! {
         <section class="panel frames" aria-labelledby="frames-title">
             <header>
@@ -133,8 +143,8 @@ pub(super) fn FrameTable(state: AuditState) -> impl IntoView {
                 <p class="sub">{move || {
                     let n = rows.with(Vec::len);
                     match expected.get() {
-                        Some(total) => format!("{n} of {total} audited · plan correction: distance between the final waypoints of the base and the PCR-TCM plan"),
-                        None => format!("{n} audited"),
+                        Some(total) => format!("{n} of {total} audited · ↑ ↓ move between frames · plan correction: distance between the final waypoints of the base and the PCR-TCM plan"),
+                        None => format!("{n} audited · ↑ ↓ move between frames"),
                     }
                 }}</p>
             </header>
@@ -160,6 +170,8 @@ pub(super) fn FrameTable(state: AuditState) -> impl IntoView {
                                         <td class="n">{k + 1}</td>
                                         <td>
                                             <button type="button" class="link" aria-pressed=move || (state.selected.get() == Some(k)).to_string()
+                                                tabindex=move || if current() == k { "0" } else { "-1" }
+                                                on:keydown=move |ev| on_key(ev, k)
                                                 on:click=move |ev| { ev.stop_propagation(); select(k); }>
                                                 {r.frame_id.clone()}
                                             </button>

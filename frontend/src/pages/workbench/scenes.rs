@@ -3,11 +3,11 @@
 
 use leptos::prelude::*;
 
-use crate::state::settings::Selection;
+use crate::state::settings::{EnvFilter, Selection};
 use crate::state::workbench::AppState;
-use crate::state::workspace::{SceneRow, SortKey, sorted_rows};
+use crate::state::workspace::{ListPage, SceneRow, SortKey, sorted_rows};
 
-/// Rows shown at once (the rest are one sort away).
+/// Rows shown at once; the rest are on the next pages.
 const SHOWN: usize = 60;
 
 /// One cell of a row: its text and whether it is marked bad.
@@ -103,22 +103,55 @@ fn write_rows(body: &web_sys::Element, shown: &mut Vec<(Option<SceneRow>, bool)>
     }
 }
 
+/// What the count under the list says.
+fn count_text(l: &Listing) -> String {
+    match &l.page {
+        Some(p) if l.total > p.rows.len() => format!("scenes {}–{} of {}", p.rows.start + 1, p.rows.end, l.total),
+        _ => format!("{} of {} scenes shown", l.rows.len(), l.total),
+    }
+}
+
+/// What the list shows: one page of the sorted, filtered rows.
+#[derive(Debug, Clone, PartialEq, Default)]
+struct Listing {
+    rows: Vec<SceneRow>,
+    total: usize,
+    page: Option<ListPage>,
+    /// Where the open scene stands in the sorted list; `None` when the
+    /// environment filter hides it.
+    open_at: Option<usize>,
+}
+
 #[component]
 pub fn SceneList(state: AppState) -> impl IntoView {
     // One sort per change, shared by the rows and the count below them.
     let env = Memo::new(move |_| state.settings.get().env);
     let selected = Memo::new(move |_| state.settings.get().selection.scene);
-    let rows = Memo::new(move |_| {
+    // The page chosen, with the order and filter it was chosen in: another
+    // sort or filter starts again at the first page.
+    let chosen = RwSignal::new(None::<(SortKey, EnvFilter, usize)>);
+    let listing = Memo::new(move |_| {
         let key = state.sort.get();
         let env = env.get();
+        let sel = selected.get();
+        let page = chosen.get().filter(|&(k, e, _)| (k, e) == (key, env)).map_or(0, |(_, _, p)| p);
         state
             .with_ws(|w| {
                 let all = sorted_rows(w.visible(env), key);
-                let total = all.len();
-                (all.into_iter().take(SHOWN).cloned().collect::<Vec<_>>(), total)
+                let page = ListPage::of(all.len(), page, SHOWN);
+                Listing {
+                    rows: all[page.rows.clone()].iter().map(|r| (*r).clone()).collect(),
+                    total: all.len(),
+                    open_at: all.iter().position(|r| r.flat == sel),
+                    page: Some(page),
+                }
             })
             .unwrap_or_default()
     });
+    let go = move |page: usize| chosen.set(Some((state.sort.get_untracked(), env.get_untracked(), page)));
+    let page_no = move || listing.with(|l| l.page.as_ref().map_or(0, |p| p.page));
+    let pages = move || listing.with(|l| l.page.as_ref().map_or(1, |p| p.pages));
+    let open_page = move || listing.with(|l| l.open_at.map(|at| ListPage::holding(at, SHOWN)));
     let body = NodeRef::<leptos::html::Tbody>::new();
     // What each place of the table shows now: (row, selected).
     let shown = StoredValue::new(Vec::<(Option<SceneRow>, bool)>::new());
@@ -130,7 +163,7 @@ pub fn SceneList(state: AppState) -> impl IntoView {
     Effect::new(move |_| {
         let sel = selected.get();
         let Some(body) = body.get() else { return };
-        rows.with(|(list, _)| shown.update_value(|shown| write_rows(&body, shown, list, sel)));
+        listing.with(|l| shown.update_value(|shown| write_rows(&body, shown, &l.rows, sel)));
     });
     let sort_button = move |key: SortKey| {
         view! {
@@ -185,7 +218,22 @@ pub fn SceneList(state: AppState) -> impl IntoView {
                     </tbody>
                 </table>
             </div>
-            <p class="sub">{move || rows.with(|(shown, total)| format!("{} of {total} scenes shown", shown.len()))}</p>
+            <div class="pager" role="group" aria-label="Scene pages">
+                <p class="sub" id="scene-count">{move || listing.with(count_text)}</p>
+                <Show when=move || { pages() > 1 }>
+                    <button type="button" id="scenes-prev" aria-label="Previous scenes" disabled=move || page_no() == 0
+                        on:click=move |_| go(page_no().saturating_sub(1))>"‹"</button>
+                    <span class="at">{move || format!("page {} of {}", page_no() + 1, pages())}</span>
+                    <button type="button" id="scenes-next" aria-label="Next scenes" disabled=move || { page_no() + 1 >= pages() }
+                        on:click=move |_| go(page_no() + 1)>"›"</button>
+                </Show>
+                <Show when=move || open_page().is_some_and(|p| p != page_no())>
+                    <button type="button" id="scenes-open" on:click=move |_| if let Some(p) = open_page() { go(p) }>"show the open scene"</button>
+                </Show>
+                <Show when=move || listing.with(|l| l.total > 0 && l.open_at.is_none())>
+                    <span class="sub" id="scenes-open-hidden">"the open scene is not in this environment filter"</span>
+                </Show>
+            </div>
         </section>
     }
 }
