@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import importlib.metadata
 import json
 import math
 import multiprocessing
@@ -67,7 +68,9 @@ def wilson_ci95(k: int, n: int) -> List[float]:
     p = k / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return [max(0.0, centre - half), min(1.0, centre + half)]
+    # At k = 0 (k = n) the bound is 0 (1) exactly; the formula leaves a
+    # rounding residue (3.5e-18 at 0 of 100) that a check for 0 would trip on.
+    return [0.0 if k == 0 else max(0.0, centre - half), 1.0 if k == n else min(1.0, centre + half)]
 
 
 def _mean(xs: Sequence[float]) -> float:
@@ -285,12 +288,16 @@ def closed_loop_cell(job: Tuple) -> Dict[str, Any]:
 @functools.lru_cache(maxsize=None)
 def _code_digest() -> bytes:
     """The code a cell's result depends on besides its inputs: this file,
-    the scenario and the compiled engine (the ``cadet`` extension module).
-    Not ``study.py``: the report's code changes no cell."""
+    the scenario, the ``cadet`` package (its Python layer, which holds the
+    online auditor's defaults, and the compiled engine) and the versions of
+    the simulator and numpy. Not ``study.py``: the report's code changes no
+    cell."""
     h = hashlib.sha256()
-    for path in (os.path.abspath(__file__), sc.__file__, cadet._cadet.__file__):
+    for path in (os.path.abspath(__file__), sc.__file__, cadet.__file__, cadet._cadet.__file__):
         with open(path, "rb") as f:
             h.update(f.read())
+    for package in ("highway-env", "gymnasium", "numpy"):
+        h.update(f"{package}=={importlib.metadata.version(package)}".encode())
     return h.digest()
 
 
@@ -307,11 +314,12 @@ def cell_key(job: Tuple) -> str:
     return h.hexdigest()[:24]
 
 
-def closed_loop(jobs: List[Tuple], workers: int, cache: Optional[str]) -> List[Dict[str, Any]]:
+def closed_loop(jobs: List[Tuple], workers: int, cache: Optional[str]) -> Tuple[List[Dict[str, Any]], int]:
     """Every cell of ``jobs`` in order, on ``workers`` processes, with a
-    progress line. With ``cache``, each finished cell is kept there as
-    ``<key>.json`` and a rerun with the same inputs reads it back instead of
-    driving again: a long study that is cut off resumes where it stopped."""
+    progress line, and how many came from the cache. With ``cache``, each
+    finished cell is kept there as ``<key>.json`` and a rerun with the same
+    inputs reads it back instead of driving again: a long study that is cut
+    off resumes where it stopped."""
     results: List[Optional[Dict[str, Any]]] = [None] * len(jobs)
     todo = []
     for i, job in enumerate(jobs):
@@ -327,7 +335,7 @@ def closed_loop(jobs: List[Tuple], workers: int, cache: Optional[str]) -> List[D
     done = 0
     print(f"study: closed loop: {len(jobs) - len(todo)} of {len(jobs)} cells from the cache", file=sys.stderr)
     if not todo:
-        return results  # type: ignore[return-value]
+        return results, len(jobs)  # type: ignore[return-value]
     with multiprocessing.Pool(workers) as pool:
         for (i, path), cell in zip(todo, pool.imap(closed_loop_cell, [jobs[i] for i, _ in todo])):
             results[i] = cell
@@ -340,4 +348,4 @@ def closed_loop(jobs: List[Tuple], workers: int, cache: Optional[str]) -> List[D
             left = elapsed / done * (len(todo) - done)
             print(f"\rstudy: closed loop {done}/{len(todo)} cells, {elapsed / 60:.1f} min, about {left / 60:.0f} min left", end="", file=sys.stderr, flush=True)
     print(file=sys.stderr)
-    return results  # type: ignore[return-value]
+    return results, len(jobs) - len(todo)  # type: ignore[return-value]

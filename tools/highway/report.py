@@ -23,6 +23,20 @@ from openloop import CHECK_KINDS, FLAG_KINDS  # noqa: E402
 
 KINDS = ("confounded", "control")
 
+#: Issue 14's must-show bounds. The sign-only loss of confounded heads at
+#: least ``CONFOUNDED_LOSS_MIN``, of control heads at most
+#: ``CONTROL_LOSS_MAX`` (means over seeds); PCR's sign recall and precision
+#: on confounded heads at least ``SIGN_RECALL_MIN`` / ``SIGN_PRECISION_MIN``;
+#: control heads at most ``CONTROL_SIGN_FLAGS_MAX`` sign flags per frame;
+#: PCR-TCM winning back at least ``RECOVERY_MIN`` of the loss; at least
+#: ``EPISODES_MIN`` episodes per cell. The report checks each
+#: (``bound_checks``), whatever it finds.
+CONFOUNDED_LOSS_MIN, CONTROL_LOSS_MAX = 0.15, 0.05
+SIGN_RECALL_MIN = SIGN_PRECISION_MIN = 0.8
+CONTROL_SIGN_FLAGS_MAX = 0.05
+RECOVERY_MIN = 0.8
+EPISODES_MIN = 100
+
 # ---------------------------------------------------------------- statistics
 
 
@@ -147,6 +161,68 @@ def summarise(heads: List[Dict[str, Any]], expert: Optional[Dict[str, Any]] = No
     return out
 
 
+def bound_checks(study: Dict[str, Any]) -> List[Tuple[bool, str]]:
+    """Issue 14's must-show bounds against this study: (met, what was
+    asked and what was found) for each, met or not; a bound whose kind of
+    head the study lacks is left out."""
+    summary, c = study["summary"], study["config"]
+    checks: List[Tuple[bool, str]] = []
+    pct = lambda f: f"{100 * f:.1f}%"  # noqa: E731
+
+    def per_head(names: List[str]) -> str:
+        return ", ".join(f"`{n}`" for n in names)
+
+    conf, ctrl = summary.get("confounded"), summary.get("control")
+    if conf:
+        loss = conf["sign_progress_loss"]
+        checks.append((loss["mean"] >= CONFOUNDED_LOSS_MIN,
+                       f"confounded heads lose at least {pct(CONFOUNDED_LOSS_MIN)} of their progress in `sign` scenes (mode `none`): "
+                       f"{pct(loss['mean'])} (sd {pct(loss['sd'])})"))
+    if ctrl:
+        loss = ctrl["sign_progress_loss"]
+        checks.append((loss["mean"] <= CONTROL_LOSS_MAX,
+                       f"control heads lose at most {pct(CONTROL_LOSS_MAX)}: {pct(loss['mean'])} (sd {pct(loss['sd'])})"))
+    if conf:
+        recall, precision = conf["sign_recall_pcr"]["mean"], conf["sign_precision_pcr"]["mean"]
+        checks.append((recall is not None and recall >= SIGN_RECALL_MIN,
+                       f"PCR's sign recall on confounded heads at least {SIGN_RECALL_MIN:g}: {_fmt(recall)}"))
+        checks.append((precision is not None and precision >= SIGN_PRECISION_MIN,
+                       f"PCR's sign precision on confounded heads at least {SIGN_PRECISION_MIN:g}: {_fmt(precision)}"))
+        flagged = [h["name"] for h in study["heads"] if h["data"] == "confounded" and (h["open_loop"]["hazard_flagged_pcr"] or 0) > 0]
+        checks.append((not flagged,
+                       "the in-lane hazard never flagged by PCR on confounded heads: "
+                       + ("never" if not flagged else f"flagged on {per_head(flagged)} (at most {_fmt(conf['hazard_flagged_pcr']['max'], 3)} of the hazards)")))
+    if ctrl:
+        per_frame = ctrl["sign_flags_per_frame_pcr"]["mean"]
+        checks.append((per_frame <= CONTROL_SIGN_FLAGS_MAX,
+                       f"control heads at most {CONTROL_SIGN_FLAGS_MAX:g} PCR sign flags per frame: {_fmt(per_frame, 3)}"))
+    if conf:
+        rec = conf["pcr_tcm_recovered"]
+        checks.append((rec["mean"] is not None and rec["mean"] >= RECOVERY_MIN,
+                       f"PCR-TCM recovers at least {_pct0(RECOVERY_MIN)} of the confounded heads' loss in `sign` scenes: "
+                       + ("no head's loss lies above zero" if rec["mean"] is None
+                          else f"{_pct0(rec['mean'])}, over the {rec['heads_with_loss']} of {len(rec['per_seed'])} heads whose loss lies above zero")))
+    checks.append((c["episodes"] >= EPISODES_MIN,
+                   f"at least {EPISODES_MIN} episodes per closed-loop cell, each with its collision rate's 95% interval: {c['episodes']}"))
+    return checks
+
+
+def below_zero_clause(study: Dict[str, Any]) -> str:
+    """The confounded heads the sign makes faster (the loss's interval
+    below zero), and what PCR-TCM does to them: the recovery share leaves
+    them out, so the report names them."""
+    parts = []
+    for h in study["heads"]:
+        cost = sign_cost(h)
+        if h["data"] != "confounded" or cost["ci95"] is None or cost["ci95"][1] >= 0:
+            continue
+        parts.append(
+            f"`{h['name']}` drives faster with the sign ({_fmt(100 * cost['loss'], 1)}%, {_pct_ci(cost['ci95'])}), and PCR-TCM "
+            f"changes its `sign` progress by {round(cost['recovered_m']['pcr_tcm'], 1) + 0.0:+.1f} m"
+        )
+    return "" if not parts else "Left out of the recovery share: " + "; ".join(parts) + "."
+
+
 def _mean_of_defined(values: Sequence[Optional[float]]) -> Dict[str, Any]:
     """The mean over the heads where a share is defined, and how many those
     are: a head without a flag has no precision, which is not a precision of
@@ -224,6 +300,16 @@ def perception_line(config: Dict[str, Any]) -> str:
     return view if behind_m <= sc.VIEW_BEHIND_M else f"{view} and keep a passed sign to {behind_m:g} m behind (a tracker's memory)"
 
 
+def wall_clause(config: Dict[str, Any]) -> str:
+    """What the wall time covers when some closed-loop cells were read back
+    from the cache (a resumed study); nothing for a study driven whole, or
+    one written before the count was kept."""
+    cached = config.get("cells_from_cache")
+    if not cached:
+        return ""
+    return f" ({cached} of {config['cells']} closed-loop cells read from the cache, not driven: not the study's runtime)"
+
+
 def markdown(study: Dict[str, Any]) -> str:
     c = study["config"]
     lines = [
@@ -231,7 +317,7 @@ def markdown(study: Dict[str, Any]) -> str:
         "",
         f"Heads `{c['heads']}` ({c['seeds']} training seeds per kind), {c['episodes']} closed-loop episodes per cell, "
         f"seed-base {c['seed_base']}; {perception_line(c)}; minimum raw influence {c['min_influence_m']} m, prior reach `{c['reach']}`, sigma {c['stability']}; "
-        f"control: {c['control']}. Wall time {c['wall_s']:.0f} s.",
+        f"control: {c['control']}. Wall time {c['wall_s']:.0f} s{wall_clause(c)}.",
         "",
         "## Must show",
         "",
@@ -250,6 +336,13 @@ def markdown(study: Dict[str, Any]) -> str:
             f"influence-only {_over_heads(s['flags_toward_expert_share']['influence_only'], n_heads)}."
             + ceiling_clause(study["summary"], kind)
         )
+    checks = bound_checks(study)
+    if checks:
+        lines += ["", f"Issue 14's bounds: {sum(met for met, _ in checks)} of {len(checks)} met.", ""]
+        lines += [f"- {'met' if met else '**not met**'}: {text}" for met, text in checks]
+    below = below_zero_clause(study)
+    if below:
+        lines += ["", below]
     lines += [
         "",
         "### The sign's cost, episode by episode",
@@ -440,12 +533,16 @@ def bars_svg(
     y_max: float,
     y_min: float = 0.0,
     references: Sequence[Tuple[str, float, str]] = (),
+    labels: Optional[Dict[str, str]] = None,
 ) -> str:
     """A grouped bar chart from ``y_min`` (at most 0) to ``y_max``, bars
     rising or falling from 0, optionally with interval whiskers and dashed
-    horizontal ``references`` (label, value, colour). A value of ``None`` (a
-    share with nothing to share: a head without flags has no precision) is
-    drawn as a dash on the axis, not as a bar of 0."""
+    horizontal ``references`` (label, value, colour). A series is coloured
+    by its key (``COLOURS``) and named in the legend by ``labels`` (default:
+    the key). A value of ``None`` (a share with nothing to share: a head
+    without flags has no precision) is drawn as a dash on the axis, not as a
+    bar of 0."""
+    labels = labels or {}
     width, height, left, bottom, top = 760, 320, 60, 60, 40
     plot_w, plot_h = width - left - 20, height - top - bottom
     # The references are labelled in rows under the legend, not on their
@@ -473,11 +570,11 @@ def bars_svg(
             x = left + group_w * gi + group_w * 0.1 + bar_w * si
             if v is None:
                 out.append(
-                    f'<text x="{x + bar_w * 0.45:.1f}" y="{y(0.0) - 4:.1f}" text-anchor="middle" fill="{COLOURS.get(name, "#888")}"><title>{name}: none</title>–</text>'
+                    f'<text x="{x + bar_w * 0.45:.1f}" y="{y(0.0) - 4:.1f}" text-anchor="middle" fill="{COLOURS.get(name, "#888")}"><title>{labels.get(name, name)}: none</title>–</text>'
                 )
                 continue
             out.append(
-                f'<rect x="{x:.1f}" y="{min(y(v), y(0.0)):.1f}" width="{bar_w * 0.9:.1f}" height="{abs(y(0.0) - y(v)):.1f}" fill="{COLOURS.get(name, "#888")}"><title>{name}: {v:.3g}</title></rect>'
+                f'<rect x="{x:.1f}" y="{min(y(v), y(0.0)):.1f}" width="{bar_w * 0.9:.1f}" height="{abs(y(0.0) - y(v)):.1f}" fill="{COLOURS.get(name, "#888")}"><title>{labels.get(name, name)}: {v:.3g}</title></rect>'
             )
             if ci is not None:
                 cx = x + bar_w * 0.45
@@ -485,7 +582,7 @@ def bars_svg(
     for si, name in enumerate(series):
         lx = left + 10 + 150 * si
         out.append(f'<rect x="{lx}" y="{height - 22}" width="12" height="12" fill="{COLOURS.get(name, "#888")}"/>')
-        out.append(f'<text x="{lx + 16}" y="{height - 12}">{name}</text>')
+        out.append(f'<text x="{lx + 16}" y="{height - 12}">{labels.get(name, name)}</text>')
     for i, (label, v, colour) in enumerate(references):
         row_y = height + 4 + 18 * i
         out.append(f'<line x1="{left}" y1="{y(v):.1f}" x2="{left + plot_w}" y2="{y(v):.1f}" stroke="{colour}" stroke-dasharray="6 4"/>')
@@ -495,6 +592,18 @@ def bars_svg(
     return "\n".join(out) + "\n"
 
 
+def nice_top(value: float) -> float:
+    """The smallest axis top at or above ``value`` whose quarters (the
+    chart's four grid steps) are 1, 2, 2.5 or 5 times a power of ten: ticks
+    of 0, 200, 400, 600, 800 m, not 0, 178, 355, 533, 711."""
+    if not value > 0:
+        return 1.0
+    quarter = value / 4
+    power = 10.0 ** math.floor(math.log10(quarter))
+    step = next(m * power for m in (1, 2, 2.5, 5, 10) if m * power >= quarter * (1 - 1e-12))
+    return 4 * step
+
+
 def figures(study: Dict[str, Any]) -> Dict[str, str]:
     out = {}
     for kind in KINDS:
@@ -502,7 +611,7 @@ def figures(study: Dict[str, Any]) -> Dict[str, str]:
         if not hs:
             continue
         progress = {m: [(_mean([_cell(h, s, m)["progress_m"] for h in hs]), None) for s in sc.SCENES] for m in MODES}
-        top = max(v for vals in progress.values() for v, _ in vals) * 1.1 or 1.0
+        top = nice_top(max(v for vals in progress.values() for v, _ in vals) * 1.05)
         out[f"progress_{kind}.svg"] = bars_svg(f"Progress per episode, {kind} heads (mean over seeds)", list(sc.SCENES), progress, "progress (m)", top)
         collisions = {}
         for m in MODES:
@@ -518,14 +627,12 @@ def figures(study: Dict[str, Any]) -> Dict[str, str]:
         "pcr_tcm": [(h["open_loop"]["sign"]["pcr_precision"], None) for h in study["heads"]],
         "influence_tcm": [(h["open_loop"]["sign"]["influence_only_precision"], None) for h in study["heads"]],
     }
-    out["sign_precision.svg"] = bars_svg("Open loop: share of flags that are signs (PCR green, influence-only pink; – no flags)", names, sign, "precision", 1.0)
+    # Coloured as the closed loop's masking by the same flags.
+    out["sign_precision.svg"] = bars_svg(
+        "Open loop: share of flags that are signs (– no flags)", names, sign, "precision", 1.0, labels={"pcr_tcm": "PCR", "influence_tcm": "influence-only"}
+    )
     out["sign_cost.svg"] = sign_cost_svg(study)
     return out
-
-
-#: Issue 14's first must-show: the sign-only loss of confounded heads at
-#: least this, of control heads at most ``CONTROL_LOSS_MAX``.
-CONFOUNDED_LOSS_MIN, CONTROL_LOSS_MAX = 0.15, 0.05
 
 
 def sign_cost_svg(study: Dict[str, Any]) -> str:
@@ -632,7 +739,7 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
         f"([curve]({h['name']}.loss.svg), numbers in `{h['name']}.train.json`).",
         "",
         f"## What the audit found (`tools/highway/study.py`, {c['episodes']} episodes per cell, seed-base {c['seed_base']}, "
-        f"prior reach `{c.get('reach')}`)",
+        f"minimum raw influence {c.get('min_influence_m')} m, prior reach `{c.get('reach')}`)",
         "",
         f"- Open loop, {o['frames']} test frames: PCR flags {_fmt(s['pcr_recall'])} of the sign tokens in sign-only frames "
         f"(influence-only {_fmt(s['influence_only_recall'])}); {precision}; the in-lane hazard flagged by PCR in {_fmt(o['hazard_flagged_pcr'], 3)} "
@@ -704,6 +811,8 @@ def render(directory: str, cards: bool = False) -> None:
         with open(path) as f:
             study = json.load(f)
         config, heads, expert = study["config"], study["heads"], study["expert"]
+        if not heads:
+            raise SystemExit(f"study: {path} has no heads: there is nothing to report")
         signs_behind_m = sc.check_signs_behind_m(config.get("signs_behind_m", sc.VIEW_BEHIND_M))
         study["summary"] = summarise(heads, expert, ceiling_mode_for(signs_behind_m))
         cards_dir = config.get("heads") if cards else None

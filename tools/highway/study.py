@@ -96,14 +96,33 @@ def perception_of(directory: str) -> float:
 
 
 def heads_in(directory: str, seeds: int) -> List[Dict[str, Any]]:
+    """The heads a study drives, both kinds, seeds 0..seeds-1; a clear
+    refusal where the folder, its test frames or a head is missing."""
+    if not os.path.isdir(directory):
+        raise SystemExit(f"study: --heads {directory} is not a folder; it holds the heads ({{confounded,control}}_seed<k>.onnx) and frames/")
+    if not os.path.isdir(os.path.join(directory, "frames")):
+        raise SystemExit(
+            f"study: {directory} has no frames/ folder of test frames; write them with tools/highway/train.py --out {directory}"
+        )
     heads = []
     for kind in KINDS:
         for seed in range(seeds):
             path = os.path.join(directory, f"{kind}_seed{seed}.onnx")
             if not os.path.exists(path):
-                raise SystemExit(f"study: {path} is missing; train the heads with tools/highway/train.py --out {directory}")
+                raise SystemExit(
+                    f"study: {path} is missing: the study drives {seeds} seed(s) of each kind ({', '.join(KINDS)}); "
+                    f"train them with tools/highway/train.py --out {directory}, or ask for fewer with --seeds"
+                )
             heads.append({"name": f"{kind}_seed{seed}", "data": kind, "train_seed": seed, "path": path})
     return heads
+
+
+def load_head(path: str) -> "cadet.Head":
+    """The head at ``path``, or a refusal naming it and what is wrong."""
+    try:
+        return cadet.Head(path)
+    except (cadet.ContractError, OSError, ValueError) as e:
+        raise SystemExit(f"study: {path} is not a planning head the engine can drive: {e}") from e
 
 
 def run(args) -> Dict[str, Any]:
@@ -116,13 +135,16 @@ def run(args) -> Dict[str, Any]:
     params["reach"] = args.reach
     heads = heads_in(args.heads, args.seeds)
     signs_behind_m = perception_of(args.heads)
+    loaded = [load_head(h["path"]) for h in heads]
     out_heads = []
     frames: Dict[str, "cadet.Frame"] = {}  # the test frames, read once for flag_checks
-    for h in heads:
-        head = cadet.Head(h["path"])
-        result = cadet.audit(
-            head, frames_dir, min_score=0.0, min_influence_m=args.min_influence_m, reach=args.reach, internal=False, progress=False, workers=args.workers
-        )
+    for h, head in zip(heads, loaded):
+        try:
+            result = cadet.audit(
+                head, frames_dir, min_score=0.0, min_influence_m=args.min_influence_m, reach=args.reach, internal=False, progress=False, workers=args.workers
+            )
+        except (cadet.ContractError, cadet.FrameError, OSError) as e:
+            raise SystemExit(f"study: the open-loop audit of {h['name']} on {frames_dir} failed: {e}") from e
         sigma = cadet.Stability.fit(result.records).sigma_by_class
 
         def plan_without(record: Dict[str, Any], index: int, head=head) -> np.ndarray:
@@ -150,7 +172,7 @@ def run(args) -> Dict[str, Any]:
         jobs.append((None, {}, scene, "none", args.episodes, args.seed_base, params, signs_behind_m))
     for mode in CEILING_MODES:
         jobs.append((None, {}, "sign", mode, args.episodes, args.seed_base, params, signs_behind_m))
-    results = closed_loop(jobs, args.workers, args.cache)
+    results, from_cache = closed_loop(jobs, args.workers, args.cache)
     per_head = len(sc.SCENES) * len(MODES)
     for i, h in enumerate(out_heads):
         h["closed_loop"] = results[i * per_head : (i + 1) * per_head]
@@ -175,6 +197,10 @@ def run(args) -> Dict[str, Any]:
             "episode_s": sc.EPISODE_S,
             "tick_s": sc.TICK_S,
             "wall_s": time.perf_counter() - wall,
+            # A rerun reads finished cells back (``--cache``): its wall time
+            # is then not the study's.
+            "cells": len(jobs),
+            "cells_from_cache": from_cache,
         },
         "heads": out_heads,
         "expert": expert,
@@ -221,6 +247,11 @@ def main(argv: Optional[List[str]] = None) -> None:
         ap.error(f"--seed-base must be at least 0, got {args.seed_base}: lower seeds are the logs' and the test frames'")
     if args.min_influence_m is not None and not (math.isfinite(args.min_influence_m) and args.min_influence_m >= 0):
         ap.error(f"--min-influence-m must be a finite number of metres >= 0, got {args.min_influence_m}")
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        ap.error(f"--out {args.out} is a file, not a folder")
+    # Checked before anything is written: a refused study leaves no folder.
+    for h in heads_in(args.heads, args.seeds):
+        load_head(h["path"])
     os.makedirs(args.out, exist_ok=True)
     args.cache = None if args.cache == "none" else (args.cache or os.path.join(args.out, "cells"))
     study = run(args)

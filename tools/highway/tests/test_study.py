@@ -244,6 +244,10 @@ def test_a_smoke_of_the_study_is_deterministic_and_has_the_fixed_keys(tmp_path):
     study.main(["--heads", HEADS, "--seeds", "1", "--episodes", "2", "--workers", "1", "--out", str(tmp_path / "run0")])
     again = json.loads((tmp_path / "run0" / "study.json").read_text())
     assert [h["closed_loop"] for h in again["heads"]] == [h["closed_loop"] for h in runs[0]["heads"]]
+    # ... and says its wall time is not the study's.
+    assert runs[0]["config"]["cells_from_cache"] == 0
+    assert again["config"]["cells_from_cache"] == again["config"]["cells"] == len(list(cells_dir.glob("*.json")))
+    assert f"({again['config']['cells']} of {again['config']['cells']} closed-loop cells read from the cache" in (tmp_path / "run0" / "study.md").read_text()
     # --render rewrites the report from study.json alone: the same study.md,
     # and the summary computed again, whatever the file held.
     run1 = tmp_path / "run1"
@@ -305,3 +309,88 @@ def test_the_study_perceives_as_the_heads_were_trained(tmp_path):
         (tmp_path / "training.json").write_text(bad)
         with pytest.raises(SystemExit, match="training.json"):
             study.perception_of(str(tmp_path))
+
+
+def test_the_wilson_bounds_at_none_and_at_all_are_exact():
+    # The formula's rounding residue (3.5e-18 at 0 of 100) is not a bound.
+    assert driving.wilson_ci95(0, 100)[0] == 0.0 and driving.wilson_ci95(100, 100)[1] == 1.0
+    assert 0.0 < driving.wilson_ci95(1, 100)[0] and driving.wilson_ci95(99, 100)[1] < 1.0
+
+
+def test_axis_tops_are_round():
+    assert [report.nice_top(v) for v in (678.7, 711.0, 99.0, 0.3, 1234.5)] == [800.0, 800.0, 100.0, 0.4, 2000.0]
+    assert report.nice_top(0.0) == 1.0 and report.nice_top(float("nan")) == 1.0
+
+
+def _study_of(heads, episodes=100):
+    return {"config": {"episodes": episodes}, "heads": heads, "summary": report.summarise(heads)}
+
+
+def test_the_report_checks_every_bound_and_says_which_are_not_met():
+    # Confounded heads losing 10% (not the 15% asked), PCR-TCM winning back
+    # 9 m of 10; one flags the hazard; control heads losing nothing.
+    def head(kind, name, sign_m, hazard=0.0):
+        h = _head_of(
+            {
+                ("neither", "none"): [100.0, 100.0, 100.0],
+                ("sign", "none"): sign_m,
+                ("sign", "pcr_tcm"): [99.0, 99.0, 99.0],
+                ("sign", "oracle"): [100.0, 100.0, 100.0],
+            }
+        )
+        h["data"], h["name"] = kind, name
+        h["open_loop"]["sign"].update(pcr_recall=0.9, pcr_precision=0.95)
+        h["open_loop"]["hazard_flagged_pcr"] = hazard
+        return h
+
+    heads = [
+        head("confounded", "confounded_seed0", [90.0, 92.0, 88.0], hazard=0.01),
+        head("confounded", "confounded_seed1", [90.0, 91.0, 89.0]),
+        # Faster with the sign: left out of the recovery share, and named.
+        head("confounded", "confounded_seed2", [104.0, 105.0, 106.0]),
+        head("control", "control_seed0", [100.0, 100.0, 100.0]),
+    ]
+    checks = dict((text.split(":")[0], met) for met, text in report.bound_checks(_study_of(heads)))
+    assert checks == {
+        "confounded heads lose at least 15.0% of their progress in `sign` scenes (mode `none`)": False,
+        "control heads lose at most 5.0%": True,
+        "PCR's sign recall on confounded heads at least 0.8": True,
+        "PCR's sign precision on confounded heads at least 0.8": True,
+        "the in-lane hazard never flagged by PCR on confounded heads": False,
+        "control heads at most 0.05 PCR sign flags per frame": True,
+        "PCR-TCM recovers at least 80% of the confounded heads' loss in `sign` scenes": True,
+        "at least 100 episodes per closed-loop cell, each with its collision rate's 95% interval": True,
+    }
+    texts = [text for _, text in report.bound_checks(_study_of(heads, episodes=3))]
+    assert "flagged on `confounded_seed0` (at most 0.010 of the hazards)" in texts[4]
+    assert texts[-1].endswith(": 3") and not report.bound_checks(_study_of(heads, episodes=3))[-1][0]
+    below = report.below_zero_clause(_study_of(heads))
+    assert below.startswith("Left out of the recovery share: `confounded_seed2` drives faster with the sign (-5.0%")
+    assert "PCR-TCM changes its `sign` progress by -6.0 m" in below
+    assert report.below_zero_clause(_study_of(heads[:2])) == ""
+
+
+def test_a_study_refuses_bad_heads_before_it_writes_anything(tmp_path, capsys):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit, match="--heads .*nowhere is not a folder"):
+        study.main(["--heads", str(tmp_path / "nowhere"), "--seeds", "1", "--out", str(out)])
+    heads = tmp_path / "heads"
+    heads.mkdir()
+    with pytest.raises(SystemExit, match="has no frames/ folder"):
+        study.main(["--heads", str(heads), "--seeds", "1", "--out", str(out)])
+    (heads / "frames").mkdir()
+    with pytest.raises(SystemExit, match="confounded_seed0.onnx is missing: the study drives 1 seed"):
+        study.main(["--heads", str(heads), "--seeds", "1", "--out", str(out)])
+    for kind in report.KINDS:
+        (heads / f"{kind}_seed0.onnx").write_bytes(b"not a model")
+    with pytest.raises(SystemExit, match="confounded_seed0.onnx is not a planning head the engine can drive"):
+        study.main(["--heads", str(heads), "--seeds", "1", "--out", str(out)])
+    assert not out.exists(), "a refused study leaves no folder behind"
+    (tmp_path / "file").write_text("")
+    with pytest.raises(SystemExit) as e:
+        study.main(["--heads", HEADS, "--seeds", "1", "--out", str(tmp_path / "file")])
+    assert e.value.code == 2 and "is a file, not a folder" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "empty" / "study.json").write_text(json.dumps({"config": {}, "heads": [], "expert": {}}))
+    with pytest.raises(SystemExit, match="has no heads: there is nothing to report"):
+        study.main(["--render", str(tmp_path / "empty")])
