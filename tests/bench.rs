@@ -88,6 +88,15 @@ fn same_seed_same_report_and_other_seed_base_differs() {
 }
 
 #[test]
+fn removal_takes_the_audit_name_too() {
+    // `mask` is `cadet audit`'s name for the bench's `null`: the same report.
+    let null = without_timing(bench_json(&["--seeds", "1", "--scenes", "30", "--removal", "null"]));
+    let mask = without_timing(bench_json(&["--seeds", "1", "--scenes", "30", "--removal", "mask"]));
+    assert_eq!(null, mask);
+    assert_eq!(mask["config"]["removal"], "null");
+}
+
+#[test]
 fn bad_flags_exit_2_with_a_clear_message() {
     for (args, needle) in [
         (vec!["bench", "--seeds", "0"], "seeds"),

@@ -52,6 +52,16 @@ fn inspect_summarises_a_frame() {
     for needle in ["agents       50", "agent_features", "f32 [50, 256]", "ego_features", "gt_plan 6 steps", "environment"] {
         assert!(text.contains(needle), "missing {needle:?} in\n{text}");
     }
+    // A folder: each of its frame files.
+    let folder = repo("fixtures/frames/planted");
+    let out = cadet(&["frames", "inspect", folder.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(stdout(&out).matches("frame_id").count(), 8, "{}", stdout(&out));
+    let empty = crate::temp_dir("inspect-empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let out = cadet(&["frames", "inspect", empty.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("no frame files found in"), "{}", stderr(&out));
     let bad = repo("fixtures/malformed/nan_box.safetensors");
     let out = cadet(&["frames", "inspect", bad.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(1));

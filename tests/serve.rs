@@ -92,3 +92,12 @@ fn binding_beyond_loopback_needs_a_token() {
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("--token"));
 }
+
+#[test]
+fn a_zero_worker_or_job_count_names_its_flag() {
+    for (flag, needle) in [("--jobs", "--jobs must be at least 1"), ("--workers", "--workers must be at least 1")] {
+        let out = cadet(&["serve", "--addr", "127.0.0.1:0", flag, "0"]);
+        assert_eq!(out.status.code(), Some(2), "{flag}");
+        assert!(stderr(&out).contains(needle), "{flag}: {}", stderr(&out));
+    }
+}

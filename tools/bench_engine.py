@@ -162,9 +162,9 @@ def python_loop(model: str, frame_paths: list[str], records: list[dict], read_ea
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--cadet", default=os.path.join(ROOT, "target", "release", "cadet"))
-    parser.add_argument("--frames", default="100,400,1600", help="set sizes, comma-separated")
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--cadet", default=os.path.join(ROOT, "target", "release", "cadet"), help="the cadet binary (default: target/release/cadet)")
+    parser.add_argument("--frames", default="100,400,1600", help="set sizes, comma-separated (default: %(default)s)")
+    parser.add_argument("--repeats", type=int, default=5, help="runs of each measurement; times are their medians (default: %(default)s)")
     parser.add_argument("--json", help="also write the results here")
     args = parser.parse_args()
     if not os.path.exists(args.cadet):

@@ -18,10 +18,17 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 
 import numpy as np
-import torch
+
+try:
+    import torch
+except ModuleNotFoundError:
+    # By hand only, with torch: say so (and how), rather than a traceback.
+    print(__doc__, file=sys.stderr)
+    sys.exit(f"{os.path.basename(__file__)} needs PyTorch, which this Python lacks; set up the environment the docstring above gives")
 
 import cadet
 
@@ -59,8 +66,8 @@ class AttentionHead(torch.nn.Module):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--agents", type=int, default=12)
-    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--agents", type=int, default=12, help="agents N of each random frame (default: %(default)s)")
+    ap.add_argument("--frames", type=int, default=20, help="random frames compared (default: %(default)s)")
     args = ap.parse_args()
     torch.manual_seed(0)
     rng = np.random.default_rng(0)

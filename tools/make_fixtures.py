@@ -562,8 +562,13 @@ def verify(out: str) -> list[str]:
 def main() -> int:
     here = os.path.dirname(os.path.abspath(__file__))
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--out", default=os.path.join(here, "..", "fixtures"))
-    ap.add_argument("--no-verify", action="store_true")
+    ap.add_argument(
+        "--out",
+        default=os.path.join(here, "..", "fixtures"),
+        help="where to write the heads, frames and malformed files (default: the repository's fixtures/, "
+        "which it overwrites: CI checks they are what this writes)",
+    )
+    ap.add_argument("--no-verify", action="store_true", help="skip running the heads in onnxruntime against the frames (dynamic B and N, masking, the planted answer)")
     args = ap.parse_args()
     out = os.path.abspath(args.out)
     for sub in ("frames", "malformed"):

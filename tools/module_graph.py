@@ -14,6 +14,7 @@ set of two or more modules. Standard library only.
 """
 
 import re
+import argparse
 import sys
 from pathlib import Path
 
@@ -175,7 +176,9 @@ def name(module):
 
 
 def main():
-    show = "--edges" in sys.argv
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--edges", action="store_true", help="also print every crate's edges (module -> module it uses)")
+    show = parser.parse_args().edges
     found = 0
     for crate, src in CRATES.items():
         src = Path(src)

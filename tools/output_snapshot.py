@@ -309,6 +309,9 @@ def serve(cadet, out):
 
 
 def main():
+    if len(sys.argv) == 2 and sys.argv[1] in ("-h", "--help"):
+        print(__doc__)
+        return
     if len(sys.argv) != 3:
         sys.exit(__doc__)
     cadet, out = os.path.abspath(sys.argv[1]), Path(sys.argv[2])

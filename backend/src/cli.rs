@@ -128,7 +128,7 @@ pub struct ServeFlags {
     /// ONNX Runtime intra-op threads per session.
     #[arg(long, default_value_t = 1)]
     pub intra_threads: usize,
-    /// Path of libonnxruntime.so (default: $ORT_DYLIB_PATH, then .cache/onnxruntime/).
+    /// Path of libonnxruntime.so (default: $ORT_DYLIB_PATH, then .cache/onnxruntime/ here, then beside the cadet binary and up to four folders above it).
     #[arg(long, value_name = "PATH")]
     pub ort_lib: Option<PathBuf>,
 }
@@ -201,8 +201,9 @@ pub struct ParamFlags {
     #[arg(long = "lambda", allow_negative_numbers = true, default_value_t = 1.0)]
     pub lambda: f64,
     /// Minimum raw influence, metres of plan change: an agent whose ablation
-    /// moves the plan less is not scored (no PCR, no flag from PCR or
-    /// influence-only), however large its per-frame normalised influence.
+    /// moves the plan less is not scored (no PCR, no flag from PCR,
+    /// influence-only or invariance-only), however large its per-frame
+    /// normalised influence.
     /// 0 scores every agent, as the paper does. >= 0.
     #[arg(long, allow_negative_numbers = true, default_value_t = DEFAULT_MIN_INFLUENCE_M)]
     pub min_influence_m: f64,
@@ -257,7 +258,9 @@ impl ValueEnum for AuditRemoval {
         &[Self(RemovalOperator::Null), Self(RemovalOperator::Zero), Self(RemovalOperator::Mean)]
     }
     fn to_possible_value(&self) -> Option<PossibleValue> {
-        Some(PossibleValue::new(self.0.audit_name()).help(self.0.description()))
+        // The bench's name is taken too, as the server's params take it.
+        let value = PossibleValue::new(self.0.audit_name()).help(self.0.description());
+        Some(if self.0.name() == self.0.audit_name() { value } else { value.alias(self.0.name()) })
     }
 }
 
@@ -270,7 +273,9 @@ impl ValueEnum for BenchRemoval {
         &[Self(RemovalOperator::Null), Self(RemovalOperator::Zero), Self(RemovalOperator::Mean), Self(RemovalOperator::Prototype)]
     }
     fn to_possible_value(&self) -> Option<PossibleValue> {
-        Some(PossibleValue::new(self.0.name()).help(self.0.description()))
+        // The audit's name is taken too (`mask` for `null`).
+        let value = PossibleValue::new(self.0.name()).help(self.0.description());
+        Some(if self.0.name() == self.0.audit_name() { value } else { value.alias(self.0.audit_name()) })
     }
 }
 
@@ -339,7 +344,7 @@ pub struct AuditFlags {
     /// Frames audited in parallel (one session each); default: one per core.
     #[arg(long)]
     pub workers: Option<usize>,
-    /// Path of libonnxruntime.so (default: $ORT_DYLIB_PATH, then .cache/onnxruntime/).
+    /// Path of libonnxruntime.so (default: $ORT_DYLIB_PATH, then .cache/onnxruntime/ here, then beside the cadet binary and up to four folders above it).
     #[arg(long, value_name = "PATH")]
     pub ort_lib: Option<PathBuf>,
     /// No progress bar.
@@ -385,12 +390,19 @@ impl AuditFlags {
 
 #[derive(Debug, Subcommand)]
 pub enum FramesCommand {
-    /// Print a readable summary of frame files.
+    /// Print a readable summary of frame files: id, environment, agents by class, ego velocity, the head's inputs.
+    #[command(
+        after_help = "Examples:\n  cadet frames inspect fixtures/frames/planted/frame_000.safetensors\n  cadet frames inspect fixtures/highway/frames"
+    )]
     Inspect {
-        #[arg(required = true, value_name = "FILE")]
-        files: Vec<PathBuf>,
+        /// Files or directories (directories: their *.safetensors files).
+        #[arg(required = true, value_name = "FILE|DIR")]
+        paths: Vec<PathBuf>,
     },
     /// Check frame files against the format; exit code 1 if any is invalid, listing every problem.
+    #[command(
+        after_help = "Examples:\n  cadet frames validate fixtures/frames/planted\n  cadet frames validate fixtures/malformed/*.safetensors"
+    )]
     Validate {
         /// Files or directories (directories: their *.safetensors files).
         #[arg(required = true, value_name = "FILE|DIR")]
@@ -398,6 +410,9 @@ pub enum FramesCommand {
     },
     /// Export SpurGen scenes as frame files (agent features encode the physical attributes;
     /// ground-truth plan and future boxes included), to exercise the real-data path end to end.
+    #[command(
+        after_help = "Examples:\n  cadet frames synth --out synth --scenes 200\n  cadet frames synth --out noisy --seed 3 --noise 0.5\n  cadet audit --model fixtures/planted_head.onnx --frames synth --out audit"
+    )]
     Synth {
         /// Output directory; files are named seed<SEED>-scene<k>.safetensors and never overwritten.
         #[arg(long, value_name = "DIR")]
@@ -405,9 +420,10 @@ pub enum FramesCommand {
         /// Number of scenes (at most 100000).
         #[arg(long, default_value_t = 60)]
         scenes: usize,
+        /// SpurGen seed: the same seed and scene count give the same files.
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Perception noise sigma (0 = clean).
+        /// Perception noise sigma, m (0 = clean).
         #[arg(long, default_value_t = 0.0)]
         noise: f64,
     },

@@ -72,9 +72,16 @@ fn audit(settings: &AuditSettings) -> ExitCode {
 
 fn frames(command: &cli::FramesCommand) -> ExitCode {
     match command {
-        cli::FramesCommand::Inspect { files } => {
+        cli::FramesCommand::Inspect { paths } => {
+            let files = match frames_cmd::frame_files(paths) {
+                Ok(files) => files,
+                Err(err) => {
+                    eprintln!("cadet frames inspect: {err:#}");
+                    return ExitCode::FAILURE;
+                }
+            };
             let mut failed = false;
-            for file in files {
+            for file in &files {
                 match frames_cmd::inspect(file) {
                     Ok(text) => print!("{text}"),
                     Err(err) => {

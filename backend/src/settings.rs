@@ -103,8 +103,11 @@ impl ServeSettings {
         if let Some(dir) = self.models.iter().find(|d| !d.is_dir()) {
             bail!("--models {} is not a directory", dir.display());
         }
-        if self.workers == 0 || self.jobs == 0 {
-            bail!("--workers and --jobs must be at least 1");
+        if self.workers == 0 {
+            bail!("--workers must be at least 1 (ONNX sessions per run), got 0");
+        }
+        if self.jobs == 0 {
+            bail!("--jobs must be at least 1 (runs audited at once), got 0");
         }
         Ok(self)
     }

@@ -52,11 +52,18 @@ fn describe(f: &Frame) -> String {
 }
 
 /// Validates every file; returns (report text, number of invalid files).
-pub fn validate(paths: &[PathBuf]) -> anyhow::Result<(String, usize)> {
+/// The frame files `paths` name: files as given, folders by their
+/// `*.safetensors` files; an error when there are none.
+pub fn frame_files(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
     let files = list_frames(paths).context("listing frame files")?;
     if files.is_empty() {
         bail!("no frame files found in {}", paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
     }
+    Ok(files)
+}
+
+pub fn validate(paths: &[PathBuf]) -> anyhow::Result<(String, usize)> {
+    let files = frame_files(paths)?;
     let mut report = String::new();
     let mut invalid = 0;
     for file in &files {

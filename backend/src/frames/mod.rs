@@ -48,9 +48,12 @@ pub struct FrameLimits {
     pub max_file_bytes: u64,
 }
 
+/// The most agents in a frame outside the server (whose `--max-agents` sets its own).
+pub const DEFAULT_MAX_AGENTS: usize = 4096;
+
 impl Default for FrameLimits {
     fn default() -> Self {
-        Self { max_agents: 4096, max_file_bytes: 512 << 20 }
+        Self { max_agents: DEFAULT_MAX_AGENTS, max_file_bytes: 512 << 20 }
     }
 }
 
@@ -93,7 +96,10 @@ impl fmt::Display for Problem {
             Self::Shape { tensor, expected, got } => write!(f, "tensor `{tensor}` has shape {got:?}, expected {expected}"),
             Self::NonFinite { tensor, element } => write!(f, "tensor `{tensor}` has a NaN or infinite value at element {element}"),
             Self::NoAgents => write!(f, "the frame has no agents (N = 0)"),
-            Self::TooManyAgents { n, limit } => write!(f, "the frame has {n} agents, over the limit of {limit}"),
+            Self::TooManyAgents { n, limit } => write!(
+                f,
+                "the frame has {n} agents, over the limit of {limit} (`cadet serve --max-agents`; {DEFAULT_MAX_AGENTS} elsewhere)"
+            ),
             Self::ClassIndex { agent, value, classes } => {
                 write!(f, "agent {agent} has class index {value}, outside the {classes} class_names (0..={})", classes.saturating_sub(1))
             }

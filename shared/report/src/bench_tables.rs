@@ -134,8 +134,10 @@ pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
             "ablation",
             "Table VII — Signal-fusion ablation",
             format!(
-                "{} labelled agents per population (causal, global-spurious, local-spurious, benign) with controlled signal profiles. {over}",
-                r.ablation.agents_per_population.mean
+                "{} labelled agents per population (causal, global-spurious, local-spurious, benign) with controlled signal profiles: \
+                 influence, rho and sigma drawn per population (the full PCR row uses that sigma), so no scene, prior reach or \
+                 minimum raw influence enters. {seeds} (seed-base {}).",
+                r.ablation.agents_per_population.mean, c.seed_base
             ),
             &["Configuration", "Prec.", "Rec.", "F1", "Rec. glob.", "Rec. loc."],
         )

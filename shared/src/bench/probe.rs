@@ -182,6 +182,47 @@ mod tests {
     #[cfg(target_arch = "wasm32")]
     use wasm_bindgen_test::wasm_bindgen_test as test;
 
+    use crate::bench::mock_planner::PlannerVariant;
+    use crate::bench::spurgen::generate_scene;
+    use crate::method::tcm::{RemovalOperator, Substitutes};
+
+    fn null_masking(substitutes: &Substitutes) -> Masking<'_> {
+        Masking { operator: RemovalOperator::Null, substitutes }
+    }
+
+    #[test]
+    fn cri_counts_a_braking_lead_as_a_response_only_when_the_plan_loses_progress() {
+        let planner = MockPlanner::new(PlannerVariant::Default);
+        let substitutes = Substitutes { dim: 0, mean: Vec::new(), prototypes: Vec::new() };
+        let masking = null_masking(&substitutes);
+        let mut responded = 0;
+        for i in 0..120 {
+            let scene = generate_scene(0, i);
+            let n = scene.perceived.len();
+            let none = vec![false; n];
+            let plan = masked_plan(&planner, &scene, &none, &masking).unwrap();
+            let lead = scene.in_path_agent().unwrap();
+            let braked = masked_plan(&planner, &with_braking_lead(&scene, lead), &none, &masking).unwrap();
+            let lost_m: f64 = plan.iter().zip(&braked).map(|(a, b)| a[0] - b[0]).sum();
+            let responds = responds_to_braking_lead(&planner, &scene, &none, &masking, &plan).unwrap();
+            // Delta* points backwards: a response is progress lost, never gained.
+            assert_eq!(responds, lost_m > 1e-9, "scene {i}: lost {lost_m} m");
+            responded += usize::from(responds);
+            // A lead standing still cannot brake: no response to count.
+            let p = &scene.perceived[lead];
+            if p.vx_mps == 0.0 && p.vy_mps == 0.0 {
+                assert!(!responds, "scene {i}: a static lead drew a response");
+            }
+            // With the lead masked, its braking cannot move the plan.
+            let mut masked = none.clone();
+            masked[lead] = true;
+            let plan_masked = masked_plan(&planner, &scene, &masked, &masking).unwrap();
+            assert!(!responds_to_braking_lead(&planner, &scene, &masked, &masking, &plan_masked).unwrap(), "scene {i}");
+        }
+        // Both kinds occur: the probe can say yes and no.
+        assert!(responded > 30 && responded < 120, "{responded} of 120 responded");
+    }
+
     #[test]
     fn totals_become_means() {
         let t = ProbeTotals {

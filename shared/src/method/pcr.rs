@@ -7,7 +7,10 @@
 //! never be flagged. Below `rho_hi` the paper's two remaining cases (rho <=
 //! rho_lo and the soft band) both use Eq. 7, so rho_lo does not change PCR;
 //! it defines the physics-only baseline and the CSI-rho probe set.
-//! PCR is clipped to [0, 1]; since theta <= 1 the clip never changes a flag.
+//! PCR is clipped to [0, 1] (the paper's Eq. 7 is not; scores on one scale
+//! for the tables and plots). Below theta = 1 the clip changes no flag; at
+//! theta = 1 nothing is flagged, where the unclipped score of an agent with
+//! sigma > 0 (`--stability class` or `rerender`) could exceed 1.
 //!
 //! Everything that shows the rule (the inspector's words, the plane's flag
 //! region in the figures and the browser) takes it from here: [`pcr_terms`]
@@ -109,6 +112,18 @@ mod tests {
         assert_eq!(pcr_score(&p, 1.0, 0.6, 1.0), (0.0, true));
         // Clip at 1.
         assert_eq!(pcr_score(&p, 1.0, 0.0, 1.0).0, 1.0);
+    }
+
+    #[test]
+    fn the_clip_flags_nothing_at_theta_one() {
+        // 1 * (1 - 0) * (1 + 1 * 0.5) = 1.5, clipped to 1: not above theta = 1.
+        let p = AuditParams::new(1.0, 0.2, 0.6, 1.0).unwrap();
+        let t = pcr_terms(&p, 1.0, 0.0, 0.5);
+        assert_eq!((t.product, t.pcr), (1.5, 1.0));
+        assert!(t.pcr <= p.theta(), "at theta = 1 no score is above theta");
+        // Below theta = 1 the clipped and the unclipped score flag alike.
+        let p = AuditParams::new(0.99, 0.2, 0.6, 1.0).unwrap();
+        assert!(pcr_terms(&p, 1.0, 0.0, 0.5).pcr > p.theta());
     }
 
     #[test]

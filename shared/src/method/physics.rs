@@ -28,8 +28,11 @@
 //! T plus its braking distance at a deceleration a, `v T + v^2 / (2 a)`,
 //! and T_max is that distance in time at v, `T + v / (2 a)`, so a static
 //! obstacle at the corridor's end has tau = 0 and tau grows as it nears.
-//! The paper's constants are the floor: below about 16 m/s nothing changes
-//! in the corridor. [`Reach::Fixed`] is the paper's prior.
+//! The paper's constants are the floor: T_max grows past 4 s from 6.8 m/s
+//! (T + v / (2 a) = 4 s at T = 3 s, a = 3.4 m/s^2) and the look-ahead past
+//! 60 m from 12.4 m/s, so on SpurGen's 11-15 m/s both are somewhat longer
+//! than the paper's (they change its tables by at most 0.008).
+//! [`Reach::Fixed`] is the paper's prior.
 //!
 //! [`Reach::Closing`] adds anticipation: an agent the ego would meet at
 //! constant velocity (a finite TTC: a slower lead in the lane, an oncoming
@@ -503,6 +506,12 @@ mod tests {
         let (l, t) = speed.reach_at(25.0);
         assert!((l - (75.0 + 625.0 / 6.8)).abs() < 1e-9, "{l}");
         assert!((t - l / 25.0).abs() < 1e-12, "T_max is the corridor in time");
+        // Where each leaves the paper's floor (the module's docs): T_max at
+        // 6.8 m/s, the look-ahead at 12.43 m/s (v^2 + 20.4 v = 408).
+        assert_eq!(speed.reach_at(6.79).1, 4.0);
+        assert!(speed.reach_at(6.81).1 > 4.0);
+        assert_eq!(speed.reach_at(12.42).0, 60.0);
+        assert!(speed.reach_at(12.44).0 > 60.0);
         // Fixed: the paper's at every speed.
         for v in [0.0, 10.0, 25.0, 40.0] {
             assert_eq!(PhysicsConfig::paper().reach_at(v), (60.0, 4.0));

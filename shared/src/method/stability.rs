@@ -3,7 +3,7 @@
 //! spurious reliance that the physics prior alone misses.
 //!
 //! The paper's sigma needs "repeated cross-environment estimates of the
-//! same query, which the single-frame audit does not provide" (Sec. VI-G):
+//! same query, which the single-frame audit does not provide" (Sec. VI-H):
 //! under its protocol sigma is 0 on SpurGen and acts only in the
 //! signal-fusion ablation. Which estimate an audit uses is a named choice,
 //! [`StabilityMode`], and every report says which:
