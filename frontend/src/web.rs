@@ -46,6 +46,13 @@ pub fn focus(selector: &str) {
     }
 }
 
+/// The document's title (the tab, the window list, a screen reader's first words).
+pub fn set_title(title: &str) {
+    if let Some(doc) = web_sys::window().and_then(|w| w.document()) {
+        doc.set_title(title);
+    }
+}
+
 /// The page's query string (with the leading `?`, or empty).
 pub fn query() -> String {
     web_sys::window().and_then(|w| w.location().search().ok()).unwrap_or_default()

@@ -23,7 +23,7 @@ use cadet_report::audit_tables::summary_tables;
 use cadet_report::table::Cell;
 use cadet_workbench::api::{ApiError, LineSplitter};
 use cadet_workbench::components::nav::Page;
-use cadet_workbench::state::audit::{AuditForm, PAGE_ROWS, RunView, list_key_target, run_params, svg_title};
+use cadet_workbench::state::audit::{AuditForm, PAGE_ROWS, RunView, list_key_target, progress_words, run_params, svg_title};
 
 const STREAM: &str = include_str!("fixtures/audit-planted.ndjson");
 
@@ -260,4 +260,17 @@ fn the_frame_table_keys_walk_the_rows_and_stop_at_the_ends() {
     assert_eq!(list_key_target("Tab", 2, 8), None);
     assert_eq!(list_key_target("Enter", 2, 8), None);
     assert_eq!(list_key_target("ArrowDown", 0, 0), None);
+}
+
+#[test]
+fn a_screen_reader_hears_the_phases_change_not_every_frame() {
+    let running = RunStatus::Running;
+    assert_eq!(progress_words(RunStatus::Queued, None, None), "");
+    // Every frame of the ablation phase says the same words: nothing new to announce.
+    let during: Vec<String> = (0..8).map(|k| progress_words(running, Some((k, 8)), None)).collect();
+    assert!(during.iter().all(|w| w == "Ablation running."), "{during:?}");
+    assert_eq!(progress_words(running, Some((8, 8)), Some((3, 8))), "Ablation done; masking running.");
+    assert_eq!(progress_words(running, Some((8, 8)), Some((8, 8))), "Masking done.");
+    assert_eq!(progress_words(RunStatus::Done, Some((8, 8)), Some((8, 8))), "Run done.");
+    assert_eq!(progress_words(RunStatus::Interrupted, Some((3, 8)), None), "Run interrupted.");
 }

@@ -119,6 +119,13 @@ test('audit a planner: upload, stream, summary, bird’s-eye view, errors, histo
     await page.waitForFunction(() => document.querySelectorAll('#frame-table tbody tr').length === 8, null, { timeout: 60000 });
     await page.waitForSelector('#summary', { timeout: 60000 });
     assert.equal(await page.textContent('#run-status'), 'done');
+    // The keyboard went with the run it started (the Start button was disabled under it);
+    // a screen reader hears the run's end, not each of its 16 progress events.
+    assert.equal(await page.evaluate(() => document.activeElement?.id), 'run-title');
+    await page.waitForFunction(() => document.querySelector('#run-progress-words')?.textContent === 'Run done.');
+    assert.equal(await page.$('#run .phases[aria-live]'), null, 'the progress bars are not a live region');
+    assert.equal(await page.title(), 'Audit a planner — CADET');
+    assert.equal(await page.getAttribute('#frame-table', 'aria-labelledby'), 'frames-title');
     assert.equal(await page.getAttribute('#progress-ablation', 'value'), '8');
     assert.equal(await page.getAttribute('#progress-masking', 'value'), '8');
     assert.match(await page.textContent('#run .sub'), /planted_head · 8 frame file\(s\) · θ 0\.45/);
@@ -138,8 +145,11 @@ test('audit a planner: upload, stream, summary, bird’s-eye view, errors, histo
     for (const id of ['uniad', 'internal', 'cost']) assert.ok(await page.$(`#summary-${id} tbody tr`), `summary table ${id}`);
     // Every summary table fits its cell, numbers in view, at common widths
     // (the cost table's Value column once hid behind a scroll bar at 1440 px).
-    for (const width of [1024, 1440, 1920]) {
+    for (const width of [640, 1024, 1440, 1920]) {
       await page.setViewportSize({ width, height: 1400 });
+      const pageWidth = await page.evaluate(() => document.documentElement.scrollWidth);
+      assert.ok(pageWidth <= width, `the page is ${pageWidth} px wide in a ${width} px window`);
+      if (width < 1024) continue; // a phone's width scrolls a wide table in its own box
       const clipped = await page.$$eval('#summary figure.table', (fs) => fs.filter((f) => f.scrollWidth > f.clientWidth + 1).map((f) => `${f.id} ${f.scrollWidth} > ${f.clientWidth} px`));
       assert.deepEqual(clipped, [], `summary tables wider than their cells at ${width} px`);
     }
@@ -160,6 +170,14 @@ test('audit a planner: upload, stream, summary, bird’s-eye view, errors, histo
     await page.focus('#bev-next'); // keyboard: the next frame by its button
     await page.keyboard.press('Enter');
     await page.waitForFunction(() => document.querySelector('#bev-frame')?.textContent.startsWith('planted-003'));
+    // At the last frame the Next button is disabled: the focus moves to Previous, not to the page.
+    await page.click('#frame-table tbody tr:nth-child(7) button.link');
+    await page.waitForFunction(() => document.querySelector('#bev-frame')?.textContent.startsWith('planted-006'));
+    await page.focus('#bev-next');
+    await page.keyboard.press('Enter');
+    await page.waitForFunction(() => document.querySelector('#bev-frame')?.textContent.startsWith('planted-007'));
+    await page.waitForFunction(() => document.activeElement?.id === 'bev-prev', null, { timeout: 5000 });
+    await page.click('#frame-table tbody tr:nth-child(4) button.link');
     // The frame table is one tab stop, the open frame's; the arrow keys,
     // Home and End walk the rows with the selection and the focus.
     assert.deepEqual(await page.$$eval('#frame-table tbody button', (b) => b.filter((x) => x.tabIndex >= 0).map((x) => x.closest('tr').dataset.index)), ['3']);
@@ -323,6 +341,12 @@ test('audit a planner: frames from a folder and by drag and drop; a run watched 
     // delivers the run's first event stream slowly and cuts it partway; the
     // page shows the run as it goes, reconnects after the last event it saw,
     // and ends with every frame once.
+    // Clearing the files moves the focus to the file input, not to the page.
+    await page.focus('#clear-files');
+    await page.keyboard.press('Enter');
+    await page.waitForFunction(() => document.activeElement?.id === 'frame-files', null, { timeout: 5000 });
+    await page.setInputFiles('#frame-files', FRAMES);
+    await page.waitForFunction(() => document.querySelector('#file-summary')?.textContent.startsWith('8 frame file(s)'));
     const link = await slowLink(new globalThis.URL(URL));
     try {
       const viaProxy = await browser.newPage({ viewport: { width: 1440, height: 1400 } });
@@ -338,6 +362,11 @@ test('audit a planner: frames from a folder and by drag and drop; a run watched 
         return n >= 1 && n < 8;
       }, null, { timeout: 60000, polling: 50 });
       const partway = await rows(viaProxy);
+      // The run's buttons stay the same elements while events stream in, so
+      // the keyboard can reach them (they were rebuilt on every event).
+      const jsonl = await viaProxy.waitForSelector('#download-jsonl');
+      await viaProxy.waitForFunction((n) => document.querySelectorAll('#frame-table tbody tr').length > n, partway, { timeout: 60000, polling: 50 });
+      assert.ok(await jsonl.evaluate((b) => b.isConnected), 'the audit.jsonl button survived the next events');
       const masking = Number(await viaProxy.getAttribute('#progress-masking', 'value'));
       // Each frame's event comes just before its progress event.
       assert.ok(masking >= partway - 1 && masking <= partway && masking < 8, `the masking bar (${masking}) follows the rows (${partway}) while the run streams`);

@@ -162,9 +162,13 @@ for (const mode of ['WebGPU', 'WebGL2']) {
       const flaggedAfter = Number(await page.textContent(FLAGGED));
       assert.ok(flaggedAfter > flaggedBefore, `lower theta flags more (${flaggedBefore} → ${flaggedAfter})`);
       await benchDone(page, 0.3);
-      // The page fits its window across the widths it is laid out for (its
-      // minimum is 1180 px): no table widens it (the constants table once made it 3,669 px wide).
-      for (const width of [1280, 1920, 1400]) {
+      // A screen reader hears that the tables changed, not the command line on every step.
+      assert.equal(await page.textContent('#bench-announce'), 'Tables updated.');
+      assert.equal(await page.$('#bench-status[aria-live]'), null);
+      // The page fits its window at every width, down to a phone's or a 200% zoom's
+      // (one column below 1100 px): no table widens it (the constants table once made
+      // it 3,669 px wide; the layout had a 1,180 px minimum).
+      for (const width of [640, 1024, 1280, 1920, 1400]) {
         await page.setViewportSize({ width, height: 1800 });
         const pageWidth = await page.evaluate(() => document.documentElement.scrollWidth);
         assert.ok(pageWidth <= width, `the page is ${pageWidth} px wide in a ${width} px window`);

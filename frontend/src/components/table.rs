@@ -10,12 +10,17 @@ use leptos::prelude::*;
 pub fn table_figure(table: Table, id: String) -> impl IntoView {
     // A column of numbers is right-aligned, its header and its "—" cells too.
     let numeric: Vec<bool> = (0..table.headers.len()).map(|k| table.numeric(k)).collect();
-    let header = table.headers.clone().into_iter().zip(numeric.clone()).map(|(c, n)| view! { <th class:n=n>{c}</th> }).collect_view();
+    let header =
+        table.headers.clone().into_iter().zip(numeric.clone()).map(|(c, n)| view! { <th class:n=n scope="col">{c}</th> }).collect_view();
+    // The figure and its table are named by the title (a screen reader's
+    // table list otherwise reads "table" for every one).
+    let title_id = format!("{id}-title");
+    let (figure_label, table_label) = (title_id.clone(), title_id.clone());
     view! {
-        <figure class="table" id=id>
+        <figure class="table" id=id aria-labelledby=figure_label>
             // A table without a caption has none: no dash that leads nowhere.
-            <figcaption><strong>{table.title}</strong>{(!table.caption.is_empty()).then(|| format!(" — {}", table.caption))}</figcaption>
-            <table>
+            <figcaption><strong id=title_id>{table.title}</strong>{(!table.caption.is_empty()).then(|| format!(" — {}", table.caption))}</figcaption>
+            <table aria-labelledby=table_label>
                 <thead><tr>{header}</tr></thead>
                 <tbody>
                     {table.rows.into_iter().map(|row| view! {

@@ -231,6 +231,21 @@ pub fn run_params(params: Option<&RunParams>) -> AuditParams {
     params.map(|p| p.params).unwrap_or_default()
 }
 
+/// What a screen reader hears of a run's progress: a phase starting or
+/// ending and the run's end, not every frame (a 10,000-frame run streams
+/// 20,000 progress events).
+pub fn progress_words(status: RunStatus, ablation: Option<(usize, usize)>, masking: Option<(usize, usize)>) -> String {
+    let running = |p: Option<(usize, usize)>| p.is_some_and(|(done, total)| done < total);
+    match status {
+        RunStatus::Done => String::from("Run done."),
+        RunStatus::Failed | RunStatus::Interrupted => format!("Run {}.", status.name()),
+        _ if running(masking) => String::from("Ablation done; masking running."),
+        _ if masking.is_some() => String::from("Masking done."),
+        _ if running(ablation) => String::from("Ablation running."),
+        _ => String::new(),
+    }
+}
+
 /// Rows a Page Up or Page Down moves in a keyboard-driven list.
 pub const PAGE_ROWS: usize = 10;
 

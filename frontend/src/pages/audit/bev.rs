@@ -42,6 +42,11 @@ pub fn Bev(state: AuditState) -> impl IntoView {
         let k = state.selected.get_untracked().map_or(0, |k| k.saturating_add_signed(delta).min(n - 1));
         state.selected.set(Some(k));
         state.selected_agent.set(None);
+        // At an end the pressed button is disabled and would drop the
+        // focus: it goes to the other one.
+        if n > 1 && (k == 0 || k + 1 == n) {
+            crate::web::after_updates(move || crate::web::focus(if k == 0 { "#bev-next" } else { "#bev-prev" }));
+        }
     };
     let title = move || {
         frame.with(|f| {
@@ -123,7 +128,7 @@ pub fn AgentTable(state: AuditState) -> impl IntoView {
                 <p class="sub">"ρ physics prior · I influence normalised per frame · Δ relative plan change when ablated · σ instability across environments · PCR = I (1 − ρ)(1 + λσ), gated at ρ_hi"</p>
             </header>
             <div class="scroll">
-                <table id="agent-table">
+                <table id="agent-table" aria-labelledby="agents-title">
                     <thead>
                         <tr>
                             <th class="n">"agent"</th><th>"class"</th><th class="n">"score"</th><th class="n">"ρ"</th><th class="n">"I"</th>

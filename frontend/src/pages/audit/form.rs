@@ -177,7 +177,12 @@ pub(super) fn NewAudit(state: AuditState) -> impl IntoView {
                         <span>{file_summary}</span>
                         <Show when=move || state.files.with(|f| !f.is_empty())>
                             <button type="button" class="small" id="clear-files"
-                                on:click=move |_| { state.files.set(Vec::new()); state.file_note.set(None); }>"clear"</button>
+                                on:click=move |_| {
+                                    state.files.set(Vec::new());
+                                    state.file_note.set(None);
+                                    // This button goes with the files: the keyboard goes back to adding some.
+                                    crate::web::after_updates(|| crate::web::focus("#frame-files"));
+                                }>"clear"</button>
                         </Show>
                     </p>
                     <ul class="file-list" id="file-list">{move || listed().into_iter().map(|n| view! { <li>{n}</li> }).collect_view()}</ul>

@@ -52,10 +52,11 @@ pub fn History(state: AuditState) -> impl IntoView {
     view! {
         <section class="panel history" aria-labelledby="history-title">
             <header>
-                <h2 id="history-title">"Past runs"</h2>
+                <h2 id="history-title" tabindex="-1">"Past runs"</h2>
                 <button type="button" class="small" id="history-refresh" on:click=move |_| state.load_history()>"refresh"</button>
             </header>
             <p class="error" role="alert">{move || state.history_note.get()}</p>
+            <p class="visually-hidden" role="status" id="history-done">{move || state.history_done.get()}</p>
             {move || match state.history.get() {
                 Load::Loading => view! { <p class="sub">"loading…"</p> }.into_any(),
                 Load::Failed(e) => view! { <p class="error" role="alert">{format!("Could not list the runs: {e}")}</p> }.into_any(),

@@ -46,8 +46,10 @@ pub fn AuditPage() -> impl IntoView {
         state.open(id);
     }
     on_cleanup(move || state.stop_stream());
+    web::set_title("Audit a planner — CADET");
     view! {
         <div class="app audit-page">
+            <a class="skip" href="#main">"Skip to the run"</a>
             <header class="top">
                 <div>
                     <h1>"CADET workbench"</h1>
@@ -61,7 +63,7 @@ pub fn AuditPage() -> impl IntoView {
                     <NewAudit state />
                     <History state />
                 </aside>
-                <main class="main">
+                <main class="main" id="main" tabindex="-1">
                     <RunPanel state />
                     <Show when=move || state.run.with(Option::is_some)>
                         <div class="row">

@@ -6,7 +6,7 @@ use leptos::prelude::*;
 use cadet_api::{ErrorCode, RunStatus};
 
 use super::state::AuditState;
-use crate::state::audit::{RunView, list_key_target};
+use crate::state::audit::{RunView, list_key_target, progress_words};
 
 /// One phase's bar.
 fn phase_bar(id: &'static str, step: &'static str, name: &'static str, progress: Option<(usize, usize)>) -> impl IntoView {
@@ -16,7 +16,7 @@ fn phase_bar(id: &'static str, step: &'static str, name: &'static str, progress:
     };
     view! {
         <div class="phase">
-            <label for=id><span class="step">{step}</span>{name}</label>
+            <label for=id><span class="step" aria-hidden="true">{step}</span>{name}</label>
             <progress id=id max=max value=value></progress>
             <span class="count">{words}</span>
         </div>
@@ -46,9 +46,15 @@ fn params_text(run: &RunView) -> String {
 /// The open run: what it is, its state, both phases, its errors.
 #[component]
 pub(super) fn RunPanel(state: AuditState) -> impl IntoView {
-    let header = Memo::new(move |_| {
-        state.run.with(|r| r.as_ref().map(|r| (r.id.clone(), r.status, params_text(r), r.ablation, r.masking, r.frames.len())))
-    });
+    // What the header shows changes a few times a run; the progress, on
+    // every event, is read apart from it so the header's buttons stay the
+    // same elements (a focused button is not rebuilt under the keyboard).
+    let header = Memo::new(move |_| state.run.with(|r| r.as_ref().map(|r| (r.id.clone(), r.status, params_text(r)))));
+    let has_frames = Memo::new(move |_| state.run.with(|r| r.as_ref().is_some_and(|r| !r.frames.is_empty())));
+    let ablation = Memo::new(move |_| state.run.with(|r| r.as_ref().and_then(|r| r.ablation)));
+    let masking = Memo::new(move |_| state.run.with(|r| r.as_ref().and_then(|r| r.masking)));
+    let announced =
+        Memo::new(move |_| state.run.with(|r| r.as_ref().map(|r| progress_words(r.status, r.ablation, r.masking)).unwrap_or_default()));
     let errors = Memo::new(move |_| state.run.with(|r| r.as_ref().map(|r| (r.errors.clone(), r.unreadable.clone())).unwrap_or_default()));
     let has = move |name: &'static str| state.reports.with(|r| r.iter().any(|n| n == name));
     move || match header.get() {
@@ -61,12 +67,12 @@ pub(super) fn RunPanel(state: AuditState) -> impl IntoView {
             </section>
         }
         .into_any(),
-        Some((id, status, params, ablation, masking, n_frames)) => {
+        Some((id, status, params)) => {
             let resume_id = id.clone();
             view! {
                 <section class="panel run" id="run" aria-labelledby="run-title">
                     <header>
-                        <h2 id="run-title">"Run "<code>{id.clone()}</code></h2>
+                        <h2 id="run-title" tabindex="-1">"Run "<code>{id.clone()}</code></h2>
                         <span class="badge" id="run-status" data-status=status.name()>{status.name()}</span>
                         <div class="exports" role="group" aria-label="Run actions">
                             <Show when=move || status == RunStatus::Interrupted>
@@ -78,17 +84,18 @@ pub(super) fn RunPanel(state: AuditState) -> impl IntoView {
                                 <button type="button" id="download-summary" on:click=move |_| state.download("summary.md")
                                     aria-label="Download the run's summary.md">"summary.md"</button>
                             </Show>
-                            <Show when=move || { n_frames > 0 }>
+                            <Show when=move || has_frames.get()>
                                 <button type="button" id="download-jsonl" on:click=move |_| state.download("audit.jsonl")
                                     aria-label="Download the run's frame records (audit.jsonl)">"audit.jsonl"</button>
                             </Show>
                         </div>
                         <p class="sub">{params}</p>
                     </header>
-                    <div class="phases" aria-live="polite">
-                        {phase_bar("progress-ablation", "1", "ablation: influence, ρ, σ", ablation)}
-                        {phase_bar("progress-masking", "2", "masking: TCM plans and probes", masking)}
+                    <div class="phases">
+                        {move || phase_bar("progress-ablation", "1", "ablation: influence, ρ, σ", ablation.get())}
+                        {move || phase_bar("progress-masking", "2", "masking: TCM plans and probes", masking.get())}
                     </div>
+                    <p class="visually-hidden" id="run-progress-words" role="status">{move || announced.get()}</p>
                     <p class="note" id="stream-note" aria-live="polite">{move || state.stream_note.get()}</p>
                     {move || {
                         let (errors, unreadable) = errors.get();
@@ -101,7 +108,13 @@ pub(super) fn RunPanel(state: AuditState) -> impl IntoView {
                                         (true, None) => String::from("The run stopped: "),
                                         (false, None) => String::new(),
                                     };
-                                    view! { <li class:fatal=e.fatal data-code=e.code.as_str()>{what}{e.message}</li> }
+                                    // The server's words name its API (POST .../resume); here it is a button.
+                                    let message = if e.code == ErrorCode::Interrupted {
+                                        String::from("the server stopped during this run; Resume continues it.")
+                                    } else {
+                                        e.message
+                                    };
+                                    view! { <li class:fatal=e.fatal data-code=e.code.as_str()>{what}{message}</li> }
                                 }).collect_view()}
                                 {unreadable.into_iter().map(|u| view! { <li>{format!("The page skipped {u}.")}</li> }).collect_view()}
                             </ul>
@@ -149,7 +162,7 @@ pub(super) fn FrameTable(state: AuditState) -> impl IntoView {
                 }}</p>
             </header>
             <div class="scroll">
-                <table id="frame-table">
+                <table id="frame-table" aria-labelledby="frames-title">
                     <thead>
                         <tr>
                             <th class="n">"#"</th><th>"frame"</th><th>"environment"</th><th class="n">"agents"</th>

@@ -56,6 +56,8 @@ pub struct AuditState {
     pub history: RwSignal<Load<Vec<RunInfo>>>,
     /// Why the last delete / resume failed.
     pub history_note: RwSignal<Option<String>>,
+    /// What the last delete did, for a screen reader (the row is gone).
+    pub history_done: RwSignal<Option<String>>,
     pub run: RwSignal<Option<RunView>>,
     /// The stream's trouble (reconnecting, lost), in words.
     pub stream_note: RwSignal<Option<String>>,
@@ -83,6 +85,7 @@ impl AuditState {
             error: RwSignal::new(None),
             history: RwSignal::new(Load::Loading),
             history_note: RwSignal::new(None),
+            history_done: RwSignal::new(None),
             run: RwSignal::new(None),
             stream_note: RwSignal::new(None),
             selected: RwSignal::new(None),
@@ -200,6 +203,9 @@ impl AuditState {
         self.figures.set(Vec::new());
         self.stream_note.set(None);
         web::replace_query(&format!("page=audit&run={}", js_sys::encode_uri_component(&id)));
+        // The keyboard follows the run it asked for (a start, a history
+        // entry, a resume), where the pressed button may have gone.
+        web::after_updates(|| web::focus("#run-title"));
         let Ok(controller) = web_sys::AbortController::new() else {
             self.stream_note.set(Some(String::from("This browser cannot stream the run's events (no AbortController).")));
             return;
@@ -394,6 +400,9 @@ impl AuditState {
             match api::delete(&id).await {
                 Ok(()) => {
                     self.history_note.set(None);
+                    self.history_done.set(Some(format!("Run {id} deleted.")));
+                    // Its row, and the button that was pressed, are gone.
+                    web::after_updates(|| web::focus("#history-title"));
                     if self.run.with_untracked(|r| r.as_ref().is_some_and(|r| r.id == id)) {
                         self.stream_generation.update_value(|g| *g += 1);
                         self.stop_stream();

@@ -83,7 +83,7 @@ fn Slider(
         <div class="field slider">
             <label for=id>
                 <span class="name" id=format!("{id}-name")>{label}</span>
-                <output for=id id=format!("{id}-value")>{move || format!("{:.2}", value.get())}</output>
+                <output for=id id=format!("{id}-value") aria-live="off">{move || format!("{:.2}", value.get())}</output>
             </label>
             // Named by the label's text alone (not the value shown beside it: a
             // screen reader reads the slider's value itself).

@@ -128,8 +128,9 @@ pub fn Inspector(state: AppState) -> impl IntoView {
                                         <span class="chip" style=format!("background:{fill};border-color:{stroke}")></span>
                                         <span class="dot" style=format!("background:{}", category_color(cat))></span>
                                         {format!("{k} {}", cat.name())}
-                                        {flagged.then_some(view! { <span class="mark flag" title="flagged">"✕"</span> })}
-                                        {protected.then_some(view! { <span class="mark protect" title="protected">"◯"</span> })}
+                                        // The marks are for the eye; the words are in the button's name.
+                                        {flagged.then_some(view! { <span class="mark flag" title="flagged" aria-hidden="true">"✕"</span><span class="visually-hidden">" flagged"</span> })}
+                                        {protected.then_some(view! { <span class="mark protect" title="protected" aria-hidden="true">"◯"</span><span class="visually-hidden">" protected"</span> })}
                                     </button>
                                 </li>
                             }

@@ -49,6 +49,7 @@ pub fn Workbench(
     let on_png = Callback::new(move |()| export_png(&state));
     view! {
         <div class="app">
+            <a class="skip" href="#main">"Skip to the scene and tables"</a>
             <header class="top">
                 <div>
                     <h1>"CADET workbench"</h1>
@@ -60,7 +61,7 @@ pub fn Workbench(
             <Notices state />
             <div class="layout">
                 <aside class="side"><Controls state /></aside>
-                <main class="main">
+                <main class="main" id="main" tabindex="-1">
                     <div class="row">
                         <SceneView state />
                         <Inspector state />

@@ -54,6 +54,10 @@ fn write_rows(body: &web_sys::Element, shown: &mut Vec<(Option<SceneRow>, bool)>
         }
         if was.1 != is_selected {
             row_el.set_class_name(if is_selected { "selected" } else { "" });
+            // The open scene's button says so, as the agent buttons do.
+            if let Some(button) = row_el.query_selector("button").ok().flatten() {
+                let _ = if is_selected { button.set_attribute("aria-current", "true") } else { button.remove_attribute("aria-current") };
+            }
         }
         if was.0.as_ref().map(|r| r.flat) != now.map(|r| r.flat) {
             match now {
@@ -189,7 +193,7 @@ pub fn SceneList(state: AppState) -> impl IntoView {
                 </div>
             </header>
             <div class="scroll">
-                <table id="scene-table">
+                <table id="scene-table" aria-labelledby="scenes-title">
                     <thead>
                         <tr><th>"seed"</th><th>"scene"</th><th>"env"</th><th class="n">"agents"</th><th class="n">"flags"</th>
                             <th class="n">"missed"</th><th class="n">"false"</th><th class="n">"TCM Δx (m)"</th></tr>

@@ -79,6 +79,13 @@ pub fn Tables(state: AppState, on_png: Callback<()>) -> impl IntoView {
         BenchState::Failed(e) => format!("failed: {e}"),
     };
     let busy = move || matches!(state.bench.get(), BenchState::Running { .. });
+    // What a screen reader hears: that the tables changed, once, not the
+    // command line twice on every slider step.
+    let announced = Memo::new(move |prev: Option<&String>| match state.bench.get() {
+        BenchState::Done { .. } => String::from("Tables updated."),
+        BenchState::Failed(e) => format!("The tables failed: {e}"),
+        _ => prev.cloned().unwrap_or_default(),
+    });
     // Both files hold the report on the page (named after its settings),
     // which may be the previous one while the next computes.
     let export_csv = move |_| {
@@ -105,7 +112,8 @@ pub fn Tables(state: AppState, on_png: Callback<()>) -> impl IntoView {
                 </div>
             </header>
             <QualityTable state />
-            <p class="bench-status" id="bench-status" class:busy=busy aria-live="polite">{status}</p>
+            <p class="bench-status" id="bench-status" class:busy=busy>{status}</p>
+            <p class="visually-hidden" role="status" id="bench-announce">{move || announced.get()}</p>
             <div class="bench-tables" class:stale=busy>
                 {move || report().map(|r| r.tables.iter().cloned().map(|t| view! { <TableView table=t /> }).collect_view())}
             </div>
