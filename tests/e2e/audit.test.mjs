@@ -229,6 +229,15 @@ test('audit a planner: upload, stream, summary, bird’s-eye view, errors, histo
     await page.waitForSelector('#summary');
     assert.equal(await page.textContent('#summary-influence tbody tr:nth-child(3) td:last-child'), ratio, 'the same run, the same numbers');
     await page.waitForFunction((id) => new URLSearchParams(location.search).get('run') === id, id);
+    // Deleting it by keyboard: the row and its button go, the keyboard goes
+    // to the history's heading, and the page says which run was deleted.
+    page.once('dialog', (d) => d.accept());
+    await page.focus(`#history .run-entry[data-id="${id}"] button[aria-label^="Delete run"]`);
+    await page.keyboard.press('Enter');
+    await page.waitForFunction((id) => !document.querySelector(`#history .run-entry[data-id="${id}"]`), id, { timeout: 10000 });
+    assert.equal(await page.textContent('#history-done'), `Run ${id} deleted.`);
+    await page.waitForFunction(() => document.activeElement?.id === 'history-title', null, { timeout: 5000 });
+    assert.ok(!(await page.$('#frame-table')), 'the deleted run is closed');
     assert.deepEqual(errors, [], 'no page errors');
   } finally {
     await browser.close();
