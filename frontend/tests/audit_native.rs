@@ -274,3 +274,18 @@ fn a_screen_reader_hears_the_phases_change_not_every_frame() {
     assert_eq!(progress_words(RunStatus::Done, Some((8, 8)), Some((8, 8))), "Run done.");
     assert_eq!(progress_words(RunStatus::Interrupted, Some((3, 8)), None), "Run interrupted.");
 }
+
+#[test]
+fn a_refusal_names_the_fields_it_is_about() {
+    let ok = AuditForm::default();
+    assert_eq!(ok.invalid(), None);
+    let theta = AuditForm { theta: 7.0, ..AuditForm::default() };
+    let (fields, words) = theta.invalid().unwrap();
+    assert_eq!(fields, ["theta"]);
+    assert_eq!(Err(words), theta.params_json());
+    let gate = AuditForm { rho_lo: 0.7, rho_hi: 0.6, ..AuditForm::default() };
+    assert_eq!(gate.invalid().unwrap().0, ["rho_lo", "rho_hi"]);
+    assert_eq!(AuditForm { min_score: -1.0, ..AuditForm::default() }.invalid().unwrap().0, ["min_score"]);
+    assert_eq!(AuditForm { min_influence_m: f64::NAN, ..AuditForm::default() }.invalid().unwrap().0, ["min_influence_m"]);
+    assert_eq!(AuditForm { lambda: -1.0, ..AuditForm::default() }.invalid().unwrap().0, ["lambda"]);
+}

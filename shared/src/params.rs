@@ -19,6 +19,18 @@ pub enum ParamError {
     TooSmall { name: &'static str, value: usize, min: usize },
 }
 
+impl ParamError {
+    /// The parameters the broken rule is about (a form marks those fields).
+    pub fn names(&self) -> Vec<&'static str> {
+        match self {
+            Self::NotUnit { name, .. } | Self::NotPositive { name, .. } | Self::Negative { name, .. } | Self::TooSmall { name, .. } => {
+                vec![name]
+            }
+            Self::GateOrder { .. } => vec!["rho_lo", "rho_hi"],
+        }
+    }
+}
+
 /// The paper's minimum raw influence: none (every audited agent is scored).
 pub const PAPER_MIN_INFLUENCE_M: f64 = 0.0;
 
@@ -204,6 +216,14 @@ mod tests {
             assert!(MinScore::new(bad).unwrap_err().to_string().contains("min_score"), "{bad}");
         }
         assert_eq!(serde_json::to_string(&m).unwrap(), "0.25");
+    }
+
+    #[test]
+    fn a_refusal_names_the_parameters_its_rule_is_about() {
+        assert_eq!(AuditParams::new(2.0, 0.2, 0.6, 1.0).unwrap_err().names(), ["theta"]);
+        assert_eq!(AuditParams::new(0.5, 0.7, 0.6, 1.0).unwrap_err().names(), ["rho_lo", "rho_hi"]);
+        assert_eq!(AuditParams::new(0.5, 0.2, 0.6, -1.0).unwrap_err().names(), ["lambda"]);
+        assert_eq!(MinScore::new(2.0).unwrap_err().names(), ["min_score"]);
     }
 
     #[test]

@@ -422,7 +422,18 @@ test('a link to a run that does not exist says so; a refusal goes when the param
     await page.setInputFiles('#frame-files', FRAMES);
     await page.waitForFunction(() => document.querySelector('#file-summary')?.textContent.startsWith('8 frame file(s)'));
     await page.$eval('#audit-lambda', (e) => { e.value = ''; e.dispatchEvent(new Event('change', { bubbles: true })); });
-    await page.waitForFunction(() => (document.querySelector('#audit-error')?.textContent ?? '').includes('is not a number'));
+    // (a number field holding text reads as empty, so the page cannot quote it)
+    await page.waitForFunction(() => (document.querySelector('#audit-error')?.textContent ?? '').includes('λ stability weight: empty or not a number; kept 1'));
+    // A value the core refuses marks its field, and the field is read with the reason.
+    await page.fill('#audit-rho-lo', '0.7');
+    await page.press('#audit-rho-lo', 'Tab');
+    await page.waitForFunction(() => document.querySelector('#audit-rho-lo')?.getAttribute('aria-invalid') === 'true');
+    assert.equal(await page.getAttribute('#audit-rho-hi', 'aria-invalid'), 'true', 'the gate order is about both');
+    assert.equal(await page.getAttribute('#audit-theta', 'aria-invalid'), 'false');
+    assert.match(await page.getAttribute('#audit-rho-lo', 'aria-describedby'), /audit-params-error/);
+    await page.fill('#audit-rho-lo', '0.2');
+    await page.press('#audit-rho-lo', 'Tab');
+    await page.waitForFunction(() => document.querySelector('#audit-rho-lo')?.getAttribute('aria-invalid') === 'false');
     await page.fill('#audit-theta', '0.4');
     await page.press('#audit-theta', 'Tab');
     await page.waitForFunction(() => (document.querySelector('#audit-error')?.textContent ?? '') === '');

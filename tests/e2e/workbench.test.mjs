@@ -310,6 +310,13 @@ test('settings load from the URL; a bad value falls back to the default with a n
     assert.match(await shared.page.textContent('#verdict'), /^Agent 0: .* by influence-only/);
     const { page } = await open(browser, '?theta=abc&scenes=60');
     assert.match(await page.textContent('#notices'), /theta="abc" ignored/);
+    // The notices' live region was in the page before them; the progress in the bar is not live.
+    assert.equal(await page.getAttribute('#notices-region', 'role'), 'status');
+    assert.equal(await page.$('#progress[aria-live]'), null);
+    // Dismissed, the keyboard goes on to the page, not to nowhere.
+    await page.focus('#notices button');
+    await page.keyboard.press('Enter');
+    await page.waitForFunction(() => !document.querySelector('#notices') && document.activeElement?.id === 'main', null, { timeout: 5000 });
     assert.equal(await page.textContent('#theta-value'), '0.50');
   } finally {
     await browser.close();

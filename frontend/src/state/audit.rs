@@ -56,14 +56,25 @@ impl AuditForm {
     /// The `params` field of `POST /api/audits`, or why the values are
     /// refused (the core's own rule, in its words).
     pub fn params_json(&self) -> Result<String, String> {
+        self.checked().map_err(|(_, message)| message)
+    }
+
+    /// The fields a refusal is about (`theta`, `rho_lo`, ... as the core
+    /// names them) and its words; an empty list where no one field is.
+    pub fn invalid(&self) -> Option<(Vec<&'static str>, String)> {
+        self.checked().err()
+    }
+
+    fn checked(&self) -> Result<String, (Vec<&'static str>, String)> {
+        let refused = |e: cadet_core::ParamError| (e.names(), e.to_string());
         let params = AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda)
             .and_then(|p| p.with_min_influence_m(self.min_influence_m))
-            .map_err(|e| e.to_string())?;
-        let min_score = MinScore::new(self.min_score).map_err(|e| e.to_string())?;
+            .map_err(refused)?;
+        let min_score = MinScore::new(self.min_score).map_err(refused)?;
         let run = RunParams::new(params, min_score, self.removal, self.stability, self.internal)
-            .map_err(|e| e.to_string())?
+            .map_err(|e| (Vec::new(), e.to_string()))?
             .with_reach(self.reach);
-        serde_json::to_string(&run).map_err(|e| e.to_string())
+        serde_json::to_string(&run).map_err(|e| (Vec::new(), e.to_string()))
     }
 }
 

@@ -19,6 +19,8 @@ const LISTED_FILES: usize = 10;
 fn ParamField(
     state: AuditState,
     id: &'static str,
+    /// The parameter's name in the core's refusals (`theta`, `rho_lo`, ...).
+    param: &'static str,
     label: &'static str,
     hint: &'static str,
     min: f64,
@@ -28,17 +30,23 @@ fn ParamField(
     set: fn(&mut AuditForm, f64),
 ) -> impl IntoView {
     let value = Memo::new(move |_| get(&state.form.get()));
+    // A refusal about this field marks it and is read with it.
+    let invalid = Memo::new(move |_| state.form.with(|f| f.invalid().is_some_and(|(names, _)| names.contains(&param))));
     view! {
         <div class="field">
             <label for=id>{label}</label>
-            <input id=id type="number" min=min max=max step=step aria-describedby=format!("{id}-hint")
+            <input id=id type="number" min=min max=max step=step
+                aria-invalid=move || invalid.get().to_string()
+                aria-describedby=move || if invalid.get() { format!("{id}-hint {PARAMS_ERROR_ID}") } else { format!("{id}-hint") }
                 prop:value=move || value.get().to_string()
                 on:change=move |ev| {
                     let raw = event_target_value(&ev);
                     match raw.trim().parse::<f64>() {
                         Ok(v) if v.is_finite() => state.form.update(|f| set(f, v)),
                         _ => {
-                            state.error.set(Some(format!("{label}: {raw:?} is not a number; kept {}", value.get_untracked())));
+                            // A number field that holds text reads as empty.
+                            let what = if raw.trim().is_empty() { String::from("empty or not a number") } else { format!("{raw:?} is not a number") };
+                            state.error.set(Some(format!("{label}: {what}; kept {}", value.get_untracked())));
                             event_target::<web_sys::HtmlInputElement>(&ev).set_value(&value.get_untracked().to_string());
                         }
                     }
@@ -47,6 +55,9 @@ fn ParamField(
         </div>
     }
 }
+
+/// The element that says why the parameters are refused.
+const PARAMS_ERROR_ID: &str = "audit-params-error";
 
 /// The selected model in words: plan format and inputs.
 fn model_text(m: &ModelInfo) -> String {
@@ -192,17 +203,17 @@ pub(super) fn NewAudit(state: AuditState) -> impl IntoView {
             <fieldset>
                 <legend>"PCR and TCM"</legend>
                 <div class="param-grid">
-                    <ParamField state id="audit-theta" label="θ flag threshold" hint="flag when PCR > θ" min=0.0 max=Some(1.0) step=0.01
+                    <ParamField state id="audit-theta" param="theta" label="θ flag threshold" hint="flag when PCR > θ" min=0.0 max=Some(1.0) step=0.01
                         get=|f| f.theta set=|f, v| f.theta = v />
-                    <ParamField state id="audit-lambda" label="λ stability weight" hint="PCR = I (1 − ρ)(1 + λσ)" min=0.0 max=None step=0.05
+                    <ParamField state id="audit-lambda" param="lambda" label="λ stability weight" hint="PCR = I (1 − ρ)(1 + λσ)" min=0.0 max=None step=0.05
                         get=|f| f.lambda set=|f, v| f.lambda = v />
-                    <ParamField state id="audit-rho-lo" label="ρ_lo implausible" hint="ρ < ρ_lo: CSI-ρ deletes them" min=0.0 max=Some(1.0) step=0.01
+                    <ParamField state id="audit-rho-lo" param="rho_lo" label="ρ_lo implausible" hint="ρ < ρ_lo: CSI-ρ deletes them" min=0.0 max=Some(1.0) step=0.01
                         get=|f| f.rho_lo set=|f, v| f.rho_lo = v />
-                    <ParamField state id="audit-rho-hi" label="ρ_hi protected" hint="ρ ≥ ρ_hi: never flagged" min=0.0 max=Some(1.0) step=0.01
+                    <ParamField state id="audit-rho-hi" param="rho_hi" label="ρ_hi protected" hint="ρ ≥ ρ_hi: never flagged" min=0.0 max=Some(1.0) step=0.01
                         get=|f| f.rho_hi set=|f, v| f.rho_hi = v />
-                    <ParamField state id="audit-min-score" label="minimum score" hint="weaker detections stay in the scene, not audited" min=0.0 max=Some(1.0) step=0.05
+                    <ParamField state id="audit-min-score" param="min_score" label="minimum score" hint="weaker detections stay in the scene, not audited" min=0.0 max=Some(1.0) step=0.05
                         get=|f| f.min_score set=|f, v| f.min_score = v />
-                    <ParamField state id="audit-min-influence" label="minimum influence (m)" hint="smaller plan changes are not scored" min=0.0 max=None step=0.05
+                    <ParamField state id="audit-min-influence" param="min_influence_m" label="minimum influence (m)" hint="smaller plan changes are not scored" min=0.0 max=None step=0.05
                         get=|f| f.min_influence_m set=|f, v| f.min_influence_m = v />
                 </div>
                 <div class="field">
@@ -252,7 +263,7 @@ pub(super) fn NewAudit(state: AuditState) -> impl IntoView {
                         on:change=move |ev| state.form.update(|f| f.internal = event_target_checked(&ev)) />
                     <label for="audit-internal">"internal-effect diagnostic (one more call where PCR flags)"</label>
                 </div>
-                <p class="note invalid" aria-live="polite">{move || state.form.get().params_json().err().map(|e| format!("Not valid: {e}"))}</p>
+                <p class="note invalid" id=PARAMS_ERROR_ID aria-live="polite">{move || state.form.get().params_json().err().map(|e| format!("Not valid: {e}"))}</p>
             </fieldset>
             <button type="submit" class="primary" id="start-audit" disabled=move || state.uploading.get()>
                 {move || if state.uploading.get() { "uploading…" } else { "Start audit" }}

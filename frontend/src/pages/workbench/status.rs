@@ -8,20 +8,33 @@ use crate::web;
 
 #[component]
 pub fn Notices(state: AppState) -> impl IntoView {
+    // The live region is always in the page and only its content changes: a
+    // region inserted already filled is often not announced.
     view! {
-        <Show when=move || !state.notices.get().is_empty()>
-            <div class="notices" role="status" id="notices">
-                <ul>{move || state.notices.get().into_iter().map(|n| view! { <li>{n.0}</li> }).collect_view()}</ul>
-                <button type="button" on:click=move |_| state.notices.set(Vec::new())>"dismiss"</button>
-            </div>
-        </Show>
+        <div role="status" id="notices-region">
+            <Show when=move || !state.notices.get().is_empty()>
+                <div class="notices" id="notices">
+                    <ul>{move || state.notices.get().into_iter().map(|n| view! { <li>{n.0}</li> }).collect_view()}</ul>
+                    <button type="button" on:click=move |_| {
+                        state.notices.set(Vec::new());
+                        // The button goes with the notices: the keyboard goes on to the page.
+                        crate::web::after_updates(|| crate::web::focus("#main"));
+                    }>"dismiss"</button>
+                </div>
+            </Show>
+        </div>
     }
 }
 
 #[component]
 pub fn Progress(state: AppState) -> impl IntoView {
     view! {
-        <div class="progress" id="progress" aria-live="polite" class:idle=move || state.progress.get().is_none()>
+        // Not a live region: it changes on every chunk of work. What is said
+        // is that the work started and ended.
+        <p class="visually-hidden" role="status" id="progress-words">
+            {move || if state.progress.get().is_some() { "Generating and auditing the scenes." } else { "Ready." }}
+        </p>
+        <div class="progress" id="progress" class:idle=move || state.progress.get().is_none()>
             {move || match state.progress.get() {
                 Some(f) => view! {
                     <label for="progress-bar">"generating and auditing "</label>
