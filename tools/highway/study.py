@@ -52,7 +52,7 @@ import math
 import os
 import sys
 import time
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -125,7 +125,9 @@ def load_head(path: str) -> "cadet.Head":
         raise SystemExit(f"study: {path} is not a planning head the engine can drive: {e}") from e
 
 
-def run(args) -> Dict[str, Any]:
+def run(args, heads: List[Tuple[Dict[str, Any], "cadet.Head"]]) -> Dict[str, Any]:
+    """The study of ``heads`` (``heads_in``'s entries, each with its loaded
+    head: ``main`` checks them all before it writes anything)."""
     wall = time.perf_counter()
     frames_dir = os.path.join(args.heads, "frames")
     # The closed loop skips the internal-effect diagnostic: it changes no plan.
@@ -133,12 +135,10 @@ def run(args) -> Dict[str, Any]:
     if args.min_influence_m is not None:
         params["min_influence_m"] = args.min_influence_m
     params["reach"] = args.reach
-    heads = heads_in(args.heads, args.seeds)
     signs_behind_m = perception_of(args.heads)
-    loaded = [load_head(h["path"]) for h in heads]
     out_heads = []
     frames: Dict[str, "cadet.Frame"] = {}  # the test frames, read once for flag_checks
-    for h, head in zip(heads, loaded):
+    for h, head in heads:
         try:
             result = cadet.audit(
                 head, frames_dir, min_score=0.0, min_influence_m=args.min_influence_m, reach=args.reach, internal=False, progress=False, workers=args.workers
@@ -250,11 +250,10 @@ def main(argv: Optional[List[str]] = None) -> None:
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         ap.error(f"--out {args.out} is a file, not a folder")
     # Checked before anything is written: a refused study leaves no folder.
-    for h in heads_in(args.heads, args.seeds):
-        load_head(h["path"])
+    heads = [(h, load_head(h["path"])) for h in heads_in(args.heads, args.seeds)]
     os.makedirs(args.out, exist_ok=True)
     args.cache = None if args.cache == "none" else (args.cache or os.path.join(args.out, "cells"))
-    study = run(args)
+    study = run(args, heads)
     write_report(study, args.out, args.heads if args.cards else None)
     print(f"study: wrote {args.out}/study.json, study.md and figures in {study['config']['wall_s']:.0f} s", file=sys.stderr)
 
