@@ -276,16 +276,22 @@ fn a_screen_reader_hears_the_phases_change_not_every_frame() {
 }
 
 #[test]
-fn a_refusal_names_the_fields_it_is_about() {
-    let ok = AuditForm::default();
-    assert_eq!(ok.invalid(), None);
+fn a_refusal_marks_every_field_it_is_about() {
+    let form = |f: fn(&mut AuditForm)| {
+        let mut form = AuditForm::default();
+        f(&mut form);
+        form.invalid_fields()
+    };
+    assert!(AuditForm::default().invalid_fields().is_empty());
+    assert_eq!(form(|f| f.theta = 7.0), ["theta"]);
+    // The gate's order is about both; a rho out of [0, 1] only about itself.
+    assert_eq!(form(|f| (f.rho_lo, f.rho_hi) = (0.7, 0.6)), ["rho_lo", "rho_hi"]);
+    assert_eq!(form(|f| f.rho_lo = 1.5), ["rho_lo"]);
+    assert_eq!(form(|f| f.rho_hi = -0.1), ["rho_hi"]);
+    assert_eq!(form(|f| f.min_score = -1.0), ["min_score"]);
+    assert_eq!(form(|f| f.min_influence_m = f64::NAN), ["min_influence_m"]);
+    // Several at once are all marked (the constructors stop at the first).
+    assert_eq!(form(|f| (f.theta, f.lambda, f.min_score) = (2.0, -1.0, 3.0)), ["theta", "lambda", "min_score"]);
     let theta = AuditForm { theta: 7.0, ..AuditForm::default() };
-    let (fields, words) = theta.invalid().unwrap();
-    assert_eq!(fields, ["theta"]);
-    assert_eq!(Err(words), theta.params_json());
-    let gate = AuditForm { rho_lo: 0.7, rho_hi: 0.6, ..AuditForm::default() };
-    assert_eq!(gate.invalid().unwrap().0, ["rho_lo", "rho_hi"]);
-    assert_eq!(AuditForm { min_score: -1.0, ..AuditForm::default() }.invalid().unwrap().0, ["min_score"]);
-    assert_eq!(AuditForm { min_influence_m: f64::NAN, ..AuditForm::default() }.invalid().unwrap().0, ["min_influence_m"]);
-    assert_eq!(AuditForm { lambda: -1.0, ..AuditForm::default() }.invalid().unwrap().0, ["lambda"]);
+    assert!(theta.params_json().unwrap_err().contains("theta"));
 }

@@ -434,6 +434,14 @@ test('a link to a run that does not exist says so; a refusal goes when the param
     await page.fill('#audit-rho-lo', '0.2');
     await page.press('#audit-rho-lo', 'Tab');
     await page.waitForFunction(() => document.querySelector('#audit-rho-lo')?.getAttribute('aria-invalid') === 'false');
+    // Two refused at once are both marked.
+    for (const [id, value] of [['#audit-lambda', '-1'], ['#audit-theta', '2']]) {
+      await page.fill(id, value);
+      await page.press(id, 'Tab');
+    }
+    await page.waitForFunction(() => ['#audit-lambda', '#audit-theta'].every((id) => document.querySelector(id)?.getAttribute('aria-invalid') === 'true'));
+    await page.fill('#audit-lambda', '1');
+    await page.press('#audit-lambda', 'Tab');
     await page.fill('#audit-theta', '0.4');
     await page.press('#audit-theta', 'Tab');
     await page.waitForFunction(() => (document.querySelector('#audit-error')?.textContent ?? '') === '');

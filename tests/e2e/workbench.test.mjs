@@ -223,11 +223,23 @@ for (const mode of ['WebGPU', 'WebGL2']) {
       assert.notEqual(await page.textContent('#scene-table tbody tr:first-child'), firstOfPage1, 'page 2 shows other scenes');
       assert.equal(await page.$$eval('#scene-table tbody tr:not([hidden])', (r) => r.length), 60);
       assert.equal(await page.$('#scene-table tbody tr.selected'), null, 'the open scene is on page 1');
-      await page.click('#scenes-open');
-      await page.waitForSelector('#scene-table tbody tr.selected');
+      await page.focus('#scenes-open');
+      await page.keyboard.press('Enter');
+      await page.waitForSelector('#scene-table tbody tr.selected button[aria-current=true]');
+      await page.waitForFunction(() => document.activeElement?.closest('tr')?.classList.contains('selected'), null, { timeout: 5000 });
+      // Another order shows the page that holds the open scene (the pager had moved away from it).
       await page.click('#scenes-next');
-      await page.click('.sorts button.sort:not(.active)');
-      await hasText(page, '#scene-count', 'scenes 1–60 of 400');
+      await page.click('.sorts button.sort[data-sort=scene]');
+      await page.waitForSelector('#scene-table tbody tr.selected');
+      // At the last page the keyboard moves to the other pager button, not to the page.
+      await page.focus('#scenes-next');
+      while (await page.isEnabled('#scenes-next')) {
+        await page.keyboard.press('Enter');
+        await page.waitForTimeout(50);
+        if ((await page.evaluate(() => document.activeElement?.id)) !== 'scenes-next') break;
+      }
+      await hasText(page, '#scene-count', 'scenes 361–400 of 400');
+      await page.waitForFunction(() => document.activeElement?.id === 'scenes-prev', null, { timeout: 5000 });
       await page.click('.sorts button.sort[data-sort=correction]');
       // Clicking that agent's point on the plane opens it again from another scene.
       const term = async (name) => Number((await page.textContent(`#agent-detail dd[data-term="${name}"] .v`)).trim());

@@ -56,25 +56,44 @@ impl AuditForm {
     /// The `params` field of `POST /api/audits`, or why the values are
     /// refused (the core's own rule, in its words).
     pub fn params_json(&self) -> Result<String, String> {
-        self.checked().map_err(|(_, message)| message)
-    }
-
-    /// The fields a refusal is about (`theta`, `rho_lo`, ... as the core
-    /// names them) and its words; an empty list where no one field is.
-    pub fn invalid(&self) -> Option<(Vec<&'static str>, String)> {
-        self.checked().err()
-    }
-
-    fn checked(&self) -> Result<String, (Vec<&'static str>, String)> {
-        let refused = |e: cadet_core::ParamError| (e.names(), e.to_string());
         let params = AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda)
             .and_then(|p| p.with_min_influence_m(self.min_influence_m))
-            .map_err(refused)?;
-        let min_score = MinScore::new(self.min_score).map_err(refused)?;
+            .map_err(|e| e.to_string())?;
+        let min_score = MinScore::new(self.min_score).map_err(|e| e.to_string())?;
         let run = RunParams::new(params, min_score, self.removal, self.stability, self.internal)
-            .map_err(|e| (Vec::new(), e.to_string()))?
+            .map_err(|e| e.to_string())?
             .with_reach(self.reach);
-        serde_json::to_string(&run).map_err(|e| (Vec::new(), e.to_string()))
+        serde_json::to_string(&run).map_err(|e| e.to_string())
+    }
+
+    /// Every field the core refuses, each rule asked on its own (the
+    /// constructors stop at the first): the form marks them all, not only
+    /// the first. The others take their defaults for the question, and each
+    /// of the gate's pair is asked against the widest partner (rho_lo
+    /// against rho_hi 1, rho_hi against rho_lo 0), their order apart.
+    pub fn invalid_fields(&self) -> Vec<&'static str> {
+        let d = AuditParams::default();
+        let rho_lo_alone = AuditParams::new(d.theta(), self.rho_lo, 1.0, d.lambda()).err();
+        let rho_hi_alone = AuditParams::new(d.theta(), 0.0, self.rho_hi, d.lambda()).err();
+        let order = (rho_lo_alone.is_none() && rho_hi_alone.is_none())
+            .then(|| AuditParams::new(d.theta(), self.rho_lo, self.rho_hi, d.lambda()).err())
+            .flatten();
+        let refusals = [
+            AuditParams::new(self.theta, d.rho_lo(), d.rho_hi(), d.lambda()).err(),
+            rho_lo_alone,
+            rho_hi_alone,
+            order,
+            AuditParams::new(d.theta(), d.rho_lo(), d.rho_hi(), self.lambda).err(),
+            d.with_min_influence_m(self.min_influence_m).err(),
+            MinScore::new(self.min_score).err(),
+        ];
+        let mut fields: Vec<&'static str> = Vec::new();
+        for name in refusals.iter().flatten().flat_map(cadet_core::ParamError::names) {
+            if !fields.contains(&name) {
+                fields.push(name);
+            }
+        }
+        fields
     }
 }
 

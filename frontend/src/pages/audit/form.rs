@@ -31,7 +31,7 @@ fn ParamField(
 ) -> impl IntoView {
     let value = Memo::new(move |_| get(&state.form.get()));
     // A refusal about this field marks it and is read with it.
-    let invalid = Memo::new(move |_| state.form.with(|f| f.invalid().is_some_and(|(names, _)| names.contains(&param))));
+    let invalid = Memo::new(move |_| state.form.with(|f| f.invalid_fields().contains(&param)));
     view! {
         <div class="field">
             <label for=id>{label}</label>

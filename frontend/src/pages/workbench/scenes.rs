@@ -3,7 +3,7 @@
 
 use leptos::prelude::*;
 
-use crate::state::settings::{EnvFilter, Selection};
+use crate::state::settings::{EnvFilter, GenKey, Selection};
 use crate::state::workbench::AppState;
 use crate::state::workspace::{ListPage, SceneRow, SortKey, sorted_rows};
 
@@ -110,9 +110,22 @@ fn write_rows(body: &web_sys::Element, shown: &mut Vec<(Option<SceneRow>, bool)>
 /// What the count under the list says.
 fn count_text(l: &Listing) -> String {
     match &l.page {
+        Some(p) if l.total > p.rows.len() && p.rows.len() == 1 => format!("scene {} of {}", p.rows.end, l.total),
         Some(p) if l.total > p.rows.len() => format!("scenes {}–{} of {}", p.rows.start + 1, p.rows.end, l.total),
         _ => format!("{} of {} scenes shown", l.rows.len(), l.total),
     }
+}
+
+/// What the page shown follows: when any of these changes (the open scene,
+/// from the list, the plane or the URL; the order; the filter; a new set)
+/// the list shows the page that holds the open scene, or the first when
+/// the filter hides it. The pager moves away from there until one changes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Anchor {
+    key: SortKey,
+    env: EnvFilter,
+    scene: usize,
+    set: GenKey,
 }
 
 /// What the list shows: one page of the sorted, filtered rows.
@@ -124,6 +137,7 @@ struct Listing {
     /// Where the open scene stands in the sorted list; `None` when the
     /// environment filter hides it.
     open_at: Option<usize>,
+    anchor: Option<Anchor>,
 }
 
 #[component]
@@ -131,31 +145,50 @@ pub fn SceneList(state: AppState) -> impl IntoView {
     // One sort per change, shared by the rows and the count below them.
     let env = Memo::new(move |_| state.settings.get().env);
     let selected = Memo::new(move |_| state.settings.get().selection.scene);
-    // The page chosen, with the order and filter it was chosen in: another
-    // sort or filter starts again at the first page.
-    let chosen = RwSignal::new(None::<(SortKey, EnvFilter, usize)>);
+    // The page the pager chose, with the anchor it was chosen under.
+    let chosen = RwSignal::new(None::<(Anchor, usize)>);
     let listing = Memo::new(move |_| {
         let key = state.sort.get();
         let env = env.get();
         let sel = selected.get();
-        let page = chosen.get().filter(|&(k, e, _)| (k, e) == (key, env)).map_or(0, |(_, _, p)| p);
+        let chosen = chosen.get();
         state
             .with_ws(|w| {
                 let all = sorted_rows(w.visible(env), key);
+                let open_at = all.iter().position(|r| r.flat == sel);
+                let anchor = Anchor { key, env, scene: sel, set: w.key };
+                let page = match chosen {
+                    Some((a, page)) if a == anchor => page,
+                    _ => open_at.map_or(0, |at| ListPage::holding(at, SHOWN)),
+                };
                 let page = ListPage::of(all.len(), page, SHOWN);
                 Listing {
                     rows: all[page.rows.clone()].iter().map(|r| (*r).clone()).collect(),
                     total: all.len(),
-                    open_at: all.iter().position(|r| r.flat == sel),
+                    open_at,
                     page: Some(page),
+                    anchor: Some(anchor),
                 }
             })
             .unwrap_or_default()
     });
-    let go = move |page: usize| chosen.set(Some((state.sort.get_untracked(), env.get_untracked(), page)));
+    let go = move |page: usize| {
+        if let Some(anchor) = listing.with_untracked(|l| l.anchor) {
+            chosen.set(Some((anchor, page)));
+        }
+    };
     let page_no = move || listing.with(|l| l.page.as_ref().map_or(0, |p| p.page));
     let pages = move || listing.with(|l| l.page.as_ref().map_or(1, |p| p.pages));
     let open_page = move || listing.with(|l| l.open_at.map(|at| ListPage::holding(at, SHOWN)));
+    // The pager's buttons: at an end the pressed one is disabled and would
+    // drop the focus, so it goes to the other.
+    let step = move |delta: isize| {
+        let to = page_no().saturating_add_signed(delta).min(pages().saturating_sub(1));
+        go(to);
+        if pages() > 1 && (to == 0 || to + 1 == pages()) {
+            crate::web::after_updates(move || crate::web::focus(if to == 0 { "#scenes-next" } else { "#scenes-prev" }));
+        }
+    };
     let body = NodeRef::<leptos::html::Tbody>::new();
     // What each place of the table shows now: (row, selected).
     let shown = StoredValue::new(Vec::<(Option<SceneRow>, bool)>::new());
@@ -226,13 +259,19 @@ pub fn SceneList(state: AppState) -> impl IntoView {
                 <p class="sub" id="scene-count">{move || listing.with(count_text)}</p>
                 <Show when=move || { pages() > 1 }>
                     <button type="button" id="scenes-prev" aria-label="Previous scenes" disabled=move || page_no() == 0
-                        on:click=move |_| go(page_no().saturating_sub(1))>"‹"</button>
+                        on:click=move |_| step(-1)>"‹"</button>
                     <span class="at">{move || format!("page {} of {}", page_no() + 1, pages())}</span>
                     <button type="button" id="scenes-next" aria-label="Next scenes" disabled=move || { page_no() + 1 >= pages() }
-                        on:click=move |_| go(page_no() + 1)>"›"</button>
+                        on:click=move |_| step(1)>"›"</button>
                 </Show>
                 <Show when=move || open_page().is_some_and(|p| p != page_no())>
-                    <button type="button" id="scenes-open" on:click=move |_| if let Some(p) = open_page() { go(p) }>"show the open scene"</button>
+                    <button type="button" id="scenes-open" on:click=move |_| {
+                        if let Some(p) = open_page() {
+                            go(p);
+                            // This button goes once its page shows: the keyboard goes to the open scene.
+                            crate::web::after_updates(|| crate::web::focus("#scene-table tbody tr.selected button"));
+                        }
+                    }>"show the open scene"</button>
                 </Show>
                 <Show when=move || listing.with(|l| l.total > 0 && l.open_at.is_none())>
                     <span class="sub" id="scenes-open-hidden">"the open scene is not in this environment filter"</span>
