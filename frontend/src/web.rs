@@ -46,6 +46,15 @@ pub fn focus(selector: &str) {
     }
 }
 
+/// After a pager's Previous / Next moved to place `at` of `len`: at an end
+/// the pressed button is disabled and would drop the keyboard focus onto the
+/// page, so it goes to the other button.
+pub fn refocus_pager_at_end(at: usize, len: usize, previous: &'static str, next: &'static str) {
+    if len > 1 && (at == 0 || at + 1 == len) {
+        after_updates(move || focus(if at == 0 { next } else { previous }));
+    }
+}
+
 /// The document's title (the tab, the window list, a screen reader's first words).
 pub fn set_title(title: &str) {
     if let Some(doc) = web_sys::window().and_then(|w| w.document()) {

@@ -42,11 +42,7 @@ pub fn Bev(state: AuditState) -> impl IntoView {
         let k = state.selected.get_untracked().map_or(0, |k| k.saturating_add_signed(delta).min(n - 1));
         state.selected.set(Some(k));
         state.selected_agent.set(None);
-        // At an end the pressed button is disabled and would drop the
-        // focus: it goes to the other one.
-        if n > 1 && (k == 0 || k + 1 == n) {
-            crate::web::after_updates(move || crate::web::focus(if k == 0 { "#bev-next" } else { "#bev-prev" }));
-        }
+        crate::web::refocus_pager_at_end(k, n, "#bev-prev", "#bev-next");
     };
     let title = move || {
         frame.with(|f| {

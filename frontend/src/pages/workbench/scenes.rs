@@ -180,14 +180,10 @@ pub fn SceneList(state: AppState) -> impl IntoView {
     let page_no = move || listing.with(|l| l.page.as_ref().map_or(0, |p| p.page));
     let pages = move || listing.with(|l| l.page.as_ref().map_or(1, |p| p.pages));
     let open_page = move || listing.with(|l| l.open_at.map(|at| ListPage::holding(at, SHOWN)));
-    // The pager's buttons: at an end the pressed one is disabled and would
-    // drop the focus, so it goes to the other.
     let step = move |delta: isize| {
         let to = page_no().saturating_add_signed(delta).min(pages().saturating_sub(1));
         go(to);
-        if pages() > 1 && (to == 0 || to + 1 == pages()) {
-            crate::web::after_updates(move || crate::web::focus(if to == 0 { "#scenes-next" } else { "#scenes-prev" }));
-        }
+        crate::web::refocus_pager_at_end(to, pages(), "#scenes-prev", "#scenes-next");
     };
     let body = NodeRef::<leptos::html::Tbody>::new();
     // What each place of the table shows now: (row, selected).
