@@ -223,6 +223,7 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
     let cases: Vec<(&str, Multipart, StatusCode, &str)> = vec![
         ("unknown model", one("nope"), StatusCode::BAD_REQUEST, "unknown_model"),
         ("contract breaker", one("no_mask_head"), StatusCode::BAD_REQUEST, "unknown_model"),
+        ("opset before 17", one("old_opset_head"), StatusCode::BAD_REQUEST, "unknown_model"),
         ("traversal", one("../fixtures/planted_head"), StatusCode::BAD_REQUEST, "invalid_model_name"),
         ("absolute path", one("/etc/passwd"), StatusCode::BAD_REQUEST, "invalid_model_name"),
         ("backslashes", one("..\\planted_head"), StatusCode::BAD_REQUEST, "invalid_model_name"),

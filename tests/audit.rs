@@ -309,6 +309,7 @@ fn models_that_break_the_contract_are_rejected_with_the_reason() {
     for (model, needle) in [
         (repo("fixtures/bad_batch_head.onnx"), "declares a fixed batch of 2"),
         (repo("fixtures/no_mask_head.onnx"), "no input `agent_padding_mask`"),
+        (repo("fixtures/old_opset_head.onnx"), "imports ONNX opset 13; the contract needs 17 or later"),
         (garbage.clone(), "cannot load the ONNX model"),
         (PathBuf::from("/nonexistent/head.onnx"), "does not exist"),
         (repo("fixtures/frames"), "is a directory, not an ONNX file"),

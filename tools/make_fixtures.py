@@ -69,9 +69,9 @@ class Graph:
         y = self.op("MatMul", x, self.const(w, f"{hint}_w"))
         return self.op("Add", y, self.const(b, f"{hint}_b")) if b is not None else y
 
-    def model(self, name: str, doc: str, props: dict[str, str]) -> onnx.ModelProto:
+    def model(self, name: str, doc: str, props: dict[str, str], opset: int = OPSET) -> onnx.ModelProto:
         g = helper.make_graph(self.nodes, name, self.inputs, self.outputs, initializer=self.inits)
-        m = helper.make_model(g, opset_imports=[helper.make_opsetid("", OPSET)],
+        m = helper.make_model(g, opset_imports=[helper.make_opsetid("", opset)],
                               producer_name="cadet-make-fixtures", producer_version="1", doc_string=doc)
         m.ir_version = IR_VERSION
         helper.set_model_props(m, props)
@@ -116,7 +116,7 @@ def braking_plan(g: Graph, demand: str, ego_vx: str) -> None:
     g.op("Concat", px3, py3, axis=2, out="plan")
 
 
-def planted_head(mask: str = "with", agent_batch: int | str = 1) -> onnx.ModelProto:
+def planted_head(mask: str = "with", agent_batch: int | str = 1, opset: int = OPSET) -> onnx.ModelProto:
     """mask: 'with' (contract) or 'none' (no agent_padding_mask input)."""
     g = Graph()
     if mask == "with":
@@ -155,7 +155,9 @@ def planted_head(mask: str = "with", agent_batch: int | str = 1) -> onnx.ModelPr
     name = {"with": "planted_head", "none": "no_mask_head"}[mask]
     if agent_batch != 1:
         name = "bad_batch_head"
-    return g.model(name, PLANTED_DOC, {"cadet.plan_is_delta": "false", "cadet.fixture": name})
+    if opset != OPSET:
+        name = "old_opset_head"  # runs in onnxruntime, but the contract fixes opset >= 17
+    return g.model(name, PLANTED_DOC, {"cadet.plan_is_delta": "false", "cadet.fixture": name}, opset)
 
 
 def planted_reference(feats: np.ndarray, ego: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -489,6 +491,10 @@ def verify(out: str) -> list[str]:
           f"bad_batch_head: agent_features declared {dims}")
     nom = [i.name for i in onnx.load(os.path.join(out, "no_mask_head.onnx")).graph.input]
     check("agent_padding_mask" not in nom, f"no_mask_head: inputs {nom}")
+    old = os.path.join(out, "old_opset_head.onnx")
+    opsets = [(o.domain, o.version) for o in onnx.load(old).opset_import]
+    check(opsets == [("", 13)], f"old_opset_head: opset_import {opsets}")
+    _session(old)  # the runtime takes it; only the contract refuses it
 
     # ---- SparseDrive head
     path = os.path.join(out, "sparsedrive_head.onnx")
@@ -578,6 +584,7 @@ def main() -> int:
     save_model(planted_head(), os.path.join(out, "planted_head.onnx"))
     save_model(planted_head(agent_batch=2), os.path.join(out, "bad_batch_head.onnx"))
     save_model(planted_head(mask="none"), os.path.join(out, "no_mask_head.onnx"))
+    save_model(planted_head(opset=13), os.path.join(out, "old_opset_head.onnx"))
     save_model(sparsedrive_head(), os.path.join(out, "sparsedrive_head.onnx"))
     save_model(boxes_head(), os.path.join(out, "boxes_head.onnx"))
     planted = write_frames(out)

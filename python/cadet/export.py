@@ -60,6 +60,8 @@ def export_head(
     does not, and :class:`AssertionError` when ONNX Runtime's plans differ
     from torch's by more than ``atol`` metres.
     """
+    if opset < 17:
+        raise ValueError(f"opset {opset}: the head contract needs ONNX opset 17 or later, and the engine refuses older heads")
     try:
         import torch
     except ImportError as e:  # pragma: no cover - depends on the environment

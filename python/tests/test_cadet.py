@@ -330,6 +330,10 @@ def test_every_malformed_fixture_raises_frame_error_naming_file_and_problem(file
 def test_a_head_outside_the_contract_raises_contract_error():
     with pytest.raises(cadet.ContractError, match="agent_padding_mask"):
         cadet.Head(FIXTURES / "no_mask_head.onnx")
+    with pytest.raises(cadet.ContractError, match="imports ONNX opset 13; the contract needs 17 or later"):
+        cadet.Head(FIXTURES / "old_opset_head.onnx")
+    with pytest.raises(ValueError, match="opset 13: the head contract needs ONNX opset 17"):
+        cadet.export_head(None, {}, "unused.onnx", opset=13)
     with pytest.raises(FileNotFoundError, match="nope.onnx does not exist"):
         cadet.Head(FIXTURES / "nope.onnx")
     with pytest.raises(IsADirectoryError, match="is a directory"):

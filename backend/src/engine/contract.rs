@@ -1,10 +1,13 @@
 //! The head contract of DESIGN.md section 3, checked when a model loads:
-//! the removal mask, batch-1 inputs that broadcast against it, agent inputs
-//! that agree on N, and a plan output; every mismatch is named.
+//! opset 17 or later, the removal mask, batch-1 inputs that broadcast
+//! against it, agent inputs that agree on N, and a plan output; every
+//! mismatch is named.
 
 use anyhow::bail;
 use cadet_api::{PlanFormat, Port};
 use ort::value::{TensorElementType, ValueType};
+
+use crate::engine::opset::MIN_OPSET;
 
 pub const MASK_INPUT: &str = "agent_padding_mask";
 
@@ -46,9 +49,21 @@ pub(super) fn ports(outlets: &[ort::value::Outlet]) -> anyhow::Result<Vec<Port>>
 
 /// Checks a model's declared inputs and outputs against the contract,
 /// naming everything that does not fit.
-/// `plan_is_delta` is the head's `cadet.plan_is_delta` metadata, when it has one.
-pub fn check_contract(inputs: Vec<Port>, outputs: Vec<Port>, plan_is_delta: Option<&str>) -> anyhow::Result<Contract> {
+/// `plan_is_delta` is the head's `cadet.plan_is_delta` metadata, when it has
+/// one; `opset` the version of the default ONNX domain it imports.
+pub fn check_contract(inputs: Vec<Port>, outputs: Vec<Port>, plan_is_delta: Option<&str>, opset: Option<i64>) -> anyhow::Result<Contract> {
     let mut problems = Vec::new();
+    match opset {
+        Some(v) if v >= MIN_OPSET => {}
+        // ONNX Runtime runs older opsets, but the contract fixes 17 (the
+        // first with LayerNormalization), so every tool that reads a CADET
+        // head can rely on it.
+        Some(v) => problems.push(format!(
+            "the model imports ONNX opset {v}; the contract needs {MIN_OPSET} or later: export it again with \
+             opset_version={MIN_OPSET} (torch.onnx.export) or convert it (onnx.version_converter.convert_version)"
+        )),
+        None => problems.push(format!("the model imports no opset of the default ONNX domain; the contract needs {MIN_OPSET} or later")),
+    }
     let batch_ok = |d: i64| d == -1 || d == 1;
     let mut fixed_agents = None;
     match inputs.iter().find(|p| p.name == MASK_INPUT) {
@@ -151,7 +166,18 @@ mod tests {
 
     fn check(plan: &[i64], delta: Option<&str>) -> Result<Contract, String> {
         let inputs = vec![port(MASK_INPUT, "bool", &[-1, -1]), port("agent_features", "f32", &[1, -1, 16])];
-        check_contract(inputs, vec![port("plan", "f32", plan)], delta).map_err(|e| e.to_string())
+        check_contract(inputs, vec![port("plan", "f32", plan)], delta, Some(17)).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn an_opset_before_17_or_none_is_refused_at_load() {
+        let inputs = || vec![port(MASK_INPUT, "bool", &[-1, -1])];
+        let outputs = || vec![port("plan", "f32", &[-1, 6, 2])];
+        assert!(check_contract(inputs(), outputs(), None, Some(18)).is_ok());
+        let old = check_contract(inputs(), outputs(), None, Some(16)).unwrap_err().to_string();
+        assert!(old.contains("imports ONNX opset 16; the contract needs 17 or later"), "{old}");
+        let none = check_contract(inputs(), outputs(), None, None).unwrap_err().to_string();
+        assert!(none.contains("no opset of the default ONNX domain"), "{none}");
     }
 
     #[test]

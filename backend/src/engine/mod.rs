@@ -13,6 +13,7 @@
 //! named. [`runtime`] finds and starts ONNX Runtime.
 
 pub(crate) mod contract;
+pub(crate) mod opset;
 pub(crate) mod runtime;
 
 use std::path::{Path, PathBuf};
@@ -51,7 +52,11 @@ impl OnnxPlanner {
         let inputs = ports(session.inputs()).with_context(|| format!("model {}", path.display()))?;
         let outputs = ports(session.outputs()).with_context(|| format!("model {}", path.display()))?;
         let plan_is_delta = session.metadata().ok().and_then(|m| m.custom("cadet.plan_is_delta"));
-        let contract = check_contract(inputs, outputs, plan_is_delta.as_deref()).with_context(|| format!("model {}", path.display()))?;
+        let opset = std::fs::File::open(path)
+            .and_then(|file| opset::default_domain_opset(&mut std::io::BufReader::new(file)))
+            .map_err(|e| anyhow!("cannot read the opset of the ONNX model {}: {e}", path.display()))?;
+        let contract =
+            check_contract(inputs, outputs, plan_is_delta.as_deref(), opset).with_context(|| format!("model {}", path.display()))?;
         Ok(Self { session: Mutex::new(session), contract, path: path.to_path_buf() })
     }
 
