@@ -103,7 +103,11 @@ fn planted_reliance_is_found_on_synthetic_frames() {
     }
     assert!(summary["flags_per_frame"]["pcr"].as_f64().unwrap() < summary["flags_per_frame"]["influence_only"].as_f64().unwrap());
     let md = std::fs::read_to_string(out_dir.join("summary.md")).unwrap();
-    assert!(md.contains("Causal-to-spurious ratio") && md.contains("UniAD convention"));
+    assert!(md.contains("Causal-to-spurious ratio") && md.contains("At t (the UniAD aggregation)") && md.contains("Collision per horizon"));
+    // Synthetic frames log 3 s with future boxes: every frame is in every open-loop value.
+    assert_eq!((summary["open_loop_frames"].as_u64(), summary["open_loop_collision_frames"].as_u64()), (Some(150), Some(150)));
+    assert_eq!(summary["open_loop_frames_incomplete"].as_u64(), Some(0));
+    assert!(md.contains("Open-loop L2 over 150 frames, collision over the same frames."), "{md}");
     assert!(summary["internal"]["causal_after"].is_number(), "the internal effect is measured by default");
     let skipped = temp_dir("planted-no-internal");
     let out = audit("fixtures/planted_head.onnx", &[&frames], &skipped, &["--no-internal"]);

@@ -133,7 +133,7 @@ fn summary_tables_carry_the_summary_numbers() {
     let params = run_params(run.params.as_ref());
     let tables = summary_tables(s, &params);
     let names: Vec<&str> = tables.iter().map(|t| t.name.as_str()).collect();
-    assert_eq!(names, ["influence", "stp3", "uniad", "internal", "cost"]);
+    assert_eq!(names, ["influence", "stp3", "uniad", "collision", "internal", "cost"]);
     let cell = |name: &str, row: usize, col: usize| tables.iter().find(|t| t.name == name).unwrap().rows[row][col].clone();
     assert_eq!(cell("influence", 0, 0), Cell::text(format!("Causal agents (rho >= 0.6), n = {}", s.n_causal)));
     assert_eq!(cell("influence", 0, 1).value(), Some(s.influence_causal));
@@ -144,7 +144,8 @@ fn summary_tables_carry_the_summary_numbers() {
     assert_eq!(cell("stp3", 2, 7).value(), Some(s.flags_per_frame.pcr));
     assert_eq!(cell("stp3", 0, 6).value(), Some(s.csi_rho.base));
     assert_eq!(cell("uniad", 2, 4).value(), Some(ol.pcr_tcm.uniad.l2_avg));
-    assert_eq!(cell("uniad", 1, 5).value(), Some(100.0 * ol.influence_tcm.uniad.col_avg), "collision in %");
+    assert_eq!(cell("uniad", 1, 5).value(), ol.influence_tcm.uniad.col_avg.map(|c| 100.0 * c), "collision in %");
+    assert_eq!(cell("collision", 5, 4).value(), ol.pcr_tcm.uniad.col_3s.map(|c| 100.0 * c), "PCR-TCM at t, 3 s");
     assert_eq!(cell("cost", 0, 1).value(), s.audit_ms_per_frame);
     for t in &tables {
         assert!(t.rows.iter().all(|r| r.len() == t.headers.len()), "{}: every row fills every column", t.name);

@@ -173,8 +173,19 @@ pub struct Summary {
     pub max_spurious_influence_per_frame: f64,
     pub flags_per_frame: FlagsPerFrame,
     pub csi_rho: CsiRho,
-    /// `null` when no frame carries a logged trajectory.
+    /// `null` when no frame has a complete logged trajectory up to 3 s.
     pub open_loop: Option<OpenLoopVariants>,
+    /// Frames the open-loop L2 is over: a logged trajectory valid at every
+    /// step up to 3 s, and a plan as long (SparseDrive's rule).
+    #[serde(default)]
+    pub open_loop_frames: usize,
+    /// Of those, the frames with future boxes, which the collision rates are over.
+    #[serde(default)]
+    pub open_loop_collision_frames: usize,
+    /// Frames with a logged trajectory that did not enter: a step invalid,
+    /// or the log or the plan ending, before 3 s.
+    #[serde(default)]
+    pub open_loop_frames_incomplete: usize,
     pub internal: Internal,
     /// Stages 1 and 2 (ablation, TCM, probes) per frame, milliseconds.
     pub audit_ms_per_frame: Option<f64>,

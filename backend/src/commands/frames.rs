@@ -41,8 +41,12 @@ fn describe(f: &Frame) -> String {
     }
     match &f.truth {
         Some(t) => {
-            let boxes: usize = t.future_boxes.iter().map(Vec::len).sum();
-            let _ = writeln!(s, "  ground truth gt_plan {} steps, {} future boxes", t.gt_plan.len(), boxes);
+            let boxes = t.future_boxes.as_ref().map_or_else(
+                || String::from("no future boxes (no collision rates)"),
+                |steps| format!("{} future boxes", steps.iter().map(Vec::len).sum::<usize>()),
+            );
+            let valid = t.gt_valid.iter().filter(|&&v| v).count();
+            let _ = writeln!(s, "  ground truth gt_plan {} steps ({valid} valid) at {} s, {boxes}", t.gt_plan.len(), t.timestep_s);
         }
         None => {
             let _ = writeln!(s, "  ground truth none (no open-loop metrics)");

@@ -536,13 +536,16 @@ fn open_loop_truth(tensors: &BTreeMap<String, Tensor>, timestep_s: f64, problems
         }
     };
     let gt_valid = u8_mask(GT_PLAN_MASK, &[t], problems).unwrap_or_else(|| vec![true; t]);
-    let mut future_boxes = vec![Vec::new(); t];
+    // Without the tensor the frame's collisions are unknown, not none: it
+    // enters the L2 only.
+    let mut future_boxes = None;
     if let Some(fb) = tensors.get(GT_FUTURE_BOXES) {
         match &fb.values {
             Values::F32(v) if fb.shape.len() == 3 && fb.shape[0] == t && fb.shape[2] == 7 => {
                 let k = fb.shape[1];
                 let mask = u8_mask(GT_FUTURE_MASK, &[t, k], problems).unwrap_or_else(|| vec![true; t * k]);
-                for (step, boxes) in future_boxes.iter_mut().enumerate() {
+                let mut per_step = vec![Vec::new(); t];
+                for (step, boxes) in per_step.iter_mut().enumerate() {
                     for j in 0..k {
                         if mask[step * k + j] {
                             let b = &v[(step * k + j) * 7..(step * k + j) * 7 + 7];
@@ -556,6 +559,7 @@ fn open_loop_truth(tensors: &BTreeMap<String, Tensor>, timestep_s: f64, problems
                         }
                     }
                 }
+                future_boxes = Some(per_step);
             }
             Values::F32(_) => {
                 problems.push(Problem::Shape { tensor: GT_FUTURE_BOXES.into(), expected: format!("[{t}, K, 7]"), got: fb.shape.clone() });

@@ -946,6 +946,9 @@ mod tests {
             flags_per_frame: FlagsPerFrame { pcr: 1.0, influence_only: 2.0 },
             csi_rho: CsiRho::default(),
             open_loop: None,
+            open_loop_frames: 0,
+            open_loop_collision_frames: 0,
+            open_loop_frames_incomplete: 0,
             internal: Internal {
                 flagged_before: 0.18,
                 causal_before: 0.24,

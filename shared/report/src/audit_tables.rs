@@ -47,11 +47,12 @@ pub fn summary_document(s: &Summary, params: &AuditParams, rejected: &[Rejected]
         "CSI-rho deletes the agents with rho < rho_lo on top of each variant's mask (an upper bound on the true effect: \
          real frames carry no ground-truth irrelevance label).",
     )));
+    doc.push(Block::Paragraph(open_loop_scope(s)));
     for convention in [Convention::Stp3, Convention::Uniad] {
         doc.push(Block::Table { level: 3, table: masking_table(s, convention) });
     }
-    if s.open_loop.is_none() {
-        doc.push(Block::Paragraph(String::from("No frame carries `gt_plan`, so there are no open-loop metrics.")));
+    if let Some(table) = collision_table(s) {
+        doc.push(Block::Table { level: 3, table });
     }
     doc.push(Block::Table { level: 2, table: internal_table(s) });
     doc.push(Block::Table { level: 2, table: cost_table(s) });
@@ -76,6 +77,33 @@ fn influence_table(s: &Summary, params: &AuditParams) -> Table {
     ])
 }
 
+/// Which frames the open-loop columns are over, and what they are.
+fn open_loop_scope(s: &Summary) -> String {
+    let left_out = match s.open_loop_frames_incomplete {
+        0 => String::new(),
+        n => format!(
+            " {n} frame{} with a logged trajectory left out: a step invalid, or the log or the plan ending, before 3 s (SparseDrive skips incomplete frames).",
+            if n == 1 { "" } else { "s" }
+        ),
+    };
+    if s.open_loop.is_none() {
+        let why = if s.open_loop_frames_incomplete == 0 { "No frame carries `gt_plan`" } else { "No frame has a complete logged 3 s" };
+        return format!("{why}, so there are no open-loop metrics.{left_out}");
+    }
+    let conventions = "The conventions differ in how steps are aggregated over time; collision is SparseDrive's box test \
+                       in both (ST-P3, UniAD and VAD rasterise occupancy, so their published collision rates are not \
+                       directly comparable).";
+    if s.open_loop_frames == 0 {
+        return format!("Open-loop metrics of a run from before CADET recorded the frames they are over. {conventions}");
+    }
+    let collision = match (s.open_loop_collision_frames, s.open_loop_frames) {
+        (0, _) => String::from("no frame carries `gt_future_boxes`, so there are no collision rates"),
+        (c, n) if c == n => String::from("collision over the same frames"),
+        (c, _) => format!("collision over the {c} of them with `gt_future_boxes`"),
+    };
+    format!("Open-loop L2 over {} frames, {collision}.{left_out} {conventions}", s.open_loop_frames)
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Convention {
     Stp3,
@@ -86,8 +114,8 @@ enum Convention {
 /// convention, with CSI-rho and flags per frame.
 fn masking_table(s: &Summary, convention: Convention) -> Table {
     let (name, title) = match convention {
-        Convention::Stp3 => ("stp3", "ST-P3 / SparseDrive / VAD convention (average up to t)"),
-        Convention::Uniad => ("uniad", "UniAD convention (at t)"),
+        Convention::Stp3 => ("stp3", "Average up to t (the ST-P3 aggregation, as SparseDrive and VAD report)"),
+        Convention::Uniad => ("uniad", "At t (the UniAD aggregation)"),
     };
     let pick = |o: &OpenLoopMetrics| -> HorizonMetrics { if convention == Convention::Stp3 { o.stp3 } else { o.uniad } };
     let variants: [(&str, f64, f64, Option<OpenLoopMetrics>); 3] = [
@@ -102,7 +130,7 @@ fn masking_table(s: &Summary, convention: Convention) -> Table {
             match open_loop.as_ref().map(pick) {
                 Some(h) => {
                     row.extend([h.l2_1s, h.l2_2s, h.l2_3s, h.l2_avg].map(|v| Cell::num(v, 3)));
-                    row.push(Cell::num(100.0 * h.col_avg, 2));
+                    row.push(Cell::opt(h.col_avg.map(|c| 100.0 * c), 2));
                 }
                 None => row.extend(std::iter::repeat_n(Cell::Missing, 5)),
             }
@@ -113,9 +141,28 @@ fn masking_table(s: &Summary, convention: Convention) -> Table {
     Table::new(name, title, "", &["Variant", "L2 1s", "L2 2s", "L2 3s", "L2 avg", "Col. avg (%)", "CSI-rho", "flags / frame"]).rows(rows)
 }
 
+/// Collision at each horizon, in both conventions (the masking tables give
+/// the average only, as the paper's table does).
+fn collision_table(s: &Summary) -> Option<Table> {
+    let o = s.open_loop?;
+    o.base.stp3.col_avg?;
+    let pct = |v: Option<f64>| Cell::opt(v.map(|c| 100.0 * c), 2);
+    let rows = [("base", o.base), ("+ influence-TCM", o.influence_tcm), ("+ PCR-TCM", o.pcr_tcm)]
+        .into_iter()
+        .flat_map(|(variant, m)| {
+            [("average up to t", m.stp3), ("at t", m.uniad)].map(|(aggregation, h)| {
+                vec![Cell::text(variant), Cell::text(aggregation), pct(h.col_1s), pct(h.col_2s), pct(h.col_3s), pct(h.col_avg)]
+            })
+        })
+        .collect();
+    Some(Table::new("collision", "Collision per horizon (%)", "", &["Variant", "Aggregation", "1s", "2s", "3s", "avg"]).rows(rows))
+}
+
 fn internal_table(s: &Summary) -> Table {
     let i = &s.internal;
-    let after = |v: Option<f64>| v.map_or_else(|| Cell::text("not measured (--no-internal)"), |v| Cell::num(v, 4));
+    // After TCM is measured only in frames where PCR flagged something.
+    let unmeasured = if s.internal_ms_per_frame.is_some() { "none in a frame with a PCR flag" } else { "not measured (--no-internal)" };
+    let after = |v: Option<f64>| v.map_or_else(|| Cell::text(unmeasured), |v| Cell::num(v, 4));
     let count = |n: usize| Cell::num(n as f64, 0);
     Table::new("internal", "What TCM changes inside the planner (functional sensitivity)", "", &["Group", "n", "Before TCM", "After TCM"])
         .rows(vec![
@@ -171,6 +218,9 @@ mod tests {
             flags_per_frame: FlagsPerFrame { pcr: 1.0, influence_only: 1.5 },
             csi_rho: CsiRho { base: 0.9, influence_tcm: 0.95, pcr_tcm: 0.99 },
             open_loop: None,
+            open_loop_frames: 0,
+            open_loop_collision_frames: 0,
+            open_loop_frames_incomplete: 0,
             internal: Internal {
                 flagged_before: 0.3,
                 causal_before: 0.2,
@@ -205,7 +255,7 @@ mod tests {
         ));
         assert!(md.contains("| Causal-to-spurious ratio | **4.00** |\n"));
         assert!(md.contains("| + PCR-TCM | — | — | — | — | — | 0.9900 | 1.00 |\n"));
-        assert!(md.contains("No frame carries `gt_plan`, so there are no open-loop metrics.\n\n## What TCM changes"));
+        assert!(md.contains("No frame carries `gt_plan`, so there are no open-loop metrics.\n\n### Average up to t"));
         assert!(md.contains("| Causal (rho >= rho_hi) | 2 | 0.2000 | not measured (--no-internal) |\n"));
         assert!(md.contains(
             "| Audit / one plan call | 4.00x |\n| Internal-effect diagnostic per frame (one more call where PCR flagged) | — |\n"
@@ -213,5 +263,63 @@ mod tests {
         assert!(md.ends_with("\n## Frames not audited (1)\n\n- `x.safetensors`: bad\n"));
         let names: Vec<String> = summary_tables(&summary(), &AuditParams::default()).into_iter().map(|t| t.name).collect();
         assert_eq!(names, ["influence", "stp3", "uniad", "internal", "cost"]);
+    }
+
+    #[test]
+    fn the_open_loop_tables_say_which_frames_they_are_over_and_give_collision_per_horizon() {
+        use cadet_core::openloop::{HorizonMetrics, OpenLoopMetrics};
+        use cadet_core::record::OpenLoopVariants;
+        let h = HorizonMetrics {
+            l2_1s: 0.4,
+            l2_2s: 0.8,
+            l2_3s: 1.4,
+            l2_avg: 0.866_666,
+            col_1s: Some(0.0),
+            col_2s: Some(0.25),
+            col_3s: Some(0.5),
+            col_avg: Some(0.25),
+        };
+        let m = OpenLoopMetrics { stp3: h, uniad: HorizonMetrics { col_3s: Some(1.0), ..h } };
+        let with = Summary {
+            open_loop: Some(OpenLoopVariants { base: m, influence_tcm: m, pcr_tcm: m }),
+            open_loop_frames: 4,
+            open_loop_collision_frames: 3,
+            open_loop_frames_incomplete: 1,
+            internal_ms_per_frame: Some(1.0),
+            ..summary()
+        };
+        let md = summary_document(&with, &AuditParams::default(), &[]).markdown();
+        assert!(md.contains(
+            "Open-loop L2 over 4 frames, collision over the 3 of them with `gt_future_boxes`. 1 frame with a logged trajectory left out"
+        ));
+        assert!(md.contains("collision is SparseDrive's box test in both"));
+        assert!(md.contains("| base | 0.400 | 0.800 | 1.400 | 0.867 | 25.00 | 0.9000 | 0.00 |\n"), "{md}");
+        assert!(md.contains("| + PCR-TCM | at t | 0.00 | 25.00 | 100.00 | 25.00 |\n"), "{md}");
+        // The diagnostic ran, but no frame with a PCR flag had a causal agent.
+        assert!(md.contains("| Causal (rho >= rho_hi) | 2 | 0.2000 | none in a frame with a PCR flag |\n"), "{md}");
+        let names: Vec<String> = summary_tables(&with, &AuditParams::default()).into_iter().map(|t| t.name).collect();
+        assert_eq!(names, ["influence", "stp3", "uniad", "collision", "internal", "cost"]);
+        // Without future boxes: L2 only, and no collision table.
+        let no_boxes = |h: HorizonMetrics| HorizonMetrics { col_1s: None, col_2s: None, col_3s: None, col_avg: None, ..h };
+        let m = OpenLoopMetrics { stp3: no_boxes(h), uniad: no_boxes(h) };
+        let l2_only = Summary {
+            open_loop: Some(OpenLoopVariants { base: m, influence_tcm: m, pcr_tcm: m }),
+            open_loop_collision_frames: 0,
+            open_loop_frames_incomplete: 0,
+            ..with
+        };
+        let md = summary_document(&l2_only, &AuditParams::default(), &[]).markdown();
+        assert!(
+            md.contains("Open-loop L2 over 4 frames, no frame carries `gt_future_boxes`, so there are no collision rates. The"),
+            "{md}"
+        );
+        assert!(md.contains("| base | 0.400 | 0.800 | 1.400 | 0.867 | — | 0.9000 | 0.00 |\n"), "{md}");
+        assert!(!md.contains("Collision per horizon"));
+        let incomplete = Summary { open_loop: None, open_loop_frames: 0, open_loop_frames_incomplete: 2, ..summary() };
+        assert!(
+            summary_document(&incomplete, &AuditParams::default(), &[]).markdown().contains(
+                "No frame has a complete logged 3 s, so there are no open-loop metrics. 2 frames with a logged trajectory left out"
+            )
+        );
     }
 }

@@ -22,7 +22,7 @@ use crate::method::physics::{PhysicsParams, Reach};
 use crate::method::stability::StabilityMode;
 use crate::method::tcm::{Masking, RemovalOperator, RowSpan, merged_plan};
 use crate::metrics::plan_distance;
-use crate::openloop::{OpenLoopAccumulator, OpenLoopTruth, step_errors};
+use crate::openloop::{Entry, OpenLoopAccumulator, OpenLoopTruth, step_errors};
 use crate::params::{AuditParams, MinScore};
 use crate::planner::{PlanError, Planner, RemovalBatch, plan_rows};
 use crate::record::{AgentRecord, CsiRho, FlagsPerFrame, FrameRecord, Internal, OpenLoopVariants, Summary};
@@ -230,7 +230,8 @@ pub struct SummaryAccumulator {
     flags_infl: usize,
     csi: CsiRho,
     open_loop: [OpenLoopAccumulator; 3],
-    open_loop_frames: usize,
+    /// Frames with a logged trajectory too short or invalid before 3 s.
+    open_loop_incomplete: usize,
     flagged_before: (f64, usize),
     causal_before: (f64, usize),
     causal_after: (f64, usize),
@@ -266,7 +267,7 @@ impl SummaryAccumulator {
             flags_infl: 0,
             csi: CsiRho::default(),
             open_loop: Default::default(),
-            open_loop_frames: 0,
+            open_loop_incomplete: 0,
             flagged_before: (0.0, 0),
             causal_before: (0.0, 0),
             causal_after: (0.0, 0),
@@ -315,10 +316,15 @@ impl SummaryAccumulator {
         self.csi.influence_tcm += record.csi_rho_distance.influence_tcm;
         self.csi.pcr_tcm += record.csi_rho_distance.pcr_tcm;
         if let Some(t) = truth {
-            self.open_loop_frames += 1;
-            for (acc, plan) in self.open_loop.iter_mut().zip([&record.plan_base, &record.plan_influence_tcm, &record.plan_tcm]) {
-                acc.add(&step_errors(plan, t), t.timestep_s);
-            }
+            // The three plans have the same length, so a frame enters all
+            // three variants or none.
+            let entries: Vec<Entry> = self
+                .open_loop
+                .iter_mut()
+                .zip([&record.plan_base, &record.plan_influence_tcm, &record.plan_tcm])
+                .map(|(acc, plan)| acc.add(&step_errors(plan, t), t.timestep_s))
+                .collect();
+            self.open_loop_incomplete += usize::from(entries[0] == Entry::Incomplete);
         }
     }
 
@@ -357,11 +363,13 @@ impl SummaryAccumulator {
                 influence_tcm: 1.0 - self.csi.influence_tcm / n,
                 pcr_tcm: 1.0 - self.csi.pcr_tcm / n,
             },
-            open_loop: (self.open_loop_frames > 0).then(|| OpenLoopVariants {
-                base: self.open_loop[0].metrics(),
-                influence_tcm: self.open_loop[1].metrics(),
-                pcr_tcm: self.open_loop[2].metrics(),
-            }),
+            open_loop: match self.open_loop.each_ref().map(OpenLoopAccumulator::metrics) {
+                [Some(base), Some(influence_tcm), Some(pcr_tcm)] => Some(OpenLoopVariants { base, influence_tcm, pcr_tcm }),
+                _ => None,
+            },
+            open_loop_frames: self.open_loop[0].frames().0,
+            open_loop_collision_frames: self.open_loop[0].frames().1,
+            open_loop_frames_incomplete: self.open_loop_incomplete,
             internal: Internal {
                 flagged_before: mean(self.flagged_before),
                 causal_before: mean(self.causal_before),

@@ -28,7 +28,7 @@ pub fn SummaryTables(state: AuditState) -> impl IntoView {
                     <header>
                         <h2 id="summary-title">"Summary"</h2>
                         <p class="sub">{format!("{} frames, {} agents", s.frames, s.agents)}
-                            {(!open_loop).then_some(" · no open-loop metrics: no frame carries a logged trajectory (gt_plan)")}</p>
+                            {(!open_loop).then_some(" · no open-loop metrics (the note below says why)")}</p>
                     </header>
                     <div class="summary-notes">{notes.into_iter().map(|text| view! { <p class="note">{text}</p> }).collect_view()}</div>
                     <div class="bench-tables summary-tables">
