@@ -128,7 +128,7 @@ async fn a_run_streams_the_same_records_as_cadet_audit_and_is_kept() {
     let models = h.get("/api/models").await;
     assert_eq!(models.status, StatusCode::OK);
     let names: Vec<String> = models.json().as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap().to_string()).collect();
-    assert_eq!(names, ["boxes_head", "planted_head", "sparsedrive_head"], "the two fixture heads that break the contract are not offered");
+    assert_eq!(names, ["boxes_head", "planted_head", "sparsedrive_head"], "the fixture heads that break the contract are not offered");
     let listed = models.json();
     let planted = listed.as_array().unwrap().iter().find(|m| m["name"] == "planted_head").unwrap();
     assert_eq!(planted["plan_format"], "plan");
@@ -477,4 +477,26 @@ async fn several_model_directories_are_offered_together_and_a_name_is_the_first_
     assert_eq!(names, expected, "every head once");
     let highway = models.json().as_array().unwrap().iter().find(|m| m["name"] == "confounded_seed0").unwrap().clone();
     assert!(highway["inputs"].as_array().unwrap().iter().any(|p| p["name"] == "agent_tokens"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_head_replaced_or_deleted_since_it_was_listed_is_not_used_by_a_new_run() {
+    let models = temp_dir("api-swap-models");
+    std::fs::create_dir_all(&models).unwrap();
+    let head = models.join("h.onnx");
+    std::fs::copy(repo("fixtures/planted_head.onnx"), &head).unwrap();
+    let dir = models.clone();
+    let h = harness("api-swap", move |s| s.models = vec![dir]);
+    let bytes = std::fs::read(&planted_frames()[0]).unwrap();
+    let form = || Multipart::new().text("model", "h").file("frames", "f.safetensors", &bytes);
+    let first = h.post(form()).await;
+    assert!(first.status.is_success(), "{}", first.text());
+    // Replaced by a head outside the contract: the cached one must not audit the next run.
+    std::fs::copy(repo("fixtures/no_mask_head.onnx"), &head).unwrap();
+    let replaced = h.post(form()).await;
+    assert_eq!((replaced.status, replaced.error_code().as_str()), (StatusCode::BAD_REQUEST, "unknown_model"));
+    std::fs::remove_file(&head).unwrap();
+    let deleted = h.post(form()).await;
+    assert_eq!((deleted.status, deleted.error_code().as_str()), (StatusCode::BAD_REQUEST, "unknown_model"));
+    assert!(deleted.json()["error"]["message"].as_str().unwrap().contains("no model `h`"), "{}", deleted.text());
 }

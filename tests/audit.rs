@@ -454,3 +454,20 @@ fn a_frame_named_twice_is_audited_once() {
     assert_eq!(ids.iter().collect::<std::collections::HashSet<_>>().len(), files, "each once: {ids:?}");
     std::fs::remove_dir_all(&out_dir).ok();
 }
+
+#[test]
+fn an_out_folder_another_audit_is_writing_is_refused_and_left_alone() {
+    let frames = repo("fixtures/frames/planted");
+    let out_dir = temp_dir("locked-out");
+    std::fs::create_dir_all(&out_dir).unwrap();
+    std::fs::write(out_dir.join("audit.jsonl"), "theirs\n").unwrap();
+    // What a running `cadet audit --out` holds.
+    let held = std::fs::File::open(&out_dir).unwrap();
+    held.try_lock().unwrap();
+    let out = audit("fixtures/planted_head.onnx", &[&frames], &out_dir, &[]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("another cadet audit is writing to"), "{}", stderr(&out));
+    assert_eq!(std::fs::read_to_string(out_dir.join("audit.jsonl")).unwrap(), "theirs\n");
+    drop(held);
+    assert!(audit("fixtures/planted_head.onnx", &[&frames], &out_dir, &[]).status.success(), "free again once it ends");
+}

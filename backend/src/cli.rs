@@ -16,7 +16,7 @@ use clap::builder::PossibleValue;
 use clap::{Parser, Subcommand, ValueEnum};
 
 use crate::settings::{
-    AuditSettings, BenchSettings, Device, EngineSettings, Format, Limits, ServeSettings, default_data_dir, default_static_dir,
+    AuditSettings, BenchSettings, Device, EngineSettings, Format, Limits, ServeSettings, default_data_dir, default_static_dir, refuse_zeros,
 };
 
 #[derive(Debug, Parser)]
@@ -136,17 +136,17 @@ pub struct ServeFlags {
 impl ServeFlags {
     pub fn settings(&self) -> anyhow::Result<ServeSettings> {
         const MIB: u64 = 1 << 20;
-        if self.max_upload_mb == 0 || self.max_frame_mb == 0 || self.max_frames == 0 || self.max_agents == 0 {
-            bail!("--max-upload-mb, --max-frame-mb, --max-frames and --max-agents must be at least 1");
-        }
-        if self.request_timeout_s == 0
-            || self.upload_timeout_s == 0
-            || self.header_timeout_s == 0
-            || self.intra_threads == 0
-            || self.workers == Some(0)
-        {
-            bail!("--request-timeout-s, --upload-timeout-s, --header-timeout-s, --intra-threads and --workers must be at least 1");
-        }
+        refuse_zeros(&[
+            ("--max-upload-mb", self.max_upload_mb),
+            ("--max-frame-mb", self.max_frame_mb),
+            ("--max-frames", self.max_frames as u64),
+            ("--max-agents", self.max_agents as u64),
+            ("--request-timeout-s", self.request_timeout_s),
+            ("--upload-timeout-s", self.upload_timeout_s),
+            ("--header-timeout-s", self.header_timeout_s),
+            ("--workers", self.workers.map_or(1, |w| w as u64)),
+        ])?;
+        EngineSettings::check_intra_threads(self.intra_threads, "--intra-threads")?;
         let cors_origins = self
             .cors_origins
             .iter()
@@ -359,9 +359,8 @@ pub struct AuditFlags {
 impl AuditFlags {
     pub fn settings(&self) -> anyhow::Result<AuditSettings> {
         let params = self.params.check()?;
-        if self.intra_threads == 0 || self.workers == Some(0) {
-            bail!("--intra-threads and --workers must be at least 1");
-        }
+        refuse_zeros(&[("--workers", self.workers.map_or(1, |w| w as u64))])?;
+        EngineSettings::check_intra_threads(self.intra_threads, "--intra-threads")?;
         if let Some(dir) = &self.out
             && dir.exists()
             && !dir.is_dir()

@@ -65,6 +65,32 @@ pub struct EngineSettings {
     pub device: Device,
 }
 
+impl EngineSettings {
+    /// ONNX Runtime's threads per session, as `name` (the flag or argument)
+    /// gave them: at least 1 and at most the machine's cores. More only
+    /// contend, and thousands of them took minutes and gigabytes to start.
+    pub fn check_intra_threads(threads: usize, name: &str) -> anyhow::Result<usize> {
+        let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+        if threads == 0 {
+            bail!("{name} must be at least 1, got 0");
+        }
+        if threads > cores {
+            bail!("{name} {threads} is more threads than this machine's {cores} cores, which would only contend; use at most {cores}");
+        }
+        Ok(threads)
+    }
+}
+
+/// The flags among `flags` (name, value) that are 0, as one message.
+pub fn refuse_zeros(flags: &[(&str, u64)]) -> anyhow::Result<()> {
+    let zeros: Vec<&str> = flags.iter().filter(|(_, v)| *v == 0).map(|(name, _)| *name).collect();
+    match zeros.as_slice() {
+        [] => Ok(()),
+        [one] => bail!("{one} must be at least 1, got 0"),
+        many => bail!("{} must each be at least 1, got 0", many.join(", ")),
+    }
+}
+
 // ---------------------------------------------------------------- serve
 
 /// Validated `cadet serve` settings.
@@ -102,6 +128,9 @@ impl ServeSettings {
         }
         if let Some(dir) = self.models.iter().find(|d| !d.is_dir()) {
             bail!("--models {} is not a directory", dir.display());
+        }
+        if self.data.exists() && !self.data.is_dir() {
+            bail!("--data {} exists and is not a directory: the server keeps its runs in a folder", self.data.display());
         }
         if self.workers == 0 {
             bail!("--workers must be at least 1 (ONNX sessions per run), got 0");

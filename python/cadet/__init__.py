@@ -490,8 +490,12 @@ class Stability:
         if isinstance(records, AuditResult):
             records = records.records
         sigma: Dict[str, float] = {}
-        for r in records:
+        for k, r in enumerate(records):
+            if not isinstance(r, Mapping) or not isinstance(r.get("agents"), list):
+                raise ValueError(f"record {k} is not an audit.jsonl record (a mapping with an `agents` list): {str(r)[:80]}")
             for a in r["agents"]:
+                if not isinstance(a, Mapping) or not {"class", "sigma"} <= a.keys():
+                    raise ValueError(f"record {k} has an agent without `class` and `sigma`: {str(a)[:80]}")
                 if a.get("audited", True):
                     sigma.setdefault(a["class"], float(a["sigma"]))
         return cls(sigma, "class")

@@ -202,9 +202,7 @@ fn engine_settings(device: &str, intra_threads: usize, ort_lib: Option<PathBuf>)
         "cuda" => Device::Cuda,
         other => return Err(PyValueError::new_err(format!("device `{other}` is not one of cpu, cuda"))),
     };
-    if intra_threads == 0 {
-        return Err(PyValueError::new_err("intra_threads must be at least 1"));
-    }
+    EngineSettings::check_intra_threads(intra_threads, "intra_threads").map_err(|e| PyValueError::new_err(e.to_string()))?;
     Ok(EngineSettings { ort_library: ort_lib, intra_threads, device })
 }
 

@@ -463,3 +463,11 @@ def test_onnxruntime_is_found_in_the_wheel():
     found = cadet.find_onnxruntime()
     assert found is not None and "libonnxruntime.so" in found
     assert cadet.find_onnxruntime("/explicit/lib.so") == "/explicit/lib.so"
+
+
+def test_stability_fit_names_records_that_are_not_audit_records():
+    with pytest.raises(ValueError, match="record 0 is not an audit.jsonl record"):
+        cadet.Stability.fit([{"a": 1}])
+    with pytest.raises(ValueError, match="record 1 has an agent without `class` and `sigma`"):
+        cadet.Stability.fit([{"agents": []}, {"agents": [{"class": "car"}]}])
+    assert cadet.Stability.fit([{"agents": [{"class": "car", "sigma": 0.25}]}]).sigma_by_class == {"car": 0.25}

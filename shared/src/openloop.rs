@@ -149,7 +149,8 @@ pub struct OpenLoopMetrics {
 pub enum Entry {
     /// In the L2, and in the collision rates when it has future boxes.
     Counted { collision: bool },
-    /// Its log or plan is incomplete before [`HORIZON_S`]: left out.
+    /// Its log or plan is incomplete before [`HORIZON_S`], or its timestep
+    /// does not divide 1 s: left out.
     Incomplete,
 }
 
@@ -172,6 +173,11 @@ fn last_step(horizon_s: f64, timestep_s: f64) -> usize {
 
 impl OpenLoopAccumulator {
     pub fn add(&mut self, errors: &StepErrors, timestep_s: f64) -> Entry {
+        // 1, 2 and 3 s must each be a step: at 2 s a step, "1 s" would be read at 2 s.
+        let per_second = 1.0 / timestep_s;
+        if !(per_second >= 1.0 && (per_second - per_second.round()).abs() < 1e-6) {
+            return Entry::Incomplete;
+        }
         let steps = last_step(HORIZON_S, timestep_s);
         let Some(l2) = errors.l2_m.get(..steps).and_then(|s| s.iter().copied().collect::<Option<Vec<f64>>>()) else {
             return Entry::Incomplete;
@@ -279,9 +285,14 @@ mod tests {
             assert_eq!(acc.metrics(), None);
         }
         // At 0.25 s a step, 3 s is step 12: a 6-step log is incomplete.
-        let mut quarter = a.1;
+        let mut quarter = a.1.clone();
         quarter.timestep_s = 0.25;
         assert_eq!(OpenLoopAccumulator::default().add(&step_errors(&a.0, &quarter), 0.25), Entry::Incomplete);
+        // At 2 s or 0.4 s a step, 1 s is no step: left out, not read at 2 s or 1.2 s.
+        for timestep_s in [2.0, 0.4] {
+            assert_eq!(OpenLoopAccumulator::default().add(&step_errors(&a.0, &a.1), timestep_s), Entry::Incomplete);
+        }
+        assert!(matches!(OpenLoopAccumulator::default().add(&step_errors(&a.0, &a.1), 0.5), Entry::Counted { .. }));
     }
 
     #[test]

@@ -183,7 +183,8 @@ pub struct Summary {
     #[serde(default)]
     pub open_loop_collision_frames: usize,
     /// Frames with a logged trajectory that did not enter: a step invalid,
-    /// or the log or the plan ending, before 3 s.
+    /// or the log or the plan ending, before 3 s, or a timestep that does
+    /// not divide 1 s.
     #[serde(default)]
     pub open_loop_frames_incomplete: usize,
     pub internal: Internal,

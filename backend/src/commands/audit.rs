@@ -58,9 +58,7 @@ pub fn run_keeping(settings: &AuditSettings, keep: bool) -> anyhow::Result<Audit
     observer.progress.finish();
     let rejected: Vec<(PathBuf, String)> = audited.rejected.iter().map(|(i, e)| (files[*i].clone(), e.clone())).collect();
     if let Some(dir) = &settings.out {
-        if let Some(w) = observer.writer {
-            w.finish()?;
-        }
+        let _held = observer.writer.map(RecordWriter::finish).transpose()?;
         write_summary_and_report(dir, &audited.summary, &settings.run.params, &rejected, &audited.figure_frames)?;
     }
     let records = observer.kept.unwrap_or_default();
@@ -75,7 +73,7 @@ pub fn write_out(dir: &Path, outcome: &AuditOutcome, params: &AuditParams) -> an
     for record in &outcome.records {
         writer.write(record)?;
     }
-    writer.finish()?;
+    let _held = writer.finish()?;
     write_summary_and_report(dir, &outcome.summary, params, &outcome.rejected, &outcome.figure_frames)
 }
 
@@ -117,33 +115,57 @@ impl Observer for CliObserver {
 /// audit.jsonl, written to a temporary file and renamed when complete, so a
 /// reader never sees a half-written run. An audit that fails leaves the
 /// folder as it was: the temporary file goes, and so does the folder when
-/// this run created it.
+/// this run created it. The folder is locked from the first record to the
+/// last file ([`RecordWriter::finish`] hands the lock on): two audits into
+/// one `--out` would share the temporary file and mix their outputs.
 struct RecordWriter {
     tmp: PathBuf,
     path: PathBuf,
     out: BufWriter<std::fs::File>,
     created_dir: Option<PathBuf>,
+    lock: Option<std::fs::File>,
     finished: bool,
 }
 
 impl RecordWriter {
     fn create(dir: &Path) -> anyhow::Result<Self> {
+        if dir.exists() && !dir.is_dir() {
+            bail!("{} exists and is not a directory: the audit's outputs go into a folder", dir.display());
+        }
         let created_dir = (!dir.exists()).then(|| dir.to_path_buf());
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let lock = lock_dir(dir)?;
         let path = dir.join("audit.jsonl");
         let tmp = dir.join(".audit.jsonl.tmp");
         let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        Ok(Self { tmp, path, out: BufWriter::new(file), created_dir, finished: false })
+        Ok(Self { tmp, path, out: BufWriter::new(file), created_dir, lock, finished: false })
     }
     fn write(&mut self, record: &FrameRecord) -> anyhow::Result<()> {
         serde_json::to_writer(&mut self.out, record)?;
         self.out.write_all(b"\n").with_context(|| format!("writing {}", self.tmp.display()))
     }
-    fn finish(mut self) -> anyhow::Result<()> {
+    /// Puts audit.jsonl in place; the folder's lock comes back, for the
+    /// caller to hold while it writes the other files.
+    fn finish(mut self) -> anyhow::Result<Option<std::fs::File>> {
         self.out.flush().with_context(|| format!("writing {}", self.tmp.display()))?;
         std::fs::rename(&self.tmp, &self.path).with_context(|| format!("writing {}", self.path.display()))?;
         self.finished = true;
-        Ok(())
+        Ok(self.lock.take())
+    }
+}
+
+/// An exclusive advisory lock on the output folder itself (no lock file is
+/// left behind), released when the handle closes, also when the process
+/// dies. Where a folder cannot be opened as a file (not on Linux), audits
+/// go unlocked.
+fn lock_dir(dir: &Path) -> anyhow::Result<Option<std::fs::File>> {
+    let Ok(handle) = std::fs::File::open(dir) else { return Ok(None) };
+    match handle.try_lock() {
+        Ok(()) => Ok(Some(handle)),
+        Err(std::fs::TryLockError::WouldBlock) => {
+            bail!("another cadet audit is writing to {}; wait for it to end, or choose another --out", dir.display())
+        }
+        Err(std::fs::TryLockError::Error(_)) => Ok(None),
     }
 }
 

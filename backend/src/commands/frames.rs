@@ -18,8 +18,8 @@ pub fn inspect(path: &Path) -> anyhow::Result<String> {
 fn describe(f: &Frame) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "{}", f.path.display());
-    let _ = writeln!(s, "  frame_id     {}", f.frame_id);
-    let _ = writeln!(s, "  environment  {}", f.environment);
+    let _ = writeln!(s, "  frame_id     {}", printable(&f.frame_id));
+    let _ = writeln!(s, "  environment  {}", printable(&f.environment));
     let _ = writeln!(s, "  agents       {}", f.agents.len());
     let _ = writeln!(s, "  ego velocity ({:.2}, {:.2}) m/s", f.ego.vx_mps, f.ego.vy_mps);
     let _ = writeln!(s, "  timestep     {} s{}", f.timestep_s, f.plan_is_delta.map_or(String::new(), |d| format!(", plan_is_delta={d}")));
@@ -86,4 +86,27 @@ pub fn validate(paths: &[PathBuf]) -> anyhow::Result<(String, usize)> {
     }
     let _ = writeln!(report, "{} of {} files valid", files.len() - invalid, files.len());
     Ok((report, invalid))
+}
+
+/// Text from a file as a terminal shows it safely: control characters and
+/// the bidirectional overrides (which reorder what follows) escaped.
+fn printable(text: &str) -> String {
+    text.chars()
+        .map(|c| {
+            if c.is_control() || matches!(c, '\u{202a}'..='\u{202e}' | '\u{2066}'..='\u{2069}') {
+                c.escape_unicode().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn control_and_bidi_characters_are_escaped_for_the_terminal() {
+        assert_eq!(super::printable("scene\u{0}-1\n\u{202e}ab"), "scene\\u{0}-1\\u{a}\\u{202e}ab");
+        assert_eq!(super::printable("spurgen-seed2-scene0001 ü"), "spurgen-seed2-scene0001 ü");
+    }
 }

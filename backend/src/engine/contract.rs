@@ -18,6 +18,8 @@ pub struct Contract {
     pub outputs: Vec<Port>,
     pub plan_format: PlanFormat,
     pub plan_is_delta: bool,
+    /// What the head's `cadet.plan_is_delta` metadata says, if anything.
+    pub plan_is_delta_metadata: Option<bool>,
     /// Agent count the model fixes, if any.
     pub fixed_agents: Option<usize>,
 }
@@ -106,41 +108,48 @@ pub fn check_contract(inputs: Vec<Port>, outputs: Vec<Port>, plan_is_delta: Opti
     }
     // A head that says nothing plans cumulative waypoints; one that says
     // something else than true or false would be guessed at.
-    let plan_is_delta = match plan_is_delta.map(str::trim) {
-        None => false,
-        Some(v) if v.eq_ignore_ascii_case("true") => true,
-        Some(v) if v.eq_ignore_ascii_case("false") => false,
+    let plan_is_delta_metadata = match plan_is_delta.map(str::trim) {
+        None => None,
+        Some(v) if v.eq_ignore_ascii_case("true") => Some(true),
+        Some(v) if v.eq_ignore_ascii_case("false") => Some(false),
         Some(v) => {
             problems.push(format!("metadata `cadet.plan_is_delta` must be true or false, got {v:?}"));
-            false
+            None
         }
     };
+    let plan_is_delta = plan_is_delta_metadata == Some(true);
     // One plan per mask row: an output that fixes B, or has no waypoints,
     // fails on every frame instead of here.
-    let check_rows = |problems: &mut Vec<String>, p: &Port, t_axis: usize| {
+    let check_rows = |problems: &mut Vec<String>, p: &Port, axes: &[(usize, &str)]| {
         if let Some(&b) = p.shape.first().filter(|&&b| b > 0) {
             problems.push(format!("output `{}` fixes the batch at {b}: B must be dynamic (one plan per mask row)", p.name));
         }
-        if p.shape.get(t_axis) == Some(&0) {
-            problems.push(format!("output `{}` has T = 0 waypoints", p.name));
+        for &(axis, what) in axes {
+            if p.shape.get(axis) == Some(&0) {
+                problems.push(format!("output `{}` has {what} = 0", p.name));
+            }
         }
+    };
+    // ONNX Runtime reports an output without shape information as [].
+    let described = |p: &Port| {
+        if p.shape.is_empty() { format!("{} with no declared shape", p.dtype) } else { format!("{} {:?}", p.dtype, p.shape) }
     };
     let find = |name: &str| outputs.iter().find(|p| p.name == name);
     let plan_format = if let Some(plan) = find("plan") {
         if plan.dtype != "f32" || plan.shape.len() != 3 || plan.shape[2] != 2 {
-            problems.push(format!("output `plan` is {} {:?}, expected f32 [B, T, 2]", plan.dtype, plan.shape));
+            problems.push(format!("output `plan` is {}, expected f32 [B, T, 2]", described(plan)));
         }
-        check_rows(&mut problems, plan, 1);
+        check_rows(&mut problems, plan, &[(1, "T")]);
         PlanFormat::Plan
     } else if let (Some(modes), Some(scores)) = (find("plan_modes"), find("plan_scores")) {
         if modes.dtype != "f32" || modes.shape.len() != 5 || modes.shape[4] != 2 {
-            problems.push(format!("output `plan_modes` is {} {:?}, expected f32 [B, C, K, T, 2]", modes.dtype, modes.shape));
+            problems.push(format!("output `plan_modes` is {}, expected f32 [B, C, K, T, 2]", described(modes)));
         }
         if scores.dtype != "f32" || scores.shape.len() != 3 {
-            problems.push(format!("output `plan_scores` is {} {:?}, expected f32 [B, C, K]", scores.dtype, scores.shape));
+            problems.push(format!("output `plan_scores` is {}, expected f32 [B, C, K]", described(scores)));
         }
-        check_rows(&mut problems, modes, 3);
-        check_rows(&mut problems, scores, usize::MAX);
+        check_rows(&mut problems, modes, &[(1, "C (command groups)"), (2, "K (modes)"), (3, "T (waypoints)")]);
+        check_rows(&mut problems, scores, &[]);
         PlanFormat::Modes
     } else {
         problems.push(format!(
@@ -152,7 +161,7 @@ pub fn check_contract(inputs: Vec<Port>, outputs: Vec<Port>, plan_is_delta: Opti
     if !problems.is_empty() {
         bail!("the model does not fit the CADET head contract:\n  - {}", problems.join("\n  - "));
     }
-    Ok(Contract { inputs, outputs, plan_format, plan_is_delta, fixed_agents })
+    Ok(Contract { inputs, outputs, plan_format, plan_is_delta, plan_is_delta_metadata, fixed_agents })
 }
 
 #[cfg(test)]
@@ -184,14 +193,28 @@ mod tests {
     fn a_plan_output_that_fixes_its_batch_or_has_no_waypoints_is_refused_at_load() {
         assert!(check(&[-1, 6, 2], None).is_ok());
         assert!(check(&[1, 6, 2], None).unwrap_err().contains("output `plan` fixes the batch at 1: B must be dynamic"));
-        assert!(check(&[-1, 0, 2], None).unwrap_err().contains("output `plan` has T = 0 waypoints"));
+        assert!(check(&[-1, 0, 2], None).unwrap_err().contains("output `plan` has T = 0"));
+        assert!(check(&[], None).unwrap_err().contains("output `plan` is f32 with no declared shape, expected f32 [B, T, 2]"));
+    }
+
+    #[test]
+    fn plan_modes_without_groups_or_modes_are_refused_at_load() {
+        let inputs = vec![port(MASK_INPUT, "bool", &[-1, -1])];
+        let outputs = |c: i64, k: i64| vec![port("plan_modes", "f32", &[-1, c, k, 6, 2]), port("plan_scores", "f32", &[-1, c, k])];
+        assert!(check_contract(inputs.clone(), outputs(3, 6), None, Some(17)).is_ok());
+        let err = check_contract(inputs.clone(), outputs(3, 0), None, Some(17)).unwrap_err().to_string();
+        assert!(err.contains("output `plan_modes` has K (modes) = 0"), "{err}");
+        let err = check_contract(inputs, outputs(0, 6), None, Some(17)).unwrap_err().to_string();
+        assert!(err.contains("output `plan_modes` has C (command groups) = 0"), "{err}");
     }
 
     #[test]
     fn plan_is_delta_metadata_is_true_or_false_and_nothing_else() {
         assert!(!check(&[-1, 6, 2], None).unwrap().plan_is_delta);
+        assert_eq!(check(&[-1, 6, 2], None).unwrap().plan_is_delta_metadata, None);
         assert!(check(&[-1, 6, 2], Some(" TRUE ")).unwrap().plan_is_delta);
         assert!(!check(&[-1, 6, 2], Some("false")).unwrap().plan_is_delta);
+        assert_eq!(check(&[-1, 6, 2], Some("false")).unwrap().plan_is_delta_metadata, Some(false));
         assert!(check(&[-1, 6, 2], Some("maybe")).unwrap_err().contains("`cadet.plan_is_delta` must be true or false, got \"maybe\""));
     }
 }

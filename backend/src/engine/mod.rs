@@ -98,7 +98,26 @@ impl OnnxPlanner {
                 ));
             }
         }
+        if self.contract.plan_format == PlanFormat::Modes
+            && frame.inputs.contains_key("command")
+            && let Some(groups) = self.declared_groups()
+            && let Err(e) = command_index(frame, groups)
+        {
+            problems.push(e);
+        }
+        if self.contract.plan_is_delta_metadata == Some(false) && frame.plan_is_delta == Some(true) {
+            problems.push(String::from(
+                "the frame's metadata says plan_is_delta=true, the head's says cadet.plan_is_delta=false: one of them is wrong \
+                 (the engine would cumulate the head's waypoints)",
+            ));
+        }
         if problems.is_empty() { Ok(()) } else { Err(problems.join("; ")) }
+    }
+
+    /// The command groups C that `plan_modes` declares, when it fixes them.
+    fn declared_groups(&self) -> Option<usize> {
+        let modes = self.contract.outputs.iter().find(|p| p.name == "plan_modes")?;
+        modes.shape.get(1).and_then(|&c| usize::try_from(c).ok()).filter(|&c| c > 0)
     }
 
     fn is_delta(&self, frame: &Frame) -> bool {
@@ -137,7 +156,9 @@ impl OnnxPlanner {
             };
             inputs.push((port.name.as_str(), value));
         }
-        let mut session = self.session.lock().map_err(|_| PlanError::Backend("the session lock is poisoned".into()))?;
+        // A panic elsewhere while the lock was held leaves ONNX Runtime's
+        // session as it was: the head stays usable.
+        let mut session = self.session.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         let outputs = session.run(inputs).map_err(|e| {
             let text = e.to_string();
             if text.contains("broadcast") {
@@ -160,8 +181,8 @@ impl OnnxPlanner {
         match self.contract.plan_format {
             PlanFormat::Plan => {
                 let (shape, data) = extract("plan")?;
-                if shape.len() != 3 || shape[0] != rows || shape[2] != 2 {
-                    return Err(PlanError::Backend(format!("`plan` came back as {shape:?}, expected [{rows}, T, 2]")));
+                if shape.len() != 3 || shape[0] != rows || shape[1] == 0 || shape[2] != 2 || data.len() != rows * shape[1] * 2 {
+                    return Err(PlanError::Backend(format!("`plan` came back as {shape:?}, expected [{rows}, T, 2] with T > 0")));
                 }
                 for r in 0..rows {
                     let t = shape[1];
@@ -171,15 +192,24 @@ impl OnnxPlanner {
             PlanFormat::Modes => {
                 let (ms, modes) = extract("plan_modes")?;
                 let (ss, scores) = extract("plan_scores")?;
-                if ms.len() != 5 || ms[0] != rows || ss.len() != 3 || ss[0] != rows || ss[1] != ms[1] || ss[2] != ms[2] {
+                let fits = ms.len() == 5 && ms[0] == rows && ms[1..4].iter().all(|&d| d > 0) && ms[4] == 2;
+                if !fits || ss.len() != 3 || ss[0] != rows || ss[1] != ms[1] || ss[2] != ms[2] {
                     return Err(PlanError::Backend(format!(
-                        "`plan_modes` {ms:?} and `plan_scores` {ss:?} disagree (expected [{rows}, C, K, T, 2] and [{rows}, C, K])"
+                        "`plan_modes` came back as {ms:?} and `plan_scores` as {ss:?}: expected [{rows}, C, K, T, 2] and [{rows}, C, K] \
+                         with C, K and T above 0"
                     )));
                 }
                 let (c_count, k_count, t) = (ms[1], ms[2], ms[3]);
-                let command = command_index(frame, c_count);
+                if modes.len() != rows * c_count * k_count * t * 2 || scores.len() != rows * c_count * k_count {
+                    return Err(PlanError::Backend(format!("`plan_modes` or `plan_scores` holds fewer values than its shape {ms:?}")));
+                }
+                let command = command_index(frame, c_count).map_err(PlanError::Backend)?;
                 for r in 0..rows {
                     let row_scores = &scores[(r * c_count + command) * k_count..(r * c_count + command + 1) * k_count];
+                    // A NaN score would win or lose by its sign bit alone.
+                    if let Some(bad) = row_scores.iter().find(|s| !s.is_finite()) {
+                        return Err(PlanError::Backend(format!("the planner returned a non-finite mode score ({bad}) in `plan_scores`")));
+                    }
                     let best = (0..k_count).max_by(|&a, &b| row_scores[a].total_cmp(&row_scores[b])).unwrap_or(0);
                     let start = (((r * c_count + command) * k_count) + best) * t * 2;
                     push_plan(&mut points, &modes[start..start + t * 2], delta);
@@ -209,14 +239,27 @@ fn push_plan(points: &mut Vec<[f64; 2]>, flat: &[f32], delta: bool) {
 }
 
 /// The frame's command (one-hot `command`, order Right, Left, Straight);
-/// Straight (the last group) when the frame carries none.
-fn command_index(frame: &Frame, groups: usize) -> usize {
-    let fallback = groups.saturating_sub(1);
-    match frame.inputs.get("command").map(|t| &t.values) {
-        Some(Values::F32(v)) if v.len() == groups => (0..groups).max_by(|&a, &b| v[a].total_cmp(&v[b])).unwrap_or(fallback),
-        Some(Values::I64(v)) if v.len() == groups => (0..groups).max_by_key(|&a| v[a]).unwrap_or(fallback),
-        _ => fallback,
-    }
+/// Straight (the last group) when the frame carries none. A command of
+/// another length than the head's groups, or not one-hot, is an error: it
+/// would pick a group silently.
+fn command_index(frame: &Frame, groups: usize) -> Result<usize, String> {
+    let Some(t) = frame.inputs.get("command") else { return Ok(groups - 1) };
+    let values: Vec<f64> = match &t.values {
+        Values::F32(v) => v.iter().map(|&x| f64::from(x)).collect(),
+        Values::I64(v) => v.iter().map(|&x| x as f64).collect(),
+        Values::U8(v) => v.iter().map(|&x| f64::from(x)).collect(),
+        Values::Bool(v) => v.iter().map(|&x| f64::from(u8::from(x))).collect(),
+    };
+    one_hot(&values, groups).ok_or_else(|| {
+        let order = if groups == 3 { " (order Right, Left, Straight)" } else { "" };
+        format!("the frame's `command` is {values:?}; the head's plans come in {groups} command groups, so it must be one-hot of length {groups}{order}")
+    })
+}
+
+/// The index of the single 1 of a one-hot vector of length `len`.
+fn one_hot(values: &[f64], len: usize) -> Option<usize> {
+    let hot = values.iter().position(|&v| v == 1.0)?;
+    (values.len() == len && values.iter().enumerate().all(|(i, &v)| v == if i == hot { 1.0 } else { 0.0 })).then_some(hot)
 }
 
 impl Planner for OnnxPlanner {
@@ -332,5 +375,21 @@ impl OnnxPlanner {
 fn fill<T>(dest: &mut [T], source: &[f64], convert: impl Fn(f64) -> T) {
     for (d, &s) in dest.iter_mut().zip(source) {
         *d = convert(s);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::one_hot;
+
+    #[test]
+    fn a_command_is_one_hot_of_the_heads_length_or_refused() {
+        assert_eq!(one_hot(&[0.0, 0.0, 1.0], 3), Some(2));
+        assert_eq!(one_hot(&[1.0, 0.0, 0.0], 3), Some(0));
+        assert_eq!(one_hot(&[0.0, 0.0, 1.0], 2), None, "three values for two groups");
+        assert_eq!(one_hot(&[0.0, 0.0, 0.0], 3), None, "no group");
+        assert_eq!(one_hot(&[1.0, 0.0, 1.0], 3), None, "two groups");
+        assert_eq!(one_hot(&[-1.0, 0.0, 1.0], 3), None);
+        assert_eq!(one_hot(&[0.0, f64::NAN, 1.0], 3), None);
     }
 }

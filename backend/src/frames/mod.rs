@@ -238,6 +238,7 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
     // Tensors of a dtype no frame holds: named once, as such, not again as
     // missing where a check looks for them.
     let mut undecodable: std::collections::HashSet<String> = std::collections::HashSet::new();
+    let boxes_dims: Option<Vec<usize>> = header.tensors().into_iter().find(|(name, _)| name == AGENT_BOXES).map(|(_, i)| i.shape.clone());
     for (name, info) in header.tensors() {
         let Some(raw) = data.get(info.data_offsets.0..info.data_offsets.1) else {
             problems.push(Problem::Malformed(format!("tensor `{name}` lies outside the file")));
@@ -263,19 +264,32 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
     let batched = tensors.get(AGENT_BOXES).is_some_and(|t| t.shape.len() == 3 && t.shape[0] == 1 && t.shape[2] == 7);
     let boxes_shape = if batched { "[N, 7] (a frame's agent tensors have no batch axis: drop the leading 1)" } else { "[N, 7]" };
     let boxes = f32_tensor(&tensors, &undecodable, AGENT_BOXES, &mut problems, |s| s.len() == 2 && s[1] == 7, boxes_shape);
-    // N from the boxes' first axis, even when their second axis is wrong (of
-    // [1, N, 7], the second), so the other agent tensors are checked
-    // against the right N.
-    let n = tensors.get(AGENT_BOXES).and_then(|t| t.shape.get(usize::from(batched)).copied()).unwrap_or(0);
+    // N from the boxes' first axis, even when their second axis is wrong or
+    // their dtype is (of [1, N, 7], the second), so the other agent tensors
+    // are checked against the right N. Boxes of another rank give no N: the
+    // other tensors are then not held to one (each would be named for it).
+    let n_known = match boxes_dims.as_deref() {
+        Some(&[1, n, 7] | &[n, _]) => Some(n),
+        _ => None,
+    };
+    let n = n_known.unwrap_or(0);
+    let rows_ok = |rows: usize| n_known.is_none_or(|n| n == rows);
+    let n_text = n_known.map_or_else(|| String::from("N"), |n| n.to_string());
     if boxes.is_some() && n == 0 {
         problems.push(Problem::NoAgents);
     }
     if n > limits.max_agents {
         problems.push(Problem::TooManyAgents { n, limit: limits.max_agents });
     }
-    let velocity =
-        f32_tensor(&tensors, &undecodable, AGENT_VELOCITY, &mut problems, |s| s.len() == 2 && s[0] == n && s[1] == 2, &format!("[{n}, 2]"));
-    let score = f32_tensor(&tensors, &undecodable, AGENT_SCORE, &mut problems, |s| s == [n], &format!("[{n}]"));
+    let velocity = f32_tensor(
+        &tensors,
+        &undecodable,
+        AGENT_VELOCITY,
+        &mut problems,
+        |s| s.len() == 2 && rows_ok(s[0]) && s[1] == 2,
+        &format!("[{n_text}, 2]"),
+    );
+    let score = f32_tensor(&tensors, &undecodable, AGENT_SCORE, &mut problems, |s| s.len() == 1 && rows_ok(s[0]), &format!("[{n_text}]"));
     let ego = f32_tensor(&tensors, &undecodable, EGO_VELOCITY, &mut problems, |s| s == [2], "[2]");
     let class = match tensors.get(AGENT_CLASS) {
         None => {
@@ -284,9 +298,9 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
             }
             None
         }
-        Some(Tensor { shape, values: Values::I64(v) }) if shape.as_slice() == [n] => Some(v.clone()),
+        Some(Tensor { shape, values: Values::I64(v) }) if shape.len() == 1 && rows_ok(shape[0]) => Some(v.clone()),
         Some(Tensor { shape, values: Values::I64(_) }) => {
-            problems.push(Problem::Shape { tensor: AGENT_CLASS.into(), expected: format!("[{n}]"), got: shape.clone() });
+            problems.push(Problem::Shape { tensor: AGENT_CLASS.into(), expected: format!("[{n_text}]"), got: shape.clone() });
             None
         }
         Some(t) => {
@@ -590,7 +604,9 @@ pub(crate) fn list_frames(paths: &[PathBuf]) -> std::io::Result<Vec<PathBuf>> {
             let mut files: Vec<PathBuf> = std::fs::read_dir(p)?
                 .filter_map(Result::ok)
                 .map(|e| e.path())
-                .filter(|f| f.is_file() && f.extension().is_some_and(|x| x == "safetensors"))
+                // Not only regular files: a pipe or a broken link named
+                // *.safetensors is listed, and the reader says what it is.
+                .filter(|f| !f.is_dir() && f.extension().is_some_and(|x| x == "safetensors"))
                 .collect();
             files.sort();
             for f in files {
@@ -659,6 +675,28 @@ mod tests {
             problems,
             ["tensor `agent_boxes` has shape [1, 3, 7], expected [N, 7] (a frame's agent tensors have no batch axis: drop the leading 1)"]
         );
+    }
+
+    #[test]
+    fn boxes_of_another_dtype_still_give_n_and_boxes_of_another_rank_give_none() {
+        let others = |n: usize| {
+            vec![
+                (AGENT_VELOCITY, Dtype::F32, vec![n, 2]),
+                (AGENT_SCORE, Dtype::F32, vec![n]),
+                (AGENT_CLASS, Dtype::I64, vec![n]),
+                (EGO_VELOCITY, Dtype::F32, vec![2]),
+            ]
+        };
+        let mut f16 = others(6);
+        f16.push((AGENT_BOXES, Dtype::F16, vec![6, 7]));
+        assert_eq!(problems_of(&file_of(&f16)), ["tensor `agent_boxes` has dtype f16, expected f32"]);
+        let mut flat = others(6);
+        flat.push((AGENT_BOXES, Dtype::F32, vec![42]));
+        assert_eq!(problems_of(&file_of(&flat)), ["tensor `agent_boxes` has shape [42], expected [N, 7]"]);
+        // With a known N the others are still held to it.
+        let mut short = others(5);
+        short.push((AGENT_BOXES, Dtype::F16, vec![6, 7]));
+        assert!(problems_of(&file_of(&short)).contains(&String::from("tensor `agent_velocity` has shape [5, 2], expected [6, 2]")));
     }
 
     #[test]

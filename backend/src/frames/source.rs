@@ -35,11 +35,24 @@ pub(crate) fn read_bytes(source: &FrameSource, limits: &FrameLimits) -> Result<V
     let too_large = |bytes| vec![Problem::TooLarge { bytes, limit: limits.max_file_bytes }];
     let bytes = match source.range {
         None => {
-            let size = std::fs::metadata(&source.path).map_err(unreadable)?.len();
-            if size > limits.max_file_bytes {
-                return Err(too_large(size));
+            use std::io::Read;
+            // Asked before opening: a device or a pipe has no size to check
+            // and may never end, and opening a pipe waits for its writer.
+            let meta = std::fs::metadata(&source.path).map_err(unreadable)?;
+            if !meta.is_file() {
+                return Err(vec![Problem::Unreadable(String::from("not a regular file (a frame is one .safetensors file)"))]);
             }
-            std::fs::read(&source.path).map_err(unreadable)?
+            if meta.len() > limits.max_file_bytes {
+                return Err(too_large(meta.len()));
+            }
+            let file = std::fs::File::open(&source.path).map_err(unreadable)?;
+            // Bounded however the file grows while it is read.
+            let mut bytes = Vec::with_capacity(usize::try_from(meta.len()).unwrap_or(0));
+            file.take(limits.max_file_bytes + 1).read_to_end(&mut bytes).map_err(unreadable)?;
+            if bytes.len() as u64 > limits.max_file_bytes {
+                return Err(too_large(bytes.len() as u64));
+            }
+            bytes
         }
         Some((offset, length)) => {
             use std::io::{Read, Seek, SeekFrom};

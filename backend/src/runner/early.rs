@@ -79,7 +79,7 @@ impl EarlyAblation {
                         let next = rx.lock().unwrap_or_else(PoisonError::into_inner).recv();
                         let Ok((index, frame, bytes)) = next else { break };
                         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| ablate(&planner, &frame, &job)))
-                            .unwrap_or_else(|_| Err("internal error while auditing this frame".to_string()));
+                            .unwrap_or_else(|panic| Err(super::panicked(&*panic)));
                         queued.fetch_sub(bytes, Ordering::AcqRel);
                         done.push((index, result));
                     }

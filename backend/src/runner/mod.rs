@@ -363,3 +363,10 @@ fn single_plan_ms(planner: &OnnxPlanner, sources: &[&FrameSource], limits: &Fram
     samples.sort_by(f64::total_cmp);
     samples.get(samples.len() / 2).copied()
 }
+
+/// What a frame's audit says when it panicked: a bug, with the panic's own
+/// words so a report can name it (the thread's message went to stderr only).
+pub(crate) fn panicked(payload: &(dyn std::any::Any + Send)) -> String {
+    let what = payload.downcast_ref::<&str>().copied().or_else(|| payload.downcast_ref::<String>().map(String::as_str));
+    format!("internal error while auditing this frame (a bug in CADET; please report it): {}", what.unwrap_or("no message"))
+}

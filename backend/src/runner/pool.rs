@@ -38,7 +38,7 @@ where
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some(item) = items.get(i) else { break };
                     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| work(planner, item)))
-                        .unwrap_or_else(|_| Err("internal error while auditing this frame".to_string()));
+                        .unwrap_or_else(|panic| Err(super::panicked(&*panic)));
                     if tx.send((i, result)).is_err() {
                         break;
                     }

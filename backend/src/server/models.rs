@@ -33,18 +33,50 @@ pub struct Model {
 /// A model file's modification time and size: a change means reload.
 type Stamp = (SystemTime, u64);
 
+/// Why a run gets no sessions.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckoutError {
+    /// The file is not the head this model was loaded from: its new
+    /// sessions would plan with another head than its idle ones and than
+    /// the SHA-256 the run records.
+    #[error("model file {path} changed since it was loaded (SHA-256 {then} then, {now} now)")]
+    Changed { path: String, then: String, now: String },
+    #[error(transparent)]
+    Load(#[from] anyhow::Error),
+}
+
 impl Model {
-    /// `count` sessions for a run: idle ones first, new ones for the rest.
-    pub fn checkout(&self, count: usize, engine: &EngineSettings) -> anyhow::Result<Vec<OnnxPlanner>> {
+    /// `count` sessions for a run: idle ones first, new ones for the rest,
+    /// each loaded from the file only while it still is this head.
+    pub fn checkout(&self, count: usize, engine: &EngineSettings) -> Result<Vec<OnnxPlanner>, CheckoutError> {
         let mut out: Vec<OnnxPlanner> = {
             let mut idle = self.idle.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
             let keep = idle.len().saturating_sub(count);
             idle.split_off(keep)
         };
+        if out.len() >= count.max(1) {
+            return Ok(out);
+        }
+        self.unchanged()?;
         while out.len() < count.max(1) {
             out.push(OnnxPlanner::load(&self.path, engine)?);
         }
+        // Read again after the loads: a file replaced while they ran.
+        self.unchanged()?;
         Ok(out)
+    }
+
+    fn unchanged(&self) -> Result<(), CheckoutError> {
+        let now = file_sha256(&self.path)?;
+        if now == self.sha256 {
+            return Ok(());
+        }
+        self.idle.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clear();
+        Err(CheckoutError::Changed {
+            path: self.path.display().to_string(),
+            then: self.sha256[..12].to_string(),
+            now: now[..12].to_string(),
+        })
     }
 
     /// Sessions back after a run, for the next one.
@@ -224,7 +256,38 @@ impl Catalog {
 
 #[cfg(test)]
 mod tests {
-    use super::valid_name;
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::settings::Device;
+
+    #[test]
+    fn sessions_are_never_loaded_from_a_file_that_is_no_longer_the_head() {
+        let dir = std::env::temp_dir().join(format!("cadet-models-swap-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let fixtures = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures");
+        std::fs::copy(fixtures.join("planted_head.onnx"), dir.join("h.onnx")).unwrap();
+        let engine = EngineSettings { ort_library: None, intra_threads: 1, device: Device::Cpu };
+        let catalog = Catalog::new(vec![dir.clone()], engine.clone());
+        let model = catalog.find("h").unwrap();
+        model.checkin(model.checkout(2, &engine).unwrap());
+        std::fs::copy(fixtures.join("boxes_head.onnx"), dir.join("h.onnx")).unwrap();
+        // Two idle sessions are the recorded head: a run of two gets them.
+        let two = model.checkout(2, &engine).unwrap();
+        // A third would come from the file, now another head: refused.
+        let err = model.checkout(1, &engine).unwrap_err();
+        assert!(matches!(err, CheckoutError::Changed { .. }), "{err}");
+        assert!(err.to_string().contains("changed since it was loaded"), "{err}");
+        // The directory as it is now gives the new head.
+        let now = catalog.find_current("h").unwrap();
+        assert_ne!(now.sha256, model.sha256);
+        assert_eq!(
+            now.info.inputs.iter().map(|p| p.name.as_str()).collect::<Vec<_>>(),
+            ["agent_padding_mask", "agent_boxes", "ego_velocity"]
+        );
+        drop(two);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn names_that_could_reach_outside_the_directory_are_invalid() {

@@ -16,7 +16,7 @@ use cadet_core::record::FrameRecord;
 use cadet_report::audit_tables::Rejected;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, watch};
 
-use super::models::Model;
+use super::models::{CheckoutError, Model};
 use super::store::{Finish, Store, StoreError, StoredEvent};
 use crate::engine::OnnxPlanner;
 use crate::frames::source::FrameSource;
@@ -255,7 +255,15 @@ impl Runner {
             Ok(p) => p,
             Err(e) => {
                 eprintln!("cadet serve: run {id}: loading the model: {e:#}");
-                observer.fail(ErrorCode::ModelUnavailable, "the model could not be loaded for this run; see the server log");
+                match e {
+                    CheckoutError::Changed { .. } => observer.fail(
+                        ErrorCode::ModelChanged,
+                        &format!("{e}: the run would mix two heads' plans; upload the frames again as a new run"),
+                    ),
+                    CheckoutError::Load(_) => {
+                        observer.fail(ErrorCode::ModelUnavailable, "the model could not be loaded for this run; see the server log");
+                    }
+                }
                 return;
             }
         };

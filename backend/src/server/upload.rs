@@ -103,7 +103,9 @@ pub(super) async fn receive(state: &ApiState, multipart: &mut Multipart, intake:
             "model" => {
                 let name = text_field(&mut field, "model", 256, &mut pace).await?.trim().to_string();
                 let catalog = Arc::clone(&state.catalog);
-                let model = blocking(move || catalog.find(&name)).await??;
+                // As the directory is now: a head replaced or deleted since
+                // it was last seen is not the one this run would record.
+                let model = blocking(move || catalog.find_current(&name)).await??;
                 intake.model(model).await?;
             }
             "params" => intake.params(text_field(&mut field, "params", 4096, &mut pace).await?).await?,

@@ -82,7 +82,8 @@ fn open_loop_scope(s: &Summary) -> String {
     let left_out = match s.open_loop_frames_incomplete {
         0 => String::new(),
         n => format!(
-            " {n} frame{} with a logged trajectory left out: a step invalid, or the log or the plan ending, before 3 s (SparseDrive skips incomplete frames).",
+            " {n} frame{} with a logged trajectory left out: a step invalid, or the log or the plan ending, before 3 s \
+             (SparseDrive skips incomplete frames), or a timestep that does not divide 1 s.",
             if n == 1 { "" } else { "s" }
         ),
     };
