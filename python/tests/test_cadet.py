@@ -242,6 +242,25 @@ def test_a_bad_onnxruntime_path_does_not_stop_the_next_head():
     assert done.returncode == 0 and done.stdout.strip() == "planted_head", done.stderr
 
 
+def test_another_onnxruntime_path_after_one_loaded_is_refused_not_ignored():
+    script = (
+        "import cadet, sys\n"
+        "cadet.Head(sys.argv[1])\n"
+        "try:\n"
+        "    cadet.Head(sys.argv[1], ort_lib=sys.argv[2])\n"
+        "    sys.exit('the second library was ignored')\n"
+        "except (RuntimeError, cadet.ContractError) as e:\n"
+        "    assert 'already loaded in this process' in str(e), e\n"
+        "print('refused')\n"
+    )
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(FIXTURES / "planted_head.onnx"), "/etc/hostname"], capture_output=True, text=True, check=False
+    )
+    assert done.returncode == 0 and done.stdout.strip() == "refused", done.stderr
+
+
 def test_stability_reads_a_cli_run(tmp_path):
     records = cli_audit("planted_head.onnx", "frames/planted", tmp_path)
     fitted = cadet.Stability.from_audit_jsonl(tmp_path)

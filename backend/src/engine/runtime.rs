@@ -22,6 +22,8 @@ const ORT_LIBRARY: &str = "libonnxruntime.so.1.31.1";
 /// given, as the Python package's `ort_lib` does) and the next head tries
 /// again; ort itself keeps nothing of a failed load.
 static ENVIRONMENT: OnceLock<Environment> = OnceLock::new();
+/// The library the environment was loaded from.
+static LOADED_FROM: OnceLock<PathBuf> = OnceLock::new();
 /// Held while a load is tried, so two first heads load the library once.
 static LOADING: Mutex<()> = Mutex::new(());
 
@@ -46,11 +48,11 @@ fn library_candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
 /// The process-wide ONNX Runtime environment (ort allows one per process).
 pub fn environment(explicit: Option<&Path>) -> anyhow::Result<&'static Environment> {
     if let Some(env) = ENVIRONMENT.get() {
-        return Ok(env);
+        return already_loaded(env, explicit);
     }
     let _loading = LOADING.lock().unwrap_or_else(PoisonError::into_inner);
     if let Some(env) = ENVIRONMENT.get() {
-        return Ok(env);
+        return already_loaded(env, explicit);
     }
     let candidates = library_candidates(explicit);
     let Some(path) = candidates.iter().find(|p| p.is_file()) else {
@@ -62,7 +64,24 @@ pub fn environment(explicit: Option<&Path>) -> anyhow::Result<&'static Environme
     };
     let builder = ort::init_from(path).map_err(|e| anyhow!("cannot load ONNX Runtime from {}: {e}", path.display()))?;
     let env = builder.with_name("cadet").with_telemetry(false).build().map_err(|e| anyhow!("cannot start ONNX Runtime: {e}"))?;
+    let _ = LOADED_FROM.set(std::fs::canonicalize(path).unwrap_or_else(|_| path.clone()));
     Ok(ENVIRONMENT.get_or_init(|| env))
+}
+
+/// The environment already started, unless a library other than its own
+/// was asked for: a process holds one ONNX Runtime, so another path would
+/// be ignored without a word.
+fn already_loaded(env: &'static Environment, explicit: Option<&Path>) -> anyhow::Result<&'static Environment> {
+    let (Some(asked), Some(loaded)) = (explicit, LOADED_FROM.get()) else { return Ok(env) };
+    if std::fs::canonicalize(asked).unwrap_or_else(|_| asked.to_path_buf()) == *loaded {
+        return Ok(env);
+    }
+    bail!(
+        "ONNX Runtime is already loaded in this process from {}; a process holds one, so {} cannot replace it: leave the library \
+         path out, or use it in a new process",
+        loaded.display(),
+        asked.display()
+    )
 }
 
 pub(super) fn session_builder(settings: &EngineSettings) -> anyhow::Result<SessionBuilder> {
