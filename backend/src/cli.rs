@@ -125,7 +125,7 @@ pub struct ServeFlags {
     /// Allow cross-origin requests from this origin (repeatable; default: CORS off).
     #[arg(long = "cors-origin", value_name = "ORIGIN")]
     pub cors_origins: Vec<String>,
-    /// ONNX Runtime intra-op threads per session.
+    /// ONNX Runtime intra-op threads per session, at most the machine's cores.
     #[arg(long, default_value_t = 1)]
     pub intra_threads: usize,
     /// Path of libonnxruntime.so (default: $ORT_DYLIB_PATH, then .cache/onnxruntime/ here, then beside the cadet binary and up to four folders above it).
@@ -338,7 +338,7 @@ pub struct AuditFlags {
     /// Execution device; cuda never falls back to the CPU silently.
     #[arg(long, value_enum, default_value_t = Device::Cpu)]
     pub device: Device,
-    /// ONNX Runtime intra-op threads per session (1 was fastest on 2-core machines).
+    /// ONNX Runtime intra-op threads per session, at most the machine's cores (1 was fastest on 2-core machines).
     #[arg(long, default_value_t = 1)]
     pub intra_threads: usize,
     /// Frames audited in parallel (one session each); default: one per core.

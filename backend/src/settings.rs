@@ -75,7 +75,8 @@ impl EngineSettings {
             bail!("{name} must be at least 1, got 0");
         }
         if threads > cores {
-            bail!("{name} {threads} is more threads than this machine's {cores} cores, which would only contend; use at most {cores}");
+            let cores_text = if cores == 1 { String::from("1 core") } else { format!("{cores} cores") };
+            bail!("{name} {threads} is more threads than this machine's {cores_text}, which would only contend; use at most {cores}");
         }
         Ok(threads)
     }

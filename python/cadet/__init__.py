@@ -496,8 +496,17 @@ class Stability:
             for a in r["agents"]:
                 if not isinstance(a, Mapping) or not {"class", "sigma"} <= a.keys():
                     raise ValueError(f"record {k} has an agent without `class` and `sigma`: {str(a)[:80]}")
-                if a.get("audited", True):
-                    sigma.setdefault(a["class"], float(a["sigma"]))
+                if not a.get("audited", True):
+                    continue
+                name, value = a["class"], a["sigma"]
+                if not isinstance(name, str) or isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+                    raise ValueError(f"record {k} has an agent whose class is not a name or whose sigma is not a finite number: {str(a)[:80]}")
+                # Every audited agent of a class carries the run's one sigma:
+                # two values mean records of two runs.
+                if sigma.setdefault(name, float(value)) != float(value):
+                    raise ValueError(f"class {name!r} has sigma {sigma[name]} and {float(value)} (record {k}): these records come from more than one run")
+        if not sigma:
+            raise ValueError("no audited agent in these records: there is no sigma to fit")
         return cls(sigma, "class")
 
     @classmethod

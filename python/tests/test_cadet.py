@@ -490,3 +490,20 @@ def test_stability_fit_names_records_that_are_not_audit_records():
     with pytest.raises(ValueError, match="record 1 has an agent without `class` and `sigma`"):
         cadet.Stability.fit([{"agents": []}, {"agents": [{"class": "car"}]}])
     assert cadet.Stability.fit([{"agents": [{"class": "car", "sigma": 0.25}]}]).sigma_by_class == {"car": 0.25}
+    for bad in ["abc", None, True, float("nan")]:
+        with pytest.raises(ValueError, match="record 0 has an agent whose class is not a name or whose sigma"):
+            cadet.Stability.fit([{"agents": [{"class": "car", "sigma": bad}]}])
+    with pytest.raises(ValueError, match="class 'car' has sigma 0.25 and 0.5 .record 1.: these records come from more than one run"):
+        cadet.Stability.fit([{"agents": [{"class": "car", "sigma": 0.25}]}, {"agents": [{"class": "car", "sigma": 0.5}]}])
+    with pytest.raises(ValueError, match="no audited agent"):
+        cadet.Stability.fit([])
+
+
+def test_a_frame_and_a_head_that_disagree_on_plan_is_delta_are_refused():
+    head = cadet.Head(FIXTURES / "planted_head.onnx")  # its metadata: cadet.plan_is_delta=false
+    args = sample_frame()
+    args["metadata"] = {**args["metadata"], "plan_is_delta": "TRUE"}
+    with pytest.raises(cadet.ContractError, match="plan_is_delta=true, the head's says cadet.plan_is_delta=false"):
+        head.plan(cadet.make_frame(**args))
+    args["metadata"]["plan_is_delta"] = " false"
+    assert len(head.plan(cadet.make_frame(**args))) == 6, "agreeing, it plans"

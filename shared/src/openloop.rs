@@ -88,8 +88,8 @@ pub struct OpenLoopTruth {
     pub timestep_s: f64,
 }
 
-/// Per-step errors of one plan against one frame's truth, over the steps
-/// both the plan and the log have.
+/// Per-step errors of one plan against one frame's truth, over the steps up
+/// to [`HORIZON_S`] that both the plan and the log have.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StepErrors {
     /// L2 per step (None where the logged step is invalid).
@@ -100,7 +100,9 @@ pub struct StepErrors {
 }
 
 pub fn step_errors(plan: &[[f64; 2]], truth: &OpenLoopTruth) -> StepErrors {
-    let steps = plan.len().min(truth.gt_plan.len());
+    // Up to 3 s only: SparseDrive cuts plan and log to its six steps before
+    // it takes their headings, so a later waypoint never turns a box.
+    let steps = plan.len().min(truth.gt_plan.len()).min(last_step(HORIZON_S, truth.timestep_s));
     let l2_m = (0..steps)
         .map(|k| {
             truth.gt_valid.get(k).copied().unwrap_or(false).then(|| {
@@ -172,16 +174,25 @@ fn last_step(horizon_s: f64, timestep_s: f64) -> usize {
 }
 
 impl OpenLoopAccumulator {
-    pub fn add(&mut self, errors: &StepErrors, timestep_s: f64) -> Entry {
-        // 1, 2 and 3 s must each be a step: at 2 s a step, "1 s" would be read at 2 s.
+    /// The frame's L2 per step up to [`HORIZON_S`], when it enters: 1, 2
+    /// and 3 s are each a step (at 2 s a step, "1 s" would be read at 2 s),
+    /// and the log is valid, and the plan long enough, up to 3 s.
+    fn complete_l2(errors: &StepErrors, timestep_s: f64) -> Option<Vec<f64>> {
         let per_second = 1.0 / timestep_s;
         if !(per_second >= 1.0 && (per_second - per_second.round()).abs() < 1e-6) {
-            return Entry::Incomplete;
+            return None;
         }
-        let steps = last_step(HORIZON_S, timestep_s);
-        let Some(l2) = errors.l2_m.get(..steps).and_then(|s| s.iter().copied().collect::<Option<Vec<f64>>>()) else {
-            return Entry::Incomplete;
-        };
+        errors.l2_m.get(..last_step(HORIZON_S, timestep_s))?.iter().copied().collect()
+    }
+
+    /// Whether a frame with these errors enters the metrics.
+    pub fn enters(errors: &StepErrors, timestep_s: f64) -> bool {
+        Self::complete_l2(errors, timestep_s).is_some()
+    }
+
+    pub fn add(&mut self, errors: &StepErrors, timestep_s: f64) -> Entry {
+        let Some(l2) = Self::complete_l2(errors, timestep_s) else { return Entry::Incomplete };
+        let steps = l2.len();
         let col = errors.collides.as_ref().map(|c| c[..steps].iter().map(|&hit| f64::from(u8::from(hit))).collect::<Vec<f64>>());
         self.frames += 1;
         self.collision_frames += usize::from(col.is_some());
@@ -343,6 +354,29 @@ mod tests {
         let beside = GroundBox { x_m: 5.0, y_m: -2.3 - 1.0, length_m: 4.0, width_m: 2.0, yaw_rad: 0.0 };
         let boxes = ego_boxes(&plan);
         assert!(boxes[5].intersects(&beside) && !boxes[0].intersects(&beside));
+    }
+
+    #[test]
+    fn waypoints_past_3_s_do_not_turn_the_boxes_up_to_it() {
+        // Eight steps; the plan swerves left at step 7 (3.5 s). Cut to six
+        // steps first, as SparseDrive does, step 6 keeps its straight
+        // heading and misses the box beside it; turned toward step 7 it
+        // would reach it.
+        let mut plan = straight(5.0);
+        plan.extend([[35.0, 30.0], [35.0, 60.0]]);
+        let mut gt = straight(5.0);
+        gt.extend([[35.0, 0.0], [40.0, 0.0]]);
+        let mut boxes = vec![vec![]; 8];
+        boxes[5] = vec![GroundBox { x_m: 30.0, y_m: 2.3, length_m: 1.0, width_m: 1.0, yaw_rad: 0.0 }];
+        let t = OpenLoopTruth { gt_valid: vec![true; 8], gt_plan: gt, future_boxes: Some(boxes), timestep_s: 0.5 };
+        let e = step_errors(&plan, &t);
+        assert_eq!(e.l2_m.len(), 6);
+        assert_eq!(e.collides, Some(vec![false; 6]));
+        // Invalid log steps past 3 s do not keep a frame out either.
+        let mut padded = t.clone();
+        padded.gt_valid[6] = false;
+        padded.gt_valid[7] = false;
+        assert!(OpenLoopAccumulator::enters(&step_errors(&plan, &padded), 0.5));
     }
 
     #[test]

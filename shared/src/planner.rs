@@ -138,8 +138,17 @@ pub enum PlanError {
     RowCount { expected: usize, got: usize },
     #[error("substitute query {index} is missing from the batch")]
     MissingSubstitute { index: usize },
+    #[error("the planner's plans changed length between the calls for one frame: {first} waypoints, then {then}")]
+    HorizonChanged { first: usize, then: usize },
     #[error("planner failed: {0}")]
     Backend(String),
+}
+
+/// `plans` against the frame's first plan: every call for one frame must
+/// answer plans of one length, or they are compared waypoint by waypoint
+/// with another horizon's.
+pub fn same_horizon(plans: &PlanBatch, first: &[[f64; 2]]) -> Result<(), PlanError> {
+    if plans.horizon() == first.len() { Ok(()) } else { Err(PlanError::HorizonChanged { first: first.len(), then: plans.horizon() }) }
 }
 
 /// Plans `batch` and checks that the planner answered one plan per row.

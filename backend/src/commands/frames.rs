@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use cadet_core::PhysicsParams;
+use cadet_report::table::printable;
 
 use crate::frames::{Frame, FrameLimits, is_descriptive, list_frames, read_frame};
 
@@ -17,7 +18,7 @@ pub fn inspect(path: &Path) -> anyhow::Result<String> {
 
 fn describe(f: &Frame) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "{}", f.path.display());
+    let _ = writeln!(s, "{}", printable(&f.path.display().to_string()));
     let _ = writeln!(s, "  frame_id     {}", printable(&f.frame_id));
     let _ = writeln!(s, "  environment  {}", printable(&f.environment));
     let _ = writeln!(s, "  agents       {}", f.agents.len());
@@ -28,7 +29,7 @@ fn describe(f: &Frame) -> String {
         counts[c].1 += 1;
     }
     let classes: Vec<String> = counts.iter().filter(|(_, n)| *n > 0).map(|(c, n)| format!("{c} {n}")).collect();
-    let _ = writeln!(s, "  classes      {}", classes.join(", "));
+    let _ = writeln!(s, "  classes      {}", printable(&classes.join(", ")));
     let lane = PhysicsParams::default().config().lane_half_width_m;
     let in_corridor = f.agents.iter().filter(|a| a.y_m.abs() - 0.5 * a.width_m < lane && a.x_m > 0.0).count();
     let _ = writeln!(s, "  in corridor  {in_corridor} agents ahead within |y| <= {lane:.0} m");
@@ -37,7 +38,7 @@ fn describe(f: &Frame) -> String {
     // The tensors that exist for the head alone (a head may take the descriptive ones too).
     let _ = writeln!(s, "  model inputs");
     for (name, t) in f.inputs.iter().filter(|(name, _)| !is_descriptive(name)) {
-        let _ = writeln!(s, "    {name:<22} {} {:?}", t.values.dtype_name(), t.shape);
+        let _ = writeln!(s, "    {:<22} {} {:?}", printable(name), t.values.dtype_name(), t.shape);
     }
     match &f.truth {
         Some(t) => {
@@ -88,25 +89,12 @@ pub fn validate(paths: &[PathBuf]) -> anyhow::Result<(String, usize)> {
     Ok((report, invalid))
 }
 
-/// Text from a file as a terminal shows it safely: control characters and
-/// the bidirectional overrides (which reorder what follows) escaped.
-fn printable(text: &str) -> String {
-    text.chars()
-        .map(|c| {
-            if c.is_control() || matches!(c, '\u{202a}'..='\u{202e}' | '\u{2066}'..='\u{2069}') {
-                c.escape_unicode().to_string()
-            } else {
-                c.to_string()
-            }
-        })
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     #[test]
     fn control_and_bidi_characters_are_escaped_for_the_terminal() {
-        assert_eq!(super::printable("scene\u{0}-1\n\u{202e}ab"), "scene\\u{0}-1\\u{a}\\u{202e}ab");
-        assert_eq!(super::printable("spurgen-seed2-scene0001 ü"), "spurgen-seed2-scene0001 ü");
+        use super::printable;
+        assert_eq!(printable("scene\u{0}-1\n\u{202e}ab\u{200e}"), "scene\\u{0}-1\\u{a}\\u{202e}ab\\u{200e}");
+        assert_eq!(printable("spurgen-seed2-scene0001 ü"), "spurgen-seed2-scene0001 ü");
     }
 }

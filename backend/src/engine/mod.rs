@@ -105,13 +105,20 @@ impl OnnxPlanner {
         {
             problems.push(e);
         }
-        if self.contract.plan_is_delta_metadata == Some(false) && frame.plan_is_delta == Some(true) {
-            problems.push(String::from(
-                "the frame's metadata says plan_is_delta=true, the head's says cadet.plan_is_delta=false: one of them is wrong \
-                 (the engine would cumulate the head's waypoints)",
+        if let (Some(head), Some(frame)) = (self.contract.plan_is_delta_metadata, frame.plan_is_delta)
+            && head != frame
+        {
+            problems.push(format!(
+                "the frame's metadata says plan_is_delta={frame}, the head's says cadet.plan_is_delta={head}: one of them is wrong"
             ));
         }
         if problems.is_empty() { Ok(()) } else { Err(problems.join("; ")) }
+    }
+
+    /// The waypoints T the plan output declares, when it fixes them.
+    fn declared_horizon(&self) -> Option<usize> {
+        let plan = self.contract.outputs.iter().find(|p| p.name == "plan" || p.name == "plan_modes")?;
+        plan.shape.len().checked_sub(2).and_then(|axis| usize::try_from(plan.shape[axis]).ok()).filter(|&t| t > 0)
     }
 
     /// The command groups C that `plan_modes` declares, when it fixes them.
@@ -177,6 +184,10 @@ impl OnnxPlanner {
             Ok((shape, data))
         };
         let delta = self.is_delta(frame);
+        let declared = |t: usize| match self.declared_horizon() {
+            Some(d) if d != t => Err(PlanError::Backend(format!("the plan came back with T = {t} waypoints; the head declares {d}"))),
+            _ => Ok(()),
+        };
         let mut points = Vec::with_capacity(rows * self.horizon());
         match self.contract.plan_format {
             PlanFormat::Plan => {
@@ -184,6 +195,7 @@ impl OnnxPlanner {
                 if shape.len() != 3 || shape[0] != rows || shape[1] == 0 || shape[2] != 2 || data.len() != rows * shape[1] * 2 {
                     return Err(PlanError::Backend(format!("`plan` came back as {shape:?}, expected [{rows}, T, 2] with T > 0")));
                 }
+                declared(shape[1])?;
                 for r in 0..rows {
                     let t = shape[1];
                     push_plan(&mut points, &data[r * t * 2..(r + 1) * t * 2], delta);
@@ -200,8 +212,11 @@ impl OnnxPlanner {
                     )));
                 }
                 let (c_count, k_count, t) = (ms[1], ms[2], ms[3]);
+                declared(t)?;
                 if modes.len() != rows * c_count * k_count * t * 2 || scores.len() != rows * c_count * k_count {
-                    return Err(PlanError::Backend(format!("`plan_modes` or `plan_scores` holds fewer values than its shape {ms:?}")));
+                    return Err(PlanError::Backend(format!(
+                        "`plan_modes` or `plan_scores` holds another number of values than its shape {ms:?} says"
+                    )));
                 }
                 let command = command_index(frame, c_count).map_err(PlanError::Backend)?;
                 for r in 0..rows {
@@ -266,13 +281,7 @@ impl Planner for OnnxPlanner {
     type Scene = Frame;
 
     fn horizon(&self) -> usize {
-        self.contract
-            .outputs
-            .iter()
-            .find(|p| p.name == "plan" || p.name == "plan_modes")
-            .and_then(|p| p.shape.get(p.shape.len() - 2).copied())
-            .filter(|&t| t > 0)
-            .map_or(6, |t| t as usize)
+        self.declared_horizon().unwrap_or(6)
     }
 
     fn query_dim(&self) -> usize {

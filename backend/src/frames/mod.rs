@@ -344,10 +344,11 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
             0.5
         }
     };
-    let plan_is_delta = match metadata.get("plan_is_delta").map(String::as_str) {
+    // Read as the head's `cadet.plan_is_delta` is: case and spaces aside.
+    let plan_is_delta = match metadata.get("plan_is_delta").map(|v| v.trim()) {
         None => None,
-        Some("true") => Some(true),
-        Some("false") => Some(false),
+        Some(v) if v.eq_ignore_ascii_case("true") => Some(true),
+        Some(v) if v.eq_ignore_ascii_case("false") => Some(false),
         Some(other) => {
             problems.push(Problem::Metadata { key: "plan_is_delta", problem: format!("must be true or false, got {other:?}") });
             None

@@ -210,6 +210,14 @@ impl Catalog {
     /// file changed since it was loaded is loaded again), or the API's error.
     pub fn find_current(&self, name: &str) -> Result<Arc<Model>, ApiError> {
         self.scan();
+        let model = self.find(name)?;
+        // The stamp misses a file replaced with one of the same size and
+        // time (`cp -p`, normalised timestamps): the digest does not.
+        if file_sha256(&model.path).is_ok_and(|now| now == model.sha256) {
+            return Ok(model);
+        }
+        self.loaded.lock().unwrap_or_else(std::sync::PoisonError::into_inner).remove(name);
+        self.scan();
         self.find(name)
     }
 
@@ -286,6 +294,29 @@ mod tests {
             ["agent_padding_mask", "agent_boxes", "ego_velocity"]
         );
         drop(two);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_head_replaced_by_one_of_the_same_size_and_time_is_loaded_again() {
+        let dir = std::env::temp_dir().join(format!("cadet-models-same-stamp-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let head = dir.join("h.onnx");
+        let bytes = std::fs::read(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/planted_head.onnx")).unwrap();
+        std::fs::write(&head, &bytes).unwrap();
+        let engine = EngineSettings { ort_library: None, intra_threads: 1, device: Device::Cpu };
+        let catalog = Catalog::new(vec![dir.clone()], engine);
+        let first = catalog.find_current("h").unwrap();
+        let time = std::fs::metadata(&head).unwrap().modified().unwrap();
+        // Another head of the same size: one byte of its producer's name differs.
+        let at = bytes.windows(7).position(|w| w == b"fixture").unwrap();
+        let mut other = bytes.clone();
+        other[at] = b'F';
+        std::fs::write(&head, &other).unwrap();
+        std::fs::File::options().write(true).open(&head).unwrap().set_modified(time).unwrap();
+        let now = catalog.find_current("h").unwrap();
+        assert_ne!(now.sha256, first.sha256, "the same stamp, another file");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -110,8 +110,10 @@ pub(crate) fn text_width(s: &str, size: f64) -> f64 {
     s.chars().count() as f64 * size * 0.56
 }
 
+/// Text for an SVG's text or attribute: XML's markup escaped, and the
+/// characters XML forbids (or that reorder a label) made visible.
 pub(crate) fn escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+    crate::table::printable(s).replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
 pub(crate) fn points_attr(points: &[(f64, f64)]) -> String {
@@ -524,4 +526,17 @@ pub(crate) fn agent_marks(
         extent = Rect::around(&[(centre.0 - r, centre.1 - r), (centre.0 + r, centre.1 + r)], 1.0);
     }
     extent
+}
+
+#[cfg(test)]
+mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
+
+    #[test]
+    fn text_from_a_frame_cannot_break_the_svg_or_reorder_a_label() {
+        assert_eq!(super::escape("veh\u{1b}[31m<i>\"&\u{202e}"), "veh\\u{1b}[31m&lt;i&gt;&quot;&amp;\\u{202e}");
+        assert_eq!(super::escape("car"), "car");
+    }
 }

@@ -287,6 +287,22 @@ impl Document {
     }
 }
 
+/// Text from a frame file as a terminal, a Markdown page or an SVG can show
+/// it: control characters (which XML forbids, and which drive a terminal)
+/// and the invisible marks that reorder or hide what follows (bidi
+/// overrides and isolates, direction marks, zero-width and line-separator
+/// characters) written as `\u{..}` escapes.
+pub fn printable(text: &str) -> String {
+    let hidden = |c: char| {
+        c.is_control()
+            || matches!(c, '\u{061c}' | '\u{200b}'..='\u{200f}' | '\u{2028}'..='\u{202e}' | '\u{2060}'..='\u{2069}' | '\u{feff}' | '\u{fffe}' | '\u{ffff}')
+    };
+    if !text.chars().any(hidden) {
+        return text.to_string();
+    }
+    text.chars().map(|c| if hidden(c) { c.escape_unicode().to_string() } else { c.to_string() }).collect()
+}
+
 #[cfg(test)]
 mod tests {
     // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.

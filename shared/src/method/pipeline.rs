@@ -22,9 +22,9 @@ use crate::method::physics::{PhysicsParams, Reach};
 use crate::method::stability::StabilityMode;
 use crate::method::tcm::{Masking, RemovalOperator, RowSpan, merged_plan};
 use crate::metrics::plan_distance;
-use crate::openloop::{Entry, OpenLoopAccumulator, OpenLoopTruth, step_errors};
+use crate::openloop::{OpenLoopAccumulator, OpenLoopTruth, step_errors};
 use crate::params::{AuditParams, MinScore};
-use crate::planner::{PlanError, Planner, RemovalBatch, plan_rows};
+use crate::planner::{PlanError, Planner, RemovalBatch, plan_rows, same_horizon};
 use crate::record::{AgentRecord, CsiRho, FlagsPerFrame, FrameRecord, Internal, OpenLoopVariants, Summary};
 use crate::scene::AuditScene;
 
@@ -104,6 +104,7 @@ where
     let span_infl_rho = masking.push(&mut batch, &reg, &union(&influence_only, &implausible));
     let span_base_rho = first.csi_rho_base.is_none().then(|| masking.push(&mut batch, &reg, &implausible));
     let plans = plan_rows(planner, scene, &batch)?;
+    same_horizon(&plans, &audit.base_plan)?;
     let plan_tcm = merged_plan(&plans, span_pcr);
     let plan_infl = merged_plan(&plans, span_infl);
     let base = &audit.base_plan;
@@ -204,6 +205,7 @@ where
         })
         .collect();
     let plans = plan_rows(planner, scene, &batch)?;
+    same_horizon(&plans, &record.plan_base)?;
     let tcm = merged_plan(&plans, span_tcm);
     for (r, span) in record.agents.iter_mut().zip(spans) {
         r.influence_rel_tcm = span.map(|s| plan_distance(&tcm, &merged_plan(&plans, s)));
@@ -316,15 +318,15 @@ impl SummaryAccumulator {
         self.csi.influence_tcm += record.csi_rho_distance.influence_tcm;
         self.csi.pcr_tcm += record.csi_rho_distance.pcr_tcm;
         if let Some(t) = truth {
-            // The three plans have the same length, so a frame enters all
-            // three variants or none.
-            let entries: Vec<Entry> = self
-                .open_loop
-                .iter_mut()
-                .zip([&record.plan_base, &record.plan_influence_tcm, &record.plan_tcm])
-                .map(|(acc, plan)| acc.add(&step_errors(plan, t), t.timestep_s))
-                .collect();
-            self.open_loop_incomplete += usize::from(entries[0] == Entry::Incomplete);
+            // A frame enters all three variants or none, so they are over one set of frames.
+            let errors = [&record.plan_base, &record.plan_influence_tcm, &record.plan_tcm].map(|plan| step_errors(plan, t));
+            if errors.iter().all(|e| OpenLoopAccumulator::enters(e, t.timestep_s)) {
+                for (acc, e) in self.open_loop.iter_mut().zip(&errors) {
+                    acc.add(e, t.timestep_s);
+                }
+            } else {
+                self.open_loop_incomplete += 1;
+            }
         }
     }
 
