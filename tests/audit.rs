@@ -363,7 +363,8 @@ fn bad_flags_and_a_missing_runtime_library_get_clear_errors() {
     let base = ["audit", "--model", model.to_str().unwrap(), "--frames", frames.to_str().unwrap()];
     for (extra, code, needle) in [
         (vec!["--theta", "2"], 2, "theta"),
-        (vec!["--workers", "0"], 2, "--workers"),
+        (vec!["--workers", "0"], 2, "--workers must be at least 1, got 0"),
+        (vec!["--intra-threads", "100000"], 2, "--intra-threads 100000 is more threads than this machine's"),
         (vec!["--removal", "prototype"], 2, "prototype"),
         (vec!["--ort-lib", "/nonexistent/libonnxruntime.so"], 1, "ONNX Runtime library"),
     ] {

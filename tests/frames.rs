@@ -101,3 +101,24 @@ fn synth_writes_valid_frames_with_ground_truth() {
     std::fs::remove_dir_all(&dir).ok();
     std::fs::remove_dir_all(&again).ok();
 }
+
+#[test]
+fn files_that_are_not_regular_files_are_refused_without_being_read() {
+    let dir = temp_dir("not-regular");
+    std::fs::create_dir_all(&dir).unwrap();
+    // A pipe with no writer: opening it to read would wait for ever.
+    let fifo = dir.join("a.safetensors");
+    assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    std::os::unix::fs::symlink("/nonexistent/frame.safetensors", dir.join("b.safetensors")).unwrap();
+    std::fs::copy(repo("fixtures/frames/planted/frame_000.safetensors"), dir.join("c.safetensors")).unwrap();
+    let out = cadet(&["frames", "validate", dir.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    let text = stdout(&out);
+    assert!(text.contains("not a regular file (a frame is one .safetensors file)"), "{text}");
+    assert!(text.contains("b.safetensors") && text.contains("1 of 3 files valid"), "the broken link is listed: {text}");
+    // A device has no end: it is refused, not read.
+    let out = cadet(&["frames", "validate", "/dev/zero"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stdout(&out).contains("not a regular file"), "{}", stdout(&out));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
