@@ -376,6 +376,30 @@ fn bad_flags_and_a_missing_runtime_library_get_clear_errors() {
     }
 }
 
+#[test]
+fn a_runtime_library_named_relative_to_the_working_folder_is_the_one_loaded() {
+    // dlopen reads a bare file name as a library to look for in the
+    // system's folders, and ort tries the binary's folder first: the
+    // file found here must be the one loaded.
+    let library = std::env::var_os("ORT_DYLIB_PATH")
+        .map_or_else(|| repo(".cache/onnxruntime/libonnxruntime.so.1.31.1"), std::path::PathBuf::from)
+        .canonicalize()
+        .expect("the ONNX Runtime library the tests use");
+    let (folder, name) = (library.parent().unwrap(), library.file_name().unwrap().to_str().unwrap());
+    let model = repo("fixtures/planted_head.onnx").canonicalize().unwrap();
+    let frame = repo("fixtures/frames/planted/frame_000.safetensors").canonicalize().unwrap();
+    let out_dir = temp_dir("relative-ort-lib");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_cadet"))
+        .current_dir(folder)
+        .env_remove("ORT_DYLIB_PATH")
+        .args(["audit", "--quiet", "--ort-lib", name, "--model", model.to_str().unwrap()])
+        .args(["--frames", frame.to_str().unwrap(), "--out", out_dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    std::fs::remove_dir_all(&out_dir).ok();
+}
+
 /// The files of a folder, by name, with their bytes.
 fn folder_files(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
     std::fs::read_dir(dir)

@@ -120,5 +120,13 @@ fn files_that_are_not_regular_files_are_refused_without_being_read() {
     let out = cadet(&["frames", "validate", "/dev/zero"]);
     assert_eq!(out.status.code(), Some(1));
     assert!(stdout(&out).contains("not a regular file"), "{}", stdout(&out));
+    // Nor is a file of 0 bytes, which is what a kernel file says it holds
+    // (/proc/kmsg blocks when read).
+    std::fs::write(dir.join("d.safetensors"), b"").unwrap();
+    for empty in [dir.join("d.safetensors"), std::path::PathBuf::from("/proc/self/status")] {
+        let out = cadet(&["frames", "validate", empty.to_str().unwrap()]);
+        assert_eq!(out.status.code(), Some(1));
+        assert!(stdout(&out).contains("empty (0 bytes)"), "{}", stdout(&out));
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -136,16 +136,6 @@ pub struct ServeFlags {
 impl ServeFlags {
     pub fn settings(&self) -> anyhow::Result<ServeSettings> {
         const MIB: u64 = 1 << 20;
-        refuse_zeros(&[
-            ("--max-upload-mb", self.max_upload_mb),
-            ("--max-frame-mb", self.max_frame_mb),
-            ("--max-frames", self.max_frames as u64),
-            ("--max-agents", self.max_agents as u64),
-            ("--request-timeout-s", self.request_timeout_s),
-            ("--upload-timeout-s", self.upload_timeout_s),
-            ("--header-timeout-s", self.header_timeout_s),
-            ("--workers", self.workers.map_or(1, |w| w as u64)),
-        ])?;
         EngineSettings::check_intra_threads(self.intra_threads, "--intra-threads")?;
         let cors_origins = self
             .cors_origins

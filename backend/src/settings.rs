@@ -133,12 +133,20 @@ impl ServeSettings {
         if self.data.exists() && !self.data.is_dir() {
             bail!("--data {} exists and is not a directory: the server keeps its runs in a folder", self.data.display());
         }
-        if self.workers == 0 {
-            bail!("--workers must be at least 1 (ONNX sessions per run), got 0");
-        }
-        if self.jobs == 0 {
-            bail!("--jobs must be at least 1 (runs audited at once), got 0");
-        }
+        // Every zero among the flags in one message, named as the flags are
+        // (a byte or second limit is 0 exactly when its flag was).
+        let limits = &self.limits;
+        refuse_zeros(&[
+            ("--max-upload-mb", limits.max_upload_bytes as u64),
+            ("--max-frame-mb", limits.max_frame_bytes),
+            ("--max-frames", limits.max_frames as u64),
+            ("--max-agents", limits.max_agents as u64),
+            ("--request-timeout-s", limits.request_timeout.as_secs()),
+            ("--upload-timeout-s", limits.upload_timeout.as_secs()),
+            ("--header-timeout-s", limits.header_timeout.as_secs()),
+            ("--workers", self.workers as u64),
+            ("--jobs", self.jobs as u64),
+        ])?;
         Ok(self)
     }
 }

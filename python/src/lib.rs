@@ -13,7 +13,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
 
 use cadet_api::{ModelInfo, RunParams};
-use cadet_core::AuditParams;
+use cadet_core::{AuditParams, ParamError};
 use cadet_core::bench::experiments::{BenchConfig, bench_report};
 use cadet_core::bench::spurgen::{SpurGenConfig, generate};
 use cadet_core::method::physics::{PhysicsConfig, Reach};
@@ -298,7 +298,16 @@ fn plan_to_numpy<'py>(py: Python<'py>, plan: &[[f64; 2]]) -> PyResult<Bound<'py,
 }
 
 fn run_params(params_json: &str) -> PyResult<RunParams> {
-    RunParams::from_request(Some(params_json)).map_err(|e| PyValueError::new_err(e.to_string()))
+    RunParams::from_request(Some(params_json)).map_err(|e| match e {
+        cadet_api::ParamsError::Param(e) => param_error(e),
+        other => PyValueError::new_err(other.to_string()),
+    })
+}
+
+/// A parameter's error, named as Python's keyword arguments are (`lambda`
+/// is a keyword there).
+fn param_error(e: ParamError) -> PyErr {
+    PyValueError::new_err(e.named_as("lambda", "lambda_").to_string())
 }
 
 /// An audit of a set of frame files, as `cadet audit` runs it.
@@ -428,9 +437,9 @@ fn bench_json(
     reach: &str,
     min_influence_m: Option<f64>,
 ) -> PyResult<String> {
-    let mut params = AuditParams::new(theta, rho_lo, rho_hi, lambda_).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    let mut params = AuditParams::new(theta, rho_lo, rho_hi, lambda_).map_err(param_error)?;
     if let Some(floor_m) = min_influence_m {
-        params = params.with_min_influence_m(floor_m).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        params = params.with_min_influence_m(floor_m).map_err(param_error)?;
     }
     let reach =
         Reach::from_name(reach).ok_or_else(|| PyValueError::new_err(format!("reach `{reach}` is not one of {}", Reach::names())))?;

@@ -172,6 +172,7 @@ def test_numpy_numbers_are_parameters_and_nan_is_named():
     for kwargs, needle in [
         ({"theta": float("nan")}, "theta must be a finite number, got nan"),
         ({"lambda_": float("inf")}, "lambda_ must be a finite number, got inf"),
+        ({"lambda_": -1.0}, "^lambda_ must be a finite number >= 0, got -1$"),
         ({"min_influence_m": np.float64("nan")}, "min_influence_m must be a finite number"),
         ({"workers": -1}, "workers must be at least 1, got -1"),
         ({"workers": 1.5}, "workers must be a whole number"),
@@ -187,6 +188,11 @@ def test_numpy_numbers_are_parameters_and_nan_is_named():
         cadet.spurgen.scenes(seed=-1, count=3)
     with pytest.raises(ValueError, match="theta must be a finite number"):
         cadet.Auditor(head, {"theta": float("nan")})
+    # Named as Python spells it, wherever the engine's rule is broken.
+    with pytest.raises(ValueError, match="^lambda_ must be a finite number >= 0"):
+        cadet.Auditor(head, {"lambda_": -1.0})
+    with pytest.raises(ValueError, match="^lambda_ must be a finite number >= 0"):
+        cadet.bench(seeds=1, scenes=3, lambda_=-1.0)
 
 
 def test_byte_order_is_the_engines_and_a_class_index_beyond_int64_is_named():

@@ -146,14 +146,33 @@ pub struct OpenLoopMetrics {
     pub uniad: HorizonMetrics,
 }
 
-/// Whether a frame entered the open-loop metrics.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Entry {
-    /// In the L2, and in the collision rates when it has future boxes.
-    Counted { collision: bool },
-    /// Its log or plan is incomplete before [`HORIZON_S`], or its timestep
-    /// does not divide 1 s: left out.
-    Incomplete,
+/// One frame's errors up to [`HORIZON_S`], when it enters the metrics: 1, 2
+/// and 3 s are each a step (at 2 s a step, "1 s" would be read at 2 s), the
+/// log is valid and the plan long enough up to 3 s. Otherwise it is left out.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CompleteFrame {
+    timestep_s: f64,
+    l2_m: Vec<f64>,
+    /// 1.0 at a step that collides; `None` without future boxes.
+    collision: Option<Vec<f64>>,
+}
+
+impl CompleteFrame {
+    /// `None` when the frame is incomplete (see the type).
+    pub fn new(errors: &StepErrors, timestep_s: f64) -> Option<Self> {
+        let per_second = 1.0 / timestep_s;
+        if !(per_second >= 1.0 && (per_second - per_second.round()).abs() < 1e-6) {
+            return None;
+        }
+        let l2_m: Vec<f64> = errors.l2_m.get(..last_step(HORIZON_S, timestep_s))?.iter().copied().collect::<Option<_>>()?;
+        let collision = errors.collides.as_ref().map(|c| c[..l2_m.len()].iter().map(|&hit| f64::from(u8::from(hit))).collect());
+        Some(Self { timestep_s, l2_m, collision })
+    }
+
+    /// Whether it enters the collision rates (it has future boxes).
+    pub fn has_collision(&self) -> bool {
+        self.collision.is_some()
+    }
 }
 
 /// Accumulates per-frame step errors into the metrics over a set of frames.
@@ -174,38 +193,18 @@ fn last_step(horizon_s: f64, timestep_s: f64) -> usize {
 }
 
 impl OpenLoopAccumulator {
-    /// The frame's L2 per step up to [`HORIZON_S`], when it enters: 1, 2
-    /// and 3 s are each a step (at 2 s a step, "1 s" would be read at 2 s),
-    /// and the log is valid, and the plan long enough, up to 3 s.
-    fn complete_l2(errors: &StepErrors, timestep_s: f64) -> Option<Vec<f64>> {
-        let per_second = 1.0 / timestep_s;
-        if !(per_second >= 1.0 && (per_second - per_second.round()).abs() < 1e-6) {
-            return None;
-        }
-        errors.l2_m.get(..last_step(HORIZON_S, timestep_s))?.iter().copied().collect()
-    }
-
-    /// Whether a frame with these errors enters the metrics.
-    pub fn enters(errors: &StepErrors, timestep_s: f64) -> bool {
-        Self::complete_l2(errors, timestep_s).is_some()
-    }
-
-    pub fn add(&mut self, errors: &StepErrors, timestep_s: f64) -> Entry {
-        let Some(l2) = Self::complete_l2(errors, timestep_s) else { return Entry::Incomplete };
-        let steps = l2.len();
-        let col = errors.collides.as_ref().map(|c| c[..steps].iter().map(|&hit| f64::from(u8::from(hit))).collect::<Vec<f64>>());
+    pub fn add(&mut self, frame: &CompleteFrame) {
         self.frames += 1;
-        self.collision_frames += usize::from(col.is_some());
+        self.collision_frames += usize::from(frame.has_collision());
         for (h, horizon_s) in [1.0, 2.0, 3.0].into_iter().enumerate() {
-            let last = last_step(horizon_s, timestep_s);
-            self.l2[0][h] += crate::stats::mean(&l2[..last]);
-            self.l2[1][h] += l2[last - 1];
-            if let Some(col) = &col {
+            let last = last_step(horizon_s, frame.timestep_s);
+            self.l2[0][h] += crate::stats::mean(&frame.l2_m[..last]);
+            self.l2[1][h] += frame.l2_m[last - 1];
+            if let Some(col) = &frame.collision {
                 self.col[0][h] += crate::stats::mean(&col[..last]);
                 self.col[1][h] += col[last - 1];
             }
         }
-        Entry::Counted { collision: col.is_some() }
     }
 
     /// Frames in the L2, and of them those in the collision rates.
@@ -256,11 +255,22 @@ mod tests {
     }
 
     fn metrics(frames: &[(Vec<[f64; 2]>, OpenLoopTruth)]) -> (OpenLoopMetrics, (usize, usize)) {
+        let acc = accumulate(frames);
+        (acc.metrics().unwrap(), acc.frames())
+    }
+
+    fn metrics_of(frames: &[(Vec<[f64; 2]>, OpenLoopTruth)]) -> Option<OpenLoopMetrics> {
+        accumulate(frames).metrics()
+    }
+
+    fn accumulate(frames: &[(Vec<[f64; 2]>, OpenLoopTruth)]) -> OpenLoopAccumulator {
         let mut acc = OpenLoopAccumulator::default();
         for (plan, t) in frames {
-            acc.add(&step_errors(plan, t), t.timestep_s);
+            if let Some(frame) = CompleteFrame::new(&step_errors(plan, t), t.timestep_s) {
+                acc.add(&frame);
+            }
         }
-        (acc.metrics().unwrap(), acc.frames())
+        acc
     }
 
     #[test]
@@ -291,19 +301,18 @@ mod tests {
         let short_log = (straight(6.0), truth(straight(5.0)[..4].to_vec(), vec![vec![]; 4]));
         let short_plan = (straight(6.0)[..4].to_vec(), truth(straight(5.0), vec![vec![]; 6]));
         for frame in [short_log, short_plan] {
-            let mut acc = OpenLoopAccumulator::default();
-            assert_eq!(acc.add(&step_errors(&frame.0, &frame.1), 0.5), Entry::Incomplete);
-            assert_eq!(acc.metrics(), None);
+            assert_eq!(CompleteFrame::new(&step_errors(&frame.0, &frame.1), 0.5), None);
+            assert_eq!(metrics_of(&[frame]), None);
         }
         // At 0.25 s a step, 3 s is step 12: a 6-step log is incomplete.
         let mut quarter = a.1.clone();
         quarter.timestep_s = 0.25;
-        assert_eq!(OpenLoopAccumulator::default().add(&step_errors(&a.0, &quarter), 0.25), Entry::Incomplete);
+        assert_eq!(CompleteFrame::new(&step_errors(&a.0, &quarter), 0.25), None);
         // At 2 s or 0.4 s a step, 1 s is no step: left out, not read at 2 s or 1.2 s.
         for timestep_s in [2.0, 0.4] {
-            assert_eq!(OpenLoopAccumulator::default().add(&step_errors(&a.0, &a.1), timestep_s), Entry::Incomplete);
+            assert_eq!(CompleteFrame::new(&step_errors(&a.0, &a.1), timestep_s), None);
         }
-        assert!(matches!(OpenLoopAccumulator::default().add(&step_errors(&a.0, &a.1), 0.5), Entry::Counted { .. }));
+        assert!(CompleteFrame::new(&step_errors(&a.0, &a.1), 0.5).is_some());
     }
 
     #[test]
@@ -376,7 +385,7 @@ mod tests {
         let mut padded = t.clone();
         padded.gt_valid[6] = false;
         padded.gt_valid[7] = false;
-        assert!(OpenLoopAccumulator::enters(&step_errors(&plan, &padded), 0.5));
+        assert!(CompleteFrame::new(&step_errors(&plan, &padded), 0.5).is_some());
     }
 
     #[test]

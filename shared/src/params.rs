@@ -29,6 +29,19 @@ impl ParamError {
             Self::GateOrder { .. } => vec!["rho_lo", "rho_hi"],
         }
     }
+
+    /// The same error with the parameter `from` called `to`, for an
+    /// interface that spells it otherwise (Python's `lambda_`).
+    #[must_use]
+    pub fn named_as(mut self, from: &str, to: &'static str) -> Self {
+        if let Self::NotUnit { name, .. } | Self::NotPositive { name, .. } | Self::Negative { name, .. } | Self::TooSmall { name, .. } =
+            &mut self
+            && *name == from
+        {
+            *name = to;
+        }
+        self
+    }
 }
 
 /// The paper's minimum raw influence: none (every audited agent is scored).
@@ -223,6 +236,9 @@ mod tests {
         assert_eq!(AuditParams::new(2.0, 0.2, 0.6, 1.0).unwrap_err().names(), ["theta"]);
         assert_eq!(AuditParams::new(0.5, 0.7, 0.6, 1.0).unwrap_err().names(), ["rho_lo", "rho_hi"]);
         assert_eq!(AuditParams::new(0.5, 0.2, 0.6, -1.0).unwrap_err().names(), ["lambda"]);
+        let python = AuditParams::new(0.5, 0.2, 0.6, -1.0).unwrap_err().named_as("lambda", "lambda_");
+        assert_eq!(python.to_string(), "lambda_ must be a finite number >= 0, got -1");
+        assert_eq!(AuditParams::new(2.0, 0.2, 0.6, 1.0).unwrap_err().named_as("lambda", "lambda_").names(), ["theta"]);
         assert_eq!(MinScore::new(2.0).unwrap_err().names(), ["min_score"]);
     }
 

@@ -62,9 +62,13 @@ pub fn environment(explicit: Option<&Path>) -> anyhow::Result<&'static Environme
             candidates.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
         );
     };
-    let builder = ort::init_from(path).map_err(|e| anyhow!("cannot load ONNX Runtime from {}: {e}", path.display()))?;
+    // Absolute: dlopen reads a name without a slash (`--ort-lib
+    // libonnxruntime.so.1.31.1`) as a library to search the system's
+    // folders for, not as the file here that was just found.
+    let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.clone());
+    let builder = ort::init_from(&path).map_err(|e| anyhow!("cannot load ONNX Runtime from {}: {e}", path.display()))?;
     let env = builder.with_name("cadet").with_telemetry(false).build().map_err(|e| anyhow!("cannot start ONNX Runtime: {e}"))?;
-    let _ = LOADED_FROM.set(std::fs::canonicalize(path).unwrap_or_else(|_| path.clone()));
+    let _ = LOADED_FROM.set(path);
     Ok(ENVIRONMENT.get_or_init(|| env))
 }
 

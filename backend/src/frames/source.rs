@@ -45,6 +45,13 @@ pub(crate) fn read_bytes(source: &FrameSource, limits: &FrameLimits) -> Result<V
             if meta.len() > limits.max_file_bytes {
                 return Err(too_large(meta.len()));
             }
+            // Kernel files (/proc, /sys) say 0 bytes whatever they hold, and
+            // some block when read (/proc/kmsg); a frame is never empty.
+            if meta.len() == 0 {
+                return Err(vec![Problem::Unreadable(String::from(
+                    "empty (0 bytes); a frame is a .safetensors file, at least its 8-byte header length",
+                ))]);
+            }
             let file = std::fs::File::open(&source.path).map_err(unreadable)?;
             // Bounded however the file grows while it is read.
             let mut bytes = Vec::with_capacity(usize::try_from(meta.len()).unwrap_or(0));

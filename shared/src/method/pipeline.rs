@@ -22,7 +22,7 @@ use crate::method::physics::{PhysicsParams, Reach};
 use crate::method::stability::StabilityMode;
 use crate::method::tcm::{Masking, RemovalOperator, RowSpan, merged_plan};
 use crate::metrics::plan_distance;
-use crate::openloop::{OpenLoopAccumulator, OpenLoopTruth, step_errors};
+use crate::openloop::{CompleteFrame, OpenLoopAccumulator, OpenLoopTruth, step_errors};
 use crate::params::{AuditParams, MinScore};
 use crate::planner::{PlanError, Planner, RemovalBatch, plan_rows, same_horizon};
 use crate::record::{AgentRecord, CsiRho, FlagsPerFrame, FrameRecord, Internal, OpenLoopVariants, Summary};
@@ -320,12 +320,13 @@ impl SummaryAccumulator {
         if let Some(t) = truth {
             // A frame enters all three variants or none, so they are over one set of frames.
             let errors = [&record.plan_base, &record.plan_influence_tcm, &record.plan_tcm].map(|plan| step_errors(plan, t));
-            if errors.iter().all(|e| OpenLoopAccumulator::enters(e, t.timestep_s)) {
-                for (acc, e) in self.open_loop.iter_mut().zip(&errors) {
-                    acc.add(e, t.timestep_s);
+            match errors.iter().map(|e| CompleteFrame::new(e, t.timestep_s)).collect::<Option<Vec<_>>>() {
+                Some(frames) => {
+                    for (acc, frame) in self.open_loop.iter_mut().zip(&frames) {
+                        acc.add(frame);
+                    }
                 }
-            } else {
-                self.open_loop_incomplete += 1;
+                None => self.open_loop_incomplete += 1,
             }
         }
     }
