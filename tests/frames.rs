@@ -80,13 +80,16 @@ fn synth_writes_valid_frames_with_ground_truth() {
     let one = dir.join("seed3-scene0000.safetensors");
     let text = stdout(&cadet(&["frames", "inspect", one.to_str().unwrap()]));
     assert!(text.contains("agent_features") && text.contains("f32 [") && text.contains("gt_plan 6 steps"), "{text}");
-    assert_eq!(cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--noise", "-1"]).status.code(), Some(2));
+    let negative = cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--noise", "-1"]);
+    assert_eq!(negative.status.code(), Some(2));
+    assert!(stderr(&negative).contains("--noise must be a finite number >= 0 (sigma, m), got -1"), "{}", stderr(&negative));
     assert_eq!(cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--scenes", "100001"]).status.code(), Some(2));
     // Files already there are never overwritten (the name does not say the
     // noise level they were written with), and nothing is written then.
     let before = std::fs::read(&one).unwrap();
     let again_noisy = cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--scenes", "13", "--seed", "3", "--noise", "1"]);
     assert_eq!(again_noisy.status.code(), Some(1));
+    assert!(stderr(&again_noisy).starts_with("cadet frames synth: "), "{}", stderr(&again_noisy));
     assert!(stderr(&again_noisy).contains("already holds 12 of the 13 frame files"), "{}", stderr(&again_noisy));
     assert_eq!(std::fs::read(&one).unwrap(), before);
     assert!(!dir.join("seed3-scene0012.safetensors").exists());

@@ -14,7 +14,7 @@ fn main() -> ExitCode {
     let args = cli::Cli::parse();
     match args.command {
         cli::Command::Bench(flags) => match flags.settings() {
-            Ok(settings) => exit_with(bench::run(&settings)),
+            Ok(settings) => exit_with("cadet bench", bench::run(&settings)),
             Err(err) => {
                 eprintln!("cadet bench: {err:#}");
                 ExitCode::from(2)
@@ -29,7 +29,7 @@ fn main() -> ExitCode {
         },
         cli::Command::Frames(command) => frames(&command),
         cli::Command::Serve(flags) => match flags.settings() {
-            Ok(settings) => exit_with(server::run(&settings)),
+            Ok(settings) => exit_with("cadet serve", server::run(&settings)),
             Err(err) => {
                 eprintln!("cadet serve: {err:#}");
                 ExitCode::from(2)
@@ -103,8 +103,12 @@ fn frames(command: &cli::FramesCommand) -> ExitCode {
             }
         },
         cli::FramesCommand::Synth { out, scenes, seed, noise } => {
-            if !(noise.is_finite() && *noise >= 0.0) || *scenes == 0 {
-                eprintln!("cadet frames synth: --scenes must be >= 1 and --noise a finite number >= 0");
+            if !(noise.is_finite() && *noise >= 0.0) {
+                eprintln!("cadet frames synth: --noise must be a finite number >= 0 (sigma, m), got {noise}");
+                return ExitCode::from(2);
+            }
+            if *scenes == 0 {
+                eprintln!("cadet frames synth: --scenes must be at least 1, got 0");
                 return ExitCode::from(2);
             }
             if *scenes > frames::synth::MAX_SYNTH_SCENES {
@@ -114,18 +118,19 @@ fn frames(command: &cli::FramesCommand) -> ExitCode {
                 );
                 return ExitCode::from(2);
             }
-            exit_with(frames::synth::synth(out, *scenes, *seed, *noise).map(|written| {
+            exit_with("cadet frames synth", frames::synth::synth(out, *scenes, *seed, *noise).map(|written| {
                 eprintln!("cadet frames synth: wrote {} frames to {}", written.len(), out.display());
             }))
         }
     }
 }
 
-fn exit_with(result: anyhow::Result<()>) -> ExitCode {
+/// The command's exit code; an error is printed after the command's name.
+fn exit_with(command: &str, result: anyhow::Result<()>) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("cadet: {err:#}");
+            eprintln!("{command}: {err:#}");
             ExitCode::FAILURE
         }
     }

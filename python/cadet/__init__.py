@@ -462,7 +462,7 @@ def audit(
     ``min_influence_m`` (metres; ``None``: the engine's default, 0: the
     paper's) is the raw plan change below which an agent is not scored;
     ``reach`` is the physics prior's (``closing``: a lead the ego meets counts at
-    any distance, else as ``speed``; ``speed``; the paper's ``fixed``).
+    any distance, else as ``speed``; ``speed``; ``fixed``: 60 m and 4 s at every speed).
     ``progress`` draws the CLI's progress bar on a terminal."""
     _expect("head", head, Head)
     params = _params(theta, rho_lo, rho_hi, lambda_, min_score, removal, stability, internal, min_influence_m, reach)
@@ -634,7 +634,7 @@ class Auditor:
 def prior_reach(ego_forward_mps: float, reach: str = "closing") -> Tuple[float, float]:
     """The physics prior's corridor look-ahead (m) and urgency horizon T_max
     (s) for an ego moving forward at ``ego_forward_mps`` (m/s; negative counts
-    as standing still), under ``reach`` (``closing``, ``speed`` or the paper's
+    as standing still), under ``reach`` (``closing``, ``speed`` or
     ``fixed``) and the engine's other defaults - the numbers an audit uses.
     Under ``closing``, an agent the ego meets at constant velocity is on the
     path past the look-ahead too; every other agent is held to it."""

@@ -15,7 +15,7 @@ class ContractError(Exception):
     """A head does not fit the ONNX head contract, or a frame does not fit the head; every violation is named."""
 
 class PyFrame:
-    path: str
+    path: Optional[str]
     frame_id: str
     environment: str
     class_names: List[str]

@@ -151,7 +151,7 @@ pub struct Summary {
     #[serde(default)]
     pub min_influence_m: f64,
     /// The physics prior's reach (`speed`, `fixed` or `closing`); a summary from before
-    /// the field existed used the paper's fixed reach.
+    /// the field existed used the fixed reach (60 m, 4 s).
     #[serde(default = "fixed_reach")]
     pub reach: Reach,
     /// How TCM removed the flagged agents (and CSI-rho its deleted set):

@@ -41,7 +41,8 @@ writes ``study.json`` (keys fixed, issue 14), ``study.md`` and SVG figures;
 ``--render`` rewrites a study's report from its ``study.json``, driving
 nothing (the cell cache keys on ``driving.py``, not on this file).
 Same arguments, same ``study.json`` apart from the timing keys
-(``audit_ms_per_tick``, ``config.wall_s``).
+(``audit_ms_per_tick``, ``config.wall_s``) and ``config.cells_from_cache``
+(how many cells a rerun read from the cell cache instead of driving).
 """
 
 from __future__ import annotations

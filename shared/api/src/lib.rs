@@ -96,7 +96,7 @@ impl Absent {
     const NEW: Self =
         Self { min_score: MinScore::REAL_FRAMES, min_influence_m: cadet_core::params::DEFAULT_MIN_INFLUENCE_M, reach: Reach::Closing };
     /// Before `min_score`: every agent audited; before `min_influence_m`
-    /// and `reach`: no floor and the paper's fixed reach.
+    /// and `reach`: no floor and the fixed reach.
     const STORED: Self = Self { min_score: MinScore::ALL, min_influence_m: 0.0, reach: Reach::Fixed };
 }
 
@@ -602,7 +602,7 @@ mod tests {
         assert_eq!((new.params.min_influence_m(), new.reach), (cadet_core::params::DEFAULT_MIN_INFLUENCE_M, Reach::Closing));
         let asked = RunParams::from_request(Some(r#"{"min_influence_m": 0.5, "reach": "fixed"}"#)).unwrap();
         assert_eq!((asked.params.min_influence_m(), asked.reach), (0.5, Reach::Fixed));
-        assert_eq!(asked.physics(), PhysicsParams::paper());
+        assert_eq!(asked.physics(), PhysicsParams::fixed());
         let stored: RunParams = serde_json::from_str(r#"{"theta":0.5,"removal":"mask","internal":true}"#).unwrap();
         assert_eq!((stored.params.min_influence_m(), stored.reach), (0.0, Reach::Fixed), "a run stored before the keys existed");
         let err = |t: &str| RunParams::from_request(Some(t)).unwrap_err().to_string();

@@ -20,19 +20,19 @@
 //! - `c`, detection confidence.
 //!
 //! ## Reach
-//! The paper fixes the look-ahead (60 m) and T_max (4 s), numbers for urban
-//! speeds. On a highway a slow lead 80 m ahead of an ego at 25 m/s is what
+//! The paper states no look-ahead and no T_max (Eq. 6 names T_max only).
+//! The fixed reach takes 60 m and 4 s, numbers for urban speeds, at every
+//! speed, as CADET did before issue 14. On a highway a slow lead 80 m ahead of an ego at 25 m/s is what
 //! the plan must answer, yet it gets pi = 0 and tau = 0 from them (issue 14).
 //! [`Reach::Speed`] lets both follow the ego's forward speed
 //! v: the corridor reaches as far as the ego travels over the plan horizon
 //! T plus its braking distance at a deceleration a, `v T + v^2 / (2 a)`,
 //! and T_max is that distance in time at v, `T + v / (2 a)`, so a static
 //! obstacle at the corridor's end has tau = 0 and tau grows as it nears.
-//! The paper's constants are the floor: T_max grows past 4 s from 6.8 m/s
+//! The fixed constants are the floor: T_max grows past 4 s from 6.8 m/s
 //! (T + v / (2 a) = 4 s at T = 3 s, a = 3.4 m/s^2) and the look-ahead past
 //! 60 m from 12.4 m/s, so on SpurGen's 11-15 m/s both are somewhat longer
-//! than the paper's (they change its tables by at most 0.008).
-//! [`Reach::Fixed`] is the paper's prior.
+//! (they change its tables by at most 0.008).
 //!
 //! [`Reach::Closing`] adds anticipation: an agent the ego would meet at
 //! constant velocity (a finite TTC: a slower lead in the lane, an oncoming
@@ -75,7 +75,7 @@ pub const BRAKE_DECEL_MPS2: f64 = 3.4;
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Reach {
-    /// The paper's constants (`lookahead_m`, `ttc_max_s`) at every speed.
+    /// The constants `lookahead_m`, `ttc_max_s` at every speed.
     Fixed,
     /// Following the ego's speed v: look-ahead `max(lookahead_m, v T + v^2/(2a))`,
     /// T_max `max(ttc_max_s, T + v/(2a))` (module docs).
@@ -110,7 +110,7 @@ impl Reach {
     /// One line for reports: which reach the prior used.
     pub fn describe(self) -> &'static str {
         match self {
-            Self::Fixed => "fixed reach (the paper's): corridor 60 m, T_max 4 s at every speed",
+            Self::Fixed => "fixed reach: corridor 60 m, T_max 4 s at every speed",
             Self::Speed => "speed-following reach: corridor max(60 m, v*3 s + v^2/(2*3.4 m/s^2)), T_max max(4 s, 3 s + v/(2*3.4 m/s^2))",
             Self::Closing => {
                 "closing reach: the speed-following reach (corridor max(60 m, v*3 s + v^2/(2*3.4 m/s^2)), T_max max(4 s, 3 s + v/(2*3.4 m/s^2))), and an agent the ego meets at constant velocity is on the path however far ahead"
@@ -167,8 +167,8 @@ impl Default for PhysicsConfig {
 }
 
 impl PhysicsConfig {
-    /// The paper's prior: the defaults with the fixed reach.
-    pub fn paper() -> Self {
+    /// The defaults with the fixed reach.
+    pub fn fixed() -> Self {
         Self { reach: Reach::Fixed, ..Self::default() }
     }
 
@@ -224,9 +224,9 @@ impl PhysicsParams {
         &self.config
     }
 
-    /// The paper's prior (fixed reach), validated.
-    pub fn paper() -> Self {
-        Self { config: PhysicsConfig::paper() }
+    /// The prior with the fixed reach, validated.
+    pub fn fixed() -> Self {
+        Self { config: PhysicsConfig::fixed() }
     }
 
     /// The same prior with another reach.
@@ -392,7 +392,7 @@ mod tests {
     fn the_reach_descriptions_quote_the_constants_in_force() {
         // describe() spells the numbers out (a &'static str for clap and the
         // reports): this keeps them from drifting when a constant changes.
-        let paper = PhysicsConfig::paper();
+        let paper = PhysicsConfig::fixed();
         let fixed = Reach::Fixed.describe();
         assert!(
             fixed.contains(&format!("corridor {} m", paper.lookahead_m)) && fixed.contains(&format!("T_max {} s", paper.ttc_max_s)),
@@ -410,7 +410,7 @@ mod tests {
 
     #[test]
     fn in_path_lead_is_fully_relevant_and_ttc_is_gap_over_closing_speed() {
-        let p = PhysicsParams::paper();
+        let p = PhysicsParams::fixed();
         // Gap between boxes: 30 - 2 (agent half length) - 2.042 (ego half length).
         let t = prior(&p, &EGO, &agent(30.0, 0.0, 4.0, 0.0));
         assert!((t.path_relevance - 1.0).abs() < 1e-12);
@@ -484,7 +484,7 @@ mod tests {
 
     #[test]
     fn urgency_follows_ttc() {
-        let p = PhysicsParams::paper();
+        let p = PhysicsParams::fixed();
         // Static object in path 14.042 m + 2 m ahead: gap 10 m at 10 m/s => TTC 1 s.
         let t = prior(&p, &EGO, &agent(14.042, 0.0, 0.0, 0.0));
         assert!((t.ttc_s.unwrap() - 1.0).abs() < 1e-9);
@@ -494,7 +494,7 @@ mod tests {
     #[test]
     fn speed_following_reach_is_plan_distance_plus_braking_distance_over_the_paper_floor() {
         let speed = PhysicsConfig { reach: Reach::Speed, ..PhysicsConfig::default() };
-        // Standing still and at urban speed: the paper's constants.
+        // Standing still and at urban speed: the fixed constants.
         assert_eq!(speed.reach_at(0.0), (60.0, 4.0));
         assert_eq!(speed.reach_at(-3.0), (60.0, 4.0));
         assert_eq!(speed.reach_at(f64::NAN), (60.0, 4.0));
@@ -514,7 +514,7 @@ mod tests {
         assert!(speed.reach_at(12.44).0 > 60.0);
         // Fixed: the paper's at every speed.
         for v in [0.0, 10.0, 25.0, 40.0] {
-            assert_eq!(PhysicsConfig::paper().reach_at(v), (60.0, 4.0));
+            assert_eq!(PhysicsConfig::fixed().reach_at(v), (60.0, 4.0));
         }
         // Monotone in speed.
         let mut last = (0.0, 0.0);
@@ -530,18 +530,18 @@ mod tests {
         // Ego at 25 m/s, a lead at 15 m/s 80 m ahead in the lane (issue 14's case).
         let ego = EgoState { vx_mps: 25.0, vy_mps: 0.0 };
         let lead = agent(80.0, 0.0, 15.0, 0.0);
-        let paper = prior(&PhysicsParams::paper(), &ego, &lead);
+        let paper = prior(&PhysicsParams::fixed(), &ego, &lead);
         assert_eq!((paper.path_relevance, paper.urgency, paper.rho), (0.0, 0.0, 0.0));
         let t = prior(&PhysicsParams::default(), &ego, &lead);
         assert!((t.path_relevance - 1.0).abs() < 1e-12);
         // TTC (80 - 2 - 2.042) / 10 = 7.6 s, beyond T_max 6.68 s: no urgency yet.
         assert!((t.ttc_s.unwrap() - 7.5958).abs() < 1e-9 && t.urgency == 0.0);
         assert!((t.rho - 0.81).abs() < 1e-12, "protected by the gate: {}", t.rho);
-        // Closer, 50 m: TTC 4.6 s is within T_max 6.68 s; under the paper's 4 s it is not.
+        // Closer, 50 m: TTC 4.6 s is within T_max 6.68 s; under the fixed 4 s it is not.
         let near = agent(50.0, 0.0, 15.0, 0.0);
         assert!(prior(&PhysicsParams::default(), &ego, &near).urgency > 0.3);
-        assert_eq!(prior(&PhysicsParams::paper(), &ego, &near).urgency, 0.0);
-        assert_eq!(PhysicsParams::default().with_reach(Reach::Fixed), PhysicsParams::paper());
+        assert_eq!(prior(&PhysicsParams::fixed(), &ego, &near).urgency, 0.0);
+        assert_eq!(PhysicsParams::default().with_reach(Reach::Fixed), PhysicsParams::fixed());
     }
 
     #[test]
