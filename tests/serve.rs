@@ -106,9 +106,5 @@ fn a_zero_worker_or_job_count_names_its_flag() {
 fn every_zero_flag_is_named_in_one_message() {
     let out = cadet(&["serve", "--addr", "127.0.0.1:0", "--max-frames", "0", "--jobs", "0", "--header-timeout-s", "0"]);
     assert_eq!(out.status.code(), Some(2));
-    assert!(
-        stderr(&out).contains("--max-frames, --header-timeout-s, --jobs must each be at least 1, got 0"),
-        "{}",
-        stderr(&out)
-    );
+    assert!(stderr(&out).contains("--max-frames, --header-timeout-s, --jobs must each be at least 1, got 0"), "{}", stderr(&out));
 }

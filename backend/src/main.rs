@@ -118,9 +118,12 @@ fn frames(command: &cli::FramesCommand) -> ExitCode {
                 );
                 return ExitCode::from(2);
             }
-            exit_with("cadet frames synth", frames::synth::synth(out, *scenes, *seed, *noise).map(|written| {
-                eprintln!("cadet frames synth: wrote {} frames to {}", written.len(), out.display());
-            }))
+            exit_with(
+                "cadet frames synth",
+                frames::synth::synth(out, *scenes, *seed, *noise).map(|written| {
+                    eprintln!("cadet frames synth: wrote {} frames to {}", written.len(), out.display());
+                }),
+            )
         }
     }
 }

@@ -13,7 +13,6 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
 
 use cadet_api::{ModelInfo, RunParams};
-use cadet_core::{AuditParams, ParamError};
 use cadet_core::bench::experiments::{BenchConfig, bench_report};
 use cadet_core::bench::spurgen::{SpurGenConfig, generate};
 use cadet_core::method::physics::{PhysicsConfig, Reach};
@@ -21,6 +20,7 @@ use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::record::FrameRecord;
+use cadet_core::{AuditParams, ParamError};
 use cadet_server::commands::audit::{AuditOutcome, run_keeping, write_out};
 use cadet_server::engine::OnnxPlanner;
 use cadet_server::frames::write::{frame_in_memory, write_frame as write_frame_file};

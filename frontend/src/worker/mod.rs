@@ -99,21 +99,35 @@ pub enum Reply {
     },
 }
 
+/// A reply as the worker writes it. Read straight from the text: going
+/// through `serde_json::Value` would compile the report's deserializers a
+/// second time into the page's wasm.
+#[derive(serde::Deserialize)]
+struct ReplyWire {
+    #[serde(default)]
+    ready: bool,
+    #[serde(default)]
+    wasm: Vec<(String, f64)>,
+    id: Option<u64>,
+    #[serde(default)]
+    ok: bool,
+    ms: Option<f64>,
+    view: Option<BenchView>,
+    error: Option<String>,
+}
+
 pub fn parse_reply(text: &str) -> Result<Reply, String> {
-    let mut v: Value = serde_json::from_str(text).map_err(|e| format!("reply is not JSON: {e}"))?;
-    if v.get("ready").is_some() {
-        let wasm: Vec<(String, f64)> = v.get_mut("wasm").map(Value::take).and_then(|w| serde_json::from_value(w).ok()).unwrap_or_default();
-        return Ok(Reply::Ready { wasm });
+    let reply: ReplyWire = serde_json::from_str(text).map_err(|e| format!("the reply is unreadable: {e}"))?;
+    if reply.ready {
+        return Ok(Reply::Ready { wasm: reply.wasm });
     }
-    let id = v.get("id").and_then(Value::as_u64).ok_or("reply has no id")?;
-    if v.get("ok").and_then(Value::as_bool) == Some(true) {
-        let ms = v.get("ms").and_then(Value::as_f64).ok_or("reply has no time")?;
-        let view = v.get_mut("view").map(Value::take).ok_or("reply has no report")?;
-        let view = serde_json::from_value(view).map_err(|e| format!("the report is unreadable: {e}"))?;
+    let id = reply.id.ok_or("reply has no id")?;
+    if reply.ok {
+        let ms = reply.ms.ok_or("reply has no time")?;
+        let view = reply.view.ok_or("reply has no report")?;
         Ok(Reply::Report { id, ms, view })
     } else {
-        let error = v.get("error").and_then(Value::as_str).unwrap_or("unknown error").to_string();
-        Ok(Reply::Failed { id, error })
+        Ok(Reply::Failed { id, error: reply.error.unwrap_or_else(|| String::from("unknown error")) })
     }
 }
 

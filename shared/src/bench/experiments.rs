@@ -22,7 +22,7 @@ use crate::bench::spurgen::{
     with_environment_shift, with_inserted_object,
 };
 use crate::method::correction::{CorrectionCandidate, PlanCorrection, largest_correction as largest_clean};
-use crate::method::criteria::{Criterion, flags};
+use crate::method::criteria::{Criterion, flags, random_k};
 use crate::method::influence::FrameAudit;
 use crate::method::pcr::pcr_score;
 use crate::method::physics::{LANE_HALF_WIDTH_M, PhysicsParams, Reach};
@@ -141,6 +141,28 @@ pub fn flag_counts(set: &AuditedSet, flags: &[Vec<bool>]) -> FlagCounts {
     c
 }
 
+/// Each agent of a re-render named by its index in the original scene
+/// (`index`: [`with_environment_shift`]'s map, original -> render); the trees a render
+/// adds get identities after the original agents.
+fn render_identities(index: &[Option<usize>], rendered: usize) -> Vec<u64> {
+    let mut identities: Vec<Option<u64>> = vec![None; rendered];
+    for (original, slot) in index.iter().enumerate() {
+        if let Some(id) = slot.and_then(|j| identities.get_mut(j)) {
+            *id = Some(original as u64);
+        }
+    }
+    let mut next_fresh = index.len() as u64;
+    identities
+        .into_iter()
+        .map(|id| {
+            id.unwrap_or_else(|| {
+                next_fresh += 1;
+                next_fresh - 1
+            })
+        })
+        .collect()
+}
+
 /// The random-k control's seed for a bench seed (fixed, so the control is
 /// reproducible; any constant works).
 pub fn random_k_seed(seed: u64) -> u64 {
@@ -216,7 +238,14 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
         set.restabilize(mode, &params);
         let plus_scenes: Vec<SpurScene> = clean.iter().map(|s| with_inserted_object(s, seed, 0.0)).collect();
         let plus = audit_set(&planner, plus_scenes, &physics, &params, mode, seed)?;
-        let shifted_scenes: Vec<SpurScene> = clean.iter().map(|s| with_environment_shift(s, seed)).collect();
+        let (shifted_scenes, shifted_identities): (Vec<SpurScene>, Vec<Vec<u64>>) = clean
+            .iter()
+            .map(|s| {
+                let (render, index) = with_environment_shift(s, seed);
+                let identities = render_identities(&index, render.truth.len());
+                (render, identities)
+            })
+            .unzip();
         let shifted = audit_set(&planner, shifted_scenes, &physics, &params, mode, seed)?;
         agents_audited += set.agents_ablated + plus.agents_ablated + shifted.agents_ablated;
         let substitutes = set.substitutes(&planner, seed);
@@ -225,8 +254,15 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
         // every probe of the module that masks them.
         let probe = |criterion: Criterion, random_seed: u64, masking: &Masking<'_>| -> Result<ProbeScores, PlanError> {
             let f = flags(criterion, &set.frames, &params, N_ENVIRONMENTS, random_seed);
-            let f_plus = flags(criterion, &plus.frames, &params, N_ENVIRONMENTS, random_seed ^ 1);
-            let f_shift = flags(criterion, &shifted.frames, &params, N_ENVIRONMENTS, random_seed ^ 2);
+            // One seed for the three sets: random-k's ranks are per frame
+            // and agent (the inserted object is appended, so indices name
+            // the agents; a re-render's dropped trees shift them), so its
+            // probes compare under the same intervention.
+            let f_plus = flags(criterion, &plus.frames, &params, N_ENVIRONMENTS, random_seed);
+            let f_shift = match criterion {
+                Criterion::RandomK => random_k(&shifted.frames, random_seed, &shifted_identities),
+                _ => flags(criterion, &shifted.frames, &params, N_ENVIRONMENTS, random_seed),
+            };
             let original = Flagged { set: &set, flags: &f };
             let shift = Some(Flagged { set: &shifted, flags: &f_shift });
             Ok(probe_module(&planner, original, Flagged { set: &plus, flags: &f_plus }, shift, &params, masking)?.scores())
@@ -653,4 +689,35 @@ pub fn bench_report(config: &BenchConfig) -> Result<BenchReport, BenchError> {
 /// The seed whose largest correction gained most (the figures draw it).
 pub fn best_correction(outputs: &[SeedOutput]) -> Option<&SeedOutput> {
     Correction::best_by(outputs, |o| &o.report.tcm.largest_correction)
+}
+
+#[cfg(test)]
+mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
+    use super::*;
+    use crate::bench::spurgen::render_in;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
+
+    #[test]
+    fn a_render_names_its_agents_by_their_original_index() {
+        // Agent 1 (a tree) dropped, the others shift up; one tree appended.
+        assert_eq!(render_identities(&[Some(0), None, Some(1), Some(2)], 4), [0, 2, 3, 4]);
+        // A render in the scene's own environment is the scene.
+        let scene = &generate(&SpurGenConfig { scenes: 1, seed: 0, noise: 0.0 })[0];
+        let (same, index) = render_in(scene, scene.environment, 0);
+        assert_eq!(render_identities(&index, same.truth.len()), (0..scene.truth.len() as u64).collect::<Vec<_>>());
+        // A shifted render keeps each kept agent under its identity.
+        for scene in generate(&SpurGenConfig { scenes: 30, seed: 1, noise: 0.0 }) {
+            let (shifted, index) = with_environment_shift(&scene, 1);
+            for (j, &id) in render_identities(&index, shifted.truth.len()).iter().enumerate() {
+                if let Some(original) = scene.truth.get(id as usize) {
+                    // The same agent: its category and true place (its
+                    // confidence is the new environment's).
+                    let (a, b) = (original, &shifted.truth[j]);
+                    assert_eq!((a.category, a.state.x_m, a.state.y_m), (b.category, b.state.x_m, b.state.y_m));
+                }
+            }
+        }
+    }
 }

@@ -715,9 +715,9 @@ pub fn shifted_environment(env: Environment) -> Environment {
 
 /// The distribution-shift perturbation of CCS: the same causal layout
 /// rendered in the shifted environment, with that environment's confidence
-/// and clutter model ([`render_in`]).
-pub fn with_environment_shift(scene: &SpurScene, seed: u64) -> SpurScene {
-    render_in(scene, shifted_environment(scene.environment), seed).0
+/// and clutter model, and where each agent of `scene` is in it ([`render_in`]).
+pub fn with_environment_shift(scene: &SpurScene, seed: u64) -> (SpurScene, Vec<Option<usize>>) {
+    render_in(scene, shifted_environment(scene.environment), seed)
 }
 
 #[cfg(test)]

@@ -3,7 +3,7 @@
 //! frame; TCM then masks the flagged agents through the same operator, so
 //! criteria differ only in what they flag.
 
-use rand::Rng;
+use rand::RngCore;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -18,7 +18,12 @@ pub enum Criterion {
     /// No module: nothing is flagged.
     #[serde(rename = "none")]
     None,
-    /// k random agents per frame, k = PCR's flag count in that frame.
+    /// k random agents per frame, k = PCR's flag count in that frame. Each
+    /// agent's random rank is its own (drawn by frame and agent identity,
+    /// [`random_k`]), so a probe's variant of a frame masks the same
+    /// original agents wherever the count allows: CSI-ins and CCS compare
+    /// plans "under the same intervention" (paper Sec. IV-B) and do not
+    /// measure a fresh draw.
     #[serde(rename = "random-k")]
     RandomK,
     /// The k lowest-confidence agents per frame, k as for random-k.
@@ -90,14 +95,8 @@ pub fn flags(criterion: Criterion, frames: &[FrameAudit], params: &AuditParams, 
             map_agents(frames, |a| rejected.get(a.group).copied().unwrap_or(false) && relied_upon(a, params))
         }
         Criterion::RandomK => {
-            let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            frames
-                .iter()
-                .map(|f| {
-                    let k = f.agents.iter().filter(|a| a.flagged).count();
-                    random_subset(&mut rng, f.agents.len(), k)
-                })
-                .collect()
+            let identities: Vec<Vec<u64>> = frames.iter().map(|f| (0..f.agents.len() as u64).collect()).collect();
+            random_k(frames, seed, &identities)
         }
         Criterion::ConfidenceK => frames
             .iter()
@@ -139,19 +138,33 @@ pub fn invariance_rejected(frames: &[FrameAudit], n_environments: usize) -> Vec<
         .collect()
 }
 
-/// k distinct indices out of n, uniformly (partial Fisher-Yates).
-fn random_subset(rng: &mut ChaCha8Rng, n: usize, k: usize) -> Vec<bool> {
-    let mut idx: Vec<usize> = (0..n).collect();
-    let k = k.min(n);
-    for i in 0..k {
-        let j = rng.random_range(i..n);
-        idx.swap(i, j);
-    }
-    let mut out = vec![false; n];
-    for &i in &idx[..k] {
-        out[i] = true;
-    }
-    out
+/// Random-k's flags when `identities[f][i]` names agent i of frame f: an
+/// agent keeps its identity across a probe's variants of a frame (its
+/// index in the original scene), so it keeps its random rank. With the
+/// identity its index, this is [`flags`]' random-k; the bench passes the
+/// original indices of a re-rendered scene, whose dropped trees shift the
+/// agents after them.
+pub fn random_k(frames: &[FrameAudit], seed: u64, identities: &[Vec<u64>]) -> Vec<Vec<bool>> {
+    frames
+        .iter()
+        .zip(identities)
+        .enumerate()
+        .map(|(frame, (f, ids))| random_subset(seed, frame as u64, ids, f.agents.iter().filter(|a| a.flagged).count()))
+        .collect()
+}
+
+/// k of the agents named by `identities`, uniformly: the k of lowest
+/// random rank. Agent `id`'s rank in frame `frame` is the `id`-th draw of
+/// ChaCha stream `frame`, so it depends on nothing else.
+fn random_subset(seed: u64, frame: u64, identities: &[u64], k: usize) -> Vec<bool> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(frame);
+    let by_identity: Vec<u64> = (0..=identities.iter().max().map_or(0, |&m| m as usize)).map(|_| rng.next_u64()).collect();
+    let ranks: Vec<u64> = identities.iter().map(|&id| by_identity[id as usize]).collect();
+    // Agent i is among the k lowest when fewer than k rank below it. A
+    // frame has tens of agents, and a sort would add kilobytes to the wasm.
+    let below = |i: usize| (0..ranks.len()).filter(|&j| (ranks[j], j) < (ranks[i], i)).count();
+    (0..ranks.len()).map(|i| below(i) < k).collect()
 }
 
 #[cfg(test)]
@@ -228,11 +241,39 @@ mod tests {
 
     #[test]
     fn random_subset_has_k_elements_and_is_seeded() {
-        let mut a = ChaCha8Rng::seed_from_u64(7);
-        let mut b = ChaCha8Rng::seed_from_u64(7);
-        let x = random_subset(&mut a, 10, 4);
+        let ids: Vec<u64> = (0..10).collect();
+        let x = random_subset(7, 0, &ids, 4);
         assert_eq!(x.iter().filter(|&&f| f).count(), 4);
-        assert_eq!(x, random_subset(&mut b, 10, 4));
-        assert_eq!(random_subset(&mut a, 3, 9).iter().filter(|&&f| f).count(), 3);
+        assert_eq!(x, random_subset(7, 0, &ids, 4));
+        assert_ne!((0..20).map(|frame| random_subset(7, frame, &ids, 4)).collect::<std::collections::BTreeSet<_>>().len(), 1);
+        assert_eq!(random_subset(7, 1, &ids[..3], 9).iter().filter(|&&f| f).count(), 3);
+        // An agent's rank follows its identity, not its place: reversed
+        // identities give the reversed flags.
+        let reversed: Vec<u64> = ids.iter().rev().copied().collect();
+        let mut back = random_subset(7, 0, &reversed, 4);
+        back.reverse();
+        assert_eq!(back, x);
+    }
+
+    #[test]
+    fn random_k_masks_the_same_original_agents_after_an_agent_is_appended() {
+        // The insertion probe appends one agent: with the same k, the draw
+        // either keeps every original agent's flag or swaps exactly one for
+        // the appended agent, which is drawn as often as any other.
+        let (n, k) = (8, 3);
+        let ids: Vec<u64> = (0..=n as u64).collect();
+        let mut appended_drawn = 0;
+        for frame in 0..400 {
+            let original = random_subset(11, frame, &ids[..n], k);
+            let plus = random_subset(11, frame, &ids, k);
+            if plus[n] {
+                appended_drawn += 1;
+                assert_eq!(original.iter().zip(&plus).filter(|(a, b)| a != b).count(), 1, "frame {frame}");
+            } else {
+                assert_eq!(original[..], plus[..n], "frame {frame}");
+            }
+        }
+        // k / (n + 1) = 1/3 of 400 frames: 133 expected, sd 9.4.
+        assert!((100..=166).contains(&appended_drawn), "{appended_drawn}");
     }
 }
