@@ -1,6 +1,8 @@
 //! The counterfactual probes of paper Sec. IV-B, run on SpurGen where ground
 //! truth exists, for a frozen planner with one flagging module in front of
-//! it. Every probe measures the *complete pipeline* (flag, mask, plan):
+//! it. Every probe measures the *complete pipeline* (flag, mask, plan), CRI
+//! with the unperturbed scene's flags (its braking changes one agent's
+//! speed, not who is in the scene, and that agent is in the path):
 //!
 //! - **CSI-rho** `= 1 - E d(a_dag, a_dag without {rho < rho_lo})`: the naive
 //!   probe, degenerate for any module that masks by rho (physics-only scores
