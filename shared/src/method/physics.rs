@@ -22,8 +22,9 @@
 //! ## Reach
 //! The paper states no look-ahead and no T_max (Eq. 6 names T_max only).
 //! The fixed reach takes 60 m and 4 s, numbers for urban speeds, at every
-//! speed, as CADET did before issue 14. On a highway a slow lead 80 m ahead of an ego at 25 m/s is what
-//! the plan must answer, yet it gets pi = 0 and tau = 0 from them (issue 14).
+//! speed, as CADET did before issue 14. On a highway a slow lead 80 m ahead
+//! of an ego at 25 m/s is what the plan must answer, yet it gets pi = 0 and
+//! tau = 0 from them (issue 14).
 //! [`Reach::Speed`] lets both follow the ego's forward speed
 //! v: the corridor reaches as far as the ego travels over the plan horizon
 //! T plus its braking distance at a deceleration a, `v T + v^2 / (2 a)`,
@@ -392,16 +393,16 @@ mod tests {
     fn the_reach_descriptions_quote_the_constants_in_force() {
         // describe() spells the numbers out (a &'static str for clap and the
         // reports): this keeps them from drifting when a constant changes.
-        let paper = PhysicsConfig::fixed();
+        let constants = PhysicsConfig::fixed();
         let fixed = Reach::Fixed.describe();
         assert!(
-            fixed.contains(&format!("corridor {} m", paper.lookahead_m)) && fixed.contains(&format!("T_max {} s", paper.ttc_max_s)),
+            fixed.contains(&format!("corridor {} m", constants.lookahead_m)) && fixed.contains(&format!("T_max {} s", constants.ttc_max_s)),
             "{fixed}"
         );
         for following in [Reach::Speed.describe(), Reach::Closing.describe()] {
             for quoted in [
-                format!("max({} m, v*{} s + v^2/(2*{} m/s^2))", paper.lookahead_m, PLAN_HORIZON_S, BRAKE_DECEL_MPS2),
-                format!("max({} s, {} s + v/(2*{} m/s^2))", paper.ttc_max_s, PLAN_HORIZON_S, BRAKE_DECEL_MPS2),
+                format!("max({} m, v*{} s + v^2/(2*{} m/s^2))", constants.lookahead_m, PLAN_HORIZON_S, BRAKE_DECEL_MPS2),
+                format!("max({} s, {} s + v/(2*{} m/s^2))", constants.ttc_max_s, PLAN_HORIZON_S, BRAKE_DECEL_MPS2),
             ] {
                 assert!(following.contains(&quoted), "{following} lacks {quoted}");
             }
@@ -492,7 +493,7 @@ mod tests {
     }
 
     #[test]
-    fn speed_following_reach_is_plan_distance_plus_braking_distance_over_the_paper_floor() {
+    fn speed_following_reach_is_plan_distance_plus_braking_distance_over_the_fixed_floor() {
         let speed = PhysicsConfig { reach: Reach::Speed, ..PhysicsConfig::default() };
         // Standing still and at urban speed: the fixed constants.
         assert_eq!(speed.reach_at(0.0), (60.0, 4.0));
@@ -506,13 +507,13 @@ mod tests {
         let (l, t) = speed.reach_at(25.0);
         assert!((l - (75.0 + 625.0 / 6.8)).abs() < 1e-9, "{l}");
         assert!((t - l / 25.0).abs() < 1e-12, "T_max is the corridor in time");
-        // Where each leaves the paper's floor (the module's docs): T_max at
+        // Where each leaves the fixed floor (the module's docs): T_max at
         // 6.8 m/s, the look-ahead at 12.43 m/s (v^2 + 20.4 v = 408).
         assert_eq!(speed.reach_at(6.79).1, 4.0);
         assert!(speed.reach_at(6.81).1 > 4.0);
         assert_eq!(speed.reach_at(12.42).0, 60.0);
         assert!(speed.reach_at(12.44).0 > 60.0);
-        // Fixed: the paper's at every speed.
+        // Fixed: the same at every speed.
         for v in [0.0, 10.0, 25.0, 40.0] {
             assert_eq!(PhysicsConfig::fixed().reach_at(v), (60.0, 4.0));
         }
@@ -526,12 +527,12 @@ mod tests {
     }
 
     #[test]
-    fn a_slow_lead_beyond_the_paper_corridor_is_seen_at_highway_speed() {
+    fn a_slow_lead_beyond_the_fixed_corridor_is_seen_at_highway_speed() {
         // Ego at 25 m/s, a lead at 15 m/s 80 m ahead in the lane (issue 14's case).
         let ego = EgoState { vx_mps: 25.0, vy_mps: 0.0 };
         let lead = agent(80.0, 0.0, 15.0, 0.0);
-        let paper = prior(&PhysicsParams::fixed(), &ego, &lead);
-        assert_eq!((paper.path_relevance, paper.urgency, paper.rho), (0.0, 0.0, 0.0));
+        let fixed = prior(&PhysicsParams::fixed(), &ego, &lead);
+        assert_eq!((fixed.path_relevance, fixed.urgency, fixed.rho), (0.0, 0.0, 0.0));
         let t = prior(&PhysicsParams::default(), &ego, &lead);
         assert!((t.path_relevance - 1.0).abs() < 1e-12);
         // TTC (80 - 2 - 2.042) / 10 = 7.6 s, beyond T_max 6.68 s: no urgency yet.
