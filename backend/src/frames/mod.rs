@@ -354,6 +354,13 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
             None
         }
     };
+    // Records and sigma's groups are keyed by these: an empty one is a
+    // writer's slip, not a name (left out, each has its default).
+    for (key, default) in [("frame_id", "the file's stem"), ("environment", "`unknown`")] {
+        if metadata.get(key).is_some_and(|v| v.trim().is_empty()) {
+            problems.push(Problem::Metadata { key, problem: format!("is empty (leave it out for {default})") });
+        }
+    }
     let frame_id = metadata
         .get("frame_id")
         .cloned()
@@ -629,6 +636,11 @@ mod tests {
     /// A frame file of `f32`/`i32` tensors (name, dtype, shape) with the
     /// contract's metadata, for the reader to judge.
     fn file_of(tensors: &[(&str, Dtype, Vec<usize>)]) -> Vec<u8> {
+        file_with(tensors, &[])
+    }
+
+    /// [`file_of`] with more metadata.
+    fn file_with(tensors: &[(&str, Dtype, Vec<usize>)], extra: &[(&str, &str)]) -> Vec<u8> {
         // f32 elements of bytes 0x3f are 0.747: a valid box size and score;
         // other dtypes are zeros (class index 0).
         let data: Vec<Vec<u8>> = tensors
@@ -642,7 +654,8 @@ mod tests {
             .zip(&data)
             .map(|((name, dtype, shape), d)| (*name, TensorView::new(*dtype, shape.clone(), d).unwrap()))
             .collect();
-        let metadata = HashMap::from([("class_names".to_string(), "[\"car\"]".to_string())]);
+        let mut metadata = HashMap::from([("class_names".to_string(), "[\"car\"]".to_string())]);
+        metadata.extend(extra.iter().map(|(k, v)| (k.to_string(), v.to_string())));
         safetensors::serialize(views, Some(metadata)).unwrap()
     }
 
@@ -698,6 +711,32 @@ mod tests {
         let mut short = others(5);
         short.push((AGENT_BOXES, Dtype::F16, vec![6, 7]));
         assert!(problems_of(&file_of(&short)).contains(&String::from("tensor `agent_velocity` has shape [5, 2], expected [6, 2]")));
+    }
+
+    #[test]
+    fn an_empty_frame_id_or_environment_is_named() {
+        let tensors = [
+            (AGENT_BOXES, Dtype::F32, vec![2, 7]),
+            (AGENT_VELOCITY, Dtype::F32, vec![2, 2]),
+            (AGENT_SCORE, Dtype::F32, vec![2]),
+            (AGENT_CLASS, Dtype::I64, vec![2]),
+            (EGO_VELOCITY, Dtype::F32, vec![2]),
+        ];
+        assert_eq!(
+            problems_of(&file_with(&tensors, &[("frame_id", ""), ("environment", " ")])),
+            [
+                "metadata `frame_id`: is empty (leave it out for the file's stem)",
+                "metadata `environment`: is empty (leave it out for `unknown`)"
+            ]
+        );
+        let frame = parse_frame(
+            &file_with(&tensors, &[("frame_id", "a"), ("environment", "rain")]),
+            Path::new("f.safetensors"),
+            &FrameLimits::default(),
+        );
+        assert!(frame.is_ok_and(|f| f.frame_id == "a" && f.environment == "rain"));
+        let frame = parse_frame(&file_of(&tensors), Path::new("dir/scene7.safetensors"), &FrameLimits::default()).unwrap();
+        assert_eq!((frame.frame_id.as_str(), frame.environment.as_str()), ("scene7", "unknown"));
     }
 
     #[test]
