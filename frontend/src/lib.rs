@@ -38,8 +38,8 @@ use pages::workbench::Workbench;
 use state::settings::Settings;
 pub use state::workbench::{AppState, BenchMode};
 
-/// The worker script Trunk writes for the `bench-worker` binary.
-pub const WORKER_URL: &str = "./bench-worker_loader.js";
+/// The worker script that starts the `bench-worker` binary (`static/bench-worker-loader.js`).
+pub const WORKER_URL: &str = "./bench-worker-loader.js";
 
 /// The page, with settings from the URL and the tables in the worker.
 #[component]

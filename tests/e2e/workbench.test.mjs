@@ -28,12 +28,17 @@ const LABELS = {
 async function open(browser, query = '') {
   const page = await browser.newPage({ viewport: { width: 1400, height: 1800 }, acceptDownloads: true });
   const errors = [];
+  // Warnings the page or its bench worker print (Playwright reports a worker's console on the page).
+  const warnings = [];
   page.on('pageerror', (e) => { errors.push(e.message); console.log(`pageerror: ${e.message.slice(0, 500)}`); });
-  page.on('console', (m) => { if (m.type() === 'error') console.log(`console error: ${m.text().slice(0, 500)}`); });
+  page.on('console', (m) => {
+    if (m.type() === 'error') console.log(`console error: ${m.text().slice(0, 500)}`);
+    if (m.type() === 'warning') warnings.push(m.text());
+  });
   await page.goto(URL + query);
   await page.waitForSelector('#ready', { timeout: 60000 });
   await benchDone(page);
-  return { page, errors };
+  return { page, errors, warnings };
 }
 
 /** Waits until the bench tables are the report for the page's current settings (`--theta T` when given). */
@@ -96,7 +101,7 @@ for (const mode of ['WebGPU', 'WebGL2']) {
     const browser = await chromium.launch({ executablePath: '/usr/bin/chromium', args });
     const m = (measured[mode.toLowerCase()] = {});
     try {
-      const { page, errors } = await open(browser);
+      const { page, errors, warnings } = await open(browser);
       const tag = mode.toLowerCase();
 
       // The scene canvas: this mode's backend drew non-background pixels.
@@ -307,6 +312,8 @@ for (const mode of ['WebGPU', 'WebGL2']) {
       const upd = m.rethreshold.updated_ms;
       assert.ok(upd.median <= 16, `re-threshold → plane and tables updated in ≤ 16 ms (${JSON.stringify(upd)})`);
       assert.deepEqual(errors, []);
+      // wasm-bindgen warns once per module started with its deprecated init form (a bare URL).
+      assert.deepEqual(warnings.filter((w) => w.includes('deprecated')), [], 'no deprecation warning from the page or its worker');
     } finally {
       await browser.close();
     }
