@@ -184,12 +184,16 @@ async fn get_text(path: &str) -> Result<String, ApiError> {
 }
 
 fn from_json<T: serde::de::DeserializeOwned>(path: &str, text: &str) -> Result<T, ApiError> {
-    serde_json::from_str(text).map_err(|e| ApiError {
+    serde_json::from_str(text).map_err(|e| unreadable(path, &e))
+}
+
+fn unreadable(path: &str, e: &serde_json::Error) -> ApiError {
+    ApiError {
         status: 200,
         code: String::from("unreadable"),
         message: format!("the answer of GET {API}/{path} is not what this page expects ({e})"),
         retry_after_s: None,
-    })
+    }
 }
 
 async fn get_json<T: serde::de::DeserializeOwned>(path: &str) -> Result<T, ApiError> {
@@ -208,7 +212,8 @@ pub async fn runs() -> Result<Vec<RunInfo>, ApiError> {
 
 /// `GET /api/audits/{id}`: the run, its frame files and its report files.
 pub async fn run(id: &str) -> Result<RunDetail, ApiError> {
-    get_json(&format!("audits/{}", encode(id))).await
+    let path = format!("audits/{}", encode(id));
+    RunDetail::from_json(&get_text(&path).await?).map_err(|e| unreadable(&path, &e))
 }
 
 /// `POST /api/audits`: the model, the parameters (JSON text) and one

@@ -148,6 +148,10 @@ for (const mode of ['WebGPU', 'WebGL2']) {
       assert.ok(a11y.count >= Object.keys(LABELS).length + 7, `controls in the accessibility tree (${a11y.count})`);
       assert.deepEqual(a11y.unnamed, [], 'every control has an accessible name');
       assert.deepEqual(await controlsOutsideSidebar(page), [], 'every control lies inside the sidebar');
+      // Each table row is named by its first cell: a row header a screen reader reads with every cell.
+      const rowHeads = await page.$$eval('figure.table tbody tr', (rs) => rs.map((r) => `${r.firstElementChild?.tagName}:${r.firstElementChild?.getAttribute('scope')}`));
+      assert.ok(rowHeads.length > 20, `the bench tables have rows (${rowHeads.length})`);
+      assert.deepEqual([...new Set(rowHeads)], ['TH:row'], 'every bench table row starts with a row header');
 
       // Theta by mouse: flags re-threshold at once, the bench tables follow.
       const flaggedBefore = Number(await page.textContent(FLAGGED));

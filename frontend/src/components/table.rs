@@ -23,11 +23,21 @@ pub fn table_figure(table: Table, id: String) -> impl IntoView {
             <table aria-labelledby=table_label>
                 <thead><tr>{header}</tr></thead>
                 <tbody>
-                    {table.rows.into_iter().map(|row| view! {
-                        <tr>{row.into_iter().zip(numeric.clone()).map(|(c, n)| {
+                    {table.rows.into_iter().map(|row| {
+                        // The first cell names its row (a module, a planner, a
+                        // criterion): a row header, so a screen reader reads it
+                        // with every cell of the row.
+                        let mut cells = row.into_iter().zip(numeric.clone());
+                        let row_header = cells.next().map(|(c, n)| {
                             let strong = c.is_strong();
-                            view! { <td class:n=n class:strong=strong data-value=c.value().map(|v| v.to_string())>{c.shown()}</td> }
-                        }).collect_view()}</tr>
+                            view! { <th scope="row" class:n=n class:strong=strong data-value=c.value().map(|v| v.to_string())>{c.shown()}</th> }
+                        });
+                        view! {
+                            <tr>{row_header}{cells.map(|(c, n)| {
+                                let strong = c.is_strong();
+                                view! { <td class:n=n class:strong=strong data-value=c.value().map(|v| v.to_string())>{c.shown()}</td> }
+                            }).collect_view()}</tr>
+                        }
                     }).collect_view()}
                 </tbody>
             </table>

@@ -268,13 +268,32 @@ pub struct FileInfo {
 }
 
 /// `GET /api/audits/{id}`: the run, its frame files and its report files
-/// (`summary.md`, the SVG figures).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// (`summary.md`, the SVG figures). Read with [`RunDetail::from_json`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunDetail {
     #[serde(flatten)]
     pub run: RunInfo,
     pub files: Vec<FileInfo>,
     pub reports: Vec<String>,
+}
+
+impl RunDetail {
+    /// Reads a run's detail from its JSON text.
+    ///
+    /// The text is read twice, as the run and for its files, as
+    /// [`parse_event`] reads an event: a derived reader of the flattened run
+    /// would buffer it first and compile the summary's deserializers a
+    /// second time into the browser's wasm.
+    pub fn from_json(text: &str) -> Result<Self, serde_json::Error> {
+        #[derive(Deserialize)]
+        struct Listing {
+            files: Vec<FileInfo>,
+            reports: Vec<String>,
+        }
+        let run: RunInfo = serde_json::from_str(text)?;
+        let Listing { files, reports } = serde_json::from_str(text)?;
+        Ok(Self { run, files, reports })
+    }
 }
 
 /// `202` of `POST /api/audits`.
@@ -608,6 +627,30 @@ mod tests {
         let err = |t: &str| RunParams::from_request(Some(t)).unwrap_err().to_string();
         assert_eq!(err(r#"{"reach": "far"}"#), "reach `far` is not one of closing, speed, fixed");
         assert!(err(r#"{"min_influence_m": -0.1}"#).contains("min_influence_m must be a finite number >= 0"));
+    }
+
+    #[test]
+    fn a_run_detail_reads_back_what_the_server_writes() {
+        let run = RunInfo {
+            id: String::from("r1"),
+            status: RunStatus::Done,
+            model: String::from("head"),
+            params: RunParams::default(),
+            frames: 2,
+            created_ms: 1,
+            updated_ms: 2,
+            error: Some(String::from("frame 1: bad")),
+            summary: None,
+            events: 3,
+        };
+        let files = vec![FileInfo { index: 0, name: String::from("a.safetensors"), bytes: 10 }];
+        let detail = RunDetail { run, files, reports: vec![String::from("summary.md")] };
+        let text = serde_json::to_string(&detail).unwrap();
+        assert!(text.starts_with(r#"{"id":"r1","status":"done""#), "the run's keys at the top level: {text}");
+        assert_eq!(RunDetail::from_json(&text).unwrap(), detail);
+        let without_files = text.replace(r#""files""#, r#""file_list""#);
+        assert!(RunDetail::from_json(&without_files).unwrap_err().to_string().contains("missing field `files`"));
+        assert!(RunDetail::from_json(r#"{"files": [], "reports": []}"#).unwrap_err().to_string().contains("missing field `id`"));
     }
 
     #[test]

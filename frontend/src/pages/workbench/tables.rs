@@ -48,7 +48,7 @@ fn QualityTable(state: AppState) -> impl IntoView {
                 <tbody>
                     <For each=move || criteria.get() key=|c| *c let:c>
                         <tr class:selected=move || current.get() == c data-criterion=c.name()>
-                            <td>{criterion_label(c)}</td>
+                            <th scope="row">{criterion_label(c)}</th>
                             <td class="n" data-col="flagged">{cell(c, |q| q.flagged.to_string())}</td>
                             <td class="n" data-col="precision">{cell(c, |q| format!("{:.3}", q.score.precision))}</td>
                             <td class="n" data-col="recall">{cell(c, |q| format!("{:.3}", q.score.recall))}</td>
