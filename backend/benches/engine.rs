@@ -79,8 +79,6 @@ pub fn synthetic_frame(n: usize) -> Frame {
         inputs,
         truth: None,
         metadata: HashMap::new(),
-        environment_index: 0,
-        group: vec![0; n],
     }
 }
 

@@ -29,7 +29,7 @@ pub fn write_figures(dir: &Path, figures: &[Figure]) -> anyhow::Result<Vec<PathB
         .iter()
         .map(|f| {
             let path = dir.join(&f.name);
-            std::fs::write(&path, &f.svg).with_context(|| format!("writing {}", path.display()))?;
+            write_atomic(&path, &f.svg)?;
             Ok(path)
         })
         .collect()

@@ -21,7 +21,8 @@ bad frame never written). SpurGen and the bench are :mod:`cadet.spurgen` and
 not).
 
 Errors: :class:`FrameError` (a frame file), :class:`ContractError` (a head,
-or a frame that does not fit the head), :class:`ValueError` (parameters),
+or a frame that does not fit the head), both a :class:`CadetError` (catch
+that for either); :class:`ValueError` (parameters),
 :class:`TypeError` (an object where a :class:`Head` or :class:`Frame`
 belongs), :class:`OSError` (a head file that is missing, a folder that cannot
 be written), each with the CLI's message. The GIL is released while the engine runs.
@@ -45,11 +46,12 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from . import _cadet
-from ._cadet import ContractError, FrameError
+from ._cadet import CadetError, ContractError, FrameError
 
 __all__ = [
     "AuditResult",
     "Auditor",
+    "CadetError",
     "ContractError",
     "Frame",
     "FrameError",

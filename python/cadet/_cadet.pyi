@@ -8,10 +8,13 @@ import numpy as np
 
 _Path = Union[str, PathLike[str]]
 
-class FrameError(Exception):
+class CadetError(Exception):
+    """The base of CADET's own errors: FrameError and ContractError."""
+
+class FrameError(CadetError):
     """A frame file is malformed or does not fit the frame contract; the message names the file and every problem."""
 
-class ContractError(Exception):
+class ContractError(CadetError):
     """A head does not fit the ONNX head contract, or a frame does not fit the head; every violation is named."""
 
 class PyFrame:

@@ -25,7 +25,7 @@ use cadet_server::commands::audit::{AuditOutcome, run_keeping, write_out};
 use cadet_server::engine::OnnxPlanner;
 use cadet_server::frames::write::{frame_in_memory, write_frame as write_frame_file};
 use cadet_server::frames::{Frame, FrameLimits, Tensor, Values, read_frame as read_frame_file};
-use cadet_server::runner::audit_one;
+use cadet_server::runner::{FramesError, audit_one};
 use cadet_server::settings::{AuditSettings, Device, EngineSettings};
 use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::create_exception;
@@ -35,14 +35,20 @@ use pyo3::types::PyDict;
 
 create_exception!(
     _cadet,
-    FrameError,
+    CadetError,
     PyException,
+    "The base of CADET's own errors: FrameError (a frame file) and ContractError (a head, or a frame that does not fit it)."
+);
+create_exception!(
+    _cadet,
+    FrameError,
+    CadetError,
     "A frame file is malformed or does not fit the frame contract (DESIGN.md section 4); the message names the file and every problem."
 );
 create_exception!(
     _cadet,
     ContractError,
-    PyException,
+    CadetError,
     "A planning head does not fit the ONNX head contract (DESIGN.md section 3), or a frame does not fit the head; the message names every violation."
 );
 
@@ -357,11 +363,10 @@ fn audit(
     let settings =
         AuditSettings { model: head.planner.path.clone(), frames, out: None, run, engine: head.engine.clone(), workers, quiet: !progress };
     let outcome = py.detach(|| run_keeping(&settings, true)).map_err(|e| {
-        let text = format!("{e:#}");
         // The audit's own words when the frames are the problem (no files,
         // or none that could be audited, each with its reasons).
-        let frames = ["listing frame files", "no frame files", "no frame could be audited"];
-        if frames.iter().any(|p| text.starts_with(p)) { FrameError::new_err(text) } else { PyRuntimeError::new_err(text) }
+        let text = format!("{e:#}");
+        if e.is::<FramesError>() { FrameError::new_err(text) } else { PyRuntimeError::new_err(text) }
     })?;
     Ok(PyAuditRun { outcome, params: run.params })
 }
@@ -474,6 +479,7 @@ fn prior_reach(ego_forward_mps: f64, reach: &str) -> PyResult<(f64, f64)> {
 #[pymodule]
 fn _cadet(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
+    m.add("CadetError", py.get_type::<CadetError>())?;
     m.add("FrameError", py.get_type::<FrameError>())?;
     m.add("ContractError", py.get_type::<ContractError>())?;
     m.add_class::<PyFrame>()?;

@@ -401,6 +401,9 @@ def test_frames_that_cannot_be_audited_are_named(tmp_path):
     assert "nan_box.safetensors" in str(err.value) and "truncated.safetensors" in str(err.value)
     with pytest.raises(cadet.FrameError, match="no frame files"):
         cadet.audit(head, tmp_path, progress=False)
+    # One base for CADET's own errors, to catch either.
+    assert issubclass(cadet.FrameError, cadet.CadetError) and issubclass(cadet.ContractError, cadet.CadetError)
+    assert not issubclass(cadet.CadetError, (ValueError, OSError))
     mixed = cadet.audit(head, [FIXTURES / "frames/planted", FIXTURES / "malformed/nan_box.safetensors"], progress=False)
     assert len(mixed.records) == 8 and len(mixed.rejected) == 1
     assert mixed.rejected[0][0].endswith("nan_box.safetensors") and "NaN" in mixed.rejected[0][1]

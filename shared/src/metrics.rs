@@ -25,7 +25,13 @@ pub fn plan_norm_m(a: &[[f64; 2]]) -> f64 {
 /// change relative to the reference plan's norm (floored at 1 m so a
 /// standing ego does not divide by zero), clipped at 1.
 pub fn plan_distance(reference: &[[f64; 2]], other: &[[f64; 2]]) -> f64 {
-    (plan_change_m(reference, other) / plan_norm_m(reference).max(1.0)).min(1.0)
+    relative_change(plan_change_m(reference, other), reference)
+}
+
+/// A plan change of `change_m` relative to `reference`'s norm, floored at
+/// 1 m and clipped at 1: the one home of d's normalisation.
+pub fn relative_change(change_m: f64, reference: &[[f64; 2]]) -> f64 {
+    (change_m / plan_norm_m(reference).max(1.0)).min(1.0)
 }
 
 /// Flag precision, recall and F1 against construction ground truth.

@@ -134,7 +134,7 @@ pub enum PlanError {
     Shape { horizon: usize, points: usize },
     #[error("planner returned a non-finite waypoint")]
     NonFinite,
-    #[error("batch has {got} rows but the planner returned {expected}")]
+    #[error("the batch has {expected} rows but the planner returned plans for {got}")]
     RowCount { expected: usize, got: usize },
     #[error("substitute query {index} is missing from the batch")]
     MissingSubstitute { index: usize },

@@ -18,7 +18,7 @@ fn yes() -> bool {
 
 /// One agent of one audited frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[allow(clippy::struct_excessive_bools, reason = "the audit.jsonl record of DESIGN.md section 5: each decision is its own key")]
+#[allow(clippy::struct_excessive_bools, reason = "the audit.jsonl record of DESIGN.md section 2: each decision is its own key")]
 pub struct AgentRecord {
     /// Position in the frame file's agent tensors.
     pub index: usize,

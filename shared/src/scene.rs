@@ -41,7 +41,7 @@ pub struct AgentState {
     /// Detection confidence in [0, 1].
     pub confidence: f64,
     /// The class weight omega of the physics prior, looked up from the class
-    /// by the caller (see [`crate::physics::ClassWeights`]).
+    /// by the caller (see [`crate::method::physics::ClassWeights`]).
     pub class_weight: f64,
 }
 

@@ -15,7 +15,7 @@ use cadet_report::audit_tables::Rejected;
 use crate::frames::source::FrameSource;
 use crate::frames::{FrameLimits, list_frames};
 use crate::output::{write_atomic, write_audit_report};
-use crate::runner::{AuditJob, FigureFrames, Observer, audit_frames, load_planners};
+use crate::runner::{AuditJob, FigureFrames, FramesError, Observer, audit_frames, load_planners};
 use crate::settings::AuditSettings;
 
 /// How a run ended.
@@ -38,12 +38,10 @@ pub fn run(settings: &AuditSettings) -> anyhow::Result<AuditOutcome> {
 /// The audit of `settings`, keeping every record in memory when `keep` (the
 /// Python package's `cadet.audit`), and writing `settings.out` when set.
 pub fn run_keeping(settings: &AuditSettings, keep: bool) -> anyhow::Result<AuditOutcome> {
-    let files = list_frames(&settings.frames).context("listing frame files")?;
+    let files = list_frames(&settings.frames).map_err(FramesError::Listing)?;
     if files.is_empty() {
-        bail!(
-            "no frame files (*.safetensors) in {}",
-            settings.frames.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
-        );
+        let paths = settings.frames.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ");
+        return Err(FramesError::NoneFound { paths }.into());
     }
     let job = AuditJob { run: settings.run, limits: FrameLimits::default() };
     // Load the sessions up front so a model that does not fit fails before any work.

@@ -7,7 +7,6 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow};
-use cadet_core::PhysicsParams;
 use cadet_core::bench::experiments::{BenchConfig, FigureData, SeedOutput, aggregate, best_correction, run_seed};
 use cadet_core::bench::mock_planner::{MockPlanner, PlannerVariant};
 use cadet_core::bench::report::{BenchReport, Timing};
@@ -103,7 +102,8 @@ fn run_seeds(config: &BenchConfig, progress: bool) -> anyhow::Result<Vec<SeedOut
 fn measure_audit_ns_per_agent(config: &BenchConfig) -> f64 {
     let scenes = generate(&SpurGenConfig { scenes: config.scenes(), seed: config.seed_base(), noise: 0.0 });
     let planner = MockPlanner::new(PlannerVariant::Default);
-    let physics = PhysicsParams::default();
+    // The prior as the bench ran it (`--reach`).
+    let physics = config.physics();
     let agents: usize = scenes.iter().map(|s| s.perceived.len()).sum();
     let mut samples: Vec<Duration> = (0..15)
         .map(|_| {

@@ -1,7 +1,7 @@
 //! The head contract of DESIGN.md section 3, checked when a model loads:
 //! opset 17 or later, the removal mask, batch-1 inputs that broadcast
-//! against it, agent inputs that agree on N, and a plan output; every
-//! mismatch is named.
+//! against it, agent inputs that agree on N and fix their feature widths,
+//! and a plan output; every mismatch is named.
 
 use anyhow::bail;
 use cadet_api::{PlanFormat, Port};
@@ -104,6 +104,15 @@ pub fn check_contract(inputs: Vec<Port>, outputs: Vec<Port>, plan_is_delta: Opti
                 },
                 Some(_) => {}
             }
+            // A zero or mean substitute agent is one row of these widths,
+            // the same for every frame (`Planner::query_dim`).
+            for (axis, _) in p.shape.iter().enumerate().skip(2).filter(|&(_, &d)| d < 0) {
+                problems.push(format!(
+                    "agent input `{}` has a dynamic axis {axis} (shape {:?}): only B and N may be dynamic, \
+                     an agent's feature width must be fixed",
+                    p.name, p.shape
+                ));
+            }
         }
     }
     // A head that says nothing plans cumulative waypoints; one that says
@@ -166,7 +175,6 @@ pub fn check_contract(inputs: Vec<Port>, outputs: Vec<Port>, plan_is_delta: Opti
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used)]
     use super::*;
 
     fn port(name: &str, dtype: &str, shape: &[i64]) -> Port {
@@ -187,6 +195,19 @@ mod tests {
         assert!(old.contains("imports ONNX opset 16; the contract needs 17 or later"), "{old}");
         let none = check_contract(inputs(), outputs(), None, None).unwrap_err().to_string();
         assert!(none.contains("no opset of the default ONNX domain"), "{none}");
+    }
+
+    #[test]
+    fn an_agent_input_with_a_dynamic_feature_width_is_refused_at_load() {
+        let outputs = || vec![port("plan", "f32", &[-1, 6, 2])];
+        let inputs = |shape: &[i64]| vec![port(MASK_INPUT, "bool", &[-1, -1]), port("agent_features", "f32", shape)];
+        assert!(check_contract(inputs(&[1, -1, 16]), outputs(), None, Some(17)).is_ok());
+        assert!(check_contract(inputs(&[-1, -1, 4, 4]), outputs(), None, Some(17)).is_ok());
+        let err = check_contract(inputs(&[1, -1, -1]), outputs(), None, Some(17)).unwrap_err().to_string();
+        assert!(
+            err.contains("agent input `agent_features` has a dynamic axis 2 (shape [1, -1, -1]): only B and N may be dynamic"),
+            "{err}"
+        );
     }
 
     #[test]

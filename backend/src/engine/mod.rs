@@ -289,6 +289,7 @@ impl Planner for OnnxPlanner {
             .inputs
             .iter()
             .filter(|p| p.name.starts_with("agent_") && p.name != MASK_INPUT)
+            // The contract fixes every axis after N, so the width is the same for every frame.
             .map(|p| p.shape.iter().skip(2).map(|&d| d.max(0) as usize).product::<usize>())
             .sum()
     }

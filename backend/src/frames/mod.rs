@@ -183,10 +183,6 @@ pub struct Frame {
     pub inputs: BTreeMap<String, Tensor>,
     pub truth: Option<OpenLoopTruth>,
     pub metadata: HashMap<String, String>,
-    /// Set by the audit: the environment's index in the run and the agents'
-    /// class indices in the run's class list (for sigma).
-    pub environment_index: usize,
-    pub group: Vec<usize>,
 }
 
 impl AuditScene for Frame {
@@ -196,11 +192,14 @@ impl AuditScene for Frame {
     fn agents(&self) -> &[AgentState] {
         &self.agents
     }
+    // A frame file alone knows no run: the runner numbers environments and
+    // classes across the run after stage 1 (`runner::audit_frames`), so
+    // stage 1 sees one group.
     fn environment(&self) -> usize {
-        self.environment_index
+        0
     }
-    fn agent_group(&self, index: usize) -> usize {
-        self.group.get(index).copied().unwrap_or(0)
+    fn agent_group(&self, _index: usize) -> usize {
+        0
     }
 }
 
@@ -441,8 +440,6 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
         inputs: tensors,
         truth,
         metadata,
-        environment_index: 0,
-        group: vec![0; n],
     })
 }
 
@@ -629,7 +626,6 @@ pub(crate) fn list_frames(paths: &[PathBuf]) -> std::io::Result<Vec<PathBuf>> {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used)]
     use super::*;
     use safetensors::tensor::TensorView;
 

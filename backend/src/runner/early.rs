@@ -36,9 +36,10 @@ impl Ablated {
         self.results.is_empty()
     }
 
-    /// Stage 1 depends on rho_lo, the minimum score and the removal
-    /// operator only, but any change of parameters voids the results: a
-    /// narrower test would have to follow every change of `stage_one`.
+    /// Stage 1 depends on rho_lo, the minimum score, the removal operator
+    /// and the prior's reach only, but any change of parameters voids the
+    /// results: a narrower test would have to follow every change of
+    /// `stage_one`.
     pub(super) fn fits(&self, job: &AuditJob) -> bool {
         self.computed_for == Some(job.run)
     }

@@ -41,6 +41,25 @@ use crate::frames::source::{FrameSource, read_frame_source};
 use crate::frames::{Frame, FrameLimits};
 use crate::settings::EngineSettings;
 
+/// The frames are the problem, not the engine or the machine: there were
+/// none, or none could be audited. Every interface reports this as the
+/// user's error in these words (`cadet audit`'s message, the server's
+/// `audit_failed`, Python's `FrameError`); any other failure of an audit is
+/// the program's.
+#[derive(Debug, thiserror::Error)]
+pub enum FramesError {
+    #[error("listing frame files")]
+    Listing(#[source] std::io::Error),
+    /// No frame file in the folders or files given (`paths`, as given).
+    #[error("no frame files (*.safetensors) in {paths}")]
+    NoneFound { paths: String },
+    #[error("no frame files to audit")]
+    NoFiles,
+    /// Every frame was rejected; `reasons` are `file: reason`, in input order.
+    #[error("no frame could be audited:\n  {}", reasons.join("\n  "))]
+    NoneAudited { reasons: Vec<String> },
+}
+
 /// What to compute: the run's parameters (checked; the streaming audit
 /// keeps no per-query dictionary, so they never name the prototype
 /// operator) and the frames' size limits.
@@ -106,7 +125,7 @@ pub fn audit_frames(
 ) -> anyhow::Result<Audited> {
     let Some(probe) = planners.first() else { bail!("no planner to audit with") };
     if sources.is_empty() {
-        bail!("no frame files to audit");
+        return Err(FramesError::NoFiles.into());
     }
     let total = sources.len();
     // Results computed ahead (while an upload arrived) count only if they
@@ -175,10 +194,8 @@ pub fn audit_frames(
         }
     }
     if firsts.is_empty() {
-        bail!(
-            "no frame could be audited:\n  {}",
-            rejected.iter().map(|(i, e)| format!("{}: {e}", sources[*i].name.display())).collect::<Vec<_>>().join("\n  ")
-        );
+        let reasons = rejected.iter().map(|(i, e)| format!("{}: {e}", sources[*i].name.display())).collect();
+        return Err(FramesError::NoneAudited { reasons }.into());
     }
     let mut audits: Vec<FrameAudit> = firsts.iter().map(|f| f.audit.clone()).collect();
     let stability = match job.run.stability {

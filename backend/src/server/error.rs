@@ -1,5 +1,6 @@
-//! One error type for every failure a request can meet, one variant per
-//! code of the API (`cadet_api::ErrorCode`), answered as
+//! One error type for every failure a handler can meet, each variant
+//! answering with one code of the API (`cadet_api::ErrorCode`) or, for a
+//! refused upload, the code its reason names; answered as
 //! `{"error": {"code", "message"}}` with its status. Internal details are
 //! logged on the server and never sent: a 500 says only that something
 //! failed and where to look.

@@ -21,7 +21,7 @@ use super::store::{Finish, Store, StoreError, StoredEvent};
 use crate::engine::OnnxPlanner;
 use crate::frames::source::FrameSource;
 use crate::output::write_audit_report;
-use crate::runner::{Ablated, AuditJob, Cancelled, EarlyAblation, Observer, audit_frames};
+use crate::runner::{Ablated, AuditJob, Cancelled, EarlyAblation, FramesError, Observer, audit_frames};
 use crate::settings::EngineSettings;
 
 /// Wall time in milliseconds since the epoch: what runs are stamped with.
@@ -317,7 +317,13 @@ impl Runner {
                     self.interrupt(id);
                 }
             }
-            Err(e) => observer.fail(ErrorCode::AuditFailed, &format!("{e:#}")),
+            // The frames' fault is the user's to hear in full; any other
+            // failure is the program's: logged here, and the client told where to look.
+            Err(e) if e.is::<FramesError>() => observer.fail(ErrorCode::AuditFailed, &format!("{e:#}")),
+            Err(e) => {
+                eprintln!("cadet serve: run {id}: {e:#}");
+                observer.fail(ErrorCode::Internal, "internal error while auditing; see the server log");
+            }
         }
     }
 

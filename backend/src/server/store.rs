@@ -427,7 +427,6 @@ fn finish_info(row: InfoRow) -> Result<RunInfo> {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used)]
     use super::*;
     use cadet_core::AuditParams;
     use cadet_core::method::pipeline::SummaryAccumulator;

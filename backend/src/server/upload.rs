@@ -43,7 +43,7 @@ impl<'a> Pace<'a> {
     /// When the next bytes must have arrived for the average to hold.
     fn deadline(&self) -> Option<Instant> {
         (self.min_bytes_per_s > 0).then(|| {
-            #[allow(clippy::cast_precision_loss)] // byte counts far below 2^52
+            // Byte counts far below 2^52: the cast is exact (cast_precision_loss is allowed workspace-wide).
             let earned = Duration::from_secs_f64(self.bytes as f64 / self.min_bytes_per_s as f64);
             self.started + earned.max(UPLOAD_GRACE)
         })

@@ -204,11 +204,6 @@ impl Workspace {
         Some((set, set.audited.scenes.get(r.index)?, set.audited.frames.get(r.index)?))
     }
 
-    /// Flat index of (seed set, scene within it).
-    pub fn flat_index(&self, set: usize, index: usize) -> Option<usize> {
-        self.refs.iter().position(|r| r.set == set && r.index == index)
-    }
-
     /// Re-threshold without re-ablation: PCR scores and flags under new
     /// parameters, the criterion's flags, the scene list and flag quality.
     pub fn rescore(&mut self, params: AuditParams, criterion: Criterion, removal: RemovalOperator) {

@@ -40,7 +40,7 @@ pub struct RunParams {
     /// single-frame protocol).
     pub stability: StabilityMode,
     /// The physics prior's reach: `closing` (the default), `speed` or `fixed`
-    /// (the paper's).
+    /// (60 m and 4 s at every speed).
     pub reach: Reach,
     pub internal: bool,
 }

@@ -402,7 +402,11 @@ fn ramp_colors() -> Vec<String> {
 }
 
 /// OKLab of an sRGB colour (Björn Ottosson's reference matrices).
-#[allow(clippy::unreadable_literal, clippy::many_single_char_names)]
+#[allow(
+    clippy::unreadable_literal,
+    clippy::many_single_char_names,
+    reason = "the reference matrices and channel names as published, to compare digit by digit"
+)]
 fn oklab_of(rgb: [u8; 3]) -> [f64; 3] {
     let [r, g, b] = rgb.map(|c| {
         let c = f64::from(c) / 255.0;
@@ -419,7 +423,11 @@ fn oklab_of(rgb: [u8; 3]) -> [f64; 3] {
 }
 
 /// sRGB of an OKLab colour, clipped to the gamut.
-#[allow(clippy::unreadable_literal, clippy::many_single_char_names)]
+#[allow(
+    clippy::unreadable_literal,
+    clippy::many_single_char_names,
+    reason = "the reference matrices and channel names as published, to compare digit by digit"
+)]
 fn srgb_of([l, a, b]: [f64; 3]) -> [u8; 3] {
     let lc = (l + 0.3963377774 * a + 0.2158037573 * b).powi(3);
     let mc = (l - 0.1055613458 * a - 0.0638541728 * b).powi(3);

@@ -86,7 +86,7 @@ impl BenchConfig {
         self.stability
     }
     /// The same settings with the prior's reach (default: closing,
-    /// the method's default everywhere; `fixed` is the paper's).
+    /// the method's default everywhere; `fixed`: 60 m and 4 s at every speed).
     #[must_use]
     pub fn with_reach(mut self, reach: Reach) -> Self {
         self.reach = reach;

@@ -420,7 +420,7 @@ pub struct ReportConfig {
     /// The sigma mode of every table but the sigma-modes one.
     pub stability: &'static str,
     /// The physics prior's reach: `closing` (the default), `speed` or `fixed`
-    /// (the paper's).
+    /// (60 m and 4 s at every speed).
     pub reach: &'static str,
     /// The minimum raw influence (m) below which an agent is not scored.
     pub min_influence_m: f64,

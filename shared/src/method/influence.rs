@@ -12,7 +12,7 @@
 use serde::Serialize;
 
 use crate::method::physics::{PhysicsParams, PhysicsTerms, prior};
-use crate::metrics::{plan_change_m, plan_norm_m};
+use crate::metrics::plan_change_m;
 use crate::planner::{PlanBatch, PlanError, Planner, RemovalBatch, plan_rows};
 use crate::scene::AuditScene;
 
@@ -131,7 +131,7 @@ pub fn assemble<S: AuditScene>(scene: &S, priors: &[PhysicsTerms], base_plan: Ve
 /// influence on real frames, equal to [`crate::metrics::plan_distance`] of
 /// the base and the ablated plan.
 pub fn relative_influence(frame: &FrameAudit, raw_m: f64) -> f64 {
-    (raw_m / plan_norm_m(&frame.base_plan).max(1.0)).min(1.0)
+    crate::metrics::relative_change(raw_m, &frame.base_plan)
 }
 
 #[cfg(test)]
@@ -270,5 +270,6 @@ pub(crate) mod tests {
         let frame = Frame { agents: vec![static_agent(0.0)] };
         let err = audit_frame(&Short, &frame, &PhysicsParams::default()).unwrap_err();
         assert_eq!(err, PlanError::RowCount { expected: 2, got: 1 });
+        assert_eq!(err.to_string(), "the batch has 2 rows but the planner returned plans for 1");
     }
 }

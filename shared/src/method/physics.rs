@@ -205,7 +205,7 @@ impl PhysicsConfig {
         }
         for (name, value) in [("forecast_horizon_s", self.forecast_horizon_s), ("soft_margin_m", self.soft_margin_m)] {
             if !(value.is_finite() && value >= 0.0) {
-                return Err(ParamError::NotPositive { name, value });
+                return Err(ParamError::Negative { name, value });
             }
         }
         Ok(PhysicsParams { config: self })
@@ -602,6 +602,11 @@ mod tests {
         let err = bad.check().unwrap_err();
         assert!(err.to_string().contains("lane_half_width_m"));
         let bad = PhysicsConfig { brake_decel_mps2: 0.0, ..PhysicsConfig::default() };
-        assert!(bad.check().unwrap_err().to_string().contains("brake_decel_mps2"));
+        assert_eq!(bad.check().unwrap_err().to_string(), "brake_decel_mps2 must be a finite number > 0, got 0");
+        // 0 is a hard corridor edge, so the rule these break is ">= 0".
+        let bad = PhysicsConfig { soft_margin_m: -0.5, ..PhysicsConfig::default() };
+        assert_eq!(bad.check().unwrap_err().to_string(), "soft_margin_m must be a finite number >= 0, got -0.5");
+        let bad = PhysicsConfig { forecast_horizon_s: f64::NAN, ..PhysicsConfig::default() };
+        assert_eq!(bad.check().unwrap_err().to_string(), "forecast_horizon_s must be a finite number >= 0, got NaN");
     }
 }

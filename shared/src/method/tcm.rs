@@ -1,5 +1,5 @@
 //! Test-time causal masking (paper Eq. 13): suppress the flagged set and
-//! re-plan, `a_dagger = f_without_F(Q, e)`, with one of three removal
+//! re-plan, `a_dagger = f_without_F(Q, e)`, with one of four removal
 //! operators:
 //! - `null`: the flagged queries are dropped (key padding);
 //! - `zero`: replaced by the zero query (a feature-zeroing ablation, which is

@@ -7,7 +7,7 @@ use leptos::prelude::*;
 use super::state::{AuditState, Load};
 
 /// `created_ms` as local `YYYY-MM-DD HH:MM`.
-#[allow(clippy::cast_precision_loss)] // milliseconds since 1970 stay below 2^53
+// Milliseconds since 1970 stay below 2^53: the cast is exact.
 fn when(ms: i64) -> String {
     let d = js_sys::Date::new(&(ms as f64).into());
     format!("{:04}-{:02}-{:02} {:02}:{:02}", d.get_full_year(), d.get_month() + 1, d.get_date(), d.get_hours(), d.get_minutes())

@@ -12,7 +12,7 @@ use wasm_bindgen::JsCast;
 
 use crate::state::settings::Selection;
 use crate::state::workbench::AppState;
-use cadet_report::palette::{ACCENT, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, SECONDARY, SPURIOUS, SPURIOUS_FILL, WHITE, category_color};
+use cadet_report::palette::{ACCENT, CAUSAL, CAUSAL_FILL, HAIRLINE, INK, PANEL, SECONDARY, SPURIOUS, SPURIOUS_FILL, WHITE, category_color};
 
 const CSS_W: f64 = 520.0;
 const CSS_H: f64 = 400.0;
@@ -52,7 +52,7 @@ fn draw_regions(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) {
     ctx.set_fill_style_str(WHITE);
     ctx.fill_rect(0.0, 0.0, CSS_W, CSS_H);
     let (x0, x1, y0, y1) = (px(-PAD), px(1.0 + PAD), py(1.0 + PAD), py(-PAD));
-    ctx.set_fill_style_str("#FCFCFD");
+    ctx.set_fill_style_str(PANEL);
     ctx.fill_rect(x0, y0, x1 - x0, y1 - y0);
 
     // Physics-protected region.
