@@ -20,7 +20,7 @@ use super::error::{ApiError, clip};
 use super::intake::{Intake, Received};
 use super::runs::{EarlyStart, RunSpec, now_ms};
 use super::state::ApiState;
-use super::store::{NewRun, StoredEvent};
+use super::store::{NewRun, StoreError, StoredEvent};
 use super::upload::receive;
 use crate::runner::AuditJob;
 
@@ -336,7 +336,7 @@ pub(super) async fn events(
 ) -> Result<Response, ApiError> {
     check_id(&id)?;
     let after = resume_after(&headers, query.as_deref())?;
-    if state.store.status(&id)?.is_none() {
+    if status_of(&state, &id).await??.is_none() {
         return Err(ApiError::NotFound(format!("no audit run `{id}`")));
     }
     let ndjson = headers.get(header::ACCEPT).and_then(|v| v.to_str().ok()).is_some_and(|a| a.contains("application/x-ndjson"));
@@ -371,6 +371,13 @@ fn notice_json(notice: &StreamError) -> String {
     serde_json::to_string(notice).unwrap_or_default()
 }
 
+/// Run `id`'s stored status, read off the async runtime (the store's one
+/// connection may be busy committing a run's events).
+async fn status_of(state: &ApiState, id: &str) -> Result<Result<Option<RunStatus>, StoreError>, ApiError> {
+    let (store, id) = (Arc::clone(&state.store), id.to_string());
+    blocking(move || store.status(&id)).await
+}
+
 /// Sends the stored events after `after`, then each new one as the run
 /// commits it, until the run is final, the client leaves or the server stops.
 async fn forward(state: Arc<ApiState>, id: String, mut after: u64, tx: mpsc::Sender<Item>) {
@@ -378,10 +385,12 @@ async fn forward(state: Arc<ApiState>, id: String, mut after: u64, tx: mpsc::Sen
     // Subscribe before reading, so no event committed in between is missed.
     let mut live = state.runner.live(&id).map(|l| l.events.subscribe());
     loop {
-        let batch = match state.store.events_after(&id, after, 256) {
+        let store = Arc::clone(&state.store);
+        let run = id.clone();
+        let batch = match blocking(move || store.events_after(&run, after, 256)).await.and_then(|r| r.map_err(ApiError::from)) {
             Ok(b) => b,
             Err(e) => {
-                let _ = tx.send(notice(ErrorCode::Internal, ApiError::internal(e).message())).await;
+                let _ = tx.send(notice(ErrorCode::Internal, e.message())).await;
                 return;
             }
         };
@@ -394,7 +403,7 @@ async fn forward(state: Arc<ApiState>, id: String, mut after: u64, tx: mpsc::Sen
             }
             continue;
         }
-        match state.store.status(&id) {
+        match status_of(&state, &id).await.and_then(|r| r.map_err(ApiError::from)) {
             Ok(None) => {
                 let _ = tx.send(notice(ErrorCode::Deleted, "the run was deleted")).await;
                 return;
@@ -406,10 +415,8 @@ async fn forward(state: Arc<ApiState>, id: String, mut after: u64, tx: mpsc::Sen
             }
             Ok(Some(s)) if s.is_final() => return,
             Ok(Some(_)) => {}
-            Err(e) => {
-                eprintln!("cadet serve: stream of {id}: {e}");
-                return;
-            }
+            // Logged where it became an ApiError (`ApiError::internal`).
+            Err(_) => return,
         }
         if live.is_none() {
             live = state.runner.live(&id).map(|l| l.events.subscribe());
