@@ -107,4 +107,17 @@ mod tests {
         assert!((s.f1 - 2.0 * 0.4 / 1.3).abs() < 1e-12);
         assert_eq!(FlagCounts::default().score(), FlagScore::default());
     }
+
+    #[test]
+    fn counts_add_up_flag_by_flag() {
+        let mut counts = FlagCounts::default();
+        for (flagged, spurious) in [(true, true), (true, true), (true, false), (false, true), (false, true), (false, true), (false, false)]
+        {
+            counts.add(flagged, spurious);
+        }
+        assert_eq!(counts, FlagCounts { true_positive: 2, false_positive: 1, false_negative: 3 });
+        // Precision 2/3, recall 2/5, F1 2pr/(p+r) = 0.5.
+        let s = counts.score();
+        assert!((s.precision - 2.0 / 3.0).abs() < 1e-12 && (s.recall - 0.4).abs() < 1e-12 && (s.f1 - 0.5).abs() < 1e-12, "{s:?}");
+    }
 }

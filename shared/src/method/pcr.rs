@@ -184,6 +184,22 @@ mod tests {
     }
 
     #[test]
+    fn at_theta_zero_a_score_of_zero_is_not_above_it() {
+        // Eq. 8 flags a score above theta: at theta = 0 an agent the gate
+        // protects (score 0) and one the planner ignores (influence 0) stay
+        // unflagged, and any positive score is flagged.
+        let planner = Pulls { pull: vec![4.0, 0.0, 4.0] };
+        let frame = Frame { agents: vec![static_agent(8.0), static_agent(8.0), static_agent(0.0)] };
+        let mut frames = vec![audit_frame(&planner, &frame, &PhysicsParams::default()).unwrap()];
+        let params = AuditParams::new(0.0, 0.2, 0.6, 1.0).unwrap().with_min_influence_m(0.0).unwrap();
+        score(&mut frames, &params, &Stability::none(2));
+        let f = &frames[0];
+        assert_eq!(f.agents.iter().map(|a| a.pcr).collect::<Vec<_>>(), vec![1.0, 0.0, 0.0]);
+        assert_eq!(f.flags(), vec![true, false, false]);
+        assert!(f.agents[2].protected);
+    }
+
+    #[test]
     fn scoring_flags_relied_upon_implausible_agents_only() {
         let planner = Pulls { pull: vec![4.0, 1.0, 4.0] };
         let frame = Frame { agents: vec![static_agent(8.0), static_agent(8.0), static_agent(0.0)] };
