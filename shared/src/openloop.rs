@@ -282,6 +282,18 @@ mod tests {
         // ST-P3 average up to t: mean(1,2)=1.5, mean(1..4)=2.5, mean(1..6)=3.5.
         assert_eq!((m.stp3.l2_1s, m.stp3.l2_2s, m.stp3.l2_3s), (1.5, 2.5, 3.5));
         assert!((m.stp3.l2_avg - 2.5).abs() < 1e-12);
+        // Over two frames each value is the mean: beside a perfect plan, half.
+        let (m, frames) =
+            metrics(&[(straight(6.0), truth(straight(5.0), vec![vec![]; 6])), (straight(5.0), truth(straight(5.0), vec![vec![]; 6]))]);
+        assert_eq!(frames, (2, 2));
+        assert_eq!((m.uniad.l2_1s, m.uniad.l2_2s, m.uniad.l2_3s, m.uniad.l2_avg), (1.0, 2.0, 3.0, 2.0));
+        // Lateral errors count like longitudinal ones: a plan 1 m left of a
+        // log that is itself 1 m left is exact, one 1 m right of it is 2 m off.
+        let left = |y: f64| straight(5.0).into_iter().map(|p| [p[0], y]).collect::<Vec<_>>();
+        let (m, _) = metrics(&[(left(1.0), truth(left(1.0), vec![vec![]; 6]))]);
+        assert_eq!(m.uniad.l2_3s, 0.0);
+        let (m, _) = metrics(&[(left(-1.0), truth(left(1.0), vec![vec![]; 6]))]);
+        assert_eq!(m.uniad.l2_3s, 2.0);
     }
 
     #[test]
@@ -342,6 +354,10 @@ mod tests {
         // First to last waypoint under 0.5 m: straight everywhere.
         let still = [[0.1, 0.1], [0.2, 0.2], [0.2, 0.2]];
         assert!(plan_headings(&still).iter().all(|&y| y == 0.0));
+        // What counts is the motion from first to last waypoint, wherever the plan lies:
+        // 0.4 m sideways, 5 m ahead, is straight; exactly 0.5 m is not "under" it.
+        assert!(plan_headings(&[[5.0, 0.0], [5.0, 0.4]]).iter().all(|&y| y == 0.0));
+        assert!(plan_headings(&[[0.0, 0.0], [0.0, MIN_HEADING_MOTION_M]]).iter().any(|&y| y != 0.0));
         // Creeping 0.2 m a step at 45 degrees moves 1 m in all: each step's
         // own difference is short, but the plan keeps its heading.
         let creep: Vec<[f64; 2]> = (1..=6).map(|k| [0.2 * f64::from(k) / 2f64.sqrt(); 2]).collect();
@@ -415,6 +431,9 @@ mod tests {
         let (m, _) = metrics(&[(plan.clone(), truth(gt.clone(), boxes.clone()))]);
         assert_eq!((m.uniad.col_1s, m.uniad.col_2s, m.uniad.col_3s), (Some(0.0), Some(1.0), Some(0.0)));
         assert_eq!((m.stp3.col_1s, m.stp3.col_2s, m.stp3.col_3s), (Some(0.0), Some(0.25), Some(1.0 / 6.0)));
+        // The average is over the three horizons.
+        assert!((m.uniad.col_avg.unwrap() - 1.0 / 3.0).abs() < 1e-12);
+        assert!((m.stp3.col_avg.unwrap() - (0.25 + 1.0 / 6.0) / 3.0).abs() < 1e-12);
 
         // If the logged ego itself sits in the obstacle at step 4, the step
         // is no collision but stays in the count (SparseDrive's
