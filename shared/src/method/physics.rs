@@ -594,6 +594,14 @@ mod tests {
         assert!(w.weight("pedestrian") > w.weight("car"));
         assert!(w.weight("car") > w.weight("mailbox"));
         assert_eq!(w.weight("unheard-of"), w.default_weight);
+        // Each class reads its own group's weight (by default the static and
+        // the unknown weight are equal, so distinct values tell them apart).
+        let w = ClassWeights { vulnerable: 0.8, vehicle: 0.7, static_object: 0.3, default_weight: 0.5 };
+        for (class, weight) in
+            [("cyclist", 0.8), ("construction_vehicle", 0.7), ("tree", 0.3), ("traffic_cone", 0.3), ("barrier", 0.3), ("sign", 0.5)]
+        {
+            assert_eq!(w.weight(class), weight, "{class}");
+        }
     }
 
     #[test]
