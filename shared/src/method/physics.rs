@@ -423,6 +423,32 @@ mod tests {
     }
 
     #[test]
+    fn the_path_runs_from_the_ego_rear_to_the_look_ahead_box_extents_included() {
+        // Static agents 4 m long (half 2 m) in the lane, fixed reach: the ego's
+        // rear is at -2.042 m, the look-ahead ends at 60 m.
+        let p = PhysicsParams::fixed();
+        let relevance = |x: f64, vx: f64| prior(&p, &EGO, &agent(x, 0.0, vx, 0.0)).path_relevance;
+        assert_eq!(relevance(-4.0, 0.0), 1.0, "its front at -2.0 m reaches past the ego's rear");
+        assert_eq!(relevance(-4.1, 0.0), 0.0, "its front at -2.1 m stays behind the rear");
+        assert_eq!(relevance(61.9, 0.0), 1.0, "its rear at 59.9 m is within the look-ahead");
+        assert_eq!(relevance(62.1, 0.0), 0.0);
+        // The forecast moves it: from 66 m at -2 m/s its rear reaches 60 m at 2 s.
+        assert_eq!(relevance(66.0, 0.0), 0.0);
+        assert_eq!(relevance(66.0, -2.0), 1.0);
+    }
+
+    #[test]
+    fn time_to_collision_counts_the_egos_lateral_motion() {
+        // The ego drifts left at 2 m/s towards a static agent 5 m to its left,
+        // beside it: contact when 5 - 2 t = 1.0 + 0.925 (the half widths).
+        let ego = EgoState { vx_mps: 0.0, vy_mps: 2.0 };
+        let ttc = time_to_collision_s(PhysicsParams::default().config(), &ego, &agent(0.0, 5.0, 0.0, 0.0));
+        assert!((ttc.unwrap() - (5.0 - 1.0 - 0.5 * EGO_BOX.width_m) / 2.0).abs() < 1e-12, "{ttc:?}");
+        let away = EgoState { vx_mps: 0.0, vy_mps: -2.0 };
+        assert_eq!(time_to_collision_s(PhysicsParams::default().config(), &away, &agent(0.0, 5.0, 0.0, 0.0)), None);
+    }
+
+    #[test]
     fn static_off_path_object_has_zero_prior() {
         let p = PhysicsParams::default();
         // Lateral extent [5, 7]: beyond the lane edge and its soft margin.
