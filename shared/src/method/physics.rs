@@ -612,6 +612,10 @@ mod tests {
         assert_eq!(Reach::from_name("far"), None);
         assert_eq!(Reach::names(), "closing, speed, fixed");
         assert_eq!(Reach::ALL[0], Reach::default());
+        // A prior keeps the reach it was given, and its config is its own.
+        let speed = PhysicsParams::default().with_reach(Reach::Speed);
+        assert_eq!((speed.reach(), speed.config().reach), (Reach::Speed, Reach::Speed));
+        assert_eq!(PhysicsParams::fixed().config(), &PhysicsConfig::fixed());
     }
 
     #[test]
