@@ -306,5 +306,15 @@ mod tests {
         assert_eq!(batch.rows(), 4);
         let plans = PlanBatch::new(1, vec![[1.0, 0.0], [2.0, 0.0], [6.0, 0.0], [9.0, 9.0]]).unwrap();
         assert_eq!(merged_plan(&plans, RowSpan { start: 0, len: 3 }), vec![[3.0, 0.0]]);
+        // Both coordinates are averaged: a lateral plan too.
+        let lateral = PlanBatch::new(1, vec![[1.0, 1.0], [3.0, -3.0], [5.0, 5.0]]).unwrap();
+        assert_eq!(merged_plan(&lateral, RowSpan { start: 0, len: 3 }), vec![[3.0, 1.0]]);
+    }
+
+    #[test]
+    fn substitutes_of_no_queries_are_the_zero_query() {
+        // No audited agent: the mean and the one prototype are zeros, not 0 / 0.
+        let s = Substitutes::fit(&[], 3, 4, 0);
+        assert_eq!((s.mean.clone(), s.prototypes.clone()), (vec![0.0; 3], vec![vec![0.0; 3]]));
     }
 }
