@@ -357,6 +357,7 @@ mod tests {
         // What counts is the motion from first to last waypoint, wherever the plan lies:
         // 0.4 m sideways, 5 m ahead, is straight; exactly 0.5 m is not "under" it.
         assert!(plan_headings(&[[5.0, 0.0], [5.0, 0.4]]).iter().all(|&y| y == 0.0));
+        assert!(plan_headings(&[[0.0, 5.0], [0.4, 5.0]]).iter().all(|&y| y == 0.0));
         assert!(plan_headings(&[[0.0, 0.0], [0.0, MIN_HEADING_MOTION_M]]).iter().any(|&y| y != 0.0));
         // Creeping 0.2 m a step at 45 degrees moves 1 m in all: each step's
         // own difference is short, but the plan keeps its heading.

@@ -316,5 +316,9 @@ mod tests {
         // No audited agent: the mean and the one prototype are zeros, not 0 / 0.
         let s = Substitutes::fit(&[], 3, 4, 0);
         assert_eq!((s.mean.clone(), s.prototypes.clone()), (vec![0.0; 3], vec![vec![0.0; 3]]));
+        // Identical queries with k = 2: the second centre draws no member and
+        // keeps its place instead of becoming 0 / 0.
+        let same = Substitutes::fit(&[1.0, 1.0, 1.0, 1.0], 1, 2, 0);
+        assert_eq!(same.prototypes, vec![vec![1.0], vec![1.0]]);
     }
 }
