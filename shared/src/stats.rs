@@ -123,6 +123,19 @@ mod tests {
     }
 
     #[test]
+    fn degenerate_cases_hold_for_values_that_do_not_round_exactly() {
+        // 0.1 is not exact in binary: the sums of squares must still come out
+        // as the rules say (a difference of products that are equal in exact
+        // arithmetic would leave rounding noise above the tolerance).
+        assert_eq!(one_way_anova(&[&[0.1; 3], &[0.1; 3]]), None, "every value equal: nothing to reject");
+        let certain = one_way_anova(&[&[0.1; 3], &[0.7; 3]]).unwrap();
+        assert_eq!((certain.f, certain.p_value), (f64::INFINITY, 0.0), "no spread within, different means");
+        // The tolerance is relative: at 1e6 a within-group spread of 1e-6 is rounding noise.
+        assert_eq!(one_way_anova(&[&[1e6, 1e6], &[2e6, 2e6 + 1e-6]]).unwrap().f, f64::INFINITY);
+        assert!(MeanSd::of(&[0.1, 0.1, 0.1]).sd < 1e-12, "equal values have no spread (and no NaN)");
+    }
+
+    #[test]
     fn mean_and_sd() {
         let s = MeanSd::of(&[2.0, 4.0, 4.0, 4.0, 5.0, 5.0, 7.0, 9.0]);
         assert!((s.mean - 5.0).abs() < 1e-12);
