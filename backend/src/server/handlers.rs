@@ -20,7 +20,7 @@ use super::error::{ApiError, clip};
 use super::intake::{Intake, Received};
 use super::runs::{EarlyStart, RunSpec, now_ms};
 use super::state::ApiState;
-use super::store::{NewRun, StoreError, StoredEvent};
+use super::store::{NewRun, Store, StoreError, StoredEvent};
 use super::upload::receive;
 use crate::runner::AuditJob;
 
@@ -336,7 +336,7 @@ pub(super) async fn events(
 ) -> Result<Response, ApiError> {
     check_id(&id)?;
     let after = resume_after(&headers, query.as_deref())?;
-    if status_of(&state, &id).await??.is_none() {
+    if status_of(&state, &id).await?.is_none() {
         return Err(ApiError::NotFound(format!("no audit run `{id}`")));
     }
     let ndjson = headers.get(header::ACCEPT).and_then(|v| v.to_str().ok()).is_some_and(|a| a.contains("application/x-ndjson"));
@@ -371,11 +371,21 @@ fn notice_json(notice: &StreamError) -> String {
     serde_json::to_string(notice).unwrap_or_default()
 }
 
-/// Run `id`'s stored status, read off the async runtime (the store's one
-/// connection may be busy committing a run's events).
-async fn status_of(state: &ApiState, id: &str) -> Result<Result<Option<RunStatus>, StoreError>, ApiError> {
-    let (store, id) = (Arc::clone(&state.store), id.to_string());
-    blocking(move || store.status(&id)).await
+/// Reads the store off the async runtime (its one connection may be busy
+/// committing a run's events); a store failure is logged as it becomes an
+/// [`ApiError`].
+async fn read_store<T: Send + 'static>(
+    state: &ApiState,
+    read: impl FnOnce(&Store) -> Result<T, StoreError> + Send + 'static,
+) -> Result<T, ApiError> {
+    let store = Arc::clone(&state.store);
+    blocking(move || read(&store)).await?.map_err(ApiError::from)
+}
+
+/// Run `id`'s stored status ([`read_store`]).
+async fn status_of(state: &ApiState, id: &str) -> Result<Option<RunStatus>, ApiError> {
+    let id = id.to_string();
+    read_store(state, move |store| store.status(&id)).await
 }
 
 /// Sends the stored events after `after`, then each new one as the run
@@ -385,9 +395,8 @@ async fn forward(state: Arc<ApiState>, id: String, mut after: u64, tx: mpsc::Sen
     // Subscribe before reading, so no event committed in between is missed.
     let mut live = state.runner.live(&id).map(|l| l.events.subscribe());
     loop {
-        let store = Arc::clone(&state.store);
         let run = id.clone();
-        let batch = match blocking(move || store.events_after(&run, after, 256)).await.and_then(|r| r.map_err(ApiError::from)) {
+        let batch = match read_store(&state, move |store| store.events_after(&run, after, 256)).await {
             Ok(b) => b,
             Err(e) => {
                 let _ = tx.send(notice(ErrorCode::Internal, e.message())).await;
@@ -403,7 +412,7 @@ async fn forward(state: Arc<ApiState>, id: String, mut after: u64, tx: mpsc::Sen
             }
             continue;
         }
-        match status_of(&state, &id).await.and_then(|r| r.map_err(ApiError::from)) {
+        match status_of(&state, &id).await {
             Ok(None) => {
                 let _ = tx.send(notice(ErrorCode::Deleted, "the run was deleted")).await;
                 return;

@@ -3,8 +3,9 @@
 //! JSON, [`crate::state::bench::BenchView`]) and the time it took.
 //!
 //! Request: `{"id", "seeds", "seed_base", "scenes", "theta", "rho_lo",
-//! "rho_hi", "lambda", "removal", "stability", "reach", "min_influence_m"}`. Reply: `{"id", "ok": true, "ms",
-//! "view"}` or `{"id", "ok": false, "error"}`; on start the worker posts
+//! "rho_hi", "lambda", "removal", "stability", "reach", "min_influence_m"}`.
+//! Reply: `{"id", "ok": true, "ms", "view"}` or `{"id", "ok": false,
+//! "error"}`; on start the worker posts
 //! `{"ready": true, "wasm": [[file, bytes], ...]}` (its own wasm, for the
 //! page's size line: the page cannot see what a worker loaded).
 
