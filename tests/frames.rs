@@ -82,7 +82,7 @@ fn synth_writes_valid_frames_with_ground_truth() {
     assert!(text.contains("agent_features") && text.contains("f32 [") && text.contains("gt_plan 6 steps"), "{text}");
     let negative = cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--noise", "-1"]);
     assert_eq!(negative.status.code(), Some(2));
-    assert!(stderr(&negative).contains("--noise must be a finite number >= 0 (sigma, m), got -1"), "{}", stderr(&negative));
+    assert!(stderr(&negative).contains("--noise must be a finite number >= 0, got -1 (sigma, m)"), "{}", stderr(&negative));
     assert_eq!(cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--scenes", "100001"]).status.code(), Some(2));
     // Files already there are never overwritten (the name does not say the
     // noise level they were written with), and nothing is written then.

@@ -13,7 +13,7 @@ use cadet_core::method::tcm::RemovalOperator;
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 
 fn audit_per_agent(c: &mut Criterion) {
-    let scenes = generate(&SpurGenConfig { scenes: 400, seed: 0, noise: 0.0 });
+    let scenes = generate(&SpurGenConfig::clean(400, 0));
     let agents: usize = scenes.iter().map(|s| s.perceived.len()).sum();
     let physics = PhysicsParams::default();
     let mut group = c.benchmark_group("audit");

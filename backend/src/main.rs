@@ -1,6 +1,7 @@
 //! `cadet`: parses flags into validated settings, runs the command, prints
 //! or writes the results, and turns errors into exit codes (2: bad flags).
 
+use cadet_core::bench::spurgen::SpurGenConfig;
 use cadet_report::audit_tables::summary_document;
 use cadet_server::commands::{audit as audit_cmd, bench, frames as frames_cmd};
 use cadet_server::settings::AuditSettings;
@@ -42,7 +43,7 @@ fn audit(settings: &AuditSettings) -> ExitCode {
     match audit_cmd::run(settings) {
         Ok(outcome) => {
             let rejected = audit_cmd::rejected_names(&outcome.rejected);
-            print!("{}", summary_document(&outcome.summary, &settings.run.params, &rejected).markdown());
+            print!("{}", summary_document(&outcome.summary, &settings.run.params(), &rejected).markdown());
             if let Some(dir) = &settings.out
                 && !settings.quiet
             {
@@ -103,10 +104,14 @@ fn frames(command: &cli::FramesCommand) -> ExitCode {
             }
         },
         cli::FramesCommand::Synth { out, scenes, seed, noise } => {
-            if !(noise.is_finite() && *noise >= 0.0) {
-                eprintln!("cadet frames synth: --noise must be a finite number >= 0 (sigma, m), got {noise}");
-                return ExitCode::from(2);
-            }
+            let config = match SpurGenConfig::new(*scenes, *seed, *noise) {
+                Ok(config) => config,
+                Err(err) => {
+                    // The one rule it checks is the noise's, so the flag is --noise.
+                    eprintln!("cadet frames synth: --{err} (sigma, m)");
+                    return ExitCode::from(2);
+                }
+            };
             if *scenes == 0 {
                 eprintln!("cadet frames synth: --scenes must be at least 1, got 0");
                 return ExitCode::from(2);
@@ -120,7 +125,7 @@ fn frames(command: &cli::FramesCommand) -> ExitCode {
             }
             exit_with(
                 "cadet frames synth",
-                frames::synth::synth(out, *scenes, *seed, *noise).map(|written| {
+                frames::synth::synth(out, &config).map(|written| {
                     eprintln!("cadet frames synth: wrote {} frames to {}", written.len(), out.display());
                 }),
             )

@@ -169,7 +169,7 @@ fn the_form_checks_the_parameters_as_the_core_does() {
     assert!(bad.params_json().unwrap_err().contains("min_influence_m"));
     let paper = AuditForm { min_influence_m: 0.0, reach: cadet_core::method::physics::Reach::Fixed, ..AuditForm::default() };
     let back: cadet_api::RunParams = serde_json::from_str(&paper.params_json().unwrap()).unwrap();
-    assert_eq!((back.params.min_influence_m(), back.reach), (0.0, cadet_core::method::physics::Reach::Fixed));
+    assert_eq!((back.params().min_influence_m(), back.reach()), (0.0, cadet_core::method::physics::Reach::Fixed));
     let bad = AuditForm { rho_lo: 0.7, ..AuditForm::default() };
     assert!(bad.params_json().unwrap_err().contains("rho_lo"));
     let bad = AuditForm { theta: 1.5, ..AuditForm::default() };

@@ -368,7 +368,7 @@ fn audit(
         let text = format!("{e:#}");
         if e.is::<FramesError>() { FrameError::new_err(text) } else { PyRuntimeError::new_err(text) }
     })?;
-    Ok(PyAuditRun { outcome, params: run.params })
+    Ok(PyAuditRun { outcome, params: run.params() })
 }
 
 /// The online audit of one frame at a time with a fixed sigma per class.
@@ -384,7 +384,7 @@ impl PyAuditor {
     #[new]
     fn new(py: Python<'_>, head: &PyHead, params_json: &str, sigma_by_class: HashMap<String, f64>) -> PyResult<Self> {
         let run = run_params(params_json)?;
-        if run.removal == RemovalOperator::Mean {
+        if run.removal() == RemovalOperator::Mean {
             return Err(PyValueError::new_err("removal `mean` needs the mean query of a whole set; the online auditor takes mask or zero"));
         }
         if let Some((class, sigma)) = sigma_by_class.iter().find(|(_, s)| !(s.is_finite() && (0.0..=1.0).contains(*s))) {
@@ -418,10 +418,8 @@ impl PyAuditor {
 /// agents, construction truth).
 #[pyfunction]
 fn spurgen_scenes_json(py: Python<'_>, seed: u64, count: usize, noise: f64) -> PyResult<String> {
-    if !(noise.is_finite() && noise >= 0.0) {
-        return Err(PyValueError::new_err(format!("noise must be a finite number >= 0, not {noise}")));
-    }
-    let scenes = py.detach(|| generate(&SpurGenConfig { scenes: count, seed, noise }));
+    let config = SpurGenConfig::new(count, seed, noise).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    let scenes = py.detach(|| generate(&config));
     serde_json::to_string(&scenes).map_err(|e| PyRuntimeError::new_err(e.to_string()))
 }
 

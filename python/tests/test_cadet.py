@@ -186,6 +186,8 @@ def test_numpy_numbers_are_parameters_and_nan_is_named():
         head.plan(frame, removed=[-1])
     with pytest.raises(ValueError, match="seed must be at least 0, got -1"):
         cadet.spurgen.scenes(seed=-1, count=3)
+    with pytest.raises(ValueError, match="^noise must be a finite number >= 0, got -0.5$"):
+        cadet.spurgen.scenes(count=3, noise=-0.5)
     with pytest.raises(ValueError, match="theta must be a finite number"):
         cadet.Auditor(head, {"theta": float("nan")})
     # Named as Python spells it, wherever the engine's rule is broken.

@@ -39,7 +39,7 @@ fn main() -> Result<(), PlanError> {
         let mut kept = [0_usize; MARGINS_M.len()];
         let mut scenes = 0_usize;
         for seed in 0..SEEDS {
-            let clean = generate(&SpurGenConfig { scenes: 400, seed, noise: 0.0 });
+            let clean = generate(&SpurGenConfig::clean(400, seed));
             let set = audit_set(&planner, clean, &physics, &params, StabilityMode::None, seed)?;
             let masks: Vec<_> = MODULES.iter().map(|&c| flags(c, &set.frames, &params, N_ENVIRONMENTS, 0)).collect();
             for (i, scene) in set.scenes.iter().enumerate() {

@@ -34,7 +34,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let planner = MockPlanner::new(variant);
         let mut raw: Vec<(Criterion, Role, f64)> = Vec::new();
         for seed in 0..5_u64 {
-            let scenes = generate(&SpurGenConfig { scenes: 400, seed, noise: 0.0 });
+            let scenes = generate(&SpurGenConfig::clean(400, seed));
             let set = audit_set(&planner, scenes, &physics, &params, StabilityMode::None, seed)?;
             for criterion in [Criterion::Pcr, Criterion::InfluenceOnly] {
                 let f = flags(criterion, &set.frames, &params, N_ENVIRONMENTS, 0);

@@ -8,19 +8,18 @@
 //!     cargo run --release -p cadet-core --example noise_by_planner
 
 use cadet_core::AuditParams;
-use cadet_core::bench::experiments::{COMPARED_CRITERIA, NOISE_LEVELS, flag_counts, random_k_seed};
+use cadet_core::bench::experiments::{BenchError, COMPARED_CRITERIA, NOISE_LEVELS, flag_counts, random_k_seed};
 use cadet_core::bench::mock_planner::{MockPlanner, PlannerVariant};
 use cadet_core::bench::session::audit_set;
 use cadet_core::bench::spurgen::{N_ENVIRONMENTS, SpurGenConfig, generate};
 use cadet_core::method::criteria::{Criterion, flags};
 use cadet_core::method::physics::PhysicsParams;
 use cadet_core::method::stability::StabilityMode;
-use cadet_core::planner::PlanError;
 
 const SEEDS: u64 = 5;
 const CRITERIA: [Criterion; 6] = COMPARED_CRITERIA;
 
-fn main() -> Result<(), PlanError> {
+fn main() -> Result<(), BenchError> {
     let params = AuditParams::default();
     let physics = PhysicsParams::default();
     let levels: Vec<f64> = std::iter::once(0.0).chain(NOISE_LEVELS).collect();
@@ -35,7 +34,7 @@ fn main() -> Result<(), PlanError> {
         let mut f1 = vec![vec![0.0_f64; levels.len()]; CRITERIA.len()];
         for seed in 0..SEEDS {
             for (l, &noise) in levels.iter().enumerate() {
-                let scenes = generate(&SpurGenConfig { scenes: 400, seed, noise });
+                let scenes = generate(&SpurGenConfig::new(400, seed, noise)?);
                 let set = audit_set(&planner, scenes, &physics, &params, StabilityMode::None, seed)?;
                 for (c, &criterion) in CRITERIA.iter().enumerate() {
                     let f = flags(criterion, &set.frames, &params, N_ENVIRONMENTS, random_k_seed(seed));

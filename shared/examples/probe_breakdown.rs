@@ -30,7 +30,7 @@ fn main() -> Result<(), PlanError> {
     let mut ccs: BTreeMap<String, (f64, usize)> = BTreeMap::new();
     let mut cri: BTreeMap<String, (usize, usize)> = BTreeMap::new();
     for seed in 0..5_u64 {
-        let clean = generate(&SpurGenConfig { scenes: 400, seed, noise: 0.0 });
+        let clean = generate(&SpurGenConfig::clean(400, seed));
         // The shift with its index map: which agent of the render is which.
         let renders: Vec<_> = clean.iter().map(|s| render_in(s, shifted_environment(s.environment), seed)).collect();
         let shifted_scenes = renders.iter().map(|(r, _)| r.clone()).collect();

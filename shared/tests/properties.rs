@@ -92,7 +92,7 @@ proptest! {
         p in params(),
         mode in prop::sample::select(StabilityMode::ALL.to_vec()),
     ) {
-        let scenes = generate(&SpurGenConfig { scenes: 12, seed, noise });
+        let scenes = generate(&SpurGenConfig::new(12, seed, noise).unwrap());
         let planner = MockPlanner::new(PlannerVariant::Default);
         let set = audit_set(&planner, scenes, &PhysicsParams::default(), &p, mode, seed).unwrap();
         for frame in &set.frames {
@@ -130,8 +130,9 @@ fn physics_only_scores_csi_rho_exactly_one_on_every_planner() {
     let p = AuditParams::default();
     let physics = PhysicsParams::default();
     for seed in [0u64, 1, 1000] {
-        let scenes = generate(&SpurGenConfig { scenes: 30, seed, noise: 0.0 });
-        let plus: Vec<_> = scenes.iter().map(|s| with_inserted_object(s, seed, 0.0)).collect();
+        let config = SpurGenConfig::clean(30, seed);
+        let scenes = generate(&config);
+        let plus: Vec<_> = scenes.iter().map(|s| with_inserted_object(s, &config)).collect();
         for variant in PlannerVariant::ALL {
             let planner = MockPlanner::new(variant);
             let set = audit_set(&planner, scenes.clone(), &physics, &p, StabilityMode::None, seed).unwrap();

@@ -57,7 +57,7 @@ pub fn run_keeping(settings: &AuditSettings, keep: bool) -> anyhow::Result<Audit
     let rejected: Vec<(PathBuf, String)> = audited.rejected.iter().map(|(i, e)| (files[*i].clone(), e.clone())).collect();
     if let Some(dir) = &settings.out {
         let _held = observer.writer.map(RecordWriter::finish).transpose()?;
-        write_summary_and_report(dir, &audited.summary, &settings.run.params, &rejected, &audited.figure_frames)?;
+        write_summary_and_report(dir, &audited.summary, &settings.run.params(), &rejected, &audited.figure_frames)?;
     }
     let records = observer.kept.unwrap_or_default();
     Ok(AuditOutcome { summary: audited.summary, rejected, records, figure_frames: audited.figure_frames })

@@ -100,7 +100,7 @@ fn run_seeds(config: &BenchConfig, progress: bool) -> anyhow::Result<Vec<SeedOut
 /// over repeats of auditing the first seed's clean scene set with the default
 /// planner (one batched call per scene, rho for every agent).
 fn measure_audit_ns_per_agent(config: &BenchConfig) -> f64 {
-    let scenes = generate(&SpurGenConfig { scenes: config.scenes(), seed: config.seed_base(), noise: 0.0 });
+    let scenes = generate(&SpurGenConfig::clean(config.scenes(), config.seed_base()));
     let planner = MockPlanner::new(PlannerVariant::Default);
     // The prior as the bench ran it (`--reach`).
     let physics = config.physics();

@@ -49,7 +49,8 @@ fn synth_path(out: &Path, seed: u64, id: usize) -> PathBuf {
 /// Writes SpurGen scenes as frame files; returns the paths written. Never
 /// over a file already there: its name says nothing of the noise level
 /// it was written with.
-pub fn synth(out: &Path, scenes: usize, seed: u64, noise: f64) -> anyhow::Result<Vec<PathBuf>> {
+pub fn synth(out: &Path, config: &SpurGenConfig) -> anyhow::Result<Vec<PathBuf>> {
+    let (scenes, seed) = (config.scenes(), config.seed());
     if out.exists() && !out.is_dir() {
         anyhow::bail!("--out {} exists and is not a directory", out.display());
     }
@@ -66,7 +67,7 @@ pub fn synth(out: &Path, scenes: usize, seed: u64, noise: f64) -> anyhow::Result
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let expert = expert_planner();
     let mut written = Vec::new();
-    for scene in generate(&SpurGenConfig { scenes, seed, noise }) {
+    for scene in generate(config) {
         let path = synth_path(out, seed, scene.id);
         write_synth_frame(&path, &scene, seed, &expert)?;
         written.push(path);

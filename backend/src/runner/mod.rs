@@ -198,23 +198,23 @@ pub fn audit_frames(
         return Err(FramesError::NoneAudited { reasons }.into());
     }
     let mut audits: Vec<FrameAudit> = firsts.iter().map(|f| f.audit.clone()).collect();
-    let stability = match job.run.stability {
+    let stability = match job.run.stability() {
         StabilityMode::Class => Stability::estimate(&audits, classes.len(), environments.len()),
         // `rerender` never gets here: RunParams refuses it for recorded frames.
         StabilityMode::None | StabilityMode::Rerender => Stability::none(classes.len()),
     };
-    score(&mut audits, &job.run.params, &stability);
+    score(&mut audits, &job.run.params(), &stability);
     for (f, a) in firsts.iter_mut().zip(audits) {
         f.audit = a;
     }
     let substitutes = mean_query(&stage);
-    let masking = Masking { operator: job.run.removal, substitutes: &substitutes };
+    let masking = Masking { operator: job.run.removal(), substitutes: &substitutes };
 
     // Stage 2: TCM and probe rows, records handed over in input order.
     observer.progress(Phase::Masking, 0, valid.len());
-    let mut summary = SummaryAccumulator::new(job.run.params, job.run.min_score, job.run.stability)
-        .with_reach(job.run.reach)
-        .with_removal(job.run.removal);
+    let mut summary = SummaryAccumulator::new(job.run.params(), job.run.min_score(), job.run.stability())
+        .with_reach(job.run.reach())
+        .with_removal(job.run.removal());
     let mut figure_frames = FigureFrames::default();
     let mut stage_two_time = Duration::ZERO;
     let mut internal_time = Duration::ZERO;
@@ -228,10 +228,10 @@ pub fn audit_frames(
             let frame = read_checked(planner, &sources[source], &job.limits)?;
             let first = &firsts[audit];
             let started = Instant::now();
-            let mut record = stage_two(planner, &frame, first, &job.run.params, &masking).map_err(|e| e.to_string())?;
+            let mut record = stage_two(planner, &frame, first, &job.run.params(), &masking).map_err(|e| e.to_string())?;
             let elapsed = started.elapsed();
             let started = Instant::now();
-            if job.run.internal {
+            if job.run.internal() {
                 internal_effect(planner, &frame, first, &mut record, &masking).map_err(|e| e.to_string())?;
             }
             let internal = started.elapsed();
@@ -265,7 +265,7 @@ pub fn audit_frames(
     let stage_one_time: Duration = stage.iter().flatten().map(|s| s.elapsed).sum();
     if summary.frames > 0 {
         summary.audit_ms_per_frame = Some((stage_one_time + stage_two_time).as_secs_f64() * 1e3 / summary.frames as f64);
-        summary.internal_ms_per_frame = job.run.internal.then(|| internal_time.as_secs_f64() * 1e3 / summary.frames as f64);
+        summary.internal_ms_per_frame = job.run.internal().then(|| internal_time.as_secs_f64() * 1e3 / summary.frames as f64);
     }
     let audited: Vec<&FrameSource> = valid.iter().map(|(i, _)| &sources[*i]).collect();
     summary.plan_ms_single = single_plan_ms(probe, &audited, &job.limits);
@@ -279,11 +279,12 @@ pub(crate) fn ablate(planner: &OnnxPlanner, frame: &Frame, job: &AuditJob) -> Re
     // The mean query exists only after stage 1; the other operators are
     // known now, so stage 1 can carry the base CSI-rho deletion.
     let no_substitutes = Substitutes { dim: planner.query_dim(), mean: Vec::new(), prototypes: Vec::new() };
-    let masking = (job.run.removal != RemovalOperator::Mean).then_some(Masking { operator: job.run.removal, substitutes: &no_substitutes });
+    let masking =
+        (job.run.removal() != RemovalOperator::Mean).then_some(Masking { operator: job.run.removal(), substitutes: &no_substitutes });
     // The cost measured is the audit's (planner calls and scoring), not file IO.
     let started = Instant::now();
-    let first =
-        stage_one(planner, frame, &job.run.physics(), &job.run.params, job.run.min_score, masking.as_ref()).map_err(|e| format!("{e}"))?;
+    let first = stage_one(planner, frame, &job.run.physics(), &job.run.params(), job.run.min_score(), masking.as_ref())
+        .map_err(|e| format!("{e}"))?;
     let elapsed = started.elapsed();
     let mut queries = Vec::new();
     planner.queries(frame, &mut queries);
@@ -309,21 +310,21 @@ pub fn audit_one<S: std::hash::BuildHasher>(
     run: &RunParams,
     sigma_by_class: &HashMap<String, f64, S>,
 ) -> Result<FrameRecord, String> {
-    if run.removal == RemovalOperator::Mean {
+    if run.removal() == RemovalOperator::Mean {
         return Err("removal `mean` needs the mean query of a whole set; audit one frame with mask or zero".into());
     }
     planner.check_frame(frame)?;
     let substitutes = Substitutes { dim: planner.query_dim(), mean: vec![0.0; planner.query_dim()], prototypes: Vec::new() };
-    let masking = Masking { operator: run.removal, substitutes: &substitutes };
-    let mut first = stage_one(planner, frame, &run.physics(), &run.params, run.min_score, Some(&masking)).map_err(|e| e.to_string())?;
+    let masking = Masking { operator: run.removal(), substitutes: &substitutes };
+    let mut first = stage_one(planner, frame, &run.physics(), &run.params(), run.min_score(), Some(&masking)).map_err(|e| e.to_string())?;
     let sigma: Vec<f64> = (0..frame.agents.len()).map(|i| sigma_by_class.get(frame.class_name(i)).copied().unwrap_or(0.0)).collect();
-    let stability = match run.stability {
+    let stability = match run.stability() {
         StabilityMode::Class => Stability::PerAgent { sigma: vec![sigma] },
         StabilityMode::None | StabilityMode::Rerender => Stability::none(0),
     };
-    score_frame(&mut first.audit, 0, &run.params, &stability);
-    let mut record = stage_two(planner, frame, &first, &run.params, &masking).map_err(|e| e.to_string())?;
-    if run.internal {
+    score_frame(&mut first.audit, 0, &run.params(), &stability);
+    let mut record = stage_two(planner, frame, &first, &run.params(), &masking).map_err(|e| e.to_string())?;
+    if run.internal() {
         internal_effect(planner, frame, &first, &mut record, &masking).map_err(|e| e.to_string())?;
     }
     Ok(record)

@@ -292,7 +292,7 @@ impl Runner {
                     .map(|(i, e)| Rejected { name: sources[*i].name.display().to_string(), reason: e.clone() })
                     .collect();
                 let report =
-                    write_audit_report(&store.report_dir(id), &audited.summary, &job.run.params, &rejected, &audited.figure_frames);
+                    write_audit_report(&store.report_dir(id), &audited.summary, &job.run.params(), &rejected, &audited.figure_frames);
                 if let Err(e) = report {
                     // The stream and the summary are the result; the figures are a view of it.
                     eprintln!("cadet serve: run {id}: writing the report files: {e:#}");

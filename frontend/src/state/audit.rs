@@ -36,18 +36,19 @@ pub struct AuditForm {
 
 impl Default for AuditForm {
     fn default() -> Self {
-        let RunParams { params: p, min_score, removal, stability, reach, internal } = RunParams::default();
+        let run = RunParams::default();
+        let p = run.params();
         Self {
             theta: p.theta(),
             rho_lo: p.rho_lo(),
             rho_hi: p.rho_hi(),
             lambda: p.lambda(),
-            min_score: min_score.value(),
-            removal,
-            stability,
-            internal,
+            min_score: run.min_score().value(),
+            removal: run.removal(),
+            stability: run.stability(),
+            internal: run.internal(),
             min_influence_m: p.min_influence_m(),
-            reach,
+            reach: run.reach(),
         }
     }
 }
@@ -258,7 +259,7 @@ impl RunView {
 /// The run's parameters as the core's (the summary's tables name the
 /// gate's thresholds); the defaults when the run has none (yet).
 pub fn run_params(params: Option<&RunParams>) -> AuditParams {
-    params.map(|p| p.params).unwrap_or_default()
+    params.map(RunParams::params).unwrap_or_default()
 }
 
 /// What a screen reader hears of a run's progress: a phase starting or

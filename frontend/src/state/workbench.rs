@@ -192,7 +192,14 @@ impl AppState {
         leptos::task::spawn_local(async move {
             let t0 = web::now_ms();
             let mut work_ms = 0.0;
-            let mut g = Generator::new(s.gen_key());
+            let mut g = match Generator::new(s.gen_key()) {
+                Ok(g) => g,
+                Err(e) => {
+                    state.notices.update(|n| n.push(Notice(format!("settings refused: {e}"))));
+                    state.progress.set(None);
+                    return;
+                }
+            };
             loop {
                 if state.gen_token.try_get_value() != Some(token) {
                     return;

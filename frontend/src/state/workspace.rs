@@ -12,8 +12,7 @@
 //!
 //! Everything here is pure (no browser API), so it is tested natively.
 
-use cadet_core::AuditParams;
-use cadet_core::bench::experiments::{plan_reaches_agent, random_k_seed};
+use cadet_core::bench::experiments::{BenchError, plan_reaches_agent, random_k_seed};
 use cadet_core::bench::mock_planner::MockPlanner;
 use cadet_core::bench::probe::masked_plan;
 use cadet_core::bench::session::{AuditedSet, SetAudit};
@@ -26,6 +25,7 @@ use cadet_core::method::physics::PhysicsParams;
 use cadet_core::method::tcm::{Masking, RemovalOperator, Substitutes};
 use cadet_core::metrics::{FlagCounts, FlagScore, plan_distance};
 use cadet_core::planner::PlanError;
+use cadet_core::{AuditParams, ParamError};
 
 use crate::state::settings::{EnvFilter, GenKey};
 
@@ -112,14 +112,18 @@ struct TcmOutcome {
 #[derive(Debug)]
 pub struct Generator {
     key: GenKey,
+    /// The first seed's set; each further seed's is `with_seed` of it.
+    spurgen: SpurGenConfig,
     planner: MockPlanner,
     done: Vec<(u64, SetAudit)>,
     current: Option<(u64, SetAudit)>,
 }
 
 impl Generator {
-    pub fn new(key: GenKey) -> Self {
-        Self { key, planner: MockPlanner::new(key.planner), done: Vec::new(), current: None }
+    /// Errors: the key's noise is not a valid SpurGen noise level.
+    pub fn new(key: GenKey) -> Result<Self, ParamError> {
+        let spurgen = SpurGenConfig::new(key.scenes, key.seed, key.noise)?;
+        Ok(Self { key, spurgen, planner: MockPlanner::new(key.planner), done: Vec::new(), current: None })
     }
 
     /// Fraction of scenes audited so far.
@@ -134,7 +138,7 @@ impl Generator {
         while left > 0 && self.done.len() < self.key.seeds {
             let (seed, session) = self.current.get_or_insert_with(|| {
                 let seed = self.key.seed.wrapping_add(self.done.len() as u64);
-                let scenes = generate(&SpurGenConfig { scenes: self.key.scenes, seed, noise: self.key.noise });
+                let scenes = generate(&self.spurgen.with_seed(seed));
                 (seed, SetAudit::new(self.planner, scenes, PhysicsParams::default(), self.key.stability, seed))
             });
             let before = session.progress().0;
@@ -188,10 +192,10 @@ impl Generator {
 
 impl Workspace {
     /// Generates and audits in one go (tests, the native speed example).
-    pub fn build(key: GenKey, params: AuditParams, criterion: Criterion, removal: RemovalOperator) -> Result<Self, PlanError> {
-        let mut g = Generator::new(key);
+    pub fn build(key: GenKey, params: AuditParams, criterion: Criterion, removal: RemovalOperator) -> Result<Self, BenchError> {
+        let mut g = Generator::new(key)?;
         while !g.step(usize::MAX)? {}
-        g.finish(params, criterion, removal).ok_or_else(|| PlanError::Backend("generator stopped early".into()))
+        g.finish(params, criterion, removal).ok_or_else(|| PlanError::Backend("generator stopped early".into()).into())
     }
 
     pub fn scene_count(&self) -> usize {
@@ -598,7 +602,7 @@ mod tests {
     #[test]
     fn chunked_generation_equals_audit_set() {
         let params = AuditParams::default();
-        let mut g = Generator::new(key(45, 2));
+        let mut g = Generator::new(key(45, 2)).unwrap();
         let mut steps = 0;
         while !g.step(7).unwrap() {
             steps += 1;
@@ -606,7 +610,7 @@ mod tests {
         assert!(steps > 10);
         let ws = g.finish(params, Criterion::Pcr, RemovalOperator::Null).unwrap();
         for (k, set) in ws.sets.iter().enumerate() {
-            let scenes = generate(&SpurGenConfig { scenes: 45, seed: 3 + k as u64, noise: 0.0 });
+            let scenes = generate(&SpurGenConfig::clean(45, 3 + k as u64));
             let reference = audit_set(&ws.planner, scenes, &PhysicsParams::default(), &params, StabilityMode::Class, 3 + k as u64).unwrap();
             assert_eq!(set.audited.frames, reference.frames);
             assert_eq!(set.audited.scenes, reference.scenes);

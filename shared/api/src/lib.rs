@@ -32,17 +32,17 @@ use serde::{Deserialize, Deserializer, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct RunParams {
     #[serde(flatten)]
-    pub params: AuditParams,
-    pub min_score: MinScore,
+    params: AuditParams,
+    min_score: MinScore,
     #[serde(serialize_with = "cadet_core::method::tcm::by_audit_name::serialize")]
-    pub removal: RemovalOperator,
+    removal: RemovalOperator,
     /// Sigma's estimate: `class` (the default) or `none` (the paper's
     /// single-frame protocol).
-    pub stability: StabilityMode,
+    stability: StabilityMode,
     /// The physics prior's reach: `closing` (the default), `speed` or `fixed`
     /// (60 m and 4 s at every speed).
-    pub reach: Reach,
-    pub internal: bool,
+    reach: Reach,
+    internal: bool,
 }
 
 /// Why a `params` field was refused, in the words the client sees.
@@ -140,6 +140,34 @@ impl RunParams {
     #[must_use]
     pub fn with_reach(self, reach: Reach) -> Self {
         Self { reach, ..self }
+    }
+
+    /// PCR's parameters and the minimum raw influence.
+    pub fn params(&self) -> AuditParams {
+        self.params
+    }
+
+    pub fn min_score(&self) -> MinScore {
+        self.min_score
+    }
+
+    /// The removal operator, one the streaming audit offers.
+    pub fn removal(&self) -> RemovalOperator {
+        self.removal
+    }
+
+    /// Sigma's estimate, one real frames offer.
+    pub fn stability(&self) -> StabilityMode {
+        self.stability
+    }
+
+    pub fn reach(&self) -> Reach {
+        self.reach
+    }
+
+    /// Whether the internal-effect diagnostic runs.
+    pub fn internal(&self) -> bool {
+        self.internal
     }
 
     /// The physics prior of the run.

@@ -219,7 +219,8 @@ pub struct SeedOutput {
 pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchError> {
     let physics = config.physics();
     let params = *config.params();
-    let clean = generate(&SpurGenConfig { scenes: config.scenes(), seed, noise: 0.0 });
+    let clean_config = SpurGenConfig::clean(config.scenes(), seed);
+    let clean = generate(&clean_config);
     let default_planner = MockPlanner::new(PlannerVariant::Default);
 
     let mut matrix = Vec::new();
@@ -236,7 +237,7 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
         let mut set = audit_set(&planner, clean.clone(), &physics, &params, StabilityMode::Rerender, seed)?;
         stability_rows.extend(stability_modes(&set, &params, variant));
         set.restabilize(mode, &params);
-        let plus_scenes: Vec<SpurScene> = clean.iter().map(|s| with_inserted_object(s, seed, 0.0)).collect();
+        let plus_scenes: Vec<SpurScene> = clean.iter().map(|s| with_inserted_object(s, &clean_config)).collect();
         let plus = audit_set(&planner, plus_scenes, &physics, &params, mode, seed)?;
         let (shifted_scenes, shifted_identities): (Vec<SpurScene>, Vec<Vec<u64>>) = clean
             .iter()
@@ -309,8 +310,9 @@ pub fn run_seed(config: &BenchConfig, seed: u64) -> Result<SeedOutput, BenchErro
     let mut noise_f1: Vec<BTreeMap<String, f64>> = vec![BTreeMap::new(); method_list.len()];
     let mut tcm_noise = Vec::new();
     for &noise in &NOISE_LEVELS {
-        let noisy = generate(&SpurGenConfig { scenes: config.scenes(), seed, noise });
-        let plus_scenes: Vec<SpurScene> = noisy.iter().map(|s| with_inserted_object(s, seed, noise)).collect();
+        let noisy_config = SpurGenConfig::new(config.scenes(), seed, noise)?;
+        let noisy = generate(&noisy_config);
+        let plus_scenes: Vec<SpurScene> = noisy.iter().map(|s| with_inserted_object(s, &noisy_config)).collect();
         let set = audit_set(&default_planner, noisy, &physics, &params, mode, seed)?;
         let plus = audit_set(&default_planner, plus_scenes, &physics, &params, mode, seed)?;
         agents_audited += set.agents_ablated + plus.agents_ablated;
@@ -704,11 +706,11 @@ mod tests {
         // Agent 1 (a tree) dropped, the others shift up; one tree appended.
         assert_eq!(render_identities(&[Some(0), None, Some(1), Some(2)], 4), [0, 2, 3, 4]);
         // A render in the scene's own environment is the scene.
-        let scene = &generate(&SpurGenConfig { scenes: 1, seed: 0, noise: 0.0 })[0];
+        let scene = &generate(&SpurGenConfig::clean(1, 0))[0];
         let (same, index) = render_in(scene, scene.environment, 0);
         assert_eq!(render_identities(&index, same.truth.len()), (0..scene.truth.len() as u64).collect::<Vec<_>>());
         // A shifted render keeps each kept agent under its identity.
-        for scene in generate(&SpurGenConfig { scenes: 30, seed: 1, noise: 0.0 }) {
+        for scene in generate(&SpurGenConfig::clean(30, 1)) {
             let (shifted, index) = with_environment_shift(&scene, 1);
             for (j, &id) in render_identities(&index, shifted.truth.len()).iter().enumerate() {
                 if let Some(original) = scene.truth.get(id as usize) {

@@ -198,7 +198,7 @@ mod tests {
     #[test]
     fn stepping_in_chunks_gives_the_set_of_one_go() {
         let planner = MockPlanner::new(PlannerVariant::Default);
-        let scenes = generate(&SpurGenConfig { scenes: 30, seed: 4, noise: 0.0 });
+        let scenes = generate(&SpurGenConfig::clean(30, 4));
         let params = AuditParams::default();
         let whole = audit_set(&planner, scenes.clone(), &PhysicsParams::default(), &params, StabilityMode::Rerender, 4).unwrap();
         let mut session = SetAudit::new(planner, scenes, PhysicsParams::default(), StabilityMode::Rerender, 4);
@@ -218,7 +218,7 @@ mod tests {
     #[test]
     fn rescoring_equals_a_fresh_audit() {
         let planner = MockPlanner::new(PlannerVariant::Strong);
-        let scenes = generate(&SpurGenConfig { scenes: 24, seed: 1, noise: 0.0 });
+        let scenes = generate(&SpurGenConfig::clean(24, 1));
         let low = AuditParams::new(0.3, 0.1, 0.7, 0.5).unwrap();
         for mode in StabilityMode::ALL {
             let mut set = audit_set(&planner, scenes.clone(), &PhysicsParams::default(), &AuditParams::default(), mode, 1).unwrap();
@@ -231,7 +231,7 @@ mod tests {
     #[test]
     fn a_mode_switch_equals_an_audit_in_that_mode() {
         let planner = MockPlanner::new(PlannerVariant::Default);
-        let scenes = generate(&SpurGenConfig { scenes: 24, seed: 2, noise: 0.0 });
+        let scenes = generate(&SpurGenConfig::clean(24, 2));
         let params = AuditParams::default();
         let physics = PhysicsParams::default();
         let rerendered = audit_set(&planner, scenes.clone(), &physics, &params, StabilityMode::Rerender, 2).unwrap();

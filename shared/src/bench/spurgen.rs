@@ -33,6 +33,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::method::physics::{CORRIDOR_SOFT_MARGIN_M, ClassWeights, LANE_HALF_WIDTH_M};
+use crate::params::ParamError;
 use crate::scene::{AgentState, AuditScene, EgoState};
 
 /// Waypoints of a plan, and their spacing (the nuScenes convention: 3 s at 0.5 s).
@@ -351,13 +352,49 @@ impl SpurScene {
     }
 }
 
-/// Generator settings.
+/// Generator settings, checked at construction: a NaN or negative noise
+/// would fill every perceived state with NaN or draw noise of no meaning.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct SpurGenConfig {
-    pub scenes: usize,
-    pub seed: u64,
+    scenes: usize,
+    seed: u64,
     /// Perception noise level sigma (0 = clean).
-    pub noise: f64,
+    noise: f64,
+}
+
+impl SpurGenConfig {
+    /// `scenes` scenes of `seed`, perceived with noise level `noise` (sigma,
+    /// m; 0 = clean). Errors: `noise` is NaN, infinite or negative.
+    pub fn new(scenes: usize, seed: u64, noise: f64) -> Result<Self, ParamError> {
+        if !(noise.is_finite() && noise >= 0.0) {
+            return Err(ParamError::Negative { name: "noise", value: noise });
+        }
+        Ok(Self { scenes, seed, noise })
+    }
+
+    /// `scenes` clean scenes of `seed` (noise 0), which needs no check.
+    pub fn clean(scenes: usize, seed: u64) -> Self {
+        Self { scenes, seed, noise: 0.0 }
+    }
+
+    /// The same set drawn from another seed (a bench run's next seed).
+    #[must_use]
+    pub fn with_seed(self, seed: u64) -> Self {
+        Self { seed, ..self }
+    }
+
+    pub fn scenes(&self) -> usize {
+        self.scenes
+    }
+
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// The perception noise level sigma (m).
+    pub fn noise(&self) -> f64 {
+        self.noise
+    }
 }
 
 /// Distinct stream families of one seed.
@@ -618,7 +655,7 @@ pub fn render_in(scene: &SpurScene, env: Environment, seed: u64) -> (SpurScene, 
 }
 
 /// Replaces the perceived states by noisy detections of the truth.
-pub fn apply_noise(scene: &mut SpurScene, seed: u64, noise: f64) {
+fn apply_noise(scene: &mut SpurScene, seed: u64, noise: f64) {
     if noise <= 0.0 {
         return;
     }
@@ -658,10 +695,12 @@ pub const INSERTABLE: [Category; 3] = [Category::Tree, Category::Mailbox, Catego
 /// mailbox or billboard drawn uniformly, with that category's size and
 /// appearance model, static, at x in [10, 50] m and a centre |y| uniform from
 /// the lane edge plus its half-width (its inner edge clear of the lane) to
-/// [`INSERTED_MAX_OFFSET_M`], detected with the scene's noise level. It is
-/// appended last, so the original agents keep their indices. Its role is
-/// its category's in the scene's environment.
-pub fn with_inserted_object(scene: &SpurScene, seed: u64, noise: f64) -> SpurScene {
+/// [`INSERTED_MAX_OFFSET_M`], detected with the noise level of the set the
+/// scene was generated in (`config`, whose seed draws it). It is appended
+/// last, so the original agents keep their indices. Its role is its
+/// category's in the scene's environment.
+pub fn with_inserted_object(scene: &SpurScene, config: &SpurGenConfig) -> SpurScene {
+    let (seed, noise) = (config.seed, config.noise);
     let mut rng = stream_rng(seed, stream::INSERT ^ noise.to_bits(), scene.id as u64);
     let mut out = scene.clone();
     let category = INSERTABLE[(rng.random::<f64>() * INSERTABLE.len() as f64) as usize % INSERTABLE.len()];
@@ -728,8 +767,22 @@ mod tests {
     use wasm_bindgen_test::wasm_bindgen_test as test;
 
     #[test]
+    fn a_set_is_checked_at_construction_and_keeps_its_noise_across_seeds() {
+        for bad in [f64::NAN, f64::INFINITY, -0.5] {
+            let err = SpurGenConfig::new(3, 0, bad).unwrap_err();
+            assert_eq!(err.names(), vec!["noise"], "{err}");
+        }
+        let noisy = SpurGenConfig::new(3, 0, 1.5).unwrap();
+        let other = noisy.with_seed(7);
+        assert_eq!((other.scenes(), other.seed(), other.noise()), (3, 7, 1.5));
+        assert_eq!(SpurGenConfig::new(3, 7, 0.0).unwrap(), SpurGenConfig::clean(3, 7));
+        // The noise reaches the perceived states: the same seed's clean and noisy sets differ.
+        assert_ne!(generate(&other)[0].perceived, generate(&SpurGenConfig::clean(3, 7))[0].perceived);
+    }
+
+    #[test]
     fn environments_split_round_robin() {
-        let scenes = generate(&SpurGenConfig { scenes: 400, seed: 0, noise: 0.0 });
+        let scenes = generate(&SpurGenConfig::clean(400, 0));
         let count = |e| scenes.iter().filter(|s| s.environment == e).count();
         assert_eq!((count(Environment::Sunny), count(Environment::Rain), count(Environment::Night)), (134, 133, 133));
     }
@@ -751,7 +804,7 @@ mod tests {
 
     #[test]
     fn billboards_are_spurious_only_in_sunny_scenes() {
-        for s in generate(&SpurGenConfig { scenes: 60, seed: 2, noise: 0.0 }) {
+        for s in generate(&SpurGenConfig::clean(60, 2)) {
             for t in s.truth.iter().filter(|t| t.category == Category::Billboard) {
                 assert_eq!(t.role == Role::Spurious, s.environment == Environment::Sunny);
             }
@@ -763,7 +816,7 @@ mod tests {
         let mut seen = std::collections::BTreeSet::new();
         for i in 0..60 {
             let s = generate_scene(0, i);
-            let plus = with_inserted_object(&s, 0, 0.0);
+            let plus = with_inserted_object(&s, &SpurGenConfig::clean(60, 0));
             assert_eq!(plus.perceived.len(), s.perceived.len() + 1);
             assert_eq!(&plus.truth[..s.truth.len()], &s.truth[..]);
             let t = plus.truth.last().unwrap();

@@ -21,9 +21,9 @@ fn entry(state: &AuditState, run: RunInfo) -> impl IntoView {
         move || state.run.with(|r| r.as_ref().is_some_and(|r| r.id == id))
     };
     let (open_id, delete_id, resume_id) = (id.clone(), id.clone(), id.clone());
-    let p = run.params.params;
+    let p = run.params.params();
     let params =
-        format!("θ {:.2} · ρ {:.2}–{:.2} · λ {:.2} · {}", p.theta(), p.rho_lo(), p.rho_hi(), p.lambda(), run.params.removal.audit_name());
+        format!("θ {:.2} · ρ {:.2}–{:.2} · λ {:.2} · {}", p.theta(), p.rho_lo(), p.rho_hi(), p.lambda(), run.params.removal().audit_name());
     let interrupted = run.status == RunStatus::Interrupted;
     view! {
         <li class="run-entry" class:current=current data-id=id.clone() data-status=run.status.name()>

@@ -31,12 +31,12 @@ fn params_text(run: &RunView) -> String {
         .map(|p| {
             format!(
                 " · θ {:.2} · ρ_lo {:.2} · ρ_hi {:.2} · λ {:.2} · removal {} · internal effect {}",
-                p.params.theta(),
-                p.params.rho_lo(),
-                p.params.rho_hi(),
-                p.params.lambda(),
-                p.removal.audit_name(),
-                if p.internal { "on" } else { "off" }
+                p.params().theta(),
+                p.params().rho_lo(),
+                p.params().rho_hi(),
+                p.params().lambda(),
+                p.removal().audit_name(),
+                if p.internal() { "on" } else { "off" }
             )
         })
         .unwrap_or_default();
