@@ -318,13 +318,17 @@ def make_frame(
 
 class Head:
     """A planning head (ONNX, DESIGN.md section 3), checked against the
-    contract when it loads: :class:`ContractError` names every violation.
+    contract when it loads: :class:`ContractError` names every violation
+    (and a file ONNX Runtime cannot load as a model).
 
     ``head.contract`` is the dict ``GET /api/models`` gives for it;
     ``head.plan(frame, removed=[...])`` plans with those agents dropped.
     ONNX Runtime is loaded once per process, by the first head: a later
-    head's ``ort_lib`` does not load another. Without a library anywhere,
-    :class:`RuntimeError` lists every place that was looked at.
+    head's ``ort_lib`` does not load another. What is ONNX Runtime's fault,
+    not the head's, is a :class:`RuntimeError` (never a ContractError): no
+    library anywhere (it lists every place that was looked at), a file that
+    is not the library, another library than the one loaded, a device the
+    build or the library lacks.
     """
 
     def __init__(self, path: PathLike, device: str = "cpu", intra_threads: int = 1, ort_lib: Optional[PathLike] = None):

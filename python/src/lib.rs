@@ -22,7 +22,7 @@ use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::record::FrameRecord;
 use cadet_core::{AuditParams, ParamError};
 use cadet_server::commands::audit::{AuditOutcome, run_keeping, write_out};
-use cadet_server::engine::OnnxPlanner;
+use cadet_server::engine::{LoadError, OnnxPlanner};
 use cadet_server::frames::write::{frame_in_memory, write_frame as write_frame_file};
 use cadet_server::frames::{Frame, FrameLimits, Tensor, Values, read_frame as read_frame_file};
 use cadet_server::runner::{FramesError, audit_one};
@@ -222,13 +222,9 @@ struct PyHead {
 }
 
 fn load_head(path: &std::path::Path, engine: &EngineSettings) -> PyResult<OnnxPlanner> {
-    OnnxPlanner::load(path, engine).map_err(|e| {
-        let text = format!("{e:#}");
-        if text.contains("ONNX Runtime") && (text.contains("library") || text.contains("libonnxruntime")) {
-            PyRuntimeError::new_err(text)
-        } else {
-            ContractError::new_err(text)
-        }
+    OnnxPlanner::load(path, engine).map_err(|e| match e {
+        LoadError::Runtime(_) => PyRuntimeError::new_err(format!("{e:#}")),
+        LoadError::Model(_) => ContractError::new_err(format!("{e:#}")),
     })
 }
 

@@ -238,8 +238,8 @@ def test_a_bad_onnxruntime_path_does_not_stop_the_next_head():
         "try:\n"
         "    cadet.Head(sys.argv[1], ort_lib=sys.argv[2])\n"
         "    sys.exit('the bad library loaded')\n"
-        "except (RuntimeError, cadet.ContractError) as e:\n"
-        "    assert 'cannot load ONNX Runtime' in str(e), e\n"
+        "except RuntimeError as e:\n"
+        "    assert not isinstance(e, cadet.ContractError) and 'cannot load ONNX Runtime' in str(e), repr(e)\n"
         "print(cadet.Head(sys.argv[1]).contract['name'])\n"
     )
     import sys
@@ -257,8 +257,8 @@ def test_another_onnxruntime_path_after_one_loaded_is_refused_not_ignored():
         "try:\n"
         "    cadet.Head(sys.argv[1], ort_lib=sys.argv[2])\n"
         "    sys.exit('the second library was ignored')\n"
-        "except (RuntimeError, cadet.ContractError) as e:\n"
-        "    assert 'already loaded in this process' in str(e), e\n"
+        "except RuntimeError as e:\n"
+        "    assert not isinstance(e, cadet.ContractError) and 'already loaded in this process' in str(e), repr(e)\n"
         "print('refused')\n"
     )
     import sys
@@ -365,6 +365,8 @@ def test_a_head_outside_the_contract_raises_contract_error():
         cadet.Head(FIXTURES / "nope.onnx")
     with pytest.raises(IsADirectoryError, match="is a directory"):
         cadet.Head(FIXTURES / "frames")
+    with pytest.raises(cadet.ContractError, match="cannot load the ONNX model .*README.md"):
+        cadet.Head(REPO / "README.md")
     head = cadet.Head(FIXTURES / "planted_head.onnx")
     assert head.contract["query_dim"] == 16 and head.contract["name"] == "planted_head"
     # A frame without the head's inputs is named.

@@ -19,7 +19,7 @@ pub(crate) mod runtime;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use anyhow::{Context, anyhow, bail};
+use anyhow::{Context, anyhow};
 use cadet_api::{PlanFormat, Port};
 use cadet_core::planner::{Fill, PlanBatch, PlanError, Planner, RemovalBatch};
 use ndarray::{ArrayViewD, IxDyn};
@@ -31,6 +31,24 @@ use crate::engine::runtime::session_builder;
 use crate::frames::{Frame, Tensor, Values};
 use crate::settings::EngineSettings;
 
+/// Why a head did not load, by whose fault: ONNX Runtime's (the library
+/// or its session settings; no model would load) or the model's (the file,
+/// or the contract of DESIGN.md section 3). Python answers the first with
+/// `RuntimeError`, the second with `ContractError`. Both carry the whole
+/// message: `{:#}` prints its chain.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    /// The ONNX Runtime library is missing, not a library or another than
+    /// the one loaded; or a session cannot be set up (threads, the CUDA
+    /// provider).
+    #[error(transparent)]
+    Runtime(anyhow::Error),
+    /// The file is missing, a directory or not a model ONNX Runtime can
+    /// load, or the model does not fit the contract.
+    #[error(transparent)]
+    Model(anyhow::Error),
+}
+
 /// A loaded planning head.
 #[derive(Debug)]
 pub struct OnnxPlanner {
@@ -40,14 +58,19 @@ pub struct OnnxPlanner {
 }
 
 impl OnnxPlanner {
-    pub fn load(path: &Path, settings: &EngineSettings) -> anyhow::Result<Self> {
+    pub fn load(path: &Path, settings: &EngineSettings) -> Result<Self, LoadError> {
         if path.is_dir() {
-            bail!("model {} is a directory, not an ONNX file (a head is one .onnx file)", path.display());
+            return Err(LoadError::Model(anyhow!("model {} is a directory, not an ONNX file (a head is one .onnx file)", path.display())));
         }
         if !path.is_file() {
-            bail!("model {} does not exist", path.display());
+            return Err(LoadError::Model(anyhow!("model {} does not exist", path.display())));
         }
-        let mut builder = session_builder(settings)?;
+        let builder = session_builder(settings).map_err(LoadError::Runtime)?;
+        Self::load_model(path, builder).map_err(LoadError::Model)
+    }
+
+    /// The model's part of [`Self::load`], with a working session builder.
+    fn load_model(path: &Path, mut builder: ort::session::builder::SessionBuilder) -> anyhow::Result<Self> {
         let session = builder.commit_from_file(path).map_err(|e| anyhow!("cannot load the ONNX model {}: {e}", path.display()))?;
         let inputs = ports(session.inputs()).with_context(|| format!("model {}", path.display()))?;
         let outputs = ports(session.outputs()).with_context(|| format!("model {}", path.display()))?;

@@ -12,7 +12,7 @@ use std::time::SystemTime;
 use cadet_api::ModelInfo;
 
 use super::error::{ApiError, clip};
-use crate::engine::OnnxPlanner;
+use crate::engine::{LoadError, OnnxPlanner};
 use crate::settings::EngineSettings;
 
 /// A head that loaded and fits the contract, with its idle sessions.
@@ -42,7 +42,10 @@ pub enum CheckoutError {
     #[error("model file {path} changed since it was loaded (SHA-256 {then} then, {now} now)")]
     Changed { path: String, then: String, now: String },
     #[error(transparent)]
-    Load(#[from] anyhow::Error),
+    Load(#[from] LoadError),
+    /// The file could not be read for its digest.
+    #[error(transparent)]
+    Read(#[from] anyhow::Error),
 }
 
 impl Model {
@@ -183,7 +186,8 @@ impl Catalog {
             if loaded.contains_key(&name) || rejected.contains_key(&name) {
                 continue;
             }
-            match OnnxPlanner::load(&path, &self.engine).and_then(|checker| Ok((checker, file_sha256(&path)?))) {
+            match OnnxPlanner::load(&path, &self.engine).map_err(anyhow::Error::from).and_then(|checker| Ok((checker, file_sha256(&path)?)))
+            {
                 Ok((checker, sha256)) => {
                     let info = ModelInfo {
                         name: name.clone(),

@@ -260,7 +260,7 @@ impl Runner {
                         ErrorCode::ModelChanged,
                         &format!("{e}: the run would mix two heads' plans; upload the frames again as a new run"),
                     ),
-                    CheckoutError::Load(_) => {
+                    CheckoutError::Load(_) | CheckoutError::Read(_) => {
                         observer.fail(ErrorCode::ModelUnavailable, "the model could not be loaded for this run; see the server log");
                     }
                 }
