@@ -476,6 +476,18 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_device_has_the_same_name_as_a_flag_and_in_python() {
+        for device in Device::ALL {
+            let cli = Cli::try_parse_from(["cadet", "audit", "--model", "m.onnx", "--frames", "f", "--device", device.name()])
+                .expect("every device is a --device value");
+            let Command::Audit(flags) = cli.command else { panic!("audit parsed as another command") };
+            assert_eq!(flags.device, device);
+            assert_eq!(Device::parse(device.name()), Ok(device));
+        }
+        assert_eq!(Device::parse("tpu").unwrap_err().to_string(), "device `tpu` is not one of cpu, cuda");
+    }
+
+    #[test]
     fn every_reach_of_the_core_parses_by_name_and_the_default_is_the_cores() {
         for reach in Reach::ALL {
             let cli = Cli::try_parse_from(["cadet", "bench", "--reach", reach.name()]).expect("a core reach parses");
@@ -486,6 +498,7 @@ mod tests {
         let Command::Bench(flags) = cli.command else { panic!("bench parsed as another command") };
         assert_eq!(flags.params.reach.0, Reach::default());
         let err = Cli::try_parse_from(["cadet", "bench", "--reach", "far"]).expect_err("an unknown reach is refused");
-        assert!(err.to_string().contains(&format!("[possible values: {}]", Reach::names())), "{err}");
+        let names = Reach::ALL.map(Reach::name).join(", ");
+        assert!(err.to_string().contains(&format!("[possible values: {names}]")), "{err}");
     }
 }

@@ -57,6 +57,26 @@ pub enum Device {
     Cuda,
 }
 
+impl Device {
+    pub const ALL: [Self; 2] = [Self::Cpu, Self::Cuda];
+
+    /// The flag's value (`--device`) and Python's `device=`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Cpu => "cpu",
+            Self::Cuda => "cuda",
+        }
+    }
+
+    /// By name, or why not (every name listed).
+    pub fn parse(name: &str) -> Result<Self, cadet_core::UnknownName> {
+        Self::ALL
+            .into_iter()
+            .find(|d| d.name() == name)
+            .ok_or_else(|| cadet_core::UnknownName::new("device", name, Self::ALL.map(Self::name)))
+    }
+}
+
 /// Engine settings.
 #[derive(Debug, Clone)]
 pub struct EngineSettings {

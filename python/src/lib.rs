@@ -203,11 +203,7 @@ fn make_frame_tensors(py: Python<'_>, tensors: &Bound<'_, PyDict>, metadata: BTr
 // ---------------------------------------------------------------- the head
 
 fn engine_settings(device: &str, intra_threads: usize, ort_lib: Option<PathBuf>) -> PyResult<EngineSettings> {
-    let device = match device {
-        "cpu" => Device::Cpu,
-        "cuda" => Device::Cuda,
-        other => return Err(PyValueError::new_err(format!("device `{other}` is not one of cpu, cuda"))),
-    };
+    let device = Device::parse(device).map_err(|e| PyValueError::new_err(e.to_string()))?;
     EngineSettings::check_intra_threads(intra_threads, "intra_threads").map_err(|e| PyValueError::new_err(e.to_string()))?;
     Ok(EngineSettings { ort_library: ort_lib, intra_threads, device })
 }
@@ -440,12 +436,9 @@ fn bench_json(
     if let Some(floor_m) = min_influence_m {
         params = params.with_min_influence_m(floor_m).map_err(param_error)?;
     }
-    let reach =
-        Reach::from_name(reach).ok_or_else(|| PyValueError::new_err(format!("reach `{reach}` is not one of {}", Reach::names())))?;
-    let removal = RemovalOperator::from_name(removal)
-        .ok_or_else(|| PyValueError::new_err(format!("removal `{removal}` is not one of null, zero, mean, prototype")))?;
-    let stability = StabilityMode::from_name(stability)
-        .ok_or_else(|| PyValueError::new_err(format!("stability `{stability}` is not one of none, class, rerender")))?;
+    let reach = Reach::parse(reach).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    let removal = RemovalOperator::parse(removal).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    let stability = StabilityMode::parse(stability, &StabilityMode::ALL).map_err(|e| PyValueError::new_err(e.to_string()))?;
     let config = BenchConfig::new(seeds, seed_base, scenes, params, removal)
         .map_err(|e| PyValueError::new_err(e.to_string()))?
         .with_stability(stability)
@@ -465,8 +458,7 @@ fn prior_reach(ego_forward_mps: f64, reach: &str) -> PyResult<(f64, f64)> {
     if !ego_forward_mps.is_finite() {
         return Err(PyValueError::new_err(format!("ego_forward_mps must be a finite speed in m/s, not {ego_forward_mps}")));
     }
-    let reach =
-        Reach::from_name(reach).ok_or_else(|| PyValueError::new_err(format!("reach `{reach}` is not one of {}", Reach::names())))?;
+    let reach = Reach::parse(reach).map_err(|e| PyValueError::new_err(e.to_string()))?;
     Ok(PhysicsConfig { reach, ..PhysicsConfig::default() }.reach_at(ego_forward_mps))
 }
 

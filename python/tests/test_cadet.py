@@ -181,6 +181,8 @@ def test_numpy_numbers_are_parameters_and_nan_is_named():
             cadet.audit(head, frames, progress=False, **kwargs)
     with pytest.raises(ValueError, match="intra_threads must be at least 1, got -1"):
         cadet.Head(FIXTURES / "planted_head.onnx", intra_threads=-1)
+    with pytest.raises(ValueError, match="^device `tpu` is not one of cpu, cuda$"):
+        cadet.Head(FIXTURES / "planted_head.onnx", device="tpu")
     frame = cadet.read_frame(FIXTURES / "frames/planted/frame_000.safetensors")
     with pytest.raises(ValueError, match="a removed agent index must be at least 0, got -1"):
         head.plan(frame, removed=[-1])

@@ -39,7 +39,7 @@ pub mod scene;
 pub mod stats;
 
 pub use method::physics::PhysicsParams;
-pub use params::{AuditParams, MinScore, ParamError};
+pub use params::{AuditParams, MinScore, ParamError, UnknownName};
 
 // `wasm-pack test --headless --chrome`: the unit tests run in the browser.
 #[cfg(all(test, target_arch = "wasm32"))]

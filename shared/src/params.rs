@@ -44,6 +44,29 @@ impl ParamError {
     }
 }
 
+/// A choice's value that is none of its names (`removal`, `stability`,
+/// `reach`), with the names it takes: every interface refuses it in these
+/// words, and the list comes from the choice itself, never typed again.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("{choice} `{given}` is not one of {known}")]
+pub struct UnknownName {
+    choice: &'static str,
+    given: String,
+    known: String,
+}
+
+impl UnknownName {
+    /// `given` is cut to 40 characters: it may be a client's whole field.
+    pub fn new<'a>(choice: &'static str, given: &str, known: impl IntoIterator<Item = &'a str>) -> Self {
+        Self { choice, given: given.chars().take(40).collect(), known: known.into_iter().collect::<Vec<_>>().join(", ") }
+    }
+
+    /// The choice the value was given for (a form marks that field).
+    pub fn choice(&self) -> &'static str {
+        self.choice
+    }
+}
+
 /// The paper's minimum raw influence: none (every audited agent is scored).
 pub const PAPER_MIN_INFLUENCE_M: f64 = 0.0;
 

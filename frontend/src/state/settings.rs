@@ -197,11 +197,11 @@ impl Settings {
                 },
                 "env" => match EnvFilter::from_name(&value) {
                     Some(e) => s.env = e,
-                    None => bad("expected all, sunny, rain or night"),
+                    None => bad(&expected_one_of(EnvFilter::ALL.map(EnvFilter::name))),
                 },
                 "planner" => match PlannerVariant::from_name(&value) {
                     Some(p) => s.planner = p,
-                    None => bad("expected weak, default, strong or causal-heavy"),
+                    None => bad(&expected_one_of(PlannerVariant::ALL.map(PlannerVariant::name))),
                 },
                 "noise" => match value.parse::<f64>() {
                     Ok(v) if v.is_finite() && (0.0..=MAX_NOISE).contains(&v) => s.noise = v,
@@ -221,15 +221,15 @@ impl Settings {
                 },
                 "removal" => match RemovalOperator::from_name(&value) {
                     Some(r) => s.removal = r,
-                    None => bad("expected null, zero, mean or prototype"),
+                    None => bad(&expected_one_of(RemovalOperator::ALL.map(RemovalOperator::name))),
                 },
                 "stability" => match StabilityMode::from_name(&value) {
                     Some(m) => s.stability = m,
-                    None => bad("expected none, class or rerender"),
+                    None => bad(&expected_one_of(StabilityMode::ALL.map(StabilityMode::name))),
                 },
                 "criterion" => match Criterion::from_name(&value) {
                     Some(c) => s.criterion = c,
-                    None => bad("expected none, random-k, confidence-k, influence-only, physics-only, invariance-only or pcr"),
+                    None => bad(&expected_one_of(Criterion::ALL.map(Criterion::name))),
                 },
                 "scene" => match value.parse::<usize>() {
                     Ok(v) => s.selection.scene = v,
@@ -249,6 +249,11 @@ impl Settings {
         }
         (s, notices)
     }
+}
+
+/// A choice's rule in a notice, its names taken from the choice itself.
+fn expected_one_of<const N: usize>(names: [&str; N]) -> String {
+    format!("expected one of {}", names.join(", "))
 }
 
 /// Percent-decoding of a query value (`+` is a space).
@@ -312,6 +317,8 @@ mod tests {
         assert_eq!(s.stability, StabilityMode::None);
         assert_eq!(notices.len(), 6, "{notices:?}");
         assert!(notices[0].0.contains("theta"));
+        assert!(notices.iter().any(|n| n.0.contains("expected one of weak, default, strong, causal-heavy")), "{notices:?}");
+        assert!(notices.iter().any(|n| n.0.contains("expected one of none, class, rerender")), "{notices:?}");
         // The seed field's range holds for a link too; a bad page is named as one.
         let (s, notices) = Settings::from_query("seed=99999999999&page=bogus");
         assert_eq!(s.seed, Settings::default().seed);

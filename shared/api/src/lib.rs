@@ -16,7 +16,7 @@
 use cadet_core::method::physics::{PhysicsParams, Reach};
 use cadet_core::method::stability::{NotRealFrames, StabilityMode};
 use cadet_core::method::tcm::{NotStreaming, RemovalOperator};
-use cadet_core::params::ParamError;
+use cadet_core::params::{ParamError, UnknownName};
 use cadet_core::record::{FrameRecord, Summary};
 use cadet_core::{AuditParams, MinScore};
 use serde::{Deserialize, Deserializer, Serialize};
@@ -56,14 +56,10 @@ pub enum ParamsError {
     Param(#[from] ParamError),
     #[error(transparent)]
     NotStreaming(#[from] NotStreaming),
-    #[error("removal `{0}` is not one of mask, zero, mean")]
-    UnknownRemoval(String),
     #[error(transparent)]
     NotRealFrames(#[from] NotRealFrames),
-    #[error("stability `{0}` is not one of none, class")]
-    UnknownStability(String),
-    #[error("reach `{0}` is not one of {names}", names = Reach::names())]
-    UnknownReach(String),
+    #[error(transparent)]
+    UnknownName(#[from] UnknownName),
 }
 
 /// `params` as a client sends it: every key optional.
@@ -205,14 +201,14 @@ impl RunParams {
         )?
         .with_min_influence_m(request.min_influence_m.unwrap_or(absent.min_influence_m))?;
         let name = request.removal.as_deref().unwrap_or("mask");
-        let removal = RemovalOperator::from_any_name(name).ok_or_else(|| ParamsError::UnknownRemoval(name.chars().take(40).collect()))?;
+        let removal = RemovalOperator::parse_audit(name)?;
         let min_score = request.min_score.map_or(Ok(absent.min_score), MinScore::new)?;
         // Without `stability`: class-level sigma, what every run did before the field existed.
         let name = request.stability.as_deref().unwrap_or("class");
-        let stability = StabilityMode::from_name(name).ok_or_else(|| ParamsError::UnknownStability(name.chars().take(40).collect()))?;
+        let stability = StabilityMode::parse(name, &StabilityMode::REAL_FRAMES)?;
         let reach = match request.reach.as_deref() {
             None => absent.reach,
-            Some(name) => Reach::from_name(name).ok_or_else(|| ParamsError::UnknownReach(name.chars().take(40).collect()))?,
+            Some(name) => Reach::parse(name)?,
         };
         Ok(Self::new(params, min_score, removal, stability, request.internal.unwrap_or(true))?.with_reach(reach))
     }

@@ -50,7 +50,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::params::ParamError;
+use crate::params::{ParamError, UnknownName};
 use crate::scene::{AgentState, EGO_BOX, EgoState};
 
 /// The drivable corridor's half-width (paper Sec. V-B: "a lane half-width of
@@ -99,13 +99,13 @@ impl Reach {
         }
     }
 
-    /// The names in [`Reach::ALL`]'s order, for error messages.
-    pub fn names() -> String {
-        Self::ALL.map(Self::name).join(", ")
-    }
-
     pub fn from_name(name: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|r| r.name() == name)
+    }
+
+    /// By name, or why not (every name listed).
+    pub fn parse(name: &str) -> Result<Self, UnknownName> {
+        Self::from_name(name).ok_or_else(|| UnknownName::new("reach", name, Self::ALL.map(Self::name)))
     }
 
     /// One line for reports: which reach the prior used.
@@ -610,7 +610,8 @@ mod tests {
             assert_eq!(serde_json::to_string(&r).unwrap(), format!("\"{}\"", r.name()));
         }
         assert_eq!(Reach::from_name("far"), None);
-        assert_eq!(Reach::names(), "closing, speed, fixed");
+        assert_eq!(Reach::parse("far").unwrap_err().to_string(), "reach `far` is not one of closing, speed, fixed");
+        assert_eq!(Reach::parse("speed"), Ok(Reach::Speed));
         assert_eq!(Reach::ALL[0], Reach::default());
         // A prior keeps the reach it was given, and its config is its own.
         let speed = PhysicsParams::default().with_reach(Reach::Speed);

@@ -22,6 +22,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::method::influence::FrameAudit;
+use crate::params::UnknownName;
 
 /// Which estimate of sigma an audit uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
@@ -52,6 +53,12 @@ impl StabilityMode {
 
     pub fn from_name(name: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|m| m.name() == name)
+    }
+
+    /// By name, or why not, listing the names of `offered` (every mode
+    /// reads: [`Self::check_real_frames`] says why `rerender` is refused).
+    pub fn parse(name: &str, offered: &[Self]) -> Result<Self, UnknownName> {
+        Self::from_name(name).ok_or_else(|| UnknownName::new("stability", name, offered.iter().map(|m| m.name())))
     }
 
     /// Whether a set of recorded frames can estimate sigma this way.
@@ -203,6 +210,13 @@ mod tests {
         }
         assert_eq!(StabilityMode::from_name("per-class"), None);
         assert!(!StabilityMode::REAL_FRAMES.contains(&StabilityMode::Rerender));
+        let err = StabilityMode::parse("often", &StabilityMode::REAL_FRAMES).unwrap_err();
+        assert_eq!(err.to_string(), "stability `often` is not one of none, class");
+        assert_eq!(
+            StabilityMode::parse("often", &StabilityMode::ALL).unwrap_err().to_string(),
+            "stability `often` is not one of none, class, rerender"
+        );
+        assert_eq!(StabilityMode::parse("rerender", &StabilityMode::REAL_FRAMES), Ok(StabilityMode::Rerender));
     }
 
     #[test]

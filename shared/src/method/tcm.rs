@@ -16,6 +16,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use crate::params::UnknownName;
 use crate::planner::{Fill, PlanBatch, RemovalBatch};
 
 /// How flagged (and ablated) agents are removed: the one list of removal
@@ -47,8 +48,7 @@ pub mod by_audit_name {
 
     pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<RemovalOperator, D::Error> {
         let name = String::deserialize(d)?;
-        RemovalOperator::from_any_name(&name)
-            .ok_or_else(|| serde::de::Error::custom(format!("removal `{name}` is not one of mask, zero, mean")))
+        RemovalOperator::parse_audit(&name).map_err(serde::de::Error::custom)
     }
 }
 
@@ -103,6 +103,17 @@ impl RemovalOperator {
     /// By either of its names (`mask` and `null` are the same operator).
     pub fn from_any_name(name: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|o| o.name() == name || o.audit_name() == name)
+    }
+
+    /// By its bench name, or why not (the bench's names listed).
+    pub fn parse(name: &str) -> Result<Self, UnknownName> {
+        Self::from_name(name).ok_or_else(|| UnknownName::new("removal", name, Self::ALL.map(Self::name)))
+    }
+
+    /// By either name, or why not, listing the streaming audit's names
+    /// (`prototype` reads, and [`Self::check_streaming`] says why it is refused).
+    pub fn parse_audit(name: &str) -> Result<Self, UnknownName> {
+        Self::from_any_name(name).ok_or_else(|| UnknownName::new("removal", name, Self::STREAMING.map(Self::audit_name)))
     }
 
     /// Whether the streaming audit of real frames can remove this way.
@@ -283,6 +294,23 @@ mod tests {
         assert_eq!(RemovalOperator::from_name("mask"), None, "the bench's contract says null");
         assert!(RemovalOperator::Prototype.check_streaming().is_err());
         assert_eq!(RemovalOperator::Mean.check_streaming(), Ok(RemovalOperator::Mean));
+    }
+
+    #[test]
+    fn an_unknown_operator_is_refused_with_the_names_of_its_interface() {
+        let bench = RemovalOperator::parse("mask").unwrap_err();
+        assert_eq!(bench.to_string(), "removal `mask` is not one of null, zero, mean, prototype");
+        assert_eq!(bench.choice(), "removal");
+        assert_eq!(RemovalOperator::parse_audit("blur").unwrap_err().to_string(), "removal `blur` is not one of mask, zero, mean");
+        // Read by either name; prototype reads, for check_streaming to explain.
+        assert_eq!(RemovalOperator::parse_audit("null"), Ok(RemovalOperator::Null));
+        assert_eq!(RemovalOperator::parse_audit("prototype"), Ok(RemovalOperator::Prototype));
+        // A client's long value is cut to 40 characters.
+        let long = "x".repeat(100);
+        assert_eq!(
+            RemovalOperator::parse(&long).unwrap_err().to_string(),
+            format!("removal `{}` is not one of null, zero, mean, prototype", "x".repeat(40))
+        );
     }
 
     #[test]
