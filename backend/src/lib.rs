@@ -7,6 +7,7 @@
 //! `main.rs` only dispatches; the modules are public for the integration
 //! tests and the benches.
 
+mod atomic;
 pub mod cli;
 pub mod commands;
 pub mod engine;

@@ -14,13 +14,9 @@ use cadet_report::audit_tables::{Rejected, summary_document};
 
 use crate::runner::FigureFrames;
 
-/// Writes `text` to `path` through a hidden temporary file beside it, then
-/// renames it into place.
+/// Writes `text` to `path` whole or not at all ([`crate::atomic`]).
 pub fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
-    let name = path.file_name().map_or_else(|| String::from("output"), |n| n.to_string_lossy().into_owned());
-    let tmp = path.with_file_name(format!(".{name}.tmp"));
-    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+    crate::atomic::write(path, text.as_bytes()).with_context(|| format!("writing {}", path.display()))
 }
 
 /// Writes each figure into `dir` (which must exist); returns the paths.

@@ -57,7 +57,7 @@ fn checked_bytes(
 }
 
 /// Encodes a frame, checks it as the reader would, and writes it to `path`
-/// (through a temporary file and a rename). Returns the frame as read back.
+/// whole or not at all ([`crate::atomic`]). Returns the frame as read back.
 pub fn write_frame(
     path: &Path,
     tensors: &BTreeMap<String, Tensor>,
@@ -65,14 +65,8 @@ pub fn write_frame(
     limits: &FrameLimits,
 ) -> Result<Frame, FrameError> {
     let (bytes, frame) = checked_bytes(path, tensors, metadata, limits)?;
-    let fail = |problems: Vec<Problem>| FrameError { path: path.to_path_buf(), problems };
-    let unwritable = |e: std::io::Error| fail(vec![Problem::Unwritable(e.to_string())]);
-    let tmp = path.with_extension("safetensors.tmp");
-    std::fs::write(&tmp, &bytes).map_err(unwritable)?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        unwritable(e)
-    })?;
+    crate::atomic::write(path, &bytes)
+        .map_err(|e| FrameError { path: path.to_path_buf(), problems: vec![Problem::Unwritable(e.to_string())] })?;
     Ok(frame)
 }
 
