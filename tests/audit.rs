@@ -190,9 +190,9 @@ fn a_head_that_reads_the_boxes_and_the_ego_velocity_is_audited() {
         for a in &r.agents {
             let in_corridor_ahead = a.y_m.abs() - 0.5 * a.width_m < 2.0 && a.x_m > 0.0;
             if !in_corridor_ahead {
-                assert_eq!(a.influence_raw, 0.0, "{}: agent {} off the corridor moved the plan", r.frame_id, a.index);
+                assert_eq!(a.influence_raw_m, 0.0, "{}: agent {} off the corridor moved the plan", r.frame_id, a.index);
             }
-            relied_upon += usize::from(in_corridor_ahead && a.influence_raw > 0.0);
+            relied_upon += usize::from(in_corridor_ahead && a.influence_raw_m > 0.0);
         }
     }
     assert!(relied_upon > 0, "the head brakes for the agents in its corridor");
@@ -218,7 +218,7 @@ fn agents_below_the_minimum_score_are_kept_in_the_scene_but_not_audited() {
         skipped += below.len();
         for x in below {
             assert!(!x.audited && !x.flagged && !x.flagged_influence_only && !x.protected, "{}: {x:?}", s.frame_id);
-            assert_eq!((x.influence_raw, x.influence, x.influence_rel, x.pcr, x.influence_rel_tcm), (0.0, 0.0, 0.0, 0.0, None));
+            assert_eq!((x.influence_raw_m, x.influence, x.influence_rel, x.pcr, x.influence_rel_tcm), (0.0, 0.0, 0.0, 0.0, None));
         }
         assert!(s.agents.iter().filter(|x| x.score >= 0.8).all(|x| x.audited));
         assert!(a.agents.iter().all(|x| x.audited));

@@ -41,7 +41,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 for ((frame, scene), flagged) in set.frames.iter().zip(&set.scenes).zip(&f) {
                     for ((a, t), &on) in frame.agents.iter().zip(&scene.truth).zip(flagged) {
                         if on {
-                            raw.push((criterion, t.role, a.influence_raw));
+                            raw.push((criterion, t.role, a.influence_raw_m));
                         }
                     }
                 }

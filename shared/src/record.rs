@@ -31,9 +31,11 @@ pub struct AgentRecord {
     pub urgency: f64,
     pub class_weight: f64,
     pub rho: f64,
-    /// Plan change under ablation, metres.
-    pub influence_raw: f64,
-    /// Normalised per frame (`influence_raw / max`).
+    /// Plan change under ablation, metres (its JSON key, fixed by DESIGN.md
+    /// section 2, is `influence_raw`).
+    #[serde(rename = "influence_raw")]
+    pub influence_raw_m: f64,
+    /// Normalised per frame (`influence_raw_m / max`).
     pub influence: f64,
     /// Relative plan change `d(a, a_without_i)` (the paper's per-agent influence).
     pub influence_rel: f64,

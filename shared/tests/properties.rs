@@ -102,7 +102,7 @@ proptest! {
                 for v in [a.influence, a.physics.rho, a.pcr, a.sigma] {
                     prop_assert!((0.0..=1.0).contains(&v));
                 }
-                prop_assert!(a.influence_raw >= 0.0);
+                prop_assert!(a.influence_raw_m >= 0.0);
                 prop_assert_eq!(a.protected, a.physics.rho >= p.rho_hi());
                 // TCM masks the flag set, which never contains a protected agent.
                 prop_assert!(!(a.flagged && a.protected));

@@ -300,7 +300,7 @@ impl Workspace {
         let mask = self.flags.get(flat)?;
         let masking = Masking { operator: self.removal, substitutes: &set.substitutes };
         let tcm_plan = masked_plan(&self.planner, scene, mask, &masking).ok()?;
-        let before: Vec<f64> = frame.agents.iter().map(|a| relative_influence(frame, a.influence_raw)).collect();
+        let before: Vec<f64> = frame.agents.iter().map(|a| relative_influence(frame, a.influence_raw_m)).collect();
         let after = if mask.iter().any(|&m| m) {
             (0..mask.len())
                 .map(|j| {
@@ -474,7 +474,7 @@ pub fn explain(
     if a.below_min_influence && matches!(criterion, Criterion::Pcr | Criterion::InfluenceOnly | Criterion::InvarianceOnly) {
         lines.push(format!(
             "Not scored: removing it moves the plan by {:.3} m, below the minimum raw influence {floor_m} m (I = {:.2} is only its share of this frame's largest effect).",
-            a.influence_raw, a.influence
+            a.influence_raw_m, a.influence
         ));
     }
     match criterion {

@@ -893,7 +893,7 @@ mod tests {
             urgency: 0.0,
             class_weight: 1.0,
             rho,
-            influence_raw: rel * 10.0,
+            influence_raw_m: rel * 10.0,
             influence: rel,
             influence_rel: rel,
             influence_rel_tcm: (!flagged).then_some(rel_tcm),

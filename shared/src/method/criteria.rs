@@ -76,7 +76,7 @@ impl Criterion {
 /// The influence-only rule (occlusion): normalised influence above theta,
 /// from a raw plan change at least the minimum raw influence.
 pub fn relied_upon(agent: &AgentAudit, params: &AuditParams) -> bool {
-    agent.influence > params.theta() && params.scores(agent.influence_raw)
+    agent.influence > params.theta() && params.scores(agent.influence_raw_m)
 }
 
 /// Significance level of the invariance test.
@@ -127,7 +127,7 @@ pub fn invariance_rejected(frames: &[FrameAudit], n_environments: usize) -> Vec<
             continue;
         }
         for a in &f.agents {
-            samples[a.group * n_environments + f.environment].push(a.influence_raw);
+            samples[a.group * n_environments + f.environment].push(a.influence_raw_m);
         }
     }
     (0..n_groups)
@@ -187,7 +187,7 @@ mod tests {
     fn agent(group: usize, raw: f64, influence: f64, rho: f64, confidence: f64, flagged: bool) -> AgentAudit {
         AgentAudit {
             physics: PhysicsTerms { path_relevance: 0.0, ttc_s: None, urgency: 0.0, class_weight: 1.0, confidence, rho },
-            influence_raw: raw,
+            influence_raw_m: raw,
             influence,
             sigma: 0.0,
             pcr: 0.0,

@@ -21,9 +21,11 @@ use crate::scene::AuditScene;
 #[allow(clippy::struct_excessive_bools, reason = "independent decisions about one agent, each a key of its audit.jsonl record")]
 pub struct AgentAudit {
     pub physics: PhysicsTerms,
-    /// Plan change under ablation, metres.
-    pub influence_raw: f64,
-    /// `influence_raw / max_j influence_raw` in this frame, in [0, 1].
+    /// Plan change under ablation, metres (its JSON key, fixed by DESIGN.md
+    /// section 2, is `influence_raw`).
+    #[serde(rename = "influence_raw")]
+    pub influence_raw_m: f64,
+    /// `influence_raw_m / max_j influence_raw_m` in this frame, in [0, 1].
     pub influence: f64,
     pub sigma: f64,
     pub pcr: f64,
@@ -113,7 +115,7 @@ pub fn assemble<S: AuditScene>(scene: &S, priors: &[PhysicsTerms], base_plan: Ve
         .enumerate()
         .map(|(i, (&physics, (&r, &audited)))| AgentAudit {
             physics,
-            influence_raw: if audited { r } else { 0.0 },
+            influence_raw_m: if audited { r } else { 0.0 },
             influence: if audited && max_raw > 0.0 { (r / max_raw).clamp(0.0, 1.0) } else { 0.0 },
             sigma: 0.0,
             pcr: 0.0,
@@ -208,7 +210,7 @@ pub(crate) mod tests {
         let planner = Pulls { pull: vec![4.0, 1.0, 0.0] };
         let frame = Frame { agents: vec![static_agent(8.0), static_agent(8.0), static_agent(0.0)] };
         let audit = audit_frame(&planner, &frame, &PhysicsParams::default()).unwrap();
-        let raw: Vec<f64> = audit.agents.iter().map(|a| a.influence_raw).collect();
+        let raw: Vec<f64> = audit.agents.iter().map(|a| a.influence_raw_m).collect();
         let norm: Vec<f64> = audit.agents.iter().map(|a| a.influence).collect();
         assert_eq!(raw, vec![4.0, 1.0, 0.0]);
         assert_eq!(norm, vec![1.0, 0.25, 0.0]);
@@ -245,7 +247,7 @@ pub(crate) mod tests {
         let (audit, plans, ()) = ablation_pass(&planner, &frame, &PhysicsParams::default(), &[true, false, true], |_, _| ()).unwrap();
         assert_eq!(plans.rows(), 3, "the full scene and two ablation rows");
         assert_eq!(audit.base_plan, vec![[10.0, 0.0], [6.0, 0.0]], "the skipped agent is in the scene");
-        let raw: Vec<f64> = audit.agents.iter().map(|a| a.influence_raw).collect();
+        let raw: Vec<f64> = audit.agents.iter().map(|a| a.influence_raw_m).collect();
         let norm: Vec<f64> = audit.agents.iter().map(|a| a.influence).collect();
         let audited: Vec<bool> = audit.agents.iter().map(|a| a.audited).collect();
         assert_eq!((raw, norm, audited), (vec![4.0, 0.0, 2.0], vec![1.0, 0.0, 0.5], vec![true, false, true]));

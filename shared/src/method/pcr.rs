@@ -82,7 +82,7 @@ pub fn score_frame(frame: &mut FrameAudit, index: usize, params: &AuditParams, s
         let (pcr, protected) = pcr_score(params, a.influence, a.physics.rho, a.sigma);
         // Below the minimum raw influence the plan barely moved: no score,
         // whatever the normalisation made of it (the gate still reports).
-        a.below_min_influence = !params.scores(a.influence_raw);
+        a.below_min_influence = !params.scores(a.influence_raw_m);
         a.pcr = if a.below_min_influence { 0.0 } else { pcr };
         a.protected = protected;
         a.flagged = a.pcr > params.theta();

@@ -132,10 +132,10 @@ where
                 urgency: a.physics.urgency,
                 class_weight: a.physics.class_weight,
                 rho: a.physics.rho,
-                influence_raw: a.influence_raw,
+                influence_raw_m: a.influence_raw_m,
                 influence: a.influence,
                 // An agent that is not audited has no raw influence, so none here.
-                influence_rel: relative_influence(audit, a.influence_raw),
+                influence_rel: relative_influence(audit, a.influence_raw_m),
                 influence_rel_tcm: None,
                 sigma: a.sigma,
                 pcr: a.pcr,
@@ -187,7 +187,7 @@ where
     let pcr = audit.flags();
     if !pcr.iter().any(|&f| f) {
         for (r, a) in record.agents.iter_mut().zip(&audit.agents) {
-            r.influence_rel_tcm = a.audited.then(|| relative_influence(audit, a.influence_raw));
+            r.influence_rel_tcm = a.audited.then(|| relative_influence(audit, a.influence_raw_m));
         }
         return Ok(false);
     }
@@ -572,7 +572,7 @@ mod tests {
         assert_eq!((record.n_agents, record.n_skipped), (3, 1));
         assert_eq!(record.plan_base, vec![[10.0, 0.0], [14.0, 0.0]], "agent 0 still pulls the plan");
         let a = &record.agents[0];
-        assert_eq!((a.audited, a.influence_raw, a.influence_rel, a.flagged, a.flagged_influence_only), (false, 0.0, 0.0, false, false));
+        assert_eq!((a.audited, a.influence_raw_m, a.influence_rel, a.flagged, a.flagged_influence_only), (false, 0.0, 0.0, false, false));
         assert_eq!(a.influence_rel_tcm, None);
         let flags: Vec<bool> = record.agents.iter().map(|a| a.flagged_influence_only).collect();
         assert_eq!(flags, vec![false, true, false]);

@@ -168,7 +168,7 @@ mod tests {
     fn stability_is_the_spread_of_group_means_across_environments() {
         let agent = |group: usize, influence: f64| AgentAudit {
             physics: prior(&PhysicsParams::default(), &EgoState { vx_mps: 0.0, vy_mps: 0.0 }, &static_agent(8.0)),
-            influence_raw: influence,
+            influence_raw_m: influence,
             influence,
             sigma: 0.0,
             pcr: 0.0,

@@ -92,7 +92,7 @@ pub fn Inspector(state: AppState) -> impl IntoView {
                     ("urgency τ", fmt(ph.urgency), "clip(1 − TTC / 4 s, 0, 1)"),
                     ("class weight ω", fmt(ph.class_weight), "1.0 VRU, 0.9 vehicle, 0.6 static"),
                     ("ρ", fmt(ph.rho), "c · max(π, τ) · ω"),
-                    ("raw influence r", format!("{:.3} m", a.influence_raw), "plan change when removed"),
+                    ("raw influence r", format!("{:.3} m", a.influence_raw_m), "plan change when removed"),
                     ("normalised influence I", fmt(a.influence), "r / max r in the scene"),
                     ("σ", fmt(a.sigma), "class spread across environments"),
                     ("PCR", fmt(a.pcr), "I (1 − ρ)(1 + λσ), gated at ρ_hi"),
