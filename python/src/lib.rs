@@ -376,9 +376,8 @@ impl PyAuditor {
     #[new]
     fn new(py: Python<'_>, head: &PyHead, params_json: &str, sigma_by_class: HashMap<String, f64>) -> PyResult<Self> {
         let run = run_params(params_json)?;
-        if run.removal() == RemovalOperator::Mean {
-            return Err(PyValueError::new_err("removal `mean` needs the mean query of a whole set; the online auditor takes mask or zero"));
-        }
+        // Refused here, before a frame: audit_one checks the same rule.
+        run.removal().check_one_frame().map_err(|e| PyValueError::new_err(e.to_string()))?;
         if let Some((class, sigma)) = sigma_by_class.iter().find(|(_, s)| !(s.is_finite() && (0.0..=1.0).contains(*s))) {
             return Err(PyValueError::new_err(format!("sigma of class `{class}` is {sigma}; sigma lies in [0, 1]")));
         }

@@ -192,6 +192,8 @@ def test_numpy_numbers_are_parameters_and_nan_is_named():
         cadet.spurgen.scenes(count=3, noise=-0.5)
     with pytest.raises(ValueError, match="theta must be a finite number"):
         cadet.Auditor(head, {"theta": float("nan")})
+    with pytest.raises(ValueError, match="^removal `mean` needs the mean query of a whole set; one frame is audited with mask or zero$"):
+        cadet.Auditor(head, {"removal": "mean"})
     # Named as Python spells it, wherever the engine's rule is broken.
     with pytest.raises(ValueError, match="^lambda_ must be a finite number >= 0"):
         cadet.Auditor(head, {"lambda_": -1.0})

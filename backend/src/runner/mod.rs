@@ -310,9 +310,7 @@ pub fn audit_one<S: std::hash::BuildHasher>(
     run: &RunParams,
     sigma_by_class: &HashMap<String, f64, S>,
 ) -> Result<FrameRecord, String> {
-    if run.removal() == RemovalOperator::Mean {
-        return Err("removal `mean` needs the mean query of a whole set; audit one frame with mask or zero".into());
-    }
+    run.removal().check_one_frame().map_err(|e| e.to_string())?;
     planner.check_frame(frame)?;
     let substitutes = Substitutes { dim: planner.query_dim(), mean: vec![0.0; planner.query_dim()], prototypes: Vec::new() };
     let masking = Masking { operator: run.removal(), substitutes: &substitutes };

@@ -59,6 +59,12 @@ pub mod by_audit_name {
 )]
 pub struct NotStreaming;
 
+/// An operator that needs a whole set, asked of one frame audited on its
+/// own (the online auditor of a closed loop).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("removal `{}` needs the {} of a whole set; one frame is audited with mask or zero", .0.audit_name(), if matches!(.0, RemovalOperator::Mean) { "mean query" } else { "prototype dictionary" })]
+pub struct NotOneFrame(RemovalOperator);
+
 impl RemovalOperator {
     pub const ALL: [RemovalOperator; 4] = [Self::Null, Self::Zero, Self::Mean, Self::Prototype];
 
@@ -114,6 +120,15 @@ impl RemovalOperator {
     /// (`prototype` reads, and [`Self::check_streaming`] says why it is refused).
     pub fn parse_audit(name: &str) -> Result<Self, UnknownName> {
         Self::from_any_name(name).ok_or_else(|| UnknownName::new("removal", name, Self::STREAMING.map(Self::audit_name)))
+    }
+
+    /// The operators of one frame audited on its own: no set, so no mean
+    /// query and no dictionary.
+    pub const ONE_FRAME: [RemovalOperator; 2] = [Self::Null, Self::Zero];
+
+    /// Whether one frame audited on its own can remove this way.
+    pub fn check_one_frame(self) -> Result<Self, NotOneFrame> {
+        if Self::ONE_FRAME.contains(&self) { Ok(self) } else { Err(NotOneFrame(self)) }
     }
 
     /// Whether the streaming audit of real frames can remove this way.
@@ -294,6 +309,13 @@ mod tests {
         assert_eq!(RemovalOperator::from_name("mask"), None, "the bench's contract says null");
         assert!(RemovalOperator::Prototype.check_streaming().is_err());
         assert_eq!(RemovalOperator::Mean.check_streaming(), Ok(RemovalOperator::Mean));
+        assert_eq!(RemovalOperator::Zero.check_one_frame(), Ok(RemovalOperator::Zero));
+        assert_eq!(RemovalOperator::Null.check_one_frame(), Ok(RemovalOperator::Null));
+        assert_eq!(
+            RemovalOperator::Mean.check_one_frame().unwrap_err().to_string(),
+            "removal `mean` needs the mean query of a whole set; one frame is audited with mask or zero"
+        );
+        assert!(RemovalOperator::Prototype.check_one_frame().unwrap_err().to_string().contains("prototype dictionary"));
     }
 
     #[test]
