@@ -263,6 +263,18 @@ for (const mode of ['WebGPU', 'WebGL2']) {
       await page.waitForSelector('#verdict');
       assert.ok(Math.abs((await term('ρ')) - rho) < 0.02 && Math.abs((await term('normalised influence I')) - infl) < 0.03, 'the click picked the point under it');
       await page.locator('.scene-view').screenshot({ path: join(ARTIFACTS, `${tag}-scene-selected.png`) });
+      // The keyboard opens a point too: focus the plane, Home (the leftmost point, named under the plane), Enter.
+      await page.click('#scene-table tbody tr:nth-child(4) button.link');
+      await page.waitForSelector('#verdict', { state: 'detached' });
+      await page.focus('#plane-canvas');
+      await page.keyboard.press('Home');
+      await page.keyboard.press('ArrowRight');
+      await page.waitForFunction(() => /agent \d+ · ρ = /.test(document.querySelector('#plane-hover')?.textContent ?? ''), null, { timeout: 5000 });
+      const named = await page.textContent('#plane-hover');
+      await page.keyboard.press('Enter');
+      await page.waitForSelector('#verdict');
+      const namedRho = Number(named.match(/ρ = ([0-9.]+)/)[1]);
+      assert.ok(Math.abs((await term('ρ')) - namedRho) < 0.006, `Enter opened the point the cursor named (${named})`);
 
       // Exports: the tables as CSV and JSON (the report on the page, named
       // after its settings), the scene view as PNG; the CSV by keyboard.

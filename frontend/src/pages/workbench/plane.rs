@@ -1,7 +1,11 @@
 //! The influence–physics plane (canvas 2D): every agent of the visible
 //! scenes at (rho, I), coloured by category, over PCR's decision regions,
 //! which move with theta, rho_lo, rho_hi and lambda. Clicking a point opens
-//! its scene and agent. Four stacked canvases, each redrawn only when what
+//! its scene and agent; so does the keyboard: the plane takes focus, the
+//! arrow keys step a cursor through the points from left to right (by rho,
+//! then influence), Home and End jump to the ends, Enter or Space opens the
+//! point, and the line under the plane (read aloud as it changes) names the
+//! point under the cursor. Four stacked canvases, each redrawn only when what
 //! it shows changes: regions (parameters), axes (never), points (a new
 //! audit or filter), marks (every re-threshold).
 
@@ -173,9 +177,9 @@ fn draw_points(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState) -> Vec
     hits
 }
 
-/// The top layer: rings on the agents the criterion flags, and the selection.
-/// Redrawn on every re-threshold.
-fn draw_marks(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState, hits: &[Hit]) {
+/// The top layer: rings on the agents the criterion flags, the selection,
+/// and the keyboard's cursor. Redrawn on every re-threshold.
+fn draw_marks(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState, hits: &[Hit], cursor: Option<Hit>) {
     let sel = state.settings.get_untracked().selection;
     ctx.clear_rect(0.0, 0.0, CSS_W, CSS_H);
     state.with_ws(|w| {
@@ -196,6 +200,48 @@ fn draw_marks(ctx: &web_sys::CanvasRenderingContext2d, state: &AppState, hits: &
         ctx.begin_path();
         let _ = ctx.arc(h.x, h.y, 7.5, 0.0, std::f64::consts::TAU);
         ctx.stroke();
+    }
+    if let Some(h) = cursor {
+        ctx.set_stroke_style_str(INK);
+        ctx.set_line_width(1.5);
+        let _ = ctx.set_line_dash(&js_sys::Array::of2(&2.0.into(), &2.0.into()));
+        ctx.begin_path();
+        let _ = ctx.arc(h.x, h.y, 10.5, 0.0, std::f64::consts::TAU);
+        ctx.stroke();
+        let _ = ctx.set_line_dash(&js_sys::Array::new());
+    }
+}
+
+/// The point the keyboard's cursor moves to from `from` (an index into
+/// `hits`) by `key`, in left-to-right order (rho, then influence); `None`
+/// for a key that does not move it. From no point, every key starts at the
+/// first.
+fn step_cursor(hits: &[Hit], from: Option<usize>, key: &str) -> Option<usize> {
+    use std::cmp::Ordering;
+    // Left to right, then top to bottom, then drawn order: a total order,
+    // walked by linear scans (a sort would cost the page's wasm more).
+    let order = |a: usize, b: usize| hits[a].x.total_cmp(&hits[b].x).then(hits[a].y.total_cmp(&hits[b].y)).then(a.cmp(&b));
+    let extreme = |wanted: Ordering| (0..hits.len()).reduce(|best, i| if order(i, best) == wanted { i } else { best });
+    let first = extreme(Ordering::Less)?;
+    match key {
+        "Home" => return Some(first),
+        "End" => return extreme(Ordering::Greater),
+        _ => {}
+    }
+    let Some(at) = from.filter(|&f| f < hits.len()) else {
+        return matches!(key, "ArrowRight" | "ArrowDown" | "ArrowLeft" | "ArrowUp").then_some(first);
+    };
+    // The nearest point on the `side` of `at`, or `at` itself at an end.
+    let neighbour = |side: Ordering| {
+        (0..hits.len())
+            .filter(|&i| order(i, at) == side)
+            .reduce(|best, i| if order(i, best) == side.reverse() { i } else { best })
+            .unwrap_or(at)
+    };
+    match key {
+        "ArrowRight" | "ArrowDown" => Some(neighbour(Ordering::Greater)),
+        "ArrowLeft" | "ArrowUp" => Some(neighbour(Ordering::Less)),
+        _ => None,
     }
 }
 
@@ -263,6 +309,8 @@ pub fn Plane(state: AppState) -> impl IntoView {
         true
     });
     let hover = RwSignal::new(String::new());
+    // The keyboard's cursor: an index into `hits`, dropped when they are redrawn.
+    let cursor = RwSignal::new(None::<usize>);
     let params = Memo::new(move |_| state.settings.get().params);
     let env = Memo::new(move |_| state.settings.get().env);
     let selection = Memo::new(move |_| state.settings.get().selection);
@@ -292,6 +340,7 @@ pub fn Plane(state: AppState) -> impl IntoView {
             && let Some(ctx) = context(&c)
         {
             hits.set_value(draw_points(&ctx, &state));
+            cursor.set(None);
             drawn_points.update(|n| *n += 1);
         }
     });
@@ -299,10 +348,11 @@ pub fn Plane(state: AppState) -> impl IntoView {
         state.revision.track();
         drawn_points.track();
         selection.track();
+        let at = cursor.get();
         if let Some(c) = marks.get()
             && let Some(ctx) = context(&c)
         {
-            hits.with_value(|h| draw_marks(&ctx, &state, h));
+            hits.with_value(|h| draw_marks(&ctx, &state, h, at.and_then(|i| h.get(i).copied())));
         }
     });
     let at = move |ev: &web_sys::MouseEvent| -> Option<Hit> {
@@ -339,7 +389,7 @@ pub fn Plane(state: AppState) -> impl IntoView {
                 <p class="sub">
                     {move || {
                         let p = params.get();
-                        format!("{} agents · θ = {:.2}, ρ_lo = {:.2}, ρ_hi = {:.2}, λ = {:.2} · click a point to open its scene",
+                        format!("{} agents · θ = {:.2}, ρ_lo = {:.2}, ρ_hi = {:.2}, λ = {:.2} · click a point (or arrow keys, Enter) to open its scene",
                             n_points.get(), p.theta(), p.rho_lo(), p.rho_hi(), p.lambda())
                     }}
                 </p>
@@ -347,8 +397,11 @@ pub fn Plane(state: AppState) -> impl IntoView {
             <div
                 class="layers"
                 id="plane-canvas"
-                role="img"
-                aria-label="Every agent at its physics prior (x) and normalised influence (y), with the PCR flag region and the physics-protected region"
+                role="application"
+                tabindex="0"
+                aria-roledescription="plot"
+                aria-label="Every agent at its physics prior (x) and normalised influence (y), with the PCR flag region and the physics-protected region. Arrow keys step through the points, Enter opens one"
+                aria-describedby="plane-hover"
                 style=format!("width:{CSS_W}px;height:{CSS_H}px")
                 on:click=move |ev| {
                     if let Some(h) = at(&ev) {
@@ -356,13 +409,30 @@ pub fn Plane(state: AppState) -> impl IntoView {
                     }
                 }
                 on:mousemove=move |ev| hover.set(at(&ev).map(describe).unwrap_or_default())
+                on:keydown=move |ev: web_sys::KeyboardEvent| {
+                    let key = ev.key();
+                    if key == "Enter" || key == " " {
+                        if let Some(h) = cursor.get_untracked().and_then(|i| hits.with_value(|h| h.get(i).copied())) {
+                            ev.prevent_default();
+                            state.change(|s| s.selection = Selection { scene: h.flat, agent: Some(h.agent) });
+                        }
+                        return;
+                    }
+                    let Some(next) = hits.with_value(|h| step_cursor(h, cursor.get_untracked(), &key)) else { return };
+                    // The arrows move the cursor, not the page.
+                    ev.prevent_default();
+                    cursor.set(Some(next));
+                    if let Some(h) = hits.with_value(|h| h.get(next).copied()) {
+                        hover.set(describe(h));
+                    }
+                }
             >
                 <canvas node_ref=regions style=format!("width:{CSS_W}px;height:{CSS_H}px")></canvas>
                 <canvas node_ref=axes style=format!("width:{CSS_W}px;height:{CSS_H}px")></canvas>
                 <canvas node_ref=points style=format!("width:{CSS_W}px;height:{CSS_H}px")></canvas>
                 <canvas node_ref=marks style=format!("width:{CSS_W}px;height:{CSS_H}px")></canvas>
             </div>
-            <p class="hover" aria-live="polite">{move || hover.get()}</p>
+            <p class="hover" id="plane-hover" aria-live="polite">{move || hover.get()}</p>
             <ul class="legend">
                 {Category::ALL
                     .iter()
@@ -373,5 +443,35 @@ pub fn Plane(state: AppState) -> impl IntoView {
                 <li><span class="swatch" style=format!("background:{CAUSAL_FILL};border-color:{CAUSAL}")></span>"physics-protected"</li>
             </ul>
         </section>
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
+
+    fn hit(x: f64, y: f64, agent: usize) -> Hit {
+        Hit { x, y, flat: 0, agent }
+    }
+
+    #[test]
+    fn the_keyboard_cursor_walks_the_points_left_to_right_and_stops_at_the_ends() {
+        // Drawn order is not left-to-right; at equal rho the higher influence comes first.
+        let hits = [hit(300.0, 100.0, 0), hit(100.0, 200.0, 1), hit(300.0, 50.0, 2), hit(200.0, 10.0, 3)];
+        let walk = |from, key| step_cursor(&hits, from, key).map(|i| hits[i].agent);
+        assert_eq!(walk(None, "ArrowRight"), Some(1), "from no point, the leftmost");
+        assert_eq!(walk(None, "ArrowLeft"), Some(1));
+        assert_eq!(walk(Some(1), "ArrowRight"), Some(3));
+        assert_eq!(walk(Some(3), "ArrowDown"), Some(2), "y 50 is higher on the plot than y 100");
+        assert_eq!(walk(Some(2), "ArrowRight"), Some(0));
+        assert_eq!(walk(Some(0), "ArrowRight"), Some(0), "the last point stays");
+        assert_eq!(walk(Some(1), "ArrowLeft"), Some(1), "the first point stays");
+        assert_eq!(walk(Some(0), "ArrowUp"), Some(2));
+        assert_eq!((walk(Some(2), "Home"), walk(Some(1), "End"), walk(None, "End")), (Some(1), Some(0), Some(0)));
+        assert_eq!(walk(Some(9), "ArrowRight"), Some(1), "a cursor from points drawn before starts again");
+        assert_eq!(walk(Some(2), "a"), None, "other keys do not move it");
+        assert_eq!(step_cursor(&[], None, "ArrowRight"), None, "no points, no cursor");
     }
 }
