@@ -91,6 +91,12 @@ fn binding_beyond_loopback_needs_a_token() {
     let out = cadet(&["serve", "--addr", "0.0.0.0:0"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("--token"));
+    // A token no client can send (HTTP trims header values) is refused, not taken.
+    for token in [" ", "secret\n", " secret"] {
+        let out = cadet(&["serve", "--addr", "0.0.0.0:0", "--token", token]);
+        assert_eq!(out.status.code(), Some(2), "{token:?}");
+        assert!(stderr(&out).contains("begins or ends with white space"), "{token:?}: {}", stderr(&out));
+    }
 }
 
 #[test]

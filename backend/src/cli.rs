@@ -454,11 +454,8 @@ impl BenchFlags {
     pub fn settings(&self) -> anyhow::Result<BenchSettings> {
         let params = self.params.check()?;
         let removal = self.removal.0;
-        if self.seeds > 10_000 || self.scenes > 1_000_000 {
-            bail!("--seeds {} x --scenes {} is beyond what one run should take; split it", self.seeds, self.scenes);
-        }
         let config = BenchConfig::new(self.seeds, self.seed_base, self.scenes, params, removal)
-            .context("invalid bench size")?
+            .map_err(|e| anyhow::anyhow!("--{e}"))?
             .with_stability(self.stability.0)
             .with_reach(self.params.reach.0);
         if let Some(dir) = &self.out

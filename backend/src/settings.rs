@@ -141,6 +141,12 @@ pub struct ServeSettings {
 impl ServeSettings {
     /// Binding anything but loopback exposes the server: require a token.
     pub fn check(self) -> anyhow::Result<Self> {
+        if let Some(token) = &self.token
+            && token.trim() != token
+        {
+            // HTTP trims a header's value: no client could send it.
+            bail!("--token (or CADET_TOKEN) begins or ends with white space, which no client can send in a header; remove it");
+        }
         if !self.addr.ip().is_loopback() && self.token.as_deref().is_none_or(str::is_empty) {
             bail!(
                 "binding {} exposes the server beyond this machine: pass --token <secret> (clients send `Authorization: Bearer <secret>`), or bind 127.0.0.1",

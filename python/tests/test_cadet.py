@@ -190,6 +190,11 @@ def test_numpy_numbers_are_parameters_and_nan_is_named():
         cadet.spurgen.scenes(seed=-1, count=3)
     with pytest.raises(ValueError, match="^noise must be a finite number >= 0, got -0.5$"):
         cadet.spurgen.scenes(count=3, noise=-0.5)
+    # A size no run could hold is refused, not an abort on allocation.
+    with pytest.raises(ValueError, match="^scenes must be at most 1000000, got 1000000000000"):
+        cadet.spurgen.scenes(count=10**12)
+    with pytest.raises(ValueError, match="^seeds must be at most 10000, got 99999999999"):
+        cadet.bench(seeds=99999999999, scenes=3)
     with pytest.raises(ValueError, match="theta must be a finite number"):
         cadet.Auditor(head, {"theta": float("nan")})
     with pytest.raises(ValueError, match="^removal `mean` needs the mean query of a whole set; one frame is audited with mask or zero$"):

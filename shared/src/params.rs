@@ -17,13 +17,19 @@ pub enum ParamError {
     GateOrder { rho_lo: f64, rho_hi: f64 },
     #[error("{name} must be at least {min}, got {value}")]
     TooSmall { name: &'static str, value: usize, min: usize },
+    #[error("{name} must be at most {max}, got {value}: more is beyond what one run should hold in memory; split it")]
+    TooLarge { name: &'static str, value: usize, max: usize },
 }
 
 impl ParamError {
     /// The parameters the broken rule is about (a form marks those fields).
     pub fn names(&self) -> Vec<&'static str> {
         match self {
-            Self::NotUnit { name, .. } | Self::NotPositive { name, .. } | Self::Negative { name, .. } | Self::TooSmall { name, .. } => {
+            Self::NotUnit { name, .. }
+            | Self::NotPositive { name, .. }
+            | Self::Negative { name, .. }
+            | Self::TooSmall { name, .. }
+            | Self::TooLarge { name, .. } => {
                 vec![name]
             }
             Self::GateOrder { .. } => vec!["rho_lo", "rho_hi"],
@@ -34,8 +40,11 @@ impl ParamError {
     /// interface that spells it otherwise (Python's `lambda_`).
     #[must_use]
     pub fn named_as(mut self, from: &str, to: &'static str) -> Self {
-        if let Self::NotUnit { name, .. } | Self::NotPositive { name, .. } | Self::Negative { name, .. } | Self::TooSmall { name, .. } =
-            &mut self
+        if let Self::NotUnit { name, .. }
+        | Self::NotPositive { name, .. }
+        | Self::Negative { name, .. }
+        | Self::TooSmall { name, .. }
+        | Self::TooLarge { name, .. } = &mut self
             && *name == from
         {
             *name = to;

@@ -62,8 +62,11 @@ impl OnnxPlanner {
         if path.is_dir() {
             return Err(LoadError::Model(anyhow!("model {} is a directory, not an ONNX file (a head is one .onnx file)", path.display())));
         }
-        if !path.is_file() {
+        if !path.exists() {
             return Err(LoadError::Model(anyhow!("model {} does not exist", path.display())));
+        }
+        if !path.is_file() {
+            return Err(LoadError::Model(anyhow!("model {} is not a regular file (a head is one .onnx file)", path.display())));
         }
         let builder = session_builder(settings).map_err(LoadError::Runtime)?;
         Self::load_model(path, builder).map_err(LoadError::Model)

@@ -394,6 +394,10 @@ async fn forward(state: Arc<ApiState>, id: String, mut after: u64, tx: mpsc::Sen
     let mut shutdown = state.shutdown.clone();
     // Subscribe before reading, so no event committed in between is missed.
     let mut live = state.runner.live(&id).map(|l| l.events.subscribe());
+    // The run's final event and final status commit together, possibly
+    // between the read of the events and the read of the status: a final
+    // status sends the client back for one last read of the events.
+    let mut final_seen = false;
     loop {
         let run = id.clone();
         let batch = match read_store(&state, move |store| store.events_after(&run, after, 256)).await {
@@ -422,10 +426,21 @@ async fn forward(state: Arc<ApiState>, id: String, mut after: u64, tx: mpsc::Sen
                 let _ = tx.send(notice(ErrorCode::Interrupted, message)).await;
                 return;
             }
-            Ok(Some(s)) if s.is_final() => return,
+            Ok(Some(s)) if s.is_final() => {
+                if final_seen {
+                    return;
+                }
+                final_seen = true;
+                continue;
+            }
             Ok(Some(_)) => {}
-            // Logged where it became an ApiError (`ApiError::internal`).
-            Err(_) => return,
+            // Logged where it became an ApiError (`ApiError::internal`); the
+            // client is told, as for a failed read of the events above,
+            // rather than seeing the stream end without a summary.
+            Err(e) => {
+                let _ = tx.send(notice(ErrorCode::Internal, e.message())).await;
+                return;
+            }
         }
         if live.is_none() {
             live = state.runner.live(&id).map(|l| l.events.subscribe());

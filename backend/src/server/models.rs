@@ -138,11 +138,13 @@ pub struct Catalog {
     loaded: Mutex<BTreeMap<String, Arc<Model>>>,
     /// Heads that failed to load, with why, until their file changes.
     rejected: Mutex<BTreeMap<String, (Stamp, String)>>,
+    /// `.onnx` files not offered for their name or kind, each logged once.
+    skipped: Mutex<std::collections::BTreeSet<PathBuf>>,
 }
 
 impl Catalog {
     pub fn new(dirs: Vec<PathBuf>, engine: EngineSettings) -> Self {
-        Self { dirs, engine, loaded: Mutex::default(), rejected: Mutex::default() }
+        Self { dirs, engine, loaded: Mutex::default(), rejected: Mutex::default(), skipped: Mutex::default() }
     }
 
     pub fn dirs(&self) -> &[PathBuf] {
@@ -151,6 +153,13 @@ impl Catalog {
 
     pub fn engine(&self) -> &EngineSettings {
         &self.engine
+    }
+
+    /// Says once (scans repeat on every listing) why a `.onnx` file is not offered.
+    fn skip(&self, path: &std::path::Path, why: &str) {
+        if self.skipped.lock().unwrap_or_else(std::sync::PoisonError::into_inner).insert(path.to_path_buf()) {
+            eprintln!("cadet serve: {} is not offered: {why}", path.display());
+        }
     }
 
     /// Rescans the directory (loading new or changed heads; this blocks) and
@@ -164,17 +173,23 @@ impl Catalog {
             entries.sort_by_key(std::fs::DirEntry::file_name);
             for entry in entries {
                 let path = entry.path();
-                if path.extension().is_none_or(|e| e != "onnx") {
+                if path.extension().is_none_or(|e| !e.eq_ignore_ascii_case("onnx")) {
                     continue;
                 }
                 let Some(name) = path.file_stem().and_then(|s| s.to_str()).filter(|n| valid_name(n)).map(str::to_string) else {
+                    self.skip(&path, "its name (the file name without .onnx) is a model's name in the API: letters, digits, '.', '_' and '-', at most 128, not starting with '.'");
                     continue;
                 };
                 if found.contains_key(&name) {
                     continue; // an earlier directory's head of that name
                 }
-                if let Some(meta) = entry.metadata().ok().filter(std::fs::Metadata::is_file) {
-                    found.insert(name, (path, (meta.modified().unwrap_or(SystemTime::UNIX_EPOCH), meta.len())));
+                // Through a symbolic link: a linked head is offered as `cadet audit --model` takes it.
+                match std::fs::metadata(&path) {
+                    Ok(meta) if meta.is_file() => {
+                        found.insert(name, (path, (meta.modified().unwrap_or(SystemTime::UNIX_EPOCH), meta.len())));
+                    }
+                    Ok(_) => self.skip(&path, "it is not a regular file"),
+                    Err(e) => self.skip(&path, &format!("it cannot be read ({e})")),
                 }
             }
         }
@@ -320,6 +335,24 @@ mod tests {
         std::fs::File::options().write(true).open(&head).unwrap().set_modified(time).unwrap();
         let now = catalog.find_current("h").unwrap();
         assert_ne!(now.sha256, first.sha256, "the same stamp, another file");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_linked_head_and_an_upper_case_extension_are_offered_and_a_bad_name_is_skipped() {
+        let dir = std::env::temp_dir().join(format!("cadet-models-links-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(dir.join("folder.onnx")).unwrap();
+        let planted = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/planted_head.onnx").canonicalize().unwrap();
+        std::os::unix::fs::symlink(&planted, dir.join("linked.onnx")).unwrap();
+        std::fs::copy(&planted, dir.join("UPPER.ONNX")).unwrap();
+        std::fs::copy(&planted, dir.join("with space.onnx")).unwrap();
+        let engine = EngineSettings { ort_library: None, intra_threads: 1, device: Device::Cpu };
+        let catalog = Catalog::new(vec![dir.clone()], engine);
+        let names: Vec<String> = catalog.scan().into_iter().map(|m| m.name).collect();
+        assert_eq!(names, ["UPPER", "linked"]);
+        let skipped = catalog.skipped.lock().unwrap().clone();
+        assert_eq!(skipped.into_iter().collect::<Vec<_>>(), [dir.join("folder.onnx"), dir.join("with space.onnx")]);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -35,6 +35,10 @@ pub(crate) enum StoreError {
     Json(#[from] serde_json::Error),
     #[error("the store is corrupt: {0}")]
     Corrupt(String),
+    /// Another server holds the folder: its recovery would mark this
+    /// one's live runs interrupted, and both would run a resumed one.
+    #[error("another cadet serve is using the data directory {0}; stop it, or give this one another --data")]
+    InUse(String),
 }
 
 type Result<T> = std::result::Result<T, StoreError>;
@@ -87,6 +91,10 @@ const SCHEMA_VERSION: i64 = 3;
 pub struct Store {
     dir: PathBuf,
     conn: Mutex<Connection>,
+    /// An exclusive advisory lock on `dir` itself while the store is open
+    /// (no lock file left behind; released when the process dies). None
+    /// where a folder cannot be opened as a file (not on Linux).
+    _lock: Option<std::fs::File>,
 }
 
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> StoreError {
@@ -101,6 +109,16 @@ impl Store {
             let d = dir.join(sub);
             std::fs::create_dir_all(&d).map_err(io(format!("creating {}", d.display())))?;
         }
+        // Before anything is read: recovery by a second server would mark
+        // the first one's live runs interrupted.
+        let lock = match std::fs::File::open(dir) {
+            Ok(handle) => match handle.try_lock() {
+                Ok(()) => Some(handle),
+                Err(std::fs::TryLockError::WouldBlock) => return Err(StoreError::InUse(dir.display().to_string())),
+                Err(std::fs::TryLockError::Error(_)) => None,
+            },
+            Err(_) => None,
+        };
         let conn = Connection::open(dir.join("cadet.sqlite3"))?;
         // WAL: readers never block the writer; NORMAL sync is durable across
         // a process kill (the OS has every committed page), which is the
@@ -156,7 +174,7 @@ impl Store {
                 source: std::io::Error::other("unknown schema"),
             });
         }
-        Ok(Self { dir: dir.to_path_buf(), conn: Mutex::new(conn) })
+        Ok(Self { dir: dir.to_path_buf(), conn: Mutex::new(conn), _lock: lock })
     }
 
     fn conn(&self) -> std::sync::MutexGuard<'_, Connection> {
@@ -513,6 +531,18 @@ mod tests {
         drop(store);
         // Opening again leaves version 3 as it is.
         assert_eq!(Store::open(&dir).unwrap().frames("old").unwrap().len(), 2);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_second_store_on_one_folder_is_refused_until_the_first_closes() {
+        let dir = temp("in-use");
+        let first = Store::open(&dir).unwrap();
+        let Err(err) = Store::open(&dir) else { panic!("a second store on the folder is refused") };
+        assert!(matches!(err, StoreError::InUse(_)), "{err}");
+        assert!(err.to_string().contains("another cadet serve is using the data directory"), "{err}");
+        drop(first);
+        assert!(Store::open(&dir).is_ok(), "the folder is free again once the first store closes");
         let _ = std::fs::remove_dir_all(&dir);
     }
 

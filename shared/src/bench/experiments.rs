@@ -18,7 +18,7 @@ use crate::bench::report::{
 };
 use crate::bench::session::{AuditedSet, audit_set};
 use crate::bench::spurgen::{
-    Category, Environment, N_ENVIRONMENTS, PLAN_DT_S, Placement, Role, SpurGenConfig, SpurScene, generate, stream_rng,
+    Category, Environment, MAX_SCENES, N_ENVIRONMENTS, PLAN_DT_S, Placement, Role, SpurGenConfig, SpurScene, generate, stream_rng,
     with_environment_shift, with_inserted_object,
 };
 use crate::method::correction::{CorrectionCandidate, PlanCorrection, largest_correction as largest_clean};
@@ -51,6 +51,10 @@ pub enum BenchError {
     Paper(String),
 }
 
+/// The most seeds one bench run takes (each seed's report is kept until
+/// the aggregate).
+pub const MAX_SEEDS: usize = 10_000;
+
 /// Validated bench settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct BenchConfig {
@@ -72,6 +76,12 @@ impl BenchConfig {
             // Fewer than one scene per environment leaves sigma and the
             // invariance test undefined.
             return Err(ParamError::TooSmall { name: "scenes", value: scenes, min: 3 });
+        }
+        if seeds > MAX_SEEDS {
+            return Err(ParamError::TooLarge { name: "seeds", value: seeds, max: MAX_SEEDS });
+        }
+        if scenes > MAX_SCENES {
+            return Err(ParamError::TooLarge { name: "scenes", value: scenes, max: MAX_SCENES });
         }
         Ok(Self { seeds, seed_base, scenes, params, removal, stability: StabilityMode::None, reach: Reach::default() })
     }
@@ -700,6 +710,17 @@ mod tests {
     use crate::bench::spurgen::render_in;
     #[cfg(target_arch = "wasm32")]
     use wasm_bindgen_test::wasm_bindgen_test as test;
+
+    #[test]
+    fn a_bench_size_is_checked_at_both_ends() {
+        let new =
+            |seeds, scenes| BenchConfig::new(seeds, 0, scenes, AuditParams::default(), RemovalOperator::Null).map_err(|e| e.to_string());
+        assert_eq!(new(0, 3).unwrap_err(), "seeds must be at least 1, got 0");
+        assert_eq!(new(1, 2).unwrap_err(), "scenes must be at least 3, got 2");
+        assert!(new(MAX_SEEDS + 1, 3).unwrap_err().starts_with("seeds must be at most 10000, got 10001"));
+        assert!(new(1, MAX_SCENES + 1).unwrap_err().starts_with("scenes must be at most 1000000, got 1000001"));
+        assert!(new(MAX_SEEDS, MAX_SCENES).is_ok());
+    }
 
     #[test]
     fn a_render_names_its_agents_by_their_original_index() {

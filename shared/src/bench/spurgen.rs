@@ -362,17 +362,28 @@ pub struct SpurGenConfig {
     noise: f64,
 }
 
+/// The most scenes one set holds: a set is generated whole in memory (a
+/// scene and its audit are a few kB), and a size beyond this is a typo or
+/// an attack that would abort the process on allocation, not a run.
+pub const MAX_SCENES: usize = 1_000_000;
+
 impl SpurGenConfig {
     /// `scenes` scenes of `seed`, perceived with noise level `noise` (sigma,
-    /// m; 0 = clean). Errors: `noise` is NaN, infinite or negative.
+    /// m; 0 = clean). Errors: `noise` is NaN, infinite or negative, or
+    /// `scenes` is above [`MAX_SCENES`].
     pub fn new(scenes: usize, seed: u64, noise: f64) -> Result<Self, ParamError> {
         if !(noise.is_finite() && noise >= 0.0) {
             return Err(ParamError::Negative { name: "noise", value: noise });
         }
+        if scenes > MAX_SCENES {
+            return Err(ParamError::TooLarge { name: "scenes", value: scenes, max: MAX_SCENES });
+        }
         Ok(Self { scenes, seed, noise })
     }
 
-    /// `scenes` clean scenes of `seed` (noise 0), which needs no check.
+    /// `scenes` clean scenes of `seed` (noise 0), unchecked: for a size
+    /// already checked (a [`BenchConfig`](crate::bench::experiments::BenchConfig)'s)
+    /// or a constant.
     pub fn clean(scenes: usize, seed: u64) -> Self {
         Self { scenes, seed, noise: 0.0 }
     }
@@ -772,6 +783,8 @@ mod tests {
             let err = SpurGenConfig::new(3, 0, bad).unwrap_err();
             assert_eq!(err.names(), vec!["noise"], "{err}");
         }
+        assert_eq!(SpurGenConfig::new(MAX_SCENES + 1, 0, 0.0).unwrap_err().names(), vec!["scenes"]);
+        assert!(SpurGenConfig::new(MAX_SCENES, 0, 0.0).is_ok());
         let noisy = SpurGenConfig::new(3, 0, 1.5).unwrap();
         let other = noisy.with_seed(7);
         assert_eq!((other.scenes(), other.seed(), other.noise()), (3, 7, 1.5));

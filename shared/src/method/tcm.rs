@@ -111,9 +111,10 @@ impl RemovalOperator {
         Self::ALL.into_iter().find(|o| o.name() == name || o.audit_name() == name)
     }
 
-    /// By its bench name, or why not (the bench's names listed).
+    /// By its bench name, or why not (the bench's names listed); `mask`,
+    /// the audit's name of `null`, reads too, as `cadet bench --removal` takes it.
     pub fn parse(name: &str) -> Result<Self, UnknownName> {
-        Self::from_name(name).ok_or_else(|| UnknownName::new("removal", name, Self::ALL.map(Self::name)))
+        Self::from_any_name(name).ok_or_else(|| UnknownName::new("removal", name, Self::ALL.map(Self::name)))
     }
 
     /// By either name, or why not, listing the streaming audit's names
@@ -320,8 +321,9 @@ mod tests {
 
     #[test]
     fn an_unknown_operator_is_refused_with_the_names_of_its_interface() {
-        let bench = RemovalOperator::parse("mask").unwrap_err();
-        assert_eq!(bench.to_string(), "removal `mask` is not one of null, zero, mean, prototype");
+        assert_eq!(RemovalOperator::parse("mask"), Ok(RemovalOperator::Null), "as cadet bench --removal mask");
+        let bench = RemovalOperator::parse("blur").unwrap_err();
+        assert_eq!(bench.to_string(), "removal `blur` is not one of null, zero, mean, prototype");
         assert_eq!(bench.choice(), "removal");
         assert_eq!(RemovalOperator::parse_audit("blur").unwrap_err().to_string(), "removal `blur` is not one of mask, zero, mean");
         // Read by either name; prototype reads, for check_streaming to explain.
