@@ -64,24 +64,65 @@ pub enum Problem {
     // The writer could not put the file in place (a missing folder, no
     // permission, a full disk).
     Unwritable(String),
-    TooLarge { bytes: u64, limit: u64 },
+    TooLarge {
+        bytes: u64,
+        limit: u64,
+    },
     Malformed(String),
     Missing(&'static str),
-    Dtype { tensor: String, expected: &'static str, got: String },
-    Shape { tensor: String, expected: String, got: Vec<usize> },
-    NonFinite { tensor: String, element: usize },
+    Dtype {
+        tensor: String,
+        expected: &'static str,
+        got: String,
+    },
+    Shape {
+        tensor: String,
+        expected: String,
+        got: Vec<usize>,
+    },
+    /// `element` counts in row-major order; `shape` places it.
+    NonFinite {
+        tensor: String,
+        element: usize,
+        shape: Vec<usize>,
+    },
     NoAgents,
-    TooManyAgents { n: usize, limit: usize },
-    ClassIndex { agent: usize, value: i64, classes: usize },
-    ScoreRange { agent: usize, value: f32 },
+    TooManyAgents {
+        n: usize,
+        limit: usize,
+    },
+    ClassIndex {
+        agent: usize,
+        value: i64,
+        classes: usize,
+    },
+    ScoreRange {
+        agent: usize,
+        value: f32,
+    },
     // The corridor overlap and the collision check would read a box with no
     // size as a point or worse.
-    BoxSize { agent: usize, length_m: f32, width_m: f32, height_m: f32 },
+    BoxSize {
+        agent: usize,
+        length_m: f32,
+        width_m: f32,
+        height_m: f32,
+    },
     // Ground truth beside nothing it belongs to (a mask without what it
     // masks) would be silently ignored.
-    Orphan { tensor: &'static str, needs: &'static str },
-    MaskValue { tensor: &'static str, element: usize, value: u8 },
-    Metadata { key: &'static str, problem: String },
+    Orphan {
+        tensor: &'static str,
+        needs: &'static str,
+    },
+    MaskValue {
+        tensor: &'static str,
+        element: usize,
+        value: u8,
+    },
+    Metadata {
+        key: &'static str,
+        problem: String,
+    },
 }
 
 impl fmt::Display for Problem {
@@ -94,7 +135,13 @@ impl fmt::Display for Problem {
             Self::Missing(name) => write!(f, "tensor `{name}` is missing"),
             Self::Dtype { tensor, expected, got } => write!(f, "tensor `{tensor}` has dtype {got}, expected {expected}"),
             Self::Shape { tensor, expected, got } => write!(f, "tensor `{tensor}` has shape {got:?}, expected {expected}"),
-            Self::NonFinite { tensor, element } => write!(f, "tensor `{tensor}` has a NaN or infinite value at element {element}"),
+            Self::NonFinite { tensor, element, shape } => {
+                write!(f, "tensor `{tensor}` has a NaN or infinite value at element {element}")?;
+                if shape.len() > 1 {
+                    write!(f, " (index {:?} of shape {shape:?})", unravel(*element, shape))?;
+                }
+                Ok(())
+            }
             Self::NoAgents => write!(f, "the frame has no agents (N = 0)"),
             Self::TooManyAgents { n, limit } => write!(
                 f,
@@ -248,7 +295,7 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
                 if let Values::F32(v) = &values
                     && let Some(element) = first_non_finite(v)
                 {
-                    problems.push(Problem::NonFinite { tensor: name.clone(), element });
+                    problems.push(Problem::NonFinite { tensor: name.clone(), element, shape: info.shape.clone() });
                 }
                 tensors.insert(name, Tensor { shape: info.shape.clone(), values });
             }
@@ -335,11 +382,12 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
             }
         },
     };
-    let timestep_s = match metadata.get("timestep_s").map(|t| t.trim().parse::<f64>()) {
+    let timestep_s = match metadata.get("timestep_s").map(|raw| (raw, raw.trim().parse::<f64>())) {
         None => 0.5,
-        Some(Ok(t)) if t.is_finite() && t > 0.0 => t,
-        Some(_) => {
-            problems.push(Problem::Metadata { key: "timestep_s", problem: "must be a positive number of seconds".into() });
+        Some((_, Ok(t))) if t.is_finite() && t > 0.0 => t,
+        Some((raw, _)) => {
+            let shown: String = raw.chars().take(40).collect();
+            problems.push(Problem::Metadata { key: "timestep_s", problem: format!("must be a positive number of seconds, got {shown:?}") });
             0.5
         }
     };
@@ -445,6 +493,18 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
 
 /// The index of the first NaN or infinity. Blocks are checked without an
 /// early exit, which vectorises; only a block with a bad value is searched.
+/// The row-major index of element `flat` of a tensor of `shape`.
+fn unravel(mut flat: usize, shape: &[usize]) -> Vec<usize> {
+    let mut index = vec![0; shape.len()];
+    for (slot, &dim) in index.iter_mut().zip(shape).rev() {
+        if dim > 0 {
+            *slot = flat % dim;
+            flat /= dim;
+        }
+    }
+    index
+}
+
 fn first_non_finite(values: &[f32]) -> Option<usize> {
     const BLOCK: usize = 64;
     let (k, block) = values.chunks(BLOCK).enumerate().find(|(_, b)| b.iter().fold(false, |bad, x| bad | !x.is_finite()))?;
@@ -628,6 +688,19 @@ pub(crate) fn list_frames(paths: &[PathBuf]) -> std::io::Result<Vec<PathBuf>> {
 mod tests {
     use super::*;
     use safetensors::tensor::TensorView;
+
+    #[test]
+    fn a_non_finite_value_is_placed_by_its_index_and_a_bad_timestep_is_quoted() {
+        assert_eq!(unravel(9, &[3, 7]), [1, 2]);
+        assert_eq!(unravel(0, &[3, 7]), [0, 0]);
+        assert_eq!(unravel(23, &[2, 3, 4]), [1, 2, 3]);
+        let at = |shape: Vec<usize>| Problem::NonFinite { tensor: "agent_boxes".into(), element: 9, shape }.to_string();
+        assert_eq!(at(vec![3, 7]), "tensor `agent_boxes` has a NaN or infinite value at element 9 (index [1, 2] of shape [3, 7])");
+        assert_eq!(at(vec![12]), "tensor `agent_boxes` has a NaN or infinite value at element 9");
+        let bytes = file_with(&[("agent_boxes", Dtype::F32, vec![2, 7]), ("agent_scores", Dtype::F32, vec![2])], &[("timestep_s", "soon")]);
+        let err = parse_frame(&bytes, Path::new("f.safetensors"), &FrameLimits::default()).unwrap_err();
+        assert!(err.iter().any(|p| p.to_string().contains("must be a positive number of seconds, got \"soon\"")), "{err:?}");
+    }
 
     /// A frame file of `f32`/`i32` tensors (name, dtype, shape) with the
     /// contract's metadata, for the reader to judge.
