@@ -377,6 +377,20 @@ fn bad_flags_and_a_missing_runtime_library_get_clear_errors() {
 }
 
 #[test]
+fn an_ort_dylib_path_that_names_no_file_is_an_error_not_a_fall_back() {
+    let out_dir = temp_dir("ort-dylib-missing");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_cadet"))
+        .env("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so")
+        .args(["audit", "--quiet", "--model", repo("fixtures/planted_head.onnx").to_str().unwrap()])
+        .args(["--frames", repo("fixtures/frames/planted/frame_000.safetensors").to_str().unwrap(), "--out", out_dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!out.status.success(), "a missing library must not be passed over for the project's own");
+    assert!(stderr(&out).contains("looked at /nonexistent/libonnxruntime.so."), "{}", stderr(&out));
+    std::fs::remove_dir_all(&out_dir).ok();
+}
+
+#[test]
 fn a_runtime_library_named_relative_to_the_working_folder_is_the_one_loaded() {
     // dlopen reads a bare file name as a library to look for in the
     // system's folders, and ort tries the binary's folder first: the

@@ -128,7 +128,7 @@ pub struct ServeFlags {
     /// ONNX Runtime intra-op threads per session, at most the machine's cores.
     #[arg(long, default_value_t = 1)]
     pub intra_threads: usize,
-    /// Path of libonnxruntime.so (default: $ORT_DYLIB_PATH, then .cache/onnxruntime/ here, then .cache/onnxruntime/ in the cadet binary's folder and up to three folders above it).
+    /// Path of libonnxruntime.so (default: $ORT_DYLIB_PATH when set, and then only it; else .cache/onnxruntime/ here, then .cache/onnxruntime/ in the cadet binary's folder and up to three folders above it).
     #[arg(long, value_name = "PATH")]
     pub ort_lib: Option<PathBuf>,
 }
@@ -334,7 +334,7 @@ pub struct AuditFlags {
     /// Frames audited in parallel (one session each); default: one per core.
     #[arg(long)]
     pub workers: Option<usize>,
-    /// Path of libonnxruntime.so (default: $ORT_DYLIB_PATH, then .cache/onnxruntime/ here, then .cache/onnxruntime/ in the cadet binary's folder and up to three folders above it).
+    /// Path of libonnxruntime.so (default: $ORT_DYLIB_PATH when set, and then only it; else .cache/onnxruntime/ here, then .cache/onnxruntime/ in the cadet binary's folder and up to three folders above it).
     #[arg(long, value_name = "PATH")]
     pub ort_lib: Option<PathBuf>,
     /// No progress bar.

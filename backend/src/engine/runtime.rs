@@ -27,15 +27,18 @@ static LOADED_FROM: OnceLock<PathBuf> = OnceLock::new();
 /// Held while a load is tried, so two first heads load the library once.
 static LOADING: Mutex<()> = Mutex::new(());
 
-/// Candidate locations of the ONNX Runtime library, in order.
+/// Candidate locations of the ONNX Runtime library, in order. A path the
+/// user named (`--ort-lib`, `ort_lib=`, else a non-empty `ORT_DYLIB_PATH`)
+/// is the only one: a typo in it must be an error, not a quiet fall back
+/// to another library.
 fn library_candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
     if let Some(p) = explicit {
         return vec![p.to_path_buf()];
     }
-    let mut out = Vec::new();
-    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
-        out.push(PathBuf::from(p));
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH").filter(|p| !p.is_empty()) {
+        return vec![PathBuf::from(p)];
     }
+    let mut out = Vec::new();
     out.push(PathBuf::from(".cache/onnxruntime").join(ORT_LIBRARY));
     if let Ok(exe) = std::env::current_exe() {
         for dir in exe.ancestors().skip(1).take(4) {
