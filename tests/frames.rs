@@ -83,6 +83,13 @@ fn synth_writes_valid_frames_with_ground_truth() {
     let negative = cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--noise", "-1"]);
     assert_eq!(negative.status.code(), Some(2));
     assert!(stderr(&negative).contains("--noise must be a finite number >= 0, got -1 (sigma, m)"), "{}", stderr(&negative));
+    // An --out that is a file is a bad flag too, as for cadet audit.
+    let file = crate::temp_dir("synth-out-file").join("taken");
+    std::fs::create_dir_all(file.parent().unwrap()).unwrap();
+    std::fs::write(&file, b"x").unwrap();
+    let taken = cadet(&["frames", "synth", "--out", file.to_str().unwrap(), "--scenes", "3"]);
+    assert_eq!(taken.status.code(), Some(2), "{}", stderr(&taken));
+    assert!(stderr(&taken).contains("exists and is not a directory"), "{}", stderr(&taken));
     assert_eq!(cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--scenes", "100001"]).status.code(), Some(2));
     // Files already there are never overwritten (the name does not say the
     // noise level they were written with), and nothing is written then.

@@ -116,6 +116,10 @@ fn frames(command: &cli::FramesCommand) -> ExitCode {
                 eprintln!("cadet frames synth: --scenes must be at least 1, got 0");
                 return ExitCode::from(2);
             }
+            if out.exists() && !out.is_dir() {
+                eprintln!("cadet frames synth: --out {} exists and is not a directory: the frames go into a folder", out.display());
+                return ExitCode::from(2);
+            }
             if *scenes > frames::synth::MAX_SYNTH_SCENES {
                 eprintln!(
                     "cadet frames synth: --scenes {scenes} is beyond what one run should write (at most {} frame files); split it over seeds",

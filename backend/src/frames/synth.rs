@@ -46,14 +46,12 @@ fn synth_path(out: &Path, seed: u64, id: usize) -> PathBuf {
     out.join(format!("seed{seed}-scene{id:04}.safetensors"))
 }
 
-/// Writes SpurGen scenes as frame files; returns the paths written. Never
-/// over a file already there: its name says nothing of the noise level
-/// it was written with.
+/// Writes SpurGen scenes as frame files into the folder `out` (made when
+/// missing; `main.rs` refuses an `out` that is a file as a bad flag);
+/// returns the paths written. Never over a file already there: its name
+/// says nothing of the noise level it was written with.
 pub fn synth(out: &Path, config: &SpurGenConfig) -> anyhow::Result<Vec<PathBuf>> {
     let (scenes, seed) = (config.scenes(), config.seed());
-    if out.exists() && !out.is_dir() {
-        anyhow::bail!("--out {} exists and is not a directory", out.display());
-    }
     let taken: Vec<PathBuf> = (0..scenes).map(|id| synth_path(out, seed, id)).filter(|p| p.exists()).collect();
     if let Some(first) = taken.first() {
         anyhow::bail!(
