@@ -63,10 +63,22 @@ pub enum Command {
     Serve(ServeFlags),
 }
 
+/// `--addr`: an IP and port, or a host name and port resolved once (its
+/// first IPv4 address, else its first: `localhost:8080` binds 127.0.0.1).
+fn bind_address(text: &str) -> Result<std::net::SocketAddr, String> {
+    use std::net::ToSocketAddrs;
+    if let Ok(addr) = text.parse() {
+        return Ok(addr);
+    }
+    let addrs: Vec<std::net::SocketAddr> =
+        text.to_socket_addrs().map_err(|e| format!("`{text}` is not HOST:PORT with a host this machine resolves ({e})"))?.collect();
+    addrs.iter().find(|a| a.is_ipv4()).or(addrs.first()).copied().ok_or_else(|| format!("`{text}` resolves to no address"))
+}
+
 #[derive(Debug, clap::Args)]
 pub struct ServeFlags {
-    /// Address to bind; anything but loopback needs --token.
-    #[arg(long, default_value = "127.0.0.1:8080")]
+    /// Address to bind, HOST:PORT (an IP, or a name such as localhost); anything but loopback needs --token.
+    #[arg(long, default_value = "127.0.0.1:8080", value_parser = bind_address)]
     pub addr: std::net::SocketAddr,
     /// The built workbench (default: static/dist).
     #[arg(long, value_name = "DIR")]
@@ -471,6 +483,15 @@ impl BenchFlags {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_bind_address_takes_an_ip_or_a_name_this_machine_resolves() {
+        assert_eq!(bind_address("127.0.0.1:8080"), Ok("127.0.0.1:8080".parse().unwrap()));
+        assert_eq!(bind_address("[::1]:9"), Ok("[::1]:9".parse().unwrap()));
+        assert_eq!(bind_address("localhost:8080").map(|a| (a.ip().is_loopback(), a.port())), Ok((true, 8080)));
+        assert!(bind_address("localhost").unwrap_err().contains("is not HOST:PORT"));
+        assert!(bind_address("127.0.0.1:99999").is_err());
+    }
 
     #[test]
     fn a_device_has_the_same_name_as_a_flag_and_in_python() {
