@@ -235,7 +235,6 @@ pub struct SummaryAccumulator {
     /// Frames with a logged trajectory too short or invalid before 3 s.
     open_loop_incomplete: usize,
     flagged_before: (f64, usize),
-    causal_before: (f64, usize),
     causal_after: (f64, usize),
     region_before: (f64, usize),
     region_after: (f64, usize),
@@ -271,7 +270,6 @@ impl SummaryAccumulator {
             open_loop: Default::default(),
             open_loop_incomplete: 0,
             flagged_before: (0.0, 0),
-            causal_before: (0.0, 0),
             causal_after: (0.0, 0),
             region_before: (0.0, 0),
             region_after: (0.0, 0),
@@ -295,7 +293,6 @@ impl SummaryAccumulator {
             }
             if self.params.protects(a.rho) {
                 push(&mut self.causal, a.influence_rel);
-                push(&mut self.causal_before, a.influence_rel);
                 if let Some(after) = a.influence_rel_tcm {
                     push(&mut self.causal_after, after);
                 }
@@ -375,12 +372,14 @@ impl SummaryAccumulator {
             open_loop_frames_incomplete: self.open_loop_incomplete,
             internal: Internal {
                 flagged_before: mean(self.flagged_before),
-                causal_before: mean(self.causal_before),
+                // The internal effect's "before" of the causal agents is
+                // `influence_causal` itself: one statistic, two keys of DESIGN §2.
+                causal_before: mean(self.causal),
                 causal_after: (self.causal_after.1 > 0).then(|| mean(self.causal_after)),
                 spurious_region_before: mean(self.region_before),
                 spurious_region_after: (self.region_after.1 > 0).then(|| mean(self.region_after)),
                 n_flagged: self.flagged_before.1,
-                n_causal: self.causal_before.1,
+                n_causal: self.causal.1,
                 n_spurious_region: self.region_before.1,
             },
             audit_ms_per_frame: None,
@@ -598,6 +597,7 @@ mod tests {
         assert_eq!((s.flags_per_frame.pcr, s.flags_per_frame.influence_only), (1.0, 1.0));
         assert_eq!(s.csi_rho, CsiRho { base: 1.0 - 4.0 / BASE_NORM_M, influence_tcm: 1.0, pcr_tcm: 1.0 });
         assert_eq!((s.internal.n_flagged, s.internal.n_causal, s.internal.n_spurious_region), (2, 2, 2));
+        assert_eq!(s.internal.causal_before, s.influence_causal, "one statistic under two keys");
         assert_eq!(s.internal.spurious_region_after, Some(0.0), "agent 2, unflagged and implausible, stays without influence");
         assert_eq!(s.open_loop, None, "no frame had a logged trajectory");
         // The removal is written by its audit name, and a summary from before
