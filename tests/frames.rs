@@ -91,6 +91,10 @@ fn synth_writes_valid_frames_with_ground_truth() {
     assert_eq!(taken.status.code(), Some(2), "{}", stderr(&taken));
     assert!(stderr(&taken).contains("exists and is not a directory"), "{}", stderr(&taken));
     assert_eq!(cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--scenes", "100001"]).status.code(), Some(2));
+    // Beyond SpurGen's own limit too, the file limit is what is named, not the noise's unit.
+    let huge = cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--scenes", "2000000"]);
+    assert_eq!(huge.status.code(), Some(2));
+    assert!(stderr(&huge).contains("at most 100000 frame files") && !stderr(&huge).contains("sigma"), "{}", stderr(&huge));
     // Files already there are never overwritten (the name does not say the
     // noise level they were written with), and nothing is written then.
     let before = std::fs::read(&one).unwrap();

@@ -104,14 +104,6 @@ fn frames(command: &cli::FramesCommand) -> ExitCode {
             }
         },
         cli::FramesCommand::Synth { out, scenes, seed, noise } => {
-            let config = match SpurGenConfig::new(*scenes, *seed, *noise) {
-                Ok(config) => config,
-                Err(err) => {
-                    // The one rule it checks is the noise's, so the flag is --noise.
-                    eprintln!("cadet frames synth: --{err} (sigma, m)");
-                    return ExitCode::from(2);
-                }
-            };
             if *scenes == 0 {
                 eprintln!("cadet frames synth: --scenes must be at least 1, got 0");
                 return ExitCode::from(2);
@@ -127,6 +119,15 @@ fn frames(command: &cli::FramesCommand) -> ExitCode {
                 );
                 return ExitCode::from(2);
             }
+            let config = match SpurGenConfig::new(*scenes, *seed, *noise) {
+                Ok(config) => config,
+                Err(err) => {
+                    // The scenes are checked above (the file limit is below
+                    // SpurGen's), so the rule left is the noise's: --noise.
+                    eprintln!("cadet frames synth: --{err} (sigma, m)");
+                    return ExitCode::from(2);
+                }
+            };
             exit_with(
                 "cadet frames synth",
                 frames::synth::synth(out, &config).map(|written| {

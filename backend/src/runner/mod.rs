@@ -27,7 +27,7 @@ use cadet_core::method::influence::FrameAudit;
 use cadet_core::method::pcr::{score, score_frame};
 use cadet_core::method::pipeline::{FrameInfo, StageOne, SummaryAccumulator, internal_effect, stage_one, stage_two};
 use cadet_core::method::stability::{Stability, StabilityMode};
-use cadet_core::method::tcm::{Masking, RemovalOperator, Substitutes};
+use cadet_core::method::tcm::{Masking, Substitutes};
 use cadet_core::openloop::OpenLoopTruth;
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::record::{FrameRecord, Summary};
@@ -276,11 +276,11 @@ pub fn audit_frames(
 /// Stage 1 of one frame: its ablation rows, scored, and what sigma and the
 /// mean query need of it.
 pub(crate) fn ablate(planner: &OnnxPlanner, frame: &Frame, job: &AuditJob) -> Result<StageResult, String> {
-    // The mean query exists only after stage 1; the other operators are
-    // known now, so stage 1 can carry the base CSI-rho deletion.
+    // The mean query exists only after stage 1; an operator one frame can
+    // remove with (the one-frame rule) is known now, so stage 1 can carry
+    // the base CSI-rho deletion.
     let no_substitutes = Substitutes { dim: planner.query_dim(), mean: Vec::new(), prototypes: Vec::new() };
-    let masking =
-        (job.run.removal() != RemovalOperator::Mean).then_some(Masking { operator: job.run.removal(), substitutes: &no_substitutes });
+    let masking = job.run.removal().check_one_frame().ok().map(|operator| Masking { operator, substitutes: &no_substitutes });
     // The cost measured is the audit's (planner calls and scoring), not file IO.
     let started = Instant::now();
     let first = stage_one(planner, frame, &job.run.physics(), &job.run.params(), job.run.min_score(), masking.as_ref())

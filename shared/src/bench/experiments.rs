@@ -18,7 +18,7 @@ use crate::bench::report::{
 };
 use crate::bench::session::{AuditedSet, audit_set};
 use crate::bench::spurgen::{
-    Category, Environment, MAX_SCENES, N_ENVIRONMENTS, PLAN_DT_S, Placement, Role, SpurGenConfig, SpurScene, generate, stream_rng,
+    Category, Environment, N_ENVIRONMENTS, PLAN_DT_S, Placement, Role, SpurGenConfig, SpurScene, check_scene_count, generate, stream_rng,
     with_environment_shift, with_inserted_object,
 };
 use crate::method::correction::{CorrectionCandidate, PlanCorrection, largest_correction as largest_clean};
@@ -80,9 +80,7 @@ impl BenchConfig {
         if seeds > MAX_SEEDS {
             return Err(ParamError::TooLarge { name: "seeds", value: seeds, max: MAX_SEEDS });
         }
-        if scenes > MAX_SCENES {
-            return Err(ParamError::TooLarge { name: "scenes", value: scenes, max: MAX_SCENES });
-        }
+        let scenes = check_scene_count(scenes)?;
         Ok(Self { seeds, seed_base, scenes, params, removal, stability: StabilityMode::None, reach: Reach::default() })
     }
     /// The same settings with sigma estimated in `mode` (default `none`,
@@ -707,7 +705,7 @@ pub fn best_correction(outputs: &[SeedOutput]) -> Option<&SeedOutput> {
 mod tests {
     // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
-    use crate::bench::spurgen::render_in;
+    use crate::bench::spurgen::{MAX_SCENES, render_in};
     #[cfg(target_arch = "wasm32")]
     use wasm_bindgen_test::wasm_bindgen_test as test;
 

@@ -367,6 +367,12 @@ pub struct SpurGenConfig {
 /// an attack that would abort the process on allocation, not a run.
 pub const MAX_SCENES: usize = 1_000_000;
 
+/// `scenes` as a set's size, or why not (above [`MAX_SCENES`]): the one
+/// check of a set's size, for SpurGen's settings and the bench's.
+pub fn check_scene_count(scenes: usize) -> Result<usize, ParamError> {
+    if scenes > MAX_SCENES { Err(ParamError::TooLarge { name: "scenes", value: scenes, max: MAX_SCENES }) } else { Ok(scenes) }
+}
+
 impl SpurGenConfig {
     /// `scenes` scenes of `seed`, perceived with noise level `noise` (sigma,
     /// m; 0 = clean). Errors: `noise` is NaN, infinite or negative, or
@@ -375,10 +381,7 @@ impl SpurGenConfig {
         if !(noise.is_finite() && noise >= 0.0) {
             return Err(ParamError::Negative { name: "noise", value: noise });
         }
-        if scenes > MAX_SCENES {
-            return Err(ParamError::TooLarge { name: "scenes", value: scenes, max: MAX_SCENES });
-        }
-        Ok(Self { scenes, seed, noise })
+        Ok(Self { scenes: check_scene_count(scenes)?, seed, noise })
     }
 
     /// `scenes` clean scenes of `seed` (noise 0), unchecked: for a size
