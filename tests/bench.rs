@@ -147,6 +147,45 @@ fn out_dir_gets_tables_csv_json_and_figures() {
 }
 
 #[test]
+fn a_second_run_into_the_same_folder_replaces_the_first_whole_or_not_at_all() {
+    let dir = temp_dir("out-set");
+    let run =
+        |theta: &str| cadet(&["bench", "--seeds", "1", "--scenes", "30", "--quiet", "--theta", theta, "--out", dir.to_str().unwrap()]);
+    assert!(run("0.5").status.success());
+    let first = std::fs::read_to_string(dir.join("bench.json")).unwrap();
+    assert!(dir.join("largest_correction.svg").is_file(), "a default run has a largest correction");
+    // A folder in the way of one file: the run fails naming it, and every
+    // file of the first run is as it was (no mix of two runs).
+    std::fs::remove_file(dir.join("timing.csv")).unwrap();
+    std::fs::create_dir_all(dir.join("timing.csv").join("inside")).unwrap();
+    let failed = run("0.9");
+    assert_eq!(failed.status.code(), Some(1));
+    assert!(crate::stderr(&failed).contains("timing.csv"), "{}", crate::stderr(&failed));
+    assert_eq!(std::fs::read_to_string(dir.join("bench.json")).unwrap(), first);
+    assert!(!std::fs::read_dir(&dir).unwrap().any(|e| e.unwrap().file_name().to_string_lossy().ends_with(".tmp")), "no temporary left");
+    std::fs::remove_dir_all(dir.join("timing.csv")).unwrap();
+    // theta 1 flags nothing: no scene qualifies for the largest correction,
+    // which is null (not a made-up scene 0 at 0 m), its figure is gone, and
+    // PCR's precision is undefined.
+    assert!(run("1").status.success());
+    let json: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("bench.json")).unwrap()).unwrap();
+    assert_eq!(json.pointer("/tcm/largest_correction"), Some(&Value::Null));
+    assert!(!dir.join("largest_correction.svg").exists(), "the first run's figure would contradict this run's tables");
+    let pcr = json["controlled"]["methods"].as_array().unwrap().iter().find(|m| m["name"] == "pcr").unwrap();
+    assert_eq!(pcr["clean"]["precision"], Value::Null, "nothing flagged: precision is undefined");
+    assert_eq!(pcr["clean"]["recall"], 0.0);
+    assert!(std::fs::read_to_string(dir.join("tables.md")).unwrap().contains("No scene qualifies for the largest correction"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn seeds_past_the_largest_are_refused() {
+    let out = cadet(&["bench", "--seeds", "2", "--seed-base", "18446744073709551615", "--scenes", "3"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(crate::stderr(&out).contains("use a seed_base of at most 18446744073709551614"), "{}", crate::stderr(&out));
+}
+
+#[test]
 fn out_path_that_is_a_file_is_refused() {
     let file = std::env::temp_dir().join(format!("cadet-cli-file-{}", std::process::id()));
     std::fs::write(&file, "keep me").unwrap();

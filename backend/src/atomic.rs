@@ -17,6 +17,41 @@ pub(crate) fn write(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     result
 }
 
+/// Writes every `(path, bytes)` of `files` whole, and none of them unless
+/// all can be: each goes to its temporary file first, and only when every
+/// temporary is written (and no target is a folder, onto which a rename
+/// fails) are they renamed into place. A failure before the renames
+/// removes the temporaries and leaves every file already there as it was;
+/// the error names the path it failed at.
+pub(crate) fn write_all(files: &[(PathBuf, Vec<u8>)]) -> Result<(), (PathBuf, std::io::Error)> {
+    let mut written: Vec<PathBuf> = Vec::with_capacity(files.len());
+    let discard = |written: &[PathBuf]| {
+        for tmp in written {
+            let _ = std::fs::remove_file(tmp);
+        }
+    };
+    for (path, bytes) in files {
+        if path.is_dir() {
+            discard(&written);
+            return Err((path.clone(), std::io::Error::new(std::io::ErrorKind::IsADirectory, "a folder is in the way of this file")));
+        }
+        let tmp = temporary(path);
+        if let Err(e) = std::fs::write(&tmp, bytes) {
+            let _ = std::fs::remove_file(&tmp);
+            discard(&written);
+            return Err((path.clone(), e));
+        }
+        written.push(tmp);
+    }
+    for (k, ((path, _), tmp)) in files.iter().zip(&written).enumerate() {
+        if let Err(e) = std::fs::rename(tmp, path) {
+            discard(&written[k..]);
+            return Err((path.clone(), e));
+        }
+    }
+    Ok(())
+}
+
 /// The hidden temporary file beside `path`: its own per target name, so
 /// two writers of two files in one folder never share one.
 fn temporary(path: &Path) -> PathBuf {
@@ -47,6 +82,32 @@ mod tests {
         left.sort();
         assert_eq!(left, ["a.safetensors", "taken"], "no temporary file is left");
         assert_ne!(temporary(&dir.join("a.x")), temporary(&dir.join("a.y")));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_set_is_written_whole_or_not_at_all() {
+        let dir = std::env::temp_dir().join(format!("cadet-atomic-set-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let files = |text: &str| -> Vec<(PathBuf, Vec<u8>)> {
+            ["a.md", "b.json", "c.csv"].iter().map(|n| (dir.join(n), text.as_bytes().to_vec())).collect()
+        };
+        write_all(&files("old")).unwrap();
+        // A folder in the way of the last file: the error names it, and the
+        // first two keep the earlier run's contents.
+        std::fs::remove_file(dir.join("c.csv")).unwrap();
+        std::fs::create_dir_all(dir.join("c.csv").join("inside")).unwrap();
+        let (at, _) = write_all(&files("new")).unwrap_err();
+        assert_eq!(at, dir.join("c.csv"));
+        assert_eq!(std::fs::read_to_string(dir.join("a.md")).unwrap(), "old");
+        assert_eq!(std::fs::read_to_string(dir.join("b.json")).unwrap(), "old");
+        let mut left: Vec<String> =
+            std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        left.sort();
+        assert_eq!(left, ["a.md", "b.json", "c.csv"], "no temporary file is left");
+        std::fs::remove_dir_all(dir.join("c.csv")).unwrap();
+        write_all(&files("new")).unwrap();
+        assert_eq!(std::fs::read_to_string(dir.join("c.csv")).unwrap(), "new");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

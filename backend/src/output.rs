@@ -19,6 +19,11 @@ pub fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
     crate::atomic::write(path, text.as_bytes()).with_context(|| format!("writing {}", path.display()))
 }
 
+/// Writes every file of `files` or none ([`crate::atomic::write_all`]).
+pub fn write_all(files: &[(PathBuf, Vec<u8>)]) -> anyhow::Result<()> {
+    crate::atomic::write_all(files).map_err(|(path, e)| anyhow::Error::new(e).context(format!("writing {}", path.display())))
+}
+
 /// Writes each figure into `dir` (which must exist); returns the paths.
 pub fn write_figures(dir: &Path, figures: &[Figure]) -> anyhow::Result<Vec<PathBuf>> {
     figures

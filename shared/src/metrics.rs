@@ -34,12 +34,24 @@ pub fn relative_change(change_m: f64, reference: &[[f64; 2]]) -> f64 {
     (change_m / plan_norm_m(reference).max(1.0)).min(1.0)
 }
 
-/// Flag precision, recall and F1 against construction ground truth.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+/// Flag precision, recall and F1 against construction ground truth; NaN
+/// where undefined (written `null`): precision when nothing is flagged,
+/// recall when there is nothing to find, F1 when both.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct FlagScore {
     pub precision: f64,
     pub recall: f64,
     pub f1: f64,
+}
+
+/// Equal when every number is the same, an undefined one (NaN) included:
+/// two audits that both flag nothing score alike (and a page that keeps a
+/// score does not see a change where there is none).
+impl PartialEq for FlagScore {
+    fn eq(&self, other: &Self) -> bool {
+        let same = |a: f64, b: f64| a.total_cmp(&b).is_eq();
+        same(self.precision, other.precision) && same(self.recall, other.recall) && same(self.f1, other.f1)
+    }
 }
 
 /// Confusion counts for flags against labels.
@@ -60,14 +72,13 @@ impl FlagCounts {
         }
     }
 
-    /// Precision, recall and F1; an empty denominator scores 0.
+    /// Precision, recall and F1 = 2TP / (2TP + FP + FN) (the harmonic mean
+    /// of the two where both are defined, and 0 when nothing found is
+    /// spurious); an empty denominator is undefined (NaN), never a made-up 0.
     pub fn score(&self) -> FlagScore {
-        let tp = self.true_positive as f64;
-        let ratio = |den: usize| if den == 0 { 0.0 } else { tp / den as f64 };
-        let precision = ratio(self.true_positive + self.false_positive);
-        let recall = ratio(self.true_positive + self.false_negative);
-        let f1 = if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 };
-        FlagScore { precision, recall, f1 }
+        let ratio = |num: usize, den: usize| if den == 0 { f64::NAN } else { num as f64 / den as f64 };
+        let (tp, fp, fn_) = (self.true_positive, self.false_positive, self.false_negative);
+        FlagScore { precision: ratio(tp, tp + fp), recall: ratio(tp, tp + fn_), f1: ratio(2 * tp, 2 * tp + fp + fn_) }
     }
 }
 
@@ -105,7 +116,16 @@ mod tests {
         assert!((s.precision - 0.8).abs() < 1e-12);
         assert!((s.recall - 0.5).abs() < 1e-12);
         assert!((s.f1 - 2.0 * 0.4 / 1.3).abs() < 1e-12);
-        assert_eq!(FlagCounts::default().score(), FlagScore::default());
+        // Nothing flagged: precision is undefined, recall and F1 are 0.
+        let none_flagged = FlagCounts { true_positive: 0, false_positive: 0, false_negative: 5 }.score();
+        assert!(none_flagged.precision.is_nan() && none_flagged.recall == 0.0 && none_flagged.f1 == 0.0, "{none_flagged:?}");
+        // Nothing to find and a false flag: recall undefined, precision and F1 0.
+        let nothing_to_find = FlagCounts { true_positive: 0, false_positive: 3, false_negative: 0 }.score();
+        assert!(nothing_to_find.recall.is_nan() && nothing_to_find.precision == 0.0 && nothing_to_find.f1 == 0.0);
+        let empty = FlagCounts::default().score();
+        assert!(empty.precision.is_nan() && empty.recall.is_nan() && empty.f1.is_nan(), "{empty:?}");
+        assert_eq!(empty, FlagCounts::default().score(), "undefined equals undefined");
+        assert_ne!(empty, none_flagged);
     }
 
     #[test]

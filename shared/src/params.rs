@@ -19,6 +19,8 @@ pub enum ParamError {
     TooSmall { name: &'static str, value: usize, min: usize },
     #[error("{name} must be at most {max}, got {value}: more is beyond what one run should hold in memory; split it")]
     TooLarge { name: &'static str, value: usize, max: usize },
+    #[error("seed_base ({seed_base}) with {seeds} seeds runs past the largest seed, 2^64 - 1 = {}: use a seed_base of at most {}", u64::MAX, u64::MAX - (*seeds as u64 - 1))]
+    SeedRange { seed_base: u64, seeds: usize },
 }
 
 impl ParamError {
@@ -33,6 +35,7 @@ impl ParamError {
                 vec![name]
             }
             Self::GateOrder { .. } => vec!["rho_lo", "rho_hi"],
+            Self::SeedRange { .. } => vec!["seed_base", "seeds"],
         }
     }
 

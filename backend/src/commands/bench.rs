@@ -12,11 +12,11 @@ use cadet_core::bench::mock_planner::{MockPlanner, PlannerVariant};
 use cadet_core::bench::report::{BenchReport, Timing};
 use cadet_core::bench::spurgen::{SpurGenConfig, generate};
 use cadet_core::method::influence::audit_frame;
-use cadet_report::bench_figures::bench_figures;
+use cadet_report::bench_figures::{BENCH_FIGURES, bench_figures};
 use cadet_report::bench_tables::{bench_markdown, bench_tables};
 use cadet_report::table::Table;
 
-use crate::output::{write_atomic, write_figures};
+use crate::output::write_all;
 use crate::settings::{BenchSettings, Format};
 
 pub fn run(settings: &BenchSettings) -> anyhow::Result<()> {
@@ -42,7 +42,8 @@ pub fn run(settings: &BenchSettings) -> anyhow::Result<()> {
         data.largest = best_correction(&outputs).and_then(|o| o.figures.largest.clone());
         write_out(dir, &report, &tables, &data)?;
         if !settings.quiet {
-            eprintln!("cadet bench: wrote tables.md, bench.json, {} CSV tables and figures to {}", tables.len(), dir.display());
+            let none = if data.largest.is_none() { " (no largest_correction.svg: no scene qualifies)" } else { "" };
+            eprintln!("cadet bench: wrote tables.md, bench.json, {} CSV tables and figures{none} to {}", tables.len(), dir.display());
         }
     }
     Ok(())
@@ -122,13 +123,25 @@ fn measure_audit_ns_per_agent(config: &BenchConfig) -> f64 {
     samples[samples.len() / 2].as_nanos() as f64 / agents.max(1) as f64
 }
 
+/// Writes the run's files into `dir` as one set ([`write_all`]): a failure
+/// leaves the earlier run's files as they were, never a mix of two runs.
+/// A figure this run has no data for (`largest_correction.svg` when no
+/// scene qualifies) is removed afterwards, so it cannot show another run.
 fn write_out(dir: &Path, report: &BenchReport, tables: &[Table], data: &FigureData) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    write_atomic(&dir.join("tables.md"), &bench_markdown(tables))?;
-    write_atomic(&dir.join("bench.json"), &(serde_json::to_string_pretty(report)? + "\n"))?;
-    for t in tables {
-        write_atomic(&dir.join(format!("{}.csv", t.name)), &t.csv())?;
+    let mut files = vec![
+        (dir.join("tables.md"), bench_markdown(tables).into_bytes()),
+        (dir.join("bench.json"), (serde_json::to_string_pretty(report)? + "\n").into_bytes()),
+    ];
+    files.extend(tables.iter().map(|t| (dir.join(format!("{}.csv", t.name)), t.csv().into_bytes())));
+    let figures = bench_figures(report, data);
+    files.extend(figures.iter().map(|f| (dir.join(&f.name), f.svg.clone().into_bytes())));
+    write_all(&files)?;
+    for name in BENCH_FIGURES {
+        let path = dir.join(name);
+        if !figures.iter().any(|f| f.name == *name) && path.is_file() {
+            std::fs::remove_file(&path).with_context(|| format!("removing the earlier run's {}", path.display()))?;
+        }
     }
-    write_figures(dir, &bench_figures(report, data))?;
     Ok(())
 }

@@ -32,9 +32,13 @@ const CORRIDOR_X_M: (f64, f64) = (-5.0, 65.0);
 
 // ---------------------------------------------------------------- entry point
 
+/// The names of every figure [`bench_figures`] can write, in its order.
+pub const BENCH_FIGURES: [&str; 6] =
+    ["plane.svg", "scene.svg", "largest_correction.svg", "comparison.svg", "sensitivity.svg", "matrix.svg"];
+
 /// Every figure, in order: `plane.svg`, `scene.svg`, `largest_correction.svg`
 /// (only when `data.largest` is set), `comparison.svg`, `sensitivity.svg`,
-/// `matrix.svg`.
+/// `matrix.svg` ([`BENCH_FIGURES`]).
 pub fn bench_figures(report: &BenchReport, data: &FigureData) -> Vec<Figure> {
     let corridor = Corridor { half_width_m: data.physics.config().lane_half_width_m, x: CORRIDOR_X_M };
     let mut figures = vec![Figure::new("plane.svg", plane_figure(data))];
@@ -152,7 +156,7 @@ fn seeds_note(report: &BenchReport) -> String {
 
 /// A bar of a number over seeds.
 fn bar(label: &str, s: Stat, accent: bool) -> Bar {
-    Bar { label: label.to_string(), value: s.mean, sd: s.sd, accent }
+    Bar { label: label.to_string(), value: s.mean, sd: s.spread(), accent }
 }
 
 // ---------------------------------------------------------------- 1. plane
@@ -513,7 +517,7 @@ fn sensitivity_figure(report: &BenchReport, data: &FigureData) -> String {
         ],
     );
     for (k, (sweep, label, default)) in sweeps.into_iter().enumerate() {
-        let points: Vec<(f64, f64, f64)> = sweep.iter().map(|pt| (pt.value.mean, pt.f1.mean, pt.f1.sd)).collect();
+        let points: Vec<(f64, f64, f64)> = sweep.iter().map(|pt| (pt.value.mean, pt.f1.mean, pt.f1.spread())).collect();
         let lo = points.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
         let hi = points.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
         let (lo, hi) = if lo < hi { (lo, hi) } else { (default - 0.5, default + 0.5) };

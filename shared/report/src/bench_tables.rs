@@ -188,21 +188,14 @@ pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
         tcm_rows.push(vec![Cell::text(format!("CSI-ins, no module (σ={sigma:.1})")), stat(row.csi_ins_base, 3)]);
         tcm_rows.push(vec![Cell::text(format!("CSI-ins, PCR + TCM (σ={sigma:.1})")), stat(row.csi_ins_tcm, 3)]);
     }
-    let largest = &tcm.largest_correction;
-    tcm_rows.push(vec![Cell::text("largest correction: base progress (m)"), Cell::num(largest.base_m, 1)]);
-    tcm_rows.push(vec![Cell::text("largest correction: TCM progress (m)"), Cell::num(largest.tcm_m, 1)]);
-    out.push(
-        Table::new(
-            "tcm",
-            "TCM efficacy (default planner)",
-            format!(
-                "The largest correction is the scene (seed {}, scene {}) where masking PCR's flags, all spurious by construction, moves the plan furthest without reaching an in-corridor agent. {over}",
-                largest.seed, largest.scene
-            ),
-            &["Quantity", "Value"],
-        )
-        .rows(tcm_rows),
+    let largest = tcm.largest_correction;
+    tcm_rows.push(vec![Cell::text("largest correction: base progress (m)"), largest.map_or(Cell::Missing, |c| Cell::num(c.base_m, 1))]);
+    tcm_rows.push(vec![Cell::text("largest correction: TCM progress (m)"), largest.map_or(Cell::Missing, |c| Cell::num(c.tcm_m, 1))]);
+    let largest_text = largest.map_or_else(
+        || "No scene qualifies for the largest correction: in none are PCR's flags all spurious by construction with a TCM plan that reaches no in-corridor agent (or nothing is flagged), so it has no value and no figure.".to_string(),
+        |c| format!("The largest correction is the scene (seed {}, scene {}) where masking PCR's flags, all spurious by construction, moves the plan furthest without reaching an in-corridor agent.", c.seed, c.scene),
     );
+    out.push(Table::new("tcm", "TCM efficacy (default planner)", format!("{largest_text} {over}"), &["Quantity", "Value"]).rows(tcm_rows));
 
     out.push(
         Table::new(

@@ -34,9 +34,9 @@ impl Cell {
         Self::Num { value, sd: None, digits, suffix: String::new(), strong: false }
     }
 
-    /// A number and its sd over seeds.
+    /// A mean and its sd over seeds; an undefined sd (one seed) is left out.
     pub fn stat(value: f64, sd: f64, digits: usize) -> Self {
-        Self::Num { value, sd: Some(sd), digits, suffix: String::new(), strong: false }
+        Self::Num { value, sd: sd.is_finite().then_some(sd), digits, suffix: String::new(), strong: false }
     }
 
     /// A number, or "—" without one.

@@ -81,6 +81,11 @@ impl BenchConfig {
             return Err(ParamError::TooLarge { name: "seeds", value: seeds, max: MAX_SEEDS });
         }
         let scenes = check_scene_count(scenes)?;
+        // Seeds are seed_base, seed_base + 1, ...: past 2^64 - 1 they would
+        // wrap to 0 and repeat another run's scenes.
+        if seed_base.checked_add(seeds as u64 - 1).is_none() {
+            return Err(ParamError::SeedRange { seed_base, seeds });
+        }
         Ok(Self { seeds, seed_base, scenes, params, removal, stability: StabilityMode::None, reach: Reach::default() })
     }
     /// The same settings with sigma estimated in `mode` (default `none`,
@@ -124,7 +129,8 @@ impl BenchConfig {
     }
     /// The seeds the bench runs, in order.
     pub fn seed_list(&self) -> Vec<u64> {
-        (0..self.seeds as u64).map(|k| self.seed_base.wrapping_add(k)).collect()
+        // In range: `new` checked that the last seed does not overflow.
+        (0..self.seeds as u64).map(|k| self.seed_base + k).collect()
     }
 }
 
@@ -589,7 +595,7 @@ fn largest_correction(
     set: &AuditedSet,
     masking: &Masking<'_>,
     seed: u64,
-) -> Result<(Correction, Option<SceneView>), PlanError> {
+) -> Result<(Option<Correction>, Option<SceneView>), PlanError> {
     let mut plans = BTreeMap::new();
     let mut candidates = Vec::new();
     for (i, (scene, frame)) in set.scenes.iter().zip(&set.frames).enumerate() {
@@ -611,7 +617,7 @@ fn largest_correction(
         plans.insert(i, plan);
     }
     let Some((i, tcm_plan)) = largest_clean(candidates).and_then(|c| plans.remove(&c.index).map(|p| (c.index, p))) else {
-        return Ok((Correction { base_m: 0.0, tcm_m: 0.0, seed, scene: 0, flagged: 0 }, None));
+        return Ok((None, None));
     };
     let frame = set.frames[i].clone();
     let correction = PlanCorrection::between(&frame.base_plan, &tcm_plan);
@@ -622,7 +628,7 @@ fn largest_correction(
         scene: i,
         flagged: frame.flags().iter().filter(|&&f| f).count(),
     };
-    Ok((correction, Some(SceneView { seed, scene: set.scenes[i].clone(), frame, tcm_plan })))
+    Ok((Some(correction), Some(SceneView { seed, scene: set.scenes[i].clone(), frame, tcm_plan })))
 }
 
 /// The first sunny scene that shows every role (a cut-in, a mailbox and a
@@ -698,7 +704,7 @@ pub fn bench_report(config: &BenchConfig) -> Result<BenchReport, BenchError> {
 
 /// The seed whose largest correction gained most (the figures draw it).
 pub fn best_correction(outputs: &[SeedOutput]) -> Option<&SeedOutput> {
-    Correction::best_by(outputs, |o| &o.report.tcm.largest_correction)
+    Correction::best_by(outputs, |o| o.report.tcm.largest_correction.as_ref())
 }
 
 #[cfg(test)]
@@ -718,6 +724,17 @@ mod tests {
         assert!(new(MAX_SEEDS + 1, 3).unwrap_err().starts_with("seeds must be at most 10000, got 10001"));
         assert!(new(1, MAX_SCENES + 1).unwrap_err().starts_with("scenes must be at most 1000000, got 1000001"));
         assert!(new(MAX_SEEDS, MAX_SCENES).is_ok());
+    }
+
+    #[test]
+    fn the_seeds_never_wrap_past_the_largest() {
+        let new = |seeds, seed_base| BenchConfig::new(seeds, seed_base, 3, AuditParams::default(), RemovalOperator::Null);
+        assert_eq!(new(1, u64::MAX).unwrap().seed_list(), [u64::MAX]);
+        assert_eq!(new(2, u64::MAX - 1).unwrap().seed_list(), [u64::MAX - 1, u64::MAX]);
+        let err = new(2, u64::MAX).unwrap_err();
+        assert_eq!(err, ParamError::SeedRange { seed_base: u64::MAX, seeds: 2 });
+        assert!(err.to_string().ends_with("use a seed_base of at most 18446744073709551614"), "{err}");
+        assert_eq!(err.names(), ["seed_base", "seeds"]);
     }
 
     #[test]

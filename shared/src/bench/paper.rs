@@ -5,7 +5,9 @@
 //! each with the table (or text passage) and row it comes from and the path
 //! of our value in the bench JSON. A path is `/`-separated; a segment
 //! `key[field=value]` picks the element of the array `key` whose `field` has
-//! that value (numbers compare as numbers). Our sd is the sibling `<key>_sd`.
+//! that value (numbers compare as numbers). Our sd is the sibling `<key>_sd`,
+//! or, for an entry of a map keyed by data (`noise_f1/1.0`), the same entry
+//! of the sibling map (`noise_f1_sd/1.0`).
 //!
 //! A difference is *marked* when it exceeds `2 sd + 0.05` in score units;
 //! for a percentage the 0.05 is 5 points, for a count or a distance it is 5 %
@@ -101,9 +103,13 @@ pub fn paper_values() -> Result<Vec<PaperValue>, serde_json::Error> {
 pub fn lookup(root: &Value, path: &str) -> Option<(f64, Option<f64>)> {
     let mut node = root;
     let mut parent = root;
+    let mut grandparent = root;
+    let mut parent_key = "";
     let mut last = "";
     for segment in path.split('/') {
+        grandparent = parent;
         parent = node;
+        parent_key = last;
         last = segment;
         node = match segment.split_once('[') {
             None => node.get(segment)?,
@@ -114,7 +120,12 @@ pub fn lookup(root: &Value, path: &str) -> Option<(f64, Option<f64>)> {
         };
     }
     let value = node.as_f64()?;
-    let sd = parent.get(format!("{last}_sd")).and_then(Value::as_f64);
+    // A number's sd is beside it (`k_sd`); an entry of a map whose keys are
+    // data (noise levels) has it in the sibling map (`map_sd/k`).
+    let sd = parent
+        .get(format!("{last}_sd"))
+        .or_else(|| grandparent.get(format!("{parent_key}_sd")).and_then(|sds| sds.get(last)))
+        .and_then(Value::as_f64);
     Some((value, sd))
 }
 
@@ -208,7 +219,7 @@ mod tests {
         let report = serde_json::json!({
             "controlled": {"methods": [{"name": "a", "f1": 0.1, "f1_sd": 0.01}, {"name": "pcr", "f1": 0.9, "f1_sd": 0.02}]},
             "sensitivity": {"theta": [{"value": 0.3, "f1": 0.7}]},
-            "noise_f1": {"1.0": 0.5, "1.0_sd": 0.1}
+            "noise_f1": {"1.0": 0.5}, "noise_f1_sd": {"1.0": 0.1}
         });
         assert_eq!(lookup(&report, "controlled/methods[name=pcr]/f1"), Some((0.9, Some(0.02))));
         assert_eq!(lookup(&report, "sensitivity/theta[value=0.30]/f1"), Some((0.7, None)));

@@ -19,9 +19,10 @@ use serde::ser::{SerializeMap, Serializer};
 use crate::bench::paper::{PaperComparison, compare, paper_values};
 use crate::stats::MeanSd;
 
-/// A number over seeds: its mean and sample standard deviation. An
-/// undefined number (the first seed's is not finite) has a NaN mean and is
-/// written as `null`.
+/// A number over seeds: its mean and sample standard deviation over the
+/// seeds where it is defined (finite). Undefined in every seed, it has a
+/// NaN mean and is written as `null`; defined in fewer than two, its sd is
+/// NaN (a sample sd needs two values) and `k_sd` is `null`.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Stat {
     pub mean: f64,
@@ -33,15 +34,22 @@ impl Stat {
         Self { mean: f64::NAN, sd: f64::NAN }
     }
 
-    /// Mean and sd of the finite values; undefined when the first is not finite.
+    /// Mean and sd of the finite values; undefined when none is finite.
     fn of(values: impl IntoIterator<Item = f64>) -> Self {
-        let values: Vec<f64> = values.into_iter().collect();
-        if !values.first().is_some_and(|v| v.is_finite()) {
-            return Self::undefined();
-        }
         let finite: Vec<f64> = values.into_iter().filter(|v| v.is_finite()).collect();
-        let s = MeanSd::of(&finite);
-        Self { mean: s.mean, sd: s.sd }
+        match finite.len() {
+            0 => Self::undefined(),
+            1 => Self { mean: finite[0], sd: f64::NAN },
+            _ => {
+                let s = MeanSd::of(&finite);
+                Self { mean: s.mean, sd: s.sd }
+            }
+        }
+    }
+
+    /// The sd where there is one, else 0: the half-width of an error bar.
+    pub fn spread(&self) -> f64 {
+        if self.sd.is_finite() { self.sd } else { 0.0 }
     }
 }
 
@@ -71,11 +79,13 @@ impl OverSeeds for usize {
     }
 }
 
+/// `None` in every seed (a number that does not apply, as a `none` row's
+/// precision) stays `None`.
 impl OverSeeds for Option<f64> {
     type Output = Option<Stat>;
     fn over_seeds(seeds: &[&Self]) -> Option<Stat> {
-        seeds.first().and_then(|first| first.filter(|v| v.is_finite()))?;
-        Some(Stat::of(seeds.iter().filter_map(|v| **v)))
+        let stat = Stat::of(seeds.iter().filter_map(|v| **v));
+        (!stat.mean.is_nan()).then_some(stat)
     }
 }
 
@@ -102,15 +112,21 @@ impl<K: Ord + Clone + AsRef<str>, V: OverSeeds> OverSeeds for BTreeMap<K, V> {
     }
 }
 
-/// A map over seeds whose values are written as entries (`k`, `k_sd`).
+/// A map over seeds (its keys are data: noise levels, environments),
+/// written as two maps with the same keys, `key` (the means) and `key_sd`
+/// (the sds), so a reader that walks `key`'s entries meets only its data.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SeedMap<K, V>(pub BTreeMap<K, V>);
 
-impl<K: AsRef<str>, V: Entries> Serialize for SeedMap<K, V> {
+/// One of a [`SeedMap`]'s two maps: the means (`null` where undefined), or
+/// the sds of the defined entries.
+struct Column<'a, K>(&'a BTreeMap<K, Stat>, fn(&Stat) -> Option<f64>);
+
+impl<K: AsRef<str>> Serialize for Column<'_, K> {
     fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
         let mut map = serializer.serialize_map(None)?;
-        for (k, v) in &self.0 {
-            v.entries(k.as_ref(), &mut map)?;
+        for (k, v) in self.0 {
+            map.serialize_entry(k.as_ref(), &(self.1)(v))?;
         }
         map.end()
     }
@@ -122,7 +138,7 @@ impl Entries for Stat {
             return map.serialize_entry(key, &None::<f64>);
         }
         map.serialize_entry(key, &self.mean)?;
-        map.serialize_entry(&format!("{key}_sd"), &self.sd)
+        map.serialize_entry(&format!("{key}_sd"), &self.sd.is_finite().then_some(self.sd))
     }
 }
 
@@ -142,7 +158,7 @@ macro_rules! single_entry {
         }
     )*};
 }
-single_entry!(&'static str, Correction);
+single_entry!(&'static str, Option<Correction>);
 
 impl<T: Serialize> Entries for Vec<T> {
     fn entries<M: SerializeMap>(&self, key: &str, map: &mut M) -> Result<(), M::Error> {
@@ -150,9 +166,12 @@ impl<T: Serialize> Entries for Vec<T> {
     }
 }
 
-impl<K: AsRef<str>, V: Entries> Entries for SeedMap<K, V> {
+impl<K: AsRef<str>> Entries for SeedMap<K, Stat> {
     fn entries<M: SerializeMap>(&self, key: &str, map: &mut M) -> Result<(), M::Error> {
-        map.serialize_entry(key, self)
+        let mean = |s: &Stat| (!s.mean.is_nan()).then_some(s.mean);
+        map.serialize_entry(key, &Column(&self.0, mean))?;
+        let defined: BTreeMap<&str, Stat> = self.0.iter().filter(|(_, s)| !s.mean.is_nan()).map(|(k, s)| (k.as_ref(), *s)).collect();
+        map.serialize_entry(&format!("{key}_sd"), &Column(&defined, |s| s.sd.is_finite().then_some(s.sd)))
     }
 }
 
@@ -331,7 +350,9 @@ over_seeds! {
         pub csi_ins_tcm: f64,
         pub inserted_flag_rate: f64,
         pub inserted_spurious_flag_rate: f64,
-        pub largest_correction: Correction,
+        /// `None` when no scene qualifies (nothing flagged, or no flag set
+        /// purely spurious with a clean TCM plan): written as `null`.
+        pub largest_correction: Option<Correction>,
         pub noise: Vec<TcmNoiseRow>,
     }
 
@@ -392,17 +413,22 @@ impl Correction {
     }
 
     /// Of several seeds' results, the one whose correction gained most (the
-    /// last of equal gains).
-    pub fn best_by<T>(items: &[T], correction: impl Fn(&T) -> &Correction) -> Option<&T> {
-        items.iter().max_by(|a, b| correction(a).gain_m().total_cmp(&correction(b).gain_m()))
+    /// last of equal gains); `None` when no seed has one.
+    pub fn best_by<T>(items: &[T], correction: impl Fn(&T) -> Option<&Correction>) -> Option<&T> {
+        items
+            .iter()
+            .filter_map(|item| correction(item).map(|c| (item, c.gain_m())))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(item, _)| item)
     }
 }
 
-/// Over seeds the largest correction is not averaged but chosen.
-impl OverSeeds for Correction {
-    type Output = Correction;
-    fn over_seeds(seeds: &[&Self]) -> Correction {
-        Correction::best_by(seeds, |c| c).map_or(Correction { base_m: 0.0, tcm_m: 0.0, seed: 0, scene: 0, flagged: 0 }, |c| **c)
+/// Over seeds the largest correction is not averaged but chosen: the best
+/// of the seeds that have one, `None` when none has.
+impl OverSeeds for Option<Correction> {
+    type Output = Option<Correction>;
+    fn over_seeds(seeds: &[&Self]) -> Option<Correction> {
+        Correction::best_by(seeds, |c| c.as_ref()).and_then(|c| **c)
     }
 }
 
@@ -505,7 +531,7 @@ mod tests {
         assert_eq!(
             json,
             format!(
-                r#"{{"name":"a","x":2.0,"x_sd":{sd},"n":4.0,"n_sd":{sd},"maybe":null,"by_level":{{"0.5":2.0,"0.5_sd":{sd},"1.0":4.0,"1.0_sd":{}}}}}"#,
+                r#"{{"name":"a","x":2.0,"x_sd":{sd},"n":4.0,"n_sd":{sd},"maybe":null,"by_level":{{"0.5":2.0,"1.0":4.0}},"by_level_sd":{{"0.5":{sd},"1.0":{}}}}}"#,
                 2.0 * sd
             )
         );
@@ -516,16 +542,31 @@ mod tests {
         let a = row(f64::NAN, 2, Some(0.5));
         let stats = Row::over_seeds(&[&a]);
         assert!(stats.x.mean.is_nan());
-        assert_eq!(stats.maybe, Some(Stat { mean: 0.5, sd: 0.0 }));
+        let maybe = stats.maybe.unwrap();
+        assert!(maybe.mean == 0.5 && maybe.sd.is_nan() && maybe.spread() == 0.0, "a sample sd needs two seeds: {maybe:?}");
         let json = serde_json::to_string(&stats).unwrap();
-        assert!(json.contains(r#""x":null,"n":2.0,"n_sd":0.0,"maybe":0.5,"maybe_sd":0.0"#), "{json}");
+        assert!(
+            json.contains(
+                r#""x":null,"n":2.0,"n_sd":null,"maybe":0.5,"maybe_sd":null,"by_level":{"0.5":null,"1.0":null},"by_level_sd":{}"#
+            ),
+            "{json}"
+        );
+        // Undefined in one seed of two: the other seed's value, without a spread.
+        let b = row(3.0, 4, None);
+        let stats = Row::over_seeds(&[&a, &b]);
+        assert_eq!(stats.x.mean, 3.0);
+        assert_eq!(stats.maybe.map(|m| m.mean), Some(0.5));
+        assert_eq!(Row::over_seeds(&[&b, &b]).maybe, None, "None in every seed stays None");
     }
 
     #[test]
     fn the_best_correction_is_chosen_not_averaged() {
         let c = |tcm_m, seed| Correction { base_m: 10.0, tcm_m, seed, scene: 1, flagged: 2 };
-        let (a, b, d) = (c(12.0, 0), c(15.0, 1), c(15.0, 2));
-        assert_eq!(Correction::over_seeds(&[&a, &b, &d]).seed, 2, "the last of equal gains, as max_by");
-        assert_eq!(Correction::over_seeds(&[&a]), a);
+        let (a, b, d) = (Some(c(12.0, 0)), Some(c(15.0, 1)), Some(c(15.0, 2)));
+        assert_eq!(Option::<Correction>::over_seeds(&[&a, &b, &d]).map(|c| c.seed), Some(2), "the last of equal gains, as max_by");
+        assert_eq!(Option::<Correction>::over_seeds(&[&a]), a);
+        // A seed without a qualifying scene is passed over, not read as a 0 m gain.
+        assert_eq!(Option::<Correction>::over_seeds(&[&None, &a, &None]), a);
+        assert_eq!(Option::<Correction>::over_seeds(&[&None, &None]), None, "no seed has one: undefined, not a made-up scene 0");
     }
 }

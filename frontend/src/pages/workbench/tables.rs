@@ -22,6 +22,12 @@ fn TableView(table: Table) -> impl IntoView {
 }
 
 /// Flag quality of every criterion on the audited set, re-thresholded live.
+/// A precision, recall or F1: "—" where undefined (nothing flagged, or
+/// nothing to find), as the bench tables write it.
+fn score_text(value: f64) -> String {
+    if value.is_nan() { String::from("—") } else { format!("{value:.3}") }
+}
+
 /// The rows are built once per audit; a slider step only rewrites the
 /// numbers that changed.
 #[component]
@@ -50,9 +56,9 @@ fn QualityTable(state: AppState) -> impl IntoView {
                         <tr class:selected=move || current.get() == c data-criterion=c.name()>
                             <th scope="row">{criterion_label(c)}</th>
                             <td class="n" data-col="flagged">{cell(c, |q| q.flagged.to_string())}</td>
-                            <td class="n" data-col="precision">{cell(c, |q| format!("{:.3}", q.score.precision))}</td>
-                            <td class="n" data-col="recall">{cell(c, |q| format!("{:.3}", q.score.recall))}</td>
-                            <td class="n" data-col="f1">{cell(c, |q| format!("{:.3}", q.score.f1))}</td>
+                            <td class="n" data-col="precision">{cell(c, |q| score_text(q.score.precision))}</td>
+                            <td class="n" data-col="recall">{cell(c, |q| score_text(q.score.recall))}</td>
+                            <td class="n" data-col="f1">{cell(c, |q| score_text(q.score.f1))}</td>
                         </tr>
                     </For>
                 </tbody>
