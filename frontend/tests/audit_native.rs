@@ -104,6 +104,18 @@ fn events_sent_again_after_a_reconnect_are_skipped() {
 }
 
 #[test]
+fn a_resumed_run_is_running_again_after_its_interrupted_notice() {
+    let mut run = RunView::new("r");
+    run.apply(parse_event(r#"{"type":"progress","id":1,"data":{"phase":"ablation","done":1,"total":3}}"#).unwrap());
+    run.apply(parse_event(r#"{"type":"error","id":2,"data":{"code":"interrupted","message":"the server stopped","fatal":true}}"#).unwrap());
+    assert_eq!(run.status, RunStatus::Interrupted);
+    // Resumed: the server streams on after the stored notice.
+    run.apply(parse_event(r#"{"type":"progress","id":3,"data":{"phase":"ablation","done":2,"total":3}}"#).unwrap());
+    assert_eq!(run.status, RunStatus::Running);
+    assert!(!run.ended);
+}
+
+#[test]
 fn notices_and_frame_errors() {
     let mut run = RunView::new("r");
     run.apply(parse_event(r#"{"type":"progress","id":1,"data":{"phase":"ablation","done":0,"total":3}}"#).unwrap());

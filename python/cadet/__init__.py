@@ -87,14 +87,29 @@ def _number(name: str, value: Any) -> float:
     return number
 
 
-def _whole(name: str, value: Any, minimum: int) -> int:
-    """A count or an index as an int of at least ``minimum`` (Python and
-    numpy integers alike); a ValueError names a bad one."""
+#: The largest whole number the engine takes (a 64-bit count or seed).
+_MAX_WHOLE = 2**64 - 1
+
+
+def _whole(name: str, value: Any, minimum: int, maximum: int = _MAX_WHOLE) -> int:
+    """A count or an index as an int in [``minimum``, ``maximum``] (Python
+    and numpy integers alike); a ValueError names a bad one, a number too
+    large for the engine included (not an OverflowError without a name)."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
         raise ValueError(f"{name} must be a whole number, not {value!r}")
     if value < minimum:
         raise ValueError(f"{name} must be at least {minimum}, got {value}")
+    if value > maximum:
+        raise ValueError(f"{name} must be at most {maximum}, got {value}")
     return int(value)
+
+
+def _flag(name: str, value: Any) -> bool:
+    """A switch as a bool: True or False (numpy's too), never a truthy
+    string (``"no"`` is not False)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, not {value!r}")
+    return bool(value)
 
 
 def _expect(name: str, value: Any, kind: type) -> Any:
@@ -214,6 +229,13 @@ def _as_tensor(name: str, value: Any) -> np.ndarray:
         # A float mask would be truncated on the cast: 0.5 is not "valid".
         if array.dtype.kind not in "biu":
             raise FrameError(f"tensor `{name}` must hold bool or integer 0/1, not {array.dtype}")
+        if array.dtype.kind in "iu" and array.size:
+            # Checked before the cast, which would wrap 256 to 0 and -1 to
+            # 255; in the reader's words for a mask value.
+            outside = np.flatnonzero((array.ravel() != 0) & (array.ravel() != 1))
+            if outside.size:
+                element = int(outside[0])
+                raise FrameError(f"tensor `{name}` has value {int(array.ravel()[element])} at element {element}; a mask holds 0 or 1")
         array = array.astype(np.uint8, copy=False)
     elif array.dtype == np.float64 or name in _FLOAT_TENSORS:
         # numpy's default float is float64; frames hold float32.
@@ -228,6 +250,12 @@ def _as_tensor(name: str, value: Any) -> np.ndarray:
 
 
 def _frame_parts(tensor_values: Mapping[str, Any], inputs: Optional[Mapping[str, Any]], metadata: Optional[Mapping[str, Any]]) -> tuple:
+    for what, given in (("inputs", inputs), ("metadata", metadata)):
+        if given is not None and not isinstance(given, Mapping):
+            raise TypeError(f"{what} must be a mapping of names to values, not {type(given).__name__}")
+    for name in inputs or {}:
+        if not isinstance(name, str):
+            raise TypeError(f"inputs are named by strings (the head's input names), not {type(name).__name__} {name!r}")
     tensors: Dict[str, np.ndarray] = {}
     for name, value in tensor_values.items():
         if value is not None:
@@ -343,6 +371,8 @@ class Head:
         """The plan, ``[T, 2]`` metres in the ego frame (cumulative), with the
         agents of ``removed`` (indices) dropped by the key-padding mask."""
         _expect("frame", frame, Frame)
+        if removed is not None and (isinstance(removed, (str, bytes)) or not isinstance(removed, Iterable)):
+            raise TypeError(f"removed must be a list of agent indices, not {type(removed).__name__} {removed!r}")
         return self._inner.plan(frame._inner, None if removed is None else [_whole("a removed agent index", i, 0) for i in removed])
 
     def __repr__(self) -> str:
@@ -373,7 +403,7 @@ def _params(
         "removal": str(removal),
         "stability": str(stability),
         "reach": str(reach),
-        "internal": bool(internal),
+        "internal": _flag("internal", internal),
     }
     # Absent: the engine's default (one source of truth, the Rust constant).
     if min_influence_m is not None:
@@ -424,6 +454,8 @@ class AuditResult:
 def _frame_paths(frames: Union[PathLike, Frame, Iterable[Union[PathLike, Frame]]]) -> List[str]:
     if isinstance(frames, (str, os.PathLike, Frame)):
         frames = [frames]
+    if isinstance(frames, bytes) or not isinstance(frames, Iterable):
+        raise TypeError(f"frames must be a path, a Frame or a list of them, not {type(frames).__name__} {frames!r}")
     out = []
     for f in frames:
         if isinstance(f, Frame):
@@ -473,7 +505,7 @@ def audit(
     _expect("head", head, Head)
     params = _params(theta, rho_lo, rho_hi, lambda_, min_score, removal, stability, internal, min_influence_m, reach)
     workers = None if workers is None else _whole("workers", workers, 1)
-    return AuditResult(_cadet.audit(head._inner, _frame_paths(frames), params, workers, bool(progress)))
+    return AuditResult(_cadet.audit(head._inner, _frame_paths(frames), params, workers, _flag("progress", progress)))
 
 
 class Stability:
@@ -644,7 +676,9 @@ def prior_reach(ego_forward_mps: float, reach: str = "closing") -> Tuple[float, 
     ``fixed``) and the engine's other defaults - the numbers an audit uses.
     Under ``closing``, an agent the ego meets at constant velocity is on the
     path past the look-ahead too; every other agent is held to it."""
-    return _cadet.prior_reach(float(ego_forward_mps), str(reach))
+    if not isinstance(reach, str):
+        raise TypeError(f"reach must be a name (closing, speed or fixed), not {type(reach).__name__} {reach!r}")
+    return _cadet.prior_reach(_number("ego_forward_mps", ego_forward_mps), reach)
 
 
 # ---------------------------------------------------------------- SpurGen and the bench

@@ -34,19 +34,20 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 create_exception!(
-    _cadet,
+    // The importable path: a worker process unpickles the error by it.
+    cadet._cadet,
     CadetError,
     PyException,
     "The base of CADET's own errors: FrameError (a frame file) and ContractError (a head, or a frame that does not fit it)."
 );
 create_exception!(
-    _cadet,
+    cadet._cadet,
     FrameError,
     CadetError,
     "A frame file is malformed or does not fit the frame contract (DESIGN.md section 4); the message names the file and every problem."
 );
 create_exception!(
-    _cadet,
+    cadet._cadet,
     ContractError,
     CadetError,
     "A planning head does not fit the ONNX head contract (DESIGN.md section 3), or a frame does not fit the head; the message names every violation."

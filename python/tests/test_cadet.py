@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import pickle
 import subprocess
 
 import numpy as np
@@ -108,8 +109,11 @@ def test_prior_reach_is_the_engines_formula_by_hand():
     assert cadet.prior_reach(25.0) == cadet.prior_reach(25.0, "closing") == (lookahead_m, ttc_max_s)
     assert cadet.prior_reach(10.0, "speed") == pytest.approx((60.0, 3.0 + 10.0 / 6.8))
     assert cadet.prior_reach(-3.0, "speed") == cadet.prior_reach(0.0, "speed") == (60.0, 4.0)
-    with pytest.raises(ValueError, match="finite speed"):
+    with pytest.raises(ValueError, match="ego_forward_mps must be a finite number"):
         cadet.prior_reach(float("nan"))
+    for not_a_speed in ("10", True, None):
+        with pytest.raises(ValueError, match="ego_forward_mps must be a number"):
+            cadet.prior_reach(not_a_speed)
     with pytest.raises(ValueError, match="is not one of closing, speed, fixed"):
         cadet.prior_reach(20.0, "far")
 
@@ -529,3 +533,43 @@ def test_a_frame_and_a_head_that_disagree_on_plan_is_delta_are_refused():
         head.plan(cadet.make_frame(**args))
     args["metadata"]["plan_is_delta"] = " false"
     assert len(head.plan(cadet.make_frame(**args))) == 6, "agreeing, it plans"
+
+
+def test_a_cadet_error_survives_a_worker_process(tmp_path):
+    # A worker (multiprocessing) sends its exception back pickled: the class
+    # must be importable by its __module__.
+    with pytest.raises(cadet.FrameError) as e:
+        cadet.read_frame(tmp_path / "nowhere.safetensors")
+    again = pickle.loads(pickle.dumps(e.value))
+    assert type(again) is cadet.FrameError and str(again) == str(e.value)
+    assert cadet.FrameError.__module__ == cadet.ContractError.__module__ == "cadet._cadet"
+
+
+def test_a_mask_that_is_not_0_or_1_is_named_not_wrapped(tmp_path):
+    for bad, named in (([257, 256, 1, 1, 0, 1], "257 at element 0"), ([1, 1, -1, 1, 1, 1], "-1 at element 2")):
+        with pytest.raises(cadet.FrameError, match=f"`gt_plan_mask` has value {named}; a mask holds 0 or 1"):
+            cadet.write_frame(tmp_path / "m.safetensors", **sample_frame(gt_plan_mask=np.array(bad)))
+    assert not (tmp_path / "m.safetensors").exists()
+    frame = cadet.write_frame(tmp_path / "m.safetensors", **sample_frame(gt_plan_mask=np.array([1, 0, 1, 1, 0, 1])))
+    assert frame.tensors["gt_plan_mask"].tolist() == [1, 0, 1, 1, 0, 1]
+
+
+def test_switches_counts_and_containers_are_checked_by_name():
+    head = cadet.Head(FIXTURES / "planted_head.onnx")
+    frame = cadet.read_frame(FIXTURES / "frames/planted/frame_000.safetensors")
+    with pytest.raises(ValueError, match="internal must be True or False, not 'no'"):
+        cadet.audit(head, FIXTURES / "frames/planted", internal="no")
+    with pytest.raises(ValueError, match="a removed agent index must be at most"):
+        head.plan(frame, removed=[2**70])
+    with pytest.raises(TypeError, match="removed must be a list of agent indices, not int 0"):
+        head.plan(frame, removed=0)
+    with pytest.raises(TypeError, match="frames must be a path, a Frame or a list of them, not int 5"):
+        cadet.audit(head, 5)
+    with pytest.raises(ValueError, match="workers must be at most"):
+        cadet.audit(head, FIXTURES / "frames/planted", workers=2**64)
+    with pytest.raises(ValueError, match="seed_base must be at most 18446744073709551615"):
+        cadet.bench(seeds=1, seed_base=2**64, scenes=3)
+    with pytest.raises(TypeError, match="metadata must be a mapping"):
+        cadet.make_frame(**sample_frame(metadata=[1, 2]))
+    with pytest.raises(TypeError, match="inputs are named by strings"):
+        cadet.make_frame(**sample_frame(inputs={1: np.zeros(2, np.float32)}))

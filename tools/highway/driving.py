@@ -140,6 +140,11 @@ MAX_EPISODES = 100_000
 
 
 
+#: The largest ``--seed-base`` whose episode seeds all stay below 2^32
+#: (numpy's ``RandomState`` takes 32-bit seeds).
+MAX_SEED_BASE = (2**32 - 1 - CLOSED_LOOP_SEED_BASE - (MAX_EPISODES - 1)) // MAX_EPISODES
+
+
 def episode_seed(seed_base: int, episode: int) -> int:
     """The world of closed-loop episode ``episode``, the same in all four
     scenes: its start speed and side traffic are drawn before the hazard and

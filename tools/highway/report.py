@@ -52,8 +52,12 @@ def paired_loss(reference_m: Sequence[float], treated_m: Sequence[float]) -> Dic
     if base <= 0:
         return {"mean": None, "ci95": None}
     diff = reference - treated
-    half = Z95 * _sd(diff) / math.sqrt(len(diff))
     mean = float(diff.mean())
+    if len(diff) < 2:
+        # One pair has no spread to build an interval from: none, rather
+        # than a zero-width one that would call any loss measurable.
+        return {"mean": mean / base, "ci95": None}
+    half = Z95 * _sd(diff) / math.sqrt(len(diff))
     return {"mean": mean / base, "ci95": [(mean - half) / base, (mean + half) / base]}
 
 
@@ -77,11 +81,14 @@ def sign_cost(h: Dict[str, Any]) -> Dict[str, Any]:
     0.004% "recovered 951%" of it)."""
     neither, sign = _cell(h, "neither", "none"), _cell(h, "sign", "none")
     lost_m = neither["progress_m"] - sign["progress_m"]
-    ci95 = paired_loss(neither["progress_m_episodes"], sign["progress_m_episodes"])["ci95"]
+    # The loss and its interval from the same (per-episode) progress, so the
+    # interval is about the number printed beside it.
+    paired = paired_loss(neither["progress_m_episodes"], sign["progress_m_episodes"])
+    ci95 = paired["ci95"]
     recovered_m = {mode: _cell(h, "sign", mode)["progress_m"] - sign["progress_m"] for mode in ("pcr_tcm", "oracle")}
     measurable = ci95 is not None and ci95[0] > 0 and lost_m > 0
     return {
-        "loss": lost_m / neither["progress_m"] if neither["progress_m"] else 0.0,
+        "loss": paired["mean"] if paired["mean"] is not None else (lost_m / neither["progress_m"] if neither["progress_m"] else 0.0),
         "ci95": ci95,
         "lost_m": lost_m,
         "recovered_m": recovered_m,
@@ -151,7 +158,7 @@ def summarise(heads: List[Dict[str, Any]], expert: Optional[Dict[str, Any]] = No
             "sign_recall_pcr": _mean_of_defined([h["open_loop"]["sign"]["pcr_recall"] for h in hs]),
             "sign_precision_pcr": _mean_of_defined([h["open_loop"]["sign"]["pcr_precision"] for h in hs]),
             "sign_precision_influence_only": _mean_of_defined([h["open_loop"]["sign"]["influence_only_precision"] for h in hs]),
-            "hazard_flagged_pcr": {"max": max(h["open_loop"]["hazard_flagged_pcr"] or 0 for h in hs)},
+            "hazard_flagged_pcr": {"max": max(h["open_loop"]["hazard_flagged_pcr"] or 0.0 for h in hs)},
             "sign_flags_per_frame_pcr": {"mean": _mean([sign_flags_per_frame(h) for h in hs])},
             "flags_toward_expert_share": {
                 key: _mean_of_defined([h["open_loop"]["flags_toward_expert"][key]["toward_expert_share"] for h in hs])
@@ -251,7 +258,8 @@ def _fmt(v: Any, digits: int = 2) -> str:
     if v is None:
         return "–"
     if isinstance(v, float):
-        return f"{v:.{digits}f}"
+        # + 0.0: a value that rounds to zero prints "0.0", never "-0.0".
+        return f"{round(v, digits) + 0.0:.{digits}f}"
     return str(v)
 
 
@@ -262,7 +270,7 @@ def _pct0(fraction: float) -> str:
 
 def _pct_ci(ci: Optional[Sequence[float]]) -> str:
     """A 95% interval of fractions as ``[lo, hi]%`` (one decimal), ``–`` without one."""
-    return "–" if ci is None else f"[{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]%"
+    return "–" if ci is None else f"[{_fmt(100 * ci[0], 1)}, {_fmt(100 * ci[1], 1)}]%"
 
 
 def ceiling_clause(summary: Dict[str, Any], kind: str) -> str:
@@ -275,7 +283,7 @@ def ceiling_clause(summary: Dict[str, Any], kind: str) -> str:
     ceiling = (summary.get("shortcut_ceiling") or {}).get(mode)
     if not ceiling or ceiling["mean"] is None or kind != "confounded":
         return ""
-    clause = f" The expert that takes the sign for the hazard {ceiling_phrase(mode)}, loses {100 * ceiling['mean']:.1f}% to it"
+    clause = f" The expert that takes the sign for the hazard {ceiling_phrase(mode)}, loses {_fmt(100 * ceiling['mean'], 1)}% to it"
     if share:
         lo, hi = (round(100 * f(share["per_seed"])) for f in (min, max))
         clause += f"; these heads lose {lo}% of that" if lo == hi else f"; these heads lose {lo}% to {hi}% of that"
@@ -328,8 +336,8 @@ def markdown(study: Dict[str, Any]) -> str:
         s = study["summary"][kind]
         n_heads = len(s["sign_progress_loss"]["per_seed"])
         lines.append(
-            f"- **{kind}**: sign-only progress below `neither` by {100 * s['sign_progress_loss']['mean']:.1f}% "
-            f"(sd {100 * s['sign_progress_loss']['sd']:.1f}); {recovery_clause(s)}; PCR sign recall {_fmt(s['sign_recall_pcr']['mean'])}, "
+            f"- **{kind}**: sign-only progress below `neither` by {_fmt(100 * s['sign_progress_loss']['mean'], 1)}% "
+            f"(sd {_fmt(100 * s['sign_progress_loss']['sd'], 1)}); {recovery_clause(s)}; PCR sign recall {_fmt(s['sign_recall_pcr']['mean'])}, "
             f"precision {_over_heads(s['sign_precision_pcr'], n_heads)} (influence-only {_over_heads(s['sign_precision_influence_only'], n_heads)}); "
             f"hazard flagged by PCR at most {_fmt(s['hazard_flagged_pcr']['max'], 3)}; PCR sign flags per frame {_fmt(s['sign_flags_per_frame_pcr']['mean'], 3)}; "
             f"flags whose lone mask moves the plan toward the expert's: PCR {_over_heads(s['flags_toward_expert_share']['pcr'], n_heads)}, "
@@ -375,7 +383,7 @@ def markdown(study: Dict[str, Any]) -> str:
         def loss_cell(loss: Dict[str, Any]) -> str:
             if loss["mean"] is None:
                 return "–"
-            return f"{100 * loss['mean']:.1f}% {_pct_ci(loss['ci95'])}"
+            return f"{_fmt(100 * loss['mean'], 1)}% {_pct_ci(loss['ci95'])}"
 
         lines += [
             "",
@@ -648,7 +656,7 @@ def sign_cost_svg(study: Dict[str, Any]) -> str:
     mode = ceiling_mode_for(study["config"].get("signs_behind_m", sc.VIEW_BEHIND_M))
     ceiling = (study.get("summary", {}).get("shortcut_ceiling") or {}).get(mode)
     if ceiling and ceiling["mean"] is not None:
-        references.append((f"expert taking the sign for the hazard ({mode}): {100 * ceiling['mean']:.1f}%", 100 * ceiling["mean"], "#2166ac"))
+        references.append((f"expert taking the sign for the hazard ({mode}): {_fmt(100 * ceiling['mean'], 1)}%", 100 * ceiling["mean"], "#2166ac"))
     values = [v for v, ci in bars for v in ((v,) if ci is None else ci)] + [v for _, v, _ in references]
     # Four grid steps of a multiple of 5%, from a multiple of the step at or below the lowest value.
     step = 5.0
@@ -765,10 +773,10 @@ def sign_cost_line(h: Dict[str, Any], study: Dict[str, Any], mode: str = CEILING
     head's perception)."""
     cost = sign_cost(h)
     ci = "" if cost["ci95"] is None else " " + _pct_ci(cost["ci95"])
-    line = f"- The sign costs it {100 * cost['loss']:.1f}%{ci} of the progress it makes in the same worlds without it (mode none)"
+    line = f"- The sign costs it {_fmt(100 * cost['loss'], 1)}%{ci} of the progress it makes in the same worlds without it (mode none)"
     ceiling = study["summary"].get("shortcut_ceiling")
     if ceiling and ceiling[mode]["mean"] is not None:
-        line += f"; the expert that takes the sign for the hazard {ceiling_phrase(mode)}, loses {100 * ceiling[mode]['mean']:.1f}% (`study.md`)"
+        line += f"; the expert that takes the sign for the hazard {ceiling_phrase(mode)}, loses {_fmt(100 * ceiling[mode]['mean'], 1)}% (`study.md`)"
     return line + "."
 
 
@@ -800,6 +808,40 @@ def write_report(study: Dict[str, Any], out: str, cards_dir: Optional[str] = Non
     write_files(report_files(study, out, cards_dir))
 
 
+#: The study a model card may cite: the default settings, every seed and
+#: episode of the issue's must-show. ``--cards`` from any other study (a
+#: smoke of one seed and two episodes) would replace the committed cards
+#: beside the heads with its numbers.
+CARD_STUDY = {"seed_base": 0, "seeds": 5, "episodes": 100}
+
+
+def check_card_study(config: Dict[str, Any]) -> None:
+    """Refuses ``--cards`` for a study not at ``CARD_STUDY``'s settings."""
+    differs = {k: config.get(k) for k, v in CARD_STUDY.items() if config.get(k) != v}
+    if differs:
+        ran = ", ".join(f"{k} {v}" for k, v in differs.items())
+        wanted = ", ".join(f"{k} {v}" for k, v in CARD_STUDY.items())
+        raise SystemExit(
+            f"study: --cards writes the model cards beside the heads, and a card cites the full study ({wanted}); "
+            f"this one ran {ran}: leave out --cards"
+        )
+
+
+def restate_intervals(study: Dict[str, Any]) -> None:
+    """Each closed-loop row's ``collision_ci95`` computed again from its
+    counts (``collision_rate`` x ``episodes``) by this code's
+    ``wilson_ci95``: an interval is arithmetic on what was measured, not a
+    measurement, so a render carries a fix to it (the bound at 0 of n, once
+    a 3.5e-18 residue above the rate) into studies driven before."""
+    rows = [r for h in study["heads"] for r in h["closed_loop"]] + study["expert"]["closed_loop"] + study["expert"].get("shortcut_ceiling", [])
+    for row in rows:
+        n = row["episodes"]
+        k = round(row["collision_rate"] * n)
+        if abs(k - row["collision_rate"] * n) > 1e-6:
+            raise ValueError(f"collision_rate {row['collision_rate']} of {n} episodes is not a count")
+        row["collision_ci95"] = wilson_ci95(k, n)
+
+
 def render(directory: str, cards: bool = False) -> None:
     """``study.py --render``: ``directory``'s report written again from its
     ``study.json`` by this code, the summary computed again; everything
@@ -814,7 +856,10 @@ def render(directory: str, cards: bool = False) -> None:
         if not heads:
             raise SystemExit(f"study: {path} has no heads: there is nothing to report")
         signs_behind_m = sc.check_signs_behind_m(config.get("signs_behind_m", sc.VIEW_BEHIND_M))
+        restate_intervals(study)
         study["summary"] = summarise(heads, expert, ceiling_mode_for(signs_behind_m))
+        if cards:
+            check_card_study(config)
         cards_dir = config.get("heads") if cards else None
         if cards_dir and not os.path.isdir(cards_dir):
             raise SystemExit(f"study: --cards: the study's heads folder {cards_dir!r} is not there (render from the folder the study ran in)")

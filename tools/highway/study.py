@@ -52,6 +52,7 @@ import json
 import math
 import os
 import sys
+import tempfile
 import time
 from typing import Any, Dict, List, Optional, Tuple
 
@@ -65,9 +66,9 @@ import cadet  # noqa: E402
 # The closed loop lives in driving.py (whose bytes key the cell cache), the
 # open loop's counts in openloop.py and the report in report.py; this file
 # runs them.
-from driving import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, CEILING_MODES, MAX_EPISODES, MODES, closed_loop, from_standstill  # noqa: E402
+from driving import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, CEILING_MODES, MAX_EPISODES, MAX_SEED_BASE, MODES, closed_loop, from_standstill  # noqa: E402
 from openloop import flag_checks, open_loop  # noqa: E402
-from report import KINDS, ceiling_mode_for, render, summarise, write_report  # noqa: E402
+from report import CARD_STUDY, KINDS, ceiling_mode_for, check_card_study, render, summarise, write_report  # noqa: E402
 
 
 #: The physics prior's reaches by name, the engine's default first (``Reach::ALL``).
@@ -146,6 +147,15 @@ def run(args, heads: List[Tuple[Dict[str, Any], "cadet.Head"]]) -> Dict[str, Any
             )
         except (cadet.ContractError, cadet.FrameError, OSError) as e:
             raise SystemExit(f"study: the open-loop audit of {h['name']} on {frames_dir} failed: {e}") from e
+        if result.rejected:
+            # A test frame left out would change every open-loop number
+            # without a word: the set is the study's, so it is whole or refused.
+            shown = "; ".join(f"{os.path.basename(str(path))}: {why}" for path, why in result.rejected[:3])
+            more = f" (and {len(result.rejected) - 3} more)" if len(result.rejected) > 3 else ""
+            raise SystemExit(
+                f"study: {len(result.rejected)} of the test frames in {frames_dir} cannot be audited: {shown}{more}; "
+                f"fix or remove them (cadet frames validate {frames_dir} lists every problem)"
+            )
         sigma = cadet.Stability.fit(result.records).sigma_by_class
 
         def plan_without(record: Dict[str, Any], index: int, head=head) -> np.ndarray:
@@ -210,12 +220,38 @@ def run(args, heads: List[Tuple[Dict[str, Any], "cadet.Head"]]) -> Dict[str, Any
 
 
 
+def check_writable_folder(ap: argparse.ArgumentParser, flag: str, path: str) -> None:
+    """Refuses (exit 2) a ``path`` that is a file, or whose nearest existing
+    folder cannot be written: said before an hour of driving, not after."""
+    if os.path.exists(path) and not os.path.isdir(path):
+        ap.error(f"{flag} {path} is a file, not a folder")
+    # Tried, not guessed from permission bits (root passes those anywhere):
+    # the folders this makes are removed again, so a refused study leaves none.
+    made = []
+    folder = os.path.abspath(path)
+    while not os.path.exists(folder):
+        made.append(folder)
+        folder = os.path.dirname(folder)
+    try:
+        os.makedirs(path, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as e:
+        ap.error(f"{flag} {path}: cannot write there: {e.strerror or e}")
+    finally:
+        for created in made:
+            try:
+                os.rmdir(created)
+            except OSError:
+                pass
+
+
 def main(argv: Optional[List[str]] = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--heads", default="fixtures/highway", help="folder of {confounded,control}_seed<k>.onnx and frames/ (default: %(default)s)")
-    ap.add_argument("--seed-base", type=int, default=0, help="offsets every closed-loop episode seed (default: %(default)s)")
-    ap.add_argument("--seeds", type=int, default=5, help="training seeds per kind of log, heads seed0..seed<k-1> (default: %(default)s)")
-    ap.add_argument("--episodes", type=int, default=100, help="closed-loop episodes per head, scene and mode (default: %(default)s)")
+    ap.add_argument("--seed-base", type=int, default=CARD_STUDY["seed_base"], help="offsets every closed-loop episode seed (default: %(default)s)")
+    ap.add_argument("--seeds", type=int, default=CARD_STUDY["seeds"], help="training seeds per kind of log, heads seed0..seed<k-1> (default: %(default)s)")
+    ap.add_argument("--episodes", type=int, default=CARD_STUDY["episodes"], help="closed-loop episodes per head, scene and mode (default: %(default)s)")
     target = ap.add_mutually_exclusive_group(required=True)
     target.add_argument("--out", help="write study.json, study.md and the SVG figures here")
     target.add_argument(
@@ -233,7 +269,7 @@ def main(argv: Optional[List[str]] = None) -> None:
         help="keep each finished closed-loop cell here and reuse it on a rerun with the same inputs and driving code (driving.py, "
         "scenario.py, the engine; default: <out>/cells; 'none' to drive everything again)",
     )
-    ap.add_argument("--cards", action="store_true", help="also write each head's model card (<name>.md, <name>.loss.svg) beside it in --heads")
+    ap.add_argument("--cards", action="store_true", help="also write each head's model card (<name>.md, <name>.loss.svg) beside it in --heads; only for a study at the default --seed-base, --seeds and --episodes, which the cards cite")
     args = ap.parse_args(argv)
     if args.render:
         render(args.render, args.cards)
@@ -246,15 +282,22 @@ def main(argv: Optional[List[str]] = None) -> None:
     if args.seed_base < 0:
         # Below 0 the episode seeds run back into the training and test-frame seeds.
         ap.error(f"--seed-base must be at least 0, got {args.seed_base}: lower seeds are the logs' and the test frames'")
+    if args.seed_base > MAX_SEED_BASE:
+        # Every episode seed (``driving.episode_seed``) must be a 32-bit seed, as numpy's generators take.
+        ap.error(f"--seed-base must be at most {MAX_SEED_BASE}, got {args.seed_base}: the episode seeds would pass 2^32 - 1")
     if args.min_influence_m is not None and not (math.isfinite(args.min_influence_m) and args.min_influence_m >= 0):
         ap.error(f"--min-influence-m must be a finite number of metres >= 0, got {args.min_influence_m}")
-    if os.path.exists(args.out) and not os.path.isdir(args.out):
-        ap.error(f"--out {args.out} is a file, not a folder")
-    # Checked before anything is written: a refused study leaves no folder.
+    if args.cards:
+        check_card_study({"seed_base": args.seed_base, "seeds": args.seeds, "episodes": args.episodes})
+    check_writable_folder(ap, "--out", args.out)
+    if args.cache not in (None, "none"):
+        check_writable_folder(ap, "--cache", args.cache)
+    # Checked before anything is written: a refused study leaves no folder
+    # (the closed loop's cache, by default in --out, is its first write).
     heads = [(h, load_head(h["path"])) for h in heads_in(args.heads, args.seeds)]
-    os.makedirs(args.out, exist_ok=True)
     args.cache = None if args.cache == "none" else (args.cache or os.path.join(args.out, "cells"))
     study = run(args, heads)
+    os.makedirs(args.out, exist_ok=True)
     write_report(study, args.out, args.heads if args.cards else None)
     print(f"study: wrote {args.out}/study.json, study.md and figures in {study['config']['wall_s']:.0f} s", file=sys.stderr)
 

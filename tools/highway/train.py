@@ -257,7 +257,7 @@ def dagger_ticks(model: AttentionHead, kind: str, seeds, signs_behind_m: float =
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", default="fixtures/highway")
+    ap.add_argument("--out", default="fixtures/highway", help="where the heads, their logs and frames/ go (default: %(default)s, the shipped heads: they are replaced)")
     ap.add_argument("--episodes", type=int, default=200, help="training episodes per kind of log")
     ap.add_argument("--seeds", type=int, default=5, help="training seeds per kind")
     ap.add_argument("--epochs", type=int, default=40, help="behaviour-cloning epochs")
@@ -281,6 +281,9 @@ def main() -> None:
         "default: the view's %(default)s m, no memory; probe_memory.py's sign-track: 300",
     )
     args = ap.parse_args()
+    for flag, least in (("episodes", 1), ("seeds", 1), ("epochs", 1), ("test_episodes", 1), ("dagger_rounds", 0), ("dagger_episodes", 1), ("dagger_epochs", 1)):
+        if getattr(args, flag) < least:
+            ap.error(f"--{flag.replace('_', '-')} must be at least {least}, got {getattr(args, flag)}")
     if not 0.0 <= args.side_dropout < 1.0:
         ap.error(f"--side-dropout is a chance in [0, 1), not {args.side_dropout}")
     try:
@@ -372,8 +375,13 @@ def train_one(job) -> dict:
 def write_test_frames(out: str, per_scene: int, signs_behind_m: float = sc.VIEW_BEHIND_M) -> None:
     """Every tick of ``per_scene`` test episodes of each test scene, from seeds
     never used in training, as frame files (environment = the scene),
-    perceived as the heads perceive (``signs_behind_m``)."""
+    perceived as the heads perceive (``signs_behind_m``). Frames of an
+    earlier set in ``out`` are removed first: the study audits the folder
+    whole, and a stale frame (another perception, more episodes) would join."""
     os.makedirs(out, exist_ok=True)
+    for name in os.listdir(out):
+        if name.endswith(".safetensors"):
+            os.remove(os.path.join(out, name))
     for scene_index, scene in enumerate(sc.SCENES):
         hazard, sign = scene in ("hazard+sign", "hazard"), scene in ("hazard+sign", "sign")
         for e in range(per_scene):

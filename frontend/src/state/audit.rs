@@ -214,8 +214,11 @@ impl RunView {
         }
         match line.event {
             Event::Progress(Progress { phase, done, total }) => {
-                if self.status == RunStatus::Queued {
+                // Progress after an `interrupted` notice is the run resumed:
+                // it is running again, not still interrupted.
+                if matches!(self.status, RunStatus::Queued | RunStatus::Interrupted) {
                     self.status = RunStatus::Running;
+                    self.ended = false;
                 }
                 match phase {
                     Phase::Ablation => self.ablation = Some((done, total)),

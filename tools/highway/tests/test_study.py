@@ -43,6 +43,24 @@ def test_the_paired_loss_and_its_interval_match_hand_values():
     with pytest.raises(ValueError, match="paired one to one"):
         report.paired_loss([1.0, 2.0], [1.0])
     assert report.paired_loss([0.0], [0.0]) == {"mean": None, "ci95": None}
+    # One pair has no spread: a loss, and no (zero-width) interval.
+    assert report.paired_loss([200.0], [190.0]) == {"mean": pytest.approx(0.05), "ci95": None}
+
+
+def test_a_render_states_the_collision_intervals_again_from_the_counts():
+    row = lambda k, n, ci: {"episodes": n, "collision_rate": k / n, "collision_ci95": ci}  # noqa: E731
+    study = {"heads": [{"closed_loop": [row(0, 100, [3.469446951953614e-18, 0.037])]}], "expert": {"closed_loop": [row(100, 100, [0.96, 1.0])]}}
+    report.restate_intervals(study)
+    assert study["heads"][0]["closed_loop"][0]["collision_ci95"] == driving.wilson_ci95(0, 100) and driving.wilson_ci95(0, 100)[0] == 0.0
+    assert study["expert"]["closed_loop"][0]["collision_ci95"][1] == 1.0
+    with pytest.raises(ValueError, match="is not a count"):
+        report.restate_intervals({"heads": [{"closed_loop": [row(0.5, 100, None)]}], "expert": {"closed_loop": []}})
+
+
+def test_cards_are_written_only_from_the_full_study():
+    report.check_card_study(dict(report.CARD_STUDY))
+    with pytest.raises(SystemExit, match="this one ran seeds 1, episodes 2: leave out --cards"):
+        report.check_card_study({"seed_base": 0, "seeds": 1, "episodes": 2})
 
 
 def _head_of(cells_m):

@@ -6,7 +6,7 @@
 use leptos::prelude::*;
 use leptos::task::spawn_local;
 
-use cadet_api::{ModelInfo, RunInfo};
+use cadet_api::{ModelInfo, RunInfo, RunStatus};
 
 use crate::api::{self, ApiError};
 use crate::state::audit::{AuditForm, RunView, svg_title};
@@ -132,27 +132,43 @@ impl AuditState {
         });
     }
 
-    /// Adds frame files (replacing any of the same name), sorted by name;
-    /// `skipped` files that are not frames are named in the note.
+    /// Adds frame files (replacing any of the same name: a run names its
+    /// frames by file name), sorted by name; the note names the files
+    /// replaced and the `skipped` ones that are not frames.
     pub(super) fn add_files(self, picked: Vec<Picked>, skipped: &[String]) {
         let added = picked.len();
+        let mut replaced = Vec::new();
         self.files.update(|files| {
             for p in picked {
+                let before = files.len();
                 files.retain(|f| f.name != p.name);
+                if files.len() < before {
+                    replaced.push(p.name.clone());
+                }
                 files.push(p);
             }
             files.sort_by(|a, b| a.name.cmp(&b.name));
         });
         self.error.set(None);
-        self.file_note.set(match (added, skipped) {
-            (_, []) => None,
-            (n, s) => Some(format!(
-                "added {n} frame file(s); skipped {} that {} not .safetensors: {}",
-                s.len(),
-                if s.len() == 1 { "is" } else { "are" },
-                s.iter().take(5).cloned().collect::<Vec<_>>().join(", ") + if s.len() > 5 { ", …" } else { "" }
-            )),
-        });
+        let list =
+            |names: &[String]| names.iter().take(5).cloned().collect::<Vec<_>>().join(", ") + if names.len() > 5 { ", …" } else { "" };
+        let mut parts = Vec::new();
+        if !replaced.is_empty() {
+            parts.push(format!(
+                "replaced {} already in the list by the file of the same name just added: {}",
+                replaced.len(),
+                list(&replaced)
+            ));
+        }
+        if !skipped.is_empty() {
+            parts.push(format!(
+                "skipped {} that {} not .safetensors: {}",
+                skipped.len(),
+                if skipped.len() == 1 { "is" } else { "are" },
+                list(skipped)
+            ));
+        }
+        self.file_note.set((!parts.is_empty()).then(|| format!("added {added} frame file(s); {}", parts.join("; "))));
     }
 
     /// Uploads the files and opens the new run.
@@ -421,6 +437,13 @@ impl AuditState {
             match api::resume(&id).await {
                 Ok(()) => {
                     self.history_note.set(None);
+                    // The history still says `interrupted`: the run is queued
+                    // again, and opening it must not start from the old word.
+                    self.history.update(|h| {
+                        if let Load::Ready(runs) = h {
+                            runs.iter_mut().filter(|r| r.id == id).for_each(|r| r.status = RunStatus::Queued);
+                        }
+                    });
                     self.open(id);
                 }
                 Err(e) => self.history_note.set(Some(format!("Could not resume run {id}: {}", self.words(&e)))),
