@@ -99,12 +99,13 @@ fn removal_takes_the_audit_name_too() {
 #[test]
 fn bad_flags_exit_2_with_a_clear_message() {
     for (args, needle) in [
-        (vec!["bench", "--seeds", "0"], "seeds"),
-        (vec!["bench", "--theta", "1.5"], "theta"),
-        (vec!["bench", "--theta", "NaN"], "theta"),
-        (vec!["bench", "--rho-lo", "0.7", "--rho-hi", "0.6"], "rho_lo"),
-        (vec!["bench", "--lambda", "-1"], "lambda"),
-        (vec!["bench", "--scenes", "2"], "scenes"),
+        (vec!["bench", "--seeds", "0"], "--seeds must be at least 1"),
+        (vec!["bench", "--theta", "1.5"], "--theta must be a finite number in [0, 1]"),
+        (vec!["bench", "--theta", "NaN"], "--theta"),
+        (vec!["bench", "--rho-lo", "0.7", "--rho-hi", "0.6"], "--rho-lo (0.7) must not exceed --rho-hi (0.6)"),
+        (vec!["bench", "--lambda", "-1"], "--lambda"),
+        (vec!["bench", "--min-influence-m", "-1"], "--min-influence-m must be a finite number >= 0"),
+        (vec!["bench", "--scenes", "2"], "--scenes must be at least 3"),
         (vec!["bench", "--seeds", "many"], "seeds"),
         (vec!["bench", "--format", "yaml"], "format"),
     ] {
@@ -182,7 +183,7 @@ fn a_second_run_into_the_same_folder_replaces_the_first_whole_or_not_at_all() {
 fn seeds_past_the_largest_are_refused() {
     let out = cadet(&["bench", "--seeds", "2", "--seed-base", "18446744073709551615", "--scenes", "3"]);
     assert_eq!(out.status.code(), Some(2));
-    assert!(crate::stderr(&out).contains("use a seed_base of at most 18446744073709551614"), "{}", crate::stderr(&out));
+    assert!(crate::stderr(&out).contains("use a --seed-base of at most 18446744073709551614"), "{}", crate::stderr(&out));
 }
 
 #[test]

@@ -11,6 +11,7 @@ use cadet_core::method::physics::Reach;
 use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::params::DEFAULT_MIN_INFLUENCE_M;
+use cadet_core::params::ParamError;
 use cadet_core::{AuditParams, MinScore};
 use clap::builder::PossibleValue;
 use clap::{Parser, Subcommand, ValueEnum};
@@ -38,7 +39,14 @@ pub enum Command {
     #[command(long_about = "Generates SpurGen scene sets (one per seed, plus the perception-noise sweep), audits \
         them with the four mock planners, runs every flagging criterion through the same TCM operator and \
         prints the paper's tables: composition, controlled comparison, probe design, planner x module matrix, \
-        signal-fusion ablation, parameter sensitivity and TCM efficacy, as mean +/- sd over seeds.\n\n\
+        signal-fusion ablation, parameter sensitivity and TCM efficacy, as mean +/- sd over seeds; then \
+        beyond the paper: removal operators, sigma modes, the generator's constants, the paper's every \
+        number beside ours (naming any setting that is not the paper's protocol) and the timing. The noise \
+        levels (0.5, 1.0, 1.5 m) and the sweep grids are the paper's, fixed.\n\n\
+        --out DIR writes tables.md, bench.json, one CSV per table and the SVG figures (plane, scene, \
+        largest_correction, comparison, sensitivity, matrix), replacing those of an earlier run as one set: \
+        a run that fails leaves the earlier files as they were.\n\n\
+        Exit status: 0 done; 1 the run failed (e.g. --out cannot be written); 2 a bad flag.\n\n\
         Examples:\n  cadet bench\n  cadet bench --seeds 5 --seed-base 1000 --format json > bench.json\n  \
         cadet bench --out results/   # tables.md, bench.json, one CSV per table, SVG figures")]
     Bench(BenchFlags),
@@ -193,7 +201,8 @@ pub struct ParamFlags {
     /// PCR flag threshold: flag when PCR > theta. In [0, 1].
     #[arg(long, allow_negative_numbers = true, default_value_t = 0.5)]
     pub theta: f64,
-    /// Physics-only baseline and CSI-rho probe set: rho < rho-lo. In [0, 1].
+    /// Physics-only baseline and CSI-rho probe set: rho < rho-lo. In [0, 1],
+    /// at most --rho-hi.
     #[arg(long, allow_negative_numbers = true, default_value_t = 0.2)]
     pub rho_lo: f64,
     /// Hard gate: agents with rho >= rho-hi are protected, never flagged. In [0, 1].
@@ -219,7 +228,29 @@ impl ParamFlags {
     pub fn check(&self) -> anyhow::Result<AuditParams> {
         AuditParams::new(self.theta, self.rho_lo, self.rho_hi, self.lambda)
             .and_then(|p| p.with_min_influence_m(self.min_influence_m))
-            .context("invalid audit parameters")
+            .map_err(|e| anyhow::anyhow!(flag_words(&e)))
+    }
+}
+
+/// A parameter's broken rule in the words of the command line: each
+/// parameter by its flag (`rho_lo` → `--rho-lo`), as the user typed it.
+pub fn flag_words(e: &ParamError) -> String {
+    let flag = |name: &str| format!("--{}", name.replace('_', "-"));
+    match e {
+        ParamError::GateOrder { rho_lo, rho_hi } => format!("--rho-lo ({rho_lo}) must not exceed --rho-hi ({rho_hi})"),
+        ParamError::SeedRange { seed_base, seeds } => format!(
+            "--seed-base {seed_base} with --seeds {seeds} runs past the largest seed, 2^64 - 1: use a --seed-base of at most {}",
+            u64::MAX - (*seeds as u64 - 1)
+        ),
+        ParamError::NotUnit { name, .. }
+        | ParamError::NotPositive { name, .. }
+        | ParamError::Negative { name, .. }
+        | ParamError::TooSmall { name, .. }
+        | ParamError::TooLarge { name, .. } => {
+            // Each of these messages starts with the parameter's name.
+            let message = e.to_string();
+            format!("{}{}", flag(name), message.strip_prefix(name).unwrap_or(&message))
+        }
     }
 }
 
@@ -432,13 +463,16 @@ pub enum FramesCommand {
 
 #[derive(Debug, clap::Args)]
 pub struct BenchFlags {
-    /// Number of seeds; results are the mean and sample sd over them.
+    /// Number of seeds, 1 to 10000; results are the mean and sample sd over
+    /// them (one seed: no sd).
     #[arg(long, default_value_t = 5)]
     pub seeds: usize,
-    /// First seed; seeds are seed-base, seed-base + 1, ...
+    /// First seed; seeds are seed-base, seed-base + 1, ... (the last at most
+    /// 2^64 - 1).
     #[arg(long, default_value_t = 0)]
     pub seed_base: u64,
-    /// Scenes per seed (environments assigned round-robin: sunny, rain, night).
+    /// Scenes per seed, 3 to 1000000 (environments assigned round-robin:
+    /// sunny, rain, night).
     #[arg(long, default_value_t = 400)]
     pub scenes: usize,
     #[command(flatten)]
@@ -467,7 +501,7 @@ impl BenchFlags {
         let params = self.params.check()?;
         let removal = self.removal.0;
         let config = BenchConfig::new(self.seeds, self.seed_base, self.scenes, params, removal)
-            .map_err(|e| anyhow::anyhow!("--{e}"))?
+            .map_err(|e| anyhow::anyhow!(flag_words(&e)))?
             .with_stability(self.stability.0)
             .with_reach(self.params.reach.0);
         if let Some(dir) = &self.out

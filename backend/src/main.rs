@@ -124,7 +124,7 @@ fn frames(command: &cli::FramesCommand) -> ExitCode {
                 Err(err) => {
                     // The scenes are checked above (the file limit is below
                     // SpurGen's), so the rule left is the noise's: --noise.
-                    eprintln!("cadet frames synth: --{err} (sigma, m)");
+                    eprintln!("cadet frames synth: {} (sigma, m)", cli::flag_words(&err));
                     return ExitCode::from(2);
                 }
             };

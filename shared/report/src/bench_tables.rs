@@ -295,7 +295,12 @@ fn paper_table(paper: &PaperComparison) -> Table {
             "Every number the paper reports for its synthetic tables and sweep figures ({}), ours as mean ± sd over seeds, and ours minus the paper's. {} of {compared} differences are beyond 2 sd + 0.05 (percent: 5 points; counts and metres: 5 % of the paper's value) and marked; a bound (≥) is marked only when ours is below it.{}",
             paper.source,
             paper.marked,
-            if paper.missing > 0 { format!(" {} values have no number of ours.", paper.missing) } else { String::new() },
+            if paper.missing > 0 { format!(" {} values have no number of ours.", paper.missing) } else { String::new() }
+                + &if paper.departures.is_empty() {
+                    String::from(" This run is at the paper's protocol.")
+                } else {
+                    format!(" This run departs from the paper's protocol in: {}; read the differences with that in mind.", paper.departures.join(", "))
+                },
         ),
         &["Source", "Row", "Column", "Paper", "Ours", "Ours − paper", "Beyond"],
     )

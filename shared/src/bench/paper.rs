@@ -92,6 +92,10 @@ pub struct PaperComparison {
     pub marked: usize,
     /// Rows with no number of ours to compare.
     pub missing: usize,
+    /// The settings of this run that are not the paper's protocol
+    /// (`ReportConfig::departures_from_paper`), each as `name value (paper:
+    /// value)`: empty when the comparison is like for like.
+    pub departures: Vec<String>,
 }
 
 /// The paper's values from the compiled-in data file.
@@ -146,6 +150,7 @@ pub fn compare(values: &[PaperValue], report: &Value) -> PaperComparison {
         marked: rows.iter().filter(|r| r.marked).count(),
         missing: rows.iter().filter(|r| r.ours.is_none()).count(),
         rows,
+        departures: Vec::new(),
     }
 }
 

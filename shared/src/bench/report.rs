@@ -453,6 +453,36 @@ pub struct ReportConfig {
     pub noise_levels: [f64; 3],
 }
 
+impl ReportConfig {
+    /// Where this run's settings are not the paper's protocol, each as
+    /// `name value (paper: value)`. The paper's: theta 0.5, rho_lo 0.2,
+    /// rho_hi 0.6 (its defaults, Sec. IV), lambda 1 (ours: the paper sweeps
+    /// it and reports no effect on SpurGen), null removal, sigma none (its
+    /// single-frame protocol), the fixed 60 m / 4 s prior and every agent
+    /// scored (no minimum raw influence; our defaults differ there, issue 14).
+    pub fn departures_from_paper(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        let mut number = |name: &str, ours: f64, paper: f64| {
+            if (ours - paper).abs() > 1e-12 {
+                out.push(format!("{name} {ours} (paper: {paper})"));
+            }
+        };
+        number("theta", self.theta, 0.5);
+        number("rho_lo", self.rho_lo, 0.2);
+        number("rho_hi", self.rho_hi, 0.6);
+        number("lambda", self.lambda, 1.0);
+        number("min_influence_m", self.min_influence_m, 0.0);
+        for (name, ours, paper) in
+            [("removal", self.removal, "null"), ("stability", self.stability, "none"), ("reach", self.reach, "fixed")]
+        {
+            if ours != paper {
+                out.push(format!("{name} {ours} (paper: {paper})"));
+            }
+        }
+        out
+    }
+}
+
 /// The cost of a run on the machine that ran it (its `timing` key): the
 /// one part of a report that differs run to run.
 #[derive(Debug, Clone, Serialize)]
@@ -480,7 +510,9 @@ impl BenchReport {
     pub fn with_paper(mut self) -> Result<Self, serde_json::Error> {
         self.paper = None;
         let json = serde_json::to_value(&self)?;
-        self.paper = Some(compare(&paper_values()?, &json));
+        let mut paper = compare(&paper_values()?, &json);
+        paper.departures = self.config.departures_from_paper();
+        self.paper = Some(paper);
         Ok(self)
     }
 }
@@ -557,6 +589,29 @@ mod tests {
         assert_eq!(stats.x.mean, 3.0);
         assert_eq!(stats.maybe.map(|m| m.mean), Some(0.5));
         assert_eq!(Row::over_seeds(&[&b, &b]).maybe, None, "None in every seed stays None");
+    }
+
+    #[test]
+    fn a_report_names_every_setting_that_is_not_the_papers() {
+        let config = |theta, min_influence_m, stability, reach| ReportConfig {
+            seeds: 1,
+            seed_base: 0,
+            scenes: 3,
+            theta,
+            rho_lo: 0.2,
+            rho_hi: 0.6,
+            lambda: 1.0,
+            removal: "null",
+            stability,
+            reach,
+            min_influence_m,
+            noise_levels: [0.5, 1.0, 1.5],
+        };
+        assert!(config(0.5, 0.0, "none", "fixed").departures_from_paper().is_empty());
+        assert_eq!(
+            config(0.3, 1.0, "class", "closing").departures_from_paper(),
+            ["theta 0.3 (paper: 0.5)", "min_influence_m 1 (paper: 0)", "stability class (paper: none)", "reach closing (paper: fixed)"]
+        );
     }
 
     #[test]
