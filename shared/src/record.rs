@@ -110,11 +110,13 @@ pub struct OpenLoopVariants {
 /// flagged, causal and spurious-region agents before and after masking.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Internal {
-    pub flagged_before: f64,
+    /// `null` when nothing was flagged (a mean over no agent).
+    pub flagged_before: Option<f64>,
     pub causal_before: f64,
     /// `null` when the internal-effect diagnostic was skipped.
     pub causal_after: Option<f64>,
-    pub spurious_region_before: f64,
+    /// `null` when no agent was in the spurious region.
+    pub spurious_region_before: Option<f64>,
     pub spurious_region_after: Option<f64>,
     pub n_flagged: usize,
     pub n_causal: usize,

@@ -278,15 +278,15 @@ for (const mode of ['WebGPU', 'WebGL2']) {
 
       // Exports: the tables as CSV and JSON (the report on the page, named
       // after its settings), the scene view as PNG; the CSV by keyboard.
-      const stem = 'cadet-bench_seed0_seeds1_scenes400_theta0.26_rho0.2-0.6_lambda1_null';
+      const stem = 'cadet-bench_seed0_seeds1_scenes400_theta0.26_rho0.2-0.6_lambda1_null_sigma-none_reach-closing_min1m';
       await page.focus('#export-csv');
       const csv = await download(page, tag, () => page.keyboard.press('Enter'));
       assert.equal(csv.name, `${stem}.csv`);
       const lines = csv.bytes.toString().split('\n');
       // Each table's CSV as `cadet bench --out` writes it, its name in a first column.
       assert.equal(lines[0], 'table,category,role,count,count_sd,mean_rho,mean_rho_sd,mean_i,mean_i_sd');
-      assert.ok(lines.includes('table,method,p,p_sd,r,r_sd,f1,f1_sd,f1___0.5,f1___0.5_sd,f1___1.0,f1___1.0_sd,f1___1.5,f1___1.5_sd'), 'the controlled table has its header');
-      assert.ok(lines.includes('table,module,csi_rho,csi_rho_sd,csi_gt,csi_gt_sd,csi_ins,csi_ins_sd,masked,masked_sd'), 'the probe table has its header');
+      assert.ok(lines.includes('table,method,p,p_sd,r,r_sd,f1,f1_sd,f1_sigma_0.5,f1_sigma_0.5_sd,f1_sigma_1.0,f1_sigma_1.0_sd,f1_sigma_1.5,f1_sigma_1.5_sd'), 'the controlled table has its header');
+      assert.ok(lines.includes('table,module,csi_rho,csi_rho_sd,csi_gt,csi_gt_sd,csi_ins,csi_ins_sd,masked_pct,masked_pct_sd'), 'the probe table has its header');
       assert.ok(lines.some((l) => l.startsWith('matrix,causal-heavy,pcr,')));
       const pcrRow = lines.find((l) => l.startsWith('controlled,pcr,'))?.split(',');
       assert.equal(Number(pcrRow?.[6]).toFixed(3), f1Keys, 'the CSV holds the F1 the table shows');
@@ -297,7 +297,7 @@ for (const mode of ['WebGPU', 'WebGL2']) {
       assert.deepEqual(Object.keys(report).slice(0, 4), ['config', 'composition', 'controlled', 'probe']);
       assert.equal(report.controlled.methods.find((x) => x.name === 'pcr').clean.f1.toFixed(3), f1Keys);
       const png = await download(page, tag, () => page.click('#export-png'));
-      assert.match(png.name, /^cadet-scene_seed0_scene\d+_agent\d+_pcr_theta0\.26_null\.png$/);
+      assert.match(png.name, /^cadet-scene_default_noise0_seed0_scene\d+_agent\d+_pcr_theta0\.26_null\.png$/);
       assert.ok(png.bytes.subarray(0, 8).equals(PNG_MAGIC), 'a PNG file');
       assert.ok(png.bytes.length > 20000, `a real picture (${png.bytes.length} bytes)`);
       m.downloads = { csv: csv.name, json: json.name, png: png.name, png_bytes: png.bytes.length };

@@ -42,8 +42,8 @@ pub fn bench_view(config: &BenchConfig) -> Result<BenchView, BenchError> {
 /// overwrite each other and a file says what it holds.
 pub fn export_stem(c: &ReportConfig) -> String {
     format!(
-        "cadet-bench_seed{}_seeds{}_scenes{}_theta{}_rho{}-{}_lambda{}_{}",
-        c.seed_base, c.seeds, c.scenes, c.theta, c.rho_lo, c.rho_hi, c.lambda, c.removal
+        "cadet-bench_seed{}_seeds{}_scenes{}_theta{}_rho{}-{}_lambda{}_{}_sigma-{}_reach-{}_min{}m",
+        c.seed_base, c.seeds, c.scenes, c.theta, c.rho_lo, c.rho_hi, c.lambda, c.removal, c.stability, c.reach, c.min_influence_m
     )
 }
 
@@ -63,6 +63,6 @@ mod tests {
         let report = bench_report(&config).unwrap();
         assert_eq!(view.tables, bench_tables(&report));
         assert_eq!(view.json, serde_json::to_string_pretty(&report).unwrap());
-        assert_eq!(view.stem, "cadet-bench_seed0_seeds1_scenes30_theta0.5_rho0.2-0.6_lambda1_null");
+        assert_eq!(view.stem, "cadet-bench_seed0_seeds1_scenes30_theta0.5_rho0.2-0.6_lambda1_null_sigma-none_reach-closing_min1m");
     }
 }

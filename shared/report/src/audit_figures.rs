@@ -760,8 +760,17 @@ enum Missing {
 }
 
 fn internal_groups(i: &Internal) -> [Group; 3] {
+    // A group of no agent (its mean `None`) is drawn as "none", never as a
+    // bar: `before` is read only where `n > 0`, where it is defined.
     [
-        Group { name: "flagged", detail: "(PCR)", n: i.n_flagged, before: i.flagged_before, after: None, missing: Missing::Masked },
+        Group {
+            name: "flagged",
+            detail: "(PCR)",
+            n: i.n_flagged,
+            before: i.flagged_before.unwrap_or(0.0),
+            after: None,
+            missing: Missing::Masked,
+        },
         Group {
             name: "causal",
             detail: "(ρ ≥ ρ_hi)",
@@ -774,7 +783,7 @@ fn internal_groups(i: &Internal) -> [Group; 3] {
             name: "spurious region",
             detail: "(ρ < ρ_lo, unflagged)",
             n: i.n_spurious_region,
-            before: i.spurious_region_before,
+            before: i.spurious_region_before.unwrap_or(0.0),
             after: i.spurious_region_after,
             missing: Missing::NotMeasured,
         },
@@ -958,10 +967,10 @@ mod tests {
             open_loop_collision_frames: 0,
             open_loop_frames_incomplete: 0,
             internal: Internal {
-                flagged_before: 0.18,
+                flagged_before: Some(0.18),
                 causal_before: 0.24,
                 causal_after: Some(0.27),
-                spurious_region_before: 0.008,
+                spurious_region_before: Some(0.008),
                 spurious_region_after: Some(0.006),
                 n_flagged: 2,
                 n_causal: 2,

@@ -167,12 +167,12 @@ fn internal_table(s: &Summary) -> Table {
     let count = |n: usize| Cell::num(n as f64, 0);
     Table::new("internal", "What TCM changes inside the planner (functional sensitivity)", "", &["Group", "n", "Before TCM", "After TCM"])
         .rows(vec![
-            vec![Cell::text("Flagged (PCR)"), count(i.n_flagged), Cell::num(i.flagged_before, 4), Cell::text("masked")],
+            vec![Cell::text("Flagged (PCR)"), count(i.n_flagged), Cell::opt(i.flagged_before, 4), Cell::text("masked")],
             vec![Cell::text("Causal (rho >= rho_hi)"), count(i.n_causal), Cell::num(i.causal_before, 4), after(i.causal_after)],
             vec![
                 Cell::text("Spurious region (rho < rho_lo, unflagged)"),
                 count(i.n_spurious_region),
-                Cell::num(i.spurious_region_before, 4),
+                Cell::opt(i.spurious_region_before, 4),
                 after(i.spurious_region_after),
             ],
         ])
@@ -223,10 +223,10 @@ mod tests {
             open_loop_collision_frames: 0,
             open_loop_frames_incomplete: 0,
             internal: Internal {
-                flagged_before: 0.3,
+                flagged_before: Some(0.3),
                 causal_before: 0.2,
                 causal_after: None,
-                spurious_region_before: 0.01,
+                spurious_region_before: Some(0.01),
                 spurious_region_after: None,
                 n_flagged: 2,
                 n_causal: 2,

@@ -209,14 +209,24 @@ pub fn tables_csv(tables: &[Table]) -> String {
     out
 }
 
+/// A header as a CSV column name: lower case, symbols spelled out (`σ` →
+/// `sigma`, `%` → `pct`, `−` → `minus`), every other run of characters
+/// that are not letters, digits or `.` one `_` (`F1 σ=0.5` → `f1_sigma_0.5`).
 fn csv_name(header: &str) -> String {
-    header
-        .to_lowercase()
-        .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '.' { c } else { '_' })
-        .collect::<String>()
-        .trim_matches('_')
-        .to_string()
+    let mut spelled = String::new();
+    for c in header.to_lowercase().chars() {
+        match c {
+            'σ' => spelled.push_str(" sigma "),
+            'ρ' => spelled.push_str(" rho "),
+            'θ' => spelled.push_str(" theta "),
+            'λ' => spelled.push_str(" lambda "),
+            '%' => spelled.push_str(" pct "),
+            '−' => spelled.push_str(" minus "),
+            c if c.is_ascii_alphanumeric() || c == '.' => spelled.push(c),
+            _ => spelled.push(' '),
+        }
+    }
+    spelled.split_whitespace().collect::<Vec<_>>().join("_")
 }
 
 fn csv_escape(text: &str) -> String {
@@ -339,9 +349,20 @@ mod tests {
 
     #[test]
     fn csv_has_an_sd_column_per_numeric_column_and_escapes_text() {
-        assert_eq!(table().csv(), "name,f1___0.5,f1___0.5_sd,note,note_sd\npcr,0.91234,0.0123,\"a, b\",\nnone,,,,\nratio,9.456,,0.5,\n");
+        assert_eq!(
+            table().csv(),
+            "name,f1_sigma_0.5,f1_sigma_0.5_sd,note,note_sd\npcr,0.91234,0.0123,\"a, b\",\nnone,,,,\nratio,9.456,,0.5,\n"
+        );
         let both = tables_csv(&[table()]);
-        assert!(both.starts_with("table,name,f1___0.5,f1___0.5_sd"));
+        assert!(both.starts_with("table,name,f1_sigma_0.5,f1_sigma_0.5_sd"));
+        for (header, name) in [
+            ("Mean σ spurious", "mean_sigma_spurious"),
+            ("Masked %", "masked_pct"),
+            ("Ours − paper", "ours_minus_paper"),
+            ("Mean I~", "mean_i"),
+        ] {
+            assert_eq!(csv_name(header), name);
+        }
         assert!(both.contains("\nt,pcr,0.91234,0.0123,\"a, b\",\n"));
     }
 

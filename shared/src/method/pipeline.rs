@@ -371,12 +371,12 @@ impl SummaryAccumulator {
             open_loop_collision_frames: self.open_loop[0].frames().1,
             open_loop_frames_incomplete: self.open_loop_incomplete,
             internal: Internal {
-                flagged_before: mean(self.flagged_before),
+                flagged_before: (self.flagged_before.1 > 0).then(|| mean(self.flagged_before)),
                 // The internal effect's "before" of the causal agents is
                 // `influence_causal` itself: one statistic, two keys of DESIGN §2.
                 causal_before: mean(self.causal),
                 causal_after: (self.causal_after.1 > 0).then(|| mean(self.causal_after)),
-                spurious_region_before: mean(self.region_before),
+                spurious_region_before: (self.region_before.1 > 0).then(|| mean(self.region_before)),
                 spurious_region_after: (self.region_after.1 > 0).then(|| mean(self.region_after)),
                 n_flagged: self.flagged_before.1,
                 n_causal: self.causal.1,
@@ -599,7 +599,12 @@ mod tests {
         assert_eq!((s.internal.n_flagged, s.internal.n_causal, s.internal.n_spurious_region), (2, 2, 2));
         assert_eq!(s.internal.causal_before, s.influence_causal, "one statistic under two keys");
         assert_eq!(s.internal.spurious_region_after, Some(0.0), "agent 2, unflagged and implausible, stays without influence");
+        assert!(s.internal.flagged_before.is_some() && s.internal.spurious_region_before.is_some());
         assert_eq!(s.open_loop, None, "no frame had a logged trajectory");
+        // No frame: a mean over no flagged agent is undefined (null), never 0.
+        let empty = SummaryAccumulator::new(AuditParams::default(), MinScore::ALL, StabilityMode::None).finish();
+        assert_eq!((empty.internal.flagged_before, empty.internal.spurious_region_before), (None, None));
+        assert_eq!(serde_json::to_value(&empty).unwrap()["internal"]["flagged_before"], serde_json::Value::Null);
         // The removal is written by its audit name, and a summary from before
         // the field existed read as mask.
         let zero = SummaryAccumulator::new(AuditParams::default(), MinScore::ALL, StabilityMode::None).with_removal(RemovalOperator::Zero);

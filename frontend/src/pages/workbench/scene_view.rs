@@ -172,7 +172,15 @@ fn png_stem(state: &AppState) -> String {
         .flatten()
         .unwrap_or_else(|| format!("scene{}", s.selection.scene));
     let agent = s.selection.agent.map(|a| format!("_agent{a}")).unwrap_or_default();
-    format!("cadet-scene_{scene}{agent}_{}_theta{}_{}", s.criterion.name(), s.params.theta(), s.removal.name())
+    let key = s.gen_key();
+    format!(
+        "cadet-scene_{}_noise{}_{scene}{agent}_{}_theta{}_{}",
+        key.planner.name(),
+        key.noise,
+        s.criterion.name(),
+        s.params.theta(),
+        s.removal.name()
+    )
 }
 
 /// Renders the current frame now and offers it as a PNG download.
