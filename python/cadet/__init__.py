@@ -239,7 +239,8 @@ def _as_tensor(name: str, value: Any) -> np.ndarray:
         array = array.astype(np.uint8, copy=False)
     elif array.dtype == np.float64 or name in _FLOAT_TENSORS:
         # numpy's default float is float64; frames hold float32.
-        if array.dtype.kind not in "fiub":
+        if array.dtype.kind not in "fiu":
+            # A bool array is not a number: True as 1.0 m is a mistake.
             raise FrameError(f"tensor `{name}` must be numeric, not {array.dtype}")
         # A float64 beyond float32's range becomes inf, which the reader
         # then names; numpy's own overflow warning would only repeat it.
@@ -320,6 +321,8 @@ def make_frame(
     inputs: Optional[Mapping[str, Any]] = None,
     gt_plan: Any = None,
     gt_plan_mask: Any = None,
+    gt_future_boxes: Any = None,
+    gt_future_mask: Any = None,
     metadata: Optional[Mapping[str, Any]] = None,
 ) -> Frame:
     """The frame :func:`write_frame` would write, built in memory and never
@@ -334,6 +337,8 @@ def make_frame(
             "ego_velocity": ego_velocity,
             "gt_plan": gt_plan,
             "gt_plan_mask": gt_plan_mask,
+            "gt_future_boxes": gt_future_boxes,
+            "gt_future_mask": gt_future_mask,
         },
         inputs,
         metadata,

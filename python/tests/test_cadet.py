@@ -573,3 +573,13 @@ def test_switches_counts_and_containers_are_checked_by_name():
         cadet.make_frame(**sample_frame(metadata=[1, 2]))
     with pytest.raises(TypeError, match="inputs are named by strings"):
         cadet.make_frame(**sample_frame(inputs={1: np.zeros(2, np.float32)}))
+
+
+def test_bool_boxes_are_refused_and_a_frame_in_memory_takes_the_future_too(tmp_path):
+    boxes = sample_frame()["agent_boxes"]
+    with pytest.raises(cadet.FrameError, match="tensor `agent_boxes` must be numeric, not bool"):
+        cadet.make_frame(**sample_frame(agent_boxes=boxes.astype(bool)))
+    future = np.tile(boxes[None].astype(np.float32), (6, 1, 1))
+    made = cadet.make_frame(**sample_frame(gt_future_boxes=future, gt_future_mask=np.ones((6, 4), np.uint8)))
+    written = cadet.write_frame(tmp_path / "f.safetensors", **sample_frame(gt_future_boxes=future, gt_future_mask=np.ones((6, 4), np.uint8)))
+    assert np.array_equal(made.tensors["gt_future_boxes"], written.tensors["gt_future_boxes"])

@@ -177,9 +177,15 @@ impl Settings {
         let mut notices = Vec::new();
         let d = AuditParams::default();
         let (mut theta, mut rho_lo, mut rho_hi, mut lambda) = (d.theta(), d.rho_lo(), d.rho_hi(), d.lambda());
+        let mut seen: Vec<&str> = Vec::new();
         for pair in query.trim_start_matches('?').split('&').filter(|p| !p.is_empty()) {
             let (key, raw) = pair.split_once('=').unwrap_or((pair, ""));
             let value = decode(raw);
+            if seen.contains(&key) {
+                notices.push(Notice(format!("{key} is given more than once: the last, {value:?}, is used")));
+            } else {
+                seen.push(key);
+            }
             let mut bad = |rule: &str| notices.push(Notice(format!("{key}={value:?} ignored: {rule}; using the default")));
             match key {
                 // The seed field's range: a page number holds u32 exactly.
@@ -333,6 +339,14 @@ mod tests {
         assert_eq!(s.params, AuditParams::default());
         assert_eq!(notices.len(), 1);
         assert!(notices[0].0.contains("rho_lo"));
+    }
+
+    #[test]
+    fn a_setting_given_twice_is_named_and_the_last_used() {
+        let (s, notices) = Settings::from_query("theta=0.3&theta=0.9");
+        assert_eq!(s.params.theta(), 0.9);
+        assert_eq!(notices.len(), 1);
+        assert!(notices[0].0.contains("theta is given more than once: the last, \"0.9\", is used"), "{notices:?}");
     }
 
     #[test]

@@ -80,10 +80,11 @@ pub fn AuditPage() -> impl IntoView {
     }
 }
 
-/// `run=<id>` of the page's query.
+/// `run=<id>` of the page's query; given twice, the last, as the
+/// workbench reads a setting given twice.
 fn run_in_query(query: &str) -> Option<String> {
     let params = web_sys::UrlSearchParams::new_with_str(query).ok()?;
-    params.get("run").filter(|id| !id.is_empty())
+    params.get_all("run").pop().as_string().filter(|id| !id.is_empty())
 }
 
 /// The bearer-token field: shown once the API has answered 401 (or a
