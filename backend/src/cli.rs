@@ -198,7 +198,8 @@ impl ServeFlags {
 /// The PCR parameters, shared by every command that flags.
 #[derive(Debug, Clone, Copy, clap::Args)]
 pub struct ParamFlags {
-    /// PCR flag threshold: flag when PCR > theta. In [0, 1].
+    /// PCR flag threshold: flag when PCR > theta. In [0, 1]; PCR is clipped
+    /// to [0, 1], so 1 flags nothing.
     #[arg(long, allow_negative_numbers = true, default_value_t = 0.5)]
     pub theta: f64,
     /// Physics-only baseline and CSI-rho probe set: rho < rho-lo. In [0, 1],

@@ -23,7 +23,9 @@ use cadet_report::audit_tables::summary_tables;
 use cadet_report::table::Cell;
 use cadet_workbench::api::{ApiError, LineSplitter};
 use cadet_workbench::components::nav::Page;
-use cadet_workbench::state::audit::{AuditForm, PAGE_ROWS, RunView, list_key_target, progress_words, run_params, svg_title};
+use cadet_workbench::state::audit::{
+    AuditForm, PAGE_ROWS, RunView, list_key_target, progress_words, run_params, svg_title, unknown_query_keys,
+};
 
 const STREAM: &str = include_str!("fixtures/audit-planted.ndjson");
 
@@ -113,6 +115,13 @@ fn a_resumed_run_is_running_again_after_its_interrupted_notice() {
     run.apply(parse_event(r#"{"type":"progress","id":3,"data":{"phase":"ablation","done":2,"total":3}}"#).unwrap());
     assert_eq!(run.status, RunStatus::Running);
     assert!(!run.ended);
+}
+
+#[test]
+fn the_audit_page_names_the_query_keys_it_does_not_read() {
+    assert_eq!(unknown_query_keys("?page=audit&run=abc"), None);
+    let note = unknown_query_keys("?page=audit&foo=1&theta=9&foo=2").unwrap();
+    assert!(note.starts_with("Ignored in the address: `foo`, `theta` (this page reads page= and run="), "{note}");
 }
 
 #[test]

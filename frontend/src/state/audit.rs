@@ -261,6 +261,23 @@ impl RunView {
 
 /// The run's parameters as the core's (the summary's tables name the
 /// gate's thresholds); the defaults when the run has none (yet).
+/// The audit page's notice for the keys of its URL query it does not read
+/// (it reads `page` and `run`; the workbench's settings are not its), or
+/// `None` when there are none.
+pub fn unknown_query_keys(query: &str) -> Option<String> {
+    let mut unknown: Vec<&str> = Vec::new();
+    for pair in query.trim_start_matches('?').split('&').filter(|p| !p.is_empty()) {
+        let key = pair.split_once('=').map_or(pair, |(k, _)| k);
+        if !matches!(key, "page" | "run") && !unknown.contains(&key) {
+            unknown.push(key);
+        }
+    }
+    (!unknown.is_empty()).then(|| {
+        let shown: Vec<String> = unknown.iter().take(5).map(|k| format!("`{}`", k.chars().take(40).collect::<String>())).collect();
+        format!("Ignored in the address: {} (this page reads page= and run=; the audit's settings are in the form).", shown.join(", "))
+    })
+}
+
 pub fn run_params(params: Option<&RunParams>) -> AuditParams {
     params.map(RunParams::params).unwrap_or_default()
 }

@@ -27,6 +27,7 @@ use leptos::prelude::*;
 
 use crate::api;
 use crate::components::nav::{Page, PageNav};
+use crate::state::audit::unknown_query_keys;
 use crate::web;
 use bev::{AgentTable, Bev};
 use form::NewAudit;
@@ -42,9 +43,11 @@ pub fn AuditPage() -> impl IntoView {
     let state = AuditState::new();
     state.load_models();
     state.load_history();
-    if let Some(id) = run_in_query(&web::query()) {
+    let query = web::query();
+    if let Some(id) = run_in_query(&query) {
         state.open(id);
     }
+    state.history_note.set(unknown_query_keys(&query));
     on_cleanup(move || state.stop_stream());
     web::set_title("Audit a planner — CADET");
     view! {
