@@ -521,7 +521,11 @@ class Stability:
         if mode not in ("class", "none"):
             raise ValueError(f"stability mode {mode!r} is not one of class, none")
         self.mode = mode
-        self.sigma_by_class: Dict[str, float] = {str(k): float(v) for k, v in (sigma_by_class or {}).items()} if mode == "class" else {}
+        if sigma_by_class is not None and not isinstance(sigma_by_class, Mapping):
+            raise TypeError(f"sigma_by_class must be a mapping of class names to sigma, not {type(sigma_by_class).__name__}")
+        self.sigma_by_class: Dict[str, float] = (
+            {str(k): _number(f"sigma of class {k!r}", v) for k, v in (sigma_by_class or {}).items()} if mode == "class" else {}
+        )
         for k, v in self.sigma_by_class.items():
             if not (0.0 <= v <= 1.0):
                 raise ValueError(f"sigma of class {k!r} is {v}; sigma lies in [0, 1]")

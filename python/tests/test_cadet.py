@@ -583,3 +583,11 @@ def test_bool_boxes_are_refused_and_a_frame_in_memory_takes_the_future_too(tmp_p
     made = cadet.make_frame(**sample_frame(gt_future_boxes=future, gt_future_mask=np.ones((6, 4), np.uint8)))
     written = cadet.write_frame(tmp_path / "f.safetensors", **sample_frame(gt_future_boxes=future, gt_future_mask=np.ones((6, 4), np.uint8)))
     assert np.array_equal(made.tensors["gt_future_boxes"], written.tensors["gt_future_boxes"])
+
+
+def test_a_stability_of_something_other_than_numbers_is_named():
+    with pytest.raises(ValueError, match="sigma of class 'a' must be a number, not 'x'"):
+        cadet.Stability({"a": "x"})
+    with pytest.raises(TypeError, match="sigma_by_class must be a mapping"):
+        cadet.Stability([0.1])
+    assert cadet.Stability({"vehicle": np.float32(0.25)}).sigma_by_class == {"vehicle": 0.25}
