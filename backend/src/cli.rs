@@ -241,7 +241,7 @@ pub fn flag_words(e: &ParamError) -> String {
         ParamError::GateOrder { rho_lo, rho_hi } => format!("--rho-lo ({rho_lo}) must not exceed --rho-hi ({rho_hi})"),
         ParamError::SeedRange { seed_base, seeds } => format!(
             "--seed-base {seed_base} with --seeds {seeds} runs past the largest seed, 2^64 - 1: use a --seed-base of at most {}",
-            u64::MAX - (*seeds as u64 - 1)
+            ParamError::max_seed_base(*seeds)
         ),
         ParamError::NotUnit { name, .. }
         | ParamError::NotPositive { name, .. }

@@ -19,11 +19,17 @@ pub enum ParamError {
     TooSmall { name: &'static str, value: usize, min: usize },
     #[error("{name} must be at most {max}, got {value}: more is beyond what one run should hold in memory; split it")]
     TooLarge { name: &'static str, value: usize, max: usize },
-    #[error("seed_base ({seed_base}) with {seeds} seeds runs past the largest seed, 2^64 - 1 = {}: use a seed_base of at most {}", u64::MAX, u64::MAX - (*seeds as u64 - 1))]
+    #[error("seed_base ({seed_base}) with {seeds} seeds runs past the largest seed, 2^64 - 1 = {}: use a seed_base of at most {}", u64::MAX, ParamError::max_seed_base(*seeds))]
     SeedRange { seed_base: u64, seeds: usize },
 }
 
 impl ParamError {
+    /// The largest seed base whose `seeds` seeds (seed_base, seed_base + 1,
+    /// ...) all fit in a u64: the bound [`ParamError::SeedRange`] names.
+    pub fn max_seed_base(seeds: usize) -> u64 {
+        u64::MAX - (seeds.max(1) as u64 - 1)
+    }
+
     /// The parameters the broken rule is about (a form marks those fields).
     pub fn names(&self) -> Vec<&'static str> {
         match self {

@@ -83,7 +83,7 @@ impl BenchConfig {
         let scenes = check_scene_count(scenes)?;
         // Seeds are seed_base, seed_base + 1, ...: past 2^64 - 1 they would
         // wrap to 0 and repeat another run's scenes.
-        if seed_base.checked_add(seeds as u64 - 1).is_none() {
+        if seed_base > ParamError::max_seed_base(seeds) {
             return Err(ParamError::SeedRange { seed_base, seeds });
         }
         Ok(Self { seeds, seed_base, scenes, params, removal, stability: StabilityMode::None, reach: Reach::default() })
