@@ -235,7 +235,7 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
         ("params not JSON", one("planted_head").text("params", "theta=0.5"), StatusCode::BAD_REQUEST, "invalid_params"),
         ("min_score out of range", one("planted_head").text("params", r#"{"min_score": 1.5}"#), StatusCode::BAD_REQUEST, "invalid_params"),
         ("unknown param", one("planted_head").text("params", r#"{"tehta": 0.5}"#), StatusCode::BAD_REQUEST, "invalid_params"),
-        ("prototype removal", one("planted_head").text("params", r#"{"removal": "prototype"}"#), StatusCode::BAD_REQUEST, "invalid_params"),
+        ("unknown removal", one("planted_head").text("params", r#"{"removal": "blur"}"#), StatusCode::BAD_REQUEST, "invalid_params"),
         ("frame for another head", one("sparsedrive_head"), StatusCode::UNPROCESSABLE_ENTITY, "frame_does_not_fit_model"),
         (
             "frame before the model, for another head",
@@ -416,8 +416,11 @@ async fn a_slow_upload_is_audited_while_it_arrives_and_streams_the_same_records(
     let h = harness("api-slow", |s| s.limits.max_frames = 64);
     let (dir, files) = crate::synth_frames("api-slow-frames", 40);
     let pause = Duration::from_millis(3);
-    for (params, flags) in [(None, vec![]), (Some(r#"{"rho_lo": 0.35, "removal": "zero"}"#), vec!["--rho-lo", "0.35", "--removal", "zero"])]
-    {
+    for (params, flags) in [
+        (None, vec![]),
+        (Some(r#"{"rho_lo": 0.35, "removal": "zero"}"#), vec!["--rho-lo", "0.35", "--removal", "zero"]),
+        (Some(r#"{"removal": "prototype"}"#), vec!["--removal", "prototype"]),
+    ] {
         // Params after the frames: the stage started with the defaults is void then.
         let mut form = frames_form("planted_head", &files);
         if let Some(p) = params {

@@ -365,7 +365,7 @@ fn bad_flags_and_a_missing_runtime_library_get_clear_errors() {
         (vec!["--theta", "2"], 2, "theta"),
         (vec!["--workers", "0"], 2, "--workers must be at least 1, got 0"),
         (vec!["--intra-threads", "100000"], 2, "--intra-threads 100000 is more threads than this machine's"),
-        (vec!["--removal", "prototype"], 2, "prototype"),
+        (vec!["--removal", "blur"], 2, "blur"),
         (vec!["--ort-lib", "/nonexistent/libonnxruntime.so"], 1, "ONNX Runtime library"),
     ] {
         let mut args: Vec<&str> = base.to_vec();
@@ -456,7 +456,7 @@ fn an_audit_into_a_used_folder_leaves_only_its_own_files_and_a_failed_one_leaves
 fn the_summary_says_which_removal_tcm_used_and_the_influence_is_the_same_for_each() {
     let frames = repo("fixtures/frames/planted");
     let mut influence = Vec::new();
-    for removal in ["mask", "zero", "mean"] {
+    for removal in ["mask", "zero", "mean", "prototype"] {
         let out_dir = temp_dir(&format!("removal-{removal}"));
         assert!(audit("fixtures/planted_head.onnx", &[&frames], &out_dir, &["--removal", removal]).status.success());
         let summary: Value = serde_json::from_str(&std::fs::read_to_string(out_dir.join("summary.json")).unwrap()).unwrap();
@@ -475,6 +475,76 @@ fn the_summary_says_which_removal_tcm_used_and_the_influence_is_the_same_for_eac
     }
     // The ablation drops each agent whatever the removal: its influence is the same.
     assert!(influence.windows(2).all(|w| w[0] == w[1]));
+}
+
+#[test]
+fn prototype_tcm_plans_the_mean_over_the_sets_dictionary_the_same_on_every_run() {
+    use cadet_core::method::tcm::{DICTIONARY_QUERIES, DICTIONARY_SEED, PROTOTYPES, Substitutes, dictionary_share, sample_rows};
+    // 90 files (the six fixture frames, 15 times each): 4,500 agents, more
+    // than the dictionary takes, so each frame gives a drawn share of 45 or 46 of its 50.
+    let fixture = repo("fixtures/frames/sparsedrive");
+    let mut originals: Vec<PathBuf> = std::fs::read_dir(&fixture).unwrap().map(|e| e.unwrap().path()).collect();
+    originals.sort();
+    let dir = temp_dir("proto-frames");
+    std::fs::create_dir_all(&dir).unwrap();
+    let paths: Vec<PathBuf> = (0..90)
+        .map(|i| {
+            let path = dir.join(format!("f{i:03}.safetensors"));
+            std::fs::copy(&originals[i % originals.len()], &path).unwrap();
+            path
+        })
+        .collect();
+    let (a, b) = (temp_dir("proto-a"), temp_dir("proto-b"));
+    for (out_dir, workers) in [(&a, "1"), (&b, "2")] {
+        let out = audit("fixtures/sparsedrive_head.onnx", &[&dir], out_dir, &["--removal", "prototype", "--workers", workers]);
+        assert!(out.status.success(), "{}", stderr(&out));
+    }
+    assert_eq!(std::fs::read(a.join("audit.jsonl")).unwrap(), std::fs::read(b.join("audit.jsonl")).unwrap());
+    // The dictionary again, from the files in the audit's (name) order.
+    let settings = EngineSettings { ort_library: None, intra_threads: 1, device: Device::Cpu };
+    let planner = OnnxPlanner::load(&repo("fixtures/sparsedrive_head.onnx"), &settings).unwrap();
+    let frames: Vec<_> = paths.iter().map(|p| read_frame(p, &FrameLimits::default()).unwrap()).collect();
+    let dim = planner.query_dim();
+    let mut sample = Vec::new();
+    for (i, frame) in frames.iter().enumerate() {
+        let mut queries = Vec::new();
+        planner.queries(frame, &mut queries);
+        assert!(dictionary_share(i, frames.len()) < frame.agents.len(), "the test draws");
+        sample_rows(&queries, dim, dictionary_share(i, frames.len()), i as u64, &mut sample);
+    }
+    assert_eq!(sample.len(), DICTIONARY_QUERIES * dim);
+    let prototypes = Substitutes::fit(&sample, dim, PROTOTYPES, DICTIONARY_SEED).prototypes;
+    assert_eq!(prototypes.len(), PROTOTYPES);
+    let recs = records(&a);
+    assert_eq!(recs.len(), frames.len());
+    let close = |x: &[[f64; 2]], y: &[[f64; 2]]| x.iter().zip(y).all(|(p, q)| (p[0] - q[0]).abs() <= 1e-5 && (p[1] - q[1]).abs() <= 1e-5);
+    let mut flagged_frames = 0;
+    for (frame, rec) in frames.iter().zip(&recs) {
+        let flagged: Vec<bool> = rec.agents.iter().map(|x| x.flagged).collect();
+        if !flagged.contains(&true) {
+            // Nothing to substitute: the full scene (planned in another call than the base plan).
+            assert!(close(&rec.plan_tcm, &rec.plan_base), "{}: nothing flagged: {:?} vs {:?}", rec.frame_id, rec.plan_tcm, rec.plan_base);
+            continue;
+        }
+        flagged_frames += 1;
+        // Each prototype in place of every flagged agent, one call each; the plan is their mean.
+        let mut mean = vec![[0.0, 0.0]; rec.plan_tcm.len()];
+        for p in &prototypes {
+            let mut batch = RemovalBatch::new(flagged.len());
+            let k = batch.add_substitute(p.clone());
+            batch.push_row(&flagged, Fill::Substitute(k));
+            for (m, q) in mean.iter_mut().zip(planner.plan_batch(frame, &batch).unwrap().plan(0)) {
+                m[0] += q[0] / PROTOTYPES as f64;
+                m[1] += q[1] / PROTOTYPES as f64;
+            }
+        }
+        assert!(close(&mean, &rec.plan_tcm), "{}: {mean:?} vs {:?}", rec.frame_id, rec.plan_tcm);
+        assert!(!close(&rec.plan_tcm, &rec.plan_base), "{}: substituting moves the plan", rec.frame_id);
+    }
+    assert!(flagged_frames > 0, "the fixture frames flag something, so the average is checked");
+    for d in [&dir, &a, &b] {
+        std::fs::remove_dir_all(d).ok();
+    }
 }
 
 #[test]

@@ -282,14 +282,14 @@ impl ValueEnum for ReachChoice {
     }
 }
 
-/// `cadet audit --removal`: the streaming operators, by their audit names
-/// (`mask`, `zero`, `mean`; DESIGN.md section 2).
+/// `cadet audit --removal`: every operator, by its audit names (`mask`,
+/// `zero`, `mean`, `prototype`; DESIGN.md section 2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct AuditRemoval(pub RemovalOperator);
 
 impl ValueEnum for AuditRemoval {
     fn value_variants<'a>() -> &'a [Self] {
-        &[Self(RemovalOperator::Null), Self(RemovalOperator::Zero), Self(RemovalOperator::Mean)]
+        &[Self(RemovalOperator::Null), Self(RemovalOperator::Zero), Self(RemovalOperator::Mean), Self(RemovalOperator::Prototype)]
     }
     fn to_possible_value(&self) -> Option<PossibleValue> {
         // The bench's name is taken too, as the server's params take it.
@@ -361,8 +361,12 @@ pub struct AuditFlags {
     pub min_score: f64,
     /// How TCM removes the flagged agents (and CSI-rho its deleted set).
     /// Each agent's influence is measured by dropping it (`mask`, the
-    /// paper's removal operator) whatever this is: `zero` and `mean` are
-    /// alternatives for the masking, not for the ablation.
+    /// paper's removal operator) whatever this is: `zero`, `mean` and
+    /// `prototype` are alternatives for the masking, not for the ablation.
+    /// `prototype` averages the plan over 4 k-means prototypes of the set's
+    /// agent queries (fitted on at most about 4,096 of them, an equal share
+    /// of each frame's), one head call per prototype and masked set, and
+    /// reads every frame once more to fit them.
     #[arg(long, value_enum, default_value = "mask")]
     pub removal: AuditRemoval,
     /// How the stability term sigma is estimated over the frames

@@ -506,6 +506,10 @@ def audit(
     paper's) is the raw plan change below which an agent is not scored;
     ``reach`` is the physics prior's (``closing``: a lead the ego meets counts at
     any distance, else as ``speed``; ``speed``; ``fixed``: 60 m and 4 s at every speed).
+    ``removal`` is how TCM removes the flagged agents: ``mask`` (key padding,
+    the removal operator), ``zero``, ``mean`` (the set's mean query) or
+    ``prototype`` (the plan averaged over a 4-prototype k-means dictionary of
+    the set's queries, the paper's backdoor-style variant).
     ``progress`` draws the CLI's progress bar on a terminal."""
     _expect("head", head, Head)
     params = _params(theta, rho_lo, rho_hi, lambda_, min_score, removal, stability, internal, min_influence_m, reach)
@@ -599,7 +603,8 @@ class Auditor:
     ``params`` takes :func:`audit`'s keywords, with the same defaults:
     ``theta``, ``rho_lo``, ``rho_hi``, ``lambda_``, ``min_score``,
     ``min_influence_m``, ``reach``, ``removal`` (``mask`` or ``zero``: the
-    mean query needs a whole set) and ``internal``; sigma comes from
+    mean query and the prototype dictionary need a whole set, as
+    :func:`audit` has) and ``internal``; sigma comes from
     ``stability`` (default :meth:`Stability.none`, sigma = 0), a class it
     does not name scoring with sigma 0 (with a warning, once per class)."""
 

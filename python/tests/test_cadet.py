@@ -54,6 +54,19 @@ def test_records_equal_the_clis_audit_jsonl(head, frames, tmp_path):
     assert result.rejected == []
 
 
+def test_prototype_removal_equals_the_clis_and_is_for_a_set_only(tmp_path):
+    theirs = cli_audit("sparsedrive_head.onnx", "frames/sparsedrive", tmp_path / "cli", "--removal", "prototype")
+    head = cadet.Head(FIXTURES / "sparsedrive_head.onnx")
+    result = cadet.audit(head, FIXTURES / "frames/sparsedrive", removal="prototype", workers=1, progress=False)
+    assert result.records == theirs
+    assert result.summary["removal"] == "prototype"
+    masked = cadet.audit(head, FIXTURES / "frames/sparsedrive", progress=False)
+    moved = [p["frame_id"] for p, m in zip(result.records, masked.records) if p["plan_tcm"] != m["plan_tcm"]]
+    assert moved and all(any(a["flagged"] for a in r["agents"]) for r in result.records if r["frame_id"] in moved)
+    with pytest.raises(ValueError, match="^removal `prototype` needs the prototype dictionary of a whole set"):
+        cadet.Auditor(head, {"removal": "prototype"})
+
+
 def test_writing_where_a_file_stands_is_an_os_error(tmp_path):
     result = cadet.audit(cadet.Head(FIXTURES / "planted_head.onnx"), FIXTURES / "frames/planted", progress=False)
     (tmp_path / "taken").write_text("mine")
@@ -395,7 +408,6 @@ def test_a_head_outside_the_contract_raises_contract_error():
         ({"rho_lo": 0.7, "rho_hi": 0.3}, "rho_lo"),
         ({"lambda_": -1}, "lambda"),
         ({"removal": "blur"}, "removal `blur`"),
-        ({"removal": "prototype"}, "needs a dictionary"),
         ({"stability": "rerender"}, "real frames offer none and class"),
         ({"min_score": 1.5}, "min_score"),
         ({"min_influence_m": -1}, "min_influence_m"),

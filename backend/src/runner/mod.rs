@@ -5,7 +5,9 @@
 //! never all held at once: stage 1 keeps only each frame's compact audit
 //! (influences and rho, a few numbers per agent) because sigma needs the
 //! whole set; stage 2 re-reads each frame, plans its TCM and probe rows, and
-//! hands the records to the caller in input order as they complete.
+//! hands the records to the caller in input order as they complete. With
+//! `prototype` removal one more read between the stages takes a bounded
+//! share of each frame's queries for the dictionary.
 //!
 //! Everything the caller sees (progress, records, rejections) arrives in
 //! input order, whatever the worker timing: a run repeated on the same files
@@ -27,7 +29,7 @@ use cadet_core::method::influence::FrameAudit;
 use cadet_core::method::pcr::{score, score_frame};
 use cadet_core::method::pipeline::{FrameInfo, StageOne, SummaryAccumulator, internal_effect, stage_one, stage_two};
 use cadet_core::method::stability::{Stability, StabilityMode};
-use cadet_core::method::tcm::{Masking, Substitutes};
+use cadet_core::method::tcm::{DICTIONARY_SEED, Masking, PROTOTYPES, RemovalOperator, Substitutes, dictionary_share, sample_rows};
 use cadet_core::openloop::OpenLoopTruth;
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::record::{FrameRecord, Summary};
@@ -60,9 +62,8 @@ pub enum FramesError {
     NoneAudited { reasons: Vec<String> },
 }
 
-/// What to compute: the run's parameters (checked; the streaming audit
-/// keeps no per-query dictionary, so they never name the prototype
-/// operator) and the frames' size limits.
+/// What to compute: the run's parameters (checked) and the frames' size
+/// limits.
 #[derive(Debug, Clone, Copy)]
 pub struct AuditJob {
     pub run: RunParams,
@@ -95,6 +96,9 @@ pub struct Audited {
     /// Frames whose stage 1 came from the `ahead` results.
     pub ablated_ahead: usize,
 }
+
+/// A frame that could not be audited: `(index into sources, reason)`.
+type Rejection = (usize, String);
 
 /// What stage 2 returns of a frame: its record, its open-loop truth, and the
 /// time of the TCM call and of the internal-effect call.
@@ -138,7 +142,7 @@ pub fn audit_frames(
     // Stage 1: ablation rows of every frame.
     observer.progress(Phase::Ablation, 0, total);
     let mut stage: Vec<Option<StageResult>> = (0..total).map(|_| None).collect();
-    let mut rejected: Vec<(usize, String)> = Vec::new();
+    let mut rejected: Vec<Rejection> = Vec::new();
     let mut done = 0;
     let indices: Vec<usize> = (0..total).collect();
     let reused = AtomicUsize::new(0);
@@ -194,8 +198,7 @@ pub fn audit_frames(
         }
     }
     if firsts.is_empty() {
-        let reasons = rejected.iter().map(|(i, e)| format!("{}: {e}", sources[*i].name.display())).collect();
-        return Err(FramesError::NoneAudited { reasons }.into());
+        return Err(none_audited(sources, &mut rejected));
     }
     let mut audits: Vec<FrameAudit> = firsts.iter().map(|f| f.audit.clone()).collect();
     let stability = match job.run.stability() {
@@ -207,11 +210,29 @@ pub fn audit_frames(
     for (f, a) in firsts.iter_mut().zip(audits) {
         f.audit = a;
     }
-    let substitutes = mean_query(&stage);
-    let masking = Masking { operator: job.run.removal(), substitutes: &substitutes };
-
-    // Stage 2: TCM and probe rows, records handed over in input order.
+    // Stage 2: TCM and probe rows, records handed over in input order
+    // (the dictionary of prototype removal is read first, within the phase).
     observer.progress(Phase::Masking, 0, valid.len());
+    let mut substitutes = mean_query(&stage);
+    if job.run.removal() == RemovalOperator::Prototype {
+        let audited: Vec<usize> = valid.iter().map(|&(source, _)| source).collect();
+        let (prototypes, unread) = prototype_dictionary(planners, sources, &audited, &job.limits, cancel, substitutes.dim)?;
+        substitutes.prototypes = prototypes;
+        // A frame the pass could not read again is rejected now: audited
+        // with a dictionary that left it out, a rerun could differ.
+        if !unread.is_empty() {
+            for (source, e) in unread {
+                observer.rejected(source, &e);
+                rejected.push((source, e));
+                valid.retain(|&(s, _)| s != source);
+            }
+            if valid.is_empty() {
+                return Err(none_audited(sources, &mut rejected));
+            }
+            observer.progress(Phase::Masking, 0, valid.len());
+        }
+    }
+    let masking = Masking { operator: job.run.removal(), substitutes: &substitutes };
     let mut summary = SummaryAccumulator::new(job.run.params(), job.run.min_score(), job.run.stability())
         .with_reach(job.run.reach())
         .with_removal(job.run.removal());
@@ -271,6 +292,14 @@ pub fn audit_frames(
     summary.plan_ms_single = single_plan_ms(probe, &audited, &job.limits);
     rejected.sort_by_key(|(i, _)| *i);
     Ok(Audited { summary, rejected, figure_frames, ablated_ahead: reused.into_inner() })
+}
+
+/// The error of a set none of whose frames could be audited: every
+/// rejection, `file: reason`, in input order.
+fn none_audited(sources: &[FrameSource], rejected: &mut [Rejection]) -> anyhow::Error {
+    rejected.sort_by_key(|(i, _)| *i);
+    let reasons = rejected.iter().map(|(i, e)| format!("{}: {e}", sources[*i].name.display())).collect();
+    FramesError::NoneAudited { reasons }.into()
 }
 
 /// Stage 1 of one frame: its ablation rows, scored, and what sigma and the
@@ -358,6 +387,53 @@ fn mean_query(stage: &[Option<StageResult>]) -> Substitutes {
         }
     }
     Substitutes { dim, mean: mean.clone(), prototypes: vec![mean] }
+}
+
+/// The prototype dictionary of `--removal prototype` (Eq. 13's
+/// backdoor-style variant): k-means over at most
+/// [`DICTIONARY_QUERIES`](cadet_core::method::tcm::DICTIONARY_QUERIES) of
+/// the audited frames' agent queries (the same queries the mean is taken
+/// over), an even share of each frame's ([`dictionary_share`] by its
+/// position among `audited`, drawn by [`sample_rows`] by its index among the
+/// input files), so the dictionary is the same on every run whatever the
+/// worker timing. Stage 1 keeps no queries and, run ahead on an upload as it
+/// arrives, cannot know the share, so the frames are read once more here.
+/// Returns the prototypes and the frames that could not be read again.
+fn prototype_dictionary(
+    planners: &[OnnxPlanner],
+    sources: &[FrameSource],
+    audited: &[usize],
+    limits: &FrameLimits,
+    cancel: &AtomicBool,
+    dim: usize,
+) -> anyhow::Result<(Vec<Vec<f64>>, Vec<Rejection>)> {
+    let positions: Vec<(usize, usize)> = audited.iter().copied().enumerate().collect();
+    let mut sample = Vec::new();
+    let mut unread = Vec::new();
+    ordered_pool(
+        &positions,
+        planners,
+        cancel,
+        |planner, &(position, source)| {
+            let frame = read_checked(planner, &sources[source], limits)?;
+            let mut queries = Vec::new();
+            planner.queries(&frame, &mut queries);
+            let mut rows = Vec::new();
+            sample_rows(&queries, dim, dictionary_share(position, audited.len()), source as u64, &mut rows);
+            Ok(rows)
+        },
+        |k, rows| {
+            match rows {
+                Ok(rows) => sample.extend(rows),
+                Err(e) => unread.push((positions[k].1, e)),
+            }
+            Ok(())
+        },
+    )?;
+    if cancel.load(Ordering::Relaxed) {
+        return Err(Cancelled.into());
+    }
+    Ok((Substitutes::fit(&sample, dim, PROTOTYPES, DICTIONARY_SEED).prototypes, unread))
 }
 
 /// One full-scene, batch-1 call on each of up to 15 frames (each read fresh,

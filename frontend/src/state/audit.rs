@@ -22,7 +22,7 @@ pub struct AuditForm {
     pub lambda: f64,
     /// Agents with a lower detection score are not audited.
     pub min_score: f64,
-    /// One of [`RemovalOperator::STREAMING`].
+    /// One of [`RemovalOperator::ALL`].
     pub removal: RemovalOperator,
     /// One of [`StabilityMode::REAL_FRAMES`].
     pub stability: StabilityMode,

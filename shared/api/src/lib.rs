@@ -15,7 +15,7 @@
 
 use cadet_core::method::physics::{PhysicsParams, Reach};
 use cadet_core::method::stability::{NotRealFrames, StabilityMode};
-use cadet_core::method::tcm::{NotStreaming, RemovalOperator};
+use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::params::{ParamError, UnknownName};
 use cadet_core::record::{FrameRecord, Summary};
 use cadet_core::{AuditParams, MinScore};
@@ -24,11 +24,11 @@ use serde::{Deserialize, Deserializer, Serialize};
 // ---------------------------------------------------------------- parameters
 
 /// The parameters of a run, checked: PCR's (validated by the core), the
-/// minimum detection score of an audited agent, the removal operator (one
-/// the streaming audit offers) and whether the internal-effect diagnostic
-/// runs. Written as `{theta, rho_lo, rho_hi, lambda, min_influence_m,
-/// min_score, removal, stability, reach, internal}`, the removal by its
-/// audit name (`mask`, `zero`, `mean`).
+/// minimum detection score of an audited agent, the removal operator and
+/// whether the internal-effect diagnostic runs. Written as `{theta, rho_lo,
+/// rho_hi, lambda, min_influence_m, min_score, removal, stability, reach,
+/// internal}`, the removal by its audit name (`mask`, `zero`, `mean`,
+/// `prototype`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct RunParams {
     #[serde(flatten)]
@@ -54,8 +54,6 @@ pub enum ParamsError {
     Json(String),
     #[error(transparent)]
     Param(#[from] ParamError),
-    #[error(transparent)]
-    NotStreaming(#[from] NotStreaming),
     #[error(transparent)]
     NotRealFrames(#[from] NotRealFrames),
     #[error(transparent)]
@@ -113,8 +111,8 @@ impl Default for RunParams {
 }
 
 impl RunParams {
-    /// Validated parameters (the core's rules, the streaming operators, the
-    /// sigma modes of real frames).
+    /// Validated parameters (the core's rules, the sigma modes of real
+    /// frames).
     pub fn new(
         params: AuditParams,
         min_score: MinScore,
@@ -122,14 +120,7 @@ impl RunParams {
         stability: StabilityMode,
         internal: bool,
     ) -> Result<Self, ParamsError> {
-        Ok(Self {
-            params,
-            min_score,
-            removal: removal.check_streaming()?,
-            stability: stability.check_real_frames()?,
-            reach: Reach::default(),
-            internal,
-        })
+        Ok(Self { params, min_score, removal, stability: stability.check_real_frames()?, reach: Reach::default(), internal })
     }
 
     /// The same parameters with the prior's reach.
@@ -147,7 +138,7 @@ impl RunParams {
         self.min_score
     }
 
-    /// The removal operator, one the streaming audit offers.
+    /// The removal operator.
     pub fn removal(&self) -> RemovalOperator {
         self.removal
     }
@@ -608,8 +599,8 @@ mod tests {
     fn bad_params_say_what_is_wrong() {
         let err = |t: &str| RunParams::from_request(Some(t)).unwrap_err().to_string();
         assert!(err(r#"{"theta": 2}"#).contains("theta must be a finite number in [0, 1]"));
-        assert!(err(r#"{"removal": "prototype"}"#).contains("needs a dictionary"));
-        assert_eq!(err(r#"{"removal": "blur"}"#), "removal `blur` is not one of mask, zero, mean");
+        assert_eq!(RunParams::from_request(Some(r#"{"removal": "prototype"}"#)).unwrap().removal(), RemovalOperator::Prototype);
+        assert_eq!(err(r#"{"removal": "blur"}"#), "removal `blur` is not one of mask, zero, mean, prototype");
         assert!(err(r#"{"colour": 1}"#).contains("unknown field `colour`") && err("{").contains("expected JSON like"));
         assert!(serde_json::from_str::<RunParams>(r#"{"theta": 5}"#).is_err(), "stored params are checked too");
         assert!(err(r#"{"min_score": 1.5}"#).contains("min_score must be a finite number in [0, 1]"));

@@ -14,12 +14,9 @@ use crate::method::influence::{FrameAudit, audit_frame};
 use crate::method::pcr::score;
 use crate::method::physics::PhysicsParams;
 use crate::method::stability::{Stability, StabilityMode, dispersion};
-use crate::method::tcm::Substitutes;
+use crate::method::tcm::{PROTOTYPES, Substitutes};
 use crate::params::AuditParams;
 use crate::planner::{PlanError, Planner};
-
-/// Size of the prototype dictionary of the backdoor-style TCM.
-pub const PROTOTYPES: usize = 4;
 
 /// An audited scene set: the scenes, their audits (scored), and the sigma
 /// estimated over them.

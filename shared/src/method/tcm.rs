@@ -9,7 +9,10 @@
 //!   dictionary of context prototypes `{p_c}` substituted for the flagged
 //!   queries, `a_dagger = 1/|C| sum_c f(Q | q_F <- p_c, e)`. The dictionary is
 //!   k-means over the audited set's queries (k-means++ seeded, Lloyd
-//!   iterations), so it is deterministic per seed.
+//!   iterations), so it is deterministic per seed. A set of real frames is
+//!   fitted on an even share of each frame's queries
+//!   ([`dictionary_share`], [`sample_rows`]): at most
+//!   [`DICTIONARY_QUERIES`] rows, so the cost does not grow with the set.
 
 use rand::Rng;
 use rand::SeedableRng;
@@ -34,7 +37,7 @@ pub enum RemovalOperator {
 }
 
 /// A removal operator written and read by its audit name (`mask`, `zero`,
-/// `mean`: `cadet audit --removal`, the server's `params.removal`,
+/// `mean`, `prototype`: `cadet audit --removal`, the server's `params.removal`,
 /// summary.json's `removal`), for serde's `with`; either name reads.
 pub mod by_audit_name {
     use serde::{Deserialize, Deserializer, Serializer};
@@ -52,13 +55,6 @@ pub mod by_audit_name {
     }
 }
 
-/// An operator the streaming audit of real frames cannot offer.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-#[error(
-    "removal `prototype` needs a dictionary over every query of the set, which the streaming audit does not keep; use mask, zero or mean"
-)]
-pub struct NotStreaming;
-
 /// An operator that needs a whole set, asked of one frame audited on its
 /// own (the online auditor of a closed loop).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -66,11 +62,10 @@ pub struct NotStreaming;
 pub struct NotOneFrame(RemovalOperator);
 
 impl RemovalOperator {
+    /// Every operator: the bench and the audit of a set of real frames
+    /// offer them all (the audit fits the mean and the dictionary between
+    /// its two stages).
     pub const ALL: [RemovalOperator; 4] = [Self::Null, Self::Zero, Self::Mean, Self::Prototype];
-
-    /// The operators of the streaming audit of real frames: the prototype
-    /// dictionary needs every query of the set at once, which it never holds.
-    pub const STREAMING: [RemovalOperator; 3] = [Self::Null, Self::Zero, Self::Mean];
 
     /// The bench's name (`cadet bench --removal`, `config.removal`).
     pub fn name(self) -> &'static str {
@@ -117,10 +112,9 @@ impl RemovalOperator {
         Self::from_any_name(name).ok_or_else(|| UnknownName::new("removal", name, Self::ALL.map(Self::name)))
     }
 
-    /// By either name, or why not, listing the streaming audit's names
-    /// (`prototype` reads, and [`Self::check_streaming`] says why it is refused).
+    /// By either name, or why not, listing the audit's names.
     pub fn parse_audit(name: &str) -> Result<Self, UnknownName> {
-        Self::from_any_name(name).ok_or_else(|| UnknownName::new("removal", name, Self::STREAMING.map(Self::audit_name)))
+        Self::from_any_name(name).ok_or_else(|| UnknownName::new("removal", name, Self::ALL.map(Self::audit_name)))
     }
 
     /// The operators of one frame audited on its own: no set, so no mean
@@ -131,11 +125,55 @@ impl RemovalOperator {
     pub fn check_one_frame(self) -> Result<Self, NotOneFrame> {
         if Self::ONE_FRAME.contains(&self) { Ok(self) } else { Err(NotOneFrame(self)) }
     }
+}
 
-    /// Whether the streaming audit of real frames can remove this way.
-    pub fn check_streaming(self) -> Result<Self, NotStreaming> {
-        if Self::STREAMING.contains(&self) { Ok(self) } else { Err(NotStreaming) }
+/// Size of the prototype dictionary of the backdoor-style TCM, for the
+/// bench and real frames alike.
+pub const PROTOTYPES: usize = 4;
+
+/// How many queries a real set's dictionary is fitted on at most: k-means
+/// over every agent of a long recording would cost memory and time in
+/// proportion to it, and 4,096 rows (1,024 per prototype) already pin the
+/// centres down.
+pub const DICTIONARY_QUERIES: usize = 4096;
+
+/// The seed of a real set's dictionary: its k-means runs on ChaCha8 stream
+/// 0 of it, frame `p`'s draw of its share on stream `p + 1` (the bench
+/// seeds k-means with the scene set's seed). One constant, so an audit's
+/// plans are the same on every run.
+pub const DICTIONARY_SEED: u64 = 0;
+
+/// The share of [`DICTIONARY_QUERIES`] of the frame at `position` among
+/// `frames`: `floor((p + 1) Q / n) - floor(p Q / n)`, so the shares differ by
+/// at most one, are spread evenly over the set (when it has more than `Q`
+/// frames, every `n / Q`-th frame gives one) and add up to `Q` exactly.
+pub fn dictionary_share(position: usize, frames: usize) -> usize {
+    let (p, n, q) = (position as u128, frames.max(1) as u128, DICTIONARY_QUERIES as u128);
+    ((p + 1) * q / n - p * q / n) as usize
+}
+
+/// Appends to `out` up to `share` of the rows of `queries` (row-major,
+/// `dim` wide) of the frame at `position` (its index among the input
+/// files): every row when there are no more, else `share` rows drawn
+/// without replacement on stream `position + 1` of [`DICTIONARY_SEED`],
+/// kept in their order.
+pub fn sample_rows(queries: &[f64], dim: usize, share: usize, position: u64, out: &mut Vec<f64>) {
+    let rows: Vec<&[f64]> = queries.chunks_exact(dim.max(1)).collect();
+    if rows.len() <= share {
+        out.extend(rows.iter().flat_map(|r| r.iter()));
+        return;
     }
+    // A partial Fisher-Yates shuffle of the row indices picks `share`.
+    let mut order: Vec<usize> = (0..rows.len()).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(DICTIONARY_SEED);
+    rng.set_stream(position.wrapping_add(1));
+    for i in 0..share {
+        let j = rng.random_range(i..order.len());
+        order.swap(i, j);
+    }
+    let mut chosen = order[..share].to_vec();
+    chosen.sort_unstable();
+    out.extend(chosen.iter().flat_map(|&i| rows[i].iter()));
 }
 
 /// The substitute queries the non-null operators need, fitted once per
@@ -263,9 +301,10 @@ impl Masking<'_> {
     pub fn push(&self, batch: &mut RemovalBatch, registered: &Registered, removed: &[bool]) -> RowSpan {
         let start = batch.rows();
         if registered.indices.is_empty() || !removed.iter().any(|&r| r) {
-            // Nothing removed: every operator gives the full-scene plan.
-            let fill = registered.indices.first().map_or(Fill::Drop, |&k| Fill::Substitute(k));
-            batch.push_row(removed, fill);
+            // Nothing removed: every operator gives the full-scene plan, a
+            // dropping row that drops nothing (a real head plans it in the
+            // batched call, not in a substitution call of its own).
+            batch.push_row(removed, Fill::Drop);
             return RowSpan { start, len: 1 };
         }
         for &k in &registered.indices {
@@ -308,8 +347,6 @@ mod tests {
         }
         assert_eq!(RemovalOperator::from_any_name("mask"), Some(RemovalOperator::Null));
         assert_eq!(RemovalOperator::from_name("mask"), None, "the bench's contract says null");
-        assert!(RemovalOperator::Prototype.check_streaming().is_err());
-        assert_eq!(RemovalOperator::Mean.check_streaming(), Ok(RemovalOperator::Mean));
         assert_eq!(RemovalOperator::Zero.check_one_frame(), Ok(RemovalOperator::Zero));
         assert_eq!(RemovalOperator::Null.check_one_frame(), Ok(RemovalOperator::Null));
         assert_eq!(
@@ -325,8 +362,11 @@ mod tests {
         let bench = RemovalOperator::parse("blur").unwrap_err();
         assert_eq!(bench.to_string(), "removal `blur` is not one of null, zero, mean, prototype");
         assert_eq!(bench.choice(), "removal");
-        assert_eq!(RemovalOperator::parse_audit("blur").unwrap_err().to_string(), "removal `blur` is not one of mask, zero, mean");
-        // Read by either name; prototype reads, for check_streaming to explain.
+        assert_eq!(
+            RemovalOperator::parse_audit("blur").unwrap_err().to_string(),
+            "removal `blur` is not one of mask, zero, mean, prototype"
+        );
+        // Read by either name.
         assert_eq!(RemovalOperator::parse_audit("null"), Ok(RemovalOperator::Null));
         assert_eq!(RemovalOperator::parse_audit("prototype"), Ok(RemovalOperator::Prototype));
         // A client's long value is cut to 40 characters.
@@ -356,11 +396,59 @@ mod tests {
         assert_eq!(m.push(&mut batch, &reg, &[true, false]).len, 3);
         assert_eq!(m.push(&mut batch, &reg, &[false, false]).len, 1);
         assert_eq!(batch.rows(), 4);
+        assert_eq!(batch.fill(3), Fill::Drop, "nothing removed: the full scene, substituting nothing");
         let plans = PlanBatch::new(1, vec![[1.0, 0.0], [2.0, 0.0], [6.0, 0.0], [9.0, 9.0]]).unwrap();
         assert_eq!(merged_plan(&plans, RowSpan { start: 0, len: 3 }), vec![[3.0, 0.0]]);
         // Both coordinates are averaged: a lateral plan too.
         let lateral = PlanBatch::new(1, vec![[1.0, 1.0], [3.0, -3.0], [5.0, 5.0]]).unwrap();
         assert_eq!(merged_plan(&lateral, RowSpan { start: 0, len: 3 }), vec![[3.0, 1.0]]);
+    }
+
+    #[test]
+    fn a_frames_share_of_the_dictionary() {
+        assert_eq!(dictionary_share(0, 1), 4096);
+        assert_eq!(dictionary_share(0, 0), 4096, "no frames reads as one");
+        // 300 frames: shares of 13 and 14, adding up to the budget exactly.
+        let shares: Vec<usize> = (0..300).map(|p| dictionary_share(p, 300)).collect();
+        assert!(shares.iter().all(|&s| s == 13 || s == 14), "{shares:?}");
+        assert_eq!(shares.iter().sum::<usize>(), DICTIONARY_QUERIES);
+        // More frames than the budget: every other frame of 8,192 gives one.
+        let shares: Vec<usize> = (0..8192).map(|p| dictionary_share(p, 8192)).collect();
+        assert_eq!(shares.iter().sum::<usize>(), DICTIONARY_QUERIES);
+        assert!(shares.chunks_exact(2).all(|pair| pair.iter().sum::<usize>() == 1), "spread evenly");
+        // No overflow at the largest counts: of usize::MAX frames the last gives one.
+        assert_eq!(dictionary_share(usize::MAX - 1, usize::MAX), 1);
+        assert_eq!(dictionary_share(0, usize::MAX), 0);
+    }
+
+    #[test]
+    fn a_frames_sample_is_whole_rows_in_order_and_the_same_for_its_position() {
+        let q: Vec<f64> = (0..10).map(f64::from).collect(); // five rows of two
+        let mut all = Vec::new();
+        sample_rows(&q, 2, 5, 7, &mut all);
+        assert_eq!(all, q, "every row when the frame has no more than its share");
+        let mut some = Vec::new();
+        sample_rows(&q, 2, 3, 7, &mut some);
+        assert_eq!(some.len(), 6);
+        let firsts: Vec<f64> = some.chunks_exact(2).map(|r| r[0]).collect();
+        assert!(firsts.windows(2).all(|w| w[0] < w[1]), "distinct rows in order: {firsts:?}");
+        assert!(some.chunks_exact(2).all(|r| r[1] == r[0] + 1.0), "whole rows");
+        let mut again = Vec::new();
+        sample_rows(&q, 2, 3, 7, &mut again);
+        assert_eq!(some, again);
+        // Another position draws on another stream: over 20 positions the
+        // choice of 3 rows of 5 is not always the same.
+        let draws: Vec<Vec<f64>> = (0..20)
+            .map(|p| {
+                let mut out = Vec::new();
+                sample_rows(&q, 2, 3, p, &mut out);
+                out
+            })
+            .collect();
+        assert!(draws.iter().any(|d| *d != draws[0]));
+        // Appends: a second frame's rows follow the first's.
+        sample_rows(&q, 2, 1, 8, &mut again);
+        assert_eq!(again.len(), 8);
     }
 
     #[test]

@@ -224,7 +224,7 @@ pub(super) fn NewAudit(state: AuditState) -> impl IntoView {
                                 state.form.update(|f| f.removal = r);
                             }
                         }>
-                        {RemovalOperator::STREAMING.into_iter().map(|r| view! {
+                        {RemovalOperator::ALL.into_iter().map(|r| view! {
                             <option value=r.audit_name() title=r.description() selected=move || state.form.get().removal == r>{r.audit_name()}</option>
                         }).collect_view()}
                     </select>
