@@ -447,11 +447,15 @@ test('a link to a run that does not exist says so; a refusal goes when the param
     await page.waitForFunction(() => (document.querySelector('#audit-error')?.textContent ?? '') === '');
 
     // The run's summary: its parameters and caveats beside the tables, as in
-    // summary.md, and no caption that ends in a dash leading nowhere.
+    // summary.md, and no caption that ends in a dash leading nowhere. This
+    // run masks with the prototype dictionary, which the audit of a set offers.
+    assert.deepEqual(await page.$$eval('#audit-removal option', (o) => o.map((x) => x.value)), ['mask', 'zero', 'mean', 'prototype']);
+    await page.selectOption('#audit-removal', 'prototype');
+    assert.match(await page.textContent('#audit-removal-hint'), /k-means dictionary of context prototypes/);
     await page.click('#start-audit');
     await page.waitForSelector('#summary', { timeout: 60000 });
     const notes = await page.textContent('#summary .summary-notes');
-    assert.match(notes, /theta 0\.4, rho_lo 0\.2, rho_hi 0\.6.*TCM removal mask/);
+    assert.match(notes, /theta 0\.4, rho_lo 0\.2, rho_hi 0\.6.*TCM removal prototype/);
     assert.match(notes, /CSI-rho deletes the agents with rho < rho_lo/);
     const captions = await page.$$eval('#summary figcaption', (c) => c.map((x) => x.textContent.trim()));
     assert.ok(captions.length > 3 && captions.every((c) => !c.endsWith('—')), captions.join(' | '));
