@@ -478,10 +478,10 @@ fn the_summary_says_which_removal_tcm_used_and_the_influence_is_the_same_for_eac
 }
 
 #[test]
-fn prototype_tcm_plans_the_mean_over_the_sets_dictionary_the_same_on_every_run() {
-    use cadet_core::method::tcm::{DICTIONARY_QUERIES, DICTIONARY_SEED, PROTOTYPES, Substitutes, dictionary_share, sample_rows};
+fn prototype_tcm_plans_the_mean_over_the_sets_dictionary_the_same_in_any_order() {
+    use cadet_core::method::tcm::{DICTIONARY_QUERIES, DictionarySample, PROTOTYPES};
     // 90 files (the six fixture frames, 15 times each): 4,500 agents, more
-    // than the dictionary takes, so each frame gives a drawn share of 45 or 46 of its 50.
+    // than the dictionary takes, so the sample draws.
     let fixture = repo("fixtures/frames/sparsedrive");
     let mut originals: Vec<PathBuf> = std::fs::read_dir(&fixture).unwrap().map(|e| e.unwrap().path()).collect();
     originals.sort();
@@ -494,26 +494,41 @@ fn prototype_tcm_plans_the_mean_over_the_sets_dictionary_the_same_on_every_run()
             path
         })
         .collect();
-    let (a, b) = (temp_dir("proto-a"), temp_dir("proto-b"));
-    for (out_dir, workers) in [(&a, "1"), (&b, "2")] {
-        let out = audit("fixtures/sparsedrive_head.onnx", &[&dir], out_dir, &["--removal", "prototype", "--workers", workers]);
+    let reversed: Vec<&Path> = paths.iter().rev().map(PathBuf::as_path).collect();
+    let (a, b, c) = (temp_dir("proto-a"), temp_dir("proto-b"), temp_dir("proto-c"));
+    for (out_dir, frames, workers) in [(&a, vec![dir.as_path()], "1"), (&b, vec![dir.as_path()], "2"), (&c, reversed, "2")] {
+        let out = audit("fixtures/sparsedrive_head.onnx", &frames, out_dir, &["--removal", "prototype", "--workers", workers]);
         assert!(out.status.success(), "{}", stderr(&out));
     }
     assert_eq!(std::fs::read(a.join("audit.jsonl")).unwrap(), std::fs::read(b.join("audit.jsonl")).unwrap());
+    // The files in the opposite order: the same dictionary, so the same
+    // plans for each (sigma, a sum over the set, moves in its last bit).
+    let mut backwards = records(&c);
+    backwards.reverse();
+    for (forward, backward) in records(&a).iter().zip(&backwards) {
+        assert_eq!(forward.frame_id, backward.frame_id);
+        assert_eq!(
+            (&forward.plan_tcm, &forward.plan_influence_tcm),
+            (&backward.plan_tcm, &backward.plan_influence_tcm),
+            "{}",
+            forward.frame_id
+        );
+        assert_eq!(forward.csi_rho_distance, backward.csi_rho_distance, "{}", forward.frame_id);
+        let flags = |r: &FrameRecord| r.agents.iter().map(|x| x.flagged).collect::<Vec<_>>();
+        assert_eq!(flags(forward), flags(backward), "{}", forward.frame_id);
+    }
     // The dictionary again, from the files in the audit's (name) order.
     let settings = EngineSettings { ort_library: None, intra_threads: 1, device: Device::Cpu };
     let planner = OnnxPlanner::load(&repo("fixtures/sparsedrive_head.onnx"), &settings).unwrap();
     let frames: Vec<_> = paths.iter().map(|p| read_frame(p, &FrameLimits::default()).unwrap()).collect();
-    let dim = planner.query_dim();
-    let mut sample = Vec::new();
-    for (i, frame) in frames.iter().enumerate() {
+    let mut sample = DictionarySample::new(planner.query_dim());
+    for frame in &frames {
         let mut queries = Vec::new();
         planner.queries(frame, &mut queries);
-        assert!(dictionary_share(i, frames.len()) < frame.agents.len(), "the test draws");
-        sample_rows(&queries, dim, dictionary_share(i, frames.len()), i as u64, &mut sample);
+        sample.offer(&queries);
     }
-    assert_eq!(sample.len(), DICTIONARY_QUERIES * dim);
-    let prototypes = Substitutes::fit(&sample, dim, PROTOTYPES, DICTIONARY_SEED).prototypes;
+    assert_eq!(sample.len(), DICTIONARY_QUERIES, "the test draws");
+    let prototypes = sample.fit().prototypes;
     assert_eq!(prototypes.len(), PROTOTYPES);
     let recs = records(&a);
     assert_eq!(recs.len(), frames.len());
@@ -542,7 +557,7 @@ fn prototype_tcm_plans_the_mean_over_the_sets_dictionary_the_same_on_every_run()
         assert!(!close(&rec.plan_tcm, &rec.plan_base), "{}: substituting moves the plan", rec.frame_id);
     }
     assert!(flagged_frames > 0, "the fixture frames flag something, so the average is checked");
-    for d in [&dir, &a, &b] {
+    for d in [&dir, &a, &b, &c] {
         std::fs::remove_dir_all(d).ok();
     }
 }

@@ -53,10 +53,13 @@ pub enum Command {
     /// Audit an ONNX planning head over frame files: PCR flags, TCM plans, open-loop metrics.
     #[command(long_about = "Audits a planning head (ONNX, see DESIGN.md section 3) over cached per-frame features \
         (frame files, section 4). Each frame is planned under all its ablation masks in one batched call, then \
-        under its TCM and probe masks in a second one. Writes audit.jsonl (one record per frame), summary.json, \
+        under its TCM and probe masks in a second one (--removal zero, mean and prototype add a batch-1 call per \
+        substituted set). Writes audit.jsonl (one record per frame), summary.json, \
         summary.md (the paper's real-planner tables) and SVG figures into --out.\n\n\
         Examples:\n  cadet frames synth --out frames/ && cadet audit --model fixtures/planted_head.onnx --frames frames/ --out audit/\n  \
-        cadet audit --model head.onnx --frames a.safetensors b.safetensors --removal mean --workers 2")]
+        cadet audit --model head.onnx --frames a.safetensors b.safetensors --removal mean --workers 2\n\n\
+        Exit codes: 0 every frame audited; 1 the audit failed, or some frames could not be audited (the others \
+        are, and stderr and summary.md name each one with its reason); 2 bad flags.")]
     Audit(AuditFlags),
     /// Inspect, validate or synthesise frame files (one frame per .safetensors file).
     #[command(subcommand)]
@@ -364,8 +367,8 @@ pub struct AuditFlags {
     /// paper's removal operator) whatever this is: `zero`, `mean` and
     /// `prototype` are alternatives for the masking, not for the ablation.
     /// `prototype` averages the plan over 4 k-means prototypes of the set's
-    /// agent queries (fitted on at most about 4,096 of them, an equal share
-    /// of each frame's), one head call per prototype and masked set, and
+    /// agent queries (fitted on at most 4,096 of them, the same for the same
+    /// files in any order), one head call per prototype and masked set, and
     /// reads every frame once more to fit them.
     #[arg(long, value_enum, default_value = "mask")]
     pub removal: AuditRemoval,

@@ -1,5 +1,6 @@
 //! The audit server's API (DESIGN.md section 2, "Server API"), the only
-//! place the page talks to a server: the fetch calls, each sending the
+//! place the page talks to a server: the fetch calls (and the upload's
+//! `XMLHttpRequest`, for its progress), each sending the
 //! bearer token kept in `sessionStorage`, and the NDJSON event stream cut
 //! into lines. The wire types are `cadet-api`'s, the server's own.
 //!
@@ -217,8 +218,16 @@ pub async fn run(id: &str) -> Result<RunDetail, ApiError> {
 }
 
 /// `POST /api/audits`: the model, the parameters (JSON text) and one
-/// `frames` part per file, named as the user's file.
-pub async fn start(model: &str, params_json: &str, files: &[(String, web_sys::File)]) -> Result<Accepted, ApiError> {
+/// `frames` part per file, named as the user's file. Sent with
+/// `XMLHttpRequest`, the one browser request whose upload reports its
+/// progress (`fetch` has none): `on_progress(sent_bytes, total_bytes)` as
+/// the body goes out.
+pub async fn start(
+    model: &str,
+    params_json: &str,
+    files: &[(String, web_sys::File)],
+    on_progress: impl Fn(f64, f64) + 'static,
+) -> Result<Accepted, ApiError> {
     let fail = |e: JsValue| ApiError::network("preparing the upload", &e);
     let form = web_sys::FormData::new().map_err(fail)?;
     // The model first: the server then checks each frame against it as it arrives.
@@ -227,10 +236,37 @@ pub async fn start(model: &str, params_json: &str, files: &[(String, web_sys::Fi
     for (name, file) in files {
         form.append_with_blob_and_filename("frames", file, name).map_err(fail)?;
     }
-    let response = send("POST", "audits", Some(form.as_ref()), "application/json", None).await?;
-    let text = read_text(&response).await?;
+    let request = web_sys::XmlHttpRequest::new().map_err(fail)?;
+    request.open("POST", &format!("{API}/audits")).map_err(fail)?;
+    request.set_request_header("Accept", "application/json").map_err(fail)?;
+    if let Some(t) = token() {
+        request.set_request_header("Authorization", &format!("Bearer {t}")).map_err(fail)?;
+    }
+    let progress = Closure::<dyn Fn(web_sys::ProgressEvent)>::new(move |e: web_sys::ProgressEvent| {
+        if e.length_computable() {
+            on_progress(e.loaded(), e.total());
+        }
+    });
+    request.upload().map_err(fail)?.set_onprogress(Some(progress.as_ref().unchecked_ref()));
+    // Settles when the answer has come (load) or none will (error, abort).
+    let answered = js_sys::Promise::new(&mut |resolve, reject| {
+        request.set_onload(Some(&resolve));
+        request.set_onerror(Some(&reject));
+        request.set_onabort(Some(&reject));
+    });
+    request.send_with_opt_form_data(Some(&form)).map_err(fail)?;
+    let sent = JsFuture::from(answered).await;
+    drop(progress);
+    sent.map_err(|e| ApiError::network("could not reach the server (POST api/audits)", &e))?;
+    let unreadable = |e: JsValue| ApiError::network("reading the answer", &e);
+    let status = request.status().map_err(unreadable)?;
+    let text = request.response_text().map_err(unreadable)?.unwrap_or_default();
+    if !(200..300).contains(&status) {
+        let retry = request.get_response_header("Retry-After").ok().flatten().and_then(|v| v.trim().parse().ok());
+        return Err(ApiError::from_body(status, &text, retry));
+    }
     serde_json::from_str(&text).map_err(|e| ApiError {
-        status: response.status(),
+        status,
         code: String::from("unreadable"),
         message: format!("the server accepted the audit but its answer is unreadable ({e})"),
         retry_after_s: None,

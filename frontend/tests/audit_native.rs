@@ -24,7 +24,7 @@ use cadet_report::table::Cell;
 use cadet_workbench::api::{ApiError, LineSplitter};
 use cadet_workbench::components::nav::Page;
 use cadet_workbench::state::audit::{
-    AuditForm, PAGE_ROWS, RunView, list_key_target, progress_words, run_params, svg_title, unknown_query_keys,
+    AuditForm, PAGE_ROWS, RunView, list_key_target, progress_words, run_params, svg_title, unknown_query_keys, upload_words,
 };
 
 const STREAM: &str = include_str!("fixtures/audit-planted.ndjson");
@@ -177,6 +177,16 @@ fn summary_tables_carry_the_summary_numbers() {
     let tables = summary_tables(&no_gt, &params);
     assert_eq!(tables[1].rows[0][1], Cell::Missing, "no logged trajectory, no L2");
     assert_eq!(tables[0].rows[2][1].shown(), "—");
+}
+
+#[test]
+fn the_start_button_says_how_much_of_the_upload_is_sent() {
+    assert_eq!(upload_words(None), "uploading…", "before the browser's first report");
+    assert_eq!(upload_words(Some((0.0, 0.0))), "uploading…", "an empty body has no share");
+    assert_eq!(upload_words(Some((1.0e6, 4.0e6))), "uploading… 25% of 4.0 MB");
+    // Floored: 100% only once every byte is out.
+    assert_eq!(upload_words(Some((999.0, 1000.0))), "uploading… 99% of 1.0 kB");
+    assert_eq!(upload_words(Some((1000.0, 1000.0))), "uploading… 100% of 1.0 kB");
 }
 
 #[test]

@@ -113,8 +113,16 @@ test('audit a planner: upload, stream, summary, bird’s-eye view, errors, histo
     await page.press('#audit-theta', 'Tab');
     await page.selectOption('#audit-removal', 'mask');
 
-    // Start: the run streams in.
+    // Start: the run streams in. Over a slow link (22 kB at 8 kB/s) the
+    // Start button says how much of the upload is out.
+    const cdp = await page.context().newCDPSession(page);
+    await cdp.send('Network.enable');
+    const link = (uploadThroughput) => cdp.send('Network.emulateNetworkConditions', { offline: false, latency: 0, downloadThroughput: -1, uploadThroughput });
+    await link(8 * 1024);
     await page.click('#start-audit');
+    await page.waitForFunction(() => /^uploading… \d+% of 2\d\.\d kB$/.test(document.querySelector('#start-audit')?.textContent ?? ''), null, { timeout: 30000 });
+    await link(-1);
+    await cdp.detach();
     await page.waitForSelector('#run-title code', { timeout: 30000 });
     await page.waitForFunction(() => document.querySelectorAll('#frame-table tbody tr').length === 8, null, { timeout: 60000 });
     await page.waitForSelector('#summary', { timeout: 60000 });
@@ -282,10 +290,12 @@ test('audit a planner: a 401 shows the token field, and the token is sent', asyn
   try {
     const page = await browser.newPage({ viewport: { width: 1440, height: 900 } });
     const sent = [];
+    const posted = [];
     // A server with --token, as the browser sees it: 401 until the right bearer token comes.
     await page.route('**/api/**', async (route) => {
       const auth = route.request().headers().authorization ?? '';
       sent.push(auth);
+      if (route.request().method() === 'POST') posted.push(auth);
       if (auth !== 'Bearer s3cret') {
         await route.fulfill({ status: 401, contentType: 'application/json',
           body: JSON.stringify({ error: { code: 'unauthorized', message: 'send `Authorization: Bearer <token>` (the server\'s --token)' } }) });
@@ -301,6 +311,12 @@ test('audit a planner: a 401 shows the token field, and the token is sent', asyn
     await page.press('#api-token', 'Enter');
     await page.waitForSelector('#audit-model option[value=planted_head]', { state: 'attached', timeout: 30000 });
     assert.ok(sent.includes('Bearer s3cret'), 'the token goes with the requests');
+    // The upload (an XMLHttpRequest, for its progress) carries it too.
+    await page.selectOption('#audit-model', 'planted_head');
+    await page.setInputFiles('#frame-files', FRAMES);
+    await page.click('#start-audit');
+    await page.waitForSelector('#run-title code', { timeout: 30000 });
+    assert.ok(posted.length > 0 && posted.every((auth) => auth === 'Bearer s3cret'), posted.join(', '));
     assert.equal(await page.evaluate(() => sessionStorage.getItem('cadet-token')), 's3cret', 'kept for this tab');
     await page.screenshot({ path: join(ARTIFACTS, 'audit-token.png') });
   } finally {

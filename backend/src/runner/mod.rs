@@ -29,7 +29,7 @@ use cadet_core::method::influence::FrameAudit;
 use cadet_core::method::pcr::{score, score_frame};
 use cadet_core::method::pipeline::{FrameInfo, StageOne, SummaryAccumulator, internal_effect, stage_one, stage_two};
 use cadet_core::method::stability::{Stability, StabilityMode};
-use cadet_core::method::tcm::{DICTIONARY_SEED, Masking, PROTOTYPES, RemovalOperator, Substitutes, dictionary_share, sample_rows};
+use cadet_core::method::tcm::{DictionarySample, Masking, RemovalOperator, Substitutes};
 use cadet_core::openloop::OpenLoopTruth;
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::record::{FrameRecord, Summary};
@@ -390,15 +390,13 @@ fn mean_query(stage: &[Option<StageResult>]) -> Substitutes {
 }
 
 /// The prototype dictionary of `--removal prototype` (Eq. 13's
-/// backdoor-style variant): k-means over at most
-/// [`DICTIONARY_QUERIES`](cadet_core::method::tcm::DICTIONARY_QUERIES) of
-/// the audited frames' agent queries (the same queries the mean is taken
-/// over), an even share of each frame's ([`dictionary_share`] by its
-/// position among `audited`, drawn by [`sample_rows`] by its index among the
-/// input files), so the dictionary is the same on every run whatever the
-/// worker timing. Stage 1 keeps no queries and, run ahead on an upload as it
-/// arrives, cannot know the share, so the frames are read once more here.
-/// Returns the prototypes and the frames that could not be read again.
+/// backdoor-style variant): k-means over a [`DictionarySample`] of the
+/// audited frames' agent queries (every agent's, as the mean is taken over,
+/// those below the minimum score included: they are in the scenes the head
+/// sees), the same for the same files in any order and with any number of
+/// workers. Stage 1 keeps no queries (its memory stays flat in the number
+/// of frames), so the frames are read once more here. Returns the
+/// prototypes and the frames that could not be read again.
 fn prototype_dictionary(
     planners: &[OnnxPlanner],
     sources: &[FrameSource],
@@ -407,25 +405,22 @@ fn prototype_dictionary(
     cancel: &AtomicBool,
     dim: usize,
 ) -> anyhow::Result<(Vec<Vec<f64>>, Vec<Rejection>)> {
-    let positions: Vec<(usize, usize)> = audited.iter().copied().enumerate().collect();
-    let mut sample = Vec::new();
+    let mut sample = DictionarySample::new(dim);
     let mut unread = Vec::new();
     ordered_pool(
-        &positions,
+        audited,
         planners,
         cancel,
-        |planner, &(position, source)| {
+        |planner, &source| {
             let frame = read_checked(planner, &sources[source], limits)?;
             let mut queries = Vec::new();
             planner.queries(&frame, &mut queries);
-            let mut rows = Vec::new();
-            sample_rows(&queries, dim, dictionary_share(position, audited.len()), source as u64, &mut rows);
-            Ok(rows)
+            Ok(queries)
         },
-        |k, rows| {
-            match rows {
-                Ok(rows) => sample.extend(rows),
-                Err(e) => unread.push((positions[k].1, e)),
+        |k, queries| {
+            match queries {
+                Ok(queries) => sample.offer(&queries),
+                Err(e) => unread.push((audited[k], e)),
             }
             Ok(())
         },
@@ -433,7 +428,7 @@ fn prototype_dictionary(
     if cancel.load(Ordering::Relaxed) {
         return Err(Cancelled.into());
     }
-    Ok((Substitutes::fit(&sample, dim, PROTOTYPES, DICTIONARY_SEED).prototypes, unread))
+    Ok((sample.fit().prototypes, unread))
 }
 
 /// One full-scene, batch-1 call on each of up to 15 frames (each read fresh,

@@ -320,6 +320,17 @@ pub fn list_key_target(key: &str, at: usize, len: usize) -> Option<usize> {
     Some(to.min(last))
 }
 
+/// The Start button while the files go out: the share sent and of how
+/// much, once the browser reports it.
+pub fn upload_words(sent: Option<(f64, f64)>) -> String {
+    match sent {
+        Some((done, total)) if total > 0.0 => {
+            format!("uploading… {:.0}% of {}", (100.0 * done / total).clamp(0.0, 100.0).floor(), human_bytes(total))
+        }
+        _ => String::from("uploading…"),
+    }
+}
+
 /// A byte count for people.
 pub fn human_bytes(bytes: f64) -> String {
     if bytes >= 1e6 {

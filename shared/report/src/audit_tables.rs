@@ -3,6 +3,7 @@
 //! `cadet audit` and of the server's runs, and the browser's summary panel.
 
 use cadet_core::AuditParams;
+use cadet_core::method::tcm::RemovalOperator;
 use cadet_core::openloop::{HorizonMetrics, OpenLoopMetrics};
 use cadet_core::record::Summary;
 
@@ -180,8 +181,15 @@ fn internal_table(s: &Summary) -> Table {
 
 fn cost_table(s: &Summary) -> Table {
     let ms = |v: Option<f64>| Cell::opt(v, 3).with_suffix(" ms");
+    // A substituting operator plans each masked set that removes an agent
+    // in a batch-1 call of its own (one per prototype), beside the batched ones.
+    let substitution = match s.removal {
+        RemovalOperator::Null => "",
+        RemovalOperator::Prototype => ", and a batch-1 call per prototype and masked set",
+        RemovalOperator::Zero | RemovalOperator::Mean => ", and a batch-1 call per masked set",
+    };
     let mut rows = vec![
-        vec![Cell::text("Audit per frame: ablation, TCM and probes (two batched calls)"), ms(s.audit_ms_per_frame)],
+        vec![Cell::text(format!("Audit per frame: ablation, TCM and probes (two batched calls{substitution})")), ms(s.audit_ms_per_frame)],
         vec![Cell::text("One plan call (batch 1)"), ms(s.plan_ms_single)],
     ];
     if let (Some(a), Some(p)) = (s.audit_ms_per_frame, s.plan_ms_single)
@@ -189,7 +197,10 @@ fn cost_table(s: &Summary) -> Table {
     {
         rows.push(vec![Cell::text("Audit / one plan call"), Cell::num(a / p, 2).with_suffix("x")]);
     }
-    rows.push(vec![Cell::text("Internal-effect diagnostic per frame (one more call where PCR flagged)"), ms(s.internal_ms_per_frame)]);
+    rows.push(vec![
+        Cell::text(format!("Internal-effect diagnostic per frame (one more call where PCR flagged{substitution})")),
+        ms(s.internal_ms_per_frame),
+    ]);
     Table::new("cost", "Cost", "", &["Quantity", "Value"]).rows(rows)
 }
 
@@ -262,6 +273,16 @@ mod tests {
             "| Audit / one plan call | 4.00x |\n| Internal-effect diagnostic per frame (one more call where PCR flagged) | — |\n"
         ));
         assert!(md.ends_with("\n## Frames not audited (1)\n\n- `x.safetensors`: bad\n"));
+        // A substituting operator's own calls are named in the cost.
+        let prototype = Summary { removal: RemovalOperator::Prototype, ..summary() };
+        let md = summary_document(&prototype, &AuditParams::default(), &[]).markdown();
+        assert!(
+            md.contains(
+                "| Audit per frame: ablation, TCM and probes (two batched calls, and a batch-1 call per prototype and masked set) |"
+            ),
+            "{md}"
+        );
+        assert!(md.contains("TCM removal prototype — average the plans over a k-means dictionary"), "{md}");
         let names: Vec<String> = summary_tables(&summary(), &AuditParams::default()).into_iter().map(|t| t.name).collect();
         assert_eq!(names, ["influence", "stp3", "uniad", "internal", "cost"]);
     }

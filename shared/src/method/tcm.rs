@@ -10,9 +10,9 @@
 //!   queries, `a_dagger = 1/|C| sum_c f(Q | q_F <- p_c, e)`. The dictionary is
 //!   k-means over the audited set's queries (k-means++ seeded, Lloyd
 //!   iterations), so it is deterministic per seed. A set of real frames is
-//!   fitted on an even share of each frame's queries
-//!   ([`dictionary_share`], [`sample_rows`]): at most
-//!   [`DICTIONARY_QUERIES`] rows, so the cost does not grow with the set.
+//!   fitted on a sample of at most [`DICTIONARY_QUERIES`] of its queries
+//!   ([`DictionarySample`], the same in any frame order), so the cost does
+//!   not grow with the set.
 
 use rand::Rng;
 use rand::SeedableRng;
@@ -137,43 +137,90 @@ pub const PROTOTYPES: usize = 4;
 /// centres down.
 pub const DICTIONARY_QUERIES: usize = 4096;
 
-/// The seed of a real set's dictionary: its k-means runs on ChaCha8 stream
-/// 0 of it, frame `p`'s draw of its share on stream `p + 1` (the bench
-/// seeds k-means with the scene set's seed). One constant, so an audit's
-/// plans are the same on every run.
+/// The seed of a real set's dictionary: the keys of [`DictionarySample`]
+/// and its k-means (the bench seeds k-means with the scene set's seed). One
+/// constant, so an audit's plans are the same on every run.
 pub const DICTIONARY_SEED: u64 = 0;
 
-/// The share of [`DICTIONARY_QUERIES`] of the frame at `position` among
-/// `frames`: `floor((p + 1) Q / n) - floor(p Q / n)`, so the shares differ by
-/// at most one, are spread evenly over the set (when it has more than `Q`
-/// frames, every `n / Q`-th frame gives one) and add up to `Q` exactly.
-pub fn dictionary_share(position: usize, frames: usize) -> usize {
-    let (p, n, q) = (position as u128, frames.max(1) as u128, DICTIONARY_QUERIES as u128);
-    ((p + 1) * q / n - p * q / n) as usize
+/// The queries a real set's prototype dictionary is fitted on: at most
+/// [`DICTIONARY_QUERIES`] of the rows offered, the same whatever order the
+/// frames come in. Each row gets a key, a hash of its values seeded with
+/// [`DICTIONARY_SEED`], and the rows of smallest key are kept (a bottom-k
+/// sample: uniform over the rows, since the hash does not favour any), in
+/// key order, so k-means sees the same input for the same files in any
+/// order and with any number of workers.
+#[derive(Debug, Clone)]
+pub struct DictionarySample {
+    dim: usize,
+    capacity: usize,
+    kept: std::collections::BinaryHeap<KeyedRow>,
 }
 
-/// Appends to `out` up to `share` of the rows of `queries` (row-major,
-/// `dim` wide) of the frame at `position` (its index among the input
-/// files): every row when there are no more, else `share` rows drawn
-/// without replacement on stream `position + 1` of [`DICTIONARY_SEED`],
-/// kept in their order.
-pub fn sample_rows(queries: &[f64], dim: usize, share: usize, position: u64, out: &mut Vec<f64>) {
-    let rows: Vec<&[f64]> = queries.chunks_exact(dim.max(1)).collect();
-    if rows.len() <= share {
-        out.extend(rows.iter().flat_map(|r| r.iter()));
-        return;
+/// A row and its key, ordered by the key and then the row's bits (two
+/// different rows share a 64-bit key only by a collision; the tie-break
+/// keeps even that independent of the order).
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+struct KeyedRow {
+    key: u64,
+    bits: Vec<u64>,
+}
+
+impl DictionarySample {
+    /// An empty sample of `dim`-wide rows, at most [`DICTIONARY_QUERIES`].
+    pub fn new(dim: usize) -> Self {
+        Self::with_capacity(dim, DICTIONARY_QUERIES)
     }
-    // A partial Fisher-Yates shuffle of the row indices picks `share`.
-    let mut order: Vec<usize> = (0..rows.len()).collect();
-    let mut rng = ChaCha8Rng::seed_from_u64(DICTIONARY_SEED);
-    rng.set_stream(position.wrapping_add(1));
-    for i in 0..share {
-        let j = rng.random_range(i..order.len());
-        order.swap(i, j);
+
+    /// An empty sample keeping at most `capacity` rows.
+    pub fn with_capacity(dim: usize, capacity: usize) -> Self {
+        Self { dim: dim.max(1), capacity, kept: std::collections::BinaryHeap::new() }
     }
-    let mut chosen = order[..share].to_vec();
-    chosen.sort_unstable();
-    out.extend(chosen.iter().flat_map(|&i| rows[i].iter()));
+
+    /// Offers one frame's queries (row-major, `dim` wide).
+    pub fn offer(&mut self, queries: &[f64]) {
+        for row in queries.chunks_exact(self.dim) {
+            let bits: Vec<u64> = row.iter().map(|v| v.to_bits()).collect();
+            let keyed = KeyedRow { key: row_key(&bits), bits };
+            if self.kept.len() < self.capacity {
+                self.kept.push(keyed);
+            } else if self.kept.peek().is_some_and(|largest| keyed < *largest) {
+                self.kept.pop();
+                self.kept.push(keyed);
+            }
+        }
+    }
+
+    /// Number of rows kept.
+    pub fn len(&self) -> usize {
+        self.kept.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.kept.is_empty()
+    }
+
+    /// The rows kept, in key order, row-major.
+    pub fn into_rows(self) -> Vec<f64> {
+        self.kept.into_sorted_vec().into_iter().flat_map(|k| k.bits.into_iter().map(f64::from_bits)).collect()
+    }
+
+    /// The dictionary: the mean and [`PROTOTYPES`] k-means prototypes of the
+    /// rows kept.
+    pub fn fit(self) -> Substitutes {
+        let dim = self.dim;
+        Substitutes::fit(&self.into_rows(), dim, PROTOTYPES, DICTIONARY_SEED)
+    }
+}
+
+/// A row's key: splitmix64's finaliser folded over its bits, started from
+/// [`DICTIONARY_SEED`].
+fn row_key(bits: &[u64]) -> u64 {
+    let mix = |mut z: u64| {
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    };
+    bits.iter().fold(mix(DICTIONARY_SEED ^ 0x9e37_79b9_7f4a_7c15), |h, &b| mix(h ^ b).wrapping_add(0x9e37_79b9_7f4a_7c15))
 }
 
 /// The substitute queries the non-null operators need, fitted once per
@@ -405,50 +452,51 @@ mod tests {
     }
 
     #[test]
-    fn a_frames_share_of_the_dictionary() {
-        assert_eq!(dictionary_share(0, 1), 4096);
-        assert_eq!(dictionary_share(0, 0), 4096, "no frames reads as one");
-        // 300 frames: shares of 13 and 14, adding up to the budget exactly.
-        let shares: Vec<usize> = (0..300).map(|p| dictionary_share(p, 300)).collect();
-        assert!(shares.iter().all(|&s| s == 13 || s == 14), "{shares:?}");
-        assert_eq!(shares.iter().sum::<usize>(), DICTIONARY_QUERIES);
-        // More frames than the budget: every other frame of 8,192 gives one.
-        let shares: Vec<usize> = (0..8192).map(|p| dictionary_share(p, 8192)).collect();
-        assert_eq!(shares.iter().sum::<usize>(), DICTIONARY_QUERIES);
-        assert!(shares.chunks_exact(2).all(|pair| pair.iter().sum::<usize>() == 1), "spread evenly");
-        // No overflow at the largest counts: of usize::MAX frames the last gives one.
-        assert_eq!(dictionary_share(usize::MAX - 1, usize::MAX), 1);
-        assert_eq!(dictionary_share(0, usize::MAX), 0);
-    }
-
-    #[test]
-    fn a_frames_sample_is_whole_rows_in_order_and_the_same_for_its_position() {
-        let q: Vec<f64> = (0..10).map(f64::from).collect(); // five rows of two
-        let mut all = Vec::new();
-        sample_rows(&q, 2, 5, 7, &mut all);
-        assert_eq!(all, q, "every row when the frame has no more than its share");
-        let mut some = Vec::new();
-        sample_rows(&q, 2, 3, 7, &mut some);
-        assert_eq!(some.len(), 6);
-        let firsts: Vec<f64> = some.chunks_exact(2).map(|r| r[0]).collect();
-        assert!(firsts.windows(2).all(|w| w[0] < w[1]), "distinct rows in order: {firsts:?}");
-        assert!(some.chunks_exact(2).all(|r| r[1] == r[0] + 1.0), "whole rows");
-        let mut again = Vec::new();
-        sample_rows(&q, 2, 3, 7, &mut again);
-        assert_eq!(some, again);
-        // Another position draws on another stream: over 20 positions the
-        // choice of 3 rows of 5 is not always the same.
-        let draws: Vec<Vec<f64>> = (0..20)
-            .map(|p| {
-                let mut out = Vec::new();
-                sample_rows(&q, 2, 3, p, &mut out);
-                out
-            })
-            .collect();
-        assert!(draws.iter().any(|d| *d != draws[0]));
-        // Appends: a second frame's rows follow the first's.
-        sample_rows(&q, 2, 1, 8, &mut again);
-        assert_eq!(again.len(), 8);
+    fn the_dictionary_sample_is_the_same_in_any_frame_order_and_bounded() {
+        // Twelve frames of three 2-wide rows, all rows distinct.
+        let frames: Vec<Vec<f64>> = (0..12).map(|f| (0..6).map(|k| f64::from(f * 6 + k) * 0.37 - 5.0).collect()).collect();
+        let sample_of = |order: &[usize], capacity: usize| {
+            let mut s = DictionarySample::with_capacity(2, capacity);
+            for &f in order {
+                s.offer(&frames[f]);
+            }
+            s.into_rows()
+        };
+        let forward: Vec<usize> = (0..12).collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for capacity in [5, 36, 100] {
+            let want = sample_of(&forward, capacity);
+            assert_eq!(want.len(), 2 * capacity.min(36));
+            for _ in 0..5 {
+                let mut order = forward.clone();
+                for i in (1..order.len()).rev() {
+                    order.swap(i, rng.random_range(0..=i));
+                }
+                assert_eq!(sample_of(&order, capacity), want, "order {order:?}");
+            }
+        }
+        // Whole rows of the frames, each at most once.
+        let kept = sample_of(&forward, 5);
+        let all: Vec<&[f64]> = frames.iter().flat_map(|f| f.chunks_exact(2)).collect();
+        let rows: Vec<&[f64]> = kept.chunks_exact(2).collect();
+        assert!(rows.iter().all(|r| all.contains(r)));
+        assert!(rows.iter().enumerate().all(|(i, r)| !rows[..i].contains(r)));
+        // A duplicate file adds copies of the same rows: still order-free.
+        let twice = |first: bool| {
+            let mut s = DictionarySample::with_capacity(2, 20);
+            for f in if first { [0, 0, 1] } else { [1, 0, 0] } {
+                s.offer(&frames[f]);
+            }
+            s.into_rows()
+        };
+        assert_eq!(twice(true), twice(false));
+        // The default holds the budget; an empty sample fits the zero query.
+        let mut big = DictionarySample::new(1);
+        big.offer(&(0..10_000).map(f64::from).collect::<Vec<_>>());
+        assert_eq!(big.len(), DICTIONARY_QUERIES);
+        let none = DictionarySample::new(3);
+        assert!(none.is_empty());
+        assert_eq!(none.fit().prototypes, vec![vec![0.0; 3]]);
     }
 
     #[test]

@@ -9,7 +9,7 @@ use leptos::prelude::*;
 
 use super::files::{from_input, on_drop};
 use super::state::{AuditState, Load};
-use crate::state::audit::{AuditForm, human_bytes, shape_text};
+use crate::state::audit::{AuditForm, human_bytes, shape_text, upload_words};
 
 /// File names listed before "and N more".
 const LISTED_FILES: usize = 10;
@@ -266,7 +266,7 @@ pub(super) fn NewAudit(state: AuditState) -> impl IntoView {
                 <p class="note invalid" id=PARAMS_ERROR_ID aria-live="polite">{move || state.form.get().params_json().err().map(|e| format!("Not valid: {e}"))}</p>
             </fieldset>
             <button type="submit" class="primary" id="start-audit" disabled=move || state.uploading.get()>
-                {move || if state.uploading.get() { "uploading…" } else { "Start audit" }}
+                {move || if state.uploading.get() { upload_words(state.upload_sent.get()) } else { String::from("Start audit") }}
             </button>
             <p class="error" id="audit-error" role="alert">{move || state.error.get()}</p>
         </form>

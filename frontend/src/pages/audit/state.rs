@@ -51,6 +51,8 @@ pub struct AuditState {
     pub file_note: RwSignal<Option<String>>,
     pub form: RwSignal<AuditForm>,
     pub uploading: RwSignal<bool>,
+    /// The upload's bytes sent and in all, while it goes out.
+    pub upload_sent: RwSignal<Option<(f64, f64)>>,
     /// Why the last start was refused.
     pub error: RwSignal<Option<String>>,
     pub history: RwSignal<Load<Vec<RunInfo>>>,
@@ -82,6 +84,7 @@ impl AuditState {
             file_note: RwSignal::new(None),
             form: RwSignal::new(AuditForm::default()),
             uploading: RwSignal::new(false),
+            upload_sent: RwSignal::new(None),
             error: RwSignal::new(None),
             history: RwSignal::new(Load::Loading),
             history_note: RwSignal::new(None),
@@ -190,8 +193,11 @@ impl AuditState {
         self.uploading.set(true);
         spawn_local(async move {
             let parts: Vec<(String, web_sys::File)> = files.iter().map(|p| (p.name.clone(), p.file.clone())).collect();
-            let result = api::start(&model, &params, &parts).await;
+            self.upload_sent.set(None);
+            let sent = self.upload_sent;
+            let result = api::start(&model, &params, &parts, move |done, total| sent.set(Some((done, total)))).await;
             self.uploading.set(false);
+            self.upload_sent.set(None);
             match result {
                 Ok(started) => {
                     self.open(started.id);
