@@ -461,6 +461,9 @@ fn the_summary_says_which_removal_tcm_used_and_the_influence_is_the_same_for_eac
         assert!(audit("fixtures/planted_head.onnx", &[&frames], &out_dir, &["--removal", removal]).status.success());
         let summary: Value = serde_json::from_str(&std::fs::read_to_string(out_dir.join("summary.json")).unwrap()).unwrap();
         assert_eq!(summary["removal"], removal);
+        // Only prototype removal has a dictionary: 4 prototypes over the 8 frames' 48 agents, every one.
+        let dictionary = (removal == "prototype").then(|| serde_json::json!({"prototypes": 4, "queries": 48, "queries_offered": 48}));
+        assert_eq!(summary.get("dictionary"), dictionary.as_ref(), "{removal}");
         let md = std::fs::read_to_string(out_dir.join("summary.md")).unwrap();
         assert!(md.contains(&format!("TCM removal {removal} — ")), "{md}");
         let records = std::fs::read_to_string(out_dir.join("audit.jsonl")).unwrap();
@@ -528,6 +531,8 @@ fn prototype_tcm_plans_the_mean_over_the_sets_dictionary_the_same_in_any_order()
         sample.offer(&queries);
     }
     assert_eq!(sample.len(), DICTIONARY_QUERIES, "the test draws");
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(a.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["dictionary"], serde_json::json!({"prototypes": 4, "queries": 4096, "queries_offered": 4500}));
     let prototypes = sample.fit().prototypes;
     assert_eq!(prototypes.len(), PROTOTYPES);
     let recs = records(&a);

@@ -135,6 +135,19 @@ fn mask_removal() -> RemovalOperator {
     RemovalOperator::Null
 }
 
+/// The prototype dictionary of an audit with `prototype` removal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DictionaryInfo {
+    /// Prototypes in it ([`crate::method::tcm::PROTOTYPES`], fewer only for
+    /// a set of fewer agents).
+    pub prototypes: usize,
+    /// Agent queries its k-means ran on: at most
+    /// [`crate::method::tcm::DICTIONARY_QUERIES`] of `queries_offered`.
+    pub queries: usize,
+    /// The set's agent queries in all.
+    pub queries_offered: usize,
+}
+
 /// summary.json and the `summary` event.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
@@ -159,11 +172,15 @@ pub struct Summary {
     #[serde(default = "fixed_reach")]
     pub reach: Reach,
     /// How TCM removed the flagged agents (and CSI-rho its deleted set):
-    /// `mask`, `zero` or `mean`; the influence is measured by dropping each
-    /// agent whatever this is. A summary from before the field existed
-    /// used `mask`.
+    /// `mask`, `zero`, `mean` or `prototype`; the influence is measured by
+    /// dropping each agent whatever this is. A summary from before the
+    /// field existed used `mask`.
     #[serde(default = "mask_removal", with = "crate::method::tcm::by_audit_name")]
     pub removal: RemovalOperator,
+    /// `prototype` removal's dictionary: what it was fitted on (absent for
+    /// the other operators).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dictionary: Option<DictionaryInfo>,
     /// Sigma of each class the run scored (every audited agent of a class
     /// carries it): what an online audit of further frames scores with.
     #[serde(default)]

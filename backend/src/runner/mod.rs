@@ -32,7 +32,7 @@ use cadet_core::method::stability::{Stability, StabilityMode};
 use cadet_core::method::tcm::{DictionarySample, Masking, RemovalOperator, Substitutes};
 use cadet_core::openloop::OpenLoopTruth;
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
-use cadet_core::record::{FrameRecord, Summary};
+use cadet_core::record::{DictionaryInfo, FrameRecord, Summary};
 
 pub use early::{Ablated, EarlyAblation};
 pub use figure_frames::FigureFrames;
@@ -214,10 +214,12 @@ pub fn audit_frames(
     // (the dictionary of prototype removal is read first, within the phase).
     observer.progress(Phase::Masking, 0, valid.len());
     let mut substitutes = mean_query(&stage);
+    let mut dictionary = None;
     if job.run.removal() == RemovalOperator::Prototype {
         let audited: Vec<usize> = valid.iter().map(|&(source, _)| source).collect();
-        let (prototypes, unread) = prototype_dictionary(planners, sources, &audited, &job.limits, cancel, substitutes.dim)?;
+        let (prototypes, info, unread) = prototype_dictionary(planners, sources, &audited, &job.limits, cancel, substitutes.dim)?;
         substitutes.prototypes = prototypes;
+        dictionary = Some(info);
         // A frame the pass could not read again is rejected now: audited
         // with a dictionary that left it out, a rerun could differ.
         if !unread.is_empty() {
@@ -283,6 +285,7 @@ pub fn audit_frames(
     }
 
     let mut summary = summary.finish();
+    summary.dictionary = dictionary;
     let stage_one_time: Duration = stage.iter().flatten().map(|s| s.elapsed).sum();
     if summary.frames > 0 {
         summary.audit_ms_per_frame = Some((stage_one_time + stage_two_time).as_secs_f64() * 1e3 / summary.frames as f64);
@@ -396,7 +399,8 @@ fn mean_query(stage: &[Option<StageResult>]) -> Substitutes {
 /// sees), the same for the same files in any order and with any number of
 /// workers. Stage 1 keeps no queries (its memory stays flat in the number
 /// of frames), so the frames are read once more here. Returns the
-/// prototypes and the frames that could not be read again.
+/// prototypes, what they were fitted on, and the frames that could not be
+/// read again.
 fn prototype_dictionary(
     planners: &[OnnxPlanner],
     sources: &[FrameSource],
@@ -404,7 +408,7 @@ fn prototype_dictionary(
     limits: &FrameLimits,
     cancel: &AtomicBool,
     dim: usize,
-) -> anyhow::Result<(Vec<Vec<f64>>, Vec<Rejection>)> {
+) -> anyhow::Result<(Vec<Vec<f64>>, DictionaryInfo, Vec<Rejection>)> {
     let mut sample = DictionarySample::new(dim);
     let mut unread = Vec::new();
     ordered_pool(
@@ -428,7 +432,9 @@ fn prototype_dictionary(
     if cancel.load(Ordering::Relaxed) {
         return Err(Cancelled.into());
     }
-    Ok((sample.fit().prototypes, unread))
+    let (queries, queries_offered) = (sample.len(), sample.offered());
+    let prototypes = sample.fit().prototypes;
+    Ok((prototypes.clone(), DictionaryInfo { prototypes: prototypes.len(), queries, queries_offered }, unread))
 }
 
 /// One full-scene, batch-1 call on each of up to 15 frames (each read fresh,

@@ -955,6 +955,7 @@ mod tests {
             min_influence_m: 0.0,
             reach: cadet_core::method::physics::Reach::Speed,
             removal: cadet_core::method::tcm::RemovalOperator::Null,
+            dictionary: None,
             sigma_by_class: std::collections::BTreeMap::new(),
             influence_causal: 0.2,
             influence_spurious: 0.1,

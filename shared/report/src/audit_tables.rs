@@ -26,8 +26,11 @@ pub fn summary_document(s: &Summary, params: &AuditParams, rejected: &[Rejected]
     } else {
         String::new()
     };
+    let dictionary = s.dictionary.map_or_else(String::new, |d| {
+        format!(" ({} prototypes, k-means over {} of the set's {} agent queries)", d.prototypes, d.queries, d.queries_offered)
+    });
     doc.push(Block::Paragraph(format!(
-        "{} frames, {} agents{skipped}; theta {}, rho_lo {}, rho_hi {}, lambda {}; sigma {} ({}); minimum raw influence {} m{}; {}; TCM removal {} — {}.",
+        "{} frames, {} agents{skipped}; theta {}, rho_lo {}, rho_hi {}, lambda {}; sigma {} ({}); minimum raw influence {} m{}; {}; TCM removal {} — {}{dictionary}.",
         s.frames,
         s.agents,
         params.theta(),
@@ -222,6 +225,7 @@ mod tests {
             min_influence_m: 0.0,
             reach: cadet_core::method::physics::Reach::Speed,
             removal: cadet_core::method::tcm::RemovalOperator::Null,
+            dictionary: None,
             sigma_by_class: std::collections::BTreeMap::new(),
             influence_causal: 0.2,
             influence_spurious: 0.05,
@@ -274,8 +278,13 @@ mod tests {
         ));
         assert!(md.ends_with("\n## Frames not audited (1)\n\n- `x.safetensors`: bad\n"));
         // A substituting operator's own calls are named in the cost.
-        let prototype = Summary { removal: RemovalOperator::Prototype, ..summary() };
+        let dictionary = Some(cadet_core::record::DictionaryInfo { prototypes: 4, queries: 4096, queries_offered: 4500 });
+        let prototype = Summary { removal: RemovalOperator::Prototype, dictionary, ..summary() };
         let md = summary_document(&prototype, &AuditParams::default(), &[]).markdown();
+        assert!(
+            md.contains("context prototypes (backdoor-style) (4 prototypes, k-means over 4096 of the set's 4500 agent queries)."),
+            "{md}"
+        );
         assert!(
             md.contains(
                 "| Audit per frame: ablation, TCM and probes (two batched calls, and a batch-1 call per prototype and masked set) |"

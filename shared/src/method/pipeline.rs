@@ -352,6 +352,7 @@ impl SummaryAccumulator {
             min_influence_m: self.params.min_influence_m(),
             reach: self.reach,
             removal: self.removal,
+            dictionary: None,
             sigma_by_class: self.sigma_by_class.clone(),
             influence_causal: causal,
             influence_spurious: spurious,

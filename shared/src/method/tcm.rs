@@ -154,6 +154,7 @@ pub struct DictionarySample {
     dim: usize,
     capacity: usize,
     kept: std::collections::BinaryHeap<KeyedRow>,
+    offered: usize,
 }
 
 /// A row and its key, ordered by the key and then the row's bits (two
@@ -173,12 +174,13 @@ impl DictionarySample {
 
     /// An empty sample keeping at most `capacity` rows.
     pub fn with_capacity(dim: usize, capacity: usize) -> Self {
-        Self { dim: dim.max(1), capacity, kept: std::collections::BinaryHeap::new() }
+        Self { dim: dim.max(1), capacity, kept: std::collections::BinaryHeap::new(), offered: 0 }
     }
 
     /// Offers one frame's queries (row-major, `dim` wide).
     pub fn offer(&mut self, queries: &[f64]) {
         for row in queries.chunks_exact(self.dim) {
+            self.offered += 1;
             let bits: Vec<u64> = row.iter().map(|v| v.to_bits()).collect();
             let keyed = KeyedRow { key: row_key(&bits), bits };
             if self.kept.len() < self.capacity {
@@ -193,6 +195,11 @@ impl DictionarySample {
     /// Number of rows kept.
     pub fn len(&self) -> usize {
         self.kept.len()
+    }
+
+    /// Number of rows offered.
+    pub fn offered(&self) -> usize {
+        self.offered
     }
 
     pub fn is_empty(&self) -> bool {
@@ -493,7 +500,7 @@ mod tests {
         // The default holds the budget; an empty sample fits the zero query.
         let mut big = DictionarySample::new(1);
         big.offer(&(0..10_000).map(f64::from).collect::<Vec<_>>());
-        assert_eq!(big.len(), DICTIONARY_QUERIES);
+        assert_eq!((big.len(), big.offered()), (DICTIONARY_QUERIES, 10_000));
         let none = DictionarySample::new(3);
         assert!(none.is_empty());
         assert_eq!(none.fit().prototypes, vec![vec![0.0; 3]]);
