@@ -7,7 +7,7 @@
 //! whole set; stage 2 re-reads each frame, plans its TCM and probe rows, and
 //! hands the records to the caller in input order as they complete. With
 //! `prototype` removal one more read between the stages takes a bounded
-//! share of each frame's queries for the dictionary.
+//! sample of the set's queries for the dictionary.
 //!
 //! Everything the caller sees (progress, records, rejections) arrives in
 //! input order, whatever the worker timing: a run repeated on the same files
@@ -434,7 +434,8 @@ fn prototype_dictionary(
     }
     let (queries, queries_offered) = (sample.len(), sample.offered());
     let prototypes = sample.fit().prototypes;
-    Ok((prototypes.clone(), DictionaryInfo { prototypes: prototypes.len(), queries, queries_offered }, unread))
+    let info = DictionaryInfo { prototypes: prototypes.len(), queries, queries_offered };
+    Ok((prototypes, info, unread))
 }
 
 /// One full-scene, batch-1 call on each of up to 15 frames (each read fresh,
