@@ -19,6 +19,9 @@ use wasm_bindgen_futures::JsFuture;
 /// prefix works unchanged.
 const API: &str = "api";
 
+/// Why a request got no answer, when the browser gives no reason.
+const NO_ANSWER: &str = "no answer came (the server is not running or not reachable, or it closed the connection)";
+
 /// Where the token lives: the tab's session only, never the disk.
 const TOKEN_KEY: &str = "cadet-token";
 
@@ -257,7 +260,8 @@ pub async fn start(
     request.send_with_opt_form_data(Some(&form)).map_err(fail)?;
     let sent = JsFuture::from(answered).await;
     drop(progress);
-    sent.map_err(|e| ApiError::network("could not reach the server (POST api/audits)", &e))?;
+    // The error event carries no words of its own (fetch said "Failed to fetch").
+    sent.map_err(|_| ApiError::network("could not reach the server (POST api/audits)", &JsValue::from_str(NO_ANSWER)))?;
     let unreadable = |e: JsValue| ApiError::network("reading the answer", &e);
     let status = request.status().map_err(unreadable)?;
     let text = request.response_text().map_err(unreadable)?.unwrap_or_default();

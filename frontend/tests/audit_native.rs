@@ -184,9 +184,9 @@ fn the_start_button_says_how_much_of_the_upload_is_sent() {
     assert_eq!(upload_words(None), "uploading…", "before the browser's first report");
     assert_eq!(upload_words(Some((0.0, 0.0))), "uploading…", "an empty body has no share");
     assert_eq!(upload_words(Some((1.0e6, 4.0e6))), "uploading… 25% of 4.0 MB");
-    // Floored: 100% only once every byte is out.
+    // Floored: never 100% while bytes are left; once every byte is out, the server is awaited.
     assert_eq!(upload_words(Some((999.0, 1000.0))), "uploading… 99% of 1.0 kB");
-    assert_eq!(upload_words(Some((1000.0, 1000.0))), "uploading… 100% of 1.0 kB");
+    assert_eq!(upload_words(Some((1000.0, 1000.0))), "uploaded 1.0 kB; waiting for the server…");
 }
 
 #[test]

@@ -291,11 +291,18 @@ test('audit a planner: a 401 shows the token field, and the token is sent', asyn
     const page = await browser.newPage({ viewport: { width: 1440, height: 900 } });
     const sent = [];
     const posted = [];
+    let broken = false;
     // A server with --token, as the browser sees it: 401 until the right bearer token comes.
     await page.route('**/api/**', async (route) => {
       const auth = route.request().headers().authorization ?? '';
       sent.push(auth);
       if (route.request().method() === 'POST') posted.push(auth);
+      // The first upload with the token meets a connection that breaks.
+      if (route.request().method() === 'POST' && auth === 'Bearer s3cret' && !broken) {
+        broken = true;
+        await route.abort('connectionreset');
+        return;
+      }
       if (auth !== 'Bearer s3cret') {
         await route.fulfill({ status: 401, contentType: 'application/json',
           body: JSON.stringify({ error: { code: 'unauthorized', message: 'send `Authorization: Bearer <token>` (the server\'s --token)' } }) });
@@ -315,8 +322,12 @@ test('audit a planner: a 401 shows the token field, and the token is sent', asyn
     await page.selectOption('#audit-model', 'planted_head');
     await page.setInputFiles('#frame-files', FRAMES);
     await page.click('#start-audit');
+    // No server answered: the page says the audit was not sent (not that it was refused), and Start is back.
+    await page.waitForFunction(() => (document.querySelector('#audit-error')?.textContent ?? '').startsWith('The audit was not sent: could not reach the server (POST api/audits): no answer came'), null, { timeout: 30000 });
+    assert.equal(await page.textContent('#start-audit'), 'Start audit');
+    await page.click('#start-audit');
     await page.waitForSelector('#run-title code', { timeout: 30000 });
-    assert.ok(posted.length > 0 && posted.every((auth) => auth === 'Bearer s3cret'), posted.join(', '));
+    assert.ok(posted.length === 2 && posted.every((auth) => auth === 'Bearer s3cret'), posted.join(', '));
     assert.equal(await page.evaluate(() => sessionStorage.getItem('cadet-token')), 's3cret', 'kept for this tab');
     await page.screenshot({ path: join(ARTIFACTS, 'audit-token.png') });
   } finally {

@@ -321,9 +321,12 @@ pub fn list_key_target(key: &str, at: usize, len: usize) -> Option<usize> {
 }
 
 /// The Start button while the files go out: the share sent and of how
-/// much, once the browser reports it.
+/// much, once the browser reports it; once every byte is out, that the
+/// server has yet to answer (it checks the frames as they arrive, so its
+/// answer can take a while behind a slow link).
 pub fn upload_words(sent: Option<(f64, f64)>) -> String {
     match sent {
+        Some((done, total)) if total > 0.0 && done >= total => format!("uploaded {}; waiting for the server…", human_bytes(total)),
         Some((done, total)) if total > 0.0 => {
             format!("uploading… {:.0}% of {}", (100.0 * done / total).clamp(0.0, 100.0).floor(), human_bytes(total))
         }

@@ -203,7 +203,11 @@ impl AuditState {
                     self.open(started.id);
                     self.load_history();
                 }
-                Err(e) => self.error.set(Some(format!("The server refused the audit: {}", self.words(&e)))),
+                Err(e) => {
+                    // No status: no server answered, so none refused.
+                    let lead = if e.status == 0 { "The audit was not sent" } else { "The server refused the audit" };
+                    self.error.set(Some(format!("{lead}: {}", self.words(&e))));
+                }
             }
         });
     }
