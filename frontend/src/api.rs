@@ -143,6 +143,16 @@ pub fn set_token(token: Option<&str>) {
 
 // ---------------------------------------------------------------- requests
 
+/// The `Authorization` value of the kept token, if any.
+fn bearer() -> Option<String> {
+    token().map(|t| format!("Bearer {t}"))
+}
+
+/// Seconds from a `Retry-After` header, as read (503 busy).
+fn retry_after_s(header: Result<Option<String>, JsValue>) -> Option<u32> {
+    header.ok().flatten().and_then(|v| v.trim().parse().ok())
+}
+
 /// Sends one request; a non-2xx answer becomes an [`ApiError`] read from its body.
 async fn send(
     method: &str,
@@ -157,8 +167,8 @@ async fn send(
     init.set_method(method);
     let headers = web_sys::Headers::new().map_err(fail)?;
     headers.set("Accept", accept).map_err(fail)?;
-    if let Some(t) = token() {
-        headers.set("Authorization", &format!("Bearer {t}")).map_err(fail)?;
+    if let Some(b) = bearer() {
+        headers.set("Authorization", &b).map_err(fail)?;
     }
     init.set_headers(&headers);
     if let Some(b) = body {
@@ -171,7 +181,7 @@ async fn send(
     if response.ok() {
         return Ok(response);
     }
-    let retry = response.headers().get("Retry-After").ok().flatten().and_then(|v| v.trim().parse().ok());
+    let retry = retry_after_s(response.headers().get("Retry-After"));
     let text = read_text(&response).await.unwrap_or_default();
     Err(ApiError::from_body(response.status(), &text, retry))
 }
@@ -242,8 +252,8 @@ pub async fn start(
     let request = web_sys::XmlHttpRequest::new().map_err(fail)?;
     request.open("POST", &format!("{API}/audits")).map_err(fail)?;
     request.set_request_header("Accept", "application/json").map_err(fail)?;
-    if let Some(t) = token() {
-        request.set_request_header("Authorization", &format!("Bearer {t}")).map_err(fail)?;
+    if let Some(b) = bearer() {
+        request.set_request_header("Authorization", &b).map_err(fail)?;
     }
     let progress = Closure::<dyn Fn(web_sys::ProgressEvent)>::new(move |e: web_sys::ProgressEvent| {
         if e.length_computable() {
@@ -266,7 +276,7 @@ pub async fn start(
     let status = request.status().map_err(unreadable)?;
     let text = request.response_text().map_err(unreadable)?.unwrap_or_default();
     if !(200..300).contains(&status) {
-        let retry = request.get_response_header("Retry-After").ok().flatten().and_then(|v| v.trim().parse().ok());
+        let retry = retry_after_s(request.get_response_header("Retry-After"));
         return Err(ApiError::from_body(status, &text, retry));
     }
     serde_json::from_str(&text).map_err(|e| ApiError {
