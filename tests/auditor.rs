@@ -2,6 +2,7 @@
 //! run (as the server does while an upload arrives) are taken over exactly,
 //! and only when they were computed for the run's parameters.
 
+use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
@@ -13,10 +14,10 @@ use cadet_core::{AuditParams, MinScore};
 use cadet_server::engine::OnnxPlanner;
 use cadet_server::frames::FrameLimits;
 use cadet_server::frames::source::FrameSource;
-use cadet_server::runner::{Ablated, AuditJob, Audited, EarlyAblation, Observer, audit_frames, load_planners, read_checked};
+use cadet_server::runner::{Ablated, AuditJob, Audited, EarlyAblation, Observer, OnlineAudit, audit_frames, load_planners, read_checked};
 use cadet_server::settings::{Device, EngineSettings};
 
-use crate::{planted_frames, repo};
+use crate::{planted_frames, repo, temp_dir};
 
 /// Everything the observer hears, in order.
 #[derive(Default)]
@@ -121,4 +122,77 @@ fn a_missing_frame_file_is_rejected_the_same_way_with_or_without_results_ahead()
     let (reused, reused_heard) = run(&sources, &planners, &defaults, Some(ablate_ahead(&sources, defaults, &present)));
     assert_eq!(reused.ablated_ahead, present.len());
     assert!(reused_heard == plain_heard, "results ahead changed the records or the rejection");
+}
+
+/// Records as the observer heard them, `index json`, without the events.
+fn records_of(heard: &[String]) -> Vec<String> {
+    heard.iter().filter(|h| h.contains("frame_id")).cloned().collect()
+}
+
+#[test]
+fn the_online_audit_calibrated_on_the_batch_set_gives_the_batch_records_for_mean_and_prototype() {
+    let head = repo("fixtures/sparsedrive_head.onnx");
+    let folder = repo("fixtures/frames/sparsedrive");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&folder).unwrap().map(|e| e.unwrap().path()).collect();
+    files.sort();
+    let sources: Vec<FrameSource> = files.iter().cloned().map(FrameSource::at).collect();
+    let planners = load_planners(&head, &engine(), 1).unwrap();
+    let mut plans = Vec::new();
+    for operator in [RemovalOperator::Mean, RemovalOperator::Prototype] {
+        let run_params = RunParams::new(AuditParams::default(), MinScore::REAL_FRAMES, operator, StabilityMode::Class, true).unwrap();
+        let batch_job = AuditJob { run: run_params, limits: FrameLimits::default() };
+        let (batch, heard) = run(&sources, &planners, &batch_job, None);
+        let sigma: HashMap<String, f64> = batch.summary.sigma_by_class.clone().into_iter().collect();
+        // Calibrated on the folder, listed as the batch lists it.
+        let online =
+            OnlineAudit::new(load_planners(&head, &engine(), 1).unwrap().remove(0), run_params, sigma, Some(std::slice::from_ref(&folder)))
+                .unwrap();
+        let calibration = online.calibration().expect("mean and prototype are calibrated");
+        assert_eq!((calibration.frames, calibration.dictionary), (files.len(), batch.summary.dictionary));
+        let checker = &planners[0];
+        let online_records: Vec<String> = sources
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let record = online.audit(&read_checked(checker, s, &FrameLimits::default()).unwrap()).unwrap();
+                format!("{i} {}", serde_json::to_string(&record).unwrap())
+            })
+            .collect();
+        assert!(online_records == records_of(&heard), "{}: the online records differ from the batch's", operator.audit_name());
+        plans.push(online_records);
+    }
+    assert!(plans[0] != plans[1], "mean and prototype plan differently on these frames, so the test can tell them apart");
+}
+
+#[test]
+fn the_online_audit_refuses_a_missing_or_unusable_calibration_and_a_sigma_out_of_range() {
+    let head = repo("fixtures/planted_head.onnx");
+    let planner = || load_planners(&head, &engine(), 1).unwrap().remove(0);
+    let run_with = |operator| RunParams::new(AuditParams::default(), MinScore::REAL_FRAMES, operator, StabilityMode::Class, true).unwrap();
+    let refused = |operator, sigma: &[(&str, f64)], calibration: Option<&[PathBuf]>| {
+        let sigma = sigma.iter().map(|&(c, s)| (c.to_string(), s)).collect();
+        OnlineAudit::new(planner(), run_with(operator), sigma, calibration).unwrap_err().to_string()
+    };
+    assert_eq!(
+        refused(RemovalOperator::Prototype, &[], None),
+        "removal `prototype` needs the prototype dictionary of a set of frames, which one frame on its own does not have"
+    );
+    assert_eq!(refused(RemovalOperator::Null, &[("car", 1.5)], None), "sigma of class `car` is 1.5; sigma lies in [0, 1]");
+    // Every unusable frame is named, with its reason; a good one is not.
+    let dir = temp_dir("calibration");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::copy(&planted_frames()[0], dir.join("a_good.safetensors")).unwrap();
+    std::fs::write(dir.join("b_bad.safetensors"), b"not a frame").unwrap();
+    let other_heads = repo("fixtures/frames/sparsedrive").read_dir().unwrap().next().unwrap().unwrap().path();
+    std::fs::copy(other_heads, dir.join("c_other_head.safetensors")).unwrap();
+    let why = refused(RemovalOperator::Mean, &[], Some(std::slice::from_ref(&dir)));
+    assert!(why.starts_with("2 calibration frame(s) cannot be used:\n  "), "{why}");
+    assert!(why.contains("b_bad.safetensors: ") && why.contains("c_other_head.safetensors: ") && !why.contains("a_good"), "{why}");
+    let empty = temp_dir("calibration-empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    assert!(refused(RemovalOperator::Mean, &[], Some(std::slice::from_ref(&empty))).starts_with("no frame files (*.safetensors) in "));
+    // Mask reads no calibration: a folder of bad frames is not an error.
+    let masked = OnlineAudit::new(planner(), run_with(RemovalOperator::Null), HashMap::new(), Some(std::slice::from_ref(&dir))).unwrap();
+    assert!(masked.calibration().is_none());
+    let _ = (std::fs::remove_dir_all(dir), std::fs::remove_dir_all(empty));
 }

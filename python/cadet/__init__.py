@@ -456,11 +456,11 @@ class AuditResult:
         return f"AuditResult(frames={self.summary.get('frames')}, rejected={len(self.rejected)}, flags_per_frame={self.summary.get('flags_per_frame')})"
 
 
-def _frame_paths(frames: Union[PathLike, Frame, Iterable[Union[PathLike, Frame]]]) -> List[str]:
+def _frame_paths(frames: Union[PathLike, Frame, Iterable[Union[PathLike, Frame]]], name: str = "frames") -> List[str]:
     if isinstance(frames, (str, os.PathLike, Frame)):
         frames = [frames]
     if isinstance(frames, bytes) or not isinstance(frames, Iterable):
-        raise TypeError(f"frames must be a path, a Frame or a list of them, not {type(frames).__name__} {frames!r}")
+        raise TypeError(f"{name} must be a path, a Frame or a list of them, not {type(frames).__name__} {frames!r}")
     out = []
     for f in frames:
         if isinstance(f, Frame):
@@ -468,16 +468,16 @@ def _frame_paths(frames: Union[PathLike, Frame, Iterable[Union[PathLike, Frame]]
                 # Its frame id is no file: reading one of that name would
                 # audit another frame.
                 raise TypeError(
-                    f"frame {f.frame_id!r} was built in memory (make_frame) and audit reads frame files: "
+                    f"frame {f.frame_id!r} was built in memory (make_frame) and {name} are read from frame files: "
                     "write it with write_frame, or audit it alone with an Auditor"
                 )
             out.append(f.path)
         elif isinstance(f, (str, os.PathLike)):
             out.append(os.fspath(f))
         else:
-            raise TypeError(f"frames are paths, folders or cadet.Frame objects, not {type(f).__name__} {f!r}")
+            raise TypeError(f"{name} are paths, folders or cadet.Frame objects, not {type(f).__name__} {f!r}")
     if not out:
-        raise ValueError("no frames to audit")
+        raise ValueError(f"no {name} given" if name != "frames" else "no frames to audit")
     return out
 
 
@@ -602,17 +602,25 @@ class Auditor:
 
     ``params`` takes :func:`audit`'s keywords, with the same defaults:
     ``theta``, ``rho_lo``, ``rho_hi``, ``lambda_``, ``min_score``,
-    ``min_influence_m``, ``reach``, ``removal`` (``mask`` or ``zero``: the
-    mean query and the prototype dictionary need a whole set, as
-    :func:`audit` has) and ``internal``; sigma comes from
-    ``stability`` (default :meth:`Stability.none`, sigma = 0), a class it
-    does not name scoring with sigma 0 (with a warning, once per class)."""
+    ``min_influence_m``, ``reach``, ``removal`` and ``internal``; sigma
+    comes from ``stability`` (default :meth:`Stability.none`, sigma = 0), a
+    class it does not name scoring with sigma 0 (with a warning, once per
+    class).
+
+    ``mean`` and ``prototype`` removal substitute what a set gives (the mean
+    agent query; a k-means dictionary of them), which one frame does not
+    have: they fit it on ``calibration``, frame files or folders of them
+    (every one must fit the head), as :func:`audit` fits it on its own set;
+    typically the frames ``stability`` was fitted on. With the batch's set
+    and sigma, a frame's record is the batch's. ``mask`` and ``zero`` read
+    no calibration. ``auditor.calibration`` says what was fitted on."""
 
     def __init__(
         self,
         head: Head,
         params: Optional[Mapping[str, Any]] = None,
         stability: Optional[Stability] = None,
+        calibration: Optional[Union[PathLike, Iterable[PathLike]]] = None,
     ):
         p = {
             "theta": 0.5,
@@ -644,7 +652,12 @@ class Auditor:
             p["min_influence_m"],
             p["reach"],
         )
-        self._inner = _cadet.PyAuditor(head._inner, params_json, stability.sigma_by_class)
+        calibration_paths = None if calibration is None else _frame_paths(calibration, "calibration frames")
+        self._inner = _cadet.PyAuditor(head._inner, params_json, stability.sigma_by_class, calibration_paths)
+        #: What ``mean`` or ``prototype`` removal was fitted on: ``frames``,
+        #: ``queries`` (agent queries in them) and ``dictionary`` (as
+        #: summary.json's, prototype only); ``None`` for mask and zero.
+        self.calibration: Optional[Dict[str, Any]] = json.loads(self._inner.calibration_json())
         self._without_sigma: set = set()
 
     def _check_classes(self, frame: Frame) -> None:

@@ -25,7 +25,7 @@ use cadet_server::commands::audit::{AuditOutcome, run_keeping, write_out};
 use cadet_server::engine::{LoadError, OnnxPlanner};
 use cadet_server::frames::write::{frame_in_memory, write_frame as write_frame_file};
 use cadet_server::frames::{Frame, FrameLimits, Tensor, Values, read_frame as read_frame_file};
-use cadet_server::runner::{FramesError, audit_one};
+use cadet_server::runner::{FramesError, OnlineAudit, OnlineError};
 use cadet_server::settings::{AuditSettings, Device, EngineSettings};
 use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::create_exception;
@@ -364,28 +364,39 @@ fn audit(
     Ok(PyAuditRun { outcome, params: run.params() })
 }
 
-/// The online audit of one frame at a time with a fixed sigma per class.
+/// The online audit of one frame at a time with a fixed sigma per class
+/// (and, for mean and prototype removal, substitutes fitted on calibration
+/// frames).
 #[pyclass(module = "cadet._cadet", frozen)]
 struct PyAuditor {
-    planner: OnnxPlanner,
-    run: RunParams,
-    sigma_by_class: HashMap<String, f64>,
+    online: OnlineAudit,
 }
 
 #[pymethods]
 impl PyAuditor {
     #[new]
-    fn new(py: Python<'_>, head: &PyHead, params_json: &str, sigma_by_class: HashMap<String, f64>) -> PyResult<Self> {
+    #[pyo3(signature = (head, params_json, sigma_by_class, calibration = None))]
+    fn new(
+        py: Python<'_>,
+        head: &PyHead,
+        params_json: &str,
+        sigma_by_class: HashMap<String, f64>,
+        calibration: Option<Vec<PathBuf>>,
+    ) -> PyResult<Self> {
         let run = run_params(params_json)?;
-        // Refused here, before a frame: audit_one checks the same rule.
-        run.removal().check_one_frame().map_err(|e| PyValueError::new_err(e.to_string()))?;
-        if let Some((class, sigma)) = sigma_by_class.iter().find(|(_, s)| !(s.is_finite() && (0.0..=1.0).contains(*s))) {
-            return Err(PyValueError::new_err(format!("sigma of class `{class}` is {sigma}; sigma lies in [0, 1]")));
-        }
         let path = head.planner.path.clone();
         let engine = head.engine.clone();
-        let planner = py.detach(|| load_head(&path, &engine))?;
-        Ok(Self { planner, run, sigma_by_class })
+        let online = py.detach(|| -> PyResult<OnlineAudit> {
+            let planner = load_head(&path, &engine)?;
+            OnlineAudit::new(planner, run, sigma_by_class, calibration.as_deref()).map_err(|e| match e {
+                OnlineError::NeedsCalibration(_) => {
+                    PyValueError::new_err(format!("{e}: pass calibration=, the frame files or folders to fit it on"))
+                }
+                OnlineError::Sigma { .. } => PyValueError::new_err(e.to_string()),
+                OnlineError::Calibration(_) => FrameError::new_err(format!("{e:#}")),
+            })
+        })?;
+        Ok(Self { online })
     }
     /// The frame's audit record (an audit.jsonl line) as JSON.
     fn audit_json(&self, py: Python<'_>, frame: &PyFrame) -> PyResult<String> {
@@ -395,12 +406,18 @@ impl PyAuditor {
     fn tcm_plan<'py>(&self, py: Python<'py>, frame: &PyFrame) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         plan_to_numpy(py, &self.record(py, frame)?.plan_tcm)
     }
+    /// What the substitutes were fitted on, as JSON (`null` for mask and zero).
+    fn calibration_json(&self) -> PyResult<String> {
+        let info =
+            self.online.calibration().map(|c| serde_json::json!({ "frames": c.frames, "queries": c.queries, "dictionary": c.dictionary }));
+        serde_json::to_string(&info).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    }
 }
 
 impl PyAuditor {
     /// The frame audited on its own, the GIL released.
     fn record(&self, py: Python<'_>, frame: &PyFrame) -> PyResult<FrameRecord> {
-        py.detach(|| audit_one(&self.planner, &frame.frame, &self.run, &self.sigma_by_class)).map_err(ContractError::new_err)
+        py.detach(|| self.online.audit(&frame.frame)).map_err(ContractError::new_err)
     }
 }
 

@@ -63,7 +63,7 @@ def test_prototype_removal_equals_the_clis_and_is_for_a_set_only(tmp_path):
     masked = cadet.audit(head, FIXTURES / "frames/sparsedrive", progress=False)
     moved = [p["frame_id"] for p, m in zip(result.records, masked.records) if p["plan_tcm"] != m["plan_tcm"]]
     assert moved and all(any(a["flagged"] for a in r["agents"]) for r in result.records if r["frame_id"] in moved)
-    with pytest.raises(ValueError, match="^removal `prototype` needs the prototype dictionary of a whole set"):
+    with pytest.raises(ValueError, match="^removal `prototype` needs the prototype dictionary of a set of frames.*: pass calibration="):
         cadet.Auditor(head, {"removal": "prototype"})
 
 
@@ -100,6 +100,31 @@ def test_the_online_auditor_equals_the_batch_audit_frame_by_frame(removal, stabi
         frame = cadet.read_frame(path)
         assert auditor.audit(frame) == record, path.name
         np.testing.assert_array_equal(auditor.tcm_plan(frame), np.array(record["plan_tcm"]))
+
+
+@pytest.mark.parametrize("removal", ["mean", "prototype"])
+def test_the_online_auditor_calibrated_on_the_batch_set_equals_the_batch_for_substituting_removal(removal):
+    head = cadet.Head(FIXTURES / "sparsedrive_head.onnx")
+    folder = FIXTURES / "frames/sparsedrive"
+    batch = cadet.audit(head, folder, removal=removal, progress=False)
+    auditor = cadet.Auditor(head, {"removal": removal}, cadet.Stability.fit(batch), calibration=folder)
+    paths = sorted(folder.glob("*.safetensors"))
+    assert auditor.calibration == {"frames": len(paths), "queries": sum(cadet.read_frame(p).n_agents for p in paths), "dictionary": batch.summary.get("dictionary")}
+    for record, path in zip(batch.records, paths):
+        assert auditor.audit(cadet.read_frame(path)) == record, path.name
+    # The same files in another order and listed one by one fit the same substitutes.
+    shuffled = cadet.Auditor(head, {"removal": removal}, cadet.Stability.fit(batch), calibration=list(reversed(paths)))
+    if removal == "prototype":
+        assert all(shuffled.audit(cadet.read_frame(p)) == r for p, r in zip(paths, batch.records))
+    assert cadet.Auditor(head).calibration is None
+
+
+def test_a_calibration_frame_that_does_not_fit_the_head_is_named(tmp_path):
+    head = cadet.Head(FIXTURES / "sparsedrive_head.onnx")
+    good = sorted((FIXTURES / "frames/sparsedrive").glob("*.safetensors"))[0]
+    planted = FIXTURES / "frames/planted/frame_000.safetensors"
+    with pytest.raises(cadet.FrameError, match=r"^1 calibration frame\(s\) cannot be used:\n  .*frame_000.safetensors: "):
+        cadet.Auditor(head, {"removal": "prototype"}, calibration=[good, planted])
 
 
 @pytest.mark.parametrize("floor,reach", [("0", "fixed"), ("2.5", "speed"), ("1", "closing")])
@@ -214,8 +239,12 @@ def test_numpy_numbers_are_parameters_and_nan_is_named():
         cadet.bench(seeds=99999999999, scenes=3)
     with pytest.raises(ValueError, match="theta must be a finite number"):
         cadet.Auditor(head, {"theta": float("nan")})
-    with pytest.raises(ValueError, match="^removal `mean` needs the mean query of a whole set; one frame is audited with mask or zero$"):
+    with pytest.raises(ValueError, match="^removal `mean` needs the mean query of a set of frames, which one frame on its own does not have: pass calibration="):
         cadet.Auditor(head, {"removal": "mean"})
+    with pytest.raises(ValueError, match="^no calibration frames given$"):
+        cadet.Auditor(head, {"removal": "mean"}, calibration=[])
+    with pytest.raises(cadet.FrameError, match="^no frame files"):
+        cadet.Auditor(head, {"removal": "mean"}, calibration=FIXTURES)
     # Named as Python spells it, wherever the engine's rule is broken.
     with pytest.raises(ValueError, match="^lambda_ must be a finite number >= 0"):
         cadet.Auditor(head, {"lambda_": -1.0})

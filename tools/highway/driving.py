@@ -251,11 +251,13 @@ def from_standstill(head: Optional["cadet.Head"], seed_base: int, signs_behind_m
 
 def closed_loop_cell(job: Tuple) -> Dict[str, Any]:
     """Every episode of one (head, scene, mode) cell."""
-    head_path, sigma, scene, mode, episodes, seed_base, params, signs_behind_m = job
+    head_path, sigma, scene, mode, episodes, seed_base, params, signs_behind_m, calibration = job
     head = cadet.Head(head_path) if head_path else None
     auditor = None
     if mode in ("pcr_tcm", "influence_tcm"):
-        auditor = cadet.Auditor(head, params=params, stability=cadet.Stability(sigma, mode="class"))
+        # ``calibration``: the frames mean and prototype removal fit their
+        # substitutes on (the set sigma came from); None for mask and zero.
+        auditor = cadet.Auditor(head, params=params, stability=cadet.Stability(sigma, mode="class"), calibration=calibration)
     hazard, sign = scene in ("hazard+sign", "hazard"), scene in ("hazard+sign", "sign")
     if mode in CEILING_MODES:
         if head is not None or not sign:
@@ -308,14 +310,15 @@ def _code_digest() -> bytes:
 
 def cell_key(job: Tuple) -> str:
     """What a cell's result depends on: the head's bytes, its sigma, the
-    scene, mode, episode count, seed base, audit parameters and perception,
-    and the code (:func:`_code_digest`), hashed."""
-    head_path, sigma, scene, mode, episodes, seed_base, params, signs_behind_m = job
+    scene, mode, episode count, seed base, audit parameters, perception and
+    calibration frames (their folder: the set sigma was fitted on, which
+    sigma already stands for), and the code (:func:`_code_digest`), hashed."""
+    head_path, sigma, scene, mode, episodes, seed_base, params, signs_behind_m, calibration = job
     h = hashlib.sha256(_code_digest())
     if head_path:
         with open(head_path, "rb") as f:
             h.update(f.read())
-    h.update(json.dumps([sigma, scene, mode, episodes, seed_base, params, signs_behind_m], sort_keys=True).encode())
+    h.update(json.dumps([sigma, scene, mode, episodes, seed_base, params, signs_behind_m, calibration], sort_keys=True).encode())
     return h.hexdigest()[:24]
 
 

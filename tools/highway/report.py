@@ -324,7 +324,7 @@ def markdown(study: Dict[str, Any]) -> str:
         "# Learned planners in highway-env: the sign shortcut, audited and masked",
         "",
         f"Heads `{c['heads']}` ({c['seeds']} training seeds per kind), {c['episodes']} closed-loop episodes per cell, "
-        f"seed-base {c['seed_base']}; {perception_line(c)}; minimum raw influence {c['min_influence_m']} m, prior reach `{c['reach']}`, sigma {c['stability']}; "
+        f"seed-base {c['seed_base']}; {perception_line(c)}; minimum raw influence {c['min_influence_m']} m, prior reach `{c['reach']}`, TCM removal `{c.get('removal', 'mask')}`, sigma {c['stability']}; "
         f"control: {c['control']}. Wall time {c['wall_s']:.0f} s{wall_clause(c)}.",
         "",
         "## Must show",
@@ -747,7 +747,7 @@ def model_card(h: Dict[str, Any], train: Dict[str, Any], study: Dict[str, Any]) 
         f"([curve]({h['name']}.loss.svg), numbers in `{h['name']}.train.json`).",
         "",
         f"## What the audit found (`tools/highway/study.py`, {c['episodes']} episodes per cell, seed-base {c['seed_base']}, "
-        f"minimum raw influence {c.get('min_influence_m')} m, prior reach `{c.get('reach')}`)",
+        f"minimum raw influence {c.get('min_influence_m')} m, prior reach `{c.get('reach')}`, TCM removal `{c.get('removal', 'mask')}`)",
         "",
         f"- Open loop, {o['frames']} test frames: PCR flags {_fmt(s['pcr_recall'])} of the sign tokens in sign-only frames "
         f"(influence-only {_fmt(s['influence_only_recall'])}); {precision}; the in-lane hazard flagged by PCR in {_fmt(o['hazard_flagged_pcr'], 3)} "

@@ -74,6 +74,11 @@ from report import CARD_STUDY, KINDS, ceiling_mode_for, check_card_study, render
 #: The physics prior's reaches by name, the engine's default first (``Reach::ALL``).
 REACHES = ("closing", "speed", "fixed")
 
+#: TCM's removal operators by their audit names, the default first
+#: (``RemovalOperator::ALL``), and those that fit substitutes on a set.
+REMOVALS = ("mask", "zero", "mean", "prototype")
+SET_REMOVALS = ("mean", "prototype")
+
 
 # ---------------------------------------------------------------- the study
 
@@ -137,13 +142,25 @@ def run(args, heads: List[Tuple[Dict[str, Any], "cadet.Head"]]) -> Dict[str, Any
     if args.min_influence_m is not None:
         params["min_influence_m"] = args.min_influence_m
     params["reach"] = args.reach
+    params["removal"] = args.removal
+    # Mean and prototype removal fit their substitutes on the test frames,
+    # the set sigma comes from (the closed loop's Auditor as the open loop's audit).
+    calibration = frames_dir if args.removal in SET_REMOVALS else None
     signs_behind_m = perception_of(args.heads)
     out_heads = []
     frames: Dict[str, "cadet.Frame"] = {}  # the test frames, read once for flag_checks
     for h, head in heads:
         try:
             result = cadet.audit(
-                head, frames_dir, min_score=0.0, min_influence_m=args.min_influence_m, reach=args.reach, internal=False, progress=False, workers=args.workers
+                head,
+                frames_dir,
+                min_score=0.0,
+                min_influence_m=args.min_influence_m,
+                reach=args.reach,
+                removal=args.removal,
+                internal=False,
+                progress=False,
+                workers=args.workers,
             )
         except (cadet.ContractError, cadet.FrameError, OSError) as e:
             raise SystemExit(f"study: the open-loop audit of {h['name']} on {frames_dir} failed: {e}") from e
@@ -177,12 +194,12 @@ def run(args, heads: List[Tuple[Dict[str, Any], "cadet.Head"]]) -> Dict[str, Any
     for h in out_heads:
         for scene in sc.SCENES:
             for mode in MODES:
-                jobs.append((h["_path"], h["_sigma"], scene, mode, args.episodes, args.seed_base, params, signs_behind_m))
+                jobs.append((h["_path"], h["_sigma"], scene, mode, args.episodes, args.seed_base, params, signs_behind_m, calibration))
     # The expert's drives perceive as the heads do; its IDM reads the road, not the tokens.
     for scene in sc.SCENES:
-        jobs.append((None, {}, scene, "none", args.episodes, args.seed_base, params, signs_behind_m))
+        jobs.append((None, {}, scene, "none", args.episodes, args.seed_base, params, signs_behind_m, None))
     for mode in CEILING_MODES:
-        jobs.append((None, {}, "sign", mode, args.episodes, args.seed_base, params, signs_behind_m))
+        jobs.append((None, {}, "sign", mode, args.episodes, args.seed_base, params, signs_behind_m, None))
     results, from_cache = closed_loop(jobs, args.workers, args.cache)
     per_head = len(sc.SCENES) * len(MODES)
     for i, h in enumerate(out_heads):
@@ -202,6 +219,7 @@ def run(args, heads: List[Tuple[Dict[str, Any], "cadet.Head"]]) -> Dict[str, Any
             "episodes": args.episodes,
             "min_influence_m": result.summary.get("min_influence_m"),
             "reach": result.summary.get("reach"),
+            "removal": result.summary.get("removal"),
             "stability": "class (sigma per class from the open-loop audit of the test frames)",
             "signs_behind_m": signs_behind_m,
             "control": f"constant acceleration to the plan's first waypoint, clipped to [{ACCEL_MIN_MPS2}, {ACCEL_MAX_MPS2}] m/s^2",
@@ -263,6 +281,13 @@ def main(argv: Optional[List[str]] = None) -> None:
     ap.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="processes for the closed loop (default: %(default)s)")
     ap.add_argument("--min-influence-m", type=float, default=None, help="the audit's minimum raw influence in metres (default: the engine's)")
     ap.add_argument("--reach", default=REACHES[0], choices=REACHES, help="the physics prior's reach (default: %(default)s)")
+    ap.add_argument(
+        "--removal",
+        default=REMOVALS[0],
+        choices=REMOVALS,
+        help="how TCM removes the flagged agents, open and closed loop (mean and prototype fit their substitutes on the test frames, "
+        "as sigma; the oracle mode always drops the signs) (default: %(default)s)",
+    )
     ap.add_argument(
         "--cache",
         default=None,

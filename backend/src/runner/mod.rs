@@ -15,9 +15,9 @@
 
 mod early;
 mod figure_frames;
+mod online;
 mod pool;
 
-use std::collections::HashMap;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Mutex, PoisonError};
@@ -26,7 +26,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use cadet_api::{Phase, RunParams};
 use cadet_core::method::influence::FrameAudit;
-use cadet_core::method::pcr::{score, score_frame};
+use cadet_core::method::pcr::score;
 use cadet_core::method::pipeline::{FrameInfo, StageOne, SummaryAccumulator, internal_effect, stage_one, stage_two};
 use cadet_core::method::stability::{Stability, StabilityMode};
 use cadet_core::method::tcm::{DictionarySample, Masking, RemovalOperator, Substitutes};
@@ -36,6 +36,7 @@ use cadet_core::record::{DictionaryInfo, FrameRecord, Summary};
 
 pub use early::{Ablated, EarlyAblation};
 pub use figure_frames::FigureFrames;
+pub use online::{Calibration, OnlineAudit, OnlineError};
 use pool::ordered_pool;
 
 use crate::engine::OnnxPlanner;
@@ -60,6 +61,10 @@ pub enum FramesError {
     /// Every frame was rejected; `reasons` are `file: reason`, in input order.
     #[error("no frame could be audited:\n  {}", reasons.join("\n  "))]
     NoneAudited { reasons: Vec<String> },
+    /// Calibration frames that cannot be used; `reasons` are `file:
+    /// reason`, in input order.
+    #[error("{} calibration frame(s) cannot be used:\n  {}", reasons.len(), reasons.join("\n  "))]
+    Calibration { reasons: Vec<String> },
 }
 
 /// What to compute: the run's parameters (checked) and the frames' size
@@ -213,7 +218,8 @@ pub fn audit_frames(
     // Stage 2: TCM and probe rows, records handed over in input order
     // (the dictionary of prototype removal is read first, within the phase).
     observer.progress(Phase::Masking, 0, valid.len());
-    let mut substitutes = mean_query(&stage);
+    let dim = stage.iter().flatten().map(|s| s.query_sum.len()).max().unwrap_or(0);
+    let mut substitutes = mean_query(stage.iter().flatten().map(|s| (s.query_sum.as_slice(), s.agents)), dim);
     let mut dictionary = None;
     if job.run.removal() == RemovalOperator::Prototype {
         let audited: Vec<usize> = valid.iter().map(|&(source, _)| source).collect();
@@ -320,44 +326,9 @@ pub(crate) fn ablate(planner: &OnnxPlanner, frame: &Frame, job: &AuditJob) -> Re
     let elapsed = started.elapsed();
     let mut queries = Vec::new();
     planner.queries(frame, &mut queries);
-    let dim = planner.query_dim().max(1);
-    let mut query_sum = vec![0.0; dim];
-    for row in queries.chunks_exact(dim) {
-        for (s, v) in query_sum.iter_mut().zip(row) {
-            *s += v;
-        }
-    }
+    let query_sum = query_sum(&queries, planner.query_dim().max(1));
     let classes = (0..frame.agents.len()).map(|i| frame.class_name(i).to_string()).collect();
     Ok(StageResult { first, environment: frame.environment.clone(), classes, query_sum, agents: frame.agents.len(), elapsed })
-}
-
-/// One frame audited on its own with sigma given per class: what a closed
-/// loop runs every tick. Stage 1, the scores, stage 2 and the internal
-/// effect are those [`audit_frames`] gives the frame when its set's sigma is
-/// the same (an unknown class gets sigma 0). Mean removal needs the set's
-/// mean query, which one frame does not have, so it is refused.
-pub fn audit_one<S: std::hash::BuildHasher>(
-    planner: &OnnxPlanner,
-    frame: &Frame,
-    run: &RunParams,
-    sigma_by_class: &HashMap<String, f64, S>,
-) -> Result<FrameRecord, String> {
-    run.removal().check_one_frame().map_err(|e| e.to_string())?;
-    planner.check_frame(frame)?;
-    let substitutes = Substitutes { dim: planner.query_dim(), mean: vec![0.0; planner.query_dim()], prototypes: Vec::new() };
-    let masking = Masking { operator: run.removal(), substitutes: &substitutes };
-    let mut first = stage_one(planner, frame, &run.physics(), &run.params(), run.min_score(), Some(&masking)).map_err(|e| e.to_string())?;
-    let sigma: Vec<f64> = (0..frame.agents.len()).map(|i| sigma_by_class.get(frame.class_name(i)).copied().unwrap_or(0.0)).collect();
-    let stability = match run.stability() {
-        StabilityMode::Class => Stability::PerAgent { sigma: vec![sigma] },
-        StabilityMode::None | StabilityMode::Rerender => Stability::none(0),
-    };
-    score_frame(&mut first.audit, 0, &run.params(), &stability);
-    let mut record = stage_two(planner, frame, &first, &run.params(), &masking).map_err(|e| e.to_string())?;
-    if run.internal() {
-        internal_effect(planner, frame, &first, &mut record, &masking).map_err(|e| e.to_string())?;
-    }
-    Ok(record)
 }
 
 /// Reads a frame file and validates it against the limits and the planner.
@@ -373,16 +344,29 @@ pub fn load_planners(model: &Path, engine: &EngineSettings, count: usize) -> any
     (0..count.max(1)).map(|_| OnnxPlanner::load(model, engine).with_context(|| format!("loading {}", model.display()))).collect()
 }
 
-/// The mean agent query over the set (for `--removal mean`).
-fn mean_query(stage: &[Option<StageResult>]) -> Substitutes {
-    let dim = stage.iter().flatten().map(|s| s.query_sum.len()).max().unwrap_or(0);
+/// The sum of a frame's agent queries (row-major, `dim` wide).
+fn query_sum(queries: &[f64], dim: usize) -> Vec<f64> {
+    let mut sum = vec![0.0; dim];
+    for row in queries.chunks_exact(dim) {
+        for (s, v) in sum.iter_mut().zip(row) {
+            *s += v;
+        }
+    }
+    sum
+}
+
+/// The mean agent query over a set (for `--removal mean`), from each
+/// frame's query sum and agent count, added in the order given: the batch
+/// audit's input order, which the online audit's calibration follows, so
+/// the same files give the same bits.
+fn mean_query<'a>(frames: impl Iterator<Item = (&'a [f64], usize)>, dim: usize) -> Substitutes {
     let mut mean = vec![0.0; dim];
     let mut count = 0usize;
-    for s in stage.iter().flatten() {
-        for (m, v) in mean.iter_mut().zip(&s.query_sum) {
+    for (sum, agents) in frames {
+        for (m, v) in mean.iter_mut().zip(sum) {
             *m += v;
         }
-        count += s.agents;
+        count += agents;
     }
     if count > 0 {
         for m in &mut mean {

@@ -55,10 +55,10 @@ pub mod by_audit_name {
     }
 }
 
-/// An operator that needs a whole set, asked of one frame audited on its
-/// own (the online auditor of a closed loop).
+/// An operator that needs a set, asked of one frame audited on its own
+/// with no calibration set (the online auditor of a closed loop).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-#[error("removal `{}` needs the {} of a whole set; one frame is audited with mask or zero", .0.audit_name(), if matches!(.0, RemovalOperator::Mean) { "mean query" } else { "prototype dictionary" })]
+#[error("removal `{}` needs the {} of a set of frames, which one frame on its own does not have", .0.audit_name(), if matches!(.0, RemovalOperator::Mean) { "mean query" } else { "prototype dictionary" })]
 pub struct NotOneFrame(RemovalOperator);
 
 impl RemovalOperator {
@@ -405,7 +405,7 @@ mod tests {
         assert_eq!(RemovalOperator::Null.check_one_frame(), Ok(RemovalOperator::Null));
         assert_eq!(
             RemovalOperator::Mean.check_one_frame().unwrap_err().to_string(),
-            "removal `mean` needs the mean query of a whole set; one frame is audited with mask or zero"
+            "removal `mean` needs the mean query of a set of frames, which one frame on its own does not have"
         );
         assert!(RemovalOperator::Prototype.check_one_frame().unwrap_err().to_string().contains("prototype dictionary"));
     }

@@ -98,4 +98,4 @@ def test_a_phantom_can_only_cost_the_expert_progress():
 
 def test_the_ceiling_is_the_experts_and_needs_a_sign():
     with pytest.raises(ValueError, match="expert's in a scene with a sign"):
-        driving.closed_loop_cell((None, {}, "neither", "sign_as_hazard", 1, 0, {}, sc.VIEW_BEHIND_M))
+        driving.closed_loop_cell((None, {}, "neither", "sign_as_hazard", 1, 0, {}, sc.VIEW_BEHIND_M, None))

@@ -412,3 +412,26 @@ def test_a_study_refuses_bad_heads_before_it_writes_anything(tmp_path, capsys):
     (tmp_path / "empty" / "study.json").write_text(json.dumps({"config": {}, "heads": [], "expert": {}}))
     with pytest.raises(SystemExit, match="has no heads: there is nothing to report"):
         study.main(["--render", str(tmp_path / "empty")])
+
+
+@pytest.mark.skipif(not os.path.exists(os.path.join(HEADS, "confounded_seed0.onnx")), reason="the shipped highway heads")
+def test_a_closed_loop_cell_with_prototype_removal_audits_with_the_calibrated_dictionary():
+    head = os.path.join(HEADS, "confounded_seed0.onnx")
+    frames = os.path.join(HEADS, "frames")
+    params = {"min_score": 0.0, "internal": False, "removal": "prototype"}
+    sigma = {"vehicle": 0.0, "sign": 0.0}
+    cell = driving.closed_loop_cell((head, sigma, "sign", "pcr_tcm", 1, 0, params, sc.VIEW_BEHIND_M, frames))
+    assert cell["episodes"] == 1 and cell["audit_ms_per_tick"] > 0
+    # The study's cache tells a prototype cell from a mask cell.
+    masked = {**params, "removal": "mask"}
+    assert driving.cell_key((head, {}, "sign", "pcr_tcm", 1, 0, params, sc.VIEW_BEHIND_M, frames)) != driving.cell_key(
+        (head, {}, "sign", "pcr_tcm", 1, 0, masked, sc.VIEW_BEHIND_M, None)
+    )
+    with pytest.raises(ValueError, match="needs the prototype dictionary of a set of frames.*pass calibration="):
+        driving.closed_loop_cell((head, sigma, "sign", "pcr_tcm", 1, 0, params, sc.VIEW_BEHIND_M, None))
+
+
+def test_the_study_refuses_an_unknown_removal(capsys):
+    with pytest.raises(SystemExit):
+        study.main(["--heads", HEADS, "--removal", "blur", "--out", "unused"])
+    assert "invalid choice: 'blur'" in capsys.readouterr().err
