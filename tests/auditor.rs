@@ -142,6 +142,20 @@ fn the_online_audit_calibrated_on_the_batch_set_gives_the_batch_records_for_mean
         let run_params = RunParams::new(AuditParams::default(), MinScore::REAL_FRAMES, operator, StabilityMode::Class, true).unwrap();
         let batch_job = AuditJob { run: run_params, limits: FrameLimits::default() };
         let (batch, heard) = run(&sources, &planners, &batch_job, None);
+        // Prototype removal's dictionary pass is a phase of its own, between the two.
+        let phases: Vec<&str> = heard
+            .iter()
+            .filter(|h| ["ablation ", "dictionary ", "masking "].iter().any(|p| h.starts_with(p)))
+            .map(String::as_str)
+            .collect();
+        let n = sources.len();
+        let mut expected = vec![format!("ablation 0/{n}")];
+        expected.extend((1..=n).map(|k| format!("ablation {k}/{n}")));
+        if operator == RemovalOperator::Prototype {
+            expected.extend((0..=n).map(|k| format!("dictionary {k}/{n}")));
+        }
+        expected.extend((0..=n).map(|k| format!("masking {k}/{n}")));
+        assert_eq!(phases, expected, "{}", operator.audit_name());
         let sigma: HashMap<String, f64> = batch.summary.sigma_by_class.clone().into_iter().collect();
         // Calibrated on the folder, listed as the batch lists it.
         let online =

@@ -16,7 +16,7 @@ use wasm_bindgen_test::wasm_bindgen_test as test;
 #[cfg(target_arch = "wasm32")]
 wasm_bindgen_test::wasm_bindgen_test_configure!(run_in_browser);
 
-use cadet_api::{Event, Phase, RunInfo, RunStatus, parse_event};
+use cadet_api::{Event, EventLine, Phase, Progress, RunInfo, RunParams, RunStatus, parse_event};
 use cadet_core::method::physics::PhysicsParams;
 use cadet_report::audit_figures::frame_view;
 use cadet_report::audit_tables::summary_tables;
@@ -297,14 +297,19 @@ fn the_frame_table_keys_walk_the_rows_and_stop_at_the_ends() {
 #[test]
 fn a_screen_reader_hears_the_phases_change_not_every_frame() {
     let running = RunStatus::Running;
-    assert_eq!(progress_words(RunStatus::Queued, None, None), "");
+    assert_eq!(progress_words(RunStatus::Queued, None, None, None), "");
     // Every frame of the ablation phase says the same words: nothing new to announce.
-    let during: Vec<String> = (0..8).map(|k| progress_words(running, Some((k, 8)), None)).collect();
+    let during: Vec<String> = (0..8).map(|k| progress_words(running, Some((k, 8)), None, None)).collect();
     assert!(during.iter().all(|w| w == "Ablation running."), "{during:?}");
-    assert_eq!(progress_words(running, Some((8, 8)), Some((3, 8))), "Ablation done; masking running.");
-    assert_eq!(progress_words(running, Some((8, 8)), Some((8, 8))), "Masking done.");
-    assert_eq!(progress_words(RunStatus::Done, Some((8, 8)), Some((8, 8))), "Run done.");
-    assert_eq!(progress_words(RunStatus::Interrupted, Some((3, 8)), None), "Run interrupted.");
+    assert_eq!(progress_words(running, Some((8, 8)), None, Some((3, 8))), "Ablation done; masking running.");
+    assert_eq!(progress_words(running, Some((8, 8)), None, Some((8, 8))), "Masking done.");
+    assert_eq!(progress_words(RunStatus::Done, Some((8, 8)), None, Some((8, 8))), "Run done.");
+    assert_eq!(progress_words(RunStatus::Interrupted, Some((3, 8)), None, None), "Run interrupted.");
+    // Prototype removal's dictionary pass, from its start to the masking phase.
+    for done in [0, 5, 8] {
+        assert_eq!(progress_words(running, Some((8, 8)), Some((done, 8)), None), "Ablation done; dictionary running.");
+    }
+    assert_eq!(progress_words(running, Some((8, 8)), Some((8, 8)), Some((0, 8))), "Ablation done; masking running.");
 }
 
 #[test]
@@ -326,4 +331,29 @@ fn a_refusal_marks_every_field_it_is_about() {
     assert_eq!(form(|f| (f.theta, f.lambda, f.min_score) = (2.0, -1.0, 3.0)), ["theta", "lambda", "min_score"]);
     let theta = AuditForm { theta: 7.0, ..AuditForm::default() };
     assert!(theta.params_json().unwrap_err().contains("theta"));
+}
+
+#[test]
+fn a_prototype_run_counts_its_dictionary_pass_and_its_fraction_never_steps_back() {
+    let mut run = RunView::new("r1");
+    run.params = Some(RunParams::from_request(Some(r#"{"removal": "prototype"}"#)).unwrap());
+    assert!(run.has_dictionary(), "known from the parameters before the phase starts");
+    let mut seen = vec![run.fraction()];
+    let mut id = 0;
+    for (phase, done) in
+        [(Phase::Ablation, 0), (Phase::Ablation, 6), (Phase::Dictionary, 0), (Phase::Dictionary, 3), (Phase::Dictionary, 6)]
+            .into_iter()
+            .chain([(Phase::Masking, 0), (Phase::Masking, 6)])
+    {
+        id += 1;
+        run.apply(EventLine { id: Some(id), event: Event::Progress(Progress { phase, done, total: 6 }) });
+        seen.push(run.fraction());
+    }
+    assert!(seen.windows(2).all(|w| w[0] <= w[1]), "{seen:?}");
+    assert!((seen[4] - 0.5).abs() < 1e-12, "ablation done, dictionary half: {}", seen[4]);
+    assert_eq!(run.dictionary, Some((6, 6)));
+    // A mask run has no dictionary phase: two phases, each half.
+    let mut masked = RunView::new("r2");
+    masked.apply(EventLine { id: Some(1), event: Event::Progress(Progress { phase: Phase::Ablation, done: 6, total: 6 }) });
+    assert!(!masked.has_dictionary() && (masked.fraction() - 0.5).abs() < 1e-12);
 }

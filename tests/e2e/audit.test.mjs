@@ -136,6 +136,7 @@ test('audit a planner: upload, stream, summary, bird’s-eye view, errors, histo
     assert.equal(await page.getAttribute('#frame-table', 'aria-labelledby'), 'frames-title');
     assert.equal(await page.getAttribute('#progress-ablation', 'value'), '8');
     assert.equal(await page.getAttribute('#progress-masking', 'value'), '8');
+    assert.equal(await page.$('#progress-dictionary'), null, 'a mask run has no dictionary pass');
     assert.match(await page.textContent('#run .sub'), /planted_head · 8 frame file\(s\) · θ 0\.45/);
     assert.deepEqual(await page.$$eval('#frame-table tbody tr:first-child td', (t) => t.map((c) => c.textContent.trim())).then((c) => c.slice(0, 4)),
       ['1', 'planted-000', 'sunny', '6']);
@@ -481,6 +482,12 @@ test('a link to a run that does not exist says so; a refusal goes when the param
     assert.match(await page.textContent('#audit-removal-hint'), /k-means dictionary of context prototypes/);
     await page.click('#start-audit');
     await page.waitForSelector('#summary', { timeout: 60000 });
+    // Its dictionary pass is a phase of its own, between the two others.
+    const bars = await page.$$eval('.phases .phase', (p) => p.map((x) => x.textContent.trim()));
+    assert.equal(bars.length, 3, bars.join(' | '));
+    assert.match(bars[1], /^2dictionary: k-means of the set's agent queries8 \/ 8 frames$/);
+    assert.match(bars[2], /^3masking/);
+    assert.equal(await page.getAttribute('#progress-dictionary', 'value'), '8');
     const notes = await page.textContent('#summary .summary-notes');
     assert.match(notes, /theta 0\.4, rho_lo 0\.2, rho_hi 0\.6.*TCM removal prototype/);
     assert.match(notes, /CSI-rho deletes the agents with rho < rho_lo/);

@@ -37,6 +37,10 @@ import cadet  # noqa: E402
 
 
 MODES = ("none", "pcr_tcm", "influence_tcm", "oracle")
+
+#: The modes that audit every tick (with the study's removal operator);
+#: the others never call the Auditor.
+AUDITED_MODES = ("pcr_tcm", "influence_tcm")
 #: The expert that takes the sign for the hazard of the confounded logs
 #: (``scenario.Phantom``), in ``sign`` scenes: forgetting the phantom once
 #: the sign is out of view, as a head that plans from one frame must, or
@@ -254,7 +258,7 @@ def closed_loop_cell(job: Tuple) -> Dict[str, Any]:
     head_path, sigma, scene, mode, episodes, seed_base, params, signs_behind_m, calibration = job
     head = cadet.Head(head_path) if head_path else None
     auditor = None
-    if mode in ("pcr_tcm", "influence_tcm"):
+    if mode in AUDITED_MODES:
         # ``calibration``: the frames mean and prototype removal fit their
         # substitutes on (the set sigma came from); None for mask and zero.
         auditor = cadet.Auditor(head, params=params, stability=cadet.Stability(sigma, mode="class"), calibration=calibration)

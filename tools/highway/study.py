@@ -16,9 +16,12 @@ reference:
 - ``none``: the head's plan;
 - ``pcr_tcm``: every tick the frame is audited by the ``cadet.Auditor``
   (sigma per class from the open-loop audit of the logged test frames, the
-  calibration set) and the head re-plans with PCR's flagged agents masked;
+  calibration set) and the head re-plans with PCR's flagged agents masked
+  (``--removal``: dropped, the default ``mask``; or replaced by zeros, by
+  the mean query, or by each prototype of the k-means dictionary with the
+  plans averaged, mean and prototype fitted on the same test frames);
 - ``influence_tcm``: the same with influence-only's flags;
-- ``oracle``: every sign masked.
+- ``oracle``: every sign dropped (whatever ``--removal``).
 
 And the shortcut's ceiling: the expert drives the ``sign`` scenes taking the
 sign for the hazard of the confounded logs (``scenario.Phantom``), forgetting
@@ -34,7 +37,7 @@ episode ends at 30 s or at the first collision. The driving is
 ``driving.py``'s, the open loop's counts ``openloop.py``'s and the summary,
 ``study.md``, the figures and the cards ``report.py``'s.
 
-    python tools/highway/study.py [--heads fixtures/highway] [--seed-base 0] [--seeds 5] [--episodes 100] --out DIR
+    python tools/highway/study.py [--heads fixtures/highway] [--seed-base 0] [--seeds 5] [--episodes 100] [--removal mask] --out DIR
     python tools/highway/study.py --render DIR [--cards]
 
 writes ``study.json`` (keys fixed, issue 14), ``study.md`` and SVG figures;
@@ -66,7 +69,7 @@ import cadet  # noqa: E402
 # The closed loop lives in driving.py (whose bytes key the cell cache), the
 # open loop's counts in openloop.py and the report in report.py; this file
 # runs them.
-from driving import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, CEILING_MODES, MAX_EPISODES, MAX_SEED_BASE, MODES, closed_loop, from_standstill  # noqa: E402
+from driving import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, AUDITED_MODES, CEILING_MODES, MAX_EPISODES, MAX_SEED_BASE, MODES, closed_loop, from_standstill  # noqa: E402
 from openloop import flag_checks, open_loop  # noqa: E402
 from report import CARD_STUDY, KINDS, ceiling_mode_for, check_card_study, render, summarise, write_report  # noqa: E402
 
@@ -142,9 +145,11 @@ def run(args, heads: List[Tuple[Dict[str, Any], "cadet.Head"]]) -> Dict[str, Any
     if args.min_influence_m is not None:
         params["min_influence_m"] = args.min_influence_m
     params["reach"] = args.reach
-    params["removal"] = args.removal
+    # Only the audited modes remove with the chosen operator, so only their
+    # cells carry it: the others' cached cells serve a study of any removal.
     # Mean and prototype removal fit their substitutes on the test frames,
     # the set sigma comes from (the closed loop's Auditor as the open loop's audit).
+    audited_params = {**params, "removal": args.removal}
     calibration = frames_dir if args.removal in SET_REMOVALS else None
     signs_behind_m = perception_of(args.heads)
     out_heads = []
@@ -194,7 +199,20 @@ def run(args, heads: List[Tuple[Dict[str, Any], "cadet.Head"]]) -> Dict[str, Any
     for h in out_heads:
         for scene in sc.SCENES:
             for mode in MODES:
-                jobs.append((h["_path"], h["_sigma"], scene, mode, args.episodes, args.seed_base, params, signs_behind_m, calibration))
+                audited = mode in AUDITED_MODES
+                jobs.append(
+                    (
+                        h["_path"],
+                        h["_sigma"],
+                        scene,
+                        mode,
+                        args.episodes,
+                        args.seed_base,
+                        audited_params if audited else params,
+                        signs_behind_m,
+                        calibration if audited else None,
+                    )
+                )
     # The expert's drives perceive as the heads do; its IDM reads the road, not the tokens.
     for scene in sc.SCENES:
         jobs.append((None, {}, scene, "none", args.episodes, args.seed_base, params, signs_behind_m, None))

@@ -216,14 +216,13 @@ pub fn audit_frames(
         f.audit = a;
     }
     // Stage 2: TCM and probe rows, records handed over in input order
-    // (the dictionary of prototype removal is read first, within the phase).
-    observer.progress(Phase::Masking, 0, valid.len());
+    // (the dictionary of prototype removal is read first, a phase of its own).
     let dim = stage.iter().flatten().map(|s| s.query_sum.len()).max().unwrap_or(0);
     let mut substitutes = mean_query(stage.iter().flatten().map(|s| (s.query_sum.as_slice(), s.agents)), dim);
     let mut dictionary = None;
     if job.run.removal() == RemovalOperator::Prototype {
         let audited: Vec<usize> = valid.iter().map(|&(source, _)| source).collect();
-        let (prototypes, info, unread) = prototype_dictionary(planners, sources, &audited, &job.limits, cancel, substitutes.dim)?;
+        let (prototypes, info, unread) = prototype_dictionary(planners, sources, &audited, &job.limits, cancel, substitutes.dim, observer)?;
         substitutes.prototypes = prototypes;
         dictionary = Some(info);
         // A frame the pass could not read again is rejected now: audited
@@ -237,9 +236,9 @@ pub fn audit_frames(
             if valid.is_empty() {
                 return Err(none_audited(sources, &mut rejected));
             }
-            observer.progress(Phase::Masking, 0, valid.len());
         }
     }
+    observer.progress(Phase::Masking, 0, valid.len());
     let masking = Masking { operator: job.run.removal(), substitutes: &substitutes };
     let mut summary = SummaryAccumulator::new(job.run.params(), job.run.min_score(), job.run.stability())
         .with_reach(job.run.reach())
@@ -392,9 +391,11 @@ fn prototype_dictionary(
     limits: &FrameLimits,
     cancel: &AtomicBool,
     dim: usize,
+    observer: &mut dyn Observer,
 ) -> anyhow::Result<(Vec<Vec<f64>>, DictionaryInfo, Vec<Rejection>)> {
     let mut sample = DictionarySample::new(dim);
     let mut unread = Vec::new();
+    observer.progress(Phase::Dictionary, 0, audited.len());
     ordered_pool(
         audited,
         planners,
@@ -410,6 +411,7 @@ fn prototype_dictionary(
                 Ok(queries) => sample.offer(&queries),
                 Err(e) => unread.push((audited[k], e)),
             }
+            observer.progress(Phase::Dictionary, k + 1, audited.len());
             Ok(())
         },
     )?;

@@ -141,8 +141,10 @@ pub struct RunView {
     /// Number of uploaded frame files, when known.
     pub files: Option<usize>,
     pub status: RunStatus,
-    /// `(done, total)` of each phase, once it has started.
+    /// `(done, total)` of each phase, once it has started (the dictionary:
+    /// prototype removal only).
     pub ablation: Option<(usize, usize)>,
+    pub dictionary: Option<(usize, usize)>,
     pub masking: Option<(usize, usize)>,
     pub frames: Vec<FrameRecord>,
     pub rows: Vec<FrameRow>,
@@ -167,6 +169,7 @@ impl RunView {
             files: None,
             status: RunStatus::Queued,
             ablation: None,
+            dictionary: None,
             masking: None,
             frames: Vec::new(),
             rows: Vec::new(),
@@ -222,6 +225,7 @@ impl RunView {
                 }
                 match phase {
                     Phase::Ablation => self.ablation = Some((done, total)),
+                    Phase::Dictionary => self.dictionary = Some((done, total)),
                     Phase::Masking => self.masking = Some((done, total)),
                 }
             }
@@ -249,13 +253,24 @@ impl RunView {
         }
     }
 
-    /// Fraction of both phases done, in [0, 1].
+    /// Whether the run has a dictionary phase: prototype removal (known
+    /// from its parameters before the phase starts, so the fraction done
+    /// never steps back when it does).
+    pub fn has_dictionary(&self) -> bool {
+        self.dictionary.is_some() || self.params.as_ref().is_some_and(|p| p.removal() == RemovalOperator::Prototype)
+    }
+
+    /// Fraction of the run's phases done, each counted alike, in [0, 1].
     pub fn fraction(&self) -> f64 {
         let part = |p: Option<(usize, usize)>| p.map_or(0.0, |(d, t)| if t == 0 { 1.0 } else { (d as f64 / t as f64).min(1.0) });
         if self.status == RunStatus::Done {
             return 1.0;
         }
-        0.5 * (part(self.ablation) + part(self.masking))
+        if self.has_dictionary() {
+            (part(self.ablation) + part(self.dictionary) + part(self.masking)) / 3.0
+        } else {
+            0.5 * (part(self.ablation) + part(self.masking))
+        }
     }
 }
 
@@ -285,13 +300,19 @@ pub fn run_params(params: Option<&RunParams>) -> AuditParams {
 /// What a screen reader hears of a run's progress: a phase starting or
 /// ending and the run's end, not every frame (a 10,000-frame run streams
 /// 20,000 progress events).
-pub fn progress_words(status: RunStatus, ablation: Option<(usize, usize)>, masking: Option<(usize, usize)>) -> String {
+pub fn progress_words(
+    status: RunStatus,
+    ablation: Option<(usize, usize)>,
+    dictionary: Option<(usize, usize)>,
+    masking: Option<(usize, usize)>,
+) -> String {
     let running = |p: Option<(usize, usize)>| p.is_some_and(|(done, total)| done < total);
     match status {
         RunStatus::Done => String::from("Run done."),
         RunStatus::Failed | RunStatus::Interrupted => format!("Run {}.", status.name()),
         _ if running(masking) => String::from("Ablation done; masking running."),
         _ if masking.is_some() => String::from("Masking done."),
+        _ if dictionary.is_some() => String::from("Ablation done; dictionary running."),
         _ if running(ablation) => String::from("Ablation running."),
         _ => String::new(),
     }

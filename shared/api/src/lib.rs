@@ -360,12 +360,16 @@ pub struct ModelInfo {
 
 // ---------------------------------------------------------------- events
 
-/// The two passes of a run over its frames.
+/// The passes of a run over its frames, in order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Phase {
     /// Every frame under all its single-agent ablation masks (influence, rho, sigma).
     Ablation,
+    /// Prototype removal only, between the two others: every audited frame
+    /// read once more for the sample of agent queries the k-means
+    /// dictionary is fitted on.
+    Dictionary,
     /// Every frame under its TCM and probe masks; records come out here.
     Masking,
 }
@@ -374,6 +378,7 @@ impl Phase {
     pub fn name(self) -> &'static str {
         match self {
             Self::Ablation => "ablation",
+            Self::Dictionary => "dictionary",
             Self::Masking => "masking",
         }
     }

@@ -53,8 +53,11 @@ pub(super) fn RunPanel(state: AuditState) -> impl IntoView {
     let has_frames = Memo::new(move |_| state.run.with(|r| r.as_ref().is_some_and(|r| !r.frames.is_empty())));
     let ablation = Memo::new(move |_| state.run.with(|r| r.as_ref().and_then(|r| r.ablation)));
     let masking = Memo::new(move |_| state.run.with(|r| r.as_ref().and_then(|r| r.masking)));
-    let announced =
-        Memo::new(move |_| state.run.with(|r| r.as_ref().map(|r| progress_words(r.status, r.ablation, r.masking)).unwrap_or_default()));
+    // Prototype removal's pass between the two: a bar only in its runs.
+    let dictionary = Memo::new(move |_| state.run.with(|r| r.as_ref().filter(|r| r.has_dictionary()).map(|r| r.dictionary)));
+    let announced = Memo::new(move |_| {
+        state.run.with(|r| r.as_ref().map(|r| progress_words(r.status, r.ablation, r.dictionary, r.masking)).unwrap_or_default())
+    });
     let errors = Memo::new(move |_| state.run.with(|r| r.as_ref().map(|r| (r.errors.clone(), r.unreadable.clone())).unwrap_or_default()));
     let has = move |name: &'static str| state.reports.with(|r| r.iter().any(|n| n == name));
     move || match header.get() {
@@ -93,7 +96,11 @@ pub(super) fn RunPanel(state: AuditState) -> impl IntoView {
                     </header>
                     <div class="phases">
                         {move || phase_bar("progress-ablation", "1", "ablation: influence, ρ, σ", ablation.get())}
-                        {move || phase_bar("progress-masking", "2", "masking: TCM plans and probes", masking.get())}
+                        {move || dictionary.get().map(|d| phase_bar("progress-dictionary", "2", "dictionary: k-means of the set's agent queries", d))}
+                        {move || {
+                            let step = if dictionary.get().is_some() { "3" } else { "2" };
+                            phase_bar("progress-masking", step, "masking: TCM plans and probes", masking.get())
+                        }}
                     </div>
                     <p class="visually-hidden" id="run-progress-words" role="status">{move || announced.get()}</p>
                     <p class="note" id="stream-note" aria-live="polite">{move || state.stream_note.get()}</p>
