@@ -298,6 +298,48 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
     let reply = h.send(Request::post("/api/audits").header(header::CONTENT_TYPE, ct).body(Body::from(body)).unwrap()).await;
     assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::BAD_REQUEST, "invalid_multipart"), "a body cut short");
 
+    // Every refused file is named at once, in body order, not only the
+    // first; the good ones are not, and the first refused gives the code.
+    let malformed = |name: &str| std::fs::read(repo("fixtures/malformed").join(name)).unwrap();
+    let other_head = std::fs::read(repo("fixtures/frames/sparsedrive/frame_000.safetensors")).unwrap();
+    let mixed = Multipart::new()
+        .text("model", "planted_head")
+        .file("frames", "good_1.safetensors", &bytes)
+        .file("frames", "cut.safetensors", &malformed("truncated.safetensors"))
+        .file("frames", "good_2.safetensors", &bytes)
+        .file("frames", "other_head.safetensors", &other_head)
+        .file("frames", "nan.safetensors", &malformed("nan_box.safetensors"));
+    let reply = h.post(mixed).await;
+    assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::BAD_REQUEST, "invalid_frame"));
+    let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
+    let lines: Vec<&str> = message.lines().collect();
+    assert_eq!(lines[0], "3 frame files were refused:", "{message}");
+    assert!(lines[1].starts_with("frame file `cut.safetensors`: "), "{message}");
+    assert!(lines[2].starts_with("frame file `other_head.safetensors` does not fit model `planted_head`: "), "{message}");
+    assert!(lines[3].starts_with("frame file `nan.safetensors`: ") && lines.len() == 4, "{message}");
+    assert!(!message.contains("good_"), "{message}");
+    // Frames sent before the model are checked against it when it comes,
+    // each named; here the first refused does not fit, so 422.
+    let before = Multipart::new()
+        .file("frames", "a.safetensors", &other_head)
+        .file("frames", "b.safetensors", &bytes)
+        .file("frames", "c.safetensors", &other_head)
+        .text("model", "planted_head");
+    let reply = h.post(before).await;
+    assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::UNPROCESSABLE_ENTITY, "frame_does_not_fit_model"));
+    let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
+    assert!(message.starts_with("2 frame files were refused:\nframe file `a.safetensors` does not fit"), "{message}");
+    assert!(message.contains("\nframe file `c.safetensors` does not fit"), "{message}");
+    // A body of bad frames is not read past the 20th refused.
+    let mut bad = Multipart::new().text("model", "planted_head");
+    for k in 0..20 {
+        bad = bad.file("frames", &format!("bad_{k:02}.safetensors"), &malformed("truncated.safetensors"));
+    }
+    let reply = h.post(bad).await;
+    let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
+    assert!(message.starts_with("20 frame files were refused (the upload was not read past the 20th):\n"), "{message}");
+    assert_eq!(message.lines().count(), 21, "{message}");
+
     // Nothing was stored, and the server still audits.
     assert_eq!(h.uploads_left(), 0);
     assert_eq!(h.get("/api/audits").await.json(), serde_json::json!([]));

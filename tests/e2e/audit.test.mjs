@@ -22,6 +22,7 @@ const PLANTED = join(ROOT, 'fixtures', 'frames', 'planted');
 const HIGHWAY = join(ROOT, 'fixtures', 'highway', 'frames');
 const FRAMES = readdirSync(PLANTED).filter((f) => f.endsWith('.safetensors')).sort().map((f) => join(PLANTED, f));
 const TRUNCATED = join(ROOT, 'fixtures', 'malformed', 'truncated.safetensors');
+const NAN_BOX = join(ROOT, 'fixtures', 'malformed', 'nan_box.safetensors');
 
 async function open(browser, query = '?page=audit') {
   const page = await browser.newPage({ viewport: { width: 1440, height: 1400 } });
@@ -224,6 +225,17 @@ test('audit a planner: upload, stream, summary, bird’s-eye view, errors, histo
     await page.waitForFunction(() => (document.querySelector('#audit-error')?.textContent ?? '').includes('truncated.safetensors'), null, { timeout: 30000 });
     const refused = await page.textContent('#audit-error');
     assert.match(refused, /^The server refused the audit: frame file `truncated\.safetensors`: not a valid safetensors file/);
+    // Two bad files among good ones: both named, a line each.
+    await page.click('#clear-files');
+    await page.setInputFiles('#frame-files', [TRUNCATED, join(PLANTED, 'frame_000.safetensors'), NAN_BOX]);
+    await page.waitForFunction(() => document.querySelector('#file-summary')?.textContent.startsWith('3 frame file(s)'));
+    await page.click('#start-audit');
+    await page.waitForFunction(() => (document.querySelector('#audit-error')?.textContent ?? '').includes('nan_box.safetensors'), null, { timeout: 30000 });
+    const lines = (await page.innerText('#audit-error')).split('\n');
+    assert.equal(lines[0], 'The server refused the audit: 2 frame files were refused:', lines.join(' | '));
+    // In the order they were sent: the page sends files in name order.
+    assert.match(lines[1], /^frame file `nan_box\.safetensors`: tensor `agent_boxes` has a NaN/);
+    assert.match(lines[2], /^frame file `truncated\.safetensors`: not a valid safetensors file/);
     await page.locator('.new-audit').screenshot({ path: join(ARTIFACTS, 'audit-error.png') });
 
     // The history: the run is listed; reopening it streams it again from the start.

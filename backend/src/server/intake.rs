@@ -13,7 +13,10 @@
 //! stage would only slow it down.
 //!
 //! The first problem in the order of the body wins: a request that fails
-//! asks the intake first whether an earlier part already failed. Whatever
+//! asks the intake first whether an earlier part already failed. A frame
+//! file that is refused does not stop the upload: the intake checks the
+//! rest of the body too, so the refusal names every bad file at once (up to
+//! [`MAX_REFUSED_FRAMES`], where it stops reading). Whatever
 //! way an upload ends short of a run (a rejected part, a dropped
 //! connection, a timeout), the intake removes what it wrote and gives back
 //! the job and the sessions.
@@ -57,6 +60,10 @@ const PACK_BUFFER_BYTES: usize = 64 << 10;
 
 /// Frames measured before the early stage may start.
 const MEASURED_FRAMES: usize = 8;
+
+/// Refused frame files one refusal names, at most: at this many the upload
+/// stops being read (a body of nothing but bad frames is not read to its end).
+const MAX_REFUSED_FRAMES: usize = 20;
 
 /// One part of the body, in the order received.
 enum UploadPart {
@@ -123,6 +130,7 @@ impl Intake {
                 early: None,
                 ahead: Ablated::default(),
                 may_claim: true,
+                refused: Vec::new(),
                 waiting: Duration::ZERO,
                 working: Duration::ZERO,
                 measured: 0,
@@ -231,6 +239,9 @@ struct IntakeState {
     ahead: Ablated,
     /// False once claiming failed for a reason that will not pass.
     may_claim: bool,
+    /// Frame files refused so far, in body order: the upload fails when the
+    /// body ends, naming them all (or at the [`MAX_REFUSED_FRAMES`]th).
+    refused: Vec<ApiError>,
     /// Time spent waiting for the next part, and working on parts.
     waiting: Duration,
     working: Duration,
@@ -276,8 +287,12 @@ impl IntakeState {
 
     fn take(&mut self, part: Option<UploadPart>) -> Result<IntakeStep, Option<ApiError>> {
         match part {
-            None => return Err(None),
+            // The request stopped: a refused frame before it is the first problem.
+            None => return Err((!self.refused.is_empty()).then(|| self.refusal())),
             Some(UploadPart::End) => {
+                if !self.refused.is_empty() {
+                    return Err(Some(self.refusal()));
+                }
                 self.flush_pack().map_err(Some)?;
                 return Ok(IntakeStep::End);
             }
@@ -291,7 +306,9 @@ impl IntakeState {
                     let bytes = read_bytes(&source, &self.limits.frame_limits()).map_err(|problems| {
                         Some(ApiError::internal(problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")))
                     })?;
-                    check_frame(&bytes, &self.frames[index].name, Some(&model), &self.limits.frame_limits()).map_err(Some)?;
+                    if let Err(e) = check_frame(&bytes, &self.frames[index].name, Some(&model), &self.limits.frame_limits()) {
+                        self.refuse(e).map_err(Some)?;
+                    }
                 }
             }
             Some(UploadPart::Params(text)) => {
@@ -306,7 +323,10 @@ impl IntakeState {
 
     fn frame(&mut self, index: usize, name: String, bytes: &[u8]) -> Result<(), ApiError> {
         let model = self.model.clone();
-        let frame = check_frame(bytes, &name, model.as_deref(), &self.limits.frame_limits())?;
+        let frame = match check_frame(bytes, &name, model.as_deref(), &self.limits.frame_limits()) {
+            Ok(frame) => frame,
+            Err(e) => return self.refuse(e),
+        };
         match &model {
             Some(model) => {
                 let spare_cpu = self.measured >= MEASURED_FRAMES && self.waiting > self.working;
@@ -327,6 +347,37 @@ impl IntakeState {
         self.frames.push(StoredFrame { index, name, bytes: bytes.len() as u64, offset: Some(self.packed_bytes) });
         self.packed_bytes += bytes.len() as u64;
         Ok(())
+    }
+
+    /// Notes a refused frame file: the upload will fail, so no early stage
+    /// runs for it any more (its results would be void); the rest of the
+    /// body is still checked, until [`MAX_REFUSED_FRAMES`].
+    fn refuse(&mut self, e: ApiError) -> Result<(), ApiError> {
+        self.may_claim = false;
+        self.end_early();
+        self.refused.push(e);
+        if self.refused.len() >= MAX_REFUSED_FRAMES { Err(self.refusal()) } else { Ok(()) }
+    }
+
+    /// The refusal of the upload for its refused frame files: one file's
+    /// error as it is; several, the first's code and every file's message,
+    /// a line each.
+    fn refusal(&mut self) -> ApiError {
+        let mut refused = std::mem::take(&mut self.refused);
+        if refused.len() <= 1 {
+            return refused.pop().unwrap_or_else(|| ApiError::internal("an upload refused for no frame"));
+        }
+        let stopped = if refused.len() >= MAX_REFUSED_FRAMES {
+            format!(" (the upload was not read past the {MAX_REFUSED_FRAMES}th)")
+        } else {
+            String::new()
+        };
+        let lines: Vec<&str> = refused.iter().map(ApiError::message).collect();
+        let message = format!("{} frame files were refused{stopped}:\n{}", refused.len(), lines.join("\n"));
+        match refused.into_iter().next() {
+            Some(ApiError::FrameDoesNotFitModel(_)) => ApiError::FrameDoesNotFitModel(message),
+            _ => ApiError::InvalidFrame(message),
+        }
     }
 
     fn flush_pack(&mut self) -> Result<(), ApiError> {
