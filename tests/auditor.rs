@@ -205,8 +205,11 @@ fn the_online_audit_refuses_a_missing_or_unusable_calibration_and_a_sigma_out_of
     let empty = temp_dir("calibration-empty");
     std::fs::create_dir_all(&empty).unwrap();
     assert!(refused(RemovalOperator::Mean, &[], Some(std::slice::from_ref(&empty))).starts_with("no frame files (*.safetensors) in "));
-    // Mask reads no calibration: a folder of bad frames is not an error.
-    let masked = OnlineAudit::new(planner(), run_with(RemovalOperator::Null), HashMap::new(), Some(std::slice::from_ref(&dir))).unwrap();
-    assert!(masked.calibration().is_none());
+    // Mask and zero read no calibration: one given is refused, not ignored.
+    assert_eq!(
+        refused(RemovalOperator::Null, &[], Some(std::slice::from_ref(&dir))),
+        "removal `mask` substitutes nothing a set gives and reads no calibration frames; they are for mean and prototype removal"
+    );
+    assert!(OnlineAudit::new(planner(), run_with(RemovalOperator::Zero), HashMap::new(), None).unwrap().calibration().is_none());
     let _ = (std::fs::remove_dir_all(dir), std::fs::remove_dir_all(empty));
 }

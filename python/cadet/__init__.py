@@ -467,13 +467,14 @@ def _frame_paths(frames: Union[PathLike, Frame, Iterable[Union[PathLike, Frame]]
             if f.path is None:
                 # Its frame id is no file: reading one of that name would
                 # audit another frame.
-                raise TypeError(
-                    f"frame {f.frame_id!r} was built in memory (make_frame) and {name} are read from frame files: "
-                    "write it with write_frame, or audit it alone with an Auditor"
-                )
+                alone = ", or audit it alone with an Auditor" if name == "frames" else ""
+                raise TypeError(f"frame {f.frame_id!r} was built in memory (make_frame) and {name} are read from frame files: write it with write_frame{alone}")
             out.append(f.path)
         elif isinstance(f, (str, os.PathLike)):
-            out.append(os.fspath(f))
+            path = os.fspath(f)
+            if not path:
+                raise ValueError(f"an empty path among the {name}: name a frame file or a folder of them")
+            out.append(path)
         else:
             raise TypeError(f"{name} are paths, folders or cadet.Frame objects, not {type(f).__name__} {f!r}")
     if not out:
@@ -611,9 +612,10 @@ class Auditor:
     agent query; a k-means dictionary of them), which one frame does not
     have: they fit it on ``calibration``, frame files or folders of them
     (every one must fit the head), as :func:`audit` fits it on its own set;
-    typically the frames ``stability`` was fitted on. With the batch's set
-    and sigma, a frame's record is the batch's. ``mask`` and ``zero`` read
-    no calibration. ``auditor.calibration`` says what was fitted on."""
+    typically the frames ``stability`` was fitted on (folders are not read
+    recursively). With the batch's set and sigma, a frame's record is the
+    batch's. ``mask`` and ``zero`` substitute nothing a set gives and refuse
+    a calibration. ``auditor.calibration`` says what was fitted on."""
 
     def __init__(
         self,

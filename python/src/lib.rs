@@ -392,7 +392,7 @@ impl PyAuditor {
                 OnlineError::NeedsCalibration(_) => {
                     PyValueError::new_err(format!("{e}: pass calibration=, the frame files or folders to fit it on"))
                 }
-                OnlineError::Sigma { .. } => PyValueError::new_err(e.to_string()),
+                OnlineError::Sigma { .. } | OnlineError::CalibrationUnused(_) => PyValueError::new_err(e.to_string()),
                 OnlineError::Calibration(_) => FrameError::new_err(format!("{e:#}")),
             })
         })?;

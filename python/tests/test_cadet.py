@@ -186,8 +186,10 @@ def test_a_frame_made_in_memory_has_no_file_for_the_batch_audit(tmp_path, monkey
     head = cadet.Head(FIXTURES / "planted_head.onnx")
     with pytest.raises(TypeError, match="'planted-000' was built in memory"):
         cadet.audit(head, [made], progress=False)
-    # The online auditor takes it.
+    # The online auditor takes it, but not as a calibration frame, which is read from its file.
     assert cadet.Auditor(head).audit(made)["frame_id"] == "planted-000"
+    with pytest.raises(TypeError, match="calibration frames are read from frame files: write it with write_frame$"):
+        cadet.Auditor(head, {"removal": "mean"}, calibration=[made])
 
 
 def test_an_object_where_a_head_or_frame_belongs_is_a_type_error():
@@ -245,6 +247,10 @@ def test_numpy_numbers_are_parameters_and_nan_is_named():
         cadet.Auditor(head, {"removal": "mean"}, calibration=[])
     with pytest.raises(cadet.FrameError, match="^no frame files"):
         cadet.Auditor(head, {"removal": "mean"}, calibration=FIXTURES)
+    with pytest.raises(ValueError, match="^an empty path among the calibration frames"):
+        cadet.Auditor(head, {"removal": "mean"}, calibration="")
+    with pytest.raises(ValueError, match="^removal `zero` substitutes nothing a set gives and reads no calibration frames"):
+        cadet.Auditor(head, {"removal": "zero"}, calibration=FIXTURES / "frames/planted")
     # Named as Python spells it, wherever the engine's rule is broken.
     with pytest.raises(ValueError, match="^lambda_ must be a finite number >= 0"):
         cadet.Auditor(head, {"lambda_": -1.0})

@@ -348,6 +348,7 @@ def closed_loop(jobs: List[Tuple], workers: int, cache: Optional[str]) -> Tuple[
     print(f"study: closed loop: {len(jobs) - len(todo)} of {len(jobs)} cells from the cache", file=sys.stderr)
     if not todo:
         return results, len(jobs)  # type: ignore[return-value]
+    tty = sys.stderr.isatty()
     with multiprocessing.Pool(workers) as pool:
         for (i, path), cell in zip(todo, pool.imap(closed_loop_cell, [jobs[i] for i, _ in todo])):
             results[i] = cell
@@ -358,6 +359,12 @@ def closed_loop(jobs: List[Tuple], workers: int, cache: Optional[str]) -> Tuple[
             done += 1
             elapsed = time.perf_counter() - started
             left = elapsed / done * (len(todo) - done)
-            print(f"\rstudy: closed loop {done}/{len(todo)} cells, {elapsed / 60:.1f} min, about {left / 60:.0f} min left", end="", file=sys.stderr, flush=True)
-    print(file=sys.stderr)
+            line = f"study: closed loop {done}/{len(todo)} cells, {elapsed / 60:.1f} min, about {left / 60:.0f} min left"
+            # On a terminal the line redraws in place; in a log, a line each.
+            if tty:
+                print(f"\r{line}", end="", file=sys.stderr, flush=True)
+            else:
+                print(line, file=sys.stderr, flush=True)
+    if tty:
+        print(file=sys.stderr)
     return results, len(jobs) - len(todo)  # type: ignore[return-value]

@@ -323,7 +323,8 @@ def markdown(study: Dict[str, Any]) -> str:
     lines = [
         "# Learned planners in highway-env: the sign shortcut, audited and masked",
         "",
-        f"Heads `{c['heads']}` ({c['seeds']} training seeds per kind), {c['episodes']} closed-loop episodes per cell, "
+        f"Heads `{c['heads']}` ({c['seeds']} training seed{'s' if c['seeds'] != 1 else ''} per kind), "
+        f"{c['episodes']} closed-loop episode{'s' if c['episodes'] != 1 else ''} per cell, "
         f"seed-base {c['seed_base']}; {perception_line(c)}; minimum raw influence {c['min_influence_m']} m, prior reach `{c['reach']}`, TCM removal `{c.get('removal', 'mask')}`, sigma {c['stability']}; "
         f"control: {c['control']}. Wall time {c['wall_s']:.0f} s{wall_clause(c)}.",
         "",

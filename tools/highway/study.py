@@ -303,8 +303,9 @@ def main(argv: Optional[List[str]] = None) -> None:
         "--removal",
         default=REMOVALS[0],
         choices=REMOVALS,
-        help="how TCM removes the flagged agents, open and closed loop (mean and prototype fit their substitutes on the test frames, "
-        "as sigma; the oracle mode always drops the signs) (default: %(default)s)",
+        help="how TCM removes the flagged agents, open and closed loop: mask drops them; zero, mean and prototype replace their queries "
+        "(mean and prototype fit the substitutes on the test frames, the set sigma is fitted on); the oracle mode always drops the signs "
+        "(default: %(default)s)",
     )
     ap.add_argument(
         "--cache",

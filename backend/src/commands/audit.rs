@@ -188,7 +188,8 @@ impl Progress {
     fn new(enabled: bool, total: usize) -> Self {
         let bar = enabled.then(|| {
             let bar = indicatif::ProgressBar::new(total as u64);
-            if let Ok(style) = indicatif::ProgressStyle::with_template("{msg:>9} [{bar:40}] {pos}/{len} frames  {per_sec}  eta {eta}") {
+            // The label as wide as the longest phase name, `dictionary`.
+            if let Ok(style) = indicatif::ProgressStyle::with_template("{msg:>10} [{bar:40}] {pos}/{len} frames  {per_sec}  eta {eta}") {
                 bar.set_style(style.progress_chars("=> "));
             }
             bar
@@ -197,8 +198,9 @@ impl Progress {
     }
     fn phase(&self, name: &'static str) {
         if let Some(b) = &self.bar {
-            b.set_position(0);
+            // The name first: a redraw between the two shows the old phase at 0.
             b.set_message(name);
+            b.set_position(0);
         }
     }
     fn tick(&self) {

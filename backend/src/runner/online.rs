@@ -26,6 +26,10 @@ pub enum OnlineError {
     /// `mean` or `prototype` removal without a calibration set.
     #[error("{0}")]
     NeedsCalibration(NotOneFrame),
+    /// A calibration set given to an operator that reads none: it would
+    /// be ignored without a word.
+    #[error("removal `{}` substitutes nothing a set gives and reads no calibration frames; they are for mean and prototype removal", .0.audit_name())]
+    CalibrationUnused(RemovalOperator),
     #[error("sigma of class `{class}` is {sigma}; sigma lies in [0, 1]")]
     Sigma { class: String, sigma: f64 },
     /// The calibration frames: none found, or some unusable (each named).
@@ -39,6 +43,7 @@ pub enum OnlineError {
 /// a [`DictionarySample`] of them.
 #[derive(Debug, Clone)]
 pub struct Calibration {
+    /// The mean, and the prototypes (the mean alone for mean removal).
     substitutes: Substitutes,
     /// Frames it was fitted on.
     pub frames: usize,
@@ -91,12 +96,6 @@ impl Calibration {
         let queries = sums.iter().map(|(_, agents)| agents).sum();
         Ok(Self { substitutes, frames: sums.len(), queries, dictionary })
     }
-
-    /// The substitutes (`mean`; `prototypes` for prototype removal, the
-    /// mean alone for mean removal).
-    pub fn substitutes(&self) -> &Substitutes {
-        &self.substitutes
-    }
 }
 
 /// One frame at a time with sigma given per class: what a closed loop runs
@@ -114,7 +113,7 @@ pub struct OnlineAudit {
 
 impl OnlineAudit {
     /// `calibration`: the frames `mean` and `prototype` removal fit their
-    /// substitutes on (required for them; not read for `mask` and `zero`,
+    /// substitutes on (required for them; refused for `mask` and `zero`,
     /// which substitute nothing a set gives).
     pub fn new(
         planner: OnnxPlanner,
@@ -126,7 +125,8 @@ impl OnlineAudit {
             return Err(OnlineError::Sigma { class: class.clone(), sigma });
         }
         let calibration = match (run.removal().check_one_frame(), calibration) {
-            (Ok(_), _) => None,
+            (Ok(_), None) => None,
+            (Ok(operator), Some(_)) => return Err(OnlineError::CalibrationUnused(operator)),
             (Err(needs), None) => return Err(OnlineError::NeedsCalibration(needs)),
             (Err(_), Some(paths)) => {
                 Some(Calibration::fit(&planner, paths, &FrameLimits::default(), run.removal()).map_err(OnlineError::Calibration)?)
