@@ -105,17 +105,22 @@ where
     let span_base_rho = first.csi_rho_base.is_none().then(|| masking.push(&mut batch, &reg, &implausible));
     let plans = plan_rows(planner, scene, &batch)?;
     same_horizon(&plans, &audit.base_plan)?;
-    let plan_tcm = merged_plan(&plans, span_pcr);
-    let plan_infl = merged_plan(&plans, span_infl);
     let base = &audit.base_plan;
+    // A set that removes nothing is the full scene: its plan is stage 1's
+    // base plan, not the row planned here, which a head can give within
+    // float noise of it in a batch of another size (so with nothing flagged
+    // the TCM plan is the base plan, and a CSI-rho that deletes nothing is 0).
+    let plan_of = |span: RowSpan, removed: &[bool]| if removed.iter().any(|&r| r) { merged_plan(&plans, span) } else { base.clone() };
+    let plan_tcm = plan_of(span_pcr, &pcr);
+    let plan_infl = plan_of(span_infl, &influence_only);
     let csi = CsiRho {
         base: match (first.csi_rho_base, span_base_rho) {
             (Some(d), _) => d,
-            (None, Some(span)) => plan_distance(base, &merged_plan(&plans, span)),
+            (None, Some(span)) => plan_distance(base, &plan_of(span, &implausible)),
             (None, None) => 0.0,
         },
-        influence_tcm: plan_distance(&plan_infl, &merged_plan(&plans, span_infl_rho)),
-        pcr_tcm: plan_distance(&plan_tcm, &merged_plan(&plans, span_pcr_rho)),
+        influence_tcm: plan_distance(&plan_infl, &plan_of(span_infl_rho, &union(&influence_only, &implausible))),
+        pcr_tcm: plan_distance(&plan_tcm, &plan_of(span_pcr_rho, &union(&pcr, &implausible))),
     };
     let agents = audit
         .agents
@@ -538,6 +543,53 @@ mod tests {
         let after: Vec<Option<f64>> = record.agents.iter().map(|a| a.influence_rel_tcm).collect();
         // Under the mask agent 1 still moves the plan 2 m (18 -> 20), agent 2 not at all.
         assert_eq!(after, vec![None, Some(2.0 / tcm_norm), Some(0.0)]);
+    }
+
+    /// [`Pulls`] whose plans move by a nanometre per row of the batch: a head
+    /// whose output depends, within float noise, on the size of the call.
+    struct BatchNoise(Pulls);
+
+    impl Planner for BatchNoise {
+        type Scene = Frame;
+        fn horizon(&self) -> usize {
+            self.0.horizon()
+        }
+        fn query_dim(&self) -> usize {
+            self.0.query_dim()
+        }
+        fn queries(&self, scene: &Frame, out: &mut Vec<f64>) {
+            self.0.queries(scene, out);
+        }
+        fn plan_batch(&self, scene: &Frame, batch: &RemovalBatch) -> Result<PlanBatch, PlanError> {
+            let plans = self.0.plan_batch(scene, batch)?;
+            let shift = plans.rows() as f64 * 1e-9;
+            let points = (0..plans.rows()).flat_map(|r| plans.plan(r).iter().map(|p| [p[0] + shift, p[1]]).collect::<Vec<_>>()).collect();
+            PlanBatch::new(plans.horizon(), points)
+        }
+    }
+
+    #[test]
+    fn a_set_that_removes_nothing_plans_the_base_plan_whatever_the_batch_noise() {
+        // Only the in-path agent pulls: it is protected, nothing is flagged;
+        // the off-path agents 0 and 2 are implausible (the CSI-rho deletion).
+        let frame = Frame { agents: vec![static_agent(8.0), static_agent(0.0), static_agent(8.0)] };
+        let planner = BatchNoise(Pulls { pull: vec![0.0, 2.0, 0.0] });
+        let substitutes = Substitutes { dim: 1, mean: vec![0.5], prototypes: vec![vec![0.5]] };
+        for operator in [RemovalOperator::Null, RemovalOperator::Mean] {
+            let masking = Masking { operator, substitutes: &substitutes };
+            let params = AuditParams::default();
+            let mut first = stage_one(&planner, &frame, &PhysicsParams::default(), &params, MinScore::ALL, None).unwrap();
+            let mut audits = vec![first.audit.clone()];
+            score(&mut audits, &params, &Stability::none(2));
+            first.audit = audits.remove(0);
+            let record = stage_two(&planner, &frame, &first, &params, &masking).unwrap();
+            assert!(record.agents.iter().all(|a| !a.flagged), "{operator:?}");
+            assert_eq!(record.plan_tcm, record.plan_base, "{operator:?}: nothing flagged, the base plan");
+            // Influence-only flags the pulling agent: its plan is planned, noise and all.
+            assert!(record.agents[1].flagged_influence_only && record.plan_influence_tcm != record.plan_base, "{operator:?}");
+            // So is the deletion of agents 0 and 2.
+            assert!(record.csi_rho_distance.base > 0.0, "{operator:?}");
+        }
     }
 
     #[test]
