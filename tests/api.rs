@@ -330,6 +330,17 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
     let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
     assert!(message.starts_with("2 frame files were refused:\nframe file `a.safetensors` does not fit"), "{message}");
     assert!(message.contains("\nframe file `c.safetensors` does not fit"), "{message}");
+    // A malformed frame after them is refused on arrival, before the model
+    // comes, yet listed in body order, and the first one's code is the reply's.
+    let interleaved = Multipart::new()
+        .file("frames", "a.safetensors", &other_head)
+        .file("frames", "b.safetensors", &malformed("truncated.safetensors"))
+        .text("model", "planted_head");
+    let reply = h.post(interleaved).await;
+    assert_eq!(reply.error_code(), "frame_does_not_fit_model");
+    let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
+    let files: Vec<&str> = message.lines().skip(1).map(|l| l.split('`').nth(1).unwrap()).collect();
+    assert_eq!(files, ["a.safetensors", "b.safetensors"], "{message}");
     // A body of bad frames is not read past the 20th refused.
     let mut bad = Multipart::new().text("model", "planted_head");
     for k in 0..20 {

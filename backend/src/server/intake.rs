@@ -239,9 +239,11 @@ struct IntakeState {
     ahead: Ablated,
     /// False once claiming failed for a reason that will not pass.
     may_claim: bool,
-    /// Frame files refused so far, in body order: the upload fails when the
-    /// body ends, naming them all (or at the [`MAX_REFUSED_FRAMES`]th).
-    refused: Vec<ApiError>,
+    /// Frame files refused so far, by their index in the body: the upload
+    /// fails when the body ends, naming them all in body order (or at the
+    /// [`MAX_REFUSED_FRAMES`]th). A frame sent before the model is refused
+    /// only when the model comes, after later ones.
+    refused: Vec<(usize, ApiError)>,
     /// Time spent waiting for the next part, and working on parts.
     waiting: Duration,
     working: Duration,
@@ -307,7 +309,7 @@ impl IntakeState {
                         Some(ApiError::internal(problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")))
                     })?;
                     if let Err(e) = check_frame(&bytes, &self.frames[index].name, Some(&model), &self.limits.frame_limits()) {
-                        self.refuse(e).map_err(Some)?;
+                        self.refuse(index, e).map_err(Some)?;
                     }
                 }
             }
@@ -325,7 +327,7 @@ impl IntakeState {
         let model = self.model.clone();
         let frame = match check_frame(bytes, &name, model.as_deref(), &self.limits.frame_limits()) {
             Ok(frame) => frame,
-            Err(e) => return self.refuse(e),
+            Err(e) => return self.refuse(index, e),
         };
         match &model {
             Some(model) => {
@@ -352,30 +354,31 @@ impl IntakeState {
     /// Notes a refused frame file: the upload will fail, so no early stage
     /// runs for it any more (its results would be void); the rest of the
     /// body is still checked, until [`MAX_REFUSED_FRAMES`].
-    fn refuse(&mut self, e: ApiError) -> Result<(), ApiError> {
+    fn refuse(&mut self, index: usize, e: ApiError) -> Result<(), ApiError> {
         self.may_claim = false;
         self.end_early();
-        self.refused.push(e);
+        self.refused.push((index, e));
         if self.refused.len() >= MAX_REFUSED_FRAMES { Err(self.refusal()) } else { Ok(()) }
     }
 
     /// The refusal of the upload for its refused frame files: one file's
-    /// error as it is; several, the first's code and every file's message,
-    /// a line each.
+    /// error as it is; several, the first's code (in body order) and every
+    /// file's message, a line each.
     fn refusal(&mut self) -> ApiError {
         let mut refused = std::mem::take(&mut self.refused);
+        refused.sort_by_key(|(index, _)| *index);
         if refused.len() <= 1 {
-            return refused.pop().unwrap_or_else(|| ApiError::internal("an upload refused for no frame"));
+            return refused.pop().map_or_else(|| ApiError::internal("an upload refused for no frame"), |(_, e)| e);
         }
         let stopped = if refused.len() >= MAX_REFUSED_FRAMES {
             format!(" (the upload was not read past the {MAX_REFUSED_FRAMES}th)")
         } else {
             String::new()
         };
-        let lines: Vec<&str> = refused.iter().map(ApiError::message).collect();
+        let lines: Vec<&str> = refused.iter().map(|(_, e)| e.message()).collect();
         let message = format!("{} frame files were refused{stopped}:\n{}", refused.len(), lines.join("\n"));
         match refused.into_iter().next() {
-            Some(ApiError::FrameDoesNotFitModel(_)) => ApiError::FrameDoesNotFitModel(message),
+            Some((_, ApiError::FrameDoesNotFitModel(_))) => ApiError::FrameDoesNotFitModel(message),
             _ => ApiError::InvalidFrame(message),
         }
     }
