@@ -341,6 +341,45 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
     let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
     let files: Vec<&str> = message.lines().skip(1).map(|l| l.split('`').nth(1).unwrap()).collect();
     assert_eq!(files, ["a.safetensors", "b.safetensors"], "{message}");
+    // A malformed frame among those before the model takes no place among
+    // the stored ones: the later ones are still checked against the model.
+    let malformed_first = Multipart::new()
+        .file("frames", "m.safetensors", &malformed("n_zero.safetensors"))
+        .file("frames", "p.safetensors", &bytes)
+        .file("frames", "s.safetensors", &other_head)
+        .text("model", "planted_head");
+    let reply = h.post(malformed_first).await;
+    assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::BAD_REQUEST, "invalid_frame"));
+    let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
+    let files: Vec<&str> = message.lines().skip(1).map(|l| l.split('`').nth(1).unwrap()).collect();
+    assert_eq!(files, ["m.safetensors", "s.safetensors"], "{message}");
+    // Bad parameters before a bad frame are the first problem; after one, the frames are,
+    // and the list says why it ends there.
+    let params_first = Multipart::new().text("model", "planted_head").text("params", r#"{"theta": 2}"#).file(
+        "frames",
+        "cut.safetensors",
+        &malformed("truncated.safetensors"),
+    );
+    assert_eq!(h.post(params_first).await.error_code(), "invalid_params");
+    let params_after = Multipart::new()
+        .text("model", "planted_head")
+        .file("frames", "cut.safetensors", &malformed("truncated.safetensors"))
+        .text("params", r#"{"theta": 2}"#)
+        .file("frames", "nan.safetensors", &malformed("nan_box.safetensors"));
+    let reply = h.post(params_after).await;
+    assert_eq!(reply.error_code(), "invalid_frame");
+    let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
+    assert!(message.starts_with("frame file `cut.safetensors`: ") && !message.contains("nan.safetensors"), "{message}");
+    assert!(message.contains("\nthe upload was not checked further: params: "), "{message}");
+    // So does a limit met after a refused frame: the files past it were not checked.
+    let mut over = Multipart::new().text("model", "planted_head").file("frames", "cut.safetensors", &malformed("truncated.safetensors"));
+    for k in 0..20 {
+        over = over.file("frames", &format!("good_{k:02}.safetensors"), &bytes);
+    }
+    let reply = h.post(over).await;
+    let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
+    assert_eq!(reply.error_code(), "invalid_frame", "{message}");
+    assert!(message.ends_with("\nthe upload was not checked further: more than 20 frame files in one run (--max-frames)"), "{message}");
     // A body of bad frames is not read past the 20th refused.
     let mut bad = Multipart::new().text("model", "planted_head");
     for k in 0..20 {
@@ -348,7 +387,7 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
     }
     let reply = h.post(bad).await;
     let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
-    assert!(message.starts_with("20 frame files were refused (the upload was not read past the 20th):\n"), "{message}");
+    assert!(message.starts_with("20 frame files were refused (the server checks no further than the 20th):\n"), "{message}");
     assert_eq!(message.lines().count(), 21, "{message}");
 
     // Nothing was stored, and the server still audits.

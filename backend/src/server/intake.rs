@@ -183,7 +183,8 @@ impl Intake {
     pub async fn abandon(self, error: UploadError) -> ApiError {
         drop(self.tx);
         match (self.thread.await, error) {
-            (Ok(Err(Some(earlier))), _) => earlier,
+            (Ok(Err(Some(earlier))), UploadError::Refused(why)) => checked_until(earlier, &why),
+            (Ok(Err(Some(earlier))), UploadError::IntakeStopped) => earlier,
             (Ok(_), UploadError::Refused(e)) => e,
             (Ok(_), UploadError::IntakeStopped) => ApiError::internal("the upload intake stopped without saying why"),
             (Err(e), _) => ApiError::internal(e),
@@ -230,7 +231,9 @@ struct IntakeState {
     model: Option<Arc<Model>>,
     params_text: Option<String>,
     frames: Vec<StoredFrame>,
-    /// Frames received before the model field, checked when it comes.
+    /// Frames received before the model field, checked when it comes: their
+    /// places in `frames` (not their indices in the body, which count the
+    /// refused frames too, never stored).
     unchecked: Vec<usize>,
     /// The run's frames.pack, written as frames arrive, and its length so far.
     pack: Option<BufWriter<std::fs::File>>,
@@ -303,12 +306,14 @@ impl IntakeState {
                 if !self.unchecked.is_empty() {
                     self.flush_pack().map_err(Some)?;
                 }
-                for index in std::mem::take(&mut self.unchecked) {
-                    let source = self.store.frame_source(&self.id, &self.frames[index]);
+                for place in std::mem::take(&mut self.unchecked) {
+                    let stored = &self.frames[place];
+                    let source = self.store.frame_source(&self.id, stored);
                     let bytes = read_bytes(&source, &self.limits.frame_limits()).map_err(|problems| {
                         Some(ApiError::internal(problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")))
                     })?;
-                    if let Err(e) = check_frame(&bytes, &self.frames[index].name, Some(&model), &self.limits.frame_limits()) {
+                    if let Err(e) = check_frame(&bytes, &stored.name, Some(&model), &self.limits.frame_limits()) {
+                        let index = stored.index;
                         self.refuse(index, e).map_err(Some)?;
                     }
                 }
@@ -316,6 +321,11 @@ impl IntakeState {
             Some(UploadPart::Params(text)) => {
                 // Results computed with other parameters would be void.
                 self.end_early();
+                // Checked as it comes, so that bad parameters sent before a
+                // bad frame are the first problem; after one, the frames are.
+                if let Err(e) = job_of(Some(&text), &self.limits) {
+                    return Err(Some(if self.refused.is_empty() { e } else { checked_until(self.refusal(), &e) }));
+                }
                 self.params_text = Some(text);
             }
             Some(UploadPart::Frame { index, name, bytes, _read_ahead }) => self.frame(index, name, &bytes).map_err(Some)?,
@@ -339,7 +349,7 @@ impl IntakeState {
                     early.offer(index, frame, bytes.len());
                 }
             }
-            None => self.unchecked.push(index),
+            None => self.unchecked.push(self.frames.len()),
         }
         // Written in place: until the run's row is committed no one reads
         // this folder, and a crash mid-upload leaves an orphan the next
@@ -371,7 +381,7 @@ impl IntakeState {
             return refused.pop().map_or_else(|| ApiError::internal("an upload refused for no frame"), |(_, e)| e);
         }
         let stopped = if refused.len() >= MAX_REFUSED_FRAMES {
-            format!(" (the upload was not read past the {MAX_REFUSED_FRAMES}th)")
+            format!(" (the server checks no further than the {MAX_REFUSED_FRAMES}th)")
         } else {
             String::new()
         };
@@ -425,6 +435,18 @@ impl IntakeState {
             return Err(ApiError::NoFrames);
         }
         Ok((model, job_of(self.params_text.as_deref(), &self.limits)?))
+    }
+}
+
+/// The refusal of the frames checked before the request stopped for `why`
+/// (a limit, a timeout, a malformed body): it says so, since the files after
+/// that point were not checked and could be refused too.
+fn checked_until(refusal: ApiError, why: &ApiError) -> ApiError {
+    let noted = |m: &str| format!("{m}\nthe upload was not checked further: {}", why.message());
+    match refusal {
+        ApiError::InvalidFrame(m) => ApiError::InvalidFrame(noted(&m)),
+        ApiError::FrameDoesNotFitModel(m) => ApiError::FrameDoesNotFitModel(noted(&m)),
+        other => other,
     }
 }
 
