@@ -41,6 +41,7 @@ MODES = ("none", "pcr_tcm", "influence_tcm", "oracle")
 #: The modes that audit every tick (with the study's removal operator);
 #: the others never call the Auditor.
 AUDITED_MODES = ("pcr_tcm", "influence_tcm")
+
 #: The expert that takes the sign for the hazard of the confounded logs
 #: (``scenario.Phantom``), in ``sign`` scenes: forgetting the phantom once
 #: the sign is out of view, as a head that plans from one frame must, or
