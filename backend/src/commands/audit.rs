@@ -188,10 +188,15 @@ impl Progress {
     fn new(enabled: bool, total: usize) -> Self {
         let bar = enabled.then(|| {
             let bar = indicatif::ProgressBar::new(total as u64);
-            // The label as wide as the longest phase name, `dictionary`.
-            if let Ok(style) = indicatif::ProgressStyle::with_template("{msg:>10} [{bar:40}] {pos}/{len} frames  {per_sec}  eta {eta}") {
-                bar.set_style(style.progress_chars("=> "));
+            // The label as wide as the longest phase name, `dictionary`; the
+            // rate in whole frames (indicatif's `per_sec` prints 4 decimals).
+            if let Ok(style) = indicatif::ProgressStyle::with_template("{msg:>10} [{bar:40}] {pos}/{len} frames  {rate}  eta {eta}") {
+                let rate = |state: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                    let _ = write!(w, "{:.0}/s", state.per_sec());
+                };
+                bar.set_style(style.with_key("rate", rate).progress_chars("=> "));
             }
+            bar.set_message("starting");
             bar
         });
         Self { bar }
