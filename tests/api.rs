@@ -79,6 +79,15 @@ impl Reply {
         assert!(v["error"]["message"].as_str().is_some_and(|m| !m.is_empty()), "no message: {v}");
         v["error"]["code"].as_str().unwrap().to_string()
     }
+    /// The error's message.
+    pub(crate) fn error_message(&self) -> String {
+        self.json()["error"]["message"].as_str().unwrap().to_string()
+    }
+}
+
+/// The files a refusal of several frame files names, a line each after the first.
+fn refused_files(message: &str) -> Vec<&str> {
+    message.lines().skip(1).map(|l| l.split('`').nth(1).unwrap()).collect()
 }
 
 impl Harness {
@@ -262,7 +271,7 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
         assert_eq!(reply.status, status, "{what}: {}", reply.text());
         assert_eq!(reply.error_code(), code, "{what}");
         if code == "invalid_frame" {
-            assert!(reply.json()["error"]["message"].as_str().unwrap().contains(what), "{what}: the message names the file");
+            assert!(reply.error_message().contains(what), "{what}: the message names the file");
         }
     }
     // Too many frames, and a body over the limit (declared and streamed).
@@ -311,7 +320,7 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
         .file("frames", "nan.safetensors", &malformed("nan_box.safetensors"));
     let reply = h.post(mixed).await;
     assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::BAD_REQUEST, "invalid_frame"));
-    let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
+    let message = reply.error_message();
     let lines: Vec<&str> = message.lines().collect();
     assert_eq!(lines[0], "3 frame files were refused:", "{message}");
     assert!(lines[1].starts_with("frame file `cut.safetensors`: "), "{message}");
@@ -327,7 +336,7 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
         .text("model", "planted_head");
     let reply = h.post(before).await;
     assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::UNPROCESSABLE_ENTITY, "frame_does_not_fit_model"));
-    let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
+    let message = reply.error_message();
     assert!(message.starts_with("2 frame files were refused:\nframe file `a.safetensors` does not fit"), "{message}");
     assert!(message.contains("\nframe file `c.safetensors` does not fit"), "{message}");
     // A malformed frame after them is refused on arrival, before the model
@@ -338,9 +347,8 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
         .text("model", "planted_head");
     let reply = h.post(interleaved).await;
     assert_eq!(reply.error_code(), "frame_does_not_fit_model");
-    let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
-    let files: Vec<&str> = message.lines().skip(1).map(|l| l.split('`').nth(1).unwrap()).collect();
-    assert_eq!(files, ["a.safetensors", "b.safetensors"], "{message}");
+    let message = reply.error_message();
+    assert_eq!(refused_files(&message), ["a.safetensors", "b.safetensors"], "{message}");
     // A malformed frame among those before the model takes no place among
     // the stored ones: the later ones are still checked against the model.
     let malformed_first = Multipart::new()
@@ -350,9 +358,8 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
         .text("model", "planted_head");
     let reply = h.post(malformed_first).await;
     assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::BAD_REQUEST, "invalid_frame"));
-    let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
-    let files: Vec<&str> = message.lines().skip(1).map(|l| l.split('`').nth(1).unwrap()).collect();
-    assert_eq!(files, ["m.safetensors", "s.safetensors"], "{message}");
+    let message = reply.error_message();
+    assert_eq!(refused_files(&message), ["m.safetensors", "s.safetensors"], "{message}");
     // Bad parameters before a bad frame are the first problem; after one, the frames are,
     // and the list says why it ends there.
     let params_first = Multipart::new().text("model", "planted_head").text("params", r#"{"theta": 2}"#).file(
@@ -368,7 +375,7 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
         .file("frames", "nan.safetensors", &malformed("nan_box.safetensors"));
     let reply = h.post(params_after).await;
     assert_eq!(reply.error_code(), "invalid_frame");
-    let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
+    let message = reply.error_message();
     assert!(message.starts_with("frame file `cut.safetensors`: ") && !message.contains("nan.safetensors"), "{message}");
     assert!(message.contains("\nthe upload was not checked further: params: "), "{message}");
     // So does a limit met after a refused frame: the files past it were not checked.
@@ -377,7 +384,7 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
         over = over.file("frames", &format!("good_{k:02}.safetensors"), &bytes);
     }
     let reply = h.post(over).await;
-    let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
+    let message = reply.error_message();
     assert_eq!(reply.error_code(), "invalid_frame", "{message}");
     assert!(message.ends_with("\nthe upload was not checked further: more than 20 frame files in one run (--max-frames)"), "{message}");
     // A body of bad frames is not read past the 20th refused.
@@ -386,7 +393,7 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
         bad = bad.file("frames", &format!("bad_{k:02}.safetensors"), &malformed("truncated.safetensors"));
     }
     let reply = h.post(bad).await;
-    let message = reply.json()["error"]["message"].as_str().unwrap().to_string();
+    let message = reply.error_message();
     assert!(message.starts_with("20 frame files were refused (the server checks no further than the 20th):\n"), "{message}");
     assert_eq!(message.lines().count(), 21, "{message}");
 
@@ -460,7 +467,7 @@ async fn unknown_api_routes_wrong_methods_and_non_multipart_uploads_get_json_err
         }
         let reply = h.send(request.body(Body::from("{}")).unwrap()).await;
         assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::UNSUPPORTED_MEDIA_TYPE, "invalid_multipart"));
-        assert!(reply.json()["error"]["message"].as_str().unwrap().contains("send multipart/form-data"));
+        assert!(reply.error_message().contains("send multipart/form-data"));
     }
     assert_eq!(h.uploads_left(), 0);
 }
@@ -593,5 +600,5 @@ async fn a_head_replaced_or_deleted_since_it_was_listed_is_not_used_by_a_new_run
     std::fs::remove_file(&head).unwrap();
     let deleted = h.post(form()).await;
     assert_eq!((deleted.status, deleted.error_code().as_str()), (StatusCode::BAD_REQUEST, "unknown_model"));
-    assert!(deleted.json()["error"]["message"].as_str().unwrap().contains("no model `h`"), "{}", deleted.text());
+    assert!(deleted.error_message().contains("no model `h`"), "{}", deleted.text());
 }

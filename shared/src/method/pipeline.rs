@@ -95,13 +95,15 @@ where
     let influence_only: Vec<bool> = audit.agents.iter().map(|a| a.audited && relied_upon(a, params)).collect();
     let implausible: Vec<bool> = audit.agents.iter().map(|a| a.audited && params.implausible(a.physics.rho)).collect();
     let union = |a: &[bool], b: &[bool]| -> Vec<bool> { a.iter().zip(b).map(|(x, y)| *x || *y).collect() };
+    let pcr_rho = union(&pcr, &implausible);
+    let influence_rho = union(&influence_only, &implausible);
 
     let mut batch = RemovalBatch::new(n);
     let reg = masking.register(&mut batch);
     let span_pcr = masking.push(&mut batch, &reg, &pcr);
     let span_infl = masking.push(&mut batch, &reg, &influence_only);
-    let span_pcr_rho = masking.push(&mut batch, &reg, &union(&pcr, &implausible));
-    let span_infl_rho = masking.push(&mut batch, &reg, &union(&influence_only, &implausible));
+    let span_pcr_rho = masking.push(&mut batch, &reg, &pcr_rho);
+    let span_infl_rho = masking.push(&mut batch, &reg, &influence_rho);
     let span_base_rho = first.csi_rho_base.is_none().then(|| masking.push(&mut batch, &reg, &implausible));
     let plans = plan_rows(planner, scene, &batch)?;
     same_horizon(&plans, &audit.base_plan)?;
@@ -119,8 +121,8 @@ where
             (None, Some(span)) => plan_distance(base, &plan_of(span, &implausible)),
             (None, None) => 0.0,
         },
-        influence_tcm: plan_distance(&plan_infl, &plan_of(span_infl_rho, &union(&influence_only, &implausible))),
-        pcr_tcm: plan_distance(&plan_tcm, &plan_of(span_pcr_rho, &union(&pcr, &implausible))),
+        influence_tcm: plan_distance(&plan_infl, &plan_of(span_infl_rho, &influence_rho)),
+        pcr_tcm: plan_distance(&plan_tcm, &plan_of(span_pcr_rho, &pcr_rho)),
     };
     let agents = audit
         .agents
