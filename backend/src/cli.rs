@@ -53,7 +53,7 @@ pub enum Command {
     /// Audit an ONNX planning head over frame files: PCR flags, TCM plans, open-loop metrics.
     #[command(long_about = "Audits a planning head (ONNX, see DESIGN.md section 3) over cached per-frame features \
         (frame files, section 4). Each frame is planned under all its ablation masks in one batched call, then \
-        under its TCM and probe masks in a second one (--removal zero, mean and prototype add a batch-1 call per \
+        under its TCM and probe masks in a second one, made only when a mask removes something (--removal zero, mean and prototype add a batch-1 call per \
         substituted set). Writes audit.jsonl (one record per frame), summary.json, \
         summary.md (the paper's real-planner tables) and SVG figures into --out.\n\n\
         Examples:\n  cadet frames synth --out frames/ && cadet audit --model fixtures/planted_head.onnx --frames frames/ --out audit/\n  \

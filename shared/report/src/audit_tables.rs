@@ -192,7 +192,10 @@ fn cost_table(s: &Summary) -> Table {
         RemovalOperator::Zero | RemovalOperator::Mean => ", and a batch-1 call per masked set",
     };
     let mut rows = vec![
-        vec![Cell::text(format!("Audit per frame: ablation, TCM and probes (two batched calls{substitution})")), ms(s.audit_ms_per_frame)],
+        vec![
+            Cell::text(format!("Audit per frame: ablation, TCM and probes (at most two batched calls{substitution})")),
+            ms(s.audit_ms_per_frame),
+        ],
         vec![Cell::text("One plan call (batch 1)"), ms(s.plan_ms_single)],
     ];
     if let (Some(a), Some(p)) = (s.audit_ms_per_frame, s.plan_ms_single)
@@ -287,7 +290,7 @@ mod tests {
         );
         assert!(
             md.contains(
-                "| Audit per frame: ablation, TCM and probes (two batched calls, and a batch-1 call per prototype and masked set) |"
+                "| Audit per frame: ablation, TCM and probes (at most two batched calls, and a batch-1 call per prototype and masked set) |"
             ),
             "{md}"
         );

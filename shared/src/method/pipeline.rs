@@ -8,7 +8,9 @@
 //!    [`crate::method::pcr::score`] the PCR flags (sigma needs every frame, so the
 //!    flags exist only after stage 1 has seen the set).
 //! 3. [`stage_two`]: one more batched call per frame plans the TCM and probe
-//!    rows: PCR-TCM, influence-TCM and their CSI-rho deletions.
+//!    rows: PCR-TCM, influence-TCM and their CSI-rho deletions. A set that
+//!    removes nothing gets no row (its plan is stage 1's base plan), and a
+//!    frame where every set is empty makes no call.
 //! 4. [`internal_effect`] (optional diagnostic): one call with every unmasked
 //!    agent ablated on top of the PCR mask, for frames where PCR flagged.
 //!
@@ -67,10 +69,11 @@ where
         masking.map(|m| {
             let implausible: Vec<bool> = priors.iter().zip(&audited).map(|(t, &audited)| audited && params.implausible(t.rho)).collect();
             let reg = m.register(batch);
-            m.push(batch, &reg, &implausible)
+            m.push_removal(batch, &reg, &implausible)
         })
     })?;
-    let csi_rho_base = span_rho.map(|span| plan_distance(plans.plan(0), &merged_plan(&plans, span)));
+    // A deletion of nothing is the full scene: distance 0, with no row.
+    let csi_rho_base = span_rho.map(|span| span.map_or(0.0, |span| plan_distance(plans.plan(0), &merged_plan(&plans, span))));
     Ok(StageOne { audit, csi_rho_base })
 }
 
@@ -98,31 +101,36 @@ where
     let pcr_rho = union(&pcr, &implausible);
     let influence_rho = union(&influence_only, &implausible);
 
+    // A set that removes nothing is the full scene: it gets no row, and its
+    // plan is stage 1's base plan, not a row planned here, which a head can
+    // give within float noise of it in a batch of another size (so with
+    // nothing flagged the TCM plan is the base plan, a CSI-rho that deletes
+    // nothing is 0, and a frame where every set is empty makes no call).
     let mut batch = RemovalBatch::new(n);
     let reg = masking.register(&mut batch);
-    let span_pcr = masking.push(&mut batch, &reg, &pcr);
-    let span_infl = masking.push(&mut batch, &reg, &influence_only);
-    let span_pcr_rho = masking.push(&mut batch, &reg, &pcr_rho);
-    let span_infl_rho = masking.push(&mut batch, &reg, &influence_rho);
-    let span_base_rho = first.csi_rho_base.is_none().then(|| masking.push(&mut batch, &reg, &implausible));
-    let plans = plan_rows(planner, scene, &batch)?;
-    same_horizon(&plans, &audit.base_plan)?;
+    let span_pcr = masking.push_removal(&mut batch, &reg, &pcr);
+    let span_infl = masking.push_removal(&mut batch, &reg, &influence_only);
+    let span_pcr_rho = masking.push_removal(&mut batch, &reg, &pcr_rho);
+    let span_infl_rho = masking.push_removal(&mut batch, &reg, &influence_rho);
+    let span_base_rho = first.csi_rho_base.is_none().then(|| masking.push_removal(&mut batch, &reg, &implausible)).flatten();
     let base = &audit.base_plan;
-    // A set that removes nothing is the full scene: its plan is stage 1's
-    // base plan, not the row planned here, which a head can give within
-    // float noise of it in a batch of another size (so with nothing flagged
-    // the TCM plan is the base plan, and a CSI-rho that deletes nothing is 0).
-    let plan_of = |span: RowSpan, removed: &[bool]| if removed.iter().any(|&r| r) { merged_plan(&plans, span) } else { base.clone() };
-    let plan_tcm = plan_of(span_pcr, &pcr);
-    let plan_infl = plan_of(span_infl, &influence_only);
+    let plans = if batch.rows() == 0 {
+        None
+    } else {
+        let plans = plan_rows(planner, scene, &batch)?;
+        same_horizon(&plans, base)?;
+        Some(plans)
+    };
+    let plan_of = |span: Option<RowSpan>| match (span, &plans) {
+        (Some(span), Some(plans)) => merged_plan(plans, span),
+        _ => base.clone(),
+    };
+    let plan_tcm = plan_of(span_pcr);
+    let plan_infl = plan_of(span_infl);
     let csi = CsiRho {
-        base: match (first.csi_rho_base, span_base_rho) {
-            (Some(d), _) => d,
-            (None, Some(span)) => plan_distance(base, &plan_of(span, &implausible)),
-            (None, None) => 0.0,
-        },
-        influence_tcm: plan_distance(&plan_infl, &plan_of(span_infl_rho, &influence_rho)),
-        pcr_tcm: plan_distance(&plan_tcm, &plan_of(span_pcr_rho, &pcr_rho)),
+        base: first.csi_rho_base.unwrap_or_else(|| plan_distance(base, &plan_of(span_base_rho))),
+        influence_tcm: plan_distance(&plan_infl, &plan_of(span_infl_rho)),
+        pcr_tcm: plan_distance(&plan_tcm, &plan_of(span_pcr_rho)),
     };
     let agents = audit
         .agents
@@ -549,7 +557,8 @@ mod tests {
 
     /// [`Pulls`] whose plans move by a nanometre per row of the batch: a head
     /// whose output depends, within float noise, on the size of the call.
-    struct BatchNoise(Pulls);
+    /// Counts the rows of its last call.
+    struct BatchNoise(Pulls, Cell<usize>);
 
     impl Planner for BatchNoise {
         type Scene = Frame;
@@ -564,6 +573,7 @@ mod tests {
         }
         fn plan_batch(&self, scene: &Frame, batch: &RemovalBatch) -> Result<PlanBatch, PlanError> {
             let plans = self.0.plan_batch(scene, batch)?;
+            self.1.set(plans.rows());
             let shift = plans.rows() as f64 * 1e-9;
             let points = (0..plans.rows()).flat_map(|r| plans.plan(r).iter().map(|p| [p[0] + shift, p[1]]).collect::<Vec<_>>()).collect();
             PlanBatch::new(plans.horizon(), points)
@@ -575,7 +585,7 @@ mod tests {
         // Only the in-path agent pulls: it is protected, nothing is flagged;
         // the off-path agents 0 and 2 are implausible (the CSI-rho deletion).
         let frame = Frame { agents: vec![static_agent(8.0), static_agent(0.0), static_agent(8.0)] };
-        let planner = BatchNoise(Pulls { pull: vec![0.0, 2.0, 0.0] });
+        let planner = BatchNoise(Pulls { pull: vec![0.0, 2.0, 0.0] }, Cell::new(0));
         let substitutes = Substitutes { dim: 1, mean: vec![0.5], prototypes: vec![vec![0.5]] };
         for operator in [RemovalOperator::Null, RemovalOperator::Mean] {
             let masking = Masking { operator, substitutes: &substitutes };
@@ -589,9 +599,26 @@ mod tests {
             assert_eq!(record.plan_tcm, record.plan_base, "{operator:?}: nothing flagged, the base plan");
             // Influence-only flags the pulling agent: its plan is planned, noise and all.
             assert!(record.agents[1].flagged_influence_only && record.plan_influence_tcm != record.plan_base, "{operator:?}");
-            // So is the deletion of agents 0 and 2.
-            assert!(record.csi_rho_distance.base > 0.0, "{operator:?}");
+            // One row each for influence-only, the two CSI-rho unions and the
+            // base deletion of agents 0 and 2; none for the empty PCR set.
+            assert_eq!(planner.1.get(), 4, "{operator:?}");
         }
+    }
+
+    #[test]
+    fn a_frame_where_every_set_is_empty_makes_no_stage_two_call() {
+        // Two agents in the path, neither moving the plan: nothing is
+        // flagged by either method and nothing is implausible.
+        let frame = Frame { agents: vec![static_agent(0.0), static_agent(0.0)] };
+        let planner = Counted { inner: Pulls { pull: vec![0.0, 0.0] }, calls: Cell::new(0) };
+        let substitutes = Substitutes { dim: 1, mean: vec![0.0], prototypes: Vec::new() };
+        let masking = Masking { operator: RemovalOperator::Null, substitutes: &substitutes };
+        let first = scored(&planner, &frame, Some(&masking));
+        assert_eq!(first.csi_rho_base, Some(0.0), "nothing to delete");
+        let record = stage_two(&planner, &frame, &first, &AuditParams::default(), &masking).unwrap();
+        assert_eq!(planner.calls.get(), 1, "stage 1 only");
+        assert_eq!((&record.plan_tcm, &record.plan_influence_tcm), (&record.plan_base, &record.plan_base));
+        assert_eq!(record.csi_rho_distance, CsiRho { base: 0.0, influence_tcm: 0.0, pcr_tcm: 0.0 });
     }
 
     #[test]

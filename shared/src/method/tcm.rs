@@ -351,20 +351,35 @@ impl Masking<'_> {
         Registered { indices }
     }
 
-    /// Appends the rows that plan the scene with `removed` suppressed.
+    /// Appends the rows that plan the scene with `removed` suppressed. A set
+    /// that removes nothing gets one full-scene row: a dropping row that
+    /// drops nothing, which every operator would plan alike (for callers
+    /// with no full-scene plan of their own at hand; those with one use
+    /// [`Masking::push_removal`]).
     pub fn push(&self, batch: &mut RemovalBatch, registered: &Registered, removed: &[bool]) -> RowSpan {
-        let start = batch.rows();
-        if registered.indices.is_empty() || !removed.iter().any(|&r| r) {
-            // Nothing removed: every operator gives the full-scene plan, a
-            // dropping row that drops nothing (a real head plans it in the
-            // batched call, not in a substitution call of its own).
+        self.push_removal(batch, registered, removed).unwrap_or_else(|| {
+            let start = batch.rows();
             batch.push_row(removed, Fill::Drop);
-            return RowSpan { start, len: 1 };
+            RowSpan { start, len: 1 }
+        })
+    }
+
+    /// Appends the rows that plan the scene with `removed` suppressed, or
+    /// none (`None`) when `removed` is empty: the caller's full-scene plan
+    /// stands for that set, so a call does not plan it again.
+    pub fn push_removal(&self, batch: &mut RemovalBatch, registered: &Registered, removed: &[bool]) -> Option<RowSpan> {
+        if !removed.iter().any(|&r| r) {
+            return None;
+        }
+        let start = batch.rows();
+        if registered.indices.is_empty() {
+            batch.push_row(removed, Fill::Drop);
+            return Some(RowSpan { start, len: 1 });
         }
         for &k in &registered.indices {
             batch.push_row(removed, Fill::Substitute(k));
         }
-        RowSpan { start, len: registered.indices.len() }
+        Some(RowSpan { start, len: registered.indices.len() })
     }
 }
 
@@ -448,6 +463,8 @@ mod tests {
         let mut batch = RemovalBatch::new(2);
         let reg = m.register(&mut batch);
         assert_eq!(m.push(&mut batch, &reg, &[true, false]).len, 3);
+        assert_eq!(m.push_removal(&mut batch, &reg, &[false, false]), None, "nothing removed, no row");
+        assert_eq!(batch.rows(), 3);
         assert_eq!(m.push(&mut batch, &reg, &[false, false]).len, 1);
         assert_eq!(batch.rows(), 4);
         assert_eq!(batch.fill(3), Fill::Drop, "nothing removed: the full scene, substituting nothing");
