@@ -85,6 +85,18 @@ impl Reply {
     }
 }
 
+/// `frame` as a distinct file of the same content: its header padded by
+/// `8 * k` more spaces (JSON allows them; the data offsets are from the
+/// header's end), so the server does not refuse it as a copy.
+fn padded(frame: &[u8], k: usize) -> Vec<u8> {
+    let header_len = u64::from_le_bytes(frame[..8].try_into().unwrap()) as usize;
+    let mut out = ((header_len + 8 * k) as u64).to_le_bytes().to_vec();
+    out.extend_from_slice(&frame[8..8 + header_len]);
+    out.extend(std::iter::repeat_n(b' ', 8 * k));
+    out.extend_from_slice(&frame[8 + header_len..]);
+    out
+}
+
 /// The files a refusal of several frame files names, a line each after the first.
 fn refused_files(message: &str) -> Vec<&str> {
     message.lines().skip(1).map(|l| l.split('`').nth(1).unwrap()).collect()
@@ -277,7 +289,7 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
     // Too many frames, and a body over the limit (declared and streamed).
     let mut many = Multipart::new().text("model", "planted_head");
     for i in 0..21 {
-        many = many.file("frames", &format!("f{i}.safetensors"), &bytes);
+        many = many.file("frames", &format!("f{i}.safetensors"), &padded(&bytes, i));
     }
     assert_eq!(h.post(many).await.status, StatusCode::PAYLOAD_TOO_LARGE);
     let huge = Multipart::new().text("model", "planted_head").file("frames", "huge.safetensors", &vec![1u8; 9 << 20]);
@@ -315,7 +327,7 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
         .text("model", "planted_head")
         .file("frames", "good_1.safetensors", &bytes)
         .file("frames", "cut.safetensors", &malformed("truncated.safetensors"))
-        .file("frames", "good_2.safetensors", &bytes)
+        .file("frames", "good_2.safetensors", &padded(&bytes, 1))
         .file("frames", "other_head.safetensors", &other_head)
         .file("frames", "nan.safetensors", &malformed("nan_box.safetensors"));
     let reply = h.post(mixed).await;
@@ -332,7 +344,7 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
     let before = Multipart::new()
         .file("frames", "a.safetensors", &other_head)
         .file("frames", "b.safetensors", &bytes)
-        .file("frames", "c.safetensors", &other_head)
+        .file("frames", "c.safetensors", &padded(&other_head, 1))
         .text("model", "planted_head");
     let reply = h.post(before).await;
     assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::UNPROCESSABLE_ENTITY, "frame_does_not_fit_model"));
@@ -381,7 +393,7 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
     // So does a limit met after a refused frame: the files past it were not checked.
     let mut over = Multipart::new().text("model", "planted_head").file("frames", "cut.safetensors", &malformed("truncated.safetensors"));
     for k in 0..20 {
-        over = over.file("frames", &format!("good_{k:02}.safetensors"), &bytes);
+        over = over.file("frames", &format!("good_{k:02}.safetensors"), &padded(&bytes, k));
     }
     let reply = h.post(over).await;
     let message = reply.error_message();
@@ -396,6 +408,43 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
     let message = reply.error_message();
     assert!(message.starts_with("20 frame files were refused (the server checks no further than the 20th):\n"), "{message}");
     assert_eq!(message.lines().count(), 21, "{message}");
+
+    // A file with the bytes of an earlier one is refused as its copy (it
+    // would count twice in sigma and the summary), a copy of a refused one
+    // too; two files of one name refused alike name their place.
+    let copies = Multipart::new()
+        .text("model", "planted_head")
+        .file("frames", "a.safetensors", &bytes)
+        .file("frames", "b.safetensors", &padded(&bytes, 1))
+        .file("frames", "a_again.safetensors", &bytes);
+    let reply = h.post(copies).await;
+    assert_eq!((reply.status, reply.error_code().as_str()), (StatusCode::BAD_REQUEST, "invalid_frame"));
+    assert_eq!(
+        reply.error_message(),
+        "frame file `a_again.safetensors` (file 3) has the same bytes as file 1, `a.safetensors`: a frame audited twice would \
+         count twice in sigma and the summary; send each frame once"
+    );
+    let same_names = Multipart::new()
+        .text("model", "planted_head")
+        .file("frames", "f.safetensors", &malformed("truncated.safetensors"))
+        .file("frames", "f.safetensors", &padded(&bytes, 1))
+        .file("frames", "f.safetensors", &malformed("truncated.safetensors"))
+        .file("frames", "f.safetensors", &malformed("nan_box.safetensors"))
+        .file("frames", "f.safetensors", &padded(&malformed("nan_box.safetensors"), 1));
+    let message = h.post(same_names).await.error_message();
+    let lines: Vec<&str> = message.lines().collect();
+    assert_eq!(lines.len(), 5, "{message}");
+    assert_eq!(lines[0], "4 frame files were refused:");
+    assert!(lines[1].starts_with("frame file `f.safetensors`: ") && !lines[1].contains("(file"), "{message}");
+    assert_eq!(
+        lines[2],
+        "frame file `f.safetensors` (file 3) has the same bytes as file 1, `f.safetensors`: a frame audited twice \
+         would count twice in sigma and the summary; send each frame once"
+    );
+    // Files 4 and 5 differ in their bytes, not in their name or problem.
+    let nan = "frame file `f.safetensors`: tensor `agent_boxes` has a NaN";
+    assert!(lines[3].starts_with(nan) && lines[3].ends_with(" (file 4)"), "{message}");
+    assert!(lines[4].starts_with(nan) && lines[4].ends_with(" (file 5)"), "{message}");
 
     // Nothing was stored, and the server still audits.
     assert_eq!(h.uploads_left(), 0);

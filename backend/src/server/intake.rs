@@ -16,11 +16,15 @@
 //! asks the intake first whether an earlier part already failed. A frame
 //! file that is refused does not stop the upload: the intake checks the
 //! rest of the body too, so the refusal names every bad file at once (up to
-//! [`MAX_REFUSED_FRAMES`], where it stops reading). Whatever
+//! [`MAX_REFUSED_FRAMES`], where it stops reading). A frame file with the
+//! same bytes as an earlier one of the upload is refused as a copy: audited
+//! twice it would count twice in sigma and the summary. Whatever
 //! way an upload ends short of a run (a rejected part, a dropped
 //! connection, a timeout), the intake removes what it wrote and gives back
 //! the job and the sessions.
 
+use std::collections::HashMap;
+use std::hash::{DefaultHasher, Hash, Hasher};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -131,6 +135,7 @@ impl Intake {
                 ahead: Ablated::default(),
                 may_claim: true,
                 refused: Vec::new(),
+                contents: HashMap::new(),
                 waiting: Duration::ZERO,
                 working: Duration::ZERO,
                 measured: 0,
@@ -247,6 +252,8 @@ struct IntakeState {
     /// [`MAX_REFUSED_FRAMES`]th). A frame sent before the model is refused
     /// only when the model comes, after later ones.
     refused: Vec<(usize, ApiError)>,
+    /// Every frame file so far by a hash of its bytes, to find copies.
+    contents: HashMap<u64, Vec<Sent>>,
     /// Time spent waiting for the next part, and working on parts.
     waiting: Duration,
     working: Duration,
@@ -307,11 +314,8 @@ impl IntakeState {
                     self.flush_pack().map_err(Some)?;
                 }
                 for place in std::mem::take(&mut self.unchecked) {
+                    let bytes = self.stored_bytes(place).map_err(Some)?;
                     let stored = &self.frames[place];
-                    let source = self.store.frame_source(&self.id, stored);
-                    let bytes = read_bytes(&source, &self.limits.frame_limits()).map_err(|problems| {
-                        Some(ApiError::internal(problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")))
-                    })?;
                     if let Err(e) = check_frame(&bytes, &stored.name, Some(&model), &self.limits.frame_limits()) {
                         let index = stored.index;
                         self.refuse(index, e).map_err(Some)?;
@@ -334,6 +338,9 @@ impl IntakeState {
     }
 
     fn frame(&mut self, index: usize, name: String, bytes: &[u8]) -> Result<(), ApiError> {
+        if let Some(copy) = self.copy_of(index, &name, bytes)? {
+            return self.refuse(index, copy);
+        }
         let model = self.model.clone();
         let frame = match check_frame(bytes, &name, model.as_deref(), &self.limits.frame_limits()) {
             Ok(frame) => frame,
@@ -361,10 +368,66 @@ impl IntakeState {
         Ok(())
     }
 
+    /// The refusal of frame file `index` when its bytes are those of an
+    /// earlier one; notes it among the files sent otherwise. Equal hashes of
+    /// a stored frame are confirmed against its bytes in the pack; a refused
+    /// frame's bytes are not kept, and the upload fails either way.
+    fn copy_of(&mut self, index: usize, name: &str, bytes: &[u8]) -> Result<Option<ApiError>, ApiError> {
+        let mut hasher = DefaultHasher::new();
+        bytes.hash(&mut hasher);
+        let digest = hasher.finish();
+        let place = self.frames.len();
+        let candidates: Vec<(usize, String, Option<usize>)> = (self.contents.get(&digest).into_iter().flatten())
+            .filter(|sent| sent.bytes == bytes.len() as u64)
+            .map(|sent| (sent.index, sent.name.clone(), sent.place))
+            .collect();
+        let mut earlier = None;
+        for (first, first_name, stored_at) in candidates {
+            let same = match stored_at {
+                Some(place) => {
+                    self.flush_pack()?;
+                    self.stored_bytes(place)? == bytes
+                }
+                None => true,
+            };
+            if same {
+                earlier = Some((first, first_name));
+                break;
+            }
+        }
+        if let Some((first, first_name)) = earlier {
+            return Ok(Some(ApiError::InvalidFrame(format!(
+                "frame file `{name}` (file {}) has the same bytes as file {}, `{first_name}`: a frame audited twice would count twice in sigma and the summary; send each frame once",
+                index + 1,
+                first + 1
+            ))));
+        }
+        // Stored at `place` if it passes its checks; if not, `refuse` forgets the place.
+        self.contents.entry(digest).or_default().push(Sent {
+            index,
+            name: name.to_string(),
+            bytes: bytes.len() as u64,
+            place: Some(place),
+        });
+        Ok(None)
+    }
+
+    /// The bytes of the stored frame at `place`, read back from the pack
+    /// (flushed by the caller).
+    fn stored_bytes(&self, place: usize) -> Result<Vec<u8>, ApiError> {
+        let source = self.store.frame_source(&self.id, &self.frames[place]);
+        read_bytes(&source, &self.limits.frame_limits())
+            .map_err(|problems| ApiError::internal(problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")))
+    }
+
     /// Notes a refused frame file: the upload will fail, so no early stage
     /// runs for it any more (its results would be void); the rest of the
     /// body is still checked, until [`MAX_REFUSED_FRAMES`].
     fn refuse(&mut self, index: usize, e: ApiError) -> Result<(), ApiError> {
+        // Not stored: a later copy of it is found by its hash alone.
+        for sent in self.contents.values_mut().flatten().filter(|s| s.index == index) {
+            sent.place = None;
+        }
         self.may_claim = false;
         self.end_early();
         self.refused.push((index, e));
@@ -385,7 +448,16 @@ impl IntakeState {
         } else {
             String::new()
         };
-        let lines: Vec<&str> = refused.iter().map(|(_, e)| e.message()).collect();
+        // Two files of one name (from two folders) refused for the same
+        // reason would read as one line twice: such lines name their file.
+        let lines: Vec<String> = refused
+            .iter()
+            .map(|(index, e)| {
+                let line = e.message();
+                let repeated = refused.iter().filter(|(_, other)| other.message() == line).count() > 1;
+                if repeated { format!("{line} (file {})", index + 1) } else { line.to_string() }
+            })
+            .collect();
         let message = format!("{} frame files were refused{stopped}:\n{}", refused.len(), lines.join("\n"));
         match refused.into_iter().next() {
             Some((_, ApiError::FrameDoesNotFitModel(_))) => ApiError::FrameDoesNotFitModel(message),
@@ -436,6 +508,16 @@ impl IntakeState {
         }
         Ok((model, job_of(self.params_text.as_deref(), &self.limits)?))
     }
+}
+
+/// A frame file of the upload, as [`IntakeState::copy_of`] remembers it.
+struct Sent {
+    /// Its place among the frame files of the body.
+    index: usize,
+    name: String,
+    bytes: u64,
+    /// Its place in `frames` while it is stored; `None` once refused.
+    place: Option<usize>,
 }
 
 /// The refusal of the frames checked before the request stopped for `why`
