@@ -473,6 +473,42 @@ def test_frames_that_cannot_be_audited_are_named(tmp_path):
     assert mixed.rejected[0][0].endswith("nan_box.safetensors") and "NaN" in mixed.rejected[0][1]
 
 
+def test_a_set_whose_every_frame_fails_in_the_second_stage_is_an_error(tmp_path):
+    """A head whose plan length follows the batch size passes stage 1 and
+    fails every frame in stage 2: no summary of zero frames comes back."""
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper
+
+    nodes = [
+        helper.make_node("Shape", ["agent_padding_mask"], ["shape"]),
+        helper.make_node("Slice", ["shape", "zero", "one"], ["batch"]),
+        helper.make_node("Concat", ["batch", "batch", "two"], ["plan_shape"], axis=0),
+        helper.make_node("ConstantOfShape", ["plan_shape"], ["plan"], value=helper.make_tensor("v", TensorProto.FLOAT, [1], [1.0])),
+    ]
+    constants = [onnx.numpy_helper.from_array(np.array(v, np.int64), n) for n, v in (("zero", [0]), ("one", [1]), ("two", [2]))]
+    graph = helper.make_graph(
+        nodes,
+        "plan_length_follows_batch",
+        [
+            helper.make_tensor_value_info("agent_padding_mask", TensorProto.BOOL, ["B", "N"]),
+            helper.make_tensor_value_info("agent_features", TensorProto.FLOAT, [1, "N", 16]),
+            helper.make_tensor_value_info("ego_features", TensorProto.FLOAT, [1, 2]),
+        ],
+        [helper.make_tensor_value_info("plan", TensorProto.FLOAT, ["B", "T", 2])],
+        initializer=constants,
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    path = tmp_path / "batch_length_head.onnx"
+    onnx.save(model, str(path))
+    with pytest.raises(cadet.FrameError, match="no frame could be audited") as err:
+        cadet.audit(cadet.Head(path), FIXTURES / "frames/planted", progress=False)
+    assert "plans changed length between the calls for one frame" in str(err.value)
+    out = tmp_path / "out"
+    done = cli("audit", "--model", str(path), "--frames", str(FIXTURES / "frames/planted"), "--out", str(out), "--quiet")
+    assert done.returncode == 1 and "no frame could be audited" in done.stderr and not out.exists()
+
+
 def test_plans_follow_removal():
     head = cadet.Head(FIXTURES / "planted_head.onnx")
     frame = cadet.read_frame(FIXTURES / "frames/planted/frame_000.safetensors")

@@ -290,12 +290,15 @@ pub fn audit_frames(
     }
 
     let mut summary = summary.finish();
+    if summary.frames == 0 {
+        // Every frame failed in stage 2: a summary of none would be numbers
+        // of nothing (CSI-rho 1, influences 0), as when stage 1 fails them all.
+        return Err(none_audited(sources, &mut rejected));
+    }
     summary.dictionary = dictionary;
     let stage_one_time: Duration = stage.iter().flatten().map(|s| s.elapsed).sum();
-    if summary.frames > 0 {
-        summary.audit_ms_per_frame = Some((stage_one_time + stage_two_time).as_secs_f64() * 1e3 / summary.frames as f64);
-        summary.internal_ms_per_frame = job.run.internal().then(|| internal_time.as_secs_f64() * 1e3 / summary.frames as f64);
-    }
+    summary.audit_ms_per_frame = Some((stage_one_time + stage_two_time).as_secs_f64() * 1e3 / summary.frames as f64);
+    summary.internal_ms_per_frame = job.run.internal().then(|| internal_time.as_secs_f64() * 1e3 / summary.frames as f64);
     let audited: Vec<&FrameSource> = valid.iter().map(|(i, _)| &sources[*i]).collect();
     summary.plan_ms_single = single_plan_ms(probe, &audited, &job.limits);
     rejected.sort_by_key(|(i, _)| *i);
