@@ -504,22 +504,20 @@ fn prototype_tcm_plans_the_mean_over_the_sets_dictionary_the_same_in_any_order()
         assert!(out.status.success(), "{}", stderr(&out));
     }
     assert_eq!(std::fs::read(a.join("audit.jsonl")).unwrap(), std::fs::read(b.join("audit.jsonl")).unwrap());
-    // The files in the opposite order: the same dictionary, so the same
-    // plans for each (sigma, a sum over the set, moves in its last bit).
+    // The files in the opposite order: the same dictionary, and sums over
+    // the set (sigma, the summary's means) exact, so every record and the
+    // summary are the same to the bit.
     let mut backwards = records(&c);
     backwards.reverse();
-    for (forward, backward) in records(&a).iter().zip(&backwards) {
-        assert_eq!(forward.frame_id, backward.frame_id);
-        assert_eq!(
-            (&forward.plan_tcm, &forward.plan_influence_tcm),
-            (&backward.plan_tcm, &backward.plan_influence_tcm),
-            "{}",
-            forward.frame_id
-        );
-        assert_eq!(forward.csi_rho_distance, backward.csi_rho_distance, "{}", forward.frame_id);
-        let flags = |r: &FrameRecord| r.agents.iter().map(|x| x.flagged).collect::<Vec<_>>();
-        assert_eq!(flags(forward), flags(backward), "{}", forward.frame_id);
-    }
+    assert_eq!(records(&a), backwards);
+    let untimed = |dir: &Path| {
+        let mut summary: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+        for timing in ["audit_ms_per_frame", "plan_ms_single", "internal_ms_per_frame"] {
+            summary.as_object_mut().unwrap().remove(timing);
+        }
+        summary
+    };
+    assert_eq!(untimed(&a), untimed(&c));
     // The dictionary again, from the files in the audit's (name) order.
     let settings = EngineSettings { ort_library: None, intra_threads: 1, device: Device::Cpu };
     let planner = OnnxPlanner::load(&repo("fixtures/sparsedrive_head.onnx"), &settings).unwrap();

@@ -112,10 +112,14 @@ def test_the_online_auditor_calibrated_on_the_batch_set_equals_the_batch_for_sub
     assert auditor.calibration == {"frames": len(paths), "queries": sum(cadet.read_frame(p).n_agents for p in paths), "dictionary": batch.summary.get("dictionary")}
     for record, path in zip(batch.records, paths):
         assert auditor.audit(cadet.read_frame(path)) == record, path.name
-    # The same files in another order and listed one by one fit the same substitutes.
+    # The same files in another order and listed one by one fit the same
+    # substitutes (the mean's sums are exact), and a batch of them in that
+    # order gives the same records and sigma.
     shuffled = cadet.Auditor(head, {"removal": removal}, cadet.Stability.fit(batch), calibration=list(reversed(paths)))
-    if removal == "prototype":
-        assert all(shuffled.audit(cadet.read_frame(p)) == r for p, r in zip(paths, batch.records))
+    assert all(shuffled.audit(cadet.read_frame(p)) == r for p, r in zip(paths, batch.records))
+    backwards = cadet.audit(head, list(reversed(paths)), removal=removal, progress=False)
+    assert list(reversed(backwards.records)) == batch.records
+    assert backwards.summary["sigma_by_class"] == batch.summary["sigma_by_class"]
     assert cadet.Auditor(head).calibration is None
 
 

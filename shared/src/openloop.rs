@@ -26,6 +26,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::geometry::GroundBox;
 use crate::scene::EGO_BOX;
+use crate::stats::ExactSum;
 
 /// The ego box centre sits this far ahead of the plan point (the lidar).
 pub const EGO_BOX_FORWARD_M: f64 = 0.5;
@@ -180,9 +181,10 @@ impl CompleteFrame {
 /// those of them with future boxes), as SparseDrive divides by its frame count.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct OpenLoopAccumulator {
-    // [convention][horizon] sums for l2 and collision.
-    l2: [[f64; 3]; 2],
-    col: [[f64; 3]; 2],
+    // [convention][horizon] sums for l2 and collision, exact: the same
+    // frames give the same metrics in any order.
+    l2: [[ExactSum; 3]; 2],
+    col: [[ExactSum; 3]; 2],
     frames: usize,
     collision_frames: usize,
 }
@@ -198,11 +200,11 @@ impl OpenLoopAccumulator {
         self.collision_frames += usize::from(frame.has_collision());
         for (h, horizon_s) in [1.0, 2.0, 3.0].into_iter().enumerate() {
             let last = last_step(horizon_s, frame.timestep_s);
-            self.l2[0][h] += crate::stats::mean(&frame.l2_m[..last]);
-            self.l2[1][h] += frame.l2_m[last - 1];
+            self.l2[0][h].add(crate::stats::mean(&frame.l2_m[..last]));
+            self.l2[1][h].add(frame.l2_m[last - 1]);
             if let Some(col) = &frame.collision {
-                self.col[0][h] += crate::stats::mean(&col[..last]);
-                self.col[1][h] += col[last - 1];
+                self.col[0][h].add(crate::stats::mean(&col[..last]));
+                self.col[1][h].add(col[last - 1]);
             }
         }
     }
@@ -218,8 +220,8 @@ impl OpenLoopAccumulator {
             return None;
         }
         let horizon = |conv: usize| {
-            let [l1, l2, l3] = self.l2[conv].map(|s| s / self.frames as f64);
-            let col = (self.collision_frames > 0).then(|| self.col[conv].map(|s| s / self.collision_frames as f64));
+            let [l1, l2, l3] = self.l2[conv].each_ref().map(|s| s.value() / self.frames as f64);
+            let col = (self.collision_frames > 0).then(|| self.col[conv].each_ref().map(|s| s.value() / self.collision_frames as f64));
             HorizonMetrics {
                 l2_1s: l1,
                 l2_2s: l2,

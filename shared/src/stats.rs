@@ -64,6 +64,94 @@ pub fn sample_sd(values: &[f64]) -> f64 {
     libm::sqrt(var)
 }
 
+/// A sum of floats whose value does not depend on the order of its terms:
+/// a set of frames gives the same bits in any input order (sigma, the mean
+/// query, the audit summary's means). The running sum is kept exactly, as a
+/// few non-overlapping floats (Shewchuk's partials), and rounded once, to
+/// the nearest float, when read: Python's `math.fsum`.
+#[derive(Debug, Clone, Default)]
+pub struct ExactSum {
+    partials: Vec<f64>,
+    /// The sum of the non-finite terms (and of any finite ones whose sum
+    /// overflowed), which decide the value when there are any.
+    special: Option<f64>,
+}
+
+impl ExactSum {
+    pub fn add(&mut self, term: f64) {
+        if !term.is_finite() {
+            *self.special.get_or_insert(0.0) += term;
+            return;
+        }
+        let mut x = term;
+        let mut kept = 0;
+        for k in 0..self.partials.len() {
+            let mut y = self.partials[k];
+            if x.abs() < y.abs() {
+                core::mem::swap(&mut x, &mut y);
+            }
+            let hi = x + y;
+            if !hi.is_finite() {
+                // Finite terms past f64::MAX: the sum is that infinity.
+                *self.special.get_or_insert(0.0) += hi;
+                return;
+            }
+            let lo = y - (hi - x);
+            if lo != 0.0 {
+                self.partials[kept] = lo;
+                kept += 1;
+            }
+            x = hi;
+        }
+        self.partials.truncate(kept);
+        self.partials.push(x);
+    }
+
+    /// The exact sum rounded to the nearest float (ties to even).
+    pub fn value(&self) -> f64 {
+        if let Some(special) = self.special {
+            return special;
+        }
+        let p = &self.partials;
+        let Some(mut n) = p.len().checked_sub(1) else { return 0.0 };
+        let mut hi = p[n];
+        let mut lo = 0.0;
+        while n > 0 {
+            let x = hi;
+            n -= 1;
+            let y = p[n];
+            hi = x + y;
+            lo = y - (hi - x);
+            if lo != 0.0 {
+                break;
+            }
+        }
+        // A tie at hi's last bit is decided by the sign of the partials below.
+        if n > 0 && ((lo < 0.0 && p[n - 1] < 0.0) || (lo > 0.0 && p[n - 1] > 0.0)) {
+            let twice = lo * 2.0;
+            let x = hi + twice;
+            if twice == x - hi {
+                hi = x;
+            }
+        }
+        hi
+    }
+}
+
+impl PartialEq for ExactSum {
+    fn eq(&self, other: &Self) -> bool {
+        self.value() == other.value()
+    }
+}
+
+impl Extend<f64> for ExactSum {
+    fn extend<I: IntoIterator<Item = f64>>(&mut self, terms: I) {
+        for t in terms {
+            self.add(t);
+        }
+    }
+}
+
 /// Mean and sample standard deviation of a metric over seeds.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct MeanSd {
@@ -83,6 +171,28 @@ mod tests {
     use super::*;
     #[cfg(target_arch = "wasm32")]
     use wasm_bindgen_test::wasm_bindgen_test as test;
+
+    fn exact(terms: &[f64]) -> f64 {
+        let mut sum = ExactSum::default();
+        sum.extend(terms.iter().copied());
+        sum.value()
+    }
+
+    #[test]
+    fn an_exact_sum_is_rounded_once_and_free_of_order() {
+        // Reference: Python's math.fsum on the same terms.
+        assert_eq!(exact(&[0.1; 10]), 1.0, "a naive sum gives 0.9999999999999999");
+        assert_eq!(exact(&[1e100, 1.0, -1e100]), 1.0, "a naive sum gives 0");
+        assert_eq!(exact(&[1e16, 1.0, 1e-16]), 10_000_000_000_000_002.0, "the tie broken by the term below it");
+        assert_eq!(exact(&[]), 0.0);
+        let terms = [0.3, 1e-17, -0.2, 7.25e3, 1e-9, -7.25e3, 0.1];
+        let mut reversed = terms;
+        reversed.reverse();
+        assert_eq!(exact(&terms).to_bits(), exact(&reversed).to_bits());
+        assert_eq!(exact(&terms), 0.200_000_000_999_999_98);
+        assert!(exact(&[1.0, f64::INFINITY]).is_infinite() && exact(&[f64::INFINITY, f64::NEG_INFINITY]).is_nan());
+        assert_eq!(exact(&[f64::MAX, f64::MAX]), f64::INFINITY, "an overflow is the infinity it is");
+    }
 
     #[test]
     fn anova_matches_reference_values() {

@@ -17,6 +17,7 @@ use cadet_core::method::stability::StabilityMode;
 use cadet_core::method::tcm::{Masking, RemovalOperator, Substitutes};
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::scene::{AgentState, EgoState};
+use cadet_core::stats::ExactSum;
 use proptest::prelude::*;
 // In the browser (wasm-pack test), `#[test]` (proptest's too) is wasm-bindgen-test's.
 #[cfg(target_arch = "wasm32")]
@@ -51,6 +52,24 @@ fn agent() -> impl Strategy<Value = AgentState> {
 
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(256))]
+
+    #[test]
+    fn an_exact_sum_is_the_same_in_any_order(
+        terms in prop::collection::vec((-1e3..1e3f64, -30..30i32).prop_map(|(m, e)| m * libm::pow(10.0, f64::from(e))), 0..60),
+        keys in prop::collection::vec(any::<u64>(), 60),
+    ) {
+        let sum = |order: &[f64]| {
+            let mut s = ExactSum::default();
+            s.extend(order.iter().copied());
+            s.value()
+        };
+        let mut shuffled: Vec<(u64, f64)> = keys.iter().copied().zip(terms.iter().copied()).collect();
+        shuffled.sort_by_key(|(k, _)| *k);
+        let shuffled: Vec<f64> = shuffled.into_iter().map(|(_, t)| t).collect();
+        prop_assert_eq!(sum(&terms).to_bits(), sum(&shuffled).to_bits());
+        // Two terms: their one rounded sum.
+        if let [a, b] = terms[..] { prop_assert_eq!(sum(&terms), a + b); }
+    }
 
     #[test]
     fn rho_and_its_terms_stay_in_range(a in agent(), vx in -5.0..30.0f64, vy in -3.0..3.0f64) {

@@ -33,6 +33,7 @@ use cadet_core::method::tcm::{DictionarySample, Masking, RemovalOperator, Substi
 use cadet_core::openloop::OpenLoopTruth;
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::record::{DictionaryInfo, FrameRecord, Summary};
+use cadet_core::stats::ExactSum;
 
 pub use early::{Ablated, EarlyAblation};
 pub use figure_frames::FigureFrames;
@@ -358,23 +359,19 @@ fn query_sum(queries: &[f64], dim: usize) -> Vec<f64> {
 }
 
 /// The mean agent query over a set (for `--removal mean`), from each
-/// frame's query sum and agent count, added in the order given: the batch
-/// audit's input order, which the online audit's calibration follows, so
-/// the same files give the same bits.
+/// frame's query sum and agent count. The frame sums are added exactly, so
+/// the same files give the same bits in any order (the batch audit's input
+/// order, the online audit's calibration order).
 fn mean_query<'a>(frames: impl Iterator<Item = (&'a [f64], usize)>, dim: usize) -> Substitutes {
-    let mut mean = vec![0.0; dim];
+    let mut sums = vec![ExactSum::default(); dim];
     let mut count = 0usize;
     for (sum, agents) in frames {
-        for (m, v) in mean.iter_mut().zip(sum) {
-            *m += v;
+        for (total, v) in sums.iter_mut().zip(sum) {
+            total.add(*v);
         }
         count += agents;
     }
-    if count > 0 {
-        for m in &mut mean {
-            *m /= count as f64;
-        }
-    }
+    let mean: Vec<f64> = sums.iter().map(|s| if count > 0 { s.value() / count as f64 } else { 0.0 }).collect();
     Substitutes { dim, mean: mean.clone(), prototypes: vec![mean] }
 }
 

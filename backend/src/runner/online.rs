@@ -39,7 +39,7 @@ pub enum OnlineError {
 
 /// What `mean` and `prototype` removal substitute, fitted on a calibration
 /// set as the batch audit fits them on its own: the mean over every agent
-/// query of the set (frame sums added in the order given), and k-means over
+/// query of the set (frame sums added exactly: in any order), and k-means over
 /// a [`DictionarySample`] of them.
 #[derive(Debug, Clone)]
 pub struct Calibration {

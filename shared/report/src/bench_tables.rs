@@ -28,18 +28,21 @@ pub fn bench_tables(report: &BenchReport) -> Vec<Table> {
 
     let comp = &r.composition;
     let env = |k: &str| comp.environments.0.get(k).map_or(0.0, |s| s.mean);
+    // Scenes are dealt round-robin, so their counts are whole every seed;
+    // agent counts vary by seed, and a mean of them is read with its sd.
+    let count = |s: Stat| if s.sd.is_finite() && s.sd > 0.0 { format!("{:.1} ± {:.1}", s.mean, s.sd) } else { format!("{:.0}", s.mean) };
     out.push(
         Table::new(
             "composition",
             "Table I — SpurGen composition",
             format!(
-                "{:.0} scenes ({:.0}/{:.0}/{:.0} sunny/rain/night), {:.0} agents of which {:.0} spurious by construction. Default planner, clean. {over}",
+                "{:.0} scenes ({:.0}/{:.0}/{:.0} sunny/rain/night), {} agents of which {} spurious by construction. Default planner, clean. {over}",
                 comp.scenes.mean,
                 env("sunny"),
                 env("rain"),
                 env("night"),
-                comp.agents.mean,
-                comp.spurious.mean,
+                count(comp.agents),
+                count(comp.spurious),
             ),
             &["Category", "Role", "Count", "Mean rho", "Mean I~"],
         )

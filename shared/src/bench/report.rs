@@ -455,13 +455,21 @@ pub struct ReportConfig {
 
 impl ReportConfig {
     /// Where this run's settings are not the paper's protocol, each as
-    /// `name value (paper: value)`. The paper's: theta 0.5, rho_lo 0.2,
+    /// `name value (paper: value)`. The paper's: 400 scenes and five seeds
+    /// (Sec. V-A; which seeds it does not say), theta 0.5, rho_lo 0.2,
     /// rho_hi 0.6 (its defaults, Sec. IV), lambda 1 (ours: the paper sweeps
     /// it and reports no effect on SpurGen), null removal, sigma none (its
     /// single-frame protocol), the fixed 60 m / 4 s prior and every agent
     /// scored (no minimum raw influence; our defaults differ there, issue 14).
     pub fn departures_from_paper(&self) -> Vec<String> {
         let mut out = Vec::new();
+        // Fewer scenes or seeds move every count and widen every spread:
+        // a difference from the paper's numbers is then no finding.
+        for (name, ours, paper) in [("scenes", self.scenes, 400), ("seeds", self.seeds, 5)] {
+            if ours != paper {
+                out.push(format!("{name} {ours} (paper: {paper})"));
+            }
+        }
         let mut number = |name: &str, ours: f64, paper: f64| {
             if (ours - paper).abs() > 1e-12 {
                 out.push(format!("{name} {ours} (paper: {paper})"));
@@ -594,9 +602,9 @@ mod tests {
     #[test]
     fn a_report_names_every_setting_that_is_not_the_papers() {
         let config = |theta, min_influence_m, stability, reach| ReportConfig {
-            seeds: 1,
-            seed_base: 0,
-            scenes: 3,
+            seeds: 5,
+            seed_base: 7,
+            scenes: 400,
             theta,
             rho_lo: 0.2,
             rho_hi: 0.6,
@@ -611,6 +619,12 @@ mod tests {
         assert_eq!(
             config(0.3, 1.0, "class", "closing").departures_from_paper(),
             ["theta 0.3 (paper: 0.5)", "min_influence_m 1 (paper: 0)", "stability class (paper: none)", "reach closing (paper: fixed)"]
+        );
+        let small = ReportConfig { seeds: 1, scenes: 30, ..config(0.5, 0.0, "none", "fixed") };
+        assert_eq!(
+            small.departures_from_paper(),
+            ["scenes 30 (paper: 400)", "seeds 1 (paper: 5)"],
+            "the seed base is not the paper's to say"
         );
     }
 

@@ -29,6 +29,7 @@ use crate::params::{AuditParams, MinScore};
 use crate::planner::{PlanError, Planner, RemovalBatch, plan_rows, same_horizon};
 use crate::record::{AgentRecord, CsiRho, FlagsPerFrame, FrameRecord, Internal, OpenLoopVariants, Summary};
 use crate::scene::AuditScene;
+use crate::stats::ExactSum;
 
 /// What a real frame tells the pipeline beyond [`AuditScene`].
 pub trait FrameInfo: AuditScene {
@@ -240,28 +241,37 @@ pub struct SummaryAccumulator {
     frames: usize,
     agents: usize,
     agents_skipped: usize,
-    causal: (f64, usize),
-    spurious: (f64, usize),
-    max_spurious: (f64, usize),
+    causal: Tally,
+    spurious: Tally,
+    max_spurious: Tally,
     flags_pcr: usize,
     flags_infl: usize,
-    csi: CsiRho,
+    /// CSI-rho distances summed: base, influence-TCM, PCR-TCM.
+    csi: [ExactSum; 3],
     open_loop: [OpenLoopAccumulator; 3],
     /// Frames with a logged trajectory too short or invalid before 3 s.
     open_loop_incomplete: usize,
-    flagged_before: (f64, usize),
-    causal_after: (f64, usize),
-    region_before: (f64, usize),
-    region_after: (f64, usize),
+    flagged_before: Tally,
+    causal_after: Tally,
+    region_before: Tally,
+    region_after: Tally,
 }
 
-fn push(cell: &mut (f64, usize), v: f64) {
-    cell.0 += v;
-    cell.1 += 1;
+/// A summed statistic and its count. The sum is exact, so the same records
+/// give the same summary in any order.
+#[derive(Debug, Clone, Default)]
+struct Tally {
+    sum: ExactSum,
+    count: usize,
 }
 
-fn mean(cell: (f64, usize)) -> f64 {
-    if cell.1 == 0 { 0.0 } else { cell.0 / cell.1 as f64 }
+fn push(cell: &mut Tally, v: f64) {
+    cell.sum.add(v);
+    cell.count += 1;
+}
+
+fn mean(cell: &Tally) -> f64 {
+    if cell.count == 0 { 0.0 } else { cell.sum.value() / cell.count as f64 }
 }
 
 impl SummaryAccumulator {
@@ -276,18 +286,18 @@ impl SummaryAccumulator {
             frames: 0,
             agents: 0,
             agents_skipped: 0,
-            causal: (0.0, 0),
-            spurious: (0.0, 0),
-            max_spurious: (0.0, 0),
+            causal: Tally::default(),
+            spurious: Tally::default(),
+            max_spurious: Tally::default(),
             flags_pcr: 0,
             flags_infl: 0,
-            csi: CsiRho::default(),
+            csi: Default::default(),
             open_loop: Default::default(),
             open_loop_incomplete: 0,
-            flagged_before: (0.0, 0),
-            causal_after: (0.0, 0),
-            region_before: (0.0, 0),
-            region_after: (0.0, 0),
+            flagged_before: Tally::default(),
+            causal_after: Tally::default(),
+            region_before: Tally::default(),
+            region_after: Tally::default(),
         }
     }
 
@@ -326,9 +336,10 @@ impl SummaryAccumulator {
         if let Some(m) = max_spurious {
             push(&mut self.max_spurious, m);
         }
-        self.csi.base += record.csi_rho_distance.base;
-        self.csi.influence_tcm += record.csi_rho_distance.influence_tcm;
-        self.csi.pcr_tcm += record.csi_rho_distance.pcr_tcm;
+        let d = &record.csi_rho_distance;
+        for (sum, distance) in self.csi.iter_mut().zip([d.base, d.influence_tcm, d.pcr_tcm]) {
+            sum.add(distance);
+        }
         if let Some(t) = truth {
             // A frame enters all three variants or none, so they are over one set of frames.
             let errors = [&record.plan_base, &record.plan_influence_tcm, &record.plan_tcm].map(|plan| step_errors(plan, t));
@@ -357,7 +368,7 @@ impl SummaryAccumulator {
 
     pub fn finish(&self) -> Summary {
         let n = self.frames.max(1) as f64;
-        let (causal, spurious) = (mean(self.causal), mean(self.spurious));
+        let (causal, spurious) = (mean(&self.causal), mean(&self.spurious));
         Summary {
             frames: self.frames,
             agents: self.agents,
@@ -371,13 +382,13 @@ impl SummaryAccumulator {
             sigma_by_class: self.sigma_by_class.clone(),
             influence_causal: causal,
             influence_spurious: spurious,
-            influence_ratio: (self.spurious.1 > 0 && spurious > 0.0 && self.causal.1 > 0).then(|| causal / spurious),
-            max_spurious_influence_per_frame: mean(self.max_spurious),
+            influence_ratio: (self.spurious.count > 0 && spurious > 0.0 && self.causal.count > 0).then(|| causal / spurious),
+            max_spurious_influence_per_frame: mean(&self.max_spurious),
             flags_per_frame: FlagsPerFrame { pcr: self.flags_pcr as f64 / n, influence_only: self.flags_infl as f64 / n },
             csi_rho: CsiRho {
-                base: 1.0 - self.csi.base / n,
-                influence_tcm: 1.0 - self.csi.influence_tcm / n,
-                pcr_tcm: 1.0 - self.csi.pcr_tcm / n,
+                base: 1.0 - self.csi[0].value() / n,
+                influence_tcm: 1.0 - self.csi[1].value() / n,
+                pcr_tcm: 1.0 - self.csi[2].value() / n,
             },
             open_loop: match self.open_loop.each_ref().map(OpenLoopAccumulator::metrics) {
                 [Some(base), Some(influence_tcm), Some(pcr_tcm)] => Some(OpenLoopVariants { base, influence_tcm, pcr_tcm }),
@@ -387,22 +398,22 @@ impl SummaryAccumulator {
             open_loop_collision_frames: self.open_loop[0].frames().1,
             open_loop_frames_incomplete: self.open_loop_incomplete,
             internal: Internal {
-                flagged_before: (self.flagged_before.1 > 0).then(|| mean(self.flagged_before)),
+                flagged_before: (self.flagged_before.count > 0).then(|| mean(&self.flagged_before)),
                 // The internal effect's "before" of the causal agents is
                 // `influence_causal` itself: one statistic, two keys of DESIGN §2.
-                causal_before: mean(self.causal),
-                causal_after: (self.causal_after.1 > 0).then(|| mean(self.causal_after)),
-                spurious_region_before: (self.region_before.1 > 0).then(|| mean(self.region_before)),
-                spurious_region_after: (self.region_after.1 > 0).then(|| mean(self.region_after)),
-                n_flagged: self.flagged_before.1,
-                n_causal: self.causal.1,
-                n_spurious_region: self.region_before.1,
+                causal_before: mean(&self.causal),
+                causal_after: (self.causal_after.count > 0).then(|| mean(&self.causal_after)),
+                spurious_region_before: (self.region_before.count > 0).then(|| mean(&self.region_before)),
+                spurious_region_after: (self.region_after.count > 0).then(|| mean(&self.region_after)),
+                n_flagged: self.flagged_before.count,
+                n_causal: self.causal.count,
+                n_spurious_region: self.region_before.count,
             },
             audit_ms_per_frame: None,
             plan_ms_single: None,
             internal_ms_per_frame: None,
-            n_causal: self.causal.1,
-            n_spurious: self.spurious.1,
+            n_causal: self.causal.count,
+            n_spurious: self.spurious.count,
         }
     }
 }

@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::method::influence::FrameAudit;
 use crate::params::UnknownName;
+use crate::stats::ExactSum;
 
 /// Which estimate of sigma an audit uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
@@ -98,12 +99,13 @@ pub enum Stability {
 impl Stability {
     /// The class-level estimate over `frames` (mode `class`).
     pub fn estimate(frames: &[FrameAudit], n_groups: usize, n_environments: usize) -> Self {
-        let mut sum = vec![0.0; n_groups * n_environments];
+        // Exact sums: the same frames give the same sigma in any order.
+        let mut sum = vec![ExactSum::default(); n_groups * n_environments];
         let mut count = vec![0usize; n_groups * n_environments];
         for frame in frames {
             for a in frame.agents.iter().filter(|a| a.audited) {
                 if a.group < n_groups && frame.environment < n_environments {
-                    sum[a.group * n_environments + frame.environment] += a.influence;
+                    sum[a.group * n_environments + frame.environment].add(a.influence);
                     count[a.group * n_environments + frame.environment] += 1;
                 }
             }
@@ -112,7 +114,7 @@ impl Stability {
             .map(|g| {
                 let means: Vec<f64> = (0..n_environments)
                     .filter(|&e| count[g * n_environments + e] > 0)
-                    .map(|e| sum[g * n_environments + e] / count[g * n_environments + e] as f64)
+                    .map(|e| sum[g * n_environments + e].value() / count[g * n_environments + e] as f64)
                     .collect();
                 dispersion(&means)
             })
