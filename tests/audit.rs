@@ -353,6 +353,14 @@ fn malformed_frames_are_skipped_named_and_fail_the_run() {
     let err = stderr(&out);
     assert!(err.contains("9 frame(s) could not be audited") && err.contains("nan_box.safetensors") && err.contains("NaN"), "{err}");
     assert_eq!(records(&out_dir).len(), 8, "the valid frames are still audited and written");
+    // summary.json says so too, a file and its reason each, as summary.md.
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(out_dir.join("summary.json")).unwrap()).unwrap();
+    let not_audited = summary["frames_not_audited"].as_array().unwrap();
+    assert_eq!((summary["frames"].as_u64(), not_audited.len()), (Some(8), 9));
+    let nan = not_audited.iter().find(|r| r["file"].as_str().unwrap().ends_with("nan_box.safetensors")).unwrap();
+    assert!(nan["reason"].as_str().unwrap().contains("NaN"), "{nan}");
+    let md = std::fs::read_to_string(out_dir.join("summary.md")).unwrap();
+    assert!(md.contains("## Frames not audited (9)") && md.contains("nan_box.safetensors`: tensor `agent_boxes` has a NaN"), "{md}");
     std::fs::remove_dir_all(&out_dir).ok();
 }
 

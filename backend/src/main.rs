@@ -42,8 +42,7 @@ fn main() -> ExitCode {
 fn audit(settings: &AuditSettings) -> ExitCode {
     match audit_cmd::run(settings) {
         Ok(outcome) => {
-            let rejected = audit_cmd::rejected_names(&outcome.rejected);
-            print!("{}", summary_document(&outcome.summary, &settings.run.params(), &rejected).markdown());
+            print!("{}", summary_document(&outcome.summary, &settings.run.params()).markdown());
             if let Some(dir) = &settings.out
                 && !settings.quiet
             {

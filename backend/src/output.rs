@@ -10,7 +10,7 @@ use cadet_core::method::physics::PhysicsParams;
 use cadet_core::record::Summary;
 use cadet_report::Figure;
 use cadet_report::audit_figures::audit_figures;
-use cadet_report::audit_tables::{Rejected, summary_document};
+use cadet_report::audit_tables::summary_document;
 
 use crate::runner::FigureFrames;
 
@@ -37,15 +37,9 @@ pub fn write_figures(dir: &Path, figures: &[Figure]) -> anyhow::Result<Vec<PathB
 }
 
 /// summary.md and the audit's figures in `dir` (created when missing).
-pub fn write_audit_report(
-    dir: &Path,
-    summary: &Summary,
-    params: &AuditParams,
-    rejected: &[Rejected],
-    frames: &FigureFrames,
-) -> anyhow::Result<()> {
+pub fn write_audit_report(dir: &Path, summary: &Summary, params: &AuditParams, frames: &FigureFrames) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    write_atomic(&dir.join("summary.md"), &summary_document(summary, params, rejected).markdown())?;
+    write_atomic(&dir.join("summary.md"), &summary_document(summary, params).markdown())?;
     let figures =
         audit_figures(&frames.affected(), &frames.disagreeing(), summary, params, &PhysicsParams::default().with_reach(summary.reach));
     write_figures(dir, &figures)?;

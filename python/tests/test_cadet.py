@@ -475,6 +475,7 @@ def test_frames_that_cannot_be_audited_are_named(tmp_path):
     mixed = cadet.audit(head, [FIXTURES / "frames/planted", FIXTURES / "malformed/nan_box.safetensors"], progress=False)
     assert len(mixed.records) == 8 and len(mixed.rejected) == 1
     assert mixed.rejected[0][0].endswith("nan_box.safetensors") and "NaN" in mixed.rejected[0][1]
+    assert mixed.summary["frames_not_audited"] == [{"file": mixed.rejected[0][0], "reason": mixed.rejected[0][1]}]
 
 
 def test_a_set_whose_every_frame_fails_in_the_second_stage_is_an_error(tmp_path):

@@ -148,10 +148,23 @@ pub struct DictionaryInfo {
     pub queries_offered: usize,
 }
 
+/// A frame file an audit could not audit, and why.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct NotAudited {
+    /// The file as the run was given it (a path; on the server, the uploaded name).
+    pub file: String,
+    pub reason: String,
+}
+
 /// summary.json and the `summary` event.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
     pub frames: usize,
+    /// The frame files given that could not be audited, in input order,
+    /// each with its reason (summary.md's "Frames not audited"): a run with
+    /// any is not the audit of every file it was given.
+    #[serde(default)]
+    pub frames_not_audited: Vec<NotAudited>,
     pub agents: usize,
     /// The minimum detection score of an audited agent.
     #[serde(default)]

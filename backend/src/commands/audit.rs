@@ -10,7 +10,6 @@ use anyhow::{Context, bail};
 use cadet_api::Phase;
 use cadet_core::AuditParams;
 use cadet_core::record::{FrameRecord, Summary};
-use cadet_report::audit_tables::Rejected;
 
 use crate::frames::source::FrameSource;
 use crate::frames::{FrameLimits, list_frames};
@@ -57,7 +56,7 @@ pub fn run_keeping(settings: &AuditSettings, keep: bool) -> anyhow::Result<Audit
     let rejected: Vec<(PathBuf, String)> = audited.rejected.iter().map(|(i, e)| (files[*i].clone(), e.clone())).collect();
     if let Some(dir) = &settings.out {
         let _held = observer.writer.map(RecordWriter::finish).transpose()?;
-        write_summary_and_report(dir, &audited.summary, &settings.run.params(), &rejected, &audited.figure_frames)?;
+        write_summary_and_report(dir, &audited.summary, &settings.run.params(), &audited.figure_frames)?;
     }
     let records = observer.kept.unwrap_or_default();
     Ok(AuditOutcome { summary: audited.summary, rejected, records, figure_frames: audited.figure_frames })
@@ -72,18 +71,12 @@ pub fn write_out(dir: &Path, outcome: &AuditOutcome, params: &AuditParams) -> an
         writer.write(record)?;
     }
     let _held = writer.finish()?;
-    write_summary_and_report(dir, &outcome.summary, params, &outcome.rejected, &outcome.figure_frames)
+    write_summary_and_report(dir, &outcome.summary, params, &outcome.figure_frames)
 }
 
-fn write_summary_and_report(
-    dir: &Path,
-    summary: &Summary,
-    params: &AuditParams,
-    rejected: &[(PathBuf, String)],
-    figure_frames: &FigureFrames,
-) -> anyhow::Result<()> {
+fn write_summary_and_report(dir: &Path, summary: &Summary, params: &AuditParams, figure_frames: &FigureFrames) -> anyhow::Result<()> {
     write_atomic(&dir.join("summary.json"), &(serde_json::to_string_pretty(summary)? + "\n"))?;
-    write_audit_report(dir, summary, params, &rejected_names(rejected), figure_frames)
+    write_audit_report(dir, summary, params, figure_frames)
 }
 
 /// Records to audit.jsonl, phases and ticks to the progress bar.
@@ -223,9 +216,4 @@ impl Progress {
 /// Errors as the user should read them.
 pub fn describe_rejected(rejected: &[(PathBuf, String)]) -> String {
     rejected.iter().map(|(p, e)| format!("  {}: {e}", p.display())).collect::<Vec<_>>().join("\n")
-}
-
-/// The rejected frames as the report lists them.
-pub fn rejected_names(rejected: &[(PathBuf, String)]) -> Vec<Rejected> {
-    rejected.iter().map(|(p, e)| Rejected { name: p.display().to_string(), reason: e.clone() }).collect()
 }

@@ -32,7 +32,7 @@ use cadet_core::method::stability::{Stability, StabilityMode};
 use cadet_core::method::tcm::{DictionarySample, Masking, RemovalOperator, Substitutes};
 use cadet_core::openloop::OpenLoopTruth;
 use cadet_core::planner::{Fill, Planner, RemovalBatch};
-use cadet_core::record::{DictionaryInfo, FrameRecord, Summary};
+use cadet_core::record::{DictionaryInfo, FrameRecord, NotAudited, Summary};
 use cadet_core::stats::ExactSum;
 
 pub use early::{Ablated, EarlyAblation};
@@ -303,6 +303,8 @@ pub fn audit_frames(
     let audited: Vec<&FrameSource> = valid.iter().map(|(i, _)| &sources[*i]).collect();
     summary.plan_ms_single = single_plan_ms(probe, &audited, &job.limits);
     rejected.sort_by_key(|(i, _)| *i);
+    summary.frames_not_audited =
+        rejected.iter().map(|(i, e)| NotAudited { file: sources[*i].name.display().to_string(), reason: e.clone() }).collect();
     Ok(Audited { summary, rejected, figure_frames, ablated_ahead: reused.into_inner() })
 }
 

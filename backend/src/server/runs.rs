@@ -13,7 +13,6 @@ use std::time::Duration;
 
 use cadet_api::{ErrorCode, EventKind, Phase, Progress, RunStatus, StreamError};
 use cadet_core::record::FrameRecord;
-use cadet_report::audit_tables::Rejected;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, watch};
 
 use super::models::{CheckoutError, Model};
@@ -286,13 +285,7 @@ impl Runner {
                         sources.len()
                     );
                 }
-                let rejected: Vec<Rejected> = audited
-                    .rejected
-                    .iter()
-                    .map(|(i, e)| Rejected { name: sources[*i].name.display().to_string(), reason: e.clone() })
-                    .collect();
-                let report =
-                    write_audit_report(&store.report_dir(id), &audited.summary, &job.run.params(), &rejected, &audited.figure_frames);
+                let report = write_audit_report(&store.report_dir(id), &audited.summary, &job.run.params(), &audited.figure_frames);
                 if let Err(e) = report {
                     // The stream and the summary are the result; the figures are a view of it.
                     eprintln!("cadet serve: run {id}: writing the report files: {e:#}");

@@ -948,6 +948,7 @@ mod tests {
     fn summary() -> Summary {
         Summary {
             frames: 2,
+            frames_not_audited: Vec::new(),
             agents: 6,
             min_score: 0.25,
             agents_skipped: 0,

@@ -9,16 +9,9 @@ use cadet_core::record::Summary;
 
 use crate::table::{Block, Cell, Document, Table};
 
-/// A frame that could not be audited: its name and why.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Rejected {
-    pub name: String,
-    pub reason: String,
-}
-
 /// summary.md as a document: every table of the summary, under the headings
 /// the paper's sections give them, and the frames that were not audited.
-pub fn summary_document(s: &Summary, params: &AuditParams, rejected: &[Rejected]) -> Document {
+pub fn summary_document(s: &Summary, params: &AuditParams) -> Document {
     let mut doc = Document::default();
     doc.push(Block::Heading { level: 1, text: String::from("CADET audit") });
     let skipped = if s.agents_skipped > 0 {
@@ -60,16 +53,17 @@ pub fn summary_document(s: &Summary, params: &AuditParams, rejected: &[Rejected]
     }
     doc.push(Block::Table { level: 2, table: internal_table(s) });
     doc.push(Block::Table { level: 2, table: cost_table(s) });
+    let rejected = &s.frames_not_audited;
     if !rejected.is_empty() {
         doc.push(Block::Heading { level: 2, text: format!("Frames not audited ({})", rejected.len()) });
-        doc.push(Block::List(rejected.iter().map(|r| format!("`{}`: {}", r.name, r.reason)).collect()));
+        doc.push(Block::List(rejected.iter().map(|r| format!("`{}`: {}", r.file, r.reason)).collect()));
     }
     doc
 }
 
 /// The summary's tables alone (the browser's summary panel).
 pub fn summary_tables(s: &Summary, params: &AuditParams) -> Vec<Table> {
-    summary_document(s, params, &[]).tables().cloned().collect()
+    summary_document(s, params).tables().cloned().collect()
 }
 
 fn influence_table(s: &Summary, params: &AuditParams) -> Table {
@@ -214,13 +208,14 @@ fn cost_table(s: &Summary) -> Table {
 mod tests {
     // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
     use super::*;
-    use cadet_core::record::{CsiRho, FlagsPerFrame, Internal};
+    use cadet_core::record::{CsiRho, FlagsPerFrame, Internal, NotAudited};
     #[cfg(target_arch = "wasm32")]
     use wasm_bindgen_test::wasm_bindgen_test as test;
 
     fn summary() -> Summary {
         Summary {
             frames: 2,
+            frames_not_audited: Vec::new(),
             agents: 6,
             min_score: 0.25,
             agents_skipped: 0,
@@ -260,8 +255,8 @@ mod tests {
 
     #[test]
     fn summary_markdown_reads_as_the_papers_tables() {
-        let md = summary_document(&summary(), &AuditParams::default(), &[Rejected { name: "x.safetensors".into(), reason: "bad".into() }])
-            .markdown();
+        let rejected = vec![NotAudited { file: "x.safetensors".into(), reason: "bad".into() }];
+        let md = summary_document(&Summary { frames_not_audited: rejected, ..summary() }, &AuditParams::default()).markdown();
         assert!(md.starts_with(
             "# CADET audit\n\n2 frames, 6 agents; theta 0.5, rho_lo 0.2, rho_hi 0.6, lambda 1; sigma class (per class: the spread of the class's mean influence across environments); \
              minimum raw influence 0 m (every audited agent scored, as in the paper); speed-following reach: corridor max(60 m, v*3 s + v^2/(2*3.4 m/s^2)), T_max max(4 s, 3 s + v/(2*3.4 m/s^2)); \
@@ -269,7 +264,7 @@ mod tests {
         ));
         assert!(md.contains("| Causal agents (rho >= 0.6), n = 2 | 0.2000 |\n"));
         let skipped = Summary { agents_skipped: 2, ..summary() };
-        assert!(summary_document(&skipped, &AuditParams::default(), &[]).markdown().starts_with(
+        assert!(summary_document(&skipped, &AuditParams::default()).markdown().starts_with(
             "# CADET audit\n\n2 frames, 6 agents (2 below the minimum detection score 0.25: in the scene, not audited); theta 0.5"
         ));
         assert!(md.contains("| Causal-to-spurious ratio | **4.00** |\n"));
@@ -283,7 +278,7 @@ mod tests {
         // A substituting operator's own calls are named in the cost.
         let dictionary = Some(cadet_core::record::DictionaryInfo { prototypes: 4, queries: 4096, queries_offered: 4500 });
         let prototype = Summary { removal: RemovalOperator::Prototype, dictionary, ..summary() };
-        let md = summary_document(&prototype, &AuditParams::default(), &[]).markdown();
+        let md = summary_document(&prototype, &AuditParams::default()).markdown();
         assert!(
             md.contains("context prototypes (backdoor-style) (4 prototypes, k-means over 4096 of the set's 4500 agent queries)."),
             "{md}"
@@ -322,7 +317,7 @@ mod tests {
             internal_ms_per_frame: Some(1.0),
             ..summary()
         };
-        let md = summary_document(&with, &AuditParams::default(), &[]).markdown();
+        let md = summary_document(&with, &AuditParams::default()).markdown();
         assert!(md.contains(
             "Open-loop L2 over 4 frames, collision over the 3 of them with `gt_future_boxes`. 1 frame with a logged trajectory left out"
         ));
@@ -342,7 +337,7 @@ mod tests {
             open_loop_frames_incomplete: 0,
             ..with
         };
-        let md = summary_document(&l2_only, &AuditParams::default(), &[]).markdown();
+        let md = summary_document(&l2_only, &AuditParams::default()).markdown();
         assert!(
             md.contains("Open-loop L2 over 4 frames, no frame carries `gt_future_boxes`, so there are no collision rates. The"),
             "{md}"
@@ -351,7 +346,7 @@ mod tests {
         assert!(!md.contains("Collision per horizon"));
         let incomplete = Summary { open_loop: None, open_loop_frames: 0, open_loop_frames_incomplete: 2, ..summary() };
         assert!(
-            summary_document(&incomplete, &AuditParams::default(), &[]).markdown().contains(
+            summary_document(&incomplete, &AuditParams::default()).markdown().contains(
                 "No frame has a complete logged 3 s, so there are no open-loop metrics. 2 frames with a logged trajectory left out"
             )
         );

@@ -371,6 +371,7 @@ impl SummaryAccumulator {
         let (causal, spurious) = (mean(&self.causal), mean(&self.spurious));
         Summary {
             frames: self.frames,
+            frames_not_audited: Vec::new(),
             agents: self.agents,
             min_score: self.min_score.value(),
             agents_skipped: self.agents_skipped,

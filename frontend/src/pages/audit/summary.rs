@@ -18,7 +18,7 @@ pub fn SummaryTables(state: AuditState) -> impl IntoView {
             let open_loop = s.open_loop.is_some();
             // summary.md's words beside its tables: the parameters the run
             // used and the caveats (CSI-rho's deletion is an upper bound).
-            let notes: Vec<String> = summary_document(&s, &run_params(params.as_ref()), &[])
+            let notes: Vec<String> = summary_document(&s, &run_params(params.as_ref()))
                 .blocks
                 .into_iter()
                 .filter_map(|b| if let Block::Paragraph(text) = b { Some(text) } else { None })
