@@ -168,6 +168,9 @@ class Frame:
     __slots__ = ("_inner", "_tensors")
 
     def __init__(self, inner: Any):
+        # Built by read_frame, make_frame and write_frame, never by hand.
+        if not isinstance(inner, _cadet.PyFrame):
+            raise TypeError("a Frame comes from cadet.read_frame, cadet.make_frame or cadet.write_frame, not from Frame(...)")
         self._inner = inner
         self._tensors: Optional[Dict[str, np.ndarray]] = None
 
@@ -262,11 +265,26 @@ def _frame_parts(tensor_values: Mapping[str, Any], inputs: Optional[Mapping[str,
         if value is not None:
             tensors[name] = _as_tensor(name, value)
     for name, value in (inputs or {}).items():
+        if name == "__metadata__":
+            raise FrameError("input name `__metadata__` is reserved: safetensors keeps the file's metadata under it")
         if name in tensors:
             raise FrameError(f"input `{name}` is also a descriptive tensor of the frame; pass it once")
         tensors[name] = _as_tensor(name, value)
-    meta = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in (metadata or {}).items()}
+    meta = {str(k): v if isinstance(v, str) else _metadata_json(str(k), v) for k, v in (metadata or {}).items()}
     return tensors, meta
+
+
+def _metadata_json(key: str, value: Any) -> str:
+    """A metadata value that is not a string, as JSON; numpy scalars and
+    arrays as their Python values."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    elif isinstance(value, np.generic):
+        value = value.item()
+    try:
+        return json.dumps(value)
+    except (TypeError, ValueError) as e:
+        raise TypeError(f"metadata `{key}`: a value that is not a string is written as JSON, and {type(value).__name__} cannot be ({e})") from None
 
 
 def write_frame(
@@ -438,7 +456,10 @@ class AuditResult:
     def write(self, out_dir: PathLike) -> None:
         """Writes exactly ``cadet audit --out``'s files: audit.jsonl,
         summary.json, summary.md and the SVG figures."""
-        self._run.write(os.fspath(out_dir))
+        out = os.fspath(out_dir)
+        if not out:
+            raise ValueError("out_dir is empty: name the folder to write into")
+        self._run.write(out)
 
     def to_pandas(self):
         """One row per agent of every frame (pandas must be installed)."""
@@ -583,8 +604,16 @@ class Stability:
         p = pathlib.Path(path)
         if p.is_dir():
             p = p / "audit.jsonl"
+        records = []
         with open(p, encoding="utf-8") as f:
-            return cls.fit(json.loads(line) for line in f if line.strip())
+            for number, line in enumerate(f, 1):
+                if not line.strip():
+                    continue
+                try:
+                    records.append(json.loads(line))
+                except json.JSONDecodeError as e:
+                    raise ValueError(f"{p}: line {number} is not a JSON record: {e}") from None
+        return cls.fit(records)
 
     @classmethod
     def none(cls) -> "Stability":
@@ -635,6 +664,8 @@ class Auditor:
             "removal": "mask",
             "internal": True,
         }
+        if params is not None and not isinstance(params, Mapping):
+            raise TypeError(f"params must be a mapping of parameter names to values (e.g. {{'theta': 0.4}}), not {type(params).__name__}")
         unknown = set(params or {}) - set(p)
         if unknown:
             raise ValueError(f"unknown parameter(s) {sorted(unknown)}; the auditor takes {sorted(p)}")

@@ -280,9 +280,10 @@ impl PyHead {
     }
     fn __repr__(&self) -> String {
         format!(
-            "Head({:?}, agents={:?}, query_dim={})",
+            "Head({:?}, agents={}, query_dim={})",
             self.planner.path.display().to_string(),
-            self.planner.contract.fixed_agents,
+            // A head without a fixed agent count takes any.
+            self.planner.contract.fixed_agents.map_or_else(|| "any".to_owned(), |n| n.to_string()),
             self.planner.query_dim()
         )
     }

@@ -663,6 +663,30 @@ def test_switches_counts_and_containers_are_checked_by_name():
         cadet.make_frame(**sample_frame(inputs={1: np.zeros(2, np.float32)}))
 
 
+def test_small_misuses_are_named(tmp_path):
+    head = cadet.Head(FIXTURES / "planted_head.onnx")
+    assert repr(head).endswith("agents=any, query_dim=16)"), repr(head)
+    with pytest.raises(TypeError, match="params must be a mapping of parameter names to values"):
+        cadet.Auditor(head, "theta")
+    with pytest.raises(TypeError, match="a Frame comes from cadet.read_frame"):
+        cadet.Frame(None)
+    # numpy values in the metadata are written as their Python values; others are named.
+    meta = {"frame_id": "np", "class_names": np.array(["vehicle", "pedestrian", "tree"]), "timestep_s": np.float32(0.5)}
+    made = cadet.make_frame(**sample_frame(metadata=meta))
+    assert (made.class_names, made.timestep_s) == (["vehicle", "pedestrian", "tree"], 0.5)
+    with pytest.raises(TypeError, match="metadata `team`: a value that is not a string is written as JSON, and object cannot be"):
+        cadet.make_frame(**sample_frame(metadata={"team": object()}))
+    with pytest.raises(cadet.FrameError, match="input name `__metadata__` is reserved"):
+        cadet.make_frame(**sample_frame(inputs={"__metadata__": np.zeros(2, np.float32)}))
+    result = cadet.audit(head, FIXTURES / "frames/planted", progress=False)
+    with pytest.raises(ValueError, match="out_dir is empty"):
+        result.write("")
+    bad = tmp_path / "audit.jsonl"
+    bad.write_text(json.dumps(result.records[0]) + "\n\n{not json\n")
+    with pytest.raises(ValueError, match=r"audit.jsonl: line 3 is not a JSON record"):
+        cadet.Stability.from_audit_jsonl(tmp_path)
+
+
 def test_bool_boxes_are_refused_and_a_frame_in_memory_takes_the_future_too(tmp_path):
     boxes = sample_frame()["agent_boxes"]
     with pytest.raises(cadet.FrameError, match="tensor `agent_boxes` must be numeric, not bool"):
