@@ -193,6 +193,16 @@ fn out_path_that_is_a_file_is_refused() {
     let out = cadet(&["bench", "--seeds", "1", "--scenes", "30", "--out", file.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
     assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me", "nothing already stored is lost");
+    // A folder under that file cannot be made: the same bad flag, for bench and audit alike.
+    let under = file.join("sub");
+    let out = cadet(&["bench", "--seeds", "1", "--scenes", "30", "--out", under.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot be made: "), "{}", String::from_utf8_lossy(&out.stderr));
+    let (model, frames) = (crate::repo("fixtures/planted_head.onnx"), crate::repo("fixtures/frames/planted"));
+    let audit =
+        cadet(&["audit", "--model", model.to_str().unwrap(), "--frames", frames.to_str().unwrap(), "--out", under.to_str().unwrap()]);
+    assert_eq!(audit.status.code(), Some(2), "{}", String::from_utf8_lossy(&audit.stderr));
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
     std::fs::remove_file(&file).ok();
 }
 

@@ -2,7 +2,7 @@
 //! the validated settings of [`crate::settings`]: raw flags are parsed by
 //! clap, then checked once here.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use cadet_api::RunParams;
@@ -397,16 +397,26 @@ pub struct AuditFlags {
     pub no_internal: bool,
 }
 
+/// An `--out` folder that is or could be made: not a file, and not under
+/// one (a bad flag, exit 2, before any work; a folder the OS refuses to
+/// create or write is found when the outputs are written).
+pub fn check_out_dir(dir: &Path) -> anyhow::Result<()> {
+    if dir.exists() && !dir.is_dir() {
+        bail!("--out {} exists and is not a directory", dir.display());
+    }
+    if let Some(file) = dir.ancestors().skip(1).find(|a| !a.as_os_str().is_empty() && a.exists()).filter(|a| !a.is_dir()) {
+        bail!("--out {} cannot be made: {} is a file, not a directory", dir.display(), file.display());
+    }
+    Ok(())
+}
+
 impl AuditFlags {
     pub fn settings(&self) -> anyhow::Result<AuditSettings> {
         let params = self.params.check()?;
         refuse_zeros(&[("--workers", self.workers.map_or(1, |w| w as u64))])?;
         EngineSettings::check_intra_threads(self.intra_threads, "--intra-threads")?;
-        if let Some(dir) = &self.out
-            && dir.exists()
-            && !dir.is_dir()
-        {
-            bail!("--out {} exists and is not a directory", dir.display());
+        if let Some(dir) = &self.out {
+            check_out_dir(dir)?;
         }
         let workers = self.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get));
         Ok(AuditSettings {
@@ -512,11 +522,8 @@ impl BenchFlags {
             .map_err(|e| anyhow::anyhow!(flag_words(&e)))?
             .with_stability(self.stability.0)
             .with_reach(self.params.reach.0);
-        if let Some(dir) = &self.out
-            && dir.exists()
-            && !dir.is_dir()
-        {
-            bail!("--out {} exists and is not a directory", dir.display());
+        if let Some(dir) = &self.out {
+            check_out_dir(dir)?;
         }
         Ok(BenchSettings { config, format: self.format, out: self.out.clone(), quiet: self.quiet })
     }

@@ -107,8 +107,8 @@ fn frames(command: &cli::FramesCommand) -> ExitCode {
                 eprintln!("cadet frames synth: --scenes must be at least 1, got 0");
                 return ExitCode::from(2);
             }
-            if out.exists() && !out.is_dir() {
-                eprintln!("cadet frames synth: --out {} exists and is not a directory: the frames go into a folder", out.display());
+            if let Err(e) = cli::check_out_dir(out) {
+                eprintln!("cadet frames synth: {e}: the frames go into a folder");
                 return ExitCode::from(2);
             }
             if *scenes > frames::synth::MAX_SYNTH_SCENES {
