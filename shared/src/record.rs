@@ -162,8 +162,11 @@ pub struct Summary {
     pub frames: usize,
     /// The frame files given that could not be audited, in input order,
     /// each with its reason (summary.md's "Frames not audited"): a run with
-    /// any is not the audit of every file it was given.
+    /// any is not the audit of every file it was given. The page learns of
+    /// each from the run's `error` event (`frame_failed`), so its build
+    /// does not read this list: 5 KB of wasm its 3 MB budget lacks.
     #[serde(default)]
+    #[cfg_attr(target_arch = "wasm32", serde(skip_deserializing))]
     pub frames_not_audited: Vec<NotAudited>,
     pub agents: usize,
     /// The minimum detection score of an audited agent.
