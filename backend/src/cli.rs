@@ -123,7 +123,9 @@ pub struct ServeFlags {
     /// Most frame files in one run.
     #[arg(long, default_value_t = 10_000)]
     pub max_frames: usize,
-    /// Most agents (N) in one frame.
+    /// Most agents (N) in one frame. `cadet audit`, `cadet frames` and the
+    /// Python package take at most 4096: a run of larger frames here is one
+    /// they cannot repeat.
     #[arg(long, default_value_t = 1024)]
     pub max_agents: usize,
     /// Time limit of an ordinary API request, seconds (event streams have none).

@@ -24,7 +24,7 @@ Errors: :class:`FrameError` (a frame file), :class:`ContractError` (a head,
 or a frame that does not fit the head), both a :class:`CadetError` (catch
 that for either); :class:`ValueError` (parameters),
 :class:`TypeError` (an object where a :class:`Head` or :class:`Frame`
-belongs), :class:`OSError` (a head file that is missing, a folder that cannot
+belongs), :class:`OSError` (a head or frame file that is missing, a folder that cannot
 be written), each with the CLI's message. The GIL is released while the engine runs.
 
 ONNX Runtime is found without configuration: the ``onnxruntime`` wheel in
@@ -212,7 +212,8 @@ class Frame:
 
 def read_frame(path: PathLike) -> Frame:
     """Reads and validates a frame file; :class:`FrameError` names the file
-    and every problem."""
+    and every problem (a path that is no file is Python's
+    ``FileNotFoundError`` or ``IsADirectoryError``, as for a :class:`Head`)."""
     return Frame(_cadet.read_frame(os.fspath(path)))
 
 

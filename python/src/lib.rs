@@ -133,6 +133,13 @@ impl PyFrame {
 
 #[pyfunction]
 fn read_frame(py: Python<'_>, path: PathBuf) -> PyResult<PyFrame> {
+    // Python's own errors for a path that is no file, as for a head.
+    if path.is_dir() {
+        return Err(PyIsADirectoryError::new_err(format!("frame {} is a directory, not a frame file", path.display())));
+    }
+    if !path.exists() {
+        return Err(PyFileNotFoundError::new_err(format!("frame {} does not exist", path.display())));
+    }
     let frame = py.detach(|| read_frame_file(&path, &FrameLimits::default())).map_err(|e| FrameError::new_err(e.to_string()))?;
     Ok(PyFrame { frame, in_memory: false })
 }

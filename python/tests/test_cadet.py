@@ -627,7 +627,7 @@ def test_a_cadet_error_survives_a_worker_process(tmp_path):
     # A worker (multiprocessing) sends its exception back pickled: the class
     # must be importable by its __module__.
     with pytest.raises(cadet.FrameError) as e:
-        cadet.read_frame(tmp_path / "nowhere.safetensors")
+        cadet.read_frame(FIXTURES / "malformed/truncated.safetensors")
     again = pickle.loads(pickle.dumps(e.value))
     assert type(again) is cadet.FrameError and str(again) == str(e.value)
     assert cadet.FrameError.__module__ == cadet.ContractError.__module__ == "cadet._cadet"
@@ -670,6 +670,10 @@ def test_small_misuses_are_named(tmp_path):
         cadet.Auditor(head, "theta")
     with pytest.raises(TypeError, match="a Frame comes from cadet.read_frame"):
         cadet.Frame(None)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        cadet.read_frame(tmp_path / "missing.safetensors")
+    with pytest.raises(IsADirectoryError, match="is a directory, not a frame file"):
+        cadet.read_frame(tmp_path)
     # numpy values in the metadata are written as their Python values; others are named.
     meta = {"frame_id": "np", "class_names": np.array(["vehicle", "pedestrian", "tree"]), "timestep_s": np.float32(0.5)}
     made = cadet.make_frame(**sample_frame(metadata=meta))
