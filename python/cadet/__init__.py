@@ -550,12 +550,13 @@ class Stability:
         self.mode = mode
         if sigma_by_class is not None and not isinstance(sigma_by_class, Mapping):
             raise TypeError(f"sigma_by_class must be a mapping of class names to sigma, not {type(sigma_by_class).__name__}")
-        self.sigma_by_class: Dict[str, float] = (
-            {str(k): _number(f"sigma of class {k!r}", v) for k, v in (sigma_by_class or {}).items()} if mode == "class" else {}
-        )
-        for k, v in self.sigma_by_class.items():
+        # Checked in either mode (a bad value is a mistake even where mode
+        # `none` then scores with sigma 0), kept in mode `class` only.
+        checked = {str(k): _number(f"sigma of class {k!r}", v) for k, v in (sigma_by_class or {}).items()}
+        for k, v in checked.items():
             if not (0.0 <= v <= 1.0):
                 raise ValueError(f"sigma of class {k!r} is {v}; sigma lies in [0, 1]")
+        self.sigma_by_class: Dict[str, float] = checked if mode == "class" else {}
 
     @classmethod
     def fit(cls, records: Union[AuditResult, Iterable[Mapping[str, Any]]]) -> "Stability":

@@ -670,6 +670,9 @@ def test_small_misuses_are_named(tmp_path):
         cadet.Auditor(head, "theta")
     with pytest.raises(TypeError, match="a Frame comes from cadet.read_frame"):
         cadet.Frame(None)
+    with pytest.raises(ValueError, match="sigma of class 'vehicle'"):
+        cadet.Stability({"vehicle": "zz"}, "none")
+    assert cadet.Stability({"vehicle": 0.3}, "none").sigma_by_class == {}
     with pytest.raises(FileNotFoundError, match="does not exist"):
         cadet.read_frame(tmp_path / "missing.safetensors")
     with pytest.raises(IsADirectoryError, match="is a directory, not a frame file"):
