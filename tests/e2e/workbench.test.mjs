@@ -341,6 +341,9 @@ test('settings load from the URL; a bad value falls back to the default with a n
   try {
     const shared = await open(browser, '?theta=0.35&scenes=60&criterion=influence-only&scene=3&agent=0');
     assert.equal(await shared.page.textContent('#theta-value'), '0.35');
+    // A value between the slider's steps is the run's: shown whole, not rounded to the step.
+    const between = await open(browser, '?theta=0.537&scenes=60');
+    assert.equal(await between.page.textContent('#theta-value'), '0.537');
     assert.equal(await shared.page.$eval('#criterion', (s) => s.value), 'influence-only');
     assert.match(await shared.page.textContent('#verdict'), /^Agent 0: .* by influence-only/);
     const { page } = await open(browser, '?theta=abc&scenes=60');

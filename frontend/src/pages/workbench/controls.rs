@@ -65,6 +65,14 @@ fn IntField(
     }
 }
 
+/// A slider's value as shown beside it: two decimals, or every digit of a
+/// value between the steps (one a link set, `?theta=0.537`), which the
+/// run uses and two decimals would misstate.
+fn shown(value: f64) -> String {
+    let two = format!("{value:.2}");
+    if two.parse::<f64>() == Ok(value) { two } else { value.to_string() }
+}
+
 /// A slider with its value shown beside it.
 #[component]
 fn Slider(
@@ -83,7 +91,7 @@ fn Slider(
         <div class="field slider">
             <label for=id>
                 <span class="name" id=format!("{id}-name")>{label}</span>
-                <output for=id id=format!("{id}-value") aria-live="off">{move || format!("{:.2}", value.get())}</output>
+                <output for=id id=format!("{id}-value") aria-live="off">{move || shown(value.get())}</output>
             </label>
             // Named by the label's text alone (not the value shown beside it: a
             // screen reader reads the slider's value itself).
@@ -243,5 +251,22 @@ pub fn Controls(state: AppState) -> impl IntoView {
                     set=|s, v| if let Some(m) = StabilityMode::from_name(v) { s.stability = m } />
             </fieldset>
         </form>
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
+    use super::*;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
+
+    #[test]
+    fn a_value_between_the_steps_is_shown_whole() {
+        assert_eq!(shown(0.5), "0.50");
+        assert_eq!(shown(0.35), "0.35");
+        assert_eq!(shown(1.05), "1.05");
+        assert_eq!(shown(0.537), "0.537", "the run uses 0.537, not 0.54");
+        assert_eq!(shown(1.0 / 3.0), "0.3333333333333333");
     }
 }
