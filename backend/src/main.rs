@@ -52,14 +52,11 @@ fn audit(settings: &AuditSettings) -> ExitCode {
                     dir.display()
                 );
             }
-            if outcome.rejected.is_empty() {
+            let rejected = &outcome.summary.frames_not_audited;
+            if rejected.is_empty() {
                 ExitCode::SUCCESS
             } else {
-                eprintln!(
-                    "cadet audit: {} frame(s) could not be audited:\n{}",
-                    outcome.rejected.len(),
-                    audit_cmd::describe_rejected(&outcome.rejected)
-                );
+                eprintln!("cadet audit: {} frame(s) could not be audited:\n{}", rejected.len(), audit_cmd::describe_rejected(rejected));
                 ExitCode::FAILURE
             }
         }

@@ -10,7 +10,7 @@
 #![allow(clippy::needless_pass_by_value, reason = "pyo3 hands a function its arguments as owned values")]
 
 use std::collections::{BTreeMap, HashMap};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use cadet_api::{ModelInfo, RunParams};
 use cadet_core::bench::experiments::{BenchConfig, bench_report};
@@ -133,15 +133,21 @@ impl PyFrame {
 
 #[pyfunction]
 fn read_frame(py: Python<'_>, path: PathBuf) -> PyResult<PyFrame> {
-    // Python's own errors for a path that is no file, as for a head.
-    if path.is_dir() {
-        return Err(PyIsADirectoryError::new_err(format!("frame {} is a directory, not a frame file", path.display())));
-    }
-    if !path.exists() {
-        return Err(PyFileNotFoundError::new_err(format!("frame {} does not exist", path.display())));
-    }
+    existing_file(&path, "frame", "a frame file")?;
     let frame = py.detach(|| read_frame_file(&path, &FrameLimits::default())).map_err(|e| FrameError::new_err(e.to_string()))?;
     Ok(PyFrame { frame, in_memory: false })
+}
+
+/// Python's own errors for a path that is no file (`what` is `head` or
+/// `frame`; the engine's words otherwise, as a CadetError).
+fn existing_file(path: &Path, what: &str, file: &str) -> PyResult<()> {
+    if path.is_dir() {
+        return Err(PyIsADirectoryError::new_err(format!("{what} {} is a directory, not {file}", path.display())));
+    }
+    if !path.exists() {
+        return Err(PyFileNotFoundError::new_err(format!("{what} {} does not exist", path.display())));
+    }
+    Ok(())
 }
 
 /// A numpy array as a frame tensor: f32, i64, u8 or bool, read in place
@@ -238,14 +244,7 @@ impl PyHead {
     #[pyo3(signature = (path, device = "cpu", intra_threads = 1, ort_lib = None))]
     fn new(py: Python<'_>, path: PathBuf, device: &str, intra_threads: usize, ort_lib: Option<PathBuf>) -> PyResult<Self> {
         let engine = engine_settings(device, intra_threads, ort_lib)?;
-        // Python's own errors for a path that is no file (the engine's
-        // words otherwise, as a ContractError).
-        if path.is_dir() {
-            return Err(PyIsADirectoryError::new_err(format!("head {} is a directory, not an ONNX file", path.display())));
-        }
-        if !path.exists() {
-            return Err(PyFileNotFoundError::new_err(format!("head {} does not exist", path.display())));
-        }
+        existing_file(&path, "head", "an ONNX file")?;
         let bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
         let planner = py.detach(|| load_head(&path, &engine))?;
         Ok(Self { planner, engine, bytes })
@@ -337,7 +336,7 @@ impl PyAuditRun {
     }
     /// The frames that could not be audited: (path, reason).
     fn rejected(&self) -> Vec<(String, String)> {
-        self.outcome.rejected.iter().map(|(p, e)| (p.display().to_string(), e.clone())).collect()
+        self.outcome.summary.frames_not_audited.iter().map(|r| (r.file.clone(), r.reason.clone())).collect()
     }
     /// `cadet audit --out DIR`'s files.
     fn write(&self, py: Python<'_>, out_dir: PathBuf) -> PyResult<()> {

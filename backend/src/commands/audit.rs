@@ -9,7 +9,7 @@ use std::sync::atomic::AtomicBool;
 use anyhow::{Context, bail};
 use cadet_api::Phase;
 use cadet_core::AuditParams;
-use cadet_core::record::{FrameRecord, Summary};
+use cadet_core::record::{FrameRecord, NotAudited, Summary};
 
 use crate::frames::source::FrameSource;
 use crate::frames::{FrameLimits, list_frames};
@@ -20,9 +20,8 @@ use crate::settings::AuditSettings;
 /// How a run ended.
 #[derive(Debug)]
 pub struct AuditOutcome {
+    /// With the frames that could not be audited (`frames_not_audited`).
     pub summary: Summary,
-    /// Frames that could not be audited, with the reason.
-    pub rejected: Vec<(PathBuf, String)>,
     /// The records, in input order, when the caller asked to keep them.
     pub records: Vec<FrameRecord>,
     /// The few frames the figures draw.
@@ -53,13 +52,12 @@ pub fn run_keeping(settings: &AuditSettings, keep: bool) -> anyhow::Result<Audit
     };
     let audited = audit_frames(&sources, &planners, &job, None, &AtomicBool::new(false), &mut observer)?;
     observer.progress.finish();
-    let rejected: Vec<(PathBuf, String)> = audited.rejected.iter().map(|(i, e)| (files[*i].clone(), e.clone())).collect();
     if let Some(dir) = &settings.out {
         let _held = observer.writer.map(RecordWriter::finish).transpose()?;
         write_summary_and_report(dir, &audited.summary, &settings.run.params(), &audited.figure_frames)?;
     }
     let records = observer.kept.unwrap_or_default();
-    Ok(AuditOutcome { summary: audited.summary, rejected, records, figure_frames: audited.figure_frames })
+    Ok(AuditOutcome { summary: audited.summary, records, figure_frames: audited.figure_frames })
 }
 
 /// `cadet audit --out DIR`'s files from an outcome whose records were kept:
@@ -214,6 +212,6 @@ impl Progress {
 }
 
 /// Errors as the user should read them.
-pub fn describe_rejected(rejected: &[(PathBuf, String)]) -> String {
-    rejected.iter().map(|(p, e)| format!("  {}: {e}", p.display())).collect::<Vec<_>>().join("\n")
+pub fn describe_rejected(rejected: &[NotAudited]) -> String {
+    rejected.iter().map(|r| format!("  {}: {}", r.file, r.reason)).collect::<Vec<_>>().join("\n")
 }

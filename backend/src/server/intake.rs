@@ -376,19 +376,20 @@ impl IntakeState {
         let mut hasher = DefaultHasher::new();
         bytes.hash(&mut hasher);
         let digest = hasher.finish();
-        let place = self.frames.len();
-        let candidates: Vec<(usize, String, Option<usize>)> = (self.contents.get(&digest).into_iter().flatten())
+        let candidates: Vec<(usize, String, usize)> = (self.contents.get(&digest).into_iter().flatten())
             .filter(|sent| sent.bytes == bytes.len() as u64)
             .map(|sent| (sent.index, sent.name.clone(), sent.place))
             .collect();
         let mut earlier = None;
-        for (first, first_name, stored_at) in candidates {
-            let same = match stored_at {
-                Some(place) => {
-                    self.flush_pack()?;
-                    self.stored_bytes(place)? == bytes
-                }
-                None => true,
+        for (first, first_name, place) in candidates {
+            // Stored if the frame at its place is it: a refused file never
+            // took one (the next stored file did).
+            let stored = self.frames.get(place).is_some_and(|f| f.index == first);
+            let same = if stored {
+                self.flush_pack()?;
+                self.stored_bytes(place)? == bytes
+            } else {
+                true
             };
             if same {
                 earlier = Some((first, first_name));
@@ -402,13 +403,9 @@ impl IntakeState {
                 first + 1
             ))));
         }
-        // Stored at `place` if it passes its checks; if not, `refuse` forgets the place.
-        self.contents.entry(digest).or_default().push(Sent {
-            index,
-            name: name.to_string(),
-            bytes: bytes.len() as u64,
-            place: Some(place),
-        });
+        // Stored at this place if it passes its checks.
+        let place = self.frames.len();
+        self.contents.entry(digest).or_default().push(Sent { index, name: name.to_string(), bytes: bytes.len() as u64, place });
         Ok(None)
     }
 
@@ -424,10 +421,6 @@ impl IntakeState {
     /// runs for it any more (its results would be void); the rest of the
     /// body is still checked, until [`MAX_REFUSED_FRAMES`].
     fn refuse(&mut self, index: usize, e: ApiError) -> Result<(), ApiError> {
-        // Not stored: a later copy of it is found by its hash alone.
-        for sent in self.contents.values_mut().flatten().filter(|s| s.index == index) {
-            sent.place = None;
-        }
         self.may_claim = false;
         self.end_early();
         self.refused.push((index, e));
@@ -516,8 +509,8 @@ struct Sent {
     index: usize,
     name: String,
     bytes: u64,
-    /// Its place in `frames` while it is stored; `None` once refused.
-    place: Option<usize>,
+    /// Its place in `frames`, if its checks passed.
+    place: usize,
 }
 
 /// The refusal of the frames checked before the request stopped for `why`
