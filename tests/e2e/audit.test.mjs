@@ -471,6 +471,11 @@ test('a link to a run that does not exist says so; a refusal goes when the param
     assert.equal(await page.getAttribute('#audit-rho-hi', 'aria-invalid'), 'true', 'the gate order is about both');
     assert.equal(await page.getAttribute('#audit-theta', 'aria-invalid'), 'false');
     assert.match(await page.getAttribute('#audit-rho-lo', 'aria-describedby'), /audit-params-error/);
+    // Start with them so goes to the first marked field; the reason is not said twice.
+    await page.click('#start-audit');
+    await page.waitForFunction(() => document.activeElement?.id === 'audit-rho-lo');
+    assert.equal(await page.textContent('#audit-error'), 'Not started: a parameter above is not valid.');
+    assert.match(await page.textContent('#audit-params-error'), /^Not valid: .*rho_lo/);
     await page.fill('#audit-rho-lo', '0.2');
     await page.press('#audit-rho-lo', 'Tab');
     await page.waitForFunction(() => document.querySelector('#audit-rho-lo')?.getAttribute('aria-invalid') === 'false');

@@ -346,6 +346,13 @@ test('settings load from the URL; a bad value falls back to the default with a n
     assert.equal(await between.page.textContent('#theta-value'), '0.537');
     assert.equal(await shared.page.$eval('#criterion', (s) => s.value), 'influence-only');
     assert.match(await shared.page.textContent('#verdict'), /^Agent 0: .* by influence-only/);
+    // A filter that hides the open scene leaves it open, and the inspector says so.
+    const sceneEnv = (await shared.page.textContent('#inspector-scene')).match(/ · (sunny|rain|night) · /)[1];
+    const other = sceneEnv === 'night' ? 'rain' : 'night';
+    await shared.page.selectOption('#env', other);
+    await shared.page.waitForFunction((o) => document.querySelector('#inspector-scene')?.textContent.includes(`(not in the scene list, which shows ${o} only)`), other);
+    await shared.page.selectOption('#env', sceneEnv);
+    await shared.page.waitForFunction(() => !document.querySelector('#inspector-scene')?.textContent.includes('not in the scene list'));
     const { page } = await open(browser, '?theta=abc&scenes=60');
     assert.match(await page.textContent('#notices'), /theta="abc" ignored/);
     // The notices' live region was in the page before them; the progress in the bar is not live.

@@ -185,9 +185,11 @@ impl AuditState {
         if files.is_empty() {
             return refuse(String::from("Add at least one frame file (.safetensors)."));
         }
-        let params = match self.form.get_untracked().params_json() {
-            Ok(p) => p,
-            Err(e) => return refuse(format!("The parameters are not valid: {e}.")),
+        let Ok(params) = self.form.get_untracked().params_json() else {
+            // The reason is under the fields already, and they are marked:
+            // the keyboard goes to the first, where it is read with it.
+            web::after_updates(|| web::focus(".param-grid input[aria-invalid=true]"));
+            return refuse(String::from("Not started: a parameter above is not valid."));
         };
         self.error.set(None);
         self.uploading.set(true);

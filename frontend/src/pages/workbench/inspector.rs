@@ -19,14 +19,23 @@ fn fmt(v: f64) -> String {
 pub fn Inspector(state: AppState) -> impl IntoView {
     let selection = Memo::new(move |_| state.settings.get().selection);
     let criterion = Memo::new(move |_| state.settings.get().criterion);
+    let env = Memo::new(move |_| state.settings.get().env);
     let header = move || {
         let sel = selection.get();
+        let env = env.get();
         state
             .with_ws(|w| {
                 let (set, scene, _) = w.scene(sel.scene)?;
                 let row = w.rows.get(sel.scene)?;
+                // The open scene stays open when the list's filter hides it
+                // (a link may name both): said, so the two do not disagree unseen.
+                let hidden = if env.admits(scene.environment) {
+                    String::new()
+                } else {
+                    format!(" (not in the scene list, which shows {} only)", env.name())
+                };
                 Some(format!(
-                    "seed {} · scene {} · {} · {} agents · {} flagged · {} missed · {} false · TCM correction {:+.2} m{}",
+                    "seed {} · scene {}{hidden} · {} · {} agents · {} flagged · {} missed · {} false · TCM correction {:+.2} m{}",
                     set.seed,
                     scene.id,
                     scene.environment.name(),
