@@ -15,7 +15,7 @@ use http_body_util::BodyExt;
 use serde_json::Value;
 use tower::ServiceExt;
 
-use crate::{Multipart, audit_planted, planted_frames, repo, temp_dir};
+use crate::{Multipart, audit_planted, padded, planted_frames, repo, temp_dir};
 
 fn settings(data: &Path) -> ServeSettings {
     ServeSettings {
@@ -83,18 +83,6 @@ impl Reply {
     pub(crate) fn error_message(&self) -> String {
         self.json()["error"]["message"].as_str().unwrap().to_string()
     }
-}
-
-/// `frame` as a distinct file of the same content: its header padded by
-/// `8 * k` more spaces (JSON allows them; the data offsets are from the
-/// header's end), so the server does not refuse it as a copy.
-fn padded(frame: &[u8], k: usize) -> Vec<u8> {
-    let header_len = u64::from_le_bytes(frame[..8].try_into().unwrap()) as usize;
-    let mut out = ((header_len + 8 * k) as u64).to_le_bytes().to_vec();
-    out.extend_from_slice(&frame[8..8 + header_len]);
-    out.extend(std::iter::repeat_n(b' ', 8 * k));
-    out.extend_from_slice(&frame[8 + header_len..]);
-    out
 }
 
 /// The files a refusal of several frame files names, a line each after the first.

@@ -491,8 +491,9 @@ fn the_summary_says_which_removal_tcm_used_and_the_influence_is_the_same_for_eac
 #[test]
 fn prototype_tcm_plans_the_mean_over_the_sets_dictionary_the_same_in_any_order() {
     use cadet_core::method::tcm::{DICTIONARY_QUERIES, DictionarySample, PROTOTYPES};
-    // 90 files (the six fixture frames, 15 times each): 4,500 agents, more
-    // than the dictionary takes, so the sample draws.
+    // 90 files (the six fixture frames, 15 versions each, distinct files
+    // by their padding): 4,500 agents, more than the dictionary takes, so
+    // the sample draws.
     let fixture = repo("fixtures/frames/sparsedrive");
     let mut originals: Vec<PathBuf> = std::fs::read_dir(&fixture).unwrap().map(|e| e.unwrap().path()).collect();
     originals.sort();
@@ -501,7 +502,7 @@ fn prototype_tcm_plans_the_mean_over_the_sets_dictionary_the_same_in_any_order()
     let paths: Vec<PathBuf> = (0..90)
         .map(|i| {
             let path = dir.join(format!("f{i:03}.safetensors"));
-            std::fs::copy(&originals[i % originals.len()], &path).unwrap();
+            std::fs::write(&path, crate::padded(&std::fs::read(&originals[i % originals.len()]).unwrap(), i)).unwrap();
             path
         })
         .collect();
@@ -588,6 +589,34 @@ fn a_frame_named_twice_is_audited_once() {
     assert_eq!(ids.len(), files, "{ids:?}");
     assert_eq!(ids.iter().collect::<std::collections::HashSet<_>>().len(), files, "each once: {ids:?}");
     std::fs::remove_dir_all(&out_dir).ok();
+}
+
+#[test]
+fn a_copy_of_a_frame_at_another_path_is_not_audited_and_changes_nothing() {
+    let dir = repo("fixtures/frames/planted");
+    let copies = temp_dir("frame-copies");
+    std::fs::create_dir_all(&copies).unwrap();
+    let first = dir.join("frame_002.safetensors");
+    let (copy, second_copy) = (copies.join("again.safetensors"), copies.join("and_again.safetensors"));
+    std::fs::copy(&first, &copy).unwrap();
+    std::fs::copy(&first, &second_copy).unwrap();
+    let (alone, with_copies) = (temp_dir("frame-copies-alone"), temp_dir("frame-copies-out"));
+    assert!(audit("fixtures/planted_head.onnx", &[&dir], &alone, &[]).status.success());
+    let out = audit("fixtures/planted_head.onnx", &[&dir, &copy, &second_copy], &with_copies, &[]);
+    assert_eq!(out.status.code(), Some(1), "a frame not audited is exit 1: {}", stderr(&out));
+    let why = format!("a copy of `{}` (the same bytes): a frame audited twice would count twice in sigma and the summary", first.display());
+    assert!(stderr(&out).contains(&format!("{}: {why}", copy.display())), "{}", stderr(&out));
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(with_copies.join("summary.json")).unwrap()).unwrap();
+    let not_audited = summary["frames_not_audited"].as_array().unwrap();
+    assert_eq!(not_audited.len(), 2, "{not_audited:?}");
+    assert_eq!(not_audited[1]["file"], second_copy.display().to_string());
+    assert_eq!(not_audited[1]["reason"], why, "named as a copy of the frame kept, not of the other copy");
+    // The records are those of the set without the copies: sigma saw each frame once.
+    let records = |d: &Path| std::fs::read_to_string(d.join("audit.jsonl")).unwrap();
+    assert_eq!(records(&with_copies), records(&alone));
+    for d in [&copies, &alone, &with_copies] {
+        std::fs::remove_dir_all(d).ok();
+    }
 }
 
 #[test]

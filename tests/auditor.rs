@@ -199,9 +199,15 @@ fn the_online_audit_refuses_a_missing_or_unusable_calibration_and_a_sigma_out_of
     std::fs::write(dir.join("b_bad.safetensors"), b"not a frame").unwrap();
     let other_heads = repo("fixtures/frames/sparsedrive").read_dir().unwrap().next().unwrap().unwrap().path();
     std::fs::copy(other_heads, dir.join("c_other_head.safetensors")).unwrap();
+    // A copy would weigh its frame twice in the mean and the dictionary.
+    std::fs::copy(&planted_frames()[0], dir.join("d_copy.safetensors")).unwrap();
     let why = refused(RemovalOperator::Mean, &[], Some(std::slice::from_ref(&dir)));
-    assert!(why.starts_with("2 calibration frame(s) cannot be used:\n  "), "{why}");
-    assert!(why.contains("b_bad.safetensors: ") && why.contains("c_other_head.safetensors: ") && !why.contains("a_good"), "{why}");
+    assert!(why.starts_with("3 calibration frame(s) cannot be used:\n  "), "{why}");
+    assert!(
+        why.contains("b_bad.safetensors: ") && why.contains("c_other_head.safetensors: ") && !why.contains("a_good.safetensors: "),
+        "{why}"
+    );
+    assert!(why.contains("d_copy.safetensors: a copy of `") && why.contains("a_good.safetensors` (the same bytes)"), "{why}");
     let empty = temp_dir("calibration-empty");
     std::fs::create_dir_all(&empty).unwrap();
     assert!(refused(RemovalOperator::Mean, &[], Some(std::slice::from_ref(&empty))).starts_with("no frame files (*.safetensors) in "));

@@ -82,7 +82,12 @@ fn synth_writes_valid_frames_with_ground_truth() {
     assert!(text.contains("agent_features") && text.contains("f32 [") && text.contains("gt_plan 6 steps"), "{text}");
     let negative = cadet(&["frames", "synth", "--out", dir.to_str().unwrap(), "--noise", "-1"]);
     assert_eq!(negative.status.code(), Some(2));
-    assert!(stderr(&negative).contains("--noise must be a finite number >= 0, got -1 (sigma, m)"), "{}", stderr(&negative));
+    assert!(stderr(&negative).contains("--noise must be a number from 0 to 100, got -1 (sigma, m)"), "{}", stderr(&negative));
+    // So is a noise that would make every value infinite, before anything is written.
+    let vast = cadet(&["frames", "synth", "--out", dir.join("vast").to_str().unwrap(), "--noise", "1e300"]);
+    assert_eq!(vast.status.code(), Some(2));
+    assert!(stderr(&vast).contains("--noise must be a number from 0 to 100, got 1e300 (sigma, m)"), "{}", stderr(&vast));
+    assert!(!dir.join("vast").exists());
     // An --out that is a file is a bad flag too, as for cadet audit.
     let file = crate::temp_dir("synth-out-file").join("taken");
     std::fs::create_dir_all(file.parent().unwrap()).unwrap();

@@ -118,3 +118,16 @@ impl Multipart {
         self.body
     }
 }
+
+/// `frame` as a distinct file of the same content: its header padded by
+/// `8 * k` more spaces (JSON allows them; the data offsets are from the
+/// header's end), so it is no copy (the server refuses one, the
+/// audit does not audit one).
+pub fn padded(frame: &[u8], k: usize) -> Vec<u8> {
+    let header_len = u64::from_le_bytes(frame[..8].try_into().unwrap()) as usize;
+    let mut out = ((header_len + 8 * k) as u64).to_le_bytes().to_vec();
+    out.extend_from_slice(&frame[8..8 + header_len]);
+    out.extend(std::iter::repeat_n(b' ', 8 * k));
+    out.extend_from_slice(&frame[8 + header_len..]);
+    out
+}

@@ -18,7 +18,7 @@ use cadet_core::planner::{Fill, Planner, RemovalBatch};
 use cadet_core::scene::{AgentState, EgoState};
 use cadet_core::{AuditParams, MinScore};
 use cadet_server::engine::OnnxPlanner;
-use cadet_server::frames::{Frame, Tensor, Values};
+use cadet_server::frames::{Contents, Frame, Tensor, Values};
 use cadet_server::settings::{Device, EngineSettings};
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 
@@ -68,6 +68,7 @@ pub fn synthetic_frame(n: usize) -> Frame {
     inputs.insert("command".into(), Tensor { shape: vec![3], values: Values::F32(vec![0.0, 0.0, 1.0]) });
     Frame {
         path: PathBuf::from(format!("synthetic-{n}")),
+        contents: Contents::of(format!("synthetic-{n}").as_bytes()),
         frame_id: format!("synthetic-{n}"),
         environment: "day-clear".into(),
         class_names: vec!["car".into()],

@@ -251,6 +251,7 @@ pub fn flag_words(e: &ParamError) -> String {
         ParamError::NotUnit { name, .. }
         | ParamError::NotPositive { name, .. }
         | ParamError::Negative { name, .. }
+        | ParamError::NotInRange { name, .. }
         | ParamError::TooSmall { name, .. }
         | ParamError::TooLarge { name, .. } => {
             // Each of these messages starts with the parameter's name.
@@ -475,7 +476,7 @@ pub enum FramesCommand {
         /// SpurGen seed: the same seed and scene count give the same files.
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Perception noise sigma, m (0 = clean).
+        /// Perception noise sigma, m (0 = clean; at most 100).
         #[arg(long, allow_negative_numbers = true, default_value_t = 0.0)]
         noise: f64,
     },

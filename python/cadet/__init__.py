@@ -112,6 +112,15 @@ def _flag(name: str, value: Any) -> bool:
     return bool(value)
 
 
+def _choice(name: str, value: Any) -> str:
+    """A named choice (removal, stability, reach) as a str; which names are
+    choices the engine says. ``None`` or a number is named here, not read
+    as the name ``"None"``."""
+    if not isinstance(value, str):
+        raise ValueError(f"{name} must be a name (a str), not {value!r}")
+    return value
+
+
 def _expect(name: str, value: Any, kind: type) -> Any:
     if not isinstance(value, kind):
         raise TypeError(f"{name} must be a cadet.{kind.__name__}, not {type(value).__name__} {value!r}")
@@ -424,9 +433,9 @@ def _params(
         "rho_hi": _number("rho_hi", rho_hi),
         "lambda": _number("lambda_", lambda_),
         "min_score": _number("min_score", min_score),
-        "removal": str(removal),
-        "stability": str(stability),
-        "reach": str(reach),
+        "removal": _choice("removal", removal),
+        "stability": _choice("stability", stability),
+        "reach": _choice("reach", reach),
         "internal": _flag("internal", internal),
     }
     # Absent: the engine's default (one source of truth, the Rust constant).
@@ -738,9 +747,7 @@ def prior_reach(ego_forward_mps: float, reach: str = "closing") -> Tuple[float, 
     ``fixed``) and the engine's other defaults - the numbers an audit uses.
     Under ``closing``, an agent the ego meets at constant velocity is on the
     path past the look-ahead too; every other agent is held to it."""
-    if not isinstance(reach, str):
-        raise TypeError(f"reach must be a name (closing, speed or fixed), not {type(reach).__name__} {reach!r}")
-    return _cadet.prior_reach(_number("ego_forward_mps", ego_forward_mps), reach)
+    return _cadet.prior_reach(_number("ego_forward_mps", ego_forward_mps), _choice("reach", reach))
 
 
 # ---------------------------------------------------------------- SpurGen and the bench
@@ -771,9 +778,9 @@ def bench(
             _number("rho_lo", rho_lo),
             _number("rho_hi", rho_hi),
             _number("lambda_", lambda_),
-            removal,
-            stability,
-            reach,
+            _choice("removal", removal),
+            _choice("stability", stability),
+            _choice("reach", reach),
             floor,
         )
     )

@@ -158,6 +158,8 @@ def test_prior_reach_is_the_engines_formula_by_hand():
             cadet.prior_reach(not_a_speed)
     with pytest.raises(ValueError, match="is not one of closing, speed, fixed"):
         cadet.prior_reach(20.0, "far")
+    with pytest.raises(ValueError, match="reach must be a name"):
+        cadet.prior_reach(20.0, None)
 
 
 def test_a_frame_made_in_memory_is_the_frame_written(tmp_path):
@@ -236,8 +238,10 @@ def test_numpy_numbers_are_parameters_and_nan_is_named():
         head.plan(frame, removed=[-1])
     with pytest.raises(ValueError, match="seed must be at least 0, got -1"):
         cadet.spurgen.scenes(seed=-1, count=3)
-    with pytest.raises(ValueError, match="^noise must be a finite number >= 0, got -0.5$"):
+    with pytest.raises(ValueError, match="^noise must be a number from 0 to 100, got -0.5$"):
         cadet.spurgen.scenes(count=3, noise=-0.5)
+    with pytest.raises(ValueError, match="^noise must be a number from 0 to 100, got 1e300$"):
+        cadet.spurgen.scenes(count=3, noise=1e300)
     # A size no run could hold is refused, not an abort on allocation.
     with pytest.raises(ValueError, match="^scenes must be at most 1000000, got 1000000000000"):
         cadet.spurgen.scenes(count=10**12)
@@ -454,6 +458,8 @@ def test_a_head_outside_the_contract_raises_contract_error():
         ({"reach": "far"}, "reach `far`"),
         ({"workers": 0}, "workers"),
         ({"theta": "high"}, "theta must be a number"),
+        ({"removal": None}, "removal must be a name"),
+        ({"stability": 1}, "stability must be a name .a str., not 1"),
     ],
 )
 def test_bad_parameters_raise_value_error(kwargs, needle):
@@ -537,6 +543,8 @@ def test_spurgen_and_bench_are_the_clis():
     assert cadet.bench(seeds=1, scenes=30) == theirs
     with pytest.raises(ValueError, match="stability"):
         cadet.bench(seeds=1, scenes=30, stability="often")
+    with pytest.raises(ValueError, match="removal must be a name"):
+        cadet.bench(seeds=1, scenes=30, removal=None)
 
 
 def test_to_pandas_has_a_row_per_agent():
@@ -561,14 +569,17 @@ def test_the_audit_releases_the_gil(tmp_path):
     from cadet import _cadet
 
     head = cadet.Head(FIXTURES / "sparsedrive_head.onnx")
-    # Forty copies of each frame, each its own file (a file named twice is
-    # audited once).
+    # Forty versions of each frame, each its own file with its own bytes (a
+    # file named twice is audited once, a copy of one's bytes not at all):
+    # the header is padded with k spaces, which safetensors allows.
     frames = []
     for k in range(40):
         for p in sorted((FIXTURES / "frames/sparsedrive").glob("*.safetensors")):
-            copy = tmp_path / f"{k:02d}-{p.name}"
-            copy.write_bytes(p.read_bytes())
-            frames.append(str(copy))
+            data = p.read_bytes()
+            n = int.from_bytes(data[:8], "little")
+            version = tmp_path / f"{k:02d}-{p.name}"
+            version.write_bytes((n + k).to_bytes(8, "little") + data[8 : 8 + n] + b" " * k + data[8 + n :])
+            frames.append(str(version))
     params = cadet._params(0.5, 0.2, 0.6, 1.0, 0.25, "mask", "class", False)
     alone, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < 0.1:

@@ -13,6 +13,8 @@ pub enum ParamError {
     NotPositive { name: &'static str, value: f64 },
     #[error("{name} must be a finite number >= 0, got {value}")]
     Negative { name: &'static str, value: f64 },
+    #[error("{name} must be a number from 0 to {max}, got {}", plain_or_exponent(*value))]
+    NotInRange { name: &'static str, value: f64, max: f64 },
     #[error("rho_lo ({rho_lo}) must not exceed rho_hi ({rho_hi})")]
     GateOrder { rho_lo: f64, rho_hi: f64 },
     #[error("{name} must be at least {min}, got {value}")]
@@ -21,6 +23,19 @@ pub enum ParamError {
     TooLarge { name: &'static str, value: usize, max: usize },
     #[error("seed_base ({seed_base}) with {seeds} seeds runs past the largest seed, 2^64 - 1 = {}: use a seed_base of at most {}", u64::MAX, ParamError::max_seed_base(*seeds))]
     SeedRange { seed_base: u64, seeds: usize },
+}
+
+/// A number as a person types it: `1e300`, not its 301 digits (Rust's
+/// `Display` never writes an exponent). Not in the page's wasm: there the
+/// exponent's formatting costs 1.7 KB of the budget, and the one range
+/// that uses it, SpurGen's noise, is held to 2 m before the core sees it
+/// (ARCHITECTURE.md, wasm rules).
+fn plain_or_exponent(value: f64) -> String {
+    #[cfg(not(target_arch = "wasm32"))]
+    if value.is_finite() && value != 0.0 && !(1e-6..1e15).contains(&value.abs()) {
+        return format!("{value:e}");
+    }
+    value.to_string()
 }
 
 impl ParamError {
@@ -36,6 +51,7 @@ impl ParamError {
             Self::NotUnit { name, .. }
             | Self::NotPositive { name, .. }
             | Self::Negative { name, .. }
+            | Self::NotInRange { name, .. }
             | Self::TooSmall { name, .. }
             | Self::TooLarge { name, .. } => {
                 vec![name]
@@ -52,6 +68,7 @@ impl ParamError {
         if let Self::NotUnit { name, .. }
         | Self::NotPositive { name, .. }
         | Self::Negative { name, .. }
+        | Self::NotInRange { name, .. }
         | Self::TooSmall { name, .. }
         | Self::TooLarge { name, .. } = &mut self
             && *name == from

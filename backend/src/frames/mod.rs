@@ -212,10 +212,36 @@ pub struct Tensor {
     pub values: Values,
 }
 
+/// What a frame file's bytes are, in short: their length and a hash of
+/// them. Two files of equal `Contents` are compared byte for byte before one
+/// is called a copy of the other ([`COPY_COUNTS_TWICE`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Contents {
+    pub bytes: u64,
+    pub digest: u64,
+}
+
+impl Contents {
+    pub fn of(bytes: &[u8]) -> Self {
+        use std::hash::{Hash, Hasher};
+        // The std hasher with its fixed keys: the same digest in every run
+        // (it is never stored or compared across builds).
+        let mut hasher = std::hash::DefaultHasher::new();
+        bytes.hash(&mut hasher);
+        Self { bytes: bytes.len() as u64, digest: hasher.finish() }
+    }
+}
+
+/// Why a second file with the bytes of an earlier one is not audited (the
+/// CLI, Python) or is refused (the server).
+pub const COPY_COUNTS_TWICE: &str = "a frame audited twice would count twice in sigma and the summary";
+
 /// A validated frame.
 #[derive(Debug, Clone)]
 pub struct Frame {
     pub path: PathBuf,
+    /// Its file's bytes, in short: the runner finds copies by them.
+    pub contents: Contents,
     pub frame_id: String,
     pub environment: String,
     pub class_names: Vec<String>,
@@ -477,6 +503,7 @@ pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Re
     let ego = EgoState { vx_mps: f64::from(ego[0]), vy_mps: f64::from(ego[1]) };
     Ok(Frame {
         path: path.to_path_buf(),
+        contents: Contents::of(bytes),
         frame_id,
         environment,
         class_names,

@@ -41,8 +41,8 @@ pub use online::{Calibration, OnlineAudit, OnlineError};
 use pool::ordered_pool;
 
 use crate::engine::OnnxPlanner;
-use crate::frames::source::{FrameSource, read_frame_source};
-use crate::frames::{Frame, FrameLimits};
+use crate::frames::source::{FrameSource, read_bytes, read_frame_source};
+use crate::frames::{COPY_COUNTS_TWICE, Contents, Frame, FrameLimits};
 use crate::settings::EngineSettings;
 
 /// The frames are the problem, not the engine or the machine: there were
@@ -117,6 +117,7 @@ pub(crate) struct StageResult {
     classes: Vec<String>,
     query_sum: Vec<f64>,
     agents: usize,
+    contents: Contents,
     elapsed: Duration,
 }
 
@@ -179,6 +180,7 @@ pub fn audit_frames(
     if cancel.load(Ordering::Relaxed) {
         return Err(Cancelled.into());
     }
+    drop_copies(sources, &mut stage, &job.limits, observer, &mut rejected);
 
     // Sigma across environments, then PCR flags.
     let mut environments: Vec<String> = Vec::new();
@@ -308,6 +310,51 @@ pub fn audit_frames(
     Ok(Audited { summary, rejected, figure_frames, ablated_ahead: reused.into_inner() })
 }
 
+/// Drops from stage 1 each file with the bytes of an earlier one, as not
+/// audited: it is that frame again, and audited twice it would count twice.
+/// The first in input order is kept. (A path named twice is listed once
+/// already: [`crate::frames::list_frames`].)
+fn drop_copies(
+    sources: &[FrameSource],
+    stage: &mut [Option<StageResult>],
+    limits: &FrameLimits,
+    observer: &mut dyn Observer,
+    rejected: &mut Vec<Rejection>,
+) {
+    let mut copies = Copies::default();
+    for (index, slot) in stage.iter_mut().enumerate() {
+        let Some(contents) = slot.as_ref().map(|s| s.contents) else { continue };
+        if let Some(reason) = copies.check(sources, index, contents, limits) {
+            observer.rejected(index, &reason);
+            rejected.push((index, reason));
+            *slot = None;
+        }
+    }
+}
+
+/// The frame files of a set seen so far, by their bytes in short: finds a
+/// file that is a copy of an earlier one.
+#[derive(Debug, Default)]
+struct Copies {
+    kept: std::collections::HashMap<Contents, Vec<usize>>,
+}
+
+impl Copies {
+    /// Why `sources[index]`, of `contents`, is not audited when it is a copy
+    /// of an earlier file checked here; notes it as kept otherwise. Equal in
+    /// short, files are compared whole; one that cannot be read again is no
+    /// copy here (it is read again later, and fails there with its reason).
+    fn check(&mut self, sources: &[FrameSource], index: usize, contents: Contents, limits: &FrameLimits) -> Option<String> {
+        let earlier = self.kept.entry(contents).or_default();
+        let same = |first: &&usize| matches!((read_bytes(&sources[**first], limits), read_bytes(&sources[index], limits)), (Ok(a), Ok(b)) if a == b);
+        if let Some(&first) = earlier.iter().find(same) {
+            return Some(format!("a copy of `{}` (the same bytes): {COPY_COUNTS_TWICE}", sources[first].name.display()));
+        }
+        earlier.push(index);
+        None
+    }
+}
+
 /// The error of a set none of whose frames could be audited: every
 /// rejection, `file: reason`, in input order.
 fn none_audited(sources: &[FrameSource], rejected: &mut [Rejection]) -> anyhow::Error {
@@ -333,7 +380,15 @@ pub(crate) fn ablate(planner: &OnnxPlanner, frame: &Frame, job: &AuditJob) -> Re
     planner.queries(frame, &mut queries);
     let query_sum = query_sum(&queries, planner.query_dim().max(1));
     let classes = (0..frame.agents.len()).map(|i| frame.class_name(i).to_string()).collect();
-    Ok(StageResult { first, environment: frame.environment.clone(), classes, query_sum, agents: frame.agents.len(), elapsed })
+    Ok(StageResult {
+        first,
+        environment: frame.environment.clone(),
+        classes,
+        query_sum,
+        agents: frame.agents.len(),
+        contents: frame.contents,
+        elapsed,
+    })
 }
 
 /// Reads a frame file and validates it against the limits and the planner.

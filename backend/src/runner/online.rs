@@ -15,7 +15,7 @@ use cadet_core::method::tcm::{DictionarySample, Masking, NotOneFrame, RemovalOpe
 use cadet_core::planner::Planner;
 use cadet_core::record::{DictionaryInfo, FrameRecord};
 
-use super::{FramesError, mean_query, query_sum, read_checked};
+use super::{Copies, FramesError, mean_query, query_sum, read_checked};
 use crate::engine::OnnxPlanner;
 use crate::frames::source::FrameSource;
 use crate::frames::{Frame, FrameLimits, list_frames};
@@ -56,9 +56,10 @@ pub struct Calibration {
 impl Calibration {
     /// Fits `operator`'s substitutes on the frame files of `paths` (files,
     /// or folders of `*.safetensors`, listed as the batch audit lists them).
-    /// Every frame must fit the head: a calibration that silently left
-    /// frames out would not be the set the user named. The error lists
-    /// each unusable frame with its reason.
+    /// Every frame must fit the head, and none may be a copy of another: a
+    /// calibration that silently left frames out (or weighed one twice)
+    /// would not be the set the user named. The error lists each unusable
+    /// frame with its reason.
     pub fn fit(planner: &OnnxPlanner, paths: &[PathBuf], limits: &FrameLimits, operator: RemovalOperator) -> Result<Self, FramesError> {
         let files = list_frames(paths).map_err(FramesError::Listing)?;
         if files.is_empty() {
@@ -70,10 +71,15 @@ impl Calibration {
         let mut sample = (operator == RemovalOperator::Prototype).then(|| DictionarySample::new(dim));
         let mut problems = Vec::new();
         let mut queries = Vec::new();
-        for file in files {
-            let source = FrameSource::at(file);
-            match read_checked(planner, &source, limits) {
+        let sources: Vec<FrameSource> = files.into_iter().map(FrameSource::at).collect();
+        let mut copies = Copies::default();
+        for (index, source) in sources.iter().enumerate() {
+            match read_checked(planner, source, limits) {
                 Ok(frame) => {
+                    if let Some(reason) = copies.check(&sources, index, frame.contents, limits) {
+                        problems.push(format!("{}: {reason}", source.name.display()));
+                        continue;
+                    }
                     queries.clear();
                     planner.queries(&frame, &mut queries);
                     sums.push((query_sum(&queries, dim), frame.agents.len()));

@@ -24,7 +24,6 @@
 //! the job and the sessions.
 
 use std::collections::HashMap;
-use std::hash::{DefaultHasher, Hash, Hasher};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -38,7 +37,7 @@ use super::models::Model;
 use super::runs::{EarlyStart, JobPermit, Runner};
 use super::store::{Store, StoredFrame};
 use crate::frames::source::read_bytes;
-use crate::frames::{Frame, FrameLimits, parse_frame};
+use crate::frames::{COPY_COUNTS_TWICE, Contents, Frame, FrameLimits, parse_frame};
 use crate::runner::{Ablated, AuditJob, EarlyAblation};
 use crate::settings::Limits;
 
@@ -252,8 +251,8 @@ struct IntakeState {
     /// [`MAX_REFUSED_FRAMES`]th). A frame sent before the model is refused
     /// only when the model comes, after later ones.
     refused: Vec<(usize, ApiError)>,
-    /// Every frame file so far by a hash of its bytes, to find copies.
-    contents: HashMap<u64, Vec<Sent>>,
+    /// Every frame file so far by its bytes in short, to find copies.
+    contents: HashMap<Contents, Vec<Sent>>,
     /// Time spent waiting for the next part, and working on parts.
     waiting: Duration,
     working: Duration,
@@ -373,13 +372,9 @@ impl IntakeState {
     /// a stored frame are confirmed against its bytes in the pack; a refused
     /// frame's bytes are not kept, and the upload fails either way.
     fn copy_of(&mut self, index: usize, name: &str, bytes: &[u8]) -> Result<Option<ApiError>, ApiError> {
-        let mut hasher = DefaultHasher::new();
-        bytes.hash(&mut hasher);
-        let digest = hasher.finish();
-        let candidates: Vec<(usize, String, usize)> = (self.contents.get(&digest).into_iter().flatten())
-            .filter(|sent| sent.bytes == bytes.len() as u64)
-            .map(|sent| (sent.index, sent.name.clone(), sent.place))
-            .collect();
+        let contents = Contents::of(bytes);
+        let candidates: Vec<(usize, String, usize)> =
+            (self.contents.get(&contents).into_iter().flatten()).map(|sent| (sent.index, sent.name.clone(), sent.place)).collect();
         let mut earlier = None;
         for (first, first_name, place) in candidates {
             // Stored if the frame at its place is it: a refused file never
@@ -398,14 +393,14 @@ impl IntakeState {
         }
         if let Some((first, first_name)) = earlier {
             return Ok(Some(ApiError::InvalidFrame(format!(
-                "frame file `{name}` (file {}) has the same bytes as file {}, `{first_name}`: a frame audited twice would count twice in sigma and the summary; send each frame once",
+                "frame file `{name}` (file {}) has the same bytes as file {}, `{first_name}`: {COPY_COUNTS_TWICE}; send each frame once",
                 index + 1,
                 first + 1
             ))));
         }
         // Stored at this place if it passes its checks.
         let place = self.frames.len();
-        self.contents.entry(digest).or_default().push(Sent { index, name: name.to_string(), bytes: bytes.len() as u64, place });
+        self.contents.entry(contents).or_default().push(Sent { index, name: name.to_string(), place });
         Ok(None)
     }
 
@@ -508,7 +503,6 @@ struct Sent {
     /// Its place among the frame files of the body.
     index: usize,
     name: String,
-    bytes: u64,
     /// Its place in `frames`, if its checks passed.
     place: usize,
 }

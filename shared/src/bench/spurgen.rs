@@ -353,7 +353,8 @@ impl SpurScene {
 }
 
 /// Generator settings, checked at construction: a NaN or negative noise
-/// would fill every perceived state with NaN or draw noise of no meaning.
+/// would fill every perceived state with NaN or draw noise of no meaning,
+/// and one above [`MAX_NOISE_M`] too (or overflow a frame file's f32).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct SpurGenConfig {
     scenes: usize,
@@ -361,6 +362,12 @@ pub struct SpurGenConfig {
     /// Perception noise level sigma (0 = clean).
     noise: f64,
 }
+
+/// The largest perception noise sigma, m. A scene spans 60 m ahead of the
+/// ego and its agents' boxes a few metres: noise far beyond them is no
+/// perception to audit but a slip of the keyboard (`1e300` made every frame
+/// of `cadet frames synth` infinite, refused then only as a NaN in a tensor).
+pub const MAX_NOISE_M: f64 = 100.0;
 
 /// The most scenes one set holds: a set is generated whole in memory (a
 /// scene and its audit are a few kB), and a size beyond this is a typo or
@@ -375,11 +382,11 @@ pub fn check_scene_count(scenes: usize) -> Result<usize, ParamError> {
 
 impl SpurGenConfig {
     /// `scenes` scenes of `seed`, perceived with noise level `noise` (sigma,
-    /// m; 0 = clean). Errors: `noise` is NaN, infinite or negative, or
-    /// `scenes` is above [`MAX_SCENES`].
+    /// m; 0 = clean). Errors: `noise` is not a number from 0 to
+    /// [`MAX_NOISE_M`], or `scenes` is above [`MAX_SCENES`].
     pub fn new(scenes: usize, seed: u64, noise: f64) -> Result<Self, ParamError> {
-        if !(noise.is_finite() && noise >= 0.0) {
-            return Err(ParamError::Negative { name: "noise", value: noise });
+        if !(0.0..=MAX_NOISE_M).contains(&noise) {
+            return Err(ParamError::NotInRange { name: "noise", value: noise, max: MAX_NOISE_M });
         }
         Ok(Self { scenes: check_scene_count(scenes)?, seed, noise })
     }
@@ -782,10 +789,12 @@ mod tests {
 
     #[test]
     fn a_set_is_checked_at_construction_and_keeps_its_noise_across_seeds() {
-        for bad in [f64::NAN, f64::INFINITY, -0.5] {
+        for bad in [f64::NAN, f64::INFINITY, -0.5, 1e300, MAX_NOISE_M + 0.001] {
             let err = SpurGenConfig::new(3, 0, bad).unwrap_err();
             assert_eq!(err.names(), vec!["noise"], "{err}");
         }
+        assert_eq!(SpurGenConfig::new(3, 0, 1e300).unwrap_err().to_string(), "noise must be a number from 0 to 100, got 1e300");
+        assert!(SpurGenConfig::new(3, 0, MAX_NOISE_M).is_ok());
         assert_eq!(SpurGenConfig::new(MAX_SCENES + 1, 0, 0.0).unwrap_err().names(), vec!["scenes"]);
         assert!(SpurGenConfig::new(MAX_SCENES, 0, 0.0).is_ok());
         let noisy = SpurGenConfig::new(3, 0, 1.5).unwrap();
