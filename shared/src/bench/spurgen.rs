@@ -793,7 +793,13 @@ mod tests {
             let err = SpurGenConfig::new(3, 0, bad).unwrap_err();
             assert_eq!(err.names(), vec!["noise"], "{err}");
         }
-        assert_eq!(SpurGenConfig::new(3, 0, 1e300).unwrap_err().to_string(), "noise must be a number from 0 to 100, got 1e300");
+        // Natively the refused number has an exponent; in wasm it is written
+        // out (params::plain_or_exponent: the page never sends one this large).
+        let refused = SpurGenConfig::new(3, 0, 1e300).unwrap_err().to_string();
+        #[cfg(not(target_arch = "wasm32"))]
+        assert_eq!(refused, "noise must be a number from 0 to 100, got 1e300");
+        #[cfg(target_arch = "wasm32")]
+        assert_eq!(refused, format!("noise must be a number from 0 to 100, got 1{}", "0".repeat(300)));
         assert!(SpurGenConfig::new(3, 0, MAX_NOISE_M).is_ok());
         assert_eq!(SpurGenConfig::new(MAX_SCENES + 1, 0, 0.0).unwrap_err().names(), vec!["scenes"]);
         assert!(SpurGenConfig::new(MAX_SCENES, 0, 0.0).is_ok());
