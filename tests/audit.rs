@@ -422,11 +422,12 @@ fn a_runtime_library_named_relative_to_the_working_folder_is_the_one_loaded() {
     std::fs::remove_dir_all(&out_dir).ok();
 }
 
-/// The files of a folder, by name, with their bytes.
+/// The files of a folder, by name, with their bytes (its folders left out).
 fn folder_files(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
     std::fs::read_dir(dir)
         .unwrap()
         .map(|e| e.unwrap().path())
+        .filter(|p| p.is_file())
         .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap()))
         .collect()
 }
@@ -452,6 +453,17 @@ fn an_audit_into_a_used_folder_leaves_only_its_own_files_and_a_failed_one_leaves
     let malformed = repo("fixtures/malformed");
     assert_eq!(audit("fixtures/planted_head.onnx", &[&malformed], &used, &[]).status.code(), Some(1));
     assert_eq!(folder_files(&used), second, "nothing stored is lost, no temporary file is left");
+    // One file of the set that cannot be written (a folder where the
+    // report goes): the run fails naming it, and the earlier run's
+    // audit.jsonl and summary.json stay, not a mix of two runs.
+    std::fs::remove_file(used.join("summary.md")).unwrap();
+    std::fs::create_dir_all(used.join("summary.md").join("inside")).unwrap();
+    let before = folder_files(&used);
+    let blocked = audit("fixtures/planted_head.onnx", &[&synth], &used, &[]);
+    assert_eq!(blocked.status.code(), Some(1), "{}", stderr(&blocked));
+    assert!(stderr(&blocked).contains("summary.md: a folder is in the way of this file"), "{}", stderr(&blocked));
+    assert_eq!(folder_files(&used), before, "no file of the earlier run replaced, no temporary file left");
+    assert!(used.join("summary.md").join("inside").is_dir());
     let never = temp_dir("reuse-out-never");
     assert_eq!(audit("fixtures/planted_head.onnx", &[&malformed], &never, &[]).status.code(), Some(1));
     assert!(!never.exists());

@@ -24,6 +24,21 @@ pub(crate) fn write(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 /// removes the temporaries and leaves every file already there as it was;
 /// the error names the path it failed at.
 pub(crate) fn write_all(files: &[(PathBuf, Vec<u8>)]) -> Result<(), (PathBuf, std::io::Error)> {
+    write_all_staged(&[], files)
+}
+
+/// [`write_all`] with some files of the set already written to their
+/// temporaries by their writer (`staged`: `(temporary, path)`, a file
+/// streamed as it was made): renamed into place first, with the others or
+/// not at all. A staged temporary that is not renamed is its writer's to
+/// remove.
+pub(crate) fn write_all_staged(staged: &[(PathBuf, PathBuf)], files: &[(PathBuf, Vec<u8>)]) -> Result<(), (PathBuf, std::io::Error)> {
+    let targets = staged.iter().map(|(_, path)| path).chain(files.iter().map(|(path, _)| path));
+    for path in targets {
+        if path.is_dir() {
+            return Err((path.clone(), std::io::Error::new(std::io::ErrorKind::IsADirectory, "a folder is in the way of this file")));
+        }
+    }
     let mut written: Vec<PathBuf> = Vec::with_capacity(files.len());
     let discard = |written: &[PathBuf]| {
         for tmp in written {
@@ -31,10 +46,6 @@ pub(crate) fn write_all(files: &[(PathBuf, Vec<u8>)]) -> Result<(), (PathBuf, st
         }
     };
     for (path, bytes) in files {
-        if path.is_dir() {
-            discard(&written);
-            return Err((path.clone(), std::io::Error::new(std::io::ErrorKind::IsADirectory, "a folder is in the way of this file")));
-        }
         let tmp = temporary(path);
         if let Err(e) = std::fs::write(&tmp, bytes) {
             let _ = std::fs::remove_file(&tmp);
@@ -43,9 +54,11 @@ pub(crate) fn write_all(files: &[(PathBuf, Vec<u8>)]) -> Result<(), (PathBuf, st
         }
         written.push(tmp);
     }
-    for (k, ((path, _), tmp)) in files.iter().zip(&written).enumerate() {
+    let renames = staged.iter().map(|(tmp, path)| (tmp, path)).chain(written.iter().zip(files.iter().map(|(path, _)| path)));
+    for (k, (tmp, path)) in renames.enumerate() {
         if let Err(e) = std::fs::rename(tmp, path) {
-            discard(&written[k..]);
+            // The files' temporaries not yet in place; a staged one is its writer's.
+            discard(&written[k.saturating_sub(staged.len())..]);
             return Err((path.clone(), e));
         }
     }
@@ -108,6 +121,29 @@ mod tests {
         std::fs::remove_dir_all(dir.join("c.csv")).unwrap();
         write_all(&files("new")).unwrap();
         assert_eq!(std::fs::read_to_string(dir.join("c.csv")).unwrap(), "new");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_staged_file_goes_in_with_the_set_or_stays_staged() {
+        let dir = std::env::temp_dir().join(format!("cadet-atomic-staged-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (streamed, staged) = (dir.join("log.jsonl"), dir.join(".log.jsonl.tmp"));
+        std::fs::write(&streamed, "old log").unwrap();
+        std::fs::write(&staged, "new log").unwrap();
+        // A folder in the way of one file of the set: nothing is renamed,
+        // and the staged temporary is left for its writer.
+        std::fs::create_dir_all(dir.join("b.md").join("inside")).unwrap();
+        let set = vec![(dir.join("a.json"), b"new".to_vec()), (dir.join("b.md"), b"new".to_vec())];
+        let (at, _) = write_all_staged(&[(staged.clone(), streamed.clone())], &set).unwrap_err();
+        assert_eq!(at, dir.join("b.md"));
+        assert_eq!(std::fs::read_to_string(&streamed).unwrap(), "old log");
+        assert!(staged.is_file() && !dir.join("a.json").exists() && !dir.join(".a.json.tmp").exists());
+        std::fs::remove_dir_all(dir.join("b.md")).unwrap();
+        write_all_staged(&[(staged.clone(), streamed.clone())], &set).unwrap();
+        assert_eq!(std::fs::read_to_string(&streamed).unwrap(), "new log");
+        assert!(!staged.exists());
+        assert_eq!(std::fs::read_to_string(dir.join("b.md")).unwrap(), "new");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -259,8 +259,9 @@ def _as_tensor(name: str, value: Any) -> np.ndarray:
         # then names; numpy's own overflow warning would only repeat it.
         with np.errstate(over="ignore"):
             array = array.astype(np.float32, copy=False)
-    # In place in the engine when contiguous.
-    return np.ascontiguousarray(array)
+    # In place in the engine when contiguous. (np.ascontiguousarray would
+    # make a 0-d array 1-d: a scalar tensor is kept as shape ().)
+    return array if array.flags.c_contiguous else array.copy(order="C")
 
 
 def _frame_parts(tensor_values: Mapping[str, Any], inputs: Optional[Mapping[str, Any]], metadata: Optional[Mapping[str, Any]]) -> tuple:
@@ -280,7 +281,15 @@ def _frame_parts(tensor_values: Mapping[str, Any], inputs: Optional[Mapping[str,
         if name in tensors:
             raise FrameError(f"input `{name}` is also a descriptive tensor of the frame; pass it once")
         tensors[name] = _as_tensor(name, value)
-    meta = {str(k): v if isinstance(v, str) else _metadata_json(str(k), v) for k, v in (metadata or {}).items()}
+    meta: Dict[str, str] = {}
+    given_as: Dict[str, Any] = {}
+    for k, v in (metadata or {}).items():
+        key = str(k)
+        if key in given_as:
+            # A dict may hold 1 and "1": one of them would vanish silently.
+            raise ValueError(f"metadata keys {given_as[key]!r} and {k!r} are both written as {key!r}; give each key once, as a str")
+        given_as[key] = k
+        meta[key] = v if isinstance(v, str) else _metadata_json(key, v)
     return tensors, meta
 
 
@@ -318,8 +327,10 @@ def write_frame(
     written as JSON), ``timestep_s`` and any key of your own; values that are
     not strings are written as JSON. Float arrays are stored as float32,
     ``agent_class`` as int64. The frame is checked as ``cadet audit`` checks
-    it before anything is written; :class:`FrameError` names every problem
-    and leaves an existing file untouched.
+    it before anything is written (its size too: at most the reader's 512
+    MiB); :class:`FrameError` names every problem and leaves an existing
+    file untouched. A path that cannot be written (a missing folder, a
+    directory) is an :class:`OSError`.
     """
     tensors, meta = _frame_parts(
         {
@@ -508,6 +519,9 @@ def _frame_paths(frames: Union[PathLike, Frame, Iterable[Union[PathLike, Frame]]
             out.append(path)
         else:
             raise TypeError(f"{name} are paths, folders or cadet.Frame objects, not {type(f).__name__} {f!r}")
+        if not os.path.exists(out[-1]):
+            # A typo is Python's error, not a frame the audit leaves out.
+            raise FileNotFoundError(f"{name}: {out[-1]} does not exist (name a frame file or a folder of them)")
     if not out:
         raise ValueError(f"no {name} given" if name != "frames" else "no frames to audit")
     return out
@@ -598,16 +612,26 @@ class Stability:
         """The sigma a batch audit scored with, from its summary.json (a path,
         a ``cadet audit --out`` folder, or the dict): its ``stability`` and
         ``sigma_by_class``."""
+        source = "the summary"
         if not isinstance(summary, Mapping):
             p = pathlib.Path(summary)
             if p.is_dir():
                 p = p / "summary.json"
+            source = str(p)
             with open(p, encoding="utf-8") as f:
-                summary = json.load(f)
+                try:
+                    summary = json.load(f)
+                except json.JSONDecodeError as e:
+                    raise ValueError(f"{source} is not JSON: {e}") from None
+            if not isinstance(summary, Mapping):
+                raise ValueError(f"{source} holds a JSON {type(summary).__name__}, not a cadet audit summary (an object)")
         mode = summary.get("stability", "class")
         if "sigma_by_class" not in summary and mode == "class":
-            raise ValueError("this summary.json has no sigma_by_class (written before it existed); use Stability.from_audit_jsonl on its run")
-        return cls(summary.get("sigma_by_class", {}), mode)
+            raise ValueError(f"{source} has no sigma_by_class (written before it existed); use Stability.from_audit_jsonl on its run")
+        sigma_by_class = summary.get("sigma_by_class", {})
+        if not isinstance(sigma_by_class, Mapping):
+            raise ValueError(f"{source}: sigma_by_class must be an object of class names to sigma, not {sigma_by_class!r}")
+        return cls(sigma_by_class, mode)
 
     @classmethod
     def from_audit_jsonl(cls, path: PathLike) -> "Stability":

@@ -99,29 +99,38 @@ def export_head(
         def forward(self, *args):
             return self.inner(**dict(zip(names, args)))
 
-    with torch.no_grad():
-        torch.onnx.export(
-            ByName(module),
-            ordered,
-            path,
-            input_names=names,
-            output_names=output_names,
-            dynamic_axes=_dynamic_axes(names, output_names),
-            opset_version=opset,
-            dynamo=False,
-        )
-    import onnx
+    # Exported and checked beside `path`, then renamed onto it: a head that
+    # fails the contract or the comparison never replaces the file there.
+    folder, file_name = os.path.split(path)
+    staged = os.path.join(folder, f".{file_name}.tmp")
+    try:
+        with torch.no_grad():
+            torch.onnx.export(
+                ByName(module),
+                ordered,
+                staged,
+                input_names=names,
+                output_names=output_names,
+                dynamic_axes=_dynamic_axes(names, output_names),
+                opset_version=opset,
+                dynamo=False,
+            )
+        import onnx
 
-    model = onnx.load(path)
-    del model.metadata_props[:]
-    entry = model.metadata_props.add()
-    entry.key, entry.value = "cadet.plan_is_delta", "true" if plan_is_delta else "false"
-    onnx.save(model, path)
+        model = onnx.load(staged)
+        del model.metadata_props[:]
+        entry = model.metadata_props.add()
+        entry.key, entry.value = "cadet.plan_is_delta", "true" if plan_is_delta else "false"
+        onnx.save(model, staged)
 
-    head = cadet.Head(path, device=device, ort_lib=ort_lib)
-    if check:
-        _check_against_torch(module, example_inputs, path, names, output_names, atol, ort_lib)
-    return head
+        cadet.Head(staged, device=device, ort_lib=ort_lib)
+        if check:
+            _check_against_torch(module, example_inputs, staged, names, output_names, atol, ort_lib)
+        os.replace(staged, path)
+    finally:
+        if os.path.exists(staged):
+            os.remove(staged)
+    return cadet.Head(path, device=device, ort_lib=ort_lib)
 
 
 def _check_against_torch(module, example_inputs, path, names, output_names, atol, ort_lib):
@@ -144,4 +153,6 @@ def _check_against_torch(module, example_inputs, path, names, output_names, atol
             want = module(**inputs)
             want = (want[0] if isinstance(want, (tuple, list)) else want).numpy()
             err = float(np.max(np.abs(got[row : row + 1] - want)))
-            assert err <= atol, f"row {row} (agent {row - 1} removed): ONNX Runtime differs from torch by {err:.2e} m > {atol}"
+            # Raised, not asserted: `python -O` strips asserts, and this check is the function's promise.
+            if not err <= atol:
+                raise AssertionError(f"row {row} (agent {row - 1} removed): ONNX Runtime differs from torch by {err:.2e} m > {atol}")

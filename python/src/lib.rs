@@ -24,7 +24,7 @@ use cadet_core::{AuditParams, ParamError};
 use cadet_server::commands::audit::{AuditOutcome, run_keeping, write_out};
 use cadet_server::engine::{LoadError, OnnxPlanner};
 use cadet_server::frames::write::{frame_in_memory, write_frame as write_frame_file};
-use cadet_server::frames::{Frame, FrameLimits, Tensor, Values, read_frame as read_frame_file};
+use cadet_server::frames::{Frame, FrameLimits, Problem, Tensor, Values, read_frame as read_frame_file};
 use cadet_server::runner::{FramesError, OnlineAudit, OnlineError};
 use cadet_server::settings::{AuditSettings, Device, EngineSettings};
 use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
@@ -196,9 +196,19 @@ fn write_frame_tensors(
     metadata: BTreeMap<String, String>,
 ) -> PyResult<PyFrame> {
     let named = named_tensors(tensors)?;
-    let frame = py
-        .detach(|| write_frame_file(&path, &named, &metadata, &FrameLimits::default()))
-        .map_err(|e| FrameError::new_err(e.to_string()))?;
+    // Where the file cannot go is Python's OSError (the module's promise),
+    // as for a head or frame that is not there.
+    if path.is_dir() {
+        return Err(PyIsADirectoryError::new_err(format!("frame path {} is a directory, not a frame file", path.display())));
+    }
+    let folder = path.parent().filter(|p| !p.as_os_str().is_empty());
+    if let Some(folder) = folder.filter(|f| !f.is_dir()) {
+        return Err(PyFileNotFoundError::new_err(format!("folder {} does not exist (frame {})", folder.display(), path.display())));
+    }
+    let frame = py.detach(|| write_frame_file(&path, &named, &metadata, &FrameLimits::default())).map_err(|e| {
+        let unwritable = e.problems.iter().all(|p| matches!(p, Problem::Unwritable(_)));
+        if unwritable { PyOSError::new_err(e.to_string()) } else { FrameError::new_err(e.to_string()) }
+    })?;
     Ok(PyFrame { frame, in_memory: false })
 }
 

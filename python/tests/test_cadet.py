@@ -75,8 +75,15 @@ def test_writing_where_a_file_stands_is_an_os_error(tmp_path):
     assert (tmp_path / "taken").read_text() == "mine"
     frame = cadet.read_frame(FIXTURES / "frames/planted/frame_000.safetensors")
     descriptive = {k: v for k, v in frame.tensors.items() if k in ("agent_boxes", "agent_velocity", "agent_class", "agent_score", "ego_velocity")}
-    with pytest.raises(cadet.FrameError, match="cannot write the file: No such file"):
-        cadet.write_frame(tmp_path / "no/such/folder/f.safetensors", **descriptive, metadata={"class_names": frame.class_names})
+    meta = {"class_names": frame.class_names}
+    with pytest.raises(FileNotFoundError, match="folder .*no/such/folder does not exist"):
+        cadet.write_frame(tmp_path / "no/such/folder/f.safetensors", **descriptive, metadata=meta)
+    with pytest.raises(IsADirectoryError, match="is a directory, not a frame file"):
+        cadet.write_frame(tmp_path, **descriptive, metadata=meta)
+    # A path that is not there is Python's error too, not a frame left out.
+    head = cadet.Head(FIXTURES / "planted_head.onnx")
+    with pytest.raises(FileNotFoundError, match="typo_dir does not exist"):
+        cadet.audit(head, [FIXTURES / "frames/planted", tmp_path / "typo_dir"], progress=False)
 
 
 def test_write_gives_the_clis_files(tmp_path):
@@ -347,6 +354,15 @@ def test_stability_reads_a_cli_run(tmp_path):
     assert cadet.Stability.from_summary(tmp_path / "none" / "summary.json").mode == "none"
     assert all(a["sigma"] == 0.0 for r in none for a in r["agents"])
     assert set(fitted.sigma_by_class) == {a["class"] for r in records for a in r["agents"]}
+    # A file that is no summary is named, with what is wrong.
+    (tmp_path / "list.json").write_text("[1]")
+    with pytest.raises(ValueError, match="list.json holds a JSON list, not a cadet audit summary"):
+        cadet.Stability.from_summary(tmp_path / "list.json")
+    (tmp_path / "cut.json").write_text("{")
+    with pytest.raises(ValueError, match="cut.json is not JSON"):
+        cadet.Stability.from_summary(tmp_path / "cut.json")
+    with pytest.raises(ValueError, match="sigma_by_class must be an object of class names to sigma, not None"):
+        cadet.Stability.from_summary({"stability": "class", "sigma_by_class": None})
 
 
 def sample_frame(**overrides):
@@ -388,6 +404,12 @@ def test_a_frame_written_from_python_reads_back_in_rust_and_in_safetensors(tmp_p
     # Same frame, same bytes.
     cadet.write_frame(tmp_path / "g.safetensors", **args)
     assert (tmp_path / "g.safetensors").read_bytes() == path.read_bytes()
+    # A 0-d input keeps its shape () in the file and read back.
+    scalar = cadet.write_frame(tmp_path / "s.safetensors", **sample_frame(inputs={**args["inputs"], "speed_limit": np.float32(3.0)}))
+    assert scalar.tensors["speed_limit"].shape == () and load_file(str(tmp_path / "s.safetensors"))["speed_limit"].shape == ()
+    # Two metadata keys that would be written as one are refused, not one dropped.
+    with pytest.raises(ValueError, match="metadata keys 1 and '1' are both written as '1'"):
+        cadet.make_frame(**sample_frame(metadata={**args["metadata"], 1: "a", "1": "b"}))
 
 
 def test_a_bad_frame_is_refused_and_nothing_is_overwritten(tmp_path):

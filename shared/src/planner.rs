@@ -94,6 +94,20 @@ impl RemovalBatch {
     pub fn substitute(&self, index: usize) -> Option<&[f64]> {
         self.substitutes.get(index).map(Vec::as_slice)
     }
+
+    /// What row `row` removes, in words: `the full scene`, `agent 3
+    /// removed`, `agents 1, 4 removed`; a row past the batch says so.
+    pub fn describe_row(&self, row: usize) -> String {
+        if row >= self.rows() {
+            return format!("past the batch's {} rows", self.rows());
+        }
+        let removed: Vec<String> = (0..self.n_agents).filter(|&j| self.removed(row)[j]).map(|j| j.to_string()).collect();
+        match removed.as_slice() {
+            [] => "the full scene".to_string(),
+            [one] => format!("agent {one} removed"),
+            many => format!("agents {} removed", many.join(", ")),
+        }
+    }
 }
 
 /// Plans for every row of a batch: `rows x horizon` waypoints, cumulative, in
@@ -109,8 +123,8 @@ impl PlanBatch {
         if horizon == 0 || !points.len().is_multiple_of(horizon) {
             return Err(PlanError::Shape { horizon, points: points.len() });
         }
-        if points.iter().flatten().any(|v| !v.is_finite()) {
-            return Err(PlanError::NonFinite);
+        if let Some(at) = points.iter().position(|p| !(p[0].is_finite() && p[1].is_finite())) {
+            return Err(PlanError::NonFinite { row: at / horizon.max(1), waypoint: at % horizon.max(1), row_removes: None });
         }
         Ok(Self { horizon, points })
     }
@@ -132,8 +146,11 @@ impl PlanBatch {
 pub enum PlanError {
     #[error("planner returned {points} waypoints, not a multiple of the horizon {horizon}")]
     Shape { horizon: usize, points: usize },
-    #[error("planner returned a non-finite waypoint")]
-    NonFinite,
+    /// `row_removes`, what the row removed, when the batch is known
+    /// ([`plan_rows`]): a head that fails only without some agent is told
+    /// apart from one that fails on every scene.
+    #[error("planner returned a non-finite waypoint: waypoint {waypoint} of batch row {row}{}", row_removes.as_ref().map_or(String::new(), |what| format!(" ({what})")))]
+    NonFinite { row: usize, waypoint: usize, row_removes: Option<String> },
     #[error("the batch has {expected} rows but the planner returned plans for {got}")]
     RowCount { expected: usize, got: usize },
     #[error("substitute query {index} is missing from the batch")]
@@ -153,7 +170,12 @@ pub fn same_horizon(plans: &PlanBatch, first: &[[f64; 2]]) -> Result<(), PlanErr
 
 /// Plans `batch` and checks that the planner answered one plan per row.
 pub fn plan_rows<P: Planner>(planner: &P, scene: &P::Scene, batch: &RemovalBatch) -> Result<PlanBatch, PlanError> {
-    let plans = planner.plan_batch(scene, batch)?;
+    let plans = planner.plan_batch(scene, batch).map_err(|e| match e {
+        PlanError::NonFinite { row, waypoint, row_removes: None } => {
+            PlanError::NonFinite { row, waypoint, row_removes: Some(batch.describe_row(row)) }
+        }
+        other => other,
+    })?;
     if plans.rows() != batch.rows() {
         return Err(PlanError::RowCount { expected: batch.rows(), got: plans.rows() });
     }
@@ -176,4 +198,52 @@ pub trait Planner {
 
     /// Plans the scene once per row of `batch`.
     fn plan_batch(&self, scene: &Self::Scene, batch: &RemovalBatch) -> Result<PlanBatch, PlanError>;
+}
+
+#[cfg(test)]
+mod tests {
+    // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
+    use super::*;
+    #[cfg(target_arch = "wasm32")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
+
+    /// Plans straight ahead, NaN in the rows that remove agent `nan_without`.
+    struct NanWithout(usize);
+
+    impl Planner for NanWithout {
+        type Scene = ();
+        fn horizon(&self) -> usize {
+            2
+        }
+        fn query_dim(&self) -> usize {
+            1
+        }
+        fn queries(&self, (): &(), _out: &mut Vec<f64>) {}
+        fn plan_batch(&self, (): &(), batch: &RemovalBatch) -> Result<PlanBatch, PlanError> {
+            let points = (0..batch.rows())
+                .flat_map(|r| {
+                    let y = if batch.removed(r)[self.0] { f64::NAN } else { 0.0 };
+                    [[1.0, 0.0], [2.0, y]]
+                })
+                .collect();
+            PlanBatch::new(2, points)
+        }
+    }
+
+    #[test]
+    fn a_non_finite_plan_names_its_row_and_what_the_row_removed() {
+        assert_eq!(
+            PlanBatch::new(2, vec![[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [f64::INFINITY, 0.0]]).unwrap_err(),
+            PlanError::NonFinite { row: 1, waypoint: 1, row_removes: None }
+        );
+        let err = plan_rows(&NanWithout(2), &(), &RemovalBatch::ablation(4)).unwrap_err();
+        assert_eq!(err.to_string(), "planner returned a non-finite waypoint: waypoint 1 of batch row 3 (agent 2 removed)");
+        let mut batch = RemovalBatch::new(3);
+        batch.push_row(&[false, false, false], Fill::Drop);
+        batch.push_row(&[true, false, true], Fill::Drop);
+        assert_eq!(
+            (batch.describe_row(0), batch.describe_row(1), batch.describe_row(2)),
+            ("the full scene".to_string(), "agents 0, 2 removed".to_string(), "past the batch's 2 rows".to_string())
+        );
+    }
 }

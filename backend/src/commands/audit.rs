@@ -13,7 +13,7 @@ use cadet_core::record::{FrameRecord, NotAudited, Summary};
 
 use crate::frames::source::FrameSource;
 use crate::frames::{FrameLimits, list_frames};
-use crate::output::{write_atomic, write_audit_report};
+use crate::output::{audit_report_files, remove_stale_frame_figures, write_all_staged};
 use crate::runner::{AuditJob, FigureFrames, FramesError, Observer, audit_frames, load_planners};
 use crate::settings::AuditSettings;
 
@@ -52,9 +52,8 @@ pub fn run_keeping(settings: &AuditSettings, keep: bool) -> anyhow::Result<Audit
     };
     let audited = audit_frames(&sources, &planners, &job, None, &AtomicBool::new(false), &mut observer)?;
     observer.progress.finish();
-    if let Some(dir) = &settings.out {
-        let _held = observer.writer.map(RecordWriter::finish).transpose()?;
-        write_summary_and_report(dir, &audited.summary, &settings.run.params(), &audited.figure_frames)?;
+    if let (Some(dir), Some(writer)) = (&settings.out, observer.writer) {
+        writer.finish(dir, &audited.summary, &settings.run.params(), &audited.figure_frames)?;
     }
     let records = observer.kept.unwrap_or_default();
     Ok(AuditOutcome { summary: audited.summary, records, figure_frames: audited.figure_frames })
@@ -68,13 +67,7 @@ pub fn write_out(dir: &Path, outcome: &AuditOutcome, params: &AuditParams) -> an
     for record in &outcome.records {
         writer.write(record)?;
     }
-    let _held = writer.finish()?;
-    write_summary_and_report(dir, &outcome.summary, params, &outcome.figure_frames)
-}
-
-fn write_summary_and_report(dir: &Path, summary: &Summary, params: &AuditParams, figure_frames: &FigureFrames) -> anyhow::Result<()> {
-    write_atomic(&dir.join("summary.json"), &(serde_json::to_string_pretty(summary)? + "\n"))?;
-    write_audit_report(dir, summary, params, figure_frames)
+    writer.finish(dir, &outcome.summary, params, &outcome.figure_frames)
 }
 
 /// Records to audit.jsonl, phases and ticks to the progress bar.
@@ -101,18 +94,20 @@ impl Observer for CliObserver {
     fn rejected(&mut self, _index: usize, _reason: &str) {}
 }
 
-/// audit.jsonl, written to a temporary file and renamed when complete, so a
-/// reader never sees a half-written run. An audit that fails leaves the
-/// folder as it was: the temporary file goes, and so does the folder when
-/// this run created it. The folder is locked from the first record to the
-/// last file ([`RecordWriter::finish`] hands the lock on): two audits into
-/// one `--out` would share the temporary file and mix their outputs.
+/// audit.jsonl, written to a temporary file and put in place with the
+/// run's other files, all or none ([`RecordWriter::finish`]), so a reader
+/// never sees a half-written run or two runs mixed. An audit that fails
+/// leaves the folder as it was: the temporary file goes, and so does the
+/// folder when this run created it. The folder is locked from the first
+/// record to the last file: two audits into one `--out` would share the
+/// temporary file and mix their outputs.
 struct RecordWriter {
     tmp: PathBuf,
     path: PathBuf,
     out: BufWriter<std::fs::File>,
     created_dir: Option<PathBuf>,
-    lock: Option<std::fs::File>,
+    /// Held, never read: the folder stays locked while the writer lives.
+    _lock: Option<std::fs::File>,
     finished: bool,
 }
 
@@ -127,19 +122,26 @@ impl RecordWriter {
         let path = dir.join("audit.jsonl");
         let tmp = dir.join(".audit.jsonl.tmp");
         let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        Ok(Self { tmp, path, out: BufWriter::new(file), created_dir, lock, finished: false })
+        Ok(Self { tmp, path, out: BufWriter::new(file), created_dir, _lock: lock, finished: false })
     }
     fn write(&mut self, record: &FrameRecord) -> anyhow::Result<()> {
         serde_json::to_writer(&mut self.out, record)?;
         self.out.write_all(b"\n").with_context(|| format!("writing {}", self.tmp.display()))
     }
-    /// Puts audit.jsonl in place; the folder's lock comes back, for the
-    /// caller to hold while it writes the other files.
-    fn finish(mut self) -> anyhow::Result<Option<std::fs::File>> {
+    /// Puts audit.jsonl in place with summary.json, summary.md and the
+    /// figures of `summary`, as one set: a file that cannot be written (a
+    /// folder in the way of a figure, a full disk) leaves every earlier
+    /// file there as it was. Then the earlier run's per-frame figures that
+    /// this run did not draw go.
+    fn finish(mut self, dir: &Path, summary: &Summary, params: &AuditParams, figure_frames: &FigureFrames) -> anyhow::Result<()> {
         self.out.flush().with_context(|| format!("writing {}", self.tmp.display()))?;
-        std::fs::rename(&self.tmp, &self.path).with_context(|| format!("writing {}", self.path.display()))?;
+        let summary_json = (dir.join("summary.json"), (serde_json::to_string_pretty(summary)? + "\n").into_bytes());
+        let files: Vec<(PathBuf, Vec<u8>)> =
+            std::iter::once(summary_json).chain(audit_report_files(dir, summary, params, figure_frames)).collect();
+        write_all_staged(&[(self.tmp.clone(), self.path.clone())], &files)?;
         self.finished = true;
-        Ok(self.lock.take())
+        // Still under the folder's lock (released when `self` drops).
+        remove_stale_frame_figures(dir, &files)
     }
 }
 

@@ -52,6 +52,11 @@ fn checked_bytes(
 ) -> Result<(Vec<u8>, Frame), FrameError> {
     let fail = |problems: Vec<Problem>| FrameError { path: path.to_path_buf(), problems };
     let bytes = encode_frame(tensors, metadata).map_err(|p| fail(vec![p]))?;
+    // The reader's limit on the file, before its other checks (a file over
+    // it is refused unread: written, it could never be audited).
+    if bytes.len() as u64 > limits.max_file_bytes {
+        return Err(fail(vec![Problem::TooLarge { bytes: bytes.len() as u64, limit: limits.max_file_bytes }]));
+    }
     let frame = parse_frame(&bytes, path, limits).map_err(fail)?;
     Ok((bytes, frame))
 }
@@ -165,6 +170,14 @@ mod tests {
         tensors.insert("agent_boxes".into(), f32s(&[2, 7], vec![0.0; 7]));
         let err = write_frame(&path, &tensors, &metadata, &FrameLimits::default()).unwrap_err().to_string();
         assert!(err.contains("agent_boxes"), "{err}");
+        // A frame over the reader's size limit is not written: no audit could read it.
+        let (tensors, metadata) = minimal();
+        let size = encode_frame(&tensors, &metadata).unwrap().len() as u64;
+        let small = FrameLimits { max_file_bytes: size - 1, ..FrameLimits::default() };
+        let err = write_frame(&path, &tensors, &metadata, &small).unwrap_err().to_string();
+        assert!(err.contains(&format!("file is {size} bytes, over the {}-byte limit", size - 1)), "{err}");
+        assert_eq!(std::fs::read(&path).unwrap(), b"what was there", "nothing already stored is lost");
+        assert!(write_frame(&path, &tensors, &metadata, &FrameLimits { max_file_bytes: size, ..small }).is_ok());
         std::fs::remove_dir_all(&dir).unwrap();
     }
     #[test]
