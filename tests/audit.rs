@@ -237,7 +237,7 @@ fn agents_below_the_minimum_score_are_kept_in_the_scene_but_not_audited() {
     for bad in ["1.5", "-0.1", "NaN"] {
         let out = audit("fixtures/planted_head.onnx", &[&frames], &temp_dir("min-score-bad"), &["--min-score", bad]);
         assert_eq!(out.status.code(), Some(2), "{bad}");
-        assert!(stderr(&out).contains("min_score must be a finite number in [0, 1]"), "{bad}: {}", stderr(&out));
+        assert!(stderr(&out).contains("--min-score must be a finite number in [0, 1]"), "{bad}: {}", stderr(&out));
     }
     for dir in [frames, all_dir, some_dir] {
         std::fs::remove_dir_all(dir).ok();
@@ -374,6 +374,7 @@ fn bad_flags_and_a_missing_runtime_library_get_clear_errors() {
         (vec!["--workers", "0"], 2, "--workers must be at least 1, got 0"),
         (vec!["--intra-threads", "100000"], 2, "--intra-threads 100000 is more threads than this machine's"),
         (vec!["--removal", "blur"], 2, "blur"),
+        (vec!["--min-score", "1.5"], 2, "cadet audit: --min-score must be"),
         (vec!["--ort-lib", "/nonexistent/libonnxruntime.so"], 1, "ONNX Runtime library"),
     ] {
         let mut args: Vec<&str> = base.to_vec();
@@ -448,6 +449,8 @@ fn an_audit_into_a_used_folder_leaves_only_its_own_files_and_a_failed_one_leaves
     let (second, alone) = (folder_files(&used), folder_files(&fresh));
     assert_eq!(second.keys().collect::<Vec<_>>(), alone.keys().collect::<Vec<_>>());
     assert_eq!(second["audit.jsonl"], alone["audit.jsonl"]);
+    let md = String::from_utf8_lossy(&alone["summary.md"]).into_owned();
+    assert!(md.contains("\n\n1 frame, 6 agents; theta 0.5"), "one frame is counted in the singular: {md}");
     // An audit that fails changes nothing there, and leaves no folder where
     // there was none.
     let malformed = repo("fixtures/malformed");

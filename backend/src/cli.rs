@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
+use anyhow::bail;
 use cadet_api::RunParams;
 use cadet_core::bench::experiments::BenchConfig;
 use cadet_core::method::physics::Reach;
@@ -428,7 +428,7 @@ impl AuditFlags {
             out: self.out.clone(),
             run: RunParams::new(
                 params,
-                MinScore::new(self.min_score).context("invalid --min-score")?,
+                MinScore::new(self.min_score).map_err(|e| anyhow::anyhow!(flag_words(&e)))?,
                 self.removal.0,
                 self.stability.0,
                 !self.no_internal,

@@ -262,8 +262,8 @@ def test_fixture_frames_valid() -> None:
 
 def test_malformed_fixtures_rejected() -> None:
     expected = {  # the reader's words, as cadet audit prints them
-        "truncated": "not a valid safetensors file",
-        "lying_header": "not a valid safetensors file: invalid header length",
+        "truncated": "not a valid safetensors file: its tensors' data needs 1786 bytes after the header, and the file has 389 (cut short)",
+        "lying_header": "not a valid safetensors file: the header is said to be 6890 bytes, and only 2786 follow",
         "nan_box": "tensor `agent_boxes` has a NaN or infinite value at element 7",
         "wrong_shape": "tensor `agent_boxes` has shape [6, 6], expected [N, 7]",
         "n_zero": "the frame has no agents (N = 0)",

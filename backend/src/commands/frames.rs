@@ -32,7 +32,7 @@ fn describe(f: &Frame) -> String {
     let _ = writeln!(s, "  classes      {}", printable(&classes.join(", ")));
     let lane = PhysicsParams::default().config().lane_half_width_m;
     let in_corridor = f.agents.iter().filter(|a| a.y_m.abs() - 0.5 * a.width_m < lane && a.x_m > 0.0).count();
-    let _ = writeln!(s, "  in corridor  {in_corridor} agents ahead within |y| <= {lane:.0} m");
+    let _ = writeln!(s, "  in corridor  {} ahead within |y| <= {lane:.0} m", cadet_report::table::counted(in_corridor, "agent"));
     let (lo, hi) = f.agents.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), a| (lo.min(a.confidence), hi.max(a.confidence)));
     let _ = writeln!(s, "  scores       {lo:.2} .. {hi:.2}");
     // The tensors that exist for the head alone (a head may take the descriptive ones too).

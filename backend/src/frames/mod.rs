@@ -301,7 +301,7 @@ pub fn read_frame(path: &Path, limits: &FrameLimits) -> Result<Frame, FrameError
 pub(crate) fn parse_frame(bytes: &[u8], path: &Path, limits: &FrameLimits) -> Result<Frame, Vec<Problem>> {
     // One parse of the JSON header (it is most of the cost of a small frame);
     // it also checks that every tensor's offsets lie inside the file.
-    let (header_len, header) = SafeTensors::read_metadata(bytes).map_err(|e| vec![Problem::Malformed(e.to_string())])?;
+    let (header_len, header) = SafeTensors::read_metadata(bytes).map_err(|e| vec![Problem::Malformed(unreadable_layout(bytes, &e))])?;
     let data = bytes.get(HEADER_LEN_BYTES + header_len..).unwrap_or_default();
     let metadata: HashMap<String, String> = header.metadata().clone().unwrap_or_default();
     let mut problems = Vec::new();
@@ -541,6 +541,44 @@ fn first_non_finite(values: &[f32]) -> Option<usize> {
 /// The little-endian `u64` header length that opens a safetensors file.
 const HEADER_LEN_BYTES: usize = 8;
 
+/// Why safetensors refused `bytes`, with the sizes that say what happened
+/// to the file: safetensors' own words are one phrase ("incomplete
+/// metadata, file not fully covered") for a file cut short and for one
+/// with bytes after its data.
+fn unreadable_layout(bytes: &[u8], refusal: &safetensors::SafeTensorError) -> String {
+    let file_len = bytes.len();
+    let Some(header_len) = bytes.get(..HEADER_LEN_BYTES).map(|b| u64::from_le_bytes(b.try_into().unwrap_or_default())) else {
+        return format!("the file is {file_len} bytes, shorter than the {HEADER_LEN_BYTES}-byte header length it starts with (cut short)");
+    };
+    let after_length = (file_len - HEADER_LEN_BYTES) as u64;
+    if header_len > after_length {
+        return format!(
+            "the header is said to be {header_len} bytes, and only {after_length} follow (cut short, or not a safetensors file)"
+        );
+    }
+    let header_end = HEADER_LEN_BYTES + header_len as usize;
+    // The data the header's tensors claim: its end is the largest offset.
+    let claimed =
+        serde_json::from_slice::<serde_json::Map<String, serde_json::Value>>(&bytes[HEADER_LEN_BYTES..header_end]).ok().map(|h| {
+            h.iter()
+                .filter(|(name, _)| name.as_str() != "__metadata__")
+                .filter_map(|(_, info)| info.get("data_offsets")?.get(1)?.as_u64())
+                .max()
+                .unwrap_or(0)
+        });
+    let data_len = (file_len - header_end) as u64;
+    match claimed {
+        Some(needed) if needed > data_len => {
+            format!("its tensors' data needs {needed} bytes after the header, and the file has {data_len} (cut short)")
+        }
+        Some(needed) if needed < data_len => format!(
+            "{} bytes follow the end of its tensors' data ({needed} bytes after the header, the file has {data_len}): bytes were added after it",
+            data_len - needed
+        ),
+        _ => refusal.to_string(),
+    }
+}
+
 fn decode(dtype: Dtype, data: &[u8]) -> Result<Values, String> {
     Ok(match dtype {
         // Extended rather than collected: `extend` over chunks of known count
@@ -727,6 +765,34 @@ mod tests {
         let bytes = file_with(&[("agent_boxes", Dtype::F32, vec![2, 7]), ("agent_scores", Dtype::F32, vec![2])], &[("timestep_s", "soon")]);
         let err = parse_frame(&bytes, Path::new("f.safetensors"), &FrameLimits::default()).unwrap_err();
         assert!(err.iter().any(|p| p.to_string().contains("must be a positive number of seconds, got \"soon\"")), "{err:?}");
+    }
+
+    #[test]
+    fn a_file_cut_short_is_told_from_one_with_bytes_added() {
+        let whole = file_of(&[("agent_boxes", Dtype::F32, vec![2, 7]), ("agent_score", Dtype::F32, vec![2])]);
+        let header_len = u64::from_le_bytes(whole[..8].try_into().unwrap());
+        let data_len = whole.len() as u64 - 8 - header_len;
+        let said = |bytes: &[u8]| match parse_frame(bytes, Path::new("f.safetensors"), &FrameLimits::default()).unwrap_err().as_slice() {
+            [Problem::Malformed(why)] => why.clone(),
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(
+            said(&whole[..whole.len() - 1]),
+            format!("its tensors' data needs {data_len} bytes after the header, and the file has {} (cut short)", data_len - 1)
+        );
+        let added = [whole.as_slice(), b"garbage!"].concat();
+        assert_eq!(
+            said(&added),
+            format!(
+                "8 bytes follow the end of its tensors' data ({data_len} bytes after the header, the file has {}): bytes were added after it",
+                data_len + 8
+            )
+        );
+        assert_eq!(
+            said(&whole[..20]),
+            format!("the header is said to be {header_len} bytes, and only 12 follow (cut short, or not a safetensors file)")
+        );
+        assert_eq!(said(&whole[..5]), "the file is 5 bytes, shorter than the 8-byte header length it starts with (cut short)");
     }
 
     /// A frame file of `f32`/`i32` tensors (name, dtype, shape) with the

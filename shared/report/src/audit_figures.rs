@@ -803,9 +803,9 @@ fn internal_figure(summary: &Summary, params: &AuditParams) -> String {
     let title = "Internal effect of TCM: how much each group of agents moves the plan, before and after masking";
     let measured = groups.iter().all(|g| g.missing == Missing::Masked || g.after.is_some() || g.n == 0);
     let subtitle = format!(
-        "{} frames, {} agents · groups by physics prior ρ_lo = {:.2}, ρ_hi = {:.2} · flagged agents are masked by TCM, so they have no after value{}",
-        summary.frames,
-        summary.agents,
+        "{}, {} · groups by physics prior ρ_lo = {:.2}, ρ_hi = {:.2} · flagged agents are masked by TCM, so they have no after value{}",
+        crate::table::counted(summary.frames, "frame"),
+        crate::table::counted(summary.agents, "agent"),
         params.rho_lo(),
         params.rho_hi(),
         if measured { "" } else { " · after TCM not measured (--no-internal)" }

@@ -23,9 +23,9 @@ pub fn summary_document(s: &Summary, params: &AuditParams) -> Document {
         format!(" ({} prototypes, k-means over {} of the set's {} agent queries)", d.prototypes, d.queries, d.queries_offered)
     });
     doc.push(Block::Paragraph(format!(
-        "{} frames, {} agents{skipped}; theta {}, rho_lo {}, rho_hi {}, lambda {}; sigma {} ({}); minimum raw influence {} m{}; {}; TCM removal {} — {}{dictionary}.",
-        s.frames,
-        s.agents,
+        "{}, {}{skipped}; theta {}, rho_lo {}, rho_hi {}, lambda {}; sigma {} ({}); minimum raw influence {} m{}; {}; TCM removal {} — {}{dictionary}.",
+        crate::table::counted(s.frames, "frame"),
+        crate::table::counted(s.agents, "agent"),
         params.theta(),
         params.rho_lo(),
         params.rho_hi(),
@@ -97,10 +97,11 @@ fn open_loop_scope(s: &Summary) -> String {
     }
     let collision = match (s.open_loop_collision_frames, s.open_loop_frames) {
         (0, _) => String::from("no frame carries `gt_future_boxes`, so there are no collision rates"),
+        (1, 1) => String::from("collision over the same frame"),
         (c, n) if c == n => String::from("collision over the same frames"),
         (c, _) => format!("collision over the {c} of them with `gt_future_boxes`"),
     };
-    format!("Open-loop L2 over {} frames, {collision}.{left_out} {conventions}", s.open_loop_frames)
+    format!("Open-loop L2 over {}, {collision}.{left_out} {conventions}", crate::table::counted(s.open_loop_frames, "frame"))
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -313,6 +313,11 @@ pub fn printable(text: &str) -> String {
     text.chars().map(|c| if hidden(c) { c.escape_unicode().to_string() } else { c.to_string() }).collect()
 }
 
+/// `n` of a countable `noun` in words: `1 frame`, `0 frames`, `6 agents`.
+pub fn counted(n: usize, noun: &str) -> String {
+    if n == 1 { format!("1 {noun}") } else { format!("{n} {noun}s") }
+}
+
 #[cfg(test)]
 mod tests {
     // In the browser (wasm-pack test), `#[test]` is wasm-bindgen-test's.
@@ -375,5 +380,13 @@ mod tests {
         doc.push(Block::List(vec!["`a`: bad".into()]));
         assert_eq!(doc.markdown(), "# Report\n\nTwo frames.\n\n### X\n\n| A |\n| --- |\n| 1.0 |\n\n- `a`: bad\n");
         assert_eq!(doc.tables().count(), 1);
+    }
+
+    #[test]
+    fn a_count_of_one_is_singular() {
+        assert_eq!(
+            (counted(1, "frame"), counted(0, "frame"), counted(6, "agent")),
+            ("1 frame".into(), "0 frames".into(), "6 agents".into())
+        );
     }
 }
