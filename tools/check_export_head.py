@@ -9,6 +9,8 @@ padding (true = removed). It is exported to the head contract, loaded with
 `cadet.Head` (the contract check), and its plans through the Rust engine are
 compared with torch's on random frames, with no agent, each agent, and
 random sets of agents removed. Prints the largest difference (metres).
+Last, a head outside the contract (a third plan column) is exported onto
+the good one: it must be refused, and the file there left as it was.
 
     python -m venv /tmp/torchenv && /tmp/torchenv/bin/pip install torch onnx ./python
     /tmp/torchenv/bin/python tools/check_export_head.py [--agents 12] [--frames 20]
@@ -89,7 +91,9 @@ def main() -> None:
             ego = rng.normal(size=(EGO_DIM,)).astype(np.float32)
             frame = cadet.write_frame(
                 os.path.join(tmp, f"f{k}.safetensors"),
-                agent_boxes=np.column_stack([rng.uniform(5, 40, count), rng.uniform(-5, 5, count), np.zeros((count, 5))]),
+                # x, y, z, then a car's length, width and height (the frame check
+                # refuses a box of no size), yaw 0.
+                agent_boxes=np.column_stack([rng.uniform(5, 40, count), rng.uniform(-5, 5, count), np.zeros(count), np.tile([4.5, 1.8, 1.5, 0.0], (count, 1))]),
                 agent_velocity=np.zeros((count, 2)),
                 agent_class=np.zeros(count, dtype=np.int64),
                 agent_score=np.full(count, 0.9),
@@ -105,9 +109,41 @@ def main() -> None:
                     want = module(mask, torch.from_numpy(feats)[None], torch.from_numpy(ego)[None])[0].numpy()
                 got = head.plan(frame, removed=removed)
                 worst = max(worst, float(np.max(np.abs(got - want))))
+        refused_over_good = replaces_nothing_when_refused(module, example, path)
     print(f"{args.frames} frames, N from 2 to {3 * n - 1}, every single removal and two sets each: largest |cadet - torch| = {worst:.2e} m")
-    assert worst <= 1e-4, "plans differ by more than 1e-4 m"
+    if not worst <= 1e-4:
+        sys.exit("plans differ by more than 1e-4 m")
+    print(f"a head outside the contract exported onto the good one: {refused_over_good}; the good head and its folder unchanged")
     print("OK")
+
+
+class ThreeColumns(torch.nn.Module):
+    """The head with a third plan column: outside the contract ([B, T, 2])."""
+
+    def __init__(self, inner: torch.nn.Module):
+        super().__init__()
+        self.inner = inner
+
+    def forward(self, agent_padding_mask, agent_features, ego_features):
+        plan = self.inner(agent_padding_mask, agent_features, ego_features)
+        return torch.cat([plan, torch.zeros_like(plan[..., :1])], dim=-1)
+
+
+def replaces_nothing_when_refused(module: torch.nn.Module, example: dict, path: str) -> str:
+    """Exports a head the contract refuses onto `path`: the error names it,
+    and the head already at `path` stays byte for byte, with no temporary
+    file left beside it (export_head stages and renames)."""
+    folder = os.path.dirname(path)
+    before = (open(path, "rb").read(), sorted(os.listdir(folder)))
+    try:
+        cadet.export_head(ThreeColumns(module), example, path)
+    except cadet.ContractError as e:
+        refusal = f"refused ({str(e).splitlines()[0][:120]})"
+    else:
+        sys.exit("a head with a [B, T, 3] plan was exported without an error")
+    if (open(path, "rb").read(), sorted(os.listdir(folder))) != before:
+        sys.exit(f"the refused export changed {folder}: {sorted(os.listdir(folder))}")
+    return refusal
 
 
 if __name__ == "__main__":

@@ -123,7 +123,11 @@ def export_head(
         entry.key, entry.value = "cadet.plan_is_delta", "true" if plan_is_delta else "false"
         onnx.save(model, staged)
 
-        cadet.Head(staged, device=device, ort_lib=ort_lib)
+        try:
+            cadet.Head(staged, device=device, ort_lib=ort_lib)
+        except cadet.ContractError as e:
+            # Named as the head the caller asked for, not the temporary.
+            raise cadet.ContractError(str(e).replace(staged, f"{path} (as exported; not written)")) from None
         if check:
             _check_against_torch(module, example_inputs, staged, names, output_names, atol, ort_lib)
         os.replace(staged, path)
@@ -155,4 +159,5 @@ def _check_against_torch(module, example_inputs, path, names, output_names, atol
             err = float(np.max(np.abs(got[row : row + 1] - want)))
             # Raised, not asserted: `python -O` strips asserts, and this check is the function's promise.
             if not err <= atol:
-                raise AssertionError(f"row {row} (agent {row - 1} removed): ONNX Runtime differs from torch by {err:.2e} m > {atol}")
+                what = "no agent removed" if row == 0 else f"agent {row - 1} removed"
+                raise AssertionError(f"row {row} ({what}): ONNX Runtime differs from torch by {err:.2e} m > {atol}")
