@@ -61,7 +61,28 @@ fn inspect_summarises_a_frame() {
     std::fs::create_dir_all(&empty).unwrap();
     let out = cadet(&["frames", "inspect", empty.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(1));
-    assert!(stderr(&out).contains("no frame files found in"), "{}", stderr(&out));
+    assert!(stderr(&out).contains(&format!("no frame files (*.safetensors) in {}", empty.display())), "{}", stderr(&out));
+    assert!(!stderr(&out).contains("subfolders"), "no hint where there is no subfolder: {}", stderr(&out));
+    // Frames one folder down are not found, and the message says why.
+    std::fs::create_dir_all(empty.join("day")).unwrap();
+    std::fs::copy(folder.join("frame_000.safetensors"), empty.join("day/frame_000.safetensors")).unwrap();
+    let out = cadet(&["frames", "inspect", empty.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("(a folder's own files only: its subfolders are not searched)"), "{}", stderr(&out));
+    // A reader that leaves early (`| head -1`) ends the listing quietly. (The
+    // 448 highway frames' listing is far more than a pipe's buffer holds, so
+    // the writes after the close fail.)
+    let many = repo("fixtures/highway/frames");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_cadet"))
+        .args(["frames", "inspect", many.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let closed = child.wait_with_output().unwrap();
+    assert_eq!(closed.status.code(), Some(0), "{}", String::from_utf8_lossy(&closed.stderr));
+    assert!(closed.stderr.is_empty(), "{}", String::from_utf8_lossy(&closed.stderr));
     let bad = repo("fixtures/malformed/nan_box.safetensors");
     let out = cadet(&["frames", "inspect", bad.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(1));

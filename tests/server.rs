@@ -296,6 +296,37 @@ fn a_server_killed_mid_run_keeps_finished_runs_and_resumes_the_interrupted_one()
 }
 
 #[test]
+fn a_resume_whose_stored_upload_was_damaged_fails_and_keeps_the_stream_it_had() {
+    let data = temp_dir("server-damaged");
+    let (frames_dir, files) = synth_frames("server-damaged-frames", 3000);
+    let mut server = start(&data, &["--workers", "1"]);
+    let (status, run) = server.post(form("planted_head", &files));
+    assert_eq!(status, 202, "{run}");
+    let id = run["id"].as_str().unwrap().to_string();
+    let before = kill_at_first_frame(&mut server, &id);
+    // The second half of the stored upload lost (a disk fault, a hand in
+    // the data folder): computed again, the run's events are not the ones
+    // its clients saw, and a resume used to finish `done` with both mixed.
+    let pack = data.join("uploads").join(&id).join("frames.pack");
+    let bytes = std::fs::metadata(&pack).unwrap().len();
+    std::fs::OpenOptions::new().write(true).open(&pack).unwrap().set_len(bytes / 2).unwrap();
+    let server = start(&data, &["--workers", "1"]);
+    let resumed = agent().post(server.url(&format!("/api/audits/{id}/resume"))).send_empty().unwrap();
+    assert_eq!(resumed.status().as_u16(), 202);
+    let stream = server.stream(&id, 0);
+    assert_eq!(&stream[..before.len()], &before[..], "the stream a client saw is kept");
+    let last = stream.last().unwrap();
+    assert_eq!((last["type"].as_str(), last["data"]["code"].as_str()), (Some("error"), Some("audit_failed")), "{last}");
+    assert!(last["data"]["message"].as_str().unwrap().contains("its upload on the server was changed or damaged"), "{last}");
+    let ids: Vec<u64> = stream.iter().map(|e| e["id"].as_u64().unwrap()).collect();
+    assert_eq!(ids, (1..=ids.len() as u64).collect::<Vec<_>>(), "no repeat: the failure comes after every stored event");
+    assert_eq!(server.json(&format!("/api/audits/{id}"))["status"], "failed");
+    drop(server);
+    std::fs::remove_dir_all(&data).ok();
+    std::fs::remove_dir_all(&frames_dir).ok();
+}
+
+#[test]
 fn a_resume_after_the_head_file_changed_is_refused_and_keeps_the_run() {
     let data = temp_dir("server-swap");
     let models = temp_dir("server-swap-models");

@@ -46,7 +46,7 @@ pub enum Command {
         --out DIR writes tables.md, bench.json, one CSV per table and the SVG figures (plane, scene, \
         largest_correction, comparison, sensitivity, matrix), replacing those of an earlier run as one set: \
         a run that fails leaves the earlier files as they were.\n\n\
-        Exit status: 0 done; 1 the run failed (e.g. --out cannot be written); 2 a bad flag.\n\n\
+        Exit status: 0 done; 1 the run failed (e.g. writing a file of --out failed); 2 a bad flag (an --out that is a file or under one too).\n\n\
         Examples:\n  cadet bench\n  cadet bench --seeds 5 --seed-base 1000 --format json > bench.json\n  \
         cadet bench --out results/   # tables.md, bench.json, one CSV per table, SVG figures")]
     Bench(BenchFlags),
@@ -467,7 +467,7 @@ pub enum FramesCommand {
         after_help = "Examples:\n  cadet frames synth --out synth --scenes 200\n  cadet frames synth --out noisy --seed 3 --noise 0.5\n  cadet audit --model fixtures/planted_head.onnx --frames synth --out audit"
     )]
     Synth {
-        /// Output directory; files are named seed<SEED>-scene<k>.safetensors and never overwritten.
+        /// Output directory; files are named seed<SEED>-scene<k>.safetensors, k with four digits (seed0-scene0000.safetensors), and never overwritten.
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
         /// Number of scenes (at most 100000).

@@ -3,7 +3,7 @@
 
 use cadet_core::bench::spurgen::SpurGenConfig;
 use cadet_report::audit_tables::summary_document;
-use cadet_server::commands::{audit as audit_cmd, bench, frames as frames_cmd};
+use cadet_server::commands::{StdoutError, audit as audit_cmd, bench, frames as frames_cmd, write_stdout};
 use cadet_server::settings::AuditSettings;
 use cadet_server::{cli, frames, server};
 
@@ -42,7 +42,11 @@ fn main() -> ExitCode {
 fn audit(settings: &AuditSettings) -> ExitCode {
     match audit_cmd::run(settings) {
         Ok(outcome) => {
-            print!("{}", summary_document(&outcome.summary, &settings.run.params()).markdown());
+            // Its --out files are written: a reader of stdout that left loses nothing.
+            if let Err(StdoutError::Write(e)) = write_stdout(&summary_document(&outcome.summary, &settings.run.params()).markdown()) {
+                eprintln!("cadet audit: {}", StdoutError::Write(e));
+                return ExitCode::FAILURE;
+            }
             if let Some(dir) = &settings.out
                 && !settings.quiet
             {
@@ -80,7 +84,15 @@ fn frames(command: &cli::FramesCommand) -> ExitCode {
             let mut failed = false;
             for file in &files {
                 match frames_cmd::inspect(file) {
-                    Ok(text) => print!("{text}"),
+                    Ok(text) => match write_stdout(&text) {
+                        Ok(()) => {}
+                        // `| head`: the other frames are not wanted.
+                        Err(StdoutError::Closed) => return ExitCode::SUCCESS,
+                        Err(e) => {
+                            eprintln!("cadet frames inspect: {e}");
+                            return ExitCode::FAILURE;
+                        }
+                    },
                     Err(err) => {
                         eprintln!("cadet frames inspect: {err:#}");
                         failed = true;
@@ -90,10 +102,19 @@ fn frames(command: &cli::FramesCommand) -> ExitCode {
             if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS }
         }
         cli::FramesCommand::Validate { paths } => match frames_cmd::validate(paths) {
-            Ok((report, invalid)) => {
-                print!("{report}");
-                if invalid > 0 { ExitCode::FAILURE } else { ExitCode::SUCCESS }
-            }
+            Ok((report, invalid)) => match write_stdout(&report) {
+                Ok(()) | Err(StdoutError::Closed) => {
+                    if invalid > 0 {
+                        ExitCode::FAILURE
+                    } else {
+                        ExitCode::SUCCESS
+                    }
+                }
+                Err(e) => {
+                    eprintln!("cadet frames validate: {e}");
+                    ExitCode::FAILURE
+                }
+            },
             Err(err) => {
                 eprintln!("cadet frames validate: {err:#}");
                 ExitCode::FAILURE

@@ -38,8 +38,7 @@ pub fn run(settings: &AuditSettings) -> anyhow::Result<AuditOutcome> {
 pub fn run_keeping(settings: &AuditSettings, keep: bool) -> anyhow::Result<AuditOutcome> {
     let files = list_frames(&settings.frames).map_err(FramesError::Listing)?;
     if files.is_empty() {
-        let paths = settings.frames.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ");
-        return Err(FramesError::NoneFound { paths }.into());
+        return Err(FramesError::none_found(&settings.frames).into());
     }
     let job = AuditJob { run: settings.run, limits: FrameLimits::default() };
     // Load the sessions up front so a model that does not fit fails before any work.

@@ -1,7 +1,7 @@
 //! `cadet bench`: runs the seeds (in parallel across cores), aggregates,
 //! measures the audit cost, and prints or writes the report.
 
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
@@ -16,6 +16,7 @@ use cadet_report::bench_figures::{BENCH_FIGURES, bench_figures};
 use cadet_report::bench_tables::{bench_markdown, bench_tables};
 use cadet_report::table::Table;
 
+use super::{StdoutError, write_stdout};
 use crate::output::write_all;
 use crate::settings::{BenchSettings, Format};
 
@@ -29,11 +30,14 @@ pub fn run(settings: &BenchSettings) -> anyhow::Result<()> {
     let total_s = started.elapsed().as_secs_f64();
     report.timing = Some(Timing { agents_audited, audit_ns_per_agent, total_s, threads: worker_count(settings.config.seeds()) });
     let tables = bench_tables(&report);
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
-    match settings.format {
-        Format::Json => writeln!(out, "{}", serde_json::to_string_pretty(&report)?)?,
-        Format::Markdown => write!(out, "{}", bench_markdown(&tables))?,
+    let printed = match settings.format {
+        Format::Json => serde_json::to_string_pretty(&report)? + "\n",
+        Format::Markdown => bench_markdown(&tables),
+    };
+    match write_stdout(&printed) {
+        // The files of --out are still wanted when the reader of stdout left.
+        Ok(()) | Err(StdoutError::Closed) => {}
+        Err(e) => return Err(e.into()),
     }
     if let Some(dir) = &settings.out {
         let first = outputs.first().ok_or_else(|| anyhow!("no seed ran"))?;

@@ -4,11 +4,12 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use cadet_core::PhysicsParams;
 use cadet_report::table::printable;
 
 use crate::frames::{Frame, FrameLimits, is_descriptive, list_frames, read_frame};
+use crate::runner::FramesError;
 
 /// A readable summary of one frame file.
 pub fn inspect(path: &Path) -> anyhow::Result<String> {
@@ -56,17 +57,17 @@ fn describe(f: &Frame) -> String {
     s
 }
 
-/// Validates every file; returns (report text, number of invalid files).
 /// The frame files `paths` name: files as given, folders by their
 /// `*.safetensors` files; an error when there are none.
 pub fn frame_files(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
     let files = list_frames(paths).context("listing frame files")?;
     if files.is_empty() {
-        bail!("no frame files found in {}", paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
+        return Err(FramesError::none_found(paths).into());
     }
     Ok(files)
 }
 
+/// Validates every file; returns (report text, number of invalid files).
 pub fn validate(paths: &[PathBuf]) -> anyhow::Result<(String, usize)> {
     let files = frame_files(paths)?;
     let mut report = String::new();

@@ -18,7 +18,7 @@ mod figure_frames;
 mod online;
 mod pool;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Mutex, PoisonError};
 use std::time::{Duration, Instant};
@@ -54,9 +54,10 @@ use crate::settings::EngineSettings;
 pub enum FramesError {
     #[error("listing frame files")]
     Listing(#[source] std::io::Error),
-    /// No frame file in the folders or files given (`paths`, as given).
-    #[error("no frame files (*.safetensors) in {paths}")]
-    NoneFound { paths: String },
+    /// No frame file in the folders or files given (`paths`, as given;
+    /// `hint`, where a folder given has subfolders: they are not searched).
+    #[error("no frame files (*.safetensors) in {paths}{hint}")]
+    NoneFound { paths: String, hint: &'static str },
     #[error("no frame files to audit")]
     NoFiles,
     /// Every frame was rejected; `reasons` are `file: reason`, in input order.
@@ -66,6 +67,15 @@ pub enum FramesError {
     /// reason`, in input order.
     #[error("{} calibration frame(s) cannot be used:\n  {}", reasons.len(), reasons.join("\n  "))]
     Calibration { reasons: Vec<String> },
+}
+
+impl FramesError {
+    /// The error of `paths` that list no frame file ([`list_frames`]).
+    pub fn none_found(paths: &[PathBuf]) -> Self {
+        let has_subfolder = |p: &PathBuf| std::fs::read_dir(p).is_ok_and(|mut entries| entries.any(|e| e.is_ok_and(|e| e.path().is_dir())));
+        let hint = if paths.iter().any(has_subfolder) { " (a folder's own files only: its subfolders are not searched)" } else { "" };
+        Self::NoneFound { paths: paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "), hint }
+    }
 }
 
 /// What to compute: the run's parameters (checked) and the frames' size

@@ -63,8 +63,7 @@ impl Calibration {
     pub fn fit(planner: &OnnxPlanner, paths: &[PathBuf], limits: &FrameLimits, operator: RemovalOperator) -> Result<Self, FramesError> {
         let files = list_frames(paths).map_err(FramesError::Listing)?;
         if files.is_empty() {
-            let paths = paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ");
-            return Err(FramesError::NoneFound { paths });
+            return Err(FramesError::none_found(paths));
         }
         let dim = planner.query_dim().max(1);
         let mut sums = Vec::with_capacity(files.len());

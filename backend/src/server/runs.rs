@@ -16,7 +16,7 @@ use cadet_core::record::FrameRecord;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, watch};
 
 use super::models::{CheckoutError, Model};
-use super::store::{Finish, Store, StoreError, StoredEvent};
+use super::store::{Appended, Finish, Store, StoreError, StoredEvent};
 use crate::engine::OnnxPlanner;
 use crate::frames::source::FrameSource;
 use crate::output::write_audit_report;
@@ -271,9 +271,14 @@ impl Runner {
         // Every event is committed before the run's final state is.
         let writer = observer.writer.take().map(EventWriter::close);
         let gone = writer.as_ref().is_some_and(|w| w.gone);
-        if let Some(problem) = writer.and_then(|w| w.failure) {
+        let (failure, differs) = writer.map_or((None, None), |w| (w.failure, w.differs));
+        if let Some(problem) = failure {
             eprintln!("cadet serve: run {id}: storing events: {problem}");
             observer.fail(ErrorCode::Internal, "internal error while storing the run's events; see the server log");
+            return;
+        }
+        if let Some(seq) = differs {
+            observer.fail_changed_upload(seq);
             return;
         }
         match result {
@@ -298,6 +303,12 @@ impl Runner {
                         return;
                     }
                 };
+                // Resumed, the run ends where its first try had got to, or later.
+                match store.last_seq(id) {
+                    Ok(last) if last > observer.seq => return observer.fail_changed_upload(observer.seq + 1),
+                    Ok(_) => {}
+                    Err(e) => eprintln!("cadet serve: run {id}: {e}"),
+                }
                 observer.seq += 1;
                 if let Err(e) = store.finish(id, observer.seq, &Finish::Done { summary: &summary }, now_ms()) {
                     eprintln!("cadet serve: run {id}: storing the summary: {e}");
@@ -372,6 +383,15 @@ struct Written {
     gone: bool,
     /// A store error, logged by the run.
     failure: Option<String>,
+    /// Resumed, the run computed this event otherwise than it was stored.
+    differs: Option<u64>,
+}
+
+impl Written {
+    /// No more events are stored.
+    fn stopped(&self) -> bool {
+        self.gone || self.failure.is_some() || self.differs.is_some()
+    }
 }
 
 /// Commits a run's events on its own thread, in groups: whatever arrived
@@ -395,23 +415,24 @@ impl EventWriter {
         let stop = Arc::new(AtomicBool::new(false));
         let flag = Arc::clone(&stop);
         let thread = std::thread::spawn(move || {
-            let mut written = Written { gone: false, failure: None };
+            let mut written = Written { gone: false, failure: None, differs: None };
             let mut group: Vec<StoredEvent> = Vec::new();
             let mut first_at = std::time::Instant::now();
             let flush = |group: &mut Vec<StoredEvent>, written: &mut Written| {
                 let Some(last) = group.last().map(|e| e.seq) else { return };
-                if written.gone || written.failure.is_some() {
+                if written.stopped() {
                     group.clear();
                     return;
                 }
                 match store.append_events(&id, group) {
-                    Ok(true) => {
+                    Ok(Appended::Stored) => {
                         live.events.send_replace(last);
                     }
-                    Ok(false) => written.gone = true,
+                    Ok(Appended::Gone) => written.gone = true,
+                    Ok(Appended::Differs { seq }) => written.differs = Some(seq),
                     Err(e) => written.failure = Some(e.to_string()),
                 }
-                if written.gone || written.failure.is_some() {
+                if written.stopped() {
                     flag.store(true, Ordering::Release);
                     live.cancel.store(true, Ordering::Release);
                 }
@@ -453,7 +474,7 @@ impl EventWriter {
     /// Commits what is left and ends the thread.
     fn close(self) -> Written {
         drop(self.tx);
-        self.thread.join().unwrap_or(Written { gone: false, failure: Some("the event writer panicked".into()) })
+        self.thread.join().unwrap_or(Written { gone: false, failure: Some("the event writer panicked".into()), differs: None })
     }
 }
 
@@ -487,14 +508,29 @@ impl StoreObserver<'_> {
         self.live.events.send_replace(self.seq);
     }
 
+    /// A resumed run whose frames no longer give the events stored before
+    /// it was interrupted: event `seq` differs. Its stream would mix two
+    /// audits, so the run fails and keeps the stream it had.
+    fn fail_changed_upload(&mut self, seq: u64) {
+        eprintln!("cadet serve: run {}: resumed, event {seq} differs from the one stored before the interruption", self.id);
+        self.fail(
+            ErrorCode::AuditFailed,
+            &format!(
+                "resumed, the run's stored frames no longer give the events they gave before the interruption (event {seq} differs): \
+                 its upload on the server was changed or damaged; upload the frames again as a new run"
+            ),
+        );
+    }
+
     fn fail(&mut self, code: ErrorCode, message: &str) {
         if let Some(w) = self.writer.take() {
             w.close();
         }
         self.seq += 1;
         let event = stream_error_json(&StreamError { code, frame: None, message: message.to_string(), fatal: true });
-        if let Err(e) = self.store.finish(self.id, self.seq, &Finish::Failed { event: &event, message }, now_ms()) {
-            eprintln!("cadet serve: run {}: storing its failure: {e}", self.id);
+        match self.store.finish(self.id, self.seq, &Finish::Failed { event: &event, message }, now_ms()) {
+            Ok(seq) => self.seq = seq,
+            Err(e) => eprintln!("cadet serve: run {}: storing its failure: {e}", self.id),
         }
         self.announce();
     }

@@ -43,6 +43,18 @@ pub(crate) enum StoreError {
 
 type Result<T> = std::result::Result<T, StoreError>;
 
+/// What [`Store::append_events`] did with a group of events.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Appended {
+    Stored,
+    /// The run no longer exists (deleted).
+    Gone,
+    /// A resumed run computed event `seq` otherwise than it was stored.
+    Differs {
+        seq: u64,
+    },
+}
+
 /// An uploaded frame file of a run.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct StoredFrame {
@@ -268,35 +280,63 @@ impl Store {
 
     /// Appends events in one transaction. On a resumed run the first events
     /// are recomputed: a `seq` already stored is kept as it was (the stream
-    /// a client saw). Returns false when the run no longer exists (deleted).
-    pub(crate) fn append_events(&self, id: &str, events: &[StoredEvent]) -> Result<bool> {
+    /// a client saw), and must be the event computed again; where it is not
+    /// (the stored upload changed), nothing of the group is kept.
+    pub(crate) fn append_events(&self, id: &str, events: &[StoredEvent]) -> Result<Appended> {
         let mut conn = self.conn();
         let tx = conn.transaction()?;
         {
             let mut insert = tx.prepare_cached("INSERT OR IGNORE INTO events (run_id, seq, kind, data) VALUES (?1, ?2, ?3, ?4)")?;
+            let mut stored = tx.prepare_cached("SELECT kind, data FROM events WHERE run_id = ?1 AND seq = ?2")?;
             for e in events {
                 match insert.execute(params![id, e.seq as i64, e.kind.name(), e.data]) {
-                    Ok(_) => {}
-                    Err(rusqlite::Error::SqliteFailure(f, _)) if f.code == rusqlite::ErrorCode::ConstraintViolation => return Ok(false),
+                    Ok(1) => {}
+                    Ok(_) => {
+                        let (kind, data): (String, String) = stored.query_row(params![id, e.seq as i64], |r| Ok((r.get(0)?, r.get(1)?)))?;
+                        if kind != e.kind.name() || data != e.data {
+                            return Ok(Appended::Differs { seq: e.seq });
+                        }
+                    }
+                    Err(rusqlite::Error::SqliteFailure(f, _)) if f.code == rusqlite::ErrorCode::ConstraintViolation => {
+                        return Ok(Appended::Gone);
+                    }
                     Err(e) => return Err(e.into()),
                 }
             }
         }
         tx.commit()?;
-        Ok(true)
+        Ok(Appended::Stored)
     }
 
     /// [`Store::append_events`] for one event.
     #[cfg(test)]
-    pub(crate) fn append_event(&self, id: &str, seq: u64, kind: EventKind, data: &str) -> Result<bool> {
+    pub(crate) fn append_event(&self, id: &str, seq: u64, kind: EventKind, data: &str) -> Result<Appended> {
         self.append_events(id, &[StoredEvent { seq, kind, data: data.to_string() }])
+    }
+
+    /// The last stored event's `seq` (0 for none).
+    pub(crate) fn last_seq(&self, id: &str) -> Result<u64> {
+        let last: Option<i64> = self.conn().query_row("SELECT MAX(seq) FROM events WHERE run_id = ?1", params![id], |r| r.get(0))?;
+        Ok(last.map_or(0, |s| s as u64))
     }
 
     /// The final event and the final status in one transaction, so a run is
     /// never `done` without its summary, nor has a summary and is `running`.
-    pub(crate) fn finish(&self, id: &str, seq: u64, outcome: &Finish<'_>, now_ms: i64) -> Result<()> {
+    /// A failure's event comes right after every stored one (`seq` is the
+    /// summary's): a resumed run that fails early (its head cannot be
+    /// loaded) keeps the stream it had. Returns the final event's `seq`.
+    pub(crate) fn finish(&self, id: &str, seq: u64, outcome: &Finish<'_>, now_ms: i64) -> Result<u64> {
         let mut conn = self.conn();
         let tx = conn.transaction()?;
+        let last: Option<i64> = tx.query_row("SELECT MAX(seq) FROM events WHERE run_id = ?1", params![id], |r| r.get(0))?;
+        let seq = match outcome {
+            // A summary replaces nothing: the run's events end where it is.
+            Finish::Done { .. } => seq,
+            // Right after the last stored event: events a stopped writer did
+            // not store (a resumed run that diverged, a store error) were never
+            // in the stream.
+            Finish::Failed { .. } => last.map_or(0, |s| s as u64) + 1,
+        };
         match outcome {
             Finish::Done { summary } => {
                 tx.execute(
@@ -317,7 +357,7 @@ impl Store {
             }
         }
         tx.commit()?;
-        Ok(())
+        Ok(seq)
     }
 
     pub(crate) fn run(&self, id: &str) -> Result<Option<RunInfo>> {
@@ -463,15 +503,23 @@ mod tests {
         store
             .insert_run(&NewRun { id: "r1", model: "m", model_sha256: "00", params: &RunParams::default(), frames: &frames, created_ms: 1 })
             .unwrap();
-        assert!(store.append_event("r1", 1, EventKind::Progress, "{\"done\":0}").unwrap());
-        assert!(store.append_event("r1", 2, EventKind::Frame, "{\"a\":1}").unwrap());
-        assert!(store.append_event("r1", 2, EventKind::Frame, "{\"a\":2}").unwrap());
+        assert_eq!(store.append_event("r1", 1, EventKind::Progress, "{\"done\":0}").unwrap(), Appended::Stored);
+        assert_eq!(store.append_event("r1", 2, EventKind::Frame, "{\"a\":1}").unwrap(), Appended::Stored);
+        // Computed again on a resume: the same event is kept as it was.
+        assert_eq!(store.append_event("r1", 2, EventKind::Frame, "{\"a\":1}").unwrap(), Appended::Stored);
+        // Another event where one is stored (the upload changed): refused, with what came with it.
+        let changed = [
+            StoredEvent { seq: 2, kind: EventKind::Frame, data: "{\"a\":2}".into() },
+            StoredEvent { seq: 3, kind: EventKind::Frame, data: "{}".into() },
+        ];
+        assert_eq!(store.append_events("r1", &changed).unwrap(), Appended::Differs { seq: 2 });
         let events = store.events_after("r1", 0, 10).unwrap();
         assert_eq!(events.iter().map(|e| e.seq).collect::<Vec<_>>(), [1, 2]);
         assert_eq!(events[1].data, "{\"a\":1}");
         assert_eq!(store.events_after("r1", 1, 10).unwrap().len(), 1);
+        assert_eq!((store.last_seq("r1").unwrap(), store.last_seq("nope").unwrap()), (2, 0));
         // An unknown run: the foreign key refuses the event.
-        assert!(!store.append_event("nope", 1, EventKind::Progress, "{}").unwrap());
+        assert_eq!(store.append_event("nope", 1, EventKind::Progress, "{}").unwrap(), Appended::Gone);
         let summary =
             SummaryAccumulator::new(AuditParams::default(), cadet_core::MinScore::ALL, cadet_core::method::stability::StabilityMode::Class)
                 .finish();

@@ -146,7 +146,7 @@ pub fn compare(values: &[PaperValue], report: &Value) -> PaperComparison {
     let rows: Vec<PaperRow> = values.iter().map(|v| row(v, report)).collect();
     PaperComparison {
         source: "shared/data/paper-values.json",
-        rule: "marked when |ours - paper| > 2 sd + 0.05 (percent: 5 points; counts and metres: 5 % of the paper's value); a bound only when ours is below it",
+        rule: "marked when |ours - paper| > 2 sd + 0.05 (percent: 5 points; counts and metres: 5 % of the paper's value); a bound only when ours is below it; with one seed (no sd) the slack alone",
         marked: rows.iter().filter(|r| r.marked).count(),
         missing: rows.iter().filter(|r| r.ours.is_none()).count(),
         rows,
@@ -157,13 +157,15 @@ pub fn compare(values: &[PaperValue], report: &Value) -> PaperComparison {
 fn row(v: &PaperValue, report: &Value) -> PaperRow {
     let found = lookup(report, &v.ours);
     let ours = found.map(|(m, _)| m);
-    let ours_sd = found.map(|(_, sd)| sd.unwrap_or(0.0));
+    // No sd beside the value (one seed: a sample sd needs two) is null, not
+    // 0; the tolerance is then the slack alone.
+    let ours_sd = found.and_then(|(_, sd)| sd);
     let slack = match v.unit {
         Unit::Score => 0.05,
         Unit::Percent => 5.0,
         Unit::Count | Unit::Metres => 0.05 * v.value.abs(),
     };
-    let tolerance = ours_sd.map(|sd| 2.0 * sd + slack);
+    let tolerance = ours.map(|_| 2.0 * ours_sd.unwrap_or(0.0) + slack);
     let difference = ours.map(|m| m - v.value);
     // Beyond the tolerance by more than the rounding of decimal inputs: 0.95
     // against 1.0 differs by 0.050000000000000044 in binary, which is 0.05,
@@ -261,5 +263,9 @@ mod tests {
         assert_eq!(marks, [false, true, true, false, true, false, false, false, true]);
         assert_eq!((c.marked, c.missing), (4, 1));
         assert!((c.rows[1].difference.unwrap() + 0.08).abs() < 1e-12);
+        // An sd is reported only where the report has one (one seed has none):
+        // then the tolerance is the slack alone.
+        assert_eq!((c.rows[0].ours_sd, c.rows[4].ours_sd), (Some(0.01), None));
+        assert_eq!((c.rows[4].tolerance, c.rows[6].tolerance), (Some(5.0), None));
     }
 }
