@@ -444,6 +444,8 @@ async fn bad_uploads_get_the_right_status_and_a_clear_message_and_store_nothing(
 
     // Unknown routes, ids, methods: the same JSON shape.
     assert_eq!(h.get("/api/nothing").await.error_code(), "not_found");
+    // `/api/` too is the API's miss, not the workbench's.
+    assert_eq!(h.get("/api/").await.error_message(), "no such API route; the routes are listed in the README, section `cadet serve`");
     assert_eq!(h.get("/api/audits/not-an-id").await.error_code(), "not_found");
     assert_eq!(h.get("/api/audits/0123456789abcdef").await.error_code(), "not_found");
     let put = h.send(Request::put("/api/models").body(Body::empty()).unwrap()).await;

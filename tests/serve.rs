@@ -66,6 +66,11 @@ fn serves_the_workbench_health_and_json_errors_then_stops_on_sigterm() {
     assert_eq!(status, 404);
     let v: serde_json::Value = serde_json::from_str(&body).unwrap();
     assert_eq!(v["error"]["code"], "not_found");
+    // The workbench is here: the miss is not called a missing build.
+    assert_eq!(v["error"]["message"], "no such page (the workbench is at /, the audit API under /api)");
+    std::fs::remove_file(dir.join("index.html")).unwrap();
+    let (_, body) = get(port, "/no/such/page");
+    assert!(body.contains("it is not built yet: run `scripts/setup-web.sh`"), "{body}");
     let (status, _) = get(port, "/../../etc/passwd");
     assert!(status == 404 || status == 400, "traversal must not escape the static dir ({status})");
     // Graceful shutdown on SIGTERM.

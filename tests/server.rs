@@ -391,9 +391,15 @@ fn sigterm_during_an_upload_refuses_it_and_stops_at_once() {
 fn sigterm_mid_run_stops_cleanly_and_marks_the_run_interrupted() {
     let data = temp_dir("server-sigterm");
     let (frames_dir, files) = synth_frames("server-sigterm-frames", 3000);
-    let mut server = start(&data, &["--workers", "1", "--shutdown-grace-s", "0"]);
+    let log = temp_dir("server-sigterm-log");
+    std::fs::create_dir_all(&log).unwrap();
+    let mut server = start_logged(&data, &["--workers", "1", "--jobs", "1", "--shutdown-grace-s", "0"], Some(&log.join("stderr")));
     let (_, big) = server.post(form("planted_head", &files));
     let id = big["id"].as_str().unwrap().to_string();
+    // A second run waits in the queue behind it (one job).
+    let (status, queued) = server.post(form("planted_head", &planted_frames()));
+    assert_eq!(status, 202, "{queued}");
+    let queued_id = queued["id"].as_str().unwrap().to_string();
     // Wait until it runs, then ask the server to stop.
     let deadline = Instant::now() + Duration::from_secs(30);
     while server.json(&format!("/api/audits/{id}"))["events"].as_u64().unwrap_or(0) < 2 {
@@ -410,10 +416,15 @@ fn sigterm_mid_run_stops_cleanly_and_marks_the_run_interrupted() {
         std::thread::sleep(Duration::from_millis(20));
     };
     assert!(status.success(), "{status}");
+    let said = std::fs::read_to_string(log.join("stderr")).unwrap();
+    assert!(said.contains("cadet serve: 2 audit(s) interrupted (running or queued)"), "the queued one is counted too: {said}");
     let server = start(&data, &[]);
-    let run = server.json(&format!("/api/audits/{id}"));
-    assert_eq!(run["status"], "interrupted", "{run}");
+    for run_id in [&id, &queued_id] {
+        let run = server.json(&format!("/api/audits/{run_id}"));
+        assert_eq!(run["status"], "interrupted", "{run}");
+    }
     drop(server);
-    std::fs::remove_dir_all(&data).ok();
-    std::fs::remove_dir_all(&frames_dir).ok();
+    for d in [&data, &frames_dir, &log] {
+        std::fs::remove_dir_all(d).ok();
+    }
 }

@@ -48,16 +48,29 @@ async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> 
     tokio::task::spawn_blocking(f).await.map_err(ApiError::internal)
 }
 
-async fn not_built() -> ApiError {
-    ApiError::NotFound("no such page; if this is the workbench, it is not built yet: run `scripts/setup-web.sh` then `trunk build`".into())
+/// A path that is no file of the workbench; where the workbench itself is
+/// missing (no index.html), how to build it.
+fn no_such_page(built: bool) -> ApiError {
+    if built {
+        ApiError::NotFound("no such page (the workbench is at /, the audit API under /api)".into())
+    } else {
+        ApiError::NotFound(
+            "no such page; if this is the workbench, it is not built yet: run `scripts/setup-web.sh` then `trunk build`".into(),
+        )
+    }
 }
 
 /// The router, separate from binding so tests can drive it in-process:
 /// the API (when given) and the static workbench for everything else.
 pub fn app(static_dir: &Path, api: Option<Arc<ApiState>>, cors_origins: &[HeaderValue]) -> Router {
-    let files = ServeDir::new(static_dir)
-        .append_index_html_on_directories(true)
-        .fallback(axum::handler::HandlerWithoutStateExt::into_service(not_built));
+    // Looked up at each miss: the workbench may be built while the server runs.
+    let index = static_dir.join("index.html");
+    let files = ServeDir::new(static_dir).append_index_html_on_directories(true).fallback(
+        axum::handler::HandlerWithoutStateExt::into_service(move || {
+            let built = index.is_file();
+            async move { no_such_page(built) }
+        }),
+    );
     let router = Router::new()
         .route("/healthz", axum::routing::get(|| async { "ok" }))
         .method_not_allowed_fallback(|| async { error::ApiError::MethodNotAllowed });

@@ -48,6 +48,7 @@ pub fn api_routes(state: Arc<ApiState>) -> Router {
         // Every other path under /api, by any method: the API's 404, here
         // because the server's own fallback is the workbench's files.
         .route("/api/{*rest}", any(no_such_route))
+        .route("/api/", any(no_such_route))
         .route("/api", any(no_such_route))
         .layer(DefaultBodyLimit::max(SMALL_BODY_BYTES))
         .fallback(no_such_route)
@@ -59,7 +60,8 @@ pub fn api_routes(state: Arc<ApiState>) -> Router {
 }
 
 async fn no_such_route() -> ApiError {
-    ApiError::NotFound("no such API route; the routes are listed in DESIGN.md section 2".into())
+    // DESIGN.md is the team's, beside the project: a client has the README.
+    ApiError::NotFound("no such API route; the routes are listed in the README, section `cadet serve`".into())
 }
 
 /// Refuses a request whose head is larger than [`MAX_HEAD_BYTES`].

@@ -352,6 +352,8 @@ impl Runner {
     /// are kept, and `POST /api/audits/{id}/resume` continues them).
     pub(crate) async fn shutdown(&self, grace: Duration) {
         self.stopping.store(true, Ordering::Release);
+        // Running and queued: a queued run is interrupted as the queue closes.
+        let at_start: Vec<String> = self.live_map().keys().cloned().collect();
         self.jobs.close();
         let busy = |r: &Runner| !r.live_map().is_empty();
         let deadline = tokio::time::Instant::now() + grace;
@@ -370,8 +372,14 @@ impl Runner {
         while busy(self) && tokio::time::Instant::now() < deadline {
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
-        if !left.is_empty() {
-            eprintln!("cadet serve: {} audit(s) interrupted; resume them after the restart", left.len());
+        // Counted from the store: those that finished in the grace are not.
+        let store = Arc::clone(&self.store);
+        let counted = tokio::task::spawn_blocking(move || {
+            at_start.iter().filter(|id| matches!(store.run(id), Ok(Some(info)) if info.status == RunStatus::Interrupted)).count()
+        });
+        let interrupted = counted.await.unwrap_or(left.len());
+        if interrupted > 0 {
+            eprintln!("cadet serve: {interrupted} audit(s) interrupted (running or queued); resume them after the restart");
         }
     }
 }
