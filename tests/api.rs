@@ -216,7 +216,8 @@ async fn a_run_streams_the_same_records_as_cadet_audit_and_is_kept() {
     assert_eq!(del.status, StatusCode::NO_CONTENT);
     assert_eq!(h.get(&format!("/api/audits/{id}")).await.status, StatusCode::NOT_FOUND);
     assert_eq!(h.get(&format!("/api/audits/{id}/events")).await.status, StatusCode::NOT_FOUND);
-    assert_eq!(h.send(Request::delete(format!("/api/audits/{id}")).body(Body::empty()).unwrap()).await.status, StatusCode::NOT_FOUND);
+    let again = h.send(Request::delete(format!("/api/audits/{id}")).body(Body::empty()).unwrap()).await;
+    assert_eq!((again.status, again.error_message()), (StatusCode::NOT_FOUND, format!("no audit run `{id}`")), "as GET says it");
     assert!(!h.data.join("uploads").join(&id).exists() && !h.data.join("runs").join(&id).exists());
     // A finished run does not resume.
     let resume = h.send(Request::post(format!("/api/audits/{second_id}/resume")).body(Body::empty()).unwrap()).await;

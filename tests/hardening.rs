@@ -93,6 +93,7 @@ fn resume_ids_out_of_range_and_malformed_requests_get_json_errors() {
         (format!("{events_path}?after=9223372036854775808"), None, 400, "invalid_last_event_id"),
         (format!("{events_path}?after=-1"), None, 400, "invalid_last_event_id"),
         (format!("{events_path}?after=abc"), None, 400, "invalid_last_event_id"),
+        (format!("{events_path}?after=+5"), None, 400, "invalid_last_event_id"),
         (events_path.clone(), Some("Last-Event-ID: 18446744073709551615\r\n"), 400, "invalid_last_event_id"),
         (events_path.clone(), Some("Last-Event-ID: two\r\n"), 400, "invalid_last_event_id"),
         (String::from("/api/audits/%ff%fe"), None, 400, "bad_request"),

@@ -197,7 +197,7 @@ fn has_extension(name: &str, ext: &str) -> bool {
 pub(super) async fn report_file(State(state): Api, Path((id, name)): Path<(String, String)>) -> Result<Response, ApiError> {
     check_id(&id)?;
     if !report_name_ok(&name) {
-        return Err(ApiError::NotFound(format!("no report file `{}`", clip(&name, 60))));
+        return Err(ApiError::NotFound(format!("no report file `{}` for run `{id}`", clip(&name, 60))));
     }
     // The name is one of the directory's own entries, never a client path.
     let dir = state.store.report_dir(&id);
@@ -214,8 +214,9 @@ pub(super) async fn delete_audit(State(state): Api, Path(id): Path<String>) -> R
     // leave its report files behind and its last writes failing.
     state.runner.stop_for_delete(&id).await;
     let store = Arc::clone(&state.store);
+    let missing = ApiError::NotFound(format!("no audit run `{id}`"));
     let deleted = blocking(move || store.delete(&id)).await??;
-    if deleted { Ok(StatusCode::NO_CONTENT) } else { Err(ApiError::NotFound("no such audit run".into())) }
+    if deleted { Ok(StatusCode::NO_CONTENT) } else { Err(missing) }
 }
 
 /// The answer to a resume.
@@ -296,10 +297,14 @@ pub(super) async fn audit_jsonl(State(state): Api, Path(id): Path<String>) -> Re
 /// number the store can hold (ids are SQLite integers, below 2^63).
 fn event_id(text: &str, what: &str) -> Result<u64, ApiError> {
     let text = text.trim();
+    // Digits only: `+5` parses as a u64 but is no id the server wrote.
+    let digits = !text.is_empty() && text.bytes().all(|b| b.is_ascii_digit());
     match text.parse::<u64>() {
-        Ok(id) if i64::try_from(id).is_ok() => Ok(id),
-        Ok(_) => Err(ApiError::InvalidLastEventId(format!("{what} `{}` is out of range: event ids are 0 to {}", clip(text, 40), i64::MAX))),
-        Err(_) => Err(ApiError::InvalidLastEventId(format!("{what} must be an event id (a whole number), not `{}`", clip(text, 40)))),
+        Ok(id) if digits && i64::try_from(id).is_ok() => Ok(id),
+        Ok(_) if digits => {
+            Err(ApiError::InvalidLastEventId(format!("{what} `{}` is out of range: event ids are 0 to {}", clip(text, 40), i64::MAX)))
+        }
+        _ => Err(ApiError::InvalidLastEventId(format!("{what} must be an event id (a whole number), not `{}`", clip(text, 40)))),
     }
 }
 

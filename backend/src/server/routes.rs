@@ -32,10 +32,10 @@ pub(super) const MAX_HEAD_BYTES: usize = 64 << 10;
 /// The `/api` routes, with auth, body limits and timeouts.
 pub fn api_routes(state: Arc<ApiState>) -> Router {
     let limits = state.limits;
-    let request = || from_fn_with_state(limits.request_timeout, time_limit);
+    let request = || from_fn_with_state(TimeLimit { limit: limits.request_timeout, flag: "--request-timeout-s" }, time_limit);
     let upload = post(create_audit)
         .layer(DefaultBodyLimit::max(limits.max_upload_bytes))
-        .layer(from_fn_with_state(limits.upload_timeout, time_limit));
+        .layer(from_fn_with_state(TimeLimit { limit: limits.upload_timeout, flag: "--upload-timeout-s" }, time_limit));
     Router::new()
         .route("/api/models", get(list_models).layer(request()))
         .route("/api/audits", upload.merge(get(list_audits).layer(request())))
@@ -128,10 +128,19 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
-/// Answers 408 (as the API's JSON error) when the route takes longer than `limit`.
-async fn time_limit(State(limit): State<Duration>, request: Request, next: Next) -> Response {
+/// A route's time limit and the flag of `cadet serve` that sets it.
+#[derive(Debug, Clone, Copy)]
+struct TimeLimit {
+    limit: Duration,
+    flag: &'static str,
+}
+
+/// Answers 408 (as the API's JSON error) when the route takes longer than its limit.
+async fn time_limit(State(TimeLimit { limit, flag }): State<TimeLimit>, request: Request, next: Next) -> Response {
     match tokio::time::timeout(limit, next.run(request)).await {
         Ok(response) => response,
-        Err(_) => ApiError::Timeout(format!("the request took longer than {} s; nothing was stored", limit.as_secs())).into_response(),
+        Err(_) => {
+            ApiError::Timeout(format!("the request took longer than {} s ({flag}); nothing was stored", limit.as_secs())).into_response()
+        }
     }
 }

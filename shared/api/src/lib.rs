@@ -49,7 +49,7 @@ pub struct RunParams {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ParamsError {
     #[error(
-        "{0} (expected JSON like {{\"theta\": 0.5, \"rho_lo\": 0.2, \"rho_hi\": 0.6, \"lambda\": 1.0, \"min_influence_m\": 1.0, \"min_score\": 0.25, \"removal\": \"mask\", \"stability\": \"class\", \"reach\": \"closing\"}})"
+        "{0} (expected JSON like {{\"theta\": 0.5, \"rho_lo\": 0.2, \"rho_hi\": 0.6, \"lambda\": 1.0, \"min_influence_m\": 1.0, \"min_score\": 0.25, \"removal\": \"mask\", \"stability\": \"class\", \"reach\": \"closing\", \"internal\": true}})"
     )]
     Json(String),
     #[error(transparent)]
