@@ -650,3 +650,22 @@ fn an_out_folder_another_audit_is_writing_is_refused_and_left_alone() {
     drop(held);
     assert!(audit("fixtures/planted_head.onnx", &[&frames], &out_dir, &[]).status.success(), "free again once it ends");
 }
+
+#[test]
+fn a_mean_over_no_agent_is_null_in_summary_json_and_a_dash_in_summary_md() {
+    // Three highway frames whose in-lane hazard is beyond the prior's reach:
+    // no agent has rho >= rho_hi.
+    let frames: Vec<PathBuf> =
+        ["000", "004", "008"].iter().map(|k| repo(&format!("fixtures/highway/frames/hazard+sign-00-{k}.safetensors"))).collect();
+    let refs: Vec<&Path> = frames.iter().map(PathBuf::as_path).collect();
+    let out_dir = temp_dir("no-causal-agent");
+    let out = audit("fixtures/highway/confounded_seed0.onnx", &refs, &out_dir, &[]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(out_dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["n_causal"].as_u64(), Some(0), "{summary}");
+    assert!(summary["influence_causal"].is_null() && summary["internal"]["causal_before"].is_null(), "{summary}");
+    assert!(summary["influence_ratio"].is_null() && summary["influence_spurious"].is_number(), "{summary}");
+    let md = std::fs::read_to_string(out_dir.join("summary.md")).unwrap();
+    assert!(md.contains("| Causal agents (rho >= 0.6), n = 0 | — |"), "{md}");
+    std::fs::remove_dir_all(&out_dir).ok();
+}

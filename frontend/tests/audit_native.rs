@@ -157,7 +157,7 @@ fn summary_tables_carry_the_summary_numbers() {
     assert_eq!(names, ["influence", "stp3", "uniad", "collision", "internal", "cost"]);
     let cell = |name: &str, row: usize, col: usize| tables.iter().find(|t| t.name == name).unwrap().rows[row][col].clone();
     assert_eq!(cell("influence", 0, 0), Cell::text(format!("Causal agents (rho >= 0.6), n = {}", s.n_causal)));
-    assert_eq!(cell("influence", 0, 1).value(), Some(s.influence_causal));
+    assert_eq!(cell("influence", 0, 1).value(), s.influence_causal);
     assert_eq!(cell("influence", 2, 1).shown(), "3.48");
     assert!(cell("influence", 2, 1).is_strong(), "the ratio is the headline");
     let ol = s.open_loop.unwrap();

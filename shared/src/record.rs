@@ -112,7 +112,8 @@ pub struct OpenLoopVariants {
 pub struct Internal {
     /// `null` when nothing was flagged (a mean over no agent).
     pub flagged_before: Option<f64>,
-    pub causal_before: f64,
+    /// `null` when no agent is causal (`influence_causal`, under its DESIGN §2 key here).
+    pub causal_before: Option<f64>,
     /// `null` when the internal-effect diagnostic was skipped.
     pub causal_after: Option<f64>,
     /// `null` when no agent was in the spurious region.
@@ -201,10 +202,12 @@ pub struct Summary {
     /// carries it): what an online audit of further frames scores with.
     #[serde(default)]
     pub sigma_by_class: BTreeMap<String, f64>,
-    /// Mean relative influence of agents with rho >= rho_hi.
-    pub influence_causal: f64,
-    /// Mean relative influence of agents with rho < rho_lo.
-    pub influence_spurious: f64,
+    /// Mean relative influence of agents with rho >= rho_hi; `null` when
+    /// there is none (`n_causal` 0).
+    pub influence_causal: Option<f64>,
+    /// Mean relative influence of agents with rho < rho_lo; `null` when
+    /// there is none (`n_spurious` 0).
+    pub influence_spurious: Option<f64>,
     pub influence_ratio: Option<f64>,
     /// Mean over frames of the largest relative influence of a spurious agent.
     pub max_spurious_influence_per_frame: f64,

@@ -68,8 +68,8 @@ pub fn summary_tables(s: &Summary, params: &AuditParams) -> Vec<Table> {
 
 fn influence_table(s: &Summary, params: &AuditParams) -> Table {
     Table::new("influence", "Per-agent influence (relative plan change when one agent is ablated)", "", &["Quantity", "Value"]).rows(vec![
-        vec![Cell::text(format!("Causal agents (rho >= {}), n = {}", params.rho_hi(), s.n_causal)), Cell::num(s.influence_causal, 4)],
-        vec![Cell::text(format!("Spurious agents (rho < {}), n = {}", params.rho_lo(), s.n_spurious)), Cell::num(s.influence_spurious, 4)],
+        vec![Cell::text(format!("Causal agents (rho >= {}), n = {}", params.rho_hi(), s.n_causal)), Cell::opt(s.influence_causal, 4)],
+        vec![Cell::text(format!("Spurious agents (rho < {}), n = {}", params.rho_lo(), s.n_spurious)), Cell::opt(s.influence_spurious, 4)],
         vec![Cell::text("Causal-to-spurious ratio"), s.influence_ratio.map_or(Cell::Missing, |r| Cell::num(r, 2).strong())],
         vec![Cell::text("Most influential spurious agent per frame (mean)"), Cell::num(s.max_spurious_influence_per_frame, 4)],
     ])
@@ -167,7 +167,7 @@ fn internal_table(s: &Summary) -> Table {
     Table::new("internal", "What TCM changes inside the planner (functional sensitivity)", "", &["Group", "n", "Before TCM", "After TCM"])
         .rows(vec![
             vec![Cell::text("Flagged (PCR)"), count(i.n_flagged), Cell::opt(i.flagged_before, 4), Cell::text("masked")],
-            vec![Cell::text("Causal (rho >= rho_hi)"), count(i.n_causal), Cell::num(i.causal_before, 4), after(i.causal_after)],
+            vec![Cell::text("Causal (rho >= rho_hi)"), count(i.n_causal), Cell::opt(i.causal_before, 4), after(i.causal_after)],
             vec![
                 Cell::text("Spurious region (rho < rho_lo, unflagged)"),
                 count(i.n_spurious_region),
@@ -226,8 +226,8 @@ mod tests {
             removal: cadet_core::method::tcm::RemovalOperator::Null,
             dictionary: None,
             sigma_by_class: std::collections::BTreeMap::new(),
-            influence_causal: 0.2,
-            influence_spurious: 0.05,
+            influence_causal: Some(0.2),
+            influence_spurious: Some(0.05),
             influence_ratio: Some(4.0),
             max_spurious_influence_per_frame: 0.1,
             flags_per_frame: FlagsPerFrame { pcr: 1.0, influence_only: 1.5 },
@@ -238,7 +238,7 @@ mod tests {
             open_loop_frames_incomplete: 0,
             internal: Internal {
                 flagged_before: Some(0.3),
-                causal_before: 0.2,
+                causal_before: Some(0.2),
                 causal_after: None,
                 spurious_region_before: Some(0.01),
                 spurious_region_after: None,

@@ -368,7 +368,9 @@ impl SummaryAccumulator {
 
     pub fn finish(&self) -> Summary {
         let n = self.frames.max(1) as f64;
-        let (causal, spurious) = (mean(&self.causal), mean(&self.spurious));
+        // A mean over no agent is undefined: null, never 0.
+        let (causal, spurious) =
+            ((self.causal.count > 0).then(|| mean(&self.causal)), (self.spurious.count > 0).then(|| mean(&self.spurious)));
         Summary {
             frames: self.frames,
             frames_not_audited: Vec::new(),
@@ -383,7 +385,10 @@ impl SummaryAccumulator {
             sigma_by_class: self.sigma_by_class.clone(),
             influence_causal: causal,
             influence_spurious: spurious,
-            influence_ratio: (self.spurious.count > 0 && spurious > 0.0 && self.causal.count > 0).then(|| causal / spurious),
+            influence_ratio: match (causal, spurious) {
+                (Some(causal), Some(spurious)) if spurious > 0.0 => Some(causal / spurious),
+                _ => None,
+            },
             max_spurious_influence_per_frame: mean(&self.max_spurious),
             flags_per_frame: FlagsPerFrame { pcr: self.flags_pcr as f64 / n, influence_only: self.flags_infl as f64 / n },
             csi_rho: CsiRho {
@@ -402,7 +407,7 @@ impl SummaryAccumulator {
                 flagged_before: (self.flagged_before.count > 0).then(|| mean(&self.flagged_before)),
                 // The internal effect's "before" of the causal agents is
                 // `influence_causal` itself: one statistic, two keys of DESIGN §2.
-                causal_before: mean(&self.causal),
+                causal_before: causal,
                 causal_after: (self.causal_after.count > 0).then(|| mean(&self.causal_after)),
                 spurious_region_before: (self.region_before.count > 0).then(|| mean(&self.region_before)),
                 spurious_region_after: (self.region_after.count > 0).then(|| mean(&self.region_after)),
@@ -673,7 +678,7 @@ mod tests {
         acc.add(&record, None);
         let s = acc.finish();
         assert_eq!((s.min_score, s.agents, s.agents_skipped, s.n_causal, s.n_spurious), (0.25, 3, 1, 1, 1));
-        assert_eq!(s.influence_spurious, 0.0, "the skipped agent's pull is in no statistic");
+        assert_eq!(s.influence_spurious, Some(0.0), "the skipped agent's pull is in no statistic");
     }
 
     #[test]
@@ -684,8 +689,8 @@ mod tests {
         acc.add(&record, None);
         let s = acc.finish();
         assert_eq!((s.frames, s.agents, s.n_causal, s.n_spurious), (2, 6, 2, 4));
-        assert_eq!(s.influence_causal, 2.0 / BASE_NORM_M);
-        assert_eq!(s.influence_spurious, 2.0 / BASE_NORM_M, "mean of 4/|a| and 0 over the implausible agents");
+        assert_eq!(s.influence_causal, Some(2.0 / BASE_NORM_M));
+        assert_eq!(s.influence_spurious, Some(2.0 / BASE_NORM_M), "mean of 4/|a| and 0 over the implausible agents");
         assert_eq!(s.influence_ratio, Some(1.0));
         assert_eq!(s.max_spurious_influence_per_frame, 4.0 / BASE_NORM_M);
         assert_eq!((s.flags_per_frame.pcr, s.flags_per_frame.influence_only), (1.0, 1.0));
@@ -698,6 +703,7 @@ mod tests {
         // No frame: a mean over no flagged agent is undefined (null), never 0.
         let empty = SummaryAccumulator::new(AuditParams::default(), MinScore::ALL, StabilityMode::None).finish();
         assert_eq!((empty.internal.flagged_before, empty.internal.spurious_region_before), (None, None));
+        assert_eq!((empty.influence_causal, empty.influence_spurious, empty.internal.causal_before), (None, None, None));
         assert_eq!(serde_json::to_value(&empty).unwrap()["internal"]["flagged_before"], serde_json::Value::Null);
         // The removal is written by its audit name, and a summary from before
         // the field existed read as mask.
