@@ -86,8 +86,9 @@ fn frames(command: &cli::FramesCommand) -> ExitCode {
                 match frames_cmd::inspect(file) {
                     Ok(text) => match write_stdout(&text) {
                         Ok(()) => {}
-                        // `| head`: the other frames are not wanted.
-                        Err(StdoutError::Closed) => return ExitCode::SUCCESS,
+                        // `| head`: the other frames are not wanted (a frame
+                        // that failed before still fails the command).
+                        Err(StdoutError::Closed) => return if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS },
                         Err(e) => {
                             eprintln!("cadet frames inspect: {e}");
                             return ExitCode::FAILURE;
