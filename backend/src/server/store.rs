@@ -316,8 +316,7 @@ impl Store {
 
     /// The last stored event's `seq` (0 for none).
     pub(crate) fn last_seq(&self, id: &str) -> Result<u64> {
-        let last: Option<i64> = self.conn().query_row("SELECT MAX(seq) FROM events WHERE run_id = ?1", params![id], |r| r.get(0))?;
-        Ok(last.map_or(0, |s| s as u64))
+        last_seq_in(&self.conn(), id)
     }
 
     /// The final event and the final status in one transaction, so a run is
@@ -328,14 +327,14 @@ impl Store {
     pub(crate) fn finish(&self, id: &str, seq: u64, outcome: &Finish<'_>, now_ms: i64) -> Result<u64> {
         let mut conn = self.conn();
         let tx = conn.transaction()?;
-        let last: Option<i64> = tx.query_row("SELECT MAX(seq) FROM events WHERE run_id = ?1", params![id], |r| r.get(0))?;
+        let last = last_seq_in(&tx, id)?;
         let seq = match outcome {
             // A summary replaces nothing: the run's events end where it is.
             Finish::Done { .. } => seq,
             // Right after the last stored event: events a stopped writer did
             // not store (a resumed run that diverged, a store error) were never
             // in the stream.
-            Finish::Failed { .. } => last.map_or(0, |s| s as u64) + 1,
+            Finish::Failed { .. } => last + 1,
         };
         match outcome {
             Finish::Done { summary } => {
@@ -465,6 +464,13 @@ type InfoRow = (String, String, String, String, Option<String>, Option<String>, 
 
 fn row_to_info(r: &rusqlite::Row<'_>) -> rusqlite::Result<InfoRow> {
     Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?, r.get(5)?, r.get(6)?, r.get(7)?, r.get(8)?, r.get(9)?))
+}
+
+/// Run `id`'s last stored event's `seq` (0 for none), read on `conn` (a
+/// transaction reads its own view).
+fn last_seq_in(conn: &rusqlite::Connection, id: &str) -> Result<u64> {
+    let last: Option<i64> = conn.query_row("SELECT MAX(seq) FROM events WHERE run_id = ?1", params![id], |r| r.get(0))?;
+    Ok(last.map_or(0, |s| s as u64))
 }
 
 fn finish_info(row: InfoRow) -> Result<RunInfo> {
